@@ -1,0 +1,94 @@
+"""The ``servoplan`` command line: one sub-command per module in ``servoplan.commands``.
+
+Each command module exposes ``NAME``, ``HELP``, ``EPILOG`` (examples), ``add_arguments(parser)`` and
+``run(args) -> int``. JSON results go to stdout, logs to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import logging
+import sys
+
+from servoplan import __version__
+from servoplan.errors import EXIT_BAD_REQUEST, ServoplanError
+
+#: sub-commands in the order ``--help`` lists them
+COMMANDS = ["plan", "check", "servo", "mission", "bench", "serve", "demo", "urdf", "srdf", "ik"]
+
+EXAMPLES = """examples:
+  servoplan plan problem.json                     plan with the Lazy PRM, print the result JSON
+  servoplan plan problem.json --planner rrtconnect --time 2 --out result.json
+  servoplan check problem.json                    collision verdict per entry of "configs"
+  servoplan servo servo.json --plot out/          IBVS in the kinematic simulation, with plots
+  servoplan mission mission.json                  plan -> execute -> servo, with recovery
+  servoplan bench checker --quick                 collision-checker micro-benchmark
+  servoplan serve --port 8000                     HTTP service + viewer
+  servoplan urdf hp20d > hp20d.urdf               the URDF the checker uses
+"""
+
+
+def _load(name: str):
+    return importlib.import_module(f"servoplan.commands.{name}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every available sub-command."""
+    parser = argparse.ArgumentParser(
+        prog="servoplan",
+        description="Lazy PRM planning and eye-in-hand IBVS for industrial arms.",
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"servoplan {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output on stderr")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            mod = _load(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != f"servoplan.commands.{name}":
+                raise
+            continue
+        p = sub.add_parser(
+            name,
+            help=mod.HELP,
+            description=mod.HELP,
+            epilog=getattr(mod, "EPILOG", None),
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def emit_json(obj: object) -> None:
+    """Write a JSON document to stdout (indented when a person is reading it)."""
+    indent = 2 if sys.stdout.isatty() else None
+    sys.stdout.write(json.dumps(obj, indent=indent) + "\n")
+    sys.stdout.flush()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``servoplan`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return EXIT_BAD_REQUEST
+    try:
+        return int(args._run(args) or 0)
+    except ServoplanError as exc:
+        emit_json({"status": exc.status, "message": str(exc), "field": exc.field})
+        logging.getLogger("servoplan").error("%s", exc)
+        return EXIT_BAD_REQUEST
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

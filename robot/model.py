@@ -18,6 +18,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import coal
 import numpy as np
 import pinocchio as pin
 
@@ -25,7 +26,9 @@ from servoplan.errors import InvalidRequest, InvalidRobot
 from servoplan.robot.validation import as_vector
 
 #: robots that load by name (``point2d`` is planar and handled by ``servoplan.robot.planar``)
-NAMED_ROBOTS = ("hp20d", "ur5")
+NAMED_ROBOTS = ("hp20d", "ur5", "panda")
+#: the Panda's finger joints are locked at this opening (m) so that the arm has MoveIt's 7-joint ``panda_arm``
+PANDA_FINGERS = 0.0
 
 
 @dataclass(eq=False)
@@ -135,6 +138,13 @@ def ur5_paths() -> tuple[Path, Path, Path]:
     return root / "urdf" / "ur5_robot.urdf", root / "srdf" / "ur5.srdf", share.parent.parent
 
 
+def panda_paths() -> tuple[Path, Path, Path]:
+    """URDF (the all-primitive ``panda_collision.urdf``), SRDF and package dir of example-robot-data's Panda."""
+    share = example_robot_data_dir()
+    root = share / "panda_description"
+    return root / "urdf" / "panda_collision.urdf", root / "srdf" / "panda.srdf", share.parent.parent
+
+
 @contextlib.contextmanager
 def _quiet_stderr():
     """urdfdom prints parse warnings straight to fd 2; keep them off the user's terminal."""
@@ -175,8 +185,12 @@ def build_robot(
     srdf: Path | None,
     package_dirs: list[str],
     camera_frame: str | None = None,
+    lock_joints: dict[str, float] | None = None,
 ) -> RobotModel:
-    """Load a URDF's kinematics and collision geometry, then drop the SRDF's disabled pairs."""
+    """Load a URDF's kinematics and collision geometry, then drop the SRDF's disabled pairs.
+
+    ``lock_joints`` (joint name -> position) removes those joints from the configuration (e.g. grippers).
+    """
     if not urdf.is_file():
         raise InvalidRobot(f"URDF not found: {urdf}", field="robot.urdf")
     if srdf is not None and not srdf.is_file():
@@ -191,10 +205,21 @@ def build_robot(
             geom = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.COLLISION, package_dirs=package_dirs)
     except (RuntimeError, ValueError) as exc:
         raise InvalidRobot(f"cannot load URDF {urdf}: {exc}", field="robot.urdf") from None
+    if lock_joints:
+        q_ref = pin.neutral(model)
+        ids = []
+        for jname, value in lock_joints.items():
+            if not model.existJointName(jname):
+                raise InvalidRobot(f"cannot lock unknown joint '{jname}'", field="robot.urdf")
+            jid = model.getJointId(jname)
+            q_ref[model.joints[jid].idx_q] = value
+            ids.append(jid)
+        model, geom = pin.buildReducedModel(model, geom, ids, q_ref)
     if model.nq == 0:
         raise InvalidRobot(f"URDF {urdf} has no movable joint", field="robot.urdf")
     if any(j.nq != 1 for j in list(model.joints)[1:]):
         raise InvalidRobot("only revolute/prismatic joints are supported", field="robot.urdf")
+    geom = merge_capsules(geom)
     geom.addAllCollisionPairs()
     disabled: list[tuple[str, str]] = []
     if srdf is not None:
@@ -214,6 +239,51 @@ def build_robot(
         camera_frame=camera_frame if camera_frame and model.existFrame(camera_frame) else None,
         disabled_pairs=disabled,
     )
+
+
+def merge_capsules(geom: pin.GeometryModel, tol: float = 1e-6) -> pin.GeometryModel:
+    """Replace every cylinder + two end spheres of the same radius on one body by one ``coal.Capsule``.
+
+    URDF has no capsule tag, so capsules are written as a cylinder (length L, radius r) plus spheres of
+    radius r at its two end centres; their union is exactly a capsule, which coal checks faster. Returns a
+    new GeometryModel without collision pairs (geometry order otherwise kept).
+    """
+    objs = list(geom.geometryObjects)
+    drop: set[int] = set()
+    replace: dict[int, pin.GeometryObject] = {}
+    for i, g in enumerate(objs):
+        if not isinstance(g.geometry, coal.Cylinder):
+            continue
+        r, half = float(g.geometry.radius), float(g.geometry.halfLength)
+        axis = g.placement.rotation[:, 2]
+        ends = [g.placement.translation + sgn * half * axis for sgn in (1.0, -1.0)]
+        found: list[int] = []
+        for end in ends:
+            for j, s in enumerate(objs):
+                if (
+                    j not in drop
+                    and j not in found
+                    and isinstance(s.geometry, coal.Sphere)
+                    and s.parentJoint == g.parentJoint
+                    and s.parentFrame == g.parentFrame
+                    and abs(float(s.geometry.radius) - r) < tol
+                    and np.linalg.norm(s.placement.translation - end) < tol
+                ):
+                    found.append(j)
+                    break
+        if len(found) == 2:
+            drop.update(found)
+            replace[i] = pin.GeometryObject(
+                g.name, g.parentJoint, g.parentFrame, g.placement, coal.Capsule(r, 2.0 * half)
+            )
+    if not replace:
+        return geom
+    out = pin.GeometryModel()
+    for i, g in enumerate(objs):
+        if i in drop:
+            continue
+        out.addGeometryObject(replace.get(i, g))
+    return out
 
 
 def _remove_same_link_pairs(model: pin.Model, geom: pin.GeometryModel) -> None:
@@ -238,6 +308,10 @@ def _load_cached(key: tuple[str, str, str | None]) -> RobotModel:
     if kind == "ur5":
         u, s, pkg = ur5_paths()
         return build_robot("ur5", u, s, [str(pkg)])
+    if kind == "panda":
+        u, s, pkg = panda_paths()
+        fingers = {"panda_finger_joint1": PANDA_FINGERS, "panda_finger_joint2": PANDA_FINGERS}
+        return build_robot("panda", u, s, [str(pkg)], lock_joints=fingers)
     u = Path(urdf)
     return build_robot(u.stem, u, Path(srdf) if srdf else None, [str(u.parent)])
 

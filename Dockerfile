@@ -1,0 +1,49 @@
+# servoplan HTTP planning service (+ viewer). Build: podman/docker build -t servoplan .
+FROM python:3.12-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    SERVOPLAN_DATA_DIR=/data \
+    SERVOPLAN_PORT=8000 \
+    SERVOPLAN_VIEWER_PORT=8080
+
+# runtime libraries the native wheels link against (pinocchio/coal: OpenMP)
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends libgomp1 \
+    && rm -rf /var/lib/apt/lists/*
+
+RUN groupadd --system --gid 10001 servoplan \
+    && useradd --system --uid 10001 --gid servoplan --home-dir /home/servoplan --create-home servoplan \
+    && mkdir -p /data && chown servoplan:servoplan /data
+
+WORKDIR /src
+
+# dependencies first (their layer survives source edits): the list is read from pyproject.toml
+COPY pyproject.toml README.md ./
+RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" \
+        > /tmp/requirements.txt \
+    && pip install --no-cache-dir -r /tmp/requirements.txt \
+    && rm /tmp/requirements.txt
+
+# the package itself (only its folders; tests, docs and tools stay out, see .dockerignore)
+COPY servoplan ./servoplan
+COPY robot ./robot
+COPY planners ./planners
+COPY vision ./vision
+COPY service ./service
+COPY web ./web
+RUN pip install --no-cache-dir --no-deps . \
+    && rm -rf /src/build \
+    && python -I -c "import pinocchio, coal, ompl, cv2, viser, servoplan.service.app"
+
+USER 10001:10001
+WORKDIR /home/servoplan
+VOLUME ["/data"]
+EXPOSE 8000 8080
+
+HEALTHCHECK --interval=30s --timeout=5s --start-period=30s --retries=3 \
+    CMD ["python", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:%s/health' % os.environ.get('SERVOPLAN_PORT', '8000'), timeout=4)"]
+
+CMD ["servoplan", "serve", "--host", "0.0.0.0"]

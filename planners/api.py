@@ -1,0 +1,404 @@
+"""``plan(request)``: one planning query end to end (checker, OMPL set-up, planner, smoothing, result JSON).
+
+Resolution claim: every segment of a returned path has been verified collision-free at the points
+q0 + (i/n)(q1 - q0), n = ceil(max|q1 - q0| / r) with r = ``stats.resolution`` (max-norm, rad): 0.002 for the
+Lazy PRM (its ``certify_step``), 0.01 (the contract's default, the shared motion validator) for OMPL's planners
+and the plain lazy PRM; exact segment tests for point2d. A Lazy PRM run with ``final_min_step_check`` off (an ablation) is re-checked
+here at that resolution and reported as ``PLANNING_FAILED`` if it collides: the API never returns a
+colliding path.
+
+``RoadmapCache`` keeps, per robot + scene digest (+ bounds), the collision checker and OMPL context, and per
+planner name + options the Lazy PRM with its roadmap (multi-query: ``clearQuery`` between queries), plus the
+results of answered queries (a repeated query is answered from it). Long-lived callers (service workers,
+missions) keep one cache; ``plan(request)`` without one is a cold query.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from ompl import base as ob
+from ompl import geometric as og
+
+from servoplan.planners import registry
+from servoplan.planners.lazy_prm import LazyPRM
+from servoplan.planners.ompl_bridge import DEFAULT_STEP, PlanningContext, make_context, path_array
+from servoplan.planners.problem import PlanRequest, PlanResult
+from servoplan.planners.smoothing import path_length, simplify
+
+log = logging.getLogger(__name__)
+
+_PS = ob.PlannerStatus.PlannerStatusType
+#: configurations sampled (once per scene) to map obstacle vertices to joint space for the 6-D vertex seeds
+VERTEX_SAMPLES = 1500
+#: a sampled configuration is a vertex seed when its tool point lies within this distance (m) of a vertex
+VERTEX_RADIUS = 0.20
+#: step (rad, max-norm) of the quick pre-check of a smoothing shortcut before its full check at DEFAULT_STEP
+COARSE_STEP = 0.16
+
+
+@dataclass
+class _SceneEntry:
+    checker: Any
+    ctx: PlanningContext
+    vertex_seeds: np.ndarray | None = None
+
+
+@dataclass
+class _PlannerEntry:
+    planner: LazyPRM
+    results: dict[tuple, tuple[np.ndarray, dict[str, Any]]] = field(default_factory=dict)
+
+
+class RoadmapCache:
+    """Checkers, OMPL contexts and warm Lazy PRM roadmaps kept across queries (LRU, ``max_entries`` each).
+
+    Keys: robot (name + URDF/SRDF paths) + scene digest (+ bounds for point2d) for checkers; that + planner
+    name + options for roadmaps. A changed scene gives a new key, so stale validity flags are never reused.
+    """
+
+    def __init__(self, max_entries: int = 8) -> None:
+        self.max_entries = int(max_entries)
+        self._scenes: OrderedDict[tuple, _SceneEntry] = OrderedDict()
+        self._planners: OrderedDict[tuple, _PlannerEntry] = OrderedDict()
+        self._lock = threading.Lock()
+        self.hits = 0
+        self.misses = 0
+
+    @staticmethod
+    def scene_key(request: PlanRequest) -> tuple:
+        """The checker key of a request."""
+        bounds = None if request.bounds is None else tuple(np.asarray(request.bounds).ravel().tolist())
+        return (request.robot_key, request.scene.digest(), bounds)
+
+    @staticmethod
+    def planner_key(request: PlanRequest) -> tuple:
+        """The roadmap key of a request."""
+        opts = json.dumps(request.planner_options or {}, sort_keys=True, default=str)
+        return (*RoadmapCache.scene_key(request), request.planner, opts)
+
+    def scene(self, request: PlanRequest) -> _SceneEntry:
+        """The (possibly cached) checker + context for the request's robot and scene."""
+        key = self.scene_key(request)
+        with self._lock:
+            entry = self._scenes.get(key)
+            if entry is not None:
+                self._scenes.move_to_end(key)
+                return entry
+        entry = _build_scene(request)
+        with self._lock:
+            self._scenes[key] = entry
+            while len(self._scenes) > self.max_entries:
+                self._scenes.popitem(last=False)
+        return entry
+
+    def planner(self, request: PlanRequest) -> _PlannerEntry | None:
+        """The cached roadmap planner for this request, or ``None``."""
+        key = self.planner_key(request)
+        with self._lock:
+            entry = self._planners.get(key)
+            if entry is None:
+                self.misses += 1
+                return None
+            self.hits += 1
+            self._planners.move_to_end(key)
+            return entry
+
+    def put_planner(self, request: PlanRequest, entry: _PlannerEntry) -> None:
+        """Keep a roadmap planner for later queries."""
+        key = self.planner_key(request)
+        with self._lock:
+            self._planners[key] = entry
+            while len(self._planners) > self.max_entries:
+                self._planners.popitem(last=False)
+
+    def clear(self) -> None:
+        """Forget everything."""
+        with self._lock:
+            self._scenes.clear()
+            self._planners.clear()
+
+
+def _build_scene(request: PlanRequest) -> _SceneEntry:
+    if request.planar:
+        from servoplan.robot.planar import PlanarChecker
+
+        checker = PlanarChecker(request.bounds, request.scene.polygons)
+    else:
+        from servoplan.robot.collision import CollisionChecker
+
+        checker = CollisionChecker(request.robot, request.scene)
+    return _SceneEntry(checker=checker, ctx=make_context(checker, DEFAULT_STEP))
+
+
+def arm_vertex_seeds(robot: Any, checker: Any, rng: np.random.Generator, samples: int = VERTEX_SAMPLES,
+                     radius: float = VERTEX_RADIUS) -> np.ndarray:
+    """Joint-space seeds for the obstacle vertices of an arm's scene (IK-free mapping), (k, nq).
+
+    Samples ``samples`` configurations uniformly in the joint limits, computes the tool frame's position for
+    each (forward kinematics), and for every obstacle vertex keeps the sampled configuration whose tool point
+    is nearest to it, if closer than ``radius`` (m). Those configurations put the tool next to the vertex: the
+    enhancement then samples nodes around them (``seed_spread``), i.e. where paths must bend around corners.
+    """
+    from servoplan.robot.kinematics import fk
+
+    V = np.asarray(checker.obstacle_vertices(), dtype=float).reshape(-1, 3)
+    if V.shape[0] == 0:
+        return np.zeros((0, robot.nq))
+    Q = robot.random_configurations(rng, samples)
+    data = robot.model.createData()
+    tips = np.array([fk(robot, q, None, data)[:3, 3] for q in Q])
+    D = np.linalg.norm(V[:, None, :] - tips[None, :, :], axis=2)  # (K, samples)
+    best = np.argmin(D, axis=1)
+    keep = D[np.arange(V.shape[0]), best] <= radius
+    return np.unique(Q[best[keep]], axis=0)
+
+
+class _SafeEvents:
+    """Forward planner events to a receiver that may implement only some of them."""
+
+    def __init__(self, target: Any) -> None:
+        self._t = target
+
+    def _call(self, name: str, *args: Any) -> None:
+        fn = getattr(self._t, name, None) if self._t is not None else None
+        if fn is not None:
+            try:
+                fn(*args)
+            except Exception:  # a viewer failing must not fail the plan
+                log.exception("planner event %s failed", name)
+
+    def roadmap(self, vertices: np.ndarray, edges: np.ndarray, edge_state: np.ndarray) -> None:
+        self._call("roadmap", vertices, edges, edge_state)
+
+    def candidate(self, path: np.ndarray, valid: bool) -> None:
+        self._call("candidate", path, valid)
+
+    def seeds(self, points: np.ndarray, kind: str) -> None:
+        self._call("seeds", points, kind)
+
+    def solution(self, path: np.ndarray) -> None:
+        self._call("solution", path)
+
+
+def _ptc(entry: registry.PlannerInfo, budget: float, should_stop: Callable[[], bool] | None) -> Any:
+    if not entry.python_ptc:  # multi-threaded OMPL planners deadlock on Python callables
+        return ob.timedPlannerTerminationCondition(max(0.0, budget))
+    deadline = time.monotonic() + budget
+    if should_stop is None:
+        return ob.PlannerTerminationCondition(lambda: time.monotonic() >= deadline)
+    return ob.PlannerTerminationCondition(lambda: time.monotonic() >= deadline or bool(should_stop()))
+
+
+def _result(status: str, message: str, planner: str, t0: float, checker: Any, checks0: int,
+            stages: dict[str, float] | None = None, path: np.ndarray | None = None, **extra: Any) -> PlanResult:
+    stats: dict[str, Any] = {
+        "planner": planner,
+        "time_s": time.perf_counter() - t0,
+        "collision_checks": _checks(checker) - checks0 if checker is not None else 0,
+        "path_nodes": 0 if path is None else int(path.shape[0]),
+        "path_length": 0.0 if path is None else path_length(path),
+        "stages_s": dict(stages or {}),
+        "resolution": DEFAULT_STEP,  # overridden by the planner's certified resolution when finer
+    }
+    stats.update(extra)
+    return PlanResult(status=status, message=message, path=path, stats=stats)
+
+
+def _checks(checker: Any) -> int:
+    c = checker.counters
+    return int(c.configs) + (int(c.motions) if getattr(checker, "exact_motions", False) else 0)
+
+
+def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = None,
+         should_stop: Callable[[], bool] | None = None) -> PlanResult:
+    """Solve one planning query.
+
+    Parameters
+    ----------
+    request : a validated ``PlanRequest``.
+    cache : a ``RoadmapCache`` kept by the caller for warm (multi-query) roadmaps; ``None`` = cold.
+    events : a ``PlannerEvents`` receiver (the viewer), optional.
+    should_stop : polled with the time limit; ``True`` stops the planner (reported as ``TIMED_OUT``,
+        message ``cancelled``). OMPL's PRM/PRMstar only honour the time limit.
+
+    Returns
+    -------
+    PlanResult with the contract's status names; ``time_s`` covers IK, planning and smoothing (the collision
+    checker's construction is reported separately as ``setup_s``).
+    """
+    t_setup = time.perf_counter()
+    entry = registry.info(request.planner)
+    sc = (cache or RoadmapCache()).scene(request)
+    setup_s = time.perf_counter() - t_setup
+    checker, ctx = sc.checker, sc.ctx
+    sevents = _SafeEvents(events)
+    t0 = time.perf_counter()
+    checks0 = _checks(checker)
+    rng = np.random.default_rng(request.seed)
+    name = entry.name
+
+    def done(status: str, message: str, **kw: Any) -> PlanResult:
+        return _result(status, message, name, t0, checker, checks0, setup_s=setup_s, **kw)
+
+    # ---- goal: joint vector or IK
+    goal = request.goal
+    if goal is None:
+        from servoplan.robot.kinematics import IKOptions, ik
+
+        gp = request.goal_pose
+        assert gp is not None
+        res = ik(request.robot, gp.T, frame=gp.link, q0=request.start, rng=rng, is_valid=checker.is_valid,
+                 options=IKOptions(time_limit=max(0.05, 0.5 * request.allowed_planning_time)))
+        if not res.success:
+            return done("NO_IK_SOLUTION", f"no collision-free IK solution for goal_pose (residual {res.residual:.3g})")
+        goal = np.asarray(res.q, dtype=float)
+    start = np.asarray(request.start, dtype=float)
+
+    # ---- a repeated query on a warm roadmap: answered from the cache (its endpoints were valid then)
+    pentry: _PlannerEntry | None = None
+    if entry.lazy and cache is not None:
+        pentry = cache.planner(request)
+        if pentry is not None:
+            hit = pentry.results.get((start.tobytes(), goal.tobytes(), request.seed, request.simplify))
+            if hit is not None:
+                P, extra0 = hit
+                sevents.solution(P.copy())
+                return done("SUCCESS", "", path=P.copy(), stages=extra0["stages_s"], repeated=True,
+                            resolution=extra0["resolution"])
+
+    # ---- start/goal validity (limits first: GOAL_STATE_INVALID is "outside limits")
+    lo, hi = np.asarray(checker.lower), np.asarray(checker.upper)
+    if np.any(start < lo) or np.any(start > hi):
+        return done("INVALID_REQUEST", "start is outside the joint limits")
+    if np.any(goal < lo) or np.any(goal > hi):
+        return done("GOAL_STATE_INVALID", "goal is outside the joint limits")
+    if not checker.is_valid(start):
+        return done("START_STATE_IN_COLLISION", "the start configuration is in collision")
+    if not checker.is_valid(goal):
+        return done("GOAL_IN_COLLISION", "the goal configuration is in collision")
+
+    # ---- planner (warm roadmap from the cache when there is one)
+    planner: Any
+    if entry.lazy:
+        if pentry is None:
+            planner = registry.make_planner(name, ctx.si, request.planner_options, rng=rng)
+            pentry = _PlannerEntry(planner=planner)
+            if cache is not None:
+                cache.put_planner(request, pentry)
+        planner = pentry.planner
+        planner.set_rng(rng)
+        planner.set_events(sevents)
+        if request.planar:
+            planner.set_vertex_seeds(checker.obstacle_vertices())
+        else:
+            planner.set_vertex_seeds(_lazy_vertex_seeds(sc, request, checker))
+        planner.clearQuery()
+    else:
+        planner = registry.make_planner(name, ctx.si, request.planner_options)
+
+    ss = og.SimpleSetup(ctx.si)
+    ss.setPlanner(planner)
+    ss.setStartAndGoalStates(ctx.state(start), ctx.state(goal))
+    budget = request.allowed_planning_time - (time.perf_counter() - t0)
+    ts = time.perf_counter()
+    status = ss.solve(_ptc(entry, budget, should_stop))
+    solve_s = time.perf_counter() - ts
+    kind = status.getStatus()
+    stages: dict[str, float] = {}
+    extra: dict[str, Any] = {}
+    if isinstance(planner, LazyPRM):
+        stages = planner.stats.stages()
+        extra = {"candidates": planner.stats.candidates, "enhancements": planner.stats.enhancements,
+                 "roadmap_nodes": planner.stats.nodes, "roadmap_edges": planner.stats.edges,
+                 "warm": planner.stats.reused_roadmap}
+        planner.set_events(None)
+    else:
+        stages = {"solve": solve_s}
+    if kind != _PS.EXACT_SOLUTION or not ss.haveExactSolutionPath():
+        cancelled = should_stop is not None and bool(should_stop())
+        if kind in (_PS.TIMEOUT, _PS.APPROXIMATE_SOLUTION) or cancelled:
+            msg = "cancelled" if cancelled else f"no solution within {request.allowed_planning_time:g} s"
+            return done("TIMED_OUT", msg, stages=stages, **extra)
+        if kind == _PS.INVALID_START:
+            return done("START_STATE_IN_COLLISION", "the planner rejected the start", stages=stages, **extra)
+        if kind == _PS.INVALID_GOAL:
+            return done("GOAL_IN_COLLISION", "the planner rejected the goal", stages=stages, **extra)
+        return done("PLANNING_FAILED", f"planner status {kind.name}", stages=stages, **extra)
+
+    P = path_array(ss.getSolutionPath(), ctx.nq)
+    P[0], P[-1] = start, goal
+
+    # ---- the resolution every segment is verified at: the planner's own claim, else the contract's 0.01
+    resolution = DEFAULT_STEP
+    recheck = False
+    if isinstance(planner, LazyPRM):
+        o = planner.options
+        if o.final_min_step_check:
+            resolution = o.certify_step
+        elif not o.variable_step:
+            resolution = o.min_step  # every edge was verified at the fixed step
+        else:
+            recheck = True  # ablation: verified only at f_ss(n)
+        if resolution > DEFAULT_STEP:
+            resolution, recheck = DEFAULT_STEP, True
+    extra["resolution"] = resolution
+
+    def seg_ok(a: np.ndarray, b: np.ndarray) -> bool:
+        """Coarse points first (cheap rejection of most failing shortcuts), then every point at the resolution."""
+        n = int(np.ceil(np.max(np.abs(b - a)) / COARSE_STEP))
+        if n > 1 and not getattr(checker, "exact_motions", False):
+            ts = np.arange(1, n) / n
+            if not np.all(checker.is_valid_batch(a + ts[:, None] * (b - a))):
+                return False
+        return bool(checker.check_motion(a, b, resolution))
+
+    # ---- certification of a Lazy PRM path the planner did not verify at the claimed resolution (ablations)
+    if recheck:
+        tc = time.perf_counter()
+        bad = next((i for i in range(P.shape[0] - 1) if not seg_ok(P[i], P[i + 1])), None)
+        stages["certify"] = time.perf_counter() - tc
+        if bad is not None:
+            return done("PLANNING_FAILED", f"the path's segment {bad} collides at {resolution} rad "
+                        "(the planner did not certify it: final_min_step_check is off)", stages=stages,
+                        uncertified_collision=True, **extra)
+
+    # ---- smoothing (every new segment verified at the claimed resolution)
+    if request.simplify and P.shape[0] > 2:
+        tsm = time.perf_counter()
+        lazy = isinstance(planner, LazyPRM) and planner.options.shortcut
+        P, sm = simplify(P, seg_ok, rng, shortcut_attempts=P.shape[0] if lazy else None, reduce_first=not lazy)
+        stages["smoothing"] = time.perf_counter() - tsm
+        extra["shortcuts"] = sm.accepted
+    if pentry is not None:
+        pentry.results[(start.tobytes(), goal.tobytes(), request.seed, request.simplify)] = (
+            P.copy(), {"stages_s": dict(stages), "resolution": resolution})
+    sevents.solution(P.copy())
+    return done("SUCCESS", "", path=P, stages=stages, **extra)
+
+
+def _lazy_vertex_seeds(sc: _SceneEntry, request: PlanRequest, checker: Any) -> Callable[[], np.ndarray]:
+    """A callable computing (once per scene entry) the arm's joint-space vertex seeds on first use."""
+
+    def compute() -> np.ndarray:
+        if sc.vertex_seeds is None:
+            sc.vertex_seeds = arm_vertex_seeds(request.robot, checker, np.random.default_rng(0))
+        return sc.vertex_seeds
+
+    return compute
+
+
+def plan_json(data: Any, base_dir: Any = None, cache: RoadmapCache | None = None) -> dict[str, Any]:
+    """Parse, plan and return the result JSON (convenience for scripts)."""
+    return plan(PlanRequest.from_json(data, base_dir=base_dir), cache=cache).to_json()
+
+
+__all__ = ["RoadmapCache", "arm_vertex_seeds", "plan", "plan_json"]

@@ -1,0 +1,343 @@
+"""``servoplan bench checker``: collision-check cost per configuration, broad phase vs plain all pairs.
+
+For HP20D and UR5 in the paper workspace: µs per configuration for free and colliding configurations
+separately, single calls (``is_valid``) and batches (``is_valid_batch`` on 2 threads, and the 1-thread loop),
+for the default broad-phase checker and the plain all-pairs ``computeCollisions`` reference, measured in the
+same process and interleaved (each repetition times every variant once; the median repetition is reported).
+Also the cost per interpolated point of ``first_collision`` and the number of disagreements between the two
+checkers on every sampled configuration (≥ 20 000 per robot; plus near-boundary configurations).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from servoplan.robot.collision import CollisionChecker, CollisionOptions
+from servoplan.robot.model import load_robot
+from servoplan.robot.scene import paper_workspace
+
+HELP = "collision-checker micro-benchmark: µs per configuration, broad phase vs all pairs, HP20D and UR5"
+EPILOG = """examples:
+  servoplan bench checker --quick          2 000 configurations per robot, 3 repetitions (~20 s)
+  servoplan bench checker                  20 000 configurations per robot, 7 repetitions
+  nice -n 10 servoplan bench checker --out /tmp/bench
+
+writes checker.csv, checker.png and checker.md under --out; prints a JSON summary on stdout.
+"""
+
+log = logging.getLogger(__name__)
+
+#: the issue's targets, µs per free configuration
+TARGETS = {"hp20d_single": 10.0, "ur5_single": 15.0, "batch_2_threads": 5.0}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--configs``, ``--reps``, ``--timed``, ``--seed``, ``--robots``."""
+    parser.add_argument("--configs", type=int, default=None,
+                        help="configurations per robot for the disagreement count (default 20000; quick 2000)")
+    parser.add_argument("--timed", type=int, default=None,
+                        help="free and colliding configurations timed per variant (default 3000; quick 600)")
+    parser.add_argument("--reps", type=int, default=None, help="interleaved repetitions (default 7; quick 3)")
+    parser.add_argument("--seed", type=int, default=0, help="sampling seed")
+    parser.add_argument("--robots", default="hp20d,ur5", help="comma-separated robots (default hp20d,ur5)")
+
+
+def _per_config_us(fn: Callable[[], Any], n: int) -> tuple[float, float]:
+    """(wall, CPU) µs per configuration of one call of ``fn``; CPU = this process's CPU time (all threads)."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    fn()
+    t1, c1 = time.perf_counter(), time.process_time()
+    n = max(n, 1)
+    return (t1 - t0) / n * 1e6, (c1 - c0) / n * 1e6
+
+
+def _loop(checker: CollisionChecker, Q: np.ndarray) -> Callable[[], Any]:
+    def run() -> None:
+        f = checker.is_valid
+        for q in Q:
+            f(q)
+
+    return run
+
+
+def _motions(checker: CollisionChecker, pairs: list[tuple[np.ndarray, np.ndarray]]) -> Callable[[], Any]:
+    def run() -> None:
+        for a, b in pairs:
+            checker.first_collision(a, b, 0.01)
+
+    return run
+
+
+def _boundary(ref: CollisionChecker, rng: np.random.Generator, n: int) -> np.ndarray:
+    """``n`` configurations within ~2e-4 rad of a collision boundary (bisection between free and colliding)."""
+    out: list[np.ndarray] = []
+    while len(out) < n:
+        a, b = ref.robot.random_configurations(rng, 2)
+        va, vb = ref.is_valid(a), ref.is_valid(b)
+        if va == vb:
+            continue
+        for _ in range(14):
+            m = 0.5 * (a + b)
+            if ref.is_valid(m) == va:
+                a = m
+            else:
+                b = m
+        out.extend([a, b])
+    return np.array(out[:n])
+
+
+def bench_robot(name: str, n_configs: int, n_timed: int, reps: int, seed: int, advance: Callable[[int], None]
+                ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Time every variant on one robot; returns CSV rows and a summary."""
+    robot = load_robot(name)
+    scene = paper_workspace()
+    rng = np.random.default_rng(seed)
+    broad = CollisionChecker(robot, scene)
+    loop1 = CollisionChecker(robot, scene, CollisionOptions(threads=1))
+    pool2 = CollisionChecker(robot, scene, CollisionOptions(threads=2, batch_mode="pool"))
+    tree2 = CollisionChecker(robot, scene, CollisionOptions(threads=2, batch_mode="tree_pool"))
+    plain = CollisionChecker(robot, scene, CollisionOptions(broad_phase=False, threads=1))
+    plain2 = CollisionChecker(robot, scene, CollisionOptions(broad_phase=False, threads=2))
+    unmerged = CollisionChecker(robot, scene, CollisionOptions(merge_boxes=False))
+    Q = robot.random_configurations(rng, n_configs)
+    ref = plain.is_valid_batch(Q)
+    near = _boundary(plain, rng, max(200, n_configs // 20))
+    ref_near = plain.is_valid_batch(near)
+    advance(1)
+    # disagreements: every configuration, single and batched, plus near-boundary ones
+    single = np.array([broad.is_valid(q) for q in Q])
+    batch = broad.is_valid_batch(Q)
+    dis = {
+        "single": int(np.sum(single != ref)),
+        "batch": int(np.sum(batch != ref)),
+        "near_boundary": int(np.sum(broad.is_valid_batch(near) != ref_near)),
+        "unmerged_boxes": int(np.sum(unmerged.is_valid_batch(Q) != ref)),
+    }
+    advance(1)
+    free = Q[ref][:n_timed]
+    coll = Q[~ref][:n_timed]
+    d = 0.2 * (robot.upper - robot.lower) / np.max(robot.upper - robot.lower)
+    starts = free[: max(20, n_timed // 30)]
+    ends = np.clip(starts + rng.uniform(-1, 1, starts.shape) * d, robot.lower, robot.upper)
+    motion_pairs = list(zip(starts, ends, strict=True))
+    variants: dict[tuple[str, str, int, str], Callable[[], Any]] = {}
+    for state, S in (("free", free), ("colliding", coll)):
+        if len(S) == 0:
+            continue
+        variants[("single", "broad", 1, state)] = _loop(broad, S)
+        variants[("single", "plain", 1, state)] = _loop(plain, S)
+        variants[("batch", "broad", 2, state)] = lambda S=S: broad.is_valid_batch(S)
+        variants[("batch", "broad_pool", 2, state)] = lambda S=S: pool2.is_valid_batch(S)
+        variants[("batch", "broad_tree_pool", 2, state)] = lambda S=S: tree2.is_valid_batch(S)
+        variants[("batch", "broad_loop", 1, state)] = lambda S=S: loop1.is_valid_batch(S)
+        variants[("batch", "plain", 2, state)] = lambda S=S: plain2.is_valid_batch(S)
+        variants[("single", "broad_unmerged", 1, state)] = _loop(unmerged, S)
+    sizes = {k: (len(free) if k[3] == "free" else len(coll)) for k in variants}
+    times: dict[tuple[str, str, int, str], list[float]] = {k: [] for k in variants}
+    cpu: dict[tuple[str, str, int, str], list[float]] = {k: [] for k in variants}
+    motion_us: dict[str, list[float]] = {"broad": [], "plain": []}
+    motion_cpu: dict[str, list[float]] = {"broad": [], "plain": []}
+    for _ in range(reps):
+        for key, fn in variants.items():
+            wall, cpu_us = _per_config_us(fn, sizes[key])
+            times[key].append(wall)
+            cpu[key].append(cpu_us)
+        for label, chk in (("broad", broad), ("plain", plain)):
+            chk.reset_counters()
+            c0, t0 = time.process_time(), time.perf_counter()
+            _motions(chk, motion_pairs)()
+            n_pts = max(chk.counters.configs, 1)
+            motion_us[label].append((time.perf_counter() - t0) / n_pts * 1e6)
+            motion_cpu[label].append((time.process_time() - c0) / n_pts * 1e6)
+        advance(1)
+    rows: list[dict[str, Any]] = []
+    med = {k: statistics.median(v) for k, v in times.items()}
+    med_cpu = {k: statistics.median(v) for k, v in cpu.items()}
+    for key, v in times.items():
+        mode, method, threads, state = key
+        base = med_cpu.get(("single", "plain", 1, state))
+        rows.append({
+            "robot": name, "mode": mode, "method": method, "threads": threads, "state": state,
+            "us_per_config": round(med[key], 3), "us_min": round(min(v), 3), "us_max": round(max(v), 3),
+            "cpu_us_per_config": round(med_cpu[key], 3), "cpu_us_min": round(min(cpu[key]), 3),
+            "n_timed": sizes[key], "reps": reps,
+            "cpu_speedup_vs_plain_single": round(base / med_cpu[key], 2) if base else math.nan,
+        })
+    for label, v in motion_us.items():
+        rows.append({
+            "robot": name, "mode": "motion", "method": label, "threads": 1, "state": "mixed",
+            "us_per_config": round(statistics.median(v), 3), "us_min": round(min(v), 3), "us_max": round(max(v), 3),
+            "cpu_us_per_config": round(statistics.median(motion_cpu[label]), 3),
+            "cpu_us_min": round(min(motion_cpu[label]), 3),
+            "n_timed": len(motion_pairs), "reps": reps, "cpu_speedup_vs_plain_single": math.nan,
+        })
+    summary = {
+        "configs": int(n_configs), "near_boundary_configs": int(len(near)), "free_fraction": float(ref.mean()),
+        "disagreements": dis, "manager": broad.manager_name,
+        "checked_pairs": {"broad": len(broad.checked_pairs), "unmerged": len(unmerged.checked_pairs)},
+        "us_per_config": {f"{m}/{meth}/{t}t/{s}": round(med[(m, meth, t, s)], 3) for (m, meth, t, s) in med},
+        "cpu_us_per_config": {f"{m}/{meth}/{t}t/{s}": round(med_cpu[(m, meth, t, s)], 3)
+                              for (m, meth, t, s) in med_cpu},
+        "motion_us_per_point": {k: round(statistics.median(v), 3) for k, v in motion_us.items()},
+        "motion_cpu_us_per_point": {k: round(statistics.median(v), 3) for k, v in motion_cpu.items()},
+        "batch_backend": broad.batch_backend,
+    }
+    free_single = med_cpu.get(("single", "broad", 1, "free"), math.nan)
+    summary["cpu_ratio_plain_over_broad_free_single"] = round(
+        med_cpu.get(("single", "plain", 1, "free"), math.nan) / free_single, 2)
+    return rows, summary
+
+
+def _plot(rows: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    robots = list(dict.fromkeys(r["robot"] for r in rows))
+    labels = [("single", "broad", 1), ("single", "plain", 1), ("batch", "broad", 2), ("batch", "broad_pool", 2),
+              ("batch", "broad_tree_pool", 2), ("batch", "broad_loop", 1), ("batch", "plain", 2)]
+    names = ["single\nbroad", "single\nplain", "batch\nauto", "pool\n2t", "tree pool\n2t", "loop\n1t",
+             "plain\n2t"]
+    fig, axes = plt.subplots(1, len(robots), figsize=(6.4 * len(robots), 4.4), squeeze=False)
+    for ax, robot in zip(axes[0], robots, strict=True):
+        x = np.arange(len(labels))
+        for j, state in enumerate(("free", "colliding")):
+            cpu_v, wall_v = [], []
+            for mode, method, threads in labels:
+                hit = [r for r in rows if (r["robot"], r["mode"], r["method"], r["threads"], r["state"])
+                       == (robot, mode, method, threads, state)]
+                cpu_v.append(hit[0]["cpu_us_per_config"] if hit else np.nan)
+                wall_v.append(hit[0]["us_per_config"] if hit else np.nan)
+            off = (j - 0.5) * 0.38
+            ax.bar(x + off, cpu_v, width=0.38, label=f"{state}: CPU")
+            ax.plot(x + off, wall_v, "k.", ms=6, label="wall (shared machine)" if j == 0 else None)
+        ax.set_xticks(x, names, fontsize=8)
+        ax.set_yscale("log")
+        ax.set_ylabel("µs per configuration (CPU, all threads)")
+        ax.set_title(f"{robot} in the paper workspace")
+        target = TARGETS["hp20d_single"] if robot == "hp20d" else TARGETS["ur5_single"]
+        ax.axhline(target, color="k", lw=0.8, ls="--", label=f"single target {target:g} µs")
+        ax.axhline(TARGETS["batch_2_threads"], color="grey", lw=0.8, ls=":", label="batch target 5 µs")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _markdown(rows: list[dict[str, Any]], summaries: dict[str, Any], meta: dict[str, Any]) -> str:
+    lines = [
+        "### Collision checker: µs per configuration (median of interleaved repetitions)",
+        "",
+        f"{meta['machine']}; {meta['reps']} repetitions; load average {meta['load_start']} at the start,"
+        f" {meta['load_end']} at the end (2 cores shared with other jobs). **CPU** = this process's CPU time per",
+        "configuration (robust to the shared machine; for 2 threads it sums both), **wall** = elapsed time.",
+        "Free/colliding = the plain checker's verdict on uniform samples within the joint limits, paper workspace",
+        "(table, 4 legs, two cube stacks, target box, floor).",
+        "",
+        "| robot | state | single broad CPU (wall) | single plain CPU (wall) | plain/broad | batch auto wall |"
+        " pool 2t wall (CPU) | tree pool 2t wall (CPU) | loop 1t CPU | plain 2t wall (CPU) | disagreements |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for robot, s in summaries.items():
+        u, c = s["us_per_config"], s["cpu_us_per_config"]
+        for state in ("free", "colliding"):
+            k_sb, k_sp = f"single/broad/1t/{state}", f"single/plain/1t/{state}"
+            k_b2, k_l1, k_p2 = f"batch/broad/2t/{state}", f"batch/broad_loop/1t/{state}", f"batch/plain/2t/{state}"
+            k_pool, k_tree = f"batch/broad_pool/2t/{state}", f"batch/broad_tree_pool/2t/{state}"
+            dis = s["disagreements"]
+
+            def both(k: str, u=u, c=c) -> str:
+                return f"{u.get(k, math.nan):.2f} ({c.get(k, math.nan):.2f})"
+
+            lines.append(
+                f"| {robot} | {state} | {c.get(k_sb, math.nan):.2f} ({u.get(k_sb, math.nan):.2f}) | "
+                f"{c.get(k_sp, math.nan):.2f} ({u.get(k_sp, math.nan):.2f}) | "
+                f"{c.get(k_sp, math.nan) / c.get(k_sb, math.nan):.1f}x | {u.get(k_b2, math.nan):.2f} | "
+                f"{both(k_pool)} | {both(k_tree)} | {c.get(k_l1, math.nan):.2f} | {both(k_p2)} | "
+                f"{dis['single'] + dis['batch']} / {2 * s['configs']} (+{dis['near_boundary']} / "
+                f"{s['near_boundary_configs']} near contact) |"
+            )
+    lines += [
+        "",
+        "Motion checks (`first_collision`, 0.01 rad max-norm step), CPU µs per interpolated point: "
+        + ", ".join(f"{r} broad {s['motion_cpu_us_per_point']['broad']:.2f} / plain "
+                    f"{s['motion_cpu_us_per_point']['plain']:.2f}" for r, s in summaries.items()) + ".",
+        "`batch auto` = `is_valid_batch` with the default options (2 threads allowed); the back-end it measured"
+        " fastest and kept: "
+        + ", ".join(f"{r} {s['batch_backend']}" for r, s in summaries.items()) + ".",
+        f"Targets: ≤ {TARGETS['hp20d_single']:g} µs (HP20D) and ≤ {TARGETS['ur5_single']:g} µs (UR5) per free "
+        f"configuration single-threaded, ≤ {TARGETS['batch_2_threads']:g} µs batched on 2 threads.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _load() -> str:
+    try:
+        return "/".join(f"{v:.1f}" for v in os.getloadavg())
+    except OSError:
+        return "n/a"
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark, write ``checker.csv|png|md`` under ``args.out``, print a JSON summary."""
+    from rich.console import Console
+    from rich.progress import Progress
+
+    quick = bool(getattr(args, "quick", False))
+    n_configs = args.configs or (2000 if quick else 20_000)
+    n_timed = args.timed or (600 if quick else 3000)
+    reps = args.reps or (3 if quick else 7)
+    robots = [r.strip() for r in str(args.robots).split(",") if r.strip()]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[dict[str, Any]] = []
+    summaries: dict[str, Any] = {}
+    load_start = _load()
+    with Progress(transient=True, console=Console(stderr=True)) as progress:
+        task = progress.add_task("checker bench", total=len(robots) * (reps + 2))
+        for name in robots:
+            progress.update(task, description=f"checker bench: {name}")
+            r, s = bench_robot(name, n_configs, n_timed, reps, args.seed, lambda k: progress.advance(task, k))
+            rows += r
+            summaries[name] = s
+    meta = {"machine": f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}",
+            "reps": reps, "quick": quick, "load_start": load_start, "load_end": _load()}
+    fields = list(rows[0].keys()) if rows else []
+    csv_path = out / "checker.csv"
+    with csv_path.open("w") as fh:
+        fh.write(",".join(fields) + "\n")
+        for row in rows:
+            fh.write(",".join(str(row[f]) for f in fields) + "\n")
+    _plot(rows, out / "checker.png")
+    (out / "checker.md").write_text(_markdown(rows, summaries, meta))
+    met = {}  # single-threaded targets on CPU time (robust to a shared machine), the batch target on wall time
+    if "hp20d" in summaries:
+        met["hp20d_single_free"] = summaries["hp20d"]["cpu_us_per_config"]["single/broad/1t/free"] <= TARGETS[
+            "hp20d_single"]
+    if "ur5" in summaries:
+        met["ur5_single_free"] = summaries["ur5"]["cpu_us_per_config"]["single/broad/1t/free"] <= TARGETS[
+            "ur5_single"]
+    met["batch_free_2_threads"] = all(
+        s["us_per_config"].get("batch/broad/2t/free", math.inf) <= TARGETS["batch_2_threads"]
+        for s in summaries.values()
+    )
+    met["zero_disagreements"] = all(sum(s["disagreements"].values()) == 0 for s in summaries.values())
+    sys.stdout.write(json.dumps({"bench": "checker", "meta": meta, "robots": summaries, "targets": TARGETS,
+                                 "met": met, "files": [str(csv_path), str(out / "checker.png"),
+                                                       str(out / "checker.md")]}) + "\n")
+    return 0

@@ -1,0 +1,329 @@
+"""``servoplan bench compare``: our Lazy PRM against OMPL's planners on seeded HP20D and UR5 problems.
+
+Problem set (generated on the fly, reproducible from ``--seed``; see ``common.arm_problem``): random valid
+start/goal pairs whose straight motion collides, among boxes in three families (``easy``, ``narrow``,
+``cluttered``), plus, for the HP20D, the paper workspace with random pairs (``paper``).
+
+Configurations, every one through the same ``plan()`` entry point, hence the same collision checker, the
+same OMPL ``SpaceInformation`` and motion validator (max-norm 0.01 rad), the same time limit and seed:
+
+- ``lazyprm``: ours, cold (roadmap construction included), ``--nodes`` initial nodes;
+- ``lazyprm_warm``: ours on a warm ``RoadmapCache`` (built by a first query to another goal), new goal;
+- ``lazyprm_repeat``: the same query once more on that cache;
+- ``lazyprm-no_<switch>``: ours, cold, with one improvement switched off (``variable_step``,
+  ``final_min_step_check``, ``collision_seeds``, ``vertex_seeds``, ``shortcut`` = shortening the accepted
+  path before its fine check); without the final check ``plan()`` certifies the path itself and reports a
+  colliding one as ``PLANNING_FAILED``;
+- ``lazyprm_plain``: the plain Bohlin-Kavraki lazy PRM (fixed step, no vertex seeds);
+- ``rrtconnect``, ``prm``, ``prmstar``: OMPL's planners (``prmstar`` is anytime: it spends its whole budget).
+
+Every returned path is re-checked segment by segment with a fresh checker at 0.01 rad (max-norm);
+``path_valid`` records the verdict. Time statistics are over all runs (a failure counts with the time it
+took, as in Planner Arena). Outputs under ``--out``: ``compare_runs.csv``, ``compare_summary.csv``,
+``compare.md``, ``compare.png``, and one OMPL benchmark log per robot and family
+(``compare_<robot>_<family>.log``) for ``ompl_benchmark_statistics`` / Planner Arena.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from servoplan.planners.bench import common as C
+
+HELP = "Lazy PRM (cold, warm, ablations) vs OMPL RRTConnect/PRM/PRMstar and plain lazy PRM on HP20D/UR5 problems"
+EPILOG = """examples:
+  servoplan bench compare                       20 problems per family (HP20D: 4 families, UR5: 3), 5 s limit
+  servoplan bench compare --quick               one easy problem per robot, 1 s limit
+  servoplan bench compare --robots ur5 --per-family 5 --planners lazyprm,rrtconnect
+"""
+
+#: improvement switches of ``LazyPRMOptions`` measured one at a time
+SWITCHES = ("variable_step", "final_min_step_check", "collision_seeds", "vertex_seeds", "shortcut")
+#: label -> (registry planner name, options, mode) ; mode: cold | warm | repeat
+CONFIGS: dict[str, tuple[str, dict[str, Any], str]] = {
+    "lazyprm": ("lazyprm", {}, "cold"),
+    "lazyprm_warm": ("lazyprm", {}, "warm"),
+    "lazyprm_repeat": ("lazyprm", {}, "repeat"),
+    **{f"lazyprm-no_{s}": ("lazyprm", {s: False}, "cold") for s in SWITCHES},
+    "lazyprm_plain": ("lazyprm_plain", {}, "cold"),
+    "rrtconnect": ("rrtconnect", {}, "cold"),
+    "prm": ("prm", {}, "cold"),
+    "prmstar": ("prmstar", {}, "cold"),
+}
+FAMILIES = {"hp20d": ("easy", "narrow", "cluttered", "paper"), "ur5": ("easy", "narrow", "cluttered")}
+#: resolution (rad, max-norm) at which every returned path is re-checked
+VERIFY_STEP = 0.01
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of the comparison bench."""
+    p.add_argument("--per-family", type=int, default=None, help="problems per family and robot (default 20)")
+    p.add_argument("--time", type=float, default=None, help="time limit per run, s (default 5; --quick: 1)")
+    p.add_argument("--seed", type=int, default=0, help="problem-set seed")
+    p.add_argument("--robots", default="hp20d,ur5", help="comma-separated robots (default hp20d,ur5)")
+    p.add_argument("--planners", default=",".join(CONFIGS), help="comma-separated configurations")
+    p.add_argument("--nodes", type=int, default=500, help="initial nodes of every Lazy PRM configuration")
+
+
+def _configs(args: argparse.Namespace) -> dict[str, tuple[str, dict[str, Any], str]]:
+    from servoplan.errors import InvalidRequest
+
+    names = [s.strip() for s in args.planners.split(",") if s.strip()]
+    bad = [n for n in names if n not in CONFIGS]
+    if bad:
+        raise InvalidRequest(f"unknown configuration '{bad[0]}' (known: {', '.join(CONFIGS)})", field="planners")
+    return {n: CONFIGS[n] for n in names}
+
+
+def problem_set(robots: list[str], per_family: int, seed: int, quick: bool = False) -> list[C.BenchProblem]:
+    """The comparison's problems (``quick``: one ``easy`` problem per robot)."""
+    problems: list[C.BenchProblem] = []
+    for robot in robots:
+        fams = ("easy",) if quick else FAMILIES.get(robot, C.FAMILIES)
+        problems += C.arm_problem_set(robot, 1 if quick else per_family, seed=seed, families=fams)
+    return problems
+
+
+def _verify(checker: Any, path: list[list[float]] | None) -> bool:
+    if not path:
+        return False
+    q = np.asarray(path, dtype=float)
+    if not checker.is_valid(q[0]):
+        return False
+    return all(checker.check_motion(q[i], q[i + 1], VERIFY_STEP) for i in range(len(q) - 1))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run every configuration on every problem, write the outputs, print the JSON summary."""
+    from servoplan.cli import emit_json
+    from servoplan.errors import InvalidRequest
+    from servoplan.planners.api import RoadmapCache
+    from servoplan.robot.collision import CollisionChecker
+    from servoplan.robot.model import load_robot
+
+    C.quiet_ompl()
+    out = Path(args.out)
+    configs = _configs(args)
+    robots = [r.strip() for r in args.robots.split(",") if r.strip()]
+    for r in robots:
+        if r not in FAMILIES:
+            raise InvalidRequest(f"unknown robot '{r}' (known: {', '.join(FAMILIES)})", field="robots")
+    time_limit = args.time if args.time is not None else (1.0 if args.quick else 5.0)
+    per_family = args.per_family or 20
+    t_gen = time.perf_counter()
+    problems = problem_set(robots, per_family, args.seed, quick=args.quick)
+    gen_s = time.perf_counter() - t_gen
+    runs: dict[str, list[C.Run]] = {name: [] for name in configs}
+    rows: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    with C.progress(len(problems) * len(configs), "bench compare") as advance:
+        for pi, prob in enumerate(problems):
+            checker = CollisionChecker(load_robot(prob.robot), prob.scene)
+            seed = args.seed * 1_000_003 + pi
+            cache = None
+            queried = False  # has the cache already answered start -> goal?
+            for label, (planner, extra, mode) in configs.items():
+                opts = C.lazy_options(initial_nodes=args.nodes, **extra) if planner.startswith("lazyprm") else None
+                request = prob.request(planner, time_limit, seed, options=opts)
+                if mode == "cold":
+                    res = C.run_plan(request, label=label)
+                else:
+                    if cache is None:  # warm the cache with a query to another goal (not recorded)
+                        cache = RoadmapCache()
+                        C.run_plan(prob.request(planner, time_limit, seed, goal=prob.alt_goal, options=opts),
+                                   cache=cache, label="warmup")
+                    if mode == "repeat" and not queried:
+                        C.run_plan(request, cache=cache, label="warm")
+                    res = C.run_plan(request, cache=cache, label=label)
+                    queried = True
+                res.extra["path_valid"] = _verify(checker, res.path) if res.solved else False
+                res.extra["problem"] = pi
+                runs[label].append(res)
+                rows.append({
+                    "problem": prob.name, "robot": prob.robot, "family": prob.family, "config": label,
+                    "planner": planner, "status": res.status, "time_s": res.time_s, "wall_s": res.wall_s,
+                    "collision_checks": res.collision_checks, "path_nodes": res.path_nodes,
+                    "path_length": res.path_length, "path_valid": res.extra["path_valid"],
+                    **{f"stage_{k}_s": v for k, v in res.stages_s.items()},
+                })
+                advance()
+    elapsed = time.perf_counter() - t0
+    C.write_csv(out / "compare_runs.csv", rows)
+    summary_rows = _summary_rows(rows, robots, list(configs))
+    C.write_csv(out / "compare_summary.csv", summary_rows)
+    _write_logs(out, problems, runs, configs, time_limit, args, elapsed)
+    _plot(rows, robots, list(configs), out / "compare.png")
+    summary = _summary(rows, summary_rows, robots, time_limit, len(problems), elapsed, gen_s, args)
+    C.write_text(out / "compare.md", _markdown(summary_rows, summary))
+    emit_json(summary)
+    return 0
+
+
+def _stats(sel: list[dict[str, Any]]) -> dict[str, Any]:
+    ok = [r for r in sel if r["status"] == "SUCCESS"]
+    t = [float(r["time_s"]) for r in sel]
+    return {
+        "runs": len(sel),
+        "success_rate": len(ok) / max(len(sel), 1),
+        "invalid_paths": sum(1 for r in ok if not r["path_valid"]),
+        "median_time_ms": C.median(t) * 1e3,
+        "p95_time_ms": C.percentile(t, 95) * 1e3,
+        "median_time_solved_ms": C.median(float(r["time_s"]) for r in ok) * 1e3,
+        "median_checks": C.median(float(r["collision_checks"]) for r in sel),
+        "mean_checks": C.mean(float(r["collision_checks"]) for r in sel),
+        "median_path_length": C.median(float(r["path_length"]) for r in ok),
+        "median_path_nodes": C.median(float(r["path_nodes"]) for r in ok),
+    }
+
+
+def _summary_rows(rows: list[dict[str, Any]], robots: list[str], configs: list[str]) -> list[dict[str, Any]]:
+    out = []
+    for robot in robots:
+        fams = ["all"] + sorted({r["family"] for r in rows if r["robot"] == robot})
+        for fam in fams:
+            for cfg in configs:
+                sel = [r for r in rows if r["robot"] == robot and r["config"] == cfg
+                       and (fam == "all" or r["family"] == fam)]
+                if sel:
+                    out.append({"robot": robot, "family": fam, "config": cfg, **_stats(sel)})
+    return out
+
+
+def _find(summary_rows: list[dict[str, Any]], robot: str, cfg: str, family: str = "all") -> dict[str, Any]:
+    for r in summary_rows:
+        if r["robot"] == robot and r["config"] == cfg and r["family"] == family:
+            return r
+    return {}
+
+
+def _summary(rows: list[dict[str, Any]], summary_rows: list[dict[str, Any]], robots: list[str], time_limit: float,
+             n_problems: int, elapsed: float, gen_s: float, args: argparse.Namespace) -> dict[str, Any]:
+    import math
+
+    def get(robot: str, cfg: str, key: str, family: str = "all") -> float:
+        return float(_find(summary_rows, robot, cfg, family).get(key, math.nan))
+
+    out: dict[str, Any] = {
+        "bench": "compare",
+        "problems": n_problems,
+        "time_limit_s": time_limit,
+        "initial_nodes": args.nodes,
+        "verify_step_rad": VERIFY_STEP,
+        "elapsed_s": round(elapsed, 2),
+        "generation_s": round(gen_s, 2),
+        "per_robot": {},
+    }
+    for robot in robots:
+        cfgs = sorted({r["config"] for r in rows if r["robot"] == robot})
+        block: dict[str, Any] = {
+            cfg: {k: v for k, v in _find(summary_rows, robot, cfg).items() if k not in ("robot", "family", "config")}
+            for cfg in cfgs
+        }
+        block["ratios"] = {
+            "lazyprm_over_rrtconnect_median_time": C.ratio(get(robot, "lazyprm", "median_time_ms"),
+                                                           get(robot, "rrtconnect", "median_time_ms")),
+            "lazyprm_over_prm_checks": C.ratio(get(robot, "lazyprm", "median_checks"),
+                                               get(robot, "prm", "median_checks")),
+            "lazyprm_over_prm_mean_checks": C.ratio(get(robot, "lazyprm", "mean_checks"),
+                                                    get(robot, "prm", "mean_checks")),
+            "lazyprm_over_plain_median_time": C.ratio(get(robot, "lazyprm", "median_time_ms"),
+                                                      get(robot, "lazyprm_plain", "median_time_ms")),
+            "lazyprm_over_plain_median_checks": C.ratio(get(robot, "lazyprm", "median_checks"),
+                                                        get(robot, "lazyprm_plain", "median_checks")),
+            "success_lazyprm_minus_rrtconnect": get(robot, "lazyprm", "success_rate")
+            - get(robot, "rrtconnect", "success_rate"),
+            **{f"no_{s}_over_lazyprm_median_time": C.ratio(get(robot, f"lazyprm-no_{s}", "median_time_ms"),
+                                                           get(robot, "lazyprm", "median_time_ms"))
+               for s in SWITCHES},
+        }
+        out["per_robot"][robot] = block
+    if "hp20d" in robots:
+        out["targets_hp20d"] = {
+            "cold_median_ms": {"target": 15.0, "measured": get("hp20d", "lazyprm", "median_time_ms")},
+            "warm_new_goal_median_ms": {"target": 5.0, "measured": get("hp20d", "lazyprm_warm", "median_time_ms")},
+            "repeated_query_median_ms": {"target": 0.5,
+                                         "measured": get("hp20d", "lazyprm_repeat", "median_time_ms")},
+            "success_rate": {"target": 0.99, "measured": get("hp20d", "lazyprm", "success_rate")},
+            "paper_family_cold_median_ms": get("hp20d", "lazyprm", "median_time_ms", "paper"),
+        }
+    return out
+
+
+def _markdown(summary_rows: list[dict[str, Any]], summary: dict[str, Any]) -> str:
+    headers = ["robot", "family", "configuration", "runs", "success", "median time (ms)", "p95 time (ms)",
+               "median checks", "median length (rad)", "invalid paths"]
+    body = [[r["robot"], r["family"], r["config"], r["runs"], f"{100 * r['success_rate']:.0f} %",
+             r["median_time_ms"], r["p95_time_ms"], r["median_checks"], r["median_path_length"], r["invalid_paths"]]
+            for r in summary_rows if r["family"] == "all"]
+    text = (f"\n{summary['problems']} problems, {summary['time_limit_s']} s per run, Lazy PRM with "
+            f"{summary['initial_nodes']} initial nodes; paths re-checked at {VERIFY_STEP} rad.\n\n")
+    text += C.markdown_table(headers, body)
+    fam = [[r["robot"], r["family"], r["config"], r["runs"], f"{100 * r['success_rate']:.0f} %",
+            r["median_time_ms"], r["p95_time_ms"], r["median_checks"], r["median_path_length"], r["invalid_paths"]]
+           for r in summary_rows if r["family"] != "all"]
+    if fam:
+        text += "\nPer family:\n\n" + C.markdown_table(headers, fam)
+    ratio_rows = []
+    for robot, block in summary["per_robot"].items():
+        for k, v in block["ratios"].items():
+            ratio_rows.append([robot, k, v])
+    text += "\nRatios:\n\n" + C.markdown_table(["robot", "ratio", "value"], ratio_rows)
+    return text
+
+
+def _write_logs(out: Path, problems: list[C.BenchProblem], runs: dict[str, list[C.Run]],
+                configs: dict[str, tuple[str, dict[str, Any], str]], time_limit: float, args: argparse.Namespace,
+                elapsed: float) -> None:
+    groups: dict[tuple[str, str], list[int]] = {}
+    for i, p in enumerate(problems):
+        groups.setdefault((p.robot, p.family), []).append(i)
+    for (robot, family), idx in groups.items():
+        planners = []
+        for label, (planner, extra, mode) in configs.items():
+            sel = [r for r in runs[label] if r.extra.get("problem") in idx]
+            common = {"planner": planner, "mode": mode, "initial_nodes": args.nodes if planner.startswith("lazyprm")
+                      else "-", **{k: str(v) for k, v in extra.items()}}
+            planners.append(C.PlannerRuns(name=f"servoplan_{label}", runs=sel, common=common,
+                                          extra_properties={"problem": "INTEGER"}))
+        setup = (f"servoplan bench compare: robot {robot}, family {family}, {len(idx)} problems "
+                 f"(run i of every planner = problem i), seed {args.seed}.\n"
+                 "All planners through servoplan.planners.api.plan: same collision checker, same "
+                 "SpaceInformation and motion validator (max-norm 0.01 rad), same time limit.")
+        C.write_ompl_log(out / f"compare_{robot}_{family}.log", f"servoplan_compare_{robot}_{family}", planners,
+                         time_limit=time_limit, seed=args.seed, setup=setup, total_time=elapsed,
+                         properties={"robot": ("VARCHAR(32)", robot), "family": ("VARCHAR(32)", family)})
+
+
+def _plot(rows: list[dict[str, Any]], robots: list[str], configs: list[str], path: Path) -> None:
+    fig, axes = C.figure(len(robots), 2, width=max(6.0, 0.75 * len(configs)), height=3.8)
+    for j, robot in enumerate(robots):
+        ax = axes[0][j]
+        data = [[max(float(r["time_s"]) * 1e3, 1e-3) for r in rows if r["robot"] == robot and r["config"] == c]
+                for c in configs]
+        keep = [i for i, d in enumerate(data) if d]
+        ax.boxplot([data[i] for i in keep], whis=(5, 95), showfliers=True)
+        ax.set_xticks(range(1, len(keep) + 1), [configs[i] for i in keep], rotation=40, ha="right", fontsize=8)
+        ax.set_yscale("log")
+        ax.set_ylabel("planning time (ms), whiskers p5-p95")
+        ax.set_title(f"{robot}: time per query")
+        ax.grid(True, axis="y", alpha=0.3)
+        for pos, i in enumerate(keep, start=1):
+            sel = [r for r in rows if r["robot"] == robot and r["config"] == configs[i]]
+            rate = sum(r["status"] == "SUCCESS" for r in sel) / len(sel)
+            ax.annotate(f"{100 * rate:.0f}%", (pos, 1.0), xycoords=("data", "axes fraction"), ha="center",
+                        va="bottom", fontsize=7)
+        ax = axes[1][j]
+        med = [C.median(float(r["collision_checks"]) for r in rows if r["robot"] == robot and r["config"] == configs[i])
+               for i in keep]
+        ax.bar(range(1, len(keep) + 1), med, color="tab:orange")
+        ax.set_xticks(range(1, len(keep) + 1), [configs[i] for i in keep], rotation=40, ha="right", fontsize=8)
+        ax.set_yscale("log")
+        ax.set_ylabel("median collision checks")
+        ax.set_title(f"{robot}: collision checks per query")
+        ax.grid(True, axis="y", alpha=0.3)
+    C.save_figure(fig, path)

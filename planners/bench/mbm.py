@@ -1,0 +1,593 @@
+"""``servoplan bench mbm``: MotionBenchMaker (UR5, Panda) with mesh robots: Lazy PRM vs OMPL planners, checker speed.
+
+Problems: ``shared/benchmarks/mbm`` (1 400 problem files: 2 robots x 7 scenarios x 100; relative robot paths
+resolve against each file's folder). Per robot and scenario ``--per-scenario N`` problems are drawn from the
+default set with ``numpy.random.default_rng(--seed)`` (N = 100: all of them, in order).
+
+Every planner (our ``lazyprm`` and OMPL's ``rrtconnect``, ``prm``, ``bitstar``, ...) runs through
+``servoplan.planners.api.plan`` on the same ``FastCollisionChecker`` (exact mesh verdicts, sphere-proxy broad
+phase, certified step skipping) with motion checks at ``MOTION_STEP`` = 0.005 rad (max-norm grid, finer where a
+planner asks for less); the returned path (after the API's smoothing) is then **re-checked densely** with the
+plain mesh checker (``CollisionChecker(broad_phase=False)``, every pair, every point of the 0.005 rad grid).
+
+``--checker-only`` runs the checker micro-benchmark alone: per robot >= ``--configs`` configurations from the
+MBM problems (starts, goals, uniform samples, samples near the goals and starts), each checked by the plain
+mesh checker (baseline), the default broad-phase ``CollisionChecker`` and the fast checker (one at a time and
+batched); reports us per configuration, ratios and disagreements, plus motion checks (first collision on the
+0.01 rad grid) with their agreement. The planner run includes it unless ``--no-checker``.
+
+Outputs under ``--out``: ``mbm_runs.csv``, ``mbm_summary.csv``, ``mbm_checker.csv``, ``mbm_<robot>.log`` (OMPL
+benchmark log), ``mbm_success.png``, ``mbm_time.png``, ``mbm_checker.png``, ``mbm.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from servoplan.errors import InvalidRequest
+from servoplan.planners.bench.common import (
+    PlannerRuns,
+    Run,
+    markdown_table,
+    median,
+    percentile,
+    progress,
+    write_csv,
+    write_ompl_log,
+    write_text,
+)
+
+log = logging.getLogger(__name__)
+
+HELP = "MotionBenchMaker UR5/Panda: Lazy PRM vs OMPL planners on the fast exact mesh checker; checker micro-bench"
+EPILOG = """examples:
+  servoplan bench mbm --checker-only                       checker micro-bench (plain vs fast), both robots
+  servoplan bench mbm --per-scenario 5 --time 10           5 problems per scenario, 4 planners, both robots
+  servoplan bench mbm --robot panda --scenario cage --per-scenario 10
+  nice -n 10 servoplan bench mbm --per-scenario 100 --time 10   the full 1 400-problem run (hours on 2 cores)
+"""
+
+ROBOTS = ("ur5", "panda")
+SCENARIOS = ("table_pick", "table_under_pick", "box", "bookshelf_small", "bookshelf_tall", "bookshelf_thin", "cage")
+PLANNERS = ("lazyprm", "rrtconnect", "prm", "bitstar")
+#: motion-check grid of every planner in this bench, and of the dense re-check (rad, max-norm)
+MOTION_STEP = 0.005
+#: VAMP's published RRT-Connect median planning times on MBM (theirs: SIMD sphere checker, Ryzen 9 7950X)
+VAMP_MEDIAN_S = {"ur5": 39e-6, "panda": 35e-6}
+#: the issue's reference: OMPL RRTConnect + a plain Python mesh checker, 10 problems/scenario, 10 s
+REFERENCE = {"ur5": {"solved": 55, "runs": 70, "median_s": 0.87}, "panda": {"solved": 64, "runs": 70, "median_s": 0.44}}
+
+
+def default_mbm_dir() -> Path:
+    """``$SERVOPLAN_MBM`` or ``shared/benchmarks/mbm`` next to the repository (``../shared/...``)."""
+    env = os.environ.get("SERVOPLAN_MBM")
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve()
+    for base in here.parents:
+        cand = base / "shared" / "benchmarks" / "mbm"
+        if cand.is_dir():
+            return cand
+    return Path.cwd().parent / "shared" / "benchmarks" / "mbm"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The bench's options (``--quick`` and ``--out`` are added by ``servoplan bench``)."""
+    p.add_argument("--robot", choices=(*ROBOTS, "all"), default="all", help="robot (default: both)")
+    p.add_argument("--scenario", default="all", help=f"one of {', '.join(SCENARIOS)} (default: all)")
+    p.add_argument("--per-scenario", type=int, default=5, help="problems per robot and scenario (1..100, default 5)")
+    p.add_argument("--time", type=float, default=10.0, help="time limit per planner run, s (default 10)")
+    p.add_argument("--planners", default=",".join(PLANNERS), help="comma-separated planner names")
+    p.add_argument("--seed", type=int, default=1, help="problem-sampling and planner seed (default 1)")
+    p.add_argument("--checker-only", action="store_true", help="only the checker micro-benchmark")
+    p.add_argument("--no-checker", action="store_true", help="skip the checker micro-benchmark")
+    p.add_argument("--configs", type=int, default=20_000, help="micro-bench configurations per robot (default 20000)")
+    p.add_argument("--mbm-dir", default=None, help="the MBM folder (default: $SERVOPLAN_MBM or ../shared/...)")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# problems
+
+
+def problem_ids(mbm: Path, robot: str, scenario: str, n: int, seed: int) -> list[str]:
+    """``n`` ids of the default set of ``robot``/``scenario`` (seeded sample; all, in order, for n >= 100)."""
+    index = json.loads((mbm / "index.json").read_text())
+    entry = index.get("robots", {}).get(robot, {}).get("scenarios", {}).get(scenario, {})
+    ids = entry.get("default") if isinstance(entry, dict) else None
+    if not ids:
+        ids = sorted(p.stem for p in (mbm / robot / scenario).glob("*.json"))
+    ids = [str(i) for i in ids]
+    if n >= len(ids):
+        return ids
+    rng = np.random.default_rng(seed)
+    return sorted(rng.choice(ids, size=n, replace=False).tolist())
+
+
+def load_problem(mbm: Path, robot: str, scenario: str, pid: str) -> tuple[dict[str, Any], Path]:
+    """The problem JSON and its folder (the base for relative robot paths)."""
+    path = mbm / robot / scenario / f"{pid}.json"
+    return json.loads(path.read_text()), path.parent
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# checkers through the plan API
+
+
+class FastScenes:
+    """Builds the bench's fast checker + OMPL context per scene and hands them to ``plan`` through its cache.
+
+    ``servoplan.planners.api`` builds a plain ``CollisionChecker`` for a new scene; until it has a checker hook
+    this pre-fills the ``RoadmapCache`` entry for the request's scene key with our checker (the cache's lookup
+    is the only thing ``plan`` consults), so the planners, the smoothing and the statistics are the API's own.
+    """
+
+    def __init__(self, motion_step: float = MOTION_STEP) -> None:
+        self.motion_step = motion_step
+        self._proxies: dict[str, Any] = {}
+
+    def entry(self, request: Any) -> Any:
+        """A scene entry (fast checker, context at ``motion_step``) for ``request``."""
+        from servoplan.planners.api import _SceneEntry
+        from servoplan.planners.ompl_bridge import make_context
+        from servoplan.robot.fast_checker import FastCollisionChecker, FastOptions
+
+        key = request.robot_key
+        checker = FastCollisionChecker(request.robot, request.scene, fast=FastOptions(motion_step=self.motion_step),
+                                       proxies=self._proxies.get(key))
+        self._proxies[key] = checker.proxies
+        return _SceneEntry(checker=checker, ctx=make_context(checker, self.motion_step))
+
+    @staticmethod
+    def cache_with(request: Any, entry: Any) -> Any:
+        """A fresh ``RoadmapCache`` (cold planners) whose scene lookup returns ``entry``."""
+        from servoplan.planners.api import RoadmapCache
+
+        cache = RoadmapCache()
+        cache._scenes[RoadmapCache.scene_key(request)] = entry  # noqa: SLF001 (see the class docstring)
+        return cache
+
+
+def recheck_path(plain: Any, path: np.ndarray, step: float = MOTION_STEP) -> tuple[bool, int]:
+    """Dense exact re-check of every segment with the plain checker: (all free, configurations checked)."""
+    checks = 0
+    if not plain.is_valid(path[0]):
+        return False, 1
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        m = plain.first_collision(a, b, step)
+        checks += m.checks
+        if not m.valid:
+            return False, checks
+    return True, checks
+
+
+def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, time_limit: float,
+                 planners: list[str], seed: int) -> list[dict[str, Any]]:
+    """Plan every selected problem with every planner; one row per run (dense re-check included)."""
+    from servoplan.planners.api import plan
+    from servoplan.planners.problem import PlanRequest
+    from servoplan.robot.collision import CollisionChecker, CollisionOptions
+
+    scenes = FastScenes()
+    jobs = [(r, s, pid) for r in robots for s in scenarios for pid in problem_ids(mbm, r, s, per, seed)]
+    rows: list[dict[str, Any]] = []
+    with progress(len(jobs) * len(planners), "mbm planning") as advance:
+        for robot, scenario, pid in jobs:
+            data, base = load_problem(mbm, robot, scenario, pid)
+            entry = None
+            plain = None
+            for k, name in enumerate(planners):
+                req = PlanRequest.from_json({**data, "planner": name, "allowed_planning_time": time_limit,
+                                             "seed": seed * 1000 + k}, base_dir=base)
+                if entry is None:
+                    entry = scenes.entry(req)
+                    plain = CollisionChecker(req.robot, req.scene, CollisionOptions(broad_phase=False))
+                checker = entry.checker
+                fc0 = checker.fast_counters.to_json()
+                t0 = time.perf_counter()
+                res = plan(req, cache=FastScenes.cache_with(req, entry))
+                wall = time.perf_counter() - t0
+                stats = dict(res.stats or {})
+                fc1 = checker.fast_counters.to_json()
+                row: dict[str, Any] = {
+                    "robot": robot, "scenario": scenario, "problem": pid, "planner": name,
+                    "status": res.status, "solved": res.status == "SUCCESS",
+                    "time_s": float(stats.get("time_s", wall)), "wall_s": wall,
+                    "collision_checks": int(stats.get("collision_checks", 0) or 0),
+                    "exact_configs": fc1["exact_configs"] - fc0["exact_configs"],
+                    "certified_points": fc1["certified"] - fc0["certified"],
+                    "path_nodes": int(stats.get("path_nodes", 0) or 0),
+                    "path_length": float(stats["path_length"]) if res.status == "SUCCESS" else math.nan,
+                    "recheck_ok": None, "recheck_checks": 0, "recheck_s": math.nan,
+                }
+                if res.status == "SUCCESS" and res.path is not None:
+                    tr = time.perf_counter()
+                    ok, n = recheck_path(plain, np.asarray(res.path, dtype=float))
+                    row.update(recheck_ok=ok, recheck_checks=n, recheck_s=time.perf_counter() - tr)
+                    if not ok:
+                        log.error("path of %s on %s/%s/%s collides under the dense re-check", name, robot,
+                                  scenario, pid)
+                rows.append(row)
+                advance()
+    return rows
+
+
+def summarize(rows: list[dict[str, Any]], time_limit: float) -> list[dict[str, Any]]:
+    """Per robot x scenario x planner (and per robot x planner over all scenarios, scenario ``all``)."""
+    out = []
+    keys: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        keys.setdefault((r["robot"], r["scenario"], r["planner"]), []).append(r)
+        keys.setdefault((r["robot"], "all", r["planner"]), []).append(r)
+    for (robot, scenario, planner), rs in keys.items():
+        solved = [r for r in rs if r["solved"]]
+        out.append({
+            "robot": robot, "scenario": scenario, "planner": planner, "runs": len(rs), "solved": len(solved),
+            "success": len(solved) / len(rs) if rs else math.nan,
+            "median_s": median(r["time_s"] for r in solved),
+            "p95_s": percentile((r["time_s"] for r in solved), 95),
+            "median_s_fail_as_limit": median(r["time_s"] if r["solved"] else time_limit for r in rs),
+            "median_checks": median(r["collision_checks"] for r in solved),
+            "median_path_length": median(r["path_length"] for r in solved),
+            "recheck_failures": sum(1 for r in solved if r["recheck_ok"] is False),
+        })
+    order = {s: i for i, s in enumerate((*SCENARIOS, "all"))}
+    out.sort(key=lambda r: (r["robot"], order.get(r["scenario"], 99), r["planner"]))
+    return out
+
+
+def target_verdicts(summary: list[dict[str, Any]], robots: list[str]) -> list[dict[str, Any]]:
+    """The issue's planner targets, per robot (on the problems of this run)."""
+    out = []
+    by = {(r["robot"], r["scenario"], r["planner"]): r for r in summary}
+    lz_all = [by[(rb, "all", "lazyprm")] for rb in robots if (rb, "all", "lazyprm") in by]
+    if lz_all:
+        solved = sum(r["solved"] for r in lz_all)
+        runs = sum(r["runs"] for r in lz_all)
+        out.append({"target": "Lazy PRM solves >= 95 % of the problems", "value": f"{solved}/{runs}",
+                    "met": runs > 0 and solved >= 0.95 * runs})
+    for rb in robots:
+        worse = []
+        slower = []
+        for sc in SCENARIOS:
+            a, b = by.get((rb, sc, "lazyprm")), by.get((rb, sc, "rrtconnect"))
+            if a is None or b is None:
+                continue
+            if a["solved"] < b["solved"]:
+                worse.append(sc)
+        a, b = by.get((rb, "all", "lazyprm")), by.get((rb, "all", "rrtconnect"))
+        if a is not None and b is not None:
+            if not (a["median_s"] <= b["median_s"]):
+                slower.append("all")
+            out.append({"target": f"{rb}: Lazy PRM solves >= RRTConnect on every scenario",
+                        "value": "worse on " + ", ".join(worse) if worse else "every scenario", "met": not worse})
+            out.append({"target": f"{rb}: Lazy PRM median <= RRTConnect median",
+                        "value": f"{a['median_s']:.3g} s vs {b['median_s']:.3g} s", "met": not slower})
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# checker micro-benchmark
+
+
+def micro_configurations(robot: Any, data: dict[str, Any], rng: np.random.Generator, n: int) -> np.ndarray:
+    """``n`` configurations of one problem: start, goal, 40 % uniform, 45 % near the goal, 15 % near the start."""
+    s, g = np.asarray(data["start"], float), np.asarray(data["goal"], float)
+    k_u, k_g = int(0.40 * n), int(0.45 * n)
+    k_s = max(0, n - 2 - k_u - k_g)
+    near_g = g + rng.normal(0, 1, (k_g, robot.nq)) * rng.choice([0.02, 0.08, 0.2], (k_g, 1))
+    near_s = s + rng.normal(0, 0.1, (k_s, robot.nq))
+    Q = np.vstack([s, g, robot.random_configurations(rng, k_u), near_g, near_s])
+    return np.clip(Q, robot.lower, robot.upper)
+
+
+def _timed(fn: Any, *args: Any) -> tuple[Any, float]:
+    """``fn(*args)`` and the process CPU time it took (s): robust to other jobs on shared cores."""
+    t0 = time.process_time()
+    out = fn(*args)
+    return out, time.process_time() - t0
+
+
+def checker_bench(mbm: Path, robots: list[str], scenarios: list[str], n_configs: int, seed: int,
+                  motions_per_scene: int = 12) -> list[dict[str, Any]]:
+    """Plain vs default vs fast checker per robot (one problem per scenario; ``n_configs`` per robot)."""
+    from servoplan.robot.collision import CollisionChecker, CollisionOptions
+    from servoplan.robot.fast_checker import FastCollisionChecker
+    from servoplan.robot.model import load_robot
+    from servoplan.robot.scene import Scene
+
+    rows = []
+    rng = np.random.default_rng(seed)
+    per_scene = max(10, math.ceil(n_configs / len(scenarios)))
+    with progress(len(robots) * len(scenarios), "mbm checker") as advance:
+        for rb in robots:
+            acc: dict[str, float] = {k: 0.0 for k in ("plain", "default", "fast_single", "fast_batch",
+                                                       "m_plain", "m_fast")}
+            n_total = n_single = dis = dis_single = m_total = m_dis = 0
+            exact = proxied = 0
+            valid_count = 0
+            proxies = None
+            t_build = 0.0
+            for sc in scenarios:
+                pid = problem_ids(mbm, rb, sc, 1, seed)[0]
+                data, base = load_problem(mbm, rb, sc, pid)
+                robot = load_robot(data["robot"], base)
+                scene = Scene.from_json(data["scene"])
+                plain = CollisionChecker(robot, scene, CollisionOptions(broad_phase=False))
+                default = CollisionChecker(robot, scene)
+                tb = time.perf_counter()
+                fast = FastCollisionChecker(robot, scene, proxies=proxies)
+                t_build += time.perf_counter() - tb
+                proxies = fast.proxies
+                Q = micro_configurations(robot, data, rng, per_scene)
+                ref, t = _timed(lambda Q=Q, c=plain: np.array([c.is_valid(q) for q in Q]))
+                acc["plain"] += t
+                d, t = _timed(lambda Q=Q, c=default: np.array([c.is_valid(q) for q in Q]))
+                acc["default"] += t
+                sub = Q[::4]
+                f1, t = _timed(lambda Q=sub, c=fast: np.array([c.is_valid(q) for q in Q]))
+                acc["fast_single"] += t * (Q.shape[0] / sub.shape[0])
+                fb, t = _timed(fast.is_valid_batch, Q)
+                acc["fast_batch"] += t
+                exact += fast.fast_counters.exact_configs
+                proxied += fast.fast_counters.proxy_configs
+                n_total += Q.shape[0]
+                n_single += sub.shape[0]
+                valid_count += int(ref.sum())
+                dis += int((fb != ref).sum()) + int((d != ref).sum())
+                dis_single += int((f1 != ref[::4]).sum())
+                # motions: start/goal-anchored segments to valid and random targets, reference grid 0.01 rad
+                s, g = np.asarray(data["start"], float), np.asarray(data["goal"], float)
+                targets = Q[ref][: motions_per_scene]
+                for i, q1 in enumerate(targets):
+                    q0 = g if i % 2 else s
+                    a, ta = _timed(plain.first_collision, q0, q1, 0.01)
+                    b, tf = _timed(fast.first_collision, q0, q1, 0.01)
+                    acc["m_plain"] += ta
+                    acc["m_fast"] += tf
+                    m_total += 1
+                    same = a.valid == b.valid and (a.valid or np.allclose(a.first_invalid, b.first_invalid))
+                    m_dis += 0 if same else 1
+                advance()
+            rows.append({
+                "robot": rb, "configurations": n_total, "valid_fraction": valid_count / max(1, n_total),
+                "plain_us": 1e6 * acc["plain"] / n_total, "default_us": 1e6 * acc["default"] / n_total,
+                "fast_single_us": 1e6 * acc["fast_single"] / n_total,
+                "fast_batch_us": 1e6 * acc["fast_batch"] / n_total,
+                "ratio_batch": acc["plain"] / acc["fast_batch"] if acc["fast_batch"] else math.nan,
+                "ratio_single": acc["plain"] / acc["fast_single"] if acc["fast_single"] else math.nan,
+                "disagreements": dis, "disagreements_single": dis_single, "single_checked": n_single,
+                "exact_fraction": exact / max(1, proxied),
+                "motions": m_total, "motion_plain_ms": 1e3 * acc["m_plain"] / max(1, m_total),
+                "motion_fast_ms": 1e3 * acc["m_fast"] / max(1, m_total),
+                "motion_ratio": acc["m_plain"] / acc["m_fast"] if acc["m_fast"] else math.nan,
+                "motion_disagreements": m_dis, "proxy_fit_s": t_build,
+            })
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# outputs
+
+
+def _plots(out: Path, summary: list[dict[str, Any]], checker: list[dict[str, Any]], robots: list[str],
+           planners: list[str]) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    if summary:
+        for metric, fname, ylabel in (("success", "mbm_success.png", "solved fraction"),
+                                      ("median_s", "mbm_time.png", "median time of solved runs (s)")):
+            fig, axes = plt.subplots(1, len(robots), figsize=(6.5 * len(robots), 4.2), squeeze=False)
+            for ax, rb in zip(axes[0], robots, strict=True):
+                scs = [s for s in (*SCENARIOS, "all") if any(r["robot"] == rb and r["scenario"] == s for r in summary)]
+                x = np.arange(len(scs))
+                wdt = 0.8 / max(1, len(planners))
+                for k, pl in enumerate(planners):
+                    vals = []
+                    for s in scs:
+                        r = next((r for r in summary if r["robot"] == rb and r["scenario"] == s and r["planner"] == pl),
+                                 None)
+                        vals.append(np.nan if r is None else r[metric])
+                    ax.bar(x + (k - (len(planners) - 1) / 2) * wdt, vals, wdt, label=pl)
+                if metric == "median_s":
+                    ax.set_yscale("log")
+                    ref = REFERENCE[rb]["median_s"]
+                    ax.axhline(ref, color="k", ls="--", lw=0.8, label="issue reference RRTConnect (all)")
+                ax.set_xticks(x, scs, rotation=30, ha="right")
+                ax.set_ylabel(ylabel)
+                ax.set_title(rb)
+                ax.legend(fontsize=7)
+            fig.tight_layout()
+            fig.savefig(out / fname, dpi=110)
+            plt.close(fig)
+            files.append(fname)
+    if checker:
+        fig, ax = plt.subplots(figsize=(6.4, 4.0))
+        labels = ["plain", "default", "fast_single", "fast_batch"]
+        x = np.arange(len(checker))
+        for k, lab in enumerate(labels):
+            ax.bar(x + (k - 1.5) * 0.2, [r[f"{lab}_us"] for r in checker], 0.2, label=lab)
+        ax.set_xticks(x, [r["robot"] for r in checker])
+        ax.set_ylabel("us per configuration")
+        ax.set_yscale("log")
+        ax.legend(fontsize=8)
+        ax.set_title("collision check cost on MBM configurations")
+        fig.tight_layout()
+        fig.savefig(out / "mbm_checker.png", dpi=110)
+        plt.close(fig)
+        files.append("mbm_checker.png")
+    return files
+
+
+def _ompl_logs(out: Path, rows: list[dict[str, Any]], robots: list[str], planners: list[str], time_limit: float,
+               seed: int, total: float) -> list[str]:
+    files = []
+    for rb in robots:
+        runs = []
+        for pl in planners:
+            rr = [r for r in rows if r["robot"] == rb and r["planner"] == pl]
+            runs.append(PlannerRuns(name=f"geometric_{pl}", runs=[Run(
+                planner=pl, status=r["status"], time_s=r["time_s"], wall_s=r["wall_s"],
+                collision_checks=r["collision_checks"], path_nodes=r["path_nodes"],
+                path_length=r["path_length"], extra={"recheck_ok": r["recheck_ok"]}) for r in rr]))
+        if not any(p.runs for p in runs):
+            continue
+        path = out / f"mbm_{rb}.log"
+        write_ompl_log(path, f"mbm_{rb}", runs, time_limit=time_limit, seed=seed,
+                       setup=f"MotionBenchMaker {rb}, FastCollisionChecker, motion grid {MOTION_STEP} rad",
+                       total_time=total, properties={"robot": ("VARCHAR(32)", rb)})
+        files.append(path.name)
+    return files
+
+
+def _find(summary: list[dict[str, Any]], robot: str, scenario: str, planner: str) -> dict[str, Any] | None:
+    return next((r for r in summary if r["robot"] == robot and r["scenario"] == scenario and r["planner"] == planner),
+                None)
+
+
+def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verdicts: list[dict[str, Any]],
+              args: argparse.Namespace, robots: list[str], planners: list[str], elapsed: float,
+              rechecked: int, recheck_fail: int) -> str:
+    lines = ["# MotionBenchMaker (UR5, Panda)", "",
+             "Generated by `servoplan bench mbm` (`planners/bench/mbm.py`). Machine: 2 shared cores, Python 3.11, "
+             "OMPL 2.0.1 wheels, Pinocchio 4.1 + coal 3.0.3; timings were taken while other jobs shared the "
+             "cores, so absolute times are noisy — ratios are measured in the same process.", ""]
+    if checker:
+        lines += ["## Exact checker: plain mesh checker vs FastCollisionChecker", "",
+                  "Configurations from one MBM problem per scenario (starts, goals, 40 % uniform, 45 % near the "
+                  "goal, 15 % near the start). *plain* = `CollisionChecker(broad_phase=False)` (all pairs, the "
+                  "reference), *default* = `CollisionChecker()` (Pinocchio's SSaP broad phase), *fast single* = "
+                  "`FastCollisionChecker.is_valid` per configuration, *fast batch* = `is_valid_batch`. "
+                  "Times are process CPU time (`time.process_time`, robust to the other jobs on the shared cores). "
+                  "Disagreements count fast (batch and single) and default verdicts that differ from plain. Motions: "
+                  "`first_collision` at 0.01 rad from the start or goal to sampled free configurations "
+                  "(agreement = same validity and same first colliding grid point).", ""]
+        lines.append(markdown_table(
+            ["robot", "configs", "valid", "plain us", "default us", "fast single us", "fast batch us",
+             "plain/fast batch", "plain/fast single", "disagree", "exact-phase share", "motion plain ms",
+             "motion fast ms", "motion ratio", "motion disagree"],
+            [[r["robot"], r["configurations"], r["valid_fraction"], r["plain_us"], r["default_us"],
+              r["fast_single_us"], r["fast_batch_us"], r["ratio_batch"], r["ratio_single"],
+              r["disagreements"] + r["disagreements_single"], r["exact_fraction"], r["motion_plain_ms"],
+              r["motion_fast_ms"], r["motion_ratio"], r["motion_disagreements"]] for r in checker]))
+        lines.append("")
+    if summary:
+        lines += ["## Planners on MBM problems", "",
+                  f"{args.per_scenario} problem(s) per robot and scenario (seeded sample of the default set, seed "
+                  f"{args.seed}), {args.time:g} s per run, planners {', '.join(planners)} through "
+                  f"`servoplan.planners.api.plan` on the same `FastCollisionChecker` (motion grid {MOTION_STEP} "
+                  "rad), API smoothing on. Time = the API's `time_s` (planning + smoothing); medians and p95 "
+                  "over solved runs; path length (rad, L2 in joint space) after smoothing. "
+                  f"Every returned path was re-checked with the plain mesh checker at {MOTION_STEP} rad: "
+                  f"{rechecked} paths re-checked, {recheck_fail} collided.", ""]
+        lines.append(markdown_table(
+            ["robot", "scenario", "planner", "solved", "median s", "p95 s", "median checks", "path length",
+             "re-check fails"],
+            [[r["robot"], r["scenario"], r["planner"], f"{r['solved']}/{r['runs']}", r["median_s"], r["p95_s"],
+              r["median_checks"], r["median_path_length"], r["recheck_failures"]] for r in summary]))
+        lines.append("")
+        lines += ["### Beside the reference figures", ""]
+        ref_rows = []
+        for rb in robots:
+            rr = _find(summary, rb, "all", "rrtconnect")
+            lz = _find(summary, rb, "all", "lazyprm")
+            ref = REFERENCE[rb]
+            ref_rows.append([rb, "issue reference: OMPL RRTConnect + plain Python mesh checker (10/scenario, 10 s)",
+                             f"{ref['solved']}/{ref['runs']}", ref["median_s"]])
+            if rr is not None:
+                ref_rows.append([rb, "this run: OMPL RRTConnect + FastCollisionChecker", f"{rr['solved']}/{rr['runs']}",
+                                 rr["median_s"]])
+            if lz is not None:
+                ref_rows.append([rb, "this run: our Lazy PRM + FastCollisionChecker", f"{lz['solved']}/{lz['runs']}",
+                                 lz["median_s"]])
+            ref_rows.append([rb, "VAMP published RRTConnect median (theirs, SIMD spheres, Ryzen 9 7950X)",
+                             "608/700" if rb == "ur5" else "699/700", VAMP_MEDIAN_S[rb]])
+        lines.append(markdown_table(["robot", "what", "solved", "median s"], ref_rows))
+        lines.append("")
+    if verdicts:
+        lines += ["### Targets (on this run's problems)", ""]
+        lines.append(markdown_table(["target", "value", "met"], [[v["target"], v["value"], "yes" if v["met"] else
+                                                                   "NO"] for v in verdicts]))
+        lines.append("")
+    lines += ["## Reproduce", "",
+              "```",
+              f"nice -n 10 servoplan bench mbm --per-scenario {args.per_scenario} --time {args.time:g}   # this table",
+              "nice -n 10 servoplan bench mbm --checker-only                                # checker table",
+              "nice -n 10 servoplan bench mbm --per-scenario 100 --time 10                  # the full 1 400 problems",
+              "```", "",
+              "The full run is 1 400 problems x 4 planners x up to 10 s (several hours on 2 shared cores) and was "
+              "not run in this session; the committed figures are the small sample above.",
+              "", f"Elapsed: {elapsed:.0f} s.", ""]
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the bench; print a JSON summary on stdout."""
+    from servoplan.cli import emit_json
+    from servoplan.planners import registry
+
+    mbm = Path(args.mbm_dir) if args.mbm_dir else default_mbm_dir()
+    if not (mbm / "index.json").is_file():
+        raise InvalidRequest(f"no MBM data at {mbm} (set --mbm-dir or SERVOPLAN_MBM)", field="mbm_dir")
+    robots = list(ROBOTS) if args.robot == "all" else [args.robot]
+    if args.scenario != "all" and args.scenario not in SCENARIOS:
+        raise InvalidRequest(f"must be one of {', '.join(SCENARIOS)} or all", field="scenario")
+    scenarios = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
+    if not 1 <= args.per_scenario <= 100:
+        raise InvalidRequest("must be in [1, 100]", field="per_scenario")
+    if not (math.isfinite(args.time) and 0 < args.time <= 3600):
+        raise InvalidRequest("must be in (0, 3600]", field="time")
+    planners = [p.strip().lower() for p in args.planners.split(",") if p.strip()]
+    for p in planners:
+        registry.info(p)  # InvalidRequest(field="planner") for unknown names
+    n_configs = args.configs
+    if args.quick:
+        args.per_scenario, args.time = 1, min(args.time, 3.0)
+        planners = [p for p in planners if p in ("lazyprm", "rrtconnect")] or planners[:2]
+        n_configs = min(n_configs, 700)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    checker = [] if args.no_checker else checker_bench(mbm, robots, scenarios, n_configs, args.seed)
+    if checker:
+        write_csv(out / "mbm_checker.csv", checker)
+    rows: list[dict[str, Any]] = []
+    summary: list[dict[str, Any]] = []
+    verdicts: list[dict[str, Any]] = []
+    files = ["mbm_checker.csv"] if checker else []
+    if not args.checker_only:
+        rows = run_planners(mbm, robots, scenarios, args.per_scenario, args.time, planners, args.seed)
+        summary = summarize(rows, args.time)
+        verdicts = target_verdicts(summary, robots)
+        write_csv(out / "mbm_runs.csv", rows)
+        write_csv(out / "mbm_summary.csv", summary)
+        files += ["mbm_runs.csv", "mbm_summary.csv"]
+        files += _ompl_logs(out, rows, robots, planners, args.time, args.seed, time.perf_counter() - t0)
+    files += _plots(out, summary, checker, robots, planners)
+    solved = [r for r in rows if r["solved"]]
+    rechecked = sum(1 for r in solved if r["recheck_ok"] is not None)
+    recheck_fail = sum(1 for r in solved if r["recheck_ok"] is False)
+    md = _markdown(summary, checker, verdicts, args, robots, planners, time.perf_counter() - t0, rechecked,
+                   recheck_fail)
+    write_text(out / "mbm.md", md)
+    files.append("mbm.md")
+    emit_json({
+        "bench": "mbm", "robots": robots, "scenarios": scenarios, "planners": planners,
+        "per_scenario": args.per_scenario, "time_limit_s": args.time,
+        "checker": checker, "summary": [r for r in summary if r["scenario"] == "all"], "targets": verdicts,
+        "paths_rechecked": rechecked, "recheck_failures": recheck_fail,
+        "files": [str(out / f) for f in files], "elapsed_s": time.perf_counter() - t0,
+    })
+    return 0 if recheck_fail == 0 else 1

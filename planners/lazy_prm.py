@@ -1,0 +1,937 @@
+"""Lazy PRM with the paper's improvements (variable per-edge step, min-step recheck, vertex seeds) as an OMPL planner.
+
+References: R. Bohlin and L. E. Kavraki, "Path planning using lazy PRM", ICRA 2000, doi:10.1109/ROBOT.2000.844107;
+Maldonado-Valencia et al., "Planning and visual-servoing for robotic manipulators in ROS", 2022 (sections 2.2,
+3.1: the variable step f_ss(n) stored per edge, the minimum-step recheck, obstacle vertices as seeds).
+
+The algorithm (``LazyPRM.solve``)
+    1. Lazy roadmap: ``initial_nodes`` uniform samples plus start and goal, each connected to its
+       ``max_nearest_neighbors`` nearest nodes within ``range``; nothing is collision-checked when built.
+    2. A* on the roadmap (``heuristic``: Euclidean or weighted joint metric, the same metric as edge costs).
+    3. Check the candidate path's unchecked **nodes** (all at once); remove every invalid one and go to 2.
+    4. Check its **edges**, from start to goal, at the step ``f_ss(n) = max(min_step, initial_step ·
+       step_decay**n)`` where n counts the candidate paths of this query. Each edge stores the points already
+       verified and resumes from them (it never re-checks a point); the first colliding edge is removed, its
+       first colliding point becomes a seed, and we go to 2.
+    5. The path passed at step f_ss(n): shorten it (``shortcut``: greedy vertex reduction, every new
+       segment verified at ``certify_step``), then re-check every remaining edge at ``certify_step``
+       (``final_min_step_check``; exact segment tests when the checker is exact, as for point2d). An edge that
+       fails is removed (seed) and we go to 2; otherwise the path is the solution.
+    6. When A* finds no path: **node enhancement**: ``enhance_uniform`` uniform nodes, ``nodes_per_seed``
+       Gaussian nodes around each collision seed, ``nodes_per_vertex`` around each obstacle-vertex seed
+       (``set_vertex_seeds``), all connected lazily; go to 2.
+
+Resolution and point counts
+    An edge of max-norm length L has the fixed finest level N = ceil(L / certify_step) intervals (N - 1 interior
+    points; the end nodes are checked as nodes). At step s the edge checks the interior points whose index is
+    a multiple of k = max(1, floor(s / (L / N))); a coarse level never adds points the finest level does not
+    have, so verifying an edge completely costs exactly N - 1 point checks however many levels it went
+    through (no power-of-two overshoot). ``edge_step(e)`` is the finest step already verified.
+
+Departures from Bohlin-Kavraki (each switchable): the variable step (B-K check at one fixed step), the final
+min-step check, vertex seeds, and the shortcut before certification. Like OMPL's LazyPRM (and unlike the B-K
+paper) all invalid nodes of a candidate are removed at once.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+from ompl import base as ob
+from ompl import geometric as og
+
+from servoplan.errors import InvalidRequest
+from servoplan.planners.events import IN_COLLISION, UNCHECKED, VALID, NullEvents, PlannerEvents
+from servoplan.planners.ompl_bridge import array_from_state, numpy_validity, space_bounds, state_from_array
+
+log = logging.getLogger(__name__)
+
+_PS = ob.PlannerStatus.PlannerStatusType
+
+#: ``range = 0`` means this fraction of the space's maximum extent (OMPL's LazyPRM uses 0.2 with k = 5)
+RANGE_FACTOR = 0.5
+#: interpolated points checked per batch call (the 3-D checker parallelises batches of >= 64)
+CHUNK = 64
+#: collision seeds kept for the next enhancement (the most recent ones)
+MAX_COLLISION_SEEDS = 64
+HEURISTICS = ("euclidean", "weighted")
+
+
+def _kdtree() -> Any:
+    """``scipy.spatial.cKDTree`` when scipy is installed (k-NN for large batches), else ``None`` (numpy brute force)."""
+    try:
+        from scipy.spatial import cKDTree
+    except ImportError:  # pragma: no cover - scipy is optional
+        return None
+    return cKDTree
+
+
+def _num(obj: Any, name: str, lo: float, hi: float, integer: bool = False, lo_open: bool = False) -> None:
+    v = getattr(obj, name)
+    ok = isinstance(v, int) if integer else isinstance(v, int | float)
+    if isinstance(v, bool) or not ok or not math.isfinite(v):
+        raise InvalidRequest(f"must be a finite {'integer' if integer else 'number'}", field=f"planner_options.{name}")
+    if (v <= lo if lo_open else v < lo) or v > hi:
+        raise InvalidRequest(f"must be in {'(' if lo_open else '['}{lo}, {hi}], got {v}",
+                             field=f"planner_options.{name}")
+
+
+@dataclass(frozen=True)
+class LazyPRMOptions:
+    """Parameters of ``LazyPRM`` (OMPL's names where OMPL has one). Units: rad for arms, map units for point2d.
+
+    Attributes
+    ----------
+    initial_nodes : uniform nodes of the first roadmap, [2, 1e6]. Default 500.
+    max_nearest_neighbors : k, connections tried per node (OMPL's name), [1, 1000]. Default 10.
+    range : connection radius in the cost metric (OMPL's name); 0 = ``RANGE_FACTOR`` x the space's maximum
+        extent, [0, 1e6]. Default 0.
+    initial_step : f_ss(0), the first edge-check step (max-norm), (0, 1e3]. Default 0.16.
+    step_decay : factor per candidate path in f_ss(n) = max(min_step, initial_step * step_decay**n), (0, 1].
+        Default 0.5.
+    min_step : the floor of f_ss (max-norm), (0, 1e3]. Default 0.01 (the contract's resolution): every edge on a
+        candidate path is verified down to it during the search.
+    certify_step : the resolution of the final check of the accepted path and of its shortcuts (max-norm),
+        (0, min_step]. Default 0.002: five times finer than the contract's 0.01, so a re-check at 0.002 finds
+        no grazing contact that a 0.01 discretisation can step over.
+    variable_step : use f_ss(n); ``False`` checks every edge at ``min_step`` at once (Bohlin-Kavraki). Default True.
+    final_min_step_check : re-check the accepted path at ``certify_step`` before returning it. Default True.
+    collision_seeds : sample enhancement nodes around first-collision points of failed edges. Default True.
+    vertex_seeds : sample enhancement nodes around obstacle-vertex seeds (``set_vertex_seeds``). Default True.
+    enhance_uniform : uniform nodes per enhancement round, [0, 1e6]. Default 50.
+    nodes_per_seed : nodes per collision seed per round, [0, 1000]. Default 4.
+    nodes_per_vertex : nodes per vertex seed per round, [0, 1000]. Default 1.
+    max_vertex_seeds : vertex seeds used per round (a random subset when there are more), [0, 1e6]. Default 64.
+    seed_spread : standard deviation of seed nodes as a fraction of each dimension's range, (0, 1]. Default 0.05.
+    heuristic : ``euclidean`` or ``weighted`` (``joint_weights``; default weights n, n-1, ..., 1 over n: proximal
+        joints move more of the arm). The edge cost uses the same metric, so A* stays optimal. Default euclidean.
+    joint_weights : per-dimension weights for ``weighted`` (positive), or None.
+    shortcut : shorten the accepted path (greedy vertex reduction, new segments verified at ``certify_step``)
+        before its fine check. Default True.
+    max_iterations : candidate paths + enhancements per query before giving up, [1, 1e7]. Default 100000.
+    """
+
+    initial_nodes: int = 500
+    max_nearest_neighbors: int = 10
+    range: float = 0.0
+    initial_step: float = 0.16
+    step_decay: float = 0.5
+    min_step: float = 0.01
+    certify_step: float = 0.002
+    variable_step: bool = True
+    final_min_step_check: bool = True
+    collision_seeds: bool = True
+    vertex_seeds: bool = True
+    enhance_uniform: int = 50
+    nodes_per_seed: int = 4
+    nodes_per_vertex: int = 1
+    max_vertex_seeds: int = 64
+    seed_spread: float = 0.05
+    heuristic: str = "euclidean"
+    joint_weights: tuple[float, ...] | None = None
+    shortcut: bool = True
+    max_iterations: int = 100_000
+
+    def __post_init__(self) -> None:
+        _num(self, "initial_nodes", 2, 1_000_000, integer=True)
+        _num(self, "max_nearest_neighbors", 1, 1000, integer=True)
+        _num(self, "range", 0.0, 1e6)
+        _num(self, "initial_step", 0.0, 1e3, lo_open=True)
+        _num(self, "step_decay", 0.0, 1.0, lo_open=True)
+        _num(self, "min_step", 0.0, 1e3, lo_open=True)
+        _num(self, "certify_step", 0.0, 1e3, lo_open=True)
+        if self.certify_step > self.min_step:
+            raise InvalidRequest("must be <= min_step", field="planner_options.certify_step")
+        _num(self, "enhance_uniform", 0, 1_000_000, integer=True)
+        _num(self, "nodes_per_seed", 0, 1000, integer=True)
+        _num(self, "nodes_per_vertex", 0, 1000, integer=True)
+        _num(self, "max_vertex_seeds", 0, 1_000_000, integer=True)
+        _num(self, "seed_spread", 0.0, 1.0, lo_open=True)
+        _num(self, "max_iterations", 1, 10_000_000, integer=True)
+        for name in ("variable_step", "final_min_step_check", "collision_seeds", "vertex_seeds", "shortcut"):
+            if not isinstance(getattr(self, name), bool):
+                raise InvalidRequest("must be true or false", field=f"planner_options.{name}")
+        if self.heuristic not in HEURISTICS:
+            raise InvalidRequest(f"must be one of {', '.join(HEURISTICS)}", field="planner_options.heuristic")
+        if self.initial_step < self.min_step:
+            raise InvalidRequest("must be >= min_step", field="planner_options.initial_step")
+        if self.enhance_uniform == 0 and self.nodes_per_seed == 0 and self.nodes_per_vertex == 0:
+            raise InvalidRequest("enhancement would add no nodes", field="planner_options.enhance_uniform")
+        if self.joint_weights is not None:
+            w = self.joint_weights
+            if not isinstance(w, tuple | list) or not all(
+                isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) and x > 0 for x in w
+            ):
+                raise InvalidRequest("must be a list of positive numbers", field="planner_options.joint_weights")
+            object.__setattr__(self, "joint_weights", tuple(float(x) for x in w))
+
+    def step_for(self, n: int) -> float:
+        """f_ss(n): the edge-check step of the n-th candidate path (``min_step`` when ``variable_step`` is off)."""
+        if not self.variable_step:
+            return self.min_step
+        return max(self.min_step, self.initial_step * self.step_decay ** max(0, n))
+
+    @classmethod
+    def from_json(cls, data: Any, prefix: str = "planner_options") -> LazyPRMOptions:
+        """Options from a JSON object; unknown keys and bad values raise ``InvalidRequest`` naming the field."""
+        if data is None:
+            return cls()
+        if not isinstance(data, dict):
+            raise InvalidRequest("expected an object", field=prefix)
+        names = {f.name for f in fields(cls)}
+        for key in data:
+            if key not in names:
+                raise InvalidRequest(f"unknown option (known: {', '.join(sorted(names))})", field=f"{prefix}.{key}")
+        values = dict(data)
+        if isinstance(values.get("joint_weights"), list):
+            values["joint_weights"] = tuple(values["joint_weights"])
+        return cls(**values)
+
+
+@dataclass
+class LazyPRMStats:
+    """What one ``solve`` spent: seconds per stage, counts."""
+
+    roadmap_s: float = 0.0
+    search_s: float = 0.0
+    collision_s: float = 0.0
+    enhancement_s: float = 0.0
+    collision_checks: int = 0
+    candidates: int = 0
+    enhancements: int = 0
+    removed_nodes: int = 0
+    removed_edges: int = 0
+    nodes: int = 0
+    edges: int = 0
+    reused_roadmap: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def stages(self) -> dict[str, float]:
+        """Seconds per stage in the contract's ``stages_s`` form."""
+        return {"roadmap": self.roadmap_s, "search": self.search_s, "collision": self.collision_s,
+                "enhancement": self.enhancement_s}
+
+
+class _Graph:
+    """The roadmap as numpy arrays (nodes, edges, validity flags) plus a CSR adjacency rebuilt on demand."""
+
+    def __init__(self, dim: int, weights: np.ndarray) -> None:
+        self.dim = dim
+        self.w = weights
+        self.Q = np.zeros((256, dim))
+        self.node_state = np.zeros(256, dtype=np.int8)
+        self.alive = np.zeros(256, dtype=bool)
+        self.n = 0
+        self.ea = np.zeros(1024, dtype=np.int64)
+        self.eb = np.zeros(1024, dtype=np.int64)
+        self.elen = np.zeros(1024)  # max-norm length
+        self.ecost = np.zeros(1024)  # metric length
+        self.estate = np.zeros(1024, dtype=np.int8)
+        self.ealive = np.zeros(1024, dtype=bool)
+        self.estep = np.full(1024, np.inf)  # finest verified step
+        self.eexact = np.zeros(1024, dtype=bool)
+        self.emask: dict[int, np.ndarray] = {}
+        self.ne = 0
+        self.keys: set[int] = set()
+        self._csr: tuple[list[int], list[int], list[int]] | None = None
+        self._ealive_list: list[bool] | None = None
+
+    # -------------------------------------------------------------- nodes
+    def add_nodes(self, X: np.ndarray, state: int = UNCHECKED) -> np.ndarray:
+        m = X.shape[0]
+        while self.n + m > self.Q.shape[0]:
+            cap = 2 * self.Q.shape[0]
+            self.Q = np.resize(self.Q, (cap, self.dim))
+            self.node_state = np.resize(self.node_state, cap)
+            self.alive = np.resize(self.alive, cap)
+        idx = np.arange(self.n, self.n + m)
+        self.Q[idx] = X
+        self.node_state[idx] = state
+        self.alive[idx] = True
+        self.n += m
+        return idx
+
+    def find(self, q: np.ndarray) -> int:
+        if self.n == 0:
+            return -1
+        hit = np.nonzero(self.alive[: self.n] & np.all(self.Q[: self.n] == q, axis=1))[0]
+        return int(hit[0]) if hit.size else -1
+
+    def remove_node(self, v: int) -> int:
+        self.alive[v] = False
+        self.node_state[v] = IN_COLLISION
+        a, b = self.ea[: self.ne], self.eb[: self.ne]
+        hit = np.nonzero(self.ealive[: self.ne] & ((a == v) | (b == v)))[0]
+        self.ealive[hit] = False
+        if self._ealive_list is not None:
+            for e in hit.tolist():
+                self._ealive_list[e] = False
+        return int(hit.size)
+
+    # -------------------------------------------------------------- edges
+    def metric(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        d = (X - Y) * self.w
+        return np.sqrt(np.sum(d * d, axis=-1))
+
+    def add_edges(self, A: np.ndarray, B: np.ndarray, state: int = UNCHECKED) -> np.ndarray:
+        """Add undirected edges (skipping existing ones); returns the new edge ids."""
+        A = np.asarray(A, dtype=np.int64)
+        B = np.asarray(B, dtype=np.int64)
+        lo, hi = np.minimum(A, B), np.maximum(A, B)
+        keys = lo * (1 << 31) + hi
+        keys, first = np.unique(keys, return_index=True)
+        lo, hi = lo[first], hi[first]
+        if self.keys:
+            fresh = np.fromiter((k not in self.keys for k in keys.tolist()), dtype=bool, count=keys.size)
+            lo, hi, keys = lo[fresh], hi[fresh], keys[fresh]
+        m = lo.size
+        if m == 0:
+            return np.zeros(0, dtype=np.int64)
+        while self.ne + m > self.ea.shape[0]:
+            cap = 2 * self.ea.shape[0]
+            for name in ("ea", "eb", "elen", "ecost", "estate", "ealive", "eexact"):
+                setattr(self, name, np.resize(getattr(self, name), cap))
+            old = self.estep
+            self.estep = np.full(cap, np.inf)
+            self.estep[: old.shape[0]] = old
+        idx = np.arange(self.ne, self.ne + m)
+        self.ea[idx], self.eb[idx] = lo, hi
+        D = self.Q[hi] - self.Q[lo]
+        self.elen[idx] = np.max(np.abs(D), axis=1)
+        self.ecost[idx] = np.sqrt(np.sum((D * self.w) ** 2, axis=1))
+        self.estate[idx] = state
+        self.ealive[idx] = True
+        self.estep[idx] = np.inf
+        self.eexact[idx] = False
+        self.ne += m
+        self.keys.update(keys.tolist())
+        self._csr = None
+        return idx
+
+    def edge_id(self, u: int, v: int) -> int:
+        """Id of the live edge u-v, or -1."""
+        for nb, e in self.neighbours(u):
+            if nb == v:
+                return e
+        return -1
+
+    def remove_edge(self, e: int) -> None:
+        self.ealive[e] = False
+        self.estate[e] = IN_COLLISION
+        if self._ealive_list is not None:
+            self._ealive_list[e] = False
+
+    def csr(self) -> tuple[list[int], list[int], list[int]]:
+        """(indptr, neighbour, edge id) lists over all edges (dead ones are skipped through ``ealive``)."""
+        if self._csr is None:
+            ne = self.ne
+            src = np.concatenate([self.ea[:ne], self.eb[:ne]])
+            dst = np.concatenate([self.eb[:ne], self.ea[:ne]])
+            eid = np.concatenate([np.arange(ne), np.arange(ne)])
+            order = np.argsort(src, kind="stable")
+            counts = np.bincount(src, minlength=self.n)
+            indptr = np.concatenate([[0], np.cumsum(counts)])
+            self._csr = (indptr.tolist(), dst[order].tolist(), eid[order].tolist())
+            self._ealive_list = self.ealive[:ne].tolist()
+        return self._csr
+
+    def neighbours(self, u: int) -> list[tuple[int, int]]:
+        indptr, nb, eid = self.csr()
+        alive = self._ealive_list
+        assert alive is not None
+        return [(nb[i], eid[i]) for i in range(indptr[u], indptr[u + 1]) if alive[eid[i]]]
+
+
+class LazyPRM(ob.Planner):
+    """Lazy PRM (Bohlin-Kavraki) with the paper's variable step, min-step recheck and vertex seeds.
+
+    Parameters
+    ----------
+    si : ob.SpaceInformation
+        A real-vector space; collision checks go through ``si`` (``isValid``) or, when ``si`` was built by
+        ``servoplan.planners.ompl_bridge``, through its numpy fast path (same checker).
+    options : LazyPRMOptions, optional
+    rng : numpy.random.Generator, optional
+        The only source of randomness (default: a fresh unseeded generator). ``set_rng`` replaces it.
+    name : str
+        The planner's OMPL name.
+    """
+
+    def __init__(self, si: ob.SpaceInformation, options: LazyPRMOptions | None = None,
+                 rng: np.random.Generator | None = None, name: str = "LazyPRM") -> None:
+        super().__init__(si, name)
+        self.options = options if options is not None else LazyPRMOptions()
+        self._si = si
+        self._rng = rng if rng is not None else np.random.default_rng()
+        self._events: PlannerEvents = NullEvents()
+        self._vertex_seeds: np.ndarray | Callable[[], np.ndarray] | None = None
+        self._validity = numpy_validity(si)
+        self._dim = int(si.getStateDimension())
+        self._lower, self._upper = space_bounds(si)
+        o = self.options
+        if o.heuristic == "weighted":
+            if o.joint_weights is not None:
+                if len(o.joint_weights) != self._dim:
+                    raise InvalidRequest(f"expected {self._dim} weights", field="planner_options.joint_weights")
+                w = np.asarray(o.joint_weights, dtype=float)
+            else:
+                w = np.arange(self._dim, 0, -1, dtype=float) / self._dim
+        else:
+            w = np.ones(self._dim)
+        self._w = w
+        extent = float(np.sqrt(np.sum(((self._upper - self._lower) * w) ** 2)))
+        self._range = o.range if o.range > 0 else RANGE_FACTOR * extent
+        self._g = _Graph(self._dim, w)
+        self._collision_seeds: list[np.ndarray] = []
+        self._solutions: dict[tuple[int, int], list[int]] = {}
+        self._pd_states: list[Any] = []
+        self.stats = LazyPRMStats()
+        #: per enhancement round: (kind, seed centres) with kind collision | vertex (the points nodes were sampled around)
+        self.seed_history: list[tuple[str, np.ndarray]] = []
+        self.last_path: np.ndarray | None = None
+        self.last_status = "UNKNOWN"
+
+    # ------------------------------------------------------------------ configuration
+    def set_rng(self, rng: np.random.Generator) -> None:
+        """Replace the random generator (e.g. one seeded per query)."""
+        self._rng = rng
+
+    def set_events(self, events: PlannerEvents | None) -> None:
+        """Subscribe a ``PlannerEvents`` receiver (``None``: nobody)."""
+        self._events = events if events is not None else NullEvents()
+
+    def set_vertex_seeds(self, seeds: np.ndarray | Callable[[], np.ndarray] | None) -> None:
+        """Obstacle-vertex seeds in configuration space (k, n), or a callable computing them on first use."""
+        self._vertex_seeds = seeds
+
+    @property
+    def range(self) -> float:
+        """The connection radius in use (cost metric)."""
+        return self._range
+
+    # ------------------------------------------------------------------ OMPL life cycle
+    def setup(self) -> None:
+        """OMPL set-up (nothing to precompute)."""
+        super().setup()
+
+    def clear(self) -> None:
+        """Forget everything: roadmap, seeds, cached solutions."""
+        super().clear()
+        self._g = _Graph(self._dim, self._w)
+        self._collision_seeds = []
+        self._solutions = {}
+        self._pd_states = []
+        self.seed_history = []
+
+    def clearQuery(self) -> None:  # noqa: N802 (OMPL's name)
+        """Drop the current start and goal but keep the roadmap (and its validity flags) for the next query.
+
+        OMPL's base ``Planner::clearQuery`` calls ``clear()``, so it is not called here: only the planner's input
+        states are reset. Start and goal nodes stay in the roadmap as ordinary (checked) nodes.
+        """
+        pis = self.getPlannerInputStates()
+        pis.clear()
+        pdef = self.getProblemDefinition()
+        if pdef is not None:
+            pis.use(pdef)
+
+    @property
+    def roadmap_size(self) -> tuple[int, int]:
+        """(live nodes, live edges)."""
+        g = self._g
+        return int(np.count_nonzero(g.alive[: g.n])), int(np.count_nonzero(g.ealive[: g.ne]))
+
+    def roadmap_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Live roadmap: vertices (V, n), node states (V,), edges (E, 2) into vertices, edge states (E,)."""
+        g = self._g
+        keep = np.nonzero(g.alive[: g.n])[0]
+        remap = np.full(g.n, -1, dtype=np.int64)
+        remap[keep] = np.arange(keep.size)
+        ev = np.nonzero(g.ealive[: g.ne])[0]
+        edges = np.stack([remap[g.ea[ev]], remap[g.eb[ev]]], axis=1) if ev.size else np.zeros((0, 2), np.int64)
+        return g.Q[keep].copy(), g.node_state[keep].copy(), edges, g.estate[ev].copy()
+
+    def edge_info(self, u: int, v: int) -> dict[str, Any]:
+        """State of the edge between internal nodes u and v: state, finest verified step, points checked."""
+        e = self._g.edge_id(u, v)
+        if e < 0:
+            return {"exists": False}
+        g = self._g
+        mask = g.emask.get(e)
+        return {"exists": True, "id": e, "state": int(g.estate[e]), "step": float(g.estep[e]),
+                "points_checked": int(mask.sum() - 2) if mask is not None else 0,
+                "points_total": self._nfine(e) - 1, "length": float(g.elen[e])}
+
+    def getPlannerData(self, data: ob.PlannerData) -> None:  # noqa: N802 (OMPL's name)
+        """Add the live roadmap: vertex tag 1 = checked valid, 0 = unchecked; edges between live vertices.
+
+        OMPL's ``PlannerData`` has no edge tags; edge validity flags are in ``roadmap_arrays()``.
+        """
+        V, states, E, _ = self.roadmap_arrays()
+        self._pd_states = [state_from_array(self._si.getStateSpace(), q) for q in V]
+        idx = []
+        for s, st in zip(self._pd_states, states.tolist(), strict=True):
+            idx.append(data.addVertex(ob.PlannerDataVertex(s, 1 if st == VALID else 0)))
+        for a, b in E.tolist():
+            try:
+                data.addEdge(idx[a], idx[b])
+            except TypeError:  # binding variant taking vertices
+                data.addEdge(data.getVertex(idx[a]), data.getVertex(idx[b]))
+
+    # ------------------------------------------------------------------ helpers
+    def _checks(self) -> int:
+        return int(self._validity.checks())
+
+    def _emit_roadmap(self) -> None:
+        if isinstance(self._events, NullEvents):
+            return
+        V, _, E, es = self.roadmap_arrays()
+        self._events.roadmap(V, E, es)
+
+    def _connect(self, new: np.ndarray) -> None:
+        """Edges from each node in ``new`` to its k nearest live nodes within ``range`` (no checks)."""
+        g = self._g
+        n = g.n
+        k = self.options.max_nearest_neighbors
+        if n < 2 or new.size == 0:
+            return
+        Y = g.Q[:n] * self._w
+        dead = ~g.alive[:n]
+        r2 = self._range * self._range
+        kk = min(k, n - 1)
+        As, Bs = [], []
+        tree = _kdtree() if new.size > 32 else None
+        if tree is not None:
+            live = np.nonzero(~dead)[0]
+            kq = min(kk + 1, live.size)
+            dist, nn = tree(Y[live]).query(Y[new], k=kq, distance_upper_bound=self._range)
+            dist, nn = dist.reshape(new.size, kq), nn.reshape(new.size, kq)
+            ok = np.isfinite(dist)
+            nn = np.where(ok, live[np.minimum(nn, live.size - 1)], -1)
+            ok &= nn != new[:, None]
+            # keep the k nearest other nodes per row (the row's own node is among the kq found)
+            ok &= np.cumsum(ok, axis=1) <= kk
+            As.append(np.repeat(new, kq)[ok.ravel()])
+            Bs.append(nn.ravel()[ok.ravel()])
+        for lo in range(0, new.size if tree is None else 0, 256):
+            rows = new[lo: lo + 256]
+            X = Y[rows]
+            # squared distances dimension by dimension: no BLAS call (its threads thrash on a loaded machine)
+            D = np.zeros((rows.size, n))
+            for j in range(self._dim):
+                diff = np.subtract.outer(X[:, j], Y[:, j])
+                diff *= diff
+                D += diff
+            D[np.arange(rows.size), rows] = np.inf
+            if dead.any():
+                D[:, dead] = np.inf
+            nn = np.argpartition(D, kk - 1, axis=1)[:, :kk] if kk < n else np.argsort(D, axis=1)[:, :kk]
+            dn = np.take_along_axis(D, nn, axis=1)
+            ok = dn <= r2
+            As.append(np.repeat(rows, kk)[ok.ravel()])
+            Bs.append(nn.ravel()[ok.ravel()])
+        A, B = np.concatenate(As), np.concatenate(Bs)
+        if A.size:
+            g.add_edges(A, B)
+
+    def _add_nodes(self, X: np.ndarray, state: int = UNCHECKED) -> np.ndarray:
+        X = np.clip(X, self._lower, self._upper)
+        idx = self._g.add_nodes(X, state)
+        self._connect(idx)
+        return idx
+
+    def _query_node(self, q: np.ndarray) -> int:
+        v = self._g.find(q)
+        if v >= 0:
+            self._g.node_state[v] = VALID
+            return v
+        return int(self._add_nodes(q[None, :], VALID)[0])
+
+    def _nfine(self, e: int) -> int:
+        """Intervals of edge ``e`` at the finest level: ceil(L / certify_step) (at least 1)."""
+        L = float(self._g.elen[e])
+        return max(1, math.ceil(L / self.options.certify_step - 1e-9))
+
+    def _check_edge(self, e: int, step: float, forward: bool, ptc: Any) -> tuple[bool, np.ndarray | None, bool]:
+        """Verify edge ``e`` at ``step``, resuming from the points it already verified.
+
+        Returns (valid so far, first colliding point walking in the path's direction or None, interrupted).
+        """
+        g = self._g
+        N = self._nfine(e)
+        if N <= 1:
+            g.estep[e] = 0.0
+            g.estate[e] = VALID
+            return True, None, False
+        h = float(g.elen[e]) / N
+        k = max(1, int(step / h + 1e-9)) if step > self.options.certify_step else 1
+        mask = g.emask.get(e)
+        if mask is None:
+            mask = np.zeros(N + 1, dtype=bool)
+            mask[0] = mask[N] = True
+            g.emask[e] = mask
+        idx = np.arange(k, N, k)
+        idx = idx[~mask[idx]]
+        if not forward:
+            idx = idx[::-1]
+        a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
+        lo, size = 0, 8  # growing chunks: early exit on colliding edges, batches on long free ones
+        while lo < idx.size:
+            if lo and ptc.eval():
+                return True, None, True
+            chunk = idx[lo: lo + size]
+            lo += size
+            size = min(CHUNK, 2 * size)
+            P = a + (chunk / N)[:, None] * (b - a)
+            ok = self._validity.valid_batch(P)
+            if not ok.all():
+                bad = int(np.argmin(ok))
+                mask[chunk[:bad]] = True
+                return False, P[bad].copy(), False
+            mask[chunk] = True
+        g.estep[e] = min(float(g.estep[e]), k * h)
+        if k == 1:
+            g.estate[e] = VALID
+        return True, None, False
+
+    def _certify_edge(self, e: int, forward: bool, ptc: Any) -> tuple[bool, np.ndarray | None, bool]:
+        """Verify edge ``e`` at ``certify_step`` (exactly, when the checker's segment test is exact)."""
+        g = self._g
+        if g.eexact[e] or (g.estate[e] == VALID and not self._validity.exact):
+            return True, None, False
+        a, b = int(g.ea[e]), int(g.eb[e])
+        res = self._validity.exact_first_collision(g.Q[a], g.Q[b]) if forward else \
+            self._validity.exact_first_collision(g.Q[b], g.Q[a])
+        if res is not None:
+            valid, _, hit = res
+            if valid:
+                g.eexact[e] = True
+                g.estate[e] = VALID
+                g.estep[e] = 0.0
+                return True, None, False
+            return False, None if hit is None else np.asarray(hit, dtype=float), False
+        return self._check_edge(e, self.options.certify_step, forward, ptc)
+
+    def _segment_ok(self, qa: np.ndarray, qb: np.ndarray) -> bool:
+        """A new straight segment qa -> qb (not a roadmap edge): coarse points first, then ``certify_step``/exact."""
+        o = self.options
+        L = float(np.max(np.abs(qb - qa)))
+        N = max(1, math.ceil(L / o.certify_step - 1e-9))
+        if N > 1:
+            k = max(1, int(o.initial_step / (L / N) + 1e-9))
+            coarse = np.arange(k, N, k)
+            if coarse.size and not self._validity.valid_batch(qa + (coarse / N)[:, None] * (qb - qa)).all():
+                return False
+        res = self._validity.exact_first_collision(qa, qb)
+        if res is not None:
+            return bool(res[0])
+        if N <= 1:
+            return True
+        fine = np.arange(1, N)
+        fine = fine[fine % k != 0]
+        for lo in range(0, fine.size, CHUNK):
+            chunk = fine[lo: lo + CHUNK]
+            if not self._validity.valid_batch(qa + (chunk / N)[:, None] * (qb - qa)).all():
+                return False
+        return True
+
+    def _astar(self, s: int, t: int, ptc: Any) -> tuple[list[int] | None, bool]:
+        """Shortest path s -> t on the live roadmap (A*, heuristic = metric distance to t); (path, interrupted)."""
+        g = self._g
+        indptr, nb, eid = g.csr()
+        alive = g._ealive_list
+        assert alive is not None
+        cost = g.ecost[: g.ne].tolist()
+        H = g.metric(g.Q[: g.n], g.Q[t]).tolist()
+        best = {s: 0.0}
+        parent = {s: -1}
+        closed = set()
+        heap = [(H[s], 0.0, s)]
+        pops = 0
+        while heap:
+            _, gu, u = heapq.heappop(heap)
+            if u in closed:
+                continue
+            if u == t:
+                path = [t]
+                while parent[path[-1]] >= 0:
+                    path.append(parent[path[-1]])
+                return path[::-1], False
+            closed.add(u)
+            pops += 1
+            if pops % 512 == 0 and ptc.eval():
+                return None, True
+            for i in range(indptr[u], indptr[u + 1]):
+                e = eid[i]
+                if not alive[e]:
+                    continue
+                v = nb[i]
+                if v in closed:
+                    continue
+                nv = gu + cost[e]
+                if nv < best.get(v, math.inf):
+                    best[v] = nv
+                    parent[v] = u
+                    heapq.heappush(heap, (nv + H[v], nv, v))
+        return None, False
+
+    def _path_edges(self, path: list[int]) -> list[tuple[int, bool]]:
+        g = self._g
+        out = []
+        for u, v in zip(path[:-1], path[1:], strict=True):
+            e = g.edge_id(u, v)
+            out.append((e, int(g.ea[e]) == u))
+        return out
+
+    def _shortcut(self, path: list[int], ptc: Any) -> list[int]:
+        """Greedy vertex reduction: from each kept node, jump to the farthest later node reachable by a verified
+        straight segment (added to the roadmap as a valid edge). At most 2 x len(path) segment attempts."""
+        g = self._g
+        out = [path[0]]
+        i = 0
+        budget = 2 * len(path)
+        last = len(path) - 1
+        while i < last:
+            nxt = i + 1
+            for j in range(last, i + 1, -1):
+                if budget <= 0 or ptc.eval():
+                    break
+                u, v = path[i], path[j]
+                if min(u, v) * (1 << 31) + max(u, v) in g.keys:
+                    continue  # a live edge would be on the A* path already; a removed one collides
+                budget -= 1
+                if self._segment_ok(g.Q[u], g.Q[v]):
+                    e = g.add_edges(np.array([u]), np.array([v]), VALID)
+                    if e.size:
+                        g.estep[e] = 0.0
+                        g.eexact[e] = self._validity.exact
+                    nxt = j
+                    break
+            out.append(path[nxt])
+            i = nxt
+        return out
+
+    def _vertex_seed_array(self) -> np.ndarray:
+        vs = self._vertex_seeds
+        if callable(vs):
+            vs = np.asarray(vs(), dtype=float).reshape(-1, self._dim)
+            self._vertex_seeds = vs
+        if vs is None:
+            return np.zeros((0, self._dim))
+        return np.asarray(vs, dtype=float).reshape(-1, self._dim)
+
+    def _enhance(self) -> None:
+        """Node enhancement: uniform nodes + Gaussian nodes around collision seeds and obstacle-vertex seeds."""
+        o, rng = self.options, self._rng
+        sigma = o.seed_spread * (self._upper - self._lower)
+        batches: list[tuple[str, np.ndarray]] = []
+        if o.enhance_uniform:
+            batches.append(("uniform", rng.uniform(self._lower, self._upper, size=(o.enhance_uniform, self._dim))))
+        if o.collision_seeds and o.nodes_per_seed and self._collision_seeds:
+            S = np.array(self._collision_seeds[-MAX_COLLISION_SEEDS:])
+            self.seed_history.append(("collision", S.copy()))
+            X = np.repeat(S, o.nodes_per_seed, axis=0)
+            batches.append(("collision", X + rng.normal(0.0, 1.0, X.shape) * sigma))
+            self._collision_seeds = []
+        if o.vertex_seeds and o.nodes_per_vertex and o.max_vertex_seeds:
+            V = self._vertex_seed_array()
+            if V.shape[0] > o.max_vertex_seeds:
+                V = V[rng.choice(V.shape[0], o.max_vertex_seeds, replace=False)]
+            if V.shape[0]:
+                self.seed_history.append(("vertex", V.copy()))
+                X = np.repeat(V, o.nodes_per_vertex, axis=0)
+                batches.append(("vertex", X + rng.normal(0.0, 1.0, X.shape) * sigma))
+        for kind, X in batches:
+            X = np.clip(X, self._lower, self._upper)
+            self._g.add_nodes(X)
+            self._events.seeds(X.copy(), kind)
+        if batches:
+            total = sum(X.shape[0] for _, X in batches)
+            self._connect(np.arange(self._g.n - total, self._g.n))
+        self.stats.enhancements += 1
+
+    def _status(self, kind: Any, name: str) -> ob.PlannerStatus:
+        self.last_status = name
+        return ob.PlannerStatus(kind)
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, ptc: ob.PlannerTerminationCondition) -> ob.PlannerStatus:  # noqa: C901
+        """Plan from the problem's start to its goal state until ``ptc`` says stop (polled in every loop)."""
+        t_start = time.perf_counter()
+        self.stats = st = LazyPRMStats()
+        checks0 = self._checks()
+        self.last_path = None
+        try:
+            return self._solve(ptc, st)
+        finally:
+            st.collision_checks = self._checks() - checks0
+            st.nodes, st.edges = self.roadmap_size
+            st.extra["time_s"] = time.perf_counter() - t_start
+
+    def _solve(self, ptc: Any, st: LazyPRMStats) -> ob.PlannerStatus:  # noqa: C901
+        o = self.options
+        g = self._g
+        pis = self.getPlannerInputStates()
+        pis.restart()
+        s_state = pis.nextStart()
+        if s_state is None:
+            log.warning("%s: no valid start state", self.getName())
+            return self._status(_PS.INVALID_START, "INVALID_START")
+        q_s = array_from_state(s_state, self._dim)
+        g_state = pis.nextGoal(ptc)
+        if g_state is None:
+            log.warning("%s: no goal state (a GoalState is needed)", self.getName())
+            return self._status(_PS.INVALID_GOAL, "INVALID_GOAL")
+        q_g = array_from_state(g_state, self._dim)
+        tc = time.perf_counter()
+        s_ok = bool(self._validity.valid(q_s))
+        g_ok = bool(self._validity.valid(q_g))
+        st.collision_s += time.perf_counter() - tc
+        if not s_ok:
+            log.info("%s: start state is invalid", self.getName())
+            return self._status(_PS.INVALID_START, "INVALID_START")
+        if not g_ok:
+            log.info("%s: goal state is invalid", self.getName())
+            return self._status(_PS.INVALID_GOAL, "INVALID_GOAL")
+
+        tr = time.perf_counter()
+        st.reused_roadmap = g.n > 0
+        if g.n == 0:
+            X = self._rng.uniform(self._lower, self._upper, size=(o.initial_nodes, self._dim))
+            g.add_nodes(X)
+            self._connect(np.arange(g.n))
+        s = self._query_node(q_s)
+        t = self._query_node(q_g)
+        st.roadmap_s += time.perf_counter() - tr
+        self._emit_roadmap()
+
+        memo = self._solutions.get((s, t))
+        if memo is not None and self._path_certified(memo):
+            return self._succeed(memo, st)
+        if s == t:
+            return self._succeed([s, s], st)
+
+        n = 0  # candidate paths examined: the iteration of f_ss(n)
+        iterations = 0
+        while True:
+            if ptc.eval():
+                return self._status(_PS.TIMEOUT, "TIMEOUT")
+            iterations += 1
+            if iterations > o.max_iterations:
+                log.info("%s: gave up after %d iterations", self.getName(), o.max_iterations)
+                return self._status(_PS.ABORT, "ABORT")
+            ts = time.perf_counter()
+            path, stopped = self._astar(s, t, ptc)
+            st.search_s += time.perf_counter() - ts
+            if stopped:
+                return self._status(_PS.TIMEOUT, "TIMEOUT")
+            if path is None:
+                te = time.perf_counter()
+                self._enhance()
+                st.enhancement_s += time.perf_counter() - te
+                self._emit_roadmap()
+                continue
+            st.candidates += 1
+            # --- nodes first (all at once)
+            tc = time.perf_counter()
+            unchecked = [v for v in path if g.node_state[v] == UNCHECKED]
+            if unchecked:
+                ok = self._validity.valid_batch(g.Q[unchecked])
+                for v, good in zip(unchecked, ok.tolist(), strict=True):
+                    if good:
+                        g.node_state[v] = VALID
+                    else:
+                        st.removed_edges += g.remove_node(v)
+                        st.removed_nodes += 1
+                if not ok.all():
+                    st.collision_s += time.perf_counter() - tc
+                    self._events.candidate(g.Q[path].copy(), False)
+                    n += 1
+                    continue
+            # --- edges at f_ss(n), from start to goal, stop at the first collision
+            step = o.step_for(n)
+            failed = False
+            for e, forward in self._path_edges(path):
+                if ptc.eval():
+                    st.collision_s += time.perf_counter() - tc
+                    return self._status(_PS.TIMEOUT, "TIMEOUT")
+                if g.estate[e] == VALID or g.estep[e] <= step:
+                    continue
+                ok, hit, stopped = self._check_edge(e, step, forward, ptc)
+                if stopped:
+                    st.collision_s += time.perf_counter() - tc
+                    return self._status(_PS.TIMEOUT, "TIMEOUT")
+                if not ok:
+                    self._drop_edge(e, hit, st)
+                    failed = True
+                    break
+            st.collision_s += time.perf_counter() - tc
+            n += 1
+            if failed:
+                self._events.candidate(g.Q[path].copy(), False)
+                continue
+            # --- feasible at f_ss(n): shorten, then certify at the minimum step
+            tc = time.perf_counter()
+            if o.shortcut and len(path) > 2:
+                path = self._shortcut(path, ptc)
+            if o.final_min_step_check:
+                for e, forward in self._path_edges(path):
+                    if ptc.eval():
+                        st.collision_s += time.perf_counter() - tc
+                        return self._status(_PS.TIMEOUT, "TIMEOUT")
+                    ok, hit, stopped = self._certify_edge(e, forward, ptc)
+                    if stopped:
+                        st.collision_s += time.perf_counter() - tc
+                        return self._status(_PS.TIMEOUT, "TIMEOUT")
+                    if not ok:
+                        self._drop_edge(e, hit, st)
+                        failed = True
+                        break
+            st.collision_s += time.perf_counter() - tc
+            if failed:
+                self._events.candidate(g.Q[path].copy(), False)
+                continue
+            self._solutions[(s, t)] = list(path)
+            return self._succeed(path, st)
+
+    def _drop_edge(self, e: int, hit: np.ndarray | None, st: LazyPRMStats) -> None:
+        self._g.remove_edge(e)
+        st.removed_edges += 1
+        if hit is not None:
+            self._collision_seeds.append(hit)
+
+    def _path_certified(self, path: list[int]) -> bool:
+        g = self._g
+        if not all(g.alive[v] for v in path):
+            return False
+        for u, v in zip(path[:-1], path[1:], strict=True):
+            e = g.edge_id(u, v)
+            if e < 0 or g.estate[e] != VALID:
+                return False
+            if self._validity.exact and not g.eexact[e] and self.options.final_min_step_check:
+                return False
+        return True
+
+    def _succeed(self, path: list[int], st: LazyPRMStats) -> ob.PlannerStatus:
+        g = self._g
+        P = g.Q[path].copy()
+        if len(path) == 2 and path[0] == path[1]:
+            P = P[:1].repeat(2, axis=0)
+        self.last_path = P
+        self._events.candidate(P.copy(), True)
+        geo = og.PathGeometric(self._si)
+        tmp = self._si.allocState()
+        for q in P.tolist():
+            for i, v in enumerate(q):
+                tmp[i] = v
+            geo.append(tmp)  # PathGeometric stores a copy
+
+        self.getProblemDefinition().addSolutionPath(geo)
+        return self._status(_PS.EXACT_SOLUTION, "EXACT_SOLUTION")

@@ -1,0 +1,243 @@
+"""The only place where planners meet a collision checker: OMPL state space, validity checker, motion validator.
+
+Every planner (ours and OMPL's) runs on the ``SpaceInformation`` built here, so they all see the same
+validity checker and the same motion validator:
+
+Motion resolution
+    ``MaxNormMotionValidator`` checks q0 -> q1 at the points q0 + (i/n)(q1 - q0), i = 1..n,
+    n = ceil(max_i |q1_i - q0_i| / step) with ``step`` = 0.01 rad by default (a **max-norm** step: no joint
+    moves more than ``step`` between two checked points). q0 is assumed valid (OMPL's convention). For the
+    planar point robot the checker's segment test is exact and ``step`` is not needed. OMPL's own
+    ``DiscreteMotionValidator`` steps by the L2 distance instead; it is not used here.
+
+Fast path for our Lazy PRM
+    ``CheckerValidity`` (the ``ob.StateValidityChecker``) also exposes numpy methods (``valid_batch``,
+    ``exact_first_collision``) so the Lazy PRM can check many interpolated points per call without allocating
+    OMPL states. A planner finds them with ``numpy_validity(si)``, which falls back to ``si.isValid`` state by
+    state for any other ``SpaceInformation``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from ompl import base as ob
+
+from servoplan.errors import InvalidRequest
+
+#: the contract's default motion resolution (rad for arms, map units for point2d), max-norm
+DEFAULT_STEP = 0.01
+
+
+def state_from_array(space: ob.StateSpace, q: np.ndarray) -> Any:
+    """A newly allocated OMPL state of ``space`` holding ``q`` (n,)."""
+    s = space.allocState()
+    for i, v in enumerate(np.asarray(q, dtype=float).tolist()):
+        s[i] = v
+    return s
+
+
+def array_from_state(state: Any, n: int) -> np.ndarray:
+    """The values of an OMPL real-vector state as a float array (n,)."""
+    return np.fromiter((state[i] for i in range(n)), dtype=float, count=n)
+
+
+def path_array(path: Any, n: int) -> np.ndarray:
+    """The states of an ``og.PathGeometric`` as an (k, n) array."""
+    return np.array([array_from_state(s, n) for s in path.getStates()], dtype=float).reshape(-1, n)
+
+
+class CheckerValidity(ob.StateValidityChecker):
+    """``isValid(state)`` over a servoplan checker (``CollisionChecker`` or ``PlanarChecker``), plus numpy access."""
+
+    def __init__(self, si: ob.SpaceInformation, checker: Any) -> None:
+        super().__init__(si)
+        self._checker = checker
+        self._n = int(checker.nq)
+        self.exact = bool(getattr(checker, "exact_motions", False))
+
+    def isValid(self, state: Any) -> bool:  # noqa: N802 (OMPL's name)
+        """Validity of one OMPL state (limits and collisions)."""
+        return bool(self._checker.is_valid(array_from_state(state, self._n)))
+
+    # ---- numpy fast path (used by our Lazy PRM through ``numpy_validity``)
+    @property
+    def dimension(self) -> int:
+        """Configuration dimension."""
+        return self._n
+
+    def valid(self, q: np.ndarray) -> bool:
+        """Validity of one configuration (n,)."""
+        return bool(self._checker.is_valid(q))
+
+    def valid_batch(self, Q: np.ndarray) -> np.ndarray:
+        """Validity (m,) of configurations (m, n)."""
+        if Q.shape[0] == 1:
+            return np.array([self._checker.is_valid(Q[0])], dtype=bool)
+        return np.asarray(self._checker.is_valid_batch(Q), dtype=bool)
+
+    def exact_first_collision(self, q0: np.ndarray, q1: np.ndarray) -> tuple[bool, float, np.ndarray | None] | None:
+        """``(valid, fraction, first_invalid)`` of an exact segment test, or ``None`` if the checker samples."""
+        if not self.exact:
+            return None
+        m = self._checker.first_collision(q0, q1)
+        return bool(m.valid), float(m.fraction), m.first_invalid
+
+    def checks(self) -> int:
+        """Configurations the checker has evaluated so far (its counter), plus exact motion tests."""
+        c = self._checker.counters
+        return int(c.configs) + (int(c.motions) if self.exact else 0)
+
+
+class MaxNormMotionValidator(ob.MotionValidator):
+    """``checkMotion(s1, s2)`` at a max-norm ``step`` (rad) through the checker's ``first_collision``."""
+
+    def __init__(self, si: ob.SpaceInformation, checker: Any, step: float = DEFAULT_STEP) -> None:
+        super().__init__(si)
+        self._checker = checker
+        self._n = int(checker.nq)
+        self.step = float(step)
+        self.valid_count = 0
+        self.invalid_count = 0
+
+    def checkMotion(self, s1: Any, s2: Any, *last_valid: Any) -> bool:  # noqa: N802 (OMPL's name)
+        """Validity of the straight motion s1 -> s2 (s1 assumed valid); fills ``lastValid`` when OMPL passes it."""
+        q0 = array_from_state(s1, self._n)
+        q1 = array_from_state(s2, self._n)
+        m = self._checker.first_collision(q0, q1, self.step)
+        if m.valid:
+            self.valid_count += 1
+        else:
+            self.invalid_count += 1
+            if last_valid:
+                _fill_last_valid(last_valid[0], m, self._n)
+        return bool(m.valid)
+
+
+def _fill_last_valid(pair: Any, m: Any, n: int) -> None:
+    """Best effort: OMPL's ``std::pair<State*, double>`` out-argument (time along the motion, state)."""
+    try:
+        frac = max(0.0, float(m.fraction) - 1e-9)
+        if pair.first is not None:
+            for i, v in enumerate(np.asarray(m.last_valid, dtype=float).tolist()):
+                pair.first[i] = v
+        pair.second = frac
+    except (AttributeError, TypeError):
+        pass
+
+
+@dataclass
+class PlanningContext:
+    """One robot-in-scene as OMPL sees it: the space, the ``SpaceInformation`` and the checker behind them."""
+
+    checker: Any
+    space: ob.RealVectorStateSpace
+    si: ob.SpaceInformation
+    validity: CheckerValidity
+    motion: MaxNormMotionValidator
+    step: float
+
+    @property
+    def nq(self) -> int:
+        """Configuration dimension."""
+        return int(self.checker.nq)
+
+    def state(self, q: np.ndarray) -> Any:
+        """An OMPL state holding ``q``."""
+        return state_from_array(self.space, q)
+
+    def array(self, state: Any) -> np.ndarray:
+        """The values of an OMPL state."""
+        return array_from_state(state, self.nq)
+
+    def checks(self) -> int:
+        """Collision checks spent so far on this checker."""
+        return self.validity.checks()
+
+    def segment_valid(self, q0: np.ndarray, q1: np.ndarray, step: float | None = None) -> bool:
+        """The straight segment q0 -> q1 is valid at ``step`` (default: this context's resolution)."""
+        return bool(self.checker.check_motion(q0, q1, self.step if step is None else step))
+
+
+def make_context(checker: Any, step: float = DEFAULT_STEP) -> PlanningContext:
+    """Build the OMPL real-vector space (the checker's bounds), ``SpaceInformation``, validity and motion checks.
+
+    Parameters
+    ----------
+    checker : ``CollisionChecker`` or ``PlanarChecker`` (``nq``, ``lower``, ``upper``, ``is_valid``, ...).
+    step : motion-check resolution, max-norm, rad (map units for point2d), > 0.
+    """
+    if not (isinstance(step, int | float) and math.isfinite(step) and step > 0):
+        raise InvalidRequest("must be a positive number", field="step")
+    n = int(checker.nq)
+    lower = np.asarray(checker.lower, dtype=float)
+    upper = np.asarray(checker.upper, dtype=float)
+    space = ob.RealVectorStateSpace(n)
+    bounds = ob.RealVectorBounds(n)
+    for i in range(n):
+        bounds.setLow(i, float(lower[i]))
+        bounds.setHigh(i, float(upper[i]))
+    space.setBounds(bounds)
+    si = ob.SpaceInformation(space)
+    validity = CheckerValidity(si, checker)
+    motion = MaxNormMotionValidator(si, checker, step)
+    si.setStateValidityChecker(validity)
+    si.setMotionValidator(motion)
+    si.setup()
+    return PlanningContext(checker=checker, space=space, si=si, validity=validity, motion=motion, step=float(step))
+
+
+class _GenericValidity:
+    """numpy view of any ``SpaceInformation``'s ``isValid`` (slow: one OMPL state per configuration)."""
+
+    exact = False
+
+    def __init__(self, si: ob.SpaceInformation) -> None:
+        self._si = si
+        self._space = si.getStateSpace()
+        self._n = int(si.getStateDimension())
+        self._state = self._space.allocState()
+        self._count = 0
+
+    @property
+    def dimension(self) -> int:
+        return self._n
+
+    def valid(self, q: np.ndarray) -> bool:
+        for i, v in enumerate(q.tolist()):
+            self._state[i] = v
+        self._count += 1
+        return bool(self._si.isValid(self._state))
+
+    def valid_batch(self, Q: np.ndarray) -> np.ndarray:
+        return np.array([self.valid(q) for q in Q], dtype=bool)
+
+    def exact_first_collision(self, q0: np.ndarray, q1: np.ndarray) -> None:
+        return None
+
+    def checks(self) -> int:
+        return self._count
+
+
+def numpy_validity(si: ob.SpaceInformation) -> Any:
+    """The numpy validity interface of ``si``: the bridge's ``CheckerValidity`` or a generic ``isValid`` wrapper."""
+    svc = si.getStateValidityChecker()
+    if isinstance(svc, CheckerValidity):
+        return svc
+    return _GenericValidity(si)
+
+
+def space_bounds(si: ob.SpaceInformation) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds (n,) of a real-vector ``SpaceInformation``."""
+    space = si.getStateSpace()
+    b = space.getBounds()
+    n = int(si.getStateDimension())
+    return np.array([b.low[i] for i in range(n)], dtype=float), np.array([b.high[i] for i in range(n)], dtype=float)
+
+
+#: a zero-argument stop rule
+StopFn = Callable[[], bool]

@@ -1,0 +1,713 @@
+"""CollisionChecker: joint limits, robot-obstacle and self collision for one robot in one scene (Pinocchio + coal).
+
+The checker owns one geometry model = the robot's collision geometry (SRDF pairs removed, capsules merged)
+plus the scene's solids attached to the world, and its own ``pin.Data``/``GeometryData`` reused by every call.
+Self pairs come from the robot model; every moving robot geometry is paired with every obstacle and with the
+floor (a 2 m slab whose top face is the floor plane, or a coal half-space). Geometry fixed to the world
+(``base_link``) is tested against the obstacles once, at construction: it cannot move. Scene boxes that tile a
+larger box (walls of cubes) are merged into it. A broad phase (a Pinocchio ``BroadPhaseManager``: naive AABB
+pairs for primitive robots, SSaP with meshes, the measured fastest) prunes the narrow-phase pairs;
+``CollisionOptions(broad_phase=False)`` runs the plain all-pairs ``computeCollisions`` (the reference).
+Batches run through ``computeCollisionsInParallel`` on a manager pool or a loop, whichever measures faster.
+
+Conventions: ``q`` in radians, shape (nq,); batches (n, nq); distances in metres. Interpolated motion checks
+visit q0 + (i/n)(q1 - q0), i = 1..n, n = ceil(max|q1 - q0| / step) (max-norm step); q0 is assumed checked.
+A checker is not thread-safe (it reuses its data): use one per thread or process.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from servoplan.errors import InvalidRequest
+from servoplan.robot.model import RobotModel
+from servoplan.robot.scene import Obstacle, Scene
+
+#: name prefix of scene geometry inside the checker's geometry model
+OBSTACLE_PREFIX = "obstacle/"
+#: name of the floor geometry
+FLOOR_NAME = "floor"
+#: the floor slab's size when ``floor_shape="box"`` (m): its top face is the floor plane
+FLOOR_BOX = (50.0, 50.0, 2.0)
+
+
+#: broad-phase managers by option name -> Pinocchio class name
+MANAGERS = {
+    "naive": "BroadPhaseManager_NaiveCollisionManager",
+    "ssap": "BroadPhaseManager_SSaPCollisionManager",
+    "sap": "BroadPhaseManager_SaPCollisionManager",
+    "dynamic_aabb": "BroadPhaseManager_DynamicAABBTreeCollisionManager",
+    "interval_tree": "BroadPhaseManager_IntervalTreeCollisionManager",
+    "tree_ssap": "TreeBroadPhaseManager_SSaPCollisionManager",
+    "tree_dynamic_aabb": "TreeBroadPhaseManager_DynamicAABBTreeCollisionManager",
+}
+#: batch back-ends: a thread pool of broad-phase managers, or the single-configuration path in a loop
+BATCH_MODES = ("auto", "pool", "tree_pool", "loop")
+FLOOR_SHAPES = ("box", "halfspace")
+#: in ``batch_mode="auto"``, re-measure the batch back-ends every this many batches
+RECALIBRATE = 64
+
+
+@dataclass(frozen=True)
+class CollisionOptions:
+    """How the checker runs (every choice gives the same verdicts; they differ in speed).
+
+    Parameters
+    ----------
+    broad_phase : bool
+        Prune pairs with a broad phase (default); ``False`` = plain all-pairs ``computeCollisions`` (reference).
+    manager : str
+        Broad-phase manager: ``auto`` (measured fastest: ``naive`` for primitive robots, ``ssap`` with meshes),
+        or one of ``MANAGERS``.
+    threads : int
+        Threads for ``is_valid_batch`` (1..64, default 2).
+    batch_mode : str
+        ``auto`` (with threads > 1: times the back-ends on the first large batch, and every ``RECALIBRATE``
+        batches, and keeps the fastest), ``pool`` (Pinocchio's ``BroadPhaseManagerPool`` +
+        ``computeCollisionsInParallel`` on ``threads``), ``tree_pool`` (its tree variant) or ``loop`` (the
+        single-configuration broad phase in a loop, one thread).
+    batch_min : int
+        Batches smaller than this are checked one configuration at a time (0..1e6, default 64).
+    floor_shape : str
+        The floor as a ``box`` (50 m x 50 m x 2 m slab under ``z``; fast against meshes) or a coal ``halfspace``.
+    merge_boxes : bool
+        Merge scene boxes that tile a larger box exactly (e.g. walls of cubes) into that box (default); the solid
+        is the same, the broad phase has fewer objects.
+    """
+
+    broad_phase: bool = True
+    manager: str = "auto"
+    threads: int = 2
+    batch_mode: str = "auto"
+    batch_min: int = 64
+    floor_shape: str = "box"
+    merge_boxes: bool = True
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.broad_phase, bool):
+            raise InvalidRequest("must be true or false", field="options.broad_phase")
+        if self.manager != "auto" and self.manager not in MANAGERS:
+            raise InvalidRequest(f"must be auto or one of {', '.join(MANAGERS)}", field="options.manager")
+        if not isinstance(self.threads, int) or not 1 <= self.threads <= 64:
+            raise InvalidRequest("must be an integer in [1, 64]", field="options.threads")
+        if self.batch_mode not in BATCH_MODES:
+            raise InvalidRequest(f"must be one of {', '.join(BATCH_MODES)}", field="options.batch_mode")
+        if not isinstance(self.batch_min, int) or not 0 <= self.batch_min <= 1_000_000:
+            raise InvalidRequest("must be an integer in [0, 1000000]", field="options.batch_min")
+        if not isinstance(self.merge_boxes, bool):
+            raise InvalidRequest("must be true or false", field="options.merge_boxes")
+        if self.floor_shape not in FLOOR_SHAPES:
+            raise InvalidRequest(f"must be one of {', '.join(FLOOR_SHAPES)}", field="options.floor_shape")
+
+
+@dataclass
+class CheckCounters:
+    """What a checker has spent: configurations checked, motion checks, distance queries, seconds inside."""
+
+    configs: int = 0
+    motions: int = 0
+    distances: int = 0
+    time_s: float = 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        """The counters as a JSON object."""
+        return {"configs": self.configs, "motions": self.motions, "distances": self.distances,
+                "time_s": self.time_s}
+
+
+@dataclass
+class MotionCheck:
+    """Result of a discretised motion check from q0 to q1.
+
+    ``first_invalid`` is the first interpolated point (walking from q0) that is in collision or outside the
+    limits, ``fraction`` its position in [0, 1] (1.0 if valid), ``last_valid`` the point before it (q1 when
+    valid), ``checks`` the configurations evaluated.
+    """
+
+    valid: bool
+    first_invalid: np.ndarray | None
+    fraction: float
+    last_valid: np.ndarray
+    checks: int
+
+
+@dataclass(frozen=True)
+class CheckedPair:
+    """A geometry pair the checker tests, by geometry and link names (for reports and brute-force tests)."""
+
+    first: str
+    second: str
+    first_link: str
+    second_link: str
+    kind: str = field(default="self")  # "self" | "obstacle" | "floor"
+
+
+def obstacle_geometry(
+    ob: Obstacle, field_name: str = "scene.obstacles", base_dir: Path | None = None
+) -> coal.CollisionGeometry:
+    """The coal geometry of a scene obstacle (box, sphere, cylinder along local z, mesh file).
+
+    A relative mesh path resolves against ``base_dir`` (default: the working directory).
+    """
+    if ob.shape == "box":
+        size = [float(v) for v in (ob.size or [])]
+        if len(size) != 3 or min(size) <= 0 or not all(math.isfinite(v) for v in size):
+            raise InvalidRequest("box sizes must be 3 positive numbers", field=f"{field_name}.size")
+        return coal.Box(*size)
+    if ob.shape == "sphere":
+        if ob.radius is None or not ob.radius > 0 or not math.isfinite(ob.radius):
+            raise InvalidRequest("radius must be positive", field=f"{field_name}.radius")
+        return coal.Sphere(float(ob.radius))
+    if ob.shape == "cylinder":
+        if ob.radius is None or not ob.radius > 0 or not math.isfinite(ob.radius):
+            raise InvalidRequest("radius must be positive", field=f"{field_name}.radius")
+        if ob.length is None or not ob.length > 0 or not math.isfinite(ob.length):
+            raise InvalidRequest("length must be positive", field=f"{field_name}.length")
+        return coal.Cylinder(float(ob.radius), float(ob.length))
+    if ob.shape == "mesh":
+        path = Path(ob.mesh or "")
+        if not path.is_absolute() and base_dir is not None:
+            path = Path(base_dir) / path
+        if not path.is_file():
+            raise InvalidRequest(f"mesh file not found: {path}", field=f"{field_name}.mesh")
+        scale = np.asarray(ob.scale if ob.scale is not None else [1.0, 1.0, 1.0], dtype=float)
+        try:
+            return coal.MeshLoader().load(str(path), scale)
+        except Exception as exc:  # coal raises plain RuntimeErrors/ValueErrors for unreadable files
+            raise InvalidRequest(f"cannot load mesh {path}: {exc}", field=f"{field_name}.mesh") from None
+    raise InvalidRequest(f"unknown shape '{ob.shape}'", field=f"{field_name}.shape")
+
+
+def merge_tiling_boxes(
+    boxes: list[tuple[str, np.ndarray, np.ndarray]], tol: float = 1e-9
+) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """Merge boxes whose union is exactly a box: same orientation, same extent on two axes, touching on the third.
+
+    Parameters
+    ----------
+    boxes : list of (name, T (4, 4) world pose of the centre, size (3,) full edge lengths)
+
+    Returns
+    -------
+    list of (name, T, size)
+        A merged box is named after its first member plus ``+N`` (N more merged). Repeated until no pair merges
+        (walls of cubes -> one box).
+    """
+    items = [(name, np.asarray(T, dtype=float), np.asarray(size, dtype=float)) for name, T, size in boxes]
+    members = [1] * len(items)
+    if len(items) > 400:  # quadratic passes: leave very large scenes alone
+        return items
+    changed = True
+    while changed:
+        changed = False
+        for a, b in itertools.combinations(range(len(items)), 2):
+            na, Ta, sa = items[a]
+            nb, Tb, sb = items[b]
+            R = Ta[:3, :3]
+            if not np.allclose(R, Tb[:3, :3], atol=tol, rtol=0):
+                continue
+            ca, cb = R.T @ Ta[:3, 3], R.T @ Tb[:3, 3]  # centres in the shared box axes
+            same = [abs(ca[k] - cb[k]) < tol and abs(sa[k] - sb[k]) < tol for k in range(3)]
+            if sum(same) < 2:
+                continue
+            k = same.index(False) if not all(same) else 0
+            lo = min(ca[k] - sa[k] / 2, cb[k] - sb[k] / 2)
+            hi = max(ca[k] + sa[k] / 2, cb[k] + sb[k] / 2)
+            if hi - lo > sa[k] + sb[k] + tol:  # a gap between them: the union is not a box
+                continue
+            c = ca.copy()
+            c[k] = (lo + hi) / 2
+            size = sa.copy()
+            size[k] = hi - lo
+            T = np.eye(4)
+            T[:3, :3] = R
+            T[:3, 3] = R @ c
+            members[a] += members.pop(b)
+            items[a] = (na, T, size)
+            del items[b]
+            changed = True
+            break
+    return [(name if m == 1 else f"{name}+{m - 1}", T, size) for (name, T, size), m in zip(items, members, strict=True)]
+
+
+def _limits_function(lower: list[float], upper: list[float]) -> Any:
+    """A function ``f(q_0, ..., q_{n-1}) -> bool`` testing lower <= q <= upper, unrolled for speed.
+
+    A Python loop over the joints costs ~1 µs per call, the unrolled chained comparisons a third of it; the
+    source is built only from float literals (``repr`` round-trips exactly), never from user text.
+    """
+    names = [f"q{i}" for i in range(len(lower))]
+    terms = [f"{lo!r} <= {n} <= {hi!r}" for n, lo, hi in zip(names, lower, upper, strict=True)]
+    src = f"lambda {', '.join(names)}: {' and '.join(terms) or 'True'}"
+    return eval(src, {"inf": math.inf, "nan": math.nan, "__builtins__": {}})  # noqa: S307
+
+
+@functools.lru_cache(maxsize=1024)
+def _bisection_order(n: int) -> tuple[int, ...]:
+    order = [n - 1]
+    seen = {n - 1}
+    queue = [(0, n)]  # open intervals of point numbers (point 0 = q0, already checked)
+    while queue:
+        nxt = []
+        for a, b in queue:
+            if b - a < 2:
+                continue
+            m = (a + b) // 2
+            if m - 1 not in seen:
+                seen.add(m - 1)
+                order.append(m - 1)
+            nxt += [(a, m), (m, b)]
+        queue = nxt
+    order += [i for i in range(n) if i not in seen]
+    return tuple(order)
+
+
+def bisection_order(n: int) -> tuple[int, ...] | range:
+    """Indices 0..n-1 of the interpolation points in coarse-to-fine order: the last point, then midpoints.
+
+    Each index appears exactly once. Cached for n ≤ 4096; longer segments fall back to a plain walk.
+    """
+    return _bisection_order(n) if n <= 4096 else range(n)
+
+
+def _se3(T: np.ndarray) -> pin.SE3:
+    return pin.SE3(np.asarray(T[:3, :3], dtype=float), np.asarray(T[:3, 3], dtype=float))
+
+
+class CollisionChecker:
+    """Validity of configurations and motions of ``robot`` in ``scene``.
+
+    Parameters
+    ----------
+    robot : RobotModel
+        The arm (its ``collision_model`` already honours the SRDF's disabled pairs).
+    scene : Scene
+        Obstacles, target box and optional floor (world = the robot's ``base_link``).
+    options : CollisionOptions, optional
+        Broad phase on/off, threads for batches.
+    base_dir : Path, optional
+        Folder that relative mesh paths of the scene resolve against (e.g. the problem file's folder).
+    """
+
+    def __init__(self, robot: RobotModel, scene: Scene, options: CollisionOptions | None = None, *,
+                 base_dir: str | Path | None = None) -> None:
+        self.robot = robot
+        self._base_dir = Path(base_dir) if base_dir is not None else None
+        self.scene = scene
+        self.options = options if options is not None else CollisionOptions()
+        self.counters = CheckCounters()
+        self._model = robot.model
+        self._data = self._model.createData()
+        self._lower = robot.lower
+        self._upper = robot.upper
+        self._nq = robot.nq
+        self._shape = (self._nq,)
+        self._lower_list = [float(v) for v in self._lower]
+        self._upper_list = [float(v) for v in self._upper]
+        self._limits_ok = _limits_function(self._lower_list, self._upper_list)
+        self._build_geometry()
+        self._gdata = self._gmodel.createData()
+        self._manager = None
+        self.manager_name = "none"
+        if self.options.broad_phase:
+            name = self.options.manager
+            if name == "auto":
+                has_mesh = any(isinstance(g.geometry, coal.BVHModelBase) for g in self._gmodel.geometryObjects)
+                name = "ssap" if has_mesh else "naive"
+            self.manager_name = name
+            self._manager = getattr(pin, MANAGERS[name])(self._model, self._gmodel, self._gdata)
+            # q -> in collision?  (FK, geometry placements, broad + narrow phase in one C++ call)
+            self._cc = functools.partial(pin.computeCollisions, self._model, self._data, self._manager)
+        else:
+            self._cc = functools.partial(pin.computeCollisions, self._model, self._data, self._gmodel, self._gdata)
+        self._blocked = self._static_collision is not None
+        self._pools: dict[str, Any] = {}
+        self._backend: str | None = None  # auto mode: the measured fastest batch back-end
+        self._batches = 0
+        self._dist_data: pin.Data | None = None
+        self._dist_gdata: pin.GeometryData | None = None
+
+    # ------------------------------------------------------------------ construction
+    def _build_geometry(self) -> None:
+        robot_gm = self.robot.collision_model
+        gm = pin.GeometryModel()
+        robot_objs = list(robot_gm.geometryObjects)
+        for g in robot_objs:
+            gm.addGeometryObject(g)
+        n_robot = len(robot_objs)
+        frames = self._model.frames
+        link_of = {g.name: str(frames[g.parentFrame].name) for g in robot_objs}
+        pairs: list[CheckedPair] = []
+        for p in robot_gm.collisionPairs:
+            a, b = robot_objs[p.first], robot_objs[p.second]
+            gm.addCollisionPair(pin.CollisionPair(p.first, p.second))
+            pairs.append(CheckedPair(a.name, b.name, link_of[a.name], link_of[b.name], "self"))
+        moving = [i for i, g in enumerate(robot_objs) if g.parentJoint != 0]
+        fixed = [i for i, g in enumerate(robot_objs) if g.parentJoint == 0]
+        obstacles = self.scene.collision_obstacles()
+        solids: list[tuple[str, coal.CollisionGeometry, pin.SE3]] = []
+        boxes: list[tuple[str, np.ndarray, np.ndarray]] = []
+        for k, ob in enumerate(obstacles):
+            fname = f"scene.obstacles[{k}]" if k < len(self.scene.obstacles) else "scene.target"
+            geom = obstacle_geometry(ob, fname, self._base_dir)  # validates every obstacle, merged or not
+            if ob.shape == "box" and self.options.merge_boxes:
+                boxes.append((ob.name, ob.pose.matrix(), np.asarray(ob.size, dtype=float)))
+            else:
+                solids.append((ob.name, geom, _se3(ob.pose.matrix())))
+        for name, T, size in merge_tiling_boxes(boxes):
+            solids.append((name, coal.Box(*[float(v) for v in size]), _se3(T)))
+        static_geoms: list[tuple[str, coal.CollisionGeometry, pin.SE3]] = []
+        for ob_name, geom, placement in solids:
+            name = OBSTACLE_PREFIX + ob_name
+            gid = gm.addGeometryObject(pin.GeometryObject(name, 0, 0, placement, geom))
+            static_geoms.append((name, geom, placement))
+            for i in moving:
+                gm.addCollisionPair(pin.CollisionPair(i, gid))
+                pairs.append(CheckedPair(robot_objs[i].name, name, link_of[robot_objs[i].name], name, "obstacle"))
+        if self.scene.floor is not None:
+            z = float(self.scene.floor.z)
+            if self.options.floor_shape == "halfspace":
+                floor_geom, floor_pose = coal.Halfspace(np.array([0.0, 0.0, 1.0]), z), pin.SE3.Identity()
+            else:
+                floor_geom = coal.Box(FLOOR_BOX[0], FLOOR_BOX[1], FLOOR_BOX[2])
+                floor_pose = pin.SE3(np.eye(3), np.array([0.0, 0.0, z - FLOOR_BOX[2] / 2]))
+            gid = gm.addGeometryObject(pin.GeometryObject(FLOOR_NAME, 0, 0, floor_pose, floor_geom))
+            for i in moving:
+                gm.addCollisionPair(pin.CollisionPair(i, gid))
+                pairs.append(CheckedPair(robot_objs[i].name, FLOOR_NAME, link_of[robot_objs[i].name], FLOOR_NAME,
+                                         "floor"))
+        self._gmodel = gm
+        self._n_robot_geoms = n_robot
+        self._pairs = pairs
+        # geometry fixed to the world cannot move: test it against the obstacles once
+        self._static_collision: str | None = None
+        self._static_distance = math.inf
+        req = coal.CollisionRequest()
+        dreq = coal.DistanceRequest()
+        for i in fixed:
+            g = robot_objs[i]
+            M = g.placement  # placements are relative to the parent joint, here 0 = the world
+            tf_a = coal.Transform3s(M.rotation, M.translation)
+            for name, geom, placement in static_geoms:
+                tf_b = coal.Transform3s(placement.rotation, placement.translation)
+                res = coal.CollisionResult()
+                if coal.collide(g.geometry, tf_a, geom, tf_b, req, res) and self._static_collision is None:
+                    self._static_collision = f"{g.name} vs {name}"
+                dres = coal.DistanceResult()
+                coal.distance(g.geometry, tf_a, geom, tf_b, dreq, dres)
+                self._static_distance = min(self._static_distance, float(dres.min_distance))
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def nq(self) -> int:
+        """Configuration dimension."""
+        return self._nq
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Lower joint limits (rad), shape (nq,)."""
+        return self._lower.copy()
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Upper joint limits (rad), shape (nq,)."""
+        return self._upper.copy()
+
+    @property
+    def geometry_model(self) -> pin.GeometryModel:
+        """The checker's geometry model (robot + scene); read-only."""
+        return self._gmodel
+
+    @property
+    def checked_pairs(self) -> list[CheckedPair]:
+        """Every geometry pair tested per configuration (static base-vs-obstacle pairs excluded)."""
+        return list(self._pairs)
+
+    @property
+    def static_collision(self) -> str | None:
+        """The world-fixed robot geometry that overlaps an obstacle (then nothing is valid), else ``None``."""
+        return self._static_collision
+
+    def reset_counters(self) -> None:
+        """Zero the counters (in place: references to ``counters`` stay live)."""
+        c = self.counters
+        c.configs = c.motions = c.distances = 0
+        c.time_s = 0.0
+
+    def obstacle_vertices(self) -> np.ndarray:
+        """Characteristic world points of the obstacles, (K, 3): box corners, bounding-box corners otherwise."""
+        return self.scene.obstacle_vertices()
+
+    # ------------------------------------------------------------------ input checks
+    def _vector(self, q: Any, field_name: str) -> np.ndarray:
+        if type(q) is not np.ndarray or q.dtype != np.float64:
+            try:
+                q = np.asarray(q, dtype=float)
+            except (TypeError, ValueError):
+                raise InvalidRequest("expected a list of numbers", field=field_name) from None
+        if q.shape != (self._nq,):
+            raise InvalidRequest(f"expected {self._nq} values, got shape {q.shape}", field=field_name)
+        return q
+
+    def _in_limits(self, q: np.ndarray, field_name: str) -> bool:
+        lo, hi = self._lower_list, self._upper_list
+        for i, v in enumerate(q.tolist()):
+            if not lo[i] <= v <= hi[i]:
+                if not math.isfinite(v):
+                    raise InvalidRequest("values must be finite (no NaN or Inf)", field=f"{field_name}[{i}]")
+                return False
+        return True
+
+    def _rows_in_limits(self, Q: np.ndarray) -> np.ndarray:
+        """(n,) bool: rows of ``Q`` inside the joint limits."""
+        return np.all(np.greater_equal(Q, self._lower) & np.less_equal(Q, self._upper), axis=1)
+
+    # ------------------------------------------------------------------ core
+    def _collides(self, q: np.ndarray) -> bool:
+        """Collision test of one in-limits configuration (no counting)."""
+        return self._cc(q, True)
+
+    def is_valid(self, q: Any) -> bool:
+        """``True`` if ``q`` (nq,) is inside the joint limits and collision-free."""
+        t0 = time.perf_counter()
+        if type(q) is not np.ndarray or q.dtype != np.float64 or q.shape != self._shape:
+            q = self._vector(q, "q")
+        ok = self._limits_ok(*q.tolist())
+        if not ok:
+            ok = self._in_limits(q, "q")  # False, or InvalidRequest on NaN/Inf
+        if ok:
+            ok = not (self._blocked or self._cc(q, True))
+        c = self.counters
+        c.configs += 1
+        c.time_s += time.perf_counter() - t0
+        return ok
+
+    def in_collision(self, q: Any) -> bool:
+        """``True`` if ``q`` is in collision, whatever the limits (for ``servoplan check``); counted."""
+        t0 = time.perf_counter()
+        q = self._vector(q, "q")
+        if not np.all(np.isfinite(q)):
+            raise InvalidRequest("values must be finite (no NaN or Inf)", field="q")
+        hit = self._static_collision is not None or bool(self._collides(q))
+        self.counters.configs += 1
+        self.counters.time_s += time.perf_counter() - t0
+        return hit
+
+    def _batch_matrix(self, Q: Any, field_name: str) -> np.ndarray:
+        try:
+            Q = np.asarray(Q, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidRequest("expected a list of joint vectors", field=field_name) from None
+        if Q.ndim == 1 and Q.size == 0:
+            Q = Q.reshape(0, self._nq)
+        if Q.ndim != 2 or Q.shape[1] != self._nq:
+            raise InvalidRequest(f"expected shape (n, {self._nq}), got {Q.shape}", field=field_name)
+        if not np.all(np.isfinite(Q)):
+            bad = np.argwhere(~np.isfinite(Q))[0]
+            raise InvalidRequest("values must be finite (no NaN or Inf)", field=f"{field_name}[{bad[0]}][{bad[1]}]")
+        return Q
+
+    @property
+    def batch_backend(self) -> str:
+        """The batch back-end in use: ``loop``, ``pool`` or ``tree_pool`` (``auto`` decides on first use)."""
+        return self._backend if self._backend is not None else self.options.batch_mode
+
+    def _pool_for(self, backend: str) -> Any:
+        pool = self._pools.get(backend)
+        if pool is None:
+            n = self.options.threads
+            if not self.options.broad_phase:
+                pool = pin.GeometryPool(self._model, self._gmodel, n)
+            elif backend == "tree_pool":
+                pool = pin.TreeBroadPhaseManagerPool_DynamicAABBTreeCollisionManager(self._model, self._gmodel, n)
+            else:
+                pool = pin.BroadPhaseManagerPool_DynamicAABBTreeCollisionManager(self._model, self._gmodel, n)
+            self._pools[backend] = pool
+        return pool
+
+    def _run_backend(self, backend: str, Q: np.ndarray) -> np.ndarray:
+        n = Q.shape[0]
+        if backend == "loop":
+            cc = self._cc
+            return np.fromiter((cc(q, True) for q in Q), dtype=bool, count=n)
+        pool = self._pool_for(backend)
+        res = pin.computeCollisionsInParallel(self.options.threads, pool, np.asfortranarray(Q.T), True, False)
+        return np.asarray(res, dtype=bool).reshape(n)
+
+    def _calibrate(self, Q: np.ndarray) -> tuple[str, np.ndarray]:
+        """Time each back-end on its own slice of ``Q``, keep the fastest; returns it and the slices' verdicts."""
+        m = min(len(Q) // 3, 128)
+        candidates = ("loop", "tree_pool", "pool") if self.options.broad_phase else ("loop", "pool")
+        best, best_t = "loop", math.inf
+        parts: list[np.ndarray] = []
+        for backend in candidates:  # build the pools and start their threads outside the timing
+            self._run_backend(backend, Q[:2])
+        for k, backend in enumerate(candidates):
+            t0 = time.perf_counter()
+            parts.append(self._run_backend(backend, Q[k * m:(k + 1) * m]))
+            dt = time.perf_counter() - t0
+            if dt < best_t:
+                best, best_t = backend, dt
+        return best, np.concatenate(parts)
+
+    def _collides_batch(self, Q: np.ndarray) -> np.ndarray:
+        """Collision flags (n,) of in-limits rows (no counting)."""
+        n = Q.shape[0]
+        if n == 0:
+            return np.zeros(0, dtype=bool)
+        mode = self.options.batch_mode
+        if n < self.options.batch_min or (mode == "auto" and self.options.threads == 1):
+            return self._run_backend("loop", Q)
+        if mode != "auto":
+            return self._run_backend(mode, Q)
+        # auto: measure the back-ends on the first big batch (and again every RECALIBRATE batches)
+        if self._backend is None or (self._batches % RECALIBRATE == 0 and n >= 3 * 64):
+            if n >= 3 * 64:
+                self._batches += 1
+                self._backend, head = self._calibrate(Q)
+                if len(head) == n:
+                    return head
+                return np.concatenate([head, self._run_backend(self._backend, Q[len(head):])])
+            return self._run_backend("loop", Q)
+        self._batches += 1
+        return self._run_backend(self._backend, Q)
+
+    def is_valid_batch(self, Q: Any) -> np.ndarray:
+        """Validity of many configurations: ``Q`` (n, nq) -> bool array (n,), ``True`` = in limits and free."""
+        t0 = time.perf_counter()
+        Q = self._batch_matrix(Q, "Q")
+        n = Q.shape[0]
+        ok = self._rows_in_limits(Q)
+        if self._static_collision is not None:
+            ok[:] = False
+        elif ok.any():
+            idx = np.nonzero(ok)[0]
+            sub = Q if idx.size == n else Q[idx]
+            ok[idx] = ~self._collides_batch(np.ascontiguousarray(sub))
+        self.counters.configs += n
+        self.counters.time_s += time.perf_counter() - t0
+        return ok
+
+    def _interpolate(self, q0: np.ndarray, q1: np.ndarray, step: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The interpolation points (n, nq) of q0 -> q1 and their parameters t_i = i/n, i = 1..n."""
+        if not (isinstance(step, int | float) and math.isfinite(step) and step > 0):
+            raise InvalidRequest("must be a positive number", field="step")
+        d = q1 - q0
+        dmax = float(np.max(np.abs(d)))
+        if not math.isfinite(dmax):
+            field_name = "q0" if not np.all(np.isfinite(q0)) else "q1"
+            raise InvalidRequest("values must be finite (no NaN or Inf)", field=field_name)
+        # ceil(dmax / step), minus 1e-12 so that an exact multiple does not gain a point from rounding
+        n = max(1, math.ceil(dmax / step - 1e-12)) if dmax > 0 else 1
+        ts = np.arange(1, n + 1, dtype=float) / n
+        Q = q0 + ts[:, None] * d
+        Q[-1] = q1
+        return Q, ts
+
+    def first_collision(self, q0: Any, q1: Any, step: float = 0.01) -> MotionCheck:
+        """Walk the straight joint-space segment q0 -> q1 at max-norm ``step`` (rad); stop at the first invalid point.
+
+        Returns
+        -------
+        MotionCheck
+            ``first_invalid``/``fraction`` of the first colliding (or out-of-limits) interpolated point, the
+            point before it as ``last_valid``, and ``checks`` = configurations evaluated (q0 not included).
+        """
+        t0 = time.perf_counter()
+        q0 = self._vector(q0, "q0")
+        q1 = self._vector(q1, "q1")
+        Q, ts = self._interpolate(q0, q1, step)
+        n = len(ts)
+        # the segment stays inside the limit box iff both ends do; otherwise flag the points outside
+        inside = None
+        if not (self._limits_ok(*q1.tolist()) and self._limits_ok(*q0.tolist())):
+            inside = self._rows_in_limits(Q)
+        # points up to the first one outside the limits get the collision test; that one is invalid anyway
+        stop = n
+        if inside is not None and not inside.all():
+            stop = int(np.argmin(inside))
+        if self._blocked:
+            stop = 0
+        hit = -1
+        checks = 0
+        cc = self._cc
+        for i in range(stop):
+            if cc(Q[i], True):
+                hit = i
+                break
+        else:
+            if stop < n:
+                hit = stop
+        checks = (hit + 1) if hit >= 0 else n
+        c = self.counters
+        c.configs += checks
+        c.motions += 1
+        c.time_s += time.perf_counter() - t0
+        if hit < 0:
+            return MotionCheck(True, None, 1.0, q1.copy(), checks)
+        last = q0.copy() if hit == 0 else Q[hit - 1].copy()
+        return MotionCheck(False, Q[hit].copy(), float(ts[hit]), last, checks)
+
+    def check_motion(self, q0: Any, q1: Any, step: float = 0.01) -> bool:
+        """``True`` if every interpolated point of q0 -> q1 (max-norm ``step``, rad) is valid.
+
+        Same points and verdict as ``first_collision``, visited in bisection order (q1, the midpoint, the
+        quarter points, ...), which finds a collision after fewer checks than walking from q0; a valid segment
+        costs all n checks either way.
+        """
+        t0 = time.perf_counter()
+        q0 = self._vector(q0, "q0")
+        q1 = self._vector(q1, "q1")
+        Q, ts = self._interpolate(q0, q1, step)
+        n = len(ts)
+        ok = not self._blocked
+        checks = 0
+        if ok and not (self._limits_ok(*q1.tolist()) and self._limits_ok(*q0.tolist())):
+            ok = bool(self._rows_in_limits(Q).all())
+        if ok:
+            cc = self._cc
+            for i in bisection_order(n):
+                checks += 1
+                if cc(Q[i], True):
+                    ok = False
+                    break
+        else:
+            checks = 1
+        c = self.counters
+        c.configs += checks
+        c.motions += 1
+        c.time_s += time.perf_counter() - t0
+        return ok
+
+    def clearance(self, q: Any) -> float:
+        """Minimum signed distance (m) between the checked pairs at ``q``; ≤ 0 when in collision.
+
+        Joint limits are ignored here (pure geometry).
+        """
+        t0 = time.perf_counter()
+        q = self._vector(q, "q")
+        if not np.all(np.isfinite(q)):
+            raise InvalidRequest("values must be finite (no NaN or Inf)", field="q")
+        if self._dist_gdata is None:
+            self._dist_data = self._model.createData()
+            self._dist_gdata = self._gmodel.createData()
+        gd = self._dist_gdata
+        dmin = self._static_distance
+        if len(self._gmodel.collisionPairs):
+            pin.computeDistances(self._model, self._dist_data, self._gmodel, gd, q)
+            dmin = min(dmin, min(float(r.min_distance) for r in gd.distanceResults))
+        if dmin > 0 and (self._static_collision is not None or self._collides(q)):
+            dmin = 0.0
+        self.counters.distances += 1
+        self.counters.time_s += time.perf_counter() - t0
+        return float(dmin)

@@ -1,0 +1,553 @@
+"""FastCollisionChecker: the exact mesh checker's verdicts, faster (sphere-proxy broad phase, certified skipping).
+
+Same public API and the same answers as ``CollisionChecker`` (it subclasses it and reuses its geometry model,
+pairs, limits and static base test); only *how* a verdict is reached differs:
+
+1. **Batched proxy broad phase** (``servoplan.robot.proxy``): forward kinematics of a whole batch of
+   configurations in NumPy, every robot geometry's covering spheres placed in the world, and lower bounds on
+   the distance of every checked pair (spheres vs exact box/cylinder/sphere/half-space obstacles, sphere vs
+   sphere for self pairs). A pair whose bound exceeds ``FastOptions.margin`` is certified free.
+2. **Exact narrow phase only where proxies touch**: Pinocchio forward kinematics + ``computeCollision`` on the
+   flagged pairs alone, cheapest pair first (primitive < mesh, few triangles first), pairs that collided
+   recently before all others; the first colliding pair ends the test.
+3. **Certified step skipping in motion checks**: at a configuration whose proxies are all apart, each sphere
+   pair's bound ``d`` and the per-joint Lipschitz bound (``RobotProxies.lever``: a sphere centre moves at most
+   ``lever @ |dq|`` metres) certify every configuration ``q + t (q1 - q0)`` with ``|t| * speed < d - margin``
+   free. A motion check therefore evaluates the proxies of a few points per segment (batched, coarse to fine)
+   and runs the exact test only on the interpolation points that no certificate covers and whose proxies
+   touch. The interpolation grid is the reference's (``n = ceil(max|q1 - q0| / step)``), so ``first_collision``
+   returns the same ``first_invalid`` point as the plain checker; ``checks`` counts configurations whose
+   proxies were evaluated (certified points cost nothing).
+
+Units: radians, metres; batches (n, nq).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from servoplan.errors import InvalidRequest
+from servoplan.robot.collision import CollisionChecker, CollisionOptions, MotionCheck
+from servoplan.robot.model import RobotModel
+from servoplan.robot.proxy import (
+    ObstacleProxies,
+    ProxyOptions,
+    RobotProxies,
+    fit_obstacle_proxies,
+    fit_robot_proxies,
+    point_obstacle_distance,
+    point_obstacle_distance_sel,
+)
+from servoplan.robot.scene import Scene
+
+
+@dataclass(frozen=True)
+class FastOptions:
+    """Options of the fast checker (none of them changes a verdict).
+
+    Parameters
+    ----------
+    margin : float
+        A proxy pair is "apart" only if its distance bound exceeds this (m, >= 0, default 1e-4): slack for
+        round-off between our NumPy kinematics and Pinocchio's.
+    skip_steps : bool
+        Certify motion-check points from clearance balls (default ``True``); ``False`` evaluates every point.
+    batch : int
+        Largest batch pushed through the proxy pipeline at once (1..65536, default 32; larger batches
+        spill the fine-level temporaries out of the CPU caches).
+    proxy : ProxyOptions
+        Sphere fitting (spheres per geometry, target radius).
+    motion_step : float or None
+        If set (rad, > 0), every motion check runs on the grid of ``min(step, motion_step)`` whatever step
+        the caller asks for, and the checker advertises ``exact_motions = True`` to the planners (its segment
+        test is then at least as fine as ``motion_step`` everywhere: certified parts are continuous). ``None``
+        (default) keeps the reference's grid for the requested step, hence identical ``first_invalid``.
+    """
+
+    margin: float = 1e-4
+    skip_steps: bool = True
+    batch: int = 32
+    proxy: ProxyOptions = field(default_factory=ProxyOptions)
+    motion_step: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.margin, int | float) and math.isfinite(self.margin) and self.margin >= 0):
+            raise InvalidRequest("must be a non-negative number", field="fast.margin")
+        if not isinstance(self.skip_steps, bool):
+            raise InvalidRequest("must be true or false", field="fast.skip_steps")
+        if not isinstance(self.batch, int) or not 1 <= self.batch <= 65536:
+            raise InvalidRequest("must be an integer in [1, 65536]", field="fast.batch")
+        if not isinstance(self.proxy, ProxyOptions):
+            raise InvalidRequest("must be a ProxyOptions", field="fast.proxy")
+        if self.motion_step is not None and not (isinstance(self.motion_step, int | float)
+                                                 and math.isfinite(self.motion_step) and self.motion_step > 0):
+            raise InvalidRequest("must be a positive number or null", field="fast.motion_step")
+
+
+@dataclass
+class FastCounters:
+    """Where the fast checker spent its effort."""
+
+    proxy_configs: int = 0  # configurations whose proxies were evaluated
+    exact_configs: int = 0  # configurations that needed the exact narrow phase
+    exact_pairs: int = 0  # exact pair tests run
+    exact_distances: int = 0  # exact pair distances computed for motion certificates
+    certified: int = 0  # motion-check points certified by a clearance ball (never evaluated)
+
+    def to_json(self) -> dict[str, int]:
+        """The counters as a JSON object."""
+        return {"proxy_configs": self.proxy_configs, "exact_configs": self.exact_configs,
+                "exact_pairs": self.exact_pairs,
+                "exact_distances": self.exact_distances, "certified": self.certified}
+
+
+@dataclass
+class _Kinematics:
+    """NumPy forward kinematics of a serial/tree chain of one-DoF revolute/prismatic joints."""
+
+    parents: list[int]
+    iq: list[int]
+    kind: list[str]  # "R" | "P" | "" (unsupported: fall back to Pinocchio)
+    axis: list[np.ndarray]
+    rot0: list[np.ndarray]
+    trans0: list[np.ndarray]
+    supported: bool
+
+
+def _kinematics(model: pin.Model) -> _Kinematics:
+    from servoplan.robot.proxy import _joint_axis
+
+    parents, iqs, kinds, axes, rots, transs = [0], [0], [""], [np.zeros(3)], [np.eye(3)], [np.zeros(3)]
+    ok = True
+    for j in range(1, int(model.njoints)):
+        ax = _joint_axis(model.joints[j])
+        parents.append(int(model.parents[j]))
+        iqs.append(int(model.idx_qs[j]))
+        if ax is None:
+            ok = False
+            kinds.append("")
+            axes.append(np.zeros(3))
+        else:
+            kinds.append(ax[0])
+            axes.append(ax[1])
+        M = model.jointPlacements[j]
+        rots.append(np.asarray(M.rotation, dtype=float).copy())
+        transs.append(np.asarray(M.translation, dtype=float).copy())
+    return _Kinematics(parents, iqs, kinds, axes, rots, transs, ok)
+
+
+class FastCollisionChecker(CollisionChecker):
+    """``CollisionChecker`` with a sphere-proxy broad phase, cheapest-pair-first exact tests and step skipping.
+
+    Parameters
+    ----------
+    robot, scene, options
+        As for ``CollisionChecker`` (``options`` only affects ``clearance`` and the inherited helpers).
+    fast : FastOptions, optional
+        Proxy margin, step skipping, batch size, sphere fitting.
+    proxies : RobotProxies, optional
+        Pre-fitted robot proxies (``fit_robot_proxies``) to share between checkers of the same robot (fitting
+        costs ~0.1-1 s on large meshes); fitted here when omitted.
+    """
+
+    def __init__(self, robot: RobotModel, scene: Scene, options: CollisionOptions | None = None,
+                 fast: FastOptions | None = None, proxies: RobotProxies | None = None) -> None:
+        super().__init__(robot, scene, options)
+        self.fast = fast if fast is not None else FastOptions()
+        self.fast_counters = FastCounters()
+        gm = self._gmodel
+        nr = self._n_robot_geoms
+        self.proxies = proxies if proxies is not None else fit_robot_proxies(self._model, gm, nr, self.fast.proxy)
+        if self.proxies.n_geoms != nr:
+            raise InvalidRequest("proxies were fitted to another robot", field="proxies")
+        self._kin = _kinematics(self._model)
+        self._xdata = self._model.createData()
+        self._xgdata = gm.createData()
+        pairs = list(gm.collisionPairs)
+        n_pairs = len(pairs)
+        world = sorted({int(i) for p in pairs for i in (p.first, p.second) if int(i) >= nr})
+        self._obs: ObstacleProxies = fit_obstacle_proxies(gm, world)
+        obs_pos = {g: k for k, g in enumerate(world)}
+        px = self.proxies
+        G, O = nr, len(world)
+        objs = list(gm.geometryObjects)
+        # pairs whose two bodies share a parent joint never change: decide them once, here
+        self._rigid_collision: str | None = None
+        live = np.ones(n_pairs, dtype=bool)
+        if n_pairs:
+            pin.forwardKinematics(self._model, self._xdata, pin.neutral(self._model))
+            pin.updateGeometryPlacements(self._model, self._xdata, gm, self._xgdata)
+        obs_rows: list[tuple[int, int, int]] = []  # (pair id, robot geometry, obstacle position)
+        self_rows: list[tuple[int, int, int]] = []  # (pair id, geometry a, geometry b)
+        for pid, p in enumerate(pairs):
+            a, b = int(p.first), int(p.second)
+            if objs[a].parentJoint == objs[b].parentJoint:
+                live[pid] = False
+                if pin.computeCollision(gm, self._xgdata, pid) and self._rigid_collision is None:
+                    self._rigid_collision = f"{objs[a].name} vs {objs[b].name}"
+                continue
+            if a < nr and b < nr:
+                self_rows.append((pid, a, b))
+            elif a < nr or b < nr:
+                g, w = (a, b) if a < nr else (b, a)
+                obs_rows.append((pid, g, obs_pos[w]))
+            else:
+                live[pid] = False
+        self._live = live
+        self._obs_ids = np.array([r[0] for r in obs_rows], dtype=np.intp)
+        self._obs_g = np.array([r[1] for r in obs_rows], dtype=np.intp)
+        self._obs_o = np.array([r[2] for r in obs_rows], dtype=np.intp)
+        self._self_ids = np.array([r[0] for r in self_rows], dtype=np.intp)
+        self._self_a = np.array([r[1] for r in self_rows], dtype=np.intp)
+        self._self_b = np.array([r[2] for r in self_rows], dtype=np.intp)
+        # coarse obstacle table (G, O) -> row index in obs_rows (or -1)
+        self._obs_table = np.full((G, O), -1, dtype=np.intp)
+        self._obs_table[self._obs_g, self._obs_o] = np.arange(len(obs_rows))
+        self._obs_geoms = np.unique(self._obs_g)
+        # per-pair Lipschitz bound (P, nq): obstacle pairs move with their geometry; self pairs only through the
+        # joints that are not common ancestors of both bodies
+        anc = px.ancestors
+        self._pair_lever = np.zeros((n_pairs, self._nq))
+        if obs_rows:
+            self._pair_lever[self._obs_ids] = px.lever[self._obs_g]
+        if self_rows:
+            ja, jb = px.joint[self._self_a], px.joint[self._self_b]
+            only_a, only_b = anc[ja] & ~anc[jb], anc[jb] & ~anc[ja]
+            self._pair_lever[self._self_ids] = px.lever[self._self_a] * only_a + px.lever[self._self_b] * only_b
+        # exact-test cost estimate per pair: primitives ~1, meshes grow with log2(triangles)
+        gcost = np.ones(len(objs))
+        for gi, g in enumerate(objs):
+            if isinstance(g.geometry, coal.BVHModelBase):
+                gcost[gi] = 2.0 + math.log2(max(2, int(g.geometry.num_tris)))
+        self._pair_cost = np.array([gcost[int(p.first)] + gcost[int(p.second)] for p in pairs]) if pairs \
+            else np.zeros(0)
+        self._pair_hits = np.zeros(n_pairs)
+        self._n_pairs = n_pairs
+        self._blocked = self._static_collision is not None or self._rigid_collision is not None
+
+    @property
+    def exact_motions(self) -> bool:
+        """``True`` when ``FastOptions.motion_step`` is set: ``first_collision`` is the planners' segment test."""
+        return self.fast.motion_step is not None
+
+    def reset_counters(self) -> None:
+        """Zero the counters (both the common ones and ``fast_counters``)."""
+        super().reset_counters()
+        self.fast_counters = FastCounters()
+
+    # ------------------------------------------------------------------ kinematics + proxies
+    def _fk(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World rotations (n, njoints, 3, 3) and translations (n, njoints, 3) of every joint frame."""
+        n = Q.shape[0]
+        k = self._kin
+        nj = len(k.parents)
+        R = np.empty((n, nj, 3, 3))
+        t = np.empty((n, nj, 3))
+        R[:, 0] = np.eye(3)
+        t[:, 0] = 0.0
+        if not k.supported:
+            for i in range(n):
+                pin.forwardKinematics(self._model, self._xdata, Q[i])
+                for j in range(1, nj):
+                    M = self._xdata.oMi[j]
+                    R[i, j] = M.rotation
+                    t[i, j] = M.translation
+            return R, t
+        for j in range(1, nj):
+            p = k.parents[j]
+            Rp, tp = R[:, p], t[:, p]
+            Rb = Rp @ k.rot0[j]
+            tb = tp + Rp @ k.trans0[j]
+            qj = Q[:, k.iq[j]]
+            a = k.axis[j]
+            if k.kind[j] == "R":
+                c, s = np.cos(qj), np.sin(qj)
+                K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+                Rq = np.eye(3) + s[:, None, None] * K + (1.0 - c)[:, None, None] * (K @ K)
+                R[:, j] = Rb @ Rq
+                t[:, j] = tb
+            else:
+                R[:, j] = Rb
+                t[:, j] = tb + Rb @ a * qj[:, None]
+        return R, t
+
+    def _pair_bounds(self, Q: np.ndarray) -> np.ndarray:
+        """Lower bounds (n, P) on every live pair's distance (m), in collision-pair order (``inf`` if not live).
+
+        Coarse spheres for every pair; the fine spheres only where the coarse bound is within the margin.
+        """
+        px = self.proxies
+        n = Q.shape[0]
+        margin = self.fast.margin
+        R, t = self._fk(Q)
+        out = np.full((n, self._n_pairs), np.inf)
+        jg = px.joint
+        Cc = np.matmul(R[:, jg], px.coarse_centres[None, :, :, None])[..., 0] + t[:, jg]  # (n, G, 3)
+        if self._obs_ids.size:
+            Dc = point_obstacle_distance(Cc, self._obs) - px.coarse_radii[:, None]  # (n, G, O)
+            vals = Dc[:, self._obs_g, self._obs_o]  # (n, Po)
+            ii, kk = np.nonzero(vals <= margin)
+            if ii.size:
+                g, o = self._obs_g[kk], self._obs_o[kk]
+                Rg, tg = R[ii, jg[g]], t[ii, jg[g]]  # (T, 3, 3), (T, 3)
+                F = np.matmul(px.fine_centres[g], Rg.transpose(0, 2, 1)) + tg[:, None, :]  # (T, K, 3)
+                d = point_obstacle_distance_sel(F, self._obs, o) - px.fine_radii[g]
+                vals[ii, kk] = d.min(axis=1)
+            out[:, self._obs_ids] = vals
+        if self._self_ids.size:
+            a, b = self._self_a, self._self_b
+            diff = Cc[:, a] - Cc[:, b]
+            vals = np.sqrt(np.einsum("npi,npi->np", diff, diff)) - (px.coarse_radii[a] + px.coarse_radii[b])
+            ii, kk = np.nonzero(vals <= margin)
+            if ii.size:
+                ga, gb = a[kk], b[kk]
+                Fa = np.matmul(px.mid_centres[ga], R[ii, jg[ga]].transpose(0, 2, 1)) + t[ii, jg[ga]][:, None, :]
+                Fb = np.matmul(px.mid_centres[gb], R[ii, jg[gb]].transpose(0, 2, 1)) + t[ii, jg[gb]][:, None, :]
+                sq = (np.einsum("tki,tki->tk", Fa, Fa)[:, :, None] + np.einsum("tki,tki->tk", Fb, Fb)[:, None, :]
+                      - 2.0 * np.matmul(Fa, Fb.transpose(0, 2, 1)))
+                dist = np.sqrt(np.maximum(sq, 0.0))
+                dist = dist - px.mid_radii[ga][:, :, None] - px.mid_radii[gb][:, None, :]
+                vals[ii, kk] = dist.reshape(ii.size, -1).min(axis=1)
+            out[:, self._self_ids] = vals
+        return out
+
+    def _exact(self, q: np.ndarray, flagged: np.ndarray) -> bool:
+        """Exact narrow phase on the pair ids ``flagged`` (cheapest and recently colliding first)."""
+        model, data, gm, gd = self._model, self._xdata, self._gmodel, self._xgdata
+        pin.forwardKinematics(model, data, q)
+        pin.updateGeometryPlacements(model, data, gm, gd)
+        fc = self.fast_counters
+        fc.exact_configs += 1
+        if flagged.size > 1:
+            key = self._pair_cost[flagged] - 1000.0 * np.minimum(self._pair_hits[flagged], 50.0)
+            flagged = flagged[np.argsort(key, kind="stable")]
+        for pid in flagged.tolist():
+            fc.exact_pairs += 1
+            if pin.computeCollision(gm, gd, pid):
+                self._pair_hits[pid] += 1.0
+                return True
+        return False
+
+    def _collides_many(self, Q: np.ndarray) -> np.ndarray:
+        """Collision flags (n,) of in-limits configurations (no counting except ``fast_counters``)."""
+        n = Q.shape[0]
+        out = np.zeros(n, dtype=bool)
+        if n == 0:
+            return out
+        margin = self.fast.margin
+        b = self.fast.batch
+        for s in range(0, n, b):
+            sub = Q[s:s + b]
+            flag = self._pair_bounds(sub) <= margin
+            self.fast_counters.proxy_configs += sub.shape[0]
+            rows = np.nonzero(flag.any(axis=1))[0]
+            for i in rows.tolist():
+                out[s + i] = self._exact(sub[i], np.nonzero(flag[i])[0])
+        return out
+
+    def _collides(self, q: np.ndarray) -> bool:
+        """Collision test of one in-limits configuration (no counting)."""
+        return bool(self._collides_many(q[None, :])[0])
+
+    def proxy_clearance(self, q: Any) -> float:
+        """Lower bound (m) on the clearance at ``q`` from the proxies alone (rigid pairs excluded)."""
+        q = self._vector(q, "q")
+        pb = self._pair_bounds(q[None, :])
+        return float(pb.min()) if pb.size else math.inf
+
+    # ------------------------------------------------------------------ public API
+    def is_valid_batch(self, Q: Any) -> np.ndarray:
+        """Validity of many configurations: ``Q`` (n, nq) -> bool array (n,), ``True`` = in limits and free."""
+        t0 = time.perf_counter()
+        Q = self._batch_matrix(Q, "Q")
+        n = Q.shape[0]
+        ok = self._rows_in_limits(Q)
+        if self._blocked:
+            ok[:] = False
+        elif ok.any():
+            idx = np.nonzero(ok)[0]
+            sub = Q if idx.size == n else Q[idx]
+            ok[idx] = ~self._collides_many(np.ascontiguousarray(sub))
+        self.counters.configs += n
+        self.counters.time_s += time.perf_counter() - t0
+        return ok
+
+    def _certificate(self, pb: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Certified radius (n,) in segment-fraction units around each row of pair bounds ``pb`` (n, P).
+
+        ``w`` = |q1 - q0| (nq,): moving by ``t`` along the segment moves pair ``p``'s bodies closer by at most
+        ``t * pair_lever[p] @ w``; the radius is ``min_p (pb[p] - margin) / (pair_lever[p] @ w)`` (0 if any
+        pair is within the margin).
+        """
+        v = self._pair_lever @ w  # (P,)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = (pb - self.fast.margin) / v[None, :]
+        r = np.where(np.isinf(pb), np.inf, r)
+        r = np.where(np.isnan(r), 0.0, r)
+        rho = r.min(axis=1) if r.shape[1] else np.full(pb.shape[0], np.inf)
+        return np.maximum(rho, 0.0)
+
+    def _exact_bounds(self, pb_row: np.ndarray, flagged: np.ndarray) -> np.ndarray:
+        """Pair bounds of a configuration just found free by ``_exact`` with exact distances on ``flagged``."""
+        row = pb_row.copy()
+        gm, gd = self._gmodel, self._xgdata
+        for pid in flagged.tolist():
+            row[pid] = float(pin.computeDistance(gm, gd, pid).min_distance)
+        self.fast_counters.exact_distances += flagged.size
+        return row
+
+    def _cover(self, state: np.ndarray, ts: np.ndarray, ti: float, rho: float) -> None:
+        """Mark grid points within ``rho`` (segment fraction) of ``ti`` as certified (unknown/pending -> free)."""
+        if rho <= 0:
+            return
+        rho *= 1 - 1e-9
+        lo = int(np.searchsorted(ts, ti - rho, side="right"))
+        hi = int(np.searchsorted(ts, ti + rho, side="left"))
+        seg = state[lo:hi]
+        seg[seg == 0] = 1
+
+    def _motion(self, q0: np.ndarray, q1: np.ndarray, Q: np.ndarray, ts: np.ndarray,
+                inside: np.ndarray | None, order: str) -> tuple[int, int]:
+        """Index of the first invalid interpolation point (-1 if none; for ``order="any"`` any invalid one)
+        and the number of configurations whose proxies were evaluated.
+
+        Coarse-to-fine rounds: a few points of every run of undecided grid points are evaluated in one proxy
+        batch; a point whose proxies are apart is free and certifies a ball around it; a point whose proxies
+        touch gets the exact test on the touching pairs (minus pairs certified by their own earlier ball) and,
+        if free, exact distances on them for its ball and theirs. Once a colliding point is known only the
+        points before it still matter, so the result is the first invalid grid point.
+        """
+        n = Q.shape[0]
+        margin = self.fast.margin
+        fc = self.fast_counters
+        # state: 0 undecided, 1 free (certified, proxies apart, or exact-free), 3 invalid
+        state = np.zeros(n, dtype=np.int8)
+        hit = n
+        if inside is not None and not inside.all():
+            bad = np.nonzero(~inside)[0]
+            if order == "any":
+                return int(bad[0]), 0
+            hit = int(bad[0])
+            state[hit:] = 3
+        evaluated = 0
+        skip = self.fast.skip_steps
+        w = np.abs(q1 - q0)
+        pair_balls: dict[int, list[tuple[float, float]]] = {}
+        pb0 = np.zeros((0, self._n_pairs))
+        if skip:
+            pb0 = self._pair_bounds(q0[None, :])
+            fc.proxy_configs += 1
+            self._cover(state, ts, 0.0, float(self._certificate(pb0, w)[0]))
+        first_round = True
+        while True:
+            unknown = np.nonzero(state[:hit] == 0)[0]
+            if unknown.size == 0:
+                break
+            if not skip:
+                sample = unknown
+            else:
+                # runs of consecutive undecided points; a few samples per run, coarse first
+                breaks = np.nonzero(np.diff(unknown) > 1)[0]
+                starts = np.concatenate([[0], breaks + 1])
+                lengths = np.concatenate([breaks + 1, [unknown.size]]) - starts
+                m = np.minimum(lengths, 8 if first_round else 3)
+                picks = [unknown[a + ((np.arange(k) + 0.5) * L / k).astype(np.intp)]
+                         for a, L, k in zip(starts.tolist(), lengths.tolist(), m.tolist(), strict=True)]
+                sample = np.unique(np.concatenate(picks))
+            first_round = False
+            for s0 in range(0, sample.size, self.fast.batch):
+                idx = sample[s0:s0 + self.fast.batch]
+                idx = idx[idx < hit]
+                if idx.size == 0:
+                    break
+                pb = self._pair_bounds(Q[idx])
+                evaluated += idx.size
+                fc.proxy_configs += idx.size
+                free = (pb > margin).all(axis=1)
+                state[idx[free]] = 1
+                if skip and free.any():
+                    rho = self._certificate(pb[free], w)
+                    for ti, ri in zip(ts[idx[free]].tolist(), rho.tolist(), strict=True):
+                        self._cover(state, ts, ti, ri)
+                for k in np.nonzero(~free)[0].tolist():
+                    i = int(idx[k])
+                    if i >= hit or state[i] != 0:
+                        continue  # beyond a known collision, or certified by a ball meanwhile
+                    ti = float(ts[i])
+                    flagged = np.nonzero(pb[k] <= margin)[0]
+                    if skip and pair_balls:
+                        flagged = np.array([p for p in flagged.tolist() if not any(
+                            abs(ti - tc) < rc for tc, rc in pair_balls.get(p, ()))], dtype=np.intp)
+                    if flagged.size and self._exact(Q[i], flagged):
+                        if order == "any":
+                            return i, evaluated
+                        hit = i
+                        state[i:] = np.where(state[i:] == 0, 3, state[i:])
+                        continue
+                    state[i] = 1
+                    if skip and flagged.size:
+                        row = self._exact_bounds(pb[k], flagged)
+                        self._cover(state, ts, ti, float(self._certificate(row[None, :], w)[0]))
+                        # each pair's own ball (its lever only counts the joints that move it)
+                        v = self._pair_lever[flagged] @ w
+                        for p, dp, vp in zip(flagged.tolist(), row[flagged].tolist(), v.tolist(), strict=True):
+                            if dp > margin:
+                                rp = (dp - margin) / vp * (1 - 1e-9) if vp > 0 else math.inf
+                                pair_balls.setdefault(p, []).append((ti, rp))
+        fc.certified += max(0, min(hit, n) - evaluated)
+        return (hit if hit < n else -1), evaluated
+
+    def first_collision(self, q0: Any, q1: Any, step: float = 0.01) -> MotionCheck:
+        """Walk q0 -> q1 on the reference's grid (max-norm ``step``, rad); the first invalid point, certified skips.
+
+        Returns
+        -------
+        MotionCheck
+            Identical ``valid``/``first_invalid``/``fraction``/``last_valid`` to ``CollisionChecker``;
+            ``checks`` = configurations whose proxies were evaluated.
+        """
+        return self._motion_check(q0, q1, step, "index")
+
+    def check_motion(self, q0: Any, q1: Any, step: float = 0.01) -> bool:
+        """``True`` if every interpolated point of q0 -> q1 (max-norm ``step``, rad) is valid."""
+        return self._motion_check(q0, q1, step, "any").valid
+
+    def _motion_check(self, q0: Any, q1: Any, step: float, order: str) -> MotionCheck:
+        t0 = time.perf_counter()
+        q0 = self._vector(q0, "q0")
+        q1 = self._vector(q1, "q1")
+        if not (isinstance(step, int | float) and math.isfinite(step) and step > 0):
+            raise InvalidRequest("must be a positive number", field="step")
+        if self.fast.motion_step is not None:
+            step = min(float(step), self.fast.motion_step)
+        d = q1 - q0
+        dmax = float(np.max(np.abs(d)))
+        if not math.isfinite(dmax):
+            field_name = "q0" if not np.all(np.isfinite(q0)) else "q1"
+            raise InvalidRequest("values must be finite (no NaN or Inf)", field=field_name)
+        n = max(1, math.ceil(dmax / step - 1e-12)) if dmax > 0 else 1
+        ts = np.arange(1, n + 1, dtype=float) / n
+        Q = q0 + ts[:, None] * d
+        Q[-1] = q1
+        inside = None
+        if not (self._in_limits(q1, "q1") and self._in_limits(q0, "q0")):
+            inside = self._rows_in_limits(Q)
+        if self._blocked:
+            hit, checks = 0, 1
+        else:
+            hit, checks = self._motion(q0, q1, Q, ts, inside, order)
+        c = self.counters
+        c.configs += checks
+        c.motions += 1
+        c.time_s += time.perf_counter() - t0
+        if hit < 0:
+            return MotionCheck(True, None, 1.0, q1.copy(), checks)
+        last = q0.copy() if hit == 0 else Q[hit - 1].copy()
+        return MotionCheck(False, Q[hit].copy(), float(ts[hit]), last, checks)

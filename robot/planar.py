@@ -1,0 +1,323 @@
+"""The paper's 2-D point robot among convex polygons, with exact (not sampled) point and segment tests.
+
+``PlanarChecker`` has the same API as the 3-D ``CollisionChecker`` so the planners cannot tell them apart.
+
+Conventions
+    A configuration is a point ``q = (x, y)`` in map units; ``bounds = [[xmin, xmax], [ymin, ymax]]`` (closed).
+    Polygons are convex with counter-clockwise vertices. **Touching counts as collision**: each polygon is a
+    closed set, so a point on an edge or at a vertex collides, and a segment that grazes a vertex or slides
+    along an edge collides (conservative). A tolerance ``eps`` (default 1e-9 map units) is added on the
+    obstacle's side, so a point within ``eps`` of an obstacle also counts as colliding.
+    Motion tests are exact: the segment q0 -> q1 is clipped against every polygon's half-planes
+    (Cyrus-Beck), so the ``step`` argument of ``first_collision``/``check_motion`` is accepted for API
+    compatibility and ignored; ``first_invalid`` is the exact entry point into the first polygon hit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from servoplan.errors import InvalidRequest
+
+#: default tolerance (map units) added to every obstacle: points closer than this collide
+EPS = 1e-9
+
+
+@dataclass
+class PlanarCounters:
+    """What the checker has spent: points checked, motion checks, distance queries, seconds inside."""
+
+    configs: int = 0
+    motions: int = 0
+    distances: int = 0
+    time_s: float = 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        """The counters as a JSON object."""
+        return {"configs": self.configs, "motions": self.motions, "distances": self.distances, "time_s": self.time_s}
+
+
+@dataclass
+class PlanarMotion:
+    """Result of an exact segment test q0 -> q1 (same fields as ``collision.MotionCheck``).
+
+    ``first_invalid`` is the exact first point of the segment inside a polygon (closed) or outside the
+    bounds, ``fraction`` its position in [0, 1] (1.0 if valid), ``last_valid`` the segment point ``eps``
+    before it (q0 if the entry is at q0; q1 when valid), ``checks`` = 1 (one exact test).
+    """
+
+    valid: bool
+    first_invalid: np.ndarray | None
+    fraction: float
+    last_valid: np.ndarray
+    checks: int
+
+
+def validate_bounds(bounds: Any, field: str = "bounds") -> np.ndarray:
+    """``[[xmin, xmax], [ymin, ymax]]`` as a (2, 2) float array with finite values and min < max."""
+    if bounds is None:
+        raise InvalidRequest("point2d needs bounds [[xmin, xmax], [ymin, ymax]]", field=field)
+    try:
+        b = np.asarray(bounds, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidRequest("expected [[xmin, xmax], [ymin, ymax]]", field=field) from None
+    if b.shape != (2, 2):
+        raise InvalidRequest(f"expected [[xmin, xmax], [ymin, ymax]], got shape {b.shape}", field=field)
+    if not np.all(np.isfinite(b)):
+        raise InvalidRequest("values must be finite (no NaN or Inf)", field=field)
+    for i in range(2):
+        if not b[i, 0] < b[i, 1]:
+            raise InvalidRequest(f"min must be below max, got {b[i].tolist()}", field=f"{field}[{i}]")
+    return b
+
+
+def validate_polygon(poly: Any, field: str) -> np.ndarray:
+    """A convex, counter-clockwise polygon with ≥ 3 vertices as a (m, 2) array, else ``InvalidRequest``.
+
+    Collinear consecutive vertices are allowed; zero area, clockwise order, reflex vertices and
+    self-overlapping (winding twice) outlines are rejected.
+    """
+    try:
+        P = np.asarray(poly, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidRequest("expected a list of [x, y] vertices", field=field) from None
+    if P.ndim != 2 or P.shape[1] != 2:
+        raise InvalidRequest(f"expected a list of [x, y] vertices, got shape {P.shape}", field=field)
+    if P.shape[0] < 3:
+        raise InvalidRequest(f"a polygon needs at least 3 vertices, got {P.shape[0]}", field=field)
+    if not np.all(np.isfinite(P)):
+        raise InvalidRequest("values must be finite (no NaN or Inf)", field=field)
+    E = np.roll(P, -1, axis=0) - P  # edge i: P[i] -> P[i+1]
+    lengths = np.hypot(E[:, 0], E[:, 1])
+    if np.any(lengths == 0):
+        raise InvalidRequest(f"repeated vertex at index {int(np.argmax(lengths == 0))}", field=field)
+    area2 = float(np.sum(P[:, 0] * np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) * P[:, 1]))
+    scale = float(np.max(lengths)) ** 2
+    if area2 <= 1e-12 * scale:
+        msg = "vertices must be counter-clockwise" if area2 < 0 else "polygon has zero area"
+        raise InvalidRequest(msg, field=field)
+    En = np.roll(E, -1, axis=0)
+    cross = E[:, 0] * En[:, 1] - E[:, 1] * En[:, 0]
+    if np.any(cross < -1e-12 * scale):
+        i = int(np.argmin(cross))
+        raise InvalidRequest(f"polygon is not convex (reflex vertex at index {(i + 1) % len(P)})", field=field)
+    turning = float(np.sum(np.arctan2(cross, np.sum(E * En, axis=1))))
+    if abs(turning - 2 * math.pi) > 1e-6:
+        raise InvalidRequest("polygon outline winds more than once (not simple)", field=field)
+    return P
+
+
+class PlanarChecker:
+    """Validity checks for a point in a rectangle among closed convex polygons (exact, vectorised).
+
+    Parameters
+    ----------
+    bounds : array-like (2, 2)
+        ``[[xmin, xmax], [ymin, ymax]]`` in map units (closed).
+    polygons : sequence of (m_i, 2) vertex lists
+        Convex, counter-clockwise, ≥ 3 vertices each; errors name ``scene.polygons[i]``.
+    eps : float
+        Tolerance (map units) on the obstacles' side: points within ``eps`` of a polygon collide.
+    """
+
+    exact_motions = True  # the bridge and the Lazy PRM may certify segments with ``first_collision`` exactly
+
+    def __init__(self, bounds: Any, polygons: Any = (), eps: float = EPS) -> None:
+        self.bounds = validate_bounds(bounds)
+        if not (isinstance(eps, int | float) and math.isfinite(eps) and eps >= 0):
+            raise InvalidRequest("must be a non-negative number", field="eps")
+        self.eps = float(eps)
+        if polygons is None:
+            polygons = []
+        if not isinstance(polygons, list | tuple):
+            raise InvalidRequest("expected a list of polygons", field="scene.polygons")
+        self.polygons = [validate_polygon(p, f"scene.polygons[{i}]") for i, p in enumerate(polygons)]
+        normals, offsets, starts = [], [], []
+        for P in self.polygons:
+            E = np.roll(P, -1, axis=0) - P
+            N = np.stack([E[:, 1], -E[:, 0]], axis=1)  # outward normal of a CCW edge
+            N /= np.hypot(N[:, 0], N[:, 1])[:, None]
+            starts.append(sum(len(n) for n in normals))
+            normals.append(N)
+            offsets.append(np.sum(N * P, axis=1))
+        # half-planes n·p <= c (+eps) of all polygons, stacked; polygon i owns rows starts[i]:starts[i+1]
+        self._N = np.concatenate(normals) if normals else np.zeros((0, 2))
+        self._C = (np.concatenate(offsets) if offsets else np.zeros(0)) + self.eps
+        self._starts = np.asarray(starts, dtype=np.intp)
+        self._lower = self.bounds[:, 0].copy()
+        self._upper = self.bounds[:, 1].copy()
+        self.counters = PlanarCounters()
+
+    # ------------------------------------------------------------------ API shared with CollisionChecker
+    @property
+    def nq(self) -> int:
+        """Configuration dimension (2)."""
+        return 2
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Lower bounds (2,)."""
+        return self._lower.copy()
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Upper bounds (2,)."""
+        return self._upper.copy()
+
+    def reset_counters(self) -> None:
+        """Zero the counters."""
+        self.counters = PlanarCounters()
+
+    def obstacle_vertices(self) -> np.ndarray:
+        """All polygon vertices (K, 2): the Lazy PRM's vertex seeds (C-space = workspace here)."""
+        if not self.polygons:
+            return np.zeros((0, 2))
+        return np.concatenate(self.polygons)
+
+    def _vector(self, q: Any, field: str) -> np.ndarray:
+        try:
+            v = np.asarray(q, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidRequest("expected [x, y]", field=field) from None
+        if v.shape != (2,):
+            raise InvalidRequest(f"expected 2 values, got shape {v.shape}", field=field)
+        if not np.all(np.isfinite(v)):
+            raise InvalidRequest("values must be finite (no NaN or Inf)", field=field)
+        return v
+
+    def _inside_any(self, Q: np.ndarray) -> np.ndarray:
+        """(n,) bool: the point lies in (or on, or within eps of) some polygon."""
+        if self._N.shape[0] == 0 or Q.shape[0] == 0:
+            return np.zeros(Q.shape[0], dtype=bool)
+        S = Q @ self._N.T - self._C  # (n, M) signed distances minus eps
+        worst = np.maximum.reduceat(S, self._starts, axis=1)  # (n, polygons): max over each polygon's edges
+        return np.any(worst <= 0.0, axis=1)
+
+    def _in_bounds(self, Q: np.ndarray) -> np.ndarray:
+        return np.all((Q >= self._lower) & (Q <= self._upper), axis=1)
+
+    def is_valid(self, q: Any) -> bool:
+        """``True`` if ``q`` (2,) is inside the bounds and outside every (closed) polygon."""
+        t0 = time.perf_counter()
+        v = self._vector(q, "q")[None, :]
+        ok = bool(self._in_bounds(v)[0] and not self._inside_any(v)[0])
+        self.counters.configs += 1
+        self.counters.time_s += time.perf_counter() - t0
+        return ok
+
+    def in_collision(self, q: Any) -> bool:
+        """``True`` if ``q`` touches or lies inside a polygon (bounds ignored)."""
+        v = self._vector(q, "q")[None, :]
+        self.counters.configs += 1
+        return bool(self._inside_any(v)[0])
+
+    def is_valid_batch(self, Q: Any) -> np.ndarray:
+        """Validity (n,) of points ``Q`` (n, 2)."""
+        t0 = time.perf_counter()
+        try:
+            A = np.asarray(Q, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidRequest("expected a list of [x, y]", field="Q") from None
+        if A.ndim == 1 and A.size == 0:
+            A = A.reshape(0, 2)
+        if A.ndim != 2 or A.shape[1] != 2:
+            raise InvalidRequest(f"expected shape (n, 2), got {A.shape}", field="Q")
+        if not np.all(np.isfinite(A)):
+            raise InvalidRequest("values must be finite (no NaN or Inf)", field="Q")
+        ok = self._in_bounds(A) & ~self._inside_any(A)
+        self.counters.configs += A.shape[0]
+        self.counters.time_s += time.perf_counter() - t0
+        return ok
+
+    def segment_entry(self, q0: np.ndarray, q1: np.ndarray) -> float:
+        """Smallest t in [0, 1] with q0 + t (q1 - q0) in a closed polygon (``inf`` if none). Not counted.
+
+        Cyrus-Beck clipping: for each polygon, t_enter = max over entering half-planes, t_exit = min over
+        leaving ones; the (closed) segment meets the polygon iff t_enter <= t_exit, which includes a
+        single touching point (vertex graze) and sliding along an edge (parallel, on the boundary).
+        """
+        if self._N.shape[0] == 0:
+            return math.inf
+        d = q1 - q0
+        den = self._N @ d  # (M,)
+        num = self._C - self._N @ q0  # inside the half-plane at t iff num - t*den >= 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = num / den
+        tiny = 1e-15 * max(1.0, float(np.max(np.abs(d))))
+        par = np.abs(den) <= tiny
+        t_in = np.where(den < -tiny, t, -np.inf)
+        t_out = np.where(den > tiny, t, np.inf)
+        # a parallel half-plane excludes the whole segment when q0 is strictly outside it
+        blocked = par & (num < 0)
+        t_out = np.where(blocked, -np.inf, t_out)
+        t_in = np.where(par, -np.inf, t_in)
+        enter = np.maximum(np.maximum.reduceat(t_in, self._starts), 0.0)
+        leave = np.minimum(np.minimum.reduceat(t_out, self._starts), 1.0)
+        hit = enter <= leave
+        if not np.any(hit):
+            return math.inf
+        return float(np.min(enter[hit]))
+
+    def first_collision(self, q0: Any, q1: Any, step: float = 0.01) -> PlanarMotion:
+        """Exact test of the segment q0 -> q1 (``step`` is ignored): the first point inside a polygon.
+
+        q0 itself is not assumed free here: if q0 collides, ``fraction`` is 0. Points outside the bounds are
+        invalid too; the bounds box is convex, so the segment stays inside iff both ends do.
+        """
+        t0 = time.perf_counter()
+        a = self._vector(q0, "q0")
+        b = self._vector(q1, "q1")
+        t_hit = self.segment_entry(a, b)
+        if not self._in_bounds(b[None, :])[0] or not self._in_bounds(a[None, :])[0]:
+            t_hit = min(t_hit, self._bounds_exit(a, b))
+        self.counters.motions += 1
+        self.counters.time_s += time.perf_counter() - t0
+        if not math.isfinite(t_hit):
+            return PlanarMotion(True, None, 1.0, b.copy(), 1)
+        d = b - a
+        length = float(np.hypot(d[0], d[1]))
+        t_before = max(0.0, t_hit - (self.eps / length if length > 0 else 0.0))
+        return PlanarMotion(False, a + t_hit * d, float(t_hit), a + t_before * d, 1)
+
+    def _bounds_exit(self, a: np.ndarray, b: np.ndarray) -> float:
+        """First t in [0, 1] where a + t (b - a) is outside the bounds."""
+        if not self._in_bounds(a[None, :])[0]:
+            return 0.0
+        d = b - a
+        t_best = 1.0
+        for i in range(2):
+            if d[i] > 0 and b[i] > self._upper[i]:
+                t_best = min(t_best, (self._upper[i] - a[i]) / d[i])
+            elif d[i] < 0 and b[i] < self._lower[i]:
+                t_best = min(t_best, (self._lower[i] - a[i]) / d[i])
+        return float(np.nextafter(t_best, 2.0))
+
+    def check_motion(self, q0: Any, q1: Any, step: float = 0.01) -> bool:
+        """``True`` if the whole closed segment q0 -> q1 is free and inside the bounds (exact)."""
+        return self.first_collision(q0, q1, step).valid
+
+    def clearance(self, q: Any) -> float:
+        """Signed distance (map units) from ``q`` to the nearest polygon: > 0 free, ≤ 0 touching or inside."""
+        t0 = time.perf_counter()
+        p = self._vector(q, "q")
+        best = math.inf
+        for P in self.polygons:
+            E = np.roll(P, -1, axis=0) - P
+            N = np.stack([E[:, 1], -E[:, 0]], axis=1) / np.hypot(E[:, 0], E[:, 1])[:, None]
+            sd = np.sum((p - P) * N, axis=1)  # signed distance to each edge's line
+            inside_depth = float(np.max(sd))
+            if inside_depth <= 0:
+                dist = inside_depth  # inside: minus the distance to the nearest edge line
+            else:
+                L2 = np.sum(E * E, axis=1)
+                t = np.clip(np.sum((p - P) * E, axis=1) / L2, 0.0, 1.0)
+                dist = float(np.min(np.hypot(*(P + t[:, None] * E - p).T)))
+            best = min(best, dist)
+        self.counters.distances += 1
+        self.counters.time_s += time.perf_counter() - t0
+        return float(best)

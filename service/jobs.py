@@ -1,0 +1,657 @@
+"""Worker processes for the CPU-bound work (planning, IK, servo, missions), a bounded queue, progress, cancel.
+
+Planning is pure Python plus native collision checks, so it runs in ``workers`` spawned processes, never in
+the event loop. Each worker keeps its own roadmap cache (one ``RoadmapCache`` per process, keyed by robot +
+scene inside ``plan``) and the dispatcher sends a task to the idle worker that last served the same
+robot + scene, so warm queries stay warm.
+
+The progress protocol a job function sees (``events``), shared with the planners' ``PlannerEvents``:
+
+- ``events.progress(stage: str, percent: float | None = None, message: str | None = None)``: the job is in
+  ``stage`` (e.g. ``"plan"``, ``"servo"``), ``percent`` done in [0, 100]; ``message`` goes to the job's log.
+- ``events.log(message: str)``: one line of the job's partial log.
+- ``roadmap``/``candidate``/``seeds``/``solution``: the planner hooks (summarised into the log/progress).
+- ``should_stop() -> bool``: polled by the job; true once the job was cancelled or ran over its time.
+
+Messages travel worker -> parent over one pipe per worker (a killed worker cannot corrupt a shared queue).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import hashlib
+import itertools
+import json
+import logging
+import math
+import multiprocessing as mp
+import os
+import signal
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection, wait
+from typing import Any
+
+import numpy as np
+
+from servoplan.errors import Busy, ServoplanError
+
+log = logging.getLogger("servoplan.service.jobs")
+
+#: lines of partial log kept per job
+MAX_LOG_LINES = 200
+#: seconds between two progress messages of the same stage sent by a worker
+PROGRESS_INTERVAL_S = 0.1
+
+
+# ====================================================================== worker side
+def clean_json(obj: Any) -> Any:
+    """``obj`` made JSON-safe: numpy scalars/arrays to Python, NaN/Inf to ``None``, tuples to lists."""
+    if isinstance(obj, dict):
+        return {str(k): clean_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [clean_json(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return clean_json(obj.tolist())
+    if isinstance(obj, np.generic):
+        return clean_json(obj.item())
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if obj is None or isinstance(obj, str | int | bool):
+        return obj
+    return str(obj)
+
+
+class JobEvents:
+    """What a job function reports through (see the module docstring); sends to the parent, throttled."""
+
+    def __init__(self, send: Callable[[tuple], None], seq: int, budget_s: float | None = None,
+                 quiet: bool = False) -> None:
+        self._send = (lambda msg: None) if quiet else send
+        self._seq = seq
+        self._stage = ""
+        self._last = 0.0
+        self._t0 = time.monotonic()
+        self._budget = budget_s
+
+    def progress(self, stage: str, percent: float | None = None, message: str | None = None) -> None:
+        """Report ``stage`` and ``percent`` (0-100; estimated from the time budget when ``None``)."""
+        now = time.monotonic()
+        if percent is None and self._budget:
+            percent = 100.0 * (now - self._t0) / self._budget
+        pct = None if percent is None or not math.isfinite(percent) else float(min(max(percent, 0.0), 100.0))
+        if stage != self._stage or message is not None or now - self._last >= PROGRESS_INTERVAL_S:
+            self._stage, self._last = stage, now
+            self._send(("progress", self._seq, str(stage)[:64], pct, None if message is None else str(message)))
+
+    def log(self, message: str) -> None:
+        """Append one line to the job's partial log."""
+        self._send(("log", self._seq, str(message)[:1000]))
+
+    # planner hooks (servoplan.planners.events.PlannerEvents)
+    def roadmap(self, vertices: np.ndarray, edges: np.ndarray, edge_state: np.ndarray) -> None:
+        """Roadmap size as progress of the ``roadmap`` stage."""
+        self.progress("roadmap")
+        self._roadmap_size = (len(vertices), len(edges))
+
+    def candidate(self, path: np.ndarray, valid: bool) -> None:
+        """A candidate path: one log line."""
+        verdict = "valid" if valid else "in collision"
+        self.progress("search", message=f"candidate path of {len(path)} waypoints {verdict}")
+
+    def seeds(self, points: np.ndarray, kind: str) -> None:
+        """Enhancement nodes: one log line."""
+        self.progress("enhance", message=f"{len(points)} {kind} enhancement nodes")
+
+    def solution(self, path: np.ndarray) -> None:
+        """The final path: one log line."""
+        self.progress("solution", message=f"solution with {len(path)} waypoints")
+
+    # servo hook (servoplan.vision.servo.ServoEvents) and mission hook
+    total_iterations: int | None = None
+
+    def servo_frame(self, iteration: int, error_px: float, T_world_cam: np.ndarray, q: np.ndarray | None,
+                    image: np.ndarray | None, corners: np.ndarray | None) -> None:
+        """One control period: progress = iteration / max_iterations."""
+        pct = 100.0 * iteration / self.total_iterations if self.total_iterations else None
+        self.progress("servo", pct)
+        if iteration % 100 == 0:
+            err = "nan" if error_px is None or not math.isfinite(error_px) else f"{error_px:.2f}"
+            self.log(f"servo iteration {iteration}: error {err} px")
+
+    def stage(self, info: dict) -> None:
+        """A mission stage finished (``{"name", "status", "time_s"}``): one log line."""
+        name = str(info.get("name", "stage"))
+        t = info.get("time_s")
+        took = f" ({t:.2f} s)" if isinstance(t, int | float) else ""
+        self.progress(name, message=f"stage {name}: {info.get('status')}{took}")
+
+
+@dataclass
+class WorkerState:
+    """What one worker process keeps between tasks."""
+
+    index: int
+    _roadmap_cache: Any = None
+
+    def roadmap_cache(self) -> Any:
+        """This worker's ``RoadmapCache`` (created on first use)."""
+        if self._roadmap_cache is None:
+            from servoplan.planners.api import RoadmapCache
+
+            self._roadmap_cache = RoadmapCache()
+        return self._roadmap_cache
+
+
+def _job_plan(payload: dict, events: JobEvents, should_stop: Callable[[], bool], state: WorkerState) -> dict:
+    from servoplan.planners.api import plan
+    from servoplan.planners.problem import PlanRequest
+
+    events.progress("validate", 0.0)
+    request = PlanRequest.from_json(payload)
+    events.progress("plan")
+    result = plan(request, cache=state.roadmap_cache(), events=events, should_stop=should_stop)
+    return result.to_json()
+
+
+def _job_ik(payload: dict, events: JobEvents, should_stop: Callable[[], bool], state: WorkerState) -> dict:
+    from servoplan.robot.kinematics import IKOptions, ik
+    from servoplan.robot.model import load_robot
+    from servoplan.robot.scene import Pose, Scene
+
+    robot = load_robot(payload["robot"])
+    target = payload["target"]
+    link = target.get("link")
+    if link is not None:
+        robot.frame_id(link)  # InvalidRequest naming the link if unknown
+    q0 = robot.validate_q(payload["q0"], "q0", check_limits=False) if "q0" in payload else None
+    is_valid = None
+    if payload.get("scene") is not None:
+        from servoplan.robot.collision import CollisionChecker
+
+        checker = CollisionChecker(robot, Scene.from_json(payload["scene"]))
+        is_valid = checker.is_valid
+    options = IKOptions(tolerance=payload["tolerance"], restarts=payload["restarts"], time_limit=payload["time_limit"])
+    T = Pose(xyz=target["xyz"], rpy=target.get("rpy", [0.0, 0.0, 0.0])).matrix()
+    res = ik(robot, T, frame=link, q0=q0, rng=np.random.default_rng(payload["seed"]), is_valid=is_valid,
+             options=options)
+    return {"status": "SUCCESS" if res.success else "NO_IK_SOLUTION", **res.to_json()}
+
+
+def _job_servo(payload: dict, events: JobEvents, should_stop: Callable[[], bool], state: WorkerState) -> dict:
+    from servoplan.vision.servo import ServoRequest, run_servo
+
+    events.progress("validate", 0.0)
+    request = ServoRequest.from_json(payload)
+    events.total_iterations = getattr(request, "max_iterations", None)
+    events.progress("servo")
+    return run_servo(request, events=events, should_stop=should_stop).to_json()
+
+
+def _job_mission(payload: dict, events: JobEvents, should_stop: Callable[[], bool], state: WorkerState) -> dict:
+    from servoplan.mission import run_mission
+
+    result = run_mission(payload, events=events, should_stop=should_stop)
+    return result.to_json() if hasattr(result, "to_json") else result
+
+
+def _job_sleep(payload: dict, events: JobEvents, should_stop: Callable[[], bool], state: WorkerState) -> dict:
+    """A small real job for tests: ``steps`` steps of ``seconds/steps``, reporting progress, honouring cancel."""
+    seconds = float(payload.get("seconds", 1.0))
+    steps = max(1, int(payload.get("steps", 10)))
+    for i in range(steps):
+        if should_stop() and not payload.get("ignore_cancel"):
+            events.log(f"stopped at step {i}")
+            return {"status": "CANCELLED", "steps_done": i, "pid": os.getpid()}
+        events.progress("sleep", 100.0 * i / steps, message=f"step {i}" if payload.get("verbose") else None)
+        time.sleep(seconds / steps)
+    if payload.get("fail"):
+        raise ServoplanError("asked to fail", field="fail")
+    if payload.get("crash"):
+        os._exit(3)
+    events.progress("sleep", 100.0)
+    return {"status": "DONE", "steps_done": steps, "pid": os.getpid(), "worker": state.index}
+
+
+#: job kind -> function(payload, events, should_stop, state) -> JSON result
+KINDS: dict[str, Callable[..., dict]] = {
+    "plan": _job_plan,
+    "ik": _job_ik,
+    "servo": _job_servo,
+    "mission": _job_mission,
+    "sleep": _job_sleep,
+}
+
+
+def _prewarm() -> None:
+    """Import the planning stack before the first task (the import costs ~1 s, not the request)."""
+    for name in ("servoplan.planners.api", "servoplan.planners.problem", "servoplan.vision.servo"):
+        with contextlib.suppress(Exception):
+            __import__(name)
+
+
+def worker_main(index: int, tasks: Connection, out: Connection, cancel_seq: Any, parent_pid: int) -> None:
+    """Body of one worker process: receive a task, run it, send messages back; exit on ``None`` or EOF."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the parent, which stops us
+    state = WorkerState(index=index)
+    send_lock = threading.Lock()
+
+    def send(msg: tuple) -> None:
+        with send_lock:
+            out.send(msg)
+
+    send(("ready", os.getpid()))
+    _prewarm()
+    while True:
+        try:
+            while not tasks.poll(1.0):
+                if os.getppid() != parent_pid:
+                    return
+            task = tasks.recv()
+        except (EOFError, OSError):
+            return
+        if task is None:
+            return
+        seq, kind, payload, budget, report = task
+
+        def should_stop(seq: int = seq) -> bool:
+            return cancel_seq.value == seq or os.getppid() != parent_pid
+
+        if report:
+            send(("started", seq))
+        events = JobEvents(send, seq, budget, quiet=not report)
+        try:
+            result = KINDS[kind](payload, events, should_stop, state)
+            send(("done", seq, clean_json(result)))
+        except ServoplanError as exc:
+            send(("error", seq, {"status": exc.status, "message": exc.message, "field": exc.field,
+                                 "http_status": exc.http_status}))
+        except ModuleNotFoundError as exc:
+            if not (exc.name or "").startswith("servoplan"):
+                raise
+            send(("error", seq, {"status": "NOT_AVAILABLE", "message": f"{kind} is not available in this build "
+                                 f"({exc.name} is missing)", "field": None, "http_status": 501}))
+        except Exception as exc:  # a bug in a job: report it, keep the worker
+            log.exception("job %s (%s) failed", seq, kind)
+            send(("error", seq, {"status": "INTERNAL", "message": f"{type(exc).__name__}: {exc}"[:500],
+                                 "field": None, "http_status": 500}))
+
+
+# ====================================================================== parent side
+@dataclass(eq=False)
+class Task:
+    """One unit of work: a persisted job (``job_id``) or a synchronous call (``job_id is None``)."""
+
+    seq: int
+    kind: str
+    payload: dict
+    job_id: str | None
+    affinity: str | None
+    budget_s: float
+    future: concurrent.futures.Future = field(default_factory=concurrent.futures.Future)
+    submitted: float = field(default_factory=time.monotonic)
+    started: float | None = None
+    worker: int | None = None
+    cancel_reason: str | None = None
+    cancel_at: float | None = None
+    # live view of a persisted job
+    state: str = "QUEUED"
+    progress: float = 0.0
+    stage: str = "queued"
+    log: deque = field(default_factory=lambda: deque(maxlen=MAX_LOG_LINES))
+    started_at: float | None = None
+    dirty_at: float = 0.0
+    version: int = 0
+
+
+@dataclass(eq=False)
+class _Worker:
+    index: int
+    proc: Any
+    tasks: Connection
+    out: Connection
+    cancel_seq: Any
+    pid: int | None = None
+    task: Task | None = None
+    affinity: str | None = None
+    served: int = 0
+    ready: bool = False
+    dead: bool = False
+
+
+def affinity_key(kind: str, payload: dict) -> str:
+    """Which robot + scene a task works on (tasks with the same key go to the same worker when it is idle)."""
+    text = json.dumps([kind, payload.get("robot"), payload.get("scene"), payload.get("bounds")],
+                      sort_keys=True, default=str)
+    return hashlib.blake2b(text.encode(), digest_size=8).hexdigest()
+
+
+class JobManager:
+    """The worker pool, its bounded queue and the live state of running jobs.
+
+    Parameters
+    ----------
+    workers : number of worker processes.
+    queue_size : tasks that may wait for a worker; one more raises ``Busy`` (HTTP 503).
+    store : a ``Store`` for persisted jobs (``None``: synchronous tasks only).
+    cancel_grace_s : seconds a cancelled/overdue task has to stop by itself before its worker is killed.
+    """
+
+    def __init__(self, workers: int = 2, queue_size: int = 100, store: Any = None, cancel_grace_s: float = 2.0,
+                 retry_after_s: int = 2) -> None:
+        self.n_workers = workers
+        self.queue_size = queue_size
+        self.store = store
+        self.cancel_grace_s = cancel_grace_s
+        self.retry_after_s = retry_after_s
+        self._ctx = mp.get_context("spawn")
+        self._lock = threading.RLock()
+        self._pending: deque[Task] = deque()
+        self._workers: list[_Worker] = []
+        self._by_seq: dict[int, Task] = {}
+        self._by_job: dict[str, Task] = {}
+        self._seq = itertools.count(1)
+        self._stop = threading.Event()
+        self._wake_r, self._wake_w = self._ctx.Pipe(duplex=False)
+        self._reader: threading.Thread | None = None
+        self._startup_failures = 0
+        self.counters = {"submitted": 0, "done": 0, "failed": 0, "cancelled": 0, "rejected": 0, "killed": 0}
+
+    # ----------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        """Spawn the workers and the thread that reads their messages."""
+        for i in range(self.n_workers):
+            self._workers.append(self._spawn(i))
+        self._reader = threading.Thread(target=self._read_loop, name="servoplan-jobs", daemon=True)
+        self._reader.start()
+
+    def _spawn(self, index: int) -> _Worker:
+        task_r, task_w = self._ctx.Pipe(duplex=False)
+        out_r, out_w = self._ctx.Pipe(duplex=False)
+        cancel_seq = self._ctx.Value("q", -1, lock=False)
+        proc = self._ctx.Process(target=worker_main, args=(index, task_r, out_w, cancel_seq, os.getpid()),
+                                 name=f"servoplan-worker-{index}", daemon=True)
+        proc.start()
+        task_r.close()
+        out_w.close()
+        return _Worker(index=index, proc=proc, tasks=task_w, out=out_r, cancel_seq=cancel_seq, pid=proc.pid)
+
+    def shutdown(self, timeout: float = 3.0) -> None:
+        """Stop the workers; persisted jobs still queued or running end ``ABORTED``."""
+        self._stop.set()
+        with self._lock:
+            active = list(self._by_seq.values())
+            self._pending.clear()
+            for w in self._workers:
+                with contextlib.suppress(OSError):
+                    w.tasks.send(None)
+        for task in active:
+            self._finish(task, "ABORTED", None, {"status": "ABORTED", "message": "the service stopped"})
+        with contextlib.suppress(OSError):
+            self._wake_w.send(b"x")
+        deadline = time.monotonic() + timeout
+        for w in self._workers:
+            w.proc.join(max(0.0, deadline - time.monotonic()))
+            if w.proc.is_alive():
+                w.proc.kill()
+                w.proc.join(1.0)
+        if self._reader is not None:
+            self._reader.join(2.0)
+
+    # ----------------------------------------------------------- submit / cancel
+    def submit(self, kind: str, payload: dict, *, job_id: str | None = None, budget_s: float = 60.0,
+               affinity: str | None = None) -> Task:
+        """Queue a task; ``Busy`` when ``queue_size`` tasks already wait and no worker is idle."""
+        if kind not in KINDS:
+            raise ValueError(f"unknown job kind {kind}")
+        with self._lock:
+            idle = any(w.task is None and not w.dead for w in self._workers)
+            if all(w.dead for w in self._workers):
+                raise Busy("no worker process is running (see the service log)")
+            if self._stop.is_set() or (not idle and len(self._pending) >= self.queue_size):
+                self.counters["rejected"] += 1
+                raise Busy(f"the worker queue is full ({self.queue_size} waiting); retry in {self.retry_after_s} s")
+            task = Task(seq=next(self._seq), kind=kind, payload=payload, job_id=job_id,
+                        affinity=affinity or affinity_key(kind, payload), budget_s=budget_s)
+            self._by_seq[task.seq] = task
+            if job_id is not None:
+                self._by_job[job_id] = task
+            self._pending.append(task)
+            self.counters["submitted"] += 1
+            self._dispatch()
+        return task
+
+    def cancel(self, job_id: str, reason: str = "CANCELLED") -> bool:
+        """Ask a queued or running job to stop; ``False`` if it is not active here."""
+        with self._lock:
+            task = self._by_job.get(job_id)
+            if task is None:
+                return False
+            if task.worker is None:
+                with contextlib.suppress(ValueError):
+                    self._pending.remove(task)
+                cancelled = True
+            else:
+                self._signal_stop(task, reason)
+                cancelled = False
+        if cancelled:
+            self._finish(task, "CANCELLED", None, {"status": "CANCELLED", "message": "cancelled before it started"})
+        return True
+
+    def cancel_task(self, task: Task, reason: str = "CANCELLED") -> None:
+        """Stop a task (e.g. a synchronous call whose client went away), queued or running."""
+        with self._lock:
+            if task.seq not in self._by_seq:
+                return
+            if task.worker is None:
+                with contextlib.suppress(ValueError):
+                    self._pending.remove(task)
+                queued = True
+            else:
+                self._signal_stop(task, reason)
+                queued = False
+        if queued:
+            self._finish(task, "CANCELLED", None, {"status": "CANCELLED", "message": "cancelled before it started"})
+
+    def _signal_stop(self, task: Task, reason: str) -> None:
+        if task.cancel_reason is None:
+            task.cancel_reason = reason
+            task.cancel_at = time.monotonic()
+            task.log.append(f"{reason.lower()}: stop requested")
+            task.version += 1
+            self._workers[task.worker].cancel_seq.value = task.seq
+
+    def live(self, job_id: str) -> Task | None:
+        """The in-memory task of an active job (fresher than the store), if any."""
+        return self._by_job.get(job_id)
+
+    def status(self) -> dict[str, Any]:
+        """Pool state for ``/health``."""
+        with self._lock:
+            return {
+                "workers": self.n_workers,
+                "alive": sum(1 for w in self._workers if w.proc.is_alive()),
+                "busy": sum(1 for w in self._workers if w.task is not None),
+                "pending": len(self._pending),
+                "queue_size": self.queue_size,
+                "worker_pids": [w.pid for w in self._workers],
+                **self.counters,
+            }
+
+    # ----------------------------------------------------------- internals
+    def _dispatch(self) -> None:
+        """Hand pending tasks to idle workers (caller holds the lock)."""
+        while self._pending:
+            idle = [w for w in self._workers if w.task is None and not w.dead and w.proc.is_alive()]
+            if not idle:
+                return
+            task = self._pending[0]
+            worker = next((w for w in idle if w.affinity == task.affinity), None)
+            worker = worker or next((w for w in idle if w.affinity is None), idle[0])
+            self._pending.popleft()
+            task.worker = worker.index
+            task.started = time.monotonic()
+            worker.task = task
+            worker.affinity = task.affinity
+            try:
+                worker.tasks.send((task.seq, task.kind, task.payload, task.budget_s, task.job_id is not None))
+            except OSError:  # the worker died under us: the reader loop will respawn it and fail the task
+                log.warning("worker %d unreachable", worker.index)
+
+    def _read_loop(self) -> None:
+        while not self._stop.is_set():
+            conns = {w.out: w for w in self._workers if not w.dead}
+            try:
+                ready = wait([*conns, self._wake_r], timeout=0.2)
+            except OSError:
+                ready = []
+            for conn in ready:
+                if conn is self._wake_r:
+                    with contextlib.suppress(EOFError, OSError):
+                        self._wake_r.recv()
+                    continue
+                worker = conns[conn]
+                try:
+                    msg = conn.recv()
+                except (EOFError, OSError):
+                    self._worker_died(worker)
+                    continue
+                self._handle(worker, msg)
+            self._watchdog()
+
+    def _handle(self, worker: _Worker, msg: tuple) -> None:
+        kind = msg[0]
+        if kind == "ready":
+            worker.pid = msg[1]
+            worker.ready = True
+            self._startup_failures = 0
+            return
+        task = self._by_seq.get(msg[1])
+        if task is None:
+            return
+        if kind == "started":
+            task.state = "RUNNING"
+            task.stage = "started"
+            task.started_at = time.time()
+            task.version += 1
+            if task.job_id and self.store is not None:
+                self.store.update_job(task.job_id, state="RUNNING", stage="started", started_at=task.started_at)
+        elif kind == "progress":
+            _, _, stage, pct, message = msg
+            task.stage = stage
+            if pct is not None:
+                task.progress = pct
+            if message:
+                task.log.append(message)
+            task.version += 1
+            self._persist_progress(task)
+        elif kind == "log":
+            task.log.append(msg[2])
+            task.version += 1
+            self._persist_progress(task)
+        elif kind in ("done", "error"):
+            with self._lock:
+                worker.task = None
+                worker.served += 1
+            if kind == "done":
+                state = "CANCELLED" if task.cancel_reason == "CANCELLED" else "DONE"
+                self._finish(task, state, msg[2], None)
+            else:
+                err = msg[2]
+                if task.cancel_reason == "CANCELLED":
+                    self._finish(task, "CANCELLED", None, {"status": "CANCELLED", "message": err.get("message")})
+                else:
+                    self._finish(task, "FAILED", None, err)
+            with self._lock:
+                self._dispatch()
+
+    def _persist_progress(self, task: Task) -> None:
+        if task.job_id is None or self.store is None:
+            return
+        now = time.monotonic()
+        if now - task.dirty_at >= 0.5:
+            task.dirty_at = now
+            self.store.update_job(task.job_id, progress=task.progress, stage=task.stage, log=list(task.log))
+
+    def _finish(self, task: Task, state: str, result: dict | None, error: dict | None) -> None:
+        with self._lock:
+            if self._by_seq.pop(task.seq, None) is None:
+                return  # already finished (e.g. killed, then its last message arrived)
+            if task.job_id is not None:
+                self._by_job.pop(task.job_id, None)
+        task.state = state
+        task.version += 1
+        if state == "DONE":
+            task.progress = 100.0
+        task.stage = state.lower()
+        key = {"DONE": "done", "FAILED": "failed"}.get(state, "cancelled")
+        self.counters[key] += 1
+        if task.job_id is not None and self.store is not None:
+            try:
+                self.store.update_job(task.job_id, state=state, stage=task.stage, progress=task.progress,
+                                      log=list(task.log), result=result, error=error, finished_at=time.time())
+            except Exception:
+                log.exception("could not persist job %s", task.job_id)
+        if not task.future.done():
+            task.future.set_result({"state": state, "result": result, "error": error})
+
+    def _worker_died(self, worker: _Worker) -> None:
+        """Respawn a worker whose pipe closed; fail its task."""
+        with self._lock:
+            task = worker.task
+            worker.task = None
+            with contextlib.suppress(Exception):
+                worker.proc.join(0.5)
+            code = worker.proc.exitcode
+            if self._stop.is_set():
+                return
+            if not worker.ready:
+                self._startup_failures += 1
+            if self._startup_failures >= 3:
+                log.error("worker %d (pid %s) exited with %s before it was ready; not respawning",
+                          worker.index, worker.pid, code)
+                worker.dead = True
+            else:
+                log.warning("worker %d (pid %s) exited with %s; respawning", worker.index, worker.pid, code)
+                self._workers[worker.index] = self._spawn(worker.index)
+            orphans: list[Task] = []
+            if all(w.dead for w in self._workers):
+                orphans = list(self._pending)
+                self._pending.clear()
+        for orphan in orphans:
+            self._finish(orphan, "FAILED", None, {"status": "INTERNAL", "message": "no worker process could start",
+                                                  "field": None, "http_status": 500})
+        if task is not None:
+            if task.cancel_reason == "CANCELLED":
+                self._finish(task, "CANCELLED", None, {"status": "CANCELLED", "message": "worker stopped"})
+            elif task.cancel_reason == "TIMED_OUT":
+                self._finish(task, "FAILED", None, {"status": "TIMED_OUT", "message":
+                                                    f"over its time budget of {task.budget_s:.3g} s",
+                                                    "field": None, "http_status": 200})
+            else:
+                self._finish(task, "FAILED", None, {"status": "INTERNAL", "message": f"worker exited ({code})",
+                                                    "field": None, "http_status": 500})
+        with self._lock:
+            self._dispatch()
+
+    def _watchdog(self) -> None:
+        now = time.monotonic()
+        to_kill = []
+        with self._lock:
+            for w in self._workers:
+                task = w.task
+                if task is None or task.started is None:
+                    continue
+                if task.cancel_reason is None and now - task.started > task.budget_s:
+                    self._signal_stop(task, "TIMED_OUT")
+                if task.cancel_at is not None and now - task.cancel_at > self.cancel_grace_s:
+                    to_kill.append(w)
+        for w in to_kill:
+            log.warning("killing worker %d (pid %s): its task did not stop", w.index, w.pid)
+            self.counters["killed"] += 1
+            w.proc.kill()
+            # the pipe's EOF reaches _read_loop, which respawns the worker and finishes the task

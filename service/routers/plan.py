@@ -1,0 +1,70 @@
+"""``POST /plan``: the contract's problem in, the contract's plan result out (run in the worker pool)."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+from fastapi import APIRouter, Request
+from fastapi.concurrency import run_in_threadpool
+
+from servoplan.errors import InvalidRequest, ServoplanError
+from servoplan.service.deps import JobsDep, SettingsDep, StoreDep
+from servoplan.service.routers.jobs import RemoteError, prepare_payload
+from servoplan.service.schemas import PlanBody, PlanResultPublic, error_responses
+
+router = APIRouter(tags=["plan"], responses=error_responses(401))
+
+
+class ClientGone(ServoplanError):
+    """The client closed the connection before the answer (nginx's 499)."""
+
+    status = "CLIENT_CLOSED_REQUEST"
+    http_status = 499
+
+#: seconds a plan may take beyond ``allowed_planning_time`` (loading, IK, smoothing) before it is stopped
+PLAN_SLACK_S = 10.0
+
+
+#: seconds between two checks that the client of a synchronous call is still connected
+DISCONNECT_POLL_S = 0.5
+
+
+async def run_sync(request: Request, jobs: Any, kind: str, payload: dict[str, Any], budget_s: float) -> dict:
+    """Run one task in the pool and wait for it; a worker's error becomes the matching HTTP error.
+
+    If the client disconnects first, the task is cancelled (its worker is freed for the next request).
+    """
+    task = jobs.submit(kind, payload, budget_s=budget_s)
+    future = asyncio.wrap_future(task.future)
+    try:
+        while True:
+            done, _ = await asyncio.wait({future}, timeout=DISCONNECT_POLL_S)
+            if done:
+                break
+            if await request.is_disconnected():
+                jobs.cancel_task(task)
+                raise ClientGone("the client disconnected; the task was cancelled")
+    except asyncio.CancelledError:
+        jobs.cancel_task(task)
+        raise
+    outcome = future.result()
+    if outcome["state"] == "DONE":
+        return outcome["result"]
+    error = outcome["error"] or {"status": "INTERNAL", "message": "no result"}
+    if error.get("status") == "TIMED_OUT":
+        return {"status": "TIMED_OUT", "message": error.get("message") or "", "path": [], "stats": {}}
+    raise RemoteError(error)
+
+
+@router.post("/plan", response_model=PlanResultPublic, responses=error_responses(404, 413, 422, 501, 503))
+async def plan(request: Request, body: PlanBody, store: StoreDep, settings: SettingsDep, jobs: JobsDep) -> Any:
+    """Plan a collision-free joint-space path (synchronous; ``scene_id`` may replace ``scene``)."""
+    if body.allowed_planning_time is not None and body.allowed_planning_time > settings.max_planning_time:
+        raise InvalidRequest(f"at most {settings.max_planning_time} s in this service", field="allowed_planning_time")
+    if body.scene_id is not None:
+        payload, _ = await run_in_threadpool(prepare_payload, body, store, settings)
+    else:
+        payload, _ = prepare_payload(body, store, settings)
+    budget = (body.allowed_planning_time or settings.max_planning_time) + PLAN_SLACK_S
+    return await run_sync(request, jobs, "plan", payload, budget)

@@ -1,0 +1,348 @@
+"""Request and response models of the HTTP API: this module is the published OpenAPI schema."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from servoplan.robot.scene import Scene
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+#: joint vectors: at most 64 joints
+JointVector = Annotated[list[Finite], Field(min_length=1, max_length=64)]
+Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+#: scene names: ASCII letters, digits, ``_ . -``; no path separators, no leading dot
+SceneName = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$",
+                                 examples=["paper-workspace"])]
+RobotName = Annotated[str, Field(min_length=1, max_length=64, examples=["hp20d"])]
+Seed = Annotated[int, Field(ge=0, le=2**32 - 1)]
+Id = Annotated[str, Field(min_length=1, max_length=64)]
+
+PROBLEM_EXAMPLE: dict[str, Any] = {
+    "robot": "hp20d",
+    "scene": {
+        "obstacles": [
+            {"name": "crate", "shape": "box", "size": [0.4, 0.4, 0.6],
+             "pose": {"xyz": [1.0, 0.3, 0.3], "rpy": [0, 0, 0]}},
+        ],
+        "target": {"size": [0.30, 0.20, 0.12], "pose": {"xyz": [1.1, 0.0, 0.06], "rpy": [0, 0, 0.3]}},
+    },
+    "start": [0, 0, 0, 0, 0, 0],
+    "goal": [0.8, 0.4, -0.2, 0.0, 0.6, 0.0],
+    "planner": "lazyprm",
+    "allowed_planning_time": 5.0,
+    "seed": 7,
+}
+
+
+class ErrorPublic(BaseModel):
+    """Every error answer: the status name, a message and, for bad input, the offending field."""
+
+    status: str = Field(examples=["INVALID_REQUEST"])
+    message: str = Field(examples=["expected 6 values, got 5"])
+    field: str | None = Field(None, examples=["start"])
+    request_id: str | None = None
+    detail: list[dict[str, Any]] | None = Field(None, description="all validation errors (422 only)")
+
+
+# ---------------------------------------------------------------------------------------------- health
+class PoolPublic(BaseModel):
+    """Worker pool state."""
+
+    workers: int
+    alive: int
+    busy: int
+    pending: int
+    queue_size: int
+    worker_pids: list[int | None]
+    submitted: int
+    done: int
+    failed: int
+    cancelled: int
+    rejected: int
+    killed: int
+
+
+class HealthPublic(BaseModel):
+    """Liveness, version and what the service offers."""
+
+    status: Literal["ok"] = "ok"
+    version: str
+    robots: list[str]
+    schema_version: int
+    pool: PoolPublic
+    viewer: str | None = Field(None, description="URL of the viewer, if running")
+    auth: bool = Field(description="whether an API key is required on the other routes")
+
+
+# ---------------------------------------------------------------------------------------------- robots
+class RobotSummary(BaseModel):
+    """One robot the service plans for."""
+
+    name: str
+    kind: Literal["arm", "planar"]
+    nq: int
+    tool_frame: str | None = None
+    camera_frame: str | None = None
+    url: str
+
+
+class RobotsPublic(BaseModel):
+    """The robots list."""
+
+    data: list[RobotSummary]
+    count: int
+
+
+class JointPublic(BaseModel):
+    """A joint and its limits (rad, rad/s; ``null`` = unbounded)."""
+
+    name: str
+    lower: float | None
+    upper: float | None
+    velocity_limit: float | None
+
+
+class RobotPublic(BaseModel):
+    """A robot in detail: joints with limits, frames and where to get its URDF."""
+
+    name: str
+    kind: Literal["arm", "planar"]
+    nq: int
+    joints: list[JointPublic]
+    frames: list[str]
+    links: list[str] = Field(description="bodies that carry collision geometry")
+    tool_frame: str | None = None
+    camera_frame: str | None = None
+    disabled_pairs: int = Field(0, description="collision pairs the SRDF disables")
+    urdf_url: str | None = Field(None, description="GET this for the URDF the checker uses")
+    bounds: list[list[float]] | None = Field(None, description="planar robots: default workspace bounds")
+
+
+# ---------------------------------------------------------------------------------------------- scenes
+class SceneCreate(BaseModel):
+    """A scene to store under a unique name."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"name": "crate-world", "scene": PROBLEM_EXAMPLE["scene"]}]})
+
+    name: SceneName
+    scene: Scene
+
+
+class SceneUpdate(BaseModel):
+    """New name and/or content (omitted fields stay)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: SceneName | None = None
+    scene: Scene | None = None
+
+
+class ScenePublic(BaseModel):
+    """A stored scene."""
+
+    id: str
+    name: str
+    scene: Scene
+    digest: str = Field(description="content hash (roadmap caches are keyed by it)")
+    created_at: float = Field(description="UNIX time (s)")
+    updated_at: float
+
+
+class ScenesPublic(BaseModel):
+    """A page of scenes."""
+
+    data: list[ScenePublic]
+    count: int = Field(description="total number of stored scenes")
+
+
+# ---------------------------------------------------------------------------------------------- plan
+class RobotFiles(BaseModel):
+    """A robot by files on the server (only when the service allows it)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    urdf: Annotated[str, Field(min_length=1, max_length=4096)]
+    srdf: Annotated[str, Field(min_length=1, max_length=4096)] | None = None
+
+
+class GoalPose(BaseModel):
+    """A goal pose of a link, solved by IK (world = ``base_link``, m and rad)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    link: Annotated[str, Field(min_length=1, max_length=128)] = "tool0"
+    xyz: Vec3
+    rpy: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+class PlanBody(BaseModel):
+    """The contract's problem file; ``scene_id`` (a stored scene) may replace ``scene``.
+
+    Keys beyond the ones listed are passed on to the planner's own validation (which rejects unknown ones,
+    naming them).
+    """
+
+    model_config = ConfigDict(extra="allow", json_schema_extra={"examples": [PROBLEM_EXAMPLE]})
+
+    robot: RobotName | RobotFiles = "hp20d"
+    scene: Scene | None = None
+    scene_id: Id | None = None
+    start: JointVector
+    goal: JointVector | None = None
+    goal_pose: GoalPose | None = None
+    bounds: Annotated[list[Annotated[list[Finite], Field(min_length=2, max_length=2)]],
+                      Field(min_length=1, max_length=64)] | None = None
+    planner: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[a-z0-9_]+$")] = "lazyprm"
+    allowed_planning_time: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] | None = None
+    seed: Seed | None = None
+    planner_options: dict[str, Any] | None = Field(None, description="planner parameters by OMPL name")
+    simplify: bool | None = Field(None, description="shortcut the path (default true)")
+
+
+class PlanStats(BaseModel):
+    """Planner counters and timings."""
+
+    model_config = ConfigDict(extra="allow")
+
+
+class PlanResultPublic(BaseModel):
+    """The contract's plan result (status names follow MoveIt's error codes)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    status: str = Field(examples=["SUCCESS"])
+    message: str = ""
+    path: list[list[float | None]] = Field(default_factory=list, description="waypoints, first = start")
+    stats: dict[str, Any] = Field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------------- ik
+class IKTarget(BaseModel):
+    """A pose of ``link`` in the world (``base_link``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    link: Annotated[str, Field(min_length=1, max_length=128)] | None = Field(None, description="default: tool frame")
+    xyz: Vec3
+    rpy: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+class IKBody(BaseModel):
+    """Inverse kinematics; with a scene (or ``scene_id``) only collision-free solutions count."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"robot": "hp20d", "target": {"xyz": [1.0, 0.0, 1.2], "rpy": [0, 1.5708, 0]}, "seed": 0}]})
+
+    robot: RobotName = "hp20d"
+    target: IKTarget
+    q0: JointVector | None = None
+    scene: Scene | None = None
+    scene_id: Id | None = None
+    seed: Seed = 0
+    restarts: Annotated[int, Field(ge=0, le=200)] = 40
+    tolerance: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 1e-5
+    time_limit: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = Field(
+        1.0, description="wall-clock budget (s); at most the service's max_planning_time")
+
+
+class IKResultPublic(BaseModel):
+    """IK outcome: ``SUCCESS`` or ``NO_IK_SOLUTION`` (then ``q`` is the best configuration found)."""
+
+    status: Literal["SUCCESS", "NO_IK_SOLUTION"]
+    success: bool
+    q: list[float | None]
+    residual: float | None
+    iterations: int
+    restarts: int
+    rejected: int = 0
+    time_s: float
+
+
+# ---------------------------------------------------------------------------------------------- jobs
+class ServoBody(BaseModel):
+    """The contract's servo file (see ``servoplan servo``); ``scene_id`` may replace ``scene``."""
+
+    model_config = ConfigDict(extra="allow", json_schema_extra={"examples": [{
+        "robot": "hp20d", "scene": {"obstacles": [], "target": PROBLEM_EXAMPLE["scene"]["target"]},
+        "start": [0.1, 0.3, -0.2, 0.0, -1.2, 0.0], "desired": {"height": 0.40}, "features": "truth",
+        "max_iterations": 300, "seed": 3}]})
+
+    robot: RobotName = "hp20d"
+    scene: Scene | None = None
+    scene_id: Id | None = None
+    max_iterations: Annotated[int, Field(ge=1, le=10_000_000)] | None = None
+    seed: Seed | None = None
+
+
+class MissionBody(ServoBody):
+    """The contract's mission file (plan -> execute -> servo -> recover); ``scene_id`` may replace ``scene``."""
+
+
+class SleepBody(BaseModel):
+    """A small real job for tests (enabled by ``SERVOPLAN_TEST_JOBS``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    seconds: Annotated[float, Field(ge=0, le=60, allow_inf_nan=False)] = 1.0
+    steps: Annotated[int, Field(ge=1, le=1000)] = 10
+    ignore_cancel: bool = False
+    fail: bool = False
+    verbose: bool = False
+
+
+JobState = Literal["QUEUED", "RUNNING", "DONE", "FAILED", "CANCELLED", "ABORTED"]
+
+
+class JobError(BaseModel):
+    """Why a job did not produce a result."""
+
+    model_config = ConfigDict(extra="allow")
+
+    status: str
+    message: str | None = None
+    field: str | None = None
+
+
+class JobAccepted(BaseModel):
+    """A job was queued (HTTP 202): poll ``url`` or stream ``events_url``."""
+
+    id: str
+    kind: str
+    state: JobState
+    url: str
+    events_url: str
+
+
+class JobPublic(BaseModel):
+    """A job's state, progress (%), stage, partial log and, once finished, its result."""
+
+    id: str
+    kind: str
+    state: JobState
+    progress: float = Field(description="percent done, 0-100")
+    stage: str
+    log: list[str]
+    result: dict[str, Any] | None = None
+    error: JobError | None = None
+    created_at: float
+    started_at: float | None = None
+    finished_at: float | None = None
+    scene_id: str | None = None
+
+
+class JobsPublic(BaseModel):
+    """A page of jobs (newest first)."""
+
+    data: list[JobPublic]
+    count: int
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` entries (``ErrorPublic``) for the given HTTP codes."""
+    text = {401: "API key missing or wrong", 404: "unknown id", 409: "conflict", 413: "body over the limit",
+            422: "bad input (the field is named)", 501: "not available in this build",
+            503: "worker queue full (see Retry-After)"}
+    return {code: {"model": ErrorPublic, "description": text.get(code, "error")} for code in codes}

@@ -1,0 +1,155 @@
+"""End-to-end ``plan()`` on the arms: every returned path re-checked at 0.002 rad by the plain checker."""
+
+import time
+
+import numpy as np
+import pytest
+
+from servoplan.planners.api import RoadmapCache, arm_vertex_seeds, plan
+from servoplan.planners.problem import PlanRequest
+from servoplan.robot.collision import CollisionChecker, CollisionOptions
+from servoplan.robot.model import load_robot
+from servoplan.robot.scene import Obstacle, Pose, Scene
+
+REACH = {"hp20d": 1.6, "ur5": 0.8}
+PER_SCENE = 10
+SCENES = 5  # 5 scenes x 10 queries = 50 problems per robot
+
+
+def box_scene(robot: str, rng: np.random.Generator) -> Scene:
+    R = REACH[robot]
+    obs = []
+    for i in range(int(rng.integers(3, 5))):
+        r, az = rng.uniform(0.45 * R, 0.9 * R), rng.uniform(-np.pi, np.pi)
+        size = rng.uniform(0.12, 0.3, size=3) * R
+        z = rng.uniform(0.0, 0.9 * R)
+        obs.append(Obstacle(name=f"box{i}", shape="box", size=size.tolist(),
+                            pose=Pose(xyz=[r * np.cos(az), r * np.sin(az), z], rpy=[0, 0, float(az)])))
+    return Scene(obstacles=obs)
+
+
+def sample_pairs(checker: CollisionChecker, robot, rng: np.random.Generator, n: int) -> list:
+    pairs = []
+    while len(pairs) < n:
+        Q = robot.random_configurations(rng, 2)
+        Q = np.clip(Q, robot.lower * 0.8, robot.upper * 0.8)
+        if checker.is_valid(Q[0]) and checker.is_valid(Q[1]):
+            pairs.append((Q[0], Q[1]))
+    return pairs
+
+
+def plain_path_ok(plain: CollisionChecker, path: np.ndarray, step: float = 0.002) -> bool:
+    return plain.is_valid(path[0]) and all(plain.check_motion(path[i], path[i + 1], step)
+                                           for i in range(len(path) - 1))
+
+
+@pytest.mark.parametrize("robot_name", ["hp20d", "ur5"])
+def test_no_returned_path_collides(robot_name):
+    robot = load_robot(robot_name)
+    rng = np.random.default_rng(11)
+    solved, total, t0 = 0, 0, time.perf_counter()
+    for s in range(SCENES):
+        scene = box_scene(robot_name, rng)
+        plain = CollisionChecker(robot, scene, CollisionOptions(broad_phase=False))
+        cache = RoadmapCache()
+        for i, (qs, qg) in enumerate(sample_pairs(plain, robot, rng, PER_SCENE)):
+            req = PlanRequest.from_json({"robot": robot_name, "scene": scene.to_json(), "start": qs.tolist(),
+                                         "goal": qg.tolist(), "allowed_planning_time": 2.0, "seed": 100 * s + i,
+                                         "planner_options": {"initial_nodes": 300}})
+            res = plan(req, cache=cache)
+            total += 1
+            assert res.status in ("SUCCESS", "TIMED_OUT"), (res.status, res.message)
+            if res.status == "SUCCESS":
+                solved += 1
+                P = np.asarray(res.path)
+                assert np.allclose(P[0], qs) and np.allclose(P[-1], qg)
+                assert plain_path_ok(plain, P), f"scene {s} query {i}: returned path collides"
+                assert res.stats["path_nodes"] == len(P) and res.stats["resolution"] == 0.002
+    assert total == SCENES * PER_SCENE and solved >= 0.9 * total, (solved, total)
+    assert time.perf_counter() - t0 < 120
+
+
+def _hp(goal, **kw):
+    data = {"robot": "hp20d", "scene": {"obstacles": [
+        {"name": "crate", "shape": "box", "size": [0.4, 0.4, 0.6], "pose": {"xyz": [1.2, 0.3, 0.3]}}]},
+        "start": [0.0, 0.3, 0.0, 0.0, 0.0, 0.0], "goal": goal, "seed": 1, **kw}
+    return PlanRequest.from_json(data)
+
+
+def test_trivial_arm_query_and_result_json():
+    res = plan(_hp([0.01, 0.3, 0.0, 0.0, 0.0, 0.0]))
+    assert res.status == "SUCCESS" and len(res.path) == 2
+    out = res.to_json()
+    assert set(out) == {"status", "message", "path", "stats"}
+    assert {"planner", "time_s", "collision_checks", "path_nodes", "path_length", "stages_s"} <= set(out["stats"])
+    assert out["stats"]["path_nodes"] == 2 and out["stats"]["path_length"] == pytest.approx(0.01)
+
+
+def test_statuses_on_arm():
+    assert plan(_hp([0.0, 0.3, 0.0, 0.0, 0.0, 0.0], planner="rrtconnect")).status == "SUCCESS"
+    # the crate is in the way of this goal configuration? pick a colliding one by search
+    robot = load_robot("hp20d")
+    req = _hp([0.3, 0.3, 0.0, 0.0, 0.0, 0.0])
+    checker = CollisionChecker(robot, req.scene)
+    rng = np.random.default_rng(0)
+    bad = next(q for q in robot.random_configurations(rng, 500) if not checker.is_valid(q))
+    assert plan(_hp(bad.tolist())).status == "GOAL_IN_COLLISION"
+    data = {"robot": "hp20d", "scene": {}, "start": bad.tolist(), "goal": [0.0] * 6}
+    r = plan(PlanRequest.from_json({**data, "scene": req.scene.to_json()}))
+    assert r.status == "START_STATE_IN_COLLISION"
+
+
+def test_goal_pose_via_ik_and_no_ik_solution():
+    robot = load_robot("hp20d")
+    from servoplan.robot.kinematics import fk
+
+    T = fk(robot, np.array([0.2, 0.4, 0.1, 0.0, -0.3, 0.0]))
+    from servoplan.robot.scene import rpy_from_matrix
+
+    pose = {"xyz": T[:3, 3].tolist(), "rpy": rpy_from_matrix(T).tolist()}
+    data = {"robot": "hp20d", "scene": {}, "start": [0.0, 0.3, 0, 0, 0, 0], "goal_pose": pose, "seed": 2,
+            "allowed_planning_time": 3.0}
+    res = plan(PlanRequest.from_json(data))
+    assert res.status == "SUCCESS"
+    assert np.allclose(fk(robot, np.asarray(res.path[-1]))[:3, 3], T[:3, 3], atol=1e-3)
+    far = {**data, "goal_pose": {"xyz": [5.0, 0.0, 1.0], "rpy": [0, 0, 0]}, "allowed_planning_time": 0.5}
+    assert plan(PlanRequest.from_json(far)).status == "NO_IK_SOLUTION"
+
+
+def test_warm_cache_and_repeated_query():
+    cache = RoadmapCache()
+    a = plan(_hp([1.2, 0.5, -0.3, 0.2, 0.4, 0.0]), cache=cache)
+    b = plan(_hp([-1.0, 0.4, 0.2, 0.0, 0.3, 0.5]), cache=cache)
+    c = plan(_hp([-1.0, 0.4, 0.2, 0.0, 0.3, 0.5]), cache=cache)
+    assert a.status == b.status == c.status == "SUCCESS"
+    assert not a.stats["warm"] and b.stats["warm"] and c.stats.get("repeated")
+    np.testing.assert_array_equal(b.path, c.path)
+    assert c.stats["collision_checks"] == 0
+    # a different scene gets a different roadmap
+    other = PlanRequest.from_json({"robot": "hp20d", "scene": {}, "start": [0.0, 0.3, 0, 0, 0, 0],
+                                   "goal": [1.2, 0.5, -0.3, 0.2, 0.4, 0.0]})
+    assert not plan(other, cache=cache).stats["warm"]
+
+
+def test_ablation_without_final_check_is_certified_by_the_api():
+    res = plan(_hp([1.2, 0.5, -0.3, 0.2, 0.4, 0.0], planner_options={"final_min_step_check": False,
+                                                                      "initial_step": 0.5}))
+    assert res.status in ("SUCCESS", "PLANNING_FAILED")
+    if res.status == "SUCCESS":
+        plain = CollisionChecker(load_robot("hp20d"), _hp([0.0] * 6).scene)
+        assert plain_path_ok(plain, np.asarray(res.path), 0.01)
+    else:
+        assert res.stats["uncertified_collision"] and res.path is None
+
+
+def test_arm_vertex_seeds_put_the_tool_near_vertices():
+    robot = load_robot("hp20d")
+    scene = _hp([0.0] * 6).scene
+    checker = CollisionChecker(robot, scene)
+    S = arm_vertex_seeds(robot, checker, np.random.default_rng(0))
+    assert S.ndim == 2 and S.shape[1] == 6 and 0 < S.shape[0] <= 8
+    from servoplan.robot.kinematics import fk
+
+    V = checker.obstacle_vertices()
+    for q in S:
+        assert np.min(np.linalg.norm(V - fk(robot, q)[:3, 3], axis=1)) <= 0.2 + 1e-9

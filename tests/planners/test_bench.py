@@ -1,0 +1,163 @@
+"""The planner benchmarks: problem generation, the OMPL log writer, and each bench's ``--quick`` run end-to-end."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+import sqlite3
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from servoplan.cli import main
+from servoplan.planners.bench import common as C
+from servoplan.robot.collision import CollisionChecker
+from servoplan.robot.model import load_robot
+
+STATS = shutil.which("ompl_benchmark_statistics") or str(Path(__file__).resolve().parents[2]
+                                                          / ".venv" / "bin" / "ompl_benchmark_statistics")
+
+
+def _parse_log(logs: list[Path], db: Path) -> sqlite3.Connection:
+    proc = subprocess.run([STATS, *map(str, logs), "-d", str(db)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    return sqlite3.connect(db)
+
+
+def _csv(path: Path) -> list[dict[str, str]]:
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def _png_ok(path: Path) -> None:
+    with Image.open(path) as im:
+        assert im.format == "PNG"
+        assert im.size[0] >= 400 and im.size[1] >= 300
+        # not a blank canvas: a plot has many distinct colours
+        assert len(im.convert("RGB").getcolors(maxcolors=1 << 16) or range(1 << 16)) > 20
+
+
+def _bench(capsys: pytest.CaptureFixture[str], *argv: str) -> dict:
+    assert main(["bench", *argv]) == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("{")]
+    return json.loads(lines[-1])
+
+
+# ------------------------------------------------------------------------------------------------ unit parts
+
+
+def test_ompl_log_writer_round_trips_through_ompl_benchmark_statistics(tmp_path: Path) -> None:
+    ok = C.Run("lazyprm", "SUCCESS", 0.012, 0.02, 340, 5, 2.5)
+    ok.extra.update(problem=0, path_valid=True)
+    late = C.Run("lazyprm", "TIMED_OUT", 1.0, 1.01, 9000, 0, math.nan)
+    late.extra.update(problem=1)
+    other = C.Run("rrtconnect", "START_STATE_IN_COLLISION", 0.0, 0.001, 1, 0, math.nan)
+    other.extra.update(problem=0)
+    log = C.write_ompl_log(
+        tmp_path / "x.log", "unit", [C.PlannerRuns("servoplan_lazyprm", [ok, late], {"k": 5}, {"problem": "INTEGER"}),
+                                     C.PlannerRuns("servoplan_rrtconnect", [other])],
+        time_limit=1.0, seed=3, setup="two lines\nof set-up", total_time=2.0,
+        properties={"robot": ("VARCHAR(32)", "ur5")})
+    con = _parse_log([log], tmp_path / "x.db")
+    rows = con.execute("SELECT plannerConfigs.name, time, solved, status, simplified_solution_length, "
+                       "collision_checks, problem FROM runs JOIN plannerConfigs ON runs.plannerid = "
+                       "plannerConfigs.id ORDER BY runs.id").fetchall()
+    assert rows == [("servoplan_lazyprm", 0.012, 1, 6, 2.5, 340, 0), ("servoplan_lazyprm", 1.0, 0, 4, None, 9000, 1),
+                    ("servoplan_rrtconnect", 0.0, 0, 1, None, 1, None)]
+    exp = con.execute("SELECT name, timelimit, seed, robot, runcount FROM experiments").fetchall()
+    assert exp == [("unit", 1.0, "3", "ur5", 2)]
+    assert con.execute("SELECT description FROM enums WHERE name='status' AND value=6").fetchone() == (
+        "Exact solution",)
+
+
+@pytest.mark.parametrize("robot", ["hp20d", "ur5"])
+def test_arm_problems_are_reproducible_valid_and_non_trivial(robot: str) -> None:
+    model = load_robot(robot)
+    fams = ("easy", "narrow", "cluttered") + (("paper",) if robot == "hp20d" else ())
+    for fam in fams:
+        a = C.arm_problem(robot, fam, seed=5)
+        b = C.arm_problem(robot, fam, seed=5)
+        assert a == b  # same seed, same problem (scene included)
+        assert a != C.arm_problem(robot, fam, seed=6)
+        checker = CollisionChecker(model, a.scene)
+        assert checker.is_valid(np.array(a.start)) and checker.is_valid(np.array(a.goal))
+        assert checker.is_valid(np.array(a.alt_goal))
+        assert not checker.check_motion(np.array(a.start), np.array(a.goal), 0.01)
+        if fam != "paper":
+            assert a.scene.obstacles and all(ob.shape == "box" for ob in a.scene.obstacles)
+    narrow = C.arm_problem(robot, "narrow", seed=1)
+    assert len(narrow.scene.obstacles) == 4  # divider wall around a window
+
+
+def test_problem_request_is_a_contract_problem_file() -> None:
+    from servoplan.planners.problem import PlanRequest
+
+    prob = C.paper2d_problem()
+    data = prob.request("rrtconnect", 0.5, seed=3)
+    assert data["bounds"] == [[0.0, 10.0], [0.0, 10.0]] and data["robot"] == "point2d"
+    PlanRequest.from_json(data)  # accepted as is
+    arm = C.arm_problem("ur5", "easy", seed=0)
+    PlanRequest.from_json(arm.request("lazyprm", 1.0, seed=1, options=C.lazy_options(initial_nodes=100)))
+
+
+# ------------------------------------------------------------------------------------------------ benches
+
+
+def test_bench_2d_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    summary = _bench(capsys, "2d", "--quick", "--out", str(tmp_path))
+    rows = _csv(tmp_path / "paper2d.csv")
+    assert len(rows) == 2 * 2 * 2 * 2  # planners x k x n x runs
+    assert {r["planner"] for r in rows} == {"lazyprm", "lazyprm_plain"}
+    assert all(r["status"] == "SUCCESS" for r in rows)
+    assert all(int(r["collision_checks"]) > 0 and int(r["path_nodes"]) >= 2 for r in rows)
+    for fig in ("fig4", "fig5", "fig6"):
+        _png_ok(tmp_path / f"paper2d_{fig}.png")
+    assert "| k | initial nodes |" in (tmp_path / "paper2d.md").read_text()
+    assert summary["bench"] == "2d" and summary["lazyprm"]["success_rate"] == 1.0
+    assert summary["ratio_time_lazyprm_over_plain"] > 0
+
+
+def test_bench_6d_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    summary = _bench(capsys, "6d", "--quick", "--out", str(tmp_path), "--no-baseline")
+    rows = _csv(tmp_path / "paper6d.csv")
+    assert len(rows) == 2 * 2  # n x runs
+    assert sum(r["status"] == "SUCCESS" for r in rows) >= 3
+    for fig in ("fig9", "fig10", "fig11"):
+        _png_ok(tmp_path / f"paper6d_{fig}.png")
+    assert summary["lazyprm"]["per_nodes"]["500"]["success_rate"] > 0
+    # the paper's query really needs planning: the straight motion collides
+    prob = C.paper6d_problem(0)
+    checker = CollisionChecker(load_robot("hp20d"), prob.scene)
+    assert not checker.check_motion(np.array(prob.start), np.array(prob.goal), 0.01)
+
+
+def test_bench_compare_quick_writes_parseable_logs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    summary = _bench(capsys, "compare", "--quick", "--out", str(tmp_path))
+    rows = _csv(tmp_path / "compare_runs.csv")
+    from servoplan.planners.bench.compare import CONFIGS
+
+    assert len(rows) == 2 * len(CONFIGS)  # one easy problem per robot
+    # no returned path collides (re-checked at 0.01 rad) unless the final min-step check is switched off
+    for r in rows:
+        if r["status"] == "SUCCESS" and r["config"] != "lazyprm-no_final_min_step_check":
+            assert r["path_valid"] == "True", r
+    assert all(r["status"] == "SUCCESS" for r in rows if r["config"] in ("lazyprm", "lazyprm_repeat"))
+    logs = sorted(tmp_path.glob("compare_*.log"))
+    assert [p.name for p in logs] == ["compare_hp20d_easy.log", "compare_ur5_easy.log"]
+    con = _parse_log(logs, tmp_path / "compare.db")
+    assert con.execute("SELECT COUNT(*) FROM experiments").fetchone() == (2,)
+    assert con.execute("SELECT COUNT(*) FROM runs").fetchone() == (2 * len(CONFIGS),)
+    names = {n for (n,) in con.execute("SELECT name FROM plannerConfigs")}
+    assert names == {f"servoplan_{c}" for c in CONFIGS}
+    solved_db = con.execute("SELECT SUM(solved) FROM runs").fetchone()[0]
+    assert solved_db == sum(r["status"] == "SUCCESS" for r in rows)
+    assert con.execute("SELECT COUNT(*) FROM bestPlannerConfigs").fetchone()[0] == len(CONFIGS)
+    _png_ok(tmp_path / "compare.png")
+    assert "rrtconnect" in (tmp_path / "compare.md").read_text()
+    assert set(summary["per_robot"]) == {"hp20d", "ur5"}
+    assert summary["targets_hp20d"]["cold_median_ms"]["measured"] > 0

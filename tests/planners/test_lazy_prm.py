@@ -1,0 +1,208 @@
+"""Mechanics of the Lazy PRM: per-edge resumed steps, final min-step check, seeds, multi-query, ptc, statuses."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+from ompl import base as ob
+from ompl import geometric as og
+from ompl import util as ou
+
+from servoplan.errors import InvalidRequest
+from servoplan.planners.api import plan
+from servoplan.planners.events import VALID, NullEvents
+from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
+from servoplan.planners.ompl_bridge import make_context, path_array
+from servoplan.planners.problem import PlanRequest
+from servoplan.robot.planar import PlanarChecker
+
+ou.setLogLevel(ou.LOG_WARN)
+BOUNDS = [[0, 10], [0, 10]]
+WALLS = [[[2, 0], [4, 0], [4, 8], [2, 8]], [[6, 2], [8, 2], [8, 10], [6, 10]]]
+
+
+def setup(polys, start, goal, options=None, seed=0):
+    checker = PlanarChecker(BOUNDS, polys)
+    ctx = make_context(checker)
+    planner = LazyPRM(ctx.si, options, rng=np.random.default_rng(seed))
+    planner.set_vertex_seeds(checker.obstacle_vertices())
+    ss = og.SimpleSetup(ctx.si)
+    ss.setPlanner(planner)
+    ss.setStartAndGoalStates(ctx.state(start), ctx.state(goal))
+    return checker, ctx, planner, ss
+
+
+def exact_ok(checker, P):
+    return all(checker.check_motion(P[i], P[i + 1]) for i in range(len(P) - 1))
+
+
+def test_options_defaults_within_ranges_and_validation():
+    o = LazyPRMOptions()
+    assert o.step_for(0) == o.initial_step and o.step_for(100) == o.min_step
+    assert o.step_for(1) == pytest.approx(o.initial_step * o.step_decay)
+    assert LazyPRMOptions(variable_step=False).step_for(0) == o.min_step
+    for bad in ({"initial_nodes": 1}, {"max_nearest_neighbors": 0}, {"step_decay": 0}, {"min_step": -1},
+                {"heuristic": "manhattan"}, {"initial_step": 0.001}, {"variable_step": "yes"}, {"range": math.nan}):
+        with pytest.raises(InvalidRequest) as err:
+            LazyPRMOptions(**bad)
+        assert err.value.field == f"planner_options.{next(iter(bad))}"
+    with pytest.raises(InvalidRequest) as err:
+        LazyPRMOptions.from_json({"nodes": 3})
+    assert err.value.field == "planner_options.nodes"
+
+
+def test_step_is_stored_per_edge_shrinks_and_resumes_without_overshoot():
+    opts = LazyPRMOptions(initial_nodes=20, min_step=0.01, certify_step=0.002)
+    checker, ctx, planner, ss = setup([], [1, 1], [9, 9], opts)
+    g = planner._g
+    u = g.add_nodes(np.array([[1.0, 1.0], [3.37, 1.0]]))
+    e = int(g.add_edges(u[:1], u[1:])[0])
+    N = planner._nfine(e)
+    assert N == math.ceil(2.37 / 0.002)  # the finest level: ceil(length / certify_step)
+    ptc = ob.PlannerTerminationCondition(lambda: False)
+    checker.reset_counters()
+    steps, counts = [], []
+    for s in (0.16, 0.08, 0.04, 0.02, 0.01, 0.005, 0.002):
+        ok, hit, _ = planner._check_edge(e, s, True, ptc)
+        assert ok and hit is None
+        steps.append(planner.edge_info(int(u[0]), int(u[1]))["step"])
+        counts.append(checker.counters.configs)
+    assert all(a > b for a, b in zip(steps, steps[1:], strict=False))  # finest verified step shrinks
+    assert steps[0] <= 0.16 and steps[-1] <= 0.002
+    assert checker.counters.configs == N - 1  # every interior point exactly once over all levels
+    assert g.estate[e] == VALID
+    planner._check_edge(e, 0.002, True, ptc)  # resumed: nothing left to check
+    assert checker.counters.configs == N - 1
+
+
+def test_failed_edge_seeds_at_first_collision_point():
+    checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 1])
+    g = planner._g
+    u = g.add_nodes(np.array([[1.0, 5.0], [9.0, 5.0]]))
+    e = int(g.add_edges(u[:1], u[1:])[0])
+    ok, hit, _ = planner._check_edge(e, 0.002, True, ob.PlannerTerminationCondition(lambda: False))
+    assert not ok and not checker.is_valid(hit)
+    assert hit == pytest.approx([2.0, 5.0], abs=0.003)  # the first colliding point walking from the start
+    ok, hit, _ = planner._check_edge(e, 0.002, False, ob.PlannerTerminationCondition(lambda: False))
+    assert hit == pytest.approx([8.0, 5.0], abs=0.003)  # walking the other way
+
+
+def test_final_min_step_check_catches_a_thin_wall_the_coarse_step_jumps():
+    thin = [[[5.0, 0.0], [5.004, 0.0], [5.004, 8.0], [5.0, 8.0]]]
+    coarse = {"initial_step": 0.5, "step_decay": 1.0, "min_step": 0.01, "initial_nodes": 60, "shortcut": False}
+    c1, _, p1, ss1 = setup(thin, [1, 1], [9, 1], LazyPRMOptions(final_min_step_check=False, **coarse), seed=4)
+    assert ss1.solve(2.0).getStatus() == ob.PlannerStatus.PlannerStatusType.EXACT_SOLUTION
+    assert not exact_ok(c1, path_array(ss1.getSolutionPath(), 2))  # jumped the wall
+    c2, _, p2, ss2 = setup(thin, [1, 1], [9, 1], LazyPRMOptions(final_min_step_check=True, **coarse), seed=4)
+    assert ss2.solve(5.0).getStatus() == ob.PlannerStatus.PlannerStatusType.EXACT_SOLUTION
+    assert exact_ok(c2, path_array(ss2.getSolutionPath(), 2))
+    assert p2.stats.removed_edges > 0
+
+
+def test_enhancement_seeds_at_collision_points_and_vertices():
+    checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=12), seed=1)
+    got = []
+
+    class Rec(NullEvents):
+        def seeds(self, points, kind):
+            got.append(kind)
+
+    planner.set_events(Rec())
+    assert ss.solve(5.0).getStatus() == ob.PlannerStatus.PlannerStatusType.EXACT_SOLUTION
+    assert planner.stats.enhancements >= 1
+    kinds = {k for k, _ in planner.seed_history}
+    assert {"collision", "vertex"} <= kinds and {"uniform", "collision", "vertex"} <= set(got)
+    for kind, centres in planner.seed_history:
+        if kind == "vertex":
+            np.testing.assert_array_equal(centres, checker.obstacle_vertices())
+        else:  # first-collision points: each lies in (or on) an obstacle
+            assert not checker.is_valid_batch(centres).any()
+    # switched off: no such seeds
+    _, _, p2, ss2 = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=12, vertex_seeds=False,
+                                                                  collision_seeds=False), seed=1)
+    ss2.solve(5.0)
+    assert not p2.seed_history
+
+
+def test_clear_query_keeps_the_roadmap_and_its_flags():
+    checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=200))
+    assert ss.solve(2.0)
+    nodes, edges = planner.roadmap_size
+    cold_checks = planner.stats.collision_checks
+    _, states, _, _ = planner.roadmap_arrays()
+    planner.clearQuery()
+    ss.setStartAndGoalStates(ctx.state([1, 1]), ctx.state([9, 2]))
+    assert ss.solve(2.0)
+    assert planner.stats.reused_roadmap and planner.roadmap_size[0] >= nodes - planner.stats.removed_nodes
+    assert planner.stats.collision_checks < cold_checks
+    _, states2, _, _ = planner.roadmap_arrays()
+    assert (states2 == VALID).sum() >= (states == VALID).sum()
+    # repeated query: answered from the certified path, no collision checks beyond start/goal
+    planner.clearQuery()
+    ss.setStartAndGoalStates(ctx.state([1, 1]), ctx.state([9, 2]))
+    assert ss.solve(2.0) and planner.stats.collision_checks <= 4 and planner.stats.candidates == 0  # start, goal (twice: OMPL checks input states too)
+    pd = ob.PlannerData(ctx.si)
+    planner.getPlannerData(pd)
+    assert pd.numVertices() == planner.roadmap_size[0] and pd.numEdges() > 0
+    tags = {pd.getVertex(i).getTag() for i in range(pd.numVertices())}
+    assert tags == {0, 1}
+    planner.clear()
+    assert planner.roadmap_size == (0, 0)
+
+
+def test_invalid_start_and_goal_statuses():
+    _, _, _, ss = setup(WALLS, [3, 3], [9, 1])
+    assert ss.solve(1.0).getStatus() == ob.PlannerStatus.PlannerStatusType.INVALID_START
+    _, _, _, ss = setup(WALLS, [1, 1], [7, 5])
+    assert ss.solve(1.0).getStatus() == ob.PlannerStatus.PlannerStatusType.INVALID_GOAL
+
+
+def _p2d(start, goal, polys=WALLS, **kw):
+    return PlanRequest.from_json({"robot": "point2d", "bounds": BOUNDS, "scene": {"polygons": polys},
+                                  "start": start, "goal": goal, **kw})
+
+
+def test_api_statuses_for_invalid_endpoints():
+    assert plan(_p2d([3, 3], [9, 1])).status == "START_STATE_IN_COLLISION"
+    assert plan(_p2d([1, 1], [7, 5])).status == "GOAL_IN_COLLISION"
+
+
+def test_ptc_honoured_on_an_impossible_problem():
+    ring = [[[4, 4], [6, 4], [6, 4.5], [4, 4.5]], [[4, 5.5], [6, 5.5], [6, 6], [4, 6]],
+            [[4, 4.5], [4.5, 4.5], [4.5, 5.5], [4, 5.5]], [[5.5, 4.5], [6, 4.5], [6, 5.5], [5.5, 5.5]]]
+    req = _p2d([1, 1], [5, 5], polys=ring, allowed_planning_time=0.05)
+    plan(_p2d([1, 1], [9, 9], polys=ring))  # warm-up imports
+    t0 = time.perf_counter()
+    res = plan(req)
+    dt = time.perf_counter() - t0
+    assert res.status == "TIMED_OUT" and dt < 0.15, (res.status, dt)
+    stop = {"n": 0}
+
+    def should_stop():
+        stop["n"] += 1
+        return stop["n"] > 5
+
+    res = plan(_p2d([1, 1], [5, 5], polys=ring, allowed_planning_time=10.0), should_stop=should_stop)
+    assert res.status == "TIMED_OUT" and res.message == "cancelled"
+
+
+def test_determinism_under_seed():
+    a = plan(_p2d([1, 1], [9, 1], seed=5)).path
+    b = plan(_p2d([1, 1], [9, 1], seed=5)).path
+    np.testing.assert_array_equal(a, b)
+
+
+def test_trivial_case_gives_two_waypoints():
+    res = plan(_p2d([1, 1], [1.01, 1.0]))
+    assert res.status == "SUCCESS" and len(res.path) == 2
+    assert res.path[0] == pytest.approx([1, 1]) and res.path[-1] == pytest.approx([1.01, 1.0])
+
+
+def test_weighted_heuristic_and_plain_variant_solve():
+    for opts in ({"heuristic": "weighted"}, {"heuristic": "weighted", "joint_weights": [1.0, 3.0]}):
+        res = plan(_p2d([1, 1], [9, 1], planner_options=opts))
+        assert res.status == "SUCCESS"
+        assert exact_ok(PlanarChecker(BOUNDS, WALLS), res.path)
+    res = plan(_p2d([1, 1], [9, 1], planner="lazyprm_plain"))
+    assert res.status == "SUCCESS" and exact_ok(PlanarChecker(BOUNDS, WALLS), res.path)

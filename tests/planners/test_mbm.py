@@ -1,0 +1,103 @@
+"""MBM problems planned through the plan API on the fast checker; every returned path re-checked at 0.005 rad."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from servoplan.planners.api import plan
+from servoplan.planners.bench.mbm import (
+    MOTION_STEP,
+    SCENARIOS,
+    FastScenes,
+    default_mbm_dir,
+    load_problem,
+    problem_ids,
+    recheck_path,
+    summarize,
+    target_verdicts,
+)
+from servoplan.planners.problem import PlanRequest
+from servoplan.robot.collision import CollisionChecker, CollisionOptions
+
+MBM = default_mbm_dir()
+pytestmark = pytest.mark.skipif(not (MBM / "index.json").is_file(), reason="MBM data not available")
+#: every scenario once, split over the two robots to keep the suite short
+CASES = [("ur5", "table_pick"), ("ur5", "box"), ("ur5", "bookshelf_small"), ("ur5", "cage"),
+         ("panda", "table_under_pick"), ("panda", "bookshelf_tall"), ("panda", "bookshelf_thin")]
+
+
+@pytest.fixture(scope="module")
+def scenes() -> FastScenes:
+    return FastScenes()
+
+
+@pytest.mark.parametrize(("robot", "scenario"), CASES)
+def test_lazy_prm_paths_survive_the_dense_exact_recheck(robot: str, scenario: str, scenes: FastScenes) -> None:
+    pid = problem_ids(MBM, robot, scenario, 1, seed=5)[0]
+    data, base = load_problem(MBM, robot, scenario, pid)
+    req = PlanRequest.from_json({**data, "planner": "lazyprm", "allowed_planning_time": 10.0, "seed": 3},
+                                base_dir=base)
+    assert req.robot.nq == (6 if robot == "ur5" else 7)
+    entry = scenes.entry(req)
+    res = plan(req, cache=FastScenes.cache_with(req, entry))
+    assert res.stats["collision_checks"] > 0
+    assert res.status in ("SUCCESS", "TIMED_OUT"), res.message
+    if res.status != "SUCCESS":
+        pytest.xfail(f"{robot}/{scenario}/{pid} not solved in 10 s on this shared machine")
+    P = np.asarray(res.path, dtype=float)
+    assert np.allclose(P[0], data["start"]) and np.allclose(P[-1], data["goal"])
+    plain = CollisionChecker(req.robot, req.scene, CollisionOptions(broad_phase=False))
+    ok, checks = recheck_path(plain, P, MOTION_STEP)
+    assert ok, f"{robot}/{scenario}/{pid}: returned path collides at {MOTION_STEP} rad"
+    assert checks >= P.shape[0] - 1
+
+
+def test_servoplan_plan_runs_an_mbm_file_as_given(tmp_path: Path) -> None:
+    problem = MBM / "panda" / "table_pick" / "0001.json"
+    out = tmp_path / "result.json"
+    proc = subprocess.run([sys.executable, "-m", "servoplan.cli", "plan", str(problem), "--planner", "rrtconnect",
+                           "--time", "10", "--seed", "1", "--out", str(out)], capture_output=True, text=True,
+                          timeout=180, cwd=tmp_path)
+    assert proc.returncode in (0, 1), proc.stderr[-2000:]
+    result = json.loads(out.read_text() if out.is_file() else proc.stdout)
+    assert result["status"] in ("SUCCESS", "TIMED_OUT")
+    if result["status"] == "SUCCESS":
+        data, base = load_problem(MBM, "panda", "table_pick", "0001")
+        req = PlanRequest.from_json(data, base_dir=base)
+        plain = CollisionChecker(req.robot, req.scene, CollisionOptions(broad_phase=False))
+        ok, _ = recheck_path(plain, np.asarray(result["path"], dtype=float), 0.01)
+        assert ok
+
+
+def test_problem_sampling_is_seeded_and_complete() -> None:
+    a = problem_ids(MBM, "ur5", "cage", 5, seed=1)
+    assert a == problem_ids(MBM, "ur5", "cage", 5, seed=1) and len(set(a)) == 5
+    assert a != problem_ids(MBM, "ur5", "cage", 5, seed=2)
+    assert len(problem_ids(MBM, "panda", "box", 100, seed=1)) == 100
+    assert set(SCENARIOS) == {p.name for p in (MBM / "ur5").iterdir() if p.is_dir()}
+
+
+def test_summary_and_targets_from_rows() -> None:
+    rows = []
+    for planner, times in (("lazyprm", [0.1, 0.2, None]), ("rrtconnect", [0.3, None, None])):
+        for i, t in enumerate(times):
+            rows.append({"robot": "ur5", "scenario": "cage", "problem": f"{i:04d}", "planner": planner,
+                         "status": "SUCCESS" if t is not None else "TIMED_OUT", "solved": t is not None,
+                         "time_s": t if t is not None else 10.0, "collision_checks": 10,
+                         "path_length": 1.0 if t is not None else math.nan, "recheck_ok": True if t else None})
+    summary = summarize(rows, 10.0)
+    cage = {r["planner"]: r for r in summary if r["scenario"] == "cage"}
+    assert cage["lazyprm"]["solved"] == 2 and cage["rrtconnect"]["solved"] == 1
+    assert cage["lazyprm"]["median_s"] == pytest.approx(0.15)
+    assert cage["rrtconnect"]["median_s_fail_as_limit"] == pytest.approx(10.0)
+    verdicts = {v["target"]: v["met"] for v in target_verdicts(summary, ["ur5"])}
+    assert verdicts["Lazy PRM solves >= 95 % of the problems"] is False
+    assert verdicts["ur5: Lazy PRM solves >= RRTConnect on every scenario"] is True
+    assert verdicts["ur5: Lazy PRM median <= RRTConnect median"] is True

@@ -1,0 +1,133 @@
+"""FastCollisionChecker gives the plain mesh checker's verdicts on MBM configurations and motions."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from servoplan.errors import InvalidRequest
+from servoplan.robot.collision import CollisionChecker, CollisionOptions
+from servoplan.robot.fast_checker import FastCollisionChecker, FastOptions
+from servoplan.robot.model import load_robot
+from servoplan.robot.scene import Scene
+
+MBM = Path(__file__).resolve().parents[3] / "shared" / "benchmarks" / "mbm"
+SCENARIOS = ("table_pick", "table_under_pick", "box", "bookshelf_small", "bookshelf_tall", "bookshelf_thin", "cage")
+PLAIN = CollisionOptions(broad_phase=False)
+pytestmark = pytest.mark.skipif(not MBM.is_dir(), reason="MBM data not available")
+
+
+def mbm_configurations(robot, d: dict, rng: np.random.Generator, n_random: int, n_near: int) -> np.ndarray:
+    """Start, goal, uniform samples and samples near the goal and start (clipped to the limits)."""
+    s, g = np.asarray(d["start"], float), np.asarray(d["goal"], float)
+    near = [g + rng.normal(0, sig, (n_near, robot.nq)) for sig in (0.02, 0.08)]
+    near.append(s + rng.normal(0, 0.1, (n_near // 2, robot.nq)))
+    Q = np.vstack([s, g, robot.random_configurations(rng, n_random), *near])
+    return np.clip(Q, robot.lower, robot.upper)
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    """(robot name, robot, scene, problem) for problem 0003 of every scenario of both robots."""
+    out = []
+    for name in ("ur5", "panda"):
+        robot = None
+        for sc in SCENARIOS:
+            p = MBM / name / sc / "0003.json"
+            d = json.loads(p.read_text())
+            if robot is None:
+                robot = load_robot(d["robot"], p.parent)
+            out.append((name, robot, Scene.from_json(d["scene"]), d))
+    return out
+
+
+@pytest.fixture(scope="module")
+def checkers(scenes):
+    """(plain, fast) checker pairs; one proxy fit per robot shared by its scenes."""
+    pairs = []
+    proxies = {}
+    for name, robot, scene, d in scenes:
+        fast = FastCollisionChecker(robot, scene, proxies=proxies.get(name))
+        proxies[name] = fast.proxies
+        pairs.append((CollisionChecker(robot, scene, PLAIN), fast, robot, d))
+    return pairs
+
+
+def test_zero_disagreements_on_20000_mbm_configurations(checkers) -> None:
+    rng = np.random.default_rng(11)
+    total = 0
+    t0 = time.perf_counter()
+    for plain, fast, robot, d in checkers:
+        Q = mbm_configurations(robot, d, rng, n_random=620, n_near=330)
+        ref = np.array([plain.is_valid(q) for q in Q])
+        batch = fast.is_valid_batch(Q)
+        single = np.array([fast.is_valid(q) for q in Q[::5]])
+        assert (batch == ref).all(), np.nonzero(batch != ref)[0]
+        assert (single == ref[::5]).all()
+        assert ref.any() and not ref.all()  # both verdicts occur
+        total += Q.shape[0]
+    assert total >= 20_000
+    assert time.perf_counter() - t0 < 300  # generous: the suite runs on 2 shared cores
+
+
+def test_motion_checks_agree_with_the_plain_checker(checkers) -> None:
+    rng = np.random.default_rng(12)
+    for plain, fast, robot, d in checkers:
+        s, g = np.asarray(d["start"], float), np.asarray(d["goal"], float)
+        ends = [(s, g), (g, s)]
+        ends += [(g, np.clip(g + rng.normal(0, 0.3, robot.nq), robot.lower, robot.upper)) for _ in range(3)]
+        ends += [(s, robot.random_configurations(rng, 1)[0]) for _ in range(2)]
+        for q0, q1 in ends:
+            a = plain.first_collision(q0, q1, 0.01)
+            b = fast.first_collision(q0, q1, 0.01)
+            assert a.valid == b.valid
+            if not a.valid:
+                assert np.allclose(a.first_invalid, b.first_invalid) and a.fraction == b.fraction
+                assert np.allclose(a.last_valid, b.last_valid)
+            assert fast.check_motion(q0, q1, 0.01) == a.valid
+
+
+def test_dense_motion_step_never_misses_a_dense_collision(checkers) -> None:
+    rng = np.random.default_rng(13)
+    for plain, fast0, robot, d in checkers[::3]:
+        fast = FastCollisionChecker(robot, fast0.scene, fast=FastOptions(motion_step=0.005), proxies=fast0.proxies)
+        assert fast.exact_motions
+        g = np.asarray(d["goal"], float)
+        for _ in range(4):
+            q1 = np.clip(g + rng.normal(0, 0.25, robot.nq), robot.lower, robot.upper)
+            ok = fast.check_motion(g, q1, 0.05)  # the coarse request is refined to 0.005
+            if ok:
+                assert plain.check_motion(g, q1, 0.005)
+
+
+def test_step_skipping_saves_checks_in_free_space(checkers) -> None:
+    plain, fast, robot, d = checkers[0]
+    q0 = np.asarray(d["start"], float)
+    rng = np.random.default_rng(14)
+    free = [q for q in robot.random_configurations(rng, 400) if plain.is_valid(q)]
+    best = min(free, key=lambda q: np.abs(q - q0).max())
+    q1 = q0 + 0.3 * (best - q0)
+    a, b = plain.first_collision(q0, q1, 0.005), fast.first_collision(q0, q1, 0.005)
+    assert a.valid == b.valid
+    if a.valid:
+        assert b.checks <= a.checks
+
+
+def test_bad_input_names_the_field(checkers) -> None:
+    _, fast, robot, _ = checkers[0]
+    with pytest.raises(InvalidRequest) as e:
+        fast.is_valid([0.0] * (robot.nq + 1))
+    assert e.value.field == "q"
+    with pytest.raises(InvalidRequest) as e:
+        fast.first_collision(np.zeros(robot.nq), np.zeros(robot.nq), step=-1)
+    assert e.value.field == "step"
+    with pytest.raises(InvalidRequest) as e:
+        FastOptions(margin=-1.0)
+    assert e.value.field == "fast.margin"
+    with pytest.raises(InvalidRequest) as e:
+        FastOptions(motion_step=0.0)
+    assert e.value.field == "fast.motion_step"

@@ -1,0 +1,139 @@
+"""RobotModel loading: HP20D forward kinematics, capsule merging, UR5, bad robot input."""
+
+from __future__ import annotations
+
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from servoplan.errors import InvalidRequest, InvalidRobot
+from servoplan.robot.model import build_robot, hp20d_paths, load_robot
+
+
+def test_hp20d_fk_at_zero_puts_the_flange_where_the_facts_sheet_says():
+    robot = load_robot("hp20d")
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, np.zeros(robot.nq))
+    tool = data.oMf[robot.frame_id("tool0")]
+    np.testing.assert_allclose(tool.translation, [1.050, 0.0, 1.405], atol=1e-9)
+    # tool0: z = flange normal (world +x at zero), x = link_6 +z (up)
+    np.testing.assert_allclose(tool.rotation[:, 2], [1, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(tool.rotation[:, 0], [0, 0, 1], atol=1e-9)
+    cam = data.oMf[robot.frame_id("camera_optical")]
+    np.testing.assert_allclose(cam.translation, [1.150, 0.0, 1.405], atol=1e-9)
+    np.testing.assert_allclose(cam.rotation[:, 2], tool.rotation[:, 2], atol=1e-9)  # looks along the tool axis
+    np.testing.assert_allclose(data.oMf[robot.frame_id("base")].translation, [0, 0, 0.505], atol=1e-12)
+
+
+def test_hp20d_limits_and_names():
+    robot = load_robot("hp20d")
+    assert robot.nq == 6
+    assert robot.joint_names == ["joint_1_s", "joint_2_l", "joint_3_u", "joint_4_r", "joint_5_b", "joint_6_t"]
+    np.testing.assert_allclose(np.degrees(robot.lower), [-180, -110, -85, -200, -140, -360], atol=1e-9)
+    np.testing.assert_allclose(np.degrees(robot.upper), [180, 155, 160, 200, 140, 360], atol=1e-9)
+    assert np.all(robot.velocity_limit > 0)
+    assert robot.tool_frame == "tool0" and robot.camera_frame == "camera_optical"
+    assert robot.srdf_path is not None and robot.srdf_path.name == "hp20d.srdf"
+    assert ("camera_link", "link_6_t") in robot.disabled_pairs
+
+
+def _touches(g, M, point, req) -> bool:
+    """Does geometry ``g`` (on a body at world pose ``M``) touch a 2 cm probe sphere at ``point``?"""
+    P = M * g.placement
+    probe = coal.Sphere(0.02)
+    return coal.collide(g.geometry, coal.Transform3s(P.rotation, P.translation), probe,
+                        coal.Transform3s(np.eye(3), point), req, coal.CollisionResult())
+
+
+def test_capsules_are_merged_and_equal_cylinder_plus_spheres():
+    robot = load_robot("hp20d")
+    kinds = {g.name: type(g.geometry).__name__ for g in robot.collision_model.geometryObjects}
+    assert kinds["link_2_l_0"] == "Capsule" and kinds["link_4_r_0"] == "Capsule"
+    assert robot.collision_model.ngeoms == 8
+    # the raw URDF geometry (cylinder + 2 spheres per capsule) gives the same contacts against probe spheres
+    urdf, _ = hp20d_paths()
+    raw = pin.buildGeomFromUrdf(robot.model, str(urdf), pin.GeometryType.COLLISION, package_dirs=[str(urdf.parent)])
+    assert raw.ngeoms == 12
+    data = robot.model.createData()
+    rng = np.random.default_rng(0)
+    req = coal.CollisionRequest()
+    for link in ("link_2_l", "link_4_r"):
+        caps = [g for g in robot.collision_model.geometryObjects if robot.model.frames[g.parentFrame].name == link]
+        parts = [g for g in raw.geometryObjects if robot.model.frames[g.parentFrame].name == link]
+        assert len(caps) == 1 and len(parts) == 3
+        pin.framesForwardKinematics(robot.model, data, np.zeros(6))
+        M = data.oMf[caps[0].parentFrame]
+        P0 = M * caps[0].placement
+        r, half = caps[0].geometry.radius, caps[0].geometry.halfLength
+        ext = np.array([r + 0.05, r + 0.05, half + r + 0.05])
+        hits = 0
+        for _ in range(400):
+            p = P0.act(rng.uniform(-ext, ext))  # probes around the capsule, in its own frame
+            a = _touches(caps[0], M, p, req)
+            b = any(_touches(g, M, p, req) for g in parts)
+            assert a == b, (link, p)
+            hits += a
+        assert 40 < hits < 360  # the probes really touched the capsule, and missed it
+
+
+def test_ur5_loads_with_its_srdf():
+    robot = load_robot("ur5")
+    assert robot.nq == 6 and robot.tool_frame == "tool0"
+    assert robot.srdf_path is not None and robot.srdf_path.name == "ur5.srdf"
+    assert robot.disabled_pairs
+    names = [g.name for g in robot.collision_model.geometryObjects]
+    pairs = {(names[p.first], names[p.second]) for p in robot.collision_model.collisionPairs}
+    assert ("shoulder_link_0", "upper_arm_link_0") not in pairs  # adjacent: disabled by the SRDF
+
+
+def test_panda_loads_as_a_seven_joint_arm_with_capsules():
+    robot = load_robot("panda")
+    assert robot.nq == 7 and robot.tool_frame == "panda_hand_tcp"
+    assert robot.joint_names == [f"panda_joint{i}" for i in range(1, 8)]
+    kinds = [type(g.geometry).__name__ for g in robot.collision_model.geometryObjects]
+    assert "Capsule" in kinds and robot.collision_model.ngeoms < 39  # cylinder + 2 spheres merged
+    assert robot.disabled_pairs
+
+
+def test_unknown_robot():
+    with pytest.raises(InvalidRobot) as e:
+        load_robot("kuka_kr16")
+    assert e.value.field == "robot"
+    with pytest.raises(InvalidRequest):
+        load_robot(42)
+    with pytest.raises(InvalidRequest) as e:
+        load_robot({"urdf": "a.urdf", "mesh_dir": "x"})
+    assert e.value.field == "robot"
+
+
+def test_malformed_and_missing_urdf(tmp_path):
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("<robot name='x'><link name='a'></robot")
+    with pytest.raises(InvalidRobot) as e:
+        load_robot({"urdf": str(bad)})
+    assert e.value.field == "robot.urdf" and "malformed" in e.value.message
+    with pytest.raises(InvalidRobot) as e:
+        load_robot({"urdf": "nowhere.urdf"}, base_dir=tmp_path)
+    assert e.value.field == "robot.urdf"
+    fixed_only = tmp_path / "rigid.urdf"
+    fixed_only.write_text("<robot name='r'><link name='a'/><link name='b'/>"
+                          "<joint name='j' type='fixed'><parent link='a'/><child link='b'/></joint></robot>")
+    with pytest.raises(InvalidRobot):
+        build_robot("rigid", fixed_only, None, [str(tmp_path)])
+    urdf, _ = hp20d_paths()
+    with pytest.raises(InvalidRobot) as e:
+        load_robot({"urdf": str(urdf), "srdf": str(tmp_path / "missing.srdf")})
+    assert e.value.field == "robot.srdf"
+
+
+def test_validate_q_names_the_field():
+    robot = load_robot("hp20d")
+    with pytest.raises(InvalidRequest) as e:
+        robot.validate_q([0, 0, 0], "start")
+    assert e.value.field == "start"
+    with pytest.raises(InvalidRequest) as e:
+        robot.validate_q([0, 0, 0, 0, 3.0, 0], "goal")
+    assert e.value.field == "goal[4]"
+    with pytest.raises(InvalidRequest):
+        robot.validate_q([0, 0, float("nan"), 0, 0, 0], "goal")

@@ -1,0 +1,78 @@
+"""Tests of the 2-D point robot's exact checker (touching counts as collision)."""
+
+import numpy as np
+import pytest
+
+from servoplan.errors import InvalidRequest
+from servoplan.robot.planar import PlanarChecker
+
+SQUARE = [[2, 2], [4, 2], [4, 4], [2, 4]]
+
+
+def checker() -> PlanarChecker:
+    return PlanarChecker([[0, 10], [0, 10]], [SQUARE, [[6, 1], [9, 1], [7.5, 3]]])
+
+
+def test_points_inside_on_boundary_and_outside():
+    c = checker()
+    assert not c.is_valid([3, 3])
+    assert not c.is_valid([4, 3])  # on an edge: touching collides
+    assert not c.is_valid([2, 2])  # on a vertex
+    assert c.is_valid([4.001, 3])
+    assert not c.is_valid([11, 3])  # outside the bounds
+    assert c.is_valid([10, 10])  # the bounds are closed
+    np.testing.assert_array_equal(c.is_valid_batch([[1, 1], [3, 3], [7.5, 2], [5, 5]]), [True, False, False, True])
+
+
+def test_segment_exact_entry_point():
+    c = checker()
+    m = c.first_collision([0, 3], [10, 3])
+    assert not m.valid and m.first_invalid == pytest.approx([2, 3], abs=1e-6) and m.fraction == pytest.approx(0.2)
+    assert c.is_valid(m.last_valid) or np.allclose(m.last_valid, m.first_invalid, atol=1e-6)
+    # jumps a thin gap a sampled check at step 0.5 would miss: exact finds it
+    thin = PlanarChecker([[0, 10], [0, 10]], [[[5, 0], [5.01, 0], [5.01, 10], [5, 10]]])
+    assert not thin.check_motion([4.8, 5], [5.2, 5], step=0.5)
+
+
+def test_touching_cases_are_collisions():
+    c = checker()
+    assert not c.check_motion([3, 5], [5, 3])  # grazes the vertex (4, 4)
+    assert not c.check_motion([0, 4], [10, 4])  # slides along the top edge (collinear)
+    assert c.check_motion([4, 0], [4, 1.99])  # stops short of the vertex (4, 2)
+    assert not c.check_motion([4, 0], [4, 2])  # ends on the vertex
+    assert c.check_motion([3, 5.0001], [5.0001, 3])  # passes just outside the vertex
+
+
+def test_clearance_and_vertices():
+    c = checker()
+    assert c.clearance([5, 3]) == pytest.approx(1.0)
+    assert c.clearance([3, 3]) == pytest.approx(-1.0)
+    assert c.clearance([5, 5]) == pytest.approx(np.sqrt(2))
+    assert c.obstacle_vertices().shape == (7, 2)
+    c.reset_counters()
+    c.is_valid([1, 1])
+    c.check_motion([1, 1], [1, 2])
+    assert c.counters.configs == 1 and c.counters.motions == 1
+
+
+@pytest.mark.parametrize(
+    "poly, words",
+    [
+        ([[0, 0], [1, 0]], "at least 3"),
+        ([[0, 0], [0, 1], [1, 0]], "counter-clockwise"),
+        ([[0, 0], [2, 0], [1, 0.2], [2, 2], [0, 2]], "not convex"),
+        ([[0, 0], [1, 0], [float("nan"), 1]], "finite"),
+        ([[0, 0], [1, 1], [2, 2]], "zero area"),
+    ],
+)
+def test_bad_polygons_name_the_field(poly, words):
+    with pytest.raises(InvalidRequest, match=words) as err:
+        PlanarChecker([[0, 10], [0, 10]], [SQUARE, poly])
+    assert err.value.field == "scene.polygons[1]"
+
+
+def test_bad_bounds():
+    for b in (None, [[0, 1]], [[1, 0], [0, 1]], [[0, float("inf")], [0, 1]]):
+        with pytest.raises(InvalidRequest) as err:
+            PlanarChecker(b, [])
+        assert err.value.field.startswith("bounds")

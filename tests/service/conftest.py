@@ -1,0 +1,116 @@
+"""Fixtures: a real ``servoplan serve`` (uvicorn) subprocess on a free 127.0.0.1 port with a tmp data dir."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+HAVE_PLAN = importlib.util.find_spec("servoplan.planners.api") is not None
+HAVE_SERVO = importlib.util.find_spec("servoplan.vision.servo") is not None
+HAVE_MISSION = importlib.util.find_spec("servoplan.mission") is not None
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """One ``servoplan serve --no-viewer`` process; ``start``/``stop`` (SIGTERM) / ``kill9``."""
+
+    def __init__(self, data_dir: Path, *, workers: int = 2, env: dict[str, str] | None = None) -> None:
+        self.data_dir = data_dir
+        self.workers = workers
+        self.env = env or {}
+        self.port = free_port()
+        self.proc: subprocess.Popen | None = None
+        self.log_path = data_dir / f"server-{self.port}.log"
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def start(self, timeout: float = 60.0) -> Server:
+        env = {k: v for k, v in os.environ.items() if not k.startswith("SERVOPLAN_")}
+        env.update({"SERVOPLAN_TEST_JOBS": "1", "SERVOPLAN_LOG_LEVEL": "INFO", **self.env})
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self._log = open(self.log_path, "ab")  # noqa: SIM115 - kept open for the process's lifetime
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "servoplan.cli", "serve", "--no-viewer", "--port", str(self.port),
+             "--data-dir", str(self.data_dir), "--workers", str(self.workers)],
+            env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+        )
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"server exited with {self.proc.returncode}: {self.log_path.read_text()[-3000:]}")
+            try:
+                r = httpx.get(self.url + "/health", timeout=2)
+                if r.status_code == 200 and r.json()["pool"]["alive"] == self.workers:
+                    return self
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.1)
+        self.stop()
+        raise RuntimeError(f"server did not come up: {self.log_path.read_text()[-3000:]}")
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self.proc = None
+
+    def kill9(self) -> None:
+        assert self.proc is not None
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(10)
+        self.proc = None
+
+    def client(self, **kw) -> httpx.Client:
+        return httpx.Client(base_url=self.url, timeout=kw.pop("timeout", 60), **kw)
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+
+@pytest.fixture(scope="session")
+def server(tmp_path_factory):
+    """The shared server: 2 workers, test jobs on, no API key, 2 s planning/IK time cap (bounded fuzzing)."""
+    srv = Server(tmp_path_factory.mktemp("svc"), workers=2,
+                 env={"SERVOPLAN_MAX_PLANNING_TIME": "2", "SERVOPLAN_QUEUE_SIZE": "64",
+                      "SERVOPLAN_MAX_BODY_BYTES": str(256 * 1024), "SERVOPLAN_MAX_JOB_TIME": "60"}).start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="session")
+def client(server):
+    with server.client() as c:
+        yield c
+
+
+def wait_state(client: httpx.Client, url: str, states: set[str], timeout: float = 30.0) -> dict:
+    """Poll a job URL until its state is in ``states``."""
+    deadline = time.monotonic() + timeout
+    job = {}
+    while time.monotonic() < deadline:
+        job = client.get(url).json()
+        if job.get("state") in states:
+            return job
+        time.sleep(0.05)
+    raise AssertionError(f"job never reached {states}: {job}")

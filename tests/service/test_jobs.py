@@ -1,0 +1,103 @@
+"""The worker pool directly (real spawned processes, the built-in sleep job): affinity, crash, timeout, queue."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from servoplan.errors import Busy
+from servoplan.service.jobs import JobEvents, JobManager, clean_json
+from servoplan.service.store import Store
+
+
+@pytest.fixture(scope="module")
+def pool(tmp_path_factory):
+    store = Store(tmp_path_factory.mktemp("jobs") / "db.sqlite3")
+    jm = JobManager(workers=2, queue_size=2, store=store, cancel_grace_s=0.5)
+    jm.start()
+    yield jm
+    jm.shutdown()
+
+
+def _wait(task, timeout=30.0):
+    return task.future.result(timeout=timeout)
+
+
+def test_same_scene_goes_to_the_same_idle_worker(pool):
+    a = [_wait(pool.submit("sleep", {"seconds": 0.01, "steps": 1}, affinity="scene-A")) for _ in range(4)]
+    b = [_wait(pool.submit("sleep", {"seconds": 0.01, "steps": 1}, affinity="scene-B")) for _ in range(4)]
+    workers_a = {r["result"]["worker"] for r in a}
+    workers_b = {r["result"]["worker"] for r in b}
+    assert len(workers_a) == 1 and len(workers_b) == 1
+
+
+def test_crashing_job_fails_and_the_worker_is_replaced(pool):
+    pids = pool.status()["worker_pids"]
+    out = _wait(pool.submit("sleep", {"seconds": 0.01, "steps": 1, "crash": True}))
+    assert out["state"] == "FAILED" and out["error"]["status"] == "INTERNAL"
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and pool.status()["alive"] < 2:
+        time.sleep(0.05)
+    assert pool.status()["alive"] == 2 and pool.status()["worker_pids"] != pids
+    assert _wait(pool.submit("sleep", {"seconds": 0.01, "steps": 1}))["state"] == "DONE"
+
+
+def test_over_budget_task_is_stopped(pool):
+    t0 = time.monotonic()
+    out = _wait(pool.submit("sleep", {"seconds": 30, "steps": 300}, budget_s=0.5))
+    assert time.monotonic() - t0 < 5
+    # the job saw should_stop() and returned early
+    assert out["state"] == "DONE" and out["result"]["status"] == "CANCELLED"
+    hard = _wait(pool.submit("sleep", {"seconds": 30, "steps": 3, "ignore_cancel": True}, budget_s=0.3))
+    assert hard["state"] == "FAILED" and hard["error"]["status"] == "TIMED_OUT"
+
+
+def test_bounded_queue_raises_busy_and_cancel_empties_it(pool):
+    ids = [pool.store.create_job(kind="sleep", request={})["id"] for _ in range(4)]
+    tasks = [pool.submit("sleep", {"seconds": 5, "steps": 50}, job_id=i) for i in ids]  # 2 running + 2 waiting
+    with pytest.raises(Busy):
+        pool.submit("sleep", {"seconds": 0.01})
+    assert pool.status()["pending"] == 2
+    for i in ids:
+        assert pool.cancel(i)
+    for t in tasks:
+        assert _wait(t)["state"] == "CANCELLED"
+    assert pool.status()["pending"] == 0 and not pool.cancel(ids[0])
+    assert [pool.store.get_job(i)["state"] for i in ids] == ["CANCELLED"] * 4
+
+
+def test_persisted_job_progress_reaches_the_store(pool):
+    rec = pool.store.create_job(kind="sleep", request={})
+    task = pool.submit("sleep", {"seconds": 1.2, "steps": 12, "verbose": True}, job_id=rec["id"])
+    time.sleep(0.9)
+    mid = pool.store.get_job(rec["id"])
+    assert mid["state"] == "RUNNING" and 0 < mid["progress"] < 100 and mid["log"]
+    _wait(task)
+    end = pool.store.get_job(rec["id"])
+    assert end["state"] == "DONE" and end["progress"] == 100 and end["result"]["steps_done"] == 12
+
+
+def test_job_events_protocol_throttles_and_clamps():
+    sent = []
+    ev = JobEvents(sent.append, seq=7, budget_s=None)
+    ev.progress("plan", 10.0)
+    ev.progress("plan", 11.0)  # same stage within the interval: dropped
+    ev.progress("plan", 250.0, message="note")  # a message always goes; percent clamped
+    ev.progress("search")
+    ev.roadmap(np.zeros((5, 6)), np.zeros((3, 2), int), np.zeros(3, np.int8))
+    ev.candidate(np.zeros((4, 6)), True)
+    ev.solution(np.zeros((3, 6)))
+    ev.stage({"name": "servo", "status": "CONVERGED", "time_s": 1.5})
+    ev.log("hello")
+    assert sent[0] == ("progress", 7, "plan", 10.0, None)
+    assert sent[1] == ("progress", 7, "plan", 100.0, "note")
+    assert ("log", 7, "hello") in sent
+    assert any(m[0] == "progress" and m[4] and "CONVERGED" in m[4] for m in sent)
+
+
+def test_clean_json_removes_nan_and_numpy():
+    out = clean_json({"a": np.float64("nan"), "b": np.arange(3), "c": (1, math.inf), "d": np.int32(4)})
+    assert out == {"a": None, "b": [0, 1, 2], "c": [1, None], "d": 4}

@@ -1,0 +1,275 @@
+"""The mission: request schema, view-pose selection, plan -> execute -> servo, forced FOV loss and recovery."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from servoplan.bench_mission import recheck_executed
+from servoplan.errors import InvalidRequest
+from servoplan.mission import (
+    MissionRequest,
+    ViewOptions,
+    default_mission,
+    propose_view_poses,
+    run_mission,
+    select_view_poses,
+)
+from servoplan.robot.collision import CollisionChecker
+from servoplan.robot.kinematics import fk, pose_error
+from servoplan.robot.scene import Obstacle, Pose
+from servoplan.robot.visibility import VisibilityOptions, check_view, project_points
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _fast(data: dict) -> dict:
+    """The same mission with ground-truth corners (control + planning only; no image processing)."""
+    d = copy.deepcopy(data)
+    d["features"] = "truth"
+    d["max_iterations"] = 600
+    return d
+
+
+def _assert_executed_collision_free(result, robot) -> None:
+    free, checks = recheck_executed(result, robot)
+    assert free
+    assert checks > result.executed.shape[0]  # samples and segments were both checked
+    for stage in result.stages:
+        if stage.name == "execute":
+            assert stage.status == "SUCCESS" and stage.info["collision_free"] is True
+
+
+# ------------------------------------------------------------------------------------------- the request
+
+
+def test_example_file_is_the_default_mission():
+    data = json.loads((ROOT / "examples" / "mission_paper.json").read_text())
+    assert data == default_mission()
+    req = MissionRequest.from_json(data)
+    assert req.planner == "lazyprm" and req.max_recoveries == 3 and req.initial == "plan"
+    np.testing.assert_allclose(req.reference[:3, 3], [0.0, 0.0, 0.4])
+
+
+@pytest.mark.parametrize(
+    ("patch", "field"),
+    [
+        ({"max_recoveries": -1}, "max_recoveries"),
+        ({"allowed_planning_time": 0}, "allowed_planning_time"),
+        ({"view": {"margin_px": -5}}, "view.margin_px"),
+        ({"view": {"tilts": [0]}}, "view.tilts"),
+        ({"initial": "teleport"}, "initial"),
+        ({"disturbance": {"after_iterations": 0, "target_pose": {"xyz": [1, 0, 0.7]}}}, "disturbance.after_iterations"),
+        ({"robot": "camera"}, "robot"),
+        ({"start": [0, 0, 0]}, "start"),
+        ({"start": [0, 0, 0, 0, 0, float("nan")]}, "start"),
+        ({"planer": "rrt"}, "planer"),
+        ({"gain": -1}, "gain"),
+        ({"desired": {"height": -0.2}}, "desired.height"),
+    ],
+)
+def test_bad_mission_fields_are_named(patch, field):
+    data = {**default_mission(), **patch}
+    with pytest.raises(InvalidRequest) as exc:
+        MissionRequest.from_json(data)
+    assert exc.value.field is not None and exc.value.field.startswith(field), exc.value
+
+
+def test_a_mission_needs_a_target():
+    data = default_mission()
+    data["scene"] = {k: v for k, v in data["scene"].items() if k != "target"}
+    with pytest.raises(InvalidRequest) as exc:
+        MissionRequest.from_json(data)
+    assert exc.value.field == "scene.target"
+
+
+# ------------------------------------------------------------------------------------------- view poses
+
+
+def test_proposals_look_at_the_face_centre_around_the_reference():
+    req = MissionRequest.from_json(default_mission())
+    target = req.scene.target
+    props = propose_view_poses(target, req.reference, ViewOptions(heights=[0.1], tilts_deg=[0, 20], azimuths=4,
+                                                                  yaws_deg=[0, 20]))
+    assert len(props) == (1 + 4) * 2
+    costs = [p[1] for p in props]
+    assert costs == sorted(costs)
+    centre = target.top_face_matrix()[:3, 3]
+    for T, _, extra, tilt, _, _ in props:
+        px, z = project_points(T, centre[None, :])
+        np.testing.assert_allclose(px[0], [319.5, 239.5], atol=1e-6)  # the face centre is on the optical axis
+        assert z[0] == pytest.approx(0.4 + extra)
+        normal = target.top_face_matrix()[:3, 2]
+        angle = np.degrees(np.arccos((T[:3, 3] - centre) @ normal / np.linalg.norm(T[:3, 3] - centre)))
+        assert angle == pytest.approx(tilt, abs=1e-6)
+
+
+def test_selected_views_are_reachable_collision_free_and_see_the_whole_face():
+    req = MissionRequest.from_json(default_mission())
+    checker = CollisionChecker(req.robot, req.scene)
+    views = select_view_poses(req.robot, req.scene, req.scene.target, checker, np.random.default_rng(0),
+                              q_current=req.start, reference=req.reference, camera=req.camera)
+    assert 1 <= len(views) <= ViewOptions().max_solutions
+    assert [v.cost for v in views] == sorted(v.cost for v in views)
+    for v in views:
+        assert checker.is_valid(v.q)
+        T = fk(req.robot, v.q, req.robot.camera_frame)
+        t_err, r_err = pose_error(T, v.T)
+        assert t_err < 1e-4 and r_err < 0.01
+        rep = check_view(T, req.scene, req.camera, robot=req.robot, q=v.q, options=VisibilityOptions(margin_px=30))
+        assert rep.visible, rep.reason
+        assert v.path_cost == pytest.approx(np.linalg.norm(v.q - req.start))
+
+
+def test_an_occluder_over_the_target_pushes_the_view_off_axis():
+    data = default_mission()
+    req = MissionRequest.from_json(data)
+    F = req.scene.target.top_face_matrix()
+    # a plate 0.3 m above the face blocks every straight-down view, but not views tilted by 30 degrees
+    plate = Obstacle(name="plate", shape="box", size=[0.16, 0.16, 0.01],
+                     pose=Pose(xyz=[float(v) for v in F[:3, 3] + 0.3 * F[:3, 2]]))
+    scene = req.scene.model_copy(update={"obstacles": [*req.scene.obstacles, plate]})
+    checker = CollisionChecker(req.robot, scene)
+    opts = ViewOptions(tilts_deg=[0.0, 30.0, 45.0])
+    down = [p for p in propose_view_poses(scene.target, req.reference, opts) if p[3] == 0.0]
+    assert down and not any(check_view(p[0], scene, req.camera).visible for p in down)
+    views = select_view_poses(req.robot, scene, scene.target, checker, np.random.default_rng(1),
+                              q_current=req.start, reference=req.reference, camera=req.camera, options=opts)
+    assert views
+    for v in views:
+        assert v.tilt_deg > 0
+        assert check_view(v.T, scene, req.camera).visible
+
+
+# ------------------------------------------------------------------------------------------- missions
+
+
+def test_default_mission_plans_executes_and_converges():
+    data = _fast(default_mission())
+    result = run_mission(data)
+    assert result.status == "CONVERGED", result.to_json()
+    assert result.final_error_px < 1.0
+    assert [s.name for s in result.stages] == ["plan", "execute", "servo"]
+    assert result.recoveries == 0
+    body = result.to_json()
+    json.dumps(body, allow_nan=False)  # strict JSON
+    assert body["stages"][0]["status"] == "SUCCESS" and body["pose_error"]["translation_m"] < 0.01
+    req = MissionRequest.from_json(data)
+    # the straight joint path from the start to the chosen view collides: the planner had to go around
+    checker = CollisionChecker(req.robot, req.scene)
+    assert not checker.check_motion(req.start, result.views[0].q)
+    _assert_executed_collision_free(result, req.robot)
+    # the mission starts where asked and ends where it says
+    np.testing.assert_allclose(result.executed[0], req.start)
+    np.testing.assert_allclose(result.executed[-1], result.final, atol=1e-9)
+
+
+def test_target_moved_mid_servo_triggers_replanning_and_still_succeeds():
+    data = _fast(default_mission())
+    z = data["scene"]["target"]["pose"]["xyz"][2]
+    data["disturbance"] = {"after_iterations": 10, "target_pose": {"xyz": [1.3, 0.4, z], "rpy": [0, 0, -0.4]}}
+    result = run_mission(data)
+    assert result.status == "CONVERGED", result.to_json()
+    assert result.final_error_px < 1.0
+    names = [(s.name, s.status) for s in result.stages]
+    assert names == [("plan", "SUCCESS"), ("execute", "SUCCESS"), ("servo", "TARGET_LOST"),
+                     ("recover", "SUCCESS"), ("execute", "SUCCESS"), ("servo", "CONVERGED")]
+    assert result.recoveries == 1
+    assert result.stages[2].info["target_moved_at_iteration"] == 10
+    # the final view is the reference view of the *moved* box
+    final_scene = result.segment_scenes[-1]
+    assert final_scene.target.pose.xyz[1] == pytest.approx(0.4)
+    req = MissionRequest.from_json(data)
+    T_ref = final_scene.target.top_face_matrix() @ req.reference
+    t_err, r_err = pose_error(fk(req.robot, result.final, req.robot.camera_frame), T_ref)
+    assert t_err < 0.01 and r_err < 1.0
+    _assert_executed_collision_free(result, req.robot)
+
+
+def _half_seeing_start(req: MissionRequest) -> np.ndarray:
+    """A collision-free configuration whose camera sees some but not all of the top-face corners."""
+    checker = CollisionChecker(req.robot, req.scene)
+    views = select_view_poses(req.robot, req.scene, req.scene.target, checker, np.random.default_rng(2),
+                              q_current=req.start, reference=req.reference, camera=req.camera)
+    q = views[0].q.copy()
+    corners = req.scene.target.top_corners()
+    for delta in np.linspace(0.02, 0.4, 39):
+        qq = q.copy()
+        qq[0] += delta
+        px, z = project_points(fk(req.robot, qq, req.robot.camera_frame), corners, req.camera)
+        inside = np.sum((px[:, 0] >= 0) & (px[:, 0] < 640) & (px[:, 1] >= 0) & (px[:, 1] < 480) & (z > 0))
+        if 1 <= inside <= 3 and checker.is_valid(qq):
+            return qq
+    raise AssertionError("no half-seeing configuration found")
+
+
+def test_a_start_that_only_half_sees_the_target_recovers():
+    data = _fast(default_mission())
+    req = MissionRequest.from_json(data)
+    data["start"] = [float(v) for v in _half_seeing_start(req)]
+    data["initial"] = "servo"
+    result = run_mission(data)
+    assert result.status == "CONVERGED", result.to_json()
+    assert [s.name for s in result.stages] == ["servo", "recover", "execute", "servo"]
+    assert result.stages[0].status == "TARGET_LOST"
+    assert result.recoveries == 1 and result.final_error_px < 1.0
+    _assert_executed_collision_free(result, req.robot)
+
+
+def test_recoveries_are_bounded_with_a_clear_final_status():
+    data = _fast(default_mission())
+    z = data["scene"]["target"]["pose"]["xyz"][2]
+    data["disturbance"] = {"after_iterations": 5, "target_pose": {"xyz": [1.3, -0.4, z], "rpy": [0, 0, 0]}}
+    data["max_recoveries"] = 0
+    result = run_mission(data)
+    assert result.status == "TARGET_LOST"
+    assert result.recoveries == 0
+    assert "gave up after 0 recoveries" in result.message
+    assert [s.name for s in result.stages] == ["plan", "execute", "servo"]
+
+
+def test_cancellation_between_stages():
+    calls = []
+
+    def stop() -> bool:
+        calls.append(1)
+        return True
+
+    result = run_mission(_fast(default_mission()), should_stop=stop)
+    assert result.status == "CANCELLED" and calls
+    assert result.stages == []
+
+
+def test_real_features_on_the_default_mission():
+    """The whole pipeline with SIFT + tracking on rendered images (the paper's homography-based features)."""
+    data = default_mission()
+    data["features"] = "track"
+    data["max_iterations"] = 400
+    result = run_mission(data)
+    assert result.status == "CONVERGED", result.to_json()
+    assert result.final_error_px < 1.0
+    assert result.servo_errors and result.servo_errors[-1][-1] < 1.0
+
+
+def test_view_configurations_take_the_nearest_turn_of_each_wrist():
+    from servoplan.mission import closest_equivalent, revolute_mask
+
+    req = MissionRequest.from_json(default_mission())
+    robot = req.robot
+    q = np.array([0.1, 0.4, 0.5, 0.2, -1.5, -4.41])
+    near = np.zeros(6)
+    q2 = closest_equivalent(q, near, robot.lower, robot.upper, revolute_mask(robot))
+    assert q2[5] == pytest.approx(-4.41 + 2 * np.pi) and np.all(q2[:5] == q[:5])
+    np.testing.assert_allclose(fk(robot, q2, robot.camera_frame), fk(robot, q, robot.camera_frame), atol=1e-9)
+    # a shift that would leave the limits is not taken
+    q3 = closest_equivalent([0, 0, 0, 0, 0, 6.0], [0, 0, 0, 0, 0, 13.0], robot.lower, robot.upper)
+    assert q3[5] == 6.0
+    checker = CollisionChecker(robot, req.scene)
+    views = select_view_poses(robot, req.scene, req.scene.target, checker, np.random.default_rng(0),
+                              q_current=req.start, reference=req.reference, camera=req.camera)
+    for v in views:
+        assert np.all(np.abs(v.q - req.start)[robot.upper - robot.lower > 2 * np.pi] <= np.pi + 1e-9)

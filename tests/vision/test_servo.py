@@ -1,0 +1,137 @@
+"""The servo loop: request validation, closed-loop convergence (free camera, HP20D), lost target, cancel."""
+
+import copy
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from servoplan.errors import InvalidRequest
+from servoplan.vision.servo import (
+    CANCELLED,
+    CONVERGED,
+    TARGET_LOST,
+    ServoOptions,
+    ServoRequest,
+    build_loop,
+    run_servo,
+)
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+
+def _camera_body(**over):
+    body = json.loads((EXAMPLES / "servo_camera.json").read_text())
+    body.update(over)
+    return body
+
+
+@pytest.mark.parametrize(
+    ("patch", "field"),
+    [
+        ({"interaction": "sideways"}, "interaction"),
+        ({"camera": {"fx": -5}}, "camera.fx"),
+        ({"camera": {"rate_hz": 0}}, "camera.rate_hz"),
+        ({"features": "orb"}, "features"),
+        ({"gain": {"adaptive": [4.0, 0.4]}}, "gain"),
+        ({"stop": {"error_px": float("nan")}}, "stop.error_px"),
+        ({"max_iterations": 0}, "max_iterations"),
+        ({"colour": "red"}, "colour"),
+        ({"start": {"camera_pose": {"xyz": [0, 0]}}}, "start.camera_pose.xyz"),
+        ({"start": [0, 0, 0, 0, 0, 0]}, "start"),
+        ({"desired": {"height": 0.4, "camera_pose": {"xyz": [0, 0, 1]}}}, "desired"),
+        ({"scene": {"obstacles": []}}, "scene.target"),
+        ({"scene": {"target": {"size": [0.2, 0.2], "pose": {"xyz": [0, 0, 0]}}}}, "scene.target.size"),
+    ],
+)
+def test_bad_servo_json_names_the_field(patch, field):
+    body = _camera_body(**patch)
+    with pytest.raises(InvalidRequest) as exc:
+        ServoRequest.from_json(body)
+    assert exc.value.field is not None and exc.value.field.startswith(field), exc.value
+
+
+def test_bad_arm_start_names_the_field():
+    body = json.loads((EXAMPLES / "servo_hp20d.json").read_text())
+    for start, field in (([0.0] * 5, "start"), ([0, 0, 0, 0, 0, 99.0], "start[5]"), ([0, "x", 0, 0, 0, 0], "start")):
+        with pytest.raises(InvalidRequest) as exc:
+            ServoRequest.from_json({**body, "start": start})
+        assert exc.value.field == field
+    with pytest.raises(InvalidRequest) as exc:  # the target out of view at the start
+        build_loop(ServoRequest.from_json({**body, "start": [0, 0, 0, 0, 0, 0]}))
+    assert exc.value.field == "start"
+    with pytest.raises(InvalidRequest) as exc:
+        ServoOptions(latency_frames=-1)
+    assert exc.value.field == "latency_frames"
+
+
+def test_examples_parse():
+    for name in ("servo_camera.json", "servo_hp20d.json"):
+        req = ServoRequest.from_json(json.loads((EXAMPLES / name).read_text()))
+        assert req.max_iterations > 0 and req.intrinsics.width == 640
+
+
+def test_free_camera_truth_converges_and_reports_the_contract():
+    res = run_servo(_camera_body(features="truth"))
+    out = res.to_json()
+    assert out["status"] == CONVERGED
+    assert set(out) >= {"status", "iterations", "final_error_px", "pose_error", "final", "time_s"}
+    assert out["final_error_px"] < 0.5
+    assert out["pose_error"]["translation_m"] < 2e-3 and out["pose_error"]["rotation_deg"] < 0.2
+    assert 10 < out["iterations"] < 300 and len(out["final"]) == 6
+    assert res.final[2] == pytest.approx(0.40, abs=2e-3)  # 0.40 m above the face, in the target frame
+    assert len(res.log.v_cam) == out["iterations"] and len(res.log.error_px) == out["iterations"] + 1
+    json.dumps(out)
+
+
+def test_free_camera_sift_tracking_and_homography_depth():
+    res = run_servo(_camera_body(features="track", max_iterations=300))
+    assert res.status == CONVERGED
+    assert res.summary["sift_frames"] >= 1 and res.summary["tracked_frames"] > res.summary["sift_frames"]
+    assert res.summary["depth_error_max_rel"] < 0.03
+    assert res.pose_error[0] < 2e-3 and res.pose_error[1] < 0.2
+
+
+def test_hp20d_with_sift_tracking_converges():
+    body = json.loads((EXAMPLES / "servo_hp20d.json").read_text())
+    res = run_servo({**body, "features": "track", "max_iterations": 400})
+    assert res.status == CONVERGED, res.message
+    assert res.pose_error[0] < 2e-3 and res.pose_error[1] < 0.2
+    assert len(res.final) == 6 and len(res.log.qd) == res.iterations
+    assert res.summary["depth_error_max_rel"] < 0.03
+    qd = np.asarray(res.log.qd)
+    assert np.max(np.abs(qd[-1])) < 0.05 * np.max(np.abs(qd))  # velocities tend to zero
+
+
+def test_lost_target_is_a_status_not_a_crash():
+    # L desired with a 150 deg roll drives the camera forward until corners leave the image (Chaumette 1998)
+    body = _camera_body(features="truth", interaction="desired", gain=0.5,
+                        start={"camera_pose": {"xyz": [0, 0, 0.45], "rpy": [np.pi, 0, 2.6]}})
+    res = run_servo(body)
+    assert res.status == TARGET_LOST and "left the image" in res.message
+    # SIFT on a target whose texture the detector does not know: lost after a few frames
+    loop = build_loop(ServoRequest.from_json(_camera_body(features="sift", max_iterations=20)))
+    loop.camera.texture = np.full_like(loop.camera.texture, 128)
+    res = loop.run()
+    assert res.status == TARGET_LOST and res.iterations == loop.options.lost_frames - 1
+    assert res.to_json()["final_error_px"] is None
+
+
+def test_should_stop_cancels_and_events_are_called():
+    calls = []
+
+    class Events:
+        def servo_frame(self, iteration, error_px, T_world_cam, q, image, corners):
+            calls.append((iteration, error_px, T_world_cam.shape, image is not None))
+
+    res = run_servo(_camera_body(features="truth"), events=Events(), should_stop=lambda: len(calls) >= 5)
+    assert res.status == CANCELLED and len(calls) == 5
+    assert calls[0][2] == (4, 4) and calls[0][3]
+
+
+def test_request_is_not_mutated():
+    body = _camera_body(features="truth")
+    before = copy.deepcopy(body)
+    run_servo(body)
+    assert body == before

@@ -3,9 +3,9 @@
 Resolution claim: every segment of a returned path has been verified collision-free at the points
 q0 + (i/n)(q1 - q0), n = ceil(max|q1 - q0| / r) with r = ``stats.resolution`` (max-norm, rad): 0.002 for the
 Lazy PRM (its ``certify_step``), 0.01 (the contract's default, the shared motion validator) for OMPL's planners
-and the plain lazy PRM; exact segment tests for point2d. A Lazy PRM run with ``final_min_step_check`` off (an ablation) is re-checked
-here at that resolution and reported as ``PLANNING_FAILED`` if it collides: the API never returns a
-colliding path.
+and the plain lazy PRM; exact segment tests for point2d. A Lazy PRM run with ``final_min_step_check`` off
+(an ablation) is re-checked here at that resolution and reported as ``PLANNING_FAILED`` if it collides: the API
+never returns a colliding path.
 
 ``RoadmapCache`` keeps, per robot + scene digest (+ bounds), the collision checker and OMPL context, and per
 planner name + options the Lazy PRM with its roadmap (multi-query: ``clearQuery`` between queries), plus the
@@ -296,7 +296,7 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
                 cache.put_planner(request, pentry)
         planner = pentry.planner
         planner.set_rng(rng)
-        planner.set_events(sevents)
+        planner.set_events(sevents if events is not None else None)  # no receiver: no roadmap copies
         if request.planar:
             planner.set_vertex_seeds(checker.obstacle_vertices())
         else:
@@ -372,10 +372,12 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
                         uncertified_collision=True, **extra)
 
     # ---- smoothing (every new segment verified at the claimed resolution)
-    if request.simplify and P.shape[0] > 2:
+    # (a Lazy PRM with ``shortcut`` has already reduced its path greedily with certified segments: retrying the
+    # same pairs here would only repeat failed checks, so its path is returned as is)
+    reduced = isinstance(planner, LazyPRM) and planner.options.shortcut
+    if request.simplify and P.shape[0] > 2 and not reduced:
         tsm = time.perf_counter()
-        lazy = isinstance(planner, LazyPRM) and planner.options.shortcut
-        P, sm = simplify(P, seg_ok, rng, shortcut_attempts=P.shape[0] if lazy else None, reduce_first=not lazy)
+        P, sm = simplify(P, seg_ok, rng)
         stages["smoothing"] = time.perf_counter() - tsm
         extra["shortcuts"] = sm.accepted
     if pentry is not None:

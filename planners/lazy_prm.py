@@ -9,10 +9,10 @@ The algorithm (``LazyPRM.solve``)
        ``max_nearest_neighbors`` nearest nodes within ``range``; nothing is collision-checked when built.
     2. A* on the roadmap (``heuristic``: Euclidean or weighted joint metric, the same metric as edge costs).
     3. Check the candidate path's unchecked **nodes** (all at once); remove every invalid one and go to 2.
-    4. Check its **edges**, from start to goal, at the step ``f_ss(n) = max(min_step, initial_step ·
-       step_decay**n)`` where n counts the candidate paths of this query. Each edge stores the points already
-       verified and resumes from them (it never re-checks a point); the first colliding edge is removed, its
-       first colliding point becomes a seed, and we go to 2.
+    4. Check its **edges** at the step ``f_ss(n) = max(min_step, initial_step · step_decay**n)`` where n counts
+       the candidate paths of this query (all edges' new points in one batch call). Each edge stores the points
+       already verified and resumes from them (it never re-checks a point); every colliding edge is removed,
+       its first colliding point (walking from the start) becomes a seed, and we go to 2.
     5. The path passed at step f_ss(n): shorten it (``shortcut``: greedy vertex reduction, every new
        segment verified at ``certify_step``), then re-check every remaining edge at ``certify_step``
        (``final_min_step_check``; exact segment tests when the checker is exact, as for point2d). An edge that
@@ -26,7 +26,15 @@ Resolution and point counts
     points; the end nodes are checked as nodes). At step s the edge checks the interior points whose index is
     a multiple of k = max(1, floor(s / (L / N))); a coarse level never adds points the finest level does not
     have, so verifying an edge completely costs exactly N - 1 point checks however many levels it went
-    through (no power-of-two overshoot). ``edge_step(e)`` is the finest step already verified.
+    through (no power-of-two overshoot). ``edge_info(u, v)["step"]`` is the finest step already verified.
+    During the search edges go down to ``min_step`` (0.01, the contract's resolution); the accepted path is
+    certified at ``certify_step`` (0.002 by default, 5x finer: a 0.01 discretisation can step over grazing
+    contacts of a few micrometres on long arm edges, which a 0.002 re-check then finds).
+
+Vertex seeds in 6-D are configurations, not workspace points: the planner only sees configuration space, so the
+caller maps obstacle vertices to joint space (``servoplan.planners.api.arm_vertex_seeds``: sampled configurations
+whose tool point lies within 0.2 m of a vertex) and passes them with ``set_vertex_seeds``. In 2-D the polygon
+vertices are used directly.
 
 Departures from Bohlin-Kavraki (each switchable): the variable step (B-K check at one fixed step), the final
 min-step check, vertex seeds, and the shortcut before certification. Like OMPL's LazyPRM (and unlike the B-K
@@ -393,7 +401,7 @@ class LazyPRM(ob.Planner):
         self._solutions: dict[tuple[int, int], list[int]] = {}
         self._pd_states: list[Any] = []
         self.stats = LazyPRMStats()
-        #: per enhancement round: (kind, seed centres) with kind collision | vertex (the points nodes were sampled around)
+        #: per enhancement round: (kind, seed centres), kind collision | vertex: the points nodes were sampled around
         self.seed_history: list[tuple[str, np.ndarray]] = []
         self.last_path: np.ndarray | None = None
         self.last_status = "UNKNOWN"
@@ -600,6 +608,52 @@ class LazyPRM(ob.Planner):
         if k == 1:
             g.estate[e] = VALID
         return True, None, False
+
+    def _check_edges_batch(self, todo: list[tuple[int, bool]], step: float) -> list[tuple[int, np.ndarray]]:
+        """Verify several edges at ``step`` with one batch call; returns (edge, first colliding point) per failed edge.
+
+        Each edge's new points are those of its level k not yet verified (resumed); an edge that passes records the
+        step; an edge that fails keeps the points before its first collision (walking in the path's direction).
+        """
+        g = self._g
+        parts, meta = [], []
+        for e, forward in todo:
+            N = self._nfine(e)
+            if N <= 1:
+                g.estep[e] = 0.0
+                g.estate[e] = VALID
+                continue
+            h = float(g.elen[e]) / N
+            k = max(1, int(step / h + 1e-9)) if step > self.options.certify_step else 1
+            mask = g.emask.get(e)
+            if mask is None:
+                mask = np.zeros(N + 1, dtype=bool)
+                mask[0] = mask[N] = True
+                g.emask[e] = mask
+            idx = np.arange(k, N, k)
+            idx = idx[~mask[idx]]
+            if not forward:
+                idx = idx[::-1]
+            a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
+            parts.append(a + (idx / N)[:, None] * (b - a))
+            meta.append((e, idx, mask, k * h, k == 1))
+        if not parts:
+            return []
+        ok = self._validity.valid_batch(np.concatenate(parts))
+        failed, lo = [], 0
+        for (e, idx, mask, verified, full), P in zip(meta, parts, strict=True):
+            flags = ok[lo: lo + idx.size]
+            lo += idx.size
+            if flags.all():
+                mask[idx] = True
+                g.estep[e] = min(float(g.estep[e]), verified)
+                if full:
+                    g.estate[e] = VALID
+            else:
+                bad = int(np.argmin(flags))
+                mask[idx[:bad]] = True
+                failed.append((e, P[bad].copy()))
+        return failed
 
     def _certify_edge(self, e: int, forward: bool, ptc: Any) -> tuple[bool, np.ndarray | None, bool]:
         """Verify edge ``e`` at ``certify_step`` (exactly, when the checker's segment test is exact)."""
@@ -855,23 +909,17 @@ class LazyPRM(ob.Planner):
                     self._events.candidate(g.Q[path].copy(), False)
                     n += 1
                     continue
-            # --- edges at f_ss(n), from start to goal, stop at the first collision
+            # --- edges at f_ss(n): the new points of every edge of the path in one batch; every edge that
+            # collides is removed (its first colliding point becomes a seed)
             step = o.step_for(n)
+            if ptc.eval():
+                st.collision_s += time.perf_counter() - tc
+                return self._status(_PS.TIMEOUT, "TIMEOUT")
+            todo = [(e, fw) for e, fw in self._path_edges(path) if g.estate[e] != VALID and g.estep[e] > step]
             failed = False
-            for e, forward in self._path_edges(path):
-                if ptc.eval():
-                    st.collision_s += time.perf_counter() - tc
-                    return self._status(_PS.TIMEOUT, "TIMEOUT")
-                if g.estate[e] == VALID or g.estep[e] <= step:
-                    continue
-                ok, hit, stopped = self._check_edge(e, step, forward, ptc)
-                if stopped:
-                    st.collision_s += time.perf_counter() - tc
-                    return self._status(_PS.TIMEOUT, "TIMEOUT")
-                if not ok:
-                    self._drop_edge(e, hit, st)
-                    failed = True
-                    break
+            for e, hit in self._check_edges_batch(todo, step):
+                self._drop_edge(e, hit, st)
+                failed = True
             st.collision_s += time.perf_counter() - tc
             n += 1
             if failed:

@@ -5,9 +5,9 @@ same validity checker and the same max-norm motion validator. Names are OMPL's c
 
 OMPL's PRM and PRMstar grow their roadmap in a second thread; a termination condition built from a Python
 callable deadlocks them in this wheel (seen with an always-true lambda), so ``PlannerInfo.python_ptc`` is
-``False`` for them and callers must pass a C++ timed condition (``ob.timedPlannerTerminationCondition``). FMT and BFMT answer a
-second ``solve`` without ``clear()`` with INVALID_START (they are single-shot); ``plan()`` builds a fresh OMPL
-planner per query anyway.
+``False`` for them and callers must pass a C++ timed condition (``ob.timedPlannerTerminationCondition``).
+FMT and BFMT answer a second ``solve`` without ``clear()`` with INVALID_START (they are single-shot);
+``plan()`` builds a fresh OMPL planner per query anyway.
 """
 
 from __future__ import annotations

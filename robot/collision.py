@@ -18,7 +18,6 @@ A checker is not thread-safe (it reuses its data): use one per thread or process
 from __future__ import annotations
 
 import functools
-import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -72,10 +71,12 @@ class CollisionOptions:
     threads : int
         Threads for ``is_valid_batch`` (1..64, default 2).
     batch_mode : str
-        ``auto`` (with threads > 1: times the back-ends on the first large batch, and every ``RECALIBRATE``
-        batches, and keeps the fastest), ``pool`` (Pinocchio's ``BroadPhaseManagerPool`` +
-        ``computeCollisionsInParallel`` on ``threads``), ``tree_pool`` (its tree variant) or ``loop`` (the
-        single-configuration broad phase in a loop, one thread).
+        ``loop`` (default: the single-configuration broad phase in a loop, one thread), ``pool`` (Pinocchio's
+        ``BroadPhaseManagerPool`` + ``computeCollisionsInParallel`` on ``threads``), ``tree_pool`` (its tree
+        variant) or ``auto`` (times the three on the first batch of ≥ 192 configurations, and again every
+        ``RECALIBRATE`` batches, and keeps the fastest). The loop is the default because it measured fastest
+        here: on 2 shared cores the OpenMP pools cost more CPU per configuration than they save (their threads
+        spin while waiting for a core) and their first call costs ~30 ms.
     batch_min : int
         Batches smaller than this are checked one configuration at a time (0..1e6, default 64).
     floor_shape : str
@@ -88,7 +89,7 @@ class CollisionOptions:
     broad_phase: bool = True
     manager: str = "auto"
     threads: int = 2
-    batch_mode: str = "auto"
+    batch_mode: str = "loop"
     batch_min: int = 64
     floor_shape: str = "box"
     merge_boxes: bool = True
@@ -196,51 +197,63 @@ def merge_tiling_boxes(
     Parameters
     ----------
     boxes : list of (name, T (4, 4) world pose of the centre, size (3,) full edge lengths)
+    tol : float
+        Length tolerance (m) for "same extent" and "touching".
 
     Returns
     -------
     list of (name, T, size)
-        A merged box is named after its first member plus ``+N`` (N more merged). Repeated until no pair merges
-        (walls of cubes -> one box).
+        A merged box is named after its first member plus ``+N`` (N more merged). Sweeps along each axis are
+        repeated until nothing merges (a wall of cubes becomes one box); O(n log n) per sweep.
     """
-    items = [(name, np.asarray(T, dtype=float), np.asarray(size, dtype=float)) for name, T, size in boxes]
-    members = [1] * len(items)
-    if len(items) > 400:  # quadratic passes: leave very large scenes alone
-        return items
-    changed = True
-    while changed:
-        changed = False
-        for a, b in itertools.combinations(range(len(items)), 2):
-            na, Ta, sa = items[a]
-            nb, Tb, sb = items[b]
-            R = Ta[:3, :3]
-            if not np.allclose(R, Tb[:3, :3], atol=tol, rtol=0):
-                continue
-            ca, cb = R.T @ Ta[:3, 3], R.T @ Tb[:3, 3]  # centres in the shared box axes
-            same = [abs(ca[k] - cb[k]) < tol and abs(sa[k] - sb[k]) < tol for k in range(3)]
-            if sum(same) < 2:
-                continue
-            k = same.index(False) if not all(same) else 0
-            lo = min(ca[k] - sa[k] / 2, cb[k] - sb[k] / 2)
-            hi = max(ca[k] + sa[k] / 2, cb[k] + sb[k] / 2)
-            if hi - lo > sa[k] + sb[k] + tol:  # a gap between them: the union is not a box
-                continue
-            c = ca.copy()
-            c[k] = (lo + hi) / 2
-            size = sa.copy()
-            size[k] = hi - lo
+    groups: dict[tuple[int, ...], list[list[Any]]] = {}
+    order: list[tuple[int, ...]] = []
+    for idx, (name, T, size) in enumerate(boxes):
+        T = np.asarray(T, dtype=float)
+        R = T[:3, :3]
+        key = tuple(int(round(v / 1e-9)) for v in R.ravel())
+        c = R.T @ T[:3, 3]  # the centre in the box axes
+        half = np.asarray(size, dtype=float) / 2
+        if key not in groups:
+            groups[key] = []
+            order.append(key)
+        # [name, lo (3,), hi (3,), members, R, input index]
+        groups[key].append([name, list(c - half), list(c + half), 1, R, idx])
+    out: list[tuple[str, np.ndarray, np.ndarray]] = []
+    for key in order:
+        items = groups[key]
+        changed = True
+        while changed and len(items) > 1:
+            changed = False
+            for k in range(3):
+                a, b = [ax for ax in range(3) if ax != k]
+                inv = 1.0 / tol
+                keyed = [((round(it[1][a] * inv), round(it[2][a] * inv), round(it[1][b] * inv),
+                           round(it[2][b] * inv)), it[1][k], it) for it in items]
+                keyed.sort(key=lambda e: (e[0], e[1]))
+                merged: list[list[Any]] = []
+                last_face = None
+                for face, _, it in keyed:
+                    if last_face == face and it[1][k] <= merged[-1][2][k] + tol:
+                        last = merged[-1]
+                        last[2][k] = max(last[2][k], it[2][k])
+                        last[3] += it[3]
+                        changed = True
+                    else:
+                        merged.append(it)
+                        last_face = face
+                items = merged
+        for name, lo, hi, members, R, _ in sorted(items, key=lambda it: it[5]):
+            lo_a, hi_a = np.asarray(lo), np.asarray(hi)
             T = np.eye(4)
             T[:3, :3] = R
-            T[:3, 3] = R @ c
-            members[a] += members.pop(b)
-            items[a] = (na, T, size)
-            del items[b]
-            changed = True
-            break
-    return [(name if m == 1 else f"{name}+{m - 1}", T, size) for (name, T, size), m in zip(items, members, strict=True)]
+            T[:3, 3] = R @ ((lo_a + hi_a) / 2)
+            out.append((name if members == 1 else f"{name}+{members - 1}", T, hi_a - lo_a))
+    return out
 
 
-def _limits_function(lower: list[float], upper: list[float]) -> Any:
+@functools.lru_cache(maxsize=64)
+def _limits_function(lower: tuple[float, ...], upper: tuple[float, ...]) -> Any:
     """A function ``f(q_0, ..., q_{n-1}) -> bool`` testing lower <= q <= upper, unrolled for speed.
 
     A Python loop over the joints costs ~1 µs per call, the unrolled chained comparisons a third of it; the
@@ -314,7 +327,7 @@ class CollisionChecker:
         self._shape = (self._nq,)
         self._lower_list = [float(v) for v in self._lower]
         self._upper_list = [float(v) for v in self._upper]
-        self._limits_ok = _limits_function(self._lower_list, self._upper_list)
+        self._limits_ok = _limits_function(tuple(self._lower_list), tuple(self._upper_list))
         self._build_geometry()
         self._gdata = self._gmodel.createData()
         self._manager = None

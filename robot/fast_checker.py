@@ -1,29 +1,39 @@
-"""FastCollisionChecker: the exact mesh checker's verdicts, faster (sphere-proxy broad phase, certified skipping).
+"""FastCollisionChecker: the exact mesh checker's verdicts, faster (C++ broad phase + sphere proxies + skipping).
 
 Same public API and the same answers as ``CollisionChecker`` (it subclasses it and reuses its geometry model,
-pairs, limits and static base test); only *how* a verdict is reached differs:
+pairs, limits and static base test); only *how* a verdict is reached differs.
 
-1. **Batched proxy broad phase** (``servoplan.robot.proxy``): forward kinematics of a whole batch of
-   configurations in NumPy, every robot geometry's covering spheres placed in the world, and lower bounds on
-   the distance of every checked pair (spheres vs exact box/cylinder/sphere/half-space obstacles, sphere vs
-   sphere for self pairs). A pair whose bound exceeds ``FastOptions.margin`` is certified free.
-2. **Exact narrow phase only where proxies touch**: Pinocchio forward kinematics + ``computeCollision`` on the
-   flagged pairs alone, cheapest pair first (primitive < mesh, few triangles first), pairs that collided
-   recently before all others; the first colliding pair ends the test.
-3. **Certified step skipping in motion checks**: at a configuration whose proxies are all apart, each sphere
-   pair's bound ``d`` and the per-joint Lipschitz bound (``RobotProxies.lever``: a sphere centre moves at most
-   ``lever @ |dq|`` metres) certify every configuration ``q + t (q1 - q0)`` with ``|t| * speed < d - margin``
-   free. A motion check therefore evaluates the proxies of a few points per segment (batched, coarse to fine)
-   and runs the exact test only on the interpolation points that no certificate covers and whose proxies
-   touch. The interpolation grid is the reference's (``n = ceil(max|q1 - q0| / step)``), so ``first_collision``
-   returns the same ``first_invalid`` point as the plain checker; ``checks`` counts configurations whose
-   proxies were evaluated (certified points cost nothing).
+Exact test (default path)
+    Pinocchio's broad-phase manager on the checker's geometry model; ``FastOptions(manager="auto")`` measures
+    ``naive``, ``ssap`` and ``dynamic_aabb`` on 48 seeded configurations at construction (CPU time) and keeps
+    the fastest (on MBM: ``naive`` for the Panda, ``ssap`` for the UR5). Pairs whose two bodies share a parent
+    joint never change and are decided once at construction. Motion checks walk the reference's grid from q0
+    (``first_collision``) or in bisection order (``check_motion``).
 
+Proxy path (``is_valid_batch_proxies``; motions with ``FastOptions(skip_steps=True)``)
+    1. **Batched proxy broad phase** (``servoplan.robot.proxy``): forward kinematics of a batch in NumPy, each
+       robot geometry's covering spheres (coarse, then fine where the coarse ones touch) placed in the world,
+       and lower bounds on the distance of every checked pair (spheres vs exact box / cylinder / sphere /
+       half-space obstacles, sphere sets vs sphere sets between bodies). Bound > ``margin``: pair certified free.
+    2. **Exact narrow phase only where proxies touch**: ``pin.computeCollision`` on the flagged pairs alone,
+       cheapest first (primitive < mesh, fewer triangles first), recently colliding pairs before all others.
+    3. **Certified step skipping**: at a configuration whose pair bounds ``d_p`` are known (proxies, or exact
+       ``computeDistance`` on the pairs whose proxies touch), every point ``q + t (q1 - q0)`` with
+       ``|t| * pair_lever[p] @ |q1 - q0| < d_p - margin`` for all pairs is free (``pair_lever``: the per-joint
+       Lipschitz bound of ``RobotProxies.lever``, restricted for robot-robot pairs to the joints that are not
+       common ancestors of both bodies), and each pair also keeps its own ball. Coarse-to-fine rounds over the
+       reference's grid; the exact test runs only on points no ball covers and whose proxies touch.
+    On this machine the NumPy pipeline costs more per configuration than the C++ broad phase it would prune
+    (see ``docs/benchmarks/mbm.md``), so it is not the default; it is exact and tested all the same.
+
+Grid: ``n = ceil(max|q1 - q0| / step)`` (the reference's), so ``first_collision`` returns the reference's
+``first_invalid``; with ``FastOptions(motion_step=s)`` every motion check runs at ``min(step, s)``.
 Units: radians, metres; batches (n, nq).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -34,7 +44,7 @@ import numpy as np
 import pinocchio as pin
 
 from servoplan.errors import InvalidRequest
-from servoplan.robot.collision import CollisionChecker, CollisionOptions, MotionCheck
+from servoplan.robot.collision import MANAGERS, CollisionChecker, CollisionOptions, MotionCheck
 from servoplan.robot.model import RobotModel
 from servoplan.robot.proxy import (
     ObstacleProxies,
@@ -48,6 +58,27 @@ from servoplan.robot.proxy import (
 from servoplan.robot.scene import Scene
 
 
+def _bisection(n: int) -> list[int]:
+    """Indices 0..n-1 in bisection order: the last point (q1), then midpoints of ever finer halves."""
+    order = [n - 1]
+    seen = {n - 1}
+    step = n
+    while step > 1:
+        half = step // 2 if step % 2 == 0 else (step + 1) // 2
+        for start in range(-1, n - 1, step):
+            i = start + half
+            if 0 <= i < n and i not in seen:
+                seen.add(i)
+                order.append(i)
+        step = half
+    order += [i for i in range(n) if i not in seen]
+    return order
+
+
+#: managers tried by ``FastOptions(manager="auto")``
+AUTO_MANAGERS = ("naive", "ssap", "dynamic_aabb")
+
+
 @dataclass(frozen=True)
 class FastOptions:
     """Options of the fast checker (none of them changes a verdict).
@@ -58,7 +89,12 @@ class FastOptions:
         A proxy pair is "apart" only if its distance bound exceeds this (m, >= 0, default 1e-4): slack for
         round-off between our NumPy kinematics and Pinocchio's.
     skip_steps : bool
-        Certify motion-check points from clearance balls (default ``True``); ``False`` evaluates every point.
+        Motion checks through the proxy pipeline with certified step skipping (clearance balls, see the module
+        docstring). Default ``False``: measured slower than the C++ walk on MBM on this machine (NumPy overhead
+        per batch exceeds what the balls save near the shelves); the verdicts are identical either way.
+    manager : str
+        Pinocchio broad-phase manager for the exact test: ``auto`` (the fastest of ``AUTO_MANAGERS`` measured
+        in CPU time on 48 seeded configurations at construction) or one name of ``collision.MANAGERS``.
     batch : int
         Largest batch pushed through the proxy pipeline at once (1..65536, default 32; larger batches
         spill the fine-level temporaries out of the CPU caches).
@@ -72,7 +108,8 @@ class FastOptions:
     """
 
     margin: float = 1e-4
-    skip_steps: bool = True
+    skip_steps: bool = False
+    manager: str = "auto"
     batch: int = 32
     proxy: ProxyOptions = field(default_factory=ProxyOptions)
     motion_step: float | None = None
@@ -82,6 +119,8 @@ class FastOptions:
             raise InvalidRequest("must be a non-negative number", field="fast.margin")
         if not isinstance(self.skip_steps, bool):
             raise InvalidRequest("must be true or false", field="fast.skip_steps")
+        if self.manager != "auto" and self.manager not in MANAGERS:
+            raise InvalidRequest(f"must be auto or one of {', '.join(MANAGERS)}", field="fast.manager")
         if not isinstance(self.batch, int) or not 1 <= self.batch <= 65536:
             raise InvalidRequest("must be an integer in [1, 65536]", field="fast.batch")
         if not isinstance(self.proxy, ProxyOptions):
@@ -164,9 +203,10 @@ class FastCollisionChecker(CollisionChecker):
         self.fast_counters = FastCounters()
         gm = self._gmodel
         nr = self._n_robot_geoms
-        self.proxies = proxies if proxies is not None else fit_robot_proxies(self._model, gm, nr, self.fast.proxy)
-        if self.proxies.n_geoms != nr:
+        if proxies is not None and proxies.n_geoms != nr:
             raise InvalidRequest("proxies were fitted to another robot", field="proxies")
+        self._proxies = proxies  # fitted on first use when not given (the default exact path never needs them)
+        self._lever_cache: np.ndarray | None = None
         self._kin = _kinematics(self._model)
         self._xdata = self._model.createData()
         self._xgdata = gm.createData()
@@ -175,7 +215,6 @@ class FastCollisionChecker(CollisionChecker):
         world = sorted({int(i) for p in pairs for i in (p.first, p.second) if int(i) >= nr})
         self._obs: ObstacleProxies = fit_obstacle_proxies(gm, world)
         obs_pos = {g: k for k, g in enumerate(world)}
-        px = self.proxies
         G, O = nr, len(world)
         objs = list(gm.geometryObjects)
         # pairs whose two bodies share a parent joint never change: decide them once, here
@@ -211,16 +250,6 @@ class FastCollisionChecker(CollisionChecker):
         self._obs_table = np.full((G, O), -1, dtype=np.intp)
         self._obs_table[self._obs_g, self._obs_o] = np.arange(len(obs_rows))
         self._obs_geoms = np.unique(self._obs_g)
-        # per-pair Lipschitz bound (P, nq): obstacle pairs move with their geometry; self pairs only through the
-        # joints that are not common ancestors of both bodies
-        anc = px.ancestors
-        self._pair_lever = np.zeros((n_pairs, self._nq))
-        if obs_rows:
-            self._pair_lever[self._obs_ids] = px.lever[self._obs_g]
-        if self_rows:
-            ja, jb = px.joint[self._self_a], px.joint[self._self_b]
-            only_a, only_b = anc[ja] & ~anc[jb], anc[jb] & ~anc[ja]
-            self._pair_lever[self._self_ids] = px.lever[self._self_a] * only_a + px.lever[self._self_b] * only_b
         # exact-test cost estimate per pair: primitives ~1, meshes grow with log2(triangles)
         gcost = np.ones(len(objs))
         for gi, g in enumerate(objs):
@@ -231,6 +260,55 @@ class FastCollisionChecker(CollisionChecker):
         self._pair_hits = np.zeros(n_pairs)
         self._n_pairs = n_pairs
         self._blocked = self._static_collision is not None or self._rigid_collision is not None
+        self.fast_manager = self._pick_manager()
+
+    @property
+    def proxies(self) -> RobotProxies:
+        """The robot's sphere proxies (fitted on first use; pass them to other checkers of the same robot)."""
+        if self._proxies is None:
+            self._proxies = fit_robot_proxies(self._model, self._gmodel, self._n_robot_geoms, self.fast.proxy)
+        return self._proxies
+
+    @property
+    def _pair_lever(self) -> np.ndarray:
+        """Per-pair Lipschitz bound (P, nq): an obstacle pair moves with its geometry; a robot-robot pair only
+        through the joints that are not common ancestors of both bodies."""
+        if self._lever_cache is None:
+            px = self.proxies
+            anc = px.ancestors
+            lev = np.zeros((self._n_pairs, self._nq))
+            if self._obs_ids.size:
+                lev[self._obs_ids] = px.lever[self._obs_g]
+            if self._self_ids.size:
+                ja, jb = px.joint[self._self_a], px.joint[self._self_b]
+                only_a, only_b = anc[ja] & ~anc[jb], anc[jb] & ~anc[ja]
+                lev[self._self_ids] = px.lever[self._self_a] * only_a + px.lever[self._self_b] * only_b
+            self._lever_cache = lev
+        return self._lever_cache
+
+    def _pick_manager(self) -> str:
+        """Install the exact test ``self._cc`` on a Pinocchio broad-phase manager (the fastest, for ``auto``)."""
+        names = AUTO_MANAGERS if self.fast.manager == "auto" else (self.fast.manager,)
+        probe = self.robot.random_configurations(np.random.default_rng(0), 48) if len(names) > 1 else None
+        best: tuple[float, str, Any] | None = None
+        for name in names:
+            data = self._model.createData()
+            gdata = self._gmodel.createData()
+            mgr = getattr(pin, MANAGERS[name])(self._model, self._gmodel, gdata)
+            cc = functools.partial(pin.computeCollisions, self._model, data, mgr)
+            cost = 0.0
+            if probe is not None:
+                cc(probe[0], True)
+                t0 = time.process_time()
+                for q in probe:
+                    cc(q, True)
+                cost = time.process_time() - t0
+            if best is None or cost < best[0]:
+                best = (cost, name, (cc, data, gdata, mgr))
+        assert best is not None
+        self._cc_parts = best[2]  # keep data/gdata/manager alive with the partial
+        self._cc = best[2][0]
+        return best[1]
 
     @property
     def exact_motions(self) -> bool:
@@ -354,7 +432,40 @@ class FastCollisionChecker(CollisionChecker):
 
     def _collides(self, q: np.ndarray) -> bool:
         """Collision test of one in-limits configuration (no counting)."""
-        return bool(self._collides_many(q[None, :])[0])
+        return bool(self._cc(q, True))
+
+    def is_valid(self, q: Any) -> bool:
+        """``True`` if ``q`` (nq,) is inside the joint limits and collision-free."""
+        t0 = time.perf_counter()
+        q = self._vector(q, "q")
+        ok = self._in_limits(q, "q") and not self._blocked and not self._cc(q, True)
+        c = self.counters
+        c.configs += 1
+        c.time_s += time.perf_counter() - t0
+        return bool(ok)
+
+    def in_collision(self, q: Any) -> bool:
+        """``True`` if ``q`` is in collision, whatever the limits; counted."""
+        t0 = time.perf_counter()
+        q = self._vector(q, "q")
+        if not np.all(np.isfinite(q)):
+            raise InvalidRequest("values must be finite (no NaN or Inf)", field="q")
+        hit = self._blocked or bool(self._cc(q, True))
+        self.counters.configs += 1
+        self.counters.time_s += time.perf_counter() - t0
+        return hit
+
+    def is_valid_batch_proxies(self, Q: Any) -> np.ndarray:
+        """``is_valid_batch`` through the NumPy proxy pipeline (batched spheres, exact pairs where they touch)."""
+        Q = self._batch_matrix(Q, "Q")
+        ok = self._rows_in_limits(Q)
+        if self._blocked:
+            ok[:] = False
+        elif ok.any():
+            idx = np.nonzero(ok)[0]
+            ok[idx] = ~self._collides_many(np.ascontiguousarray(Q[idx]))
+        self.counters.configs += Q.shape[0]
+        return ok
 
     def proxy_clearance(self, q: Any) -> float:
         """Lower bound (m) on the clearance at ``q`` from the proxies alone (rigid pairs excluded)."""
@@ -374,7 +485,8 @@ class FastCollisionChecker(CollisionChecker):
         elif ok.any():
             idx = np.nonzero(ok)[0]
             sub = Q if idx.size == n else Q[idx]
-            ok[idx] = ~self._collides_many(np.ascontiguousarray(sub))
+            cc = self._cc
+            ok[idx] = [not cc(q, True) for q in sub]
         self.counters.configs += n
         self.counters.time_s += time.perf_counter() - t0
         return ok
@@ -504,6 +616,25 @@ class FastCollisionChecker(CollisionChecker):
         fc.certified += max(0, min(hit, n) - evaluated)
         return (hit if hit < n else -1), evaluated
 
+    def _walk(self, Q: np.ndarray, inside: np.ndarray | None, order: str) -> tuple[int, int]:
+        """The exact test on every grid point: from q0 (``index``) or in bisection order (``any``)."""
+        n = Q.shape[0]
+        stop = n
+        if inside is not None and not inside.all():
+            stop = int(np.argmin(inside))
+            if order == "any":
+                return stop, 0
+        cc = self._cc
+        if order == "any":
+            for k, i in enumerate(_bisection(n)):
+                if cc(Q[i], True):
+                    return i, k + 1
+            return -1, n
+        for i in range(stop):
+            if cc(Q[i], True):
+                return i, i + 1
+        return (stop if stop < n else -1), stop
+
     def first_collision(self, q0: Any, q1: Any, step: float = 0.01) -> MotionCheck:
         """Walk q0 -> q1 on the reference's grid (max-norm ``step``, rad); the first invalid point, certified skips.
 
@@ -541,8 +672,10 @@ class FastCollisionChecker(CollisionChecker):
             inside = self._rows_in_limits(Q)
         if self._blocked:
             hit, checks = 0, 1
-        else:
+        elif self.fast.skip_steps:
             hit, checks = self._motion(q0, q1, Q, ts, inside, order)
+        else:
+            hit, checks = self._walk(Q, inside, order)
         c = self.counters
         c.configs += checks
         c.motions += 1

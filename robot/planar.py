@@ -199,7 +199,8 @@ class PlanarChecker:
         return np.any(worst <= 0.0, axis=1)
 
     def _in_bounds(self, Q: np.ndarray) -> np.ndarray:
-        return np.all((Q >= self._lower) & (Q <= self._upper), axis=1)
+        lo, hi = self._lower, self._upper
+        return np.all(np.greater_equal(Q, lo) & np.less_equal(Q, hi), axis=1)
 
     def is_valid(self, q: Any) -> bool:
         """``True`` if ``q`` (2,) is inside the bounds and outside every (closed) polygon."""

@@ -138,7 +138,7 @@ class _Service:
         while time.monotonic() < deadline:
             try:
                 h = httpx.get(self.url + "/health", timeout=2).json()
-                if h["pool"]["alive"] == workers:
+                if h["pool"]["ready"] == workers:
                     self.worker_pids = h["pool"]["worker_pids"]
                     return
             except (httpx.HTTPError, ValueError, KeyError):

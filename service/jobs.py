@@ -244,8 +244,8 @@ def worker_main(index: int, tasks: Connection, out: Connection, cancel_seq: Any,
         with send_lock:
             out.send(msg)
 
-    send(("ready", os.getpid()))
     _prewarm()
+    send(("ready", os.getpid()))
     while True:
         try:
             while not tasks.poll(1.0):
@@ -409,20 +409,25 @@ class JobManager:
         if kind not in KINDS:
             raise ValueError(f"unknown job kind {kind}")
         with self._lock:
-            idle = any(w.task is None and not w.dead for w in self._workers)
             if all(w.dead for w in self._workers):
                 raise Busy("no worker process is running (see the service log)")
-            if self._stop.is_set() or (not idle and len(self._pending) >= self.queue_size):
-                self.counters["rejected"] += 1
-                raise Busy(f"the worker queue is full ({self.queue_size} waiting); retry in {self.retry_after_s} s")
+            if self._stop.is_set():
+                raise Busy("the service is stopping")
             task = Task(seq=next(self._seq), kind=kind, payload=payload, job_id=job_id,
                         affinity=affinity or affinity_key(kind, payload), budget_s=budget_s)
             self._by_seq[task.seq] = task
             if job_id is not None:
                 self._by_job[job_id] = task
             self._pending.append(task)
-            self.counters["submitted"] += 1
             self._dispatch()
+            if task.worker is None and len(self._pending) > self.queue_size:
+                self._pending.remove(task)
+                self._by_seq.pop(task.seq, None)
+                if job_id is not None:
+                    self._by_job.pop(job_id, None)
+                self.counters["rejected"] += 1
+                raise Busy(f"the worker queue is full ({self.queue_size} waiting); retry in {self.retry_after_s} s")
+            self.counters["submitted"] += 1
         return task
 
     def cancel(self, job_id: str, reason: str = "CANCELLED") -> bool:
@@ -465,6 +470,15 @@ class JobManager:
             task.version += 1
             self._workers[task.worker].cancel_seq.value = task.seq
 
+    def wait_ready(self, timeout: float = 60.0) -> bool:
+        """Block until every worker has imported the planning stack (``True``) or ``timeout`` s passed."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if all(w.ready or w.dead for w in self._workers):
+                return True
+            time.sleep(0.02)
+        return False
+
     def live(self, job_id: str) -> Task | None:
         """The in-memory task of an active job (fresher than the store), if any."""
         return self._by_job.get(job_id)
@@ -475,6 +489,7 @@ class JobManager:
             return {
                 "workers": self.n_workers,
                 "alive": sum(1 for w in self._workers if w.proc.is_alive()),
+                "ready": sum(1 for w in self._workers if w.ready and w.proc.is_alive()),
                 "busy": sum(1 for w in self._workers if w.task is not None),
                 "pending": len(self._pending),
                 "queue_size": self.queue_size,
@@ -484,15 +499,25 @@ class JobManager:
 
     # ----------------------------------------------------------- internals
     def _dispatch(self) -> None:
-        """Hand pending tasks to idle workers (caller holds the lock)."""
+        """Hand pending tasks to idle workers (caller holds the lock).
+
+        Synchronous calls (``/plan``, ``/ik``) go before queued jobs, and with two or more workers the jobs
+        (servo, missions) never take the last idle worker: a long mission cannot starve the synchronous routes.
+        """
         while self._pending:
             idle = [w for w in self._workers if w.task is None and not w.dead and w.proc.is_alive()]
             if not idle:
                 return
-            task = self._pending[0]
+            task = next((t for t in self._pending if t.job_id is None), None)
+            if task is None:
+                running_jobs = sum(1 for w in self._workers if w.task is not None and w.task.job_id is not None)
+                usable = sum(1 for w in self._workers if not w.dead)
+                if usable > 1 and running_jobs >= usable - 1:
+                    return
+                task = self._pending[0]
             worker = next((w for w in idle if w.affinity == task.affinity), None)
             worker = worker or next((w for w in idle if w.affinity is None), idle[0])
-            self._pending.popleft()
+            self._pending.remove(task)
             task.worker = worker.index
             task.started = time.monotonic()
             worker.task = task

@@ -52,6 +52,7 @@ class PoolPublic(BaseModel):
 
     workers: int
     alive: int
+    ready: int = Field(description="workers that have imported the planning stack")
     busy: int
     pending: int
     queue_size: int
@@ -249,9 +250,11 @@ class IKBody(BaseModel):
 
 
 class IKResultPublic(BaseModel):
-    """IK outcome: ``SUCCESS`` or ``NO_IK_SOLUTION`` (then ``q`` is the best configuration found)."""
+    """IK outcome: ``SUCCESS`` or ``NO_IK_SOLUTION`` (then ``q`` is the best configuration found), or
+    ``TIMED_OUT`` when the service stopped the call (``q`` empty)."""
 
-    status: Literal["SUCCESS", "NO_IK_SOLUTION"]
+    status: Literal["SUCCESS", "NO_IK_SOLUTION", "TIMED_OUT"]
+    message: str = ""
     success: bool
     q: list[float | None]
     residual: float | None

@@ -176,7 +176,8 @@ def recheck_executed(result: Any, robot: Any, step: float = 0.01) -> tuple[bool,
 
 
 def _baseline_plan(data: dict[str, Any], result: Any) -> float | None:
-    """Wall time (s) of OMPL RRTConnect on the mission's first query (start -> first view), or None."""
+    """Planning time (s, the planner's ``stats.time_s``) of OMPL RRTConnect on the mission's first query
+    (start -> the first chosen view configuration), or None when it fails."""
     if not result.views:
         return None
     from servoplan.planners.api import plan
@@ -185,15 +186,14 @@ def _baseline_plan(data: dict[str, Any], result: Any) -> float | None:
     req = PlanRequest.from_json({"robot": data["robot"], "scene": data["scene"], "start": data["start"],
                                  "goal": [float(v) for v in result.views[0].q], "planner": "rrtconnect",
                                  "allowed_planning_time": 5.0, "seed": data["seed"]})
-    t0 = time.perf_counter()
     res = plan(req)
-    return time.perf_counter() - t0 if res.status == "SUCCESS" else None
+    return float(res.stats.get("time_s", float("nan"))) if res.status == "SUCCESS" else None
 
 
 FIELDS = ["mission", "seed", "disturbed", "status", "converged", "final_error_px", "recoveries",
           "needed_recovery", "first_servo_status", "iterations", "plan_s", "execute_s", "servo_s", "recover_s",
           "free_space_s", "time_s", "executed_motion_s", "path_nodes", "view_extra_height", "view_tilt_deg",
-          "collision_free", "recheck_checks", "rrtconnect_plan_s", "obstacles", "rejected_targets"]
+          "collision_free", "recheck_checks", "lazyprm_plan_s", "rrtconnect_plan_s", "obstacles", "rejected_targets"]
 
 
 def _row(i: int, data: dict[str, Any], result: Any, robot: Any) -> dict[str, Any]:
@@ -230,6 +230,7 @@ def _row(i: int, data: dict[str, Any], result: Any, robot: Any) -> dict[str, Any
         "view_tilt_deg": result.views[0].tilt_deg if result.views else "",
         "collision_free": int(free),
         "recheck_checks": checks,
+        "lazyprm_plan_s": round(plans[0].info["plan_s"], 4) if plans and "plan_s" in plans[0].info else "",
         "rrtconnect_plan_s": "",
         "obstacles": len(data["scene"]["obstacles"]),
     }
@@ -296,8 +297,10 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     needed = [r for r in rows if r["needed_recovery"]]
     plan_s = [r["plan_s"] for r in rows if r["plan_s"] > 0]
     free = [r["plan_s"] + r["execute_s"] for r in rows if r["plan_s"] > 0]
-    rrt = [r["rrtconnect_plan_s"] for r in rows if r["rrtconnect_plan_s"] != ""]
-    ours_for_rrt = [r["plan_s"] for r in rows if r["rrtconnect_plan_s"] != ""]
+    pairs = [(r["lazyprm_plan_s"], r["rrtconnect_plan_s"]) for r in rows
+             if r["rrtconnect_plan_s"] != "" and r["lazyprm_plan_s"] != ""]
+    rrt = [b for _, b in pairs]
+    ours_for_rrt = [a for a, _ in pairs]
     return {
         "bench": "mission",
         "missions": n,
@@ -319,7 +322,11 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "paper_plan_s": PAPER_6D_PLAN_S,
         "free_space_vs_paper_ratio": _median(free) / PAPER_6D_PLAN_S if free else float("nan"),
         "median_rrtconnect_first_query_s": _median(rrt),
-        "median_lazyprm_first_stage_s_same_queries": _median(ours_for_rrt),
+        "median_lazyprm_first_query_s": _median(ours_for_rrt),
+        "lazyprm_vs_rrtconnect_ratio": _median(ours_for_rrt) / _median(rrt) if rrt else float("nan"),
+        "median_lazyprm_plan_s": _median([r["lazyprm_plan_s"] for r in rows if r["lazyprm_plan_s"] != ""]),
+        "lazyprm_vs_paper_ratio": _median([r["lazyprm_plan_s"] for r in rows if r["lazyprm_plan_s"] != ""])
+        / PAPER_6D_PLAN_S,
         "statuses": {s: sum(1 for r in rows if r["status"] == s) for s in sorted({r["status"] for r in rows})},
     }
 
@@ -342,14 +349,17 @@ def _markdown(summary: dict[str, Any], args: argparse.Namespace) -> str:
         f"| missions with a forced FOV loss (target moved) | {s['disturbed']} |",
         f"| random targets redrawn (reference view out of reach) | {s['rejected_targets']} |",
         f"| executed trajectories re-checked collision-free | {s['collision_free']} / {s['missions']} |",
-        f"| median plan stage (view selection + Lazy PRM) | {s['median_plan_s']:.3f} s |",
+        f"| median plan stage (reference IK + view selection + Lazy PRM) | {s['median_plan_s']:.3f} s |",
+        f"| median Lazy PRM planning time, first query | {s['median_lazyprm_plan_s']:.3f} s "
+        f"= {100 * s['lazyprm_vs_paper_ratio']:.2f} % of the paper's 15 s |",
         f"| median plan + execute (free-space part) | {s['median_free_space_s']:.3f} s "
         f"= {100 * s['free_space_vs_paper_ratio']:.2f} % of the paper's 15 s |",
         f"| median executed motion (simulated) | {s['median_executed_motion_s']:.2f} s |",
         f"| median servo stage (wall) | {s['median_servo_s']:.2f} s |",
         f"| median recover stage (wall) | {s['median_recover_s']:.3f} s |",
-        f"| baseline: RRTConnect on the first query (median) | {s['median_rrtconnect_first_query_s']:.3f} s "
-        f"(our plan stage on the same queries: {s['median_lazyprm_first_stage_s_same_queries']:.3f} s) |",
+        f"| baseline: OMPL RRTConnect on the same first queries (median) | "
+        f"{s['median_rrtconnect_first_query_s']:.3f} s vs Lazy PRM {s['median_lazyprm_first_query_s']:.3f} s "
+        f"(ratio {s['lazyprm_vs_rrtconnect_ratio']:.2f}) |",
         f"| final statuses | {', '.join(f'{k}: {v}' for k, v in s['statuses'].items())} |",
         "",
         "Plots: `mission_stages.png`, `mission_outcomes.png`, `mission_error.png`; rows: `mission.csv`.",

@@ -507,7 +507,11 @@ def run(args: argparse.Namespace) -> int:
     md += [
         "",
         "Overshoot: the largest excursion of a corner coordinate past its desired value (true corners, px),",
-        "with one frame of latency modelled.",
+        "with one frame of latency modelled. The few runs with a few-px overshoot show the same value with",
+        "ground-truth features, with zero latency and with a free-flying camera instead of the arm (checked on",
+        "starts 56 and 98: 3.7 and 8.1 px in all four settings): it is the curved image trajectory of IBVS with",
+        "L mean under large rolls (a coordinate passes its goal on the way), not a latency- or dynamics-induced",
+        "overshoot.",
         "",
         "## (d) cost per frame (this machine, shared cores)",
         "",

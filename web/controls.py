@@ -97,21 +97,26 @@ class MissionEvents:
                     image: np.ndarray | None, corners: np.ndarray | None) -> None:
         """Forward to the camera view; hold the mission ``pause_s`` seconds at servo iteration ``pause_at``."""
         self.viewer.camera.servo_frame(iteration, error_px, T_world_cam, q, image, corners)
-        if self._pause_at is not None and iteration == self._pause_at:
+        held = self._pause_at is not None and iteration == self._pause_at
+        if iteration % 5 == 0 or held:
+            err = "n/a" if not np.isfinite(error_px) else f"{error_px:.1f} px"
+            self.controls.set_status(f"mission: {self._done()}; servo iteration {iteration}, error {err}"
+                                     f"{' (held for a screenshot)' if held else ''}", animated=True)
+        if held:
             self._pause_at = None
             self.viewer.camera.flush(5.0)
-            self.controls.set_status(f"mission held at servo iteration {iteration} ({self._pause_s:g} s)",
-                                     animated=True)
             self.paused.set()
             self.controls._stop_job.wait(self._pause_s)
             self.paused.clear()
+
+    def _done(self) -> str:
+        return ", ".join(f"{s.get('name')} {s.get('status')}" for s in self.stages) or "planning"
 
     def stage(self, stage: dict[str, Any]) -> None:
         """A mission stage ended: show it; replay an executed path."""
         self.stages.append(stage)
         name, status = stage.get("name", "?"), stage.get("status", "?")
-        done = ", ".join(f"{s.get('name')} {s.get('status')}" for s in self.stages)
-        self.controls.set_status(f"mission: {done}", min(95.0, 25.0 * len(self.stages)), animated=True)
+        self.controls.set_status(f"mission: {self._done()}", min(95.0, 25.0 * len(self.stages)), animated=True)
         if name == "execute" and self._path is not None and len(self._path) >= 2:
             self.viewer.set_path(self._path)
             self.controls.play_blocking(speed=float(self.controls.speed.value))

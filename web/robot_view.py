@@ -99,18 +99,3 @@ class RobotView:
         self._viser_urdf.remove()
         self._root.remove()
 
-
-def tool_points(robot: RobotModel, Q: np.ndarray, frame: str | None = None) -> np.ndarray:
-    """World positions (n, 3) of ``frame`` (default: the tool frame) for configurations ``Q`` (n, nq).
-
-    Uses ``servoplan.robot.kinematics.fk`` (Pinocchio) per row.
-    """
-    from servoplan.robot.kinematics import fk
-
-    Q = np.asarray(Q, dtype=float)
-    if Q.ndim != 2 or Q.shape[1] != robot.nq:
-        raise ValueError(f"Q must have shape (n, {robot.nq}), got {Q.shape}")
-    out = np.empty((Q.shape[0], 3))
-    for i, q in enumerate(Q):
-        out[i] = fk(robot, q, frame)[:3, 3]
-    return out

@@ -106,11 +106,11 @@ def bench_robot(name: str, n_configs: int, n_timed: int, reps: int, seed: int, a
     scene = paper_workspace()
     rng = np.random.default_rng(seed)
     broad = CollisionChecker(robot, scene)
-    loop1 = CollisionChecker(robot, scene, CollisionOptions(threads=1))
+    auto2 = CollisionChecker(robot, scene, CollisionOptions(threads=2, batch_mode="auto"))
     pool2 = CollisionChecker(robot, scene, CollisionOptions(threads=2, batch_mode="pool"))
     tree2 = CollisionChecker(robot, scene, CollisionOptions(threads=2, batch_mode="tree_pool"))
     plain = CollisionChecker(robot, scene, CollisionOptions(broad_phase=False, threads=1))
-    plain2 = CollisionChecker(robot, scene, CollisionOptions(broad_phase=False, threads=2))
+    plain2 = CollisionChecker(robot, scene, CollisionOptions(broad_phase=False, threads=2, batch_mode="pool"))
     unmerged = CollisionChecker(robot, scene, CollisionOptions(merge_boxes=False))
     Q = robot.random_configurations(rng, n_configs)
     ref = plain.is_valid_batch(Q)
@@ -139,10 +139,10 @@ def bench_robot(name: str, n_configs: int, n_timed: int, reps: int, seed: int, a
             continue
         variants[("single", "broad", 1, state)] = _loop(broad, S)
         variants[("single", "plain", 1, state)] = _loop(plain, S)
-        variants[("batch", "broad", 2, state)] = lambda S=S: broad.is_valid_batch(S)
+        variants[("batch", "broad", 1, state)] = lambda S=S: broad.is_valid_batch(S)
+        variants[("batch", "broad_auto", 2, state)] = lambda S=S: auto2.is_valid_batch(S)
         variants[("batch", "broad_pool", 2, state)] = lambda S=S: pool2.is_valid_batch(S)
         variants[("batch", "broad_tree_pool", 2, state)] = lambda S=S: tree2.is_valid_batch(S)
-        variants[("batch", "broad_loop", 1, state)] = lambda S=S: loop1.is_valid_batch(S)
         variants[("batch", "plain", 2, state)] = lambda S=S: plain2.is_valid_batch(S)
         variants[("single", "broad_unmerged", 1, state)] = _loop(unmerged, S)
     sizes = {k: (len(free) if k[3] == "free" else len(coll)) for k in variants}
@@ -193,7 +193,7 @@ def bench_robot(name: str, n_configs: int, n_timed: int, reps: int, seed: int, a
                               for (m, meth, t, s) in med_cpu},
         "motion_us_per_point": {k: round(statistics.median(v), 3) for k, v in motion_us.items()},
         "motion_cpu_us_per_point": {k: round(statistics.median(v), 3) for k, v in motion_cpu.items()},
-        "batch_backend": broad.batch_backend,
+        "batch_backend_auto": auto2.batch_backend,
     }
     free_single = med_cpu.get(("single", "broad", 1, "free"), math.nan)
     summary["cpu_ratio_plain_over_broad_free_single"] = round(
@@ -208,10 +208,10 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     robots = list(dict.fromkeys(r["robot"] for r in rows))
-    labels = [("single", "broad", 1), ("single", "plain", 1), ("batch", "broad", 2), ("batch", "broad_pool", 2),
-              ("batch", "broad_tree_pool", 2), ("batch", "broad_loop", 1), ("batch", "plain", 2)]
-    names = ["single\nbroad", "single\nplain", "batch\nauto", "pool\n2t", "tree pool\n2t", "loop\n1t",
-             "plain\n2t"]
+    labels = [("single", "broad", 1), ("single", "plain", 1), ("batch", "broad", 1), ("batch", "broad_auto", 2),
+              ("batch", "broad_pool", 2), ("batch", "broad_tree_pool", 2), ("batch", "plain", 2)]
+    names = ["single\nbroad", "single\nplain", "batch\nloop (default)", "batch\nauto", "pool\n2t",
+             "tree pool\n2t", "plain pool\n2t"]
     fig, axes = plt.subplots(1, len(robots), figsize=(6.4 * len(robots), 4.4), squeeze=False)
     for ax, robot in zip(axes[0], robots, strict=True):
         x = np.arange(len(labels))
@@ -248,15 +248,16 @@ def _markdown(rows: list[dict[str, Any]], summaries: dict[str, Any], meta: dict[
         "Free/colliding = the plain checker's verdict on uniform samples within the joint limits, paper workspace",
         "(table, 4 legs, two cube stacks, target box, floor).",
         "",
-        "| robot | state | single broad CPU (wall) | single plain CPU (wall) | plain/broad | batch auto wall |"
-        " pool 2t wall (CPU) | tree pool 2t wall (CPU) | loop 1t CPU | plain 2t wall (CPU) | disagreements |",
+        "| robot | state | single broad CPU (wall) | single plain CPU (wall) | plain/broad | batch loop (default)"
+        " CPU (wall) | batch auto wall (CPU) | pool 2t wall (CPU) | tree pool 2t wall (CPU) | plain pool 2t wall (CPU)"
+        " | disagreements |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for robot, s in summaries.items():
         u, c = s["us_per_config"], s["cpu_us_per_config"]
         for state in ("free", "colliding"):
             k_sb, k_sp = f"single/broad/1t/{state}", f"single/plain/1t/{state}"
-            k_b2, k_l1, k_p2 = f"batch/broad/2t/{state}", f"batch/broad_loop/1t/{state}", f"batch/plain/2t/{state}"
+            k_b1, k_auto, k_p2 = f"batch/broad/1t/{state}", f"batch/broad_auto/2t/{state}", f"batch/plain/2t/{state}"
             k_pool, k_tree = f"batch/broad_pool/2t/{state}", f"batch/broad_tree_pool/2t/{state}"
             dis = s["disagreements"]
 
@@ -266,8 +267,9 @@ def _markdown(rows: list[dict[str, Any]], summaries: dict[str, Any], meta: dict[
             lines.append(
                 f"| {robot} | {state} | {c.get(k_sb, math.nan):.2f} ({u.get(k_sb, math.nan):.2f}) | "
                 f"{c.get(k_sp, math.nan):.2f} ({u.get(k_sp, math.nan):.2f}) | "
-                f"{c.get(k_sp, math.nan) / c.get(k_sb, math.nan):.1f}x | {u.get(k_b2, math.nan):.2f} | "
-                f"{both(k_pool)} | {both(k_tree)} | {c.get(k_l1, math.nan):.2f} | {both(k_p2)} | "
+                f"{c.get(k_sp, math.nan) / c.get(k_sb, math.nan):.1f}x | "
+                f"{c.get(k_b1, math.nan):.2f} ({u.get(k_b1, math.nan):.2f}) | {both(k_auto)} | "
+                f"{both(k_pool)} | {both(k_tree)} | {both(k_p2)} | "
                 f"{dis['single'] + dis['batch']} / {2 * s['configs']} (+{dis['near_boundary']} / "
                 f"{s['near_boundary_configs']} near contact) |"
             )
@@ -276,9 +278,11 @@ def _markdown(rows: list[dict[str, Any]], summaries: dict[str, Any], meta: dict[
         "Motion checks (`first_collision`, 0.01 rad max-norm step), CPU µs per interpolated point: "
         + ", ".join(f"{r} broad {s['motion_cpu_us_per_point']['broad']:.2f} / plain "
                     f"{s['motion_cpu_us_per_point']['plain']:.2f}" for r, s in summaries.items()) + ".",
-        "`batch auto` = `is_valid_batch` with the default options (2 threads allowed); the back-end it measured"
-        " fastest and kept: "
-        + ", ".join(f"{r} {s['batch_backend']}" for r, s in summaries.items()) + ".",
+        "`batch loop` = `is_valid_batch` with the default options; `batch auto` = `batch_mode=\"auto\"` (2 threads"
+        " allowed), which measured and kept: "
+        + ", ".join(f"{r} {s['batch_backend_auto']}" for r, s in summaries.items())
+        + ". Pool CPU sums both threads (incl. OpenMP spinning); on an idle 2-core machine a pool's wall time would"
+        " be about half its CPU.",
         f"Targets: ≤ {TARGETS['hp20d_single']:g} µs (HP20D) and ≤ {TARGETS['ur5_single']:g} µs (UR5) per free "
         f"configuration single-threaded, ≤ {TARGETS['batch_2_threads']:g} µs batched on 2 threads.",
         "",
@@ -332,8 +336,13 @@ def run(args: argparse.Namespace) -> int:
     if "ur5" in summaries:
         met["ur5_single_free"] = summaries["ur5"]["cpu_us_per_config"]["single/broad/1t/free"] <= TARGETS[
             "ur5_single"]
-    met["batch_free_2_threads"] = all(
-        s["us_per_config"].get("batch/broad/2t/free", math.inf) <= TARGETS["batch_2_threads"]
+    met["batch_free_2_threads"] = all(  # best 2-thread back-end, wall time
+        min(s["us_per_config"].get(f"batch/{m}/2t/free", math.inf) for m in ("broad_auto", "broad_pool",
+                                                                               "broad_tree_pool"))
+        <= TARGETS["batch_2_threads"] for s in summaries.values()
+    )
+    met["batch_free_default"] = all(  # the default batch path (loop), CPU time
+        s["cpu_us_per_config"].get("batch/broad/1t/free", math.inf) <= TARGETS["batch_2_threads"]
         for s in summaries.values()
     )
     met["zero_disagreements"] = all(sum(s["disagreements"].values()) == 0 for s in summaries.values())

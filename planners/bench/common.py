@@ -320,8 +320,9 @@ def random_arm_scene(robot: str, family: str, rng: np.random.Generator) -> tuple
     return Scene(obstacles=kept, floor=Floor(z=0.0)), hints
 
 
-#: minimum clearance (m) of generated starts and goals: keeps them out of tight pockets of the free space
-MIN_CLEARANCE = 0.03
+#: generated starts and goals must stay valid under ``ROBUST_PROBES`` random joint perturbations of up to
+#: ``ROBUST_RADIUS`` rad (max-norm): keeps them out of tight pockets of the free space
+ROBUST_PROBES, ROBUST_RADIUS = 8, 0.08
 
 
 def _sample_valid(checker: Any, rng: np.random.Generator, lower: np.ndarray, upper: np.ndarray,
@@ -333,8 +334,10 @@ def _sample_valid(checker: Any, rng: np.random.Generator, lower: np.ndarray, upp
             a = (a + math.pi) % (2 * math.pi) - math.pi  # wrap into [-pi, pi)
             # honour the limits of the base joint (both arms allow at least +-pi)
             q[0] = float(np.clip(a, lower[0], upper[0]))
-        if checker.is_valid(q) and checker.clearance(q) >= MIN_CLEARANCE:
-            return q
+        if checker.is_valid(q):
+            probes = q + rng.uniform(-ROBUST_RADIUS, ROBUST_RADIUS, size=(ROBUST_PROBES, q.size))
+            if bool(np.all(checker.is_valid_batch(np.clip(probes, lower, upper)))):
+                return q
     return None
 
 
@@ -495,6 +498,20 @@ def write_csv(path: Path, rows: Sequence[dict[str, Any]], fields: Sequence[str] 
     return path
 
 
+def read_csv(path: Path) -> list[dict[str, Any]]:
+    """Rows of a CSV written by ``write_csv``, numbers converted back (int, then float; empty stays ``""``)."""
+    def conv(v: str) -> Any:
+        for typ in (int, float):
+            try:
+                return typ(v)
+            except ValueError:
+                pass
+        return v
+
+    with Path(path).open(newline="") as fh:
+        return [{k: conv(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
 def _fmt_csv(v: Any) -> Any:
     if isinstance(v, float):
         return "" if not math.isfinite(v) else f"{v:.6g}"
@@ -510,9 +527,12 @@ def fmt(v: Any, digits: int = 3) -> str:
     if v is None:
         return "-"
     if isinstance(v, float | np.floating):
-        if not math.isfinite(float(v)):
+        x = float(v)
+        if not math.isfinite(x):
             return "-"
-        return f"{float(v):.{digits}g}"
+        if abs(x) >= 10 ** digits:
+            return f"{x:.0f}"
+        return f"{x:.{digits}g}"
     return str(v)
 
 
@@ -683,26 +703,29 @@ def save_figure(fig: Any, path: Path) -> Path:
 def errorbar_series(ax: Any, x: Sequence[float], series: dict[str, Sequence[Sequence[float]]],
                     ylabel: str, xlabel: str, title: str | None = None, logy: bool = False,
                     scale: float = 1.0) -> None:
-    """One line per series: mean ± standard deviation of each x's samples (x on a categorical axis).
+    """One line per series: the median of each x's samples, bars from the 25th to the 75th percentile.
 
-    ``series[label][i]`` holds the samples at ``x[i]``; ``scale`` multiplies every value (e.g. 1e3 for ms).
+    ``series[label][i]`` holds the samples at ``x[i]`` (x on a categorical axis); ``scale`` multiplies every
+    value (e.g. 1e3 for ms). Medians and quartiles, not mean ± sd: planning times are heavy-tailed.
     """
     pos = np.arange(len(x))
     n = max(len(series), 1)
     width = 0.18
     for j, (label, samples) in enumerate(series.items()):
-        m = [mean(s) * scale for s in samples]
-        sd = [std(s) * scale for s in samples]
+        m = np.array([median(s) * scale for s in samples])
+        lo = np.array([percentile(s, 25) * scale for s in samples])
+        hi = np.array([percentile(s, 75) * scale for s in samples])
+        yerr = np.vstack([np.nan_to_num(m - lo), np.nan_to_num(hi - m)])
         off = (j - (n - 1) / 2) * width * 0.5
-        ax.errorbar(pos + off, m, yerr=sd, marker="o", capsize=3, label=label)
+        ax.errorbar(pos + off, m, yerr=yerr, marker="o", capsize=3, label=label)
     ax.set_xticks(pos, [str(v) for v in x])
     ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
+    ax.set_ylabel(ylabel + " (median, bars p25-p75)")
     if logy:
         ax.set_yscale("log")
     if title:
         ax.set_title(title)
-    ax.grid(True, alpha=0.3)
+    ax.grid(True, alpha=0.3, which="both")
     if len(series) > 1:
         ax.legend(fontsize=8)
 

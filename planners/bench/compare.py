@@ -67,6 +67,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="problem-set seed")
     p.add_argument("--robots", default="hp20d,ur5", help="comma-separated robots (default hp20d,ur5)")
     p.add_argument("--planners", default=",".join(CONFIGS), help="comma-separated configurations")
+    p.add_argument("--replot", action="store_true", help="only redraw compare.png from an existing compare_runs.csv")
     p.add_argument("--nodes", type=int, default=500, help="initial nodes of every Lazy PRM configuration")
 
 
@@ -113,6 +114,11 @@ def run(args: argparse.Namespace) -> int:
     for r in robots:
         if r not in FAMILIES:
             raise InvalidRequest(f"unknown robot '{r}' (known: {', '.join(FAMILIES)})", field="robots")
+    if getattr(args, "replot", False):
+        rows0 = C.read_csv(out / "compare_runs.csv")
+        present = [c for c in configs if any(r["config"] == c for r in rows0)]
+        _plot(rows0, [r for r in robots if any(x["robot"] == r for x in rows0)], present, out / "compare.png")
+        return 0
     time_limit = args.time if args.time is not None else (1.0 if args.quick else 5.0)
     per_family = args.per_family or 20
     t_gen = time.perf_counter()

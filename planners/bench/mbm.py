@@ -67,6 +67,41 @@ VAMP_MEDIAN_S = {"ur5": 39e-6, "panda": 35e-6}
 REFERENCE = {"ur5": {"solved": 55, "runs": 70, "median_s": 0.87}, "panda": {"solved": 64, "runs": 70, "median_s": 0.44}}
 
 
+NOTES = """\
+`servoplan.robot.fast_checker.FastCollisionChecker` subclasses `CollisionChecker` (same geometry model, pairs,
+limits, static base test, API) and changes only how a verdict is reached:
+
+- **Exact test**: Pinocchio's C++ broad-phase manager on the full mesh geometry, the fastest of naive / SSaP /
+  dynamic AABB tree measured (CPU time, 48 seeded configurations) when the checker is built. Pairs whose
+  bodies share a parent joint are decided once. Motion checks walk the reference's grid
+  (`n = ceil(max|q1 - q0| / step)`) from q0 (`first_collision`, hence the same first colliding point) or in
+  bisection order (`check_motion`). Every verdict is the plain checker's: 0 disagreements above and in
+  `tests/robot/test_fast_checker.py` (>= 20 000 MBM configurations + motions, both robots).
+- **Sphere proxies** (`servoplan.robot.proxy`), fitted automatically: every triangle of a link mesh is covered
+  (long triangles are split at the midpoint of their longest edge first, then triangles are clustered
+  top-down, each cluster bounded by the sphere through its farthest vertex; a sphere is convex so it contains
+  each triangle whose vertices it contains, and coal tests meshes as triangle soups, so covering the triangles
+  is enough). Three levels: one sphere per geometry, up to 16 (robot-robot pairs) and up to 48 (obstacle
+  pairs). Obstacles stay exact (box, cylinder, sphere, half-space signed distances; bounding spheres for
+  meshes). Proxy distance > 1e-4 m certifies a pair free; otherwise `pin.computeCollision` runs on that pair
+  only, cheapest first (primitives, then meshes by triangle count), recently colliding pairs before all.
+- **Lipschitz bound for step skipping**: for a point p fixed to joint k and a revolute ancestor joint j,
+  `|dp/dq_j| = dist(p, axis_j) <= |p - o_j| <= sum_{m=j+1..k} |t_m| + |c|` (t_m = joint-placement
+  translations along the chain, c = p in joint k's frame; for j = k the exact distance to the axis), 1 for a
+  prismatic joint; a geometry's bound adds its sphere radii. Along the straight joint-space segment a point
+  moves at most `sum_j L_j |q1_j - q0_j|` per unit of the segment parameter, and for a robot-robot pair only
+  the joints that are not common ancestors of both bodies count. So a configuration whose pair distance
+  bounds are `d_p` certifies every point within `|t| < min_p (d_p - margin) / (L_p . |q1 - q0|)`; each pair
+  also keeps its own ball, and exact `computeDistance` values refine the bounds where the proxies touch.
+- **Measured, honestly**: on this machine the NumPy proxy pipeline costs more per configuration (table column
+  *proxies*) than the C++ broad phase it would prune, because several MBM link pairs are permanently within
+  1-3 cm of each other (UR5 base/upper arm, forearm/wrist 2, shoulder/pedestal; Panda link 5/link 7) where no
+  sphere cover separates them, so the exact test runs anyway; and the Lipschitz balls near the shelves are a
+  few grid steps wide. The proxy path and step skipping (`FastOptions(skip_steps=True)`,
+  `is_valid_batch_proxies`) are therefore off by default; they are exact and tested. The speed-up of the
+  default path comes from the C++ broad phase (the same family as `CollisionChecker()`'s default)."""
+
+
 def default_mbm_dir() -> Path:
     """``$SERVOPLAN_MBM`` or ``shared/benchmarks/mbm`` next to the repository (``../shared/...``)."""
     env = os.environ.get("SERVOPLAN_MBM")
@@ -92,6 +127,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-checker", action="store_true", help="skip the checker micro-benchmark")
     p.add_argument("--configs", type=int, default=20_000, help="micro-bench configurations per robot (default 20000)")
     p.add_argument("--mbm-dir", default=None, help="the MBM folder (default: $SERVOPLAN_MBM or ../shared/...)")
+    p.add_argument("--from-runs", default=None, metavar="JSONL",
+                   help="rebuild the tables from a runs file (mbm_runs.jsonl) instead of planning")
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -132,7 +169,6 @@ class FastScenes:
 
     def __init__(self, motion_step: float = MOTION_STEP) -> None:
         self.motion_step = motion_step
-        self._proxies: dict[str, Any] = {}
 
     def entry(self, request: Any) -> Any:
         """A scene entry (fast checker, context at ``motion_step``) for ``request``."""
@@ -140,10 +176,7 @@ class FastScenes:
         from servoplan.planners.ompl_bridge import make_context
         from servoplan.robot.fast_checker import FastCollisionChecker, FastOptions
 
-        key = request.robot_key
-        checker = FastCollisionChecker(request.robot, request.scene, fast=FastOptions(motion_step=self.motion_step),
-                                       proxies=self._proxies.get(key))
-        self._proxies[key] = checker.proxies
+        checker = FastCollisionChecker(request.robot, request.scene, fast=FastOptions(motion_step=self.motion_step))
         return _SceneEntry(checker=checker, ctx=make_context(checker, self.motion_step))
 
     @staticmethod
@@ -170,8 +203,12 @@ def recheck_path(plain: Any, path: np.ndarray, step: float = MOTION_STEP) -> tup
 
 
 def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, time_limit: float,
-                 planners: list[str], seed: int) -> list[dict[str, Any]]:
-    """Plan every selected problem with every planner; one row per run (dense re-check included)."""
+                 planners: list[str], seed: int, partial: Path | None = None) -> list[dict[str, Any]]:
+    """Plan every selected problem with every planner; one row per run (dense re-check included).
+
+    ``partial``: a JSON-lines file that gets every row as soon as it exists (``--from-runs`` rebuilds the
+    tables from it if a long run is interrupted).
+    """
     from servoplan.planners.api import plan
     from servoplan.planners.problem import PlanRequest
     from servoplan.robot.collision import CollisionChecker, CollisionOptions
@@ -216,6 +253,9 @@ def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, t
                         log.error("path of %s on %s/%s/%s collides under the dense re-check", name, robot,
                                   scenario, pid)
                 rows.append(row)
+                if partial is not None:
+                    with partial.open("a") as fh:
+                        fh.write(json.dumps(row, default=float) + "\n")
                 advance()
     return rows
 
@@ -300,7 +340,7 @@ def checker_bench(mbm: Path, robots: list[str], scenarios: list[str], n_configs:
                   motions_per_scene: int = 12) -> list[dict[str, Any]]:
     """Plain vs default vs fast checker per robot (one problem per scenario; ``n_configs`` per robot)."""
     from servoplan.robot.collision import CollisionChecker, CollisionOptions
-    from servoplan.robot.fast_checker import FastCollisionChecker
+    from servoplan.robot.fast_checker import FastCollisionChecker, FastOptions
     from servoplan.robot.model import load_robot
     from servoplan.robot.scene import Scene
 
@@ -310,7 +350,8 @@ def checker_bench(mbm: Path, robots: list[str], scenarios: list[str], n_configs:
     with progress(len(robots) * len(scenarios), "mbm checker") as advance:
         for rb in robots:
             acc: dict[str, float] = {k: 0.0 for k in ("plain", "default", "fast_single", "fast_batch",
-                                                       "m_plain", "m_fast")}
+                                                       "fast_proxies", "m_plain", "m_fast", "m_skip")}
+            manager = ""
             n_total = n_single = dis = dis_single = m_total = m_dis = 0
             exact = proxied = 0
             valid_count = 0
@@ -327,23 +368,27 @@ def checker_bench(mbm: Path, robots: list[str], scenarios: list[str], n_configs:
                 fast = FastCollisionChecker(robot, scene, proxies=proxies)
                 t_build += time.perf_counter() - tb
                 proxies = fast.proxies
+                manager = fast.fast_manager
+                skip = FastCollisionChecker(robot, scene, fast=FastOptions(skip_steps=True), proxies=proxies)
                 Q = micro_configurations(robot, data, rng, per_scene)
                 ref, t = _timed(lambda Q=Q, c=plain: np.array([c.is_valid(q) for q in Q]))
                 acc["plain"] += t
                 d, t = _timed(lambda Q=Q, c=default: np.array([c.is_valid(q) for q in Q]))
                 acc["default"] += t
-                sub = Q[::4]
-                f1, t = _timed(lambda Q=sub, c=fast: np.array([c.is_valid(q) for q in Q]))
-                acc["fast_single"] += t * (Q.shape[0] / sub.shape[0])
+                f1, t = _timed(lambda Q=Q, c=fast: np.array([c.is_valid(q) for q in Q]))
+                acc["fast_single"] += t
                 fb, t = _timed(fast.is_valid_batch, Q)
                 acc["fast_batch"] += t
-                exact += fast.fast_counters.exact_configs
-                proxied += fast.fast_counters.proxy_configs
+                sub = Q[::4]
+                fp, t = _timed(skip.is_valid_batch_proxies, sub)
+                acc["fast_proxies"] += t * (Q.shape[0] / sub.shape[0])
+                exact += skip.fast_counters.exact_configs
+                proxied += skip.fast_counters.proxy_configs
                 n_total += Q.shape[0]
                 n_single += sub.shape[0]
                 valid_count += int(ref.sum())
-                dis += int((fb != ref).sum()) + int((d != ref).sum())
-                dis_single += int((f1 != ref[::4]).sum())
+                dis += int((fb != ref).sum()) + int((d != ref).sum()) + int((f1 != ref).sum())
+                dis_single += int((fp != ref[::4]).sum())
                 # motions: start/goal-anchored segments to valid and random targets, reference grid 0.01 rad
                 s, g = np.asarray(data["start"], float), np.asarray(data["goal"], float)
                 targets = Q[ref][: motions_per_scene]
@@ -351,17 +396,21 @@ def checker_bench(mbm: Path, robots: list[str], scenarios: list[str], n_configs:
                     q0 = g if i % 2 else s
                     a, ta = _timed(plain.first_collision, q0, q1, 0.01)
                     b, tf = _timed(fast.first_collision, q0, q1, 0.01)
+                    e, tk = _timed(skip.first_collision, q0, q1, 0.01)
                     acc["m_plain"] += ta
                     acc["m_fast"] += tf
+                    acc["m_skip"] += tk
                     m_total += 1
-                    same = a.valid == b.valid and (a.valid or np.allclose(a.first_invalid, b.first_invalid))
-                    m_dis += 0 if same else 1
+                    for m in (b, e):
+                        same = a.valid == m.valid and (a.valid or np.allclose(a.first_invalid, m.first_invalid))
+                        m_dis += 0 if same else 1
                 advance()
             rows.append({
                 "robot": rb, "configurations": n_total, "valid_fraction": valid_count / max(1, n_total),
                 "plain_us": 1e6 * acc["plain"] / n_total, "default_us": 1e6 * acc["default"] / n_total,
                 "fast_single_us": 1e6 * acc["fast_single"] / n_total,
                 "fast_batch_us": 1e6 * acc["fast_batch"] / n_total,
+                "fast_proxies_us": 1e6 * acc["fast_proxies"] / n_total, "manager": manager,
                 "ratio_batch": acc["plain"] / acc["fast_batch"] if acc["fast_batch"] else math.nan,
                 "ratio_single": acc["plain"] / acc["fast_single"] if acc["fast_single"] else math.nan,
                 "disagreements": dis, "disagreements_single": dis_single, "single_checked": n_single,
@@ -369,6 +418,7 @@ def checker_bench(mbm: Path, robots: list[str], scenarios: list[str], n_configs:
                 "motions": m_total, "motion_plain_ms": 1e3 * acc["m_plain"] / max(1, m_total),
                 "motion_fast_ms": 1e3 * acc["m_fast"] / max(1, m_total),
                 "motion_ratio": acc["m_plain"] / acc["m_fast"] if acc["m_fast"] else math.nan,
+                "motion_skip_ms": 1e3 * acc["m_skip"] / max(1, m_total),
                 "motion_disagreements": m_dis, "proxy_fit_s": t_build,
             })
     return rows
@@ -415,10 +465,10 @@ def _plots(out: Path, summary: list[dict[str, Any]], checker: list[dict[str, Any
             files.append(fname)
     if checker:
         fig, ax = plt.subplots(figsize=(6.4, 4.0))
-        labels = ["plain", "default", "fast_single", "fast_batch"]
+        labels = ["plain", "default", "fast_single", "fast_batch", "fast_proxies"]
         x = np.arange(len(checker))
         for k, lab in enumerate(labels):
-            ax.bar(x + (k - 1.5) * 0.2, [r[f"{lab}_us"] for r in checker], 0.2, label=lab)
+            ax.bar(x + (k - 2) * 0.16, [r[f"{lab}_us"] for r in checker], 0.16, label=lab)
         ax.set_xticks(x, [r["robot"] for r in checker])
         ax.set_ylabel("us per configuration")
         ax.set_yscale("log")
@@ -452,6 +502,21 @@ def _ompl_logs(out: Path, rows: list[dict[str, Any]], robots: list[str], planner
     return files
 
 
+def _read_checker_csv(path: Path) -> list[dict[str, Any]]:
+    """Rows of a previous ``mbm_checker.csv`` (numbers parsed)."""
+    import csv
+
+    def num(v: str) -> Any:
+        try:
+            f = float(v)
+        except ValueError:
+            return v
+        return int(f) if f.is_integer() and "." not in v and "e" not in v.lower() else f
+
+    with path.open() as fh:
+        return [{k: num(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
 def _find(summary: list[dict[str, Any]], robot: str, scenario: str, planner: str) -> dict[str, Any] | None:
     return next((r for r in summary if r["robot"] == robot and r["scenario"] == scenario and r["planner"] == planner),
                 None)
@@ -467,21 +532,23 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
     if checker:
         lines += ["## Exact checker: plain mesh checker vs FastCollisionChecker", "",
                   "Configurations from one MBM problem per scenario (starts, goals, 40 % uniform, 45 % near the "
-                  "goal, 15 % near the start). *plain* = `CollisionChecker(broad_phase=False)` (all pairs, the "
-                  "reference), *default* = `CollisionChecker()` (Pinocchio's SSaP broad phase), *fast single* = "
-                  "`FastCollisionChecker.is_valid` per configuration, *fast batch* = `is_valid_batch`. "
-                  "Times are process CPU time (`time.process_time`, robust to the other jobs on the shared cores). "
-                  "Disagreements count fast (batch and single) and default verdicts that differ from plain. Motions: "
-                  "`first_collision` at 0.01 rad from the start or goal to sampled free configurations "
-                  "(agreement = same validity and same first colliding grid point).", ""]
+                  "goal, 15 % near the start). *plain* = `CollisionChecker(broad_phase=False)` (all pairs: the "
+                  "reference and the baseline), *default* = `CollisionChecker()` (its SSaP broad phase), *fast* = "
+                  "`FastCollisionChecker.is_valid` (auto-selected C++ broad-phase manager), *fast batch* = "
+                  "`is_valid_batch`, *proxies* = `is_valid_batch_proxies` (NumPy sphere proxies + exact pairs "
+                  "where they touch). Times are process CPU time (`time.process_time`, robust to the other jobs on "
+                  "the shared cores). *disagree* counts verdicts of default, fast, fast batch and proxies that "
+                  "differ from plain. Motions: `first_collision` at 0.01 rad from the start or goal to sampled "
+                  "free configurations, plain vs fast (walk) vs fast with certified step skipping "
+                  "(`skip_steps=True`); *motion disagree* = different validity or first colliding grid point.", ""]
         lines.append(markdown_table(
-            ["robot", "configs", "valid", "plain us", "default us", "fast single us", "fast batch us",
-             "plain/fast batch", "plain/fast single", "disagree", "exact-phase share", "motion plain ms",
-             "motion fast ms", "motion ratio", "motion disagree"],
-            [[r["robot"], r["configurations"], r["valid_fraction"], r["plain_us"], r["default_us"],
-              r["fast_single_us"], r["fast_batch_us"], r["ratio_batch"], r["ratio_single"],
-              r["disagreements"] + r["disagreements_single"], r["exact_fraction"], r["motion_plain_ms"],
-              r["motion_fast_ms"], r["motion_ratio"], r["motion_disagreements"]] for r in checker]))
+            ["robot", "configs", "valid", "manager", "plain us", "default us", "fast us", "fast batch us",
+             "proxies us", "plain/fast", "disagree", "motion plain ms", "motion fast ms", "motion skip ms",
+             "plain/fast motion", "motion disagree"],
+            [[r["robot"], r["configurations"], r["valid_fraction"], r["manager"], r["plain_us"], r["default_us"],
+              r["fast_single_us"], r["fast_batch_us"], r["fast_proxies_us"], r["ratio_single"],
+              r["disagreements"] + r["disagreements_single"], r["motion_plain_ms"], r["motion_fast_ms"],
+              r["motion_skip_ms"], r["motion_ratio"], r["motion_disagreements"]] for r in checker]))
         lines.append("")
     if summary:
         lines += ["## Planners on MBM problems", "",
@@ -516,11 +583,24 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
                              "608/700" if rb == "ur5" else "699/700", VAMP_MEDIAN_S[rb]])
         lines.append(markdown_table(["robot", "what", "solved", "median s"], ref_rows))
         lines.append("")
+    if checker:
+        for r in checker:
+            verdicts = [*verdicts,
+                        {"target": f"{r['robot']}: fast checker >= 5x faster per configuration than plain",
+                         "value": f"{r['ratio_single']:.2f}x single, {r['ratio_batch']:.2f}x batch",
+                         "met": r["ratio_single"] >= 5 or r["ratio_batch"] >= 5},
+                        {"target": f"{r['robot']}: zero disagreements with the plain checker",
+                         "value": f"{int(r['disagreements']) + int(r['disagreements_single'])} on "
+                                  f"{int(r['configurations'])} configurations, {int(r['motion_disagreements'])} "
+                                  f"on {int(r['motions'])} motions",
+                         "met": int(r["disagreements"]) + int(r["disagreements_single"]) + int(
+                             r["motion_disagreements"]) == 0}]
     if verdicts:
         lines += ["### Targets (on this run's problems)", ""]
         lines.append(markdown_table(["target", "value", "met"], [[v["target"], v["value"], "yes" if v["met"] else
                                                                    "NO"] for v in verdicts]))
         lines.append("")
+    lines += ["## How the fast checker stays exact", "", NOTES, ""]
     lines += ["## Reproduce", "",
               "```",
               f"nice -n 10 servoplan bench mbm --per-scenario {args.per_scenario} --time {args.time:g}   # this table",
@@ -560,15 +640,24 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    checker = [] if args.no_checker else checker_bench(mbm, robots, scenarios, n_configs, args.seed)
-    if checker:
+    checker = [] if (args.no_checker or args.from_runs) else checker_bench(mbm, robots, scenarios, n_configs,
+                                                                            args.seed)
+    if args.from_runs and not args.no_checker and (out / "mbm_checker.csv").is_file():
+        checker = _read_checker_csv(out / "mbm_checker.csv")
+    elif checker:
         write_csv(out / "mbm_checker.csv", checker)
     rows: list[dict[str, Any]] = []
     summary: list[dict[str, Any]] = []
     verdicts: list[dict[str, Any]] = []
     files = ["mbm_checker.csv"] if checker else []
-    if not args.checker_only:
-        rows = run_planners(mbm, robots, scenarios, args.per_scenario, args.time, planners, args.seed)
+    if args.from_runs:
+        rows = [json.loads(line) for line in Path(args.from_runs).read_text().splitlines() if line.strip()]
+        rows = [r for r in rows if r["robot"] in robots and r["scenario"] in scenarios and r["planner"] in planners]
+    elif not args.checker_only:
+        partial = out / "mbm_runs.jsonl"
+        partial.write_text("")
+        rows = run_planners(mbm, robots, scenarios, args.per_scenario, args.time, planners, args.seed, partial)
+    if rows:
         summary = summarize(rows, args.time)
         verdicts = target_verdicts(summary, robots)
         write_csv(out / "mbm_runs.csv", rows)

@@ -39,6 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="base seed (run r of a cell uses seed + r)")
     p.add_argument("--simplify", action="store_true",
                    help="shortcut the returned paths (default: off, the paper counts the planner's raw path nodes)")
+    p.add_argument("--replot", action="store_true", help="only redraw the PNGs from an existing paper2d.csv")
     p.add_argument("--no-baseline", action="store_true", help="skip the plain lazy PRM baseline")
 
 
@@ -56,6 +57,12 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     ks, ns, runs = _grid(args)
     problem = C.paper2d_problem()
+    if getattr(args, "replot", False):
+        rows0 = C.read_csv(out / "paper2d.csv")
+        ks = tuple(sorted({int(r["k"]) for r in rows0}))
+        ns = tuple(sorted({int(r["initial_nodes"]) for r in rows0}))
+        _plots(rows0, out, ks, ns)
+        return 0
     planners = ["lazyprm"] + ([] if args.no_baseline else ["lazyprm_plain"])
     rows: list[dict[str, Any]] = []
     example: list[list[float]] | None = None
@@ -116,7 +123,8 @@ def _plots(rows: list[dict[str, Any]], out: Path, ks: tuple[int, ...], ns: tuple
     # Fig. 4: overall time and path nodes vs initial nodes, one line per k
     fig, ax = C.figure(2, 1, width=5.6)
     C.errorbar_series(ax[0][0], ns, {f"k = {k}": [_cell(rows, "lazyprm", k, n, "time_s") for n in ns] for k in ks},
-                      "planning time (ms)", "initial nodes", "Lazy PRM 2-D: overall time", scale=1e3)
+                      "planning time (ms)", "initial nodes", "Lazy PRM 2-D: overall time", scale=1e3,
+                      logy=True)
     nodes_key = "raw_path_nodes" if any(r.get("raw_path_nodes", "") != "" for r in rows) else "path_nodes"
     C.errorbar_series(ax[0][1], ns, {f"k = {k}": [_cell(rows, "lazyprm", k, n, nodes_key) for n in ns] for k in ks},
                       "path nodes", "initial nodes", "Lazy PRM 2-D: nodes of the solution path")
@@ -154,7 +162,7 @@ def _map_plot(problem: C.BenchProblem, path: list[list[float]] | None, target: P
     a.set_ylim(*bounds[1])
     a.set_aspect("equal")
     a.set_title(f"paper-sized 2-D map (k = {DEFAULT_K}, n = {DEFAULT_N})")
-    a.legend(fontsize=7, loc="upper center", framealpha=0.85)
+    a.legend(fontsize=7, loc="lower right", framealpha=0.85)
     C.save_figure(fig, target)
 
 

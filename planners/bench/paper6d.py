@@ -38,6 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--k", type=int, default=None, help="max connections per node (default: the planner's)")
     p.add_argument("--simplify", action="store_true",
                    help="shortcut the returned paths (default: off, the paper counts the planner's raw path nodes)")
+    p.add_argument("--replot", action="store_true", help="only redraw the PNGs from an existing paper6d.csv")
     p.add_argument("--no-baseline", action="store_true", help="skip the plain lazy PRM baseline")
 
 
@@ -49,6 +50,10 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     ns = (200, 500) if args.quick else NODES
     runs = args.runs or (2 if args.quick else 40)
+    if getattr(args, "replot", False):
+        rows0 = C.read_csv(out / "paper6d.csv")
+        _plots(rows0, out, tuple(sorted({int(r["initial_nodes"]) for r in rows0})))
+        return 0
     problem = C.paper6d_problem(args.problem_seed)
     planners = ["lazyprm"] + ([] if args.no_baseline else ["lazyprm_plain"])
     rows: list[dict[str, Any]] = []
@@ -98,7 +103,8 @@ def _plots(rows: list[dict[str, Any]], out: Path, ns: tuple[int, ...]) -> None:
     nodes_key = "raw_path_nodes" if any(r.get("raw_path_nodes", "") != "" for r in rows) else "path_nodes"
     fig, ax = C.figure(2, 1, width=5.6)
     C.errorbar_series(ax[0][0], ns, {p: [_sel(rows, p, n, "time_s") for n in ns] for p in planners},
-                      "planning time (ms)", "initial nodes", "Lazy PRM HP20D: overall time", scale=1e3)
+                      "planning time (ms)", "initial nodes", "Lazy PRM HP20D: overall time", scale=1e3,
+                      logy=True)
     C.errorbar_series(ax[0][1], ns, {p: [_sel(rows, p, n, nodes_key) for n in ns] for p in planners},
                       "path nodes", "initial nodes", "Lazy PRM HP20D: nodes of the solution path")
     C.save_figure(fig, out / "paper6d_fig9.png")

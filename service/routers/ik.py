@@ -26,4 +26,9 @@ async def solve_ik(request: Request, body: IKBody, store: StoreDep, settings: Se
     payload.setdefault("restarts", body.restarts)
     payload.setdefault("tolerance", body.tolerance)
     payload.setdefault("time_limit", body.time_limit)
-    return await run_sync(request, jobs, "ik", payload, body.time_limit + 10.0)
+    return await run_sync(request, jobs, "ik", payload, body.time_limit + 10.0, timed_out=_ik_timed_out)
+
+
+def _ik_timed_out(message: str) -> dict[str, Any]:
+    return {"status": "TIMED_OUT", "success": False, "q": [], "residual": None, "iterations": 0, "restarts": 0,
+            "rejected": 0, "time_s": 0.0, "message": message}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 from typing import Any
 
 from fastapi import APIRouter, Request
@@ -30,7 +31,13 @@ PLAN_SLACK_S = 10.0
 DISCONNECT_POLL_S = 0.5
 
 
-async def run_sync(request: Request, jobs: Any, kind: str, payload: dict[str, Any], budget_s: float) -> dict:
+def plan_timed_out(message: str) -> dict[str, Any]:
+    """The plan result of a call stopped by the service's time budget."""
+    return {"status": "TIMED_OUT", "message": message, "path": [], "stats": {}}
+
+
+async def run_sync(request: Request, jobs: Any, kind: str, payload: dict[str, Any], budget_s: float,
+                   timed_out: Callable[[str], dict[str, Any]] = plan_timed_out) -> dict:
     """Run one task in the pool and wait for it; a worker's error becomes the matching HTTP error.
 
     If the client disconnects first, the task is cancelled (its worker is freed for the next request).
@@ -53,7 +60,7 @@ async def run_sync(request: Request, jobs: Any, kind: str, payload: dict[str, An
         return outcome["result"]
     error = outcome["error"] or {"status": "INTERNAL", "message": "no result"}
     if error.get("status") == "TIMED_OUT":
-        return {"status": "TIMED_OUT", "message": error.get("message") or "", "path": [], "stats": {}}
+        return timed_out(str(error.get("message") or ""))
     raise RemoteError(error)
 
 

@@ -25,10 +25,13 @@ class NotAvailable(ServoplanError):
 
 
 def check_iterations(data: dict, settings: Settings) -> None:
-    """``max_iterations`` within the service's cap."""
+    """``max_iterations`` and ``allowed_planning_time`` within the service's caps."""
     n = data.get("max_iterations")
     if isinstance(n, int) and n > settings.max_servo_iterations:
         raise InvalidRequest(f"at most {settings.max_servo_iterations} in this service", field="max_iterations")
+    t = data.get("allowed_planning_time")
+    if isinstance(t, int | float) and t > settings.max_planning_time:
+        raise InvalidRequest(f"at most {settings.max_planning_time} s in this service", field="allowed_planning_time")
 
 
 def _validate_servo(data: dict) -> None:

@@ -59,7 +59,7 @@ def test_step_is_stored_per_edge_shrinks_and_resumes_without_overshoot():
     u = g.add_nodes(np.array([[1.0, 1.0], [3.37, 1.0]]))
     e = int(g.add_edges(u[:1], u[1:])[0])
     N = planner._nfine(e)
-    assert N == math.ceil(2.37 / 0.002)  # the finest level: ceil(length / certify_step)
+    assert math.ceil(2.37 / 0.002) == N  # the finest level: ceil(length / certify_step)
     ptc = ob.PlannerTerminationCondition(lambda: False)
     checker.reset_counters()
     steps, counts = [], []
@@ -141,7 +141,8 @@ def test_clear_query_keeps_the_roadmap_and_its_flags():
     # repeated query: answered from the certified path, no collision checks beyond start/goal
     planner.clearQuery()
     ss.setStartAndGoalStates(ctx.state([1, 1]), ctx.state([9, 2]))
-    assert ss.solve(2.0) and planner.stats.collision_checks <= 4 and planner.stats.candidates == 0  # start, goal (twice: OMPL checks input states too)
+    # start, goal (twice: OMPL checks the input states too), nothing else
+    assert ss.solve(2.0) and planner.stats.collision_checks <= 4 and planner.stats.candidates == 0
     pd = ob.PlannerData(ctx.si)
     planner.getPlannerData(pd)
     assert pd.numVertices() == planner.roadmap_size[0] and pd.numEdges() > 0

@@ -132,7 +132,7 @@ def test_broad_phase_agrees_with_all_pairs(name, hp20d, ur5):
     assert np.array_equal(np.array([broad.is_valid(q) for q in Q[::4]]), ref[::4])  # single
     # every broad-phase manager, batch back-end and the unmerged scene give the same verdicts
     variants = [CollisionOptions(manager=m, batch_mode="loop") for m in ("ssap", "dynamic_aabb", "naive")]
-    variants += [CollisionOptions(batch_mode=b) for b in ("pool", "tree_pool")]
+    variants += [CollisionOptions(batch_mode=b) for b in ("pool", "tree_pool", "auto")]
     variants += [CollisionOptions(merge_boxes=False)]
     for opts in variants:
         other = CollisionChecker(robot, scene, opts)

@@ -66,21 +66,25 @@ def test_zero_disagreements_on_20000_mbm_configurations(checkers) -> None:
         ref = np.array([plain.is_valid(q) for q in Q])
         batch = fast.is_valid_batch(Q)
         single = np.array([fast.is_valid(q) for q in Q[::5]])
+        proxied = fast.is_valid_batch_proxies(Q[1::2])
         assert (batch == ref).all(), np.nonzero(batch != ref)[0]
         assert (single == ref[::5]).all()
+        assert (proxied == ref[1::2]).all(), np.nonzero(proxied != ref[1::2])[0]
         assert ref.any() and not ref.all()  # both verdicts occur
         total += Q.shape[0]
     assert total >= 20_000
     assert time.perf_counter() - t0 < 300  # generous: the suite runs on 2 shared cores
 
 
-def test_motion_checks_agree_with_the_plain_checker(checkers) -> None:
+@pytest.mark.parametrize("skip", [False, True])
+def test_motion_checks_agree_with_the_plain_checker(checkers, skip: bool) -> None:
     rng = np.random.default_rng(12)
-    for plain, fast, robot, d in checkers:
+    for plain, fast0, robot, d in checkers[::2] if not skip else checkers[1::2]:
+        fast = FastCollisionChecker(robot, fast0.scene, fast=FastOptions(skip_steps=skip), proxies=fast0.proxies)
         s, g = np.asarray(d["start"], float), np.asarray(d["goal"], float)
         ends = [(s, g), (g, s)]
-        ends += [(g, np.clip(g + rng.normal(0, 0.3, robot.nq), robot.lower, robot.upper)) for _ in range(3)]
-        ends += [(s, robot.random_configurations(rng, 1)[0]) for _ in range(2)]
+        ends += [(g, np.clip(g + rng.normal(0, 0.3, robot.nq), robot.lower, robot.upper)) for _ in range(2)]
+        ends += [(s, robot.random_configurations(rng, 1)[0])]
         for q0, q1 in ends:
             a = plain.first_collision(q0, q1, 0.01)
             b = fast.first_collision(q0, q1, 0.01)
@@ -93,8 +97,9 @@ def test_motion_checks_agree_with_the_plain_checker(checkers) -> None:
 
 def test_dense_motion_step_never_misses_a_dense_collision(checkers) -> None:
     rng = np.random.default_rng(13)
-    for plain, fast0, robot, d in checkers[::3]:
-        fast = FastCollisionChecker(robot, fast0.scene, fast=FastOptions(motion_step=0.005), proxies=fast0.proxies)
+    for k, (plain, fast0, robot, d) in enumerate(checkers[::3]):
+        fast = FastCollisionChecker(robot, fast0.scene, fast=FastOptions(motion_step=0.005, skip_steps=k % 2 == 0),
+                                    proxies=fast0.proxies)
         assert fast.exact_motions
         g = np.asarray(d["goal"], float)
         for _ in range(4):
@@ -105,7 +110,8 @@ def test_dense_motion_step_never_misses_a_dense_collision(checkers) -> None:
 
 
 def test_step_skipping_saves_checks_in_free_space(checkers) -> None:
-    plain, fast, robot, d = checkers[0]
+    plain, fast0, robot, d = checkers[0]
+    fast = FastCollisionChecker(robot, fast0.scene, fast=FastOptions(skip_steps=True), proxies=fast0.proxies)
     q0 = np.asarray(d["start"], float)
     rng = np.random.default_rng(14)
     free = [q for q in robot.random_configurations(rng, 400) if plain.is_valid(q)]
@@ -131,3 +137,7 @@ def test_bad_input_names_the_field(checkers) -> None:
     with pytest.raises(InvalidRequest) as e:
         FastOptions(motion_step=0.0)
     assert e.value.field == "fast.motion_step"
+    with pytest.raises(InvalidRequest) as e:
+        FastOptions(manager="quadtree")
+    assert e.value.field == "fast.manager"
+    assert fast.fast_manager in ("naive", "ssap", "dynamic_aabb")

@@ -57,7 +57,7 @@ class Server:
                 raise RuntimeError(f"server exited with {self.proc.returncode}: {self.log_path.read_text()[-3000:]}")
             try:
                 r = httpx.get(self.url + "/health", timeout=2)
-                if r.status_code == 200 and r.json()["pool"]["alive"] == self.workers:
+                if r.status_code == 200 and r.json()["pool"]["ready"] == self.workers:
                     return self
             except httpx.HTTPError:
                 pass

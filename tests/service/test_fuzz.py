@@ -32,6 +32,15 @@ OPERATIONS = [r.ok() for r in SCHEMA.get_all_operations()]
 OPERATIONS = [op for op in OPERATIONS if not op.path.endswith("/events")]
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _cancel_fuzzed_jobs(client):
+    """Fuzzed servo/mission bodies can be valid: stop those jobs so they do not load the rest of the suite."""
+    yield
+    for state in ("QUEUED", "RUNNING"):
+        for job in client.get("/jobs", params={"state": state, "limit": 1000}).json()["data"]:
+            client.delete(f"/jobs/{job['id']}")
+
+
 def test_served_schema_is_the_fuzzed_one(client):
     served = client.get("/openapi.json").json()
     assert set(served["paths"]) == set(SCHEMA.raw_schema["paths"])

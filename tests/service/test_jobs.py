@@ -18,6 +18,7 @@ def pool(tmp_path_factory):
     store = Store(tmp_path_factory.mktemp("jobs") / "db.sqlite3")
     jm = JobManager(workers=2, queue_size=2, store=store, cancel_grace_s=0.5)
     jm.start()
+    assert jm.wait_ready(120)
     yield jm
     jm.shutdown()
 
@@ -55,18 +56,22 @@ def test_over_budget_task_is_stopped(pool):
     assert hard["state"] == "FAILED" and hard["error"]["status"] == "TIMED_OUT"
 
 
-def test_bounded_queue_raises_busy_and_cancel_empties_it(pool):
-    ids = [pool.store.create_job(kind="sleep", request={})["id"] for _ in range(4)]
-    tasks = [pool.submit("sleep", {"seconds": 5, "steps": 50}, job_id=i) for i in ids]  # 2 running + 2 waiting
+def test_jobs_keep_a_worker_free_for_sync_calls_and_the_queue_is_bounded(pool):
+    ids = [pool.store.create_job(kind="sleep", request={})["id"] for _ in range(3)]
+    tasks = [pool.submit("sleep", {"seconds": 5, "steps": 50}, job_id=i) for i in ids]
+    # 2 workers: one runs a job, the other stays for synchronous calls; 2 jobs wait (queue_size 2)
+    assert pool.status()["busy"] == 1 and pool.status()["pending"] == 2
     with pytest.raises(Busy):
-        pool.submit("sleep", {"seconds": 0.01})
-    assert pool.status()["pending"] == 2
+        pool.submit("sleep", {"seconds": 5}, job_id=pool.store.create_job(kind="sleep", request={})["id"])
+    t0 = time.monotonic()
+    assert _wait(pool.submit("sleep", {"seconds": 0.01, "steps": 1}))["state"] == "DONE"
+    assert time.monotonic() - t0 < 3
     for i in ids:
         assert pool.cancel(i)
     for t in tasks:
         assert _wait(t)["state"] == "CANCELLED"
     assert pool.status()["pending"] == 0 and not pool.cancel(ids[0])
-    assert [pool.store.get_job(i)["state"] for i in ids] == ["CANCELLED"] * 4
+    assert [pool.store.get_job(i)["state"] for i in ids] == ["CANCELLED"] * 3
 
 
 def test_persisted_job_progress_reaches_the_store(pool):

@@ -282,6 +282,8 @@ def test_plan_button_streams_roadmap(browser) -> None:
     try:
         page.goto(viewer.url)
         page.wait_for_selector("canvas[data-engine]", timeout=30_000)
+        other = page.context.new_page()  # a second tab: the GUI state lives on the server, both see it
+        other.goto(viewer.url)
         _poll(page, lambda im: _blue(im).sum() > 800)
         page.get_by_role("button", name="Plan").click()
         deadline = time.monotonic() + 30
@@ -297,6 +299,8 @@ def test_plan_button_streams_roadmap(browser) -> None:
         img = _poll(page, lambda im: roadmap_px(im) > 300, timeout=20)
         assert roadmap_px(img) > 300
         assert viewer.path is not None and len(viewer.path) == len(result["path"])
+        assert len(viewer.server.get_clients()) == 2
+        other.get_by_text("SUCCESS", exact=False).first.wait_for(timeout=15_000)  # the status line, other tab
     finally:
         page.context.close()
         viewer.stop()

@@ -224,14 +224,17 @@ def test_servo_job(client):
 def test_mission_job_and_cancel(client):
     from servoplan.mission import default_mission
 
-    r = client.post("/missions", json=default_mission())
+    mission = {**default_mission(), "allowed_planning_time": 2.0}
+    over = client.post("/missions", json=default_mission())  # 5 s of planning: over this server's 2 s cap
+    assert over.status_code == 422 and over.json()["field"] == "allowed_planning_time"
+    r = client.post("/missions", json=mission)
     assert r.status_code == 202, r.text
     acc = r.json()
     wait_state(client, acc["url"], {"RUNNING"}, timeout=30)
     time.sleep(0.5)
     job = client.delete(acc["url"]).json()
     assert job["state"] in {"CANCELLED", "DONE"}
-    bad = client.post("/missions", json={**default_mission(), "start": [0, 0]})
+    bad = client.post("/missions", json={**mission, "start": [0, 0]})
     assert bad.status_code == 422 and bad.json()["field"].startswith("start")
 
 

@@ -7,16 +7,31 @@ Maldonado-Valencia et al., "Planning and visual-servoing for robotic manipulator
 The algorithm (``LazyPRM.solve``)
     1. Lazy roadmap: ``initial_nodes`` uniform samples plus start and goal, each connected to its
        ``max_nearest_neighbors`` nearest nodes within ``range``; nothing is collision-checked when built.
-    2. A* on the roadmap (``heuristic``: Euclidean or weighted joint metric, the same metric as edge costs).
+    2. The shortest path on the roadmap (``heuristic``: Euclidean or weighted joint metric, the metric of the
+       edge costs). It is A*'s answer; with scipy it is computed by scipy's compiled Dijkstra on a CSR cost
+       matrix kept across searches (a removal sets the edge's entries to ``inf``), else by a Python A*.
     3. Check the candidate path's unchecked **nodes** (all at once); remove every invalid one and go to 2.
     4. Check its **edges** at the step ``f_ss(n) = max(min_step, initial_step · step_decay**n)`` where n counts
-       the candidate paths of this query (all edges' new points in one batch call). Each edge stores the points
-       already verified and resumes from them (it never re-checks a point); every colliding edge is removed,
-       its first colliding point (walking from the start) becomes a seed, and we go to 2.
-    5. The path passed at step f_ss(n): shorten it (``shortcut``: greedy vertex reduction, every new
-       segment verified at ``certify_step``), then re-check every remaining edge at ``certify_step``
-       (``final_min_step_check``; exact segment tests when the checker is exact, as for point2d). An edge that
-       fails is removed (seed) and we go to 2; otherwise the path is the solution.
+       the candidate paths of this query, coarse to fine: level f_ss(0), then f_ss(1), ..., f_ss(n), each level
+       one batch call over all of the path's edges, stopping after the first level at which an edge collides.
+       Each edge stores the points already verified and resumes from them (it never re-checks a point); every
+       colliding edge found is removed, its first colliding point (walking from the start) becomes a seed, and
+       we go to 2.
+    5. The path passed at step f_ss(n): shorten it (``shortcut``: greedy vertex reduction; with a sampling
+       checker a new segment becomes a roadmap edge accepted at the coarse levels f_ss(0), f_ss(1), and each
+       interior node is then pulled towards its neighbours' midpoint when that shortens the path's max-norm
+       length by >= 10 % (``_pull``), because the fine check costs one point per ``certify_step`` of it), then
+       check every edge of the path at ``certify_step`` (``final_min_step_check``). An edge that fails is
+       removed (seed) and we go to 2; otherwise the path is the solution.
+
+Exact segment tests (point2d)
+    ``PlanarChecker`` tests segments exactly (``first_collision_batch``). With ``final_min_step_check`` on, the
+    final check is exact anyway, so the exact test is moved forward: in step 4 every unverified edge of the
+    candidate is tested exactly, all in one vectorised call, and when some of its nodes are invalid the edges
+    between its valid nodes are tested in the same round. f_ss(n) then sits at its limit 0 (the stored step of
+    an exactly tested edge is 0) and the step schedule has no effect in 2-D; it still applies with
+    ``final_min_step_check`` off (the ablation that shows a coarse step jumping a thin wall) and to
+    ``_check_edge`` calls. The shortcut tests all candidate segments from a node in one vectorised call.
     6. When A* finds no path: **node enhancement**: ``enhance_uniform`` uniform nodes, ``nodes_per_seed``
        Gaussian nodes around each collision seed, ``nodes_per_vertex`` around each obstacle-vertex seed
        (``set_vertex_seeds``), all connected lazily; go to 2.
@@ -37,8 +52,8 @@ whose tool point lies within 0.2 m of a vertex) and passes them with ``set_verte
 vertices are used directly.
 
 Departures from Bohlin-Kavraki (each switchable): the variable step (B-K check at one fixed step), the final
-min-step check, vertex seeds, and the shortcut before certification. Like OMPL's LazyPRM (and unlike the B-K
-paper) all invalid nodes of a candidate are removed at once.
+min-step check, vertex seeds, and the shortcut (with node pulling) before certification. Like OMPL's LazyPRM
+(and unlike the B-K paper) all invalid nodes of a candidate are removed at once.
 """
 
 from __future__ import annotations
@@ -70,6 +85,10 @@ CHUNK = 64
 #: collision seeds kept for the next enhancement (the most recent ones)
 MAX_COLLISION_SEEDS = 64
 HEURISTICS = ("euclidean", "weighted")
+#: fractions of the way to its neighbours' midpoint that ``_pull`` tries for an interior path node, in order
+PULL_FRACTIONS = (0.75, 0.5, 0.25)
+#: ``_pull`` moves a node only if that shortens the path's max-norm length by at least this fraction
+PULL_MIN_GAIN = 0.1
 
 
 def _kdtree() -> Any:
@@ -79,6 +98,16 @@ def _kdtree() -> Any:
     except ImportError:  # pragma: no cover - scipy is optional
         return None
     return cKDTree
+
+
+def _csgraph() -> tuple[Any, Any] | None:
+    """``(scipy.sparse.csr_matrix, scipy.sparse.csgraph.dijkstra)`` when scipy is installed, else ``None``."""
+    try:
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import dijkstra
+    except ImportError:  # pragma: no cover - scipy is a declared dependency
+        return None
+    return csr_matrix, dijkstra
 
 
 def _num(obj: Any, name: str, lo: float, hi: float, integer: bool = False, lo_open: bool = False) -> None:
@@ -247,9 +276,12 @@ class _Graph:
         self.eexact = np.zeros(1024, dtype=bool)
         self.emask: dict[int, np.ndarray] = {}
         self.ne = 0
-        self.keys: set[int] = set()
+        self.keys: dict[int, int] = {}  # min * 2**31 + max -> edge id (removed edges keep their key)
         self._csr: tuple[list[int], list[int], list[int]] | None = None
         self._ealive_list: list[bool] | None = None
+        self._ecost_list: list[float] | None = None
+        self._adj: list[list[tuple[int, float]]] | None = None
+        self._sp: tuple[Any, np.ndarray, int] | None = None  # (csr matrix, slot of each directed entry, ne)
 
     # -------------------------------------------------------------- nodes
     def add_nodes(self, X: np.ndarray, state: int = UNCHECKED) -> np.ndarray:
@@ -264,6 +296,9 @@ class _Graph:
         self.node_state[idx] = state
         self.alive[idx] = True
         self.n += m
+        self._csr = None
+        self._adj = None
+        self._sp = None
         return idx
 
     def find(self, q: np.ndarray) -> int:
@@ -281,6 +316,12 @@ class _Graph:
         if self._ealive_list is not None:
             for e in hit.tolist():
                 self._ealive_list[e] = False
+        self._sp_remove(hit)
+        if self._adj is not None:
+            adj = self._adj
+            adj[v] = []
+            for u in set(self.ea[hit].tolist() + self.eb[hit].tolist()) - {v}:
+                adj[u] = [x for x in adj[u] if x[0] != v]
         return int(hit.size)
 
     # -------------------------------------------------------------- edges
@@ -319,22 +360,61 @@ class _Graph:
         self.estep[idx] = np.inf
         self.eexact[idx] = False
         self.ne += m
-        self.keys.update(keys.tolist())
+        self.keys.update(zip(keys.tolist(), idx.tolist(), strict=True))
         self._csr = None
+        self._ecost_list = None
+        self._adj = None
+        self._sp = None
         return idx
 
     def edge_id(self, u: int, v: int) -> int:
         """Id of the live edge u-v, or -1."""
-        for nb, e in self.neighbours(u):
-            if nb == v:
-                return e
-        return -1
+        e = self.keys.get(min(u, v) * (1 << 31) + max(u, v), -1)
+        return e if e >= 0 and self.ealive[e] else -1
 
     def remove_edge(self, e: int) -> None:
         self.ealive[e] = False
         self.estate[e] = IN_COLLISION
         if self._ealive_list is not None:
             self._ealive_list[e] = False
+        self._sp_remove(np.array([e]))
+        if self._adj is not None:
+            a, b = int(self.ea[e]), int(self.eb[e])
+            self._adj[a] = [x for x in self._adj[a] if x[0] != b]
+            self._adj[b] = [x for x in self._adj[b] if x[0] != a]
+
+    def sparse(self, csr_matrix: Any) -> Any:
+        """The live roadmap as a scipy CSR matrix of edge costs (both directions; removed edges cost ``inf``)."""
+        if self._sp is None:
+            ne, n = self.ne, self.n
+            src = np.concatenate([self.ea[:ne], self.eb[:ne]])
+            dst = np.concatenate([self.eb[:ne], self.ea[:ne]])
+            order = np.argsort(src, kind="stable")
+            indptr = np.zeros(n + 1, dtype=np.int64)
+            np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
+            e2 = np.concatenate([np.arange(ne), np.arange(ne)])[order]
+            data = np.where(self.ealive[e2], self.ecost[e2], np.inf)
+            slot = np.empty(2 * ne, dtype=np.int64)
+            slot[order] = np.arange(2 * ne)
+            self._sp = (csr_matrix((data, dst[order], indptr), shape=(n, n)), slot, ne)
+        return self._sp[0]
+
+    def _sp_remove(self, E: np.ndarray) -> None:
+        if self._sp is not None and E.size:
+            M, slot, ne = self._sp
+            M.data[slot[E]] = np.inf
+            M.data[slot[E + ne]] = np.inf
+
+    def adjacency(self) -> list[list[tuple[int, float]]]:
+        """Per node, the (neighbour, cost) pairs of its live edges (kept up to date on removals)."""
+        if self._adj is None:
+            indptr, nb, eid = self.csr()
+            alive = self._ealive_list
+            assert alive is not None
+            cost = self.ecost_list()
+            self._adj = [[(nb[i], cost[eid[i]]) for i in range(indptr[u], indptr[u + 1]) if alive[eid[i]]]
+                         for u in range(self.n)]
+        return self._adj
 
     def csr(self) -> tuple[list[int], list[int], list[int]]:
         """(indptr, neighbour, edge id) lists over all edges (dead ones are skipped through ``ealive``)."""
@@ -349,6 +429,12 @@ class _Graph:
             self._csr = (indptr.tolist(), dst[order].tolist(), eid[order].tolist())
             self._ealive_list = self.ealive[:ne].tolist()
         return self._csr
+
+    def ecost_list(self) -> list[float]:
+        """Edge costs as a Python list (for the search loop), cached until edges are added."""
+        if self._ecost_list is None:
+            self._ecost_list = self.ecost[: self.ne].tolist()
+        return self._ecost_list
 
     def neighbours(self, u: int) -> list[tuple[int, int]]:
         indptr, nb, eid = self.csr()
@@ -400,6 +486,11 @@ class LazyPRM(ob.Planner):
         self._collision_seeds: list[np.ndarray] = []
         self._solutions: dict[tuple[int, int], list[int]] = {}
         self._pd_states: list[Any] = []
+        self._h_cache: tuple[int, int, int, list[float]] | None = None
+        self._searches = 0
+        #: exact segment tests replace the sampled ones during the search (see ``_check_edges_exact``)
+        self._exact_search = bool(self._validity.exact and o.final_min_step_check
+                                  and getattr(self._validity, "exact_first_collision_batch", None) is not None)
         self.stats = LazyPRMStats()
         #: per enhancement round: (kind, seed centres), kind collision | vertex: the points nodes were sampled around
         self.seed_history: list[tuple[str, np.ndarray]] = []
@@ -433,6 +524,7 @@ class LazyPRM(ob.Planner):
         """Forget everything: roadmap, seeds, cached solutions."""
         super().clear()
         self._g = _Graph(self._dim, self._w)
+        self._h_cache = None
         self._collision_seeds = []
         self._solutions = {}
         self._pd_states = []
@@ -655,6 +747,66 @@ class LazyPRM(ob.Planner):
                 failed.append((e, P[bad].copy()))
         return failed
 
+    def _candidate_exact(self, unchecked: list[int], pedges: list[tuple[int, bool]], st: LazyPRMStats) -> bool:
+        """Exact check of a candidate (point2d): its unchecked nodes and unverified edges in one vectorised call.
+
+        Invalid nodes are removed (with their edges), then every colliding edge still alive (seed: its first
+        colliding point walking along the path). Returns whether anything failed.
+        """
+        g = self._g
+        todo = [(e, fw) for e, fw in pedges if not g.eexact[e]]
+        if not unchecked:
+            fails = self._check_edges_exact(todo)
+            for e, hit in fails:
+                self._drop_edge(e, hit, st)
+            return bool(fails)
+        E = np.array([e for e, _ in todo], dtype=np.int64)
+        F = np.array([fw for _, fw in todo], dtype=bool)
+        src = np.where(F, g.ea[E], g.eb[E])
+        dst = np.where(F, g.eb[E], g.ea[E])
+        res = self._validity.exact_nodes_and_edges(g.Q[unchecked], g.Q[src], g.Q[dst])
+        assert res is not None
+        node_ok, edge_ok, hits = res
+        failed = not node_ok.all() or not edge_ok.all()
+        for v, good in zip(unchecked, node_ok.tolist(), strict=True):
+            if good:
+                g.node_state[v] = VALID
+            else:
+                st.removed_edges += g.remove_node(v)
+                st.removed_nodes += 1
+        for i, (e, good) in enumerate(zip(E.tolist(), edge_ok.tolist(), strict=True)):
+            if not g.ealive[e]:
+                continue  # went with an invalid node
+            if good:
+                g.eexact[e] = True
+                g.estate[e] = VALID
+                g.estep[e] = 0.0
+            else:
+                self._drop_edge(e, hits[i].copy(), st)
+        return failed
+
+    def _check_edges_exact(self, todo: list[tuple[int, bool]]) -> list[tuple[int, np.ndarray | None]]:
+        """Exact tests of several edges in one vectorised call (point2d); (edge, first colliding point) per failure.
+
+        The segments are oriented along the path (``forward``), so the point returned is the first collision
+        walking from the path's start; a valid edge is marked exactly verified (step 0).
+        """
+        if not todo:
+            return []
+        g = self._g
+        E = np.fromiter((e for e, _ in todo), dtype=np.int64, count=len(todo))
+        F = np.fromiter((fw for _, fw in todo), dtype=bool, count=len(todo))
+        a, b = g.ea[E], g.eb[E]
+        src, dst = np.where(F, a, b), np.where(F, b, a)
+        res = self._validity.exact_first_collision_batch(g.Q[src], g.Q[dst])
+        assert res is not None
+        valid, hits = res
+        ok = E[valid]
+        g.eexact[ok] = True
+        g.estate[ok] = VALID
+        g.estep[ok] = 0.0
+        return [(int(E[i]), hits[i].copy()) for i in np.nonzero(~valid)[0].tolist()]
+
     def _certify_edge(self, e: int, forward: bool, ptc: Any) -> tuple[bool, np.ndarray | None, bool]:
         """Verify edge ``e`` at ``certify_step`` (exactly, when the checker's segment test is exact)."""
         g = self._g
@@ -696,45 +848,102 @@ class LazyPRM(ob.Planner):
                 return False
         return True
 
-    def _astar(self, s: int, t: int, ptc: Any) -> tuple[list[int] | None, bool]:
-        """Shortest path s -> t on the live roadmap (A*, heuristic = metric distance to t); (path, interrupted)."""
+    def _search(self, s: int, t: int, ptc: Any) -> tuple[list[int] | None, bool]:
+        """Shortest path s -> t on the live roadmap; (path, interrupted).
+
+        With scipy: its compiled Dijkstra on the roadmap's CSR cost matrix (kept across searches; a removal only
+        sets the edge's two entries to ``inf``): the same shortest path A* returns (A*'s heuristic only orders
+        the expansion), in ~30-60 us instead of ~0.1-1 ms of Python per search. Without scipy: ``_astar``.
+        """
+        lib = _csgraph()
+        if lib is None:
+            return self._astar(s, t, ptc)
+        csr_matrix, dijkstra = lib
         g = self._g
-        indptr, nb, eid = g.csr()
-        alive = g._ealive_list
-        assert alive is not None
-        cost = g.ecost[: g.ne].tolist()
-        H = g.metric(g.Q[: g.n], g.Q[t]).tolist()
-        best = {s: 0.0}
-        parent = {s: -1}
-        closed = set()
+        _, pred = dijkstra(g.sparse(csr_matrix), directed=True, indices=s, return_predecessors=True)
+        if s != t and pred[t] < 0:
+            return None, False
+        path = [t]
+        while path[-1] != s:
+            path.append(int(pred[path[-1]]))
+        return path[::-1], False
+
+    def _astar(self, s: int, t: int, ptc: Any) -> tuple[list[int] | None, bool]:
+        """Shortest path s -> t on the live roadmap (A*, heuristic = metric distance to t); (path, interrupted).
+
+        Per-node lists of live (neighbour, cost) pairs, list-based labels; see below for the heuristic.
+        """
+        g = self._g
+        adj = g.adjacency()
+        # the first search of a query uses the metric alone (often it is the only one); later ones the exact
+        # cost-to-go of the roadmap (``_heuristic``), recomputed when the roadmap has grown
+        hc = self._h_cache
+        if not self._searches:
+            H = g.metric(g.Q[: g.n], g.Q[t]).tolist()
+        elif hc is not None and hc[0] == t and hc[1] == g.n and hc[2] == g.ne:
+            H = hc[3]
+        else:
+            H = self._heuristic(t)
+            self._h_cache = (t, g.n, g.ne, H)
+        self._searches += 1
+        inf = math.inf
+        best = [inf] * g.n
+        parent = [-1] * g.n
+        closed = bytearray(g.n)
+        best[s] = 0.0
         heap = [(H[s], 0.0, s)]
+        pop, push = heapq.heappop, heapq.heappush
         pops = 0
         while heap:
-            _, gu, u = heapq.heappop(heap)
-            if u in closed:
+            _, gu, u = pop(heap)
+            if closed[u]:
                 continue
             if u == t:
                 path = [t]
-                while parent[path[-1]] >= 0:
+                while path[-1] != s:
                     path.append(parent[path[-1]])
                 return path[::-1], False
-            closed.add(u)
+            closed[u] = 1
             pops += 1
-            if pops % 512 == 0 and ptc.eval():
+            if not pops & 511 and ptc.eval():
                 return None, True
-            for i in range(indptr[u], indptr[u + 1]):
-                e = eid[i]
-                if not alive[e]:
-                    continue
-                v = nb[i]
-                if v in closed:
-                    continue
-                nv = gu + cost[e]
-                if nv < best.get(v, math.inf):
+            for v, c in adj[u]:
+                nv = gu + c
+                if nv < best[v] and not closed[v]:
+                    hv = H[v]
+                    if hv == inf:
+                        continue  # cannot reach t
                     best[v] = nv
                     parent[v] = u
-                    heapq.heappush(heap, (nv + H[v], nv, v))
+                    push(heap, (nv + hv, nv, v))
         return None, False
+
+    def _heuristic(self, t: int) -> list[float]:
+        """A* heuristic towards ``t``: max(metric distance, exact cost-to-go on the live roadmap as it is now).
+
+        The cost-to-go (one Dijkstra from ``t``) stays admissible and consistent while edges and nodes are only
+        removed (distances can only grow); it is recomputed whenever the roadmap gains nodes or edges. With it
+        A* expands little more than the nodes of the path it returns, which matters because a query runs
+        many searches (one per candidate path). ``inf`` marks nodes that cannot reach ``t``.
+        """
+        g = self._g
+        adj = g.adjacency()
+        inf = math.inf
+        dist = [inf] * g.n
+        dist[t] = 0.0
+        heap = [(0.0, t)]
+        pop, push = heapq.heappop, heapq.heappush
+        while heap:
+            du, u = pop(heap)
+            if du > dist[u]:
+                continue
+            for v, c in adj[u]:
+                nv = du + c
+                if nv < dist[v]:
+                    dist[v] = nv
+                    push(heap, (nv, v))
+        D = np.asarray(dist)
+        return np.where(np.isfinite(D), np.maximum(D, g.metric(g.Q[: g.n], g.Q[t])), inf).tolist()
 
     def _path_edges(self, path: list[int]) -> list[tuple[int, bool]]:
         g = self._g
@@ -748,6 +957,10 @@ class LazyPRM(ob.Planner):
         """Greedy vertex reduction: from each kept node, jump to the farthest later node reachable by a verified
         straight segment (added to the roadmap as a valid edge). At most 2 x len(path) segment attempts."""
         g = self._g
+        if self._exact_search:
+            return self._shortcut_exact(path)
+        # sampled checker + final check: a segment is accepted at the coarse levels and certified with the path
+        coarse = self.options.final_min_step_check and not self._validity.exact
         out = [path[0]]
         i = 0
         budget = 2 * len(path)
@@ -761,6 +974,11 @@ class LazyPRM(ob.Planner):
                 if min(u, v) * (1 << 31) + max(u, v) in g.keys:
                     continue  # a live edge would be on the A* path already; a removed one collides
                 budget -= 1
+                if coarse:
+                    if self._coarse_edge(u, v):
+                        nxt = j
+                        break
+                    continue
                 if self._segment_ok(g.Q[u], g.Q[v]):
                     e = g.add_edges(np.array([u]), np.array([v]), VALID)
                     if e.size:
@@ -768,6 +986,76 @@ class LazyPRM(ob.Planner):
                         g.eexact[e] = self._validity.exact
                     nxt = j
                     break
+            out.append(path[nxt])
+            i = nxt
+        return out
+
+    def _coarse_edge(self, u: int, v: int) -> bool:
+        """Add the roadmap edge u-v and verify it at the coarse levels f_ss(0), f_ss(1) (resumable, removed with its
+        first collision point as a seed if it fails there). The fine certification happens with the path's."""
+        o, g = self.options, self._g
+        e = g.add_edges(np.array([u]), np.array([v]))
+        if not e.size:
+            return False
+        todo = [(int(e[0]), bool(g.ea[e[0]] == u))]
+        for level in sorted({o.step_for(0), o.step_for(1)}, reverse=True):
+            for ef, hit in self._check_edges_batch(todo, level):
+                self._drop_edge(ef, hit, self.stats)
+                return False
+        return True
+
+    def _pull(self, path: list[int], ptc: Any) -> list[int]:
+        """Pull each interior node of a shortened path towards the midpoint of its neighbours (sampled checkers).
+
+        The fine certification costs one check per ``certify_step`` of each edge's max-norm length, so a path
+        s -> v -> g costs in proportion to |v - s|_inf + |g - v|_inf, often far more than |g - s|_inf. For
+        lambda in PULL_FRACTIONS the node x = v + lambda (m - v) (m: midpoint of the neighbours) replaces v when
+        it saves at least PULL_MIN_GAIN of that length, x is valid and both new edges pass the coarse levels
+        f_ss(0), f_ss(1) (they are ordinary roadmap edges, resumed later; the certification that follows checks
+        them at ``certify_step`` like any edge, and an edge that fails there is removed as usual).
+        """
+        g = self._g
+        out = list(path)
+        for i in range(1, len(out) - 1):
+            u, v, w = out[i - 1], out[i], out[i + 1]
+            qu, qv, qw = g.Q[u], g.Q[v], g.Q[w]
+            old = float(np.max(np.abs(qv - qu)) + np.max(np.abs(qw - qv)))
+            mid = 0.5 * (qu + qw)
+            for lam in PULL_FRACTIONS:
+                if ptc.eval():
+                    return out
+                x = qv + lam * (mid - qv)
+                new = float(np.max(np.abs(x - qu)) + np.max(np.abs(qw - x)))
+                if new > (1.0 - PULL_MIN_GAIN) * old:
+                    continue
+                if not self._validity.valid(x):
+                    continue
+                xi = int(g.add_nodes(x[None, :], VALID)[0])
+                if self._coarse_edge(u, xi) and self._coarse_edge(xi, w):
+                    out[i] = xi
+                    break
+        return out
+
+    def _shortcut_exact(self, path: list[int]) -> list[int]:
+        """``_shortcut`` with exact segment tests (point2d): from each kept node, every later node not joined to it
+        by a known edge is tested in one vectorised call and the farthest reachable one is kept."""
+        g = self._g
+        out = [path[0]]
+        i, last = 0, len(path) - 1
+        while i < last:
+            u = path[i]
+            js = [j for j in range(last, i + 1, -1) if min(u, path[j]) * (1 << 31) + max(u, path[j]) not in g.keys]
+            nxt = i + 1
+            if js:
+                V = np.array([path[j] for j in js])
+                res = self._validity.exact_first_collision_batch(np.repeat(g.Q[u][None, :], V.size, axis=0), g.Q[V])
+                assert res is not None
+                ok = np.nonzero(res[0])[0]
+                if ok.size:
+                    nxt = js[int(ok[0])]
+                    e = g.add_edges(np.array([u]), np.array([path[nxt]]), VALID)
+                    g.estep[e] = 0.0
+                    g.eexact[e] = True
             out.append(path[nxt])
             i = nxt
         return out
@@ -823,6 +1111,8 @@ class LazyPRM(ob.Planner):
         checks0 = self._checks()
         self.last_path = None
         try:
+            self._searches = 0
+            self._h_cache = None
             return self._solve(ptc, st)
         finally:
             st.collision_checks = self._checks() - checks0
@@ -882,7 +1172,7 @@ class LazyPRM(ob.Planner):
                 log.info("%s: gave up after %d iterations", self.getName(), o.max_iterations)
                 return self._status(_PS.ABORT, "ABORT")
             ts = time.perf_counter()
-            path, stopped = self._astar(s, t, ptc)
+            path, stopped = self._search(s, t, ptc)
             st.search_s += time.perf_counter() - ts
             if stopped:
                 return self._status(_PS.TIMEOUT, "TIMEOUT")
@@ -896,39 +1186,60 @@ class LazyPRM(ob.Planner):
             # --- nodes first (all at once)
             tc = time.perf_counter()
             unchecked = [v for v in path if g.node_state[v] == UNCHECKED]
-            if unchecked:
-                ok = self._validity.valid_batch(g.Q[unchecked])
-                for v, good in zip(unchecked, ok.tolist(), strict=True):
-                    if good:
-                        g.node_state[v] = VALID
-                    else:
-                        st.removed_edges += g.remove_node(v)
-                        st.removed_nodes += 1
-                if not ok.all():
-                    st.collision_s += time.perf_counter() - tc
-                    self._events.candidate(g.Q[path].copy(), False)
-                    n += 1
-                    continue
-            # --- edges at f_ss(n): the new points of every edge of the path in one batch; every edge that
-            # collides is removed (its first colliding point becomes a seed)
-            step = o.step_for(n)
-            if ptc.eval():
+            pedges = self._path_edges(path)
+            if self._exact_search:
+                # exact segment tests (point2d) with the final check on: the unchecked nodes and every unverified
+                # edge of the path in one vectorised call (f_ss(n) at its limit 0); every invalid node and every
+                # colliding edge is removed
+                failed = self._candidate_exact(unchecked, pedges, st)
                 st.collision_s += time.perf_counter() - tc
-                return self._status(_PS.TIMEOUT, "TIMEOUT")
-            todo = [(e, fw) for e, fw in self._path_edges(path) if g.estate[e] != VALID and g.estep[e] > step]
-            failed = False
-            for e, hit in self._check_edges_batch(todo, step):
-                self._drop_edge(e, hit, st)
-                failed = True
-            st.collision_s += time.perf_counter() - tc
-            n += 1
-            if failed:
-                self._events.candidate(g.Q[path].copy(), False)
-                continue
+                n += 1
+                if failed:
+                    self._events.candidate(g.Q[path].copy(), False)
+                    continue
+            else:
+                if unchecked:
+                    ok = self._validity.valid_batch(g.Q[unchecked])
+                    for v, good in zip(unchecked, ok.tolist(), strict=True):
+                        if good:
+                            g.node_state[v] = VALID
+                        else:
+                            st.removed_edges += g.remove_node(v)
+                            st.removed_nodes += 1
+                    if not ok.all():
+                        st.collision_s += time.perf_counter() - tc
+                        self._events.candidate(g.Q[path].copy(), False)
+                        n += 1
+                        continue
+                # --- edges at f_ss(n), coarse to fine: the levels f_ss(0) > f_ss(1) > ... > f_ss(n), all of the
+                # path's edges per level in one batch, stopping after the first level where some edge collides (the
+                # finer points of the other edges are then not spent on a path already known to fail); every edge
+                # that collides is removed (its first colliding point becomes a seed)
+                step = o.step_for(n)
+                if ptc.eval():
+                    st.collision_s += time.perf_counter() - tc
+                    return self._status(_PS.TIMEOUT, "TIMEOUT")
+                failed = False
+                levels = sorted({o.step_for(i) for i in range(n + 1)}, reverse=True) if o.variable_step else [step]
+                todo = [(e, fw) for e, fw in pedges if g.estate[e] != VALID and g.estep[e] > step]
+                for level in levels:
+                    cur = [(e, fw) for e, fw in todo if g.estep[e] > level]
+                    for e, hit in self._check_edges_batch(cur, level):
+                        self._drop_edge(e, hit, st)
+                        failed = True
+                    if failed:
+                        break
+                st.collision_s += time.perf_counter() - tc
+                n += 1
+                if failed:
+                    self._events.candidate(g.Q[path].copy(), False)
+                    continue
             # --- feasible at f_ss(n): shorten, then certify at the minimum step
             tc = time.perf_counter()
             if o.shortcut and len(path) > 2:
                 path = self._shortcut(path, ptc)
+                if len(path) > 2 and not self._validity.exact:
+                    path = self._pull(path, ptc)
             if o.final_min_step_check:
                 for e, forward in self._path_edges(path):
                     if ptc.eval():

@@ -13,7 +13,8 @@ Motion resolution
 Fast path for our Lazy PRM
     ``CheckerValidity`` (the ``ob.StateValidityChecker``) also exposes numpy methods (``valid_batch``,
     ``exact_first_collision``) so the Lazy PRM can check many interpolated points per call without allocating
-    OMPL states. A planner finds them with ``numpy_validity(si)``, which falls back to ``si.isValid`` state by
+    OMPL states (``exact_first_collision_batch``: many exact segment tests in one vectorised pass, point2d). A
+    planner finds them with ``numpy_validity(si)``, which falls back to ``si.isValid`` state by
     state for any other ``SpaceInformation``.
 """
 
@@ -86,6 +87,23 @@ class CheckerValidity(ob.StateValidityChecker):
             return None
         m = self._checker.first_collision(q0, q1)
         return bool(m.valid), float(m.fraction), m.first_invalid
+
+    def exact_first_collision_batch(self, Q0: np.ndarray, Q1: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(valid (m,), first_invalid (m, n))`` of exact tests of the segments Q0[i] -> Q1[i] in one pass, or
+        ``None`` if the checker samples (or has no batch segment test)."""
+        fn = getattr(self._checker, "first_collision_batch", None) if self.exact else None
+        if fn is None:
+            return None
+        valid, _, hit = fn(Q0, Q1)
+        return np.asarray(valid, dtype=bool), np.asarray(hit, dtype=float)
+
+    def exact_nodes_and_edges(self, P: np.ndarray, Q0: np.ndarray, Q1: np.ndarray) -> tuple[np.ndarray, ...] | None:
+        """``(point_valid, segment_valid, first_invalid)`` of points P and exact segments Q0 -> Q1 in one call, or
+        ``None`` when the checker has no such combined test."""
+        fn = getattr(self._checker, "check_points_and_segments", None) if self.exact else None
+        if fn is None:
+            return None
+        return tuple(np.asarray(x) for x in fn(P, Q0, Q1))
 
     def checks(self) -> int:
         """Configurations the checker has evaluated so far (its counter), plus exact motion tests."""
@@ -217,6 +235,12 @@ class _GenericValidity:
         return np.array([self.valid(q) for q in Q], dtype=bool)
 
     def exact_first_collision(self, q0: np.ndarray, q1: np.ndarray) -> None:
+        return None
+
+    def exact_first_collision_batch(self, Q0: np.ndarray, Q1: np.ndarray) -> None:
+        return None
+
+    def exact_nodes_and_edges(self, P: np.ndarray, Q0: np.ndarray, Q1: np.ndarray) -> None:
         return None
 
     def checks(self) -> int:

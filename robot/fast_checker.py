@@ -6,7 +6,7 @@ pairs, limits and static base test); only *how* a verdict is reached differs.
 Exact test (default path)
     Pinocchio's broad-phase manager on the checker's geometry model; ``FastOptions(manager="auto")`` measures
     ``naive``, ``ssap`` and ``dynamic_aabb`` on 48 seeded configurations at construction (CPU time) and keeps
-    the fastest (on MBM: ``naive`` for the Panda, ``ssap`` for the UR5). Pairs whose two bodies share a parent
+    the fastest (on MBM: SSaP, or naive for the Panda, within ~20 %). Pairs whose two bodies share a parent
     joint never change and are decided once at construction. Motion checks walk the reference's grid from q0
     (``first_collision``) or in bisection order (``check_motion``).
 

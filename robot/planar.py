@@ -147,6 +147,7 @@ class PlanarChecker:
             offsets.append(np.sum(N * P, axis=1))
         # half-planes n·p <= c (+eps) of all polygons, stacked; polygon i owns rows starts[i]:starts[i+1]
         self._N = np.concatenate(normals) if normals else np.zeros((0, 2))
+        self._NT = np.ascontiguousarray(self._N.T)
         self._C = (np.concatenate(offsets) if offsets else np.zeros(0)) + self.eps
         self._starts = np.asarray(starts, dtype=np.intp)
         self._lower = self.bounds[:, 0].copy()
@@ -242,27 +243,8 @@ class PlanarChecker:
         leaving ones; the (closed) segment meets the polygon iff t_enter <= t_exit, which includes a
         single touching point (vertex graze) and sliding along an edge (parallel, on the boundary).
         """
-        if self._N.shape[0] == 0:
-            return math.inf
-        d = q1 - q0
-        den = self._N @ d  # (M,)
-        num = self._C - self._N @ q0  # inside the half-plane at t iff num - t*den >= 0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = num / den
-        tiny = 1e-15 * max(1.0, float(np.max(np.abs(d))))
-        par = np.abs(den) <= tiny
-        t_in = np.where(den < -tiny, t, -np.inf)
-        t_out = np.where(den > tiny, t, np.inf)
-        # a parallel half-plane excludes the whole segment when q0 is strictly outside it
-        blocked = par & (num < 0)
-        t_out = np.where(blocked, -np.inf, t_out)
-        t_in = np.where(par, -np.inf, t_in)
-        enter = np.maximum(np.maximum.reduceat(t_in, self._starts), 0.0)
-        leave = np.minimum(np.minimum.reduceat(t_out, self._starts), 1.0)
-        hit = enter <= leave
-        if not np.any(hit):
-            return math.inf
-        return float(np.min(enter[hit]))
+        a = np.asarray(q0, dtype=float)[None, :]
+        return float(self.segment_entries(a, np.asarray(q1, dtype=float)[None, :])[0])
 
     def first_collision(self, q0: Any, q1: Any, step: float = 0.01) -> PlanarMotion:
         """Exact test of the segment q0 -> q1 (``step`` is ignored): the first point inside a polygon.
@@ -284,6 +266,90 @@ class PlanarChecker:
         length = float(np.hypot(d[0], d[1]))
         t_before = max(0.0, t_hit - (self.eps / length if length > 0 else 0.0))
         return PlanarMotion(False, a + t_hit * d, float(t_hit), a + t_before * d, 1)
+
+    def segment_entries(self, Q0: np.ndarray, Q1: np.ndarray) -> np.ndarray:
+        """``segment_entry`` of many segments at once: (m,) smallest t in [0, 1] inside a polygon, ``inf`` if none.
+
+        ``Q0``, ``Q1`` are (m, 2) float arrays (not validated, not counted). Cyrus-Beck per polygon, vectorised
+        over segments x half-planes; ``segment_entry`` is this with m = 1, so both give bit-identical answers.
+        """
+        m = Q0.shape[0]
+        if self._N.shape[0] == 0 or m == 0:
+            return np.full(m, math.inf)
+        D = Q1 - Q0
+        den = D @ self._NT  # (m, M)
+        num = self._C - Q0 @ self._NT  # inside the half-plane at t iff num - t*den >= 0
+        tiny = (1e-15 * np.maximum(1.0, np.max(np.abs(D), axis=1)))[:, None]
+        ent = den < -tiny  # entering half-planes: t >= num/den
+        lea = den > tiny  # leaving: t <= num/den
+        t = np.divide(num, den, out=np.zeros_like(den), where=ent | lea)
+        t_in = np.where(ent, t, -np.inf)
+        # a parallel half-plane excludes the whole segment when q0 is strictly outside it
+        t_out = np.where(lea, t, np.where(~ent & (num < 0), -np.inf, np.inf))
+        enter = np.maximum(np.maximum.reduceat(t_in, self._starts, axis=1), 0.0)
+        leave = np.minimum(np.minimum.reduceat(t_out, self._starts, axis=1), 1.0)
+        enter[enter > leave] = np.inf
+        return np.min(enter, axis=1)
+
+    def first_collision_batch(self, Q0: Any, Q1: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact tests of the segments ``Q0[i] -> Q1[i]`` (m, 2) in one vectorised pass (counted as m motions).
+
+        Returns ``(valid (m,) bool, fraction (m,), first_invalid (m, 2))``: the same verdicts and entry points
+        as ``first_collision`` row by row (``fraction`` 1.0 and ``first_invalid`` NaN for a valid segment).
+        """
+        t0 = time.perf_counter()
+        A = np.asarray(Q0, dtype=float).reshape(-1, 2)
+        B = np.asarray(Q1, dtype=float).reshape(-1, 2)
+        if A.shape != B.shape:
+            raise InvalidRequest(f"Q0 and Q1 differ in shape: {A.shape} vs {B.shape}", field="Q1")
+        if not (np.isfinite(A).all() and np.isfinite(B).all()):
+            raise InvalidRequest("values must be finite (no NaN or Inf)", field="Q0")
+        t_hit = self.segment_entries(A, B)
+        if not ((np.minimum(A, B) >= self._lower).all() and (np.maximum(A, B) <= self._upper).all()):
+            for i in np.nonzero(~(self._in_bounds(A) & self._in_bounds(B)))[0].tolist():
+                t_hit[i] = min(t_hit[i], self._bounds_exit(A[i], B[i]))
+        c = self.counters
+        c.motions += A.shape[0]
+        valid = t_hit == math.inf
+        frac = np.where(valid, 1.0, t_hit)
+        hit = np.full(A.shape, np.nan)
+        bad = ~valid
+        if bad.any():
+            hit[bad] = A[bad] + t_hit[bad][:, None] * (B[bad] - A[bad])
+        c.time_s += time.perf_counter() - t0
+        return valid, frac, hit
+
+    def check_points_and_segments(self, P: Any, Q0: Any, Q1: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``is_valid_batch(P)`` and ``first_collision_batch(Q0, Q1)`` in one vectorised pass (fewer numpy calls).
+
+        A point is tested as the degenerate segment p -> p, which is inside a closed polygon exactly when the
+        point is (same half-plane values as ``is_valid``). Counted as len(P) configurations and len(Q0) motions.
+        Returns ``(point_valid (p,), segment_valid (m,), first_invalid (m, 2))``.
+        """
+        t0 = time.perf_counter()
+        Pn = np.asarray(P, dtype=float).reshape(-1, 2)
+        A = np.asarray(Q0, dtype=float).reshape(-1, 2)
+        B = np.asarray(Q1, dtype=float).reshape(-1, 2)
+        if A.shape != B.shape:
+            raise InvalidRequest(f"Q0 and Q1 differ in shape: {A.shape} vs {B.shape}", field="Q1")
+        S0, S1 = np.concatenate([Pn, A]), np.concatenate([Pn, B])
+        if not (np.isfinite(S0).all() and np.isfinite(S1).all()):
+            raise InvalidRequest("values must be finite (no NaN or Inf)", field="Q0")
+        t_hit = self.segment_entries(S0, S1)
+        if not ((np.minimum(S0, S1) >= self._lower).all() and (np.maximum(S0, S1) <= self._upper).all()):
+            for i in np.nonzero(~(self._in_bounds(S0) & self._in_bounds(S1)))[0].tolist():
+                t_hit[i] = min(t_hit[i], self._bounds_exit(S0[i], S1[i]))
+        p = Pn.shape[0]
+        valid = t_hit == math.inf
+        hit = np.full(A.shape, np.nan)
+        bad = np.nonzero(~valid[p:])[0]
+        if bad.size:
+            hit[bad] = A[bad] + t_hit[p + bad][:, None] * (B[bad] - A[bad])
+        c = self.counters
+        c.configs += p
+        c.motions += A.shape[0]
+        c.time_s += time.perf_counter() - t0
+        return valid[:p], valid[p:], hit
 
     def _bounds_exit(self, a: np.ndarray, b: np.ndarray) -> float:
         """First t in [0, 1] where a + t (b - a) is outside the bounds."""

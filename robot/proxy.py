@@ -282,12 +282,10 @@ def _joint_axis(jm: pin.JointModel) -> tuple[str, np.ndarray] | None:
         a = np.zeros(3)
         a[i] = 1.0
         return kind, a
-    if name == "JointModelRevoluteUnaligned":
-        a = np.asarray(jm.axis, dtype=float)
-        return "R", a / np.linalg.norm(a)
-    if name == "JointModelPrismaticUnaligned":
-        a = np.asarray(jm.axis, dtype=float)
-        return "P", a / np.linalg.norm(a)
+    if name in ("JointModelRevoluteUnaligned", "JointModelPrismaticUnaligned"):
+        concrete = jm.extract() if hasattr(jm, "extract") else jm
+        a = np.asarray(concrete.axis, dtype=float)
+        return ("R" if "Revolute" in name else "P"), a / np.linalg.norm(a)
     return None
 
 

@@ -21,17 +21,19 @@ class Unauthorized(ServoplanError):
     http_status = 401
 
 
-def get_settings(request: Request) -> Settings:
+# the providers below do no I/O: ``async def`` keeps them on the event loop (a sync dependency would cost a
+# thread-pool hop per request)
+async def get_settings(request: Request) -> Settings:
     """The app's settings."""
     return request.app.state.settings
 
 
-def get_store(request: Request) -> Store:
+async def get_store(request: Request) -> Store:
     """The app's store (opened in the lifespan)."""
     return request.app.state.store
 
 
-def get_jobs(request: Request) -> JobManager:
+async def get_jobs(request: Request) -> JobManager:
     """The app's worker pool (started in the lifespan)."""
     return request.app.state.jobs
 
@@ -43,7 +45,7 @@ JobsDep = Annotated[JobManager, Depends(get_jobs)]
 bearer_scheme = HTTPBearer(auto_error=False, description="the service's API key (SERVOPLAN_API_KEY), if it has one")
 
 
-def require_api_key(
+async def require_api_key(
     settings: SettingsDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)],
 ) -> None:

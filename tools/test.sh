@@ -1,15 +1,36 @@
 #!/usr/bin/env bash
-# The whole suite: lint, then pytest. Installs the system pieces tests need (headless Chromium) when missing.
+# The whole suite, as `make test` runs it: ruff, pytest (real OMPL, Pinocchio/coal, uvicorn, headless
+# Chromium), then the container smoke test (podman build + run of the Dockerfile, GET /health).
+# Installs the system pieces the tests need when missing (Debian chromium; podman via container-smoke).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
-if [ ! -x /usr/lib/chromium/chromium ] && [ "$(id -u)" = 0 ]; then
-  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium) \
-    >/tmp/servoplan-apt.log 2>&1 || echo "warning: could not install chromium (viewer browser tests will fail)" >&2
+if [ ! -x /usr/lib/chromium/chromium ]; then
+  if [ "$(id -u)" = 0 ]; then
+    echo "installing Debian chromium for the viewer's browser tests..." >&2
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium) \
+      >/tmp/servoplan-apt.log 2>&1 || { echo "could not install chromium (see /tmp/servoplan-apt.log)" >&2; exit 1; }
+  else
+    echo "chromium missing and not root: the viewer's browser tests will fail" >&2
+  fi
 fi
+
 $BIN/ruff check . || exit 1
+
 $BIN/python -m pytest "$@"
 rc=$?
-# pytest exit 5 = no tests collected: not a failure of the code, but say so.
-if [ $rc -eq 5 ]; then echo "no tests collected"; exit 0; fi
-exit $rc
+# pytest exit 5 = no tests collected
+if [ $rc -eq 5 ]; then echo "pytest collected no tests"; rc=0; fi
+[ $rc -eq 0 ] || exit $rc
+
+if [ "${SERVOPLAN_SKIP_CONTAINER:-0}" = 1 ]; then
+  echo "container smoke test skipped (SERVOPLAN_SKIP_CONTAINER=1)"
+elif [ "$(id -u)" != 0 ]; then
+  echo "container smoke test skipped: needs root for podman" >&2
+else
+  bash tools/container_smoke.sh > /tmp/servoplan-container-smoke.log 2>&1
+  crc=$?
+  tail -n 5 /tmp/servoplan-container-smoke.log
+  [ $crc -eq 0 ] || { echo "container smoke test failed (exit $crc), log: /tmp/servoplan-container-smoke.log"; exit $crc; }
+fi
+exit 0

@@ -260,9 +260,9 @@ def random_arm_scene(robot: str, family: str, rng: np.random.Generator) -> tuple
     ``easy``
         2-4 medium boxes (0.15-0.35 R) scattered in the reachable annulus.
     ``narrow``
-        a radial divider wall from 0.3 R to 1.3 R, taller than the arm can reach over, with one window
-        (0.22-0.3 R square) in it; start and goal lie on opposite sides, so the arm must thread the
-        window or swing around the divider's ends.
+        a radial divider wall from 0.3 R to 1.3 R, up to 1.25 R above the shoulder, with one window
+        (0.22-0.3 R square) in it; start and goal lie on opposite sides (base-joint azimuth), so the arm
+        must thread the window, reach over the wall or swing around its ends.
     ``cluttered``
         10-16 small boxes (0.08-0.2 R) filling the annulus from the floor to above the shoulder.
 

@@ -316,20 +316,25 @@ def _plot(rows: list[dict[str, Any]], robots: list[str], configs: list[str], pat
         ax.set_xticks(range(1, len(keep) + 1), [configs[i] for i in keep], rotation=40, ha="right", fontsize=8)
         ax.set_yscale("log")
         ax.set_ylabel("planning time (ms), whiskers p5-p95")
-        ax.set_title(f"{robot}: time per query")
+        ax.set_title(f"{robot}: time per query (green: success rate)")
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(lo, hi * 8)  # head-room for the success labels
         ax.grid(True, axis="y", alpha=0.3)
         for pos, i in enumerate(keep, start=1):
             sel = [r for r in rows if r["robot"] == robot and r["config"] == configs[i]]
             rate = sum(r["status"] == "SUCCESS" for r in sel) / len(sel)
-            ax.annotate(f"{100 * rate:.0f}%", (pos, 1.0), xycoords=("data", "axes fraction"), ha="center",
-                        va="bottom", fontsize=7)
+            ax.annotate(f"{100 * rate:.0f}%", (pos, 0.98), xycoords=("data", "axes fraction"), ha="center",
+                        va="top", fontsize=7, color="tab:green")
         ax = axes[1][j]
         med = [C.median(float(r["collision_checks"]) for r in rows if r["robot"] == robot and r["config"] == configs[i])
                for i in keep]
-        ax.bar(range(1, len(keep) + 1), med, color="tab:orange")
+        ax.bar(range(1, len(keep) + 1), [max(m, 1.0) for m in med], color="tab:orange")
+        for pos, m in enumerate(med, start=1):
+            ax.annotate(f"{m:.0f}", (pos, max(m, 1.0)), ha="center", va="bottom", fontsize=7)
         ax.set_xticks(range(1, len(keep) + 1), [configs[i] for i in keep], rotation=40, ha="right", fontsize=8)
         ax.set_yscale("log")
         ax.set_ylabel("median collision checks")
+        ax.set_ylim(bottom=1.0)
         ax.set_title(f"{robot}: collision checks per query")
         ax.grid(True, axis="y", alpha=0.3)
     C.save_figure(fig, path)

@@ -72,7 +72,8 @@ NOTES = """\
 limits, static base test, API) and changes only how a verdict is reached:
 
 - **Exact test**: Pinocchio's C++ broad-phase manager on the full mesh geometry, the fastest of naive / SSaP /
-  dynamic AABB tree measured (CPU time, 48 seeded configurations) when the checker is built. Pairs whose
+  dynamic AABB tree measured (CPU time, 48 seeded configurations) when the checker is built (SSaP here; on
+  the lightly loaded machine naive was ~20 % faster for the Panda, 11 vs 14 us, plain 53 us). Pairs whose
   bodies share a parent joint are decided once. Motion checks walk the reference's grid
   (`n = ceil(max|q1 - q0| / step)`) from q0 (`first_collision`, hence the same first colliding point) or in
   bisection order (`check_motion`). Every verdict is the plain checker's: 0 disagreements above and in
@@ -99,7 +100,11 @@ limits, static base test, API) and changes only how a verdict is reached:
   sphere cover separates them, so the exact test runs anyway; and the Lipschitz balls near the shelves are a
   few grid steps wide. The proxy path and step skipping (`FastOptions(skip_steps=True)`,
   `is_valid_batch_proxies`) are therefore off by default; they are exact and tested. The speed-up of the
-  default path comes from the C++ broad phase (the same family as `CollisionChecker()`'s default)."""
+  default path comes from the C++ broad phase (the same family as `CollisionChecker()`'s default), so the
+  *fast* and *default* columns are close. Also tried: dropping pairs whose relative pose depends on one joint
+  and that a Lipschitz-margined 1-D distance sweep proves can never touch (9 of 196 UR5 pairs, 7 of 91 Panda
+  pairs): exact, but only ~5 % faster, not kept. The remaining cost is the narrow phase of link pairs whose
+  relative pose depends on two or more joints and that stay within a few cm (UR5 base/upper arm: 6-16 mm)."""
 
 
 def default_mbm_dir() -> Path:
@@ -609,7 +614,8 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
               "```", "",
               "The full run is 1 400 problems x 4 planners x up to 10 s (several hours on 2 shared cores) and was "
               "not run in this session; the committed figures are the small sample above.",
-              "", f"Elapsed: {elapsed:.0f} s.", ""]
+              "", f"Elapsed: {elapsed:.0f} s." if not args.from_runs else
+              f"Tables rebuilt from `{Path(args.from_runs).name}` (the planning run's rows).", ""]
     return "\n".join(lines)
 
 

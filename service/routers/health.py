@@ -25,7 +25,7 @@ def viewer_url(request: Request) -> str | None:
 
 
 @router.get("/health", response_model=HealthPublic)
-def health(request: Request, settings: SettingsDep, jobs: JobsDep) -> HealthPublic:
+async def health(request: Request, settings: SettingsDep, jobs: JobsDep) -> HealthPublic:
     """Liveness, version, robots and worker-pool state."""
     return HealthPublic(version=__version__, robots=ROBOTS, schema_version=request.app.state.schema_version,
                         pool=jobs.status(), viewer=viewer_url(request), auth=settings.api_key is not None)
@@ -33,7 +33,7 @@ def health(request: Request, settings: SettingsDep, jobs: JobsDep) -> HealthPubl
 
 @viewer_router.get("/viewer", status_code=307, response_class=RedirectResponse,
                    responses={307: {"description": "redirect to the viewer"}, **error_responses(404)})
-def viewer(request: Request) -> RedirectResponse:
+async def viewer(request: Request) -> RedirectResponse:
     """Redirect to the 3-D viewer (404 when it is not running)."""
     url = viewer_url(request)
     if url is None:

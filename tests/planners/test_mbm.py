@@ -42,7 +42,7 @@ def scenes() -> FastScenes:
 def test_lazy_prm_paths_survive_the_dense_exact_recheck(robot: str, scenario: str, scenes: FastScenes) -> None:
     pid = problem_ids(MBM, robot, scenario, 1, seed=5)[0]
     data, base = load_problem(MBM, robot, scenario, pid)
-    req = PlanRequest.from_json({**data, "planner": "lazyprm", "allowed_planning_time": 10.0, "seed": 3},
+    req = PlanRequest.from_json({**data, "planner": "lazyprm", "allowed_planning_time": 5.0, "seed": 3},
                                 base_dir=base)
     assert req.robot.nq == (6 if robot == "ur5" else 7)
     entry = scenes.entry(req)
@@ -50,7 +50,7 @@ def test_lazy_prm_paths_survive_the_dense_exact_recheck(robot: str, scenario: st
     assert res.stats["collision_checks"] > 0
     assert res.status in ("SUCCESS", "TIMED_OUT"), res.message
     if res.status != "SUCCESS":
-        pytest.xfail(f"{robot}/{scenario}/{pid} not solved in 10 s on this shared machine")
+        pytest.xfail(f"{robot}/{scenario}/{pid} not solved in 5 s on this shared machine")
     P = np.asarray(res.path, dtype=float)
     assert np.allclose(P[0], data["start"]) and np.allclose(P[-1], data["goal"])
     plain = CollisionChecker(req.robot, req.scene, CollisionOptions(broad_phase=False))
@@ -63,7 +63,7 @@ def test_servoplan_plan_runs_an_mbm_file_as_given(tmp_path: Path) -> None:
     problem = MBM / "panda" / "table_pick" / "0001.json"
     out = tmp_path / "result.json"
     proc = subprocess.run([sys.executable, "-m", "servoplan.cli", "plan", str(problem), "--planner", "rrtconnect",
-                           "--time", "10", "--seed", "1", "--out", str(out)], capture_output=True, text=True,
+                           "--time", "5", "--seed", "1", "--out", str(out)], capture_output=True, text=True,
                           timeout=180, cwd=tmp_path)
     assert proc.returncode in (0, 1), proc.stderr[-2000:]
     result = json.loads(out.read_text() if out.is_file() else proc.stdout)

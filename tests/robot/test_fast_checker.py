@@ -141,3 +141,26 @@ def test_bad_input_names_the_field(checkers) -> None:
         FastOptions(manager="quadtree")
     assert e.value.field == "fast.manager"
     assert fast.fast_manager in ("naive", "ssap", "dynamic_aabb")
+
+
+@pytest.mark.parametrize("floor_shape", ["box", "halfspace"])
+def test_hp20d_paper_workspace_unaligned_joints_and_floor(floor_shape: str) -> None:
+    from servoplan.robot.scene import paper_workspace
+
+    robot = load_robot("hp20d")
+    scene = paper_workspace()
+    plain = CollisionChecker(robot, scene, CollisionOptions(broad_phase=False, floor_shape=floor_shape))
+    fast = FastCollisionChecker(robot, scene, CollisionOptions(floor_shape=floor_shape),
+                                fast=FastOptions(skip_steps=True))
+    rng = np.random.default_rng(21)
+    Q = robot.random_configurations(rng, 800)
+    ref = np.array([plain.is_valid(q) for q in Q])
+    assert ref.any() and not ref.all()
+    assert (fast.is_valid_batch(Q) == ref).all()
+    assert (fast.is_valid_batch_proxies(Q) == ref).all()
+    free = Q[ref]
+    for q0, q1 in zip(free[:15], Q[-15:], strict=True):
+        a, b = plain.first_collision(q0, q1, 0.01), fast.first_collision(q0, q1, 0.01)
+        assert a.valid == b.valid
+        if not a.valid:
+            assert np.allclose(a.first_invalid, b.first_invalid)

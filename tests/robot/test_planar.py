@@ -76,3 +76,31 @@ def test_bad_bounds():
         with pytest.raises(InvalidRequest) as err:
             PlanarChecker(b, [])
         assert err.value.field.startswith("bounds")
+
+
+def test_batch_segment_and_point_tests_agree_with_the_scalar_ones():
+    polys = [SQUARE, [[6, 6], [8, 6], [7, 8]]]
+    c = PlanarChecker([[0, 10], [0, 10]], polys)
+    rng = np.random.default_rng(3)
+    A, B = rng.uniform(-0.5, 10.5, (400, 2)), rng.uniform(0, 10, (400, 2))
+    V = np.concatenate(c.polygons)
+    A[:20], B[10:30], B[30:35] = V[rng.integers(0, len(V), 20)], V[rng.integers(0, len(V), 20)], A[30:35]
+    A[40:45] = [[2, 2], [2, 4], [4, 4], [6, 6], [8, 6]]  # along edges / through vertices (touching collides)
+    B[40:45] = [[4, 2], [4, 4], [4, 2], [8, 6], [7, 8]]
+    valid, frac, hit = c.first_collision_batch(A, B)
+    assert 0 < valid.mean() < 1 and not valid[40:45].any()
+    for i in range(len(A)):
+        m = c.first_collision(A[i], B[i])
+        assert m.valid == valid[i]
+        if not m.valid:
+            assert frac[i] == pytest.approx(m.fraction, abs=1e-12)
+            np.testing.assert_allclose(hit[i], m.first_invalid, atol=1e-12)
+    pv, sv, sh = c.check_points_and_segments(A[:100], A, B)
+    np.testing.assert_array_equal(pv, c.is_valid_batch(A[:100]))
+    np.testing.assert_array_equal(sv, valid)
+    np.testing.assert_array_equal(np.isnan(sh), np.isnan(hit))
+    c.reset_counters()
+    c.check_points_and_segments(A[:3], A[:5], B[:5])
+    assert (c.counters.configs, c.counters.motions) == (3, 5)
+    with pytest.raises(InvalidRequest):
+        c.first_collision_batch([[0, float("nan")]], [[1, 1]])

@@ -996,7 +996,7 @@ class LazyPRM(ob.Planner):
         o, g = self.options, self._g
         e = g.add_edges(np.array([u]), np.array([v]))
         if not e.size:
-            return False
+            return g.edge_id(u, v) >= 0  # known: alive (verified as far as it went) or removed (collides)
         todo = [(int(e[0]), bool(g.ea[e[0]] == u))]
         for level in sorted({o.step_for(0), o.step_for(1)}, reverse=True):
             for ef, hit in self._check_edges_batch(todo, level):
@@ -1030,7 +1030,9 @@ class LazyPRM(ob.Planner):
                     continue
                 if not self._validity.valid(x):
                     continue
-                xi = int(g.add_nodes(x[None, :], VALID)[0])
+                xi = g.find(x)  # a position tried before: its edges' keys stop a retry of a removed edge
+                if xi < 0:
+                    xi = int(g.add_nodes(x[None, :], VALID)[0])
                 if self._coarse_edge(u, xi) and self._coarse_edge(xi, w):
                     out[i] = xi
                     break

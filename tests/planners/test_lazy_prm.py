@@ -207,3 +207,33 @@ def test_weighted_heuristic_and_plain_variant_solve():
         assert exact_ok(PlanarChecker(BOUNDS, WALLS), res.path)
     res = plan(_p2d([1, 1], [9, 1], planner="lazyprm_plain"))
     assert res.status == "SUCCESS" and exact_ok(PlanarChecker(BOUNDS, WALLS), res.path)
+
+
+def test_compiled_search_and_python_astar_find_equally_short_paths():
+    checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=150), seed=2)
+    g = planner._g
+    g.add_nodes(np.random.default_rng(2).uniform(0, 10, (150, 2)))
+    planner._connect(np.arange(g.n))
+    for v in (3, 17, 40):
+        g.remove_node(v)
+    for e in (0, 5, 9):
+        g.remove_edge(e)
+    ptc = ob.PlannerTerminationCondition(lambda: False)
+
+    def cost(path):
+        return sum(g.ecost[g.edge_id(u, v)] for u, v in zip(path[:-1], path[1:], strict=True))
+
+    found = 0
+    for s, t in ((0, 1), (2, 100), (50, 149), (3, 60)):
+        p1, _ = planner._search(s, t, ptc)
+        planner._searches = 0
+        p2, _ = planner._astar(s, t, ptc)
+        planner._searches = 1  # the second A* uses the exact cost-to-go heuristic
+        p3, _ = planner._astar(s, t, ptc)
+        assert (p1 is None) == (p2 is None) == (p3 is None)
+        if p1 is not None:
+            found += 1
+            assert p1[0] == s and p1[-1] == t
+            assert all(g.edge_id(u, v) >= 0 for u, v in zip(p1[:-1], p1[1:], strict=True))
+            assert cost(p1) == pytest.approx(cost(p2)) == pytest.approx(cost(p3))
+    assert found >= 2

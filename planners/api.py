@@ -80,14 +80,14 @@ class RoadmapCache:
         return (request.robot_key, request.scene.digest(), bounds)
 
     @staticmethod
-    def planner_key(request: PlanRequest) -> tuple:
-        """The roadmap key of a request."""
+    def planner_key(request: PlanRequest, scene_key: tuple | None = None) -> tuple:
+        """The roadmap key of a request (``scene_key``: its already computed ``scene_key``, to save the digest)."""
         opts = json.dumps(request.planner_options or {}, sort_keys=True, default=str)
-        return (*RoadmapCache.scene_key(request), request.planner, opts)
+        return (*(RoadmapCache.scene_key(request) if scene_key is None else scene_key), request.planner, opts)
 
-    def scene(self, request: PlanRequest) -> _SceneEntry:
-        """The (possibly cached) checker + context for the request's robot and scene."""
-        key = self.scene_key(request)
+    def scene(self, request: PlanRequest, key: tuple | None = None) -> _SceneEntry:
+        """The (possibly cached) checker + context for the request's robot and scene (``key``: its ``scene_key``)."""
+        key = self.scene_key(request) if key is None else key
         with self._lock:
             entry = self._scenes.get(key)
             if entry is not None:
@@ -100,9 +100,9 @@ class RoadmapCache:
                 self._scenes.popitem(last=False)
         return entry
 
-    def planner(self, request: PlanRequest) -> _PlannerEntry | None:
-        """The cached roadmap planner for this request, or ``None``."""
-        key = self.planner_key(request)
+    def planner(self, request: PlanRequest, key: tuple | None = None) -> _PlannerEntry | None:
+        """The cached roadmap planner for this request, or ``None`` (``key``: its ``planner_key``)."""
+        key = self.planner_key(request) if key is None else key
         with self._lock:
             entry = self._planners.get(key)
             if entry is None:
@@ -112,9 +112,9 @@ class RoadmapCache:
             self._planners.move_to_end(key)
             return entry
 
-    def put_planner(self, request: PlanRequest, entry: _PlannerEntry) -> None:
-        """Keep a roadmap planner for later queries."""
-        key = self.planner_key(request)
+    def put_planner(self, request: PlanRequest, entry: _PlannerEntry, key: tuple | None = None) -> None:
+        """Keep a roadmap planner for later queries (``key``: its ``planner_key``)."""
+        key = self.planner_key(request) if key is None else key
         with self._lock:
             self._planners[key] = entry
             while len(self._planners) > self.max_entries:
@@ -237,7 +237,8 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
     """
     t_setup = time.perf_counter()
     entry = registry.info(request.planner)
-    sc = (cache or RoadmapCache()).scene(request)
+    skey = RoadmapCache.scene_key(request)  # the scene digest, computed once per query
+    sc = (cache or RoadmapCache()).scene(request, key=skey)
     setup_s = time.perf_counter() - t_setup
     checker, ctx = sc.checker, sc.ctx
     sevents = _SafeEvents(events)
@@ -266,7 +267,8 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
     # ---- a repeated query on a warm roadmap: answered from the cache (its endpoints were valid then)
     pentry: _PlannerEntry | None = None
     if entry.lazy and cache is not None:
-        pentry = cache.planner(request)
+        pkey = RoadmapCache.planner_key(request, skey)
+        pentry = cache.planner(request, key=pkey)
         if pentry is not None:
             hit = pentry.results.get((start.tobytes(), goal.tobytes(), request.seed, request.simplify))
             if hit is not None:
@@ -293,7 +295,7 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
             planner = registry.make_planner(name, ctx.si, request.planner_options, rng=rng)
             pentry = _PlannerEntry(planner=planner)
             if cache is not None:
-                cache.put_planner(request, pentry)
+                cache.put_planner(request, pentry, key=RoadmapCache.planner_key(request, skey))
         planner = pentry.planner
         planner.set_rng(rng)
         planner.set_events(sevents if events is not None else None)  # no receiver: no roadmap copies

@@ -390,13 +390,13 @@ class _Graph:
             src = np.concatenate([self.ea[:ne], self.eb[:ne]])
             dst = np.concatenate([self.eb[:ne], self.ea[:ne]])
             order = np.argsort(src, kind="stable")
-            indptr = np.zeros(n + 1, dtype=np.int64)
+            indptr = np.zeros(n + 1, dtype=np.int32)  # int32 indices: scipy's Dijkstra then copies nothing
             np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
             e2 = np.concatenate([np.arange(ne), np.arange(ne)])[order]
             data = np.where(self.ealive[e2], self.ecost[e2], np.inf)
             slot = np.empty(2 * ne, dtype=np.int64)
             slot[order] = np.arange(2 * ne)
-            self._sp = (csr_matrix((data, dst[order], indptr), shape=(n, n)), slot, ne)
+            self._sp = (csr_matrix((data, dst[order].astype(np.int32), indptr), shape=(n, n)), slot, ne)
         return self._sp[0]
 
     def _sp_remove(self, E: np.ndarray) -> None:
@@ -682,13 +682,13 @@ class LazyPRM(ob.Planner):
         if not forward:
             idx = idx[::-1]
         a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
-        lo, size = 0, 8  # growing chunks: early exit on colliding edges, batches on long free ones
+        lo, size = 0, 8  # growing chunks (8 ... 4 x CHUNK): early exit on colliding edges, few calls on long free ones
         while lo < idx.size:
             if lo and ptc.eval():
                 return True, None, True
             chunk = idx[lo: lo + size]
             lo += size
-            size = min(CHUNK, 2 * size)
+            size = min(4 * CHUNK, 2 * size)
             P = a + (chunk / N)[:, None] * (b - a)
             ok = self._validity.valid_batch(P)
             if not ok.all():

@@ -101,10 +101,10 @@ class FastOptions:
     proxy : ProxyOptions
         Sphere fitting (spheres per geometry, target radius).
     motion_step : float or None
-        If set (rad, > 0), every motion check runs on the grid of ``min(step, motion_step)`` whatever step
-        the caller asks for, and the checker advertises ``exact_motions = True`` to the planners (its segment
-        test is then at least as fine as ``motion_step`` everywhere: certified parts are continuous). ``None``
-        (default) keeps the reference's grid for the requested step, hence identical ``first_invalid``.
+        If set (rad, > 0), every motion check (``first_collision``, ``check_motion``) runs on the grid of
+        ``min(step, motion_step)`` whatever step the caller asks for (e.g. the API's 0.01 rad smoothing checks
+        become 0.005 rad checks). ``None`` (default) keeps the reference's grid for the requested step, hence
+        identical ``first_invalid``.
     """
 
     margin: float = 1e-4
@@ -310,10 +310,8 @@ class FastCollisionChecker(CollisionChecker):
         self._cc = best[2][0]
         return best[1]
 
-    @property
-    def exact_motions(self) -> bool:
-        """``True`` when ``FastOptions.motion_step`` is set: ``first_collision`` is the planners' segment test."""
-        return self.fast.motion_step is not None
+    #: not an exact (continuous) segment test: the planners' bridge must keep sampling points itself
+    exact_motions = False
 
     def reset_counters(self) -> None:
         """Zero the counters (both the common ones and ``fast_counters``)."""

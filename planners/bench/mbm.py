@@ -5,10 +5,11 @@ resolve against each file's folder). Per robot and scenario ``--per-scenario N``
 default set with ``numpy.random.default_rng(--seed)`` (N = 100: all of them, in order).
 
 Every planner (our ``lazyprm`` and OMPL's ``rrtconnect``, ``prm``, ``bitstar``, ...) runs through
-``servoplan.planners.api.plan`` on the same ``FastCollisionChecker`` (exact mesh verdicts, sphere-proxy broad
-phase, certified step skipping) with motion checks at ``MOTION_STEP`` = 0.005 rad (max-norm grid, finer where a
-planner asks for less); the returned path (after the API's smoothing) is then **re-checked densely** with the
-plain mesh checker (``CollisionChecker(broad_phase=False)``, every pair, every point of the 0.005 rad grid).
+``servoplan.planners.api.plan`` on the same ``FastCollisionChecker`` (exact mesh verdicts; C++ broad phase) with
+motion checks at ``MOTION_STEP`` = 0.005 rad (max-norm grid, finer where a planner asks for less; our Lazy PRM's
+``min_step`` = 0.005 for its own point sampling); the returned path (after the API's smoothing) is then
+**re-checked densely** with the plain mesh checker (``CollisionChecker(broad_phase=False)``, every pair, every
+point of the 0.005 rad grid).
 
 ``--checker-only`` runs the checker micro-benchmark alone: per robot >= ``--configs`` configurations from the
 MBM problems (starts, goals, uniform samples, samples near the goals and starts), each checked by the plain
@@ -194,6 +195,19 @@ class FastScenes:
         return cache
 
 
+def planner_fields(name: str, time_limit: float, seed: int) -> dict[str, Any]:
+    """The request keys a bench run adds to a problem: planner, time, seed (+ Lazy PRM's ``min_step``).
+
+    Our Lazy PRM samples edge points itself; its certification step is set to ``MOTION_STEP`` so that its
+    paths are verified on the same 0.005 rad grid as every OMPL planner's motions (the checker's
+    ``motion_step``) and as the dense re-check.
+    """
+    out: dict[str, Any] = {"planner": name, "allowed_planning_time": time_limit, "seed": seed}
+    if name.startswith("lazyprm"):
+        out["planner_options"] = {"min_step": MOTION_STEP}
+    return out
+
+
 def recheck_path(plain: Any, path: np.ndarray, step: float = MOTION_STEP) -> tuple[bool, int]:
     """Dense exact re-check of every segment with the plain checker: (all free, configurations checked)."""
     checks = 0
@@ -227,8 +241,8 @@ def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, t
             entry = None
             plain = None
             for k, name in enumerate(planners):
-                req = PlanRequest.from_json({**data, "planner": name, "allowed_planning_time": time_limit,
-                                             "seed": seed * 1000 + k}, base_dir=base)
+                req = PlanRequest.from_json({**data, **planner_fields(name, time_limit, seed * 1000 + k)},
+                                            base_dir=base)
                 if entry is None:
                     entry = scenes.entry(req)
                     plain = CollisionChecker(req.robot, req.scene, CollisionOptions(broad_phase=False))

@@ -18,6 +18,7 @@ from servoplan.planners.bench.mbm import (
     FastScenes,
     default_mbm_dir,
     load_problem,
+    planner_fields,
     problem_ids,
     recheck_path,
     summarize,
@@ -42,8 +43,7 @@ def scenes() -> FastScenes:
 def test_lazy_prm_paths_survive_the_dense_exact_recheck(robot: str, scenario: str, scenes: FastScenes) -> None:
     pid = problem_ids(MBM, robot, scenario, 1, seed=5)[0]
     data, base = load_problem(MBM, robot, scenario, pid)
-    req = PlanRequest.from_json({**data, "planner": "lazyprm", "allowed_planning_time": 5.0, "seed": 3},
-                                base_dir=base)
+    req = PlanRequest.from_json({**data, **planner_fields("lazyprm", 5.0, 3)}, base_dir=base)
     assert req.robot.nq == (6 if robot == "ur5" else 7)
     entry = scenes.entry(req)
     res = plan(req, cache=FastScenes.cache_with(req, entry))

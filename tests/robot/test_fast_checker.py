@@ -100,7 +100,7 @@ def test_dense_motion_step_never_misses_a_dense_collision(checkers) -> None:
     for k, (plain, fast0, robot, d) in enumerate(checkers[::3]):
         fast = FastCollisionChecker(robot, fast0.scene, fast=FastOptions(motion_step=0.005, skip_steps=k % 2 == 0),
                                     proxies=fast0.proxies)
-        assert fast.exact_motions
+        assert not fast.exact_motions  # a grid test: planners keep sampling points themselves
         g = np.asarray(d["goal"], float)
         for _ in range(4):
             q1 = np.clip(g + rng.normal(0, 0.25, robot.nq), robot.lower, robot.upper)

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 from ompl import base as ob
+from ompl import util as ou
 
 from servoplan.errors import InvalidRequest
 
@@ -191,6 +192,9 @@ def make_context(checker: Any, step: float = DEFAULT_STEP) -> PlanningContext:
     """
     if not (isinstance(step, int | float) and math.isfinite(step) and step > 0):
         raise InvalidRequest("must be a positive number", field="step")
+    # OMPL logs "Info:" lines to stdout by default, which would corrupt a caller's JSON on stdout
+    if ou.getLogLevel().value < ou.LogLevel.LOG_WARN.value:
+        ou.setLogLevel(ou.LogLevel.LOG_WARN)
     n = int(checker.nq)
     lower = np.asarray(checker.lower, dtype=float)
     upper = np.asarray(checker.upper, dtype=float)

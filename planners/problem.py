@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from servoplan.errors import InvalidRequest, ServoplanError
+from servoplan.errors import GoalStateInvalid, InvalidRequest, ServoplanError
 from servoplan.planners import registry
 from servoplan.robot.scene import Scene, matrix_from_xyz_rpy
 from servoplan.robot.validation import as_vector
@@ -119,7 +119,7 @@ class PlanRequest:
             bounds = checker.bounds
             robot = None
             start = _in_box(as_vector(data["start"], 2, "start"), bounds[:, 0], bounds[:, 1], "start")
-            goal = _in_box(as_vector(data["goal"], 2, "goal"), bounds[:, 0], bounds[:, 1], "goal")
+            goal = _in_box(as_vector(data["goal"], 2, "goal"), bounds[:, 0], bounds[:, 1], "goal", GoalStateInvalid)
             goal_pose = None
         else:
             from servoplan.robot.model import load_robot
@@ -130,19 +130,29 @@ class PlanRequest:
                 raise InvalidRequest("polygons apply to point2d only", field="scene.polygons")
             robot = load_robot(spec, base_dir=base)
             start = robot.validate_q(data["start"], "start")
-            goal = robot.validate_q(data["goal"], "goal") if "goal" in data else None
+            goal = _joint_goal(robot, data["goal"]) if "goal" in data else None
             goal_pose = _goal_pose(robot, data["goal_pose"]) if "goal_pose" in data else None
         return cls(robot_spec=spec, robot=robot, scene=scene, start=start, goal=goal, goal_pose=goal_pose,
                    planner=entry.name, allowed_planning_time=float(t), seed=int(seed), bounds=bounds,
                    planner_options=dict(opts) if opts else None, simplify=simplify, base_dir=base)
 
 
-def _in_box(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, name: str) -> np.ndarray:
+def _in_box(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, name: str,
+            error: type[InvalidRequest] = InvalidRequest) -> np.ndarray:
     bad = np.nonzero((q < lo) | (q > hi))[0]
     if bad.size:
         i = int(bad[0])
-        raise InvalidRequest(f"{q[i]:.6g} is outside the bounds [{lo[i]:.6g}, {hi[i]:.6g}]", field=f"{name}[{i}]")
+        raise error(f"{q[i]:.6g} is outside the bounds [{lo[i]:.6g}, {hi[i]:.6g}]", field=f"{name}[{i}]")
     return q
+
+
+def _joint_goal(robot: Any, value: Any) -> np.ndarray:
+    """A joint goal: malformed -> ``InvalidRequest``; outside the limits -> ``GoalStateInvalid`` (naming the field)."""
+    q = robot.validate_q(value, "goal", check_limits=False)
+    try:
+        return robot.validate_q(q, "goal")
+    except InvalidRequest as exc:
+        raise GoalStateInvalid(exc.message, field=exc.field) from None
 
 
 def _goal_pose(robot: Any, data: Any) -> GoalPose:

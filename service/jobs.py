@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from servoplan.errors import Busy, ServoplanError
+from servoplan.errors import Busy, InvalidRequest, InvalidRobot, ServoplanError
 
 log = logging.getLogger("servoplan.service.jobs")
 
@@ -163,11 +163,16 @@ def _job_ik(payload: dict, events: JobEvents, should_stop: Callable[[], bool], s
     from servoplan.robot.model import load_robot
     from servoplan.robot.scene import Pose, Scene
 
+    if payload["robot"] == "point2d":
+        raise InvalidRobot("point2d has no links: IK applies to arms", field="robot")
     robot = load_robot(payload["robot"])
     target = payload["target"]
     link = target.get("link")
     if link is not None:
-        robot.frame_id(link)  # InvalidRequest naming the link if unknown
+        try:
+            robot.frame_id(link)
+        except ServoplanError as exc:
+            raise InvalidRequest(exc.message, field="target.link") from None
     q0 = robot.validate_q(payload["q0"], "q0", check_limits=False) if "q0" in payload else None
     is_valid = None
     if payload.get("scene") is not None:
@@ -237,6 +242,9 @@ def _prewarm() -> None:
 def worker_main(index: int, tasks: Connection, out: Connection, cancel_seq: Any, parent_pid: int) -> None:
     """Body of one worker process: receive a task, run it, send messages back; exit on ``None`` or EOF."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the parent, which stops us
+    from ompl import util as ou
+
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)  # OMPL prints Info lines on the process's stdout, outside the JSON logs
     state = WorkerState(index=index)
     send_lock = threading.Lock()
 

@@ -7,10 +7,13 @@ Each command module exposes ``NAME``, ``HELP``, ``EPILOG`` (examples), ``add_arg
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import logging
 import sys
+import time
+from collections.abc import Callable, Iterator
 
 from servoplan import __version__
 from servoplan.errors import EXIT_BAD_REQUEST, ServoplanError
@@ -69,6 +72,53 @@ def emit_json(obj: object) -> None:
     indent = 2 if sys.stdout.isatty() else None
     sys.stdout.write(json.dumps(obj, indent=indent) + "\n")
     sys.stdout.flush()
+
+
+class _Ticker:
+    """A ``should_stop`` callable that never stops; each call counts one tick of a progress bar.
+
+    The bar is redrawn at most every 0.1 s, so a caller polling it in a tight loop (OMPL's termination
+    condition) pays one clock read per call.
+    """
+
+    def __init__(self, progress: object, task: int) -> None:
+        self._progress, self._task = progress, task
+        self.calls = 0
+        self._shown = 0
+        self._next = 0.0
+
+    def __call__(self) -> bool:
+        self.calls += 1
+        now = time.monotonic()
+        if now >= self._next:
+            self._next = now + 0.1
+            self._progress.update(self._task, completed=self.calls)  # type: ignore[attr-defined]
+        return False
+
+
+@contextlib.contextmanager
+def progress_ticker(description: str, total: int | None = None) -> Iterator[Callable[[], bool]]:
+    """A progress bar on stderr (only when stderr is a terminal) driven by a ``should_stop`` callable.
+
+    Parameters
+    ----------
+    description : the bar's label.
+    total : expected number of calls (e.g. a servo's ``max_iterations + 1``); ``None`` = indeterminate.
+
+    Yields
+    ------
+    A callable to pass as ``should_stop``; it always returns ``False``.
+    """
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = Console(file=sys.stderr)
+    columns = [TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn()]
+    if total is not None:
+        columns.insert(2, TextColumn("{task.completed}/{task.total}"))
+    with Progress(*columns, console=console, transient=True, disable=not console.is_terminal) as progress:
+        task = progress.add_task(description, total=total)
+        yield _Ticker(progress, task)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -19,6 +19,16 @@ class InvalidRequest(ServoplanError):
     """A request, problem file or option is malformed; ``field`` names the offending field."""
 
 
+class GoalStateInvalid(InvalidRequest):
+    """A joint goal outside the joint limits (a point2d goal outside the bounds): MoveIt's ``GOAL_STATE_INVALID``.
+
+    Still a rejected request (exit code 2, HTTP 422, ``field`` names the joint, e.g. ``goal[5]``); only the
+    status name is the contract's more specific one.
+    """
+
+    status = "GOAL_STATE_INVALID"
+
+
 class InvalidRobot(ServoplanError):
     """An unknown robot name, or a URDF/SRDF that cannot be loaded."""
 

@@ -98,6 +98,11 @@ def _check_planar(data: dict[str, Any], scene: Any, configs: list[Any], field: s
     for i, q in enumerate(configs):
         name = f"{field}[{i}]" if field == "configs" else ("start", "goal")[i]
         qv = as_vector(q, 2, name)
+        lo, hi = checker.bounds[:, 0], checker.bounds[:, 1]
+        bad = [k for k in range(2) if not lo[k] <= qv[k] <= hi[k]]
+        if bad:  # like an arm's joint limits: outside the bounds is a bad request, not a collision verdict
+            k = bad[0]
+            raise InvalidRequest(f"{qv[k]:.6g} is outside the bounds [{lo[k]:.6g}, {hi[k]:.6g}]", field=f"{name}[{k}]")
         out.append(not bool(checker.is_valid(qv)))
     return out
 

@@ -102,14 +102,15 @@ def run(args: argparse.Namespace) -> int:
     """Run the mission and print the result JSON; exit 0 only for CONVERGED."""
     import ompl.util as ou
 
-    from servoplan.cli import emit_json
+    from servoplan.cli import emit_json, progress_ticker
     from servoplan.mission import run_mission
 
     ou.setLogLevel(ou.LogLevel.LOG_WARN)  # OMPL's info lines go to stdout, which carries the JSON
     data = load_mission_file(args.mission)
     if args.seed is not None:
         data["seed"] = args.seed
-    result = run_mission(data, base_dir=Path(args.mission).resolve().parent)
+    with progress_ticker("mission (plan, execute, servo)") as tick:
+        result = run_mission(data, should_stop=tick, base_dir=Path(args.mission).resolve().parent)
     body = result.to_json()
     if args.plot:
         body["plots"] = [str(p) for p in plot_mission(result, args.plot)]

@@ -29,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Load, run, print; exit 0 only for CONVERGED."""
-    from servoplan.cli import emit_json
+    from servoplan.cli import emit_json, progress_ticker
     from servoplan.vision.servo import CONVERGED, ServoRequest, run_servo
 
     path = Path(args.file)
@@ -44,7 +44,8 @@ def run(args: argparse.Namespace) -> int:
             raise InvalidRequest("expected a JSON object", field="body")
         data = {**data, "seed": args.seed}
     request = ServoRequest.from_json(data, base_dir=path.parent)
-    result = run_servo(request, keep_frames=64 if args.plot else 0)
+    with progress_ticker("servo (control periods)", total=request.max_iterations + 1) as tick:
+        result = run_servo(request, should_stop=tick, keep_frames=64 if args.plot else 0)
     out = result.to_json()
     if args.plot:
         from servoplan.vision.plots import plot_result

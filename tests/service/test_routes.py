@@ -107,7 +107,9 @@ def test_ik_route(client):
     bad = client.post("/ik", json={**body, "target": {"xyz": [1, 0], "rpy": [0, 0, 0]}})
     assert bad.status_code == 422 and bad.json()["field"] == "target.xyz"
     link = client.post("/ik", json={**body, "target": {"link": "no_such_link", "xyz": [1, 0, 1]}})
-    assert link.status_code == 422 and link.json()["field"] == "link"
+    assert link.status_code == 422 and link.json()["field"] == "target.link"
+    planar = client.post("/ik", json={**body, "robot": "point2d"})
+    assert planar.status_code == 422 and planar.json()["field"] == "robot" and "arms" in planar.json()["message"]
     assert client.post("/ik", json={**body, "scene_id": "f" * 32}).status_code == 404
 
 

@@ -29,6 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 from servoplan.errors import InvalidRequest
+from servoplan.robot.counters import CheckCounters
 from servoplan.robot.model import RobotModel
 from servoplan.robot.scene import Obstacle, Scene
 
@@ -109,21 +110,6 @@ class CollisionOptions:
             raise InvalidRequest("must be true or false", field="options.merge_boxes")
         if self.floor_shape not in FLOOR_SHAPES:
             raise InvalidRequest(f"must be one of {', '.join(FLOOR_SHAPES)}", field="options.floor_shape")
-
-
-@dataclass
-class CheckCounters:
-    """What a checker has spent: configurations checked, motion checks, distance queries, seconds inside."""
-
-    configs: int = 0
-    motions: int = 0
-    distances: int = 0
-    time_s: float = 0.0
-
-    def to_json(self) -> dict[str, Any]:
-        """The counters as a JSON object."""
-        return {"configs": self.configs, "motions": self.motions, "distances": self.distances,
-                "time_s": self.time_s}
 
 
 @dataclass

@@ -23,23 +23,14 @@ from typing import Any
 import numpy as np
 
 from servoplan.errors import InvalidRequest
+from servoplan.robot.counters import CheckCounters
 
 #: default tolerance (map units) added to every obstacle: points closer than this collide
 EPS = 1e-9
 
 
-@dataclass
-class PlanarCounters:
-    """What the checker has spent: points checked, motion checks, distance queries, seconds inside."""
-
-    configs: int = 0
-    motions: int = 0
-    distances: int = 0
-    time_s: float = 0.0
-
-    def to_json(self) -> dict[str, Any]:
-        """The counters as a JSON object."""
-        return {"configs": self.configs, "motions": self.motions, "distances": self.distances, "time_s": self.time_s}
+#: the planar checker counts exactly like the 3-D one
+PlanarCounters = CheckCounters
 
 
 @dataclass

@@ -659,17 +659,18 @@ class LazyPRM(ob.Planner):
         L = float(self._g.elen[e])
         return max(1, math.ceil(L / self.options.certify_step - 1e-9))
 
-    def _check_edge(self, e: int, step: float, forward: bool, ptc: Any) -> tuple[bool, np.ndarray | None, bool]:
-        """Verify edge ``e`` at ``step``, resuming from the points it already verified.
+    def _edge_level(self, e: int, step: float, forward: bool) -> tuple[int, float, int, np.ndarray, np.ndarray] | None:
+        """Points of edge ``e`` still to verify at ``step``; None (edge marked valid) if it has no interior point.
 
-        Returns (valid so far, first colliding point walking in the path's direction or None, interrupted).
+        Returns (N fine intervals, fine spacing h, level k, verified mask (N+1,) bool, fine indices to check in the
+        path's direction).
         """
         g = self._g
         N = self._nfine(e)
         if N <= 1:
             g.estep[e] = 0.0
             g.estate[e] = VALID
-            return True, None, False
+            return None
         h = float(g.elen[e]) / N
         k = max(1, int(step / h + 1e-9)) if step > self.options.certify_step else 1
         mask = g.emask.get(e)
@@ -681,6 +682,18 @@ class LazyPRM(ob.Planner):
         idx = idx[~mask[idx]]
         if not forward:
             idx = idx[::-1]
+        return N, h, k, mask, idx
+
+    def _check_edge(self, e: int, step: float, forward: bool, ptc: Any) -> tuple[bool, np.ndarray | None, bool]:
+        """Verify edge ``e`` at ``step``, resuming from the points it already verified.
+
+        Returns (valid so far, first colliding point walking in the path's direction or None, interrupted).
+        """
+        g = self._g
+        level = self._edge_level(e, step, forward)
+        if level is None:
+            return True, None, False
+        N, h, k, mask, idx = level
         a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
         lo, size = 0, 8  # growing chunks (8 ... 4 x CHUNK): early exit on colliding edges, few calls on long free ones
         while lo < idx.size:
@@ -710,22 +723,10 @@ class LazyPRM(ob.Planner):
         g = self._g
         parts, meta = [], []
         for e, forward in todo:
-            N = self._nfine(e)
-            if N <= 1:
-                g.estep[e] = 0.0
-                g.estate[e] = VALID
+            level = self._edge_level(e, step, forward)
+            if level is None:
                 continue
-            h = float(g.elen[e]) / N
-            k = max(1, int(step / h + 1e-9)) if step > self.options.certify_step else 1
-            mask = g.emask.get(e)
-            if mask is None:
-                mask = np.zeros(N + 1, dtype=bool)
-                mask[0] = mask[N] = True
-                g.emask[e] = mask
-            idx = np.arange(k, N, k)
-            idx = idx[~mask[idx]]
-            if not forward:
-                idx = idx[::-1]
+            N, h, k, mask, idx = level
             a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
             parts.append(a + (idx / N)[:, None] * (b - a))
             meta.append((e, idx, mask, k * h, k == 1))

@@ -648,6 +648,15 @@ class CollisionChecker:
             if stop < n:
                 hit = stop
         checks = (hit + 1) if hit >= 0 else n
+        return self._motion_result(q0, q1, Q, ts, hit, checks, t0)
+
+    def _motion_result(self, q0: np.ndarray, q1: np.ndarray, Q: np.ndarray, ts: np.ndarray, hit: int, checks: int,
+                       t0: float) -> MotionCheck:
+        """Count a motion check that began at ``t0`` (perf_counter, s) and build its result.
+
+        ``Q`` (n, nq) and ``ts`` (n,) are the interpolation points and parameters, ``hit`` the index of the first
+        invalid point (-1 if none), ``checks`` the configurations evaluated.
+        """
         c = self.counters
         c.configs += checks
         c.motions += 1

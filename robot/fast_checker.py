@@ -656,15 +656,7 @@ class FastCollisionChecker(CollisionChecker):
             raise InvalidRequest("must be a positive number", field="step")
         if self.fast.motion_step is not None:
             step = min(float(step), self.fast.motion_step)
-        d = q1 - q0
-        dmax = float(np.max(np.abs(d)))
-        if not math.isfinite(dmax):
-            field_name = "q0" if not np.all(np.isfinite(q0)) else "q1"
-            raise InvalidRequest("values must be finite (no NaN or Inf)", field=field_name)
-        n = max(1, math.ceil(dmax / step - 1e-12)) if dmax > 0 else 1
-        ts = np.arange(1, n + 1, dtype=float) / n
-        Q = q0 + ts[:, None] * d
-        Q[-1] = q1
+        Q, ts = self._interpolate(q0, q1, step)
         inside = None
         if not (self._in_limits(q1, "q1") and self._in_limits(q0, "q0")):
             inside = self._rows_in_limits(Q)
@@ -674,11 +666,4 @@ class FastCollisionChecker(CollisionChecker):
             hit, checks = self._motion(q0, q1, Q, ts, inside, order)
         else:
             hit, checks = self._walk(Q, inside, order)
-        c = self.counters
-        c.configs += checks
-        c.motions += 1
-        c.time_s += time.perf_counter() - t0
-        if hit < 0:
-            return MotionCheck(True, None, 1.0, q1.copy(), checks)
-        last = q0.copy() if hit == 0 else Q[hit - 1].copy()
-        return MotionCheck(False, Q[hit].copy(), float(ts[hit]), last, checks)
+        return self._motion_result(q0, q1, Q, ts, hit, checks, t0)

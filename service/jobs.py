@@ -444,13 +444,7 @@ class JobManager:
             task = self._by_job.get(job_id)
             if task is None:
                 return False
-            if task.worker is None:
-                with contextlib.suppress(ValueError):
-                    self._pending.remove(task)
-                cancelled = True
-            else:
-                self._signal_stop(task, reason)
-                cancelled = False
+            cancelled = self._stop_locked(task, reason)
         if cancelled:
             self._finish(task, "CANCELLED", None, {"status": "CANCELLED", "message": "cancelled before it started"})
         return True
@@ -460,15 +454,18 @@ class JobManager:
         with self._lock:
             if task.seq not in self._by_seq:
                 return
-            if task.worker is None:
-                with contextlib.suppress(ValueError):
-                    self._pending.remove(task)
-                queued = True
-            else:
-                self._signal_stop(task, reason)
-                queued = False
+            queued = self._stop_locked(task, reason)
         if queued:
             self._finish(task, "CANCELLED", None, {"status": "CANCELLED", "message": "cancelled before it started"})
+
+    def _stop_locked(self, task: Task, reason: str) -> bool:
+        """Take a queued ``task`` off the queue (``True``) or ask its worker to stop it (``False``); hold ``_lock``."""
+        if task.worker is None:
+            with contextlib.suppress(ValueError):
+                self._pending.remove(task)
+            return True
+        self._signal_stop(task, reason)
+        return False
 
     def _signal_stop(self, task: Task, reason: str) -> None:
         if task.cancel_reason is None:

@@ -226,14 +226,8 @@ class CameraView:
 
     def flush(self, timeout: float = 10.0) -> bool:
         """Wait until the newest frame received is drawn; ``False`` on timeout (seconds)."""
-        deadline = time.monotonic() + timeout
         with self._cond:
-            while self._pending is not None or self._busy:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self._cond.wait(left)
-        return True
+            return self._cond.wait_for(lambda: self._pending is None and not self._busy, timeout)
 
     def close(self) -> None:
         """Stop the drawing thread."""

@@ -206,16 +206,11 @@ class PlanningView:
 
     def flush(self, timeout: float = 10.0) -> bool:
         """Wait until every update received so far is drawn; ``False`` on timeout (seconds)."""
-        deadline = time.monotonic() + timeout
         with self._cond:
             self._last_roadmap_draw = 0.0  # no rate limit for what is pending now
             self._cond.notify_all()
-            while self._pending or self._seeds_pending or self._clear or self._busy:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self._cond.wait(left)
-        return True
+            return self._cond.wait_for(
+                lambda: not (self._pending or self._seeds_pending or self._clear or self._busy), timeout)
 
     def close(self) -> None:
         """Stop the drawing thread."""

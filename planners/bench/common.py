@@ -71,6 +71,16 @@ def ratio(a: float, b: float) -> float:
     return float(a / b)
 
 
+def stage_names(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """The planner stages named by the rows' ``stage_<name>_s`` columns, in order of first appearance."""
+    names: dict[str, None] = {}
+    for r in rows:
+        for key in r:
+            if key.startswith("stage_"):
+                names.setdefault(key[len("stage_"):-len("_s")], None)
+    return list(names)
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # timing harness
 

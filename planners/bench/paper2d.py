@@ -110,15 +110,6 @@ def _cell(rows: list[dict[str, Any]], planner: str, k: int | None, n: int, key: 
             and r["initial_nodes"] == n and r["status"] == "SUCCESS" and r.get(key, "") != ""]
 
 
-def _stage_names(rows: list[dict[str, Any]]) -> list[str]:
-    names: dict[str, None] = {}
-    for r in rows:
-        for key in r:
-            if key.startswith("stage_"):
-                names.setdefault(key[len("stage_"):-len("_s")], None)
-    return list(names)
-
-
 def _plots(rows: list[dict[str, Any]], out: Path, ks: tuple[int, ...], ns: tuple[int, ...]) -> None:
     # Fig. 4: overall time and path nodes vs initial nodes, one line per k
     fig, ax = C.figure(2, 1, width=5.6)
@@ -136,7 +127,7 @@ def _plots(rows: list[dict[str, Any]], out: Path, ks: tuple[int, ...], ns: tuple
                       "collision-checker calls", "initial nodes", "Lazy PRM 2-D: collision calls")
     C.save_figure(fig, out / "paper2d_fig5.png")
     # Fig. 6: mean time per stage (all k pooled), stacked
-    stages = _stage_names(rows)
+    stages = C.stage_names(rows)
     fig, ax = C.figure(1, 1, width=6.0)
     C.stacked_bars(ax[0][0], ns,
                    {s: [C.mean(_cell(rows, "lazyprm", None, n, f"stage_{s}_s")) * 1e3 for n in ns] for s in stages},
@@ -214,7 +205,7 @@ def _summary(rows: list[dict[str, Any]], ks: tuple[int, ...], ns: tuple[int, ...
 
 
 def _markdown(rows: list[dict[str, Any]], ks: tuple[int, ...], ns: tuple[int, ...], summary: dict[str, Any]) -> str:
-    stages = _stage_names(rows)
+    stages = C.stage_names(rows)
     headers = ["k", "initial nodes", "success", "median time (ms)", "mean time (ms)", "median path nodes",
                "median collision calls"] + [f"{s} (ms)" for s in stages]
     planners = ["lazyprm"] + (["lazyprm_plain"] if "baseline" in summary else [])

@@ -89,15 +89,6 @@ def _sel(rows: list[dict[str, Any]], planner: str, n: int | None, key: str) -> l
             and r["status"] == "SUCCESS" and r.get(key, "") != ""]
 
 
-def _stage_names(rows: list[dict[str, Any]]) -> list[str]:
-    names: dict[str, None] = {}
-    for r in rows:
-        for key in r:
-            if key.startswith("stage_"):
-                names.setdefault(key[len("stage_"):-len("_s")], None)
-    return list(names)
-
-
 def _plots(rows: list[dict[str, Any]], out: Path, ns: tuple[int, ...]) -> None:
     planners = [p for p in ("lazyprm", "lazyprm_plain") if any(r["planner"] == p for r in rows)]
     nodes_key = "raw_path_nodes" if any(r.get("raw_path_nodes", "") != "" for r in rows) else "path_nodes"
@@ -112,7 +103,7 @@ def _plots(rows: list[dict[str, Any]], out: Path, ns: tuple[int, ...]) -> None:
     C.errorbar_series(ax[0][0], ns, {p: [_sel(rows, p, n, "collision_checks") for n in ns] for p in planners},
                       "collision-checker calls", "initial nodes", "Lazy PRM HP20D: collision calls")
     C.save_figure(fig, out / "paper6d_fig10.png")
-    stages = _stage_names(rows)
+    stages = C.stage_names(rows)
     fig, ax = C.figure(1, 1, width=6.0)
     C.stacked_bars(ax[0][0], ns, {s: [C.mean(_sel(rows, "lazyprm", n, f"stage_{s}_s")) * 1e3 for n in ns]
                                   for s in stages},
@@ -154,7 +145,7 @@ def _summary(rows: list[dict[str, Any]], ns: tuple[int, ...], runs: int, elapsed
 
 
 def _markdown(rows: list[dict[str, Any]], ns: tuple[int, ...], summary: dict[str, Any]) -> str:
-    stages = _stage_names(rows)
+    stages = C.stage_names(rows)
     headers = ["initial nodes", "success", "median time (ms)", "mean time (ms)", "p95 time (ms)",
                "median path nodes", "median collision calls"] + [f"{s} (ms)" for s in stages]
     text = ""

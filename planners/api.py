@@ -63,10 +63,18 @@ class RoadmapCache:
 
     Keys: robot (name + URDF/SRDF paths) + scene digest (+ bounds for point2d) for checkers; that + planner
     name + options for roadmaps. A changed scene gives a new key, so stale validity flags are never reused.
+
+    ``checker_factory(request)`` builds the arm checker of a new scene (default: the plain ``CollisionChecker``;
+    e.g. one returning ``servoplan.robot.fast_checker.FastCollisionChecker`` for mesh robots); every planner of
+    every query on that cache goes through it. ``point2d`` always uses the exact ``PlanarChecker``.
+    ``motion_step`` is the max-norm resolution of the OMPL motion validator shared by OMPL's planners (rad).
     """
 
-    def __init__(self, max_entries: int = 8) -> None:
+    def __init__(self, max_entries: int = 8, checker_factory: Callable[..., Any] | None = None,
+                 motion_step: float = DEFAULT_STEP) -> None:
         self.max_entries = int(max_entries)
+        self.checker_factory = checker_factory
+        self.motion_step = float(motion_step)
         self._scenes: OrderedDict[tuple, _SceneEntry] = OrderedDict()
         self._planners: OrderedDict[tuple, _PlannerEntry] = OrderedDict()
         self._lock = threading.Lock()
@@ -93,7 +101,7 @@ class RoadmapCache:
             if entry is not None:
                 self._scenes.move_to_end(key)
                 return entry
-        entry = _build_scene(request)
+        entry = _build_scene(request, self.checker_factory, self.motion_step)
         with self._lock:
             self._scenes[key] = entry
             while len(self._scenes) > self.max_entries:
@@ -127,7 +135,8 @@ class RoadmapCache:
             self._planners.clear()
 
 
-def _build_scene(request: PlanRequest) -> _SceneEntry:
+def _build_scene(request: PlanRequest, checker_factory: Callable[..., Any] | None = None,
+                 motion_step: float = DEFAULT_STEP) -> _SceneEntry:
     if request.planar:
         from servoplan.robot.planar import PlanarChecker
 
@@ -135,8 +144,13 @@ def _build_scene(request: PlanRequest) -> _SceneEntry:
     else:
         from servoplan.robot.collision import CollisionChecker
 
-        checker = CollisionChecker(request.robot, request.scene)
-    return _SceneEntry(checker=checker, ctx=make_context(checker, DEFAULT_STEP))
+        if checker_factory is not None:
+            checker = checker_factory(request)
+        else:
+            checker = CollisionChecker(request.robot, request.scene, base_dir=request.base_dir)
+        if hasattr(checker, "swept_certifier"):
+            checker.swept_certifier()  # part of the checker's set-up (padded models for the Lazy PRM's final check)
+    return _SceneEntry(checker=checker, ctx=make_context(checker, motion_step))
 
 
 def arm_vertex_seeds(robot: Any, checker: Any, rng: np.random.Generator, samples: int = VERTEX_SAMPLES,

@@ -82,6 +82,10 @@ _PS = ob.PlannerStatus.PlannerStatusType
 RANGE_FACTOR = 0.5
 #: interpolated points checked per batch call (the 3-D checker parallelises batches of >= 64)
 CHUNK = 64
+#: approximation of the k-d tree's k-NN queries: each neighbour found is within (1 + eps) of the true k-th nearest
+#: distance (~98 % of the exact neighbours on a 500-node 6-D roadmap, at a third of the query time); a PRM's
+#: connection rule needs near neighbours, not exactly the nearest
+KNN_EPS = 0.5
 #: collision seeds kept for the next enhancement (the most recent ones)
 MAX_COLLISION_SEEDS = 64
 HEURISTICS = ("euclidean", "weighted")
@@ -140,6 +144,12 @@ class LazyPRMOptions:
         no grazing contact that a 0.01 discretisation can step over.
     variable_step : use f_ss(n); ``False`` checks every edge at ``min_step`` at once (Bohlin-Kavraki). Default True.
     final_min_step_check : re-check the accepted path at ``certify_step`` before returning it. Default True.
+    swept_certify : run that final check with padded-geometry interval tests (``servoplan.robot.swept``): one
+        test clears a whole stretch of an edge continuously, the exact ``certify_step`` points are tested only
+        where the padding touches something. Same guarantee on the fine grid, far fewer checks. Default True
+        (ignored by checkers without a padded tester, e.g. point2d's exact segments).
+    exact_neighbourhood : with an exact vectorised segment test (point2d), test the unverified edges incident to a
+        candidate's nodes in the same call as the candidate's own (fewer search-and-check rounds). Default True.
     collision_seeds : sample enhancement nodes around first-collision points of failed edges. Default True.
     vertex_seeds : sample enhancement nodes around obstacle-vertex seeds (``set_vertex_seeds``). Default True.
     enhance_uniform : uniform nodes per enhancement round, [0, 1e6]. Default 50.
@@ -164,6 +174,8 @@ class LazyPRMOptions:
     certify_step: float = 0.002
     variable_step: bool = True
     final_min_step_check: bool = True
+    swept_certify: bool = True
+    exact_neighbourhood: bool = True
     collision_seeds: bool = True
     vertex_seeds: bool = True
     enhance_uniform: int = 50
@@ -192,7 +204,8 @@ class LazyPRMOptions:
         _num(self, "max_vertex_seeds", 0, 1_000_000, integer=True)
         _num(self, "seed_spread", 0.0, 1.0, lo_open=True)
         _num(self, "max_iterations", 1, 10_000_000, integer=True)
-        for name in ("variable_step", "final_min_step_check", "collision_seeds", "vertex_seeds", "shortcut"):
+        for name in ("variable_step", "final_min_step_check", "swept_certify", "exact_neighbourhood",
+                     "collision_seeds", "vertex_seeds", "shortcut"):
             if not isinstance(getattr(self, name), bool):
                 raise InvalidRequest("must be true or false", field=f"planner_options.{name}")
         if self.heuristic not in HEURISTICS:
@@ -256,6 +269,62 @@ class LazyPRMStats:
                 "enhancement": self.enhancement_s}
 
 
+class _EdgeKeys:
+    """Edge key (min * 2**31 + max) -> edge id: a sorted array for the bulk of the roadmap plus a dict for the
+    edges added since (a dict of the whole roadmap costs ~0.6 ms to build for 3 000 edges; this ~0.05 ms)."""
+
+    MERGE = 512
+
+    def __init__(self) -> None:
+        self._keys = np.zeros(0, dtype=np.int64)
+        self._ids = np.zeros(0, dtype=np.int64)
+        self._recent: dict[int, int] = {}
+
+    def __len__(self) -> int:
+        return self._keys.size + len(self._recent)
+
+    def get(self, key: int, default: int = -1) -> int:
+        e = self._recent.get(key)
+        if e is not None:
+            return e
+        i = int(np.searchsorted(self._keys, key))
+        return int(self._ids[i]) if i < self._keys.size and self._keys[i] == key else default
+
+    def __contains__(self, key: int) -> bool:
+        return self.get(key) >= 0
+
+    def get_many(self, keys: np.ndarray) -> np.ndarray:
+        """Edge ids (m,) of known ``keys`` (every key must be known)."""
+        out = np.full(keys.size, -1, dtype=np.int64)
+        if self._keys.size:
+            i = np.minimum(np.searchsorted(self._keys, keys), self._keys.size - 1)
+            hit = self._keys[i] == keys
+            out[hit] = self._ids[i[hit]]
+        if self._recent:
+            for j in np.nonzero(out < 0)[0].tolist():
+                out[j] = self._recent.get(int(keys[j]), -1)
+        return out
+
+    def fresh(self, keys: np.ndarray) -> np.ndarray:
+        """(m,) bool: which of the sorted unique ``keys`` are not known yet."""
+        i = np.minimum(np.searchsorted(self._keys, keys), max(self._keys.size - 1, 0))
+        new = self._keys[i] != keys if self._keys.size else np.ones(keys.size, dtype=bool)
+        if self._recent:
+            recent = self._recent
+            new &= np.fromiter((k not in recent for k in keys.tolist()), dtype=bool, count=keys.size)
+        return new
+
+    def add(self, keys: np.ndarray, ids: np.ndarray) -> None:
+        if keys.size < 8 and len(self._recent) + keys.size <= self.MERGE:
+            self._recent.update(zip(keys.tolist(), ids.tolist(), strict=True))
+            return
+        allk = np.concatenate([self._keys, keys, np.fromiter(self._recent.keys(), dtype=np.int64)])
+        alli = np.concatenate([self._ids, ids, np.fromiter(self._recent.values(), dtype=np.int64)])
+        order = np.argsort(allk, kind="stable")
+        self._keys, self._ids = allk[order], alli[order]
+        self._recent = {}
+
+
 class _Graph:
     """The roadmap as numpy arrays (nodes, edges, validity flags) plus a CSR adjacency rebuilt on demand."""
 
@@ -276,7 +345,7 @@ class _Graph:
         self.eexact = np.zeros(1024, dtype=bool)
         self.emask: dict[int, np.ndarray] = {}
         self.ne = 0
-        self.keys: dict[int, int] = {}  # min * 2**31 + max -> edge id (removed edges keep their key)
+        self.keys = _EdgeKeys()  # min * 2**31 + max -> edge id (removed edges keep their key)
         self._csr: tuple[list[int], list[int], list[int]] | None = None
         self._ealive_list: list[bool] | None = None
         self._ecost_list: list[float] | None = None
@@ -337,8 +406,8 @@ class _Graph:
         keys = lo * (1 << 31) + hi
         keys, first = np.unique(keys, return_index=True)
         lo, hi = lo[first], hi[first]
-        if self.keys:
-            fresh = np.fromiter((k not in self.keys for k in keys.tolist()), dtype=bool, count=keys.size)
+        if len(self.keys):
+            fresh = self.keys.fresh(keys)
             lo, hi, keys = lo[fresh], hi[fresh], keys[fresh]
         m = lo.size
         if m == 0:
@@ -360,7 +429,7 @@ class _Graph:
         self.estep[idx] = np.inf
         self.eexact[idx] = False
         self.ne += m
-        self.keys.update(zip(keys.tolist(), idx.tolist(), strict=True))
+        self.keys.add(keys, idx)
         self._csr = None
         self._ecost_list = None
         self._adj = None
@@ -489,6 +558,7 @@ class LazyPRM(ob.Planner):
         self._h_cache: tuple[int, int, int, list[float]] | None = None
         self._searches = 0
         #: exact segment tests replace the sampled ones during the search (see ``_check_edges_exact``)
+        self._swept_tester: Any = False  # the checker's padded-geometry tester, looked up on first use
         self._exact_search = bool(self._validity.exact and o.final_min_step_check
                                   and getattr(self._validity, "exact_first_collision_batch", None) is not None)
         self.stats = LazyPRMStats()
@@ -611,7 +681,7 @@ class LazyPRM(ob.Planner):
         if tree is not None:
             live = np.nonzero(~dead)[0]
             kq = min(kk + 1, live.size)
-            dist, nn = tree(Y[live]).query(Y[new], k=kq, distance_upper_bound=self._range)
+            dist, nn = tree(Y[live]).query(Y[new], k=kq, distance_upper_bound=self._range, eps=KNN_EPS)
             dist, nn = dist.reshape(new.size, kq), nn.reshape(new.size, kq)
             ok = np.isfinite(dist)
             nn = np.where(ok, live[np.minimum(nn, live.size - 1)], -1)
@@ -748,19 +818,28 @@ class LazyPRM(ob.Planner):
                 failed.append((e, P[bad].copy()))
         return failed
 
-    def _candidate_exact(self, unchecked: list[int], pedges: list[tuple[int, bool]], st: LazyPRMStats) -> bool:
+    def _candidate_exact(self, unchecked: list[int], pedges: list[tuple[int, bool]], st: LazyPRMStats,
+                         path: list[int]) -> bool:
         """Exact check of a candidate (point2d): its unchecked nodes and unverified edges in one vectorised call.
 
-        Invalid nodes are removed (with their edges), then every colliding edge still alive (seed: its first
-        colliding point walking along the path). Returns whether anything failed.
+        With ``exact_neighbourhood`` the same call also tests the unverified edges incident to the path's nodes
+        (oriented away from the path): a segment costs ~1 us inside the vectorised call, a search-and-check round
+        ~0.3 ms, and the next candidate usually detours through those edges. Invalid nodes are removed (with their
+        edges), then every colliding edge still alive; the candidate's own colliding edges give seeds (their first
+        colliding point walking along the path). Returns whether the candidate itself failed.
         """
         g = self._g
         todo = [(e, fw) for e, fw in pedges if not g.eexact[e]]
-        if not unchecked:
-            fails = self._check_edges_exact(todo)
-            for e, hit in fails:
-                self._drop_edge(e, hit, st)
-            return bool(fails)
+        on_path = {e for e, _ in pedges}
+        if self.options.exact_neighbourhood:
+            ne = g.ne
+            on = np.zeros(g.n, dtype=bool)
+            on[path] = True
+            a, b = g.ea[:ne], g.eb[:ne]
+            near = np.nonzero(g.ealive[:ne] & ~g.eexact[:ne] & (on[a] | on[b]))[0]
+            todo += [(e, bool(on[g.ea[e]])) for e in near.tolist() if e not in on_path]
+        if not todo and not unchecked:
+            return False
         E = np.array([e for e, _ in todo], dtype=np.int64)
         F = np.array([fw for _, fw in todo], dtype=bool)
         src = np.where(F, g.ea[E], g.eb[E])
@@ -768,7 +847,7 @@ class LazyPRM(ob.Planner):
         res = self._validity.exact_nodes_and_edges(g.Q[unchecked], g.Q[src], g.Q[dst])
         assert res is not None
         node_ok, edge_ok, hits = res
-        failed = not node_ok.all() or not edge_ok.all()
+        failed = not node_ok.all()
         for v, good in zip(unchecked, node_ok.tolist(), strict=True):
             if good:
                 g.node_state[v] = VALID
@@ -782,8 +861,11 @@ class LazyPRM(ob.Planner):
                 g.eexact[e] = True
                 g.estate[e] = VALID
                 g.estep[e] = 0.0
-            else:
+            elif e in on_path:
+                failed = True
                 self._drop_edge(e, hits[i].copy(), st)
+            else:
+                self._drop_edge(e, None, st)  # off the candidate: removed, but not a seed (keeps enhancement focused)
         return failed
 
     def _check_edges_exact(self, todo: list[tuple[int, bool]]) -> list[tuple[int, np.ndarray | None]]:
@@ -824,7 +906,85 @@ class LazyPRM(ob.Planner):
                 g.estep[e] = 0.0
                 return True, None, False
             return False, None if hit is None else np.asarray(hit, dtype=float), False
+        sw = self._swept() if self.options.swept_certify else None
+        if sw is not None:
+            return self._certify_swept(e, forward, ptc, sw)
         return self._check_edge(e, self.options.certify_step, forward, ptc)
+
+    def _swept(self) -> Any:
+        if self._swept_tester is False:
+            fn = getattr(self._validity, "swept", None)
+            self._swept_tester = fn() if fn is not None else None
+        return self._swept_tester
+
+    def _certify_swept(self, e: int, forward: bool, ptc: Any, sw: Any) -> tuple[bool, np.ndarray | None, bool]:
+        """Verify edge ``e`` at ``certify_step`` with padded-geometry interval tests (``servoplan.robot.swept``).
+
+        The unverified fine points are cut into cells; one padded test at a cell's middle clears the whole cell
+        (continuously) when it passes. Cells that fail at the coarse padding are cut finer for the next level; the
+        fine points of cells that fail at every level get the exact test, walking in the path's direction (the
+        first colliding one is the seed). Same verdict on the fine grid as ``_check_edge`` at ``certify_step``
+        would give when the edge is valid there; an edge free on the grid whose padded cells all fail costs at
+        most one padded test per cell more.
+        """
+        g = self._g
+        N = self._nfine(e)
+        if N <= 1:
+            g.estep[e] = 0.0
+            g.estate[e] = VALID
+            return True, None, False
+        mask = g.emask.get(e)
+        if mask is None:
+            mask = np.zeros(N + 1, dtype=bool)
+            mask[0] = mask[N] = True
+            g.emask[e] = mask
+        a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
+        D = b - a
+        todo = np.nonzero(~mask[1:N])[0] + 1
+        if todo.size:
+            cut = np.nonzero(np.diff(todo) > 1)[0]
+            ranges = list(zip(todo[np.r_[0, cut + 1]].tolist(), todo[np.r_[cut, todo.size - 1]].tolist(), strict=True))
+        else:
+            ranges = []
+        for level in range(len(sw.half_widths)):
+            if not ranges:
+                break
+            if ptc.eval():
+                return True, None, True
+            m = int(2 * N * sw.max_half_width(level, D))  # fine intervals per cell: half-width m / (2N)
+            if m < 2:
+                break  # a cell of at most 2 points: the exact test costs no more
+            cells = [(c0, min(c0 + m, i1)) for i0, i1 in ranges for c0 in range(i0, i1 + 1, m + 1)]
+            C = np.array(cells, dtype=float)
+            free = sw.free(level, a + ((C[:, 0] + C[:, 1]) / (2 * N))[:, None] * D)
+            ranges = []
+            for (c0, c1), ok in zip(cells, free.tolist(), strict=True):
+                if ok:
+                    mask[c0: c1 + 1] = True
+                else:
+                    ranges.append((c0, c1))
+        if ranges:
+            idx = np.concatenate([np.arange(c0, c1 + 1) for c0, c1 in ranges])
+            idx = idx[~mask[idx]]
+            if not forward:
+                idx = idx[::-1]
+            lo, size = 0, 8
+            while lo < idx.size:
+                if lo and ptc.eval():
+                    return True, None, True
+                chunk = idx[lo: lo + size]
+                lo += size
+                size = min(4 * CHUNK, 2 * size)
+                P = a + (chunk / N)[:, None] * D
+                ok = self._validity.valid_batch(P)
+                if not ok.all():
+                    bad = int(np.argmin(ok))
+                    mask[chunk[:bad]] = True
+                    return False, P[bad].copy(), False
+                mask[chunk] = True
+        g.estep[e] = min(float(g.estep[e]), float(g.elen[e]) / N)
+        g.estate[e] = VALID
+        return True, None, False
 
     def _segment_ok(self, qa: np.ndarray, qb: np.ndarray) -> bool:
         """A new straight segment qa -> qb (not a roadmap edge): coarse points first, then ``certify_step``/exact."""
@@ -947,12 +1107,12 @@ class LazyPRM(ob.Planner):
         return np.where(np.isfinite(D), np.maximum(D, g.metric(g.Q[: g.n], g.Q[t])), inf).tolist()
 
     def _path_edges(self, path: list[int]) -> list[tuple[int, bool]]:
+        """(edge id, walked from its first end) of each step of a path over live roadmap edges."""
         g = self._g
-        out = []
-        for u, v in zip(path[:-1], path[1:], strict=True):
-            e = g.edge_id(u, v)
-            out.append((e, int(g.ea[e]) == u))
-        return out
+        P = np.asarray(path, dtype=np.int64)
+        U, V = P[:-1], P[1:]
+        E = g.keys.get_many(np.minimum(U, V) * (1 << 31) + np.maximum(U, V))
+        return list(zip(E.tolist(), (g.ea[E] == U).tolist(), strict=True))
 
     def _shortcut(self, path: list[int], ptc: Any) -> list[int]:
         """Greedy vertex reduction: from each kept node, jump to the farthest later node reachable by a verified
@@ -1194,7 +1354,7 @@ class LazyPRM(ob.Planner):
                 # exact segment tests (point2d) with the final check on: the unchecked nodes and every unverified
                 # edge of the path in one vectorised call (f_ss(n) at its limit 0); every invalid node and every
                 # colliding edge is removed
-                failed = self._candidate_exact(unchecked, pedges, st)
+                failed = self._candidate_exact(unchecked, pedges, st, path)
                 st.collision_s += time.perf_counter() - tc
                 n += 1
                 if failed:

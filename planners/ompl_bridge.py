@@ -106,6 +106,11 @@ class CheckerValidity(ob.StateValidityChecker):
             return None
         return tuple(np.asarray(x) for x in fn(P, Q0, Q1))
 
+    def swept(self) -> Any:
+        """The checker's padded-geometry interval tester (``servoplan.robot.swept.SweptCertifier``) or ``None``."""
+        fn = getattr(self._checker, "swept_certifier", None)
+        return None if fn is None or self.exact else fn()
+
     def checks(self) -> int:
         """Configurations the checker has evaluated so far (its counter), plus exact motion tests."""
         c = self._checker.counters
@@ -245,6 +250,9 @@ class _GenericValidity:
         return None
 
     def exact_nodes_and_edges(self, P: np.ndarray, Q0: np.ndarray, Q1: np.ndarray) -> None:
+        return None
+
+    def swept(self) -> None:
         return None
 
     def checks(self) -> int:

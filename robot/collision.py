@@ -335,6 +335,7 @@ class CollisionChecker:
         self._batches = 0
         self._dist_data: pin.Data | None = None
         self._dist_gdata: pin.GeometryData | None = None
+        self._swept: Any = False  # not built yet (None: not available for this robot)
 
     # ------------------------------------------------------------------ construction
     def _build_geometry(self) -> None:
@@ -696,6 +697,15 @@ class CollisionChecker:
         c.motions += 1
         c.time_s += time.perf_counter() - t0
         return ok
+
+    def swept_certifier(self) -> Any:
+        """The padded-geometry interval tester of this checker (``servoplan.robot.swept.SweptCertifier``), built on
+        first use; ``None`` when the robot has a joint it does not handle or the base collides."""
+        if self._swept is False:
+            from servoplan.robot.swept import SweptCertifier
+
+            self._swept = None if self._blocked else SweptCertifier.build(self._model, self._gmodel, self.counters)
+        return self._swept
 
     def clearance(self, q: Any) -> float:
         """Minimum signed distance (m) between the checked pairs at ``q``; ≤ 0 when in collision.

@@ -11,9 +11,9 @@ same OMPL ``SpaceInformation`` and motion validator (max-norm 0.01 rad), the sam
 - ``lazyprm_warm``: ours on a warm ``RoadmapCache`` (built by a first query to another goal), new goal;
 - ``lazyprm_repeat``: the same query once more on that cache;
 - ``lazyprm-no_<switch>``: ours, cold, with one improvement switched off (``variable_step``,
-  ``final_min_step_check``, ``collision_seeds``, ``vertex_seeds``, ``shortcut`` = shortening the accepted
-  path before its fine check); without the final check ``plan()`` certifies the path itself and reports a
-  colliding one as ``PLANNING_FAILED``;
+  ``final_min_step_check``, ``swept_certify`` = padded-geometry certification, ``collision_seeds``,
+  ``vertex_seeds``, ``shortcut`` = shortening the accepted path before its fine check); without the final check
+  ``plan()`` certifies the path itself and reports a colliding one as ``PLANNING_FAILED``;
 - ``lazyprm_plain``: the plain Bohlin-Kavraki lazy PRM (fixed step, no vertex seeds);
 - ``rrtconnect``, ``prm``, ``prmstar``: OMPL's planners (``prmstar`` is anytime: it spends its whole budget).
 
@@ -43,7 +43,7 @@ EPILOG = """examples:
 """
 
 #: improvement switches of ``LazyPRMOptions`` measured one at a time
-SWITCHES = ("variable_step", "final_min_step_check", "collision_seeds", "vertex_seeds", "shortcut")
+SWITCHES = ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds", "shortcut")
 #: label -> (registry planner name, options, mode) ; mode: cold | warm | repeat
 CONFIGS: dict[str, tuple[str, dict[str, Any], str]] = {
     "lazyprm": ("lazyprm", {}, "cold"),

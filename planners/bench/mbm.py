@@ -166,33 +166,23 @@ def load_problem(mbm: Path, robot: str, scenario: str, pid: str) -> tuple[dict[s
 
 
 class FastScenes:
-    """Builds the bench's fast checker + OMPL context per scene and hands them to ``plan`` through its cache.
-
-    ``servoplan.planners.api`` builds a plain ``CollisionChecker`` for a new scene; until it has a checker hook
-    this pre-fills the ``RoadmapCache`` entry for the request's scene key with our checker (the cache's lookup
-    is the only thing ``plan`` consults), so the planners, the smoothing and the statistics are the API's own.
-    """
+    """The bench's checker hook: ``RoadmapCache``s whose scenes get the fast exact checker (``checker_factory``)
+    and an OMPL motion validator at ``motion_step``; the planners, smoothing and statistics are the API's own."""
 
     def __init__(self, motion_step: float = MOTION_STEP) -> None:
         self.motion_step = motion_step
 
-    def entry(self, request: Any) -> Any:
-        """A scene entry (fast checker, context at ``motion_step``) for ``request``."""
-        from servoplan.planners.api import _SceneEntry
-        from servoplan.planners.ompl_bridge import make_context
+    def checker(self, request: Any) -> Any:
+        """The fast exact checker for ``request``'s robot and scene (``RoadmapCache``'s ``checker_factory``)."""
         from servoplan.robot.fast_checker import FastCollisionChecker, FastOptions
 
-        checker = FastCollisionChecker(request.robot, request.scene, fast=FastOptions(motion_step=self.motion_step))
-        return _SceneEntry(checker=checker, ctx=make_context(checker, self.motion_step))
+        return FastCollisionChecker(request.robot, request.scene, fast=FastOptions(motion_step=self.motion_step))
 
-    @staticmethod
-    def cache_with(request: Any, entry: Any) -> Any:
-        """A fresh ``RoadmapCache`` (cold planners) whose scene lookup returns ``entry``."""
+    def cache(self) -> Any:
+        """A fresh ``RoadmapCache`` (cold planners) that builds ``checker``s at ``motion_step``."""
         from servoplan.planners.api import RoadmapCache
 
-        cache = RoadmapCache()
-        cache._scenes[RoadmapCache.scene_key(request)] = entry  # noqa: SLF001 (see the class docstring)
-        return cache
+        return RoadmapCache(checker_factory=self.checker, motion_step=self.motion_step)
 
 
 def planner_fields(name: str, time_limit: float, seed: int) -> dict[str, Any]:
@@ -238,18 +228,17 @@ def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, t
     with progress(len(jobs) * len(planners), "mbm planning") as advance:
         for robot, scenario, pid in jobs:
             data, base = load_problem(mbm, robot, scenario, pid)
-            entry = None
+            cache = scenes.cache()  # one checker per problem; every planner runs once on it, so each is cold
             plain = None
             for k, name in enumerate(planners):
                 req = PlanRequest.from_json({**data, **planner_fields(name, time_limit, seed * 1000 + k)},
                                             base_dir=base)
-                if entry is None:
-                    entry = scenes.entry(req)
+                checker = cache.scene(req).checker  # built on the first planner's request (set-up, not timed)
+                if plain is None:
                     plain = CollisionChecker(req.robot, req.scene, CollisionOptions(broad_phase=False))
-                checker = entry.checker
                 fc0 = checker.fast_counters.to_json()
                 t0 = time.perf_counter()
-                res = plan(req, cache=FastScenes.cache_with(req, entry))
+                res = plan(req, cache=cache)
                 wall = time.perf_counter() - t0
                 stats = dict(res.stats or {})
                 fc1 = checker.fast_counters.to_json()

@@ -237,3 +237,41 @@ def test_compiled_search_and_python_astar_find_equally_short_paths():
             assert all(g.edge_id(u, v) >= 0 for u, v in zip(p1[:-1], p1[1:], strict=True))
             assert cost(p1) == pytest.approx(cost(p2)) == pytest.approx(cost(p3))
     assert found >= 2
+
+
+def test_swept_certification_gives_the_fine_walks_verdict_with_fewer_checks():
+    """Padded interval tests (``swept_certify``) vs the point-by-point walk at ``certify_step``, edge by edge on the
+    HP20D among a cluttered bench scene: same verdict, same first colliding point, a fraction of the checks."""
+    from servoplan.planners.bench.common import arm_problem
+    from servoplan.robot.collision import CollisionChecker
+    from servoplan.robot.model import load_robot
+
+    robot = load_robot("hp20d")
+    checker = CollisionChecker(robot, arm_problem("hp20d", "cluttered", seed=3).scene)
+    ctx = make_context(checker)
+    swept = LazyPRM(ctx.si, LazyPRMOptions(), rng=np.random.default_rng(0))
+    walk = LazyPRM(ctx.si, LazyPRMOptions(swept_certify=False), rng=np.random.default_rng(0))
+    ptc = ob.PlannerTerminationCondition(lambda: False)
+    rng = np.random.default_rng(7)
+    counts = {"swept": 0, "walk": 0}
+    verdicts = []
+    while len(verdicts) < 40:
+        Q = robot.random_configurations(rng, 2)
+        Q[1] = Q[0] + np.clip(Q[1] - Q[0], -1.0, 1.0)
+        if not (checker.is_valid(Q[0]) and checker.is_valid(Q[1])):
+            continue
+        forward = bool(rng.random() < 0.5)
+        results = {}
+        for name, planner in (("swept", swept), ("walk", walk)):
+            u = planner._g.add_nodes(Q)
+            e = int(planner._g.add_edges(u[:1], u[1:])[0])
+            c0 = checker.counters.configs
+            results[name] = planner._certify_edge(e, forward, ptc)
+            counts[name] += checker.counters.configs - c0
+        (ok_s, hit_s, _), (ok_w, hit_w, _) = results["swept"], results["walk"]
+        assert ok_s == ok_w
+        if not ok_w:
+            assert np.array_equal(hit_s, hit_w)  # the same first colliding fine point
+        verdicts.append(ok_w)
+    assert 5 <= sum(verdicts) <= 35  # both outcomes exercised
+    assert counts["swept"] < 0.5 * counts["walk"], counts

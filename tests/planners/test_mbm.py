@@ -45,8 +45,9 @@ def test_lazy_prm_paths_survive_the_dense_exact_recheck(robot: str, scenario: st
     data, base = load_problem(MBM, robot, scenario, pid)
     req = PlanRequest.from_json({**data, **planner_fields("lazyprm", 5.0, 3)}, base_dir=base)
     assert req.robot.nq == (6 if robot == "ur5" else 7)
-    entry = scenes.entry(req)
-    res = plan(req, cache=FastScenes.cache_with(req, entry))
+    cache = scenes.cache()
+    res = plan(req, cache=cache)
+    assert type(cache.scene(req).checker).__name__ == "FastCollisionChecker"  # the checker hook was used
     assert res.stats["collision_checks"] > 0
     assert res.status in ("SUCCESS", "TIMED_OUT"), res.message
     if res.status != "SUCCESS":

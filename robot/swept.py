@@ -1,0 +1,249 @@
+"""Certified motion checks with padded geometry: one padded collision test clears a whole stretch of a segment.
+
+Why: a path certified point by point at 0.002 rad costs one collision check per 0.002 rad of its max-norm
+length (thousands on an arm path). A padded test at one configuration clears a whole interval around it.
+
+The bound (revolute and prismatic joints with one coordinate each). A point of robot geometry k lies within
+``lever[k, j]`` of joint j's axis in every configuration (``lever`` = the lengths of the joint placements
+between j and k's joint, plus the farthest point of k from its joint). Moving from q to q + d therefore moves
+every point of k by at most ``lever[k] @ |d|`` (a rotation by θ moves a point at distance ρ from the axis by
+2 ρ sin(θ/2) <= ρ |θ|; prismatic joints have lever 1; the triangle inequality adds the joints up). So if
+geometry k, grown by ``pad_k >= lever[k] @ |d|`` for every d of an interval of the motion, is collision-free at
+the interval's middle configuration, k is free along the whole interval (continuously, not just at grid points);
+for a self pair both bodies are grown, which covers their relative motion.
+
+Padded models. Level l grows each moving geometry k by ``pad_k = c_l * Lambda_k`` (``Lambda_k`` = the sum of
+``lever[k]``); on a segment with direction D an interval of half-width tau (fraction of the segment) then
+qualifies when ``tau * lever[k] @ |D| <= c_l * Lambda_k`` for every k, i.e. ``tau <= c_l / spread(D)`` with
+``spread(D) = max_k lever[k] @ |D| / Lambda_k`` (<= the max-norm length of D; smaller when the motion is in the
+wrist). Grown shapes: sphere and capsule radius + pad, box and cylinder extents + 2 pad (they contain the shape's
+Minkowski sum with a ball of radius pad); a mesh is first replaced by an enclosing capsule or box fitted to its
+vertices (whichever has the smaller volume), then grown the same way. Obstacles, the floor and world-fixed
+robot geometry are not grown (they do not move). Same collision pairs as the checker.
+
+Conventions: radians, metres; configurations (nq,), batches (n, nq).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+#: interval half-widths c_l (rad of max-norm motion, before the per-segment ``spread`` scaling), coarse to fine
+HALF_WIDTHS = (0.02, 0.005)
+#: extra pad (m) on every grown shape: floating-point slack of the placement computations
+PAD_EPS = 1e-6
+
+
+def _chain(model: pin.Model, joint: int) -> list[int]:
+    """Joint indices from ``joint`` up to the root (universe, 0, excluded)."""
+    out = []
+    while joint > 0:
+        out.append(joint)
+        joint = int(model.parents[joint])
+    return out
+
+
+def enclosing_shape(vertices: np.ndarray) -> tuple[coal.CollisionGeometry, pin.SE3]:
+    """A capsule or box containing every vertex (the smaller by volume), with its placement in the vertices' frame.
+
+    The capsule's axis is the vertices' principal direction; its radius the largest distance of a vertex to that
+    axis; its ends as close as every vertex allows. The box is the bounding box in the same principal frame.
+    """
+    V = np.asarray(vertices, dtype=float).reshape(-1, 3)
+    c = 0.5 * (V.min(axis=0) + V.max(axis=0))
+    X = V - c
+    _, _, Vt = np.linalg.svd(X - X.mean(axis=0), full_matrices=False)
+    R = Vt.T.copy()
+    if np.linalg.det(R) < 0:
+        R[:, 2] = -R[:, 2]
+    P = X @ R  # coordinates in the principal frame (column 0 = the main axis)
+    lo, hi = P.min(axis=0), P.max(axis=0)
+    box_c = c + R @ (0.5 * (lo + hi))
+    ext = hi - lo
+    box = (coal.Box(*[float(v) for v in ext]), pin.SE3(R, box_c), float(np.prod(ext)))
+    # capsule along the main axis, through the box's centre line
+    mid = 0.5 * (lo + hi)
+    s = P[:, 0]
+    rad = np.hypot(P[:, 1] - mid[1], P[:, 2] - mid[2])
+    r = float(rad.max())
+    reach = np.sqrt(np.maximum(r * r - rad * rad, 0.0))
+    s0, s1 = float(np.min(s + reach)), float(np.max(s - reach))
+    if s0 > s1:
+        s0 = s1 = 0.5 * (s0 + s1)
+        r = float(np.max(np.linalg.norm(P - np.array([s0, mid[1], mid[2]]), axis=1)))
+    half = 0.5 * (s1 - s0)
+    # coal's capsule axis is its local z: map principal x to z
+    Rz = R @ np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]).T
+    cap_c = c + R @ np.array([0.5 * (s0 + s1), mid[1], mid[2]])
+    cap_vol = math.pi * r * r * (2 * half) + 4.0 / 3.0 * math.pi * r ** 3
+    if cap_vol < box[2]:
+        return coal.Capsule(r, max(half, 1e-9) * 2), pin.SE3(Rz, cap_c)
+    return box[0], box[1]
+
+
+def _extent(geom: coal.CollisionGeometry) -> float | None:
+    """Largest distance of a point of ``geom`` from its own origin; ``None`` for a shape not handled."""
+    if isinstance(geom, coal.Sphere):
+        return float(geom.radius)
+    if isinstance(geom, coal.Capsule):
+        return float(geom.halfLength + geom.radius)
+    if isinstance(geom, coal.Cylinder):
+        return float(math.hypot(geom.radius, geom.halfLength))
+    if isinstance(geom, coal.Box):
+        return float(np.linalg.norm(geom.halfSide))
+    return None
+
+
+def _grown(geom: coal.CollisionGeometry, pad: float) -> coal.CollisionGeometry:
+    """``geom`` grown so that it contains its Minkowski sum with a ball of radius ``pad``."""
+    if isinstance(geom, coal.Sphere):
+        return coal.Sphere(geom.radius + pad)
+    if isinstance(geom, coal.Capsule):
+        return coal.Capsule(geom.radius + pad, 2 * geom.halfLength)
+    if isinstance(geom, coal.Cylinder):
+        return coal.Cylinder(geom.radius + pad, 2 * (geom.halfLength + pad))
+    if isinstance(geom, coal.Box):
+        return coal.Box(*[float(2 * (h + pad)) for h in geom.halfSide])
+    raise TypeError(f"cannot grow {type(geom).__name__}")
+
+
+class SweptCertifier:
+    """Padded-geometry interval tests for one ``CollisionChecker`` (same robot, scene and pairs).
+
+    Build with ``SweptCertifier.build(model, geometry_model, counters)`` (``None`` when the robot has a joint other
+    than 1-dof revolute or prismatic). ``free(level, Q)`` tests configurations with the level's padded model;
+    ``max_half_width(level, direction)`` is the largest half-width (fraction of the segment) of an interval that
+    one test of that level certifies.
+
+    A self pair is tested between two dedicated copies of its bodies, each grown only for the joints between it
+    and the pair's common ancestor (moving a common joint moves both rigidly: their distance does not change), so
+    bodies that sit close together (a wrist and its flange) are not grown into each other by the whole arm's lever.
+    """
+
+    def __init__(self, model: pin.Model, gmodel: pin.GeometryModel, items: list[tuple[int, np.ndarray]],
+                 pairs: list[tuple[int, int]], counters: Any, half_widths: tuple[float, ...] = HALF_WIDTHS,
+                 body_lever: dict[int, np.ndarray] | None = None) -> None:
+        #: geometry index (in the checker's model) -> its full lever row, for every moving geometry
+        self.body_lever = dict(body_lever or {})
+        #: (geometry index, lever row used to grow it) of every body of the padded models, and their pairs
+        self.items = [(i, row.copy()) for i, row in items]
+        self.pairs = list(pairs)
+        self.half_widths = tuple(float(c) for c in half_widths)
+        rows = np.array([row for _, row in items]) if items else np.zeros((0, model.nq))
+        lam = rows.sum(axis=1)
+        use = lam > 0
+        self._rows, self._lam = rows[use], lam[use]
+        self._counters = counters
+        # (collision test, and every object it points into: the manager does not keep them alive)
+        self._models: list[tuple[Any, ...]] = []
+        objs = list(gmodel.geometryObjects)
+        for c in self.half_widths:
+            gm = pin.GeometryModel()
+            for i, row in items:
+                g = objs[i]
+                g2 = pin.GeometryObject(g)
+                if row.any():
+                    base, local = self._primitive(g)
+                    g2.geometry = _grown(base, c * float(row.sum()) + PAD_EPS)
+                    g2.placement = g.placement * local
+                gm.addGeometryObject(g2)
+            for a, b in pairs:
+                gm.addCollisionPair(pin.CollisionPair(a, b))
+            gdata = gm.createData()
+            data = model.createData()
+            manager = pin.BroadPhaseManager_NaiveCollisionManager(model, gm, gdata)
+            self._models.append((functools.partial(pin.computeCollisions, model, data, manager), manager, gm, gdata,
+                                 data))
+
+    @staticmethod
+    def _primitive(g: pin.GeometryObject) -> tuple[coal.CollisionGeometry, pin.SE3]:
+        geom = g.geometry
+        if isinstance(geom, coal.BVHModelBase):
+            return enclosing_shape(np.asarray(geom.vertices()))
+        return geom, pin.SE3.Identity()
+
+    @classmethod
+    def build(cls, model: pin.Model, gmodel: pin.GeometryModel, counters: Any,
+              half_widths: tuple[float, ...] = HALF_WIDTHS) -> SweptCertifier | None:
+        """The certifier for a checker's geometry model, or ``None`` if its joints are not all 1-dof."""
+        if model.nq != model.nv or model.nq != model.njoints - 1:
+            return None
+        for j in range(1, model.njoints):
+            short = model.joints[j].shortname()
+            if not (short.startswith("JointModelR") or short.startswith("JointModelP")) or "RUB" in short:
+                return None
+        prismatic = [model.joints[j].shortname().startswith("JointModelP") for j in range(model.njoints)]
+        objs = list(gmodel.geometryObjects)
+        full: dict[int, np.ndarray] = {}
+        for i, g in enumerate(objs):
+            if g.parentJoint == 0:
+                continue
+            geom, local = cls._primitive(g)
+            ext = _extent(geom)
+            if ext is None:
+                return None
+            M = g.placement * local
+            acc = float(np.linalg.norm(M.translation)) + ext  # farthest point from the parent joint's origin
+            row = np.zeros(model.nq)
+            for j in _chain(model, int(g.parentJoint)):
+                row[model.joints[j].idx_q] = 1.0 if prismatic[j] else acc
+                acc += float(np.linalg.norm(model.jointPlacements[j].translation))
+            full[i] = row
+        zero = np.zeros(model.nq)
+        items: list[tuple[int, np.ndarray]] = []
+        slot: dict[tuple[int, bytes], int] = {}
+
+        def item(i: int, row: np.ndarray) -> int:
+            key = (i, row.tobytes())
+            if key not in slot:
+                slot[key] = len(items)
+                items.append((i, row))
+            return slot[key]
+
+        pairs = []
+        for p in gmodel.collisionPairs:
+            a, b = int(p.first), int(p.second)
+            ga, gb = objs[a], objs[b]
+            if ga.parentJoint != 0 and gb.parentJoint != 0:  # a self pair: only the joints below the common ancestor
+                ca, cb = _chain(model, int(ga.parentJoint)), _chain(model, int(gb.parentJoint))
+                common = set(ca) & set(cb)
+                ra, rb = full[a].copy(), full[b].copy()
+                for j in common:
+                    ra[model.joints[j].idx_q] = rb[model.joints[j].idx_q] = 0.0
+                pairs.append((item(a, ra), item(b, rb)))
+            else:
+                pairs.append((item(a, full.get(a, zero)), item(b, full.get(b, zero))))
+        return cls(model, gmodel, items, pairs, counters, half_widths, body_lever=full)
+
+    @property
+    def lever(self) -> np.ndarray:
+        """(grown bodies, nq): each grown body's per-joint displacement bound (m/rad; m/m for prismatic joints)."""
+        return self._rows.copy()
+
+    def spread(self, direction: np.ndarray) -> float:
+        """``max_k lever[k] @ |D| / Lambda_k`` for a segment direction D (rad; at most its max-norm length)."""
+        if self._rows.shape[0] == 0:
+            return 0.0
+        return float(np.max(self._rows @ np.abs(direction) / self._lam))
+
+    def max_half_width(self, level: int, direction: np.ndarray) -> float:
+        """Largest half-width (fraction of the segment q0 -> q0 + direction) of an interval that level certifies."""
+        s = self.spread(direction)
+        return math.inf if s <= 0 else self.half_widths[level] / s
+
+    def free(self, level: int, Q: np.ndarray) -> np.ndarray:
+        """(n,) bool: the level's padded model is collision-free at each row of Q (in-limits rows assumed).
+
+        Each test counts as one configuration check in the checker's counters.
+        """
+        cc = self._models[level][0]
+        n = Q.shape[0]
+        out = np.fromiter((not cc(q, True) for q in Q), dtype=bool, count=n)
+        self._counters.configs += n
+        return out

@@ -1,0 +1,143 @@
+"""The padded-geometry certificate: the displacement bound holds and a padded pass means a free interval."""
+
+from __future__ import annotations
+
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from servoplan.robot.collision import CollisionChecker, CollisionOptions
+from servoplan.robot.model import load_robot
+from servoplan.robot.scene import Obstacle, Pose, Scene, paper_workspace
+from servoplan.robot.swept import enclosing_shape
+
+
+def _surface_points(geom: coal.CollisionGeometry, rng: np.random.Generator) -> np.ndarray:
+    """Points on or inside ``geom`` in its own frame, including its extreme points."""
+    if isinstance(geom, coal.BVHModelBase):
+        return np.asarray(geom.vertices())
+    if isinstance(geom, coal.Box):
+        h = geom.halfSide
+        return np.array([[sx * h[0], sy * h[1], sz * h[2]] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    if isinstance(geom, coal.Capsule | coal.Cylinder):
+        u = rng.normal(size=(32, 3))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        ends = np.array([[0, 0, -geom.halfLength], [0, 0, geom.halfLength]])
+        return np.concatenate([ends[0] + geom.radius * u, ends[1] + geom.radius * u])
+    if isinstance(geom, coal.Sphere):
+        u = rng.normal(size=(32, 3))
+        return geom.radius * u / np.linalg.norm(u, axis=1, keepdims=True)
+    raise AssertionError(type(geom))
+
+
+def _world_points(robot, q: np.ndarray) -> dict[int, np.ndarray]:
+    """Moving geometry index -> its extreme points in the world at ``q``."""
+    model, gm = robot.model, robot.collision_model
+    data, gd = model.createData(), gm.createData()
+    pin.updateGeometryPlacements(model, data, gm, gd, q)
+    out = {}
+    for i, g in enumerate(gm.geometryObjects):
+        if g.parentJoint == 0:
+            continue
+        P = _surface_points(g.geometry, np.random.default_rng(i))
+        M = gd.oMg[i]
+        out[i] = P @ M.rotation.T + M.translation
+    return out
+
+
+def _pair_distances(robot, q: np.ndarray) -> np.ndarray:
+    model, gm = robot.model, robot.collision_model
+    data, gd = model.createData(), gm.createData()
+    pin.computeDistances(model, data, gm, gd, q)
+    return np.array([r.min_distance for r in gd.distanceResults])
+
+
+@pytest.mark.parametrize("name", ["hp20d", "ur5", "panda"])
+def test_displacement_never_exceeds_the_lever_bound(name):
+    robot = load_robot(name)
+    checker = CollisionChecker(robot, Scene())
+    sw = checker.swept_certifier()
+    assert sw is not None
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for _ in range(200):
+        q = robot.random_configurations(rng, 1)[0]
+        d = rng.uniform(-0.3, 0.3, size=robot.nq) * (rng.random(robot.nq) < 0.7)
+        a, b = _world_points(robot, q), _world_points(robot, q + d)
+        for i, A in a.items():
+            moved = float(np.max(np.linalg.norm(b[i] - A, axis=1)))
+            bound = float(sw.body_lever[i] @ np.abs(d))
+            assert moved <= bound + 1e-9, (i, moved, bound)
+            worst = max(worst, moved / max(bound, 1e-12))
+    assert worst > 0.3  # the bound is not vacuous: some motions come close to it
+
+
+@pytest.mark.parametrize("name", ["hp20d", "panda"])
+def test_self_pair_distance_changes_by_at_most_the_pair_bound(name):
+    """A self pair's bodies are grown for the joints below their common ancestor only: check that this bounds the
+    change of their distance (the robot's own pairs come first in the checker's model, in the same order)."""
+    robot = load_robot(name)
+    sw = CollisionChecker(robot, Scene()).swept_certifier()
+    n_self = len(robot.collision_model.collisionPairs)
+    rows = [sw.items[a][1] + sw.items[b][1] for a, b in sw.pairs[:n_self]]
+    rng = np.random.default_rng(5)
+    for _ in range(100):
+        q = robot.random_configurations(rng, 1)[0]
+        d = rng.uniform(-0.2, 0.2, size=robot.nq)
+        change = np.abs(_pair_distances(robot, q + d) - _pair_distances(robot, q))
+        bound = np.array([row @ np.abs(d) for row in rows])
+        assert np.all(change <= bound + 1e-9)
+
+
+def test_enclosing_shape_contains_every_vertex():
+    robot = load_robot("ur5")
+    for g in robot.collision_model.geometryObjects:
+        if not isinstance(g.geometry, coal.BVHModelBase):
+            continue
+        V = np.asarray(g.geometry.vertices())
+        shape, M = enclosing_shape(V)
+        local = (V - M.translation) @ M.rotation  # vertices in the shape's frame
+        if isinstance(shape, coal.Capsule):
+            z = np.clip(local[:, 2], -shape.halfLength, shape.halfLength)
+            dist = np.linalg.norm(local - np.stack([0 * z, 0 * z, z], axis=1), axis=1)
+            assert np.all(dist <= shape.radius + 1e-9)
+        else:
+            assert np.all(np.abs(local) <= shape.halfSide + 1e-9)
+
+
+def _scene_near_arm() -> Scene:
+    obstacles = [Obstacle(name=f"b{i}", shape="box", size=[0.3, 0.3, 0.3], pose=Pose(xyz=xyz))
+                 for i, xyz in enumerate([[0.9, 0.4, 0.9], [0.6, -0.6, 1.3], [1.1, 0.0, 0.3], [-0.5, 0.8, 1.0]])]
+    return Scene(obstacles=obstacles)
+
+
+@pytest.mark.parametrize("name,scene", [("hp20d", "paper"), ("hp20d", "boxes"), ("ur5", "boxes")])
+def test_a_padded_pass_means_the_interval_is_free(name, scene):
+    robot = load_robot(name)
+    sc = paper_workspace() if scene == "paper" else _scene_near_arm()
+    if name == "ur5":
+        sc = Scene(obstacles=[o.model_copy(update={"pose": Pose(xyz=[0.5 * v for v in o.pose.xyz])})
+                              for o in sc.obstacles])
+    checker = CollisionChecker(robot, sc, CollisionOptions(broad_phase=False))
+    sw = checker.swept_certifier()
+    rng = np.random.default_rng(11)
+    passes = fails = 0
+    for _ in range(300):
+        q0 = robot.random_configurations(rng, 1)[0]
+        D = rng.uniform(-0.4, 0.4, size=robot.nq)
+        for level in range(len(sw.half_widths)):
+            tau = min(0.5, sw.max_half_width(level, D))
+            mid = q0 + 0.5 * D
+            if not np.all((mid >= robot.lower) & (mid <= robot.upper)):
+                continue
+            # the interval [0.5 - tau, 0.5 + tau] of q0 -> q0 + D, densely
+            ts = np.linspace(0.5 - tau, 0.5 + tau, 41)
+            Q = q0 + ts[:, None] * D
+            inside = np.all((robot.lower <= Q) & (robot.upper >= Q), axis=1)
+            if sw.free(level, mid[None, :])[0]:
+                passes += 1
+                assert all(checker.is_valid(q) for q in Q[inside])
+            else:
+                fails += 1
+    assert passes > 50 and fails > 50  # both outcomes exercised

@@ -29,7 +29,7 @@ from ompl import base as ob
 from ompl import geometric as og
 
 from servoplan.planners import registry
-from servoplan.planners.lazy_prm import LazyPRM
+from servoplan.planners.lazy_prm import LazyPRM, warm_imports
 from servoplan.planners.ompl_bridge import DEFAULT_STEP, PlanningContext, make_context, path_array
 from servoplan.planners.problem import PlanRequest, PlanResult
 from servoplan.planners.smoothing import path_length, simplify
@@ -137,6 +137,7 @@ class RoadmapCache:
 
 def _build_scene(request: PlanRequest, checker_factory: Callable[..., Any] | None = None,
                  motion_step: float = DEFAULT_STEP) -> _SceneEntry:
+    warm_imports()
     if request.planar:
         from servoplan.robot.planar import PlanarChecker
 

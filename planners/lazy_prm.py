@@ -86,6 +86,8 @@ CHUNK = 64
 #: distance (~98 % of the exact neighbours on a 500-node 6-D roadmap, at a third of the query time); a PRM's
 #: connection rule needs near neighbours, not exactly the nearest
 KNN_EPS = 0.5
+#: Gaussian nodes sampled around a start or goal that has lost all its edges, per enhancement round
+ENDPOINT_NODES = 16
 #: collision seeds kept for the next enhancement (the most recent ones)
 MAX_COLLISION_SEEDS = 64
 HEURISTICS = ("euclidean", "weighted")
@@ -112,6 +114,13 @@ def _csgraph() -> tuple[Any, Any] | None:
     except ImportError:  # pragma: no cover - scipy is a declared dependency
         return None
     return csr_matrix, dijkstra
+
+
+def warm_imports() -> None:
+    """Import scipy's k-d tree and graph search now (~0.2 s once per process), e.g. at scene set-up, so that the
+    first query's time does not include it."""
+    _kdtree()
+    _csgraph()
 
 
 def _num(obj: Any, name: str, lo: float, hi: float, integer: bool = False, lo_open: bool = False) -> None:
@@ -1232,11 +1241,39 @@ class LazyPRM(ob.Planner):
             return np.zeros((0, self._dim))
         return np.asarray(vs, dtype=float).reshape(-1, self._dim)
 
-    def _enhance(self) -> None:
-        """Node enhancement: uniform nodes + Gaussian nodes around collision seeds and obstacle-vertex seeds."""
+    def _degree(self, v: int) -> int:
+        g, ne = self._g, self._g.ne
+        return int(np.count_nonzero(g.ealive[:ne] & ((g.ea[:ne] == v) | (g.eb[:ne] == v))))
+
+    def _reconnect(self, v: int) -> None:
+        """Edges from node ``v`` to its k nearest live nodes within ``range`` that it has never been joined to."""
+        g, k = self._g, self.options.max_nearest_neighbors
+        d = g.metric(g.Q[: g.n], g.Q[v])
+        d[~g.alive[: g.n]] = np.inf
+        d[v] = np.inf
+        picked: list[int] = []
+        for u in np.argsort(d).tolist():
+            if len(picked) >= k or d[u] > self._range:
+                break
+            if min(u, v) * (1 << 31) + max(u, v) not in g.keys:
+                picked.append(u)
+        if picked:
+            g.add_edges(np.full(len(picked), v), np.array(picked))
+
+    def _enhance(self, endpoints: tuple[int, ...] = ()) -> None:
+        """Node enhancement: uniform nodes + Gaussian nodes around collision seeds and obstacle-vertex seeds.
+
+        An endpoint (start or goal) whose every edge was removed also gets Gaussian nodes around it, and is then
+        joined to its nearest nodes it has not been joined to before: otherwise a goal in a tight spot (a grasp
+        pose near a table) stays isolated while the roadmap grows elsewhere (new nodes join their own k nearest).
+        """
         o, rng = self.options, self._rng
         sigma = o.seed_spread * (self._upper - self._lower)
         batches: list[tuple[str, np.ndarray]] = []
+        isolated = [v for v in endpoints if self._degree(v) == 0]
+        if isolated:
+            X = np.repeat(self._g.Q[isolated], ENDPOINT_NODES, axis=0)
+            batches.append(("endpoint", X + rng.normal(0.0, 1.0, X.shape) * sigma))
         if o.enhance_uniform:
             batches.append(("uniform", rng.uniform(self._lower, self._upper, size=(o.enhance_uniform, self._dim))))
         if o.collision_seeds and o.nodes_per_seed and self._collision_seeds:
@@ -1260,6 +1297,8 @@ class LazyPRM(ob.Planner):
         if batches:
             total = sum(X.shape[0] for _, X in batches)
             self._connect(np.arange(self._g.n - total, self._g.n))
+        for v in isolated:
+            self._reconnect(v)
         self.stats.enhancements += 1
 
     def _status(self, kind: Any, name: str) -> ob.PlannerStatus:
@@ -1341,7 +1380,7 @@ class LazyPRM(ob.Planner):
                 return self._status(_PS.TIMEOUT, "TIMEOUT")
             if path is None:
                 te = time.perf_counter()
-                self._enhance()
+                self._enhance((s, t))
                 st.enhancement_s += time.perf_counter() - te
                 self._emit_roadmap()
                 continue

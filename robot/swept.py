@@ -17,8 +17,9 @@ Padded models. Level l grows each moving geometry k by ``pad_k = c_l * Lambda_k`
 qualifies when ``tau * lever[k] @ |D| <= c_l * Lambda_k`` for every k, i.e. ``tau <= c_l / spread(D)`` with
 ``spread(D) = max_k lever[k] @ |D| / Lambda_k`` (<= the max-norm length of D; smaller when the motion is in the
 wrist). Grown shapes: sphere and capsule radius + pad, box and cylinder extents + 2 pad (they contain the shape's
-Minkowski sum with a ball of radius pad); a mesh is first replaced by an enclosing capsule or box fitted to its
-vertices (whichever has the smaller volume), then grown the same way. Obstacles, the floor and world-fixed
+Minkowski sum with a ball of radius pad); a mesh is first replaced by enclosing capsules or boxes (whichever has
+the smaller volume) of slabs along its principal axis, a long capsule by shorter ones, each piece with its own
+lever, then grown the same way. Obstacles, the floor and world-fixed
 robot geometry are not grown (they do not move). Same collision pairs as the checker.
 
 Conventions: radians, metres; configurations (nq,), batches (n, nq).
@@ -38,6 +39,9 @@ import pinocchio as pin
 HALF_WIDTHS = (0.02, 0.005)
 #: extra pad (m) on every grown shape: floating-point slack of the placement computations
 PAD_EPS = 1e-6
+#: meshes and capsules longer than this (m) are cut into pieces of about this length, at most ``MAX_PIECES``
+PIECE_LENGTH = 0.15
+MAX_PIECES = 4
 
 
 def _chain(model: pin.Model, joint: int) -> list[int]:
@@ -113,6 +117,61 @@ def _grown(geom: coal.CollisionGeometry, pad: float) -> coal.CollisionGeometry:
     raise TypeError(f"cannot grow {type(geom).__name__}")
 
 
+def mesh_pieces(vertices: np.ndarray, triangles: np.ndarray, piece_length: float = PIECE_LENGTH,
+                max_pieces: int = MAX_PIECES) -> list[tuple[coal.CollisionGeometry, pin.SE3]]:
+    """Enclosing shapes of a mesh cut into slabs along its principal axis (their union contains the mesh).
+
+    A long link gets several pieces so that the part near its joint is grown by its own small lever, not by the
+    far end's. Each slab's shape encloses the vertices in the (closed) slab plus the points where triangle edges
+    cross the slab's planes: a triangle's part inside a slab is the convex hull of exactly those points.
+    """
+    V = np.asarray(vertices, dtype=float).reshape(-1, 3)
+    T = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    _, _, Vt = np.linalg.svd(V - V.mean(axis=0), full_matrices=False)
+    s = V @ Vt[0]
+    lo, hi = float(s.min()), float(s.max())
+    k = int(min(max_pieces, max(1, math.ceil((hi - lo) / piece_length))))
+    if k == 1 or T.size == 0:
+        return [enclosing_shape(V)]
+    cuts = np.linspace(lo, hi, k + 1)
+    E = np.concatenate([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]])
+    sa, sb = s[E[:, 0]], s[E[:, 1]]
+    crossings: list[np.ndarray] = []
+    for b in cuts[1:-1]:
+        x = (sa - b) * (sb - b) < 0
+        t = (b - sa[x]) / (sb[x] - sa[x])
+        crossings.append(V[E[x, 0]] + t[:, None] * (V[E[x, 1]] - V[E[x, 0]]))
+    out = []
+    for j in range(k):
+        pts = [V[(s >= cuts[j]) & (s <= cuts[j + 1])]]
+        if j > 0:
+            pts.append(crossings[j - 1])
+        if j < k - 1:
+            pts.append(crossings[j])
+        P = np.concatenate(pts)
+        if P.shape[0]:
+            out.append(enclosing_shape(P))
+    return out
+
+
+def _pieces(g: pin.GeometryObject, split: bool = True) -> list[tuple[coal.CollisionGeometry, pin.SE3]]:
+    """Primitive pieces (shape, placement in the geometry's frame) whose union contains ``g``'s geometry (one
+    enclosing piece when ``split`` is false)."""
+    geom = g.geometry
+    if isinstance(geom, coal.BVHModelBase):
+        if not split:
+            return [enclosing_shape(np.asarray(geom.vertices()))]
+        T = np.array([[geom.tri_indices(i)[k] for k in range(3)] for i in range(geom.num_tris)], dtype=np.int64)
+        return mesh_pieces(np.asarray(geom.vertices()), T)
+    if split and isinstance(geom, coal.Capsule) and 2 * geom.halfLength > PIECE_LENGTH:
+        k = int(min(MAX_PIECES, math.ceil(2 * geom.halfLength / PIECE_LENGTH)))
+        h = geom.halfLength / k  # k capsules of half-length h end to end: exactly the original's union
+        return [(coal.Capsule(geom.radius, 2 * h), pin.SE3(np.eye(3), np.array([0.0, 0.0, -geom.halfLength
+                                                                               + (2 * j + 1) * h])))
+                for j in range(k)]
+    return [(geom, pin.SE3.Identity())]
+
+
 class SweptCertifier:
     """Padded-geometry interval tests for one ``CollisionChecker`` (same robot, scene and pairs).
 
@@ -121,21 +180,23 @@ class SweptCertifier:
     ``max_half_width(level, direction)`` is the largest half-width (fraction of the segment) of an interval that
     one test of that level certifies.
 
-    A self pair is tested between two dedicated copies of its bodies, each grown only for the joints between it
-    and the pair's common ancestor (moving a common joint moves both rigidly: their distance does not change), so
-    bodies that sit close together (a wrist and its flange) are not grown into each other by the whole arm's lever.
+    For the obstacle pairs each moving geometry is replaced by primitive pieces (``_pieces``: long capsules and
+    meshes are cut along their axis), each grown by its own lever. A self pair is tested between dedicated
+    copies of its two bodies (one enclosing shape each), each grown only for the joints between it and the
+    pair's common ancestor (moving a common joint moves both rigidly: their distance does not change), so bodies
+    that sit close together (a wrist and its flange) are not grown into each other by the whole arm's lever.
     """
 
-    def __init__(self, model: pin.Model, gmodel: pin.GeometryModel, items: list[tuple[int, np.ndarray]],
+    def __init__(self, model: pin.Model, gmodel: pin.GeometryModel, items: list[tuple[int, Any, pin.SE3, np.ndarray]],
                  pairs: list[tuple[int, int]], counters: Any, half_widths: tuple[float, ...] = HALF_WIDTHS,
                  body_lever: dict[int, np.ndarray] | None = None) -> None:
-        #: geometry index (in the checker's model) -> its full lever row, for every moving geometry
+        #: geometry index (in the checker's model) -> the lever row bounding every piece of it (moving geometry)
         self.body_lever = dict(body_lever or {})
         #: (geometry index, lever row used to grow it) of every body of the padded models, and their pairs
-        self.items = [(i, row.copy()) for i, row in items]
+        self.items = [(i, row.copy()) for i, _, _, row in items]
         self.pairs = list(pairs)
         self.half_widths = tuple(float(c) for c in half_widths)
-        rows = np.array([row for _, row in items]) if items else np.zeros((0, model.nq))
+        rows = np.array([row for *_, row in items]) if items else np.zeros((0, model.nq))
         lam = rows.sum(axis=1)
         use = lam > 0
         self._rows, self._lam = rows[use], lam[use]
@@ -145,12 +206,11 @@ class SweptCertifier:
         objs = list(gmodel.geometryObjects)
         for c in self.half_widths:
             gm = pin.GeometryModel()
-            for i, row in items:
+            for i, shape, local, row in items:
                 g = objs[i]
                 g2 = pin.GeometryObject(g)
                 if row.any():
-                    base, local = self._primitive(g)
-                    g2.geometry = _grown(base, c * float(row.sum()) + PAD_EPS)
+                    g2.geometry = _grown(shape, c * float(row.sum()) + PAD_EPS)
                     g2.placement = g.placement * local
                 gm.addGeometryObject(g2)
             for a, b in pairs:
@@ -160,13 +220,6 @@ class SweptCertifier:
             manager = pin.BroadPhaseManager_NaiveCollisionManager(model, gm, gdata)
             self._models.append((functools.partial(pin.computeCollisions, model, data, manager), manager, gm, gdata,
                                  data))
-
-    @staticmethod
-    def _primitive(g: pin.GeometryObject) -> tuple[coal.CollisionGeometry, pin.SE3]:
-        geom = g.geometry
-        if isinstance(geom, coal.BVHModelBase):
-            return enclosing_shape(np.asarray(geom.vertices()))
-        return geom, pin.SE3.Identity()
 
     @classmethod
     def build(cls, model: pin.Model, gmodel: pin.GeometryModel, counters: Any,
@@ -180,12 +233,15 @@ class SweptCertifier:
                 return None
         prismatic = [model.joints[j].shortname().startswith("JointModelP") for j in range(model.njoints)]
         objs = list(gmodel.geometryObjects)
-        full: dict[int, np.ndarray] = {}
-        for i, g in enumerate(objs):
-            if g.parentJoint == 0:
-                continue
-            geom, local = cls._primitive(g)
-            ext = _extent(geom)
+        zero = np.zeros(model.nq)
+        # per geometry: (shape, placement in the geometry frame, full lever row) of each piece, for the obstacle
+        # pairs; one enclosing shape per body for the self pairs (they rarely touch: fewer, bigger bodies suffice)
+        pieces: dict[int, list[tuple[Any, pin.SE3, np.ndarray]]] = {}
+        whole: dict[int, list[tuple[Any, pin.SE3, np.ndarray]]] = {}
+        body_lever: dict[int, np.ndarray] = {}
+
+        def lever(g: pin.GeometryObject, shape: Any, local: pin.SE3) -> np.ndarray | None:
+            ext = _extent(shape)
             if ext is None:
                 return None
             M = g.placement * local
@@ -194,32 +250,50 @@ class SweptCertifier:
             for j in _chain(model, int(g.parentJoint)):
                 row[model.joints[j].idx_q] = 1.0 if prismatic[j] else acc
                 acc += float(np.linalg.norm(model.jointPlacements[j].translation))
-            full[i] = row
-        zero = np.zeros(model.nq)
-        items: list[tuple[int, np.ndarray]] = []
-        slot: dict[tuple[int, bytes], int] = {}
+            return row
 
-        def item(i: int, row: np.ndarray) -> int:
-            key = (i, row.tobytes())
+        for i, g in enumerate(objs):
+            if g.parentJoint == 0:
+                pieces[i] = whole[i] = [(g.geometry, pin.SE3.Identity(), zero)]
+                continue
+            for target, split in ((pieces, True), (whole, False)):
+                parts = []
+                for shape, local in _pieces(g, split):
+                    row = lever(g, shape, local)
+                    if row is None:
+                        return None
+                    parts.append((shape, local, row))
+                target[i] = parts
+            body_lever[i] = np.max([row for *_, row in pieces[i] + whole[i]], axis=0)
+        items: list[tuple[int, Any, pin.SE3, np.ndarray]] = []
+        slot: dict[tuple[int, int, bool, bytes], int] = {}
+
+        def item(i: int, k: int, split: bool, row: np.ndarray) -> int:
+            key = (i, k, split, row.tobytes())
             if key not in slot:
+                shape, local, _ = (pieces if split else whole)[i][k]
                 slot[key] = len(items)
-                items.append((i, row))
+                items.append((i, shape, local, row))
             return slot[key]
 
         pairs = []
         for p in gmodel.collisionPairs:
             a, b = int(p.first), int(p.second)
             ga, gb = objs[a], objs[b]
-            if ga.parentJoint != 0 and gb.parentJoint != 0:  # a self pair: only the joints below the common ancestor
-                ca, cb = _chain(model, int(ga.parentJoint)), _chain(model, int(gb.parentJoint))
-                common = set(ca) & set(cb)
-                ra, rb = full[a].copy(), full[b].copy()
-                for j in common:
-                    ra[model.joints[j].idx_q] = rb[model.joints[j].idx_q] = 0.0
-                pairs.append((item(a, ra), item(b, rb)))
-            else:
-                pairs.append((item(a, full.get(a, zero)), item(b, full.get(b, zero))))
-        return cls(model, gmodel, items, pairs, counters, half_widths, body_lever=full)
+            common: set[int] = set()
+            split = not (ga.parentJoint != 0 and gb.parentJoint != 0)
+            if not split:  # a self pair: only the joints below the common ancestor
+                common = set(_chain(model, int(ga.parentJoint))) & set(_chain(model, int(gb.parentJoint)))
+            idx = [model.joints[j].idx_q for j in common]
+            src = pieces if split else whole
+            for ka, (_, _, ra) in enumerate(src[a]):
+                ra = ra.copy()
+                ra[idx] = 0.0
+                for kb, (_, _, rb) in enumerate(src[b]):
+                    rb = rb.copy()
+                    rb[idx] = 0.0
+                    pairs.append((item(a, ka, split, ra), item(b, kb, split, rb)))
+        return cls(model, gmodel, items, pairs, counters, half_widths, body_lever=body_lever)
 
     @property
     def lever(self) -> np.ndarray:

@@ -102,3 +102,13 @@ def test_summary_and_targets_from_rows() -> None:
     assert verdicts["Lazy PRM solves >= 95 % of the problems"] is False
     assert verdicts["ur5: Lazy PRM solves >= RRTConnect on every scenario"] is True
     assert verdicts["ur5: Lazy PRM median <= RRTConnect median"] is True
+
+
+def test_a_goal_in_a_tight_spot_is_reached(scenes: FastScenes) -> None:
+    """Panda table_pick 0003: every first edge to the goal (a grasp near the table) collides; before endpoint
+    reconnection the planner grew 20 000 nodes elsewhere and timed out after 10 s (now ~0.1 s)."""
+    data, base = load_problem(MBM, "panda", "table_pick", "0003")
+    req = PlanRequest.from_json({**data, **planner_fields("lazyprm", 5.0, 1000)}, base_dir=base)
+    res = plan(req, cache=scenes.cache())
+    assert res.status == "SUCCESS", res.message
+    assert res.stats["enhancements"] >= 1

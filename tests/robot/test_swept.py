@@ -73,21 +73,54 @@ def test_displacement_never_exceeds_the_lever_bound(name):
     assert worst > 0.3  # the bound is not vacuous: some motions come close to it
 
 
-@pytest.mark.parametrize("name", ["hp20d", "panda"])
+@pytest.mark.parametrize("name", ["hp20d", "panda", "ur5"])
 def test_self_pair_distance_changes_by_at_most_the_pair_bound(name):
-    """A self pair's bodies are grown for the joints below their common ancestor only: check that this bounds the
-    change of their distance (the robot's own pairs come first in the checker's model, in the same order)."""
+    """A self pair's pieces are grown for the joints below their common ancestor only: check that this bounds the
+    change of the pair's distance (the robot's own pairs come first in the checker's model, in the same order)."""
     robot = load_robot(name)
     sw = CollisionChecker(robot, Scene()).swept_certifier()
-    n_self = len(robot.collision_model.collisionPairs)
-    rows = [sw.items[a][1] + sw.items[b][1] for a, b in sw.pairs[:n_self]]
+    gm = robot.collision_model
+    rows: dict[tuple[int, int], list[np.ndarray]] = {}
+    for x, y in sw.pairs:
+        (ia, ra), (ib, rb) = sw.items[x], sw.items[y]
+        rows.setdefault((ia, ib), []).append(ra + rb)
     rng = np.random.default_rng(5)
     for _ in range(100):
         q = robot.random_configurations(rng, 1)[0]
         d = rng.uniform(-0.2, 0.2, size=robot.nq)
         change = np.abs(_pair_distances(robot, q + d) - _pair_distances(robot, q))
-        bound = np.array([row @ np.abs(d) for row in rows])
-        assert np.all(change <= bound + 1e-9)
+        for k, p in enumerate(gm.collisionPairs):
+            bound = max(float(row @ np.abs(d)) for row in rows[(p.first, p.second)])
+            assert change[k] <= bound + 1e-9
+
+
+def test_mesh_pieces_contain_every_surface_point():
+    """Points sampled on the triangles (not only the vertices) of each UR5 mesh lie in one of its pieces."""
+    from servoplan.robot.swept import mesh_pieces
+
+    robot = load_robot("ur5")
+    rng = np.random.default_rng(2)
+    counts = []
+    for g in robot.collision_model.geometryObjects:
+        geom = g.geometry
+        if not isinstance(geom, coal.BVHModelBase):
+            continue
+        V = np.asarray(geom.vertices())
+        T = np.array([[geom.tri_indices(i)[k] for k in range(3)] for i in range(geom.num_tris)])
+        w = rng.dirichlet(np.ones(3), size=T.shape[0])
+        P = np.einsum("tk,tkd->td", w, V[T])  # one random point on each triangle
+        inside = np.zeros(P.shape[0], dtype=bool)
+        pieces = mesh_pieces(V, T)
+        counts.append(len(pieces))
+        for shape, M in pieces:
+            local = (P - M.translation) @ M.rotation
+            if isinstance(shape, coal.Capsule):
+                z = np.clip(local[:, 2], -shape.halfLength, shape.halfLength)
+                inside |= np.linalg.norm(local - np.stack([0 * z, 0 * z, z], axis=1), axis=1) <= shape.radius + 1e-9
+            else:
+                inside |= np.all(np.abs(local) <= shape.halfSide + 1e-9, axis=1)
+        assert inside.all(), g.name
+    assert max(counts) >= 3 and min(counts) == 1  # the long links were cut, the short ones were not
 
 
 def test_enclosing_shape_contains_every_vertex():

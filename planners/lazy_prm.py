@@ -838,19 +838,21 @@ class LazyPRM(ob.Planner):
         colliding point walking along the path). Returns whether the candidate itself failed.
         """
         g = self._g
-        todo = [(e, fw) for e, fw in pedges if not g.eexact[e]]
-        on_path = {e for e, _ in pedges}
+        PE = np.array([e for e, _ in pedges], dtype=np.int64)
+        PF = np.array([fw for _, fw in pedges], dtype=bool)
+        keep = ~g.eexact[PE]
+        E, F = PE[keep], PF[keep]
         if self.options.exact_neighbourhood:
             ne = g.ne
             on = np.zeros(g.n, dtype=bool)
             on[path] = True
             a, b = g.ea[:ne], g.eb[:ne]
-            near = np.nonzero(g.ealive[:ne] & ~g.eexact[:ne] & (on[a] | on[b]))[0]
-            todo += [(e, bool(on[g.ea[e]])) for e in near.tolist() if e not in on_path]
-        if not todo and not unchecked:
+            near_mask = g.ealive[:ne] & ~g.eexact[:ne] & (on[a] | on[b])
+            near_mask[PE] = False
+            near = np.nonzero(near_mask)[0]
+            E, F = np.concatenate([E, near]), np.concatenate([F, on[a[near]]])
+        if not E.size and not unchecked:
             return False
-        E = np.array([e for e, _ in todo], dtype=np.int64)
-        F = np.array([fw for _, fw in todo], dtype=bool)
         src = np.where(F, g.ea[E], g.eb[E])
         dst = np.where(F, g.eb[E], g.ea[E])
         res = self._validity.exact_nodes_and_edges(g.Q[unchecked], g.Q[src], g.Q[dst])
@@ -863,14 +865,15 @@ class LazyPRM(ob.Planner):
             else:
                 st.removed_edges += g.remove_node(v)
                 st.removed_nodes += 1
-        for i, (e, good) in enumerate(zip(E.tolist(), edge_ok.tolist(), strict=True)):
-            if not g.ealive[e]:
-                continue  # went with an invalid node
-            if good:
-                g.eexact[e] = True
-                g.estate[e] = VALID
-                g.estep[e] = 0.0
-            elif e in on_path:
+        live = g.ealive[E]  # not gone with an invalid node
+        ok = E[edge_ok & live]
+        g.eexact[ok] = True
+        g.estate[ok] = VALID
+        g.estep[ok] = 0.0
+        on_path = set(PE.tolist())
+        for i in np.nonzero(~edge_ok & live)[0].tolist():
+            e = int(E[i])
+            if e in on_path:
                 failed = True
                 self._drop_edge(e, hits[i].copy(), st)
             else:

@@ -411,10 +411,8 @@ class _Graph:
         """Add undirected edges (skipping existing ones); returns the new edge ids."""
         A = np.asarray(A, dtype=np.int64)
         B = np.asarray(B, dtype=np.int64)
-        lo, hi = np.minimum(A, B), np.maximum(A, B)
-        keys = lo * (1 << 31) + hi
-        keys, first = np.unique(keys, return_index=True)
-        lo, hi = lo[first], hi[first]
+        keys = np.unique(np.minimum(A, B) * (1 << 31) + np.maximum(A, B))  # sorted, without duplicates
+        lo, hi = keys >> 31, keys & ((1 << 31) - 1)
         if len(self.keys):
             fresh = self.keys.fresh(keys)
             lo, hi, keys = lo[fresh], hi[fresh], keys[fresh]

@@ -22,7 +22,8 @@ WORKDIR /src
 
 # dependencies first (their layer survives source edits): the list is read from pyproject.toml
 COPY pyproject.toml README.md ./
-RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" \
+# (+ the 'scale' extra: Dramatiq/Redis and psycopg, so the same image runs `servoplan worker` in compose.yaml)
+RUN python -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; print('\n'.join(p['dependencies'] + p['optional-dependencies']['scale']))" \
         > /tmp/requirements.txt \
     && pip install --no-cache-dir -r /tmp/requirements.txt \
     && rm /tmp/requirements.txt

@@ -175,25 +175,40 @@ def _install_handlers(app: FastAPI) -> None:
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The servoplan HTTP application for ``settings`` (``Settings()`` from the environment if omitted).
 
-    The lifespan opens the SQLite store (marking jobs left running by a dead process ``ABORTED``), starts the
-    worker pool and, when ``settings.viewer`` is set, the viewer; all three are stopped on shutdown.
+    The lifespan opens the store (SQLite in ``data_dir`` or ``settings.database_url``), starts the job runner
+    (the local worker pool, marking jobs left running by a dead process ``ABORTED``; or, with
+    ``settings.queue_url``, the distributed queue of ``servoplan.service.queue``) and, when ``settings.viewer``
+    is set, the viewer; all three are stopped on shutdown.
     """
     settings = settings if settings is not None else Settings()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        store = Store(settings.db_path)
-        aborted = store.recover()
-        if aborted:
-            log.warning("%d job(s) left running by the previous process marked ABORTED", aborted)
-        jobs = JobManager(workers=settings.workers, queue_size=settings.queue_size, store=store,
-                          cancel_grace_s=settings.cancel_grace_s, retry_after_s=settings.retry_after_s)
+        store = Store(settings.store_target)
+        jobs: Any
+        if settings.queue_url:
+            from servoplan.service.queue import QueueJobManager
+
+            # jobs belong to the shared queue: a restarting replica must not abort what other workers run
+            # (lost jobs are found by their expired lease instead, see Store.reap); only jobs an embedded
+            # service left without a lease are aborted
+            aborted = store.recover(unleased_before=time.time() - 60.0)
+            if aborted:
+                log.warning("%d job(s) left by an embedded service (no queue lease) marked ABORTED", aborted)
+            jobs = QueueJobManager(settings, store)
+        else:
+            aborted = store.recover()
+            if aborted:
+                log.warning("%d job(s) left running by the previous process marked ABORTED", aborted)
+            jobs = JobManager(workers=settings.workers, queue_size=settings.queue_size, store=store,
+                              cancel_grace_s=settings.cancel_grace_s, retry_after_s=settings.retry_after_s)
         jobs.start()
         app.state.store = store
         app.state.schema_version = store.version()
         app.state.jobs = jobs
         app.state.viewer = _start_viewer(settings) if settings.viewer else None
-        log.info("service ready", extra={"data_dir": str(settings.data_dir), "workers": settings.workers})
+        log.info("service ready", extra={"store": store.where, "workers": settings.workers,
+                                         "queue": "local pool" if not settings.queue_url else settings.queue_name})
         try:
             yield
         finally:

@@ -34,7 +34,8 @@ async def get_store(request: Request) -> Store:
 
 
 async def get_jobs(request: Request) -> JobManager:
-    """The app's worker pool (started in the lifespan)."""
+    """The app's job runner (started in the lifespan): the local ``JobManager`` or, with a queue URL, a
+    ``servoplan.service.queue.QueueJobManager`` with the same interface."""
     return request.app.state.jobs
 
 

@@ -14,6 +14,9 @@ The progress protocol a job function sees (``events``), shared with the planners
 - ``should_stop() -> bool``: polled by the job; true once the job was cancelled or ran over its time.
 
 Messages travel worker -> parent over one pipe per worker (a killed worker cannot corrupt a shared queue).
+
+This is the embedded job runner. Scaled out (``SERVOPLAN_QUEUE_URL``), ``service/queue.py`` sends jobs to a
+Redis queue and ``service/worker.py`` (``servoplan worker``) runs them in this same pool on other hosts.
 """
 
 from __future__ import annotations
@@ -222,6 +225,18 @@ def _job_sleep(payload: dict, events: JobEvents, should_stop: Callable[[], bool]
     return {"status": "DONE", "steps_done": steps, "pid": os.getpid(), "worker": state.index}
 
 
+def _job_bench_cell(payload: dict, events: JobEvents, should_stop: Callable[[], bool], state: WorkerState) -> dict:
+    """One cell of a benchmark grid (``servoplan.service.fanout``): ``{"problem": <plan request>, "label": str}``
+    planned cold through ``planners.bench.common.run_plan``; the ``Run`` record as JSON."""
+    import dataclasses
+
+    from servoplan.planners.bench.common import run_plan
+
+    events.progress("bench_cell", 0.0)
+    run = run_plan(payload["problem"], label=payload.get("label"))
+    return {"status": run.status, "run": dataclasses.asdict(run)}
+
+
 #: job kind -> function(payload, events, should_stop, state) -> JSON result
 KINDS: dict[str, Callable[..., dict]] = {
     "plan": _job_plan,
@@ -229,6 +244,7 @@ KINDS: dict[str, Callable[..., dict]] = {
     "servo": _job_servo,
     "mission": _job_mission,
     "sleep": _job_sleep,
+    "bench_cell": _job_bench_cell,
 }
 
 
@@ -250,7 +266,10 @@ def worker_main(index: int, tasks: Connection, out: Connection, cancel_seq: Any,
 
     def send(msg: tuple) -> None:
         with send_lock:
-            out.send(msg)
+            try:
+                out.send(msg)
+            except (BrokenPipeError, ConnectionResetError, EOFError):
+                os._exit(0)  # the parent is gone (killed): nobody wants this task's result any more
 
     _prewarm()
     send(("ready", os.getpid()))
@@ -347,11 +366,15 @@ class JobManager:
     queue_size : tasks that may wait for a worker; one more raises ``Busy`` (HTTP 503).
     store : a ``Store`` for persisted jobs (``None``: synchronous tasks only).
     cancel_grace_s : seconds a cancelled/overdue task has to stop by itself before its worker is killed.
+    retry_after_s : the Retry-After (s) a ``Busy`` message suggests.
+    reserve_sync : keep the last idle worker for synchronous calls (the service); a queue worker
+        (``servoplan worker``) runs only jobs and turns this off.
     """
 
     def __init__(self, workers: int = 2, queue_size: int = 100, store: Any = None, cancel_grace_s: float = 2.0,
-                 retry_after_s: int = 2) -> None:
+                 retry_after_s: int = 2, reserve_sync: bool = True) -> None:
         self.n_workers = workers
+        self.reserve_sync = reserve_sync
         self.queue_size = queue_size
         self.store = store
         self.cancel_grace_s = cancel_grace_s
@@ -517,7 +540,7 @@ class JobManager:
             if task is None:
                 running_jobs = sum(1 for w in self._workers if w.task is not None and w.task.job_id is not None)
                 usable = sum(1 for w in self._workers if not w.dead)
-                if usable > 1 and running_jobs >= usable - 1:
+                if self.reserve_sync and usable > 1 and running_jobs >= usable - 1:
                     return
                 task = self._pending[0]
             worker = next((w for w in idle if w.affinity == task.affinity), None)

@@ -44,6 +44,29 @@ class Settings(BaseSettings):
     viewer: bool = Field(False, description="start the viser viewer in the lifespan (servoplan serve turns it on)")
     viewer_host: str | None = Field(None, description="viewer bind address (default: host)")
     viewer_port: int = Field(8080, ge=0, le=65535, description="viewer port")
+    # scale-out (docs/scale-out.md): unset = the embedded default (SQLite in data_dir, local worker pool)
+    database_url: str | None = Field(
+        None, description="SQLAlchemy URL of the store (sqlite:///file or postgresql+psycopg://user@host/db); "
+        "default: the SQLite file in data_dir"
+    )
+    queue_url: str | None = Field(
+        None, description="redis://host:port/db of the shared job queue (Dramatiq on Redis); jobs (/servo, "
+        "/missions) then run on `servoplan worker` processes; unset = the local worker pool"
+    )
+    queue_name: str = Field("servoplan", min_length=1, max_length=64, description="queue (and Redis namespace) name")
+    lease_s: float = Field(15.0, ge=0.5, le=3600, description="a worker's hold on a running job; renewed every "
+                           "lease_s/5 s, a job whose lease ran out lost its worker and is retried or failed")
+    max_attempts: int = Field(2, ge=1, le=100, description="runs of a job whose worker died before it is FAILED")
+    requeue_after_s: float = Field(600.0, ge=1, le=86_400, description="a job queued this long is sent again "
+                                   "(in case its message was lost with a broker); duplicates are dropped")
+    reap_interval_s: float = Field(1.0, ge=0.1, le=600, description="seconds between two checks for lost jobs")
+
+    @field_validator("queue_url")
+    @classmethod
+    def _queue_scheme(cls, v: str | None) -> str | None:
+        if v is not None and not v.startswith(("redis://", "rediss://", "unix://")):
+            raise ValueError("SERVOPLAN_QUEUE_URL must be a redis:// (or rediss://, unix://) URL")
+        return v
 
     @field_validator("api_key")
     @classmethod
@@ -64,3 +87,8 @@ class Settings(BaseSettings):
     def db_path(self) -> Path:
         """The SQLite file inside ``data_dir``."""
         return self.data_dir / "servoplan.sqlite3"
+
+    @property
+    def store_target(self) -> str | Path:
+        """What ``Store`` opens: ``database_url`` if set, else the SQLite file in ``data_dir``."""
+        return self.database_url or self.db_path

@@ -19,7 +19,7 @@ from servoplan import __version__
 from servoplan.errors import EXIT_BAD_REQUEST, ServoplanError
 
 #: sub-commands in the order ``--help`` lists them
-COMMANDS = ["plan", "check", "servo", "mission", "bench", "serve", "demo", "urdf", "srdf", "ik"]
+COMMANDS = ["plan", "check", "servo", "mission", "bench", "serve", "worker", "demo", "urdf", "srdf", "ik"]
 
 EXAMPLES = """examples:
   servoplan plan problem.json                     plan with the Lazy PRM, print the result JSON
@@ -29,6 +29,7 @@ EXAMPLES = """examples:
   servoplan mission mission.json                  plan -> execute -> servo, with recovery
   servoplan bench checker --quick                 collision-checker micro-benchmark
   servoplan serve --port 8000                     HTTP service + viewer
+  servoplan worker --queue-url redis://host:6379/0 --database-url postgresql://...   run queued jobs
   servoplan urdf hp20d > hp20d.urdf               the URDF the checker uses
 """
 

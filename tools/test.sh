@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The whole suite, as `make test` runs it: ruff, pytest (real OMPL, Pinocchio/coal, uvicorn, headless
 # Chromium), then the container smoke test (podman build + run of the Dockerfile, GET /health).
-# Installs the system pieces the tests need when missing (Debian chromium; podman via container-smoke).
+# Installs the system pieces the tests need when missing (Debian chromium, redis-server, postgresql; podman via
+# container-smoke).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
@@ -12,6 +13,18 @@ if [ ! -x /usr/lib/chromium/chromium ]; then
       >/tmp/servoplan-apt.log 2>&1 || { echo "could not install chromium (see /tmp/servoplan-apt.log)" >&2; exit 1; }
   else
     echo "chromium missing and not root: the viewer's browser tests will fail" >&2
+  fi
+fi
+
+# the scale-out tests run real Redis and PostgreSQL servers on loopback ports (tests/service/test_queue.py)
+if [ ! -x /usr/bin/redis-server ] || ! ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ]; then
+    echo "installing Debian redis-server and postgresql for the scale-out tests..." >&2
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+        redis-server postgresql) >/tmp/servoplan-apt-scale.log 2>&1 \
+      || { echo "could not install redis-server/postgresql (see /tmp/servoplan-apt-scale.log)" >&2; exit 1; }
+  else
+    echo "redis-server/postgresql missing and not root: the scale-out tests will skip (fail with CI=true)" >&2
   fi
 fi
 

@@ -14,6 +14,8 @@ EPILOG = """examples:
   servoplan bench 6d --quick           the paper's HP20D experiment (Figs. 9-11), small subset
   servoplan bench compare              Lazy PRM vs OMPL planners on seeded HP20D/UR5 problems
   servoplan bench ibvs                 ViSP's IBVS tutorial cases, rolls, full-pipeline starts
+  servoplan bench queue                missions per minute through the Redis queue, 1 vs 2 workers
+  servoplan bench grid --queue redis://... --database-url postgresql://...   a planner grid fanned out
 """
 
 #: bench name -> module implementing it
@@ -26,6 +28,8 @@ BENCHES = {
     "ibvs": "servoplan.vision.bench_ibvs",
     "mission": "servoplan.bench_mission",
     "service": "servoplan.service.bench",
+    "queue": "servoplan.service.bench_queue",
+    "grid": "servoplan.service.bench_grid",
 }
 
 

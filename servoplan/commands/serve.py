@@ -52,9 +52,22 @@ def run(args: argparse.Namespace) -> int:
     if settings.viewer:
         vhost = settings.viewer_host or shown
         sys.stderr.write(f"servoplan viewer:  http://{vhost}:{settings.viewer_port}  (also GET /viewer)\n")
-    sys.stderr.write(f"data: {settings.db_path}\n")
+    sys.stderr.write(f"data: {_redacted(str(settings.store_target))}\n")
+    if settings.queue_url:
+        sys.stderr.write(f"queue: {_redacted(settings.queue_url)} (jobs run on `servoplan worker` processes)\n")
     sys.stderr.flush()
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_config=None, access_log=False,
                             lifespan="on", timeout_graceful_shutdown=5)
     uvicorn.Server(config).run()
     return 0
+
+
+def _redacted(url: str) -> str:
+    """``url`` with any password replaced by ``***`` (the store or queue URL printed at start-up)."""
+    from urllib.parse import urlsplit, urlunsplit
+
+    parts = urlsplit(url)
+    if parts.password is None:
+        return url
+    netloc = parts.netloc.replace(f":{parts.password}@", ":***@", 1)
+    return urlunsplit(parts._replace(netloc=netloc))

@@ -1,0 +1,39 @@
+"""``servoplan bench queue`` end to end on a throw-away Redis + PostgreSQL (one mission per configuration).
+
+Run in this process (not as a subprocess), so the cluster it starts is always stopped by its own ``finally``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import pytest
+
+from tests.service.conftest import HAVE_MISSION, HAVE_PLAN, require_scaleout_servers
+
+
+@pytest.mark.skipif(not (HAVE_MISSION and HAVE_PLAN), reason="missions need servoplan.mission and the planners")
+def test_bench_queue_runs_the_three_configurations_and_writes_its_outputs(tmp_path, capsys):
+    require_scaleout_servers()
+    from servoplan.service import bench_queue
+
+    args = argparse.Namespace(missions=1, workers="1,2", planning_time=1.0, quick=False, out=str(tmp_path))
+    assert bench_queue.run(args) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["all_done"] and summary["missions"] == 1
+    assert set(summary["queue_per_min"]) == {"1", "2"} and summary["local_per_min"] > 0
+    assert summary["ratio_2_vs_1_workers"] > 0 and len(summary["load"]) == 3
+    for name in ("queue_throughput.csv", "queue_throughput.png", "queue_throughput.md"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert "queue, 2 workers" in (tmp_path / "queue_throughput.md").read_text()
+
+
+def test_bench_queue_refuses_bad_worker_counts(tmp_path):
+    from servoplan.errors import InvalidRequest
+    from servoplan.service import bench_queue
+
+    for workers in ("0,1", "x", "1,9"):
+        args = argparse.Namespace(missions=1, workers=workers, planning_time=1.0, quick=False, out=str(tmp_path))
+        with pytest.raises(InvalidRequest) as err:
+            bench_queue.run(args)
+        assert err.value.field == "workers"

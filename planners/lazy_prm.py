@@ -772,24 +772,36 @@ class LazyPRM(ob.Planner):
             return True, None, False
         N, h, k, mask, idx = level
         a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
-        lo, size = 0, 8  # growing chunks (8 ... 4 x CHUNK): early exit on colliding edges, few calls on long free ones
+        walked = self._walk(a, b - a, N, idx, mask, ptc)
+        if walked is not None:
+            return walked
+        g.estep[e] = min(float(g.estep[e]), k * h)
+        if k == 1:
+            g.estate[e] = VALID
+        return True, None, False
+
+    def _walk(self, a: np.ndarray, D: np.ndarray, N: int, idx: np.ndarray, mask: np.ndarray,
+              ptc: Any) -> tuple[bool, np.ndarray | None, bool] | None:
+        """Check the fine points ``a + (i / N) D`` for i in ``idx`` in that order, in growing chunks (8 ... 4 x CHUNK:
+        an early exit on colliding edges, few calls on long free ones), marking them in ``mask``.
+
+        Returns ``None`` when all are valid, else ``_check_edge``'s (valid, first colliding point, interrupted).
+        """
+        lo, size = 0, 8
         while lo < idx.size:
             if lo and ptc.eval():
                 return True, None, True
             chunk = idx[lo: lo + size]
             lo += size
             size = min(4 * CHUNK, 2 * size)
-            P = a + (chunk / N)[:, None] * (b - a)
+            P = a + (chunk / N)[:, None] * D
             ok = self._validity.valid_batch(P)
             if not ok.all():
                 bad = int(np.argmin(ok))
                 mask[chunk[:bad]] = True
                 return False, P[bad].copy(), False
             mask[chunk] = True
-        g.estep[e] = min(float(g.estep[e]), k * h)
-        if k == 1:
-            g.estate[e] = VALID
-        return True, None, False
+        return None
 
     def _check_edges_batch(self, todo: list[tuple[int, bool]], step: float) -> list[tuple[int, np.ndarray]]:
         """Verify several edges at ``step`` with one batch call; returns (edge, first colliding point) per failed edge.
@@ -978,20 +990,9 @@ class LazyPRM(ob.Planner):
             idx = idx[~mask[idx]]
             if not forward:
                 idx = idx[::-1]
-            lo, size = 0, 8
-            while lo < idx.size:
-                if lo and ptc.eval():
-                    return True, None, True
-                chunk = idx[lo: lo + size]
-                lo += size
-                size = min(4 * CHUNK, 2 * size)
-                P = a + (chunk / N)[:, None] * D
-                ok = self._validity.valid_batch(P)
-                if not ok.all():
-                    bad = int(np.argmin(ok))
-                    mask[chunk[:bad]] = True
-                    return False, P[bad].copy(), False
-                mask[chunk] = True
+            walked = self._walk(a, D, N, idx, mask, ptc)
+            if walked is not None:
+                return walked
         g.estep[e] = min(float(g.estep[e]), float(g.elen[e]) / N)
         g.estate[e] = VALID
         return True, None, False

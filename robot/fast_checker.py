@@ -1,14 +1,30 @@
-"""FastCollisionChecker: the exact mesh checker's verdicts, faster (C++ broad phase + sphere proxies + skipping).
+"""FastCollisionChecker: the exact mesh checker's verdicts, faster (convex-hull certificate + grouped C++ tests).
 
 Same public API and the same answers as ``CollisionChecker`` (it subclasses it and reuses its geometry model,
 pairs, limits and static base test); only *how* a verdict is reached differs.
 
-Exact test (default path)
-    Pinocchio's broad-phase manager on the checker's geometry model; ``FastOptions(manager="auto")`` measures
-    ``naive``, ``ssap`` and ``dynamic_aabb`` on 48 seeded configurations at construction (CPU time) and keeps
-    the fastest (on MBM: SSaP, or naive for the Panda, within ~20 %). Pairs whose two bodies share a parent
-    joint never change and are decided once at construction. Motion checks walk the reference's grid from q0
-    (``first_collision``) or in bisection order (``check_motion``).
+Exact test (default: ``FastOptions(pipeline="hull")``): stages of one C++ call each (FK, placements, broad
+phase and narrow phase inside Pinocchio), each stopping at its first collision
+    * **Hull certificates**: a second geometry model in which every mesh is replaced by the convex hull of its
+      vertices (``hull_geometry_model``; primitives kept), every pair with security margin
+      ``FastOptions.margin``. A hull contains every triangle of its mesh, so "no hull pair closer than the
+      margin" proves every mesh pair apart. ``hull_all`` (every live pair) certifies ~93 % of the UR5's free
+      MBM configurations and ~99 % of the Panda's; ``hull_self`` (the self pairs) spares the costly mesh-mesh
+      tests.
+    * **Exact mesh tests**: ``exact_obs`` = the robot-obstacle pairs on OBB-tree copies of the meshes
+      (``obb_mesh``: the same triangles, ~2x cheaper than Pinocchio's OBBRSS trees against primitives, for a
+      contact as for a near miss); ``exact_self`` = the self pairs on the original meshes.
+    Order: ``exact_obs`` -> (``hull_self`` free => free) -> ``exact_self``; while the moving average of free
+    verdicts exceeds ``HULL_FIRST`` (motion walks) ``hull_all`` runs first and usually answers alone. Every
+    order covers every live pair, so the verdict is the mesh checker's whatever the order.
+    ``pipeline="manager"`` is the previous path (one broad-phase manager over every pair, ``manager="auto"`` =
+    the fastest of ``AUTO_MANAGERS`` on ``PROBES`` seeded configurations); ``pipeline="auto"`` measures both.
+    Pairs whose two bodies share a parent joint never change and are decided once at construction. Motion
+    checks walk the reference's grid from q0 (``first_collision``) or in bisection order (``check_motion``).
+
+Known limit of "exact": coal warm-starts GJK per pair (Pinocchio's requests cache the last guess), so the
+reference's own verdict on a configuration within ~1e-5 m of contact can depend on which configurations that
+pair saw before; any second checker (this one, or the reference's broad-phase variant) can then differ there.
 
 Proxy path (``is_valid_batch_proxies``; motions with ``FastOptions(skip_steps=True)``)
     1. **Batched proxy broad phase** (``servoplan.robot.proxy``): forward kinematics of a batch in NumPy, each
@@ -33,9 +49,11 @@ Units: radians, metres; batches (n, nq).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -77,6 +95,18 @@ def _bisection(n: int) -> list[int]:
 
 #: managers tried by ``FastOptions(manager="auto")``
 AUTO_MANAGERS = ("naive", "ssap", "dynamic_aabb")
+#: managers ``FastOptions.manager`` accepts: every one of ``collision.MANAGERS`` except ``sap``, whose coal
+#: implementation (coal 3.0.3) misses real contacts (5 of 4200 MBM configurations, up to 7 mm deep)
+FAST_MANAGERS = tuple(m for m in MANAGERS if m != "sap")
+#: exact tests of ``FastOptions(pipeline=...)``: ``hull`` (convex-hull certificate, then exact groups), ``manager``
+#: (one broad-phase manager over every pair), ``auto`` (the faster of the two, measured at construction)
+PIPELINES = ("auto", "hull", "manager")
+#: probe configurations timed per candidate at construction (``auto`` pipeline / manager)
+PROBES = 64
+#: the hull pipeline runs its all-pairs hull certificate first while the moving average of free verdicts is
+#: above this (measured break-even on MBM: ~0.8 for both robots); ``HULL_RATE`` = that average's weight per call
+HULL_FIRST = 0.8
+HULL_RATE = 0.05
 
 
 @dataclass(frozen=True)
@@ -93,8 +123,8 @@ class FastOptions:
         docstring). Default ``False``: measured slower than the C++ walk on MBM on this machine (NumPy overhead
         per batch exceeds what the balls save near the shelves); the verdicts are identical either way.
     manager : str
-        Pinocchio broad-phase manager for the exact test: ``auto`` (the fastest of ``AUTO_MANAGERS`` measured
-        in CPU time on 48 seeded configurations at construction) or one name of ``collision.MANAGERS``.
+        Pinocchio broad-phase manager of the exact test's stages: ``auto`` (see ``pipeline``) or one name of
+        ``FAST_MANAGERS``.
     batch : int
         Largest batch pushed through the proxy pipeline at once (1..65536, default 32; larger batches
         spill the fine-level temporaries out of the CPU caches).
@@ -105,6 +135,17 @@ class FastOptions:
         ``min(step, motion_step)`` whatever step the caller asks for (e.g. the API's 0.01 rad smoothing checks
         become 0.005 rad checks). ``None`` (default) keeps the reference's grid for the requested step, hence
         identical ``first_invalid``.
+    pipeline : str
+        The exact single-configuration test (see ``PIPELINES`` and the module docstring): ``hull`` = hull
+        certificates (hulls apart by more than ``margin`` prove the meshes apart) plus exact mesh tests in pair
+        groups; ``manager`` = one Pinocchio broad-phase manager over every pair; ``auto`` = the faster of the two
+        on ``PROBES`` seeded configurations (CPU time). Default ``hull``: on MBM it measured ~2x (UR5) and
+        ~1.3x (Panda) faster than ``manager`` per configuration, while seeded uniform probes (mostly deep
+        collisions) can favour ``manager``. With ``manager="auto"`` the hull pipeline uses the ``naive`` manager
+        (measured fastest for it on MBM), the manager pipeline the fastest of ``AUTO_MANAGERS`` on the probes.
+    obb : bool
+        Run the hull pipeline's robot-obstacle exact stage on OBB-tree copies of the meshes (``obb_mesh``: same
+        triangles; default ``True``, measured faster); ``False`` = the OBBRSS trees of the geometry model.
     """
 
     margin: float = 1e-4
@@ -113,14 +154,16 @@ class FastOptions:
     batch: int = 32
     proxy: ProxyOptions = field(default_factory=ProxyOptions)
     motion_step: float | None = None
+    pipeline: str = "hull"
+    obb: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.margin, int | float) and math.isfinite(self.margin) and self.margin >= 0):
             raise InvalidRequest("must be a non-negative number", field="fast.margin")
         if not isinstance(self.skip_steps, bool):
             raise InvalidRequest("must be true or false", field="fast.skip_steps")
-        if self.manager != "auto" and self.manager not in MANAGERS:
-            raise InvalidRequest(f"must be auto or one of {', '.join(MANAGERS)}", field="fast.manager")
+        if self.manager != "auto" and self.manager not in FAST_MANAGERS:
+            raise InvalidRequest(f"must be auto or one of {', '.join(FAST_MANAGERS)}", field="fast.manager")
         if not isinstance(self.batch, int) or not 1 <= self.batch <= 65536:
             raise InvalidRequest("must be an integer in [1, 65536]", field="fast.batch")
         if not isinstance(self.proxy, ProxyOptions):
@@ -128,6 +171,10 @@ class FastOptions:
         if self.motion_step is not None and not (isinstance(self.motion_step, int | float)
                                                  and math.isfinite(self.motion_step) and self.motion_step > 0):
             raise InvalidRequest("must be a positive number or null", field="fast.motion_step")
+        if self.pipeline not in PIPELINES:
+            raise InvalidRequest(f"must be one of {', '.join(PIPELINES)}", field="fast.pipeline")
+        if not isinstance(self.obb, bool):
+            raise InvalidRequest("must be true or false", field="fast.obb")
 
 
 @dataclass
@@ -180,6 +227,95 @@ def _kinematics(model: pin.Model) -> _Kinematics:
         rots.append(np.asarray(M.rotation, dtype=float).copy())
         transs.append(np.asarray(M.translation, dtype=float).copy())
     return _Kinematics(parents, iqs, kinds, axes, rots, transs, ok)
+
+
+def mesh_hull(geom: coal.BVHModelBase) -> coal.CollisionGeometry | None:
+    """The convex hull of a coal mesh's vertices, in the mesh's frame (``None`` if degenerate: flat or < 4 points).
+
+    The hull contains every triangle, so a hull apart from a body certifies the mesh apart from it. It is cached
+    on the mesh object (coal's ``convex`` member: ``buildConvexHull``), so checkers of one robot share it.
+    """
+    hull = getattr(geom, "convex", None)
+    if hull is None:
+        V = np.asarray(geom.vertices(), dtype=float)
+        if V.shape[0] < 4 or np.linalg.matrix_rank(V - V.mean(axis=0), tol=1e-9) < 3:
+            return None
+        try:
+            geom.buildConvexHull(False, "Qt")
+        except Exception:  # qhull refuses degenerate input with plain RuntimeErrors
+            return None
+        hull = geom.convex
+        if hull is None:
+            return None
+    hull.computeLocalAABB()
+    return hull
+
+
+def obb_mesh(geom: coal.BVHModelBase) -> coal.BVHModelOBB:
+    """The same triangles as ``geom`` in a new coal ``BVHModelOBB``.
+
+    Same vertices, same triangles, hence the same leaf tests and verdicts as the mesh; only the bounding-volume
+    tree differs. Against primitives it measured ~2x faster than the OBBRSS trees Pinocchio loads (both for a
+    contact and for a near miss), so the hull pipeline runs its robot-obstacle exact stages on it.
+    """
+    verts = np.asarray(geom.vertices(), dtype=float)
+    n = int(geom.num_tris)
+    tris = np.empty((n, 3), dtype=np.int64)
+    for i in range(n):
+        t = geom.tri_indices(i)
+        tris[i, 0], tris[i, 1], tris[i, 2] = t[0], t[1], t[2]
+    out = coal.BVHModelOBB()
+    out.beginModel(n, verts.shape[0])
+    out.addVertices(verts)
+    out.addTriangles(tris)
+    out.endModel()
+    out.computeLocalAABB()
+    return out
+
+
+def obb_geometry_model(gm: pin.GeometryModel, cache: dict[str, Any] | None = None,
+                       n_cached: int = 0) -> pin.GeometryModel:
+    """A copy of ``gm`` whose meshes are ``obb_mesh`` copies (same triangles, indices and pairs).
+
+    ``cache`` (geometry name -> OBB mesh) is filled and reused for the first ``n_cached`` geometries (the
+    robot's, which every checker of that robot shares; scene meshes are always rebuilt).
+    """
+    out = pin.GeometryModel()
+    for gi, g in enumerate(gm.geometryObjects):
+        obj = g.copy()
+        geo = g.geometry
+        if isinstance(geo, coal.BVHModelBase) and not isinstance(geo, coal.BVHModelOBB):
+            key = f"{g.name}|{int(geo.num_tris)}|{int(geo.num_vertices)}"
+            use = cache is not None and gi < n_cached
+            mesh = cache.get(key) if use else None
+            if mesh is None:
+                mesh = obb_mesh(geo)
+                if use:
+                    cache[key] = mesh
+            obj.geometry = mesh
+        out.addGeometryObject(obj)
+    for p in gm.collisionPairs:
+        out.addCollisionPair(pin.CollisionPair(int(p.first), int(p.second)))
+    return out
+
+
+def hull_geometry_model(gm: pin.GeometryModel) -> pin.GeometryModel:
+    """A copy of ``gm`` whose meshes are replaced by their convex hulls (``mesh_hull``); same indices and pairs.
+
+    Primitives (and meshes without a hull) keep their geometry, so every hull-model pair is a conservative proxy
+    of the same pair of ``gm``: apart here => apart there.
+    """
+    out = pin.GeometryModel()
+    for g in gm.geometryObjects:
+        obj = g.copy()
+        if isinstance(g.geometry, coal.BVHModelBase):
+            hull = mesh_hull(g.geometry)
+            if hull is not None:
+                obj.geometry = hull
+        out.addGeometryObject(obj)
+    for p in gm.collisionPairs:
+        out.addCollisionPair(pin.CollisionPair(int(p.first), int(p.second)))
+    return out
 
 
 class FastCollisionChecker(CollisionChecker):
@@ -286,16 +422,147 @@ class FastCollisionChecker(CollisionChecker):
             self._lever_cache = lev
         return self._lever_cache
 
+    def _stage(self, gm: pin.GeometryModel, pairs: np.ndarray, manager: str, margin: float) -> Any:
+        """``q -> bool``: any of the pair ids ``pairs`` of ``gm`` in collision (a broad-phase manager over them).
+
+        ``margin`` > 0 (m) is the security margin of every pair (a pair "collides" when closer than it).
+        Returns ``(callable, keep-alive tuple)``.
+        """
+        data = self._model.createData()
+        gdata = gm.createData()
+        self._match_requests(gdata)
+        if margin:
+            for req in gdata.collisionRequests:
+                req.security_margin = margin
+        keep = np.zeros(len(gm.collisionPairs), dtype=bool)
+        keep[pairs] = True
+        for pid in np.nonzero(~keep)[0].tolist():
+            gdata.deactivateCollisionPair(pid)
+        mgr = getattr(pin, MANAGERS[manager])(self._model, gm, gdata)
+        return functools.partial(pin.computeCollisions, self._model, data, mgr), (data, gdata, mgr)
+
+    def _match_requests(self, gdata: pin.GeometryData) -> None:
+        """Give every pair of ``gdata`` the GJK warm-start settings of the reference's requests (``self._gdata``).
+
+        Pinocchio's default requests reuse each pair's last GJK guess (``enable_cached_gjk_guess``), which makes a
+        verdict within ~1e-5 m of contact depend on the pair's history; if ``CollisionChecker`` turns that off
+        (history-free verdicts), these stages follow.
+        """
+        ref = list(self._gdata.collisionRequests)
+        if not ref:
+            return
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)  # coal marks the flag deprecated, still honours it
+            cached = bool(ref[0].enable_cached_gjk_guess)
+            guess = ref[0].gjk_initial_guess
+            for req in gdata.collisionRequests:
+                req.enable_cached_gjk_guess = cached
+                req.gjk_initial_guess = guess
+
+    def _manager_test(self, manager: str) -> tuple[Any, tuple[Any, ...]]:
+        """The plain exact test: one broad-phase manager over every pair of the checker's geometry model."""
+        data = self._model.createData()
+        gdata = self._gmodel.createData()
+        self._match_requests(gdata)
+        mgr = getattr(pin, MANAGERS[manager])(self._model, self._gmodel, gdata)
+        return functools.partial(pin.computeCollisions, self._model, data, mgr), (data, gdata, mgr)
+
+    def _hull_test(self, manager: str) -> tuple[Any, tuple[Any, ...]]:
+        """The hull pipeline ``cc(q, stop) -> bool`` (same verdicts as ``_manager_test``) and its keep-alive parts.
+
+        Stages (each one Pinocchio call, stopping at its first collision):
+        ``hull_all`` every live pair on the hull model with security margin ``FastOptions.margin`` (no pair
+        within it => every mesh pair apart: free); ``exact_obs`` the robot-obstacle pairs on the OBB meshes;
+        ``hull_self`` the self pairs on the hull model (apart => every self pair apart); ``exact_self`` the self
+        pairs on the original meshes. Order: ``exact_obs`` -> ``hull_self`` -> ``exact_self``, preceded by
+        ``hull_all`` while the recent verdicts are mostly free (moving average of the free fraction above
+        ``HULL_FIRST``: motion walks), where the certificate usually answers alone. Every order covers every
+        live pair, so the verdict is the same.
+        """
+        margin = max(self.fast.margin, 1e-9)
+        live = np.nonzero(self._live)[0]
+        obs, slf = self._obs_ids, self._self_ids
+        hull_gm = self._hull_model
+        parts: list[Any] = []
+
+        def stage(gm: pin.GeometryModel, ids: np.ndarray, m: float) -> Any:
+            if ids.size == 0:
+                return None
+            fn, keep = self._stage(gm, ids, manager, m)
+            parts.append(keep)
+            return fn
+
+        hull_all = stage(hull_gm, live, margin)
+        exact_obs = stage(self._obb_model if self.fast.obb else self._gmodel, obs, 0.0)
+        self_gm, self_hull = self._self_models  # robot geometries only: cheaper broad phase
+        hull_self = stage(self_hull, np.arange(slf.size), margin)
+        exact_self = stage(self_gm, np.arange(slf.size), 0.0)
+        if hull_all is None:  # nothing to test
+            return (lambda q, stop=True: False), ()
+        free_rate = [0.5]  # moving average of the free verdicts (only picks the order)
+        keep_rate, gain = 1.0 - HULL_RATE, HULL_RATE
+
+        def cc(q: np.ndarray, stop: bool = True) -> bool:
+            rate = free_rate[0]
+            if rate > HULL_FIRST and not hull_all(q, True):
+                hit = False
+            elif exact_obs is not None and exact_obs(q, True):
+                hit = True
+            elif exact_self is None or not hull_self(q, True):
+                hit = False
+            else:
+                hit = bool(exact_self(q, True))
+            free_rate[0] = keep_rate * rate + (0.0 if hit else gain)
+            return hit
+
+        return cc, tuple(parts)
+
+    @functools.cached_property
+    def _obb_model(self) -> pin.GeometryModel:
+        """The checker's geometry model with OBB trees on the meshes (same triangles, indices and pairs).
+
+        The trees are memoised on the ``RobotModel`` (``load_robot`` caches robots), so the checkers of one robot
+        share them (a 40k-triangle mesh takes ~0.1 s).
+        """
+        cache: dict[str, Any] = {}
+        with contextlib.suppress(AttributeError):  # a robot object without an instance dict: no sharing
+            cache = self.robot.__dict__.setdefault("_fast_obb_meshes", cache)
+        return obb_geometry_model(self._gmodel, cache, self._n_robot_geoms)
+
+    @functools.cached_property
+    def _self_models(self) -> tuple[pin.GeometryModel, pin.GeometryModel]:
+        """The robot's geometries alone with the live self pairs (in ``_self_ids`` order): meshes, and hulls."""
+        gm = pin.GeometryModel()
+        for g in list(self._gmodel.geometryObjects)[: self._n_robot_geoms]:
+            gm.addGeometryObject(g.copy())
+        for a, b in zip(self._self_a.tolist(), self._self_b.tolist(), strict=True):
+            gm.addCollisionPair(pin.CollisionPair(a, b))
+        return gm, hull_geometry_model(gm)
+
+    @functools.cached_property
+    def _hull_model(self) -> pin.GeometryModel:
+        """The checker's geometry model with every mesh replaced by its convex hull (same indices and pairs)."""
+        return hull_geometry_model(self._gmodel)
+
+    def _probe_configurations(self, cc: Any) -> np.ndarray:
+        """``PROBES`` seeded configurations, half free and half colliding where possible (as planners see them:
+        uniform samples of a cluttered scene are mostly in collision, roadmaps and paths mostly free)."""
+        Q = self.robot.random_configurations(np.random.default_rng(0), 8 * PROBES)
+        hit = np.array([bool(cc(q, True)) for q in Q], dtype=bool)
+        free, coll = Q[~hit][: PROBES // 2], Q[hit]
+        return np.vstack([free, coll[: PROBES - free.shape[0]]])
+
     def _pick_manager(self) -> str:
-        """Install the exact test ``self._cc`` on a Pinocchio broad-phase manager (the fastest, for ``auto``)."""
+        """Install the exact test ``self._cc`` (pipeline and broad-phase manager: the fastest, for ``auto``)."""
         names = AUTO_MANAGERS if self.fast.manager == "auto" else (self.fast.manager,)
-        probe = self.robot.random_configurations(np.random.default_rng(0), 48) if len(names) > 1 else None
-        best: tuple[float, str, Any] | None = None
-        for name in names:
-            data = self._model.createData()
-            gdata = self._gmodel.createData()
-            mgr = getattr(pin, MANAGERS[name])(self._model, self._gmodel, gdata)
-            cc = functools.partial(pin.computeCollisions, self._model, data, mgr)
+        kinds = ("hull", "manager") if self.fast.pipeline == "auto" else (self.fast.pipeline,)
+        candidates = [(k, n) for k in kinds for n in names if k == "manager" or len(names) == 1 or n == "naive"]
+        probe = None
+        built = [self._hull_test(name) if kind == "hull" else self._manager_test(name) for kind, name in candidates]
+        if len(candidates) > 1:
+            probe = self._probe_configurations(built[-1][0])
+        best: tuple[float, str, str, Any] | None = None
+        for (kind, name), (cc, keep) in zip(candidates, built, strict=True):
             cost = 0.0
             if probe is not None:
                 cc(probe[0], True)
@@ -304,11 +571,12 @@ class FastCollisionChecker(CollisionChecker):
                     cc(q, True)
                 cost = time.process_time() - t0
             if best is None or cost < best[0]:
-                best = (cost, name, (cc, data, gdata, mgr))
+                best = (cost, kind, name, (cc, keep))
         assert best is not None
-        self._cc_parts = best[2]  # keep data/gdata/manager alive with the partial
-        self._cc = best[2][0]
-        return best[1]
+        self._cc_parts = best[3]  # keep data/gdata/managers alive with the callable
+        self._cc = best[3][0]
+        self.fast_pipeline = best[1]
+        return best[2]
 
     #: not an exact (continuous) segment test: the planners' bridge must keep sampling points itself
     exact_motions = False
@@ -432,15 +700,7 @@ class FastCollisionChecker(CollisionChecker):
         """Collision test of one in-limits configuration (no counting)."""
         return bool(self._cc(q, True))
 
-    def is_valid(self, q: Any) -> bool:
-        """``True`` if ``q`` (nq,) is inside the joint limits and collision-free."""
-        t0 = time.perf_counter()
-        q = self._vector(q, "q")
-        ok = self._in_limits(q, "q") and not self._blocked and not self._cc(q, True)
-        c = self.counters
-        c.configs += 1
-        c.time_s += time.perf_counter() - t0
-        return bool(ok)
+    # is_valid: the inherited one (unrolled limits test, then ``self._blocked`` and ``self._cc``)
 
     def in_collision(self, q: Any) -> bool:
         """``True`` if ``q`` is in collision, whatever the limits; counted."""

@@ -164,3 +164,104 @@ def test_hp20d_paper_workspace_unaligned_joints_and_floor(floor_shape: str) -> N
         assert a.valid == b.valid
         if not a.valid:
             assert np.allclose(a.first_invalid, b.first_invalid)
+
+
+def _mesh_triangle_indices(geom) -> np.ndarray:
+    return np.array([[geom.tri_indices(i)[k] for k in range(3)] for i in range(int(geom.num_tris))])
+
+
+def test_hulls_contain_their_meshes_and_obb_copies_keep_the_triangles(checkers) -> None:
+    import coal
+
+    from servoplan.robot.fast_checker import hull_geometry_model, obb_mesh
+
+    for _, fast, _, _ in (checkers[0], checkers[-1]):  # one UR5 and one Panda scene
+        gm = fast.geometry_model
+        hm = hull_geometry_model(gm)
+        assert len(hm.geometryObjects) == len(gm.geometryObjects)
+        assert [(p.first, p.second) for p in hm.collisionPairs] == [(p.first, p.second) for p in gm.collisionPairs]
+        meshes = 0
+        for g, h in zip(gm.geometryObjects, hm.geometryObjects, strict=True):
+            assert h.parentJoint == g.parentJoint and np.allclose(h.placement.homogeneous, g.placement.homogeneous)
+            if not isinstance(g.geometry, coal.BVHModelBase):
+                assert type(h.geometry) is type(g.geometry)  # primitives are kept
+                continue
+            meshes += 1
+            assert isinstance(h.geometry, coal.ConvexBase)
+            V = np.asarray(g.geometry.vertices(), dtype=float)
+            ident = coal.Transform3s()
+            point = coal.Sphere(1e-9)
+            for v in V[:: max(1, len(V) // 150)]:  # every mesh vertex lies in its hull (distance <= 0)
+                res = coal.DistanceResult()
+                coal.distance(h.geometry, ident, point, coal.Transform3s(np.eye(3), v), coal.DistanceRequest(), res)
+                assert res.min_distance <= 1e-7, (g.name, res.min_distance)
+            o = obb_mesh(g.geometry)
+            assert isinstance(o, coal.BVHModelOBB)
+            assert np.array_equal(np.asarray(o.vertices()), V)
+            assert np.array_equal(_mesh_triangle_indices(o), _mesh_triangle_indices(g.geometry))
+        assert meshes >= 10
+
+
+def test_hull_certificate_is_sound_and_does_most_of_the_work(checkers) -> None:
+    """Hulls apart by more than the margin certify a configuration free: never a colliding one, most free ones."""
+    import pinocchio as pin
+
+    from servoplan.robot.fast_checker import hull_geometry_model
+
+    rng = np.random.default_rng(15)
+    for plain, fast, robot, d in checkers[::3]:
+        hm = hull_geometry_model(fast.geometry_model)
+        hd = hm.createData()
+        for req in hd.collisionRequests:
+            req.security_margin = fast.fast.margin
+        data = robot.model.createData()
+        Q = mbm_configurations(robot, d, rng, n_random=100, n_near=100)
+        ref = np.array([plain.is_valid(q) for q in Q])
+        hull_free = np.array([not pin.computeCollisions(robot.model, data, hm, hd, q, True) for q in Q])
+        assert not (hull_free & ~ref).any()  # a hull certificate on a colliding configuration would be a bug
+        assert hull_free.sum() >= 0.6 * ref.sum()
+
+
+def test_every_pipeline_gives_the_plain_verdicts(checkers, monkeypatch) -> None:
+    from servoplan.robot import fast_checker
+
+    rng = np.random.default_rng(16)
+    for plain, fast0, robot, d in checkers[1::4]:
+        Q = mbm_configurations(robot, d, rng, n_random=150, n_near=100)
+        ref = np.array([plain.is_valid(q) for q in Q])
+        assert ref.any() and not ref.all()
+        assert fast0.fast_pipeline == "hull"
+        for opts in (FastOptions(pipeline="manager"), FastOptions(obb=False),
+                     FastOptions(pipeline="hull", manager="ssap"), FastOptions(pipeline="auto")):
+            fast = FastCollisionChecker(robot, fast0.scene, fast=opts, proxies=fast0.proxies)
+            assert fast.fast_pipeline in ("hull", "manager")
+            assert (np.array([fast.is_valid(q) for q in Q]) == ref).all(), opts
+        for hull_first in (-1.0, 2.0):  # the hull pipeline's two stage orders: hull_all always first / never
+            monkeypatch.setattr(fast_checker, "HULL_FIRST", hull_first)
+            assert (np.array([fast0.is_valid(q) for q in Q]) == ref).all(), hull_first
+        monkeypatch.undo()
+
+
+def test_pipeline_options_name_the_field() -> None:
+    for kwargs, name in (({"pipeline": "mesh"}, "fast.pipeline"), ({"obb": "yes"}, "fast.obb"),
+                         ({"manager": "sap"}, "fast.manager")):  # coal's SaP misses real contacts
+        with pytest.raises(InvalidRequest) as e:
+            FastOptions(**kwargs)
+        assert e.value.field == name
+
+
+def test_a_mesh_obstacle_gets_a_hull_and_an_obb_copy_too(checkers) -> None:
+    plain0, fast0, robot, d = checkers[-1]  # a Panda scene
+    scene = fast0.scene.to_json()
+    mesh = MBM / "robots" / "panda" / "meshes" / "collision" / "link2.obj"
+    scene["obstacles"].append({"name": "blob", "shape": "mesh", "mesh": str(mesh), "scale": [3, 3, 3],
+                               "pose": {"xyz": [0.45, 0.1, 0.35], "rpy": [0.3, 0.2, 0.1]}})
+    scene = Scene.from_json(scene)
+    plain = CollisionChecker(robot, scene, PLAIN)
+    fast = FastCollisionChecker(robot, scene, proxies=fast0.proxies)
+    Q = mbm_configurations(robot, d, np.random.default_rng(17), n_random=300, n_near=200)
+    ref = np.array([plain.is_valid(q) for q in Q])
+    blob = [k for k, p in enumerate(plain.checked_pairs) if p.second == "obstacle/blob"]
+    assert blob and ref.any() and not ref.all()
+    assert (ref != np.array([plain0.is_valid(q) for q in Q])).sum() >= 10  # the blob decides some verdicts
+    assert (np.array([fast.is_valid(q) for q in Q]) == ref).all()

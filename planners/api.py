@@ -64,9 +64,10 @@ class RoadmapCache:
     Keys: robot (name + URDF/SRDF paths) + scene digest (+ bounds for point2d) for checkers; that + planner
     name + options for roadmaps. A changed scene gives a new key, so stale validity flags are never reused.
 
-    ``checker_factory(request)`` builds the arm checker of a new scene (default: the plain ``CollisionChecker``;
-    e.g. one returning ``servoplan.robot.fast_checker.FastCollisionChecker`` for mesh robots); every planner of
-    every query on that cache goes through it. ``point2d`` always uses the exact ``PlanarChecker``.
+    ``checker_factory(request)`` builds the arm checker of a new scene (default: ``CollisionChecker``, or for a
+    robot with mesh collision geometry ``servoplan.robot.fast_checker.FastCollisionChecker`` — the same verdicts,
+    6-10x faster on meshes, ~0.5 s to set up once per robot model); every planner of every query on that cache
+    goes through it. ``point2d`` always uses the exact ``PlanarChecker``.
     ``motion_step`` is the max-norm resolution of the OMPL motion validator shared by OMPL's planners (rad).
     """
 
@@ -147,6 +148,10 @@ def _build_scene(request: PlanRequest, checker_factory: Callable[..., Any] | Non
 
         if checker_factory is not None:
             checker = checker_factory(request)
+        elif request.robot.has_mesh_geometry:
+            from servoplan.robot.fast_checker import FastCollisionChecker
+
+            checker = FastCollisionChecker(request.robot, request.scene, base_dir=request.base_dir)
         else:
             checker = CollisionChecker(request.robot, request.scene, base_dir=request.base_dir)
         if hasattr(checker, "swept_certifier"):

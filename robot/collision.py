@@ -41,11 +41,11 @@ FLOOR_NAME = "floor"
 FLOOR_BOX = (50.0, 50.0, 2.0)
 
 
-#: broad-phase managers by option name -> Pinocchio class name
+#: broad-phase managers by option name -> Pinocchio class name (coal's plain SaP manager is left out: on MBM scenes
+#: it missed 5 of ~4 200 real contacts, up to 7.45 mm deep)
 MANAGERS = {
     "naive": "BroadPhaseManager_NaiveCollisionManager",
     "ssap": "BroadPhaseManager_SSaPCollisionManager",
-    "sap": "BroadPhaseManager_SaPCollisionManager",
     "dynamic_aabb": "BroadPhaseManager_DynamicAABBTreeCollisionManager",
     "interval_tree": "BroadPhaseManager_IntervalTreeCollisionManager",
     "tree_ssap": "TreeBroadPhaseManager_SSaPCollisionManager",
@@ -315,7 +315,7 @@ class CollisionChecker:
         self._upper_list = [float(v) for v in self._upper]
         self._limits_ok = _limits_function(tuple(self._lower_list), tuple(self._upper_list))
         self._build_geometry()
-        self._gdata = self._gmodel.createData()
+        self._gdata = self._history_free(self._gmodel.createData())
         self._manager = None
         self.manager_name = "none"
         if self.options.broad_phase:
@@ -338,6 +338,14 @@ class CollisionChecker:
         self._swept: Any = False  # not built yet (None: not available for this robot)
 
     # ------------------------------------------------------------------ construction
+    @staticmethod
+    def _history_free(gdata: pin.GeometryData) -> pin.GeometryData:
+        """``gdata`` with GJK started from its default guess, not the previous query's: Pinocchio's default
+        (cached guess) makes a verdict within ~1e-5 m of contact depend on which configurations came before."""
+        for req in gdata.collisionRequests:
+            req.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
+        return gdata
+
     def _build_geometry(self) -> None:
         robot_gm = self.robot.collision_model
         gm = pin.GeometryModel()
@@ -532,6 +540,8 @@ class CollisionChecker:
                 pool = pin.TreeBroadPhaseManagerPool_DynamicAABBTreeCollisionManager(self._model, self._gmodel, n)
             else:
                 pool = pin.BroadPhaseManagerPool_DynamicAABBTreeCollisionManager(self._model, self._gmodel, n)
+            for gdata in pool.getGeometryDatas():
+                self._history_free(gdata)
             self._pools[backend] = pool
         return pool
 
@@ -718,7 +728,7 @@ class CollisionChecker:
             raise InvalidRequest("values must be finite (no NaN or Inf)", field="q")
         if self._dist_gdata is None:
             self._dist_data = self._model.createData()
-            self._dist_gdata = self._gmodel.createData()
+            self._dist_gdata = self._history_free(self._gmodel.createData())
         gd = self._dist_gdata
         dmin = self._static_distance
         if len(self._gmodel.collisionPairs):

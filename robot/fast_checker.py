@@ -22,9 +22,9 @@ phase and narrow phase inside Pinocchio), each stopping at its first collision
     Pairs whose two bodies share a parent joint never change and are decided once at construction. Motion
     checks walk the reference's grid from q0 (``first_collision``) or in bisection order (``check_motion``).
 
-Known limit of "exact": coal warm-starts GJK per pair (Pinocchio's requests cache the last guess), so the
-reference's own verdict on a configuration within ~1e-5 m of contact can depend on which configurations that
-pair saw before; any second checker (this one, or the reference's broad-phase variant) can then differ there.
+History: Pinocchio's requests warm-start GJK from the pair's previous query by default, which made a verdict
+within ~1e-5 m of contact depend on the configurations seen before; ``CollisionChecker`` starts every query from
+the default guess (``_history_free``) and these stages copy its requests, so verdicts are history-free.
 
 Proxy path (``is_valid_batch_proxies``; motions with ``FastOptions(skip_steps=True)``)
     1. **Batched proxy broad phase** (``servoplan.robot.proxy``): forward kinematics of a batch in NumPy, each
@@ -333,8 +333,9 @@ class FastCollisionChecker(CollisionChecker):
     """
 
     def __init__(self, robot: RobotModel, scene: Scene, options: CollisionOptions | None = None,
-                 fast: FastOptions | None = None, proxies: RobotProxies | None = None) -> None:
-        super().__init__(robot, scene, options)
+                 fast: FastOptions | None = None, proxies: RobotProxies | None = None, *,
+                 base_dir: Any = None) -> None:
+        super().__init__(robot, scene, options, base_dir=base_dir)
         self.fast = fast if fast is not None else FastOptions()
         self.fast_counters = FastCounters()
         gm = self._gmodel

@@ -51,6 +51,11 @@ class RobotModel:
         return int(self.model.nq)
 
     @property
+    def has_mesh_geometry(self) -> bool:
+        """Whether some collision geometry is a mesh (then ``FastCollisionChecker`` is worth its set-up)."""
+        return any(isinstance(g.geometry, coal.BVHModelBase) for g in self.collision_model.geometryObjects)
+
+    @property
     def joint_names(self) -> list[str]:
         """Actuated joint names in configuration order."""
         return [str(n) for n in list(self.model.names)[1:]]

@@ -72,13 +72,19 @@ NOTES = """\
 `servoplan.robot.fast_checker.FastCollisionChecker` subclasses `CollisionChecker` (same geometry model, pairs,
 limits, static base test, API) and changes only how a verdict is reached:
 
-- **Exact test**: Pinocchio's C++ broad-phase manager on the full mesh geometry, the fastest of naive / SSaP /
-  dynamic AABB tree measured (CPU time, 48 seeded configurations) when the checker is built (SSaP here; on
-  the lightly loaded machine naive was ~20 % faster for the Panda, 11 vs 14 us, plain 53 us). Pairs whose
-  bodies share a parent joint are decided once. Motion checks walk the reference's grid
-  (`n = ceil(max|q1 - q0| / step)`) from q0 (`first_collision`, hence the same first colliding point) or in
-  bisection order (`check_motion`). Every verdict is the plain checker's: 0 disagreements above and in
-  `tests/robot/test_fast_checker.py` (>= 20 000 MBM configurations + motions, both robots).
+- **Exact test** (`FastOptions(pipeline="hull")`, the default): stages of one C++ call each, each stopping at
+  its first collision: *hull proofs* (every mesh replaced by the convex hull of its vertices, every pair with a
+  1e-4 m margin: no hull pair that close proves every mesh pair apart; ~93 % of the UR5's free MBM
+  configurations, ~99 % of the Panda's), *exact obstacle pairs* on OBB-tree copies of the meshes (same
+  triangles, ~2x cheaper than Pinocchio's OBBRSS trees against primitives), *hull self pairs*, then *exact self
+  pairs* on the original meshes; the order adapts to the recent share of free verdicts, and every order covers
+  every live pair. Profiling showed FK and placements cost < 1 us; the narrow phase of mesh pairs near contact
+  (base/upper arm, the gripper meshes of 40k triangles) was the whole cost. `pipeline="manager"` (the previous
+  single broad-phase manager) is kept and measured. Pairs whose bodies share a parent joint are decided once.
+  Motion checks walk the reference's grid (`n = ceil(max|q1 - q0| / step)`) from q0 (`first_collision`, hence
+  the same first colliding point) or in bisection order (`check_motion`). Every verdict is the plain checker's:
+  0 disagreements above and in `tests/robot/test_fast_checker.py` (>= 20 000 MBM configurations + motions,
+  both robots). Coal's SaP manager is not offered: it missed 5 of ~4 200 real contacts (up to 7.45 mm).
 - **Sphere proxies** (`servoplan.robot.proxy`), fitted automatically: every triangle of a link mesh is covered
   (long triangles are split at the midpoint of their longest edge first, then triangles are clustered
   top-down, each cluster bounded by the sphere through its farthest vertex; a sphere is convex so it contains
@@ -105,7 +111,8 @@ limits, static base test, API) and changes only how a verdict is reached:
   *fast* and *default* columns are close. Also tried: dropping pairs whose relative pose depends on one joint
   and that a Lipschitz-margined 1-D distance sweep proves can never touch (9 of 196 UR5 pairs, 7 of 91 Panda
   pairs): exact, but only ~5 % faster, not kept. The remaining cost is the narrow phase of link pairs whose
-  relative pose depends on two or more joints and that stay within a few cm (UR5 base/upper arm: 6-16 mm)."""
+  relative pose depends on two or more joints and that stay within a few cm (UR5 base/upper arm: 6-16 mm) —
+  which the hull proofs and OBB copies of the default path now address."""
 
 
 def default_mbm_dir() -> Path:
@@ -376,7 +383,7 @@ def checker_bench(mbm: Path, robots: list[str], scenarios: list[str], n_configs:
                 fast = FastCollisionChecker(robot, scene, proxies=proxies)
                 t_build += time.perf_counter() - tb
                 proxies = fast.proxies
-                manager = fast.fast_manager
+                manager = f"{fast.fast_pipeline}/{fast.fast_manager}"
                 skip = FastCollisionChecker(robot, scene, fast=FastOptions(skip_steps=True), proxies=proxies)
                 Q = micro_configurations(robot, data, rng, per_scene)
                 ref, t = _timed(lambda Q=Q, c=plain: np.array([c.is_valid(q) for q in Q]))
@@ -542,7 +549,8 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
                   "Configurations from one MBM problem per scenario (starts, goals, 40 % uniform, 45 % near the "
                   "goal, 15 % near the start). *plain* = `CollisionChecker(broad_phase=False)` (all pairs: the "
                   "reference and the baseline), *default* = `CollisionChecker()` (its SSaP broad phase), *fast* = "
-                  "`FastCollisionChecker.is_valid` (auto-selected C++ broad-phase manager), *fast batch* = "
+                  "`FastCollisionChecker.is_valid` (hull proofs + exact stages; column *pipeline* = pipeline/manager), "
+                  "*fast batch* = "
                   "`is_valid_batch`, *proxies* = `is_valid_batch_proxies` (NumPy sphere proxies + exact pairs "
                   "where they touch). Times are process CPU time (`time.process_time`, robust to the other jobs on "
                   "the shared cores). *disagree* counts verdicts of default, fast, fast batch and proxies that "
@@ -550,7 +558,7 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
                   "free configurations, plain vs fast (walk) vs fast with certified step skipping "
                   "(`skip_steps=True`); *motion disagree* = different validity or first colliding grid point.", ""]
         lines.append(markdown_table(
-            ["robot", "configs", "valid", "manager", "plain us", "default us", "fast us", "fast batch us",
+            ["robot", "configs", "valid", "pipeline", "plain us", "default us", "fast us", "fast batch us",
              "proxies us", "plain/fast", "disagree", "motion plain ms", "motion fast ms", "motion skip ms",
              "plain/fast motion", "motion disagree"],
             [[r["robot"], r["configurations"], r["valid_fraction"], r["manager"], r["plain_us"], r["default_us"],

@@ -153,3 +153,15 @@ def test_arm_vertex_seeds_put_the_tool_near_vertices():
     V = checker.obstacle_vertices()
     for q in S:
         assert np.min(np.linalg.norm(V - fk(robot, q)[:3, 3], axis=1)) <= 0.2 + 1e-9
+
+
+def test_mesh_robots_get_the_fast_exact_checker():
+    """UR5 (meshes) -> FastCollisionChecker, HP20D (capsules and boxes) -> the broad-phase CollisionChecker."""
+    from servoplan.robot.fast_checker import FastCollisionChecker
+
+    for robot, fast in (("ur5", True), ("hp20d", False)):
+        req = PlanRequest.from_json({"robot": robot, "scene": {"obstacles": []}, "start": [0.0] * 6,
+                                     "goal": [0.1] * 6, "seed": 0})
+        checker = RoadmapCache().scene(req).checker
+        assert isinstance(checker, FastCollisionChecker) is fast
+        assert isinstance(checker, CollisionChecker)

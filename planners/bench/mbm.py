@@ -193,15 +193,15 @@ class FastScenes:
 
 
 def planner_fields(name: str, time_limit: float, seed: int) -> dict[str, Any]:
-    """The request keys a bench run adds to a problem: planner, time, seed (+ Lazy PRM's ``min_step``).
+    """The request keys a bench run adds to a problem: planner, time, seed (+ Lazy PRM's ``certify_step``).
 
     Our Lazy PRM samples edge points itself; its certification step is set to ``MOTION_STEP`` so that its
     paths are verified on the same 0.005 rad grid as every OMPL planner's motions (the checker's
-    ``motion_step``) and as the dense re-check.
+    ``motion_step``) and as the dense re-check (its search still refines edges down to its ``min_step``, 0.01).
     """
     out: dict[str, Any] = {"planner": name, "allowed_planning_time": time_limit, "seed": seed}
     if name.startswith("lazyprm"):
-        out["planner_options"] = {"min_step": MOTION_STEP}
+        out["planner_options"] = {"certify_step": MOTION_STEP}
     return out
 
 

@@ -157,8 +157,9 @@ class LazyPRMOptions:
         test clears a whole stretch of an edge continuously, the exact ``certify_step`` points are tested only
         where the padding touches something. Same guarantee on the fine grid, far fewer checks. Default True
         (ignored by checkers without a padded tester, e.g. point2d's exact segments).
-    exact_neighbourhood : with an exact vectorised segment test (point2d), test the unverified edges incident to a
-        candidate's nodes in the same call as the candidate's own (fewer search-and-check rounds). Default True.
+    exact_neighbourhood : with an exact vectorised segment test (point2d), also test the unverified edges within
+        this many hops of a candidate's nodes in the same call as the candidate's own (fewer search-and-check
+        rounds; 0 = the candidate only), [0, 10]. Default 2.
     collision_seeds : sample enhancement nodes around first-collision points of failed edges. Default True.
     vertex_seeds : sample enhancement nodes around obstacle-vertex seeds (``set_vertex_seeds``). Default True.
     enhance_uniform : uniform nodes per enhancement round, [0, 1e6]. Default 50.
@@ -184,7 +185,7 @@ class LazyPRMOptions:
     variable_step: bool = True
     final_min_step_check: bool = True
     swept_certify: bool = True
-    exact_neighbourhood: bool = True
+    exact_neighbourhood: int = 2
     collision_seeds: bool = True
     vertex_seeds: bool = True
     enhance_uniform: int = 50
@@ -213,8 +214,9 @@ class LazyPRMOptions:
         _num(self, "max_vertex_seeds", 0, 1_000_000, integer=True)
         _num(self, "seed_spread", 0.0, 1.0, lo_open=True)
         _num(self, "max_iterations", 1, 10_000_000, integer=True)
-        for name in ("variable_step", "final_min_step_check", "swept_certify", "exact_neighbourhood",
-                     "collision_seeds", "vertex_seeds", "shortcut"):
+        _num(self, "exact_neighbourhood", 0, 10, integer=True)
+        for name in ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds",
+                     "shortcut"):
             if not isinstance(getattr(self, name), bool):
                 raise InvalidRequest("must be true or false", field=f"planner_options.{name}")
         if self.heuristic not in HEURISTICS:
@@ -449,15 +451,22 @@ class _Graph:
         return e if e >= 0 and self.ealive[e] else -1
 
     def remove_edge(self, e: int) -> None:
-        self.ealive[e] = False
-        self.estate[e] = IN_COLLISION
+        self.remove_edges(np.array([e], dtype=np.int64))
+
+    def remove_edges(self, E: np.ndarray) -> None:
+        """Mark edges ``E`` (ids) as colliding and drop them from the search structures."""
+        if not E.size:
+            return
+        self.ealive[E] = False
+        self.estate[E] = IN_COLLISION
         if self._ealive_list is not None:
-            self._ealive_list[e] = False
-        self._sp_remove(np.array([e]))
+            for e in E.tolist():
+                self._ealive_list[e] = False
+        self._sp_remove(E)
         if self._adj is not None:
-            a, b = int(self.ea[e]), int(self.eb[e])
-            self._adj[a] = [x for x in self._adj[a] if x[0] != b]
-            self._adj[b] = [x for x in self._adj[b] if x[0] != a]
+            for a, b in zip(self.ea[E].tolist(), self.eb[E].tolist(), strict=True):
+                self._adj[a] = [x for x in self._adj[a] if x[0] != b]
+                self._adj[b] = [x for x in self._adj[b] if x[0] != a]
 
     def sparse(self, csr_matrix: Any) -> Any:
         """The live roadmap as a scipy CSR matrix of edge costs (both directions; removed edges cost ``inf``)."""
@@ -841,22 +850,27 @@ class LazyPRM(ob.Planner):
                          path: list[int]) -> bool:
         """Exact check of a candidate (point2d): its unchecked nodes and unverified edges in one vectorised call.
 
-        With ``exact_neighbourhood`` the same call also tests the unverified edges incident to the path's nodes
-        (oriented away from the path): a segment costs ~1 us inside the vectorised call, a search-and-check round
-        ~0.3 ms, and the next candidate usually detours through those edges. Invalid nodes are removed (with their
-        edges), then every colliding edge still alive; the candidate's own colliding edges give seeds (their first
-        colliding point walking along the path). Returns whether the candidate itself failed.
+        With ``exact_neighbourhood`` = h the same call also tests the unverified edges within h hops of the path's
+        nodes (oriented away from the path where they touch it): a segment costs ~1 us inside the vectorised call,
+        a search-and-check round ~0.3 ms, and the next candidates usually detour through those edges. Invalid
+        nodes are removed (with their edges), then every colliding edge still alive; the candidate's own colliding
+        edges give seeds (their first colliding point walking along the path). Returns whether the candidate
+        itself failed.
         """
         g = self._g
         PE = np.array([e for e, _ in pedges], dtype=np.int64)
         PF = np.array([fw for _, fw in pedges], dtype=bool)
         keep = ~g.eexact[PE]
         E, F = PE[keep], PF[keep]
-        if self.options.exact_neighbourhood:
+        if self.options.exact_neighbourhood > 0:
             ne = g.ne
             on = np.zeros(g.n, dtype=bool)
             on[path] = True
             a, b = g.ea[:ne], g.eb[:ne]
+            for _ in range(self.options.exact_neighbourhood - 1):  # grow the node set by one hop per level
+                inc = g.ealive[:ne] & (on[a] | on[b])
+                on[a[inc]] = True
+                on[b[inc]] = True
             near_mask = g.ealive[:ne] & ~g.eexact[:ne] & (on[a] | on[b])
             near_mask[PE] = False
             near = np.nonzero(near_mask)[0]
@@ -880,14 +894,14 @@ class LazyPRM(ob.Planner):
         g.eexact[ok] = True
         g.estate[ok] = VALID
         g.estep[ok] = 0.0
-        on_path = set(PE.tolist())
-        for i in np.nonzero(~edge_ok & live)[0].tolist():
-            e = int(E[i])
-            if e in on_path:
-                failed = True
-                self._drop_edge(e, hits[i].copy(), st)
-            else:
-                self._drop_edge(e, None, st)  # off the candidate: removed, but not a seed (keeps enhancement focused)
+        bad = np.nonzero(~edge_ok & live)[0]
+        mine = np.isin(E[bad], PE)
+        for i in bad[mine].tolist():
+            failed = True
+            self._drop_edge(int(E[i]), hits[i].copy(), st)
+        off = E[bad[~mine]]  # off the candidate: removed, but not seeds (keeps enhancement focused)
+        g.remove_edges(off)
+        st.removed_edges += int(off.size)
         return failed
 
     def _check_edges_exact(self, todo: list[tuple[int, bool]]) -> list[tuple[int, np.ndarray | None]]:

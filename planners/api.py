@@ -359,8 +359,9 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
     P = path_array(ss.getSolutionPath(), ctx.nq)
     P[0], P[-1] = start, goal
 
-    # ---- the resolution every segment is verified at: the planner's own claim, else the contract's 0.01
-    resolution = DEFAULT_STEP
+    # ---- the resolution every segment is verified at: the planner's own claim, else the motion validator's
+    # (the contract's 0.01 unless the cache was built with a finer ``motion_step``)
+    resolution = ctx.step
     recheck = False
     if isinstance(planner, LazyPRM):
         o = planner.options
@@ -370,8 +371,8 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
             resolution = o.min_step  # every edge was verified at the fixed step
         else:
             recheck = True  # ablation: verified only at f_ss(n)
-        if resolution > DEFAULT_STEP:
-            resolution, recheck = DEFAULT_STEP, True
+        if resolution > ctx.step:
+            resolution, recheck = ctx.step, True
     extra["resolution"] = resolution
 
     def seg_ok(a: np.ndarray, b: np.ndarray) -> bool:

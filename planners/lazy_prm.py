@@ -86,8 +86,10 @@ CHUNK = 64
 #: distance (~98 % of the exact neighbours on a 500-node 6-D roadmap, at a third of the query time); a PRM's
 #: connection rule needs near neighbours, not exactly the nearest
 KNN_EPS = 0.5
-#: Gaussian nodes sampled around a start or goal that has lost all its edges, per enhancement round
+#: Gaussian nodes sampled around the island (the start's or goal's component when they differ), per enhancement
 ENDPOINT_NODES = 16
+#: island nodes expanded and re-joined per enhancement round (a random subset when the island is larger)
+ISLAND_NODES = 32
 #: collision seeds kept for the next enhancement (the most recent ones)
 MAX_COLLISION_SEEDS = 64
 HEURISTICS = ("euclidean", "weighted")
@@ -1276,19 +1278,37 @@ class LazyPRM(ob.Planner):
         if picked:
             g.add_edges(np.full(len(picked), v), np.array(picked))
 
+    def _island(self, s: int, t: int) -> np.ndarray:
+        """The nodes of the smaller of the start's and the goal's components of the live roadmap (none if joined)."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        g = self._g
+        live = np.nonzero(g.ealive[: g.ne])[0]
+        adj = coo_matrix((np.ones(live.size), (g.ea[live], g.eb[live])), shape=(g.n, g.n))
+        lab = connected_components(adj, directed=False)[1]
+        if lab[s] == lab[t]:
+            return np.zeros(0, dtype=np.int64)
+        ms, mt = lab == lab[s], lab == lab[t]
+        return np.nonzero(ms if ms.sum() <= mt.sum() else mt)[0]
+
     def _enhance(self, endpoints: tuple[int, ...] = ()) -> None:
         """Node enhancement: uniform nodes + Gaussian nodes around collision seeds and obstacle-vertex seeds.
 
-        An endpoint (start or goal) whose every edge was removed also gets Gaussian nodes around it, and is then
-        joined to its nearest nodes it has not been joined to before: otherwise a goal in a tight spot (a grasp
-        pose near a table) stays isolated while the roadmap grows elsewhere (new nodes join their own k nearest).
+        With ``endpoints = (s, t)`` (the search found no path: their components differ) the smaller of the two
+        components (the *island*, e.g. a goal inside a cage or a grasp pose whose every edge collided) is expanded
+        too: Gaussian nodes around up to ``ISLAND_NODES`` of its nodes, and up to ``ISLAND_NODES`` of them joined
+        to their nearest nodes they have never been joined to. Otherwise new nodes only join their own k nearest
+        and the roadmap grows everywhere but across the island's border.
         """
         o, rng = self.options, self._rng
         sigma = o.seed_spread * (self._upper - self._lower)
         batches: list[tuple[str, np.ndarray]] = []
-        isolated = [v for v in endpoints if self._degree(v) == 0]
-        if isolated:
-            X = np.repeat(self._g.Q[isolated], ENDPOINT_NODES, axis=0)
+        island = self._island(*endpoints) if len(endpoints) == 2 else np.zeros(0, dtype=np.int64)
+        if island.size > ISLAND_NODES:
+            island = rng.choice(island, ISLAND_NODES, replace=False)
+        if island.size:
+            X = np.repeat(self._g.Q[island], max(1, ENDPOINT_NODES // island.size), axis=0)
             batches.append(("endpoint", X + rng.normal(0.0, 1.0, X.shape) * sigma))
         if o.enhance_uniform:
             batches.append(("uniform", rng.uniform(self._lower, self._upper, size=(o.enhance_uniform, self._dim))))
@@ -1313,7 +1333,7 @@ class LazyPRM(ob.Planner):
         if batches:
             total = sum(X.shape[0] for _, X in batches)
             self._connect(np.arange(self._g.n - total, self._g.n))
-        for v in isolated:
+        for v in island.tolist():
             self._reconnect(v)
         self.stats.enhancements += 1
 

@@ -278,16 +278,19 @@ def test_swept_certification_gives_the_fine_walks_verdict_with_fewer_checks():
 
 
 def test_an_isolated_goal_gets_nodes_around_it_and_new_edges():
-    """A goal whose every edge was removed (a tight spot) is reconnected by the next enhancement round."""
+    """A goal whose every edge was removed (a tight spot) is an island: the next enhancement rounds sample around
+    it and join it to nodes it was never joined to, until it is back in the start's component."""
     checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 9], LazyPRMOptions(initial_nodes=40), seed=2)
     g = planner._g
     X = np.random.default_rng(0).uniform(0, 10, size=(40, 2))
     g.add_nodes(X)
     planner._connect(np.arange(g.n))
+    s = planner._query_node(np.array([1.0, 1.0]))
     t = planner._query_node(np.array([9.0, 9.0]))
     for e in np.nonzero(g.ealive[: g.ne] & ((g.ea[: g.ne] == t) | (g.eb[: g.ne] == t)))[0].tolist():
         g.remove_edge(e)  # as if every edge to the goal had collided
     assert planner._degree(t) == 0
+    assert planner._island(s, t).tolist() == [t]
     seen = []
 
     class Seeds(NullEvents):
@@ -295,9 +298,15 @@ def test_an_isolated_goal_gets_nodes_around_it_and_new_edges():
             seen.append((kind, points))
 
     planner.set_events(Seeds())
-    planner._enhance((t,))
+    planner._enhance((s, t))
     assert planner._degree(t) > 0
     near = [P for kind, P in seen if kind == "endpoint"]
     assert near and np.median(np.linalg.norm(near[0] - [9.0, 9.0], axis=1)) < 1.5
-    planner._enhance((t,))  # not isolated any more: no endpoint nodes this time
-    assert sum(kind == "endpoint" for kind, _ in seen) == 1
+    for _ in range(5):
+        if not planner._island(s, t).size:
+            break
+        planner._enhance((s, t))
+    assert planner._island(s, t).size == 0  # joined again
+    rounds = sum(kind == "endpoint" for kind, _ in seen)
+    planner._enhance((s, t))
+    assert sum(kind == "endpoint" for kind, _ in seen) == rounds  # no island: no endpoint nodes

@@ -24,7 +24,8 @@ class PlannerEvents(Protocol):
         """A candidate path (k, nq) from the graph search, and whether it survived checking."""
 
     def seeds(self, points: np.ndarray, kind: str) -> None:
-        """Enhancement nodes (s, nq) added around seeds; ``kind`` is ``collision``, ``vertex`` or ``uniform``."""
+        """Enhancement nodes (s, nq) added around seeds; ``kind`` is ``collision``, ``vertex``, ``uniform`` or
+        ``endpoint`` (around the start's or goal's island when the search found no path)."""
 
     def solution(self, path: np.ndarray) -> None:
         """The final (smoothed, certified) path (k, nq)."""

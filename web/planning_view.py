@@ -35,7 +35,8 @@ VERTEX_COLOR = (70, 70, 80)
 CANDIDATE_COLOR = (0, 190, 230)
 CANDIDATE_REJECTED_COLOR = (255, 110, 0)
 SOLUTION_COLOR = (220, 0, 220)
-SEED_COLORS = {"collision": (225, 25, 25), "vertex": (130, 60, 230), "uniform": (90, 90, 90)}
+SEED_COLORS = {"collision": (225, 25, 25), "vertex": (130, 60, 230), "uniform": (90, 90, 90),
+               "endpoint": (230, 150, 20)}
 
 PointsFn = Callable[[np.ndarray], np.ndarray]
 
@@ -186,7 +187,8 @@ class PlanningView:
         self._put("candidate", (np.array(path, dtype=float), bool(valid)))
 
     def seeds(self, points: np.ndarray, kind: str) -> None:
-        """Enhancement nodes (s, nq) added around seeds of ``kind`` (collision, vertex or uniform)."""
+        """Enhancement nodes (s, nq) added around seeds of ``kind`` (collision, vertex, uniform or endpoint: around
+        the start's or goal's island)."""
         with self._cond:
             self._seeds_pending.append((np.array(points, dtype=float), str(kind)))
             self._cond.notify_all()

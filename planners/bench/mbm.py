@@ -473,7 +473,11 @@ def _plots(out: Path, summary: list[dict[str, Any]], checker: list[dict[str, Any
                 ax.set_xticks(x, scs, rotation=30, ha="right")
                 ax.set_ylabel(ylabel)
                 ax.set_title(rb)
-                ax.legend(fontsize=7)
+                if metric == "median_s":
+                    ax.legend(fontsize=7)
+                else:  # below the bars: the top of the plot is where the solved fractions reach 1
+                    ax.set_ylim(0, 1.3)
+                    ax.legend(fontsize=7, ncol=len(planners), loc="upper center")
             fig.tight_layout()
             fig.savefig(out / fname, dpi=110)
             plt.close(fig)

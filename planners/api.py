@@ -168,14 +168,13 @@ def arm_vertex_seeds(robot: Any, checker: Any, rng: np.random.Generator, samples
     is nearest to it, if closer than ``radius`` (m). Those configurations put the tool next to the vertex: the
     enhancement then samples nodes around them (``seed_spread``), i.e. where paths must bend around corners.
     """
-    from servoplan.robot.kinematics import fk
+    from servoplan.robot.kinematics import frame_positions
 
     V = np.asarray(checker.obstacle_vertices(), dtype=float).reshape(-1, 3)
     if V.shape[0] == 0:
         return np.zeros((0, robot.nq))
     Q = robot.random_configurations(rng, samples)
-    data = robot.model.createData()
-    tips = np.array([fk(robot, q, None, data)[:3, 3] for q in Q])
+    tips = frame_positions(robot, Q)
     D = np.linalg.norm(V[:, None, :] - tips[None, :, :], axis=2)  # (K, samples)
     best = np.argmin(D, axis=1)
     keep = D[np.arange(V.shape[0]), best] <= radius

@@ -114,6 +114,23 @@ def fk(robot: RobotModel, q: Any, frame: str | None = None, data: pin.Data | Non
     return np.asarray(pin.updateFramePlacement(robot.model, data, fid).homogeneous)
 
 
+def frame_positions(robot: RobotModel, Q: np.ndarray, frame: str | None = None) -> np.ndarray:
+    """World positions (n, 3) of ``frame`` (default: the tool frame) at the configurations ``Q`` (n, nq), rad.
+
+    ``fk`` in a tight loop (one ``pin.Data``, no per-call validation: ``Q`` must be a finite float array of the
+    right width); ~1 us per configuration instead of ~20.
+    """
+    Q = np.asarray(Q, dtype=float).reshape(-1, robot.nq)
+    fid = _frame(robot, frame)
+    model = robot.model
+    data = model.createData()
+    out = np.empty((Q.shape[0], 3))
+    for i, q in enumerate(Q):
+        pin.forwardKinematics(model, data, q)
+        out[i] = pin.updateFramePlacement(model, data, fid).translation
+    return out
+
+
 def frame_jacobian(
     robot: RobotModel,
     q: Any,

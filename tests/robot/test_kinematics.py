@@ -333,3 +333,18 @@ def test_cli_ik_by_name_and_by_file(tmp_path, capsys):
     assert err["status"] == "INVALID_REQUEST" and err["field"] == "xyz"
     assert main(["ik", "hp20d", "--xyz", "1", "0", "1", "--link", "nope"]) == 2
     assert json.loads(capsys.readouterr().out)["field"] == "link"
+
+
+def test_frame_positions_match_fk():
+    from servoplan.robot.kinematics import frame_positions
+
+    for name in ("hp20d", "ur5"):
+        robot = load_robot(name)
+        Q = robot.random_configurations(np.random.default_rng(4), 25)
+        P = frame_positions(robot, Q)
+        assert P.shape == (25, 3)
+        for q, p in zip(Q, P, strict=True):
+            assert np.allclose(fk(robot, q)[:3, 3], p, atol=1e-12)
+        cam = frame_positions(robot, Q[:3], robot.camera_frame) if name == "hp20d" else None
+        if cam is not None:
+            assert np.allclose(cam[0], fk(robot, Q[0], robot.camera_frame)[:3, 3])

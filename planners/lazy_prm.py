@@ -848,6 +848,16 @@ class LazyPRM(ob.Planner):
                 failed.append((e, P[bad].copy()))
         return failed
 
+    def _apply_node_verdicts(self, nodes: list[int], valid: np.ndarray, st: LazyPRMStats) -> None:
+        """Mark checked nodes valid; remove the invalid ones with their edges."""
+        g = self._g
+        for v, good in zip(nodes, valid.tolist(), strict=True):
+            if good:
+                g.node_state[v] = VALID
+            else:
+                st.removed_edges += g.remove_node(v)
+                st.removed_nodes += 1
+
     def _candidate_exact(self, unchecked: list[int], pedges: list[tuple[int, bool]], st: LazyPRMStats,
                          path: list[int]) -> bool:
         """Exact check of a candidate (point2d): its unchecked nodes and unverified edges in one vectorised call.
@@ -885,12 +895,7 @@ class LazyPRM(ob.Planner):
         assert res is not None
         node_ok, edge_ok, hits = res
         failed = not node_ok.all()
-        for v, good in zip(unchecked, node_ok.tolist(), strict=True):
-            if good:
-                g.node_state[v] = VALID
-            else:
-                st.removed_edges += g.remove_node(v)
-                st.removed_nodes += 1
+        self._apply_node_verdicts(unchecked, node_ok, st)
         live = g.ealive[E]  # not gone with an invalid node
         ok = E[edge_ok & live]
         g.eexact[ok] = True
@@ -1438,12 +1443,7 @@ class LazyPRM(ob.Planner):
             else:
                 if unchecked:
                     ok = self._validity.valid_batch(g.Q[unchecked])
-                    for v, good in zip(unchecked, ok.tolist(), strict=True):
-                        if good:
-                            g.node_state[v] = VALID
-                        else:
-                            st.removed_edges += g.remove_node(v)
-                            st.removed_nodes += 1
+                    self._apply_node_verdicts(unchecked, ok, st)
                     if not ok.all():
                         st.collision_s += time.perf_counter() - tc
                         self._events.candidate(g.Q[path].copy(), False)

@@ -452,6 +452,15 @@ class _Graph:
         e = self.keys.get(min(u, v) * (1 << 31) + max(u, v), -1)
         return e if e >= 0 and self.ealive[e] else -1
 
+    def verified(self, e: int, N: int) -> np.ndarray:
+        """Edge ``e``'s verified-point mask over its N + 1 fine points (ends included), created on first use."""
+        mask = self.emask.get(e)
+        if mask is None:
+            mask = np.zeros(N + 1, dtype=bool)
+            mask[0] = mask[N] = True
+            self.emask[e] = mask
+        return mask
+
     def remove_edge(self, e: int) -> None:
         self.remove_edges(np.array([e], dtype=np.int64))
 
@@ -761,11 +770,7 @@ class LazyPRM(ob.Planner):
             return None
         h = float(g.elen[e]) / N
         k = max(1, int(step / h + 1e-9)) if step > self.options.certify_step else 1
-        mask = g.emask.get(e)
-        if mask is None:
-            mask = np.zeros(N + 1, dtype=bool)
-            mask[0] = mask[N] = True
-            g.emask[e] = mask
+        mask = g.verified(e, N)
         idx = np.arange(k, N, k)
         idx = idx[~mask[idx]]
         if not forward:
@@ -976,11 +981,7 @@ class LazyPRM(ob.Planner):
             g.estep[e] = 0.0
             g.estate[e] = VALID
             return True, None, False
-        mask = g.emask.get(e)
-        if mask is None:
-            mask = np.zeros(N + 1, dtype=bool)
-            mask[0] = mask[N] = True
-            g.emask[e] = mask
+        mask = g.verified(e, N)
         a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
         D = b - a
         todo = np.nonzero(~mask[1:N])[0] + 1

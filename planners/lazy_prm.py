@@ -1265,10 +1265,6 @@ class LazyPRM(ob.Planner):
             return np.zeros((0, self._dim))
         return np.asarray(vs, dtype=float).reshape(-1, self._dim)
 
-    def _degree(self, v: int) -> int:
-        g, ne = self._g, self._g.ne
-        return int(np.count_nonzero(g.ealive[:ne] & ((g.ea[:ne] == v) | (g.eb[:ne] == v))))
-
     def _reconnect(self, v: int) -> None:
         """Edges from node ``v`` to its k nearest live nodes within ``range`` that it has never been joined to."""
         g, k = self._g, self.options.max_nearest_neighbors

@@ -277,6 +277,11 @@ def test_swept_certification_gives_the_fine_walks_verdict_with_fewer_checks():
     assert counts["swept"] < 0.5 * counts["walk"], counts
 
 
+def _degree(planner: LazyPRM, v: int) -> int:
+    g, ne = planner._g, planner._g.ne
+    return int(np.count_nonzero(g.ealive[:ne] & ((g.ea[:ne] == v) | (g.eb[:ne] == v))))
+
+
 def test_an_isolated_goal_gets_nodes_around_it_and_new_edges():
     """A goal whose every edge was removed (a tight spot) is an island: the next enhancement rounds sample around
     it and join it to nodes it was never joined to, until it is back in the start's component."""
@@ -289,7 +294,7 @@ def test_an_isolated_goal_gets_nodes_around_it_and_new_edges():
     t = planner._query_node(np.array([9.0, 9.0]))
     for e in np.nonzero(g.ealive[: g.ne] & ((g.ea[: g.ne] == t) | (g.eb[: g.ne] == t)))[0].tolist():
         g.remove_edge(e)  # as if every edge to the goal had collided
-    assert planner._degree(t) == 0
+    assert _degree(planner, t) == 0
     assert planner._island(s, t).tolist() == [t]
     seen = []
 
@@ -299,7 +304,7 @@ def test_an_isolated_goal_gets_nodes_around_it_and_new_edges():
 
     planner.set_events(Seeds())
     planner._enhance((s, t))
-    assert planner._degree(t) > 0
+    assert _degree(planner, t) > 0
     near = [P for kind, P in seen if kind == "endpoint"]
     assert near and np.median(np.linalg.norm(near[0] - [9.0, 9.0], axis=1)) < 1.5
     for _ in range(5):

@@ -4,10 +4,11 @@ Why: a path certified point by point at 0.002 rad costs one collision check per 
 length (thousands on an arm path). A padded test at one configuration clears a whole interval around it.
 
 The bound (revolute and prismatic joints with one coordinate each). A point of robot geometry k lies within
-``lever[k, j]`` of joint j's axis in every configuration (``lever`` = the lengths of the joint placements
-between j and k's joint, plus the farthest point of k from its joint). Moving from q to q + d therefore moves
-every point of k by at most ``lever[k] @ |d|`` (a rotation by θ moves a point at distance ρ from the axis by
-2 ρ sin(θ/2) <= ρ |θ|; prismatic joints have lever 1; the triangle inequality adds the joints up). So if
+``lever[k, j]`` of joint j's axis in every configuration (``servoplan.robot.proxy.point_lever`` of the shape's
+centre — the lengths of the joint placements between j and k's joint, prismatic travel included, the exact
+distance to the axis of k's own joint — plus the shape's extent around its centre). Moving from q to q + d
+therefore moves every point of k by at most ``lever[k] @ |d|`` (a rotation by θ moves a point at distance ρ from
+the axis by 2 ρ sin(θ/2) <= ρ |θ|; prismatic joints have lever 1; the triangle inequality adds the joints up). So if
 geometry k, grown by ``pad_k >= lever[k] @ |d|`` for every d of an interval of the motion, is collision-free at
 the interval's middle configuration, k is free along the whole interval (continuously, not just at grid points);
 for a self pair both bodies are grown, which covers their relative motion.
@@ -34,6 +35,8 @@ from typing import Any
 import coal
 import numpy as np
 import pinocchio as pin
+
+from servoplan.robot.proxy import point_lever
 
 #: interval half-widths c_l (rad of max-norm motion, before the per-segment ``spread`` scaling), coarse to fine
 HALF_WIDTHS = (0.02, 0.005)
@@ -231,7 +234,6 @@ class SweptCertifier:
             short = model.joints[j].shortname()
             if not (short.startswith("JointModelR") or short.startswith("JointModelP")) or "RUB" in short:
                 return None
-        prismatic = [model.joints[j].shortname().startswith("JointModelP") for j in range(model.njoints)]
         objs = list(gmodel.geometryObjects)
         zero = np.zeros(model.nq)
         # per geometry: (shape, placement in the geometry frame, full lever row) of each piece, for the obstacle
@@ -244,13 +246,13 @@ class SweptCertifier:
             ext = _extent(shape)
             if ext is None:
                 return None
-            M = g.placement * local
-            acc = float(np.linalg.norm(M.translation)) + ext  # farthest point from the parent joint's origin
-            row = np.zeros(model.nq)
-            for j in _chain(model, int(g.parentJoint)):
-                row[model.joints[j].idx_q] = 1.0 if prismatic[j] else acc
-                acc += float(np.linalg.norm(model.jointPlacements[j].translation))
-            return row
+            # the shape's centre's bound, plus its extent for every joint that carries it (a point within ext of
+            # the centre is at most ext farther from any axis; the centre itself may sit on its joint's axis)
+            row = point_lever(model, int(g.parentJoint), (g.placement * local).translation)
+            carried = np.zeros(model.nq, dtype=bool)
+            carried[[model.joints[j].idx_q for j in _chain(model, int(g.parentJoint))]] = True
+            row = row + ext * carried
+            return row if np.all(np.isfinite(row)) else None
 
         for i, g in enumerate(objs):
             if g.parentJoint == 0:

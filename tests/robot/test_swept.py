@@ -20,11 +20,15 @@ def _surface_points(geom: coal.CollisionGeometry, rng: np.random.Generator) -> n
     if isinstance(geom, coal.Box):
         h = geom.halfSide
         return np.array([[sx * h[0], sy * h[1], sz * h[2]] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-    if isinstance(geom, coal.Capsule | coal.Cylinder):
+    if isinstance(geom, coal.Capsule):
         u = rng.normal(size=(32, 3))
         u /= np.linalg.norm(u, axis=1, keepdims=True)
         ends = np.array([[0, 0, -geom.halfLength], [0, 0, geom.halfLength]])
         return np.concatenate([ends[0] + geom.radius * u, ends[1] + geom.radius * u])
+    if isinstance(geom, coal.Cylinder):  # points on the two rims (the cylinder's extreme points)
+        a = rng.uniform(0, 2 * np.pi, size=32)
+        rim = np.stack([geom.radius * np.cos(a), geom.radius * np.sin(a), np.zeros(32)], axis=1)
+        return np.concatenate([rim + [0, 0, -geom.halfLength], rim + [0, 0, geom.halfLength]])
     if isinstance(geom, coal.Sphere):
         u = rng.normal(size=(32, 3))
         return geom.radius * u / np.linalg.norm(u, axis=1, keepdims=True)

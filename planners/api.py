@@ -173,12 +173,12 @@ def arm_vertex_seeds(robot: Any, checker: Any, rng: np.random.Generator, samples
     V = np.asarray(checker.obstacle_vertices(), dtype=float).reshape(-1, 3)
     if V.shape[0] == 0:
         return np.zeros((0, robot.nq))
+    from scipy.spatial import cKDTree
+
     Q = robot.random_configurations(rng, samples)
     tips = frame_positions(robot, Q)
-    D = np.linalg.norm(V[:, None, :] - tips[None, :, :], axis=2)  # (K, samples)
-    best = np.argmin(D, axis=1)
-    keep = D[np.arange(V.shape[0]), best] <= radius
-    return np.unique(Q[best[keep]], axis=0)
+    dist, best = cKDTree(tips).query(V, k=1, distance_upper_bound=radius)  # nearest tip point per vertex
+    return Q[np.unique(best[np.isfinite(dist)])]
 
 
 class _SafeEvents:

@@ -141,8 +141,10 @@ class LazyPRMOptions:
 
     Attributes
     ----------
-    initial_nodes : uniform nodes of the first roadmap, [2, 1e6]. Default 500.
-    max_nearest_neighbors : k, connections tried per node (OMPL's name), [1, 1000]. Default 10.
+    initial_nodes : uniform nodes of the first roadmap, [2, 1e6]. Default 300.
+    max_nearest_neighbors : k, connections tried per node (OMPL's name), [1, 1000]. Default 15.
+        (300 / 15 instead of the paper's elbow at ~500 / 10: on ``servoplan bench compare``'s HP20D and UR5 sets
+        the cold query is ~25 % / ~13 % faster, the roadmap costing less and paths needing fewer candidates.)
     range : connection radius in the cost metric (OMPL's name); 0 = ``RANGE_FACTOR`` x the space's maximum
         extent, [0, 1e6]. Default 0.
     initial_step : f_ss(0), the first edge-check step (max-norm), (0, 1e3]. Default 0.16.
@@ -177,8 +179,8 @@ class LazyPRMOptions:
     max_iterations : candidate paths + enhancements per query before giving up, [1, 1e7]. Default 100000.
     """
 
-    initial_nodes: int = 500
-    max_nearest_neighbors: int = 10
+    initial_nodes: int = 300
+    max_nearest_neighbors: int = 15
     range: float = 0.0
     initial_step: float = 0.16
     step_decay: float = 0.5
@@ -241,6 +243,20 @@ class LazyPRMOptions:
             return self.min_step
         return max(self.min_step, self.initial_step * self.step_decay ** max(0, n))
 
+    def levels_upto(self, n: int) -> list[float]:
+        """The distinct steps f_ss(0) > f_ss(1) > ... > f_ss(n), coarse to fine (``[min_step]`` without
+        ``variable_step``). The schedule reaches ``min_step`` after a few iterations, so this is short and does not
+        grow with n."""
+        if not self.variable_step:
+            return [self.min_step]
+        out: list[float] = []
+        for i in range(max(0, n) + 1):
+            s = self.step_for(i)
+            if out and s >= out[-1]:
+                break  # at min_step (or step_decay = 1): constant from here on
+            out.append(s)
+        return out
+
     @classmethod
     def from_json(cls, data: Any, prefix: str = "planner_options") -> LazyPRMOptions:
         """Options from a JSON object; unknown keys and bad values raise ``InvalidRequest`` naming the field."""
@@ -282,11 +298,19 @@ class LazyPRMStats:
                 "enhancement": self.enhancement_s}
 
 
+def _cover(c0: np.ndarray, c1: np.ndarray, size: int) -> np.ndarray:
+    """(size,) bool: the union of the index ranges [c0[i], c1[i]]."""
+    d = np.bincount(c0, minlength=size + 1) - np.bincount(c1 + 1, minlength=size + 1)
+    return np.cumsum(d[:size]) > 0
+
+
 class _EdgeKeys:
     """Edge key (min * 2**31 + max) -> edge id: a sorted array for the bulk of the roadmap plus a dict for the
     edges added since (a dict of the whole roadmap costs ~0.6 ms to build for 3 000 edges; this ~0.05 ms)."""
 
     MERGE = 512
+    #: batches of at most this many keys go to the dict (a query node's k edges: no re-sort of the whole array)
+    SMALL = 64
 
     def __init__(self) -> None:
         self._keys = np.zeros(0, dtype=np.int64)
@@ -307,7 +331,7 @@ class _EdgeKeys:
         return self.get(key) >= 0
 
     def get_many(self, keys: np.ndarray) -> np.ndarray:
-        """Edge ids (m,) of known ``keys`` (every key must be known)."""
+        """Edge ids (m,) of ``keys`` (-1 where unknown)."""
         out = np.full(keys.size, -1, dtype=np.int64)
         if self._keys.size:
             i = np.minimum(np.searchsorted(self._keys, keys), self._keys.size - 1)
@@ -327,8 +351,15 @@ class _EdgeKeys:
             new &= np.fromiter((k not in recent for k in keys.tolist()), dtype=bool, count=keys.size)
         return new
 
+    def add_one(self, key: int, e: int) -> None:
+        """Add one new key."""
+        if len(self._recent) < self.MERGE:
+            self._recent[key] = e
+        else:
+            self.add(np.array([key], dtype=np.int64), np.array([e], dtype=np.int64))
+
     def add(self, keys: np.ndarray, ids: np.ndarray) -> None:
-        if keys.size < 8 and len(self._recent) + keys.size <= self.MERGE:
+        if keys.size <= self.SMALL and len(self._recent) + keys.size <= self.MERGE:
             self._recent.update(zip(keys.tolist(), ids.tolist(), strict=True))
             return
         allk = np.concatenate([self._keys, keys, np.fromiter(self._recent.keys(), dtype=np.int64)])
@@ -415,7 +446,11 @@ class _Graph:
         """Add undirected edges (skipping existing ones); returns the new edge ids."""
         A = np.asarray(A, dtype=np.int64)
         B = np.asarray(B, dtype=np.int64)
-        keys = np.unique(np.minimum(A, B) * (1 << 31) + np.maximum(A, B))  # sorted, without duplicates
+        if A.size == 1:
+            return self._add_edge(int(A.reshape(-1)[0]), int(B.reshape(-1)[0]), state)
+        keys = np.sort(np.minimum(A, B) * (1 << 31) + np.maximum(A, B))
+        if keys.size > 1:  # without duplicates (np.unique hashes: ~8x slower than this on int64 keys)
+            keys = keys[np.r_[True, keys[1:] != keys[:-1]]]
         lo, hi = keys >> 31, keys & ((1 << 31) - 1)
         if len(self.keys):
             fresh = self.keys.fresh(keys)
@@ -446,6 +481,33 @@ class _Graph:
         self._adj = None
         self._sp = None
         return idx
+
+    def _add_edge(self, u: int, v: int, state: int) -> np.ndarray:
+        """``add_edges`` for one edge, with scalars (a shortcut or a pulled node adds edges one at a time)."""
+        lo, hi = min(u, v), max(u, v)
+        key = lo * (1 << 31) + hi
+        if lo == hi or key in self.keys:
+            return np.zeros(0, dtype=np.int64)
+        e = self.ne
+        if e >= self.ea.shape[0]:
+            self.add_edges(np.array([lo, lo]), np.array([hi, hi]), state)  # the bulk path grows the arrays
+            return np.array([self.keys.get(key)], dtype=np.int64)
+        d = self.Q[hi] - self.Q[lo]
+        self.ea[e], self.eb[e] = lo, hi
+        self.elen[e] = float(np.max(np.abs(d)))
+        dw = d * self.w
+        self.ecost[e] = math.sqrt(float(dw @ dw))
+        self.estate[e] = state
+        self.ealive[e] = True
+        self.estep[e] = np.inf
+        self.eexact[e] = False
+        self.ne = e + 1
+        self.keys.add_one(key, e)
+        self._csr = None
+        self._ecost_list = None
+        self._adj = None
+        self._sp = None
+        return np.array([e], dtype=np.int64)
 
     def edge_id(self, u: int, v: int) -> int:
         """Id of the live edge u-v, or -1."""
@@ -879,6 +941,7 @@ class LazyPRM(ob.Planner):
         PF = np.array([fw for _, fw in pedges], dtype=bool)
         keep = ~g.eexact[PE]
         E, F = PE[keep], PF[keep]
+        n_own = E.size
         if self.options.exact_neighbourhood > 0:
             ne = g.ne
             on = np.zeros(g.n, dtype=bool)
@@ -907,7 +970,7 @@ class LazyPRM(ob.Planner):
         g.estate[ok] = VALID
         g.estep[ok] = 0.0
         bad = np.nonzero(~edge_ok & live)[0]
-        mine = np.isin(E[bad], PE)
+        mine = bad < n_own  # E holds the candidate's own unverified edges first, then the neighbourhood's
         for i in bad[mine].tolist():
             failed = True
             self._drop_edge(int(E[i]), hits[i].copy(), st)
@@ -985,31 +1048,28 @@ class LazyPRM(ob.Planner):
         a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
         D = b - a
         todo = np.nonzero(~mask[1:N])[0] + 1
-        if todo.size:
-            cut = np.nonzero(np.diff(todo) > 1)[0]
-            ranges = list(zip(todo[np.r_[0, cut + 1]].tolist(), todo[np.r_[cut, todo.size - 1]].tolist(), strict=True))
-        else:
-            ranges = []
+        cut = np.nonzero(np.diff(todo) > 1)[0]
+        r0, r1 = todo[np.r_[0, cut + 1]], todo[np.r_[cut, todo.size - 1]]  # runs [r0, r1] of unverified points
+        if not todo.size:
+            r0 = r1 = todo
         for level in range(len(sw.half_widths)):
-            if not ranges:
+            if not r0.size:
                 break
             if ptc.eval():
                 return True, None, True
             m = int(2 * N * sw.max_half_width(level, D))  # fine intervals per cell: half-width m / (2N)
             if m < 2:
                 break  # a cell of at most 2 points: the exact test costs no more
-            cells = [(c0, min(c0 + m, i1)) for i0, i1 in ranges for c0 in range(i0, i1 + 1, m + 1)]
-            C = np.array(cells, dtype=float)
-            free = sw.free(level, a + ((C[:, 0] + C[:, 1]) / (2 * N))[:, None] * D)
-            ranges = []
-            for (c0, c1), ok in zip(cells, free.tolist(), strict=True):
-                if ok:
-                    mask[c0: c1 + 1] = True
-                else:
-                    ranges.append((c0, c1))
-        if ranges:
-            idx = np.concatenate([np.arange(c0, c1 + 1) for c0, c1 in ranges])
-            idx = idx[~mask[idx]]
+            # cells [c0, c1] of m + 1 points tiling each run
+            count = (r1 - r0) // (m + 1) + 1
+            first = np.cumsum(count) - count
+            c0 = np.repeat(r0, count) + (m + 1) * (np.arange(count.sum()) - np.repeat(first, count))
+            c1 = np.minimum(c0 + m, np.repeat(r1, count))
+            free = sw.free(level, a + ((c0 + c1) / (2 * N))[:, None] * D)
+            mask |= _cover(c0[free], c1[free], N + 1)
+            r0, r1 = c0[~free], c1[~free]
+        if r0.size:
+            idx = np.nonzero(_cover(r0, r1, N + 1) & ~mask)[0]
             if not forward:
                 idx = idx[::-1]
             walked = self._walk(a, D, N, idx, mask, ptc)
@@ -1192,7 +1252,7 @@ class LazyPRM(ob.Planner):
         if not e.size:
             return g.edge_id(u, v) >= 0  # known: alive (verified as far as it went) or removed (collides)
         todo = [(int(e[0]), bool(g.ea[e[0]] == u))]
-        for level in sorted({o.step_for(0), o.step_for(1)}, reverse=True):
+        for level in o.levels_upto(1):
             for ef, hit in self._check_edges_batch(todo, level):
                 self._drop_edge(ef, hit, self.stats)
                 return False
@@ -1265,20 +1325,33 @@ class LazyPRM(ob.Planner):
             return np.zeros((0, self._dim))
         return np.asarray(vs, dtype=float).reshape(-1, self._dim)
 
-    def _reconnect(self, v: int) -> None:
-        """Edges from node ``v`` to its k nearest live nodes within ``range`` that it has never been joined to."""
+    def _reconnect(self, V: np.ndarray) -> None:
+        """Edges from each node in ``V`` to its k nearest live nodes within ``range`` that it has never been joined
+        to (looked for among its 4k nearest; all rows in one distance matrix)."""
         g, k = self._g, self.options.max_nearest_neighbors
-        d = g.metric(g.Q[: g.n], g.Q[v])
-        d[~g.alive[: g.n]] = np.inf
-        d[v] = np.inf
-        picked: list[int] = []
-        for u in np.argsort(d).tolist():
-            if len(picked) >= k or d[u] > self._range:
-                break
-            if min(u, v) * (1 << 31) + max(u, v) not in g.keys:
-                picked.append(u)
-        if picked:
-            g.add_edges(np.full(len(picked), v), np.array(picked))
+        V = np.asarray(V, dtype=np.int64)
+        n = g.n
+        if V.size == 0 or n < 2:
+            return
+        Y = g.Q[:n] * self._w
+        D = np.zeros((V.size, n))
+        for j in range(self._dim):  # squared distances dimension by dimension (see ``_connect``)
+            diff = np.subtract.outer(Y[V, j], Y[:, j])
+            diff *= diff
+            D += diff
+        D[:, ~g.alive[:n]] = np.inf
+        D[np.arange(V.size), V] = np.inf
+        m = min(4 * k, n - 1)
+        near = np.argpartition(D, m - 1, axis=1)[:, :m] if m < n else np.argsort(D, axis=1)
+        dn = np.take_along_axis(D, near, axis=1)
+        order = np.argsort(dn, axis=1)
+        near, dn = np.take_along_axis(near, order, axis=1), np.take_along_axis(dn, order, axis=1)
+        rows = np.repeat(V, near.shape[1])
+        keys = np.minimum(rows, near.ravel()) * (1 << 31) + np.maximum(rows, near.ravel())
+        fresh = (g.keys.get_many(keys) < 0).reshape(near.shape) & (dn <= self._range * self._range)
+        fresh &= np.cumsum(fresh, axis=1) <= k
+        if fresh.any():
+            g.add_edges(rows[fresh.ravel()], near[fresh])
 
     def _island(self, s: int, t: int) -> np.ndarray:
         """The nodes of the smaller of the start's and the goal's components of the live roadmap (none if joined)."""
@@ -1335,8 +1408,7 @@ class LazyPRM(ob.Planner):
         if batches:
             total = sum(X.shape[0] for _, X in batches)
             self._connect(np.arange(self._g.n - total, self._g.n))
-        for v in island.tolist():
-            self._reconnect(v)
+        self._reconnect(island)
         self.stats.enhancements += 1
 
     def _status(self, kind: Any, name: str) -> ob.PlannerStatus:
@@ -1455,7 +1527,7 @@ class LazyPRM(ob.Planner):
                     st.collision_s += time.perf_counter() - tc
                     return self._status(_PS.TIMEOUT, "TIMEOUT")
                 failed = False
-                levels = sorted({o.step_for(i) for i in range(n + 1)}, reverse=True) if o.variable_step else [step]
+                levels = o.levels_upto(n)
                 todo = [(e, fw) for e, fw in pedges if g.estate[e] != VALID and g.estep[e] > step]
                 for level in levels:
                     cur = [(e, fw) for e, fw in todo if g.estep[e] > level]

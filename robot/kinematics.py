@@ -117,18 +117,55 @@ def fk(robot: RobotModel, q: Any, frame: str | None = None, data: pin.Data | Non
 def frame_positions(robot: RobotModel, Q: np.ndarray, frame: str | None = None) -> np.ndarray:
     """World positions (n, 3) of ``frame`` (default: the tool frame) at the configurations ``Q`` (n, nq), rad.
 
-    ``fk`` in a tight loop (one ``pin.Data``, no per-call validation: ``Q`` must be a finite float array of the
-    right width); ~1 us per configuration instead of ~20.
+    For a chain of one-DoF revolute/prismatic joints (every arm here) all rows at once: each joint's
+    placement then its motion (Rodrigues' rotation, or a translation) applied to (n, 3, 3) rotations in numpy,
+    ~0.3 us per configuration; any other joint: ``fk`` in a tight loop (one ``pin.Data``, ~3 us). ``Q`` must be
+    a finite float array of the right width (no per-row validation).
     """
     Q = np.asarray(Q, dtype=float).reshape(-1, robot.nq)
     fid = _frame(robot, frame)
     model = robot.model
-    data = model.createData()
-    out = np.empty((Q.shape[0], 3))
-    for i, q in enumerate(Q):
-        pin.forwardKinematics(model, data, q)
-        out[i] = pin.updateFramePlacement(model, data, fid).translation
-    return out
+    chain = _serial_chain(model, int(model.frames[fid].parentJoint))
+    if chain is None:
+        data = model.createData()
+        out = np.empty((Q.shape[0], 3))
+        for i, q in enumerate(Q):
+            pin.forwardKinematics(model, data, q)
+            out[i] = pin.updateFramePlacement(model, data, fid).translation
+        return out
+    n = Q.shape[0]
+    R = np.broadcast_to(np.eye(3), (n, 3, 3)).reshape(3 * n, 3)  # the n rotations stacked: 2-D products only
+    p = np.zeros((n, 3))
+    for j, kind, axis in chain:
+        M = model.jointPlacements[j]
+        p = p + (R @ M.translation).reshape(n, 3)
+        R = R @ M.rotation
+        x = Q[:, int(model.idx_qs[j])]
+        if kind == "P":
+            p = p + (R @ axis).reshape(n, 3) * x[:, None]
+            continue
+        K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+        # Rodrigues: R rot(x) = R + sin(x) R K + (1 - cos(x)) R K^2
+        s3 = np.repeat(np.sin(x), 3)[:, None]
+        c3 = np.repeat(1.0 - np.cos(x), 3)[:, None]
+        R = R + s3 * (R @ K) + c3 * (R @ (K @ K))
+    return p + (R @ model.frames[fid].placement.translation).reshape(n, 3)
+
+
+def _serial_chain(model: pin.Model, joint: int) -> list[tuple[int, str, np.ndarray]] | None:
+    """(joint id, 'R' | 'P', unit axis) from the root down to ``joint``, or ``None`` if a joint on the way is not
+    one-DoF revolute/prismatic."""
+    from servoplan.robot.proxy import _joint_axis
+
+    out = []
+    j = joint
+    while j > 0:
+        ax = _joint_axis(model.joints[j])
+        if ax is None:
+            return None
+        out.append((j, ax[0], ax[1]))
+        j = int(model.parents[j])
+    return out[::-1]
 
 
 def frame_jacobian(

@@ -71,6 +71,20 @@ def ratio(a: float, b: float) -> float:
     return float(a / b)
 
 
+def machine_speed() -> float:
+    """Seconds for a fixed pure-Python loop (3 million additions; best of 3): how fast the interpreter ran when a
+    bench did, so that absolute times of benches run on different days can be put side by side (ratios measured
+    in one process need no such correction)."""
+    best = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        total = 0
+        for i in range(3_000_000):
+            total += i
+        best = min(best, time.perf_counter() - t0)
+    return round(best, 3)
+
+
 def stage_names(rows: Sequence[dict[str, Any]]) -> list[str]:
     """The planner stages named by the rows' ``stage_<name>_s`` columns, in order of first appearance."""
     names: dict[str, None] = {}

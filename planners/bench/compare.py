@@ -7,9 +7,12 @@ start/goal pairs whose straight motion collides, among boxes in three families (
 Configurations, every one through the same ``plan()`` entry point, hence the same collision checker, the
 same OMPL ``SpaceInformation`` and motion validator (max-norm 0.01 rad), the same time limit and seed:
 
-- ``lazyprm``: ours, cold (roadmap construction included), ``--nodes`` initial nodes;
+- ``lazyprm``: ours, cold (roadmap construction included), its default options (``--nodes`` overrides the
+  initial nodes of every Lazy PRM configuration without its own);
 - ``lazyprm_warm``: ours on a warm ``RoadmapCache`` (built by a first query to another goal), new goal;
 - ``lazyprm_repeat``: the same query once more on that cache;
+- ``lazyprm_n500``, ``lazyprm_n500_warm``, ``lazyprm_n500_repeat``: the same with 500 initial nodes and k = 10
+  (the HP20D targets' roadmap);
 - ``lazyprm-no_<switch>``: ours, cold, with one improvement switched off (``variable_step``,
   ``final_min_step_check``, ``swept_certify`` = padded-geometry certification, ``collision_seeds``,
   ``vertex_seeds``, ``shortcut`` = shortening the accepted path before its fine check); without the final check
@@ -45,10 +48,15 @@ EPILOG = """examples:
 #: improvement switches of ``LazyPRMOptions`` measured one at a time
 SWITCHES = ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds", "shortcut")
 #: label -> (registry planner name, options, mode) ; mode: cold | warm | repeat
+#: the roadmap of the HP20D targets ("500 initial nodes"; k as the paper's default before 300 / 15)
+N500 = {"initial_nodes": 500, "max_nearest_neighbors": 10}
 CONFIGS: dict[str, tuple[str, dict[str, Any], str]] = {
     "lazyprm": ("lazyprm", {}, "cold"),
     "lazyprm_warm": ("lazyprm", {}, "warm"),
     "lazyprm_repeat": ("lazyprm", {}, "repeat"),
+    "lazyprm_n500": ("lazyprm", N500, "cold"),
+    "lazyprm_n500_warm": ("lazyprm", N500, "warm"),
+    "lazyprm_n500_repeat": ("lazyprm", N500, "repeat"),
     **{f"lazyprm-no_{s}": ("lazyprm", {s: False}, "cold") for s in SWITCHES},
     "lazyprm_plain": ("lazyprm_plain", {}, "cold"),
     "rrtconnect": ("rrtconnect", {}, "cold"),
@@ -68,7 +76,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robots", default="hp20d,ur5", help="comma-separated robots (default hp20d,ur5)")
     p.add_argument("--planners", default=",".join(CONFIGS), help="comma-separated configurations")
     p.add_argument("--replot", action="store_true", help="only redraw compare.png from an existing compare_runs.csv")
-    p.add_argument("--nodes", type=int, default=500, help="initial nodes of every Lazy PRM configuration")
+    p.add_argument("--nodes", type=int, default=None,
+                   help="initial nodes of the Lazy PRM configurations without their own (default: the planner's)")
 
 
 def _configs(args: argparse.Namespace) -> dict[str, tuple[str, dict[str, Any], str]]:
@@ -126,27 +135,31 @@ def run(args: argparse.Namespace) -> int:
     gen_s = time.perf_counter() - t_gen
     runs: dict[str, list[C.Run]] = {name: [] for name in configs}
     rows: list[dict[str, Any]] = []
+    speed = [C.machine_speed()]
     t0 = time.perf_counter()
     with C.progress(len(problems) * len(configs), "bench compare") as advance:
         for pi, prob in enumerate(problems):
             checker = CollisionChecker(load_robot(prob.robot), prob.scene)
             seed = args.seed * 1_000_003 + pi
-            cache = None
-            queried = False  # has the cache already answered start -> goal?
+            caches: dict[str, Any] = {}  # per option set: a RoadmapCache
+            queried: set[str] = set()  # option sets whose cache has already answered start -> goal
             for label, (planner, extra, mode) in configs.items():
-                opts = C.lazy_options(initial_nodes=args.nodes, **extra) if planner.startswith("lazyprm") else None
+                opts = C.lazy_options(**{"initial_nodes": args.nodes, **extra}) if planner.startswith("lazyprm") \
+                    else None
                 request = prob.request(planner, time_limit, seed, options=opts)
                 if mode == "cold":
                     res = C.run_plan(request, label=label)
                 else:
+                    key = repr(sorted((opts or {}).items()))
+                    cache = caches.get(key)
                     if cache is None:  # warm the cache with a query to another goal (not recorded)
-                        cache = RoadmapCache()
+                        cache = caches[key] = RoadmapCache()
                         C.run_plan(prob.request(planner, time_limit, seed, goal=prob.alt_goal, options=opts),
                                    cache=cache, label="warmup")
-                    if mode == "repeat" and not queried:
+                    if mode == "repeat" and key not in queried:
                         C.run_plan(request, cache=cache, label="warm")
                     res = C.run_plan(request, cache=cache, label=label)
-                    queried = True
+                    queried.add(key)
                 res.extra["path_valid"] = _verify(checker, res.path) if res.solved else False
                 res.extra["problem"] = pi
                 runs[label].append(res)
@@ -159,6 +172,8 @@ def run(args: argparse.Namespace) -> int:
                 })
                 advance()
     elapsed = time.perf_counter() - t0
+    speed.append(C.machine_speed())
+    args.machine_speed = speed
     C.write_csv(out / "compare_runs.csv", rows)
     summary_rows = _summary_rows(rows, robots, list(configs))
     C.write_csv(out / "compare_summary.csv", summary_rows)
@@ -222,6 +237,7 @@ def _summary(rows: list[dict[str, Any]], summary_rows: list[dict[str, Any]], rob
         "verify_step_rad": VERIFY_STEP,
         "elapsed_s": round(elapsed, 2),
         "generation_s": round(gen_s, 2),
+        "machine_speed_py_loop_s": getattr(args, "machine_speed", None),  # before and after (``machine_speed``)
         "per_robot": {},
     }
     for robot in robots:
@@ -233,6 +249,8 @@ def _summary(rows: list[dict[str, Any]], summary_rows: list[dict[str, Any]], rob
         block["ratios"] = {
             "lazyprm_over_rrtconnect_median_time": C.ratio(get(robot, "lazyprm", "median_time_ms"),
                                                            get(robot, "rrtconnect", "median_time_ms")),
+            "lazyprm_n500_over_rrtconnect_median_time": C.ratio(get(robot, "lazyprm_n500", "median_time_ms"),
+                                                                get(robot, "rrtconnect", "median_time_ms")),
             "lazyprm_over_prm_checks": C.ratio(get(robot, "lazyprm", "median_checks"),
                                                get(robot, "prm", "median_checks")),
             "lazyprm_over_prm_mean_checks": C.ratio(get(robot, "lazyprm", "mean_checks"),
@@ -250,12 +268,17 @@ def _summary(rows: list[dict[str, Any]], summary_rows: list[dict[str, Any]], rob
         out["per_robot"][robot] = block
     if "hp20d" in robots:
         out["targets_hp20d"] = {
-            "cold_median_ms": {"target": 15.0, "measured": get("hp20d", "lazyprm", "median_time_ms")},
-            "warm_new_goal_median_ms": {"target": 5.0, "measured": get("hp20d", "lazyprm_warm", "median_time_ms")},
+            "roadmap": N500,
+            "cold_median_ms": {"target": 15.0, "measured": get("hp20d", "lazyprm_n500", "median_time_ms")},
+            "warm_new_goal_median_ms": {"target": 5.0,
+                                        "measured": get("hp20d", "lazyprm_n500_warm", "median_time_ms")},
             "repeated_query_median_ms": {"target": 0.5,
-                                         "measured": get("hp20d", "lazyprm_repeat", "median_time_ms")},
-            "success_rate": {"target": 0.99, "measured": get("hp20d", "lazyprm", "success_rate")},
-            "paper_family_cold_median_ms": get("hp20d", "lazyprm", "median_time_ms", "paper"),
+                                         "measured": get("hp20d", "lazyprm_n500_repeat", "median_time_ms")},
+            "success_rate": {"target": 0.99, "measured": get("hp20d", "lazyprm_n500", "success_rate")},
+            "paper_family_cold_median_ms": get("hp20d", "lazyprm_n500", "median_time_ms", "paper"),
+            "default_options": {"cold_median_ms": get("hp20d", "lazyprm", "median_time_ms"),
+                                "warm_new_goal_median_ms": get("hp20d", "lazyprm_warm", "median_time_ms"),
+                                "repeated_query_median_ms": get("hp20d", "lazyprm_repeat", "median_time_ms")},
         }
     return out
 
@@ -266,8 +289,9 @@ def _markdown(summary_rows: list[dict[str, Any]], summary: dict[str, Any]) -> st
     body = [[r["robot"], r["family"], r["config"], r["runs"], f"{100 * r['success_rate']:.0f} %",
              r["median_time_ms"], r["p95_time_ms"], r["median_checks"], r["median_path_length"], r["invalid_paths"]]
             for r in summary_rows if r["family"] == "all"]
+    nodes = summary["initial_nodes"] or "its default initial nodes (300, k = 15)"
     text = (f"\n{summary['problems']} problems, {summary['time_limit_s']} s per run, Lazy PRM with "
-            f"{summary['initial_nodes']} initial nodes; paths re-checked at {VERIFY_STEP} rad.\n\n")
+            f"{nodes} (``lazyprm_n500*``: 500, k = 10); paths re-checked at {VERIFY_STEP} rad.\n\n")
     text += C.markdown_table(headers, body)
     fam = [[r["robot"], r["family"], r["config"], r["runs"], f"{100 * r['success_rate']:.0f} %",
             r["median_time_ms"], r["p95_time_ms"], r["median_checks"], r["median_path_length"], r["invalid_paths"]]
@@ -292,8 +316,9 @@ def _write_logs(out: Path, problems: list[C.BenchProblem], runs: dict[str, list[
         planners = []
         for label, (planner, extra, mode) in configs.items():
             sel = [r for r in runs[label] if r.extra.get("problem") in idx]
-            common = {"planner": planner, "mode": mode, "initial_nodes": args.nodes if planner.startswith("lazyprm")
-                      else "-", **{k: str(v) for k, v in extra.items()}}
+            nodes = extra.get("initial_nodes", args.nodes or "default") if planner.startswith("lazyprm") else "-"
+            common = {"planner": planner, "mode": mode, "initial_nodes": nodes,
+                      **{k: str(v) for k, v in extra.items() if k != "initial_nodes"}}
             planners.append(C.PlannerRuns(name=f"servoplan_{label}", runs=sel, common=common,
                                           extra_properties={"problem": "INTEGER"}))
         setup = (f"servoplan bench compare: robot {robot}, family {family}, {len(idx)} problems "

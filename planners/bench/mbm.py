@@ -192,16 +192,21 @@ class FastScenes:
         return RoadmapCache(checker_factory=self.checker, motion_step=self.motion_step)
 
 
+#: Lazy PRM roadmap options of every MBM run
+LAZY_ROADMAP = {"initial_nodes": 500, "max_nearest_neighbors": 10}
+
+
 def planner_fields(name: str, time_limit: float, seed: int) -> dict[str, Any]:
     """The request keys a bench run adds to a problem: planner, time, seed (+ Lazy PRM's ``certify_step``).
 
-    Our Lazy PRM samples edge points itself; its certification step is set to ``MOTION_STEP`` so that its
-    paths are verified on the same 0.005 rad grid as every OMPL planner's motions (the checker's
-    ``motion_step``) and as the dense re-check (its search still refines edges down to its ``min_step``, 0.01).
+    Our Lazy PRM (roadmap options ``LAZY_ROADMAP``) samples edge points itself; its certification step is set to
+    ``MOTION_STEP`` so that its paths are verified on the same 0.005 rad grid as every OMPL planner's motions
+    (the checker's ``motion_step``) and as the dense re-check (its search still refines edges down to its
+    ``min_step``, 0.01).
     """
     out: dict[str, Any] = {"planner": name, "allowed_planning_time": time_limit, "seed": seed}
-    if name.startswith("lazyprm"):
-        out["planner_options"] = {"certify_step": MOTION_STEP}
+    if name.startswith("lazyprm"):  # roadmap size as in the committed full run (before the default became 300 / 15)
+        out["planner_options"] = {"certify_step": MOTION_STEP, **LAZY_ROADMAP}
     return out
 
 

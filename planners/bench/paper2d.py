@@ -177,6 +177,7 @@ def _summary(rows: list[dict[str, Any]], ks: tuple[int, ...], ns: tuple[int, ...
         "grid": {"k": list(ks), "initial_nodes": list(ns)},
         "time_limit_s": args.time,
         "elapsed_s": round(elapsed, 3),
+        "machine_speed_py_loop_s": C.machine_speed(),  # see ``common.machine_speed``
         "lazyprm": {
             "success_rate": success("lazyprm"),
             "median_time_ms": med("lazyprm", "time_s") * 1e3,

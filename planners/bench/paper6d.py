@@ -132,6 +132,7 @@ def _summary(rows: list[dict[str, Any]], ns: tuple[int, ...], runs: int, elapsed
         "initial_nodes": list(ns),
         "time_limit_s": args.time,
         "elapsed_s": round(elapsed, 3),
+        "machine_speed_py_loop_s": C.machine_speed(),  # see ``common.machine_speed``
         "problem": {"start": list(problem.start), "goal": list(problem.goal)},
         "lazyprm": block("lazyprm"),
         "paper": {"time_s": 15.0, "path_nodes": 5, "elbow_initial_nodes": 500},

@@ -338,13 +338,13 @@ def test_cli_ik_by_name_and_by_file(tmp_path, capsys):
 def test_frame_positions_match_fk():
     from servoplan.robot.kinematics import frame_positions
 
-    for name in ("hp20d", "ur5"):
+    for name in ("hp20d", "ur5", "panda"):  # aligned and unaligned revolute axes, 6 and 7 joints
         robot = load_robot(name)
         Q = robot.random_configurations(np.random.default_rng(4), 25)
         P = frame_positions(robot, Q)
         assert P.shape == (25, 3)
         for q, p in zip(Q, P, strict=True):
-            assert np.allclose(fk(robot, q)[:3, 3], p, atol=1e-12)
+            assert np.allclose(fk(robot, q)[:3, 3], p, atol=1e-9)
         cam = frame_positions(robot, Q[:3], robot.camera_frame) if name == "hp20d" else None
         if cam is not None:
             assert np.allclose(cam[0], fk(robot, Q[0], robot.camera_frame)[:3, 3])

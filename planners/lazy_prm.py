@@ -806,12 +806,22 @@ class LazyPRM(ob.Planner):
         self._connect(idx)
         return idx
 
-    def _query_node(self, q: np.ndarray) -> int:
-        v = self._g.find(q)
-        if v >= 0:
-            self._g.node_state[v] = VALID
-            return v
-        return int(self._add_nodes(q[None, :], VALID)[0])
+    def _query_nodes(self, qs: list[np.ndarray]) -> list[int]:
+        """Roadmap nodes of the query's (valid) configurations: found, or added together (one ``_connect``)."""
+        g = self._g
+        ids = [g.find(q) for q in qs]
+        for v in ids:
+            if v >= 0:
+                g.node_state[v] = VALID
+        slot: dict[bytes, int] = {}  # start == goal: one node
+        for i, v in enumerate(ids):
+            if v < 0:
+                slot.setdefault(np.asarray(qs[i]).tobytes(), i)
+        if slot:
+            added = self._add_nodes(np.array([qs[i] for i in slot.values()]), VALID).tolist()
+            node = dict(zip(slot, added, strict=True))
+            ids = [v if v >= 0 else node[np.asarray(q).tobytes()] for v, q in zip(ids, qs, strict=True)]
+        return ids
 
     def _nfine(self, e: int) -> int:
         """Intervals of edge ``e`` at the finest level: ceil(L / certify_step) (at least 1)."""
@@ -1293,25 +1303,29 @@ class LazyPRM(ob.Planner):
         return out
 
     def _shortcut_exact(self, path: list[int]) -> list[int]:
-        """``_shortcut`` with exact segment tests (point2d): from each kept node, every later node not joined to it
-        by a known edge is tested in one vectorised call and the farthest reachable one is kept."""
+        """``_shortcut`` with exact segment tests (point2d): every pair of path nodes not joined by a known edge is
+        tested in one vectorised call (a segment costs ~1 us there, a call ~0.1 ms), then from each kept node the
+        farthest reachable later node is kept."""
         g = self._g
+        m = len(path)
+        P = np.asarray(path, dtype=np.int64)
+        I, J = np.triu_indices(m, 2)
+        U, V = P[I], P[J]
+        todo = g.keys.get_many(np.minimum(U, V) * (1 << 31) + np.maximum(U, V)) < 0
+        reach = np.zeros((m, m), dtype=bool)
+        if todo.any():
+            res = self._validity.exact_first_collision_batch(g.Q[U[todo]], g.Q[V[todo]])
+            assert res is not None
+            reach[I[todo], J[todo]] = res[0]
         out = [path[0]]
-        i, last = 0, len(path) - 1
-        while i < last:
-            u = path[i]
-            js = [j for j in range(last, i + 1, -1) if min(u, path[j]) * (1 << 31) + max(u, path[j]) not in g.keys]
-            nxt = i + 1
-            if js:
-                V = np.array([path[j] for j in js])
-                res = self._validity.exact_first_collision_batch(np.repeat(g.Q[u][None, :], V.size, axis=0), g.Q[V])
-                assert res is not None
-                ok = np.nonzero(res[0])[0]
-                if ok.size:
-                    nxt = js[int(ok[0])]
-                    e = g.add_edges(np.array([u]), np.array([path[nxt]]), VALID)
-                    g.estep[e] = 0.0
-                    g.eexact[e] = True
+        i = 0
+        while i < m - 1:
+            later = np.nonzero(reach[i, i + 2:])[0]
+            nxt = i + 2 + int(later[-1]) if later.size else i + 1
+            if nxt > i + 1:
+                e = g.add_edges(np.array([path[i]]), np.array([path[nxt]]), VALID)
+                g.estep[e] = 0.0
+                g.eexact[e] = True
             out.append(path[nxt])
             i = nxt
         return out
@@ -1463,8 +1477,7 @@ class LazyPRM(ob.Planner):
             X = self._rng.uniform(self._lower, self._upper, size=(o.initial_nodes, self._dim))
             g.add_nodes(X)
             self._connect(np.arange(g.n))
-        s = self._query_node(q_s)
-        t = self._query_node(q_g)
+        s, t = self._query_nodes([q_s, q_g])
         st.roadmap_s += time.perf_counter() - tr
         self._emit_roadmap()
 

@@ -290,8 +290,7 @@ def test_an_isolated_goal_gets_nodes_around_it_and_new_edges():
     X = np.random.default_rng(0).uniform(0, 10, size=(40, 2))
     g.add_nodes(X)
     planner._connect(np.arange(g.n))
-    s = planner._query_node(np.array([1.0, 1.0]))
-    t = planner._query_node(np.array([9.0, 9.0]))
+    s, t = planner._query_nodes([np.array([1.0, 1.0]), np.array([9.0, 9.0])])
     for e in np.nonzero(g.ealive[: g.ne] & ((g.ea[: g.ne] == t) | (g.eb[: g.ne] == t)))[0].tolist():
         g.remove_edge(e)  # as if every edge to the goal had collided
     assert _degree(planner, t) == 0

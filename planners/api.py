@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from ompl import base as ob
 from ompl import geometric as og
+from ompl import util as ou
 
 from servoplan.planners import registry
 from servoplan.planners.lazy_prm import LazyPRM, warm_imports
@@ -208,6 +209,26 @@ class _SafeEvents:
         self._call("solution", path)
 
 
+_OMPL_SEED_LOCK = threading.Lock()
+
+
+def seed_ompl(seed: int) -> None:
+    """Make the next OMPL planner's run repeatable from ``seed``.
+
+    An OMPL planner and its samplers draw from RNGs that OMPL's global seed generator seeds when they are
+    created; resetting that generator just before the planner is built fixes every draw of the run. (OMPL logs
+    that generation "already started" and determinism is not guaranteed: true across planners running at the
+    same time in one process, not for one planner built after the reset; the message is silenced.)
+    """
+    with _OMPL_SEED_LOCK:
+        level = ou.getLogLevel()
+        ou.setLogLevel(ou.LogLevel.LOG_NONE)
+        try:
+            ou.RNG.setSeed(int(seed) % 0xFFFFFFFE + 1)  # OMPL takes a non-zero 32-bit seed
+        finally:
+            ou.setLogLevel(level)
+
+
 def _ptc(entry: registry.PlannerInfo, budget: float, should_stop: Callable[[], bool] | None) -> Any:
     if not entry.python_ptc:  # multi-threaded OMPL planners deadlock on Python callables
         return ob.timedPlannerTerminationCondition(max(0.0, budget))
@@ -324,6 +345,7 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
             planner.set_vertex_seeds(_lazy_vertex_seeds(sc, request, checker))
         planner.clearQuery()
     else:
+        seed_ompl(request.seed)
         planner = registry.make_planner(name, ctx.si, request.planner_options)
 
     ss = og.SimpleSetup(ctx.si)

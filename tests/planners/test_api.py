@@ -165,3 +165,24 @@ def test_mesh_robots_get_the_fast_exact_checker():
         checker = RoadmapCache().scene(req).checker
         assert isinstance(checker, FastCollisionChecker) is fast
         assert isinstance(checker, CollisionChecker)
+
+
+def test_ompl_planners_repeat_their_run_under_the_same_seed():
+    """``plan()`` seeds OMPL's planners from the request's seed: the same seed gives the same path, another seed
+    (almost surely) another one; a Lazy PRM query in between does not disturb it."""
+    from servoplan.planners.bench.common import arm_problem
+
+    prob = arm_problem("hp20d", "cluttered", seed=0, index=0)  # its straight motion collides
+
+    def run(planner: str, seed: int) -> np.ndarray:
+        res = plan(PlanRequest.from_json(prob.request(planner, 2.0, seed, simplify=False)))
+        assert res.status == "SUCCESS"
+        return res.path
+
+    first = run("rrtconnect", 7)
+    run("lazyprm", 7)
+    again = run("rrtconnect", 7)
+    other = run("rrtconnect", 8)
+    assert first.shape[0] > 2
+    assert np.array_equal(first, again)
+    assert first.shape != other.shape or not np.allclose(first, other)

@@ -37,6 +37,40 @@ def exact_ok(checker, P):
     return all(checker.check_motion(P[i], P[i + 1]) for i in range(len(P) - 1))
 
 
+def test_step_levels_are_the_distinct_steps_of_the_schedule():
+    for o in (LazyPRMOptions(), LazyPRMOptions(step_decay=0.7, initial_step=0.3), LazyPRMOptions(step_decay=1.0)):
+        for n in range(40):
+            assert o.levels_upto(n) == sorted({o.step_for(i) for i in range(n + 1)}, reverse=True)
+    assert LazyPRMOptions(variable_step=False).levels_upto(7) == [0.01]
+
+
+def test_one_edge_at_a_time_builds_the_same_roadmap_as_one_batch():
+    """The one-edge fast path of ``add_edges`` (shortcuts, pulled nodes) and the batch path agree field by field,
+    across an array growth and a key-dict merge."""
+    from servoplan.planners.lazy_prm import _Graph
+
+    rng = np.random.default_rng(3)
+    X = rng.uniform(-1, 1, size=(300, 3))
+    pairs = rng.integers(0, 300, size=(1500, 2))
+    one, bulk = _Graph(3, np.array([1.0, 2.0, 0.5])), _Graph(3, np.array([1.0, 2.0, 0.5]))
+    one.add_nodes(X)
+    bulk.add_nodes(X)
+    for a, b in pairs.tolist():
+        one.add_edges(np.array([a]), np.array([b]))
+    keys = np.minimum(pairs[:, 0], pairs[:, 1]) * (1 << 31) + np.maximum(pairs[:, 0], pairs[:, 1])
+    _, first = np.unique(keys, return_index=True)
+    for i in np.sort(first).tolist():  # the same edges in the same order, self-loops left out as the fast path does
+        if pairs[i, 0] != pairs[i, 1]:
+            bulk.add_edges(pairs[i:i + 1, 0].repeat(2), pairs[i:i + 1, 1].repeat(2))
+    assert one.ne == bulk.ne == len(one.keys) == len(bulk.keys)
+    for name in ("ea", "eb", "estate", "ealive", "estep"):
+        assert np.array_equal(getattr(one, name)[: one.ne], getattr(bulk, name)[: bulk.ne]), name
+    for name in ("elen", "ecost"):
+        assert np.allclose(getattr(one, name)[: one.ne], getattr(bulk, name)[: bulk.ne], rtol=1e-15, atol=0), name
+    for a, b in pairs.tolist():
+        assert one.edge_id(a, b) == bulk.edge_id(a, b)
+
+
 def test_options_defaults_within_ranges_and_validation():
     o = LazyPRMOptions()
     assert o.step_for(0) == o.initial_step and o.step_for(100) == o.min_step

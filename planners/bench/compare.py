@@ -48,7 +48,7 @@ EPILOG = """examples:
 #: improvement switches of ``LazyPRMOptions`` measured one at a time
 SWITCHES = ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds", "shortcut")
 #: label -> (registry planner name, options, mode) ; mode: cold | warm | repeat
-#: the roadmap of the HP20D targets ("500 initial nodes"; k as the paper's default before 300 / 15)
+#: the roadmap of the HP20D targets ("500 initial nodes"), with k = 10 (our defaults before they became 300 / 15)
 N500 = {"initial_nodes": 500, "max_nearest_neighbors": 10}
 CONFIGS: dict[str, tuple[str, dict[str, Any], str]] = {
     "lazyprm": ("lazyprm", {}, "cold"),
@@ -289,9 +289,10 @@ def _markdown(summary_rows: list[dict[str, Any]], summary: dict[str, Any]) -> st
     body = [[r["robot"], r["family"], r["config"], r["runs"], f"{100 * r['success_rate']:.0f} %",
              r["median_time_ms"], r["p95_time_ms"], r["median_checks"], r["median_path_length"], r["invalid_paths"]]
             for r in summary_rows if r["family"] == "all"]
-    nodes = summary["initial_nodes"] or "its default initial nodes (300, k = 15)"
+    nodes = f"{summary['initial_nodes']} initial nodes" if summary["initial_nodes"] else \
+        "its defaults (300 initial nodes, k = 15)"
     text = (f"\n{summary['problems']} problems, {summary['time_limit_s']} s per run, Lazy PRM with "
-            f"{nodes} (``lazyprm_n500*``: 500, k = 10); paths re-checked at {VERIFY_STEP} rad.\n\n")
+            f"{nodes}, `lazyprm_n500*` with 500, k = 10; paths re-checked at {VERIFY_STEP} rad.\n\n")
     text += C.markdown_table(headers, body)
     fam = [[r["robot"], r["family"], r["config"], r["runs"], f"{100 * r['success_rate']:.0f} %",
             r["median_time_ms"], r["p95_time_ms"], r["median_checks"], r["median_path_length"], r["invalid_paths"]]

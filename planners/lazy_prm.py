@@ -298,6 +298,17 @@ class LazyPRMStats:
                 "enhancement": self.enhancement_s}
 
 
+def _sq_dists(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """(len(X), len(Y)) squared Euclidean distances, dimension by dimension: no BLAS call (its threads thrash on a
+    loaded machine)."""
+    D = np.zeros((X.shape[0], Y.shape[0]))
+    for j in range(X.shape[1]):
+        diff = np.subtract.outer(X[:, j], Y[:, j])
+        diff *= diff
+        D += diff
+    return D
+
+
 def _cover(c0: np.ndarray, c1: np.ndarray, size: int) -> np.ndarray:
     """(size,) bool: the union of the index ranges [c0[i], c1[i]]."""
     d = np.bincount(c0, minlength=size + 1) - np.bincount(c1 + 1, minlength=size + 1)
@@ -409,10 +420,16 @@ class _Graph:
         self.node_state[idx] = state
         self.alive[idx] = True
         self.n += m
+        self._derived_stale(edges=False)
+        return idx
+
+    def _derived_stale(self, edges: bool) -> None:
+        """Drop the structures derived from the nodes and edges (rebuilt on demand)."""
         self._csr = None
         self._adj = None
         self._sp = None
-        return idx
+        if edges:
+            self._ecost_list = None
 
     def find(self, q: np.ndarray) -> int:
         if self.n == 0:
@@ -476,10 +493,7 @@ class _Graph:
         self.eexact[idx] = False
         self.ne += m
         self.keys.add(keys, idx)
-        self._csr = None
-        self._ecost_list = None
-        self._adj = None
-        self._sp = None
+        self._derived_stale(edges=True)
         return idx
 
     def _add_edge(self, u: int, v: int, state: int) -> np.ndarray:
@@ -503,10 +517,7 @@ class _Graph:
         self.eexact[e] = False
         self.ne = e + 1
         self.keys.add_one(key, e)
-        self._csr = None
-        self._ecost_list = None
-        self._adj = None
-        self._sp = None
+        self._derived_stale(edges=True)
         return np.array([e], dtype=np.int64)
 
     def edge_id(self, u: int, v: int) -> int:
@@ -781,13 +792,7 @@ class LazyPRM(ob.Planner):
             Bs.append(nn.ravel()[ok.ravel()])
         for lo in range(0, new.size if tree is None else 0, 256):
             rows = new[lo: lo + 256]
-            X = Y[rows]
-            # squared distances dimension by dimension: no BLAS call (its threads thrash on a loaded machine)
-            D = np.zeros((rows.size, n))
-            for j in range(self._dim):
-                diff = np.subtract.outer(X[:, j], Y[:, j])
-                diff *= diff
-                D += diff
+            D = _sq_dists(Y[rows], Y)
             D[np.arange(rows.size), rows] = np.inf
             if dead.any():
                 D[:, dead] = np.inf
@@ -1348,15 +1353,11 @@ class LazyPRM(ob.Planner):
         if V.size == 0 or n < 2:
             return
         Y = g.Q[:n] * self._w
-        D = np.zeros((V.size, n))
-        for j in range(self._dim):  # squared distances dimension by dimension (see ``_connect``)
-            diff = np.subtract.outer(Y[V, j], Y[:, j])
-            diff *= diff
-            D += diff
+        D = _sq_dists(Y[V], Y)
         D[:, ~g.alive[:n]] = np.inf
         D[np.arange(V.size), V] = np.inf
         m = min(4 * k, n - 1)
-        near = np.argpartition(D, m - 1, axis=1)[:, :m] if m < n else np.argsort(D, axis=1)
+        near = np.argpartition(D, m - 1, axis=1)[:, :m]
         dn = np.take_along_axis(D, near, axis=1)
         order = np.argsort(dn, axis=1)
         near, dn = np.take_along_axis(near, order, axis=1), np.take_along_axis(dn, order, axis=1)

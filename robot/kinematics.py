@@ -118,9 +118,9 @@ def frame_positions(robot: RobotModel, Q: np.ndarray, frame: str | None = None) 
     """World positions (n, 3) of ``frame`` (default: the tool frame) at the configurations ``Q`` (n, nq), rad.
 
     For a chain of one-DoF revolute/prismatic joints (every arm here) all rows at once: each joint's
-    placement then its motion (Rodrigues' rotation, or a translation) applied to (n, 3, 3) rotations in numpy,
-    ~0.3 us per configuration; any other joint: ``fk`` in a tight loop (one ``pin.Data``, ~3 us). ``Q`` must be
-    a finite float array of the right width (no per-row validation).
+    placement then its motion (Rodrigues' rotation, or a translation) applied to the n rotations stacked as one
+    (3n, 3) array, ~1.5 us per configuration here; any other joint: ``fk`` in a tight loop (one ``pin.Data``,
+    ~3 us). ``Q`` must be a finite float array of the right width (no per-row validation).
     """
     Q = np.asarray(Q, dtype=float).reshape(-1, robot.nq)
     fid = _frame(robot, frame)

@@ -144,7 +144,7 @@ class LazyPRMOptions:
     initial_nodes : uniform nodes of the first roadmap, [2, 1e6]. Default 300.
     max_nearest_neighbors : k, connections tried per node (OMPL's name), [1, 1000]. Default 15.
         (300 / 15 instead of the paper's elbow at ~500 / 10: on ``servoplan bench compare``'s HP20D and UR5 sets
-        the cold query takes ~19 % / ~18 % less time, the roadmap costing less; docs/benchmarks.md section 4.)
+        the cold query takes ~15-19 % / ~18 % less time, the roadmap costing less; docs/benchmarks.md section 4.)
     range : connection radius in the cost metric (OMPL's name); 0 = ``RANGE_FACTOR`` x the space's maximum
         extent, [0, 1e6]. Default 0.
     initial_step : f_ss(0), the first edge-check step (max-norm), (0, 1e3]. Default 0.16.

@@ -64,6 +64,8 @@ CONFIGS: dict[str, tuple[str, dict[str, Any], str]] = {
     "prmstar": ("prmstar", {}, "cold"),
 }
 FAMILIES = {"hp20d": ("easy", "narrow", "cluttered", "paper"), "ur5": ("easy", "narrow", "cluttered")}
+#: configurations run in a second pass over the problems (see ``run``)
+LAST_PASS = ("prm", "prmstar")
 #: resolution (rad, max-norm) at which every returned path is re-checked
 VERIFY_STEP = 0.01
 
@@ -137,40 +139,46 @@ def run(args: argparse.Namespace) -> int:
     rows: list[dict[str, Any]] = []
     speed = [C.machine_speed()]
     t0 = time.perf_counter()
+    # OMPL's roadmap planners run in a second pass over the problems, after every other configuration (in one
+    # small test a PRM* run slowed the RRTConnect runs after it in the same process ~1.6x)
+    passes = [labels for labels in ([c for c in configs if c not in LAST_PASS], [c for c in configs if c in LAST_PASS])
+              if labels]
     with C.progress(len(problems) * len(configs), "bench compare") as advance:
-        for pi, prob in enumerate(problems):
-            checker = CollisionChecker(load_robot(prob.robot), prob.scene)
-            seed = args.seed * 1_000_003 + pi
-            caches: dict[str, Any] = {}  # per option set: a RoadmapCache
-            queried: set[str] = set()  # option sets whose cache has already answered start -> goal
-            for label, (planner, extra, mode) in configs.items():
-                opts = C.lazy_options(**{"initial_nodes": args.nodes, **extra}) if planner.startswith("lazyprm") \
-                    else None
-                request = prob.request(planner, time_limit, seed, options=opts)
-                if mode == "cold":
-                    res = C.run_plan(request, label=label)
-                else:
-                    key = repr(sorted((opts or {}).items()))
-                    cache = caches.get(key)
-                    if cache is None:  # warm the cache with a query to another goal (not recorded)
-                        cache = caches[key] = RoadmapCache()
-                        C.run_plan(prob.request(planner, time_limit, seed, goal=prob.alt_goal, options=opts),
-                                   cache=cache, label="warmup")
-                    if mode == "repeat" and key not in queried:
-                        C.run_plan(request, cache=cache, label="warm")
-                    res = C.run_plan(request, cache=cache, label=label)
-                    queried.add(key)
-                res.extra["path_valid"] = _verify(checker, res.path) if res.solved else False
-                res.extra["problem"] = pi
-                runs[label].append(res)
-                rows.append({
-                    "problem": prob.name, "robot": prob.robot, "family": prob.family, "config": label,
-                    "planner": planner, "status": res.status, "time_s": res.time_s, "wall_s": res.wall_s,
-                    "collision_checks": res.collision_checks, "path_nodes": res.path_nodes,
-                    "path_length": res.path_length, "path_valid": res.extra["path_valid"],
-                    **{f"stage_{k}_s": v for k, v in res.stages_s.items()},
-                })
-                advance()
+        for labels in passes:
+            for pi, prob in enumerate(problems):
+                checker = CollisionChecker(load_robot(prob.robot), prob.scene)
+                seed = args.seed * 1_000_003 + pi
+                caches: dict[str, Any] = {}  # per option set: a RoadmapCache
+                queried: set[str] = set()  # option sets whose cache has already answered start -> goal
+                for label in labels:
+                    planner, extra, mode = configs[label]
+                    opts = C.lazy_options(**{"initial_nodes": args.nodes, **extra}) if planner.startswith("lazyprm") \
+                        else None
+                    request = prob.request(planner, time_limit, seed, options=opts)
+                    if mode == "cold":
+                        res = C.run_plan(request, label=label)
+                    else:
+                        key = repr(sorted((opts or {}).items()))
+                        cache = caches.get(key)
+                        if cache is None:  # warm the cache with a query to another goal (not recorded)
+                            cache = caches[key] = RoadmapCache()
+                            C.run_plan(prob.request(planner, time_limit, seed, goal=prob.alt_goal, options=opts),
+                                       cache=cache, label="warmup")
+                        if mode == "repeat" and key not in queried:
+                            C.run_plan(request, cache=cache, label="warm")
+                        res = C.run_plan(request, cache=cache, label=label)
+                        queried.add(key)
+                    res.extra["path_valid"] = _verify(checker, res.path) if res.solved else False
+                    res.extra["problem"] = pi
+                    runs[label].append(res)
+                    rows.append({
+                        "problem": prob.name, "robot": prob.robot, "family": prob.family, "config": label,
+                        "planner": planner, "status": res.status, "time_s": res.time_s, "wall_s": res.wall_s,
+                        "collision_checks": res.collision_checks, "path_nodes": res.path_nodes,
+                        "path_length": res.path_length, "path_valid": res.extra["path_valid"],
+                        **{f"stage_{k}_s": v for k, v in res.stages_s.items()},
+                    })
+                    advance()
     elapsed = time.perf_counter() - t0
     speed.append(C.machine_speed())
     args.machine_speed = speed

@@ -216,9 +216,9 @@ def seed_ompl(seed: int) -> None:
     """Make the next OMPL planner's run repeatable from ``seed``.
 
     An OMPL planner and its samplers draw from RNGs that OMPL's global seed generator seeds when they are
-    created; resetting that generator just before the planner is built fixes every draw of the run. (OMPL logs
-    that generation "already started" and determinism is not guaranteed: true across planners running at the
-    same time in one process, not for one planner built after the reset; the message is silenced.)
+    created; resetting that generator just before the planner is built fixes every draw of the run. OMPL logs
+    that generation "already started" (silenced here): plans built at the same time in one process share the
+    generator, so only a plan built alone repeats exactly.
     """
     with _OMPL_SEED_LOCK:
         level = ou.getLogLevel()

@@ -475,13 +475,7 @@ class _Graph:
         m = lo.size
         if m == 0:
             return np.zeros(0, dtype=np.int64)
-        while self.ne + m > self.ea.shape[0]:
-            cap = 2 * self.ea.shape[0]
-            for name in ("ea", "eb", "elen", "ecost", "estate", "ealive", "eexact"):
-                setattr(self, name, np.resize(getattr(self, name), cap))
-            old = self.estep
-            self.estep = np.full(cap, np.inf)
-            self.estep[: old.shape[0]] = old
+        self._reserve_edges(m)
         idx = np.arange(self.ne, self.ne + m)
         self.ea[idx], self.eb[idx] = lo, hi
         D = self.Q[hi] - self.Q[lo]
@@ -496,16 +490,24 @@ class _Graph:
         self._derived_stale(edges=True)
         return idx
 
+    def _reserve_edges(self, m: int) -> None:
+        """Grow the edge arrays (doubling) until ``m`` more edges fit."""
+        while self.ne + m > self.ea.shape[0]:
+            cap = 2 * self.ea.shape[0]
+            for name in ("ea", "eb", "elen", "ecost", "estate", "ealive", "eexact"):
+                setattr(self, name, np.resize(getattr(self, name), cap))
+            old = self.estep
+            self.estep = np.full(cap, np.inf)
+            self.estep[: old.shape[0]] = old
+
     def _add_edge(self, u: int, v: int, state: int) -> np.ndarray:
         """``add_edges`` for one edge, with scalars (a shortcut or a pulled node adds edges one at a time)."""
         lo, hi = min(u, v), max(u, v)
         key = lo * (1 << 31) + hi
         if lo == hi or key in self.keys:
             return np.zeros(0, dtype=np.int64)
+        self._reserve_edges(1)
         e = self.ne
-        if e >= self.ea.shape[0]:
-            self.add_edges(np.array([lo, lo]), np.array([hi, hi]), state)  # the bulk path grows the arrays
-            return np.array([self.keys.get(key)], dtype=np.int64)
         d = self.Q[hi] - self.Q[lo]
         self.ea[e], self.eb[e] = lo, hi
         self.elen[e] = float(np.max(np.abs(d)))

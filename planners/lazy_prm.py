@@ -164,6 +164,12 @@ class LazyPRMOptions:
     exact_neighbourhood : with an exact vectorised segment test (point2d), also test the unverified edges within
         this many hops of a candidate's nodes in the same call as the candidate's own (fewer search-and-check
         rounds; 0 = the candidate only), [0, 10]. Default 2.
+    node_neighbourhood : with a sampled checker (arms), also check up to this many unchecked roadmap neighbours of a
+        candidate's nodes in the batch that checks the candidate's own unchecked nodes, the most promising first
+        (smallest cost from the start + metric distance to the goal): a node check costs ~5-20 us inside the
+        batch, a search-and-check round ~0.5-1 ms, and the next candidates usually detour through those nodes.
+        The invalid ones are removed with the candidate's. 0 = the paper's rule (the candidate's nodes only),
+        [0, 10000]. Default 16.
     collision_seeds : sample enhancement nodes around first-collision points of failed edges. Default True.
     vertex_seeds : sample enhancement nodes around obstacle-vertex seeds (``set_vertex_seeds``). Default True.
     enhance_uniform : uniform nodes per enhancement round, [0, 1e6]. Default 50.
@@ -190,6 +196,7 @@ class LazyPRMOptions:
     final_min_step_check: bool = True
     swept_certify: bool = True
     exact_neighbourhood: int = 2
+    node_neighbourhood: int = 16
     collision_seeds: bool = True
     vertex_seeds: bool = True
     enhance_uniform: int = 50
@@ -219,6 +226,7 @@ class LazyPRMOptions:
         _num(self, "seed_spread", 0.0, 1.0, lo_open=True)
         _num(self, "max_iterations", 1, 10_000_000, integer=True)
         _num(self, "exact_neighbourhood", 0, 10, integer=True)
+        _num(self, "node_neighbourhood", 0, 10_000, integer=True)
         for name in ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds",
                      "shortcut"):
             if not isinstance(getattr(self, name), bool):
@@ -438,10 +446,18 @@ class _Graph:
         return int(hit[0]) if hit.size else -1
 
     def remove_node(self, v: int) -> int:
-        self.alive[v] = False
-        self.node_state[v] = IN_COLLISION
+        return self.remove_nodes([v])
+
+    def remove_nodes(self, V: list[int]) -> int:
+        """Mark nodes ``V`` as colliding and drop their live edges; returns the number of edges dropped."""
+        if not V:
+            return 0
+        self.alive[V] = False
+        self.node_state[V] = IN_COLLISION
+        dead = np.zeros(self.n, dtype=bool)
+        dead[V] = True
         a, b = self.ea[: self.ne], self.eb[: self.ne]
-        hit = np.nonzero(self.ealive[: self.ne] & ((a == v) | (b == v)))[0]
+        hit = np.nonzero(self.ealive[: self.ne] & (dead[a] | dead[b]))[0]
         self.ealive[hit] = False
         if self._ealive_list is not None:
             for e in hit.tolist():
@@ -449,9 +465,10 @@ class _Graph:
         self._sp_remove(hit)
         if self._adj is not None:
             adj = self._adj
-            adj[v] = []
-            for u in set(self.ea[hit].tolist() + self.eb[hit].tolist()) - {v}:
-                adj[u] = [x for x in adj[u] if x[0] != v]
+            for v in V:
+                adj[v] = []
+            for u in set(self.ea[hit].tolist() + self.eb[hit].tolist()) - set(V):
+                adj[u] = [x for x in adj[u] if not dead[x[0]]]
         return int(hit.size)
 
     # -------------------------------------------------------------- edges
@@ -659,6 +676,7 @@ class LazyPRM(ob.Planner):
         self._pd_states: list[Any] = []
         self._h_cache: tuple[int, int, int, list[float]] | None = None
         self._searches = 0
+        self._last_dist: np.ndarray | None = None  # cost from the start of every node in the last search
         #: exact segment tests replace the sampled ones during the search (see ``_check_edges_exact``)
         self._swept_tester: Any = False  # the checker's padded-geometry tester, looked up on first use
         self._exact_search = bool(self._validity.exact and o.final_min_step_check
@@ -935,12 +953,35 @@ class LazyPRM(ob.Planner):
     def _apply_node_verdicts(self, nodes: list[int], valid: np.ndarray, st: LazyPRMStats) -> None:
         """Mark checked nodes valid; remove the invalid ones with their edges."""
         g = self._g
-        for v, good in zip(nodes, valid.tolist(), strict=True):
-            if good:
-                g.node_state[v] = VALID
-            else:
-                st.removed_edges += g.remove_node(v)
-                st.removed_nodes += 1
+        ok = np.asarray(valid, dtype=bool)
+        idx = np.asarray(nodes, dtype=np.int64)
+        g.node_state[idx[ok]] = VALID
+        bad = idx[~ok].tolist()
+        if bad:
+            st.removed_edges += g.remove_nodes(bad)
+            st.removed_nodes += len(bad)
+
+    def _near_unchecked(self, path: list[int], t: int) -> list[int]:
+        """Up to ``node_neighbourhood`` unchecked live neighbours of the path's nodes, the most promising first
+        (cost from the start in the last search + metric distance to ``t``)."""
+        g = self._g
+        ne, n = g.ne, g.n
+        on = np.zeros(n, dtype=bool)
+        on[path] = True
+        a, b = g.ea[:ne], g.eb[:ne]
+        inc = g.ealive[:ne] & (on[a] | on[b])
+        cand = np.zeros(n, dtype=bool)
+        cand[a[inc]] = True
+        cand[b[inc]] = True
+        cand &= ~on & (g.node_state[:n] == UNCHECKED) & g.alive[:n]
+        V = np.nonzero(cand)[0]
+        m = self.options.node_neighbourhood
+        if V.size > m:
+            f = g.metric(g.Q[V], g.Q[t])
+            if self._last_dist is not None and self._last_dist.shape[0] == n:
+                f = f + self._last_dist[V]
+            V = V[np.argpartition(f, m - 1)[:m]]
+        return V.tolist()
 
     def _candidate_exact(self, unchecked: list[int], pedges: list[tuple[int, bool]], st: LazyPRMStats,
                          path: list[int]) -> bool:
@@ -1131,7 +1172,8 @@ class LazyPRM(ob.Planner):
             return self._astar(s, t, ptc)
         csr_matrix, dijkstra = lib
         g = self._g
-        _, pred = dijkstra(g.sparse(csr_matrix), directed=True, indices=s, return_predecessors=True)
+        dist, pred = dijkstra(g.sparse(csr_matrix), directed=True, indices=s, return_predecessors=True)
+        self._last_dist = dist
         if s != t and pred[t] < 0:
             return None, False
         path = [t]
@@ -1527,9 +1569,10 @@ class LazyPRM(ob.Planner):
                     continue
             else:
                 if unchecked:
-                    ok = self._validity.valid_batch(g.Q[unchecked])
-                    self._apply_node_verdicts(unchecked, ok, st)
-                    if not ok.all():
+                    near = self._near_unchecked(path, t) if o.node_neighbourhood else []
+                    ok = self._validity.valid_batch(g.Q[unchecked + near])
+                    self._apply_node_verdicts(unchecked + near, ok, st)
+                    if not ok[: len(unchecked)].all():
                         st.collision_s += time.perf_counter() - tc
                         self._events.candidate(g.Q[path].copy(), False)
                         n += 1

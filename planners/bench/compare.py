@@ -30,6 +30,7 @@ took, as in Planner Arena). Outputs under ``--out``: ``compare_runs.csv``, ``com
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -45,8 +46,11 @@ EPILOG = """examples:
   servoplan bench compare --robots ur5 --per-family 5 --planners lazyprm,rrtconnect
 """
 
-#: improvement switches of ``LazyPRMOptions`` measured one at a time
-SWITCHES = ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds", "shortcut")
+#: improvement switches of ``LazyPRMOptions`` measured one at a time (``ABLATIONS``: the option value that turns
+#: each off)
+SWITCHES = ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds", "shortcut",
+            "node_neighbourhood")
+ABLATIONS: dict[str, Any] = {**{s: False for s in SWITCHES}, "node_neighbourhood": 0}
 #: label -> (registry planner name, options, mode) ; mode: cold | warm | repeat
 #: the roadmap of the HP20D targets ("500 initial nodes"), with k = 10 (our defaults before they became 300 / 15)
 N500 = {"initial_nodes": 500, "max_nearest_neighbors": 10}
@@ -57,7 +61,7 @@ CONFIGS: dict[str, tuple[str, dict[str, Any], str]] = {
     "lazyprm_n500": ("lazyprm", N500, "cold"),
     "lazyprm_n500_warm": ("lazyprm", N500, "warm"),
     "lazyprm_n500_repeat": ("lazyprm", N500, "repeat"),
-    **{f"lazyprm-no_{s}": ("lazyprm", {s: False}, "cold") for s in SWITCHES},
+    **{f"lazyprm-no_{s}": ("lazyprm", {s: ABLATIONS[s]}, "cold") for s in SWITCHES},
     "lazyprm_plain": ("lazyprm_plain", {}, "cold"),
     "rrtconnect": ("rrtconnect", {}, "cold"),
     "prm": ("prm", {}, "cold"),
@@ -176,6 +180,7 @@ def run(args: argparse.Namespace) -> int:
                         "planner": planner, "status": res.status, "time_s": res.time_s, "wall_s": res.wall_s,
                         "collision_checks": res.collision_checks, "path_nodes": res.path_nodes,
                         "path_length": res.path_length, "path_valid": res.extra["path_valid"],
+                        "candidates": res.extra.get("candidates", ""),
                         **{f"stage_{k}_s": v for k, v in res.stages_s.items()},
                     })
                     advance()
@@ -196,6 +201,7 @@ def run(args: argparse.Namespace) -> int:
 def _stats(sel: list[dict[str, Any]]) -> dict[str, Any]:
     ok = [r for r in sel if r["status"] == "SUCCESS"]
     t = [float(r["time_s"]) for r in sel]
+    cand = [float(r["candidates"]) for r in sel if r.get("candidates") not in ("", None)]
     return {
         "runs": len(sel),
         "success_rate": len(ok) / max(len(sel), 1),
@@ -207,6 +213,7 @@ def _stats(sel: list[dict[str, Any]]) -> dict[str, Any]:
         "mean_checks": C.mean(float(r["collision_checks"]) for r in sel),
         "median_path_length": C.median(float(r["path_length"]) for r in ok),
         "median_path_nodes": C.median(float(r["path_nodes"]) for r in ok),
+        "median_candidates": C.median(cand) if cand else math.nan,  # Lazy PRM: candidate paths checked
     }
 
 

@@ -77,7 +77,8 @@ def test_options_defaults_within_ranges_and_validation():
     assert o.step_for(1) == pytest.approx(o.initial_step * o.step_decay)
     assert LazyPRMOptions(variable_step=False).step_for(0) == o.min_step
     for bad in ({"initial_nodes": 1}, {"max_nearest_neighbors": 0}, {"step_decay": 0}, {"min_step": -1},
-                {"heuristic": "manhattan"}, {"initial_step": 0.001}, {"variable_step": "yes"}, {"range": math.nan}):
+                {"heuristic": "manhattan"}, {"initial_step": 0.001}, {"variable_step": "yes"}, {"range": math.nan},
+                {"node_neighbourhood": -1}, {"node_neighbourhood": 1.5}):
         with pytest.raises(InvalidRequest) as err:
             LazyPRMOptions(**bad)
         assert err.value.field == f"planner_options.{next(iter(bad))}"
@@ -271,6 +272,79 @@ def test_compiled_search_and_python_astar_find_equally_short_paths():
             assert all(g.edge_id(u, v) >= 0 for u, v in zip(p1[:-1], p1[1:], strict=True))
             assert cost(p1) == pytest.approx(cost(p2)) == pytest.approx(cost(p3))
     assert found >= 2
+
+
+def test_removing_nodes_in_one_call_equals_removing_them_one_by_one():
+    X = np.random.default_rng(5).uniform(0, 10, (80, 2))
+    graphs = []
+    for batch in (True, False):
+        _, _, p, _ = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=80), seed=5)
+        g = p._g
+        g.add_nodes(X)
+        p._connect(np.arange(g.n))
+        g.adjacency()  # the search structures are kept up to date on removal, not rebuilt
+        V = [3, 17, 40, 41]
+        dropped = g.remove_nodes(V) if batch else sum(g.remove_node(v) for v in V)
+        graphs.append((g, dropped))
+    (a, da), (b, db) = graphs
+    assert da == db > 0
+    for name in ("alive", "node_state"):
+        assert np.array_equal(getattr(a, name)[: a.n], getattr(b, name)[: b.n])
+    assert np.array_equal(a.ealive[: a.ne], b.ealive[: b.ne])
+    assert a.adjacency() == b.adjacency()
+    assert all(not any(v in (3, 17, 40, 41) for v, _ in row) for row in a.adjacency())
+
+
+def test_node_neighbourhood_picks_unchecked_neighbours_of_the_path_most_promising_first():
+    """The nodes checked with a candidate's own: live, unchecked roadmap neighbours of its nodes (not on it), at
+    most ``node_neighbourhood`` of them, those with the smallest cost-from-start + distance-to-goal."""
+    opts = LazyPRMOptions(initial_nodes=120, node_neighbourhood=6, final_min_step_check=False)
+    checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 1], opts, seed=3)
+    g = planner._g
+    g.add_nodes(np.random.default_rng(3).uniform(0, 10, (120, 2)))
+    planner._connect(np.arange(g.n))
+    g.node_state[[5, 6]] = VALID
+    g.remove_node(7)
+    ptc = ob.PlannerTerminationCondition(lambda: False)
+    path, _ = planner._search(0, 1, ptc)
+    assert path is not None and len(path) >= 3
+    near = planner._near_unchecked(path, 1)
+    ne = g.ne
+    adjacent = set()
+    for e in np.nonzero(g.ealive[:ne])[0].tolist():
+        a, b = int(g.ea[e]), int(g.eb[e])
+        if a in path:
+            adjacent.add(b)
+        if b in path:
+            adjacent.add(a)
+    pool = sorted(v for v in adjacent - set(path) if g.node_state[v] == 0 and g.alive[v])
+    assert len(pool) > 6 and len(near) == 6 and set(near) <= set(pool)
+    f = {v: planner._last_dist[v] + float(g.metric(g.Q[v], g.Q[1])) for v in pool}
+    assert max(f[v] for v in near) <= min(f[v] for v in set(pool) - set(near))
+    assert 7 not in near and not {5, 6} & set(near)
+
+
+def test_node_neighbourhood_cuts_search_rounds_and_keeps_paths_valid():
+    """On seeded UR5 bench problems (cluttered, narrow: many roadmap nodes collide): the same success, paths that
+    pass the plain re-check at 0.002 rad, and far fewer candidate paths than the paper's rule (the candidate's
+    nodes only: one search round per colliding node found)."""
+    from servoplan.planners.bench.common import arm_problem
+    from servoplan.planners.problem import PlanRequest
+    from servoplan.robot.collision import CollisionChecker
+    from servoplan.robot.model import load_robot
+
+    robot = load_robot("ur5")
+    candidates = {0: 0, 16: 0}
+    for i in range(5):
+        prob = arm_problem("ur5", ("cluttered", "narrow")[i % 2], seed=11, index=i)
+        plain = CollisionChecker(robot, prob.scene)
+        for m in candidates:
+            res = plan(PlanRequest.from_json(prob.request("lazyprm", 5.0, i, options={"node_neighbourhood": m})))
+            assert res.status == "SUCCESS"
+            P = np.asarray(res.path)
+            assert all(plain.check_motion(P[j], P[j + 1], 0.002) for j in range(len(P) - 1))
+            candidates[m] += res.stats["candidates"]
+    assert candidates[16] < 0.6 * candidates[0], candidates
 
 
 def test_swept_certification_gives_the_fine_walks_verdict_with_fewer_checks():

@@ -84,6 +84,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--replot", action="store_true", help="only redraw compare.png from an existing compare_runs.csv")
     p.add_argument("--nodes", type=int, default=None,
                    help="initial nodes of the Lazy PRM configurations without their own (default: the planner's)")
+    p.add_argument("--repeats", type=int, default=None,
+                   help="runs per problem of each configuration but PRM/PRM* (identical seeded work; the median time "
+                        "is recorded), default 3; --quick: 1")
 
 
 def _configs(args: argparse.Namespace) -> dict[str, tuple[str, dict[str, Any], str]]:
@@ -118,7 +121,6 @@ def run(args: argparse.Namespace) -> int:
     """Run every configuration on every problem, write the outputs, print the JSON summary."""
     from servoplan.cli import emit_json
     from servoplan.errors import InvalidRequest
-    from servoplan.planners.api import RoadmapCache
     from servoplan.robot.collision import CollisionChecker
     from servoplan.robot.model import load_robot
 
@@ -147,31 +149,19 @@ def run(args: argparse.Namespace) -> int:
     # small test a PRM* run slowed the RRTConnect runs after it in the same process ~1.6x)
     passes = [labels for labels in ([c for c in configs if c not in LAST_PASS], [c for c in configs if c in LAST_PASS])
               if labels]
+    repeats = max(1, args.repeats if args.repeats is not None else (1 if args.quick else 3))
+    args.repeats_used = repeats
     with C.progress(len(problems) * len(configs), "bench compare") as advance:
         for labels in passes:
             for pi, prob in enumerate(problems):
                 checker = CollisionChecker(load_robot(prob.robot), prob.scene)
                 seed = args.seed * 1_000_003 + pi
-                caches: dict[str, Any] = {}  # per option set: a RoadmapCache
-                queried: set[str] = set()  # option sets whose cache has already answered start -> goal
                 for label in labels:
                     planner, extra, mode = configs[label]
                     opts = C.lazy_options(**{"initial_nodes": args.nodes, **extra}) if planner.startswith("lazyprm") \
                         else None
-                    request = prob.request(planner, time_limit, seed, options=opts)
-                    if mode == "cold":
-                        res = C.run_plan(request, label=label)
-                    else:
-                        key = repr(sorted((opts or {}).items()))
-                        cache = caches.get(key)
-                        if cache is None:  # warm the cache with a query to another goal (not recorded)
-                            cache = caches[key] = RoadmapCache()
-                            C.run_plan(prob.request(planner, time_limit, seed, goal=prob.alt_goal, options=opts),
-                                       cache=cache, label="warmup")
-                        if mode == "repeat" and key not in queried:
-                            C.run_plan(request, cache=cache, label="warm")
-                        res = C.run_plan(request, cache=cache, label=label)
-                        queried.add(key)
+                    n_runs = 1 if label in LAST_PASS else repeats
+                    res = _run_config(prob, planner, opts, mode, label, time_limit, seed, n_runs)
                     res.extra["path_valid"] = _verify(checker, res.path) if res.solved else False
                     res.extra["problem"] = pi
                     runs[label].append(res)
@@ -181,6 +171,9 @@ def run(args: argparse.Namespace) -> int:
                         "collision_checks": res.collision_checks, "path_nodes": res.path_nodes,
                         "path_length": res.path_length, "path_valid": res.extra["path_valid"],
                         "candidates": res.extra.get("candidates", ""),
+                        "repeats": len(res.extra["repeat_times_s"]),
+                        "repeat_times_s": " ".join(f"{t:.6g}" for t in res.extra["repeat_times_s"]),
+                        "repeats_same_checks": len(res.extra["repeat_checks"]) == 1,
                         **{f"stage_{k}_s": v for k, v in res.stages_s.items()},
                     })
                     advance()
@@ -196,6 +189,35 @@ def run(args: argparse.Namespace) -> int:
     C.write_text(out / "compare.md", _markdown(summary_rows, summary))
     emit_json(summary)
     return 0
+
+
+def _run_config(prob: C.BenchProblem, planner: str, opts: dict[str, Any] | None, mode: str, label: str,
+                time_limit: float, seed: int, n_runs: int) -> C.Run:
+    """One configuration on one problem, ``n_runs`` times (each from the same state: a cold run from nothing, a
+    warm run on a freshly warmed roadmap, a repeat on a roadmap that has answered the query once); the first run
+    is returned with the median of the runs' times (the seeded runs do the same work, see ``repeat_checks``)."""
+    from servoplan.planners.api import RoadmapCache
+
+    request = prob.request(planner, time_limit, seed, options=opts)
+    runs: list[C.Run] = []
+    cache = None
+    for _ in range(n_runs):
+        if mode == "cold":
+            runs.append(C.run_plan(request, label=label))
+            continue
+        if mode == "warm" or cache is None:  # warm the cache with a query to another goal (not recorded)
+            cache = RoadmapCache()
+            C.run_plan(prob.request(planner, time_limit, seed, goal=prob.alt_goal, options=opts), cache=cache,
+                       label="warmup")
+            if mode == "repeat":
+                C.run_plan(request, cache=cache, label="warm")
+        runs.append(C.run_plan(request, cache=cache, label=label))
+    first = runs[0]
+    first.extra["repeat_times_s"] = [r.time_s for r in runs]
+    first.extra["repeat_checks"] = sorted({r.collision_checks for r in runs})
+    first.time_s = C.median(r.time_s for r in runs)
+    first.wall_s = C.median(r.wall_s for r in runs)
+    return first
 
 
 def _stats(sel: list[dict[str, Any]]) -> dict[str, Any]:
@@ -249,6 +271,8 @@ def _summary(rows: list[dict[str, Any]], summary_rows: list[dict[str, Any]], rob
         "problems": n_problems,
         "time_limit_s": time_limit,
         "initial_nodes": args.nodes,
+        "repeats": getattr(args, "repeats_used", None),
+        "repeats_with_different_checks": sum(1 for r in rows if str(r.get("repeats_same_checks")) == "False"),
         "verify_step_rad": VERIFY_STEP,
         "elapsed_s": round(elapsed, 2),
         "generation_s": round(gen_s, 2),

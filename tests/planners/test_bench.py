@@ -161,3 +161,21 @@ def test_bench_compare_quick_writes_parseable_logs(tmp_path: Path, capsys: pytes
     assert "rrtconnect" in (tmp_path / "compare.md").read_text()
     assert set(summary["per_robot"]) == {"hp20d", "ur5"}
     assert summary["targets_hp20d"]["cold_median_ms"]["measured"] > 0
+
+
+def test_bench_compare_repeats_record_the_median_of_identical_runs(tmp_path: Path,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """``--repeats 3``: every configuration (warm and repeat ones from a freshly warmed roadmap each time) runs three
+    times per problem, the seeded runs do the same work (same check counts) and the recorded time is their median."""
+    summary = _bench(capsys, "compare", "--quick", "--robots", "hp20d", "--repeats", "3", "--out", str(tmp_path),
+                     "--planners", "lazyprm,lazyprm_warm,lazyprm_repeat,rrtconnect")
+    rows = _csv(tmp_path / "compare_runs.csv")
+    assert [r["config"] for r in rows] == ["lazyprm", "lazyprm_warm", "lazyprm_repeat", "rrtconnect"]
+    for r in rows:
+        times = [float(t) for t in r["repeat_times_s"].split()]
+        assert r["repeats"] == "3" and len(times) == 3
+        assert r["repeats_same_checks"] == "True", r
+        assert float(r["time_s"]) == pytest.approx(sorted(times)[1], rel=1e-3)
+    assert int(rows[0]["candidates"]) >= 1 and rows[-1]["candidates"] == ""
+    assert float(rows[2]["collision_checks"]) == 0  # the repeated query is answered from the cache every time
+    assert summary["repeats"] == 3 and summary["repeats_with_different_checks"] == 0

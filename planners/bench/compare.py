@@ -330,8 +330,10 @@ def _markdown(summary_rows: list[dict[str, Any]], summary: dict[str, Any]) -> st
             for r in summary_rows if r["family"] == "all"]
     nodes = f"{summary['initial_nodes']} initial nodes" if summary["initial_nodes"] else \
         "its defaults (300 initial nodes, k = 15)"
-    text = (f"\n{summary['problems']} problems, {summary['time_limit_s']} s per run, Lazy PRM with "
-            f"{nodes}, `lazyprm_n500*` with 500, k = 10; paths re-checked at {VERIFY_STEP} rad.\n\n")
+    reps = summary.get("repeats") or 1
+    text = (f"# `servoplan bench compare`\n\n{summary['problems']} problems, {summary['time_limit_s']} s per run, "
+            f"Lazy PRM with {nodes}, `lazyprm_n500*` with 500, k = 10; every configuration but PRM/PRM* run {reps}x "
+            f"per problem (median time); paths re-checked at {VERIFY_STEP} rad.\n\n")
     text += C.markdown_table(headers, body)
     fam = [[r["robot"], r["family"], r["config"], r["runs"], f"{100 * r['success_rate']:.0f} %",
             r["median_time_ms"], r["p95_time_ms"], r["median_checks"], r["median_path_length"], r["invalid_paths"]]

@@ -471,6 +471,16 @@ class _Graph:
                 adj[u] = [x for x in adj[u] if not dead[x[0]]]
         return int(hit.size)
 
+    def grow(self, on: np.ndarray) -> np.ndarray:
+        """Node mask ``on`` (n,) plus every node joined to it by a live edge."""
+        ne = self.ne
+        a, b = self.ea[:ne], self.eb[:ne]
+        inc = self.ealive[:ne] & (on[a] | on[b])
+        out = on.copy()
+        out[a[inc]] = True
+        out[b[inc]] = True
+        return out
+
     # -------------------------------------------------------------- edges
     def metric(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         d = (X - Y) * self.w
@@ -965,15 +975,10 @@ class LazyPRM(ob.Planner):
         """Up to ``node_neighbourhood`` unchecked live neighbours of the path's nodes, the most promising first
         (cost from the start in the last search + metric distance to ``t``)."""
         g = self._g
-        ne, n = g.ne, g.n
+        n = g.n
         on = np.zeros(n, dtype=bool)
         on[path] = True
-        a, b = g.ea[:ne], g.eb[:ne]
-        inc = g.ealive[:ne] & (on[a] | on[b])
-        cand = np.zeros(n, dtype=bool)
-        cand[a[inc]] = True
-        cand[b[inc]] = True
-        cand &= ~on & (g.node_state[:n] == UNCHECKED) & g.alive[:n]
+        cand = g.grow(on) & ~on & (g.node_state[:n] == UNCHECKED) & g.alive[:n]
         V = np.nonzero(cand)[0]
         m = self.options.node_neighbourhood
         if V.size > m:
@@ -1006,9 +1011,7 @@ class LazyPRM(ob.Planner):
             on[path] = True
             a, b = g.ea[:ne], g.eb[:ne]
             for _ in range(self.options.exact_neighbourhood - 1):  # grow the node set by one hop per level
-                inc = g.ealive[:ne] & (on[a] | on[b])
-                on[a[inc]] = True
-                on[b[inc]] = True
+                on = g.grow(on)
             near_mask = g.ealive[:ne] & ~g.eexact[:ne] & (on[a] | on[b])
             near_mask[PE] = False
             near = np.nonzero(near_mask)[0]

@@ -15,15 +15,17 @@ same OMPL ``SpaceInformation`` and motion validator (max-norm 0.01 rad), the sam
   (the HP20D targets' roadmap);
 - ``lazyprm-no_<switch>``: ours, cold, with one improvement switched off (``variable_step``,
   ``final_min_step_check``, ``swept_certify`` = padded-geometry certification, ``collision_seeds``,
-  ``vertex_seeds``, ``shortcut`` = shortening the accepted path before its fine check); without the final check
-  ``plan()`` certifies the path itself and reports a colliding one as ``PLANNING_FAILED``;
+  ``vertex_seeds``, ``shortcut`` = shortening the accepted path before its fine check, ``node_neighbourhood`` =
+  checking unchecked neighbours with a candidate's nodes); without the final check ``plan()`` certifies the path
+  itself and reports a colliding one as ``PLANNING_FAILED``;
 - ``lazyprm_plain``: the plain Bohlin-Kavraki lazy PRM (fixed step, no vertex seeds);
 - ``rrtconnect``, ``prm``, ``prmstar``: OMPL's planners (``prmstar`` is anytime: it spends its whole budget).
 
 Every returned path is re-checked segment by segment with a fresh checker at 0.01 rad (max-norm);
 ``path_valid`` records the verdict. Time statistics are over all runs (a failure counts with the time it
-took, as in Planner Arena). Outputs under ``--out``: ``compare_runs.csv``, ``compare_summary.csv``,
-``compare.md``, ``compare.png``, and one OMPL benchmark log per robot and family
+took, as in Planner Arena). Each configuration but PRM/PRM* runs ``--repeats`` times per problem from the same
+state and its row records the median time (``_run_config``). Outputs under ``--out``: ``compare_runs.csv``,
+``compare_summary.csv``, ``compare.md``, ``compare.png``, and one OMPL benchmark log per robot and family
 (``compare_<robot>_<family>.log``) for ``ompl_benchmark_statistics`` / Planner Arena.
 """
 

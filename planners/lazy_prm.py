@@ -42,9 +42,12 @@ Resolution and point counts
     a multiple of k = max(1, floor(s / (L / N))); a coarse level never adds points the finest level does not
     have, so verifying an edge completely costs exactly N - 1 point checks however many levels it went
     through (no power-of-two overshoot). ``edge_info(u, v)["step"]`` is the finest step already verified.
-    During the search edges go down to ``min_step`` (0.01, the contract's resolution); the accepted path is
-    certified at ``certify_step`` (0.002 by default, 5x finer: a 0.01 discretisation can step over grazing
-    contacts of a few micrometres on long arm edges, which a 0.002 re-check then finds).
+    During the search edges go down to ``min_step`` (0.04 by default); the accepted path is certified at
+    ``certify_step`` (0.002 by default, 5x finer than the contract's 0.01: a 0.01 discretisation can step over
+    grazing contacts of a few micrometres on long arm edges, which a 0.002 re-check then finds). The search does
+    not go below 0.04 because the certification does the fine work better (padded interval tests clear whole
+    stretches, ``swept_certify``) and on the edges that survive: refining candidate edges down to 0.01 was mostly
+    spent on edges the shortcut then replaced.
 
 Vertex seeds in 6-D are configurations, not workspace points: the planner only sees configuration space, so the
 caller maps obstacle vertices to joint space (``servoplan.planners.api.arm_vertex_seeds``: sampled configurations
@@ -147,11 +150,15 @@ class LazyPRMOptions:
         the cold query takes ~15-19 % / ~18 % less time, the roadmap costing less; docs/benchmarks.md section 4.)
     range : connection radius in the cost metric (OMPL's name); 0 = ``RANGE_FACTOR`` x the space's maximum
         extent, [0, 1e6]. Default 0.
-    initial_step : f_ss(0), the first edge-check step (max-norm), (0, 1e3]. Default 0.16.
+    initial_step : f_ss(0), the first edge-check step (max-norm), (0, 1e3]. Default 0.32.
     step_decay : factor per candidate path in f_ss(n) = max(min_step, initial_step * step_decay**n), (0, 1].
         Default 0.5.
-    min_step : the floor of f_ss (max-norm), (0, 1e3]. Default 0.01 (the contract's resolution): every edge on a
-        candidate path is verified down to it during the search.
+    min_step : the floor of f_ss (max-norm), (0, 1e3]. Default 0.04: every edge on a candidate path is verified
+        down to it during the search; the accepted path is then certified at ``certify_step``. (0.32 / 0.04
+        instead of 0.16 / 0.01, the steps of the sessions before 2026-12-19: on ``servoplan bench compare``'s
+        sets ~31 % (HP20D) and ~33 % (UR5) fewer collision checks per cold query, docs/benchmarks.md section 4.
+        With ``final_min_step_check`` off, ``min_step`` is the only verification: set it to the resolution you
+        need.)
     certify_step : the resolution of the final check of the accepted path and of its shortcuts (max-norm),
         (0, min_step]. Default 0.002: five times finer than the contract's 0.01, so a re-check at 0.002 finds
         no grazing contact that a 0.01 discretisation can step over.
@@ -188,9 +195,9 @@ class LazyPRMOptions:
     initial_nodes: int = 300
     max_nearest_neighbors: int = 15
     range: float = 0.0
-    initial_step: float = 0.16
+    initial_step: float = 0.32
     step_decay: float = 0.5
-    min_step: float = 0.01
+    min_step: float = 0.04
     certify_step: float = 0.002
     variable_step: bool = True
     final_min_step_check: bool = True

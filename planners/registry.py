@@ -27,7 +27,8 @@ from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
 #: the Bohlin-Kavraki baseline: one fixed step (min_step = certify_step = 0.01, the contract's resolution), no
 #: variable step, no vertex seeds, no final recheck (redundant at one fixed step), no shortcut before certification
 PLAIN = {"variable_step": False, "final_min_step_check": False, "vertex_seeds": False, "shortcut": False,
-         "swept_certify": False, "exact_neighbourhood": 0, "node_neighbourhood": 0, "certify_step": 0.01}
+         "swept_certify": False, "exact_neighbourhood": 0, "node_neighbourhood": 0, "min_step": 0.01,
+         "certify_step": 0.01}
 
 
 @dataclass(frozen=True)

@@ -13,12 +13,13 @@ same OMPL ``SpaceInformation`` and motion validator (max-norm 0.01 rad), the sam
 - ``lazyprm_repeat``: the same query once more on that cache;
 - ``lazyprm_n500``, ``lazyprm_n500_warm``, ``lazyprm_n500_repeat``: the same with 500 initial nodes and k = 10
   (the HP20D targets' roadmap);
-- ``lazyprm-no_<switch>``: ours, cold, with one improvement switched off (``variable_step``,
-  ``final_min_step_check``, ``swept_certify`` = padded-geometry certification, ``collision_seeds``,
-  ``vertex_seeds``, ``shortcut`` = shortening the accepted path before its fine check, ``node_neighbourhood`` =
-  checking unchecked neighbours with a candidate's nodes); without the final check ``plan()`` certifies the path
-  itself and reports a colliding one as ``PLANNING_FAILED``;
-- ``lazyprm_plain``: the plain Bohlin-Kavraki lazy PRM (fixed step, no vertex seeds);
+- ``lazyprm-no_<switch>``: ours, cold, with one improvement switched off (``variable_step``: every edge at the
+  fixed ``min_step`` at once, then the certification as usual; ``final_min_step_check``, ``swept_certify`` =
+  padded-geometry certification, ``collision_seeds``, ``vertex_seeds``, ``shortcut`` = shortening the accepted
+  path before its fine check, ``node_neighbourhood`` = checking unchecked neighbours with a candidate's nodes);
+  without the final check ``plan()`` certifies the path itself and reports a colliding one as
+  ``PLANNING_FAILED``;
+- ``lazyprm_plain``: the plain Bohlin-Kavraki lazy PRM (one fixed step at the contract's 0.01, no vertex seeds);
 - ``rrtconnect``, ``prm``, ``prmstar``: OMPL's planners (``prmstar`` is anytime: it spends its whole budget).
 
 Every returned path is re-checked segment by segment with a fresh checker at 0.01 rad (max-norm);

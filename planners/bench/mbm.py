@@ -192,8 +192,9 @@ class FastScenes:
         return RoadmapCache(checker_factory=self.checker, motion_step=self.motion_step)
 
 
-#: Lazy PRM roadmap options of every MBM run
-LAZY_ROADMAP = {"initial_nodes": 500, "max_nearest_neighbors": 10}
+#: Lazy PRM roadmap and step options of every MBM run (those of the committed full run, before the defaults
+#: became 300 nodes / k = 15 and the steps 0.32 / 0.04)
+LAZY_ROADMAP = {"initial_nodes": 500, "max_nearest_neighbors": 10, "initial_step": 0.16, "min_step": 0.01}
 
 
 def planner_fields(name: str, time_limit: float, seed: int) -> dict[str, Any]:
@@ -205,7 +206,7 @@ def planner_fields(name: str, time_limit: float, seed: int) -> dict[str, Any]:
     ``min_step``, 0.01).
     """
     out: dict[str, Any] = {"planner": name, "allowed_planning_time": time_limit, "seed": seed}
-    if name.startswith("lazyprm"):  # roadmap size as in the committed full run (before the default became 300 / 15)
+    if name.startswith("lazyprm"):  # roadmap and steps as in the committed full run
         out["planner_options"] = {"certify_step": MOTION_STEP, **LAZY_ROADMAP}
     return out
 

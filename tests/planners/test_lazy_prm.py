@@ -41,7 +41,7 @@ def test_step_levels_are_the_distinct_steps_of_the_schedule():
     for o in (LazyPRMOptions(), LazyPRMOptions(step_decay=0.7, initial_step=0.3), LazyPRMOptions(step_decay=1.0)):
         for n in range(40):
             assert o.levels_upto(n) == sorted({o.step_for(i) for i in range(n + 1)}, reverse=True)
-    assert LazyPRMOptions(variable_step=False).levels_upto(7) == [0.01]
+    assert LazyPRMOptions(variable_step=False, min_step=0.01).levels_upto(7) == [0.01]
 
 
 def test_one_edge_at_a_time_builds_the_same_roadmap_as_one_batch():

@@ -8,7 +8,7 @@ from ompl import util as ou
 
 from servoplan.errors import InvalidRequest
 from servoplan.planners import registry
-from servoplan.planners.lazy_prm import LazyPRM
+from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
 from servoplan.planners.ompl_bridge import make_context, path_array
 from servoplan.robot.planar import PlanarChecker
 
@@ -33,6 +33,8 @@ def test_available_names_and_unknown_name():
     assert p.getRange() == 0.5
     plain = registry.make_planner("lazyprm_plain", ctx.si)
     assert isinstance(plain, LazyPRM) and not plain.options.variable_step and not plain.options.vertex_seeds
+    # Bohlin-Kavraki checks every edge at the contract's 0.01 whatever our own search floor is
+    assert plain.options.min_step == plain.options.certify_step == 0.01 < LazyPRMOptions().min_step
 
 
 @pytest.mark.parametrize("name", registry.available())

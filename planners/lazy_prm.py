@@ -189,6 +189,10 @@ class LazyPRMOptions:
     joint_weights : per-dimension weights for ``weighted`` (positive), or None.
     shortcut : shorten the accepted path (greedy vertex reduction, new segments verified at ``certify_step``)
         before its fine check. Default True.
+    pull : after the shortcut, pull each interior node towards its neighbours' midpoint when that shortens the
+        path's max-norm length by >= ``PULL_MIN_GAIN`` (``_pull``; sampled checkers only). Default True.
+        (Measured with the 0.32 / 0.04 steps: switching it off saves ~13 % of the instructions of a cold HP20D
+        query and costs ~2 % on the UR5, whose certification near meshes is dearer; docs/benchmarks.md section 4.)
     max_iterations : candidate paths + enhancements per query before giving up, [1, 1e7]. Default 100000.
     """
 
@@ -214,6 +218,7 @@ class LazyPRMOptions:
     heuristic: str = "euclidean"
     joint_weights: tuple[float, ...] | None = None
     shortcut: bool = True
+    pull: bool = True
     max_iterations: int = 100_000
 
     def __post_init__(self) -> None:
@@ -235,7 +240,7 @@ class LazyPRMOptions:
         _num(self, "exact_neighbourhood", 0, 10, integer=True)
         _num(self, "node_neighbourhood", 0, 10_000, integer=True)
         for name in ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds",
-                     "shortcut"):
+                     "shortcut", "pull"):
             if not isinstance(getattr(self, name), bool):
                 raise InvalidRequest("must be true or false", field=f"planner_options.{name}")
         if self.heuristic not in HEURISTICS:
@@ -1614,7 +1619,7 @@ class LazyPRM(ob.Planner):
             tc = time.perf_counter()
             if o.shortcut and len(path) > 2:
                 path = self._shortcut(path, ptc)
-                if len(path) > 2 and not self._validity.exact:
+                if o.pull and len(path) > 2 and not self._validity.exact:
                     path = self._pull(path, ptc)
             if o.final_min_step_check:
                 for e, forward in self._path_edges(path):

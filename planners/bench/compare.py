@@ -16,7 +16,8 @@ same OMPL ``SpaceInformation`` and motion validator (max-norm 0.01 rad), the sam
 - ``lazyprm-no_<switch>``: ours, cold, with one improvement switched off (``variable_step``: every edge at the
   fixed ``min_step`` at once, then the certification as usual; ``final_min_step_check``, ``swept_certify`` =
   padded-geometry certification, ``collision_seeds``, ``vertex_seeds``, ``shortcut`` = shortening the accepted
-  path before its fine check, ``node_neighbourhood`` = checking unchecked neighbours with a candidate's nodes);
+  path before its fine check, ``pull`` = moving its interior nodes towards their neighbours' midpoints,
+  ``node_neighbourhood`` = checking unchecked neighbours with a candidate's nodes);
   without the final check ``plan()`` certifies the path itself and reports a colliding one as
   ``PLANNING_FAILED``;
 - ``lazyprm_plain``: the plain Bohlin-Kavraki lazy PRM (one fixed step at the contract's 0.01, no vertex seeds);
@@ -52,7 +53,7 @@ EPILOG = """examples:
 #: improvement switches of ``LazyPRMOptions`` measured one at a time (``ABLATIONS``: the option value that turns
 #: each off)
 SWITCHES = ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds", "shortcut",
-            "node_neighbourhood")
+            "pull", "node_neighbourhood")
 ABLATIONS: dict[str, Any] = {**{s: False for s in SWITCHES}, "node_neighbourhood": 0}
 #: label -> (registry planner name, options, mode) ; mode: cold | warm | repeat
 #: the roadmap of the HP20D targets ("500 initial nodes"), with k = 10 (our defaults before they became 300 / 15)

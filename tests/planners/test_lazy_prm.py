@@ -78,7 +78,7 @@ def test_options_defaults_within_ranges_and_validation():
     assert LazyPRMOptions(variable_step=False).step_for(0) == o.min_step
     for bad in ({"initial_nodes": 1}, {"max_nearest_neighbors": 0}, {"step_decay": 0}, {"min_step": -1},
                 {"heuristic": "manhattan"}, {"initial_step": 0.001}, {"variable_step": "yes"}, {"range": math.nan},
-                {"node_neighbourhood": -1}, {"node_neighbourhood": 1.5}):
+                {"node_neighbourhood": -1}, {"node_neighbourhood": 1.5}, {"pull": 1}):
         with pytest.raises(InvalidRequest) as err:
             LazyPRMOptions(**bad)
         assert err.value.field == f"planner_options.{next(iter(bad))}"
@@ -293,6 +293,72 @@ def test_removing_nodes_in_one_call_equals_removing_them_one_by_one():
     assert np.array_equal(a.ealive[: a.ne], b.ealive[: b.ne])
     assert a.adjacency() == b.adjacency()
     assert all(not any(v in (3, 17, 40, 41) for v, _ in row) for row in a.adjacency())
+
+
+def test_pull_moves_a_node_towards_its_neighbours_midpoint_only_when_that_pays_and_stays_free():
+    """``_pull`` (sampled checkers): an interior node moves to v + f (m - v), m the midpoint of its neighbours, for
+    the first f of ``PULL_FRACTIONS`` whose node is valid, whose two new edges pass the coarse levels and which
+    shortens the path's max-norm length by at least ``PULL_MIN_GAIN``; otherwise the path is unchanged."""
+    from servoplan.planners import lazy_prm as lp
+
+    ptc = ob.PlannerTerminationCondition(lambda: False)
+    u, v, w = np.array([1.0, 1.0]), np.array([5.0, 8.0]), np.array([9.0, 1.0])
+    mid = 0.5 * (u + w)
+
+    def pulled(polys, nodes):
+        _, _, planner, _ = setup(polys, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=10))
+        g = planner._g
+        ids = [int(i) for i in g.add_nodes(np.array(nodes), VALID)]
+        out = planner._pull(ids, ptc)
+        assert out[0] == ids[0] and out[-1] == ids[-1] and len(out) == 3
+        return g.Q[out[1]], out[1] != ids[1], planner
+
+    # free space: the first fraction wins
+    q, moved, planner = pulled([], [u, v, w])
+    assert moved and np.allclose(q, v + lp.PULL_FRACTIONS[0] * (mid - v))
+    g = planner._g
+    for a, b in ((0, 3), (3, 2)):  # the new node's edges exist, verified at the coarse levels
+        e = g.edge_id(a, b)
+        assert e >= 0 and g.estep[e] <= planner.options.levels_upto(1)[-1]
+    # every candidate position inside an obstacle (a bar from v down to the midpoint): unchanged
+    bar = [[[4.8, 1.5], [5.2, 1.5], [5.2, 7.5], [4.8, 7.5]]]
+    q, moved, _ = pulled(bar, [u, v, w])
+    assert not moved and np.allclose(q, v)
+    # a nearly straight path: no fraction saves PULL_MIN_GAIN of the max-norm length, unchanged
+    q, moved, _ = pulled([], [u, np.array([5.0, 1.2]), w])
+    assert not moved
+
+
+def test_pull_switch_decides_whether_the_shortened_arm_path_is_pulled(monkeypatch):
+    """``pull`` (default on) runs ``_pull`` after the shortcut on a sampled checker; off, the shortened path is
+    certified as it is. Both paths pass the 0.002 rad re-check."""
+    from servoplan.robot.collision import CollisionChecker
+
+    calls = []
+    original = LazyPRM._pull
+
+    def spy(self, path, ptc):
+        calls.append(len(path))
+        return original(self, path, ptc)
+
+    monkeypatch.setattr(LazyPRM, "_pull", spy)
+    from servoplan.planners.bench.common import arm_problem_set
+
+    pulled = 0
+    for i, prob in enumerate(arm_problem_set("hp20d", 1, seed=0, families=("easy", "narrow", "cluttered"))):
+        runs = {}
+        for pull in (True, False):
+            calls.clear()
+            req = PlanRequest.from_json(prob.request("lazyprm", 5.0, i, options={"pull": pull}))
+            res = plan(req)
+            assert res.status == "SUCCESS"
+            runs[pull] = (list(calls), np.asarray(res.path))
+        assert not runs[False][0]  # off: never called
+        pulled += bool(runs[True][0])
+        plain = CollisionChecker(req.robot, req.scene)
+        for _, P in runs.values():
+            assert plain.is_valid(P[0]) and all(plain.check_motion(P[i], P[i + 1], 0.002) for i in range(len(P) - 1))
+    assert pulled  # on: called after the shortcut (paths of more than two nodes)
 
 
 def test_node_neighbourhood_picks_unchecked_neighbours_of_the_path_most_promising_first():

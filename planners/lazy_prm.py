@@ -20,9 +20,9 @@ The algorithm (``LazyPRM.solve``)
     5. The path passed at step f_ss(n): shorten it (``shortcut``: greedy vertex reduction; with a sampling
        checker a new segment becomes a roadmap edge accepted at the coarse levels f_ss(0), f_ss(1), and each
        interior node is then pulled towards its neighbours' midpoint when that shortens the path's max-norm
-       length by >= 10 % (``_pull``), because the fine check costs one point per ``certify_step`` of it), then
-       check every edge of the path at ``certify_step`` (``final_min_step_check``). An edge that fails is
-       removed (seed) and we go to 2; otherwise the path is the solution.
+       length by >= 10 % (``_pull``, switch ``pull``), because the fine check costs one point per
+       ``certify_step`` of it), then check every edge of the path at ``certify_step`` (``final_min_step_check``).
+       An edge that fails is removed (seed) and we go to 2; otherwise the path is the solution.
 
 Exact segment tests (point2d)
     ``PlanarChecker`` tests segments exactly (``first_collision_batch``). With ``final_min_step_check`` on, the
@@ -155,7 +155,7 @@ class LazyPRMOptions:
         Default 0.5.
     min_step : the floor of f_ss (max-norm), (0, 1e3]. Default 0.04: every edge on a candidate path is verified
         down to it during the search; the accepted path is then certified at ``certify_step``. (0.32 / 0.04
-        instead of 0.16 / 0.01, the steps of the sessions before 2026-12-19: on ``servoplan bench compare``'s
+        instead of 0.16 / 0.01, the steps until 2026-12-20: on ``servoplan bench compare``'s
         sets ~31 % (HP20D) and ~33 % (UR5) fewer collision checks per cold query, docs/benchmarks.md section 4.
         With ``final_min_step_check`` off, ``min_step`` is the only verification: set it to the resolution you
         need.)
@@ -191,8 +191,8 @@ class LazyPRMOptions:
         before its fine check. Default True.
     pull : after the shortcut, pull each interior node towards its neighbours' midpoint when that shortens the
         path's max-norm length by >= ``PULL_MIN_GAIN`` (``_pull``; sampled checkers only). Default True.
-        (Measured with the 0.32 / 0.04 steps: switching it off saves ~13 % of the instructions of a cold HP20D
-        query and costs ~2 % on the UR5, whose certification near meshes is dearer; docs/benchmarks.md section 4.)
+        (Measured with the 0.32 / 0.04 steps, switched off: 0.84-0.90x the time of a cold HP20D query, -13 % of
+        its instructions; on the UR5 0.91-1.13x across runs, +2 % instructions; docs/benchmarks.md section 4.)
     max_iterations : candidate paths + enhancements per query before giving up, [1, 1e7]. Default 100000.
     """
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from typing import Any
 
 import coal
@@ -316,10 +317,14 @@ class SweptCertifier:
     def free(self, level: int, Q: np.ndarray) -> np.ndarray:
         """(n,) bool: the level's padded model is collision-free at each row of Q (in-limits rows assumed).
 
-        Each test counts as one configuration check in the checker's counters.
+        Each test counts as one configuration check in the checker's counters, and its time goes into their
+        ``time_s`` like any other check's.
         """
+        t0 = time.perf_counter()
         cc = self._models[level][0]
         n = Q.shape[0]
         out = np.fromiter((not cc(q, True) for q in Q), dtype=bool, count=n)
-        self._counters.configs += n
+        c = self._counters
+        c.configs += n
+        c.time_s += time.perf_counter() - t0
         return out

@@ -178,3 +178,12 @@ def test_a_padded_pass_means_the_interval_is_free(name, scene):
             else:
                 fails += 1
     assert passes > 50 and fails > 50  # both outcomes exercised
+
+
+def test_padded_tests_are_counted_with_their_time():
+    checker = CollisionChecker(load_robot("hp20d"), paper_workspace())
+    sw = checker.swept_certifier()
+    Q = load_robot("hp20d").random_configurations(np.random.default_rng(2), 50)
+    c0, t0 = checker.counters.configs, checker.counters.time_s
+    sw.free(0, Q)
+    assert checker.counters.configs == c0 + 50 and checker.counters.time_s > t0

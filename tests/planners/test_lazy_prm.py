@@ -33,8 +33,8 @@ def setup(polys, start, goal, options=None, seed=0):
     return checker, ctx, planner, ss
 
 
-def exact_ok(checker, P):
-    return all(checker.check_motion(P[i], P[i + 1]) for i in range(len(P) - 1))
+def exact_ok(checker, P, step=0.01):
+    return all(checker.check_motion(P[i], P[i + 1], step) for i in range(len(P) - 1))
 
 
 def test_step_levels_are_the_distinct_steps_of_the_schedule():
@@ -332,6 +332,7 @@ def test_pull_moves_a_node_towards_its_neighbours_midpoint_only_when_that_pays_a
 def test_pull_switch_decides_whether_the_shortened_arm_path_is_pulled(monkeypatch):
     """``pull`` (default on) runs ``_pull`` after the shortcut on a sampled checker; off, the shortened path is
     certified as it is. Both paths pass the 0.002 rad re-check."""
+    from servoplan.planners.bench.common import arm_problem_set
     from servoplan.robot.collision import CollisionChecker
 
     calls = []
@@ -342,8 +343,6 @@ def test_pull_switch_decides_whether_the_shortened_arm_path_is_pulled(monkeypatc
         return original(self, path, ptc)
 
     monkeypatch.setattr(LazyPRM, "_pull", spy)
-    from servoplan.planners.bench.common import arm_problem_set
-
     pulled = 0
     for i, prob in enumerate(arm_problem_set("hp20d", 1, seed=0, families=("easy", "narrow", "cluttered"))):
         runs = {}
@@ -355,9 +354,9 @@ def test_pull_switch_decides_whether_the_shortened_arm_path_is_pulled(monkeypatc
             runs[pull] = (list(calls), np.asarray(res.path))
         assert not runs[False][0]  # off: never called
         pulled += bool(runs[True][0])
-        plain = CollisionChecker(req.robot, req.scene)
+        checker = CollisionChecker(req.robot, req.scene)
         for _, P in runs.values():
-            assert plain.is_valid(P[0]) and all(plain.check_motion(P[i], P[i + 1], 0.002) for i in range(len(P) - 1))
+            assert checker.is_valid(P[0]) and exact_ok(checker, P, 0.002)
     assert pulled  # on: called after the shortcut (paths of more than two nodes)
 
 

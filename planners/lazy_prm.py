@@ -18,10 +18,10 @@ The algorithm (``LazyPRM.solve``)
        colliding edge found is removed, its first colliding point (walking from the start) becomes a seed, and
        we go to 2.
     5. The path passed at step f_ss(n): shorten it (``shortcut``: greedy vertex reduction; with a sampling
-       checker a new segment becomes a roadmap edge accepted at the coarse levels f_ss(0), f_ss(1), and each
-       interior node is then pulled towards its neighbours' midpoint when that shortens the path's max-norm
-       length by >= 10 % (``_pull``, switch ``pull``), because the fine check costs one point per
-       ``certify_step`` of it), then check every edge of the path at ``certify_step`` (``final_min_step_check``).
+       checker a new segment becomes a roadmap edge accepted at the coarse levels f_ss(0), f_ss(1); with ``pull``
+       on, each interior node is then pulled towards its neighbours' midpoint when that shortens the path's
+       max-norm length by >= 10 %, ``_pull``), then check every edge of the path at ``certify_step``
+       (``final_min_step_check``).
        An edge that fails is removed (seed) and we go to 2; otherwise the path is the solution.
 
 Exact segment tests (point2d)
@@ -190,9 +190,10 @@ class LazyPRMOptions:
     shortcut : shorten the accepted path (greedy vertex reduction, new segments verified at ``certify_step``)
         before its fine check. Default True.
     pull : after the shortcut, pull each interior node towards its neighbours' midpoint when that shortens the
-        path's max-norm length by >= ``PULL_MIN_GAIN`` (``_pull``; sampled checkers only). Default True.
-        (Measured with the 0.32 / 0.04 steps, switched off: 0.84-0.90x the time of a cold HP20D query, -13 % of
-        its instructions; on the UR5 0.91-1.13x across runs, +2 % instructions; docs/benchmarks.md section 4.)
+        path's max-norm length by >= ``PULL_MIN_GAIN`` (``_pull``; sampled checkers only). Default False: with the
+        padded certification a shorter path saves fewer fine checks than the pulling costs (measured switched
+        on, with the 0.32 / 0.04 steps: a warm HP20D query at 500 nodes 1.17x the checks, 419 against 359, a
+        cold one +15 % of its instructions; on the UR5 about neutral; docs/benchmarks.md section 4).
     max_iterations : candidate paths + enhancements per query before giving up, [1, 1e7]. Default 100000.
     """
 
@@ -218,7 +219,7 @@ class LazyPRMOptions:
     heuristic: str = "euclidean"
     joint_weights: tuple[float, ...] | None = None
     shortcut: bool = True
-    pull: bool = True
+    pull: bool = False
     max_iterations: int = 100_000
 
     def __post_init__(self) -> None:
@@ -425,7 +426,9 @@ class _Graph:
         self._ealive_list: list[bool] | None = None
         self._ecost_list: list[float] | None = None
         self._adj: list[list[tuple[int, float]]] | None = None
-        self._sp: tuple[Any, np.ndarray, int] | None = None  # (csr matrix, slot of each directed entry, ne)
+        # (csr matrix, position of each edge's a->b entry, of its b->a entry, edges and nodes it holds): new nodes
+        # and edges are merged in on the next search, removals set their entries to inf at once
+        self._sp: tuple[Any, np.ndarray, np.ndarray, int, int] | None = None
 
     # -------------------------------------------------------------- nodes
     def add_nodes(self, X: np.ndarray, state: int = UNCHECKED) -> np.ndarray:
@@ -447,7 +450,6 @@ class _Graph:
         """Drop the structures derived from the nodes and edges (rebuilt on demand)."""
         self._csr = None
         self._adj = None
-        self._sp = None
         if edges:
             self._ecost_list = None
 
@@ -593,9 +595,20 @@ class _Graph:
                 self._adj[a] = [x for x in self._adj[a] if x[0] != b]
                 self._adj[b] = [x for x in self._adj[b] if x[0] != a]
 
+    #: at most this many new edges are merged into the kept CSR matrix (more: it is rebuilt)
+    SP_MERGE = 512
+
     def sparse(self, csr_matrix: Any) -> Any:
-        """The live roadmap as a scipy CSR matrix of edge costs (both directions; removed edges cost ``inf``)."""
-        if self._sp is None:
+        """The live roadmap as a scipy CSR matrix of edge costs (both directions; removed edges cost ``inf``).
+
+        Built once, then kept: a removal sets the edge's two entries to ``inf``; the few edges a query adds (its
+        endpoints' k edges, shortcut segments) are inserted into the arrays (~0.03 ms instead of ~0.25 ms for a
+        rebuild with its sort of every entry).
+        """
+        sp = self._sp
+        if sp is not None and (sp[3], sp[4]) != (self.ne, self.n):
+            sp = self._sp = self._sp_merge(csr_matrix) if self.ne - sp[3] <= self.SP_MERGE else None
+        if sp is None:
             ne, n = self.ne, self.n
             src = np.concatenate([self.ea[:ne], self.eb[:ne]])
             dst = np.concatenate([self.eb[:ne], self.ea[:ne]])
@@ -606,14 +619,41 @@ class _Graph:
             data = np.where(self.ealive[e2], self.ecost[e2], np.inf)
             slot = np.empty(2 * ne, dtype=np.int64)
             slot[order] = np.arange(2 * ne)
-            self._sp = (csr_matrix((data, dst[order].astype(np.int32), indptr), shape=(n, n)), slot, ne)
-        return self._sp[0]
+            M = csr_matrix((data, dst[order].astype(np.int32), indptr), shape=(n, n))
+            sp = self._sp = (M, slot[:ne], slot[ne:], ne, n)
+        return sp[0]
+
+    def _sp_merge(self, csr_matrix: Any) -> tuple[Any, np.ndarray, np.ndarray, int, int]:
+        """The kept CSR matrix with the nodes and edges added since it was built (each new entry goes to the end
+        of its row)."""
+        assert self._sp is not None
+        M, fw, bw, ne0, n0 = self._sp
+        ne, n = self.ne, self.n
+        E = np.arange(ne0, ne)
+        rows = np.concatenate([self.ea[ne0:ne], self.eb[ne0:ne]])
+        cols = np.concatenate([self.eb[ne0:ne], self.ea[ne0:ne]])
+        indptr = M.indptr
+        if n > n0:
+            indptr = np.concatenate([indptr, np.full(n - n0, indptr[-1], dtype=indptr.dtype)])
+        order = np.argsort(rows, kind="stable")  # by row: rows that share an insertion point stay apart
+        pos_s = indptr[rows[order] + 1].astype(np.int64)
+        vals = np.where(self.ealive[ne0:ne], self.ecost[ne0:ne], np.inf)
+        data = np.insert(M.data, pos_s, np.concatenate([vals, vals])[order])
+        indices = np.insert(M.indices, pos_s, cols[order].astype(np.int32))
+        counts = np.bincount(rows, minlength=n)
+        new_indptr = indptr + np.concatenate([[0], np.cumsum(counts)]).astype(indptr.dtype)
+        final = np.empty(2 * E.size, dtype=np.int64)
+        final[order] = pos_s + np.arange(pos_s.size)
+        fw = np.concatenate([fw + np.searchsorted(pos_s, fw, side="right"), final[: E.size]])
+        bw = np.concatenate([bw + np.searchsorted(pos_s, bw, side="right"), final[E.size:]])
+        return csr_matrix((data, indices, new_indptr), shape=(n, n)), fw, bw, ne, n
 
     def _sp_remove(self, E: np.ndarray) -> None:
         if self._sp is not None and E.size:
-            M, slot, ne = self._sp
-            M.data[slot[E]] = np.inf
-            M.data[slot[E + ne]] = np.inf
+            M, fw, bw, ne, _ = self._sp
+            ids = E[np.less(E, ne)]  # the newer edges are merged in with their state
+            M.data[fw[ids]] = np.inf
+            M.data[bw[ids]] = np.inf
 
     def adjacency(self) -> list[list[tuple[int, float]]]:
         """Per node, the (neighbour, cost) pairs of its live edges (kept up to date on removals)."""
@@ -1279,6 +1319,8 @@ class LazyPRM(ob.Planner):
         P = np.asarray(path, dtype=np.int64)
         U, V = P[:-1], P[1:]
         E = g.keys.get_many(np.minimum(U, V) * (1 << 31) + np.maximum(U, V))
+        if E.size and E.min() < 0:  # an id of -1 would index the last edge: never verify a path through it
+            raise RuntimeError(f"path step {int(np.argmin(E))} is not a roadmap edge (search structures out of date)")
         return list(zip(E.tolist(), (g.ea[E] == U).tolist(), strict=True))
 
     def _shortcut(self, path: list[int], ptc: Any) -> list[int]:

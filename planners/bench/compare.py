@@ -16,10 +16,11 @@ same OMPL ``SpaceInformation`` and motion validator (max-norm 0.01 rad), the sam
 - ``lazyprm-no_<switch>``: ours, cold, with one improvement switched off (``variable_step``: every edge at the
   fixed ``min_step`` at once, then the certification as usual; ``final_min_step_check``, ``swept_certify`` =
   padded-geometry certification, ``collision_seeds``, ``vertex_seeds``, ``shortcut`` = shortening the accepted
-  path before its fine check, ``pull`` = moving its interior nodes towards their neighbours' midpoints,
-  ``node_neighbourhood`` = checking unchecked neighbours with a candidate's nodes);
+  path before its fine check, ``node_neighbourhood`` = checking unchecked neighbours with a candidate's nodes);
   without the final check ``plan()`` certifies the path itself and reports a colliding one as
   ``PLANNING_FAILED``;
+- ``lazyprm+<extra>``: ours, cold, with one option that is off by default switched on (``pull`` = moving the
+  shortened path's interior nodes towards their neighbours' midpoints);
 - ``lazyprm_plain``: the plain Bohlin-Kavraki lazy PRM (one fixed step at the contract's 0.01, no vertex seeds);
 - ``rrtconnect``, ``prm``, ``prmstar``: OMPL's planners (``prmstar`` is anytime: it spends its whole budget).
 
@@ -53,8 +54,10 @@ EPILOG = """examples:
 #: improvement switches of ``LazyPRMOptions`` measured one at a time (``ABLATIONS``: the option value that turns
 #: each off)
 SWITCHES = ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds", "shortcut",
-            "pull", "node_neighbourhood")
+            "node_neighbourhood")
 ABLATIONS: dict[str, Any] = {**{s: False for s in SWITCHES}, "node_neighbourhood": 0}
+#: options off by default, measured switched on (``EXTRAS``: the value that turns each on)
+EXTRAS: dict[str, Any] = {"pull": True}
 #: label -> (registry planner name, options, mode) ; mode: cold | warm | repeat
 #: the roadmap of the HP20D targets ("500 initial nodes"), with k = 10 (our defaults before they became 300 / 15)
 N500 = {"initial_nodes": 500, "max_nearest_neighbors": 10}
@@ -66,6 +69,7 @@ CONFIGS: dict[str, tuple[str, dict[str, Any], str]] = {
     "lazyprm_n500_warm": ("lazyprm", N500, "warm"),
     "lazyprm_n500_repeat": ("lazyprm", N500, "repeat"),
     **{f"lazyprm-no_{s}": ("lazyprm", {s: ABLATIONS[s]}, "cold") for s in SWITCHES},
+    **{f"lazyprm+{s}": ("lazyprm", {s: v}, "cold") for s, v in EXTRAS.items()},
     "lazyprm_plain": ("lazyprm_plain", {}, "cold"),
     "rrtconnect": ("rrtconnect", {}, "cold"),
     "prm": ("prm", {}, "cold"),
@@ -307,6 +311,9 @@ def _summary(rows: list[dict[str, Any]], summary_rows: list[dict[str, Any]], rob
             **{f"no_{s}_over_lazyprm_median_time": C.ratio(get(robot, f"lazyprm-no_{s}", "median_time_ms"),
                                                            get(robot, "lazyprm", "median_time_ms"))
                for s in SWITCHES},
+            **{f"{s}_over_lazyprm_median_time": C.ratio(get(robot, f"lazyprm+{s}", "median_time_ms"),
+                                                        get(robot, "lazyprm", "median_time_ms"))
+               for s in EXTRAS},
         }
         out["per_robot"][robot] = block
     if "hp20d" in robots:

@@ -71,6 +71,54 @@ def test_one_edge_at_a_time_builds_the_same_roadmap_as_one_batch():
         assert one.edge_id(a, b) == bulk.edge_id(a, b)
 
 
+def test_kept_csr_with_merged_additions_equals_a_rebuild():
+    """The search matrix kept across searches (removals set to inf, new nodes and edges merged in) holds the same
+    entries as one rebuilt from scratch, and scipy's Dijkstra gives the same distances on both."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    from servoplan.planners.lazy_prm import _Graph
+
+    def rows(M):
+        return [sorted(zip(M.indices[M.indptr[i]:M.indptr[i + 1]].tolist(),
+                           M.data[M.indptr[i]:M.indptr[i + 1]].tolist(), strict=True)) for i in range(M.shape[0])]
+
+    rng = np.random.default_rng(5)
+    w = np.array([1.0, 0.5, 2.0])
+    kept = _Graph(3, w)
+    kept.add_nodes(rng.uniform(-1, 1, size=(200, 3)))
+    kept.add_edges(rng.integers(0, 200, 1200), rng.integers(0, 200, 1200))
+    kept.sparse(csr_matrix)
+    merges = 0
+    for step in range(12):
+        if step % 3 == 0:  # new nodes with their edges, as a query's endpoints get them
+            new = kept.add_nodes(rng.uniform(-1, 1, size=(int(rng.integers(2, 5)), 3)))
+            kept.add_edges(np.repeat(new, 6), rng.integers(0, kept.n, 6 * new.size))
+        m = int(rng.integers(1, 40))
+        kept.add_edges(rng.integers(0, kept.n, m), rng.integers(0, kept.n, m))
+        kept.add_edges(rng.integers(0, kept.n, 1), rng.integers(0, kept.n, 1))  # the one-edge path
+        live = np.nonzero(kept.ealive[: kept.ne])[0]
+        kept.remove_edges(rng.choice(live, 5, replace=False))  # some of them not merged in yet
+        if step % 4 == 1:
+            kept.remove_nodes([int(rng.integers(0, kept.n))])
+        M = kept.sparse(csr_matrix)
+        merges += kept._sp is not None
+        fresh = _Graph(3, w)
+        for name in ("Q", "alive"):
+            setattr(fresh, name, getattr(kept, name).copy())
+        fresh.n = kept.n
+        for name in ("ea", "eb", "ecost", "ealive"):
+            setattr(fresh, name, getattr(kept, name).copy())
+        fresh.ne = kept.ne
+        R = fresh.sparse(csr_matrix)
+        assert M.shape == R.shape == (kept.n, kept.n)
+        assert rows(M) == rows(R)
+        d1 = dijkstra(M, directed=True, indices=0)
+        d2 = dijkstra(R, directed=True, indices=0)
+        assert np.array_equal(d1, d2)
+    assert merges == 12
+
+
 def test_options_defaults_within_ranges_and_validation():
     o = LazyPRMOptions()
     assert o.step_for(0) == o.initial_step and o.step_for(100) == o.min_step
@@ -330,7 +378,7 @@ def test_pull_moves_a_node_towards_its_neighbours_midpoint_only_when_that_pays_a
 
 
 def test_pull_switch_decides_whether_the_shortened_arm_path_is_pulled(monkeypatch):
-    """``pull`` (default on) runs ``_pull`` after the shortcut on a sampled checker; off, the shortened path is
+    """``pull`` (default off) on runs ``_pull`` after the shortcut on a sampled checker; off, the shortened path is
     certified as it is. Both paths pass the 0.002 rad re-check."""
     from servoplan.planners.bench.common import arm_problem_set
     from servoplan.robot.collision import CollisionChecker
@@ -353,6 +401,9 @@ def test_pull_switch_decides_whether_the_shortened_arm_path_is_pulled(monkeypatc
             assert res.status == "SUCCESS"
             runs[pull] = (list(calls), np.asarray(res.path))
         assert not runs[False][0]  # off: never called
+        calls.clear()
+        assert plan(PlanRequest.from_json(prob.request("lazyprm", 5.0, i))).status == "SUCCESS"
+        assert not calls  # the default is off
         pulled += bool(runs[True][0])
         checker = CollisionChecker(req.robot, req.scene)
         for _, P in runs.values():

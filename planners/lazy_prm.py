@@ -18,9 +18,10 @@ The algorithm (``LazyPRM.solve``)
        colliding edge found is removed, its first colliding point (walking from the start) becomes a seed, and
        we go to 2.
     5. The path passed at step f_ss(n): shorten it (``shortcut``: greedy vertex reduction; with a sampling
-       checker a new segment becomes a roadmap edge accepted at the coarse levels f_ss(0), f_ss(1); with ``pull``
-       on, each interior node is then pulled towards its neighbours' midpoint when that shortens the path's
-       max-norm length by >= 10 %, ``_pull``), then check every edge of the path at ``certify_step``
+       checker a new segment becomes a roadmap edge accepted at the coarse levels f_ss(0), f_ss(1), and each
+       interior node is then pulled towards its neighbours' midpoint when that shortens the path's max-norm
+       length by >= 40 % (``_pull``, switch ``pull``, gain ``pull_min_gain``), because the fine check costs one
+       point per ``certify_step`` of it), then check every edge of the path at ``certify_step``
        (``final_min_step_check``).
        An edge that fails is removed (seed) and we go to 2; otherwise the path is the solution.
 
@@ -98,8 +99,6 @@ MAX_COLLISION_SEEDS = 64
 HEURISTICS = ("euclidean", "weighted")
 #: fractions of the way to its neighbours' midpoint that ``_pull`` tries for an interior path node, in order
 PULL_FRACTIONS = (0.75, 0.5, 0.25)
-#: ``_pull`` moves a node only if that shortens the path's max-norm length by at least this fraction
-PULL_MIN_GAIN = 0.1
 
 
 def _kdtree() -> Any:
@@ -190,10 +189,13 @@ class LazyPRMOptions:
     shortcut : shorten the accepted path (greedy vertex reduction, new segments verified at ``certify_step``)
         before its fine check. Default True.
     pull : after the shortcut, pull each interior node towards its neighbours' midpoint when that shortens the
-        path's max-norm length by >= ``PULL_MIN_GAIN`` (``_pull``; sampled checkers only). Default False: with the
-        padded certification a shorter path saves fewer fine checks than the pulling costs (measured switched
-        on, with the 0.32 / 0.04 steps: a warm HP20D query at 500 nodes 1.17x the checks, 419 against 359, a
-        cold one +15 % of its instructions; on the UR5 about neutral; docs/benchmarks.md section 4).
+        path's max-norm length by >= ``pull_min_gain`` (``_pull``; sampled checkers only). Default True.
+    pull_min_gain : the fraction of the local max-norm length (u -> v -> w) a pull must save, (0, 1). Default 0.4:
+        the pull's two new edges cost their coarse levels (~9 checks per rad) and save ~25 padded tests per rad
+        of certification, so smaller gains cost checks; 0.4 keeps most of the path shortening where it is large
+        (UR5: median length 8.7 rad against 10.3 without pulling and 7.6 with 0.1) at about no cost in time,
+        where 0.1 made the HP20D's cold queries ~1.12x slower and its warm ones ~1.17x (docs/benchmarks.md
+        section 4).
     max_iterations : candidate paths + enhancements per query before giving up, [1, 1e7]. Default 100000.
     """
 
@@ -219,7 +221,8 @@ class LazyPRMOptions:
     heuristic: str = "euclidean"
     joint_weights: tuple[float, ...] | None = None
     shortcut: bool = True
-    pull: bool = False
+    pull: bool = True
+    pull_min_gain: float = 0.4
     max_iterations: int = 100_000
 
     def __post_init__(self) -> None:
@@ -240,6 +243,9 @@ class LazyPRMOptions:
         _num(self, "max_iterations", 1, 10_000_000, integer=True)
         _num(self, "exact_neighbourhood", 0, 10, integer=True)
         _num(self, "node_neighbourhood", 0, 10_000, integer=True)
+        _num(self, "pull_min_gain", 0.0, 1.0, lo_open=True)
+        if self.pull_min_gain >= 1.0:
+            raise InvalidRequest("must be in (0, 1)", field="planner_options.pull_min_gain")
         for name in ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds",
                      "shortcut", "pull"):
             if not isinstance(getattr(self, name), bool):
@@ -1380,11 +1386,12 @@ class LazyPRM(ob.Planner):
         The fine certification costs one check per ``certify_step`` of each edge's max-norm length, so a path
         s -> v -> g costs in proportion to |v - s|_inf + |g - v|_inf, often far more than |g - s|_inf. For
         lambda in PULL_FRACTIONS the node x = v + lambda (m - v) (m: midpoint of the neighbours) replaces v when
-        it saves at least PULL_MIN_GAIN of that length, x is valid and both new edges pass the coarse levels
+        it saves at least ``pull_min_gain`` of that length, x is valid and both new edges pass the coarse levels
         f_ss(0), f_ss(1) (they are ordinary roadmap edges, resumed later; the certification that follows checks
         them at ``certify_step`` like any edge, and an edge that fails there is removed as usual).
         """
         g = self._g
+        keep = 1.0 - self.options.pull_min_gain
         out = list(path)
         for i in range(1, len(out) - 1):
             u, v, w = out[i - 1], out[i], out[i + 1]
@@ -1396,7 +1403,7 @@ class LazyPRM(ob.Planner):
                     return out
                 x = qv + lam * (mid - qv)
                 new = float(np.max(np.abs(x - qu)) + np.max(np.abs(qw - x)))
-                if new > (1.0 - PULL_MIN_GAIN) * old:
+                if new > keep * old:
                     continue
                 if not self._validity.valid(x):
                     continue

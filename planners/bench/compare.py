@@ -16,12 +16,15 @@ same OMPL ``SpaceInformation`` and motion validator (max-norm 0.01 rad), the sam
 - ``lazyprm-no_<switch>``: ours, cold, with one improvement switched off (``variable_step``: every edge at the
   fixed ``min_step`` at once, then the certification as usual; ``final_min_step_check``, ``swept_certify`` =
   padded-geometry certification, ``collision_seeds``, ``vertex_seeds``, ``shortcut`` = shortening the accepted
-  path before its fine check, ``node_neighbourhood`` = checking unchecked neighbours with a candidate's nodes);
+  path before its fine check, ``pull`` = moving its interior nodes towards their neighbours' midpoints,
+  ``node_neighbourhood`` = checking unchecked neighbours with a candidate's nodes);
   without the final check ``plan()`` certifies the path itself and reports a colliding one as
   ``PLANNING_FAILED``;
-- ``lazyprm+<extra>``: ours, cold, with one option that is off by default switched on (``pull`` = moving the
-  shortened path's interior nodes towards their neighbours' midpoints);
+- ``lazyprm+<variant>``: ours, cold, with other option values (``pull_gain_0.1``: the pull moves a node for a
+  10 % gain instead of the default 40 %: shorter paths, more checks);
 - ``lazyprm_plain``: the plain Bohlin-Kavraki lazy PRM (one fixed step at the contract's 0.01, no vertex seeds);
+  ``lazyprm_plain_n500_warm``: the same on a warm 500-node roadmap, new goal (the same-process baseline of the
+  warm target);
 - ``rrtconnect``, ``prm``, ``prmstar``: OMPL's planners (``prmstar`` is anytime: it spends its whole budget).
 
 Every returned path is re-checked segment by segment with a fresh checker at 0.01 rad (max-norm);
@@ -54,10 +57,10 @@ EPILOG = """examples:
 #: improvement switches of ``LazyPRMOptions`` measured one at a time (``ABLATIONS``: the option value that turns
 #: each off)
 SWITCHES = ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds", "shortcut",
-            "node_neighbourhood")
+            "pull", "node_neighbourhood")
 ABLATIONS: dict[str, Any] = {**{s: False for s in SWITCHES}, "node_neighbourhood": 0}
-#: options off by default, measured switched on (``EXTRAS``: the value that turns each on)
-EXTRAS: dict[str, Any] = {"pull": True}
+#: other option values measured against the defaults: label suffix -> options
+VARIANTS: dict[str, dict[str, Any]] = {"pull_gain_0.1": {"pull_min_gain": 0.1}}
 #: label -> (registry planner name, options, mode) ; mode: cold | warm | repeat
 #: the roadmap of the HP20D targets ("500 initial nodes"), with k = 10 (our defaults before they became 300 / 15)
 N500 = {"initial_nodes": 500, "max_nearest_neighbors": 10}
@@ -69,8 +72,9 @@ CONFIGS: dict[str, tuple[str, dict[str, Any], str]] = {
     "lazyprm_n500_warm": ("lazyprm", N500, "warm"),
     "lazyprm_n500_repeat": ("lazyprm", N500, "repeat"),
     **{f"lazyprm-no_{s}": ("lazyprm", {s: ABLATIONS[s]}, "cold") for s in SWITCHES},
-    **{f"lazyprm+{s}": ("lazyprm", {s: v}, "cold") for s, v in EXTRAS.items()},
+    **{f"lazyprm+{name}": ("lazyprm", opts, "cold") for name, opts in VARIANTS.items()},
     "lazyprm_plain": ("lazyprm_plain", {}, "cold"),
+    "lazyprm_plain_n500_warm": ("lazyprm_plain", N500, "warm"),
     "rrtconnect": ("rrtconnect", {}, "cold"),
     "prm": ("prm", {}, "cold"),
     "prmstar": ("prmstar", {}, "cold"),
@@ -158,7 +162,6 @@ def run(args: argparse.Namespace) -> int:
     passes = [labels for labels in ([c for c in configs if c not in LAST_PASS], [c for c in configs if c in LAST_PASS])
               if labels]
     repeats = max(1, args.repeats if args.repeats is not None else (1 if args.quick else 3))
-    args.repeats_used = repeats
     with C.progress(len(problems) * len(configs), "bench compare") as advance:
         for labels in passes:
             for pi, prob in enumerate(problems):
@@ -279,7 +282,7 @@ def _summary(rows: list[dict[str, Any]], summary_rows: list[dict[str, Any]], rob
         "problems": n_problems,
         "time_limit_s": time_limit,
         "initial_nodes": args.nodes,
-        "repeats": getattr(args, "repeats_used", None),
+        "repeats": max((int(r["repeats"]) for r in rows), default=None),
         "repeats_with_different_checks": sum(1 for r in rows if str(r.get("repeats_same_checks")) == "False"),
         "verify_step_rad": VERIFY_STEP,
         "elapsed_s": round(elapsed, 2),
@@ -311,9 +314,12 @@ def _summary(rows: list[dict[str, Any]], summary_rows: list[dict[str, Any]], rob
             **{f"no_{s}_over_lazyprm_median_time": C.ratio(get(robot, f"lazyprm-no_{s}", "median_time_ms"),
                                                            get(robot, "lazyprm", "median_time_ms"))
                for s in SWITCHES},
-            **{f"{s}_over_lazyprm_median_time": C.ratio(get(robot, f"lazyprm+{s}", "median_time_ms"),
-                                                        get(robot, "lazyprm", "median_time_ms"))
-               for s in EXTRAS},
+            **{f"{name}_over_lazyprm_median_time": C.ratio(get(robot, f"lazyprm+{name}", "median_time_ms"),
+                                                           get(robot, "lazyprm", "median_time_ms"))
+               for name in VARIANTS},
+            **{f"{name}_over_lazyprm_median_length": C.ratio(get(robot, f"lazyprm+{name}", "median_path_length"),
+                                                             get(robot, "lazyprm", "median_path_length"))
+               for name in VARIANTS},
         }
         out["per_robot"][robot] = block
     if "hp20d" in robots:
@@ -322,6 +328,8 @@ def _summary(rows: list[dict[str, Any]], summary_rows: list[dict[str, Any]], rob
             "cold_median_ms": {"target": 15.0, "measured": get("hp20d", "lazyprm_n500", "median_time_ms")},
             "warm_new_goal_median_ms": {"target": 5.0,
                                         "measured": get("hp20d", "lazyprm_n500_warm", "median_time_ms")},
+            "warm_new_goal_over_plain": C.ratio(get("hp20d", "lazyprm_n500_warm", "median_time_ms"),
+                                                get("hp20d", "lazyprm_plain_n500_warm", "median_time_ms")),
             "repeated_query_median_ms": {"target": 0.5,
                                          "measured": get("hp20d", "lazyprm_n500_repeat", "median_time_ms")},
             "success_rate": {"target": 0.99, "measured": get("hp20d", "lazyprm_n500", "success_rate")},

@@ -119,6 +119,17 @@ def test_kept_csr_with_merged_additions_equals_a_rebuild():
     assert merges == 12
 
 
+def test_a_path_step_over_no_roadmap_edge_is_refused():
+    """An edge id of -1 would index the last edge's arrays and verify the wrong segment: ``_path_edges`` raises."""
+    _, _, planner, _ = setup([], [1, 1], [9, 9], LazyPRMOptions(initial_nodes=20))
+    g = planner._g
+    u = g.add_nodes(np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0]]))
+    g.add_edges(u[:1], u[1:2])
+    assert planner._path_edges([int(u[0]), int(u[1])]) == [(g.edge_id(int(u[0]), int(u[1])), True)]
+    with pytest.raises(RuntimeError, match="step 1 is not a roadmap edge"):
+        planner._path_edges([int(u[0]), int(u[1]), int(u[2])])
+
+
 def test_options_defaults_within_ranges_and_validation():
     o = LazyPRMOptions()
     assert o.step_for(0) == o.initial_step and o.step_for(100) == o.min_step
@@ -126,7 +137,8 @@ def test_options_defaults_within_ranges_and_validation():
     assert LazyPRMOptions(variable_step=False).step_for(0) == o.min_step
     for bad in ({"initial_nodes": 1}, {"max_nearest_neighbors": 0}, {"step_decay": 0}, {"min_step": -1},
                 {"heuristic": "manhattan"}, {"initial_step": 0.001}, {"variable_step": "yes"}, {"range": math.nan},
-                {"node_neighbourhood": -1}, {"node_neighbourhood": 1.5}, {"pull": 1}):
+                {"node_neighbourhood": -1}, {"node_neighbourhood": 1.5}, {"pull": 1}, {"pull_min_gain": 0},
+                {"pull_min_gain": 1.0}):
         with pytest.raises(InvalidRequest) as err:
             LazyPRMOptions(**bad)
         assert err.value.field == f"planner_options.{next(iter(bad))}"
@@ -346,15 +358,15 @@ def test_removing_nodes_in_one_call_equals_removing_them_one_by_one():
 def test_pull_moves_a_node_towards_its_neighbours_midpoint_only_when_that_pays_and_stays_free():
     """``_pull`` (sampled checkers): an interior node moves to v + f (m - v), m the midpoint of its neighbours, for
     the first f of ``PULL_FRACTIONS`` whose node is valid, whose two new edges pass the coarse levels and which
-    shortens the path's max-norm length by at least ``PULL_MIN_GAIN``; otherwise the path is unchanged."""
+    shortens the path's max-norm length by at least ``pull_min_gain``; otherwise the path is unchanged."""
     from servoplan.planners import lazy_prm as lp
 
     ptc = ob.PlannerTerminationCondition(lambda: False)
     u, v, w = np.array([1.0, 1.0]), np.array([5.0, 8.0]), np.array([9.0, 1.0])
     mid = 0.5 * (u + w)
 
-    def pulled(polys, nodes):
-        _, _, planner, _ = setup(polys, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=10))
+    def pulled(polys, nodes, **opts):
+        _, _, planner, _ = setup(polys, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=10, **opts))
         g = planner._g
         ids = [int(i) for i in g.add_nodes(np.array(nodes), VALID)]
         out = planner._pull(ids, ptc)
@@ -372,13 +384,18 @@ def test_pull_moves_a_node_towards_its_neighbours_midpoint_only_when_that_pays_a
     bar = [[[4.8, 1.5], [5.2, 1.5], [5.2, 7.5], [4.8, 7.5]]]
     q, moved, _ = pulled(bar, [u, v, w])
     assert not moved and np.allclose(q, v)
-    # a nearly straight path: no fraction saves PULL_MIN_GAIN of the max-norm length, unchanged
+    # a nearly straight path: no fraction saves pull_min_gain of the max-norm length, unchanged
     q, moved, _ = pulled([], [u, np.array([5.0, 1.2]), w])
     assert not moved
+    # every fraction saves 20 % (10 -> 8): moved for a 10 % gain, not for the default 40 %
+    assert LazyPRMOptions().pull_min_gain == 0.4
+    assert not pulled([], [u, np.array([5.0, 6.0]), w])[1]
+    q, moved, _ = pulled([], [u, np.array([5.0, 6.0]), w], pull_min_gain=0.1)
+    assert moved and np.allclose(q, [5.0, 2.25])
 
 
 def test_pull_switch_decides_whether_the_shortened_arm_path_is_pulled(monkeypatch):
-    """``pull`` (default off) on runs ``_pull`` after the shortcut on a sampled checker; off, the shortened path is
+    """``pull`` (default on) runs ``_pull`` after the shortcut on a sampled checker; off, the shortened path is
     certified as it is. Both paths pass the 0.002 rad re-check."""
     from servoplan.planners.bench.common import arm_problem_set
     from servoplan.robot.collision import CollisionChecker
@@ -401,9 +418,6 @@ def test_pull_switch_decides_whether_the_shortened_arm_path_is_pulled(monkeypatc
             assert res.status == "SUCCESS"
             runs[pull] = (list(calls), np.asarray(res.path))
         assert not runs[False][0]  # off: never called
-        calls.clear()
-        assert plan(PlanRequest.from_json(prob.request("lazyprm", 5.0, i))).status == "SUCCESS"
-        assert not calls  # the default is off
         pulled += bool(runs[True][0])
         checker = CollisionChecker(req.robot, req.scene)
         for _, P in runs.values():

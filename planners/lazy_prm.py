@@ -20,7 +20,7 @@ The algorithm (``LazyPRM.solve``)
     5. The path passed at step f_ss(n): shorten it (``shortcut``: greedy vertex reduction; with a sampling
        checker a new segment becomes a roadmap edge accepted at the coarse levels f_ss(0), f_ss(1), and each
        interior node is then pulled towards its neighbours' midpoint when that shortens the path's max-norm
-       length by >= 40 % (``_pull``, switch ``pull``, gain ``pull_min_gain``), because the fine check costs one
+       length by >= 10 % (``_pull``, switch ``pull``, gain ``pull_min_gain``), because the fine check costs one
        point per ``certify_step`` of it), then check every edge of the path at ``certify_step``
        (``final_min_step_check``).
        An edge that fails is removed (seed) and we go to 2; otherwise the path is the solution.
@@ -190,12 +190,11 @@ class LazyPRMOptions:
         before its fine check. Default True.
     pull : after the shortcut, pull each interior node towards its neighbours' midpoint when that shortens the
         path's max-norm length by >= ``pull_min_gain`` (``_pull``; sampled checkers only). Default True.
-    pull_min_gain : the fraction of the local max-norm length (u -> v -> w) a pull must save, (0, 1). Default 0.4:
-        the pull's two new edges cost their coarse levels (~9 checks per rad) and save ~25 padded tests per rad
-        of certification, so smaller gains cost checks; 0.4 keeps most of the path shortening where it is large
-        (UR5: median length 8.7 rad against 10.3 without pulling and 7.6 with 0.1) at about no cost in time,
-        where 0.1 made the HP20D's cold queries ~1.12x slower and its warm ones ~1.17x (docs/benchmarks.md
-        section 4).
+    pull_min_gain : the fraction of the local max-norm length (u -> v -> w) a pull must save, (0, 1). Default 0.1.
+        Pulling is what keeps the paths as short as the smoothed paths of OMPL's planners (compare bench, median
+        length: UR5 7.85 rad with 0.1, 9.4 with 0.4, 10.6 without pulling; RRTConnect 7.84). On the HP20D it
+        costs checks (0.1: ~1.1x the cold time and ~1.17x the warm one against 0.4 or no pulling, for paths
+        ~4 % shorter); on the UR5 it costs none (docs/benchmarks.md section 4).
     max_iterations : candidate paths + enhancements per query before giving up, [1, 1e7]. Default 100000.
     """
 
@@ -222,7 +221,7 @@ class LazyPRMOptions:
     joint_weights: tuple[float, ...] | None = None
     shortcut: bool = True
     pull: bool = True
-    pull_min_gain: float = 0.4
+    pull_min_gain: float = 0.1
     max_iterations: int = 100_000
 
     def __post_init__(self) -> None:

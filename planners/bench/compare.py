@@ -20,8 +20,8 @@ same OMPL ``SpaceInformation`` and motion validator (max-norm 0.01 rad), the sam
   ``node_neighbourhood`` = checking unchecked neighbours with a candidate's nodes);
   without the final check ``plan()`` certifies the path itself and reports a colliding one as
   ``PLANNING_FAILED``;
-- ``lazyprm+<variant>``: ours, cold, with other option values (``pull_gain_0.1``: the pull moves a node for a
-  10 % gain instead of the default 40 %: shorter paths, more checks);
+- ``lazyprm+<variant>``: ours, cold, with other option values (``pull_gain_0.4``: the pull moves a node only for
+  a 40 % gain instead of the default 10 %: fewer checks, longer paths);
 - ``lazyprm_plain``: the plain Bohlin-Kavraki lazy PRM (one fixed step at the contract's 0.01, no vertex seeds);
   ``lazyprm_plain_n500_warm``: the same on a warm 500-node roadmap, new goal (the same-process baseline of the
   warm target);
@@ -60,7 +60,7 @@ SWITCHES = ("variable_step", "final_min_step_check", "swept_certify", "collision
             "pull", "node_neighbourhood")
 ABLATIONS: dict[str, Any] = {**{s: False for s in SWITCHES}, "node_neighbourhood": 0}
 #: other option values measured against the defaults: label suffix -> options
-VARIANTS: dict[str, dict[str, Any]] = {"pull_gain_0.1": {"pull_min_gain": 0.1}}
+VARIANTS: dict[str, dict[str, Any]] = {"pull_gain_0.4": {"pull_min_gain": 0.4}}
 #: label -> (registry planner name, options, mode) ; mode: cold | warm | repeat
 #: the roadmap of the HP20D targets ("500 initial nodes"), with k = 10 (our defaults before they became 300 / 15)
 N500 = {"initial_nodes": 500, "max_nearest_neighbors": 10}

@@ -387,10 +387,10 @@ def test_pull_moves_a_node_towards_its_neighbours_midpoint_only_when_that_pays_a
     # a nearly straight path: no fraction saves pull_min_gain of the max-norm length, unchanged
     q, moved, _ = pulled([], [u, np.array([5.0, 1.2]), w])
     assert not moved
-    # every fraction saves 20 % (10 -> 8): moved for a 10 % gain, not for the default 40 %
-    assert LazyPRMOptions().pull_min_gain == 0.4
-    assert not pulled([], [u, np.array([5.0, 6.0]), w])[1]
-    q, moved, _ = pulled([], [u, np.array([5.0, 6.0]), w], pull_min_gain=0.1)
+    # every fraction saves 20 % (10 -> 8): moved for the default 10 % gain, not for 40 %
+    assert LazyPRMOptions().pull_min_gain == 0.1
+    assert not pulled([], [u, np.array([5.0, 6.0]), w], pull_min_gain=0.4)[1]
+    q, moved, _ = pulled([], [u, np.array([5.0, 6.0]), w])
     assert moved and np.allclose(q, [5.0, 2.25])
 
 

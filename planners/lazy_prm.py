@@ -192,9 +192,9 @@ class LazyPRMOptions:
         path's max-norm length by >= ``pull_min_gain`` (``_pull``; sampled checkers only). Default True.
     pull_min_gain : the fraction of the local max-norm length (u -> v -> w) a pull must save, (0, 1). Default 0.1.
         Pulling is what keeps the paths as short as the smoothed paths of OMPL's planners (compare bench, median
-        length: UR5 7.85 rad with 0.1, 9.4 with 0.4, 10.6 without pulling; RRTConnect 7.84). On the HP20D it
-        costs checks (0.1: ~1.1x the cold time and ~1.17x the warm one against 0.4 or no pulling, for paths
-        ~4 % shorter); on the UR5 it costs none (docs/benchmarks.md section 4).
+        length: UR5 7.85 rad with 0.1, 9.4 with 0.4, 10.6 without pulling; RRTConnect 7.84), for 3-8 % of the
+        UR5's cold time. On the HP20D it costs more (0.1: ~1.1-1.17x the cold time and ~1.17x the warm one
+        against 0.4 or no pulling) for paths ~4 % shorter (docs/benchmarks.md section 4).
     max_iterations : candidate paths + enhancements per query before giving up, [1, 1e7]. Default 100000.
     """
 

@@ -270,10 +270,16 @@ def _find(summary_rows: list[dict[str, Any]], robot: str, cfg: str, family: str 
     return {}
 
 
+def _paired_median(rows: list[dict[str, Any]], robot: str, a: str, b: str) -> float:
+    """Median over the problems of ``time(a) / time(b)`` (``nan`` if the two share no problem)."""
+    tb = {r["problem"]: float(r["time_s"]) for r in rows if r["robot"] == robot and r["config"] == b}
+    q = [float(r["time_s"]) / tb[r["problem"]] for r in rows
+         if r["robot"] == robot and r["config"] == a and tb.get(r["problem"], 0.0) > 0]
+    return C.median(q) if q else math.nan
+
+
 def _summary(rows: list[dict[str, Any]], summary_rows: list[dict[str, Any]], robots: list[str], time_limit: float,
              n_problems: int, elapsed: float, gen_s: float, args: argparse.Namespace) -> dict[str, Any]:
-    import math
-
     def get(robot: str, cfg: str, key: str, family: str = "all") -> float:
         return float(_find(summary_rows, robot, cfg, family).get(key, math.nan))
 
@@ -299,6 +305,9 @@ def _summary(rows: list[dict[str, Any]], summary_rows: list[dict[str, Any]], rob
         block["ratios"] = {
             "lazyprm_over_rrtconnect_median_time": C.ratio(get(robot, "lazyprm", "median_time_ms"),
                                                            get(robot, "rrtconnect", "median_time_ms")),
+            # the median of the per-problem ratios: a gap in one planner's times around its median moves the ratio
+            # of the medians by up to ~20 % between runs (UR5), this one hardly
+            "lazyprm_over_rrtconnect_per_problem_median": _paired_median(rows, robot, "lazyprm", "rrtconnect"),
             "lazyprm_n500_over_rrtconnect_median_time": C.ratio(get(robot, "lazyprm_n500", "median_time_ms"),
                                                                 get(robot, "rrtconnect", "median_time_ms")),
             "lazyprm_over_prm_checks": C.ratio(get(robot, "lazyprm", "median_checks"),

@@ -161,6 +161,10 @@ def test_bench_compare_quick_writes_parseable_logs(tmp_path: Path, capsys: pytes
     assert "rrtconnect" in (tmp_path / "compare.md").read_text()
     assert set(summary["per_robot"]) == {"hp20d", "ur5"}
     assert summary["targets_hp20d"]["cold_median_ms"]["measured"] > 0
+    for robot in ("hp20d", "ur5"):  # one problem: the median of the per-problem ratios is the ratio of the times
+        t = {r["config"]: float(r["time_s"]) for r in rows if r["robot"] == robot}
+        paired = summary["per_robot"][robot]["ratios"]["lazyprm_over_rrtconnect_per_problem_median"]
+        assert paired == pytest.approx(t["lazyprm"] / t["rrtconnect"])
 
 
 def test_bench_compare_repeats_record_the_median_of_identical_runs(tmp_path: Path,

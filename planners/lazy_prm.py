@@ -452,7 +452,8 @@ class _Graph:
         return idx
 
     def _derived_stale(self, edges: bool) -> None:
-        """Drop the structures derived from the nodes and edges (rebuilt on demand)."""
+        """Drop the structures derived from the nodes and edges (rebuilt on demand; the search matrix is merged
+        instead, see ``sparse``)."""
         self._csr = None
         self._adj = None
         if edges:
@@ -634,7 +635,7 @@ class _Graph:
         assert self._sp is not None
         M, fw, bw, ne0, n0 = self._sp
         ne, n = self.ne, self.n
-        E = np.arange(ne0, ne)
+        m = ne - ne0
         rows = np.concatenate([self.ea[ne0:ne], self.eb[ne0:ne]])
         cols = np.concatenate([self.eb[ne0:ne], self.ea[ne0:ne]])
         indptr = M.indptr
@@ -647,10 +648,10 @@ class _Graph:
         indices = np.insert(M.indices, pos_s, cols[order].astype(np.int32))
         counts = np.bincount(rows, minlength=n)
         new_indptr = indptr + np.concatenate([[0], np.cumsum(counts)]).astype(indptr.dtype)
-        final = np.empty(2 * E.size, dtype=np.int64)
+        final = np.empty(2 * m, dtype=np.int64)
         final[order] = pos_s + np.arange(pos_s.size)
-        fw = np.concatenate([fw + np.searchsorted(pos_s, fw, side="right"), final[: E.size]])
-        bw = np.concatenate([bw + np.searchsorted(pos_s, bw, side="right"), final[E.size:]])
+        fw = np.concatenate([fw + np.searchsorted(pos_s, fw, side="right"), final[:m]])
+        bw = np.concatenate([bw + np.searchsorted(pos_s, bw, side="right"), final[m:]])
         return csr_matrix((data, indices, new_indptr), shape=(n, n)), fw, bw, ne, n
 
     def _sp_remove(self, E: np.ndarray) -> None:

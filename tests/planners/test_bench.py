@@ -164,7 +164,7 @@ def test_bench_compare_quick_writes_parseable_logs(tmp_path: Path, capsys: pytes
     for robot in ("hp20d", "ur5"):  # one problem: the median of the per-problem ratios is the ratio of the times
         t = {r["config"]: float(r["time_s"]) for r in rows if r["robot"] == robot}
         paired = summary["per_robot"][robot]["ratios"]["lazyprm_over_rrtconnect_per_problem_median"]
-        assert paired == pytest.approx(t["lazyprm"] / t["rrtconnect"])
+        assert paired == pytest.approx(t["lazyprm"] / t["rrtconnect"], rel=1e-4)  # the CSV keeps 6 digits
 
 
 def test_bench_compare_repeats_record_the_median_of_identical_runs(tmp_path: Path,

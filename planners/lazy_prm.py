@@ -127,13 +127,14 @@ def warm_imports() -> None:
     _csgraph()
 
 
-def _num(obj: Any, name: str, lo: float, hi: float, integer: bool = False, lo_open: bool = False) -> None:
+def _num(obj: Any, name: str, lo: float, hi: float, integer: bool = False, lo_open: bool = False,
+         hi_open: bool = False) -> None:
     v = getattr(obj, name)
     ok = isinstance(v, int) if integer else isinstance(v, int | float)
     if isinstance(v, bool) or not ok or not math.isfinite(v):
         raise InvalidRequest(f"must be a finite {'integer' if integer else 'number'}", field=f"planner_options.{name}")
-    if (v <= lo if lo_open else v < lo) or v > hi:
-        raise InvalidRequest(f"must be in {'(' if lo_open else '['}{lo}, {hi}], got {v}",
+    if (v <= lo if lo_open else v < lo) or (v >= hi if hi_open else v > hi):
+        raise InvalidRequest(f"must be in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}, got {v}",
                              field=f"planner_options.{name}")
 
 
@@ -242,9 +243,7 @@ class LazyPRMOptions:
         _num(self, "max_iterations", 1, 10_000_000, integer=True)
         _num(self, "exact_neighbourhood", 0, 10, integer=True)
         _num(self, "node_neighbourhood", 0, 10_000, integer=True)
-        _num(self, "pull_min_gain", 0.0, 1.0, lo_open=True)
-        if self.pull_min_gain >= 1.0:
-            raise InvalidRequest("must be in (0, 1)", field="planner_options.pull_min_gain")
+        _num(self, "pull_min_gain", 0.0, 1.0, lo_open=True, hi_open=True)
         for name in ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds",
                      "shortcut", "pull"):
             if not isinstance(getattr(self, name), bool):

@@ -142,6 +142,8 @@ def test_options_defaults_within_ranges_and_validation():
         with pytest.raises(InvalidRequest) as err:
             LazyPRMOptions(**bad)
         assert err.value.field == f"planner_options.{next(iter(bad))}"
+    with pytest.raises(InvalidRequest, match=r"must be in \(0.0, 1.0\), got 1.0"):
+        LazyPRMOptions(pull_min_gain=1.0)
     with pytest.raises(InvalidRequest) as err:
         LazyPRMOptions.from_json({"nodes": 3})
     assert err.value.field == "planner_options.nodes"

@@ -314,6 +314,7 @@ class CollisionChecker:
         self._lower_list = [float(v) for v in self._lower]
         self._upper_list = [float(v) for v in self._upper]
         self._limits_ok = _limits_function(tuple(self._lower_list), tuple(self._upper_list))
+        self._finite_limits = bool(np.isfinite(self._lower).all() and np.isfinite(self._upper).all())
         self._build_geometry()
         self._gdata = self._history_free(self._gmodel.createData())
         self._manager = None
@@ -478,7 +479,7 @@ class CollisionChecker:
 
     def _rows_in_limits(self, Q: np.ndarray) -> np.ndarray:
         """(n,) bool: rows of ``Q`` inside the joint limits."""
-        return np.all(np.greater_equal(Q, self._lower) & np.less_equal(Q, self._upper), axis=1)
+        return ((self._lower <= Q) & (self._upper >= Q)).all(axis=1)
 
     # ------------------------------------------------------------------ core
     def _collides(self, q: np.ndarray) -> bool:
@@ -511,19 +512,38 @@ class CollisionChecker:
         self.counters.time_s += time.perf_counter() - t0
         return hit
 
-    def _batch_matrix(self, Q: Any, field_name: str) -> np.ndarray:
-        try:
-            Q = np.asarray(Q, dtype=float)
-        except (TypeError, ValueError):
-            raise InvalidRequest("expected a list of joint vectors", field=field_name) from None
+    def _batch_matrix(self, Q: Any, field_name: str, finite: bool = True) -> np.ndarray:
+        """``Q`` as an (n, nq) float array; ``InvalidRequest`` naming ``field_name`` when it is not one (or, with
+        ``finite``, when it holds NaN or Inf: see ``_batch_in_limits`` for the cheaper combined test)."""
+        if type(Q) is not np.ndarray or Q.dtype != np.float64:
+            try:
+                Q = np.asarray(Q, dtype=float)
+            except (TypeError, ValueError):
+                raise InvalidRequest("expected a list of joint vectors", field=field_name) from None
         if Q.ndim == 1 and Q.size == 0:
             Q = Q.reshape(0, self._nq)
         if Q.ndim != 2 or Q.shape[1] != self._nq:
             raise InvalidRequest(f"expected shape (n, {self._nq}), got {Q.shape}", field=field_name)
-        if not np.all(np.isfinite(Q)):
-            bad = np.argwhere(~np.isfinite(Q))[0]
-            raise InvalidRequest("values must be finite (no NaN or Inf)", field=f"{field_name}[{bad[0]}][{bad[1]}]")
+        if finite and not np.isfinite(Q).all():
+            self._raise_not_finite(Q, field_name)
         return Q
+
+    @staticmethod
+    def _raise_not_finite(Q: np.ndarray, field_name: str) -> None:
+        bad = np.argwhere(~np.isfinite(Q))[0]
+        raise InvalidRequest("values must be finite (no NaN or Inf)", field=f"{field_name}[{bad[0]}][{bad[1]}]")
+
+    def _batch_in_limits(self, Q: Any, field_name: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(Q, in_limits (n,) bool)`` of a batch, ``InvalidRequest`` on a bad shape, NaN or Inf.
+
+        With finite limits a row inside them is finite (NaN compares false), so the finiteness test runs only
+        when some row is outside: on a planner's batches (all inside) this saves a pass over ``Q``.
+        """
+        Q = self._batch_matrix(Q, field_name, finite=False)
+        ok = self._rows_in_limits(Q)
+        if not (self._finite_limits and ok.all()) and not np.isfinite(Q).all():
+            self._raise_not_finite(Q, field_name)
+        return Q, ok
 
     @property
     def batch_backend(self) -> str:
@@ -595,17 +615,22 @@ class CollisionChecker:
     def is_valid_batch(self, Q: Any) -> np.ndarray:
         """Validity of many configurations: ``Q`` (n, nq) -> bool array (n,), ``True`` = in limits and free."""
         t0 = time.perf_counter()
-        Q = self._batch_matrix(Q, "Q")
+        Q, ok = self._batch_in_limits(Q, "Q")
         n = Q.shape[0]
-        ok = self._rows_in_limits(Q)
         if self._static_collision is not None:
             ok[:] = False
+        elif n and ok.all():
+            if n < self.options.batch_min:  # the loop back-end, inline (most of a planner's batches are small)
+                cc = self._cc
+                ok = np.array([not cc(q, True) for q in np.ascontiguousarray(Q)], dtype=bool)
+            else:
+                ok = ~self._collides_batch(np.ascontiguousarray(Q))
         elif ok.any():
             idx = np.nonzero(ok)[0]
-            sub = Q if idx.size == n else Q[idx]
-            ok[idx] = ~self._collides_batch(np.ascontiguousarray(sub))
-        self.counters.configs += n
-        self.counters.time_s += time.perf_counter() - t0
+            ok[idx] = ~self._collides_batch(np.ascontiguousarray(Q[idx]))
+        c = self.counters
+        c.configs += n
+        c.time_s += time.perf_counter() - t0
         return ok
 
     def _interpolate(self, q0: np.ndarray, q1: np.ndarray, step: Any) -> tuple[np.ndarray, np.ndarray]:

@@ -736,18 +736,19 @@ class FastCollisionChecker(CollisionChecker):
     def is_valid_batch(self, Q: Any) -> np.ndarray:
         """Validity of many configurations: ``Q`` (n, nq) -> bool array (n,), ``True`` = in limits and free."""
         t0 = time.perf_counter()
-        Q = self._batch_matrix(Q, "Q")
+        Q, ok = self._batch_in_limits(Q, "Q")
         n = Q.shape[0]
-        ok = self._rows_in_limits(Q)
+        cc = self._cc
         if self._blocked:
             ok[:] = False
+        elif n and ok.all():
+            ok = np.array([not cc(q, True) for q in Q], dtype=bool)
         elif ok.any():
             idx = np.nonzero(ok)[0]
-            sub = Q if idx.size == n else Q[idx]
-            cc = self._cc
-            ok[idx] = [not cc(q, True) for q in sub]
-        self.counters.configs += n
-        self.counters.time_s += time.perf_counter() - t0
+            ok[idx] = [not cc(q, True) for q in Q[idx]]
+        c = self.counters
+        c.configs += n
+        c.time_s += time.perf_counter() - t0
         return ok
 
     def _certificate(self, pb: np.ndarray, w: np.ndarray) -> np.ndarray:

@@ -384,6 +384,12 @@ def test_bad_vectors_name_the_field(hp20d):
     with pytest.raises(InvalidRequest) as e:
         checker.is_valid_batch(bad)
     assert e.value.field == "Q[2][4]"
+    bad[2, 4] = 0.0
+    bad[1, 0] = -np.inf  # the finiteness test runs only when some row is outside the limits: as this one is
+    with pytest.raises(InvalidRequest) as e:
+        checker.is_valid_batch(bad)
+    assert e.value.field == "Q[1][0]"
+    assert checker.is_valid_batch(bad[[0, 2]].tolist()).tolist() == [True, True]  # lists are accepted
     with pytest.raises(InvalidRequest) as e:
         checker.clearance([np.nan] * 6)
     assert e.value.field == "q"

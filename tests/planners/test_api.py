@@ -186,3 +186,40 @@ def test_ompl_planners_repeat_their_run_under_the_same_seed():
     assert first.shape[0] > 2
     assert np.array_equal(first, again)
     assert first.shape != other.shape or not np.allclose(first, other)
+
+
+def test_a_long_lived_roadmap_merges_and_rebuilds_its_search_structures_without_a_colliding_path(monkeypatch):
+    """16 queries on one cached roadmap (a service's roadmap lives that long), with merge thresholds small enough
+    that the kept search matrix is both merged into and rebuilt, and the edge-key index re-sorted many times."""
+    from servoplan.planners.lazy_prm import _EdgeKeys, _Graph
+
+    monkeypatch.setattr(_Graph, "SP_MERGE", 20)
+    monkeypatch.setattr(_EdgeKeys, "MERGE", 16)
+    monkeypatch.setattr(_EdgeKeys, "SMALL", 4)
+    rebuilds = []
+    build = _Graph.sparse
+
+    def counted(self, csr_matrix):
+        if self._sp is None or (self._sp[3], self._sp[4]) != (self.ne, self.n):
+            rebuilds.append(self._sp is None or self.ne - self._sp[3] > self.SP_MERGE)
+        return build(self, csr_matrix)
+
+    monkeypatch.setattr(_Graph, "sparse", counted)
+    robot = load_robot("hp20d")
+    rng = np.random.default_rng(5)
+    scene = box_scene("hp20d", rng)
+    plain = CollisionChecker(robot, scene, CollisionOptions(broad_phase=False))
+    cache = RoadmapCache()
+    ends = [q for pair in sample_pairs(plain, robot, rng, 4) for q in pair]
+    solved = 0
+    for i in range(16):
+        a, b = rng.choice(len(ends), 2, replace=False)
+        req = PlanRequest.from_json({"robot": "hp20d", "scene": scene.to_json(), "start": ends[a].tolist(),
+                                     "goal": ends[b].tolist(), "allowed_planning_time": 2.0, "seed": i})
+        res = plan(req, cache=cache)
+        assert res.status in ("SUCCESS", "TIMED_OUT"), (res.status, res.message)
+        if res.status == "SUCCESS":
+            solved += 1
+            assert plain_path_ok(plain, np.asarray(res.path)), f"query {i}: returned path collides"
+    assert len(cache._planners) == 1 and solved >= 14  # one roadmap answered them all
+    assert sum(rebuilds) >= 2 and len(rebuilds) - sum(rebuilds) >= 10, (sum(rebuilds), len(rebuilds))  # both paths ran

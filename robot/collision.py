@@ -620,11 +620,7 @@ class CollisionChecker:
         if self._static_collision is not None:
             ok[:] = False
         elif n and ok.all():
-            if n < self.options.batch_min:  # the loop back-end, inline (most of a planner's batches are small)
-                cc = self._cc
-                ok = np.array([not cc(q, True) for q in np.ascontiguousarray(Q)], dtype=bool)
-            else:
-                ok = ~self._collides_batch(np.ascontiguousarray(Q))
+            ok = ~self._collides_batch(np.ascontiguousarray(Q))
         elif ok.any():
             idx = np.nonzero(ok)[0]
             ok[idx] = ~self._collides_batch(np.ascontiguousarray(Q[idx]))

@@ -196,14 +196,20 @@ def test_a_long_lived_roadmap_merges_and_rebuilds_its_search_structures_without_
     monkeypatch.setattr(_Graph, "SP_MERGE", 20)
     monkeypatch.setattr(_EdgeKeys, "MERGE", 16)
     monkeypatch.setattr(_EdgeKeys, "SMALL", 4)
-    rebuilds = []
-    build = _Graph.sparse
+    merges, rebuilds = [0], [0]
+    merge, build = _Graph._sp_merge, _Graph.sparse
+
+    def counted_merge(self, csr_matrix):
+        merges[0] += 1
+        return merge(self, csr_matrix)
 
     def counted(self, csr_matrix):
-        if self._sp is None or (self._sp[3], self._sp[4]) != (self.ne, self.n):
-            rebuilds.append(self._sp is None or self.ne - self._sp[3] > self.SP_MERGE)
-        return build(self, csr_matrix)
+        before, merged = self._sp, merges[0]
+        out = build(self, csr_matrix)
+        rebuilds[0] += self._sp is not before and merges[0] == merged  # a new matrix, not from a merge
+        return out
 
+    monkeypatch.setattr(_Graph, "_sp_merge", counted_merge)
     monkeypatch.setattr(_Graph, "sparse", counted)
     robot = load_robot("hp20d")
     rng = np.random.default_rng(5)
@@ -222,4 +228,4 @@ def test_a_long_lived_roadmap_merges_and_rebuilds_its_search_structures_without_
             solved += 1
             assert plain_path_ok(plain, np.asarray(res.path)), f"query {i}: returned path collides"
     assert len(cache._planners) == 1 and solved >= 14  # one roadmap answered them all
-    assert sum(rebuilds) >= 2 and len(rebuilds) - sum(rebuilds) >= 10, (sum(rebuilds), len(rebuilds))  # both paths ran
+    assert rebuilds[0] >= 2 and merges[0] >= 10, (rebuilds, merges)  # both paths ran

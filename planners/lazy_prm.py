@@ -20,7 +20,7 @@ The algorithm (``LazyPRM.solve``)
     5. The path passed at step f_ss(n): shorten it (``shortcut``: greedy vertex reduction; with a sampling
        checker a new segment becomes a roadmap edge accepted at the coarse levels f_ss(0), f_ss(1), and each
        interior node is then pulled towards its neighbours' midpoint when that shortens the path's max-norm
-       length by >= 10 % (``_pull``, switch ``pull``, gain ``pull_min_gain``), because the fine check costs one
+       length by >= ``pull_min_gain`` (default 10 %; ``_pull``, switch ``pull``), because the fine check costs one
        point per ``certify_step`` of it), then check every edge of the path at ``certify_step``
        (``final_min_step_check``).
        An edge that fails is removed (seed) and we go to 2; otherwise the path is the solution.

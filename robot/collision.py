@@ -619,11 +619,10 @@ class CollisionChecker:
         n = Q.shape[0]
         if self._static_collision is not None:
             ok[:] = False
-        elif n and ok.all():
-            ok = ~self._collides_batch(np.ascontiguousarray(Q))
         elif ok.any():
             idx = np.nonzero(ok)[0]
-            ok[idx] = ~self._collides_batch(np.ascontiguousarray(Q[idx]))
+            sub = Q if idx.size == n else Q[idx]
+            ok[idx] = ~self._collides_batch(np.ascontiguousarray(sub))
         c = self.counters
         c.configs += n
         c.time_s += time.perf_counter() - t0

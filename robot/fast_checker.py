@@ -738,14 +738,13 @@ class FastCollisionChecker(CollisionChecker):
         t0 = time.perf_counter()
         Q, ok = self._batch_in_limits(Q, "Q")
         n = Q.shape[0]
-        cc = self._cc
         if self._blocked:
             ok[:] = False
-        elif n and ok.all():
-            ok = np.array([not cc(q, True) for q in Q], dtype=bool)
         elif ok.any():
             idx = np.nonzero(ok)[0]
-            ok[idx] = [not cc(q, True) for q in Q[idx]]
+            sub = Q if idx.size == n else Q[idx]
+            cc = self._cc
+            ok[idx] = [not cc(q, True) for q in sub]
         c = self.counters
         c.configs += n
         c.time_s += time.perf_counter() - t0

@@ -128,19 +128,21 @@ class PlanarChecker:
         if not isinstance(polygons, list | tuple):
             raise InvalidRequest("expected a list of polygons", field="scene.polygons")
         self.polygons = [validate_polygon(p, f"scene.polygons[{i}]") for i, p in enumerate(polygons)]
-        normals, offsets, starts = [], [], []
+        # half-planes n·p <= c (+eps) of every polygon, as (K, P) grids: row k holds half-plane k of each of the P
+        # polygons (a polygon with fewer than K repeats its last one, which changes no max or min). Reductions over
+        # the leading axis are elementwise over contiguous rows, ~10x faster than ``reduceat`` over ragged columns.
+        rows = []
         for P in self.polygons:
             E = np.roll(P, -1, axis=0) - P
             N = np.stack([E[:, 1], -E[:, 0]], axis=1)  # outward normal of a CCW edge
             N /= np.hypot(N[:, 0], N[:, 1])[:, None]
-            starts.append(sum(len(n) for n in normals))
-            normals.append(N)
-            offsets.append(np.sum(N * P, axis=1))
-        # half-planes n·p <= c (+eps) of all polygons, stacked; polygon i owns rows starts[i]:starts[i+1]
-        self._N = np.concatenate(normals) if normals else np.zeros((0, 2))
-        self._NT = np.ascontiguousarray(self._N.T)
-        self._C = (np.concatenate(offsets) if offsets else np.zeros(0)) + self.eps
-        self._starts = np.asarray(starts, dtype=np.intp)
+            rows.append((N, np.sum(N * P, axis=1)))
+        K = max((len(N) for N, _ in rows), default=0)
+        pick = [np.minimum(np.arange(K), len(N) - 1) for N, _ in rows]
+        self._Nk = np.ascontiguousarray(np.stack([N[i] for (N, _), i in zip(rows, pick, strict=True)], axis=1)
+                                        if rows else np.zeros((0, 0, 2)))  # (K, P, 2)
+        self._Ck = (np.stack([c[i] for (_, c), i in zip(rows, pick, strict=True)], axis=1)[:, :, None] + self.eps
+                    if rows else np.zeros((0, 0, 1)))  # (K, P, 1)
         self._lower = self.bounds[:, 0].copy()
         self._upper = self.bounds[:, 1].copy()
         self.counters = PlanarCounters()
@@ -184,11 +186,10 @@ class PlanarChecker:
 
     def _inside_any(self, Q: np.ndarray) -> np.ndarray:
         """(n,) bool: the point lies in (or on, or within eps of) some polygon."""
-        if self._N.shape[0] == 0 or Q.shape[0] == 0:
+        if not self.polygons or Q.shape[0] == 0:
             return np.zeros(Q.shape[0], dtype=bool)
-        S = Q @ self._N.T - self._C  # (n, M) signed distances minus eps
-        worst = np.maximum.reduceat(S, self._starts, axis=1)  # (n, polygons): max over each polygon's edges
-        return np.any(worst <= 0.0, axis=1)
+        S = self._Nk @ Q.T - self._Ck  # (K, P, n) signed distances minus eps
+        return np.any(S.max(axis=0) <= 0.0, axis=0)  # max over each polygon's half-planes, then any polygon
 
     def _in_bounds(self, Q: np.ndarray) -> np.ndarray:
         lo, hi = self._lower, self._upper
@@ -265,22 +266,23 @@ class PlanarChecker:
         over segments x half-planes; ``segment_entry`` is this with m = 1, so both give bit-identical answers.
         """
         m = Q0.shape[0]
-        if self._N.shape[0] == 0 or m == 0:
+        if not self.polygons or m == 0:
             return np.full(m, math.inf)
         D = Q1 - Q0
-        den = D @ self._NT  # (m, M)
-        num = self._C - Q0 @ self._NT  # inside the half-plane at t iff num - t*den >= 0
-        tiny = (1e-15 * np.maximum(1.0, np.max(np.abs(D), axis=1)))[:, None]
+        Nk = self._Nk
+        den = Nk @ D.T  # (K, P, m)
+        num = self._Ck - Nk @ Q0.T  # inside the half-plane at t iff num - t*den >= 0
+        tiny = 1e-15 * np.maximum(1.0, np.maximum(np.abs(D[:, 0]), np.abs(D[:, 1])))
         ent = den < -tiny  # entering half-planes: t >= num/den
         lea = den > tiny  # leaving: t <= num/den
         t = np.divide(num, den, out=np.zeros_like(den), where=ent | lea)
         t_in = np.where(ent, t, -np.inf)
         # a parallel half-plane excludes the whole segment when q0 is strictly outside it
         t_out = np.where(lea, t, np.where(~ent & (num < 0), -np.inf, np.inf))
-        enter = np.maximum(np.maximum.reduceat(t_in, self._starts, axis=1), 0.0)
-        leave = np.minimum(np.minimum.reduceat(t_out, self._starts, axis=1), 1.0)
+        enter = np.maximum(t_in.max(axis=0), 0.0)  # (P, m)
+        leave = np.minimum(t_out.min(axis=0), 1.0)
         enter[enter > leave] = np.inf
-        return np.min(enter, axis=1)
+        return enter.min(axis=0)
 
     def first_collision_batch(self, Q0: Any, Q1: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact tests of the segments ``Q0[i] -> Q1[i]`` (m, 2) in one vectorised pass (counted as m motions).

@@ -104,3 +104,43 @@ def test_batch_segment_and_point_tests_agree_with_the_scalar_ones():
     assert (c.counters.configs, c.counters.motions) == (3, 5)
     with pytest.raises(InvalidRequest):
         c.first_collision_batch([[0, float("nan")]], [[1, 1]])
+
+
+def _signed_distance(polys: list[np.ndarray], P: np.ndarray) -> np.ndarray:
+    """Reference (written apart from the checker): max over each polygon's edges of the distance of P (n, 2) to
+    the edge's line, outward positive; then the min over polygons. <= 0: in or on some polygon."""
+    out = np.full(P.shape[0], np.inf)
+    for V in polys:
+        d = np.full(P.shape[0], -np.inf)
+        for i in range(len(V)):
+            a, b = V[i], V[(i + 1) % len(V)]
+            e = b - a
+            d = np.maximum(d, (e[0] * (P[:, 1] - a[1]) - e[1] * (P[:, 0] - a[0])) / -np.hypot(*e))
+        out = np.minimum(out, d)
+    return out
+
+
+def test_exact_segment_tests_agree_with_dense_sampling_on_polygons_of_3_to_6_vertices():
+    # polygons with different vertex counts: the checker pads each one's half-planes to the largest count
+    polys = [np.array(p, dtype=float) for p in (
+        [[1, 1], [3, 1], [2, 2.5]],
+        [[5, 1], [7, 1], [7, 3], [5, 3]],
+        [[1, 5], [2.5, 4.5], [3.5, 5.5], [2.5, 7], [1, 6.5]],
+        [[7, 6], [8, 5.5], [9, 6], [9, 7.5], [8, 8], [7, 7.5]],
+    )]
+    c = PlanarChecker([[0, 10], [0, 10]], [p.tolist() for p in polys])
+    rng = np.random.default_rng(11)
+    A, B = rng.uniform(0, 10, (300, 2)), rng.uniform(0, 10, (300, 2))
+    valid, frac, hit = c.first_collision_batch(A, B)
+    assert 0.2 < valid.mean() < 0.8
+    s = np.linspace(0, 1, 2001)
+    for i in range(len(A)):
+        P = A[i] + s[:, None] * (B[i] - A[i])
+        sd = _signed_distance(polys, P)
+        if valid[i]:
+            assert sd.min() > -1e-9, i  # no sampled point inside any polygon
+        else:
+            assert _signed_distance(polys, hit[i][None, :])[0] <= 1e-6, i  # the entry point touches a polygon
+            assert sd[s < frac[i] - 1e-6].min(initial=np.inf) > -1e-9, i  # and nothing before it does
+            assert sd.min() <= 1e-6, i
+    np.testing.assert_array_equal(c.is_valid_batch(A), _signed_distance(polys, A) > c.eps)

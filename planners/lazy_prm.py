@@ -1581,9 +1581,10 @@ class LazyPRM(ob.Planner):
 
         tr = time.perf_counter()
         st.reused_roadmap = g.n > 0
-        if g.n == 0:
+        if g.n == 0:  # the roadmap is built with the query's start and goal in it (one connection pass)
             X = self._rng.uniform(self._lower, self._upper, size=(o.initial_nodes, self._dim))
             g.add_nodes(X)
+            g.add_nodes(np.array([q_s] if np.array_equal(q_s, q_g) else [q_s, q_g]), VALID)
             self._connect(np.arange(g.n))
         s, t = self._query_nodes([q_s, q_g])
         st.roadmap_s += time.perf_counter() - tr

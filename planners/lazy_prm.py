@@ -1558,23 +1558,22 @@ class LazyPRM(ob.Planner):
         g = self._g
         pis = self.getPlannerInputStates()
         pis.restart()
-        s_state = pis.nextStart()
+        s_state = pis.nextStart()  # the first valid start (OMPL checks it with the space's validity checker)
         if s_state is None:
             log.warning("%s: no valid start state", self.getName())
             return self._status(_PS.INVALID_START, "INVALID_START")
         q_s = array_from_state(s_state, self._dim)
-        g_state = pis.nextGoal(ptc)
+        # a GoalState's state is read directly and checked here once (nextGoal would check it through the Python
+        # validity callback first, ~40 us); other goals are sampled through PlannerInputStates
+        goal = self.getProblemDefinition().getGoal()
+        g_state = goal.getState() if isinstance(goal, ob.GoalState) else pis.nextGoal(ptc)
         if g_state is None:
-            log.warning("%s: no goal state (a GoalState is needed)", self.getName())
+            log.warning("%s: no goal state (a GoalState or a sampleable goal region is needed)", self.getName())
             return self._status(_PS.INVALID_GOAL, "INVALID_GOAL")
         q_g = array_from_state(g_state, self._dim)
         tc = time.perf_counter()
-        s_ok = bool(self._validity.valid(q_s))
         g_ok = bool(self._validity.valid(q_g))
         st.collision_s += time.perf_counter() - tc
-        if not s_ok:
-            log.info("%s: start state is invalid", self.getName())
-            return self._status(_PS.INVALID_START, "INVALID_START")
         if not g_ok:
             log.info("%s: goal state is invalid", self.getName())
             return self._status(_PS.INVALID_GOAL, "INVALID_GOAL")

@@ -319,9 +319,9 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
 
     # ---- start/goal validity (limits first: GOAL_STATE_INVALID is "outside limits")
     lo, hi = np.asarray(checker.lower), np.asarray(checker.upper)
-    if np.any(start < lo) or np.any(start > hi):
+    if (start < lo).any() or (start > hi).any():
         return done("INVALID_REQUEST", "start is outside the joint limits")
-    if np.any(goal < lo) or np.any(goal > hi):
+    if (goal < lo).any() or (goal > hi).any():
         return done("GOAL_STATE_INVALID", "goal is outside the joint limits")
     if not checker.is_valid(start):
         return done("START_STATE_IN_COLLISION", "the start configuration is in collision")

@@ -144,3 +144,8 @@ def test_exact_segment_tests_agree_with_dense_sampling_on_polygons_of_3_to_6_ver
             assert sd[s < frac[i] - 1e-6].min(initial=np.inf) > -1e-9, i  # and nothing before it does
             assert sd.min() <= 1e-6, i
     np.testing.assert_array_equal(c.is_valid_batch(A), _signed_distance(polys, A) > c.eps)
+    V = np.concatenate(polys)  # vertices and edge midpoints: on the boundary, so in collision
+    on = np.concatenate([V, 0.5 * (V + np.concatenate([np.roll(p, -1, axis=0) for p in polys]))])
+    for P in (A, on):
+        np.testing.assert_array_equal([c.is_valid(q) for q in P], c.is_valid_batch(P))  # scalar = batch
+    assert not any(c.is_valid(q) for q in on)

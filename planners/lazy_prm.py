@@ -454,6 +454,7 @@ class _Graph:
         """Drop the structures derived from the nodes and edges (rebuilt on demand; the search matrix is merged
         instead, see ``sparse``)."""
         self._csr = None
+        self._ealive_list = None  # rebuilt with the CSR lists (a kept one would miss the new edges)
         self._adj = None
         if edges:
             self._ecost_list = None

@@ -336,6 +336,26 @@ def test_compiled_search_and_python_astar_find_equally_short_paths():
     assert found >= 2
 
 
+def test_python_search_structures_follow_additions_then_removals():
+    _, _, p, _ = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=40), seed=6)
+    g = p._g
+    g.add_nodes(np.random.default_rng(6).uniform(0, 10, (40, 2)))
+    p._connect(np.arange(g.n))
+    g.adjacency()  # built before the additions below
+    new = g.add_nodes(np.random.default_rng(7).uniform(0, 10, (5, 2)))
+    p._connect(new)
+    g.remove_nodes([int(new[0]), 3])
+    g.remove_edges(np.array([g.ne - 1, 0]))
+    ends = list(zip(g.ea[: g.ne].tolist(), g.eb[: g.ne].tolist(), strict=True))
+    expect = [sorted((b if a == u else a, float(g.ecost[e])) for e, (a, b) in enumerate(ends)
+                     if g.ealive[e] and u in (a, b)) for u in range(g.n)]
+    assert [sorted(row) for row in g.adjacency()] == expect
+    ptc = ob.PlannerTerminationCondition(lambda: False)
+    p1, _ = p._search(0, int(new[1]), ptc)
+    p2, _ = p._astar(0, int(new[1]), ptc)
+    assert (p1 is None) == (p2 is None)
+
+
 def test_removing_nodes_in_one_call_equals_removing_them_one_by_one():
     X = np.random.default_rng(5).uniform(0, 10, (80, 2))
     graphs = []

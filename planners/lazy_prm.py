@@ -6,7 +6,8 @@ Maldonado-Valencia et al., "Planning and visual-servoing for robotic manipulator
 
 The algorithm (``LazyPRM.solve``)
     1. Lazy roadmap: ``initial_nodes`` uniform samples plus start and goal, each connected to its
-       ``max_nearest_neighbors`` nearest nodes within ``range``; nothing is collision-checked when built.
+       ``max_nearest_neighbors`` nearest nodes within ``range`` (one pass over all of them; on a warm roadmap a
+       new query's start and goal join with their own k nearest); nothing is collision-checked when built.
     2. The shortest path on the roadmap (``heuristic``: Euclidean or weighted joint metric, the metric of the
        edge costs). It is A*'s answer; with scipy it is computed by scipy's compiled Dijkstra on a CSR cost
        matrix kept across searches (a removal sets the edge's entries to ``inf``), else by a Python A*.

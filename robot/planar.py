@@ -189,31 +189,25 @@ class PlanarChecker:
         if not self.polygons or Q.shape[0] == 0:
             return np.zeros(Q.shape[0], dtype=bool)
         S = self._Nk @ Q.T - self._Ck  # (K, P, n) signed distances minus eps
-        return np.any(S.max(axis=0) <= 0.0, axis=0)  # max over each polygon's half-planes, then any polygon
-
-    def _inside_point(self, p: np.ndarray) -> bool:
-        """``_inside_any`` of one point (2,)."""
-        return bool(self.polygons) and bool(((self._Nk @ p - self._Ck[:, :, 0]).max(axis=0) <= 0.0).any())
+        return (S.max(axis=0) <= 0.0).any(axis=0)  # max over each polygon's half-planes, then any polygon
 
     def _in_bounds(self, Q: np.ndarray) -> np.ndarray:
-        lo, hi = self._lower, self._upper
-        return np.all(np.greater_equal(Q, lo) & np.less_equal(Q, hi), axis=1)
+        return ((self._lower <= Q) & (self._upper >= Q)).all(axis=1)
 
     def is_valid(self, q: Any) -> bool:
         """``True`` if ``q`` (2,) is inside the bounds and outside every (closed) polygon."""
         t0 = time.perf_counter()
-        v = self._vector(q, "q")
-        (x, y), (x0, y0), (x1, y1) = v.tolist(), self._lower.tolist(), self._upper.tolist()
-        ok = x0 <= x <= x1 and y0 <= y <= y1 and not self._inside_point(v)
+        v = self._vector(q, "q")[None, :]
+        ok = bool(self._in_bounds(v)[0] and not self._inside_any(v)[0])
         self.counters.configs += 1
         self.counters.time_s += time.perf_counter() - t0
         return ok
 
     def in_collision(self, q: Any) -> bool:
         """``True`` if ``q`` touches or lies inside a polygon (bounds ignored)."""
-        v = self._vector(q, "q")
+        v = self._vector(q, "q")[None, :]
         self.counters.configs += 1
-        return self._inside_point(v)
+        return bool(self._inside_any(v)[0])
 
     def is_valid_batch(self, Q: Any) -> np.ndarray:
         """Validity (n,) of points ``Q`` (n, 2)."""

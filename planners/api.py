@@ -229,6 +229,10 @@ def seed_ompl(seed: int) -> None:
             ou.setLogLevel(level)
 
 
+START_IN_COLLISION = "the start configuration is in collision"
+GOAL_IN_COLLISION = "the goal configuration is in collision"
+
+
 def _ptc(entry: registry.PlannerInfo, budget: float, should_stop: Callable[[], bool] | None) -> Any:
     if not entry.python_ptc:  # multi-threaded OMPL planners deadlock on Python callables
         return ob.timedPlannerTerminationCondition(max(0.0, budget))
@@ -323,10 +327,11 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
         return done("INVALID_REQUEST", "start is outside the joint limits")
     if (goal < lo).any() or (goal > hi).any():
         return done("GOAL_STATE_INVALID", "goal is outside the joint limits")
-    if not checker.is_valid(start):
-        return done("START_STATE_IN_COLLISION", "the start configuration is in collision")
-    if not checker.is_valid(goal):
-        return done("GOAL_IN_COLLISION", "the goal configuration is in collision")
+    # (the Lazy PRM checks its start and goal itself, before it builds anything: its statuses are mapped below)
+    if not entry.lazy and not checker.is_valid(start):
+        return done("START_STATE_IN_COLLISION", START_IN_COLLISION)
+    if not entry.lazy and not checker.is_valid(goal):
+        return done("GOAL_IN_COLLISION", GOAL_IN_COLLISION)
 
     # ---- planner (warm roadmap from the cache when there is one)
     planner: Any
@@ -372,9 +377,9 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
             msg = "cancelled" if cancelled else f"no solution within {request.allowed_planning_time:g} s"
             return done("TIMED_OUT", msg, stages=stages, **extra)
         if kind == _PS.INVALID_START:
-            return done("START_STATE_IN_COLLISION", "the planner rejected the start", stages=stages, **extra)
+            return done("START_STATE_IN_COLLISION", START_IN_COLLISION, stages=stages, **extra)
         if kind == _PS.INVALID_GOAL:
-            return done("GOAL_IN_COLLISION", "the planner rejected the goal", stages=stages, **extra)
+            return done("GOAL_IN_COLLISION", GOAL_IN_COLLISION, stages=stages, **extra)
         return done("PLANNING_FAILED", f"planner status {kind.name}", stages=stages, **extra)
 
     P = path_array(ss.getSolutionPath(), ctx.nq)

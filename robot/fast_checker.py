@@ -716,8 +716,7 @@ class FastCollisionChecker(CollisionChecker):
 
     def is_valid_batch_proxies(self, Q: Any) -> np.ndarray:
         """``is_valid_batch`` through the NumPy proxy pipeline (batched spheres, exact pairs where they touch)."""
-        Q = self._batch_matrix(Q, "Q")
-        ok = self._rows_in_limits(Q)
+        Q, ok = self._batch_in_limits(Q, "Q")
         if self._blocked:
             ok[:] = False
         elif ok.any():

@@ -746,8 +746,8 @@ class LazyPRM(ob.Planner):
         self._h_cache: tuple[int, int, int, list[float]] | None = None
         self._searches = 0
         self._last_dist: np.ndarray | None = None  # cost from the start of every node in the last search
-        #: exact segment tests replace the sampled ones during the search (see ``_check_edges_exact``)
         self._swept_tester: Any = False  # the checker's padded-geometry tester, looked up on first use
+        #: exact segment tests replace the sampled ones during the search (see ``_candidate_exact``)
         self._exact_search = bool(self._validity.exact and o.final_min_step_check
                                   and getattr(self._validity, "exact_first_collision_batch", None) is not None)
         self.stats = LazyPRMStats()
@@ -1089,6 +1089,9 @@ class LazyPRM(ob.Planner):
         g.eexact[ok] = True
         g.estate[ok] = VALID
         g.estep[ok] = 0.0
+        # a free closed segment has free ends: its nodes need no point test of their own on later candidates
+        g.node_state[g.ea[ok]] = VALID
+        g.node_state[g.eb[ok]] = VALID
         bad = np.nonzero(~edge_ok & live)[0]
         mine = bad < n_own  # E holds the candidate's own unverified edges first, then the neighbourhood's
         for i in bad[mine].tolist():
@@ -1098,28 +1101,6 @@ class LazyPRM(ob.Planner):
         g.remove_edges(off)
         st.removed_edges += int(off.size)
         return failed
-
-    def _check_edges_exact(self, todo: list[tuple[int, bool]]) -> list[tuple[int, np.ndarray | None]]:
-        """Exact tests of several edges in one vectorised call (point2d); (edge, first colliding point) per failure.
-
-        The segments are oriented along the path (``forward``), so the point returned is the first collision
-        walking from the path's start; a valid edge is marked exactly verified (step 0).
-        """
-        if not todo:
-            return []
-        g = self._g
-        E = np.fromiter((e for e, _ in todo), dtype=np.int64, count=len(todo))
-        F = np.fromiter((fw for _, fw in todo), dtype=bool, count=len(todo))
-        a, b = g.ea[E], g.eb[E]
-        src, dst = np.where(F, a, b), np.where(F, b, a)
-        res = self._validity.exact_first_collision_batch(g.Q[src], g.Q[dst])
-        assert res is not None
-        valid, hits = res
-        ok = E[valid]
-        g.eexact[ok] = True
-        g.estate[ok] = VALID
-        g.estep[ok] = 0.0
-        return [(int(E[i]), hits[i].copy()) for i in np.nonzero(~valid)[0].tolist()]
 
     def _certify_edge(self, e: int, forward: bool, ptc: Any) -> tuple[bool, np.ndarray | None, bool]:
         """Verify edge ``e`` at ``certify_step`` (exactly, when the checker's segment test is exact)."""

@@ -249,6 +249,33 @@ def test_clear_query_keeps_the_roadmap_and_its_flags():
     assert planner.roadmap_size == (0, 0)
 
 
+def test_nodes_of_exactly_free_edges_are_marked_valid_and_are_free():
+    """point2d: a free closed segment has free ends, so after a query every end of an exactly verified live edge
+    is marked valid (no point test of its own on later candidates), and the checker agrees with each mark."""
+    checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 9], LazyPRMOptions(initial_nodes=60), seed=3)
+    assert ss.solve(2.0)
+    g = planner._g
+    E = np.nonzero(g.ealive[: g.ne] & g.eexact[: g.ne])[0]
+    ends = np.unique(np.concatenate([g.ea[E], g.eb[E]]))
+    assert E.size > 20 and ends.size > 10
+    assert (g.node_state[ends] == VALID).all()
+    assert checker.is_valid_batch(g.Q[ends]).all()
+    # a second query on the roadmap point-tests none of those nodes again
+    seen = []
+    validity = planner._validity
+    original = validity.exact_nodes_and_edges
+
+    def spy(P, Q0, Q1):
+        seen.extend(map(tuple, np.asarray(P).tolist()))
+        return original(P, Q0, Q1)
+
+    validity.exact_nodes_and_edges = spy
+    planner.clearQuery()
+    ss.setStartAndGoalStates(ctx.state([1, 1]), ctx.state([9, 8]))
+    assert ss.solve(2.0)
+    assert not set(seen) & set(map(tuple, g.Q[ends].tolist()))
+
+
 def test_invalid_start_and_goal_statuses():
     _, _, _, ss = setup(WALLS, [3, 3], [9, 1])
     assert ss.solve(1.0).getStatus() == ob.PlannerStatus.PlannerStatusType.INVALID_START

@@ -1064,6 +1064,8 @@ class LazyPRM(ob.Planner):
         keep = ~g.eexact[PE]
         E, F = PE[keep], PF[keep]
         n_own = E.size
+        if not n_own and not unchecked:
+            return False  # verified already (its nodes too: the ends of free segments)
         if self.options.exact_neighbourhood > 0:
             ne = g.ne
             on = np.zeros(g.n, dtype=bool)
@@ -1075,8 +1077,6 @@ class LazyPRM(ob.Planner):
             near_mask[PE] = False
             near = np.nonzero(near_mask)[0]
             E, F = np.concatenate([E, near]), np.concatenate([F, on[a[near]]])
-        if not E.size and not unchecked:
-            return False
         src = np.where(F, g.ea[E], g.eb[E])
         dst = np.where(F, g.eb[E], g.ea[E])
         res = self._validity.exact_nodes_and_edges(g.Q[unchecked], g.Q[src], g.Q[dst])
@@ -1652,7 +1652,8 @@ class LazyPRM(ob.Planner):
                 path = self._shortcut(path, ptc)
                 if o.pull and len(path) > 2 and not self._validity.exact:
                     path = self._pull(path, ptc)
-            if o.final_min_step_check:
+            # (an exact search's accepted candidate and its shortcuts are exactly verified already)
+            if o.final_min_step_check and not self._exact_search:
                 for e, forward in self._path_edges(path):
                     if ptc.eval():
                         st.collision_s += time.perf_counter() - tc

@@ -515,7 +515,10 @@ class _Graph:
             return self._add_edge(int(A.reshape(-1)[0]), int(B.reshape(-1)[0]), state)
         keys = np.sort(np.minimum(A, B) * (1 << 31) + np.maximum(A, B))
         if keys.size > 1:  # without duplicates (np.unique hashes: ~8x slower than this on int64 keys)
-            keys = keys[np.r_[True, keys[1:] != keys[:-1]]]
+            first = np.empty(keys.size, dtype=bool)
+            first[0] = True
+            np.not_equal(keys[1:], keys[:-1], out=first[1:])
+            keys = keys[first]
         lo, hi = keys >> 31, keys & ((1 << 31) - 1)
         if len(self.keys):
             fresh = self.keys.fresh(keys)
@@ -1149,10 +1152,11 @@ class LazyPRM(ob.Planner):
         a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
         D = b - a
         todo = np.nonzero(~mask[1:N])[0] + 1
-        cut = np.nonzero(np.diff(todo) > 1)[0]
-        r0, r1 = todo[np.r_[0, cut + 1]], todo[np.r_[cut, todo.size - 1]]  # runs [r0, r1] of unverified points
-        if not todo.size:
-            r0 = r1 = todo
+        r0 = r1 = todo  # runs [r0, r1] of unverified points
+        if todo.size:
+            cut = np.nonzero(np.diff(todo) > 1)[0]
+            r0 = todo[np.concatenate(([0], cut + 1))]
+            r1 = todo[np.concatenate((cut, [todo.size - 1]))]
         for level in range(len(sw.half_widths)):
             if not r0.size:
                 break

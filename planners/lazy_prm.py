@@ -431,9 +431,8 @@ class _Graph:
         self._ealive_list: list[bool] | None = None
         self._ecost_list: list[float] | None = None
         self._adj: list[list[tuple[int, float]]] | None = None
-        # (csr matrix, position of each edge's a->b entry, of its b->a entry, edges and nodes it holds): new nodes
-        # and edges are merged in on the next search, removals set their entries to inf at once
-        self._sp: tuple[Any, np.ndarray, np.ndarray, int, int] | None = None
+        # the search matrix (new edges go into free slots on the next search, removals cost inf at once)
+        self._sp: _SearchMatrix | None = None
 
     # -------------------------------------------------------------- nodes
     def add_nodes(self, X: np.ndarray, state: int = UNCHECKED) -> np.ndarray:
@@ -605,65 +604,17 @@ class _Graph:
                 self._adj[a] = [x for x in self._adj[a] if x[0] != b]
                 self._adj[b] = [x for x in self._adj[b] if x[0] != a]
 
-    #: at most this many new edges are merged into the kept CSR matrix (more: it is rebuilt)
-    SP_MERGE = 512
-
     def sparse(self, csr_matrix: Any) -> Any:
-        """The live roadmap as a scipy CSR matrix of edge costs (both directions; removed edges cost ``inf``).
-
-        Built once, then kept: a removal sets the edge's two entries to ``inf``; the few edges a query adds (its
-        endpoints' k edges, shortcut segments) are inserted into the arrays (~0.03 ms instead of ~0.25 ms for a
-        rebuild with its sort of every entry).
-        """
-        sp = self._sp
-        if sp is not None and (sp[3], sp[4]) != (self.ne, self.n):
-            sp = self._sp = self._sp_merge(csr_matrix) if self.ne - sp[3] <= self.SP_MERGE else None
-        if sp is None:
-            ne, n = self.ne, self.n
-            src = np.concatenate([self.ea[:ne], self.eb[:ne]])
-            dst = np.concatenate([self.eb[:ne], self.ea[:ne]])
-            order = np.argsort(src, kind="stable")
-            indptr = np.zeros(n + 1, dtype=np.int32)  # int32 indices: scipy's Dijkstra then copies nothing
-            np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
-            e2 = np.concatenate([np.arange(ne), np.arange(ne)])[order]
-            data = np.where(self.ealive[e2], self.ecost[e2], np.inf)
-            slot = np.empty(2 * ne, dtype=np.int64)
-            slot[order] = np.arange(2 * ne)
-            M = csr_matrix((data, dst[order].astype(np.int32), indptr), shape=(n, n))
-            sp = self._sp = (M, slot[:ne], slot[ne:], ne, n)
-        return sp[0]
-
-    def _sp_merge(self, csr_matrix: Any) -> tuple[Any, np.ndarray, np.ndarray, int, int]:
-        """The kept CSR matrix with the nodes and edges added since it was built (each new entry goes to the end
-        of its row)."""
-        assert self._sp is not None
-        M, fw, bw, ne0, n0 = self._sp
-        ne, n = self.ne, self.n
-        m = ne - ne0
-        rows = np.concatenate([self.ea[ne0:ne], self.eb[ne0:ne]])
-        cols = np.concatenate([self.eb[ne0:ne], self.ea[ne0:ne]])
-        indptr = M.indptr
-        if n > n0:
-            indptr = np.concatenate([indptr, np.full(n - n0, indptr[-1], dtype=indptr.dtype)])
-        order = np.argsort(rows, kind="stable")  # by row: rows that share an insertion point stay apart
-        pos_s = indptr[rows[order] + 1].astype(np.int64)
-        vals = np.where(self.ealive[ne0:ne], self.ecost[ne0:ne], np.inf)
-        data = np.insert(M.data, pos_s, np.concatenate([vals, vals])[order])
-        indices = np.insert(M.indices, pos_s, cols[order].astype(np.int32))
-        counts = np.bincount(rows, minlength=n)
-        new_indptr = indptr + np.concatenate([[0], np.cumsum(counts)]).astype(indptr.dtype)
-        final = np.empty(2 * m, dtype=np.int64)
-        final[order] = pos_s + np.arange(pos_s.size)
-        fw = np.concatenate([fw + np.searchsorted(pos_s, fw, side="right"), final[:m]])
-        bw = np.concatenate([bw + np.searchsorted(pos_s, bw, side="right"), final[m:]])
-        return csr_matrix((data, indices, new_indptr), shape=(n, n)), fw, bw, ne, n
+        """The live roadmap as a scipy CSR matrix of edge costs, (capacity, capacity) (both directions; removed
+        edges and free slots cost ``inf``; rows past ``n`` are empty). Kept across searches: see ``_SearchMatrix``."""
+        sm = self._sp
+        if sm is None or not sm.sync(self):
+            sm = self._sp = _SearchMatrix(self, csr_matrix)
+        return sm.M
 
     def _sp_remove(self, E: np.ndarray) -> None:
         if self._sp is not None and E.size:
-            M, fw, bw, ne, _ = self._sp
-            ids = E[np.less(E, ne)]  # the newer edges are merged in with their state
-            M.data[fw[ids]] = np.inf
-            M.data[bw[ids]] = np.inf
+            self._sp.remove(E)
 
     def adjacency(self) -> list[list[tuple[int, float]]]:
         """Per node, the (neighbour, cost) pairs of its live edges (kept up to date on removals)."""
@@ -701,6 +652,85 @@ class _Graph:
         alive = self._ealive_list
         assert alive is not None
         return [(nb[i], eid[i]) for i in range(indptr[u], indptr[u + 1]) if alive[eid[i]]]
+
+
+class _SearchMatrix:
+    """The roadmap's CSR cost matrix for scipy's Dijkstra, kept across searches and queries.
+
+    Each row has room for ``ROW_SLACK`` more entries than it had when the matrix was built, and there are spare
+    empty rows for new nodes. A new edge is written
+    into a free slot of each of its two rows, a removed edge's two entries are set to ``inf``; only a full row or
+    too many new nodes rebuild the matrix (a rebuild sorts every entry: ~0.1-0.3 ms on an arm's roadmap, against a
+    few us to fill slots). Rows are not sorted by column (Dijkstra does not need it). A free slot points at node 0
+    with cost ``inf``: it is never relaxed.
+    """
+
+    #: free entries per row, and spare rows for new nodes, at a build
+    ROW_SLACK = 6
+    SPARE_ROWS = 16
+
+    def __init__(self, g: _Graph, csr_matrix: Any) -> None:
+        n, ne = g.n, g.ne
+        slack = self.ROW_SLACK
+        self.cap = cap = n + self.SPARE_ROWS
+        src = np.concatenate([g.ea[:ne], g.eb[:ne]])
+        dst = np.concatenate([g.eb[:ne], g.ea[:ne]])
+        order = np.argsort(src, kind="stable")
+        row = src[order]
+        deg = np.bincount(src, minlength=cap)
+        room = deg + slack
+        room[n:] = slack + (2 * ne) // max(n, 1)  # a new node gets about the average degree
+        indptr = np.zeros(cap + 1, dtype=np.int64)
+        np.cumsum(room, out=indptr[1:])
+        pos = np.arange(2 * ne) + slack * row  # row u starts `slack` entries later per row before it
+        indices = np.zeros(int(indptr[-1]), dtype=np.int32)  # free slots: column 0 at cost inf (never relaxed)
+        data = np.full(int(indptr[-1]), np.inf)
+        e2 = np.concatenate([np.arange(ne), np.arange(ne)])[order]
+        indices[pos] = dst[order]
+        data[pos] = np.where(g.ealive[e2], g.ecost[e2], np.inf)
+        slot = np.empty(2 * ne, dtype=np.int64)
+        slot[order] = pos
+        self.fw, self.bw = slot[:ne], slot[ne:]  # each edge's a->b and b->a entries
+        self.fill = deg  # used entries per row
+        self.indptr = indptr
+        self.ne = ne
+        self.M = csr_matrix((data, indices, indptr.astype(np.int32)), shape=(cap, cap))
+
+    def sync(self, g: _Graph) -> bool:
+        """Write the edges added since into free slots; ``False`` when they do not fit (rebuild)."""
+        if g.n > self.cap:
+            return False
+        ne0, ne = self.ne, g.ne
+        if ne == ne0:
+            return True
+        m = ne - ne0
+        rows = np.concatenate([g.ea[ne0:ne], g.eb[ne0:ne]])
+        cols = np.concatenate([g.eb[ne0:ne], g.ea[ne0:ne]])
+        order = np.argsort(rows, kind="stable")
+        r = rows[order]
+        head = np.empty(r.size, dtype=bool)
+        head[0] = True
+        np.not_equal(r[1:], r[:-1], out=head[1:])
+        first = np.maximum.accumulate(np.where(head, np.arange(r.size), 0))
+        pos = self.indptr[r] + self.fill[r] + (np.arange(r.size) - first)  # after the row's used entries
+        if (pos >= self.indptr[r + 1]).any():
+            return False
+        np.add.at(self.fill, rows, 1)
+        cost = np.where(g.ealive[ne0:ne], g.ecost[ne0:ne], np.inf)
+        self.M.indices[pos] = cols[order]
+        self.M.data[pos] = np.concatenate([cost, cost])[order]
+        at = np.empty(2 * m, dtype=np.int64)
+        at[order] = pos
+        self.fw = np.concatenate([self.fw, at[:m]])
+        self.bw = np.concatenate([self.bw, at[m:]])
+        self.ne = ne
+        return True
+
+    def remove(self, E: np.ndarray) -> None:
+        """Removed edges cost ``inf`` (the ones not written yet come in with their state)."""
+        ids = E[E < self.ne]
+        self.M.data[self.fw[ids]] = np.inf
+        self.M.data[self.bw[ids]] = np.inf
 
 
 class LazyPRM(ob.Planner):
@@ -1220,7 +1250,7 @@ class LazyPRM(ob.Planner):
         csr_matrix, dijkstra = lib
         g = self._g
         dist, pred = dijkstra(g.sparse(csr_matrix), directed=True, indices=s, return_predecessors=True)
-        self._last_dist = dist
+        self._last_dist = dist[: g.n]  # (the matrix has spare rows for new nodes)
         if s != t and pred[t] < 0:
             return None, False
         path = [t]

@@ -188,28 +188,26 @@ def test_ompl_planners_repeat_their_run_under_the_same_seed():
     assert first.shape != other.shape or not np.allclose(first, other)
 
 
-def test_a_long_lived_roadmap_merges_and_rebuilds_its_search_structures_without_a_colliding_path(monkeypatch):
-    """16 queries on one cached roadmap (a service's roadmap lives that long), with merge thresholds small enough
-    that the kept search matrix is both merged into and rebuilt, and the edge-key index re-sorted many times."""
-    from servoplan.planners.lazy_prm import _EdgeKeys, _Graph
+def test_a_long_lived_roadmap_fills_and_rebuilds_its_search_structures_without_a_colliding_path(monkeypatch):
+    """16 queries on one cached roadmap (a service's roadmap lives that long), with slots and merge thresholds small
+    enough that the kept search matrix is both filled in and rebuilt, and the edge-key index re-sorted many times."""
+    from servoplan.planners.lazy_prm import _EdgeKeys, _Graph, _SearchMatrix
 
-    monkeypatch.setattr(_Graph, "SP_MERGE", 20)
+    monkeypatch.setattr(_SearchMatrix, "ROW_SLACK", 3)
     monkeypatch.setattr(_EdgeKeys, "MERGE", 16)
     monkeypatch.setattr(_EdgeKeys, "SMALL", 4)
     merges, rebuilds = [0], [0]
-    merge, build = _Graph._sp_merge, _Graph.sparse
-
-    def counted_merge(self, csr_matrix):
-        merges[0] += 1
-        return merge(self, csr_matrix)
+    build = _Graph.sparse
 
     def counted(self, csr_matrix):
-        before, merged = self._sp, merges[0]
+        before = self._sp
+        grew = before is not None and self.ne > before.ne  # new edges since the last search
         out = build(self, csr_matrix)
-        rebuilds[0] += self._sp is not before and merges[0] == merged  # a new matrix, not from a merge
+        if grew:
+            merges[0] += self._sp is before
+            rebuilds[0] += self._sp is not before
         return out
 
-    monkeypatch.setattr(_Graph, "_sp_merge", counted_merge)
     monkeypatch.setattr(_Graph, "sparse", counted)
     robot = load_robot("hp20d")
     rng = np.random.default_rng(5)
@@ -228,4 +226,4 @@ def test_a_long_lived_roadmap_merges_and_rebuilds_its_search_structures_without_
             solved += 1
             assert plain_path_ok(plain, np.asarray(res.path)), f"query {i}: returned path collides"
     assert len(cache._planners) == 1 and solved >= 14  # one roadmap answered them all
-    assert rebuilds[0] >= 2 and merges[0] >= 10, (rebuilds, merges)  # both paths ran
+    assert rebuilds[0] >= 2 and merges[0] >= 5, (rebuilds, merges)  # both paths ran

@@ -71,17 +71,26 @@ def test_one_edge_at_a_time_builds_the_same_roadmap_as_one_batch():
         assert one.edge_id(a, b) == bulk.edge_id(a, b)
 
 
-def test_kept_csr_with_merged_additions_equals_a_rebuild():
-    """The search matrix kept across searches (removals set to inf, new nodes and edges merged in) holds the same
-    entries as one rebuilt from scratch, and scipy's Dijkstra gives the same distances on both."""
+@pytest.mark.parametrize("slack", [8, 1])
+def test_kept_search_matrix_with_filled_slots_equals_a_rebuild(monkeypatch, slack):
+    """The search matrix kept across searches (removals set to inf, new edges written into free slots, a rebuild
+    when a row is full or new nodes run out of spare rows) holds the same live entries as one built from scratch,
+    and scipy's Dijkstra gives the same distances on both. ``slack`` 1 makes rows fill up, so both paths run."""
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import dijkstra
 
-    from servoplan.planners.lazy_prm import _Graph
+    from servoplan.planners.lazy_prm import _Graph, _SearchMatrix
 
-    def rows(M):
-        return [sorted(zip(M.indices[M.indptr[i]:M.indptr[i + 1]].tolist(),
-                           M.data[M.indptr[i]:M.indptr[i + 1]].tolist(), strict=True)) for i in range(M.shape[0])]
+    monkeypatch.setattr(_SearchMatrix, "ROW_SLACK", slack)
+
+    def rows(M, n):  # the live (column, cost) entries per row (removed edges and free slots cost inf)
+        out = []
+        for i in range(M.shape[0]):
+            lo, hi = M.indptr[i], M.indptr[i + 1]
+            out.append(sorted((c, x) for c, x in zip(M.indices[lo:hi].tolist(), M.data[lo:hi].tolist(), strict=True)
+                              if x < math.inf))
+        assert not any(out[n:])  # the spare rows are empty
+        return out[:n]
 
     rng = np.random.default_rng(5)
     w = np.array([1.0, 0.5, 2.0])
@@ -89,7 +98,7 @@ def test_kept_csr_with_merged_additions_equals_a_rebuild():
     kept.add_nodes(rng.uniform(-1, 1, size=(200, 3)))
     kept.add_edges(rng.integers(0, 200, 1200), rng.integers(0, 200, 1200))
     kept.sparse(csr_matrix)
-    merges = 0
+    kept_through, rebuilt = 0, 0
     for step in range(12):
         if step % 3 == 0:  # new nodes with their edges, as a query's endpoints get them
             new = kept.add_nodes(rng.uniform(-1, 1, size=(int(rng.integers(2, 5)), 3)))
@@ -98,11 +107,13 @@ def test_kept_csr_with_merged_additions_equals_a_rebuild():
         kept.add_edges(rng.integers(0, kept.n, m), rng.integers(0, kept.n, m))
         kept.add_edges(rng.integers(0, kept.n, 1), rng.integers(0, kept.n, 1))  # the one-edge path
         live = np.nonzero(kept.ealive[: kept.ne])[0]
-        kept.remove_edges(rng.choice(live, 5, replace=False))  # some of them not merged in yet
+        kept.remove_edges(rng.choice(live, 5, replace=False))  # some of them not written in yet
         if step % 4 == 1:
             kept.remove_nodes([int(rng.integers(0, kept.n))])
+        before = kept._sp
         M = kept.sparse(csr_matrix)
-        merges += kept._sp is not None
+        kept_through += kept._sp is before
+        rebuilt += kept._sp is not before
         fresh = _Graph(3, w)
         for name in ("Q", "alive"):
             setattr(fresh, name, getattr(kept, name).copy())
@@ -111,12 +122,15 @@ def test_kept_csr_with_merged_additions_equals_a_rebuild():
             setattr(fresh, name, getattr(kept, name).copy())
         fresh.ne = kept.ne
         R = fresh.sparse(csr_matrix)
-        assert M.shape == R.shape == (kept.n, kept.n)
-        assert rows(M) == rows(R)
-        d1 = dijkstra(M, directed=True, indices=0)
-        d2 = dijkstra(R, directed=True, indices=0)
+        assert M.shape[0] >= kept.n
+        assert rows(M, kept.n) == rows(R, kept.n)
+        d1 = dijkstra(M, directed=True, indices=0)[: kept.n]
+        d2 = dijkstra(R, directed=True, indices=0)[: kept.n]
         assert np.array_equal(d1, d2)
-    assert merges == 12
+    if slack == 8:
+        assert kept_through >= 10
+    else:
+        assert rebuilt >= 6 and kept_through + rebuilt == 12
 
 
 def test_a_path_step_over_no_roadmap_edge_is_refused():

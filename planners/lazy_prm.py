@@ -728,7 +728,7 @@ class _SearchMatrix:
 
     def remove(self, E: np.ndarray) -> None:
         """Removed edges cost ``inf`` (the ones not written yet come in with their state)."""
-        ids = E[E < self.ne]
+        ids = E[self.ne > E]
         self.M.data[self.fw[ids]] = np.inf
         self.M.data[self.bw[ids]] = np.inf
 

@@ -13,7 +13,8 @@ The algorithm (``LazyPRM.solve``)
        matrix kept across searches (a removal sets the edge's entries to ``inf``), else by a Python A*.
     3. Check the candidate path's unchecked **nodes** (all at once); remove every invalid one and go to 2.
     4. Check its **edges** at the step ``f_ss(n) = max(min_step, initial_step · step_decay**n)`` where n counts
-       the candidate paths of this query, coarse to fine: level f_ss(0), then f_ss(1), ..., f_ss(n), each level
+       the candidate paths of this query whose edges were checked (one rejected on its nodes in step 3 does not
+       refine the step: A/B on the warm HP20D query 0.957x, 420 -> 382 checks), coarse to fine: level f_ss(0), then f_ss(1), ..., f_ss(n), each level
        one batch call over all of the path's edges, stopping after the first level at which an edge collides.
        Each edge stores the points already verified and resumes from them (it never re-checks a point); every
        colliding edge found is removed, its first colliding point (walking from the start) becomes a seed, and
@@ -1655,8 +1656,7 @@ class LazyPRM(ob.Planner):
                     if not ok[: len(unchecked)].all():
                         st.collision_s += time.perf_counter() - tc
                         self._events.candidate(g.Q[path].copy(), False)
-                        n += 1
-                        continue
+                        continue  # no edge was checked: the step is not refined (n counts edge-check rounds)
                 # --- edges at f_ss(n), coarse to fine: the levels f_ss(0) > f_ss(1) > ... > f_ss(n), all of the
                 # path's edges per level in one batch, stopping after the first level where some edge collides (the
                 # finer points of the other edges are then not spent on a path already known to fail); every edge

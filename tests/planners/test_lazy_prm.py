@@ -199,6 +199,41 @@ def test_failed_edge_seeds_at_first_collision_point():
     assert hit == pytest.approx([8.0, 5.0], abs=0.003)  # walking the other way
 
 
+def test_a_candidate_rejected_on_its_nodes_does_not_refine_the_step():
+    """f_ss(n): n counts the candidates whose edges were checked. A candidate rejected on an invalid node checked
+    no edge, so the next one starts again from the coarsest level (sampled edge checks: final check off)."""
+    o = LazyPRMOptions(initial_nodes=80, final_min_step_check=False, shortcut=False, initial_step=0.8,
+                       step_decay=0.5, min_step=0.05, node_neighbourhood=0)
+    # small squares: nodes inside them are common, edges often pass the coarse level
+    squares = [[[x, y], [x + 0.7, y], [x + 0.7, y + 0.7], [x, y + 0.7]] for x in (1.5, 4.5, 7.5) for y in (1.5, 4.5, 7.5)]
+    rounds, multi = [], False
+    for seed in range(6):
+        _, _, planner, ss = setup(squares, [0.5, 0.5], [9.5, 9.5], o, seed=seed)
+        levels: list[list[float]] = []
+        search, batch = planner._search, planner._check_edges_batch
+
+        def spy_search(s, t, ptc, search=search, levels=levels):
+            levels.append([])
+            return search(s, t, ptc)
+
+        def spy_batch(todo, step, batch=batch, levels=levels):
+            if todo:
+                levels[-1].append(step)
+            return batch(todo, step)
+
+        planner._search, planner._check_edges_batch = spy_search, spy_batch
+        assert ss.solve(5.0)
+        n = 0
+        for i, got in enumerate(levels):
+            if got:  # coarse to fine, never finer than f_ss(n) (levels already verified are skipped)
+                assert got == sorted(got, reverse=True) and set(got) <= set(o.levels_upto(n)), (seed, i, got, n)
+                multi |= len(got) > 1
+                n += 1
+            rounds.append((bool(got), i))
+    # the case that matters happened: candidates rejected on their nodes before one whose edges went past f_ss(0)
+    assert any(not got and i < 3 for got, i in rounds) and multi
+
+
 def test_final_min_step_check_catches_a_thin_wall_the_coarse_step_jumps():
     thin = [[[5.0, 0.0], [5.004, 0.0], [5.004, 8.0], [5.0, 8.0]]]
     coarse = {"initial_step": 0.5, "step_decay": 1.0, "min_step": 0.01, "initial_nodes": 60, "shortcut": False}

@@ -14,8 +14,9 @@ The algorithm (``LazyPRM.solve``)
     3. Check the candidate path's unchecked **nodes** (all at once); remove every invalid one and go to 2.
     4. Check its **edges** at the step ``f_ss(n) = max(min_step, initial_step · step_decay**n)`` where n counts
        the candidate paths of this query whose edges were checked (one rejected on its nodes in step 3 does not
-       refine the step: A/B on the warm HP20D query 0.957x, 420 -> 382 checks), coarse to fine: level f_ss(0), then f_ss(1), ..., f_ss(n), each level
-       one batch call over all of the path's edges, stopping after the first level at which an edge collides.
+       refine the step: A/B on the warm HP20D query 0.957x, 420 -> 382 checks), coarse to fine: level f_ss(0),
+       then f_ss(1), ..., f_ss(n), each level one batch call over all of the path's edges, stopping after the first
+       level at which an edge collides.
        Each edge stores the points already verified and resumes from them (it never re-checks a point); every
        colliding edge found is removed, its first colliding point (walking from the start) becomes a seed, and
        we go to 2.

@@ -205,7 +205,8 @@ def test_a_candidate_rejected_on_its_nodes_does_not_refine_the_step():
     o = LazyPRMOptions(initial_nodes=80, final_min_step_check=False, shortcut=False, initial_step=0.8,
                        step_decay=0.5, min_step=0.05, node_neighbourhood=0)
     # small squares: nodes inside them are common, edges often pass the coarse level
-    squares = [[[x, y], [x + 0.7, y], [x + 0.7, y + 0.7], [x, y + 0.7]] for x in (1.5, 4.5, 7.5) for y in (1.5, 4.5, 7.5)]
+    corners = [(x, y) for x in (1.5, 4.5, 7.5) for y in (1.5, 4.5, 7.5)]
+    squares = [[[x, y], [x + 0.7, y], [x + 0.7, y + 0.7], [x, y + 0.7]] for x, y in corners]
     rounds, multi = [], False
     for seed in range(6):
         _, _, planner, ss = setup(squares, [0.5, 0.5], [9.5, 9.5], o, seed=seed)

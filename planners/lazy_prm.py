@@ -1369,7 +1369,7 @@ class LazyPRM(ob.Planner):
                     continue  # a live edge would be on the A* path already; a removed one collides
                 budget -= 1
                 if coarse:
-                    if self._coarse_edge(u, v):
+                    if self._coarse_edges([(u, v)]):
                         nxt = j
                         break
                     continue
@@ -1384,17 +1384,23 @@ class LazyPRM(ob.Planner):
             i = nxt
         return out
 
-    def _coarse_edge(self, u: int, v: int) -> bool:
-        """Add the roadmap edge u-v and verify it at the coarse levels f_ss(0), f_ss(1) (resumable, removed with its
-        first collision point as a seed if it fails there). The fine certification happens with the path's."""
+    def _coarse_edges(self, pairs: list[tuple[int, int]]) -> bool:
+        """Add the roadmap edges u-v of ``pairs`` and verify them together at the coarse levels f_ss(0), f_ss(1), one
+        batch call per level (resumable; an edge that fails is removed with its first collision point as a seed).
+        Whether all of them passed; the fine certification happens with the path's."""
         o, g = self.options, self._g
-        e = g.add_edges(np.array([u]), np.array([v]))
-        if not e.size:
-            return g.edge_id(u, v) >= 0  # known: alive (verified as far as it went) or removed (collides)
-        todo = [(int(e[0]), bool(g.ea[e[0]] == u))]
+        todo = []
+        for u, v in pairs:
+            e = g.add_edges(np.array([u]), np.array([v]))
+            if e.size:
+                todo.append((int(e[0]), bool(g.ea[e[0]] == u)))
+            elif g.edge_id(u, v) < 0:
+                return False  # known and removed: it collides (a live one was verified as far as it went)
         for level in o.levels_upto(1):
-            for ef, hit in self._check_edges_batch(todo, level):
+            failed = self._check_edges_batch(todo, level)
+            for ef, hit in failed:
                 self._drop_edge(ef, hit, self.stats)
+            if failed:
                 return False
         return True
 
@@ -1428,7 +1434,7 @@ class LazyPRM(ob.Planner):
                 xi = g.find(x)  # a position tried before: its edges' keys stop a retry of a removed edge
                 if xi < 0:
                     xi = int(g.add_nodes(x[None, :], VALID)[0])
-                if self._coarse_edge(u, xi) and self._coarse_edge(xi, w):
+                if self._coarse_edges([(u, xi), (xi, w)]):
                     out[i] = xi
                     break
         return out

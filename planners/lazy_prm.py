@@ -398,8 +398,12 @@ class _EdgeKeys:
             self.add(np.array([key], dtype=np.int64), np.array([e], dtype=np.int64))
 
     def add(self, keys: np.ndarray, ids: np.ndarray) -> None:
+        """Add new keys (sorted and unique: ``add_edges`` passes them so)."""
         if keys.size <= self.SMALL and len(self._recent) + keys.size <= self.MERGE:
             self._recent.update(zip(keys.tolist(), ids.tolist(), strict=True))
+            return
+        if not self._keys.size and not self._recent:  # the first batch (a cold roadmap): already in order
+            self._keys, self._ids = keys.copy(), ids.copy()
             return
         allk = np.concatenate([self._keys, keys, np.fromiter(self._recent.keys(), dtype=np.int64)])
         alli = np.concatenate([self._ids, ids, np.fromiter(self._recent.values(), dtype=np.int64)])

@@ -13,6 +13,7 @@ FMT and BFMT answer a second ``solve`` without ``clear()`` with INVALID_START (t
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -73,12 +74,27 @@ def info(name: str) -> PlannerInfo:
 
 
 def lazy_options(name: str, options: Any = None) -> LazyPRMOptions:
-    """The ``LazyPRMOptions`` of a lazy planner name from ``None``, a dict (JSON) or an options object."""
+    """The ``LazyPRMOptions`` of a lazy planner name from ``None``, a dict (JSON) or an options object.
+
+    A JSON object of plain values is parsed once (the options are frozen; a service sees the same few objects
+    again and again); the key holds each value's type, so ``1`` and ``true`` or ``1.0`` stay distinct.
+    """
     base = dict(PLAIN) if info(name).name == "lazyprm_plain" else {}
     if isinstance(options, LazyPRMOptions):
         return dataclasses.replace(options, **base) if base else options
     data = dict(options or {})
-    return LazyPRMOptions.from_json({**base, **data})
+    try:
+        key = tuple(sorted((k, type(v), v) for k, v in data.items()))
+        hash(key)
+    except TypeError:  # a list value (joint_weights) or a non-string key: parsed (and rejected) as usual
+        return LazyPRMOptions.from_json({**base, **data})
+    return _parsed_options(bool(base), key)
+
+
+@functools.lru_cache(maxsize=256)
+def _parsed_options(plain: bool, key: tuple[tuple[str, type, Any], ...]) -> LazyPRMOptions:
+    base = dict(PLAIN) if plain else {}
+    return LazyPRMOptions.from_json({**base, **{k: v for k, _, v in key}})
 
 
 def make_planner(name: str, si: ob.SpaceInformation, options: Any = None,

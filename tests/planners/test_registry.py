@@ -77,3 +77,21 @@ def test_planner_contract(name):
         assert status.getStatus() == PS.TIMEOUT
     pd = ob.PlannerData(ctx.si)
     planner.getPlannerData(pd)
+
+
+def test_lazy_options_from_json_are_parsed_once_and_keep_types_apart():
+    """Equal JSON option objects give the same (frozen) options object; a value's type is part of the key, so
+    ``1`` is not taken for ``true`` (nor ``30.0`` for ``30``) and each still fails validation naming its field."""
+    from servoplan.planners.registry import lazy_options
+
+    a = lazy_options("lazyprm", {"initial_nodes": 30, "shortcut": True})
+    assert lazy_options("lazyprm", {"shortcut": True, "initial_nodes": 30}) is a
+    assert lazy_options("lazyprm_plain", {"initial_nodes": 30, "shortcut": True}) is not a
+    assert not lazy_options("lazyprm_plain", {"initial_nodes": 30}).variable_step
+    for bad, field in (({"shortcut": 1}, "shortcut"), ({"initial_nodes": 30.0}, "initial_nodes"),
+                       ({"initial_nodes": True}, "initial_nodes")):
+        with pytest.raises(InvalidRequest) as err:
+            lazy_options("lazyprm", bad)
+        assert err.value.field == f"planner_options.{field}"
+    w = lazy_options("lazyprm", {"heuristic": "weighted", "joint_weights": [1, 2]})  # a list: parsed as usual
+    assert w.joint_weights == (1.0, 2.0)

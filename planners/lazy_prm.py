@@ -663,12 +663,12 @@ class _Graph:
 class _SearchMatrix:
     """The roadmap's CSR cost matrix for scipy's Dijkstra, kept across searches and queries.
 
-    Each row has room for ``ROW_SLACK`` more entries than it had when the matrix was built, and there are spare
-    empty rows for new nodes. A new edge is written
-    into a free slot of each of its two rows, a removed edge's two entries are set to ``inf``; only a full row or
-    too many new nodes rebuild the matrix (a rebuild sorts every entry: ~0.1-0.3 ms on an arm's roadmap, against a
-    few us to fill slots). Rows are not sorted by column (Dijkstra does not need it). A free slot points at node 0
-    with cost ``inf``: it is never relaxed.
+    Each row has room for ``ROW_SLACK`` more entries than it had when the matrix was built, and there are
+    ``SPARE_ROWS`` empty rows for new nodes. A new edge is written into a free slot of each of its two rows; a
+    removed edge's two entries are set to ``inf``. Only a full row or too many new nodes rebuild the matrix (a
+    rebuild sorts every entry: ~0.1-0.3 ms on an arm's roadmap, against a few us to fill slots). Rows are not
+    sorted by column (Dijkstra does not need it). A free slot points at node 0 with cost ``inf``: it is never
+    relaxed.
     """
 
     #: free entries per row, and spare rows for new nodes, at a build

@@ -788,7 +788,7 @@ class LazyPRM(ob.Planner):
         self._swept_tester: Any = False  # the checker's padded-geometry tester, looked up on first use
         #: exact segment tests replace the sampled ones during the search (see ``_candidate_exact``)
         self._exact_search = bool(self._validity.exact and o.final_min_step_check
-                                  and getattr(self._validity, "exact_first_collision_batch", None) is not None)
+                                  and getattr(self._validity, "exact_segments_free", None) is not None)
         self.stats = LazyPRMStats()
         #: per enhancement round: (kind, seed centres), kind collision | vertex: the points nodes were sampled around
         self.seed_history: list[tuple[str, np.ndarray]] = []
@@ -1455,9 +1455,9 @@ class LazyPRM(ob.Planner):
         todo = g.keys.get_many(np.minimum(U, V) * (1 << 31) + np.maximum(U, V)) < 0
         reach = np.zeros((m, m), dtype=bool)
         if todo.any():
-            res = self._validity.exact_first_collision_batch(g.Q[U[todo]], g.Q[V[todo]])
-            assert res is not None
-            reach[I[todo], J[todo]] = res[0]
+            free = self._validity.exact_segments_free(g.Q[U[todo]], g.Q[V[todo]])
+            assert free is not None
+            reach[I[todo], J[todo]] = free
         out = [path[0]]
         i = 0
         while i < m - 1:

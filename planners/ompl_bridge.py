@@ -13,9 +13,9 @@ Motion resolution
 Fast path for our Lazy PRM
     ``CheckerValidity`` (the ``ob.StateValidityChecker``) also exposes numpy methods (``valid_batch``,
     ``exact_first_collision``) so the Lazy PRM can check many interpolated points per call without allocating
-    OMPL states (``exact_first_collision_batch``: many exact segment tests in one vectorised pass, point2d). A
-    planner finds them with ``numpy_validity(si)``, which falls back to ``si.isValid`` state by
-    state for any other ``SpaceInformation``.
+    OMPL states (``exact_nodes_and_edges``, ``exact_segments_free``: many exact tests in one vectorised pass,
+    point2d). A planner finds them with ``numpy_validity(si)``, which falls back to ``si.isValid`` state by state
+    for any other ``SpaceInformation``.
 """
 
 from __future__ import annotations
@@ -89,14 +89,11 @@ class CheckerValidity(ob.StateValidityChecker):
         m = self._checker.first_collision(q0, q1)
         return bool(m.valid), float(m.fraction), m.first_invalid
 
-    def exact_first_collision_batch(self, Q0: np.ndarray, Q1: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """``(valid (m,), first_invalid (m, n))`` of exact tests of the segments Q0[i] -> Q1[i] in one pass, or
-        ``None`` if the checker samples (or has no batch segment test)."""
-        fn = getattr(self._checker, "first_collision_batch", None) if self.exact else None
-        if fn is None:
-            return None
-        valid, _, hit = fn(Q0, Q1)
-        return np.asarray(valid, dtype=bool), np.asarray(hit, dtype=float)
+    def exact_segments_free(self, Q0: np.ndarray, Q1: np.ndarray) -> np.ndarray | None:
+        """(m,) bool of exact tests of the segments Q0[i] -> Q1[i] (verdicts only), or ``None`` if the checker
+        samples (or has no such test)."""
+        fn = getattr(self._checker, "segments_free", None) if self.exact else None
+        return None if fn is None else np.asarray(fn(Q0, Q1), dtype=bool)
 
     def exact_nodes_and_edges(self, P: np.ndarray, Q0: np.ndarray, Q1: np.ndarray) -> tuple[np.ndarray, ...] | None:
         """``(point_valid, segment_valid, first_invalid)`` of points P and exact segments Q0 -> Q1 in one call, or
@@ -246,7 +243,7 @@ class _GenericValidity:
     def exact_first_collision(self, q0: np.ndarray, q1: np.ndarray) -> None:
         return None
 
-    def exact_first_collision_batch(self, Q0: np.ndarray, Q1: np.ndarray) -> None:
+    def exact_segments_free(self, Q0: np.ndarray, Q1: np.ndarray) -> None:
         return None
 
     def exact_nodes_and_edges(self, P: np.ndarray, Q0: np.ndarray, Q1: np.ndarray) -> None:

@@ -283,6 +283,27 @@ class PlanarChecker:
         enter[enter > leave] = np.inf
         return enter.min(axis=0)
 
+    def _pairs(self, Q0: Any, Q1: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Two (m, 2) float arrays of segment ends; ``InvalidRequest`` on a shape mismatch."""
+        A = np.asarray(Q0, dtype=float).reshape(-1, 2)
+        B = np.asarray(Q1, dtype=float).reshape(-1, 2)
+        if A.shape != B.shape:
+            raise InvalidRequest(f"Q0 and Q1 differ in shape: {A.shape} vs {B.shape}", field="Q1")
+        return A, B
+
+    def _entries_in_bounds(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """``segment_entries`` of A[i] -> B[i] with the bounds as an obstacle too (a segment leaving them is invalid
+        from where it leaves); ``InvalidRequest`` on NaN or Inf. Both ends inside the bounds (the common case,
+        which also proves them finite) cost one test."""
+        if not ((np.minimum(A, B) >= self._lower).all() and (np.maximum(A, B) <= self._upper).all()):
+            if not (np.isfinite(A).all() and np.isfinite(B).all()):
+                raise InvalidRequest("values must be finite (no NaN or Inf)", field="Q0")
+            t_hit = self.segment_entries(A, B)
+            for i in np.nonzero(~(self._in_bounds(A) & self._in_bounds(B)))[0].tolist():
+                t_hit[i] = min(t_hit[i], self._bounds_exit(A[i], B[i]))
+            return t_hit
+        return self.segment_entries(A, B)
+
     def first_collision_batch(self, Q0: Any, Q1: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact tests of the segments ``Q0[i] -> Q1[i]`` (m, 2) in one vectorised pass (counted as m motions).
 
@@ -290,16 +311,8 @@ class PlanarChecker:
         as ``first_collision`` row by row (``fraction`` 1.0 and ``first_invalid`` NaN for a valid segment).
         """
         t0 = time.perf_counter()
-        A = np.asarray(Q0, dtype=float).reshape(-1, 2)
-        B = np.asarray(Q1, dtype=float).reshape(-1, 2)
-        if A.shape != B.shape:
-            raise InvalidRequest(f"Q0 and Q1 differ in shape: {A.shape} vs {B.shape}", field="Q1")
-        if not (np.isfinite(A).all() and np.isfinite(B).all()):
-            raise InvalidRequest("values must be finite (no NaN or Inf)", field="Q0")
-        t_hit = self.segment_entries(A, B)
-        if not ((np.minimum(A, B) >= self._lower).all() and (np.maximum(A, B) <= self._upper).all()):
-            for i in np.nonzero(~(self._in_bounds(A) & self._in_bounds(B)))[0].tolist():
-                t_hit[i] = min(t_hit[i], self._bounds_exit(A[i], B[i]))
+        A, B = self._pairs(Q0, Q1)
+        t_hit = self._entries_in_bounds(A, B)
         c = self.counters
         c.motions += A.shape[0]
         valid = t_hit == math.inf
@@ -311,6 +324,17 @@ class PlanarChecker:
         c.time_s += time.perf_counter() - t0
         return valid, frac, hit
 
+    def segments_free(self, Q0: Any, Q1: Any) -> np.ndarray:
+        """(m,) bool: the closed segment ``Q0[i] -> Q1[i]`` is free and inside the bounds (``first_collision_batch``'s
+        verdicts without the entry points; counted as m motions)."""
+        t0 = time.perf_counter()
+        A, B = self._pairs(Q0, Q1)
+        free = self._entries_in_bounds(A, B) == math.inf
+        c = self.counters
+        c.motions += A.shape[0]
+        c.time_s += time.perf_counter() - t0
+        return free
+
     def check_points_and_segments(self, P: Any, Q0: Any, Q1: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``is_valid_batch(P)`` and ``first_collision_batch(Q0, Q1)`` in one vectorised pass (fewer numpy calls).
 
@@ -320,17 +344,8 @@ class PlanarChecker:
         """
         t0 = time.perf_counter()
         Pn = np.asarray(P, dtype=float).reshape(-1, 2)
-        A = np.asarray(Q0, dtype=float).reshape(-1, 2)
-        B = np.asarray(Q1, dtype=float).reshape(-1, 2)
-        if A.shape != B.shape:
-            raise InvalidRequest(f"Q0 and Q1 differ in shape: {A.shape} vs {B.shape}", field="Q1")
-        S0, S1 = np.concatenate([Pn, A]), np.concatenate([Pn, B])
-        if not (np.isfinite(S0).all() and np.isfinite(S1).all()):
-            raise InvalidRequest("values must be finite (no NaN or Inf)", field="Q0")
-        t_hit = self.segment_entries(S0, S1)
-        if not ((np.minimum(S0, S1) >= self._lower).all() and (np.maximum(S0, S1) <= self._upper).all()):
-            for i in np.nonzero(~(self._in_bounds(S0) & self._in_bounds(S1)))[0].tolist():
-                t_hit[i] = min(t_hit[i], self._bounds_exit(S0[i], S1[i]))
+        A, B = self._pairs(Q0, Q1)
+        t_hit = self._entries_in_bounds(np.concatenate([Pn, A]), np.concatenate([Pn, B]))
         p = Pn.shape[0]
         valid = t_hit == math.inf
         hit = np.full(A.shape, np.nan)

@@ -102,8 +102,18 @@ def test_batch_segment_and_point_tests_agree_with_the_scalar_ones():
     c.reset_counters()
     c.check_points_and_segments(A[:3], A[:5], B[:5])
     assert (c.counters.configs, c.counters.motions) == (3, 5)
-    with pytest.raises(InvalidRequest):
-        c.first_collision_batch([[0, float("nan")]], [[1, 1]])
+    np.testing.assert_array_equal(c.segments_free(A, B), valid)  # the same verdicts, no entry points
+    c.reset_counters()
+    c.segments_free(A[:7], B[:7])
+    assert c.counters.motions == 7
+    for fn in (c.first_collision_batch, c.segments_free):
+        for bad in ([[0, float("nan")]], [[0, float("inf")]], [[-float("inf"), 1]]):
+            with pytest.raises(InvalidRequest) as err:
+                fn(bad, [[1, 1]])
+            assert err.value.field == "Q0"
+        with pytest.raises(InvalidRequest) as err:
+            fn([[0, 1]], [[1, 1], [2, 2]])
+        assert err.value.field == "Q1"
 
 
 def _signed_distance(polys: list[np.ndarray], P: np.ndarray) -> np.ndarray:

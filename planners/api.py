@@ -382,7 +382,8 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
             return done("GOAL_IN_COLLISION", GOAL_IN_COLLISION, stages=stages, **extra)
         return done("PLANNING_FAILED", f"planner status {kind.name}", stages=stages, **extra)
 
-    P = path_array(ss.getSolutionPath(), ctx.nq)
+    # (a Lazy PRM keeps its path as an array: the same values as the OMPL path it added, without the conversion)
+    P = planner.last_path.copy() if isinstance(planner, LazyPRM) else path_array(ss.getSolutionPath(), ctx.nq)
     P[0], P[-1] = start, goal
 
     # ---- the resolution every segment is verified at: the planner's own claim, else the motion validator's

@@ -227,3 +227,36 @@ def test_a_long_lived_roadmap_fills_and_rebuilds_its_search_structures_without_a
             assert plain_path_ok(plain, np.asarray(res.path)), f"query {i}: returned path collides"
     assert len(cache._planners) == 1 and solved >= 14  # one roadmap answered them all
     assert rebuilds[0] >= 2 and merges[0] >= 5, (rebuilds, merges)  # both paths ran
+
+
+def test_a_lazy_prm_result_path_is_the_ompl_solution_path(monkeypatch):
+    """``plan()`` returns a Lazy PRM's own path array instead of converting OMPL's solution back: the two are the
+    same values (point2d and HP20D, warm queries included)."""
+    from ompl import geometric as og
+
+    from servoplan.planners import api
+    from servoplan.planners.bench import common as C
+    from servoplan.planners.ompl_bridge import path_array
+
+    solved = []
+    base = og.SimpleSetup
+
+    class Recording(base):
+        def solve(self, *args):
+            status = base.solve(self, *args)
+            solved.append(self)
+            return status
+
+    monkeypatch.setattr(api.og, "SimpleSetup", Recording)
+    arm = C.arm_problem_set("hp20d", 1, seed=0, families=("cluttered",))[0]
+    cache = RoadmapCache()
+    requests = [C.paper2d_problem().request("lazyprm", 5.0, seed=r) for r in range(3)]
+    requests += [arm.request("lazyprm", 5.0, 0, goal=arm.alt_goal), arm.request("lazyprm", 5.0, 0)]
+    for data in requests:
+        solved.clear()
+        req = PlanRequest.from_json(data)
+        res = plan(req, cache=None if req.planar else cache)
+        assert res.status == "SUCCESS", res.message
+        P = path_array(solved[0].getSolutionPath(), res.path.shape[1])
+        P[0], P[-1] = req.start, req.goal
+        assert np.array_equal(P, res.path)

@@ -295,14 +295,23 @@ class PlanarChecker:
         """``segment_entries`` of A[i] -> B[i] with the bounds as an obstacle too (a segment leaving them is invalid
         from where it leaves); ``InvalidRequest`` on NaN or Inf. Both ends inside the bounds (the common case,
         which also proves them finite) cost one test."""
-        if not ((np.minimum(A, B) >= self._lower).all() and (np.maximum(A, B) <= self._upper).all()):
-            if not (np.isfinite(A).all() and np.isfinite(B).all()):
-                raise InvalidRequest("values must be finite (no NaN or Inf)", field="Q0")
-            t_hit = self.segment_entries(A, B)
+        inside = bool((np.minimum(A, B) >= self._lower).all() and (np.maximum(A, B) <= self._upper).all())
+        if not inside and not (np.isfinite(A).all() and np.isfinite(B).all()):
+            raise InvalidRequest("values must be finite (no NaN or Inf)", field="Q0")
+        t_hit = self.segment_entries(A, B)
+        if not inside:
             for i in np.nonzero(~(self._in_bounds(A) & self._in_bounds(B)))[0].tolist():
                 t_hit[i] = min(t_hit[i], self._bounds_exit(A[i], B[i]))
-            return t_hit
-        return self.segment_entries(A, B)
+        return t_hit
+
+    @staticmethod
+    def _entry_points(A: np.ndarray, B: np.ndarray, t_hit: np.ndarray) -> np.ndarray:
+        """(m, 2): A[i] + t_hit[i] (B[i] - A[i]) where the segment collides (finite t), NaN where it is free."""
+        hit = np.full(A.shape, np.nan)
+        bad = np.nonzero(t_hit != math.inf)[0]
+        if bad.size:
+            hit[bad] = A[bad] + t_hit[bad][:, None] * (B[bad] - A[bad])
+        return hit
 
     def first_collision_batch(self, Q0: Any, Q1: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact tests of the segments ``Q0[i] -> Q1[i]`` (m, 2) in one vectorised pass (counted as m motions).
@@ -317,10 +326,7 @@ class PlanarChecker:
         c.motions += A.shape[0]
         valid = t_hit == math.inf
         frac = np.where(valid, 1.0, t_hit)
-        hit = np.full(A.shape, np.nan)
-        bad = ~valid
-        if bad.any():
-            hit[bad] = A[bad] + t_hit[bad][:, None] * (B[bad] - A[bad])
+        hit = self._entry_points(A, B, t_hit)
         c.time_s += time.perf_counter() - t0
         return valid, frac, hit
 
@@ -348,10 +354,7 @@ class PlanarChecker:
         t_hit = self._entries_in_bounds(np.concatenate([Pn, A]), np.concatenate([Pn, B]))
         p = Pn.shape[0]
         valid = t_hit == math.inf
-        hit = np.full(A.shape, np.nan)
-        bad = np.nonzero(~valid[p:])[0]
-        if bad.size:
-            hit[bad] = A[bad] + t_hit[p + bad][:, None] * (B[bad] - A[bad])
+        hit = self._entry_points(A, B, t_hit[p:])
         c = self.counters
         c.configs += p
         c.motions += A.shape[0]

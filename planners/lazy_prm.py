@@ -337,6 +337,14 @@ def _sq_dists(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return D
 
 
+def _run_heads(a: np.ndarray) -> np.ndarray:
+    """(n,) bool: True where a sorted, non-empty ``a`` starts a run of equal values."""
+    head = np.empty(a.size, dtype=bool)
+    head[0] = True
+    np.not_equal(a[1:], a[:-1], out=head[1:])
+    return head
+
+
 def _cover(c0: np.ndarray, c1: np.ndarray, size: int) -> np.ndarray:
     """(size,) bool: the union of the index ranges [c0[i], c1[i]]."""
     d = np.bincount(c0, minlength=size + 1) - np.bincount(c1 + 1, minlength=size + 1)
@@ -520,10 +528,7 @@ class _Graph:
             return self._add_edge(int(A.reshape(-1)[0]), int(B.reshape(-1)[0]), state)
         keys = np.sort(np.minimum(A, B) * (1 << 31) + np.maximum(A, B))
         if keys.size > 1:  # without duplicates (np.unique hashes: ~8x slower than this on int64 keys)
-            first = np.empty(keys.size, dtype=bool)
-            first[0] = True
-            np.not_equal(keys[1:], keys[:-1], out=first[1:])
-            keys = keys[first]
+            keys = keys[_run_heads(keys)]
         lo, hi = keys >> 31, keys & ((1 << 31) - 1)
         if len(self.keys):
             fresh = self.keys.fresh(keys)
@@ -714,10 +719,7 @@ class _SearchMatrix:
         cols = np.concatenate([g.eb[ne0:ne], g.ea[ne0:ne]])
         order = np.argsort(rows, kind="stable")
         r = rows[order]
-        head = np.empty(r.size, dtype=bool)
-        head[0] = True
-        np.not_equal(r[1:], r[:-1], out=head[1:])
-        first = np.maximum.accumulate(np.where(head, np.arange(r.size), 0))
+        first = np.maximum.accumulate(np.where(_run_heads(r), np.arange(r.size), 0))  # each run's first index
         pos = self.indptr[r] + self.fill[r] + (np.arange(r.size) - first)  # after the row's used entries
         if (pos >= self.indptr[r + 1]).any():
             return False

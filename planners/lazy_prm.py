@@ -167,9 +167,10 @@ class LazyPRMOptions:
         no grazing contact that a 0.01 discretisation can step over.
     variable_step : use f_ss(n); ``False`` checks every edge at ``min_step`` at once (Bohlin-Kavraki). Default True.
     final_min_step_check : re-check the accepted path at ``certify_step`` before returning it. Default True.
-    swept_certify : run that final check with padded-geometry interval tests (``servoplan.robot.swept``): one
-        test clears a whole stretch of an edge continuously, the exact ``certify_step`` points are tested only
-        where the padding touches something. Same guarantee on the fine grid, far fewer checks. Default True
+    swept_certify : run that final check with padded-clearance interval tests (``servoplan.robot.swept``): one
+        test, with every pair's safety distance set to what the stretch's motion could take off it, clears a
+        whole stretch of an edge continuously; the exact ``certify_step`` points are tested only where some pair
+        is closer than that. Same guarantee on the fine grid, far fewer checks. Default True
         (ignored by checkers without a padded tester, e.g. point2d's exact segments).
     exact_neighbourhood : with an exact vectorised segment test (point2d), also test the unverified edges within
         this many hops of a candidate's nodes in the same call as the candidate's own (fewer search-and-check
@@ -787,7 +788,7 @@ class LazyPRM(ob.Planner):
         self._h_cache: tuple[int, int, int, list[float]] | None = None
         self._searches = 0
         self._last_dist: np.ndarray | None = None  # cost from the start of every node in the last search
-        self._swept_tester: Any = False  # the checker's padded-geometry tester, looked up on first use
+        self._swept_tester: Any = False  # the checker's padded-clearance tester, looked up on first use
         #: exact segment tests replace the sampled ones during the search (see ``_candidate_exact``)
         self._exact_search = bool(self._validity.exact and o.final_min_step_check
                                   and getattr(self._validity, "exact_segments_free", None) is not None)
@@ -1171,10 +1172,11 @@ class LazyPRM(ob.Planner):
         return self._swept_tester
 
     def _certify_swept(self, e: int, forward: bool, ptc: Any, sw: Any) -> tuple[bool, np.ndarray | None, bool]:
-        """Verify edge ``e`` at ``certify_step`` with padded-geometry interval tests (``servoplan.robot.swept``).
+        """Verify edge ``e`` at ``certify_step`` with padded-clearance interval tests (``servoplan.robot.swept``).
 
-        The unverified fine points are cut into cells; one padded test at a cell's middle clears the whole cell
-        (continuously) when it passes. Cells that fail at the coarse padding are cut finer for the next level; the
+        The unverified fine points are cut into cells; one padded test at a cell's middle (every collision pair at
+        least as far apart as the cell's motion can bring it closer) clears the whole cell, continuously, when it
+        passes. Cells that fail at the coarse level are cut finer for the next level; the
         fine points of cells that fail at every level get the exact test, walking in the path's direction (the
         first colliding one is the seed). Same verdict on the fine grid as ``_check_edge`` at ``certify_step``
         would give when the edge is valid there; an edge free on the grid whose padded cells all fail costs at
@@ -1208,7 +1210,7 @@ class LazyPRM(ob.Planner):
             first = np.cumsum(count) - count
             c0 = np.repeat(r0, count) + (m + 1) * (np.arange(count.sum()) - np.repeat(first, count))
             c1 = np.minimum(c0 + m, np.repeat(r1, count))
-            free = sw.free(level, a + ((c0 + c1) / (2 * N))[:, None] * D)
+            free = sw.free(level, a + ((c0 + c1) / (2 * N))[:, None] * D, D)
             mask |= _cover(c0[free], c1[free], N + 1)
             r0, r1 = c0[~free], c1[~free]
         if r0.size:

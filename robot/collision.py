@@ -729,12 +729,15 @@ class CollisionChecker:
         return ok
 
     def swept_certifier(self) -> Any:
-        """The padded-geometry interval tester of this checker (``servoplan.robot.swept.SweptCertifier``), built on
-        first use; ``None`` when the robot has a joint it does not handle or the base collides."""
+        """The padded-clearance interval tester of this checker (``servoplan.robot.swept.SweptCertifier``: the same
+        geometry, pairs and broad phase), built on first use; ``None`` when the robot has a joint it does not handle
+        or the base collides."""
         if self._swept is False:
             from servoplan.robot.swept import SweptCertifier
 
-            self._swept = None if self._blocked else SweptCertifier.build(self._model, self._gmodel, self.counters)
+            manager = MANAGERS.get(self.manager_name) if self.options.broad_phase else None
+            self._swept = None if self._blocked else SweptCertifier.build(self._model, self._gmodel, self.counters,
+                                                                          manager=manager)
         return self._swept
 
     def clearance(self, q: Any) -> float:

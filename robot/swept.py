@@ -1,27 +1,28 @@
-"""Certified motion checks with padded geometry: one padded collision test clears a whole stretch of a segment.
+"""Certified motion checks with padded clearances: one collision test clears a whole stretch of a segment.
 
 Why: a path certified point by point at 0.002 rad costs one collision check per 0.002 rad of its max-norm
-length (thousands on an arm path). A padded test at one configuration clears a whole interval around it.
+length (thousands on an arm path). One test at a configuration with a safety distance clears a whole interval
+around it.
 
 The bound (revolute and prismatic joints with one coordinate each). A point of robot geometry k lies within
-``lever[k, j]`` of joint j's axis in every configuration (``servoplan.robot.proxy.point_lever`` of the shape's
+``lever[k, j]`` of joint j's axis in every configuration (``servoplan.robot.proxy.point_lever`` of a piece's
 centre — the lengths of the joint placements between j and k's joint, prismatic travel included, the exact
-distance to the axis of k's own joint — plus the shape's extent around its centre). Moving from q to q + d
-therefore moves every point of k by at most ``lever[k] @ |d|`` (a rotation by θ moves a point at distance ρ from
-the axis by 2 ρ sin(θ/2) <= ρ |θ|; prismatic joints have lever 1; the triangle inequality adds the joints up). So if
-geometry k, grown by ``pad_k >= lever[k] @ |d|`` for every d of an interval of the motion, is collision-free at
-the interval's middle configuration, k is free along the whole interval (continuously, not just at grid points);
-for a self pair both bodies are grown, which covers their relative motion.
+distance to the axis of k's own joint — plus the piece's extent around its centre; long capsules and meshes are
+cut into pieces along their axis so that the part near the joint gets its own smaller bound, and a geometry's row
+is the largest of its pieces'). Moving from q to q + d therefore moves every point of k by at most
+``lever[k] @ |d|`` (a rotation by θ moves a point at distance ρ from the axis by 2 ρ sin(θ/2) <= ρ |θ|;
+prismatic joints have lever 1; the triangle inequality adds the joints up). A collision pair's distance changes
+by at most ``pair_lever[p] @ |d|``: the sum of its two bodies' rows, where for a robot-robot pair the joints that
+are common ancestors of both are left out (moving them moves both bodies rigidly).
 
-Padded models. Level l grows each moving geometry k by ``pad_k = c_l * Lambda_k`` (``Lambda_k`` = the sum of
-``lever[k]``); on a segment with direction D an interval of half-width tau (fraction of the segment) then
-qualifies when ``tau * lever[k] @ |D| <= c_l * Lambda_k`` for every k, i.e. ``tau <= c_l / spread(D)`` with
-``spread(D) = max_k lever[k] @ |D| / Lambda_k`` (<= the max-norm length of D; smaller when the motion is in the
-wrist). Grown shapes: sphere and capsule radius + pad, box and cylinder extents + 2 pad (they contain the shape's
-Minkowski sum with a ball of radius pad); a mesh is first replaced by enclosing capsules or boxes (whichever has
-the smaller volume) of slabs along its principal axis, a long capsule by shorter ones, each piece with its own
-lever, then grown the same way. Obstacles, the floor and world-fixed
-robot geometry are not grown (they do not move). Same collision pairs as the checker.
+The test. On a segment q0 -> q0 + D, an interval of half-width h (fraction of the segment) around its middle
+configuration is free — continuously, not only at grid points — when every pair p is at least
+``h * pair_lever[p] @ |D|`` apart there. That is one ordinary collision test of the checker's own geometry in
+which each pair's ``security_margin`` (coal: a pair closer than its margin counts as colliding) is set to that
+distance (plus ``MARGIN_EPS``). The margins follow the segment's direction: a pair that the segment's joints
+hardly move gets a small one. Level l's intervals have the max-norm half-width ``HALF_WIDTHS[l]`` (rad):
+``h = HALF_WIDTHS[l] / max|D|``. Obstacles, the floor and world-fixed robot geometry do not move (their rows are
+zero). The margins live in a per-thread copy of the checker's collision data (the checker itself is shared).
 
 Conventions: radians, metres; configurations (nq,), batches (n, nq).
 """
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 import time
 from typing import Any
 
@@ -39,10 +41,10 @@ import pinocchio as pin
 
 from servoplan.robot.proxy import point_lever
 
-#: interval half-widths c_l (rad of max-norm motion, before the per-segment ``spread`` scaling), coarse to fine
-HALF_WIDTHS = (0.02, 0.005)
-#: extra pad (m) on every grown shape: floating-point slack of the placement computations
-PAD_EPS = 1e-6
+#: interval half-widths (rad of max-norm motion), coarse to fine
+HALF_WIDTHS = (0.04, 0.01)
+#: extra margin (m) on every pair: floating-point slack of the placement and GJK computations
+MARGIN_EPS = 1e-5
 #: meshes and capsules longer than this (m) are cut into pieces of about this length, at most ``MAX_PIECES``
 PIECE_LENGTH = 0.15
 MAX_PIECES = 4
@@ -108,19 +110,6 @@ def _extent(geom: coal.CollisionGeometry) -> float | None:
     return None
 
 
-def _grown(geom: coal.CollisionGeometry, pad: float) -> coal.CollisionGeometry:
-    """``geom`` grown so that it contains its Minkowski sum with a ball of radius ``pad``."""
-    if isinstance(geom, coal.Sphere):
-        return coal.Sphere(geom.radius + pad)
-    if isinstance(geom, coal.Capsule):
-        return coal.Capsule(geom.radius + pad, 2 * geom.halfLength)
-    if isinstance(geom, coal.Cylinder):
-        return coal.Cylinder(geom.radius + pad, 2 * (geom.halfLength + pad))
-    if isinstance(geom, coal.Box):
-        return coal.Box(*[float(2 * (h + pad)) for h in geom.halfSide])
-    raise TypeError(f"cannot grow {type(geom).__name__}")
-
-
 def mesh_pieces(vertices: np.ndarray, triangles: np.ndarray, piece_length: float = PIECE_LENGTH,
                 max_pieces: int = MAX_PIECES) -> list[tuple[coal.CollisionGeometry, pin.SE3]]:
     """Enclosing shapes of a mesh cut into slabs along its principal axis (their union contains the mesh).
@@ -158,16 +147,14 @@ def mesh_pieces(vertices: np.ndarray, triangles: np.ndarray, piece_length: float
     return out
 
 
-def _pieces(g: pin.GeometryObject, split: bool = True) -> list[tuple[coal.CollisionGeometry, pin.SE3]]:
-    """Primitive pieces (shape, placement in the geometry's frame) whose union contains ``g``'s geometry (one
-    enclosing piece when ``split`` is false)."""
+def _pieces(g: pin.GeometryObject) -> list[tuple[coal.CollisionGeometry, pin.SE3]]:
+    """Primitive pieces (shape, placement in the geometry's frame) whose union contains ``g``'s geometry: a mesh's
+    slabs (``mesh_pieces``), a long capsule's shorter capsules, any other shape itself."""
     geom = g.geometry
     if isinstance(geom, coal.BVHModelBase):
-        if not split:
-            return [enclosing_shape(np.asarray(geom.vertices()))]
         T = np.array([[geom.tri_indices(i)[k] for k in range(3)] for i in range(geom.num_tris)], dtype=np.int64)
         return mesh_pieces(np.asarray(geom.vertices()), T)
-    if split and isinstance(geom, coal.Capsule) and 2 * geom.halfLength > PIECE_LENGTH:
+    if isinstance(geom, coal.Capsule) and 2 * geom.halfLength > PIECE_LENGTH:
         k = int(min(MAX_PIECES, math.ceil(2 * geom.halfLength / PIECE_LENGTH)))
         h = geom.halfLength / k  # k capsules of half-length h end to end: exactly the original's union
         return [(coal.Capsule(geom.radius, 2 * h), pin.SE3(np.eye(3), np.array([0.0, 0.0, -geom.halfLength
@@ -177,58 +164,34 @@ def _pieces(g: pin.GeometryObject, split: bool = True) -> list[tuple[coal.Collis
 
 
 class SweptCertifier:
-    """Padded-geometry interval tests for one ``CollisionChecker`` (same robot, scene and pairs).
+    """Padded-clearance interval tests for one ``CollisionChecker`` (same robot, scene, pairs and broad phase).
 
     Build with ``SweptCertifier.build(model, geometry_model, counters)`` (``None`` when the robot has a joint other
-    than 1-dof revolute or prismatic). ``free(level, Q)`` tests configurations with the level's padded model;
-    ``max_half_width(level, direction)`` is the largest half-width (fraction of the segment) of an interval that
-    one test of that level certifies.
-
-    For the obstacle pairs each moving geometry is replaced by primitive pieces (``_pieces``: long capsules and
-    meshes are cut along their axis), each grown by its own lever. A self pair is tested between dedicated
-    copies of its two bodies (one enclosing shape each), each grown only for the joints between it and the
-    pair's common ancestor (moving a common joint moves both rigidly: their distance does not change), so bodies
-    that sit close together (a wrist and its flange) are not grown into each other by the whole arm's lever.
+    than 1-dof revolute or prismatic). ``free(level, Q, direction)`` tests configurations of a segment with that
+    direction at the level's margins; ``max_half_width(level, direction)`` is the half-width (fraction of the
+    segment) of the interval around each of them that a pass certifies.
     """
 
-    def __init__(self, model: pin.Model, gmodel: pin.GeometryModel, items: list[tuple[int, Any, pin.SE3, np.ndarray]],
-                 pairs: list[tuple[int, int]], counters: Any, half_widths: tuple[float, ...] = HALF_WIDTHS,
-                 body_lever: dict[int, np.ndarray] | None = None) -> None:
-        #: geometry index (in the checker's model) -> the lever row bounding every piece of it (moving geometry)
-        self.body_lever = dict(body_lever or {})
-        #: (geometry index, lever row used to grow it) of every body of the padded models, and their pairs
-        self.items = [(i, row.copy()) for i, _, _, row in items]
-        self.pairs = list(pairs)
+    def __init__(self, model: pin.Model, gmodel: pin.GeometryModel, body_lever: dict[int, np.ndarray],
+                 pair_lever: np.ndarray, counters: Any, half_widths: tuple[float, ...] = HALF_WIDTHS,
+                 manager: str | None = "BroadPhaseManager_NaiveCollisionManager") -> None:
+        #: geometry index -> the lever row bounding every point of that moving geometry (m/rad; m/m prismatic)
+        self.body_lever = dict(body_lever)
+        #: (pairs, nq): how fast each collision pair's distance can change with each joint
+        self.pair_lever = np.asarray(pair_lever, dtype=float).reshape(-1, model.nq)
         self.half_widths = tuple(float(c) for c in half_widths)
-        rows = np.array([row for *_, row in items]) if items else np.zeros((0, model.nq))
-        lam = rows.sum(axis=1)
-        use = lam > 0
-        self._rows, self._lam = rows[use], lam[use]
+        self._model, self._gmodel, self._manager = model, gmodel, manager
         self._counters = counters
-        # (collision test, and every object it points into: the manager does not keep them alive)
-        self._models: list[tuple[Any, ...]] = []
-        objs = list(gmodel.geometryObjects)
-        for c in self.half_widths:
-            gm = pin.GeometryModel()
-            for i, shape, local, row in items:
-                g = objs[i]
-                g2 = pin.GeometryObject(g)
-                if row.any():
-                    g2.geometry = _grown(shape, c * float(row.sum()) + PAD_EPS)
-                    g2.placement = g.placement * local
-                gm.addGeometryObject(g2)
-            for a, b in pairs:
-                gm.addCollisionPair(pin.CollisionPair(a, b))
-            gdata = gm.createData()
-            data = model.createData()
-            manager = pin.BroadPhaseManager_NaiveCollisionManager(model, gm, gdata)
-            self._models.append((functools.partial(pin.computeCollisions, model, data, manager), manager, gm, gdata,
-                                 data))
+        self._local = threading.local()
 
     @classmethod
     def build(cls, model: pin.Model, gmodel: pin.GeometryModel, counters: Any,
-              half_widths: tuple[float, ...] = HALF_WIDTHS) -> SweptCertifier | None:
-        """The certifier for a checker's geometry model, or ``None`` if its joints are not all 1-dof."""
+              half_widths: tuple[float, ...] = HALF_WIDTHS,
+              manager: str | None = "BroadPhaseManager_NaiveCollisionManager") -> SweptCertifier | None:
+        """The certifier for a checker's geometry model, or ``None`` if its joints are not all 1-dof.
+
+        ``manager``: the Pinocchio broad-phase class the checker uses (``None``: every pair tested directly).
+        """
         if model.nq != model.nv or model.nq != model.njoints - 1:
             return None
         for j in range(1, model.njoints):
@@ -236,92 +199,79 @@ class SweptCertifier:
             if not (short.startswith("JointModelR") or short.startswith("JointModelP")) or "RUB" in short:
                 return None
         objs = list(gmodel.geometryObjects)
-        zero = np.zeros(model.nq)
-        # per geometry: (shape, placement in the geometry frame, full lever row) of each piece, for the obstacle
-        # pairs; one enclosing shape per body for the self pairs (they rarely touch: fewer, bigger bodies suffice)
-        pieces: dict[int, list[tuple[Any, pin.SE3, np.ndarray]]] = {}
-        whole: dict[int, list[tuple[Any, pin.SE3, np.ndarray]]] = {}
+        nq = model.nq
         body_lever: dict[int, np.ndarray] = {}
-
-        def lever(g: pin.GeometryObject, shape: Any, local: pin.SE3) -> np.ndarray | None:
-            ext = _extent(shape)
-            if ext is None:
-                return None
-            # the shape's centre's bound, plus its extent for every joint that carries it (a point within ext of
-            # the centre is at most ext farther from any axis; the centre itself may sit on its joint's axis)
-            row = point_lever(model, int(g.parentJoint), (g.placement * local).translation)
-            carried = np.zeros(model.nq, dtype=bool)
-            carried[[model.joints[j].idx_q for j in _chain(model, int(g.parentJoint))]] = True
-            row = row + ext * carried
-            return row if np.all(np.isfinite(row)) else None
-
         for i, g in enumerate(objs):
             if g.parentJoint == 0:
-                pieces[i] = whole[i] = [(g.geometry, pin.SE3.Identity(), zero)]
                 continue
-            for target, split in ((pieces, True), (whole, False)):
-                parts = []
-                for shape, local in _pieces(g, split):
-                    row = lever(g, shape, local)
-                    if row is None:
-                        return None
-                    parts.append((shape, local, row))
-                target[i] = parts
-            body_lever[i] = np.max([row for *_, row in pieces[i] + whole[i]], axis=0)
-        items: list[tuple[int, Any, pin.SE3, np.ndarray]] = []
-        slot: dict[tuple[int, int, bool, bytes], int] = {}
-
-        def item(i: int, k: int, split: bool, row: np.ndarray) -> int:
-            key = (i, k, split, row.tobytes())
-            if key not in slot:
-                shape, local, _ = (pieces if split else whole)[i][k]
-                slot[key] = len(items)
-                items.append((i, shape, local, row))
-            return slot[key]
-
-        pairs = []
+            carried = np.zeros(nq, dtype=bool)
+            carried[[model.joints[j].idx_q for j in _chain(model, int(g.parentJoint))]] = True
+            rows = []
+            for shape, local in _pieces(g):
+                ext = _extent(shape)
+                if ext is None:
+                    return None
+                # the piece's centre's bound, plus its extent for every joint that carries it (a point within ext
+                # of the centre is at most ext farther from any axis; the centre itself may sit on its joint's axis)
+                rows.append(point_lever(model, int(g.parentJoint), (g.placement * local).translation) + ext * carried)
+            row = np.max(rows, axis=0)
+            if not np.all(np.isfinite(row)):
+                return None
+            body_lever[i] = row
+        zero = np.zeros(nq)
+        pair_rows = []
         for p in gmodel.collisionPairs:
             a, b = int(p.first), int(p.second)
-            ga, gb = objs[a], objs[b]
-            common: set[int] = set()
-            split = not (ga.parentJoint != 0 and gb.parentJoint != 0)
-            if not split:  # a self pair: only the joints below the common ancestor
-                common = set(_chain(model, int(ga.parentJoint))) & set(_chain(model, int(gb.parentJoint)))
-            idx = [model.joints[j].idx_q for j in common]
-            src = pieces if split else whole
-            for ka, (_, _, ra) in enumerate(src[a]):
-                ra = ra.copy()
+            ra, rb = body_lever.get(a, zero).copy(), body_lever.get(b, zero).copy()
+            if objs[a].parentJoint != 0 and objs[b].parentJoint != 0:  # a self pair: not its common joints
+                common = set(_chain(model, int(objs[a].parentJoint))) & set(_chain(model, int(objs[b].parentJoint)))
+                idx = [model.joints[j].idx_q for j in common]
                 ra[idx] = 0.0
-                for kb, (_, _, rb) in enumerate(src[b]):
-                    rb = rb.copy()
-                    rb[idx] = 0.0
-                    pairs.append((item(a, ka, split, ra), item(b, kb, split, rb)))
-        return cls(model, gmodel, items, pairs, counters, half_widths, body_lever=body_lever)
+                rb[idx] = 0.0
+            pair_rows.append(ra + rb)
+        return cls(model, gmodel, body_lever, np.array(pair_rows), counters, half_widths, manager)
 
-    @property
-    def lever(self) -> np.ndarray:
-        """(grown bodies, nq): each grown body's per-joint displacement bound (m/rad; m/m for prismatic joints)."""
-        return self._rows.copy()
-
-    def spread(self, direction: np.ndarray) -> float:
-        """``max_k lever[k] @ |D| / Lambda_k`` for a segment direction D (rad; at most its max-norm length)."""
-        if self._rows.shape[0] == 0:
-            return 0.0
-        return float(np.max(self._rows @ np.abs(direction) / self._lam))
+    def _slot(self) -> tuple[Any, list[Any]]:
+        """This thread's (collision test, pair requests): its own data, so its margins are its own."""
+        slot = getattr(self._local, "slot", None)
+        if slot is None:
+            model, gm = self._model, self._gmodel
+            data, gdata = model.createData(), gm.createData()
+            for req in gdata.collisionRequests:  # history-free GJK, as the checker's own requests
+                req.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
+            if self._manager is None:
+                cc = functools.partial(pin.computeCollisions, model, data, gm, gdata)
+                keep: tuple[Any, ...] = (data, gdata)
+            else:
+                mgr = getattr(pin, self._manager)(model, gm, gdata)
+                cc = functools.partial(pin.computeCollisions, model, data, mgr)
+                keep = (data, gdata, mgr)
+            slot = self._local.slot = (cc, list(gdata.collisionRequests), keep)
+        return slot[0], slot[1]
 
     def max_half_width(self, level: int, direction: np.ndarray) -> float:
-        """Largest half-width (fraction of the segment q0 -> q0 + direction) of an interval that level certifies."""
-        s = self.spread(direction)
-        return math.inf if s <= 0 else self.half_widths[level] / s
+        """Half-width (fraction of the segment q0 -> q0 + direction) of the interval a pass at ``level`` certifies."""
+        n = float(np.max(np.abs(direction))) if direction.size else 0.0
+        return math.inf if n <= 0 else self.half_widths[level] / n
 
-    def free(self, level: int, Q: np.ndarray) -> np.ndarray:
-        """(n,) bool: the level's padded model is collision-free at each row of Q (in-limits rows assumed).
+    def margins(self, level: int, direction: np.ndarray) -> np.ndarray:
+        """(pairs,) the safety distances of ``level`` on a segment with ``direction`` (m)."""
+        h = self.max_half_width(level, direction)
+        if math.isinf(h):
+            return np.full(self.pair_lever.shape[0], MARGIN_EPS)
+        return h * (self.pair_lever @ np.abs(direction)) + MARGIN_EPS
+
+    def free(self, level: int, Q: np.ndarray, direction: np.ndarray) -> np.ndarray:
+        """(n,) bool: each row of Q (in-limits rows assumed) is clear of collision by the level's margins for a
+        segment with ``direction``, i.e. the interval of ``max_half_width(level, direction)`` around it is free.
 
         Each test counts as one configuration check in the checker's counters, and its time goes into their
         ``time_s`` like any other check's.
         """
         t0 = time.perf_counter()
-        cc = self._models[level][0]
+        cc, requests = self._slot()
+        for req, m in zip(requests, self.margins(level, direction).tolist(), strict=True):
+            req.security_margin = m
         n = Q.shape[0]
         out = np.fromiter((not cc(q, True) for q in Q), dtype=bool, count=n)
         c = self._counters

@@ -1,4 +1,5 @@
-"""The padded-geometry certificate: the displacement bound holds and a padded pass means a free interval."""
+"""The padded-clearance certificate: the displacement bounds hold, the margins reach the broad phase, and a padded
+pass means a free interval."""
 
 from __future__ import annotations
 
@@ -50,13 +51,6 @@ def _world_points(robot, q: np.ndarray) -> dict[int, np.ndarray]:
     return out
 
 
-def _pair_distances(robot, q: np.ndarray) -> np.ndarray:
-    model, gm = robot.model, robot.collision_model
-    data, gd = model.createData(), gm.createData()
-    pin.computeDistances(model, data, gm, gd, q)
-    return np.array([r.min_distance for r in gd.distanceResults])
-
-
 @pytest.mark.parametrize("name", ["hp20d", "ur5", "panda"])
 def test_displacement_never_exceeds_the_lever_bound(name):
     robot = load_robot(name)
@@ -77,25 +71,115 @@ def test_displacement_never_exceeds_the_lever_bound(name):
     assert worst > 0.3  # the bound is not vacuous: some motions come close to it
 
 
+def _scene_near_arm() -> Scene:
+    obstacles = [Obstacle(name=f"b{i}", shape="box", size=[0.3, 0.3, 0.3], pose=Pose(xyz=xyz))
+                 for i, xyz in enumerate([[0.9, 0.4, 0.9], [0.6, -0.6, 1.3], [1.1, 0.0, 0.3], [-0.5, 0.8, 1.0]])]
+    return Scene(obstacles=obstacles)
+
+
+def _checker_distances(checker: CollisionChecker, q: np.ndarray) -> np.ndarray:
+    model, gm = checker.robot.model, checker.geometry_model
+    data, gd = model.createData(), gm.createData()
+    pin.computeDistances(model, data, gm, gd, q)
+    return np.array([r.min_distance for r in gd.distanceResults])
+
+
 @pytest.mark.parametrize("name", ["hp20d", "panda", "ur5"])
-def test_self_pair_distance_changes_by_at_most_the_pair_bound(name):
-    """A self pair's pieces are grown for the joints below their common ancestor only: check that this bounds the
-    change of the pair's distance (the robot's own pairs come first in the checker's model, in the same order)."""
+def test_every_pair_distance_changes_by_at_most_its_pair_bound(name):
+    """Self pairs leave out their common joints, obstacle pairs carry their body's whole row: both must bound how
+    fast the pair's distance changes (the certificate's whole argument)."""
     robot = load_robot(name)
-    sw = CollisionChecker(robot, Scene()).swept_certifier()
-    gm = robot.collision_model
-    rows: dict[tuple[int, int], list[np.ndarray]] = {}
-    for x, y in sw.pairs:
-        (ia, ra), (ib, rb) = sw.items[x], sw.items[y]
-        rows.setdefault((ia, ib), []).append(ra + rb)
+    scene = _scene_near_arm() if name == "hp20d" else Scene(obstacles=[
+        o.model_copy(update={"pose": Pose(xyz=[0.5 * v for v in o.pose.xyz])}) for o in _scene_near_arm().obstacles])
+    checker = CollisionChecker(robot, scene)
+    sw = checker.swept_certifier()
+    assert sw.pair_lever.shape == (len(checker.geometry_model.collisionPairs), robot.nq)
     rng = np.random.default_rng(5)
-    for _ in range(100):
+    worst = 0.0
+    for _ in range(60):
         q = robot.random_configurations(rng, 1)[0]
-        d = rng.uniform(-0.2, 0.2, size=robot.nq)
-        change = np.abs(_pair_distances(robot, q + d) - _pair_distances(robot, q))
-        for k, p in enumerate(gm.collisionPairs):
-            bound = max(float(row @ np.abs(d)) for row in rows[(p.first, p.second)])
-            assert change[k] <= bound + 1e-9
+        d = rng.uniform(-0.2, 0.2, size=robot.nq) * (rng.random(robot.nq) < 0.7)
+        change = np.abs(_checker_distances(checker, q + d) - _checker_distances(checker, q))
+        bound = sw.pair_lever @ np.abs(d)
+        assert np.all(change <= bound + 1e-6)  # (GJK on meshes: ~1e-7 m of noise; MARGIN_EPS covers it)
+        live = bound > 1e-9
+        worst = max(worst, float(np.max(change[live] / bound[live])))
+    assert worst > 0.3  # the bound is not vacuous
+
+
+def test_margins_follow_the_segment_direction():
+    """A motion of the last joint alone gives the pairs of bodies it does not move only the floating-point slack."""
+    from servoplan.robot.swept import MARGIN_EPS
+
+    robot = load_robot("hp20d")
+    checker = CollisionChecker(robot, _scene_near_arm())
+    sw = checker.swept_certifier()
+    D = np.zeros(robot.nq)
+    D[-1] = 0.5
+    m = sw.margins(0, D)
+    moved = sw.pair_lever[:, -1] > 0
+    assert moved.any() and (~moved).any()
+    assert np.allclose(m[~moved], MARGIN_EPS)
+    assert np.all(m[moved] > MARGIN_EPS)
+    # the half-width is the level's max-norm half-width: margins scale with the pair's own lever
+    h = sw.max_half_width(0, D)
+    assert h == pytest.approx(sw.half_widths[0] / 0.5)
+    assert np.allclose(m[moved], h * 0.5 * sw.pair_lever[moved, -1] + MARGIN_EPS)
+
+
+@pytest.mark.parametrize("manager", ["naive", "ssap", "none"])
+def test_changed_margins_are_honoured_by_the_broad_phase(manager):
+    """The margins change on every call, after the broad phase was built: its verdicts must equal pair-by-pair
+    tests with the same margins (a broad phase that culled by the bare shapes would miss near pairs)."""
+    robot = load_robot("ur5")
+    scene = Scene(obstacles=[o.model_copy(update={"pose": Pose(xyz=[0.5 * v for v in o.pose.xyz])})
+                             for o in _scene_near_arm().obstacles])
+    opts = CollisionOptions(broad_phase=False) if manager == "none" else CollisionOptions(manager=manager)
+    checker = CollisionChecker(robot, scene, opts)
+    sw = checker.swept_certifier()
+    model, gm = robot.model, checker.geometry_model
+    data, gd = model.createData(), gm.createData()
+    rng = np.random.default_rng(4)
+    outcomes = set()
+    for _ in range(120):
+        q = robot.random_configurations(rng, 1)[0]
+        D = rng.uniform(-1.0, 1.0, size=robot.nq)
+        level = int(rng.integers(len(sw.half_widths)))
+        got = bool(sw.free(level, q[None, :], D)[0])
+        pin.computeDistances(model, data, gm, gd, q)
+        dist = np.array([r.min_distance for r in gd.distanceResults])
+        m = sw.margins(level, D)
+        assert got == bool(np.all(dist >= m - 1e-7)) or np.min(np.abs(dist - m)) < 1e-5
+        outcomes.add(got)
+    assert outcomes == {True, False}
+
+
+def test_threads_keep_their_own_margins():
+    """Worker threads share a checker: each must test with the margins of its own segment."""
+    import threading
+
+    robot = load_robot("hp20d")
+    checker = CollisionChecker(robot, paper_workspace())
+    sw = checker.swept_certifier()
+    rng = np.random.default_rng(6)
+    Q = robot.random_configurations(rng, 300)
+    Q = Q[checker.is_valid_batch(Q)]
+    Ds = [rng.uniform(-2.0, 2.0, size=robot.nq) for _ in range(2)]
+    serial = [sw.free(0, Q, D) for D in Ds]
+    assert not np.array_equal(serial[0], serial[1])
+    got: dict[int, list[np.ndarray]] = {0: [], 1: []}
+
+    def work(i: int) -> None:
+        for _ in range(20):
+            got[i].append(sw.free(0, Q, Ds[i]))
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for i in range(2):
+        assert all(np.array_equal(r, serial[i]) for r in got[i])
 
 
 def test_mesh_pieces_contain_every_surface_point():
@@ -143,12 +227,6 @@ def test_enclosing_shape_contains_every_vertex():
             assert np.all(np.abs(local) <= shape.halfSide + 1e-9)
 
 
-def _scene_near_arm() -> Scene:
-    obstacles = [Obstacle(name=f"b{i}", shape="box", size=[0.3, 0.3, 0.3], pose=Pose(xyz=xyz))
-                 for i, xyz in enumerate([[0.9, 0.4, 0.9], [0.6, -0.6, 1.3], [1.1, 0.0, 0.3], [-0.5, 0.8, 1.0]])]
-    return Scene(obstacles=obstacles)
-
-
 @pytest.mark.parametrize("name,scene", [("hp20d", "paper"), ("hp20d", "boxes"), ("ur5", "boxes")])
 def test_a_padded_pass_means_the_interval_is_free(name, scene):
     robot = load_robot(name)
@@ -172,7 +250,7 @@ def test_a_padded_pass_means_the_interval_is_free(name, scene):
             ts = np.linspace(0.5 - tau, 0.5 + tau, 41)
             Q = q0 + ts[:, None] * D
             inside = np.all((robot.lower <= Q) & (robot.upper >= Q), axis=1)
-            if sw.free(level, mid[None, :])[0]:
+            if sw.free(level, mid[None, :], D)[0]:
                 passes += 1
                 assert all(checker.is_valid(q) for q in Q[inside])
             else:
@@ -185,5 +263,5 @@ def test_padded_tests_are_counted_with_their_time():
     sw = checker.swept_certifier()
     Q = load_robot("hp20d").random_configurations(np.random.default_rng(2), 50)
     c0, t0 = checker.counters.configs, checker.counters.time_s
-    sw.free(0, Q)
+    sw.free(0, Q, np.full(Q.shape[1], 0.3))
     assert checker.counters.configs == c0 + 50 and checker.counters.time_s > t0

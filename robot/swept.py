@@ -7,13 +7,13 @@ around it.
 The bound (revolute and prismatic joints with one coordinate each). A point of robot geometry k lies within
 ``lever[k, j]`` of joint j's axis in every configuration (``servoplan.robot.proxy.point_lever`` of a piece's
 centre — the lengths of the joint placements between j and k's joint, prismatic travel included, the exact
-distance to the axis of k's own joint — plus the piece's extent around its centre; long capsules and meshes are
-cut into pieces along their axis so that the part near the joint gets its own smaller bound, and a geometry's row
-is the largest of its pieces'). Moving from q to q + d therefore moves every point of k by at most
-``lever[k] @ |d|`` (a rotation by θ moves a point at distance ρ from the axis by 2 ρ sin(θ/2) <= ρ |θ|;
-prismatic joints have lever 1; the triangle inequality adds the joints up). A collision pair's distance changes
-by at most ``pair_lever[p] @ |d|``: the sum of its two bodies' rows, where for a robot-robot pair the joints that
-are common ancestors of both are left out (moving them moves both bodies rigidly).
+distance to the axis of k's own joint — plus the piece's extent around its centre; a geometry's row is the largest
+of its pieces'. Long capsules and meshes are cut into pieces along their axis: the far piece's centre plus its
+small extent bounds the geometry tighter than the whole shape's centre plus its large extent). Moving from q to
+q + d therefore moves every point of k by at most ``lever[k] @ |d|`` (a rotation by θ moves a point at distance ρ
+from the axis by 2 ρ sin(θ/2) <= ρ |θ|; prismatic joints have lever 1; the triangle inequality adds the joints up).
+A collision pair's distance changes by at most ``pair_lever[p] @ |d|``: the sum of its two bodies' rows, where for
+a robot-robot pair the joints that are common ancestors of both are left out (moving them moves both bodies rigidly).
 
 The test. On a segment q0 -> q0 + D, an interval of half-width h (fraction of the segment) around its middle
 configuration is free — continuously, not only at grid points — when every pair p is at least
@@ -114,9 +114,10 @@ def mesh_pieces(vertices: np.ndarray, triangles: np.ndarray, piece_length: float
                 max_pieces: int = MAX_PIECES) -> list[tuple[coal.CollisionGeometry, pin.SE3]]:
     """Enclosing shapes of a mesh cut into slabs along its principal axis (their union contains the mesh).
 
-    A long link gets several pieces so that the part near its joint is grown by its own small lever, not by the
-    far end's. Each slab's shape encloses the vertices in the (closed) slab plus the points where triangle edges
-    cross the slab's planes: a triangle's part inside a slab is the convex hull of exactly those points.
+    A long link gets several pieces, which bound its points' distances to the joint axes tighter than one
+    enclosing shape does (``SweptCertifier.build``). Each slab's shape encloses the vertices in the (closed) slab
+    plus the points where triangle edges cross the slab's planes: a triangle's part inside a slab is the convex hull
+    of exactly those points.
     """
     V = np.asarray(vertices, dtype=float).reshape(-1, 3)
     T = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)

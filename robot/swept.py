@@ -39,6 +39,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from servoplan.robot.collision import MANAGERS, CollisionChecker
 from servoplan.robot.proxy import point_lever
 
 #: interval half-widths (rad of max-norm motion), coarse to fine
@@ -175,7 +176,7 @@ class SweptCertifier:
 
     def __init__(self, model: pin.Model, gmodel: pin.GeometryModel, body_lever: dict[int, np.ndarray],
                  pair_lever: np.ndarray, counters: Any, half_widths: tuple[float, ...] = HALF_WIDTHS,
-                 manager: str | None = "BroadPhaseManager_NaiveCollisionManager") -> None:
+                 manager: str | None = MANAGERS["naive"]) -> None:
         #: geometry index -> the lever row bounding every point of that moving geometry (m/rad; m/m prismatic)
         self.body_lever = dict(body_lever)
         #: (pairs, nq): how fast each collision pair's distance can change with each joint
@@ -188,7 +189,7 @@ class SweptCertifier:
     @classmethod
     def build(cls, model: pin.Model, gmodel: pin.GeometryModel, counters: Any,
               half_widths: tuple[float, ...] = HALF_WIDTHS,
-              manager: str | None = "BroadPhaseManager_NaiveCollisionManager") -> SweptCertifier | None:
+              manager: str | None = MANAGERS["naive"]) -> SweptCertifier | None:
         """The certifier for a checker's geometry model, or ``None`` if its joints are not all 1-dof.
 
         ``manager``: the Pinocchio broad-phase class the checker uses (``None``: every pair tested directly).
@@ -237,9 +238,8 @@ class SweptCertifier:
         slot = getattr(self._local, "slot", None)
         if slot is None:
             model, gm = self._model, self._gmodel
-            data, gdata = model.createData(), gm.createData()
-            for req in gdata.collisionRequests:  # history-free GJK, as the checker's own requests
-                req.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
+            data = model.createData()
+            gdata = CollisionChecker._history_free(gm.createData())  # the checker's own GJK policy
             if self._manager is None:
                 cc = functools.partial(pin.computeCollisions, model, data, gm, gdata)
                 keep: tuple[Any, ...] = (data, gdata)

@@ -66,7 +66,7 @@ class RoadmapCache:
     name + options for roadmaps. A changed scene gives a new key, so stale validity flags are never reused.
 
     ``checker_factory(request)`` builds the arm checker of a new scene (default: ``CollisionChecker``, or for a
-    robot with mesh collision geometry ``servoplan.robot.fast_checker.FastCollisionChecker`` — the same verdicts,
+    robot with mesh collision geometry ``servoplan.robot.checking.mesh.FastCollisionChecker`` — the same verdicts,
     6-10x faster on meshes, ~0.5 s to set up once per robot model); every planner of every query on that cache
     goes through it. ``point2d`` always uses the exact ``PlanarChecker``.
     ``motion_step`` is the max-norm resolution of the OMPL motion validator shared by OMPL's planners (rad).
@@ -141,16 +141,16 @@ def _build_scene(request: PlanRequest, checker_factory: Callable[..., Any] | Non
                  motion_step: float = DEFAULT_STEP) -> _SceneEntry:
     warm_imports()
     if request.planar:
-        from servoplan.robot.planar import PlanarChecker
+        from servoplan.robot.checking.planar import PlanarChecker
 
         checker = PlanarChecker(request.bounds, request.scene.polygons)
     else:
-        from servoplan.robot.collision import CollisionChecker
+        from servoplan.robot.checking.exact import CollisionChecker
 
         if checker_factory is not None:
             checker = checker_factory(request)
         elif request.robot.has_mesh_geometry:
-            from servoplan.robot.fast_checker import FastCollisionChecker
+            from servoplan.robot.checking.mesh import FastCollisionChecker
 
             checker = FastCollisionChecker(request.robot, request.scene, base_dir=request.base_dir)
         else:

@@ -167,7 +167,7 @@ class LazyPRMOptions:
         no grazing contact that a 0.01 discretisation can step over.
     variable_step : use f_ss(n); ``False`` checks every edge at ``min_step`` at once (Bohlin-Kavraki). Default True.
     final_min_step_check : re-check the accepted path at ``certify_step`` before returning it. Default True.
-    swept_certify : run that final check with padded-clearance interval tests (``servoplan.robot.swept``): one
+    swept_certify : run that final check with padded-clearance interval tests (``robot.checking.swept``): one
         test, with every pair's safety distance set to what the stretch's motion could take off it, clears a
         whole stretch of an edge continuously; the exact ``certify_step`` points are tested only where some pair
         is closer than that. Same guarantee on the fine grid, far fewer checks. Default True
@@ -1172,7 +1172,7 @@ class LazyPRM(ob.Planner):
         return self._swept_tester
 
     def _certify_swept(self, e: int, forward: bool, ptc: Any, sw: Any) -> tuple[bool, np.ndarray | None, bool]:
-        """Verify edge ``e`` at ``certify_step`` with padded-clearance interval tests (``servoplan.robot.swept``).
+        """Verify edge ``e`` at ``certify_step`` with padded-clearance interval tests (``robot.checking.swept``).
 
         The unverified fine points are cut into cells; one padded test at a cell's middle (every collision pair at
         least as far apart as the cell's motion can bring it closer) clears the whole cell, continuously, when it

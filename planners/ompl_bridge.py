@@ -104,7 +104,7 @@ class CheckerValidity(ob.StateValidityChecker):
         return tuple(np.asarray(x) for x in fn(P, Q0, Q1))
 
     def swept(self) -> Any:
-        """The checker's padded-geometry interval tester (``servoplan.robot.swept.SweptCertifier``) or ``None``."""
+        """The checker's padded-geometry interval tester (``checking.swept.SweptCertifier``) or ``None``."""
         fn = getattr(self._checker, "swept_certifier", None)
         return None if fn is None or self.exact else fn()
 

@@ -109,7 +109,7 @@ class PlanRequest:
 
         bounds = None
         if spec == PLANAR:
-            from servoplan.robot.planar import PlanarChecker
+            from servoplan.robot.checking.planar import PlanarChecker
 
             if scene.obstacles or scene.target is not None:
                 raise InvalidRequest("point2d takes polygons only", field="scene.obstacles")

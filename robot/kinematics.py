@@ -155,7 +155,7 @@ def frame_positions(robot: RobotModel, Q: np.ndarray, frame: str | None = None) 
 def _serial_chain(model: pin.Model, joint: int) -> list[tuple[int, str, np.ndarray]] | None:
     """(joint id, 'R' | 'P', unit axis) from the root down to ``joint``, or ``None`` if a joint on the way is not
     one-DoF revolute/prismatic."""
-    from servoplan.robot.proxy import _joint_axis
+    from servoplan.robot.checking.proxy import _joint_axis
 
     out = []
     j = joint

@@ -25,7 +25,7 @@ import pinocchio as pin
 from servoplan.errors import InvalidRequest, InvalidRobot
 from servoplan.robot.validation import as_vector
 
-#: robots that load by name (``point2d`` is planar and handled by ``servoplan.robot.planar``)
+#: robots that load by name (``point2d`` is planar and handled by ``servoplan.robot.checking.planar``)
 NAMED_ROBOTS = ("hp20d", "ur5", "panda")
 #: the Panda's finger joints are locked at this opening (m) so that the arm has MoveIt's 7-joint ``panda_arm``
 PANDA_FINGERS = 0.0

@@ -179,7 +179,7 @@ def _job_ik(payload: dict, events: JobEvents, should_stop: Callable[[], bool], s
     q0 = robot.validate_q(payload["q0"], "q0", check_limits=False) if "q0" in payload else None
     is_valid = None
     if payload.get("scene") is not None:
-        from servoplan.robot.collision import CollisionChecker
+        from servoplan.robot.checking.exact import CollisionChecker
 
         checker = CollisionChecker(robot, Scene.from_json(payload["scene"]))
         is_valid = checker.is_valid
@@ -226,11 +226,11 @@ def _job_sleep(payload: dict, events: JobEvents, should_stop: Callable[[], bool]
 
 
 def _job_bench_cell(payload: dict, events: JobEvents, should_stop: Callable[[], bool], state: WorkerState) -> dict:
-    """One cell of a benchmark grid (``servoplan.service.fanout``): ``{"problem": <plan request>, "label": str}``
+    """One cell of a benchmark grid (``servoplan.bench.fanout``): ``{"problem": <plan request>, "label": str}``
     planned cold through ``planners.bench.common.run_plan``; the ``Run`` record as JSON."""
     import dataclasses
 
-    from servoplan.planners.bench.common import run_plan
+    from servoplan.bench.common import run_plan
 
     events.progress("bench_cell", 0.0)
     run = run_plan(payload["problem"], label=payload.get("label"))

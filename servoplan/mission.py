@@ -40,7 +40,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from servoplan.errors import InvalidRequest
-from servoplan.robot.collision import CollisionChecker
+from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.kinematics import IKOptions, fk, ik, pose_error
 from servoplan.robot.model import RobotModel, load_robot
 from servoplan.robot.scene import Pose, Scene, TargetBox, paper_workspace

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from servoplan.bench_mission import recheck_executed
+from servoplan.bench.mission import recheck_executed
 from servoplan.errors import InvalidRequest
 from servoplan.mission import (
     MissionRequest,
@@ -19,7 +19,7 @@ from servoplan.mission import (
     run_mission,
     select_view_poses,
 )
-from servoplan.robot.collision import CollisionChecker
+from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.kinematics import fk, pose_error
 from servoplan.robot.scene import Obstacle, Pose
 from servoplan.robot.visibility import VisibilityOptions, check_view, project_points

@@ -694,7 +694,7 @@ def build_loop(request: ServoRequest, keep_frames: int = 0, checker: Any = None)
         platform: Any = FreeCamera(T_wt @ request.T_target_start)
     else:
         if checker is None:
-            from servoplan.robot.collision import CollisionChecker
+            from servoplan.robot.checking.exact import CollisionChecker
 
             checker = CollisionChecker(request.robot, scene)
         platform = ArmCamera(request.robot, request.start_q, checker)

@@ -20,16 +20,16 @@ EPILOG = """examples:
 
 #: bench name -> module implementing it
 BENCHES = {
-    "checker": "servoplan.planners.bench.checker",
-    "2d": "servoplan.planners.bench.paper2d",
-    "6d": "servoplan.planners.bench.paper6d",
-    "compare": "servoplan.planners.bench.compare",
-    "mbm": "servoplan.planners.bench.mbm",
-    "ibvs": "servoplan.vision.bench_ibvs",
-    "mission": "servoplan.bench_mission",
-    "service": "servoplan.service.bench",
-    "queue": "servoplan.service.bench_queue",
-    "grid": "servoplan.service.bench_grid",
+    "checker": "servoplan.bench.checker",
+    "2d": "servoplan.bench.paper2d",
+    "6d": "servoplan.bench.paper6d",
+    "compare": "servoplan.bench.compare",
+    "mbm": "servoplan.bench.mbm",
+    "ibvs": "servoplan.bench.ibvs",
+    "mission": "servoplan.bench.mission",
+    "service": "servoplan.bench.service",
+    "queue": "servoplan.bench.queue",
+    "grid": "servoplan.bench.grid",
 }
 
 

@@ -72,7 +72,7 @@ def check_problem(data: Any, base_dir: Path | None = None) -> list[bool]:
     configs, field = _configs(data)
     if robot_spec == "point2d":
         return _check_planar(data, scene, configs, field)
-    from servoplan.robot.collision import CollisionChecker
+    from servoplan.robot.checking.exact import CollisionChecker
     from servoplan.robot.model import load_robot
 
     robot = load_robot(robot_spec, base_dir=base_dir)
@@ -87,7 +87,7 @@ def check_problem(data: Any, base_dir: Path | None = None) -> list[bool]:
 
 def _check_planar(data: dict[str, Any], scene: Any, configs: list[Any], field: str) -> list[bool]:
     try:
-        planar = importlib.import_module("servoplan.robot.planar")
+        planar = importlib.import_module("servoplan.robot.checking.planar")
     except ModuleNotFoundError:
         raise InvalidRobot("the point2d robot is not available in this build", field="robot") from None
     from servoplan.robot.validation import as_vector

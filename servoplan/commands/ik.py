@@ -113,7 +113,7 @@ def solve_request(req: IKRequest, base_dir: Path | None = None) -> dict[str, Any
     q0 = robot.validate_q(req.q0, "q0") if req.q0 is not None else None
     is_valid = None
     if req.collision:
-        from servoplan.robot.collision import CollisionChecker
+        from servoplan.robot.checking.exact import CollisionChecker
 
         scene = Scene.from_json(req.scene) if req.scene is not None else Scene()
         is_valid = CollisionChecker(robot, scene).is_valid

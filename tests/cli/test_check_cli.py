@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from servoplan.cli import main
-from servoplan.robot.collision import CollisionChecker
+from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import paper_workspace
 

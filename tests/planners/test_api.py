@@ -7,7 +7,7 @@ import pytest
 
 from servoplan.planners.api import RoadmapCache, arm_vertex_seeds, plan
 from servoplan.planners.problem import PlanRequest
-from servoplan.robot.collision import CollisionChecker, CollisionOptions
+from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import Obstacle, Pose, Scene
 
@@ -157,7 +157,7 @@ def test_arm_vertex_seeds_put_the_tool_near_vertices():
 
 def test_mesh_robots_get_the_fast_exact_checker():
     """UR5 (meshes) -> FastCollisionChecker, HP20D (capsules and boxes) -> the broad-phase CollisionChecker."""
-    from servoplan.robot.fast_checker import FastCollisionChecker
+    from servoplan.robot.checking.mesh import FastCollisionChecker
 
     for robot, fast in (("ur5", True), ("hp20d", False)):
         req = PlanRequest.from_json({"robot": robot, "scene": {"obstacles": []}, "start": [0.0] * 6,
@@ -170,7 +170,7 @@ def test_mesh_robots_get_the_fast_exact_checker():
 def test_ompl_planners_repeat_their_run_under_the_same_seed():
     """``plan()`` seeds OMPL's planners from the request's seed: the same seed gives the same path, another seed
     (almost surely) another one; a Lazy PRM query in between does not disturb it."""
-    from servoplan.planners.bench.common import arm_problem
+    from servoplan.bench.common import arm_problem
 
     prob = arm_problem("hp20d", "cluttered", seed=0, index=0)  # its straight motion collides
 
@@ -234,8 +234,8 @@ def test_a_lazy_prm_result_path_is_the_ompl_solution_path(monkeypatch):
     same values (point2d and HP20D, warm queries included)."""
     from ompl import geometric as og
 
+    from servoplan.bench import common as C
     from servoplan.planners import api
-    from servoplan.planners.bench import common as C
     from servoplan.planners.ompl_bridge import path_array
 
     solved = []

@@ -15,7 +15,7 @@ from servoplan.planners.events import VALID, NullEvents
 from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
 from servoplan.planners.ompl_bridge import make_context, path_array
 from servoplan.planners.problem import PlanRequest
-from servoplan.robot.planar import PlanarChecker
+from servoplan.robot.checking.planar import PlanarChecker
 
 ou.setLogLevel(ou.LOG_WARN)
 BOUNDS = [[0, 10], [0, 10]]
@@ -496,8 +496,8 @@ def test_pull_moves_a_node_towards_its_neighbours_midpoint_only_when_that_pays_a
 def test_pull_switch_decides_whether_the_shortened_arm_path_is_pulled(monkeypatch):
     """``pull`` (default on) runs ``_pull`` after the shortcut on a sampled checker; off, the shortened path is
     certified as it is. Both paths pass the 0.002 rad re-check."""
-    from servoplan.planners.bench.common import arm_problem_set
-    from servoplan.robot.collision import CollisionChecker
+    from servoplan.bench.common import arm_problem_set
+    from servoplan.robot.checking.exact import CollisionChecker
 
     calls = []
     original = LazyPRM._pull
@@ -557,9 +557,9 @@ def test_node_neighbourhood_cuts_search_rounds_and_keeps_paths_valid():
     """On seeded UR5 bench problems (cluttered, narrow: many roadmap nodes collide): the same success, paths that
     pass the plain re-check at 0.002 rad, and far fewer candidate paths than the paper's rule (the candidate's
     nodes only: one search round per colliding node found)."""
-    from servoplan.planners.bench.common import arm_problem
+    from servoplan.bench.common import arm_problem
     from servoplan.planners.problem import PlanRequest
-    from servoplan.robot.collision import CollisionChecker
+    from servoplan.robot.checking.exact import CollisionChecker
     from servoplan.robot.model import load_robot
 
     robot = load_robot("ur5")
@@ -579,8 +579,8 @@ def test_node_neighbourhood_cuts_search_rounds_and_keeps_paths_valid():
 def test_swept_certification_gives_the_fine_walks_verdict_with_fewer_checks():
     """Padded interval tests (``swept_certify``) vs the point-by-point walk at ``certify_step``, edge by edge on the
     HP20D among a cluttered bench scene: same verdict, same first colliding point, a fraction of the checks."""
-    from servoplan.planners.bench.common import arm_problem
-    from servoplan.robot.collision import CollisionChecker
+    from servoplan.bench.common import arm_problem
+    from servoplan.robot.checking.exact import CollisionChecker
     from servoplan.robot.model import load_robot
 
     robot = load_robot("hp20d")

@@ -10,7 +10,7 @@ from servoplan.errors import InvalidRequest
 from servoplan.planners import registry
 from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
 from servoplan.planners.ompl_bridge import make_context, path_array
-from servoplan.robot.planar import PlanarChecker
+from servoplan.robot.checking.planar import PlanarChecker
 
 ou.setLogLevel(ou.LOG_ERROR)
 WALLS = [[[2, 0], [4, 0], [4, 7], [2, 7]], [[6, 3], [8, 3], [8, 10], [6, 10]]]

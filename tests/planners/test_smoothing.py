@@ -3,7 +3,7 @@
 import numpy as np
 
 from servoplan.planners.smoothing import path_length, random_shortcuts, reduce_vertices, simplify
-from servoplan.robot.planar import PlanarChecker
+from servoplan.robot.checking.planar import PlanarChecker
 
 WALL = [[[4, 0], [6, 0], [6, 6], [4, 6]]]
 

@@ -22,7 +22,7 @@ def hp20d():
 class SphereChecker:
     """A real, minimal checker: the robot's collision geometry against one sphere, straight from pinocchio + coal.
 
-    Independent of robot/collision.py on purpose (the sim must work with any duck-typed checker).
+    Independent of robot/checking/exact.py on purpose (the sim must work with any duck-typed checker).
     """
 
     def __init__(self, robot, centre, radius):
@@ -283,8 +283,8 @@ def test_execute_without_checker_and_bad_start(hp20d):
 
 
 def test_execute_with_the_project_collision_checker(hp20d):
-    """The same experiment through robot/collision.py's CollisionChecker (robot + scene, self-collision too)."""
-    from servoplan.robot.collision import CollisionChecker
+    """The same experiment through robot/checking/exact.py's CollisionChecker (robot + scene, self-collision too)."""
+    from servoplan.robot.checking.exact import CollisionChecker
     from servoplan.robot.scene import Obstacle, Pose, Scene
 
     ball = Obstacle(name="ball", shape="sphere", radius=0.08, pose=Pose(xyz=[1.05, 0.0, 1.405]))

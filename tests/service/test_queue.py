@@ -128,8 +128,8 @@ def test_cancel_through_b_of_jobs_submitted_through_a(cluster):
 
 @pytest.mark.skipif(not HAVE_PLAN, reason="bench cells need the planners")
 def test_a_bench_grid_fans_out_over_the_queue_and_matches_in_process(cluster):
-    from servoplan.planners.bench import common as C
-    from servoplan.service.fanout import FanOut, cell_request, cell_run
+    from servoplan.bench import common as C
+    from servoplan.bench.fanout import FanOut, cell_request, cell_run
 
     problems = C.arm_problem_set("hp20d", 1, seed=0, families=("easy", "narrow"))
     grid = [(p.request(planner, 5.0, 11), planner) for p in problems for planner in ("lazyprm", "rrtconnect")]

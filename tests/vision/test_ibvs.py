@@ -82,7 +82,7 @@ def test_adaptive_gain_like_visp():
 
 def test_visp_tutorial_iteration_counts():
     """ViSP's tutorial-ibvs-4pts: 191 iterations with λ = 0.5, 91 with the adaptive gain (4, 0.4, 30)."""
-    from servoplan.vision.bench_ibvs import visp_tutorial_run
+    from servoplan.bench.ibvs import visp_tutorial_run
 
     const = visp_tutorial_run(0.5)
     adaptive = visp_tutorial_run(AdaptiveGain(4.0, 0.4, 30.0))

@@ -333,7 +333,7 @@ def test_camera_view_draws_servo_frames() -> None:
 
 def test_servo_runs_in_viewer() -> None:
     pytest.importorskip("servoplan.vision.servo")
-    from servoplan.robot.collision import CollisionChecker
+    from servoplan.robot.checking.exact import CollisionChecker
     from servoplan.robot.kinematics import ik, view_pose
 
     viewer = start_viewer(port=0, environment_map=False)

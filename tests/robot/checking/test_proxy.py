@@ -11,9 +11,8 @@ import pinocchio as pin
 import pytest
 
 from servoplan.errors import InvalidRequest
-from servoplan.robot.collision import CollisionChecker
-from servoplan.robot.model import load_robot
-from servoplan.robot.proxy import (
+from servoplan.robot.checking.exact import CollisionChecker
+from servoplan.robot.checking.proxy import (
     ProxyOptions,
     fit_geometry_spheres,
     fit_obstacle_proxies,
@@ -22,6 +21,7 @@ from servoplan.robot.proxy import (
     point_obstacle_distance,
     subdivide_triangles,
 )
+from servoplan.robot.model import load_robot
 from servoplan.robot.scene import Scene
 
 MBM = Path(__file__).resolve().parents[3] / "shared" / "benchmarks" / "mbm"

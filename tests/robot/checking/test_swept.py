@@ -8,10 +8,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from servoplan.robot.collision import CollisionChecker, CollisionOptions
+from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
+from servoplan.robot.checking.swept import enclosing_shape
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import Obstacle, Pose, Scene, paper_workspace
-from servoplan.robot.swept import enclosing_shape
 
 
 def _surface_points(geom: coal.CollisionGeometry, rng: np.random.Generator) -> np.ndarray:
@@ -109,7 +109,7 @@ def test_every_pair_distance_changes_by_at_most_its_pair_bound(name):
 
 def test_margins_follow_the_segment_direction():
     """A motion of the last joint alone gives the pairs of bodies it does not move only the floating-point slack."""
-    from servoplan.robot.swept import MARGIN_EPS
+    from servoplan.robot.checking.swept import MARGIN_EPS
 
     robot = load_robot("hp20d")
     checker = CollisionChecker(robot, _scene_near_arm())
@@ -184,7 +184,7 @@ def test_threads_keep_their_own_margins():
 
 def test_mesh_pieces_contain_every_surface_point():
     """Points sampled on the triangles (not only the vertices) of each UR5 mesh lie in one of its pieces."""
-    from servoplan.robot.swept import mesh_pieces
+    from servoplan.robot.checking.swept import mesh_pieces
 
     robot = load_robot("ur5")
     rng = np.random.default_rng(2)

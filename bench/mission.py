@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from servoplan.robot.collision import CollisionChecker
+from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import Obstacle, Pose, Scene, TargetBox, paper_workspace
 

@@ -11,8 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from servoplan.planners.api import plan
-from servoplan.planners.bench.mbm import (
+from servoplan.bench.mbm import (
     MOTION_STEP,
     SCENARIOS,
     FastScenes,
@@ -24,8 +23,9 @@ from servoplan.planners.bench.mbm import (
     summarize,
     target_verdicts,
 )
+from servoplan.planners.api import plan
 from servoplan.planners.problem import PlanRequest
-from servoplan.robot.collision import CollisionChecker, CollisionOptions
+from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
 
 MBM = default_mbm_dir()
 pytestmark = pytest.mark.skipif(not (MBM / "index.json").is_file(), reason="MBM data not available")

@@ -1,6 +1,6 @@
 """``servoplan bench queue``: missions per minute through the real distributed queue, 1 vs 2 workers.
 
-Starts a throw-away Redis and PostgreSQL on loopback ports (``servoplan.service.fanout.LocalCluster``), then
+Starts a throw-away Redis and PostgreSQL on loopback ports (``servoplan.bench.fanout.LocalCluster``), then
 runs the same batch of missions (the default paper-workspace mission, 2 s planning budget, seeds differ)
 three ways: (1) baseline, in this process's embedded local pool with one worker process (what a single
 ``servoplan serve`` does, no queue, no store); (2) through the queue with one ``servoplan worker``; (3) with two.
@@ -62,10 +62,10 @@ def _local(missions: list[dict[str, Any]], advance: Any) -> tuple[float, int]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the three configurations, write the outputs, print the JSON summary."""
+    from servoplan.bench import common as C
+    from servoplan.bench.fanout import FanOut, LocalCluster
     from servoplan.cli import emit_json
     from servoplan.errors import InvalidRequest
-    from servoplan.planners.bench import common as C
-    from servoplan.service.fanout import FanOut, LocalCluster
     from servoplan.service.localservers import missing_binaries
 
     n = args.missions or (2 if args.quick else 8)
@@ -126,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _plot(rows: list[dict[str, Any]], path: Path) -> None:
-    from servoplan.planners.bench import common as C
+    from servoplan.bench import common as C
 
     fig, axes = C.figure(width=6.0, height=3.6)
     ax = axes[0][0]

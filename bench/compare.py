@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from servoplan.planners.bench import common as C
+from servoplan.bench import common as C
 
 HELP = "Lazy PRM (cold, warm, ablations) vs OMPL RRTConnect/PRM/PRMstar and plain lazy PRM on HP20D/UR5 problems"
 EPILOG = """examples:
@@ -133,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
     """Run every configuration on every problem, write the outputs, print the JSON summary."""
     from servoplan.cli import emit_json
     from servoplan.errors import InvalidRequest
-    from servoplan.robot.collision import CollisionChecker
+    from servoplan.robot.checking.exact import CollisionChecker
     from servoplan.robot.model import load_robot
 
     C.quiet_ompl()

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from servoplan.planners.bench import common as C
+from servoplan.bench import common as C
 
 HELP = "the paper's 2-D Lazy PRM experiment (Figs. 4-6): k x initial nodes, 10 runs each"
 EPILOG = """examples:

@@ -371,7 +371,7 @@ def arm_problem(robot: str, family: str, seed: int, index: int = 0) -> BenchProb
     The same ``(robot, family, seed)`` always gives the same problem. The start/goal pair is redrawn
     until both are valid and the straight joint-space motion between them collides (at 0.01 rad).
     """
-    from servoplan.robot.collision import CollisionChecker
+    from servoplan.robot.checking.exact import CollisionChecker
     from servoplan.robot.model import load_robot
 
     model = load_robot(robot)
@@ -429,7 +429,7 @@ def paper6d_problem(seed: int = 0, view_height: float = 0.40) -> BenchProblem:
     the start is the first seeded valid configuration whose tool is beside the taller cube stack
     (y < -0.6 m, z < 1.1 m) and whose straight motion to the goal collides. Deterministic in ``seed``.
     """
-    from servoplan.robot.collision import CollisionChecker
+    from servoplan.robot.checking.exact import CollisionChecker
     from servoplan.robot.kinematics import fk, ik, view_pose
     from servoplan.robot.model import load_robot
 

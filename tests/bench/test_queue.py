@@ -15,7 +15,7 @@ from tests.service.conftest import HAVE_MISSION, HAVE_PLAN, require_scaleout_ser
 @pytest.mark.skipif(not (HAVE_MISSION and HAVE_PLAN), reason="missions need servoplan.mission and the planners")
 def test_bench_queue_runs_the_three_configurations_and_writes_its_outputs(tmp_path, capsys):
     require_scaleout_servers()
-    from servoplan.service import bench_queue
+    from servoplan.bench import queue as bench_queue
 
     args = argparse.Namespace(missions=1, workers="1,2", planning_time=1.0, quick=False, out=str(tmp_path))
     assert bench_queue.run(args) == 0
@@ -30,7 +30,7 @@ def test_bench_queue_runs_the_three_configurations_and_writes_its_outputs(tmp_pa
 
 def test_bench_queue_refuses_bad_worker_counts(tmp_path):
     from servoplan.errors import InvalidRequest
-    from servoplan.service import bench_queue
+    from servoplan.bench import queue as bench_queue
 
     for workers in ("0,1", "x", "1,9"):
         args = argparse.Namespace(missions=1, workers=workers, planning_time=1.0, quick=False, out=str(tmp_path))

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from servoplan.errors import InvalidRequest
-from servoplan.robot.counters import CheckCounters
+from servoplan.robot.checking.counters import CheckCounters
 
 #: default tolerance (map units) added to every obstacle: points closer than this collide
 EPS = 1e-9

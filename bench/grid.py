@@ -1,7 +1,7 @@
 """``servoplan bench grid``: a planner x problem grid (the comparison bench's cold configurations) fanned out over
 the distributed queue, gathered back into one CSV, table and plot, against the same grid run in this process.
 
-Each cell (problem, configuration) becomes a ``bench_cell`` job (``servoplan.service.fanout``) that any
+Each cell (problem, configuration) becomes a ``bench_cell`` job (``servoplan.bench.fanout``) that any
 ``servoplan worker`` runs with ``planners.bench.common.run_plan``; the problems and configurations come from
 ``planners.bench.compare`` (``problem_set``, ``CONFIGS``; warm/repeat configurations need one worker's roadmap
 cache across cells and stay in ``servoplan bench compare``). ``--queue``/``--database-url`` use an existing
@@ -41,10 +41,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def cells(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """The grid: ``(meta rows, bench_cell requests)`` in the same order."""
+    from servoplan.bench import common as C
+    from servoplan.bench import compare
+    from servoplan.bench.fanout import cell_request
     from servoplan.errors import InvalidRequest
-    from servoplan.planners.bench import common as C
-    from servoplan.planners.bench import compare
-    from servoplan.service.fanout import cell_request
 
     names = [s.strip() for s in args.planners.split(",") if s.strip()]
     for n in names:
@@ -78,10 +78,10 @@ def run(args: argparse.Namespace) -> int:
     """Fan the grid out, gather it, run the baseline, write the outputs, print the JSON summary."""
     import contextlib
 
+    from servoplan.bench import common as C
+    from servoplan.bench.fanout import FanOut, LocalCluster, cell_run
     from servoplan.cli import emit_json
     from servoplan.errors import InvalidRequest
-    from servoplan.planners.bench import common as C
-    from servoplan.service.fanout import FanOut, LocalCluster, cell_run
 
     if (args.queue is None) != (args.database_url is None):
         raise InvalidRequest("give --queue and --database-url together (or neither, with --spawn)", field="queue")
@@ -143,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _plot(rows: list[dict[str, Any]], path: Path) -> None:
-    from servoplan.planners.bench import common as C
+    from servoplan.bench import common as C
 
     fig, axes = C.figure(width=6.0, height=3.6)
     ax = axes[0][0]

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from servoplan.robot.collision import CollisionChecker, CollisionOptions
+from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import paper_workspace
 

@@ -156,7 +156,7 @@ def sample_starts(n: int, rng: np.random.Generator, height: float = 0.40) -> tup
     all four corners are ≥ 20 px inside the image, IK finds it and the arm is collision-free there.
     Returns (robot, scene, q_desired, [(q_start, T_world_cam_start), ...]).
     """
-    from servoplan.robot.collision import CollisionChecker
+    from servoplan.robot.checking.exact import CollisionChecker
     from servoplan.robot.kinematics import ik, view_pose
     from servoplan.robot.model import load_robot
     from servoplan.robot.scene import matrix_from_xyz_rpy, paper_workspace
@@ -209,7 +209,7 @@ def arm_run(robot: Any, scene: Any, q0: np.ndarray, features: str, depth: str, s
 
 def bench_random(n: int, seed: int, progress: Any = None) -> list[dict[str, Any]]:
     """(c) full pipeline (features ``track``, homography depth) and the truth baseline on the same starts."""
-    from servoplan.robot.collision import CollisionChecker
+    from servoplan.robot.checking.exact import CollisionChecker
 
     robot, scene, _, starts = sample_starts(n, np.random.default_rng(seed))
     checker = CollisionChecker(robot, scene)

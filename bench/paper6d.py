@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from servoplan.planners.bench import common as C
+from servoplan.bench import common as C
 
 HELP = "the paper's HP20D Lazy PRM experiment (Figs. 9-11): 40 runs x initial nodes"
 EPILOG = """examples:

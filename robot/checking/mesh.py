@@ -27,7 +27,7 @@ within ~1e-5 m of contact depend on the configurations seen before; ``CollisionC
 the default guess (``_history_free``) and these stages copy its requests, so verdicts are history-free.
 
 Proxy path (``is_valid_batch_proxies``; motions with ``FastOptions(skip_steps=True)``)
-    1. **Batched proxy broad phase** (``servoplan.robot.proxy``): forward kinematics of a batch in NumPy, each
+    1. **Batched proxy broad phase** (``servoplan.robot.checking.proxy``): forward kinematics of a batch in NumPy, each
        robot geometry's covering spheres (coarse, then fine where the coarse ones touch) placed in the world,
        and lower bounds on the distance of every checked pair (spheres vs exact box / cylinder / sphere /
        half-space obstacles, sphere sets vs sphere sets between bodies). Bound > ``margin``: pair certified free.
@@ -62,9 +62,8 @@ import numpy as np
 import pinocchio as pin
 
 from servoplan.errors import InvalidRequest
-from servoplan.robot.collision import MANAGERS, CollisionChecker, CollisionOptions, MotionCheck
-from servoplan.robot.model import RobotModel
-from servoplan.robot.proxy import (
+from servoplan.robot.checking.exact import MANAGERS, CollisionChecker, CollisionOptions, MotionCheck
+from servoplan.robot.checking.proxy import (
     ObstacleProxies,
     ProxyOptions,
     RobotProxies,
@@ -73,6 +72,7 @@ from servoplan.robot.proxy import (
     point_obstacle_distance,
     point_obstacle_distance_sel,
 )
+from servoplan.robot.model import RobotModel
 from servoplan.robot.scene import Scene
 
 
@@ -208,7 +208,7 @@ class _Kinematics:
 
 
 def _kinematics(model: pin.Model) -> _Kinematics:
-    from servoplan.robot.proxy import _joint_axis
+    from servoplan.robot.checking.proxy import _joint_axis
 
     parents, iqs, kinds, axes, rots, transs = [0], [0], [""], [np.zeros(3)], [np.eye(3)], [np.zeros(3)]
     ok = True

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from servoplan.errors import InvalidRequest
-from servoplan.robot.collision import CollisionChecker, CollisionOptions
-from servoplan.robot.fast_checker import FastCollisionChecker, FastOptions
+from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
+from servoplan.robot.checking.mesh import FastCollisionChecker, FastOptions
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import Scene
 
@@ -173,7 +173,7 @@ def _mesh_triangle_indices(geom) -> np.ndarray:
 def test_hulls_contain_their_meshes_and_obb_copies_keep_the_triangles(checkers) -> None:
     import coal
 
-    from servoplan.robot.fast_checker import hull_geometry_model, obb_mesh
+    from servoplan.robot.checking.mesh import hull_geometry_model, obb_mesh
 
     for _, fast, _, _ in (checkers[0], checkers[-1]):  # one UR5 and one Panda scene
         gm = fast.geometry_model
@@ -206,7 +206,7 @@ def test_hull_certificate_is_sound_and_does_most_of_the_work(checkers) -> None:
     """Hulls apart by more than the margin certify a configuration free: never a colliding one, most free ones."""
     import pinocchio as pin
 
-    from servoplan.robot.fast_checker import hull_geometry_model
+    from servoplan.robot.checking.mesh import hull_geometry_model
 
     rng = np.random.default_rng(15)
     for plain, fast, robot, d in checkers[::3]:
@@ -223,7 +223,7 @@ def test_hull_certificate_is_sound_and_does_most_of_the_work(checkers) -> None:
 
 
 def test_every_pipeline_gives_the_plain_verdicts(checkers, monkeypatch) -> None:
-    from servoplan.robot import fast_checker
+    from servoplan.robot.checking import mesh as fast_checker
 
     rng = np.random.default_rng(16)
     for plain, fast0, robot, d in checkers[1::4]:

@@ -29,7 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 from servoplan.errors import InvalidRequest
-from servoplan.robot.counters import CheckCounters
+from servoplan.robot.checking.counters import CheckCounters
 from servoplan.robot.model import RobotModel
 from servoplan.robot.scene import Obstacle, Scene
 
@@ -729,11 +729,11 @@ class CollisionChecker:
         return ok
 
     def swept_certifier(self) -> Any:
-        """The padded-clearance interval tester of this checker (``servoplan.robot.swept.SweptCertifier``: the same
+        """The padded-clearance interval tester of this checker (``checking.swept.SweptCertifier``: the same
         geometry, pairs and broad phase), built on first use; ``None`` when the robot has a joint it does not handle
         or the base collides."""
         if self._swept is False:
-            from servoplan.robot.swept import SweptCertifier
+            from servoplan.robot.checking.swept import SweptCertifier
 
             manager = MANAGERS.get(self.manager_name) if self.options.broad_phase else None
             self._swept = None if self._blocked else SweptCertifier.build(self._model, self._gmodel, self.counters,

@@ -27,7 +27,7 @@ from servoplan.service.queue import make_broker, send_job
 from servoplan.service.settings import Settings
 from servoplan.service.store import TERMINAL, Store
 
-log = logging.getLogger("servoplan.service.fanout")
+log = logging.getLogger("servoplan.bench.fanout")
 
 #: seconds between two polls of the store for finished jobs
 POLL_S = 0.2
@@ -104,7 +104,7 @@ def cell_run(job: dict[str, Any], label: str) -> Any:
     """A finished ``bench_cell`` job as a ``planners.bench.common.Run`` (a failed job: status = its error)."""
     import math
 
-    from servoplan.planners.bench.common import Run
+    from servoplan.bench.common import Run
 
     result = job.get("result") or {}
     run = result.get("run")

@@ -5,7 +5,7 @@ length (thousands on an arm path). One test at a configuration with a safety dis
 around it.
 
 The bound (revolute and prismatic joints with one coordinate each). A point of robot geometry k lies within
-``lever[k, j]`` of joint j's axis in every configuration (``servoplan.robot.proxy.point_lever`` of a piece's
+``lever[k, j]`` of joint j's axis in every configuration (``servoplan.robot.checking.proxy.point_lever`` of a piece's
 centre — the lengths of the joint placements between j and k's joint, prismatic travel included, the exact
 distance to the axis of k's own joint — plus the piece's extent around its centre; a geometry's row is the largest
 of its pieces'. Long capsules and meshes are cut into pieces along their axis: the far piece's centre plus its
@@ -39,8 +39,8 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from servoplan.robot.collision import MANAGERS, CollisionChecker
-from servoplan.robot.proxy import point_lever
+from servoplan.robot.checking.exact import MANAGERS, CollisionChecker
+from servoplan.robot.checking.proxy import point_lever
 
 #: interval half-widths (rad of max-norm motion), coarse to fine
 HALF_WIDTHS = (0.04, 0.01)

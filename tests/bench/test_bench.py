@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from servoplan.bench import common as C
 from servoplan.cli import main
-from servoplan.planners.bench import common as C
-from servoplan.robot.collision import CollisionChecker
+from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.model import load_robot
 
 STATS = shutil.which("ompl_benchmark_statistics") or str(Path(__file__).resolve().parents[2]
@@ -139,7 +139,7 @@ def test_bench_6d_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
 def test_bench_compare_quick_writes_parseable_logs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     summary = _bench(capsys, "compare", "--quick", "--out", str(tmp_path))
     rows = _csv(tmp_path / "compare_runs.csv")
-    from servoplan.planners.bench.compare import CONFIGS
+    from servoplan.bench.compare import CONFIGS
 
     assert len(rows) == 2 * len(CONFIGS)  # one easy problem per robot
     # no returned path collides (re-checked at 0.01 rad) unless the final min-step check is switched off

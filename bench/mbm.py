@@ -1,8 +1,8 @@
 """``servoplan bench mbm``: MotionBenchMaker (UR5, Panda) with mesh robots: Lazy PRM vs OMPL planners, checker speed.
 
-Problems: ``shared/benchmarks/mbm`` (1 400 problem files: 2 robots x 7 scenarios x 100; relative robot paths
-resolve against each file's folder). Per robot and scenario ``--per-scenario N`` problems are drawn from the
-default set with ``numpy.random.default_rng(--seed)`` (N = 100: all of them, in order).
+Problems: ``bench/data/mbm`` (vendored, see its README: 1 400 problem files, 2 robots x 7 scenarios x 100;
+relative robot paths resolve against each file's folder). Per robot and scenario ``--per-scenario N``
+problems are drawn from the default set with ``numpy.random.default_rng(--seed)`` (N = 100: all of them, in order).
 
 Every planner (our ``lazyprm`` and OMPL's ``rrtconnect``, ``prm``, ``bitstar``, ...) runs through
 ``servoplan.planners.api.plan`` on the same ``FastCollisionChecker`` (exact mesh verdicts; C++ broad phase) with
@@ -68,6 +68,10 @@ VAMP_MEDIAN_S = {"ur5": 39e-6, "panda": 35e-6}
 REFERENCE = {"ur5": {"solved": 55, "runs": 70, "median_s": 0.87}, "panda": {"solved": 64, "runs": 70, "median_s": 0.44}}
 
 
+#: the vendored MotionBenchMaker data (problems, index, robots; licences and attribution in its README)
+DATA_DIR = Path(__file__).resolve().parent / "data" / "mbm"
+
+
 NOTES = """\
 `servoplan.robot.checking.mesh.FastCollisionChecker` subclasses `CollisionChecker` (same geometry model, pairs,
 limits, static base test, API) and changes only how a verdict is reached:
@@ -116,16 +120,11 @@ limits, static base test, API) and changes only how a verdict is reached:
 
 
 def default_mbm_dir() -> Path:
-    """``$SERVOPLAN_MBM`` or ``shared/benchmarks/mbm`` next to the repository (``../shared/...``)."""
+    """``$SERVOPLAN_MBM``, else the vendored data next to this module (``bench/data/mbm``)."""
     env = os.environ.get("SERVOPLAN_MBM")
     if env:
         return Path(env)
-    here = Path(__file__).resolve()
-    for base in here.parents:
-        cand = base / "shared" / "benchmarks" / "mbm"
-        if cand.is_dir():
-            return cand
-    return Path.cwd().parent / "shared" / "benchmarks" / "mbm"
+    return DATA_DIR
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -139,7 +138,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checker-only", action="store_true", help="only the checker micro-benchmark")
     p.add_argument("--no-checker", action="store_true", help="skip the checker micro-benchmark")
     p.add_argument("--configs", type=int, default=20_000, help="micro-bench configurations per robot (default 20000)")
-    p.add_argument("--mbm-dir", default=None, help="the MBM folder (default: $SERVOPLAN_MBM or ../shared/...)")
+    p.add_argument("--mbm-dir", default=None, help="the MBM folder (default: $SERVOPLAN_MBM, else bench/data/mbm)")
     p.add_argument("--from-runs", default=None, metavar="JSONL",
                    help="rebuild the tables from a runs file (mbm_runs.jsonl) instead of planning")
 

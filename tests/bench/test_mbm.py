@@ -28,7 +28,6 @@ from servoplan.planners.problem import PlanRequest
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
 
 MBM = default_mbm_dir()
-pytestmark = pytest.mark.skipif(not (MBM / "index.json").is_file(), reason="MBM data not available")
 #: every scenario once, split over the two robots to keep the suite short
 CASES = [("ur5", "table_pick"), ("ur5", "box"), ("ur5", "bookshelf_small"), ("ur5", "cage"),
          ("panda", "table_under_pick"), ("panda", "bookshelf_tall"), ("panda", "bookshelf_thin")]

@@ -4,21 +4,20 @@ from __future__ import annotations
 
 import json
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from servoplan.bench.mbm import default_mbm_dir
 from servoplan.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
 from servoplan.robot.checking.mesh import FastCollisionChecker, FastOptions
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import Scene
 
-MBM = Path(__file__).resolve().parents[3] / "shared" / "benchmarks" / "mbm"
+MBM = default_mbm_dir()  # the vendored MotionBenchMaker data (bench/data/mbm)
 SCENARIOS = ("table_pick", "table_under_pick", "box", "bookshelf_small", "bookshelf_tall", "bookshelf_thin", "cage")
 PLAIN = CollisionOptions(broad_phase=False)
-pytestmark = pytest.mark.skipif(not MBM.is_dir(), reason="MBM data not available")
 
 
 def mbm_configurations(robot, d: dict, rng: np.random.Generator, n_random: int, n_near: int) -> np.ndarray:

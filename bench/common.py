@@ -143,17 +143,22 @@ def run_plan(data: dict[str, Any], cache: Any = None, label: str | None = None) 
     request = PlanRequest.from_json(data)
     result = plan(request, cache=cache)
     wall = time.perf_counter() - t0
-    stats = dict(result.stats or {})
-    path = result.path
-    path_list = None if path is None else [[float(x) for x in q] for q in np.asarray(path, dtype=float)]
+    return run_from_result(result.to_json(), label or str(data.get("planner", "lazyprm")), wall)
+
+
+def run_from_result(result: dict[str, Any], label: str, wall_s: float) -> Run:
+    """A plan result as JSON (``PlanResult.to_json``: what ``plan()`` and a ``plan`` job answer) as a ``Run``."""
+    stats = dict(result.get("stats") or {})
+    path_list = [[float(x) for x in q] for q in result.get("path") or []] or None
+    length = stats.get("path_length")
     return Run(
-        planner=label or str(data.get("planner", "lazyprm")),
-        status=str(result.status),
-        time_s=float(stats.get("time_s", wall)),
-        wall_s=wall,
+        planner=label,
+        status=str(result.get("status")),
+        time_s=float(stats.get("time_s", wall_s)),
+        wall_s=wall_s,
         collision_checks=int(stats.get("collision_checks", 0) or 0),
         path_nodes=int(stats.get("path_nodes", 0) or (len(path_list) if path_list else 0)),
-        path_length=float(stats.get("path_length", math.nan) if stats.get("path_length") is not None else math.nan),
+        path_length=math.nan if length is None else float(length),
         stages_s={str(k): float(v) for k, v in dict(stats.get("stages_s", {}) or {}).items()},
         path=path_list,
         extra={k: v for k, v in stats.items() if k not in {"time_s", "collision_checks", "path_nodes",

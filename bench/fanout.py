@@ -2,13 +2,13 @@
 
 ``FanOut(queue_url, database_url)`` records each item as a job in the shared store and sends it to the queue the
 ``servoplan worker`` processes consume (the same path as ``POST /missions``, without an HTTP service), then polls
-the store until every job ended and returns the results in submission order. A benchmark grid cell is a job
-of kind ``bench_cell`` whose request is ``{"problem": <plan request JSON>, "label": <config name>}``; the worker
-runs it with ``planners.bench.common.run_plan`` and answers ``{"status", "run": <Run as a dict>}``
-(``cell_run`` turns that back into a ``Run``). ``servoplan bench grid`` uses it.
+the store until every job ended and returns the results in submission order. A benchmark grid cell is an
+ordinary ``plan`` job (a plan request in, a plan result out); ``plan_job_run`` turns a finished one into a
+``bench.common.Run``. ``servoplan bench grid`` and ``servoplan bench queue`` use it.
 
-``LocalCluster`` starts the throw-away pieces for a single-machine run or a test: a Redis and a PostgreSQL
-server on loopback ports (``servoplan.service.localservers``) and ``n`` ``servoplan worker`` processes.
+The queue (Redis) and the store (PostgreSQL) are the deployment's (``compose.yaml`` runs both); ``LocalWorkers``
+starts ``n`` ``servoplan worker`` processes on this machine against them, for a bench that measures how
+throughput changes with the number of workers.
 """
 
 from __future__ import annotations
@@ -95,58 +95,42 @@ class FanOut:
         return [done[j] for j in ids]
 
 
-def cell_request(problem: dict[str, Any], label: str) -> dict[str, Any]:
-    """The request of one ``bench_cell`` job."""
-    return {"problem": problem, "label": label}
-
-
-def cell_run(job: dict[str, Any], label: str) -> Any:
-    """A finished ``bench_cell`` job as a ``planners.bench.common.Run`` (a failed job: status = its error)."""
+def plan_job_run(job: dict[str, Any], label: str) -> Any:
+    """A finished ``plan`` job as a ``bench.common.Run`` (a failed job: status = its error, no figures);
+    ``wall_s`` is the job's time in its worker (started to finished)."""
     import math
 
-    from servoplan.bench.common import Run
+    from servoplan.bench.common import Run, run_from_result
 
-    result = job.get("result") or {}
-    run = result.get("run")
-    if job["state"] != "DONE" or not run:
+    result = job.get("result")
+    if job["state"] != "DONE" or not result:
         status = (job.get("error") or {}).get("status") or job["state"]
         return Run(planner=label, status=str(status), time_s=math.nan, wall_s=math.nan, collision_checks=0,
                    path_nodes=0, path_length=math.nan)
-    fields = {k: run[k] for k in ("planner", "status", "time_s", "wall_s", "collision_checks", "path_nodes",
-                                  "path_length", "stages_s", "path", "extra") if k in run}
-    fields["path_length"] = math.nan if fields.get("path_length") is None else fields["path_length"]
-    return Run(**fields)
+    start, end = job.get("started_at"), job.get("finished_at")
+    wall = float(end) - float(start) if start is not None and end is not None else math.nan
+    return run_from_result(result, label, wall)
 
 
-class LocalCluster:
-    """Redis + PostgreSQL on loopback ports and ``workers`` ``servoplan worker`` processes, for one machine.
+class LocalWorkers:
+    """``servoplan worker`` processes on this machine, consuming ``queue_url`` and writing to ``database_url``.
 
-    ``with LocalCluster(2) as c: FanOut(c.queue_url, c.database_url)...``; ``resize(n)`` changes the number
-    of workers (each waits until its pool is ready). Everything is stopped and deleted on exit.
+    ``with LocalWorkers(queue_url, database_url) as w: w.resize(2)``; ``resize(n)`` stops or starts workers
+    (each new one waits until it consumes). All are stopped on exit.
     """
 
-    def __init__(self, workers: int = 1, *, lease_s: float = 15.0, log_dir: Path | None = None) -> None:
-        from servoplan.service.localservers import PostgresServer, RedisServer
-
-        self.root = Path(tempfile.mkdtemp(prefix="servoplan-cluster-"))
-        self.log_dir = log_dir or self.root
-        self.redis = RedisServer(self.root / "redis")
-        self.pg = PostgresServer()
+    def __init__(self, queue_url: str, database_url: str, workers: int = 0, *, lease_s: float = 15.0,
+                 log_dir: Path | None = None) -> None:
+        self.queue_url = queue_url
+        self.database_url = database_url
         self.n_workers = workers
         self.lease_s = lease_s
+        self._tmp = None if log_dir is not None else tempfile.TemporaryDirectory(prefix="servoplan-workers-")
+        self.log_dir = log_dir if log_dir is not None else Path(self._tmp.name)
         self.procs: list[subprocess.Popen] = []
-        self.database_url = ""
 
-    @property
-    def queue_url(self) -> str:
-        """The Redis queue's URL."""
-        return self.redis.url
-
-    def __enter__(self) -> LocalCluster:
+    def __enter__(self) -> LocalWorkers:
         try:
-            self.redis.start()
-            self.pg.start()
-            self.database_url = self.pg.create_database("servoplan")
             Store(self.database_url).close()  # migrate once, before the workers start
             self.resize(self.n_workers)
         except BaseException:
@@ -156,11 +140,8 @@ class LocalCluster:
 
     def __exit__(self, *exc: object) -> None:
         self.resize(0)
-        self.pg.remove()
-        self.redis.stop()
-        import shutil
-
-        shutil.rmtree(self.root, ignore_errors=True)
+        if self._tmp is not None:
+            self._tmp.cleanup()
 
     def resize(self, n: int, timeout: float = 120.0) -> None:
         """Stop or start workers until ``n`` run (each new one waits until it consumes)."""

@@ -1,12 +1,13 @@
 """``servoplan bench grid``: a planner x problem grid (the comparison bench's cold configurations) fanned out over
 the distributed queue, gathered back into one CSV, table and plot, against the same grid run in this process.
 
-Each cell (problem, configuration) becomes a ``bench_cell`` job (``servoplan.bench.fanout``) that any
-``servoplan worker`` runs with ``planners.bench.common.run_plan``; the problems and configurations come from
-``planners.bench.compare`` (``problem_set``, ``CONFIGS``; warm/repeat configurations need one worker's roadmap
-cache across cells and stay in ``servoplan bench compare``). ``--queue``/``--database-url`` use an existing
-deployment; without them ``--spawn N`` starts a throw-away Redis + PostgreSQL + N workers on this machine. The
-baseline is the same cells run one after another in this process (``--no-baseline`` skips it); the summary
+Each cell (problem, configuration) becomes an ordinary ``plan`` job (its plan request in, its plan result out;
+``servoplan.bench.fanout``) that any ``servoplan worker`` runs; the problems and configurations come from
+``servoplan.bench.compare`` (``problem_set``, ``CONFIGS``; warm/repeat configurations need one worker's roadmap
+cache across cells and stay in ``servoplan bench compare``). ``--queue-url``/``--database-url`` name the
+deployment's queue and store (default ``$SERVOPLAN_QUEUE_URL``/``$SERVOPLAN_DATABASE_URL``); its workers run
+the cells, and ``--spawn N`` adds N ``servoplan worker`` processes on this machine. The baseline is the same
+cells run one after another in this process (``--no-baseline`` skips it); the summary
 reports the wall-time speed-up and whether each cell's status agrees between the two runs.
 """
 
@@ -20,17 +21,18 @@ from typing import Any
 
 HELP = "a planner x problem grid fanned out over the job queue (vs the same grid in-process)"
 EPILOG = """examples:
-  servoplan bench grid --quick --spawn 2                  throw-away Redis/PostgreSQL and 2 local workers
-  servoplan bench grid --queue redis://redis:6379/0 --database-url postgresql+psycopg://servoplan@db/servoplan
-  servoplan bench grid --robots hp20d --per-family 5 --planners lazyprm,rrtconnect --no-baseline --queue ...
+  servoplan bench grid --quick --spawn 2 --queue-url redis://127.0.0.1:6379/0 --database-url postgresql+psycopg://...
+  servoplan bench grid --queue-url redis://redis:6379/0 --database-url postgresql+psycopg://servoplan@db/servoplan
+  servoplan bench grid --robots hp20d --per-family 5 --planners lazyprm,rrtconnect --no-baseline --queue-url ...
 """
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of the grid bench."""
-    p.add_argument("--queue", default=None, help="redis:// URL of an existing queue (else --spawn)")
-    p.add_argument("--database-url", default=None, help="the store its workers use (with --queue)")
-    p.add_argument("--spawn", type=int, default=2, help="local workers to start when --queue is not given (2)")
+    from servoplan.bench.queue import add_queue_arguments
+
+    add_queue_arguments(p)
+    p.add_argument("--spawn", type=int, default=0, help="servoplan worker processes to start here (default 0)")
     p.add_argument("--robots", default="hp20d", help="comma-separated robots (default hp20d)")
     p.add_argument("--per-family", type=int, default=None, help="problems per family (default 3; quick: 1 easy)")
     p.add_argument("--planners", default="lazyprm,rrtconnect", help="cold configurations of bench compare")
@@ -40,10 +42,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def cells(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """The grid: ``(meta rows, bench_cell requests)`` in the same order."""
+    """The grid: ``(meta rows, plan requests)`` in the same order."""
     from servoplan.bench import common as C
     from servoplan.bench import compare
-    from servoplan.bench.fanout import cell_request
     from servoplan.errors import InvalidRequest
 
     names = [s.strip() for s in args.planners.split(",") if s.strip()]
@@ -65,7 +66,7 @@ def cells(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[dict[str
             problem = prob.request(planner, time_limit, args.seed * 1_000_003 + pi, options=opts)
             meta.append({"problem": prob.name, "robot": prob.robot, "family": prob.family, "config": label,
                          "planner": planner})
-            requests.append(cell_request(problem, label))
+            requests.append(problem)
     return meta, requests
 
 
@@ -79,17 +80,17 @@ def run(args: argparse.Namespace) -> int:
     import contextlib
 
     from servoplan.bench import common as C
-    from servoplan.bench.fanout import FanOut, LocalCluster, cell_run
+    from servoplan.bench.fanout import FanOut, LocalWorkers, plan_job_run
+    from servoplan.bench.queue import queue_urls
     from servoplan.cli import emit_json
     from servoplan.errors import InvalidRequest
 
-    if (args.queue is None) != (args.database_url is None):
-        raise InvalidRequest("give --queue and --database-url together (or neither, with --spawn)", field="queue")
-    if args.queue is None and not 1 <= args.spawn <= 8:
-        raise InvalidRequest("between 1 and 8", field="spawn")
+    queue_url, db_url = queue_urls(args)
+    if not 0 <= args.spawn <= 8:
+        raise InvalidRequest("between 0 and 8", field="spawn")
     C.quiet_ompl()
     meta, requests = cells(args)
-    budget = max(float(r["problem"]["allowed_planning_time"]) for r in requests) + 60.0
+    budget = max(float(r["allowed_planning_time"]) for r in requests) + 60.0
     out = Path(args.out)
     rows: list[dict[str, Any]] = []
     n = len(requests)
@@ -97,22 +98,20 @@ def run(args: argparse.Namespace) -> int:
     agree = None
     with C.progress(n * (1 if args.no_baseline else 2), "bench grid") as advance:
         with contextlib.ExitStack() as stack:
-            if args.queue is None:
-                cluster = stack.enter_context(LocalCluster(args.spawn))
-                queue_url, db_url, workers = cluster.queue_url, cluster.database_url, args.spawn
-            else:
-                queue_url, db_url, workers = args.queue, args.database_url, None
+            if args.spawn:
+                stack.enter_context(LocalWorkers(queue_url, db_url, args.spawn))
+            workers = args.spawn or None
             fan = stack.enter_context(FanOut(queue_url, db_url))
             t0 = time.perf_counter()
-            jobs = fan.run("bench_cell", requests, budget, on_done=lambda i, job: advance(), timeout_s=n * budget)
+            jobs = fan.run("plan", requests, budget, on_done=lambda i, job: advance(), timeout_s=n * budget)
             queue_wall = time.perf_counter() - t0
-        queued_runs = [cell_run(job, m["config"]) for job, m in zip(jobs, meta, strict=True)]
+        queued_runs = [plan_job_run(job, m["config"]) for job, m in zip(jobs, meta, strict=True)]
         rows += [_row(m, r, "queue") for m, r in zip(meta, queued_runs, strict=True)]
         if not args.no_baseline:
             t0 = time.perf_counter()
             local_runs = []
             for m, req in zip(meta, requests, strict=True):
-                local_runs.append(C.run_plan(req["problem"], label=m["config"]))
+                local_runs.append(C.run_plan(req, label=m["config"]))
                 advance()
             local_wall = time.perf_counter() - t0
             rows += [_row(m, r, "local") for m, r in zip(meta, local_runs, strict=True)]

@@ -1,12 +1,14 @@
 """``servoplan bench queue``: missions per minute through the real distributed queue, 1 vs 2 workers.
 
-Starts a throw-away Redis and PostgreSQL on loopback ports (``servoplan.bench.fanout.LocalCluster``), then
-runs the same batch of missions (the default paper-workspace mission, 2 s planning budget, seeds differ)
-three ways: (1) baseline, in this process's embedded local pool with one worker process (what a single
-``servoplan serve`` does, no queue, no store); (2) through the queue with one ``servoplan worker``; (3) with two.
-Reports missions per minute, the ratios (2 workers / 1 worker, queue / local) and the machine's load average
-beside each figure (the 2 cores are shared). Writes ``queue_throughput.csv``, ``.png`` and ``.md`` under
-``--out`` and a JSON summary on stdout.
+Needs a Redis queue and a PostgreSQL store that no other worker consumes: ``--queue-url`` and
+``--database-url`` (default ``$SERVOPLAN_QUEUE_URL`` and ``$SERVOPLAN_DATABASE_URL``), e.g. the ``redis`` and
+``db`` services of ``compose.yaml`` without its workers. The bench starts its own ``servoplan worker``
+processes (``servoplan.bench.fanout.LocalWorkers``) and runs the same batch of missions (the default
+paper-workspace mission, 2 s planning budget, seeds differ) three ways: (1) baseline, in this process's
+embedded local pool with one worker process (what a single ``servoplan serve`` does, no queue, no store);
+(2) through the queue with one ``servoplan worker``; (3) with two. Reports missions per minute, the ratios
+(2 workers / 1 worker, queue / local) and the machine's load average beside each figure (the 2 cores are
+shared). Writes ``queue_throughput.csv``, ``.png`` and ``.md`` under ``--out`` and a JSON summary on stdout.
 """
 
 from __future__ import annotations
@@ -19,8 +21,9 @@ from typing import Any
 
 HELP = "distributed queue: missions per minute with 1 vs 2 workers (real Redis + PostgreSQL)"
 EPILOG = """examples:
-  servoplan bench queue --quick          2 missions per configuration (~1 min)
-  servoplan bench queue --missions 12    the figure in docs/benchmarks.md
+  servoplan bench queue --quick --queue-url redis://127.0.0.1:6379/0 \\
+      --database-url postgresql+psycopg://servoplan:servoplan@127.0.0.1:5432/servoplan   2 missions per configuration
+  servoplan bench queue --missions 12 ...    the figure in docs/benchmarks.md
 """
 
 
@@ -29,6 +32,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--missions", type=int, default=None, help="missions per configuration (default 8; quick 2)")
     parser.add_argument("--workers", default="1,2", help="comma-separated worker counts (default 1,2)")
     parser.add_argument("--planning-time", type=float, default=2.0, help="allowed_planning_time of each mission (s)")
+    add_queue_arguments(parser)
+
+
+def add_queue_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--queue-url`` and ``--database-url`` (defaults: ``$SERVOPLAN_QUEUE_URL``, ``$SERVOPLAN_DATABASE_URL``)."""
+    parser.add_argument("--queue-url", default=os.environ.get("SERVOPLAN_QUEUE_URL"),
+                        help="redis:// URL of the job queue (default $SERVOPLAN_QUEUE_URL)")
+    parser.add_argument("--database-url", default=os.environ.get("SERVOPLAN_DATABASE_URL"),
+                        help="the store the workers write to (default $SERVOPLAN_DATABASE_URL)")
+
+
+def queue_urls(args: argparse.Namespace) -> tuple[str, str]:
+    """The queue and store URLs of ``args``; ``InvalidRequest`` naming the missing one."""
+    from servoplan.errors import InvalidRequest
+
+    queue_url, database_url = getattr(args, "queue_url", None), getattr(args, "database_url", None)
+    if not queue_url or not str(queue_url).startswith(("redis://", "rediss://")):
+        raise InvalidRequest("a redis:// URL of the job queue is needed (or set SERVOPLAN_QUEUE_URL)",
+                             field="queue_url")
+    if not database_url:
+        raise InvalidRequest("the store's URL is needed (or set SERVOPLAN_DATABASE_URL)", field="database_url")
+    return str(queue_url), str(database_url)
 
 
 def _missions(n: int, planning_time: float) -> list[dict[str, Any]]:
@@ -63,10 +88,9 @@ def _local(missions: list[dict[str, Any]], advance: Any) -> tuple[float, int]:
 def run(args: argparse.Namespace) -> int:
     """Run the three configurations, write the outputs, print the JSON summary."""
     from servoplan.bench import common as C
-    from servoplan.bench.fanout import FanOut, LocalCluster
+    from servoplan.bench.fanout import FanOut, LocalWorkers
     from servoplan.cli import emit_json
     from servoplan.errors import InvalidRequest
-    from servoplan.service.localservers import missing_binaries
 
     n = args.missions or (2 if args.quick else 8)
     if n < 1:
@@ -77,9 +101,7 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidRequest("comma-separated integers", field="workers") from None
     if not counts or counts[0] < 1 or counts[-1] > 8:
         raise InvalidRequest("worker counts between 1 and 8", field="workers")
-    missing = missing_binaries()
-    if missing:
-        raise InvalidRequest("this bench needs " + ", ".join(missing), field=None)
+    queue_url, database_url = queue_urls(args)
     missions = _missions(n, args.planning_time)
     out = Path(args.out)
     rows: list[dict[str, Any]] = []
@@ -88,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
         wall, ok = _local(missions, advance)
         rows.append({"config": "local pool, 1 process", "workers": 1, "missions": n, "done": ok, "wall_s": wall,
                      "missions_per_min": 60.0 * n / wall, "load_before": load0, "load_after": _load()})
-        with LocalCluster(0, log_dir=None) as cluster, FanOut(cluster.queue_url, cluster.database_url) as fan:
+        with LocalWorkers(queue_url, database_url) as cluster, FanOut(queue_url, database_url) as fan:
             for w in counts:
                 cluster.resize(w)
                 load0 = _load()

@@ -31,10 +31,11 @@ import math
 import multiprocessing as mp
 import os
 import signal
+import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
 from typing import Any
@@ -207,45 +208,62 @@ def _job_mission(payload: dict, events: JobEvents, should_stop: Callable[[], boo
     return result.to_json() if hasattr(result, "to_json") else result
 
 
-def _job_sleep(payload: dict, events: JobEvents, should_stop: Callable[[], bool], state: WorkerState) -> dict:
-    """A small real job for tests: ``steps`` steps of ``seconds/steps``, reporting progress, honouring cancel."""
-    seconds = float(payload.get("seconds", 1.0))
-    steps = max(1, int(payload.get("steps", 10)))
-    for i in range(steps):
-        if should_stop() and not payload.get("ignore_cancel"):
-            events.log(f"stopped at step {i}")
-            return {"status": "CANCELLED", "steps_done": i, "pid": os.getpid()}
-        events.progress("sleep", 100.0 * i / steps, message=f"step {i}" if payload.get("verbose") else None)
-        time.sleep(seconds / steps)
-    if payload.get("fail"):
-        raise ServoplanError("asked to fail", field="fail")
-    if payload.get("crash"):
-        os._exit(3)
-    events.progress("sleep", 100.0)
-    return {"status": "DONE", "steps_done": steps, "pid": os.getpid(), "worker": state.index}
+#: a job function: ``(payload, events, should_stop, state) -> JSON result``
+JobFunction = Callable[[dict, JobEvents, Callable[[], bool], WorkerState], dict]
 
-
-def _job_bench_cell(payload: dict, events: JobEvents, should_stop: Callable[[], bool], state: WorkerState) -> dict:
-    """One cell of a benchmark grid (``servoplan.bench.fanout``): ``{"problem": <plan request>, "label": str}``
-    planned cold through ``planners.bench.common.run_plan``; the ``Run`` record as JSON."""
-    import dataclasses
-
-    from servoplan.bench.common import run_plan
-
-    events.progress("bench_cell", 0.0)
-    run = run_plan(payload["problem"], label=payload.get("label"))
-    return {"status": run.status, "run": dataclasses.asdict(run)}
-
-
-#: job kind -> function(payload, events, should_stop, state) -> JSON result
-KINDS: dict[str, Callable[..., dict]] = {
+#: job kind -> function; the shipped kinds (plan request in, plan result out; IK; servo; mission). More kinds
+#: come from job plugins (``register_kind``, ``SERVOPLAN_JOB_PLUGINS``).
+KINDS: dict[str, JobFunction] = {
     "plan": _job_plan,
     "ik": _job_ik,
     "servo": _job_servo,
     "mission": _job_mission,
-    "sleep": _job_sleep,
-    "bench_cell": _job_bench_cell,
 }
+BUILTIN_KINDS = frozenset(KINDS)
+
+#: environment variable naming job plugins: comma-separated module names or paths of ``.py`` files
+PLUGINS_ENV = "SERVOPLAN_JOB_PLUGINS"
+_loaded_plugins: dict[str, Any] = {}
+
+
+def register_kind(name: str, fn: JobFunction) -> None:
+    """Add job kind ``name`` (a plugin calls this when it is imported); a shipped kind cannot be replaced."""
+    if not name or not isinstance(name, str):
+        raise ValueError("a job kind needs a non-empty name")
+    if name in BUILTIN_KINDS and KINDS.get(name) is not fn:
+        raise ValueError(f"job kind {name!r} is built in")
+    KINDS[name] = fn
+
+
+def plugin_specs(extra: Sequence[str] = ()) -> list[str]:
+    """The plugins of this process: ``extra`` then those named in ``$SERVOPLAN_JOB_PLUGINS`` (no duplicates)."""
+    env = [p.strip() for p in os.environ.get(PLUGINS_ENV, "").split(",") if p.strip()]
+    return list(dict.fromkeys([*extra, *env]))
+
+
+def load_plugins(specs: Sequence[str]) -> None:
+    """Import each job plugin once (a module name, or the path of a ``.py`` file); its import registers kinds.
+
+    Worker processes load the same list before their first task, so a plugin's kinds run there too.
+    """
+    import importlib
+    import importlib.util
+
+    for spec in specs:
+        if spec in _loaded_plugins:
+            continue
+        if spec.endswith(".py"):
+            path = os.path.abspath(spec)
+            name = "servoplan_job_plugin_" + hashlib.blake2b(path.encode(), digest_size=6).hexdigest()
+            loader_spec = importlib.util.spec_from_file_location(name, path)
+            if loader_spec is None or loader_spec.loader is None or not os.path.isfile(path):
+                raise ValueError(f"job plugin {spec!r}: no such file")
+            module = importlib.util.module_from_spec(loader_spec)
+            sys.modules[name] = module
+            loader_spec.loader.exec_module(module)
+        else:
+            module = importlib.import_module(spec)
+        _loaded_plugins[spec] = module
 
 
 def _prewarm() -> None:
@@ -255,9 +273,11 @@ def _prewarm() -> None:
             __import__(name)
 
 
-def worker_main(index: int, tasks: Connection, out: Connection, cancel_seq: Any, parent_pid: int) -> None:
+def worker_main(index: int, tasks: Connection, out: Connection, cancel_seq: Any, parent_pid: int,
+                plugins: Sequence[str] = ()) -> None:
     """Body of one worker process: receive a task, run it, send messages back; exit on ``None`` or EOF."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the parent, which stops us
+    load_plugins(plugins)
     from ompl import util as ou
 
     ou.setLogLevel(ou.LogLevel.LOG_WARN)  # OMPL prints Info lines on the process's stdout, outside the JSON logs
@@ -369,10 +389,14 @@ class JobManager:
     retry_after_s : the Retry-After (s) a ``Busy`` message suggests.
     reserve_sync : keep the last idle worker for synchronous calls (the service); a queue worker
         (``servoplan worker``) runs only jobs and turns this off.
+    plugins : job plugins to load here and in every worker (module names or ``.py`` paths), before those of
+        ``$SERVOPLAN_JOB_PLUGINS``; each registers its kinds with ``register_kind``.
     """
 
     def __init__(self, workers: int = 2, queue_size: int = 100, store: Any = None, cancel_grace_s: float = 2.0,
-                 retry_after_s: int = 2, reserve_sync: bool = True) -> None:
+                 retry_after_s: int = 2, reserve_sync: bool = True, plugins: Sequence[str] = ()) -> None:
+        self.plugins = plugin_specs(plugins)
+        load_plugins(self.plugins)
         self.n_workers = workers
         self.reserve_sync = reserve_sync
         self.queue_size = queue_size
@@ -404,7 +428,8 @@ class JobManager:
         task_r, task_w = self._ctx.Pipe(duplex=False)
         out_r, out_w = self._ctx.Pipe(duplex=False)
         cancel_seq = self._ctx.Value("q", -1, lock=False)
-        proc = self._ctx.Process(target=worker_main, args=(index, task_r, out_w, cancel_seq, os.getpid()),
+        proc = self._ctx.Process(target=worker_main,
+                                 args=(index, task_r, out_w, cancel_seq, os.getpid(), self.plugins),
                                  name=f"servoplan-worker-{index}", daemon=True)
         proc.start()
         task_r.close()

@@ -5,7 +5,7 @@ It keeps the interface the routers use (``submit``/``cancel``/``cancel_task``/``
 ``wait_ready``/``shutdown``) and the JSON they answer, so job ids, states, progress and results look the same
 whichever backend runs them:
 
-- persisted jobs (``/servo``, ``/missions``, ``/jobs/sleep``, bench cells) are sent as one message
+- persisted jobs (``/servo``, ``/missions``, a bench grid's ``plan`` jobs, plugin kinds) are sent as one message
   ``(job_id, kind, budget_s)`` to the queue; any ``servoplan worker`` (``servoplan.service.worker``) on any host
   claims the job in the store, runs it, writes progress, lease renewals and the result there;
 - synchronous calls (``/plan``, ``/ik``) still run in this replica's small local pool (no queue round trip on

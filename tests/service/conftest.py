@@ -1,12 +1,13 @@
 """Fixtures: a real ``servoplan serve`` (uvicorn) subprocess on a free 127.0.0.1 port with a tmp data dir;
-for the scale-out tests real PostgreSQL and Redis servers and ``servoplan worker`` processes."""
+for the scale-out tests real PostgreSQL and Redis servers and ``servoplan worker`` processes. Servers and
+workers load the tests' job plugin (``tests/support/jobs.py``: the ``sleep`` kind) through
+``SERVOPLAN_JOB_PLUGINS``; ``SERVOPLAN_TEST_JOBS`` exposes its route."""
 
 from __future__ import annotations
 
 import importlib.util
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,16 +16,12 @@ from pathlib import Path
 import httpx
 import pytest
 
+from tests.support.jobs import PLUGIN as SLEEP_PLUGIN
+from tests.support.ports import free_port
+
 HAVE_PLAN = importlib.util.find_spec("servoplan.planners.api") is not None
 HAVE_SERVO = importlib.util.find_spec("servoplan.vision.servo") is not None
 HAVE_MISSION = importlib.util.find_spec("servoplan.mission") is not None
-
-
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Server:
@@ -44,7 +41,8 @@ class Server:
 
     def start(self, timeout: float = 60.0) -> Server:
         env = {k: v for k, v in os.environ.items() if not k.startswith("SERVOPLAN_")}
-        env.update({"SERVOPLAN_TEST_JOBS": "1", "SERVOPLAN_LOG_LEVEL": "INFO", **self.env})
+        env.update({"SERVOPLAN_TEST_JOBS": "1", "SERVOPLAN_JOB_PLUGINS": SLEEP_PLUGIN, "SERVOPLAN_LOG_LEVEL": "INFO",
+                    **self.env})
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(self.log_path, "ab")  # noqa: SIM115 - kept open for the process's lifetime
         self.proc = subprocess.Popen(
@@ -120,7 +118,7 @@ def wait_state(client: httpx.Client, url: str, states: set[str], timeout: float 
 # ------------------------------------------------------------------ scale-out: real Redis and PostgreSQL servers
 def require_scaleout_servers() -> None:
     """Skip (locally) or fail (CI=true) when redis-server / PostgreSQL are not installed."""
-    from servoplan.service.localservers import missing_binaries
+    from tests.support.localservers import missing_binaries
 
     missing = missing_binaries()
     if missing:
@@ -134,7 +132,7 @@ def require_scaleout_servers() -> None:
 def pg_server():
     """One PostgreSQL 15 cluster on a loopback port for the session (stopped and deleted at the end)."""
     require_scaleout_servers()
-    from servoplan.service.localservers import PostgresServer
+    from tests.support.localservers import PostgresServer
 
     pg = PostgresServer()
     try:
@@ -169,7 +167,7 @@ class Worker:
 
     def start(self, timeout: float = 90.0) -> Worker:
         env = {k: v for k, v in os.environ.items() if not k.startswith("SERVOPLAN_")}
-        env.update({"SERVOPLAN_LOG_LEVEL": "INFO", **self.env})
+        env.update({"SERVOPLAN_JOB_PLUGINS": SLEEP_PLUGIN, "SERVOPLAN_LOG_LEVEL": "INFO", **self.env})
         self._log = open(self.log_path, "ab")  # noqa: SIM115 - kept open for the process's lifetime
         start = self.log_path.stat().st_size
         self.proc = subprocess.Popen(

@@ -1,22 +1,27 @@
-"""The worker pool directly (real spawned processes, the built-in sleep job): affinity, crash, timeout, queue."""
+"""The worker pool directly (real spawned processes; the tests' ``sleep`` job kind from the plugin in
+``tests/support/jobs.py``): affinity, crash, timeout, queue, job plugins, the shipped ``plan`` kind."""
 
 from __future__ import annotations
 
+import json
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from servoplan.errors import Busy
+from servoplan.service import jobs
 from servoplan.service.jobs import JobEvents, JobManager, clean_json
 from servoplan.service.store import Store
+from tests.support.jobs import PLUGIN
 
 
 @pytest.fixture(scope="module")
 def pool(tmp_path_factory):
     store = Store(tmp_path_factory.mktemp("jobs") / "db.sqlite3")
-    jm = JobManager(workers=2, queue_size=2, store=store, cancel_grace_s=0.5)
+    jm = JobManager(workers=2, queue_size=2, store=store, cancel_grace_s=0.5, plugins=[PLUGIN])
     jm.start()
     assert jm.wait_ready(120)
     yield jm
@@ -106,3 +111,43 @@ def test_job_events_protocol_throttles_and_clamps():
 def test_clean_json_removes_nan_and_numpy():
     out = clean_json({"a": np.float64("nan"), "b": np.arange(3), "c": (1, math.inf), "d": np.int32(4)})
     assert out == {"a": None, "b": [0, 1, 2], "c": [1, None], "d": 4}
+
+
+def test_the_shipped_job_table_has_only_product_kinds():
+    assert {"plan", "ik", "servo", "mission"} == jobs.BUILTIN_KINDS
+    with pytest.raises(ValueError, match="built in"):
+        jobs.register_kind("plan", lambda *a: {})
+    with pytest.raises(ValueError, match="no such file"):
+        jobs.load_plugins(["/nonexistent/plugin.py"])
+
+
+def test_a_plugin_named_in_the_environment_reaches_the_workers(tmp_path, monkeypatch):
+    plugin = tmp_path / "echo_plugin.py"
+    plugin.write_text(
+        "import os\n"
+        "from servoplan.service.jobs import register_kind\n"
+        "register_kind('echo', lambda payload, events, should_stop, state: {'echo': payload, 'pid': os.getpid()})\n")
+    monkeypatch.setenv(jobs.PLUGINS_ENV, str(plugin))
+    jm = JobManager(workers=1, queue_size=1)
+    try:
+        assert "echo" in jobs.KINDS and jm.plugins == [str(plugin)]
+        jm.start()
+        assert jm.wait_ready(120)
+        out = _wait(jm.submit("echo", {"x": 1}))
+        assert out["state"] == "DONE" and out["result"]["echo"] == {"x": 1}
+        assert out["result"]["pid"] in jm.status()["worker_pids"]
+    finally:
+        jm.shutdown()
+        jobs.KINDS.pop("echo", None)
+
+
+def test_a_plan_job_takes_a_plan_request_and_answers_a_plan_result(pool):
+    request = json.loads((Path(__file__).resolve().parents[2] / "examples" / "point2d_problem.json").read_text())
+    out = _wait(pool.submit("plan", request), timeout=120)
+    assert out["state"] == "DONE", out
+    result = out["result"]
+    assert result["status"] == "SUCCESS"
+    path = np.asarray(result["path"], float)
+    assert np.allclose(path[0], request["start"]) and np.allclose(path[-1], request["goal"])
+    bad = _wait(pool.submit("plan", {**request, "start": [0.1]}), timeout=60)
+    assert bad["state"] == "FAILED" and bad["error"]["field"] == "start"

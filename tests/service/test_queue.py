@@ -26,7 +26,7 @@ class Cluster:
     """Redis + PostgreSQL + 2 services + 2 workers; every piece restartable."""
 
     def __init__(self, tmp, pg_server) -> None:
-        from servoplan.service.localservers import RedisServer
+        from tests.support.localservers import RedisServer
 
         self.pg = pg_server
         self.db_url = pg_server.create_database(f"cluster_{os.getpid()}_{time.monotonic_ns()}")
@@ -126,20 +126,20 @@ def test_cancel_through_b_of_jobs_submitted_through_a(cluster):
         assert ca.get(long[1]["url"]).json()["state"] == "CANCELLED"
 
 
-@pytest.mark.skipif(not HAVE_PLAN, reason="bench cells need the planners")
-def test_a_bench_grid_fans_out_over_the_queue_and_matches_in_process(cluster):
+@pytest.mark.skipif(not HAVE_PLAN, reason="the grid's plan jobs need the planners")
+def test_a_bench_grid_fans_out_over_the_queue_as_plan_jobs_and_matches_in_process(cluster):
     from servoplan.bench import common as C
-    from servoplan.bench.fanout import FanOut, cell_request, cell_run
+    from servoplan.bench.fanout import FanOut, plan_job_run
 
     problems = C.arm_problem_set("hp20d", 1, seed=0, families=("easy", "narrow"))
     grid = [(p.request(planner, 5.0, 11), planner) for p in problems for planner in ("lazyprm", "rrtconnect")]
     seen = []
     with FanOut(cluster.redis.url, cluster.db_url) as fan:
-        jobs = fan.run("bench_cell", [cell_request(req, label) for req, label in grid], budget_s=60,
-                       on_done=lambda i, job: seen.append(i), timeout_s=90)
+        jobs = fan.run("plan", [req for req, _ in grid], budget_s=60, on_done=lambda i, job: seen.append(i),
+                       timeout_s=90)
     assert sorted(seen) == list(range(len(grid)))
-    assert all(j["state"] == "DONE" and j["kind"] == "bench_cell" for j in jobs)
-    runs = [cell_run(j, label) for j, (_, label) in zip(jobs, grid, strict=True)]
+    assert all(j["state"] == "DONE" and j["kind"] == "plan" for j in jobs)
+    runs = [plan_job_run(j, label) for j, (_, label) in zip(jobs, grid, strict=True)]
     assert [r.planner for r in runs] == [label for _, label in grid]
     for run, (req, label) in zip(runs, grid, strict=True):
         local = C.run_plan(req, label=label)

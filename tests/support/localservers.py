@@ -1,4 +1,4 @@
-"""Throw-away Redis and PostgreSQL servers on loopback ports, for the scale-out tests and ``servoplan bench queue``.
+"""Throw-away Redis and PostgreSQL servers on loopback ports, for the scale-out tests (and the bench tests).
 
 They run Debian's ``redis-server`` and PostgreSQL 15 binaries from a temporary folder (data, sockets, logs)
 and stop when asked (``stop``, or ``kill9`` to simulate a crash); ``start`` again reuses the same data.
@@ -20,15 +20,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from tests.support.ports import free_port
+
 REDIS_BIN = "/usr/bin/redis-server"
 PG_BIN_DIRS = ["/usr/lib/postgresql/15/bin", "/usr/lib/postgresql/16/bin", "/usr/lib/postgresql/17/bin"]
-
-
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def pg_bin_dir() -> Path | None:

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from servoplan.bench.report import write_report
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import paper_workspace
@@ -328,7 +329,7 @@ def run(args: argparse.Namespace) -> int:
         for row in rows:
             fh.write(",".join(str(row[f]) for f in fields) + "\n")
     _plot(rows, out / "checker.png")
-    (out / "checker.md").write_text(_markdown(rows, summaries, meta))
+    write_report(out, "checker", _markdown(rows, summaries, meta))
     met = {}  # single-threaded targets on CPU time (robust to a shared machine), the batch target on wall time
     if "hp20d" in summaries:
         met["hp20d_single_free"] = summaries["hp20d"]["cpu_us_per_config"]["single/broad/1t/free"] <= TARGETS[

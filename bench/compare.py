@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from servoplan.bench import common as C
+from servoplan.bench.report import write_report
 
 HELP = "Lazy PRM (cold, warm, ablations) vs OMPL RRTConnect/PRM/PRMstar and plain lazy PRM on HP20D/UR5 problems"
 EPILOG = """examples:
@@ -197,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
     _write_logs(out, problems, runs, configs, time_limit, args, elapsed)
     _plot(rows, robots, list(configs), out / "compare.png")
     summary = _summary(rows, summary_rows, robots, time_limit, len(problems), elapsed, gen_s, args)
-    C.write_text(out / "compare.md", _markdown(summary_rows, summary))
+    write_report(out, "compare", _markdown(summary_rows, summary))
     emit_json(summary)
     return 0
 

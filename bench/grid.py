@@ -19,6 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from servoplan.bench.report import write_report
+
 HELP = "a planner x problem grid fanned out over the job queue (vs the same grid in-process)"
 EPILOG = """examples:
   servoplan bench grid --quick --spawn 2 --queue-url redis://127.0.0.1:6379/0 --database-url postgresql+psycopg://...
@@ -132,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
                 ok = [r for r in sel if r["status"] == "SUCCESS"]
                 table_rows.append([label, where, len(sel), len(ok), C.median([r["time_s"] for r in ok]) if ok else
                                    math.nan])
-    C.write_text(out / "grid.md", C.markdown_table(["config", "where", "cells", "solved", "median time (s)"],
+    write_report(out, "grid", C.markdown_table(["config", "where", "cells", "solved", "median time (s)"],
                                                    table_rows) + (
         f"\nWall time: queue {summary['queue_wall_s']} s ({workers or 'remote'} workers), in-process "
         f"{summary['local_wall_s']} s, speed-up {summary['speedup']}; statuses agree on {agree}/{n} cells.\n"))

@@ -24,6 +24,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from servoplan.bench.report import write_report
+
 HELP = "IBVS: ViSP tutorial counts, optical-axis rolls, full-pipeline random starts, perception timing"
 EPILOG = """examples:
   servoplan bench ibvs --quick        ~1 min: (a), (b), 10 random starts, timings
@@ -526,7 +528,7 @@ def run(args: argparse.Namespace) -> int:
         "Figures: " + ", ".join(f"`{p.name}`" for p in pngs),
         "",
     ]
-    (out / "ibvs.md").write_text("\n".join(md))
+    write_report(out, "ibvs", "\n".join(md))
     from servoplan.cli import emit_json
 
     emit_json(json.loads(json.dumps(summary, default=float)))

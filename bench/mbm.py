@@ -43,8 +43,8 @@ from servoplan.bench.common import (
     progress,
     write_csv,
     write_ompl_log,
-    write_text,
 )
+from servoplan.bench.report import write_report
 from servoplan.errors import InvalidRequest
 
 log = logging.getLogger(__name__)
@@ -696,7 +696,7 @@ def run(args: argparse.Namespace) -> int:
     recheck_fail = sum(1 for r in solved if r["recheck_ok"] is False)
     md = _markdown(summary, checker, verdicts, args, robots, planners, time.perf_counter() - t0, rechecked,
                    recheck_fail)
-    write_text(out / "mbm.md", md)
+    write_report(out, "mbm", md)
     files.append("mbm.md")
     emit_json({
         "bench": "mbm", "robots": robots, "scenarios": scenarios, "planners": planners,

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from servoplan.bench import common as C
+from servoplan.bench.report import write_report
 
 HELP = "the paper's 2-D Lazy PRM experiment (Figs. 4-6): k x initial nodes, 10 runs each"
 EPILOG = """examples:
@@ -88,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     _plots(rows, out, ks, ns)
     _map_plot(problem, example, out / "paper2d_map.png")
     summary = _summary(rows, ks, ns, runs, elapsed, args)
-    C.write_text(out / "paper2d.md", _markdown(rows, ks, ns, summary))
+    write_report(out, "paper2d", _markdown(rows, ks, ns, summary))
     emit_json(summary)
     return 0
 

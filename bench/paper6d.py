@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from servoplan.bench import common as C
+from servoplan.bench.report import write_report
 
 HELP = "the paper's HP20D Lazy PRM experiment (Figs. 9-11): 40 runs x initial nodes"
 EPILOG = """examples:
@@ -79,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     C.write_csv(out / "paper6d.csv", rows)
     _plots(rows, out, ns)
     summary = _summary(rows, ns, runs, elapsed, args, problem)
-    C.write_text(out / "paper6d.md", _markdown(rows, ns, summary))
+    write_report(out, "paper6d", _markdown(rows, ns, summary))
     emit_json(summary)
     return 0
 

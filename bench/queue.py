@@ -19,6 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from servoplan.bench.report import write_report
+
 HELP = "distributed queue: missions per minute with 1 vs 2 workers (real Redis + PostgreSQL)"
 EPILOG = """examples:
   servoplan bench queue --quick --queue-url redis://127.0.0.1:6379/0 \\
@@ -140,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
         [[r["config"], r["missions"], r["done"], r["wall_s"], r["missions_per_min"],
           f"{r['load_before']:.2f} / {r['load_after']:.2f}"] for r in rows], digits=3)
     ratio = summary["ratio_2_vs_1_workers"]
-    C.write_text(out / "queue_throughput.md", table + (
+    write_report(out, "queue", filename="queue_throughput.md", body=table + (
         f"\nRatio 2 workers / 1 worker: **{ratio}** (queue, 1 worker / local pool: "
         f"{summary['ratio_queue1_vs_local']}); {os.cpu_count()} cores shared with other jobs.\n"))
     emit_json(summary)

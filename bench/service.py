@@ -28,6 +28,8 @@ from typing import Any
 import httpx
 import numpy as np
 
+from servoplan.bench.report import write_report
+
 HELP = "HTTP service: /plan overhead vs in-process, 50 concurrent clients, memory soak"
 EPILOG = """examples:
   servoplan bench service --quick             short run (~1 min)
@@ -360,6 +362,6 @@ def run(args: argparse.Namespace) -> int:
         "![service benchmark](service.png)",
         "",
     ]
-    (out / "service.md").write_text("\n".join(md))
+    write_report(out, "service", "\n".join(md))
     emit_json(summary)
     return 0 if errors == 0 and soak_errors == 0 else 1

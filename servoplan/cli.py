@@ -38,8 +38,23 @@ def _load(name: str):
     return importlib.import_module(f"servoplan.commands.{name}")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with every available sub-command."""
+def selected_command(argv: list[str]) -> str | None:
+    """The sub-command ``argv`` asks for (its first positional word), or ``None`` (``--help``, ``--version``)."""
+    for word in argv:
+        if word in ("-h", "--help", "--version"):
+            return None
+        if not word.startswith("-"):
+            return word if word in COMMANDS else None
+    return None
+
+
+def build_parser(only: str | None = None, *, complete: bool = True) -> argparse.ArgumentParser:
+    """The top-level parser with every available sub-command.
+
+    Every sub-command is listed (with its ``HELP``); its own arguments are added for all of them when
+    ``complete``, else only for ``only``. A command module imports its heavy dependencies in ``run`` and the
+    arguments of ``servoplan bench`` import every benchmark module, so ``main`` builds just the command in use.
+    """
     parser = argparse.ArgumentParser(
         prog="servoplan",
         description="Lazy PRM planning and eye-in-hand IBVS for industrial arms.",
@@ -63,8 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
             epilog=getattr(mod, "EPILOG", None),
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
-        mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        if complete or name == only:
+            mod.add_arguments(p)
+            p.set_defaults(_run=mod.run)
     return parser
 
 
@@ -124,7 +140,8 @@ def progress_ticker(description: str, total: int | None = None) -> Iterator[Call
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``servoplan`` console script."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(selected_command(argv), complete=False)
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")

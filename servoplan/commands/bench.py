@@ -15,7 +15,8 @@ EPILOG = """examples:
   servoplan bench compare              Lazy PRM vs OMPL planners on seeded HP20D/UR5 problems
   servoplan bench ibvs                 ViSP's IBVS tutorial cases, rolls, full-pipeline starts
   servoplan bench queue                missions per minute through the Redis queue, 1 vs 2 workers
-  servoplan bench grid --queue redis://... --database-url postgresql://...   a planner grid fanned out
+  servoplan bench grid --queue-url redis://... --database-url postgresql://...   a planner grid fanned out
+  servoplan bench cli                  CLI start-up times (--version, --help, a point2d plan)
 """
 
 #: bench name -> module implementing it
@@ -30,6 +31,7 @@ BENCHES = {
     "service": "servoplan.bench.service",
     "queue": "servoplan.bench.queue",
     "grid": "servoplan.bench.grid",
+    "cli": "servoplan.bench.cli",
 }
 
 

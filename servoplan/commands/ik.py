@@ -3,15 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
-import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
-
-from servoplan.cli import emit_json
 from servoplan.errors import EXIT_FAILED, EXIT_OK, InvalidRequest
 
 NAME = "ik"
@@ -27,24 +24,33 @@ error; exit code 0 on success, 1 when no solution was found, 2 on a bad request.
 are only checked for self-collision (--no-collision turns the check off).
 """
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+@functools.cache
+def request_model() -> type:
+    """``IKRequest``, the JSON body of ``servoplan ik FILE`` (and of HTTP ``POST /ik``); made on first use, so
+    that importing this module (``servoplan --help``) does not import pydantic."""
+    from typing import Annotated
 
+    from pydantic import BaseModel, ConfigDict, Field
 
-class IKRequest(BaseModel):
-    """The JSON body of ``servoplan ik FILE`` (and of HTTP ``POST /ik``)."""
+    Finite = Annotated[float, Field(allow_inf_nan=False)]
+    Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
 
-    model_config = ConfigDict(extra="forbid")
+    class IKRequest(BaseModel):
+        """The JSON body of ``servoplan ik FILE`` (and of HTTP ``POST /ik``)."""
 
-    robot: str | dict[str, Any]
-    xyz: Vec3
-    rpy: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
-    link: str | None = None
-    q0: list[Finite] | None = None
-    seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
-    scene: dict[str, Any] | None = None
-    collision: bool = True
-    restarts: Annotated[int, Field(ge=0, le=10_000)] | None = None
+        model_config = ConfigDict(extra="forbid")
+
+        robot: str | dict[str, Any]
+        xyz: Vec3
+        rpy: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+        link: str | None = None
+        q0: list[Finite] | None = None
+        seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
+        scene: dict[str, Any] | None = None
+        collision: bool = True
+        restarts: Annotated[int, Field(ge=0, le=10_000)] | None = None
+
+    return IKRequest
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,7 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-collision", action="store_true", help="do not reject colliding solutions")
 
 
-def _request_from_args(args: argparse.Namespace) -> tuple[IKRequest, Path | None]:
+def _request_from_args(args: argparse.Namespace) -> tuple[Any, Path | None]:
     from servoplan.robot.validation import parse
 
     spec = args.robot
@@ -96,11 +102,13 @@ def _request_from_args(args: argparse.Namespace) -> tuple[IKRequest, Path | None
                 data["scene"] = json.loads(Path(args.scene).read_text())
             except (OSError, json.JSONDecodeError) as exc:
                 raise InvalidRequest(f"cannot read scene {args.scene}: {exc}", field="scene") from None
-    return parse(IKRequest, data), base_dir
+    return parse(request_model(), data), base_dir
 
 
-def solve_request(req: IKRequest, base_dir: Path | None = None) -> dict[str, Any]:
-    """Solve an ``IKRequest``; the JSON result (``status`` SUCCESS or NO_IK_SOLUTION)."""
+def solve_request(req: Any, base_dir: Path | None = None) -> dict[str, Any]:
+    """Solve an ``IKRequest`` (``request_model()``); the JSON result (``status`` SUCCESS or NO_IK_SOLUTION)."""
+    import numpy as np
+
     from servoplan.robot.kinematics import IKOptions, fk, ik, pose_error
     from servoplan.robot.model import load_robot
     from servoplan.robot.scene import Scene, matrix_from_xyz_rpy
@@ -140,6 +148,8 @@ def solve_request(req: IKRequest, base_dir: Path | None = None) -> dict[str, Any
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``servoplan ik``."""
+    from servoplan.cli import emit_json
+
     req, base_dir = _request_from_args(args)
     out = solve_request(req, base_dir)
     emit_json(out)

@@ -28,13 +28,14 @@ RUN python -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['p
     && pip install --no-cache-dir -r /tmp/requirements.txt \
     && rm /tmp/requirements.txt
 
-# the package itself (only its folders; tests, docs and tools stay out, see .dockerignore)
+# the package itself (only its folders; tests, docs, tools and the benchmark data stay out, see .dockerignore)
 COPY servoplan ./servoplan
 COPY robot ./robot
 COPY planners ./planners
 COPY vision ./vision
 COPY service ./service
 COPY web ./web
+COPY bench ./bench
 RUN pip install --no-cache-dir --no-deps . \
     && rm -rf /src/build \
     && python -I -c "import pinocchio, coal, ompl, cv2, viser, servoplan.service.app"

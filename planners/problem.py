@@ -1,6 +1,6 @@
 """The contract's planning problem (``PlanRequest``) and result (``PlanResult``), validated field by field.
 
-Problem keys (``shared/spec/interfaces.md``): ``robot`` (``hp20d``, ``ur5``, ``point2d`` or ``{"urdf", "srdf"}``),
+Problem keys (``docs/contract.md``): ``robot`` (``hp20d``, ``ur5``, ``point2d`` or ``{"urdf", "srdf"}``),
 ``scene``, ``start``, ``goal`` or ``goal_pose`` (``{"link", "xyz", "rpy"}``, solved by IK), ``planner``,
 ``allowed_planning_time`` (s), ``seed``; for ``point2d`` also ``bounds`` and ``scene.polygons``. Extensions:
 ``planner_options`` (``LazyPRMOptions`` fields for ``lazyprm``/``lazyprm_plain``, OMPL parameter names for OMPL

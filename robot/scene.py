@@ -1,6 +1,6 @@
 """The world the planners and the camera live in: obstacles, floor, the textured target box.
 
-JSON in and out follows ``shared/spec/interfaces.md`` exactly; frames are the robot's ``base_link``,
+JSON in and out follows ``docs/contract.md`` exactly; frames are the robot's ``base_link``,
 metres and radians, ``rpy`` fixed-axis roll-pitch-yaw (URDF convention), ``size`` full edge lengths, a
 cylinder's axis its local z. Extra keys beyond the contract: ``floor`` (a half-space below ``z``).
 """

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The whole suite, as `make test` runs it: ruff, pytest (real OMPL, Pinocchio/coal, uvicorn, headless
-# Chromium), then the container smoke test (podman build + run of the Dockerfile, GET /health).
-# Installs the system pieces the tests need when missing (Debian chromium, redis-server, postgresql; podman via
-# container-smoke).
+# Chromium, the import contracts), then the container smoke test (tools/container_smoke.sh: build and run the
+# Dockerfile with podman or docker, GET /health, HEALTHCHECK; it skips with a message when it cannot run).
+# As root, installs the system pieces the tests need when missing (Debian chromium, redis-server, postgresql,
+# podman).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
@@ -38,9 +39,13 @@ if [ $rc -eq 5 ]; then echo "pytest collected no tests"; rc=0; fi
 
 if [ "${SERVOPLAN_SKIP_CONTAINER:-0}" = 1 ]; then
   echo "container smoke test skipped (SERVOPLAN_SKIP_CONTAINER=1)"
-elif [ "$(id -u)" != 0 ]; then
-  echo "container smoke test skipped: needs root for podman" >&2
 else
+  if ! command -v podman >/dev/null 2>&1 && ! docker info >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+    echo "installing Debian podman for the container smoke test..." >&2
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+        podman netavark aardvark-dns iptables uidmap) >/tmp/servoplan-apt-podman.log 2>&1 \
+      || echo "could not install podman (see /tmp/servoplan-apt-podman.log)" >&2
+  fi
   bash tools/container_smoke.sh > /tmp/servoplan-container-smoke.log 2>&1
   crc=$?
   tail -n 5 /tmp/servoplan-container-smoke.log

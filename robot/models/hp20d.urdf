@@ -1,5 +1,5 @@
 <?xml version="1.0"?>
-<!-- Yaskawa Motoman HP20D with an eye-in-hand camera, written for servoplan from shared/robot/hp20d-facts.md.
+<!-- Yaskawa Motoman HP20D with an eye-in-hand camera, written for servoplan from the HP20D's data sheet.
      Frames follow the ROS-Industrial Motoman convention (x forward, z up, joint frames parallel to base_link at
      zero). Collision geometry = the facts sheet's section-4 primitives; capsules are written as a cylinder plus
      two spheres because URDF has no capsule tag (Pinocchio drops <capsule>). Velocity limits are the MH24 proxy

@@ -143,7 +143,7 @@ def browser() -> Iterator[object]:
     import os
 
     if not os.path.exists(CHROMIUM):
-        pytest.skip(f"{CHROMIUM} missing (apt-get install chromium, or shared/tools/browser-shot --setup)")
+        pytest.skip(f"{CHROMIUM} missing (apt-get install chromium; tools/test.sh installs it as root)")
     with sync_api.sync_playwright() as pw:
         b = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
         yield b

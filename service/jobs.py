@@ -15,6 +15,11 @@ The progress protocol a job function sees (``events``), shared with the planners
 
 Messages travel worker -> parent over one pipe per worker (a killed worker cannot corrupt a shared queue).
 
+Job kinds: the shipped ones are ``plan`` (a plan request in, a plan result out), ``ik``, ``servo`` and
+``mission`` (``KINDS``). A job plugin adds more: a module (or ``.py`` file) that calls ``register_kind`` when it is
+imported, named in ``JobManager(plugins=...)`` or ``SERVOPLAN_JOB_PLUGINS``; every worker process loads it too.
+The tests register their ``sleep`` kind this way (``tests/support/jobs.py``).
+
 This is the embedded job runner. Scaled out (``SERVOPLAN_QUEUE_URL``), ``service/queue.py`` sends jobs to a
 Redis queue and ``service/worker.py`` (``servoplan worker``) runs them in this same pool on other hosts.
 """

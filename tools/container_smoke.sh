@@ -7,7 +7,7 @@
 # Uses podman, else docker (a docker CLI without a reachable daemon does not count). The build runs with
 # --pull=never first: a base image already in local storage is used as it is; a missing one is pulled once
 # (when a registry is reachable). Skips with a message and exit 0 when there is no engine, or no base image and
-# no way to pull it. Lints the Dockerfile with hadolint when hadolint is installed (errors fail).
+# no way to pull it. Lints the Dockerfile with hadolint when it is on PATH (the test extras install it; errors fail).
 # Exit codes: 0 passed or skipped, 1 build failed, 2 usage, 3 the container did not answer 200, exited or
 # failed its HEALTHCHECK, 4 hadolint errors.
 set -euo pipefail

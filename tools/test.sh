@@ -46,7 +46,7 @@ else
         podman netavark aardvark-dns iptables uidmap) >/tmp/servoplan-apt-podman.log 2>&1 \
       || echo "could not install podman (see /tmp/servoplan-apt-podman.log)" >&2
   fi
-  bash tools/container_smoke.sh > /tmp/servoplan-container-smoke.log 2>&1
+  PATH="$PWD/$BIN:$PATH" bash tools/container_smoke.sh > /tmp/servoplan-container-smoke.log 2>&1
   crc=$?
   tail -n 5 /tmp/servoplan-container-smoke.log
   [ $crc -eq 0 ] || { echo "container smoke test failed (exit $crc), log: /tmp/servoplan-container-smoke.log"; exit $crc; }

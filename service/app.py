@@ -23,7 +23,7 @@ from servoplan import __version__
 from servoplan.errors import Busy, ServoplanError
 from servoplan.robot.validation import field_path
 from servoplan.service.deps import require_api_key
-from servoplan.service.jobs import JobManager
+from servoplan.service.jobs import JobManager, split_plugins
 from servoplan.service.logging import request_id_var
 from servoplan.service.settings import Settings
 from servoplan.service.store import Store
@@ -201,7 +201,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if aborted:
                 log.warning("%d job(s) left running by the previous process marked ABORTED", aborted)
             jobs = JobManager(workers=settings.workers, queue_size=settings.queue_size, store=store,
-                              cancel_grace_s=settings.cancel_grace_s, retry_after_s=settings.retry_after_s)
+                              cancel_grace_s=settings.cancel_grace_s, retry_after_s=settings.retry_after_s,
+                              plugins=split_plugins(settings.job_plugins))
         jobs.start()
         app.state.store = store
         app.state.schema_version = store.version()

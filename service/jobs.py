@@ -17,7 +17,8 @@ Messages travel worker -> parent over one pipe per worker (a killed worker canno
 
 Job kinds: the shipped ones are ``plan`` (a plan request in, a plan result out), ``ik``, ``servo`` and
 ``mission`` (``KINDS``). A job plugin adds more: a module (or ``.py`` file) that calls ``register_kind`` when it is
-imported, named in ``JobManager(plugins=...)`` or ``SERVOPLAN_JOB_PLUGINS``; every worker process loads it too.
+imported, named in ``JobManager(plugins=...)`` (the service and ``servoplan worker``: ``SERVOPLAN_JOB_PLUGINS``); every
+worker process loads it too.
 The tests register their ``sleep`` kind this way (``tests/support/jobs.py``).
 
 This is the embedded job runner. Scaled out (``SERVOPLAN_QUEUE_URL``), ``service/queue.py`` sends jobs to a
@@ -226,8 +227,6 @@ KINDS: dict[str, JobFunction] = {
 }
 BUILTIN_KINDS = frozenset(KINDS)
 
-#: environment variable naming job plugins: comma-separated module names or paths of ``.py`` files
-PLUGINS_ENV = "SERVOPLAN_JOB_PLUGINS"
 _loaded_plugins: dict[str, Any] = {}
 
 
@@ -240,10 +239,9 @@ def register_kind(name: str, fn: JobFunction) -> None:
     KINDS[name] = fn
 
 
-def plugin_specs(extra: Sequence[str] = ()) -> list[str]:
-    """The plugins of this process: ``extra`` then those named in ``$SERVOPLAN_JOB_PLUGINS`` (no duplicates)."""
-    env = [p.strip() for p in os.environ.get(PLUGINS_ENV, "").split(",") if p.strip()]
-    return list(dict.fromkeys([*extra, *env]))
+def split_plugins(text: str | None) -> list[str]:
+    """The plugins of a comma-separated list (``Settings.job_plugins``, ``SERVOPLAN_JOB_PLUGINS``), in order."""
+    return list(dict.fromkeys(p.strip() for p in (text or "").split(",") if p.strip()))
 
 
 def load_plugins(specs: Sequence[str]) -> None:
@@ -394,13 +392,13 @@ class JobManager:
     retry_after_s : the Retry-After (s) a ``Busy`` message suggests.
     reserve_sync : keep the last idle worker for synchronous calls (the service); a queue worker
         (``servoplan worker``) runs only jobs and turns this off.
-    plugins : job plugins to load here and in every worker (module names or ``.py`` paths), before those of
-        ``$SERVOPLAN_JOB_PLUGINS``; each registers its kinds with ``register_kind``.
+    plugins : job plugins to load here and in every worker (module names or ``.py`` paths); each registers its
+        kinds with ``register_kind``.
     """
 
     def __init__(self, workers: int = 2, queue_size: int = 100, store: Any = None, cancel_grace_s: float = 2.0,
                  retry_after_s: int = 2, reserve_sync: bool = True, plugins: Sequence[str] = ()) -> None:
-        self.plugins = plugin_specs(plugins)
+        self.plugins = list(dict.fromkeys(plugins))
         load_plugins(self.plugins)
         self.n_workers = workers
         self.reserve_sync = reserve_sync

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from servoplan.errors import Busy
-from servoplan.service.jobs import KINDS, MAX_LOG_LINES, JobManager, Task
+from servoplan.service.jobs import KINDS, MAX_LOG_LINES, JobManager, Task, split_plugins
 from servoplan.service.settings import Settings
 from servoplan.service.store import CANCELLED, QUEUED, TERMINAL, Store
 
@@ -111,7 +111,8 @@ class QueueJobManager:
         self.store = store
         self.queue_size = settings.queue_size
         self.local = JobManager(workers=settings.workers, queue_size=settings.queue_size, store=None,
-                                cancel_grace_s=settings.cancel_grace_s, retry_after_s=settings.retry_after_s)
+                                cancel_grace_s=settings.cancel_grace_s, retry_after_s=settings.retry_after_s,
+                                plugins=split_plugins(settings.job_plugins))
         self.broker = make_broker(settings)
         self._lock = threading.Lock()
         self._watched: dict[str, RemoteTask] = {}

@@ -41,6 +41,8 @@ class Settings(BaseSettings):
     log_level: str = Field("INFO", description="Python log level name")
     allow_robot_files: bool = Field(False, description="accept {'urdf': path} robots (reads server files)")
     test_jobs: bool = Field(False, description="expose POST /jobs/sleep, a small real job used by the tests")
+    job_plugins: str = Field("", description="comma-separated job plugins (module names or .py paths) loaded into "
+                             "every worker process; each registers job kinds (servoplan.service.jobs.register_kind)")
     viewer: bool = Field(False, description="start the viser viewer in the lifespan (servoplan serve turns it on)")
     viewer_host: str | None = Field(None, description="viewer bind address (default: host)")
     viewer_port: int = Field(8080, ge=0, le=65535, description="viewer port")

@@ -23,7 +23,7 @@ import time
 from typing import Any
 
 from servoplan.errors import Busy
-from servoplan.service.jobs import MAX_LOG_LINES, JobManager
+from servoplan.service.jobs import MAX_LOG_LINES, JobManager, split_plugins
 from servoplan.service.queue import JOB_ACTOR, make_broker, reap_and_resend, send_job
 from servoplan.service.settings import Settings
 from servoplan.service.store import Store
@@ -56,7 +56,8 @@ class QueueWorker:
         self.name = f"{socket.gethostname()}:{os.getpid()}"
         self.store = Store(settings.store_target)
         self.pool = JobManager(workers=concurrency, queue_size=concurrency, store=None,
-                               cancel_grace_s=settings.cancel_grace_s, reserve_sync=False)
+                               cancel_grace_s=settings.cancel_grace_s, reserve_sync=False,
+                               plugins=split_plugins(settings.job_plugins))
         self.broker = make_broker(settings)
         dramatiq.Actor(self._run, broker=self.broker, actor_name=JOB_ACTOR, queue_name=settings.queue_name,
                        priority=0, options={})

@@ -121,16 +121,20 @@ def test_the_shipped_job_table_has_only_product_kinds():
         jobs.load_plugins(["/nonexistent/plugin.py"])
 
 
-def test_a_plugin_named_in_the_environment_reaches_the_workers(tmp_path, monkeypatch):
+def test_a_plugin_reaches_the_workers_and_settings_name_plugins(tmp_path, monkeypatch):
+    from servoplan.service.settings import Settings
+
     plugin = tmp_path / "echo_plugin.py"
     plugin.write_text(
         "import os\n"
         "from servoplan.service.jobs import register_kind\n"
         "register_kind('echo', lambda payload, events, should_stop, state: {'echo': payload, 'pid': os.getpid()})\n")
-    monkeypatch.setenv(jobs.PLUGINS_ENV, str(plugin))
-    jm = JobManager(workers=1, queue_size=1)
+    monkeypatch.setenv("SERVOPLAN_JOB_PLUGINS", f" {plugin} , {PLUGIN},{plugin}")
+    plugins = jobs.split_plugins(Settings().job_plugins)
+    assert plugins == [str(plugin), PLUGIN] and jobs.split_plugins(None) == []
+    jm = JobManager(workers=1, queue_size=1, plugins=plugins)
     try:
-        assert "echo" in jobs.KINDS and jm.plugins == [str(plugin)]
+        assert "echo" in jobs.KINDS and jm.plugins == plugins
         jm.start()
         assert jm.wait_ready(120)
         out = _wait(jm.submit("echo", {"x": 1}))

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import coal
 import numpy as np
 import pinocchio as pin
 import pytest
 
+from servoplan.bench.mbm import default_mbm_dir
 from servoplan.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.checking.proxy import (
@@ -24,8 +24,7 @@ from servoplan.robot.checking.proxy import (
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import Scene
 
-MBM = Path(__file__).resolve().parents[3] / "shared" / "benchmarks" / "mbm"
-pytestmark = pytest.mark.skipif(not MBM.is_dir(), reason="MBM data not available")
+MBM = default_mbm_dir()  # the vendored MotionBenchMaker data (bench/data/mbm)
 
 
 def _problem(robot: str, scenario: str = "bookshelf_small", idx: str = "0001") -> tuple:

@@ -5,7 +5,7 @@ It keeps the interface the routers use (``submit``/``cancel``/``cancel_task``/``
 ``wait_ready``/``shutdown``) and the JSON they answer, so job ids, states, progress and results look the same
 whichever backend runs them:
 
-- persisted jobs (``/servo``, ``/missions``, ``/jobs/sleep``, bench cells) are sent as one message
+- persisted jobs (``/servo``, ``/missions``, a bench grid's ``plan`` jobs, plugin kinds) are sent as one message
   ``(job_id, kind, budget_s)`` to the queue; any ``servoplan worker`` (``servoplan.service.worker``) on any host
   claims the job in the store, runs it, writes progress, lease renewals and the result there;
 - synchronous calls (``/plan``, ``/ik``) still run in this replica's small local pool (no queue round trip on
@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from servoplan.errors import Busy
-from servoplan.service.jobs import KINDS, MAX_LOG_LINES, JobManager, Task
+from servoplan.service.jobs import KINDS, MAX_LOG_LINES, JobManager, Task, split_plugins
 from servoplan.service.settings import Settings
 from servoplan.service.store import CANCELLED, QUEUED, TERMINAL, Store
 
@@ -111,7 +111,8 @@ class QueueJobManager:
         self.store = store
         self.queue_size = settings.queue_size
         self.local = JobManager(workers=settings.workers, queue_size=settings.queue_size, store=None,
-                                cancel_grace_s=settings.cancel_grace_s, retry_after_s=settings.retry_after_s)
+                                cancel_grace_s=settings.cancel_grace_s, retry_after_s=settings.retry_after_s,
+                                plugins=split_plugins(settings.job_plugins))
         self.broker = make_broker(settings)
         self._lock = threading.Lock()
         self._watched: dict[str, RemoteTask] = {}

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.scene import Floor, Obstacle, Pose, Scene, paper_workspace
 
 log = logging.getLogger(__name__)

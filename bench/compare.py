@@ -102,7 +102,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _configs(args: argparse.Namespace) -> dict[str, tuple[str, dict[str, Any], str]]:
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
 
     names = [s.strip() for s in args.planners.split(",") if s.strip()]
     bad = [n for n in names if n not in CONFIGS]
@@ -132,7 +132,7 @@ def _verify(checker: Any, path: list[list[float]] | None) -> bool:
 def run(args: argparse.Namespace) -> int:
     """Run every configuration on every problem, write the outputs, print the JSON summary."""
     from servoplan.cli import emit_json
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
     from servoplan.robot.checking.exact import CollisionChecker
     from servoplan.robot.model import load_robot
 

@@ -44,7 +44,7 @@ def cells(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[dict[str
     from servoplan.bench import common as C
     from servoplan.bench import compare
     from servoplan.bench.fanout import cell_request
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
 
     names = [s.strip() for s in args.planners.split(",") if s.strip()]
     for n in names:
@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     from servoplan.bench import common as C
     from servoplan.bench.fanout import FanOut, LocalCluster, cell_run
     from servoplan.cli import emit_json
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
 
     if (args.queue is None) != (args.database_url is None):
         raise InvalidRequest("give --queue and --database-url together (or neither, with --spawn)", field="queue")

@@ -45,7 +45,7 @@ from servoplan.bench.common import (
     write_ompl_log,
     write_text,
 )
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 
 log = logging.getLogger(__name__)
 

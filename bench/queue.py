@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     from servoplan.bench import common as C
     from servoplan.bench.fanout import FanOut, LocalCluster
     from servoplan.cli import emit_json
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
     from servoplan.service.localservers import missing_binaries
 
     n = args.missions or (2 if args.quick else 8)

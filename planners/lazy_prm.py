@@ -77,7 +77,7 @@ import numpy as np
 from ompl import base as ob
 from ompl import geometric as og
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.planners.events import IN_COLLISION, UNCHECKED, VALID, NullEvents, PlannerEvents
 from servoplan.planners.ompl_bridge import array_from_state, numpy_validity, space_bounds, state_from_array
 

@@ -29,7 +29,7 @@ import numpy as np
 from ompl import base as ob
 from ompl import util as ou
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 
 #: the contract's default motion resolution (rad for arms, map units for point2d), max-norm
 DEFAULT_STEP = 0.01

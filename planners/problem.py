@@ -1,34 +1,34 @@
-"""The contract's planning problem (``PlanRequest``) and result (``PlanResult``), validated field by field.
+"""The planning problem (``PlanRequest``) and result (``PlanResult``) the planners work on.
 
-Problem keys (``shared/spec/interfaces.md``): ``robot`` (``hp20d``, ``ur5``, ``point2d`` or ``{"urdf", "srdf"}``),
-``scene``, ``start``, ``goal`` or ``goal_pose`` (``{"link", "xyz", "rpy"}``, solved by IK), ``planner``,
-``allowed_planning_time`` (s), ``seed``; for ``point2d`` also ``bounds`` and ``scene.polygons``. Extensions:
-``planner_options`` (``LazyPRMOptions`` fields for ``lazyprm``/``lazyprm_plain``, OMPL parameter names for OMPL
-planners) and ``simplify`` (bool, default true: shortcut the path). Any other key, a wrong length, NaN, or a value
-outside the joint limits/bounds raises ``InvalidRequest`` naming the field (exit code 2, HTTP 422).
+``PlanRequest.from_json`` validates the JSON through the contract's ``PlanProblem`` model (every field's type,
+range and default: ``servoplan.contract.problem``), then checks what needs the robot: vector lengths against its
+joints, the joint limits, frame names, the planner's name and options. Every failure raises ``InvalidRequest``
+naming the field (exit code 2, HTTP 422); a joint goal outside the limits is ``GoalStateInvalid``.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from servoplan.errors import GoalStateInvalid, InvalidRequest, ServoplanError
+from servoplan.contract.common import robot_json
+from servoplan.contract.errors import GoalStateInvalid, InvalidRequest, NotImplementedField, ServoplanError
+from servoplan.contract.problem import MAX_PLANNING_TIME, PLAN_STATUSES, PlanProblem
+from servoplan.contract.problem import GoalPose as GoalPoseSpec
+from servoplan.contract.validation import parse
 from servoplan.planners import registry
 from servoplan.robot.scene import Scene, matrix_from_xyz_rpy
 from servoplan.robot.validation import as_vector
 
 #: the contract's status names (MoveIt's error codes)
-STATUSES = ("SUCCESS", "PLANNING_FAILED", "TIMED_OUT", "START_STATE_IN_COLLISION", "GOAL_IN_COLLISION",
-            "GOAL_STATE_INVALID", "NO_IK_SOLUTION", "INVALID_ROBOT", "INVALID_REQUEST")
-KEYS = ("robot", "scene", "start", "goal", "goal_pose", "planner", "allowed_planning_time", "seed", "bounds",
-        "planner_options", "simplify")
+STATUSES = PLAN_STATUSES
+#: the problem's keys
+KEYS = tuple(PlanProblem.model_fields)
 #: longest accepted planning time (s)
-MAX_TIME = 3600.0
+MAX_TIME = MAX_PLANNING_TIME
 PLANAR = "point2d"
 
 
@@ -71,70 +71,62 @@ class PlanRequest:
         return f"{self.robot.name}|{self.robot.urdf_path}|{self.robot.srdf_path}"
 
     @classmethod
-    def from_json(cls, data: Any, base_dir: str | Path | None = None) -> PlanRequest:  # noqa: C901
+    def from_json(cls, data: Any, base_dir: str | Path | None = None) -> PlanRequest:
         """Validate the contract's problem JSON; relative URDF/SRDF paths resolve against ``base_dir``."""
         if not isinstance(data, dict):
             raise InvalidRequest("expected a JSON object", field="body")
-        for key in data:
-            if key not in KEYS:
-                raise InvalidRequest(f"unknown key (known: {', '.join(KEYS)})", field=str(key))
-        if "robot" not in data:
-            raise InvalidRequest("missing (hp20d, ur5, point2d or {urdf, srdf})", field="robot")
-        spec = data["robot"]
-        base = Path(base_dir) if base_dir is not None else None
-        scene = Scene.from_json(data.get("scene") or {}, "scene")
-        planner = data.get("planner", "lazyprm")
-        entry = registry.info(planner)
-        t = data.get("allowed_planning_time", 5.0)
-        if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t) or not 0 < t <= MAX_TIME:
-            raise InvalidRequest(f"must be a number of seconds in (0, {MAX_TIME:g}]", field="allowed_planning_time")
-        seed = data.get("seed", 0)
-        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
-            raise InvalidRequest("must be a non-negative integer", field="seed")
-        simplify = data.get("simplify", True)
-        if not isinstance(simplify, bool):
-            raise InvalidRequest("must be true or false", field="simplify")
-        opts = data.get("planner_options")
-        if opts is not None:
-            if not isinstance(opts, dict):
-                raise InvalidRequest("expected an object", field="planner_options")
-            if entry.lazy:
-                registry.lazy_options(entry.name, opts)  # raises naming planner_options.<field>
-        if "goal" in data and "goal_pose" in data:
-            raise InvalidRequest("give either goal or goal_pose, not both", field="goal_pose")
-        if "goal" not in data and "goal_pose" not in data:
-            raise InvalidRequest("missing (a joint vector; or goal_pose)", field="goal")
-        if "start" not in data:
-            raise InvalidRequest("missing (a joint vector)", field="start")
+        return cls.from_problem(parse(PlanProblem, data), base_dir)
 
+    @classmethod
+    def from_problem(cls, problem: PlanProblem, base_dir: str | Path | None = None) -> PlanRequest:
+        """The request of an already validated ``PlanProblem`` (checks what needs the robot and the planner)."""
+        spec = robot_json(problem.robot)
+        base = Path(base_dir) if base_dir is not None else None
+        scene = problem.scene
+        entry = registry.info(problem.planner)
+        opts = problem.planner_options
+        if opts is not None and entry.lazy:
+            registry.lazy_options(entry.name, opts)  # raises naming planner_options.<field>
+        _refuse_unimplemented(problem)
         bounds = None
         if spec == PLANAR:
             from servoplan.robot.checking.planar import PlanarChecker
 
             if scene.obstacles or scene.target is not None:
                 raise InvalidRequest("point2d takes polygons only", field="scene.obstacles")
-            if "goal_pose" in data:
+            if problem.goal_pose is not None:
                 raise InvalidRequest("point2d has no links; give a goal point", field="goal_pose")
-            checker = PlanarChecker(data.get("bounds"), scene.polygons)  # validates bounds and polygons
+            checker = PlanarChecker(problem.bounds, scene.polygons)  # validates bounds and polygons
             bounds = checker.bounds
             robot = None
-            start = _in_box(as_vector(data["start"], 2, "start"), bounds[:, 0], bounds[:, 1], "start")
-            goal = _in_box(as_vector(data["goal"], 2, "goal"), bounds[:, 0], bounds[:, 1], "goal", GoalStateInvalid)
+            start = _in_box(as_vector(problem.start, 2, "start"), bounds[:, 0], bounds[:, 1], "start")
+            goal = _in_box(as_vector(problem.goal, 2, "goal"), bounds[:, 0], bounds[:, 1], "goal", GoalStateInvalid)
             goal_pose = None
         else:
             from servoplan.robot.model import load_robot
 
-            if "bounds" in data:
+            if problem.bounds is not None:
                 raise InvalidRequest("bounds apply to point2d only (arms use their joint limits)", field="bounds")
             if scene.polygons:
                 raise InvalidRequest("polygons apply to point2d only", field="scene.polygons")
             robot = load_robot(spec, base_dir=base)
-            start = robot.validate_q(data["start"], "start")
-            goal = _joint_goal(robot, data["goal"]) if "goal" in data else None
-            goal_pose = _goal_pose(robot, data["goal_pose"]) if "goal_pose" in data else None
+            start = robot.validate_q(problem.start, "start")
+            goal = _joint_goal(robot, problem.goal) if problem.goal is not None else None
+            goal_pose = _goal_pose(robot, problem.goal_pose) if problem.goal_pose is not None else None
         return cls(robot_spec=spec, robot=robot, scene=scene, start=start, goal=goal, goal_pose=goal_pose,
-                   planner=entry.name, allowed_planning_time=float(t), seed=int(seed), bounds=bounds,
-                   planner_options=dict(opts) if opts else None, simplify=simplify, base_dir=base)
+                   planner=entry.name, allowed_planning_time=float(problem.allowed_planning_time),
+                   seed=int(problem.seed), bounds=bounds, planner_options=dict(opts) if opts else None,
+                   simplify=problem.simplify, base_dir=base)
+
+
+def _refuse_unimplemented(problem: PlanProblem) -> None:
+    """Fields of the contract that the planners do not act on yet: refused by name rather than ignored."""
+    if problem.trajectory:
+        raise NotImplementedField("trajectory", "timed trajectories")
+    if problem.stop_at_waypoints:
+        raise NotImplementedField("stop_at_waypoints", "timed trajectories")
+    if problem.limits is not None and problem.limits.acceleration is not None:
+        raise NotImplementedField("limits.acceleration", "timed trajectories")
 
 
 def _in_box(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, name: str,
@@ -155,25 +147,13 @@ def _joint_goal(robot: Any, value: Any) -> np.ndarray:
         raise GoalStateInvalid(exc.message, field=exc.field) from None
 
 
-def _goal_pose(robot: Any, data: Any) -> GoalPose:
-    if not isinstance(data, dict):
-        raise InvalidRequest('expected {"link", "xyz", "rpy"}', field="goal_pose")
-    for key in data:
-        if key not in ("link", "xyz", "rpy"):
-            raise InvalidRequest("unknown key (known: link, xyz, rpy)", field=f"goal_pose.{key}")
-    link = data.get("link")
-    if link is not None:
-        if not isinstance(link, str):
-            raise InvalidRequest("must be a frame name", field="goal_pose.link")
+def _goal_pose(robot: Any, spec: GoalPoseSpec) -> GoalPose:
+    if spec.link is not None:
         try:
-            robot.frame_id(link)
+            robot.frame_id(spec.link)
         except ServoplanError as exc:
             raise InvalidRequest(exc.message, field="goal_pose.link") from None
-    if "xyz" not in data:
-        raise InvalidRequest("missing", field="goal_pose.xyz")
-    xyz = as_vector(data["xyz"], 3, "goal_pose.xyz")
-    rpy = as_vector(data.get("rpy", [0.0, 0.0, 0.0]), 3, "goal_pose.rpy")
-    return GoalPose(link=link, T=matrix_from_xyz_rpy(xyz, rpy))
+    return GoalPose(link=spec.link, T=matrix_from_xyz_rpy(spec.xyz, spec.rpy))
 
 
 @dataclass

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -21,8 +22,10 @@ from typing import Any
 import numpy as np
 from ompl import base as ob
 from ompl import geometric as og
+from pydantic import ConfigDict, TypeAdapter
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
+from servoplan.contract.validation import parse_with
 from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
 
 #: the Bohlin-Kavraki baseline: one fixed step (min_step = certify_step = 0.01, the contract's resolution), no
@@ -73,6 +76,34 @@ def info(name: str) -> PlannerInfo:
     return _TABLE[name.lower()]
 
 
+#: the one validator of the Lazy PRM's options: the dataclass's fields give names, types and defaults (strict JSON
+#: types: no "1" for 1, no 1 for true; unknown keys refused), its ``__post_init__`` the ranges
+LazyPRMOptions.__pydantic_config__ = ConfigDict(extra="forbid", strict=True)  # type: ignore[attr-defined]
+OPTIONS_ADAPTER: TypeAdapter[LazyPRMOptions] = TypeAdapter(LazyPRMOptions)
+
+
+def options_schema() -> dict[str, Any]:
+    """The JSON Schema of the Lazy PRM's ``planner_options``."""
+    return OPTIONS_ADAPTER.json_schema()
+
+
+def parse_lazy_options(data: Any, prefix: str = "planner_options") -> LazyPRMOptions:
+    """``LazyPRMOptions`` from a JSON object; a bad value raises ``InvalidRequest`` naming ``<prefix>.<field>``."""
+    if data is None:
+        return LazyPRMOptions()
+    if not isinstance(data, dict):
+        raise InvalidRequest("expected an object", field=prefix)
+    known = {f.name for f in dataclasses.fields(LazyPRMOptions)}
+    for key in data:
+        if key not in known:
+            raise InvalidRequest(f"unknown option (known: {', '.join(sorted(known))})", field=f"{prefix}.{key}")
+    try:
+        text = json.dumps(data, allow_nan=False)
+    except (TypeError, ValueError):
+        raise InvalidRequest("values must be finite JSON numbers, strings, booleans or lists", field=prefix) from None
+    return parse_with(OPTIONS_ADAPTER, text, prefix, json=True)  # JSON mode: a list is a tuple's JSON form
+
+
 def lazy_options(name: str, options: Any = None) -> LazyPRMOptions:
     """The ``LazyPRMOptions`` of a lazy planner name from ``None``, a dict (JSON) or an options object.
 
@@ -82,19 +113,21 @@ def lazy_options(name: str, options: Any = None) -> LazyPRMOptions:
     base = dict(PLAIN) if info(name).name == "lazyprm_plain" else {}
     if isinstance(options, LazyPRMOptions):
         return dataclasses.replace(options, **base) if base else options
+    if options is not None and not isinstance(options, dict):
+        raise InvalidRequest("expected an object", field="planner_options")
     data = dict(options or {})
     try:
         key = tuple(sorted((k, type(v), v) for k, v in data.items()))
         hash(key)
     except TypeError:  # a list value (joint_weights) or a non-string key: parsed (and rejected) as usual
-        return LazyPRMOptions.from_json({**base, **data})
+        return parse_lazy_options({**base, **data})
     return _parsed_options(bool(base), key)
 
 
 @functools.lru_cache(maxsize=256)
 def _parsed_options(plain: bool, key: tuple[tuple[str, type, Any], ...]) -> LazyPRMOptions:
     base = dict(PLAIN) if plain else {}
-    return LazyPRMOptions.from_json({**base, **{k: v for k, _, v in key}})
+    return parse_lazy_options({**base, **{k: v for k, _, v in key}})
 
 
 def make_planner(name: str, si: ob.SpaceInformation, options: Any = None,

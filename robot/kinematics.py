@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.model import RobotModel
 from servoplan.robot.scene import TargetBox
 from servoplan.robot.validation import as_vector

@@ -22,7 +22,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from servoplan.errors import InvalidRequest, InvalidRobot
+from servoplan.contract.errors import InvalidRequest, InvalidRobot
 from servoplan.robot.validation import as_vector
 
 #: robots that load by name (``point2d`` is planar and handled by ``servoplan.robot.checking.planar``)

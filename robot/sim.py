@@ -17,7 +17,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.model import RobotModel
 from servoplan.robot.validation import as_vector
 

@@ -20,7 +20,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from servoplan.errors import InvalidRequest, InvalidRobot
+from servoplan.contract.errors import InvalidRequest, InvalidRobot
 from servoplan.robot.model import RobotModel, build_robot, hp20d_paths
 
 #: the seed of the committed ``hp20d.srdf``

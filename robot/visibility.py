@@ -22,7 +22,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.model import RobotModel
 from servoplan.robot.scene import Obstacle, Scene, TargetBox
 

@@ -20,8 +20,8 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from servoplan import __version__
-from servoplan.errors import Busy, ServoplanError
-from servoplan.robot.validation import field_path
+from servoplan.contract.errors import HTTP_NAMES, Busy, ServoplanError
+from servoplan.contract.validation import field_path
 from servoplan.service.deps import require_api_key
 from servoplan.service.jobs import JobManager
 from servoplan.service.logging import request_id_var
@@ -32,9 +32,6 @@ log = logging.getLogger("servoplan.service")
 access_log = logging.getLogger("servoplan.service.access")
 
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._\-]{1,64}$")
-_HTTP_NAMES = {400: "BAD_REQUEST", 401: "UNAUTHORIZED", 403: "FORBIDDEN", 404: "NOT_FOUND",
-               405: "METHOD_NOT_ALLOWED", 409: "CONFLICT", 413: "PAYLOAD_TOO_LARGE", 415: "UNSUPPORTED_MEDIA_TYPE",
-               422: "INVALID_REQUEST", 503: "BUSY"}
 
 
 def error_body(status: str, message: str, field: str | None = None, **extra: Any) -> dict[str, Any]:
@@ -159,7 +156,7 @@ def _install_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        name = _HTTP_NAMES.get(exc.status_code, "ERROR")
+        name = HTTP_NAMES.get(exc.status_code, "ERROR")
         message = exc.detail if isinstance(exc.detail, str) else name.replace("_", " ").lower()
         field = "body" if exc.status_code == 400 else None
         return JSONResponse(error_body(name, message, field), status_code=exc.status_code,

@@ -8,17 +8,10 @@ from typing import Annotated, Any
 from fastapi import Depends, Path, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from servoplan.errors import ServoplanError
+from servoplan.contract.errors import Unauthorized
 from servoplan.service.jobs import JobManager
 from servoplan.service.settings import Settings
 from servoplan.service.store import Store
-
-
-class Unauthorized(ServoplanError):
-    """Missing or wrong API key."""
-
-    status = "UNAUTHORIZED"
-    http_status = 401
 
 
 # the providers below do no I/O: ``async def`` keeps them on the event loop (a sync dependency would cost a

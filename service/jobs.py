@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from servoplan.errors import Busy, InvalidRequest, InvalidRobot, ServoplanError
+from servoplan.contract.errors import Busy, InvalidRequest, InvalidRobot, ServoplanError
 
 log = logging.getLogger("servoplan.service.jobs")
 

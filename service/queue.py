@@ -28,7 +28,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
-from servoplan.errors import Busy
+from servoplan.contract.errors import Busy
 from servoplan.service.jobs import KINDS, MAX_LOG_LINES, JobManager, Task
 from servoplan.service.settings import Settings
 from servoplan.service.store import CANCELLED, QUEUED, TERMINAL, Store

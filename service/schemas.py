@@ -1,4 +1,8 @@
-"""Request and response models of the HTTP API: this module is the published OpenAPI schema."""
+"""Request and response models of the HTTP API: this module is the published OpenAPI schema.
+
+The problem, servo and mission bodies are the contract's models (``servoplan.contract``) with one addition:
+``scene_id`` (a stored scene) may replace ``scene``.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,12 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from servoplan.robot.scene import Scene
+from servoplan.contract.common import RobotFiles as RobotFiles
+from servoplan.contract.mission import MissionSpec
+from servoplan.contract.problem import GoalPose as GoalPose
+from servoplan.contract.problem import PlanProblem, PlanResultModel
+from servoplan.contract.scene import Scene
+from servoplan.contract.servo import ServoSpec
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 #: joint vectors: at most 64 joints
@@ -160,64 +169,17 @@ class ScenesPublic(BaseModel):
 
 
 # ---------------------------------------------------------------------------------------------- plan
-class RobotFiles(BaseModel):
-    """A robot by files on the server (only when the service allows it)."""
+class PlanBody(PlanProblem):
+    """The contract's problem (``servoplan schema problem``); ``scene_id`` (a stored scene) may replace ``scene``."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(json_schema_extra={"examples": [PROBLEM_EXAMPLE]})
 
-    urdf: Annotated[str, Field(min_length=1, max_length=4096)]
-    srdf: Annotated[str, Field(min_length=1, max_length=4096)] | None = None
-
-
-class GoalPose(BaseModel):
-    """A goal pose of a link, solved by IK (world = ``base_link``, m and rad)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    link: Annotated[str, Field(min_length=1, max_length=128)] = "tool0"
-    xyz: Vec3
-    rpy: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    scene: Scene | None = Field(None, description="obstacles and target (arms) or polygons (point2d)")
+    scene_id: Id | None = Field(None, description="a stored scene's id, instead of scene")
 
 
-class PlanBody(BaseModel):
-    """The contract's problem file; ``scene_id`` (a stored scene) may replace ``scene``.
-
-    Keys beyond the ones listed are passed on to the planner's own validation (which rejects unknown ones,
-    naming them).
-    """
-
-    model_config = ConfigDict(extra="allow", json_schema_extra={"examples": [PROBLEM_EXAMPLE]})
-
-    robot: RobotName | RobotFiles = "hp20d"
-    scene: Scene | None = None
-    scene_id: Id | None = None
-    start: JointVector
-    goal: JointVector | None = None
-    goal_pose: GoalPose | None = None
-    bounds: Annotated[list[Annotated[list[Finite], Field(min_length=2, max_length=2)]],
-                      Field(min_length=1, max_length=64)] | None = None
-    planner: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[a-z0-9_]+$")] = "lazyprm"
-    allowed_planning_time: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] | None = None
-    seed: Seed | None = None
-    planner_options: dict[str, Any] | None = Field(None, description="planner parameters by OMPL name")
-    simplify: bool | None = Field(None, description="shortcut the path (default true)")
-
-
-class PlanStats(BaseModel):
-    """Planner counters and timings."""
-
-    model_config = ConfigDict(extra="allow")
-
-
-class PlanResultPublic(BaseModel):
-    """The contract's plan result (status names follow MoveIt's error codes)."""
-
-    model_config = ConfigDict(extra="allow")
-
-    status: str = Field(examples=["SUCCESS"])
-    message: str = ""
-    path: list[list[float | None]] = Field(default_factory=list, description="waypoints, first = start")
-    stats: dict[str, Any] = Field(default_factory=dict)
+#: the plan result (``servoplan schema result``)
+PlanResultPublic = PlanResultModel
 
 
 # ---------------------------------------------------------------------------------------------- ik
@@ -265,23 +227,18 @@ class IKResultPublic(BaseModel):
 
 
 # ---------------------------------------------------------------------------------------------- jobs
-class ServoBody(BaseModel):
-    """The contract's servo file (see ``servoplan servo``); ``scene_id`` may replace ``scene``."""
+class ServoBody(ServoSpec):
+    """The contract's servo request (``servoplan schema servo``); ``scene_id`` may replace ``scene``."""
 
-    model_config = ConfigDict(extra="allow", json_schema_extra={"examples": [{
-        "robot": "hp20d", "scene": {"obstacles": [], "target": PROBLEM_EXAMPLE["scene"]["target"]},
-        "start": [0.1, 0.3, -0.2, 0.0, -1.2, 0.0], "desired": {"height": 0.40}, "features": "truth",
-        "max_iterations": 300, "seed": 3}]})
-
-    robot: RobotName = "hp20d"
-    scene: Scene | None = None
-    scene_id: Id | None = None
-    max_iterations: Annotated[int, Field(ge=1, le=10_000_000)] | None = None
-    seed: Seed | None = None
+    scene: Scene | None = Field(None, description="obstacles and the target box (or give scene_id)")
+    scene_id: Id | None = Field(None, description="a stored scene's id, instead of scene")
 
 
-class MissionBody(ServoBody):
-    """The contract's mission file (plan -> execute -> servo -> recover); ``scene_id`` may replace ``scene``."""
+class MissionBody(MissionSpec):
+    """The contract's mission request (``servoplan schema mission``); ``scene_id`` may replace ``scene``."""
+
+    scene: Scene | None = Field(None, description="obstacles and the target box (or give scene_id)")
+    scene_id: Id | None = Field(None, description="a stored scene's id, instead of scene")
 
 
 class SleepBody(BaseModel):

@@ -41,7 +41,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.exc import IntegrityError
 
-from servoplan.errors import Conflict, NotFound
+from servoplan.contract.errors import Conflict, NotFound
 
 metadata = MetaData()
 

@@ -22,7 +22,7 @@ import threading
 import time
 from typing import Any
 
-from servoplan.errors import Busy
+from servoplan.contract.errors import Busy
 from servoplan.service.jobs import MAX_LOG_LINES, JobManager
 from servoplan.service.queue import JOB_ACTOR, make_broker, reap_and_resend, send_job
 from servoplan.service.settings import Settings

@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable, Iterator
 
 from servoplan import __version__
-from servoplan.errors import EXIT_BAD_REQUEST, ServoplanError
+from servoplan.contract.errors import EXIT_BAD_REQUEST, ServoplanError
 
 #: sub-commands in the order ``--help`` lists them
 COMMANDS = ["plan", "check", "servo", "mission", "bench", "serve", "worker", "demo", "urdf", "srdf", "ik"]

@@ -34,12 +34,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.common import robot_json
+from servoplan.contract.errors import InvalidRequest
+from servoplan.contract.mission import MISSION_KEYS, Disturbance, MissionSpec, ViewOptions
 from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.kinematics import IKOptions, fk, ik, pose_error
 from servoplan.robot.model import RobotModel, load_robot
@@ -50,8 +51,6 @@ from servoplan.robot.visibility import ImageSpec, VisibilityOptions, VisibilityR
 
 log = logging.getLogger(__name__)
 
-#: keys of a mission file that are not the servo file's
-MISSION_KEYS = ("planner", "allowed_planning_time", "max_recoveries", "view", "initial", "disturbance")
 #: servo statuses after which the mission recovers (replans to a fresh view pose)
 RECOVERABLE = ("TARGET_LOST", "MAX_ITERATIONS", "DIVERGED", "JOINT_LIMIT", "STALLED")
 
@@ -62,57 +61,8 @@ _R_TARGET_OPTICAL = np.diag([1.0, -1.0, -1.0])  # straight-down view: optical x 
 # the request
 # ---------------------------------------------------------------------------------------------------------
 
-_Deg = Annotated[float, Field(ge=-180.0, le=180.0, allow_inf_nan=False)]
-
-
-class ViewOptions(BaseModel):
-    """How view poses are proposed around the reference (straight-down) view.
-
-    ``heights``: extra heights above the reference height (m, each in [-0.3, 1.5]); ``tilts_deg``: angles
-    between the viewing ray and the face normal (deg, [0, 60]); ``azimuths``: directions per non-zero tilt
-    ([1, 24]); ``yaws_deg``: rotations about the optical axis (deg); ``margin_px``: image margin of the
-    visibility test (px, [0, 200]); ``max_solutions``: IK solutions collected before ranking ([1, 32]);
-    ``max_ik``: candidates for which IK is attempted ([1, 500]); ``view_weight``: weight of the view's distance
-    to the reference (m + rad) against the joint-space path cost (rad), [0, 100]; ``joint_margin``: distance
-    of view and reference configurations from the joint limits (rad, [0, 1]); ``min_clearance``: their distance
-    from every obstacle (m, [0, 0.5]).
-    """
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    heights: Annotated[list[Annotated[float, Field(ge=-0.3, le=1.5, allow_inf_nan=False)]],
-                       Field(min_length=1, max_length=8)] = Field(default_factory=lambda: [0.1, 0.2, 0.35])
-    tilts_deg: Annotated[list[Annotated[float, Field(ge=0.0, le=60.0, allow_inf_nan=False)]],
-                         Field(min_length=1, max_length=8)] = Field(default_factory=lambda: [0.0, 15.0, 30.0])
-    azimuths: Annotated[int, Field(ge=1, le=24)] = 6
-    yaws_deg: Annotated[list[_Deg], Field(min_length=1, max_length=8)] = Field(
-        default_factory=lambda: [0.0, 20.0, -20.0])
-    margin_px: Annotated[float, Field(ge=0.0, le=200.0, allow_inf_nan=False)] = 30.0
-    max_solutions: Annotated[int, Field(ge=1, le=32)] = 4
-    max_ik: Annotated[int, Field(ge=1, le=500)] = 24
-    view_weight: Annotated[float, Field(ge=0.0, le=100.0, allow_inf_nan=False)] = 1.0
-    joint_margin: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.1
-    min_clearance: Annotated[float, Field(ge=0.0, le=0.5, allow_inf_nan=False)] = 0.03
-
-
-class Disturbance(BaseModel):
-    """Move the target box to ``target_pose`` after ``after_iterations`` servo iterations (a forced FOV loss)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    after_iterations: Annotated[int, Field(ge=1, le=100_000)]
-    target_pose: Pose
-
-
-class _MissionFields(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    planner: Annotated[str, Field(min_length=1, max_length=64)] = "lazyprm"
-    allowed_planning_time: Annotated[float, Field(gt=0.0, le=600.0, allow_inf_nan=False)] = 5.0
-    max_recoveries: Annotated[int, Field(ge=0, le=20)] = 3
-    view: ViewOptions = Field(default_factory=ViewOptions)
-    initial: Literal["plan", "servo"] = "plan"
-    disturbance: Disturbance | None = None
+#: the mission's request models live in the contract (``ViewOptions``, ``Disturbance`` re-exported here)
+__all__ = ["Disturbance", "MissionRequest", "MissionResult", "ViewOptions", "run_mission"]
 
 
 def _reference_in_target(desired: Any) -> np.ndarray:
@@ -184,27 +134,23 @@ class MissionRequest:
         """Validate a mission file; raises ``InvalidRequest`` naming the field."""
         if not isinstance(data, dict):
             raise InvalidRequest("a mission must be a JSON object", field="body")
-        mission = parse(_MissionFields, {k: data[k] for k in MISSION_KEYS if k in data}, "")
+        mission = parse(MissionSpec, data)
         servo_data = {k: copy.deepcopy(v) for k, v in data.items() if k not in MISSION_KEYS}
-        robot_spec = servo_data.get("robot", "hp20d")
+        robot_spec = robot_json(mission.robot)
         if robot_spec in ("camera", "point2d"):
             raise InvalidRequest("a mission needs an arm (hp20d, ur5 or a URDF)", field="robot")
         robot = load_robot(robot_spec, base_dir)
         if robot.camera_frame is None:
             raise InvalidRequest(f"robot {robot.name} has no camera frame", field="robot")
-        if "scene" not in servo_data:
-            raise InvalidRequest("required", field="scene")
-        scene = Scene.from_json(servo_data["scene"])
+        scene = mission.scene
         if scene.target is None:
             raise InvalidRequest("a mission needs a target box", field="scene.target")
-        if "start" not in servo_data:
-            raise InvalidRequest("required", field="start")
-        start = robot.validate_q(servo_data["start"], "start")
-        reference = _reference_in_target(servo_data.get("desired"))
-        camera = _image_spec(servo_data.get("camera"))
-        seed = servo_data.get("seed", 0)
-        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
-            raise InvalidRequest("must be a non-negative integer", field="seed")
+        if not isinstance(mission.start, list):
+            raise InvalidRequest("a mission starts at a joint vector", field="start")
+        start = robot.validate_q(mission.start, "start")
+        reference = _reference_in_target(mission.desired.model_dump(exclude_none=True))
+        camera = _image_spec(mission.camera.model_dump(exclude_none=True))
+        seed = mission.seed
         if mission.disturbance is not None:
             moved = TargetBox(size=scene.target.size, pose=mission.disturbance.target_pose)
             Scene.from_json({**scene.to_json(), "target": moved.model_dump(mode="json")})

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from servoplan.bench.mission import recheck_executed
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.mission import (
     MissionRequest,
     ViewOptions,

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.scene import Obstacle, Scene, TargetBox
 
 #: faces of a unit box: (axis, sign) -> the 4 corner sign patterns, counter-clockwise seen from outside

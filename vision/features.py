@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 
 #: detection statuses
 OK, LOST, DEGENERATE = "OK", "LOST", "DEGENERATE"

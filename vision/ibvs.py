@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 
 CURRENT, DESIRED, MEAN = "current", "desired", "mean"
 INTERACTIONS = (CURRENT, DESIRED, MEAN)

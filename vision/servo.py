@@ -17,15 +17,16 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal, Protocol
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
-from servoplan.errors import InvalidRequest
-from servoplan.robot.scene import Pose, Scene, rpy_from_matrix
-from servoplan.robot.validation import parse
+from servoplan.contract.common import robot_json
+from servoplan.contract.errors import InvalidRequest, NotImplementedField
+from servoplan.contract.servo import AdaptiveGainSpec, CameraPoseSpec, ServoSpec
+from servoplan.contract.validation import parse
+from servoplan.robot.scene import Scene, rpy_from_matrix
 from servoplan.vision.camera import Frame, Intrinsics, RenderOptions, SoftwareCamera
 from servoplan.vision.features import OK, Detection, FeatureOptions, TargetDetector, TargetTracker
 from servoplan.vision.homography import corner_depths
@@ -42,62 +43,6 @@ CANCELLED = "CANCELLED"
 
 #: optical frame looking down the target's -z: x_c = x_t, y_c = -y_t, z_c = -z_t
 _R_TARGET_OPTICAL = np.diag([1.0, -1.0, -1.0])
-
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class _CameraPoseSpec(_Strict):
-    camera_pose: Pose
-
-
-class _DesiredSpec(_Strict):
-    height: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] | None = None
-    camera_pose: Pose | None = None
-
-
-class _AdaptiveSpec(_Strict):
-    adaptive: Annotated[list[Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)]],
-                        Field(min_length=3, max_length=3)]
-
-
-class _CameraSpec(_Strict):
-    width: Annotated[int, Field(ge=16, le=8192)] = 640
-    height: Annotated[int, Field(ge=16, le=8192)] = 480
-    fx: Annotated[float, Field(ge=1, le=1e5, allow_inf_nan=False)] = 600.0
-    fy: Annotated[float, Field(ge=1, le=1e5, allow_inf_nan=False)] = 600.0
-    cx: Finite | None = None
-    cy: Finite | None = None
-    rate_hz: Annotated[float, Field(gt=0, le=10000, allow_inf_nan=False)] = 30.0
-    latency_frames: Annotated[int, Field(ge=0, le=100)] = 1
-    noise_sigma: Annotated[float, Field(ge=0, le=50, allow_inf_nan=False)] = 2.0
-    blur_sigma: Annotated[float, Field(ge=0, le=5, allow_inf_nan=False)] = 0.7
-    vignetting: Annotated[float, Field(ge=0, le=0.9, allow_inf_nan=False)] = 0.25
-
-
-class _StopSpec(_Strict):
-    error_px: Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)] | None = None
-    sum_sq_error: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] | None = None
-
-
-class _ServoBody(_Strict):
-    robot: str | dict[str, Any]
-    scene: dict[str, Any]
-    start: Any
-    desired: _DesiredSpec = Field(default_factory=lambda: _DesiredSpec(height=0.4))
-    interaction: Literal["current", "desired", "mean"] = "mean"
-    gain: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] | _AdaptiveSpec = Field(
-        default_factory=lambda: _AdaptiveSpec(adaptive=[4.0, 0.4, 30.0]))
-    camera: _CameraSpec = Field(default_factory=_CameraSpec)
-    features: Literal["sift", "track", "truth"] = "sift"
-    depth: Literal["homography", "truth"] = "homography"
-    stop: _StopSpec = Field(default_factory=lambda: _StopSpec(error_px=0.5))
-    max_iterations: Annotated[int, Field(ge=1, le=1_000_000)] = 1500
-    seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
-
 
 @dataclass
 class ServoRequest:
@@ -141,29 +86,41 @@ class ServoRequest:
         """Validate the contract's servo file; ``InvalidRequest`` names the bad field."""
         if not isinstance(data, dict):
             raise InvalidRequest("expected a JSON object", field="body")
-        body = parse(_ServoBody, data)
-        scene = Scene.from_json(body.scene, "scene")
+        return cls.from_spec(parse(ServoSpec, data), base_dir, body_json=dict(data))
+
+    @classmethod
+    def from_spec(cls, body: ServoSpec, base_dir: str | Path | None = None,
+                  body_json: dict[str, Any] | None = None) -> ServoRequest:
+        """The request of an already validated ``ServoSpec`` (loads the robot, checks the start)."""
+        scene = body.scene
         if scene.target is None:
             raise InvalidRequest("a servo scene needs a target box", field="scene.target")
+        if body.camera_mount is not None:
+            raise NotImplementedField("camera_mount", "cameras on other links than the robot's own")
+        if body.depth == "decomposition":
+            raise NotImplementedField("depth", "'decomposition' (use homography or truth)")
+        if body.reference == "image":
+            raise NotImplementedField("reference", "'image' (use truth)")
         d = body.desired
-        if (d.height is None) == (d.camera_pose is None):
-            raise InvalidRequest("give exactly one of 'height' or 'camera_pose'", field="desired")
         if d.height is not None:
             T_des = np.eye(4)
             T_des[:3, :3] = _R_TARGET_OPTICAL
             T_des[2, 3] = d.height
         else:
             T_des = d.camera_pose.matrix()
+        robot_spec = robot_json(body.robot)
         robot = None
         start_q = T_start = None
-        if body.robot == "camera":
-            if not isinstance(body.start, dict):
+        if robot_spec == "camera":
+            if not isinstance(body.start, CameraPoseSpec):
                 raise InvalidRequest("the free camera starts at {'camera_pose': {'xyz', 'rpy'}}", field="start")
-            T_start = parse(_CameraPoseSpec, body.start, "start").camera_pose.matrix()
+            T_start = body.start.camera_pose.matrix()
         else:
             from servoplan.robot.model import load_robot
 
-            robot = load_robot(body.robot, base_dir)
+            if isinstance(body.start, CameraPoseSpec):
+                raise InvalidRequest("an arm starts at a joint vector", field="start")
+            robot = load_robot(robot_spec, base_dir)
             if robot.camera_frame is None:
                 raise InvalidRequest(f"robot {robot.name} has no camera frame", field="robot")
             start_q = robot.validate_q(body.start, "start")
@@ -171,19 +128,17 @@ class ServoRequest:
         intr = Intrinsics(c.width, c.height, c.fx, c.fy, c.cx, c.cy)
         render = RenderOptions(noise_sigma=c.noise_sigma, blur_sigma=c.blur_sigma, vignetting=c.vignetting)
         gain: float | AdaptiveGain
-        gain = AdaptiveGain(*body.gain.adaptive) if isinstance(body.gain, _AdaptiveSpec) else float(body.gain)
-        if body.stop.error_px is not None and body.stop.sum_sq_error is not None:
-            raise InvalidRequest("give one of 'error_px' or 'sum_sq_error'", field="stop")
+        gain = AdaptiveGain(*body.gain.adaptive) if isinstance(body.gain, AdaptiveGainSpec) else float(body.gain)
         if body.stop.sum_sq_error is not None:
             stop_kind, stop_value = "sum_sq_error", body.stop.sum_sq_error
         else:
             stop_kind, stop_value = "error_px", body.stop.error_px if body.stop.error_px is not None else 0.5
         return cls(
-            robot_spec=body.robot, robot=robot, scene=scene, start_q=start_q, T_target_start=T_start,
+            robot_spec=robot_spec, robot=robot, scene=scene, start_q=start_q, T_target_start=T_start,
             T_target_desired=T_des, ibvs=IBVSOptions(body.interaction, gain), intrinsics=intr, render=render,
             rate_hz=c.rate_hz, latency_frames=c.latency_frames, features=body.features, depth=body.depth,
             stop_kind=stop_kind, stop_value=float(stop_value), max_iterations=body.max_iterations, seed=body.seed,
-            body=dict(data),
+            body=dict(body_json) if body_json is not None else body.model_dump(mode="json", exclude_none=True),
         )
 
 

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 import viser
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.web.robot_view import wxyz_from_matrix
 
 log = logging.getLogger(__name__)

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import viser
 
-from servoplan.errors import ServoplanError
+from servoplan.contract.errors import ServoplanError
 from servoplan.robot.scene import Pose, paper_workspace
 from servoplan.web.robot_view import wxyz_from_matrix
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.planners.events import IN_COLLISION, UNCHECKED, VALID
 
 log = logging.getLogger(__name__)

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import viser
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.model import RobotModel, load_robot
 from servoplan.robot.scene import Scene, paper_workspace
 from servoplan.web.camera_view import CameraView

@@ -61,7 +61,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import MANAGERS, CollisionChecker, CollisionOptions, MotionCheck
 from servoplan.robot.checking.proxy import (
     ObstacleProxies,

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.counters import CheckCounters
 
 #: default tolerance (map units) added to every obstacle: points closer than this collide

@@ -38,7 +38,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 
 #: every proxy radius is inflated by this (m) so that float round-off can never make a proxy too small
 RADIUS_PAD = 1e-6

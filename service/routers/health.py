@@ -6,7 +6,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import RedirectResponse
 
 from servoplan import __version__
-from servoplan.errors import NotFound
+from servoplan.contract.errors import NotFound
 from servoplan.robot.model import NAMED_ROBOTS
 from servoplan.service.deps import JobsDep, SettingsDep
 from servoplan.service.schemas import HealthPublic, error_responses

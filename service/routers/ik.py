@@ -7,7 +7,7 @@ from typing import Any
 from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.service.deps import JobsDep, SettingsDep, StoreDep
 from servoplan.service.routers.jobs import prepare_payload
 from servoplan.service.routers.plan import run_sync

@@ -17,27 +17,19 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import BaseModel
 
-from servoplan.errors import Busy, Conflict, InvalidRequest, NotFound, ServoplanError
+from servoplan.contract.errors import Busy, Conflict, InvalidRequest, NotFound, RemoteError
 from servoplan.service.deps import JobsDep, SettingsDep, StoreDep
 from servoplan.service.jobs import JobManager
 from servoplan.service.schemas import JobAccepted, JobPublic, JobsPublic, JobState, SleepBody, error_responses
 from servoplan.service.settings import Settings
 from servoplan.service.store import TERMINAL, Store
 
+__all__ = ["RemoteError", "job_router", "job_view", "prepare_payload", "submit_job"]
+
 JobId = Annotated[str, Path(max_length=64, description="job id")]
 #: seconds between two server-sent-event polls of a job's state; heartbeat comment period
 SSE_POLL_S = 0.2
 SSE_HEARTBEAT_S = 15.0
-
-
-class RemoteError(ServoplanError):
-    """An error a worker reported for a synchronous call, with its own status and HTTP code."""
-
-    def __init__(self, error: dict[str, Any]) -> None:
-        super().__init__(str(error.get("message") or ""), field=error.get("field"))
-        self.status = str(error.get("status") or "INTERNAL")
-        code = int(error.get("http_status") or 500)
-        self.http_status = code if 400 <= code < 600 else 500
 
 
 def prepare_payload(body: BaseModel, store: Store, settings: Settings) -> tuple[dict[str, Any], str | None]:

@@ -8,9 +8,10 @@ from fastapi import Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
+from servoplan.contract.errors import NotAvailable
 from servoplan.service.deps import SettingsDep, StoreDep
 from servoplan.service.routers.jobs import job_router, prepare_payload, submit_job
-from servoplan.service.routers.servo import NotAvailable, check_iterations
+from servoplan.service.routers.servo import check_iterations
 from servoplan.service.schemas import JobAccepted, MissionBody, error_responses
 
 router = job_router("/missions", "mission", "missions")

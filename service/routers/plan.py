@@ -9,19 +9,13 @@ from typing import Any
 from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 
-from servoplan.errors import InvalidRequest, ServoplanError
+from servoplan.contract.errors import ClientGone, InvalidRequest, RemoteError
 from servoplan.service.deps import JobsDep, SettingsDep, StoreDep
-from servoplan.service.routers.jobs import RemoteError, prepare_payload
+from servoplan.service.routers.jobs import prepare_payload
 from servoplan.service.schemas import PlanBody, PlanResultPublic, error_responses
 
 router = APIRouter(tags=["plan"], responses=error_responses(401))
 
-
-class ClientGone(ServoplanError):
-    """The client closed the connection before the answer (nginx's 499)."""
-
-    status = "CLIENT_CLOSED_REQUEST"
-    http_status = 499
 
 #: seconds a plan may take beyond ``allowed_planning_time`` (loading, IK, smoothing) before it is stopped
 PLAN_SLACK_S = 10.0

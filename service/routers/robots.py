@@ -8,7 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, Path
 from fastapi.responses import Response
 
-from servoplan.errors import NotFound
+from servoplan.contract.errors import NotFound
 from servoplan.robot.model import NAMED_ROBOTS, load_robot
 from servoplan.service.schemas import JointPublic, RobotPublic, RobotsPublic, RobotSummary, error_responses
 

@@ -6,7 +6,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Response
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.scene import Scene
 from servoplan.service.deps import SceneDep, SettingsDep, StoreDep
 from servoplan.service.schemas import SceneCreate, ScenePublic, ScenesPublic, SceneUpdate, error_responses

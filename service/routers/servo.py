@@ -8,20 +8,13 @@ from fastapi import Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
-from servoplan.errors import InvalidRequest, ServoplanError
+from servoplan.contract.errors import InvalidRequest, NotAvailable
 from servoplan.service.deps import SettingsDep, StoreDep
 from servoplan.service.routers.jobs import job_router, prepare_payload, submit_job
 from servoplan.service.schemas import JobAccepted, ServoBody, error_responses
 from servoplan.service.settings import Settings
 
 router = job_router("/servo", "servo", "servo")
-
-
-class NotAvailable(ServoplanError):
-    """A part of servoplan that this build does not have yet."""
-
-    status = "NOT_AVAILABLE"
-    http_status = 501
 
 
 def check_iterations(data: dict, settings: Settings) -> None:

@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from servoplan.errors import EXIT_OK, InvalidRequest, InvalidRobot
+from servoplan.contract.errors import EXIT_OK, InvalidRequest, InvalidRobot
 
 NAME = "check"
 HELP = 'print whether each configuration of the problem file\'s "configs" is in collision ([true, false, ...])'

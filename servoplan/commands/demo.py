@@ -46,7 +46,7 @@ def _interrupt(signum: int, frame: object) -> None:
 def run(args: argparse.Namespace) -> int:
     """Start the viewer, print its URL, run the default mission in it, keep serving."""
     from servoplan.cli import emit_json
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
     from servoplan.web.viewer import start_viewer
 
     if args.hold is not None and args.hold < 0:

@@ -12,7 +12,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from servoplan.cli import emit_json
-from servoplan.errors import EXIT_FAILED, EXIT_OK, InvalidRequest
+from servoplan.contract.errors import EXIT_FAILED, EXIT_OK, InvalidRequest
 
 NAME = "ik"
 HELP = "solve inverse kinematics for a link pose (DLS with random restarts, colliding solutions rejected)"

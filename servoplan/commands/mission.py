@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from servoplan.errors import EXIT_FAILED, EXIT_OK, InvalidRequest
+from servoplan.contract.errors import EXIT_FAILED, EXIT_OK, InvalidRequest
 
 NAME = "mission"
 HELP = "run the paper's mission: Lazy PRM to a view pose, execute, IBVS to the reference view, with recovery"

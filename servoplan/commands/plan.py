@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from servoplan.errors import EXIT_FAILED, EXIT_OK, InvalidRequest
+from servoplan.contract.errors import EXIT_FAILED, EXIT_OK, InvalidRequest
 
 NAME = "plan"
 HELP = "plan a path for the problem file (Lazy PRM or any OMPL planner) and print the result JSON"

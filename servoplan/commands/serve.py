@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import ValidationError
 
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
     from servoplan.robot.validation import field_path
     from servoplan.service.app import create_app
     from servoplan.service.logging import configure_logging

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from servoplan.errors import EXIT_FAILED, EXIT_OK, InvalidRequest
+from servoplan.contract.errors import EXIT_FAILED, EXIT_OK, InvalidRequest
 
 NAME = "servo"
 HELP = "run eye-in-hand IBVS on the target box from a servo file; print the result JSON"

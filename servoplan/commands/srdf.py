@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from servoplan.commands.urdf import robot_file
-from servoplan.errors import EXIT_OK
+from servoplan.contract.errors import EXIT_OK
 
 NAME = "srdf"
 HELP = "print the SRDF (disabled collision pairs) of a robot (hp20d, ur5, panda)"
@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Write the SRDF to stdout."""
     if args.regenerate:
-        from servoplan.errors import InvalidRequest
+        from servoplan.contract.errors import InvalidRequest
         from servoplan.robot.srdf import HP20D_SAMPLES, HP20D_SEED, SrdfOptions, generate_hp20d_srdf
 
         if args.robot != "hp20d":

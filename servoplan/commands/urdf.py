@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from servoplan.errors import EXIT_OK, InvalidRobot
+from servoplan.contract.errors import EXIT_OK, InvalidRobot
 
 NAME = "urdf"
 HELP = "print the URDF of a robot (hp20d, ur5, panda) that the collision checker uses"

@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     """Build the settings, start the worker, wait for SIGTERM/SIGINT, drain and stop."""
     from pydantic import ValidationError
 
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
     from servoplan.robot.validation import field_path
     from servoplan.service.logging import configure_logging
     from servoplan.service.settings import Settings

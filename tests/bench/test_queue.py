@@ -29,8 +29,8 @@ def test_bench_queue_runs_the_three_configurations_and_writes_its_outputs(tmp_pa
 
 
 def test_bench_queue_refuses_bad_worker_counts(tmp_path):
-    from servoplan.errors import InvalidRequest
     from servoplan.bench import queue as bench_queue
+    from servoplan.contract.errors import InvalidRequest
 
     for workers in ("0,1", "x", "1,9"):
         args = argparse.Namespace(missions=1, workers=workers, planning_time=1.0, quick=False, out=str(tmp_path))

@@ -84,7 +84,7 @@ def test_plan_stdout_is_one_json_document(tmp_path):
 
 
 def test_servo_gain_errors_name_the_field_not_the_union_member():
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
     from servoplan.vision.servo import ServoRequest
 
     body = json.loads((ROOT / "examples" / "servo_camera.json").read_text())

@@ -9,7 +9,7 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.planners.api import plan
 from servoplan.planners.events import VALID, NullEvents
 from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from servoplan.errors import InvalidRequest, InvalidRobot, ServoplanError
+from servoplan.contract.errors import InvalidRequest, InvalidRobot, ServoplanError
 from servoplan.planners.problem import STATUSES, PlanRequest, PlanResult
 
 ARM = {"robot": "hp20d", "scene": {"obstacles": [{"name": "b", "shape": "box", "size": [0.2, 0.2, 0.2],

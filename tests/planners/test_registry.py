@@ -6,7 +6,7 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.planners import registry
 from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
 from servoplan.planners.ompl_bridge import make_context, path_array

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.kinematics import (
     IKOptions,
     camera_twist_to_joint_velocity,

@@ -7,7 +7,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from servoplan.errors import InvalidRequest, InvalidRobot
+from servoplan.contract.errors import InvalidRequest, InvalidRobot
 from servoplan.robot.model import build_robot, hp20d_paths, load_robot
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.model import load_robot
 from servoplan.robot.sim import KinematicSim, SimOptions, time_parameterize
 

@@ -8,7 +8,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.model import build_robot, hp20d_paths, load_robot, parse_srdf_disabled_pairs
 from servoplan.robot.srdf import (
     HP20D_SAMPLES,

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from servoplan.errors import Busy
+from servoplan.contract.errors import Busy
 from servoplan.service.jobs import JobEvents, JobManager, clean_json
 from servoplan.service.store import Store
 

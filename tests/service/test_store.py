@@ -9,7 +9,7 @@ import time
 import pytest
 from sqlalchemy import text
 
-from servoplan.errors import Conflict, NotFound
+from servoplan.contract.errors import Conflict, NotFound
 from servoplan.service.store import SCHEMA_VERSION, Store
 
 

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.scene import Obstacle, Pose, Scene, TargetBox, matrix_from_xyz_rpy, paper_workspace
 from servoplan.vision.camera import Intrinsics, RenderOptions, SoftwareCamera
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.scene import matrix_from_xyz_rpy, paper_workspace
 from servoplan.vision.camera import Intrinsics, SoftwareCamera
 from servoplan.vision.features import DEGENERATE, LOST, OK, FeatureOptions, TargetDetector, TargetTracker

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.kinematics import se3_exp as pin_se3_exp
 from servoplan.vision.ibvs import IBVS, AdaptiveGain, IBVSOptions, point_interaction_matrix, se3_exp
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.vision.servo import (
     CANCELLED,
     CONVERGED,
@@ -54,7 +54,7 @@ def test_bad_servo_json_names_the_field(patch, field):
 
 def test_bad_arm_start_names_the_field():
     body = json.loads((EXAMPLES / "servo_hp20d.json").read_text())
-    for start, field in (([0.0] * 5, "start"), ([0, 0, 0, 0, 0, 99.0], "start[5]"), ([0, "x", 0, 0, 0, 0], "start")):
+    for start, field in (([0.0] * 5, "start"), ([0, 0, 0, 0, 0, 99.0], "start[5]"), ([0, "x", 0, 0, 0, 0], "start[1]")):
         with pytest.raises(InvalidRequest) as exc:
             ServoRequest.from_json({**body, "start": start})
         assert exc.value.field == field

@@ -52,7 +52,7 @@ def test_densify_keeps_endpoints_and_counts() -> None:
 
 
 def test_options_reject_bad_fields() -> None:
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
 
     with pytest.raises(InvalidRequest) as exc:
         PlanningViewOptions(max_rate_hz=0)

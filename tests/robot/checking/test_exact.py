@@ -10,7 +10,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions, bisection_order, merge_tiling_boxes
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import Floor, Obstacle, Pose, Scene, paper_workspace

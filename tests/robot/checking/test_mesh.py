@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
 from servoplan.robot.checking.mesh import FastCollisionChecker, FastOptions
 from servoplan.robot.model import load_robot

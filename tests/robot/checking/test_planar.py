@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.planar import PlanarChecker
 
 SQUARE = [[2, 2], [4, 2], [4, 4], [2, 4]]

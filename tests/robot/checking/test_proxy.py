@@ -10,7 +10,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.checking.proxy import (
     ProxyOptions,

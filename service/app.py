@@ -169,6 +169,52 @@ def _install_handlers(app: FastAPI) -> None:
                             status_code=500)
 
 
+_ERROR_REF = {"$ref": "#/components/schemas/ErrorPublic"}
+
+
+def _error_response(code: int) -> dict[str, Any]:
+    from servoplan.service.schemas import ERROR_TEXT
+
+    return {"description": ERROR_TEXT.get(code, "error"), "content": {"application/json": {"schema": _ERROR_REF}}}
+
+
+def honest_openapi(app: FastAPI) -> dict[str, Any]:
+    """The OpenAPI document with the error answers the routes really give.
+
+    Every error body is ``ErrorPublic`` (FastAPI's default ``HTTPValidationError`` is never sent: the 422
+    handler answers ``ErrorPublic``); a route with a JSON body also answers 400 (unparsable JSON), 413 (over
+    the limit) and 422; a route with parameters answers 422; every route but ``/health`` answers 401 when the
+    service has an API key.
+    """
+    if app.openapi_schema is not None:
+        return app.openapi_schema
+    from fastapi.openapi.utils import get_openapi
+
+    schema = get_openapi(title=app.title, version=app.version, summary=app.summary, description=app.description,
+                         routes=app.routes)
+    for path, item in schema.get("paths", {}).items():
+        for op in item.values():
+            if not isinstance(op, dict) or "responses" not in op:
+                continue
+            responses = op["responses"]
+            codes = [401] if path != "/health" else []
+            if "requestBody" in op:
+                codes += [400, 413, 422]
+            if op.get("parameters"):
+                codes.append(422)
+            for code in codes:
+                responses.setdefault(str(code), _error_response(code))
+            for code, resp in responses.items():  # FastAPI's own 422 model -> the body the handler really sends
+                content = resp.get("content", {}).get("application/json", {})
+                if content.get("schema", {}).get("$ref", "").endswith("/HTTPValidationError"):
+                    responses[code] = _error_response(int(code))
+    components = schema.setdefault("components", {}).setdefault("schemas", {})
+    for name in ("HTTPValidationError", "ValidationError"):
+        components.pop(name, None)
+    app.openapi_schema = schema
+    return schema
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The servoplan HTTP application for ``settings`` (``Settings()`` from the environment if omitted).
 
@@ -236,6 +282,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.viewer = None
+    app.openapi = lambda: honest_openapi(app)  # type: ignore[method-assign]
     _install_handlers(app)
     app.add_middleware(RequestContextMiddleware, max_body_bytes=settings.max_body_bytes)
 

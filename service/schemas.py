@@ -45,14 +45,22 @@ PROBLEM_EXAMPLE: dict[str, Any] = {
 }
 
 
-class ErrorPublic(BaseModel):
-    """Every error answer: the status name, a message and, for bad input, the offending field."""
+class ErrorDetail(BaseModel):
+    """One validation error of a 422 answer."""
 
-    status: str = Field(examples=["INVALID_REQUEST"])
+    field: str = Field(examples=["start"])
     message: str = Field(examples=["expected 6 values, got 5"])
-    field: str | None = Field(None, examples=["start"])
-    request_id: str | None = None
-    detail: list[dict[str, Any]] | None = Field(None, description="all validation errors (422 only)")
+    type: str = Field(examples=["too_short"])
+
+
+class ErrorPublic(BaseModel):
+    """Every error answer (4xx and 5xx): the status name, a message and, for bad input, the offending field."""
+
+    status: str = Field(examples=["INVALID_REQUEST"], description="the status name (docs/contract.md, Errors)")
+    message: str = Field(examples=["expected 6 values, got 5"])
+    field: str | None = Field(None, examples=["start"], description="the offending field's path, for bad input")
+    request_id: str | None = Field(None, description="the X-Request-ID of the request (in the service log)")
+    detail: list[ErrorDetail] | None = Field(None, description="all validation errors (422 only)")
 
 
 # ---------------------------------------------------------------------------------------------- health
@@ -300,9 +308,12 @@ class JobsPublic(BaseModel):
     count: int
 
 
+#: what each error status means on the routes (the body is always ``ErrorPublic``)
+ERROR_TEXT = {400: "the body is not parsable JSON", 401: "API key missing or wrong", 404: "unknown id",
+              409: "conflict", 413: "body over the limit", 422: "bad input (the field is named)",
+              501: "not available in this build", 503: "worker queue full (see Retry-After)"}
+
+
 def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     """OpenAPI ``responses`` entries (``ErrorPublic``) for the given HTTP codes."""
-    text = {401: "API key missing or wrong", 404: "unknown id", 409: "conflict", 413: "body over the limit",
-            422: "bad input (the field is named)", 501: "not available in this build",
-            503: "worker queue full (see Retry-After)"}
-    return {code: {"model": ErrorPublic, "description": text.get(code, "error")} for code in codes}
+    return {code: {"model": ErrorPublic, "description": ERROR_TEXT.get(code, "error")} for code in codes}

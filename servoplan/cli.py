@@ -19,7 +19,7 @@ from servoplan import __version__
 from servoplan.contract.errors import EXIT_BAD_REQUEST, ServoplanError
 
 #: sub-commands in the order ``--help`` lists them
-COMMANDS = ["plan", "check", "servo", "mission", "bench", "serve", "worker", "demo", "urdf", "srdf", "ik"]
+COMMANDS = ["plan", "check", "servo", "mission", "bench", "serve", "worker", "demo", "urdf", "srdf", "ik", "schema"]
 
 EXAMPLES = """examples:
   servoplan plan problem.json                     plan with the Lazy PRM, print the result JSON
@@ -31,6 +31,7 @@ EXAMPLES = """examples:
   servoplan serve --port 8000                     HTTP service + viewer
   servoplan worker --queue-url redis://host:6379/0 --database-url postgresql://...   run queued jobs
   servoplan urdf hp20d > hp20d.urdf               the URDF the checker uses
+  servoplan schema problem                        the JSON Schema of a problem file
 """
 
 

@@ -60,12 +60,19 @@ async def run_sync(request: Request, jobs: Any, kind: str, payload: dict[str, An
 
 @router.post("/plan", response_model=PlanResultPublic, responses=error_responses(404, 413, 422, 501, 503))
 async def plan(request: Request, body: PlanBody, store: StoreDep, settings: SettingsDep, jobs: JobsDep) -> Any:
-    """Plan a collision-free joint-space path (synchronous; ``scene_id`` may replace ``scene``)."""
-    if body.allowed_planning_time is not None and body.allowed_planning_time > settings.max_planning_time:
+    """Plan a collision-free joint-space path (synchronous; ``scene_id`` may replace ``scene``).
+
+    An ``allowed_planning_time`` over the service's ``max_planning_time`` is refused; when it is omitted, the
+    contract's default is capped at that maximum.
+    """
+    given = "allowed_planning_time" in body.model_fields_set
+    if given and body.allowed_planning_time > settings.max_planning_time:
         raise InvalidRequest(f"at most {settings.max_planning_time} s in this service", field="allowed_planning_time")
     if body.scene_id is not None:
         payload, _ = await run_in_threadpool(prepare_payload, body, store, settings)
     else:
         payload, _ = prepare_payload(body, store, settings)
-    budget = (body.allowed_planning_time or settings.max_planning_time) + PLAN_SLACK_S
-    return await run_sync(request, jobs, "plan", payload, budget)
+    budget_time = min(body.allowed_planning_time, settings.max_planning_time)
+    if not given:
+        payload["allowed_planning_time"] = budget_time
+    return await run_sync(request, jobs, "plan", payload, budget_time + PLAN_SLACK_S)

@@ -67,7 +67,7 @@ class PlanProblem(Strict):
     goal: JointVector | None = Field(None, description="goal configuration (give goal or goal_pose)")
     goal_pose: GoalPose | None = Field(None, description="goal pose of a frame, solved by IK")
     bounds: Annotated[list[Bound], Field(min_length=2, max_length=2)] | None = Field(
-        None, description="point2d only: [[xmin, xmax], [ymin, ymax]] (default [[0, 10], [0, 10]])")
+        None, description="point2d (required there): [[xmin, xmax], [ymin, ymax]]")
     planner: PlannerName = Field("lazyprm", description="lazyprm, lazyprm_plain or an OMPL planner in lower case")
     allowed_planning_time: Annotated[float, Field(gt=0, le=MAX_PLANNING_TIME, allow_inf_nan=False)] = Field(
         5.0, description="planning budget (s)")

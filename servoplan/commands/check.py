@@ -67,7 +67,9 @@ def check_problem(data: Any, base_dir: Path | None = None) -> list[bool]:
 
     if not isinstance(data, dict):
         raise InvalidRequest("expected a JSON object", field="body")
-    robot_spec = data.get("robot", "hp20d")
+    if "robot" not in data:
+        raise InvalidRequest("required (hp20d, ur5, panda, point2d or {urdf, srdf})", field="robot")
+    robot_spec = data["robot"]
     scene = Scene.from_json(data.get("scene", {}), prefix="scene")
     configs, field = _configs(data)
     if robot_spec == "point2d":

@@ -103,3 +103,78 @@ def test_progress_ticker_never_stops_and_stays_off_a_pipe(capsys):
     assert tick.calls == 3
     out = capsys.readouterr()
     assert out.out == "" and out.err == ""  # not a terminal: no bar, nothing on stdout
+
+
+# ------------------------------------------------------------------------------------------ the JSON Schemas
+#: each example file and the document it is
+EXAMPLES = {"hp20d_problem.json": "problem", "point2d_problem.json": "problem", "servo_hp20d.json": "servo",
+            "servo_camera.json": "servo", "mission_paper.json": "mission"}
+
+
+def _schema(capsys, name: str) -> dict:
+    assert main(["schema", name]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def _validator(schema: dict):
+    import jsonschema_rs  # a dependency of schemathesis (the test extra)
+
+    return jsonschema_rs.validator_for(schema)
+
+
+def test_every_example_validates_against_its_schema(capsys):
+    files = sorted(p.name for p in (ROOT / "examples").glob("*.json"))
+    assert files == sorted(EXAMPLES), "a new example needs its document name here"
+    for name, document in EXAMPLES.items():
+        data = json.loads((ROOT / "examples" / name).read_text())
+        errors = [e.message for e in _validator(_schema(capsys, document)).iter_errors(data)]
+        assert not errors, (name, errors)
+        # and the schema is not vacuous: the same file without its robot, or with a stray key, does not validate
+        assert not _validator(_schema(capsys, document)).is_valid({k: v for k, v in data.items() if k != "robot"})
+        assert not _validator(_schema(capsys, document)).is_valid({**data, "colour": "red"})
+
+
+def test_a_real_plan_result_validates_against_the_result_schema(tmp_path, capsys):
+    validator = _validator(_schema(capsys, "result"))
+    code, res = _cli(tmp_path, capsys, "plan", {**WALL, "scene": {"polygons": [[[2, 0], [4, 0], [4, 8], [2, 8]]]},
+                                                "goal": [9, 1], "allowed_planning_time": 2.0})
+    assert code == 0 and res["status"] == "SUCCESS" and len(res["path"]) >= 2
+    assert not [e.message for e in validator.iter_errors(res)]
+    code, res = _cli(tmp_path, capsys, "plan", ARM)  # an arm, with stats of every stage
+    assert code == 0 and not [e.message for e in validator.iter_errors(res)]
+    code, res = _cli(tmp_path, capsys, "plan", {**ARM, "goal": [0, 0, 0, 0, 0, 7.0]})  # an error answer
+    assert code == 2 and not [e.message for e in validator.iter_errors(res)]
+    assert not validator.is_valid({**res, "status": "MAYBE"})
+
+
+def test_planner_options_schema_is_the_options_dataclass(capsys):
+    from dataclasses import fields
+
+    from servoplan.planners.lazy_prm import LazyPRMOptions
+
+    schema = _schema(capsys, "planner_options")
+    assert set(schema["properties"]) == {f.name for f in fields(LazyPRMOptions)}
+    assert schema.get("additionalProperties") is False
+
+
+@pytest.mark.parametrize("command, example", [("plan", "hp20d_problem.json"), ("servo", "servo_hp20d.json"),
+                                              ("mission", "mission_paper.json")])
+def test_a_request_without_robot_exits_2_naming_it(tmp_path, capsys, command, example):
+    data = json.loads((ROOT / "examples" / example).read_text())
+    del data["robot"]
+    code, res = _cli(tmp_path, capsys, command, data)
+    assert (code, res["status"], res["field"]) == (2, "INVALID_REQUEST", "robot")
+
+
+@pytest.mark.parametrize("command, example, patch, field", [
+    ("plan", "point2d_problem.json", {"trajectory": {"rate_hz": 100}}, "trajectory"),
+    ("plan", "point2d_problem.json", {"stop_at_waypoints": True}, "stop_at_waypoints"),
+    ("plan", "point2d_problem.json", {"limits": {"acceleration": [1.0, 1.0]}}, "limits.acceleration"),
+    ("servo", "servo_hp20d.json", {"depth": "decomposition"}, "depth"),
+    ("servo", "servo_hp20d.json", {"reference": "image"}, "reference"),
+])
+def test_fields_not_implemented_yet_exit_2_naming_them(tmp_path, capsys, command, example, patch, field):
+    data = {**json.loads((ROOT / "examples" / example).read_text()), **patch}
+    code, res = _cli(tmp_path, capsys, command, data)
+    assert (code, res["status"], res["field"]) == (2, "INVALID_REQUEST", field)
+    assert "not implemented" in res["message"]

@@ -10,6 +10,8 @@ from tests.service.conftest import HAVE_PLAN
 
 OB = {"name": "b", "shape": "box", "size": [0.1, 0.1, 0.1], "pose": {"xyz": [1, 0, 0]}}
 PROBLEM = {"robot": "hp20d", "scene": {"obstacles": [OB]}, "start": [0] * 6, "goal": [0.1] * 6}
+SERVO_NO_CAP = {"robot": "hp20d", "start": [0.1, 0.3, -0.2, 0.0, -1.2, 0.0],
+                "scene": {"target": {"size": [0.3, 0.2, 0.12], "pose": {"xyz": [1.1, 0.0, 0.06]}}}}
 
 
 def raw(client, method, path, text, ctype="application/json"):
@@ -63,7 +65,10 @@ CASES = [
     ("unknown planner", "POST", "/plan", {**PROBLEM, "planner": "../rm -rf"}, 422, "planner"),
     ("planning time over the cap", "POST", "/plan", {**PROBLEM, "allowed_planning_time": 1e9}, 422,
      "allowed_planning_time"),
-    ("servo iterations over the cap", "POST", "/servo", {"max_iterations": 10**12}, 422, "max_iterations"),
+    ("servo iterations over the cap", "POST", "/servo", {**SERVO_NO_CAP, "max_iterations": 10**12}, 422,
+     "max_iterations"),
+    ("servo iterations over the service's cap", "POST", "/servo", {**SERVO_NO_CAP, "max_iterations": 10**5}, 422,
+     "max_iterations"),
     ("bad state filter", "GET", "/jobs?state=EXPLODED", None, 422, "state"),
     ("negative offset", "GET", "/scenes?offset=-1", None, 422, "offset"),
     ("sleep job with NaN seconds", "POST", "/jobs/sleep", '{"seconds": NaN}', 422, "seconds"),

@@ -75,7 +75,7 @@ def test_every_error_is_documented_as_the_body_really_sent():
     assert "HTTPValidationError" not in text and "#/components/schemas/ValidationError" not in text
     for path, item in SPEC["paths"].items():
         for method, op in item.items():
-            for code, resp in op["responses"].items():
+            for code in op["responses"]:
                 if int(code) >= 400:
                     _documented_error(method, path, int(code))
             if path != "/health":

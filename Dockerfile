@@ -1,4 +1,4 @@
-# servoplan HTTP planning service (+ viewer). Build: podman/docker build -t servoplan .
+# servoplan HTTP planning service (+ viewer, served at /viewer/ on the service's port). Build: podman/docker build -t servoplan .
 FROM python:3.12-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -30,6 +30,8 @@ RUN python -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['p
 
 # the package itself (only its folders; tests, docs and tools stay out, see .dockerignore)
 COPY servoplan ./servoplan
+COPY contract ./contract
+COPY bench ./bench
 COPY robot ./robot
 COPY planners ./planners
 COPY vision ./vision
@@ -42,7 +44,9 @@ RUN pip install --no-cache-dir --no-deps . \
 USER 10001:10001
 WORKDIR /home/servoplan
 VOLUME ["/data"]
-EXPOSE 8000 8080
+# the viewer (viser, SERVOPLAN_VIEWER_PORT) listens on the container's loopback only: it is reached through the
+# service at :8000/viewer/, behind SERVOPLAN_API_KEY like every route but /health
+EXPOSE 8000
 
 HEALTHCHECK --interval=30s --timeout=5s --start-period=30s --retries=3 \
     CMD ["python", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:%s/health' % os.environ.get('SERVOPLAN_PORT', '8000'), timeout=4)"]

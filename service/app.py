@@ -114,17 +114,23 @@ class RequestContextMiddleware:
 
 
 def _start_viewer(settings: Settings) -> Any:
-    """``servoplan.web.viewer.start_viewer`` if that module exists (another part of servoplan writes it)."""
+    """``servoplan.web.viewer.start_viewer`` on loopback (with an API key always; see ``routers.viewer``), with
+    the routes' limits applied to its buttons; ``None`` when the viewer cannot start."""
     if importlib.util.find_spec("servoplan.web.viewer") is None:
         log.info("no viewer module (servoplan.web.viewer); serving without a viewer")
         return None
+    from servoplan.service.routers.viewer import apply_limits, viewer_host
+
     viewer = importlib.import_module("servoplan.web.viewer")
-    host = settings.viewer_host or settings.host
     try:
-        return viewer.start_viewer(host, settings.viewer_port)
+        started = viewer.start_viewer(viewer_host(settings), settings.viewer_port)
     except Exception:
         log.exception("the viewer did not start; serving without it")
         return None
+    apply_limits(started, settings)
+    log.info("viewer on %s:%d, served at /viewer/%s", started.host, started.port,
+             " (behind the API key)" if settings.api_key is not None else "")
+    return started
 
 
 def _install_handlers(app: FastAPI) -> None:
@@ -276,7 +282,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "(`/scenes`) and planned against by `scene_id`.\n\nErrors are JSON `{status, message, field}`: 422 "
             "names the bad field, 404 unknown ids, 409 conflicts, 413 bodies over the limit, 503 (+ Retry-After) "
             "when the worker queue is full. With `SERVOPLAN_API_KEY` set, every route but `/health` needs "
-            "`Authorization: Bearer <key>`."
+            "`Authorization: Bearer <key>` (the viewer at `/viewer/` also takes `?key=<key>` once, then a cookie)."
         ),
         lifespan=lifespan,
     )
@@ -286,11 +292,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     _install_handlers(app)
     app.add_middleware(RequestContextMiddleware, max_body_bytes=settings.max_body_bytes)
 
-    from servoplan.service.routers import health, ik, jobs, missions, plan, robots, scenes, servo
+    from servoplan.service.routers import health, ik, jobs, missions, plan, robots, scenes, servo, viewer
 
     auth = [Depends(require_api_key)]
     app.include_router(health.router)
-    app.include_router(health.viewer_router, dependencies=auth)
+    app.include_router(viewer.router)  # its own door: the same key, also as a cookie (browsers, websocket)
     app.include_router(robots.router, dependencies=auth)
     app.include_router(scenes.router, dependencies=auth)
     app.include_router(plan.router, dependencies=auth)

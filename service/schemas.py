@@ -90,7 +90,7 @@ class HealthPublic(BaseModel):
     robots: list[str]
     schema_version: int
     pool: PoolPublic
-    viewer: str | None = Field(None, description="URL of the viewer, if running")
+    viewer: str | None = Field(None, description="path of the viewer on this service (/viewer/), if running")
     auth: bool = Field(description="whether an API key is required on the other routes")
 
 

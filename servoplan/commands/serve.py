@@ -9,7 +9,7 @@ from pathlib import Path
 NAME = "serve"
 HELP = "start the HTTP planning service (and the viewer)"
 EPILOG = """examples:
-  servoplan serve                                  http://127.0.0.1:8000 (docs at /docs), viewer on :8080
+  servoplan serve                                  http://127.0.0.1:8000 (docs at /docs), viewer at /viewer/
   servoplan serve --port 9000 --no-viewer --workers 4
   servoplan serve --host 0.0.0.0 --data-dir /data  inside a container
   SERVOPLAN_API_KEY=... servoplan serve            every route but /health needs 'Authorization: Bearer ...'
@@ -50,8 +50,11 @@ def run(args: argparse.Namespace) -> int:
     shown = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
     sys.stderr.write(f"servoplan service: http://{shown}:{settings.port}  (API docs: http://{shown}:{settings.port}/docs)\n")
     if settings.viewer:
-        vhost = settings.viewer_host or shown
-        sys.stderr.write(f"servoplan viewer:  http://{vhost}:{settings.viewer_port}  (also GET /viewer)\n")
+        door = "; behind the API key: open /viewer/?key=<key> once" if settings.api_key is not None else ""
+        from servoplan.service.routers.viewer import viewer_host
+
+        sys.stderr.write(f"servoplan viewer:  http://{shown}:{settings.port}/viewer/  (viser itself on "
+                         f"{viewer_host(settings)}:{settings.viewer_port}{door})\n")
     sys.stderr.write(f"data: {_redacted(str(settings.store_target))}\n")
     if settings.queue_url:
         sys.stderr.write(f"queue: {_redacted(settings.queue_url)} (jobs run on `servoplan worker` processes)\n")

@@ -28,10 +28,12 @@ def free_port() -> int:
 
 
 class Server:
-    """One ``servoplan serve --no-viewer`` process; ``start``/``stop`` (SIGTERM) / ``kill9``."""
+    """One ``servoplan serve`` process (``--no-viewer`` unless ``viewer``); ``start``/``stop`` (SIGTERM) / ``kill9``."""
 
-    def __init__(self, data_dir: Path, *, workers: int = 2, env: dict[str, str] | None = None) -> None:
+    def __init__(self, data_dir: Path, *, workers: int = 2, env: dict[str, str] | None = None,
+                 viewer: bool = False) -> None:
         self.data_dir = data_dir
+        self.viewer = viewer
         self.workers = workers
         self.env = env or {}
         self.port = free_port()
@@ -48,8 +50,8 @@ class Server:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(self.log_path, "ab")  # noqa: SIM115 - kept open for the process's lifetime
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "servoplan.cli", "serve", "--no-viewer", "--port", str(self.port),
-             "--data-dir", str(self.data_dir), "--workers", str(self.workers)],
+            [sys.executable, "-m", "servoplan.cli", "serve", *([] if self.viewer else ["--no-viewer"]),
+             "--port", str(self.port), "--data-dir", str(self.data_dir), "--workers", str(self.workers)],
             env=env, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
         )
         deadline = time.monotonic() + timeout

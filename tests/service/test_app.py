@@ -78,7 +78,9 @@ def test_testclient_scene_round_trip_and_404_detail(tmp_path):
 def test_viewer_redirect_when_the_viewer_runs(tmp_path):
     settings = Settings(data_dir=tmp_path, workers=1, viewer=True, viewer_port=0)
     with TestClient(create_app(settings)) as c:
-        url = c.get("/health").json()["viewer"]
-        assert url and url.startswith("http://127.0.0.1:")
+        assert c.get("/health").json()["viewer"] == "/viewer/"
         r = c.get("/viewer", follow_redirects=False)
-        assert r.status_code == 307 and r.headers["location"] == url
+        assert r.status_code == 307 and r.headers["location"] == "/viewer/"
+        page = c.get("/viewer/")
+        assert page.status_code == 200 and "text/html" in page.headers["content-type"] and b"<html" in page.content
+        assert c.app.state.viewer.host == "127.0.0.1"  # viser on loopback: reachable only through the service

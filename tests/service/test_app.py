@@ -84,3 +84,29 @@ def test_viewer_redirect_when_the_viewer_runs(tmp_path):
         page = c.get("/viewer/")
         assert page.status_code == 200 and "text/html" in page.headers["content-type"] and b"<html" in page.content
         assert c.app.state.viewer.host == "127.0.0.1"  # viser on loopback: reachable only through the service
+
+
+@pytest.mark.skipif(importlib.util.find_spec("servoplan.web.viewer") is None, reason="no viewer module yet")
+def test_viewer_work_obeys_the_routes_limits(tmp_path):
+    import time
+
+    settings = Settings(data_dir=tmp_path, workers=1, viewer=True, viewer_port=0, max_planning_time=2.0,
+                        max_job_time=0.5)
+    with TestClient(create_app(settings)) as c:
+        controls = c.app.state.viewer.controls
+        assert controls.time_budget.max == 2.0 and controls.time_budget.value <= 2.0
+        controls.time_budget.value = 50.0  # over the service's cap
+        seen = controls.submit("probe", lambda: controls.time_budget.value).result(timeout=10)
+        assert seen == 2.0
+        assert controls.plan_request()["allowed_planning_time"] == 2.0
+        t0 = time.monotonic()
+
+        def endless() -> float:  # a job that only the service's max_job_time stops: it polls the flag that the
+            while time.monotonic() - t0 < 30:  # viewer's planner, servo and mission poll (the Stop button's)
+                if controls._stop_job.is_set():
+                    return time.monotonic() - t0
+                time.sleep(0.01)
+            return -1.0
+
+        took = controls.submit("endless", endless).result(timeout=40)
+        assert took > 0  # stopped (-1 = ran its 30 s without a stop request)

@@ -32,7 +32,7 @@ class JsonFormatter(logging.Formatter):
                 out[key] = value if isinstance(value, str | int | float | bool | type(None)) else repr(value)
         if record.exc_info:
             out["exc"] = self.formatException(record.exc_info)
-        return json.dumps(out, ensure_ascii=False)
+        return json.dumps(out)  # ASCII: a fuzzed path with U+2028 or U+0085 stays on one line
 
 
 def configure_logging(level: str = "INFO", stream: Any = None) -> None:

@@ -128,12 +128,13 @@ PARAM_ROUTES = [(m.upper(), p) for p, item in SPEC["paths"].items() for m, op in
 
 @pytest.mark.parametrize("method, path", PARAM_ROUTES, ids=[f"{m} {p}" for m, p in PARAM_ROUTES])
 def test_overlong_path_parameter_is_a_documented_422(client, method, path):
-    url = path.replace("{name}", "r" * 65).replace("{scene_id}", "s" * 65).replace("{job_id}", "j" * 65)
+    url = (path.replace("{name}", "r" * 65).replace("{scene_id}", "s" * 65).replace("{job_id}", "j" * 65)
+           .replace("{path}", "p" * 513))
     kw = {"json": {"name": "x"}} if method == "PUT" else {}
     r = client.request(method, url, **kw)
     assert r.status_code == 422, r.text
     _documented_error(method, path, 422)
-    assert ERROR.is_valid(r.json()) and r.json()["field"] in ("name", "scene_id", "job_id")
+    assert ERROR.is_valid(r.json()) and r.json()["field"] in ("name", "scene_id", "job_id", "path")
 
 
 TARGET = {"size": [0.3, 0.2, 0.12], "pose": {"xyz": [1.1, 0.0, 0.06], "rpy": [0, 0, 0.3]}}

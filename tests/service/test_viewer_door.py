@@ -119,11 +119,12 @@ def test_a_browser_needs_the_key_and_then_plans_through_the_viewer(door):
             r = page.goto(door.url + "/viewer/")
             assert r is not None and r.status == 401 and page.get_by_role("button", name="Plan").count() == 0
             r = page.goto(door.url + f"/viewer/?key={KEY}")
-            assert r is not None and r.status == 200 and page.url == door.url + "/viewer/"  # key gone from the URL
+            assert r is not None and r.status == 200 and r.url == door.url + "/viewer/"  # key gone from the URL
+            assert "key=" not in page.url
             plan = page.get_by_role("button", name="Plan")
             plan.wait_for(timeout=60_000)  # the GUI arrives over the websocket: it passed through the door
             assert sockets and all(u.startswith(door.url.replace("http", "ws") + "/viewer") for u in sockets)
-            plan.click()
+            plan.click(no_wait_after=True)  # viser rewrites its address (?websocket=...): no navigation to wait for
             page.get_by_text("SUCCESS", exact=False).first.wait_for(timeout=90_000)
         finally:
             browser.close()

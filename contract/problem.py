@@ -59,7 +59,12 @@ class PlanProblem(Strict):
                                  "pose": {"xyz": [1.0, 0.3, 0.3], "rpy": [0, 0, 0]}}],
                   "target": {"size": [0.30, 0.20, 0.12], "pose": {"xyz": [1.1, 0.0, 0.06], "rpy": [0, 0, 0.3]}}},
         "start": [0, 0, 0, 0, 0, 0], "goal": [0.8, 0.4, -0.2, 0.0, 0.6, 0.0],
-        "planner": "lazyprm", "allowed_planning_time": 5.0, "seed": 7}]}}
+        "planner": "lazyprm", "allowed_planning_time": 5.0, "seed": 7}],
+        # exactly one goal (the model's ``_one_goal``), in the schema too
+        "oneOf": [{"required": ["goal"], "properties": {"goal": {"type": "array"}},
+                   "not": {"required": ["goal_pose"], "properties": {"goal_pose": {"type": "object"}}}},
+                  {"required": ["goal_pose"], "properties": {"goal_pose": {"type": "object"}},
+                   "not": {"required": ["goal"], "properties": {"goal": {"type": "array"}}}}]}}
 
     robot: RobotSpec = Field(description="hp20d, ur5, panda, point2d, or {urdf, srdf}")
     scene: Scene = Field(default_factory=Scene, description="obstacles and target (arms) or polygons (point2d)")

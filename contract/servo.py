@@ -31,6 +31,12 @@ class DesiredSpec(Strict):
     """The reference view: straight down on the top face's centre from ``height`` m (camera x along the box's
     x), or ``camera_pose`` in the target frame. Exactly one of the two."""
 
+    model_config = {"json_schema_extra": {"oneOf": [
+        {"required": ["height"], "properties": {"height": {"type": "number"}},
+         "not": {"required": ["camera_pose"], "properties": {"camera_pose": {"type": "object"}}}},
+        {"required": ["camera_pose"], "properties": {"camera_pose": {"type": "object"}},
+         "not": {"required": ["height"], "properties": {"height": {"type": "number"}}}}]}}
+
     height: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] | None = Field(
         None, description="camera height above the top face (m)")
     camera_pose: Pose | None = Field(None, description="reference camera pose in the target frame")

@@ -106,9 +106,14 @@ def test_progress_ticker_never_stops_and_stays_off_a_pipe(capsys):
 
 
 # ------------------------------------------------------------------------------------------ the JSON Schemas
-#: each example file and the document it is
-EXAMPLES = {"hp20d_problem.json": "problem", "point2d_problem.json": "problem", "servo_hp20d.json": "servo",
-            "servo_camera.json": "servo", "mission_paper.json": "mission"}
+def _document_of(name: str) -> str:
+    """The document an example file is, by its name: ``*_problem.json``, ``servo_*.json``, ``mission_*.json``."""
+    if name.endswith("_problem.json"):
+        return "problem"
+    for prefix in ("servo", "mission"):
+        if name.startswith(prefix + "_"):
+            return prefix
+    raise AssertionError(f"examples/{name}: name it *_problem.json, servo_*.json or mission_*.json")
 
 
 def _schema(capsys, name: str) -> dict:
@@ -124,8 +129,9 @@ def _validator(schema: dict):
 
 def test_every_example_validates_against_its_schema(capsys):
     files = sorted(p.name for p in (ROOT / "examples").glob("*.json"))
-    assert files == sorted(EXAMPLES), "a new example needs its document name here"
-    for name, document in EXAMPLES.items():
+    assert {_document_of(f) for f in files} == {"problem", "servo", "mission"}
+    for name in files:
+        document = _document_of(name)
         data = json.loads((ROOT / "examples" / name).read_text())
         errors = [e.message for e in _validator(_schema(capsys, document)).iter_errors(data)]
         assert not errors, (name, errors)

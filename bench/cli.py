@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     """Time every case, write the outputs, print the JSON summary."""
     from servoplan.bench import common as C
     from servoplan.cli import emit_json
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
 
     runs = args.runs or (3 if args.quick else 10)
     if not 1 <= runs <= 1000:

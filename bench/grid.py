@@ -47,7 +47,7 @@ def cells(args: argparse.Namespace) -> tuple[list[dict[str, Any]], list[dict[str
     """The grid: ``(meta rows, plan requests)`` in the same order."""
     from servoplan.bench import common as C
     from servoplan.bench import compare
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
 
     names = [s.strip() for s in args.planners.split(",") if s.strip()]
     for n in names:
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     from servoplan.bench.fanout import FanOut, LocalWorkers, plan_job_run
     from servoplan.bench.queue import queue_urls
     from servoplan.cli import emit_json
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
 
     queue_url, db_url = queue_urls(args)
     if not 0 <= args.spawn <= 8:

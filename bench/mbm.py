@@ -45,7 +45,7 @@ from servoplan.bench.common import (
     write_ompl_log,
 )
 from servoplan.bench.report import write_report
-from servoplan.errors import InvalidRequest
+from servoplan.contract.errors import InvalidRequest
 
 log = logging.getLogger(__name__)
 

@@ -47,7 +47,7 @@ def add_queue_arguments(parser: argparse.ArgumentParser) -> None:
 
 def queue_urls(args: argparse.Namespace) -> tuple[str, str]:
     """The queue and store URLs of ``args``; ``InvalidRequest`` naming the missing one."""
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
 
     queue_url, database_url = getattr(args, "queue_url", None), getattr(args, "database_url", None)
     if not queue_url or not str(queue_url).startswith(("redis://", "rediss://")):
@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     from servoplan.bench import common as C
     from servoplan.bench.fanout import FanOut, LocalWorkers
     from servoplan.cli import emit_json
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
 
     n = args.missions or (2 if args.quick else 8)
     if n < 1:

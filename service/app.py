@@ -20,8 +20,8 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from servoplan import __version__
-from servoplan.errors import Busy, ServoplanError
-from servoplan.robot.validation import field_path
+from servoplan.contract.errors import HTTP_NAMES, Busy, ServoplanError
+from servoplan.contract.validation import field_path
 from servoplan.service.deps import require_api_key
 from servoplan.service.jobs import JobManager, split_plugins
 from servoplan.service.logging import request_id_var
@@ -32,9 +32,6 @@ log = logging.getLogger("servoplan.service")
 access_log = logging.getLogger("servoplan.service.access")
 
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._\-]{1,64}$")
-_HTTP_NAMES = {400: "BAD_REQUEST", 401: "UNAUTHORIZED", 403: "FORBIDDEN", 404: "NOT_FOUND",
-               405: "METHOD_NOT_ALLOWED", 409: "CONFLICT", 413: "PAYLOAD_TOO_LARGE", 415: "UNSUPPORTED_MEDIA_TYPE",
-               422: "INVALID_REQUEST", 503: "BUSY"}
 
 
 def error_body(status: str, message: str, field: str | None = None, **extra: Any) -> dict[str, Any]:
@@ -117,17 +114,23 @@ class RequestContextMiddleware:
 
 
 def _start_viewer(settings: Settings) -> Any:
-    """``servoplan.web.viewer.start_viewer`` if that module exists (another part of servoplan writes it)."""
+    """``servoplan.web.viewer.start_viewer`` on loopback (with an API key always; see ``routers.viewer``), with
+    the routes' limits applied to its buttons; ``None`` when the viewer cannot start."""
     if importlib.util.find_spec("servoplan.web.viewer") is None:
         log.info("no viewer module (servoplan.web.viewer); serving without a viewer")
         return None
+    from servoplan.service.routers.viewer import apply_limits, viewer_host
+
     viewer = importlib.import_module("servoplan.web.viewer")
-    host = settings.viewer_host or settings.host
     try:
-        return viewer.start_viewer(host, settings.viewer_port)
+        started = viewer.start_viewer(viewer_host(settings), settings.viewer_port)
     except Exception:
         log.exception("the viewer did not start; serving without it")
         return None
+    apply_limits(started, settings)
+    log.info("viewer on %s:%d, served at /viewer/%s", started.host, started.port,
+             " (behind the API key)" if settings.api_key is not None else "")
+    return started
 
 
 def _install_handlers(app: FastAPI) -> None:
@@ -159,7 +162,7 @@ def _install_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        name = _HTTP_NAMES.get(exc.status_code, "ERROR")
+        name = HTTP_NAMES.get(exc.status_code, "ERROR")
         message = exc.detail if isinstance(exc.detail, str) else name.replace("_", " ").lower()
         field = "body" if exc.status_code == 400 else None
         return JSONResponse(error_body(name, message, field), status_code=exc.status_code,
@@ -170,6 +173,52 @@ def _install_handlers(app: FastAPI) -> None:
         log.error("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
         return JSONResponse(error_body("INTERNAL", "internal error (see the service log for this request id)"),
                             status_code=500)
+
+
+_ERROR_REF = {"$ref": "#/components/schemas/ErrorPublic"}
+
+
+def _error_response(code: int) -> dict[str, Any]:
+    from servoplan.service.schemas import ERROR_TEXT
+
+    return {"description": ERROR_TEXT.get(code, "error"), "content": {"application/json": {"schema": _ERROR_REF}}}
+
+
+def honest_openapi(app: FastAPI) -> dict[str, Any]:
+    """The OpenAPI document with the error answers the routes really give.
+
+    Every error body is ``ErrorPublic`` (FastAPI's default ``HTTPValidationError`` is never sent: the 422
+    handler answers ``ErrorPublic``); a route with a JSON body also answers 400 (unparsable JSON), 413 (over
+    the limit) and 422; a route with parameters answers 422; every route but ``/health`` answers 401 when the
+    service has an API key.
+    """
+    if app.openapi_schema is not None:
+        return app.openapi_schema
+    from fastapi.openapi.utils import get_openapi
+
+    schema = get_openapi(title=app.title, version=app.version, summary=app.summary, description=app.description,
+                         routes=app.routes)
+    for path, item in schema.get("paths", {}).items():
+        for op in item.values():
+            if not isinstance(op, dict) or "responses" not in op:
+                continue
+            responses = op["responses"]
+            codes = [401] if path != "/health" else []
+            if "requestBody" in op:
+                codes += [400, 413, 422]
+            if op.get("parameters"):
+                codes.append(422)
+            for code in codes:
+                responses.setdefault(str(code), _error_response(code))
+            for code, resp in responses.items():  # FastAPI's own 422 model -> the body the handler really sends
+                content = resp.get("content", {}).get("application/json", {})
+                if content.get("schema", {}).get("$ref", "").endswith("/HTTPValidationError"):
+                    responses[code] = _error_response(int(code))
+    components = schema.setdefault("components", {}).setdefault("schemas", {})
+    for name in ("HTTPValidationError", "ValidationError"):
+        components.pop(name, None)
+    app.openapi_schema = schema
+    return schema
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -234,20 +283,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "(`/scenes`) and planned against by `scene_id`.\n\nErrors are JSON `{status, message, field}`: 422 "
             "names the bad field, 404 unknown ids, 409 conflicts, 413 bodies over the limit, 503 (+ Retry-After) "
             "when the worker queue is full. With `SERVOPLAN_API_KEY` set, every route but `/health` needs "
-            "`Authorization: Bearer <key>`."
+            "`Authorization: Bearer <key>` (the viewer at `/viewer/` also takes `?key=<key>` once, then a cookie)."
         ),
         lifespan=lifespan,
     )
     app.state.settings = settings
     app.state.viewer = None
+    app.openapi = lambda: honest_openapi(app)  # type: ignore[method-assign]
     _install_handlers(app)
     app.add_middleware(RequestContextMiddleware, max_body_bytes=settings.max_body_bytes)
 
-    from servoplan.service.routers import health, ik, jobs, missions, plan, robots, scenes, servo
+    from servoplan.service.routers import health, ik, jobs, missions, plan, robots, scenes, servo, viewer
 
     auth = [Depends(require_api_key)]
     app.include_router(health.router)
-    app.include_router(health.viewer_router, dependencies=auth)
+    app.include_router(viewer.router)  # its own door: the same key, also as a cookie (browsers, websocket)
     app.include_router(robots.router, dependencies=auth)
     app.include_router(scenes.router, dependencies=auth)
     app.include_router(plan.router, dependencies=auth)

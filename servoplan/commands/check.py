@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from servoplan.errors import EXIT_OK, InvalidRequest, InvalidRobot
+from servoplan.contract.errors import EXIT_OK, InvalidRequest, InvalidRobot
 
 NAME = "check"
 HELP = 'print whether each configuration of the problem file\'s "configs" is in collision ([true, false, ...])'
@@ -67,7 +67,9 @@ def check_problem(data: Any, base_dir: Path | None = None) -> list[bool]:
 
     if not isinstance(data, dict):
         raise InvalidRequest("expected a JSON object", field="body")
-    robot_spec = data.get("robot", "hp20d")
+    if "robot" not in data:
+        raise InvalidRequest("required (hp20d, ur5, panda, point2d or {urdf, srdf})", field="robot")
+    robot_spec = data["robot"]
     scene = Scene.from_json(data.get("scene", {}), prefix="scene")
     configs, field = _configs(data)
     if robot_spec == "point2d":

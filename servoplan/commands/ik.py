@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from servoplan.errors import EXIT_FAILED, EXIT_OK, InvalidRequest
+from servoplan.contract.errors import EXIT_FAILED, EXIT_OK, InvalidRequest
 
 NAME = "ik"
 HELP = "solve inverse kinematics for a link pose (DLS with random restarts, colliding solutions rejected)"

@@ -39,7 +39,7 @@ def test_bench_queue_runs_the_three_configurations_and_writes_its_outputs(tmp_pa
 
 def test_bench_queue_refuses_bad_worker_counts(tmp_path):
     from servoplan.bench import queue as bench_queue
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
 
     for workers in ("0,1", "x", "1,9"):
         args = argparse.Namespace(missions=1, workers=workers, planning_time=1.0, quick=False, out=str(tmp_path),
@@ -51,7 +51,7 @@ def test_bench_queue_refuses_bad_worker_counts(tmp_path):
 
 def test_bench_queue_names_the_missing_queue_or_store(tmp_path):
     from servoplan.bench import queue as bench_queue
-    from servoplan.errors import InvalidRequest
+    from servoplan.contract.errors import InvalidRequest
 
     for urls, field in (({"queue_url": None, "database_url": "sqlite://"}, "queue_url"),
                         ({"queue_url": "http://x", "database_url": "sqlite://"}, "queue_url"),

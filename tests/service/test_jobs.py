@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from servoplan.errors import Busy
+from servoplan.contract.errors import Busy
 from servoplan.service import jobs
 from servoplan.service.jobs import JobEvents, JobManager, clean_json
 from servoplan.service.store import Store

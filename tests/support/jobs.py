@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from servoplan.errors import ServoplanError
+from servoplan.contract.errors import ServoplanError
 from servoplan.service.jobs import JobEvents, WorkerState, register_kind
 
 #: the path to give ``JobManager(plugins=...)`` or ``SERVOPLAN_JOB_PLUGINS``

@@ -34,6 +34,7 @@ from servoplan.planners.lazy_prm import LazyPRM, warm_imports
 from servoplan.planners.ompl_bridge import DEFAULT_STEP, PlanningContext, make_context, path_array
 from servoplan.planners.problem import PlanRequest, PlanResult
 from servoplan.planners.smoothing import path_length, simplify
+from servoplan.robot.checking.protocol import CertifyingChecker, Checker
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +49,7 @@ COARSE_STEP = 0.16
 
 @dataclass
 class _SceneEntry:
-    checker: Any
+    checker: Checker
     ctx: PlanningContext
     vertex_seeds: np.ndarray | None = None
 
@@ -130,6 +131,11 @@ class RoadmapCache:
             while len(self._planners) > self.max_entries:
                 self._planners.popitem(last=False)
 
+    @property
+    def roadmaps(self) -> int:
+        """How many roadmap planners the cache holds."""
+        return len(self._planners)
+
     def clear(self) -> None:
         """Forget everything."""
         with self._lock:
@@ -155,12 +161,12 @@ def _build_scene(request: PlanRequest, checker_factory: Callable[..., Any] | Non
             checker = FastCollisionChecker(request.robot, request.scene, base_dir=request.base_dir)
         else:
             checker = CollisionChecker(request.robot, request.scene, base_dir=request.base_dir)
-        if hasattr(checker, "swept_certifier"):
+        if isinstance(checker, CertifyingChecker):
             checker.swept_certifier()  # part of the checker's set-up (padded models for the Lazy PRM's final check)
     return _SceneEntry(checker=checker, ctx=make_context(checker, motion_step))
 
 
-def arm_vertex_seeds(robot: Any, checker: Any, rng: np.random.Generator, samples: int = VERTEX_SAMPLES,
+def arm_vertex_seeds(robot: Any, checker: Checker, rng: np.random.Generator, samples: int = VERTEX_SAMPLES,
                      radius: float = VERTEX_RADIUS) -> np.ndarray:
     """Joint-space seeds for the obstacle vertices of an arm's scene (IK-free mapping), (k, nq).
 
@@ -242,7 +248,7 @@ def _ptc(entry: registry.PlannerInfo, budget: float, should_stop: Callable[[], b
     return ob.PlannerTerminationCondition(lambda: time.monotonic() >= deadline or bool(should_stop()))
 
 
-def _result(status: str, message: str, planner: str, t0: float, checker: Any, checks0: int,
+def _result(status: str, message: str, planner: str, t0: float, checker: Checker, checks0: int,
             stages: dict[str, float] | None = None, path: np.ndarray | None = None, **extra: Any) -> PlanResult:
     stats: dict[str, Any] = {
         "planner": planner,
@@ -257,9 +263,33 @@ def _result(status: str, message: str, planner: str, t0: float, checker: Any, ch
     return PlanResult(status=status, message=message, path=path, stats=stats)
 
 
-def _checks(checker: Any) -> int:
+def _checks(checker: Checker) -> int:
     c = checker.counters
-    return int(c.configs) + (int(c.motions) if getattr(checker, "exact_motions", False) else 0)
+    return int(c.configs) + (int(c.motions) if checker.exact_motions else 0)
+
+
+@dataclass
+class _Query:
+    """One ``plan()`` call's context: what every step reads, and ``done`` to build its result."""
+
+    request: PlanRequest
+    entry: registry.PlannerInfo
+    scene: _SceneEntry
+    skey: tuple
+    cache: RoadmapCache | None
+    events: _SafeEvents
+    rng: np.random.Generator
+    t0: float
+    checks0: int
+    setup_s: float
+
+    @property
+    def checker(self) -> Checker:
+        return self.scene.checker
+
+    def done(self, status: str, message: str, **kw: Any) -> PlanResult:
+        return _result(status, message, self.entry.name, self.t0, self.checker, self.checks0, setup_s=self.setup_s,
+                       **kw)
 
 
 def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = None,
@@ -279,88 +309,142 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
     PlanResult with the contract's status names; ``time_s`` covers IK, planning and smoothing (the collision
     checker's construction is reported separately as ``setup_s``).
     """
+    q = _open_query(request, cache, events)
+    goal = _goal_configuration(q)
+    if isinstance(goal, PlanResult):
+        return goal
+    start = np.asarray(request.start, dtype=float)
+    pentry, cached = _cached_answer(q, start, goal)
+    if cached is not None:
+        return cached
+    refused = _refuse_endpoints(q, start, goal)
+    if refused is not None:
+        return refused
+    planner, pentry = _prepare_planner(q, pentry, events is not None)
+    ss, kind, stages, extra = _run_planner(q, planner, start, goal, should_stop)
+    if kind != _PS.EXACT_SOLUTION or not ss.haveExactSolutionPath():
+        return _failure(q, kind, stages, extra, should_stop)
+    # (a Lazy PRM keeps its path as an array: the same values as the OMPL path it added, without the conversion)
+    P = planner.last_path.copy() if isinstance(planner, LazyPRM) else path_array(ss.getSolutionPath(), q.scene.ctx.nq)
+    P[0], P[-1] = start, goal
+    resolution, recheck = _claimed_resolution(planner, q.scene.ctx)
+    extra["resolution"] = resolution
+    seg_ok = _segment_test(q.checker, resolution)
+    if recheck:
+        bad = _recheck(P, seg_ok, stages)
+        if bad is not None:
+            return q.done("PLANNING_FAILED", f"the path's segment {bad} collides at {resolution} rad "
+                          "(the planner did not certify it: final_min_step_check is off)", stages=stages,
+                          uncertified_collision=True, **extra)
+    P = _smooth(q, planner, P, seg_ok, stages, extra)
+    if pentry is not None:
+        pentry.results[(start.tobytes(), goal.tobytes(), request.seed, request.simplify)] = (
+            P.copy(), {"stages_s": dict(stages), "resolution": resolution})
+    q.events.solution(P.copy())
+    return q.done("SUCCESS", "", path=P, stages=stages, **extra)
+
+
+def _open_query(request: PlanRequest, cache: RoadmapCache | None, events: Any) -> _Query:
+    """The planner's registry entry and the scene's checker (cached, or built now: ``setup_s``); the clock and the
+    check counter start after that."""
     t_setup = time.perf_counter()
     entry = registry.info(request.planner)
     skey = RoadmapCache.scene_key(request)  # the scene digest, computed once per query
     sc = (cache or RoadmapCache()).scene(request, key=skey)
     setup_s = time.perf_counter() - t_setup
-    checker, ctx = sc.checker, sc.ctx
-    sevents = _SafeEvents(events)
-    t0 = time.perf_counter()
-    checks0 = _checks(checker)
-    rng = np.random.default_rng(request.seed)
-    name = entry.name
+    return _Query(request=request, entry=entry, scene=sc, skey=skey, cache=cache, events=_SafeEvents(events),
+                  rng=np.random.default_rng(request.seed), t0=time.perf_counter(), checks0=_checks(sc.checker),
+                  setup_s=setup_s)
 
-    def done(status: str, message: str, **kw: Any) -> PlanResult:
-        return _result(status, message, name, t0, checker, checks0, setup_s=setup_s, **kw)
 
-    # ---- goal: joint vector or IK
+def _goal_configuration(q: _Query) -> np.ndarray | PlanResult:
+    """The goal as a joint vector: given, or solved by IK from ``goal_pose`` (collision-free)."""
+    request = q.request
     goal = request.goal
     if goal is None:
         from servoplan.robot.kinematics import IKOptions, ik
 
         gp = request.goal_pose
         assert gp is not None
-        res = ik(request.robot, gp.T, frame=gp.link, q0=request.start, rng=rng, is_valid=checker.is_valid,
+        res = ik(request.robot, gp.T, frame=gp.link, q0=request.start, rng=q.rng, is_valid=q.checker.is_valid,
                  options=IKOptions(time_limit=max(0.05, 0.5 * request.allowed_planning_time)))
         if not res.success:
-            return done("NO_IK_SOLUTION", f"no collision-free IK solution for goal_pose (residual {res.residual:.3g})")
+            return q.done("NO_IK_SOLUTION",
+                          f"no collision-free IK solution for goal_pose (residual {res.residual:.3g})")
         goal = np.asarray(res.q, dtype=float)
-    start = np.asarray(request.start, dtype=float)
+    return goal
 
-    # ---- a repeated query on a warm roadmap: answered from the cache (its endpoints were valid then)
-    pentry: _PlannerEntry | None = None
-    if entry.lazy and cache is not None:
-        pkey = RoadmapCache.planner_key(request, skey)
-        pentry = cache.planner(request, key=pkey)
-        if pentry is not None:
-            hit = pentry.results.get((start.tobytes(), goal.tobytes(), request.seed, request.simplify))
-            if hit is not None:
-                P, extra0 = hit
-                sevents.solution(P.copy())
-                return done("SUCCESS", "", path=P.copy(), stages=extra0["stages_s"], repeated=True,
-                            resolution=extra0["resolution"])
 
-    # ---- start/goal validity (limits first: GOAL_STATE_INVALID is "outside limits")
+def _cached_answer(q: _Query, start: np.ndarray, goal: np.ndarray) -> tuple[_PlannerEntry | None, PlanResult | None]:
+    """The cached roadmap planner of a Lazy PRM query, and the answer when this very query was answered on it
+    before (its endpoints were valid then): returned as ``repeated``, without planning."""
+    request, cache = q.request, q.cache
+    if not (q.entry.lazy and cache is not None):
+        return None, None
+    pentry = cache.planner(request, key=RoadmapCache.planner_key(request, q.skey))
+    if pentry is None:
+        return None, None
+    hit = pentry.results.get((start.tobytes(), goal.tobytes(), request.seed, request.simplify))
+    if hit is None:
+        return pentry, None
+    P, extra0 = hit
+    q.events.solution(P.copy())
+    return pentry, q.done("SUCCESS", "", path=P.copy(), stages=extra0["stages_s"], repeated=True,
+                          resolution=extra0["resolution"])
+
+
+def _refuse_endpoints(q: _Query, start: np.ndarray, goal: np.ndarray) -> PlanResult | None:
+    """Start and goal outside the limits (limits first: GOAL_STATE_INVALID is "outside limits"), or, for OMPL's
+    planners, in collision (the Lazy PRM checks its start and goal itself, before it builds anything: its statuses
+    are mapped in ``_failure``)."""
+    checker = q.checker
     lo, hi = np.asarray(checker.lower), np.asarray(checker.upper)
     if (start < lo).any() or (start > hi).any():
-        return done("INVALID_REQUEST", "start is outside the joint limits")
+        return q.done("INVALID_REQUEST", "start is outside the joint limits")
     if (goal < lo).any() or (goal > hi).any():
-        return done("GOAL_STATE_INVALID", "goal is outside the joint limits")
-    # (the Lazy PRM checks its start and goal itself, before it builds anything: its statuses are mapped below)
-    if not entry.lazy and not checker.is_valid(start):
-        return done("START_STATE_IN_COLLISION", START_IN_COLLISION)
-    if not entry.lazy and not checker.is_valid(goal):
-        return done("GOAL_IN_COLLISION", GOAL_IN_COLLISION)
+        return q.done("GOAL_STATE_INVALID", "goal is outside the joint limits")
+    if not q.entry.lazy and not checker.is_valid(start):
+        return q.done("START_STATE_IN_COLLISION", START_IN_COLLISION)
+    if not q.entry.lazy and not checker.is_valid(goal):
+        return q.done("GOAL_IN_COLLISION", GOAL_IN_COLLISION)
+    return None
 
-    # ---- planner (warm roadmap from the cache when there is one)
-    planner: Any
-    if entry.lazy:
-        if pentry is None:
-            planner = registry.make_planner(name, ctx.si, request.planner_options, rng=rng)
-            pentry = _PlannerEntry(planner=planner)
-            if cache is not None:
-                cache.put_planner(request, pentry, key=RoadmapCache.planner_key(request, skey))
-        planner = pentry.planner
-        planner.set_rng(rng)
-        planner.set_events(sevents if events is not None else None)  # no receiver: no roadmap copies
-        if request.planar:
-            planner.set_vertex_seeds(checker.obstacle_vertices())
-        else:
-            planner.set_vertex_seeds(_lazy_vertex_seeds(sc, request, checker))
-        planner.clearQuery()
-    else:
+
+def _prepare_planner(q: _Query, pentry: _PlannerEntry | None, listening: bool) -> tuple[ob.Planner,
+                                                                                        _PlannerEntry | None]:
+    """The planner for this query: the cached Lazy PRM (or a new one, cached), seeded and given this query's vertex
+    seeds and events; or a new OMPL planner after seeding OMPL's generator."""
+    request, cache, name = q.request, q.cache, q.entry.name
+    if not q.entry.lazy:
         seed_ompl(request.seed)
-        planner = registry.make_planner(name, ctx.si, request.planner_options)
+        return registry.make_planner(name, q.scene.ctx.si, request.planner_options), pentry
+    if pentry is None:
+        pentry = _PlannerEntry(planner=registry.make_planner(name, q.scene.ctx.si, request.planner_options, rng=q.rng))
+        if cache is not None:
+            cache.put_planner(request, pentry, key=RoadmapCache.planner_key(request, q.skey))
+    planner = pentry.planner
+    planner.set_rng(q.rng)
+    planner.set_events(q.events if listening else None)  # no receiver: no roadmap copies
+    if request.planar:
+        planner.set_vertex_seeds(q.checker.obstacle_vertices())
+    else:
+        planner.set_vertex_seeds(_lazy_vertex_seeds(q.scene, request, q.checker))
+    planner.clearQuery()
+    return planner, pentry
 
+
+def _run_planner(q: _Query, planner: ob.Planner, start: np.ndarray, goal: np.ndarray,
+                 should_stop: Callable[[], bool] | None) -> tuple[og.SimpleSetup, Any, dict[str, float],
+                                                                   dict[str, Any]]:
+    """Solve with the time left; returns the set-up, OMPL's status kind, the stage times and the planner's counts."""
+    ctx = q.scene.ctx
     ss = og.SimpleSetup(ctx.si)
     ss.setPlanner(planner)
     ss.setStartAndGoalStates(ctx.state(start), ctx.state(goal))
-    budget = request.allowed_planning_time - (time.perf_counter() - t0)
+    budget = q.request.allowed_planning_time - (time.perf_counter() - q.t0)
     ts = time.perf_counter()
-    status = ss.solve(_ptc(entry, budget, should_stop))
+    status = ss.solve(_ptc(q.entry, budget, should_stop))
     solve_s = time.perf_counter() - ts
-    kind = status.getStatus()
     stages: dict[str, float] = {}
     extra: dict[str, Any] = {}
     if isinstance(planner, LazyPRM):
@@ -371,23 +455,28 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
         planner.set_events(None)
     else:
         stages = {"solve": solve_s}
-    if kind != _PS.EXACT_SOLUTION or not ss.haveExactSolutionPath():
-        cancelled = should_stop is not None and bool(should_stop())
-        if kind in (_PS.TIMEOUT, _PS.APPROXIMATE_SOLUTION) or cancelled:
-            msg = "cancelled" if cancelled else f"no solution within {request.allowed_planning_time:g} s"
-            return done("TIMED_OUT", msg, stages=stages, **extra)
-        if kind == _PS.INVALID_START:
-            return done("START_STATE_IN_COLLISION", START_IN_COLLISION, stages=stages, **extra)
-        if kind == _PS.INVALID_GOAL:
-            return done("GOAL_IN_COLLISION", GOAL_IN_COLLISION, stages=stages, **extra)
-        return done("PLANNING_FAILED", f"planner status {kind.name}", stages=stages, **extra)
+    return ss, status.getStatus(), stages, extra
 
-    # (a Lazy PRM keeps its path as an array: the same values as the OMPL path it added, without the conversion)
-    P = planner.last_path.copy() if isinstance(planner, LazyPRM) else path_array(ss.getSolutionPath(), ctx.nq)
-    P[0], P[-1] = start, goal
 
-    # ---- the resolution every segment is verified at: the planner's own claim, else the motion validator's
-    # (the contract's 0.01 unless the cache was built with a finer ``motion_step``)
+def _failure(q: _Query, kind: Any, stages: dict[str, float], extra: dict[str, Any],
+             should_stop: Callable[[], bool] | None) -> PlanResult:
+    """The contract's status for a solve that found no exact solution."""
+    request = q.request
+    cancelled = should_stop is not None and bool(should_stop())
+    if kind in (_PS.TIMEOUT, _PS.APPROXIMATE_SOLUTION) or cancelled:
+        msg = "cancelled" if cancelled else f"no solution within {request.allowed_planning_time:g} s"
+        return q.done("TIMED_OUT", msg, stages=stages, **extra)
+    if kind == _PS.INVALID_START:
+        return q.done("START_STATE_IN_COLLISION", START_IN_COLLISION, stages=stages, **extra)
+    if kind == _PS.INVALID_GOAL:
+        return q.done("GOAL_IN_COLLISION", GOAL_IN_COLLISION, stages=stages, **extra)
+    return q.done("PLANNING_FAILED", f"planner status {kind.name}", stages=stages, **extra)
+
+
+def _claimed_resolution(planner: ob.Planner, ctx: PlanningContext) -> tuple[float, bool]:
+    """The resolution every segment is verified at, and whether ``plan()`` must re-check the path at it: the
+    planner's own claim, else the motion validator's (the contract's 0.01 unless the cache was built with a finer
+    ``motion_step``)."""
     resolution = ctx.step
     recheck = False
     if isinstance(planner, LazyPRM):
@@ -400,44 +489,48 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
             recheck = True  # ablation: verified only at f_ss(n)
         if resolution > ctx.step:
             resolution, recheck = ctx.step, True
-    extra["resolution"] = resolution
+    return resolution, recheck
+
+
+def _segment_test(checker: Checker, resolution: float) -> Callable[[np.ndarray, np.ndarray], bool]:
+    """A segment test at ``resolution``: coarse points first (cheap rejection of most failing shortcuts), then every
+    point at the resolution."""
 
     def seg_ok(a: np.ndarray, b: np.ndarray) -> bool:
-        """Coarse points first (cheap rejection of most failing shortcuts), then every point at the resolution."""
         n = int(np.ceil(np.max(np.abs(b - a)) / COARSE_STEP))
-        if n > 1 and not getattr(checker, "exact_motions", False):
+        if n > 1 and not checker.exact_motions:
             ts = np.arange(1, n) / n
             if not np.all(checker.is_valid_batch(a + ts[:, None] * (b - a))):
                 return False
         return bool(checker.check_motion(a, b, resolution))
 
-    # ---- certification of a Lazy PRM path the planner did not verify at the claimed resolution (ablations)
-    if recheck:
-        tc = time.perf_counter()
-        bad = next((i for i in range(P.shape[0] - 1) if not seg_ok(P[i], P[i + 1])), None)
-        stages["certify"] = time.perf_counter() - tc
-        if bad is not None:
-            return done("PLANNING_FAILED", f"the path's segment {bad} collides at {resolution} rad "
-                        "(the planner did not certify it: final_min_step_check is off)", stages=stages,
-                        uncertified_collision=True, **extra)
+    return seg_ok
 
-    # ---- smoothing (every new segment verified at the claimed resolution)
-    # (a Lazy PRM with ``shortcut`` has already reduced its path greedily with certified segments: retrying the
-    # same pairs here would only repeat failed checks, so its path is returned as is)
+
+def _recheck(P: np.ndarray, seg_ok: Callable[[np.ndarray, np.ndarray], bool], stages: dict[str, float]) -> int | None:
+    """Certify a Lazy PRM path the planner did not verify at the claimed resolution (ablations): the first colliding
+    segment, or ``None``."""
+    tc = time.perf_counter()
+    bad = next((i for i in range(P.shape[0] - 1) if not seg_ok(P[i], P[i + 1])), None)
+    stages["certify"] = time.perf_counter() - tc
+    return bad
+
+
+def _smooth(q: _Query, planner: ob.Planner, P: np.ndarray, seg_ok: Callable[[np.ndarray, np.ndarray], bool],
+            stages: dict[str, float], extra: dict[str, Any]) -> np.ndarray:
+    """Smoothing, every new segment verified at the claimed resolution. A Lazy PRM with ``shortcut`` has already
+    reduced its path greedily with certified segments: retrying the same pairs here would only repeat failed
+    checks, so its path is returned as is."""
     reduced = isinstance(planner, LazyPRM) and planner.options.shortcut
-    if request.simplify and P.shape[0] > 2 and not reduced:
+    if q.request.simplify and P.shape[0] > 2 and not reduced:
         tsm = time.perf_counter()
-        P, sm = simplify(P, seg_ok, rng)
+        P, sm = simplify(P, seg_ok, q.rng)
         stages["smoothing"] = time.perf_counter() - tsm
         extra["shortcuts"] = sm.accepted
-    if pentry is not None:
-        pentry.results[(start.tobytes(), goal.tobytes(), request.seed, request.simplify)] = (
-            P.copy(), {"stages_s": dict(stages), "resolution": resolution})
-    sevents.solution(P.copy())
-    return done("SUCCESS", "", path=P, stages=stages, **extra)
+    return P
 
 
-def _lazy_vertex_seeds(sc: _SceneEntry, request: PlanRequest, checker: Any) -> Callable[[], np.ndarray]:
+def _lazy_vertex_seeds(sc: _SceneEntry, request: PlanRequest, checker: Checker) -> Callable[[], np.ndarray]:
     """A callable computing (once per scene entry) the arm's joint-space vertex seeds on first use."""
 
     def compute() -> np.ndarray:

@@ -15,7 +15,8 @@ Fast path for our Lazy PRM
     ``exact_first_collision``) so the Lazy PRM can check many interpolated points per call without allocating
     OMPL states (``exact_nodes_and_edges``, ``exact_segments_free``: many exact tests in one vectorised pass,
     point2d). A planner finds them with ``numpy_validity(si)``, which falls back to ``si.isValid`` state by state
-    for any other ``SpaceInformation``.
+    for any other ``SpaceInformation``. Planners see checkers only through ``robot.checking.protocol``'s
+    protocols, and the Lazy PRM sees only ``NumpyValidity``.
 """
 
 from __future__ import annotations
@@ -23,13 +24,20 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from ompl import base as ob
 from ompl import util as ou
 
 from servoplan.errors import InvalidRequest
+from servoplan.robot.checking.protocol import (
+    CertifyingChecker,
+    Checker,
+    ExactSegmentChecker,
+    IntervalCertifier,
+    MotionResult,
+)
 
 #: the contract's default motion resolution (rad for arms, map units for point2d), max-norm
 DEFAULT_STEP = 0.01
@@ -53,14 +61,66 @@ def path_array(path: Any, n: int) -> np.ndarray:
     return np.array([array_from_state(s, n) for s in path.getStates()], dtype=float).reshape(-1, n)
 
 
-class CheckerValidity(ob.StateValidityChecker):
-    """``isValid(state)`` over a servoplan checker (``CollisionChecker`` or ``PlanarChecker``), plus numpy access."""
+class StopCondition(Protocol):
+    """What a planner polls to know when to stop (``ob.PlannerTerminationCondition``)."""
 
-    def __init__(self, si: ob.SpaceInformation, checker: Any) -> None:
+    def eval(self) -> bool:
+        """``True``: stop now."""
+        ...
+
+
+class NumpyValidity(Protocol):
+    """The Lazy PRM's view of a checker: numpy batches, no OMPL states. ``exact``: the checker's motion tests are
+    exact; ``exact_segments``: it also tests many segments exactly in one call (the ``exact_*`` methods answer
+    ``None`` otherwise)."""
+
+    exact: bool
+    exact_segments: bool
+
+    @property
+    def dimension(self) -> int:
+        """Configuration dimension."""
+        ...
+
+    def valid(self, q: np.ndarray) -> bool:
+        """Validity of one configuration (n,)."""
+        ...
+
+    def valid_batch(self, Q: np.ndarray) -> np.ndarray:
+        """Validity (m,) of configurations (m, n)."""
+        ...
+
+    def exact_first_collision(self, q0: np.ndarray, q1: np.ndarray) -> tuple[bool, float, np.ndarray | None] | None:
+        """``(valid, fraction, first_invalid)`` of an exact segment test, or ``None`` if the checker samples."""
+        ...
+
+    def exact_segments_free(self, Q0: np.ndarray, Q1: np.ndarray) -> np.ndarray | None:
+        """(m,) bool of exact segment tests, or ``None``."""
+        ...
+
+    def exact_nodes_and_edges(self, P: np.ndarray, Q0: np.ndarray, Q1: np.ndarray) -> tuple[np.ndarray, ...] | None:
+        """``(point_valid, segment_valid, first_invalid)`` in one call, or ``None``."""
+        ...
+
+    def swept(self) -> IntervalCertifier | None:
+        """The checker's interval certifier, or ``None``."""
+        ...
+
+    def checks(self) -> int:
+        """Checks spent so far."""
+        ...
+
+
+class CheckerValidity(ob.StateValidityChecker):
+    """``isValid(state)`` over a servoplan ``Checker`` (``CollisionChecker``, ``FastCollisionChecker`` or
+    ``PlanarChecker``), plus the numpy access of ``NumpyValidity``."""
+
+    def __init__(self, si: ob.SpaceInformation, checker: Checker) -> None:
         super().__init__(si)
         self._checker = checker
         self._n = int(checker.nq)
-        self.exact = bool(getattr(checker, "exact_motions", False))
+        self.exact = bool(checker.exact_motions)
+        self.exact_segments = self.exact and isinstance(checker, ExactSegmentChecker)
 
     def isValid(self, state: Any) -> bool:  # noqa: N802 (OMPL's name)
         """Validity of one OMPL state (limits and collisions)."""
@@ -92,21 +152,22 @@ class CheckerValidity(ob.StateValidityChecker):
     def exact_segments_free(self, Q0: np.ndarray, Q1: np.ndarray) -> np.ndarray | None:
         """(m,) bool of exact tests of the segments Q0[i] -> Q1[i] (verdicts only), or ``None`` if the checker
         samples (or has no such test)."""
-        fn = getattr(self._checker, "segments_free", None) if self.exact else None
-        return None if fn is None else np.asarray(fn(Q0, Q1), dtype=bool)
+        c = self._checker
+        return np.asarray(c.segments_free(Q0, Q1), dtype=bool) if isinstance(c, ExactSegmentChecker) and self.exact \
+            else None
 
     def exact_nodes_and_edges(self, P: np.ndarray, Q0: np.ndarray, Q1: np.ndarray) -> tuple[np.ndarray, ...] | None:
         """``(point_valid, segment_valid, first_invalid)`` of points P and exact segments Q0 -> Q1 in one call, or
         ``None`` when the checker has no such combined test."""
-        fn = getattr(self._checker, "check_points_and_segments", None) if self.exact else None
-        if fn is None:
+        c = self._checker
+        if not (self.exact and isinstance(c, ExactSegmentChecker)):
             return None
-        return tuple(np.asarray(x) for x in fn(P, Q0, Q1))
+        return tuple(np.asarray(x) for x in c.check_points_and_segments(P, Q0, Q1))
 
-    def swept(self) -> Any:
-        """The checker's padded-geometry interval tester (``checking.swept.SweptCertifier``) or ``None``."""
-        fn = getattr(self._checker, "swept_certifier", None)
-        return None if fn is None or self.exact else fn()
+    def swept(self) -> IntervalCertifier | None:
+        """The checker's padded-clearance interval tester (``checking.swept.SweptCertifier``) or ``None``."""
+        c = self._checker
+        return c.swept_certifier() if isinstance(c, CertifyingChecker) and not self.exact else None
 
     def checks(self) -> int:
         """Configurations the checker has evaluated so far (its counter), plus exact motion tests."""
@@ -117,7 +178,7 @@ class CheckerValidity(ob.StateValidityChecker):
 class MaxNormMotionValidator(ob.MotionValidator):
     """``checkMotion(s1, s2)`` at a max-norm ``step`` (rad) through the checker's ``first_collision``."""
 
-    def __init__(self, si: ob.SpaceInformation, checker: Any, step: float = DEFAULT_STEP) -> None:
+    def __init__(self, si: ob.SpaceInformation, checker: Checker, step: float = DEFAULT_STEP) -> None:
         super().__init__(si)
         self._checker = checker
         self._n = int(checker.nq)
@@ -139,7 +200,7 @@ class MaxNormMotionValidator(ob.MotionValidator):
         return bool(m.valid)
 
 
-def _fill_last_valid(pair: Any, m: Any, n: int) -> None:
+def _fill_last_valid(pair: Any, m: MotionResult, n: int) -> None:
     """Best effort: OMPL's ``std::pair<State*, double>`` out-argument (time along the motion, state)."""
     try:
         frac = max(0.0, float(m.fraction) - 1e-9)
@@ -155,7 +216,7 @@ def _fill_last_valid(pair: Any, m: Any, n: int) -> None:
 class PlanningContext:
     """One robot-in-scene as OMPL sees it: the space, the ``SpaceInformation`` and the checker behind them."""
 
-    checker: Any
+    checker: Checker
     space: ob.RealVectorStateSpace
     si: ob.SpaceInformation
     validity: CheckerValidity
@@ -184,12 +245,12 @@ class PlanningContext:
         return bool(self.checker.check_motion(q0, q1, self.step if step is None else step))
 
 
-def make_context(checker: Any, step: float = DEFAULT_STEP) -> PlanningContext:
+def make_context(checker: Checker, step: float = DEFAULT_STEP) -> PlanningContext:
     """Build the OMPL real-vector space (the checker's bounds), ``SpaceInformation``, validity and motion checks.
 
     Parameters
     ----------
-    checker : ``CollisionChecker`` or ``PlanarChecker`` (``nq``, ``lower``, ``upper``, ``is_valid``, ...).
+    checker : a ``robot.checking.protocol.Checker`` (``CollisionChecker``, ``FastCollisionChecker``, ``PlanarChecker``).
     step : motion-check resolution, max-norm, rad (map units for point2d), > 0.
     """
     if not (isinstance(step, int | float) and math.isfinite(step) and step > 0):
@@ -219,6 +280,7 @@ class _GenericValidity:
     """numpy view of any ``SpaceInformation``'s ``isValid`` (slow: one OMPL state per configuration)."""
 
     exact = False
+    exact_segments = False
 
     def __init__(self, si: ob.SpaceInformation) -> None:
         self._si = si
@@ -256,7 +318,7 @@ class _GenericValidity:
         return self._count
 
 
-def numpy_validity(si: ob.SpaceInformation) -> Any:
+def numpy_validity(si: ob.SpaceInformation) -> NumpyValidity:
     """The numpy validity interface of ``si``: the bridge's ``CheckerValidity`` or a generic ``isValid`` wrapper."""
     svc = si.getStateValidityChecker()
     if isinstance(svc, CheckerValidity):

@@ -296,7 +296,12 @@ class CollisionChecker:
         Broad phase on/off, threads for batches.
     base_dir : Path, optional
         Folder that relative mesh paths of the scene resolve against (e.g. the problem file's folder).
+
+    Implements ``protocol.Checker`` and ``protocol.CertifyingChecker``.
     """
+
+    #: motions are sampled at a max-norm step (``protocol.Checker.exact_motions``)
+    exact_motions = False
 
     def __init__(self, robot: RobotModel, scene: Scene, options: CollisionOptions | None = None, *,
                  base_dir: str | Path | None = None) -> None:

@@ -191,24 +191,24 @@ def test_ompl_planners_repeat_their_run_under_the_same_seed():
 def test_a_long_lived_roadmap_fills_and_rebuilds_its_search_structures_without_a_colliding_path(monkeypatch):
     """16 queries on one cached roadmap (a service's roadmap lives that long), with slots and merge thresholds small
     enough that the kept search matrix is both filled in and rebuilt, and the edge-key index re-sorted many times."""
-    from servoplan.planners.lazy_prm import _EdgeKeys, _Graph, _SearchMatrix
+    from servoplan.planners.lazy_prm.graph import EdgeKeys, Graph, SearchMatrix
 
-    monkeypatch.setattr(_SearchMatrix, "ROW_SLACK", 3)
-    monkeypatch.setattr(_EdgeKeys, "MERGE", 16)
-    monkeypatch.setattr(_EdgeKeys, "SMALL", 4)
+    monkeypatch.setattr(SearchMatrix, "ROW_SLACK", 3)
+    monkeypatch.setattr(EdgeKeys, "MERGE", 16)
+    monkeypatch.setattr(EdgeKeys, "SMALL", 4)
     merges, rebuilds = [0], [0]
-    build = _Graph.sparse
+    build = Graph.sparse
 
     def counted(self, csr_matrix):
-        before = self._sp
+        before = self.search_matrix
         grew = before is not None and self.ne > before.ne  # new edges since the last search
         out = build(self, csr_matrix)
         if grew:
-            merges[0] += self._sp is before
-            rebuilds[0] += self._sp is not before
+            merges[0] += self.search_matrix is before
+            rebuilds[0] += self.search_matrix is not before
         return out
 
-    monkeypatch.setattr(_Graph, "sparse", counted)
+    monkeypatch.setattr(Graph, "sparse", counted)
     robot = load_robot("hp20d")
     rng = np.random.default_rng(5)
     scene = box_scene("hp20d", rng)
@@ -225,7 +225,7 @@ def test_a_long_lived_roadmap_fills_and_rebuilds_its_search_structures_without_a
         if res.status == "SUCCESS":
             solved += 1
             assert plain_path_ok(plain, np.asarray(res.path)), f"query {i}: returned path collides"
-    assert len(cache._planners) == 1 and solved >= 14  # one roadmap answered them all
+    assert cache.roadmaps == 1 and solved >= 14  # one roadmap answered them all
     assert rebuilds[0] >= 2 and merges[0] >= 5, (rebuilds, merges)  # both paths ran
 
 

@@ -13,6 +13,8 @@ from servoplan.errors import InvalidRequest
 from servoplan.planners.api import plan
 from servoplan.planners.events import VALID, NullEvents
 from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
+from servoplan.planners.lazy_prm.engine import LazyPRMEngine
+from servoplan.planners.lazy_prm.search import astar, dijkstra
 from servoplan.planners.ompl_bridge import make_context, path_array
 from servoplan.planners.problem import PlanRequest
 from servoplan.robot.checking.planar import PlanarChecker
@@ -47,12 +49,12 @@ def test_step_levels_are_the_distinct_steps_of_the_schedule():
 def test_one_edge_at_a_time_builds_the_same_roadmap_as_one_batch():
     """The one-edge fast path of ``add_edges`` (shortcuts, pulled nodes) and the batch path agree field by field,
     across an array growth and a key-dict merge."""
-    from servoplan.planners.lazy_prm import _Graph
+    from servoplan.planners.lazy_prm.graph import Graph
 
     rng = np.random.default_rng(3)
     X = rng.uniform(-1, 1, size=(300, 3))
     pairs = rng.integers(0, 300, size=(1500, 2))
-    one, bulk = _Graph(3, np.array([1.0, 2.0, 0.5])), _Graph(3, np.array([1.0, 2.0, 0.5]))
+    one, bulk = Graph(3, np.array([1.0, 2.0, 0.5])), Graph(3, np.array([1.0, 2.0, 0.5]))
     one.add_nodes(X)
     bulk.add_nodes(X)
     for a, b in pairs.tolist():
@@ -79,9 +81,9 @@ def test_kept_search_matrix_with_filled_slots_equals_a_rebuild(monkeypatch, slac
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import dijkstra
 
-    from servoplan.planners.lazy_prm import _Graph, _SearchMatrix
+    from servoplan.planners.lazy_prm.graph import Graph, SearchMatrix
 
-    monkeypatch.setattr(_SearchMatrix, "ROW_SLACK", slack)
+    monkeypatch.setattr(SearchMatrix, "ROW_SLACK", slack)
 
     def rows(M, n):  # the live (column, cost) entries per row (removed edges and free slots cost inf)
         out = []
@@ -94,7 +96,7 @@ def test_kept_search_matrix_with_filled_slots_equals_a_rebuild(monkeypatch, slac
 
     rng = np.random.default_rng(5)
     w = np.array([1.0, 0.5, 2.0])
-    kept = _Graph(3, w)
+    kept = Graph(3, w)
     kept.add_nodes(rng.uniform(-1, 1, size=(200, 3)))
     kept.add_edges(rng.integers(0, 200, 1200), rng.integers(0, 200, 1200))
     kept.sparse(csr_matrix)
@@ -110,11 +112,11 @@ def test_kept_search_matrix_with_filled_slots_equals_a_rebuild(monkeypatch, slac
         kept.remove_edges(rng.choice(live, 5, replace=False))  # some of them not written in yet
         if step % 4 == 1:
             kept.remove_nodes([int(rng.integers(0, kept.n))])
-        before = kept._sp
+        before = kept.search_matrix
         M = kept.sparse(csr_matrix)
-        kept_through += kept._sp is before
-        rebuilt += kept._sp is not before
-        fresh = _Graph(3, w)
+        kept_through += kept.search_matrix is before
+        rebuilt += kept.search_matrix is not before
+        fresh = Graph(3, w)
         for name in ("Q", "alive"):
             setattr(fresh, name, getattr(kept, name).copy())
         fresh.n = kept.n
@@ -136,12 +138,12 @@ def test_kept_search_matrix_with_filled_slots_equals_a_rebuild(monkeypatch, slac
 def test_a_path_step_over_no_roadmap_edge_is_refused():
     """An edge id of -1 would index the last edge's arrays and verify the wrong segment: ``_path_edges`` raises."""
     _, _, planner, _ = setup([], [1, 1], [9, 9], LazyPRMOptions(initial_nodes=20))
-    g = planner._g
+    g = planner.roadmap
     u = g.add_nodes(np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0]]))
     g.add_edges(u[:1], u[1:2])
-    assert planner._path_edges([int(u[0]), int(u[1])]) == [(g.edge_id(int(u[0]), int(u[1])), True)]
+    assert planner.engine.path_edges([int(u[0]), int(u[1])]) == [(g.edge_id(int(u[0]), int(u[1])), True)]
     with pytest.raises(RuntimeError, match="step 1 is not a roadmap edge"):
-        planner._path_edges([int(u[0]), int(u[1]), int(u[2])])
+        planner.engine.path_edges([int(u[0]), int(u[1]), int(u[2])])
 
 
 def test_options_defaults_within_ranges_and_validation():
@@ -166,16 +168,16 @@ def test_options_defaults_within_ranges_and_validation():
 def test_step_is_stored_per_edge_shrinks_and_resumes_without_overshoot():
     opts = LazyPRMOptions(initial_nodes=20, min_step=0.01, certify_step=0.002)
     checker, ctx, planner, ss = setup([], [1, 1], [9, 9], opts)
-    g = planner._g
+    g = planner.roadmap
     u = g.add_nodes(np.array([[1.0, 1.0], [3.37, 1.0]]))
     e = int(g.add_edges(u[:1], u[1:])[0])
-    N = planner._nfine(e)
+    N = planner.engine.nfine(e)
     assert math.ceil(2.37 / 0.002) == N  # the finest level: ceil(length / certify_step)
     ptc = ob.PlannerTerminationCondition(lambda: False)
     checker.reset_counters()
     steps, counts = [], []
     for s in (0.16, 0.08, 0.04, 0.02, 0.01, 0.005, 0.002):
-        ok, hit, _ = planner._check_edge(e, s, True, ptc)
+        ok, hit, _ = planner.engine.check_edge(e, s, True, ptc)
         assert ok and hit is None
         steps.append(planner.edge_info(int(u[0]), int(u[1]))["step"])
         counts.append(checker.counters.configs)
@@ -183,19 +185,19 @@ def test_step_is_stored_per_edge_shrinks_and_resumes_without_overshoot():
     assert steps[0] <= 0.16 and steps[-1] <= 0.002
     assert checker.counters.configs == N - 1  # every interior point exactly once over all levels
     assert g.estate[e] == VALID
-    planner._check_edge(e, 0.002, True, ptc)  # resumed: nothing left to check
+    planner.engine.check_edge(e, 0.002, True, ptc)  # resumed: nothing left to check
     assert checker.counters.configs == N - 1
 
 
 def test_failed_edge_seeds_at_first_collision_point():
     checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 1])
-    g = planner._g
+    g = planner.roadmap
     u = g.add_nodes(np.array([[1.0, 5.0], [9.0, 5.0]]))
     e = int(g.add_edges(u[:1], u[1:])[0])
-    ok, hit, _ = planner._check_edge(e, 0.002, True, ob.PlannerTerminationCondition(lambda: False))
+    ok, hit, _ = planner.engine.check_edge(e, 0.002, True, ob.PlannerTerminationCondition(lambda: False))
     assert not ok and not checker.is_valid(hit)
     assert hit == pytest.approx([2.0, 5.0], abs=0.003)  # the first colliding point walking from the start
-    ok, hit, _ = planner._check_edge(e, 0.002, False, ob.PlannerTerminationCondition(lambda: False))
+    ok, hit, _ = planner.engine.check_edge(e, 0.002, False, ob.PlannerTerminationCondition(lambda: False))
     assert hit == pytest.approx([8.0, 5.0], abs=0.003)  # walking the other way
 
 
@@ -211,7 +213,7 @@ def test_a_candidate_rejected_on_its_nodes_does_not_refine_the_step():
     for seed in range(6):
         _, _, planner, ss = setup(squares, [0.5, 0.5], [9.5, 9.5], o, seed=seed)
         levels: list[list[float]] = []
-        search, batch = planner._search, planner._check_edges_batch
+        search, batch = planner.engine.search, planner.engine.check_edges_batch
 
         def spy_search(s, t, ptc, search=search, levels=levels):
             levels.append([])
@@ -222,7 +224,7 @@ def test_a_candidate_rejected_on_its_nodes_does_not_refine_the_step():
                 levels[-1].append(step)
             return batch(todo, step)
 
-        planner._search, planner._check_edges_batch = spy_search, spy_batch
+        planner.engine.search, planner.engine.check_edges_batch = spy_search, spy_batch
         assert ss.solve(5.0)
         n = 0
         for i, got in enumerate(levels):
@@ -304,7 +306,7 @@ def test_nodes_of_exactly_free_edges_are_marked_valid_and_are_free():
     is marked valid (no point test of its own on later candidates), and the checker agrees with each mark."""
     checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 9], LazyPRMOptions(initial_nodes=60), seed=3)
     assert ss.solve(2.0)
-    g = planner._g
+    g = planner.roadmap
     E = np.nonzero(g.ealive[: g.ne] & g.eexact[: g.ne])[0]
     ends = np.unique(np.concatenate([g.ea[E], g.eb[E]]))
     assert E.size > 20 and ends.size > 10
@@ -312,7 +314,7 @@ def test_nodes_of_exactly_free_edges_are_marked_valid_and_are_free():
     assert checker.is_valid_batch(g.Q[ends]).all()
     # a second query on the roadmap point-tests none of those nodes again
     seen = []
-    validity = planner._validity
+    validity = ctx.validity  # the planner's numpy view of the checker (``ompl_bridge.numpy_validity``)
     original = validity.exact_nodes_and_edges
 
     def spy(P, Q0, Q1):
@@ -383,54 +385,23 @@ def test_weighted_heuristic_and_plain_variant_solve():
     assert res.status == "SUCCESS" and exact_ok(PlanarChecker(BOUNDS, WALLS), res.path)
 
 
-def test_compiled_search_and_python_astar_find_equally_short_paths():
-    checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=150), seed=2)
-    g = planner._g
-    g.add_nodes(np.random.default_rng(2).uniform(0, 10, (150, 2)))
-    planner._connect(np.arange(g.n))
-    for v in (3, 17, 40):
-        g.remove_node(v)
-    for e in (0, 5, 9):
-        g.remove_edge(e)
-    ptc = ob.PlannerTerminationCondition(lambda: False)
-
-    def cost(path):
-        return sum(g.ecost[g.edge_id(u, v)] for u, v in zip(path[:-1], path[1:], strict=True))
-
-    found = 0
-    for s, t in ((0, 1), (2, 100), (50, 149), (3, 60)):
-        p1, _ = planner._search(s, t, ptc)
-        planner._searches = 0
-        p2, _ = planner._astar(s, t, ptc)
-        planner._searches = 1  # the second A* uses the exact cost-to-go heuristic
-        p3, _ = planner._astar(s, t, ptc)
-        assert (p1 is None) == (p2 is None) == (p3 is None)
-        if p1 is not None:
-            found += 1
-            assert p1[0] == s and p1[-1] == t
-            assert all(g.edge_id(u, v) >= 0 for u, v in zip(p1[:-1], p1[1:], strict=True))
-            assert cost(p1) == pytest.approx(cost(p2)) == pytest.approx(cost(p3))
-    assert found >= 2
-
-
-def test_python_search_structures_follow_additions_then_removals():
+def test_adjacency_lists_follow_additions_then_removals():
+    """A*'s per-node (neighbour, cost) lists, built once, are kept equal to the live edges through later node and
+    edge additions and removals; A* and Dijkstra then agree on reachability."""
     _, _, p, _ = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=40), seed=6)
-    g = p._g
+    g = p.roadmap
     g.add_nodes(np.random.default_rng(6).uniform(0, 10, (40, 2)))
-    p._connect(np.arange(g.n))
+    p.engine.connect(np.arange(g.n))
     g.adjacency()  # built before the additions below
     new = g.add_nodes(np.random.default_rng(7).uniform(0, 10, (5, 2)))
-    p._connect(new)
+    p.engine.connect(new)
     g.remove_nodes([int(new[0]), 3])
     g.remove_edges(np.array([g.ne - 1, 0]))
     ends = list(zip(g.ea[: g.ne].tolist(), g.eb[: g.ne].tolist(), strict=True))
     expect = [sorted((b if a == u else a, float(g.ecost[e])) for e, (a, b) in enumerate(ends)
                      if g.ealive[e] and u in (a, b)) for u in range(g.n)]
     assert [sorted(row) for row in g.adjacency()] == expect
-    ptc = ob.PlannerTerminationCondition(lambda: False)
-    p1, _ = p._search(0, int(new[1]), ptc)
-    p2, _ = p._astar(0, int(new[1]), ptc)
-    assert (p1 is None) == (p2 is None)
+    assert (astar(g, 0, int(new[1])).path is None) == (dijkstra(g, 0, int(new[1])).path is None)
 
 
 def test_removing_nodes_in_one_call_equals_removing_them_one_by_one():
@@ -438,9 +409,9 @@ def test_removing_nodes_in_one_call_equals_removing_them_one_by_one():
     graphs = []
     for batch in (True, False):
         _, _, p, _ = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=80), seed=5)
-        g = p._g
+        g = p.roadmap
         g.add_nodes(X)
-        p._connect(np.arange(g.n))
+        p.engine.connect(np.arange(g.n))
         g.adjacency()  # the search structures are kept up to date on removal, not rebuilt
         V = [3, 17, 40, 41]
         dropped = g.remove_nodes(V) if batch else sum(g.remove_node(v) for v in V)
@@ -458,7 +429,7 @@ def test_pull_moves_a_node_towards_its_neighbours_midpoint_only_when_that_pays_a
     """``_pull`` (sampled checkers): an interior node moves to v + f (m - v), m the midpoint of its neighbours, for
     the first f of ``PULL_FRACTIONS`` whose node is valid, whose two new edges pass the coarse levels and which
     shortens the path's max-norm length by at least ``pull_min_gain``; otherwise the path is unchanged."""
-    from servoplan.planners import lazy_prm as lp
+    from servoplan.planners.lazy_prm.shortcut import PULL_FRACTIONS
 
     ptc = ob.PlannerTerminationCondition(lambda: False)
     u, v, w = np.array([1.0, 1.0]), np.array([5.0, 8.0]), np.array([9.0, 1.0])
@@ -466,16 +437,16 @@ def test_pull_moves_a_node_towards_its_neighbours_midpoint_only_when_that_pays_a
 
     def pulled(polys, nodes, **opts):
         _, _, planner, _ = setup(polys, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=10, **opts))
-        g = planner._g
+        g = planner.roadmap
         ids = [int(i) for i in g.add_nodes(np.array(nodes), VALID)]
-        out = planner._pull(ids, ptc)
+        out = planner.engine.pull(ids, ptc)
         assert out[0] == ids[0] and out[-1] == ids[-1] and len(out) == 3
         return g.Q[out[1]], out[1] != ids[1], planner
 
     # free space: the first fraction wins
     q, moved, planner = pulled([], [u, v, w])
-    assert moved and np.allclose(q, v + lp.PULL_FRACTIONS[0] * (mid - v))
-    g = planner._g
+    assert moved and np.allclose(q, v + PULL_FRACTIONS[0] * (mid - v))
+    g = planner.roadmap
     for a, b in ((0, 3), (3, 2)):  # the new node's edges exist, verified at the coarse levels
         e = g.edge_id(a, b)
         assert e >= 0 and g.estep[e] <= planner.options.levels_upto(1)[-1]
@@ -500,13 +471,13 @@ def test_pull_switch_decides_whether_the_shortened_arm_path_is_pulled(monkeypatc
     from servoplan.robot.checking.exact import CollisionChecker
 
     calls = []
-    original = LazyPRM._pull
+    original = LazyPRMEngine.pull
 
     def spy(self, path, ptc):
         calls.append(len(path))
         return original(self, path, ptc)
 
-    monkeypatch.setattr(LazyPRM, "_pull", spy)
+    monkeypatch.setattr(LazyPRMEngine, "pull", spy)
     pulled = 0
     for i, prob in enumerate(arm_problem_set("hp20d", 1, seed=0, families=("easy", "narrow", "cluttered"))):
         runs = {}
@@ -529,15 +500,15 @@ def test_node_neighbourhood_picks_unchecked_neighbours_of_the_path_most_promisin
     most ``node_neighbourhood`` of them, those with the smallest cost-from-start + distance-to-goal."""
     opts = LazyPRMOptions(initial_nodes=120, node_neighbourhood=6, final_min_step_check=False)
     checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 1], opts, seed=3)
-    g = planner._g
+    g = planner.roadmap
     g.add_nodes(np.random.default_rng(3).uniform(0, 10, (120, 2)))
-    planner._connect(np.arange(g.n))
+    planner.engine.connect(np.arange(g.n))
     g.node_state[[5, 6]] = VALID
     g.remove_node(7)
     ptc = ob.PlannerTerminationCondition(lambda: False)
-    path, _ = planner._search(0, 1, ptc)
+    path, _ = planner.engine.search(0, 1, ptc)
     assert path is not None and len(path) >= 3
-    near = planner._near_unchecked(path, 1)
+    near = planner.engine.near_unchecked(path, 1)
     ne = g.ne
     adjacent = set()
     for e in np.nonzero(g.ealive[:ne])[0].tolist():
@@ -548,7 +519,7 @@ def test_node_neighbourhood_picks_unchecked_neighbours_of_the_path_most_promisin
             adjacent.add(a)
     pool = sorted(v for v in adjacent - set(path) if g.node_state[v] == 0 and g.alive[v])
     assert len(pool) > 6 and len(near) == 6 and set(near) <= set(pool)
-    f = {v: planner._last_dist[v] + float(g.metric(g.Q[v], g.Q[1])) for v in pool}
+    f = {v: planner.engine.last_dist[v] + float(g.metric(g.Q[v], g.Q[1])) for v in pool}
     assert max(f[v] for v in near) <= min(f[v] for v in set(pool) - set(near))
     assert 7 not in near and not {5, 6} & set(near)
 
@@ -600,10 +571,10 @@ def test_swept_certification_gives_the_fine_walks_verdict_with_fewer_checks():
         forward = bool(rng.random() < 0.5)
         results = {}
         for name, planner in (("swept", swept), ("walk", walk)):
-            u = planner._g.add_nodes(Q)
-            e = int(planner._g.add_edges(u[:1], u[1:])[0])
+            u = planner.roadmap.add_nodes(Q)
+            e = int(planner.roadmap.add_edges(u[:1], u[1:])[0])
             c0 = checker.counters.configs
-            results[name] = planner._certify_edge(e, forward, ptc)
+            results[name] = planner.engine.certify_edge(e, forward, ptc)
             counts[name] += checker.counters.configs - c0
         (ok_s, hit_s, _), (ok_w, hit_w, _) = results["swept"], results["walk"]
         assert ok_s == ok_w
@@ -615,7 +586,7 @@ def test_swept_certification_gives_the_fine_walks_verdict_with_fewer_checks():
 
 
 def _degree(planner: LazyPRM, v: int) -> int:
-    g, ne = planner._g, planner._g.ne
+    g, ne = planner.roadmap, planner.roadmap.ne
     return int(np.count_nonzero(g.ealive[:ne] & ((g.ea[:ne] == v) | (g.eb[:ne] == v))))
 
 
@@ -623,15 +594,15 @@ def test_an_isolated_goal_gets_nodes_around_it_and_new_edges():
     """A goal whose every edge was removed (a tight spot) is an island: the next enhancement rounds sample around
     it and join it to nodes it was never joined to, until it is back in the start's component."""
     checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 9], LazyPRMOptions(initial_nodes=40), seed=2)
-    g = planner._g
+    g = planner.roadmap
     X = np.random.default_rng(0).uniform(0, 10, size=(40, 2))
     g.add_nodes(X)
-    planner._connect(np.arange(g.n))
-    s, t = planner._query_nodes([np.array([1.0, 1.0]), np.array([9.0, 9.0])])
+    planner.engine.connect(np.arange(g.n))
+    s, t = planner.engine.query_nodes([np.array([1.0, 1.0]), np.array([9.0, 9.0])])
     for e in np.nonzero(g.ealive[: g.ne] & ((g.ea[: g.ne] == t) | (g.eb[: g.ne] == t)))[0].tolist():
         g.remove_edge(e)  # as if every edge to the goal had collided
     assert _degree(planner, t) == 0
-    assert planner._island(s, t).tolist() == [t]
+    assert planner.engine.island(s, t).tolist() == [t]
     seen = []
 
     class Seeds(NullEvents):
@@ -639,15 +610,15 @@ def test_an_isolated_goal_gets_nodes_around_it_and_new_edges():
             seen.append((kind, points))
 
     planner.set_events(Seeds())
-    planner._enhance((s, t))
+    planner.engine.enhance((s, t))
     assert _degree(planner, t) > 0
     near = [P for kind, P in seen if kind == "endpoint"]
     assert near and np.median(np.linalg.norm(near[0] - [9.0, 9.0], axis=1)) < 1.5
     for _ in range(5):
-        if not planner._island(s, t).size:
+        if not planner.engine.island(s, t).size:
             break
-        planner._enhance((s, t))
-    assert planner._island(s, t).size == 0  # joined again
+        planner.engine.enhance((s, t))
+    assert planner.engine.island(s, t).size == 0  # joined again
     rounds = sum(kind == "endpoint" for kind, _ in seen)
-    planner._enhance((s, t))
+    planner.engine.enhance((s, t))
     assert sum(kind == "endpoint" for kind, _ in seen) == rounds  # no island: no endpoint nodes

@@ -1,0 +1,85 @@
+"""Lazy PRM with the paper's improvements (variable per-edge step, min-step recheck, vertex seeds) as an OMPL planner.
+
+References: R. Bohlin and L. E. Kavraki, "Path planning using lazy PRM", ICRA 2000, doi:10.1109/ROBOT.2000.844107;
+Maldonado-Valencia et al., "Planning and visual-servoing for robotic manipulators in ROS", 2022 (sections 2.2,
+3.1: the variable step f_ss(n) stored per edge, the minimum-step recheck, obstacle vertices as seeds).
+
+The algorithm (``LazyPRM.solve``)
+    1. Lazy roadmap: ``initial_nodes`` uniform samples plus start and goal, each connected to its
+       ``max_nearest_neighbors`` nearest nodes within ``range`` (one pass over all of them; on a warm roadmap a
+       new query's start and goal join with their own k nearest); nothing is collision-checked when built.
+    2. The shortest path on the roadmap (``heuristic``: Euclidean or weighted joint metric, the metric of the
+       edge costs), by scipy's compiled Dijkstra on a CSR cost matrix kept across searches (a removal sets the
+       edge's entries to ``inf``), or with ``search = "astar"`` by A* with the metric distance to the goal as
+       its admissible heuristic (``search``; the two measured in docs/benchmarks/search.md).
+    3. Check the candidate path's unchecked **nodes** (all at once); remove every invalid one and go to 2.
+    4. Check its **edges** at the step ``f_ss(n) = max(min_step, initial_step · step_decay**n)`` where n counts
+       the candidate paths of this query whose edges were checked (one rejected on its nodes in step 3 does not
+       refine the step: A/B on the warm HP20D query 0.957x, 420 -> 382 checks), coarse to fine: level f_ss(0),
+       then f_ss(1), ..., f_ss(n), each level one batch call over all of the path's edges, stopping after the first
+       level at which an edge collides.
+       Each edge stores the points already verified and resumes from them (it never re-checks a point); every
+       colliding edge found is removed, its first colliding point (walking from the start) becomes a seed, and
+       we go to 2.
+    5. The path passed at step f_ss(n): shorten it (``shortcut``: greedy vertex reduction; with a sampling
+       checker a new segment becomes a roadmap edge accepted at the coarse levels f_ss(0), f_ss(1), and each
+       interior node is then pulled towards its neighbours' midpoint when that shortens the path's max-norm
+       length by >= ``pull_min_gain`` (default 10 %; ``pull``, switch ``pull``), because the fine check costs one
+       point per ``certify_step`` of it), then check every edge of the path at ``certify_step``
+       (``final_min_step_check``).
+       An edge that fails is removed (seed) and we go to 2; otherwise the path is the solution.
+
+Exact segment tests (point2d)
+    ``PlanarChecker`` tests segments exactly (``first_collision_batch``). With ``final_min_step_check`` on, the
+    final check is exact anyway, so the exact test is moved forward: in step 4 every unverified edge of the
+    candidate is tested exactly, all in one vectorised call, and when some of its nodes are invalid the edges
+    between its valid nodes are tested in the same round. f_ss(n) then sits at its limit 0 (the stored step of
+    an exactly tested edge is 0) and the step schedule has no effect in 2-D; it still applies with
+    ``final_min_step_check`` off (the ablation that shows a coarse step jumping a thin wall) and to
+    ``check_edge`` calls. The shortcut tests all candidate segments from a node in one vectorised call.
+    6. When A* finds no path: **node enhancement**: ``enhance_uniform`` uniform nodes, ``nodes_per_seed``
+       Gaussian nodes around each collision seed, ``nodes_per_vertex`` around each obstacle-vertex seed
+       (``set_vertex_seeds``), all connected lazily; go to 2.
+
+Resolution and point counts
+    An edge of max-norm length L has the fixed finest level N = ceil(L / certify_step) intervals (N - 1 interior
+    points; the end nodes are checked as nodes). At step s the edge checks the interior points whose index is
+    a multiple of k = max(1, floor(s / (L / N))); a coarse level never adds points the finest level does not
+    have, so verifying an edge completely costs exactly N - 1 point checks however many levels it went
+    through (no power-of-two overshoot). ``edge_info(u, v)["step"]`` is the finest step already verified.
+    During the search edges go down to ``min_step`` (0.04 by default); the accepted path is certified at
+    ``certify_step`` (0.002 by default, 5x finer than the contract's 0.01: a 0.01 discretisation can step over
+    grazing contacts of a few micrometres on long arm edges, which a 0.002 re-check then finds). The search does
+    not go below 0.04 because the certification does the fine work better (padded interval tests clear whole
+    stretches, ``swept_certify``) and on the edges that survive: refining candidate edges down to 0.01 was mostly
+    spent on edges the shortcut then replaced.
+
+Vertex seeds in 6-D are configurations, not workspace points: the planner only sees configuration space, so the
+caller maps obstacle vertices to joint space (``servoplan.planners.api.arm_vertex_seeds``: sampled configurations
+whose tool point lies within 0.2 m of a vertex) and passes them with ``set_vertex_seeds``. In 2-D the polygon
+vertices are used directly.
+
+Departures from Bohlin-Kavraki (each switchable): the variable step (B-K check at one fixed step), the final
+min-step check, vertex seeds, and the shortcut (with node pulling) before certification. Like OMPL's LazyPRM
+(and unlike the B-K paper) all invalid nodes of a candidate are removed at once.
+
+The package, by concern: ``options`` (``LazyPRMOptions``, ``LazyPRMStats``), ``graph`` (the roadmap's arrays and
+search matrix), ``roadmap`` (connecting nodes), ``search`` (Dijkstra / A*), ``edges`` (checking candidates),
+``certify`` (the final check), ``shortcut`` (shortcut and pull), ``enhance`` (node enhancement), ``planner`` (the OMPL
+``Planner`` class that combines them, with ``solve``).
+"""
+
+from __future__ import annotations
+
+from servoplan.planners.lazy_prm.options import HEURISTICS, SEARCHES, LazyPRMOptions, LazyPRMStats
+from servoplan.planners.lazy_prm.planner import RANGE_FACTOR, LazyPRM
+
+
+def warm_imports() -> None:
+    """Import scipy's k-d tree and graph search now (~0.2 s once per process), e.g. at scene set-up, so that the
+    first query's time does not include it."""
+    import scipy.sparse.csgraph  # noqa: F401
+    import scipy.spatial  # noqa: F401
+
+
+__all__ = ["HEURISTICS", "RANGE_FACTOR", "SEARCHES", "LazyPRM", "LazyPRMOptions", "LazyPRMStats", "warm_imports"]

@@ -1,0 +1,245 @@
+"""Checking the candidate path: its nodes in one batch, its edges level by level at f_ss(n) (each edge resuming from
+the points it already verified), and point2d's exact segment tests of a whole candidate in one vectorised call."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from servoplan.planners.events import UNCHECKED, VALID
+from servoplan.planners.lazy_prm.graph import Graph
+from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
+from servoplan.planners.ompl_bridge import NumpyValidity, StopCondition
+
+#: interpolated points checked per batch call (the 3-D checker parallelises batches of >= 64)
+CHUNK = 64
+
+
+class EdgeChecking:
+    """``LazyPRM``'s node and edge checks (a mixin: the planner holds the state named below)."""
+
+    options: LazyPRMOptions
+    stats: LazyPRMStats
+    _g: Graph
+    _validity: NumpyValidity
+    last_dist: np.ndarray | None
+    _collision_seeds: list[np.ndarray]
+
+    def nfine(self, e: int) -> int:
+        """Intervals of edge ``e`` at the finest level: ceil(L / certify_step) (at least 1)."""
+        L = float(self._g.elen[e])
+        return max(1, math.ceil(L / self.options.certify_step - 1e-9))
+
+    def _edge_level(self, e: int, step: float, forward: bool) -> tuple[int, float, int, np.ndarray, np.ndarray] | None:
+        """Points of edge ``e`` still to verify at ``step``; None (edge marked valid) if it has no interior point.
+
+        Returns (N fine intervals, fine spacing h, level k, verified mask (N+1,) bool, fine indices to check in the
+        path's direction).
+        """
+        g = self._g
+        N = self.nfine(e)
+        if N <= 1:
+            g.estep[e] = 0.0
+            g.estate[e] = VALID
+            return None
+        h = float(g.elen[e]) / N
+        k = max(1, int(step / h + 1e-9)) if step > self.options.certify_step else 1
+        mask = g.verified(e, N)
+        idx = np.arange(k, N, k)
+        idx = idx[~mask[idx]]
+        if not forward:
+            idx = idx[::-1]
+        return N, h, k, mask, idx
+
+    def check_edge(self, e: int, step: float, forward: bool,
+                    ptc: StopCondition) -> tuple[bool, np.ndarray | None, bool]:
+        """Verify edge ``e`` at ``step``, resuming from the points it already verified.
+
+        Returns (valid so far, first colliding point walking in the path's direction or None, interrupted).
+        """
+        g = self._g
+        level = self._edge_level(e, step, forward)
+        if level is None:
+            return True, None, False
+        N, h, k, mask, idx = level
+        a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
+        walked = self._walk(a, b - a, N, idx, mask, ptc)
+        if walked is not None:
+            return walked
+        g.estep[e] = min(float(g.estep[e]), k * h)
+        if k == 1:
+            g.estate[e] = VALID
+        return True, None, False
+
+    def _walk(self, a: np.ndarray, D: np.ndarray, N: int, idx: np.ndarray, mask: np.ndarray,
+              ptc: StopCondition) -> tuple[bool, np.ndarray | None, bool] | None:
+        """Check the fine points ``a + (i / N) D`` for i in ``idx`` in that order, in growing chunks (8 ... 4 x CHUNK:
+        an early exit on colliding edges, few calls on long free ones), marking them in ``mask``.
+
+        Returns ``None`` when all are valid, else ``check_edge``'s (valid, first colliding point, interrupted).
+        """
+        lo, size = 0, 8
+        while lo < idx.size:
+            if lo and ptc.eval():
+                return True, None, True
+            chunk = idx[lo: lo + size]
+            lo += size
+            size = min(4 * CHUNK, 2 * size)
+            P = a + (chunk / N)[:, None] * D
+            ok = self._validity.valid_batch(P)
+            if not ok.all():
+                bad = int(np.argmin(ok))
+                mask[chunk[:bad]] = True
+                return False, P[bad].copy(), False
+            mask[chunk] = True
+        return None
+
+    def check_edges_batch(self, todo: list[tuple[int, bool]], step: float) -> list[tuple[int, np.ndarray]]:
+        """Verify several edges at ``step`` with one batch call; returns (edge, first colliding point) per failed edge.
+
+        Each edge's new points are those of its level k not yet verified (resumed); an edge that passes records the
+        step; an edge that fails keeps the points before its first collision (walking in the path's direction).
+        """
+        g = self._g
+        parts, meta = [], []
+        for e, forward in todo:
+            level = self._edge_level(e, step, forward)
+            if level is None:
+                continue
+            N, h, k, mask, idx = level
+            a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
+            parts.append(a + (idx / N)[:, None] * (b - a))
+            meta.append((e, idx, mask, k * h, k == 1))
+        if not parts:
+            return []
+        ok = self._validity.valid_batch(np.concatenate(parts))
+        failed, lo = [], 0
+        for (e, idx, mask, verified, full), P in zip(meta, parts, strict=True):
+            flags = ok[lo: lo + idx.size]
+            lo += idx.size
+            if flags.all():
+                mask[idx] = True
+                g.estep[e] = min(float(g.estep[e]), verified)
+                if full:
+                    g.estate[e] = VALID
+            else:
+                bad = int(np.argmin(flags))
+                mask[idx[:bad]] = True
+                failed.append((e, P[bad].copy()))
+        return failed
+
+    def _apply_node_verdicts(self, nodes: list[int], valid: np.ndarray, st: LazyPRMStats) -> None:
+        """Mark checked nodes valid; remove the invalid ones with their edges."""
+        g = self._g
+        ok = np.asarray(valid, dtype=bool)
+        idx = np.asarray(nodes, dtype=np.int64)
+        g.node_state[idx[ok]] = VALID
+        bad = idx[~ok].tolist()
+        if bad:
+            st.removed_edges += g.remove_nodes(bad)
+            st.removed_nodes += len(bad)
+
+    def near_unchecked(self, path: list[int], t: int) -> list[int]:
+        """Up to ``node_neighbourhood`` unchecked live neighbours of the path's nodes, the most promising first
+        (cost from the start in the last search + metric distance to ``t``)."""
+        g = self._g
+        n = g.n
+        on = np.zeros(n, dtype=bool)
+        on[path] = True
+        cand = g.grow(on) & ~on & (g.node_state[:n] == UNCHECKED) & g.alive[:n]
+        V = np.nonzero(cand)[0]
+        m = self.options.node_neighbourhood
+        if V.size > m:
+            f = g.metric(g.Q[V], g.Q[t])
+            if self.last_dist is not None and self.last_dist.shape[0] == n:
+                f = f + self.last_dist[V]
+            V = V[np.argpartition(f, m - 1)[:m]]
+        return V.tolist()
+
+    def _candidate_exact(self, unchecked: list[int], pedges: list[tuple[int, bool]], st: LazyPRMStats,
+                         path: list[int]) -> bool:
+        """Exact check of a candidate (point2d): its unchecked nodes and unverified edges in one vectorised call.
+
+        With ``exact_neighbourhood`` = h the same call also tests the unverified edges within h hops of the path's
+        nodes (oriented away from the path where they touch it): a segment costs ~1 us inside the vectorised call,
+        a search-and-check round ~0.3 ms, and the next candidates usually detour through those edges. Invalid
+        nodes are removed (with their edges), then every colliding edge still alive; the candidate's own colliding
+        edges give seeds (their first colliding point walking along the path). Returns whether the candidate
+        itself failed.
+        """
+        g = self._g
+        PE = np.array([e for e, _ in pedges], dtype=np.int64)
+        PF = np.array([fw for _, fw in pedges], dtype=bool)
+        keep = ~g.eexact[PE]
+        E, F = PE[keep], PF[keep]
+        n_own = E.size
+        if not n_own and not unchecked:
+            return False  # verified already (its nodes too: the ends of free segments)
+        if self.options.exact_neighbourhood > 0:
+            ne = g.ne
+            on = np.zeros(g.n, dtype=bool)
+            on[path] = True
+            a, b = g.ea[:ne], g.eb[:ne]
+            for _ in range(self.options.exact_neighbourhood - 1):  # grow the node set by one hop per level
+                on = g.grow(on)
+            near_mask = g.ealive[:ne] & ~g.eexact[:ne] & (on[a] | on[b])
+            near_mask[PE] = False
+            near = np.nonzero(near_mask)[0]
+            E, F = np.concatenate([E, near]), np.concatenate([F, on[a[near]]])
+        src = np.where(F, g.ea[E], g.eb[E])
+        dst = np.where(F, g.eb[E], g.ea[E])
+        res = self._validity.exact_nodes_and_edges(g.Q[unchecked], g.Q[src], g.Q[dst])
+        assert res is not None
+        node_ok, edge_ok, hits = res
+        failed = not node_ok.all()
+        self._apply_node_verdicts(unchecked, node_ok, st)
+        live = g.ealive[E]  # not gone with an invalid node
+        ok = E[edge_ok & live]
+        g.eexact[ok] = True
+        g.estate[ok] = VALID
+        g.estep[ok] = 0.0
+        # a free closed segment has free ends: its nodes need no point test of their own on later candidates
+        g.node_state[g.ea[ok]] = VALID
+        g.node_state[g.eb[ok]] = VALID
+        bad = np.nonzero(~edge_ok & live)[0]
+        mine = bad < n_own  # E holds the candidate's own unverified edges first, then the neighbourhood's
+        for i in bad[mine].tolist():
+            failed = True
+            self._drop_edge(int(E[i]), hits[i].copy(), st)
+        off = E[bad[~mine]]  # off the candidate: removed, but not seeds (keeps enhancement focused)
+        g.remove_edges(off)
+        st.removed_edges += int(off.size)
+        return failed
+
+    def _segment_ok(self, qa: np.ndarray, qb: np.ndarray) -> bool:
+        """A new straight segment qa -> qb (not a roadmap edge): coarse points first, then ``certify_step``/exact."""
+        o = self.options
+        L = float(np.max(np.abs(qb - qa)))
+        N = max(1, math.ceil(L / o.certify_step - 1e-9))
+        if N > 1:
+            k = max(1, int(o.initial_step / (L / N) + 1e-9))
+            coarse = np.arange(k, N, k)
+            if coarse.size and not self._validity.valid_batch(qa + (coarse / N)[:, None] * (qb - qa)).all():
+                return False
+        res = self._validity.exact_first_collision(qa, qb)
+        if res is not None:
+            return bool(res[0])
+        if N <= 1:
+            return True
+        fine = np.arange(1, N)
+        fine = fine[fine % k != 0]
+        for lo in range(0, fine.size, CHUNK):
+            chunk = fine[lo: lo + CHUNK]
+            if not self._validity.valid_batch(qa + (chunk / N)[:, None] * (qb - qa)).all():
+                return False
+        return True
+
+    def _drop_edge(self, e: int, hit: np.ndarray | None, st: LazyPRMStats) -> None:
+        self._g.remove_edge(e)
+        st.removed_edges += 1
+        if hit is not None:
+            self._collision_seeds.append(hit)
+
+
+__all__ = ["CHUNK", "EdgeChecking"]

@@ -1,0 +1,274 @@
+"""The Lazy PRM's state and the steps of a query, free of OMPL's ``Planner`` class (``planner.LazyPRM`` wraps it:
+nanobind classes take a single base, so the concerns are combined here)."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from enum import Enum
+from typing import Any
+
+import numpy as np
+from ompl import base as ob
+
+from servoplan.errors import InvalidRequest
+from servoplan.planners.events import UNCHECKED, VALID, NullEvents, PlannerEvents
+from servoplan.planners.lazy_prm.certify import Certification
+from servoplan.planners.lazy_prm.enhance import Enhancement
+from servoplan.planners.lazy_prm.graph import Graph
+from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
+from servoplan.planners.lazy_prm.roadmap import RoadmapConnection
+from servoplan.planners.lazy_prm.search import GraphSearch
+from servoplan.planners.lazy_prm.shortcut import Shortcutting
+from servoplan.planners.ompl_bridge import StopCondition, numpy_validity, space_bounds
+
+log = logging.getLogger(__name__)
+
+#: ``range = 0`` means this fraction of the space's maximum extent (OMPL's LazyPRM uses 0.2 with k = 5)
+RANGE_FACTOR = 0.5
+
+
+class _Outcome(Enum):
+    """How a check step of the loop ended."""
+
+    PASSED = "passed"
+    FAILED = "failed"  # an invalid node or a colliding edge: removed, search again
+    STOPPED = "stopped"  # the termination condition fired
+
+
+class Ending(Enum):
+    """How ``search_and_check`` ended."""
+
+    SOLVED = "solved"
+    TIMEOUT = "timeout"
+    ABORT = "abort"  # ``max_iterations`` spent
+
+
+class LazyPRMEngine(RoadmapConnection, GraphSearch, Certification, Shortcutting, Enhancement):
+    """The roadmap, the seeds, the remembered solutions and every step of a query (see the package docstring).
+
+    Parameters
+    ----------
+    si : the space (bounds, validity through ``ompl_bridge.numpy_validity``).
+    options : LazyPRMOptions.
+    rng : the only source of randomness.
+    """
+
+    def __init__(self, si: ob.SpaceInformation, options: LazyPRMOptions | None,
+                 rng: np.random.Generator | None) -> None:
+        self.options = options if options is not None else LazyPRMOptions()
+        self._rng = rng if rng is not None else np.random.default_rng()
+        self._events: PlannerEvents = NullEvents()
+        self._vertex_seeds: np.ndarray | Callable[[], np.ndarray] | None = None
+        self._validity = numpy_validity(si)
+        self._dim = int(si.getStateDimension())
+        self._lower, self._upper = space_bounds(si)
+        o = self.options
+        if o.heuristic == "weighted":
+            if o.joint_weights is not None:
+                if len(o.joint_weights) != self._dim:
+                    raise InvalidRequest(f"expected {self._dim} weights", field="planner_options.joint_weights")
+                w = np.asarray(o.joint_weights, dtype=float)
+            else:
+                w = np.arange(self._dim, 0, -1, dtype=float) / self._dim
+        else:
+            w = np.ones(self._dim)
+        self._w = w
+        extent = float(np.sqrt(np.sum(((self._upper - self._lower) * w) ** 2)))
+        self._range = o.range if o.range > 0 else RANGE_FACTOR * extent
+        self._g = Graph(self._dim, w)
+        self._collision_seeds: list[np.ndarray] = []
+        self._solutions: dict[tuple[int, int], list[int]] = {}
+        self.last_dist: np.ndarray | None = None  # cost from the start of every node in the last search
+        self._swept_tester = False  # the checker's padded-clearance tester, looked up on first use
+        #: exact segment tests replace the sampled ones during the search (see ``_candidate_exact``)
+        self._exact_search = bool(self._validity.exact_segments and o.final_min_step_check)
+        self.stats = LazyPRMStats()
+        #: per enhancement round: (kind, seed centres), kind collision | vertex: the points nodes were sampled around
+        self.seed_history: list[tuple[str, np.ndarray]] = []
+
+
+    def reset(self) -> None:
+        """Forget everything: roadmap, seeds, cached solutions."""
+        self._g = Graph(self._dim, self._w)
+        self._collision_seeds = []
+        self._solutions = {}
+        self.seed_history = []
+
+    @property
+    def roadmap(self) -> Graph:
+        """The lazy roadmap."""
+        return self._g
+
+    @property
+    def roadmap_size(self) -> tuple[int, int]:
+        """(live nodes, live edges)."""
+        g = self._g
+        return int(np.count_nonzero(g.alive[: g.n])), int(np.count_nonzero(g.ealive[: g.ne]))
+
+    def roadmap_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Live roadmap: vertices (V, n), node states (V,), edges (E, 2) into vertices, edge states (E,)."""
+        g = self._g
+        keep = np.nonzero(g.alive[: g.n])[0]
+        remap = np.full(g.n, -1, dtype=np.int64)
+        remap[keep] = np.arange(keep.size)
+        ev = np.nonzero(g.ealive[: g.ne])[0]
+        edges = np.stack([remap[g.ea[ev]], remap[g.eb[ev]]], axis=1) if ev.size else np.zeros((0, 2), np.int64)
+        return g.Q[keep].copy(), g.node_state[keep].copy(), edges, g.estate[ev].copy()
+
+    def edge_info(self, u: int, v: int) -> dict[str, Any]:
+        """State of the edge between internal nodes u and v: state, finest verified step, points checked."""
+        e = self._g.edge_id(u, v)
+        if e < 0:
+            return {"exists": False}
+        g = self._g
+        mask = g.emask.get(e)
+        return {"exists": True, "id": e, "state": int(g.estate[e]), "step": float(g.estep[e]),
+                "points_checked": int(mask.sum() - 2) if mask is not None else 0,
+                "points_total": self.nfine(e) - 1, "length": float(g.elen[e])}
+
+    def checks(self) -> int:
+        """Checks the checker has spent so far."""
+        return int(self._validity.checks())
+
+    def _emit_roadmap(self) -> None:
+        if isinstance(self._events, NullEvents):
+            return
+        V, _, E, es = self.roadmap_arrays()
+        self._events.roadmap(V, E, es)
+
+    def remembered(self, s: int, t: int) -> list[int] | None:
+        """The path this planner returned for the query s -> t before, if every edge of it is still certified."""
+        memo = self._solutions.get((s, t))
+        return memo if memo is not None and self._path_certified(memo) else None
+
+    def query_roadmap(self, q_s: np.ndarray, q_g: np.ndarray) -> tuple[int, int]:
+        """The start's and goal's roadmap nodes; a cold planner first builds its roadmap with them in it (one
+        connection pass)."""
+        o, g, st = self.options, self._g, self.stats
+        tr = time.perf_counter()
+        st.reused_roadmap = g.n > 0
+        if g.n == 0:
+            X = self._rng.uniform(self._lower, self._upper, size=(o.initial_nodes, self._dim))
+            g.add_nodes(X)
+            g.add_nodes(np.array([q_s] if np.array_equal(q_s, q_g) else [q_s, q_g]), VALID)
+            self.connect(np.arange(g.n))
+        s, t = self.query_nodes([q_s, q_g])
+        st.roadmap_s += time.perf_counter() - tr
+        self._emit_roadmap()
+        return s, t
+
+    def search_and_check(self, s: int, t: int, ptc: StopCondition) -> tuple[Ending, list[int] | None]:
+        """Steps 2-6 of the algorithm: search, check the candidate, shorten and certify it; enhance when the search
+        finds nothing. ``n`` counts the candidates whose edges were checked (the iteration of f_ss(n)). Returns how
+        the loop ended and, when solved, the path (node ids)."""
+        o, g, st = self.options, self._g, self.stats
+        n = 0
+        iterations = 0
+        while True:
+            if ptc.eval():
+                return Ending.TIMEOUT, None
+            iterations += 1
+            if iterations > o.max_iterations:
+                log.info("LazyPRM: gave up after %d iterations", o.max_iterations)
+                return Ending.ABORT, None
+            ts = time.perf_counter()
+            path, stopped = self.search(s, t, ptc)
+            st.search_s += time.perf_counter() - ts
+            if stopped:
+                return Ending.TIMEOUT, None
+            if path is None:
+                te = time.perf_counter()
+                self.enhance((s, t))
+                st.enhancement_s += time.perf_counter() - te
+                self._emit_roadmap()
+                continue
+            st.candidates += 1
+            tc = time.perf_counter()
+            if self._exact_search:
+                outcome = self._check_candidate_exact(path)
+                n += 1
+            else:
+                outcome, refined = self._check_candidate_sampled(path, t, n, ptc)
+                n += refined
+            st.collision_s += time.perf_counter() - tc
+            if outcome is _Outcome.STOPPED:
+                return Ending.TIMEOUT, None
+            if outcome is _Outcome.FAILED:
+                self._events.candidate(g.Q[path].copy(), False)
+                continue
+            tc = time.perf_counter()
+            path, outcome = self._shorten_and_certify(path, ptc)
+            st.collision_s += time.perf_counter() - tc
+            if outcome is _Outcome.STOPPED:
+                return Ending.TIMEOUT, None
+            if outcome is _Outcome.FAILED:
+                self._events.candidate(g.Q[path].copy(), False)
+                continue
+            self._solutions[(s, t)] = list(path)
+            return Ending.SOLVED, path
+
+    def _check_candidate_exact(self, path: list[int]) -> _Outcome:
+        """Exact segment tests (point2d) with the final check on: the unchecked nodes and every unverified edge of
+        the path in one vectorised call (f_ss(n) at its limit 0); every invalid node and colliding edge is
+        removed."""
+        g = self._g
+        unchecked = [v for v in path if g.node_state[v] == UNCHECKED]
+        failed = self._candidate_exact(unchecked, self.path_edges(path), self.stats, path)
+        return _Outcome.FAILED if failed else _Outcome.PASSED
+
+    def _check_candidate_sampled(self, path: list[int], t: int, n: int,
+                                 ptc: StopCondition) -> tuple[_Outcome, int]:
+        """Sampled checks of a candidate: its unchecked nodes first (all at once, with up to ``node_neighbourhood``
+        unchecked neighbours), then its edges at f_ss(n), coarse to fine: the levels f_ss(0) > ... > f_ss(n), all
+        of the path's edges per level in one batch, stopping after the first level where some edge collides (the
+        finer points of the other edges are not spent on a path already known to fail); every colliding edge is
+        removed (its first colliding point becomes a seed). Returns the outcome and 1 when edges were checked (a
+        candidate rejected on its nodes does not refine the step), else 0."""
+        o, g, st = self.options, self._g, self.stats
+        unchecked = [v for v in path if g.node_state[v] == UNCHECKED]
+        pedges = self.path_edges(path)
+        if unchecked:
+            near = self.near_unchecked(path, t) if o.node_neighbourhood else []
+            ok = self._validity.valid_batch(g.Q[unchecked + near])
+            self._apply_node_verdicts(unchecked + near, ok, st)
+            if not ok[: len(unchecked)].all():
+                return _Outcome.FAILED, 0
+        step = o.step_for(n)
+        if ptc.eval():
+            return _Outcome.STOPPED, 0
+        failed = False
+        todo = [(e, fw) for e, fw in pedges if g.estate[e] != VALID and g.estep[e] > step]
+        for level in o.levels_upto(n):
+            cur = [(e, fw) for e, fw in todo if g.estep[e] > level]
+            for e, hit in self.check_edges_batch(cur, level):
+                self._drop_edge(e, hit, st)
+                failed = True
+            if failed:
+                break
+        return (_Outcome.FAILED if failed else _Outcome.PASSED), 1
+
+    def _shorten_and_certify(self, path: list[int], ptc: StopCondition) -> tuple[list[int], _Outcome]:
+        """Step 5: shorten the accepted candidate (shortcut, then pull for sampled checkers), then check every edge
+        of the result at ``certify_step``; an edge that fails is removed (seed). An exact search's candidate and
+        its shortcuts are exactly verified already."""
+        o = self.options
+        if o.shortcut and len(path) > 2:
+            path = self.shortcut(path, ptc)
+            if o.pull and len(path) > 2 and not self._validity.exact:
+                path = self.pull(path, ptc)
+        if o.final_min_step_check and not self._exact_search:
+            for e, forward in self.path_edges(path):
+                if ptc.eval():
+                    return path, _Outcome.STOPPED
+                ok, hit, stopped = self.certify_edge(e, forward, ptc)
+                if stopped:
+                    return path, _Outcome.STOPPED
+                if not ok:
+                    self._drop_edge(e, hit, self.stats)
+                    return path, _Outcome.FAILED
+        return path, _Outcome.PASSED
+
+
+__all__ = ["RANGE_FACTOR", "Ending", "LazyPRMEngine"]

@@ -1,0 +1,424 @@
+"""The lazy roadmap as numpy arrays: nodes, undirected edges, their validity flags and verified points, the edge-key
+index, and the CSR cost matrix kept across searches (``SearchMatrix``). Nothing here checks collisions."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from servoplan.planners.events import IN_COLLISION, UNCHECKED
+
+
+def sq_dists(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """(len(X), len(Y)) squared Euclidean distances, dimension by dimension: no BLAS call (its threads thrash on a
+    loaded machine)."""
+    D = np.zeros((X.shape[0], Y.shape[0]))
+    for j in range(X.shape[1]):
+        diff = np.subtract.outer(X[:, j], Y[:, j])
+        diff *= diff
+        D += diff
+    return D
+
+
+def run_heads(a: np.ndarray) -> np.ndarray:
+    """(n,) bool: True where a sorted, non-empty ``a`` starts a run of equal values."""
+    head = np.empty(a.size, dtype=bool)
+    head[0] = True
+    np.not_equal(a[1:], a[:-1], out=head[1:])
+    return head
+
+
+def cover(c0: np.ndarray, c1: np.ndarray, size: int) -> np.ndarray:
+    """(size,) bool: the union of the index ranges [c0[i], c1[i]]."""
+    d = np.bincount(c0, minlength=size + 1) - np.bincount(c1 + 1, minlength=size + 1)
+    return np.cumsum(d[:size]) > 0
+
+
+class EdgeKeys:
+    """Edge key (min * 2**31 + max) -> edge id: a sorted array for the bulk of the roadmap plus a dict for the
+    edges added since (a dict of the whole roadmap costs ~0.6 ms to build for 3 000 edges; this ~0.05 ms)."""
+
+    MERGE = 512
+    #: batches of at most this many keys go to the dict (a query node's k edges: no re-sort of the whole array)
+    SMALL = 64
+
+    def __init__(self) -> None:
+        self._keys = np.zeros(0, dtype=np.int64)
+        self._ids = np.zeros(0, dtype=np.int64)
+        self._recent: dict[int, int] = {}
+
+    def __len__(self) -> int:
+        return self._keys.size + len(self._recent)
+
+    def get(self, key: int, default: int = -1) -> int:
+        e = self._recent.get(key)
+        if e is not None:
+            return e
+        i = int(np.searchsorted(self._keys, key))
+        return int(self._ids[i]) if i < self._keys.size and self._keys[i] == key else default
+
+    def __contains__(self, key: int) -> bool:
+        return self.get(key) >= 0
+
+    def get_many(self, keys: np.ndarray) -> np.ndarray:
+        """Edge ids (m,) of ``keys`` (-1 where unknown)."""
+        out = np.full(keys.size, -1, dtype=np.int64)
+        if self._keys.size:
+            i = np.minimum(np.searchsorted(self._keys, keys), self._keys.size - 1)
+            hit = self._keys[i] == keys
+            out[hit] = self._ids[i[hit]]
+        if self._recent:
+            for j in np.nonzero(out < 0)[0].tolist():
+                out[j] = self._recent.get(int(keys[j]), -1)
+        return out
+
+    def fresh(self, keys: np.ndarray) -> np.ndarray:
+        """(m,) bool: which of the sorted unique ``keys`` are not known yet."""
+        i = np.minimum(np.searchsorted(self._keys, keys), max(self._keys.size - 1, 0))
+        new = self._keys[i] != keys if self._keys.size else np.ones(keys.size, dtype=bool)
+        if self._recent:
+            recent = self._recent
+            new &= np.fromiter((k not in recent for k in keys.tolist()), dtype=bool, count=keys.size)
+        return new
+
+    def add_one(self, key: int, e: int) -> None:
+        """Add one new key."""
+        if len(self._recent) < self.MERGE:
+            self._recent[key] = e
+        else:
+            self.add(np.array([key], dtype=np.int64), np.array([e], dtype=np.int64))
+
+    def add(self, keys: np.ndarray, ids: np.ndarray) -> None:
+        """Add new keys (sorted and unique: ``add_edges`` passes them so)."""
+        if keys.size <= self.SMALL and len(self._recent) + keys.size <= self.MERGE:
+            self._recent.update(zip(keys.tolist(), ids.tolist(), strict=True))
+            return
+        if not self._keys.size and not self._recent:  # the first batch (a cold roadmap): already in order
+            self._keys, self._ids = keys.copy(), ids.copy()
+            return
+        allk = np.concatenate([self._keys, keys, np.fromiter(self._recent.keys(), dtype=np.int64)])
+        alli = np.concatenate([self._ids, ids, np.fromiter(self._recent.values(), dtype=np.int64)])
+        order = np.argsort(allk, kind="stable")
+        self._keys, self._ids = allk[order], alli[order]
+        self._recent = {}
+
+
+class Graph:
+    """The roadmap as numpy arrays (nodes, edges, validity flags) plus the adjacency lists of A* and the search matrix
+    of Dijkstra, both kept up to date on removals."""
+
+    def __init__(self, dim: int, weights: np.ndarray) -> None:
+        self.dim = dim
+        self.w = weights
+        self.Q = np.zeros((256, dim))
+        self.node_state = np.zeros(256, dtype=np.int8)
+        self.alive = np.zeros(256, dtype=bool)
+        self.n = 0
+        self.ea = np.zeros(1024, dtype=np.int64)
+        self.eb = np.zeros(1024, dtype=np.int64)
+        self.elen = np.zeros(1024)  # max-norm length
+        self.ecost = np.zeros(1024)  # metric length
+        self.estate = np.zeros(1024, dtype=np.int8)
+        self.ealive = np.zeros(1024, dtype=bool)
+        self.estep = np.full(1024, np.inf)  # finest verified step
+        self.eexact = np.zeros(1024, dtype=bool)
+        self.emask: dict[int, np.ndarray] = {}
+        self.ne = 0
+        self.keys = EdgeKeys()  # min * 2**31 + max -> edge id (removed edges keep their key)
+        self._csr: tuple[list[int], list[int], list[int]] | None = None
+        self._ealive_list: list[bool] | None = None
+        self._ecost_list: list[float] | None = None
+        self._adj: list[list[tuple[int, float]]] | None = None
+        # the search matrix (new edges go into free slots on the next search, removals cost inf at once)
+        self.search_matrix: SearchMatrix | None = None
+
+    # -------------------------------------------------------------- nodes
+    def add_nodes(self, X: np.ndarray, state: int = UNCHECKED) -> np.ndarray:
+        m = X.shape[0]
+        while self.n + m > self.Q.shape[0]:
+            cap = 2 * self.Q.shape[0]
+            self.Q = np.resize(self.Q, (cap, self.dim))
+            self.node_state = np.resize(self.node_state, cap)
+            self.alive = np.resize(self.alive, cap)
+        idx = np.arange(self.n, self.n + m)
+        self.Q[idx] = X
+        self.node_state[idx] = state
+        self.alive[idx] = True
+        self.n += m
+        self._derived_stale(edges=False)
+        return idx
+
+    def _derived_stale(self, edges: bool) -> None:
+        """Drop the structures derived from the nodes and edges (rebuilt on demand; the search matrix is merged
+        instead, see ``sparse``)."""
+        self._csr = None
+        self._ealive_list = None  # rebuilt with the CSR lists (a kept one would miss the new edges)
+        self._adj = None
+        if edges:
+            self._ecost_list = None
+
+    def find(self, q: np.ndarray) -> int:
+        if self.n == 0:
+            return -1
+        hit = np.nonzero(self.alive[: self.n] & np.all(self.Q[: self.n] == q, axis=1))[0]
+        return int(hit[0]) if hit.size else -1
+
+    def remove_node(self, v: int) -> int:
+        return self.remove_nodes([v])
+
+    def remove_nodes(self, V: list[int]) -> int:
+        """Mark nodes ``V`` as colliding and drop their live edges; returns the number of edges dropped."""
+        if not V:
+            return 0
+        self.alive[V] = False
+        self.node_state[V] = IN_COLLISION
+        dead = np.zeros(self.n, dtype=bool)
+        dead[V] = True
+        a, b = self.ea[: self.ne], self.eb[: self.ne]
+        hit = np.nonzero(self.ealive[: self.ne] & (dead[a] | dead[b]))[0]
+        self.ealive[hit] = False
+        if self._ealive_list is not None:
+            for e in hit.tolist():
+                self._ealive_list[e] = False
+        self._sp_remove(hit)
+        if self._adj is not None:
+            adj = self._adj
+            for v in V:
+                adj[v] = []
+            for u in set(self.ea[hit].tolist() + self.eb[hit].tolist()) - set(V):
+                adj[u] = [x for x in adj[u] if not dead[x[0]]]
+        return int(hit.size)
+
+    def grow(self, on: np.ndarray) -> np.ndarray:
+        """Node mask ``on`` (n,) plus every node joined to it by a live edge."""
+        ne = self.ne
+        a, b = self.ea[:ne], self.eb[:ne]
+        inc = self.ealive[:ne] & (on[a] | on[b])
+        out = on.copy()
+        out[a[inc]] = True
+        out[b[inc]] = True
+        return out
+
+    # -------------------------------------------------------------- edges
+    def metric(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        d = (X - Y) * self.w
+        return np.sqrt(np.sum(d * d, axis=-1))
+
+    def add_edges(self, A: np.ndarray, B: np.ndarray, state: int = UNCHECKED) -> np.ndarray:
+        """Add undirected edges (skipping existing ones); returns the new edge ids."""
+        A = np.asarray(A, dtype=np.int64)
+        B = np.asarray(B, dtype=np.int64)
+        if A.size == 1:
+            return self._add_edge(int(A.reshape(-1)[0]), int(B.reshape(-1)[0]), state)
+        keys = np.sort(np.minimum(A, B) * (1 << 31) + np.maximum(A, B))
+        if keys.size > 1:  # without duplicates (np.unique hashes: ~8x slower than this on int64 keys)
+            keys = keys[run_heads(keys)]
+        lo, hi = keys >> 31, keys & ((1 << 31) - 1)
+        if len(self.keys):
+            fresh = self.keys.fresh(keys)
+            lo, hi, keys = lo[fresh], hi[fresh], keys[fresh]
+        m = lo.size
+        if m == 0:
+            return np.zeros(0, dtype=np.int64)
+        self._reserve_edges(m)
+        idx = np.arange(self.ne, self.ne + m)
+        self.ea[idx], self.eb[idx] = lo, hi
+        D = self.Q[hi] - self.Q[lo]
+        self.elen[idx] = np.max(np.abs(D), axis=1)
+        self.ecost[idx] = np.sqrt(np.sum((D * self.w) ** 2, axis=1))
+        self.estate[idx] = state
+        self.ealive[idx] = True
+        self.estep[idx] = np.inf
+        self.eexact[idx] = False
+        self.ne += m
+        self.keys.add(keys, idx)
+        self._derived_stale(edges=True)
+        return idx
+
+    def _reserve_edges(self, m: int) -> None:
+        """Grow the edge arrays (doubling) until ``m`` more edges fit."""
+        while self.ne + m > self.ea.shape[0]:
+            cap = 2 * self.ea.shape[0]
+            for name in ("ea", "eb", "elen", "ecost", "estate", "ealive", "eexact"):
+                setattr(self, name, np.resize(getattr(self, name), cap))
+            old = self.estep
+            self.estep = np.full(cap, np.inf)
+            self.estep[: old.shape[0]] = old
+
+    def _add_edge(self, u: int, v: int, state: int) -> np.ndarray:
+        """``add_edges`` for one edge, with scalars (a shortcut or a pulled node adds edges one at a time)."""
+        lo, hi = min(u, v), max(u, v)
+        key = lo * (1 << 31) + hi
+        if lo == hi or key in self.keys:
+            return np.zeros(0, dtype=np.int64)
+        self._reserve_edges(1)
+        e = self.ne
+        d = self.Q[hi] - self.Q[lo]
+        self.ea[e], self.eb[e] = lo, hi
+        self.elen[e] = float(np.max(np.abs(d)))
+        dw = d * self.w
+        self.ecost[e] = math.sqrt(float(dw @ dw))
+        self.estate[e] = state
+        self.ealive[e] = True
+        self.estep[e] = np.inf
+        self.eexact[e] = False
+        self.ne = e + 1
+        self.keys.add_one(key, e)
+        self._derived_stale(edges=True)
+        return np.array([e], dtype=np.int64)
+
+    def edge_id(self, u: int, v: int) -> int:
+        """Id of the live edge u-v, or -1."""
+        e = self.keys.get(min(u, v) * (1 << 31) + max(u, v), -1)
+        return e if e >= 0 and self.ealive[e] else -1
+
+    def verified(self, e: int, N: int) -> np.ndarray:
+        """Edge ``e``'s verified-point mask over its N + 1 fine points (ends included), created on first use."""
+        mask = self.emask.get(e)
+        if mask is None:
+            mask = np.zeros(N + 1, dtype=bool)
+            mask[0] = mask[N] = True
+            self.emask[e] = mask
+        return mask
+
+    def remove_edge(self, e: int) -> None:
+        self.remove_edges(np.array([e], dtype=np.int64))
+
+    def remove_edges(self, E: np.ndarray) -> None:
+        """Mark edges ``E`` (ids) as colliding and drop them from the search structures."""
+        if not E.size:
+            return
+        self.ealive[E] = False
+        self.estate[E] = IN_COLLISION
+        if self._ealive_list is not None:
+            for e in E.tolist():
+                self._ealive_list[e] = False
+        self._sp_remove(E)
+        if self._adj is not None:
+            for a, b in zip(self.ea[E].tolist(), self.eb[E].tolist(), strict=True):
+                self._adj[a] = [x for x in self._adj[a] if x[0] != b]
+                self._adj[b] = [x for x in self._adj[b] if x[0] != a]
+
+    def sparse(self, csr_matrix: Any) -> Any:
+        """The live roadmap as a scipy CSR matrix of edge costs, (capacity, capacity) (both directions; removed
+        edges and free slots cost ``inf``; rows past ``n`` are empty). Kept across searches: see ``SearchMatrix``."""
+        sm = self.search_matrix
+        if sm is None or not sm.sync(self):
+            sm = self.search_matrix = SearchMatrix(self, csr_matrix)
+        return sm.M
+
+    def _sp_remove(self, E: np.ndarray) -> None:
+        if self.search_matrix is not None and E.size:
+            self.search_matrix.remove(E)
+
+    def adjacency(self) -> list[list[tuple[int, float]]]:
+        """Per node, the (neighbour, cost) pairs of its live edges (kept up to date on removals)."""
+        if self._adj is None:
+            indptr, nb, eid = self.csr()
+            alive = self._ealive_list
+            assert alive is not None
+            cost = self.ecost_list()
+            self._adj = [[(nb[i], cost[eid[i]]) for i in range(indptr[u], indptr[u + 1]) if alive[eid[i]]]
+                         for u in range(self.n)]
+        return self._adj
+
+    def csr(self) -> tuple[list[int], list[int], list[int]]:
+        """(indptr, neighbour, edge id) lists over all edges (dead ones are skipped through ``ealive``)."""
+        if self._csr is None:
+            ne = self.ne
+            src = np.concatenate([self.ea[:ne], self.eb[:ne]])
+            dst = np.concatenate([self.eb[:ne], self.ea[:ne]])
+            eid = np.concatenate([np.arange(ne), np.arange(ne)])
+            order = np.argsort(src, kind="stable")
+            counts = np.bincount(src, minlength=self.n)
+            indptr = np.concatenate([[0], np.cumsum(counts)])
+            self._csr = (indptr.tolist(), dst[order].tolist(), eid[order].tolist())
+            self._ealive_list = self.ealive[:ne].tolist()
+        return self._csr
+
+    def ecost_list(self) -> list[float]:
+        """Edge costs as a Python list (for the search loop), cached until edges are added."""
+        if self._ecost_list is None:
+            self._ecost_list = self.ecost[: self.ne].tolist()
+        return self._ecost_list
+
+
+class SearchMatrix:
+    """The roadmap's CSR cost matrix for scipy's Dijkstra, kept across searches and queries.
+
+    Each row has room for ``ROW_SLACK`` more entries than it had when the matrix was built, and there are
+    ``SPARE_ROWS`` empty rows for new nodes. A new edge is written into a free slot of each of its two rows; a
+    removed edge's two entries are set to ``inf``. Only a full row or too many new nodes rebuild the matrix (a
+    rebuild sorts every entry: ~0.1-0.3 ms on an arm's roadmap, against a few us to fill slots). Rows are not
+    sorted by column (Dijkstra does not need it). A free slot points at node 0 with cost ``inf``: it is never
+    relaxed.
+    """
+
+    #: free entries per row, and spare rows for new nodes, at a build
+    ROW_SLACK = 6
+    SPARE_ROWS = 16
+
+    def __init__(self, g: Graph, csr_matrix: Any) -> None:
+        n, ne = g.n, g.ne
+        slack = self.ROW_SLACK
+        self.cap = cap = n + self.SPARE_ROWS
+        src = np.concatenate([g.ea[:ne], g.eb[:ne]])
+        dst = np.concatenate([g.eb[:ne], g.ea[:ne]])
+        order = np.argsort(src, kind="stable")
+        row = src[order]
+        deg = np.bincount(src, minlength=cap)
+        room = deg + slack
+        room[n:] = slack + (2 * ne) // max(n, 1)  # a new node gets about the average degree
+        indptr = np.zeros(cap + 1, dtype=np.int64)
+        np.cumsum(room, out=indptr[1:])
+        pos = np.arange(2 * ne) + slack * row  # row u starts `slack` entries later per row before it
+        indices = np.zeros(int(indptr[-1]), dtype=np.int32)  # free slots: column 0 at cost inf (never relaxed)
+        data = np.full(int(indptr[-1]), np.inf)
+        e2 = np.concatenate([np.arange(ne), np.arange(ne)])[order]
+        indices[pos] = dst[order]
+        data[pos] = np.where(g.ealive[e2], g.ecost[e2], np.inf)
+        slot = np.empty(2 * ne, dtype=np.int64)
+        slot[order] = pos
+        self.fw, self.bw = slot[:ne], slot[ne:]  # each edge's a->b and b->a entries
+        self.fill = deg  # used entries per row
+        self.indptr = indptr
+        self.ne = ne
+        self.M = csr_matrix((data, indices, indptr.astype(np.int32)), shape=(cap, cap))
+
+    def sync(self, g: Graph) -> bool:
+        """Write the edges added since into free slots; ``False`` when they do not fit (rebuild)."""
+        if g.n > self.cap:
+            return False
+        ne0, ne = self.ne, g.ne
+        if ne == ne0:
+            return True
+        m = ne - ne0
+        rows = np.concatenate([g.ea[ne0:ne], g.eb[ne0:ne]])
+        cols = np.concatenate([g.eb[ne0:ne], g.ea[ne0:ne]])
+        order = np.argsort(rows, kind="stable")
+        r = rows[order]
+        first = np.maximum.accumulate(np.where(run_heads(r), np.arange(r.size), 0))  # each run's first index
+        pos = self.indptr[r] + self.fill[r] + (np.arange(r.size) - first)  # after the row's used entries
+        if (pos >= self.indptr[r + 1]).any():
+            return False
+        np.add.at(self.fill, rows, 1)
+        cost = np.where(g.ealive[ne0:ne], g.ecost[ne0:ne], np.inf)
+        self.M.indices[pos] = cols[order]
+        self.M.data[pos] = np.concatenate([cost, cost])[order]
+        at = np.empty(2 * m, dtype=np.int64)
+        at[order] = pos
+        self.fw = np.concatenate([self.fw, at[:m]])
+        self.bw = np.concatenate([self.bw, at[m:]])
+        self.ne = ne
+        return True
+
+    def remove(self, E: np.ndarray) -> None:
+        """Removed edges cost ``inf`` (the ones not written yet come in with their state)."""
+        ids = E[self.ne > E]
+        self.M.data[self.fw[ids]] = np.inf
+        self.M.data[self.bw[ids]] = np.inf
+
+
+__all__ = ["EdgeKeys", "Graph", "SearchMatrix", "cover", "run_heads", "sq_dists"]

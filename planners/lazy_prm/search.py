@@ -1,0 +1,132 @@
+"""The graph search over the live lazy roadmap: scipy's compiled Dijkstra (default) or A* with an admissible
+joint-space heuristic (``LazyPRMOptions.search``).
+
+Both return a shortest path under the edge costs, the metric length ``|w * (q_b - q_a)|_2`` of each edge
+(``heuristic``: Euclidean, or weighted by ``joint_weights``). A*'s heuristic is the same metric from a node to the
+goal, ``h(v) = |w * (q_t - q_v)|_2``: by the triangle inequality of a norm it never exceeds the cost of any roadmap
+path from v to t (each edge costs the norm of its own displacement), and it is consistent
+(``h(u) <= c(u, v) + h(v)``), so A* with a closed set returns an optimal path. Measured against each other on the
+compare bench's problems in ``docs/benchmarks/search.md``: Dijkstra settles every reachable node but runs compiled
+on a CSR matrix kept across searches; A* settles fewer nodes in a Python loop.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from servoplan.planners.lazy_prm.graph import Graph
+from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
+from servoplan.planners.ompl_bridge import StopCondition
+
+#: A* polls the stop condition once per this many settled nodes
+POLL_EVERY = 512
+
+
+@dataclass
+class SearchResult:
+    """One search: the path (node ids, s to t) or ``None``, every node's cost from s as far as the search knows it
+    (``inf`` where it did not reach), the nodes it settled, and whether the stop condition interrupted it."""
+
+    path: list[int] | None
+    dist: np.ndarray
+    expanded: int
+    interrupted: bool = False
+
+
+def _walk_back(pred: list[int] | np.ndarray, s: int, t: int) -> list[int]:
+    path = [t]
+    while path[-1] != s:
+        path.append(int(pred[path[-1]]))
+    return path[::-1]
+
+
+def dijkstra(g: Graph, s: int, t: int) -> SearchResult:
+    """Shortest path s -> t by scipy's compiled Dijkstra on the roadmap's CSR cost matrix (``Graph.sparse``: kept
+    across searches; a removal only sets the edge's two entries to ``inf``). It settles every node reachable from s
+    (scipy has no target to stop at), in ~30-60 us on an arm's roadmap."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra as sp_dijkstra
+
+    dist, pred = sp_dijkstra(g.sparse(csr_matrix), directed=True, indices=s, return_predecessors=True)
+    dist = dist[: g.n]  # (the matrix has spare rows for new nodes)
+    expanded = int(np.count_nonzero(np.isfinite(dist)))
+    if s != t and pred[t] < 0:
+        return SearchResult(None, dist, expanded)
+    return SearchResult(_walk_back(pred, s, t), dist, expanded)
+
+
+def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None) -> SearchResult:
+    """Shortest path s -> t by A* over the live roadmap, heuristic = metric distance to t (admissible and
+    consistent: see the module's docstring); it stops when t is settled. ``stop`` is polled every ``POLL_EVERY``
+    settled nodes."""
+    adj = g.adjacency()
+    H = g.metric(g.Q[: g.n], g.Q[t]).tolist()
+    inf = math.inf
+    best = [inf] * g.n
+    parent = [-1] * g.n
+    closed = bytearray(g.n)
+    best[s] = 0.0
+    heap = [(H[s], 0.0, s)]
+    pop, push = heapq.heappop, heapq.heappush
+    expanded = 0
+    while heap:
+        _, gu, u = pop(heap)
+        if closed[u]:
+            continue
+        if u == t:
+            return SearchResult(_walk_back(parent, s, t), np.asarray(best), expanded)
+        closed[u] = 1
+        expanded += 1
+        if not expanded % POLL_EVERY and stop is not None and stop.eval():
+            return SearchResult(None, np.asarray(best), expanded, interrupted=True)
+        for v, c in adj[u]:
+            nv = gu + c
+            if nv < best[v] and not closed[v]:
+                best[v] = nv
+                parent[v] = u
+                push(heap, (nv + H[v], nv, v))
+    return SearchResult(None, np.asarray(best), expanded)
+
+
+def path_cost(g: Graph, path: list[int]) -> float:
+    """Sum of the edge costs along ``path`` (node ids joined by roadmap edges)."""
+    P = np.asarray(path, dtype=np.int64)
+    return float(np.sum(g.metric(g.Q[P[:-1]], g.Q[P[1:]]))) if P.size > 1 else 0.0
+
+
+class GraphSearch:
+    """``LazyPRM``'s search step (a mixin: the planner holds the state named below)."""
+
+    options: LazyPRMOptions
+    stats: LazyPRMStats
+    _g: Graph
+    last_dist: np.ndarray | None
+
+    def search(self, s: int, t: int, ptc: StopCondition) -> tuple[list[int] | None, bool]:
+        """Shortest path s -> t on the live roadmap with the configured search; (path, interrupted). Keeps every
+        node's cost from s for ``near_unchecked`` and counts the settled nodes in ``stats.extra``."""
+        g = self._g
+        res = astar(g, s, t, ptc) if self.options.search == "astar" else dijkstra(g, s, t)
+        self.last_dist = res.dist
+        extra = self.stats.extra
+        extra["searches"] = extra.get("searches", 0) + 1
+        extra["expanded_nodes"] = extra.get("expanded_nodes", 0) + res.expanded
+        return res.path, res.interrupted
+
+
+    def path_edges(self, path: list[int]) -> list[tuple[int, bool]]:
+        """(edge id, walked from its first end) of each step of a path over live roadmap edges."""
+        g = self._g
+        P = np.asarray(path, dtype=np.int64)
+        U, V = P[:-1], P[1:]
+        E = g.keys.get_many(np.minimum(U, V) * (1 << 31) + np.maximum(U, V))
+        if E.size and E.min() < 0:  # an id of -1 would index the last edge: never verify a path through it
+            raise RuntimeError(f"path step {int(np.argmin(E))} is not a roadmap edge (search structures out of date)")
+        return list(zip(E.tolist(), (g.ea[E] == U).tolist(), strict=True))
+
+
+__all__ = ["POLL_EVERY", "GraphSearch", "SearchResult", "astar", "dijkstra", "path_cost"]

@@ -1,0 +1,156 @@
+"""What a collision checker can do, as ``typing.Protocol``s: the one interface planners see.
+
+Three checkers implement it today:
+
+- ``exact.CollisionChecker``: Pinocchio + coal, exact at each configuration; motions sampled at a max-norm step;
+  padded-clearance interval certification (``swept.SweptCertifier``).
+- ``mesh.FastCollisionChecker``: the same verdicts on mesh robots through staged bounds (sphere proxies, OBBs,
+  hulls) before the exact test; same abilities as ``CollisionChecker``.
+- ``planar.PlanarChecker``: the point robot among polygons; exact (continuous) segment tests, vectorised.
+
+Abilities
+    ``Checker`` (every checker): dimension and bounds, validity of one configuration and of a batch, the first
+    collision along a straight motion (with the checks it spent), a motion verdict, obstacle vertices (vertex
+    seeds), clearance, and ``counters`` (what it has spent). ``exact_motions`` says whether ``first_collision`` and
+    ``check_motion`` are exact continuous tests (``True``: the step is ignored) or sample at the step.
+
+    Optional abilities are separate protocols, tested with ``isinstance`` (all are ``runtime_checkable``):
+
+    - ``ExactSegmentChecker``: many exact segment tests in one vectorised call (``segments_free``,
+      ``first_collision_batch``, and points with segments together in ``check_points_and_segments``). Only
+      meaningful with ``exact_motions`` true; the Lazy PRM then tests whole candidates exactly.
+    - ``CertifyingChecker``: ``swept_certifier()`` returns an ``IntervalCertifier`` (or ``None`` when the robot
+      has a joint it cannot bound): one padded test clears a whole stretch of a motion continuously.
+
+Adding a checker (e.g. a vectorised sphere checker for many configurations at once)
+    Implement ``Checker``: ``is_valid_batch`` is what the Lazy PRM calls most (candidate nodes, edge points, in
+    batches of up to a few hundred rows), so a vectorised checker pays off there; ``first_collision`` and
+    ``check_motion`` serve OMPL's planners through the shared motion validator (``planners.ompl_bridge``). Keep a
+    ``CheckCounters`` and count every configuration you evaluate in ``configs`` (and every exact motion test in
+    ``motions``): planners and benchmarks report those counts. Set ``exact_motions = False`` unless your motion
+    test is continuous. If your checker can bound how much a motion can take off every pair's clearance, also
+    provide ``swept_certifier()`` (``CertifyingChecker``) and the Lazy PRM certifies paths with it. Add your class to
+    the conformance test in ``tests/robot/checking/test_protocol.py``; nothing in ``planners/`` changes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from servoplan.robot.checking.counters import CheckCounters
+
+
+@runtime_checkable
+class MotionResult(Protocol):
+    """The first collision along q0 -> q1: ``valid``; ``first_invalid`` the first point (walking from q0) in
+    collision or outside the limits (``None`` when valid); ``fraction`` its position in [0, 1] (1.0 when valid);
+    ``last_valid`` the point before it (q1 when valid); ``checks`` the configurations (or exact tests) spent."""
+
+    valid: bool
+    first_invalid: np.ndarray | None
+    fraction: float
+    last_valid: np.ndarray
+    checks: int
+
+
+@runtime_checkable
+class Checker(Protocol):
+    """Every checker's abilities (see the module docstring)."""
+
+    #: ``first_collision`` / ``check_motion`` are exact continuous tests (the step is ignored)
+    exact_motions: bool
+    #: what the checker has spent
+    counters: CheckCounters
+
+    @property
+    def nq(self) -> int:
+        """Configuration dimension."""
+        ...
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Lower bounds (nq,)."""
+        ...
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Upper bounds (nq,)."""
+        ...
+
+    def is_valid(self, q: Any) -> bool:
+        """Within the bounds and collision-free."""
+        ...
+
+    def is_valid_batch(self, Q: Any) -> np.ndarray:
+        """``is_valid`` of each row of Q (m, nq): (m,) bool."""
+        ...
+
+    def first_collision(self, q0: Any, q1: Any, step: float = 0.01) -> MotionResult:
+        """The first invalid point of the straight motion q0 -> q1 at max-norm ``step`` (exact when
+        ``exact_motions``)."""
+        ...
+
+    def check_motion(self, q0: Any, q1: Any, step: float = 0.01) -> bool:
+        """Whether the motion q0 -> q1 is valid at max-norm ``step`` (same points as ``first_collision``)."""
+        ...
+
+    def obstacle_vertices(self) -> np.ndarray:
+        """The obstacles' vertices in the workspace (k, 2 or 3): vertex seeds."""
+        ...
+
+    def clearance(self, q: Any) -> float:
+        """Minimum signed distance to collision at ``q`` (<= 0 in collision)."""
+        ...
+
+    def reset_counters(self) -> None:
+        """Zero ``counters``."""
+        ...
+
+
+@runtime_checkable
+class ExactSegmentChecker(Checker, Protocol):
+    """Vectorised exact segment tests (point2d): many segments, or points and segments, in one call."""
+
+    def segments_free(self, Q0: Any, Q1: Any) -> np.ndarray:
+        """(m,) bool: the closed segment Q0[i] -> Q1[i] is free and inside the bounds."""
+        ...
+
+    def first_collision_batch(self, Q0: Any, Q1: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(valid (m,), fraction (m,), first_invalid (m, nq)) of each segment Q0[i] -> Q1[i]."""
+        ...
+
+    def check_points_and_segments(self, P: Any, Q0: Any, Q1: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(point_valid (p,), segment_valid (m,), first_invalid (m, nq)) in one vectorised pass."""
+        ...
+
+
+@runtime_checkable
+class IntervalCertifier(Protocol):
+    """Padded-clearance interval tests (``swept.SweptCertifier``): at ``level``, a configuration q passes when every
+    checked pair is at least as far apart as the motion ``q ± half_widths[level] · direction`` can bring it closer,
+    which certifies that whole stretch of the motion continuously."""
+
+    half_widths: Sequence[float]
+
+    def max_half_width(self, level: int, direction: np.ndarray) -> float:
+        """The largest half-width (a fraction of ``direction``) level ``level`` certifies along ``direction``."""
+        ...
+
+    def free(self, level: int, Q: np.ndarray, direction: np.ndarray) -> np.ndarray:
+        """(m,) bool: the stretches centred on the rows of Q along ``direction`` are certified free."""
+        ...
+
+
+@runtime_checkable
+class CertifyingChecker(Checker, Protocol):
+    """A checker with padded-clearance interval certification."""
+
+    def swept_certifier(self) -> IntervalCertifier | None:
+        """The checker's interval certifier (built on first use), or ``None`` when not available for this robot."""
+        ...
+
+
+__all__ = ["Checker", "CertifyingChecker", "ExactSegmentChecker", "IntervalCertifier", "MotionResult"]

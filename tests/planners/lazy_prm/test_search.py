@@ -1,0 +1,97 @@
+"""The graph searches over a lazy roadmap: A* (metric heuristic) and scipy's Dijkstra return paths of equal cost on
+random lazy graphs (random nodes, k-nearest edges, random removals as the checks make them), and A*'s heuristic
+never exceeds the true remaining cost."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.sparse.csgraph import dijkstra as sp_dijkstra
+
+from servoplan.planners.lazy_prm.graph import Graph, sq_dists
+from servoplan.planners.lazy_prm.search import POLL_EVERY, astar, dijkstra, path_cost
+
+
+def lazy_graph(rng: np.random.Generator, n: int, dim: int, k: int, weights: np.ndarray, drop: float) -> Graph:
+    """A roadmap as the planner builds one: n uniform nodes, each joined to its k nearest (weighted metric), then a
+    fraction ``drop`` of the edges and a few nodes removed (as colliding)."""
+    g = Graph(dim, weights)
+    g.add_nodes(rng.uniform(-math.pi, math.pi, size=(n, dim)))
+    Y = g.Q[:n] * weights
+    D = sq_dists(Y, Y)
+    np.fill_diagonal(D, np.inf)
+    k = min(k, n - 1)
+    nn = np.argsort(D, axis=1)[:, :k]
+    g.add_edges(np.repeat(np.arange(n), k), nn.ravel())
+    g.remove_edges(np.nonzero(rng.random(g.ne) < drop)[0])
+    g.remove_nodes(rng.choice(np.arange(2, n), size=n // 20, replace=False).tolist())
+    return g
+
+
+def edge_path_cost(g: Graph, path: list[int]) -> float:
+    """The path's cost as the search sees it: the stored edge costs of live edges."""
+    total = 0.0
+    for u, v in zip(path[:-1], path[1:], strict=True):
+        e = g.edge_id(u, v)
+        assert e >= 0, f"{u}-{v} is not a live edge"
+        total += float(g.ecost[e])
+    return total
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(10, 200), dim=st.sampled_from([2, 6]), k=st.integers(2, 12),
+       drop=st.floats(0.0, 0.6), weighted=st.booleans())
+def test_astar_and_dijkstra_return_equal_cost_paths(seed, n, dim, k, drop, weighted):
+    rng = np.random.default_rng(seed)
+    w = np.arange(dim, 0, -1, dtype=float) / dim if weighted else np.ones(dim)
+    g = lazy_graph(rng, n, dim, k, w, drop)
+    for _ in range(3):
+        s, t = (int(x) for x in rng.choice(np.nonzero(g.alive[: g.n])[0], 2, replace=False))
+        a, d = astar(g, s, t), dijkstra(g, s, t)
+        assert (a.path is None) == (d.path is None)
+        if d.path is None:
+            assert not np.isfinite(d.dist[t])
+            continue
+        for p in (a.path, d.path):
+            assert p[0] == s and p[-1] == t
+        assert edge_path_cost(g, a.path) == pytest.approx(edge_path_cost(g, d.path), rel=1e-12)
+        assert edge_path_cost(g, d.path) == pytest.approx(d.dist[t], rel=1e-12)
+        assert path_cost(g, a.path) == pytest.approx(edge_path_cost(g, a.path), rel=1e-12)
+        assert a.expanded <= d.expanded  # A* stops at t; scipy settles every reachable node
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_heuristic_never_exceeds_the_true_remaining_cost(seed):
+    """h(v) = |w (q_t - q_v)|_2 against the exact cost-to-go d(v, t) on the live roadmap (one Dijkstra from t): the
+    heuristic is admissible, and consistent along every live edge."""
+    rng = np.random.default_rng(seed)
+    w = np.array([1.0, 0.8, 0.6, 0.4, 0.3, 0.1])
+    g = lazy_graph(rng, 150, 6, 8, w, 0.3)
+    t = 1
+    from scipy.sparse import csr_matrix
+
+    togo = sp_dijkstra(g.sparse(csr_matrix), directed=True, indices=t)[: g.n]
+    h = g.metric(g.Q[: g.n], g.Q[t])
+    reach = np.isfinite(togo)
+    assert reach.sum() > 50
+    assert np.all(h[reach] <= togo[reach] * (1 + 1e-12))
+    live = np.nonzero(g.ealive[: g.ne])[0]
+    a, b = g.ea[live], g.eb[live]
+    assert np.all(h[a] <= g.ecost[live] + h[b] + 1e-12) and np.all(h[b] <= g.ecost[live] + h[a] + 1e-12)
+
+
+def test_astar_honours_the_stop_condition():
+    class Stop:
+        calls = 0
+
+        def eval(self) -> bool:
+            Stop.calls += 1
+            return True
+
+    g = lazy_graph(np.random.default_rng(1), 2000, 2, 10, np.ones(2), 0.0)
+    g.remove_nodes([1])  # an unreachable goal: A* would settle the whole component (> POLL_EVERY nodes)
+    res = astar(g, 0, 1, Stop())
+    assert res.interrupted and res.path is None and Stop.calls == 1 and res.expanded == POLL_EVERY
+    assert astar(g, 0, 1).expanded > POLL_EVERY  # without a stop condition it runs to the end

@@ -13,6 +13,7 @@ EPILOG = """examples:
   servoplan bench 2d                   the paper's 2-D Lazy PRM experiment (Figs. 4-6)
   servoplan bench 6d --quick           the paper's HP20D experiment (Figs. 9-11), small subset
   servoplan bench compare              Lazy PRM vs OMPL planners on seeded HP20D/UR5 problems
+  servoplan bench search               the Lazy PRM's graph search: Dijkstra vs A*
   servoplan bench ibvs                 ViSP's IBVS tutorial cases, rolls, full-pipeline starts
   servoplan bench queue                missions per minute through the Redis queue, 1 vs 2 workers
   servoplan bench grid --queue redis://... --database-url postgresql://...   a planner grid fanned out
@@ -24,6 +25,7 @@ BENCHES = {
     "2d": "servoplan.bench.paper2d",
     "6d": "servoplan.bench.paper6d",
     "compare": "servoplan.bench.compare",
+    "search": "servoplan.bench.search",
     "mbm": "servoplan.bench.mbm",
     "ibvs": "servoplan.bench.ibvs",
     "mission": "servoplan.bench.mission",

@@ -39,9 +39,9 @@ class Certification(EdgeChecking):
         return self.check_edge(e, self.options.certify_step, forward, ptc)
 
     def _swept(self) -> IntervalCertifier | None:
+        """The checker's interval certifier (``NumpyValidity.swept``), looked up once."""
         if self._swept_tester is False:
-            fn = getattr(self._validity, "swept", None)
-            self._swept_tester = fn() if fn is not None else None
+            self._swept_tester = self._validity.swept()
         return self._swept_tester
 
     def _certify_swept(self, e: int, forward: bool, ptc: StopCondition,

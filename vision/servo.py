@@ -17,7 +17,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal, Protocol
+from typing import Annotated, Any, Literal, Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -323,6 +323,7 @@ class Perception:
 # ----------------------------------------------------------------------------------------------------------------
 
 
+@runtime_checkable
 class ServoEvents(Protocol):
     """Optional progress callback of ``ServoLoop.run`` (the viewer or a job's progress)."""
 
@@ -480,6 +481,31 @@ def overshoot_px(truth_px: np.ndarray, desired_px: np.ndarray, min_initial: floa
     return float(max(0.0, past.max())) if past.size else 0.0
 
 
+@dataclass
+class _Run:
+    """The state of one ``ServoLoop.run``: how it ends, what it logged, the twists waiting for the latency."""
+
+    pending: deque[np.ndarray]
+    status: str = MAX_ITERATIONS
+    message: str = ""
+    log: ServoLog = field(default_factory=lambda: ServoLog())
+    kept: list[KeptFrame] = field(default_factory=list)
+    stride: int = 1
+    lost: int = 0
+    e0: float | None = None
+    last_err: float = math.nan
+    iterations: int = 0
+
+    def end(self, status: str, message: str) -> None:
+        self.status, self.message = status, message
+
+    def end_on(self, stop: tuple[str, str] | None) -> bool:
+        if stop is None:
+            return False
+        self.end(*stop)
+        return True
+
+
 class ServoLoop:
     """Dynamic look-and-move: camera -> perception -> IBVS -> platform, one period at a time.
 
@@ -520,107 +546,147 @@ class ServoLoop:
         perception.set_reference(px, self.desired_xy, Z)
 
     def run(self, events: Any = None, should_stop: Callable[[], bool] | None = None) -> ServoResult:
-        """Servo until the stop rule, a failure or ``max_iterations``; never raises on a lost target."""
+        """Servo until the stop rule, a failure or ``max_iterations``; never raises on a lost target.
+
+        Each period: observe (render, or the ground truth when no image is needed), stop on a geometric failure,
+        measure the features, record, then either count a lost frame or decide (converged, diverged, or the next
+        twist), and actuate the twist computed ``latency_frames`` periods earlier."""
         opt = self.options
         dt = 1.0 / opt.rate_hz
         t_start = time.perf_counter()
-        logd = ServoLog()
-        pending: deque[np.ndarray] = deque(np.zeros(6) for _ in range(opt.latency_frames))
+        run = _Run(pending=deque(np.zeros(6) for _ in range(opt.latency_frames)),
+                   message=f"no convergence within {opt.max_iterations} commands")
         need_image = self.perception.mode != "truth" or opt.keep_frames > 0 or events is not None
-        kept: list[KeptFrame] = []
-        stride = 1
-        lost = 0
-        e0: float | None = None
-        status, message = MAX_ITERATIONS, f"no convergence within {opt.max_iterations} commands"
-        iterations = 0
-        on_frame = getattr(events, "servo_frame", None)
-        last_err = math.nan
+        on_frame = events.servo_frame if isinstance(events, ServoEvents) else None
         for k in range(opt.max_iterations + 1):
             if should_stop is not None and should_stop():
-                status, message = CANCELLED, "stopped by the caller"
+                run.end(CANCELLED, "stopped by the caller")
                 break
             T = self.platform.camera_pose()
-            t0 = time.perf_counter()
-            if need_image:
-                frame = self.camera.render(T, self.rng)
-            else:
-                px, Z, vis, Tct = self.camera.ground_truth(T)
-                frame = Frame(np.zeros((0, 0), np.uint8), px, Z, vis, Tct, T)
-            t_render = time.perf_counter() - t0
-            if np.any(frame.depths <= self.camera.options.near):
-                status, message = DIVERGED, "the camera passed the target plane"
-                break
-            if float(np.mean(frame.depths)) > opt.retreat_factor * float(np.mean(self.desired_Z)):
-                status, message = DIVERGED, f"the camera retreated beyond {opt.retreat_factor:g}x the desired depth"
+            frame, t_render = self._observe(T, need_image)
+            if run.end_on(self._geometric_failure(frame)):
                 break
             det, Z = self.perception.measure(frame)
-            t_control = 0.0
-            v = np.zeros(6)
-            err = math.nan
-            sumsq = math.nan
-            if det.ok and Z is not None and np.all(Z > 0):
-                lost = 0
-                s = self.camera.intrinsics.normalized_from_pixels(det.corners)
-                err = float(np.mean(np.linalg.norm(det.corners - self.desired_px, axis=1)))
-                e = (s - self.desired_xy).ravel()
-                sumsq = float(e @ e)
-                last_err = err
-                e0 = err if e0 is None else e0
-            else:
-                lost += 1
-            self._record(logd, k * dt, frame, det, Z, err, sumsq, t_render)
-            if opt.keep_frames and k % stride == 0 and frame.image.size:
-                kept.append(KeptFrame(k, cv2.resize(frame.image, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA),
-                                      det.corners.copy(), det.ref_points.copy(), det.image_points.copy()))
-                if len(kept) > opt.keep_frames:
-                    kept = kept[::2]
-                    stride *= 2
+            s, err, sumsq = self._features(run, det, Z)
+            self._record(run.log, k * dt, frame, det, Z, err, sumsq, t_render)
+            self._keep(run, k, frame, det)
             if on_frame is not None:
                 on_frame(k, err, T.copy(), None if self.platform.q is None else self.platform.q,
                          frame.image if frame.image.size else None, det.corners.copy())
-            if lost:
-                if lost >= opt.lost_frames:
-                    status, message = TARGET_LOST, f"no usable detection for {lost} frames: {det.message or det.status}"
+            v, t_control = np.zeros(6), 0.0
+            if run.lost:
+                if run.lost >= opt.lost_frames:
+                    run.end(TARGET_LOST, f"no usable detection for {run.lost} frames: {det.message or det.status}")
                     break
             else:
-                value = err if opt.stop_kind == "error_px" else sumsq
-                if value < opt.stop_value:
-                    status, message = CONVERGED, ""
+                assert s is not None and Z is not None
+                decided = self._decide(run, s, Z, err, sumsq)
+                if decided is None:
                     break
-                if err > max(opt.diverge_factor * e0, 100.0):
-                    status, message = DIVERGED, f"mean corner error grew to {err:.0f} px"
-                    break
-                t1 = time.perf_counter()
-                v = self.ibvs.compute_control_law(s, Z)
-                t_control = time.perf_counter() - t1
-                if not np.all(np.isfinite(v)):
-                    status, message = DIVERGED, "non-finite velocity"
-                    break
-                logd.condition.append(float(self.ibvs.singular_values[0] / max(self.ibvs.singular_values[-1], 1e-300)))
+                v, t_control = decided
             if k == opt.max_iterations:
                 break
-            pending.append(v)
-            v_apply = pending.popleft()
-            outcome = self.platform.apply(v_apply, dt)
-            logd.control_s.append(t_control + getattr(self.platform, "map_s", 0.0))
-            logd.v_cam.append(v_apply.copy())
-            qd = getattr(self.platform, "qd_cmd", None)
-            if qd is not None:
-                logd.qd.append(np.asarray(qd, float).copy())
-            iterations += 1
-            if outcome is not None:
-                status = outcome
-                message = "a joint reached its limit" if outcome == JOINT_LIMIT else "the arm collided"
+            if self._actuate(run, v, dt, t_control):
                 break
+        return self._result(run, t_start)
+
+    def _observe(self, T: np.ndarray, need_image: bool) -> tuple[Frame, float]:
+        """The frame at camera pose ``T``: rendered, or the ground-truth corners alone; and the seconds it took."""
+        t0 = time.perf_counter()
+        if need_image:
+            frame = self.camera.render(T, self.rng)
+        else:
+            px, Z, vis, Tct = self.camera.ground_truth(T)
+            frame = Frame(np.zeros((0, 0), np.uint8), px, Z, vis, Tct, T)
+        return frame, time.perf_counter() - t0
+
+    def _geometric_failure(self, frame: Frame) -> tuple[str, str] | None:
+        """DIVERGED when the camera passed the target plane or retreated beyond ``retreat_factor`` x the desired
+        depth (true depths)."""
+        if np.any(frame.depths <= self.camera.options.near):
+            return DIVERGED, "the camera passed the target plane"
+        if float(np.mean(frame.depths)) > self.options.retreat_factor * float(np.mean(self.desired_Z)):
+            return DIVERGED, f"the camera retreated beyond {self.options.retreat_factor:g}x the desired depth"
+        return None
+
+    def _features(self, run: _Run, det: Detection, Z: np.ndarray | None) -> tuple[np.ndarray | None, float, float]:
+        """Normalised features, mean corner error (px) and squared feature error of a usable detection (a lost
+        frame is counted otherwise: ``None, nan, nan``)."""
+        if not (det.ok and Z is not None and np.all(Z > 0)):
+            run.lost += 1
+            return None, math.nan, math.nan
+        run.lost = 0
+        s = self.camera.intrinsics.normalized_from_pixels(det.corners)
+        err = float(np.mean(np.linalg.norm(det.corners - self.desired_px, axis=1)))
+        e = (s - self.desired_xy).ravel()
+        run.last_err = err
+        run.e0 = err if run.e0 is None else run.e0
+        return s, err, float(e @ e)
+
+    def _keep(self, run: _Run, k: int, frame: Frame, det: Detection) -> None:
+        """Keep a half-size copy of every ``stride``-th rendered frame, at most ``keep_frames`` (the stride doubles
+        when they are full)."""
+        opt = self.options
+        if opt.keep_frames and k % run.stride == 0 and frame.image.size:
+            run.kept.append(KeptFrame(k, cv2.resize(frame.image, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA),
+                                      det.corners.copy(), det.ref_points.copy(), det.image_points.copy()))
+            if len(run.kept) > opt.keep_frames:
+                run.kept = run.kept[::2]
+                run.stride *= 2
+
+    def _decide(self, run: _Run, s: np.ndarray, Z: np.ndarray, err: float,
+                sumsq: float) -> tuple[np.ndarray, float] | None:
+        """The stop rule (CONVERGED), divergence of the error (DIVERGED), else the IBVS twist and its computation
+        time; ``None`` when the loop ends here."""
+        opt = self.options
+        value = err if opt.stop_kind == "error_px" else sumsq
+        if value < opt.stop_value:
+            run.end(CONVERGED, "")
+            return None
+        assert run.e0 is not None
+        if err > max(opt.diverge_factor * run.e0, 100.0):
+            run.end(DIVERGED, f"mean corner error grew to {err:.0f} px")
+            return None
+        t1 = time.perf_counter()
+        v = self.ibvs.compute_control_law(s, Z)
+        t_control = time.perf_counter() - t1
+        if not np.all(np.isfinite(v)):
+            run.end(DIVERGED, "non-finite velocity")
+            return None
+        sv = self.ibvs.singular_values
+        run.log.condition.append(float(sv[0] / max(sv[-1], 1e-300)))
+        return v, t_control
+
+    def _actuate(self, run: _Run, v: np.ndarray, dt: float, t_control: float) -> bool:
+        """Queue ``v``, apply the twist computed ``latency_frames`` periods earlier for ``dt``; whether the platform
+        stopped the loop (joint limit, collision)."""
+        logd = run.log
+        run.pending.append(v)
+        v_apply = run.pending.popleft()
+        outcome = self.platform.apply(v_apply, dt)
+        logd.control_s.append(t_control + getattr(self.platform, "map_s", 0.0))
+        logd.v_cam.append(v_apply.copy())
+        qd = getattr(self.platform, "qd_cmd", None)
+        if qd is not None:
+            logd.qd.append(np.asarray(qd, float).copy())
+        run.iterations += 1
+        if outcome is None:
+            return False
+        run.end(outcome, "a joint reached its limit" if outcome == JOINT_LIMIT else "the arm collided")
+        return True
+
+    def _result(self, run: _Run, t_start: float) -> ServoResult:
+        """The result: status, final pose error, final configuration (or the free camera's pose in the target
+        frame: xyz + rpy), log, kept frames and summary."""
         T_final = self.platform.camera_pose()
         pe = pose_distance(T_final, self.T_world_desired)
         if self.platform.q is not None:
             final = list(self.platform.q)
-        else:  # the free camera's pose in the target frame: xyz + rpy
+        else:
             T_rel = np.linalg.inv(self.camera.scene.target.top_face_matrix()) @ T_final
             final = [*T_rel[:3, 3], *rpy_from_matrix(T_rel)]
-        res = ServoResult(status, message, iterations, last_err, pe, [float(x) for x in final],
-                          time.perf_counter() - t_start, self.desired_px, logd, kept)
+        res = ServoResult(run.status, run.message, run.iterations, run.last_err, pe, [float(x) for x in final],
+                          time.perf_counter() - t_start, self.desired_px, run.log, run.kept)
         res.summary = self._summary(res)
         if self.perception.detector is not None:
             res.reference_image = self.camera.texture.astype(np.uint8)

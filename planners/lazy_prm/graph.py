@@ -106,8 +106,8 @@ class EdgeKeys:
 
 
 class Graph:
-    """The roadmap as numpy arrays (nodes, edges, validity flags) plus the adjacency lists of A* and the search matrix
-    of Dijkstra, both kept up to date on removals."""
+    """The roadmap as numpy arrays (nodes, edges, validity flags) plus the CSR cost matrix both searches read
+    (``sparse``: kept across searches, updated on additions and removals)."""
 
     def __init__(self, dim: int, weights: np.ndarray) -> None:
         self.dim = dim
@@ -127,10 +127,6 @@ class Graph:
         self.emask: dict[int, np.ndarray] = {}
         self.ne = 0
         self.keys = EdgeKeys()  # min * 2**31 + max -> edge id (removed edges keep their key)
-        self._csr: tuple[list[int], list[int], list[int]] | None = None
-        self._ealive_list: list[bool] | None = None
-        self._ecost_list: list[float] | None = None
-        self._adj: list[list[tuple[int, float]]] | None = None
         # the search matrix (new edges go into free slots on the next search, removals cost inf at once)
         self.search_matrix: SearchMatrix | None = None
 
@@ -147,17 +143,7 @@ class Graph:
         self.node_state[idx] = state
         self.alive[idx] = True
         self.n += m
-        self._derived_stale(edges=False)
         return idx
-
-    def _derived_stale(self, edges: bool) -> None:
-        """Drop the structures derived from the nodes and edges (rebuilt on demand; the search matrix is merged
-        instead, see ``sparse``)."""
-        self._csr = None
-        self._ealive_list = None  # rebuilt with the CSR lists (a kept one would miss the new edges)
-        self._adj = None
-        if edges:
-            self._ecost_list = None
 
     def find(self, q: np.ndarray) -> int:
         if self.n == 0:
@@ -179,16 +165,7 @@ class Graph:
         a, b = self.ea[: self.ne], self.eb[: self.ne]
         hit = np.nonzero(self.ealive[: self.ne] & (dead[a] | dead[b]))[0]
         self.ealive[hit] = False
-        if self._ealive_list is not None:
-            for e in hit.tolist():
-                self._ealive_list[e] = False
         self._sp_remove(hit)
-        if self._adj is not None:
-            adj = self._adj
-            for v in V:
-                adj[v] = []
-            for u in set(self.ea[hit].tolist() + self.eb[hit].tolist()) - set(V):
-                adj[u] = [x for x in adj[u] if not dead[x[0]]]
         return int(hit.size)
 
     def grow(self, on: np.ndarray) -> np.ndarray:
@@ -234,7 +211,6 @@ class Graph:
         self.eexact[idx] = False
         self.ne += m
         self.keys.add(keys, idx)
-        self._derived_stale(edges=True)
         return idx
 
     def _reserve_edges(self, m: int) -> None:
@@ -266,7 +242,6 @@ class Graph:
         self.eexact[e] = False
         self.ne = e + 1
         self.keys.add_one(key, e)
-        self._derived_stale(edges=True)
         return np.array([e], dtype=np.int64)
 
     def edge_id(self, u: int, v: int) -> int:
@@ -292,14 +267,7 @@ class Graph:
             return
         self.ealive[E] = False
         self.estate[E] = IN_COLLISION
-        if self._ealive_list is not None:
-            for e in E.tolist():
-                self._ealive_list[e] = False
         self._sp_remove(E)
-        if self._adj is not None:
-            for a, b in zip(self.ea[E].tolist(), self.eb[E].tolist(), strict=True):
-                self._adj[a] = [x for x in self._adj[a] if x[0] != b]
-                self._adj[b] = [x for x in self._adj[b] if x[0] != a]
 
     def sparse(self, csr_matrix: Any) -> Any:
         """The live roadmap as a scipy CSR matrix of edge costs, (capacity, capacity) (both directions; removed
@@ -313,46 +281,15 @@ class Graph:
         if self.search_matrix is not None and E.size:
             self.search_matrix.remove(E)
 
-    def adjacency(self) -> list[list[tuple[int, float]]]:
-        """Per node, the (neighbour, cost) pairs of its live edges (kept up to date on removals)."""
-        if self._adj is None:
-            indptr, nb, eid = self.csr()
-            alive = self._ealive_list
-            assert alive is not None
-            cost = self.ecost_list()
-            self._adj = [[(nb[i], cost[eid[i]]) for i in range(indptr[u], indptr[u + 1]) if alive[eid[i]]]
-                         for u in range(self.n)]
-        return self._adj
-
-    def csr(self) -> tuple[list[int], list[int], list[int]]:
-        """(indptr, neighbour, edge id) lists over all edges (dead ones are skipped through ``ealive``)."""
-        if self._csr is None:
-            ne = self.ne
-            src = np.concatenate([self.ea[:ne], self.eb[:ne]])
-            dst = np.concatenate([self.eb[:ne], self.ea[:ne]])
-            eid = np.concatenate([np.arange(ne), np.arange(ne)])
-            order = np.argsort(src, kind="stable")
-            counts = np.bincount(src, minlength=self.n)
-            indptr = np.concatenate([[0], np.cumsum(counts)])
-            self._csr = (indptr.tolist(), dst[order].tolist(), eid[order].tolist())
-            self._ealive_list = self.ealive[:ne].tolist()
-        return self._csr
-
-    def ecost_list(self) -> list[float]:
-        """Edge costs as a Python list (for the search loop), cached until edges are added."""
-        if self._ecost_list is None:
-            self._ecost_list = self.ecost[: self.ne].tolist()
-        return self._ecost_list
-
 
 class SearchMatrix:
-    """The roadmap's CSR cost matrix for scipy's Dijkstra, kept across searches and queries.
+    """The roadmap's CSR cost matrix for the searches (scipy's Dijkstra, A*), kept across searches and queries.
 
     Each row has room for ``ROW_SLACK`` more entries than it had when the matrix was built, and there are
     ``SPARE_ROWS`` empty rows for new nodes. A new edge is written into a free slot of each of its two rows; a
     removed edge's two entries are set to ``inf``. Only a full row or too many new nodes rebuild the matrix (a
     rebuild sorts every entry: ~0.1-0.3 ms on an arm's roadmap, against a few us to fill slots). Rows are not
-    sorted by column (Dijkstra does not need it). A free slot points at node 0 with cost ``inf``: it is never
+    sorted by column (neither search needs it). A free slot points at node 0 with cost ``inf``: it is never
     relaxed.
     """
 

@@ -6,8 +6,8 @@ Both return a shortest path under the edge costs, the metric length ``|w * (q_b 
 goal, ``h(v) = |w * (q_t - q_v)|_2``: by the triangle inequality of a norm it never exceeds the cost of any roadmap
 path from v to t (each edge costs the norm of its own displacement), and it is consistent
 (``h(u) <= c(u, v) + h(v)``), so A* with a closed set returns an optimal path. Measured against each other on the
-compare bench's problems in ``docs/benchmarks/search.md``: Dijkstra settles every reachable node but runs compiled
-on a CSR matrix kept across searches; A* settles fewer nodes in a Python loop.
+compare bench's problems in ``docs/benchmarks/search.md``: both read the roadmap's CSR cost matrix kept across
+searches; Dijkstra settles every reachable node in compiled code, A* far fewer in a Python loop.
 """
 
 from __future__ import annotations
@@ -61,16 +61,19 @@ def dijkstra(g: Graph, s: int, t: int) -> SearchResult:
 
 def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None) -> SearchResult:
     """Shortest path s -> t by A* over the live roadmap, heuristic = metric distance to t (admissible and
-    consistent: see the module's docstring); it stops when t is settled. ``stop`` is polled every ``POLL_EVERY``
-    settled nodes."""
-    adj = g.adjacency()
-    H = g.metric(g.Q[: g.n], g.Q[t]).tolist()
-    inf = math.inf
-    best = [inf] * g.n
-    parent = [-1] * g.n
-    closed = bytearray(g.n)
+    consistent: see the module's docstring); it stops when t is settled. It reads the same kept CSR cost matrix as
+    ``dijkstra`` (removed edges and free slots cost ``inf`` and are never relaxed) and relaxes a settled node's
+    row in one numpy step. ``stop`` is polled every ``POLL_EVERY`` settled nodes."""
+    from scipy.sparse import csr_matrix
+
+    M = g.sparse(csr_matrix)
+    indptr, indices, data = M.indptr, M.indices, M.data
+    H = g.metric(g.Q[: g.n], g.Q[t])
+    best = np.full(g.n, math.inf)
+    parent = np.full(g.n, -1, dtype=np.int64)
+    closed = np.zeros(g.n, dtype=bool)
     best[s] = 0.0
-    heap = [(H[s], 0.0, s)]
+    heap = [(float(H[s]), 0.0, s)]
     pop, push = heapq.heappop, heapq.heappush
     expanded = 0
     while heap:
@@ -78,18 +81,22 @@ def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None) -> Search
         if closed[u]:
             continue
         if u == t:
-            return SearchResult(_walk_back(parent, s, t), np.asarray(best), expanded)
-        closed[u] = 1
+            return SearchResult(_walk_back(parent, s, t), best, expanded)
+        closed[u] = True
         expanded += 1
         if not expanded % POLL_EVERY and stop is not None and stop.eval():
-            return SearchResult(None, np.asarray(best), expanded, interrupted=True)
-        for v, c in adj[u]:
-            nv = gu + c
-            if nv < best[v] and not closed[v]:
-                best[v] = nv
-                parent[v] = u
-                push(heap, (nv + H[v], nv, v))
-    return SearchResult(None, np.asarray(best), expanded)
+            return SearchResult(None, best, expanded, interrupted=True)
+        lo, hi = indptr[u], indptr[u + 1]
+        cols = indices[lo:hi]
+        nv = gu + data[lo:hi]
+        better = (nv < best[cols]) & ~closed[cols]
+        if better.any():
+            cols, nv = cols[better], nv[better]
+            best[cols] = nv
+            parent[cols] = u
+            for c, d, h in zip(cols.tolist(), nv.tolist(), H[cols].tolist(), strict=True):
+                push(heap, (d + h, d, c))
+    return SearchResult(None, best, expanded)
 
 
 def path_cost(g: Graph, path: list[int]) -> float:

@@ -14,6 +14,7 @@ from servoplan.planners.api import plan
 from servoplan.planners.events import VALID, NullEvents
 from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
 from servoplan.planners.lazy_prm.engine import LazyPRMEngine
+from servoplan.planners.lazy_prm.graph import Graph
 from servoplan.planners.lazy_prm.search import astar, dijkstra
 from servoplan.planners.ompl_bridge import make_context, path_array
 from servoplan.planners.problem import PlanRequest
@@ -385,26 +386,39 @@ def test_weighted_heuristic_and_plain_variant_solve():
     assert res.status == "SUCCESS" and exact_ok(PlanarChecker(BOUNDS, WALLS), res.path)
 
 
-def test_adjacency_lists_follow_additions_then_removals():
-    """A*'s per-node (neighbour, cost) lists, built once, are kept equal to the live edges through later node and
-    edge additions and removals; A* and Dijkstra then agree on reachability."""
+def test_both_searches_follow_the_kept_matrix_through_additions_then_removals():
+    """The search matrix, built once, follows later node and edge additions and removals: A* and Dijkstra on it
+    find paths over live edges only, of the cost of a search on a graph rebuilt from scratch."""
+    from scipy.sparse import csr_matrix
+
     _, _, p, _ = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=40), seed=6)
     g = p.roadmap
     g.add_nodes(np.random.default_rng(6).uniform(0, 10, (40, 2)))
     p.engine.connect(np.arange(g.n))
-    g.adjacency()  # built before the additions below
+    g.sparse(csr_matrix)  # built before the additions below
     new = g.add_nodes(np.random.default_rng(7).uniform(0, 10, (5, 2)))
     p.engine.connect(new)
     g.remove_nodes([int(new[0]), 3])
     g.remove_edges(np.array([g.ne - 1, 0]))
-    ends = list(zip(g.ea[: g.ne].tolist(), g.eb[: g.ne].tolist(), strict=True))
-    expect = [sorted((b if a == u else a, float(g.ecost[e])) for e, (a, b) in enumerate(ends)
-                     if g.ealive[e] and u in (a, b)) for u in range(g.n)]
-    assert [sorted(row) for row in g.adjacency()] == expect
-    assert (astar(g, 0, int(new[1])).path is None) == (dijkstra(g, 0, int(new[1])).path is None)
+    fresh = Graph(2, g.w)
+    fresh.add_nodes(g.Q[: g.n])
+    live = np.nonzero(g.ealive[: g.ne])[0]
+    fresh.add_edges(g.ea[live], g.eb[live])
+    found = 0
+    for t in range(1, g.n, 7):
+        a, d, r = astar(g, 0, t), dijkstra(g, 0, t), dijkstra(fresh, 0, t)
+        assert (a.path is None) == (d.path is None) == (r.path is None)
+        if r.path is not None:
+            found += 1
+            for path in (a.path, d.path):
+                assert all(g.edge_id(u, v) >= 0 for u, v in zip(path[:-1], path[1:], strict=True))
+            assert d.dist[t] == pytest.approx(r.dist[t]) and a.dist[t] == pytest.approx(r.dist[t])
+    assert found >= 3
 
 
 def test_removing_nodes_in_one_call_equals_removing_them_one_by_one():
+    from scipy.sparse import csr_matrix
+
     X = np.random.default_rng(5).uniform(0, 10, (80, 2))
     graphs = []
     for batch in (True, False):
@@ -412,7 +426,7 @@ def test_removing_nodes_in_one_call_equals_removing_them_one_by_one():
         g = p.roadmap
         g.add_nodes(X)
         p.engine.connect(np.arange(g.n))
-        g.adjacency()  # the search structures are kept up to date on removal, not rebuilt
+        g.sparse(csr_matrix)  # the search matrix is kept up to date on removal, not rebuilt
         V = [3, 17, 40, 41]
         dropped = g.remove_nodes(V) if batch else sum(g.remove_node(v) for v in V)
         graphs.append((g, dropped))
@@ -421,8 +435,8 @@ def test_removing_nodes_in_one_call_equals_removing_them_one_by_one():
     for name in ("alive", "node_state"):
         assert np.array_equal(getattr(a, name)[: a.n], getattr(b, name)[: b.n])
     assert np.array_equal(a.ealive[: a.ne], b.ealive[: b.ne])
-    assert a.adjacency() == b.adjacency()
-    assert all(not any(v in (3, 17, 40, 41) for v, _ in row) for row in a.adjacency())
+    assert np.array_equal(dijkstra(a, 0, 1).dist, dijkstra(b, 0, 1).dist)
+    assert not np.isfinite(dijkstra(a, 0, 1).dist[[3, 17, 40, 41]]).any()
 
 
 def test_pull_moves_a_node_towards_its_neighbours_midpoint_only_when_that_pays_and_stays_free():

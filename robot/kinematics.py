@@ -297,6 +297,66 @@ def _into_limits(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, revolute: 
     return np.clip(q, lower, upper)
 
 
+class _DampedLeastSquares:
+    """One IK problem's fixed parts (model data, limits, target) and its descent from a seed (see ``ik``)."""
+
+    def __init__(self, robot: RobotModel, fid: int, target: np.ndarray, opts: IKOptions) -> None:
+        self.model = robot.model
+        self.data = self.model.createData()
+        self.fid = fid
+        self.opts = opts
+        self.lower, self.upper = robot.lower, robot.upper
+        finite = np.isfinite(self.lower) & np.isfinite(self.upper)
+        #: where restarts are drawn (unbounded joints over one turn)
+        self.lo_s = np.where(finite, self.lower, -math.pi)
+        self.hi_s = np.where(finite, self.upper, math.pi)
+        self.revolute = _revolute_mask(robot)
+        self.oMd = _se3(target)
+        self.eye6 = np.eye(6)
+
+    def error(self, q: np.ndarray) -> tuple[pin.SE3, np.ndarray]:
+        """The frame's pose error at ``q``: ``iMd = T(q)^-1 T_target`` and ``e = log6(iMd)`` (local frame)."""
+        pin.forwardKinematics(self.model, self.data, q)
+        oMf = pin.updateFramePlacement(self.model, self.data, self.fid)
+        iMd = oMf.actInv(self.oMd)
+        return iMd, pin.log6(iMd).vector
+
+    def step(self, q: np.ndarray, iMd: pin.SE3, err: np.ndarray) -> np.ndarray:
+        """One damped least-squares step scaled to ``step_limit`` (max-norm), projected into the limits."""
+        opts = self.opts
+        J = pin.computeFrameJacobian(self.model, self.data, q, self.fid, pin.ReferenceFrame.LOCAL)
+        Je = -pin.Jlog6(iMd.inverse()) @ J
+        dq = -Je.T @ np.linalg.solve(Je @ Je.T + opts.damping * self.eye6, err)
+        peak = float(np.max(np.abs(dq)))
+        if peak > opts.step_limit:
+            dq *= opts.step_limit / peak
+        return _into_limits(q + dq, self.lower, self.upper, self.revolute)
+
+    def descend(self, q: np.ndarray) -> tuple[np.ndarray, float, int]:
+        """Iterate from ``q`` until converged (``tolerance``), stalled (``stall_iterations`` without a 1 % gain)
+        or ``max_iterations``; returns the last iterate, its error norm and the steps taken."""
+        opts = self.opts
+        stall_ref = math.inf
+        stall_count = 0
+        err_norm = math.inf
+        steps = 0
+        for _ in range(opts.max_iterations):
+            iMd, err = self.error(q)
+            err_norm = float(np.linalg.norm(err))
+            if err_norm < opts.tolerance:
+                break
+            steps += 1
+            if err_norm < 0.99 * stall_ref:
+                stall_ref = err_norm
+                stall_count = 0
+            else:
+                stall_count += 1
+                if stall_count >= opts.stall_iterations:
+                    break
+            q = self.step(q, iMd, err)
+        return q, err_norm, steps
+
+
 def ik(
     robot: RobotModel,
     target_T: Any,
@@ -335,22 +395,10 @@ def ik(
     t_start = time.perf_counter()
     opts = options if options is not None else IKOptions()
     target = _as_transform(target_T, "target_T")
-    fid = _frame(robot, frame)
+    solver = _DampedLeastSquares(robot, _frame(robot, frame), target, opts)
     rng = rng if rng is not None else np.random.default_rng(0)
-    model = robot.model
-    data = model.createData()
     lower, upper = robot.lower, robot.upper
-    finite = np.isfinite(lower) & np.isfinite(upper)
-    lo_s = np.where(finite, lower, -math.pi)
-    hi_s = np.where(finite, upper, math.pi)
-    revolute = _revolute_mask(robot)
-    oMd = _se3(target)
-    eye6 = np.eye(6)
-
-    if q0 is None:
-        q_init = np.clip(np.zeros(robot.nq), lower, upper)
-    else:
-        q_init = np.clip(as_vector(q0, robot.nq, "q0"), lower, upper)
+    q_init = np.clip(np.zeros(robot.nq) if q0 is None else as_vector(q0, robot.nq, "q0"), lower, upper)
 
     total_iters = 0
     rejected = 0
@@ -361,33 +409,9 @@ def ik(
     for attempt in range(opts.restarts + 1):  # noqa: B007 - attempt is read after the loop
         if opts.time_limit is not None and attempt > 0 and time.perf_counter() - t_start > opts.time_limit:
             break
-        q = q_init.copy() if attempt == 0 else rng.uniform(lo_s, hi_s)
-        stall_ref = math.inf
-        stall_count = 0
-        err_norm = math.inf
-        for _ in range(opts.max_iterations):
-            pin.forwardKinematics(model, data, q)
-            oMf = pin.updateFramePlacement(model, data, fid)
-            iMd = oMf.actInv(oMd)
-            err = pin.log6(iMd).vector
-            err_norm = float(np.linalg.norm(err))
-            if err_norm < opts.tolerance:
-                break
-            total_iters += 1
-            if err_norm < 0.99 * stall_ref:
-                stall_ref = err_norm
-                stall_count = 0
-            else:
-                stall_count += 1
-                if stall_count >= opts.stall_iterations:
-                    break
-            J = pin.computeFrameJacobian(model, data, q, fid, pin.ReferenceFrame.LOCAL)
-            Je = -pin.Jlog6(iMd.inverse()) @ J
-            dq = -Je.T @ np.linalg.solve(Je @ Je.T + opts.damping * eye6, err)
-            peak = float(np.max(np.abs(dq)))
-            if peak > opts.step_limit:
-                dq *= opts.step_limit / peak
-            q = _into_limits(q + dq, lower, upper, revolute)
+        q = q_init.copy() if attempt == 0 else rng.uniform(solver.lo_s, solver.hi_s)
+        q, err_norm, steps = solver.descend(q)
+        total_iters += steps
         last_q = q
         if err_norm < opts.tolerance:
             if is_valid is not None and not bool(is_valid(q.copy())):
@@ -399,8 +423,7 @@ def ik(
     # never hand back a configuration that is_valid rejected: without an accepted one, return the seed
     q_out = best_q if best_q is not None else (last_q if is_valid is None else q_init)
     if best_q is None:
-        pin.forwardKinematics(model, data, q_out)
-        best_err = float(np.linalg.norm(pin.log6(pin.updateFramePlacement(model, data, fid).actInv(oMd)).vector))
+        best_err = float(np.linalg.norm(solver.error(q_out)[1]))
     return IKResult(False, q_out.copy(), best_err, total_iters, attempt, rejected, time.perf_counter() - t_start)
 
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 
@@ -63,30 +62,57 @@ def corner_depths(G: np.ndarray, m_star: np.ndarray, Z_star: np.ndarray) -> np.n
     return Zs * w
 
 
+def _unit_middle(G: np.ndarray, m_star: np.ndarray | None) -> np.ndarray:
+    """G scaled to a unit middle singular value, signed so that the reference points keep a positive depth
+    ((G m*)_3 > 0 summed over them; without points: det(G) > 0, the camera on the plane's side it started on)."""
+    Gn = G / np.linalg.svd(G, compute_uv=False)[1]
+    if m_star is not None:
+        w = (np.hstack([m_star, np.ones((len(m_star), 1))]) @ Gn.T)[:, 2]
+        return Gn if np.sum(w) >= 0 else -Gn
+    return Gn if np.linalg.det(Gn) >= 0 else -Gn
+
+
 def decompose(G: np.ndarray, m_star: np.ndarray | None = None) -> list[HomographySolution]:
     """All (R, t/d*, n) solutions of a Euclidean homography (normalised coordinates, identity intrinsics).
 
-    With ``m_star`` (N, 2), only the solutions that keep those reference points in front of the plane are
-    kept (OpenCV's visibility filter). The plane normal ``n`` here points from the camera towards the plane.
+    The analytical decomposition of Ma, Soatto, Kosecka and Sastry (*An Invitation to 3-D Vision*, algorithm 5.2),
+    on G scaled to a unit middle singular value (any scale and sign in): with ``GᵀG = V diag(σ₁², 1, σ₃²) Vᵀ``,
+    the two unit vectors ``u± = (√(1 - σ₃²) v₁ ± √(σ₁² - 1) v₃) / √(σ₁² - σ₃²)`` whose length G preserves give
+    ``R = [G v₂, G u, G v₂ × G u] [v₂, u, v₂ × u]ᵀ``, ``n = v₂ × u``, ``t/d* = (G - R) n``, and each with ``-n``,
+    ``-t``: four solutions. (OpenCV's ``decomposeHomographyMat`` returns NaN when rounding makes one of its minors
+    slightly negative, e.g. for a translation along x with a roll about x.) Without translation (σ₁ = σ₃) the
+    normal is unobservable: one solution, R = Ĝ, t = 0, n = (0, 0, 1).
+
+    With ``m_star`` (N, 2), only the solutions that keep those reference points in front of the plane
+    (``n · m* > 0`` for each: positive depth) are kept, as OpenCV's visibility filter does. The plane normal
+    ``n`` points from the camera towards the plane.
     """
     G = _check("G", G, (3, 3))
-    _, Rs, ts, ns = cv2.decomposeHomographyMat(G, np.eye(3))
-    idx = list(range(len(Rs)))
-    if m_star is not None:
-        m = np.asarray(m_star, dtype=float).reshape(-1, 2)
-        pts = np.hstack([m, np.ones((len(m), 1))])
-        # OpenCV's filter works on pixel points through the same camera matrix (identity here)
-        before = pts[:, :2].reshape(-1, 1, 2).astype(np.float32)
-        after = pts @ G.T
-        after = (after[:, :2] / after[:, 2:3]).reshape(-1, 1, 2).astype(np.float32)
-        kept = cv2.filterHomographyDecompByVisibleRefpoints(Rs, ns, before, after)
-        idx = [] if kept is None else [int(i) for i in np.asarray(kept).ravel()]
-    sols = []
-    for i in idx:
-        n = np.asarray(ns[i], float).ravel()
-        t = np.asarray(ts[i], float).ravel()
-        sols.append(HomographySolution(np.asarray(Rs[i], float), t, n))
-    return sols
+    m = None if m_star is None else np.asarray(m_star, dtype=float).reshape(-1, 2)
+    Gn = _unit_middle(G, m)
+    _, s, Vt = np.linalg.svd(Gn.T @ Gn)  # eigenvalues s1 >= s2 = 1 >= s3 of GᵀG
+    V = Vt.T
+    if V[:, 0] @ np.cross(V[:, 1], V[:, 2]) < 0:
+        V[:, 2] = -V[:, 2]
+    s1, s3 = float(s[0]), float(s[2])
+    if s1 - s3 < 1e-12:
+        U, _, Wt = np.linalg.svd(Gn)
+        R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Wt)]) @ Wt
+        sols = [HomographySolution(R, np.zeros(3), np.array([0.0, 0.0, 1.0]))]
+    else:
+        v1, v2, v3 = V[:, 0], V[:, 1], V[:, 2]
+        a, b, c = np.sqrt(max(1.0 - s3, 0.0)), np.sqrt(max(s1 - 1.0, 0.0)), np.sqrt(s1 - s3)
+        sols = []
+        for u in ((a * v1 + b * v3) / c, (a * v1 - b * v3) / c):
+            Gv, Gu = Gn @ v2, Gn @ u
+            R = np.column_stack([Gv, Gu, np.cross(Gv, Gu)]) @ np.column_stack([v2, u, np.cross(v2, u)]).T
+            n = np.cross(v2, u)
+            t = (Gn - R) @ n
+            sols += [HomographySolution(R, t, n), HomographySolution(R.copy(), -t, -n)]
+    if m is None:
+        return sols
+    mh = np.hstack([m, np.ones((len(m), 1))])
+    return [sol for sol in sols if np.all(mh @ sol.n > 0)]
 
 
 def physical_solution(solutions: list[HomographySolution], n_expected: np.ndarray) -> HomographySolution | None:

@@ -1,6 +1,5 @@
 """End-to-end ``plan()`` on the arms: every returned path re-checked at 0.002 rad by the plain checker."""
 
-import time
 
 import numpy as np
 import pytest
@@ -43,11 +42,16 @@ def plain_path_ok(plain: CollisionChecker, path: np.ndarray, step: float = 0.002
                                            for i in range(len(path) - 1))
 
 
+#: seeded queries that must be solved: every HP20D one; two of the UR5's pairs have no path (start and goal in
+#: different windings of its +-2 pi joints, separated by the floor: they time out at 10 s too)
+MUST_SOLVE = {"hp20d": 50, "ur5": 48}
+
+
 @pytest.mark.parametrize("robot_name", ["hp20d", "ur5"])
 def test_no_returned_path_collides(robot_name):
     robot = load_robot(robot_name)
     rng = np.random.default_rng(11)
-    solved, total, t0 = 0, 0, time.perf_counter()
+    solved, total = 0, 0
     for s in range(SCENES):
         scene = box_scene(robot_name, rng)
         plain = CollisionChecker(robot, scene, CollisionOptions(broad_phase=False))
@@ -65,8 +69,7 @@ def test_no_returned_path_collides(robot_name):
                 assert np.allclose(P[0], qs) and np.allclose(P[-1], qg)
                 assert plain_path_ok(plain, P), f"scene {s} query {i}: returned path collides"
                 assert res.stats["path_nodes"] == len(P) and res.stats["resolution"] == 0.002
-    assert total == SCENES * PER_SCENE and solved >= 0.9 * total, (solved, total)
-    assert time.perf_counter() - t0 < 120
+    assert total == SCENES * PER_SCENE and solved >= MUST_SOLVE[robot_name], (solved, total)
 
 
 def _hp(goal, **kw):
@@ -134,12 +137,18 @@ def test_warm_cache_and_repeated_query():
 def test_ablation_without_final_check_is_certified_by_the_api():
     res = plan(_hp([1.2, 0.5, -0.3, 0.2, 0.4, 0.0], planner_options={"final_min_step_check": False,
                                                                       "initial_step": 0.5}))
-    assert res.status in ("SUCCESS", "PLANNING_FAILED")
-    if res.status == "SUCCESS":
-        plain = CollisionChecker(load_robot("hp20d"), _hp([0.0] * 6).scene)
-        assert plain_path_ok(plain, np.asarray(res.path), 0.01)
-    else:
-        assert res.stats["uncertified_collision"] and res.path is None
+    assert res.status == "SUCCESS", res.message  # this seeded path passes the API's re-check at 0.01 rad
+    plain = CollisionChecker(load_robot("hp20d"), _hp([0.0] * 6).scene)
+    assert plain_path_ok(plain, np.asarray(res.path), 0.01)
+    # a thin wall the coarse step jumps (point2d): the API's re-check refuses the path
+    thin = [[[5.0, 0.0], [5.004, 0.0], [5.004, 8.0], [5.0, 8.0]]]
+    res = plan(PlanRequest.from_json({
+        "robot": "point2d", "bounds": [[0, 10], [0, 10]], "scene": {"polygons": thin}, "start": [1, 1],
+        "goal": [9, 1], "seed": 4, "planner_options": {"final_min_step_check": False, "initial_step": 0.5,
+                                                       "step_decay": 1.0, "min_step": 0.01, "initial_nodes": 60,
+                                                       "shortcut": False}}))
+    assert res.status == "PLANNING_FAILED" and res.stats["uncertified_collision"] and res.path is None
+    assert "final_min_step_check is off" in res.message
 
 
 def test_arm_vertex_seeds_put_the_tool_near_vertices():

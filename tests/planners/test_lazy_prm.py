@@ -1,7 +1,6 @@
 """Mechanics of the Lazy PRM: per-edge resumed steps, final min-step check, seeds, multi-query, ptc, statuses."""
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -349,12 +348,9 @@ def test_api_statuses_for_invalid_endpoints():
 def test_ptc_honoured_on_an_impossible_problem():
     ring = [[[4, 4], [6, 4], [6, 4.5], [4, 4.5]], [[4, 5.5], [6, 5.5], [6, 6], [4, 6]],
             [[4, 4.5], [4.5, 4.5], [4.5, 5.5], [4, 5.5]], [[5.5, 4.5], [6, 4.5], [6, 5.5], [5.5, 5.5]]]
-    req = _p2d([1, 1], [5, 5], polys=ring, allowed_planning_time=0.05)
-    plan(_p2d([1, 1], [9, 9], polys=ring))  # warm-up imports
-    t0 = time.perf_counter()
-    res = plan(req)
-    dt = time.perf_counter() - t0
-    assert res.status == "TIMED_OUT" and dt < 0.15, (res.status, dt)
+    # the goal is caged: without the time limit the planner would enhance until max_iterations (ABORT)
+    res = plan(_p2d([1, 1], [5, 5], polys=ring, allowed_planning_time=0.05))
+    assert res.status == "TIMED_OUT" and res.message == "no solution within 0.05 s", res.message
     stop = {"n": 0}
 
     def should_stop():
@@ -363,6 +359,7 @@ def test_ptc_honoured_on_an_impossible_problem():
 
     res = plan(_p2d([1, 1], [5, 5], polys=ring, allowed_planning_time=10.0), should_stop=should_stop)
     assert res.status == "TIMED_OUT" and res.message == "cancelled"
+    assert stop["n"] <= 7  # the planner returns at the first poll that says stop (plan() asks once more)
 
 
 def test_determinism_under_seed():

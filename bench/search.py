@@ -8,8 +8,14 @@ under the same edge costs, so the runs see the same candidates unless costs tie;
 returned path and the check count were identical.
 
 Per run: the searches made, the nodes they settled (Dijkstra settles every node reachable from the start; A* stops
-when the goal is settled), the time spent searching (``stats_s.search``) and the whole query's time. Outputs under
-``--out``: ``search.csv`` (one row per problem and search) and ``search.md``.
+when the goal is settled), the time spent searching (``stats_s.search``) and the whole query's time.
+
+Paired searches (``_paired``): one more cold query per problem in which every search the planner makes is run by
+both algorithms on the same roadmap state (the search matrix synced first, so neither pays for it), alternating
+which goes first; the planner continues with Dijkstra's answer. This compares the searches alone, search by search.
+
+Outputs under ``--out``: ``search.csv`` (one row per problem and search), ``search_paired.csv`` (one row per paired
+search) and ``search.md``.
 """
 
 from __future__ import annotations
@@ -69,6 +75,45 @@ def _one(problem: C.BenchProblem, search: str, seed: int, time_limit: float) -> 
     }
 
 
+def _paired(problem: C.BenchProblem, seed: int, time_limit: float) -> list[dict[str, Any]]:
+    """Every search of one cold query run by both algorithms on the same roadmap state (see the module docstring)."""
+    from scipy.sparse import csr_matrix
+
+    from servoplan.planners.api import plan
+    from servoplan.planners.lazy_prm.engine import LazyPRMEngine
+    from servoplan.planners.lazy_prm.search import astar, dijkstra, path_cost
+    from servoplan.planners.problem import PlanRequest
+
+    out: list[dict[str, Any]] = []
+    original = LazyPRMEngine.search
+
+    def both(self: LazyPRMEngine, s: int, t: int, ptc: Any) -> tuple[list[int] | None, bool]:
+        g = self.roadmap
+        g.sparse(csr_matrix)  # sync the kept matrix outside the timings
+        timed = {}
+        for name in (("dijkstra", "astar") if len(out) % 2 == 0 else ("astar", "dijkstra")):
+            fn = dijkstra if name == "dijkstra" else astar
+            t0 = time.perf_counter()
+            res = fn(g, s, t)
+            timed[name] = (time.perf_counter() - t0, res)
+        (td, d), (ta, a) = timed["dijkstra"], timed["astar"]
+        out.append({"robot": problem.robot, "family": problem.family, "problem": problem.name, "search": len(out),
+                    "roadmap_nodes": g.n, "dijkstra_us": 1e6 * td, "astar_us": 1e6 * ta,
+                    "dijkstra_settled": d.expanded, "astar_settled": a.expanded,
+                    "equal_cost": (d.path is None) == (a.path is None) and (
+                        d.path is None or abs(path_cost(g, d.path) - path_cost(g, a.path)) <= 1e-9 * max(
+                            1.0, path_cost(g, d.path)))})
+        self.last_dist = d.dist
+        return d.path, False
+
+    LazyPRMEngine.search = both  # type: ignore[method-assign]
+    try:
+        plan(PlanRequest.from_json(problem.request("lazyprm", time_limit, seed)))
+    finally:
+        LazyPRMEngine.search = original  # type: ignore[method-assign]
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the bench and write ``search.csv`` and ``search.md``."""
     C.quiet_ompl()
@@ -80,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
     speed = [C.machine_speed()]
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
+    paired: list[dict[str, Any]] = []
     with C.progress(len(problems), "search") as advance:
         for i, prob in enumerate(problems):
             order = SEARCHES if i % 2 == 0 else SEARCHES[::-1]
@@ -105,16 +151,18 @@ def run(args: argparse.Namespace) -> int:
                     "path_length": rs[0]["length"], "same_path": same_path,
                     "same_checks": first["dijkstra"]["checks"] == first["astar"]["checks"],
                 })
+            paired += _paired(prob, i, args.time)
             advance()
     speed.append(C.machine_speed())
     elapsed = time.perf_counter() - t0
     C.write_csv(out / "search.csv", rows)
-    C.write_text(out / "search.md", _markdown(rows, robots, args, repeats, speed, elapsed))
+    C.write_csv(out / "search_paired.csv", paired)
+    C.write_text(out / "search.md", _markdown(rows, paired, robots, args, repeats, speed, elapsed))
     return 0
 
 
-def _markdown(rows: list[dict[str, Any]], robots: list[str], args: argparse.Namespace, repeats: int,
-              speed: list[float], elapsed: float) -> str:
+def _markdown(rows: list[dict[str, Any]], paired: list[dict[str, Any]], robots: list[str], args: argparse.Namespace,
+              repeats: int, speed: list[float], elapsed: float) -> str:
     headers = ["robot", "search", "runs", "success", "median searches / query", "median settled / search",
                "median search time / search (us)", "median search time / query (ms)", "median query time (ms)"]
     body = []
@@ -162,6 +210,18 @@ def _markdown(rows: list[dict[str, Any]], robots: list[str], args: argparse.Name
         "",
         C.markdown_table(["robot", "search time", "query time", "settled / search", "same path", "same checks"],
                          ratios),
+        "",
+        "Paired: every search of one more cold query per problem run by both on the same roadmap state (medians over "
+        "the searches; the planner continues with Dijkstra's answer):",
+        "",
+        C.markdown_table(["robot", "searches", "Dijkstra (us)", "A* (us)", "A* / Dijkstra", "Dijkstra settled",
+                          "A* settled", "equal cost"], [
+            [robot, len(ps), statistics.median(p["dijkstra_us"] for p in ps),
+             statistics.median(p["astar_us"] for p in ps),
+             statistics.median(p["astar_us"] / p["dijkstra_us"] for p in ps),
+             statistics.median(p["dijkstra_settled"] for p in ps), statistics.median(p["astar_settled"] for p in ps),
+             f"{sum(p['equal_cost'] for p in ps)} / {len(ps)}"]
+            for robot in robots if (ps := [p for p in paired if p["robot"] == robot])]),
         "",
     ]
     return "\n".join(lines)

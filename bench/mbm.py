@@ -72,15 +72,15 @@ NOTES = """\
 `servoplan.robot.checking.mesh.FastCollisionChecker` subclasses `CollisionChecker` (same geometry model, pairs,
 limits, static base test, API) and changes only how a verdict is reached:
 
-- **Exact test** (`FastOptions(pipeline="hull")`, the default): stages of one C++ call each, each stopping at
+- **Exact test**: stages of one C++ call each, each stopping at
   its first collision: *hull proofs* (every mesh replaced by the convex hull of its vertices, every pair with a
   1e-4 m margin: no hull pair that close proves every mesh pair apart; ~93 % of the UR5's free MBM
   configurations, ~99 % of the Panda's), *exact obstacle pairs* on OBB-tree copies of the meshes (same
   triangles, ~2x cheaper than Pinocchio's OBBRSS trees against primitives), *hull self pairs*, then *exact self
   pairs* on the original meshes; the order adapts to the recent share of free verdicts, and every order covers
   every live pair. Profiling showed FK and placements cost < 1 us; the narrow phase of mesh pairs near contact
-  (base/upper arm, the gripper meshes of 40k triangles) was the whole cost. `pipeline="manager"` (the previous
-  single broad-phase manager) is kept and measured. Pairs whose bodies share a parent joint are decided once.
+  (base/upper arm, the gripper meshes of 40k triangles) was the whole cost. Pairs whose bodies share a parent
+  joint are decided once.
   Motion checks walk the reference's grid (`n = ceil(max|q1 - q0| / step)`) from q0 (`first_collision`, hence
   the same first colliding point) or in bisection order (`check_motion`). Every verdict is the plain checker's:
   0 disagreements above and in `tests/robot/checking/test_mesh.py` (>= 20 000 MBM configurations + motions,
@@ -389,7 +389,7 @@ def checker_bench(mbm: Path, robots: list[str], scenarios: list[str], n_configs:
                 fast = FastCollisionChecker(robot, scene, proxies=proxies)
                 t_build += time.perf_counter() - tb
                 proxies = fast.proxies
-                manager = f"{fast.fast_pipeline}/{fast.fast_manager}"
+                manager = fast.fast_manager
                 skip = FastCollisionChecker(robot, scene, fast=FastOptions(skip_steps=True), proxies=proxies)
                 Q = micro_configurations(robot, data, rng, per_scene)
                 ref, t = _timed(lambda Q=Q, c=plain: np.array([c.is_valid(q) for q in Q]))
@@ -559,7 +559,7 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
                   "Configurations from one MBM problem per scenario (starts, goals, 40 % uniform, 45 % near the "
                   "goal, 15 % near the start). *plain* = `CollisionChecker(broad_phase=False)` (all pairs: the "
                   "reference and the baseline), *default* = `CollisionChecker()` (its SSaP broad phase), *fast* = "
-                  "`FastCollisionChecker.is_valid` (hull proofs + exact stages; column *pipeline* = pipeline/manager), "
+                  "`FastCollisionChecker.is_valid` (hull proofs + exact stages; column *pipeline* = its manager), "
                   "*fast batch* = "
                   "`is_valid_batch`, *proxies* = `is_valid_batch_proxies` (NumPy sphere proxies + exact pairs "
                   "where they touch). Times are process CPU time (`time.process_time`, robust to the other jobs on "

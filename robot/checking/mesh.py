@@ -3,7 +3,7 @@
 Same public API and the same answers as ``CollisionChecker`` (it subclasses it and reuses its geometry model,
 pairs, limits and static base test); only *how* a verdict is reached differs.
 
-Exact test (default: ``FastOptions(pipeline="hull")``): stages of one C++ call each (FK, placements, broad
+Exact test: stages of one C++ call each (FK, placements, broad
 phase and narrow phase inside Pinocchio), each stopping at its first collision
     * **Hull certificates**: a second geometry model in which every mesh is replaced by the convex hull of its
       vertices (``hull_geometry_model``; primitives kept), every pair with security margin
@@ -17,8 +17,6 @@ phase and narrow phase inside Pinocchio), each stopping at its first collision
     Order: ``exact_obs`` -> (``hull_self`` free => free) -> ``exact_self``; while the moving average of free
     verdicts exceeds ``HULL_FIRST`` (motion walks) ``hull_all`` runs first and usually answers alone. Every
     order covers every live pair, so the verdict is the mesh checker's whatever the order.
-    ``pipeline="manager"`` is the previous path (one broad-phase manager over every pair, ``manager="auto"`` =
-    the fastest of ``AUTO_MANAGERS`` on ``PROBES`` seeded configurations); ``pipeline="auto"`` measures both.
     Pairs whose two bodies share a parent joint never change and are decided once at construction. Motion
     checks walk the reference's grid from q0 (``first_collision``) or in bisection order (``check_motion``).
 
@@ -93,16 +91,9 @@ def _bisection(n: int) -> list[int]:
     return order
 
 
-#: managers tried by ``FastOptions(manager="auto")``
-AUTO_MANAGERS = ("naive", "ssap", "dynamic_aabb")
 #: managers ``FastOptions.manager`` accepts: every one of ``collision.MANAGERS`` except ``sap``, whose coal
 #: implementation (coal 3.0.3) misses real contacts (5 of 4200 MBM configurations, up to 7 mm deep)
 FAST_MANAGERS = tuple(m for m in MANAGERS if m != "sap")
-#: exact tests of ``FastOptions(pipeline=...)``: ``hull`` (convex-hull certificate, then exact groups), ``manager``
-#: (one broad-phase manager over every pair), ``auto`` (the faster of the two, measured at construction)
-PIPELINES = ("auto", "hull", "manager")
-#: probe configurations timed per candidate at construction (``auto`` pipeline / manager)
-PROBES = 64
 #: the hull pipeline runs its all-pairs hull certificate first while the moving average of free verdicts is
 #: above this (measured break-even on MBM: ~0.8 for both robots); ``HULL_RATE`` = that average's weight per call
 HULL_FIRST = 0.8
@@ -123,8 +114,8 @@ class FastOptions:
         docstring). Default ``False``: measured slower than the C++ walk on MBM on this machine (NumPy overhead
         per batch exceeds what the balls save near the shelves); the verdicts are identical either way.
     manager : str
-        Pinocchio broad-phase manager of the exact test's stages: ``auto`` (see ``pipeline``) or one name of
-        ``FAST_MANAGERS``.
+        Pinocchio broad-phase manager of the exact test's stages: ``auto`` (``naive``, measured fastest for these
+        stages on MBM) or one name of ``FAST_MANAGERS``.
     batch : int
         Largest batch pushed through the proxy pipeline at once (1..65536, default 32; larger batches
         spill the fine-level temporaries out of the CPU caches).
@@ -135,14 +126,6 @@ class FastOptions:
         ``min(step, motion_step)`` whatever step the caller asks for (e.g. the API's 0.01 rad smoothing checks
         become 0.005 rad checks). ``None`` (default) keeps the reference's grid for the requested step, hence
         identical ``first_invalid``.
-    pipeline : str
-        The exact single-configuration test (see ``PIPELINES`` and the module docstring): ``hull`` = hull
-        certificates (hulls apart by more than ``margin`` prove the meshes apart) plus exact mesh tests in pair
-        groups; ``manager`` = one Pinocchio broad-phase manager over every pair; ``auto`` = the faster of the two
-        on ``PROBES`` seeded configurations (CPU time). Default ``hull``: on MBM it measured ~2x (UR5) and
-        ~1.3x (Panda) faster than ``manager`` per configuration, while seeded uniform probes (mostly deep
-        collisions) can favour ``manager``. With ``manager="auto"`` the hull pipeline uses the ``naive`` manager
-        (measured fastest for it on MBM), the manager pipeline the fastest of ``AUTO_MANAGERS`` on the probes.
     obb : bool
         Run the hull pipeline's robot-obstacle exact stage on OBB-tree copies of the meshes (``obb_mesh``: same
         triangles; default ``True``, measured faster); ``False`` = the OBBRSS trees of the geometry model.
@@ -154,7 +137,6 @@ class FastOptions:
     batch: int = 32
     proxy: ProxyOptions = field(default_factory=ProxyOptions)
     motion_step: float | None = None
-    pipeline: str = "hull"
     obb: bool = True
 
     def __post_init__(self) -> None:
@@ -171,8 +153,6 @@ class FastOptions:
         if self.motion_step is not None and not (isinstance(self.motion_step, int | float)
                                                  and math.isfinite(self.motion_step) and self.motion_step > 0):
             raise InvalidRequest("must be a positive number or null", field="fast.motion_step")
-        if self.pipeline not in PIPELINES:
-            raise InvalidRequest(f"must be one of {', '.join(PIPELINES)}", field="fast.pipeline")
         if not isinstance(self.obb, bool):
             raise InvalidRequest("must be true or false", field="fast.obb")
 
@@ -460,16 +440,9 @@ class FastCollisionChecker(CollisionChecker):
                 req.enable_cached_gjk_guess = cached
                 req.gjk_initial_guess = guess
 
-    def _manager_test(self, manager: str) -> tuple[Any, tuple[Any, ...]]:
-        """The plain exact test: one broad-phase manager over every pair of the checker's geometry model."""
-        data = self._model.createData()
-        gdata = self._gmodel.createData()
-        self._match_requests(gdata)
-        mgr = getattr(pin, MANAGERS[manager])(self._model, self._gmodel, gdata)
-        return functools.partial(pin.computeCollisions, self._model, data, mgr), (data, gdata, mgr)
-
     def _hull_test(self, manager: str) -> tuple[Any, tuple[Any, ...]]:
-        """The hull pipeline ``cc(q, stop) -> bool`` (same verdicts as ``_manager_test``) and its keep-alive parts.
+        """The exact test ``cc(q, stop) -> bool`` (the verdicts of one broad-phase manager over every pair of the
+        checker's geometry model) and its keep-alive parts.
 
         Stages (each one Pinocchio call, stopping at its first collision):
         ``hull_all`` every live pair on the hull model with security margin ``FastOptions.margin`` (no pair
@@ -545,39 +518,13 @@ class FastCollisionChecker(CollisionChecker):
         """The checker's geometry model with every mesh replaced by its convex hull (same indices and pairs)."""
         return hull_geometry_model(self._gmodel)
 
-    def _probe_configurations(self, cc: Any) -> np.ndarray:
-        """``PROBES`` seeded configurations, half free and half colliding where possible (as planners see them:
-        uniform samples of a cluttered scene are mostly in collision, roadmaps and paths mostly free)."""
-        Q = self.robot.random_configurations(np.random.default_rng(0), 8 * PROBES)
-        hit = np.array([bool(cc(q, True)) for q in Q], dtype=bool)
-        free, coll = Q[~hit][: PROBES // 2], Q[hit]
-        return np.vstack([free, coll[: PROBES - free.shape[0]]])
-
     def _pick_manager(self) -> str:
-        """Install the exact test ``self._cc`` (pipeline and broad-phase manager: the fastest, for ``auto``)."""
-        names = AUTO_MANAGERS if self.fast.manager == "auto" else (self.fast.manager,)
-        kinds = ("hull", "manager") if self.fast.pipeline == "auto" else (self.fast.pipeline,)
-        candidates = [(k, n) for k in kinds for n in names if k == "manager" or len(names) == 1 or n == "naive"]
-        probe = None
-        built = [self._hull_test(name) if kind == "hull" else self._manager_test(name) for kind, name in candidates]
-        if len(candidates) > 1:
-            probe = self._probe_configurations(built[-1][0])
-        best: tuple[float, str, str, Any] | None = None
-        for (kind, name), (cc, keep) in zip(candidates, built, strict=True):
-            cost = 0.0
-            if probe is not None:
-                cc(probe[0], True)
-                t0 = time.process_time()
-                for q in probe:
-                    cc(q, True)
-                cost = time.process_time() - t0
-            if best is None or cost < best[0]:
-                best = (cost, kind, name, (cc, keep))
-        assert best is not None
-        self._cc_parts = best[3]  # keep data/gdata/managers alive with the callable
-        self._cc = best[3][0]
-        self.fast_pipeline = best[1]
-        return best[2]
+        """Install the exact test ``self._cc`` with the configured broad-phase manager (``auto``: ``naive``)."""
+        name = "naive" if self.fast.manager == "auto" else self.fast.manager
+        cc, keep = self._hull_test(name)
+        self._cc_parts = (cc, keep)  # keep data/gdata/managers alive with the callable
+        self._cc = cc
+        return name
 
     #: not an exact (continuous) segment test: the planners' bridge must keep sampling points itself
     exact_motions = False

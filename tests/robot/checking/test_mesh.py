@@ -222,7 +222,7 @@ def test_hull_certificate_is_sound_and_does_most_of_the_work(checkers) -> None:
         assert hull_free.sum() >= 0.6 * ref.sum()
 
 
-def test_every_pipeline_gives_the_plain_verdicts(checkers, monkeypatch) -> None:
+def test_every_stage_option_gives_the_plain_verdicts(checkers, monkeypatch) -> None:
     from servoplan.robot.checking import mesh as fast_checker
 
     rng = np.random.default_rng(16)
@@ -230,11 +230,9 @@ def test_every_pipeline_gives_the_plain_verdicts(checkers, monkeypatch) -> None:
         Q = mbm_configurations(robot, d, rng, n_random=150, n_near=100)
         ref = np.array([plain.is_valid(q) for q in Q])
         assert ref.any() and not ref.all()
-        assert fast0.fast_pipeline == "hull"
-        for opts in (FastOptions(pipeline="manager"), FastOptions(obb=False),
-                     FastOptions(pipeline="hull", manager="ssap"), FastOptions(pipeline="auto")):
+        for opts in (FastOptions(obb=False), FastOptions(manager="ssap"), FastOptions(manager="dynamic_aabb")):
             fast = FastCollisionChecker(robot, fast0.scene, fast=opts, proxies=fast0.proxies)
-            assert fast.fast_pipeline in ("hull", "manager")
+            assert fast.fast_manager == ("naive" if opts.manager == "auto" else opts.manager)
             assert (np.array([fast.is_valid(q) for q in Q]) == ref).all(), opts
         for hull_first in (-1.0, 2.0):  # the hull pipeline's two stage orders: hull_all always first / never
             monkeypatch.setattr(fast_checker, "HULL_FIRST", hull_first)
@@ -243,7 +241,7 @@ def test_every_pipeline_gives_the_plain_verdicts(checkers, monkeypatch) -> None:
 
 
 def test_pipeline_options_name_the_field() -> None:
-    for kwargs, name in (({"pipeline": "mesh"}, "fast.pipeline"), ({"obb": "yes"}, "fast.obb"),
+    for kwargs, name in (({"obb": "yes"}, "fast.obb"),
                          ({"manager": "sap"}, "fast.manager")):  # coal's SaP misses real contacts
         with pytest.raises(InvalidRequest) as e:
             FastOptions(**kwargs)

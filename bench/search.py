@@ -206,7 +206,10 @@ def _markdown(rows: list[dict[str, Any]], paired: list[dict[str, Any]], robots: 
         "",
         C.markdown_table(headers, body),
         "",
-        "A* / Dijkstra per problem (medians of the ratios); identical path and identical check count per problem:",
+        "A* / Dijkstra per problem (medians of the ratios); identical path and identical check count per problem "
+        "(check counts can differ with equal paths: the unchecked neighbours checked with a candidate, "
+        "`node_neighbourhood`, are ranked by their cost from the start, which A* knows only for the nodes it "
+        "reached):",
         "",
         C.markdown_table(["robot", "search time", "query time", "settled / search", "same path", "same checks"],
                          ratios),

@@ -22,7 +22,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from ompl import base as ob
@@ -35,6 +35,9 @@ from servoplan.planners.ompl_bridge import DEFAULT_STEP, PlanningContext, make_c
 from servoplan.planners.problem import PlanRequest, PlanResult
 from servoplan.planners.smoothing import path_length, simplify
 from servoplan.robot.checking.protocol import CertifyingChecker, Checker
+
+if TYPE_CHECKING:
+    from servoplan.robot.model import RobotModel
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +76,7 @@ class RoadmapCache:
     ``motion_step`` is the max-norm resolution of the OMPL motion validator shared by OMPL's planners (rad).
     """
 
-    def __init__(self, max_entries: int = 8, checker_factory: Callable[..., Any] | None = None,
+    def __init__(self, max_entries: int = 8, checker_factory: Callable[..., Checker] | None = None,
                  motion_step: float = DEFAULT_STEP) -> None:
         self.max_entries = int(max_entries)
         self.checker_factory = checker_factory
@@ -143,7 +146,7 @@ class RoadmapCache:
             self._planners.clear()
 
 
-def _build_scene(request: PlanRequest, checker_factory: Callable[..., Any] | None = None,
+def _build_scene(request: PlanRequest, checker_factory: Callable[..., Checker] | None = None,
                  motion_step: float = DEFAULT_STEP) -> _SceneEntry:
     warm_imports()
     if request.planar:
@@ -166,7 +169,7 @@ def _build_scene(request: PlanRequest, checker_factory: Callable[..., Any] | Non
     return _SceneEntry(checker=checker, ctx=make_context(checker, motion_step))
 
 
-def arm_vertex_seeds(robot: Any, checker: Checker, rng: np.random.Generator, samples: int = VERTEX_SAMPLES,
+def arm_vertex_seeds(robot: RobotModel, checker: Checker, rng: np.random.Generator, samples: int = VERTEX_SAMPLES,
                      radius: float = VERTEX_RADIUS) -> np.ndarray:
     """Joint-space seeds for the obstacle vertices of an arm's scene (IK-free mapping), (k, nq).
 

@@ -82,12 +82,11 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, Certification, Shortcutting,
         self._solutions: dict[tuple[int, int], list[int]] = {}
         self.last_dist: np.ndarray | None = None  # cost from the start of every node in the last search
         self._swept_tester = False  # the checker's padded-clearance tester, looked up on first use
-        #: exact segment tests replace the sampled ones during the search (see ``_candidate_exact``)
+        #: exact segment tests replace the sampled ones during the search (see ``EdgeChecking._candidate_exact``)
         self._exact_search = bool(self._validity.exact_segments and o.final_min_step_check)
         self.stats = LazyPRMStats()
         #: per enhancement round: (kind, seed centres), kind collision | vertex: the points nodes were sampled around
         self.seed_history: list[tuple[str, np.ndarray]] = []
-
 
     def reset(self) -> None:
         """Forget everything: roadmap, seeds, cached solutions."""

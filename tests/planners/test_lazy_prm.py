@@ -633,3 +633,15 @@ def test_an_isolated_goal_gets_nodes_around_it_and_new_edges():
     rounds = sum(kind == "endpoint" for kind, _ in seen)
     planner.engine.enhance((s, t))
     assert sum(kind == "endpoint" for kind, _ in seen) == rounds  # no island: no endpoint nodes
+
+
+def test_the_search_option_selects_astar_with_the_same_answer():
+    """``planner_options.search``: ``astar`` plans the same seeded point2d query to the same path (equal-cost
+    searches, no ties on random nodes); an unknown search names the field."""
+    runs = {s: plan(_p2d([1, 1], [9, 1], seed=3, planner_options={"search": s})) for s in ("dijkstra", "astar")}
+    assert all(r.status == "SUCCESS" for r in runs.values())
+    np.testing.assert_array_equal(runs["dijkstra"].path, runs["astar"].path)
+    assert LazyPRMOptions().search == "dijkstra"
+    with pytest.raises(InvalidRequest) as err:
+        LazyPRMOptions.from_json({"search": "bfs"})
+    assert err.value.field == "planner_options.search"

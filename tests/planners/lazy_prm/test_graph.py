@@ -1,0 +1,94 @@
+"""The lazy roadmap's arrays: one-edge and batch additions agree, and the search matrix kept across searches (free
+slots filled, rebuilds when full) holds the same live entries as one built from scratch."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from servoplan.planners.lazy_prm.graph import Graph, SearchMatrix
+
+
+def test_one_edge_at_a_time_builds_the_same_roadmap_as_one_batch():
+    """The one-edge fast path of ``add_edges`` (shortcuts, pulled nodes) and the batch path agree field by field,
+    across an array growth and a key-dict merge."""
+    rng = np.random.default_rng(3)
+    X = rng.uniform(-1, 1, size=(300, 3))
+    pairs = rng.integers(0, 300, size=(1500, 2))
+    one, bulk = Graph(3, np.array([1.0, 2.0, 0.5])), Graph(3, np.array([1.0, 2.0, 0.5]))
+    one.add_nodes(X)
+    bulk.add_nodes(X)
+    for a, b in pairs.tolist():
+        one.add_edges(np.array([a]), np.array([b]))
+    keys = np.minimum(pairs[:, 0], pairs[:, 1]) * (1 << 31) + np.maximum(pairs[:, 0], pairs[:, 1])
+    _, first = np.unique(keys, return_index=True)
+    for i in np.sort(first).tolist():  # the same edges in the same order, self-loops left out as the fast path does
+        if pairs[i, 0] != pairs[i, 1]:
+            bulk.add_edges(pairs[i:i + 1, 0].repeat(2), pairs[i:i + 1, 1].repeat(2))
+    assert one.ne == bulk.ne == len(one.keys) == len(bulk.keys)
+    for name in ("ea", "eb", "estate", "ealive", "estep"):
+        assert np.array_equal(getattr(one, name)[: one.ne], getattr(bulk, name)[: bulk.ne]), name
+    for name in ("elen", "ecost"):
+        assert np.allclose(getattr(one, name)[: one.ne], getattr(bulk, name)[: bulk.ne], rtol=1e-15, atol=0), name
+    for a, b in pairs.tolist():
+        assert one.edge_id(a, b) == bulk.edge_id(a, b)
+
+
+@pytest.mark.parametrize("slack", [8, 1])
+def test_kept_search_matrix_with_filled_slots_equals_a_rebuild(monkeypatch, slack):
+    """The search matrix kept across searches (removals set to inf, new edges written into free slots, a rebuild
+    when a row is full or new nodes run out of spare rows) holds the same live entries as one built from scratch,
+    and scipy's Dijkstra gives the same distances on both. ``slack`` 1 makes rows fill up, so both paths run."""
+
+    monkeypatch.setattr(SearchMatrix, "ROW_SLACK", slack)
+
+    def rows(M, n):  # the live (column, cost) entries per row (removed edges and free slots cost inf)
+        out = []
+        for i in range(M.shape[0]):
+            lo, hi = M.indptr[i], M.indptr[i + 1]
+            out.append(sorted((c, x) for c, x in zip(M.indices[lo:hi].tolist(), M.data[lo:hi].tolist(), strict=True)
+                              if x < math.inf))
+        assert not any(out[n:])  # the spare rows are empty
+        return out[:n]
+
+    rng = np.random.default_rng(5)
+    w = np.array([1.0, 0.5, 2.0])
+    kept = Graph(3, w)
+    kept.add_nodes(rng.uniform(-1, 1, size=(200, 3)))
+    kept.add_edges(rng.integers(0, 200, 1200), rng.integers(0, 200, 1200))
+    kept.sparse(csr_matrix)
+    kept_through, rebuilt = 0, 0
+    for step in range(12):
+        if step % 3 == 0:  # new nodes with their edges, as a query's endpoints get them
+            new = kept.add_nodes(rng.uniform(-1, 1, size=(int(rng.integers(2, 5)), 3)))
+            kept.add_edges(np.repeat(new, 6), rng.integers(0, kept.n, 6 * new.size))
+        m = int(rng.integers(1, 40))
+        kept.add_edges(rng.integers(0, kept.n, m), rng.integers(0, kept.n, m))
+        kept.add_edges(rng.integers(0, kept.n, 1), rng.integers(0, kept.n, 1))  # the one-edge path
+        live = np.nonzero(kept.ealive[: kept.ne])[0]
+        kept.remove_edges(rng.choice(live, 5, replace=False))  # some of them not written in yet
+        if step % 4 == 1:
+            kept.remove_nodes([int(rng.integers(0, kept.n))])
+        before = kept.search_matrix
+        M = kept.sparse(csr_matrix)
+        kept_through += kept.search_matrix is before
+        rebuilt += kept.search_matrix is not before
+        fresh = Graph(3, w)
+        for name in ("Q", "alive"):
+            setattr(fresh, name, getattr(kept, name).copy())
+        fresh.n = kept.n
+        for name in ("ea", "eb", "ecost", "ealive"):
+            setattr(fresh, name, getattr(kept, name).copy())
+        fresh.ne = kept.ne
+        R = fresh.sparse(csr_matrix)
+        assert M.shape[0] >= kept.n
+        assert rows(M, kept.n) == rows(R, kept.n)
+        d1 = dijkstra(M, directed=True, indices=0)[: kept.n]
+        d2 = dijkstra(R, directed=True, indices=0)[: kept.n]
+        assert np.array_equal(d1, d2)
+    if slack == 8:
+        assert kept_through >= 10
+    else:
+        assert rebuilt >= 6 and kept_through + rebuilt == 12

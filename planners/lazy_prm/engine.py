@@ -21,7 +21,7 @@ from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
 from servoplan.planners.lazy_prm.roadmap import RoadmapConnection
 from servoplan.planners.lazy_prm.search import GraphSearch
 from servoplan.planners.lazy_prm.shortcut import Shortcutting
-from servoplan.planners.ompl_bridge import StopCondition, numpy_validity, space_bounds
+from servoplan.planners.ompl_bridge import NumpyValidity, StopCondition, numpy_validity, space_bounds
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +87,38 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, Certification, Shortcutting,
         self.stats = LazyPRMStats()
         #: per enhancement round: (kind, seed centres), kind collision | vertex: the points nodes were sampled around
         self.seed_history: list[tuple[str, np.ndarray]] = []
+
+    def set_rng(self, rng: np.random.Generator) -> None:
+        """Replace the random generator."""
+        self._rng = rng
+
+    def set_events(self, events: PlannerEvents | None) -> None:
+        """Subscribe a ``PlannerEvents`` receiver (``None``: nobody)."""
+        self._events = events if events is not None else NullEvents()
+
+    def set_vertex_seeds(self, seeds: np.ndarray | Callable[[], np.ndarray] | None) -> None:
+        """Obstacle-vertex seeds in configuration space (k, n), or a callable computing them on first use."""
+        self._vertex_seeds = seeds
+
+    @property
+    def range(self) -> float:
+        """The connection radius in use (cost metric)."""
+        return self._range
+
+    @property
+    def dimension(self) -> int:
+        """Configuration dimension."""
+        return self._dim
+
+    @property
+    def validity(self) -> NumpyValidity:
+        """The checker as the engine sees it."""
+        return self._validity
+
+    @property
+    def events(self) -> PlannerEvents:
+        """The subscribed receiver (``NullEvents`` when nobody listens)."""
+        return self._events
 
     def reset(self) -> None:
         """Forget everything: roadmap, seeds, cached solutions."""

@@ -13,7 +13,7 @@ import numpy as np
 from ompl import base as ob
 from ompl import geometric as og
 
-from servoplan.planners.events import VALID, NullEvents, PlannerEvents
+from servoplan.planners.events import VALID, PlannerEvents
 from servoplan.planners.lazy_prm.engine import RANGE_FACTOR, Ending, LazyPRMEngine
 from servoplan.planners.lazy_prm.graph import Graph
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
@@ -78,20 +78,20 @@ class LazyPRM(ob.Planner):
 
     def set_rng(self, rng: np.random.Generator) -> None:
         """Replace the random generator (e.g. one seeded per query)."""
-        self._engine._rng = rng
+        self._engine.set_rng(rng)
 
     def set_events(self, events: PlannerEvents | None) -> None:
         """Subscribe a ``PlannerEvents`` receiver (``None``: nobody)."""
-        self._engine._events = events if events is not None else NullEvents()
+        self._engine.set_events(events)
 
     def set_vertex_seeds(self, seeds: np.ndarray | Callable[[], np.ndarray] | None) -> None:
         """Obstacle-vertex seeds in configuration space (k, n), or a callable computing them on first use."""
-        self._engine._vertex_seeds = seeds
+        self._engine.set_vertex_seeds(seeds)
 
     @property
     def range(self) -> float:
         """The connection radius in use (cost metric)."""
-        return self._engine._range
+        return self._engine.range
 
     # ------------------------------------------------------------------ OMPL life cycle
     def setup(self) -> None:
@@ -192,7 +192,7 @@ class LazyPRM(ob.Planner):
         if s_state is None:
             log.warning("%s: no valid start state", self.getName())
             return self._status(_PS.INVALID_START, "INVALID_START")
-        q_s = array_from_state(s_state, self._engine._dim)
+        q_s = array_from_state(s_state, self._engine.dimension)
         # a GoalState's state is read directly and checked here once (nextGoal would check it through the Python
         # validity callback first, ~40 us); other goals are sampled through PlannerInputStates
         goal = self.getProblemDefinition().getGoal()
@@ -200,9 +200,9 @@ class LazyPRM(ob.Planner):
         if g_state is None:
             log.warning("%s: no goal state (a GoalState or a sampleable goal region is needed)", self.getName())
             return self._status(_PS.INVALID_GOAL, "INVALID_GOAL")
-        q_g = array_from_state(g_state, self._engine._dim)
+        q_g = array_from_state(g_state, self._engine.dimension)
         tc = time.perf_counter()
-        g_ok = bool(self._engine._validity.valid(q_g))
+        g_ok = bool(self._engine.validity.valid(q_g))
         st.collision_s += time.perf_counter() - tc
         if not g_ok:
             log.info("%s: goal state is invalid", self.getName())
@@ -216,7 +216,7 @@ class LazyPRM(ob.Planner):
         if len(path) == 2 and path[0] == path[1]:
             P = P[:1].repeat(2, axis=0)
         self.last_path = P
-        self._engine._events.candidate(P.copy(), True)
+        self._engine.events.candidate(P.copy(), True)
         geo = og.PathGeometric(self._si)
         tmp = self._si.allocState()
         for q in P.tolist():

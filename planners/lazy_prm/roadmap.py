@@ -13,6 +13,8 @@ from servoplan.planners.lazy_prm.options import LazyPRMOptions
 #: distance (~98 % of the exact neighbours on a 500-node 6-D roadmap, at a third of the query time); a PRM's
 #: connection rule needs near neighbours, not exactly the nearest
 KNN_EPS = 0.5
+#: batches of more new nodes than this find their neighbours with a k-d tree (fewer: one distance matrix)
+KDTREE_MIN = 32
 
 
 class RoadmapConnection:
@@ -36,8 +38,7 @@ class RoadmapConnection:
         dead = ~g.alive[:n]
         r2 = self._range * self._range
         kk = min(k, n - 1)
-        As, Bs = [], []
-        if new.size > 32:
+        if new.size > KDTREE_MIN:
             from scipy.spatial import cKDTree
 
             live = np.nonzero(~dead)[0]
@@ -49,20 +50,15 @@ class RoadmapConnection:
             ok &= nn != new[:, None]
             # keep the k nearest other nodes per row (the row's own node is among the kq found)
             ok &= np.cumsum(ok, axis=1) <= kk
-            As.append(np.repeat(new, kq)[ok.ravel()])
-            Bs.append(nn.ravel()[ok.ravel()])
-        for lo in range(0, 0 if new.size > 32 else new.size, 256):
-            rows = new[lo: lo + 256]
-            D = sq_dists(Y[rows], Y)
-            D[np.arange(rows.size), rows] = np.inf
+            A, B = np.repeat(new, kq)[ok.ravel()], nn.ravel()[ok.ravel()]
+        else:  # a few nodes (a query's start and goal): one distance matrix
+            D = sq_dists(Y[new], Y)
+            D[np.arange(new.size), new] = np.inf
             if dead.any():
                 D[:, dead] = np.inf
             nn = np.argpartition(D, kk - 1, axis=1)[:, :kk] if kk < n else np.argsort(D, axis=1)[:, :kk]
-            dn = np.take_along_axis(D, nn, axis=1)
-            ok = dn <= r2
-            As.append(np.repeat(rows, kk)[ok.ravel()])
-            Bs.append(nn.ravel()[ok.ravel()])
-        A, B = np.concatenate(As), np.concatenate(Bs)
+            ok = np.take_along_axis(D, nn, axis=1) <= r2
+            A, B = np.repeat(new, kk)[ok.ravel()], nn.ravel()[ok.ravel()]
         if A.size:
             g.add_edges(A, B)
 
@@ -90,4 +86,4 @@ class RoadmapConnection:
         return ids
 
 
-__all__ = ["KNN_EPS", "RoadmapConnection"]
+__all__ = ["KDTREE_MIN", "KNN_EPS", "RoadmapConnection"]

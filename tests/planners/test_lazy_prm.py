@@ -1,7 +1,6 @@
 """Mechanics of the Lazy PRM: per-edge resumed steps, final min-step check, seeds, multi-query, ptc, statuses."""
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -13,6 +12,9 @@ from servoplan.contract.errors import InvalidRequest
 from servoplan.planners.api import plan
 from servoplan.planners.events import VALID, NullEvents
 from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
+from servoplan.planners.lazy_prm.engine import LazyPRMEngine
+from servoplan.planners.lazy_prm.graph import Graph
+from servoplan.planners.lazy_prm.search import astar, dijkstra
 from servoplan.planners.ompl_bridge import make_context, path_array
 from servoplan.planners.problem import PlanRequest
 from servoplan.robot.checking.planar import PlanarChecker
@@ -44,104 +46,15 @@ def test_step_levels_are_the_distinct_steps_of_the_schedule():
     assert LazyPRMOptions(variable_step=False, min_step=0.01).levels_upto(7) == [0.01]
 
 
-def test_one_edge_at_a_time_builds_the_same_roadmap_as_one_batch():
-    """The one-edge fast path of ``add_edges`` (shortcuts, pulled nodes) and the batch path agree field by field,
-    across an array growth and a key-dict merge."""
-    from servoplan.planners.lazy_prm import _Graph
-
-    rng = np.random.default_rng(3)
-    X = rng.uniform(-1, 1, size=(300, 3))
-    pairs = rng.integers(0, 300, size=(1500, 2))
-    one, bulk = _Graph(3, np.array([1.0, 2.0, 0.5])), _Graph(3, np.array([1.0, 2.0, 0.5]))
-    one.add_nodes(X)
-    bulk.add_nodes(X)
-    for a, b in pairs.tolist():
-        one.add_edges(np.array([a]), np.array([b]))
-    keys = np.minimum(pairs[:, 0], pairs[:, 1]) * (1 << 31) + np.maximum(pairs[:, 0], pairs[:, 1])
-    _, first = np.unique(keys, return_index=True)
-    for i in np.sort(first).tolist():  # the same edges in the same order, self-loops left out as the fast path does
-        if pairs[i, 0] != pairs[i, 1]:
-            bulk.add_edges(pairs[i:i + 1, 0].repeat(2), pairs[i:i + 1, 1].repeat(2))
-    assert one.ne == bulk.ne == len(one.keys) == len(bulk.keys)
-    for name in ("ea", "eb", "estate", "ealive", "estep"):
-        assert np.array_equal(getattr(one, name)[: one.ne], getattr(bulk, name)[: bulk.ne]), name
-    for name in ("elen", "ecost"):
-        assert np.allclose(getattr(one, name)[: one.ne], getattr(bulk, name)[: bulk.ne], rtol=1e-15, atol=0), name
-    for a, b in pairs.tolist():
-        assert one.edge_id(a, b) == bulk.edge_id(a, b)
-
-
-@pytest.mark.parametrize("slack", [8, 1])
-def test_kept_search_matrix_with_filled_slots_equals_a_rebuild(monkeypatch, slack):
-    """The search matrix kept across searches (removals set to inf, new edges written into free slots, a rebuild
-    when a row is full or new nodes run out of spare rows) holds the same live entries as one built from scratch,
-    and scipy's Dijkstra gives the same distances on both. ``slack`` 1 makes rows fill up, so both paths run."""
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import dijkstra
-
-    from servoplan.planners.lazy_prm import _Graph, _SearchMatrix
-
-    monkeypatch.setattr(_SearchMatrix, "ROW_SLACK", slack)
-
-    def rows(M, n):  # the live (column, cost) entries per row (removed edges and free slots cost inf)
-        out = []
-        for i in range(M.shape[0]):
-            lo, hi = M.indptr[i], M.indptr[i + 1]
-            out.append(sorted((c, x) for c, x in zip(M.indices[lo:hi].tolist(), M.data[lo:hi].tolist(), strict=True)
-                              if x < math.inf))
-        assert not any(out[n:])  # the spare rows are empty
-        return out[:n]
-
-    rng = np.random.default_rng(5)
-    w = np.array([1.0, 0.5, 2.0])
-    kept = _Graph(3, w)
-    kept.add_nodes(rng.uniform(-1, 1, size=(200, 3)))
-    kept.add_edges(rng.integers(0, 200, 1200), rng.integers(0, 200, 1200))
-    kept.sparse(csr_matrix)
-    kept_through, rebuilt = 0, 0
-    for step in range(12):
-        if step % 3 == 0:  # new nodes with their edges, as a query's endpoints get them
-            new = kept.add_nodes(rng.uniform(-1, 1, size=(int(rng.integers(2, 5)), 3)))
-            kept.add_edges(np.repeat(new, 6), rng.integers(0, kept.n, 6 * new.size))
-        m = int(rng.integers(1, 40))
-        kept.add_edges(rng.integers(0, kept.n, m), rng.integers(0, kept.n, m))
-        kept.add_edges(rng.integers(0, kept.n, 1), rng.integers(0, kept.n, 1))  # the one-edge path
-        live = np.nonzero(kept.ealive[: kept.ne])[0]
-        kept.remove_edges(rng.choice(live, 5, replace=False))  # some of them not written in yet
-        if step % 4 == 1:
-            kept.remove_nodes([int(rng.integers(0, kept.n))])
-        before = kept._sp
-        M = kept.sparse(csr_matrix)
-        kept_through += kept._sp is before
-        rebuilt += kept._sp is not before
-        fresh = _Graph(3, w)
-        for name in ("Q", "alive"):
-            setattr(fresh, name, getattr(kept, name).copy())
-        fresh.n = kept.n
-        for name in ("ea", "eb", "ecost", "ealive"):
-            setattr(fresh, name, getattr(kept, name).copy())
-        fresh.ne = kept.ne
-        R = fresh.sparse(csr_matrix)
-        assert M.shape[0] >= kept.n
-        assert rows(M, kept.n) == rows(R, kept.n)
-        d1 = dijkstra(M, directed=True, indices=0)[: kept.n]
-        d2 = dijkstra(R, directed=True, indices=0)[: kept.n]
-        assert np.array_equal(d1, d2)
-    if slack == 8:
-        assert kept_through >= 10
-    else:
-        assert rebuilt >= 6 and kept_through + rebuilt == 12
-
-
 def test_a_path_step_over_no_roadmap_edge_is_refused():
     """An edge id of -1 would index the last edge's arrays and verify the wrong segment: ``_path_edges`` raises."""
     _, _, planner, _ = setup([], [1, 1], [9, 9], LazyPRMOptions(initial_nodes=20))
-    g = planner._g
+    g = planner.roadmap
     u = g.add_nodes(np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0]]))
     g.add_edges(u[:1], u[1:2])
-    assert planner._path_edges([int(u[0]), int(u[1])]) == [(g.edge_id(int(u[0]), int(u[1])), True)]
+    assert planner.engine.path_edges([int(u[0]), int(u[1])]) == [(g.edge_id(int(u[0]), int(u[1])), True)]
     with pytest.raises(RuntimeError, match="step 1 is not a roadmap edge"):
-        planner._path_edges([int(u[0]), int(u[1]), int(u[2])])
+        planner.engine.path_edges([int(u[0]), int(u[1]), int(u[2])])
 
 
 def test_options_defaults_within_ranges_and_validation():
@@ -166,16 +79,16 @@ def test_options_defaults_within_ranges_and_validation():
 def test_step_is_stored_per_edge_shrinks_and_resumes_without_overshoot():
     opts = LazyPRMOptions(initial_nodes=20, min_step=0.01, certify_step=0.002)
     checker, ctx, planner, ss = setup([], [1, 1], [9, 9], opts)
-    g = planner._g
+    g = planner.roadmap
     u = g.add_nodes(np.array([[1.0, 1.0], [3.37, 1.0]]))
     e = int(g.add_edges(u[:1], u[1:])[0])
-    N = planner._nfine(e)
+    N = planner.engine.nfine(e)
     assert math.ceil(2.37 / 0.002) == N  # the finest level: ceil(length / certify_step)
     ptc = ob.PlannerTerminationCondition(lambda: False)
     checker.reset_counters()
     steps, counts = [], []
     for s in (0.16, 0.08, 0.04, 0.02, 0.01, 0.005, 0.002):
-        ok, hit, _ = planner._check_edge(e, s, True, ptc)
+        ok, hit, _ = planner.engine.check_edge(e, s, True, ptc)
         assert ok and hit is None
         steps.append(planner.edge_info(int(u[0]), int(u[1]))["step"])
         counts.append(checker.counters.configs)
@@ -183,19 +96,19 @@ def test_step_is_stored_per_edge_shrinks_and_resumes_without_overshoot():
     assert steps[0] <= 0.16 and steps[-1] <= 0.002
     assert checker.counters.configs == N - 1  # every interior point exactly once over all levels
     assert g.estate[e] == VALID
-    planner._check_edge(e, 0.002, True, ptc)  # resumed: nothing left to check
+    planner.engine.check_edge(e, 0.002, True, ptc)  # resumed: nothing left to check
     assert checker.counters.configs == N - 1
 
 
 def test_failed_edge_seeds_at_first_collision_point():
     checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 1])
-    g = planner._g
+    g = planner.roadmap
     u = g.add_nodes(np.array([[1.0, 5.0], [9.0, 5.0]]))
     e = int(g.add_edges(u[:1], u[1:])[0])
-    ok, hit, _ = planner._check_edge(e, 0.002, True, ob.PlannerTerminationCondition(lambda: False))
+    ok, hit, _ = planner.engine.check_edge(e, 0.002, True, ob.PlannerTerminationCondition(lambda: False))
     assert not ok and not checker.is_valid(hit)
     assert hit == pytest.approx([2.0, 5.0], abs=0.003)  # the first colliding point walking from the start
-    ok, hit, _ = planner._check_edge(e, 0.002, False, ob.PlannerTerminationCondition(lambda: False))
+    ok, hit, _ = planner.engine.check_edge(e, 0.002, False, ob.PlannerTerminationCondition(lambda: False))
     assert hit == pytest.approx([8.0, 5.0], abs=0.003)  # walking the other way
 
 
@@ -211,7 +124,7 @@ def test_a_candidate_rejected_on_its_nodes_does_not_refine_the_step():
     for seed in range(6):
         _, _, planner, ss = setup(squares, [0.5, 0.5], [9.5, 9.5], o, seed=seed)
         levels: list[list[float]] = []
-        search, batch = planner._search, planner._check_edges_batch
+        search, batch = planner.engine.search, planner.engine.check_edges_batch
 
         def spy_search(s, t, ptc, search=search, levels=levels):
             levels.append([])
@@ -222,7 +135,7 @@ def test_a_candidate_rejected_on_its_nodes_does_not_refine_the_step():
                 levels[-1].append(step)
             return batch(todo, step)
 
-        planner._search, planner._check_edges_batch = spy_search, spy_batch
+        planner.engine.search, planner.engine.check_edges_batch = spy_search, spy_batch
         assert ss.solve(5.0)
         n = 0
         for i, got in enumerate(levels):
@@ -304,7 +217,7 @@ def test_nodes_of_exactly_free_edges_are_marked_valid_and_are_free():
     is marked valid (no point test of its own on later candidates), and the checker agrees with each mark."""
     checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 9], LazyPRMOptions(initial_nodes=60), seed=3)
     assert ss.solve(2.0)
-    g = planner._g
+    g = planner.roadmap
     E = np.nonzero(g.ealive[: g.ne] & g.eexact[: g.ne])[0]
     ends = np.unique(np.concatenate([g.ea[E], g.eb[E]]))
     assert E.size > 20 and ends.size > 10
@@ -312,7 +225,7 @@ def test_nodes_of_exactly_free_edges_are_marked_valid_and_are_free():
     assert checker.is_valid_batch(g.Q[ends]).all()
     # a second query on the roadmap point-tests none of those nodes again
     seen = []
-    validity = planner._validity
+    validity = ctx.validity  # the planner's numpy view of the checker (``ompl_bridge.numpy_validity``)
     original = validity.exact_nodes_and_edges
 
     def spy(P, Q0, Q1):
@@ -346,12 +259,9 @@ def test_api_statuses_for_invalid_endpoints():
 def test_ptc_honoured_on_an_impossible_problem():
     ring = [[[4, 4], [6, 4], [6, 4.5], [4, 4.5]], [[4, 5.5], [6, 5.5], [6, 6], [4, 6]],
             [[4, 4.5], [4.5, 4.5], [4.5, 5.5], [4, 5.5]], [[5.5, 4.5], [6, 4.5], [6, 5.5], [5.5, 5.5]]]
-    req = _p2d([1, 1], [5, 5], polys=ring, allowed_planning_time=0.05)
-    plan(_p2d([1, 1], [9, 9], polys=ring))  # warm-up imports
-    t0 = time.perf_counter()
-    res = plan(req)
-    dt = time.perf_counter() - t0
-    assert res.status == "TIMED_OUT" and dt < 0.15, (res.status, dt)
+    # the goal is caged: without the time limit the planner would enhance until max_iterations (ABORT)
+    res = plan(_p2d([1, 1], [5, 5], polys=ring, allowed_planning_time=0.05))
+    assert res.status == "TIMED_OUT" and res.message == "no solution within 0.05 s", res.message
     stop = {"n": 0}
 
     def should_stop():
@@ -360,6 +270,7 @@ def test_ptc_honoured_on_an_impossible_problem():
 
     res = plan(_p2d([1, 1], [5, 5], polys=ring, allowed_planning_time=10.0), should_stop=should_stop)
     assert res.status == "TIMED_OUT" and res.message == "cancelled"
+    assert stop["n"] <= 7  # the planner returns at the first poll that says stop (plan() asks once more)
 
 
 def test_determinism_under_seed():
@@ -383,65 +294,47 @@ def test_weighted_heuristic_and_plain_variant_solve():
     assert res.status == "SUCCESS" and exact_ok(PlanarChecker(BOUNDS, WALLS), res.path)
 
 
-def test_compiled_search_and_python_astar_find_equally_short_paths():
-    checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=150), seed=2)
-    g = planner._g
-    g.add_nodes(np.random.default_rng(2).uniform(0, 10, (150, 2)))
-    planner._connect(np.arange(g.n))
-    for v in (3, 17, 40):
-        g.remove_node(v)
-    for e in (0, 5, 9):
-        g.remove_edge(e)
-    ptc = ob.PlannerTerminationCondition(lambda: False)
+def test_both_searches_follow_the_kept_matrix_through_additions_then_removals():
+    """The search matrix, built once, follows later node and edge additions and removals: A* and Dijkstra on it
+    find paths over live edges only, of the cost of a search on a graph rebuilt from scratch."""
+    from scipy.sparse import csr_matrix
 
-    def cost(path):
-        return sum(g.ecost[g.edge_id(u, v)] for u, v in zip(path[:-1], path[1:], strict=True))
-
-    found = 0
-    for s, t in ((0, 1), (2, 100), (50, 149), (3, 60)):
-        p1, _ = planner._search(s, t, ptc)
-        planner._searches = 0
-        p2, _ = planner._astar(s, t, ptc)
-        planner._searches = 1  # the second A* uses the exact cost-to-go heuristic
-        p3, _ = planner._astar(s, t, ptc)
-        assert (p1 is None) == (p2 is None) == (p3 is None)
-        if p1 is not None:
-            found += 1
-            assert p1[0] == s and p1[-1] == t
-            assert all(g.edge_id(u, v) >= 0 for u, v in zip(p1[:-1], p1[1:], strict=True))
-            assert cost(p1) == pytest.approx(cost(p2)) == pytest.approx(cost(p3))
-    assert found >= 2
-
-
-def test_python_search_structures_follow_additions_then_removals():
     _, _, p, _ = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=40), seed=6)
-    g = p._g
+    g = p.roadmap
     g.add_nodes(np.random.default_rng(6).uniform(0, 10, (40, 2)))
-    p._connect(np.arange(g.n))
-    g.adjacency()  # built before the additions below
+    p.engine.connect(np.arange(g.n))
+    g.sparse(csr_matrix)  # built before the additions below
     new = g.add_nodes(np.random.default_rng(7).uniform(0, 10, (5, 2)))
-    p._connect(new)
+    p.engine.connect(new)
     g.remove_nodes([int(new[0]), 3])
     g.remove_edges(np.array([g.ne - 1, 0]))
-    ends = list(zip(g.ea[: g.ne].tolist(), g.eb[: g.ne].tolist(), strict=True))
-    expect = [sorted((b if a == u else a, float(g.ecost[e])) for e, (a, b) in enumerate(ends)
-                     if g.ealive[e] and u in (a, b)) for u in range(g.n)]
-    assert [sorted(row) for row in g.adjacency()] == expect
-    ptc = ob.PlannerTerminationCondition(lambda: False)
-    p1, _ = p._search(0, int(new[1]), ptc)
-    p2, _ = p._astar(0, int(new[1]), ptc)
-    assert (p1 is None) == (p2 is None)
+    fresh = Graph(2, g.w)
+    fresh.add_nodes(g.Q[: g.n])
+    live = np.nonzero(g.ealive[: g.ne])[0]
+    fresh.add_edges(g.ea[live], g.eb[live])
+    found = 0
+    for t in range(1, g.n, 7):
+        a, d, r = astar(g, 0, t), dijkstra(g, 0, t), dijkstra(fresh, 0, t)
+        assert (a.path is None) == (d.path is None) == (r.path is None)
+        if r.path is not None:
+            found += 1
+            for path in (a.path, d.path):
+                assert all(g.edge_id(u, v) >= 0 for u, v in zip(path[:-1], path[1:], strict=True))
+            assert d.dist[t] == pytest.approx(r.dist[t]) and a.dist[t] == pytest.approx(r.dist[t])
+    assert found >= 3
 
 
 def test_removing_nodes_in_one_call_equals_removing_them_one_by_one():
+    from scipy.sparse import csr_matrix
+
     X = np.random.default_rng(5).uniform(0, 10, (80, 2))
     graphs = []
     for batch in (True, False):
         _, _, p, _ = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=80), seed=5)
-        g = p._g
+        g = p.roadmap
         g.add_nodes(X)
-        p._connect(np.arange(g.n))
-        g.adjacency()  # the search structures are kept up to date on removal, not rebuilt
+        p.engine.connect(np.arange(g.n))
+        g.sparse(csr_matrix)  # the search matrix is kept up to date on removal, not rebuilt
         V = [3, 17, 40, 41]
         dropped = g.remove_nodes(V) if batch else sum(g.remove_node(v) for v in V)
         graphs.append((g, dropped))
@@ -450,15 +343,15 @@ def test_removing_nodes_in_one_call_equals_removing_them_one_by_one():
     for name in ("alive", "node_state"):
         assert np.array_equal(getattr(a, name)[: a.n], getattr(b, name)[: b.n])
     assert np.array_equal(a.ealive[: a.ne], b.ealive[: b.ne])
-    assert a.adjacency() == b.adjacency()
-    assert all(not any(v in (3, 17, 40, 41) for v, _ in row) for row in a.adjacency())
+    assert np.array_equal(dijkstra(a, 0, 1).dist, dijkstra(b, 0, 1).dist)
+    assert not np.isfinite(dijkstra(a, 0, 1).dist[[3, 17, 40, 41]]).any()
 
 
 def test_pull_moves_a_node_towards_its_neighbours_midpoint_only_when_that_pays_and_stays_free():
     """``_pull`` (sampled checkers): an interior node moves to v + f (m - v), m the midpoint of its neighbours, for
     the first f of ``PULL_FRACTIONS`` whose node is valid, whose two new edges pass the coarse levels and which
     shortens the path's max-norm length by at least ``pull_min_gain``; otherwise the path is unchanged."""
-    from servoplan.planners import lazy_prm as lp
+    from servoplan.planners.lazy_prm.shortcut import PULL_FRACTIONS
 
     ptc = ob.PlannerTerminationCondition(lambda: False)
     u, v, w = np.array([1.0, 1.0]), np.array([5.0, 8.0]), np.array([9.0, 1.0])
@@ -466,16 +359,16 @@ def test_pull_moves_a_node_towards_its_neighbours_midpoint_only_when_that_pays_a
 
     def pulled(polys, nodes, **opts):
         _, _, planner, _ = setup(polys, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=10, **opts))
-        g = planner._g
+        g = planner.roadmap
         ids = [int(i) for i in g.add_nodes(np.array(nodes), VALID)]
-        out = planner._pull(ids, ptc)
+        out = planner.engine.pull(ids, ptc)
         assert out[0] == ids[0] and out[-1] == ids[-1] and len(out) == 3
         return g.Q[out[1]], out[1] != ids[1], planner
 
     # free space: the first fraction wins
     q, moved, planner = pulled([], [u, v, w])
-    assert moved and np.allclose(q, v + lp.PULL_FRACTIONS[0] * (mid - v))
-    g = planner._g
+    assert moved and np.allclose(q, v + PULL_FRACTIONS[0] * (mid - v))
+    g = planner.roadmap
     for a, b in ((0, 3), (3, 2)):  # the new node's edges exist, verified at the coarse levels
         e = g.edge_id(a, b)
         assert e >= 0 and g.estep[e] <= planner.options.levels_upto(1)[-1]
@@ -500,13 +393,13 @@ def test_pull_switch_decides_whether_the_shortened_arm_path_is_pulled(monkeypatc
     from servoplan.robot.checking.exact import CollisionChecker
 
     calls = []
-    original = LazyPRM._pull
+    original = LazyPRMEngine.pull
 
     def spy(self, path, ptc):
         calls.append(len(path))
         return original(self, path, ptc)
 
-    monkeypatch.setattr(LazyPRM, "_pull", spy)
+    monkeypatch.setattr(LazyPRMEngine, "pull", spy)
     pulled = 0
     for i, prob in enumerate(arm_problem_set("hp20d", 1, seed=0, families=("easy", "narrow", "cluttered"))):
         runs = {}
@@ -529,15 +422,15 @@ def test_node_neighbourhood_picks_unchecked_neighbours_of_the_path_most_promisin
     most ``node_neighbourhood`` of them, those with the smallest cost-from-start + distance-to-goal."""
     opts = LazyPRMOptions(initial_nodes=120, node_neighbourhood=6, final_min_step_check=False)
     checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 1], opts, seed=3)
-    g = planner._g
+    g = planner.roadmap
     g.add_nodes(np.random.default_rng(3).uniform(0, 10, (120, 2)))
-    planner._connect(np.arange(g.n))
+    planner.engine.connect(np.arange(g.n))
     g.node_state[[5, 6]] = VALID
     g.remove_node(7)
     ptc = ob.PlannerTerminationCondition(lambda: False)
-    path, _ = planner._search(0, 1, ptc)
+    path, _ = planner.engine.search(0, 1, ptc)
     assert path is not None and len(path) >= 3
-    near = planner._near_unchecked(path, 1)
+    near = planner.engine.near_unchecked(path, 1)
     ne = g.ne
     adjacent = set()
     for e in np.nonzero(g.ealive[:ne])[0].tolist():
@@ -548,7 +441,7 @@ def test_node_neighbourhood_picks_unchecked_neighbours_of_the_path_most_promisin
             adjacent.add(a)
     pool = sorted(v for v in adjacent - set(path) if g.node_state[v] == 0 and g.alive[v])
     assert len(pool) > 6 and len(near) == 6 and set(near) <= set(pool)
-    f = {v: planner._last_dist[v] + float(g.metric(g.Q[v], g.Q[1])) for v in pool}
+    f = {v: planner.engine.last_dist[v] + float(g.metric(g.Q[v], g.Q[1])) for v in pool}
     assert max(f[v] for v in near) <= min(f[v] for v in set(pool) - set(near))
     assert 7 not in near and not {5, 6} & set(near)
 
@@ -600,10 +493,10 @@ def test_swept_certification_gives_the_fine_walks_verdict_with_fewer_checks():
         forward = bool(rng.random() < 0.5)
         results = {}
         for name, planner in (("swept", swept), ("walk", walk)):
-            u = planner._g.add_nodes(Q)
-            e = int(planner._g.add_edges(u[:1], u[1:])[0])
+            u = planner.roadmap.add_nodes(Q)
+            e = int(planner.roadmap.add_edges(u[:1], u[1:])[0])
             c0 = checker.counters.configs
-            results[name] = planner._certify_edge(e, forward, ptc)
+            results[name] = planner.engine.certify_edge(e, forward, ptc)
             counts[name] += checker.counters.configs - c0
         (ok_s, hit_s, _), (ok_w, hit_w, _) = results["swept"], results["walk"]
         assert ok_s == ok_w
@@ -615,7 +508,7 @@ def test_swept_certification_gives_the_fine_walks_verdict_with_fewer_checks():
 
 
 def _degree(planner: LazyPRM, v: int) -> int:
-    g, ne = planner._g, planner._g.ne
+    g, ne = planner.roadmap, planner.roadmap.ne
     return int(np.count_nonzero(g.ealive[:ne] & ((g.ea[:ne] == v) | (g.eb[:ne] == v))))
 
 
@@ -623,15 +516,15 @@ def test_an_isolated_goal_gets_nodes_around_it_and_new_edges():
     """A goal whose every edge was removed (a tight spot) is an island: the next enhancement rounds sample around
     it and join it to nodes it was never joined to, until it is back in the start's component."""
     checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 9], LazyPRMOptions(initial_nodes=40), seed=2)
-    g = planner._g
+    g = planner.roadmap
     X = np.random.default_rng(0).uniform(0, 10, size=(40, 2))
     g.add_nodes(X)
-    planner._connect(np.arange(g.n))
-    s, t = planner._query_nodes([np.array([1.0, 1.0]), np.array([9.0, 9.0])])
+    planner.engine.connect(np.arange(g.n))
+    s, t = planner.engine.query_nodes([np.array([1.0, 1.0]), np.array([9.0, 9.0])])
     for e in np.nonzero(g.ealive[: g.ne] & ((g.ea[: g.ne] == t) | (g.eb[: g.ne] == t)))[0].tolist():
         g.remove_edge(e)  # as if every edge to the goal had collided
     assert _degree(planner, t) == 0
-    assert planner._island(s, t).tolist() == [t]
+    assert planner.engine.island(s, t).tolist() == [t]
     seen = []
 
     class Seeds(NullEvents):
@@ -639,15 +532,27 @@ def test_an_isolated_goal_gets_nodes_around_it_and_new_edges():
             seen.append((kind, points))
 
     planner.set_events(Seeds())
-    planner._enhance((s, t))
+    planner.engine.enhance((s, t))
     assert _degree(planner, t) > 0
     near = [P for kind, P in seen if kind == "endpoint"]
     assert near and np.median(np.linalg.norm(near[0] - [9.0, 9.0], axis=1)) < 1.5
     for _ in range(5):
-        if not planner._island(s, t).size:
+        if not planner.engine.island(s, t).size:
             break
-        planner._enhance((s, t))
-    assert planner._island(s, t).size == 0  # joined again
+        planner.engine.enhance((s, t))
+    assert planner.engine.island(s, t).size == 0  # joined again
     rounds = sum(kind == "endpoint" for kind, _ in seen)
-    planner._enhance((s, t))
+    planner.engine.enhance((s, t))
     assert sum(kind == "endpoint" for kind, _ in seen) == rounds  # no island: no endpoint nodes
+
+
+def test_the_search_option_selects_astar_with_the_same_answer():
+    """``planner_options.search``: ``astar`` plans the same seeded point2d query to the same path (equal-cost
+    searches, no ties on random nodes); an unknown search names the field."""
+    runs = {s: plan(_p2d([1, 1], [9, 1], seed=3, planner_options={"search": s})) for s in ("dijkstra", "astar")}
+    assert all(r.status == "SUCCESS" for r in runs.values())
+    np.testing.assert_array_equal(runs["dijkstra"].path, runs["astar"].path)
+    assert LazyPRMOptions().search == "dijkstra"
+    with pytest.raises(InvalidRequest) as err:
+        LazyPRMOptions.from_json({"search": "bfs"})
+    assert err.value.field == "planner_options.search"

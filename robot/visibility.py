@@ -4,9 +4,10 @@ A view of the target is *usable* when (i) the camera is in front of the textured
 top-face corners project inside the image with a margin, and (iii) the straight segments from the camera
 centre to the four corners are free: they hit no scene obstacle and, optionally, none of the robot's own
 collision bodies at the configuration ``q``. Segment tests against boxes, spheres and cylinders are exact
-(slab clipping and quadratics, in numpy); robot bodies of other shapes (meshes, convex hulls) are tested with
-coal against a thin capsule laid along the segment. Mesh *scene* obstacles are not tested (logged once per
-call): the contract's scenes use primitives.
+(slab clipping and quadratics, in numpy); mesh scene obstacles are solid: a segment is blocked when it crosses
+one of their triangles (Möller–Trumbore, vectorised) or starts inside the closed mesh (crossing parity); robot
+bodies of other shapes (meshes, convex hulls) are tested with coal against a thin capsule laid along the
+segment.
 
 Frames: world = the robot's ``base_link``; the camera optical frame has z along the viewing direction, x right,
 y down in the image; pixels ``(u, v) = (fx X/Z + cx, fy Y/Z + cy)``.
@@ -14,8 +15,10 @@ y down in the image; pixels ``(u, v) = (fx X/Z + cx, fy Y/Z + cy)``.
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import coal
@@ -277,8 +280,95 @@ def segments_hit_capsule(
     return hit
 
 
-def segments_hit_obstacle(P0: np.ndarray, P1: np.ndarray, obstacle: Obstacle, padding: float = 0.0) -> np.ndarray:
-    """Which segments intersect a scene obstacle (box, sphere or cylinder; a mesh never blocks)."""
+@functools.lru_cache(maxsize=64)
+def _load_mesh(path: str, mtime_ns: int, scale: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    mesh = coal.MeshLoader().load(path, np.asarray(scale, dtype=float))
+    V = np.asarray(mesh.vertices(), dtype=float).reshape(-1, 3).copy()
+    F = np.array([[t[0], t[1], t[2]] for t in (mesh.tri_indices(i) for i in range(mesh.num_tris))],
+                 dtype=np.int64).reshape(-1, 3)
+    V.setflags(write=False)
+    F.setflags(write=False)
+    return V, F
+
+
+def mesh_triangles(obstacle: Obstacle, base_dir: str | Path | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The triangles of a mesh obstacle: ``(V (n, 3) vertices in the obstacle frame, scaled; F (m, 3) indices)``.
+
+    Loaded with coal's mesh loader (the file the checker loads), cached by path, modification time and scale;
+    a relative path resolves against ``base_dir`` (default: the working directory). ``InvalidRequest`` naming
+    ``mesh`` when the file is missing or unreadable.
+    """
+    if obstacle.shape != "mesh" or obstacle.mesh is None:
+        raise ValueError(f"obstacle {obstacle.name} is not a mesh")
+    path = Path(obstacle.mesh)
+    if not path.is_absolute() and base_dir is not None:
+        path = Path(base_dir) / path
+    if not path.is_file():
+        raise InvalidRequest(f"mesh file not found: {path}", field="mesh")
+    scale = tuple(float(v) for v in (obstacle.scale if obstacle.scale is not None else [1.0, 1.0, 1.0]))
+    try:
+        return _load_mesh(str(path.resolve()), path.stat().st_mtime_ns, scale)  # type: ignore[arg-type]
+    except InvalidRequest:
+        raise
+    except Exception as exc:  # coal raises plain RuntimeErrors for unreadable files
+        raise InvalidRequest(f"cannot load mesh {path}: {exc}", field="mesh") from None
+
+
+def segments_cross_triangles(P0: np.ndarray, P1: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(n, m) bool: segment i crosses triangle j (Möller–Trumbore, both faces; a touch at an edge counts).
+
+    ``P0``, ``P1`` (n, 3) segment ends; ``V`` (k, 3) vertices and ``F`` (m, 3) triangle indices, same frame.
+    """
+    P0 = np.asarray(P0, dtype=float).reshape(-1, 3)
+    d = np.asarray(P1, dtype=float).reshape(-1, 3) - P0
+    A, B, C = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e1, e2 = B - A, C - A  # (m, 3)
+    pvec = np.cross(d[:, None, :], e2[None, :, :])  # (n, m, 3)
+    det = np.einsum("mk,nmk->nm", e1, pvec)
+    ok = np.abs(det) > _EPS
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    tvec = P0[:, None, :] - A[None, :, :]
+    u = np.einsum("nmk,nmk->nm", tvec, pvec) * inv
+    qvec = np.cross(tvec, e1[None, :, :])
+    v = np.einsum("nk,nmk->nm", d, qvec) * inv
+    t = np.einsum("mk,nmk->nm", e2, qvec) * inv
+    tol = 1e-12
+    return ok & (u >= -tol) & (v >= -tol) & (u + v <= 1.0 + tol) & (t >= 0.0) & (t <= 1.0)
+
+
+def points_inside_mesh(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(n,) bool: the point lies inside the closed mesh (odd crossings along a fixed skew ray; an open mesh
+    such as a single plate has no inside and gives False almost everywhere)."""
+    P = np.asarray(P, dtype=float).reshape(-1, 3)
+    if F.shape[0] == 0:
+        return np.zeros(P.shape[0], dtype=bool)
+    span = float(np.ptp(V, axis=0).max() + np.abs(V).max()) * 4.0 + 1.0
+    direction = np.array([0.5773, 0.5774, 0.5773]) + np.array([1e-3, -2e-3, 3e-3])
+    far = P + span * direction / np.linalg.norm(direction)
+    return (segments_cross_triangles(P, far, V, F).sum(axis=1) % 2) == 1
+
+
+def segments_hit_mesh(P0: np.ndarray, P1: np.ndarray, T: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Which segments hit a solid mesh posed at ``T`` (4, 4): crossing a triangle, or starting inside."""
+    P0, P1, T = _check_segments(P0, P1, T)
+    p0, p1 = _to_local(T, P0), _to_local(T, P1)
+    if F.shape[0] == 0:
+        return np.zeros(P0.shape[0], dtype=bool)
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    t0, t1 = _slab_interval(p0 - (lo + hi) / 2, p1 - p0, (hi - lo) / 2 + 1e-9)
+    near = t0 <= t1  # the segment meets the mesh's bounding box
+    hit = np.zeros(P0.shape[0], dtype=bool)
+    if near.any():
+        idx = np.nonzero(near)[0]
+        cross = segments_cross_triangles(p0[idx], p1[idx], V, F).any(axis=1)
+        hit[idx] = cross | points_inside_mesh(p0[idx], V, F)
+    return hit
+
+
+def segments_hit_obstacle(P0: np.ndarray, P1: np.ndarray, obstacle: Obstacle, padding: float = 0.0,
+                          base_dir: str | Path | None = None) -> np.ndarray:
+    """Which segments intersect a scene obstacle (box, sphere, cylinder: exact, inflated by ``padding``; a mesh:
+    its triangles, solid, not inflated; ``base_dir`` resolves a relative mesh path)."""
     T = obstacle.pose.matrix()
     if obstacle.shape == "box":
         return segments_hit_box(P0, P1, T, obstacle.size, padding)
@@ -286,7 +376,8 @@ def segments_hit_obstacle(P0: np.ndarray, P1: np.ndarray, obstacle: Obstacle, pa
         return segments_hit_sphere(P0, P1, T[:3, 3], float(obstacle.radius), padding)
     if obstacle.shape == "cylinder":
         return segments_hit_cylinder(P0, P1, T, float(obstacle.radius), float(obstacle.length), padding)
-    return np.zeros(np.asarray(P0).reshape(-1, 3).shape[0], dtype=bool)
+    V, F = mesh_triangles(obstacle, base_dir)
+    return segments_hit_mesh(P0, P1, T, V, F)
 
 
 def _check_segments(P0: Any, P1: Any, T: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -310,24 +401,23 @@ def _check_segments(P0: Any, P1: Any, T: Any) -> tuple[np.ndarray, np.ndarray, n
 
 
 def scene_occluders(
-    P0: np.ndarray, P1: np.ndarray, scene: Scene, padding: float = 0.0, include_target: bool = False
+    P0: np.ndarray, P1: np.ndarray, scene: Scene, padding: float = 0.0, include_target: bool = False,
+    base_dir: str | Path | None = None,
 ) -> tuple[np.ndarray, list[str]]:
     """Segments blocked by the scene's obstacles.
 
     Returns ``(blocked (n,) bool, names)`` with the names of every obstacle that blocks at least one segment.
     The floor (a half-space) blocks a segment that reaches below it. The target box is left out unless
-    ``include_target`` (segments to its own corners end on its surface).
+    ``include_target`` (segments to its own corners end on its surface). Mesh obstacles block with their
+    triangles (``base_dir`` resolves relative mesh paths).
     """
     P0 = np.asarray(P0, dtype=float).reshape(-1, 3)
     P1 = np.asarray(P1, dtype=float).reshape(-1, 3)
     blocked = np.zeros(P0.shape[0], dtype=bool)
     names: list[str] = []
     obstacles = scene.collision_obstacles() if include_target else list(scene.obstacles)
-    meshes = [ob.name for ob in obstacles if ob.shape == "mesh"]
-    if meshes:
-        log.debug("line of sight ignores mesh obstacles %s", meshes)
     for ob in obstacles:
-        hit = segments_hit_obstacle(P0, P1, ob, padding)
+        hit = segments_hit_obstacle(P0, P1, ob, padding, base_dir)
         if hit.any():
             blocked |= hit
             names.append(ob.name)
@@ -462,6 +552,7 @@ def check_view(
     robot: RobotModel | None = None,
     q: Any = None,
     options: VisibilityOptions | None = None,
+    base_dir: str | Path | None = None,
 ) -> VisibilityReport:
     """Is the whole top face of ``scene.target`` usable from this camera pose?
 
@@ -476,6 +567,7 @@ def check_view(
     robot, q : RobotModel and (nq,), optional
         When both are given (and ``options.check_robot``), the robot's own bodies at ``q`` may occlude.
     options : VisibilityOptions, optional
+    base_dir : folder that relative mesh paths resolve against (default: the working directory).
 
     Returns
     -------
@@ -507,7 +599,7 @@ def check_view(
     lengths = np.linalg.norm(rays, axis=1)
     starts = centre + rays * (np.minimum(opts.start_offset, 0.5 * lengths) / lengths)[:, None]
     ends = aims - rays * (1e-6 / lengths)[:, None]
-    hit, names = scene_occluders(starts, ends, scene, opts.padding)
+    hit, names = scene_occluders(starts, ends, scene, opts.padding, base_dir=base_dir)
     blocked |= hit
     if hit.any():
         return report("occluded", names)

@@ -396,28 +396,193 @@ def closest_equivalent(q: Any, near: Any, lower: np.ndarray, upper: np.ndarray,
     return q
 
 
-def roomy(robot: RobotModel, checker: CollisionChecker, options: ViewOptions | None = None) -> Callable[[Any], bool]:
-    """``is_valid`` for view and reference configurations: collision-free, within the limits by
-    ``joint_margin`` (rad) and at least ``min_clearance`` (m) from every obstacle (room for the servo)."""
-    opts = options or ViewOptions()
-    lo, hi = robot.lower + opts.joint_margin, robot.upper - opts.joint_margin
+#: the rules a view or reference configuration can fail, in the order they are tested
+ROOM_RULES = ("joint_margin", "collision", "clearance")
 
-    def ok(q: Any) -> bool:
+
+@dataclass(frozen=True)
+class Rejection:
+    """Why a configuration was refused as a view or reference configuration.
+
+    ``rule``: ``joint_margin`` (a joint closer than the margin to a limit), ``collision`` (not
+    ``checker.is_valid``) or ``clearance`` (a movable pair closer than ``min_clearance``); ``detail`` names the
+    joint or the pair and the value; ``pair`` and ``distance`` (m) are set for collision and clearance.
+    """
+
+    rule: str
+    detail: str
+    pair: tuple[str, str] | None = None
+    distance: float | None = None
+
+    def describe(self) -> str:
+        """``"clearance: link_6 vs obstacle/crate_2 at 0.012 m < 0.030 m"``."""
+        return f"{self.rule.replace('_', ' ')}: {self.detail}"
+
+
+class RoomTest:
+    """``is_valid`` for view and reference configurations: room for the servo, with the reason of each refusal.
+
+    A configuration passes when it is within the joint limits by ``joint_margin`` (rad), collision-free, and at
+    least ``min_clearance`` (m) from contact over the pairs whose distance can change
+    (``CollisionChecker.movable_clearance``: moving links against obstacles and the floor, self pairs that are
+    not disabled). A fixed link near a static obstacle (the base over a floor box) never refuses a pose.
+    Every refusal is kept in ``rejections`` as ``(q, Rejection)``.
+    """
+
+    def __init__(self, robot: RobotModel, checker: CollisionChecker, joint_margin: float = 0.1,
+                 min_clearance: float = 0.03) -> None:
+        self.robot = robot
+        self.checker = checker
+        self.joint_margin = float(joint_margin)
+        self.min_clearance = float(min_clearance)
+        self._lo = robot.lower + self.joint_margin
+        self._hi = robot.upper - self.joint_margin
+        self.rejections: list[tuple[np.ndarray, Rejection]] = []
+
+    def explain(self, q: Any) -> Rejection | None:
+        """The first rule ``q`` fails (``ROOM_RULES`` order), or ``None`` when it has room."""
         q = np.asarray(q, dtype=float)
-        if np.any(q < lo) or np.any(q > hi) or not checker.is_valid(q):
-            return False
-        return opts.min_clearance <= 0 or checker.clearance(q) >= opts.min_clearance
+        outside = np.maximum(self._lo - q, q - self._hi)
+        if np.any(outside > 0):
+            j = int(np.argmax(outside))
+            names = self.robot.joint_names
+            name = names[j] if j < len(names) else f"joint {j}"
+            edge = float(min(q[j] - self.robot.lower[j], self.robot.upper[j] - q[j]))
+            return Rejection("joint_margin", f"{name} {edge:.3f} rad from its limit < {self.joint_margin:.3f} rad")
+        if not self.checker.is_valid(q):
+            near = self.checker.movable_clearance(q)
+            detail = f"{near.describe()}" if math.isfinite(near.distance) else "in collision"
+            return Rejection("collision", detail, (near.first_link, near.second_link), near.distance)
+        if self.min_clearance > 0:
+            near = self.checker.movable_clearance(q)
+            if near.distance < self.min_clearance:
+                return Rejection("clearance", f"{near.describe()} < {self.min_clearance:.3f} m",
+                                 (near.first_link, near.second_link), near.distance)
+        return None
 
-    return ok
+    def __call__(self, q: Any) -> bool:
+        reason = self.explain(q)
+        if reason is not None:
+            self.rejections.append((np.array(q, dtype=float), reason))
+        return reason is None
+
+    def rejections_at(self, T: np.ndarray, frame: str | None, tol_m: float = 1e-3,
+                      tol_deg: float = 0.1) -> list[Rejection]:
+        """The refusals of configurations that put ``frame`` at ``T`` (the IK solutions that were refused)."""
+        out = []
+        for q, r in self.rejections:
+            t_err, r_err = pose_error(fk(self.robot, q, frame), T)
+            if t_err < tol_m and r_err < tol_deg:
+                out.append(r)
+        return out
+
+
+def roomy(robot: RobotModel, checker: CollisionChecker, options: ViewOptions | None = None) -> RoomTest:
+    """``is_valid`` for view and reference configurations with ``options``' ``joint_margin`` and
+    ``min_clearance`` (a ``RoomTest``: callable, and it keeps the reason of every refusal)."""
+    opts = options or ViewOptions()
+    return RoomTest(robot, checker, opts.joint_margin, opts.min_clearance)
+
+
+def summarize_rejections(rejections: list[Rejection]) -> str:
+    """One sentence naming the rule that refused most often (and, for clearance, the pair and the largest
+    distance seen, i.e. the closest miss), e.g. ``"clearance: link_5 vs obstacle/crate at 0.021 m < 0.030 m
+    (4 solutions refused)"``; ``""`` without rejections."""
+    if not rejections:
+        return ""
+    counts = {rule: sum(1 for r in rejections if r.rule == rule) for rule in ROOM_RULES}
+    rule = max(ROOM_RULES, key=lambda k: counts[k])
+    of_rule = [r for r in rejections if r.rule == rule]
+    best = max(of_rule, key=lambda r: r.distance if r.distance is not None else -math.inf)
+    n = len(rejections)
+    others = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in counts.items() if v and k != rule)
+    return f"{best.describe()} ({n} solution{'s' if n != 1 else ''} refused{'; ' + others if others else ''})"
+
+
+def relax_levels(options: ViewOptions) -> list[tuple[float, float]]:
+    """``(joint_margin, min_clearance)`` from the requested margins down to none: full, half, zero."""
+    jm, mc = float(options.joint_margin), float(options.min_clearance)
+    levels: list[tuple[float, float]] = []
+    for k in (1.0, 0.5, 0.0):
+        level = (jm * k, mc * k)
+        if level not in levels:
+            levels.append(level)
+    return levels
+
+
+@dataclass
+class ReferenceReach:
+    """Outcome of ``reference_reachable``: IK of the reference view under stepwise relaxed margins.
+
+    ``success``: a configuration ``q`` puts the camera at the reference view with room (``joint_margin``,
+    ``min_clearance`` as finally used); ``residual`` its IK residual (m + rad); ``relaxed`` ``None`` when the
+    requested margins held, else ``{"joint_margin", "min_clearance", "requested": {...}, "because": reason}``;
+    ``reason`` why the last level failed (or, on success, why the requested one did); ``levels`` one entry per
+    level tried. ``proof_residual``: the IK residual with collision checks only (no margins), set when even
+    that failed: the reference view is unreachable.
+    """
+
+    success: bool
+    q: np.ndarray
+    residual: float
+    joint_margin: float
+    min_clearance: float
+    relaxed: dict[str, Any] | None = None
+    reason: str = ""
+    levels: list[dict[str, Any]] = field(default_factory=list)
+    proof_residual: float | None = None
+
+    def options(self, view: ViewOptions) -> ViewOptions:
+        """``view`` with the margins this reach used (the view poses get the same room)."""
+        return view.model_copy(update={"joint_margin": self.joint_margin, "min_clearance": self.min_clearance})
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON summary (the plan stage's ``reference`` entry)."""
+        return {"reachable": bool(self.success), "residual": float(self.residual),
+                "joint_margin": self.joint_margin, "min_clearance": self.min_clearance, "relaxed": self.relaxed,
+                "reason": self.reason, "levels": list(self.levels), "proof_residual": self.proof_residual}
+
+
+def _ik_failure_reason(sol: Any, room: RoomTest, T: np.ndarray, frame: str | None) -> str:
+    """Why an ``ik`` call under ``room`` failed: the refusing rule, else the IK residual."""
+    refused = room.rejections_at(T, frame)
+    if refused:
+        return summarize_rejections(refused)
+    return f"IK residual {sol.residual:.3g}: no configuration reaches the pose"
 
 
 def reference_reachable(robot: RobotModel, scene: Scene, checker: CollisionChecker, reference: np.ndarray,
-                        rng: np.random.Generator, q0: Any = None, options: ViewOptions | None = None) -> Any:
-    """IK (``IKResult``) of the reference view itself, collision-free: when it fails no servo can end there."""
+                        rng: np.random.Generator, q0: Any = None, options: ViewOptions | None = None,
+                        relax: bool = True) -> ReferenceReach:
+    """IK of the reference view itself with room to servo; when no solution keeps the requested margins they
+    are relaxed stepwise (``relax_levels``: full, half, none) before giving up. The last level (no margins:
+    collision checks only) gets more restarts; its failure is the proof that the view is out of reach."""
     assert scene.target is not None
+    opts = options or ViewOptions()
     T_ref = scene.target.top_face_matrix() @ reference
-    return ik(robot, T_ref, frame=robot.camera_frame, q0=q0, rng=rng, is_valid=roomy(robot, checker, options),
-              options=IKOptions(restarts=20))
+    levels = relax_levels(opts) if relax else [(float(opts.joint_margin), float(opts.min_clearance))]
+    tried: list[dict[str, Any]] = []
+    first_reason = ""
+    sol: Any = None
+    reason = ""
+    for k, (jm, mc) in enumerate(levels):
+        room = RoomTest(robot, checker, jm, mc)
+        last = k == len(levels) - 1
+        sol = ik(robot, T_ref, frame=robot.camera_frame, q0=q0, rng=rng, is_valid=room,
+                 options=IKOptions(restarts=60 if last and k > 0 else 20))
+        reason = "" if sol.success else _ik_failure_reason(sol, room, T_ref, robot.camera_frame)
+        tried.append({"joint_margin": jm, "min_clearance": mc, "success": bool(sol.success),
+                      "residual": float(sol.residual), "reason": reason})
+        if k == 0:
+            first_reason = reason
+        if sol.success:
+            relaxed = None if k == 0 else {
+                "joint_margin": jm, "min_clearance": mc, "because": first_reason,
+                "requested": {"joint_margin": levels[0][0], "min_clearance": levels[0][1]}}
+            return ReferenceReach(True, sol.q, float(sol.residual), jm, mc, relaxed, first_reason, tried)
+    jm, mc = levels[-1]
+    proof = float(sol.residual) if (jm, mc) == (0.0, 0.0) else None
+    return ReferenceReach(False, sol.q, float(sol.residual), jm, mc, None, reason, tried, proof)
 
 
 def _near(T: np.ndarray, others: list[np.ndarray], tol_m: float = 0.01, tol_deg: float = 2.0) -> bool:
@@ -426,6 +591,50 @@ def _near(T: np.ndarray, others: list[np.ndarray], tol_m: float = 0.01, tol_deg:
         if t < tol_m and r < tol_deg:
             return True
     return False
+
+
+def _at_pose(robot: RobotModel, q: np.ndarray, T: np.ndarray, tol_m: float = 1e-3, tol_deg: float = 0.1) -> bool:
+    t_err, r_err = pose_error(fk(robot, q, robot.camera_frame), T)
+    return t_err < tol_m and r_err < tol_deg
+
+
+@dataclass
+class ViewReport:
+    """What ``select_view_poses`` refused, rule by rule: ``refused[rule]`` counts the proposals refused by
+    ``line_of_sight`` (the scene or the robot's own links block a ray, or the face leaves the image),
+    ``ik_residual`` (IK did not reach the pose), ``joint_margin`` / ``collision`` / ``clearance`` (IK reached
+    it but every solution lacked room) and ``branch`` (the joint motion to the reference configuration
+    collides); ``examples[rule]`` the first detail seen for each rule; ``occluders`` every blocking body."""
+
+    proposals: int = 0
+    excluded: int = 0
+    found: int = 0
+    refused: dict[str, int] = field(default_factory=dict)
+    examples: dict[str, str] = field(default_factory=dict)
+    occluders: list[str] = field(default_factory=list)
+
+    def refuse(self, rule: str, detail: str, occluders: list[str] | None = None) -> None:
+        """Count one refusal by ``rule``."""
+        self.refused[rule] = self.refused.get(rule, 0) + 1
+        self.examples.setdefault(rule, detail)
+        for name in occluders or []:
+            if name not in self.occluders:
+                self.occluders.append(name)
+
+    def describe(self) -> str:
+        """``"line of sight 30 (occluded: plate, crate_1), clearance 4 (link_6 vs ...)"``, most frequent first."""
+        parts = []
+        for rule, n in sorted(self.refused.items(), key=lambda kv: -kv[1]):
+            detail = self.examples.get(rule, "")
+            if rule == "line_of_sight" and self.occluders:
+                detail = f"{detail}: {', '.join(self.occluders[:4])}"
+            parts.append(f"{rule.replace('_', ' ')} {n} ({detail})" if detail else f"{rule.replace('_', ' ')} {n}")
+        return ", ".join(parts) if parts else "no proposal left"
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON summary (the plan stage's ``views_refused`` entry)."""
+        return {"proposals": self.proposals, "excluded": self.excluded, "found": self.found,
+                "refused": dict(self.refused), "examples": dict(self.examples), "occluders": list(self.occluders)}
 
 
 def select_view_poses(
@@ -441,13 +650,15 @@ def select_view_poses(
     exclude: list[np.ndarray] | None = None,
     time_limit: float | None = None,
     q_reference: Any = None,
+    report: ViewReport | None = None,
+    base_dir: str | Path | None = None,
 ) -> list[ViewCandidate]:
     """Camera poses with a free line of sight to the whole top face, solved by IK, ranked by cost.
 
     Proposals (``propose_view_poses``) are visited closest-to-the-reference first; each must pass the scene's
     line-of-sight test (``check_view`` with ``options.margin_px``), then IK for the camera frame seeded at
     ``q_reference`` (else ``q_current``) whose ``is_valid`` is ``checker.is_valid`` plus room to servo
-    (``roomy``: ``joint_margin`` from the limits, ``min_clearance`` from every obstacle), then the line-of-sight
+    (``roomy``: ``joint_margin`` from the limits, ``min_clearance`` over the movable pairs), then the line-of-sight
     test again with the robot's own links at the solution. With ``q_reference`` (a configuration at the
     reference view), the straight joint motion from the candidate to it must also be collision-free: the
     servo then stays on the reference's IK branch. Up to ``max_solutions`` survivors are ranked by
@@ -471,6 +682,9 @@ def select_view_poses(
         bounded by ``max_ik`` attempts only, so that a seeded mission selects the same views on any machine.
     q_reference : (nq,), optional
         A collision-free configuration at the reference view (``reference_reachable``).
+    report : ViewReport, optional
+        Filled with what refused the proposals (rule by rule), for the failure message.
+    base_dir : folder that relative mesh paths of the scene resolve against (line-of-sight tests).
 
     Returns
     -------
@@ -485,6 +699,7 @@ def select_view_poses(
     seed = q0 if q_reference is None else as_vector(q_reference, robot.nq, "q_reference")
     ok = roomy(robot, checker, opts)
     revolute = revolute_mask(robot)
+    rep_out = report if report is not None else ViewReport()
     t0 = time.perf_counter()
     found: list[ViewCandidate] = []
     attempts = 0
@@ -493,26 +708,42 @@ def select_view_poses(
             break
         if time_limit is not None and time.perf_counter() - t0 > time_limit:
             break
+        rep_out.proposals += 1
         if exclude and _near(T, exclude):
+            rep_out.excluded += 1
             continue
-        if not check_view(T, scene_t, camera, options=vis_opts).visible:
+        sight = check_view(T, scene_t, camera, options=vis_opts, base_dir=base_dir)
+        if not sight.visible:
+            rep_out.refuse("line_of_sight", sight.reason, sight.occluders)
             continue
         attempts += 1
+        n_rejected = len(ok.rejections)
         sol = ik(robot, T, frame=robot.camera_frame, q0=seed, rng=rng, is_valid=ok, options=ik_opts)
         if not sol.success:
+            refused = [r for q, r in ok.rejections[n_rejected:]
+                       if _at_pose(robot, q, T)]
+            if refused:
+                rule = max(ROOM_RULES, key=lambda k: sum(1 for r in refused if r.rule == k))
+                rep_out.refuse(rule, summarize_rejections(refused))
+            else:
+                rep_out.refuse("ik_residual", f"IK residual {sol.residual:.3g}")
             continue
         q_sol = closest_equivalent(sol.q, q0, robot.lower, robot.upper, revolute)
         if q_reference is not None and not checker.check_motion(
                 q_sol, closest_equivalent(seed, q_sol, robot.lower, robot.upper, revolute), 0.02):
-            continue  # the servo would have to leave this IK branch (or pass an obstacle) to reach the reference
+            # the servo would have to leave this IK branch (or pass an obstacle) to reach the reference
+            rep_out.refuse("branch", "the straight joint motion to the reference configuration collides")
+            continue
         rep = check_view(fk(robot, q_sol, robot.camera_frame), scene_t, camera, robot=robot, q=q_sol,
-                         options=vis_opts)
+                         options=vis_opts, base_dir=base_dir)
         if not rep.visible:
+            rep_out.refuse("line_of_sight", rep.reason, rep.occluders)
             continue
         path_cost = float(np.linalg.norm(q_sol - q0))
         found.append(ViewCandidate(T=T, q=q_sol, cost=path_cost + opts.view_weight * view_cost, path_cost=path_cost,
                                    view_cost=view_cost, extra_height=extra, tilt_deg=tilt, azimuth_deg=az,
                                    yaw_deg=yaw, visibility=rep))
+    rep_out.found = len(found)
     found.sort(key=lambda c: c.cost)
     log.debug("view poses: %d found after %d IK attempts in %.3f s", len(found), attempts, time.perf_counter() - t0)
     return found
@@ -560,6 +791,8 @@ class MissionResult:
     segment_scenes : the scene in effect during each segment (the target may have moved)
     servo_errors : per servo stage, the mean corner error per iteration (px), when the servo reports it
     free_space_s : wall time of planning + execution (the paper's free-space part)
+    relaxed : ``None`` when the requested view margins held; else the margins the reference view needed
+        (``{"joint_margin", "min_clearance", "requested": {...}, "because": the refusing rule}``)
     """
 
     status: str
@@ -578,6 +811,7 @@ class MissionResult:
     segment_scenes: list[Scene] = field(default_factory=list)
     servo_errors: list[np.ndarray] = field(default_factory=list)
     free_space_s: float = 0.0
+    relaxed: dict[str, Any] | None = None
 
     @property
     def converged(self) -> bool:
@@ -604,6 +838,7 @@ class MissionResult:
             "recoveries": int(self.recoveries),
             "views": [v.to_json() for v in self.views],
             "free_space_s": float(self.free_space_s),
+            "relaxed": _rounded(self.relaxed) if self.relaxed is not None else None,
             "trajectory": {
                 "samples": int(self.executed.shape[0]) if self.executed is not None else 0,
                 "duration_s": float(self.executed_t[-1]) if self.executed_t is not None and self.executed_t.size
@@ -818,40 +1053,53 @@ def _notify(events: Any, stage: Stage) -> None:
             log.exception("mission stage event handler failed")
 
 
-def _plan_to_view(
-    req: MissionRequest,
-    scene: Scene,
-    checker: CollisionChecker,
-    q: np.ndarray,
-    rng: np.random.Generator,
-    cache: Any,
-    used: list[np.ndarray],
-    events: Any,
-    should_stop: Callable[[], bool] | None,
-    sim: KinematicSim | None = None,
-) -> tuple[str, str, np.ndarray | None, ViewCandidate | None, dict[str, Any]]:
-    """Select view poses from ``q`` and plan to the first reachable one: (status, message, path, view, info)."""
+@dataclass
+class _Views:
+    """Outcome of one view selection: (status, message, path, view, info) of ``_plan_to_view``."""
+
+    status: str
+    message: str
+    path: np.ndarray | None = None
+    view: ViewCandidate | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def _reference_step(req: MissionRequest, scene: Scene, checker: CollisionChecker, q: np.ndarray,
+                    rng: np.random.Generator) -> tuple[ReferenceReach, _Views | None]:
+    """IK of the reference view (margins relaxed when needed); a ``_Views`` failure when it is out of reach."""
+    reach = reference_reachable(req.robot, scene, checker, req.reference, rng, q, req.view)
+    if reach.success:
+        return reach, None
+    message = (f"the reference view is out of reach even without margins ({reach.reason})"
+               if reach.proof_residual is not None else f"the reference view is out of reach ({reach.reason})")
+    return reach, _Views("NO_IK_SOLUTION", message, info={"reference": reach.to_json()})
+
+
+def _candidates_step(req: MissionRequest, scene: Scene, checker: CollisionChecker, q: np.ndarray,
+                     rng: np.random.Generator, used: list[np.ndarray],
+                     reach: ReferenceReach) -> tuple[list[ViewCandidate], ViewReport]:
+    """View poses around the reference, with the room the reference got."""
+    assert scene.target is not None
+    report = ViewReport()
+    views = select_view_poses(req.robot, scene, scene.target, checker, rng, q_current=q, reference=req.reference,
+                              camera=req.camera, options=reach.options(req.view), exclude=used,
+                              q_reference=reach.q, report=report, base_dir=req.base_dir)
+    return views, report
+
+
+def _plan_step(req: MissionRequest, scene: Scene, checker: CollisionChecker, q: np.ndarray,
+               rng: np.random.Generator, cache: Any, views: list[ViewCandidate], events: Any,
+               should_stop: Callable[[], bool] | None, sim: KinematicSim | None, info: dict[str, Any]) -> _Views:
+    """Plan to the candidates in order; the first path whose sampled trajectory is collision-free wins."""
     from servoplan.planners.api import plan
     from servoplan.planners.problem import PlanRequest
 
-    assert scene.target is not None
-    t0 = time.perf_counter()
-    reach = reference_reachable(req.robot, scene, checker, req.reference, rng, q, req.view)
-    if not reach.success:
-        return "NO_IK_SOLUTION", (f"the reference view is out of reach (IK residual {reach.residual:.3g})"), None, \
-            None, {"select_s": time.perf_counter() - t0}
-    views = select_view_poses(req.robot, scene, scene.target, checker, rng, q_current=q, reference=req.reference,
-                              camera=req.camera, options=req.view, exclude=used, q_reference=reach.q)
-    info: dict[str, Any] = {"view_candidates": len(views), "select_s": time.perf_counter() - t0}
-    if not views:
-        return "NO_IK_SOLUTION", "no view pose with a free line of sight and a collision-free IK solution", None, \
-            None, info
     last_status, last_message = "PLANNING_FAILED", ""
     plan_s = 0.0
     rejected = 0
     for k, view in enumerate(views):
         if _stopped(should_stop):
-            return "CANCELLED", "cancelled", None, None, info
+            return _Views("CANCELLED", "cancelled", info=info)
         preq = PlanRequest.from_json(
             {
                 "robot": req.servo_data.get("robot", "hp20d"),
@@ -877,11 +1125,49 @@ def _plan_to_view(
                 continue
             info.update({"candidate": k, "plan_s": plan_s, "path_nodes": len(res.path), "rejected_paths": rejected,
                          "path_length": res.stats.get("path_length") if isinstance(res.stats, dict) else None})
-            return "SUCCESS", "", path, view, info
+            return _Views("SUCCESS", "", path, view, info)
         last_status, last_message = res.status, res.message
         log.info("plan to view candidate %d failed: %s %s", k, res.status, res.message)
     info["plan_s"] = plan_s
-    return last_status, last_message or "no view pose could be reached", None, None, info
+    return _Views(last_status, last_message or "no view pose could be reached", info=info)
+
+
+def _plan_to_view(
+    req: MissionRequest,
+    scene: Scene,
+    checker: CollisionChecker,
+    q: np.ndarray,
+    rng: np.random.Generator,
+    cache: Any,
+    used: list[np.ndarray],
+    events: Any,
+    should_stop: Callable[[], bool] | None,
+    sim: KinematicSim | None = None,
+) -> tuple[str, str, np.ndarray | None, ViewCandidate | None, dict[str, Any]]:
+    """Select view poses from ``q`` and plan to the first reachable one: (status, message, path, view, info).
+
+    Three steps: the reference view's IK (``_reference_step``: margins relaxed stepwise when needed), view
+    candidates with the same room (``_candidates_step``), planning to them in order (``_plan_step``). A failure
+    names the rule that refused (joint margin, collision, clearance with the pair and distance, line of
+    sight, IK residual); ``info["reference"]`` says what the reference got, ``info["relaxed"]`` the relaxed
+    margins when the requested ones had no solution.
+    """
+    assert scene.target is not None
+    t0 = time.perf_counter()
+    reach, failed = _reference_step(req, scene, checker, q, rng)
+    if failed is not None:
+        failed.info["select_s"] = time.perf_counter() - t0
+        return failed.status, failed.message, None, None, failed.info
+    views, report = _candidates_step(req, scene, checker, q, rng, used, reach)
+    info: dict[str, Any] = {"view_candidates": len(views), "select_s": time.perf_counter() - t0,
+                            "reference": reach.to_json(), "views_refused": report.to_json()}
+    if reach.relaxed is not None:
+        info["relaxed"] = reach.relaxed
+    if not views:
+        return "NO_IK_SOLUTION", f"no view pose with a free line of sight and room to servo: {report.describe()}", \
+            None, None, info
+    out = _plan_step(req, scene, checker, q, rng, cache, views, events, should_stop, sim, info)
+    return out.status, out.message, out.path, out.view, out.info
 
 
 def dry_run_ok(sim: KinematicSim, checker: CollisionChecker, path: np.ndarray, motion_step: float = 0.01) -> bool:
@@ -893,6 +1179,119 @@ def dry_run_ok(sim: KinematicSim, checker: CollisionChecker, path: np.ndarray, m
     if not np.all(checker.is_valid_batch(Q)):
         return False
     return all(checker.check_motion(a, b, motion_step) for a, b in zip(Q[:-1], Q[1:], strict=True))
+
+
+class _MissionRun:
+    """The state of one mission between its steps (``run_mission`` reads them top to bottom)."""
+
+    def __init__(self, req: MissionRequest, events: Any, should_stop: Callable[[], bool] | None) -> None:
+        self.t0 = time.perf_counter()
+        self.req = req
+        self.events = events
+        self.should_stop = should_stop
+        self.rng = np.random.default_rng(req.seed)
+        self.scene = req.scene
+        self.checker = CollisionChecker(req.robot, self.scene, base_dir=req.base_dir)
+        self.sim = KinematicSim(req.robot, req.start, checker=self.checker)
+        self.cache: Any = None  # the planner's RoadmapCache, created at the first plan and kept across recoveries
+        self.trace = _Trace(req.start)
+        self.result = MissionResult(status="PLANNING_FAILED")
+        self.q = req.start.copy()
+        self.used: list[np.ndarray] = []
+        self.disturbance = req.disturbance
+
+    def add(self, stage: Stage) -> None:
+        self.result.stages.append(stage)
+        _notify(self.events, stage)
+
+    def end(self, status: str, message: str) -> bool:
+        """Set the final status; returns False (the mission stops)."""
+        self.result.status, self.result.message = status, message
+        return False
+
+    def start_is_free(self) -> bool:
+        if self.checker.is_valid(self.q):
+            return True
+        return self.end("START_STATE_IN_COLLISION", "the start configuration is in collision")
+
+    def plan_to_view(self) -> bool:
+        """Plan (or recover) to a fresh view pose and execute the path; False when the mission ends here."""
+        name = "recover" if self.result.recoveries else "plan"
+        if self.cache is None:
+            from servoplan.planners.api import RoadmapCache
+
+            self.cache = RoadmapCache()
+        ts = time.perf_counter()
+        status, message, path, view, info = _plan_to_view(self.req, self.scene, self.checker, self.q, self.rng,
+                                                           self.cache, self.used, self.events, self.should_stop,
+                                                           self.sim)
+        self.add(Stage(name, status, time.perf_counter() - ts, info))
+        if info.get("relaxed") is not None:
+            self.result.relaxed = info["relaxed"]
+        if status != "SUCCESS" or path is None or view is None:
+            return self.end(status, message)
+        self.used.append(view.T)
+        self.result.views.append(view)
+        return self.execute(path)
+
+    def execute(self, path: np.ndarray) -> bool:
+        """Run the planned path in the simulation (stopping at a collision)."""
+        ts = time.perf_counter()
+        self.sim.reset(self.q, clear_log=False)
+        exe = self.sim.execute(path, stop_on_collision=True)
+        ok = bool(exe.collision_free) and exe.completed
+        self.add(Stage("execute", "SUCCESS" if ok else "IN_COLLISION", time.perf_counter() - ts, exe.summary()))
+        self.trace.add("execute", exe.q, exe.t, self.scene)
+        self.q = self.sim.q
+        return ok or self.end("IN_COLLISION", "the executed trajectory collided")
+
+    def servo(self) -> Any:
+        """IBVS from where the arm is; a pending disturbance moves the target during this run."""
+        from servoplan.vision.servo import ServoRequest
+
+        req = self.req
+        sdata = {**req.servo_data, "start": [float(v) for v in self.q], "scene": self.scene.to_json()}
+        mover = _TargetMover(self.events, self.disturbance, req.robot) if self.disturbance is not None else None
+        ts = time.perf_counter()
+        sres = _servo(ServoRequest.from_json(sdata, base_dir=req.base_dir), self.checker, self.q,
+                      mover if mover is not None else self.events, self.should_stop, mover)
+        q_servo, t_servo, err = _servo_arrays(sres, self.q)
+        self.result.iterations += int(sres.iterations)
+        fe = float(sres.final_error_px) if sres.final_error_px is not None else float("nan")
+        if math.isfinite(fe):
+            self.result.final_error_px = fe
+        if err.size:
+            self.result.servo_errors.append(err)
+        info: dict[str, Any] = {"iterations": int(sres.iterations),
+                                "final_error_px": fe if math.isfinite(fe) else None, "message": sres.message}
+        if mover is not None and mover.applied_at is not None:
+            k = min(mover.applied_at, q_servo.shape[0] - 1)
+            info["target_moved_at_iteration"] = mover.applied_at
+            self.trace.add("servo", q_servo[: k + 1], t_servo[: k + 1], self.scene)
+            assert mover.scene is not None and mover.checker is not None
+            self.scene, self.checker = mover.scene, mover.checker
+            self.sim = KinematicSim(req.robot, q_servo[-1], checker=self.checker)
+            self.disturbance = None
+            self.trace.add("servo", q_servo[k:], t_servo[k:], self.scene)
+        else:
+            self.trace.add("servo", q_servo, t_servo, self.scene)
+        self.add(Stage("servo", sres.status, time.perf_counter() - ts, info))
+        self.q = np.asarray(sres.final, dtype=float)
+        return sres
+
+    def recover_after(self, sres: Any) -> bool:
+        """After a servo run: converged (stop), recover (replan: True) or give up (stop)."""
+        result = self.result
+        if sres.status == "CONVERGED":
+            return self.end("CONVERGED", "")
+        if sres.status in RECOVERABLE and result.recoveries < self.req.max_recoveries and self.checker.is_valid(self.q):
+            result.recoveries += 1
+            return True
+        return self.end(sres.status, f"gave up after {result.recoveries} recoveries" if sres.status in RECOVERABLE
+                        else getattr(sres, "message", "") or "")
+
+    def finish(self) -> MissionResult:
+        return _finish(self.result, self.req, self.scene, self.q, self.trace, self.t0)
 
 
 def _finish(result: MissionResult, req: MissionRequest, scene: Scene, q: np.ndarray, trace: _Trace,
@@ -933,97 +1332,19 @@ def run_mission(
     -------
     MissionResult
     """
-    from servoplan.vision.servo import ServoRequest
-
-    t0 = time.perf_counter()
     req = data_or_request if isinstance(data_or_request, MissionRequest) else MissionRequest.from_json(
         data_or_request, base_dir=base_dir)
-    robot = req.robot
-    rng = np.random.default_rng(req.seed)
-    scene = req.scene
-    checker = CollisionChecker(robot, scene)
-    sim = KinematicSim(robot, req.start, checker=checker)
-    cache: Any = None  # the planner's RoadmapCache, created at the first plan and kept across recoveries
-    trace = _Trace(req.start)
-    result = MissionResult(status="PLANNING_FAILED")
-    q = req.start.copy()
-    if not checker.is_valid(q):
-        result.status, result.message = "START_STATE_IN_COLLISION", "the start configuration is in collision"
-        return _finish(result, req, scene, q, trace, t0)
-    used: list[np.ndarray] = []
-    disturbance = req.disturbance
+    run = _MissionRun(req, events, should_stop)
+    if not run.start_is_free():
+        return run.finish()
     step = req.initial
-
-    def add(stage: Stage) -> None:
-        result.stages.append(stage)
-        _notify(events, stage)
-
     while True:
         if _stopped(should_stop):
-            result.status, result.message = "CANCELLED", "cancelled"
+            run.end("CANCELLED", "cancelled")
             break
-        if step == "plan":
-            name = "recover" if result.recoveries else "plan"
-            if cache is None:
-                from servoplan.planners.api import RoadmapCache
-
-                cache = RoadmapCache()
-            ts = time.perf_counter()
-            status, message, path, view, info = _plan_to_view(req, scene, checker, q, rng, cache, used, events,
-                                                               should_stop, sim)
-            add(Stage(name, status, time.perf_counter() - ts, info))
-            if status != "SUCCESS" or path is None or view is None:
-                result.status, result.message = status, message
-                break
-            used.append(view.T)
-            result.views.append(view)
-            ts = time.perf_counter()
-            sim.reset(q, clear_log=False)
-            exe = sim.execute(path, stop_on_collision=True)
-            ok = bool(exe.collision_free) and exe.completed
-            summary = exe.summary()
-            add(Stage("execute", "SUCCESS" if ok else "IN_COLLISION", time.perf_counter() - ts, summary))
-            trace.add("execute", exe.q, exe.t, scene)
-            q = sim.q
-            if not ok:
-                result.status, result.message = "IN_COLLISION", "the executed trajectory collided"
-                break
-        # servo from where the arm is; a pending disturbance moves the target during this run
-        sdata = {**req.servo_data, "start": [float(v) for v in q], "scene": scene.to_json()}
-        mover = _TargetMover(events, disturbance, robot) if disturbance is not None else None
-        ts = time.perf_counter()
-        sres = _servo(ServoRequest.from_json(sdata, base_dir=req.base_dir), checker, q,
-                      mover if mover is not None else events, should_stop, mover)
-        q_servo, t_servo, err = _servo_arrays(sres, q)
-        result.iterations += int(sres.iterations)
-        fe = float(sres.final_error_px) if sres.final_error_px is not None else float("nan")
-        if math.isfinite(fe):
-            result.final_error_px = fe
-        if err.size:
-            result.servo_errors.append(err)
-        info: dict[str, Any] = {"iterations": int(sres.iterations),
-                                "final_error_px": fe if math.isfinite(fe) else None, "message": sres.message}
-        if mover is not None and mover.applied_at is not None:
-            k = min(mover.applied_at, q_servo.shape[0] - 1)
-            info["target_moved_at_iteration"] = mover.applied_at
-            trace.add("servo", q_servo[: k + 1], t_servo[: k + 1], scene)
-            scene, checker = mover.scene, mover.checker
-            sim = KinematicSim(robot, q_servo[-1], checker=checker)
-            disturbance = None
-            trace.add("servo", q_servo[k:], t_servo[k:], scene)
-        else:
-            trace.add("servo", q_servo, t_servo, scene)
-        add(Stage("servo", sres.status, time.perf_counter() - ts, info))
-        q = np.asarray(sres.final, dtype=float)
-        if sres.status == "CONVERGED":
-            result.status, result.message = "CONVERGED", ""
+        if step == "plan" and not run.plan_to_view():
             break
-        if sres.status in RECOVERABLE and result.recoveries < req.max_recoveries and checker.is_valid(q):
-            result.recoveries += 1
-            step = "plan"
-            continue
-        result.status = sres.status
-        result.message = (f"gave up after {result.recoveries} recoveries" if sres.status in RECOVERABLE
-                          else getattr(sres, "message", "") or "")
-        break
-    return _finish(result, req, scene, q, trace, t0)
+        if not run.recover_after(run.servo()):
+            break
+        step = "plan"
+    return run.finish()

@@ -139,6 +139,22 @@ class CheckedPair:
     kind: str = field(default="self")  # "self" | "obstacle" | "floor"
 
 
+@dataclass(frozen=True)
+class PairDistance:
+    """The distance (m) of one checked pair and its names (``CollisionChecker.movable_clearance``)."""
+
+    distance: float
+    first: str
+    second: str
+    first_link: str
+    second_link: str
+    kind: str
+
+    def describe(self) -> str:
+        """``"link_6 vs obstacle/crate_2 at 0.012 m"``."""
+        return f"{self.first_link or self.first} vs {self.second_link or self.second} at {self.distance:.3f} m"
+
+
 def obstacle_geometry(
     ob: Obstacle, field_name: str = "scene.obstacles", base_dir: Path | None = None
 ) -> coal.CollisionGeometry:
@@ -762,3 +778,69 @@ class CollisionChecker:
         self.counters.distances += 1
         self.counters.time_s += time.perf_counter() - t0
         return float(dmin)
+
+    # ------------------------------------------------------------------ room: distances of the pairs that can change
+    def movable_pairs(self, samples: int = 12, tol: float = 1e-5) -> list[int]:
+        """Indices (into ``checked_pairs``) of the pairs whose distance can change with the configuration.
+
+        Every checked pair has a moving robot geometry (world-fixed geometry is tested once, at construction),
+        but some still keep their distance whatever the arm does: a self pair of two bodies on the same joint,
+        or the first link spinning about a vertical axis over a floor box. A pair counts as movable when its
+        two geometries hang from different joints and its distance differs by more than ``tol`` (m) over
+        ``samples`` configurations (the joint-range centre and a fixed seeded draw within the limits).
+        Computed once per checker.
+        """
+        cached = self.__dict__.get("_movable_pairs")
+        if cached is not None:
+            return list(cached)
+        gm = self._gmodel
+        n_pairs = len(gm.collisionPairs)
+        objs = gm.geometryObjects
+        joints_differ = np.array([objs[p.first].parentJoint != objs[p.second].parentJoint
+                                  for p in gm.collisionPairs], dtype=bool)
+        lo = np.where(np.isfinite(self._lower), self._lower, -math.pi)
+        hi = np.where(np.isfinite(self._upper), self._upper, math.pi)
+        rng = np.random.default_rng(20260611)  # a fixed draw: the same pairs on every run
+        Q = np.vstack([(lo + hi) / 2, rng.uniform(lo, hi, size=(max(samples, 2) - 1, self._nq))])
+        D = np.vstack([self.pair_distances(q) for q in Q]) if n_pairs else np.zeros((len(Q), 0))
+        varies = (D.max(axis=0) - D.min(axis=0)) > tol if n_pairs else np.zeros(0, dtype=bool)
+        movable = [i for i in range(n_pairs) if joints_differ[i] and varies[i]]
+        self.__dict__["_movable_pairs"] = tuple(movable)
+        return list(movable)
+
+    def pair_distances(self, q: Any) -> np.ndarray:
+        """(n_pairs,) signed distance (m) of every checked pair at ``q`` (order of ``checked_pairs``); counted.
+
+        Joint limits are ignored (pure geometry). A penetrating pair reports coal's signed (negative) distance
+        where coal computes one, else 0.
+        """
+        t0 = time.perf_counter()
+        q = self._vector(q, "q")
+        if not np.all(np.isfinite(q)):
+            raise InvalidRequest("values must be finite (no NaN or Inf)", field="q")
+        if self._dist_gdata is None:
+            self._dist_data = self._model.createData()
+            self._dist_gdata = self._history_free(self._gmodel.createData())
+        gd = self._dist_gdata
+        out = np.zeros(len(self._gmodel.collisionPairs))
+        if out.size:
+            pin.computeDistances(self._model, self._dist_data, self._gmodel, gd, q)
+            out[:] = [float(r.min_distance) for r in gd.distanceResults]
+        self.counters.distances += 1
+        self.counters.time_s += time.perf_counter() - t0
+        return out
+
+    def movable_clearance(self, q: Any) -> PairDistance:
+        """The smallest distance over the pairs whose distance can change (``movable_pairs``), and that pair.
+
+        This is the "room" of a configuration: a fixed link's distance to a static obstacle (the base 2 cm above
+        a floor box) never counts. ``distance`` is ``inf`` (and the names empty) when no pair can change.
+        A pair in contact reports a distance ≤ 0.
+        """
+        movable = self.movable_pairs()
+        if not movable:
+            return PairDistance(math.inf, "", "", "", "", "")
+        d = self.pair_distances(q)[movable]
+        k = int(np.argmin(d))
+        p = self._pairs[movable[k]]
+        return PairDistance(float(d[k]), p.first, p.second, p.first_link, p.second_link, p.kind)

@@ -1,14 +1,25 @@
-"""``servoplan bench mission``: seeded random missions (start, target pose, obstacle layout) end to end.
+"""``servoplan bench mission``: seeded random missions on scenes built the way users build them, every one counted.
 
-Each mission: a random collision-free start configuration of the HP20D, a random target box (size, position
-and yaw) on the paper's table (redrawn while no collision-free configuration reaches its reference view: such
-a mission cannot succeed and ``run_mission`` ends it at once with ``NO_IK_SOLUTION``), a random layout of
-0.2 m cube stacks beside the table and, in some missions, a ball hanging over the table that occludes part of
-the view sphere. Every ``--disturb-every``-th mission
-moves the target box after a few servo iterations (a forced loss of the field of view), so that the
-recovery path is exercised at scale. Recorded per mission: final status, corner error, stage times
-(plan, execute, servo, recover), recoveries, and an independent re-check of everything the arm executed
-(every sample and every straight segment between samples at 0.01 rad) against the scene in effect.
+Each mission draws one scene and one start from its own seed and is never redrawn:
+
+- a floor box under the robot whose top lies a few centimetres under the base (the scene has no other floor);
+- a table of random height, at any direction within ±70° of the robot's x axis and at a distance up to near the
+  robot's reach, carrying the textured target box at any yaw, tilted by up to ±15° about x and y in half the
+  scenes (resting on its lowest corner);
+- crate stacks (1-4 crates high) beside and behind the table, on the floor box;
+- in some scenes a ball hanging near the target, and in a third of them a triangle-mesh plate (a hexagonal
+  prism, written as ``meshes/hexplate.obj`` under the output folder) hanging beside the straight-down view;
+- a random collision-free start configuration; every ``--disturb-every``-th mission moves the target across
+  its table after a few servo iterations (a forced loss of the field of view).
+
+Outcomes: ``CONVERGED`` (at the reference view, < 1 px), ``UNREACHABLE`` only when the reference view has no
+IK solution even without margins (the proof, the IK residual with collision checks only, is in the row),
+every other end a failure reported by stage (``start``, ``reference``, ``views``, ``plan``, ``execute``,
+``servo``, ``request``). Recorded per mission: the scene's features, status, stage failed, reason, proof
+residual, relaxed margins, stage times, recoveries and an independent re-check of everything the arm
+executed (every sample and every straight segment between samples at 0.01 rad) against the scene in effect.
+Outputs under ``--out``: ``mission_<robot>.csv``, ``mission_<robot>.png``, ``mission_<robot>.json`` and
+``mission.md`` (one table per robot whose JSON is in the folder).
 
 Baselines, in the same process: the same first planning query (start -> chosen view configuration) solved by
 OMPL's RRTConnect through the same checker, and the paper's reported 15 s for a 6-DOF Lazy PRM query.
@@ -18,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import logging
 import math
@@ -29,105 +41,269 @@ from typing import Any
 
 import numpy as np
 
+from servoplan.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.model import load_robot
-from servoplan.robot.scene import Obstacle, Pose, Scene, TargetBox, paper_workspace
+from servoplan.robot.scene import Obstacle, Pose, Scene, TargetBox, matrix_from_xyz_rpy
 
 log = logging.getLogger(__name__)
 
-HELP = "random plan -> execute -> servo missions with recovery: success rate, stage times, recoveries"
+HELP = "random plan -> execute -> servo missions on user-style scenes: every drawn mission counted, by stage"
 EPILOG = """examples:
-  servoplan bench mission --quick                 5 missions (a smoke test)
-  servoplan bench mission                         100 missions with SIFT + tracking features
+  servoplan bench mission --quick                 5 HP20D missions (a smoke test)
+  servoplan bench mission                         100 HP20D missions with SIFT + tracking features
+  servoplan bench mission --robot ur5 --missions 50
   servoplan bench mission --missions 200 --features truth   control only (ground-truth corners)
 """
 
 #: the paper's 6-DOF Lazy PRM planning time (section 4: "in a 6 DOF environment it does so in 15 s")
 PAPER_6D_PLAN_S = 15.0
 
-_TABLE_TOP = 0.6  # paper_workspace(): table top at z = 0.575 + 0.025
+#: per robot: target distance from the base axis (m), table top height (m), reference view height (m), the
+#: scale of furniture sizes, and the robot's mission fields (a camera mount where the robot has no camera)
+PROFILES: dict[str, dict[str, Any]] = {
+    "hp20d": {"radius": (0.95, 1.5), "table_top": (0.35, 0.85), "height": (0.35, 0.5), "scale": 1.0},
+    "ur5": {"radius": (0.4, 0.68), "table_top": (-0.05, 0.25), "height": (0.28, 0.4), "scale": 0.55},
+    "panda": {"radius": (0.4, 0.68), "table_top": (-0.05, 0.3), "height": (0.28, 0.4), "scale": 0.55},
+}
+MESH_FILE = "meshes/hexplate.obj"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Bench options (``--quick`` and ``--out`` are added by ``servoplan bench``)."""
+    parser.add_argument("--robot", choices=sorted(PROFILES), default="hp20d", help="the arm (default hp20d)")
     parser.add_argument("--missions", type=int, default=None, help="number of missions (default 100; --quick: 5)")
     parser.add_argument("--seed", type=int, default=2022, help="base seed (mission i uses seed + i)")
     parser.add_argument("--features", choices=["sift", "track", "truth"], default="track",
                         help="servo features (default track = SIFT + tracking)")
     parser.add_argument("--disturb-every", type=int, default=4,
                         help="move the target mid-servo in every N-th mission (0: never; default 4)")
+    parser.add_argument("--mesh-every", type=int, default=3,
+                        help="a mesh plate near the view in every N-th mission (0: never; default 3)")
     parser.add_argument("--max-iterations", type=int, default=600, help="servo iterations per servo stage")
     parser.add_argument("--max-minutes", type=float, default=None,
                         help="start no new mission after this many minutes (the summary says how many ran)")
 
 
-def _table_scene() -> list[Obstacle]:
-    return [ob for ob in paper_workspace().obstacles if ob.name.startswith("table")]
+# ---------------------------------------------------------------------------------------------------------
+# the scene generator
+# ---------------------------------------------------------------------------------------------------------
 
 
-def random_target(rng: np.random.Generator, avoid: np.ndarray | None = None, min_shift: float = 0.0) -> TargetBox:
-    """A target box on the paper's table: size, position and yaw drawn from ``rng``."""
+def write_hexplate(path: Path) -> Path:
+    """A closed hexagonal prism of unit circumradius and unit height centred at the origin (axis z), as an
+    OBJ file (12 vertices, 20 outward-facing triangles); scale it with the obstacle's ``scale``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ring = [(math.cos(k * math.pi / 3), math.sin(k * math.pi / 3)) for k in range(6)]
+    lines = [f"v {x:.6f} {y:.6f} {z:.1f}" for z in (-0.5, 0.5) for x, y in ring]
+    for k in range(6):  # sides (1-based indices: bottom 1..6, top 7..12), counter-clockwise seen from outside
+        a, b = k + 1, (k + 1) % 6 + 1
+        lines += [f"f {a} {b} {b + 6}", f"f {a} {b + 6} {a + 6}"]
+    for k in range(1, 5):
+        lines += [f"f 7 {k + 7} {k + 8}", f"f 1 {k + 2} {k + 1}"]  # top fan (up), bottom fan (down)
+    text = "\n".join(lines) + "\n"
+    if not path.is_file() or path.read_text() != text:
+        path.write_text(text)
+    return path
+
+
+def _box(name: str, size: Any, xyz: Any, rpy: Any = (0.0, 0.0, 0.0)) -> Obstacle:
+    return Obstacle(name=name, shape="box", size=[float(v) for v in size],
+                    pose=Pose(xyz=[float(v) for v in xyz], rpy=[float(v) for v in rpy]))
+
+
+def _resting_z(size: Any, rpy: Any, top: float) -> float:
+    """Centre height of a box with ``rpy`` whose lowest corner touches the plane z = ``top``."""
+    R = matrix_from_xyz_rpy([0, 0, 0], rpy)[:3, :3]
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * np.asarray(size) / 2
+    return float(top - (corners @ R.T)[:, 2].min())
+
+
+def _on_table(table: dict[str, Any], u: float, v: float) -> np.ndarray:
+    """World xy of the table point (u along the table's x, i.e. away from the robot; v across)."""
+    c, s = math.cos(table["yaw"]), math.sin(table["yaw"])
+    return np.asarray(table["xy"]) + np.array([c * u - s * v, s * u + c * v])
+
+
+def _target_at(rng: np.random.Generator, size: list[float], xy: np.ndarray, top: float, tilt: bool) -> TargetBox:
+    """The target box at ``xy`` on a surface at height ``top``: any yaw, tilted by up to ±15° when ``tilt``."""
+    roll, pitch = (float(rng.uniform(-1.0, 1.0)) * math.radians(15.0) for _ in range(2)) if tilt else (0.0, 0.0)
+    rpy = [roll, pitch, float(rng.uniform(-math.pi, math.pi))]
+    z = _resting_z(size, rpy, top)
+    return TargetBox(size=size, pose=Pose(xyz=[float(xy[0]), float(xy[1]), z], rpy=rpy))
+
+
+def _moved_target(rng: np.random.Generator, target: TargetBox, table: dict[str, Any]) -> TargetBox:
+    """The target moved to another place on its table, within the reach the table was drawn for."""
+    hx, hy = table["half"]
+    margin = 0.5 * math.hypot(target.size[0], target.size[1])
+    u = float(rng.uniform(-1.0, 1.0)) * max(hx - margin, 0.0)
+    v = float(rng.uniform(-1.0, 1.0)) * max(hy - margin, 0.0)
+    xy = _on_table(table, u, v)
+    if float(np.hypot(*xy)) > table["reach"]:
+        xy = _on_table(table, -abs(u), v)  # the near half of the table
+    return _target_at(rng, list(target.size), xy, table["top"], abs(target.pose.rpy[0]) > 0)
+
+
+@functools.lru_cache(maxsize=8)
+def reach_curve(robot: str, z_lo: float, z_hi: float, n: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """``(z (n,), r_max (n,))``: the largest distance from the base axis at which ``robot``'s camera frame can look
+    straight down from height z (IK without obstacles, bisection to ~4 mm; deterministic)."""
+    from servoplan.robot.kinematics import IKOptions, ik
+
+    model = load_robot(robot)
+    zs = np.linspace(z_lo, z_hi, n)
+    out = []
+    for z in zs:
+        lo, hi = 0.1, 2.5
+        for _ in range(9):
+            m = (lo + hi) / 2
+            T = np.eye(4)
+            T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+            T[:3, 3] = [m, 0.0, z]
+            if ik(model, T, frame=model.camera_frame, rng=np.random.default_rng(0),
+                  options=IKOptions(restarts=15)).success:
+                lo = m
+            else:
+                hi = m
+        out.append(lo)
+    return zs, np.asarray(out)
+
+
+def random_scene(rng: np.random.Generator, robot: str = "hp20d", mesh: bool = False,
+                 mesh_path: str | None = None, height: float = 0.4) -> tuple[Scene, dict[str, Any], dict[str, Any]]:
+    """One user-style scene for ``robot`` drawn from ``rng`` (see the module docstring); ``height`` is the
+    reference view's height above the target (the target is drawn within the reach that view needs).
+
+    Returns ``(scene, features, table)``: ``features`` describes the draw for the CSV (floor box gap, table top,
+    target distance, yaw and tilt, crate stacks, ball, mesh); ``table`` is what ``_moved_target`` needs to
+    move the target later.
+    """
+    prof = PROFILES[robot]
+    k = float(prof["scale"])
+    obstacles: list[Obstacle] = []
+    gap = float(rng.uniform(0.01, 0.05))
+    floor_top = -gap
+    obstacles.append(_box("floor_box", [6.0 * k, 6.0 * k, 0.1], [0.0, 0.0, floor_top - 0.05]))
+    top = float(rng.uniform(*prof["table_top"]))
     size = [float(rng.uniform(0.22, 0.34)), float(rng.uniform(0.15, 0.24)), float(rng.uniform(0.08, 0.15))]
-    for _ in range(200):
-        xy = np.array([rng.uniform(1.05, 1.55), rng.uniform(-0.4, 0.4)])
-        if avoid is None or np.linalg.norm(xy - avoid[:2]) >= min_shift:
-            break
-    yaw = float(rng.uniform(-1.0, 1.0))
-    return TargetBox(size=size, pose=Pose(xyz=[float(xy[0]), float(xy[1]), _TABLE_TOP + size[2] / 2],
-                                          rpy=[0.0, 0.0, yaw]))
-
-
-def random_layout(rng: np.random.Generator, target: TargetBox) -> list[Obstacle]:
-    """Random cube stacks beside the table and, half of the time, a ball over the table (a partial occluder)."""
-    obstacles = _table_scene()
-    edge = 0.2
+    tilted = bool(rng.random() < 0.5)
+    # the target's distance: up to near the reach of the straight-down view from its height
+    t_lo, t_hi = prof["table_top"]
+    h_lo, h_hi = prof["height"]
+    zs, rs = reach_curve(robot, round(t_lo + 0.05, 3), round(t_hi + 0.2 + h_hi, 3))
+    r_max = float(np.interp(top + size[2] + height, zs, rs))
+    r_lo = float(prof["radius"][0])
+    # a tilted face tilts the view with it: its camera may sit up to height * sin(15°) further out
+    slack = 0.06 + (height * math.sin(math.radians(15.0)) + 0.05 * k if tilted else 0.0)
+    r_up = max(r_lo + 0.05, min(float(prof["radius"][1]), r_max - slack))
+    radius = float(rng.uniform(r_lo, r_up))
+    azimuth = float(rng.uniform(-1.0, 1.0)) * math.radians(70.0)
+    target_xy = radius * np.array([math.cos(azimuth), math.sin(azimuth)])
+    # the table under it, facing the robot, the target somewhere on its top
+    hx, hy = float(rng.uniform(0.3, 0.5)) * k, float(rng.uniform(0.4, 0.6)) * k
+    margin = 0.5 * math.hypot(size[0], size[1])
+    u = float(rng.uniform(-1.0, 1.0)) * max(hx - margin, 0.0)
+    v = float(rng.uniform(-1.0, 1.0)) * max(hy - margin, 0.0)
+    c, s = math.cos(azimuth), math.sin(azimuth)
+    xy = target_xy - np.array([c * u - s * v, s * u + c * v])
+    table = {"xy": xy, "yaw": azimuth, "half": (hx, hy), "top": top, "reach": r_up}
+    thick = 0.05 * k
+    obstacles.append(_box("table", [2 * hx, 2 * hy, thick], [xy[0], xy[1], top - thick / 2], [0, 0, azimuth]))
+    leg_h = top - thick - floor_top
+    if leg_h > 0.01:
+        for i, (sx, sy) in enumerate([(-1, -1), (-1, 1), (1, -1), (1, 1)]):
+            lxy = _on_table(table, sx * (hx - 0.05 * k), sy * (hy - 0.05 * k))
+            obstacles.append(_box(f"table_leg_{i}", [0.05 * k, 0.05 * k, leg_h],
+                                  [lxy[0], lxy[1], floor_top + leg_h / 2], [0, 0, azimuth]))
+    target = _target_at(rng, size, target_xy, top, tilted)
+    # crate stacks beside (left, right of the table) and behind it, on the floor box
+    slots = ["left", "right", "behind"]
     n_stacks = int(rng.integers(1, 4))
-    placed: list[np.ndarray] = []
-    for s in range(n_stacks):
-        for _ in range(50):
-            x = float(rng.uniform(0.6, 1.6))
-            y = float(rng.choice([-1.0, 1.0]) * rng.uniform(0.75, 1.1))
-            if all(np.hypot(x - p[0], y - p[1]) > 0.3 for p in placed):
-                break
-        placed.append(np.array([x, y]))
+    chosen = [slots[i] for i in sorted(rng.choice(3, size=n_stacks, replace=False))]
+    c, s = math.cos(azimuth), math.sin(azimuth)
+    crates = 0
+    for slot in chosen:
+        edge = float(rng.uniform(0.3, 0.42)) * k
+        along = float(rng.uniform(-0.5, 0.5)) * hx
+        if slot == "behind":
+            u, v = hx + edge / 2 + 0.05 * k, float(rng.uniform(-0.5, 0.5)) * hy
+        else:
+            u, v = along, (1.0 if slot == "left" else -1.0) * (hy + edge / 2 + 0.05 * k)
+        cx, cy = xy[0] + c * u - s * v, xy[1] + s * u + c * v
         height = int(rng.integers(1, 5))
-        for k in range(height):
-            obstacles.append(Obstacle(name=f"stack{s}_{k}", shape="box", size=[edge, edge, edge],
-                                      pose=Pose(xyz=[x, y, edge / 2 + k * edge])))
-    if rng.random() < 0.5:
-        centre = target.top_face_matrix()[:3, 3]
-        ang = float(rng.uniform(-math.pi, math.pi))
-        r = float(rng.uniform(0.25, 0.4))
-        xyz = centre + np.array([r * math.cos(ang), r * math.sin(ang), float(rng.uniform(0.3, 0.5))])
+        yaw = azimuth + float(rng.uniform(-0.2, 0.2))
+        for j in range(height):
+            obstacles.append(_box(f"crate_{slot}_{j}", [edge, edge, edge], [cx, cy, floor_top + edge / 2 + j * edge],
+                                  [0, 0, yaw]))
+            crates += 1
+    face = target.top_face_matrix()
+    centre = face[:3, 3]
+    ball = bool(rng.random() < 0.4)
+    if ball:  # hanging over the far side of the target, where the arm does not reach in
+        ang = azimuth + float(rng.uniform(-0.5, 0.5)) * math.pi
+        rb = float(rng.uniform(0.25, 0.4))
+        xyz = centre + np.array([rb * math.cos(ang), rb * math.sin(ang), float(rng.uniform(0.3, 0.5))])
         obstacles.append(Obstacle(name="ball", shape="sphere", radius=float(rng.uniform(0.04, 0.08)),
                                   pose=Pose(xyz=[float(v) for v in xyz])))
-    return obstacles
+    mesh_info: dict[str, Any] = {}
+    if mesh:
+        if mesh_path is None:
+            raise ValueError("a mesh scene needs mesh_path")
+        plate_r = float(rng.uniform(0.08, 0.14))
+        half_diag = 0.5 * math.hypot(size[0], size[1])
+        # on the far side of the target (the arm reaches in from the near side)
+        ang = azimuth + float(rng.uniform(-0.5, 0.5)) * math.pi
+        off = half_diag + plate_r + float(rng.uniform(0.03, 0.15))
+        lift = float(rng.uniform(0.15, 0.3))
+        xyz = centre + np.array([off * math.cos(ang), off * math.sin(ang), lift])
+        tilt_p = [float(rng.uniform(-0.4, 0.4)), float(rng.uniform(-0.4, 0.4)), float(rng.uniform(-math.pi, math.pi))]
+        obstacles.append(Obstacle(name="mesh_plate", shape="mesh", mesh=mesh_path, scale=[plate_r, plate_r, 0.02],
+                                  pose=Pose(xyz=[float(v) for v in xyz], rpy=tilt_p)))
+        mesh_info = {"mesh_offset_m": round(off, 3), "mesh_lift_m": round(lift, 3)}
+    features = {
+        "floor_box_gap_m": round(gap, 4),
+        "table_top_m": round(top, 3),
+        "target_radius_m": round(float(np.hypot(*target.pose.xyz[:2])), 3),
+        "near_reach": int(radius > r_max - 0.25),
+        "target_yaw_deg": round(math.degrees(target.pose.rpy[2]), 1),
+        "target_tilt_deg": round(math.degrees(max(abs(target.pose.rpy[0]), abs(target.pose.rpy[1]))), 1),
+        "crate_stacks": "+".join(chosen),
+        "crates": crates,
+        "ball": int(ball),
+        "mesh": int(mesh),
+        **mesh_info,
+    }
+    return Scene(obstacles=obstacles, target=target), features, table
 
 
-def random_mission(index: int, seed: int, features: str, disturb: bool, max_iterations: int) -> dict[str, Any]:
-    """The JSON of random mission ``index`` (deterministic in ``seed + index``)."""
-    from servoplan.mission import _reference_in_target, reference_reachable
-
-    rng = np.random.default_rng(seed + index)
-    robot = load_robot("hp20d")
-    height = float(rng.uniform(0.35, 0.5))
-    reference = _reference_in_target({"height": height})
-    rejected = 0
-    while True:  # a mission whose reference view no collision-free configuration reaches cannot succeed
-        target = random_target(rng)
-        scene = Scene(obstacles=random_layout(rng, target), target=target, floor=paper_workspace().floor)
-        checker = CollisionChecker(robot, scene)
-        if reference_reachable(robot, scene, checker, reference, rng).success:
-            break
-        rejected += 1
+def random_start(rng: np.random.Generator, robot: Any, checker: CollisionChecker, tries: int = 1000) -> np.ndarray:
+    """A collision-free configuration drawn in the middle 70 % of each joint range (the last draw if none)."""
     lo, hi = robot.lower, robot.upper
     mid, half = (lo + hi) / 2, (hi - lo) / 2
-    for _ in range(1000):
+    q = mid
+    for _ in range(tries):
         q = rng.uniform(mid - 0.7 * half, mid + 0.7 * half)
         if checker.is_valid(q):
             break
+    return q
+
+
+def random_mission(index: int, seed: int, features: str, disturb: bool, max_iterations: int, robot: str = "hp20d",
+                   mesh: bool = False, mesh_path: str | None = None) -> dict[str, Any]:
+    """The JSON of random mission ``index`` (deterministic in ``seed + index``; drawn once, never redrawn).
+
+    The mission's scene features are under ``"_features"`` (pop them before running the mission).
+    """
+    rng = np.random.default_rng(seed + index)
+    model = load_robot(robot)
+    prof = PROFILES[robot]
+    height = float(rng.uniform(*prof["height"]))
+    scene, feats, table = random_scene(rng, robot, mesh, mesh_path, height)
+    checker = CollisionChecker(model, scene)
+    q = random_start(rng, model, checker)
     data: dict[str, Any] = {
-        "robot": "hp20d",
+        "robot": robot,
         "scene": scene.to_json(),
         "start": [float(v) for v in q],
         "desired": {"height": height},
@@ -142,17 +318,17 @@ def random_mission(index: int, seed: int, features: str, disturb: bool, max_iter
         "max_recoveries": 3,
     }
     if disturb:
-        for _ in range(100):
-            moved = random_target(rng, avoid=np.asarray(target.pose.xyz), min_shift=0.35)
-            moved = TargetBox(size=target.size, pose=Pose(xyz=[moved.pose.xyz[0], moved.pose.xyz[1],
-                                                               target.pose.xyz[2]], rpy=moved.pose.rpy))
-            moved_scene = scene.model_copy(update={"target": moved})
-            if reference_reachable(robot, moved_scene, CollisionChecker(robot, moved_scene), reference, rng).success:
-                break
+        assert scene.target is not None
+        moved = _moved_target(rng, scene.target, table)
         data["disturbance"] = {"after_iterations": int(rng.integers(8, 20)),
                                "target_pose": moved.pose.model_dump(mode="json")}
-    data["_rejected_targets"] = rejected
+    data["_features"] = {"reference_height_m": round(height, 3), **feats}
     return data
+
+
+# ---------------------------------------------------------------------------------------------------------
+# running and classifying
+# ---------------------------------------------------------------------------------------------------------
 
 
 def recheck_executed(result: Any, robot: Any, step: float = 0.01) -> tuple[bool, int]:
@@ -190,33 +366,67 @@ def _baseline_plan(data: dict[str, Any], result: Any) -> float | None:
     return float(res.stats.get("time_s", float("nan"))) if res.status == "SUCCESS" else None
 
 
-FIELDS = ["mission", "seed", "disturbed", "status", "converged", "final_error_px", "recoveries",
-          "needed_recovery", "first_servo_status", "iterations", "plan_s", "execute_s", "servo_s", "recover_s",
-          "free_space_s", "time_s", "executed_motion_s", "path_nodes", "view_extra_height", "view_tilt_deg",
-          "collision_free", "recheck_checks", "lazyprm_plan_s", "rrtconnect_plan_s", "obstacles", "rejected_targets"]
+def classify(result: Any) -> tuple[str, str, float | None]:
+    """``(outcome, stage failed, proof residual)`` of a mission result.
+
+    ``CONVERGED`` (at the reference view, < 1 px); ``UNREACHABLE`` when a plan stage found the reference view
+    without an IK solution even without margins (the proof residual is that IK's); otherwise ``FAILED`` with
+    the stage: ``start``, ``reference``, ``views`` (no view pose), ``plan``, ``execute``, ``servo``, ``cancelled``.
+    """
+    if result.status == "CONVERGED" and math.isfinite(result.final_error_px) and result.final_error_px < 1.0:
+        return "CONVERGED", "", None
+    if result.status == "START_STATE_IN_COLLISION":
+        return "FAILED", "start", None
+    if result.status == "CANCELLED":
+        return "FAILED", "cancelled", None
+    last = result.stages[-1] if result.stages else None
+    if last is not None and last.name in ("plan", "recover") and last.status != "SUCCESS":
+        ref = last.info.get("reference") or {}
+        if not ref.get("reachable", True):
+            proof = ref.get("proof_residual")
+            return ("UNREACHABLE", "reference", float(proof)) if proof is not None else ("FAILED", "reference", None)
+        if not last.info.get("view_candidates"):
+            return "FAILED", "views", None
+        return "FAILED", "plan", None
+    if last is not None and last.name == "execute":
+        return "FAILED", "execute", None
+    return "FAILED", "servo", None
 
 
-def _row(i: int, data: dict[str, Any], result: Any, robot: Any) -> dict[str, Any]:
+FIELDS = ["mission", "seed", "robot", "disturbed", "outcome", "stage_failed", "status", "reason", "proof_residual",
+          "relaxed", "converged", "final_error_px", "recoveries", "needed_recovery", "first_servo_status",
+          "iterations", "plan_s", "execute_s", "servo_s", "recover_s", "free_space_s", "time_s",
+          "executed_motion_s", "path_nodes", "view_extra_height", "view_tilt_deg", "collision_free",
+          "recheck_checks", "lazyprm_plan_s", "rrtconnect_plan_s", "obstacles", "reference_height_m",
+          "floor_box_gap_m", "table_top_m", "target_radius_m", "near_reach", "target_yaw_deg", "target_tilt_deg",
+          "crate_stacks", "crates", "ball", "mesh", "mesh_offset_m", "mesh_lift_m"]
+
+
+def _row(i: int, data: dict[str, Any], features: dict[str, Any], result: Any, robot: Any) -> dict[str, Any]:
     from servoplan.mission import MissionResult
 
     assert isinstance(result, MissionResult)
     free, checks = recheck_executed(result, robot)
     servos = [s for s in result.stages if s.name == "servo"]
     plans = [s for s in result.stages if s.name == "plan"]
-    first_servo = servos[0].status if servos else ""
-    disturbed = "disturbance" in data
-    needed = result.recoveries > 0
+    outcome, stage, proof = classify(result)
     body = result.to_json()
     return {
         "mission": i,
         "seed": data["seed"],
-        "disturbed": int(disturbed),
+        "robot": data["robot"],
+        "disturbed": int("disturbance" in data),
+        "outcome": outcome,
+        "stage_failed": stage,
         "status": result.status,
-        "converged": int(result.converged and result.final_error_px < 1.0),
+        "reason": result.message,
+        "proof_residual": round(proof, 6) if proof is not None else "",
+        "relaxed": json.dumps(body["relaxed"], sort_keys=True) if body["relaxed"] else "",
+        "converged": int(outcome == "CONVERGED"),
         "final_error_px": round(result.final_error_px, 4) if math.isfinite(result.final_error_px) else "",
         "recoveries": result.recoveries,
-        "needed_recovery": int(needed),
-        "first_servo_status": first_servo,
+        "needed_recovery": int(result.recoveries > 0),
+        "first_servo_status": servos[0].status if servos else "",
         "iterations": result.iterations,
         "plan_s": round(result.stage_time("plan"), 4),
         "execute_s": round(result.stage_time("execute"), 4),
@@ -233,144 +443,214 @@ def _row(i: int, data: dict[str, Any], result: Any, robot: Any) -> dict[str, Any
         "lazyprm_plan_s": round(plans[0].info["plan_s"], 4) if plans and "plan_s" in plans[0].info else "",
         "rrtconnect_plan_s": "",
         "obstacles": len(data["scene"]["obstacles"]),
+        **{k: features.get(k, "") for k in FIELDS if k in features},
     }
 
 
-def _plots(rows: list[dict[str, Any]], out: Path) -> list[Path]:
-    import matplotlib
+def _failed_row(i: int, data: dict[str, Any], features: dict[str, Any], exc: InvalidRequest) -> dict[str, Any]:
+    """The row of a mission whose request was refused (e.g. a robot without a camera)."""
+    row = {k: "" for k in FIELDS}
+    row.update({"mission": i, "seed": data["seed"], "robot": data["robot"], "disturbed": int("disturbance" in data),
+                "outcome": "FAILED", "stage_failed": "request", "status": "INVALID_REQUEST",
+                "reason": f"{exc.field}: {exc.message}", "converged": 0, "recoveries": 0, "needed_recovery": 0,
+                "collision_free": 1, "recheck_checks": 0, "obstacles": len(data["scene"]["obstacles"]),
+                "plan_s": 0.0, "execute_s": 0.0, "servo_s": 0.0, "recover_s": 0.0})
+    row.update({k: features.get(k, "") for k in FIELDS if k in features})
+    return row
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    paths = []
-    fig, ax = plt.subplots(figsize=(7, 4))
-    keys = ["plan_s", "execute_s", "servo_s", "recover_s"]
-    data = [[r[k] for r in rows if r[k] > 0] or [0.0] for k in keys]
-    ax.boxplot(data, tick_labels=["plan", "execute", "servo", "recover"])
-    ax.set_yscale("log")
-    ax.set_ylabel("wall time per mission (s)")
-    ax.axhline(PAPER_6D_PLAN_S, color="r", ls="--", lw=0.8, label="paper: 15 s per 6-DOF plan")
-    ax.legend()
-    ax.set_title(f"mission stage times ({len(rows)} missions)")
-    fig.tight_layout()
-    paths.append(out / "mission_stages.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    direct = sum(1 for r in rows if r["converged"] and not r["needed_recovery"])
-    recovered = sum(1 for r in rows if r["converged"] and r["needed_recovery"])
-    failed_rec = sum(1 for r in rows if not r["converged"] and r["needed_recovery"])
-    failed = sum(1 for r in rows if not r["converged"] and not r["needed_recovery"])
-    ax.bar(["converged\n(no recovery)", "converged\nafter recovery", "failed after\nrecovery", "failed"],
-           [direct, recovered, failed_rec, failed], color=["tab:green", "tab:olive", "tab:orange", "tab:red"])
-    ax.set_ylabel("missions")
-    ax.set_title("mission outcomes")
-    fig.tight_layout()
-    paths.append(out / "mission_outcomes.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
-
-    errs = [r["final_error_px"] for r in rows if r["final_error_px"] != ""]
-    if errs:
-        fig, ax = plt.subplots(figsize=(6, 3.5))
-        ax.hist(errs, bins=20, color="tab:blue")
-        ax.axvline(1.0, color="k", ls="--", lw=0.8, label="1 px")
-        ax.set_xlabel("final mean corner error (px)")
-        ax.set_ylabel("missions")
-        ax.legend()
-        fig.tight_layout()
-        paths.append(out / "mission_error.png")
-        fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
-    return paths
+# ---------------------------------------------------------------------------------------------------------
+# summary, plot, table
+# ---------------------------------------------------------------------------------------------------------
 
 
 def _median(values: list[float]) -> float:
     return float(statistics.median(values)) if values else float("nan")
 
 
+def _num(v: Any) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return 0.0
+
+
+STAGES = ("start", "request", "reference", "views", "plan", "execute", "servo", "cancelled")
+
+
+def _rate(rows: list[dict[str, Any]], key: str, value: Any) -> dict[str, Any]:
+    sub = [r for r in rows if str(r[key]) == str(value)]
+    return {"missions": len(sub), "converged": sum(int(r["converged"]) for r in sub)}
+
+
 def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Aggregate figures of the bench (also the JSON summary on stdout)."""
     n = len(rows)
-    conv = sum(r["converged"] for r in rows)
-    needed = [r for r in rows if r["needed_recovery"]]
-    plan_s = [r["plan_s"] for r in rows if r["plan_s"] > 0]
-    free = [r["plan_s"] + r["execute_s"] for r in rows if r["plan_s"] > 0]
+    conv = sum(int(r["converged"]) for r in rows)
+    unreachable = [r for r in rows if r["outcome"] == "UNREACHABLE"]
+    failed = [r for r in rows if r["outcome"] == "FAILED"]
+    needed = [r for r in rows if int(r["needed_recovery"])]
+    plan_s = [_num(r["plan_s"]) for r in rows if _num(r["plan_s"]) > 0]
+    free = [_num(r["plan_s"]) + _num(r["execute_s"]) for r in rows if _num(r["plan_s"]) > 0]
     pairs = [(r["lazyprm_plan_s"], r["rrtconnect_plan_s"]) for r in rows
              if r["rrtconnect_plan_s"] != "" and r["lazyprm_plan_s"] != ""]
-    rrt = [b for _, b in pairs]
-    ours_for_rrt = [a for a, _ in pairs]
+    rrt = [float(b) for _, b in pairs]
+    ours_for_rrt = [float(a) for a, _ in pairs]
+    lazy = [float(r["lazyprm_plan_s"]) for r in rows if r["lazyprm_plan_s"] != ""]
     return {
         "bench": "mission",
+        "robot": rows[0]["robot"] if rows else "",
         "missions": n,
-        "success_rate": conv / n if n else float("nan"),
         "converged": conv,
-        "success_without_recovery": sum(1 for r in rows if r["converged"] and not r["needed_recovery"]) / n if n
-        else float("nan"),
+        "success_rate": conv / n if n else float("nan"),
+        "unreachable": len(unreachable),
+        "unreachable_rate": len(unreachable) / n if n else float("nan"),
+        "unreachable_proofs": [r["proof_residual"] for r in unreachable],
+        "failed": len(failed),
+        "failed_by_stage": {st: sum(1 for r in failed if r["stage_failed"] == st) for st in STAGES
+                            if any(r["stage_failed"] == st for r in failed)},
+        "relaxed": sum(1 for r in rows if r["relaxed"]),
+        "success_without_recovery": sum(1 for r in rows if int(r["converged"]) and not int(r["needed_recovery"])) / n
+        if n else float("nan"),
         "needed_recovery": len(needed),
-        "recovered": sum(r["converged"] for r in needed),
-        "disturbed": sum(r["disturbed"] for r in rows),
-        "rejected_targets": sum(r.get("rejected_targets", 0) for r in rows),
-        "collision_free": sum(r["collision_free"] for r in rows),
+        "recovered": sum(int(r["converged"]) for r in needed),
+        "disturbed": sum(int(r["disturbed"]) for r in rows),
+        "with_mesh": _rate(rows, "mesh", 1),
+        "tilted": {"missions": sum(1 for r in rows if _num(r["target_tilt_deg"]) > 0),
+                   "converged": sum(int(r["converged"]) for r in rows if _num(r["target_tilt_deg"]) > 0)},
+        "near_reach": _rate(rows, "near_reach", 1),
+        "collision_free": sum(int(r["collision_free"]) for r in rows),
         "median_plan_s": _median(plan_s),
         "median_free_space_s": _median(free),
-        "median_execute_s": _median([r["execute_s"] for r in rows if r["execute_s"] > 0]),
-        "median_servo_s": _median([r["servo_s"] for r in rows if r["servo_s"] > 0]),
-        "median_recover_s": _median([r["recover_s"] for r in rows if r["recover_s"] > 0]),
-        "median_executed_motion_s": _median([r["executed_motion_s"] for r in rows if r["executed_motion_s"] > 0]),
+        "median_execute_s": _median([_num(r["execute_s"]) for r in rows if _num(r["execute_s"]) > 0]),
+        "median_servo_s": _median([_num(r["servo_s"]) for r in rows if _num(r["servo_s"]) > 0]),
+        "median_recover_s": _median([_num(r["recover_s"]) for r in rows if _num(r["recover_s"]) > 0]),
         "paper_plan_s": PAPER_6D_PLAN_S,
         "free_space_vs_paper_ratio": _median(free) / PAPER_6D_PLAN_S if free else float("nan"),
         "median_rrtconnect_first_query_s": _median(rrt),
         "median_lazyprm_first_query_s": _median(ours_for_rrt),
         "lazyprm_vs_rrtconnect_ratio": _median(ours_for_rrt) / _median(rrt) if rrt else float("nan"),
-        "median_lazyprm_plan_s": _median([r["lazyprm_plan_s"] for r in rows if r["lazyprm_plan_s"] != ""]),
-        "lazyprm_vs_paper_ratio": _median([r["lazyprm_plan_s"] for r in rows if r["lazyprm_plan_s"] != ""])
-        / PAPER_6D_PLAN_S,
+        "median_lazyprm_plan_s": _median(lazy),
         "statuses": {s: sum(1 for r in rows if r["status"] == s) for s in sorted({r["status"] for r in rows})},
     }
 
 
-def _markdown(summary: dict[str, Any], args: argparse.Namespace) -> str:
-    s = summary
-    pct = 100.0 * s["success_rate"]
+def _plot(rows: list[dict[str, Any]], path: Path, robot: str) -> Path:
+    """One PNG: outcomes (converged / unreachable / failed by stage), success by scene feature, stage times."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.4))
+    ax = axes[0]
+    labels = ["converged", "unreachable"] + [f"failed:\n{st}" for st in STAGES]
+    counts = [sum(int(r["converged"]) for r in rows), sum(1 for r in rows if r["outcome"] == "UNREACHABLE")]
+    counts += [sum(1 for r in rows if r["outcome"] == "FAILED" and r["stage_failed"] == st) for st in STAGES]
+    keep = [i for i, c in enumerate(counts) if c or i < 2]
+    colours = ["tab:green", "tab:gray"] + ["tab:red"] * len(STAGES)
+    bars = ax.bar([labels[i] for i in keep], [counts[i] for i in keep], color=[colours[i] for i in keep])
+    ax.bar_label(bars)
+    ax.set_ylabel("missions")
+    ax.set_title(f"{robot}: {len(rows)} drawn missions, every one counted")
+    ax = axes[1]
+    groups = [("all", rows), ("mesh plate", [r for r in rows if str(r["mesh"]) == "1"]),
+              ("ball", [r for r in rows if str(r["ball"]) == "1"]),
+              ("tilted target", [r for r in rows if _num(r["target_tilt_deg"]) > 0]),
+              ("near reach", [r for r in rows if str(r["near_reach"]) == "1"]),
+              ("target moved", [r for r in rows if str(r["disturbed"]) == "1"]),
+              ("relaxed margins", [r for r in rows if r["relaxed"]])]
+    names = [f"{g}\n(n={len(sub)})" for g, sub in groups]
+    rates = [100.0 * sum(int(r["converged"]) for r in sub) / len(sub) if sub else 0.0 for _, sub in groups]
+    bars = ax.bar(names, rates, color="tab:blue")
+    ax.bar_label(bars, fmt="%.0f")
+    ax.axhline(95, color="k", ls="--", lw=0.8, label="95 %")
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("converged (%)")
+    ax.tick_params(axis="x", labelsize=7)
+    ax.legend(loc="lower right")
+    ax.set_title("success by scene feature")
+    ax = axes[2]
+    keys = ["plan_s", "execute_s", "servo_s", "recover_s"]
+    data = [[_num(r[k]) for r in rows if _num(r[k]) > 0] or [1e-3] for k in keys]
+    ax.boxplot(data, tick_labels=["plan", "execute", "servo", "recover"])
+    ax.set_yscale("log")
+    ax.set_ylabel("wall time per mission (s)")
+    ax.axhline(PAPER_6D_PLAN_S, color="r", ls="--", lw=0.8, label="paper: 15 s per 6-DOF plan")
+    ax.legend()
+    ax.set_title("stage times")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _table(s: dict[str, Any]) -> str:
+    """The markdown table of one robot's summary."""
+    n = s["missions"]
+
+    def pct(k: int, of: int) -> str:
+        return f"{k} / {of} ({100.0 * k / of:.1f} %)" if of else "0 / 0"
+
+    stages = ", ".join(f"{k}: {v}" for k, v in s["failed_by_stage"].items()) or "none"
+    proofs = ", ".join(f"{float(p):.3g}" for p in s["unreachable_proofs"]) or "none"
+    a = s["args"]
     lines = [
-        "## Mission: plan -> execute -> servo -> recover",
+        f"### {s['robot']}",
         "",
-        f"`servoplan bench mission{' --quick' if args.quick else ''}` — {s['missions']} seeded random missions "
-        f"({s['wall_s'] / 60:.1f} min wall) "
-        f"(seed {args.seed}, features `{args.features}`, target moved mid-servo in every {args.disturb_every}-th).",
+        f"`servoplan bench mission --robot {s['robot']} --missions {n} --seed {a['seed']} --features {a['features']}`"
+        f" ({s['wall_s'] / 60:.1f} min wall; target moved mid-servo in every {a['disturb_every']}-th mission, "
+        f"a mesh plate near the view in every {a['mesh_every']}-th).",
         "",
         "| figure | value |",
         "|---|---|",
-        f"| missions at the reference view (< 1 px) | {s['converged']} / {s['missions']} ({pct:.1f} %) |",
-        f"| ... without any recovery | {100 * s['success_without_recovery']:.1f} % |",
-        f"| missions that needed recovery / recovered | {s['needed_recovery']} / {s['recovered']} |",
-        f"| missions with a forced FOV loss (target moved) | {s['disturbed']} |",
-        f"| random targets redrawn (reference view out of reach) | {s['rejected_targets']} |",
-        f"| executed trajectories re-checked collision-free | {s['collision_free']} / {s['missions']} |",
+        f"| drawn (none redrawn) | {n} |",
+        f"| converged at the reference view (< 1 px) | {pct(s['converged'], n)} |",
+        f"| unreachable (no IK even without margins) | {pct(s['unreachable'], n)}; proof residuals: {proofs} |",
+        f"| failed, by stage | {s['failed']} ({stages}) |",
+        f"| with a mesh plate near the view: converged | "
+        f"{pct(s['with_mesh']['converged'], s['with_mesh']['missions'])} |",
+        f"| tilted targets: converged | {pct(s['tilted']['converged'], s['tilted']['missions'])} |",
+        f"| near the reach limit: converged | {pct(s['near_reach']['converged'], s['near_reach']['missions'])} |",
+        f"| reference margins relaxed | {s['relaxed']} |",
+        f"| needed recovery / recovered | {s['needed_recovery']} / {s['recovered']} |",
+        f"| executed trajectories re-checked collision-free | {s['collision_free']} / {n} |",
         f"| median plan stage (reference IK + view selection + Lazy PRM) | {s['median_plan_s']:.3f} s |",
-        f"| median Lazy PRM planning time, first query | {s['median_lazyprm_plan_s']:.3f} s "
-        f"= {100 * s['lazyprm_vs_paper_ratio']:.2f} % of the paper's 15 s |",
+        f"| median Lazy PRM planning time, first query | {s['median_lazyprm_plan_s']:.3f} s |",
         f"| median plan + execute (free-space part) | {s['median_free_space_s']:.3f} s "
         f"= {100 * s['free_space_vs_paper_ratio']:.2f} % of the paper's 15 s |",
-        f"| median executed motion (simulated) | {s['median_executed_motion_s']:.2f} s |",
-        f"| median servo stage (wall) | {s['median_servo_s']:.2f} s |",
-        f"| median recover stage (wall) | {s['median_recover_s']:.3f} s |",
         f"| baseline: OMPL RRTConnect on the same first queries (median) | "
-        f"{s['median_rrtconnect_first_query_s']:.3f} s vs Lazy PRM {s['median_lazyprm_first_query_s']:.3f} s "
-        f"(ratio {s['lazyprm_vs_rrtconnect_ratio']:.2f}) |",
+        f"{s['median_rrtconnect_first_query_s']:.3f} s vs Lazy PRM {s['median_lazyprm_first_query_s']:.3f} s |",
+        f"| median servo stage (wall) | {s['median_servo_s']:.2f} s |",
         f"| final statuses | {', '.join(f'{k}: {v}' for k, v in s['statuses'].items())} |",
         "",
-        "Plots: `mission_stages.png`, `mission_outcomes.png`, `mission_error.png`; rows: `mission.csv`.",
+        f"Plot: `mission_{s['robot']}.png`; rows: `mission_{s['robot']}.csv`.",
         "",
     ]
     return "\n".join(lines)
 
 
+def write_markdown(out: Path) -> Path:
+    """``mission.md``: one table per robot whose ``mission_<robot>.json`` summary is in ``out``."""
+    parts = ["## Mission: plan -> execute -> servo -> recover, on user-style scenes", "",
+             "Every drawn mission is counted (no target is redrawn). Scenes: a floor box a few cm under the base, "
+             "a table of random height at any direction up to near the reach, the target at any yaw and tilted up "
+             "to ±15° in half of them, crate stacks beside and behind the table, a ball in some, a triangle-mesh "
+             "plate near the view in a third.", ""]
+    for robot in PROFILES:
+        path = out / f"mission_{robot}.json"
+        if path.is_file():
+            parts.append(_table(json.loads(path.read_text())))
+    md = out / "mission.md"
+    md.write_text("\n".join(parts))
+    return md
+
+
 def run(args: argparse.Namespace) -> int:
-    """Run the missions, write CSV, plots and ``mission.md`` under ``args.out``, print the JSON summary."""
+    """Run the missions; write ``mission_<robot>.csv|png|json`` and ``mission.md`` under ``args.out``; print
+    the JSON summary."""
     import ompl.util as ou
+    from rich.console import Console
     from rich.progress import Progress
 
     from servoplan.mission import run_mission
@@ -380,12 +660,12 @@ def run(args: argparse.Namespace) -> int:
     n = args.missions if args.missions is not None else (5 if args.quick else 100)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    robot = load_robot("hp20d")
+    robot_name = args.robot
+    mesh_path = str(write_hexplate(out / MESH_FILE).resolve())
+    robot = load_robot(robot_name)
     rows: list[dict[str, Any]] = []
-    from rich.console import Console
-
     t_start = time.perf_counter()
-    fh = open(out / "mission.csv", "w", newline="")  # noqa: SIM115 - rows are flushed as missions finish
+    fh = open(out / f"mission_{robot_name}.csv", "w", newline="")  # noqa: SIM115 - rows flushed as they finish
     writer = csv.DictWriter(fh, fieldnames=FIELDS)
     writer.writeheader()
     with fh, Progress(console=Console(file=sys.stderr), transient=False) as progress:
@@ -395,23 +675,31 @@ def run(args: argparse.Namespace) -> int:
                 log.warning("time budget of %.1f min used up after %d missions", args.max_minutes, i)
                 break
             disturb = args.disturb_every > 0 and i % args.disturb_every == args.disturb_every - 1
-            data = random_mission(i, args.seed, args.features, disturb, args.max_iterations)
-            rejected = data.pop("_rejected_targets")
-            result = run_mission(data)
-            row = _row(i, data, result, robot)
-            rrt = _baseline_plan(data, result)
-            row["rrtconnect_plan_s"] = round(rrt, 4) if rrt is not None else ""
-            row["rejected_targets"] = rejected
+            mesh = args.mesh_every > 0 and i % args.mesh_every == 0
+            data = random_mission(i, args.seed, args.features, disturb, args.max_iterations, robot_name, mesh,
+                                  mesh_path)
+            features = data.pop("_features")
+            try:
+                result = run_mission(data)
+            except InvalidRequest as exc:
+                row = _failed_row(i, data, features, exc)
+            else:
+                row = _row(i, data, features, result, robot)
+                rrt = _baseline_plan(data, result)
+                row["rrtconnect_plan_s"] = round(rrt, 4) if rrt is not None else ""
             rows.append(row)
             writer.writerow(row)
             fh.flush()
-            log.info("mission %d: %s after %d recoveries", i, result.status, result.recoveries)
-            progress.update(task, advance=1, description=f"missions ({sum(r['converged'] for r in rows)} ok)")
+            log.info("mission %d: %s %s %s", i, row["outcome"], row["stage_failed"], row["reason"])
+            progress.update(task, advance=1, description=f"missions ({sum(int(r['converged']) for r in rows)} ok)")
     summary = summarize(rows)
     summary["requested"] = n
     summary["wall_s"] = time.perf_counter() - t_start
-    summary["plots"] = [str(p) for p in _plots(rows, out)]
-    (out / "mission.md").write_text(_markdown(summary, args))
-    summary["csv"] = str(out / "mission.csv")
-    sys.stdout.write(json.dumps(summary) + "\n")
+    summary["args"] = {"seed": args.seed, "features": args.features, "disturb_every": args.disturb_every,
+                       "mesh_every": args.mesh_every, "max_iterations": args.max_iterations, "quick": args.quick}
+    summary["plot"] = _plot(rows, out / f"mission_{robot_name}.png", robot_name).name
+    summary["csv"] = f"mission_{robot_name}.csv"
+    (out / f"mission_{robot_name}.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
+    summary["markdown"] = str(write_markdown(out))
+    sys.stdout.write(json.dumps(summary, default=str) + "\n")
     return 0

@@ -1,16 +1,20 @@
-"""A pinhole software camera: renders boxes (the textured target, obstacles, table) with ground truth.
+"""A pinhole software camera: renders boxes (the textured target, obstacles, table) and triangle-mesh obstacles
+with ground truth (corner pixels and a depth image).
 
 Frames: the camera's optical frame has z along the viewing direction, x right, y down in the image.
 Poses are ``T_world_cam`` (4x4, world <- camera). The renderer is a small z-buffered polygon rasteriser in
-OpenCV/numpy: each front-facing box face is clipped at the near plane (Sutherland-Hodgman in 3-D), projected,
-filled where its inverse depth (affine in the pixel coordinates for a plane) beats the z-buffer, shaded
-Lambert + ambient + Blinn-Phong specular; the target's top face carries the reference image through a
-``warpPerspective``. Then vignetting, Gaussian blur and sensor noise (seeded through a passed Generator).
+OpenCV/numpy: each front-facing box face, and each triangle of a mesh obstacle (two-sided: a plate is seen from
+both sides), is clipped at the near plane (Sutherland-Hodgman in 3-D), projected, filled where its inverse
+depth (affine in the pixel coordinates for a plane) beats the z-buffer, shaded Lambert + ambient + Blinn-Phong
+specular; the target's top face carries the reference image through a ``warpPerspective``. Then vignetting,
+Gaussian blur and sensor noise (seeded through a passed Generator). Spheres and cylinders are drawn as their
+bounding boxes.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -30,6 +34,7 @@ for _axis in range(3):
             quad.append(c)
         _FACES.append((_axis, _sign, np.array(quad)))
 del _axis, _sign, a, b, quad, c
+_PALETTE = [(0.55, 0.6, 0.65), (0.35, 0.45, 0.6), (0.6, 0.5, 0.4), (0.45, 0.55, 0.45)]
 _BOX_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
 
 
@@ -144,7 +149,8 @@ class Frame:
 
     ``image`` (H, W, 3) or (H, W) uint8; ``corners_px`` (4, 2) the target's top-face corners in pixels (order of
     ``TargetBox.top_corners``); ``depths`` (4,) their z in the camera frame (m); ``corners_visible`` whether all
-    four are in front of the camera and inside the image; ``T_cam_target`` (4, 4) the target frame in the camera.
+    four are in front of the camera and inside the image; ``T_cam_target`` (4, 4) the target frame in the camera;
+    ``depth`` (H, W) float32 the rendered surfaces' z in the camera frame (m; 0 where the ray meets nothing).
     """
 
     image: np.ndarray
@@ -153,6 +159,7 @@ class Frame:
     corners_visible: bool
     T_cam_target: np.ndarray
     T_world_cam: np.ndarray = field(repr=False)
+    depth: np.ndarray | None = field(default=None, repr=False)
 
 
 def _clip_near(poly: np.ndarray, near: float) -> np.ndarray:
@@ -170,8 +177,28 @@ def _clip_near(poly: np.ndarray, near: float) -> np.ndarray:
     return np.array(out) if out else np.zeros((0, 3))
 
 
+@dataclass(frozen=True)
+class _View:
+    """One render's camera: world <- camera and its inverse, with the camera-frame rotation and translation."""
+
+    T_world_cam: np.ndarray
+    T_cam_world: np.ndarray
+
+    @property
+    def Rcw(self) -> np.ndarray:  # noqa: N802 - the usual name of a rotation matrix
+        return self.T_cam_world[:3, :3]
+
+    @property
+    def tcw(self) -> np.ndarray:
+        return self.T_cam_world[:3, 3]
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.T_world_cam[:3, 3]
+
+
 class SoftwareCamera:
-    """Renders a ``Scene`` (boxes; spheres/cylinders as their bounding boxes) through ``Intrinsics``.
+    """Renders a ``Scene`` (boxes, mesh triangles; spheres/cylinders as their bounding boxes) through ``Intrinsics``.
 
     Parameters
     ----------
@@ -183,10 +210,12 @@ class SoftwareCamera:
         The reference image on the target's top face (default: the shipped one).
     options : RenderOptions, optional
         Lighting and sensor model.
+    base_dir : str or Path, optional
+        Folder that relative mesh paths resolve against (default: the working directory).
     """
 
     def __init__(self, intrinsics: Intrinsics, scene: Scene, texture: np.ndarray | None = None,
-                 options: RenderOptions | None = None) -> None:
+                 options: RenderOptions | None = None, base_dir: str | Path | None = None) -> None:
         self.intrinsics = intrinsics
         self.scene = scene
         self.options = options or RenderOptions()
@@ -206,6 +235,7 @@ class SoftwareCamera:
         self.texture_corners = np.array([[0, th - 1], [tw - 1, th - 1], [tw - 1, 0], [0, 0]], dtype=float)
         self._light = np.asarray(self.options.light_dir, float) / np.linalg.norm(self.options.light_dir)
         self._boxes = self._collect_boxes(scene)
+        self._meshes = self._collect_meshes(scene, base_dir)
         w, h = intrinsics.width, intrinsics.height
         uu, vv = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
         r2 = ((uu - intrinsics.cx) / (w / 2)) ** 2 + ((vv - intrinsics.cy) / (h / 2)) ** 2
@@ -214,14 +244,18 @@ class SoftwareCamera:
         self._v = np.arange(h, dtype=np.float32)[:, None]
 
     @staticmethod
+    def _albedo(i: int, ob: Obstacle) -> tuple[float, float, float]:
+        if ob.name.startswith("table"):
+            return (0.35, 0.5, 0.65)
+        return _PALETTE[i % len(_PALETTE)]
+
+    @staticmethod
     def _collect_boxes(scene: Scene) -> list[tuple[np.ndarray, np.ndarray, tuple[float, float, float], bool]]:
-        """(T_world_box, half sizes, BGR albedo, is_target) for everything drawable."""
+        """(T_world_box, half sizes, BGR albedo, is_target) for every box-drawn solid (meshes are not boxes)."""
         boxes = []
-        palette = [(0.55, 0.6, 0.65), (0.35, 0.45, 0.6), (0.6, 0.5, 0.4), (0.45, 0.55, 0.45)]
         for i, ob in enumerate(scene.obstacles):
-            boxes.append((ob.pose.matrix(), SoftwareCamera._half(ob), palette[i % len(palette)], False))
-            if ob.name.startswith("table"):
-                boxes[-1] = (boxes[-1][0], boxes[-1][1], (0.35, 0.5, 0.65), False)
+            if ob.shape != "mesh":
+                boxes.append((ob.pose.matrix(), SoftwareCamera._half(ob), SoftwareCamera._albedo(i, ob), False))
         if scene.target is not None:
             t: TargetBox = scene.target
             boxes.append((t.pose.matrix(), np.asarray(t.size, float) / 2, (0.45, 0.6, 0.75), True))
@@ -230,6 +264,26 @@ class SoftwareCamera:
             T[2, 3] = scene.floor.z - 0.005
             boxes.append((T, np.array([10.0, 10.0, 0.005]), (0.5, 0.5, 0.5), False))
         return boxes
+
+    @staticmethod
+    def _collect_meshes(scene: Scene, base_dir: str | Path | None) -> list[tuple[np.ndarray, np.ndarray,
+                                                                                 tuple[float, float, float]]]:
+        """(triangle corners in the world (m, 3, 3), unit normals (m, 3), BGR albedo) of every mesh obstacle."""
+        from servoplan.robot.visibility import mesh_triangles
+
+        meshes = []
+        for i, ob in enumerate(scene.obstacles):
+            if ob.shape != "mesh":
+                continue
+            V, F = mesh_triangles(ob, base_dir)
+            T = ob.pose.matrix()
+            W = V @ T[:3, :3].T + T[:3, 3]
+            tri = W[F]  # (m, 3, 3)
+            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            norm = np.linalg.norm(n, axis=1)
+            keep = norm > 1e-15  # degenerate triangles cover no pixel
+            meshes.append((tri[keep], n[keep] / norm[keep, None], SoftwareCamera._albedo(i, ob)))
+        return meshes
 
     @staticmethod
     def _half(ob: Obstacle) -> np.ndarray:
@@ -256,101 +310,131 @@ class SoftwareCamera:
     def render(self, T_world_cam: np.ndarray, rng: np.random.Generator | None = None) -> Frame:
         """Render the scene seen from ``T_world_cam`` (4x4, world <- optical frame).
 
-        ``rng`` draws the sensor noise; ``None`` renders noise-free.
+        ``rng`` draws the sensor noise; ``None`` renders noise-free. Steps: the background, the boxes face by
+        face, the mesh triangles, the sensor model (vignetting, blur, noise), the ground truth.
         """
         T_world_cam = np.asarray(T_world_cam, dtype=float)
         if T_world_cam.shape != (4, 4) or not np.all(np.isfinite(T_world_cam)):
             raise ValueError(f"T_world_cam must be a finite (4, 4) matrix, got shape {T_world_cam.shape}")
-        opt = self.options
-        intr = self.intrinsics
-        w, h = intr.width, intr.height
-        T_cam_world = np.linalg.inv(T_world_cam)
-        Rcw, tcw = T_cam_world[:3, :3], T_cam_world[:3, 3]
-        cam_pos = T_world_cam[:3, 3]
-        nch = 3 if opt.color else 1
-        img = np.empty((h, w, nch), np.float32)
-        # background: a dim wall grey with a vertical gradient
-        img[:] = (np.linspace(95, 70, h, dtype=np.float32)[:, None, None])
-        zbuf = np.zeros((h, w), np.float32)  # inverse depth; 0 = infinitely far
-        fx, fy, cx, cy = intr.fx, intr.fy, intr.cx, intr.cy
+        view = _View(T_world_cam, np.linalg.inv(T_world_cam))
+        img = self._background()
+        zbuf = np.zeros(img.shape[:2], np.float32)  # inverse depth; 0 = infinitely far
+        self._draw_boxes(img, zbuf, view)
+        self._draw_meshes(img, zbuf, view)
+        out = self._sensor(img, rng)
+        px, depths, visible, T_cam_target = self.ground_truth(T_world_cam)
+        with np.errstate(divide="ignore"):
+            depth = np.where(zbuf > 0, 1.0 / np.maximum(zbuf, 1e-30), 0.0).astype(np.float32)
+        return Frame(out, px, depths, visible, T_cam_target, T_world_cam, depth)
+
+    def _background(self) -> np.ndarray:
+        """A dim wall grey with a vertical gradient, (H, W, channels) float32."""
+        h, w = self.intrinsics.height, self.intrinsics.width
+        img = np.empty((h, w, 3 if self.options.color else 1), np.float32)
+        img[:] = np.linspace(95, 70, h, dtype=np.float32)[:, None, None]
+        return img
+
+    def _draw_boxes(self, img: np.ndarray, zbuf: np.ndarray, view: _View) -> None:
+        """Every front face of every box (the target's top face textured)."""
         planes = self._frustum_planes()
         for T_box, half, albedo, is_target in self._boxes:
             R, c = T_box[:3, :3], T_box[:3, 3]
-            box_c = (_BOX_CORNERS * half) @ (Rcw @ R).T + (Rcw @ c + tcw)
+            box_c = (_BOX_CORNERS * half) @ (view.Rcw @ R).T + (view.Rcw @ c + view.tcw)
             if np.any(np.all(box_c @ planes[:, :3].T + planes[:, 3] < 0, axis=0)):
                 continue  # the whole box is outside one frustum plane
             for axis, sign, quad in _FACES:
                 n_w = R[:, axis] * sign
                 centre_w = c + n_w * half[axis]
-                to_cam = cam_pos - centre_w
-                if float(n_w @ to_cam) <= 1e-9:
+                if float(n_w @ (view.position - centre_w)) <= 1e-9:
                     continue  # back face
                 corners_w = (quad * half) @ R.T + c
-                P = corners_w @ Rcw.T + tcw
-                if np.all(P[:, 2] < opt.near):
-                    continue
-                poly = _clip_near(P, opt.near)
-                if len(poly) < 3:
-                    continue
-                px = np.stack([fx * poly[:, 0] / poly[:, 2] + cx, fy * poly[:, 1] / poly[:, 2] + cy], axis=1)
-                x0, y0 = np.floor(px.min(axis=0)).astype(int)
-                x1, y1 = np.ceil(px.max(axis=0)).astype(int)
-                x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w - 1), min(y1, h - 1)
-                if x1 < x0 or y1 < y0:
-                    continue
-                rw, rh = x1 - x0 + 1, y1 - y0 + 1
-                mask = np.zeros((rh, rw), np.uint8)
-                pts = np.round((px - [x0, y0]) * 16).astype(np.int32)
-                cv2.fillPoly(mask, [pts], 255, cv2.LINE_8, shift=4)
-                # plane in the camera frame: n_c . X = d_c; inverse depth 1/Z = (n . K^-1 [u v 1]) / d_c
-                n_c = Rcw @ n_w
-                d_c = float(n_c @ (Rcw @ centre_w + tcw))
-                if abs(d_c) < 1e-12:
-                    continue
-                a_u = n_c[0] / fx / d_c
-                a_v = n_c[1] / fy / d_c
-                a_0 = (n_c[2] - n_c[0] * cx / fx - n_c[1] * cy / fy) / d_c
-                inv_z = a_u * self._u[x0:x1 + 1] + (a_v * self._v[y0:y1 + 1] + a_0)
-                zb = zbuf[y0:y1 + 1, x0:x1 + 1]
-                sel = cv2.bitwise_and(mask, cv2.compare(inv_z, zb, cv2.CMP_GT)) // 255
-                if not cv2.countNonZero(sel):
-                    continue
-                selb = sel.view(bool)  # 0/255 -> False/True without a copy
-                np.copyto(zb, inv_z, where=selb)
-                view = to_cam / np.linalg.norm(to_cam)
-                lam = max(0.0, float(n_w @ self._light))
-                half_vec = (self._light + view) / np.linalg.norm(self._light + view)
-                spec = opt.specular * max(0.0, float(n_w @ half_vec)) ** opt.shininess
-                shade = opt.ambient + (1.0 - opt.ambient) * lam
-                region = img[y0:y1 + 1, x0:x1 + 1]
-                if is_target and axis == 2 and sign > 0:
-                    H = self.face_homography(T_cam_world)
-                    Ht = np.array([[1, 0, -x0], [0, 1, -y0], [0, 0, 1]], float) @ H
-                    warped = cv2.warpPerspective(self.texture, Ht, (rw, rh), flags=cv2.INTER_LINEAR,
-                                                 borderMode=cv2.BORDER_REPLICATE)
-                    shaded = cv2.addWeighted(warped, shade, warped, 0.0, 255.0 * spec)
-                else:
-                    colour = np.array(albedo if nch == 3 else [np.mean(albedo)], np.float32) * 255.0
-                    value = colour * shade + 255.0 * spec
-                    shaded = np.empty((rh, rw, nch), np.float32)
-                    shaded[:] = value
-                if shaded.ndim == 2:
-                    shaded = shaded[:, :, None]
-                np.copyto(region, shaded, where=selb[:, :, None])
+                self._fill(img, zbuf, view, corners_w, n_w, albedo, textured=is_target and axis == 2 and sign > 0)
+
+    def _draw_meshes(self, img: np.ndarray, zbuf: np.ndarray, view: _View) -> None:
+        """Every triangle of every mesh obstacle, two-sided (the normal turned towards the camera)."""
+        planes = self._frustum_planes()
+        for tri, normals, albedo in self._meshes:
+            P = tri @ view.Rcw.T + view.tcw  # (m, 3, 3) in the camera frame
+            outside = np.any(np.all(P @ planes[:, :3].T + planes[:, 3] < 0, axis=1), axis=1)
+            facing = np.einsum("mk,mk->m", normals, view.position - tri[:, 0])
+            for k in np.nonzero(~outside & (np.abs(facing) > 1e-12))[0]:
+                n_w = normals[k] if facing[k] > 0 else -normals[k]
+                self._fill(img, zbuf, view, tri[k], n_w, albedo, textured=False)
+
+    def _fill(self, img: np.ndarray, zbuf: np.ndarray, view: _View, corners_w: np.ndarray, n_w: np.ndarray,
+              albedo: tuple[float, float, float], textured: bool) -> None:
+        """Rasterise one planar convex polygon (k, 3) with outward normal ``n_w`` (facing the camera)."""
+        opt, intr = self.options, self.intrinsics
+        fx, fy, cx, cy = intr.fx, intr.fy, intr.cx, intr.cy
+        h, w = zbuf.shape
+        P = corners_w @ view.Rcw.T + view.tcw
+        if np.all(P[:, 2] < opt.near):
+            return
+        poly = _clip_near(P, opt.near)
+        if len(poly) < 3:
+            return
+        px = np.stack([fx * poly[:, 0] / poly[:, 2] + cx, fy * poly[:, 1] / poly[:, 2] + cy], axis=1)
+        x0, y0 = np.floor(px.min(axis=0)).astype(int)
+        x1, y1 = np.ceil(px.max(axis=0)).astype(int)
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w - 1), min(y1, h - 1)
+        if x1 < x0 or y1 < y0:
+            return
+        rw, rh = x1 - x0 + 1, y1 - y0 + 1
+        mask = np.zeros((rh, rw), np.uint8)
+        pts = np.round((px - [x0, y0]) * 16).astype(np.int32)
+        cv2.fillPoly(mask, [pts], 255, cv2.LINE_8, shift=4)
+        # plane in the camera frame: n_c . X = d_c; inverse depth 1/Z = (n . K^-1 [u v 1]) / d_c
+        n_c = view.Rcw @ n_w
+        d_c = float(n_c @ P[0])
+        if abs(d_c) < 1e-12:
+            return
+        a_u = n_c[0] / fx / d_c
+        a_v = n_c[1] / fy / d_c
+        a_0 = (n_c[2] - n_c[0] * cx / fx - n_c[1] * cy / fy) / d_c
+        inv_z = a_u * self._u[x0:x1 + 1] + (a_v * self._v[y0:y1 + 1] + a_0)
+        zb = zbuf[y0:y1 + 1, x0:x1 + 1]
+        sel = cv2.bitwise_and(mask, cv2.compare(inv_z, zb, cv2.CMP_GT)) // 255
+        if not cv2.countNonZero(sel):
+            return
+        selb = sel.view(bool)  # 0/255 -> False/True without a copy
+        np.copyto(zb, inv_z, where=selb)
+        to_cam = view.position - corners_w.mean(axis=0)
+        v_dir = to_cam / np.linalg.norm(to_cam)
+        lam = max(0.0, float(n_w @ self._light))
+        half_vec = (self._light + v_dir) / np.linalg.norm(self._light + v_dir)
+        spec = opt.specular * max(0.0, float(n_w @ half_vec)) ** opt.shininess
+        shade = opt.ambient + (1.0 - opt.ambient) * lam
+        nch = img.shape[2]
+        region = img[y0:y1 + 1, x0:x1 + 1]
+        if textured:
+            H = self.face_homography(view.T_cam_world)
+            Ht = np.array([[1, 0, -x0], [0, 1, -y0], [0, 0, 1]], float) @ H
+            warped = cv2.warpPerspective(self.texture, Ht, (rw, rh), flags=cv2.INTER_LINEAR,
+                                         borderMode=cv2.BORDER_REPLICATE)
+            shaded = cv2.addWeighted(warped, shade, warped, 0.0, 255.0 * spec)
+        else:
+            colour = np.array(albedo if nch == 3 else [np.mean(albedo)], np.float32) * 255.0
+            shaded = np.empty((rh, rw, nch), np.float32)
+            shaded[:] = colour * shade + 255.0 * spec
+        if shaded.ndim == 2:
+            shaded = shaded[:, :, None]
+        np.copyto(region, shaded, where=selb[:, :, None])
+
+    def _sensor(self, img: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+        """Vignetting, blur and seeded noise, then 8 bits (grey images lose their channel axis)."""
+        opt = self.options
         img *= self._vignette[:, :, None]
         if opt.blur_sigma > 0:
             img = cv2.GaussianBlur(img, (0, 0), opt.blur_sigma)
             if img.ndim == 2:
                 img = img[:, :, None]
         if rng is not None and opt.noise_sigma > 0:
+            h, w = img.shape[:2]
             noise = rng.standard_normal((h, w), dtype=np.float32) * np.float32(opt.noise_sigma)
             img += noise[:, :, None]
         np.clip(img, 0, 255, out=img)
         out = img.astype(np.uint8)
-        if nch == 1:
-            out = out[:, :, 0]
-        px, depths, visible, T_cam_target = self.ground_truth(T_world_cam)
-        return Frame(out, px, depths, visible, T_cam_target, T_world_cam)
+        return out[:, :, 0] if img.shape[2] == 1 else out
 
     def _frustum_planes(self) -> np.ndarray:
         """Frustum planes (5, 4) in the camera frame, ``a x + b y + c z + d >= 0`` inside."""

@@ -13,9 +13,11 @@ from servoplan.bench.mission import recheck_executed
 from servoplan.errors import InvalidRequest
 from servoplan.mission import (
     MissionRequest,
+    RoomTest,
     ViewOptions,
     default_mission,
     propose_view_poses,
+    reference_reachable,
     run_mission,
     select_view_poses,
 )
@@ -273,3 +275,115 @@ def test_view_configurations_take_the_nearest_turn_of_each_wrist():
                               q_current=req.start, reference=req.reference, camera=req.camera)
     for v in views:
         assert np.all(np.abs(v.q - req.start)[robot.upper - robot.lower > 2 * np.pi] <= np.pi + 1e-9)
+
+
+# ------------------------------------------------------------------------- room, reasons, relaxed margins
+
+
+def _with_obstacles(data: dict, *obstacles: dict) -> dict:
+    d = copy.deepcopy(data)
+    d["scene"]["obstacles"] = [*d["scene"]["obstacles"], *obstacles]
+    return d
+
+
+def _reference_pose(data: dict) -> np.ndarray:
+    req = MissionRequest.from_json(data)
+    return req.scene.target.top_face_matrix() @ req.reference
+
+
+def test_a_floor_box_under_the_base_does_not_block_a_mission():
+    """The floor box's top is 2 cm under the base: the all-pairs clearance is 2 cm for every configuration,
+    yet the mission needs no relaxed margins and converges."""
+    data = _with_obstacles(_fast(default_mission()), {"name": "floor_box", "shape": "box", "size": [4.0, 4.0, 0.1],
+                                                      "pose": {"xyz": [0.5, 0.0, -0.07]}})
+    data["scene"].pop("floor")
+    result = run_mission(data)
+    assert result.status == "CONVERGED" and result.final_error_px < 1.0, result.message
+    assert result.to_json()["relaxed"] is None
+    req = MissionRequest.from_json(data)
+    checker = CollisionChecker(req.robot, req.scene)
+    assert checker.clearance(result.final) < req.view.min_clearance  # what the old all-pairs rule measured
+    assert checker.movable_clearance(result.final).distance >= req.view.min_clearance
+    _assert_executed_collision_free(result, req.robot)
+
+
+def test_a_rejected_reference_view_names_the_clearance_pair_and_distance():
+    data = default_mission()
+    T = _reference_pose(data)
+    probe = {"name": "probe", "shape": "sphere", "radius": 0.02,
+             "pose": {"xyz": [float(v) for v in T[:3, 3] + 0.07 * T[:3, 0]]}}
+    req = MissionRequest.from_json(_with_obstacles(data, probe))
+    checker = CollisionChecker(req.robot, req.scene)
+    reach = reference_reachable(req.robot, req.scene, checker, req.reference, np.random.default_rng(0), req.start,
+                                req.view, relax=False)
+    assert not reach.success
+    assert reach.reason.startswith("clearance: camera_link vs obstacle/probe at 0.0")
+    assert "m < 0.030 m" in reach.reason
+
+
+def test_relaxed_margins_appear_in_the_result_when_they_were_needed():
+    data = _fast(default_mission())
+    T = _reference_pose(data)
+    probe = {"name": "probe", "shape": "sphere", "radius": 0.02,
+             "pose": {"xyz": [float(v) for v in T[:3, 3] + 0.07 * T[:3, 0]]}}
+    result = run_mission(_with_obstacles(data, probe))
+    assert result.status == "CONVERGED", result.message
+    relaxed = result.to_json()["relaxed"]
+    assert relaxed is not None
+    assert relaxed["min_clearance"] < relaxed["requested"]["min_clearance"] == 0.03
+    assert relaxed["because"].startswith("clearance: camera_link vs obstacle/probe")
+    plan = result.stages[0]
+    assert plan.info["relaxed"] == relaxed
+    assert [lv["success"] for lv in plan.info["reference"]["levels"]][-1] is True
+    # the default mission keeps its margins and says so
+    assert run_mission(_fast(default_mission())).to_json()["relaxed"] is None
+
+
+def test_a_reference_view_inside_an_obstacle_is_unreachable_with_its_proof():
+    data = _fast(default_mission())
+    T = _reference_pose(data)
+    blocker = {"name": "blocker", "shape": "box", "size": [0.14, 0.14, 0.14],
+               "pose": {"xyz": [float(v) for v in T[:3, 3]]}}
+    result = run_mission(_with_obstacles(data, blocker))
+    assert result.status == "NO_IK_SOLUTION"
+    assert "even without margins" in result.message
+    assert "collision:" in result.message and "vs obstacle/blocker at -" in result.message
+    ref = result.stages[0].info["reference"]
+    assert ref["reachable"] is False and ref["proof_residual"] is not None
+    assert [(lv["joint_margin"], lv["min_clearance"]) for lv in ref["levels"]] == [(0.1, 0.03), (0.05, 0.015),
+                                                                                    (0.0, 0.0)]
+
+
+def test_a_reference_view_out_of_reach_names_the_ik_residual():
+    data = _fast(default_mission())
+    data["desired"] = {"height": 3.0}
+    result = run_mission(data)
+    assert result.status == "NO_IK_SOLUTION"
+    assert "IK residual" in result.message and "even without margins" in result.message
+    assert result.stages[0].info["reference"]["proof_residual"] > 0.1
+
+
+def test_the_room_test_names_the_joint_margin():
+    req = MissionRequest.from_json(default_mission())
+    room = RoomTest(req.robot, CollisionChecker(req.robot, req.scene), joint_margin=0.1, min_clearance=0.0)
+    q = req.start.copy()
+    q[4] = req.robot.upper[4] - 0.04
+    reason = room.explain(q)
+    assert reason is not None and reason.rule == "joint_margin"
+    assert req.robot.joint_names[4] in reason.detail and "0.040 rad" in reason.detail
+    assert not room(q) and room.rejections[-1][1] == reason
+    assert room.explain(req.start) is None
+
+
+def test_no_view_pose_names_what_refused_them():
+    """A wall of boxes over the whole table leaves no line of sight: the message says so, rule by rule."""
+    data = _fast(default_mission())
+    T = _reference_pose(data)
+    lid = {"name": "lid", "shape": "box", "size": [0.9, 0.9, 0.02],
+           "pose": {"xyz": [float(T[0, 3]), float(T[1, 3]), float(T[2, 3]) - 0.2]}}
+    result = run_mission(_with_obstacles(data, lid))
+    assert result.status == "NO_IK_SOLUTION"
+    assert result.message.startswith("no view pose with a free line of sight and room to servo: line of sight")
+    assert "lid" in result.message
+    refused = result.stages[0].info["views_refused"]["refused"]
+    assert refused["line_of_sight"] >= 1

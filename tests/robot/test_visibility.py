@@ -201,3 +201,73 @@ def test_options_reject_bad_values():
     with pytest.raises(InvalidRequest) as exc:
         check_view(np.eye(4), Scene())
     assert exc.value.field == "scene.target"
+
+
+# ------------------------------------------------------------------------------------------- mesh obstacles
+
+
+def _write_cube_obj(path, half=(0.3, 0.15, 0.2)) -> str:
+    """A closed box as 8 vertices and 12 triangles."""
+    hx, hy, hz = half
+    V = [(sx * hx, sy * hy, sz * hz) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    lines = [f"v {x} {y} {z}" for x, y, z in V]
+    for a, b, c, d in quads:
+        lines += [f"f {a + 1} {b + 1} {c + 1}", f"f {a + 1} {c + 1} {d + 1}"]
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def _write_plate_obj(path, radius=1.0) -> str:
+    """An open hexagonal plate in z = 0 (6 triangles around the centre)."""
+    import math
+
+    ring = [(radius * math.cos(k * math.pi / 3), radius * math.sin(k * math.pi / 3)) for k in range(6)]
+    lines = ["v 0 0 0"] + [f"v {x} {y} 0" for x, y in ring]
+    lines += [f"f 1 {k + 2} {(k + 1) % 6 + 2}" for k in range(6)]
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def test_a_closed_mesh_blocks_like_the_solid_it_bounds(tmp_path):
+    """A box given as a triangle mesh blocks exactly the segments the exact box test says, inside ones too."""
+    from servoplan.robot.visibility import mesh_triangles, segments_hit_mesh
+
+    mesh = Obstacle(name="cube", shape="mesh", mesh=_write_cube_obj(tmp_path / "cube.obj"),
+                    pose=Pose(xyz=[0.1, -0.05, 0.02], rpy=[0.4, -0.3, 0.9]))
+    V, F = mesh_triangles(mesh)
+    assert V.shape == (8, 3) and F.shape == (12, 3)
+    rng = np.random.default_rng(5)
+    P0 = rng.uniform(-1.0, 1.0, (600, 3))
+    P1 = rng.uniform(-1.0, 1.0, (600, 3))
+    T = mesh.pose.matrix()
+    P0[:40] = T[:3, 3] + rng.uniform(-0.1, 0.1, (40, 3))  # short segments inside the cube
+    P1[:40] = P0[:40] + rng.normal(0.0, 0.02, (40, 3))
+    exact = segments_hit_box(P0, P1, T, [0.6, 0.3, 0.4])
+    got = segments_hit_mesh(P0, P1, T, V, F)
+    np.testing.assert_array_equal(got, exact)
+    assert 0.1 < got.mean() < 0.9
+    inside = _sdf_box(P0, T, [0.6, 0.3, 0.4]) < -1e-3
+    inside &= _sdf_box(P1, T, [0.6, 0.3, 0.4]) < -1e-3  # both ends inside: no triangle is crossed
+    assert inside.sum() > 20 and got[inside].all()
+
+
+def test_a_mesh_plate_blocks_the_line_of_sight(tmp_path):
+    scene = paper_workspace()
+    T = _down_view(scene.target, 0.5)
+    centre = scene.target.top_face_matrix()[:3, 3]
+    plate_file = _write_plate_obj(tmp_path / "plate.obj")
+    plate = Obstacle(name="plate", shape="mesh", mesh=plate_file, scale=[0.08, 0.08, 1.0],
+                     pose=Pose(xyz=[float(centre[0]), float(centre[1]), float(centre[2]) + 0.25]))
+    blocked = scene.model_copy(update={"obstacles": [*scene.obstacles, plate]})
+    rep = check_view(T, blocked)
+    assert not rep.visible and rep.reason == "occluded" and rep.occluders == ["plate"]
+    assert rep.blocked[4]  # the centre ray crosses the plate
+    # moved aside it blocks nothing; a relative path resolves against base_dir
+    beside = Pose(xyz=[float(centre[0]) + 0.6, float(centre[1]), float(centre[2]) + 0.25])
+    aside = plate.model_copy(update={"mesh": "plate.obj", "pose": beside})
+    free = scene.model_copy(update={"obstacles": [*scene.obstacles, aside]})
+    assert check_view(T, free, base_dir=tmp_path).visible
+    with pytest.raises(InvalidRequest) as exc:
+        check_view(T, free)  # the working directory has no plate.obj
+    assert exc.value.field == "mesh"

@@ -120,3 +120,46 @@ def test_noise_is_seeded():
     c = cam.render(T, np.random.default_rng(4)).image
     assert np.array_equal(a, b) and not np.array_equal(a, c)
     assert np.array_equal(cam.render(T).image, cam.render(T).image)
+
+
+def _write_hexagon(path, radius: float) -> str:
+    """An open hexagonal plate in z = 0 as an OBJ file (6 triangles around the centre)."""
+    import math
+
+    ring = [(radius * math.cos(k * math.pi / 3), radius * math.sin(k * math.pi / 3)) for k in range(6)]
+    lines = ["v 0 0 0"] + [f"v {x} {y} 0" for x, y in ring]
+    lines += [f"f 1 {k + 2} {(k + 1) % 6 + 2}" for k in range(6)]
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def test_a_mesh_plate_is_drawn_as_its_triangles_in_the_image_and_the_depth(tmp_path):
+    """A hexagonal plate hanging over the target covers exactly its projected hexagon, at its depth."""
+    target = TargetBox(size=[0.3, 0.2, 0.1], pose=Pose(xyz=[0.0, 0.0, 0.05]))
+    height, lift, radius = 0.5, 0.2, 0.03
+    plate = Obstacle(name="plate", shape="mesh", mesh=_write_hexagon(tmp_path / "hex.obj", 1.0),
+                     scale=[radius, radius, 1.0], pose=Pose(xyz=[0.05, 0.02, 0.1 + lift]))
+    opts = RenderOptions(ambient=1.0, specular=0.0, vignetting=0.0, blur_sigma=0.0, noise_sigma=0.0)
+    white = np.full((40, 60, 3), 255, np.uint8)
+    bare = SoftwareCamera(Intrinsics(), Scene(target=target), texture=white, options=opts)
+    cam = SoftwareCamera(Intrinsics(), Scene(obstacles=[plate], target=target), texture=white, options=opts)
+    T = _view(target, height)
+    frame, before = cam.render(T), bare.render(T)
+    # the hexagon's projection, computed here with the intrinsics
+    angles = np.arange(6) * np.pi / 3
+    ring = np.column_stack([0.05 + radius * np.cos(angles), 0.02 + radius * np.sin(angles),
+                            np.full(6, 0.1 + lift)])
+    P = (ring - T[:3, 3]) @ T[:3, :3]
+    px = Intrinsics().project(P)
+    ref = np.zeros(frame.image.shape[:2], np.uint8)
+    cv2.fillPoly(ref, [np.round(px * 16).astype(np.int32)], 1, cv2.LINE_8, shift=4)
+    changed = np.any(frame.image != before.image, axis=2)
+    inter, union = np.logical_and(changed, ref).sum(), np.logical_or(changed, ref).sum()
+    assert ref.sum() > 2000 and inter / union > 0.98
+    # the plate is flat and level: its depth is height - lift over the whole hexagon
+    inside = cv2.erode(ref, np.ones((3, 3), np.uint8)).astype(bool)
+    np.testing.assert_allclose(frame.depth[inside], height - lift, atol=1e-4)
+    np.testing.assert_allclose(before.depth[inside], height, atol=1e-4)  # the top face behind it
+    assert frame.depth[0, 0] == 0.0  # nothing there
+    # shaded like the other shapes: one lit grey, not the white face
+    assert 0 < frame.image[inside].mean() < 250

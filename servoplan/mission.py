@@ -1181,6 +1181,18 @@ def dry_run_ok(sim: KinematicSim, checker: CollisionChecker, path: np.ndarray, m
     return all(checker.check_motion(a, b, motion_step) for a, b in zip(Q[:-1], Q[1:], strict=True))
 
 
+def absolute_mesh_paths(scene: Scene, base_dir: str | Path | None) -> Scene:
+    """``scene`` with every relative mesh path resolved against ``base_dir`` (the mission file's folder), so that
+    the planner, the servo's camera and the checkers all load the same file."""
+    if base_dir is None or not any(ob.shape == "mesh" and ob.mesh and not Path(ob.mesh).is_absolute()
+                                   for ob in scene.obstacles):
+        return scene
+    obstacles = [ob.model_copy(update={"mesh": str((Path(base_dir) / ob.mesh).resolve())})
+                 if ob.shape == "mesh" and ob.mesh and not Path(ob.mesh).is_absolute() else ob
+                 for ob in scene.obstacles]
+    return scene.model_copy(update={"obstacles": obstacles})
+
+
 class _MissionRun:
     """The state of one mission between its steps (``run_mission`` reads them top to bottom)."""
 
@@ -1190,7 +1202,7 @@ class _MissionRun:
         self.events = events
         self.should_stop = should_stop
         self.rng = np.random.default_rng(req.seed)
-        self.scene = req.scene
+        self.scene = absolute_mesh_paths(req.scene, req.base_dir)
         self.checker = CollisionChecker(req.robot, self.scene, base_dir=req.base_dir)
         self.sim = KinematicSim(req.robot, req.start, checker=self.checker)
         self.cache: Any = None  # the planner's RoadmapCache, created at the first plan and kept across recoveries

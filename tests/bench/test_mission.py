@@ -73,6 +73,6 @@ def test_outcomes_count_unreachable_only_with_a_proof():
         "reference": {"reachable": True}, "view_candidates": 0})])) == ("FAILED", "views", None)
     assert classify(_result("PLANNING_FAILED", [Stage("plan", "PLANNING_FAILED", 0.1, {
         "reference": {"reachable": True}, "view_candidates": 3})])) == ("FAILED", "plan", None)
-    assert classify(_result("IN_COLLISION", [Stage("plan", "SUCCESS", 0.1), Stage("execute", "IN_COLLISION", 0.1)])) == (
-        "FAILED", "execute", None)
+    executed = [Stage("plan", "SUCCESS", 0.1), Stage("execute", "IN_COLLISION", 0.1)]
+    assert classify(_result("IN_COLLISION", executed)) == ("FAILED", "execute", None)
     assert classify(_result("START_STATE_IN_COLLISION", [])) == ("FAILED", "start", None)

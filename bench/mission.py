@@ -60,11 +60,14 @@ EPILOG = """examples:
 PAPER_6D_PLAN_S = 15.0
 
 #: per robot: target distance from the base axis (m), table top height (m), reference view height (m), the
-#: scale of furniture sizes, and the robot's mission fields (a camera mount where the robot has no camera)
+#: scale of furniture sizes, and the least distance of the table's near edge from the base axis (m)
 PROFILES: dict[str, dict[str, Any]] = {
-    "hp20d": {"radius": (0.95, 1.5), "table_top": (0.35, 0.85), "height": (0.35, 0.5), "scale": 1.0},
-    "ur5": {"radius": (0.4, 0.68), "table_top": (-0.05, 0.25), "height": (0.28, 0.4), "scale": 0.55},
-    "panda": {"radius": (0.4, 0.68), "table_top": (-0.05, 0.3), "height": (0.28, 0.4), "scale": 0.55},
+    "hp20d": {"radius": (0.95, 1.5), "table_top": (0.35, 0.85), "height": (0.35, 0.5), "scale": 1.0,
+              "table_clear": 0.6},
+    "ur5": {"radius": (0.4, 0.68), "table_top": (-0.05, 0.25), "height": (0.28, 0.4), "scale": 0.55,
+            "table_clear": 0.3},
+    "panda": {"radius": (0.4, 0.68), "table_top": (-0.05, 0.3), "height": (0.28, 0.4), "scale": 0.55,
+              "table_clear": 0.3},
 }
 MESH_FILE = "meshes/hexplate.obj"
 
@@ -205,6 +208,8 @@ def random_scene(rng: np.random.Generator, robot: str = "hp20d", mesh: bool = Fa
     margin = 0.5 * math.hypot(size[0], size[1])
     u = float(rng.uniform(-1.0, 1.0)) * max(hx - margin, 0.0)
     v = float(rng.uniform(-1.0, 1.0)) * max(hy - margin, 0.0)
+    # the table's near edge stays clear of the robot's base and shoulder
+    u = min(u, radius - hx - float(prof["table_clear"]))
     c, s = math.cos(azimuth), math.sin(azimuth)
     xy = target_xy - np.array([c * u - s * v, s * u + c * v])
     table = {"xy": xy, "yaw": azimuth, "half": (hx, hy), "top": top, "reach": r_up}

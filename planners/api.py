@@ -34,6 +34,7 @@ from servoplan.planners.lazy_prm import LazyPRM, warm_imports
 from servoplan.planners.ompl_bridge import DEFAULT_STEP, PlanningContext, make_context, path_array
 from servoplan.planners.problem import PlanRequest, PlanResult
 from servoplan.planners.smoothing import path_length, simplify
+from servoplan.robot.checking.exact import describe_collision
 
 log = logging.getLogger(__name__)
 
@@ -329,9 +330,9 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
         return done("GOAL_STATE_INVALID", "goal is outside the joint limits")
     # (the Lazy PRM checks its start and goal itself, before it builds anything: its statuses are mapped below)
     if not entry.lazy and not checker.is_valid(start):
-        return done("START_STATE_IN_COLLISION", START_IN_COLLISION)
+        return done("START_STATE_IN_COLLISION", START_IN_COLLISION + describe_collision(checker, start))
     if not entry.lazy and not checker.is_valid(goal):
-        return done("GOAL_IN_COLLISION", GOAL_IN_COLLISION)
+        return done("GOAL_IN_COLLISION", GOAL_IN_COLLISION + describe_collision(checker, goal))
 
     # ---- planner (warm roadmap from the cache when there is one)
     planner: Any
@@ -377,9 +378,11 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
             msg = "cancelled" if cancelled else f"no solution within {request.allowed_planning_time:g} s"
             return done("TIMED_OUT", msg, stages=stages, **extra)
         if kind == _PS.INVALID_START:
-            return done("START_STATE_IN_COLLISION", START_IN_COLLISION, stages=stages, **extra)
+            return done("START_STATE_IN_COLLISION", START_IN_COLLISION + describe_collision(checker, start),
+                        stages=stages, **extra)
         if kind == _PS.INVALID_GOAL:
-            return done("GOAL_IN_COLLISION", GOAL_IN_COLLISION, stages=stages, **extra)
+            return done("GOAL_IN_COLLISION", GOAL_IN_COLLISION + describe_collision(checker, goal),
+                        stages=stages, **extra)
         return done("PLANNING_FAILED", f"planner status {kind.name}", stages=stages, **extra)
 
     # (a Lazy PRM keeps its path as an array: the same values as the OMPL path it added, without the conversion)

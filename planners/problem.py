@@ -3,6 +3,7 @@
 Problem keys (``shared/spec/interfaces.md``): ``robot`` (``hp20d``, ``ur5``, ``point2d`` or ``{"urdf", "srdf"}``),
 ``scene``, ``start``, ``goal`` or ``goal_pose`` (``{"link", "xyz", "rpy"}``, solved by IK), ``planner``,
 ``allowed_planning_time`` (s), ``seed``; for ``point2d`` also ``bounds`` and ``scene.polygons``. Extensions:
+``camera_mount`` (a ``servoplan.robot.model.CameraMount``: the camera body joins the collision model),
 ``planner_options`` (``LazyPRMOptions`` fields for ``lazyprm``/``lazyprm_plain``, OMPL parameter names for OMPL
 planners) and ``simplify`` (bool, default true: shortcut the path). Any other key, a wrong length, NaN, or a value
 outside the joint limits/bounds raises ``InvalidRequest`` naming the field (exit code 2, HTTP 422).
@@ -26,7 +27,7 @@ from servoplan.robot.validation import as_vector
 STATUSES = ("SUCCESS", "PLANNING_FAILED", "TIMED_OUT", "START_STATE_IN_COLLISION", "GOAL_IN_COLLISION",
             "GOAL_STATE_INVALID", "NO_IK_SOLUTION", "INVALID_ROBOT", "INVALID_REQUEST")
 KEYS = ("robot", "scene", "start", "goal", "goal_pose", "planner", "allowed_planning_time", "seed", "bounds",
-        "planner_options", "simplify")
+        "planner_options", "simplify", "camera_mount")
 #: longest accepted planning time (s)
 MAX_TIME = 3600.0
 PLANAR = "point2d"
@@ -68,7 +69,7 @@ class PlanRequest:
         """A stable string naming the robot (cache key)."""
         if self.planar:
             return PLANAR
-        return f"{self.robot.name}|{self.robot.urdf_path}|{self.robot.srdf_path}"
+        return self.robot.key
 
     @classmethod
     def from_json(cls, data: Any, base_dir: str | Path | None = None) -> PlanRequest:  # noqa: C901
@@ -115,6 +116,8 @@ class PlanRequest:
                 raise InvalidRequest("point2d takes polygons only", field="scene.obstacles")
             if "goal_pose" in data:
                 raise InvalidRequest("point2d has no links; give a goal point", field="goal_pose")
+            if data.get("camera_mount") is not None:
+                raise InvalidRequest("point2d has no links to mount a camera on", field="camera_mount")
             checker = PlanarChecker(data.get("bounds"), scene.polygons)  # validates bounds and polygons
             bounds = checker.bounds
             robot = None
@@ -122,13 +125,16 @@ class PlanRequest:
             goal = _in_box(as_vector(data["goal"], 2, "goal"), bounds[:, 0], bounds[:, 1], "goal", GoalStateInvalid)
             goal_pose = None
         else:
-            from servoplan.robot.model import load_robot
+            from servoplan.robot.model import camera_robot, load_robot
 
             if "bounds" in data:
                 raise InvalidRequest("bounds apply to point2d only (arms use their joint limits)", field="bounds")
             if scene.polygons:
                 raise InvalidRequest("polygons apply to point2d only", field="scene.polygons")
-            robot = load_robot(spec, base_dir=base)
+            if data.get("camera_mount") is not None:  # plan with the camera body in the collision model
+                robot = camera_robot(spec, data["camera_mount"], base_dir=base)
+            else:
+                robot = load_robot(spec, base_dir=base)
             start = robot.validate_q(data["start"], "start")
             goal = _joint_goal(robot, data["goal"]) if "goal" in data else None
             goal_pose = _goal_pose(robot, data["goal_pose"]) if "goal_pose" in data else None

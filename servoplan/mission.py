@@ -42,7 +42,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from servoplan.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.kinematics import IKOptions, fk, ik, pose_error
-from servoplan.robot.model import RobotModel, load_robot
+from servoplan.robot.model import RobotModel, camera_robot
 from servoplan.robot.scene import Pose, Scene, TargetBox, paper_workspace
 from servoplan.robot.sim import KinematicSim
 from servoplan.robot.validation import as_vector, parse
@@ -189,9 +189,7 @@ class MissionRequest:
         robot_spec = servo_data.get("robot", "hp20d")
         if robot_spec in ("camera", "point2d"):
             raise InvalidRequest("a mission needs an arm (hp20d, ur5 or a URDF)", field="robot")
-        robot = load_robot(robot_spec, base_dir)
-        if robot.camera_frame is None:
-            raise InvalidRequest(f"robot {robot.name} has no camera frame", field="robot")
+        robot = camera_robot(robot_spec, servo_data.get("camera_mount"), base_dir)
         if "scene" not in servo_data:
             raise InvalidRequest("required", field="scene")
         scene = Scene.from_json(servo_data["scene"])
@@ -211,7 +209,7 @@ class MissionRequest:
         # the servo part must be a valid servo file on its own
         from servoplan.vision.servo import ServoRequest
 
-        ServoRequest.from_json(servo_data)
+        ServoRequest.from_json(servo_data, base_dir=base_dir)
         return cls(
             servo_data=servo_data,
             robot=robot,
@@ -861,6 +859,7 @@ def _plan_to_view(
                 "planner": req.planner,
                 "allowed_planning_time": req.allowed_planning_time,
                 "seed": int(rng.integers(0, 2**31 - 1)),
+                **_camera_mount_field(req.robot),
             },
             base_dir=req.base_dir,
         )
@@ -882,6 +881,12 @@ def _plan_to_view(
         log.info("plan to view candidate %d failed: %s %s", k, res.status, res.message)
     info["plan_s"] = plan_s
     return last_status, last_message or "no view pose could be reached", None, None, info
+
+
+def _camera_mount_field(robot: RobotModel) -> dict[str, Any]:
+    """``{"camera_mount": ...}`` for a plan request when the mission's camera is mounted (its body is planned
+    around), else nothing."""
+    return {} if robot.camera_mount is None else {"camera_mount": robot.camera_mount.model_dump(mode="json")}
 
 
 def dry_run_ok(sim: KinematicSim, checker: CollisionChecker, path: np.ndarray, motion_step: float = 0.01) -> bool:

@@ -85,6 +85,7 @@ class _StopSpec(_Strict):
 
 class _ServoBody(_Strict):
     robot: str | dict[str, Any]
+    camera_mount: dict[str, Any] | None = None
     scene: dict[str, Any]
     start: Any
     desired: _DesiredSpec = Field(default_factory=lambda: _DesiredSpec(height=0.4))
@@ -104,7 +105,9 @@ class ServoRequest:
     """A validated servo file (see the contract). Poses are 4x4; for the free camera ``robot`` is None.
 
     ``T_world_target`` the target frame; ``T_target_desired`` the reference view in it; ``start_q`` the arm's
-    start (or None); ``T_target_start`` the free camera's start (or None).
+    start (or None); ``T_target_start`` the free camera's start (or None). ``robot`` carries the camera: the
+    request's ``camera_mount`` (optical frame on a parent link, body in the collision model) or the robot's
+    default (``servoplan.robot.model.camera_robot``).
     """
 
     robot_spec: str | dict[str, Any]
@@ -157,15 +160,15 @@ class ServoRequest:
         robot = None
         start_q = T_start = None
         if body.robot == "camera":
+            if body.camera_mount is not None:
+                raise InvalidRequest("the free camera is the camera: no mount", field="camera_mount")
             if not isinstance(body.start, dict):
                 raise InvalidRequest("the free camera starts at {'camera_pose': {'xyz', 'rpy'}}", field="start")
             T_start = parse(_CameraPoseSpec, body.start, "start").camera_pose.matrix()
         else:
-            from servoplan.robot.model import load_robot
+            from servoplan.robot.model import camera_robot
 
-            robot = load_robot(body.robot, base_dir)
-            if robot.camera_frame is None:
-                raise InvalidRequest(f"robot {robot.name} has no camera frame", field="robot")
+            robot = camera_robot(body.robot, body.camera_mount, base_dir)
             start_q = robot.validate_q(body.start, "start")
         c = body.camera
         intr = Intrinsics(c.width, c.height, c.fx, c.fy, c.cx, c.cy)

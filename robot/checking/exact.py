@@ -279,6 +279,23 @@ def bisection_order(n: int) -> tuple[int, ...] | range:
     return _bisection_order(n) if n <= 4096 else range(n)
 
 
+def describe_collision(checker: Any, q: Any, limit: int = 4) -> str:
+    """``": link_a vs link_b, ..."`` naming the link pairs in contact at ``q`` (up to ``limit``, then a count),
+    or ``""`` when the checker cannot name them (no ``colliding_pairs``) or finds none."""
+    pairs_of = getattr(checker, "colliding_pairs", None)
+    if pairs_of is None:
+        return ""
+    names: list[str] = []
+    for p in pairs_of(q):
+        name = f"{p.first_link} vs {p.second_link}"
+        if name not in names:
+            names.append(name)
+    if not names:
+        return ""
+    more = f" and {len(names) - limit} more" if len(names) > limit else ""
+    return ": " + ", ".join(names[:limit]) + more
+
+
 def _se3(T: np.ndarray) -> pin.SE3:
     return pin.SE3(np.asarray(T[:3, :3], dtype=float), np.asarray(T[:3, 3], dtype=float))
 
@@ -739,6 +756,24 @@ class CollisionChecker:
             self._swept = None if self._blocked else SweptCertifier.build(self._model, self._gmodel, self.counters,
                                                                           manager=manager)
         return self._swept
+
+    def colliding_pairs(self, q: Any) -> list[CheckedPair]:
+        """Every checked pair in contact at ``q`` (all of them, not the first), by geometry and link names; a
+        world-fixed robot geometry overlapping an obstacle comes first (kind ``"static"``). Joint limits are
+        ignored (pure geometry); ``[]`` when ``q`` is collision-free."""
+        q = self._vector(q, "q")
+        if not np.all(np.isfinite(q)):
+            raise InvalidRequest("values must be finite (no NaN or Inf)", field="q")
+        out: list[CheckedPair] = []
+        if self._static_collision is not None:
+            a, b = self._static_collision.split(" vs ", 1)
+            link = next((p.first_link for p in self._pairs if p.first == a), a)
+            out.append(CheckedPair(a, b, link, b, "static"))
+        data = self._model.createData()
+        gd = self._history_free(self._gmodel.createData())
+        pin.computeCollisions(self._model, data, self._gmodel, gd, q, False)
+        out.extend(self._pairs[k] for k, r in enumerate(gd.collisionResults) if r.isCollision())
+        return out
 
     def clearance(self, q: Any) -> float:
         """Minimum signed distance (m) between the checked pairs at ``q``; ≤ 0 when in collision.

@@ -1,4 +1,4 @@
-"""RobotModel loading: HP20D forward kinematics, capsule merging, UR5, bad robot input."""
+"""RobotModel loading: HP20D forward kinematics, capsule merging, UR5, bad robot input, camera mounts."""
 
 from __future__ import annotations
 
@@ -8,7 +8,17 @@ import pinocchio as pin
 import pytest
 
 from servoplan.errors import InvalidRequest, InvalidRobot
-from servoplan.robot.model import build_robot, hp20d_paths, load_robot
+from servoplan.robot.model import (
+    CAMERA_BODY,
+    DEFAULT_CAMERA_MOUNTS,
+    CameraMount,
+    build_robot,
+    camera_robot,
+    hp20d_paths,
+    load_robot,
+    ur5_paths,
+)
+from servoplan.robot.scene import Scene
 
 
 def test_hp20d_fk_at_zero_puts_the_flange_where_the_facts_sheet_says():
@@ -137,3 +147,101 @@ def test_validate_q_names_the_field():
     assert e.value.field == "goal[4]"
     with pytest.raises(InvalidRequest):
         robot.validate_q([0, 0, float("nan"), 0, 0, 0], "goal")
+
+
+def _frame(robot, q, name):
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, np.asarray(q, dtype=float))
+    return data.oMf[robot.frame_id(name)]
+
+
+def test_ur5_gets_a_camera_on_tool0_by_default():
+    robot = camera_robot("ur5")
+    assert robot.camera_mount == DEFAULT_CAMERA_MOUNTS["ur5"] and robot.camera_frame == "camera_optical"
+    assert camera_robot("ur5") is robot  # cached
+    assert load_robot("ur5").camera_frame is None  # the plain model is untouched
+    q = np.random.default_rng(3).uniform(robot.lower, robot.upper)
+    tool, cam = _frame(robot, q, "tool0"), _frame(robot, q, "camera_optical")
+    np.testing.assert_allclose(cam.rotation, tool.rotation, atol=1e-12)  # looks along the tool axis
+    np.testing.assert_allclose(cam.translation, tool.translation + 0.08 * tool.rotation[:, 2], atol=1e-12)
+    body = _frame(robot, q, CAMERA_BODY)  # the body's centre sits half its depth behind the lens
+    np.testing.assert_allclose(body.translation, tool.translation + 0.04 * tool.rotation[:, 2], atol=1e-12)
+
+
+def test_camera_body_is_collision_geometry_paired_with_the_moving_links_only():
+    robot = camera_robot("ur5")
+    geoms = list(robot.collision_model.geometryObjects)
+    gid = next(i for i, g in enumerate(geoms) if g.name == CAMERA_BODY)
+    assert isinstance(geoms[gid].geometry, coal.Box)
+    np.testing.assert_allclose(2 * geoms[gid].geometry.halfSide, [0.06, 0.06, 0.08])
+    partners = {robot.model.frames[geoms[p.first if p.second == gid else p.second].parentFrame].name
+                for p in robot.collision_model.collisionPairs if gid in (p.first, p.second)}
+    assert "forearm_link" in partners and "base_link" in partners
+    assert "wrist_3_link" not in partners  # the link it is screwed to
+    assert ("wrist_3_link", CAMERA_BODY) in robot.disabled_pairs
+    # the body is solid: configurations where only it touches the arm are in collision with it, not without it
+    from servoplan.robot.checking.exact import CollisionChecker
+
+    empty = Scene.from_json({})
+    with_cam, bare = CollisionChecker(robot, empty), CollisionChecker(load_robot("ur5"), empty)
+    Q = robot.random_configurations(np.random.default_rng(0), 400)
+    only_cam = [q for q in Q if bare.is_valid(q) and not with_cam.is_valid(q)]
+    assert only_cam
+    assert all(any(CAMERA_BODY in (p.first_link, p.second_link) for p in with_cam.colliding_pairs(q))
+               for q in only_cam)
+
+
+def test_panda_camera_sits_off_the_hand_axis():
+    robot = camera_robot("panda")
+    assert robot.camera_mount.parent == "panda_hand"
+    q = np.clip(np.zeros(robot.nq), robot.lower, robot.upper)
+    hand, cam = _frame(robot, q, "panda_hand"), _frame(robot, q, "camera_optical")
+    offset = hand.rotation.T @ (cam.translation - hand.translation)
+    np.testing.assert_allclose(offset, [0.085, 0.0, 0.08], atol=1e-12)
+    # the fingertips (4.5 cm past the finger joints, 5.84 cm down the hand) are outside the 640x480 f=600 view
+    for finger in ("panda_leftfinger", "panda_rightfinger"):
+        tip = _frame(robot, q, finger).act(np.array([0.0, 0.0, 0.06]))
+        p = cam.actInv(tip)
+        assert p[2] <= 0 or abs(600 * p[0] / p[2]) > 320 or abs(600 * p[1] / p[2]) > 240
+
+
+def test_custom_mount_and_its_cache_key():
+    mount = {"parent": "wrist_3_link", "xyz": [0.05, 0.0, 0.1], "rpy": [0.0, 0.0, 1.5708], "size": [0.04, 0.05, 0.06]}
+    robot = camera_robot("ur5", mount)
+    assert robot.camera_mount == CameraMount(**mount)
+    assert robot.key != camera_robot("ur5").key != load_robot("ur5").key
+    assert camera_robot("ur5", dict(mount)) is robot
+    hp = camera_robot("hp20d")
+    assert hp is load_robot("hp20d") and hp.camera_frame == "camera_optical"  # its built-in camera
+    extra = camera_robot("hp20d", {"parent": "link_6_t", "xyz": [0, 0.1, 0]})
+    assert extra.camera_frame == "mounted_camera_optical" and extra.model.existFrame("camera_optical")
+
+
+@pytest.mark.parametrize(
+    ("mount", "field"),
+    [
+        ({"parent": "elbow", "xyz": [0, 0, 0]}, "camera_mount.parent"),
+        ({"parent": "tool0", "xyz": [0, 0]}, "camera_mount.xyz"),
+        ({"parent": "tool0", "xyz": [0, 0, 0], "rpy": [0, float("nan"), 0]}, "camera_mount.rpy"),
+        ({"parent": "tool0", "xyz": [0, 0, 0], "size": [0.1, 0, 0.1]}, "camera_mount.size"),
+        ({"parent": "tool0", "xyz": [0, 0, 0], "lens": "wide"}, "camera_mount.lens"),
+        ({"xyz": [0, 0, 0]}, "camera_mount.parent"),
+        ("tool0", "camera_mount"),
+    ],
+)
+def test_bad_camera_mount_names_the_field(mount, field):
+    with pytest.raises(InvalidRequest) as e:
+        camera_robot("ur5", mount)
+    assert e.value.field.startswith(field), e.value
+
+
+def test_urdf_robot_needs_a_camera_mount():
+    urdf, srdf, _ = ur5_paths()
+    spec = {"urdf": str(urdf), "srdf": str(srdf)}
+    with pytest.raises(InvalidRequest) as e:
+        camera_robot(spec)
+    assert e.value.field == "camera_mount" and "camera_mount" in e.value.message
+    robot = camera_robot(spec, {"parent": "tool0", "xyz": [0, 0, 0.08]})
+    assert robot.camera_frame == "camera_optical"
+    hp_urdf, hp_srdf = hp20d_paths()  # a URDF with its own camera_optical frame needs no mount
+    assert camera_robot({"urdf": str(hp_urdf), "srdf": str(hp_srdf)}).camera_frame == "camera_optical"

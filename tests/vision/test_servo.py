@@ -135,3 +135,60 @@ def test_request_is_not_mutated():
     before = copy.deepcopy(body)
     run_servo(body)
     assert body == before
+
+
+UR5_SCENE = {
+    "obstacles": [{"name": "table", "shape": "box", "size": [0.6, 0.8, 0.05], "pose": {"xyz": [0.45, 0.0, -0.025]}}],
+    "target": {"size": [0.30, 0.20, 0.12], "pose": {"xyz": [0.45, 0.0, 0.06], "rpy": [0, 0, 0.3]}},
+}
+#: a camera beside the flange, rolled a quarter turn: not the UR5's default mount
+UR5_SIDE_MOUNT = {"parent": "tool0", "xyz": [0.06, 0.0, 0.05], "rpy": [0.0, 0.0, 1.5708], "size": [0.05, 0.04, 0.07]}
+
+
+def _ur5_start(mount):
+    """A collision-free configuration whose camera sees the target 10 cm above, shifted and turned from the
+    reference view (IK on the mounted camera frame, seeded)."""
+    from servoplan.robot.checking.exact import CollisionChecker
+    from servoplan.robot.kinematics import ik, view_pose
+    from servoplan.robot.model import camera_robot
+    from servoplan.robot.scene import Scene, matrix_from_xyz_rpy
+
+    robot = camera_robot("ur5", mount)
+    scene = Scene.from_json(UR5_SCENE)
+    T = view_pose(scene.target, 0.5) @ matrix_from_xyz_rpy([0.03, -0.02, 0.0], [0.04, -0.03, 0.12])
+    res = ik(robot, T, robot.camera_frame, rng=np.random.default_rng(0),
+             is_valid=CollisionChecker(robot, scene).is_valid)
+    assert res.success
+    return [float(v) for v in res.q]
+
+
+def test_ur5_with_a_camera_mount_converges():
+    body = {"robot": "ur5", "camera_mount": UR5_SIDE_MOUNT, "scene": UR5_SCENE, "start": _ur5_start(UR5_SIDE_MOUNT),
+            "desired": {"height": 0.40}, "features": "track", "max_iterations": 500, "seed": 1}
+    req = ServoRequest.from_json(body)
+    assert req.robot.camera_mount.parent == "tool0" and req.robot.camera_frame == "camera_optical"
+    res = run_servo(req)
+    assert res.status == CONVERGED, res.message
+    assert res.final_error_px < 1.0
+    assert res.pose_error[0] < 5e-3
+    # the mounted optical frame, not the flange, reached the reference view
+    from servoplan.robot.kinematics import fk
+
+    T = fk(req.robot, np.asarray(res.final), "camera_optical")
+    assert np.linalg.norm(T[:3, 3] - req.T_world_desired[:3, 3]) < 5e-3
+
+
+def test_urdf_robot_without_camera_mount_names_the_field():
+    from servoplan.robot.model import ur5_paths
+
+    urdf, srdf, _ = ur5_paths()
+    body = {"robot": {"urdf": str(urdf), "srdf": str(srdf)}, "scene": UR5_SCENE, "start": [0.0] * 6}
+    with pytest.raises(InvalidRequest) as exc:
+        ServoRequest.from_json(body)
+    assert exc.value.field == "camera_mount"
+    with pytest.raises(InvalidRequest) as exc:
+        ServoRequest.from_json({**body, "camera_mount": {"parent": "flange", "xyz": [0, 0, 0]}})
+    assert exc.value.field == "camera_mount.parent"
+    with pytest.raises(InvalidRequest) as exc:
+        ServoRequest.from_json({**_camera_body(), "camera_mount": UR5_SIDE_MOUNT})
+    assert exc.value.field == "camera_mount"

@@ -435,8 +435,8 @@ def _generated_srdf(urdf: Path, package_dirs: list[str]) -> Path:
 
 
 @lru_cache(maxsize=16)
-def _load_cached(key: tuple[str, str, str | None]) -> RobotModel:
-    kind, urdf, srdf = key
+def _load_cached(key: tuple[str, str, str | None, tuple[int, ...]]) -> RobotModel:
+    kind, urdf, srdf, _ = key
     if kind == "hp20d":
         u, s = hp20d_paths()
         return build_robot("hp20d", u, s if s.is_file() else None, [str(u.parent)], camera_frame="camera_optical")
@@ -459,10 +459,22 @@ def _load_cached(key: tuple[str, str, str | None]) -> RobotModel:
     return robot
 
 
-def _robot_key(spec: Any, base_dir: str | Path | None) -> tuple[str, str, str | None]:
+def _file_stamp(*paths: str | None) -> tuple[int, ...]:
+    """(mtime ns, size) of each existing file: an edited URDF/SRDF is loaded again, not served from the cache."""
+    out: list[int] = []
+    for p in paths:
+        try:
+            st = os.stat(p) if p else None
+        except OSError:
+            st = None
+        out += [st.st_mtime_ns, st.st_size] if st is not None else [-1, -1]
+    return tuple(out)
+
+
+def _robot_key(spec: Any, base_dir: str | Path | None) -> tuple[str, str, str | None, tuple[int, ...]]:
     if isinstance(spec, str):
         if spec in NAMED_ROBOTS:
-            return (spec, "", None)
+            return (spec, "", None, ())
         raise InvalidRobot(f"unknown robot '{spec}' (known: {', '.join(NAMED_ROBOTS)}, point2d)", field="robot")
     if isinstance(spec, dict):
         extra = set(spec) - {"urdf", "srdf"}
@@ -476,7 +488,7 @@ def _robot_key(spec: Any, base_dir: str | Path | None) -> tuple[str, str, str | 
         if srdf_val is not None and not isinstance(srdf_val, str):
             raise InvalidRequest("must be a path", field="robot.srdf")
         srdf = str((base / srdf_val).resolve()) if srdf_val else None
-        return ("path", str(urdf), srdf)
+        return ("path", str(urdf), srdf, _file_stamp(str(urdf), srdf))
     raise InvalidRequest("expected a robot name or {'urdf': ..., 'srdf': ...}", field="robot")
 
 
@@ -531,7 +543,7 @@ def mount_camera(robot: RobotModel, mount: CameraMount) -> RobotModel:
 
 
 @lru_cache(maxsize=32)
-def _mounted_cached(key: tuple[str, str, str | None], mount_json: str) -> RobotModel:
+def _mounted_cached(key: tuple[str, str, str | None, tuple[int, ...]], mount_json: str) -> RobotModel:
     return mount_camera(_load_cached(key), CameraMount.model_validate_json(mount_json))
 
 

@@ -16,7 +16,6 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import coal
 import numpy as np
 import pinocchio as pin
 
@@ -173,23 +172,11 @@ def _pair_distance_fn(robot: RobotModel, gm: pin.GeometryModel, pair_ids: list[i
     model = robot.model
     data = model.createData()
     gd = gm.createData()
-    objs = list(gm.geometryObjects)
-    pairs = [gm.collisionPairs[k] for k in pair_ids]
-    req = coal.DistanceRequest()
+    ids = [int(k) for k in pair_ids]
 
     def dist(q: np.ndarray) -> float:
-        pin.forwardKinematics(model, data, q)
-        pin.updateGeometryPlacements(model, data, gm, gd)
-        best = float("inf")
-        for p in pairs:
-            res = coal.DistanceResult()
-            d = coal.distance(
-                objs[p.first].geometry, coal.Transform3s(gd.oMg[p.first].rotation, gd.oMg[p.first].translation),
-                objs[p.second].geometry, coal.Transform3s(gd.oMg[p.second].rotation, gd.oMg[p.second].translation),
-                req, res,
-            )
-            best = min(best, float(d))
-        return best
+        pin.updateGeometryPlacements(model, data, gm, gd, q)
+        return min((float(pin.computeDistance(gm, gd, k).min_distance) for k in ids), default=float("inf"))
 
     return dist
 
@@ -216,33 +203,28 @@ def generate_disabled_pairs(robot: RobotModel, options: SrdfOptions | None = Non
     data = model.createData()
     gd = gm.createData()
     keys = sorted(set(pair_links))
-    col = dict.fromkeys(keys, 0)
-    dmin = dict.fromkeys(keys, float("inf"))
-    closest: dict[tuple[str, str], list[tuple[float, int]]] = {k: [] for k in keys}
     Q = robot.random_configurations(rng, opts.samples)
     n_pairs = len(pair_links)
-    for s in range(opts.samples):
-        pin.computeDistances(model, data, gm, gd, Q[s])
-        pin.computeCollisions(gm, gd, False)
-        hit_links: set[tuple[str, str]] = set()
-        d_links: dict[tuple[str, str], float] = {}
-        for k in range(n_pairs):
-            key = pair_links[k]
-            if gd.collisionResults[k].isCollision():
-                hit_links.add(key)
-            d = float(gd.distanceResults[k].min_distance)
-            if d < d_links.get(key, float("inf")):
-                d_links[key] = d
-        for key in hit_links:
-            col[key] += 1
-        for key, d in d_links.items():
-            if d < dmin[key]:
-                dmin[key] = d
-            lst = closest[key]
-            if opts.search_starts and (len(lst) < opts.search_starts or d < lst[-1][0]):
-                lst.append((d, s))
-                lst.sort()
-                del lst[opts.search_starts:]
+    # per sample and geometry pair: in collision? distance? (then reduced to link pairs with numpy)
+    hit = np.zeros((opts.samples, n_pairs), dtype=bool)
+    dists = np.full((opts.samples, n_pairs), np.inf)
+    if n_pairs:
+        for s in range(opts.samples):
+            pin.computeDistances(model, data, gm, gd, Q[s])
+            pin.computeCollisions(gm, gd, False)
+            dists[s] = [r.min_distance for r in gd.distanceResults]
+            hit[s] = [r.isCollision() for r in gd.collisionResults]
+    key_of = np.array([keys.index(pk) for pk in pair_links], dtype=int)
+    col: dict[tuple[str, str], int] = {}
+    dmin: dict[tuple[str, str], float] = {}
+    closest: dict[tuple[str, str], list[int]] = {}
+    for k, key in enumerate(keys):
+        cols = np.nonzero(key_of == k)[0]
+        link_d = dists[:, cols].min(axis=1)
+        col[key] = int(hit[:, cols].any(axis=1).sum())
+        dmin[key] = float(link_d.min())
+        # the closest samples (ties: the earlier sample first)
+        closest[key] = [int(i) for i in np.argsort(link_d, kind="stable")[: opts.search_starts]]
     adjacent = {_key(a, b) for a, b in adjacent_link_pairs(robot)}
     report = SrdfReport(robot=robot.name, options=opts)
     lower, upper = robot.lower, robot.upper
@@ -260,7 +242,7 @@ def generate_disabled_pairs(robot: RobotModel, options: SrdfOptions | None = Non
             ids = [k for k, pk in enumerate(pair_links) if pk == key]
             dist = _pair_distance_fn(robot, gm, ids)
             best_all = float("inf")
-            for _, s in closest[key]:
+            for s in closest[key]:
                 q = Q[s].copy()
                 best = dist(q)
                 sigma = 0.15 * span
@@ -290,7 +272,8 @@ def srdf_xml(report: SrdfReport, robot_name: str, tip_link: str = "tool0", base_
     ``source`` (a URDF path) is named in the header's "regenerate" line; without it, the HP20D's.
     """
     o = report.options
-    regen = (f"servoplan srdf {source} --seed {o.seed} --samples {o.samples}" if source
+    # (an XML comment may not hold "--": the command line is spelt out)
+    regen = (f"servoplan srdf {source.replace('--', '- -')} with seed {o.seed} and {o.samples} samples" if source
              else "python -m servoplan.robot.srdf > robot/models/hp20d.srdf")
     lines = [
         '<?xml version="1.0"?>',

@@ -18,3 +18,20 @@ def _private_cache_dir(tmp_path_factory: pytest.TempPathFactory):
         os.environ.pop("SERVOPLAN_CACHE_DIR", None)
     else:
         os.environ["SERVOPLAN_CACHE_DIR"] = old
+
+
+@pytest.fixture(scope="session")
+def plain_panda_urdf(tmp_path_factory: pytest.TempPathFactory):
+    """The Panda as a user would hand it over: example-robot-data's ``panda_collision.urdf`` with the fingers
+    made fixed joints, copied into a folder of its own, no SRDF next to it."""
+    import re
+
+    from servoplan.robot.model import panda_paths
+
+    urdf, _, _ = panda_paths()
+    text = re.sub(r'(<joint name="panda_finger_joint\d" )type="prismatic"', r'\1type="fixed"', urdf.read_text())
+    text = re.sub(r"<mimic[^>]*/>", "", text)
+    assert text.count('type="fixed"') >= 4
+    path = tmp_path_factory.mktemp("plain_panda") / "panda_plain.urdf"
+    path.write_text(text)
+    return path

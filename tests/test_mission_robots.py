@@ -66,3 +66,42 @@ def test_ur5_mission_with_its_default_camera_converges():
     assert body["final_error_px"] < 1.0
     assert [s["name"] for s in body["stages"]][:3] == ["plan", "execute", "servo"]
     assert np.isfinite(res.final).all()
+
+
+PANDA_START = [-1.2, -0.3, 0.0, -2.2, 0.0, 1.9, 0.8]
+
+
+def test_plain_panda_urdf_plans_servos_and_completes_a_mission(plain_panda_urdf):
+    """The Panda as a plain URDF (fingers fixed, no SRDF): its SRDF is generated, the camera is mounted on
+    ``panda_hand`` by the request, and planning, servoing and a whole mission work."""
+    from servoplan.planners.api import plan
+    from servoplan.vision.servo import CONVERGED, run_servo
+
+    robot_spec = {"urdf": plain_panda_urdf.name}
+    base = plain_panda_urdf.parent
+    mount = DEFAULT_CAMERA_MOUNTS["panda"].model_dump()
+    res = plan(PlanRequest.from_json({"robot": robot_spec, "scene": SCENE, "start": PANDA_START,
+                                      "goal": [-0.4, -0.3, 0.3, -1.7, 0.1, 1.4, 0.5], "camera_mount": mount,
+                                      "seed": 1}, base_dir=base))
+    assert res.status == "SUCCESS", res.message
+    mission = {**copy.deepcopy(UR5_MISSION), "robot": robot_spec, "camera_mount": mount, "start": PANDA_START}
+    result = run_mission(mission, base_dir=base)
+    assert result.status == "CONVERGED", result.message
+    assert result.to_json()["final_error_px"] < 1.0
+    req = MissionRequest.from_json(mission, base_dir=base)
+    assert req.robot.srdf_generated and req.robot.camera_mount.parent == "panda_hand"
+    # and a servo on its own, from a view beside the reference, in the real image pipeline (SIFT + tracking)
+    from servoplan.robot.checking.exact import CollisionChecker
+    from servoplan.robot.kinematics import ik, view_pose
+    from servoplan.robot.scene import matrix_from_xyz_rpy
+
+    T = view_pose(req.scene.target, 0.5) @ matrix_from_xyz_rpy([0.03, -0.02, 0.0], [0.04, -0.03, 0.12])
+    start = ik(req.robot, T, req.robot.camera_frame, rng=np.random.default_rng(0),
+               is_valid=CollisionChecker(req.robot, req.scene).is_valid)
+    assert start.success
+    servo = {"robot": robot_spec, "camera_mount": mount, "scene": SCENE, "start": [float(v) for v in start.q],
+             "desired": {"height": 0.4}, "features": "track", "max_iterations": 500, "seed": 2}
+    from servoplan.vision.servo import ServoRequest
+
+    out = run_servo(ServoRequest.from_json(servo, base_dir=base))
+    assert out.status == CONVERGED and out.final_error_px < 1.0, out.message

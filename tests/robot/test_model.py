@@ -245,3 +245,51 @@ def test_urdf_robot_needs_a_camera_mount():
     assert robot.camera_frame == "camera_optical"
     hp_urdf, hp_srdf = hp20d_paths()  # a URDF with its own camera_optical frame needs no mount
     assert camera_robot({"urdf": str(hp_urdf), "srdf": str(hp_srdf)}).camera_frame == "camera_optical"
+
+
+def _ascii_stl_box(path, size):
+    """An ASCII STL of an axis-aligned box centred at the origin (12 triangles)."""
+    h = np.asarray(size, dtype=float) / 2
+    c = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+    faces = [(0, 1, 3), (0, 3, 2), (4, 6, 7), (4, 7, 5), (0, 4, 5), (0, 5, 1),
+             (2, 3, 7), (2, 7, 6), (0, 2, 6), (0, 6, 4), (1, 5, 7), (1, 7, 3)]
+    lines = ["solid box"]
+    for f in faces:
+        lines += ["facet normal 0 0 0", "outer loop", *(f"vertex {v[0]} {v[1]} {v[2]}" for v in c[list(f)]),
+                  "endloop", "endfacet"]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join([*lines, "endsolid box"]) + "\n")
+
+
+def test_relative_mesh_paths_resolve_against_the_urdf_folder(tmp_path, monkeypatch):
+    root = tmp_path / "my_arm"
+    _ascii_stl_box(root / "meshes" / "base.stl", [0.3, 0.3, 0.1])
+    _ascii_stl_box(root / "urdf" / "parts" / "arm.stl", [0.1, 0.1, 0.6])
+    (root / "urdf" / "arm.urdf").write_text("""<robot name="my_arm">
+  <link name="base_link"><collision><geometry><mesh filename="../meshes/base.stl"/></geometry></collision></link>
+  <link name="arm"><collision><origin xyz="0 0 0.4"/><geometry><mesh filename="parts/arm.stl"/></geometry>
+  </collision></link>
+  <joint name="j1" type="revolute"><parent link="base_link"/><child link="arm"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+</robot>
+""")
+    elsewhere = tmp_path / "work"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)  # neither mesh path is valid from here
+    robot = load_robot({"urdf": "../my_arm/urdf/arm.urdf"})
+    assert robot.has_mesh_geometry and robot.link_names == ["base_link", "arm"]
+    extents = {}
+    for g in robot.collision_model.geometryObjects:
+        assert isinstance(g.geometry, coal.BVHModelBase) and g.geometry.num_vertices == 8
+        g.geometry.computeLocalAABB()
+        box = g.geometry.aabb_local
+        extents[robot.model.frames[g.parentFrame].name] = np.asarray(box.max_) - np.asarray(box.min_)
+    np.testing.assert_allclose(extents["base_link"], [0.3, 0.3, 0.1], atol=1e-9)
+    np.testing.assert_allclose(extents["arm"], [0.1, 0.1, 0.6], atol=1e-9)
+    # the generated SRDF knows the only pair is adjacent
+    assert robot.srdf_generated and [set(p) for p in robot.disabled_pairs] == [{"base_link", "arm"}]
+    (root / "urdf" / "parts" / "arm.stl").unlink()
+    (root / "urdf" / "arm.urdf").write_text((root / "urdf" / "arm.urdf").read_text().replace("j1", "joint_1"))
+    with pytest.raises(InvalidRobot) as e:
+        load_robot({"urdf": "../my_arm/urdf/arm.urdf"})
+    assert e.value.field == "robot.urdf" and "arm.stl" in e.value.message

@@ -195,3 +195,60 @@ def test_closest_never_pairs_stay_apart_on_a_dense_grid(committed, a, b, joints)
     for row in grid:
         q[list(joints)] = row
         assert not pin.computeCollisions(robot.model, data, gm, gd, q, True), (a, b, q)
+
+
+# ------------------------------------------------------------------ user URDFs without an SRDF
+
+
+def test_urdf_without_srdf_gets_a_generated_one_once(plain_panda_urdf, caplog):
+    import logging
+    import os
+    import subprocess
+    import sys
+
+    from servoplan.robot.model import generated_srdf_path, urdf_digest
+
+    caplog.set_level(logging.WARNING, logger="servoplan.robot.model")
+    robot = load_robot({"urdf": str(plain_panda_urdf)})
+    again = load_robot({"urdf": plain_panda_urdf.name}, base_dir=plain_panda_urdf.parent)
+    warnings = [r for r in caplog.records if "has no SRDF" in r.getMessage()]
+    assert len(warnings) == 1 and str(robot.srdf_path) in warnings[0].getMessage()
+    assert again is robot and robot.srdf_generated and robot.nq == 7
+    # cached by the URDF's digest, in the cache folder the tests point SERVOPLAN_CACHE_DIR at
+    assert robot.srdf_path == generated_srdf_path(plain_panda_urdf)
+    assert urdf_digest(plain_panda_urdf)[:24] in robot.srdf_path.name
+    assert Path(os.environ["SERVOPLAN_CACHE_DIR"]) in robot.srdf_path.parents
+    disabled = {frozenset(p) for p in parse_srdf_disabled_pairs(robot.srdf_path)}
+    adjacent = {frozenset(p) for p in adjacent_link_pairs(build_robot("p", plain_panda_urdf, None, []))}
+    assert adjacent and adjacent <= disabled  # every parent/child pair is disabled
+    assert frozenset(("panda_link0", "panda_link1")) in disabled
+    # a pair that does collide (the hand against the base) stays checked: the checker has it
+    geoms = robot.collision_model.geometryObjects
+    checked = {frozenset((robot.model.frames[geoms[p.first].parentFrame].name,
+                          robot.model.frames[geoms[p.second].parentFrame].name))
+               for p in robot.collision_model.collisionPairs}
+    assert frozenset(("panda_link0", "panda_hand")) in checked and not checked & disabled
+    # the same generated pairs as the Panda's hand-made SRDF marks as never colliding, at least
+    named = {frozenset(p) for p in load_robot("panda").disabled_pairs}
+    assert disabled <= named | adjacent
+    # another process finds the cached file: no second generation, no second warning
+    code = ("import logging, sys; logging.basicConfig(stream=sys.stderr); "
+            "from servoplan.robot.model import load_robot; "
+            f"r = load_robot({{'urdf': {str(plain_panda_urdf)!r}}}); print(r.srdf_path)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    assert out.stdout.strip() == str(robot.srdf_path) and "has no SRDF" not in out.stderr
+
+
+def test_srdf_command_samples_a_urdf_file(plain_panda_urdf, tmp_path, capsys):
+    from servoplan.cli import main
+
+    out = tmp_path / "panda_plain.srdf"
+    rc = main(["srdf", str(plain_panda_urdf), "--samples", "400", "--seed", "2", "-o", str(out)])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "link pairs disabled" in err and "400 samples" in err
+    pairs = {frozenset(p) for p in parse_srdf_disabled_pairs(out)}
+    assert frozenset(("panda_link6", "panda_link7")) in pairs
+    assert "seed 2 and 400 samples" in out.read_text()
+    rc = main(["srdf", str(tmp_path / "missing.urdf")])
+    assert rc == 2 and "robot" in capsys.readouterr().out

@@ -2,7 +2,8 @@
 
 Each mission draws one scene and one start from its own seed and is never redrawn:
 
-- a floor box under the robot whose top lies a few centimetres under the base (the scene has no other floor);
+- a floor box under the robot whose top lies 1-5 cm under the lowest point of its base (the scene has no other
+  floor);
 - a table of random height, at any direction within ±70° of the robot's x axis and at a distance up to near the
   robot's reach, carrying the textured target box at any yaw, tilted by up to ±15° about x and y in half the
   scenes (resting on its lowest corner);
@@ -43,7 +44,7 @@ import numpy as np
 
 from servoplan.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker
-from servoplan.robot.model import load_robot
+from servoplan.robot.model import camera_robot
 from servoplan.robot.scene import Obstacle, Pose, Scene, TargetBox, matrix_from_xyz_rpy
 
 log = logging.getLogger(__name__)
@@ -60,14 +61,16 @@ EPILOG = """examples:
 PAPER_6D_PLAN_S = 15.0
 
 #: per robot: target distance from the base axis (m), table top height (m), reference view height (m), the
-#: scale of furniture sizes, and the least distance of the table's near edge from the base axis (m)
+#: scale of furniture sizes, the least distance of the table's near edge from the base axis (m), the scale of
+#: the target box (its face must fit the image from the reference height) and the mission's ``view`` options
+#: (the small arms look from closer: the default extra heights are out of their reach)
 PROFILES: dict[str, dict[str, Any]] = {
     "hp20d": {"radius": (0.95, 1.5), "table_top": (0.35, 0.85), "height": (0.35, 0.5), "scale": 1.0,
-              "table_clear": 0.6},
-    "ur5": {"radius": (0.4, 0.68), "table_top": (-0.05, 0.25), "height": (0.28, 0.4), "scale": 0.55,
-            "table_clear": 0.3},
-    "panda": {"radius": (0.4, 0.68), "table_top": (-0.05, 0.3), "height": (0.28, 0.4), "scale": 0.55,
-              "table_clear": 0.3},
+              "table_clear": 0.6, "target_scale": 1.0, "view": None},
+    "ur5": {"radius": (0.4, 0.68), "table_top": (-0.05, 0.15), "height": (0.25, 0.35), "scale": 0.55,
+            "table_clear": 0.3, "target_scale": 0.7, "view": {"heights": [0.05, 0.1, 0.2]}},
+    "panda": {"radius": (0.4, 0.68), "table_top": (-0.05, 0.15), "height": (0.25, 0.35), "scale": 0.55,
+              "table_clear": 0.3, "target_scale": 0.7, "view": {"heights": [0.05, 0.1, 0.2]}},
 }
 MESH_FILE = "meshes/hexplate.obj"
 
@@ -150,27 +153,62 @@ def _moved_target(rng: np.random.Generator, target: TargetBox, table: dict[str, 
 
 @functools.lru_cache(maxsize=8)
 def reach_curve(robot: str, z_lo: float, z_hi: float, n: int = 8) -> tuple[np.ndarray, np.ndarray]:
-    """``(z (n,), r_max (n,))``: the largest distance from the base axis at which ``robot``'s camera frame can look
-    straight down from height z (IK without obstacles, bisection to ~4 mm; deterministic)."""
+    """``(z (n,), r_max (n,))``: the largest distance from the base axis at which ``robot``'s camera can look
+    straight down from height z at every yaw about its optical axis (0, ±90°, 180°: an off-axis camera mount
+    reaches less at some), by IK without obstacles, bisection to ~1 cm; deterministic."""
     from servoplan.robot.kinematics import IKOptions, ik
 
-    model = load_robot(robot)
+    model = camera_robot(robot)
     zs = np.linspace(z_lo, z_hi, n)
+
+    def reachable(r: float, z: float) -> bool:
+        for yaw in (0.0, 0.5 * math.pi, -0.5 * math.pi, math.pi):
+            T = np.eye(4)
+            c, s = math.cos(yaw), math.sin(yaw)
+            T[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([1.0, -1.0, -1.0])
+            T[:3, 3] = [r, 0.0, z]
+            if not ik(model, T, frame=model.camera_frame, rng=np.random.default_rng(0),
+                      options=IKOptions(restarts=15)).success:
+                return False
+        return True
+
     out = []
     for z in zs:
         lo, hi = 0.1, 2.5
-        for _ in range(9):
+        for _ in range(8):
             m = (lo + hi) / 2
-            T = np.eye(4)
-            T[:3, :3] = np.diag([1.0, -1.0, -1.0])
-            T[:3, 3] = [m, 0.0, z]
-            if ik(model, T, frame=model.camera_frame, rng=np.random.default_rng(0),
-                  options=IKOptions(restarts=15)).success:
+            if reachable(m, float(z)):
                 lo = m
             else:
                 hi = m
         out.append(lo)
     return zs, np.asarray(out)
+
+
+@functools.lru_cache(maxsize=8)
+def base_bottom(robot: str) -> float:
+    """Height (m) of the lowest point of the robot's base and first link (at the joint-range centre): where a
+    user puts the floor. Measured with coal as the distance to a large box whose top is 10 m below."""
+    import coal
+    import pinocchio as pin
+
+    model = camera_robot(robot)
+    gm = model.collision_model
+    data = model.model.createData()
+    gdata = pin.GeometryData(gm)
+    q = np.clip((model.lower + model.upper) / 2, -math.pi, math.pi)
+    pin.updateGeometryPlacements(model.model, data, gm, gdata, q)
+    far = coal.Box(100.0, 100.0, 1.0)
+    tf_far = coal.Transform3s(np.eye(3), np.array([0.0, 0.0, -10.5]))
+    lowest = math.inf
+    for i, g in enumerate(gm.geometryObjects):
+        if g.parentJoint > 1:
+            continue
+        M = gdata.oMg[i]
+        res = coal.DistanceResult()
+        coal.distance(g.geometry, coal.Transform3s(M.rotation, M.translation), far, tf_far, coal.DistanceRequest(), res)
+        lowest = min(lowest, -10.0 + float(res.min_distance))
+    return float(lowest) if math.isfinite(lowest) else 0.0
 
 
 def random_scene(rng: np.random.Generator, robot: str = "hp20d", mesh: bool = False,
@@ -186,20 +224,22 @@ def random_scene(rng: np.random.Generator, robot: str = "hp20d", mesh: bool = Fa
     k = float(prof["scale"])
     obstacles: list[Obstacle] = []
     gap = float(rng.uniform(0.01, 0.05))
-    floor_top = -gap
+    floor_top = base_bottom(robot) - gap
     obstacles.append(_box("floor_box", [6.0 * k, 6.0 * k, 0.1], [0.0, 0.0, floor_top - 0.05]))
     top = float(rng.uniform(*prof["table_top"]))
-    size = [float(rng.uniform(0.22, 0.34)), float(rng.uniform(0.15, 0.24)), float(rng.uniform(0.08, 0.15))]
+    ts = float(prof["target_scale"])
+    size = [float(rng.uniform(0.22, 0.34)) * ts, float(rng.uniform(0.15, 0.24)) * ts,
+            float(rng.uniform(0.08, 0.15)) * ts]
     tilted = bool(rng.random() < 0.5)
     # the target's distance: up to near the reach of the straight-down view from its height
     t_lo, t_hi = prof["table_top"]
     h_lo, h_hi = prof["height"]
     zs, rs = reach_curve(robot, round(t_lo + 0.05, 3), round(t_hi + 0.2 + h_hi, 3))
     r_max = float(np.interp(top + size[2] + height, zs, rs))
-    r_lo = float(prof["radius"][0])
     # a tilted face tilts the view with it: its camera may sit up to height * sin(15°) further out
-    slack = 0.06 + (height * math.sin(math.radians(15.0)) + 0.05 * k if tilted else 0.0)
-    r_up = max(r_lo + 0.05, min(float(prof["radius"][1]), r_max - slack))
+    slack = 0.06 + (height * math.sin(math.radians(15.0)) + 0.1 if tilted else 0.0)
+    r_up = min(float(prof["radius"][1]), r_max - slack)
+    r_lo = min(float(prof["radius"][0]), r_up - 0.1)
     radius = float(rng.uniform(r_lo, r_up))
     azimuth = float(rng.uniform(-1.0, 1.0)) * math.radians(70.0)
     target_xy = radius * np.array([math.cos(azimuth), math.sin(azimuth)])
@@ -209,7 +249,7 @@ def random_scene(rng: np.random.Generator, robot: str = "hp20d", mesh: bool = Fa
     u = float(rng.uniform(-1.0, 1.0)) * max(hx - margin, 0.0)
     v = float(rng.uniform(-1.0, 1.0)) * max(hy - margin, 0.0)
     # the table's near edge stays clear of the robot's base and shoulder
-    u = min(u, radius - hx - float(prof["table_clear"]))
+    u = max(min(u, radius - hx - float(prof["table_clear"])), -max(hx - margin, 0.0))
     c, s = math.cos(azimuth), math.sin(azimuth)
     xy = target_xy - np.array([c * u - s * v, s * u + c * v])
     table = {"xy": xy, "yaw": azimuth, "half": (hx, hy), "top": top, "reach": r_up}
@@ -247,8 +287,8 @@ def random_scene(rng: np.random.Generator, robot: str = "hp20d", mesh: bool = Fa
     ball = bool(rng.random() < 0.4)
     if ball:  # hanging over the far side of the target, where the arm does not reach in
         ang = azimuth + float(rng.uniform(-0.5, 0.5)) * math.pi
-        rb = float(rng.uniform(0.25, 0.4))
-        xyz = centre + np.array([rb * math.cos(ang), rb * math.sin(ang), float(rng.uniform(0.3, 0.5))])
+        rb = float(rng.uniform(0.25, 0.4)) * k
+        xyz = centre + np.array([rb * math.cos(ang), rb * math.sin(ang), float(rng.uniform(0.3, 0.5)) * k])
         obstacles.append(Obstacle(name="ball", shape="sphere", radius=float(rng.uniform(0.04, 0.08)),
                                   pose=Pose(xyz=[float(v) for v in xyz])))
     mesh_info: dict[str, Any] = {}
@@ -260,7 +300,7 @@ def random_scene(rng: np.random.Generator, robot: str = "hp20d", mesh: bool = Fa
         # on the far side of the target (the arm reaches in from the near side)
         ang = azimuth + float(rng.uniform(-0.5, 0.5)) * math.pi
         off = half_diag + plate_r + float(rng.uniform(0.03, 0.15))
-        lift = float(rng.uniform(0.15, 0.3))
+        lift = float(rng.uniform(0.15, 0.3)) * k
         xyz = centre + np.array([off * math.cos(ang), off * math.sin(ang), lift])
         tilt_p = [float(rng.uniform(-0.4, 0.4)), float(rng.uniform(-0.4, 0.4)), float(rng.uniform(-math.pi, math.pi))]
         obstacles.append(Obstacle(name="mesh_plate", shape="mesh", mesh=mesh_path, scale=[plate_r, plate_r, 0.02],
@@ -301,7 +341,7 @@ def random_mission(index: int, seed: int, features: str, disturb: bool, max_iter
     The mission's scene features are under ``"_features"`` (pop them before running the mission).
     """
     rng = np.random.default_rng(seed + index)
-    model = load_robot(robot)
+    model = camera_robot(robot)
     prof = PROFILES[robot]
     height = float(rng.uniform(*prof["height"]))
     scene, feats, table = random_scene(rng, robot, mesh, mesh_path, height)
@@ -322,6 +362,8 @@ def random_mission(index: int, seed: int, features: str, disturb: bool, max_iter
         "allowed_planning_time": 5.0,
         "max_recoveries": 3,
     }
+    if prof["view"] is not None:
+        data["view"] = dict(prof["view"])
     if disturb:
         assert scene.target is not None
         moved = _moved_target(rng, scene.target, table)
@@ -667,7 +709,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     robot_name = args.robot
     mesh_path = str(write_hexplate(out / MESH_FILE).resolve())
-    robot = load_robot(robot_name)
+    robot = camera_robot(robot_name)
     rows: list[dict[str, Any]] = []
     t_start = time.perf_counter()
     fh = open(out / f"mission_{robot_name}.csv", "w", newline="")  # noqa: SIM115 - rows flushed as they finish

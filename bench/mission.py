@@ -67,9 +67,9 @@ PAPER_6D_PLAN_S = 15.0
 PROFILES: dict[str, dict[str, Any]] = {
     "hp20d": {"radius": (0.95, 1.5), "table_top": (0.35, 0.85), "height": (0.35, 0.5), "scale": 1.0,
               "table_clear": 0.6, "target_scale": 1.0, "view": None},
-    "ur5": {"radius": (0.4, 0.68), "table_top": (-0.05, 0.15), "height": (0.25, 0.35), "scale": 0.55,
+    "ur5": {"radius": (0.4, 0.68), "table_top": (0.02, 0.2), "height": (0.25, 0.35), "scale": 0.55,
             "table_clear": 0.3, "target_scale": 0.7, "view": {"heights": [0.05, 0.1, 0.2]}},
-    "panda": {"radius": (0.4, 0.68), "table_top": (-0.05, 0.15), "height": (0.25, 0.35), "scale": 0.55,
+    "panda": {"radius": (0.4, 0.68), "table_top": (0.02, 0.2), "height": (0.25, 0.35), "scale": 0.55,
               "table_clear": 0.3, "target_scale": 0.7, "view": {"heights": [0.05, 0.1, 0.2]}},
 }
 MESH_FILE = "meshes/hexplate.obj"
@@ -288,7 +288,9 @@ def random_scene(rng: np.random.Generator, robot: str = "hp20d", mesh: bool = Fa
     if ball:  # hanging over the far side of the target, where the arm does not reach in
         ang = azimuth + float(rng.uniform(-0.5, 0.5)) * math.pi
         rb = float(rng.uniform(0.25, 0.4)) * k
-        xyz = centre + np.array([rb * math.cos(ang), rb * math.sin(ang), float(rng.uniform(0.3, 0.5)) * k])
+        # at about the camera's height on the big arm; below it on the small ones (their hands hang lower)
+        lift_b = float(rng.uniform(0.3, 0.5)) if k >= 1.0 else float(rng.uniform(0.4, 0.8)) * height
+        xyz = centre + np.array([rb * math.cos(ang), rb * math.sin(ang), lift_b])
         obstacles.append(Obstacle(name="ball", shape="sphere", radius=float(rng.uniform(0.04, 0.08)),
                                   pose=Pose(xyz=[float(v) for v in xyz])))
     mesh_info: dict[str, Any] = {}

@@ -6,8 +6,16 @@ view. When the target leaves the field of view (the servo reports ``TARGET_LOST`
 failed homography, a corner outside the margin) or the servo stalls (``STALLED``: the camera stopped moving far
 from the reference; or ``MAX_ITERATIONS``, ``DIVERGED``, ``JOINT_LIMIT``), the mission stops, selects a fresh
 view pose from the current configuration, replans with the same roadmap cache and resumes, at most
-``max_recoveries`` times. A reference view that no collision-free configuration reaches ends the mission early
-with ``NO_IK_SOLUTION``.
+``max_recoveries`` times.
+
+View and reference configurations need room to servo (``RoomTest``): ``view.joint_margin`` from the joint limits
+and ``view.min_clearance`` from contact, measured only over the pairs whose distance can change (moving links
+against obstacles and the floor, self pairs the SRDF does not disable; a fixed base over a floor box never
+counts). When the reference view has no solution under the requested margins they are relaxed stepwise (full,
+half, none) and the result says so (``"relaxed": {"joint_margin", "min_clearance", "requested", "because"}``);
+a reference view that even collision checks alone refuse ends the mission early with ``NO_IK_SOLUTION``. Every
+refusal names its rule in the message: joint margin (the joint), collision or clearance (the pair and its
+distance), line of sight (the occluders), IK residual.
 
 The mission file is the contract's servo file plus the planner's fields::
 
@@ -75,7 +83,8 @@ class ViewOptions(BaseModel):
     ``max_ik``: candidates for which IK is attempted ([1, 500]); ``view_weight``: weight of the view's distance
     to the reference (m + rad) against the joint-space path cost (rad), [0, 100]; ``joint_margin``: distance
     of view and reference configurations from the joint limits (rad, [0, 1]); ``min_clearance``: their distance
-    from every obstacle (m, [0, 0.5]).
+    from contact over the pairs whose distance can change (m, [0, 0.5]). Both are relaxed stepwise for the
+    reference view when it has no solution with them (``reference_reachable``).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)

@@ -287,7 +287,7 @@ def random_scene(rng: np.random.Generator, robot: str = "hp20d", mesh: bool = Fa
     ball = bool(rng.random() < 0.4)
     if ball:  # hanging over the far side of the target, where the arm does not reach in
         ang = azimuth + float(rng.uniform(-0.5, 0.5)) * math.pi
-        rb = float(rng.uniform(0.25, 0.4)) * k
+        rb = float(rng.uniform(0.25, 0.4))
         # at about the camera's height on the big arm; below it on the small ones (their hands hang lower)
         lift_b = float(rng.uniform(0.3, 0.5)) if k >= 1.0 else float(rng.uniform(0.4, 0.8)) * height
         xyz = centre + np.array([rb * math.cos(ang), rb * math.sin(ang), lift_b])

@@ -457,15 +457,27 @@ class RoomTest:
             edge = float(min(q[j] - self.robot.lower[j], self.robot.upper[j] - q[j]))
             return Rejection("joint_margin", f"{name} {edge:.3f} rad from its limit < {self.joint_margin:.3f} rad")
         if not self.checker.is_valid(q):
-            near = self.checker.movable_clearance(q)
-            detail = f"{near.describe()}" if math.isfinite(near.distance) else "in collision"
-            return Rejection("collision", detail, (near.first_link, near.second_link), near.distance)
+            return self._collision(q)
         if self.min_clearance > 0:
             near = self.checker.movable_clearance(q)
             if near.distance < self.min_clearance:
                 return Rejection("clearance", f"{near.describe()} < {self.min_clearance:.3f} m",
                                  (near.first_link, near.second_link), near.distance)
         return None
+
+    def _collision(self, q: np.ndarray) -> Rejection:
+        """The collision refusal: the first pair in contact (a world-fixed one first), its distance, how many more."""
+        hits = self.checker.colliding_pairs(q)
+        if not hits:
+            return Rejection("collision", "in collision")
+        p = hits[0]
+        pairs = self.checker.checked_pairs
+        k = next((i for i, c in enumerate(pairs) if (c.first, c.second) == (p.first, p.second)), None)
+        d = float(self.checker.pair_distances(q)[k]) if k is not None else None
+        detail = f"{p.first_link} vs {p.second_link}" + (f" at {d:.3f} m" if d is not None else "")
+        if len(hits) > 1:
+            detail += f" (and {len(hits) - 1} more pair{'s' if len(hits) > 2 else ''})"
+        return Rejection("collision", detail, (p.first_link, p.second_link), d)
 
     def __call__(self, q: Any) -> bool:
         reason = self.explain(q)

@@ -76,3 +76,22 @@ def test_outcomes_count_unreachable_only_with_a_proof():
     executed = [Stage("plan", "SUCCESS", 0.1), Stage("execute", "IN_COLLISION", 0.1)]
     assert classify(_result("IN_COLLISION", executed)) == ("FAILED", "execute", None)
     assert classify(_result("START_STATE_IN_COLLISION", [])) == ("FAILED", "start", None)
+
+
+@pytest.mark.parametrize("robot", ["hp20d", "ur5", "panda"])
+def test_the_floor_box_goes_under_the_lowest_point_of_each_base(robot):
+    from servoplan.bench.mission import base_bottom
+    from servoplan.robot.checking.exact import CollisionChecker
+    from servoplan.robot.model import camera_robot
+    from servoplan.robot.scene import Obstacle, Pose
+
+    model = camera_robot(robot)
+    z = base_bottom(robot)
+
+    def floor_box(top: float) -> Scene:
+        return Scene(obstacles=[Obstacle(name="floor_box", shape="box", size=[3.0, 3.0, 0.1],
+                                         pose=Pose(xyz=[0.0, 0.0, top - 0.05]))])
+
+    assert CollisionChecker(model, floor_box(z - 0.01)).static_collision is None
+    assert CollisionChecker(model, floor_box(z + 0.01)).static_collision is not None or not CollisionChecker(
+        model, floor_box(z + 0.01)).is_valid((model.lower + model.upper) / 2)

@@ -73,6 +73,8 @@ PROFILES: dict[str, dict[str, Any]] = {
               "table_clear": 0.3, "target_scale": 0.7, "view": {"heights": [0.05, 0.1, 0.2]}},
 }
 MESH_FILE = "meshes/hexplate.obj"
+#: the success rate each robot's missions are held to (%): issue 21's targets
+TARGET_RATE = {"hp20d": 95.0, "ur5": 90.0, "panda": 90.0}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -609,15 +611,15 @@ def _plot(rows: list[dict[str, Any]], path: Path, robot: str) -> Path:
               ("near reach", [r for r in rows if str(r["near_reach"]) == "1"]),
               ("target moved", [r for r in rows if str(r["disturbed"]) == "1"]),
               ("relaxed margins", [r for r in rows if r["relaxed"]])]
-    names = [f"{g}\n(n={len(sub)})" for g, sub in groups]
+    names = [f"{g} (n={len(sub)})" for g, sub in groups]
     rates = [100.0 * sum(int(r["converged"]) for r in sub) / len(sub) if sub else 0.0 for _, sub in groups]
-    bars = ax.bar(names, rates, color="tab:blue")
-    ax.bar_label(bars, fmt="%.0f")
-    ax.axhline(95, color="k", ls="--", lw=0.8, label="95 %")
-    ax.set_ylim(0, 105)
-    ax.set_ylabel("converged (%)")
-    ax.tick_params(axis="x", labelsize=7)
-    ax.legend(loc="lower right")
+    bars = ax.barh(names[::-1], rates[::-1], color="tab:blue")
+    ax.bar_label(bars, fmt="%.0f %%", padding=2)
+    goal = TARGET_RATE.get(robot, 90.0)
+    ax.axvline(goal, color="k", ls="--", lw=0.8, label=f"target {goal:.0f} %")
+    ax.set_xlim(0, 115)
+    ax.set_xlabel("converged (%)")
+    ax.legend(loc="lower left")
     ax.set_title("success by scene feature")
     ax = axes[2]
     keys = ["plan_s", "execute_s", "servo_s", "recover_s"]

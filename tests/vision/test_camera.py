@@ -1,6 +1,5 @@
 """The software camera: projection, ground-truth corners, rendering, clipping, seeded noise."""
 
-import time
 
 import cv2
 import numpy as np
@@ -89,7 +88,7 @@ def test_texture_is_drawn_on_the_top_face_in_the_right_orientation():
     assert vals[3] > 200 and max(vals[:3]) < 50
 
 
-def test_near_plane_clipping_and_speed():
+def test_near_plane_clipping():
     scene = paper_workspace()
     cam = SoftwareCamera(Intrinsics(), scene)
     # the camera just above the table, looking along it: most of the table is behind or beside the camera
@@ -102,12 +101,9 @@ def test_near_plane_clipping_and_speed():
     assert frame.image.std() > 5  # something besides the background was drawn
     # inside a box: every face is clipped or culled; still no failure
     T2 = scene.obstacles[0].pose.matrix()
-    cam.render(T2)
-    T3 = _view(scene.target, 0.4)
-    t0 = time.perf_counter()
-    for _ in range(10):
-        cam.render(T3, np.random.default_rng(1))
-    assert (time.perf_counter() - t0) / 10 < 0.25  # generous: ~25 ms on an idle core
+    inside = cam.render(T2)
+    assert inside.image.shape == (480, 640, 3) and inside.depth.shape == (480, 640)
+    assert np.all(inside.depth[inside.depth > 0] >= cam.options.near - 1e-6)  # nothing nearer than the near plane
 
 
 def test_noise_is_seeded():

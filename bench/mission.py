@@ -650,8 +650,8 @@ def _table(s: dict[str, Any]) -> str:
         f"### {s['robot']}",
         "",
         f"`servoplan bench mission --robot {s['robot']} --missions {n} --seed {a['seed']} --features {a['features']}`"
-        f" ({s['wall_s'] / 60:.1f} min wall; target moved mid-servo in every {a['disturb_every']}-th mission, "
-        f"a mesh plate near the view in every {a['mesh_every']}-th).",
+        f" ({s['wall_s'] / 60:.1f} min wall; the target moved mid-servo in one mission in {a['disturb_every']}, "
+        f"a mesh plate near the view in one in {a['mesh_every']}).",
         "",
         "| figure | value |",
         "|---|---|",
@@ -684,7 +684,8 @@ def _table(s: dict[str, Any]) -> str:
 def write_markdown(out: Path) -> Path:
     """``mission.md``: one table per robot whose ``mission_<robot>.json`` summary is in ``out``."""
     parts = ["## Mission: plan -> execute -> servo -> recover, on user-style scenes", "",
-             "Every drawn mission is counted (no target is redrawn). Scenes: a floor box a few cm under the base, "
+             "Every drawn mission is counted (no target is redrawn). Scenes: a floor box 1-5 cm under the lowest "
+             "point of the base, "
              "a table of random height at any direction up to near the reach, the target at any yaw and tilted up "
              "to ±15° in half of them, crate stacks beside and behind the table, a ball in some, a triangle-mesh "
              "plate near the view in a third.", ""]

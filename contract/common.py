@@ -38,3 +38,22 @@ RobotSpec = RobotName | RobotFiles
 def robot_json(robot: RobotSpec) -> str | dict[str, str]:
     """The robot spec as plain JSON (a name, or ``{"urdf", "srdf"}`` without unset keys)."""
     return robot if isinstance(robot, str) else robot.model_dump(exclude_none=True)
+
+
+#: the camera body's default size (m) when ``camera_mount.size`` is absent
+DEFAULT_CAMERA_SIZE = (0.06, 0.06, 0.08)
+
+
+class CameraMount(Strict):
+    """Where the camera sits on an arm: its optical frame (z forward, x right, y down) relative to ``parent``, and
+    its body, a box added to the collision model whose front face is the lens plane (it extends from the optical
+    frame backwards along -z)."""
+
+    parent: Annotated[str, Field(min_length=1, max_length=128)] = Field(description="link the camera is fixed to")
+    xyz: Vec3 = Field(description="optical frame position in the parent link (m)")
+    rpy: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0],
+                      description="optical frame fixed-axis roll, pitch, yaw in the parent link (rad)")
+    size: Annotated[list[Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)]],
+                    Field(min_length=3, max_length=3)] = Field(
+        default_factory=lambda: list(DEFAULT_CAMERA_SIZE),
+        description="camera body (m along optical x, y, z), added to the collision model")

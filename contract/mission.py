@@ -29,7 +29,9 @@ class ViewOptions(Strict):
     ``max_ik``: candidates for which IK is attempted ([1, 500]); ``view_weight``: weight of the view's distance
     to the reference (m + rad) against the joint-space path cost (rad), [0, 100]; ``joint_margin``: distance
     of view and reference configurations from the joint limits (rad, [0, 1]); ``min_clearance``: their distance
-    from the obstacles (m, [0, 0.5]).
+    from contact over the pairs whose distance can change (moving links against obstacles, self pairs not
+    disabled; m, [0, 0.5]). Both margins are relaxed stepwise for the reference view when it has no solution
+    with them (the result's ``relaxed``).
     """
 
     heights: Annotated[list[Annotated[float, Field(ge=-0.3, le=1.5, allow_inf_nan=False)]],

@@ -11,7 +11,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, model_validator
 
-from .common import Finite, JointVector, PlannerName, PositiveFinite, RobotSpec, Seed, Vec3
+from .common import CameraMount, Finite, JointVector, PlannerName, PositiveFinite, RobotSpec, Seed, Vec3
 from .errors import InvalidRequest
 from .scene import Scene, Strict
 
@@ -73,6 +73,8 @@ class PlanProblem(Strict):
     goal_pose: GoalPose | None = Field(None, description="goal pose of a frame, solved by IK")
     bounds: Annotated[list[Bound], Field(min_length=2, max_length=2)] | None = Field(
         None, description="point2d (required there): [[xmin, xmax], [ymin, ymax]]")
+    camera_mount: CameraMount | None = Field(
+        None, description="a camera on the arm: its body joins the collision model (the planner avoids it)")
     planner: PlannerName = Field("lazyprm", description="lazyprm, lazyprm_plain or an OMPL planner in lower case")
     allowed_planning_time: Annotated[float, Field(gt=0, le=MAX_PLANNING_TIME, allow_inf_nan=False)] = Field(
         5.0, description="planning budget (s)")

@@ -11,14 +11,12 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
-from .common import Finite, JointVector, RobotSpec, Seed, Vec3
+from .common import CameraMount, Finite, JointVector, RobotSpec, Seed
 from .scene import Pose, Scene, Strict
 
 #: the servo statuses; ``CANCELLED`` when the caller stopped the run
 SERVO_STATUSES = ("CONVERGED", "TARGET_LOST", "DIVERGED", "MAX_ITERATIONS", "JOINT_LIMIT", "IN_COLLISION",
                   "INVALID_REQUEST", "CANCELLED")
-#: the camera body's default size (m) when ``camera_mount.size`` is absent
-DEFAULT_CAMERA_SIZE = (0.06, 0.06, 0.08)
 
 
 class CameraPoseSpec(Strict):
@@ -87,17 +85,6 @@ class StopSpec(Strict):
         if self.error_px is not None and self.sum_sq_error is not None:
             raise ValueError("give one of 'error_px' or 'sum_sq_error'")
         return self
-
-
-class CameraMount(Strict):
-    """Where the camera sits on an arm: its optical frame (z forward, x right, y down) relative to ``parent``."""
-
-    parent: Annotated[str, Field(min_length=1, max_length=128)] = Field(description="link the camera is fixed to")
-    xyz: Vec3 = Field(description="optical frame position in the parent link (m)")
-    rpy: Vec3 = Field(description="optical frame fixed-axis roll, pitch, yaw in the parent link (rad)")
-    size: Annotated[list[Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)]],
-                    Field(min_length=3, max_length=3)] | None = Field(
-        None, description="camera body (m), added to the collision model; default 0.06 x 0.06 x 0.08")
 
 
 class ServoSpec(Strict):

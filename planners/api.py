@@ -34,7 +34,7 @@ from servoplan.planners.lazy_prm import LazyPRM, warm_imports
 from servoplan.planners.ompl_bridge import DEFAULT_STEP, PlanningContext, make_context, path_array
 from servoplan.planners.problem import PlanRequest, PlanResult
 from servoplan.planners.smoothing import path_length, simplify
-from servoplan.robot.checking.protocol import CertifyingChecker, Checker
+from servoplan.robot.checking.protocol import CertifyingChecker, Checker, PairNamingChecker
 
 if TYPE_CHECKING:
     from servoplan.robot.model import RobotModel
@@ -326,7 +326,7 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
     planner, pentry = _prepare_planner(q, pentry, events is not None)
     ss, kind, stages, extra = _run_planner(q, planner, start, goal, should_stop)
     if kind != _PS.EXACT_SOLUTION or not ss.haveExactSolutionPath():
-        return _failure(q, kind, stages, extra, should_stop)
+        return _failure(q, kind, start, goal, stages, extra, should_stop)
     # (a Lazy PRM keeps its path as an array: the same values as the OMPL path it added, without the conversion)
     P = planner.last_path.copy() if isinstance(planner, LazyPRM) else path_array(ss.getSolutionPath(), q.scene.ctx.nq)
     P[0], P[-1] = start, goal
@@ -407,9 +407,9 @@ def _refuse_endpoints(q: _Query, start: np.ndarray, goal: np.ndarray) -> PlanRes
     if (goal < lo).any() or (goal > hi).any():
         return q.done("GOAL_STATE_INVALID", "goal is outside the joint limits")
     if not q.entry.lazy and not checker.is_valid(start):
-        return q.done("START_STATE_IN_COLLISION", START_IN_COLLISION)
+        return q.done("START_STATE_IN_COLLISION", START_IN_COLLISION + _colliding(checker, start))
     if not q.entry.lazy and not checker.is_valid(goal):
-        return q.done("GOAL_IN_COLLISION", GOAL_IN_COLLISION)
+        return q.done("GOAL_IN_COLLISION", GOAL_IN_COLLISION + _colliding(checker, goal))
     return None
 
 
@@ -461,8 +461,8 @@ def _run_planner(q: _Query, planner: ob.Planner, start: np.ndarray, goal: np.nda
     return ss, status.getStatus(), stages, extra
 
 
-def _failure(q: _Query, kind: Any, stages: dict[str, float], extra: dict[str, Any],
-             should_stop: Callable[[], bool] | None) -> PlanResult:
+def _failure(q: _Query, kind: Any, start: np.ndarray, goal: np.ndarray, stages: dict[str, float],
+             extra: dict[str, Any], should_stop: Callable[[], bool] | None) -> PlanResult:
     """The contract's status for a solve that found no exact solution."""
     request = q.request
     cancelled = should_stop is not None and bool(should_stop())
@@ -470,10 +470,23 @@ def _failure(q: _Query, kind: Any, stages: dict[str, float], extra: dict[str, An
         msg = "cancelled" if cancelled else f"no solution within {request.allowed_planning_time:g} s"
         return q.done("TIMED_OUT", msg, stages=stages, **extra)
     if kind == _PS.INVALID_START:
-        return q.done("START_STATE_IN_COLLISION", START_IN_COLLISION, stages=stages, **extra)
+        return q.done("START_STATE_IN_COLLISION", START_IN_COLLISION + _colliding(q.checker, start), stages=stages,
+                      **extra)
     if kind == _PS.INVALID_GOAL:
-        return q.done("GOAL_IN_COLLISION", GOAL_IN_COLLISION, stages=stages, **extra)
+        return q.done("GOAL_IN_COLLISION", GOAL_IN_COLLISION + _colliding(q.checker, goal), stages=stages, **extra)
     return q.done("PLANNING_FAILED", f"planner status {kind.name}", stages=stages, **extra)
+
+
+def _colliding(checker: Checker, q: np.ndarray, limit: int = 4) -> str:
+    """``": link_a vs link_b, ..."``: the link pairs in contact at ``q`` (up to ``limit``, then a count), or ``""``
+    when the checker cannot name pairs (point2d) or finds none."""
+    if not isinstance(checker, PairNamingChecker):
+        return ""
+    names = list(dict.fromkeys(f"{p.first_link} vs {p.second_link}" for p in checker.colliding_pairs(q)))
+    if not names:
+        return ""
+    more = f" and {len(names) - limit} more" if len(names) > limit else ""
+    return ": " + ", ".join(names[:limit]) + more
 
 
 def _claimed_resolution(planner: ob.Planner, ctx: PlanningContext) -> tuple[float, bool]:

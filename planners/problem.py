@@ -4,6 +4,7 @@
 range and default: ``servoplan.contract.problem``), then checks what needs the robot: vector lengths against its
 joints, the joint limits, frame names, the planner's name and options. Every failure raises ``InvalidRequest``
 naming the field (exit code 2, HTTP 422); a joint goal outside the limits is ``GoalStateInvalid``.
+A ``camera_mount`` puts the camera body into the collision model (plan around it).
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ class PlanRequest:
         """A stable string naming the robot (cache key)."""
         if self.planar:
             return PLANAR
-        return f"{self.robot.name}|{self.robot.urdf_path}|{self.robot.srdf_path}"
+        return self.robot.key
 
     @classmethod
     def from_json(cls, data: Any, base_dir: str | Path | None = None) -> PlanRequest:
@@ -96,6 +97,8 @@ class PlanRequest:
                 raise InvalidRequest("point2d takes polygons only", field="scene.obstacles")
             if problem.goal_pose is not None:
                 raise InvalidRequest("point2d has no links; give a goal point", field="goal_pose")
+            if problem.camera_mount is not None:
+                raise InvalidRequest("point2d has no links to mount a camera on", field="camera_mount")
             checker = PlanarChecker(problem.bounds, scene.polygons)  # validates bounds and polygons
             bounds = checker.bounds
             robot = None
@@ -103,13 +106,16 @@ class PlanRequest:
             goal = _in_box(as_vector(problem.goal, 2, "goal"), bounds[:, 0], bounds[:, 1], "goal", GoalStateInvalid)
             goal_pose = None
         else:
-            from servoplan.robot.model import load_robot
+            from servoplan.robot.model import camera_robot, load_robot
 
             if problem.bounds is not None:
                 raise InvalidRequest("bounds apply to point2d only (arms use their joint limits)", field="bounds")
             if scene.polygons:
                 raise InvalidRequest("polygons apply to point2d only", field="scene.polygons")
-            robot = load_robot(spec, base_dir=base)
+            if problem.camera_mount is not None:  # plan with the camera body in the collision model
+                robot = camera_robot(spec, problem.camera_mount, base_dir=base)
+            else:
+                robot = load_robot(spec, base_dir=base)
             start = robot.validate_q(problem.start, "start")
             goal = _joint_goal(robot, problem.goal) if problem.goal is not None else None
             goal_pose = _goal_pose(robot, problem.goal_pose) if problem.goal_pose is not None else None

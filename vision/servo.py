@@ -49,7 +49,9 @@ class ServoRequest:
     """A validated servo file (see the contract). Poses are 4x4; for the free camera ``robot`` is None.
 
     ``T_world_target`` the target frame; ``T_target_desired`` the reference view in it; ``start_q`` the arm's
-    start (or None); ``T_target_start`` the free camera's start (or None).
+    start (or None); ``T_target_start`` the free camera's start (or None). ``robot`` carries the camera: the
+    request's ``camera_mount`` (optical frame on a parent link, body in the collision model) or the robot's
+    default (``servoplan.robot.model.camera_robot``).
     """
 
     robot_spec: str | dict[str, Any]
@@ -95,8 +97,6 @@ class ServoRequest:
         scene = body.scene
         if scene.target is None:
             raise InvalidRequest("a servo scene needs a target box", field="scene.target")
-        if body.camera_mount is not None:
-            raise NotImplementedField("camera_mount", "cameras on other links than the robot's own")
         if body.depth == "decomposition":
             raise NotImplementedField("depth", "'decomposition' (use homography or truth)")
         if body.reference == "image":
@@ -112,17 +112,17 @@ class ServoRequest:
         robot = None
         start_q = T_start = None
         if robot_spec == "camera":
+            if body.camera_mount is not None:
+                raise InvalidRequest("the free camera is the camera: no mount", field="camera_mount")
             if not isinstance(body.start, CameraPoseSpec):
                 raise InvalidRequest("the free camera starts at {'camera_pose': {'xyz', 'rpy'}}", field="start")
             T_start = body.start.camera_pose.matrix()
         else:
-            from servoplan.robot.model import load_robot
+            from servoplan.robot.model import camera_robot
 
             if isinstance(body.start, CameraPoseSpec):
                 raise InvalidRequest("an arm starts at a joint vector", field="start")
-            robot = load_robot(robot_spec, base_dir)
-            if robot.camera_frame is None:
-                raise InvalidRequest(f"robot {robot.name} has no camera frame", field="robot")
+            robot = camera_robot(robot_spec, body.camera_mount, base_dir)
             start_q = robot.validate_q(body.start, "start")
         c = body.camera
         intr = Intrinsics(c.width, c.height, c.fx, c.fy, c.cx, c.cy)

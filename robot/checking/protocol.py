@@ -21,6 +21,8 @@ Abilities
       meaningful with ``exact_motions`` true; the Lazy PRM then tests whole candidates exactly.
     - ``CertifyingChecker``: ``swept_certifier()`` returns an ``IntervalCertifier`` (or ``None`` when the robot
       has a joint it cannot bound): one padded test clears a whole stretch of a motion continuously.
+    - ``PairNamingChecker``: ``colliding_pairs(q)`` names the geometry pairs in contact (the collision statuses'
+      messages quote them).
 
 Adding a checker (e.g. a vectorised sphere checker for many configurations at once)
     Implement ``Checker``: ``is_valid_batch`` is what the Lazy PRM calls most (candidate nodes, edge points, in
@@ -153,4 +155,22 @@ class CertifyingChecker(Checker, Protocol):
         ...
 
 
-__all__ = ["Checker", "CertifyingChecker", "ExactSegmentChecker", "IntervalCertifier", "MotionResult"]
+@runtime_checkable
+class NamedPair(Protocol):
+    """A geometry pair by its links' names."""
+
+    first_link: str
+    second_link: str
+
+
+@runtime_checkable
+class PairNamingChecker(Checker, Protocol):
+    """A checker that names the pairs in contact at a configuration."""
+
+    def colliding_pairs(self, q: Any) -> Sequence[NamedPair]:
+        """Every checked pair in contact at ``q`` (a fixed base inside an obstacle first)."""
+        ...
+
+
+__all__ = ["Checker", "CertifyingChecker", "ExactSegmentChecker", "IntervalCertifier", "MotionResult", "NamedPair",
+           "PairNamingChecker"]

@@ -384,9 +384,13 @@ def _remove_same_link_pairs(model: pin.Model, geom: pin.GeometryModel) -> None:
 
 def urdf_package_dirs(urdf: Path, levels: int = 6) -> list[str]:
     """Where a user URDF's mesh paths are looked up: its own folder first (relative paths such as
-    ``meshes/link.stl``), then the folders above it (``package://name/...`` of a ROS-style tree)."""
-    dirs = [urdf.parent, *list(urdf.parent.parents)[:levels]]
-    return [str(d) for d in dirs]
+    ``meshes/link.stl``), then the folders above it (``package://name/...`` of a ROS-style tree), then
+    ``$ROS_PACKAGE_PATH`` and example-robot-data's share folder (``package://example-robot-data/...``)."""
+    dirs = [str(d) for d in [urdf.parent, *list(urdf.parent.parents)[:levels]]]
+    dirs += [p for p in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p]
+    with contextlib.suppress(InvalidRobot):
+        dirs.append(str(example_robot_data_dir().parent.parent))
+    return dirs
 
 
 def cache_dir() -> Path:

@@ -169,6 +169,20 @@ class RobotFiles(BaseModel):
     srdf: Annotated[str, Field(min_length=1, max_length=4096)] | None = None
 
 
+class CameraMount(BaseModel):
+    """An eye-in-hand camera: its optical frame (z forward, x right, y down) relative to ``parent`` (m, rad),
+    and its body (a box behind the lens, m), which joins the collision model."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"parent": "tool0", "xyz": [0.0, 0.0, 0.08], "rpy": [0.0, 0.0, 0.0], "size": [0.06, 0.06, 0.08]}]})
+
+    parent: Annotated[str, Field(min_length=1, max_length=256)]
+    xyz: Vec3
+    rpy: Vec3 | None = None
+    size: Annotated[list[Annotated[float, Field(gt=0, le=2.0, allow_inf_nan=False)]],
+                    Field(min_length=3, max_length=3)] | None = None
+
+
 class GoalPose(BaseModel):
     """A goal pose of a link, solved by IK (world = ``base_link``, m and rad)."""
 
@@ -273,7 +287,10 @@ class ServoBody(BaseModel):
         "start": [0.1, 0.3, -0.2, 0.0, -1.2, 0.0], "desired": {"height": 0.40}, "features": "truth",
         "max_iterations": 300, "seed": 3}]})
 
-    robot: RobotName = "hp20d"
+    robot: RobotName | RobotFiles = "hp20d"
+    camera_mount: CameraMount | None = Field(
+        None, description="the camera on a robot link (default: the HP20D's own, the UR5's on tool0, the Panda's on "
+                          "panda_hand; required for a robot by files without a camera_optical frame)")
     scene: Scene | None = None
     scene_id: Id | None = None
     max_iterations: Annotated[int, Field(ge=1, le=10_000_000)] | None = None

@@ -54,3 +54,41 @@ def test_bad_servo_file_exits_2_naming_the_field(tmp_path):
     assert proc.returncode == 2 and json.loads(proc.stdout)["field"] == "file"
     proc = _servoplan("servo", str(tmp_path / "missing.json"))
     assert proc.returncode == 2
+
+
+def test_ur5_and_urdf_robots_with_a_camera_mount(tmp_path):
+    import shutil
+
+    from servoplan.robot.model import ur5_paths
+    from tests.test_mission_robots import UR5_MISSION
+    from tests.vision.test_servo import UR5_SCENE, UR5_SIDE_MOUNT, _ur5_start
+
+    body = {"robot": "ur5", "camera_mount": UR5_SIDE_MOUNT, "scene": UR5_SCENE, "start": _ur5_start(UR5_SIDE_MOUNT),
+            "desired": {"height": 0.40}, "features": "truth", "max_iterations": 500, "seed": 1}
+    f = tmp_path / "servo.json"
+    f.write_text(json.dumps(body))
+    proc = _servoplan("servo", str(f))
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(proc.stdout)
+    assert res["status"] == "CONVERGED" and res["final_error_px"] < 1.0
+    # the mission of the same robot, by the CLI, with its default camera
+    m = tmp_path / "mission.json"
+    m.write_text(json.dumps(UR5_MISSION))
+    proc = _servoplan("mission", str(m))
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["status"] == "CONVERGED"
+    # a robot by files next to the request (relative paths): no camera_mount -> exit 2 naming it
+    urdf, srdf, _ = ur5_paths()
+    shutil.copy(srdf, tmp_path / "ur5.srdf")
+    (tmp_path / "ur5.urdf").write_text(urdf.read_text())
+    no_mount = {**body, "robot": {"urdf": "ur5.urdf", "srdf": "ur5.srdf"}}
+    no_mount.pop("camera_mount")
+    f.write_text(json.dumps(no_mount))
+    proc = _servoplan("servo", str(f))
+    assert proc.returncode == 2
+    err = json.loads(proc.stdout)
+    assert err["field"] == "camera_mount" and err["status"] == "INVALID_REQUEST"
+    f.write_text(json.dumps({**no_mount, "camera_mount": UR5_SIDE_MOUNT}))
+    proc = _servoplan("servo", str(f))
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["status"] == "CONVERGED"

@@ -31,7 +31,10 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 PLANNERS = ("lazyprm", "rrtconnect", "prm", "prmstar", "rrtstar", "bitstar")
-SCENES = ("paper_workspace", "empty")
+#: ``default``: the robot's own cell (``paper_workspace`` for the HP20D, ``arm_cell`` for the UR5 and Panda)
+SCENES = ("default", "paper_workspace", "arm_cell", "empty")
+#: mission starts in ``arm_cell`` (the camera looks away from the target: the mission must plan to a view)
+ARM_CELL_STARTS = {"ur5": [1.5, -1.6, 1.6, -1.6, -1.57, 0.0], "panda": [-1.2, -0.3, 0.0, -2.2, 0.0, 1.9, 0.8]}
 
 #: the reference view's height above the target's top face (m)
 SERVO_HEIGHT = 0.4
@@ -46,9 +49,9 @@ def module_available(name: str) -> bool:
 
 
 def default_servo_request(viewer: ServoplanViewer, start: np.ndarray, height: float = SERVO_HEIGHT) -> dict[str, Any]:
-    """The contract's servo file for the viewer's robot and scene, starting at ``start``."""
+    """The contract's servo file for the viewer's robot (and its camera mount) and scene, starting at ``start``."""
     return {
-        "robot": viewer.robot_name,
+        **viewer.request_robot(),
         "scene": viewer.scene.to_json(),
         "start": [float(v) for v in start],
         "desired": {"height": float(height)},
@@ -157,10 +160,13 @@ class Controls:
         self.progress = gui.add_progress_bar(0.0)
         self._planner_folder = gui.add_folder("Planner", expand_by_default=not self._collapse_planner)
         with self._planner_folder:
-            names = ("hp20d", "ur5", "point2d")
-            shown = self.viewer.robot_name if self.viewer.robot_name in names else "hp20d"
-            self.robot = gui.add_dropdown("Robot", names, initial_value=shown)
-            self.scene = gui.add_dropdown("Scene", SCENES, initial_value="paper_workspace")
+            from servoplan.web.viewer import VIEWER_ROBOTS
+
+            names: tuple[str, ...] = VIEWER_ROBOTS
+            if self.viewer.robot_name not in names:  # a URDF robot: listed under its name
+                names = (self.viewer.robot_name, *names)
+            self.robot = gui.add_dropdown("Robot", names, initial_value=self.viewer.robot_name)
+            self.scene = gui.add_dropdown("Scene", SCENES, initial_value="default")
             self.planner = gui.add_dropdown("Planner", PLANNERS, initial_value="lazyprm")
             self.time_budget = gui.add_number("Time (s)", 5.0, min=0.1, max=120.0, step=0.1)
             self.seed = gui.add_number("Seed", 7, min=0, max=2**31 - 1, step=1)
@@ -287,12 +293,18 @@ class Controls:
         if self.viewer.planar:
             return
         from servoplan.robot.scene import Scene
+        from servoplan.web.viewer import arm_cell, default_scene
 
-        self.viewer.set_scene(paper_workspace() if self.scene.value == "paper_workspace" else Scene())
+        scenes = {"default": lambda: default_scene(self.viewer.robot), "paper_workspace": paper_workspace,
+                  "arm_cell": arm_cell, "empty": Scene}
+        self.viewer.set_scene(scenes[self.scene.value]())
 
     def _change_robot(self) -> None:
+        if self.robot.value == self.viewer.robot_name:  # already shown (e.g. the URDF robot given at start)
+            return
         self.set_status(f"loading {self.robot.value} ...", animated=True)
         self.viewer.set_robot(self.robot.value)
+        self.scene.value = "default"
         self._build_joint_sliders()
         self.servo_button.disabled = self.viewer.planar or not module_available("servoplan.vision.servo")
         self.set_status(f"robot {self.robot.value}", 0.0)
@@ -323,7 +335,7 @@ class Controls:
         """The contract's problem file for the current GUI state."""
         v = self.viewer
         data: dict[str, Any] = {
-            "robot": v.robot_name,
+            **v.request_robot(),  # a mounted camera's body is planned around
             "scene": v.scene.to_json(),
             "start": [float(x) for x in self.start],
             "planner": self.planner.value,
@@ -433,8 +445,9 @@ class Controls:
         return out
 
     def mission_request(self) -> dict[str, Any]:
-        """The default mission (``servoplan.mission.default_mission``) with the GUI's planner and budget;
-        the start is the mission's own unless the robot or scene differ from the defaults."""
+        """The default mission (``servoplan.mission.default_mission``) with the GUI's planner and budget, for
+        the shown robot and scene: the HP20D in its default cell and the UR5 or Panda in ``arm_cell`` start
+        from the mission's own start, any other robot or scene from the start sliders."""
         from servoplan.mission import default_mission
 
         data = default_mission()
@@ -443,9 +456,17 @@ class Controls:
         data["allowed_planning_time"] = float(self.time_budget.value)
         data["seed"] = int(self.seed.value)
         data["desired"] = {"height": float(self.height.value)}
-        if self.scene.value != "paper_workspace" or v.robot_name != "hp20d":
-            data["robot"] = v.robot_name
-            data["scene"] = v.scene.to_json()
+        default_cell = self.scene.value == "default"
+        if v.robot_name == "hp20d" and (default_cell or self.scene.value == "paper_workspace"):
+            return data
+        data.update(v.request_robot())
+        data["scene"] = v.scene.to_json()
+        if v.robot_name in ARM_CELL_STARTS and (default_cell or self.scene.value == "arm_cell"):
+            data["start"] = list(ARM_CELL_STARTS[v.robot_name])
+            # the UR5's wrist_2_link / ee_link pair is 2 cm apart at every configuration: below the default
+            # 3 cm room for the servo
+            data["view"] = {"min_clearance": 0.01}
+        else:
             data["start"] = [float(x) for x in self.start]
         return data
 
@@ -491,7 +512,7 @@ class Controls:
         from servoplan.vision.servo import ServoRequest
 
         try:
-            fields = {k: data[k] for k in ("robot", "scene", "start", "desired", "camera") if k in data}
+            fields = {k: data[k] for k in ("robot", "camera_mount", "scene", "start", "desired", "camera") if k in data}
             req = ServoRequest.from_json(fields)
             px, _z, _visible, _T = SoftwareCamera(req.intrinsics, req.scene).ground_truth(req.T_world_desired)
             self.viewer.camera.set_desired(px)

@@ -66,6 +66,13 @@ class RobotView:
         self._root = server.scene.add_frame(root, show_axes=False)
         self._viser_urdf = ViserUrdf(server, self.urdf, root_node_name=root)
         self._names = list(self.urdf.actuated_joint_names)
+        # the URDF's actuated joints by the model's joint order; joints the model locked (e.g. the Panda's
+        # fingers) keep their zero position
+        index = {n: i for i, n in enumerate(self._names)}
+        missing = [n for n in robot.joint_names if n not in index]
+        if missing:
+            raise ValueError(f"joints {missing} of {robot.name} are not actuated joints of {robot.urdf_path}")
+        self._cfg_index = np.array([index[n] for n in robot.joint_names], dtype=int)
         self.q = np.zeros(robot.nq)
         self.set_q(np.clip(np.zeros(robot.nq), robot.lower, robot.upper))
 
@@ -81,17 +88,22 @@ class RobotView:
             raise ValueError(f"q must have shape ({self.robot.nq},), got {q.shape}")
         with self._lock:
             self.q = q.copy()
-            # ViserUrdf orders joints as yourdfpy does: the URDF's actuated joints, same as Pinocchio's
-            self._viser_urdf.update_cfg(q)
+            self._viser_urdf.update_cfg(self._cfg(q))
+
+    def _cfg(self, q: np.ndarray) -> np.ndarray:
+        """The URDF's actuated-joint vector (yourdfpy's order) of a model configuration."""
+        cfg = np.zeros(len(self._names))
+        cfg[self._cfg_index] = q
+        return cfg
 
     def frame_matrix(self, frame: str, q: np.ndarray | None = None) -> np.ndarray:
         """World (base_link) <- ``frame`` 4x4 at ``q`` (default: the shown configuration)."""
         with self._lock:
             if q is not None:
-                self.urdf.update_cfg(np.asarray(q, dtype=float))
+                self.urdf.update_cfg(self._cfg(np.asarray(q, dtype=float)))
             T = np.asarray(self.urdf.get_transform(frame, self.urdf.base_link), dtype=float)
             if q is not None:
-                self.urdf.update_cfg(self.q)
+                self.urdf.update_cfg(self._cfg(self.q))
         return T
 
     def remove(self) -> None:

@@ -3,10 +3,11 @@
 ``start_viewer()`` binds 127.0.0.1 by default and returns a ``ServoplanViewer``. The node tree is fixed:
 ``/robot`` (the URDF, live joint state), ``/scene/obstacles/<name>``, ``/scene/target``, ``/scene/frames/*``,
 ``/roadmap`` (edges, vertices, seeds), ``/path`` (candidate, solution), ``/camera/frustum`` and
-``/camera/image``. Adding a node under an existing name replaces it; multi-node changes go through
-``server.atomic()``. Planner and servo events (``viewer.planning``, ``viewer.camera``) are its only live
-inputs besides the GUI (``web/controls.py``); heavy work runs in background threads so the viewer never
-blocks a planner.
+``/camera/image``; a mounted camera's body is ``/robot/camera_body``. Any arm works: ``hp20d``, ``ur5``,
+``panda`` or a URDF (``{"urdf": ...}``), with its camera (``camera_mount``, or the robot's default). Adding
+a node under an existing name replaces it; multi-node changes go through ``server.atomic()``. Planner and
+servo events (``viewer.planning``, ``viewer.camera``) are its only live inputs besides the GUI
+(``web/controls.py``); heavy work runs in background threads so the viewer never blocks a planner.
 
 Example::
 
@@ -28,22 +29,67 @@ import numpy as np
 import viser
 
 from servoplan.errors import InvalidRequest
-from servoplan.robot.model import RobotModel, load_robot
+from servoplan.robot.model import RobotModel, camera_robot, load_robot
 from servoplan.robot.scene import Scene, paper_workspace
 from servoplan.web.camera_view import CameraView
 from servoplan.web.planning_view import PlanningView, PlanningViewOptions
-from servoplan.web.robot_view import RobotView
+from servoplan.web.robot_view import ROBOT_NODE, RobotView, wxyz_from_matrix
 
 log = logging.getLogger(__name__)
 
 #: robots the viewer offers (``point2d`` has no URDF: its roadmap is drawn in a plane)
-VIEWER_ROBOTS = ("hp20d", "ur5", "point2d")
+VIEWER_ROBOTS = ("hp20d", "ur5", "panda", "point2d")
 
 #: default viewpoint (world, metres): the cell from the front right, as in the paper's Fig. 1
 DEFAULT_CAMERA_POSITION = (2.7, -2.1, 2.0)
 DEFAULT_LOOK_AT = (0.8, 0.0, 0.8)
+#: the viewpoint for arms of about a metre's reach (UR5, Panda) in ``arm_cell()``
+ARM_CAMERA_POSITION = (1.05, -0.85, 0.8)
+ARM_LOOK_AT = (0.3, 0.0, 0.25)
 PLANAR_CAMERA_POSITION = (5.0, -2.5, 9.0)
 PLANAR_LOOK_AT = (5.0, 4.6, 0.0)
+#: colour of a mounted camera's body
+CAMERA_BODY_COLOUR = (40, 40, 46)
+#: ``reach`` (m) beyond which an arm gets the HP20D's cell and viewpoint (HP20D 2.5, UR5 1.3, Panda 1.4)
+LARGE_ARM_REACH = 1.8
+
+
+def arm_cell() -> Scene:
+    """A table cell sized for a UR5 or a Panda: the target box on a table in front of the arm, a post beside it."""
+    return Scene.from_json({
+        "obstacles": [
+            {"name": "table", "shape": "box", "size": [0.4, 0.6, 0.05], "pose": {"xyz": [0.5, 0.0, -0.025]}},
+            {"name": "post", "shape": "box", "size": [0.05, 0.05, 0.5], "pose": {"xyz": [0.3, 0.35, 0.25]}},
+        ],
+        "target": {"size": [0.30, 0.20, 0.12], "pose": {"xyz": [0.5, 0.0, 0.06], "rpy": [0.0, 0.0, 0.3]}},
+    })
+
+
+def reach(robot: RobotModel) -> float:
+    """Distance (m) from the base to the tool frame with the arm stretched along its zero configuration (an
+    upper bound of the workspace radius: the sum of the joint offsets)."""
+    model = robot.model
+    return float(sum(np.linalg.norm(model.jointPlacements[j].translation) for j in range(1, model.njoints))
+                 + np.linalg.norm(model.frames[robot.frame_id(robot.tool_frame)].placement.translation))
+
+
+def default_scene(robot: RobotModel | None) -> Scene:
+    """The scene a robot is shown in first: ``point2d_scene``, ``paper_workspace`` for the HP20D and arms of its
+    size, ``arm_cell`` for smaller arms."""
+    if robot is None:
+        return point2d_scene()
+    return paper_workspace() if reach(robot) > LARGE_ARM_REACH else arm_cell()
+
+
+def viewer_robot(robot: Any, camera_mount: Any = None) -> RobotModel:
+    """The robot with its camera (``camera_robot``); a URDF robot without a camera is shown without one
+    (planning works, servo and mission then ask for ``camera_mount``)."""
+    try:
+        return camera_robot(robot, camera_mount)
+    except InvalidRequest as exc:
+        if camera_mount is None and exc.field == "camera_mount":
+            return load_robot(robot)
+        raise
 
 
 def point2d_scene() -> Scene:
@@ -89,9 +135,9 @@ class ServoplanViewer:
     server
         A running viser server (``start_viewer`` makes one bound to loopback).
     robot
-        ``"hp20d"``, ``"ur5"``, ``"point2d"`` or ``{"urdf": ..., "srdf": ...}``.
+        ``"hp20d"``, ``"ur5"``, ``"panda"``, ``"point2d"`` or ``{"urdf": ..., "srdf": ...}``.
     scene
-        The world; ``None`` for ``paper_workspace()`` (or ``point2d_scene()`` for ``point2d``).
+        The world; ``None`` for the robot's ``default_scene``.
     gui
         Build the control panel (``web/controls.py``).
     environment_map
@@ -111,6 +157,7 @@ class ServoplanViewer:
         environment_map: bool = True,
         planning_options: PlanningViewOptions | None = None,
         collapse_planner: bool = False,
+        camera_mount: Any = None,
     ) -> None:
         self.server = server
         self._lock = threading.RLock()
@@ -133,12 +180,15 @@ class ServoplanViewer:
         self.camera = CameraView(server, None, on_q=self._on_servo_q)
         self.robot: RobotModel | None = None
         self.robot_name = ""
+        #: the robot as requests name it (a name or ``{"urdf": ...}``)
+        self.robot_spec: Any = ""
         self.robot_view: RobotView | None = None
+        self._camera_body: viser.SceneNodeHandle | None = None
         self._fk: _FK | None = None
         self._planar_point: viser.SceneNodeHandle | None = None
         self.path: np.ndarray | None = None
         self.times: np.ndarray | None = None
-        self.set_robot(robot, scene)
+        self.set_robot(robot, scene, camera_mount=camera_mount)
         self.controls = None
         if gui:
             from servoplan.web.controls import Controls
@@ -170,10 +220,28 @@ class ServoplanViewer:
         """True for the ``point2d`` robot (no URDF; the map is 2-D)."""
         return self.robot is None
 
-    def set_robot(self, robot: Any, scene: Scene | None = None) -> None:
-        """Show another robot (and scene); the roadmap and paths are cleared."""
+    @property
+    def camera_mount(self) -> dict[str, Any] | None:
+        """The shown robot's mounted camera as a request's ``camera_mount`` (``None``: its own or none)."""
+        if self.robot is None or self.robot.camera_mount is None:
+            return None
+        return self.robot.camera_mount.model_dump(mode="json")
+
+    def request_robot(self) -> dict[str, Any]:
+        """``{"robot": ..., "camera_mount": ...}`` of the shown robot for plan, servo and mission requests."""
+        out: dict[str, Any] = {"robot": self.robot_spec}
+        if self.camera_mount is not None:
+            out["camera_mount"] = self.camera_mount
+        return out
+
+    def set_robot(self, robot: Any, scene: Scene | None = None, camera_mount: Any = None) -> None:
+        """Show another robot (and scene; ``None``: the robot's ``default_scene``) with its camera
+        (``camera_mount`` or the robot's default); the roadmap and paths are cleared."""
         with self._lock:
-            model = None if robot == "point2d" else load_robot(robot)
+            model = None if robot == "point2d" else viewer_robot(robot, camera_mount)
+            if self._camera_body is not None:
+                self._camera_body.remove()
+                self._camera_body = None
             if self.robot_view is not None:
                 self.robot_view.remove()
                 self.robot_view = None
@@ -182,6 +250,7 @@ class ServoplanViewer:
                 self._planar_point = None
             self.robot = model
             self.robot_name = robot if isinstance(robot, str) else (model.name if model else "point2d")
+            self.robot_spec = robot
             self.planning.clear()
             self.path, self.times = None, None
             if model is None:
@@ -196,8 +265,14 @@ class ServoplanViewer:
                 self.planning.set_points_fn(self._fk.points)
                 cam = model.camera_frame
                 self.camera.set_camera_pose_fn((lambda q, f=cam: self._fk.pose(q, f)) if cam else None)
-                self.set_scene(scene or paper_workspace())
-                self.camera_position, self.look_at = DEFAULT_CAMERA_POSITION, DEFAULT_LOOK_AT
+                if model.camera_mount is not None:  # not in the URDF: drawn from the model's body frame
+                    self._camera_body = self.server.scene.add_box(
+                        ROBOT_NODE + "/camera_body", color=CAMERA_BODY_COLOUR,
+                        dimensions=tuple(float(v) for v in model.camera_mount.size))
+                self.set_scene(scene or default_scene(model))
+                large = reach(model) > LARGE_ARM_REACH
+                self.camera_position = DEFAULT_CAMERA_POSITION if large else ARM_CAMERA_POSITION
+                self.look_at = DEFAULT_LOOK_AT if large else ARM_LOOK_AT
                 self.set_q(np.clip(np.zeros(model.nq), model.lower, model.upper))
             for client in self.server.get_clients().values():
                 self._on_connect(client)
@@ -214,6 +289,11 @@ class ServoplanViewer:
         qv = self.robot.validate_q(q, "q", check_limits=False)
         with self.server.atomic():
             self.robot_view.set_q(qv)
+            if self._camera_body is not None and self.robot.camera_frame is not None:
+                body = int(self.robot.model.frames[self.robot.frame_id(self.robot.camera_frame)].parentFrame)
+                T = self._fk.pose(qv, str(self.robot.model.frames[body].name))
+                self._camera_body.position = tuple(float(v) for v in T[:3, 3])
+                self._camera_body.wxyz = tuple(float(v) for v in wxyz_from_matrix(T))
             cam = self.robot.camera_frame
             self.scene_view.set_frames(self._fk.pose(qv), self._fk.pose(qv, cam) if cam else None)
             self.camera.show_pose(qv)
@@ -315,6 +395,7 @@ def start_viewer(
     environment_map: bool = True,
     label: str = "servoplan",
     collapse_planner: bool = False,
+    camera_mount: Any = None,
 ) -> ServoplanViewer:
     """Start the viewer's web server and draw the default cell.
 
@@ -324,7 +405,7 @@ def start_viewer(
         Address to bind; loopback by default (use ``0.0.0.0`` only on a trusted network).
     port
         TCP port; ``0`` picks a free one. If the port is taken viser tries the next ones (read ``.port``).
-    robot, scene, gui, environment_map, collapse_planner
+    robot, scene, gui, environment_map, collapse_planner, camera_mount
         See ``ServoplanViewer``.
     label
         Title shown in the page.
@@ -340,7 +421,7 @@ def start_viewer(
         server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
     try:
         return ServoplanViewer(server, robot=robot, scene=scene, gui=gui, environment_map=environment_map,
-                               collapse_planner=collapse_planner)
+                               collapse_planner=collapse_planner, camera_mount=camera_mount)
     except BaseException:
         server.stop()
         raise

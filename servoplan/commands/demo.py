@@ -1,4 +1,5 @@
-"""``servoplan demo``: the paper's scenario (plan -> execute -> servo) running live in the 3-D viewer."""
+"""``servoplan demo``: the paper's scenario (plan -> execute -> servo) running live in the 3-D viewer, on the
+HP20D (default), the UR5 or the Panda."""
 
 from __future__ import annotations
 
@@ -15,6 +16,8 @@ EPILOG = """examples:
   servoplan demo --port 8090 --features track --hold 0
   servoplan demo --no-wait --hold 60      start at once, keep serving 60 s after the mission, then exit
   servoplan demo --pause-at 12            hold the mission 60 s at servo iteration 12 (docs/viewer.png)
+  servoplan demo --robot ur5              the UR5 (camera on tool0) in a table cell sized for it
+  servoplan demo --robot panda            the Panda (camera on the hand, beside the fingers)
 
 stdout: {"url": ...} at start, then {"url": ..., "mission": <mission result>} when it ends.
 Exit code: 0 when the mission converged, 1 otherwise.
@@ -25,6 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``servoplan demo``."""
     parser.add_argument("--host", default="127.0.0.1", help="viewer bind address (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=8080, help="viewer port (default 8080; 0 = any free one)")
+    parser.add_argument("--robot", choices=("hp20d", "ur5", "panda"), default="hp20d",
+                        help="the arm (default hp20d); the UR5 and the Panda run in a table cell of their size")
     parser.add_argument("--planner", default="lazyprm", help="planner name (default lazyprm)")
     parser.add_argument("--features", choices=("sift", "track", "truth"), default=None,
                         help="servo features (default: the mission's, sift)")
@@ -53,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidRequest("must be >= 0 seconds", field="hold")
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _interrupt)  # a container's stop ends the demo like Ctrl-C
-    viewer = start_viewer(args.host, args.port, environment_map=not args.no_env_map, collapse_planner=True)
+    viewer = start_viewer(args.host, args.port, robot=args.robot, environment_map=not args.no_env_map,
+                          collapse_planner=True)
     try:
         emit_json({"url": viewer.url})
         controls = viewer.controls

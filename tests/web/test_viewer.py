@@ -403,3 +403,68 @@ def test_roadmap_layers_by_state_and_toggle() -> None:
         assert not viewer.planning._handles["edges_unchecked"].visible
     finally:
         viewer.stop()
+
+
+def _changed(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.abs(a - b).sum(axis=-1) > 60
+
+
+def test_page_shows_a_ur5_with_its_camera(browser) -> None:
+    viewer = start_viewer(port=0, robot="ur5", environment_map=False)
+    page = browser.new_context(viewport=VIEWPORT).new_page()
+    try:
+        robot = viewer.robot
+        assert robot is not None and robot.name == "ur5" and robot.camera_mount is not None
+        assert viewer.scene.target is not None and viewer.camera_position != (2.7, -2.1, 2.0)  # its own cell
+        q_a = np.array([0.0, -1.2, 1.0, -1.4, -1.57, 0.0])
+        q_b = np.array([-1.3, -1.2, 1.0, -1.4, -1.57, 0.0])
+        viewer.set_q(q_a)
+        body = viewer._fk.pose(q_a, "camera_body")  # the camera body follows the mounted frame
+        np.testing.assert_allclose(viewer._camera_body.position, body[:3, 3], atol=1e-6)
+        page.goto(viewer.url)
+        page.wait_for_selector("canvas[data-engine]", timeout=30_000)
+        img_a = _poll(page, lambda im: _red(im).sum() > 100)
+        size = (img_a.shape[1], img_a.shape[0])
+        assert len(np.unique(img_a.reshape(-1, 3), axis=0)) > 50, "blank canvas"
+
+        def forearm(q: np.ndarray) -> np.ndarray:  # the middle of the forearm: between elbow and wrist 1
+            return 0.5 * (viewer._fk.pose(q, "forearm_link")[:3, 3] + viewer._fk.pose(q, "wrist_1_link")[:3, 3])
+
+        uv_a, uv_b, uv_box = project(viewer, np.vstack([forearm(q_a), forearm(q_b),
+                                                        viewer.scene.target.pose.xyz]), size)
+        assert np.linalg.norm(uv_a - uv_b) > 80
+        assert _red(_window(img_a, uv_box, 40)).sum() > 30, f"no target red near {uv_box}"
+        # live joint state: turning joint 1 changes the picture where the forearm was and where it goes
+        viewer.set_q(q_b)
+        img_b = _poll(page, lambda im: _changed(_window(im, uv_a, 25), _window(img_a, uv_a, 25)).sum() > 300,
+                      timeout=20)
+        assert _changed(_window(img_b, uv_a, 25), _window(img_a, uv_a, 25)).sum() > 300, f"nothing moved at {uv_a}"
+        assert _changed(_window(img_b, uv_b, 25), _window(img_a, uv_b, 25)).sum() > 300, f"nothing came to {uv_b}"
+        assert _changed(img_b[-60:, :120], img_a[-60:, :120]).sum() == 0  # the floor's far corner stays put
+        # the controls build requests for this robot and its camera
+        data = viewer.controls.plan_request()
+        assert data["robot"] == "ur5" and data["camera_mount"]["parent"] == "tool0"
+        mission = viewer.controls.mission_request()
+        assert mission["robot"] == "ur5" and len(mission["start"]) == 6
+    finally:
+        page.context.close()
+        viewer.stop()
+
+
+def test_panda_and_urdf_robots_in_the_viewer(plain_panda_urdf) -> None:
+    viewer = start_viewer(port=0, robot="panda", environment_map=False)
+    try:
+        assert viewer.robot.nq == 7 and viewer.robot_view is not None
+        q = np.clip(np.full(7, 0.3), viewer.robot.lower, viewer.robot.upper)
+        viewer.set_q(q)  # 7 joints drive the 9-joint URDF (fingers locked)
+        hand = viewer.robot_view.frame_matrix("panda_hand")
+        np.testing.assert_allclose(hand, viewer._fk.pose(q, "panda_hand"), atol=1e-6)
+        viewer.set_robot({"urdf": str(plain_panda_urdf)})  # a URDF robot: no camera unless one is mounted
+        assert viewer.robot.camera_frame is None and viewer._camera_body is None
+        assert viewer.controls.plan_request()["robot"] == {"urdf": str(plain_panda_urdf)}
+        mount = {"parent": "panda_hand", "xyz": [0.085, 0, 0.08]}
+        viewer.set_robot({"urdf": str(plain_panda_urdf)}, camera_mount=mount)
+        assert viewer.robot.camera_frame == "camera_optical" and viewer._camera_body is not None
+        assert viewer.controls.plan_request()["camera_mount"]["parent"] == "panda_hand"
+    finally:
+        viewer.stop()

@@ -92,3 +92,14 @@ def test_ur5_and_urdf_robots_with_a_camera_mount(tmp_path):
     proc = _servoplan("servo", str(f))
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["status"] == "CONVERGED"
+
+
+def test_ur5_examples_run(tmp_path):
+    """``examples/servo_ur5.json`` (SIFT, a camera beside the flange) and ``examples/mission_ur5.json``."""
+    proc = _servoplan("servo", str(EXAMPLES / "servo_ur5.json"))
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(proc.stdout)
+    assert res["status"] == "CONVERGED" and res["final_error_px"] < 1.0
+    proc = _servoplan("mission", str(EXAMPLES / "mission_ur5.json"), "--out", str(tmp_path / "m.json"))
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["status"] == "CONVERGED"

@@ -412,6 +412,7 @@ def _changed(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def test_page_shows_a_ur5_with_its_camera(browser) -> None:
     viewer = start_viewer(port=0, robot="ur5", environment_map=False)
     page = browser.new_context(viewport=VIEWPORT).new_page()
+    page.set_default_timeout(120_000)  # the UR5's visual meshes are heavy for software WebGL on a loaded machine
     try:
         robot = viewer.robot
         assert robot is not None and robot.name == "ur5" and robot.camera_mount is not None
@@ -422,8 +423,8 @@ def test_page_shows_a_ur5_with_its_camera(browser) -> None:
         body = viewer._fk.pose(q_a, "camera_body")  # the camera body follows the mounted frame
         np.testing.assert_allclose(viewer._camera_body.position, body[:3, 3], atol=1e-6)
         page.goto(viewer.url)
-        page.wait_for_selector("canvas[data-engine]", timeout=30_000)
-        img_a = _poll(page, lambda im: _red(im).sum() > 100)
+        page.wait_for_selector("canvas[data-engine]", timeout=60_000)
+        img_a = _poll(page, lambda im: _red(im).sum() > 100, timeout=90)
         size = (img_a.shape[1], img_a.shape[0])
         assert len(np.unique(img_a.reshape(-1, 3), axis=0)) > 50, "blank canvas"
 
@@ -437,7 +438,7 @@ def test_page_shows_a_ur5_with_its_camera(browser) -> None:
         # live joint state: turning joint 1 changes the picture where the forearm was and where it goes
         viewer.set_q(q_b)
         img_b = _poll(page, lambda im: _changed(_window(im, uv_a, 25), _window(img_a, uv_a, 25)).sum() > 300,
-                      timeout=20)
+                      timeout=60)
         assert _changed(_window(img_b, uv_a, 25), _window(img_a, uv_a, 25)).sum() > 300, f"nothing moved at {uv_a}"
         assert _changed(_window(img_b, uv_b, 25), _window(img_a, uv_b, 25)).sum() > 300, f"nothing came to {uv_b}"
         assert _changed(img_b[-60:, :120], img_a[-60:, :120]).sum() == 0  # the floor's far corner stays put

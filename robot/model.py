@@ -551,11 +551,6 @@ def _mounted_cached(key: tuple[str, str, str | None, tuple[int, ...]], mount_jso
     return mount_camera(_load_cached(key), CameraMount.model_validate_json(mount_json))
 
 
-def default_camera_mount(robot: RobotModel) -> CameraMount | None:
-    """The camera mount a named robot gets when a request gives none (``None``: the HP20D, a URDF robot)."""
-    return DEFAULT_CAMERA_MOUNTS.get(robot.name) if robot.name in NAMED_ROBOTS else None
-
-
 def camera_robot(spec: Any, camera_mount: Any = None, base_dir: str | Path | None = None) -> RobotModel:
     """The robot of a servo or mission request, carrying its camera.
 

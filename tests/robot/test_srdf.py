@@ -200,14 +200,18 @@ def test_closest_never_pairs_stay_apart_on_a_dense_grid(committed, a, b, joints)
 # ------------------------------------------------------------------ user URDFs without an SRDF
 
 
-def test_urdf_without_srdf_gets_a_generated_one_once(plain_panda_urdf, caplog):
+def test_urdf_without_srdf_gets_a_generated_one_once(plain_panda_urdf, tmp_path, monkeypatch, caplog):
     import logging
     import os
+    import shutil
     import subprocess
     import sys
 
     from servoplan.robot.model import generated_srdf_path, urdf_digest
 
+    # a cache folder and a URDF path of this test's own (other tests may have generated the session's already)
+    monkeypatch.setenv("SERVOPLAN_CACHE_DIR", str(tmp_path / "cache"))
+    plain_panda_urdf = Path(shutil.copy(plain_panda_urdf, tmp_path / plain_panda_urdf.name))
     caplog.set_level(logging.WARNING, logger="servoplan.robot.model")
     robot = load_robot({"urdf": str(plain_panda_urdf)})
     again = load_robot({"urdf": plain_panda_urdf.name}, base_dir=plain_panda_urdf.parent)

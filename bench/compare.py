@@ -31,8 +31,9 @@ Every returned path is re-checked segment by segment with a fresh checker at 0.0
 ``path_valid`` records the verdict. Time statistics are over all runs (a failure counts with the time it
 took, as in Planner Arena). Each configuration but PRM/PRM* runs ``--repeats`` times per problem from the same
 state and its row records the median time (``_run_config``). Outputs under ``--out``: ``compare_runs.csv``,
-``compare_summary.csv``, ``compare.md``, ``compare.png``, and one OMPL benchmark log per robot and family
-(``compare_<robot>_<family>.log``) for ``ompl_benchmark_statistics`` / Planner Arena.
+``compare_summary.csv``, ``compare.md``, ``compare_<robot>.png`` (main configurations), ``compare_ablations.png``,
+and one OMPL benchmark log per robot and family (``compare_<robot>_<family>.log``) for
+``ompl_benchmark_statistics`` / Planner Arena.
 """
 
 from __future__ import annotations
@@ -94,7 +95,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="problem-set seed")
     p.add_argument("--robots", default="hp20d,ur5", help="comma-separated robots (default hp20d,ur5)")
     p.add_argument("--planners", default=",".join(CONFIGS), help="comma-separated configurations")
-    p.add_argument("--replot", action="store_true", help="only redraw compare.png from an existing compare_runs.csv")
+    p.add_argument("--replot", action="store_true", help="only redraw the plots from an existing compare_runs.csv")
     p.add_argument("--nodes", type=int, default=None,
                    help="initial nodes of the Lazy PRM configurations without their own (default: the planner's)")
     p.add_argument("--repeats", type=int, default=None,
@@ -147,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "replot", False):
         rows0 = C.read_csv(out / "compare_runs.csv")
         present = [c for c in configs if any(r["config"] == c for r in rows0)]
-        _plot(rows0, [r for r in robots if any(x["robot"] == r for x in rows0)], present, out / "compare.png")
+        _plot(rows0, [r for r in robots if any(x["robot"] == r for x in rows0)], present, out)
         return 0
     time_limit = args.time if args.time is not None else (1.0 if args.quick else 5.0)
     per_family = args.per_family or 20
@@ -196,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
     summary_rows = _summary_rows(rows, robots, list(configs))
     C.write_csv(out / "compare_summary.csv", summary_rows)
     _write_logs(out, problems, runs, configs, time_limit, args, elapsed)
-    _plot(rows, robots, list(configs), out / "compare.png")
+    _plot(rows, robots, list(configs), out)
     summary = _summary(rows, summary_rows, robots, time_limit, len(problems), elapsed, gen_s, args)
     write_report(out, "compare", _markdown(summary_rows, summary))
     emit_json(summary)
@@ -401,36 +402,65 @@ def _write_logs(out: Path, problems: list[C.BenchProblem], runs: dict[str, list[
                          properties={"robot": ("VARCHAR(32)", robot), "family": ("VARCHAR(32)", family)})
 
 
-def _plot(rows: list[dict[str, Any]], robots: list[str], configs: list[str], path: Path) -> None:
-    fig, axes = C.figure(len(robots), 2, width=max(6.0, 0.75 * len(configs)), height=3.8)
-    for j, robot in enumerate(robots):
-        ax = axes[0][j]
-        data = [[max(float(r["time_s"]) * 1e3, 1e-3) for r in rows if r["robot"] == robot and r["config"] == c]
-                for c in configs]
-        keep = [i for i, d in enumerate(data) if d]
-        ax.boxplot([data[i] for i in keep], whis=(5, 95), showfliers=True)
-        ax.set_xticks(range(1, len(keep) + 1), [configs[i] for i in keep], rotation=40, ha="right", fontsize=8)
-        ax.set_yscale("log")
-        ax.set_ylabel("planning time (ms), whiskers p5-p95")
-        ax.set_title(f"{robot}: time per query (green: success rate)")
-        lo, hi = ax.get_ylim()
-        ax.set_ylim(lo, hi * 8)  # head-room for the success labels
-        ax.grid(True, axis="y", alpha=0.3)
-        for pos, i in enumerate(keep, start=1):
-            sel = [r for r in rows if r["robot"] == robot and r["config"] == configs[i]]
-            rate = sum(r["status"] == "SUCCESS" for r in sel) / len(sel)
-            ax.annotate(f"{100 * rate:.0f}%", (pos, 0.98), xycoords=("data", "axes fraction"), ha="center",
-                        va="top", fontsize=7, color="tab:green")
-        ax = axes[1][j]
-        med = [C.median(float(r["collision_checks"]) for r in rows if r["robot"] == robot and r["config"] == configs[i])
-               for i in keep]
-        ax.bar(range(1, len(keep) + 1), [max(m, 1.0) for m in med], color="tab:orange")
-        for pos, m in enumerate(med, start=1):
-            ax.annotate(f"{m:.0f}", (pos, max(m, 1.0)), ha="center", va="bottom", fontsize=7)
-        ax.set_xticks(range(1, len(keep) + 1), [configs[i] for i in keep], rotation=40, ha="right", fontsize=8)
-        ax.set_yscale("log")
-        ax.set_ylabel("median collision checks")
-        ax.set_ylim(bottom=1.0)
-        ax.set_title(f"{robot}: collision checks per query")
-        ax.grid(True, axis="y", alpha=0.3)
-    C.save_figure(fig, path)
+#: how a configuration is labelled in the plots (a repeated query is answered from the roadmap cache)
+_LABELS = {"lazyprm_repeat": "lazyprm_repeat (cached)", "lazyprm_n500_repeat": "lazyprm_n500_repeat (cached)"}
+
+
+def _is_ablation(config: str) -> bool:
+    return config.startswith("lazyprm-") or config.startswith("lazyprm+")
+
+
+def _plot(rows: list[dict[str, Any]], robots: list[str], configs: list[str], out: Path) -> list[Path]:
+    """One figure per robot with the main configurations (``compare_<robot>.png``) and one with the ablations
+    beside the default Lazy PRM (``compare_ablations.png``); returns the files written."""
+    main = [c for c in configs if not _is_ablation(c)]
+    ablations = ["lazyprm", *[c for c in configs if _is_ablation(c)]] if any(map(_is_ablation, configs)) else []
+    written = []
+    for robot in robots:
+        fig, axes = C.figure(1, 2, width=max(6.0, 0.6 * len(main)), height=4.2)
+        _panels(axes[0][0], axes[1][0], rows, robot, main)
+        path = out / f"compare_{robot}.png"
+        C.save_figure(fig, path)
+        written.append(path)
+    if ablations:
+        fig, axes = C.figure(len(robots), 2, width=max(6.0, 0.6 * len(ablations)), height=4.2)
+        for j, robot in enumerate(robots):
+            _panels(axes[0][j], axes[1][j], rows, robot, ablations)
+        path = out / "compare_ablations.png"
+        C.save_figure(fig, path)
+        written.append(path)
+    return written
+
+
+def _panels(ax_time: Any, ax_checks: Any, rows: list[dict[str, Any]], robot: str, configs: list[str]) -> None:
+    """Time per query (box plot, success rate on top) and median collision checks for ``configs``."""
+    data = [[max(float(r["time_s"]) * 1e3, 1e-3) for r in rows if r["robot"] == robot and r["config"] == c]
+            for c in configs]
+    keep = [i for i, d in enumerate(data) if d]
+    labels = [_LABELS.get(configs[i], configs[i]) for i in keep]
+    ax = ax_time
+    ax.boxplot([data[i] for i in keep], whis=(5, 95), showfliers=True)
+    ax.set_xticks(range(1, len(keep) + 1), labels, rotation=40, ha="right", fontsize=8)
+    ax.set_yscale("log")
+    ax.set_ylabel("planning time (ms), whiskers p5-p95")
+    ax.set_title(f"{robot}: time per query (green: success rate)")
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi * 8)  # head-room for the success labels
+    ax.grid(True, axis="y", alpha=0.3)
+    for pos, i in enumerate(keep, start=1):
+        sel = [r for r in rows if r["robot"] == robot and r["config"] == configs[i]]
+        rate = sum(r["status"] == "SUCCESS" for r in sel) / len(sel)
+        ax.annotate(f"{100 * rate:.0f}%", (pos, 0.98), xycoords=("data", "axes fraction"), ha="center",
+                    va="top", fontsize=7, color="tab:green")
+    ax = ax_checks
+    med = [C.median(float(r["collision_checks"]) for r in rows if r["robot"] == robot and r["config"] == configs[i])
+           for i in keep]
+    ax.bar(range(1, len(keep) + 1), [max(m, 1.0) for m in med], color="tab:orange")
+    for pos, m in enumerate(med, start=1):
+        ax.annotate(f"{m:.0f}", (pos, max(m, 1.0)), ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(range(1, len(keep) + 1), labels, rotation=40, ha="right", fontsize=8)
+    ax.set_yscale("log")
+    ax.set_ylabel("median collision checks")
+    ax.set_ylim(bottom=1.0)
+    ax.set_title(f"{robot}: collision checks per query")
+    ax.grid(True, axis="y", alpha=0.3)

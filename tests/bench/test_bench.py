@@ -157,7 +157,9 @@ def test_bench_compare_quick_writes_parseable_logs(tmp_path: Path, capsys: pytes
     solved_db = con.execute("SELECT SUM(solved) FROM runs").fetchone()[0]
     assert solved_db == sum(r["status"] == "SUCCESS" for r in rows)
     assert con.execute("SELECT COUNT(*) FROM bestPlannerConfigs").fetchone()[0] == len(CONFIGS)
-    _png_ok(tmp_path / "compare.png")
+    for robot in ("hp20d", "ur5"):  # one figure per robot (main configurations), the ablations in their own
+        _png_ok(tmp_path / f"compare_{robot}.png")
+    assert not (tmp_path / "compare.png").exists()
     assert "rrtconnect" in (tmp_path / "compare.md").read_text()
     assert set(summary["per_robot"]) == {"hp20d", "ur5"}
     assert summary["targets_hp20d"]["cold_median_ms"]["measured"] > 0

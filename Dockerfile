@@ -37,7 +37,6 @@ COPY planners ./planners
 COPY vision ./vision
 COPY service ./service
 COPY web ./web
-COPY bench ./bench
 RUN pip install --no-cache-dir --no-deps . \
     && rm -rf /src/build \
     && python -I -c "import pinocchio, coal, ompl, cv2, viser, servoplan.service.app"

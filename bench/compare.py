@@ -199,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
     _write_logs(out, problems, runs, configs, time_limit, args, elapsed)
     _plot(rows, robots, list(configs), out)
     summary = _summary(rows, summary_rows, robots, time_limit, len(problems), elapsed, gen_s, args)
-    write_report(out, "compare", _markdown(summary_rows, summary))
+    write_report(out, "compare", _markdown(summary_rows, summary), summary=summary_table(summary_rows))
     emit_json(summary)
     return 0
 
@@ -350,6 +350,21 @@ def _summary(rows: list[dict[str, Any]], summary_rows: list[dict[str, Any]], rob
                                 "repeated_query_median_ms": get("hp20d", "lazyprm_repeat", "median_time_ms")},
         }
     return out
+
+
+#: the configurations the document's summary shows (the full report has every one)
+SUMMARY_CONFIGS = ("lazyprm", "lazyprm_warm", "lazyprm_repeat", "lazyprm_plain", "rrtconnect", "prm")
+
+
+def summary_table(summary_rows: list[dict[str, Any]]) -> str:
+    """The document's table: per robot, the main configurations over all families (``lazyprm_repeat`` is a repeated
+    query answered from the roadmap cache)."""
+    body = [[r["robot"], _LABELS.get(r["config"], r["config"]), r["runs"], f"{100 * float(r['success_rate']):.0f} %",
+             f"{float(r['median_time_ms']):.3g}", f"{float(r['median_checks']):.0f}",
+             f"{float(r['median_path_length']):.3g}", r["invalid_paths"]]
+            for r in summary_rows if r["family"] == "all" and r["config"] in SUMMARY_CONFIGS]
+    return C.markdown_table(["robot", "configuration", "runs", "success", "median time (ms)", "median checks",
+                             "median length (rad)", "invalid paths"], body)
 
 
 def _markdown(summary_rows: list[dict[str, Any]], summary: dict[str, Any]) -> str:

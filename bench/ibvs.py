@@ -393,6 +393,24 @@ def _plots(out: Path, visp: dict[str, Any], rolls: list[dict[str, Any]], rand: l
     return paths
 
 
+def summary_table(visp: list[dict[str, Any]], full: dict[str, Any], base: dict[str, Any]) -> str:
+    """The document's table: ViSP's tutorial counts, then the random HP20D starts (full pipeline vs truth)."""
+    lines = ["| case | iterations (ViSP's) | status |", "|---|---:|---|"]
+    lines += [f"| ViSP 4 points, {r['case']} | {r['iterations']} ({r['visp_iterations']}) | {r['status']} |"
+              for r in visp]
+    rows = (("success_rate", "success"), ("iterations_median", "median iterations"),
+            ("pose_error_mm_max", "worst pose error (mm)"), ("pose_error_deg_max", "worst pose error (deg)"))
+    for key, label in rows:
+        fv, bv = full.get(key), base.get(key)
+        lines.append(f"| HP20D random starts ({full.get('runs')}), {label}: full pipeline / truth | "
+                     f"{_fmt(fv)} / {_fmt(bv)} | |")
+    return "\n".join(lines)
+
+
+def _fmt(v: Any) -> str:
+    return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+
 def _md_table(rows: list[dict[str, Any]], cols: list[str], fmt: dict[str, str] | None = None) -> str:
     fmt = fmt or {}
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
@@ -491,9 +509,9 @@ def run(args: argparse.Namespace) -> int:
         f"## (c) HP20D, paper workspace, {n} seeded random starts (seed {args.seed})",
         "",
         "Full pipeline: rendered 640x480 images with noise σ = 2, SIFT + LK tracking (SIFT re-detection every 15",
-        "frames or on degradation), homography-decomposition depth, L mean, adaptive gain (4, 0.4, 30), 30 Hz, one",
-        "frame of latency, kinematic HP20D with velocity/acceleration limits. Baseline: the same starts with",
-        "ground-truth corners and depth. Success = CONVERGED (mean corner error < 0.5 px measured) with the true",
+        "frames or on degradation), depth from the homography (Z = Z*·(Ĝm*)₃), L mean, adaptive gain (4, 0.4, 30),",
+        "30 Hz, one frame of latency, kinematic HP20D with velocity/acceleration limits. Baseline: the same starts",
+        "with ground-truth corners and depth. Success = CONVERGED (mean corner error < 0.5 px measured) with the true",
         "corner error < 1 px and the camera within 2 mm / 0.2° of the reference view.",
         "",
         "| metric | full pipeline | truth baseline |",
@@ -528,7 +546,7 @@ def run(args: argparse.Namespace) -> int:
         "Figures: " + ", ".join(f"`{p.name}`" for p in pngs),
         "",
     ]
-    write_report(out, "ibvs", "\n".join(md))
+    write_report(out, "ibvs", "\n".join(md), summary=summary_table(visp, full, base))
     from servoplan.cli import emit_json
 
     emit_json(json.loads(json.dumps(summary, default=float)))

@@ -28,6 +28,7 @@ import json
 import logging
 import math
 import os
+import statistics
 import time
 from pathlib import Path
 from typing import Any
@@ -546,6 +547,24 @@ def _find(summary: list[dict[str, Any]], robot: str, scenario: str, planner: str
                 None)
 
 
+def summary_table(summary: list[dict[str, Any]]) -> str:
+    """The document's table: per robot and planner, problems solved over all scenarios (the ``all`` rows), the
+    median of the scenarios' median times, and the re-check failures."""
+    body = []
+    summary = [r for r in summary if r["scenario"] != "all"]
+    for robot in sorted({r["robot"] for r in summary}):
+        for planner in sorted({r["planner"] for r in summary if r["robot"] == robot}):
+            sel = [r for r in summary if r["robot"] == robot and r["planner"] == planner]
+            runs = sum(int(r["runs"]) for r in sel)
+            solved = sum(int(r["solved"]) for r in sel)
+            meds = [float(r["median_s"]) for r in sel if r["median_s"] not in ("", None)]
+            med = f"{statistics.median(meds):.3g}" if meds else "-"
+            body.append([robot, planner, f"{solved} / {runs}", med,
+                         sum(int(r["recheck_failures"]) for r in sel)])
+    return markdown_table(["robot", "planner", "solved", "median of scenario medians (s)", "re-check failures"],
+                          body)
+
+
 def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verdicts: list[dict[str, Any]],
               args: argparse.Namespace, robots: list[str], planners: list[str], elapsed: float,
               rechecked: int, recheck_fail: int) -> str:
@@ -558,7 +577,7 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
                   "Configurations from one MBM problem per scenario (starts, goals, 40 % uniform, 45 % near the "
                   "goal, 15 % near the start). *plain* = `CollisionChecker(broad_phase=False)` (all pairs: the "
                   "reference and the baseline), *default* = `CollisionChecker()` (its SSaP broad phase), *fast* = "
-                  "`FastCollisionChecker.is_valid` (hull proofs + exact stages; column *pipeline* = its manager), "
+                  "`FastCollisionChecker.is_valid` (hull proofs + exact stages), "
                   "*fast batch* = "
                   "`is_valid_batch`, *proxies* = `is_valid_batch_proxies` (NumPy sphere proxies + exact pairs "
                   "where they touch). Times are process CPU time (`time.process_time`, robust to the other jobs on "
@@ -632,8 +651,7 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
               "nice -n 10 servoplan bench mbm --checker-only                                # checker table",
               "nice -n 10 servoplan bench mbm --per-scenario 100 --time 10                  # the full 1 400 problems",
               "```", "",
-              "The full run is 1 400 problems x 4 planners x up to 10 s (several hours on 2 shared cores) and was "
-              "not run in this session; the committed figures are the small sample above.",
+              "The full run is 1 400 problems x 4 planners x up to 10 s (several hours on 2 shared cores).",
               "", f"Elapsed: {elapsed:.0f} s." if not args.from_runs else
               f"Tables rebuilt from `{Path(args.from_runs).name}` (the planning run's rows).", ""]
     return "\n".join(lines)
@@ -696,7 +714,7 @@ def run(args: argparse.Namespace) -> int:
     recheck_fail = sum(1 for r in solved if r["recheck_ok"] is False)
     md = _markdown(summary, checker, verdicts, args, robots, planners, time.perf_counter() - t0, rechecked,
                    recheck_fail)
-    write_report(out, "mbm", md)
+    write_report(out, "mbm", md, summary=summary_table(summary) if summary else None)
     files.append("mbm.md")
     emit_json({
         "bench": "mbm", "robots": robots, "scenarios": scenarios, "planners": planners,

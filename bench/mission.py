@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from servoplan.bench import report
 from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.model import camera_robot
@@ -646,12 +647,16 @@ def _table(s: dict[str, Any]) -> str:
     stages = ", ".join(f"{k}: {v}" for k, v in s["failed_by_stage"].items()) or "none"
     proofs = ", ".join(f"{float(p):.3g}" for p in s["unreachable_proofs"]) or "none"
     a = s["args"]
+    command = (f"servoplan bench mission --robot {s['robot']} --missions {n} --seed {a['seed']} "
+               f"--features {a['features']}")
+    run = s.get("run", {})
     lines = [
         f"### {s['robot']}",
         "",
-        f"`servoplan bench mission --robot {s['robot']} --missions {n} --seed {a['seed']} --features {a['features']}`"
-        f" ({s['wall_s'] / 60:.1f} min wall; the target moved mid-servo in one mission in {a['disturb_every']}, "
-        f"a mesh plate near the view in one in {a['mesh_every']}).",
+        f"Machine: {run.get('machine', report.machine())}; command: `{run.get('command', command)}`; "
+        f"date: {run.get('date', 'unknown')}; commit: `{run.get('commit', 'unknown')}`. "
+        f"{s['wall_s'] / 60:.1f} min wall; the target moved mid-servo in one mission in {a['disturb_every']}, "
+        f"a mesh plate near the view in one in {a['mesh_every']}.",
         "",
         "| figure | value |",
         "|---|---|",
@@ -695,7 +700,43 @@ def write_markdown(out: Path) -> Path:
             parts.append(_table(json.loads(path.read_text())))
     md = out / "mission.md"
     md.write_text("\n".join(parts))
+    summaries = [json.loads((out / f"mission_{r}.json").read_text()) for r in PROFILES
+                 if (out / f"mission_{r}.json").is_file()]
+    if summaries:
+        report.replace_block(report.document_for(out), "mission", summary_table(summaries)
+                             + f"\n\nFull report: [`{out.name}/mission.md`]({out.name}/mission.md).")
     return md
+
+
+def summary_table(summaries: list[dict[str, Any]]) -> str:
+    """The document's table: one column per robot, each run's machine, command, date and commit above it."""
+    def pct(k: int, of: int) -> str:
+        return f"{k} / {of} ({100.0 * k / of:.0f} %)" if of else "0 / 0"
+
+    runs = []
+    for s in summaries:
+        run = s.get("run", {})
+        runs.append(f"- {s['robot']}: machine {run.get('machine', 'unknown')}; command: `{run.get('command', '')}`; "
+                    f"date: {run.get('date', 'unknown')}; commit: `{run.get('commit', 'unknown')}`.")
+    rows = [
+        ("drawn (none redrawn)", lambda s: str(s["missions"])),
+        ("converged at the reference view (< 1 px)", lambda s: pct(s["converged"], s["missions"])),
+        ("unreachable, with proof (IK residual without margins)",
+         lambda s: f"{s['unreachable']}" + (f" ({', '.join(f'{float(p):.3g}' for p in s['unreachable_proofs'])})"
+                                            if s["unreachable_proofs"] else "")),
+        ("failed, by stage", lambda s: f"{s['failed']}" + (
+            f" ({', '.join(f'{k}: {v}' for k, v in s['failed_by_stage'].items())})" if s["failed_by_stage"] else "")),
+        ("mesh plate near the view: converged", lambda s: pct(s["with_mesh"]["converged"], s["with_mesh"]["missions"])),
+        ("tilted targets: converged", lambda s: pct(s["tilted"]["converged"], s["tilted"]["missions"])),
+        ("reference margins relaxed", lambda s: str(s["relaxed"])),
+        ("needed recovery / recovered", lambda s: f"{s['needed_recovery']} / {s['recovered']}"),
+        ("Lazy PRM / RRTConnect, first query (median s)",
+         lambda s: f"{s['median_lazyprm_first_query_s']:.3g} / {s['median_rrtconnect_first_query_s']:.3g}"),
+    ]
+    lines = ["| | " + " | ".join(s["robot"] for s in summaries) + " |",
+             "|---|" + "---|" * len(summaries)]
+    lines += [f"| {label} | " + " | ".join(fn(s) for s in summaries) + " |" for label, fn in rows]
+    return "\n".join(runs) + "\n\n" + "\n".join(lines)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -749,6 +790,8 @@ def run(args: argparse.Namespace) -> int:
     summary["wall_s"] = time.perf_counter() - t_start
     summary["args"] = {"seed": args.seed, "features": args.features, "disturb_every": args.disturb_every,
                        "mesh_every": args.mesh_every, "max_iterations": args.max_iterations, "quick": args.quick}
+    summary["run"] = {"machine": report.machine(), "command": report.command_line(),
+                      "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": report.git_commit()}
     summary["plot"] = _plot(rows, out / f"mission_{robot_name}.png", robot_name).name
     summary["csv"] = f"mission_{robot_name}.csv"
     (out / f"mission_{robot_name}.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")

@@ -99,13 +99,18 @@ def document_for(out: Path) -> Path:
     return out.parent / f"{out.name}.md"
 
 
-def write_report(out: Path, name: str, body: str, *, filename: str | None = None, command: str | None = None) -> Path:
+def write_report(out: Path, name: str, body: str, *, filename: str | None = None, command: str | None = None,
+                 summary: str | None = None) -> Path:
     """Write ``out/<filename or name>.md`` (header line, blank line, ``body``) and update ``bench:<name>``'s block
-    in ``document_for(out)`` when that document and block exist. Returns the report's path."""
+    in ``document_for(out)`` when that document and block exist: the header, then ``summary`` (the bench's one
+    current table) when given, else ``body``, and a link to the full report. Returns the report's path."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    text = header(command) + "\n\n" + body.strip() + "\n"
+    head = header(command)
     path = out / (filename or f"{name}.md")
-    path.write_text(text)
-    replace_block(document_for(out), name, text)
+    path.write_text(head + "\n\n" + body.strip() + "\n")
+    doc = document_for(out)
+    block = head + "\n\n" + (summary if summary is not None else body).strip()
+    block += f"\n\nFull report: [`{out.name}/{path.name}`]({out.name}/{path.name})."
+    replace_block(doc, name, block)
     return path

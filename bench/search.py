@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from servoplan.bench import common as C
+from servoplan.bench import report
 from servoplan.bench.compare import problem_set
 
 HELP = "Lazy PRM graph search: scipy's Dijkstra vs A* (time, settled nodes) on the compare bench's problems"
@@ -157,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - t0
     C.write_csv(out / "search.csv", rows)
     C.write_csv(out / "search_paired.csv", paired)
-    C.write_text(out / "search.md", _markdown(rows, paired, robots, args, repeats, speed, elapsed))
+    report.write_report(out, "search", _markdown(rows, paired, robots, args, repeats, speed, elapsed))
     return 0
 
 

@@ -779,19 +779,23 @@ class CollisionChecker:
         out.extend(self._pairs[k] for k, r in enumerate(gd.collisionResults) if r.isCollision())
         return out
 
-    def clearance(self, q: Any) -> float:
-        """Minimum signed distance (m) between the checked pairs at ``q``; ≤ 0 when in collision.
-
-        Joint limits are ignored here (pure geometry).
-        """
-        t0 = time.perf_counter()
+    def _distance_input(self, q: Any) -> tuple[np.ndarray, pin.GeometryData]:
+        """``q`` checked (finite, the right length) and the distance queries' own geometry data."""
         q = self._vector(q, "q")
         if not np.all(np.isfinite(q)):
             raise InvalidRequest("values must be finite (no NaN or Inf)", field="q")
         if self._dist_gdata is None:
             self._dist_data = self._model.createData()
             self._dist_gdata = self._history_free(self._gmodel.createData())
-        gd = self._dist_gdata
+        return q, self._dist_gdata
+
+    def clearance(self, q: Any) -> float:
+        """Minimum signed distance (m) between the checked pairs at ``q``; ≤ 0 when in collision.
+
+        Joint limits are ignored here (pure geometry).
+        """
+        t0 = time.perf_counter()
+        q, gd = self._distance_input(q)
         dmin = self._static_distance
         if len(self._gmodel.collisionPairs):
             pin.computeDistances(self._model, self._dist_data, self._gmodel, gd, q)
@@ -838,13 +842,7 @@ class CollisionChecker:
         where coal computes one, else 0.
         """
         t0 = time.perf_counter()
-        q = self._vector(q, "q")
-        if not np.all(np.isfinite(q)):
-            raise InvalidRequest("values must be finite (no NaN or Inf)", field="q")
-        if self._dist_gdata is None:
-            self._dist_data = self._model.createData()
-            self._dist_gdata = self._history_free(self._gmodel.createData())
-        gd = self._dist_gdata
+        q, gd = self._distance_input(q)
         out = np.zeros(len(self._gmodel.collisionPairs))
         if out.size:
             pin.computeDistances(self._model, self._dist_data, self._gmodel, gd, q)

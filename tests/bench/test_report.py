@@ -55,6 +55,18 @@ def test_the_command_line_is_written_as_a_user_types_it() -> None:
     assert report.command_line(["/repo/servoplan/cli.py", "bench", "2d"]) == "servoplan bench 2d"
 
 
+def test_a_summary_goes_into_the_document_and_the_full_report_beside_it(tmp_path: Path) -> None:
+    doc = tmp_path / "docs" / "benchmarks.md"
+    doc.parent.mkdir()
+    doc.write_text(DOC)
+    out = tmp_path / "docs" / "benchmarks"
+    report.write_report(out, "compare", "| long |\n|---|\n| report |\n", summary="| short |\n|---|\n| 1 |",
+                        command="servoplan bench compare")
+    block = report.block_pattern("compare").search(doc.read_text()).group(2)
+    assert "| short |" in block and "| long |" not in block and "(benchmarks/compare.md)" in block
+    assert "| long |" in (out / "compare.md").read_text() and "| short |" not in (out / "compare.md").read_text()
+
+
 def test_a_report_replaces_only_its_own_block(tmp_path: Path) -> None:
     doc = tmp_path / "docs" / "benchmarks.md"
     doc.parent.mkdir()
@@ -65,7 +77,8 @@ def test_a_report_replaces_only_its_own_block(tmp_path: Path) -> None:
     text = path.read_text()
     assert text.startswith("Machine: ") and "command: `servoplan bench cli`" in text and text.endswith("| 1 |\n")
     updated = doc.read_text()
-    assert "old cli table" not in updated and f"<!-- bench:cli -->\n{text.strip()}\n<!-- /bench:cli -->" in updated
+    block = f"{text.strip()}\n\nFull report: [`benchmarks/cli.md`](benchmarks/cli.md)."
+    assert "old cli table" not in updated and f"<!-- bench:cli -->\n{block}\n<!-- /bench:cli -->" in updated
     assert "old compare table" in updated and "Prose the lead wrote." in updated and "Between the blocks." in updated
     # a second run replaces the block again: the document does not grow
     report.write_report(out, "cli", "| a |\n|---|\n| 2 |\n", command="servoplan bench cli")
@@ -89,9 +102,10 @@ def test_no_document_or_no_block_touches_nothing(tmp_path: Path) -> None:
 
 def test_every_bench_writes_its_markdown_through_the_report_helper() -> None:
     for name, module in BENCHES.items():
-        if module == "servoplan.bench.mission":
-            continue  # wired when its owner's branch is merged
         source = (report.ROOT / "bench" / f"{module.rsplit('.', 1)[1]}.py").read_text()
+        if module == "servoplan.bench.mission":  # one section per robot, each with its own run's header
+            assert "report.replace_block(" in source and "report.machine()" in source
+            continue
         assert "write_report(out, " in source, f"bench {name} does not use bench.report.write_report"
 
 
@@ -109,5 +123,6 @@ def test_a_bench_run_refreshes_its_block_in_the_document(tmp_path: Path) -> None
     block = report.block_pattern("cli").search(doc.read_text()).group(2)
     assert f"command: `servoplan bench cli --runs 1 --out {out}`" in block
     assert "| servoplan --version |" in block and "old cli table" not in block
-    assert (out / "cli.md").read_text().strip() == block.strip()
+    link = "\n\nFull report: [`benchmarks/cli.md`](benchmarks/cli.md)."
+    assert block.strip() == (out / "cli.md").read_text().strip() + link
     assert (out / "cli.csv").is_file()

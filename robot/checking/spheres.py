@@ -1,0 +1,1160 @@
+"""A compiled sphere stage in front of the exact checker: conservative sphere covers, a batched numba kernel, and
+``SphereCollisionChecker`` whose verdicts are the exact (coal) checker's.
+
+The cover (``fit_cover``). Every robot collision geometry gets a set of *fine* spheres in its parent joint's frame
+whose union contains the geometry as coal tests it:
+
+* solid primitives (coal treats them as solids):
+  - a sphere is its own cover (exact);
+  - a capsule of radius r and half-length h: spheres centred on its axis segment at spacing 2 delta, ends included,
+    radius sqrt(r^2 + delta^2) (a capsule point projects onto the axis within delta of a centre, at most r off it);
+  - a box or a cylinder: the cells of a regular grid over its bounding box that meet the solid, each by its
+    circumscribed sphere (every point of the solid lies in a kept cell);
+* meshes (coal tests a mesh as its triangles): the triangles, split until no edge is longer than
+  ``SphereOptions.max_edge``, are clustered top-down (the cluster with the largest sphere is split at its median
+  centroid along the axis, among its three principal axes, that leaves the smaller children); each cluster gets the
+  (near-minimal, Badoiu-Clarkson) sphere through all vertices of its triangles. A sphere is convex, so it contains
+  every triangle whose vertices it contains: the cover contains every face point, not only the vertices, with no
+  further inflation;
+* anything else (convex polytopes, height fields): the sphere through its vertices, or its local AABB's.
+
+Every radius is grown by ``RADIUS_PAD`` (float slack of two FK implementations and of coal's narrow phase). The
+hierarchy: a geometry's *coarse* sphere contains all its fine spheres, and a link's sphere (one per joint that
+carries geometry) contains its geometries' coarse spheres; a test that clears a coarse sphere clears everything
+inside it, so the hierarchical kernel and the flat NumPy reference give the same verdicts.
+
+Obstacles are the checker's own scene solids (after its box merging), kept exact where a point-to-solid distance is
+closed-form (box, sphere, cylinder, capsule, half-space; the floor slab is a box) and replaced by an enclosing
+oriented box otherwise (meshes: the box of their vertices in their principal frame contains every triangle).
+Checked pairs are exactly the exact checker's collision pairs (self pairs not disabled by the SRDF, every moving
+geometry against every obstacle and the floor).
+
+Soundness. If no fine sphere of a checked pair's robot geometry meets the other geometry (its fine spheres for a
+robot-robot pair), the pair is apart by more than ``RADIUS_PAD``: "free by spheres" implies "free exactly".
+``SphereCollisionChecker`` settles every configuration the spheres flag with the exact coal test, so its verdicts
+are the exact checker's. Motion checks visit the same interpolation points as ``CollisionChecker``'s, in the same
+orders (``check_motion``: bisection order; ``first_collision``: from q0), the kernel running through them in one
+call and stopping at the first flagged point.
+
+Continuous certification (``SphereCollisionChecker.certify_motion``). Moving from q to q + d moves a sphere centre
+by at most ``lever[s] @ |d|`` (``proxy.point_lever``); a sphere padded by ``h * lever[s] @ |D|`` therefore contains
+its geometry over the whole interval of half-width h (fraction of the segment q0 -> q0 + D) around the test
+configuration. A segment is cut into intervals; those whose padded spheres touch nothing are certified free
+continuously, the others are settled by the exact checker's own padded-clearance test (``swept.SweptCertifier``),
+and any interval neither proves is checked point-wise at the caller's step by the exact checker.
+
+Why numba: it installs as a binary wheel with ``pip install -e .`` (the README's two commands), needs no compiler
+toolchain, and compiles the kernel to machine code on first use; ``cache=True`` keeps that code on disk
+(``__pycache__`` next to this module), so the compile is paid once per machine, not per process.
+
+Conventions: radians, metres; configurations (nq,), batches (n, nq); a kernel flag 1 = "the spheres touch".
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from servoplan.errors import InvalidRequest
+from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions, MotionCheck, bisection_order
+from servoplan.robot.checking.proxy import _joint_axis, mesh_triangles, point_lever, subdivide_triangles
+from servoplan.robot.model import RobotModel
+from servoplan.robot.scene import Scene
+
+try:  # the kernel's compiler; without it the NumPy reference runs (same verdicts, slower)
+    import numba
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - numba is a dependency
+    numba = None
+    HAVE_NUMBA = False
+
+#: every cover radius is grown by this (m): float slack between Pinocchio's FK and the kernel's, and coal's
+RADIUS_PAD = 1e-4
+#: relative growth of an enclosing (coarse, link) sphere over what it encloses, so that a coarse test is never
+#: less conservative than the fine tests it stands for
+ENCLOSE_PAD = 1e-9
+#: obstacle kinds in the kernel's tables
+BOX, SPHERE, CYLINDER, CAPSULE, HALFSPACE = 0, 1, 2, 3, 4
+BACKENDS = ("numba", "numpy")
+
+
+@dataclass(frozen=True)
+class SphereOptions:
+    """How covers are fitted and which kernel runs.
+
+    Parameters
+    ----------
+    max_spheres : int
+        Most fine spheres per robot geometry (1..256, default 32).
+    tolerance : float
+        Stop refining a geometry's cover once its spheres stick out of it by at most about this (m, default 0.008):
+        for a capsule the excess radius, for a box or cylinder the grid cell's half-diagonal, for a mesh the largest
+        cluster radius over ``mesh_radius_factor``.
+    mesh_radius_factor : float
+        A mesh cluster stops splitting below ``tolerance * mesh_radius_factor`` radius (default 2.5).
+    max_edge : float
+        Mesh triangles are split until no edge is longer than this before clustering (m, default 0.02).
+    backend : str
+        ``numba`` (compiled kernel, default) or ``numpy`` (the reference: same verdicts, vectorised NumPy).
+    """
+
+    max_spheres: int = 32
+    tolerance: float = 0.008
+    mesh_radius_factor: float = 2.5
+    max_edge: float = 0.02
+    backend: str = "numba"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.max_spheres, int) or not 1 <= self.max_spheres <= 256:
+            raise InvalidRequest("must be an integer in [1, 256]", field="spheres.max_spheres")
+        for name in ("tolerance", "mesh_radius_factor", "max_edge"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise InvalidRequest("must be a positive number", field=f"spheres.{name}")
+        if self.backend not in BACKENDS:
+            raise InvalidRequest(f"must be one of {', '.join(BACKENDS)}", field="spheres.backend")
+        if self.backend == "numba" and not HAVE_NUMBA:
+            raise InvalidRequest("numba is not installed (pip install numba)", field="spheres.backend")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# covers of single geometries (each in the geometry's own frame)
+
+
+def enclosing_ball(points: np.ndarray, iterations: int = 64) -> tuple[np.ndarray, float]:
+    """A near-minimal sphere containing ``points`` (m, 3): Badoiu-Clarkson steps towards the farthest point from
+    the AABB centre, keeping the best centre; the radius is then the exact largest distance (containment exact)."""
+    P = np.asarray(points, dtype=float).reshape(-1, 3)
+    c = 0.5 * (P.min(axis=0) + P.max(axis=0))
+    d2 = np.einsum("ij,ij->i", P - c, P - c)
+    best_c, best_r2 = c, float(d2.max())
+    for i in range(1, iterations + 1):
+        c = c + (P[int(np.argmax(d2))] - c) / (i + 1)
+        d2 = np.einsum("ij,ij->i", P - c, P - c)
+        r2 = float(d2.max())
+        if r2 < best_r2:
+            best_c, best_r2 = c, r2
+    return best_c, math.sqrt(best_r2)
+
+
+def _aabb_ball(points: np.ndarray) -> float:
+    c = 0.5 * (points.min(axis=0) + points.max(axis=0))
+    return float(np.sqrt(np.max(np.einsum("ij,ij->i", points - c, points - c))))
+
+
+def cover_triangles(tris: np.ndarray, max_spheres: int, stop_radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres (centres (k, 3), radii (k,)) whose union contains every triangle of ``tris`` (m, 3, 3).
+
+    Greedy top-down: the cluster with the largest sphere is split at the median triangle centroid along whichever of
+    its three principal axes gives the smallest children (sum of squared radii: a ring-shaped slab of a tube is cut
+    across the tube, not into half rings), until ``max_spheres`` clusters or every radius < ``stop_radius``.
+    """
+    tris = np.asarray(tris, dtype=float)
+    if tris.ndim != 3 or tris.shape[1:] != (3, 3) or tris.shape[0] == 0:
+        raise ValueError("expected a non-empty (m, 3, 3) triangle array")
+    cent = tris.mean(axis=1)
+    clusters: list[tuple[np.ndarray, float]] = []  # (triangle ids, radius estimate)
+    final: list[np.ndarray] = []
+
+    def radius(idx: np.ndarray) -> float:
+        return enclosing_ball(tris[idx].reshape(-1, 3), iterations=8)[1]
+
+    clusters.append((np.arange(tris.shape[0]), radius(np.arange(tris.shape[0]))))
+    while clusters and len(clusters) + len(final) < max_spheres:
+        k = max(range(len(clusters)), key=lambda i: clusters[i][1])
+        idx, r = clusters.pop(k)
+        if r < stop_radius or idx.size < 2:
+            final.append(idx)
+            continue
+        pts = cent[idx]
+        X = pts - pts.mean(axis=0)
+        try:
+            _, _, Vt = np.linalg.svd(X, full_matrices=False)
+        except np.linalg.LinAlgError:
+            Vt = np.eye(3)
+        best: tuple[float, np.ndarray, np.ndarray, float, float] | None = None
+        for axis in Vt:
+            order = np.argsort(X @ axis, kind="stable")
+            half = idx.size // 2
+            a, b = idx[order[:half]], idx[order[half:]]
+            ra, rb = radius(a), radius(b)
+            score = ra * ra + rb * rb  # a split that does not shrink now may still pay off one level down
+            if best is None or score < best[0]:
+                best = (score, a, b, ra, rb)
+        assert best is not None
+        clusters += [(best[1], best[3]), (best[2], best[4])]
+    final += [idx for idx, _ in clusters]
+    centres, radii = [], []
+    for idx in final:
+        c, r = enclosing_ball(tris[idx].reshape(-1, 3))
+        centres.append(c)
+        radii.append(r)
+    return np.array(centres, dtype=float), np.array(radii, dtype=float)
+
+
+def _grid_cover(half: np.ndarray, max_spheres: int, tolerance: float,
+                keep: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Circumscribed spheres of the cells of a grid over the box [-half, half] that ``keep(centres, cell_radius)``
+    says may meet the solid; the finest grid (cubic-ish cells) with at most ``max_spheres`` kept cells, stopping once
+    the cell half-diagonal is below ``tolerance``."""
+    half = np.maximum(np.asarray(half, dtype=float), 1e-12)
+    best = None
+    lo_s, hi_s = 1e-4, float(2 * half.max())  # cell edge range
+    for _ in range(40):  # bisect on the cell edge: the smallest one whose kept cells fit the budget
+        s = hi_s if best is None and lo_s >= hi_s else math.sqrt(lo_s * hi_s)
+        n = np.maximum(1, np.ceil(2 * half / s - 1e-9)).astype(int)
+        cell = 2 * half / n
+        r = 0.5 * float(np.linalg.norm(cell))
+        axes = [-half[i] + cell[i] * (np.arange(n[i]) + 0.5) for i in range(3)]
+        if int(np.prod(n)) > 50_000:
+            lo_s = s
+            continue
+        C = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        C = C[keep(C, r)]
+        if C.shape[0] <= max_spheres:
+            best = (C, r)
+            hi_s = s
+            if r <= tolerance:
+                break
+        else:
+            lo_s = s
+        if hi_s / lo_s < 1.02:
+            break
+    if best is None:  # one cell: the circumscribed sphere of the whole box
+        return np.zeros((1, 3)), np.array([float(np.linalg.norm(half))])
+    C, r = best
+    return C, np.full(C.shape[0], r)
+
+
+def cover_box(half: np.ndarray, max_spheres: int, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Covering spheres of a solid box of half extents ``half`` (every grid cell is inside it)."""
+    return _grid_cover(half, max_spheres, tolerance, lambda C, r: np.ones(C.shape[0], dtype=bool))
+
+
+def cover_cylinder(radius: float, half_length: float, max_spheres: int,
+                   tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Covering spheres of a solid cylinder along local z: grid cells whose centre is within a cell radius of it."""
+    def keep(C: np.ndarray, r: float) -> np.ndarray:
+        d = np.hypot(np.maximum(np.hypot(C[:, 0], C[:, 1]) - radius, 0.0),
+                     np.maximum(np.abs(C[:, 2]) - half_length, 0.0))
+        return d <= r
+    return _grid_cover(np.array([radius, radius, half_length]), max_spheres, tolerance, keep)
+
+
+def cover_capsule(radius: float, half_length: float, max_spheres: int,
+                  tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres on the axis segment at spacing 2 delta (both ends included), radius sqrt(r^2 + delta^2)."""
+    if half_length <= 0:
+        return np.zeros((1, 3)), np.array([radius])
+    k = 1  # k intervals, k + 1 spheres
+    while k + 1 < max_spheres:
+        delta = half_length / k
+        if math.sqrt(radius * radius + delta * delta) - radius <= tolerance:
+            break
+        k += 1
+    delta = half_length / k
+    C = np.zeros((k + 1, 3))
+    C[:, 2] = np.linspace(-half_length, half_length, k + 1)
+    return C, np.full(k + 1, math.sqrt(radius * radius + delta * delta))
+
+
+def geometry_points(geom: coal.CollisionGeometry) -> np.ndarray | None:
+    """Vertices of a mesh or convex polytope (m, 3) in its own frame, else ``None``."""
+    for attr in ("vertices", "points"):
+        fn = getattr(geom, attr, None)
+        if fn is None:
+            continue
+        try:
+            V = np.asarray(fn(), dtype=float).reshape(-1, 3)
+        except (TypeError, ValueError, RuntimeError):
+            continue
+        if V.shape[0]:
+            return V
+    return None
+
+
+def cover_geometry(geom: coal.CollisionGeometry, options: SphereOptions) -> tuple[np.ndarray, np.ndarray]:
+    """Fine covering spheres of one coal geometry in its own frame: centres (k, 3), radii (k,) (m, before padding)."""
+    ms, tol = options.max_spheres, options.tolerance
+    if isinstance(geom, coal.Sphere):
+        return np.zeros((1, 3)), np.array([float(geom.radius)])
+    if isinstance(geom, coal.Capsule):
+        return cover_capsule(float(geom.radius), float(geom.halfLength), ms, tol)
+    if isinstance(geom, coal.Box):
+        return cover_box(np.asarray(geom.halfSide, dtype=float), ms, tol)
+    if isinstance(geom, coal.Cylinder):
+        return cover_cylinder(float(geom.radius), float(geom.halfLength), ms, tol)
+    if isinstance(geom, coal.BVHModelBase) and int(geom.num_tris) > 0:
+        tris = subdivide_triangles(mesh_triangles(geom), options.max_edge)
+        return cover_triangles(tris, ms, tol * options.mesh_radius_factor)
+    V = geometry_points(geom)
+    if V is not None:
+        c, r = enclosing_ball(V)
+        return c[None, :], np.array([r])
+    geom.computeLocalAABB()
+    return np.asarray(geom.aabb_center, dtype=float)[None, :], np.array([float(geom.aabb_radius)])
+
+
+def enclosing_sphere_of_spheres(C: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, float]:
+    """A sphere containing every sphere (C (k, 3), R (k,)): centred at the near-minimal ball of the centres."""
+    c, _ = enclosing_ball(C)
+    r = float(np.max(np.linalg.norm(C - c, axis=1) + R))
+    return c, r * (1 + ENCLOSE_PAD) + 1e-12
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the robot's cover and the scene's obstacle table
+
+
+@dataclass
+class SphereCover:
+    """The sphere cover of every robot geometry of a checker's geometry model, in the parent joints' frames.
+
+    Attributes
+    ----------
+    geom_joint : (G,) Pinocchio joint carrying each robot geometry (0 = the world)
+    geom_centre, geom_radius : (G, 3), (G,) coarse sphere of each geometry (contains its fine spheres)
+    start, stop : (G,) the geometry's fine spheres are rows ``start[g]:stop[g]`` of
+    centre, radius : (S, 3), (S,) fine spheres (radii padded by ``RADIUS_PAD``)
+    link_centre, link_radius : (njoints, 3), (njoints,) one sphere per joint carrying geometry (radius -1: none),
+        containing that joint's coarse spheres
+    names : (G,) geometry names
+    """
+
+    geom_joint: np.ndarray
+    geom_centre: np.ndarray
+    geom_radius: np.ndarray
+    start: np.ndarray
+    stop: np.ndarray
+    centre: np.ndarray
+    radius: np.ndarray
+    link_centre: np.ndarray
+    link_radius: np.ndarray
+    names: list[str]
+
+    @property
+    def n_geoms(self) -> int:
+        """Number of robot geometries G."""
+        return int(self.geom_joint.shape[0])
+
+    @property
+    def n_spheres(self) -> int:
+        """Total number of fine spheres S."""
+        return int(self.radius.shape[0])
+
+    def sphere_joint(self) -> np.ndarray:
+        """(S,) the joint carrying each fine sphere."""
+        return np.repeat(self.geom_joint, self.stop - self.start)
+
+    def geometry_spheres(self, g: int) -> tuple[np.ndarray, np.ndarray]:
+        """Fine spheres of geometry ``g`` in its joint's frame: centres (k, 3), radii (k,)."""
+        return self.centre[self.start[g]:self.stop[g]], self.radius[self.start[g]:self.stop[g]]
+
+
+def fit_cover(model: pin.Model, gmodel: pin.GeometryModel, n_robot: int,
+              options: SphereOptions | None = None) -> SphereCover:
+    """Fit the cover of the first ``n_robot`` geometries of ``gmodel`` (the robot's) for the kinematic ``model``."""
+    options = options or SphereOptions()
+    objs = list(gmodel.geometryObjects)[:n_robot]
+    centres, radii, starts, stops, gj, gc, gr, names = [], [], [], [], [], [], [], []
+    s = 0
+    for g in objs:
+        C, R = cover_geometry(g.geometry, options)
+        M = g.placement
+        Cj = C @ np.asarray(M.rotation).T + np.asarray(M.translation)
+        Rp = R * (1 + ENCLOSE_PAD) + RADIUS_PAD
+        c, r = enclosing_sphere_of_spheres(Cj, Rp)
+        centres.append(Cj)
+        radii.append(Rp)
+        starts.append(s)
+        s += Cj.shape[0]
+        stops.append(s)
+        gj.append(int(g.parentJoint))
+        gc.append(c)
+        gr.append(r)
+        names.append(str(g.name))
+    nj = int(model.njoints)
+    link_c = np.zeros((nj, 3))
+    link_r = -np.ones(nj)
+    gj_a, gc_a, gr_a = np.array(gj, dtype=np.int64), np.array(gc).reshape(-1, 3), np.array(gr, dtype=float)
+    for j in set(gj):
+        sel = gj_a == j
+        link_c[j], link_r[j] = enclosing_sphere_of_spheres(gc_a[sel], gr_a[sel])
+    return SphereCover(gj_a, gc_a, gr_a, np.array(starts, dtype=np.int64), np.array(stops, dtype=np.int64),
+                       np.concatenate(centres) if centres else np.zeros((0, 3)),
+                       np.concatenate(radii) if radii else np.zeros(0), link_c, link_r, names)
+
+
+def obb_of_points(V: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An oriented box containing the points V (m, 3): (R (3, 3) axes as columns, centre (3,), half extents (3,))."""
+    V = np.asarray(V, dtype=float).reshape(-1, 3)
+    X = V - V.mean(axis=0)
+    _, _, Vt = np.linalg.svd(X, full_matrices=False)
+    R = Vt.T.copy()
+    if np.linalg.det(R) < 0:
+        R[:, 2] = -R[:, 2]
+    P = V @ R
+    lo, hi = P.min(axis=0), P.max(axis=0)
+    return R, R @ (0.5 * (lo + hi)), 0.5 * (hi - lo)
+
+
+@dataclass
+class ObstacleTable:
+    """The scene solids of a checker's geometry model as the kernel tests them (world frame).
+
+    ``kind`` (O,) one of BOX, SPHERE, CYLINDER, CAPSULE, HALFSPACE; ``rot`` (O, 3, 3) and ``pos`` (O, 3) the solid's
+    pose; ``param`` (O, 4): box half extents, sphere radius, cylinder/capsule (radius, half-length), half-space
+    (world normal, offset: the solid is n . x <= offset); ``gid`` (O,) geometry index in the model; ``exact`` (O,)
+    whether the solid is the geometry itself (``False``: an enclosing box of it); ``names``.
+    """
+
+    kind: np.ndarray
+    rot: np.ndarray
+    pos: np.ndarray
+    param: np.ndarray
+    gid: np.ndarray
+    exact: np.ndarray
+    names: list[str]
+
+    @property
+    def n(self) -> int:
+        """Number of obstacles O."""
+        return int(self.kind.shape[0])
+
+
+def obstacle_table(gmodel: pin.GeometryModel, n_robot: int) -> ObstacleTable:
+    """The kernel's table of every geometry of ``gmodel`` after the first ``n_robot`` (the scene's, world-fixed)."""
+    kinds, rots, poss, params, gids, exact, names = [], [], [], [], [], [], []
+    objs = list(gmodel.geometryObjects)
+    for gid in range(n_robot, len(objs)):
+        g = objs[gid]
+        geom, M = g.geometry, g.placement
+        R, t = np.asarray(M.rotation, dtype=float), np.asarray(M.translation, dtype=float)
+        p = np.zeros(4)
+        ex = True
+        if isinstance(geom, coal.Box):
+            kind = BOX
+            p[:3] = np.asarray(geom.halfSide, dtype=float)
+        elif isinstance(geom, coal.Sphere):
+            kind, p[0] = SPHERE, float(geom.radius)
+        elif isinstance(geom, coal.Cylinder):
+            kind, p[0], p[1] = CYLINDER, float(geom.radius), float(geom.halfLength)
+        elif isinstance(geom, coal.Capsule):
+            kind, p[0], p[1] = CAPSULE, float(geom.radius), float(geom.halfLength)
+        elif isinstance(geom, coal.Halfspace):
+            kind = HALFSPACE
+            n = R @ np.asarray(geom.n, dtype=float)
+            p[:3], p[3] = n, float(geom.d) + float(n @ t)
+            R, t = np.eye(3), np.zeros(3)
+        else:  # meshes, polytopes, anything else: an enclosing oriented box
+            kind, ex = BOX, False
+            V = geometry_points(geom)
+            if V is None:
+                geom.computeLocalAABB()
+                lo, hi = np.asarray(geom.aabb_local.min_), np.asarray(geom.aabb_local.max_)
+                V = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+            Rb, cb, hb = obb_of_points(V)
+            t = t + R @ cb
+            R = R @ Rb
+            p[:3] = hb + 1e-9
+        kinds.append(kind)
+        rots.append(R)
+        poss.append(t)
+        params.append(p)
+        gids.append(gid)
+        exact.append(ex)
+        names.append(str(g.name))
+    return ObstacleTable(np.array(kinds, dtype=np.int64), np.array(rots, dtype=float).reshape(-1, 3, 3),
+                         np.array(poss, dtype=float).reshape(-1, 3), np.array(params, dtype=float).reshape(-1, 4),
+                         np.array(gids, dtype=np.int64), np.array(exact, dtype=bool), names)
+
+
+@dataclass
+class Kinematics:
+    """Forward kinematics of 1-dof revolute/prismatic joints as flat tables (index 0 = the universe).
+
+    ``parent`` (J,), ``prismatic`` (J,) 0/1, ``axis`` (J, 3) unit joint axis, ``rot`` (J, 3, 3) and ``pos`` (J, 3)
+    the joint placements in the parent joint's frame, ``iq`` (J,) configuration index.
+    """
+
+    parent: np.ndarray
+    prismatic: np.ndarray
+    axis: np.ndarray
+    rot: np.ndarray
+    pos: np.ndarray
+    iq: np.ndarray
+
+    @classmethod
+    def of(cls, model: pin.Model) -> Kinematics:
+        """The tables of ``model``; ``InvalidRequest`` naming the robot when a joint is not 1-dof R/P."""
+        nj = int(model.njoints)
+        parent, pris, axis = np.zeros(nj, np.int64), np.zeros(nj, np.int64), np.zeros((nj, 3))
+        rot, pos, iq = np.tile(np.eye(3), (nj, 1, 1)), np.zeros((nj, 3)), np.zeros(nj, np.int64)
+        for j in range(1, nj):
+            ax = _joint_axis(model.joints[j])
+            if ax is None or int(model.nqs[j]) != 1:
+                raise InvalidRequest(f"joint {model.names[j]} is not a 1-dof revolute or prismatic joint",
+                                     field="robot")
+            parent[j] = int(model.parents[j])
+            pris[j] = 1 if ax[0] == "P" else 0
+            axis[j] = ax[1]
+            M = model.jointPlacements[j]
+            rot[j], pos[j] = np.asarray(M.rotation), np.asarray(M.translation)
+            iq[j] = int(model.idx_qs[j])
+        return cls(parent, pris, axis, rot, pos, iq)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# NumPy reference: flat (every fine sphere of every checked pair), vectorised over configurations
+
+
+def fk_numpy(kin: Kinematics, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World rotations (n, J, 3, 3) and origins (n, J, 3) of every joint for configurations Q (n, nq)."""
+    n, nj = Q.shape[0], kin.parent.shape[0]
+    R = np.zeros((n, nj, 3, 3))
+    t = np.zeros((n, nj, 3))
+    R[:, 0] = np.eye(3)
+    for j in range(1, nj):
+        p = kin.parent[j]
+        q = Q[:, kin.iq[j]]
+        Rp, tp = R[:, p], t[:, p]
+        A = Rp @ kin.rot[j]
+        base = tp + Rp @ kin.pos[j]
+        a = kin.axis[j]
+        if kin.prismatic[j]:
+            R[:, j] = A
+            t[:, j] = base + np.einsum("nij,j->ni", A, a) * q[:, None]
+        else:
+            K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+            c, s = np.cos(q)[:, None, None], np.sin(q)[:, None, None]
+            Rq = np.eye(3)[None] * c + s * K[None] + (1 - c) * np.outer(a, a)[None]
+            R[:, j] = A @ Rq
+            t[:, j] = base
+    return R, t
+
+
+def obstacle_hits_numpy(table: ObstacleTable, o: int, C: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(…,) bool: spheres (centres C (…, 3), radii r (…,)) that meet obstacle ``o``."""
+    kind, p = int(table.kind[o]), table.param[o]
+    if kind == HALFSPACE:
+        return C @ p[:3] - p[3] <= r
+    L = (C - table.pos[o]) @ table.rot[o]  # local coordinates: R^T (c - t)
+    if kind == BOX:
+        d = np.maximum(np.abs(L) - p[:3], 0.0)
+        return np.einsum("...i,...i->...", d, d) <= r * r
+    if kind == SPHERE:
+        return np.einsum("...i,...i->...", L, L) <= (r + p[0]) ** 2
+    if kind == CYLINDER:
+        a = np.maximum(np.hypot(L[..., 0], L[..., 1]) - p[0], 0.0)
+        b = np.maximum(np.abs(L[..., 2]) - p[1], 0.0)
+        return a * a + b * b <= r * r
+    z = np.clip(L[..., 2], -p[1], p[1])
+    return L[..., 0] ** 2 + L[..., 1] ** 2 + (L[..., 2] - z) ** 2 <= (r + p[0]) ** 2
+
+
+def flags_numpy(stage: SphereStage, Q: np.ndarray, pad: np.ndarray | None = None) -> np.ndarray:
+    """(n,) uint8 flags of the flat definition: some fine sphere (radius + ``pad`` (S,) if given) of a checked
+    pair meets the pair's other geometry (obstacle solid, or fine sphere of the other robot geometry)."""
+    cov, table = stage.cover, stage.table
+    Q = np.asarray(Q, dtype=float).reshape(-1, stage.nq)
+    R, t = fk_numpy(stage.kin, Q)
+    sj = cov.sphere_joint()
+    W = np.einsum("nsij,sj->nsi", R[:, sj], cov.centre) + t[:, sj]  # (n, S, 3)
+    rad = cov.radius if pad is None else cov.radius + pad
+    out = np.zeros(Q.shape[0], dtype=bool)
+    for g, o in stage.obstacle_pairs:
+        a, b = cov.start[g], cov.stop[g]
+        out |= obstacle_hits_numpy(table, int(o), W[:, a:b], np.broadcast_to(rad[a:b], W[:, a:b, 0].shape)).any(axis=1)
+    for ga, gb in stage.self_pairs:
+        a0, a1, b0, b1 = cov.start[ga], cov.stop[ga], cov.start[gb], cov.stop[gb]
+        D = W[:, a0:a1, None, :] - W[:, None, b0:b1, :]
+        d2 = np.einsum("nabi,nabi->nab", D, D)
+        out |= (d2 <= (rad[a0:a1, None] + rad[None, b0:b1]) ** 2).any(axis=(1, 2))
+    return out.astype(np.uint8)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the compiled kernel (numba): hierarchical, one configuration at a time, early exit per configuration
+
+
+def _njit(fn: Any) -> Any:
+    return numba.njit(cache=True, nogil=True)(fn) if HAVE_NUMBA else fn
+
+
+def _njit_inline(fn: Any) -> Any:
+    """Inlined into its caller at Numba IR level: no call (and no reference counting of ~40 array arguments) per
+    configuration."""
+    return numba.njit(cache=True, nogil=True, inline="always")(fn) if HAVE_NUMBA else fn
+
+
+@_njit
+def _nb_sincos(x):  # pragma: no cover - compiled
+    """(sin x, cos x) to ~1e-16 absolute for |x| < 1e6 (quadrant reduction, then Taylor series to degree 17 on
+    |r| <= pi/4, whose remainder is < 1e-16): about 5x cheaper than two libm calls; larger |x| use libm."""
+    if not abs(x) < 1e6:
+        return math.sin(x), math.cos(x)
+    k = math.floor(x * 0.6366197723675814 + 0.5)  # 2/pi
+    # x - k pi/2 in two parts (Cody-Waite): pi/2 = P1 + P2 with P1 exact in 33 bits
+    r = (x - k * 1.5707963267341256) - k * 6.077100506506192e-11
+    r2 = r * r
+    s = r * (1.0 + r2 * (-1.0 / 6 + r2 * (1.0 / 120 + r2 * (-1.0 / 5040 + r2 * (1.0 / 362880 + r2 * (
+        -1.0 / 39916800 + r2 * (1.0 / 6227020800 + r2 * (-1.0 / 1307674368000 + r2 * (1.0 / 355687428096000)))))))))
+    c = 1.0 + r2 * (-0.5 + r2 * (1.0 / 24 + r2 * (-1.0 / 720 + r2 * (1.0 / 40320 + r2 * (-1.0 / 3628800 + r2 * (
+        1.0 / 479001600 + r2 * (-1.0 / 87178291200 + r2 * (1.0 / 20922789888000))))))))
+    m = int(k) & 3
+    if m == 0:
+        return s, c
+    if m == 1:
+        return c, -s
+    if m == 2:
+        return -s, -c
+    return -c, s
+
+
+@_njit
+def _nb_fk(q, parent, prismatic, axis, jrot, jpos, iq, R, t):  # pragma: no cover - compiled
+    nj = parent.shape[0]
+    for j in range(1, nj):
+        p = parent[j]
+        # A = R_p @ jrot_j ; base = t_p + R_p @ jpos_j
+        A00 = R[p, 0, 0] * jrot[j, 0, 0] + R[p, 0, 1] * jrot[j, 1, 0] + R[p, 0, 2] * jrot[j, 2, 0]
+        A01 = R[p, 0, 0] * jrot[j, 0, 1] + R[p, 0, 1] * jrot[j, 1, 1] + R[p, 0, 2] * jrot[j, 2, 1]
+        A02 = R[p, 0, 0] * jrot[j, 0, 2] + R[p, 0, 1] * jrot[j, 1, 2] + R[p, 0, 2] * jrot[j, 2, 2]
+        A10 = R[p, 1, 0] * jrot[j, 0, 0] + R[p, 1, 1] * jrot[j, 1, 0] + R[p, 1, 2] * jrot[j, 2, 0]
+        A11 = R[p, 1, 0] * jrot[j, 0, 1] + R[p, 1, 1] * jrot[j, 1, 1] + R[p, 1, 2] * jrot[j, 2, 1]
+        A12 = R[p, 1, 0] * jrot[j, 0, 2] + R[p, 1, 1] * jrot[j, 1, 2] + R[p, 1, 2] * jrot[j, 2, 2]
+        A20 = R[p, 2, 0] * jrot[j, 0, 0] + R[p, 2, 1] * jrot[j, 1, 0] + R[p, 2, 2] * jrot[j, 2, 0]
+        A21 = R[p, 2, 0] * jrot[j, 0, 1] + R[p, 2, 1] * jrot[j, 1, 1] + R[p, 2, 2] * jrot[j, 2, 1]
+        A22 = R[p, 2, 0] * jrot[j, 0, 2] + R[p, 2, 1] * jrot[j, 1, 2] + R[p, 2, 2] * jrot[j, 2, 2]
+        bx = t[p, 0] + R[p, 0, 0] * jpos[j, 0] + R[p, 0, 1] * jpos[j, 1] + R[p, 0, 2] * jpos[j, 2]
+        by = t[p, 1] + R[p, 1, 0] * jpos[j, 0] + R[p, 1, 1] * jpos[j, 1] + R[p, 1, 2] * jpos[j, 2]
+        bz = t[p, 2] + R[p, 2, 0] * jpos[j, 0] + R[p, 2, 1] * jpos[j, 1] + R[p, 2, 2] * jpos[j, 2]
+        v = q[iq[j]]
+        ax, ay, az = axis[j, 0], axis[j, 1], axis[j, 2]
+        if prismatic[j] == 1:
+            R[j, 0, 0], R[j, 0, 1], R[j, 0, 2] = A00, A01, A02
+            R[j, 1, 0], R[j, 1, 1], R[j, 1, 2] = A10, A11, A12
+            R[j, 2, 0], R[j, 2, 1], R[j, 2, 2] = A20, A21, A22
+            t[j, 0] = bx + (A00 * ax + A01 * ay + A02 * az) * v
+            t[j, 1] = by + (A10 * ax + A11 * ay + A12 * az) * v
+            t[j, 2] = bz + (A20 * ax + A21 * ay + A22 * az) * v
+        else:
+            s, c = _nb_sincos(v)
+            k = 1.0 - c
+            # Rodrigues: Rq = c I + s [a]x + k a a^T
+            q00, q01, q02 = c + k * ax * ax, k * ax * ay - s * az, k * ax * az + s * ay
+            q10, q11, q12 = k * ay * ax + s * az, c + k * ay * ay, k * ay * az - s * ax
+            q20, q21, q22 = k * az * ax - s * ay, k * az * ay + s * ax, c + k * az * az
+            R[j, 0, 0] = A00 * q00 + A01 * q10 + A02 * q20
+            R[j, 0, 1] = A00 * q01 + A01 * q11 + A02 * q21
+            R[j, 0, 2] = A00 * q02 + A01 * q12 + A02 * q22
+            R[j, 1, 0] = A10 * q00 + A11 * q10 + A12 * q20
+            R[j, 1, 1] = A10 * q01 + A11 * q11 + A12 * q21
+            R[j, 1, 2] = A10 * q02 + A11 * q12 + A12 * q22
+            R[j, 2, 0] = A20 * q00 + A21 * q10 + A22 * q20
+            R[j, 2, 1] = A20 * q01 + A21 * q11 + A22 * q21
+            R[j, 2, 2] = A20 * q02 + A21 * q12 + A22 * q22
+            t[j, 0], t[j, 1], t[j, 2] = bx, by, bz
+
+
+@_njit
+def _nb_place(R, t, j, c, out, k):  # pragma: no cover - compiled
+    """out[k] = R[j] @ c + t[j]."""
+    out[k, 0] = R[j, 0, 0] * c[0] + R[j, 0, 1] * c[1] + R[j, 0, 2] * c[2] + t[j, 0]
+    out[k, 1] = R[j, 1, 0] * c[0] + R[j, 1, 1] * c[1] + R[j, 1, 2] * c[2] + t[j, 1]
+    out[k, 2] = R[j, 2, 0] * c[0] + R[j, 2, 1] * c[1] + R[j, 2, 2] * c[2] + t[j, 2]
+
+
+@_njit
+def _nb_hit(kind, orot, opos, oparam, o, x, y, z, r):  # pragma: no cover - compiled
+    """Whether the sphere (x, y, z, r) meets obstacle ``o``."""
+    k = kind[o]
+    if k == 4:
+        return x * oparam[o, 0] + y * oparam[o, 1] + z * oparam[o, 2] - oparam[o, 3] <= r
+    dx, dy, dz = x - opos[o, 0], y - opos[o, 1], z - opos[o, 2]
+    if k == 1:
+        rr = r + oparam[o, 0]
+        return dx * dx + dy * dy + dz * dz <= rr * rr
+    lx = orot[o, 0, 0] * dx + orot[o, 1, 0] * dy + orot[o, 2, 0] * dz
+    ly = orot[o, 0, 1] * dx + orot[o, 1, 1] * dy + orot[o, 2, 1] * dz
+    lz = orot[o, 0, 2] * dx + orot[o, 1, 2] * dy + orot[o, 2, 2] * dz
+    if k == 0:
+        ex = max(abs(lx) - oparam[o, 0], 0.0)
+        ey = max(abs(ly) - oparam[o, 1], 0.0)
+        ez = max(abs(lz) - oparam[o, 2], 0.0)
+        return ex * ex + ey * ey + ez * ez <= r * r
+    if k == 2:
+        a = max(math.sqrt(lx * lx + ly * ly) - oparam[o, 0], 0.0)
+        b = max(abs(lz) - oparam[o, 1], 0.0)
+        return a * a + b * b <= r * r
+    zc = min(max(lz, -oparam[o, 1]), oparam[o, 1])
+    rr = r + oparam[o, 0]
+    return lx * lx + ly * ly + (lz - zc) * (lz - zc) <= rr * rr
+
+
+@_njit
+def _nb_flag(q, pad, parent, prismatic, axis, jrot, jpos, iq, gjoint, gcent, grad, gstart, gstop, fcent, frad,
+             lcent, lrad, link_ids, link_gstart, link_gstop, link_geoms, pairmask, kind, orot, opos, oparam,
+             self_pairs, R, t, W, lw, gw, stamp, tick, gpad, lpad):  # pragma: no cover - compiled
+    """1 if some checked pair's spheres touch at ``q`` (radii grown by ``pad`` (S,), ``gpad`` (G,), ``lpad`` (J,))."""
+    _nb_fk(q, parent, prismatic, axis, jrot, jpos, iq, R, t)
+    no = kind.shape[0]
+    # obstacles: link sphere -> geometry sphere -> fine spheres
+    for li in range(link_ids.shape[0]):
+        j = link_ids[li]
+        _nb_place(R, t, j, lcent[j], lw, 0)
+        lr = lrad[j] + lpad[j]
+        for o in range(no):
+            if not _nb_hit(kind, orot, opos, oparam, o, lw[0, 0], lw[0, 1], lw[0, 2], lr):
+                continue
+            for m in range(link_gstart[li], link_gstop[li]):
+                g = link_geoms[m]
+                if pairmask[g, o] == 0:
+                    continue
+                _nb_place(R, t, j, gcent[g], gw, g)
+                if not _nb_hit(kind, orot, opos, oparam, o, gw[g, 0], gw[g, 1], gw[g, 2], grad[g] + gpad[g]):
+                    continue
+                if stamp[g] != tick:
+                    for s in range(gstart[g], gstop[g]):
+                        _nb_place(R, t, j, fcent[s], W, s)
+                    stamp[g] = tick
+                for s in range(gstart[g], gstop[g]):
+                    if _nb_hit(kind, orot, opos, oparam, o, W[s, 0], W[s, 1], W[s, 2], frad[s] + pad[s]):
+                        return 1
+    # self pairs: coarse-coarse, fine-coarse, fine-fine
+    for p in range(self_pairs.shape[0]):
+        a, b = self_pairs[p, 0], self_pairs[p, 1]
+        ja, jb = gjoint[a], gjoint[b]
+        _nb_place(R, t, ja, gcent[a], gw, a)
+        _nb_place(R, t, jb, gcent[b], gw, b)
+        ra, rb = grad[a] + gpad[a], grad[b] + gpad[b]
+        dx, dy, dz = gw[a, 0] - gw[b, 0], gw[a, 1] - gw[b, 1], gw[a, 2] - gw[b, 2]
+        if dx * dx + dy * dy + dz * dz > (ra + rb) * (ra + rb):
+            continue
+        if stamp[a] != tick:
+            for s in range(gstart[a], gstop[a]):
+                _nb_place(R, t, ja, fcent[s], W, s)
+            stamp[a] = tick
+        if stamp[b] != tick:
+            for s in range(gstart[b], gstop[b]):
+                _nb_place(R, t, jb, fcent[s], W, s)
+            stamp[b] = tick
+        for s in range(gstart[a], gstop[a]):
+            rs = frad[s] + pad[s]
+            dx, dy, dz = W[s, 0] - gw[b, 0], W[s, 1] - gw[b, 1], W[s, 2] - gw[b, 2]
+            if dx * dx + dy * dy + dz * dz > (rs + rb) * (rs + rb):
+                continue
+            for u in range(gstart[b], gstop[b]):
+                ru = frad[u] + pad[u]
+                dx, dy, dz = W[s, 0] - W[u, 0], W[s, 1] - W[u, 1], W[s, 2] - W[u, 2]
+                if dx * dx + dy * dy + dz * dz <= (rs + ru) * (rs + ru):
+                    return 1
+    return 0
+
+
+@_njit
+def _nb_flags(Q, order, start, first, pad, parent, prismatic, axis, jrot, jpos, iq, gjoint, gcent, grad, gstart,
+              gstop, fcent, frad, lcent, lrad, link_ids, link_gstart, link_gstop, link_geoms, pairmask, kind, orot,
+              opos, oparam, self_pairs, gpad, lpad, out):  # pragma: no cover - compiled
+    """Flag rows ``order[start:]`` of Q into ``out`` (by row); with ``first``, stop at the first flagged one and
+    return its position in ``order`` (``len(order)`` if none)."""
+    nj = parent.shape[0]
+    R = np.zeros((nj, 3, 3))
+    t = np.zeros((nj, 3))
+    R[0, 0, 0] = R[0, 1, 1] = R[0, 2, 2] = 1.0
+    W = np.empty((fcent.shape[0], 3))
+    lw = np.empty((1, 3))
+    gw = np.empty((gcent.shape[0], 3))
+    stamp = np.full(gcent.shape[0], -1, dtype=np.int64)
+    for k in range(start, order.shape[0]):
+        i = order[k]
+        f = _nb_flag(Q[i], pad, parent, prismatic, axis, jrot, jpos, iq, gjoint, gcent, grad, gstart, gstop, fcent,
+                     frad, lcent, lrad, link_ids, link_gstart, link_gstop, link_geoms, pairmask, kind, orot, opos,
+                     oparam, self_pairs, R, t, W, lw, gw, stamp, k, gpad, lpad)
+        out[i] = f
+        if first and f:
+            return k
+    return order.shape[0]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the stage: cover + obstacles + pairs, and its kernel entry points
+
+
+@functools.lru_cache(maxsize=512)
+def _order_array(n: int, bisect: bool) -> np.ndarray:
+    a = np.asarray(bisection_order(n) if bisect else range(n), dtype=np.int64)
+    a.setflags(write=False)
+    return a
+
+
+class SphereStage:
+    """The sphere test of one checker's geometry model: cover, obstacle table, the checked pairs, the kernel.
+
+    Parameters
+    ----------
+    model : pin.Model
+    gmodel : pin.GeometryModel
+        The checker's geometry model: the robot's ``n_robot`` geometries first, then the scene's.
+    n_robot : int
+    options : SphereOptions, optional
+    """
+
+    def __init__(self, model: pin.Model, gmodel: pin.GeometryModel, n_robot: int,
+                 options: SphereOptions | None = None) -> None:
+        self.options = options or SphereOptions()
+        self.model = model
+        self.nq = int(model.nq)
+        self.kin = Kinematics.of(model)
+        self.cover = fit_cover(model, gmodel, n_robot, self.options)
+        self.table = obstacle_table(gmodel, n_robot)
+        G, O = self.cover.n_geoms, self.table.n
+        gid_to_obs = {int(gid): k for k, gid in enumerate(self.table.gid)}
+        obstacle_pairs, self_pairs = [], []
+        for p in gmodel.collisionPairs:
+            a, b = int(p.first), int(p.second)
+            if a < n_robot and b < n_robot:
+                self_pairs.append((a, b))
+            elif a < n_robot or b < n_robot:
+                g, o = (a, b) if a < n_robot else (b, a)
+                obstacle_pairs.append((g, gid_to_obs[o]))
+        #: (P, 2) robot-robot pairs (geometry indices), (P', 2) robot geometry - obstacle row pairs
+        self.self_pairs = np.array(self_pairs, dtype=np.int64).reshape(-1, 2)
+        self.obstacle_pairs = np.array(obstacle_pairs, dtype=np.int64).reshape(-1, 2)
+        self.pairmask = np.zeros((G, max(O, 1)), dtype=np.uint8)
+        for g, o in obstacle_pairs:
+            self.pairmask[g, o] = 1
+        links = sorted({int(self.cover.geom_joint[g]) for g, _ in obstacle_pairs})
+        geoms, gstart, gstop = [], [], []
+        for j in links:
+            gstart.append(len(geoms))
+            geoms += [g for g in range(G) if self.cover.geom_joint[g] == j and self.pairmask[g].any()]
+            gstop.append(len(geoms))
+        self._link_ids = np.array(links, dtype=np.int64)
+        self._link_gstart = np.array(gstart, dtype=np.int64)
+        self._link_gstop = np.array(gstop, dtype=np.int64)
+        self._link_geoms = np.array(geoms, dtype=np.int64)
+        self._zero_pad = np.zeros(self.cover.n_spheres)
+        self._zero_gpad = np.zeros(G)
+        self._zero_lpad = np.zeros(self.kin.parent.shape[0])
+        self._lever: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ kernel entry points
+    def _args(self) -> tuple[Any, ...]:
+        k, c, tb = self.kin, self.cover, self.table
+        return (k.parent, k.prismatic, k.axis, k.rot, k.pos, k.iq, c.geom_joint, c.geom_centre, c.geom_radius,
+                c.start, c.stop, c.centre, c.radius, c.link_centre, c.link_radius, self._link_ids, self._link_gstart,
+                self._link_gstop, self._link_geoms, self.pairmask, tb.kind, tb.rot, tb.pos, tb.param,
+                self.self_pairs)
+
+    def _pads(self, pad: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Fine, geometry and link paddings: the coarse spheres grow by the largest pad of what they enclose."""
+        if pad is None:
+            return self._zero_pad, self._zero_gpad, self._zero_lpad
+        c = self.cover
+        gpad = np.array([pad[a:b].max() if b > a else 0.0 for a, b in zip(c.start, c.stop, strict=True)])
+        lpad = np.zeros(self.kin.parent.shape[0])
+        np.maximum.at(lpad, c.geom_joint, gpad)
+        return pad, gpad * (1 + ENCLOSE_PAD), lpad * (1 + ENCLOSE_PAD)
+
+    def flags(self, Q: np.ndarray, pad: np.ndarray | None = None) -> np.ndarray:
+        """(n,) uint8: 1 where the spheres (radii + ``pad`` (S,)) of some checked pair touch, for rows of Q (n, nq)."""
+        Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, self.nq)
+        if self.options.backend == "numpy":
+            return flags_numpy(self, Q, pad)
+        out = np.zeros(Q.shape[0], dtype=np.uint8)
+        p, gp, lp = self._pads(pad)
+        _nb_flags(Q, _order_array(Q.shape[0], False), 0, False, p, *self._args(), gp, lp, out)
+        return out
+
+    def first_flagged(self, Q: np.ndarray, order: np.ndarray, start: int = 0,
+                      pad: np.ndarray | None = None) -> int:
+        """Position k >= ``start`` in ``order`` of the first row of Q whose spheres touch (``len(order)``: none)."""
+        if self.options.backend == "numpy":
+            f = flags_numpy(self, Q[order[start:]], pad)
+            hit = np.flatnonzero(f)
+            return start + int(hit[0]) if hit.size else len(order)
+        out = np.zeros(Q.shape[0], dtype=np.uint8)
+        p, gp, lp = self._pads(pad)
+        return int(_nb_flags(Q, order, start, True, p, *self._args(), gp, lp, out))
+
+    # ------------------------------------------------------------------ continuous certification
+    def sphere_lever(self) -> np.ndarray:
+        """(S, nq): a fine sphere's centre moves at most ``lever[s] @ |dq|`` (m) when the joints move by dq."""
+        if self._lever is None:
+            sj = self.cover.sphere_joint()
+            self._lever = np.array([point_lever(self.model, int(j), c) for j, c in zip(sj, self.cover.centre,
+                                                                                        strict=True)])
+            self._lever = self._lever.reshape(-1, self.nq)
+        return self._lever
+
+    def interval_pad(self, direction: np.ndarray, half_width: float) -> np.ndarray:
+        """(S,) the padding that makes each fine sphere contain its geometry over ``half_width`` (fraction of the
+        segment ``q -> q + direction``) on either side of the test configuration."""
+        return half_width * (self.sphere_lever() @ np.abs(direction)) * (1 + 1e-9)
+
+    # ------------------------------------------------------------------ reports
+    def summary(self) -> dict[str, Any]:
+        """Sphere counts and radii per geometry, obstacle kinds, pair counts (for reports)."""
+        c = self.cover
+        per = {name: int(c.stop[g] - c.start[g]) for g, name in enumerate(c.names)}
+        kinds = ["box", "sphere", "cylinder", "capsule", "halfspace"]
+        return {"spheres": c.n_spheres, "per_geometry": per, "max_radius": float(c.radius.max(initial=0.0)),
+                "obstacles": self.table.n, "obstacle_kinds": {kinds[k]: int((self.table.kind == k).sum())
+                                                              for k in range(5) if (self.table.kind == k).any()},
+                "obstacle_boxes_for_meshes": int((~self.table.exact).sum()),
+                "self_pairs": int(self.self_pairs.shape[0]), "obstacle_pairs": int(self.obstacle_pairs.shape[0])}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the checker
+
+
+@dataclass
+class SphereCounters:
+    """What the sphere stage decided: configurations it tested, those it cleared alone, those settled exactly."""
+
+    sphere_configs: int = 0
+    sphere_free: int = 0
+    exact_configs: int = 0
+    certified_intervals: int = 0
+    exact_intervals: int = 0
+
+    def to_json(self) -> dict[str, int]:
+        """The counters as a JSON object."""
+        return dict(self.__dict__)
+
+
+class SphereCollisionChecker(CollisionChecker):
+    """``CollisionChecker`` with the compiled sphere stage in front: same robot, scene, pairs and verdicts.
+
+    A configuration whose spheres touch nothing is free (the cover contains the geometry); one they flag is settled by
+    the exact coal test. Opt-in: build it instead of ``CollisionChecker`` (``sphere_checker`` does the same).
+
+    Parameters
+    ----------
+    robot, scene, options, base_dir
+        As ``CollisionChecker``.
+    spheres : SphereOptions, optional
+        Cover fitting and kernel back-end.
+    """
+
+    def __init__(self, robot: RobotModel, scene: Scene, options: CollisionOptions | None = None, *,
+                 base_dir: str | Path | None = None, spheres: SphereOptions | None = None) -> None:
+        super().__init__(robot, scene, options, base_dir=base_dir)
+        self.spheres = spheres or SphereOptions()
+        self.stage = SphereStage(self._model, self._gmodel, self._n_robot_geoms, self.spheres)
+        self.sphere_counters = SphereCounters()
+        self._exact_cc = self._cc
+
+    def reset_counters(self) -> None:
+        """Zero the counters (the checker's and the sphere stage's, in place)."""
+        super().reset_counters()
+        sc = self.sphere_counters
+        sc.sphere_configs = sc.sphere_free = sc.exact_configs = sc.certified_intervals = sc.exact_intervals = 0
+
+    def _staged(self, q: np.ndarray) -> bool:
+        """Collision of one in-limits configuration: spheres, then coal where they touch (no counting in
+        ``counters``)."""
+        sc = self.sphere_counters
+        sc.sphere_configs += 1
+        if not self.stage.flags(q)[0]:
+            sc.sphere_free += 1
+            return False
+        sc.exact_configs += 1
+        return bool(self._exact_cc(q, True))
+
+    def _collides(self, q: np.ndarray) -> bool:
+        return self._staged(q)
+
+    def is_valid(self, q: Any) -> bool:
+        """``True`` if ``q`` (nq,) is inside the joint limits and collision-free."""
+        t0 = time.perf_counter()
+        if type(q) is not np.ndarray or q.dtype != np.float64 or q.shape != self._shape:
+            q = self._vector(q, "q")
+        ok = self._limits_ok(*q.tolist())
+        if not ok:
+            ok = self._in_limits(q, "q")
+        if ok:
+            ok = not (self._blocked or self._staged(q))
+        c = self.counters
+        c.configs += 1
+        c.time_s += time.perf_counter() - t0
+        return ok
+
+    def collides_batch_staged(self, Q: np.ndarray) -> np.ndarray:
+        """Collision flags (n,) of in-limits rows: one kernel call, coal on the flagged rows (no ``counters``)."""
+        n = Q.shape[0]
+        out = np.zeros(n, dtype=bool)
+        if n == 0:
+            return out
+        f = self.stage.flags(Q).astype(bool)
+        sc = self.sphere_counters
+        sc.sphere_configs += n
+        k = int(f.sum())
+        sc.sphere_free += n - k
+        sc.exact_configs += k
+        if k:
+            idx = np.flatnonzero(f)
+            out[idx] = self._collides_batch(np.ascontiguousarray(Q[idx]))
+        return out
+
+    def is_valid_batch(self, Q: Any) -> np.ndarray:
+        """Validity of many configurations: ``Q`` (n, nq) -> bool array (n,), ``True`` = in limits and free."""
+        t0 = time.perf_counter()
+        Q, ok = self._batch_in_limits(Q, "Q")
+        n = Q.shape[0]
+        if self._static_collision is not None:
+            ok[:] = False
+        elif ok.any():
+            idx = np.nonzero(ok)[0]
+            sub = Q if idx.size == n else Q[idx]
+            ok[idx] = ~self.collides_batch_staged(np.ascontiguousarray(sub))
+        c = self.counters
+        c.configs += n
+        c.time_s += time.perf_counter() - t0
+        return ok
+
+    def _first_invalid(self, Q: np.ndarray, order: np.ndarray, stop: int) -> tuple[int, int]:
+        """Walk ``order[:stop]`` over the rows of Q: (row of the first colliding one or -1, points visited)."""
+        k = 0
+        sc = self.sphere_counters
+        cc = self._exact_cc
+        while k < stop:
+            sub = order[:stop] if stop < len(order) else order
+            f = self.stage.first_flagged(Q, sub, k)
+            sc.sphere_configs += min(f + 1, stop) - k
+            sc.sphere_free += f - k
+            if f >= stop:
+                return -1, stop
+            sc.exact_configs += 1
+            if cc(Q[order[f]], True):
+                return int(order[f]), f + 1
+            k = f + 1
+        return -1, stop
+
+    def first_collision(self, q0: Any, q1: Any, step: float = 0.01) -> MotionCheck:
+        """Walk the straight joint-space segment q0 -> q1 at max-norm ``step`` (rad); stop at the first invalid point
+        (the exact checker's points and verdict; the kernel runs through them in one call between flagged ones)."""
+        t0 = time.perf_counter()
+        q0 = self._vector(q0, "q0")
+        q1 = self._vector(q1, "q1")
+        Q, ts = self._interpolate(q0, q1, step)
+        n = len(ts)
+        stop = n
+        if not (self._limits_ok(*q1.tolist()) and self._limits_ok(*q0.tolist())):
+            inside = self._rows_in_limits(Q)
+            if not inside.all():
+                stop = int(np.argmin(inside))
+        if self._blocked:
+            stop = 0
+        hit, checks = self._first_invalid(Q, _order_array(n, False), stop)
+        if hit < 0 and stop < n:
+            hit, checks = stop, stop + 1
+        return self._motion_result(q0, q1, Q, ts, hit, checks, t0)
+
+    def check_motion(self, q0: Any, q1: Any, step: float = 0.01) -> bool:
+        """``True`` if every interpolated point of q0 -> q1 (max-norm ``step``, rad) is valid (bisection order)."""
+        t0 = time.perf_counter()
+        q0 = self._vector(q0, "q0")
+        q1 = self._vector(q1, "q1")
+        Q, ts = self._interpolate(q0, q1, step)
+        n = len(ts)
+        ok = not self._blocked
+        checks = 1
+        if ok and not (self._limits_ok(*q1.tolist()) and self._limits_ok(*q0.tolist())):
+            ok = bool(self._rows_in_limits(Q).all())
+        if ok:
+            hit, checks = self._first_invalid(Q, _order_array(n, True), n)
+            ok = hit < 0
+        c = self.counters
+        c.configs += checks
+        c.motions += 1
+        c.time_s += time.perf_counter() - t0
+        return ok
+
+    def certify_motion(self, q0: Any, q1: Any, step: float = 0.01, half_width: float = 0.02) -> bool:
+        """Continuous check of q0 -> q1: ``True`` only if the whole segment (not only grid points) is free, as far as
+        the three stages prove; ``False`` if a point at ``step`` collides or nothing proves an interval free.
+
+        The segment is cut into intervals of max-norm half-width ``half_width`` (rad); each is certified by padded
+        spheres (one kernel call for all of them), else by the exact checker's padded-clearance test
+        (``swept_certifier``, at the same half-width), else the interval's points at ``step`` are checked exactly
+        (then the verdict for that interval is point-wise at ``step``, like ``check_motion``'s).
+        """
+        t0 = time.perf_counter()
+        q0 = self._vector(q0, "q0")
+        q1 = self._vector(q1, "q1")
+        if not (isinstance(half_width, int | float) and math.isfinite(half_width) and half_width > 0):
+            raise InvalidRequest("must be a positive number", field="half_width")
+        D = q1 - q0
+        dmax = float(np.max(np.abs(D)))
+        c = self.counters
+        c.motions += 1
+        ok = not self._blocked and self._limits_ok(*q0.tolist()) and self._limits_ok(*q1.tolist())
+        if not ok or dmax == 0.0:
+            ok = ok and self.is_valid(q0)
+            c.time_s += time.perf_counter() - t0
+            return bool(ok)
+        m = max(1, math.ceil(dmax / (2 * half_width) - 1e-12))  # intervals of the segment
+        h = 0.5 / m  # half-width as a fraction of the segment
+        ts = (np.arange(m) + 0.5) / m
+        M = q0 + ts[:, None] * D
+        pad = self.stage.interval_pad(D, h)
+        sc = self.sphere_counters
+        order = _order_array(m, True)
+        todo: list[int] = []
+        k = 0
+        while k < m:  # every flagged interval, in bisection order
+            f = self.stage.first_flagged(M, order, k, pad)
+            sc.sphere_configs += min(f + 1, m) - k
+            sc.certified_intervals += f - k
+            if f >= m:
+                break
+            todo.append(int(order[f]))
+            k = f + 1
+        c.configs += m
+        sw = self.swept_certifier() if todo else None
+        if todo and sw is not None:
+            level_free = self._swept_free(sw, M[todo], D, h)
+            todo = [i for i, free in zip(todo, level_free.tolist(), strict=True) if not free]
+        for i in todo:  # neither proof holds: the interval's grid points at ``step``, exactly
+            sc.exact_intervals += 1
+            a, b = q0 + (ts[i] - h) * D, q0 + (ts[i] + h) * D
+            n = max(1, math.ceil(float(np.max(np.abs(b - a))) / step - 1e-12))
+            P = a + (np.arange(n + 1)[:, None] / n) * (b - a)
+            c.configs += n + 1
+            if any(self._exact_cc(p, True) for p in P):
+                c.time_s += time.perf_counter() - t0
+                return False
+        c.time_s += time.perf_counter() - t0
+        return True
+
+    @staticmethod
+    def _swept_free(sw: Any, Q: np.ndarray, D: np.ndarray, h: float) -> np.ndarray:
+        """The exact padded-clearance test of ``swept.SweptCertifier`` at half-width ``h`` (fraction of D)."""
+        cc, requests = sw._slot()
+        margins = h * (sw.pair_lever @ np.abs(D)) + 1e-5
+        for req, mg in zip(requests, margins.tolist(), strict=True):
+            req.security_margin = mg
+        return np.fromiter((not cc(q, True) for q in Q), dtype=bool, count=Q.shape[0])
+
+
+def sphere_checker(robot: RobotModel, scene: Scene, options: CollisionOptions | None = None, *,
+                   base_dir: str | Path | None = None, spheres: SphereOptions | None = None) -> SphereCollisionChecker:
+    """The opt-in factory: a ``SphereCollisionChecker`` (the exact checker's interface and verdicts, sphere stage
+    in front)."""
+    return SphereCollisionChecker(robot, scene, options, base_dir=base_dir, spheres=spheres)
+
+
+__all__ = ["SphereCollisionChecker", "SphereCounters", "SphereCover", "SphereOptions", "SphereStage",
+           "cover_geometry", "fit_cover", "flags_numpy", "obstacle_table", "sphere_checker"]

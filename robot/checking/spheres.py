@@ -94,29 +94,26 @@ class SphereOptions:
     Parameters
     ----------
     max_spheres : int
-        Most fine spheres per robot geometry (1..256, default 32).
+        Most fine spheres per robot geometry (1..256, default 48).
     tolerance : float
-        Stop refining a geometry's cover once its spheres stick out of it by at most about this (m, default 0.008):
-        for a capsule the excess radius, for a box or cylinder the grid cell's half-diagonal, for a mesh the largest
-        cluster radius over ``mesh_radius_factor``.
-    mesh_radius_factor : float
-        A mesh cluster stops splitting below ``tolerance * mesh_radius_factor`` radius (default 2.5).
+        How far a cover may stick out of its geometry (m, default 0.006): for a capsule the excess radius, for a box
+        or cylinder the grid cell's half-diagonal (refinement stops below it), for a mesh the starting padding of the
+        inner spheres (grown 1.6x while the budget does not suffice).
     max_edge : float
         Mesh triangles are split until no edge is longer than this before clustering (m, default 0.02).
     backend : str
         ``numba`` (compiled kernel, default) or ``numpy`` (the reference: same verdicts, vectorised NumPy).
     """
 
-    max_spheres: int = 32
-    tolerance: float = 0.008
-    mesh_radius_factor: float = 2.5
+    max_spheres: int = 48
+    tolerance: float = 0.006
     max_edge: float = 0.02
     backend: str = "numba"
 
     def __post_init__(self) -> None:
         if not isinstance(self.max_spheres, int) or not 1 <= self.max_spheres <= 256:
             raise InvalidRequest("must be an integer in [1, 256]", field="spheres.max_spheres")
-        for name in ("tolerance", "mesh_radius_factor", "max_edge"):
+        for name in ("tolerance", "max_edge"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise InvalidRequest("must be a positive number", field=f"spheres.{name}")
@@ -199,6 +196,131 @@ def cover_triangles(tris: np.ndarray, max_spheres: int, stop_radius: float) -> t
         centres.append(c)
         radii.append(r)
     return np.array(centres, dtype=float), np.array(radii, dtype=float)
+
+
+def farthest_points(P: np.ndarray, k: int) -> np.ndarray:
+    """Indices of ``k`` well-spread rows of P (m, 3): farthest-point sampling from the row nearest the centroid."""
+    m = P.shape[0]
+    if k >= m:
+        return np.arange(m)
+    first = int(np.argmin(np.einsum("ij,ij->i", P - P.mean(axis=0), P - P.mean(axis=0))))
+    out = [first]
+    d2 = np.einsum("ij,ij->i", P - P[first], P - P[first])
+    for _ in range(k - 1):
+        i = int(np.argmax(d2))
+        out.append(i)
+        d2 = np.minimum(d2, np.einsum("ij,ij->i", P - P[i], P - P[i]))
+    return np.array(out, dtype=np.int64)
+
+
+def _min_dist(C: np.ndarray, V: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """(k,) distance from each row of C to the nearest row of V."""
+    out = np.empty(C.shape[0])
+    for a in range(0, C.shape[0], chunk):
+        D = np.einsum("kij,kij->ki", C[a:a + chunk, None] - V[None], C[a:a + chunk, None] - V[None])
+        out[a:a + chunk] = np.sqrt(D.min(axis=1))
+    return out
+
+
+def winding_numbers(C: np.ndarray, tris: np.ndarray, chunk: int = 64) -> np.ndarray:
+    """(k,) generalized winding number of the triangle soup ``tris`` (m, 3, 3) at points C (k, 3): ~1 inside a closed
+    outward-oriented mesh, ~0 outside (Van Oosterom-Strackee solid angles)."""
+    out = np.empty(C.shape[0])
+    for a in range(0, C.shape[0], chunk):
+        X = tris[None, :, :, :] - C[a:a + chunk, None, None, :]  # (k, m, 3, 3)
+        L = np.linalg.norm(X, axis=3)
+        A, B, D = X[:, :, 0], X[:, :, 1], X[:, :, 2]
+        la, lb, ld = L[:, :, 0], L[:, :, 1], L[:, :, 2]
+        num = np.einsum("kmi,kmi->km", A, np.cross(B, D))
+        den = (la * lb * ld + np.einsum("kmi,kmi->km", A, B) * ld + np.einsum("kmi,kmi->km", B, D) * la
+               + np.einsum("kmi,kmi->km", D, A) * lb)
+        out[a:a + chunk] = np.arctan2(num, den).sum(axis=1) / (2 * math.pi)
+    return out
+
+
+def cover_mesh(tris: np.ndarray, max_spheres: int, tolerance: float, seeds: int = 160, attempts: int = 6,
+               orig: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres containing every triangle of ``tris`` (m, 3, 3), centred inside the surface where it is thick.
+
+    Candidates: well-spread triangle centroids pushed inwards along their normals (oriented by the mesh's signed
+    volume) by depths from ``tolerance`` up to the mesh's size; each gets the radius (its distance to the nearest
+    vertex) + ``tolerance``, so it sticks out of the surface by about ``tolerance`` only. A greedy set cover keeps the
+    candidate that contains the most not yet covered triangles (all three vertices inside) until every triangle is
+    covered or the budget is spent; then each kept sphere shrinks to the farthest vertex of the triangles assigned
+    to it. What the candidates leave uncovered (thin features, sharp rims) goes to ``cover_triangles``. When the
+    budget does not suffice, ``tolerance`` grows by 1.6x and the fit is repeated (``attempts`` times, then the
+    triangle clusters alone). Containment is by construction: every triangle's vertices lie in its sphere.
+    """
+    tris = np.asarray(tris, dtype=float)
+    m = tris.shape[0]
+    V, inv = np.unique(np.round(tris.reshape(-1, 3), 12), axis=0, return_inverse=True)
+    T = inv.reshape(m, 3)
+    V = tris.reshape(-1, 3)[np.unique(inv, return_index=True)[1]]  # exact coordinates of each unique vertex
+    cent = tris.mean(axis=1)
+    nrm = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    area = np.linalg.norm(nrm, axis=1)
+    ok = area > 1e-14
+    nrm[ok] /= area[ok, None]
+    sign = 1.0 if np.einsum("ij,ij->i", tris[:, 0], np.cross(tris[:, 1], tris[:, 2])).sum() >= 0 else -1.0
+    nrm = sign * nrm  # outward normals
+    size = _aabb_ball(V)
+    picks = farthest_points(cent[ok] if ok.any() else cent, seeds)
+    seed_c = (cent[ok] if ok.any() else cent)[picks]
+    seed_n = (nrm[ok] if ok.any() else nrm)[picks]
+    tol = tolerance
+    coarse_tris = tris if orig is None else orig
+    wind: np.ndarray | None = None
+    for _ in range(attempts):
+        if wind is not None and tol != tolerance:
+            wind = None
+        depths = tol * 2.0 ** np.arange(0, 12)
+        depths = depths[depths <= size]
+        if depths.size == 0:
+            depths = np.array([tol])
+        C = (seed_c[:, None, :] - seed_n[:, None, :] * depths[None, :, None]).reshape(-1, 3)
+        if wind is None:  # keep the candidates inside the surface (a centre outside would stick out by its radius)
+            wind = winding_numbers(C, coarse_tris) * sign
+        C = C[wind > 0.5] if (wind > 0.5).any() else C
+        rho = _min_dist(C, V) + tol
+        inside = np.empty((C.shape[0], V.shape[0]), dtype=bool)
+        for a in range(0, C.shape[0], 256):
+            d2 = np.einsum("kij,kij->ki", C[a:a + 256, None] - V[None], C[a:a + 256, None] - V[None])
+            inside[a:a + 256] = d2 <= rho[a:a + 256, None] ** 2
+        cov = inside[:, T[:, 0]] & inside[:, T[:, 1]] & inside[:, T[:, 2]]  # (candidates, triangles)
+        gain = cov.sum(axis=1).astype(np.int64)
+        covered = np.zeros(m, dtype=bool)
+        owner = np.full(m, -1, dtype=np.int64)
+        chosen: list[int] = []
+        budget = max(1, max_spheres - 2)  # keep a little for the leftovers
+        while len(chosen) < budget:
+            k = int(np.argmax(gain))
+            if gain[k] <= 0:
+                break
+            new = cov[k] & ~covered
+            owner[new] = len(chosen)
+            covered |= new
+            chosen.append(k)
+            gain -= cov[:, new].sum(axis=1)
+        left = np.flatnonzero(~covered)
+        room = max_spheres - len(chosen)
+        if left.size and room <= 0:
+            tol *= 1.6
+            continue
+        centres, radii = [], []
+        for b in range(len(chosen)):
+            pts = V[np.unique(T[owner == b])]
+            c = C[chosen[b]]
+            centres.append(c)
+            radii.append(float(np.sqrt(np.max(np.einsum("ij,ij->i", pts - c, pts - c)))))
+        if left.size:
+            lc, lr = cover_triangles(tris[left], room, tol)
+            if lr.max() > 4 * tol and room < max_spheres:  # the leftovers would need big spheres: coarser try
+                tol *= 1.6
+                continue
+            centres += list(lc)
+            radii += list(lr)
+        return np.array(centres, dtype=float).reshape(-1, 3), np.array(radii, dtype=float)
+    return cover_triangles(tris, max_spheres, tolerance)
 
 
 def _grid_cover(half: np.ndarray, max_spheres: int, tolerance: float,
@@ -294,8 +416,8 @@ def cover_geometry(geom: coal.CollisionGeometry, options: SphereOptions) -> tupl
     if isinstance(geom, coal.Cylinder):
         return cover_cylinder(float(geom.radius), float(geom.halfLength), ms, tol)
     if isinstance(geom, coal.BVHModelBase) and int(geom.num_tris) > 0:
-        tris = subdivide_triangles(mesh_triangles(geom), options.max_edge)
-        return cover_triangles(tris, ms, tol * options.mesh_radius_factor)
+        orig = mesh_triangles(geom)
+        return cover_mesh(subdivide_triangles(orig, options.max_edge), ms, tol, orig=orig)
     V = geometry_points(geom)
     if V is not None:
         c, r = enclosing_ball(V)
@@ -360,10 +482,27 @@ class SphereCover:
         return self.centre[self.start[g]:self.stop[g]], self.radius[self.start[g]:self.stop[g]]
 
 
+#: covers already fitted, by (robot key, fitting options): fitting a mesh robot takes seconds, its scene does not matter
+_COVERS: dict[tuple[Any, ...], SphereCover] = {}
+
+
 def fit_cover(model: pin.Model, gmodel: pin.GeometryModel, n_robot: int,
-              options: SphereOptions | None = None) -> SphereCover:
-    """Fit the cover of the first ``n_robot`` geometries of ``gmodel`` (the robot's) for the kinematic ``model``."""
+              options: SphereOptions | None = None, key: Any = None) -> SphereCover:
+    """Fit the cover of the first ``n_robot`` geometries of ``gmodel`` (the robot's) for the kinematic ``model``.
+
+    With a ``key`` (e.g. the robot's files), the cover is kept and reused for the same key and fitting options.
+    """
     options = options or SphereOptions()
+    ck = None if key is None else (key, n_robot, options.max_spheres, options.tolerance, options.max_edge)
+    if ck is not None and ck in _COVERS:
+        return _COVERS[ck]
+    cover = _fit_cover(model, gmodel, n_robot, options)
+    if ck is not None:
+        _COVERS[ck] = cover
+    return cover
+
+
+def _fit_cover(model: pin.Model, gmodel: pin.GeometryModel, n_robot: int, options: SphereOptions) -> SphereCover:
     objs = list(gmodel.geometryObjects)[:n_robot]
     centres, radii, starts, stops, gj, gc, gr, names = [], [], [], [], [], [], [], []
     s = 0
@@ -807,15 +946,17 @@ class SphereStage:
         The checker's geometry model: the robot's ``n_robot`` geometries first, then the scene's.
     n_robot : int
     options : SphereOptions, optional
+    cover_key : hashable, optional
+        Reuse the cover fitted for the same key (``fit_cover``).
     """
 
     def __init__(self, model: pin.Model, gmodel: pin.GeometryModel, n_robot: int,
-                 options: SphereOptions | None = None) -> None:
+                 options: SphereOptions | None = None, cover_key: Any = None) -> None:
         self.options = options or SphereOptions()
         self.model = model
         self.nq = int(model.nq)
         self.kin = Kinematics.of(model)
-        self.cover = fit_cover(model, gmodel, n_robot, self.options)
+        self.cover = fit_cover(model, gmodel, n_robot, self.options, key=cover_key)
         self.table = obstacle_table(gmodel, n_robot)
         G, O = self.cover.n_geoms, self.table.n
         gid_to_obs = {int(gid): k for k, gid in enumerate(self.table.gid)}
@@ -952,7 +1093,8 @@ class SphereCollisionChecker(CollisionChecker):
                  base_dir: str | Path | None = None, spheres: SphereOptions | None = None) -> None:
         super().__init__(robot, scene, options, base_dir=base_dir)
         self.spheres = spheres or SphereOptions()
-        self.stage = SphereStage(self._model, self._gmodel, self._n_robot_geoms, self.spheres)
+        key = (robot.name, str(robot.urdf_path), str(robot.srdf_path), tuple(robot.package_dirs))
+        self.stage = SphereStage(self._model, self._gmodel, self._n_robot_geoms, self.spheres, cover_key=key)
         self.sphere_counters = SphereCounters()
         self._exact_cc = self._cc
 

@@ -30,6 +30,7 @@ BENCHES = {
     "service": "servoplan.bench.service",
     "queue": "servoplan.bench.queue",
     "grid": "servoplan.bench.grid",
+    "spheres": "servoplan.bench.spheres",
 }
 
 

@@ -1,0 +1,319 @@
+"""The sphere stage: its cover contains the geometry, it never says "free" where coal says collision, the compiled
+kernel agrees with the NumPy reference, and the checker's verdicts are the exact checker's."""
+
+from __future__ import annotations
+
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from servoplan.errors import InvalidRequest
+from servoplan.robot.checking.exact import CollisionChecker
+from servoplan.robot.checking.spheres import (
+    SphereCollisionChecker,
+    SphereOptions,
+    cover_geometry,
+    enclosing_ball,
+    flags_numpy,
+)
+from servoplan.robot.model import example_robot_data_dir, load_robot
+from servoplan.robot.scene import Floor, Obstacle, Pose, Scene, paper_workspace
+
+ROBOTS = ("hp20d", "ur5", "panda")
+WRIST_MESH = example_robot_data_dir() / "ur_description" / "meshes" / "ur5" / "collision" / "wrist2.stl"
+
+
+def _unit(rng: np.random.Generator, n: int) -> np.ndarray:
+    u = rng.normal(size=(n, 3))
+    return u / np.linalg.norm(u, axis=1, keepdims=True)
+
+
+def geometry_samples(geom: coal.CollisionGeometry, rng: np.random.Generator, n: int = 3000) -> np.ndarray:
+    """Points of ``geom`` in its own frame: surface points (and, for solids, interior points) with the extremes."""
+    if isinstance(geom, coal.BVHModelBase):
+        V = np.asarray(geom.vertices(), dtype=float)
+        T = np.array([[geom.tri_indices(i)[k] for k in range(3)] for i in range(geom.num_tris)])
+        w = rng.dirichlet(np.ones(3), size=n)  # points on faces, uniform barycentric
+        tri = rng.integers(0, T.shape[0], size=n)
+        F = np.einsum("nk,nki->ni", w, V[T[tri]])
+        E = rng.uniform(size=(n, 1))  # points on edges
+        e = rng.integers(0, 3, size=n)
+        A, B = V[T[tri, e]], V[T[tri, (e + 1) % 3]]
+        return np.concatenate([V, F, A + E * (B - A)])
+    if isinstance(geom, coal.Box):
+        h = np.asarray(geom.halfSide)
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+        face = rng.uniform(-1, 1, size=(n, 3)) * h
+        ax = rng.integers(0, 3, size=n)
+        face[np.arange(n), ax] = np.sign(rng.uniform(-1, 1, size=n)) * h[ax]
+        return np.concatenate([corners, face, rng.uniform(-1, 1, size=(n, 3)) * h])
+    if isinstance(geom, coal.Sphere):
+        return np.concatenate([geom.radius * _unit(rng, n), geom.radius * rng.uniform(size=(n, 1)) * _unit(rng, n)])
+    if isinstance(geom, coal.Capsule):
+        z = rng.uniform(-geom.halfLength, geom.halfLength, size=(n, 1)) * np.array([[0, 0, 1.0]])
+        return np.concatenate([z + geom.radius * _unit(rng, n), [[0, 0, geom.halfLength + geom.radius],
+                                                                  [0, 0, -geom.halfLength - geom.radius]]])
+    if isinstance(geom, coal.Cylinder):
+        a = rng.uniform(0, 2 * np.pi, size=n)
+        z = rng.uniform(-geom.halfLength, geom.halfLength, size=n)
+        rad = geom.radius * np.sqrt(rng.uniform(size=n))
+        rim = np.stack([geom.radius * np.cos(a), geom.radius * np.sin(a), np.sign(z) * geom.halfLength], axis=1)
+        side = np.stack([geom.radius * np.cos(a), geom.radius * np.sin(a), z], axis=1)
+        cap = np.stack([rad * np.cos(a), rad * np.sin(a), np.sign(z) * geom.halfLength], axis=1)
+        return np.concatenate([rim, side, cap])
+    raise AssertionError(type(geom))
+
+
+def user_urdf(tmp_path) -> dict[str, str]:
+    """A two-link URDF of our own: a box, a cylinder, a sphere and a mesh (the UR5's wrist) as collision geometry."""
+    text = f"""<?xml version="1.0"?>
+<robot name="user_arm">
+  <link name="base"><collision><geometry><box size="0.3 0.3 0.1"/></geometry></collision></link>
+  <link name="upper">
+    <collision><origin xyz="0 0 0.25"/><geometry><cylinder radius="0.05" length="0.5"/></geometry></collision>
+    <collision><origin xyz="0 0 0.5"/><geometry><sphere radius="0.07"/></geometry></collision>
+  </link>
+  <link name="lower">
+    <collision><origin xyz="0 0 0.1" rpy="0.3 0 0"/><geometry><mesh filename="{WRIST_MESH}"/></geometry></collision>
+    <collision><origin xyz="0 0 0.3"/><geometry><box size="0.04 0.08 0.2"/></geometry></collision>
+  </link>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="upper"/><origin xyz="0 0 0.05"/>
+    <axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="upper"/><child link="lower"/><origin xyz="0 0 0.5"/>
+    <axis xyz="0 1 0"/><limit lower="-2.5" upper="2.5" effort="1" velocity="1"/></joint>
+</robot>
+"""
+    path = tmp_path / "user_arm.urdf"
+    path.write_text(text)
+    return {"urdf": str(path)}
+
+
+def scene_for(name: str) -> Scene:
+    """A scene with every obstacle kind near the robot (box, sphere, cylinder, mesh) and a floor."""
+    if name == "hp20d":
+        base = paper_workspace()
+        extra = [Obstacle(name="ball", shape="sphere", radius=0.15, pose=Pose(xyz=[0.9, -0.6, 1.0])),
+                 Obstacle(name="post", shape="cylinder", radius=0.08, length=1.2,
+                          pose=Pose(xyz=[-0.7, 0.7, 0.6], rpy=[0.2, 0.1, 0.0])),
+                 Obstacle(name="wrist", shape="mesh", mesh=str(WRIST_MESH), scale=[2.0, 2.0, 2.0],
+                          pose=Pose(xyz=[0.3, 0.9, 1.2], rpy=[0.4, 0.0, 0.3]))]
+        return Scene(obstacles=[*base.obstacles, *extra], target=base.target, floor=base.floor)
+    return Scene(obstacles=[
+        Obstacle(name="block", shape="box", size=[0.3, 0.25, 0.3], pose=Pose(xyz=[0.45, 0.1, 0.3], rpy=[0, 0, 0.4])),
+        Obstacle(name="ball", shape="sphere", radius=0.12, pose=Pose(xyz=[-0.3, 0.35, 0.4])),
+        Obstacle(name="post", shape="cylinder", radius=0.06, length=0.6, pose=Pose(xyz=[0.0, -0.45, 0.3],
+                                                                                   rpy=[0.3, 0, 0])),
+        Obstacle(name="wrist", shape="mesh", mesh=str(WRIST_MESH), pose=Pose(xyz=[-0.35, -0.3, 0.6]))],
+        floor=Floor(z=-0.05 if name == "ur5" else -0.2))
+
+
+def near_contact(checker: CollisionChecker, rng: np.random.Generator, n: int) -> np.ndarray:
+    """``n`` configurations within ~1e-6 rad of contact: bisection from a free to a colliding configuration (both
+    final ends kept)."""
+    assert checker.static_collision is None
+    out: list[np.ndarray] = []
+    while len(out) < n:
+        Q = rng.uniform(checker.lower, checker.upper, size=(64, checker.nq))
+        ok = checker.is_valid_batch(Q)
+        free, hit = Q[ok], Q[~ok]
+        for a, b in zip(free, hit, strict=False):
+            for _ in range(22):
+                m = 0.5 * (a + b)
+                if checker.is_valid(m):
+                    a = m
+                else:
+                    b = m
+            out += [a, b]
+    return np.array(out[:n])
+
+
+@pytest.fixture(scope="module", params=ROBOTS)
+def robot_case(request):
+    robot = load_robot(request.param)
+    scene = scene_for(request.param)
+    exact = CollisionChecker(robot, scene)
+    spheres = SphereCollisionChecker(robot, scene)
+    rng = np.random.default_rng(22)
+    Q = np.concatenate([robot.random_configurations(rng, 1500), near_contact(exact, rng, 1500)])
+    return robot, scene, exact, spheres, Q
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the cover
+
+
+@pytest.mark.parametrize("name", [*ROBOTS, "user"])
+def test_the_cover_contains_every_link(name, tmp_path):
+    robot = load_robot(user_urdf(tmp_path)) if name == "user" else load_robot(name)
+    checker = SphereCollisionChecker(robot, Scene())
+    cover = checker.stage.cover
+    rng = np.random.default_rng(1)
+    gm = checker.geometry_model
+    for g in range(cover.n_geoms):
+        obj = gm.geometryObjects[g]
+        P = geometry_samples(obj.geometry, rng)
+        P = P @ obj.placement.rotation.T + obj.placement.translation  # into the joint's frame
+        C, R = cover.geometry_spheres(g)
+        assert C.shape[0] <= checker.spheres.max_spheres
+        gap = (np.linalg.norm(P[:, None] - C[None], axis=2) - R[None]).min(axis=1)
+        assert gap.max() <= 0.0, f"{name} {cover.names[g]}: a point {gap.max():.2e} m outside every sphere"
+        # the hierarchy: the geometry's sphere holds its fine spheres, the link's sphere holds the geometry's
+        c, r = cover.geom_centre[g], cover.geom_radius[g]
+        assert np.all(np.linalg.norm(C - c, axis=1) + R <= r)
+        j = cover.geom_joint[g]
+        assert np.linalg.norm(c - cover.link_centre[j]) + r <= cover.link_radius[j]
+
+
+def test_the_mesh_cover_is_tight_and_small():
+    """The UR5 wrist mesh: a few dozen spheres, the largest well below the mesh's own bounding sphere, and the cover
+    sticks out of the mesh's bounding box by centimetres at most (a loose cover would pass the containment test)."""
+    robot = load_robot("ur5")
+    geom = next(g.geometry for g in robot.collision_model.geometryObjects if g.name == "wrist_2_link_0")
+    C, R = cover_geometry(geom, SphereOptions())
+    V = np.asarray(geom.vertices())
+    _, r_all = enclosing_ball(V)
+    assert 4 <= len(R) <= 48
+    assert R.max() < 0.8 * r_all
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    assert np.all(C - R[:, None] >= lo - 0.03) and np.all(C + R[:, None] <= hi + 0.03)
+
+
+def test_primitive_covers_are_exact_or_close():
+    o = SphereOptions()
+    C, R = cover_geometry(coal.Sphere(0.1), o)
+    assert C.shape == (1, 3) and R[0] == pytest.approx(0.1)
+    C, R = cover_geometry(coal.Capsule(0.05, 0.4), o)  # spheres on the axis, a little larger than the capsule
+    assert np.allclose(C[:, :2], 0) and R.max() <= 0.05 + o.tolerance
+    C, R = cover_geometry(coal.Box(0.4, 0.2, 0.1), o)
+    assert len(R) <= o.max_spheres and R.max() < 0.5 * np.linalg.norm([0.2, 0.1, 0.05]) * 2
+
+
+def test_bad_options_name_the_field():
+    with pytest.raises(InvalidRequest) as e:
+        SphereOptions(max_spheres=0)
+    assert e.value.field == "spheres.max_spheres"
+    with pytest.raises(InvalidRequest) as e:
+        SphereOptions(tolerance=float("nan"))
+    assert e.value.field == "spheres.tolerance"
+    with pytest.raises(InvalidRequest) as e:
+        SphereOptions(backend="simd")
+    assert e.value.field == "spheres.backend"
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# soundness and agreement
+
+
+def test_spheres_never_say_free_where_coal_says_collision(robot_case):
+    robot, _, exact, spheres, Q = robot_case
+    truth = exact.is_valid_batch(Q)
+    flags = spheres.stage.flags(Q)
+    false_free = np.flatnonzero((flags == 0) & ~truth)
+    assert false_free.size == 0, f"{robot.name}: spheres call {false_free.size} colliding configurations free"
+    # the stage is worth having: it clears most free random configurations on its own (the near-contact ones, within
+    # 1e-6 rad of contact, are rightly left to coal)
+    rand = slice(0, 1500)
+    cleared = (flags[rand][truth[rand]] == 0).mean()
+    assert cleared > 0.7, f"{robot.name}: spheres clear only {cleared:.0%} of the free random configurations"
+    assert (~truth).sum() > 300 and truth.sum() > 300  # both kinds are really in the sample
+
+
+def test_the_compiled_kernel_matches_the_numpy_reference(robot_case):
+    robot, _, _, spheres, Q = robot_case
+    stage = spheres.stage
+    assert stage.options.backend == "numba"
+    assert np.array_equal(stage.flags(Q), flags_numpy(stage, Q))
+    pad = stage.interval_pad(np.full(robot.nq, 0.05), 0.5)  # padded spheres (the continuous test) agree too
+    assert pad.min() >= 0 and pad.max() > 0
+    assert np.array_equal(stage.flags(Q[:600], pad), flags_numpy(stage, Q[:600], pad))
+    order = np.arange(600)[::-1].copy()
+    f = flags_numpy(stage, Q[:600][order])
+    assert stage.first_flagged(Q[:600], order) == (int(np.argmax(f)) if f.any() else 600)
+
+
+def test_the_checker_gives_the_exact_verdicts(robot_case):
+    robot, _, exact, spheres, Q = robot_case
+    spheres.reset_counters()
+    assert np.array_equal(spheres.is_valid_batch(Q), exact.is_valid_batch(Q))
+    sc = spheres.sphere_counters
+    assert sc.sphere_configs == len(Q) and 0 < sc.sphere_free < len(Q)
+    assert sc.exact_configs == len(Q) - sc.sphere_free
+    assert spheres.counters.configs == len(Q)
+    for q in Q[:300]:
+        assert spheres.is_valid(q) == exact.is_valid(q)
+        assert spheres.in_collision(q) == exact.in_collision(q)
+    rng = np.random.default_rng(5)
+    for _ in range(60):
+        a, b = Q[rng.integers(len(Q))], Q[rng.integers(len(Q))]
+        assert spheres.check_motion(a, b, 0.02) == exact.check_motion(a, b, 0.02)
+        m1, m2 = spheres.first_collision(a, b, 0.02), exact.first_collision(a, b, 0.02)
+        assert (m1.valid, m1.fraction, m1.checks) == (m2.valid, m2.fraction, m2.checks)
+        assert np.array_equal(m1.last_valid, m2.last_valid)
+
+
+def test_bad_input_names_the_field():
+    robot = load_robot("hp20d")
+    checker = SphereCollisionChecker(robot, Scene())
+    with pytest.raises(InvalidRequest) as e:
+        checker.is_valid([0.0, 1.0])
+    assert e.value.field == "q"
+    with pytest.raises(InvalidRequest) as e:
+        checker.is_valid_batch(np.full((2, 6), np.nan))
+    assert e.value.field.startswith("Q[")
+    with pytest.raises(InvalidRequest) as e:
+        checker.check_motion(np.zeros(6), np.zeros(6), step=-1.0)
+    assert e.value.field == "step"
+
+
+def test_out_of_limits_and_blocked_base_follow_the_exact_checker():
+    robot = load_robot("hp20d")
+    scene = Scene(floor=Floor(z=0.1))  # the base is in the floor: nothing is valid
+    s, e = SphereCollisionChecker(robot, scene), CollisionChecker(robot, scene)
+    assert s.static_collision is not None and not s.is_valid(np.zeros(6))
+    assert not s.check_motion(np.zeros(6), np.full(6, 0.1))
+    free = SphereCollisionChecker(robot, Scene())
+    q_out = robot.upper + 0.1
+    assert not free.is_valid(q_out)
+    assert free.first_collision(np.zeros(6), q_out, 0.05).valid == e.first_collision(np.zeros(6), q_out, 0.05).valid
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# continuous certification
+
+
+def _grazing_case() -> tuple[SphereCollisionChecker, np.ndarray, np.ndarray]:
+    """An HP20D segment (every joint turning 0.2 rad) and a 0.5 mm ball at a corner or rim of the wrist, touched
+    only between two of the 0.01 rad grid points."""
+    robot = load_robot("hp20d")
+    q0 = np.array([0.0, 0.3, -0.2, 0.0, -0.6, 0.0])
+    q1 = q0 + 0.2
+    qm = q0 + 0.525 * (q1 - q0)  # halfway between grid points 0.5 and 0.55
+    gm = robot.collision_model
+    data, gdata = robot.model.createData(), gm.createData()
+    pin.updateGeometryPlacements(robot.model, data, gm, gdata, qm)
+    rng = np.random.default_rng(3)
+    for g, obj in enumerate(gm.geometryObjects):
+        if obj.parentJoint != 6:
+            continue
+        P = geometry_samples(obj.geometry, rng, 200)
+        for p in P[:200]:
+            world = gdata.oMg[g].act(p)
+            scene = Scene(obstacles=[Obstacle(name="grain", shape="sphere", radius=0.0005,
+                                              pose=Pose(xyz=[float(v) for v in world]))])
+            checker = SphereCollisionChecker(robot, scene)
+            if not checker.is_valid(qm) and checker.check_motion(q0, q1, 0.01):
+                return checker, q0, q1
+    raise AssertionError("no grazing placement found")
+
+
+def test_continuous_certification_rejects_a_grazing_edge_the_point_checks_miss():
+    checker, q0, q1 = _grazing_case()
+    exact = CollisionChecker(checker.robot, checker.scene)
+    assert exact.check_motion(q0, q1, 0.01)  # points at 0.01 rad see nothing
+    assert not checker.certify_motion(q0, q1, step=0.01)
+    # a free segment away from the grain is certified, mostly by padded spheres alone
+    checker.reset_counters()
+    far0, far1 = -q1, -q0
+    assert checker.certify_motion(far0, far1, step=0.01)
+    assert checker.sphere_counters.certified_intervals > 0

@@ -730,12 +730,11 @@ def _njit(fn: Any) -> Any:
 
 
 def _njit_inline(fn: Any) -> Any:
-    """Inlined into its caller at Numba IR level: no call (and no reference counting of ~40 array arguments) per
-    configuration."""
+    """A small kernel helper, inlined into its caller at Numba IR level (LLVM does not always inline it)."""
     return numba.njit(cache=True, nogil=True, inline="always")(fn) if HAVE_NUMBA else fn
 
 
-@_njit
+@_njit_inline
 def _nb_sincos(x):  # pragma: no cover - compiled
     """(sin x, cos x) to ~1e-16 absolute for |x| < 1e6 (quadrant reduction, then Taylor series to degree 17 on
     |r| <= pi/4, whose remainder is < 1e-16): about 5x cheaper than two libm calls; larger |x| use libm."""
@@ -759,7 +758,7 @@ def _nb_sincos(x):  # pragma: no cover - compiled
     return -c, s
 
 
-@_njit
+@_njit_inline
 def _nb_fk(q, parent, prismatic, axis, jrot, jpos, iq, R, t):  # pragma: no cover - compiled
     nj = parent.shape[0]
     for j in range(1, nj):
@@ -805,7 +804,7 @@ def _nb_fk(q, parent, prismatic, axis, jrot, jpos, iq, R, t):  # pragma: no cove
             t[j, 0], t[j, 1], t[j, 2] = bx, by, bz
 
 
-@_njit
+@_njit_inline
 def _nb_place(R, t, j, c, out, k):  # pragma: no cover - compiled
     """out[k] = R[j] @ c + t[j]."""
     out[k, 0] = R[j, 0, 0] * c[0] + R[j, 0, 1] * c[1] + R[j, 0, 2] * c[2] + t[j, 0]
@@ -813,7 +812,7 @@ def _nb_place(R, t, j, c, out, k):  # pragma: no cover - compiled
     out[k, 2] = R[j, 2, 0] * c[0] + R[j, 2, 1] * c[1] + R[j, 2, 2] * c[2] + t[j, 2]
 
 
-@_njit
+@_njit_inline
 def _nb_hit(kind, orot, opos, oparam, o, x, y, z, r):  # pragma: no cover - compiled
     """Whether the sphere (x, y, z, r) meets obstacle ``o``."""
     k = kind[o]
@@ -841,71 +840,13 @@ def _nb_hit(kind, orot, opos, oparam, o, x, y, z, r):  # pragma: no cover - comp
 
 
 @_njit
-def _nb_flag(q, pad, parent, prismatic, axis, jrot, jpos, iq, gjoint, gcent, grad, gstart, gstop, fcent, frad,
-             lcent, lrad, link_ids, link_gstart, link_gstop, link_geoms, pairmask, kind, orot, opos, oparam,
-             self_pairs, R, t, W, lw, gw, stamp, tick, gpad, lpad):  # pragma: no cover - compiled
-    """1 if some checked pair's spheres touch at ``q`` (radii grown by ``pad`` (S,), ``gpad`` (G,), ``lpad`` (J,))."""
-    _nb_fk(q, parent, prismatic, axis, jrot, jpos, iq, R, t)
-    no = kind.shape[0]
-    # obstacles: link sphere -> geometry sphere -> fine spheres
-    for li in range(link_ids.shape[0]):
-        j = link_ids[li]
-        _nb_place(R, t, j, lcent[j], lw, 0)
-        lr = lrad[j] + lpad[j]
-        for o in range(no):
-            if not _nb_hit(kind, orot, opos, oparam, o, lw[0, 0], lw[0, 1], lw[0, 2], lr):
-                continue
-            for m in range(link_gstart[li], link_gstop[li]):
-                g = link_geoms[m]
-                if pairmask[g, o] == 0:
-                    continue
-                _nb_place(R, t, j, gcent[g], gw, g)
-                if not _nb_hit(kind, orot, opos, oparam, o, gw[g, 0], gw[g, 1], gw[g, 2], grad[g] + gpad[g]):
-                    continue
-                if stamp[g] != tick:
-                    for s in range(gstart[g], gstop[g]):
-                        _nb_place(R, t, j, fcent[s], W, s)
-                    stamp[g] = tick
-                for s in range(gstart[g], gstop[g]):
-                    if _nb_hit(kind, orot, opos, oparam, o, W[s, 0], W[s, 1], W[s, 2], frad[s] + pad[s]):
-                        return 1
-    # self pairs: coarse-coarse, fine-coarse, fine-fine
-    for p in range(self_pairs.shape[0]):
-        a, b = self_pairs[p, 0], self_pairs[p, 1]
-        ja, jb = gjoint[a], gjoint[b]
-        _nb_place(R, t, ja, gcent[a], gw, a)
-        _nb_place(R, t, jb, gcent[b], gw, b)
-        ra, rb = grad[a] + gpad[a], grad[b] + gpad[b]
-        dx, dy, dz = gw[a, 0] - gw[b, 0], gw[a, 1] - gw[b, 1], gw[a, 2] - gw[b, 2]
-        if dx * dx + dy * dy + dz * dz > (ra + rb) * (ra + rb):
-            continue
-        if stamp[a] != tick:
-            for s in range(gstart[a], gstop[a]):
-                _nb_place(R, t, ja, fcent[s], W, s)
-            stamp[a] = tick
-        if stamp[b] != tick:
-            for s in range(gstart[b], gstop[b]):
-                _nb_place(R, t, jb, fcent[s], W, s)
-            stamp[b] = tick
-        for s in range(gstart[a], gstop[a]):
-            rs = frad[s] + pad[s]
-            dx, dy, dz = W[s, 0] - gw[b, 0], W[s, 1] - gw[b, 1], W[s, 2] - gw[b, 2]
-            if dx * dx + dy * dy + dz * dz > (rs + rb) * (rs + rb):
-                continue
-            for u in range(gstart[b], gstop[b]):
-                ru = frad[u] + pad[u]
-                dx, dy, dz = W[s, 0] - W[u, 0], W[s, 1] - W[u, 1], W[s, 2] - W[u, 2]
-                if dx * dx + dy * dy + dz * dz <= (rs + ru) * (rs + ru):
-                    return 1
-    return 0
-
-
-@_njit
 def _nb_flags(Q, order, start, first, pad, parent, prismatic, axis, jrot, jpos, iq, gjoint, gcent, grad, gstart,
               gstop, fcent, frad, lcent, lrad, link_ids, link_gstart, link_gstop, link_geoms, pairmask, kind, orot,
               opos, oparam, self_pairs, gpad, lpad, out):  # pragma: no cover - compiled
-    """Flag rows ``order[start:]`` of Q into ``out`` (by row); with ``first``, stop at the first flagged one and
-    return its position in ``order`` (``len(order)`` if none)."""
+    """Flag rows ``order[start:]`` of Q into ``out`` (by row): 1 if some checked pair's spheres touch (radii grown by
+    ``pad`` (S,), ``gpad`` (G,), ``lpad`` (J,)). With ``first``, stop at the first flagged row and return its position
+    in ``order`` (``len(order)`` if none). One function on purpose: a call per configuration with ~40 array
+    arguments costs more than the FK."""
     nj = parent.shape[0]
     R = np.zeros((nj, 3, 3))
     t = np.zeros((nj, 3))
@@ -914,11 +855,85 @@ def _nb_flags(Q, order, start, first, pad, parent, prismatic, axis, jrot, jpos, 
     lw = np.empty((1, 3))
     gw = np.empty((gcent.shape[0], 3))
     stamp = np.full(gcent.shape[0], -1, dtype=np.int64)
+    cand = np.empty(fcent.shape[0], dtype=np.int64)
+    no = kind.shape[0]
     for k in range(start, order.shape[0]):
         i = order[k]
-        f = _nb_flag(Q[i], pad, parent, prismatic, axis, jrot, jpos, iq, gjoint, gcent, grad, gstart, gstop, fcent,
-                     frad, lcent, lrad, link_ids, link_gstart, link_gstop, link_geoms, pairmask, kind, orot, opos,
-                     oparam, self_pairs, R, t, W, lw, gw, stamp, k, gpad, lpad)
+        _nb_fk(Q[i], parent, prismatic, axis, jrot, jpos, iq, R, t)
+        f = 0
+        # obstacles: link sphere -> geometry sphere -> fine spheres
+        for li in range(link_ids.shape[0]):
+            j = link_ids[li]
+            _nb_place(R, t, j, lcent[j], lw, 0)
+            lr = lrad[j] + lpad[j]
+            for o in range(no):
+                if not _nb_hit(kind, orot, opos, oparam, o, lw[0, 0], lw[0, 1], lw[0, 2], lr):
+                    continue
+                for m in range(link_gstart[li], link_gstop[li]):
+                    g = link_geoms[m]
+                    if pairmask[g, o] == 0:
+                        continue
+                    _nb_place(R, t, j, gcent[g], gw, g)
+                    if not _nb_hit(kind, orot, opos, oparam, o, gw[g, 0], gw[g, 1], gw[g, 2], grad[g] + gpad[g]):
+                        continue
+                    if stamp[g] != k:
+                        for s in range(gstart[g], gstop[g]):
+                            _nb_place(R, t, j, fcent[s], W, s)
+                        stamp[g] = k
+                    for s in range(gstart[g], gstop[g]):
+                        if _nb_hit(kind, orot, opos, oparam, o, W[s, 0], W[s, 1], W[s, 2], frad[s] + pad[s]):
+                            f = 1
+                            break
+                    if f:
+                        break
+                if f:
+                    break
+            if f:
+                break
+        # self pairs: coarse-coarse, then b's fine spheres near a's coarse one, then a's fine ones against those
+        if f == 0:
+            for p in range(self_pairs.shape[0]):
+                a, b = self_pairs[p, 0], self_pairs[p, 1]
+                ja, jb = gjoint[a], gjoint[b]
+                _nb_place(R, t, ja, gcent[a], gw, a)
+                _nb_place(R, t, jb, gcent[b], gw, b)
+                ra, rb = grad[a] + gpad[a], grad[b] + gpad[b]
+                dx, dy, dz = gw[a, 0] - gw[b, 0], gw[a, 1] - gw[b, 1], gw[a, 2] - gw[b, 2]
+                if dx * dx + dy * dy + dz * dz > (ra + rb) * (ra + rb):
+                    continue
+                if stamp[a] != k:
+                    for s in range(gstart[a], gstop[a]):
+                        _nb_place(R, t, ja, fcent[s], W, s)
+                    stamp[a] = k
+                if stamp[b] != k:
+                    for s in range(gstart[b], gstop[b]):
+                        _nb_place(R, t, jb, fcent[s], W, s)
+                    stamp[b] = k
+                nb = 0
+                for u in range(gstart[b], gstop[b]):
+                    ru = frad[u] + pad[u]
+                    dx, dy, dz = W[u, 0] - gw[a, 0], W[u, 1] - gw[a, 1], W[u, 2] - gw[a, 2]
+                    if dx * dx + dy * dy + dz * dz <= (ru + ra) * (ru + ra):
+                        cand[nb] = u
+                        nb += 1
+                if nb == 0:
+                    continue
+                for s in range(gstart[a], gstop[a]):
+                    rs = frad[s] + pad[s]
+                    dx, dy, dz = W[s, 0] - gw[b, 0], W[s, 1] - gw[b, 1], W[s, 2] - gw[b, 2]
+                    if dx * dx + dy * dy + dz * dz > (rs + rb) * (rs + rb):
+                        continue
+                    for m in range(nb):
+                        u = cand[m]
+                        ru = frad[u] + pad[u]
+                        dx, dy, dz = W[s, 0] - W[u, 0], W[s, 1] - W[u, 1], W[s, 2] - W[u, 2]
+                        if dx * dx + dy * dy + dz * dz <= (rs + ru) * (rs + ru):
+                            f = 1
+                            break
+                    if f:
+                        break
+                if f:
+                    break
         out[i] = f
         if first and f:
             return k

@@ -1239,20 +1239,22 @@ class SphereCollisionChecker(CollisionChecker):
         c.time_s += time.perf_counter() - t0
         return ok
 
-    def certify_motion(self, q0: Any, q1: Any, step: float = 0.01, half_width: float = 0.02) -> bool:
-        """Continuous check of q0 -> q1: ``True`` only if the whole segment (not only grid points) is free, as far as
-        the three stages prove; ``False`` if a point at ``step`` collides or nothing proves an interval free.
+    def certify_motion(self, q0: Any, q1: Any, half_width: float = 0.005, min_half_width: float = 2.5e-4) -> bool:
+        """Continuous check of q0 -> q1: ``True`` only if the whole segment (every configuration on it, not only grid
+        points) is proven free; ``False`` if a configuration on it collides or no proof is found.
 
-        The segment is cut into intervals of max-norm half-width ``half_width`` (rad); each is certified by padded
-        spheres (one kernel call for all of them), else by the exact checker's padded-clearance test
-        (``swept_certifier``, at the same half-width), else the interval's points at ``step`` are checked exactly
-        (then the verdict for that interval is point-wise at ``step``, like ``check_motion``'s).
+        The segment is cut into intervals of max-norm half-width ``half_width`` (rad). Level by level, each interval
+        is proven free by its padded spheres (one kernel call for the level), else by the exact checker's
+        padded-clearance test at the same half-width (``swept_certifier``); an interval neither proves has its centre
+        checked exactly (a collision ends the check) and is halved, down to ``min_half_width`` (then ``False``:
+        not provable at that resolution, e.g. a grazing contact).
         """
         t0 = time.perf_counter()
         q0 = self._vector(q0, "q0")
         q1 = self._vector(q1, "q1")
-        if not (isinstance(half_width, int | float) and math.isfinite(half_width) and half_width > 0):
-            raise InvalidRequest("must be a positive number", field="half_width")
+        for name, v in (("half_width", half_width), ("min_half_width", min_half_width)):
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise InvalidRequest("must be a positive number", field=name)
         D = q1 - q0
         dmax = float(np.max(np.abs(D)))
         c = self.counters
@@ -1262,37 +1264,38 @@ class SphereCollisionChecker(CollisionChecker):
             ok = ok and self.is_valid(q0)
             c.time_s += time.perf_counter() - t0
             return bool(ok)
-        m = max(1, math.ceil(dmax / (2 * half_width) - 1e-12))  # intervals of the segment
+        m = max(1, math.ceil(dmax / (2 * half_width) - 1e-12))
         h = 0.5 / m  # half-width as a fraction of the segment
         ts = (np.arange(m) + 0.5) / m
-        M = q0 + ts[:, None] * D
-        pad = self.stage.interval_pad(D, h)
         sc = self.sphere_counters
-        order = _order_array(m, True)
-        todo: list[int] = []
-        k = 0
-        while k < m:  # every flagged interval, in bisection order
-            f = self.stage.first_flagged(M, order, k, pad)
-            sc.sphere_configs += min(f + 1, m) - k
-            sc.certified_intervals += f - k
-            if f >= m:
+        sw: Any = False
+        while ts.size:
+            M = q0 + ts[:, None] * D
+            pad = self.stage.interval_pad(D, h)
+            flags = self.stage.flags(M, pad).astype(bool)
+            sc.sphere_configs += ts.size
+            sc.certified_intervals += int((~flags).sum())
+            c.configs += ts.size
+            todo = ts[flags]
+            if todo.size:
+                if sw is False:
+                    sw = self.swept_certifier()
+                if sw is not None:
+                    free = self._swept_free(sw, q0 + todo[:, None] * D, D, h)
+                    sc.exact_intervals += int(todo.size)
+                    todo = todo[~free]
+            if not todo.size:
                 break
-            todo.append(int(order[f]))
-            k = f + 1
-        c.configs += m
-        sw = self.swept_certifier() if todo else None
-        if todo and sw is not None:
-            level_free = self._swept_free(sw, M[todo], D, h)
-            todo = [i for i, free in zip(todo, level_free.tolist(), strict=True) if not free]
-        for i in todo:  # neither proof holds: the interval's grid points at ``step``, exactly
-            sc.exact_intervals += 1
-            a, b = q0 + (ts[i] - h) * D, q0 + (ts[i] + h) * D
-            n = max(1, math.ceil(float(np.max(np.abs(b - a))) / step - 1e-12))
-            P = a + (np.arange(n + 1)[:, None] / n) * (b - a)
-            c.configs += n + 1
-            if any(self._exact_cc(p, True) for p in P):
+            if h * dmax <= min_half_width:
                 c.time_s += time.perf_counter() - t0
                 return False
+            C = q0 + todo[:, None] * D
+            c.configs += todo.size
+            if any(self._exact_cc(q, True) for q in C):
+                c.time_s += time.perf_counter() - t0
+                return False
+            h *= 0.5
+            ts = np.concatenate([todo - h, todo + h])
         c.time_s += time.perf_counter() - t0
         return True
 

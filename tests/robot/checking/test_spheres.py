@@ -268,7 +268,8 @@ def test_bad_input_names_the_field():
 
 def test_out_of_limits_and_blocked_base_follow_the_exact_checker():
     robot = load_robot("hp20d")
-    scene = Scene(floor=Floor(z=0.1))  # the base is in the floor: nothing is valid
+    scene = Scene(obstacles=[Obstacle(name="crate", shape="box", size=[0.6, 0.6, 0.3],
+                                      pose=Pose(xyz=[0.0, 0.0, 0.1]))])  # around the base: nothing is valid
     s, e = SphereCollisionChecker(robot, scene), CollisionChecker(robot, scene)
     assert s.static_collision is not None and not s.is_valid(np.zeros(6))
     assert not s.check_motion(np.zeros(6), np.full(6, 0.1))
@@ -311,9 +312,10 @@ def test_continuous_certification_rejects_a_grazing_edge_the_point_checks_miss()
     checker, q0, q1 = _grazing_case()
     exact = CollisionChecker(checker.robot, checker.scene)
     assert exact.check_motion(q0, q1, 0.01)  # points at 0.01 rad see nothing
-    assert not checker.certify_motion(q0, q1, step=0.01)
+    assert not checker.certify_motion(q0, q1)
     # a free segment away from the grain is certified, mostly by padded spheres alone
     checker.reset_counters()
     far0, far1 = -q1, -q0
-    assert checker.certify_motion(far0, far1, step=0.01)
+    assert exact.check_motion(far0, far1, 0.002)
+    assert checker.certify_motion(far0, far1)
     assert checker.sphere_counters.certified_intervals > 0

@@ -700,7 +700,8 @@ def obstacle_hits_numpy(table: ObstacleTable, o: int, C: np.ndarray, r: np.ndarr
     return L[..., 0] ** 2 + L[..., 1] ** 2 + (L[..., 2] - z) ** 2 <= (r + p[0]) ** 2
 
 
-def flags_numpy(stage: SphereStage, Q: np.ndarray, pad: np.ndarray | None = None) -> np.ndarray:
+def flags_numpy(stage: SphereStage, Q: np.ndarray, pad: np.ndarray | None = None,
+                self_pairs: np.ndarray | None = None) -> np.ndarray:
     """(n,) uint8 flags of the flat definition: some fine sphere (radius + ``pad`` (S,) if given) of a checked
     pair meets the pair's other geometry (obstacle solid, or fine sphere of the other robot geometry)."""
     cov, table = stage.cover, stage.table
@@ -713,7 +714,7 @@ def flags_numpy(stage: SphereStage, Q: np.ndarray, pad: np.ndarray | None = None
     for g, o in stage.obstacle_pairs:
         a, b = cov.start[g], cov.stop[g]
         out |= obstacle_hits_numpy(table, int(o), W[:, a:b], np.broadcast_to(rad[a:b], W[:, a:b, 0].shape)).any(axis=1)
-    for ga, gb in stage.self_pairs:
+    for ga, gb in stage.self_pairs if self_pairs is None else self_pairs:
         a0, a1, b0, b1 = cov.start[ga], cov.stop[ga], cov.start[gb], cov.stop[gb]
         D = W[:, a0:a1, None, :] - W[:, None, b0:b1, :]
         d2 = np.einsum("nabi,nabi->nab", D, D)
@@ -985,6 +986,8 @@ class SphereStage:
                 obstacle_pairs.append((g, gid_to_obs[o]))
         #: (P, 2) robot-robot pairs (geometry indices), (P', 2) robot geometry - obstacle row pairs
         self.self_pairs = np.array(self_pairs, dtype=np.int64).reshape(-1, 2)
+        #: every robot-robot pair (``self_pairs`` may leave out pairs settled another way, ``persistent_pairs``)
+        self.all_self_pairs = self.self_pairs.copy()
         self.obstacle_pairs = np.array(obstacle_pairs, dtype=np.int64).reshape(-1, 2)
         self.pairmask = np.zeros((G, max(O, 1)), dtype=np.uint8)
         for g, o in obstacle_pairs:
@@ -1005,12 +1008,12 @@ class SphereStage:
         self._lever: np.ndarray | None = None
 
     # ------------------------------------------------------------------ kernel entry points
-    def _args(self) -> tuple[Any, ...]:
+    def _args(self, self_pairs: np.ndarray | None = None) -> tuple[Any, ...]:
         k, c, tb = self.kin, self.cover, self.table
         return (k.parent, k.prismatic, k.axis, k.rot, k.pos, k.iq, c.geom_joint, c.geom_centre, c.geom_radius,
                 c.start, c.stop, c.centre, c.radius, c.link_centre, c.link_radius, self._link_ids, self._link_gstart,
                 self._link_gstop, self._link_geoms, self.pairmask, tb.kind, tb.rot, tb.pos, tb.param,
-                self.self_pairs)
+                self.self_pairs if self_pairs is None else self_pairs)
 
     def _pads(self, pad: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Fine, geometry and link paddings: the coarse spheres grow by the largest pad of what they enclose."""
@@ -1022,14 +1025,17 @@ class SphereStage:
         np.maximum.at(lpad, c.geom_joint, gpad)
         return pad, gpad * (1 + ENCLOSE_PAD), lpad * (1 + ENCLOSE_PAD)
 
-    def flags(self, Q: np.ndarray, pad: np.ndarray | None = None) -> np.ndarray:
-        """(n,) uint8: 1 where the spheres (radii + ``pad`` (S,)) of some checked pair touch, for rows of Q (n, nq)."""
+    def flags(self, Q: np.ndarray, pad: np.ndarray | None = None, self_pairs: np.ndarray | None = None) -> np.ndarray:
+        """(n,) uint8: 1 where the spheres (radii + ``pad`` (S,)) of some checked pair touch, for rows of Q (n, nq).
+
+        ``self_pairs`` (P, 2) replaces the stage's robot-robot pairs for this call (e.g. ``all_self_pairs``).
+        """
         Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, self.nq)
         if self.options.backend == "numpy":
-            return flags_numpy(self, Q, pad)
+            return flags_numpy(self, Q, pad, self_pairs)
         out = np.zeros(Q.shape[0], dtype=np.uint8)
         p, gp, lp = self._pads(pad)
-        _nb_flags(Q, _order_array(Q.shape[0], False), 0, False, p, *self._args(), gp, lp, out)
+        _nb_flags(Q, _order_array(Q.shape[0], False), 0, False, p, *self._args(self_pairs), gp, lp, out)
         return out
 
     def first_flagged(self, Q: np.ndarray, order: np.ndarray, start: int = 0,
@@ -1042,6 +1048,18 @@ class SphereStage:
         out = np.zeros(Q.shape[0], dtype=np.uint8)
         p, gp, lp = self._pads(pad)
         return int(_nb_flags(Q, order, start, True, p, *self._args(), gp, lp, out))
+
+    def persistent_pairs(self, rng: np.random.Generator, n: int = 256, share: float = 0.5) -> np.ndarray:
+        """Indices (into ``all_self_pairs``) of robot-robot pairs whose spheres touch on more than ``share`` of ``n``
+        random configurations: links that stay within the cover's tolerance of each other (e.g. a UR5's base and
+        upper arm, 6-16 mm apart). The sphere stage cannot clear them; testing them alone in coal is cheaper than
+        the whole exact check."""
+        lo, hi = np.asarray(self.model.lowerPositionLimit), np.asarray(self.model.upperPositionLimit)
+        lo, hi = np.where(np.isfinite(lo), lo, -math.pi), np.where(np.isfinite(hi), hi, math.pi)
+        Q = rng.uniform(lo, hi, size=(n, self.nq))
+        out = [p for p in range(self.all_self_pairs.shape[0])
+               if flags_numpy(self, Q, None, self.all_self_pairs[p:p + 1]).mean() > share]
+        return np.array(out, dtype=np.int64)
 
     # ------------------------------------------------------------------ continuous certification
     def sphere_lever(self) -> np.ndarray:
@@ -1094,7 +1112,10 @@ class SphereCollisionChecker(CollisionChecker):
     """``CollisionChecker`` with the compiled sphere stage in front: same robot, scene, pairs and verdicts.
 
     A configuration whose spheres touch nothing is free (the cover contains the geometry); one they flag is settled by
-    the exact coal test. Opt-in: build it instead of ``CollisionChecker`` (``sphere_checker`` does the same).
+    the exact coal test. Robot-robot pairs whose spheres touch on most configurations (``persistent_pairs``: links that
+    stay closer than the cover's tolerance) are left out of the sphere test and tested alone in coal on the
+    configurations the spheres clear. Opt-in: build it instead of ``CollisionChecker`` (``sphere_checker`` does the
+    same).
 
     Parameters
     ----------
@@ -1112,6 +1133,23 @@ class SphereCollisionChecker(CollisionChecker):
         self.stage = SphereStage(self._model, self._gmodel, self._n_robot_geoms, self.spheres, cover_key=key)
         self.sphere_counters = SphereCounters()
         self._exact_cc = self._cc
+        # robot-robot pairs the spheres (nearly) always flag are tested alone in coal instead of flagging everything
+        persistent = self.stage.persistent_pairs(np.random.default_rng(0))
+        self._pair_cc: Any = None
+        if persistent.size:
+            keep = np.setdiff1d(np.arange(self.stage.all_self_pairs.shape[0]), persistent)
+            self.stage.self_pairs = self.stage.all_self_pairs[keep]
+            index = {(int(p.first), int(p.second)): k for k, p in enumerate(self._gmodel.collisionPairs)}
+            gdata = self._history_free(self._gmodel.createData())
+            gdata.deactivateAllCollisionPairs()
+            for a, b in self.stage.all_self_pairs[persistent]:
+                gdata.activateCollisionPair(index[(int(a), int(b))])
+            self._pair_keep = (self._model.createData(), gdata)
+            self._pair_cc = functools.partial(pin.computeCollisions, self._model, self._pair_keep[0], self._gmodel,
+                                              gdata)
+        #: robot-robot pairs tested in coal on every configuration the spheres clear, by geometry names
+        self.persistent_pairs = [(self.stage.cover.names[int(a)], self.stage.cover.names[int(b)])
+                                 for a, b in self.stage.all_self_pairs[persistent]]
 
     def reset_counters(self) -> None:
         """Zero the counters (the checker's and the sphere stage's, in place)."""
@@ -1126,7 +1164,7 @@ class SphereCollisionChecker(CollisionChecker):
         sc.sphere_configs += 1
         if not self.stage.flags(q)[0]:
             sc.sphere_free += 1
-            return False
+            return self._pair_cc is not None and bool(self._pair_cc(q, True))
         sc.exact_configs += 1
         return bool(self._exact_cc(q, True))
 
@@ -1163,6 +1201,10 @@ class SphereCollisionChecker(CollisionChecker):
         if k:
             idx = np.flatnonzero(f)
             out[idx] = self._collides_batch(np.ascontiguousarray(Q[idx]))
+        if self._pair_cc is not None and k < n:
+            pc = self._pair_cc
+            for i in np.flatnonzero(~f).tolist():
+                out[i] = pc(Q[i], True)
         return out
 
     def is_valid_batch(self, Q: Any) -> np.ndarray:
@@ -1186,6 +1228,21 @@ class SphereCollisionChecker(CollisionChecker):
         k = 0
         sc = self.sphere_counters
         cc = self._exact_cc
+        if self._pair_cc is not None:  # every point needs its persistent pairs tested: flag them all, then walk
+            sub = order[:stop]
+            f = self.stage.flags(Q[sub]).astype(bool)
+            pc = self._pair_cc
+            for k in range(stop):
+                sc.sphere_configs += 1
+                if f[k]:
+                    sc.exact_configs += 1
+                    hit = cc(Q[sub[k]], True)
+                else:
+                    sc.sphere_free += 1
+                    hit = pc(Q[sub[k]], True)
+                if hit:
+                    return int(sub[k]), k + 1
+            return -1, stop
         while k < stop:
             sub = order[:stop] if stop < len(order) else order
             f = self.stage.first_flagged(Q, sub, k)
@@ -1272,7 +1329,7 @@ class SphereCollisionChecker(CollisionChecker):
         while ts.size:
             M = q0 + ts[:, None] * D
             pad = self.stage.interval_pad(D, h)
-            flags = self.stage.flags(M, pad).astype(bool)
+            flags = self.stage.flags(M, pad, self.stage.all_self_pairs).astype(bool)
             sc.sphere_configs += ts.size
             sc.certified_intervals += int((~flags).sum())
             c.configs += ts.size

@@ -208,7 +208,7 @@ def test_bad_options_name_the_field():
 def test_spheres_never_say_free_where_coal_says_collision(robot_case):
     robot, _, exact, spheres, Q = robot_case
     truth = exact.is_valid_batch(Q)
-    flags = spheres.stage.flags(Q)
+    flags = spheres.stage.flags(Q, None, spheres.stage.all_self_pairs)  # every checked pair, persistent ones too
     false_free = np.flatnonzero((flags == 0) & ~truth)
     assert false_free.size == 0, f"{robot.name}: spheres call {false_free.size} colliding configurations free"
     # the stage is worth having: it clears most free random configurations on its own (the near-contact ones, within
@@ -224,6 +224,8 @@ def test_the_compiled_kernel_matches_the_numpy_reference(robot_case):
     stage = spheres.stage
     assert stage.options.backend == "numba"
     assert np.array_equal(stage.flags(Q), flags_numpy(stage, Q))
+    every = stage.all_self_pairs
+    assert np.array_equal(stage.flags(Q, None, every), flags_numpy(stage, Q, None, every))
     pad = stage.interval_pad(np.full(robot.nq, 0.05), 0.5)  # padded spheres (the continuous test) agree too
     assert pad.min() >= 0 and pad.max() > 0
     assert np.array_equal(stage.flags(Q[:600], pad), flags_numpy(stage, Q[:600], pad))

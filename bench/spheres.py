@@ -10,8 +10,9 @@ over batches of ``--batch``:
 * ``exact``: ``CollisionChecker.is_valid_batch`` (today's checker, coal through Pinocchio's broad phase);
 * ``spheres``: ``SphereCollisionChecker.is_valid_batch`` (kernel, then coal on what the spheres flag);
 * ``kernel``: the sphere kernel alone (``SphereStage.flags``);
-* the fraction of configurations the spheres settle alone, the disagreements with the exact checker and the
-  configurations the spheres call free that coal calls colliding (both must be 0).
+* the fraction of configurations the spheres settle (coal then tests only the robot's ``persistent_pairs`` there,
+  pairs of links that stay within the cover's tolerance of each other), the disagreements with the exact checker,
+  and the configurations the spheres of every pair call free that coal calls colliding (both must be 0).
 
 Also the first-call cost of the kernel: a fresh process with numba's on-disk cache (the normal case) and with an
 empty cache (the one-time compile), and the time to fit each robot's cover.
@@ -189,6 +190,7 @@ def run_case(case: dict[str, Any], n: int, near: float, batch: int, reps: int,
         flags, t = _cpu(_batched, sph.stage.flags, Q, batch)
         times["kernel"].append(t)
     assert truth is not None and got is not None and flags is not None
+    every = sph.stage.flags(Q, None, sph.stage.all_self_pairs)  # soundness over every pair, persistent ones too
     us = {k: statistics.median(v) / Q.shape[0] * 1e6 for k, v in times.items()}
     sc = sph.sphere_counters
     summary = sph.stage.summary()
@@ -199,7 +201,8 @@ def run_case(case: dict[str, Any], n: int, near: float, batch: int, reps: int,
         "ratio": us["exact"] / us["spheres"] if us["spheres"] > 0 else float("nan"),
         "settled_by_spheres": sc.sphere_free / max(sc.sphere_configs, 1),
         "disagreements": int((truth != got).sum()),
-        "false_free": int(((flags == 0) & ~truth).sum()),
+        "false_free": int(((every == 0) & ~truth).sum()),
+        "persistent_pairs": ";".join(f"{a}/{b}" for a, b in sph.persistent_pairs),
         "spheres": summary["spheres"], "obstacles": summary["obstacles"], "build_s": build_s,
     }
 

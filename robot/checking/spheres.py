@@ -11,11 +11,13 @@ whose union contains the geometry as coal tests it:
   - a box or a cylinder: the cells of a regular grid over its bounding box that meet the solid, each by its
     circumscribed sphere (every point of the solid lies in a kept cell);
 * meshes (coal tests a mesh as its triangles): the triangles, split until no edge is longer than
-  ``SphereOptions.max_edge``, are clustered top-down (the cluster with the largest sphere is split at its median
-  centroid along the axis, among its three principal axes, that leaves the smaller children); each cluster gets the
-  (near-minimal, Badoiu-Clarkson) sphere through all vertices of its triangles. A sphere is convex, so it contains
-  every triangle whose vertices it contains: the cover contains every face point, not only the vertices, with no
-  further inflation;
+  ``SphereOptions.max_edge``, are covered greedily by spheres centred *inside* the surface (well-spread centroids
+  pushed inwards along their normals, kept where the mesh's winding number says inside), each with the radius of its
+  distance to the nearest vertex plus ``tolerance``, so that it sticks out of the surface by about ``tolerance``;
+  what they leave (sharp rims, thin parts) is covered by clusters of triangles split top-down (``cover_triangles``).
+  Every sphere is then shrunk to the farthest vertex of the triangles assigned to it. A sphere is convex, so it
+  contains every triangle whose three vertices it contains: the cover contains every face point, not only the
+  vertices, with no further inflation;
 * anything else (convex polytopes, height fields): the sphere through its vertices, or its local AABB's.
 
 Every radius is grown by ``RADIUS_PAD`` (float slack of two FK implementations and of coal's narrow phase). The
@@ -36,12 +38,17 @@ are the exact checker's. Motion checks visit the same interpolation points as ``
 orders (``check_motion``: bisection order; ``first_collision``: from q0), the kernel running through them in one
 call and stopping at the first flagged point.
 
+Persistent pairs. Robot-robot pairs whose spheres touch on most configurations (links that stay closer than the
+cover's tolerance, e.g. the MBM UR5's base and upper arm, 6-16 mm apart) are left out of the point test and tested
+alone in coal on the configurations the spheres clear (``SphereCollisionChecker.persistent_pairs``).
+
 Continuous certification (``SphereCollisionChecker.certify_motion``). Moving from q to q + d moves a sphere centre
 by at most ``lever[s] @ |d|`` (``proxy.point_lever``); a sphere padded by ``h * lever[s] @ |D|`` therefore contains
 its geometry over the whole interval of half-width h (fraction of the segment q0 -> q0 + D) around the test
-configuration. A segment is cut into intervals; those whose padded spheres touch nothing are certified free
-continuously, the others are settled by the exact checker's own padded-clearance test (``swept.SweptCertifier``),
-and any interval neither proves is checked point-wise at the caller's step by the exact checker.
+configuration. A segment is cut into intervals; those whose padded spheres (every pair) touch nothing are certified
+free continuously in one kernel call per level, the others by the exact checker's own padded-clearance test
+(``swept.SweptCertifier``) at the same half-width; what neither proves has its centre checked exactly and is halved,
+down to a minimum half-width (then the segment is not certified).
 
 Why numba: it installs as a binary wheel with ``pip install -e .`` (the README's two commands), needs no compiler
 toolchain, and compiles the kernel to machine code on first use; ``cache=True`` keeps that code on disk

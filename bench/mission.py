@@ -45,7 +45,7 @@ import numpy as np
 from servoplan.bench import report
 from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker
-from servoplan.robot.model import camera_robot
+from servoplan.robot.model import base_bottom_height, camera_robot
 from servoplan.robot.scene import Obstacle, Pose, Scene, TargetBox, matrix_from_xyz_rpy
 
 log = logging.getLogger(__name__)
@@ -190,28 +190,8 @@ def reach_curve(robot: str, z_lo: float, z_hi: float, n: int = 8) -> tuple[np.nd
 
 @functools.lru_cache(maxsize=8)
 def base_bottom(robot: str) -> float:
-    """Height (m) of the lowest point of the robot's base and first link (at the joint-range centre): where a
-    user puts the floor. Measured with coal as the distance to a large box whose top is 10 m below."""
-    import coal
-    import pinocchio as pin
-
-    model = camera_robot(robot)
-    gm = model.collision_model
-    data = model.model.createData()
-    gdata = pin.GeometryData(gm)
-    q = np.clip((model.lower + model.upper) / 2, -math.pi, math.pi)
-    pin.updateGeometryPlacements(model.model, data, gm, gdata, q)
-    far = coal.Box(100.0, 100.0, 1.0)
-    tf_far = coal.Transform3s(np.eye(3), np.array([0.0, 0.0, -10.5]))
-    lowest = math.inf
-    for i, g in enumerate(gm.geometryObjects):
-        if g.parentJoint > 1:
-            continue
-        M = gdata.oMg[i]
-        res = coal.DistanceResult()
-        coal.distance(g.geometry, coal.Transform3s(M.rotation, M.translation), far, tf_far, coal.DistanceRequest(), res)
-        lowest = min(lowest, -10.0 + float(res.min_distance))
-    return float(lowest) if math.isfinite(lowest) else 0.0
+    """Height (m) of the lowest point of the robot's base and first link: where a user puts the floor."""
+    return base_bottom_height(camera_robot(robot))
 
 
 def random_scene(rng: np.random.Generator, robot: str = "hp20d", mesh: bool = False,

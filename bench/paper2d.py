@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     _plots(rows, out, ks, ns)
     _map_plot(problem, example, out / "paper2d_map.png")
     summary = _summary(rows, ks, ns, runs, elapsed, args)
-    write_report(out, "paper2d", _markdown(rows, ks, ns, summary))
+    write_report(out, "paper2d", _markdown(rows, ks, ns, summary), summary=summary_table(rows, ks, ns))
     emit_json(summary)
     return 0
 
@@ -204,6 +204,42 @@ def _summary(rows: list[dict[str, Any]], ks: tuple[int, ...], ns: tuple[int, ...
         out["ratio_checks_lazyprm_over_plain"] = C.ratio(med("lazyprm", "collision_checks"),
                                                          med("lazyprm_plain", "collision_checks"))
     return out
+
+
+def summary_table(rows: list[dict[str, Any]], ks: tuple[int, ...], ns: tuple[int, ...]) -> str:
+    """The document's table: the paper's figures beside ours and the plain lazy PRM's, same runs."""
+    def cells(planner: str) -> list[tuple[float, int, int]]:
+        out = []
+        for k in ks:
+            for n in ns:
+                ok = [r for r in rows if r["planner"] == planner and r["k"] == k and r["initial_nodes"] == n
+                      and r["status"] == "SUCCESS"]
+                if ok:
+                    out.append((C.median(float(r["time_s"]) for r in ok) * 1e3, k, n))
+        return out
+
+    def stat(planner: str, key: str, scale: float = 1.0) -> str:
+        ok = [float(r[key]) * scale for r in rows if r["planner"] == planner and r["status"] == "SUCCESS"]
+        return f"{C.median(ok):.3g}" if ok else "-"
+
+    def solved(planner: str) -> str:
+        sel = [r for r in rows if r["planner"] == planner]
+        return f"{sum(r['status'] == 'SUCCESS' for r in sel)}/{len(sel)}" if sel else "-"
+
+    best = min(cells("lazyprm"), default=None)
+    plain = "lazyprm_plain" if any(r["planner"] == "lazyprm_plain" for r in rows) else None
+    body = [
+        ["success", "-", solved("lazyprm"), solved(plain) if plain else "-"],
+        ["fastest cell, median (ms)", "50 (fastest solution)",
+         f"{best[0]:.3g} (k = {best[1]}, n = {best[2]})" if best else "-",
+         f"{min(cells(plain))[0]:.3g}" if plain and cells(plain) else "-"],
+        ["median over the grid (ms)", "-", stat("lazyprm", "time_s", 1e3),
+         stat(plain, "time_s", 1e3) if plain else "-"],
+        ["median path nodes", "23", stat("lazyprm", "path_nodes"), stat(plain, "path_nodes") if plain else "-"],
+        ["median collision calls", "-", stat("lazyprm", "collision_checks"),
+         stat(plain, "collision_checks") if plain else "-"],
+    ]
+    return C.markdown_table(["", "paper", "ours (lazyprm)", "plain lazy PRM"], body)
 
 
 def _markdown(rows: list[dict[str, Any]], ks: tuple[int, ...], ns: tuple[int, ...], summary: dict[str, Any]) -> str:

@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     C.write_csv(out / "paper6d.csv", rows)
     _plots(rows, out, ns)
     summary = _summary(rows, ns, runs, elapsed, args, problem)
-    write_report(out, "paper6d", _markdown(rows, ns, summary))
+    write_report(out, "paper6d", _markdown(rows, ns, summary), summary=summary_table(rows, ns))
     emit_json(summary)
     return 0
 
@@ -144,6 +144,26 @@ def _summary(rows: list[dict[str, Any]], ns: tuple[int, ...], runs: int, elapsed
         out[f"ratio_time_lazyprm_over_plain_at_{n0}"] = C.ratio(
             C.median(_sel(rows, "lazyprm", n0, "time_s")), C.median(_sel(rows, "lazyprm_plain", n0, "time_s")))
     return out
+
+
+def summary_table(rows: list[dict[str, Any]], ns: tuple[int, ...]) -> str:
+    """The document's table: per roadmap size, ours against the plain lazy PRM (same seeds); the paper reports
+    15 s at best and 5 path nodes."""
+    planners = ["lazyprm"] + (["lazyprm_plain"] if any(r["planner"] == "lazyprm_plain" for r in rows) else [])
+    body = []
+    for n in ns:
+        line: list[Any] = [n]
+        for planner in planners:
+            sel = [r for r in rows if r["planner"] == planner and r["initial_nodes"] == n]
+            t = _sel(rows, planner, n, "time_s")
+            line += [f"{len(t)}/{len(sel)}", f"{C.median(t) * 1e3:.3g}" if t else "-",
+                     C.median(_sel(rows, planner, n, "path_nodes")),
+                     C.median(_sel(rows, planner, n, "collision_checks"))]
+        body.append(line)
+    headers = ["initial nodes"]
+    for planner in planners:
+        headers += [f"{planner} success", f"{planner} median (ms)", f"{planner} path nodes", f"{planner} checks"]
+    return C.markdown_table(headers, body)
 
 
 def _markdown(rows: list[dict[str, Any]], ns: tuple[int, ...], summary: dict[str, Any]) -> str:

@@ -8,9 +8,10 @@ the service and the planners all validate through it.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from pydantic import BaseModel
+if TYPE_CHECKING:  # the package is imported for its errors by every command, pydantic only when a model is used
+    from pydantic import BaseModel
 
 #: ``servoplan schema NAME`` -> the model of that document
 DOCUMENTS = ("problem", "result", "scene", "servo", "servo_result", "mission", "mission_result")

@@ -52,7 +52,7 @@ class CameraMount(Strict):
     parent: Annotated[str, Field(min_length=1, max_length=128)] = Field(description="link the camera is fixed to")
     xyz: Vec3 = Field(description="optical frame position in the parent link (m)")
     rpy: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0],
-                      description="optical frame fixed-axis roll, pitch, yaw in the parent link (rad)")
+                      description="optical frame fixed-axis roll, pitch, yaw in the parent link (rad); default 0")
     size: Annotated[list[Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)]],
                     Field(min_length=3, max_length=3)] = Field(
         default_factory=lambda: list(DEFAULT_CAMERA_SIZE),

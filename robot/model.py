@@ -16,6 +16,7 @@ import contextlib
 import dataclasses
 import hashlib
 import logging
+import math
 import os
 import sys
 import sysconfig
@@ -564,3 +565,26 @@ def camera_robot(spec: Any, camera_mount: Any = None, base_dir: str | Path | Non
     if not robot.model.existFrame(mount.parent):
         mount_camera(robot, mount)  # raises, naming the field
     return _mounted_cached(key, mount.model_dump_json())
+
+
+def base_bottom_height(robot: RobotModel) -> float:
+    """Height (m) of the lowest point of the base and the first link (at the joint-range centre), measured with
+    coal as the distance to a large box whose top is 10 m below; 0 when the robot has no such geometry."""
+    import coal
+
+    gm = robot.collision_model
+    data = robot.model.createData()
+    gdata = pin.GeometryData(gm)
+    q = np.clip((robot.lower + robot.upper) / 2, -math.pi, math.pi)
+    pin.updateGeometryPlacements(robot.model, data, gm, gdata, q)
+    far = coal.Box(100.0, 100.0, 1.0)
+    tf_far = coal.Transform3s(np.eye(3), np.array([0.0, 0.0, -10.5]))
+    lowest = math.inf
+    for i, g in enumerate(gm.geometryObjects):
+        if g.parentJoint > 1:
+            continue
+        M = gdata.oMg[i]
+        res = coal.DistanceResult()
+        coal.distance(g.geometry, coal.Transform3s(M.rotation, M.translation), far, tf_far, coal.DistanceRequest(), res)
+        lowest = min(lowest, -10.0 + float(res.min_distance))
+    return float(lowest) if math.isfinite(lowest) else 0.0

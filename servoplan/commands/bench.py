@@ -34,6 +34,7 @@ BENCHES = {
     "queue": "servoplan.bench.queue",
     "grid": "servoplan.bench.grid",
     "cli": "servoplan.bench.cli",
+    "spheres": "servoplan.bench.spheres",
 }
 
 

@@ -74,7 +74,7 @@ def test_problem_accepts_the_contract_extensions():
 
 
 @pytest.mark.parametrize("patch, field", [
-    ({"camera_mount": {"parent": "tool0", "xyz": [0, 0, 0.1]}}, "camera_mount.rpy"),
+    ({"camera_mount": {"parent": "tool0"}}, "camera_mount.xyz"),
     ({"camera_mount": {"parent": "tool0", "xyz": [0, 0, 0.1], "rpy": [0, 0, 0], "size": [0.1, 0, 0.1]}},
      "camera_mount.size[1]"),
     ({"depth": "stereo"}, "depth"),
@@ -95,7 +95,8 @@ def test_servo_fields_are_named(patch, field):
 def test_servo_accepts_the_contract_extensions():
     s = parse(ServoSpec, {**SERVO, "camera_mount": {"parent": "tool0", "xyz": [0, 0, 0.05], "rpy": [0, 0, 0]},
                           "depth": "decomposition", "reference": "image"})
-    assert s.camera_mount.parent == "tool0" and s.camera_mount.size is None and s.depth == "decomposition"
+    assert s.camera_mount.parent == "tool0" and s.depth == "decomposition"
+    assert s.camera_mount.size == [0.06, 0.06, 0.08]  # the contract holds the camera body's default
 
 
 @pytest.mark.parametrize("patch, field", [

@@ -44,13 +44,16 @@ def machine() -> str:
 
 
 def git_commit(root: Path = ROOT) -> str:
-    """The short commit hash of ``root``'s checkout (``+dirty`` with uncommitted changes), or ``unknown``."""
+    """The short commit hash of ``root``'s checkout (``+dirty`` with uncommitted changes outside ``docs/``), or
+    ``unknown``."""
     try:
         head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=10", "HEAD"], capture_output=True,
                               text=True, timeout=10, stdin=subprocess.DEVNULL)
         if head.returncode != 0:
             return "unknown"
-        status = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+        # bench outputs under docs/ do not make the code dirty
+        status = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                 ":(exclude)docs"],
                                 capture_output=True, text=True, timeout=30, stdin=subprocess.DEVNULL)
     except (OSError, subprocess.SubprocessError):
         return "unknown"

@@ -9,10 +9,9 @@ import json
 
 import pytest
 
-from tests.service.conftest import HAVE_MISSION, HAVE_PLAN, require_scaleout_servers
+from tests.service.conftest import require_scaleout_servers
 
 
-@pytest.mark.skipif(not (HAVE_MISSION and HAVE_PLAN), reason="missions need servoplan.mission and the planners")
 def test_bench_queue_runs_the_three_configurations_and_writes_its_outputs(tmp_path, capsys):
     require_scaleout_servers()
     from servoplan.bench import queue as bench_queue

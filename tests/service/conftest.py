@@ -5,7 +5,6 @@ workers load the tests' job plugin (``tests/support/jobs.py``: the ``sleep`` kin
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import signal
 import subprocess
@@ -18,10 +17,6 @@ import pytest
 
 from tests.support.jobs import PLUGIN as SLEEP_PLUGIN
 from tests.support.ports import free_port
-
-HAVE_PLAN = importlib.util.find_spec("servoplan.planners.api") is not None
-HAVE_SERVO = importlib.util.find_spec("servoplan.vision.servo") is not None
-HAVE_MISSION = importlib.util.find_spec("servoplan.mission") is not None
 
 
 class Server:

@@ -18,7 +18,6 @@ from schemathesis.specs.openapi import checks as oc
 
 from servoplan.service.app import create_app
 from servoplan.service.settings import Settings
-from tests.service.conftest import HAVE_PLAN
 
 #: the checks that define "no 5xx and no schema violations"
 CHECKS = [sc.not_a_server_error, oc.status_code_conformance, oc.content_type_conformance,
@@ -85,9 +84,6 @@ def test_every_error_is_documented_as_the_body_really_sent():
 @pytest.mark.parametrize("operation, mode", CASES,
                          ids=[f"{op.method.upper()} {op.path} {mode.value}" for op, mode in CASES])
 def test_openapi_fuzz(operation, mode, server):
-    if operation.path == "/plan" and not HAVE_PLAN:
-        pytest.skip("servoplan.planners.api not there yet (POST /plan answers 501)")
-
     @given(case=operation.as_strategy(generation_mode=mode))
     @settings(max_examples=MAX_EXAMPLES[mode], deadline=None, derandomize=True, database=None,
               suppress_health_check=list(HealthCheck))

@@ -6,8 +6,6 @@ import json
 
 import pytest
 
-from tests.service.conftest import HAVE_PLAN
-
 OB = {"name": "b", "shape": "box", "size": [0.1, 0.1, 0.1], "pose": {"xyz": [1, 0, 0]}}
 PROBLEM = {"robot": "hp20d", "scene": {"obstacles": [OB]}, "start": [0] * 6, "goal": [0.1] * 6}
 SERVO_NO_CAP = {"robot": "hp20d", "start": [0.1, 0.3, -0.2, 0.0, -1.2, 0.0],
@@ -37,7 +35,7 @@ CASES = [
      + "}" * 3000 + "}", 400, "body"),
     # unknown keys go on to the planner's own validation (501 while this build has no planner)
     ("moderately deep extra key", "POST", "/plan", {**PROBLEM, "extra": json.loads("[" * 200 + "]" * 200)},
-     422 if HAVE_PLAN else 501, "extra" if HAVE_PLAN else None),
+     422, "extra"),
     ("wrong type: start is a string", "POST", "/plan", {**PROBLEM, "start": "zeros"}, 422, "start"),
     ("wrong type: body is a list", "POST", "/plan", [1, 2, 3], 422, "body"),
     ("wrong type: seed is a float", "POST", "/ik", {"target": {"xyz": [1, 0, 1]}, "seed": 1.5}, 422, "seed"),

@@ -7,11 +7,9 @@ import copy
 import pytest
 
 from servoplan.robot.model import ur5_paths
-from tests.service.conftest import HAVE_MISSION, HAVE_SERVO, Server, wait_state
+from tests.service.conftest import Server, wait_state
 from tests.test_mission_robots import UR5_MISSION
 from tests.vision.test_servo import UR5_SCENE, UR5_SIDE_MOUNT, _ur5_start
-
-pytestmark = pytest.mark.skipif(not (HAVE_SERVO and HAVE_MISSION), reason="needs servo and missions")
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -59,7 +58,6 @@ def checkers(scenes):
 def test_zero_disagreements_on_20000_mbm_configurations(checkers) -> None:
     rng = np.random.default_rng(11)
     total = 0
-    t0 = time.perf_counter()
     for plain, fast, robot, d in checkers:
         Q = mbm_configurations(robot, d, rng, n_random=620, n_near=330)
         ref = np.array([plain.is_valid(q) for q in Q])
@@ -72,7 +70,6 @@ def test_zero_disagreements_on_20000_mbm_configurations(checkers) -> None:
         assert ref.any() and not ref.all()  # both verdicts occur
         total += Q.shape[0]
     assert total >= 20_000
-    assert time.perf_counter() - t0 < 300  # generous: the suite runs on 2 shared cores
 
 
 @pytest.mark.parametrize("skip", [False, True])

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from servoplan.bench.report import write_report
+from servoplan.bench.report import first_table, write_report
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import paper_workspace
@@ -329,7 +329,8 @@ def run(args: argparse.Namespace) -> int:
         for row in rows:
             fh.write(",".join(str(row[f]) for f in fields) + "\n")
     _plot(rows, out / "checker.png")
-    write_report(out, "checker", _markdown(rows, summaries, meta))
+    md = _markdown(rows, summaries, meta)
+    write_report(out, "checker", md, summary=first_table(md))
     met = {}  # single-threaded targets on CPU time (robust to a shared machine), the batch target on wall time
     if "hp20d" in summaries:
         met["hp20d_single_free"] = summaries["hp20d"]["cpu_us_per_config"]["single/broad/1t/free"] <= TARGETS[

@@ -102,6 +102,16 @@ def document_for(out: Path) -> Path:
     return out.parent / f"{out.name}.md"
 
 
+def first_table(markdown: str) -> str:
+    """The first markdown table of ``markdown`` (its header, rule and rows), or ``markdown`` when it has none."""
+    lines = markdown.splitlines()
+    start = next((i for i, line in enumerate(lines) if line.startswith("|")), None)
+    if start is None:
+        return markdown
+    end = next((i for i in range(start, len(lines)) if not lines[i].startswith("|")), len(lines))
+    return "\n".join(lines[start:end])
+
+
 def write_report(out: Path, name: str, body: str, *, filename: str | None = None, command: str | None = None,
                  summary: str | None = None) -> Path:
     """Write ``out/<filename or name>.md`` (header line, blank line, ``body``) and update ``bench:<name>``'s block

@@ -158,7 +158,8 @@ def run(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - t0
     C.write_csv(out / "search.csv", rows)
     C.write_csv(out / "search_paired.csv", paired)
-    report.write_report(out, "search", _markdown(rows, paired, robots, args, repeats, speed, elapsed))
+    md = _markdown(rows, paired, robots, args, repeats, speed, elapsed)
+    report.write_report(out, "search", md, summary=report.first_table(md))
     return 0
 
 

@@ -67,6 +67,12 @@ def test_a_summary_goes_into_the_document_and_the_full_report_beside_it(tmp_path
     assert "| long |" in (out / "compare.md").read_text() and "| short |" not in (out / "compare.md").read_text()
 
 
+def test_first_table_takes_the_first_table_only() -> None:
+    md = "# Title\n\nProse.\n\n| a | b |\n|---|---|\n| 1 | 2 |\n\nMore.\n\n| c |\n|---|\n| 3 |\n"
+    assert report.first_table(md) == "| a | b |\n|---|---|\n| 1 | 2 |"
+    assert report.first_table("no table") == "no table"
+
+
 def test_a_report_replaces_only_its_own_block(tmp_path: Path) -> None:
     doc = tmp_path / "docs" / "benchmarks.md"
     doc.parent.mkdir()

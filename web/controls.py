@@ -35,6 +35,8 @@ PLANNERS = ("lazyprm", "rrtconnect", "prm", "prmstar", "rrtstar", "bitstar")
 SCENES = ("default", "paper_workspace", "arm_cell", "empty")
 #: mission starts in ``arm_cell`` (the camera looks away from the target: the mission must plan to a view)
 ARM_CELL_STARTS = {"ur5": [1.5, -1.6, 1.6, -1.6, -1.57, 0.0], "panda": [-1.2, -0.3, 0.0, -2.2, 0.0, 1.9, 0.8]}
+#: the Plan button's first goal in ``arm_cell`` (collision-free, on the other side of the target box)
+ARM_CELL_GOALS = {"ur5": [-1.5, -1.6, 1.6, -1.6, -1.57, 0.0], "panda": [0.3, -0.3, 0.0, -2.2, 0.0, 1.9, 0.8]}
 
 #: the reference view's height above the target's top face (m)
 SERVO_HEIGHT = 0.4
@@ -209,6 +211,8 @@ class Controls:
             lo, hi, names = v.robot.lower, v.robot.upper, v.robot.joint_names
             start = np.clip(np.zeros(v.robot.nq), lo, hi)
             goal = np.clip(np.array([0.8, 0.4, -0.2, 0.0, 0.6, 0.0][: v.robot.nq] + [0.0] * (v.robot.nq - 6)), lo, hi)
+            if v.robot_name in ARM_CELL_STARTS:  # the small arms start in arm_cell, where zero touches the target
+                start, goal = np.asarray(ARM_CELL_STARTS[v.robot_name]), np.asarray(ARM_CELL_GOALS[v.robot_name])
         else:
             lo, hi, names = np.zeros(2), np.full(2, 10.0), ["x", "y"]
             start, goal = np.array([0.5, 0.5]), np.array([9.5, 9.5])

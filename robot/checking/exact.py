@@ -643,11 +643,15 @@ class CollisionChecker:
         elif ok.any():
             idx = np.nonzero(ok)[0]
             sub = Q if idx.size == n else Q[idx]
-            ok[idx] = ~self._collides_batch(np.ascontiguousarray(sub))
+            ok[idx] = ~self._batch_collisions(np.ascontiguousarray(sub))
         c = self.counters
         c.configs += n
         c.time_s += time.perf_counter() - t0
         return ok
+
+    def _batch_collisions(self, Q: np.ndarray) -> np.ndarray:
+        """Collision verdicts (n,) of in-limit rows: the stage a subclass may put in front of the exact test."""
+        return self._collides_batch(Q)
 
     def _interpolate(self, q0: np.ndarray, q1: np.ndarray, step: Any) -> tuple[np.ndarray, np.ndarray]:
         """The interpolation points (n, nq) of q0 -> q1 and their parameters t_i = i/n, i = 1..n."""

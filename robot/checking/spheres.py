@@ -1214,21 +1214,9 @@ class SphereCollisionChecker(CollisionChecker):
                 out[i] = pc(Q[i], True)
         return out
 
-    def is_valid_batch(self, Q: Any) -> np.ndarray:
-        """Validity of many configurations: ``Q`` (n, nq) -> bool array (n,), ``True`` = in limits and free."""
-        t0 = time.perf_counter()
-        Q, ok = self._batch_in_limits(Q, "Q")
-        n = Q.shape[0]
-        if self._static_collision is not None:
-            ok[:] = False
-        elif ok.any():
-            idx = np.nonzero(ok)[0]
-            sub = Q if idx.size == n else Q[idx]
-            ok[idx] = ~self.collides_batch_staged(np.ascontiguousarray(sub))
-        c = self.counters
-        c.configs += n
-        c.time_s += time.perf_counter() - t0
-        return ok
+    def _batch_collisions(self, Q: np.ndarray) -> np.ndarray:
+        """``is_valid_batch``'s stage: the spheres first, coal for what they flag."""
+        return self.collides_batch_staged(Q)
 
     def _first_invalid(self, Q: np.ndarray, order: np.ndarray, stop: int) -> tuple[int, int]:
         """Walk ``order[:stop]`` over the rows of Q: (row of the first colliding one or -1, points visited)."""

@@ -305,6 +305,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(servo.router, dependencies=auth)
     app.include_router(missions.router, dependencies=auth)
     app.include_router(jobs.router, dependencies=auth)
-    if settings.test_jobs:
-        app.include_router(jobs.test_router, dependencies=auth)
+    from fastapi import APIRouter
+
+    from servoplan.service.jobs import load_plugins
+
+    for module in load_plugins(split_plugins(settings.job_plugins)):
+        plugin_router = getattr(module, "ROUTER", None)  # a plugin's routes are optional: see load_plugins
+        if isinstance(plugin_router, APIRouter):
+            app.include_router(plugin_router, dependencies=auth)
     return app

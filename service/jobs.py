@@ -244,10 +244,12 @@ def split_plugins(text: str | None) -> list[str]:
     return list(dict.fromkeys(p.strip() for p in (text or "").split(",") if p.strip()))
 
 
-def load_plugins(specs: Sequence[str]) -> None:
+def load_plugins(specs: Sequence[str]) -> list[Any]:
     """Import each job plugin once (a module name, or the path of a ``.py`` file); its import registers kinds.
+    Returns the plugins' modules, in order.
 
-    Worker processes load the same list before their first task, so a plugin's kinds run there too.
+    Worker processes load the same list before their first task, so a plugin's kinds run there too. A plugin
+    may also define ``ROUTER`` (a FastAPI ``APIRouter``): ``create_app`` serves it behind the API key.
     """
     import importlib
     import importlib.util
@@ -267,6 +269,7 @@ def load_plugins(specs: Sequence[str]) -> None:
         else:
             module = importlib.import_module(spec)
         _loaded_plugins[spec] = module
+    return [_loaded_plugins[spec] for spec in specs]
 
 
 def _prewarm() -> None:

@@ -249,18 +249,6 @@ class MissionBody(MissionSpec):
     scene_id: Id | None = Field(None, description="a stored scene's id, instead of scene")
 
 
-class SleepBody(BaseModel):
-    """A small real job for tests (enabled by ``SERVOPLAN_TEST_JOBS``)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    seconds: Annotated[float, Field(ge=0, le=60, allow_inf_nan=False)] = 1.0
-    steps: Annotated[int, Field(ge=1, le=1000)] = 10
-    ignore_cancel: bool = False
-    fail: bool = False
-    verbose: bool = False
-
-
 JobState = Literal["QUEUED", "RUNNING", "DONE", "FAILED", "CANCELLED", "ABORTED"]
 
 

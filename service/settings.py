@@ -40,7 +40,6 @@ class Settings(BaseSettings):
     retry_after_s: int = Field(2, ge=1, le=3600, description="Retry-After header value of a 503")
     log_level: str = Field("INFO", description="Python log level name")
     allow_robot_files: bool = Field(False, description="accept {'urdf': path} robots (reads server files)")
-    test_jobs: bool = Field(False, description="expose POST /jobs/sleep, a small real job used by the tests")
     job_plugins: str = Field("", description="comma-separated job plugins (module names or .py paths) loaded into "
                              "every worker process; each registers job kinds (servoplan.service.jobs.register_kind)")
     viewer: bool = Field(False, description="start the viser viewer in the lifespan (servoplan serve turns it on)")

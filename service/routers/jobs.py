@@ -20,7 +20,7 @@ from pydantic import BaseModel
 from servoplan.contract.errors import Busy, Conflict, InvalidRequest, NotFound, RemoteError
 from servoplan.service.deps import JobsDep, SettingsDep, StoreDep
 from servoplan.service.jobs import JobManager
-from servoplan.service.schemas import JobAccepted, JobPublic, JobsPublic, JobState, SleepBody, error_responses
+from servoplan.service.schemas import JobAccepted, JobPublic, JobsPublic, JobState, error_responses
 from servoplan.service.settings import Settings
 from servoplan.service.store import TERMINAL, Store
 
@@ -166,11 +166,3 @@ def job_router(prefix: str, kind: str | None, tag: str) -> APIRouter:
 
 
 router = job_router("/jobs", None, "jobs")
-test_router = APIRouter(prefix="/jobs", tags=["jobs"], responses=error_responses(401))
-
-
-@test_router.post("/sleep", status_code=202, response_model=JobAccepted, responses=error_responses(422, 503))
-def submit_sleep(request: Request, body: SleepBody) -> JSONResponse:
-    """Queue a small real job that sleeps in steps (enabled by ``SERVOPLAN_TEST_JOBS``; for tests)."""
-    payload = body.model_dump()
-    return submit_job(request, "sleep", payload, budget_s=body.seconds + 30.0, prefix="/jobs")

@@ -1,7 +1,7 @@
 """Fixtures: a real ``servoplan serve`` (uvicorn) subprocess on a free 127.0.0.1 port with a tmp data dir;
 for the scale-out tests real PostgreSQL and Redis servers and ``servoplan worker`` processes. Servers and
 workers load the tests' job plugin (``tests/support/jobs.py``: the ``sleep`` kind) through
-``SERVOPLAN_JOB_PLUGINS``; ``SERVOPLAN_TEST_JOBS`` exposes its route."""
+``SERVOPLAN_JOB_PLUGINS``, which also serves its route ``POST /jobs/sleep``."""
 
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ class Server:
 
     def start(self, timeout: float = 60.0) -> Server:
         env = {k: v for k, v in os.environ.items() if not k.startswith("SERVOPLAN_")}
-        env.update({"SERVOPLAN_TEST_JOBS": "1", "SERVOPLAN_JOB_PLUGINS": SLEEP_PLUGIN, "SERVOPLAN_LOG_LEVEL": "INFO",
+        env.update({"SERVOPLAN_JOB_PLUGINS": SLEEP_PLUGIN, "SERVOPLAN_LOG_LEVEL": "INFO",
                     **self.env})
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(self.log_path, "ab")  # noqa: SIM115 - kept open for the process's lifetime

@@ -18,6 +18,7 @@ from schemathesis.specs.openapi import checks as oc
 
 from servoplan.service.app import create_app
 from servoplan.service.settings import Settings
+from tests.support.jobs import PLUGIN as SLEEP_PLUGIN
 
 #: the checks that define "no 5xx and no schema violations"
 CHECKS = [sc.not_a_server_error, oc.status_code_conformance, oc.content_type_conformance,
@@ -28,7 +29,7 @@ MAX_EXAMPLES = {GenerationMode.POSITIVE: 10, GenerationMode.NEGATIVE: 6}
 
 def _spec() -> dict:
     # the same app the server runs (test jobs on), built without starting it: its OpenAPI document
-    return create_app(Settings(test_jobs=True)).openapi()
+    return create_app(Settings(job_plugins=SLEEP_PLUGIN)).openapi()
 
 
 SPEC = _spec()

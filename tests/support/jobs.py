@@ -1,6 +1,7 @@
 """A job plugin for the tests: the ``sleep`` kind, a small real job (steps of a sleep, progress, cancel, fail,
-crash). It is not shipped: fixtures load this file into the service's and workers' pools through
-``JobManager(plugins=[PLUGIN])`` or ``SERVOPLAN_JOB_PLUGINS=<this file>``.
+crash), and its route ``POST /jobs/sleep``. It is not shipped: fixtures load this file into the service and its
+workers through ``JobManager(plugins=[PLUGIN])``, ``Settings(job_plugins=PLUGIN)`` or
+``SERVOPLAN_JOB_PLUGINS=<this file>``.
 """
 
 from __future__ import annotations
@@ -9,9 +10,16 @@ import os
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Annotated
+
+from fastapi import APIRouter, Request
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, ConfigDict, Field
 
 from servoplan.contract.errors import ServoplanError
 from servoplan.service.jobs import JobEvents, WorkerState, register_kind
+from servoplan.service.routers.jobs import submit_job
+from servoplan.service.schemas import JobAccepted, error_responses
 
 #: the path to give ``JobManager(plugins=...)`` or ``SERVOPLAN_JOB_PLUGINS``
 PLUGIN = str(Path(__file__).resolve())
@@ -37,3 +45,25 @@ def job_sleep(payload: dict, events: JobEvents, should_stop: Callable[[], bool],
 
 
 register_kind("sleep", job_sleep)
+
+
+class SleepBody(BaseModel):
+    """The sleep job's parameters."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    seconds: Annotated[float, Field(ge=0, le=60, allow_inf_nan=False)] = 1.0
+    steps: Annotated[int, Field(ge=1, le=1000)] = 10
+    ignore_cancel: bool = False
+    fail: bool = False
+    verbose: bool = False
+
+
+#: the plugin's route, served by ``create_app`` behind the API key
+ROUTER = APIRouter(prefix="/jobs", tags=["jobs"], responses=error_responses(401))
+
+
+@ROUTER.post("/sleep", status_code=202, response_model=JobAccepted, responses=error_responses(422, 503))
+def submit_sleep(request: Request, body: SleepBody) -> JSONResponse:
+    """Queue a small real job that sleeps in steps (the tests' job plugin)."""
+    return submit_job(request, "sleep", body.model_dump(), budget_s=body.seconds + 30.0, prefix="/jobs")

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from servoplan.bench.report import first_table, write_report
-from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
+from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions, boundary_configurations
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import paper_workspace
 
@@ -84,20 +84,7 @@ def _motions(checker: CollisionChecker, pairs: list[tuple[np.ndarray, np.ndarray
 
 def _boundary(ref: CollisionChecker, rng: np.random.Generator, n: int) -> np.ndarray:
     """``n`` configurations within ~2e-4 rad of a collision boundary (bisection between free and colliding)."""
-    out: list[np.ndarray] = []
-    while len(out) < n:
-        a, b = ref.robot.random_configurations(rng, 2)
-        va, vb = ref.is_valid(a), ref.is_valid(b)
-        if va == vb:
-            continue
-        for _ in range(14):
-            m = 0.5 * (a + b)
-            if ref.is_valid(m) == va:
-                a = m
-            else:
-                b = m
-        out.extend([a, b])
-    return np.array(out[:n])
+    return boundary_configurations(ref, rng, n, bisections=14)
 
 
 def bench_robot(name: str, n_configs: int, n_timed: int, reps: int, seed: int, advance: Callable[[int], None]

@@ -108,13 +108,15 @@ def cases(robots: list[str], mbm: Path | None, scenarios: list[str], seed: int) 
     return out
 
 
-def near_contact(checker: Any, rng: np.random.Generator, n: int, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """``n`` configurations within ~1e-6 rad of contact (both ends of free-to-colliding bisections)."""
+def near_contact(checker: Any, rng: np.random.Generator, n: int, lower: np.ndarray, upper: np.ndarray,
+                 batch: int = 128) -> np.ndarray:
+    """``n`` configurations within ~1e-6 rad of contact (both ends of free-to-colliding bisections), from at most
+    200 batches of ``batch`` uniform samples."""
     out: list[np.ndarray] = []
     for _ in range(200):
         if len(out) >= n:
             break
-        Q = rng.uniform(lower, upper, size=(128, lower.size))
+        Q = rng.uniform(lower, upper, size=(batch, lower.size))
         ok = checker.is_valid_batch(Q)
         for a, b in zip(Q[ok], Q[~ok], strict=False):
             for _ in range(22):

@@ -869,3 +869,23 @@ class CollisionChecker:
         k = int(np.argmin(d))
         p = self._pairs[movable[k]]
         return PairDistance(float(d[k]), p.first, p.second, p.first_link, p.second_link, p.kind)
+
+
+def boundary_configurations(checker: CollisionChecker, rng: np.random.Generator, n: int,
+                            bisections: int = 14) -> np.ndarray:
+    """``n`` configurations near a collision boundary, for tests and benches: for random pairs of configurations
+    with different verdicts, both ends after ``bisections`` halvings (the last gap is range / 2^bisections)."""
+    out: list[np.ndarray] = []
+    while len(out) < n:
+        a, b = checker.robot.random_configurations(rng, 2)
+        va, vb = checker.is_valid(a), checker.is_valid(b)
+        if va == vb:
+            continue
+        for _ in range(bisections):
+            m = 0.5 * (a + b)
+            if checker.is_valid(m) == va:
+                a = m
+            else:
+                b = m
+        out.extend([a, b])
+    return np.array(out[:n])

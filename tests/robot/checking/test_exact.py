@@ -11,7 +11,13 @@ import pinocchio as pin
 import pytest
 
 from servoplan.contract.errors import InvalidRequest
-from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions, bisection_order, merge_tiling_boxes
+from servoplan.robot.checking.exact import (
+    CollisionChecker,
+    CollisionOptions,
+    bisection_order,
+    boundary_configurations,
+    merge_tiling_boxes,
+)
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import Floor, Obstacle, Pose, Scene, paper_workspace
 
@@ -100,23 +106,9 @@ def test_checker_agrees_with_brute_force_pairs(name, hp20d, ur5):
 
 
 def _boundary_configs(checker: CollisionChecker, rng: np.random.Generator, n: int) -> np.ndarray:
-    """Configurations within ~1e-3 rad of a collision boundary (bisection between free and colliding)."""
-    robot = checker.robot
-    out = []
-    ref = CollisionChecker(robot, checker.scene, CollisionOptions(broad_phase=False))
-    while len(out) < n:
-        a, b = robot.random_configurations(rng, 2)
-        va, vb = ref.is_valid(a), ref.is_valid(b)
-        if va == vb:
-            continue
-        for _ in range(12):
-            m = 0.5 * (a + b)
-            if ref.is_valid(m) == va:
-                a = m
-            else:
-                b = m
-        out.extend([a, b])
-    return np.array(out[:n])
+    """Configurations within ~1e-3 rad of a collision boundary, judged by the plain all-pairs checker."""
+    ref = CollisionChecker(checker.robot, checker.scene, CollisionOptions(broad_phase=False))
+    return boundary_configurations(ref, rng, n, bisections=12)
 
 
 @pytest.mark.parametrize("name", ["hp20d", "ur5"])

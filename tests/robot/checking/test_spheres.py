@@ -8,6 +8,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from servoplan.bench.spheres import near_contact as bench_near_contact
 from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.checking.spheres import (
@@ -109,23 +110,9 @@ def scene_for(name: str) -> Scene:
 
 
 def near_contact(checker: CollisionChecker, rng: np.random.Generator, n: int) -> np.ndarray:
-    """``n`` configurations within ~1e-6 rad of contact: bisection from a free to a colliding configuration (both
-    final ends kept)."""
+    """``n`` configurations within ~1e-6 rad of contact (the bench's sampler, in batches of 64)."""
     assert checker.static_collision is None
-    out: list[np.ndarray] = []
-    while len(out) < n:
-        Q = rng.uniform(checker.lower, checker.upper, size=(64, checker.nq))
-        ok = checker.is_valid_batch(Q)
-        free, hit = Q[ok], Q[~ok]
-        for a, b in zip(free, hit, strict=False):
-            for _ in range(22):
-                m = 0.5 * (a + b)
-                if checker.is_valid(m):
-                    a = m
-                else:
-                    b = m
-            out += [a, b]
-    return np.array(out[:n])
+    return bench_near_contact(checker, rng, n, checker.lower, checker.upper, batch=64)
 
 
 @pytest.fixture(scope="module", params=ROBOTS)

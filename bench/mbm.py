@@ -29,6 +29,7 @@ import logging
 import math
 import os
 import statistics
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -56,6 +57,8 @@ EPILOG = """examples:
   servoplan bench mbm --per-scenario 5 --time 10           5 problems per scenario, 4 planners, both robots
   servoplan bench mbm --robot panda --scenario cage --per-scenario 10
   nice -n 10 servoplan bench mbm --per-scenario 100 --time 10   the full 1 400-problem run (hours on 2 cores)
+  servoplan bench mbm --per-scenario 100 --planners lazyprm --peer vamp --no-checker
+                                                           every problem: Lazy PRM beside VAMP (if it imports)
 """
 
 ROBOTS = ("ur5", "panda")
@@ -142,6 +145,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mbm-dir", default=None, help="the MBM folder (default: $SERVOPLAN_MBM, else bench/data/mbm)")
     p.add_argument("--from-runs", default=None, metavar="JSONL",
                    help="rebuild the tables from a runs file (mbm_runs.jsonl) instead of planning")
+    p.add_argument("--peer", choices=("none", "vamp"), default="none",
+                   help="also run a peer planner on the same problems: vamp = VAMP's RRTConnect when `import vamp` "
+                        "works (its paths re-checked on the exact meshes); skipped with a note otherwise")
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -160,6 +166,20 @@ def problem_ids(mbm: Path, robot: str, scenario: str, n: int, seed: int) -> list
         return ids
     rng = np.random.default_rng(seed)
     return sorted(rng.choice(ids, size=n, replace=False).tolist())
+
+
+def listed_problems(mbm: Path, robot: str, scenario: str, n: int, seed: int) -> list[tuple[str, str | None]]:
+    """``(id, None)`` for ``problem_ids``; with ``n >= 100`` every problem the index lists, the ``invalid`` ones
+    (start or goal not valid on the exact checker) as ``(id, reason)`` so that a run reports them."""
+    out: list[tuple[str, str | None]] = [(pid, None) for pid in problem_ids(mbm, robot, scenario, n, seed)]
+    if n < 100:
+        return out
+    index = json.loads((mbm / "index.json").read_text())
+    entry = index.get("robots", {}).get(robot, {}).get("scenarios", {}).get(scenario, {})
+    invalid = entry.get("invalid", {}) if isinstance(entry, dict) else {}
+    seen = {pid for pid, _ in out}
+    out += [(str(pid), str(why)) for pid, why in sorted(invalid.items()) if str(pid) not in seen]
+    return sorted(out)
 
 
 def load_problem(mbm: Path, robot: str, scenario: str, pid: str) -> tuple[dict[str, Any], Path]:
@@ -224,60 +244,118 @@ def recheck_path(plain: Any, path: np.ndarray, step: float = MOTION_STEP) -> tup
     return True, checks
 
 
-def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, time_limit: float,
-                 planners: list[str], seed: int, partial: Path | None = None) -> list[dict[str, Any]]:
-    """Plan every selected problem with every planner; one row per run (dense re-check included).
+#: the planner name of VAMP's rows (its RRTConnect, ``bench/vamp_peer.py``)
+VAMP = "vamp"
 
+
+def _row_base(robot: str, scenario: str, pid: str, planner: str) -> dict[str, Any]:
+    return {"robot": robot, "scenario": scenario, "problem": pid, "planner": planner, "status": "", "solved": False,
+            "time_s": math.nan, "wall_s": math.nan, "plan_s": math.nan, "simplify_s": math.nan,
+            "collision_checks": 0, "exact_configs": 0, "certified_points": 0, "path_nodes": 0,
+            "path_length": math.nan, "recheck_ok": None, "recheck_checks": 0, "recheck_s": math.nan,
+            "invalid_reason": ""}
+
+
+def _recheck(row: dict[str, Any], plain: Any, path: np.ndarray, what: str) -> None:
+    tr = time.perf_counter()
+    ok, n = recheck_path(plain, path)
+    row.update(recheck_ok=ok, recheck_checks=n, recheck_s=time.perf_counter() - tr)
+    if not ok and row["planner"] != VAMP:
+        log.error("path of %s collides under the dense re-check", what)
+
+
+def vamp_row(runner: Any, req: Any, plain: Any, robot: str, scenario: str, pid: str) -> dict[str, Any]:
+    """One VAMP run (``vamp_peer.VampRunner``) on ``req``'s problem, its simplified path re-checked on ``plain``."""
+    row = _row_base(robot, scenario, pid, VAMP)
+    t0 = time.perf_counter()
+    res = runner.run(req.scene, scenario, req.start, req.goal)
+    row.update(status=res["status"], solved=res["solved"], time_s=res["time_s"], plan_s=res["plan_s"],
+               simplify_s=res["simplify_s"], wall_s=time.perf_counter() - t0, collision_checks=res["iterations"],
+               left_out=res["skipped_obstacles"])
+    if res["solved"]:
+        path = np.asarray(res["path"], dtype=float)
+        row.update(path_nodes=int(path.shape[0]),
+                   path_length=float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()))
+        _recheck(row, plain, path, f"vamp on {robot}/{scenario}/{pid}")
+    return row
+
+
+def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, time_limit: float,
+                 planners: list[str], seed: int, partial: Path | None = None,
+                 vamp: Any = None) -> list[dict[str, Any]]:
+    """Plan every selected problem with every planner (and VAMP when ``vamp`` is the module); one row per run,
+    dense re-check included.
+
+    With ``per >= 100`` the index's ``invalid`` problems are listed too, as rows of status ``INVALID_PROBLEM``.
     ``partial``: a JSON-lines file that gets every row as soon as it exists (``--from-runs`` rebuilds the
-    tables from it if a long run is interrupted).
+    tables from it if a long run is interrupted); ``mbm_runs.csv`` beside it is rewritten every 25 problems.
     """
     from servoplan.planners.api import plan
     from servoplan.planners.problem import PlanRequest
     from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
 
     scenes = FastScenes()
-    jobs = [(r, s, pid) for r in robots for s in scenarios for pid in problem_ids(mbm, r, s, per, seed)]
+    jobs = [(r, s, pid, why) for r in robots for s in scenarios for pid, why in listed_problems(mbm, r, s, per, seed)]
+    names = [*planners, *([VAMP] if vamp is not None else [])]
+    runners: dict[str, Any] = {}
     rows: list[dict[str, Any]] = []
-    with progress(len(jobs) * len(planners), "mbm planning") as advance:
-        for robot, scenario, pid in jobs:
-            data, base = load_problem(mbm, robot, scenario, pid)
-            cache = scenes.cache()  # one checker per problem; every planner runs once on it, so each is cold
-            plain = None
-            for k, name in enumerate(planners):
-                req = PlanRequest.from_json({**data, **planner_fields(name, time_limit, seed * 1000 + k)},
-                                            base_dir=base)
-                checker = cache.scene(req).checker  # built on the first planner's request (set-up, not timed)
-                if plain is None:
-                    plain = CollisionChecker(req.robot, req.scene, CollisionOptions(broad_phase=False))
-                fc0 = checker.fast_counters.to_json()
-                t0 = time.perf_counter()
-                res = plan(req, cache=cache)
-                wall = time.perf_counter() - t0
-                stats = dict(res.stats or {})
-                fc1 = checker.fast_counters.to_json()
-                row: dict[str, Any] = {
-                    "robot": robot, "scenario": scenario, "problem": pid, "planner": name,
-                    "status": res.status, "solved": res.status == "SUCCESS",
-                    "time_s": float(stats.get("time_s", wall)), "wall_s": wall,
-                    "collision_checks": int(stats.get("collision_checks", 0) or 0),
-                    "exact_configs": fc1["exact_configs"] - fc0["exact_configs"],
-                    "certified_points": fc1["certified"] - fc0["certified"],
-                    "path_nodes": int(stats.get("path_nodes", 0) or 0),
-                    "path_length": float(stats["path_length"]) if res.status == "SUCCESS" else math.nan,
-                    "recheck_ok": None, "recheck_checks": 0, "recheck_s": math.nan,
-                }
-                if res.status == "SUCCESS" and res.path is not None:
-                    tr = time.perf_counter()
-                    ok, n = recheck_path(plain, np.asarray(res.path, dtype=float))
-                    row.update(recheck_ok=ok, recheck_checks=n, recheck_s=time.perf_counter() - tr)
-                    if not ok:
-                        log.error("path of %s on %s/%s/%s collides under the dense re-check", name, robot,
-                                  scenario, pid)
-                rows.append(row)
-                if partial is not None:
-                    with partial.open("a") as fh:
+    with progress(len(jobs) * len(names), "mbm planning") as advance:
+        for j, (robot, scenario, pid, why) in enumerate(jobs):
+            new: list[dict[str, Any]] = []
+            if why is not None:
+                for name in names:
+                    new.append({**_row_base(robot, scenario, pid, name), "status": "INVALID_PROBLEM",
+                                "invalid_reason": why})
+                    advance()
+            else:
+                data, base = load_problem(mbm, robot, scenario, pid)
+                cache = scenes.cache()  # one checker per problem; every planner runs once on it, so each is cold
+                plain = None
+                req = None
+                for k, name in enumerate(planners):
+                    req = PlanRequest.from_json({**data, **planner_fields(name, time_limit, seed * 1000 + k)},
+                                                base_dir=base)
+                    checker = cache.scene(req).checker  # built on the first planner's request (set-up, not timed)
+                    if plain is None:
+                        plain = CollisionChecker(req.robot, req.scene, CollisionOptions(broad_phase=False))
+                    fc0 = checker.fast_counters.to_json()
+                    t0 = time.perf_counter()
+                    res = plan(req, cache=cache)
+                    wall = time.perf_counter() - t0
+                    stats = dict(res.stats or {})
+                    fc1 = checker.fast_counters.to_json()
+                    row = _row_base(robot, scenario, pid, name)
+                    row.update({
+                        "status": res.status, "solved": res.status == "SUCCESS",
+                        "time_s": float(stats.get("time_s", wall)), "wall_s": wall,
+                        "collision_checks": int(stats.get("collision_checks", 0) or 0),
+                        "exact_configs": fc1["exact_configs"] - fc0["exact_configs"],
+                        "certified_points": fc1["certified"] - fc0["certified"],
+                        "path_nodes": int(stats.get("path_nodes", 0) or 0),
+                        "path_length": float(stats["path_length"]) if res.status == "SUCCESS" else math.nan,
+                    })
+                    if res.status == "SUCCESS" and res.path is not None:
+                        _recheck(row, plain, np.asarray(res.path, dtype=float), f"{name} on {robot}/{scenario}/{pid}")
+                    new.append(row)
+                    advance()
+                if vamp is not None:
+                    if req is None:
+                        req = PlanRequest.from_json(data, base_dir=base)
+                    if plain is None:
+                        plain = CollisionChecker(req.robot, req.scene, CollisionOptions(broad_phase=False))
+                    if robot not in runners:
+                        from servoplan.bench.vamp_peer import VampRunner
+
+                        runners[robot] = VampRunner(vamp, robot)
+                    new.append(vamp_row(runners[robot], req, plain, robot, scenario, pid))
+                    advance()
+            rows += new
+            if partial is not None:
+                with partial.open("a") as fh:
+                    for row in new:
                         fh.write(json.dumps(row, default=float) + "\n")
-                advance()
+                if (j + 1) % 25 == 0:
+                    write_csv(partial.with_suffix(".csv"), rows)
     return rows
 
 
@@ -290,11 +368,17 @@ def summarize(rows: list[dict[str, Any]], time_limit: float) -> list[dict[str, A
         keys.setdefault((r["robot"], "all", r["planner"]), []).append(r)
     for (robot, scenario, planner), rs in keys.items():
         solved = [r for r in rs if r["solved"]]
+        listed = len(rs)
+        rs = [r for r in rs if r["status"] != "INVALID_PROBLEM"]  # listed by the index as invalid: not run
         out.append({
             "robot": robot, "scenario": scenario, "planner": planner, "runs": len(rs), "solved": len(solved),
+            "listed": listed, "invalid": listed - len(rs),
+            "peer_invalid": sum(1 for r in rs if r["status"] in ("INVALID_START", "INVALID_GOAL")),
             "success": len(solved) / len(rs) if rs else math.nan,
             "median_s": median(r["time_s"] for r in solved),
             "p95_s": percentile((r["time_s"] for r in solved), 95),
+            "median_plan_s": median(r.get("plan_s", math.nan) for r in solved),
+            "median_simplify_s": median(r.get("simplify_s", math.nan) for r in solved),
             "median_s_fail_as_limit": median(r["time_s"] if r["solved"] else time_limit for r in rs),
             "median_checks": median(r["collision_checks"] for r in solved),
             "median_path_length": median(r["path_length"] for r in solved),
@@ -332,6 +416,74 @@ def target_verdicts(summary: list[dict[str, Any]], robots: list[str]) -> list[di
                         "value": "worse on " + ", ".join(worse) if worse else "every scenario", "met": not worse})
             out.append({"target": f"{rb}: Lazy PRM median <= RRTConnect median",
                         "value": f"{a['median_s']:.3g} s vs {b['median_s']:.3g} s", "met": not slower})
+    return out
+
+
+def side_by_side(rows: list[dict[str, Any]], ours: str = "lazyprm") -> list[dict[str, Any]]:
+    """Per robot x scenario (then per robot, then overall): our planner ``ours`` beside VAMP.
+
+    Solved fractions count every problem valid on the exact checker (``INVALID_PROBLEM`` rows apart, counted as
+    ``invalid``); VAMP's ``vamp_invalid`` are those its sphere model rejects at the start or goal (it cannot
+    solve them). ``colliding`` = returned paths that collide under the dense exact re-check. ``ratio`` = our
+    median time / VAMP's median plan + simplify time.
+    """
+    groups: list[tuple[str, str, list[dict[str, Any]]]] = []
+    robots = sorted({r["robot"] for r in rows}, key=lambda r: ROBOTS.index(r) if r in ROBOTS else 99)
+    for rb in robots:
+        for sc in SCENARIOS:
+            sel = [r for r in rows if r["robot"] == rb and r["scenario"] == sc]
+            if sel:
+                groups.append((rb, sc, sel))
+        groups.append((rb, "all", [r for r in rows if r["robot"] == rb]))
+    if len(robots) > 1:
+        groups.append(("all", "all", rows))
+    out = []
+    for rb, sc, sel in groups:
+        row: dict[str, Any] = {"robot": rb, "scenario": sc}
+        for tag, name in (("ours", ours), ("vamp", VAMP)):
+            rs = [r for r in sel if r["planner"] == name]
+            runs = [r for r in rs if r["status"] != "INVALID_PROBLEM"]
+            solved = [r for r in runs if r["solved"]]
+            row[f"{tag}_runs"] = len(runs)
+            row[f"{tag}_solved"] = len(solved)
+            row[f"{tag}_success"] = len(solved) / len(runs) if runs else math.nan
+            row[f"{tag}_median_s"] = median(r["time_s"] for r in solved)
+            row[f"{tag}_colliding"] = sum(1 for r in solved if r["recheck_ok"] is False)
+            row[f"{tag}_rechecked"] = sum(1 for r in solved if r["recheck_ok"] is not None)
+            if tag == "ours":
+                row["invalid"] = len(rs) - len(runs)
+            else:
+                row["vamp_invalid"] = sum(1 for r in runs if r["status"] in ("INVALID_START", "INVALID_GOAL"))
+                row["vamp_median_plan_s"] = median(r.get("plan_s", math.nan) for r in solved)
+                row["vamp_median_simplify_s"] = median(r.get("simplify_s", math.nan) for r in solved)
+        om, vm = row["ours_median_s"], row["vamp_median_s"]
+        row["ratio"] = om / vm if math.isfinite(om) and math.isfinite(vm) and vm > 0 else math.nan
+        out.append(row)
+    return out
+
+
+#: the issue's MotionBenchMaker targets for our planner (every problem, 10 s each)
+MBM_TARGETS = {"solved": 0.995, "median_s": 0.005, "cage_median_s": 0.050, "colliding": 0}
+
+
+def mbm_targets(rows: list[dict[str, Any]], ours: str = "lazyprm") -> list[dict[str, Any]]:
+    """The issue's MBM targets for ``ours`` over the rows' problems (both robots together)."""
+    runs = [r for r in rows if r["planner"] == ours and r["status"] != "INVALID_PROBLEM"]
+    if not runs:
+        return []
+    solved = [r for r in runs if r["solved"]]
+    med = median(r["time_s"] for r in solved)
+    cage = median(r["time_s"] for r in solved if r["scenario"] == "cage")
+    colliding = sum(1 for r in solved if r["recheck_ok"] is False)
+    out = [{"target": f"{ours}: >= 99.5 % solved", "value": f"{len(solved)}/{len(runs)} "
+            f"({100 * len(solved) / len(runs):.1f} %)", "met": len(solved) >= MBM_TARGETS["solved"] * len(runs)},
+           {"target": f"{ours}: median <= 5 ms per query, cold", "value": f"{1e3 * med:.3g} ms",
+            "met": med <= MBM_TARGETS["median_s"]}]
+    if math.isfinite(cage):
+        out.append({"target": f"{ours}: cage median <= 50 ms", "value": f"{1e3 * cage:.3g} ms",
+                    "met": cage <= MBM_TARGETS["cage_median_s"]})
+    out.append({"target": f"{ours}: 0 returned paths colliding under the exact meshes",
+                "value": f"{colliding} of {len(solved)}", "met": colliding == 0})
     return out
 
 
@@ -506,6 +658,45 @@ def _plots(out: Path, summary: list[dict[str, Any]], checker: list[dict[str, Any
     return files
 
 
+def _vamp_plot(out: Path, side: list[dict[str, Any]], ours: str) -> list[str]:
+    """``mbm_vamp.png``: per robot, solved fraction and median time (log) per scenario, ours vs VAMP."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    robots = [rb for rb in ROBOTS if any(r["robot"] == rb for r in side)]
+    if not robots:
+        return []
+    fig, axes = plt.subplots(2, len(robots), figsize=(6.5 * len(robots), 7.5), squeeze=False)
+    for col, rb in enumerate(robots):
+        sel = [r for r in side if r["robot"] == rb]
+        x = np.arange(len(sel))
+        for row, (key, ylabel) in enumerate((("success", "solved fraction"),
+                                             ("median_s", "median time of solved runs (s)"))):
+            ax = axes[row][col]
+            for k, (tag, label) in enumerate((("ours", f"{ours} (exact meshes)"),
+                                               ("vamp", "VAMP RRTConnect (spheres)"))):
+                ax.bar(x + (k - 0.5) * 0.4, [r[f"{tag}_{key}"] for r in sel], 0.4, label=label)
+            if key == "median_s":
+                ax.set_yscale("log")
+                for k, r in enumerate(sel):  # VAMP's colliding paths over its bars
+                    if r["vamp_rechecked"]:
+                        ax.annotate(f"{r['vamp_colliding']}/{r['vamp_rechecked']}\ncollide", (k + 0.2, 0),
+                                    xycoords=("data", "axes fraction"), xytext=(0, 3), textcoords="offset points",
+                                    ha="center", fontsize=6)
+            else:
+                ax.set_ylim(0, 1.3)
+            ax.set_xticks(x, [r["scenario"] for r in sel], rotation=30, ha="right")
+            ax.set_ylabel(ylabel)
+            ax.set_title(rb)
+            ax.legend(fontsize=7, loc="upper center", ncol=2)
+    fig.tight_layout()
+    fig.savefig(out / "mbm_vamp.png", dpi=110)
+    plt.close(fig)
+    return ["mbm_vamp.png"]
+
+
 def _ompl_logs(out: Path, rows: list[dict[str, Any]], robots: list[str], planners: list[str], time_limit: float,
                seed: int, total: float) -> list[str]:
     files = []
@@ -565,9 +756,68 @@ def summary_table(summary: list[dict[str, Any]]) -> str:
                           body)
 
 
+VAMP_NOTES = """\
+VAMP 0.6.4 (Kavraki Lab, Apache-2.0; `bench/vamp_peer.py`, imported only with `--peer vamp`) runs its
+RRTConnect with its own defaults (`vamp.configure_robot_and_planner_with_kwargs(robot, "rrtc")`: its RRT range,
+its iteration budget instead of a time limit, Halton sampler reset per problem), then its `simplify`, in the same
+process on the same problems. Its times are its own nanosecond counters (plan, simplify); ours are the plan
+API's `time_s` (planning + smoothing; the checker is built before the clock starts, as VAMP's environment is),
+each run cold (a new roadmap cache per problem). Obstacles go to VAMP as its MBM loader passes them: boxes as
+cuboids, spheres as spheres, cylinders as capsules (in `box`, as the cuboid around the cylinder), moved into
+VAMP's world frame (the UR5's `offset_link`: 0.9144 m up, 1.57 rad about z). The UR5 `pedestal` (MBM's stand,
+absent from VAMP's problems) is left out for VAMP: with it, VAMP's base spheres put every UR5 start in
+collision. Every path VAMP returns (after `simplify`) is then re-checked like ours: the plain exact mesh checker
+(`CollisionChecker(broad_phase=False)`, every pair, pedestal included) on every segment at 0.005 rad. VAMP's
+*invalid* are problems whose start or goal its sphere model rejects."""
+
+
+def _fmt_ms(v: float) -> str:
+    return "-" if not math.isfinite(v) else f"{1e3 * v:.3g}"
+
+
+def _vamp_markdown(side: list[dict[str, Any]], note: str, ours: str) -> list[str]:
+    lines = ["## VAMP side by side", ""]
+    if note:
+        return [*lines, note, ""]
+    lines += [VAMP_NOTES, ""]
+    body = []
+    for r in side:
+        body.append([r["robot"], r["scenario"],
+                     f"{r['ours_solved']}/{r['ours_runs']}" + (f" ({r['invalid']} invalid)" if r["invalid"] else ""),
+                     _fmt_ms(r["ours_median_s"]), f"{r['ours_colliding']}/{r['ours_rechecked']}",
+                     f"{r['vamp_solved']}/{r['vamp_runs']}", r["vamp_invalid"], _fmt_ms(r["vamp_median_plan_s"]),
+                     _fmt_ms(r["vamp_median_simplify_s"]), _fmt_ms(r["vamp_median_s"]),
+                     f"{r['vamp_colliding']}/{r['vamp_rechecked']}",
+                     "-" if not math.isfinite(r["ratio"]) else f"{r['ratio']:.3g}"])
+    lines.append(markdown_table(
+        ["robot", "scenario", f"{ours} solved", f"{ours} median ms", f"{ours} colliding", "VAMP solved",
+         "VAMP invalid", "VAMP plan ms", "VAMP simplify ms", "VAMP plan+simplify ms", "VAMP colliding",
+         "time ratio ours/VAMP"], body))
+    lines.append("")
+    return lines
+
+
+def this_command(args: argparse.Namespace, planners: list[str]) -> str:
+    """The ``servoplan bench mbm`` command line of this run (the options that change the tables)."""
+    parts = ["servoplan bench mbm", f"--per-scenario {args.per_scenario}", f"--time {args.time:g}"]
+    if planners != list(PLANNERS):
+        parts.append(f"--planners {','.join(planners)}")
+    if args.robot != "all":
+        parts.append(f"--robot {args.robot}")
+    if args.scenario != "all":
+        parts.append(f"--scenario {args.scenario}")
+    if getattr(args, "peer", "none") != "none":
+        parts.append(f"--peer {args.peer}")
+    if args.no_checker:
+        parts.append("--no-checker")
+    if args.seed != 1:
+        parts.append(f"--seed {args.seed}")
+    return " ".join(parts)
+
+
 def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verdicts: list[dict[str, Any]],
               args: argparse.Namespace, robots: list[str], planners: list[str], elapsed: float,
-              rechecked: int, recheck_fail: int) -> str:
+              rechecked: int, recheck_fail: int, peer: list[str] | None = None) -> str:
     lines = ["# MotionBenchMaker (UR5, Panda)", "",
              "Generated by `servoplan bench mbm` (`bench/mbm.py`). Machine: 2 shared cores, Python 3.11, "
              "OMPL 2.0.1 wheels, Pinocchio 4.1 + coal 3.0.3; timings were taken while other jobs shared the "
@@ -602,7 +852,8 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
                   "rad), API smoothing on. Time = the API's `time_s` (planning + smoothing); medians and p95 "
                   "over solved runs; path length (rad, L2 in joint space) after smoothing. "
                   f"Every returned path was re-checked with the plain mesh checker at {MOTION_STEP} rad: "
-                  f"{rechecked} paths re-checked, {recheck_fail} collided.", ""]
+                  f"{rechecked} paths of ours re-checked, {recheck_fail} collided"
+                  f"{' (VAMP: see below)' if peer else ''}.", ""]
         lines.append(markdown_table(
             ["robot", "scenario", "planner", "solved", "median s", "p95 s", "median checks", "path length",
              "re-check fails"],
@@ -627,6 +878,7 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
                              "608/700" if rb == "ur5" else "699/700", VAMP_MEDIAN_S[rb]])
         lines.append(markdown_table(["robot", "what", "solved", "median s"], ref_rows))
         lines.append("")
+    lines += peer or []
     if checker:
         for r in checker:
             verdicts = [*verdicts,
@@ -647,7 +899,7 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
     lines += ["## How the fast checker stays exact", "", NOTES, ""]
     lines += ["## Reproduce", "",
               "```",
-              f"nice -n 10 servoplan bench mbm --per-scenario {args.per_scenario} --time {args.time:g}   # this table",
+              f"nice -n 10 {this_command(args, planners)}   # this table",
               "nice -n 10 servoplan bench mbm --checker-only                                # checker table",
               "nice -n 10 servoplan bench mbm --per-scenario 100 --time 10                  # the full 1 400 problems",
               "```", "",
@@ -676,6 +928,13 @@ def run(args: argparse.Namespace) -> int:
     planners = [p.strip().lower() for p in args.planners.split(",") if p.strip()]
     for p in planners:
         registry.info(p)  # InvalidRequest(field="planner") for unknown names
+    vamp_mod, vamp_note = None, ""
+    if args.peer == "vamp":
+        from servoplan.bench.vamp_peer import load_vamp
+
+        vamp_mod, vamp_note = load_vamp()
+        if vamp_mod is None and not args.from_runs:
+            sys.stderr.write(vamp_note + "\n")
     n_configs = args.configs
     if args.quick:
         args.per_scenario, args.time = 1, min(args.time, 3.0)
@@ -696,24 +955,40 @@ def run(args: argparse.Namespace) -> int:
     files = ["mbm_checker.csv"] if checker else []
     if args.from_runs:
         rows = [json.loads(line) for line in Path(args.from_runs).read_text().splitlines() if line.strip()]
-        rows = [r for r in rows if r["robot"] in robots and r["scenario"] in scenarios and r["planner"] in planners]
+        keep = [*planners, *([VAMP] if args.peer == "vamp" else [])]
+        rows = [r for r in rows if r["robot"] in robots and r["scenario"] in scenarios and r["planner"] in keep]
+        if args.peer == "vamp":
+            vamp_note = "" if any(r["planner"] == VAMP for r in rows) else (
+                f"VAMP skipped: the runs file {Path(args.from_runs).name} has no VAMP rows.")
     elif not args.checker_only:
         partial = out / "mbm_runs.jsonl"
         partial.write_text("")
-        rows = run_planners(mbm, robots, scenarios, args.per_scenario, args.time, planners, args.seed, partial)
+        rows = run_planners(mbm, robots, scenarios, args.per_scenario, args.time, planners, args.seed, partial,
+                            vamp=vamp_mod)
     if rows:
         summary = summarize(rows, args.time)
-        verdicts = target_verdicts(summary, robots)
+        verdicts = target_verdicts(summary, robots) + mbm_targets(rows)
         write_csv(out / "mbm_runs.csv", rows)
         write_csv(out / "mbm_summary.csv", summary)
         files += ["mbm_runs.csv", "mbm_summary.csv"]
         files += _ompl_logs(out, rows, robots, planners, args.time, args.seed, time.perf_counter() - t0)
     files += _plots(out, summary, checker, robots, planners)
-    solved = [r for r in rows if r["solved"]]
+    ours = "lazyprm" if "lazyprm" in planners else (planners[0] if planners else "lazyprm")
+    side: list[dict[str, Any]] = []
+    peer_md: list[str] = []
+    if args.peer == "vamp" and rows:
+        side = side_by_side(rows, ours) if not vamp_note else []
+        if side:
+            write_csv(out / "mbm_vamp.csv", side)
+            files += ["mbm_vamp.csv", *_vamp_plot(out, side, ours)]
+        peer_md = _vamp_markdown(side, vamp_note, ours)
+    elif args.peer == "vamp":
+        peer_md = _vamp_markdown([], vamp_note, ours)
+    solved = [r for r in rows if r["solved"] and r["planner"] != VAMP]
     rechecked = sum(1 for r in solved if r["recheck_ok"] is not None)
     recheck_fail = sum(1 for r in solved if r["recheck_ok"] is False)
     md = _markdown(summary, checker, verdicts, args, robots, planners, time.perf_counter() - t0, rechecked,
-                   recheck_fail)
+                   recheck_fail, peer_md)
     write_report(out, "mbm", md, summary=summary_table(summary) if summary else None)
     files.append("mbm.md")
     emit_json({
@@ -721,6 +996,9 @@ def run(args: argparse.Namespace) -> int:
         "per_scenario": args.per_scenario, "time_limit_s": args.time,
         "checker": checker, "summary": [r for r in summary if r["scenario"] == "all"], "targets": verdicts,
         "paths_rechecked": rechecked, "recheck_failures": recheck_fail,
+        "peer": None if args.peer == "none" else {
+            "name": args.peer, "ran": not vamp_note, "note": vamp_note,
+            "side_by_side": [r for r in side if r["scenario"] == "all"]},
         "files": [str(out / f) for f in files], "elapsed_s": time.perf_counter() - t0,
     })
     return 0 if recheck_fail == 0 else 1

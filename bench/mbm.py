@@ -250,7 +250,7 @@ VAMP = "vamp"
 
 def _row_base(robot: str, scenario: str, pid: str, planner: str) -> dict[str, Any]:
     return {"robot": robot, "scenario": scenario, "problem": pid, "planner": planner, "status": "", "solved": False,
-            "time_s": math.nan, "wall_s": math.nan, "plan_s": math.nan, "simplify_s": math.nan,
+            "time_s": math.nan, "wall_s": math.nan, "cpu_s": math.nan, "plan_s": math.nan, "simplify_s": math.nan,
             "collision_checks": 0, "exact_configs": 0, "certified_points": 0, "path_nodes": 0,
             "path_length": math.nan, "recheck_ok": None, "recheck_checks": 0, "recheck_s": math.nan,
             "invalid_reason": ""}
@@ -319,15 +319,15 @@ def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, t
                     if plain is None:
                         plain = CollisionChecker(req.robot, req.scene, CollisionOptions(broad_phase=False))
                     fc0 = checker.fast_counters.to_json()
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     res = plan(req, cache=cache)
-                    wall = time.perf_counter() - t0
+                    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                     stats = dict(res.stats or {})
                     fc1 = checker.fast_counters.to_json()
                     row = _row_base(robot, scenario, pid, name)
                     row.update({
                         "status": res.status, "solved": res.status == "SUCCESS",
-                        "time_s": float(stats.get("time_s", wall)), "wall_s": wall,
+                        "time_s": float(stats.get("time_s", wall)), "wall_s": wall, "cpu_s": cpu,
                         "collision_checks": int(stats.get("collision_checks", 0) or 0),
                         "exact_configs": fc1["exact_configs"] - fc0["exact_configs"],
                         "certified_points": fc1["certified"] - fc0["certified"],

@@ -171,14 +171,13 @@ def problem_ids(mbm: Path, robot: str, scenario: str, n: int, seed: int) -> list
 def listed_problems(mbm: Path, robot: str, scenario: str, n: int, seed: int) -> list[tuple[str, str | None]]:
     """``(id, None)`` for ``problem_ids``; with ``n >= 100`` every problem the index lists, the ``invalid`` ones
     (start or goal not valid on the exact checker) as ``(id, reason)`` so that a run reports them."""
-    out: list[tuple[str, str | None]] = [(pid, None) for pid in problem_ids(mbm, robot, scenario, n, seed)]
-    if n < 100:
-        return out
     index = json.loads((mbm / "index.json").read_text())
     entry = index.get("robots", {}).get(robot, {}).get("scenarios", {}).get(scenario, {})
-    invalid = entry.get("invalid", {}) if isinstance(entry, dict) else {}
-    seen = {pid for pid, _ in out}
-    out += [(str(pid), str(why)) for pid, why in sorted(invalid.items()) if str(pid) not in seen]
+    invalid = {str(k): str(v) for k, v in (entry.get("invalid") or {}).items()} if isinstance(entry, dict) else {}
+    out: list[tuple[str, str | None]] = [(pid, None) for pid in problem_ids(mbm, robot, scenario, n, seed)
+                                         if pid not in invalid]
+    if n >= 100:
+        out += list(invalid.items())
     return sorted(out)
 
 

@@ -333,6 +333,8 @@ def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, t
                         "path_nodes": int(stats.get("path_nodes", 0) or 0),
                         "path_length": float(stats["path_length"]) if res.status == "SUCCESS" else math.nan,
                     })
+                    for stage, v in dict(stats.get("stages_s") or {}).items():  # the planner's own stage clocks
+                        row[f"stage_{stage}_s"] = float(v)
                     if res.status == "SUCCESS" and res.path is not None:
                         _recheck(row, plain, np.asarray(res.path, dtype=float), f"{name} on {robot}/{scenario}/{pid}")
                     new.append(row)

@@ -463,6 +463,32 @@ def side_by_side(rows: list[dict[str, Any]], ours: str = "lazyprm") -> list[dict
     return out
 
 
+def stage_shares(rows: list[dict[str, Any]], planner: str = "lazyprm") -> list[dict[str, Any]]:
+    """Per robot x scenario (and per robot): where ``planner``'s time goes, from its own stage clocks
+    (``stage_<name>_s`` columns): each stage's share of the summed ``time_s`` of all its runs, plus the median CPU
+    time per query (``cpu_s``: process time, robust to other jobs sharing the cores)."""
+    runs = [r for r in rows if r["planner"] == planner and r["status"] != "INVALID_PROBLEM"]
+    stages = sorted({k[len("stage_"):-len("_s")] for r in runs for k in r if k.startswith("stage_")})
+    if not stages:
+        return []
+    out = []
+    for rb in [rb for rb in ROBOTS if any(r["robot"] == rb for r in runs)]:
+        for sc in [*SCENARIOS, "all"]:
+            sel = [r for r in runs if r["robot"] == rb and (sc == "all" or r["scenario"] == sc)]
+            total = sum(float(r["time_s"]) for r in sel if math.isfinite(float(r["time_s"])))
+            if not sel or total <= 0:
+                continue
+            row: dict[str, Any] = {"robot": rb, "scenario": sc, "runs": len(sel), "total_s": total,
+                                   "median_cpu_s": median(r.get("cpu_s", math.nan) for r in sel if r["solved"]),
+                                   "median_wall_s": median(r["time_s"] for r in sel if r["solved"])}
+            for st in stages:
+                v = sum(float(r.get(f"stage_{st}_s", 0.0) or 0.0) for r in sel)
+                row[f"{st}_share"] = v / total
+            row["other_share"] = max(0.0, 1.0 - sum(row[f"{st}_share"] for st in stages))
+            out.append(row)
+    return out
+
+
 #: the issue's MotionBenchMaker targets for our planner (every problem, 10 s each)
 MBM_TARGETS = {"solved": 0.995, "median_s": 0.005, "cage_median_s": 0.050, "colliding": 0}
 
@@ -816,6 +842,26 @@ def this_command(args: argparse.Namespace, planners: list[str]) -> str:
     return " ".join(parts)
 
 
+def _stages_markdown(shares: list[dict[str, Any]], planner: str) -> list[str]:
+    if not shares:
+        return []
+    stages = [k[: -len("_share")] for k in shares[0] if k.endswith("_share")]
+    lines = [f"### Where {planner}'s time goes", "",
+             f"Each stage's share of the summed planning time of every {planner} run (the planner's own stage "
+             "clocks: *collision* = checking the candidate paths' edges, then shortening and certifying the found "
+             "path at the certification step, *search* = the shortest-path searches, *roadmap* = sampling and the "
+             "k-NN graph, *enhancement* = growing the roadmap where the search found nothing, *other* = the rest "
+             "of the API's time: set-up, smoothing). Median "
+             "wall and CPU time per solved query beside (CPU = process time: the cores were shared, so wall "
+             "times include waiting for them).", ""]
+    lines.append(markdown_table(
+        ["robot", "scenario", "runs", "median wall ms", "median CPU ms", *[f"{st} %" for st in stages]],
+        [[r["robot"], r["scenario"], r["runs"], _fmt_ms(r["median_wall_s"]), _fmt_ms(r["median_cpu_s"]),
+          *[f"{100 * r[f'{st}_share']:.0f}" for st in stages]] for r in shares]))
+    lines.append("")
+    return lines
+
+
 def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verdicts: list[dict[str, Any]],
               args: argparse.Namespace, robots: list[str], planners: list[str], elapsed: float,
               rechecked: int, recheck_fail: int, peer: list[str] | None = None) -> str:
@@ -985,6 +1031,11 @@ def run(args: argparse.Namespace) -> int:
         peer_md = _vamp_markdown(side, vamp_note, ours)
     elif args.peer == "vamp":
         peer_md = _vamp_markdown([], vamp_note, ours)
+    shares = stage_shares(rows, ours)
+    if shares:
+        write_csv(out / "mbm_stages.csv", shares)
+        files.append("mbm_stages.csv")
+        peer_md += _stages_markdown(shares, ours)
     solved = [r for r in rows if r["solved"] and r["planner"] != VAMP]
     rechecked = sum(1 for r in solved if r["recheck_ok"] is not None)
     recheck_fail = sum(1 for r in solved if r["recheck_ok"] is False)

@@ -230,6 +230,15 @@ def planner_fields(name: str, time_limit: float, seed: int) -> dict[str, Any]:
     return out
 
 
+def recheck_checker(req: Any) -> Any:
+    """The dense re-check's checker: servoplan's default exact ``CollisionChecker`` (coal's broad phase, then the
+    narrow phase of every pair it leaves; the plain all-pairs checker's verdicts, 0 disagreements in the checker
+    table, ~4x faster), independent of the planners' ``FastCollisionChecker``."""
+    from servoplan.robot.checking.exact import CollisionChecker
+
+    return CollisionChecker(req.robot, req.scene)
+
+
 def recheck_path(plain: Any, path: np.ndarray, step: float = MOTION_STEP) -> tuple[bool, int]:
     """Dense exact re-check of every segment with the plain checker: (all free, configurations checked)."""
     checks = 0
@@ -291,7 +300,6 @@ def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, t
     """
     from servoplan.planners.api import plan
     from servoplan.planners.problem import PlanRequest
-    from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
 
     scenes = FastScenes()
     jobs = [(r, s, pid, why) for r in robots for s in scenarios for pid, why in listed_problems(mbm, r, s, per, seed)]
@@ -316,7 +324,7 @@ def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, t
                                                 base_dir=base)
                     checker = cache.scene(req).checker  # built on the first planner's request (set-up, not timed)
                     if plain is None:
-                        plain = CollisionChecker(req.robot, req.scene, CollisionOptions(broad_phase=False))
+                        plain = recheck_checker(req)
                     fc0 = checker.fast_counters.to_json()
                     t0, c0 = time.perf_counter(), time.process_time()
                     res = plan(req, cache=cache)
@@ -343,7 +351,7 @@ def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, t
                     if req is None:
                         req = PlanRequest.from_json(data, base_dir=base)
                     if plain is None:
-                        plain = CollisionChecker(req.robot, req.scene, CollisionOptions(broad_phase=False))
+                        plain = recheck_checker(req)
                     if robot not in runners:
                         from servoplan.bench.vamp_peer import VampRunner
 

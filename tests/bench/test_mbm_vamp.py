@@ -22,6 +22,7 @@ from servoplan.bench.mbm import (
     recheck_path,
     run_planners,
     side_by_side,
+    stage_shares,
     summarize,
 )
 from servoplan.bench.vamp_peer import BASE_IN_VAMP, PEDESTAL, load_vamp, vamp_shapes
@@ -180,3 +181,15 @@ def test_side_by_side_counts_solved_invalid_and_colliding() -> None:
     overall = side[("all", "all")]
     assert (overall["ours_solved"], overall["ours_runs"], overall["vamp_colliding"]) == (2, 3, 1)
     assert overall["ours_median_s"] == pytest.approx(0.15)
+
+
+def test_stage_shares_split_the_planning_time() -> None:
+    rows = [_row("ur5", "cage", "lazyprm", "SUCCESS", 1.0, True, cpu_s=0.4, stage_collision_s=0.6, stage_search_s=0.3),
+            _row("ur5", "cage", "lazyprm", "TIMED_OUT", 3.0, None, cpu_s=2.0, stage_collision_s=1.0,
+                 stage_search_s=2.0),
+            _row("ur5", "cage", VAMP, "SUCCESS", 0.001, False)]
+    (cage, total) = stage_shares(rows)
+    assert (cage["scenario"], total["scenario"], cage["runs"]) == ("cage", "all", 2)
+    assert cage["collision_share"] == pytest.approx(0.4) and cage["search_share"] == pytest.approx(0.575)
+    assert cage["other_share"] == pytest.approx(0.025)
+    assert cage["median_cpu_s"] == pytest.approx(0.4) and cage["median_wall_s"] == pytest.approx(1.0)

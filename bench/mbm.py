@@ -8,8 +8,16 @@ Every planner (our ``lazyprm`` and OMPL's ``rrtconnect``, ``prm``, ``bitstar``, 
 ``servoplan.planners.api.plan`` on the same ``FastCollisionChecker`` (exact mesh verdicts; C++ broad phase) with
 motion checks at ``MOTION_STEP`` = 0.005 rad (max-norm grid, finer where a planner asks for less; our Lazy PRM's
 ``min_step`` = 0.005 for its own point sampling); the returned path (after the API's smoothing) is then
-**re-checked densely** with the plain mesh checker (``CollisionChecker(broad_phase=False)``, every pair, every
-point of the 0.005 rad grid).
+**re-checked densely** with servoplan's default exact checker (``CollisionChecker()``: coal's broad phase, then
+every pair it leaves; the plain all-pairs checker's verdicts) at every point of the 0.005 rad grid of every
+segment (``recheck_checker``, ``recheck_path``).
+
+``--per-scenario 100`` runs every problem the index lists: the ``invalid`` ones (start or goal not valid on the
+exact checker) become rows of status ``INVALID_PROBLEM``, counted apart. ``--peer vamp`` adds VAMP's RRTConnect
+(``bench/vamp_peer.py``) on the same problems in the same process when ``import vamp`` works, its simplified
+paths re-checked the same way, and a side-by-side table per scenario (success, median plan and simplify time,
+colliding paths, time ratio); without VAMP the bench prints (stderr) and records that it skipped it. The rows keep
+the Lazy PRM's stage clocks, so the document says where its time goes.
 
 ``--checker-only`` runs the checker micro-benchmark alone: per robot >= ``--configs`` configurations from the
 MBM problems (starts, goals, uniform samples, samples near the goals and starts), each checked by the plain
@@ -18,7 +26,10 @@ batched); reports us per configuration, ratios and disagreements, plus motion ch
 0.01 rad grid) with their agreement. The planner run includes it unless ``--no-checker``.
 
 Outputs under ``--out``: ``mbm_runs.csv``, ``mbm_summary.csv``, ``mbm_checker.csv``, ``mbm_<robot>.log`` (OMPL
-benchmark log), ``mbm_success.png``, ``mbm_time.png``, ``mbm_checker.png``, ``mbm.md``.
+benchmark log), ``mbm_success.png``, ``mbm_time.png``, ``mbm_checker.png``, ``mbm.md``; with ``--peer vamp``
+``mbm_vamp.csv`` and ``mbm_vamp.png`` (per scenario: success and time, ours vs VAMP, log scale); ``mbm_stages.csv``
+(Lazy PRM stage shares). ``mbm_runs.csv`` is rewritten every 25 problems during a run, ``mbm_runs.jsonl`` gets
+every row as it is made.
 """
 
 from __future__ import annotations
@@ -461,6 +472,7 @@ def side_by_side(rows: list[dict[str, Any]], ours: str = "lazyprm") -> list[dict
             row[f"{tag}_rechecked"] = sum(1 for r in solved if r["recheck_ok"] is not None)
             if tag == "ours":
                 row["invalid"] = len(rs) - len(runs)
+                row["ours_median_cpu_s"] = median(r.get("cpu_s", math.nan) for r in solved)
             else:
                 row["vamp_invalid"] = sum(1 for r in runs if r["status"] in ("INVALID_START", "INVALID_GOAL"))
                 row["vamp_median_plan_s"] = median(r.get("plan_s", math.nan) for r in solved)
@@ -801,8 +813,8 @@ each run cold (a new roadmap cache per problem). Obstacles go to VAMP as its MBM
 cuboids, spheres as spheres, cylinders as capsules (in `box`, as the cuboid around the cylinder), moved into
 VAMP's world frame (the UR5's `offset_link`: 0.9144 m up, 1.57 rad about z). The UR5 `pedestal` (MBM's stand,
 absent from VAMP's problems) is left out for VAMP: with it, VAMP's base spheres put every UR5 start in
-collision. Every path VAMP returns (after `simplify`) is then re-checked like ours: the plain exact mesh checker
-(`CollisionChecker(broad_phase=False)`, every pair, pedestal included) on every segment at 0.005 rad. VAMP's
+collision. Every path VAMP returns (after `simplify`) is then re-checked like ours: servoplan's exact mesh checker
+(`CollisionChecker()`, every pair its broad phase leaves, pedestal included) on every segment at 0.005 rad. VAMP's
 *invalid* are problems whose start or goal its sphere model rejects."""
 
 
@@ -819,13 +831,15 @@ def _vamp_markdown(side: list[dict[str, Any]], note: str, ours: str) -> list[str
     for r in side:
         body.append([r["robot"], r["scenario"],
                      f"{r['ours_solved']}/{r['ours_runs']}" + (f" ({r['invalid']} invalid)" if r["invalid"] else ""),
-                     _fmt_ms(r["ours_median_s"]), f"{r['ours_colliding']}/{r['ours_rechecked']}",
+                     _fmt_ms(r["ours_median_s"]), _fmt_ms(r["ours_median_cpu_s"]),
+                     f"{r['ours_colliding']}/{r['ours_rechecked']}",
                      f"{r['vamp_solved']}/{r['vamp_runs']}", r["vamp_invalid"], _fmt_ms(r["vamp_median_plan_s"]),
                      _fmt_ms(r["vamp_median_simplify_s"]), _fmt_ms(r["vamp_median_s"]),
                      f"{r['vamp_colliding']}/{r['vamp_rechecked']}",
                      "-" if not math.isfinite(r["ratio"]) else f"{r['ratio']:.3g}"])
     lines.append(markdown_table(
-        ["robot", "scenario", f"{ours} solved", f"{ours} median ms", f"{ours} colliding", "VAMP solved",
+        ["robot", "scenario", f"{ours} solved", f"{ours} median ms", f"{ours} median CPU ms", f"{ours} colliding",
+         "VAMP solved",
          "VAMP invalid", "VAMP plan ms", "VAMP simplify ms", "VAMP plan+simplify ms", "VAMP colliding",
          "time ratio ours/VAMP"], body))
     lines.append("")
@@ -906,7 +920,8 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
                   f"`servoplan.planners.api.plan` on the same `FastCollisionChecker` (motion grid {MOTION_STEP} "
                   "rad), API smoothing on. Time = the API's `time_s` (planning + smoothing); medians and p95 "
                   "over solved runs; path length (rad, L2 in joint space) after smoothing. "
-                  f"Every returned path was re-checked with the plain mesh checker at {MOTION_STEP} rad: "
+                  f"Every returned path was re-checked with the exact mesh checker (`CollisionChecker()`) at "
+                  f"{MOTION_STEP} rad: "
                   f"{rechecked} paths of ours re-checked, {recheck_fail} collided"
                   f"{' (VAMP: see below)' if peer else ''}.", ""]
         lines.append(markdown_table(

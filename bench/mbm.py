@@ -706,7 +706,8 @@ def _plots(out: Path, summary: list[dict[str, Any]], checker: list[dict[str, Any
 
 
 def _vamp_plot(out: Path, side: list[dict[str, Any]], ours: str) -> list[str]:
-    """``mbm_vamp.png``: per robot, solved fraction and median time (log) per scenario, ours vs VAMP."""
+    """``mbm_vamp.png``: per robot and scenario, ours vs VAMP: solved fraction, median time (log scale) and the
+    fraction of returned paths that collide under the exact re-check."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -715,30 +716,40 @@ def _vamp_plot(out: Path, side: list[dict[str, Any]], ours: str) -> list[str]:
     robots = [rb for rb in ROBOTS if any(r["robot"] == rb for r in side)]
     if not robots:
         return []
-    fig, axes = plt.subplots(2, len(robots), figsize=(6.5 * len(robots), 7.5), squeeze=False)
+    for r in side:
+        for tag in ("ours", "vamp"):
+            n = r[f"{tag}_rechecked"]
+            r[f"{tag}_colliding_fraction"] = r[f"{tag}_colliding"] / n if n else math.nan
+    metrics = (("success", "solved fraction"), ("median_s", "median time per solved query (s)"),
+               ("colliding_fraction", "returned paths colliding\n(exact meshes, 0.005 rad)"))
+    fig, axes = plt.subplots(len(metrics), len(robots), figsize=(6.5 * len(robots), 10), squeeze=False)
+    labels = (("ours", f"{ours} (exact meshes)"), ("vamp", "VAMP RRTConnect (spheres)"))
     for col, rb in enumerate(robots):
         sel = [r for r in side if r["robot"] == rb]
         x = np.arange(len(sel))
-        for row, (key, ylabel) in enumerate((("success", "solved fraction"),
-                                             ("median_s", "median time of solved runs (s)"))):
+        for row, (key, ylabel) in enumerate(metrics):
             ax = axes[row][col]
-            for k, (tag, label) in enumerate((("ours", f"{ours} (exact meshes)"),
-                                               ("vamp", "VAMP RRTConnect (spheres)"))):
-                ax.bar(x + (k - 0.5) * 0.4, [r[f"{tag}_{key}"] for r in sel], 0.4, label=label)
+            for k, (tag, label) in enumerate(labels):
+                vals = [r[f"{tag}_{key}"] for r in sel]
+                bars = ax.bar(x + (k - 0.5) * 0.4, vals, 0.4, label=label)
+                if key != "median_s":
+                    texts = [f"{r[tag + '_solved']}/{r[tag + '_runs']}" if key == "success" else
+                             f"{r[tag + '_colliding']}/{r[tag + '_rechecked']}" for r in sel]
+                    ax.bar_label(bars, texts, fontsize=5, rotation=90, padding=2)
             if key == "median_s":
                 ax.set_yscale("log")
-                for k, r in enumerate(sel):  # VAMP's colliding paths over its bars
-                    if r["vamp_rechecked"]:
-                        ax.annotate(f"{r['vamp_colliding']}/{r['vamp_rechecked']}\ncollide", (k + 0.2, 0),
-                                    xycoords=("data", "axes fraction"), xytext=(0, 3), textcoords="offset points",
-                                    ha="center", fontsize=6)
+            elif key == "success":
+                lo = min([r[f"{t}_success"] for r in sel for t in ("ours", "vamp")
+                          if math.isfinite(r[f"{t}_success"])] or [0.0])
+                ax.set_ylim(max(0.0, min(0.9, lo - 0.05)), 1.06)
             else:
-                ax.set_ylim(0, 1.3)
+                ax.set_ylim(0, 1.1)
             ax.set_xticks(x, [r["scenario"] for r in sel], rotation=30, ha="right")
             ax.set_ylabel(ylabel)
             ax.set_title(rb)
-            ax.legend(fontsize=7, loc="upper center", ncol=2)
-    fig.tight_layout()
+    handles, names = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="upper center", ncol=2, fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.965))
     fig.savefig(out / "mbm_vamp.png", dpi=110)
     plt.close(fig)
     return ["mbm_vamp.png"]

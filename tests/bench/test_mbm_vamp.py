@@ -108,8 +108,8 @@ def test_the_bench_says_it_skipped_vamp(tmp_path: Path) -> None:
             "sys.exit(main(sys.argv[1:]))")
     out = tmp_path / "out"
     proc = subprocess.run([sys.executable, "-c", code, "bench", "mbm", "--quick", "--robot", "panda", "--scenario",
-                           "bookshelf_small", "--planners", "lazyprm", "--no-checker", "--peer", "vamp", "--out",
-                           str(out)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+                           "bookshelf_small", "--planners", "lazyprm", "--time", "1", "--no-checker", "--peer", "vamp",
+                           "--out", str(out)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "VAMP skipped" in proc.stderr
     result = json.loads(proc.stdout)

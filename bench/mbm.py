@@ -156,6 +156,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mbm-dir", default=None, help="the MBM folder (default: $SERVOPLAN_MBM, else bench/data/mbm)")
     p.add_argument("--from-runs", default=None, metavar="JSONL",
                    help="rebuild the tables from a runs file (mbm_runs.jsonl) instead of planning")
+    p.add_argument("--checker", choices=CHECKERS, default="mesh",
+                   help="the planners' checker: mesh = FastCollisionChecker (default), default = the plan API's "
+                        "default checker")
     p.add_argument("--peer", choices=("none", "vamp"), default="none",
                    help="also run a peer planner on the same problems: vamp = VAMP's RRTConnect when `import vamp` "
                         "works (its paths re-checked on the exact meshes); skipped with a note otherwise")
@@ -202,12 +205,26 @@ def load_problem(mbm: Path, robot: str, scenario: str, pid: str) -> tuple[dict[s
 # checkers through the plan API
 
 
+#: the planners' checker: ``mesh`` = the staged mesh checker (``FastCollisionChecker``), ``default`` = the plan
+#: API's own default (``servoplan.robot.checking.factory.default_checker``: the sphere stage in front of coal)
+CHECKERS = ("mesh", "default")
+
+
+CHECKER_LABEL = {"mesh": "`FastCollisionChecker`",
+                 "default": "default checker (`factory.default_checker`: the sphere stage in front of coal)"}
+
+
 class FastScenes:
     """The bench's checker hook: ``RoadmapCache``s whose scenes get the fast exact checker (``checker_factory``)
-    and an OMPL motion validator at ``motion_step``; the planners, smoothing and statistics are the API's own."""
+    and an OMPL motion validator at ``motion_step``; the planners, smoothing and statistics are the API's own.
 
-    def __init__(self, motion_step: float = MOTION_STEP) -> None:
+    ``kind="default"`` leaves the checker to the plan API (its default checker), the rest unchanged."""
+
+    def __init__(self, motion_step: float = MOTION_STEP, kind: str = "mesh") -> None:
+        if kind not in CHECKERS:
+            raise InvalidRequest(f"must be one of {', '.join(CHECKERS)}", field="checker")
         self.motion_step = motion_step
+        self.kind = kind
 
     def checker(self, request: Any) -> Any:
         """The fast exact checker for ``request``'s robot and scene (``RoadmapCache``'s ``checker_factory``)."""
@@ -219,7 +236,8 @@ class FastScenes:
         """A fresh ``RoadmapCache`` (cold planners) that builds ``checker``s at ``motion_step``."""
         from servoplan.planners.api import RoadmapCache
 
-        return RoadmapCache(checker_factory=self.checker, motion_step=self.motion_step)
+        factory = self.checker if self.kind == "mesh" else None
+        return RoadmapCache(checker_factory=factory, motion_step=self.motion_step)
 
 
 #: Lazy PRM roadmap and step options of every MBM run (those of the committed full run, before the defaults
@@ -283,6 +301,13 @@ def _recheck(row: dict[str, Any], plain: Any, path: np.ndarray, what: str) -> No
         log.error("path of %s collides under the dense re-check", what)
 
 
+def _fast_counters(checker: Any) -> dict[str, int]:
+    """The mesh checker's exact-configuration and certified-point counters (zeros for another checker)."""
+    fc = getattr(checker, "fast_counters", None)
+    js = fc.to_json() if fc is not None else {}
+    return {"exact_configs": int(js.get("exact_configs", 0)), "certified": int(js.get("certified", 0))}
+
+
 def vamp_row(runner: Any, req: Any, plain: Any, robot: str, scenario: str, pid: str) -> dict[str, Any]:
     """One VAMP run (``vamp_peer.VampRunner``) on ``req``'s problem, its simplified path re-checked on ``plain``."""
     row = _row_base(robot, scenario, pid, VAMP)
@@ -301,7 +326,7 @@ def vamp_row(runner: Any, req: Any, plain: Any, robot: str, scenario: str, pid: 
 
 def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, time_limit: float,
                  planners: list[str], seed: int, partial: Path | None = None,
-                 vamp: Any = None) -> list[dict[str, Any]]:
+                 vamp: Any = None, checker: str = "mesh") -> list[dict[str, Any]]:
     """Plan every selected problem with every planner (and VAMP when ``vamp`` is the module); one row per run,
     dense re-check included.
 
@@ -312,7 +337,7 @@ def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, t
     from servoplan.planners.api import plan
     from servoplan.planners.problem import PlanRequest
 
-    scenes = FastScenes()
+    scenes = FastScenes(kind=checker)
     jobs = [(r, s, pid, why) for r in robots for s in scenarios for pid, why in listed_problems(mbm, r, s, per, seed)]
     names = [*planners, *([VAMP] if vamp is not None else [])]
     runners: dict[str, Any] = {}
@@ -336,12 +361,12 @@ def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, t
                     checker = cache.scene(req).checker  # built on the first planner's request (set-up, not timed)
                     if plain is None:
                         plain = recheck_checker(req)
-                    fc0 = checker.fast_counters.to_json()
+                    fc0 = _fast_counters(checker)
                     t0, c0 = time.perf_counter(), time.process_time()
                     res = plan(req, cache=cache)
                     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                     stats = dict(res.stats or {})
-                    fc1 = checker.fast_counters.to_json()
+                    fc1 = _fast_counters(checker)
                     row = _row_base(robot, scenario, pid, name)
                     row.update({
                         "status": res.status, "solved": res.status == "SUCCESS",
@@ -866,6 +891,8 @@ def this_command(args: argparse.Namespace, planners: list[str]) -> str:
         parts.append(f"--robot {args.robot}")
     if args.scenario != "all":
         parts.append(f"--scenario {args.scenario}")
+    if getattr(args, "checker", "mesh") != "mesh":
+        parts.append(f"--checker {args.checker}")
     if getattr(args, "peer", "none") != "none":
         parts.append(f"--peer {args.peer}")
     if args.no_checker:
@@ -928,7 +955,8 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
         lines += ["## Planners on MBM problems", "",
                   f"{args.per_scenario} problem(s) per robot and scenario (seeded sample of the default set, seed "
                   f"{args.seed}), {args.time:g} s per run, planners {', '.join(planners)} through "
-                  f"`servoplan.planners.api.plan` on the same `FastCollisionChecker` (motion grid {MOTION_STEP} "
+                  f"`servoplan.planners.api.plan` on the same {CHECKER_LABEL[getattr(args, 'checker', 'mesh')]} "
+                  f"(motion grid {MOTION_STEP} "
                   "rad), API smoothing on. Time = the API's `time_s` (planning + smoothing); medians and p95 "
                   "over solved runs; path length (rad, L2 in joint space) after smoothing. "
                   f"Every returned path was re-checked with the exact mesh checker (`CollisionChecker()`) at "
@@ -1045,7 +1073,7 @@ def run(args: argparse.Namespace) -> int:
         partial = out / "mbm_runs.jsonl"
         partial.write_text("")
         rows = run_planners(mbm, robots, scenarios, args.per_scenario, args.time, planners, args.seed, partial,
-                            vamp=vamp_mod)
+                            vamp=vamp_mod, checker=args.checker)
     if rows:
         summary = summarize(rows, args.time)
         verdicts = target_verdicts(summary, robots) + mbm_targets(rows)

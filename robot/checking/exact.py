@@ -693,18 +693,24 @@ class CollisionChecker:
             stop = int(np.argmin(inside))
         if self._blocked:
             stop = 0
-        hit = -1
-        checks = 0
-        cc = self._cc
-        for i in range(stop):
-            if cc(Q[i], True):
-                hit = i
-                break
-        else:
-            if stop < n:
-                hit = stop
-        checks = (hit + 1) if hit >= 0 else n
+        hit, checks = self._scan(Q, False, stop)
+        if hit < 0 and stop < n:
+            hit, checks = stop, stop + 1
         return self._motion_result(q0, q1, Q, ts, hit, checks, t0)
+
+    def _scan(self, Q: np.ndarray, bisect: bool, stop: int) -> tuple[int, int]:
+        """The collision scan of a motion's interpolation points Q (n, nq), all inside the limits: the first ``stop``
+        points of the walk from q0 (``bisect=False``) or of ``bisection_order(n)``; stops at the first colliding one.
+
+        Returns (its row or -1, points visited). The hook a staged checker overrides (``spheres``): the motion
+        checks' prologue (inputs, limits, counting) stays here."""
+        cc = self._cc
+        order = bisection_order(Q.shape[0]) if bisect else range(Q.shape[0])
+        for k in range(stop):
+            i = order[k]
+            if cc(Q[i], True):
+                return i, k + 1
+        return -1, stop
 
     def _motion_result(self, q0: np.ndarray, q1: np.ndarray, Q: np.ndarray, ts: np.ndarray, hit: int, checks: int,
                        t0: float) -> MotionCheck:
@@ -739,12 +745,8 @@ class CollisionChecker:
         if ok and not (self._limits_ok(*q1.tolist()) and self._limits_ok(*q0.tolist())):
             ok = bool(self._rows_in_limits(Q).all())
         if ok:
-            cc = self._cc
-            for i in bisection_order(n):
-                checks += 1
-                if cc(Q[i], True):
-                    ok = False
-                    break
+            hit, checks = self._scan(Q, True, n)
+            ok = hit < 0
         else:
             checks = 1
         c = self.counters

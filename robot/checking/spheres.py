@@ -60,7 +60,9 @@ Conventions: radians, metres; configurations (nq,), batches (n, nq); a kernel fl
 from __future__ import annotations
 
 import functools
+import hashlib
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,7 +73,7 @@ import numpy as np
 import pinocchio as pin
 
 from servoplan.contract.errors import InvalidRequest
-from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions, MotionCheck, bisection_order
+from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions, bisection_order
 from servoplan.robot.checking.proxy import _joint_axis, mesh_triangles, point_lever, subdivide_triangles
 from servoplan.robot.model import RobotModel
 from servoplan.robot.scene import Scene
@@ -441,6 +443,105 @@ def enclosing_sphere_of_spheres(C: np.ndarray, R: np.ndarray) -> tuple[np.ndarra
 
 
 # ---------------------------------------------------------------------------------------------------------------
+# inner spheres: balls inside a geometry, so that a ball meeting an obstacle proves the collision without coal
+
+#: robot geometry kinds coal tests as solids (a point inside one is in contact with whatever contains it)
+SOLID_KINDS = (coal.Sphere, coal.Capsule, coal.Box, coal.Cylinder)
+#: most inner spheres per geometry
+MAX_INNER = 8
+
+
+def _axis_centres(half: float, m: float, cap: int) -> np.ndarray:
+    """Centres on [-(half - m), half - m] so that balls of radius m spaced at most m apart fill the axis (<= cap)."""
+    span = max(half - m, 0.0)
+    k = 1 if span <= 1e-12 else min(cap, math.ceil(2 * span / m) + 1)
+    return np.linspace(-span, span, k) if k > 1 else np.zeros(1)
+
+
+def watertight(tris: np.ndarray) -> bool:
+    """Whether the triangle soup ``tris`` (m, 3, 3) is closed: every edge (vertices merged at 1e-9 m) is shared by
+    exactly two triangles. Only a closed surface separates its inside from its outside."""
+    V, inv = np.unique(np.round(tris.reshape(-1, 3), 9), axis=0, return_inverse=True)
+    T = inv.reshape(-1, 3)
+    E = np.sort(np.concatenate([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]]), axis=1)
+    E = E[E[:, 0] != E[:, 1]]
+    _, counts = np.unique(E, axis=0, return_counts=True)
+    return bool(counts.size) and bool(np.all(counts == 2))
+
+
+def inner_spheres(geom: coal.CollisionGeometry, k: int = MAX_INNER) -> tuple[np.ndarray, np.ndarray] | None:
+    """Balls inside ``geom`` (its own frame; centres (m, 3), radii (m,)), each shrunk by ``RADIUS_PAD`` so that it
+    lies at least that deep inside: solid primitives exactly, closed meshes by centres their winding number puts
+    inside with the radius of their distance to the surface (coal's). ``None`` when no such ball is known (open
+    meshes, other geometry)."""
+    pad = RADIUS_PAD
+    if isinstance(geom, coal.Sphere):
+        C, R = np.zeros((1, 3)), np.array([float(geom.radius)])
+    elif isinstance(geom, coal.Capsule):
+        r, h = float(geom.radius), float(geom.halfLength)
+        z = _axis_centres(h + r, r, k)
+        C, R = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=1), np.full(z.size, r)
+    elif isinstance(geom, coal.Cylinder):
+        r, h = float(geom.radius), float(geom.halfLength)
+        m = min(r, h)
+        z = _axis_centres(h, m, k)
+        C, R = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=1), np.full(z.size, m)
+    elif isinstance(geom, coal.Box):
+        half = np.asarray(geom.halfSide, dtype=float)
+        m = float(half.min())
+        axes = [_axis_centres(float(h), m, 4) for h in half]
+        C = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        R = np.full(C.shape[0], m)
+    elif isinstance(geom, coal.BVHModelBase) and int(geom.num_tris) > 0:
+        return _inner_mesh(geom, k)
+    else:
+        return None
+    keep = 2 * pad < R
+    if not keep.any():
+        return None
+    return C[keep], R[keep] - pad
+
+
+def _inner_mesh(geom: coal.BVHModelBase, k: int) -> tuple[np.ndarray, np.ndarray] | None:
+    tris = mesh_triangles(geom)
+    if not watertight(tris):
+        return None
+    cent = tris.mean(axis=1)
+    nrm = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    area = np.linalg.norm(nrm, axis=1)
+    ok = area > 1e-14
+    if not ok.any():
+        return None
+    cent, nrm = cent[ok], nrm[ok] / area[ok, None]
+    sign = 1.0 if np.einsum("ij,ij->i", tris[:, 0], np.cross(tris[:, 1], tris[:, 2])).sum() >= 0 else -1.0
+    size = _aabb_ball(tris.reshape(-1, 3))
+    picks = farthest_points(cent, 48)
+    depths = size * np.array([0.03, 0.08, 0.15, 0.25, 0.4, 0.6])
+    C = (cent[picks, None, :] - sign * nrm[picks, None, :] * depths[None, :, None]).reshape(-1, 3)
+    C = C[winding_numbers(C, tris) * sign > 0.5]
+    if C.shape[0] == 0:
+        return None
+    dot = coal.Sphere(1e-12)
+    req = coal.DistanceRequest()
+    eye = coal.Transform3s()
+    R = np.empty(C.shape[0])
+    for i, c in enumerate(C):
+        res = coal.DistanceResult()
+        coal.distance(geom, eye, dot, coal.Transform3s(np.eye(3), c), req, res)
+        R[i] = float(res.min_distance)
+    R -= RADIUS_PAD
+    out: list[int] = []
+    for i in np.argsort(-R):  # greedy: the largest balls whose centres no chosen ball holds
+        if R[i] <= 2 * RADIUS_PAD or len(out) >= k:
+            break
+        if all(np.linalg.norm(C[i] - C[j]) > 0.5 * R[j] for j in out):
+            out.append(int(i))
+    if not out:
+        return None
+    return C[out], R[out]
+
+
+# ---------------------------------------------------------------------------------------------------------------
 # the robot's cover and the scene's obstacle table
 
 
@@ -457,6 +558,9 @@ class SphereCover:
     link_centre, link_radius : (njoints, 3), (njoints,) one sphere per joint carrying geometry (radius -1: none),
         containing that joint's coarse spheres
     names : (G,) geometry names
+    inner_start, inner_stop : (G,) the geometry's inner spheres are rows ``inner_start[g]:inner_stop[g]`` of
+    inner_centre, inner_radius : (N, 3), (N,) balls inside the geometry (``inner_spheres``), in the joint's frame
+    solid : (G,) whether coal tests the geometry as a solid (a primitive) rather than as a surface (a mesh)
     """
 
     geom_joint: np.ndarray
@@ -469,6 +573,11 @@ class SphereCover:
     link_centre: np.ndarray
     link_radius: np.ndarray
     names: list[str]
+    inner_start: np.ndarray
+    inner_stop: np.ndarray
+    inner_centre: np.ndarray
+    inner_radius: np.ndarray
+    solid: np.ndarray
 
     @property
     def n_geoms(self) -> int:
@@ -509,15 +618,88 @@ def fit_cover(model: pin.Model, gmodel: pin.GeometryModel, n_robot: int,
     return cover
 
 
+#: bump when a cover's construction changes: the disk cache keys on it
+COVER_VERSION = 3
+
+
+def _cache_dir() -> Path | None:
+    """Where fitted geometry covers are kept across processes: ``$SERVOPLAN_CACHE_DIR/covers`` or
+    ``~/.cache/servoplan/covers``; ``None`` when ``SERVOPLAN_CACHE_DIR`` is ``off``."""
+    root = os.environ.get("SERVOPLAN_CACHE_DIR")
+    if root == "off":
+        return None
+    return (Path(root) if root else Path.home() / ".cache" / "servoplan") / "covers"
+
+
+def _geometry_digest(geom: coal.CollisionGeometry, options: SphereOptions) -> str:
+    """A content hash of a geometry (its kind and dimensions, or a mesh's triangles) and the fitting options."""
+    h = hashlib.sha256(f"v{COVER_VERSION}|{type(geom).__name__}|{options.max_spheres}|{options.tolerance!r}|"
+                       f"{options.max_edge!r}|{RADIUS_PAD!r}|{MAX_INNER}".encode())
+    if isinstance(geom, coal.Sphere):
+        h.update(np.array([geom.radius]).tobytes())
+    elif isinstance(geom, coal.Capsule | coal.Cylinder):
+        h.update(np.array([geom.radius, geom.halfLength]).tobytes())
+    elif isinstance(geom, coal.Box):
+        h.update(np.asarray(geom.halfSide, dtype=float).tobytes())
+    elif isinstance(geom, coal.BVHModelBase) and int(geom.num_tris) > 0:
+        h.update(np.ascontiguousarray(mesh_triangles(geom)).tobytes())
+    else:
+        V = geometry_points(geom)
+        h.update(b"none" if V is None else np.ascontiguousarray(V).tobytes())
+    return h.hexdigest()[:32]
+
+
+_GEOM_FITS: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def geometry_fit(geom: coal.CollisionGeometry, options: SphereOptions) -> tuple[np.ndarray, ...]:
+    """``(C, R, Ci, Ri)``: the fine cover (``cover_geometry``) and the inner spheres (``inner_spheres``, empty when
+    none) of one geometry in its own frame, radii before padding; kept in memory and on disk by content."""
+    key = _geometry_digest(geom, options)
+    hit = _GEOM_FITS.get(key)
+    if hit is not None:
+        return hit
+    folder = _cache_dir()
+    path = None if folder is None else folder / f"{key}.npz"
+    if path is not None and path.is_file():
+        try:
+            with np.load(path) as z:
+                hit = (z["C"], z["R"], z["Ci"], z["Ri"])
+        except (OSError, ValueError, KeyError):
+            hit = None
+    if hit is None:
+        C, R = cover_geometry(geom, options)
+        inner = inner_spheres(geom)
+        Ci, Ri = inner if inner is not None else (np.zeros((0, 3)), np.zeros(0))
+        hit = (C, R, Ci, Ri)
+        if path is not None:
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+                np.savez(tmp, C=C, R=R, Ci=Ci, Ri=Ri)
+                os.replace(tmp, path)
+            except OSError:
+                pass
+    _GEOM_FITS[key] = hit
+    return hit
+
+
+def fit_geometry_cover(geom: coal.CollisionGeometry, options: SphereOptions,
+                       placement: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
+    """The fine cover of one geometry in its joint's frame (``placement``: the geometry in the joint), radii
+    padded by ``RADIUS_PAD``."""
+    C, R = geometry_fit(geom, options)[:2]
+    Cj = C @ np.asarray(placement.rotation).T + np.asarray(placement.translation)
+    return Cj, R * (1 + ENCLOSE_PAD) + RADIUS_PAD
+
+
 def _fit_cover(model: pin.Model, gmodel: pin.GeometryModel, n_robot: int, options: SphereOptions) -> SphereCover:
     objs = list(gmodel.geometryObjects)[:n_robot]
     centres, radii, starts, stops, gj, gc, gr, names = [], [], [], [], [], [], [], []
-    s = 0
+    ic, ir, istart, istop, solid = [], [], [], [], []
+    s = si = 0
     for g in objs:
-        C, R = cover_geometry(g.geometry, options)
-        M = g.placement
-        Cj = C @ np.asarray(M.rotation).T + np.asarray(M.translation)
-        Rp = R * (1 + ENCLOSE_PAD) + RADIUS_PAD
+        Cj, Rp = fit_geometry_cover(g.geometry, options, g.placement)
         c, r = enclosing_sphere_of_spheres(Cj, Rp)
         centres.append(Cj)
         radii.append(Rp)
@@ -528,6 +710,14 @@ def _fit_cover(model: pin.Model, gmodel: pin.GeometryModel, n_robot: int, option
         gc.append(c)
         gr.append(r)
         names.append(str(g.name))
+        Ci, Ri = geometry_fit(g.geometry, options)[2:]
+        M = g.placement
+        ic.append(Ci @ np.asarray(M.rotation).T + np.asarray(M.translation))
+        ir.append(Ri)
+        istart.append(si)
+        si += Ci.shape[0]
+        istop.append(si)
+        solid.append(isinstance(g.geometry, SOLID_KINDS))
     nj = int(model.njoints)
     link_c = np.zeros((nj, 3))
     link_r = -np.ones(nj)
@@ -537,7 +727,10 @@ def _fit_cover(model: pin.Model, gmodel: pin.GeometryModel, n_robot: int, option
         link_c[j], link_r[j] = enclosing_sphere_of_spheres(gc_a[sel], gr_a[sel])
     return SphereCover(gj_a, gc_a, gr_a, np.array(starts, dtype=np.int64), np.array(stops, dtype=np.int64),
                        np.concatenate(centres) if centres else np.zeros((0, 3)),
-                       np.concatenate(radii) if radii else np.zeros(0), link_c, link_r, names)
+                       np.concatenate(radii) if radii else np.zeros(0), link_c, link_r, names,
+                       np.array(istart, dtype=np.int64), np.array(istop, dtype=np.int64),
+                       np.concatenate(ic).reshape(-1, 3) if ic else np.zeros((0, 3)),
+                       np.concatenate(ir) if ir else np.zeros(0), np.array(solid, dtype=bool))
 
 
 def obb_of_points(V: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -708,17 +901,20 @@ def obstacle_hits_numpy(table: ObstacleTable, o: int, C: np.ndarray, r: np.ndarr
 
 
 def flags_numpy(stage: SphereStage, Q: np.ndarray, pad: np.ndarray | None = None,
-                self_pairs: np.ndarray | None = None) -> np.ndarray:
+                self_pairs: np.ndarray | None = None, obstacles: bool = True) -> np.ndarray:
     """(n,) uint8 flags of the flat definition: some fine sphere (radius + ``pad`` (S,) if given) of a checked
-    pair meets the pair's other geometry (obstacle solid, or fine sphere of the other robot geometry)."""
-    cov, table = stage.cover, stage.table
+    pair meets the pair's other geometry (obstacle solid, or fine sphere of the other robot geometry).
+
+    ``self_pairs`` (P, 2) replaces the stage's robot-robot pairs (geometry indices of its kernel cover, whose first
+    geometries are the robot's); ``obstacles=False`` leaves the obstacle pairs out."""
+    cov, table = stage.kcover, stage.table
     Q = np.asarray(Q, dtype=float).reshape(-1, stage.nq)
     R, t = fk_numpy(stage.kin, Q)
     sj = cov.sphere_joint()
     W = np.einsum("nsij,sj->nsi", R[:, sj], cov.centre) + t[:, sj]  # (n, S, 3)
-    rad = cov.radius if pad is None else cov.radius + pad
+    rad = cov.radius if pad is None else cov.radius + stage._pad_buffer(pad)[:cov.n_spheres]
     out = np.zeros(Q.shape[0], dtype=bool)
-    for g, o in stage.obstacle_pairs:
+    for g, o in stage.obstacle_pairs if obstacles else ():
         a, b = cov.start[g], cov.stop[g]
         out |= obstacle_hits_numpy(table, int(o), W[:, a:b], np.broadcast_to(rad[a:b], W[:, a:b, 0].shape)).any(axis=1)
     for ga, gb in stage.self_pairs if self_pairs is None else self_pairs:
@@ -847,34 +1043,119 @@ def _nb_hit(kind, orot, opos, oparam, o, x, y, z, r):  # pragma: no cover - comp
     return lx * lx + ly * ly + (lz - zc) * (lz - zc) <= rr * rr
 
 
+#: the kernel's tables, packed into one float and one int buffer (a numba call unboxes each argument: ~40 separate
+#: arrays cost ~10 µs per call, more than the work of one configuration)
+F_TABLES = ("axis", "jrot", "jpos", "gcent", "grad", "fcent", "frad", "lcent", "lrad", "orot", "opos", "oparam",
+            "iparam", "icent", "irad")
+I_TABLES = ("parent", "prismatic", "iq", "gjoint", "gstart", "gstop", "link_ids", "link_gstart", "link_gstop",
+            "link_geoms", "pairmask", "kind", "istart", "istop", "ielig", "opair")
+#: the header of the int buffer: sizes (joints J, geometries G, fine spheres S, obstacles O), then each table's range
+N_SIZES = 4
+
+
+def pack_tables(sizes: tuple[int, int, int, int], floats: dict[str, np.ndarray],
+                ints: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """``(F, I)``: every table flattened into one float64 and one int64 buffer; ``I`` starts with the sizes and the
+    [start, stop) of each table (floats in ``F``, ints in ``I``), in the order of ``F_TABLES`` and ``I_TABLES``."""
+    head = N_SIZES + 2 * (len(F_TABLES) + len(I_TABLES))
+    fparts, iparts, ranges = [], [], []
+    f = 0
+    for name in F_TABLES:
+        a = np.ascontiguousarray(floats[name], dtype=np.float64).ravel()
+        ranges += [f, f + a.size]
+        f += a.size
+        fparts.append(a)
+    i = head
+    for name in I_TABLES:
+        a = np.ascontiguousarray(ints[name], dtype=np.int64).ravel()
+        ranges += [i, i + a.size]
+        i += a.size
+        iparts.append(a)
+    header = np.array([*sizes, *ranges], dtype=np.int64)
+    F = np.concatenate(fparts) if fparts else np.zeros(0)
+    return F, np.concatenate([header, *iparts])
+
+
+@_njit_inline
+def _fv(F, I, k):  # pragma: no cover - compiled
+    return F[I[N_SIZES + 2 * k]:I[N_SIZES + 2 * k + 1]]
+
+
+@_njit_inline
+def _iv(I, k):  # pragma: no cover - compiled
+    b = N_SIZES + 2 * (15 + k)
+    return I[I[b]:I[b + 1]]
+
+
 @_njit
-def _nb_flags(Q, order, start, first, pad, parent, prismatic, axis, jrot, jpos, iq, gjoint, gcent, grad, gstart,
-              gstop, fcent, frad, lcent, lrad, link_ids, link_gstart, link_gstop, link_geoms, pairmask, kind, orot,
-              opos, oparam, self_pairs, gpad, lpad, out):  # pragma: no cover - compiled
-    """Flag rows ``order[start:]`` of Q into ``out`` (by row): 1 if some checked pair's spheres touch (radii grown by
-    ``pad`` (S,), ``gpad`` (G,), ``lpad`` (J,)). With ``first``, stop at the first flagged row and return its position
-    in ``order`` (``len(order)`` if none). One function on purpose: a call per configuration with ~40 array
-    arguments costs more than the FK."""
-    nj = parent.shape[0]
+def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out, amb, namb):  # pragma: no cover
+    """Test rows ``order[start:]`` of Q (n, nq) against the packed tables ``F``, ``I`` (``pack_tables``).
+
+    ``P`` = paddings of the fine, geometry and link spheres (S + G + J) or empty. ``self_pairs`` (P', 4): geometry
+    a, geometry b, pair id, both solid (0/1). ``always`` (A,): pair ids never tested by spheres.
+
+    ``prove = 0``: ``out[row]`` = 1 when some pair's spheres touch (stop at the first), else 0.
+    ``prove = 1``: ``out[row]`` = 2 when inner spheres prove a collision, 1 when some pair is undecided (its ids in
+    ``amb[k, :namb[k]]``, k = position in ``order``, ``always`` included), 0 when every pair is apart.
+
+    With ``first``, stop at the first row whose ``out`` is not 0 and return its position in ``order``
+    (``len(order)`` if none)."""
+    nj, G, S, O = I[0], I[1], I[2], I[3]
+    axis = _fv(F, I, 0).reshape((nj, 3))
+    jrot = _fv(F, I, 1).reshape((nj, 3, 3))
+    jpos = _fv(F, I, 2).reshape((nj, 3))
+    gcent = _fv(F, I, 3).reshape((G, 3))
+    grad = _fv(F, I, 4)
+    fcent = _fv(F, I, 5).reshape((S, 3))
+    frad = _fv(F, I, 6)
+    lcent = _fv(F, I, 7).reshape((nj, 3))
+    lrad = _fv(F, I, 8)
+    orot = _fv(F, I, 9).reshape((O, 3, 3))
+    opos = _fv(F, I, 10).reshape((O, 3))
+    oparam = _fv(F, I, 11).reshape((O, 4))
+    iparam = _fv(F, I, 12).reshape((O, 4))
+    ni = _fv(F, I, 14).shape[0]
+    icent = _fv(F, I, 13).reshape((ni, 3))
+    irad = _fv(F, I, 14)
+    parent = _iv(I, 0)
+    prismatic = _iv(I, 1)
+    iq = _iv(I, 2)
+    gjoint = _iv(I, 3)
+    gstart = _iv(I, 4)
+    gstop = _iv(I, 5)
+    link_ids = _iv(I, 6)
+    link_gstart = _iv(I, 7)
+    link_gstop = _iv(I, 8)
+    link_geoms = _iv(I, 9)
+    Ocols = max(O, 1)
+    pairmask = _iv(I, 10).reshape((G, Ocols))
+    kind = _iv(I, 11)
+    istart = _iv(I, 12)
+    istop = _iv(I, 13)
+    ielig = _iv(I, 14).reshape((G, Ocols))
+    opair = _iv(I, 15).reshape((G, Ocols))
+    padded = P.shape[0] > 0
     R = np.zeros((nj, 3, 3))
     t = np.zeros((nj, 3))
     R[0, 0, 0] = R[0, 1, 1] = R[0, 2, 2] = 1.0
-    W = np.empty((fcent.shape[0], 3))
+    W = np.empty((S, 3))
     lw = np.empty((1, 3))
-    gw = np.empty((gcent.shape[0], 3))
-    stamp = np.full(gcent.shape[0], -1, dtype=np.int64)
-    cand = np.empty(fcent.shape[0], dtype=np.int64)
-    no = kind.shape[0]
+    gw = np.empty((G, 3))
+    iw = np.empty((max(ni, 1), 3))
+    stamp = np.full(G, -1, dtype=np.int64)
+    istamp = np.full(G, -1, dtype=np.int64)
+    cand = np.empty(S, dtype=np.int64)
     for k in range(start, order.shape[0]):
         i = order[k]
         _nb_fk(Q[i], parent, prismatic, axis, jrot, jpos, iq, R, t)
-        f = 0
-        # obstacles: link sphere -> geometry sphere -> fine spheres
+        f = 0  # 0 apart, 1 touching (undecided), 2 proven colliding
+        na = 0
+        # obstacles: link sphere -> geometry sphere -> fine spheres (-> inner spheres when proving)
         for li in range(link_ids.shape[0]):
             j = link_ids[li]
             _nb_place(R, t, j, lcent[j], lw, 0)
-            lr = lrad[j] + lpad[j]
-            for o in range(no):
+            lr = lrad[j] + (P[S + G + j] if padded else 0.0)
+            for o in range(O):
                 if not _nb_hit(kind, orot, opos, oparam, o, lw[0, 0], lw[0, 1], lw[0, 2], lr):
                     continue
                 for m in range(link_gstart[li], link_gstop[li]):
@@ -882,30 +1163,51 @@ def _nb_flags(Q, order, start, first, pad, parent, prismatic, axis, jrot, jpos, 
                     if pairmask[g, o] == 0:
                         continue
                     _nb_place(R, t, j, gcent[g], gw, g)
-                    if not _nb_hit(kind, orot, opos, oparam, o, gw[g, 0], gw[g, 1], gw[g, 2], grad[g] + gpad[g]):
+                    gr = grad[g] + (P[S + g] if padded else 0.0)
+                    if not _nb_hit(kind, orot, opos, oparam, o, gw[g, 0], gw[g, 1], gw[g, 2], gr):
                         continue
                     if stamp[g] != k:
                         for s in range(gstart[g], gstop[g]):
                             _nb_place(R, t, j, fcent[s], W, s)
                         stamp[g] = k
+                    touch = False
                     for s in range(gstart[g], gstop[g]):
-                        if _nb_hit(kind, orot, opos, oparam, o, W[s, 0], W[s, 1], W[s, 2], frad[s] + pad[s]):
-                            f = 1
+                        if _nb_hit(kind, orot, opos, oparam, o, W[s, 0], W[s, 1], W[s, 2],
+                                   frad[s] + (P[s] if padded else 0.0)):
+                            touch = True
                             break
-                    if f:
+                    if not touch:
+                        continue
+                    if prove == 0:
+                        f = 1
                         break
-                if f:
+                    if ielig[g, o] == 1:
+                        if istamp[g] != k:
+                            for s in range(istart[g], istop[g]):
+                                _nb_place(R, t, j, icent[s], iw, s)
+                            istamp[g] = k
+                        for s in range(istart[g], istop[g]):
+                            if _nb_hit(kind, orot, opos, iparam, o, iw[s, 0], iw[s, 1], iw[s, 2], irad[s]):
+                                f = 2
+                                break
+                        if f == 2:
+                            break
+                    f = 1
+                    amb[k - start, na] = opair[g, o]
+                    na += 1
+                if f == 2 or (f == 1 and prove == 0):
                     break
-            if f:
+            if f == 2 or (f == 1 and prove == 0):
                 break
         # self pairs: coarse-coarse, then b's fine spheres near a's coarse one, then a's fine ones against those
-        if f == 0:
+        if f == 0 or (f == 1 and prove == 1):
             for p in range(self_pairs.shape[0]):
                 a, b = self_pairs[p, 0], self_pairs[p, 1]
                 ja, jb = gjoint[a], gjoint[b]
                 _nb_place(R, t, ja, gcent[a], gw, a)
                 _nb_place(R, t, jb, gcent[b], gw, b)
-                ra, rb = grad[a] + gpad[a], grad[b] + gpad[b]
+                ra = grad[a] + (P[S + a] if padded else 0.0)
+                rb = grad[b] + (P[S + b] if padded else 0.0)
                 dx, dy, dz = gw[a, 0] - gw[b, 0], gw[a, 1] - gw[b, 1], gw[a, 2] - gw[b, 2]
                 if dx * dx + dy * dy + dz * dz > (ra + rb) * (ra + rb):
                     continue
@@ -919,33 +1221,70 @@ def _nb_flags(Q, order, start, first, pad, parent, prismatic, axis, jrot, jpos, 
                     stamp[b] = k
                 nb = 0
                 for u in range(gstart[b], gstop[b]):
-                    ru = frad[u] + pad[u]
+                    ru = frad[u] + (P[u] if padded else 0.0)
                     dx, dy, dz = W[u, 0] - gw[a, 0], W[u, 1] - gw[a, 1], W[u, 2] - gw[a, 2]
                     if dx * dx + dy * dy + dz * dz <= (ru + ra) * (ru + ra):
                         cand[nb] = u
                         nb += 1
                 if nb == 0:
                     continue
+                touch = False
                 for s in range(gstart[a], gstop[a]):
-                    rs = frad[s] + pad[s]
+                    rs = frad[s] + (P[s] if padded else 0.0)
                     dx, dy, dz = W[s, 0] - gw[b, 0], W[s, 1] - gw[b, 1], W[s, 2] - gw[b, 2]
                     if dx * dx + dy * dy + dz * dz > (rs + rb) * (rs + rb):
                         continue
                     for m in range(nb):
                         u = cand[m]
-                        ru = frad[u] + pad[u]
+                        ru = frad[u] + (P[u] if padded else 0.0)
                         dx, dy, dz = W[s, 0] - W[u, 0], W[s, 1] - W[u, 1], W[s, 2] - W[u, 2]
                         if dx * dx + dy * dy + dz * dz <= (rs + ru) * (rs + ru):
-                            f = 1
+                            touch = True
                             break
-                    if f:
+                    if touch:
                         break
-                if f:
+                if not touch:
+                    continue
+                if prove == 0:
+                    f = 1
                     break
+                if self_pairs[p, 3] == 1:
+                    if istamp[a] != k:
+                        for s in range(istart[a], istop[a]):
+                            _nb_place(R, t, ja, icent[s], iw, s)
+                        istamp[a] = k
+                    if istamp[b] != k:
+                        for s in range(istart[b], istop[b]):
+                            _nb_place(R, t, jb, icent[s], iw, s)
+                        istamp[b] = k
+                    for s in range(istart[a], istop[a]):
+                        for u in range(istart[b], istop[b]):
+                            dx, dy, dz = iw[s, 0] - iw[u, 0], iw[s, 1] - iw[u, 1], iw[s, 2] - iw[u, 2]
+                            if dx * dx + dy * dy + dz * dz <= (irad[s] + irad[u]) * (irad[s] + irad[u]):
+                                f = 2
+                                break
+                        if f == 2:
+                            break
+                    if f == 2:
+                        break
+                f = 1
+                amb[k - start, na] = self_pairs[p, 2]
+                na += 1
+        if prove == 1 and f != 2 and always.shape[0] > 0:
+            for m in range(always.shape[0]):
+                amb[k - start, na] = always[m]
+                na += 1
+            f = 1
+        if prove == 1:
+            namb[k - start] = na if f == 1 else 0
         out[i] = f
         if first and f:
             return k
     return order.shape[0]
+
+
+_NO_AMB = np.zeros((0, 1), dtype=np.int64)
+_NO_NAMB = np.zeros(0, dtype=np.int64)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -980,21 +1319,28 @@ class SphereStage:
         self.nq = int(model.nq)
         self.kin = Kinematics.of(model)
         self.cover = fit_cover(model, gmodel, n_robot, self.options, key=cover_key)
+        #: the kernel's cover: ``cover`` plus finer copies of the geometries of persistent pairs (``_refine``)
+        self.kcover = self.cover
         self.table = obstacle_table(gmodel, n_robot)
         G, O = self.cover.n_geoms, self.table.n
         gid_to_obs = {int(gid): k for k, gid in enumerate(self.table.gid)}
         obstacle_pairs, self_pairs = [], []
-        for p in gmodel.collisionPairs:
+        self.opair = np.full((G, max(O, 1)), -1, dtype=np.int64)
+        for pid, p in enumerate(gmodel.collisionPairs):
             a, b = int(p.first), int(p.second)
             if a < n_robot and b < n_robot:
-                self_pairs.append((a, b))
+                self_pairs.append((a, b, pid))
             elif a < n_robot or b < n_robot:
                 g, o = (a, b) if a < n_robot else (b, a)
                 obstacle_pairs.append((g, gid_to_obs[o]))
-        #: (P, 2) robot-robot pairs (geometry indices), (P', 2) robot geometry - obstacle row pairs
-        self.self_pairs = np.array(self_pairs, dtype=np.int64).reshape(-1, 2)
-        #: every robot-robot pair (``self_pairs`` may leave out pairs settled another way, ``persistent_pairs``)
+                self.opair[g, gid_to_obs[o]] = pid
+        self.n_pairs = len(gmodel.collisionPairs)
+        sp = np.array(self_pairs, dtype=np.int64).reshape(-1, 3)
+        #: (P, 2) robot-robot pairs (geometry indices) the kernel tests, (P', 2) robot geometry - obstacle row pairs
+        self.self_pairs = sp[:, :2].copy()
+        #: every robot-robot pair (``self_pairs`` may test finer copies of some, or leave some to coal)
         self.all_self_pairs = self.self_pairs.copy()
+        self.self_pair_ids = sp[:, 2].copy()
         self.obstacle_pairs = np.array(obstacle_pairs, dtype=np.int64).reshape(-1, 2)
         self.pairmask = np.zeros((G, max(O, 1)), dtype=np.uint8)
         for g, o in obstacle_pairs:
@@ -1009,28 +1355,178 @@ class SphereStage:
         self._link_gstart = np.array(gstart, dtype=np.int64)
         self._link_gstop = np.array(gstop, dtype=np.int64)
         self._link_geoms = np.array(geoms, dtype=np.int64)
-        self._zero_pad = np.zeros(self.cover.n_spheres)
-        self._zero_gpad = np.zeros(G)
-        self._zero_lpad = np.zeros(self.kin.parent.shape[0])
+        self._iparam, self.ielig = self._inner_tables()
+        #: pair ids (into the geometry model's collision pairs) left to coal on every configuration
+        self.always = np.zeros(0, dtype=np.int64)
         self._lever: np.ndarray | None = None
+        self._gmodel_objs = list(gmodel.geometryObjects)
+        self._origin = np.arange(G, dtype=np.int64)
+        #: the robot-robot pairs continuous certification tests (every pair, finer copies where refined)
+        self.cert_pairs = self.self_pairs.copy()
+        self._pack()
+
+    # ------------------------------------------------------------------ tables
+    def _inner_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """The obstacles eroded by ``RADIUS_PAD`` and which (geometry, obstacle) pairs inner spheres may prove.
+
+        A robot solid's inner ball meeting an eroded obstacle shares a point with it at least ``RADIUS_PAD`` deep in
+        both: coal reports the contact. A closed mesh is tested by coal as its surface, so its inner ball proves a
+        contact only when the obstacle cannot lie wholly inside the mesh: when the eroded obstacle is wider than the
+        mesh's enclosing sphere (then a segment inside the obstacle joins the ball to the outside and crosses a
+        triangle at least ``RADIUS_PAD`` inside the obstacle)."""
+        tb, cov = self.table, self.cover
+        O = tb.n
+        ip = tb.param.copy()
+        width = np.zeros(O)
+        ok = tb.exact.copy()
+        for o in range(O):
+            k, p = int(tb.kind[o]), tb.param[o]
+            if k == BOX:
+                ip[o, :3] = p[:3] - RADIUS_PAD
+                ok[o] &= bool(np.all(ip[o, :3] > 0))
+                width[o] = 2 * float(np.linalg.norm(np.maximum(ip[o, :3], 0)))
+            elif k == SPHERE:
+                ip[o, 0] = p[0] - RADIUS_PAD
+                ok[o] &= ip[o, 0] > 0
+                width[o] = 2 * ip[o, 0]
+            elif k == CYLINDER:
+                ip[o, :2] = p[:2] - RADIUS_PAD
+                ok[o] &= bool(np.all(ip[o, :2] > 0))
+                width[o] = 2 * math.hypot(max(ip[o, 0], 0), max(ip[o, 1], 0))
+            elif k == CAPSULE:
+                ip[o, 0] = p[0] - RADIUS_PAD
+                ok[o] &= ip[o, 0] > 0
+                width[o] = 2 * (ip[o, 0] + p[1])
+            else:  # half-space
+                ip[o, 3] = p[3] - RADIUS_PAD
+                width[o] = math.inf
+        elig = np.zeros((cov.n_geoms, max(O, 1)), dtype=np.int64)
+        for g in range(cov.n_geoms):
+            if cov.inner_stop[g] <= cov.inner_start[g]:
+                continue
+            for o in range(O):
+                if self.pairmask[g, o] and ok[o] and (cov.solid[g] or width[o] > 2 * cov.geom_radius[g]):
+                    elig[g, o] = 1
+        return ip, elig
+
+    def _pack(self) -> None:
+        """Pack the kernel's tables (``pack_tables``); after any change to the kernel cover or the pairs."""
+        k, c, tb = self.kin, self.kcover, self.table
+        O = max(tb.n, 1)
+        G = c.n_geoms
+        pairmask = np.zeros((G, O), dtype=np.int64)
+        pairmask[:self.pairmask.shape[0]] = self.pairmask
+        ielig = np.zeros((G, O), dtype=np.int64)
+        ielig[:self.ielig.shape[0]] = self.ielig
+        opair = np.full((G, O), -1, dtype=np.int64)
+        opair[:self.opair.shape[0]] = self.opair
+        floats = {"axis": k.axis, "jrot": k.rot, "jpos": k.pos, "gcent": c.geom_centre, "grad": c.geom_radius,
+                  "fcent": c.centre, "frad": c.radius, "lcent": c.link_centre, "lrad": c.link_radius,
+                  "orot": tb.rot, "opos": tb.pos, "oparam": tb.param, "iparam": self._iparam,
+                  "icent": c.inner_centre, "irad": c.inner_radius}
+        ints = {"parent": k.parent, "prismatic": k.prismatic, "iq": k.iq, "gjoint": c.geom_joint, "gstart": c.start,
+                "gstop": c.stop, "link_ids": self._link_ids, "link_gstart": self._link_gstart,
+                "link_gstop": self._link_gstop, "link_geoms": self._link_geoms, "pairmask": pairmask,
+                "kind": tb.kind, "istart": c.inner_start, "istop": c.inner_stop, "ielig": ielig, "opair": opair}
+        self._F, self._I = pack_tables((int(k.parent.shape[0]), G, c.n_spheres, tb.n), floats, ints)
+        self._kpairs = self._kernel_pairs(self.self_pairs)
+        self._kall = self._kernel_pairs(self.all_self_pairs)
+        self._kcert = self._kernel_pairs(self.cert_pairs)
+        self._zero_pad = np.zeros(0)
+
+    def _kernel_pairs(self, pairs: np.ndarray) -> np.ndarray:
+        """(P, 4) rows for the kernel: geometry a, geometry b, pair id, both solid with inner spheres (0/1)."""
+        c = self.kcover
+        out = np.zeros((pairs.shape[0], 4), dtype=np.int64)
+        base = self.cover.n_geoms
+        for r, (a, b) in enumerate(pairs.tolist()):
+            oa, ob = self.kcover_origin(a), self.kcover_origin(b)
+            hits = np.flatnonzero((self.all_self_pairs[:, 0] == oa) & (self.all_self_pairs[:, 1] == ob))
+            out[r, :3] = a, b, self.self_pair_ids[hits[0]] if hits.size else -1
+            out[r, 3] = int(a < base and b < base and c.solid[a] and c.solid[b]
+                            and c.inner_stop[a] > c.inner_start[a] and c.inner_stop[b] > c.inner_start[b])
+        return out
+
+    def kcover_origin(self, g: int) -> int:
+        """The robot geometry a kernel-cover geometry stands for (itself, or the one it is a finer copy of)."""
+        return int(self._origin[g]) if g >= self.cover.n_geoms else int(g)
+
+    def refine(self, pairs: np.ndarray, options: SphereOptions) -> None:
+        """Test the robot-robot pairs ``pairs`` (indices into ``all_self_pairs``) with finer covers of their two
+        geometries (fitted with ``options``), appended to the kernel cover as extra geometries."""
+        if pairs.size == 0:
+            return
+        base = self.cover
+        need = sorted({int(g) for p in pairs for g in self.all_self_pairs[p]})
+        fine = {g: fit_geometry_cover(self._geometry(g), options, self._placement(g)) for g in need}
+        C, R = [base.centre], [base.radius]
+        start, stop = list(base.start), list(base.stop)
+        gj, gc, gr = list(base.geom_joint), list(base.geom_centre), list(base.geom_radius)
+        s = base.n_spheres
+        new_id: dict[int, int] = {}
+        origin = []
+        for g in need:
+            Cj, Rp = fine[g]
+            c, r = enclosing_sphere_of_spheres(Cj, Rp)
+            new_id[g] = len(start)
+            origin.append(g)
+            C.append(Cj)
+            R.append(Rp)
+            start.append(s)
+            s += Cj.shape[0]
+            stop.append(s)
+            gj.append(int(base.geom_joint[g]))
+            gc.append(c)
+            gr.append(r)
+        n_new = len(need)
+        self.kcover = SphereCover(
+            np.array(gj, dtype=np.int64), np.array(gc).reshape(-1, 3), np.array(gr), np.array(start, dtype=np.int64),
+            np.array(stop, dtype=np.int64), np.concatenate(C), np.concatenate(R), base.link_centre, base.link_radius,
+            [*base.names, *[f"{base.names[g]}#fine" for g in need]],
+            np.concatenate([base.inner_start, np.zeros(n_new, dtype=np.int64)]),
+            np.concatenate([base.inner_stop, np.zeros(n_new, dtype=np.int64)]), base.inner_centre,
+            base.inner_radius, np.concatenate([base.solid, np.zeros(n_new, dtype=bool)]))
+        self._origin = np.concatenate([np.arange(base.n_geoms), np.array(origin, dtype=np.int64)])
+        sp = self.all_self_pairs.copy()
+        for p in pairs:
+            a, b = (int(v) for v in sp[p])
+            sp[p] = new_id[a], new_id[b]
+        self.self_pairs = sp
+        self.cert_pairs = sp.copy()
+        self._pack()
+
+    def _geometry(self, g: int) -> coal.CollisionGeometry:
+        return self._gmodel_objs[g].geometry
+
+    def _placement(self, g: int) -> pin.SE3:
+        return self._gmodel_objs[g].placement
 
     # ------------------------------------------------------------------ kernel entry points
-    def _args(self, self_pairs: np.ndarray | None = None) -> tuple[Any, ...]:
-        k, c, tb = self.kin, self.cover, self.table
-        return (k.parent, k.prismatic, k.axis, k.rot, k.pos, k.iq, c.geom_joint, c.geom_centre, c.geom_radius,
-                c.start, c.stop, c.centre, c.radius, c.link_centre, c.link_radius, self._link_ids, self._link_gstart,
-                self._link_gstop, self._link_geoms, self.pairmask, tb.kind, tb.rot, tb.pos, tb.param,
-                self.self_pairs if self_pairs is None else self_pairs)
-
-    def _pads(self, pad: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Fine, geometry and link paddings: the coarse spheres grow by the largest pad of what they enclose."""
+    def _pad_buffer(self, pad: np.ndarray | None) -> np.ndarray:
+        """Fine, geometry and link paddings in one buffer: the coarse spheres grow by the largest pad of what they
+        enclose."""
         if pad is None:
-            return self._zero_pad, self._zero_gpad, self._zero_lpad
-        c = self.cover
-        gpad = np.array([pad[a:b].max() if b > a else 0.0 for a, b in zip(c.start, c.stop, strict=True)])
+            return self._zero_pad
+        c = self.kcover
+        fpad = np.zeros(c.n_spheres)
+        fpad[:pad.shape[0]] = pad
+        if pad.shape[0] < c.n_spheres:  # finer copies: the largest pad of their geometry's fine spheres
+            for g in range(self.cover.n_geoms, c.n_geoms):
+                o = self.kcover_origin(g)
+                fpad[c.start[g]:c.stop[g]] = pad[self.cover.start[o]:self.cover.stop[o]].max(initial=0.0)
+        gpad = np.array([fpad[a:b].max() if b > a else 0.0 for a, b in zip(c.start, c.stop, strict=True)])
         lpad = np.zeros(self.kin.parent.shape[0])
         np.maximum.at(lpad, c.geom_joint, gpad)
-        return pad, gpad * (1 + ENCLOSE_PAD), lpad * (1 + ENCLOSE_PAD)
+        return np.concatenate([fpad, gpad * (1 + ENCLOSE_PAD), lpad * (1 + ENCLOSE_PAD)])
+
+    def _pairs_arg(self, self_pairs: np.ndarray | None) -> np.ndarray:
+        if self_pairs is None:
+            return self._kpairs
+        if self_pairs is self.all_self_pairs:
+            return self._kall
+        if self_pairs is self.cert_pairs:
+            return self._kcert
+        return self._kernel_pairs(np.asarray(self_pairs, dtype=np.int64).reshape(-1, 2))
 
     def flags(self, Q: np.ndarray, pad: np.ndarray | None = None, self_pairs: np.ndarray | None = None) -> np.ndarray:
         """(n,) uint8: 1 where the spheres (radii + ``pad`` (S,)) of some checked pair touch, for rows of Q (n, nq).
@@ -1041,8 +1537,8 @@ class SphereStage:
         if self.options.backend == "numpy":
             return flags_numpy(self, Q, pad, self_pairs)
         out = np.zeros(Q.shape[0], dtype=np.uint8)
-        p, gp, lp = self._pads(pad)
-        _nb_flags(Q, _order_array(Q.shape[0], False), 0, False, p, *self._args(self_pairs), gp, lp, out)
+        _nb_classify(Q, _order_array(Q.shape[0], False), 0, False, self._F, self._I, self._pad_buffer(pad),
+                     self._pairs_arg(self_pairs), self.always, 0, out, _NO_AMB, _NO_NAMB)
         return out
 
     def first_flagged(self, Q: np.ndarray, order: np.ndarray, start: int = 0,
@@ -1053,19 +1549,56 @@ class SphereStage:
             hit = np.flatnonzero(f)
             return start + int(hit[0]) if hit.size else len(order)
         out = np.zeros(Q.shape[0], dtype=np.uint8)
-        p, gp, lp = self._pads(pad)
-        return int(_nb_flags(Q, order, start, True, p, *self._args(), gp, lp, out))
+        return int(_nb_classify(np.ascontiguousarray(Q), order, start, True, self._F, self._I, self._pad_buffer(pad),
+                                self._kpairs, self.always, 0, out, _NO_AMB, _NO_NAMB))
 
-    def persistent_pairs(self, rng: np.random.Generator, n: int = 256, share: float = 0.5) -> np.ndarray:
-        """Indices (into ``all_self_pairs``) of robot-robot pairs whose spheres touch on more than ``share`` of ``n``
-        random configurations: links that stay within the cover's tolerance of each other (e.g. a UR5's base and
-        upper arm, 6-16 mm apart). The sphere stage cannot clear them; testing them alone in coal is cheaper than
-        the whole exact check."""
+    def classify(self, Q: np.ndarray, order: np.ndarray | None = None, start: int = 0,
+                 first: bool = False) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        """Sort rows of Q into apart (0), undecided (1) and proven colliding (2) by outer and inner spheres.
+
+        Returns ``(position, out (n,) by row, amb (m, pairs), namb (m,))``: for the row at position k of ``order``
+        (default all rows), ``amb[k - start, :namb[k - start]]`` are the pair ids (into the geometry model's
+        collision pairs) coal must settle; ``position`` as in ``first_flagged`` for the first row not apart when
+        ``first``. The NumPy back-end proves nothing (0 or 1, every pair undecided on a 1)."""
+        Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, self.nq)
+        if order is None:
+            order = _order_array(Q.shape[0], False)
+        m = order.shape[0] - start
+        out = np.zeros(Q.shape[0], dtype=np.uint8)
+        if self.options.backend == "numpy":
+            rows = order[start:]
+            f = flags_numpy(self, Q[rows])
+            if self.always.size:
+                f[:] = 1
+            out[rows] = f
+            amb = np.tile(np.arange(self.n_pairs, dtype=np.int64), (max(m, 0), 1))
+            namb = np.where(f == 1, self.n_pairs, 0).astype(np.int64)
+            hit = np.flatnonzero(f)
+            pos = start + int(hit[0]) if (first and hit.size) else order.shape[0]
+            return pos, out, amb, namb
+        amb = np.empty((max(m, 0), max(self.n_pairs, 1)), dtype=np.int64)
+        namb = np.zeros(max(m, 0), dtype=np.int64)
+        pos = _nb_classify(Q, order, start, first, self._F, self._I, self._zero_pad, self._kpairs, self.always, 1,
+                           out, amb, namb)
+        return int(pos), out, amb, namb
+
+    def pair_share(self, Q: np.ndarray) -> np.ndarray:
+        """(len(all_self_pairs),) share of the rows of Q on which each robot-robot pair's own spheres touch (the
+        obstacles left out)."""
+        return np.array([flags_numpy(self, Q, None, self.all_self_pairs[p:p + 1], obstacles=False).mean()
+                         for p in range(self.all_self_pairs.shape[0])])
+
+    def persistent_pairs(self, rng: np.random.Generator, n: int = 256, share: float = 0.9,
+                         self_pairs: np.ndarray | None = None) -> np.ndarray:
+        """Indices (into ``all_self_pairs``) of robot-robot pairs whose spheres (``self_pairs``' covers: the kernel's
+        by default) touch on more than ``share`` of ``n`` random configurations, the obstacles left out: links that
+        stay within the cover's tolerance of each other (e.g. a UR5's base and upper arm, 6-16 mm apart)."""
         lo, hi = np.asarray(self.model.lowerPositionLimit), np.asarray(self.model.upperPositionLimit)
         lo, hi = np.where(np.isfinite(lo), lo, -math.pi), np.where(np.isfinite(hi), hi, math.pi)
         Q = rng.uniform(lo, hi, size=(n, self.nq))
-        out = [p for p in range(self.all_self_pairs.shape[0])
-               if flags_numpy(self, Q, None, self.all_self_pairs[p:p + 1]).mean() > share]
+        pairs = self.self_pairs if self_pairs is None else self_pairs
+        out = [p for p in range(pairs.shape[0])
+               if flags_numpy(self, Q, None, pairs[p:p + 1], obstacles=False).mean() > share]
         return np.array(out, dtype=np.int64)
 
     # ------------------------------------------------------------------ continuous certification
@@ -1102,11 +1635,14 @@ class SphereStage:
 
 @dataclass
 class SphereCounters:
-    """What the sphere stage decided: configurations it tested, those it cleared alone, those settled exactly."""
+    """What the sphere stage decided: configurations it tested, those it cleared alone, those it proved colliding
+    alone (inner spheres), those settled exactly (and the coal pair tests that took), and the certified intervals."""
 
     sphere_configs: int = 0
     sphere_free: int = 0
+    proven: int = 0
     exact_configs: int = 0
+    exact_pairs: int = 0
     certified_intervals: int = 0
     exact_intervals: int = 0
 
@@ -1115,14 +1651,20 @@ class SphereCounters:
         return dict(self.__dict__)
 
 
+#: finer covers for robot-robot pairs the default cover cannot separate (links that stay millimetres apart)
+REFINED = SphereOptions(max_spheres=256, tolerance=0.0015, max_edge=0.01)
+#: rows per kernel call in batches (bounds the undecided-pairs buffer)
+CHUNK = 2048
+
+
 class SphereCollisionChecker(CollisionChecker):
     """``CollisionChecker`` with the compiled sphere stage in front: same robot, scene, pairs and verdicts.
 
-    A configuration whose spheres touch nothing is free (the cover contains the geometry); one they flag is settled by
-    the exact coal test. Robot-robot pairs whose spheres touch on most configurations (``persistent_pairs``: links that
-    stay closer than the cover's tolerance) are left out of the sphere test and tested alone in coal on the
-    configurations the spheres clear. Opt-in: build it instead of ``CollisionChecker`` (``sphere_checker`` does the
-    same).
+    A configuration whose spheres touch nothing is free (the cover contains the geometry); one whose inner spheres
+    meet an obstacle (or, for two solid links, each other) collides; on the rest coal tests only the pairs the spheres
+    left undecided. Robot-robot pairs whose spheres touch on most configurations (links that stay closer than the
+    cover's tolerance) are tested with finer covers of their two geometries (``REFINED``); those still touching
+    (``persistent_pairs``) are left to coal on every configuration.
 
     Parameters
     ----------
@@ -1137,43 +1679,87 @@ class SphereCollisionChecker(CollisionChecker):
         super().__init__(robot, scene, options, base_dir=base_dir)
         self.spheres = spheres or SphereOptions()
         key = (robot.name, str(robot.urdf_path), str(robot.srdf_path), tuple(robot.package_dirs))
-        self.stage = SphereStage(self._model, self._gmodel, self._n_robot_geoms, self.spheres, cover_key=key)
+        stage = SphereStage(self._model, self._gmodel, self._n_robot_geoms, self.spheres, cover_key=key)
+        self.stage = stage
         self.sphere_counters = SphereCounters()
-        self._exact_cc = self._cc
-        # robot-robot pairs the spheres (nearly) always flag are tested alone in coal instead of flagging everything
-        persistent = self.stage.persistent_pairs(np.random.default_rng(0))
-        self._pair_cc: Any = None
-        if persistent.size:
-            keep = np.setdiff1d(np.arange(self.stage.all_self_pairs.shape[0]), persistent)
-            self.stage.self_pairs = self.stage.all_self_pairs[keep]
-            index = {(int(p.first), int(p.second)): k for k, p in enumerate(self._gmodel.collisionPairs)}
-            gdata = self._history_free(self._gmodel.createData())
-            gdata.deactivateAllCollisionPairs()
-            for a, b in self.stage.all_self_pairs[persistent]:
-                gdata.activateCollisionPair(index[(int(a), int(b))])
-            self._pair_keep = (self._model.createData(), gdata)
-            self._pair_cc = functools.partial(pin.computeCollisions, self._model, self._pair_keep[0], self._gmodel,
-                                              gdata)
-        #: robot-robot pairs tested in coal on every configuration the spheres clear, by geometry names
-        self.persistent_pairs = [(self.stage.cover.names[int(a)], self.stage.cover.names[int(b)])
-                                 for a, b in self.stage.all_self_pairs[persistent]]
+        rng = np.random.default_rng(0)
+        touching = stage.persistent_pairs(rng)
+        if touching.size:
+            stage.refine(touching, SphereOptions(REFINED.max_spheres, REFINED.tolerance, REFINED.max_edge,
+                                                 self.spheres.backend))
+            still = stage.persistent_pairs(np.random.default_rng(0))
+            if still.size:
+                keep = np.setdiff1d(np.arange(stage.self_pairs.shape[0]), still)
+                stage.always = stage.self_pair_ids[still].astype(np.int64)
+                stage.self_pairs = stage.self_pairs[keep]
+                stage._pack()
+            persistent = still
+        else:
+            persistent = touching
+        #: robot-robot pairs tested in coal on every configuration the spheres do not prove colliding, by names
+        self.persistent_pairs = [(stage.cover.names[int(a)], stage.cover.names[int(b)])
+                                 for a, b in stage.all_self_pairs[persistent]]
+        #: robot-robot pairs tested with finer covers, by names
+        self.refined_pairs = [(stage.cover.names[int(a)], stage.cover.names[int(b)])
+                              for a, b in stage.all_self_pairs[touching]]
+        # coal's stateless ``collide`` on single pairs: Pinocchio's per-pair functors keep solver state between
+        # calls, which flips verdicts within ~1e-7 m of contact (the whole-configuration path does not)
+        self._sdata = self._model.createData()
+        self._sgdata = self._history_free(self._gmodel.createData())
+        self._place = functools.partial(pin.updateGeometryPlacements, self._model, self._sdata, self._gmodel,
+                                        self._sgdata)
+        objs = list(self._gmodel.geometryObjects)
+        self._pair_geoms = [(int(p.first), int(p.second), objs[p.first].geometry, objs[p.second].geometry)
+                            for p in self._gmodel.collisionPairs]
+        self._pair_requests = list(self._sgdata.collisionRequests)  # Pinocchio's settings, as the exact test's
+        self._fixed_tf = {g: coal.Transform3s(np.asarray(o.placement.rotation), np.asarray(o.placement.translation))
+                          for g, o in enumerate(objs) if int(o.parentJoint) == 0}
 
     def reset_counters(self) -> None:
         """Zero the counters (the checker's and the sphere stage's, in place)."""
         super().reset_counters()
         sc = self.sphere_counters
-        sc.sphere_configs = sc.sphere_free = sc.exact_configs = sc.certified_intervals = sc.exact_intervals = 0
+        for name in sc.__dict__:
+            setattr(sc, name, 0)
+
+    # ------------------------------------------------------------------ the stage, then coal on undecided pairs
+    def _settle(self, q: np.ndarray, pairs: np.ndarray) -> bool:
+        """Coal on the listed collision pairs of ``q`` (stop at the first contact)."""
+        self._place(q)
+        oMg, fixed, reqs = self._sgdata.oMg, self._fixed_tf, self._pair_requests
+        tfs: dict[int, Any] = {}
+
+        def tf(g: int) -> Any:
+            t = fixed.get(g) or tfs.get(g)
+            if t is None:
+                M = oMg[g]
+                t = tfs[g] = coal.Transform3s(M.rotation, M.translation)
+            return t
+
+        sc = self.sphere_counters
+        sc.exact_configs += 1
+        collide, result = coal.collide, coal.CollisionResult
+        for k, pid in enumerate(pairs.tolist()):
+            a, b, ga, gb = self._pair_geoms[pid]
+            if collide(ga, tf(a), gb, tf(b), reqs[pid], result()):
+                sc.exact_pairs += k + 1
+                return True
+        sc.exact_pairs += len(pairs)
+        return False
 
     def _staged(self, q: np.ndarray) -> bool:
-        """Collision of one in-limits configuration: spheres, then coal where they touch (no counting in
-        ``counters``)."""
+        """Collision of one in-limits configuration: spheres, then coal on the undecided pairs (no ``counters``)."""
         sc = self.sphere_counters
         sc.sphere_configs += 1
-        if not self.stage.flags(q)[0]:
+        _, out, amb, namb = self.stage.classify(q)
+        f = int(out[0])
+        if f == 0:
             sc.sphere_free += 1
-            return self._pair_cc is not None and bool(self._pair_cc(q, True))
-        sc.exact_configs += 1
-        return bool(self._exact_cc(q, True))
+            return False
+        if f == 2:
+            sc.proven += 1
+            return True
+        return self._settle(q, amb[0, :namb[0]])
 
     def _collides(self, q: np.ndarray) -> bool:
         return self._staged(q)
@@ -1194,102 +1780,50 @@ class SphereCollisionChecker(CollisionChecker):
         return ok
 
     def collides_batch_staged(self, Q: np.ndarray) -> np.ndarray:
-        """Collision flags (n,) of in-limits rows: one kernel call, coal on the flagged rows (no ``counters``)."""
+        """Collision flags (n,) of in-limits rows: kernel calls over the batch, coal on the undecided pairs of the
+        undecided rows (no ``counters``)."""
         n = Q.shape[0]
-        out = np.zeros(n, dtype=bool)
-        if n == 0:
-            return out
-        f = self.stage.flags(Q).astype(bool)
+        hit = np.zeros(n, dtype=bool)
         sc = self.sphere_counters
         sc.sphere_configs += n
-        k = int(f.sum())
-        sc.sphere_free += n - k
-        sc.exact_configs += k
-        if k:
-            idx = np.flatnonzero(f)
-            out[idx] = self._collides_batch(np.ascontiguousarray(Q[idx]))
-        if self._pair_cc is not None and k < n:
-            pc = self._pair_cc
-            for i in np.flatnonzero(~f).tolist():
-                out[i] = pc(Q[i], True)
-        return out
+        for a in range(0, n, CHUNK):
+            sub = np.ascontiguousarray(Q[a:a + CHUNK])
+            _, out, amb, namb = self.stage.classify(sub)
+            proven = out == 2
+            hit[a:a + sub.shape[0]] = proven
+            sc.proven += int(proven.sum())
+            sc.sphere_free += int((out == 0).sum())
+            for i in np.flatnonzero(out == 1).tolist():
+                hit[a + i] = self._settle(sub[i], amb[i, :namb[i]])
+        return hit
 
     def _batch_collisions(self, Q: np.ndarray) -> np.ndarray:
-        """``is_valid_batch``'s stage: the spheres first, coal for what they flag."""
+        """``is_valid_batch``'s stage: the spheres first, coal for what they leave undecided."""
         return self.collides_batch_staged(Q)
 
-    def _first_invalid(self, Q: np.ndarray, order: np.ndarray, stop: int) -> tuple[int, int]:
-        """Walk ``order[:stop]`` over the rows of Q: (row of the first colliding one or -1, points visited)."""
-        k = 0
+    def _scan(self, Q: np.ndarray, bisect: bool, stop: int) -> tuple[int, int]:
+        """``CollisionChecker``'s motion scan with the stage in front: the kernel runs through the points (in the
+        exact checker's order) and stops at the first one it does not clear; coal settles that one's undecided
+        pairs; then on from the next point. Returns (row of the first colliding point or -1, points visited)."""
+        order = _order_array(Q.shape[0], bisect)
+        if stop < order.shape[0]:
+            order = order[:stop]
         sc = self.sphere_counters
-        cc = self._exact_cc
-        if self._pair_cc is not None:  # every point needs its persistent pairs tested: flag them all, then walk
-            sub = order[:stop]
-            f = self.stage.flags(Q[sub]).astype(bool)
-            pc = self._pair_cc
-            for k in range(stop):
-                sc.sphere_configs += 1
-                if f[k]:
-                    sc.exact_configs += 1
-                    hit = cc(Q[sub[k]], True)
-                else:
-                    sc.sphere_free += 1
-                    hit = pc(Q[sub[k]], True)
-                if hit:
-                    return int(sub[k]), k + 1
-            return -1, stop
+        k = 0
         while k < stop:
-            sub = order[:stop] if stop < len(order) else order
-            f = self.stage.first_flagged(Q, sub, k)
+            f, out, amb, namb = self.stage.classify(Q, order, k, first=True)
             sc.sphere_configs += min(f + 1, stop) - k
             sc.sphere_free += f - k
             if f >= stop:
                 return -1, stop
-            sc.exact_configs += 1
-            if cc(Q[order[f]], True):
-                return int(order[f]), f + 1
+            row = int(order[f])
+            if out[row] == 2:
+                sc.proven += 1
+                return row, f + 1
+            if self._settle(Q[row], amb[f - k, :namb[f - k]]):
+                return row, f + 1
             k = f + 1
         return -1, stop
-
-    def first_collision(self, q0: Any, q1: Any, step: float = 0.01) -> MotionCheck:
-        """Walk the straight joint-space segment q0 -> q1 at max-norm ``step`` (rad); stop at the first invalid point
-        (the exact checker's points and verdict; the kernel runs through them in one call between flagged ones)."""
-        t0 = time.perf_counter()
-        q0 = self._vector(q0, "q0")
-        q1 = self._vector(q1, "q1")
-        Q, ts = self._interpolate(q0, q1, step)
-        n = len(ts)
-        stop = n
-        if not (self._limits_ok(*q1.tolist()) and self._limits_ok(*q0.tolist())):
-            inside = self._rows_in_limits(Q)
-            if not inside.all():
-                stop = int(np.argmin(inside))
-        if self._blocked:
-            stop = 0
-        hit, checks = self._first_invalid(Q, _order_array(n, False), stop)
-        if hit < 0 and stop < n:
-            hit, checks = stop, stop + 1
-        return self._motion_result(q0, q1, Q, ts, hit, checks, t0)
-
-    def check_motion(self, q0: Any, q1: Any, step: float = 0.01) -> bool:
-        """``True`` if every interpolated point of q0 -> q1 (max-norm ``step``, rad) is valid (bisection order)."""
-        t0 = time.perf_counter()
-        q0 = self._vector(q0, "q0")
-        q1 = self._vector(q1, "q1")
-        Q, ts = self._interpolate(q0, q1, step)
-        n = len(ts)
-        ok = not self._blocked
-        checks = 1
-        if ok and not (self._limits_ok(*q1.tolist()) and self._limits_ok(*q0.tolist())):
-            ok = bool(self._rows_in_limits(Q).all())
-        if ok:
-            hit, checks = self._first_invalid(Q, _order_array(n, True), n)
-            ok = hit < 0
-        c = self.counters
-        c.configs += checks
-        c.motions += 1
-        c.time_s += time.perf_counter() - t0
-        return ok
 
     def certify_motion(self, q0: Any, q1: Any, half_width: float = 0.005, min_half_width: float = 2.5e-4) -> bool:
         """Continuous check of q0 -> q1: ``True`` only if the whole segment (every configuration on it, not only grid
@@ -1324,7 +1858,7 @@ class SphereCollisionChecker(CollisionChecker):
         while ts.size:
             M = q0 + ts[:, None] * D
             pad = self.stage.interval_pad(D, h)
-            flags = self.stage.flags(M, pad, self.stage.all_self_pairs).astype(bool)
+            flags = self.stage.flags(M, pad, self.stage.cert_pairs).astype(bool)
             sc.sphere_configs += ts.size
             sc.certified_intervals += int((~flags).sum())
             c.configs += ts.size
@@ -1343,7 +1877,7 @@ class SphereCollisionChecker(CollisionChecker):
                 return False
             C = q0 + todo[:, None] * D
             c.configs += todo.size
-            if any(self._exact_cc(q, True) for q in C):
+            if any(self._cc(q, True) for q in C):
                 c.time_s += time.perf_counter() - t0
                 return False
             h *= 0.5

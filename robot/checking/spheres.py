@@ -929,13 +929,19 @@ def flags_numpy(stage: SphereStage, Q: np.ndarray, pad: np.ndarray | None = None
 # the compiled kernel (numba): hierarchical, one configuration at a time, early exit per configuration
 
 
+#: LLVM may reassociate and contract (FMA) the kernel's float arithmetic: the results move by ~1e-16 relative,
+#: far inside ``RADIUS_PAD``; inputs are finite (the checker rejects NaN and Inf before the kernel)
+FASTMATH = {"reassoc", "contract", "arcp", "nsz"}
+
+
 def _njit(fn: Any) -> Any:
-    return numba.njit(cache=True, nogil=True)(fn) if HAVE_NUMBA else fn
+    return numba.njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")(fn) if HAVE_NUMBA else fn
 
 
 def _njit_inline(fn: Any) -> Any:
     """A small kernel helper, inlined into its caller at Numba IR level (LLVM does not always inline it)."""
-    return numba.njit(cache=True, nogil=True, inline="always")(fn) if HAVE_NUMBA else fn
+    return numba.njit(cache=True, nogil=True, inline="always", fastmath=FASTMATH, error_model="numpy")(fn) \
+        if HAVE_NUMBA else fn
 
 
 @_njit_inline
@@ -1046,9 +1052,13 @@ def _nb_hit(kind, orot, opos, oparam, o, x, y, z, r):  # pragma: no cover - comp
 #: the kernel's tables, packed into one float and one int buffer (a numba call unboxes each argument: ~40 separate
 #: arrays cost ~10 µs per call, more than the work of one configuration)
 F_TABLES = ("axis", "jrot", "jpos", "gcent", "grad", "fcent", "frad", "lcent", "lrad", "orot", "opos", "oparam",
-            "iparam", "icent", "irad")
+            "iparam", "icent", "irad", "mcent", "mrad")
 I_TABLES = ("parent", "prismatic", "iq", "gjoint", "gstart", "gstop", "link_ids", "link_gstart", "link_gstop",
-            "link_geoms", "pairmask", "kind", "istart", "istop", "ielig", "opair")
+            "link_geoms", "pairmask", "kind", "istart", "istop", "ielig", "opair", "gmstart", "gmstop", "mfstart",
+            "mfstop")
+N_F = len(F_TABLES)
+#: most fine spheres under one mid-level sphere (the hierarchy: link -> geometry -> mid -> fine)
+MID_SIZE = 6
 #: the header of the int buffer: sizes (joints J, geometries G, fine spheres S, obstacles O), then each table's range
 N_SIZES = 4
 
@@ -1083,7 +1093,7 @@ def _fv(F, I, k):  # pragma: no cover - compiled
 
 @_njit_inline
 def _iv(I, k):  # pragma: no cover - compiled
-    b = N_SIZES + 2 * (15 + k)
+    b = N_SIZES + 2 * (N_F + k)
     return I[I[b]:I[b + 1]]
 
 
@@ -1121,8 +1131,6 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
     prismatic = _iv(I, 1)
     iq = _iv(I, 2)
     gjoint = _iv(I, 3)
-    gstart = _iv(I, 4)
-    gstop = _iv(I, 5)
     link_ids = _iv(I, 6)
     link_gstart = _iv(I, 7)
     link_gstop = _iv(I, 8)
@@ -1134,6 +1142,17 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
     istop = _iv(I, 13)
     ielig = _iv(I, 14).reshape((G, Ocols))
     opair = _iv(I, 15).reshape((G, Ocols))
+    gmstart = _iv(I, 16)
+    gmstop = _iv(I, 17)
+    mfstart = _iv(I, 18)
+    mfstop = _iv(I, 19)
+    mrad = _fv(F, I, 16)
+    nm = mrad.shape[0]
+    mcent = _fv(F, I, 15).reshape((nm, 3))
+    mw = np.empty((nm, 3))
+    mstamp = np.full(nm, -1, dtype=np.int64)
+    mcand = np.empty(nm, dtype=np.int64)
+    mcand2 = np.empty(nm, dtype=np.int64)
     padded = P.shape[0] > 0
     R = np.zeros((nj, 3, 3))
     t = np.zeros((nj, 3))
@@ -1144,7 +1163,6 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
     iw = np.empty((max(ni, 1), 3))
     stamp = np.full(G, -1, dtype=np.int64)
     istamp = np.full(G, -1, dtype=np.int64)
-    cand = np.empty(S, dtype=np.int64)
     for k in range(start, order.shape[0]):
         i = order[k]
         _nb_fk(Q[i], parent, prismatic, axis, jrot, jpos, iq, R, t)
@@ -1167,14 +1185,24 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                     if not _nb_hit(kind, orot, opos, oparam, o, gw[g, 0], gw[g, 1], gw[g, 2], gr):
                         continue
                     if stamp[g] != k:
-                        for s in range(gstart[g], gstop[g]):
-                            _nb_place(R, t, j, fcent[s], W, s)
+                        for mm in range(gmstart[g], gmstop[g]):
+                            _nb_place(R, t, j, mcent[mm], mw, mm)
                         stamp[g] = k
                     touch = False
-                    for s in range(gstart[g], gstop[g]):
-                        if _nb_hit(kind, orot, opos, oparam, o, W[s, 0], W[s, 1], W[s, 2],
-                                   frad[s] + (P[s] if padded else 0.0)):
-                            touch = True
+                    for mm in range(gmstart[g], gmstop[g]):
+                        if not _nb_hit(kind, orot, opos, oparam, o, mw[mm, 0], mw[mm, 1], mw[mm, 2],
+                                       mrad[mm] + (P[S + G + nj + mm] if padded else 0.0)):
+                            continue
+                        if mstamp[mm] != k:
+                            for s in range(mfstart[mm], mfstop[mm]):
+                                _nb_place(R, t, j, fcent[s], W, s)
+                            mstamp[mm] = k
+                        for s in range(mfstart[mm], mfstop[mm]):
+                            if _nb_hit(kind, orot, opos, oparam, o, W[s, 0], W[s, 1], W[s, 2],
+                                       frad[s] + (P[s] if padded else 0.0)):
+                                touch = True
+                                break
+                        if touch:
                             break
                     if not touch:
                         continue
@@ -1212,34 +1240,58 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                 if dx * dx + dy * dy + dz * dz > (ra + rb) * (ra + rb):
                     continue
                 if stamp[a] != k:
-                    for s in range(gstart[a], gstop[a]):
-                        _nb_place(R, t, ja, fcent[s], W, s)
+                    for mm in range(gmstart[a], gmstop[a]):
+                        _nb_place(R, t, ja, mcent[mm], mw, mm)
                     stamp[a] = k
                 if stamp[b] != k:
-                    for s in range(gstart[b], gstop[b]):
-                        _nb_place(R, t, jb, fcent[s], W, s)
+                    for mm in range(gmstart[b], gmstop[b]):
+                        _nb_place(R, t, jb, mcent[mm], mw, mm)
                     stamp[b] = k
-                nb = 0
-                for u in range(gstart[b], gstop[b]):
-                    ru = frad[u] + (P[u] if padded else 0.0)
-                    dx, dy, dz = W[u, 0] - gw[a, 0], W[u, 1] - gw[a, 1], W[u, 2] - gw[a, 2]
+                nb = 0  # b's mids near a's coarse sphere
+                for u in range(gmstart[b], gmstop[b]):
+                    ru = mrad[u] + (P[S + G + nj + u] if padded else 0.0)
+                    dx, dy, dz = mw[u, 0] - gw[a, 0], mw[u, 1] - gw[a, 1], mw[u, 2] - gw[a, 2]
                     if dx * dx + dy * dy + dz * dz <= (ru + ra) * (ru + ra):
-                        cand[nb] = u
+                        mcand[nb] = u
                         nb += 1
                 if nb == 0:
                     continue
+                na2 = 0  # a's mids near b's coarse sphere
+                for u in range(gmstart[a], gmstop[a]):
+                    ru = mrad[u] + (P[S + G + nj + u] if padded else 0.0)
+                    dx, dy, dz = mw[u, 0] - gw[b, 0], mw[u, 1] - gw[b, 1], mw[u, 2] - gw[b, 2]
+                    if dx * dx + dy * dy + dz * dz <= (ru + rb) * (ru + rb):
+                        mcand2[na2] = u
+                        na2 += 1
                 touch = False
-                for s in range(gstart[a], gstop[a]):
-                    rs = frad[s] + (P[s] if padded else 0.0)
-                    dx, dy, dz = W[s, 0] - gw[b, 0], W[s, 1] - gw[b, 1], W[s, 2] - gw[b, 2]
-                    if dx * dx + dy * dy + dz * dz > (rs + rb) * (rs + rb):
-                        continue
-                    for m in range(nb):
-                        u = cand[m]
-                        ru = frad[u] + (P[u] if padded else 0.0)
-                        dx, dy, dz = W[s, 0] - W[u, 0], W[s, 1] - W[u, 1], W[s, 2] - W[u, 2]
-                        if dx * dx + dy * dy + dz * dz <= (rs + ru) * (rs + ru):
-                            touch = True
+                for x in range(na2):
+                    ma = mcand2[x]
+                    rma = mrad[ma] + (P[S + G + nj + ma] if padded else 0.0)
+                    for y in range(nb):
+                        mb = mcand[y]
+                        rmb = mrad[mb] + (P[S + G + nj + mb] if padded else 0.0)
+                        dx, dy, dz = mw[ma, 0] - mw[mb, 0], mw[ma, 1] - mw[mb, 1], mw[ma, 2] - mw[mb, 2]
+                        if dx * dx + dy * dy + dz * dz > (rma + rmb) * (rma + rmb):
+                            continue
+                        if mstamp[ma] != k:
+                            for s in range(mfstart[ma], mfstop[ma]):
+                                _nb_place(R, t, ja, fcent[s], W, s)
+                            mstamp[ma] = k
+                        if mstamp[mb] != k:
+                            for s in range(mfstart[mb], mfstop[mb]):
+                                _nb_place(R, t, jb, fcent[s], W, s)
+                            mstamp[mb] = k
+                        for s in range(mfstart[ma], mfstop[ma]):
+                            rs = frad[s] + (P[s] if padded else 0.0)
+                            for u in range(mfstart[mb], mfstop[mb]):
+                                ru = frad[u] + (P[u] if padded else 0.0)
+                                dx, dy, dz = W[s, 0] - W[u, 0], W[s, 1] - W[u, 1], W[s, 2] - W[u, 2]
+                                if dx * dx + dy * dy + dz * dz <= (rs + ru) * (rs + ru):
+                                    touch = True
+                                    break
+                            if touch:
+                                break
+                        if touch:
                             break
                     if touch:
                         break
@@ -1296,6 +1348,42 @@ def _order_array(n: int, bisect: bool) -> np.ndarray:
     a = np.asarray(bisection_order(n) if bisect else range(n), dtype=np.int64)
     a.setflags(write=False)
     return a
+
+
+def _split(C: np.ndarray, idx: np.ndarray, size: int) -> list[np.ndarray]:
+    """Groups of at most ``size`` of the rows ``idx`` of C, split at the median along the widest axis."""
+    if idx.size <= size:
+        return [idx]
+    P = C[idx]
+    ax = int(np.argmax(P.max(axis=0) - P.min(axis=0)))
+    order = idx[np.argsort(P[:, ax], kind="stable")]
+    half = order.size // 2
+    return _split(C, order[:half], size) + _split(C, order[half:], size)
+
+
+def mid_spheres(cover: SphereCover, size: int = MID_SIZE) -> tuple[np.ndarray, ...]:
+    """The mid level of the hierarchy: each geometry's fine spheres grouped (at most ``size``, spatially close) under
+    an enclosing sphere. Returns ``(perm (S,), centres (M, 3), radii (M,), gmstart (G,), gmstop (G,), mfstart (M,),
+    mfstop (M,))``: the fine spheres reordered by ``perm`` (within each geometry) so that mid m holds rows
+    ``mfstart[m]:mfstop[m]``, and geometry g holds mids ``gmstart[g]:gmstop[g]``."""
+    perm: list[np.ndarray] = []
+    mc, mr, gms, gme, mfs, mfe = [], [], [], [], [], []
+    pos = 0
+    for g in range(cover.n_geoms):
+        a, b = int(cover.start[g]), int(cover.stop[g])
+        gms.append(len(mr))
+        for grp in _split(cover.centre, np.arange(a, b), size) if b > a else []:
+            c, r = enclosing_sphere_of_spheres(cover.centre[grp], cover.radius[grp])
+            mc.append(c)
+            mr.append(r)
+            mfs.append(pos)
+            pos += grp.size
+            mfe.append(pos)
+            perm.append(grp)
+        gme.append(len(mr))
+    return (np.concatenate(perm) if perm else np.zeros(0, dtype=np.int64), np.array(mc).reshape(-1, 3),
+            np.array(mr, dtype=float), np.array(gms, dtype=np.int64), np.array(gme, dtype=np.int64),
+            np.array(mfs, dtype=np.int64), np.array(mfe, dtype=np.int64))
 
 
 class SphereStage:
@@ -1420,14 +1508,18 @@ class SphereStage:
         ielig[:self.ielig.shape[0]] = self.ielig
         opair = np.full((G, O), -1, dtype=np.int64)
         opair[:self.opair.shape[0]] = self.opair
+        perm, mc, mr, gms, gme, mfs, mfe = mid_spheres(c)
+        self._perm = perm
+        self._mid_of = np.repeat(np.arange(mr.shape[0]), mfe - mfs)  # (S,) mid of each (permuted) fine sphere
         floats = {"axis": k.axis, "jrot": k.rot, "jpos": k.pos, "gcent": c.geom_centre, "grad": c.geom_radius,
-                  "fcent": c.centre, "frad": c.radius, "lcent": c.link_centre, "lrad": c.link_radius,
+                  "fcent": c.centre[perm], "frad": c.radius[perm], "lcent": c.link_centre, "lrad": c.link_radius,
                   "orot": tb.rot, "opos": tb.pos, "oparam": tb.param, "iparam": self._iparam,
-                  "icent": c.inner_centre, "irad": c.inner_radius}
+                  "icent": c.inner_centre, "irad": c.inner_radius, "mcent": mc, "mrad": mr}
         ints = {"parent": k.parent, "prismatic": k.prismatic, "iq": k.iq, "gjoint": c.geom_joint, "gstart": c.start,
                 "gstop": c.stop, "link_ids": self._link_ids, "link_gstart": self._link_gstart,
                 "link_gstop": self._link_gstop, "link_geoms": self._link_geoms, "pairmask": pairmask,
-                "kind": tb.kind, "istart": c.inner_start, "istop": c.inner_stop, "ielig": ielig, "opair": opair}
+                "kind": tb.kind, "istart": c.inner_start, "istop": c.inner_stop, "ielig": ielig, "opair": opair,
+                "gmstart": gms, "gmstop": gme, "mfstart": mfs, "mfstop": mfe}
         self._F, self._I = pack_tables((int(k.parent.shape[0]), G, c.n_spheres, tb.n), floats, ints)
         self._kpairs = self._kernel_pairs(self.self_pairs)
         self._kall = self._kernel_pairs(self.all_self_pairs)
@@ -1517,7 +1609,10 @@ class SphereStage:
         gpad = np.array([fpad[a:b].max() if b > a else 0.0 for a, b in zip(c.start, c.stop, strict=True)])
         lpad = np.zeros(self.kin.parent.shape[0])
         np.maximum.at(lpad, c.geom_joint, gpad)
-        return np.concatenate([fpad, gpad * (1 + ENCLOSE_PAD), lpad * (1 + ENCLOSE_PAD)])
+        fpad = fpad[self._perm]
+        mpad = np.zeros(int(self._mid_of.max(initial=-1)) + 1)
+        np.maximum.at(mpad, self._mid_of, fpad)
+        return np.concatenate([fpad, gpad * (1 + ENCLOSE_PAD), lpad * (1 + ENCLOSE_PAD), mpad * (1 + ENCLOSE_PAD)])
 
     def _pairs_arg(self, self_pairs: np.ndarray | None) -> np.ndarray:
         if self_pairs is None:
@@ -1636,7 +1731,8 @@ class SphereStage:
 @dataclass
 class SphereCounters:
     """What the sphere stage decided: configurations it tested, those it cleared alone, those it proved colliding
-    alone (inner spheres), those settled exactly (and the coal pair tests that took), and the certified intervals."""
+    alone (inner spheres), those settled exactly (and how many pairs the spheres left undecided there), and the
+    certified intervals."""
 
     sphere_configs: int = 0
     sphere_free: int = 0
@@ -1661,10 +1757,10 @@ class SphereCollisionChecker(CollisionChecker):
     """``CollisionChecker`` with the compiled sphere stage in front: same robot, scene, pairs and verdicts.
 
     A configuration whose spheres touch nothing is free (the cover contains the geometry); one whose inner spheres
-    meet an obstacle (or, for two solid links, each other) collides; on the rest coal tests only the pairs the spheres
-    left undecided. Robot-robot pairs whose spheres touch on most configurations (links that stay closer than the
-    cover's tolerance) are tested with finer covers of their two geometries (``REFINED``); those still touching
-    (``persistent_pairs``) are left to coal on every configuration.
+    meet an obstacle (or, for two solid links, each other) collides; the rest get the exact coal test. Robot-robot
+    pairs whose spheres touch on most configurations (links that stay closer than the cover's tolerance) are tested
+    with finer covers of their two geometries (``REFINED``); those still touching (``persistent_pairs``) send every
+    configuration the spheres do not prove colliding to coal.
 
     Parameters
     ----------
@@ -1702,19 +1798,6 @@ class SphereCollisionChecker(CollisionChecker):
         #: robot-robot pairs tested with finer covers, by names
         self.refined_pairs = [(stage.cover.names[int(a)], stage.cover.names[int(b)])
                               for a, b in stage.all_self_pairs[touching]]
-        # coal's stateless ``collide`` on single pairs: Pinocchio's per-pair functors keep solver state between
-        # calls, which flips verdicts within ~1e-7 m of contact (the whole-configuration path does not)
-        self._sdata = self._model.createData()
-        self._sgdata = self._history_free(self._gmodel.createData())
-        self._place = functools.partial(pin.updateGeometryPlacements, self._model, self._sdata, self._gmodel,
-                                        self._sgdata)
-        objs = list(self._gmodel.geometryObjects)
-        self._pair_geoms = [(int(p.first), int(p.second), objs[p.first].geometry, objs[p.second].geometry)
-                            for p in self._gmodel.collisionPairs]
-        self._pair_requests = list(self._sgdata.collisionRequests)  # Pinocchio's settings, as the exact test's
-        self._fixed_tf = {g: coal.Transform3s(np.asarray(o.placement.rotation), np.asarray(o.placement.translation))
-                          for g, o in enumerate(objs) if int(o.parentJoint) == 0}
-
     def reset_counters(self) -> None:
         """Zero the counters (the checker's and the sphere stage's, in place)."""
         super().reset_counters()
@@ -1724,28 +1807,15 @@ class SphereCollisionChecker(CollisionChecker):
 
     # ------------------------------------------------------------------ the stage, then coal on undecided pairs
     def _settle(self, q: np.ndarray, pairs: np.ndarray) -> bool:
-        """Coal on the listed collision pairs of ``q`` (stop at the first contact)."""
-        self._place(q)
-        oMg, fixed, reqs = self._sgdata.oMg, self._fixed_tf, self._pair_requests
-        tfs: dict[int, Any] = {}
+        """The exact test of ``q``, the sphere stage having left ``pairs`` (collision-pair ids) undecided.
 
-        def tf(g: int) -> Any:
-            t = fixed.get(g) or tfs.get(g)
-            if t is None:
-                M = oMg[g]
-                t = tfs[g] = coal.Transform3s(M.rotation, M.translation)
-            return t
-
+        The whole-configuration coal call (the exact checker's own broad phase and narrow phase), not the listed pairs
+        alone: single-pair calls (Pinocchio's per-pair functors, or ``coal.collide``) gave other verdicts within
+        ~1e-6 m of contact (solver settings and state), and the verdicts must be the exact checker's."""
         sc = self.sphere_counters
         sc.exact_configs += 1
-        collide, result = coal.collide, coal.CollisionResult
-        for k, pid in enumerate(pairs.tolist()):
-            a, b, ga, gb = self._pair_geoms[pid]
-            if collide(ga, tf(a), gb, tf(b), reqs[pid], result()):
-                sc.exact_pairs += k + 1
-                return True
-        sc.exact_pairs += len(pairs)
-        return False
+        sc.exact_pairs += int(pairs.shape[0])
+        return bool(self._cc(q, True))
 
     def _staged(self, q: np.ndarray) -> bool:
         """Collision of one in-limits configuration: spheres, then coal on the undecided pairs (no ``counters``)."""

@@ -135,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
     """Run every configuration on every problem, write the outputs, print the JSON summary."""
     from servoplan.cli import emit_json
     from servoplan.contract.errors import InvalidRequest
-    from servoplan.robot.checking.exact import CollisionChecker
+    from servoplan.robot.checking.factory import default_checker
     from servoplan.robot.model import load_robot
 
     C.quiet_ompl()
@@ -167,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
     with C.progress(len(problems) * len(configs), "bench compare") as advance:
         for labels in passes:
             for pi, prob in enumerate(problems):
-                checker = CollisionChecker(load_robot(prob.robot), prob.scene)
+                checker = default_checker(load_robot(prob.robot), prob.scene)
                 seed = args.seed * 1_000_003 + pi
                 for label in labels:
                     planner, extra, mode = configs[label]

@@ -69,9 +69,9 @@ class RoadmapCache:
     Keys: robot (name + URDF/SRDF paths) + scene digest (+ bounds for point2d) for checkers; that + planner
     name + options for roadmaps. A changed scene gives a new key, so stale validity flags are never reused.
 
-    ``checker_factory(request)`` builds the arm checker of a new scene (default: ``CollisionChecker``, or for a
-    robot with mesh collision geometry ``servoplan.robot.checking.mesh.FastCollisionChecker`` — the same verdicts,
-    6-10x faster on meshes, ~0.5 s to set up once per robot model); every planner of every query on that cache
+    ``checker_factory(request)`` builds the arm checker of a new scene (default:
+    ``servoplan.robot.checking.factory.default_checker``, the sphere stage in front of the exact checker, same
+    verdicts; ``SERVOPLAN_CHECKER=exact`` for the plain exact checker); every planner of every query on that cache
     goes through it. ``point2d`` always uses the exact ``PlanarChecker``.
     ``motion_step`` is the max-norm resolution of the OMPL motion validator shared by OMPL's planners (rad).
     """
@@ -154,16 +154,12 @@ def _build_scene(request: PlanRequest, checker_factory: Callable[..., Checker] |
 
         checker = PlanarChecker(request.bounds, request.scene.polygons)
     else:
-        from servoplan.robot.checking.exact import CollisionChecker
+        from servoplan.robot.checking.factory import default_checker
 
         if checker_factory is not None:
             checker = checker_factory(request)
-        elif request.robot.has_mesh_geometry:
-            from servoplan.robot.checking.mesh import FastCollisionChecker
-
-            checker = FastCollisionChecker(request.robot, request.scene, base_dir=request.base_dir)
         else:
-            checker = CollisionChecker(request.robot, request.scene, base_dir=request.base_dir)
+            checker = default_checker(request.robot, request.scene, base_dir=request.base_dir)
         if isinstance(checker, CertifyingChecker):
             checker.swept_certifier()  # part of the checker's set-up (padded models for the Lazy PRM's final check)
     return _SceneEntry(checker=checker, ctx=make_context(checker, motion_step))

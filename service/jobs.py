@@ -186,9 +186,9 @@ def _job_ik(payload: dict, events: JobEvents, should_stop: Callable[[], bool], s
     q0 = robot.validate_q(payload["q0"], "q0", check_limits=False) if "q0" in payload else None
     is_valid = None
     if payload.get("scene") is not None:
-        from servoplan.robot.checking.exact import CollisionChecker
+        from servoplan.robot.checking.factory import default_checker
 
-        checker = CollisionChecker(robot, Scene.from_json(payload["scene"]))
+        checker = default_checker(robot, Scene.from_json(payload["scene"]))
         is_valid = checker.is_valid
     options = IKOptions(tolerance=payload["tolerance"], restarts=payload["restarts"], time_limit=payload["time_limit"])
     T = Pose(xyz=target["xyz"], rpy=target.get("rpy", [0.0, 0.0, 0.0])).matrix()

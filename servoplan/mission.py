@@ -50,6 +50,7 @@ from servoplan.contract.common import robot_json
 from servoplan.contract.errors import InvalidRequest
 from servoplan.contract.mission import MISSION_KEYS, Disturbance, MissionSpec, ViewOptions
 from servoplan.robot.checking.exact import CollisionChecker
+from servoplan.robot.checking.factory import default_checker
 from servoplan.robot.kinematics import IKOptions, fk, ik, pose_error
 from servoplan.robot.model import RobotModel, camera_robot
 from servoplan.robot.scene import Pose, Scene, TargetBox, paper_workspace
@@ -915,7 +916,7 @@ class _TargetMover:
             assert old.scene.target is not None
             moved = TargetBox(size=old.scene.target.size, pose=self.disturbance.target_pose)
             self.scene = old.scene.model_copy(update={"target": moved})
-            self.checker = CollisionChecker(self.robot, self.scene)
+            self.checker = default_checker(self.robot, self.scene)
             self.loop.camera = SoftwareCamera(old.intrinsics, self.scene, texture=old.texture, options=old.options)
             sim = getattr(self.loop.platform, "sim", None)
             if sim is not None:
@@ -1174,7 +1175,7 @@ class _MissionRun:
         self.should_stop = should_stop
         self.rng = np.random.default_rng(req.seed)
         self.scene = absolute_mesh_paths(req.scene, req.base_dir)
-        self.checker = CollisionChecker(req.robot, self.scene, base_dir=req.base_dir)
+        self.checker = default_checker(req.robot, self.scene, base_dir=req.base_dir)
         self.sim = KinematicSim(req.robot, req.start, checker=self.checker)
         self.cache: Any = None  # the planner's RoadmapCache, created at the first plan and kept across recoveries
         self.trace = _Trace(req.start)

@@ -715,9 +715,9 @@ def build_loop(request: ServoRequest, keep_frames: int = 0, checker: Any = None)
         platform: Any = FreeCamera(T_wt @ request.T_target_start)
     else:
         if checker is None:
-            from servoplan.robot.checking.exact import CollisionChecker
+            from servoplan.robot.checking.factory import default_checker
 
-            checker = CollisionChecker(request.robot, scene)
+            checker = default_checker(request.robot, scene)
         platform = ArmCamera(request.robot, request.start_q, checker)
     px, _, visible, _ = camera.ground_truth(platform.camera_pose())
     if not visible:

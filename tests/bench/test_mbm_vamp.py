@@ -16,6 +16,7 @@ import pytest
 from servoplan.bench.mbm import (
     MOTION_STEP,
     VAMP,
+    FastScenes,
     default_mbm_dir,
     listed_problems,
     load_problem,
@@ -26,6 +27,7 @@ from servoplan.bench.mbm import (
     summarize,
 )
 from servoplan.bench.vamp_peer import BASE_IN_VAMP, PEDESTAL, load_vamp, vamp_shapes
+from servoplan.contract.errors import InvalidRequest
 from servoplan.contract.scene import Scene
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
 from servoplan.robot.model import load_robot
@@ -193,3 +195,12 @@ def test_stage_shares_split_the_planning_time() -> None:
     assert cage["collision_share"] == pytest.approx(0.4) and cage["search_share"] == pytest.approx(0.575)
     assert cage["other_share"] == pytest.approx(0.025)
     assert cage["median_cpu_s"] == pytest.approx(0.4) and cage["median_wall_s"] == pytest.approx(1.0)
+
+
+def test_the_checker_choice_is_checked() -> None:
+    assert FastScenes(kind="default").cache().checker_factory is None  # the plan API's default checker
+    mesh = FastScenes().cache()
+    assert mesh.checker_factory is not None
+    with pytest.raises(InvalidRequest) as err:
+        FastScenes(kind="coal")
+    assert err.value.field == "checker"

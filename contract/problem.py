@@ -112,6 +112,8 @@ class PlanStats(Strict):
     time_s: Finite | None = Field(None, description="planning time incl. roadmap and smoothing (s)")
     collision_checks: int | None = Field(None, ge=0, description="configurations tested by the checker")
     path_nodes: int | None = Field(None, ge=0, description="waypoints in path")
+    raw_path_nodes: int | None = Field(None, ge=0, description="Lazy PRM: nodes of the path its graph search "
+                                       "returned, before shortcut, pull and smoothing (the paper's path size)")
     path_length: Finite | None = Field(None, description="L2 length of the path in joint space")
     resolution: Finite | None = Field(None, description="max-norm step at which every segment was verified")
     stages_s: dict[str, Any] | None = Field(None, description="seconds per stage")

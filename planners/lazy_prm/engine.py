@@ -42,7 +42,52 @@ class Ending(Enum):
 
     SOLVED = "solved"
     TIMEOUT = "timeout"
-    ABORT = "abort"  # ``max_iterations`` spent
+    ABORT = "abort"  # ``max_iterations`` spent, or no path and ``enhance`` off
+
+
+class SampledSegments:
+    """A checker's ``NumpyValidity`` with its exact segment tests hidden (``LazyPRMOptions.sampled_segments``): the
+    engine then tests every segment at sampled points, like an arm's, on the same checker and the same counters (the
+    paper's 2-D setting: point2d's polygons, segments checked at the f_ss(n) schedule, then at ``certify_step``)."""
+
+    exact = False
+    exact_segments = False
+
+    def __init__(self, inner: NumpyValidity) -> None:
+        self._inner = inner
+
+    @property
+    def dimension(self) -> int:
+        """Configuration dimension."""
+        return self._inner.dimension
+
+    def valid(self, q: np.ndarray) -> bool:
+        """Validity of one configuration (n,)."""
+        return self._inner.valid(q)
+
+    def valid_batch(self, Q: np.ndarray) -> np.ndarray:
+        """Validity (m,) of configurations (m, n)."""
+        return self._inner.valid_batch(Q)
+
+    def exact_first_collision(self, q0: np.ndarray, q1: np.ndarray) -> None:
+        """No exact segment test (hidden)."""
+        return None
+
+    def exact_segments_free(self, Q0: np.ndarray, Q1: np.ndarray) -> None:
+        """No exact segment test (hidden)."""
+        return None
+
+    def exact_nodes_and_edges(self, P: np.ndarray, Q0: np.ndarray, Q1: np.ndarray) -> None:
+        """No exact segment test (hidden)."""
+        return None
+
+    def swept(self) -> None:
+        """No interval certifier (the final check samples every ``certify_step`` point)."""
+        return None
+
+    def checks(self) -> int:
+        """The checker's count (configurations; this view runs no motion test)."""
+        return self._inner.checks()
 
 
 class LazyPRMEngine(RoadmapConnection, GraphSearch, Certification, Shortcutting, Enhancement):
@@ -61,7 +106,9 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, Certification, Shortcutting,
         self._rng = rng if rng is not None else np.random.default_rng()
         self._events: PlannerEvents = NullEvents()
         self._vertex_seeds: np.ndarray | Callable[[], np.ndarray] | None = None
-        self._validity = numpy_validity(si)
+        self._validity: NumpyValidity = numpy_validity(si)
+        if self.options.sampled_segments and self._validity.exact:
+            self._validity = SampledSegments(self._validity)
         self._dim = int(si.getStateDimension())
         self._lower, self._upper = space_bounds(si)
         o = self.options
@@ -193,7 +240,8 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, Certification, Shortcutting,
     def search_and_check(self, s: int, t: int, ptc: StopCondition) -> tuple[Ending, list[int] | None]:
         """Steps 2-6 of the algorithm: search, check the candidate, shorten and certify it; enhance when the search
         finds nothing. ``n`` counts the candidates whose edges were checked (the iteration of f_ss(n)). Returns how
-        the loop ended and, when solved, the path (node ids)."""
+        the loop ended and, when solved, the path (node ids); a solved query records the searched path's node count
+        before shortcut and pull in ``stats.extra["raw_path_nodes"]``."""
         o, g, st = self.options, self._g, self.stats
         n = 0
         iterations = 0
@@ -210,6 +258,9 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, Certification, Shortcutting,
             if stopped:
                 return Ending.TIMEOUT, None
             if path is None:
+                if not o.enhance:
+                    log.info("LazyPRM: no path on the roadmap and enhancement is off")
+                    return Ending.ABORT, None
                 te = time.perf_counter()
                 self.enhance((s, t))
                 st.enhancement_s += time.perf_counter() - te
@@ -229,6 +280,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, Certification, Shortcutting,
             if outcome is _Outcome.FAILED:
                 self._events.candidate(g.Q[path].copy(), False)
                 continue
+            raw_nodes = len(path)  # the searched path, before shortcut and pull (the paper's count)
             tc = time.perf_counter()
             path, outcome = self._shorten_and_certify(path, ptc)
             st.collision_s += time.perf_counter() - tc
@@ -238,6 +290,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, Certification, Shortcutting,
                 self._events.candidate(g.Q[path].copy(), False)
                 continue
             self._solutions[(s, t)] = list(path)
+            st.extra["raw_path_nodes"] = raw_nodes
             return Ending.SOLVED, path
 
     def _check_candidate_exact(self, path: list[int]) -> _Outcome:
@@ -302,4 +355,4 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, Certification, Shortcutting,
         return path, _Outcome.PASSED
 
 
-__all__ = ["RANGE_FACTOR", "Ending", "LazyPRMEngine"]
+__all__ = ["RANGE_FACTOR", "Ending", "LazyPRMEngine", "SampledSegments"]

@@ -92,10 +92,14 @@ class Enhancement:
         too: Gaussian nodes around up to ``ISLAND_NODES`` of its nodes, and up to ``ISLAND_NODES`` of them joined
         to their nearest nodes they have never been joined to. Otherwise new nodes only join their own k nearest
         and the roadmap grows everywhere but across the island's border.
+
+        Bookkeeping in ``stats.extra``: ``enhancement_nodes`` (nodes added per kind: endpoint, uniform, collision,
+        vertex) and ``enhancement_seeds`` (seed centres used per kind: collision, vertex), summed over the query.
         """
         o, rng = self.options, self._rng
         sigma = o.seed_spread * (self._upper - self._lower)
         batches: list[tuple[str, np.ndarray]] = []
+        n_history = len(self.seed_history)
         island = self.island(*endpoints) if len(endpoints) == 2 else np.zeros(0, dtype=np.int64)
         if island.size > ISLAND_NODES:
             island = rng.choice(island, ISLAND_NODES, replace=False)
@@ -118,10 +122,15 @@ class Enhancement:
                 self.seed_history.append(("vertex", V.copy()))
                 X = np.repeat(V, o.nodes_per_vertex, axis=0)
                 batches.append(("vertex", X + rng.normal(0.0, 1.0, X.shape) * sigma))
+        added = self.stats.extra.setdefault("enhancement_nodes", {})
         for kind, X in batches:
             X = np.clip(X, self._lower, self._upper)
             self._g.add_nodes(X)
             self._events.seeds(X.copy(), kind)
+            added[kind] = added.get(kind, 0) + int(X.shape[0])
+        seeds = self.stats.extra.setdefault("enhancement_seeds", {})
+        for kind, S in self.seed_history[n_history:]:
+            seeds[kind] = seeds.get(kind, 0) + int(S.shape[0])
         if batches:
             total = sum(X.shape[0] for _, X in batches)
             self.connect(np.arange(self._g.n - total, self._g.n))

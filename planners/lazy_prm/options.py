@@ -65,6 +65,12 @@ class LazyPRMOptions:
         batch, a search-and-check round ~0.5-1 ms, and the next candidates usually detour through those nodes.
         The invalid ones are removed with the candidate's. 0 = the paper's rule (the candidate's nodes only),
         [0, 10000]. Default 16.
+    sampled_segments : test segments at sampled points (the f_ss(n) schedule, then the final check at
+        ``certify_step``) even when the checker has an exact segment test (point2d): the paper's 2-D setting. With
+        an arm's checker (always sampled) it changes nothing. Default False (point2d's segments are tested exactly).
+    enhance : run node enhancement when the search finds no path; ``False`` keeps the first roadmap fixed, and a
+        query it cannot connect fails (``PLANNING_FAILED``): the ablation that shows what enhancement buys.
+        Default True.
     collision_seeds : sample enhancement nodes around first-collision points of failed edges. Default True.
     vertex_seeds : sample enhancement nodes around obstacle-vertex seeds (``set_vertex_seeds``). Default True.
     enhance_uniform : uniform nodes per enhancement round, [0, 1e6]. Default 50.
@@ -103,6 +109,8 @@ class LazyPRMOptions:
     swept_certify: bool = True
     exact_neighbourhood: int = 2
     node_neighbourhood: int = 16
+    sampled_segments: bool = False
+    enhance: bool = True
     collision_seeds: bool = True
     vertex_seeds: bool = True
     enhance_uniform: int = 50

@@ -474,6 +474,132 @@ def paper6d_problem(seed: int = 0, view_height: float = 0.40) -> BenchProblem:
     )
 
 
+#: the 6-D narrow-passage families of ``servoplan bench 6d`` (HP20D): ``window`` (reach through an opening in a
+#: wall) and ``slot`` (reach down into the gap between two cube stacks)
+NARROW_FAMILIES = ("window", "slot")
+#: the HP20D's forearm is a 0.20 m cylinder (radius 0.10) and its wrist a 0.15 x 0.14 x 0.13 m box: the openings are
+#: drawn a little wider than that
+WINDOW_SIDE = (0.29, 0.33)
+SLOT_GAP = (0.26, 0.30)
+#: a generated goal must stay valid under ``ROBUST_PROBES`` joint perturbations of this radius (rad, max-norm):
+#: tight, but not a pocket of measure zero
+NARROW_ROBUST_RADIUS = 0.03
+
+
+def _aabb(name: str, lo: Sequence[float], hi: Sequence[float]) -> Obstacle:
+    """An axis-aligned box from its lower and upper corners."""
+    a, b = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    return _box(name, (a + b) / 2, b - a)
+
+
+def _robust(checker: Any, q: np.ndarray, rng: np.random.Generator, radius: float) -> bool:
+    probes = q + rng.uniform(-radius, radius, size=(ROBUST_PROBES, q.size))
+    return bool(checker.is_valid(q)) and bool(np.all(checker.is_valid_batch(probes)))
+
+
+#: the HP20D's forearm axis at the zero configuration passes through this point (joint 4's origin, m)
+HP20D_FOREARM_ROOT = (0.15, 0.0, 1.405)
+
+
+def _reach_pose(target: Sequence[float]) -> np.ndarray:
+    """A tool pose at ``target`` (m) whose approach axis (tool z) points away from the HP20D's forearm root, turned
+    with the base towards the target: the forearm, the wrist and the tool then lie on one line (no wrist bend), the
+    pose that fits through an opening on that line."""
+    p = np.asarray(target, dtype=float)
+    az = math.atan2(p[1], p[0])
+    r0, _, z0 = HP20D_FOREARM_ROOT
+    root = np.array([r0 * math.cos(az), r0 * math.sin(az), z0])
+    z = (p - root) / np.linalg.norm(p - root)
+    x = np.array([0.0, 0.0, 1.0]) - z[2] * z  # "up" as at the zero pose, made orthogonal to the approach
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, p
+    return T
+
+
+def narrow_passage_problem(family: str, seed: int) -> BenchProblem:
+    """A seeded HP20D problem whose goal lies in a narrow passage, built from scene boxes (``NARROW_FAMILIES``).
+
+    ``window``
+        A 6 cm wall across the arm's front (x = 0.74-0.80 m, 2.6 m wide, 2.3 m high) with one square window of side
+        ``WINDOW_SIDE`` (its centre 1.32-1.48 m high, within 0.15 m of the arm's axis). The goal reaches through
+        it: the tool 0.20-0.30 m behind the wall on the window's axis, pointing away from the forearm's root
+        (``_reach_pose``), so the forearm (0.20 m across) sits in the window. The start turns the base 1.0-1.3 rad to one side, in front of the wall.
+    ``slot``
+        Two stacks of 0.2 m cubes side by side in front of the arm (each 1 deep, 3 wide, 8 high: 0.2 x 0.6 x 1.6 m,
+        front faces at x = 0.66-0.72 m), a vertical slot of width ``SLOT_GAP`` between them (open at the top,
+        within 0.06 m of the arm's axis, so it runs radially). The
+        goal reaches through the slot: the tool 0.15-0.25 m behind the stacks, 1.25-1.45 m high, pointing away
+        from the forearm's root, the forearm in the slot over its 0.2 m depth. The start turns the base 1.0-1.3 rad to one side.
+
+    Everything is drawn once from ``seed`` (no redraws): the goal by IK from the zero configuration (the arm's
+    front), accepted only when collision-free, robust to ``NARROW_ROBUST_RADIUS`` rad perturbations and facing the
+    opening (|base joint| < 0.8 rad) with every joint within [-pi, pi] (no wrist flip, no extra turn of the
+    tool joint); a seed whose draw fails raises ``RuntimeError`` instead of being replaced.
+    Whether the straight joint motion start -> goal collides is not selected for either.
+    """
+    from servoplan.robot.checking.exact import CollisionChecker
+    from servoplan.robot.kinematics import IKOptions, ik
+    from servoplan.robot.model import load_robot
+
+    if family not in NARROW_FAMILIES:
+        raise InvalidRequest(f"unknown family '{family}' (known: {', '.join(NARROW_FAMILIES)})", field="family")
+    robot = load_robot("hp20d")
+    rng = np.random.default_rng([seed, 61 + NARROW_FAMILIES.index(family)])
+    if family == "window":
+        x0 = rng.uniform(0.74, 0.80)
+        x1 = x0 + 0.06
+        w = rng.uniform(*WINDOW_SIDE)
+        yc, zc = rng.uniform(-0.15, 0.15), rng.uniform(1.32, 1.48)
+        Y, Z = 1.3, 2.3
+        obstacles = [
+            _aabb("wall_left", (x0, -Y, 0.0), (x1, yc - w / 2, Z)),
+            _aabb("wall_right", (x0, yc + w / 2, 0.0), (x1, Y, Z)),
+            _aabb("wall_below", (x0, yc - w / 2, 0.0), (x1, yc + w / 2, zc - w / 2)),
+            _aabb("wall_above", (x0, yc - w / 2, zc + w / 2), (x1, yc + w / 2, Z)),
+        ]
+        T = _reach_pose([x1 + rng.uniform(0.20, 0.30), yc, zc])
+    else:
+        edge, deep, wide, high = 0.2, 1, 3, 8  # each stack: 0.2 m deep (x), 0.6 m wide (y), 1.6 m high
+        xs = rng.uniform(0.66, 0.72)  # the stacks' front face
+        gap = rng.uniform(*SLOT_GAP)
+        yc, zc = rng.uniform(-0.06, 0.06), rng.uniform(1.25, 1.45)  # the slot on the arm's axis: radial
+        obstacles = []
+        for side, sign in (("a", -1.0), ("b", 1.0)):
+            for i in range(deep):
+                for j in range(wide):
+                    for k in range(high):
+                        y = yc + sign * (gap / 2 + (j + 0.5) * edge)
+                        obstacles.append(_box(f"stack_{side}_{i}_{j}_{k}", (xs + (i + 0.5) * edge, y, (k + 0.5) * edge),
+                                              (edge, edge, edge)))
+        T = _reach_pose([xs + deep * edge + rng.uniform(0.15, 0.25), yc, zc])
+    scene = Scene(obstacles=obstacles, floor=Floor(z=0.0))
+    checker = CollisionChecker(robot, scene)
+    probe_rng = np.random.default_rng([seed, 67])
+
+    def acceptable(q: np.ndarray) -> bool:  # facing the opening, no wrist flip, not in a pocket
+        return abs(float(q[0])) < 0.8 and bool(np.all(np.abs(q) <= math.pi)) and _robust(
+            checker, np.asarray(q, dtype=float), probe_rng, NARROW_ROBUST_RADIUS)
+
+    res = ik(robot, T, q0=np.zeros(robot.nq), rng=rng, is_valid=acceptable, options=IKOptions(restarts=200))
+    if not res.success:
+        raise RuntimeError(f"{family} problem {seed}: no acceptable IK solution for the goal in the passage")
+    goal = np.asarray(res.q, dtype=float)
+    side = 1.0 if rng.random() < 0.5 else -1.0
+    start = np.array([side * rng.uniform(1.0, 1.3), rng.uniform(-0.3, 0.1), rng.uniform(-0.3, 0.1), 0.0,
+                      rng.uniform(-0.5, 0.5), 0.0])
+    if not _robust(checker, start, probe_rng, ROBUST_RADIUS):
+        raise RuntimeError(f"{family} problem {seed}: the drawn start is not robustly collision-free")
+    return BenchProblem(
+        name=f"hp20d_{family}_{seed:03d}",
+        robot="hp20d",
+        family=family,
+        scene=scene,
+        start=tuple(float(x) for x in start),
+        goal=tuple(float(x) for x in goal),
+    )
+
+
 #: the paper-sized 2-D map (Fig. 3): a 10 x 10 rectangle with convex polygons, vertices counter-clockwise
 PAPER2D_BOUNDS = ((0.0, 10.0), (0.0, 10.0))
 PAPER2D_POLYGONS: tuple[tuple[tuple[float, float], ...], ...] = (

@@ -524,15 +524,16 @@ def narrow_passage_problem(family: str, seed: int) -> BenchProblem:
         A 6 cm wall across the arm's front (x = 0.74-0.80 m, 2.6 m wide, 2.3 m high) with one square window of side
         ``WINDOW_SIDE`` (its centre 1.32-1.48 m high, within 0.15 m of the arm's axis). The goal reaches through
         it: the tool 0.20-0.30 m behind the wall on the window's axis, pointing away from the forearm's root
-        (``_reach_pose``), so the forearm (0.20 m across) sits in the window. The start turns the base 1.0-1.3 rad to one side, in front of the wall.
+        (``_reach_pose``), so the forearm (0.20 m across) sits in the window.
     ``slot``
         Two stacks of 0.2 m cubes side by side in front of the arm (each 1 deep, 3 wide, 8 high: 0.2 x 0.6 x 1.6 m,
         front faces at x = 0.66-0.72 m), a vertical slot of width ``SLOT_GAP`` between them (open at the top,
-        within 0.06 m of the arm's axis, so it runs radially). The
-        goal reaches through the slot: the tool 0.15-0.25 m behind the stacks, 1.25-1.45 m high, pointing away
-        from the forearm's root, the forearm in the slot over its 0.2 m depth. The start turns the base 1.0-1.3 rad to one side.
+        within 0.06 m of the arm's axis, so it runs radially). The goal reaches through the slot: the tool
+        0.15-0.25 m behind the stacks, 1.25-1.45 m high, pointing away from the forearm's root, the forearm in the
+        slot over its 0.2 m depth.
 
-    Everything is drawn once from ``seed`` (no redraws): the goal by IK from the zero configuration (the arm's
+    In both the start turns the base 1.0-1.3 rad to one side (in front of the obstacles), the other joints near
+    zero. Everything is drawn once from ``seed`` (no redraws): the goal by IK from the zero configuration (the arm's
     front), accepted only when collision-free, robust to ``NARROW_ROBUST_RADIUS`` rad perturbations and facing the
     opening (|base joint| < 0.8 rad) with every joint within [-pi, pi] (no wrist flip, no extra turn of the
     tool joint); a seed whose draw fails raises ``RuntimeError`` instead of being replaced.

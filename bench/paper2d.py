@@ -36,7 +36,7 @@ from servoplan.bench.report import write_report
 HELP = "the paper's 2-D Lazy PRM experiment (Figs. 4-6): k x initial nodes, 10 runs each, paper mode and ours"
 EPILOG = """examples:
   servoplan bench 2d                    full grid (10 runs x k [5,10,15] x n [30,50,100,200,500])
-  servoplan bench 2d --quick            2 runs x k [5,10] x n [30,100]
+  servoplan bench 2d --quick            1 run x k [5,10] x n [30,100]
   servoplan bench 2d --configs paper,paper_fixed --runs 20
 """
 
@@ -64,7 +64,7 @@ PAPER = {"min_time_ms": 50.0, "path_nodes": 23, "elbow_initial_nodes": 100}
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of the 2-D bench."""
-    p.add_argument("--runs", type=int, default=None, help="runs per (k, n) cell (default 10; --quick: 2)")
+    p.add_argument("--runs", type=int, default=None, help="runs per (k, n) cell (default 10; --quick: 1)")
     p.add_argument("--time", type=float, default=5.0, help="time limit per run in seconds (default 5)")
     p.add_argument("--seed", type=int, default=0, help="base seed (run r of a cell uses seed + r)")
     p.add_argument("--configs", default=",".join(CONFIGS),
@@ -77,7 +77,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _grid(args: argparse.Namespace) -> tuple[tuple[int, ...], tuple[int, ...], int]:
     if args.quick:
-        return (5, 10), (30, 100), args.runs or 2
+        return (5, 10), (30, 100), args.runs or 1
     return NEIGHBOURS, NODES, args.runs or 10
 
 
@@ -163,30 +163,26 @@ def _cell(rows: list[dict[str, Any]], config: str, k: int | None, n: int, key: s
 
 
 def _plots(rows: list[dict[str, Any]], out: Path, ks: tuple[int, ...], ns: tuple[int, ...]) -> None:
-    """Figs. 4-6, one column per configuration (paper mode, exact, plain), one line per k."""
+    """Figs. 4-6 with one line (Fig. 6: one panel) per configuration (paper mode, exact, plain), all k pooled (the
+    tables give each k)."""
     configs = [c for c in PLOTTED if any(r["config"] == c for r in rows)]
     if not configs:
         return
-    cols = len(configs)
-    # Fig. 4: overall time (top) and raw path nodes (bottom) vs initial nodes
-    fig, ax = C.figure(cols, 2, width=4.6, height=3.8)
-    for j, c in enumerate(configs):
-        C.errorbar_series(ax[0][j], ns, {f"k = {k}": [_cell(rows, c, k, n, "time_s") for n in ns] for k in ks},
-                          "planning time (ms)", "initial nodes", f"{c}: overall time", scale=1e3, logy=True)
-        C.errorbar_series(ax[1][j], ns, {f"k = {k}": [_cell(rows, c, k, n, "raw_path_nodes") for n in ns]
-                                         for k in ks},
-                          "path nodes as searched", "initial nodes", f"{c}: nodes of the solution path")
+    # Fig. 4: overall time and path nodes as searched vs initial nodes
+    fig, ax = C.figure(2, 1, width=5.6)
+    C.errorbar_series(ax[0][0], ns, {c: [_cell(rows, c, None, n, "time_s") for n in ns] for c in configs},
+                      "planning time (ms)", "initial nodes", "Lazy PRM 2-D: overall time", scale=1e3, logy=True)
+    C.errorbar_series(ax[0][1], ns, {c: [_cell(rows, c, None, n, "raw_path_nodes") for n in ns] for c in configs},
+                      "path nodes as searched", "initial nodes", "Lazy PRM 2-D: nodes of the solution path")
     C.save_figure(fig, out / "paper2d_fig4.png")
     # Fig. 5: collision-checker calls
-    fig, ax = C.figure(cols, 1, width=4.6, height=3.8)
-    for j, c in enumerate(configs):
-        C.errorbar_series(ax[0][j], ns, {f"k = {k}": [_cell(rows, c, k, n, "collision_checks") for n in ns]
-                                         for k in ks},
-                          "collision-checker calls", "initial nodes", f"{c}: collision calls", logy=True)
+    fig, ax = C.figure(1, 1, width=6.0)
+    C.errorbar_series(ax[0][0], ns, {c: [_cell(rows, c, None, n, "collision_checks") for n in ns] for c in configs},
+                      "collision-checker calls", "initial nodes", "Lazy PRM 2-D: collision calls", logy=True)
     C.save_figure(fig, out / "paper2d_fig5.png")
-    # Fig. 6: mean time per stage (all k pooled), stacked
+    # Fig. 6: mean time per stage, stacked, one panel per configuration
     stages = C.stage_names(rows)
-    fig, ax = C.figure(cols, 1, width=4.6, height=3.8)
+    fig, ax = C.figure(len(configs), 1, width=4.2, height=3.6)
     for j, c in enumerate(configs):
         C.stacked_bars(ax[0][j], ns,
                        {s: [C.mean(_cell(rows, c, None, n, f"stage_{s}_s")) * 1e3 for n in ns] for s in stages},

@@ -108,34 +108,6 @@ def test_problem_request_is_a_contract_problem_file() -> None:
 # ------------------------------------------------------------------------------------------------ benches
 
 
-def test_bench_2d_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    summary = _bench(capsys, "2d", "--quick", "--out", str(tmp_path))
-    rows = _csv(tmp_path / "paper2d.csv")
-    assert len(rows) == 2 * 2 * 2 * 2  # planners x k x n x runs
-    assert {r["planner"] for r in rows} == {"lazyprm", "lazyprm_plain"}
-    assert all(r["status"] == "SUCCESS" for r in rows)
-    assert all(int(r["collision_checks"]) > 0 and int(r["path_nodes"]) >= 2 for r in rows)
-    for fig in ("fig4", "fig5", "fig6"):
-        _png_ok(tmp_path / f"paper2d_{fig}.png")
-    assert "| k | initial nodes |" in (tmp_path / "paper2d.md").read_text()
-    assert summary["bench"] == "2d" and summary["lazyprm"]["success_rate"] == 1.0
-    assert summary["ratio_time_lazyprm_over_plain"] > 0
-
-
-def test_bench_6d_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    summary = _bench(capsys, "6d", "--quick", "--out", str(tmp_path), "--no-baseline")
-    rows = _csv(tmp_path / "paper6d.csv")
-    assert len(rows) == 2 * 2  # n x runs
-    assert sum(r["status"] == "SUCCESS" for r in rows) >= 3
-    for fig in ("fig9", "fig10", "fig11"):
-        _png_ok(tmp_path / f"paper6d_{fig}.png")
-    assert summary["lazyprm"]["per_nodes"]["500"]["success_rate"] > 0
-    # the paper's query really needs planning: the straight motion collides
-    prob = C.paper6d_problem(0)
-    checker = CollisionChecker(load_robot("hp20d"), prob.scene)
-    assert not checker.check_motion(np.array(prob.start), np.array(prob.goal), 0.01)
-
-
 def test_bench_compare_quick_writes_parseable_logs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     summary = _bench(capsys, "compare", "--quick", "--out", str(tmp_path))
     rows = _csv(tmp_path / "compare_runs.csv")

@@ -480,10 +480,10 @@ NARROW_FAMILIES = ("window", "slot")
 #: the HP20D's forearm is a 0.20 m cylinder (radius 0.10) and its wrist a 0.15 x 0.14 x 0.13 m box: the openings are
 #: drawn a little wider than that
 WINDOW_SIDE = (0.29, 0.33)
-SLOT_GAP = (0.26, 0.30)
+SLOT_GAP = (0.225, 0.245)
 #: a generated goal must stay valid under ``ROBUST_PROBES`` joint perturbations of this radius (rad, max-norm):
 #: tight, but not a pocket of measure zero
-NARROW_ROBUST_RADIUS = 0.03
+NARROW_ROBUST_RADIUS = 0.02
 
 
 def _aabb(name: str, lo: Sequence[float], hi: Sequence[float]) -> Obstacle:
@@ -528,11 +528,11 @@ def narrow_passage_problem(family: str, seed: int) -> BenchProblem:
     ``slot``
         Two stacks of 0.2 m cubes side by side in front of the arm (each 1 deep, 3 wide, 8 high: 0.2 x 0.6 x 1.6 m,
         front faces at x = 0.66-0.72 m), a vertical slot of width ``SLOT_GAP`` between them (open at the top,
-        within 0.06 m of the arm's axis, so it runs radially). The goal reaches through the slot: the tool
+        centred on the arm's axis y = 0, so it runs radially). The goal reaches through the slot: the tool
         0.15-0.25 m behind the stacks, 1.25-1.45 m high, pointing away from the forearm's root, the forearm in the
         slot over its 0.2 m depth.
 
-    In both the start turns the base 1.0-1.3 rad to one side (in front of the obstacles), the other joints near
+    In both the start turns the base 1.2-1.5 rad to one side (in front of the obstacles), the other joints near
     zero. Everything is drawn once from ``seed`` (no redraws): the goal by IK from the zero configuration (the arm's
     front), accepted only when collision-free, robust to ``NARROW_ROBUST_RADIUS`` rad perturbations and facing the
     opening (|base joint| < 0.8 rad) with every joint within [-pi, pi] (no wrist flip, no extra turn of the
@@ -561,10 +561,10 @@ def narrow_passage_problem(family: str, seed: int) -> BenchProblem:
         ]
         T = _reach_pose([x1 + rng.uniform(0.20, 0.30), yc, zc])
     else:
-        edge, deep, wide, high = 0.2, 1, 3, 8  # each stack: 0.2 m deep (x), 0.6 m wide (y), 1.6 m high
-        xs = rng.uniform(0.66, 0.72)  # the stacks' front face
+        edge, deep, wide, high = 0.2, 2, 3, 8  # each stack: 0.4 m deep (x), 0.6 m wide (y), 1.6 m high
+        xs = rng.uniform(0.52, 0.56)  # the stacks' front face
         gap = rng.uniform(*SLOT_GAP)
-        yc, zc = rng.uniform(-0.06, 0.06), rng.uniform(1.25, 1.45)  # the slot on the arm's axis: radial
+        yc, zc = 0.0, rng.uniform(1.32, 1.48)  # the slot on the arm's axis: radial, like the forearm
         obstacles = []
         for side, sign in (("a", -1.0), ("b", 1.0)):
             for i in range(deep):
@@ -573,7 +573,7 @@ def narrow_passage_problem(family: str, seed: int) -> BenchProblem:
                         y = yc + sign * (gap / 2 + (j + 0.5) * edge)
                         obstacles.append(_box(f"stack_{side}_{i}_{j}_{k}", (xs + (i + 0.5) * edge, y, (k + 0.5) * edge),
                                               (edge, edge, edge)))
-        T = _reach_pose([xs + deep * edge + rng.uniform(0.15, 0.25), yc, zc])
+        T = _reach_pose([xs + deep * edge + rng.uniform(0.08, 0.14), yc, zc])
     scene = Scene(obstacles=obstacles, floor=Floor(z=0.0))
     checker = CollisionChecker(robot, scene)
     probe_rng = np.random.default_rng([seed, 67])
@@ -587,7 +587,7 @@ def narrow_passage_problem(family: str, seed: int) -> BenchProblem:
         raise RuntimeError(f"{family} problem {seed}: no acceptable IK solution for the goal in the passage")
     goal = np.asarray(res.q, dtype=float)
     side = 1.0 if rng.random() < 0.5 else -1.0
-    start = np.array([side * rng.uniform(1.0, 1.3), rng.uniform(-0.3, 0.1), rng.uniform(-0.3, 0.1), 0.0,
+    start = np.array([side * rng.uniform(1.2, 1.5), rng.uniform(-0.3, 0.1), rng.uniform(-0.3, 0.1), 0.0,
                       rng.uniform(-0.5, 0.5), 0.0])
     if not _robust(checker, start, probe_rng, ROBUST_RADIUS):
         raise RuntimeError(f"{family} problem {seed}: the drawn start is not robustly collision-free")

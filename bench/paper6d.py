@@ -10,12 +10,13 @@ The paper's query
 Narrow passages (where node enhancement matters)
     The families of ``common.narrow_passage_problem`` (``window``: reach through a window in a wall a little wider
     than the forearm; ``slot``: reach through the slot between two cube stacks), ``--problems`` seeded problems
-    each, ``--narrow-runs`` runs x roadmap sizes ``NARROW_NODES`` (small on purpose: there the first roadmap
-    usually cannot connect the query) x the enhancement variants ``VARIANTS``: ``off`` (no enhancement: the first
-    roadmap only), ``uniform`` (enhancement with uniform and island nodes, no seeds), ``collision`` (plus
-    first-collision seeds), ``vertex`` (plus obstacle-vertex seeds), ``both`` (the planner's default). A run's seed
-    fixes its first roadmap, so the variants of one run differ only from the first enhancement on, and ``off``
-    fails exactly where the others enhance. Every returned path is re-checked with the exact checker at 0.01 rad
+    each, ``--narrow-runs`` runs x the family's roadmap sizes ``NARROW_NODES`` (small on purpose: there the first
+    roadmap usually cannot connect the query; the share where it cannot is reported per size) x the enhancement
+    variants ``VARIANTS``: ``off`` (no enhancement: the first roadmap only), ``uniform`` (enhancement with
+    uniform and island nodes, no seeds), ``collision`` (plus first-collision seeds), ``vertex`` (plus
+    obstacle-vertex seeds), ``both`` (the planner's default). A run's seed fixes its first roadmap, so the variants
+    of one run differ only from the first enhancement on, and ``off`` fails exactly where the others enhance. Every
+    returned path is re-checked with the exact checker at 0.01 rad
     (``path_valid``).
 
 Outputs under ``--out``: ``paper6d.csv``, ``paper6d_fig9.png`` (time and path nodes), ``paper6d_fig10.png``
@@ -35,15 +36,18 @@ from servoplan.bench.report import write_report
 
 HELP = "the paper's HP20D Lazy PRM experiment (Figs. 9-11) and narrow-passage families with enhancement ablations"
 EPILOG = """examples:
-  servoplan bench 6d                    40 runs x n [200..3000]; window, slot: 5 problems x 8 runs x n [50,100,200]
-  servoplan bench 6d --quick            2 runs x n [200, 500]; 1 problem per family x 2 runs x n [100]
+  servoplan bench 6d                    40 runs x n [200..3000]; window, slot: 5 problems x 8 runs x 3 sizes
+  servoplan bench 6d --quick            2 runs x n [200, 500]; 1 problem per family x 2 runs x 1 size
   servoplan bench 6d --runs 10 --time 2 --no-baseline
   servoplan bench 6d --families window --problems 10 --no-paper-query
 """
 
 NODES = (200, 300, 400, 500, 700, 1000, 3000)
-#: roadmap sizes of the narrow-passage runs: small enough that the first roadmap usually leaves the query unsolved
-NARROW_NODES = (50, 100, 200)
+#: roadmap sizes of the narrow-passage runs per family: small enough that the first roadmap usually leaves the query
+#: unsolved (the slot, open at the top, constrains fewer degrees of freedom than the window: it needs smaller ones)
+NARROW_NODES: dict[str, tuple[int, ...]] = {"window": (50, 100, 200), "slot": (20, 35, 50)}
+#: ``--quick``: one size per family
+QUICK_NODES: dict[str, tuple[int, ...]] = {"window": (100,), "slot": (35,)}
 #: enhancement variants (``LazyPRMOptions`` overrides), from none to the planner's default
 VARIANTS: dict[str, dict[str, Any]] = {
     "off": {"enhance": False},
@@ -74,7 +78,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--narrow-runs", type=int, default=None,
                    help="runs per problem, roadmap size and variant (default 8; --quick: 2)")
     p.add_argument("--narrow-nodes", default=None,
-                   help="roadmap sizes of the narrow runs, comma-separated (default 50,100,200; --quick: 100)")
+                   help="roadmap sizes of the narrow runs, comma-separated, for every family (default: window "
+                        "50,100,200, slot 20,35,50; --quick: window 100, slot 35)")
     p.add_argument("--no-paper-query", action="store_true", help="skip the paper's query (narrow families only)")
 
 
@@ -130,11 +135,11 @@ def _families(args: argparse.Namespace) -> list[str]:
     return fams
 
 
-def _nodes_arg(args: argparse.Namespace) -> tuple[int, ...]:
+def _nodes_arg(args: argparse.Namespace, family: str) -> tuple[int, ...]:
     from servoplan.contract.errors import InvalidRequest
 
     if args.narrow_nodes is None:
-        return (100,) if args.quick else NARROW_NODES
+        return (QUICK_NODES if args.quick else NARROW_NODES)[family]
     try:
         ns = tuple(int(x) for x in str(args.narrow_nodes).split(",") if x.strip())
     except ValueError:
@@ -178,16 +183,16 @@ def _narrow_runs(args: argparse.Namespace, families: list[str]) -> list[dict[str
 
     n_problems = args.problems or (1 if args.quick else 5)
     runs = args.narrow_runs or (2 if args.quick else 8)
-    sizes = _nodes_arg(args)
+    sizes = {f: _nodes_arg(args, f) for f in families}
     robot = load_robot("hp20d")
     rows: list[dict[str, Any]] = []
-    total = len(families) * n_problems * len(sizes) * len(VARIANTS) * runs
+    total = sum(len(sizes[f]) for f in families) * n_problems * len(VARIANTS) * runs
     with C.progress(total, "bench 6d (narrow passages)") as advance:
         for family in families:
             for p in range(n_problems):
                 problem = C.narrow_passage_problem(family, args.problem_seed + p)
                 checker = CollisionChecker(robot, problem.scene)
-                for n in sizes:
+                for n in sizes[family]:
                     for variant, extra in VARIANTS.items():
                         for r in range(runs):
                             opts = C.lazy_options(initial_nodes=n, max_nearest_neighbors=args.k, **extra)

@@ -37,9 +37,15 @@ Exact segment tests (point2d)
     an exactly tested edge is 0) and the step schedule has no effect in 2-D; it still applies with
     ``final_min_step_check`` off (the ablation that shows a coarse step jumping a thin wall) and to
     ``check_edge`` calls. The shortcut tests all candidate segments from a node in one vectorised call.
+    ``sampled_segments`` hides the exact test (``engine.SampledSegments``): segments are then checked at sampled
+    points like an arm's, at f_ss(n) and finally at ``certify_step``, the paper's 2-D setting
+    (``servoplan bench 2d``'s paper mode, with ``min_step = certify_step = 0.01``).
     6. When A* finds no path: **node enhancement**: ``enhance_uniform`` uniform nodes, ``nodes_per_seed``
        Gaussian nodes around each collision seed, ``nodes_per_vertex`` around each obstacle-vertex seed
-       (``set_vertex_seeds``), all connected lazily; go to 2.
+       (``set_vertex_seeds``), all connected lazily; go to 2. (``enhance`` off: the query fails instead.) The
+       nodes added per kind and the seeds used per kind are counted in ``stats.extra`` (``enhancement_nodes``,
+       ``enhancement_seeds``), and a solved query records the searched path's node count before shortcut and pull
+       (``raw_path_nodes``, the paper's path size); ``plan()`` passes the three on in the result's ``stats``.
 
 Resolution and point counts
     An edge of max-norm length L has the fixed finest level N = ceil(L / certify_step) intervals (N - 1 interior

@@ -181,3 +181,14 @@ def test_raw_path_nodes_reaches_the_plan_result_and_its_contract_model() -> None
     other_data = {k: v for k, v in data.items() if k != "planner_options"}
     other = plan(PlanRequest.from_json({**other_data, "planner": "rrtconnect"})).to_json()
     assert other["status"] == "SUCCESS" and "raw_path_nodes" not in other["stats"]
+
+
+def test_the_paper_mode_and_enhancement_switches_are_strict_json_booleans() -> None:
+    from servoplan.contract.errors import InvalidRequest
+    from servoplan.planners.registry import parse_lazy_options
+
+    assert parse_lazy_options({"sampled_segments": True, "enhance": False}).sampled_segments is True
+    for key in ("sampled_segments", "enhance"):
+        with pytest.raises(InvalidRequest) as err:
+            parse_lazy_options({key: 1})
+        assert err.value.field == f"planner_options.{key}"

@@ -116,11 +116,13 @@ def run(args: argparse.Namespace) -> int:
     n0 = DEFAULT_N if DEFAULT_N in ns else ns[-1]
     t_start = time.perf_counter()
     with C.progress(len(configs) * len(ks) * len(ns) * runs, "bench 2d") as advance:
-        for config in configs:
-            planner, extra = CONFIGS[config]
-            for k in ks:
-                for n in ns:
-                    for r in range(runs):
+        # the configurations of one (k, n, run) back to back: load on the machine drifts, and every ratio compares
+        # runs made at the same moment
+        for k in ks:
+            for n in ns:
+                for r in range(runs):
+                    for config in configs:
+                        planner, extra = CONFIGS[config]
                         opts = C.lazy_options(initial_nodes=n, max_nearest_neighbors=k, **extra)
                         data = problem.request(planner, args.time, seed=args.seed + r, options=opts,
                                                simplify=args.simplify)
@@ -263,6 +265,14 @@ def _block(rows: list[dict[str, Any]], config: str, ks: tuple[int, ...], ns: tup
     }
 
 
+def _paired_ratio(rows: list[dict[str, Any]], a: str, b: str, key: str) -> float:
+    """Median over the (k, n, run) where both configurations solved of ``a``'s value over ``b``'s (same seed, run
+    back to back)."""
+    other = {(int(r["k"]), int(r["initial_nodes"]), int(r["run"])): float(r[key]) for r in _ok(rows, b)}
+    return C.median(float(r[key]) / other[(int(r["k"]), int(r["initial_nodes"]), int(r["run"]))]
+                    for r in _ok(rows, a) if other.get((int(r["k"]), int(r["initial_nodes"]), int(r["run"])), 0) > 0)
+
+
 def _summary(rows: list[dict[str, Any]], configs: list[str], ks: tuple[int, ...], ns: tuple[int, ...], runs: int,
              elapsed: float, args: argparse.Namespace) -> dict[str, Any]:
     k0 = DEFAULT_K if DEFAULT_K in ks else ks[-1]
@@ -286,6 +296,7 @@ def _summary(rows: list[dict[str, Any]], configs: list[str], ks: tuple[int, ...]
                                                           _med(rows, "paper_fixed", "collision_checks"))
         out["ratio_time_variable_over_fixed_default"] = C.ratio(_med(rows, "paper", "time_s", k0, n0),
                                                                 _med(rows, "paper_fixed", "time_s", k0, n0))
+        out["ratio_time_variable_over_fixed_paired"] = _paired_ratio(rows, "paper", "paper_fixed", "time_s")
     for c in ("paper", "exact"):
         if c in configs and "plain" in configs:
             out[f"ratio_time_{c}_over_plain"] = C.ratio(_med(rows, c, "time_s"), _med(rows, "plain", "time_s"))
@@ -332,7 +343,8 @@ def _markdown(rows: list[dict[str, Any]], configs: list[str], ks: tuple[int, ...
     if "ratio_time_variable_over_fixed" in summary:
         text += (f"\nVariable step against fixed (``paper`` / ``paper_fixed``, same runs): time "
                  f"{summary['ratio_time_variable_over_fixed']:.3g}x, collision calls "
-                 f"{summary['ratio_checks_variable_over_fixed']:.3g}x (medians over the grid); at k = "
+                 f"{summary['ratio_checks_variable_over_fixed']:.3g}x (medians over the grid); median of the "
+                 f"paired per-run time ratios {summary['ratio_time_variable_over_fixed_paired']:.3g}x; at k = "
                  f"{summary['default_setting']['k']}, n = {summary['default_setting']['initial_nodes']}: time "
                  f"{summary['ratio_time_variable_over_fixed_default']:.3g}x.\n")
     headers = ["k", "initial nodes", "success", "median time (ms)", "mean time (ms)", "median raw path nodes",

@@ -154,9 +154,9 @@ def _paper_query(problem: C.BenchProblem, args: argparse.Namespace, ns: tuple[in
     planners = ["lazyprm"] + ([] if args.no_baseline else ["lazyprm_plain"])
     rows: list[dict[str, Any]] = []
     with C.progress(len(planners) * len(ns) * runs, "bench 6d (paper query)") as advance:
-        for planner in planners:
-            for n in ns:
-                for r in range(runs):
+        for n in ns:
+            for r in range(runs):
+                for planner in planners:  # back to back: a drifting machine load hits both alike
                     opts = C.lazy_options(initial_nodes=n, max_nearest_neighbors=args.k)
                     res = C.run_plan(problem.request(planner, args.time, seed=args.seed + r, options=opts,
                                                      simplify=args.simplify),
@@ -193,8 +193,8 @@ def _narrow_runs(args: argparse.Namespace, families: list[str]) -> list[dict[str
                 problem = C.narrow_passage_problem(family, args.problem_seed + p)
                 checker = CollisionChecker(robot, problem.scene)
                 for n in sizes[family]:
-                    for variant, extra in VARIANTS.items():
-                        for r in range(runs):
+                    for r in range(runs):
+                        for variant, extra in VARIANTS.items():  # back to back (machine load drifts)
                             opts = C.lazy_options(initial_nodes=n, max_nearest_neighbors=args.k, **extra)
                             res = C.run_plan(problem.request("lazyprm", args.time, seed=args.seed + r, options=opts,
                                                              simplify=args.simplify), label="lazyprm")

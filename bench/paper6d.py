@@ -118,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
     summary["paper_query_elapsed_s"] = round(t_paper, 3)
     if narrow:
         summary["narrow"] = narrow_summary(narrow)
-    body = (_markdown(rows, ns, summary) if rows else "") + ("\n" + narrow_markdown(narrow) if narrow else "")
+    body = ((summary_table(rows, ns) + "\n" + _markdown(rows, ns, summary)) if rows else "") + (
+        "\n" + narrow_markdown(narrow) if narrow else "")
     table = (summary_table(rows, ns) if rows else "") + ("\n\n" + narrow_table(narrow) if narrow else "")
     write_report(out, "paper6d", body, summary=table)
     emit_json(summary)

@@ -41,10 +41,13 @@ class TrajectorySpec(Strict):
 
 
 class Limits(Strict):
-    """Overrides of the robot's limits for the trajectory."""
+    """Overrides of the robot's limits for the trajectory (default: the URDF's velocity limits and, as URDFs carry
+    no acceleration limits, velocity limit / 0.4 s per joint)."""
 
+    velocity: Annotated[list[PositiveFinite], Field(min_length=1, max_length=64)] | None = Field(
+        None, description="per joint (rad/s, m/s for prismatic joints); point2d needs it")
     acceleration: Annotated[list[PositiveFinite], Field(min_length=1, max_length=64)] | None = Field(
-        None, description="per joint (rad/s^2, m/s^2 for prismatic joints)")
+        None, description="per joint (rad/s^2, m/s^2 for prismatic joints); point2d needs it")
 
 
 Bound = Annotated[list[Finite], Field(min_length=2, max_length=2)]
@@ -118,12 +121,27 @@ class PlanStats(Strict):
 
 
 class TrajectoryResult(Strict):
-    """A timed trajectory: times (s) and joint positions, velocities, accelerations per sample."""
+    """A timed trajectory: times (s) and joint positions, velocities, accelerations per sample, at rest at both
+    ends, within ``velocity_limit`` and ``acceleration_limit`` at every sample."""
 
-    t: list[Finite]
-    q: list[list[Finite]]
-    qd: list[list[Finite]]
-    qdd: list[list[Finite]]
+    rate_hz: PositiveFinite = Field(description="sampling rate (Hz): t[k] = k / rate_hz")
+    duration: Finite = Field(description="t[-1] (s)")
+    joint_names: list[str] = Field(description="the joints, in the order of every vector")
+    t: list[Finite] = Field(description="sample times (s) from 0")
+    q: list[list[Finite]] = Field(description="positions per sample (rad, m)")
+    qd: list[list[Finite]] = Field(description="velocities per sample (rad/s, m/s)")
+    qdd: list[list[Finite]] = Field(description="accelerations per sample (rad/s^2, m/s^2)")
+    velocity_limit: list[Finite] = Field(description="the velocity limits used, per joint")
+    acceleration_limit: list[Finite] = Field(description="the acceleration limits used, per joint")
+    blended: bool = Field(description="the motion leaves the path's straight segments (blends) at a waypoint at "
+                                      "least, and was certified there")
+    stops: list[int] = Field(description="interior waypoints (indices into path) where the arm comes to rest")
+    fallback_reason: str | None = Field(None, description="why blends were dropped (the arm stops there), or null")
+    max_deviation: Finite = Field(0.0, description="largest distance of a blend from its waypoint (rad, L2)")
+    certified: bool | None = Field(None, description="every sample and every motion between consecutive samples "
+                                                     "was collision-free at certified_step")
+    certified_step: Finite | None = Field(None, description="max-norm step (rad) of that check")
+    time_s: Finite = Field(0.0, description="seconds spent on the time parameterisation and its certification")
 
 
 class PlanResultModel(Strict):

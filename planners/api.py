@@ -319,7 +319,7 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
     start = np.asarray(request.start, dtype=float)
     pentry, cached = _cached_answer(q, start, goal)
     if cached is not None:
-        return cached
+        return _time_parameterize(q, cached)
     refused = _refuse_endpoints(q, start, goal)
     if refused is not None:
         return refused
@@ -344,7 +344,7 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
         pentry.results[(start.tobytes(), goal.tobytes(), request.seed, request.simplify)] = (
             P.copy(), {"stages_s": dict(stages), "resolution": resolution})
     q.events.solution(P.copy())
-    return q.done("SUCCESS", "", path=P, stages=stages, **extra)
+    return _time_parameterize(q, q.done("SUCCESS", "", path=P, stages=stages, **extra))
 
 
 def _open_query(request: PlanRequest, cache: RoadmapCache | None, events: Any) -> _Query:
@@ -544,6 +544,25 @@ def _smooth(q: _Query, planner: ob.Planner, P: np.ndarray, seg_ok: Callable[[np.
         stages["smoothing"] = time.perf_counter() - tsm
         extra["shortcuts"] = sm.accepted
     return P
+
+
+def _time_parameterize(q: _Query, result: PlanResult) -> PlanResult:
+    """The timed trajectory of a successful plan when the problem asked for one (``trajectory: {rate_hz}``):
+    TOPP-RA under the request's limits, certified with the query's checker (``servoplan.planners.trajectory``);
+    its time is the ``trajectory`` stage and part of ``time_s``."""
+    request = q.request
+    if request.trajectory_rate is None or not result.success or result.path is None:
+        return result
+    from servoplan.planners.trajectory import joint_names_for, parameterize
+
+    P = np.asarray(result.path, dtype=float)
+    traj = parameterize(P, request.velocity_limit, request.acceleration_limit, request.trajectory_rate,
+                        stop_at_waypoints=request.stop_at_waypoints, checker=q.checker,
+                        joint_names=joint_names_for(request.robot, P.shape[1]))
+    result.trajectory = traj
+    result.stats.setdefault("stages_s", {})["trajectory"] = traj.time_s
+    result.stats["time_s"] = float(result.stats.get("time_s", 0.0)) + traj.time_s
+    return result
 
 
 def _lazy_vertex_seeds(sc: _SceneEntry, request: PlanRequest, checker: Checker) -> Callable[[], np.ndarray]:

@@ -4,7 +4,9 @@
 range and default: ``servoplan.contract.problem``), then checks what needs the robot: vector lengths against its
 joints, the joint limits, frame names, the planner's name and options. Every failure raises ``InvalidRequest``
 naming the field (exit code 2, HTTP 422); a joint goal outside the limits is ``GoalStateInvalid``.
-A ``camera_mount`` puts the camera body into the collision model (plan around it).
+A ``camera_mount`` puts the camera body into the collision model (plan around it). ``trajectory: {rate_hz}``
+asks for a timed trajectory (``servoplan.planners.trajectory``) under the robot's limits or ``limits``;
+``stop_at_waypoints`` makes it rest at every waypoint.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from servoplan.contract.common import robot_json
-from servoplan.contract.errors import GoalStateInvalid, InvalidRequest, NotImplementedField, ServoplanError
+from servoplan.contract.errors import GoalStateInvalid, InvalidRequest, ServoplanError
 from servoplan.contract.problem import MAX_PLANNING_TIME, PLAN_STATUSES, PlanProblem
 from servoplan.contract.problem import GoalPose as GoalPoseSpec
 from servoplan.contract.validation import parse
@@ -58,6 +60,10 @@ class PlanRequest:
     planner_options: dict[str, Any] | None = None
     simplify: bool = True
     base_dir: Path | None = None
+    trajectory_rate: float | None = None
+    stop_at_waypoints: bool = False
+    velocity_limit: np.ndarray | None = None
+    acceleration_limit: np.ndarray | None = None
 
     @property
     def planar(self) -> bool:
@@ -88,7 +94,6 @@ class PlanRequest:
         opts = problem.planner_options
         if opts is not None and entry.lazy:
             registry.lazy_options(entry.name, opts)  # raises naming planner_options.<field>
-        _refuse_unimplemented(problem)
         bounds = None
         if spec == PLANAR:
             from servoplan.robot.checking.planar import PlanarChecker
@@ -119,20 +124,29 @@ class PlanRequest:
             start = robot.validate_q(problem.start, "start")
             goal = _joint_goal(robot, problem.goal) if problem.goal is not None else None
             goal_pose = _goal_pose(robot, problem.goal_pose) if problem.goal_pose is not None else None
+        rate, vlim, alim = _trajectory_limits(problem, robot)
         return cls(robot_spec=spec, robot=robot, scene=scene, start=start, goal=goal, goal_pose=goal_pose,
                    planner=entry.name, allowed_planning_time=float(problem.allowed_planning_time),
                    seed=int(problem.seed), bounds=bounds, planner_options=dict(opts) if opts else None,
-                   simplify=problem.simplify, base_dir=base)
+                   simplify=problem.simplify, base_dir=base, trajectory_rate=rate,
+                   stop_at_waypoints=problem.stop_at_waypoints, velocity_limit=vlim, acceleration_limit=alim)
 
 
-def _refuse_unimplemented(problem: PlanProblem) -> None:
-    """Fields of the contract that the planners do not act on yet: refused by name rather than ignored."""
-    if problem.trajectory:
-        raise NotImplementedField("trajectory", "timed trajectories")
-    if problem.stop_at_waypoints:
-        raise NotImplementedField("stop_at_waypoints", "timed trajectories")
-    if problem.limits is not None and problem.limits.acceleration is not None:
-        raise NotImplementedField("limits.acceleration", "timed trajectories")
+def _trajectory_limits(problem: PlanProblem, robot: Any) -> tuple[float | None, np.ndarray | None,
+                                                                   np.ndarray | None]:
+    """The trajectory's rate and limits (``None`` when no trajectory is asked for); the overrides' lengths are
+    checked against the robot's joints, naming ``limits.velocity`` / ``limits.acceleration``."""
+    from servoplan.planners.trajectory import robot_limits
+
+    lim = problem.limits
+    vel = lim.velocity if lim is not None else None
+    acc = lim.acceleration if lim is not None else None
+    if not problem.trajectory:
+        if robot is not None:  # still refuse malformed overrides
+            robot_limits(robot, vel, acc)
+        return None, None, None
+    v, a = robot_limits(robot, vel, acc)
+    return float(problem.trajectory.rate_hz), v, a
 
 
 def _in_box(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, name: str,
@@ -176,6 +190,7 @@ class PlanResult:
     message: str = ""
     path: np.ndarray | None = None
     stats: dict[str, Any] = field(default_factory=dict)
+    trajectory: Any = None  # a ``servoplan.planners.trajectory.TimedTrajectory`` when the problem asked for one
 
     @property
     def success(self) -> bool:
@@ -185,7 +200,10 @@ class PlanResult:
     def to_json(self) -> dict[str, Any]:
         """The result as JSON (``path`` as a list of lists; ``[]`` when there is none)."""
         path = [] if self.path is None else [[float(v) for v in q] for q in np.asarray(self.path, dtype=float)]
-        return {"status": self.status, "message": self.message, "path": path, "stats": _jsonable(self.stats)}
+        out = {"status": self.status, "message": self.message, "path": path, "stats": _jsonable(self.stats)}
+        if self.trajectory is not None:
+            out["trajectory"] = self.trajectory.to_json()
+        return out
 
 
 def _jsonable(obj: Any) -> Any:

@@ -374,6 +374,8 @@ def parameterize(path: Any, vmax: Any, amax: Any, rate_hz: float, stop_at_waypoi
     ``checker`` (``is_valid_batch``, ``check_motion``) is certified at every sample and between consecutive samples
     at ``certify_step``; a blend that fails is shrunk, then replaced by a stop (see the module docstring).
     """
+    import toppra.algorithm  # noqa: F401  (its first import, ~2 s with scipy and matplotlib, is not timed)
+
     t0 = time.perf_counter()
     P = np.asarray(path, dtype=float)
     if P.ndim != 2 or P.shape[0] < 1 or not np.all(np.isfinite(P)):

@@ -50,7 +50,7 @@ DEFAULT_ACCELERATION_TIME = 0.4
 #: max-norm step (rad) of the certification between consecutive samples
 CERTIFY_STEP = 0.01
 #: largest distance (rad, L2 in joint space) of a blend from its corner
-BLEND_DEVIATION = 0.1
+BLEND_DEVIATION = 0.3
 #: a failing blend's deviation is divided by this, up to ``BLEND_SHRINKS`` times, before its corner becomes a stop
 BLEND_SHRINK = 4.0
 BLEND_SHRINKS = 2

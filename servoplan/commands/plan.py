@@ -15,8 +15,8 @@ EPILOG = """examples:
   servoplan plan examples/hp20d_problem.json
   servoplan plan examples/point2d_problem.json --planner rrtconnect --time 2 --seed 3
   servoplan plan problem.json --out result.json
-  servoplan plan examples/hp20d_trajectory.json --trajectory-csv traj.csv
-  servoplan plan examples/hp20d_trajectory.json --format joint-trajectory > traj.json
+  servoplan plan examples/hp20d_trajectory_problem.json --trajectory-csv traj.csv
+  servoplan plan examples/hp20d_trajectory_problem.json --format joint-trajectory > traj.json
 
 Every segment of the returned path is collision-free at 0.01 rad max-norm resolution (each joint moves at most
 0.01 rad between two checked configurations; exact segment tests for point2d); stats.resolution says so.

@@ -42,3 +42,38 @@ def test_failure_and_bad_request_exit_codes(tmp_path):
     assert code == 2 and res["field"] == "planner"
     code, res = run(str(tmp_path / "missing.json"))
     assert code == 2 and res["field"] == "problem"
+
+
+def test_trajectory_csv_and_joint_trajectory_exports(tmp_path):
+    from servoplan.planners.trajectory import read_csv
+
+    example = str(ROOT / "examples" / "hp20d_trajectory_problem.json")
+    csv_path, out = tmp_path / "traj.csv", tmp_path / "result.json"
+    code, msg = run(example, "--trajectory-csv", str(csv_path), "--format", "joint-trajectory", "--out", str(out))
+    res = json.loads(out.read_text())
+    assert code == 0 and res["status"] == "SUCCESS"
+    traj = res["trajectory"]
+    assert traj["rate_hz"] == 100 and traj["certified"] is True
+    assert msg["joint_names"] == traj["joint_names"] and len(msg["points"]) == len(traj["t"])
+    last = msg["points"][-1]
+    assert last["positions"] == traj["q"][-1] and last["velocities"] == [0.0] * 6
+    stamp = last["time_from_start"]
+    assert stamp["sec"] * 10**9 + stamp["nanosec"] == round(traj["duration"] * 1e9)
+    back = read_csv(csv_path)
+    assert back["joint_names"] == traj["joint_names"]
+    for key in ("t", "q", "qd", "qdd"):
+        assert back[key].tolist() == traj[key]
+
+
+def test_export_flags_ask_for_a_trajectory_and_bad_fields_exit_2(tmp_path):
+    example = str(ROOT / "examples" / "hp20d_problem.json")  # no trajectory in the file
+    code, res = run(example, "--trajectory-csv", str(tmp_path / "t.csv"), "--rate", "50")
+    assert code == 0 and res["trajectory"]["rate_hz"] == 50 and (tmp_path / "t.csv").exists()
+    code, res = run(example, "--rate", "0")
+    assert (code, res["status"], res["field"]) == (2, "INVALID_REQUEST", "trajectory.rate_hz")
+    data = {**json.loads(Path(example).read_text()), "trajectory": {"rate_hz": 100},
+            "limits": {"acceleration": [1.0, 2.0]}}
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps(data))
+    code, res = run(str(f))
+    assert (code, res["field"]) == (2, "limits.acceleration") and "6 values" in res["message"]

@@ -133,16 +133,20 @@ def run(args: argparse.Namespace) -> int:
     _plot(rows, out)
     table = C.markdown_table(
         ["robot", "problems", "timed", "limit violations", "colliding samples", "colliding motions", "blended",
-         "fallback", "median duration / trapezoids", "p90 ratio", "interior waypoints", "median param+certify (ms)"],
+         "fallback", "no corner", "median duration / trapezoids", "p90 ratio", "interior waypoints (mean)",
+         "median param+certify (ms)"],
         [[s["robot"], s["problems"], s["timed"], s["violations"], s["colliding_samples"], s["colliding_motions"],
-          s["blended"], s["fallback"], s["median_ratio"], s["p90_ratio"], s["interior_waypoints"],
+          s["blended"], s["fallback"], s["no_corner"], s["median_ratio"], s["p90_ratio"], s["interior_waypoints"],
           s["median_param_ms"]] for s in summary], digits=3)
     met = all(s["violations"] == 0 and s["colliding_samples"] == 0 and s["colliding_motions"] == 0 for s in summary)
     note = (f"\nRate {rate:g} Hz. Duration ratio: TOPP-RA with certified blends against `robot.sim.time_parameterize`"
             " (synchronised rest-to-rest trapezoids, a stop at every waypoint) on the same path and limits, same "
-            "process; target <= 0.7 (median). Paths with no interior waypoint (a straight shortcut) cannot gain: "
-            "both profiles are the time-optimal rest-to-rest motion on one segment; the *interior waypoints* "
-            "column is the mean number per timed path. Violations: samples with |qd| > v_max or |qdd| > 1.01 a_max."
+            "process; target <= 0.7 (median). A stop costs about v_max / a_max (0.4 s with the default limits) "
+            "against a perfect blend, so the gain is bounded by the number of corners: two segments of 0.6 s "
+            "cruise each take 2 x (0.6 + 0.4) = 2.0 s with a stop and at best 1.6 s without (0.8); a path with "
+            "no interior waypoint (*no corner*: a straight shortcut) cannot gain at all (both are the time-optimal "
+            "rest-to-rest motion on one segment). Blends stay within 0.3 rad (L2) of their corner."
+            " Violations: samples with |qd| > v_max or |qdd| > 1.01 a_max."
             " Re-check: a fresh exact checker (no broad phase), every sample and every inter-sample motion at "
             f"{RECHECK_STEP} rad.\n")
     write_report(out, "trajectory", table + "\n" + note)
@@ -165,6 +169,7 @@ def _summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "colliding_motions": sum(r["colliding_motions"] for r in timed),
             "blended": sum(bool(r["blended"]) and not r["fallback"] for r in timed),
             "fallback": sum(bool(r["fallback"]) for r in timed),
+            "no_corner": sum(r["waypoints"] <= 2 for r in timed),
             "median_ratio": C.median(ratios) if ratios else float("nan"),
             "p90_ratio": C.percentile(ratios, 90) if ratios else float("nan"),
             "median_ratio_with_corners": C.median(multi) if multi else float("nan"),

@@ -42,7 +42,13 @@ def _clean_loc(err: dict[str, Any]) -> tuple[Any, ...]:
 
 def first_error(exc: ValidationError, prefix: str = "") -> InvalidRequest:
     """The ``InvalidRequest`` for the first error of ``exc`` (for a union: the member error that got furthest)."""
-    errors = exc.errors()
+    err, loc = best_error(exc.errors())
+    return InvalidRequest(str(err["msg"]), field=field_path(loc, prefix))
+
+
+def best_error(errors: list[Any]) -> tuple[Any, tuple[Any, ...]]:
+    """The error to report among pydantic's ``errors`` (dicts with ``loc``, ``msg``, ``type``) and its location
+    without union-member tags: the first one, or for a union the member error that got furthest."""
     err = errors[0]
     loc = _clean_loc(err)
     raw = tuple(err["loc"])
@@ -53,7 +59,7 @@ def first_error(exc: ValidationError, prefix: str = "") -> InvalidRequest:
             oloc = _clean_loc(other)
             if oloc[: len(base)] == base and len(oloc) > len(loc):
                 err, loc = other, oloc
-    return InvalidRequest(str(err["msg"]), field=field_path(loc, prefix))
+    return err, loc
 
 
 def parse(model: type[M], data: Any, prefix: str = "") -> M:

@@ -21,7 +21,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from servoplan import __version__
 from servoplan.contract.errors import HTTP_NAMES, Busy, ServoplanError
-from servoplan.contract.validation import field_path
+from servoplan.contract.validation import best_error, field_path
 from servoplan.service.deps import require_api_key
 from servoplan.service.jobs import JobManager, split_plugins
 from servoplan.service.logging import request_id_var
@@ -32,6 +32,12 @@ log = logging.getLogger("servoplan.service")
 access_log = logging.getLogger("servoplan.service.access")
 
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._\-]{1,64}$")
+
+
+def _request_loc(err: Any) -> tuple[Any, ...]:
+    """A validation error's location without its part of the request (``body``, ``query``, ...)."""
+    loc = tuple(err.get("loc", ()))
+    return loc[1:] if loc and loc[0] in ("body", "query", "path", "header", "cookie") else loc
 
 
 def error_body(status: str, message: str, field: str | None = None, **extra: Any) -> dict[str, Any]:
@@ -157,6 +163,10 @@ def _install_handlers(app: FastAPI) -> None:
                 loc = ()
             detail.append({"field": field_path(loc), "message": str(err.get("msg", "")), "type": str(err.get("type"))})
         first = detail[0] if detail else {"field": "body", "message": "invalid request"}
+        if detail and errors[0].get("type") != "json_invalid":  # a union: name the member field that got furthest
+            stripped = [{**e, "loc": _request_loc(e)} for e in errors]
+            err, loc = best_error(stripped)
+            first = {"field": field_path(loc), "message": str(err.get("msg", ""))}
         return JSONResponse(error_body("INVALID_REQUEST", first["message"], first["field"], detail=detail),
                             status_code=422)
 

@@ -205,6 +205,25 @@ def test_plan_inline_scene_and_scene_id(client):
     assert files.status_code == 422 and files.json()["field"] == "robot"
 
 
+
+def test_plan_returns_the_timed_trajectory_when_asked(client):
+    problem = {"robot": "hp20d", "scene": SCENE, "start": [0, 0, 0, 0, 0, 0], "goal": [0.3, 0.2, -0.1, 0, 0.3, 0],
+               "allowed_planning_time": 2.0, "seed": 7, "trajectory": {"rate_hz": 50}}
+    r = client.post("/plan", json=problem)
+    assert r.status_code == 200, r.text
+    res = r.json()
+    traj = res["trajectory"]
+    assert res["status"] == "SUCCESS" and traj["rate_hz"] == 50 and traj["certified"] is True
+    assert len(traj["t"]) == len(traj["q"]) == len(traj["qd"]) == len(traj["qdd"]) > 2
+    assert traj["q"][0] == pytest.approx(problem["start"]) and traj["q"][-1] == pytest.approx(problem["goal"])
+    assert traj["qd"][0] == [0.0] * 6 and traj["qd"][-1] == [0.0] * 6
+    assert client.post("/plan", json={**problem, "trajectory": False}).json().get("trajectory") is None
+    for patch, field in [({"trajectory": {"rate_hz": 0}}, "trajectory.rate_hz"),
+                         ({"limits": {"acceleration": [1.0] * 5}}, "limits.acceleration"),
+                         ({"limits": {"acceleration": [1.0, 1, 1, 1, 1, -2]}}, "limits.acceleration[5]")]:
+        bad = client.post("/plan", json={**problem, **patch})
+        assert bad.status_code == 422 and bad.json()["field"] == field, bad.text
+
 def test_servo_job(client):
     r = client.post("/servo", json=SERVO)
     assert r.status_code == 202, r.text

@@ -156,6 +156,8 @@ class Execution:
     colliding_times : the sim times of those samples (s).
     joint_limit : a joint limit stopped the motion somewhere.
     completed : the sim reached the last waypoint (False when ``stop_on_collision`` cut it short).
+    tracking_error : largest deviation (rad, max-norm) of the executed samples from a followed trajectory's
+        (``follow``; 0 for ``execute``).
     """
 
     t: np.ndarray
@@ -168,6 +170,7 @@ class Execution:
     colliding_times: np.ndarray
     joint_limit: bool
     completed: bool
+    tracking_error: float = 0.0
 
     @property
     def duration(self) -> float:
@@ -189,6 +192,7 @@ class Execution:
             "first_collision_t": self.first_collision_time,
             "joint_limit": self.joint_limit,
             "completed": self.completed,
+            "tracking_error": self.tracking_error,
         }
 
 
@@ -534,6 +538,78 @@ class KinematicSim:
             joint_limit=joint_limit,
             completed=completed,
         )
+
+
+    def follow(
+        self,
+        t: Any,
+        q: Any,
+        checker: MotionChecker | None = None,
+        motion_step: float = 0.01,
+        stop_on_collision: bool = False,
+    ) -> Execution:
+        """Follow a timed trajectory (samples ``q`` (n, nq) at uniform times ``t`` (n,) from 0) at its rate.
+
+        Each sample period ``h = t[1] - t[0]`` is one sim step commanded with ``(q[i] - q) / h``, so the sim
+        runs at the trajectory's rate (not ``options.dt``); a trajectory within the sim's velocity and
+        acceleration limits is followed exactly (``Execution.tracking_error`` is the largest deviation, rad).
+        With a checker (``checker`` or the sim's own) every sample is checked with ``is_valid`` and the straight
+        motion from the previous sample with ``check_motion(.., motion_step)``.
+
+        Parameters
+        ----------
+        t : (n,) sample times (s), ``t[0] = 0``, uniformly spaced.
+        q : (n, nq) positions; ``q[0]`` must equal the current configuration (within 1e-6 rad), the arm at rest.
+        checker, motion_step, stop_on_collision : as in ``execute``.
+        """
+        T = np.asarray(t, dtype=float).reshape(-1)
+        Q = _as_path(q, self.robot.nq, "q")
+        if T.size != Q.shape[0] or T.size < 1 or not np.all(np.isfinite(T)):
+            raise InvalidRequest(f"expected {Q.shape[0]} finite times, got {T.size}", field="t")
+        if abs(T[0]) > 1e-12:
+            raise InvalidRequest("the trajectory must start at t = 0", field="t[0]")
+        h = float(T[1] - T[0]) if T.size > 1 else self.options.dt
+        if T.size > 1 and (h <= 0 or not np.allclose(np.diff(T), h, rtol=0, atol=1e-9)):
+            raise InvalidRequest("the sample times must be uniformly spaced and increasing", field="t")
+        if float(np.max(np.abs(Q[0] - self._q))) > 1e-6:
+            raise InvalidRequest("the trajectory must start at the sim's current configuration", field="q[0]")
+        if self._qd.any():
+            raise InvalidRequest("the arm must be at rest to follow a trajectory", field="q[0]")
+        _positive(motion_step, "motion_step", 10.0)
+        chk = checker if checker is not None else self.checker
+        t_rec, q_rec, qd_rec = [self._t], [self._q.copy()], [self._qd.copy()]
+        bad: list[int] = []
+        if chk is not None and not bool(chk.is_valid(self._q.copy())):
+            bad.append(0)
+        joint_limit, completed, err = False, True, 0.0
+        for i in range(1, T.size):
+            info = self._advance((Q[i] - self._q) / h, h, check=False)
+            joint_limit |= info.joint_limit
+            err = max(err, float(np.max(np.abs(info.q - Q[i]))))
+            if chk is not None and not (bool(chk.is_valid(info.q)) and bool(chk.check_motion(q_rec[-1], info.q,
+                                                                                                motion_step))):
+                bad.append(len(t_rec))
+            t_rec.append(info.t)
+            q_rec.append(info.q)
+            qd_rec.append(info.qd)
+            if bad and stop_on_collision:
+                completed = i == T.size - 1
+                break
+        if completed:
+            # the trajectory ends at rest: the step's velocity is the mean over the last period, the reference's
+            # velocity at its last sample is zero
+            self._qd = np.zeros(self.robot.nq)
+        else:
+            self.hold(float(np.max(np.abs(self._qd) / self.amax)) + h)
+        t_arr = np.asarray(t_rec)
+        idx = np.asarray(bad, dtype=int)
+        ends = np.array([0, T.size - 1])
+        ref = Trajectory(t=T.copy(), q=Q.copy(), qd=np.gradient(Q, h, axis=0) if T.size > 1 else np.zeros_like(Q),
+                         waypoint_times=T[ends], waypoint_index=ends, dt=h)
+        return Execution(t=t_arr, q=np.asarray(q_rec), qd=np.asarray(qd_rec), trajectory=ref,
+                         checked=chk is not None, collision_free=None if chk is None else not bad,
+                         colliding_indices=idx, colliding_times=t_arr[idx] if idx.size else np.zeros(0),
+                         joint_limit=joint_limit, completed=completed, tracking_error=err)
 
 
 __all__ = [

@@ -26,6 +26,11 @@ The mission file is the contract's servo file plus the planner's fields::
      "initial": "plan" | "servo",
      "disturbance": {"after_iterations": 40, "target_pose": {"xyz": [...], "rpy": [...]}}}
 
+The planned path is executed as a timed trajectory (``timed_trajectory``: TOPP-RA under the sim's velocity and
+acceleration limits, sampled at the sim's rate, blended through the waypoints where the blends pass the
+collision checker, else stopping there), followed by the kinematic sim sample by sample with every sample and
+every motion between samples checked; the ``execute`` stage reports its duration, blends and stops.
+
 ``initial: "servo"`` servoes from the start first (for starts that already see the target, or only half see it);
 ``disturbance`` moves the target box after that many servo iterations (a forced loss of the field of view, for
 tests and demonstrations). Statuses: the servo's (``CONVERGED``, ``TARGET_LOST``, ...), the planner's when no view
@@ -1141,12 +1146,21 @@ def _camera_mount_field(robot: RobotModel) -> dict[str, Any]:
     return {} if robot.camera_mount is None else {"camera_mount": robot.camera_mount.model_dump(mode="json")}
 
 
+def timed_trajectory(sim: KinematicSim, checker: CollisionChecker, path: np.ndarray) -> Any:
+    """The timed trajectory the mission executes along ``path``: TOPP-RA under the sim's velocity and
+    acceleration limits at the sim's rate, through the waypoints without stopping where the blends pass the
+    checker (``servoplan.planners.trajectory.parameterize``; a blend that collides becomes a stop)."""
+    from servoplan.planners.trajectory import parameterize
+
+    return parameterize(path, sim.vmax, sim.amax, 1.0 / sim.dt, checker=checker,
+                        joint_names=list(sim.robot.joint_names))
+
+
 def dry_run_ok(sim: KinematicSim, checker: CollisionChecker, path: np.ndarray, motion_step: float = 0.01) -> bool:
-    """Would ``sim.execute(path)`` pass its collision checks? The same samples (the time-parameterised
-    trajectory, every sim step) and the same tests (each sample valid, each straight step between consecutive
-    samples at ``motion_step``), without moving the arm."""
-    traj = sim.time_parameterize(path)
-    Q = traj.q
+    """Would the execution of ``path`` pass its collision checks? The same samples (``timed_trajectory``, every
+    sim step) and the same tests (each sample valid, each straight step between consecutive samples at
+    ``motion_step``), without moving the arm."""
+    Q = timed_trajectory(sim, checker, path).q
     if not np.all(checker.is_valid_batch(Q)):
         return False
     return all(checker.check_motion(a, b, motion_step) for a, b in zip(Q[:-1], Q[1:], strict=True))
@@ -1218,12 +1232,16 @@ class _MissionRun:
         return self.execute(path)
 
     def execute(self, path: np.ndarray) -> bool:
-        """Run the planned path in the simulation (stopping at a collision)."""
+        """Run the planned path in the simulation along its timed trajectory (``timed_trajectory``: blended
+        through the waypoints, at the sim's rate), every sample checked, stopping at a collision."""
         ts = time.perf_counter()
         self.sim.reset(self.q, clear_log=False)
-        exe = self.sim.execute(path, stop_on_collision=True)
+        traj = timed_trajectory(self.sim, self.checker, np.vstack([self.q[None, :], np.asarray(path)[1:]]))
+        exe = self.sim.follow(traj.t, traj.q, stop_on_collision=True)
         ok = bool(exe.collision_free) and exe.completed
-        self.add(Stage("execute", "SUCCESS" if ok else "IN_COLLISION", time.perf_counter() - ts, exe.summary()))
+        info = {**exe.summary(), "trajectory_s": traj.duration, "blended": traj.blended, "stops": traj.stops,
+                "rate_hz": traj.rate_hz, "fallback_reason": traj.fallback_reason}
+        self.add(Stage("execute", "SUCCESS" if ok else "IN_COLLISION", time.perf_counter() - ts, info))
         self.trace.add("execute", exe.q, exe.t, self.scene)
         self.q = self.sim.q
         return ok or self.end("IN_COLLISION", "the executed trajectory collided")

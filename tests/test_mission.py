@@ -168,6 +168,13 @@ def test_default_mission_plans_executes_and_converges():
     # the mission starts where asked and ends where it says
     np.testing.assert_allclose(result.executed[0], req.start)
     np.testing.assert_allclose(result.executed[-1], result.final, atol=1e-9)
+    # the execution followed the timed trajectory: one sample per sim period, its duration, followed exactly
+    exe = result.stages[1].info
+    assert exe["rate_hz"] == pytest.approx(250.0) and exe["tracking_error"] < 1e-9
+    assert exe["duration_s"] == pytest.approx(exe["trajectory_s"], abs=1e-9) and exe["samples"] == \
+        round(exe["trajectory_s"] * 250) + 1
+    _, first, last = result.segments[[s[0] for s in result.segments].index("execute")]
+    np.testing.assert_allclose(np.diff(result.executed_t[first:last]), 1 / 250, atol=1e-9)
 
 
 def test_target_moved_mid_servo_triggers_replanning_and_still_succeeds():

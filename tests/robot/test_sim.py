@@ -294,3 +294,28 @@ def test_execute_with_the_project_collision_checker(hp20d):
     assert ex.collision_free is False and ex.colliding_indices.size > 0
     ex = KinematicSim(hp20d, a).execute(detour, checker=checker)
     assert ex.collision_free is True
+
+
+def test_follow_runs_a_timed_trajectory_at_its_rate_and_checks_every_sample(hp20d):
+    sphere = SphereChecker(hp20d, centre=[1.05, 0.0, 1.405], radius=0.08)
+    a, b, straight, detour = _paths()
+    sim = KinematicSim(hp20d, a, SimOptions(velocity_scale=0.5), checker=sphere)
+    ref = time_parameterize(detour, sim.vmax, sim.amax, 0.01)  # 100 Hz, not the sim's 250 Hz
+    ex = sim.follow(ref.t, ref.q)
+    assert ex.collision_free is True and ex.completed and ex.tracking_error < 1e-9
+    np.testing.assert_allclose(ex.t, ref.t, atol=1e-9)  # one sim step per sample, at the trajectory's rate
+    np.testing.assert_allclose(sim.log.q, ref.q, atol=1e-9)
+    np.testing.assert_allclose(sim.q, b, atol=1e-12)
+    assert ex.summary()["tracking_error"] < 1e-9
+
+    sim2 = KinematicSim(hp20d, a, SimOptions(velocity_scale=0.5))
+    ref2 = time_parameterize(straight, sim2.vmax, sim2.amax, 0.01)
+    ex2 = sim2.follow(ref2.t, ref2.q, checker=sphere, stop_on_collision=True)
+    assert ex2.collision_free is False and not ex2.completed and ex2.colliding_indices.size == 1
+    assert not sim2.qd.any()  # braked to rest after the stop
+    with pytest.raises(InvalidRequest) as e:
+        KinematicSim(hp20d, b).follow(ref.t, ref.q)
+    assert e.value.field == "q[0]"
+    with pytest.raises(InvalidRequest) as e:
+        sim.follow(ref.t[::-1] * 0 + np.arange(ref.t.size) ** 2 * 1e-3, ref.q[::-1])
+    assert e.value.field == "t"

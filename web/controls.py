@@ -2,7 +2,9 @@
 
 A status line and a progress bar on top. Planner: robot, scene and planner choice, time budget and seed,
 joint sliders for start and goal, a transform gizmo (``/scene/goal_pose``) for a tool-pose goal, buttons
-Plan / Execute / Servo / Mission / Stop. Playback: a time slider over the planned path, play/pause and speed.
+Plan / Execute / Servo / Mission / Stop. Playback: a time slider over the planned motion, Play (from the start),
+play/pause and speed; after a plan the arm plays its timed trajectory (the plan asks for one at
+``TRAJECTORY_RATE_HZ``) in real time, or the path's waypoints when there is none (point2d).
 Servo: desired height, the live camera image and the feature-error plot. GUI elements live on the server,
 so every open tab shows the same state; plan/servo/mission run in one background worker thread (a second
 click while busy is refused), so the viewer never blocks.
@@ -37,6 +39,11 @@ SCENES = ("default", "paper_workspace", "arm_cell", "empty")
 ARM_CELL_STARTS = {"ur5": [1.5, -1.6, 1.6, -1.6, -1.57, 0.0], "panda": [-1.2, -0.3, 0.0, -2.2, 0.0, 1.9, 0.8]}
 #: the Plan button's first goal in ``arm_cell`` (collision-free, on the other side of the target box)
 ARM_CELL_GOALS = {"ur5": [-1.5, -1.6, 1.6, -1.6, -1.57, 0.0], "panda": [0.3, -0.3, 0.0, -2.2, 0.0, 1.9, 0.8]}
+
+#: the rate (Hz) of the timed trajectory the viewer's plans ask for (arms); playback redraws at most this often
+TRAJECTORY_RATE_HZ = 50.0
+#: the playback loop's rate (Hz) for a path without a trajectory
+PLAYBACK_RATE_HZ = 30.0
 
 #: the reference view's height above the target's top face (m)
 SERVO_HEIGHT = 0.4
@@ -150,6 +157,8 @@ class Controls:
         self._gizmo: viser.TransformControlsHandle | None = None
         self.last_result: dict[str, Any] | None = None
         self.mission_events: MissionEvents | None = None
+        self.trajectory: dict[str, Any] | None = None  # the loaded timed trajectory (the plan result's)
+        self._play_rate = PLAYBACK_RATE_HZ
         self._build()
         self._player = threading.Thread(target=self._play_loop, name="viewer-playback", daemon=True)
         self._player.start()
@@ -182,6 +191,8 @@ class Controls:
             self.stop_button = gui.add_button("Stop", icon=viser.Icon.PLAYER_STOP, color="red")
         with gui.add_folder("Playback"):
             self.time_slider = gui.add_slider("Time (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0)
+            self.play_button = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY,
+                                              hint="replay the planned motion from its start")
             self.playing = gui.add_checkbox("Playing", False)
             self.speed = gui.add_slider("Speed", min=0.1, max=4.0, step=0.1, initial_value=1.0)
         with gui.add_folder("Servo"):
@@ -196,6 +207,7 @@ class Controls:
             lambda _e: self.viewer.planning.set_layer_visible("unchecked", self.show_unchecked.value))
         self.plan_button.on_click(lambda _e: self.submit("plan", self.run_plan))
         self.execute_button.on_click(lambda _e: self.execute())
+        self.play_button.on_click(lambda _e: self.execute())
         self.servo_button.on_click(lambda _e: self.submit("servo", self.run_servo))
         self.mission_button.on_click(lambda _e: self.submit("mission", self.run_mission))
         self.stop_button.on_click(lambda _e: self.request_stop())
@@ -348,6 +360,8 @@ class Controls:
         }
         if v.planar:
             data["bounds"] = [[0.0, 10.0], [0.0, 10.0]]
+        else:
+            data["trajectory"] = {"rate_hz": TRAJECTORY_RATE_HZ}
         if self.pose_goal.value and self._gizmo is not None and v.robot is not None:
             T = np.eye(4)
             T[:3, :3] = viser.transforms.SO3(np.asarray(self._gizmo.wxyz)).as_matrix()
@@ -373,16 +387,40 @@ class Controls:
         self.last_result = out
         stats = out.get("stats", {})
         if out["status"] == "SUCCESS" and out.get("path"):
-            duration = self.viewer.set_path(out["path"])
+            if out.get("trajectory"):
+                duration = self.load_trajectory(out["trajectory"], out["path"])
+            else:
+                self.trajectory = None
+                self._play_rate = PLAYBACK_RATE_HZ
+                duration = self.viewer.set_path(out["path"])
+            kind = "trajectory" if self.trajectory is not None else "path"
             self.set_status(
                 f"**{out['status']}** in {time.perf_counter() - t0:.2f} s, {stats.get('path_nodes', '?')} nodes, "
-                f"{stats.get('collision_checks', '?')} checks; path {duration:.1f} s", 100.0)
+                f"{stats.get('collision_checks', '?')} checks; {kind} {duration:.1f} s", 100.0)
+            self.execute()  # the arm plays the planned motion
         else:
             self.set_status(f"**{out['status']}** {out.get('message', '')}", 0.0)
         return out
 
+    def load_trajectory(self, trajectory: dict[str, Any], path: Any = None) -> float:
+        """Load a plan result's timed trajectory for playback (its samples at their times; the time slider and
+        Play follow it in real time); ``path`` (the waypoints) is drawn. Returns its duration (s)."""
+        t = np.asarray(trajectory["t"], dtype=float)
+        Q = np.atleast_2d(np.asarray(trajectory["q"], dtype=float))
+        if t.ndim != 1 or t.size == 0 or Q.shape[0] != t.size:
+            raise ServoplanError("a trajectory needs as many samples q as times t", field="trajectory")
+        v = self.viewer
+        v.path, v.times = Q, t
+        if path is not None:
+            v.planning.solution(np.asarray(path, dtype=float))
+        self.trajectory = trajectory
+        self._play_rate = float(min(max(float(trajectory.get("rate_hz", PLAYBACK_RATE_HZ)), 1.0),
+                                    TRAJECTORY_RATE_HZ))
+        self.path_loaded(float(t[-1]))
+        return float(t[-1])
+
     def execute(self) -> None:
-        """Play the loaded path from its start."""
+        """Play the loaded motion (timed trajectory or path) from its start."""
         if self.viewer.path is None:
             self.set_status("nothing to execute: plan first")
             return
@@ -404,9 +442,9 @@ class Controls:
             self.set_status(f"executing: {t:.1f} / {end:.1f} s", 100.0 * t / max(end, 1e-9))
         self.viewer.show_time(end)
 
-    def _play_loop(self, rate_hz: float = 30.0) -> None:
+    def _play_loop(self) -> None:
         last = time.monotonic()
-        while not self._closed.wait(1.0 / rate_hz):
+        while not self._closed.wait(1.0 / self._play_rate):
             now = time.monotonic()
             if self.playing.value and self.viewer.times is not None:
                 t = self.time_slider.value + (now - last) * self.speed.value

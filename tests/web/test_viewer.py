@@ -288,9 +288,33 @@ def test_plan_button_streams_roadmap(browser) -> None:
 
         img = _poll(page, lambda im: roadmap_px(im) > 300, timeout=20)
         assert roadmap_px(img) > 300
-        assert viewer.path is not None and len(viewer.path) == len(result["path"])
         assert len(viewer.server.get_clients()) == 2
         other.get_by_text("SUCCESS", exact=False).first.wait_for(timeout=15_000)  # the status line, other tab
+        # the arm plays the timed trajectory in real time: its samples at their times, to the goal
+        traj = result["trajectory"]
+        c = viewer.controls
+        assert traj["certified"] is True and c.trajectory is traj
+        assert viewer.path is not None and len(viewer.path) == len(traj["q"]) and viewer.times[-1] == traj["duration"]
+        assert c.time_slider.max == pytest.approx(traj["duration"])
+        deadline = time.monotonic() + traj["duration"] + 20
+        while c.playing.value and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not c.playing.value and c.time_slider.value == pytest.approx(traj["duration"], abs=0.01)
+        np.testing.assert_allclose(viewer.q, result["path"][-1], atol=1e-6)
+        # Play replays it from the start (slowed down: the arm is seen on its way, on the trajectory's samples)
+        c.speed.value = 0.1
+        page.get_by_role("button", name="Play", exact=True).click()
+        deadline = time.monotonic() + 10
+        while not (c.playing.value and 0 < c.time_slider.value < traj["duration"]) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert c.playing.value
+        q_now = viewer.q
+        Q = np.asarray(traj["q"])
+        assert np.min(np.max(np.abs(Q - q_now), axis=1)) < 0.05  # on the trajectory
+        assert np.max(np.abs(q_now - Q[-1])) > 1e-3  # not at the goal yet
+        c.playing.value = False
+        mid = viewer.configuration_at(traj["t"][len(traj["t"]) // 2])
+        np.testing.assert_allclose(mid, traj["q"][len(traj["t"]) // 2], atol=1e-9)
     finally:
         page.context.close()
         viewer.stop()

@@ -145,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
             "against a perfect blend, so the gain is bounded by the number of corners: two segments of 0.6 s "
             "cruise each take 2 x (0.6 + 0.4) = 2.0 s with a stop and at best 1.6 s without (0.8); a path with "
             "no interior waypoint (*no corner*: a straight shortcut) cannot gain at all (both are the time-optimal "
-            "rest-to-rest motion on one segment). Blends stay within 0.3 rad (L2) of their corner."
+            "rest-to-rest motion on one segment). Blends stay within 0.5 rad (L2) of their corner."
             " Violations: samples with |qd| > v_max or |qdd| > 1.01 a_max."
             " Re-check: a fresh exact checker (no broad phase), every sample and every inter-sample motion at "
             f"{RECHECK_STEP} rad.\n")

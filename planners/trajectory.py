@@ -13,7 +13,7 @@ A path of straight joint-space segments is turned into samples ``t, q, qd, qdd``
    geometric path (the certified segments and bounded blends around their corners) and TOPP-RA is
    time-optimal *along a path*; Ruckig plans each joint's jerk-limited profile between states and would leave
    the segments everywhere (its intermediate waypoints are in its commercial version only). The limits are
-   enforced at the grid points with a 2 % margin; the samples are then checked and, if needed, the time axis
+   enforced at the grid points with a 0.5 % margin; the samples are then checked and, if needed, the time axis
    is stretched (which divides velocities by the factor and accelerations by its square) so that
    ``|qd| <= v_max`` and ``|qdd| <= a_max`` hold at every sample. Each piece's duration is rounded up to a whole
    number of periods (stretching again), so samples fall on ``k / rate_hz`` and every stop is a sample.
@@ -50,12 +50,12 @@ DEFAULT_ACCELERATION_TIME = 0.4
 #: max-norm step (rad) of the certification between consecutive samples
 CERTIFY_STEP = 0.01
 #: largest distance (rad, L2 in joint space) of a blend from its corner
-BLEND_DEVIATION = 0.3
+BLEND_DEVIATION = 0.5
 #: a failing blend's deviation is divided by this, up to ``BLEND_SHRINKS`` times, before its corner becomes a stop
 BLEND_SHRINK = 4.0
 BLEND_SHRINKS = 2
 #: TOPP-RA works with limits scaled by this (the samples are checked against the full limits)
-LIMIT_MARGIN = 0.98
+LIMIT_MARGIN = 0.995
 #: turning angles (rad) below this are straight; above ``pi - this`` the path reverses (a stop)
 _STRAIGHT = 1e-6
 

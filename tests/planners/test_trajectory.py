@@ -92,6 +92,8 @@ def test_blended_path_geometry_is_continuous_and_unit_speed():
 
 
 def _corner_problem(square: list[list[float]]) -> tuple[np.ndarray, PlanarChecker]:
+    """A right-angle corner at (5, 1) and a square between it and its 0.3 rad blend (blends of 0.3, 0.075 and
+    0.019 rad pass their middles at 0.21, 0.053 and 0.013 from the corner along the diagonal)."""
     P = np.array([[1.0, 1.0], [5.0, 1.0], [5.0, 5.0]])
     return P, PlanarChecker([[0.0, 10.0], [0.0, 10.0]], [square])
 
@@ -101,9 +103,9 @@ def test_a_blend_that_would_clip_an_obstacle_is_shrunk_then_certified():
     P, checker = _corner_problem([[4.75, 1.05], [4.95, 1.05], [4.95, 1.25], [4.75, 1.25]])
     assert checker.check_motion(P[0], P[1]) and checker.check_motion(P[1], P[2])
     assert not parameterize(P, [1.0, 1.0], [2.5, 2.5], 50.0, checker=None).certified  # None: not checked
-    loose = parameterize(P, [1.0, 1.0], [2.5, 2.5], 50.0)
+    loose = parameterize(P, [1.0, 1.0], [2.5, 2.5], 50.0, deviation=0.3)
     assert not all(checker.check_motion(a, b) for a, b in zip(loose.q[:-1], loose.q[1:], strict=True))
-    tr = parameterize(P, [1.0, 1.0], [2.5, 2.5], 50.0, checker=checker)
+    tr = parameterize(P, [1.0, 1.0], [2.5, 2.5], 50.0, checker=checker, deviation=0.3)
     assert tr.certified is True and tr.blended and tr.stops == [] and tr.fallback_reason is None
     assert tr.max_deviation < 0.1
     assert all(checker.is_valid_batch(tr.q)) and all(
@@ -113,7 +115,7 @@ def test_a_blend_that_would_clip_an_obstacle_is_shrunk_then_certified():
 def test_a_blend_that_collides_even_when_shrunk_falls_back_to_a_stop():
     P, checker = _corner_problem([[4.7, 1.01], [4.99, 1.01], [4.99, 1.3], [4.7, 1.3]])
     assert checker.check_motion(P[0], P[1]) and checker.check_motion(P[1], P[2])
-    tr = parameterize(P, [1.0, 1.0], [2.5, 2.5], 50.0, checker=checker)
+    tr = parameterize(P, [1.0, 1.0], [2.5, 2.5], 50.0, checker=checker, deviation=0.3)
     assert tr.certified is True and not tr.blended and tr.stops == [1]
     assert "waypoint 1" in tr.fallback_reason
     i = int(np.argmin(np.max(np.abs(tr.q - P[1]), axis=1)))

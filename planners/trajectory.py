@@ -454,22 +454,30 @@ class _Piece:
     t1: float
 
 
-def _build(W: np.ndarray, blend: dict[int, float], v: np.ndarray, a: np.ndarray, rate: float
-           ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], list[_Piece]]:
-    """Pieces between stops, each timed by TOPP-RA and sampled; concatenated (one sample at each stop)."""
+def _build(W: np.ndarray, blend: dict[int, float], v: np.ndarray, a: np.ndarray, rate: float,
+           stop_all: bool = False) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], list[_Piece]]:
+    """Pieces between stops (every interior waypoint with ``stop_all``), each timed by TOPP-RA and sampled;
+    concatenated (one sample at each stop)."""
     nq = W.shape[1]
     if W.shape[0] == 1:
         z = np.zeros((1, nq))
         return (np.zeros(1), W.copy(), z, z.copy()), []
     cuts = [0] + [k for k in range(1, W.shape[0] - 1)
-                  if (blend.get(k, 0.0) <= 0 and not _is_straight(W, k)) or _is_stop(W, k)] + [W.shape[0] - 1]
+                  if stop_all or (blend.get(k, 0.0) <= 0 and not _is_straight(W, k)) or _is_stop(W, k)] + \
+        [W.shape[0] - 1]
     ts, qs, qds, qdds = [np.zeros(1)], [W[:1].copy()], [np.zeros((1, nq))], [np.zeros((1, nq))]
     pieces: list[_Piece] = []
     t_off = 0.0
     for i0, i1 in zip(cuts[:-1], cuts[1:], strict=True):
         path = BlendedPath(W[i0:i1 + 1], blend, first_index=i0)
-        timing = _toppra_timing(path, v, a)
-        t, q, qd, qdd = _sample_piece(timing, rate, v, a)
+        try:
+            t, q, qd, qdd = _sample_piece(_toppra_timing(path, v, a), rate, v, a)
+        except (RuntimeError, ValueError) as exc:  # TOPP-RA found no parameterisation (degenerate geometry)
+            if i1 - i0 > 1:  # stop at this piece's corners instead
+                log.warning("TOPP-RA failed on waypoints %d..%d (%s): stopping at each of them", i0, i1, exc)
+                (t, q, qd, qdd), _ = _build(W[i0:i1 + 1], {}, v, a, rate, stop_all=True)
+            else:
+                t, q, qd, qdd = _trapezoid(W[i0], W[i1], v, a, rate)
         if len(ts) == 1:
             qdds[0] = qdd[:1]
         ts.append(t_off + t[1:])
@@ -481,6 +489,31 @@ def _build(W: np.ndarray, blend: dict[int, float], v: np.ndarray, a: np.ndarray,
     n = sum(x.size for x in ts)
     t_all = np.arange(n) / rate  # the exact grid (the pieces' durations are whole periods)
     return (t_all, np.concatenate(qs), np.concatenate(qds), np.concatenate(qdds)), pieces
+
+
+def _trapezoid(q0: np.ndarray, q1: np.ndarray, v: np.ndarray, a: np.ndarray, rate: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The synchronised rest-to-rest trapezoid on one straight segment (time-optimal there), sampled at ``rate``
+    with its duration rounded up to whole periods: (t, q, qd, qdd)."""
+    d = q1 - q0
+    mag = np.abs(d)
+    moving = mag > 0
+    V = float(np.min(v[moving] / mag[moving])) if moving.any() else 1.0
+    A = float(np.min(a[moving] / mag[moving])) if moving.any() else 1.0
+    if V * V / A >= 1.0:  # triangle
+        V = math.sqrt(A)
+    T0 = 1.0 / V + V / A
+    n = max(1, math.ceil(T0 * rate - 1e-9))
+    k = n / (rate * T0)  # stretch to whole periods: speed / k, acceleration / k^2
+    t = np.arange(n + 1) / rate
+    tau = np.minimum(t / k, T0)
+    ta = V / A
+    s = np.where(tau < ta, 0.5 * A * tau**2,
+                 np.where(tau <= T0 - ta, 0.5 * A * ta**2 + V * (tau - ta), 1.0 - 0.5 * A * (T0 - tau) ** 2))
+    sd = np.where(tau < ta, A * tau, np.where(tau <= T0 - ta, V, A * (T0 - tau))) / k
+    sdd = np.where(tau < ta, A, np.where(tau <= T0 - ta, 0.0, -A)) / k**2
+    s[-1], sd[-1] = 1.0, 0.0
+    return t, q0 + s[:, None] * d, sd[:, None] * d, sdd[:, None] * d
 
 
 def _uncertified(checker: Any, Q: np.ndarray, step: float) -> list[int]:

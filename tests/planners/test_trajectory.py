@@ -213,3 +213,17 @@ def test_point2d_needs_limits_for_a_trajectory():
     tr = res.trajectory
     assert res.success and tr.joint_names == ["x", "y"] and tr.certified
     _assert_within_limits(tr)
+
+
+def test_the_trapezoid_fallback_of_a_straight_segment_respects_the_limits():
+    from servoplan.planners.trajectory import _trapezoid
+
+    q0, q1 = np.array([0.0, 0.0, 0.0]), np.array([1.0, -2.0, 0.5])
+    t, q, qd, qdd = _trapezoid(q0, q1, V, A, 100.0)
+    np.testing.assert_array_equal(q[0], q0)
+    np.testing.assert_allclose(q[-1], q1, atol=1e-12)
+    assert not qd[0].any() and not qd[-1].any()
+    assert np.all(np.abs(qd) <= V * (1 + 1e-9)) and np.all(np.abs(qdd) <= A * (1 + 1e-9))
+    ref = time_parameterize(np.array([q0, q1]), V, A, 0.01)
+    assert t[-1] == pytest.approx(ref.duration, abs=0.011)
+    np.testing.assert_allclose(np.diff(q, axis=0), 0.5 * (qd[1:] + qd[:-1]) * 0.01, atol=1e-4)  # kinks: 1e-5

@@ -134,10 +134,10 @@ def run(args: argparse.Namespace) -> int:
     table = C.markdown_table(
         ["robot", "problems", "timed", "limit violations", "colliding samples", "colliding motions", "blended",
          "fallback", "no corner", "median duration / trapezoids", "p90 ratio", "interior waypoints (mean)",
-         "median param+certify (ms)"],
+         "paths with >= 2 corners", "their median ratio", "median param+certify (ms)"],
         [[s["robot"], s["problems"], s["timed"], s["violations"], s["colliding_samples"], s["colliding_motions"],
           s["blended"], s["fallback"], s["no_corner"], s["median_ratio"], s["p90_ratio"], s["interior_waypoints"],
-          s["median_param_ms"]] for s in summary], digits=3)
+          s["paths_2_corners"], s["median_ratio_2_corners"], s["median_param_ms"]] for s in summary], digits=3)
     met = all(s["violations"] == 0 and s["colliding_samples"] == 0 and s["colliding_motions"] == 0 for s in summary)
     note = (f"\nRate {rate:g} Hz. Duration ratio: TOPP-RA with certified blends against `robot.sim.time_parameterize`"
             " (synchronised rest-to-rest trapezoids, a stop at every waypoint) on the same path and limits, same "
@@ -162,6 +162,7 @@ def _summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         timed = [r for r in sel if "ratio" in r]
         ratios = [r["ratio"] for r in timed]
         multi = [r["ratio"] for r in timed if r["waypoints"] > 2]
+        two = [r["ratio"] for r in timed if r["waypoints"] > 3]
         out.append({
             "robot": robot, "problems": len(sel), "timed": len(timed),
             "violations": sum(r["violations"] for r in timed),
@@ -173,6 +174,8 @@ def _summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "median_ratio": C.median(ratios) if ratios else float("nan"),
             "p90_ratio": C.percentile(ratios, 90) if ratios else float("nan"),
             "median_ratio_with_corners": C.median(multi) if multi else float("nan"),
+            "paths_2_corners": len(two),
+            "median_ratio_2_corners": C.median(two) if two else float("nan"),
             "interior_waypoints": C.mean(r["waypoints"] - 2 for r in timed) if timed else float("nan"),
             "median_param_ms": C.median(r["param_ms"] for r in timed) if timed else float("nan"),
             "max_qd_ratio": max((r["max_qd_ratio"] for r in timed), default=float("nan")),

@@ -53,6 +53,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time", type=float, default=5.0, help="planning time limit per problem, s (default 5)")
     p.add_argument("--seed", type=int, default=0, help="problem seed (default 0)")
     p.add_argument("--rate", type=float, default=RATE, help=f"trajectory rate, Hz (default {RATE:g})")
+    p.add_argument("--robots", default="hp20d,ur5,panda",
+                   help="comma-separated robots: hp20d, ur5 (compare and MBM), panda (MBM); default all three")
 
 
 def _problems(args: argparse.Namespace) -> list[tuple[str, str, str, dict[str, Any], Path | None]]:
@@ -60,19 +62,32 @@ def _problems(args: argparse.Namespace) -> list[tuple[str, str, str, dict[str, A
     from servoplan.bench import mbm
 
     out: list[tuple[str, str, str, dict[str, Any], Path | None]] = []
+    robots = _robots(args.robots)
     per = 1 if args.quick else args.per_family
     for robot, fams in FAMILIES.items():
+        if robot not in robots:
+            continue
         for prob in C.arm_problem_set(robot, per, seed=args.seed, families=fams):
             out.append((robot, "compare", prob.name, prob.request("lazyprm", args.time, seed=args.seed), None))
     root = mbm.default_mbm_dir()
     scenarios = ("table_pick", "bookshelf_small") if args.quick else mbm.SCENARIOS
-    for robot in mbm.ROBOTS:
+    for robot in (r for r in mbm.ROBOTS if r in robots):
         for scenario in scenarios:
             for pid in mbm.problem_ids(root, robot, scenario, 1 if args.quick else args.per_scenario, args.seed):
                 data, base = mbm.load_problem(root, robot, scenario, pid)
                 data = {**data, **mbm.planner_fields("lazyprm", args.time, args.seed)}
                 out.append((robot, f"mbm/{scenario}", pid, data, base))
     return out
+
+
+def _robots(value: str) -> list[str]:
+    from servoplan.contract.errors import InvalidRequest
+
+    names = [r.strip() for r in str(value).split(",") if r.strip()]
+    bad = [r for r in names if r not in ("hp20d", "ur5", "panda")]
+    if bad or not names:
+        raise InvalidRequest(f"unknown robot {bad[0] if bad else value!r} (hp20d, ur5, panda)", field="robots")
+    return names
 
 
 def _violations(traj: Any) -> int:

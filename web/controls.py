@@ -40,10 +40,12 @@ ARM_CELL_STARTS = {"ur5": [1.5, -1.6, 1.6, -1.6, -1.57, 0.0], "panda": [-1.2, -0
 #: the Plan button's first goal in ``arm_cell`` (collision-free, on the other side of the target box)
 ARM_CELL_GOALS = {"ur5": [-1.5, -1.6, 1.6, -1.6, -1.57, 0.0], "panda": [0.3, -0.3, 0.0, -2.2, 0.0, 1.9, 0.8]}
 
-#: the rate (Hz) of the timed trajectory the viewer's plans ask for (arms); playback redraws at most this often
+#: the rate (Hz) of the timed trajectory the viewer's plans ask for (arms)
 TRAJECTORY_RATE_HZ = 50.0
 #: the playback loop's rate (Hz) for a path without a trajectory
 PLAYBACK_RATE_HZ = 30.0
+#: playback redraws at most this often (Hz; a trajectory's time still runs in real time between redraws)
+MAX_REDRAW_HZ = 30.0
 
 #: the reference view's height above the target's top face (m)
 SERVO_HEIGHT = 0.4
@@ -414,8 +416,7 @@ class Controls:
         if path is not None:
             v.planning.solution(np.asarray(path, dtype=float))
         self.trajectory = trajectory
-        self._play_rate = float(min(max(float(trajectory.get("rate_hz", PLAYBACK_RATE_HZ)), 1.0),
-                                    TRAJECTORY_RATE_HZ))
+        self._play_rate = float(min(max(float(trajectory.get("rate_hz", PLAYBACK_RATE_HZ)), 1.0), MAX_REDRAW_HZ))
         self.path_loaded(float(t[-1]))
         return float(t[-1])
 

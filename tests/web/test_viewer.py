@@ -283,13 +283,6 @@ def test_plan_button_streams_roadmap(browser) -> None:
         result = viewer.controls.last_result
         assert result is not None and result["status"] == "SUCCESS", result
         assert viewer.planning.flush(5.0) and viewer.planning.draw_count >= 1
-        def roadmap_px(im: np.ndarray) -> int:
-            return int((_amber(im) | _green(im)).sum())
-
-        img = _poll(page, lambda im: roadmap_px(im) > 300, timeout=20)
-        assert roadmap_px(img) > 300
-        assert len(viewer.server.get_clients()) == 2
-        other.get_by_text("SUCCESS", exact=False).first.wait_for(timeout=15_000)  # the status line, other tab
         # the arm plays the timed trajectory in real time: its samples at their times, to the goal
         traj = result["trajectory"]
         c = viewer.controls
@@ -301,6 +294,14 @@ def test_plan_button_streams_roadmap(browser) -> None:
             time.sleep(0.05)
         assert not c.playing.value and c.time_slider.value == pytest.approx(traj["duration"], abs=0.01)
         np.testing.assert_allclose(viewer.q, result["path"][-1], atol=1e-6)
+
+        def roadmap_px(im: np.ndarray) -> int:
+            return int((_amber(im) | _green(im)).sum())
+
+        img = _poll(page, lambda im: roadmap_px(im) > 300, timeout=20)
+        assert roadmap_px(img) > 300
+        assert len(viewer.server.get_clients()) == 2
+        other.get_by_text("SUCCESS", exact=False).first.wait_for(timeout=15_000)  # the status line, other tab
         # Play replays it from the start (slowed down: the arm is seen on its way, on the trajectory's samples)
         c.speed.value = 0.1
         page.get_by_role("button", name="Play", exact=True).click()

@@ -148,7 +148,7 @@ class RoadmapCache:
 
 def _build_scene(request: PlanRequest, checker_factory: Callable[..., Checker] | None = None,
                  motion_step: float = DEFAULT_STEP) -> _SceneEntry:
-    warm_imports()
+    warm_imports(2 if request.planar else 6)
     if request.planar:
         from servoplan.robot.checking.planar import PlanarChecker
 

@@ -17,6 +17,13 @@ Fast path for our Lazy PRM
     point2d). A planner finds them with ``numpy_validity(si)``, which falls back to ``si.isValid`` state by state
     for any other ``SpaceInformation``. Planners see checkers only through ``robot.checking.protocol``'s
     protocols, and the Lazy PRM sees only ``NumpyValidity``.
+
+A user's own OMPL space
+    On a ``SpaceInformation`` not built here (``LazyPRM(si)`` over a user's ``RealVectorStateSpace`` and Python
+    validity function) there is no servoplan checker and no contract step: ``step_norm(si)`` is ``l2`` (edge points
+    spaced by the space's distance, as OMPL's ``DiscreteMotionValidator`` spaces them) and ``space_options(si)``
+    sizes the Lazy PRM from the space (``LazyPRMOptions.for_space``: its dimension, maximum extent and longest valid
+    segment, i.e. ``si.getStateValidityCheckingResolution()`` x the extent).
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from ompl import base as ob
@@ -38,6 +45,9 @@ from servoplan.robot.checking.protocol import (
     IntervalCertifier,
     MotionResult,
 )
+
+if TYPE_CHECKING:
+    from servoplan.planners.lazy_prm.options import LazyPRMOptions
 
 #: the contract's default motion resolution (rad for arms, map units for point2d), max-norm
 DEFAULT_STEP = 0.01
@@ -324,6 +334,32 @@ def numpy_validity(si: ob.SpaceInformation) -> NumpyValidity:
     if isinstance(svc, CheckerValidity):
         return svc
     return _GenericValidity(si)
+
+
+def step_norm(si: ob.SpaceInformation) -> str:
+    """The norm edge check points are spaced by on ``si``: ``max`` (the contract's max-norm joint step) on a space
+    built by ``make_context``, ``l2`` (the space's distance, OMPL's motion validator's spacing) on any other."""
+    return "max" if isinstance(si.getStateValidityChecker(), CheckerValidity) else "l2"
+
+
+def longest_valid_segment(si: ob.SpaceInformation) -> float:
+    """The spacing of OMPL's ``DiscreteMotionValidator`` on ``si`` (space distance): the space's longest valid
+    segment length (``si.getStateValidityCheckingResolution()`` x its maximum extent) over its valid segment count
+    factor."""
+    space = si.getStateSpace()
+    return float(space.getLongestValidSegmentLength()) / max(1, int(space.getValidSegmentCountFactor()))
+
+
+def space_options(si: ob.SpaceInformation) -> LazyPRMOptions:
+    """The Lazy PRM's default options on ``si``: the defaults on a space built by ``make_context`` (an arm or
+    point2d), else ``LazyPRMOptions.for_space`` from the space's dimension, extent and longest valid segment."""
+    from servoplan.planners.lazy_prm.options import LazyPRMOptions  # (the lazy_prm package imports this module)
+
+    if step_norm(si) == "max":
+        return LazyPRMOptions()
+    space = si.getStateSpace()
+    return LazyPRMOptions.for_space(int(si.getStateDimension()), float(space.getMaximumExtent()),
+                                    longest_valid_segment(si))
 
 
 def space_bounds(si: ob.SpaceInformation) -> tuple[np.ndarray, np.ndarray]:

@@ -73,11 +73,15 @@ from __future__ import annotations
 
 from servoplan.planners.lazy_prm.options import HEURISTICS, SEARCHES, LazyPRMOptions, LazyPRMStats
 from servoplan.planners.lazy_prm.planner import RANGE_FACTOR, LazyPRM
+from servoplan.planners.lazy_prm.search import ASTAR_MAX_DIM
 
 
-def warm_imports() -> None:
+def warm_imports(dim: int = 6) -> None:
     """Import scipy's k-d tree and graph search now (~0.2 s once per process), e.g. at scene set-up, so that the
-    first query's time does not include it."""
+    first query's time does not include it; a no-op for spaces of up to 3 dimensions, whose roadmaps need neither
+    (``search.ASTAR_MAX_DIM``: A*, one distance matrix, numpy components)."""
+    if dim <= ASTAR_MAX_DIM:
+        return
     import scipy.sparse.csgraph  # noqa: F401
     import scipy.spatial  # noqa: F401
 

@@ -14,14 +14,21 @@ from ompl import base as ob
 
 from servoplan.contract.errors import InvalidRequest
 from servoplan.planners.events import UNCHECKED, VALID, NullEvents, PlannerEvents
-from servoplan.planners.lazy_prm.certify import Certification
+from servoplan.planners.lazy_prm.direct import DirectMotion
 from servoplan.planners.lazy_prm.enhance import Enhancement
 from servoplan.planners.lazy_prm.graph import Graph
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
 from servoplan.planners.lazy_prm.roadmap import RoadmapConnection
 from servoplan.planners.lazy_prm.search import GraphSearch
 from servoplan.planners.lazy_prm.shortcut import Shortcutting
-from servoplan.planners.ompl_bridge import NumpyValidity, StopCondition, numpy_validity, space_bounds
+from servoplan.planners.ompl_bridge import (
+    NumpyValidity,
+    StopCondition,
+    numpy_validity,
+    space_bounds,
+    space_options,
+    step_norm,
+)
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +52,7 @@ class Ending(Enum):
     ABORT = "abort"  # ``max_iterations`` spent
 
 
-class LazyPRMEngine(RoadmapConnection, GraphSearch, Certification, Shortcutting, Enhancement):
+class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, Enhancement):
     """The roadmap, the seeds, the remembered solutions and every step of a query (see the package docstring).
 
     Parameters
@@ -57,13 +64,14 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, Certification, Shortcutting,
 
     def __init__(self, si: ob.SpaceInformation, options: LazyPRMOptions | None,
                  rng: np.random.Generator | None) -> None:
-        self.options = options if options is not None else LazyPRMOptions()
+        self.options = options if options is not None else space_options(si)
         self._rng = rng if rng is not None else np.random.default_rng()
         self._events: PlannerEvents = NullEvents()
         self._vertex_seeds: np.ndarray | Callable[[], np.ndarray] | None = None
         self._validity = numpy_validity(si)
         self._dim = int(si.getStateDimension())
         self._lower, self._upper = space_bounds(si)
+        self._step_norm = step_norm(si)  # max-norm steps on servoplan's spaces, the space's distance on a user's
         o = self.options
         if o.heuristic == "weighted":
             if o.joint_weights is not None:
@@ -77,7 +85,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, Certification, Shortcutting,
         self._w = w
         extent = float(np.sqrt(np.sum(((self._upper - self._lower) * w) ** 2)))
         self._range = o.range if o.range > 0 else RANGE_FACTOR * extent
-        self._g = Graph(self._dim, w)
+        self._g = Graph(self._dim, w, self._step_norm)
         self._collision_seeds: list[np.ndarray] = []
         self._solutions: dict[tuple[int, int], list[int]] = {}
         self.last_dist: np.ndarray | None = None  # cost from the start of every node in the last search
@@ -122,7 +130,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, Certification, Shortcutting,
 
     def reset(self) -> None:
         """Forget everything: roadmap, seeds, cached solutions."""
-        self._g = Graph(self._dim, self._w)
+        self._g = Graph(self._dim, self._w, self._step_norm)
         self._collision_seeds = []
         self._solutions = {}
         self.seed_history = []
@@ -176,14 +184,17 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, Certification, Shortcutting,
 
     def query_roadmap(self, q_s: np.ndarray, q_g: np.ndarray) -> tuple[int, int]:
         """The start's and goal's roadmap nodes; a cold planner first builds its roadmap with them in it (one
-        connection pass)."""
+        connection pass; they may be there already, from the direct motion)."""
         o, g, st = self.options, self._g, self.stats
         tr = time.perf_counter()
-        st.reused_roadmap = g.n > 0
-        if g.n == 0:
+        st.reused_roadmap = st.reused_roadmap or g.sampled
+        if not g.sampled:
+            ends = [q for q in ([q_s] if np.array_equal(q_s, q_g) else [q_s, q_g]) if g.find(q) < 0]
             X = self._rng.uniform(self._lower, self._upper, size=(o.initial_nodes, self._dim))
             g.add_nodes(X)
-            g.add_nodes(np.array([q_s] if np.array_equal(q_s, q_g) else [q_s, q_g]), VALID)
+            if ends:
+                g.add_nodes(np.array(ends), VALID)
+            g.sampled = True
             self.connect(np.arange(g.n))
         s, t = self.query_nodes([q_s, q_g])
         st.roadmap_s += time.perf_counter() - tr

@@ -71,11 +71,18 @@ class Enhancement:
             g.add_edges(rows[fresh.ravel()], near[fresh])
 
     def island(self, s: int, t: int) -> np.ndarray:
-        """The nodes of the smaller of the start's and the goal's components of the live roadmap (none if joined)."""
+        """The nodes of the smaller of the start's and the goal's components of the live roadmap (none if joined);
+        in up to 3 dimensions by ``Graph.components_of`` (no scipy import), above by scipy's
+        ``connected_components``."""
+        g = self._g
+        if self._dim <= 3:
+            ms, mt = g.components_of(s, t)
+            if ms[t]:
+                return np.zeros(0, dtype=np.int64)
+            return np.nonzero(ms if ms.sum() <= mt.sum() else mt)[0]
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import connected_components
 
-        g = self._g
         live = np.nonzero(g.ealive[: g.ne])[0]
         adj = coo_matrix((np.ones(live.size), (g.ea[live], g.eb[live])), shape=(g.n, g.n))
         lab = connected_components(adj, directed=False)[1]

@@ -1,5 +1,6 @@
 """The lazy roadmap as numpy arrays: nodes, undirected edges, their validity flags and verified points, the edge-key
-index, and the CSR cost matrix kept across searches (``SearchMatrix``). Nothing here checks collisions."""
+index, and the CSR cost matrix kept across searches (``SearchMatrix``: plain numpy arrays, wrapped as a scipy matrix
+only when scipy's Dijkstra asks for it). Nothing here checks collisions."""
 
 from __future__ import annotations
 
@@ -105,13 +106,27 @@ class EdgeKeys:
         self._recent = {}
 
 
+#: how an edge's length ``elen`` (which sets its check points) is measured: ``max`` (max-norm, the contract's joint
+#: step) or ``l2`` (the Euclidean distance of OMPL's real-vector spaces, what its ``DiscreteMotionValidator`` steps by)
+STEP_NORMS = ("max", "l2")
+
+
 class Graph:
     """The roadmap as numpy arrays (nodes, edges, validity flags) plus the CSR cost matrix both searches read
-    (``sparse``: kept across searches, updated on additions and removals)."""
+    (``csr``: kept across searches, updated on additions and removals).
 
-    def __init__(self, dim: int, weights: np.ndarray) -> None:
+    ``step_norm`` (``STEP_NORMS``) is the norm of ``elen``, the length an edge's check points are spaced along
+    (``ceil(elen / step)`` intervals). ``sampled`` says whether the uniform roadmap was built (a cold planner can
+    hold just a query's start and goal, joined by the direct edge).
+    """
+
+    def __init__(self, dim: int, weights: np.ndarray, step_norm: str = "max") -> None:
+        if step_norm not in STEP_NORMS:
+            raise ValueError(f"step_norm must be one of {STEP_NORMS}")
         self.dim = dim
         self.w = weights
+        self.step_norm = step_norm
+        self.sampled = False
         self.Q = np.zeros((256, dim))
         self.node_state = np.zeros(256, dtype=np.int8)
         self.alive = np.zeros(256, dtype=bool)
@@ -178,6 +193,26 @@ class Graph:
         out[b[inc]] = True
         return out
 
+    def components_of(self, s: int, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """(n,) bool masks of the live components of nodes ``s`` and ``t`` (live edges), by frontier expansion in
+        numpy: one pass over the edges per hop, for small roadmaps where importing scipy's ``connected_components``
+        would cost more than the whole search."""
+        ne = self.ne
+        live = np.nonzero(self.ealive[:ne])[0]
+        a, b = self.ea[live], self.eb[live]
+        out = []
+        for v in (s, t):
+            on = np.zeros(self.n, dtype=bool)
+            on[v] = True
+            while True:
+                touch = on[a] != on[b]  # edges leaving the set
+                if not touch.any():
+                    break
+                on[a[touch]] = True
+                on[b[touch]] = True
+            out.append(on)
+        return out[0], out[1]
+
     # -------------------------------------------------------------- edges
     def metric(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         d = (X - Y) * self.w
@@ -203,7 +238,7 @@ class Graph:
         idx = np.arange(self.ne, self.ne + m)
         self.ea[idx], self.eb[idx] = lo, hi
         D = self.Q[hi] - self.Q[lo]
-        self.elen[idx] = np.max(np.abs(D), axis=1)
+        self.elen[idx] = np.max(np.abs(D), axis=1) if self.step_norm == "max" else np.sqrt(np.sum(D * D, axis=1))
         self.ecost[idx] = np.sqrt(np.sum((D * self.w) ** 2, axis=1))
         self.estate[idx] = state
         self.ealive[idx] = True
@@ -233,7 +268,7 @@ class Graph:
         e = self.ne
         d = self.Q[hi] - self.Q[lo]
         self.ea[e], self.eb[e] = lo, hi
-        self.elen[e] = float(np.max(np.abs(d)))
+        self.elen[e] = self.length(d)
         dw = d * self.w
         self.ecost[e] = math.sqrt(float(dw @ dw))
         self.estate[e] = state
@@ -243,6 +278,10 @@ class Graph:
         self.ne = e + 1
         self.keys.add_one(key, e)
         return np.array([e], dtype=np.int64)
+
+    def length(self, d: np.ndarray) -> float:
+        """The ``step_norm`` length of a displacement (n,)."""
+        return float(np.max(np.abs(d))) if self.step_norm == "max" else math.sqrt(float(d @ d))
 
     def edge_id(self, u: int, v: int) -> int:
         """Id of the live edge u-v, or -1."""
@@ -269,13 +308,19 @@ class Graph:
         self.estate[E] = IN_COLLISION
         self._sp_remove(E)
 
-    def sparse(self, csr_matrix: Any) -> Any:
-        """The live roadmap as a scipy CSR matrix of edge costs, (capacity, capacity) (both directions; removed
-        edges and free slots cost ``inf``; rows past ``n`` are empty). Kept across searches: see ``SearchMatrix``."""
+    def csr(self) -> SearchMatrix:
+        """The live roadmap's CSR cost matrix, (capacity, capacity) (both directions; removed edges and free slots
+        cost ``inf``; rows past ``n`` are empty), synced with the edges added since. Kept across searches: see
+        ``SearchMatrix``."""
         sm = self.search_matrix
         if sm is None or not sm.sync(self):
-            sm = self.search_matrix = SearchMatrix(self, csr_matrix)
-        return sm.M
+            sm = self.search_matrix = SearchMatrix(self)
+        return sm
+
+    def sparse(self, csr_matrix: Any) -> Any:
+        """``csr()`` as a scipy ``csr_matrix`` (the class passed in, so that scipy is imported only by the callers
+        that need it) sharing the kept arrays."""
+        return self.csr().scipy(csr_matrix)
 
     def _sp_remove(self, E: np.ndarray) -> None:
         if self.search_matrix is not None and E.size:
@@ -297,7 +342,7 @@ class SearchMatrix:
     ROW_SLACK = 6
     SPARE_ROWS = 16
 
-    def __init__(self, g: Graph, csr_matrix: Any) -> None:
+    def __init__(self, g: Graph) -> None:
         n, ne = g.n, g.ne
         slack = self.ROW_SLACK
         self.cap = cap = n + self.SPARE_ROWS
@@ -321,8 +366,19 @@ class SearchMatrix:
         self.fw, self.bw = slot[:ne], slot[ne:]  # each edge's a->b and b->a entries
         self.fill = deg  # used entries per row
         self.indptr = indptr
+        self.indptr32 = indptr.astype(np.int32)
+        self.indices, self.data = indices, data
         self.ne = ne
-        self.M = csr_matrix((data, indices, indptr.astype(np.int32)), shape=(cap, cap))
+        self.M: Any = None  # the scipy view of (data, indices, indptr32), made on first use
+
+    def scipy(self, csr_matrix: Any) -> Any:
+        """The arrays as a scipy CSR matrix (made once; it shares them, so later slot writes show through)."""
+        if self.M is None:
+            cap = self.cap
+            self.M = csr_matrix((self.data, self.indices, self.indptr32), shape=(cap, cap), copy=False)
+            if not (np.shares_memory(self.M.data, self.data) and np.shares_memory(self.M.indices, self.indices)):
+                raise RuntimeError("scipy copied the search matrix's arrays")  # (would go stale on the next sync)
+        return self.M
 
     def sync(self, g: Graph) -> bool:
         """Write the edges added since into free slots; ``False`` when they do not fit (rebuild)."""
@@ -342,8 +398,8 @@ class SearchMatrix:
             return False
         np.add.at(self.fill, rows, 1)
         cost = np.where(g.ealive[ne0:ne], g.ecost[ne0:ne], np.inf)
-        self.M.indices[pos] = cols[order]
-        self.M.data[pos] = np.concatenate([cost, cost])[order]
+        self.indices[pos] = cols[order]
+        self.data[pos] = np.concatenate([cost, cost])[order]
         at = np.empty(2 * m, dtype=np.int64)
         at[order] = pos
         self.fw = np.concatenate([self.fw, at[:m]])
@@ -354,8 +410,8 @@ class SearchMatrix:
     def remove(self, E: np.ndarray) -> None:
         """Removed edges cost ``inf`` (the ones not written yet come in with their state)."""
         ids = E[self.ne > E]
-        self.M.data[self.fw[ids]] = np.inf
-        self.M.data[self.bw[ids]] = np.inf
+        self.data[self.fw[ids]] = np.inf
+        self.data[self.bw[ids]] = np.inf
 
 
-__all__ = ["EdgeKeys", "Graph", "SearchMatrix", "cover", "run_heads", "sq_dists"]
+__all__ = ["STEP_NORMS", "EdgeKeys", "Graph", "SearchMatrix", "cover", "run_heads", "sq_dists"]

@@ -9,9 +9,10 @@ from typing import Any
 from servoplan.contract.errors import InvalidRequest
 
 HEURISTICS = ("euclidean", "weighted")
-#: graph searches: ``dijkstra`` (scipy's compiled Dijkstra, the default: faster on our roadmaps,
-#: docs/benchmarks/search.md) or ``astar`` (A* with the metric distance to the goal as heuristic)
-SEARCHES = ("dijkstra", "astar")
+#: graph searches: ``auto`` (the default: A* in up to 3 dimensions, Dijkstra above), ``dijkstra`` (scipy's compiled
+#: Dijkstra: faster on arm roadmaps, docs/benchmarks/search.md) or ``astar`` (A* with the metric distance to the goal as
+#: heuristic: faster in 2-D and 3-D, and no scipy import)
+SEARCHES = ("auto", "dijkstra", "astar")
 
 
 def _num(obj: Any, name: str, lo: float, hi: float, integer: bool = False, lo_open: bool = False,
@@ -85,10 +86,16 @@ class LazyPRMOptions:
         UR5's cold time. On the HP20D it costs more (0.1: ~1.1-1.17x the cold time and ~1.17x the warm one
         against 0.4 or no pulling) for paths ~4 % shorter (docs/benchmarks.md section 4).
     max_iterations : candidate paths + enhancements per query before giving up, [1, 1e7]. Default 100000.
-    search : the graph search, ``dijkstra`` (scipy's compiled Dijkstra) or ``astar`` (A* with the metric distance
-        to the goal, an admissible heuristic). Both return a shortest path; Dijkstra is the default because it is
-        faster on our roadmaps though it settles every reachable node (docs/benchmarks/search.md).
-        Default dijkstra.
+    search : the graph search, ``dijkstra`` (scipy's compiled Dijkstra), ``astar`` (A* with the metric distance
+        to the goal, an admissible heuristic) or ``auto``. Both return a shortest path; Dijkstra is faster on arm
+        roadmaps though it settles every reachable node (docs/benchmarks/search.md), A* in 2-D and 3-D, where its
+        heuristic is tight (and it needs no scipy). ``auto``: A* in up to 3 dimensions, Dijkstra above.
+        Default auto.
+    direct : before building or searching the roadmap, try the straight motion from start to goal: its coarse
+        points first (f_ss(0), f_ss(1): a colliding direct motion costs a few checks, and its first collision
+        becomes a seed), then the same certification as every returned path (``certify_step``, swept or exact).
+        When it passes the answer is that one segment (``stats.direct``) and no roadmap is built. The segment
+        stays in the roadmap as an edge, valid or removed. Default True.
     """
 
     initial_nodes: int = 300
@@ -116,7 +123,8 @@ class LazyPRMOptions:
     pull: bool = True
     pull_min_gain: float = 0.1
     max_iterations: int = 100_000
-    search: str = "dijkstra"
+    search: str = "auto"
+    direct: bool = True
 
     def __post_init__(self) -> None:
         _num(self, "initial_nodes", 2, 1_000_000, integer=True)
@@ -138,7 +146,7 @@ class LazyPRMOptions:
         _num(self, "node_neighbourhood", 0, 10_000, integer=True)
         _num(self, "pull_min_gain", 0.0, 1.0, lo_open=True, hi_open=True)
         for name in ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds",
-                     "shortcut", "pull"):
+                     "shortcut", "pull", "direct"):
             if not isinstance(getattr(self, name), bool):
                 raise InvalidRequest("must be true or false", field=f"planner_options.{name}")
         if self.search not in SEARCHES:
@@ -178,6 +186,28 @@ class LazyPRMOptions:
         return out
 
     @classmethod
+    def for_space(cls, dim: int, extent: float, longest_valid_segment: float) -> LazyPRMOptions:
+        """Options for a user's OMPL space that servoplan knows nothing about (``LazyPRM(si)`` without options).
+
+        The steps follow the space: ``certify_step`` is its longest valid segment (``si``'s state validity checking
+        resolution x the maximum extent: the spacing of OMPL's ``DiscreteMotionValidator``, measured by the space's
+        distance), the search floor ``min_step`` 2x that and the first step ``initial_step`` 8x (at least
+        ``min_step``). The roadmap follows the dimension: ``50 * dim`` uniform nodes (at most 300), ``2 + 3 * dim``
+        neighbours (at most 15), 10 * dim uniform nodes per enhancement. Arms (6-D) get today's defaults back in
+        size; a 2-D map gets a roadmap of 100 nodes and 8 neighbours, enough for a wall with a gap.
+        """
+        if not (isinstance(dim, int) and dim >= 1):
+            raise InvalidRequest("must be a positive integer", field="dimension")
+        if not (math.isfinite(extent) and extent > 0 and math.isfinite(longest_valid_segment)
+                and longest_valid_segment > 0):
+            raise InvalidRequest("the space needs finite bounds and a positive validity checking resolution",
+                                 field="space")
+        cert = float(longest_valid_segment)
+        return cls(initial_nodes=min(300, 50 * dim), max_nearest_neighbors=min(15, 2 + 3 * dim),
+                   certify_step=cert, min_step=2 * cert, initial_step=max(2 * cert, min(8 * cert, 0.25 * extent)),
+                   enhance_uniform=min(50, 10 * dim))
+
+    @classmethod
     def from_json(cls, data: Any, prefix: str = "planner_options") -> LazyPRMOptions:
         """Options from a JSON object; unknown keys and bad values raise ``InvalidRequest`` naming the field."""
         if data is None:
@@ -210,12 +240,16 @@ class LazyPRMStats:
     nodes: int = 0
     edges: int = 0
     reused_roadmap: bool = False
+    #: the answer is the direct motion (``LazyPRMOptions.direct``): no roadmap was searched
+    direct: bool = False
+    #: seconds spent trying the direct motion (its checks included)
+    direct_s: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
 
     def stages(self) -> dict[str, float]:
-        """Seconds per stage in the contract's ``stages_s`` form."""
-        return {"roadmap": self.roadmap_s, "search": self.search_s, "collision": self.collision_s,
-                "enhancement": self.enhancement_s}
+        """Seconds per stage in the contract's ``stages_s`` form (``direct``: the direct-motion attempt)."""
+        return {"direct": self.direct_s, "roadmap": self.roadmap_s, "search": self.search_s,
+                "collision": self.collision_s, "enhancement": self.enhancement_s}
 
 
 __all__ = ["HEURISTICS", "SEARCHES", "LazyPRMOptions", "LazyPRMStats"]

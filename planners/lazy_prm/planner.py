@@ -171,6 +171,15 @@ class LazyPRM(ob.Planner):
         ends = self._query_configurations(ptc, st)
         if isinstance(ends, ob.PlannerStatus):
             return ends
+        st.reused_roadmap = eng.roadmap.n > 0  # nodes (and verified edges) kept from earlier queries
+        if eng.options.direct:
+            td = time.perf_counter()
+            path, stopped = eng.direct(*ends, ptc)
+            st.direct_s += time.perf_counter() - td
+            if stopped:
+                return self._status(*_ENDINGS[Ending.TIMEOUT])
+            if path is not None:
+                return self._succeed(path)
         s, t = eng.query_roadmap(*ends)
         memo = eng.remembered(s, t)
         if memo is not None:

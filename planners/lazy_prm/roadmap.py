@@ -15,6 +15,9 @@ from servoplan.planners.lazy_prm.options import LazyPRMOptions
 KNN_EPS = 0.5
 #: batches of more new nodes than this find their neighbours with a k-d tree (fewer: one distance matrix)
 KDTREE_MIN = 32
+#: ... unless the distance matrix is this small (new nodes x live nodes x dimensions): a 2-D roadmap of a few hundred
+#: nodes is connected by one matrix faster than a k-d tree is built, and without importing scipy (~0.1 s)
+MATRIX_MAX = 250_000
 
 
 class RoadmapConnection:
@@ -38,7 +41,7 @@ class RoadmapConnection:
         dead = ~g.alive[:n]
         r2 = self._range * self._range
         kk = min(k, n - 1)
-        if new.size > KDTREE_MIN:
+        if new.size > KDTREE_MIN and new.size * n * g.dim > MATRIX_MAX:
             from scipy.spatial import cKDTree
 
             live = np.nonzero(~dead)[0]
@@ -86,4 +89,4 @@ class RoadmapConnection:
         return ids
 
 
-__all__ = ["KDTREE_MIN", "KNN_EPS", "RoadmapConnection"]
+__all__ = ["KDTREE_MIN", "KNN_EPS", "MATRIX_MAX", "RoadmapConnection"]

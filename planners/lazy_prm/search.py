@@ -1,5 +1,6 @@
-"""The graph search over the live lazy roadmap: scipy's compiled Dijkstra (default) or A* with an admissible
-joint-space heuristic (``LazyPRMOptions.search``).
+"""The graph search over the live lazy roadmap: scipy's compiled Dijkstra or A* with an admissible joint-space
+heuristic (``LazyPRMOptions.search``; ``auto``, the default, picks A* in up to ``ASTAR_MAX_DIM`` dimensions and
+Dijkstra above).
 
 Both return a shortest path under the edge costs, the metric length ``|w * (q_b - q_a)|_2`` of each edge
 (``heuristic``: Euclidean, or weighted by ``joint_weights``). A*'s heuristic is the same metric from a node to the
@@ -7,7 +8,9 @@ goal, ``h(v) = |w * (q_t - q_v)|_2``: by the triangle inequality of a norm it ne
 path from v to t (each edge costs the norm of its own displacement), and it is consistent
 (``h(u) <= c(u, v) + h(v)``), so A* with a closed set returns an optimal path. Measured against each other on the
 compare bench's problems in ``docs/benchmarks/search.md``: both read the roadmap's CSR cost matrix kept across
-searches; Dijkstra settles every reachable node in compiled code, A* far fewer in a Python loop.
+searches; Dijkstra settles every reachable node in compiled code, A* far fewer in a Python loop. In 2-D and 3-D the
+Euclidean heuristic is tight and A* settles a handful of nodes, so it is faster there and needs no scipy (importing
+``scipy.sparse.csgraph`` costs ~0.25 s, more than a whole 2-D query); on arm roadmaps Dijkstra is faster.
 """
 
 from __future__ import annotations
@@ -24,6 +27,15 @@ from servoplan.planners.ompl_bridge import StopCondition
 
 #: A* polls the stop condition once per this many settled nodes
 POLL_EVERY = 512
+#: ``search = "auto"``: A* in spaces of at most this many dimensions, scipy's Dijkstra above
+ASTAR_MAX_DIM = 3
+
+
+def resolve_search(search: str, dim: int) -> str:
+    """The search ``search`` names in a space of ``dim`` dimensions: ``dijkstra`` or ``astar`` (``auto`` picks)."""
+    if search == "auto":
+        return "astar" if dim <= ASTAR_MAX_DIM else "dijkstra"
+    return search
 
 
 @dataclass
@@ -62,12 +74,10 @@ def dijkstra(g: Graph, s: int, t: int) -> SearchResult:
 def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None) -> SearchResult:
     """Shortest path s -> t by A* over the live roadmap, heuristic = metric distance to t (admissible and
     consistent: see the module's docstring); it stops when t is settled. It reads the same kept CSR cost matrix as
-    ``dijkstra`` (removed edges and free slots cost ``inf`` and are never relaxed) and relaxes a settled node's
-    row in one numpy step. ``stop`` is polled every ``POLL_EVERY`` settled nodes."""
-    from scipy.sparse import csr_matrix
-
-    M = g.sparse(csr_matrix)
-    indptr, indices, data = M.indptr, M.indices, M.data
+    ``dijkstra`` (removed edges and free slots cost ``inf`` and are never relaxed; plain numpy arrays, no scipy)
+    and relaxes a settled node's row in one numpy step. ``stop`` is polled every ``POLL_EVERY`` settled nodes."""
+    M = g.csr()
+    indptr, indices, data = M.indptr.tolist(), M.indices, M.data
     H = g.metric(g.Q[: g.n], g.Q[t])
     best = np.full(g.n, math.inf)
     parent = np.full(g.n, -1, dtype=np.int64)
@@ -117,7 +127,7 @@ class GraphSearch:
         """Shortest path s -> t on the live roadmap with the configured search; (path, interrupted). Keeps every
         node's cost from s for ``near_unchecked`` and counts the settled nodes in ``stats.extra``."""
         g = self._g
-        res = astar(g, s, t, ptc) if self.options.search == "astar" else dijkstra(g, s, t)
+        res = astar(g, s, t, ptc) if resolve_search(self.options.search, g.dim) == "astar" else dijkstra(g, s, t)
         self.last_dist = res.dist
         extra = self.stats.extra
         extra["searches"] = extra.get("searches", 0) + 1
@@ -136,4 +146,5 @@ class GraphSearch:
         return list(zip(E.tolist(), (g.ea[E] == U).tolist(), strict=True))
 
 
-__all__ = ["POLL_EVERY", "GraphSearch", "SearchResult", "astar", "dijkstra", "path_cost"]
+__all__ = ["ASTAR_MAX_DIM", "POLL_EVERY", "GraphSearch", "SearchResult", "astar", "dijkstra", "path_cost",
+           "resolve_search"]

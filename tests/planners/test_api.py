@@ -199,7 +199,8 @@ def test_ompl_planners_repeat_their_run_under_the_same_seed():
 
 def test_a_long_lived_roadmap_fills_and_rebuilds_its_search_structures_without_a_colliding_path(monkeypatch):
     """16 queries on one cached roadmap (a service's roadmap lives that long), with slots and merge thresholds small
-    enough that the kept search matrix is both filled in and rebuilt, and the edge-key index re-sorted many times."""
+    enough that the kept search matrix is both filled in and rebuilt, and the edge-key index re-sorted many times
+    (the direct motion off: every query searches)."""
     from servoplan.planners.lazy_prm.graph import EdgeKeys, Graph, SearchMatrix
 
     monkeypatch.setattr(SearchMatrix, "ROW_SLACK", 3)
@@ -228,7 +229,8 @@ def test_a_long_lived_roadmap_fills_and_rebuilds_its_search_structures_without_a
     for i in range(16):
         a, b = rng.choice(len(ends), 2, replace=False)
         req = PlanRequest.from_json({"robot": "hp20d", "scene": scene.to_json(), "start": ends[a].tolist(),
-                                     "goal": ends[b].tolist(), "allowed_planning_time": 2.0, "seed": i})
+                                     "goal": ends[b].tolist(), "allowed_planning_time": 2.0, "seed": i,
+                                     "planner_options": {"direct": False}})
         res = plan(req, cache=cache)
         assert res.status in ("SUCCESS", "TIMED_OUT"), (res.status, res.message)
         if res.status == "SUCCESS":

@@ -14,7 +14,7 @@ from servoplan.planners.events import VALID, NullEvents
 from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
 from servoplan.planners.lazy_prm.engine import LazyPRMEngine
 from servoplan.planners.lazy_prm.graph import Graph
-from servoplan.planners.lazy_prm.search import astar, dijkstra
+from servoplan.planners.lazy_prm.search import astar, dijkstra, resolve_search
 from servoplan.planners.ompl_bridge import make_context, path_array
 from servoplan.planners.problem import PlanRequest
 from servoplan.robot.checking.planar import PlanarChecker
@@ -548,11 +548,14 @@ def test_an_isolated_goal_gets_nodes_around_it_and_new_edges():
 
 def test_the_search_option_selects_astar_with_the_same_answer():
     """``planner_options.search``: ``astar`` plans the same seeded point2d query to the same path (equal-cost
-    searches, no ties on random nodes); an unknown search names the field."""
+    searches, no ties on random nodes); ``auto`` (the default) is A* in 2-D and 3-D and Dijkstra above; an unknown
+    search names the field."""
     runs = {s: plan(_p2d([1, 1], [9, 1], seed=3, planner_options={"search": s})) for s in ("dijkstra", "astar")}
     assert all(r.status == "SUCCESS" for r in runs.values())
     np.testing.assert_array_equal(runs["dijkstra"].path, runs["astar"].path)
-    assert LazyPRMOptions().search == "dijkstra"
+    assert LazyPRMOptions().search == "auto"
+    assert [resolve_search("auto", d) for d in (2, 3, 6)] == ["astar", "astar", "dijkstra"]
+    assert resolve_search("dijkstra", 2) == "dijkstra"
     with pytest.raises(InvalidRequest) as err:
         LazyPRMOptions.from_json({"search": "bfs"})
     assert err.value.field == "planner_options.search"

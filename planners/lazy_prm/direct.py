@@ -1,0 +1,69 @@
+"""The direct motion: a query whose straight motion from start to goal is free is answered with that one segment,
+certified like every returned path, before any roadmap is built or searched (``LazyPRMOptions.direct``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from servoplan.planners.events import VALID
+from servoplan.planners.lazy_prm.certify import Certification
+from servoplan.planners.ompl_bridge import StopCondition
+
+#: the direct motion's coarse levels before its certification: f_ss(0), ..., f_ss(DIRECT_LEVELS - 1)
+DIRECT_LEVELS = 2
+
+
+class DirectMotion(Certification):
+    """``LazyPRM``'s direct-motion step (a mixin over ``Certification``: the engine holds the state and provides
+    ``query_nodes`` and ``remembered``)."""
+
+    _exact_search: bool
+    _solutions: dict[tuple[int, int], list[int]]
+
+    def direct(self, q_s: np.ndarray, q_g: np.ndarray, ptc: StopCondition) -> tuple[list[int] | None, bool]:
+        """Try the straight motion q_s -> q_g; returns (path [s, t] or ``None``, interrupted).
+
+        The start and goal join the roadmap as nodes (a cold planner builds nothing else) and the segment as their
+        edge. A sampled checker tests its coarse points first (levels f_ss(0), f_ss(1): a colliding direct motion
+        costs a few checks and its first collision point becomes a seed), then certifies it exactly as
+        ``_shorten_and_certify`` certifies a path (``certify_edge``: ``certify_step``, padded interval tests where
+        the checker has them); an exact segment checker (point2d) tests it exactly, once. With
+        ``final_min_step_check`` off the edge is verified down to ``min_step``, the resolution the planner's paths
+        get then. A direct edge known to collide (removed on an earlier query) is not tried again.
+        """
+        o, g, st = self.options, self._g, self.stats
+        s, t = self.query_nodes([q_s, q_g])  # type: ignore[attr-defined]
+        memo = self.remembered(s, t)  # type: ignore[attr-defined]
+        if memo is not None or s == t:
+            return memo if memo is not None else [s, s], False
+        e = g.edge_id(s, t)
+        if e < 0:
+            if g.keys.get(min(s, t) * (1 << 31) + max(s, t)) >= 0:
+                return None, False  # removed: it collides
+            e = int(g.add_edges(np.array([s]), np.array([t]))[0])
+        forward = bool(g.ea[e] == s)
+        st.extra["direct_tried"] = True
+        if not self._validity.exact and g.estate[e] != VALID:
+            levels = o.levels_upto(DIRECT_LEVELS - 1) if o.final_min_step_check else o.levels_upto(1 << 20)
+            for level in levels:
+                if ptc.eval():
+                    return None, True
+                failed = self.check_edges_batch([(e, forward)], level)
+                if failed:
+                    self._drop_edge(e, failed[0][1], st)
+                    return None, False
+        if o.final_min_step_check or self._validity.exact:
+            ok, hit, stopped = self.certify_edge(e, forward, ptc)
+            if stopped:
+                return None, True
+            if not ok:
+                self._drop_edge(e, hit, st)
+                return None, False
+        elif not self._path_certified([s, t]):
+            return None, False
+        self._solutions[(s, t)] = [s, t]
+        st.direct = True
+        return [s, t], False
+
+
+__all__ = ["DIRECT_LEVELS", "DirectMotion"]

@@ -310,7 +310,14 @@ class _GenericValidity:
         return bool(self._si.isValid(self._state))
 
     def valid_batch(self, Q: np.ndarray) -> np.ndarray:
-        return np.array([self.valid(q) for q in Q], dtype=bool)
+        state, is_valid, n = self._state, self._si.isValid, self._n
+        out = np.empty(Q.shape[0], dtype=bool)
+        for j, q in enumerate(Q.tolist()):
+            for i in range(n):
+                state[i] = q[i]
+            out[j] = is_valid(state)
+        self._count += Q.shape[0]
+        return out
 
     def exact_first_collision(self, q0: np.ndarray, q1: np.ndarray) -> None:
         return None

@@ -191,10 +191,12 @@ class LazyPRMOptions:
 
         The steps follow the space: ``certify_step`` is its longest valid segment (``si``'s state validity checking
         resolution x the maximum extent: the spacing of OMPL's ``DiscreteMotionValidator``, measured by the space's
-        distance), the search floor ``min_step`` 2x that and the first step ``initial_step`` 8x (at least
-        ``min_step``). The roadmap follows the dimension: ``50 * dim`` uniform nodes (at most 300), ``2 + 3 * dim``
-        neighbours (at most 15), 10 * dim uniform nodes per enhancement. Arms (6-D) get today's defaults back in
-        size; a 2-D map gets a roadmap of 100 nodes and 8 neighbours, enough for a wall with a gap.
+        distance), the search floor ``min_step`` 2x that and the first step ``initial_step`` 8x (at most a quarter
+        of the extent). The roadmap follows the dimension: ``50 * 3**(dim - 2)`` uniform nodes (50 in 2-D, 150 in
+        3-D, at most 300), ``2 + 2 * dim`` neighbours (at most 15), ``10 * dim`` uniform nodes per enhancement.
+        No shortcut and no pull: like OMPL's planners the answer is the roadmap path, for ``ss.simplifySolution()``
+        to shorten (on ``servoplan bench ompl-user``'s maps the shortcut's failed segments cost 30-90 % more
+        validity calls).
         """
         if not (isinstance(dim, int) and dim >= 1):
             raise InvalidRequest("must be a positive integer", field="dimension")
@@ -203,9 +205,10 @@ class LazyPRMOptions:
             raise InvalidRequest("the space needs finite bounds and a positive validity checking resolution",
                                  field="space")
         cert = float(longest_valid_segment)
-        return cls(initial_nodes=min(300, 50 * dim), max_nearest_neighbors=min(15, 2 + 3 * dim),
+        nodes = 20 if dim == 1 else min(300, 50 * 3 ** (dim - 2))
+        return cls(initial_nodes=nodes, max_nearest_neighbors=min(15, 2 + 2 * dim),
                    certify_step=cert, min_step=2 * cert, initial_step=max(2 * cert, min(8 * cert, 0.25 * extent)),
-                   enhance_uniform=min(50, 10 * dim))
+                   enhance_uniform=min(50, 10 * dim), shortcut=False, pull=False)
 
     @classmethod
     def from_json(cls, data: Any, prefix: str = "planner_options") -> LazyPRMOptions:

@@ -74,16 +74,18 @@ def dijkstra(g: Graph, s: int, t: int) -> SearchResult:
 def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None) -> SearchResult:
     """Shortest path s -> t by A* over the live roadmap, heuristic = metric distance to t (admissible and
     consistent: see the module's docstring); it stops when t is settled. It reads the same kept CSR cost matrix as
-    ``dijkstra`` (removed edges and free slots cost ``inf`` and are never relaxed; plain numpy arrays, no scipy)
-    and relaxes a settled node's row in one numpy step. ``stop`` is polled every ``POLL_EVERY`` settled nodes."""
+    ``dijkstra`` (removed edges and free slots cost ``inf`` and are never relaxed; plain numpy arrays, no scipy),
+    as Python lists: A* settles few nodes, and a Python loop over a row's few entries costs less than numpy calls
+    on it. ``stop`` is polled every ``POLL_EVERY`` settled nodes."""
     M = g.csr()
-    indptr, indices, data = M.indptr.tolist(), M.indices, M.data
-    H = g.metric(g.Q[: g.n], g.Q[t])
-    best = np.full(g.n, math.inf)
-    parent = np.full(g.n, -1, dtype=np.int64)
-    closed = np.zeros(g.n, dtype=bool)
+    n = g.n
+    indptr, indices, data = M.indptr.tolist(), M.indices.tolist(), M.data.tolist()
+    H = g.metric(g.Q[:n], g.Q[t]).tolist()
+    best = [math.inf] * n
+    parent = [-1] * n
+    closed = [False] * n
     best[s] = 0.0
-    heap = [(float(H[s]), 0.0, s)]
+    heap = [(H[s], 0.0, s)]
     pop, push = heapq.heappop, heapq.heappush
     expanded = 0
     while heap:
@@ -91,22 +93,19 @@ def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None) -> Search
         if closed[u]:
             continue
         if u == t:
-            return SearchResult(_walk_back(parent, s, t), best, expanded)
+            return SearchResult(_walk_back(parent, s, t), np.array(best), expanded)
         closed[u] = True
         expanded += 1
         if not expanded % POLL_EVERY and stop is not None and stop.eval():
-            return SearchResult(None, best, expanded, interrupted=True)
-        lo, hi = indptr[u], indptr[u + 1]
-        cols = indices[lo:hi]
-        nv = gu + data[lo:hi]
-        better = (nv < best[cols]) & ~closed[cols]
-        if better.any():
-            cols, nv = cols[better], nv[better]
-            best[cols] = nv
-            parent[cols] = u
-            for c, d, h in zip(cols.tolist(), nv.tolist(), H[cols].tolist(), strict=True):
-                push(heap, (d + h, d, c))
-    return SearchResult(None, best, expanded)
+            return SearchResult(None, np.array(best), expanded, interrupted=True)
+        for j in range(indptr[u], indptr[u + 1]):
+            c = indices[j]
+            d = gu + data[j]
+            if d < best[c] and not closed[c]:
+                best[c] = d
+                parent[c] = u
+                push(heap, (d + H[c], d, c))
+    return SearchResult(None, np.array(best), expanded)
 
 
 def path_cost(g: Graph, path: list[int]) -> float:

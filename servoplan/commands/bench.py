@@ -18,6 +18,7 @@ EPILOG = """examples:
   servoplan bench queue                missions per minute through the Redis queue, 1 vs 2 workers
   servoplan bench grid --queue-url redis://... --database-url postgresql://...   a planner grid fanned out
   servoplan bench cli                  CLI start-up times (--version, --help, a point2d plan)
+  servoplan bench ompl-user            LazyPRM(si) on a user's OMPL maps vs RRTConnect and PRM
 """
 
 #: bench name -> module implementing it
@@ -35,6 +36,7 @@ BENCHES = {
     "grid": "servoplan.bench.grid",
     "cli": "servoplan.bench.cli",
     "spheres": "servoplan.bench.spheres",
+    "ompl-user": "servoplan.bench.ompl_user",
 }
 
 

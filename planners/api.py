@@ -454,7 +454,7 @@ def _run_planner(q: _Query, planner: ob.Planner, start: np.ndarray, goal: np.nda
         stages = planner.stats.stages()
         extra = {"candidates": planner.stats.candidates, "enhancements": planner.stats.enhancements,
                  "roadmap_nodes": planner.stats.nodes, "roadmap_edges": planner.stats.edges,
-                 "warm": planner.stats.reused_roadmap}
+                 "warm": planner.stats.reused_roadmap, "direct": planner.stats.direct}
         planner.set_events(None)
     else:
         stages = {"solve": solve_s}

@@ -131,6 +131,7 @@ class CheckerValidity(ob.StateValidityChecker):
         self._n = int(checker.nq)
         self.exact = bool(checker.exact_motions)
         self.exact_segments = self.exact and isinstance(checker, ExactSegmentChecker)
+        self._swept: IntervalCertifier | None | bool = False  # not looked up yet
 
     def isValid(self, state: Any) -> bool:  # noqa: N802 (OMPL's name)
         """Validity of one OMPL state (limits and collisions)."""
@@ -175,9 +176,12 @@ class CheckerValidity(ob.StateValidityChecker):
         return tuple(np.asarray(x) for x in c.check_points_and_segments(P, Q0, Q1))
 
     def swept(self) -> IntervalCertifier | None:
-        """The checker's padded-clearance interval tester (``checking.swept.SweptCertifier``) or ``None``."""
-        c = self._checker
-        return c.swept_certifier() if isinstance(c, CertifyingChecker) and not self.exact else None
+        """The checker's padded-clearance interval tester (``checking.swept.SweptCertifier``) or ``None`` (looked up
+        once: a runtime protocol check costs ~0.1 ms, a tenth of a direct-motion query)."""
+        if self._swept is False:
+            c = self._checker
+            self._swept = c.swept_certifier() if isinstance(c, CertifyingChecker) and not self.exact else None
+        return self._swept
 
     def checks(self) -> int:
         """Configurations the checker has evaluated so far (its counter), plus exact motion tests."""

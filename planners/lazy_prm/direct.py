@@ -9,8 +9,9 @@ from servoplan.planners.events import VALID
 from servoplan.planners.lazy_prm.certify import Certification
 from servoplan.planners.ompl_bridge import StopCondition
 
-#: the direct motion's coarse levels before its certification: f_ss(0), ..., f_ss(DIRECT_LEVELS - 1)
-DIRECT_LEVELS = 2
+#: the direct motion's coarse levels before its certification, f_ss(0), ..., f_ss(DIRECT_LEVELS - 1): one batch rejects
+#: a colliding direct motion cheaply (the certification that follows catches what its points step over)
+DIRECT_LEVELS = 1
 
 
 class DirectMotion(Certification):
@@ -24,7 +25,7 @@ class DirectMotion(Certification):
         """Try the straight motion q_s -> q_g; returns (path [s, t] or ``None``, interrupted).
 
         The start and goal join the roadmap as nodes (a cold planner builds nothing else) and the segment as their
-        edge. A sampled checker tests its coarse points first (levels f_ss(0), f_ss(1): a colliding direct motion
+        edge. A sampled checker tests its coarse points first (level f_ss(0): a colliding direct motion
         costs a few checks and its first collision point becomes a seed), then certifies it exactly as
         ``_shorten_and_certify`` certifies a path (``certify_edge``: ``certify_step``, padded interval tests where
         the checker has them); an exact segment checker (point2d) tests it exactly, once. With
@@ -32,7 +33,10 @@ class DirectMotion(Certification):
         get then. A direct edge known to collide (removed on an earlier query) is not tried again.
         """
         o, g, st = self.options, self._g, self.stats
-        s, t = self.query_nodes([q_s, q_g])  # type: ignore[attr-defined]
+        if g.sampled:
+            s, t = self.query_nodes([q_s, q_g])  # type: ignore[attr-defined]
+        else:  # a cold planner: the nodes only (the roadmap's one connection pass joins them, if it is built)
+            s, t = (self._end_node(q) for q in (q_s, q_g))
         memo = self.remembered(s, t)  # type: ignore[attr-defined]
         if memo is not None or s == t:
             return memo if memo is not None else [s, s], False
@@ -64,6 +68,15 @@ class DirectMotion(Certification):
         self._solutions[(s, t)] = [s, t]
         st.direct = True
         return [s, t], False
+
+    def _end_node(self, q: np.ndarray) -> int:
+        """The node of a (valid) query configuration, added unconnected when the roadmap lacks it."""
+        g = self._g
+        v = g.find(q)
+        if v < 0:
+            v = int(g.add_nodes(np.asarray(q, dtype=float)[None, :], VALID)[0])
+        g.node_state[v] = VALID
+        return v
 
 
 __all__ = ["DIRECT_LEVELS", "DirectMotion"]

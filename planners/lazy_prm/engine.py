@@ -114,6 +114,11 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         return self._range
 
     @property
+    def step_norm(self) -> str:
+        """The norm of the edge steps: ``max`` (servoplan's spaces) or ``l2`` (a user's OMPL space)."""
+        return self._step_norm
+
+    @property
     def dimension(self) -> int:
         """Configuration dimension."""
         return self._dim

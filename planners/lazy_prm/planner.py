@@ -93,6 +93,26 @@ class LazyPRM(ob.Planner):
         """The connection radius in use (cost metric)."""
         return self._engine.range
 
+    @property
+    def certificate(self) -> dict[str, Any]:
+        """What every path this planner returns was proved at (the direct motion included).
+
+        ``exact``: the checker's segment test is exact (point2d): the segments are free, continuously.
+        Otherwise ``resolution`` (``certify_step``; with ``final_min_step_check`` off, ``min_step`` when
+        ``variable_step`` is off, else ``None``: only the search's step f_ss(n), an ablation) in the norm ``norm``:
+        ``max`` (max-norm joint step, servoplan's spaces) or ``l2`` (the space's distance, a user's OMPL space:
+        ``certify_step`` defaults to its longest valid segment, so the points checked are exactly those of OMPL's
+        ``DiscreteMotionValidator``: ``si.checkMotion`` passes on every segment). ``swept``: on an arm with a padded
+        tester the stretches between those points are cleared by padded-clearance interval tests (continuous).
+        """
+        o, v = self.options, self._engine.validity
+        if o.final_min_step_check:
+            res: float | None = o.certify_step
+        else:
+            res = None if o.variable_step else o.min_step
+        return {"exact": bool(v.exact), "resolution": None if v.exact else res, "norm": self._engine.step_norm,
+                "swept": bool(o.swept_certify and not v.exact and v.swept() is not None)}
+
     # ------------------------------------------------------------------ OMPL life cycle
     def setup(self) -> None:
         """OMPL set-up (nothing to precompute)."""

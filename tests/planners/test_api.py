@@ -271,3 +271,28 @@ def test_a_lazy_prm_result_path_is_the_ompl_solution_path(monkeypatch):
         P = path_array(solved[0].getSolutionPath(), res.path.shape[1])
         P[0], P[-1] = req.start, req.goal
         assert np.array_equal(P, res.path)
+
+
+def test_a_point2d_plan_from_the_cli_imports_no_scipy():
+    """Structural, not a timing: ``servoplan plan examples/point2d_problem.json`` answers without importing scipy
+    (A*, one distance matrix and numpy components in 2-D; scipy's import costs ~0.35 s of a 0.5 s budget)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    problem = Path(__file__).resolve().parents[2] / "examples" / "point2d_problem.json"
+    code = ("import io, json, sys, contextlib\n"
+            "from servoplan.cli import main\n"
+            "out = io.StringIO()\n"
+            "with contextlib.redirect_stdout(out):\n"
+            f"    rc = main(['plan', {str(problem)!r}])\n"
+            "res = json.loads(out.getvalue())\n"
+            "print(json.dumps({'rc': rc, 'status': res['status'], 'resolution': res['stats']['resolution'],\n"
+            "                  'scipy': sorted(m for m in sys.modules if m.split('.')[0] == 'scipy')}))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    line = next(x for x in proc.stdout.splitlines() if x.startswith("{"))
+    got = json.loads(line)
+    assert got["rc"] == 0 and got["status"] == "SUCCESS"
+    assert got["scipy"] == [], got["scipy"]

@@ -1,0 +1,34 @@
+"""``servoplan bench ompl-user --quick`` on two maps: its outputs, its rows, and every returned path passing OMPL's
+own motion check."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from servoplan.cli import main
+
+
+def test_bench_ompl_user_quick_on_two_maps(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["bench", "ompl-user", "--quick", "--maps", "wall2d,free2d", "--repeats", "2", "--first-runs", "1",
+               "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    summary = json.loads(next(x for x in out.splitlines() if x.startswith("{")))
+    assert rc == 0
+    rows = {(r["map"], r["planner"]): r for r in summary["rows"]}
+    assert set(rows) == {(m, p) for m in ("wall2d", "free2d") for p in ("lazyprm", "rrtconnect", "prm")}
+    for r in rows.values():
+        assert r["solved"] == 1.0 and r["valid_paths"] == r["returned_paths"] > 0
+    # the free map: a direct answer, 51 calls (start, goal, OMPL's 49 interior points), no more than RRTConnect
+    assert rows[("free2d", "lazyprm")]["cold_calls"] == 51
+    assert rows[("free2d", "lazyprm")]["calls_vs_rrtconnect"] <= 1.0
+    with (tmp_path / "ompl_user.csv").open() as f:
+        table = list(csv.DictReader(f))
+    assert len(table) == 6 and {"first_imports_scipy", "cold_cpu_s", "fine_valid_cold"} <= set(table[0])
+    assert all(row["first_imports_scipy"] == "False" for row in table if row["planner"] == "lazyprm")
+    assert (tmp_path / "ompl_user.png").stat().st_size > 0
+    md = (tmp_path / "ompl_user.md").read_text()
+    assert md.startswith("Machine: ") and "| wall2d | lazyprm |" in md

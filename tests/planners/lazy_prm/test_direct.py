@@ -1,0 +1,111 @@
+"""The direct motion (``LazyPRMOptions.direct``): a free straight motion is answered without a roadmap and certified
+like every returned path; a straight motion that clips an obstacle is refused, its collision kept for the search."""
+
+from __future__ import annotations
+
+import numpy as np
+from ompl import base as ob
+from ompl import geometric as og
+
+from servoplan.planners.api import RoadmapCache, plan
+from servoplan.planners.lazy_prm import LazyPRM
+from servoplan.planners.problem import PlanRequest
+from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
+from servoplan.robot.model import load_robot
+from servoplan.robot.scene import Scene
+
+CRATE = {"obstacles": [{"name": "crate", "shape": "box", "size": [0.4, 0.4, 0.6], "pose": {"xyz": [1.2, 0.3, 0.3]}}]}
+WALLS = [[[2.0, 0.0], [4.0, 0.0], [4.0, 8.0], [2.0, 8.0]], [[6.0, 2.0], [8.0, 2.0], [8.0, 10.0], [6.0, 10.0]]]
+
+
+def _hp(start, goal, **kw) -> PlanRequest:
+    return PlanRequest.from_json({"robot": "hp20d", "scene": CRATE, "start": list(start), "goal": list(goal),
+                                  "seed": 1, **kw})
+
+
+def _fine_free(checker: CollisionChecker, a: np.ndarray, b: np.ndarray, step: float = 0.002) -> bool:
+    n = max(1, int(np.ceil(np.max(np.abs(b - a)) / step)))
+    return bool(np.all(checker.is_valid_batch(a + (np.arange(n + 1) / n)[:, None] * (b - a))))
+
+
+def test_a_free_arm_motion_is_answered_directly_and_certified_at_the_claimed_resolution():
+    start, goal = np.array([0.0, 0.3, 0.0, 0.0, 0.0, 0.0]), np.array([-0.6, 0.5, -0.2, 0.4, 0.3, -0.5])
+    res = plan(_hp(start, goal))
+    assert res.status == "SUCCESS" and res.stats["direct"] is True
+    assert len(res.path) == 2 and res.stats["roadmap_nodes"] == 2 and res.stats["candidates"] == 0
+    assert res.stats["resolution"] == 0.002
+    plain = CollisionChecker(load_robot("hp20d"), Scene.from_json(CRATE), CollisionOptions(broad_phase=False))
+    assert _fine_free(plain, np.asarray(res.path[0]), np.asarray(res.path[1]))
+    off = plan(_hp(start, goal, planner_options={"direct": False}))  # the same query through the roadmap
+    assert off.status == "SUCCESS" and off.stats["direct"] is False and off.stats["roadmap_nodes"] > 2
+
+
+def test_a_direct_motion_that_clips_the_crate_between_coarse_points_is_refused():
+    """A straight motion whose points at the first coarse step (0.32 rad) are all free but which collides on the
+    0.002 grid: never returned as the answer; the planner goes round and its path is free on the fine grid."""
+    robot = load_robot("hp20d")
+    plain = CollisionChecker(robot, Scene.from_json(CRATE), CollisionOptions(broad_phase=False))
+    rng = np.random.default_rng(4)
+    pair = None
+    for _ in range(4000):
+        a = rng.uniform(robot.lower, robot.upper)
+        b = np.clip(a + rng.uniform(-0.7, 0.7, a.size), robot.lower, robot.upper)
+        if not (plain.is_valid(a) and plain.is_valid(b)):
+            continue
+        n = max(1, int(np.ceil(np.max(np.abs(b - a)) / 0.32)))
+        coarse = a + (np.arange(1, n) / n)[:, None] * (b - a)
+        if (coarse.size == 0 or plain.is_valid_batch(coarse).all()) and not _fine_free(plain, a, b):
+            pair = (a, b)
+            break
+    assert pair is not None, "no clipping motion found"
+    cache = RoadmapCache()
+    res = plan(_hp(*pair, allowed_planning_time=5.0), cache=cache)
+    assert res.stats["direct"] is False
+    if res.status == "SUCCESS":
+        P = np.asarray(res.path)
+        assert len(P) > 2 and all(_fine_free(plain, P[i], P[i + 1]) for i in range(len(P) - 1))
+    planner = cache.planner(_hp(*pair)).planner
+    V, _, E, _ = planner.roadmap_arrays()
+    s, t = (int(np.nonzero(np.all(q == V, axis=1))[0][0]) for q in pair)
+    assert not any({int(u), int(v)} == {s, t} for u, v in E)  # the direct edge was removed as colliding
+
+
+def test_point2d_direct_motion_is_exact_and_a_blocked_one_searches():
+    free = plan(PlanRequest.from_json({"robot": "point2d", "bounds": [[0, 10], [0, 10]],
+                                       "scene": {"polygons": WALLS}, "start": [1, 9], "goal": [5, 9.5]}))
+    assert free.status == "SUCCESS" and free.stats["direct"] and len(free.path) == 2
+    blocked = plan(PlanRequest.from_json({"robot": "point2d", "bounds": [[0, 10], [0, 10]],
+                                          "scene": {"polygons": WALLS}, "start": [1, 1], "goal": [9, 1]}))
+    assert blocked.status == "SUCCESS" and not blocked.stats["direct"] and len(blocked.path) > 2
+
+
+def _user_space(valid) -> ob.SpaceInformation:
+    space = ob.RealVectorStateSpace(2)
+    bounds = ob.RealVectorBounds(2)
+    bounds.setLow(-1.0)
+    bounds.setHigh(1.0)
+    space.setBounds(bounds)
+    si = ob.SpaceInformation(space)
+    si.setStateValidityChecker(valid)
+    si.setup()
+    return si
+
+
+def test_on_a_user_space_a_thin_wall_the_coarse_steps_jump_is_caught_by_the_certification():
+    """A wall 1.5 longest-valid-segments thick with a gap: the coarse levels (8x, 4x, 2x that length) can step over
+    it, the certification at the space's resolution cannot. The answer is never the direct motion, and every
+    segment passes OMPL's own ``si.checkMotion``."""
+    si = _user_space(lambda s: True)
+    thick = 1.5 * si.getStateSpace().getLongestValidSegmentLength()
+    si = _user_space(lambda s: abs(s[0]) > thick / 2 or abs(s[1]) < 0.2)
+    for seed in range(3):
+        ss = og.SimpleSetup(si)
+        a, b = si.allocState(), si.allocState()
+        a[0], a[1], b[0], b[1] = -0.7, 0.6 + 0.01 * seed, 0.7, 0.6
+        ss.setStartAndGoalStates(a, b)
+        planner = LazyPRM(si, rng=np.random.default_rng(seed))
+        ss.setPlanner(planner)
+        assert ss.solve(5.0)
+        assert not planner.stats.direct
+        states = ss.getSolutionPath().getStates()
+        assert len(states) > 2 and all(si.checkMotion(u, v) for u, v in zip(states[:-1], states[1:], strict=True))

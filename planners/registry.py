@@ -79,17 +79,23 @@ def info(name: str) -> PlannerInfo:
 #: the one validator of the Lazy PRM's options: the dataclass's fields give names, types and defaults (strict JSON
 #: types: no "1" for 1, no 1 for true; unknown keys refused), its ``__post_init__`` the ranges
 LazyPRMOptions.__pydantic_config__ = ConfigDict(extra="forbid", strict=True)  # type: ignore[attr-defined]
-OPTIONS_ADAPTER: TypeAdapter[LazyPRMOptions] = TypeAdapter(LazyPRMOptions)
+
+
+@functools.cache
+def options_adapter() -> TypeAdapter[LazyPRMOptions]:
+    """The options' pydantic validator, built on first use (its schema costs ~40 ms: a plan with the default options
+    never needs it)."""
+    return TypeAdapter(LazyPRMOptions)
 
 
 def options_schema() -> dict[str, Any]:
     """The JSON Schema of the Lazy PRM's ``planner_options``."""
-    return OPTIONS_ADAPTER.json_schema()
+    return options_adapter().json_schema()
 
 
 def parse_lazy_options(data: Any, prefix: str = "planner_options") -> LazyPRMOptions:
     """``LazyPRMOptions`` from a JSON object; a bad value raises ``InvalidRequest`` naming ``<prefix>.<field>``."""
-    if data is None:
+    if data is None or (isinstance(data, dict) and not data):
         return LazyPRMOptions()
     if not isinstance(data, dict):
         raise InvalidRequest("expected an object", field=prefix)
@@ -101,7 +107,7 @@ def parse_lazy_options(data: Any, prefix: str = "planner_options") -> LazyPRMOpt
         text = json.dumps(data, allow_nan=False)
     except (TypeError, ValueError):
         raise InvalidRequest("values must be finite JSON numbers, strings, booleans or lists", field=prefix) from None
-    return parse_with(OPTIONS_ADAPTER, text, prefix, json=True)  # JSON mode: a list is a tuple's JSON form
+    return parse_with(options_adapter(), text, prefix, json=True)  # JSON mode: a list is a tuple's JSON form
 
 
 def lazy_options(name: str, options: Any = None) -> LazyPRMOptions:

@@ -5,13 +5,18 @@ Maldonado-Valencia et al., "Planning and visual-servoing for robotic manipulator
 3.1: the variable step f_ss(n) stored per edge, the minimum-step recheck, obstacle vertices as seeds).
 
 The algorithm (``LazyPRM.solve``)
+    0. Direct motion (``direct``, ``direct.DirectMotion``): the straight motion from start to goal, its coarse
+       points at f_ss(0) first, then certified exactly as step 5 certifies a path. When it passes, that segment is
+       the answer (``stats.direct``) and no roadmap is built; otherwise it stays in the roadmap as a removed edge
+       (its first collision a seed) and the query goes on.
     1. Lazy roadmap: ``initial_nodes`` uniform samples plus start and goal, each connected to its
        ``max_nearest_neighbors`` nearest nodes within ``range`` (one pass over all of them; on a warm roadmap a
        new query's start and goal join with their own k nearest); nothing is collision-checked when built.
     2. The shortest path on the roadmap (``heuristic``: Euclidean or weighted joint metric, the metric of the
        edge costs), by scipy's compiled Dijkstra on a CSR cost matrix kept across searches (a removal sets the
-       edge's entries to ``inf``), or with ``search = "astar"`` by A* with the metric distance to the goal as
-       its admissible heuristic (``search``; the two measured in docs/benchmarks/search.md).
+       edge's entries to ``inf``), or by A* with the metric distance to the goal as its admissible heuristic over
+       the same arrays (``search``: ``auto``, the default, is A* in up to 3 dimensions, where it needs no scipy,
+       and Dijkstra above; the two measured in docs/benchmarks/search.md).
     3. Check the candidate path's unchecked **nodes** (all at once); remove every invalid one and go to 2.
     4. Check its **edges** at the step ``f_ss(n) = max(min_step, initial_step · step_decay**n)`` where n counts
        the candidate paths of this query whose edges were checked (one rejected on its nodes in step 3 does not
@@ -54,6 +59,14 @@ Resolution and point counts
     stretches, ``swept_certify``) and on the edges that survive: refining candidate edges down to 0.01 was mostly
     spent on edges the shortcut then replaced.
 
+A user's own OMPL space
+    ``LazyPRM(si)`` on a ``SpaceInformation`` that ``ompl_bridge.make_context`` did not build (a user's
+    ``RealVectorStateSpace`` and Python validity function) measures edge steps by the space's distance (``l2``)
+    and, without options, sizes itself from the space (``LazyPRMOptions.for_space``): ``certify_step`` is the
+    space's longest valid segment, so every returned segment is checked at exactly the points OMPL's
+    ``DiscreteMotionValidator`` checks (``si.checkMotion`` passes on it); ``LazyPRM.certificate`` says what was
+    proved. Measured against RRTConnect and PRM in ``servoplan bench ompl-user``.
+
 Vertex seeds in 6-D are configurations, not workspace points: the planner only sees configuration space, so the
 caller maps obstacle vertices to joint space (``servoplan.planners.api.arm_vertex_seeds``: sampled configurations
 whose tool point lies within 0.2 m of a vertex) and passes them with ``set_vertex_seeds``. In 2-D the polygon
@@ -64,7 +77,8 @@ min-step check, vertex seeds, and the shortcut (with node pulling) before certif
 (and unlike the B-K paper) all invalid nodes of a candidate are removed at once.
 
 The package, by concern: ``options`` (``LazyPRMOptions``, ``LazyPRMStats``), ``graph`` (the roadmap's arrays and
-search matrix), ``roadmap`` (connecting nodes), ``search`` (Dijkstra / A*), ``edges`` (checking candidates),
+search matrix), ``roadmap`` (connecting nodes), ``search`` (Dijkstra / A*), ``direct`` (the direct motion),
+``edges`` (checking candidates),
 ``certify`` (the final check), ``shortcut`` (shortcut and pull), ``enhance`` (node enhancement), ``planner`` (the OMPL
 ``Planner`` class that combines them, with ``solve``).
 """
@@ -78,8 +92,9 @@ from servoplan.planners.lazy_prm.search import ASTAR_MAX_DIM
 
 def warm_imports(dim: int = 6) -> None:
     """Import scipy's k-d tree and graph search now (~0.2 s once per process), e.g. at scene set-up, so that the
-    first query's time does not include it; a no-op for spaces of up to 3 dimensions, whose roadmaps need neither
-    (``search.ASTAR_MAX_DIM``: A*, one distance matrix, numpy components)."""
+    first query's time does not include it; a no-op for spaces of up to 3 dimensions (``search.ASTAR_MAX_DIM``),
+    whose searches are A* and whose components are found in numpy: only a roadmap grown past
+    ``roadmap.MATRIX_MAX`` imports scipy's k-d tree, when it needs it."""
     if dim <= ASTAR_MAX_DIM:
         return
     import scipy.sparse.csgraph  # noqa: F401

@@ -176,6 +176,10 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         """Checks the checker has spent so far."""
         return int(self._validity.checks())
 
+    def emit_roadmap(self) -> None:
+        """Send the live roadmap to the subscribed receiver (nothing when nobody listens)."""
+        self._emit_roadmap()
+
     def _emit_roadmap(self) -> None:
         if isinstance(self._events, NullEvents):
             return

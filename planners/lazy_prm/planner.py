@@ -196,6 +196,8 @@ class LazyPRM(ob.Planner):
             td = time.perf_counter()
             path, stopped = eng.direct(*ends, ptc)
             st.direct_s += time.perf_counter() - td
+            if path is not None:
+                eng.emit_roadmap()  # listeners see what was checked: the two nodes and the direct edge
             if stopped:
                 return self._status(*_ENDINGS[Ending.TIMEOUT])
             if path is not None:

@@ -275,6 +275,8 @@ def test_plan_button_streams_roadmap(browser) -> None:
         other = page.context.new_page()  # a second tab: the GUI state lives on the server, both see it
         other.goto(viewer.url)
         _poll(page, lambda im: _blue(im).sum() > 800)
+        # a goal the straight motion does not reach (the default one is answered directly, without a roadmap)
+        viewer.controls.set_goal(np.array([0.8, 0.9, -0.6, 0.0, 0.6, 0.0]))
         page.get_by_role("button", name="Plan").click()
         deadline = time.monotonic() + 30
         while viewer.controls.last_result is None and time.monotonic() < deadline:
@@ -282,6 +284,7 @@ def test_plan_button_streams_roadmap(browser) -> None:
         assert viewer.controls.wait(30)
         result = viewer.controls.last_result
         assert result is not None and result["status"] == "SUCCESS", result
+        assert not result["stats"]["direct"]
         assert viewer.planning.flush(5.0) and viewer.planning.draw_count >= 1
         def roadmap_px(im: np.ndarray) -> int:
             return int((_amber(im) | _green(im)).sum())

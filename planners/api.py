@@ -148,7 +148,7 @@ class RoadmapCache:
 
 def _build_scene(request: PlanRequest, checker_factory: Callable[..., Checker] | None = None,
                  motion_step: float = DEFAULT_STEP) -> _SceneEntry:
-    warm_imports()
+    warm_imports(2 if request.planar else 6)
     if request.planar:
         from servoplan.robot.checking.planar import PlanarChecker
 
@@ -450,7 +450,7 @@ def _run_planner(q: _Query, planner: ob.Planner, start: np.ndarray, goal: np.nda
         stages = planner.stats.stages()
         extra = {"candidates": planner.stats.candidates, "enhancements": planner.stats.enhancements,
                  "roadmap_nodes": planner.stats.nodes, "roadmap_edges": planner.stats.edges,
-                 "warm": planner.stats.reused_roadmap,
+                 "warm": planner.stats.reused_roadmap, "direct": planner.stats.direct,
                  **{k: planner.stats.extra[k] for k in ("raw_path_nodes", "enhancement_nodes", "enhancement_seeds")
                     if k in planner.stats.extra}}
         planner.set_events(None)

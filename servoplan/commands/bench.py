@@ -19,6 +19,7 @@ EPILOG = """examples:
   servoplan bench grid --queue-url redis://... --database-url postgresql://...   a planner grid fanned out
   servoplan bench cli                  CLI start-up times (--version, --help, a point2d plan)
   servoplan bench trajectory           timed trajectories vs rest-to-rest trapezoids (limits, collisions)
+  servoplan bench ompl-user            LazyPRM(si) on a user's OMPL maps vs RRTConnect and PRM
 """
 
 #: bench name -> module implementing it
@@ -37,6 +38,7 @@ BENCHES = {
     "cli": "servoplan.bench.cli",
     "spheres": "servoplan.bench.spheres",
     "trajectory": "servoplan.bench.trajectory",
+    "ompl-user": "servoplan.bench.ompl_user",
 }
 
 

@@ -912,7 +912,7 @@ def flags_numpy(stage: SphereStage, Q: np.ndarray, pad: np.ndarray | None = None
     R, t = fk_numpy(stage.kin, Q)
     sj = cov.sphere_joint()
     W = np.einsum("nsij,sj->nsi", R[:, sj], cov.centre) + t[:, sj]  # (n, S, 3)
-    rad = cov.radius if pad is None else cov.radius + stage._pad_buffer(pad)[:cov.n_spheres]
+    rad = cov.radius if pad is None else cov.radius + np.asarray(pad, dtype=float)
     out = np.zeros(Q.shape[0], dtype=bool)
     for g, o in stage.obstacle_pairs if obstacles else ():
         a, b = cov.start[g], cov.stop[g]
@@ -1524,6 +1524,7 @@ class SphereStage:
         self._kpairs = self._kernel_pairs(self.self_pairs)
         self._kall = self._kernel_pairs(self.all_self_pairs)
         self._kcert = self._kernel_pairs(self.cert_pairs)
+        self._lever = None
         self._zero_pad = np.zeros(0)
 
     def _kernel_pairs(self, pairs: np.ndarray) -> np.ndarray:
@@ -1600,12 +1601,9 @@ class SphereStage:
         if pad is None:
             return self._zero_pad
         c = self.kcover
-        fpad = np.zeros(c.n_spheres)
-        fpad[:pad.shape[0]] = pad
-        if pad.shape[0] < c.n_spheres:  # finer copies: the largest pad of their geometry's fine spheres
-            for g in range(self.cover.n_geoms, c.n_geoms):
-                o = self.kcover_origin(g)
-                fpad[c.start[g]:c.stop[g]] = pad[self.cover.start[o]:self.cover.stop[o]].max(initial=0.0)
+        fpad = np.asarray(pad, dtype=float)
+        if fpad.shape != (c.n_spheres,):
+            raise ValueError(f"pad: expected {c.n_spheres} values (the kernel cover's spheres), got {fpad.shape}")
         gpad = np.array([fpad[a:b].max() if b > a else 0.0 for a, b in zip(c.start, c.stop, strict=True)])
         lpad = np.zeros(self.kin.parent.shape[0])
         np.maximum.at(lpad, c.geom_joint, gpad)
@@ -1692,23 +1690,34 @@ class SphereStage:
         lo, hi = np.where(np.isfinite(lo), lo, -math.pi), np.where(np.isfinite(hi), hi, math.pi)
         Q = rng.uniform(lo, hi, size=(n, self.nq))
         pairs = self.self_pairs if self_pairs is None else self_pairs
-        out = [p for p in range(pairs.shape[0])
-               if flags_numpy(self, Q, None, pairs[p:p + 1], obstacles=False).mean() > share]
+        cov = self.kcover
+        R, t = fk_numpy(self.kin, Q)
+        W = np.einsum("nsij,sj->nsi", R[:, cov.sphere_joint()], cov.centre) + t[:, cov.sphere_joint()]
+        out = []
+        for p, (ga, gb) in enumerate(pairs.tolist()):
+            a0, a1, b0, b1 = cov.start[ga], cov.stop[ga], cov.start[gb], cov.stop[gb]
+            touch = np.zeros(n, dtype=bool)
+            for i in range(a0, a1):  # one fine sphere of a at a time: bounded memory on large covers
+                d2 = np.einsum("nbi,nbi->nb", W[:, i:i + 1] - W[:, b0:b1], W[:, i:i + 1] - W[:, b0:b1])
+                touch |= (d2 <= (cov.radius[i] + cov.radius[b0:b1]) ** 2).any(axis=1)
+            if touch.mean() > share:
+                out.append(p)
         return np.array(out, dtype=np.int64)
 
     # ------------------------------------------------------------------ continuous certification
     def sphere_lever(self) -> np.ndarray:
-        """(S, nq): a fine sphere's centre moves at most ``lever[s] @ |dq|`` (m) when the joints move by dq."""
+        """(S, nq): a fine sphere's centre (of the kernel cover) moves at most ``lever[s] @ |dq|`` (m) when the joints
+        move by dq."""
         if self._lever is None:
-            sj = self.cover.sphere_joint()
-            self._lever = np.array([point_lever(self.model, int(j), c) for j, c in zip(sj, self.cover.centre,
+            sj = self.kcover.sphere_joint()
+            self._lever = np.array([point_lever(self.model, int(j), c) for j, c in zip(sj, self.kcover.centre,
                                                                                         strict=True)])
             self._lever = self._lever.reshape(-1, self.nq)
         return self._lever
 
     def interval_pad(self, direction: np.ndarray, half_width: float) -> np.ndarray:
-        """(S,) the padding that makes each fine sphere contain its geometry over ``half_width`` (fraction of the
-        segment ``q -> q + direction``) on either side of the test configuration."""
+        """(S,) the padding that makes each fine sphere of the kernel cover contain its geometry over ``half_width``
+        (fraction of the segment ``q -> q + direction``) on either side of the test configuration."""
         return half_width * (self.sphere_lever() @ np.abs(direction)) * (1 + 1e-9)
 
     # ------------------------------------------------------------------ reports
@@ -1748,7 +1757,7 @@ class SphereCounters:
 
 
 #: finer covers for robot-robot pairs the default cover cannot separate (links that stay millimetres apart)
-REFINED = SphereOptions(max_spheres=256, tolerance=0.0015, max_edge=0.01)
+REFINED = SphereOptions(max_spheres=128, tolerance=0.0025, max_edge=0.02)
 #: rows per kernel call in batches (bounds the undecided-pairs buffer)
 CHUNK = 2048
 
@@ -1935,7 +1944,7 @@ class SphereCollisionChecker(CollisionChecker):
             todo = ts[flags]
             if todo.size:
                 if sw is False:
-                    sw = self.swept_certifier()
+                    sw = super().swept_certifier()
                 if sw is not None:
                     free = self._swept_free(sw, q0 + todo[:, None] * D, D, h)
                     sc.exact_intervals += int(todo.size)
@@ -1955,6 +1964,16 @@ class SphereCollisionChecker(CollisionChecker):
         c.time_s += time.perf_counter() - t0
         return True
 
+    def swept_certifier(self) -> SphereIntervalCertifier | None:
+        """The planner's interval certifier: padded spheres, then the exact padded-clearance test
+        (``SphereIntervalCertifier``); ``None`` when the exact one is not available."""
+        cached = self.__dict__.get("_sphere_certifier", False)
+        if cached is False:
+            exact = super().swept_certifier()
+            cached = None if exact is None else SphereIntervalCertifier(self, exact)
+            self.__dict__["_sphere_certifier"] = cached
+        return cached
+
     @staticmethod
     def _swept_free(sw: Any, Q: np.ndarray, D: np.ndarray, h: float) -> np.ndarray:
         """The exact padded-clearance test of ``swept.SweptCertifier`` at half-width ``h`` (fraction of D)."""
@@ -1965,6 +1984,47 @@ class SphereCollisionChecker(CollisionChecker):
         return np.fromiter((not cc(q, True) for q in Q), dtype=bool, count=Q.shape[0])
 
 
+class SphereIntervalCertifier:
+    """The planner's interval certifier (``protocol.IntervalCertifier``) with padded spheres in front of the exact
+    padded-clearance test (``swept.SweptCertifier``), same levels and half-widths.
+
+    ``free(level, Q, direction)``: around each row q of Q, the interval of half-width ``h = max_half_width(level,
+    direction)`` (fraction of ``direction``) is certified free when every fine sphere, grown by the most its centre
+    can move over the interval (``SphereStage.interval_pad``), clears every checked pair (robot-robot pairs with
+    their finer covers where refined); the rows the spheres do not clear get the exact padded test. Each row counts
+    as one configuration check, like ``SweptCertifier``'s."""
+
+    def __init__(self, checker: SphereCollisionChecker, exact: Any) -> None:
+        self._checker = checker
+        self._exact = exact
+        self.half_widths = tuple(exact.half_widths)
+
+    def max_half_width(self, level: int, direction: np.ndarray) -> float:
+        """As ``SweptCertifier.max_half_width``."""
+        return float(self._exact.max_half_width(level, direction))
+
+    def free(self, level: int, Q: np.ndarray, direction: np.ndarray) -> np.ndarray:
+        """(n,) bool: the intervals around the rows of Q (in-limits rows) along ``direction`` are free."""
+        t0 = time.perf_counter()
+        Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, self._checker.nq)
+        D = np.asarray(direction, dtype=float)
+        h = self.max_half_width(level, D)
+        stage = self._checker.stage
+        pad = None if math.isinf(h) else stage.interval_pad(D, h)
+        ok = stage.flags(Q, pad, stage.cert_pairs) == 0
+        sc = self._checker.sphere_counters
+        sc.sphere_configs += Q.shape[0]
+        sc.certified_intervals += int(ok.sum())
+        c = self._checker.counters
+        c.configs += int(ok.sum())
+        c.time_s += time.perf_counter() - t0
+        rest = np.flatnonzero(~ok)
+        if rest.size:
+            sc.exact_intervals += int(rest.size)
+            ok[rest] = self._exact.free(level, Q[rest], D)  # counts its own checks and time
+        return ok
+
+
 def sphere_checker(robot: RobotModel, scene: Scene, options: CollisionOptions | None = None, *,
                    base_dir: str | Path | None = None, spheres: SphereOptions | None = None) -> SphereCollisionChecker:
     """The opt-in factory: a ``SphereCollisionChecker`` (the exact checker's interface and verdicts, sphere stage
@@ -1972,5 +2032,6 @@ def sphere_checker(robot: RobotModel, scene: Scene, options: CollisionOptions | 
     return SphereCollisionChecker(robot, scene, options, base_dir=base_dir, spheres=spheres)
 
 
-__all__ = ["SphereCollisionChecker", "SphereCounters", "SphereCover", "SphereOptions", "SphereStage",
+__all__ = ["SphereCollisionChecker", "SphereCounters", "SphereCover", "SphereIntervalCertifier", "SphereOptions",
+           "SphereStage",
            "cover_geometry", "fit_cover", "flags_numpy", "obstacle_table", "sphere_checker"]

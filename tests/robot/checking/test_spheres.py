@@ -11,8 +11,11 @@ import pytest
 from servoplan.bench.spheres import near_contact as bench_near_contact
 from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker
+from servoplan.robot.checking.factory import CHECKER_ENV, default_checker
 from servoplan.robot.checking.spheres import (
+    RADIUS_PAD,
     SphereCollisionChecker,
+    SphereIntervalCertifier,
     SphereOptions,
     cover_geometry,
     enclosing_ball,
@@ -227,7 +230,7 @@ def test_the_checker_gives_the_exact_verdicts(robot_case):
     assert np.array_equal(spheres.is_valid_batch(Q), exact.is_valid_batch(Q))
     sc = spheres.sphere_counters
     assert sc.sphere_configs == len(Q) and 0 < sc.sphere_free < len(Q)
-    assert sc.exact_configs == len(Q) - sc.sphere_free
+    assert sc.exact_configs == len(Q) - sc.sphere_free - sc.proven and sc.proven > 0
     assert spheres.counters.configs == len(Q)
     for q in Q[:300]:
         assert spheres.is_valid(q) == exact.is_valid(q)
@@ -308,3 +311,133 @@ def test_continuous_certification_rejects_a_grazing_edge_the_point_checks_miss()
     assert exact.check_motion(far0, far1, 0.002)
     assert checker.certify_motion(far0, far1)
     assert checker.sphere_counters.certified_intervals > 0
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# inner spheres, classification, the planner's certifier, the default checker
+
+
+def _surface_samples(geom: coal.CollisionGeometry, rng: np.random.Generator, n: int = 3000) -> np.ndarray:
+    """Points on the surface of ``geom`` (``geometry_samples`` without its interior points)."""
+    if isinstance(geom, coal.Capsule):  # the side at radius r, and the two hemispherical caps
+        a = rng.uniform(0, 2 * np.pi, size=n)
+        z = rng.uniform(-geom.halfLength, geom.halfLength, size=n)
+        side = np.stack([geom.radius * np.cos(a), geom.radius * np.sin(a), z], axis=1)
+        u = _unit(rng, n)
+        caps = geom.radius * u + np.sign(u[:, 2:3]) * np.array([[0, 0, geom.halfLength]])
+        return np.concatenate([side, caps])
+    P = geometry_samples(geom, rng, n)
+    if isinstance(geom, coal.Box):
+        return P[:8 + n]
+    if isinstance(geom, coal.Sphere):
+        return P[:n]
+    return P
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_inner_spheres_lie_inside_their_geometry(name):
+    """Every inner ball is at least RADIUS_PAD away from its geometry's surface, and its centre is inside the solid
+    (or the closed mesh): a ball meeting an obstacle then proves the contact."""
+    robot = load_robot(name)
+    checker = SphereCollisionChecker(robot, Scene())
+    cover = checker.stage.cover
+    rng = np.random.default_rng(4)
+    gm = checker.geometry_model
+    with_inner = 0
+    for g in range(cover.n_geoms):
+        C = cover.inner_centre[cover.inner_start[g]:cover.inner_stop[g]]
+        R = cover.inner_radius[cover.inner_start[g]:cover.inner_stop[g]]
+        if not len(R):
+            continue
+        with_inner += 1
+        obj = gm.geometryObjects[g]
+        P = _surface_samples(obj.geometry, rng) @ obj.placement.rotation.T + obj.placement.translation
+        gap = (np.linalg.norm(P[:, None] - C[None], axis=2) - R[None]).min()
+        assert gap >= RADIUS_PAD * 0.999, f"{name} {cover.names[g]}: a surface point {gap:.2e} m inside an inner ball"
+        # the centre is inside: a tiny ball there collides with the geometry in coal only for solids; for meshes the
+        # winding number says inside (the geometry's coarse sphere contains it either way)
+        assert np.all(np.linalg.norm(C - cover.geom_centre[g], axis=1) + R <= cover.geom_radius[g])
+    assert with_inner >= cover.n_geoms // 2, f"{name}: only {with_inner} of {cover.n_geoms} geometries have inner balls"
+
+
+def test_classification_is_sound(robot_case):
+    """Rows the stage calls apart are free in coal, rows it proves colliding collide in coal; it proves many."""
+    robot, _, exact, spheres, Q = robot_case
+    truth = exact.is_valid_batch(Q)
+    _, out, amb, namb = spheres.stage.classify(Q)
+    assert not np.any((out == 2) & truth), f"{robot.name}: inner spheres prove a free configuration colliding"
+    assert not np.any((out == 0) & ~truth), f"{robot.name}: spheres clear a colliding configuration"
+    assert (out == 2).sum() > 0.3 * (~truth).sum(), f"{robot.name}: inner spheres prove few collisions"
+    undecided = np.flatnonzero(out == 1)
+    assert np.all(namb[undecided] > 0) and np.all(namb[out != 1] == 0)
+    # an undecided row's listed pairs hold every pair in contact there (the rest are apart or proven)
+    pairs = exact.checked_pairs
+    for i in undecided[:80]:
+        touching = {(p.first, p.second) for p in exact.colliding_pairs(Q[i])}
+        listed = {(pairs[k].first, pairs[k].second) for k in amb[i, :namb[i]]}
+        assert touching <= listed
+
+
+def test_persistent_pairs_are_measured_without_the_obstacles():
+    """A scene whose obstacle touches the spheres of most configurations leaves every self pair to the spheres: the
+    persistent-pair probe looks at the pair alone."""
+    robot = load_robot("hp20d")
+    slab = Obstacle(name="slab", shape="box", size=[4.0, 4.0, 0.2], pose=Pose(xyz=[0.0, 0.0, 1.0]))
+    checker = SphereCollisionChecker(robot, Scene(obstacles=[slab]))
+    rng = np.random.default_rng(9)
+    Q = robot.random_configurations(rng, 400)
+    assert checker.stage.flags(Q).mean() > 0.5  # the slab really is in the way
+    assert checker.persistent_pairs == []
+    assert np.array_equal(checker.stage.self_pairs, checker.stage.all_self_pairs)
+
+
+def test_the_planner_certifier_is_the_sphere_one_and_sound():
+    """``swept_certifier()`` is the padded-sphere certifier; an interval it calls free is free at every point of a
+    dense walk across it, and it clears a good share of the intervals of free motions without coal."""
+    robot = load_robot("hp20d")
+    scene = paper_workspace()
+    checker = SphereCollisionChecker(robot, scene)
+    exact = CollisionChecker(robot, scene)
+    cert = checker.swept_certifier()
+    assert isinstance(cert, SphereIntervalCertifier)
+    assert cert.half_widths == exact.swept_certifier().half_widths
+    rng = np.random.default_rng(11)
+    free = robot.random_configurations(rng, 400)
+    free = free[exact.is_valid_batch(free)][:120]
+    D = rng.uniform(-0.3, 0.3, size=robot.nq)
+    checker.reset_counters()
+    for level in range(len(cert.half_widths)):
+        ok = cert.free(level, free, D)
+        h = cert.max_half_width(level, D)
+        for q in free[ok][:40]:
+            walk = q + np.linspace(-h, h, 41)[:, None] * D
+            walk = walk[np.all((walk >= robot.lower) & (walk <= robot.upper), axis=1)]
+            assert exact.is_valid_batch(walk).all()
+    sc = checker.sphere_counters
+    assert sc.certified_intervals > 0.2 * (sc.certified_intervals + sc.exact_intervals)
+    assert checker.counters.configs >= sc.certified_intervals
+
+
+def test_the_default_checker_is_the_sphere_stage_with_the_exact_verdicts(monkeypatch):
+    robot = load_robot("hp20d")
+    scene = paper_workspace()
+    monkeypatch.delenv(CHECKER_ENV, raising=False)
+    chk = default_checker(robot, scene)
+    assert isinstance(chk, SphereCollisionChecker)
+    ref = default_checker(robot, scene, kind="exact")
+    assert type(ref) is CollisionChecker
+    monkeypatch.setenv(CHECKER_ENV, "exact")
+    assert type(default_checker(robot, scene)) is CollisionChecker
+    monkeypatch.setenv(CHECKER_ENV, "bogus")
+    with pytest.raises(InvalidRequest) as e:
+        default_checker(robot, scene)
+    assert e.value.field == CHECKER_ENV
+    with pytest.raises(InvalidRequest) as e:
+        default_checker(robot, scene, kind="fastest")
+    assert e.value.field == "checker"
+    rng = np.random.default_rng(12)
+    Q = np.concatenate([robot.random_configurations(rng, 600), near_contact(ref, rng, 200)])
+    assert np.array_equal(chk.is_valid_batch(Q), ref.is_valid_batch(Q))
+    for a, b in zip(Q[:40], Q[40:80], strict=True):
+        m1, m2 = chk.first_collision(a, b, 0.02), ref.first_collision(a, b, 0.02)
+        assert (m1.valid, m1.fraction, m1.checks) == (m2.valid, m2.fraction, m2.checks)

@@ -1,4 +1,5 @@
-"""``servoplan bench checker``: collision-check cost per configuration, broad phase vs plain all pairs.
+"""``servoplan bench checker``: collision-check cost per configuration: the default sphere checker, the exact
+broad-phase checker and the plain all-pairs reference.
 
 For HP20D and UR5 in the paper workspace: µs per configuration for free and colliding configurations
 separately, single calls (``is_valid``) and batches (``is_valid_batch`` on 2 threads, and the 1-thread loop),
@@ -6,6 +7,12 @@ for the default broad-phase checker and the plain all-pairs ``computeCollisions`
 same process and interleaved (each repetition times every variant once; the median repetition is reported).
 Also the cost per interpolated point of ``first_collision`` and the number of disagreements between the two
 checkers on every sampled configuration (≥ 20 000 per robot; plus near-boundary configurations).
+
+The sphere checker (``SphereCollisionChecker``, the default of ``default_checker``) runs as ``spheres`` beside them,
+with its disagreements. Then the MotionBenchMaker section: the HP20D in the paper workspace and the MBM UR5 and Panda
+in their seven scenarios (``bench.spheres.run_case``: MBM-style and near-contact configurations, batches of 256, CPU
+µs per configuration of the sphere checker against the exact checker in the same process, its kernel alone, the share
+it settles without coal, disagreements and false "free"s); ``--no-mbm`` skips it.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ import numpy as np
 
 from servoplan.bench.report import first_table, write_report
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions, boundary_configurations
+from servoplan.robot.checking.spheres import SphereCollisionChecker
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import paper_workspace
 
@@ -54,6 +62,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reps", type=int, default=None, help="interleaved repetitions (default 7; quick 3)")
     parser.add_argument("--seed", type=int, default=0, help="sampling seed")
     parser.add_argument("--robots", default="hp20d,ur5", help="comma-separated robots (default hp20d,ur5)")
+    parser.add_argument("--no-mbm", action="store_true",
+                        help="skip the sphere-stage section on the HP20D and the MBM UR5 and Panda")
 
 
 def _per_config_us(fn: Callable[[], Any], n: int) -> tuple[float, float]:
@@ -72,6 +82,12 @@ def _loop(checker: CollisionChecker, Q: np.ndarray) -> Callable[[], Any]:
             f(q)
 
     return run
+
+
+def _batches(checker: CollisionChecker, Q: np.ndarray, size: int = 256) -> None:
+    """``is_valid_batch`` over Q in batches of ``size`` (the planner's batch sizes)."""
+    for a in range(0, Q.shape[0], size):
+        checker.is_valid_batch(Q[a:a + size])
 
 
 def _motions(checker: CollisionChecker, pairs: list[tuple[np.ndarray, np.ndarray]]) -> Callable[[], Any]:
@@ -100,6 +116,7 @@ def bench_robot(name: str, n_configs: int, n_timed: int, reps: int, seed: int, a
     plain = CollisionChecker(robot, scene, CollisionOptions(broad_phase=False, threads=1))
     plain2 = CollisionChecker(robot, scene, CollisionOptions(broad_phase=False, threads=2, batch_mode="pool"))
     unmerged = CollisionChecker(robot, scene, CollisionOptions(merge_boxes=False))
+    spheres = SphereCollisionChecker(robot, scene)
     Q = robot.random_configurations(rng, n_configs)
     ref = plain.is_valid_batch(Q)
     near = _boundary(plain, rng, max(200, n_configs // 20))
@@ -113,6 +130,8 @@ def bench_robot(name: str, n_configs: int, n_timed: int, reps: int, seed: int, a
         "batch": int(np.sum(batch != ref)),
         "near_boundary": int(np.sum(broad.is_valid_batch(near) != ref_near)),
         "unmerged_boxes": int(np.sum(unmerged.is_valid_batch(Q) != ref)),
+        "spheres_batch": int(np.sum(spheres.is_valid_batch(Q) != ref)),
+        "spheres_near_boundary": int(np.sum(spheres.is_valid_batch(near) != ref_near)),
     }
     advance(1)
     free = Q[ref][:n_timed]
@@ -133,17 +152,20 @@ def bench_robot(name: str, n_configs: int, n_timed: int, reps: int, seed: int, a
         variants[("batch", "broad_tree_pool", 2, state)] = lambda S=S: tree2.is_valid_batch(S)
         variants[("batch", "plain", 2, state)] = lambda S=S: plain2.is_valid_batch(S)
         variants[("single", "broad_unmerged", 1, state)] = _loop(unmerged, S)
+        variants[("single", "spheres", 1, state)] = _loop(spheres, S)
+        variants[("batch", "spheres", 1, state)] = lambda S=S: _batches(spheres, S)
+        variants[("batch", "broad_256", 1, state)] = lambda S=S: _batches(broad, S)
     sizes = {k: (len(free) if k[3] == "free" else len(coll)) for k in variants}
     times: dict[tuple[str, str, int, str], list[float]] = {k: [] for k in variants}
     cpu: dict[tuple[str, str, int, str], list[float]] = {k: [] for k in variants}
-    motion_us: dict[str, list[float]] = {"broad": [], "plain": []}
-    motion_cpu: dict[str, list[float]] = {"broad": [], "plain": []}
+    motion_us: dict[str, list[float]] = {"broad": [], "plain": [], "spheres": []}
+    motion_cpu: dict[str, list[float]] = {"broad": [], "plain": [], "spheres": []}
     for _ in range(reps):
         for key, fn in variants.items():
             wall, cpu_us = _per_config_us(fn, sizes[key])
             times[key].append(wall)
             cpu[key].append(cpu_us)
-        for label, chk in (("broad", broad), ("plain", plain)):
+        for label, chk in (("broad", broad), ("plain", plain), ("spheres", spheres)):
             chk.reset_counters()
             c0, t0 = time.process_time(), time.perf_counter()
             _motions(chk, motion_pairs)()
@@ -274,8 +296,74 @@ def _markdown(rows: list[dict[str, Any]], summaries: dict[str, Any], meta: dict[
         f"Targets: ≤ {TARGETS['hp20d_single']:g} µs (HP20D) and ≤ {TARGETS['ur5_single']:g} µs (UR5) per free "
         f"configuration single-threaded, ≤ {TARGETS['batch_2_threads']:g} µs batched on 2 threads.",
         "",
+        "#### The sphere checker (the default) on the same configurations",
+        "",
+        "CPU µs per configuration; `batch` = `is_valid_batch` in batches of 256 (the Lazy PRM's sizes); ratio = the "
+        "exact broad-phase checker's batch time over the sphere checker's.",
+        "",
+        "| robot | state | spheres single | spheres batch | exact batch | ratio | disagreements (near contact) |",
+        "|---|---|---|---|---|---|---|",
     ]
+    for robot, s in summaries.items():
+        c, dis = s["cpu_us_per_config"], s["disagreements"]
+        for state in ("free", "colliding"):
+            sb, eb = c.get(f"batch/spheres/1t/{state}", math.nan), c.get(f"batch/broad_256/1t/{state}", math.nan)
+            lines.append(f"| {robot} | {state} | {c.get(f'single/spheres/1t/{state}', math.nan):.2f} | {sb:.2f} | "
+                         f"{eb:.2f} | {eb / sb:.1f}x | {dis['spheres_batch']} / {s['configs']} "
+                         f"({dis['spheres_near_boundary']} / {s['near_boundary_configs']}) |")
+    lines += ["", "Motion checks with the sphere checker, CPU µs per interpolated point: "
+              + ", ".join(f"{r} {s['motion_cpu_us_per_point']['spheres']:.2f}" for r, s in summaries.items()) + ".",
+              ""]
     return "\n".join(lines)
+
+
+def mbm_section(args: argparse.Namespace, quick: bool, advance: Callable[[int], None]) -> tuple[str, list[Any]]:
+    """The sphere checker against the exact checker on the HP20D (paper workspace) and the MBM UR5 and Panda
+    (``bench.spheres.run_case``, every scenario); markdown and the per-case rows."""
+    from servoplan.bench.mbm import SCENARIOS
+    from servoplan.bench.spheres import TARGET_RATIO, TARGET_US, cases, mbm_dir, run_case
+
+    n_total = args.configs or (2000 if quick else 20_000)
+    reps = 3 if quick else 5
+    scenarios = list(SCENARIOS[:2]) if quick else list(SCENARIOS)
+    mbm = mbm_dir(None)
+    robots = ["hp20d"] + (["ur5", "panda"] if mbm is not None else [])
+    todo = cases(robots, mbm, scenarios, args.seed)
+    per_robot: dict[str, int] = {}
+    for c in todo:
+        per_robot[c["robot"]] = per_robot.get(c["robot"], 0) + 1
+    rng = np.random.default_rng(args.seed)
+    rows = []
+    for c in todo:
+        rows.append(run_case(c, max(10, n_total // per_robot[c["robot"]]), 0.1, 256, reps, rng))
+        advance(1)
+    lines = ["#### Sphere checker vs exact checker: HP20D and the MotionBenchMaker UR5 and Panda", "",
+             f"{n_total} configurations per robot (MBM-style draws, 10 % within 1e-6 rad of contact), split over "
+             "its scenarios; batches of 256; CPU µs per "
+             f"configuration, median of {reps} interleaved repetitions. Targets: ≤ {TARGET_US} µs and ≥ "
+             f"{TARGET_RATIO:.0f}x. *false free* = configurations the spheres of every pair clear that coal calls "
+             "colliding; *settled* = configurations the spheres decide without coal (cleared, or proven colliding "
+             "by the inner spheres).", "",
+             "| robot | configs | exact µs | spheres µs | kernel µs | ratio | settled by spheres | disagreements |"
+             " false free |", "|---|---|---|---|---|---|---|---|---|"]
+    for rb in per_robot:
+        rr = [r for r in rows if r["robot"] == rb]
+        w = np.array([r["configs"] for r in rr], dtype=float)
+        ex = float(np.average([r["exact_us"] for r in rr], weights=w))
+        sp = float(np.average([r["spheres_us"] for r in rr], weights=w))
+        kn = float(np.average([r["kernel_us"] for r in rr], weights=w))
+        st = float(np.average([r["settled_by_spheres"] for r in rr], weights=w))
+        lines.append(f"| {rb} | {int(w.sum())} | {ex:.2f} | {sp:.2f} | {kn:.2f} | {ex / sp:.1f}x | {st:.0%} | "
+                     f"{sum(r['disagreements'] for r in rr)} | {sum(r['false_free'] for r in rr)} |")
+    if mbm is None:
+        lines += ["", "MBM data not found (bench/data/mbm): the UR5 and Panda rows were skipped."]
+    lines += ["", "Per case:", "", "| robot | scene | configs | free | exact µs | spheres µs | kernel µs | ratio |"
+              " settled | disagreements | false free |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['robot']} | {r['scene']} | {r['configs']} | {r['valid_share']:.0%} | {r['exact_us']:.2f} "
+                     f"| {r['spheres_us']:.2f} | {r['kernel_us']:.2f} | {r['ratio']:.1f}x | "
+                     f"{r['settled_by_spheres']:.0%} | {r['disagreements']} | {r['false_free']} |")
+    return "\n".join(lines) + "\n", rows
 
 
 def _load() -> str:
@@ -300,13 +388,17 @@ def run(args: argparse.Namespace) -> int:
     rows: list[dict[str, Any]] = []
     summaries: dict[str, Any] = {}
     load_start = _load()
+    mbm_md, mbm_rows = "", []
     with Progress(transient=True, console=Console(stderr=True)) as progress:
-        task = progress.add_task("checker bench", total=len(robots) * (reps + 2))
+        task = progress.add_task("checker bench", total=len(robots) * (reps + 2) + (0 if args.no_mbm else 15))
         for name in robots:
             progress.update(task, description=f"checker bench: {name}")
             r, s = bench_robot(name, n_configs, n_timed, reps, args.seed, lambda k: progress.advance(task, k))
             rows += r
             summaries[name] = s
+        if not args.no_mbm:
+            progress.update(task, description="checker bench: spheres on HP20D and MBM")
+            mbm_md, mbm_rows = mbm_section(args, quick, lambda k: progress.advance(task, k))
     meta = {"machine": f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}",
             "reps": reps, "quick": quick, "load_start": load_start, "load_end": _load()}
     fields = list(rows[0].keys()) if rows else []
@@ -316,7 +408,16 @@ def run(args: argparse.Namespace) -> int:
         for row in rows:
             fh.write(",".join(str(row[f]) for f in fields) + "\n")
     _plot(rows, out / "checker.png")
-    md = _markdown(rows, summaries, meta)
+    md = _markdown(rows, summaries, meta) + ("\n" + mbm_md if mbm_md else "")
+    files = [str(csv_path), str(out / "checker.png"), str(out / "checker.md")]
+    if mbm_rows:
+        from servoplan.bench.common import write_csv
+        from servoplan.bench.spheres import _plot as spheres_plot
+
+        write_csv(out / "checker_spheres.csv", mbm_rows)
+        spheres_plot(mbm_rows, out / "checker_spheres.png")
+        md += "\n![sphere checker vs exact](checker_spheres.png)\n"
+        files += [str(out / "checker_spheres.csv"), str(out / "checker_spheres.png")]
     write_report(out, "checker", md, summary=first_table(md))
     met = {}  # single-threaded targets on CPU time (robust to a shared machine), the batch target on wall time
     if "hp20d" in summaries:
@@ -334,8 +435,10 @@ def run(args: argparse.Namespace) -> int:
         s["cpu_us_per_config"].get("batch/broad/1t/free", math.inf) <= TARGETS["batch_2_threads"]
         for s in summaries.values()
     )
-    met["zero_disagreements"] = all(sum(s["disagreements"].values()) == 0 for s in summaries.values())
+    met["zero_disagreements"] = all(sum(s["disagreements"].values()) == 0 for s in summaries.values()) and all(
+        r["disagreements"] == 0 and r["false_free"] == 0 for r in mbm_rows)
+    spheres = [{k: r[k] for k in ("robot", "scene", "configs", "exact_us", "spheres_us", "kernel_us", "ratio",
+                                  "settled_by_spheres", "disagreements", "false_free")} for r in mbm_rows]
     sys.stdout.write(json.dumps({"bench": "checker", "meta": meta, "robots": summaries, "targets": TARGETS,
-                                 "met": met, "files": [str(csv_path), str(out / "checker.png"),
-                                                       str(out / "checker.md")]}) + "\n")
+                                 "met": met, "spheres": spheres, "files": files}) + "\n")
     return 0

@@ -10,7 +10,8 @@ over batches of ``--batch``:
 * ``exact``: ``CollisionChecker.is_valid_batch`` (today's checker, coal through Pinocchio's broad phase);
 * ``spheres``: ``SphereCollisionChecker.is_valid_batch`` (kernel, then coal on what the spheres flag);
 * ``kernel``: the sphere kernel alone (``SphereStage.flags``);
-* the fraction of configurations the spheres settle (coal then tests only the robot's ``persistent_pairs`` there,
+* the fraction of configurations the spheres settle (cleared, or proven colliding by inner spheres; coal then tests
+  only the robot's ``persistent_pairs`` there,
   pairs of links that stay within the cover's tolerance of each other), the disagreements with the exact checker,
   and the configurations the spheres of every pair call free that coal calls colliding (both must be 0).
 
@@ -202,7 +203,7 @@ def run_case(case: dict[str, Any], n: int, near: float, batch: int, reps: int,
         "valid_share": float(truth.mean()),
         "exact_us": us["exact"], "spheres_us": us["spheres"], "kernel_us": us["kernel"],
         "ratio": us["exact"] / us["spheres"] if us["spheres"] > 0 else float("nan"),
-        "settled_by_spheres": sc.sphere_free / max(sc.sphere_configs, 1),
+        "settled_by_spheres": (sc.sphere_free + sc.proven) / max(sc.sphere_configs, 1),
         "disagreements": int((truth != got).sum()),
         "false_free": int(((every == 0) & ~truth).sum()),
         "persistent_pairs": ";".join(f"{a}/{b}" for a, b in sph.persistent_pairs),

@@ -1343,6 +1343,15 @@ _NO_NAMB = np.zeros(0, dtype=np.int64)
 # the stage: cover + obstacles + pairs, and its kernel entry points
 
 
+def _readonly(order: Any) -> np.ndarray:
+    """``order`` as a read-only int64 array: the kernel's one compiled signature takes read-only orders."""
+    a = np.ascontiguousarray(order, dtype=np.int64)
+    if a.flags.writeable:
+        a = a.view()
+        a.setflags(write=False)
+    return a
+
+
 @functools.lru_cache(maxsize=512)
 def _order_array(n: int, bisect: bool) -> np.ndarray:
     a = np.asarray(bisection_order(n) if bisect else range(n), dtype=np.int64)
@@ -1642,7 +1651,8 @@ class SphereStage:
             hit = np.flatnonzero(f)
             return start + int(hit[0]) if hit.size else len(order)
         out = np.zeros(Q.shape[0], dtype=np.uint8)
-        return int(_nb_classify(np.ascontiguousarray(Q), order, start, True, self._F, self._I, self._pad_buffer(pad),
+        return int(_nb_classify(np.ascontiguousarray(Q, dtype=float), _readonly(order), start, True, self._F, self._I,
+                                self._pad_buffer(pad),
                                 self._kpairs, self.always, 0, out, _NO_AMB, _NO_NAMB))
 
     def classify(self, Q: np.ndarray, order: np.ndarray | None = None, start: int = 0,
@@ -1654,8 +1664,7 @@ class SphereStage:
         collision pairs) coal must settle; ``position`` as in ``first_flagged`` for the first row not apart when
         ``first``. The NumPy back-end proves nothing (0 or 1, every pair undecided on a 1)."""
         Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, self.nq)
-        if order is None:
-            order = _order_array(Q.shape[0], False)
+        order = _order_array(Q.shape[0], False) if order is None else _readonly(order)
         m = order.shape[0] - start
         out = np.zeros(Q.shape[0], dtype=np.uint8)
         if self.options.backend == "numpy":
@@ -1674,6 +1683,22 @@ class SphereStage:
         pos = _nb_classify(Q, order, start, first, self._F, self._I, self._zero_pad, self._kpairs, self.always, 1,
                            out, amb, namb)
         return int(pos), out, amb, namb
+
+    def classify_one(self, q: np.ndarray) -> tuple[int, np.ndarray]:
+        """``classify`` of one configuration (nq,) float64 (compiled back-end): (0/1/2, the undecided pair ids)."""
+        if self.options.backend == "numpy":
+            _, out, amb, namb = self.classify(q)
+            return int(out[0]), amb[0, :namb[0]]
+        buf = self._one
+        if buf is None or buf[1].shape[1] != max(self.n_pairs, 1):
+            buf = self._one = (np.zeros(1, dtype=np.uint8), np.empty((1, max(self.n_pairs, 1)), dtype=np.int64),
+                               np.zeros(1, dtype=np.int64))
+        out, amb, namb = buf
+        _nb_classify(q.reshape(1, self.nq), _order_array(1, False), 0, False, self._F, self._I, self._zero_pad,
+                     self._kpairs, self.always, 1, out, amb, namb)
+        return int(out[0]), amb[0, :namb[0]]
+
+    _one: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def pair_share(self, Q: np.ndarray) -> np.ndarray:
         """(len(all_self_pairs),) share of the rows of Q on which each robot-robot pair's own spheres touch (the
@@ -1830,15 +1855,14 @@ class SphereCollisionChecker(CollisionChecker):
         """Collision of one in-limits configuration: spheres, then coal on the undecided pairs (no ``counters``)."""
         sc = self.sphere_counters
         sc.sphere_configs += 1
-        _, out, amb, namb = self.stage.classify(q)
-        f = int(out[0])
+        f, pairs = self.stage.classify_one(q)
         if f == 0:
             sc.sphere_free += 1
             return False
         if f == 2:
             sc.proven += 1
             return True
-        return self._settle(q, amb[0, :namb[0]])
+        return self._settle(q, pairs)
 
     def _collides(self, q: np.ndarray) -> bool:
         return self._staged(q)

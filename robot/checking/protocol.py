@@ -1,12 +1,15 @@
 """What a collision checker can do, as ``typing.Protocol``s: the one interface planners see.
 
-Three checkers implement it today:
+Four checkers implement it today:
 
 - ``exact.CollisionChecker``: Pinocchio + coal, exact at each configuration; motions sampled at a max-norm step;
   padded-clearance interval certification (``swept.SweptCertifier``).
 - ``mesh.FastCollisionChecker``: the same verdicts on mesh robots through staged bounds (sphere proxies, OBBs,
   hulls) before the exact test; same abilities as ``CollisionChecker``.
 - ``planar.PlanarChecker``: the point robot among polygons; exact (continuous) segment tests, vectorised.
+- ``spheres.SphereCollisionChecker`` (the default arm checker, ``factory.default_checker``): the exact checker's
+  verdicts through a compiled sphere stage in front of coal; its ``swept_certifier()`` tests padded spheres before
+  the exact padded-clearance test.
 
 Abilities
     ``Checker`` (every checker): dimension and bounds, validity of one configuration and of a batch, the first

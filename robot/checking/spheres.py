@@ -21,9 +21,19 @@ whose union contains the geometry as coal tests it:
 * anything else (convex polytopes, height fields): the sphere through its vertices, or its local AABB's.
 
 Every radius is grown by ``RADIUS_PAD`` (float slack of two FK implementations and of coal's narrow phase). The
-hierarchy: a geometry's *coarse* sphere contains all its fine spheres, and a link's sphere (one per joint that
-carries geometry) contains its geometries' coarse spheres; a test that clears a coarse sphere clears everything
-inside it, so the hierarchical kernel and the flat NumPy reference give the same verdicts.
+hierarchy: link -> geometry -> mid -> fine. A geometry's *coarse* sphere contains all its fine spheres, a link's
+sphere (one per joint that carries geometry) its geometries' coarse spheres, and each *mid* sphere (``mid_spheres``)
+a spatially close group of at most ``MID_SIZE`` fine spheres of one geometry; a test that clears an enclosing sphere
+clears everything inside it, so the hierarchical kernel and the flat NumPy reference give the same verdicts. Fitted
+geometry covers are kept on disk by content (``geometry_fit``: ``$SERVOPLAN_CACHE_DIR/covers``, default
+``~/.cache/servoplan/covers``; ``SERVOPLAN_CACHE_DIR=off`` disables it): a mesh robot's fit takes seconds to
+minutes once, then milliseconds.
+
+Inner spheres (``inner_spheres``). Balls *inside* each geometry, at least ``RADIUS_PAD`` deep: the solid primitives'
+inscribed balls, and for closed meshes (``watertight``) balls around centres the winding number puts inside, with
+the radius of their distance to the surface. An inner ball meeting an obstacle eroded by ``RADIUS_PAD`` proves the
+contact without coal (for a mesh only against an obstacle wider than the mesh's enclosing sphere, which cannot lie
+wholly inside the surface coal tests; ``SphereStage._inner_tables``), as do two solid links' inner balls meeting.
 
 Obstacles are the checker's own scene solids (after its box merging), kept exact where a point-to-solid distance is
 closed-form (box, sphere, cylinder, capsule, half-space; the floor slab is a box) and replaced by an enclosing
@@ -32,15 +42,18 @@ Checked pairs are exactly the exact checker's collision pairs (self pairs not di
 geometry against every obstacle and the floor).
 
 Soundness. If no fine sphere of a checked pair's robot geometry meets the other geometry (its fine spheres for a
-robot-robot pair), the pair is apart by more than ``RADIUS_PAD``: "free by spheres" implies "free exactly".
-``SphereCollisionChecker`` settles every configuration the spheres flag with the exact coal test, so its verdicts
-are the exact checker's. Motion checks visit the same interpolation points as ``CollisionChecker``'s, in the same
-orders (``check_motion``: bisection order; ``first_collision``: from q0), the kernel running through them in one
-call and stopping at the first flagged point.
+robot-robot pair), the pair is apart by more than ``RADIUS_PAD``: "free by spheres" implies "free exactly". The
+kernel sorts each configuration into apart (0), proven colliding (2) and undecided (1, with the pairs it could not
+decide: ``SphereStage.classify``); ``SphereCollisionChecker`` gives the undecided ones the exact checker's own coal
+call, so its verdicts are the exact checker's. Motion checks visit the same interpolation points as
+``CollisionChecker``'s, in the same orders, through its ``_scan`` hook: the kernel runs through the points in one
+call and stops at the first one it does not clear.
 
-Persistent pairs. Robot-robot pairs whose spheres touch on most configurations (links that stay closer than the
-cover's tolerance, e.g. the MBM UR5's base and upper arm, 6-16 mm apart) are left out of the point test and tested
-alone in coal on the configurations the spheres clear (``SphereCollisionChecker.persistent_pairs``).
+Persistent pairs. Robot-robot pairs whose own spheres (the obstacles left out) touch on more than 90 % of random
+configurations (links that stay closer than the cover's tolerance, e.g. the MBM UR5's base and upper arm, 6-16 mm
+apart) are tested with finer covers of their two geometries (``REFINED``, appended to the kernel cover:
+``SphereStage.refine``); a pair still touching then (``SphereCollisionChecker.persistent_pairs``) sends every
+configuration the spheres do not prove colliding to coal.
 
 Continuous certification (``SphereCollisionChecker.certify_motion``). Moving from q to q + d moves a sphere centre
 by at most ``lever[s] @ |d|`` (``proxy.point_lever``); a sphere padded by ``h * lever[s] @ |D|`` therefore contains
@@ -48,11 +61,16 @@ its geometry over the whole interval of half-width h (fraction of the segment q0
 configuration. A segment is cut into intervals; those whose padded spheres (every pair) touch nothing are certified
 free continuously in one kernel call per level, the others by the exact checker's own padded-clearance test
 (``swept.SweptCertifier``) at the same half-width; what neither proves has its centre checked exactly and is halved,
-down to a minimum half-width (then the segment is not certified).
+down to a minimum half-width (then the segment is not certified). The planner's certification gets the same test
+through ``swept_certifier()``: ``SphereIntervalCertifier`` (padded spheres first, the exact padded test for the
+intervals they do not clear).
 
 Why numba: it installs as a binary wheel with ``pip install -e .`` (the README's two commands), needs no compiler
 toolchain, and compiles the kernel to machine code on first use; ``cache=True`` keeps that code on disk
 (``__pycache__`` next to this module), so the compile is paid once per machine, not per process.
+
+The kernel's tables travel packed in one float and one int buffer (``pack_tables``): a numba call unboxes each
+argument, and ~40 separate arrays cost more per call than a configuration's work.
 
 Conventions: radians, metres; configurations (nq,), batches (n, nq); a kernel flag 1 = "the spheres touch".
 """
@@ -2051,8 +2069,8 @@ class SphereIntervalCertifier:
 
 def sphere_checker(robot: RobotModel, scene: Scene, options: CollisionOptions | None = None, *,
                    base_dir: str | Path | None = None, spheres: SphereOptions | None = None) -> SphereCollisionChecker:
-    """The opt-in factory: a ``SphereCollisionChecker`` (the exact checker's interface and verdicts, sphere stage
-    in front)."""
+    """A ``SphereCollisionChecker`` (the exact checker's interface and verdicts, sphere stage in front); the default
+    checker of ``factory.default_checker``."""
     return SphereCollisionChecker(robot, scene, options, base_dir=base_dir, spheres=spheres)
 
 

@@ -6,6 +6,7 @@ import pytest
 
 from servoplan.planners.ompl_bridge import make_context
 from servoplan.robot.checking.exact import CollisionChecker
+from servoplan.robot.checking.factory import default_checker
 from servoplan.robot.checking.mesh import FastCollisionChecker
 from servoplan.robot.checking.planar import PlanarChecker
 from servoplan.robot.checking.protocol import (
@@ -27,6 +28,7 @@ def checkers():
     return {
         "exact": CollisionChecker(ur5, scene),
         "mesh": FastCollisionChecker(ur5, scene),
+        "spheres": default_checker(ur5, scene, kind="spheres"),
         "planar": PlanarChecker([[0, 10], [0, 10]], [[[4, 4], [6, 4], [6, 6], [4, 6]]]),
     }
 
@@ -35,6 +37,7 @@ EXPECTED = {  # checker -> (exact segments, certification)
     "exact": (False, True),
     "mesh": (False, True),
     "planar": (True, False),
+    "spheres": (False, True),
 }
 
 

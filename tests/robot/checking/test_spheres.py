@@ -305,6 +305,13 @@ def test_continuous_certification_rejects_a_grazing_edge_the_point_checks_miss()
     exact = CollisionChecker(checker.robot, checker.scene)
     assert exact.check_motion(q0, q1, 0.01)  # points at 0.01 rad see nothing
     assert not checker.certify_motion(q0, q1)
+    # the planner's certifier never clears an interval holding the grazing configuration
+    cert = checker.swept_certifier()
+    D = q1 - q0
+    for level in range(len(cert.half_widths)):
+        h = cert.max_half_width(level, D)
+        centres = q0 + (0.525 + np.array([-0.9, -0.5, 0.0, 0.5, 0.9]) * h)[:, None] * D
+        assert not cert.free(level, centres, D).any()
     # a free segment away from the grain is certified, mostly by padded spheres alone
     checker.reset_counters()
     far0, far1 = -q1, -q0

@@ -324,7 +324,7 @@ def mbm_section(args: argparse.Namespace, quick: bool, advance: Callable[[int], 
     from servoplan.bench.spheres import TARGET_RATIO, TARGET_US, cases, mbm_dir, run_case
 
     n_total = args.configs or (2000 if quick else 20_000)
-    reps = 3 if quick else 5
+    reps = args.reps or (3 if quick else 5)
     scenarios = list(SCENARIOS[:2]) if quick else list(SCENARIOS)
     mbm = mbm_dir(None)
     robots = ["hp20d"] + (["ur5", "panda"] if mbm is not None else [])

@@ -164,16 +164,19 @@ def test_arm_vertex_seeds_put_the_tool_near_vertices():
         assert np.min(np.linalg.norm(V - fk(robot, q)[:3, 3], axis=1)) <= 0.2 + 1e-9
 
 
-def test_mesh_robots_get_the_fast_exact_checker():
-    """UR5 (meshes) -> FastCollisionChecker, HP20D (capsules and boxes) -> the broad-phase CollisionChecker."""
-    from servoplan.robot.checking.mesh import FastCollisionChecker
+def test_arm_robots_get_the_default_sphere_checker(monkeypatch):
+    """UR5 (meshes) and HP20D (capsules and boxes) -> the sphere stage in front of the exact checker
+    (``default_checker``); ``SERVOPLAN_CHECKER=exact`` -> the plain broad-phase ``CollisionChecker``."""
+    from servoplan.robot.checking.spheres import SphereCollisionChecker
 
-    for robot, fast in (("ur5", True), ("hp20d", False)):
+    for robot in ("ur5", "hp20d"):
         req = PlanRequest.from_json({"robot": robot, "scene": {"obstacles": []}, "start": [0.0] * 6,
                                      "goal": [0.1] * 6, "seed": 0})
         checker = RoadmapCache().scene(req).checker
-        assert isinstance(checker, FastCollisionChecker) is fast
-        assert isinstance(checker, CollisionChecker)
+        assert isinstance(checker, SphereCollisionChecker)
+        monkeypatch.setenv("SERVOPLAN_CHECKER", "exact")
+        assert type(RoadmapCache().scene(req).checker) is CollisionChecker
+        monkeypatch.delenv("SERVOPLAN_CHECKER")
 
 
 def test_ompl_planners_repeat_their_run_under_the_same_seed():

@@ -21,9 +21,19 @@ whose union contains the geometry as coal tests it:
 * anything else (convex polytopes, height fields): the sphere through its vertices, or its local AABB's.
 
 Every radius is grown by ``RADIUS_PAD`` (float slack of two FK implementations and of coal's narrow phase). The
-hierarchy: a geometry's *coarse* sphere contains all its fine spheres, and a link's sphere (one per joint that
-carries geometry) contains its geometries' coarse spheres; a test that clears a coarse sphere clears everything
-inside it, so the hierarchical kernel and the flat NumPy reference give the same verdicts.
+hierarchy: link -> geometry -> mid -> fine. A geometry's *coarse* sphere contains all its fine spheres, a link's
+sphere (one per joint that carries geometry) its geometries' coarse spheres, and each *mid* sphere (``mid_spheres``)
+a spatially close group of at most ``MID_SIZE`` fine spheres of one geometry; a test that clears an enclosing sphere
+clears everything inside it, so the hierarchical kernel and the flat NumPy reference give the same verdicts. Fitted
+geometry covers are kept on disk by content (``geometry_fit``: ``$SERVOPLAN_CACHE_DIR/covers``, default
+``~/.cache/servoplan/covers``; ``SERVOPLAN_CACHE_DIR=off`` disables it): a mesh robot's fit takes seconds to
+minutes once, then milliseconds.
+
+Inner spheres (``inner_spheres``). Balls *inside* each geometry, at least ``RADIUS_PAD`` deep: the solid primitives'
+inscribed balls, and for closed meshes (``watertight``) balls around centres the winding number puts inside, with
+the radius of their distance to the surface. An inner ball meeting an obstacle eroded by ``RADIUS_PAD`` proves the
+contact without coal (for a mesh only against an obstacle wider than the mesh's enclosing sphere, which cannot lie
+wholly inside the surface coal tests; ``SphereStage._inner_tables``), as do two solid links' inner balls meeting.
 
 Obstacles are the checker's own scene solids (after its box merging), kept exact where a point-to-solid distance is
 closed-form (box, sphere, cylinder, capsule, half-space; the floor slab is a box) and replaced by an enclosing
@@ -32,15 +42,18 @@ Checked pairs are exactly the exact checker's collision pairs (self pairs not di
 geometry against every obstacle and the floor).
 
 Soundness. If no fine sphere of a checked pair's robot geometry meets the other geometry (its fine spheres for a
-robot-robot pair), the pair is apart by more than ``RADIUS_PAD``: "free by spheres" implies "free exactly".
-``SphereCollisionChecker`` settles every configuration the spheres flag with the exact coal test, so its verdicts
-are the exact checker's. Motion checks visit the same interpolation points as ``CollisionChecker``'s, in the same
-orders (``check_motion``: bisection order; ``first_collision``: from q0), the kernel running through them in one
-call and stopping at the first flagged point.
+robot-robot pair), the pair is apart by more than ``RADIUS_PAD``: "free by spheres" implies "free exactly". The
+kernel sorts each configuration into apart (0), proven colliding (2) and undecided (1, with the pairs it could not
+decide: ``SphereStage.classify``); ``SphereCollisionChecker`` gives the undecided ones the exact checker's own coal
+call, so its verdicts are the exact checker's. Motion checks visit the same interpolation points as
+``CollisionChecker``'s, in the same orders, through its ``_scan`` hook: the kernel runs through the points in one
+call and stops at the first one it does not clear.
 
-Persistent pairs. Robot-robot pairs whose spheres touch on most configurations (links that stay closer than the
-cover's tolerance, e.g. the MBM UR5's base and upper arm, 6-16 mm apart) are left out of the point test and tested
-alone in coal on the configurations the spheres clear (``SphereCollisionChecker.persistent_pairs``).
+Persistent pairs. Robot-robot pairs whose own spheres (the obstacles left out) touch on more than 90 % of random
+configurations (links that stay closer than the cover's tolerance, e.g. the MBM UR5's base and upper arm, 6-16 mm
+apart) are tested with finer covers of their two geometries (``REFINED``, appended to the kernel cover:
+``SphereStage.refine``); a pair still touching then (``SphereCollisionChecker.persistent_pairs``) sends every
+configuration the spheres do not prove colliding to coal.
 
 Continuous certification (``SphereCollisionChecker.certify_motion``). Moving from q to q + d moves a sphere centre
 by at most ``lever[s] @ |d|`` (``proxy.point_lever``); a sphere padded by ``h * lever[s] @ |D|`` therefore contains
@@ -48,11 +61,16 @@ its geometry over the whole interval of half-width h (fraction of the segment q0
 configuration. A segment is cut into intervals; those whose padded spheres (every pair) touch nothing are certified
 free continuously in one kernel call per level, the others by the exact checker's own padded-clearance test
 (``swept.SweptCertifier``) at the same half-width; what neither proves has its centre checked exactly and is halved,
-down to a minimum half-width (then the segment is not certified).
+down to a minimum half-width (then the segment is not certified). The planner's certification gets the same test
+through ``swept_certifier()``: ``SphereIntervalCertifier`` (padded spheres first, the exact padded test for the
+intervals they do not clear).
 
 Why numba: it installs as a binary wheel with ``pip install -e .`` (the README's two commands), needs no compiler
 toolchain, and compiles the kernel to machine code on first use; ``cache=True`` keeps that code on disk
 (``__pycache__`` next to this module), so the compile is paid once per machine, not per process.
+
+The kernel's tables travel packed in one float and one int buffer (``pack_tables``): a numba call unboxes each
+argument, and ~40 separate arrays cost more per call than a configuration's work.
 
 Conventions: radians, metres; configurations (nq,), batches (n, nq); a kernel flag 1 = "the spheres touch".
 """
@@ -912,7 +930,7 @@ def flags_numpy(stage: SphereStage, Q: np.ndarray, pad: np.ndarray | None = None
     R, t = fk_numpy(stage.kin, Q)
     sj = cov.sphere_joint()
     W = np.einsum("nsij,sj->nsi", R[:, sj], cov.centre) + t[:, sj]  # (n, S, 3)
-    rad = cov.radius if pad is None else cov.radius + stage._pad_buffer(pad)[:cov.n_spheres]
+    rad = cov.radius if pad is None else cov.radius + np.asarray(pad, dtype=float)
     out = np.zeros(Q.shape[0], dtype=bool)
     for g, o in stage.obstacle_pairs if obstacles else ():
         a, b = cov.start[g], cov.stop[g]
@@ -1343,6 +1361,15 @@ _NO_NAMB = np.zeros(0, dtype=np.int64)
 # the stage: cover + obstacles + pairs, and its kernel entry points
 
 
+def _readonly(order: Any) -> np.ndarray:
+    """``order`` as a read-only int64 array: the kernel's one compiled signature takes read-only orders."""
+    a = np.ascontiguousarray(order, dtype=np.int64)
+    if a.flags.writeable:
+        a = a.view()
+        a.setflags(write=False)
+    return a
+
+
 @functools.lru_cache(maxsize=512)
 def _order_array(n: int, bisect: bool) -> np.ndarray:
     a = np.asarray(bisection_order(n) if bisect else range(n), dtype=np.int64)
@@ -1524,6 +1551,7 @@ class SphereStage:
         self._kpairs = self._kernel_pairs(self.self_pairs)
         self._kall = self._kernel_pairs(self.all_self_pairs)
         self._kcert = self._kernel_pairs(self.cert_pairs)
+        self._lever = None
         self._zero_pad = np.zeros(0)
 
     def _kernel_pairs(self, pairs: np.ndarray) -> np.ndarray:
@@ -1600,12 +1628,9 @@ class SphereStage:
         if pad is None:
             return self._zero_pad
         c = self.kcover
-        fpad = np.zeros(c.n_spheres)
-        fpad[:pad.shape[0]] = pad
-        if pad.shape[0] < c.n_spheres:  # finer copies: the largest pad of their geometry's fine spheres
-            for g in range(self.cover.n_geoms, c.n_geoms):
-                o = self.kcover_origin(g)
-                fpad[c.start[g]:c.stop[g]] = pad[self.cover.start[o]:self.cover.stop[o]].max(initial=0.0)
+        fpad = np.asarray(pad, dtype=float)
+        if fpad.shape != (c.n_spheres,):
+            raise ValueError(f"pad: expected {c.n_spheres} values (the kernel cover's spheres), got {fpad.shape}")
         gpad = np.array([fpad[a:b].max() if b > a else 0.0 for a, b in zip(c.start, c.stop, strict=True)])
         lpad = np.zeros(self.kin.parent.shape[0])
         np.maximum.at(lpad, c.geom_joint, gpad)
@@ -1644,7 +1669,8 @@ class SphereStage:
             hit = np.flatnonzero(f)
             return start + int(hit[0]) if hit.size else len(order)
         out = np.zeros(Q.shape[0], dtype=np.uint8)
-        return int(_nb_classify(np.ascontiguousarray(Q), order, start, True, self._F, self._I, self._pad_buffer(pad),
+        return int(_nb_classify(np.ascontiguousarray(Q, dtype=float), _readonly(order), start, True, self._F, self._I,
+                                self._pad_buffer(pad),
                                 self._kpairs, self.always, 0, out, _NO_AMB, _NO_NAMB))
 
     def classify(self, Q: np.ndarray, order: np.ndarray | None = None, start: int = 0,
@@ -1656,8 +1682,7 @@ class SphereStage:
         collision pairs) coal must settle; ``position`` as in ``first_flagged`` for the first row not apart when
         ``first``. The NumPy back-end proves nothing (0 or 1, every pair undecided on a 1)."""
         Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, self.nq)
-        if order is None:
-            order = _order_array(Q.shape[0], False)
+        order = _order_array(Q.shape[0], False) if order is None else _readonly(order)
         m = order.shape[0] - start
         out = np.zeros(Q.shape[0], dtype=np.uint8)
         if self.options.backend == "numpy":
@@ -1677,6 +1702,22 @@ class SphereStage:
                            out, amb, namb)
         return int(pos), out, amb, namb
 
+    def classify_one(self, q: np.ndarray) -> tuple[int, np.ndarray]:
+        """``classify`` of one configuration (nq,) float64 (compiled back-end): (0/1/2, the undecided pair ids)."""
+        if self.options.backend == "numpy":
+            _, out, amb, namb = self.classify(q)
+            return int(out[0]), amb[0, :namb[0]]
+        buf = self._one
+        if buf is None or buf[1].shape[1] != max(self.n_pairs, 1):
+            buf = self._one = (np.zeros(1, dtype=np.uint8), np.empty((1, max(self.n_pairs, 1)), dtype=np.int64),
+                               np.zeros(1, dtype=np.int64))
+        out, amb, namb = buf
+        _nb_classify(q.reshape(1, self.nq), _order_array(1, False), 0, False, self._F, self._I, self._zero_pad,
+                     self._kpairs, self.always, 1, out, amb, namb)
+        return int(out[0]), amb[0, :namb[0]]
+
+    _one: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
     def pair_share(self, Q: np.ndarray) -> np.ndarray:
         """(len(all_self_pairs),) share of the rows of Q on which each robot-robot pair's own spheres touch (the
         obstacles left out)."""
@@ -1692,23 +1733,34 @@ class SphereStage:
         lo, hi = np.where(np.isfinite(lo), lo, -math.pi), np.where(np.isfinite(hi), hi, math.pi)
         Q = rng.uniform(lo, hi, size=(n, self.nq))
         pairs = self.self_pairs if self_pairs is None else self_pairs
-        out = [p for p in range(pairs.shape[0])
-               if flags_numpy(self, Q, None, pairs[p:p + 1], obstacles=False).mean() > share]
+        cov = self.kcover
+        R, t = fk_numpy(self.kin, Q)
+        W = np.einsum("nsij,sj->nsi", R[:, cov.sphere_joint()], cov.centre) + t[:, cov.sphere_joint()]
+        out = []
+        for p, (ga, gb) in enumerate(pairs.tolist()):
+            a0, a1, b0, b1 = cov.start[ga], cov.stop[ga], cov.start[gb], cov.stop[gb]
+            touch = np.zeros(n, dtype=bool)
+            for i in range(a0, a1):  # one fine sphere of a at a time: bounded memory on large covers
+                d2 = np.einsum("nbi,nbi->nb", W[:, i:i + 1] - W[:, b0:b1], W[:, i:i + 1] - W[:, b0:b1])
+                touch |= (d2 <= (cov.radius[i] + cov.radius[b0:b1]) ** 2).any(axis=1)
+            if touch.mean() > share:
+                out.append(p)
         return np.array(out, dtype=np.int64)
 
     # ------------------------------------------------------------------ continuous certification
     def sphere_lever(self) -> np.ndarray:
-        """(S, nq): a fine sphere's centre moves at most ``lever[s] @ |dq|`` (m) when the joints move by dq."""
+        """(S, nq): a fine sphere's centre (of the kernel cover) moves at most ``lever[s] @ |dq|`` (m) when the joints
+        move by dq."""
         if self._lever is None:
-            sj = self.cover.sphere_joint()
-            self._lever = np.array([point_lever(self.model, int(j), c) for j, c in zip(sj, self.cover.centre,
+            sj = self.kcover.sphere_joint()
+            self._lever = np.array([point_lever(self.model, int(j), c) for j, c in zip(sj, self.kcover.centre,
                                                                                         strict=True)])
             self._lever = self._lever.reshape(-1, self.nq)
         return self._lever
 
     def interval_pad(self, direction: np.ndarray, half_width: float) -> np.ndarray:
-        """(S,) the padding that makes each fine sphere contain its geometry over ``half_width`` (fraction of the
-        segment ``q -> q + direction``) on either side of the test configuration."""
+        """(S,) the padding that makes each fine sphere of the kernel cover contain its geometry over ``half_width``
+        (fraction of the segment ``q -> q + direction``) on either side of the test configuration."""
         return half_width * (self.sphere_lever() @ np.abs(direction)) * (1 + 1e-9)
 
     # ------------------------------------------------------------------ reports
@@ -1748,7 +1800,7 @@ class SphereCounters:
 
 
 #: finer covers for robot-robot pairs the default cover cannot separate (links that stay millimetres apart)
-REFINED = SphereOptions(max_spheres=256, tolerance=0.0015, max_edge=0.01)
+REFINED = SphereOptions(max_spheres=128, tolerance=0.0025, max_edge=0.02)
 #: rows per kernel call in batches (bounds the undecided-pairs buffer)
 CHUNK = 2048
 
@@ -1821,15 +1873,14 @@ class SphereCollisionChecker(CollisionChecker):
         """Collision of one in-limits configuration: spheres, then coal on the undecided pairs (no ``counters``)."""
         sc = self.sphere_counters
         sc.sphere_configs += 1
-        _, out, amb, namb = self.stage.classify(q)
-        f = int(out[0])
+        f, pairs = self.stage.classify_one(q)
         if f == 0:
             sc.sphere_free += 1
             return False
         if f == 2:
             sc.proven += 1
             return True
-        return self._settle(q, amb[0, :namb[0]])
+        return self._settle(q, pairs)
 
     def _collides(self, q: np.ndarray) -> bool:
         return self._staged(q)
@@ -1935,7 +1986,7 @@ class SphereCollisionChecker(CollisionChecker):
             todo = ts[flags]
             if todo.size:
                 if sw is False:
-                    sw = self.swept_certifier()
+                    sw = super().swept_certifier()
                 if sw is not None:
                     free = self._swept_free(sw, q0 + todo[:, None] * D, D, h)
                     sc.exact_intervals += int(todo.size)
@@ -1955,6 +2006,16 @@ class SphereCollisionChecker(CollisionChecker):
         c.time_s += time.perf_counter() - t0
         return True
 
+    def swept_certifier(self) -> SphereIntervalCertifier | None:
+        """The planner's interval certifier: padded spheres, then the exact padded-clearance test
+        (``SphereIntervalCertifier``); ``None`` when the exact one is not available."""
+        cached = self.__dict__.get("_sphere_certifier", False)
+        if cached is False:
+            exact = super().swept_certifier()
+            cached = None if exact is None else SphereIntervalCertifier(self, exact)
+            self.__dict__["_sphere_certifier"] = cached
+        return cached
+
     @staticmethod
     def _swept_free(sw: Any, Q: np.ndarray, D: np.ndarray, h: float) -> np.ndarray:
         """The exact padded-clearance test of ``swept.SweptCertifier`` at half-width ``h`` (fraction of D)."""
@@ -1965,12 +2026,54 @@ class SphereCollisionChecker(CollisionChecker):
         return np.fromiter((not cc(q, True) for q in Q), dtype=bool, count=Q.shape[0])
 
 
+class SphereIntervalCertifier:
+    """The planner's interval certifier (``protocol.IntervalCertifier``) with padded spheres in front of the exact
+    padded-clearance test (``swept.SweptCertifier``), same levels and half-widths.
+
+    ``free(level, Q, direction)``: around each row q of Q, the interval of half-width ``h = max_half_width(level,
+    direction)`` (fraction of ``direction``) is certified free when every fine sphere, grown by the most its centre
+    can move over the interval (``SphereStage.interval_pad``), clears every checked pair (robot-robot pairs with
+    their finer covers where refined); the rows the spheres do not clear get the exact padded test. Each row counts
+    as one configuration check, like ``SweptCertifier``'s."""
+
+    def __init__(self, checker: SphereCollisionChecker, exact: Any) -> None:
+        self._checker = checker
+        self._exact = exact
+        self.half_widths = tuple(exact.half_widths)
+
+    def max_half_width(self, level: int, direction: np.ndarray) -> float:
+        """As ``SweptCertifier.max_half_width``."""
+        return float(self._exact.max_half_width(level, direction))
+
+    def free(self, level: int, Q: np.ndarray, direction: np.ndarray) -> np.ndarray:
+        """(n,) bool: the intervals around the rows of Q (in-limits rows) along ``direction`` are free."""
+        t0 = time.perf_counter()
+        Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, self._checker.nq)
+        D = np.asarray(direction, dtype=float)
+        h = self.max_half_width(level, D)
+        stage = self._checker.stage
+        pad = None if math.isinf(h) else stage.interval_pad(D, h)
+        ok = stage.flags(Q, pad, stage.cert_pairs) == 0
+        sc = self._checker.sphere_counters
+        sc.sphere_configs += Q.shape[0]
+        sc.certified_intervals += int(ok.sum())
+        c = self._checker.counters
+        c.configs += int(ok.sum())
+        c.time_s += time.perf_counter() - t0
+        rest = np.flatnonzero(~ok)
+        if rest.size:
+            sc.exact_intervals += int(rest.size)
+            ok[rest] = self._exact.free(level, Q[rest], D)  # counts its own checks and time
+        return ok
+
+
 def sphere_checker(robot: RobotModel, scene: Scene, options: CollisionOptions | None = None, *,
                    base_dir: str | Path | None = None, spheres: SphereOptions | None = None) -> SphereCollisionChecker:
-    """The opt-in factory: a ``SphereCollisionChecker`` (the exact checker's interface and verdicts, sphere stage
-    in front)."""
+    """A ``SphereCollisionChecker`` (the exact checker's interface and verdicts, sphere stage in front); the default
+    checker of ``factory.default_checker``."""
     return SphereCollisionChecker(robot, scene, options, base_dir=base_dir, spheres=spheres)
 
 
-__all__ = ["SphereCollisionChecker", "SphereCounters", "SphereCover", "SphereOptions", "SphereStage",
+__all__ = ["SphereCollisionChecker", "SphereCounters", "SphereCover", "SphereIntervalCertifier", "SphereOptions",
+           "SphereStage",
            "cover_geometry", "fit_cover", "flags_numpy", "obstacle_table", "sphere_checker"]

@@ -8,7 +8,7 @@ same process and interleaved (each repetition times every variant once; the medi
 Also the cost per interpolated point of ``first_collision`` and the number of disagreements between the two
 checkers on every sampled configuration (≥ 20 000 per robot; plus near-boundary configurations).
 
-The sphere checker (``SphereCollisionChecker``, the default of ``default_checker``) runs as ``spheres`` beside them,
+The sphere checker (``SphereCollisionChecker``, ``default_checker(kind="spheres")``) runs as ``spheres`` beside them,
 with its disagreements. Then the MotionBenchMaker section: the HP20D in the paper workspace and the MBM UR5 and Panda
 in their seven scenarios (``bench.spheres.run_case``: MBM-style and near-contact configurations, batches of 256, CPU
 µs per configuration of the sphere checker against the exact checker in the same process, its kernel alone, the share

@@ -206,12 +206,12 @@ def load_problem(mbm: Path, robot: str, scenario: str, pid: str) -> tuple[dict[s
 
 
 #: the planners' checker: ``mesh`` = the staged mesh checker (``FastCollisionChecker``), ``default`` = the plan
-#: API's own default (``servoplan.robot.checking.factory.default_checker``: the sphere stage in front of coal)
+#: API's own default (``servoplan.robot.checking.factory.default_checker``, ``$SERVOPLAN_CHECKER`` honoured)
 CHECKERS = ("mesh", "default")
 
 
 CHECKER_LABEL = {"mesh": "`FastCollisionChecker`",
-                 "default": "default checker (`factory.default_checker`: the sphere stage in front of coal)"}
+                 "default": "default checker (`factory.default_checker`, `$SERVOPLAN_CHECKER` honoured)"}
 
 
 class FastScenes:

@@ -70,9 +70,9 @@ class RoadmapCache:
     name + options for roadmaps. A changed scene gives a new key, so stale validity flags are never reused.
 
     ``checker_factory(request)`` builds the arm checker of a new scene (default:
-    ``servoplan.robot.checking.factory.default_checker``, the sphere stage in front of the exact checker, same
-    verdicts; ``SERVOPLAN_CHECKER=exact`` for the plain exact checker); every planner of every query on that cache
-    goes through it. ``point2d`` always uses the exact ``PlanarChecker``.
+    ``servoplan.robot.checking.factory.default_checker``: the staged mesh checker for mesh robots, the plain exact
+    checker otherwise; ``SERVOPLAN_CHECKER=spheres`` for the sphere stage, same verdicts); every planner of every
+    query on that cache goes through it. ``point2d`` always uses the exact ``PlanarChecker``.
     ``motion_step`` is the max-norm resolution of the OMPL motion validator shared by OMPL's planners (rad).
     """
 

@@ -1,11 +1,14 @@
 """``default_checker``: the one place an arm's collision checker is chosen.
 
 Every checker it returns has the exact checker's interface and verdicts (``CollisionChecker``); they differ in
-speed. The default is the sphere stage in front of coal (``spheres.SphereCollisionChecker``); ``exact`` is the plain
-coal checker (the reference), ``mesh`` the staged mesh checker (``mesh.FastCollisionChecker``). Choose per call
-(``kind``) or for the process with the environment variable ``SERVOPLAN_CHECKER`` (``spheres``, ``exact`` or
-``mesh``). A robot the sphere kernel cannot model (a joint that is not a 1-dof revolute or prismatic one) gets the
-exact checker.
+speed. The default, ``auto``, is the fastest measured one per robot kind (``docs/benchmarks.md``, collision checker):
+the staged mesh checker (``mesh.FastCollisionChecker``) for a robot with mesh geometry, the plain coal checker
+(``exact.CollisionChecker``) otherwise. ``spheres`` is the sphere stage in front of coal
+(``spheres.SphereCollisionChecker``): opt-in, because today it is only 1.1-1.2x the exact checker in batches and a
+mesh robot's first cover fit takes minutes (then cached on disk). ``exact`` is the reference. Choose per call
+(``kind``) or for the process with the environment variable ``SERVOPLAN_CHECKER`` (``auto``, ``spheres``, ``exact``
+or ``mesh``). A robot the sphere kernel cannot model (a joint that is not a 1-dof revolute or prismatic one) gets the
+exact checker when ``spheres`` is asked.
 """
 
 from __future__ import annotations
@@ -19,14 +22,14 @@ from servoplan.robot.model import RobotModel
 from servoplan.robot.scene import Scene
 
 #: the checker kinds ``default_checker`` builds
-CHECKER_KINDS = ("spheres", "exact", "mesh")
+CHECKER_KINDS = ("auto", "spheres", "exact", "mesh")
 #: the environment variable that picks the kind for the process
 CHECKER_ENV = "SERVOPLAN_CHECKER"
 
 
 def checker_kind(kind: str | None = None) -> str:
-    """``kind``, else ``$SERVOPLAN_CHECKER``, else ``spheres``; ``InvalidRequest`` (field ``checker``) when unknown."""
-    name = kind if kind is not None else os.environ.get(CHECKER_ENV, "").strip() or "spheres"
+    """``kind``, else ``$SERVOPLAN_CHECKER``, else ``auto``; ``InvalidRequest`` (field ``checker``) when unknown."""
+    name = kind if kind is not None else os.environ.get(CHECKER_ENV, "").strip() or "auto"
     if name not in CHECKER_KINDS:
         where = "checker" if kind is not None else CHECKER_ENV
         raise InvalidRequest(f"must be one of {', '.join(CHECKER_KINDS)}, got {name!r}", field=where)
@@ -42,9 +45,11 @@ def default_checker(robot: RobotModel, scene: Scene, options: CollisionOptions |
     robot, scene, options, base_dir
         As ``CollisionChecker``.
     kind : str, optional
-        ``spheres`` (default), ``exact`` or ``mesh``; default ``$SERVOPLAN_CHECKER``.
+        ``auto`` (default), ``spheres``, ``exact`` or ``mesh``; default ``$SERVOPLAN_CHECKER``.
     """
     name = checker_kind(kind)
+    if name == "auto":
+        name = "mesh" if robot.has_mesh_geometry else "exact"
     if name == "exact":
         return CollisionChecker(robot, scene, options, base_dir=base_dir)
     if name == "mesh":

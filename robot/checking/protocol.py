@@ -7,7 +7,7 @@ Four checkers implement it today:
 - ``mesh.FastCollisionChecker``: the same verdicts on mesh robots through staged bounds (sphere proxies, OBBs,
   hulls) before the exact test; same abilities as ``CollisionChecker``.
 - ``planar.PlanarChecker``: the point robot among polygons; exact (continuous) segment tests, vectorised.
-- ``spheres.SphereCollisionChecker`` (the default arm checker, ``factory.default_checker``): the exact checker's
+- ``spheres.SphereCollisionChecker`` (opt-in through ``factory.default_checker``, kind ``spheres``): the exact checker's
   verdicts through a compiled sphere stage in front of coal; its ``swept_certifier()`` tests padded spheres before
   the exact padded-clearance test.
 

@@ -2069,8 +2069,8 @@ class SphereIntervalCertifier:
 
 def sphere_checker(robot: RobotModel, scene: Scene, options: CollisionOptions | None = None, *,
                    base_dir: str | Path | None = None, spheres: SphereOptions | None = None) -> SphereCollisionChecker:
-    """A ``SphereCollisionChecker`` (the exact checker's interface and verdicts, sphere stage in front); the default
-    checker of ``factory.default_checker``."""
+    """A ``SphereCollisionChecker`` (the exact checker's interface and verdicts, sphere stage in front); what
+    ``factory.default_checker`` builds for ``kind="spheres"``."""
     return SphereCollisionChecker(robot, scene, options, base_dir=base_dir, spheres=spheres)
 
 

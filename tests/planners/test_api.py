@@ -164,16 +164,19 @@ def test_arm_vertex_seeds_put_the_tool_near_vertices():
         assert np.min(np.linalg.norm(V - fk(robot, q)[:3, 3], axis=1)) <= 0.2 + 1e-9
 
 
-def test_arm_robots_get_the_default_sphere_checker(monkeypatch):
-    """UR5 (meshes) and HP20D (capsules and boxes) -> the sphere stage in front of the exact checker
-    (``default_checker``); ``SERVOPLAN_CHECKER=exact`` -> the plain broad-phase ``CollisionChecker``."""
+def test_arm_robots_get_the_checker_the_factory_picks(monkeypatch):
+    """``auto``: UR5 (meshes) -> the staged mesh checker, HP20D (capsules and boxes) -> the plain broad-phase
+    ``CollisionChecker``; ``SERVOPLAN_CHECKER=spheres`` -> the sphere stage, ``exact`` -> the plain checker."""
+    from servoplan.robot.checking.mesh import FastCollisionChecker
     from servoplan.robot.checking.spheres import SphereCollisionChecker
 
-    for robot in ("ur5", "hp20d"):
+    monkeypatch.delenv("SERVOPLAN_CHECKER", raising=False)
+    for robot, auto in (("ur5", FastCollisionChecker), ("hp20d", CollisionChecker)):
         req = PlanRequest.from_json({"robot": robot, "scene": {"obstacles": []}, "start": [0.0] * 6,
                                      "goal": [0.1] * 6, "seed": 0})
-        checker = RoadmapCache().scene(req).checker
-        assert isinstance(checker, SphereCollisionChecker)
+        assert type(RoadmapCache().scene(req).checker) is auto
+        monkeypatch.setenv("SERVOPLAN_CHECKER", "spheres")
+        assert isinstance(RoadmapCache().scene(req).checker, SphereCollisionChecker)
         monkeypatch.setenv("SERVOPLAN_CHECKER", "exact")
         assert type(RoadmapCache().scene(req).checker) is CollisionChecker
         monkeypatch.delenv("SERVOPLAN_CHECKER")

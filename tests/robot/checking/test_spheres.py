@@ -425,10 +425,12 @@ def test_the_planner_certifier_is_the_sphere_one_and_sound():
     assert checker.counters.configs >= sc.certified_intervals
 
 
-def test_the_default_checker_is_the_sphere_stage_with_the_exact_verdicts(monkeypatch):
+def test_the_sphere_checker_from_the_factory_gives_the_exact_verdicts(monkeypatch):
     robot = load_robot("hp20d")
     scene = paper_workspace()
     monkeypatch.delenv(CHECKER_ENV, raising=False)
+    assert type(default_checker(robot, scene)) is CollisionChecker  # auto: no meshes on the HP20D
+    monkeypatch.setenv(CHECKER_ENV, "spheres")
     chk = default_checker(robot, scene)
     assert isinstance(chk, SphereCollisionChecker)
     ref = default_checker(robot, scene, kind="exact")

@@ -7,6 +7,12 @@ moves to the current camera frame as ``X = R X* + t``, so normalised image point
 value is 1 (Malis-Vargas) and its sign so that depths are positive, each plane point has
 ``X = Z* G m*``, hence the depth ``Z = Z* (G m*)_3``: exact for any motion, including t → 0 where the
 decomposition into (R, t, n) becomes ambiguous.
+
+``DecompositionDepth`` is the paper's way (Malis & Vargas): decompose G each frame, keep the physically valid
+solutions (reference points in front of both cameras), keep the one consistent with the previous frame (the
+plane normal n* is fixed in the reference frame), and read each corner's depth off the plane (n, d) in the
+current frame, d* scaled by the reference depths Z*. ``plane_pose`` is the pose of a plane of known size from
+its image homography (the reference view measured from an image).
 """
 
 from __future__ import annotations
@@ -130,3 +136,148 @@ def pose_from_homography(G: np.ndarray, m_star: np.ndarray, n_expected: np.ndarr
     if sol is None:
         return None
     return sol.R, sol.t_over_d * float(d_star)
+
+
+def rotation_angle(R: np.ndarray) -> float:
+    """Angle (rad) of a rotation matrix (3, 3)."""
+    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def plane_pose(H_px: np.ndarray, K: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R, t) camera <- plane frame from the homography ``H_px`` (3, 3) mapping pattern pixels to image pixels.
+
+    ``A`` (3, 3) maps pattern pixels to metric plane coordinates (X, Y, 1) (the target's known size), ``K`` the
+    intrinsics. ``K⁻¹ H A⁻¹ ∝ [r₁ r₂ t]`` (Zhang's planar pose): scaled by the mean length of its first two
+    columns, signed so that the plane lies in front of the camera (t_z > 0); R is the nearest rotation to
+    [r₁ r₂ r₁×r₂].
+    """
+    H_px = _check("H_px", H_px, (3, 3))
+    M = np.linalg.inv(_check("K", K, (3, 3))) @ H_px @ np.linalg.inv(_check("A", A, (3, 3)))
+    lam = 0.5 * (np.linalg.norm(M[:, 0]) + np.linalg.norm(M[:, 1]))
+    if not np.isfinite(lam) or lam <= 0:
+        raise ValueError("degenerate homography")
+    M = M / lam
+    if M[2, 2] < 0:
+        M = -M
+    Q = np.column_stack([M[:, 0], M[:, 1], np.cross(M[:, 0], M[:, 1])])
+    U, _, Vt = np.linalg.svd(Q)
+    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return R, M[:, 2].copy()
+
+
+@dataclass
+class PlaneEstimate:
+    """One frame of ``DecompositionDepth``: the kept solution, the current plane (``n_cur``, ``d_cur`` m), the
+    number of solutions before and after the visibility filter, and whether the normal was observable."""
+
+    solution: HomographySolution
+    n_cur: np.ndarray
+    d_cur: float
+    candidates: int
+    valid: int
+    observable: bool
+
+
+class DecompositionDepth:
+    """Corner depths from the Malis-Vargas decomposition, one solution kept consistent from frame to frame.
+
+    Parameters
+    ----------
+    m_star : ndarray, shape (N, 2)
+        The reference corners (normalised coordinates).
+    Z_star : ndarray, shape (N,)
+        Their depths in the reference view (m): the scale of the plane distance ``d* = mean Z*ᵢ (n·m*ᵢ)``.
+    n_prior : ndarray, shape (3,), optional
+        The reference view's plane normal (camera towards the plane) when it is known (the reference measured
+        from an image or taught): it picks the first frame's solution. Without it the first frame keeps the
+        solution of smallest rotation.
+    min_parallax : float
+        Below this ``‖t‖ / d*`` (default 0.02) a frame's normal is not observable (near a pure rotation the
+        decomposition's normal is noise) and does not update the estimate.
+
+    Each call: decompose Ĝ (reference -> current), keep the solutions with every reference point in front of
+    the reference camera (``n·m* > 0``) and of the current one (positive depths), and keep the one whose normal
+    is closest to the running estimate (the normal is fixed in the reference frame; first frame: the prior, or
+    the smallest rotation). The running estimate ``n̂`` is the mean of the kept normals weighted by
+    ``(‖t‖/d*)²`` (their observability; frames below ``min_parallax`` do not count). Then the kept solution's
+    rotation with ``n̂``: ``t/d* = (Ĝ − R) n̂``, the plane in the current frame ``n = R n̂``,
+    ``d = d* (1 + n·t/d*)`` and each current corner's depth ``Z = d / (n·m)``. Without noise every step is exact.
+    """
+
+    def __init__(self, m_star: np.ndarray, Z_star: np.ndarray, n_prior: np.ndarray | None = None,
+                 min_parallax: float = 0.02) -> None:
+        self.m_star = np.asarray(m_star, dtype=float).reshape(-1, 2)
+        self.Z_star = np.asarray(Z_star, dtype=float).reshape(-1)
+        if self.Z_star.shape != (len(self.m_star),) or not np.all(self.Z_star > 0):
+            raise ValueError(f"Z_star must be ({len(self.m_star)},) positive depths, got {self.Z_star.shape}")
+        self.n_prior = None if n_prior is None else _check("n_prior", n_prior, (3,)) / np.linalg.norm(n_prior)
+        if not 0 <= min_parallax < 1:
+            raise ValueError("min_parallax must be in [0, 1)")
+        self.min_parallax = float(min_parallax)
+        self._n_sum = np.zeros(3)
+        self.last: PlaneEstimate | None = None
+
+    def reset(self) -> None:
+        """Forget the estimated normal (back to the prior)."""
+        self._n_sum = np.zeros(3)
+        self.last = None
+
+    @property
+    def normal(self) -> np.ndarray | None:
+        """The running estimate n̂ (3,) of the reference plane's normal, else the prior (None without either)."""
+        nrm = float(np.linalg.norm(self._n_sum))
+        if nrm > 0:
+            return self._n_sum / nrm
+        return None if self.n_prior is None else self.n_prior.copy()
+
+    def _mh_star(self) -> np.ndarray:
+        return np.hstack([self.m_star, np.ones((len(self.m_star), 1))])
+
+    def _front(self, sol: HomographySolution) -> bool:
+        """Every reference point in front of both cameras: n·m* > 0 and (R m* + (t/d*)(n·m*))_3 > 0."""
+        mh = self._mh_star()
+        nm = mh @ sol.n
+        if np.any(nm <= 0):
+            return False
+        cur = mh @ sol.R.T + np.outer(nm, sol.t_over_d)  # ∝ current points (scale d* / (n·m*) > 0)
+        return bool(np.all(cur[:, 2] > 0))
+
+    def estimate(self, G: np.ndarray) -> PlaneEstimate | None:
+        """The kept solution and current plane for the Euclidean homography ``G`` reference -> current (any scale;
+        normalised coordinates); None when no solution passes the visibility tests."""
+        G = _check("G", G, (3, 3))
+        Gn = _unit_middle(G, self.m_star)
+        sols = decompose(Gn)
+        valid = [s for s in sols if self._front(s)]
+        if not valid:
+            return None
+        ref = self.normal
+        if ref is None:
+            sol = min(valid, key=lambda c: (rotation_angle(c.R), -float(c.n[2])))
+        else:
+            sol = max(valid, key=lambda c: (round(float(c.n @ ref), 9), -rotation_angle(c.R)))
+        parallax = float(np.linalg.norm(sol.t_over_d))
+        observable = len(sols) > 1 and parallax >= self.min_parallax
+        if observable:
+            self._n_sum += parallax**2 * sol.n
+        n = self.normal
+        if n is None:  # not observable and nothing known: a fronto-parallel plane
+            n = np.array([0.0, 0.0, 1.0])
+        kept = HomographySolution(sol.R, (Gn - sol.R) @ n, n)
+        n_cur = kept.R @ n
+        d_star = float(np.mean(self.Z_star * (self._mh_star() @ n)))
+        d_cur = d_star * (1.0 + float(n_cur @ kept.t_over_d))
+        self.last = PlaneEstimate(kept, n_cur, d_cur, len(sols), len(valid), observable)
+        return self.last
+
+    def depths(self, G: np.ndarray, m: np.ndarray) -> np.ndarray | None:
+        """Depths (N,) of the current corners ``m`` (N, 2) (normalised) for the homography ``G`` reference ->
+        current; None when no solution is physically valid or a corner's ray misses the plane."""
+        est = self.estimate(G)
+        if est is None:
+            return None
+        mc = np.asarray(m, dtype=float).reshape(-1, 2)
+        w = np.hstack([mc, np.ones((len(mc), 1))]) @ est.n_cur
+        if est.d_cur <= 0 or np.any(w <= 1e-9):
+            return None
+        return est.d_cur / w

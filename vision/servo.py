@@ -1,11 +1,17 @@
 """The eye-in-hand IBVS loop: dynamic look-and-move on the kinematic simulation (or a free-flying camera).
 
 Each control period (dt = 1 / ``camera.rate_hz``): render the camera image at the current pose, measure the
-target's corners (SIFT, SIFT + tracking, or ground truth), estimate their depths (homography decomposition or
-truth), compute the IBVS twist, and queue it; the twist computed ``latency_frames`` periods earlier is the one
+target's corners (SIFT, SIFT + tracking, or ground truth), estimate their depths (``homography``: Z*·(Ĝm*)₃;
+``decomposition``: the Malis-Vargas plane, kept consistent from frame to frame; or ``truth``), compute the IBVS
+twist, and queue it; the twist computed ``latency_frames`` periods earlier is the one
 applied (mapped to joint velocities through the camera-frame Jacobian and sent to ``KinematicSim``, or
 integrated directly by the exponential map for ``"robot": "camera"``). ``iterations`` counts the velocity
 commands applied before the stop rule held (ViSP's count).
+
+The desired features (``reference``): ``truth`` projects the reference view's corners exactly; ``image`` renders
+the reference view once (sensor noise included), finds the target in it with the same SIFT + RANSAC detector,
+and takes the corners from that homography and their depths Z* (and the plane normal) from the pose of the
+target's top face, of known size, in the reference camera (``homography.plane_pose``).
 """
 
 from __future__ import annotations
@@ -23,13 +29,13 @@ import cv2
 import numpy as np
 
 from servoplan.contract.common import robot_json
-from servoplan.contract.errors import InvalidRequest, NotImplementedField
+from servoplan.contract.errors import InvalidRequest
 from servoplan.contract.servo import AdaptiveGainSpec, CameraPoseSpec, ServoSpec
 from servoplan.contract.validation import parse
 from servoplan.robot.scene import Scene, rpy_from_matrix
 from servoplan.vision.camera import Frame, Intrinsics, RenderOptions, SoftwareCamera
 from servoplan.vision.features import OK, Detection, FeatureOptions, TargetDetector, TargetTracker
-from servoplan.vision.homography import corner_depths
+from servoplan.vision.homography import DecompositionDepth, corner_depths, plane_pose
 from servoplan.vision.ibvs import IBVS, AdaptiveGain, IBVSOptions, se3_exp
 
 log = logging.getLogger(__name__)
@@ -67,6 +73,7 @@ class ServoRequest:
     latency_frames: int
     features: str
     depth: str
+    reference: str
     stop_kind: str
     stop_value: float
     max_iterations: int
@@ -97,10 +104,6 @@ class ServoRequest:
         scene = body.scene
         if scene.target is None:
             raise InvalidRequest("a servo scene needs a target box", field="scene.target")
-        if body.depth == "decomposition":
-            raise NotImplementedField("depth", "'decomposition' (use homography or truth)")
-        if body.reference == "image":
-            raise NotImplementedField("reference", "'image' (use truth)")
         d = body.desired
         if d.height is not None:
             T_des = np.eye(4)
@@ -137,6 +140,7 @@ class ServoRequest:
             robot_spec=robot_spec, robot=robot, scene=scene, start_q=start_q, T_target_start=T_start,
             T_target_desired=T_des, ibvs=IBVSOptions(body.interaction, gain), intrinsics=intr, render=render,
             rate_hz=c.rate_hz, latency_frames=c.latency_frames, features=body.features, depth=body.depth,
+            reference=body.reference,
             stop_kind=stop_kind, stop_value=float(stop_value), max_iterations=body.max_iterations, seed=body.seed,
             body=dict(body_json) if body_json is not None else body.model_dump(mode="json", exclude_none=True),
         )
@@ -216,14 +220,87 @@ class ArmCamera:
 # ----------------------------------------------------------------------------------------------------------------
 
 
+#: depth estimators and reference sources (the contract's names)
+DEPTHS = ("homography", "decomposition", "truth")
+REFERENCES = ("truth", "image")
+
+
+@dataclass
+class Reference:
+    """The desired features: corner pixels ``px`` (4, 2), normalised ``xy`` (4, 2), depths ``Z`` (4,) m, the
+    reference view's plane normal ``n`` (3,) (camera towards the plane) and the homography ``H`` texture ->
+    reference image; ``source`` ``truth`` or ``image``; ``truth_px`` the exact corners (for the report)."""
+
+    px: np.ndarray
+    xy: np.ndarray
+    Z: np.ndarray
+    n: np.ndarray
+    H: np.ndarray
+    source: str
+    truth_px: np.ndarray
+
+    @property
+    def error_px(self) -> float:
+        """Mean distance (px) of the reference corners from the exact ones (0 for ``truth``)."""
+        return float(np.mean(np.linalg.norm(self.px - self.truth_px, axis=1)))
+
+
+def texture_to_face(camera: SoftwareCamera) -> np.ndarray:
+    """(3, 3) texture pixels -> metric coordinates (X, Y, 1) on the target's top face (its frame), the mapping the
+    camera prints the texture with (row 0 on the face's +y edge)."""
+    t = camera.scene.target
+    hx, hy = t.size[0] / 2, t.size[1] / 2
+    th, tw = camera.texture.shape[:2]
+    return np.array([[2 * hx / (tw - 1), 0, -hx], [0, -2 * hy / (th - 1), hy], [0, 0, 1]])
+
+
+def measure_reference(camera: SoftwareCamera, T_world_desired: np.ndarray, source: str = "truth",
+                      detector: TargetDetector | None = None, rng: np.random.Generator | None = None) -> Reference:
+    """The desired features at the reference view ``T_world_desired`` (4, 4).
+
+    ``truth``: the exact projection of the corners and their depths. ``image``: render the reference view (noise
+    from ``rng``), detect the target with ``detector`` (SIFT + RANSAC homography H against the texture; one is
+    built when None), corners = H(texture corners), and the depths from the top face's pose in the camera
+    (``plane_pose`` of H with the intrinsics and the target's known size). ``InvalidRequest`` (field
+    ``desired``) when the target is not seen there.
+    """
+    if source not in REFERENCES:
+        raise InvalidRequest(f"must be one of {', '.join(REFERENCES)}", field="reference")
+    px_true, Z_true, visible, T_ct = camera.ground_truth(T_world_desired)
+    if not visible:
+        raise InvalidRequest("the target's corners are not all in the image from the desired view", field="desired")
+    tex = camera.texture_corners.astype(np.float32)
+    intr = camera.intrinsics
+    if source == "truth":
+        H = cv2.getPerspectiveTransform(tex, np.asarray(px_true, np.float32))
+        return Reference(px_true.copy(), intr.normalized_from_pixels(px_true), Z_true.copy(), -T_ct[:3, 2].copy(),
+                         H, source, px_true.copy())
+    if detector is None:
+        detector = TargetDetector(camera.texture.astype(np.uint8), camera.texture_corners)
+    frame = camera.render(T_world_desired, rng)
+    det = detector.detect(frame.image)
+    if not det.ok:
+        raise InvalidRequest(f"the target is not found in the reference image: {det.message or det.status}",
+                             field="desired")
+    R, t = plane_pose(det.H, intr.K, texture_to_face(camera))
+    tgt = camera.scene.target
+    hx, hy = tgt.size[0] / 2, tgt.size[1] / 2
+    corners_face = np.array([[-hx, -hy, 0.0], [hx, -hy, 0.0], [hx, hy, 0.0], [-hx, hy, 0.0]])
+    Z = (corners_face @ R.T + t)[:, 2]
+    if not np.all(Z > 0):
+        raise InvalidRequest("the reference image gives the target behind the camera", field="desired")
+    px = det.corners.copy()
+    return Reference(px, intr.normalized_from_pixels(px), Z, -R[:, 2].copy(), det.H.copy(), source, px_true.copy())
+
+
 class Perception:
     """Measures the corners (pixels) and depths from a rendered frame."""
 
     def __init__(self, camera: SoftwareCamera, mode: str, depth: str, options: FeatureOptions | None = None) -> None:
         if mode not in ("sift", "track", "truth"):
             raise InvalidRequest("must be sift, track or truth", field="features")
-        if depth not in ("homography", "truth"):
-            raise InvalidRequest("must be homography or truth", field="depth")
+        if depth not in DEPTHS:
+            raise InvalidRequest(f"must be one of {', '.join(DEPTHS)}", field="depth")
         self.camera = camera
         self.mode = mode
         self.depth = depth
@@ -237,13 +314,20 @@ class Perception:
         self._H_ref_des: np.ndarray | None = None
         self._m_star: np.ndarray | None = None
         self._Z_star: np.ndarray | None = None
+        self.plane: DecompositionDepth | None = None
 
-    def set_reference(self, corners_px: np.ndarray, m_star: np.ndarray, Z_star: np.ndarray) -> None:
-        """The desired view: its corner pixels (4, 2), normalised corners (4, 2) and depths (4,)."""
-        self._H_ref_des = cv2.getPerspectiveTransform(self.camera.texture_corners.astype(np.float32),
-                                                      np.asarray(corners_px, np.float32))
+    def set_reference(self, corners_px: np.ndarray, m_star: np.ndarray, Z_star: np.ndarray,
+                      H: np.ndarray | None = None, n_star: np.ndarray | None = None) -> None:
+        """The desired view: its corner pixels (4, 2), normalised corners (4, 2), depths (4,), optionally the
+        texture -> reference homography ``H`` (default: through the corners) and the plane normal ``n_star``
+        (3,) that picks the decomposition's first solution."""
+        self._H_ref_des = (np.asarray(H, float) if H is not None else
+                           cv2.getPerspectiveTransform(self.camera.texture_corners.astype(np.float32),
+                                                       np.asarray(corners_px, np.float32)))
         self._m_star = np.asarray(m_star, float)
         self._Z_star = np.asarray(Z_star, float)
+        if self.depth == "decomposition":
+            self.plane = DecompositionDepth(self._m_star, self._Z_star, n_star)
 
     def measure(self, frame: Frame) -> tuple[Detection, np.ndarray | None]:
         """(detection, depths (4,) or None) for one frame."""
@@ -268,7 +352,12 @@ class Perception:
                                                 det.corners.astype(np.float32))
             K = self.camera.intrinsics.K
             G = np.linalg.inv(K) @ H @ np.linalg.inv(self._H_ref_des) @ K
-            Z = corner_depths(G, self._m_star, self._Z_star)
+            if self.plane is not None:
+                Z = self.plane.depths(G, self.camera.intrinsics.normalized_from_pixels(det.corners))
+                if Z is None:
+                    det.message = "no physically valid homography decomposition"
+            else:
+                Z = corner_depths(G, self._m_star, self._Z_star)
         det.time_s = time.perf_counter() - t0
         return det, Z
 
@@ -479,11 +568,14 @@ class ServoLoop:
     options : ServoOptions, optional
     rng : numpy.random.Generator, optional
         Sensor-noise source (None: noise-free images).
+    reference : str
+        ``truth`` (default): desired features projected exactly from ``T_world_desired``; ``image``: measured in
+        the rendered reference image (``measure_reference``).
     """
 
     def __init__(self, platform: Any, camera: SoftwareCamera, perception: Perception, ibvs: IBVS,
                  T_world_desired: np.ndarray, options: ServoOptions | None = None,
-                 rng: np.random.Generator | None = None) -> None:
+                 rng: np.random.Generator | None = None, reference: str = "truth") -> None:
         self.platform = platform
         self.camera = camera
         self.perception = perception
@@ -491,14 +583,13 @@ class ServoLoop:
         self.T_world_desired = np.asarray(T_world_desired, float)
         self.options = options or ServoOptions()
         self.rng = rng
-        px, Z, visible, _ = camera.ground_truth(self.T_world_desired)
-        if not visible:
-            raise InvalidRequest("the target's corners are not all in the image from the desired view", field="desired")
-        self.desired_px = px
-        self.desired_xy = camera.intrinsics.normalized_from_pixels(px)
-        self.desired_Z = Z
-        ibvs.set_desired(self.desired_xy, Z)
-        perception.set_reference(px, self.desired_xy, Z)
+        ref = measure_reference(camera, self.T_world_desired, reference, perception.detector, rng)
+        self.reference = ref
+        self.desired_px = ref.px
+        self.desired_xy = ref.xy
+        self.desired_Z = ref.Z
+        ibvs.set_desired(ref.xy, ref.Z)
+        perception.set_reference(ref.px, ref.xy, ref.Z, ref.H, ref.n)
 
     def run(self, events: Any = None, should_stop: Callable[[], bool] | None = None) -> ServoResult:
         """Servo until the stop rule, a failure or ``max_iterations``; never raises on a lost target.
@@ -686,6 +777,8 @@ class ServoLoop:
             "latency_frames": self.options.latency_frames,
             "features": self.perception.mode,
             "depth": self.perception.depth,
+            "reference": self.reference.source,
+            "reference_error_px": self.reference.error_px,
             "interaction": self.ibvs.options.interaction,
             "initial_error_px": float(lg.error_px[0]) if lg.error_px and math.isfinite(lg.error_px[0]) else None,
             "overshoot_px": overshoot_px(np.asarray(lg.truth_px), res.desired_px),
@@ -727,7 +820,8 @@ def build_loop(request: ServoRequest, keep_frames: int = 0, checker: Any = None)
                            stop_kind=request.stop_kind, stop_value=request.stop_value,
                            max_iterations=request.max_iterations, keep_frames=keep_frames)
     rng = np.random.default_rng(request.seed)
-    return ServoLoop(platform, camera, perception, IBVS(request.ibvs), request.T_world_desired, options, rng)
+    return ServoLoop(platform, camera, perception, IBVS(request.ibvs), request.T_world_desired, options, rng,
+                     reference=request.reference)
 
 
 def run_servo(request: ServoRequest | dict[str, Any], events: Any = None,

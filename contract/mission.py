@@ -31,7 +31,9 @@ class ViewOptions(Strict):
     of view and reference configurations from the joint limits (rad, [0, 1]); ``min_clearance``: their distance
     from contact over the pairs whose distance can change (moving links against obstacles, self pairs not
     disabled; m, [0, 0.5]). Both margins are relaxed stepwise for the reference view when it has no solution
-    with them (the result's ``relaxed``).
+    with them (the result's ``relaxed``). ``min_view_cost``: proposals closer than this to the reference view
+    (m + rad, the ``view_cost``; [0, 5], default 0) are not used, so that the servo starts from a genuinely
+    different view (the paper's mission: tilted, offset and rolled about the optical axis).
     """
 
     heights: Annotated[list[Annotated[float, Field(ge=-0.3, le=1.5, allow_inf_nan=False)]],
@@ -47,6 +49,7 @@ class ViewOptions(Strict):
     view_weight: Annotated[float, Field(ge=0.0, le=100.0, allow_inf_nan=False)] = 1.0
     joint_margin: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.1
     min_clearance: Annotated[float, Field(ge=0.0, le=0.5, allow_inf_nan=False)] = 0.03
+    min_view_cost: Annotated[float, Field(ge=0.0, le=5.0, allow_inf_nan=False)] = 0.0
 
 
 class Disturbance(Strict):

@@ -193,7 +193,9 @@ def _rounded(value: Any, digits: int = 6) -> Any:
 
 
 def default_mission() -> dict[str, Any]:
-    """The default mission on ``paper_workspace()`` (``examples/mission_paper.json``, ``servoplan demo``)."""
+    """The default mission on ``paper_workspace()`` (``examples/mission_paper.json``, ``servoplan demo``): SIFT
+    features, depth from the homography decomposition, the reference measured in its rendered image, and a view
+    pose at least 0.5 (m + rad) from the reference view."""
     return {
         "robot": "hp20d",
         "scene": _rounded(paper_workspace().to_json()),
@@ -203,11 +205,17 @@ def default_mission() -> dict[str, Any]:
         "gain": {"adaptive": [4.0, 0.4, 30.0]},
         "camera": {"width": 640, "height": 480, "fx": 600, "fy": 600, "rate_hz": 30, "noise_sigma": 2.0},
         "features": "sift",
+        "depth": "decomposition",
+        "reference": "image",
         "max_iterations": 1500,
         "seed": 3,
         "planner": "lazyprm",
         "allowed_planning_time": 5.0,
         "max_recoveries": 3,
+        # the paper's initial view (Figs. 12-15): tilted, offset and rolled about the optical axis, not the
+        # reference raised; the servo does the rest
+        "view": {"heights": [0.1, 0.2], "tilts_deg": [20.0, 30.0], "azimuths": 6, "yaws_deg": [25.0, -25.0],
+                 "min_view_cost": 0.5},
     }
 
 
@@ -275,7 +283,8 @@ def propose_view_poses(
 
     Each camera sits on a sphere around the top face's centre (radius = reference height + extra height, polar
     angle = tilt from the face normal, azimuth around it), looks at the centre, and is rotated by ``yaw``
-    about its optical axis from the reference's x direction.
+    about its optical axis from the reference's x direction. Poses closer to the reference than
+    ``options.min_view_cost`` (m + rad) are left out.
 
     Returns
     -------
@@ -302,6 +311,8 @@ def propose_view_poses(
                 for yaw in opts.yaws_deg:
                     T = _look_at(centre, position, x_hint, math.radians(yaw))
                     t_err, r_err = pose_error(T, T_ref)
+                    if t_err + math.radians(r_err) < opts.min_view_cost:
+                        continue
                     out.append((T, float(t_err + math.radians(r_err)), float(extra), float(tilt), float(az),
                                 float(yaw)))
     out.sort(key=lambda c: c[1])

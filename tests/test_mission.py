@@ -170,6 +170,35 @@ def test_default_mission_plans_executes_and_converges():
     np.testing.assert_allclose(result.executed[-1], result.final, atol=1e-9)
 
 
+def test_the_paper_mission_servoes_from_a_genuinely_different_view():
+    """The paper's mission (depth from the decomposition, reference measured in its image): the view pose is
+    tilted, offset and rolled about the optical axis, so the servo phase starts far from the reference and still
+    converges."""
+    data = _fast(default_mission())
+    assert data["depth"] == "decomposition" and data["reference"] == "image"
+    result = run_mission(data)
+    assert result.status == "CONVERGED", result.to_json()
+    view = result.views[0]
+    assert view.view_cost >= 0.5 and view.tilt_deg >= 20 and abs(view.yaw_deg) >= 25
+    errors = result.servo_errors[0]
+    assert errors[0] > 50.0 and errors[-1] < 0.5  # px: a real servo, to convergence
+    servo = [s for s in result.stages if s.name == "servo"][0]
+    assert servo.info["iterations"] > 30
+    req = MissionRequest.from_json(data)
+    T_ref = req.scene.target.top_face_matrix() @ req.reference
+    t_err, r_err = pose_error(fk(req.robot, result.final, req.robot.camera_frame), T_ref)
+    assert t_err < 5e-3 and r_err < 0.5
+
+
+def test_min_view_cost_leaves_out_the_views_near_the_reference():
+    req = MissionRequest.from_json(default_mission())
+    near = propose_view_poses(req.scene.target, req.reference, ViewOptions())
+    far = propose_view_poses(req.scene.target, req.reference, ViewOptions(min_view_cost=0.5))
+    assert near[0][1] == pytest.approx(0.1)  # the reference raised 0.1 m
+    assert far and min(c[1] for c in far) >= 0.5
+    assert len(far) == sum(1 for c in near if c[1] >= 0.5)
+
+
 def test_target_moved_mid_servo_triggers_replanning_and_still_succeeds():
     data = _fast(default_mission())
     z = data["scene"]["target"]["pose"]["xyz"][2]

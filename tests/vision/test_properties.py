@@ -9,7 +9,7 @@ from hypothesis.extra.numpy import arrays
 from servoplan.robot.kinematics import se3_exp as pin_exp
 from servoplan.robot.kinematics import se3_inverse, se3_log
 from servoplan.robot.scene import matrix_from_xyz_rpy
-from servoplan.vision.homography import corner_depths, decompose, physical_solution
+from servoplan.vision.homography import DecompositionDepth, corner_depths, decompose, physical_solution
 from servoplan.vision.ibvs import point_interaction_matrix, se3_exp
 
 finite = st.floats(-1.0, 1.0, allow_nan=False, allow_infinity=False)
@@ -99,3 +99,20 @@ def test_homography_decomposition_recovers_the_pose_on_random_poses(seed, xyz, r
     assert np.allclose(best.t_over_d, T[:3, 3] / d, atol=1e-5)
     assert np.allclose(best.n, n, atol=1e-5)
     assert np.allclose(corner_depths(sign * scale * G, m, Z), Xc[:, 2], rtol=1e-8)
+
+
+@SETTINGS
+@given(seed=st.integers(0, 2**32 - 1), xyz=arrays(np.float64, 3, elements=st.floats(-0.2, 0.2)),
+       rpy=arrays(np.float64, 3, elements=st.floats(-0.5, 0.5)), scale=st.floats(0.1, 10.0),
+       sign=st.sampled_from([1.0, -1.0]))
+def test_decomposition_depth_is_exact_on_random_poses(seed, xyz, rpy, scale, sign):
+    """The servo's decomposition depth (visibility filter, solution picked by the reference normal, plane depth
+    d / (n·m) along the current rays) equals the true depth on any pose with the points in front of both views."""
+    rng = np.random.default_rng(seed)
+    T = matrix_from_xyz_rpy(xyz, rpy)
+    n, d, m, Z, Xc, G = _plane_view(rng, T, k=4)
+    assume(np.all(Xc[:, 2] > 0.05))
+    dd = DecompositionDepth(m, Z, n_prior=n)
+    z = dd.depths(sign * scale * G, Xc[:, :2] / Xc[:, 2:3])
+    assert z is not None
+    assert np.allclose(z, Xc[:, 2], rtol=1e-6)

@@ -8,6 +8,10 @@ import numpy as np
 import pytest
 
 from servoplan.contract.errors import InvalidRequest
+from servoplan.robot.scene import matrix_from_xyz_rpy
+from servoplan.vision.camera import Intrinsics, SoftwareCamera
+from servoplan.vision.features import TargetDetector
+from servoplan.vision.homography import DecompositionDepth
 from servoplan.vision.servo import (
     CANCELLED,
     CONVERGED,
@@ -15,6 +19,7 @@ from servoplan.vision.servo import (
     ServoOptions,
     ServoRequest,
     build_loop,
+    measure_reference,
     run_servo,
 )
 
@@ -192,3 +197,66 @@ def test_urdf_robot_without_camera_mount_names_the_field():
     with pytest.raises(InvalidRequest) as exc:
         ServoRequest.from_json({**_camera_body(), "camera_mount": UR5_SIDE_MOUNT})
     assert exc.value.field == "camera_mount"
+
+
+# ------------------------------------------------------------------------------------ depth and reference modes
+
+
+@pytest.fixture(scope="module")
+def reference_view():
+    """The camera example's scene, its SIFT detector and the reference view straight down from 0.4 m."""
+    req = ServoRequest.from_json(_camera_body())
+    cam = SoftwareCamera(Intrinsics(), req.scene)
+    det = TargetDetector(cam.texture.astype(np.uint8), cam.texture_corners)
+    return cam, det, req.T_world_desired
+
+
+def test_reference_measured_from_its_image_is_close_to_the_truth(reference_view):
+    cam, det, T_des = reference_view
+    truth = measure_reference(cam, T_des, "truth")
+    assert truth.error_px == 0.0
+    for seed in range(3):
+        ref = measure_reference(cam, T_des, "image", det, np.random.default_rng(seed))
+        assert ref.source == "image"
+        assert np.max(np.linalg.norm(ref.px - truth.px, axis=1)) < 0.5
+        np.testing.assert_allclose(ref.Z, truth.Z, rtol=2e-3)
+        assert float(ref.n @ truth.n) > np.cos(np.radians(0.5))
+    with pytest.raises(InvalidRequest) as exc:  # a view that does not see the target
+        measure_reference(cam, T_des @ matrix_from_xyz_rpy([0.0, 0.0, 0.0], [0.0, 1.2, 0.0]), "image", det)
+    assert exc.value.field == "desired"
+
+
+def test_decomposition_depth_matches_truth_on_rendered_views(reference_view):
+    """SIFT on real renders at random poses around the reference (noise on): the decomposition depth of each
+    corner is within 3 % of the true depth (reference from its image)."""
+    cam, det, T_des = reference_view
+    rng = np.random.default_rng(11)
+    ref = measure_reference(cam, T_des, "image", det, rng)
+    K = cam.intrinsics.K
+    worst, poses = 0.0, 0
+    while poses < 4:
+        T = T_des @ matrix_from_xyz_rpy(rng.uniform([-0.08, -0.08, -0.12], [0.08, 0.08, 0.15]),
+                                        rng.uniform([-0.25, -0.25, -1.0], [0.25, 0.25, 1.0]))
+        frame = cam.render(T, rng)
+        if not frame.corners_visible:
+            continue
+        d = det.detect(frame.image)
+        assert d.ok, d.message
+        G = np.linalg.inv(K) @ d.H @ np.linalg.inv(ref.H) @ K
+        plane = DecompositionDepth(ref.xy, ref.Z, n_prior=ref.n)
+        Z = plane.depths(G, cam.intrinsics.normalized_from_pixels(d.corners))
+        assert Z is not None and plane.last.observable
+        worst = max(worst, float(np.max(np.abs(Z / frame.depths - 1.0))))
+        poses += 1
+    assert worst < 0.03
+
+
+def test_decomposition_depth_servo_converges_from_a_seeded_start():
+    res = run_servo(_camera_body(features="track", depth="decomposition", reference="image", max_iterations=300))
+    assert res.status == CONVERGED, res.message
+    s = res.summary
+    assert s["depth"] == "decomposition" and s["reference"] == "image"
+    assert s["initial_error_px"] > 100
+    assert s["depth_error_max_rel"] < 0.03
+    assert 0 < s["reference_error_px"] < 0.5
+    assert res.pose_error[0] < 3e-3 and res.pose_error[1] < 0.3

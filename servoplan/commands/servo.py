@@ -12,6 +12,8 @@ NAME = "servo"
 HELP = "run eye-in-hand IBVS on the target box from a servo file; print the result JSON"
 EPILOG = """examples:
   servoplan servo examples/servo_hp20d.json                 HP20D, SIFT corners, homography depth
+  servoplan servo examples/servo_hp20d_decomposition.json   HP20D, tracked corners, depth from the Malis-Vargas
+                                                            decomposition, reference measured in its image
   servoplan servo examples/servo_camera.json --plot out/    free-flying camera, with Figs. 12-15
   servoplan servo servo.json --out result.json
 

@@ -176,8 +176,6 @@ def test_a_request_without_robot_exits_2_naming_it(tmp_path, capsys, command, ex
     ("plan", "point2d_problem.json", {"trajectory": {"rate_hz": 100}}, "trajectory"),
     ("plan", "point2d_problem.json", {"stop_at_waypoints": True}, "stop_at_waypoints"),
     ("plan", "point2d_problem.json", {"limits": {"acceleration": [1.0, 1.0]}}, "limits.acceleration"),
-    ("servo", "servo_hp20d.json", {"depth": "decomposition"}, "depth"),
-    ("servo", "servo_hp20d.json", {"reference": "image"}, "reference"),
 ])
 def test_fields_not_implemented_yet_exit_2_naming_them(tmp_path, capsys, command, example, patch, field):
     data = {**json.loads((ROOT / "examples" / example).read_text()), **patch}

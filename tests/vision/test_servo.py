@@ -72,7 +72,7 @@ def test_bad_arm_start_names_the_field():
 
 
 def test_examples_parse():
-    for name in ("servo_camera.json", "servo_hp20d.json"):
+    for name in ("servo_camera.json", "servo_hp20d.json", "servo_hp20d_decomposition.json"):
         req = ServoRequest.from_json(json.loads((EXAMPLES / name).read_text()))
         assert req.max_iterations > 0 and req.intrinsics.width == 640
 

@@ -5,9 +5,13 @@
     published counts; ratio reported), plus the same with one frame of latency and noise-free rendered SIFT;
 (b) pure rolls about the optical axis 30…180° for L current / desired / mean: convergence and camera retreat;
 (c) seeded random starts around the target on the HP20D in the paper's workspace, the full pipeline (rendered
-    images, SIFT + LK tracking, homography depth, kinematic simulation, one frame of latency); the same starts
-    with ground-truth corners are the baseline;
-(d) perception time per frame (render, SIFT, tracking) and the control step (IBVS law + twist -> joints).
+    images, SIFT + LK tracking, kinematic simulation, one frame of latency) in each depth / reference mode:
+    depth from the homography formula, from the Malis-Vargas decomposition, and the decomposition with the
+    reference measured in its rendered image (the paper's); the same starts with ground-truth corners and
+    depth are the baseline;
+(d) perception time per frame (render, SIFT, tracking) and the control step (IBVS law + twist -> joints);
+(e) the paper's mission (``examples/mission_paper.json``): its servo phase in the form of the paper's
+    Figs. 13-15 (feature trajectories in the image, error norm and camera velocity per iteration, instants a-f).
 """
 
 from __future__ import annotations
@@ -26,11 +30,19 @@ import numpy as np
 
 from servoplan.bench.report import write_report
 
-HELP = "IBVS: ViSP tutorial counts, optical-axis rolls, full-pipeline random starts, perception timing"
+HELP = "IBVS: ViSP tutorial counts, optical-axis rolls, depth modes on random starts, timing, the paper's mission"
 EPILOG = """examples:
-  servoplan bench ibvs --quick        ~1 min: (a), (b), 10 random starts, timings
-  nice -n 10 servoplan bench ibvs     the full run (200 random starts)
+  servoplan bench ibvs --quick                 a few min: (a), (b), 10 random starts per mode, timings, (e)
+  nice -n 10 servoplan bench ibvs --jobs 2     the full run (200 random starts per mode, two processes)
 """
+
+#: the modes of (c): (name, features, depth, reference); the last is the ground-truth baseline
+MODES = (
+    ("homography", "track", "homography", "truth"),
+    ("decomposition", "track", "decomposition", "truth"),
+    ("decomposition, reference image", "track", "decomposition", "image"),
+    ("ground truth", "truth", "truth", "truth"),
+)
 
 #: ViSP's published iteration counts for tutorial-ibvs-4pts (constant gain 0.5) and the adaptive-gain variant
 VISP_CONSTANT, VISP_ADAPTIVE = 191, 91
@@ -40,6 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options beyond ``--quick`` and ``--out``."""
     parser.add_argument("--starts", type=int, default=None, help="random starts in (c) (default 200, quick 10)")
     parser.add_argument("--seed", type=int, default=7, help="seed of the random starts (default 7)")
+    parser.add_argument("--jobs", type=int, default=1, help="processes for the random starts (default 1)")
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -193,7 +206,7 @@ def sample_starts(n: int, rng: np.random.Generator, height: float = 0.40) -> tup
 
 
 def arm_run(robot: Any, scene: Any, q0: np.ndarray, features: str, depth: str, seed: int,
-            checker: Any = None, keep_frames: int = 0) -> Any:
+            checker: Any = None, keep_frames: int = 0, reference: str = "truth") -> Any:
     """One HP20D servo run (adaptive gain, L mean, 30 Hz, one frame of latency, stop at 0.5 px)."""
     from servoplan.robot.kinematics import view_pose
     from servoplan.vision.camera import Intrinsics, RenderOptions, SoftwareCamera
@@ -205,35 +218,78 @@ def arm_run(robot: Any, scene: Any, q0: np.ndarray, features: str, depth: str, s
                      IBVS(IBVSOptions("mean", AdaptiveGain(4.0, 0.4, 30.0))), view_pose(scene.target, 0.40),
                      ServoOptions(rate_hz=30.0, latency_frames=1, stop_kind="error_px", stop_value=0.5,
                                   max_iterations=600, keep_frames=keep_frames),
-                     rng=np.random.default_rng(seed))
+                     rng=np.random.default_rng(seed), reference=reference)
     return loop.run()
 
 
-def bench_random(n: int, seed: int, progress: Any = None) -> list[dict[str, Any]]:
-    """(c) full pipeline (features ``track``, homography depth) and the truth baseline on the same starts."""
-    from servoplan.robot.checking.exact import CollisionChecker
+_WORKER: dict[str, Any] = {}
 
-    robot, scene, _, starts = sample_starts(n, np.random.default_rng(seed))
-    checker = CollisionChecker(robot, scene)
-    rows = []
-    for i, (q0, _T) in enumerate(starts):
-        for mode, depth in (("track", "homography"), ("truth", "truth")):
-            res = arm_run(robot, scene, q0, mode, depth, seed=seed * 1000 + i, checker=checker)
-            truth_err = float(np.mean(np.linalg.norm(res.log.truth_px[-1] - res.desired_px, axis=1)))
-            s = res.summary
-            rows.append({
-                "start": i, "features": mode, "status": res.status, "iterations": res.iterations,
-                "final_error_px": res.final_error_px, "final_truth_error_px": truth_err,
-                "pose_error_mm": 1e3 * res.pose_error[0], "pose_error_deg": res.pose_error[1],
-                "depth_error_max_pct": 100 * (s["depth_error_max_rel"] or 0.0),
-                "depth_error_final_pct": 100 * (s["depth_error_final_rel"] or 0.0),
-                "overshoot_px": s["overshoot_px"], "lost_frames": s["lost_frames"], "sift_frames": s["sift_frames"],
-                "initial_error_px": s["initial_error_px"], "perception_ms": s["perception_ms_mean"],
-                "success": bool(res.status == "CONVERGED" and truth_err < 1.0 and res.pose_error[0] <= 2e-3
-                                and res.pose_error[1] <= 0.2),
-            })
+
+def _worker_init() -> None:
+    """A worker's robot, scene and checker (the paper's workspace; the starts are configurations in it)."""
+    from servoplan.robot.checking.exact import CollisionChecker
+    from servoplan.robot.model import load_robot
+    from servoplan.robot.scene import paper_workspace
+
+    cv2.setNumThreads(1)
+    robot = load_robot("hp20d")
+    scene = paper_workspace()
+    from servoplan.robot.kinematics import view_pose
+    from servoplan.vision.camera import Intrinsics, SoftwareCamera
+
+    exact_px = SoftwareCamera(Intrinsics(), scene).ground_truth(view_pose(scene.target, 0.40))[0]
+    _WORKER.update(robot=robot, scene=scene, checker=CollisionChecker(robot, scene), exact_px=exact_px)
+
+
+def _random_row(job: tuple[int, list[float], tuple[str, str, str, str], int]) -> dict[str, Any]:
+    """One (start, mode) run of (c), in this process."""
+    i, q0, (mode, features, depth, reference), seed = job
+    if not _WORKER:
+        _worker_init()
+    res = arm_run(_WORKER["robot"], _WORKER["scene"], np.asarray(q0), features, depth, seed=seed,
+                  checker=_WORKER["checker"], reference=reference)
+    truth_err = float(np.mean(np.linalg.norm(res.log.truth_px[-1] - res.desired_px, axis=1)))
+    # against the exact reference corners (differs from the above for the reference measured in its image)
+    exact_err = float(np.mean(np.linalg.norm(res.log.truth_px[-1] - _WORKER["exact_px"], axis=1)))
+    s = res.summary
+    return {
+        "start": i, "mode": mode, "features": features, "depth": depth, "reference": reference,
+        "status": res.status, "iterations": res.iterations,
+        "final_error_px": res.final_error_px, "final_truth_error_px": truth_err, "final_exact_error_px": exact_err,
+        "pose_error_mm": 1e3 * res.pose_error[0], "pose_error_deg": res.pose_error[1],
+        "depth_error_max_pct": 100 * (s["depth_error_max_rel"] or 0.0),
+        "depth_error_final_pct": 100 * (s["depth_error_final_rel"] or 0.0),
+        "reference_error_px": s["reference_error_px"],
+        "overshoot_px": s["overshoot_px"], "lost_frames": s["lost_frames"], "sift_frames": s["sift_frames"],
+        "initial_error_px": s["initial_error_px"], "perception_ms": s["perception_ms_mean"],
+        "success": bool(res.status == "CONVERGED" and truth_err < 1.0 and res.pose_error[0] <= 2e-3
+                        and res.pose_error[1] <= 0.2),
+    }
+
+
+def bench_random(n: int, seed: int, progress: Any = None, jobs: int = 1,
+                 modes: tuple[tuple[str, str, str, str], ...] = MODES) -> list[dict[str, Any]]:
+    """(c) every mode of ``modes`` on the same ``n`` seeded starts (the same image-noise seed per start), in
+    ``jobs`` processes; rows sorted by start, then mode."""
+    _, _, _, starts = sample_starts(n, np.random.default_rng(seed))
+    work = [(i, [float(v) for v in q0], m, seed * 1000 + i) for i, (q0, _T) in enumerate(starts) for m in modes]
+    rows: list[dict[str, Any]] = []
+    if jobs <= 1:
+        for job in work:
+            rows.append(_random_row(job))
             if progress:
                 progress()
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init) as pool:
+            for fut in as_completed([pool.submit(_random_row, job) for job in work]):
+                rows.append(fut.result())
+                if progress:
+                    progress()
+    order = {m[0]: k for k, m in enumerate(modes)}
+    rows.sort(key=lambda r: (r["start"], order[r["mode"]]))
     return rows
 
 
@@ -314,6 +370,70 @@ def bench_timing(frames: int = 30, progress: Any = None) -> list[dict[str, Any]]
 
 
 # ----------------------------------------------------------------------------------------------------------------
+# (e): the paper's mission
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def bench_mission(progress: Any = None) -> tuple[dict[str, Any], Any, list[dict[str, Any]]]:
+    """(e) ``examples/mission_paper.json`` (``default_mission``): plan, execute, servo. The servo phase is then run
+    again from the mission's view configuration with the same request (same seed: the same run, checked by its
+    iteration count) to keep its log for the figures.
+
+    Returns (summary row, the servo phase's ``ServoResult``, per-iteration rows of that run).
+    """
+    from servoplan.mission import MissionRequest, default_mission, run_mission
+    from servoplan.robot.checking.exact import CollisionChecker
+    from servoplan.vision.plots import paper_instants
+    from servoplan.vision.servo import ServoRequest, build_loop
+
+    data = default_mission()
+    t0 = time.perf_counter()
+    mission = run_mission(data)
+    t_mission = time.perf_counter() - t0
+    if progress:
+        progress()
+    req = MissionRequest.from_json(data)
+    servo_stages = [s for s in mission.stages if s.name == "servo"]
+    seg = next((sg for sg in mission.segments if sg[0] == "servo"), None)
+    if seg is None or mission.executed is None:
+        raise RuntimeError(f"the paper's mission has no servo phase: {mission.status} {mission.message}")
+    q_view = mission.executed[seg[1]]
+    sdata = {**req.servo_data, "start": [float(v) for v in q_view], "scene": req.scene.to_json()}
+    res = build_loop(ServoRequest.from_json(sdata), checker=CollisionChecker(req.robot, req.scene)).run()
+    if progress:
+        progress()
+    s = res.summary
+    view = mission.views[0]
+    marks = paper_instants(res.log.error_px)
+    row = {
+        "mission_status": mission.status, "recoveries": mission.recoveries, "mission_time_s": t_mission,
+        "view_tilt_deg": view.tilt_deg, "view_yaw_deg": view.yaw_deg, "view_azimuth_deg": view.azimuth_deg,
+        "view_extra_height_m": view.extra_height, "view_cost": view.view_cost,
+        "servo_status": res.status, "servo_iterations": res.iterations,
+        "mission_servo_iterations": int(servo_stages[0].info.get("iterations", -1)) if servo_stages else -1,
+        "initial_error_px": s["initial_error_px"], "final_error_px": res.final_error_px,
+        "overshoot_px": s["overshoot_px"], "pose_error_mm": 1e3 * res.pose_error[0],
+        "pose_error_deg": res.pose_error[1], "depth": s["depth"], "reference": s["reference"],
+        "reference_error_px": s["reference_error_px"], "depth_error_max_pct": 100 * (s["depth_error_max_rel"] or 0),
+        "instants": " ".join(f"{chr(97 + k)}={it}" for k, it in enumerate(marks)),
+    }
+    lg = res.log
+    per_it = []
+    for k in range(len(lg.error_px)):
+        instant = next((chr(97 + j) for j, it in enumerate(marks) if it == k), "")
+        r: dict[str, Any] = {"iteration": k, "instant": instant, "error_px": lg.error_px[k]}
+        for i in range(4):
+            r[f"u{i + 1}"], r[f"v{i + 1}"] = (float(x) for x in lg.corners_px[k][i])
+        for i in range(4):
+            r[f"Z{i + 1}_est"], r[f"Z{i + 1}_true"] = float(lg.depth_est[k][i]), float(lg.depth_true[k][i])
+        vv = lg.v_cam[k] if k < len(lg.v_cam) else np.zeros(6)
+        for j, name in enumerate(("vx", "vy", "vz", "wx", "wy", "wz")):
+            r[name] = float(vv[j])
+        per_it.append(r)
+    return row, res, per_it
+
+
+# ----------------------------------------------------------------------------------------------------------------
 # output
 # ----------------------------------------------------------------------------------------------------------------
 
@@ -366,15 +486,18 @@ def _plots(out: Path, visp: dict[str, Any], rolls: list[dict[str, Any]], rand: l
     plt.close(fig)
 
     if rand:
-        full = [r for r in rand if r["features"] == "track"]
-        fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
-        axes[0].hist([r["iterations"] for r in full], bins=20)
-        axes[0].set_xlabel("iterations (30 Hz)")
-        axes[1].hist([r["pose_error_mm"] for r in full], bins=20)
-        axes[1].set_xlabel("final camera position error (mm)")
-        axes[2].hist([r["depth_error_max_pct"] for r in full], bins=20)
-        axes[2].set_xlabel("max depth error over the run (%)")
-        fig.suptitle(f"(c) full pipeline on the HP20D, {len(full)} random starts")
+        modes = list(dict.fromkeys(r["mode"] for r in rand))
+        fig, axes = plt.subplots(1, 4, figsize=(15, 3.8))
+        for key, ax, label in (("iterations", axes[0], "iterations (30 Hz)"),
+                               ("pose_error_mm", axes[1], "final camera position error (mm)"),
+                               ("depth_error_max_pct", axes[2], "max depth error over the run (%)"),
+                               ("overshoot_px", axes[3], "overshoot (px)")):
+            data = [[r[key] for r in rand if r["mode"] == m] for m in modes]
+            ax.boxplot(data, showfliers=True)
+            ax.set_xticks(range(1, len(modes) + 1), [m.replace(", ", ",\n") for m in modes], fontsize=7)
+            ax.set_title(label, fontsize=9)
+        n_starts = len({r["start"] for r in rand})
+        fig.suptitle(f"(c) depth and reference modes on the HP20D, {n_starts} random starts")
         fig.tight_layout()
         paths.append(out / "ibvs_random.png")
         fig.savefig(paths[-1], dpi=110)
@@ -393,17 +516,21 @@ def _plots(out: Path, visp: dict[str, Any], rolls: list[dict[str, Any]], rand: l
     return paths
 
 
-def summary_table(visp: list[dict[str, Any]], full: dict[str, Any], base: dict[str, Any]) -> str:
-    """The document's table: ViSP's tutorial counts, then the random HP20D starts (full pipeline vs truth)."""
+def summary_table(visp: list[dict[str, Any]], modes: dict[str, dict[str, Any]]) -> str:
+    """The document's table: ViSP's tutorial counts, then the random HP20D starts per depth / reference mode."""
     lines = ["| case | iterations (ViSP's) | status |", "|---|---:|---|"]
     lines += [f"| ViSP 4 points, {r['case']} | {r['iterations']} ({r['visp_iterations']}) | {r['status']} |"
               for r in visp]
-    rows = (("success_rate", "success"), ("iterations_median", "median iterations"),
-            ("pose_error_mm_max", "worst pose error (mm)"), ("pose_error_deg_max", "worst pose error (deg)"))
-    for key, label in rows:
-        fv, bv = full.get(key), base.get(key)
-        lines.append(f"| HP20D random starts ({full.get('runs')}), {label}: full pipeline / truth | "
-                     f"{_fmt(fv)} / {_fmt(bv)} | |")
+    names = list(modes)
+    if names:
+        lines += ["", "| HP20D random starts | " + " | ".join(names) + " |", "|---|" + "---:|" * len(names)]
+        for key, label in (("runs", "runs"), ("converged_rate", "converged"), ("success_rate", "success"),
+                           ("iterations_median", "median iterations"),
+                           ("final_error_px_median", "median final error (px)"),
+                           ("overshoot_px_median", "median overshoot (px)"),
+                           ("depth_error_max_pct", "worst depth error (%)"),
+                           ("pose_error_mm_max", "worst pose error (mm)")):
+            lines.append(f"| {label} | " + " | ".join(_fmt(modes[m].get(key)) for m in names) + " |")
     return "\n".join(lines)
 
 
@@ -423,8 +550,8 @@ def _md_table(rows: list[dict[str, Any]], cols: list[str], fmt: dict[str, str] |
     return "\n".join(lines)
 
 
-def _summary_random(rand: list[dict[str, Any]], features: str) -> dict[str, Any]:
-    rs = [r for r in rand if r["features"] == features]
+def _summary_random(rand: list[dict[str, Any]], mode: str) -> dict[str, Any]:
+    rs = [r for r in rand if r["mode"] == mode]
     if not rs:
         return {}
     conv = [r for r in rs if r["status"] == "CONVERGED"]
@@ -433,10 +560,15 @@ def _summary_random(rand: list[dict[str, Any]], features: str) -> dict[str, Any]
         "success_rate": sum(r["success"] for r in rs) / len(rs),
         "converged_rate": len(conv) / len(rs),
         "iterations_median": float(np.median([r["iterations"] for r in conv])) if conv else None,
+        "iterations_p95": float(np.percentile([r["iterations"] for r in conv], 95)) if conv else None,
+        "final_error_px_median": float(np.median([r["final_error_px"] for r in conv])) if conv else None,
         "pose_error_mm_max": float(max(r["pose_error_mm"] for r in conv)) if conv else None,
         "pose_error_deg_max": float(max(r["pose_error_deg"] for r in conv)) if conv else None,
         "final_truth_error_px_max": float(max(r["final_truth_error_px"] for r in conv)) if conv else None,
+        "final_exact_error_px_max": float(max(r["final_exact_error_px"] for r in conv)) if conv else None,
+        "reference_error_px_max": float(max(r["reference_error_px"] for r in rs)),
         "depth_error_max_pct": float(max(r["depth_error_max_pct"] for r in rs)),
+        "depth_error_max_pct_median": float(np.median([r["depth_error_max_pct"] for r in rs])),
         "overshoot_px_max": float(max(r["overshoot_px"] for r in rs)),
         "overshoot_px_median": float(np.median([r["overshoot_px"] for r in rs])),
         "visibility_losses": int(sum(r["status"] == "TARGET_LOST" for r in rs)),
@@ -446,8 +578,10 @@ def _summary_random(rand: list[dict[str, Any]], features: str) -> dict[str, Any]
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run (a)-(d), write CSV + PNG + ``ibvs.md`` under ``args.out``, print a JSON summary."""
+    """Run (a)-(e), write CSV + PNG + ``ibvs.md`` under ``args.out``, print a JSON summary."""
     from rich.progress import Progress
+
+    from servoplan.vision.plots import plot_paper_figures
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -457,21 +591,35 @@ def run(args: argparse.Namespace) -> int:
     t_all = time.perf_counter()
     with Progress(transient=True, console=None) as progress:
         progress.console.file = sys.stderr
-        task = progress.add_task("ibvs", total=5 + 3 * len(rolls_angles) + 2 * n + frames)
+        task = progress.add_task("ibvs", total=5 + 3 * len(rolls_angles) + len(MODES) * n + frames + 2)
 
         def tick() -> None:
             progress.advance(task)
 
         visp, visp_results = bench_visp(tick)
         rolls = bench_rolls(tick, rolls_angles)
-        rand = bench_random(n, args.seed, tick) if n > 0 else []
+        t_rand = time.perf_counter()
+        rand = bench_random(n, args.seed, tick, jobs=max(1, int(args.jobs))) if n > 0 else []
+        t_rand = time.perf_counter() - t_rand
         timing = bench_timing(frames, tick)
+        mission_row, mission_res, mission_its = bench_mission(tick)
     _write_csv(out / "ibvs_visp.csv", visp)
     _write_csv(out / "ibvs_rolls.csv", rolls)
     _write_csv(out / "ibvs_random.csv", rand)
     _write_csv(out / "ibvs_perception.csv", timing)
+    _write_csv(out / "ibvs_mission.csv", [mission_row])
+    _write_csv(out / "ibvs_mission_servo.csv", mission_its)
     pngs = _plots(out, visp_results, rolls, rand, timing)
-    full, base = _summary_random(rand, "track"), _summary_random(rand, "truth")
+    pngs.append(plot_paper_figures(
+        mission_res, out / "ibvs_mission_figs13_15.png",
+        title=f"The paper's mission, servo phase: {mission_row['servo_iterations']} iterations, depth "
+              f"{mission_row['depth']}, reference {mission_row['reference']}, initial error "
+              f"{mission_row['initial_error_px']:.0f} px"))
+    summaries = {m[0]: _summary_random(rand, m[0]) for m in MODES}
+    base = summaries[MODES[0][0]]
+    for sm in summaries.values():  # iterations against the homography mode, same starts, same run
+        if sm.get("iterations_median") and base.get("iterations_median"):
+            sm["iterations_ratio_to_homography"] = sm["iterations_median"] / base["iterations_median"]
     tmap = {r["stage"]: r for r in timing}
     summary = {
         "bench": "ibvs",
@@ -479,13 +627,15 @@ def run(args: argparse.Namespace) -> int:
         "visp": {r["case"]: {"iterations": r["iterations"], "visp": r["visp_iterations"], "ratio": r["ratio"]}
                  for r in visp},
         "rolls": {f"{r['roll_deg']}/{r['interaction']}": r["status"] for r in rolls},
-        "random_full_pipeline": full,
-        "random_truth_baseline": base,
+        "random_modes": summaries,
+        "random_s": t_rand,
+        "mission": mission_row,
         "timing_ms": {k: v["mean_ms"] for k, v in tmap.items()},
         "timing_cpu_ms": {k: v["cpu_mean_ms"] for k, v in tmap.items()},
         "time_s": time.perf_counter() - t_all,
         "files": [str(p) for p in pngs],
     }
+    names = [m[0] for m in MODES]
     md = [
         "# IBVS benchmark (`servoplan bench ibvs" + (" --quick" if args.quick else "") + "`)",
         "",
@@ -506,32 +656,32 @@ def run(args: argparse.Namespace) -> int:
         "v_z and ω_z columns vanish, the command is zero up to round-off), and the round-off grows into a",
         "divergence: the 180° row is the one configuration no choice of L handles.",
         "",
-        f"## (c) HP20D, paper workspace, {n} seeded random starts (seed {args.seed})",
+        f"## (c) depth and reference modes: HP20D, paper workspace, {n} seeded random starts (seed {args.seed})",
         "",
-        "Full pipeline: rendered 640x480 images with noise σ = 2, SIFT + LK tracking (SIFT re-detection every 15",
-        "frames or on degradation), depth from the homography (Z = Z*·(Ĝm*)₃), L mean, adaptive gain (4, 0.4, 30),",
-        "30 Hz, one frame of latency, kinematic HP20D with velocity/acceleration limits. Baseline: the same starts",
-        "with ground-truth corners and depth. Success = CONVERGED (mean corner error < 0.5 px measured) with the true",
-        "corner error < 1 px and the camera within 2 mm / 0.2° of the reference view.",
+        "Every mode runs on the same starts with the same image-noise seed per start. Features: rendered 640x480",
+        "images with noise σ = 2, SIFT + LK tracking (SIFT re-detection every 15 frames or on degradation); L mean,",
+        "adaptive gain (4, 0.4, 30), 30 Hz, one frame of latency, kinematic HP20D with velocity/acceleration limits.",
+        "Depth: `homography` Z = Z*·(Ĝm*)₃; `decomposition` the Malis-Vargas solutions, visibility filter, the one",
+        "consistent with the running normal estimate, depth of each corner from the plane (n, d) scaled by Z*.",
+        "Reference: `truth` (projected exactly) or `image` (measured in the rendered reference image by the same",
+        "detector, Z* from the top face's pose). Baseline: ground-truth corners and depth. Converged = the measured",
+        "mean corner error < 0.5 px; success = converged with the true corner error < 1 px and the camera within",
+        "2 mm / 0.2° of the reference view. Overshoot: the largest excursion of a corner coordinate past its desired",
+        "value (true corners, px). `final_exact_error_px_max`: the true corners against the exactly projected",
+        "reference (the cost of measuring the reference in an image).",
         "",
-        "| metric | full pipeline | truth baseline |",
-        "|---|---|---|",
+        "| metric | " + " | ".join(names) + " |",
+        "|---|" + "---|" * len(names),
     ]
-    for key in ("runs", "success_rate", "converged_rate", "iterations_median", "pose_error_mm_max",
-                "pose_error_deg_max", "final_truth_error_px_max", "depth_error_max_pct", "overshoot_px_max",
-                "overshoot_px_median", "visibility_losses", "statuses"):
-        fv, bv = full.get(key), base.get(key)
-        f = f"{fv:.3g}" if isinstance(fv, float) else str(fv)
-        b = f"{bv:.3g}" if isinstance(bv, float) else str(bv)
-        md.append(f"| {key} | {f} | {b} |")
+    for key in ("runs", "converged_rate", "success_rate", "iterations_median", "iterations_p95",
+                "iterations_ratio_to_homography", "final_error_px_median", "overshoot_px_median", "overshoot_px_max",
+                "depth_error_max_pct_median", "depth_error_max_pct", "pose_error_mm_max", "pose_error_deg_max",
+                "final_truth_error_px_max", "final_exact_error_px_max", "reference_error_px_max",
+                "visibility_losses", "lost_frames_total", "statuses"):
+        md.append(f"| {key} | " + " | ".join(_fmt(summaries[m].get(key)) for m in names) + " |")
     md += [
         "",
-        "Overshoot: the largest excursion of a corner coordinate past its desired value (true corners, px),",
-        "with one frame of latency modelled. The few runs with a few-px overshoot show the same value with",
-        "ground-truth features, with zero latency and with a free-flying camera instead of the arm (checked on the",
-        "full run's starts 56 and 98: 3.7 and 8.1 px in all four settings): it is the curved image trajectory of IBVS",
-        "with L mean under large rolls (a coordinate passes its goal on the way), not a latency- or dynamics-induced",
-        "overshoot.",
+        f"Wall time of (c): {t_rand:.0f} s in {max(1, int(args.jobs))} process(es).",
         "",
         "## (d) cost per frame (this machine, shared cores)",
         "",
@@ -543,10 +693,27 @@ def run(args: argparse.Namespace) -> int:
                   {"mean_ms": ".2f", "median_ms": ".2f", "p95_ms": ".2f", "cpu_mean_ms": ".2f", "rate_hz": ".1f",
                    "cpu_rate_hz": ".1f", "ratio_to_sift": ".3f"}),
         "",
+        "## (e) the paper's mission (`servoplan mission examples/mission_paper.json`), Figs. 13-15",
+        "",
+        "Plan (Lazy PRM) to a view pose at least 0.5 (m + rad) from the reference view (tilted, offset, rolled),",
+        "execute, then servo with SIFT features, depth from the decomposition and the reference measured in its",
+        "image. The servo phase is rerun from the mission's view configuration with the same request to keep its",
+        "log (`servo_iterations` = `mission_servo_iterations`: the same run). Instants: a the start, b-e the first",
+        "iterations where the error falls below 1/2, 1/5, 1/20 and 1/100 of its initial value, f the end",
+        "(`ibvs_mission_servo.csv` has every iteration, `ibvs_mission_figs13_15.png` the figures).",
+        "",
+        _md_table([mission_row], ["mission_status", "view_tilt_deg", "view_yaw_deg", "view_cost", "servo_status",
+                                  "servo_iterations", "mission_servo_iterations", "initial_error_px",
+                                  "final_error_px", "overshoot_px", "pose_error_mm", "pose_error_deg",
+                                  "depth_error_max_pct", "reference_error_px", "instants"],
+                  {"view_cost": ".2f", "initial_error_px": ".1f", "final_error_px": ".2f", "overshoot_px": ".2f",
+                   "pose_error_mm": ".2f", "pose_error_deg": ".3f", "depth_error_max_pct": ".2f",
+                   "reference_error_px": ".3f"}),
+        "",
         "Figures: " + ", ".join(f"`{p.name}`" for p in pngs),
         "",
     ]
-    write_report(out, "ibvs", "\n".join(md), summary=summary_table(visp, full, base))
+    write_report(out, "ibvs", "\n".join(md), summary=summary_table(visp, summaries))
     from servoplan.cli import emit_json
 
     emit_json(json.loads(json.dumps(summary, default=float)))

@@ -172,6 +172,91 @@ def plot_frame_strip(res: Any, path: Path, panels: int = 6) -> Path | None:
     return path
 
 
+#: the error fractions that mark the instants b-e (a is the start, f the end)
+INSTANT_FRACTIONS = (0.5, 0.2, 0.05, 0.01)
+
+
+def paper_instants(error_px: Any, fractions: tuple[float, ...] = INSTANT_FRACTIONS) -> list[int]:
+    """Iterations of the instants a-f of the paper's Figs. 12-15: a the start, b-e the first iterations where the
+    mean corner error falls below each fraction of its initial value (``fractions``, default 1/2, 1/5, 1/20,
+    1/100), f the last iteration; strictly increasing (an instant that coincides with the previous one moves one
+    iteration on)."""
+    e = np.asarray(error_px, float)
+    if e.size == 0:
+        return []
+    last = len(e) - 1
+    e0 = e[np.isfinite(e)][0] if np.any(np.isfinite(e)) else np.nan
+    out = [0]
+    for f in fractions:
+        below = np.nonzero(np.isfinite(e) & (e <= f * e0))[0]
+        k = int(below[0]) if below.size else last
+        out.append(min(max(k, out[-1] + 1), last))
+    out.append(last)
+    return sorted(set(out))
+
+
+def plot_paper_figures(res: Any, path: Path, width: int = 640, height: int = 480, title: str = "") -> Path:
+    """Figs. 13-15 of the paper on one figure, the instants a-f (``paper_instants``) marked on each panel: the
+    four corners' trajectories in the image, the mean corner error per iteration, the camera twist per iteration
+    and the joint velocities (the free camera: none)."""
+    c = np.asarray(res.log.corners_px, float)
+    err = np.asarray(res.log.error_px, float)
+    v = np.asarray(res.log.v_cam, float).reshape(-1, 6)
+    qd = np.asarray(res.log.qd, float) if res.log.qd else None
+    marks = paper_instants(err)
+    fig, axes = plt.subplots(2, 2, figsize=(12.0, 8.4))
+    ax = axes[0, 0]
+    for i in range(4):
+        col = _CORNER_COLOURS[i]
+        if len(c):
+            ax.plot(c[:, i, 0], c[:, i, 1], "-", color=col, lw=1.2, label=f"corner {i + 1}")
+        ax.plot(res.desired_px[i, 0], res.desired_px[i, 1], "x", color=col, ms=9, mew=2)
+    for k, it in enumerate(marks):
+        if it < len(c) and np.all(np.isfinite(c[it])):
+            ax.plot(c[it, :, 0], c[it, :, 1], "k.", ms=4)
+            j = int(np.argmin(c[it, :, 1]))
+            ax.annotate(chr(97 + k), c[it, j], textcoords="offset points", xytext=(3, -9), fontsize=9)
+    ax.set_xlim(0, width)
+    ax.set_ylim(height, 0)
+    ax.set_aspect("equal")
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    ax.set_title("Fig. 13: feature trajectories (x desired; a-f instants)", fontsize=10)
+    ax.legend(fontsize=7, loc="best")
+    ax = axes[0, 1]
+    ax.semilogy(np.arange(len(err)), err, "k-")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("mean corner error (px)")
+    ax.set_title("Fig. 15: feature error norm", fontsize=10)
+    ax = axes[1, 0]
+    for j, name in enumerate(["vx (m/s)", "vy", "vz", "wx (rad/s)", "wy", "wz"]):
+        ax.plot(np.arange(len(v)), v[:, j], "-" if j < 3 else "--", lw=1, label=name)
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("camera twist")
+    ax.set_title("camera velocity (camera frame)", fontsize=10)
+    ax.legend(ncol=2, fontsize=7)
+    ax = axes[1, 1]
+    if qd is not None and len(qd):
+        for j in range(qd.shape[1]):
+            ax.plot(np.arange(len(qd)), qd[:, j], lw=1, label=f"q{j + 1}")
+        ax.legend(ncol=3, fontsize=7)
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("joint velocity (rad/s)")
+    ax.set_title("Fig. 14: joint velocities", fontsize=10)
+    for ax in (axes[0, 1], axes[1, 0], axes[1, 1]):
+        for k, it in enumerate(marks):
+            ax.axvline(it, color="0.6", lw=0.6, ls=":")
+            ax.text(it, 1.0, chr(97 + k), transform=ax.get_xaxis_transform(), fontsize=8, ha="center", va="bottom")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_result(res: Any, out_dir: str | Path, prefix: str = "servo", width: int = 640, height: int = 480,
                 ) -> list[Path]:
     """Write every figure for one run under ``out_dir``; returns the written paths."""

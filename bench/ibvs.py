@@ -213,6 +213,7 @@ def arm_run(robot: Any, scene: Any, q0: np.ndarray, features: str, depth: str, s
     from servoplan.vision.ibvs import IBVS, AdaptiveGain, IBVSOptions
     from servoplan.vision.servo import ArmCamera, Perception, ServoLoop, ServoOptions
 
+    cv2.setRNGSeed(int(seed % 2**31))  # RANSAC's draws: the run does not depend on what ran before it
     cam = SoftwareCamera(Intrinsics(), scene, options=RenderOptions(noise_sigma=2.0))
     loop = ServoLoop(ArmCamera(robot, q0, checker), cam, Perception(cam, features, depth),
                      IBVS(IBVSOptions("mean", AdaptiveGain(4.0, 0.4, 30.0))), view_pose(scene.target, 0.40),

@@ -248,7 +248,8 @@ def plot_paper_figures(res: Any, path: Path, width: int = 640, height: int = 480
     for ax in (axes[0, 1], axes[1, 0], axes[1, 1]):
         for k, it in enumerate(marks):
             ax.axvline(it, color="0.6", lw=0.6, ls=":")
-            ax.text(it, 1.0, chr(97 + k), transform=ax.get_xaxis_transform(), fontsize=8, ha="center", va="bottom")
+            ax.text(it, 0.02, chr(97 + k), transform=ax.get_xaxis_transform(), fontsize=8, ha="right", va="bottom",
+                    color="0.3")
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()

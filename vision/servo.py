@@ -800,7 +800,10 @@ class ServoLoop:
 
 
 def build_loop(request: ServoRequest, keep_frames: int = 0, checker: Any = None) -> ServoLoop:
-    """The loop for a request: camera, perception, controller and platform, seeded from ``request.seed``."""
+    """The loop for a request: camera, perception, controller and platform, seeded from ``request.seed`` (the
+    image noise, and OpenCV's own generator that RANSAC draws from: a seeded run is reproducible in any
+    process, whatever ran before it)."""
+    cv2.setRNGSeed(int(request.seed % 2**31))
     scene = request.scene
     camera = SoftwareCamera(request.intrinsics, scene, options=request.render)
     T_wt = request.T_world_target

@@ -53,6 +53,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--starts", type=int, default=None, help="random starts in (c) (default 200, quick 10)")
     parser.add_argument("--seed", type=int, default=7, help="seed of the random starts (default 7)")
     parser.add_argument("--jobs", type=int, default=1, help="processes for the random starts (default 1)")
+    parser.add_argument("--budget", type=float, default=None,
+                        help="wall-clock seconds for the random starts: no new start after it (default none)")
+    parser.add_argument("--resume", action="store_true",
+                        help="keep the runs already in OUT/ibvs_random.jsonl (same seed and starts) and add the rest")
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -269,28 +273,76 @@ def _random_row(job: tuple[int, list[float], tuple[str, str, str, str], int]) ->
 
 
 def bench_random(n: int, seed: int, progress: Any = None, jobs: int = 1,
-                 modes: tuple[tuple[str, str, str, str], ...] = MODES) -> list[dict[str, Any]]:
+                 modes: tuple[tuple[str, str, str, str], ...] = MODES, journal: Path | None = None,
+                 budget_s: float | None = None) -> list[dict[str, Any]]:
     """(c) every mode of ``modes`` on the same ``n`` seeded starts (the same image-noise seed per start), in
-    ``jobs`` processes; rows sorted by start, then mode."""
-    _, _, _, starts = sample_starts(n, np.random.default_rng(seed))
-    work = [(i, [float(v) for v in q0], m, seed * 1000 + i) for i, (q0, _T) in enumerate(starts) for m in modes]
-    rows: list[dict[str, Any]] = []
-    if jobs <= 1:
-        for job in work:
-            rows.append(_random_row(job))
-            if progress:
-                progress()
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+    ``jobs`` processes; rows sorted by start, then mode.
 
-        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init) as pool:
-            for fut in as_completed([pool.submit(_random_row, job) for job in work]):
-                rows.append(fut.result())
-                if progress:
-                    progress()
-    order = {m[0]: k for k, m in enumerate(modes)}
+    ``journal``: a JSON-lines file each finished run is appended to; the runs already in it are kept (a resumed
+    bench). ``budget_s``: no new start is begun after this many seconds; only the starts every mode finished
+    are returned (a fair comparison on fewer starts).
+    """
+    _, _, _, starts = sample_starts(n, np.random.default_rng(seed))
+    done: dict[tuple[int, str], dict[str, Any]] = {}
+    if journal is not None and journal.exists():
+        for line in journal.read_text().splitlines():
+            if line.strip():
+                r = json.loads(line)
+                if r.get("seed") == seed:
+                    done[(int(r["start"]), r["mode"])] = r
+    work = [(i, [float(v) for v in q0], m, seed * 1000 + i) for i, (q0, _T) in enumerate(starts) for m in modes
+            if (i, m[0]) not in done]
+    for _ in range(len(starts) * len(modes) - len(work)):
+        if progress:
+            progress()
+    fh = journal.open("a") if journal is not None else None
+    t0 = time.perf_counter()
+
+    def finished(row: dict[str, Any]) -> None:
+        row["seed"] = seed
+        done[(row["start"], row["mode"])] = row
+        if fh is not None:
+            fh.write(json.dumps(row, default=float) + "\n")
+            fh.flush()
+        if progress:
+            progress()
+
+    def in_budget() -> bool:
+        return budget_s is None or time.perf_counter() - t0 < budget_s
+
+    try:
+        if jobs <= 1:
+            for job in work:
+                if not in_budget():
+                    break
+                finished(_random_row(job))
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+            with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init) as pool:
+                queue = list(work)
+                running: set[Any] = set()
+                while queue or running:
+                    while queue and len(running) < 2 * jobs and in_budget():
+                        running.add(pool.submit(_random_row, queue.pop(0)))
+                    if not in_budget():
+                        queue.clear()
+                    if not running:
+                        break
+                    complete, running = wait(running, return_when=FIRST_COMPLETED)
+                    for fut in complete:
+                        finished(fut.result())
+    finally:
+        if fh is not None:
+            fh.close()
+    names = [m[0] for m in modes]
+    full = sorted({i for i, _ in done if all((i, m) in done for m in names)})
+    order = {m: k for k, m in enumerate(names)}
+    rows = [done[(i, m)] for i in full for m in names]
     rows.sort(key=lambda r: (r["start"], order[r["mode"]]))
+    for r in rows:
+        r.pop("seed", None)
     return rows
 
 
@@ -600,7 +652,11 @@ def run(args: argparse.Namespace) -> int:
         visp, visp_results = bench_visp(tick)
         rolls = bench_rolls(tick, rolls_angles)
         t_rand = time.perf_counter()
-        rand = bench_random(n, args.seed, tick, jobs=max(1, int(args.jobs))) if n > 0 else []
+        journal = out / "ibvs_random.jsonl"
+        if not args.resume and journal.exists():
+            journal.unlink()
+        rand = bench_random(n, args.seed, tick, jobs=max(1, int(args.jobs)), journal=journal,
+                            budget_s=args.budget) if n > 0 else []
         t_rand = time.perf_counter() - t_rand
         timing = bench_timing(frames, tick)
         mission_row, mission_res, mission_its = bench_mission(tick)
@@ -657,7 +713,8 @@ def run(args: argparse.Namespace) -> int:
         "v_z and ω_z columns vanish, the command is zero up to round-off), and the round-off grows into a",
         "divergence: the 180° row is the one configuration no choice of L handles.",
         "",
-        f"## (c) depth and reference modes: HP20D, paper workspace, {n} seeded random starts (seed {args.seed})",
+        f"## (c) depth and reference modes: HP20D, paper workspace, {len({r['start'] for r in rand})} of {n} "
+        f"seeded random starts (seed {args.seed})",
         "",
         "Every mode runs on the same starts with the same image-noise seed per start. Features: rendered 640x480",
         "images with noise σ = 2, SIFT + LK tracking (SIFT re-detection every 15 frames or on degradation); L mean,",
@@ -682,7 +739,8 @@ def run(args: argparse.Namespace) -> int:
         md.append(f"| {key} | " + " | ".join(_fmt(summaries[m].get(key)) for m in names) + " |")
     md += [
         "",
-        f"Wall time of (c): {t_rand:.0f} s in {max(1, int(args.jobs))} process(es).",
+        (f"Wall time of (c): {t_rand:.0f} s in {max(1, int(args.jobs))} process(es)." if not args.resume else
+         "(c) resumed from `ibvs_random.jsonl` (runs from earlier invocations with the same seed, kept)."),
         "",
         "## (d) cost per frame (this machine, shared cores)",
         "",

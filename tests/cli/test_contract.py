@@ -170,14 +170,3 @@ def test_a_request_without_robot_exits_2_naming_it(tmp_path, capsys, command, ex
     del data["robot"]
     code, res = _cli(tmp_path, capsys, command, data)
     assert (code, res["status"], res["field"]) == (2, "INVALID_REQUEST", "robot")
-
-
-@pytest.mark.parametrize("command, example, patch, field", [
-    ("servo", "servo_hp20d.json", {"depth": "decomposition"}, "depth"),
-    ("servo", "servo_hp20d.json", {"reference": "image"}, "reference"),
-])
-def test_fields_not_implemented_yet_exit_2_naming_them(tmp_path, capsys, command, example, patch, field):
-    data = {**json.loads((ROOT / "examples" / example).read_text()), **patch}
-    code, res = _cli(tmp_path, capsys, command, data)
-    assert (code, res["status"], res["field"]) == (2, "INVALID_REQUEST", field)
-    assert "not implemented" in res["message"]

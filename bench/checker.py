@@ -296,7 +296,7 @@ def _markdown(rows: list[dict[str, Any]], summaries: dict[str, Any], meta: dict[
         f"Targets: ≤ {TARGETS['hp20d_single']:g} µs (HP20D) and ≤ {TARGETS['ur5_single']:g} µs (UR5) per free "
         f"configuration single-threaded, ≤ {TARGETS['batch_2_threads']:g} µs batched on 2 threads.",
         "",
-        "#### The sphere checker (the default) on the same configurations",
+        "#### The sphere checker (opt-in, `SERVOPLAN_CHECKER=spheres`) on the same configurations",
         "",
         "CPU µs per configuration; `batch` = `is_valid_batch` in batches of 256 (the Lazy PRM's sizes); ratio = the "
         "exact broad-phase checker's batch time over the sphere checker's.",

@@ -354,7 +354,8 @@ def run(args: argparse.Namespace) -> int:
         "validity calls on free and easy maps <= RRTConnect's. Wall time of the run "
         f"{time.perf_counter() - t0:.0f} s.\n"
     )
-    write_report(out, "ompl_user", body)
+    lazy_rows = [line for line in table.splitlines()[2:] if "| lazyprm |" in line]
+    write_report(out, "ompl_user", body, summary="\n".join(table.splitlines()[:2] + lazy_rows))
     emit_json({"bench": "ompl-user", "rows": [{k: r[k] for k in (
         "map", "planner", "first_s", "cold_s", "new_goal_s", "cold_calls", "cold_vs_rrtconnect",
         "new_goal_vs_rrtconnect", "calls_vs_rrtconnect", "solved", "valid_paths", "returned_paths")} for r in rows]})

@@ -186,6 +186,21 @@ class CameraView:
             self._pending = None
 
     @property
+    def board(self) -> viser.ImageHandle | None:
+        """The scene handle of the camera image shown on its board in the 3-D view (``None`` before a frame)."""
+        return self._board
+
+    @property
+    def frustum(self) -> viser.CameraFrustumHandle:
+        """The scene handle of the camera's frustum."""
+        return self._frustum
+
+    @property
+    def error_plot(self) -> viser.GuiUplotHandle | None:
+        """The GUI plot of the feature error per iteration (``None`` before ``add_gui``)."""
+        return self._gui_plot
+
+    @property
     def errors(self) -> list[float]:
         """Mean corner error (px, NaN when not measured) of every frame received since ``reset``."""
         with self._cond:

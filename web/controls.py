@@ -166,6 +166,11 @@ class Controls:
         self._player.start()
 
     # --- layout ----------------------------------------------------------------------------------
+
+    @property
+    def stop_requested(self) -> bool:
+        """Whether the Stop button (or a closing viewer) asked the running job to stop."""
+        return self._stop_job.is_set()
     def _build(self) -> None:
         gui = self.gui
         gui.configure_theme(control_width="medium")

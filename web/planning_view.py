@@ -15,6 +15,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import viser
@@ -278,7 +279,7 @@ class PlanningView:
         P = self._points(V).astype(np.float32)
         sc = self._server.scene
         n_edges = len(E)
-        keep = self._decimate(S) if len(E) else np.zeros(0, np.int64)
+        keep = self.edges_to_draw(S) if len(E) else np.zeros(0, np.int64)
         E, S = E[keep], S[keep]
         for state, name, scale in EDGE_LAYERS:
             mask = np.equal(S, state)
@@ -300,7 +301,12 @@ class PlanningView:
         self.last_draw = {"vertices": float(len(V)), "edges": float(n_edges), "segments": float(len(E)),
                           "seconds": time.perf_counter() - t0}
 
-    def _decimate(self, S: np.ndarray) -> np.ndarray:
+    @property
+    def handles(self) -> dict[str, Any]:
+        """The scene handles drawn now, by layer (``vertices``, ``edges_checked``, ``edges_unchecked``, ...)."""
+        return dict(self._handles)
+
+    def edges_to_draw(self, S: np.ndarray) -> np.ndarray:
         """Indices of the edges to draw: all checked ones, unchecked ones thinned to fit ``max_segments``."""
         n = len(S)
         if n <= self.options.max_segments:

@@ -303,6 +303,17 @@ class ServoplanViewer:
         """The configuration shown, or ``None`` for ``point2d``."""
         return None if self.robot_view is None else self.robot_view.q.copy()
 
+    def frame_pose(self, q: Any, frame: str) -> np.ndarray:
+        """World pose (4, 4) of ``frame`` at ``q`` (the viewer's own kinematics, the one the scene is drawn with)."""
+        if self._fk is None:
+            raise InvalidRequest("the point2d robot has no frames", field="robot")
+        return self._fk.pose(np.asarray(q, dtype=float), frame)
+
+    @property
+    def camera_body(self) -> Any:
+        """The scene handle of the mounted camera's body, or ``None`` without a camera."""
+        return self._camera_body
+
     def tool_pose(self, q: Any) -> np.ndarray:
         """World pose (4, 4) of the tool frame at ``q``."""
         if self._fk is None:

@@ -103,7 +103,7 @@ def test_viewer_work_obeys_the_routes_limits(tmp_path):
 
         def endless() -> float:  # a job that only the service's max_job_time stops: it polls the flag that the
             while time.monotonic() - t0 < 30:  # viewer's planner, servo and mission poll (the Stop button's)
-                if controls._stop_job.is_set():
+                if controls.stop_requested:
                     return time.monotonic() - t0
                 time.sleep(0.01)
             return -1.0

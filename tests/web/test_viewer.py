@@ -121,7 +121,7 @@ def test_decimation_keeps_checked_edges() -> None:
     try:
         pv = PlanningView(viewer.server, None, PlanningViewOptions(max_segments=100))
         S = np.array([UNCHECKED] * 500 + [VALID] * 30 + [IN_COLLISION] * 10, dtype=np.int8)
-        keep = pv._decimate(S)
+        keep = pv.edges_to_draw(S)
         assert len(keep) == 100
         assert set(np.nonzero(S != UNCHECKED)[0]) <= set(keep.tolist())
         pv.close()
@@ -208,7 +208,7 @@ def test_page_shows_robot_and_target(browser) -> None:
         assert len(np.unique(img.reshape(-1, 3), axis=0)) > 50, "blank canvas"
 
         def forearm(q: np.ndarray) -> np.ndarray:  # centre of link_4_r's cylinder, world
-            return (viewer._fk.pose(q, "link_4_r") @ np.array([0.415, 0.0, 0.0, 1.0]))[:3]
+            return (viewer.frame_pose(q, "link_4_r") @ np.array([0.415, 0.0, 0.0, 1.0]))[:3]
 
         q_a, q_b = np.zeros(6), np.array([-1.2, 0.0, 0.0, 0.0, 0.0, 0.0])
         box = np.asarray(viewer.scene.target.pose.xyz)
@@ -333,18 +333,18 @@ def test_camera_view_draws_servo_frames() -> None:
         cam = viewer.camera
         desired = np.array([[200.0, 150.0], [440.0, 150.0], [440.0, 330.0], [200.0, 330.0]])
         cam.set_desired(desired)
-        T = viewer._fk.pose(np.zeros(6), "camera_optical")
+        T = viewer.frame_pose(np.zeros(6), "camera_optical")
         img = np.zeros((480, 640, 3), np.uint8)
         img[..., 0] = 255  # BGR blue
         for k in range(5):
             cam.servo_frame(k, 10.0 - k, T, np.zeros(6), img, desired + 5 * (5 - k))
         assert cam.flush(5.0)
         assert cam.frames_received == 5 and cam.errors == [10.0, 9.0, 8.0, 7.0, 6.0]
-        shown = cam._board.image
+        shown = cam.board.image
         assert shown.shape == (240, 320, 3)
         assert shown[5, 5, 2] > 200 and shown[5, 5, 0] < 50  # BGR blue shown as RGB blue
-        np.testing.assert_allclose(cam._frustum.position, T[:3, 3], atol=1e-6)
-        np.testing.assert_allclose(cam._gui_plot.data[1], [10.0, 9.0, 8.0, 7.0, 6.0])
+        np.testing.assert_allclose(cam.frustum.position, T[:3, 3], atol=1e-6)
+        np.testing.assert_allclose(cam.error_plot.data[1], [10.0, 9.0, 8.0, 7.0, 6.0])
     finally:
         viewer.stop()
 
@@ -409,7 +409,7 @@ def test_roadmap_layers_by_state_and_toggle() -> None:
         viewer.planning.seeds(V[:3], "collision")
         viewer.planning.candidate(V[:3], False)
         assert viewer.planning.flush(5.0)
-        h = viewer.planning._handles
+        h = viewer.planning.handles
         assert {"edges_unchecked", "edges_valid", "edges_collision", "vertices", "seeds_collision",
                 "candidate"} <= set(h)
         assert len(h["edges_valid"].points) == int((S == VALID).sum())
@@ -417,7 +417,7 @@ def test_roadmap_layers_by_state_and_toggle() -> None:
         assert not h["edges_unchecked"].visible and h["edges_valid"].visible
         viewer.planning.roadmap(V, E, S)  # a redraw keeps the layer hidden
         assert viewer.planning.flush(5.0)
-        assert not viewer.planning._handles["edges_unchecked"].visible
+        assert not viewer.planning.handles["edges_unchecked"].visible
     finally:
         viewer.stop()
 
@@ -437,8 +437,8 @@ def test_page_shows_a_ur5_with_its_camera(browser) -> None:
         q_a = np.array([0.0, -1.2, 1.0, -1.4, -1.57, 0.0])
         q_b = np.array([-1.3, -1.2, 1.0, -1.4, -1.57, 0.0])
         viewer.set_q(q_a)
-        body = viewer._fk.pose(q_a, "camera_body")  # the camera body follows the mounted frame
-        np.testing.assert_allclose(viewer._camera_body.position, body[:3, 3], atol=1e-6)
+        body = viewer.frame_pose(q_a, "camera_body")  # the camera body follows the mounted frame
+        np.testing.assert_allclose(viewer.camera_body.position, body[:3, 3], atol=1e-6)
         page.goto(viewer.url)
         page.wait_for_selector("canvas[data-engine]", timeout=60_000)
         img_a = _poll(page, lambda im: _red(im).sum() > 100, timeout=90)
@@ -446,7 +446,7 @@ def test_page_shows_a_ur5_with_its_camera(browser) -> None:
         assert len(np.unique(img_a.reshape(-1, 3), axis=0)) > 50, "blank canvas"
 
         def forearm(q: np.ndarray) -> np.ndarray:  # the middle of the forearm: between elbow and wrist 1
-            return 0.5 * (viewer._fk.pose(q, "forearm_link")[:3, 3] + viewer._fk.pose(q, "wrist_1_link")[:3, 3])
+            return 0.5 * (viewer.frame_pose(q, "forearm_link")[:3, 3] + viewer.frame_pose(q, "wrist_1_link")[:3, 3])
 
         uv_a, uv_b, uv_box = project(viewer, np.vstack([forearm(q_a), forearm(q_b),
                                                         viewer.scene.target.pose.xyz]), size)
@@ -476,13 +476,13 @@ def test_panda_and_urdf_robots_in_the_viewer(plain_panda_urdf) -> None:
         q = np.clip(np.full(7, 0.3), viewer.robot.lower, viewer.robot.upper)
         viewer.set_q(q)  # 7 joints drive the 9-joint URDF (fingers locked)
         hand = viewer.robot_view.frame_matrix("panda_hand")
-        np.testing.assert_allclose(hand, viewer._fk.pose(q, "panda_hand"), atol=1e-6)
+        np.testing.assert_allclose(hand, viewer.frame_pose(q, "panda_hand"), atol=1e-6)
         viewer.set_robot({"urdf": str(plain_panda_urdf)})  # a URDF robot: no camera unless one is mounted
-        assert viewer.robot.camera_frame is None and viewer._camera_body is None
+        assert viewer.robot.camera_frame is None and viewer.camera_body is None
         assert viewer.controls.plan_request()["robot"] == {"urdf": str(plain_panda_urdf)}
         mount = {"parent": "panda_hand", "xyz": [0.085, 0, 0.08]}
         viewer.set_robot({"urdf": str(plain_panda_urdf)}, camera_mount=mount)
-        assert viewer.robot.camera_frame == "camera_optical" and viewer._camera_body is not None
+        assert viewer.robot.camera_frame == "camera_optical" and viewer.camera_body is not None
         assert viewer.controls.plan_request()["camera_mount"]["parent"] == "panda_hand"
     finally:
         viewer.stop()

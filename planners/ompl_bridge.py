@@ -290,11 +290,32 @@ def make_context(checker: Checker, step: float = DEFAULT_STEP) -> PlanningContex
     return PlanningContext(checker=checker, space=space, si=si, validity=validity, motion=motion, step=float(step))
 
 
-class _GenericValidity:
-    """numpy view of any ``SpaceInformation``'s ``isValid`` (slow: one OMPL state per configuration)."""
+class PointValidity:
+    """Base of a ``NumpyValidity`` that tests configurations only: no exact segment test, no interval certifier
+    (the Lazy PRM then samples every segment, and its final check visits every ``certify_step`` point)."""
 
     exact = False
     exact_segments = False
+
+    def exact_first_collision(self, q0: np.ndarray, q1: np.ndarray) -> None:
+        """No exact segment test."""
+        return None
+
+    def exact_segments_free(self, Q0: np.ndarray, Q1: np.ndarray) -> None:
+        """No exact segment test."""
+        return None
+
+    def exact_nodes_and_edges(self, P: np.ndarray, Q0: np.ndarray, Q1: np.ndarray) -> None:
+        """No exact segment test."""
+        return None
+
+    def swept(self) -> None:
+        """No interval certifier."""
+        return None
+
+
+class _GenericValidity(PointValidity):
+    """numpy view of any ``SpaceInformation``'s ``isValid`` (slow: one OMPL state per configuration)."""
 
     def __init__(self, si: ob.SpaceInformation) -> None:
         self._si = si
@@ -322,18 +343,6 @@ class _GenericValidity:
             out[j] = is_valid(state)
         self._count += Q.shape[0]
         return out
-
-    def exact_first_collision(self, q0: np.ndarray, q1: np.ndarray) -> None:
-        return None
-
-    def exact_segments_free(self, Q0: np.ndarray, Q1: np.ndarray) -> None:
-        return None
-
-    def exact_nodes_and_edges(self, P: np.ndarray, Q0: np.ndarray, Q1: np.ndarray) -> None:
-        return None
-
-    def swept(self) -> None:
-        return None
 
     def checks(self) -> int:
         return self._count

@@ -23,6 +23,7 @@ from servoplan.planners.lazy_prm.search import GraphSearch
 from servoplan.planners.lazy_prm.shortcut import Shortcutting
 from servoplan.planners.ompl_bridge import (
     NumpyValidity,
+    PointValidity,
     StopCondition,
     numpy_validity,
     space_bounds,
@@ -52,13 +53,10 @@ class Ending(Enum):
     ABORT = "abort"  # ``max_iterations`` spent, or no path and ``enhance`` off
 
 
-class SampledSegments:
+class SampledSegments(PointValidity):
     """A checker's ``NumpyValidity`` with its exact segment tests hidden (``LazyPRMOptions.sampled_segments``): the
     engine then tests every segment at sampled points, like an arm's, on the same checker and the same counters (the
     paper's 2-D setting: point2d's polygons, segments checked at the f_ss(n) schedule, then at ``certify_step``)."""
-
-    exact = False
-    exact_segments = False
 
     def __init__(self, inner: NumpyValidity) -> None:
         self._inner = inner
@@ -75,22 +73,6 @@ class SampledSegments:
     def valid_batch(self, Q: np.ndarray) -> np.ndarray:
         """Validity (m,) of configurations (m, n)."""
         return self._inner.valid_batch(Q)
-
-    def exact_first_collision(self, q0: np.ndarray, q1: np.ndarray) -> None:
-        """No exact segment test (hidden)."""
-        return None
-
-    def exact_segments_free(self, Q0: np.ndarray, Q1: np.ndarray) -> None:
-        """No exact segment test (hidden)."""
-        return None
-
-    def exact_nodes_and_edges(self, P: np.ndarray, Q0: np.ndarray, Q1: np.ndarray) -> None:
-        """No exact segment test (hidden)."""
-        return None
-
-    def swept(self) -> None:
-        """No interval certifier (the final check samples every ``certify_step`` point)."""
-        return None
 
     def checks(self) -> int:
         """The checker's count (configurations; this view runs no motion test)."""

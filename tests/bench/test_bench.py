@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 import shutil
 import sqlite3
@@ -12,12 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
 
 from servoplan.bench import common as C
-from servoplan.cli import main
 from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.model import load_robot
+from tests.support.benchio import assert_plot, read_csv, run_bench
 
 STATS = shutil.which("ompl_benchmark_statistics") or str(Path(__file__).resolve().parents[2]
                                                           / ".venv" / "bin" / "ompl_benchmark_statistics")
@@ -29,23 +26,7 @@ def _parse_log(logs: list[Path], db: Path) -> sqlite3.Connection:
     return sqlite3.connect(db)
 
 
-def _csv(path: Path) -> list[dict[str, str]]:
-    with path.open() as fh:
-        return list(csv.DictReader(fh))
 
-
-def _png_ok(path: Path) -> None:
-    with Image.open(path) as im:
-        assert im.format == "PNG"
-        assert im.size[0] >= 400 and im.size[1] >= 300
-        # not a blank canvas: a plot has many distinct colours
-        assert len(im.convert("RGB").getcolors(maxcolors=1 << 16) or range(1 << 16)) > 20
-
-
-def _bench(capsys: pytest.CaptureFixture[str], *argv: str) -> dict:
-    assert main(["bench", *argv]) == 0
-    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("{")]
-    return json.loads(lines[-1])
 
 
 # ------------------------------------------------------------------------------------------------ unit parts
@@ -109,8 +90,8 @@ def test_problem_request_is_a_contract_problem_file() -> None:
 
 
 def test_bench_compare_quick_writes_parseable_logs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    summary = _bench(capsys, "compare", "--quick", "--out", str(tmp_path))
-    rows = _csv(tmp_path / "compare_runs.csv")
+    summary = run_bench(capsys, "compare", "--quick", "--out", str(tmp_path))
+    rows = read_csv(tmp_path / "compare_runs.csv")
     from servoplan.bench.compare import CONFIGS
 
     assert len(rows) == 2 * len(CONFIGS)  # one easy problem per robot
@@ -130,7 +111,7 @@ def test_bench_compare_quick_writes_parseable_logs(tmp_path: Path, capsys: pytes
     assert solved_db == sum(r["status"] == "SUCCESS" for r in rows)
     assert con.execute("SELECT COUNT(*) FROM bestPlannerConfigs").fetchone()[0] == len(CONFIGS)
     for robot in ("hp20d", "ur5"):  # one figure per robot (main configurations), the ablations in their own
-        _png_ok(tmp_path / f"compare_{robot}.png")
+        assert_plot(tmp_path / f"compare_{robot}.png")
     assert not (tmp_path / "compare.png").exists()
     assert "rrtconnect" in (tmp_path / "compare.md").read_text()
     assert set(summary["per_robot"]) == {"hp20d", "ur5"}
@@ -145,9 +126,9 @@ def test_bench_compare_repeats_record_the_median_of_identical_runs(tmp_path: Pat
                                                                    capsys: pytest.CaptureFixture[str]) -> None:
     """``--repeats 3``: every configuration (warm and repeat ones from a freshly warmed roadmap each time) runs three
     times per problem, the seeded runs do the same work (same check counts) and the recorded time is their median."""
-    summary = _bench(capsys, "compare", "--quick", "--robots", "hp20d", "--repeats", "3", "--out", str(tmp_path),
+    summary = run_bench(capsys, "compare", "--quick", "--robots", "hp20d", "--repeats", "3", "--out", str(tmp_path),
                      "--planners", "lazyprm,lazyprm_warm,lazyprm_repeat,rrtconnect")
-    rows = _csv(tmp_path / "compare_runs.csv")
+    rows = read_csv(tmp_path / "compare_runs.csv")
     assert [r["config"] for r in rows] == ["lazyprm", "lazyprm_warm", "lazyprm_repeat", "rrtconnect"]
     for r in rows:
         times = [float(t) for t in r["repeat_times_s"].split()]

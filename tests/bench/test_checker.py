@@ -26,4 +26,4 @@ def test_bench_checker_small_run(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert {r["method"] for r in rows} >= {"spheres", "broad", "plain"}
     assert (tmp_path / "checker.png").read_bytes()[:4] == b"\x89PNG"
     md = (tmp_path / "checker.md").read_text()
-    assert "The sphere checker (the default)" in md and "| hp20d | free |" in md
+    assert "The sphere checker (opt-in" in md and "| hp20d | free |" in md

@@ -3,39 +3,20 @@ minimum step), its fixed-step ablation, our exact mode and the plain baseline, e
 
 from __future__ import annotations
 
-import csv
 import json
 from pathlib import Path
 
 import pytest
-from PIL import Image
 
 from servoplan.bench import paper2d
 from servoplan.cli import main
-
-
-def _csv(path: Path) -> list[dict[str, str]]:
-    with path.open() as fh:
-        return list(csv.DictReader(fh))
-
-
-def _png_ok(path: Path) -> None:
-    with Image.open(path) as im:
-        assert im.format == "PNG"
-        assert im.size[0] >= 400 and im.size[1] >= 300
-        assert len(im.convert("RGB").getcolors(maxcolors=1 << 16) or range(1 << 16)) > 20
-
-
-def _bench(capsys: pytest.CaptureFixture[str], *argv: str) -> dict:
-    assert main(["bench", *argv]) == 0
-    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("{")]
-    return json.loads(lines[-1])
+from tests.support.benchio import assert_plot, read_csv, run_bench
 
 
 def test_bench_2d_quick_runs_paper_mode_beside_exact_and_plain(tmp_path: Path,
                                                                capsys: pytest.CaptureFixture[str]) -> None:
-    summary = _bench(capsys, "2d", "--quick", "--out", str(tmp_path))
-    rows = _csv(tmp_path / "paper2d.csv")
+    summary = run_bench(capsys, "2d", "--quick", "--out", str(tmp_path))
+    rows = read_csv(tmp_path / "paper2d.csv")
     assert len(rows) == 4 * 2 * 2 * 1  # configs x k x n x runs
     assert {r["config"] for r in rows} == set(paper2d.CONFIGS)
     assert {r["planner"] for r in rows} == {"lazyprm", "lazyprm_plain"}
@@ -50,7 +31,7 @@ def test_bench_2d_quick_runs_paper_mode_beside_exact_and_plain(tmp_path: Path,
     # our shortcut shortens the exact mode's paths somewhere on the grid
     assert any(int(r["raw_path_nodes"]) > int(r["path_nodes"]) for r in rows if r["config"] == "exact")
     for fig in ("fig4", "fig5", "fig6", "map"):
-        _png_ok(tmp_path / f"paper2d_{fig}.png")
+        assert_plot(tmp_path / f"paper2d_{fig}.png")
     md = (tmp_path / "paper2d.md").read_text()
     assert "| k | initial nodes |" in md and "50 (23 nodes)" in md and "Variable step against fixed" in md
     assert summary["bench"] == "2d" and set(summary["configs"]) == set(paper2d.CONFIGS)

@@ -4,57 +4,36 @@ and the families' problem builder."""
 
 from __future__ import annotations
 
-import csv
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
 
 from servoplan.bench import common as C
 from servoplan.bench import paper6d
-from servoplan.cli import main
 from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.kinematics import fk
 from servoplan.robot.model import load_robot
-
-
-def _csv(path: Path) -> list[dict[str, str]]:
-    with path.open() as fh:
-        return list(csv.DictReader(fh))
-
-
-def _png_ok(path: Path) -> None:
-    with Image.open(path) as im:
-        assert im.format == "PNG"
-        assert im.size[0] >= 400 and im.size[1] >= 300
-        assert len(im.convert("RGB").getcolors(maxcolors=1 << 16) or range(1 << 16)) > 20
-
-
-def _bench(capsys: pytest.CaptureFixture[str], *argv: str) -> dict:
-    assert main(["bench", *argv]) == 0
-    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("{")]
-    return json.loads(lines[-1])
+from tests.support.benchio import assert_plot, read_csv, run_bench
 
 
 def test_bench_6d_quick_paper_query_and_narrow_families(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    summary = _bench(capsys, "6d", "--quick", "--out", str(tmp_path), "--no-baseline")
-    rows = _csv(tmp_path / "paper6d.csv")
+    summary = run_bench(capsys, "6d", "--quick", "--out", str(tmp_path), "--no-baseline")
+    rows = read_csv(tmp_path / "paper6d.csv")
     assert len(rows) == 2 * 2  # n x runs
     assert sum(r["status"] == "SUCCESS" for r in rows) >= 3
     for r in rows:
         if r["status"] == "SUCCESS":
             assert int(r["raw_path_nodes"]) >= int(r["path_nodes"]) >= 2
     for fig in ("fig9", "fig10", "fig11", "narrow"):
-        _png_ok(tmp_path / f"paper6d_{fig}.png")
+        assert_plot(tmp_path / f"paper6d_{fig}.png")
     assert summary["lazyprm"]["per_nodes"]["500"]["success_rate"] > 0
     # the paper's query really needs planning: the straight motion collides
     prob = C.paper6d_problem(0)
     checker = CollisionChecker(load_robot("hp20d"), prob.scene)
     assert not checker.check_motion(np.array(prob.start), np.array(prob.goal), 0.01)
 
-    narrow = _csv(tmp_path / "paper6d_narrow.csv")
+    narrow = read_csv(tmp_path / "paper6d_narrow.csv")
     assert len(narrow) == len(C.NARROW_FAMILIES) * 1 * 1 * len(paper6d.VARIANTS) * 2  # fam x problem x n x var x run
     by = {(r["family"], r["variant"], r["run"]): r for r in narrow}
     for r in narrow:

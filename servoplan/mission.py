@@ -1025,13 +1025,18 @@ def _stopped(should_stop: Callable[[], bool] | None) -> bool:
     return bool(should_stop is not None and should_stop())
 
 
-def _notify(events: Any, stage: Stage) -> None:
-    hook = getattr(events, "stage", None)
+def _emit(events: Any, name: str, *args: Any) -> None:
+    """Call the optional hook ``events.<name>(*args)`` (a viewer's, say) if the events object has it."""
+    hook = getattr(events, name, None)
     if callable(hook):
         try:
-            hook(stage.to_json())
+            hook(*args)
         except Exception:  # noqa: BLE001 - a viewer's failure must not end the mission
-            log.exception("mission stage event handler failed")
+            log.exception("mission %s event handler failed", name)
+
+
+def _notify(events: Any, stage: Stage) -> None:
+    _emit(events, "stage", stage.to_json())
 
 
 @dataclass
@@ -1250,6 +1255,7 @@ class _MissionRun:
         self.sim.reset(self.q, clear_log=False)
         traj = timed_trajectory(self.sim, self.checker, np.vstack([self.q[None, :], np.asarray(path)[1:]]))
         exe = self.sim.follow(traj.t, traj.q, stop_on_collision=True)
+        _emit(self.events, "executed", exe.t, exe.q, traj.rate_hz)
         ok = bool(exe.collision_free) and exe.completed
         info = {**exe.summary(), "trajectory_s": traj.duration, "blended": traj.blended, "stops": traj.stops,
                 "rate_hz": traj.rate_hz, "fallback_reason": traj.fallback_reason}

@@ -150,9 +150,24 @@ def test_an_occluder_over_the_target_pushes_the_view_off_axis():
 # ------------------------------------------------------------------------------------------- missions
 
 
+class _Recorder:
+    """Mission events as a viewer gets them: every executed motion (times, samples, rate) and every stage."""
+
+    def __init__(self) -> None:
+        self.motions: list[tuple[np.ndarray, np.ndarray, float]] = []
+        self.stages: list[str] = []
+
+    def executed(self, t: np.ndarray, q: np.ndarray, rate_hz: float) -> None:
+        self.motions.append((np.array(t), np.array(q), rate_hz))
+
+    def stage(self, stage: dict) -> None:
+        self.stages.append(stage["name"])
+
+
 def test_default_mission_plans_executes_and_converges():
     data = _fast(default_mission())
-    result = run_mission(data)
+    events = _Recorder()
+    result = run_mission(data, events)
     assert result.status == "CONVERGED", result.to_json()
     assert result.final_error_px < 1.0
     assert [s.name for s in result.stages] == ["plan", "execute", "servo"]
@@ -175,6 +190,11 @@ def test_default_mission_plans_executes_and_converges():
         round(exe["trajectory_s"] * 250) + 1
     _, first, last = result.segments[[s[0] for s in result.segments].index("execute")]
     np.testing.assert_allclose(np.diff(result.executed_t[first:last]), 1 / 250, atol=1e-9)
+    # a viewer is told the executed motion itself (before the execute stage), not the planned waypoints
+    assert events.stages == ["plan", "execute", "servo"] and len(events.motions) == 1
+    t, q, rate = events.motions[0]
+    assert rate == pytest.approx(250.0) and q.shape == (exe["samples"], 6) and t.shape == (exe["samples"],)
+    np.testing.assert_allclose(q, result.executed[first:last], atol=1e-12)
 
 
 def test_the_paper_mission_servoes_from_a_genuinely_different_view():

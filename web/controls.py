@@ -77,14 +77,17 @@ def default_servo_request(viewer: ServoplanViewer, start: np.ndarray, height: fl
 
 class MissionEvents:
     """Mission events for the viewer: planner events to the planning view, servo frames to the camera view,
-    and each finished stage to the status line; after an ``execute`` stage the planned path is played
-    back in real time (the mission's simulation executes it instantly)."""
+    and each finished stage to the status line; after an ``execute`` stage the motion the simulation executed
+    (the timed trajectory's samples, ``executed``) is played back in real time (the simulation runs it
+    instantly); the planned waypoints stay drawn."""
 
     def __init__(self, controls: Controls, pause_at: int | None = None, pause_s: float = 30.0) -> None:
         self.controls = controls
         self.viewer = controls.viewer
         self.stages: list[dict[str, Any]] = []
         self._path: np.ndarray | None = None
+        #: the last executed motion (times, samples, rate), from the mission's ``executed`` event
+        self._executed: dict[str, Any] | None = None
         self._pause_at = pause_at
         self._pause_s = float(pause_s)
         #: set while the mission is held at ``pause_at`` (for screenshots)
@@ -106,6 +109,10 @@ class MissionEvents:
         """Remember the path (played after the execute stage) and draw it."""
         self._path = np.array(path, dtype=float)
         self.viewer.planning.solution(path)
+
+    def executed(self, t: np.ndarray, q: np.ndarray, rate_hz: float) -> None:
+        """Remember the motion the simulation executed (played after the execute stage)."""
+        self._executed = {"t": np.asarray(t, dtype=float), "q": np.asarray(q, dtype=float), "rate_hz": float(rate_hz)}
 
     def servo_frame(self, iteration: int, error_px: float, T_world_cam: np.ndarray, q: np.ndarray | None,
                     image: np.ndarray | None, corners: np.ndarray | None) -> None:
@@ -131,8 +138,9 @@ class MissionEvents:
         self.stages.append(stage)
         name, status = stage.get("name", "?"), stage.get("status", "?")
         self.controls.set_status(f"mission: {self._done()}", min(95.0, 25.0 * len(self.stages)), animated=True)
-        if name == "execute" and self._path is not None and len(self._path) >= 2:
-            self.viewer.set_path(self._path)
+        if name == "execute" and self._executed is not None and len(self._executed["t"]) >= 2:
+            self.controls.load_trajectory(self._executed, self._path)
+            self._executed = None
             self.controls.play_blocking(speed=float(self.controls.speed.value))
         if name in ("plan", "recover") and status not in ("SUCCESS", "CONVERGED"):
             self.viewer.planning.flush(2.0)

@@ -401,6 +401,30 @@ def test_controls_build_contract_requests() -> None:
         viewer.stop()
 
 
+def test_a_mission_plays_back_the_executed_motion() -> None:
+    """After the execute stage the viewer replays what the simulation executed (its timed samples), with the
+    planned waypoints drawn, and the arm ends where the execution ended."""
+    from servoplan.web.controls import MissionEvents
+
+    viewer = start_viewer(port=0, environment_map=False)
+    try:
+        events = MissionEvents(viewer.controls)
+        waypoints = np.array([[0.0] * 6, [0.4, 0.2, 0.0, 0.0, 0.0, 0.0]])
+        events.solution(waypoints)
+        t = np.linspace(0.0, 0.2, 51)
+        s = (3 * (t / 0.2) ** 2 - 2 * (t / 0.2) ** 3)[:, None]  # a smooth, non-linear timing of the segment
+        q = waypoints[0] + s * (waypoints[1] - waypoints[0])
+        events.executed(t, q, 250.0)
+        viewer.controls.speed.value = 4.0
+        events.stage({"name": "execute", "status": "SUCCESS"})
+        np.testing.assert_allclose(viewer.times, t)
+        np.testing.assert_allclose(viewer.path, q)  # the samples, not the two waypoints
+        np.testing.assert_allclose(viewer.configuration_at(0.1), q[25], atol=1e-12)
+        np.testing.assert_allclose(viewer.q, q[-1], atol=1e-9)
+    finally:
+        viewer.stop()
+
+
 def test_roadmap_layers_by_state_and_toggle() -> None:
     viewer = start_viewer(port=0, environment_map=False)
     try:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,6 +57,9 @@ BATCH_MODES = ("auto", "pool", "tree_pool", "loop")
 FLOOR_SHAPES = ("box", "halfspace")
 #: in ``batch_mode="auto"``, re-measure the batch back-ends every this many batches
 RECALIBRATE = 64
+#: what Pinocchio's ``computeCollision`` sets a request's ``distance_upper_bound`` to, over its security margin (m),
+#: on every call: the checkers set it up front so that the first call of a pair runs like the later ones
+PAIR_DISTANCE_BOUND = 1e-6
 
 
 @dataclass(frozen=True)
@@ -362,10 +366,22 @@ class CollisionChecker:
     # ------------------------------------------------------------------ construction
     @staticmethod
     def _history_free(gdata: pin.GeometryData) -> pin.GeometryData:
-        """``gdata`` with GJK started from its default guess, not the previous query's: Pinocchio's default
-        (cached guess) makes a verdict within ~1e-5 m of contact depend on which configurations came before."""
-        for req in gdata.collisionRequests:
-            req.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
+        """``gdata`` whose verdicts do not depend on the queries before.
+
+        * GJK starts from its default guess, not the previous query's: Pinocchio's requests come with
+          ``enable_cached_gjk_guess = True``, which coal honours whatever ``gjk_initial_guess`` says, and the guess
+          Pinocchio stores after each call (``updateGuess``) moved verdicts within ~1e-6 m of contact (3 of 4 000
+          near-contact HP20D configurations flipped with the order of the queries before them);
+        * every request's ``distance_upper_bound`` is set up front to what Pinocchio's ``computeCollision`` writes
+          into it on each call (``security_margin + PAIR_DISTANCE_BOUND``): a fresh request (unbounded) let GJK run
+          on and gave other verdicts within ~1e-6 m of contact on the first call of each pair than on later ones.
+        """
+        with warnings.catch_warnings():  # coal marks ``enable_cached_gjk_guess`` deprecated, yet still honours it
+            warnings.simplefilter("ignore", DeprecationWarning)
+            for req in gdata.collisionRequests:
+                req.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
+                req.enable_cached_gjk_guess = False
+                req.distance_upper_bound = req.security_margin + PAIR_DISTANCE_BOUND
         return gdata
 
     def _build_geometry(self) -> None:
@@ -506,6 +522,19 @@ class CollisionChecker:
     def _collides(self, q: np.ndarray) -> bool:
         """Collision test of one in-limits configuration (no counting)."""
         return self._cc(q, True)
+
+    def collides_pairs(self, q: np.ndarray, pairs: Any) -> bool:
+        """Whether any of the collision pairs ``pairs`` (ids into ``geometry_model.collisionPairs``) is in contact at
+        ``q`` (nq,) float64, pure geometry, not counted: the exact checker's own narrow phase on those pairs alone.
+
+        The placements of every geometry, then Pinocchio's ``computeCollision`` of each listed pair in turn (stop at
+        the first contact), on the checker's own geometry data: the same functors, requests and placements as the
+        whole-configuration call ``_cc``, whose broad phase only prunes pairs whose bounding boxes are apart. So on a
+        configuration whose other pairs are known apart, the verdict is the whole configuration's, at the cost of
+        the listed pairs (a sphere stage's undecided pairs) instead of every pair the broad phase passes."""
+        pin.updateGeometryPlacements(self._model, self._data, self._gmodel, self._gdata, q)
+        cc, gm, gd = pin.computeCollision, self._gmodel, self._gdata
+        return any(cc(gm, gd, int(p)) for p in (pairs.tolist() if isinstance(pairs, np.ndarray) else pairs))
 
     def is_valid(self, q: Any) -> bool:
         """``True`` if ``q`` (nq,) is inside the joint limits and collision-free."""

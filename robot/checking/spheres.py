@@ -240,18 +240,134 @@ def farthest_points(P: np.ndarray, k: int) -> np.ndarray:
     return np.array(out, dtype=np.int64)
 
 
+def _fit_jit(fn: Any) -> Any:
+    """The cover fit's compiled helpers (numba, cached on disk like the kernel); plain Python without numba."""
+    return numba.njit(cache=True, nogil=True)(fn) if HAVE_NUMBA else fn
+
+
+@_fit_jit
+def _nb_min_dist(C, V, out):  # pragma: no cover - compiled
+    for k in range(C.shape[0]):
+        best = np.inf
+        for v in range(V.shape[0]):
+            dx, dy, dz = C[k, 0] - V[v, 0], C[k, 1] - V[v, 1], C[k, 2] - V[v, 2]
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 < best:
+                best = d2
+        out[k] = math.sqrt(best)
+
+
+@_fit_jit
+def _nb_inside(C, V, rho, out):  # pragma: no cover - compiled
+    for k in range(C.shape[0]):
+        r2 = rho[k] * rho[k]
+        for v in range(V.shape[0]):
+            dx, dy, dz = C[k, 0] - V[v, 0], C[k, 1] - V[v, 1], C[k, 2] - V[v, 2]
+            out[k, v] = dx * dx + dy * dy + dz * dz <= r2
+
+
+def _inside(C: np.ndarray, V: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """(k, m) bool: row v of V lies in the ball (C[k], rho[k])."""
+    out = np.empty((C.shape[0], V.shape[0]), dtype=bool)
+    if HAVE_NUMBA:
+        _nb_inside(np.ascontiguousarray(C, dtype=float), np.ascontiguousarray(V, dtype=float),
+                   np.ascontiguousarray(rho, dtype=float), out)
+        return out
+    for a in range(0, C.shape[0], 256):
+        d2 = np.einsum("kij,kij->ki", C[a:a + 256, None] - V[None], C[a:a + 256, None] - V[None])
+        out[a:a + 256] = d2 <= rho[a:a + 256, None] ** 2
+    return out
+
+
 def _min_dist(C: np.ndarray, V: np.ndarray, chunk: int = 256) -> np.ndarray:
     """(k,) distance from each row of C to the nearest row of V."""
     out = np.empty(C.shape[0])
+    if HAVE_NUMBA:
+        _nb_min_dist(np.ascontiguousarray(C, dtype=float), np.ascontiguousarray(V, dtype=float), out)
+        return out
     for a in range(0, C.shape[0], chunk):
         D = np.einsum("kij,kij->ki", C[a:a + chunk, None] - V[None], C[a:a + chunk, None] - V[None])
         out[a:a + chunk] = np.sqrt(D.min(axis=1))
     return out
 
 
+@_fit_jit
+def _nb_winding(C, T, gstart, gstop, gcent, grad, garea, gpos, far, out):  # pragma: no cover - compiled
+    """Winding numbers at points C (k, 3) of triangles T (m, 3, 3) sorted into spatial groups (rows
+    ``gstart[g]:gstop[g]``, enclosing sphere ``gcent[g]``, ``grad[g]``): a group farther than ``far`` times its
+    radius counts as its area vector ``garea[g]`` (half the sum of the triangles' cross products) at its
+    area-weighted centroid ``gpos[g]`` (the dipole term of its solid angle), the others triangle by triangle
+    (Van Oosterom-Strackee)."""
+    for k in range(C.shape[0]):
+        x, y, z = C[k, 0], C[k, 1], C[k, 2]
+        total = 0.0
+        for g in range(gstart.shape[0]):
+            dx, dy, dz = gcent[g, 0] - x, gcent[g, 1] - y, gcent[g, 2] - z
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 > (far * grad[g]) ** 2:
+                px, py, pz = gpos[g, 0] - x, gpos[g, 1] - y, gpos[g, 2] - z
+                r2 = px * px + py * py + pz * pz
+                total += 0.25 * (garea[g, 0] * px + garea[g, 1] * py + garea[g, 2] * pz) / (r2 * math.sqrt(r2))
+                continue
+            for m in range(gstart[g], gstop[g]):
+                ax, ay, az = T[m, 0, 0] - x, T[m, 0, 1] - y, T[m, 0, 2] - z
+                bx, by, bz = T[m, 1, 0] - x, T[m, 1, 1] - y, T[m, 1, 2] - z
+                cx, cy, cz = T[m, 2, 0] - x, T[m, 2, 1] - y, T[m, 2, 2] - z
+                la = math.sqrt(ax * ax + ay * ay + az * az)
+                lb = math.sqrt(bx * bx + by * by + bz * bz)
+                lc = math.sqrt(cx * cx + cy * cy + cz * cz)
+                num = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+                den = (la * lb * lc + (ax * bx + ay * by + az * bz) * lc + (bx * cx + by * cy + bz * cz) * la
+                       + (cx * ax + cy * ay + cz * az) * lb)
+                total += math.atan2(num, den)
+        out[k] = total / (2 * math.pi)
+
+
+#: triangles per group of the winding-number far field, and the distance (in group radii) beyond which a group counts
+#: as its dipole (relative error ~ (1 / WINDING_FAR)^2 of that group's solid angle)
+WINDING_GROUP = 48
+WINDING_FAR = 6.0
+
+
 def winding_numbers(C: np.ndarray, tris: np.ndarray, chunk: int = 64) -> np.ndarray:
     """(k,) generalized winding number of the triangle soup ``tris`` (m, 3, 3) at points C (k, 3): ~1 inside a closed
-    outward-oriented mesh, ~0 outside (Van Oosterom-Strackee solid angles)."""
+    outward-oriented mesh, ~0 outside (Van Oosterom-Strackee solid angles).
+
+    Compiled (numba), the triangles grouped spatially and far groups taken by their dipole term (``WINDING_FAR``):
+    close to the exact sum (the tests compare them) at a fraction of its cost on meshes of 10^4-10^5 triangles. The
+    cover fit uses it only to keep candidate centres inside the surface (tightness, not containment: every sphere's
+    radius is set from the vertices it must contain). Without numba: the exact sum in NumPy."""
+    C = np.ascontiguousarray(C, dtype=float).reshape(-1, 3)
+    tris = np.ascontiguousarray(tris, dtype=float)
+    if HAVE_NUMBA:
+        cent = tris.mean(axis=1)
+        groups = _split(cent, np.arange(tris.shape[0]), WINDING_GROUP)
+        order = np.concatenate(groups)
+        T = np.ascontiguousarray(tris[order])
+        sizes = np.array([g.size for g in groups], dtype=np.int64)
+        gstop = np.cumsum(sizes)
+        gstart = gstop - sizes
+        cross = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])  # twice the area vectors
+        area = 0.5 * np.linalg.norm(cross, axis=1)
+        Tc = T.mean(axis=1)
+        gcent = np.empty((len(groups), 3))
+        grad = np.empty(len(groups))
+        garea = np.add.reduceat(cross, gstart, axis=0)
+        warea = np.add.reduceat(area, gstart)
+        gpos = np.add.reduceat(Tc * area[:, None], gstart, axis=0)
+        for g in range(len(groups)):
+            P = T[gstart[g]:gstop[g]].reshape(-1, 3)
+            gcent[g] = 0.5 * (P.min(axis=0) + P.max(axis=0))
+            grad[g] = float(np.sqrt(np.max(np.einsum("ij,ij->i", P - gcent[g], P - gcent[g]))))
+        gpos = np.where(warea[:, None] > 0, gpos / np.maximum(warea, 1e-300)[:, None], gcent)
+        out = np.empty(C.shape[0])
+        _nb_winding(C, T, gstart, gstop, gcent, grad, garea, gpos, WINDING_FAR, out)
+        return out
+    return winding_numbers_exact(C, tris, chunk)
+
+
+def winding_numbers_exact(C: np.ndarray, tris: np.ndarray, chunk: int = 64) -> np.ndarray:
+    """``winding_numbers`` as the exact sum over every triangle, in NumPy (the reference)."""
     out = np.empty(C.shape[0])
     for a in range(0, C.shape[0], chunk):
         X = tris[None, :, :, :] - C[a:a + chunk, None, None, :]  # (k, m, 3, 3)
@@ -309,10 +425,7 @@ def cover_mesh(tris: np.ndarray, max_spheres: int, tolerance: float, seeds: int 
             wind = winding_numbers(C, coarse_tris) * sign
         C = C[wind > 0.5] if (wind > 0.5).any() else C
         rho = _min_dist(C, V) + tol
-        inside = np.empty((C.shape[0], V.shape[0]), dtype=bool)
-        for a in range(0, C.shape[0], 256):
-            d2 = np.einsum("kij,kij->ki", C[a:a + 256, None] - V[None], C[a:a + 256, None] - V[None])
-            inside[a:a + 256] = d2 <= rho[a:a + 256, None] ** 2
+        inside = _inside(C, V, rho)
         cov = inside[:, T[:, 0]] & inside[:, T[:, 1]] & inside[:, T[:, 2]]  # (candidates, triangles)
         gain = cov.sum(axis=1).astype(np.int64)
         covered = np.zeros(m, dtype=bool)
@@ -637,7 +750,7 @@ def fit_cover(model: pin.Model, gmodel: pin.GeometryModel, n_robot: int,
 
 
 #: bump when a cover's construction changes: the disk cache keys on it
-COVER_VERSION = 3
+COVER_VERSION = 4
 
 
 def _cache_dir() -> Path | None:
@@ -707,6 +820,11 @@ def fit_geometry_cover(geom: coal.CollisionGeometry, options: SphereOptions,
     """The fine cover of one geometry in its joint's frame (``placement``: the geometry in the joint), radii
     padded by ``RADIUS_PAD``."""
     C, R = geometry_fit(geom, options)[:2]
+    return _to_joint(C, R, placement)
+
+
+def _to_joint(C: np.ndarray, R: np.ndarray, placement: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres of a geometry (its own frame, radii before padding) in its joint's frame, radii padded."""
     Cj = C @ np.asarray(placement.rotation).T + np.asarray(placement.translation)
     return Cj, R * (1 + ENCLOSE_PAD) + RADIUS_PAD
 
@@ -1413,6 +1531,105 @@ def mid_spheres(cover: SphereCover, size: int = MID_SIZE) -> tuple[np.ndarray, .
             np.array(mfs, dtype=np.int64), np.array(mfe, dtype=np.int64))
 
 
+@_fit_jit
+def _nb_near(P, rad, C, R, margin, out):  # pragma: no cover - compiled
+    """out[i] = some ball (C[j], R[j] + margin) meets the ball (P[i], rad[i])."""
+    for i in range(P.shape[0]):
+        hit = False
+        for j in range(C.shape[0]):
+            dx, dy, dz = P[i, 0] - C[j, 0], P[i, 1] - C[j, 1], P[i, 2] - C[j, 2]
+            rr = rad[i] + R[j] + margin
+            if dx * dx + dy * dy + dz * dz <= rr * rr:
+                hit = True
+                break
+        out[i] = hit
+
+
+def near_mask(tris: np.ndarray, C: np.ndarray, R: np.ndarray, margin: float) -> np.ndarray:
+    """(m,) bool: triangles of ``tris`` (m, 3, 3) whose enclosing ball (centroid, farthest vertex) comes within
+    ``margin`` of some ball (C (k, 3), R (k,))."""
+    cent = tris.mean(axis=1)
+    rad = np.sqrt(np.max(np.einsum("mki,mki->mk", tris - cent[:, None], tris - cent[:, None]), axis=1))
+    out = np.zeros(tris.shape[0], dtype=bool)
+    if C.shape[0] == 0:
+        return out
+    if HAVE_NUMBA:
+        _nb_near(np.ascontiguousarray(cent), rad, np.ascontiguousarray(C, dtype=float),
+                 np.ascontiguousarray(R, dtype=float), float(margin), out)
+        return out
+    for a in range(0, cent.shape[0], 512):
+        d = np.linalg.norm(cent[a:a + 512, None] - C[None], axis=2) - R[None] - rad[a:a + 512, None]
+        out[a:a + 512] = (d <= margin).any(axis=1)
+    return out
+
+
+#: robot-robot pairs whose spheres touch while coal says they are apart on more than this share of random
+#: configurations get tight covers (``SphereCollisionChecker``: ``close_cover``, ``SphereStage.refine``)
+CLOSE_SHARE = 0.03
+#: a tight cover's tolerance: a quarter of the pair's ``CLOSE_QUANTILE`` clearance on those configurations, within
+#: [``CLOSE_TOL_MIN``, the cover's own tolerance / 2]
+CLOSE_QUANTILE = 0.25
+CLOSE_TOL_MIN = 5e-4
+#: most spheres of the tight part of a geometry's cover (its far part keeps the default budget)
+CLOSE_SPHERES = 160
+#: a triangle belongs to the tight part when it comes within this (m) of a partner's spheres on a sampled configuration
+CLOSE_MARGIN = 0.01
+
+
+def close_cover(geom: coal.CollisionGeometry, near_balls: tuple[np.ndarray, np.ndarray], tolerance: float,
+                options: SphereOptions) -> tuple[np.ndarray, np.ndarray]:
+    """A cover of ``geom`` (its own frame; centres (k, 3), radii (k,), before padding) that is tight where the
+    geometry comes near its partners: the triangles (the solid, for a primitive) within ``CLOSE_MARGIN`` of the balls
+    ``near_balls`` (the partners' spheres over sampled configurations, in this geometry's frame) are covered at
+    ``tolerance`` with up to ``CLOSE_SPHERES`` spheres (split to edges of at most 4 x ``tolerance``), the rest with
+    the default fit (``options``). Both parts contain their triangles (``cover_mesh``), so the union contains the
+    geometry. Kept on disk by content like ``geometry_fit``."""
+    if not (isinstance(geom, coal.BVHModelBase) and int(geom.num_tris) > 0):
+        fine = SphereOptions(max_spheres=min(256, max(options.max_spheres, CLOSE_SPHERES)), tolerance=tolerance,
+                             max_edge=options.max_edge, backend=options.backend)
+        return cover_geometry(geom, fine)
+    orig = mesh_triangles(geom)
+    near = near_mask(orig, near_balls[0], near_balls[1], CLOSE_MARGIN)
+    h = hashlib.sha256(f"close|{_geometry_digest(geom, options)}|{tolerance!r}|{CLOSE_SPHERES}".encode())
+    h.update(np.packbits(near).tobytes())
+    key = "close-" + h.hexdigest()[:32]
+    hit = _GEOM_FITS.get(key)
+    if hit is not None:
+        return hit[0], hit[1]
+    folder = _cache_dir()
+    path = None if folder is None else folder / f"{key}.npz"
+    if path is not None and path.is_file():
+        try:
+            with np.load(path) as z:
+                hit = (z["C"], z["R"], np.zeros((0, 3)), np.zeros(0))
+        except (OSError, ValueError, KeyError):
+            hit = None
+    if hit is None:
+        parts_c, parts_r = [], []
+        if near.any():
+            edge = min(options.max_edge, max(4 * tolerance, 1e-3))
+            C, R = cover_mesh(subdivide_triangles(orig[near], edge), CLOSE_SPHERES, tolerance,
+                              seeds=2 * CLOSE_SPHERES, orig=orig)
+            parts_c.append(C)
+            parts_r.append(R)
+        if (~near).any():
+            C, R = cover_mesh(subdivide_triangles(orig[~near], options.max_edge), options.max_spheres,
+                              options.tolerance, orig=orig)
+            parts_c.append(C)
+            parts_r.append(R)
+        hit = (np.concatenate(parts_c).reshape(-1, 3), np.concatenate(parts_r), np.zeros((0, 3)), np.zeros(0))
+        if path is not None:
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+                np.savez(tmp, C=hit[0], R=hit[1])
+                os.replace(tmp, path)
+            except OSError:
+                pass
+    _GEOM_FITS[key] = hit
+    return hit[0], hit[1]
+
+
 class SphereStage:
     """The sphere test of one checker's geometry model: cover, obstacle table, the checked pairs, the kernel.
 
@@ -1571,14 +1788,19 @@ class SphereStage:
         """The robot geometry a kernel-cover geometry stands for (itself, or the one it is a finer copy of)."""
         return int(self._origin[g]) if g >= self.cover.n_geoms else int(g)
 
-    def refine(self, pairs: np.ndarray, options: SphereOptions) -> None:
-        """Test the robot-robot pairs ``pairs`` (indices into ``all_self_pairs``) with finer covers of their two
-        geometries (fitted with ``options``), appended to the kernel cover as extra geometries."""
+    def refine(self, pairs: np.ndarray, options: SphereOptions | None = None,
+               covers: dict[int, tuple[np.ndarray, np.ndarray]] | None = None) -> None:
+        """Test the robot-robot pairs ``pairs`` (indices into ``all_self_pairs``) with finer covers of their
+        geometries, appended to the kernel cover as extra geometries: ``covers[g]`` (centres, padded radii, in g's
+        joint frame) where given, else g's cover fitted with ``options``. A geometry only some of whose pairs are
+        refined keeps its default cover in the others."""
         if pairs.size == 0:
             return
         base = self.cover
         need = sorted({int(g) for p in pairs for g in self.all_self_pairs[p]})
-        fine = {g: fit_geometry_cover(self._geometry(g), options, self._placement(g)) for g in need}
+        covers = covers or {}
+        fine = {g: covers[g] if g in covers else fit_geometry_cover(self._geometry(g), options or self.options,
+                                                                     self._placement(g)) for g in need}
         C, R = [base.centre], [base.radius]
         start, stop = list(base.start), list(base.stop)
         gj, gc, gr = list(base.geom_joint), list(base.geom_centre), list(base.geom_radius)
@@ -1610,7 +1832,7 @@ class SphereStage:
         sp = self.all_self_pairs.copy()
         for p in pairs:
             a, b = (int(v) for v in sp[p])
-            sp[p] = new_id[a], new_id[b]
+            sp[p] = new_id.get(a, a), new_id.get(b, b)
         self.self_pairs = sp
         self.cert_pairs = sp.copy()
         self._pack()
@@ -1729,23 +1951,32 @@ class SphereStage:
         """Indices (into ``all_self_pairs``) of robot-robot pairs whose spheres (``self_pairs``' covers: the kernel's
         by default) touch on more than ``share`` of ``n`` random configurations, the obstacles left out: links that
         stay within the cover's tolerance of each other (e.g. a UR5's base and upper arm, 6-16 mm apart)."""
+        touch = self.pair_touch(self.random_in_limits(rng, n), self_pairs)
+        return np.flatnonzero(touch.mean(axis=0) > share).astype(np.int64)
+
+    def random_in_limits(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """(n, nq) uniform configurations within the joint limits (+-pi where a limit is infinite)."""
         lo, hi = np.asarray(self.model.lowerPositionLimit), np.asarray(self.model.upperPositionLimit)
         lo, hi = np.where(np.isfinite(lo), lo, -math.pi), np.where(np.isfinite(hi), hi, math.pi)
-        Q = rng.uniform(lo, hi, size=(n, self.nq))
+        return rng.uniform(lo, hi, size=(n, self.nq))
+
+    def pair_touch(self, Q: np.ndarray, self_pairs: np.ndarray | None = None) -> np.ndarray:
+        """(n, P) bool: on row i of Q, the spheres (the kernel cover's) of robot-robot pair p (of ``self_pairs``,
+        default the kernel's) touch, the obstacles left out."""
         pairs = self.self_pairs if self_pairs is None else self_pairs
         cov = self.kcover
+        Q = np.asarray(Q, dtype=float).reshape(-1, self.nq)
+        n = Q.shape[0]
         R, t = fk_numpy(self.kin, Q)
         W = np.einsum("nsij,sj->nsi", R[:, cov.sphere_joint()], cov.centre) + t[:, cov.sphere_joint()]
-        out = []
+        out = np.zeros((n, pairs.shape[0]), dtype=bool)
         for p, (ga, gb) in enumerate(pairs.tolist()):
             a0, a1, b0, b1 = cov.start[ga], cov.stop[ga], cov.start[gb], cov.stop[gb]
-            touch = np.zeros(n, dtype=bool)
+            touch = out[:, p]
             for i in range(a0, a1):  # one fine sphere of a at a time: bounded memory on large covers
                 d2 = np.einsum("nbi,nbi->nb", W[:, i:i + 1] - W[:, b0:b1], W[:, i:i + 1] - W[:, b0:b1])
                 touch |= (d2 <= (cov.radius[i] + cov.radius[b0:b1]) ** 2).any(axis=1)
-            if touch.mean() > share:
-                out.append(p)
-        return np.array(out, dtype=np.int64)
+        return out
 
     # ------------------------------------------------------------------ continuous certification
     def sphere_lever(self) -> np.ndarray:
@@ -1799,8 +2030,6 @@ class SphereCounters:
         return dict(self.__dict__)
 
 
-#: finer covers for robot-robot pairs the default cover cannot separate (links that stay millimetres apart)
-REFINED = SphereOptions(max_spheres=128, tolerance=0.0025, max_edge=0.02)
 #: rows per kernel call in batches (bounds the undecided-pairs buffer)
 CHUNK = 2048
 
@@ -1830,26 +2059,78 @@ class SphereCollisionChecker(CollisionChecker):
         stage = SphereStage(self._model, self._gmodel, self._n_robot_geoms, self.spheres, cover_key=key)
         self.stage = stage
         self.sphere_counters = SphereCounters()
-        rng = np.random.default_rng(0)
-        touching = stage.persistent_pairs(rng)
-        if touching.size:
-            stage.refine(touching, SphereOptions(REFINED.max_spheres, REFINED.tolerance, REFINED.max_edge,
-                                                 self.spheres.backend))
-            still = stage.persistent_pairs(np.random.default_rng(0))
-            if still.size:
-                keep = np.setdiff1d(np.arange(stage.self_pairs.shape[0]), still)
-                stage.always = stage.self_pair_ids[still].astype(np.int64)
-                stage.self_pairs = stage.self_pairs[keep]
-                stage._pack()
-            persistent = still
-        else:
-            persistent = touching
+        close, covers = self._close_pairs(np.random.default_rng(0))
+        if close.size:
+            stage.refine(close, covers=covers)
+        still = stage.persistent_pairs(np.random.default_rng(0))
+        if still.size:
+            keep = np.setdiff1d(np.arange(stage.self_pairs.shape[0]), still)
+            stage.always = stage.self_pair_ids[still].astype(np.int64)
+            stage.self_pairs = stage.self_pairs[keep]
+            stage._pack()
         #: robot-robot pairs tested in coal on every configuration the spheres do not prove colliding, by names
         self.persistent_pairs = [(stage.cover.names[int(a)], stage.cover.names[int(b)])
-                                 for a, b in stage.all_self_pairs[persistent]]
-        #: robot-robot pairs tested with finer covers, by names
+                                 for a, b in stage.all_self_pairs[still]]
+        #: robot-robot pairs tested with tight covers of their geometries, by names
         self.refined_pairs = [(stage.cover.names[int(a)], stage.cover.names[int(b)])
-                              for a, b in stage.all_self_pairs[touching]]
+                              for a, b in stage.all_self_pairs[close]]
+
+    def _close_pairs(self, rng: np.random.Generator, n: int = 256,
+                     rows: int = 32) -> tuple[np.ndarray, dict[int, tuple[np.ndarray, np.ndarray]]]:
+        """The robot-robot pairs that need tight covers, and those covers (geometry -> centres, padded radii in its
+        joint frame).
+
+        On ``n`` random configurations, a pair whose default spheres touch while coal says it is apart (its distance,
+        measured on up to ``rows`` of the touching configurations) on more than ``CLOSE_SHARE`` of them is one: links
+        that stay closer than the cover's tolerance (the UR5's base and upper arm, its forearm and wrist). Each of its
+        geometries gets ``close_cover``: tight (a quarter of the pair's ``CLOSE_QUANTILE`` clearance) on the parts
+        that came near the partner's spheres on those configurations, the default fit elsewhere."""
+        st = self.stage
+        Q = st.random_in_limits(rng, n)
+        touch = st.pair_touch(Q, st.all_self_pairs)
+        share = touch.mean(axis=0)
+        model, gm = self._model, self._gmodel
+        data, gd = model.createData(), gm.createData()
+        chosen: list[int] = []
+        tol_of: dict[int, float] = {}
+        seen: dict[int, list[tuple[int, np.ndarray]]] = {}
+        for p in np.flatnonzero(share > CLOSE_SHARE).tolist():
+            idx = np.flatnonzero(touch[:, p])
+            sub = idx[::max(1, idx.size // rows)][:rows]
+            pid = int(st.self_pair_ids[p])
+            d = np.empty(sub.size)
+            for k, i in enumerate(sub.tolist()):
+                pin.updateGeometryPlacements(model, data, gm, gd, Q[i])
+                pin.computeDistance(gm, gd, pid)
+                d[k] = float(gd.distanceResults[pid].min_distance)
+            apart = d > 2 * RADIUS_PAD
+            if share[p] * apart.mean() <= CLOSE_SHARE:
+                continue
+            tol = float(np.clip(np.quantile(d[apart], CLOSE_QUANTILE) / 4, CLOSE_TOL_MIN, self.spheres.tolerance / 2))
+            chosen.append(p)
+            a, b = (int(v) for v in st.all_self_pairs[p])
+            for g, h in ((a, b), (b, a)):
+                tol_of[g] = min(tol_of.get(g, math.inf), tol)
+                seen.setdefault(g, []).append((h, Q[sub[apart]]))
+        covers: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        objs = list(gm.geometryObjects)
+        for g, partners in seen.items():
+            og = objs[g]
+            Cs, Rs = [], []
+            for h, Qh in partners:
+                Ch, Rh = st.cover.geometry_spheres(h)  # joint frame of h, padded
+                jh = int(st.cover.geom_joint[h])
+                for q in Qh:
+                    pin.forwardKinematics(model, data, q)
+                    Mh = data.oMi[jh]
+                    Mg = data.oMi[int(og.parentJoint)] * og.placement
+                    Wc = Ch @ np.asarray(Mh.rotation).T + np.asarray(Mh.translation)
+                    Cs.append((Wc - np.asarray(Mg.translation)) @ np.asarray(Mg.rotation))
+                    Rs.append(Rh)
+            C, R = close_cover(og.geometry, (np.concatenate(Cs), np.concatenate(Rs)), tol_of[g], self.spheres)
+            covers[g] = _to_joint(C, R, og.placement)
+        return np.array(chosen, dtype=np.int64), covers
+
     def reset_counters(self) -> None:
         """Zero the counters (the checker's and the sphere stage's, in place)."""
         super().reset_counters()
@@ -1859,15 +2140,13 @@ class SphereCollisionChecker(CollisionChecker):
 
     # ------------------------------------------------------------------ the stage, then coal on undecided pairs
     def _settle(self, q: np.ndarray, pairs: np.ndarray) -> bool:
-        """The exact test of ``q``, the sphere stage having left ``pairs`` (collision-pair ids) undecided.
-
-        The whole-configuration coal call (the exact checker's own broad phase and narrow phase), not the listed pairs
-        alone: single-pair calls (Pinocchio's per-pair functors, or ``coal.collide``) gave other verdicts within
-        ~1e-6 m of contact (solver settings and state), and the verdicts must be the exact checker's."""
+        """The exact test of ``q``, the sphere stage having left ``pairs`` (collision-pair ids) undecided and proven
+        every other pair apart by more than ``RADIUS_PAD``: coal on those pairs alone (``collides_pairs``: the exact
+        checker's own functors, requests and placements, so the verdict is its whole-configuration one)."""
         sc = self.sphere_counters
         sc.exact_configs += 1
         sc.exact_pairs += int(pairs.shape[0])
-        return bool(self._cc(q, True))
+        return self.collides_pairs(q, pairs)
 
     def _staged(self, q: np.ndarray) -> bool:
         """Collision of one in-limits configuration: spheres, then coal on the undecided pairs (no ``counters``)."""

@@ -395,7 +395,9 @@ def test_persistent_pairs_are_measured_without_the_obstacles():
     Q = robot.random_configurations(rng, 400)
     assert checker.stage.flags(Q).mean() > 0.5  # the slab really is in the way
     assert checker.persistent_pairs == []
-    assert np.array_equal(checker.stage.self_pairs, checker.stage.all_self_pairs)
+    alone = SphereCollisionChecker(robot, Scene())
+    assert checker.refined_pairs == alone.refined_pairs
+    assert np.array_equal(checker.stage.self_pairs, alone.stage.self_pairs)
 
 
 def test_the_planner_certifier_is_the_sphere_one_and_sound():

@@ -409,3 +409,33 @@ def test_bad_options_name_the_field():
         CollisionOptions(floor_shape="plane")
     assert e.value.field == "options.floor_shape"
     CollisionOptions()  # the defaults are valid
+
+
+# ---------------------------------------------------------------- history-free verdicts and the per-pair hook
+@pytest.mark.parametrize("name", ["hp20d", "ur5"])
+def test_verdicts_do_not_depend_on_the_queries_before_and_pairs_alone_agree(name, hp20d, ur5):
+    """Near-contact configurations get the same verdict whatever was checked before (forwards, backwards, or as the
+    first query of a fresh checker), and ``collides_pairs`` over every pair, or over the pairs in contact alone, gives
+    the whole-configuration verdict. (Pinocchio's requests reuse the last GJK guess unless told not to: 3 of 4 000
+    such HP20D configurations flipped with the order before the fix.)"""
+    robot = hp20d if name == "hp20d" else ur5
+    scene = paper_workspace() if name == "hp20d" else Scene(obstacles=[
+        Obstacle(name="block", shape="box", size=[0.3, 0.25, 0.3], pose=Pose(xyz=[0.45, 0.1, 0.3]))],
+        floor=Floor(z=-0.05))
+    ref = CollisionChecker(robot, scene)
+    rng = np.random.default_rng(31)
+    Q = np.concatenate([robot.random_configurations(rng, 150), boundary_configurations(ref, rng, 250, 24)])
+    forwards = np.array([ref._cc(q, True) for q in Q])
+    backwards = CollisionChecker(robot, scene)
+    assert np.array_equal(np.array([backwards._cc(q, True) for q in Q[::-1]])[::-1], forwards)
+    fresh = [CollisionChecker(robot, scene) for _ in range(6)]
+    assert [c.in_collision(q) for c, q in zip(fresh, Q[-6:], strict=True)] == forwards[-6:].tolist()
+    per_pair = CollisionChecker(robot, scene)
+    every = np.arange(len(per_pair.geometry_model.collisionPairs))
+    assert np.array_equal(np.array([per_pair.collides_pairs(q, every) for q in Q]), forwards)
+    hits = np.flatnonzero(forwards)[:40]
+    for i in hits:  # the pairs in contact alone decide; the others alone say free
+        touching = [k for k, p in enumerate(ref.checked_pairs) if p in ref.colliding_pairs(Q[i])]
+        assert per_pair.collides_pairs(Q[i], touching)
+        assert not per_pair.collides_pairs(Q[i], np.setdiff1d(every, touching))
+    assert forwards.any() and not forwards.all()

@@ -153,6 +153,24 @@ def test_the_cover_contains_every_link(name, tmp_path):
         assert np.all(np.linalg.norm(C - c, axis=1) + R <= r)
         j = cover.geom_joint[g]
         assert np.linalg.norm(c - cover.link_centre[j]) + r <= cover.link_radius[j]
+    _assert_tight_copies_contain(checker, rng)
+
+
+def _assert_tight_copies_contain(checker: SphereCollisionChecker, rng: np.random.Generator) -> None:
+    """Every tight copy the kernel tests close pairs with (``SphereStage.refine``) contains its geometry too."""
+    stage, gm = checker.stage, checker.geometry_model
+    kc = stage.kcover
+    for g in range(stage.cover.n_geoms, kc.n_geoms):
+        obj = gm.geometryObjects[stage.kcover_origin(g)]
+        P = geometry_samples(obj.geometry, rng)
+        P = P @ obj.placement.rotation.T + obj.placement.translation
+        C, R = kc.geometry_spheres(g)
+        gap = np.full(P.shape[0], np.inf)
+        for a in range(0, C.shape[0], 64):
+            gap = np.minimum(gap, (np.linalg.norm(P[:, None] - C[None, a:a + 64], axis=2) - R[None, a:a + 64])
+                             .min(axis=1))
+        assert gap.max() <= 0.0, f"{kc.names[g]}: a point {gap.max():.2e} m outside every sphere"
+        assert np.all(np.linalg.norm(C - kc.geom_centre[g], axis=1) + R <= kc.geom_radius[g])
 
 
 def test_the_mesh_cover_is_tight_and_small():
@@ -452,3 +470,59 @@ def test_the_sphere_checker_from_the_factory_gives_the_exact_verdicts(monkeypatc
     for a, b in zip(Q[:40], Q[40:80], strict=True):
         m1, m2 = chk.first_collision(a, b, 0.02), ref.first_collision(a, b, 0.02)
         assert (m1.valid, m1.fraction, m1.checks) == (m2.valid, m2.fraction, m2.checks)
+
+
+def close_pair_urdf(tmp_path, gap: float = 0.01) -> dict[str, str]:
+    """Two UR5 wrist meshes stacked along z, ``gap`` apart, the upper one turning about z: whatever the joint, the
+    two links stay ``gap`` apart or more (a turn about z keeps every z), like the UR5's base and upper arm."""
+    V = np.asarray(coal.MeshLoader().load(str(WRIST_MESH), np.ones(3)).vertices())
+    dz = float(V[:, 2].max() - V[:, 2].min()) + gap
+    text = f"""<?xml version="1.0"?>
+<robot name="close_pair">
+  <link name="base"><collision><geometry><mesh filename="{WRIST_MESH}"/></geometry></collision></link>
+  <link name="top"><collision><origin xyz="0 0 {dz!r}"/><geometry><mesh filename="{WRIST_MESH}"/></geometry>
+  </collision></link>
+  <joint name="turn" type="revolute"><parent link="base"/><child link="top"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+</robot>
+"""
+    path = tmp_path / "close_pair.urdf"
+    path.write_text(text)
+    srdf = tmp_path / "close_pair.srdf"  # no pair disabled (a generated SRDF drops pairs that never collide)
+    srdf.write_text('<?xml version="1.0"?>\n<robot name="close_pair"></robot>\n')
+    return {"urdf": str(path), "srdf": str(srdf)}
+
+
+def test_a_close_pair_is_settled_by_its_tight_covers(tmp_path):
+    """Two links 10 mm apart on every configuration (the UR5 base and upper arm: 6-16 mm): the default covers touch on
+    most of them (a fit sticks out by up to ~2.5 x its 6 mm tolerance where its 48 spheres do not suffice), so
+    the checker fits tight covers where the links face each other, and then the spheres alone settle the pair; the
+    tight covers contain their meshes and the verdicts stay the exact checker's."""
+    robot = load_robot(close_pair_urdf(tmp_path))
+    checker = SphereCollisionChecker(robot, Scene())
+    exact = CollisionChecker(robot, Scene())
+    stage = checker.stage
+    assert checker.refined_pairs == [("base_0", "top_0")] and checker.persistent_pairs == []
+    rng = np.random.default_rng(5)
+    Q = robot.random_configurations(rng, 300)
+    assert stage.pair_touch(Q, stage.all_self_pairs)[:, 0].mean() > 0.5  # the default covers cannot tell
+    _, out, _, _ = stage.classify(Q)
+    assert (out == 0).mean() >= 0.9
+    assert exact.is_valid_batch(Q).all()  # free everywhere: the gap never closes
+    assert np.array_equal(checker.is_valid_batch(Q), exact.is_valid_batch(Q))
+    _assert_tight_copies_contain(checker, rng)
+
+
+def test_fast_winding_numbers_match_the_exact_sum():
+    """The compiled winding numbers (far triangle groups as dipoles) stay within 0.01 of the exact sum and put the
+    same points inside, on the UR5 wrist mesh and on points around it."""
+    from servoplan.robot.checking.proxy import mesh_triangles
+    from servoplan.robot.checking.spheres import winding_numbers, winding_numbers_exact
+
+    tris = mesh_triangles(coal.MeshLoader().load(str(WRIST_MESH), np.ones(3)))
+    V = tris.reshape(-1, 3)
+    rng = np.random.default_rng(3)
+    C = rng.uniform(V.min(axis=0) - 0.02, V.max(axis=0) + 0.02, size=(400, 3))
+    fast, ref = winding_numbers(C, tris), winding_numbers_exact(C, tris)
+    assert np.abs(fast - ref).max() < 0.01
+    assert np.array_equal(fast > 0.5, ref > 0.5) and 0 < (ref > 0.5).sum() < C.shape[0]

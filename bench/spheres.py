@@ -8,12 +8,13 @@ from a free to a colliding configuration, to 1e-6 rad). Reported per case, measu
 over batches of ``--batch``:
 
 * ``exact``: ``CollisionChecker.is_valid_batch`` (today's checker, coal through Pinocchio's broad phase);
-* ``spheres``: ``SphereCollisionChecker.is_valid_batch`` (kernel, then coal on what the spheres flag);
+* ``spheres``: ``SphereCollisionChecker.is_valid_batch`` (kernel, then coal on the pairs the spheres leave undecided,
+  alone);
 * ``kernel``: the sphere kernel alone (``SphereStage.flags``);
-* the fraction of configurations the spheres settle (cleared, or proven colliding by inner spheres; coal then tests
-  only the robot's ``persistent_pairs`` there,
-  pairs of links that stay within the cover's tolerance of each other), the disagreements with the exact checker,
-  and the configurations the spheres of every pair call free that coal calls colliding (both must be 0).
+* the fraction of configurations the spheres settle (cleared, or proven colliding by inner spheres), coal's cost per
+  configuration it settles (the undecided pairs alone), the robot-robot pairs tested with tight covers, the
+  disagreements with the exact checker, and the configurations the spheres of every pair call free that coal calls
+  colliding (both must be 0).
 
 Also the first-call cost of the kernel: a fresh process with numba's on-disk cache (the normal case) and with an
 empty cache (the one-time compile), and the time to fit each robot's cover.
@@ -207,6 +208,7 @@ def run_case(case: dict[str, Any], n: int, near: float, batch: int, reps: int,
         "disagreements": int((truth != got).sum()),
         "false_free": int(((every == 0) & ~truth).sum()),
         "persistent_pairs": ";".join(f"{a}/{b}" for a, b in sph.persistent_pairs),
+        "tight_pairs": len(sph.refined_pairs),
         "spheres": summary["spheres"], "obstacles": summary["obstacles"], "build_s": build_s,
     }
 
@@ -290,10 +292,11 @@ def run(args: argparse.Namespace) -> int:
                               "disagreements": int(sum(r["disagreements"] for r in rr)),
                               "false_free": int(sum(r["false_free"] for r in rr))}
     head = ["robot", "scene", "configs", "free", "exact µs", "spheres µs", "kernel µs", "ratio",
-            "settled by spheres", "disagreements", "false free", "spheres", "obstacles"]
+            "settled by spheres", "disagreements", "false free", "spheres", "tight pairs", "obstacles", "build s"]
     table = markdown_table(head, [[r["robot"], r["scene"], r["configs"], f"{r['valid_share']:.0%}", r["exact_us"],
                                    r["spheres_us"], r["kernel_us"], r["ratio"], f"{r['settled_by_spheres']:.0%}",
-                                   r["disagreements"], r["false_free"], r["spheres"], r["obstacles"]] for r in rows])
+                                   r["disagreements"], r["false_free"], r["spheres"], r["tight_pairs"],
+                                   r["obstacles"], r["build_s"]] for r in rows])
     rtable = markdown_table(["robot", "configs", "exact µs", "spheres µs", "kernel µs", "ratio", "settled",
                              "disagreements", "false free"],
                             [[k, v["configs"], v["exact_us"], v["spheres_us"], v["kernel_us"], v["ratio"],

@@ -4,8 +4,10 @@ Every checker it returns has the exact checker's interface and verdicts (``Colli
 speed. The default, ``auto``, is the fastest measured one per robot kind (``docs/benchmarks.md``, collision checker):
 the staged mesh checker (``mesh.FastCollisionChecker``) for a robot with mesh geometry, the plain coal checker
 (``exact.CollisionChecker``) otherwise. ``spheres`` is the sphere stage in front of coal
-(``spheres.SphereCollisionChecker``): opt-in, because today it is only 1.1-1.2x the exact checker in batches and a
-mesh robot's first cover fit takes minutes (then cached on disk). ``exact`` is the reference. Choose per call
+(``spheres.SphereCollisionChecker``): opt-in, because it is not yet faster than the default on every robot: in batches
+it measured 1.5-2x the exact checker on the HP20D and the MBM UR5 box scene, less where most configurations stay
+undecided (``docs/benchmarks/spheres.md``); a mesh robot's first cover fit takes seconds to a minute (then cached on
+disk). ``exact`` is the reference. Choose per call
 (``kind``) or for the process with the environment variable ``SERVOPLAN_CHECKER`` (``auto``, ``spheres``, ``exact``
 or ``mesh``). A robot the sphere kernel cannot model (a joint that is not a 1-dof revolute or prismatic one) gets the
 exact checker when ``spheres`` is asked.

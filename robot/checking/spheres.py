@@ -26,8 +26,9 @@ sphere (one per joint that carries geometry) its geometries' coarse spheres, and
 a spatially close group of at most ``MID_SIZE`` fine spheres of one geometry; a test that clears an enclosing sphere
 clears everything inside it, so the hierarchical kernel and the flat NumPy reference give the same verdicts. Fitted
 geometry covers are kept on disk by content (``geometry_fit``: ``$SERVOPLAN_CACHE_DIR/covers``, default
-``~/.cache/servoplan/covers``; ``SERVOPLAN_CACHE_DIR=off`` disables it): a mesh robot's fit takes seconds to
-minutes once, then milliseconds.
+``~/.cache/servoplan/covers``; ``SERVOPLAN_CACHE_DIR=off`` disables it): the MBM UR5's default fit takes ~6 s once
+(compiled winding numbers with a far field, ``winding_numbers``; the exact NumPy sum took 34 s), its close pairs' tight
+copies more, then milliseconds.
 
 Inner spheres (``inner_spheres``). Balls *inside* each geometry, at least ``RADIUS_PAD`` deep: the solid primitives'
 inscribed balls, and for closed meshes (``watertight``) balls around centres the winding number puts inside, with
@@ -49,11 +50,19 @@ call, so its verdicts are the exact checker's. Motion checks visit the same inte
 ``CollisionChecker``'s, in the same orders, through its ``_scan`` hook: the kernel runs through the points in one
 call and stops at the first one it does not clear.
 
-Persistent pairs. Robot-robot pairs whose own spheres (the obstacles left out) touch on more than 90 % of random
-configurations (links that stay closer than the cover's tolerance, e.g. the MBM UR5's base and upper arm, 6-16 mm
-apart) are tested with finer covers of their two geometries (``REFINED``, appended to the kernel cover:
-``SphereStage.refine``); a pair still touching then (``SphereCollisionChecker.persistent_pairs``) sends every
-configuration the spheres do not prove colliding to coal.
+Close pairs. Robot-robot pairs whose default spheres (the obstacles left out) touch while coal says they are apart on
+more than ``CLOSE_SHARE`` of random configurations (links that stay closer than the cover sticks out, e.g. the UR5's
+base and upper arm, 6-16 mm apart) are tested with tight copies of their two geometries (``close_cover``, appended to
+the kernel cover: ``SphereStage.refine``): tight (a quarter of the pair's measured clearance, down to
+``CLOSE_TOL_MIN``) on the triangles that came near the partner on those configurations, the default fit elsewhere. A
+pair still touching on more than 90 % of configurations after that (``SphereCollisionChecker.persistent_pairs``) is
+left to coal on every configuration the spheres do not prove colliding.
+
+Settling. An undecided configuration goes to coal on its undecided pairs alone (``CollisionChecker.collides_pairs``:
+the exact checker's own functors, requests and placements; the other pairs are proven apart by the spheres), which
+gives the whole-configuration verdict: 0 disagreements on 28 000 MBM-style and near-contact configurations of the
+HP20D and the MBM UR5 and Panda, once the exact checker's requests no longer depend on the queries before them
+(``CollisionChecker._history_free``).
 
 Continuous certification (``SphereCollisionChecker.certify_motion``). Moving from q to q + d moves a sphere centre
 by at most ``lever[s] @ |d|`` (``proxy.point_lever``); a sphere padded by ``h * lever[s] @ |D|`` therefore contains
@@ -381,6 +390,61 @@ def winding_numbers_exact(C: np.ndarray, tris: np.ndarray, chunk: int = 64) -> n
     return out
 
 
+@_fit_jit
+def _nb_greedy(inside, insideT, T, budget, owner, chosen):  # pragma: no cover - compiled
+    """``_greedy_cover`` compiled: gains kept per candidate and lowered as triangles get covered (no (k, m) matrix);
+    ``insideT`` is ``inside`` transposed (contiguous per vertex)."""
+    k, m = inside.shape[0], T.shape[0]
+    gain = np.zeros(k, dtype=np.int64)
+    for c in range(k):
+        for t in range(m):
+            if inside[c, T[t, 0]] and inside[c, T[t, 1]] and inside[c, T[t, 2]]:
+                gain[c] += 1
+    n = 0
+    while n < budget:
+        best = 0
+        for c in range(1, k):
+            if gain[c] > gain[best]:
+                best = c
+        if gain[best] <= 0:
+            break
+        for t in range(m):
+            if owner[t] < 0 and inside[best, T[t, 0]] and inside[best, T[t, 1]] and inside[best, T[t, 2]]:
+                owner[t] = n
+                a, b, d = T[t, 0], T[t, 1], T[t, 2]
+                for c in range(k):
+                    if insideT[a, c] and insideT[b, c] and insideT[d, c]:
+                        gain[c] -= 1
+        chosen[n] = best
+        n += 1
+    return n
+
+
+def _greedy_cover(inside: np.ndarray, T: np.ndarray, budget: int, owner: np.ndarray) -> list[int]:
+    """Greedy set cover: repeatedly the candidate (row of ``inside`` (k, V): which vertices its ball holds) holding
+    the most not yet covered triangles (rows of ``T`` (m, 3), vertex ids: covered when all three are held), until
+    ``budget`` candidates or none gains; ``owner`` (m,) gets each covered triangle's position in the returned list."""
+    if HAVE_NUMBA:
+        chosen = np.zeros(max(budget, 1), dtype=np.int64)
+        n = _nb_greedy(np.ascontiguousarray(inside), np.ascontiguousarray(inside.T),
+                       np.ascontiguousarray(T, dtype=np.int64), int(budget), owner, chosen)
+        return [int(v) for v in chosen[:n]]
+    cov = inside[:, T[:, 0]] & inside[:, T[:, 1]] & inside[:, T[:, 2]]  # (candidates, triangles)
+    gain = cov.sum(axis=1).astype(np.int64)
+    covered = np.zeros(T.shape[0], dtype=bool)
+    out: list[int] = []
+    while len(out) < budget:
+        k = int(np.argmax(gain))
+        if gain[k] <= 0:
+            break
+        new = cov[k] & ~covered
+        owner[new] = len(out)
+        covered |= new
+        out.append(k)
+        gain -= cov[:, new].sum(axis=1)
+    return out
+
+
 def cover_mesh(tris: np.ndarray, max_spheres: int, tolerance: float, seeds: int = 160, attempts: int = 6,
                orig: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Spheres containing every triangle of ``tris`` (m, 3, 3), centred inside the surface where it is thick.
@@ -426,21 +490,10 @@ def cover_mesh(tris: np.ndarray, max_spheres: int, tolerance: float, seeds: int 
         C = C[wind > 0.5] if (wind > 0.5).any() else C
         rho = _min_dist(C, V) + tol
         inside = _inside(C, V, rho)
-        cov = inside[:, T[:, 0]] & inside[:, T[:, 1]] & inside[:, T[:, 2]]  # (candidates, triangles)
-        gain = cov.sum(axis=1).astype(np.int64)
-        covered = np.zeros(m, dtype=bool)
-        owner = np.full(m, -1, dtype=np.int64)
-        chosen: list[int] = []
         budget = max(1, max_spheres - 2)  # keep a little for the leftovers
-        while len(chosen) < budget:
-            k = int(np.argmax(gain))
-            if gain[k] <= 0:
-                break
-            new = cov[k] & ~covered
-            owner[new] = len(chosen)
-            covered |= new
-            chosen.append(k)
-            gain -= cov[:, new].sum(axis=1)
+        owner = np.full(m, -1, dtype=np.int64)
+        chosen = _greedy_cover(inside, T, budget, owner)
+        covered = owner >= 0
         left = np.flatnonzero(~covered)
         room = max_spheres - len(chosen)
         if left.size and room <= 0:

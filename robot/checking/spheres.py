@@ -93,16 +93,9 @@ import pinocchio as pin
 from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions, bisection_order
 from servoplan.robot.checking.proxy import _joint_axis, mesh_triangles, point_lever, subdivide_triangles
+from servoplan.robot.checking.sphere_kernel import HAVE_NUMBA, _nb_classify, pack_tables, self_pair_rows
 from servoplan.robot.model import RobotModel
 from servoplan.robot.scene import Scene
-
-try:  # the kernel's compiler; without it the NumPy reference runs (same verdicts, slower)
-    import numba
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - numba is a dependency
-    numba = None
-    HAVE_NUMBA = False
 
 #: every cover radius is grown by this (m): float slack between Pinocchio's FK and the kernel's, and coal's
 RADIUS_PAD = 1e-4
@@ -944,414 +937,10 @@ def flags_numpy(stage: SphereStage, Q: np.ndarray, pad: np.ndarray | None = None
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# the compiled kernel (numba): hierarchical, one configuration at a time, early exit per configuration
+# the compiled kernel: ``sphere_kernel`` (blocks of configurations, SIMD across them)
 
-
-#: LLVM may reassociate and contract (FMA) the kernel's float arithmetic: the results move by ~1e-16 relative,
-#: far inside ``RADIUS_PAD``; inputs are finite (the checker rejects NaN and Inf before the kernel)
-FASTMATH = {"reassoc", "contract", "arcp", "nsz"}
-
-
-def _njit(fn: Any) -> Any:
-    return numba.njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")(fn) if HAVE_NUMBA else fn
-
-
-def _njit_inline(fn: Any) -> Any:
-    """A small kernel helper, inlined into its caller at Numba IR level (LLVM does not always inline it)."""
-    return numba.njit(cache=True, nogil=True, inline="always", fastmath=FASTMATH, error_model="numpy")(fn) \
-        if HAVE_NUMBA else fn
-
-
-@_njit_inline
-def _nb_sincos(x):  # pragma: no cover - compiled
-    """(sin x, cos x) to ~1e-16 absolute for |x| < 1e6 (quadrant reduction, then Taylor series to degree 17 on
-    |r| <= pi/4, whose remainder is < 1e-16): about 5x cheaper than two libm calls; larger |x| use libm."""
-    if not abs(x) < 1e6:
-        return math.sin(x), math.cos(x)
-    k = math.floor(x * 0.6366197723675814 + 0.5)  # 2/pi
-    # x - k pi/2 in two parts (Cody-Waite): pi/2 = P1 + P2 with P1 exact in 33 bits
-    r = (x - k * 1.5707963267341256) - k * 6.077100506506192e-11
-    r2 = r * r
-    s = r * (1.0 + r2 * (-1.0 / 6 + r2 * (1.0 / 120 + r2 * (-1.0 / 5040 + r2 * (1.0 / 362880 + r2 * (
-        -1.0 / 39916800 + r2 * (1.0 / 6227020800 + r2 * (-1.0 / 1307674368000 + r2 * (1.0 / 355687428096000)))))))))
-    c = 1.0 + r2 * (-0.5 + r2 * (1.0 / 24 + r2 * (-1.0 / 720 + r2 * (1.0 / 40320 + r2 * (-1.0 / 3628800 + r2 * (
-        1.0 / 479001600 + r2 * (-1.0 / 87178291200 + r2 * (1.0 / 20922789888000))))))))
-    m = int(k) & 3
-    if m == 0:
-        return s, c
-    if m == 1:
-        return c, -s
-    if m == 2:
-        return -s, -c
-    return -c, s
-
-
-@_njit_inline
-def _nb_fk(q, parent, prismatic, axis, jrot, jpos, iq, R, t):  # pragma: no cover - compiled
-    nj = parent.shape[0]
-    for j in range(1, nj):
-        p = parent[j]
-        # A = R_p @ jrot_j ; base = t_p + R_p @ jpos_j
-        A00 = R[p, 0, 0] * jrot[j, 0, 0] + R[p, 0, 1] * jrot[j, 1, 0] + R[p, 0, 2] * jrot[j, 2, 0]
-        A01 = R[p, 0, 0] * jrot[j, 0, 1] + R[p, 0, 1] * jrot[j, 1, 1] + R[p, 0, 2] * jrot[j, 2, 1]
-        A02 = R[p, 0, 0] * jrot[j, 0, 2] + R[p, 0, 1] * jrot[j, 1, 2] + R[p, 0, 2] * jrot[j, 2, 2]
-        A10 = R[p, 1, 0] * jrot[j, 0, 0] + R[p, 1, 1] * jrot[j, 1, 0] + R[p, 1, 2] * jrot[j, 2, 0]
-        A11 = R[p, 1, 0] * jrot[j, 0, 1] + R[p, 1, 1] * jrot[j, 1, 1] + R[p, 1, 2] * jrot[j, 2, 1]
-        A12 = R[p, 1, 0] * jrot[j, 0, 2] + R[p, 1, 1] * jrot[j, 1, 2] + R[p, 1, 2] * jrot[j, 2, 2]
-        A20 = R[p, 2, 0] * jrot[j, 0, 0] + R[p, 2, 1] * jrot[j, 1, 0] + R[p, 2, 2] * jrot[j, 2, 0]
-        A21 = R[p, 2, 0] * jrot[j, 0, 1] + R[p, 2, 1] * jrot[j, 1, 1] + R[p, 2, 2] * jrot[j, 2, 1]
-        A22 = R[p, 2, 0] * jrot[j, 0, 2] + R[p, 2, 1] * jrot[j, 1, 2] + R[p, 2, 2] * jrot[j, 2, 2]
-        bx = t[p, 0] + R[p, 0, 0] * jpos[j, 0] + R[p, 0, 1] * jpos[j, 1] + R[p, 0, 2] * jpos[j, 2]
-        by = t[p, 1] + R[p, 1, 0] * jpos[j, 0] + R[p, 1, 1] * jpos[j, 1] + R[p, 1, 2] * jpos[j, 2]
-        bz = t[p, 2] + R[p, 2, 0] * jpos[j, 0] + R[p, 2, 1] * jpos[j, 1] + R[p, 2, 2] * jpos[j, 2]
-        v = q[iq[j]]
-        ax, ay, az = axis[j, 0], axis[j, 1], axis[j, 2]
-        if prismatic[j] == 1:
-            R[j, 0, 0], R[j, 0, 1], R[j, 0, 2] = A00, A01, A02
-            R[j, 1, 0], R[j, 1, 1], R[j, 1, 2] = A10, A11, A12
-            R[j, 2, 0], R[j, 2, 1], R[j, 2, 2] = A20, A21, A22
-            t[j, 0] = bx + (A00 * ax + A01 * ay + A02 * az) * v
-            t[j, 1] = by + (A10 * ax + A11 * ay + A12 * az) * v
-            t[j, 2] = bz + (A20 * ax + A21 * ay + A22 * az) * v
-        else:
-            s, c = _nb_sincos(v)
-            k = 1.0 - c
-            # Rodrigues: Rq = c I + s [a]x + k a a^T
-            q00, q01, q02 = c + k * ax * ax, k * ax * ay - s * az, k * ax * az + s * ay
-            q10, q11, q12 = k * ay * ax + s * az, c + k * ay * ay, k * ay * az - s * ax
-            q20, q21, q22 = k * az * ax - s * ay, k * az * ay + s * ax, c + k * az * az
-            R[j, 0, 0] = A00 * q00 + A01 * q10 + A02 * q20
-            R[j, 0, 1] = A00 * q01 + A01 * q11 + A02 * q21
-            R[j, 0, 2] = A00 * q02 + A01 * q12 + A02 * q22
-            R[j, 1, 0] = A10 * q00 + A11 * q10 + A12 * q20
-            R[j, 1, 1] = A10 * q01 + A11 * q11 + A12 * q21
-            R[j, 1, 2] = A10 * q02 + A11 * q12 + A12 * q22
-            R[j, 2, 0] = A20 * q00 + A21 * q10 + A22 * q20
-            R[j, 2, 1] = A20 * q01 + A21 * q11 + A22 * q21
-            R[j, 2, 2] = A20 * q02 + A21 * q12 + A22 * q22
-            t[j, 0], t[j, 1], t[j, 2] = bx, by, bz
-
-
-@_njit_inline
-def _nb_place(R, t, j, c, out, k):  # pragma: no cover - compiled
-    """out[k] = R[j] @ c + t[j]."""
-    out[k, 0] = R[j, 0, 0] * c[0] + R[j, 0, 1] * c[1] + R[j, 0, 2] * c[2] + t[j, 0]
-    out[k, 1] = R[j, 1, 0] * c[0] + R[j, 1, 1] * c[1] + R[j, 1, 2] * c[2] + t[j, 1]
-    out[k, 2] = R[j, 2, 0] * c[0] + R[j, 2, 1] * c[1] + R[j, 2, 2] * c[2] + t[j, 2]
-
-
-@_njit_inline
-def _nb_hit(kind, orot, opos, oparam, o, x, y, z, r):  # pragma: no cover - compiled
-    """Whether the sphere (x, y, z, r) meets obstacle ``o``."""
-    k = kind[o]
-    if k == 4:
-        return x * oparam[o, 0] + y * oparam[o, 1] + z * oparam[o, 2] - oparam[o, 3] <= r
-    dx, dy, dz = x - opos[o, 0], y - opos[o, 1], z - opos[o, 2]
-    if k == 1:
-        rr = r + oparam[o, 0]
-        return dx * dx + dy * dy + dz * dz <= rr * rr
-    lx = orot[o, 0, 0] * dx + orot[o, 1, 0] * dy + orot[o, 2, 0] * dz
-    ly = orot[o, 0, 1] * dx + orot[o, 1, 1] * dy + orot[o, 2, 1] * dz
-    lz = orot[o, 0, 2] * dx + orot[o, 1, 2] * dy + orot[o, 2, 2] * dz
-    if k == 0:
-        ex = max(abs(lx) - oparam[o, 0], 0.0)
-        ey = max(abs(ly) - oparam[o, 1], 0.0)
-        ez = max(abs(lz) - oparam[o, 2], 0.0)
-        return ex * ex + ey * ey + ez * ez <= r * r
-    if k == 2:
-        a = max(math.sqrt(lx * lx + ly * ly) - oparam[o, 0], 0.0)
-        b = max(abs(lz) - oparam[o, 1], 0.0)
-        return a * a + b * b <= r * r
-    zc = min(max(lz, -oparam[o, 1]), oparam[o, 1])
-    rr = r + oparam[o, 0]
-    return lx * lx + ly * ly + (lz - zc) * (lz - zc) <= rr * rr
-
-
-#: the kernel's tables, packed into one float and one int buffer (a numba call unboxes each argument: ~40 separate
-#: arrays cost ~10 µs per call, more than the work of one configuration)
-F_TABLES = ("axis", "jrot", "jpos", "gcent", "grad", "fcent", "frad", "lcent", "lrad", "orot", "opos", "oparam",
-            "iparam", "icent", "irad", "mcent", "mrad")
-I_TABLES = ("parent", "prismatic", "iq", "gjoint", "gstart", "gstop", "link_ids", "link_gstart", "link_gstop",
-            "link_geoms", "pairmask", "kind", "istart", "istop", "ielig", "opair", "gmstart", "gmstop", "mfstart",
-            "mfstop")
-N_F = len(F_TABLES)
 #: most fine spheres under one mid-level sphere (the hierarchy: link -> geometry -> mid -> fine)
 MID_SIZE = 6
-#: the header of the int buffer: sizes (joints J, geometries G, fine spheres S, obstacles O), then each table's range
-N_SIZES = 4
-
-
-def pack_tables(sizes: tuple[int, int, int, int], floats: dict[str, np.ndarray],
-                ints: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """``(F, I)``: every table flattened into one float64 and one int64 buffer; ``I`` starts with the sizes and the
-    [start, stop) of each table (floats in ``F``, ints in ``I``), in the order of ``F_TABLES`` and ``I_TABLES``."""
-    head = N_SIZES + 2 * (len(F_TABLES) + len(I_TABLES))
-    fparts, iparts, ranges = [], [], []
-    f = 0
-    for name in F_TABLES:
-        a = np.ascontiguousarray(floats[name], dtype=np.float64).ravel()
-        ranges += [f, f + a.size]
-        f += a.size
-        fparts.append(a)
-    i = head
-    for name in I_TABLES:
-        a = np.ascontiguousarray(ints[name], dtype=np.int64).ravel()
-        ranges += [i, i + a.size]
-        i += a.size
-        iparts.append(a)
-    header = np.array([*sizes, *ranges], dtype=np.int64)
-    F = np.concatenate(fparts) if fparts else np.zeros(0)
-    return F, np.concatenate([header, *iparts])
-
-
-@_njit_inline
-def _fv(F, I, k):  # pragma: no cover - compiled
-    return F[I[N_SIZES + 2 * k]:I[N_SIZES + 2 * k + 1]]
-
-
-@_njit_inline
-def _iv(I, k):  # pragma: no cover - compiled
-    b = N_SIZES + 2 * (N_F + k)
-    return I[I[b]:I[b + 1]]
-
-
-@_njit
-def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out, amb, namb):  # pragma: no cover
-    """Test rows ``order[start:]`` of Q (n, nq) against the packed tables ``F``, ``I`` (``pack_tables``).
-
-    ``P`` = paddings of the fine, geometry and link spheres (S + G + J) or empty. ``self_pairs`` (P', 4): geometry
-    a, geometry b, pair id, both solid (0/1). ``always`` (A,): pair ids never tested by spheres.
-
-    ``prove = 0``: ``out[row]`` = 1 when some pair's spheres touch (stop at the first), else 0.
-    ``prove = 1``: ``out[row]`` = 2 when inner spheres prove a collision, 1 when some pair is undecided (its ids in
-    ``amb[k, :namb[k]]``, k = position in ``order``, ``always`` included), 0 when every pair is apart.
-
-    With ``first``, stop at the first row whose ``out`` is not 0 and return its position in ``order``
-    (``len(order)`` if none)."""
-    nj, G, S, O = I[0], I[1], I[2], I[3]
-    axis = _fv(F, I, 0).reshape((nj, 3))
-    jrot = _fv(F, I, 1).reshape((nj, 3, 3))
-    jpos = _fv(F, I, 2).reshape((nj, 3))
-    gcent = _fv(F, I, 3).reshape((G, 3))
-    grad = _fv(F, I, 4)
-    fcent = _fv(F, I, 5).reshape((S, 3))
-    frad = _fv(F, I, 6)
-    lcent = _fv(F, I, 7).reshape((nj, 3))
-    lrad = _fv(F, I, 8)
-    orot = _fv(F, I, 9).reshape((O, 3, 3))
-    opos = _fv(F, I, 10).reshape((O, 3))
-    oparam = _fv(F, I, 11).reshape((O, 4))
-    iparam = _fv(F, I, 12).reshape((O, 4))
-    ni = _fv(F, I, 14).shape[0]
-    icent = _fv(F, I, 13).reshape((ni, 3))
-    irad = _fv(F, I, 14)
-    parent = _iv(I, 0)
-    prismatic = _iv(I, 1)
-    iq = _iv(I, 2)
-    gjoint = _iv(I, 3)
-    link_ids = _iv(I, 6)
-    link_gstart = _iv(I, 7)
-    link_gstop = _iv(I, 8)
-    link_geoms = _iv(I, 9)
-    Ocols = max(O, 1)
-    pairmask = _iv(I, 10).reshape((G, Ocols))
-    kind = _iv(I, 11)
-    istart = _iv(I, 12)
-    istop = _iv(I, 13)
-    ielig = _iv(I, 14).reshape((G, Ocols))
-    opair = _iv(I, 15).reshape((G, Ocols))
-    gmstart = _iv(I, 16)
-    gmstop = _iv(I, 17)
-    mfstart = _iv(I, 18)
-    mfstop = _iv(I, 19)
-    mrad = _fv(F, I, 16)
-    nm = mrad.shape[0]
-    mcent = _fv(F, I, 15).reshape((nm, 3))
-    mw = np.empty((nm, 3))
-    mstamp = np.full(nm, -1, dtype=np.int64)
-    mcand = np.empty(nm, dtype=np.int64)
-    mcand2 = np.empty(nm, dtype=np.int64)
-    padded = P.shape[0] > 0
-    R = np.zeros((nj, 3, 3))
-    t = np.zeros((nj, 3))
-    R[0, 0, 0] = R[0, 1, 1] = R[0, 2, 2] = 1.0
-    W = np.empty((S, 3))
-    lw = np.empty((1, 3))
-    gw = np.empty((G, 3))
-    iw = np.empty((max(ni, 1), 3))
-    stamp = np.full(G, -1, dtype=np.int64)
-    istamp = np.full(G, -1, dtype=np.int64)
-    for k in range(start, order.shape[0]):
-        i = order[k]
-        _nb_fk(Q[i], parent, prismatic, axis, jrot, jpos, iq, R, t)
-        f = 0  # 0 apart, 1 touching (undecided), 2 proven colliding
-        na = 0
-        # obstacles: link sphere -> geometry sphere -> fine spheres (-> inner spheres when proving)
-        for li in range(link_ids.shape[0]):
-            j = link_ids[li]
-            _nb_place(R, t, j, lcent[j], lw, 0)
-            lr = lrad[j] + (P[S + G + j] if padded else 0.0)
-            for o in range(O):
-                if not _nb_hit(kind, orot, opos, oparam, o, lw[0, 0], lw[0, 1], lw[0, 2], lr):
-                    continue
-                for m in range(link_gstart[li], link_gstop[li]):
-                    g = link_geoms[m]
-                    if pairmask[g, o] == 0:
-                        continue
-                    _nb_place(R, t, j, gcent[g], gw, g)
-                    gr = grad[g] + (P[S + g] if padded else 0.0)
-                    if not _nb_hit(kind, orot, opos, oparam, o, gw[g, 0], gw[g, 1], gw[g, 2], gr):
-                        continue
-                    if stamp[g] != k:
-                        for mm in range(gmstart[g], gmstop[g]):
-                            _nb_place(R, t, j, mcent[mm], mw, mm)
-                        stamp[g] = k
-                    touch = False
-                    for mm in range(gmstart[g], gmstop[g]):
-                        if not _nb_hit(kind, orot, opos, oparam, o, mw[mm, 0], mw[mm, 1], mw[mm, 2],
-                                       mrad[mm] + (P[S + G + nj + mm] if padded else 0.0)):
-                            continue
-                        if mstamp[mm] != k:
-                            for s in range(mfstart[mm], mfstop[mm]):
-                                _nb_place(R, t, j, fcent[s], W, s)
-                            mstamp[mm] = k
-                        for s in range(mfstart[mm], mfstop[mm]):
-                            if _nb_hit(kind, orot, opos, oparam, o, W[s, 0], W[s, 1], W[s, 2],
-                                       frad[s] + (P[s] if padded else 0.0)):
-                                touch = True
-                                break
-                        if touch:
-                            break
-                    if not touch:
-                        continue
-                    if prove == 0:
-                        f = 1
-                        break
-                    if ielig[g, o] == 1:
-                        if istamp[g] != k:
-                            for s in range(istart[g], istop[g]):
-                                _nb_place(R, t, j, icent[s], iw, s)
-                            istamp[g] = k
-                        for s in range(istart[g], istop[g]):
-                            if _nb_hit(kind, orot, opos, iparam, o, iw[s, 0], iw[s, 1], iw[s, 2], irad[s]):
-                                f = 2
-                                break
-                        if f == 2:
-                            break
-                    f = 1
-                    amb[k - start, na] = opair[g, o]
-                    na += 1
-                if f == 2 or (f == 1 and prove == 0):
-                    break
-            if f == 2 or (f == 1 and prove == 0):
-                break
-        # self pairs: coarse-coarse, then b's fine spheres near a's coarse one, then a's fine ones against those
-        if f == 0 or (f == 1 and prove == 1):
-            for p in range(self_pairs.shape[0]):
-                a, b = self_pairs[p, 0], self_pairs[p, 1]
-                ja, jb = gjoint[a], gjoint[b]
-                _nb_place(R, t, ja, gcent[a], gw, a)
-                _nb_place(R, t, jb, gcent[b], gw, b)
-                ra = grad[a] + (P[S + a] if padded else 0.0)
-                rb = grad[b] + (P[S + b] if padded else 0.0)
-                dx, dy, dz = gw[a, 0] - gw[b, 0], gw[a, 1] - gw[b, 1], gw[a, 2] - gw[b, 2]
-                if dx * dx + dy * dy + dz * dz > (ra + rb) * (ra + rb):
-                    continue
-                if stamp[a] != k:
-                    for mm in range(gmstart[a], gmstop[a]):
-                        _nb_place(R, t, ja, mcent[mm], mw, mm)
-                    stamp[a] = k
-                if stamp[b] != k:
-                    for mm in range(gmstart[b], gmstop[b]):
-                        _nb_place(R, t, jb, mcent[mm], mw, mm)
-                    stamp[b] = k
-                nb = 0  # b's mids near a's coarse sphere
-                for u in range(gmstart[b], gmstop[b]):
-                    ru = mrad[u] + (P[S + G + nj + u] if padded else 0.0)
-                    dx, dy, dz = mw[u, 0] - gw[a, 0], mw[u, 1] - gw[a, 1], mw[u, 2] - gw[a, 2]
-                    if dx * dx + dy * dy + dz * dz <= (ru + ra) * (ru + ra):
-                        mcand[nb] = u
-                        nb += 1
-                if nb == 0:
-                    continue
-                na2 = 0  # a's mids near b's coarse sphere
-                for u in range(gmstart[a], gmstop[a]):
-                    ru = mrad[u] + (P[S + G + nj + u] if padded else 0.0)
-                    dx, dy, dz = mw[u, 0] - gw[b, 0], mw[u, 1] - gw[b, 1], mw[u, 2] - gw[b, 2]
-                    if dx * dx + dy * dy + dz * dz <= (ru + rb) * (ru + rb):
-                        mcand2[na2] = u
-                        na2 += 1
-                touch = False
-                for x in range(na2):
-                    ma = mcand2[x]
-                    rma = mrad[ma] + (P[S + G + nj + ma] if padded else 0.0)
-                    for y in range(nb):
-                        mb = mcand[y]
-                        rmb = mrad[mb] + (P[S + G + nj + mb] if padded else 0.0)
-                        dx, dy, dz = mw[ma, 0] - mw[mb, 0], mw[ma, 1] - mw[mb, 1], mw[ma, 2] - mw[mb, 2]
-                        if dx * dx + dy * dy + dz * dz > (rma + rmb) * (rma + rmb):
-                            continue
-                        if mstamp[ma] != k:
-                            for s in range(mfstart[ma], mfstop[ma]):
-                                _nb_place(R, t, ja, fcent[s], W, s)
-                            mstamp[ma] = k
-                        if mstamp[mb] != k:
-                            for s in range(mfstart[mb], mfstop[mb]):
-                                _nb_place(R, t, jb, fcent[s], W, s)
-                            mstamp[mb] = k
-                        for s in range(mfstart[ma], mfstop[ma]):
-                            rs = frad[s] + (P[s] if padded else 0.0)
-                            for u in range(mfstart[mb], mfstop[mb]):
-                                ru = frad[u] + (P[u] if padded else 0.0)
-                                dx, dy, dz = W[s, 0] - W[u, 0], W[s, 1] - W[u, 1], W[s, 2] - W[u, 2]
-                                if dx * dx + dy * dy + dz * dz <= (rs + ru) * (rs + ru):
-                                    touch = True
-                                    break
-                            if touch:
-                                break
-                        if touch:
-                            break
-                    if touch:
-                        break
-                if not touch:
-                    continue
-                if prove == 0:
-                    f = 1
-                    break
-                if self_pairs[p, 3] == 1:
-                    if istamp[a] != k:
-                        for s in range(istart[a], istop[a]):
-                            _nb_place(R, t, ja, icent[s], iw, s)
-                        istamp[a] = k
-                    if istamp[b] != k:
-                        for s in range(istart[b], istop[b]):
-                            _nb_place(R, t, jb, icent[s], iw, s)
-                        istamp[b] = k
-                    for s in range(istart[a], istop[a]):
-                        for u in range(istart[b], istop[b]):
-                            dx, dy, dz = iw[s, 0] - iw[u, 0], iw[s, 1] - iw[u, 1], iw[s, 2] - iw[u, 2]
-                            if dx * dx + dy * dy + dz * dz <= (irad[s] + irad[u]) * (irad[s] + irad[u]):
-                                f = 2
-                                break
-                        if f == 2:
-                            break
-                    if f == 2:
-                        break
-                f = 1
-                amb[k - start, na] = self_pairs[p, 2]
-                na += 1
-        if prove == 1 and f != 2 and always.shape[0] > 0:
-            for m in range(always.shape[0]):
-                amb[k - start, na] = always[m]
-                na += 1
-            f = 1
-        if prove == 1:
-            namb[k - start] = na if f == 1 else 0
-        out[i] = f
-        if first and f:
-            return k
-    return order.shape[0]
-
 
 _NO_AMB = np.zeros((0, 1), dtype=np.int64)
 _NO_NAMB = np.zeros(0, dtype=np.int64)
@@ -1538,16 +1127,22 @@ class SphereStage:
         perm, mc, mr, gms, gme, mfs, mfe = mid_spheres(c)
         self._perm = perm
         self._mid_of = np.repeat(np.arange(mr.shape[0]), mfe - mfs)  # (S,) mid of each (permuted) fine sphere
+        nj = int(k.parent.shape[0])
+        scent, srad = np.zeros((nj, 3)), np.full(nj, -1.0)  # per joint: a sphere holding every kernel geometry's
+        for j in np.unique(c.geom_joint).tolist():
+            on = np.flatnonzero(c.geom_joint == j)
+            scent[j], srad[j] = enclosing_sphere_of_spheres(c.geom_centre[on], c.geom_radius[on])
         floats = {"axis": k.axis, "jrot": k.rot, "jpos": k.pos, "gcent": c.geom_centre, "grad": c.geom_radius,
                   "fcent": c.centre[perm], "frad": c.radius[perm], "lcent": c.link_centre, "lrad": c.link_radius,
                   "orot": tb.rot, "opos": tb.pos, "oparam": tb.param, "iparam": self._iparam,
-                  "icent": c.inner_centre, "irad": c.inner_radius, "mcent": mc, "mrad": mr}
-        ints = {"parent": k.parent, "prismatic": k.prismatic, "iq": k.iq, "gjoint": c.geom_joint, "gstart": c.start,
-                "gstop": c.stop, "link_ids": self._link_ids, "link_gstart": self._link_gstart,
+                  "icent": c.inner_centre, "irad": c.inner_radius, "mcent": mc, "mrad": mr, "scent": scent,
+                  "srad": srad}
+        ints = {"parent": k.parent, "prismatic": k.prismatic, "iq": k.iq,
+                "link_ids": self._link_ids, "link_gstart": self._link_gstart,
                 "link_gstop": self._link_gstop, "link_geoms": self._link_geoms, "pairmask": pairmask,
                 "kind": tb.kind, "istart": c.inner_start, "istop": c.inner_stop, "ielig": ielig, "opair": opair,
                 "gmstart": gms, "gmstop": gme, "mfstart": mfs, "mfstop": mfe}
-        self._F, self._I = pack_tables((int(k.parent.shape[0]), G, c.n_spheres, tb.n), floats, ints)
+        self._F, self._I = pack_tables((nj, G, c.n_spheres, tb.n), floats, ints)
         self._kpairs = self._kernel_pairs(self.self_pairs)
         self._kall = self._kernel_pairs(self.all_self_pairs)
         self._kcert = self._kernel_pairs(self.cert_pairs)
@@ -1555,17 +1150,19 @@ class SphereStage:
         self._zero_pad = np.zeros(0)
 
     def _kernel_pairs(self, pairs: np.ndarray) -> np.ndarray:
-        """(P, 4) rows for the kernel: geometry a, geometry b, pair id, both solid with inner spheres (0/1)."""
+        """The kernel's rows for robot-robot pairs (P, 2) of kernel-cover geometries (``self_pair_rows``: geometry
+        a, geometry b, pair id, both solid with inner spheres, their joints, grouped by joint pair)."""
         c = self.kcover
-        out = np.zeros((pairs.shape[0], 4), dtype=np.int64)
+        P = pairs.shape[0]
+        ids, solid = np.full(P, -1, dtype=np.int64), np.zeros(P, dtype=np.int64)
         base = self.cover.n_geoms
         for r, (a, b) in enumerate(pairs.tolist()):
             oa, ob = self.kcover_origin(a), self.kcover_origin(b)
             hits = np.flatnonzero((self.all_self_pairs[:, 0] == oa) & (self.all_self_pairs[:, 1] == ob))
-            out[r, :3] = a, b, self.self_pair_ids[hits[0]] if hits.size else -1
-            out[r, 3] = int(a < base and b < base and c.solid[a] and c.solid[b]
-                            and c.inner_stop[a] > c.inner_start[a] and c.inner_stop[b] > c.inner_start[b])
-        return out
+            ids[r] = self.self_pair_ids[hits[0]] if hits.size else -1
+            solid[r] = int(a < base and b < base and c.solid[a] and c.solid[b]
+                           and c.inner_stop[a] > c.inner_start[a] and c.inner_stop[b] > c.inner_start[b])
+        return self_pair_rows(pairs.astype(np.int64).reshape(-1, 2), ids, solid, c.geom_joint)
 
     def kcover_origin(self, g: int) -> int:
         """The robot geometry a kernel-cover geometry stands for (itself, or the one it is a finer copy of)."""

@@ -1,0 +1,612 @@
+"""The sphere stage's compiled kernel (numba), vectorised across configurations.
+
+Configurations are tested in blocks of ``LANES`` (VAMP's design): the block's joint values, joint frames and sphere
+centres are stored structure-of-arrays (the last axis is the lane), so that forward kinematics, sphere placement
+and every sphere test is one loop over the lanes that LLVM compiles to SIMD (AVX2: four float64 lanes per ``ymm``
+instruction, two instructions per block). The hierarchy is descended for a block only where some still-active lane's
+enclosing sphere touches (a lane mask): obstacles link sphere -> geometry sphere -> mid spheres -> fine spheres
+(-> inner spheres when proving), robot-robot pairs joint sphere -> geometry spheres -> mid spheres -> fine spheres
+(-> inner spheres). A lane stops at its first decided result (``prove = 0``: its first touching pair; ``prove = 1``:
+a proven collision), the block when every lane has stopped. Every quantity is float64: a lane computes exactly the
+arithmetic a scalar kernel would, so verdicts do not depend on the block a configuration falls in.
+
+A sphere's world centre is computed at most once per block (stamps), and only when some test needs it.
+
+The tables travel packed in one float and one int buffer (``pack_tables``): a numba call unboxes each argument, and
+~40 separate arrays cost more per call than a configuration's work.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+try:  # the kernel's compiler; without it the NumPy reference runs (same verdicts, slower)
+    import numba
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - numba is a dependency
+    numba = None
+    HAVE_NUMBA = False
+
+#: configurations per block (the SIMD width of the kernel's lane loops: two AVX2 float64 registers)
+LANES = 8
+
+#: LLVM may reassociate and contract (FMA) the kernel's float arithmetic: the results move by ~1e-16 relative,
+#: far inside the covers' padding; inputs are finite (the checker rejects NaN and Inf before the kernel)
+FASTMATH = {"reassoc", "contract", "arcp", "nsz"}
+
+#: the kernel's tables, packed into one float and one int buffer
+F_TABLES = ("axis", "jrot", "jpos", "gcent", "grad", "fcent", "frad", "lcent", "lrad", "orot", "opos", "oparam",
+            "iparam", "icent", "irad", "mcent", "mrad", "scent", "srad")
+I_TABLES = ("parent", "prismatic", "iq", "link_ids", "link_gstart", "link_gstop", "link_geoms", "pairmask",
+            "kind", "istart", "istop", "ielig", "opair", "gmstart", "gmstop", "mfstart", "mfstop")
+N_F = len(F_TABLES)
+#: the header of the int buffer: sizes (joints J, geometries G, fine spheres S, obstacles O), then each table's range
+N_SIZES = 4
+
+
+def pack_tables(sizes: tuple[int, int, int, int], floats: dict[str, np.ndarray],
+                ints: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """``(F, I)``: every table flattened into one float64 and one int64 buffer; ``I`` starts with the sizes and the
+    [start, stop) of each table (floats in ``F``, ints in ``I``), in the order of ``F_TABLES`` and ``I_TABLES``."""
+    head = N_SIZES + 2 * (len(F_TABLES) + len(I_TABLES))
+    fparts, iparts, ranges = [], [], []
+    f = 0
+    for name in F_TABLES:
+        a = np.ascontiguousarray(floats[name], dtype=np.float64).ravel()
+        ranges += [f, f + a.size]
+        f += a.size
+        fparts.append(a)
+    i = head
+    for name in I_TABLES:
+        a = np.ascontiguousarray(ints[name], dtype=np.int64).ravel()
+        ranges += [i, i + a.size]
+        i += a.size
+        iparts.append(a)
+    header = np.array([*sizes, *ranges], dtype=np.int64)
+    F = np.concatenate(fparts) if fparts else np.zeros(0)
+    return F, np.concatenate([header, *iparts])
+
+
+def self_pair_rows(pairs: np.ndarray, pair_ids: np.ndarray, both_solid: np.ndarray,
+                   gjoint: np.ndarray) -> np.ndarray:
+    """The kernel's robot-robot pair table: rows (geometry a, geometry b, pair id, both solid 0/1, joint a, joint b,
+    first row of the joint pair's group, end of that group), grouped by joint pair (the kernel tests the two joints'
+    spheres once per group)."""
+    P = pairs.shape[0]
+    ja, jb = gjoint[pairs[:, 0]], gjoint[pairs[:, 1]]
+    order = np.lexsort((jb, ja)) if P else np.zeros(0, dtype=np.int64)
+    out = np.zeros((P, 8), dtype=np.int64)
+    out[:, 0], out[:, 1] = pairs[order, 0], pairs[order, 1]
+    out[:, 2], out[:, 3] = pair_ids[order], both_solid[order]
+    out[:, 4], out[:, 5] = ja[order], jb[order]
+    r = 0
+    while r < P:
+        e = r
+        while e < P and out[e, 4] == out[r, 4] and out[e, 5] == out[r, 5]:
+            e += 1
+        out[r:e, 6], out[r:e, 7] = r, e
+        r = e
+    return out
+
+
+def _njit(fn: Any) -> Any:
+    return numba.njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")(fn) if HAVE_NUMBA else fn
+
+
+def _njit_inline(fn: Any) -> Any:
+    """A small kernel helper, inlined into its caller at Numba IR level."""
+    return numba.njit(cache=True, nogil=True, inline="always", fastmath=FASTMATH, error_model="numpy")(fn) \
+        if HAVE_NUMBA else fn
+
+
+@_njit_inline
+def _fv(F, I, k):  # pragma: no cover - compiled
+    return F[I[N_SIZES + 2 * k]:I[N_SIZES + 2 * k + 1]]
+
+
+@_njit_inline
+def _iv(I, k):  # pragma: no cover - compiled
+    b = N_SIZES + 2 * (N_F + k)
+    return I[I[b]:I[b + 1]]
+
+
+@_njit
+def _nb_sincos_lanes(V, S, C):  # pragma: no cover - compiled
+    """S, C = sin V, cos V over the lanes, to ~1e-16 absolute for |v| < 1e6 (quadrant reduction, then Taylor series
+    to degree 17 on |r| <= pi/4, remainder < 1e-16; the quadrant picked by selects, so the loop is SIMD); larger |v|
+    use libm."""
+    for la in range(LANES):
+        x = V[la]
+        k = math.floor(x * 0.6366197723675814 + 0.5)  # 2/pi
+        # x - k pi/2 in two parts (Cody-Waite): pi/2 = P1 + P2 with P1 exact in 33 bits
+        r = (x - k * 1.5707963267341256) - k * 6.077100506506192e-11
+        r2 = r * r
+        s = r * (1.0 + r2 * (-1.0 / 6 + r2 * (1.0 / 120 + r2 * (-1.0 / 5040 + r2 * (1.0 / 362880 + r2 * (
+            -1.0 / 39916800 + r2 * (1.0 / 6227020800 + r2 * (-1.0 / 1307674368000 + r2 * (
+                1.0 / 355687428096000)))))))))
+        c = 1.0 + r2 * (-0.5 + r2 * (1.0 / 24 + r2 * (-1.0 / 720 + r2 * (1.0 / 40320 + r2 * (-1.0 / 3628800 + r2 * (
+            1.0 / 479001600 + r2 * (-1.0 / 87178291200 + r2 * (1.0 / 20922789888000))))))))
+        m = k - 4.0 * math.floor(k * 0.25)  # quadrant 0..3 (exact in float64)
+        odd = (m == 1.0) | (m == 3.0)
+        sv = c if odd else s
+        cv = s if odd else c
+        S[la] = -sv if m >= 2.0 else sv
+        C[la] = -cv if (m == 1.0) | (m == 2.0) else cv
+    for la in range(LANES):
+        if not abs(V[la]) < 1e6:
+            S[la] = math.sin(V[la])
+            C[la] = math.cos(V[la])
+
+
+@_njit
+def _nb_fk_lanes(Qb, parent, prismatic, axis, jrot, jpos, iq, R, T, sn, cs):  # pragma: no cover - compiled
+    """Joint frames of the block: Qb (nq, LANES) -> R (J, 9, LANES) row-major rotations, T (J, 3, LANES) origins
+    (joint 0 = identity, set by the caller)."""
+    nj = parent.shape[0]
+    for j in range(1, nj):
+        p = parent[j]
+        r00, r01, r02 = jrot[j, 0, 0], jrot[j, 0, 1], jrot[j, 0, 2]
+        r10, r11, r12 = jrot[j, 1, 0], jrot[j, 1, 1], jrot[j, 1, 2]
+        r20, r21, r22 = jrot[j, 2, 0], jrot[j, 2, 1], jrot[j, 2, 2]
+        px, py, pz = jpos[j, 0], jpos[j, 1], jpos[j, 2]
+        ax, ay, az = axis[j, 0], axis[j, 1], axis[j, 2]
+        Rp, Tp, Rj, Tj = R[p], T[p], R[j], T[j]
+        v = Qb[iq[j]]
+        if prismatic[j] == 1:
+            for la in range(LANES):
+                A00 = Rp[0, la] * r00 + Rp[1, la] * r10 + Rp[2, la] * r20
+                A01 = Rp[0, la] * r01 + Rp[1, la] * r11 + Rp[2, la] * r21
+                A02 = Rp[0, la] * r02 + Rp[1, la] * r12 + Rp[2, la] * r22
+                A10 = Rp[3, la] * r00 + Rp[4, la] * r10 + Rp[5, la] * r20
+                A11 = Rp[3, la] * r01 + Rp[4, la] * r11 + Rp[5, la] * r21
+                A12 = Rp[3, la] * r02 + Rp[4, la] * r12 + Rp[5, la] * r22
+                A20 = Rp[6, la] * r00 + Rp[7, la] * r10 + Rp[8, la] * r20
+                A21 = Rp[6, la] * r01 + Rp[7, la] * r11 + Rp[8, la] * r21
+                A22 = Rp[6, la] * r02 + Rp[7, la] * r12 + Rp[8, la] * r22
+                Rj[0, la], Rj[1, la], Rj[2, la] = A00, A01, A02
+                Rj[3, la], Rj[4, la], Rj[5, la] = A10, A11, A12
+                Rj[6, la], Rj[7, la], Rj[8, la] = A20, A21, A22
+                d = v[la]
+                Tj[0, la] = Tp[0, la] + Rp[0, la] * px + Rp[1, la] * py + Rp[2, la] * pz \
+                    + (A00 * ax + A01 * ay + A02 * az) * d
+                Tj[1, la] = Tp[1, la] + Rp[3, la] * px + Rp[4, la] * py + Rp[5, la] * pz \
+                    + (A10 * ax + A11 * ay + A12 * az) * d
+                Tj[2, la] = Tp[2, la] + Rp[6, la] * px + Rp[7, la] * py + Rp[8, la] * pz \
+                    + (A20 * ax + A21 * ay + A22 * az) * d
+        else:
+            _nb_sincos_lanes(v, sn, cs)
+            for la in range(LANES):
+                s, c = sn[la], cs[la]
+                k = 1.0 - c
+                # Rodrigues: Rq = c I + s [a]x + k a a^T, then Rj = Rp @ jrot @ Rq
+                q00, q01, q02 = c + k * ax * ax, k * ax * ay - s * az, k * ax * az + s * ay
+                q10, q11, q12 = k * ay * ax + s * az, c + k * ay * ay, k * ay * az - s * ax
+                q20, q21, q22 = k * az * ax - s * ay, k * az * ay + s * ax, c + k * az * az
+                A00 = Rp[0, la] * r00 + Rp[1, la] * r10 + Rp[2, la] * r20
+                A01 = Rp[0, la] * r01 + Rp[1, la] * r11 + Rp[2, la] * r21
+                A02 = Rp[0, la] * r02 + Rp[1, la] * r12 + Rp[2, la] * r22
+                A10 = Rp[3, la] * r00 + Rp[4, la] * r10 + Rp[5, la] * r20
+                A11 = Rp[3, la] * r01 + Rp[4, la] * r11 + Rp[5, la] * r21
+                A12 = Rp[3, la] * r02 + Rp[4, la] * r12 + Rp[5, la] * r22
+                A20 = Rp[6, la] * r00 + Rp[7, la] * r10 + Rp[8, la] * r20
+                A21 = Rp[6, la] * r01 + Rp[7, la] * r11 + Rp[8, la] * r21
+                A22 = Rp[6, la] * r02 + Rp[7, la] * r12 + Rp[8, la] * r22
+                Rj[0, la] = A00 * q00 + A01 * q10 + A02 * q20
+                Rj[1, la] = A00 * q01 + A01 * q11 + A02 * q21
+                Rj[2, la] = A00 * q02 + A01 * q12 + A02 * q22
+                Rj[3, la] = A10 * q00 + A11 * q10 + A12 * q20
+                Rj[4, la] = A10 * q01 + A11 * q11 + A12 * q21
+                Rj[5, la] = A10 * q02 + A11 * q12 + A12 * q22
+                Rj[6, la] = A20 * q00 + A21 * q10 + A22 * q20
+                Rj[7, la] = A20 * q01 + A21 * q11 + A22 * q21
+                Rj[8, la] = A20 * q02 + A21 * q12 + A22 * q22
+                Tj[0, la] = Tp[0, la] + Rp[0, la] * px + Rp[1, la] * py + Rp[2, la] * pz
+                Tj[1, la] = Tp[1, la] + Rp[3, la] * px + Rp[4, la] * py + Rp[5, la] * pz
+                Tj[2, la] = Tp[2, la] + Rp[6, la] * px + Rp[7, la] * py + Rp[8, la] * pz
+
+
+@_njit_inline
+def _nb_place(R, T, j, c, W, k):  # pragma: no cover - compiled
+    """W[k] (3, LANES) = R[j] @ c + T[j] over the lanes."""
+    cx, cy, cz = c[0], c[1], c[2]
+    Rj, Tj, Wk = R[j], T[j], W[k]
+    for la in range(LANES):
+        Wk[0, la] = Rj[0, la] * cx + Rj[1, la] * cy + Rj[2, la] * cz + Tj[0, la]
+        Wk[1, la] = Rj[3, la] * cx + Rj[4, la] * cy + Rj[5, la] * cz + Tj[1, la]
+        Wk[2, la] = Rj[6, la] * cx + Rj[7, la] * cy + Rj[8, la] * cz + Tj[2, la]
+
+
+@_njit
+def _nb_hit_lanes(kind, orot, opos, oparam, o, Wk, r, mask, hit):  # pragma: no cover - compiled
+    """hit = mask & (the spheres Wk (3, LANES) of radius r meet obstacle o), over the lanes; returns whether any."""
+    k = kind[o]
+    p0, p1, p2, p3 = oparam[o, 0], oparam[o, 1], oparam[o, 2], oparam[o, 3]
+    tx, ty, tz = opos[o, 0], opos[o, 1], opos[o, 2]
+    a00, a01, a02 = orot[o, 0, 0], orot[o, 0, 1], orot[o, 0, 2]
+    a10, a11, a12 = orot[o, 1, 0], orot[o, 1, 1], orot[o, 1, 2]
+    a20, a21, a22 = orot[o, 2, 0], orot[o, 2, 1], orot[o, 2, 2]
+    X, Y, Z = Wk[0], Wk[1], Wk[2]
+    n = 0
+    if k == 4:  # half-space n . x <= offset
+        for la in range(LANES):
+            h = mask[la] & (X[la] * p0 + Y[la] * p1 + Z[la] * p2 - p3 <= r)
+            hit[la] = h
+            n += h
+        return n > 0
+    if k == 1:  # sphere
+        rr = (r + p0) * (r + p0)
+        for la in range(LANES):
+            dx, dy, dz = X[la] - tx, Y[la] - ty, Z[la] - tz
+            h = mask[la] & (dx * dx + dy * dy + dz * dz <= rr)
+            hit[la] = h
+            n += h
+        return n > 0
+    r2 = r * r
+    if k == 0:  # box
+        for la in range(LANES):
+            dx, dy, dz = X[la] - tx, Y[la] - ty, Z[la] - tz
+            ex = max(abs(a00 * dx + a10 * dy + a20 * dz) - p0, 0.0)
+            ey = max(abs(a01 * dx + a11 * dy + a21 * dz) - p1, 0.0)
+            ez = max(abs(a02 * dx + a12 * dy + a22 * dz) - p2, 0.0)
+            h = mask[la] & (ex * ex + ey * ey + ez * ez <= r2)
+            hit[la] = h
+            n += h
+        return n > 0
+    if k == 2:  # cylinder
+        for la in range(LANES):
+            dx, dy, dz = X[la] - tx, Y[la] - ty, Z[la] - tz
+            lx = a00 * dx + a10 * dy + a20 * dz
+            ly = a01 * dx + a11 * dy + a21 * dz
+            lz = a02 * dx + a12 * dy + a22 * dz
+            a = max(math.sqrt(lx * lx + ly * ly) - p0, 0.0)
+            b = max(abs(lz) - p1, 0.0)
+            h = mask[la] & (a * a + b * b <= r2)
+            hit[la] = h
+            n += h
+        return n > 0
+    rr = (r + p0) * (r + p0)  # capsule
+    for la in range(LANES):
+        dx, dy, dz = X[la] - tx, Y[la] - ty, Z[la] - tz
+        lx = a00 * dx + a10 * dy + a20 * dz
+        ly = a01 * dx + a11 * dy + a21 * dz
+        lz = a02 * dx + a12 * dy + a22 * dz
+        e = lz - min(max(lz, -p1), p1)
+        h = mask[la] & (lx * lx + ly * ly + e * e <= rr)
+        hit[la] = h
+        n += h
+    return n > 0
+
+
+@_njit_inline
+def _nb_near_lanes(Wa, ra, Wb, rb, mask, hit):  # pragma: no cover - compiled
+    """hit = mask & (spheres Wa, Wb (3, LANES) of radii ra, rb meet), over the lanes; returns whether any."""
+    rr = (ra + rb) * (ra + rb)
+    n = 0
+    for la in range(LANES):
+        dx, dy, dz = Wa[0, la] - Wb[0, la], Wa[1, la] - Wb[1, la], Wa[2, la] - Wb[2, la]
+        h = mask[la] & (dx * dx + dy * dy + dz * dz <= rr)
+        hit[la] = h
+        n += h
+    return n > 0
+
+
+@_njit
+def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out, amb, namb):  # pragma: no cover
+    """Test rows ``order[start:]`` of Q (n, nq) against the packed tables ``F``, ``I`` (``pack_tables``), in blocks
+    of ``LANES`` consecutive positions of ``order``.
+
+    ``P`` = paddings of the fine, geometry, link and mid spheres (S + G + J + M) or empty. ``self_pairs`` (P', 8):
+    ``self_pair_rows``. ``always`` (A,): pair ids never tested by spheres.
+
+    ``prove = 0``: ``out[row]`` = 1 when some pair's spheres touch, else 0.
+    ``prove = 1``: ``out[row]`` = 2 when inner spheres prove a collision, 1 when some pair is undecided (its ids in
+    ``amb[k - start, :namb[k - start]]``, k = position in ``order``, ``always`` included), 0 when every pair is apart.
+
+    With ``first``, stop at the first position whose ``out`` is not 0 and return it (``len(order)`` if none); rows
+    after it are not written."""
+    nj, G, S, O = I[0], I[1], I[2], I[3]
+    nq = Q.shape[1]
+    axis = _fv(F, I, 0).reshape((nj, 3))
+    jrot = _fv(F, I, 1).reshape((nj, 3, 3))
+    jpos = _fv(F, I, 2).reshape((nj, 3))
+    gcent = _fv(F, I, 3).reshape((G, 3))
+    grad = _fv(F, I, 4)
+    fcent = _fv(F, I, 5).reshape((S, 3))
+    frad = _fv(F, I, 6)
+    lcent = _fv(F, I, 7).reshape((nj, 3))
+    lrad = _fv(F, I, 8)
+    orot = _fv(F, I, 9).reshape((O, 3, 3))
+    opos = _fv(F, I, 10).reshape((O, 3))
+    oparam = _fv(F, I, 11).reshape((O, 4))
+    iparam = _fv(F, I, 12).reshape((O, 4))
+    ni = _fv(F, I, 14).shape[0]
+    icent = _fv(F, I, 13).reshape((ni, 3))
+    irad = _fv(F, I, 14)
+    mrad = _fv(F, I, 16)
+    nm = mrad.shape[0]
+    mcent = _fv(F, I, 15).reshape((nm, 3))
+    scent = _fv(F, I, 17).reshape((nj, 3))
+    srad = _fv(F, I, 18)
+    parent = _iv(I, 0)
+    prismatic = _iv(I, 1)
+    iq = _iv(I, 2)
+    link_ids = _iv(I, 3)
+    link_gstart = _iv(I, 4)
+    link_gstop = _iv(I, 5)
+    link_geoms = _iv(I, 6)
+    Ocols = max(O, 1)
+    pairmask = _iv(I, 7).reshape((G, Ocols))
+    kind = _iv(I, 8)
+    istart = _iv(I, 9)
+    istop = _iv(I, 10)
+    ielig = _iv(I, 11).reshape((G, Ocols))
+    opair = _iv(I, 12).reshape((G, Ocols))
+    gmstart = _iv(I, 13)
+    gmstop = _iv(I, 14)
+    mfstart = _iv(I, 15)
+    mfstop = _iv(I, 16)
+    padded = P.shape[0] > 0
+    n_order = order.shape[0]
+    # per block: joint frames, placed spheres (structure of arrays, lanes last), stamps = the block that placed them
+    R = np.zeros((nj, 9, LANES))
+    T = np.zeros((nj, 3, LANES))
+    for la in range(LANES):
+        R[0, 0, la] = R[0, 4, la] = R[0, 8, la] = 1.0
+    Qb = np.empty((nq, LANES))
+    sn = np.empty(LANES)
+    cs = np.empty(LANES)
+    Wf = np.empty((S, 3, LANES))
+    Wm = np.empty((nm, 3, LANES))
+    Wg = np.empty((G, 3, LANES))
+    Wi = np.empty((max(ni, 1), 3, LANES))
+    Wl = np.empty((2, 3, LANES))
+    fstamp = np.full(nm, -1, dtype=np.int64)  # fine spheres of mid m placed
+    mstamp = np.full(G, -1, dtype=np.int64)  # mids of geometry g placed
+    gstamp = np.full(G, -1, dtype=np.int64)  # geometry sphere placed
+    istamp = np.full(G, -1, dtype=np.int64)  # inner spheres placed
+    # lane masks (0/1)
+    act = np.zeros(LANES, dtype=np.int64)
+    m1 = np.zeros(LANES, dtype=np.int64)
+    m2 = np.zeros(LANES, dtype=np.int64)
+    m3 = np.zeros(LANES, dtype=np.int64)
+    m4 = np.zeros(LANES, dtype=np.int64)
+    tch = np.zeros(LANES, dtype=np.int64)
+    prv = np.zeros(LANES, dtype=np.int64)
+    mka = np.zeros((nm, LANES), dtype=np.int64)  # per mid: lanes near the other geometry's sphere
+    cand_a = np.empty(nm, dtype=np.int64)
+    cand_b = np.empty(nm, dtype=np.int64)
+    f = np.zeros(LANES, dtype=np.int64)  # 0 apart, 1 undecided, 2 proven colliding
+    na = np.zeros(LANES, dtype=np.int64)
+    blk = 0
+    for k0 in range(start, n_order, LANES):
+        nl = min(LANES, n_order - k0)
+        for la in range(LANES):
+            i = order[k0 + la] if la < nl else order[k0]
+            for d in range(nq):
+                Qb[d, la] = Q[i, d]
+            act[la] = 1 if la < nl else 0
+            f[la] = 0
+            na[la] = 0
+        _nb_fk_lanes(Qb, parent, prismatic, axis, jrot, jpos, iq, R, T, sn, cs)
+        live = nl
+        # obstacles: link sphere -> geometry sphere -> mid spheres -> fine spheres (-> inner spheres when proving)
+        for li in range(link_ids.shape[0]):
+            if live == 0:
+                break
+            j = link_ids[li]
+            _nb_place(R, T, j, lcent[j], Wl, 0)
+            lr = lrad[j] + (P[S + G + j] if padded else 0.0)
+            for o in range(O):
+                if live == 0:
+                    break
+                if not _nb_hit_lanes(kind, orot, opos, oparam, o, Wl[0], lr, act, m1):
+                    continue
+                for m in range(link_gstart[li], link_gstop[li]):
+                    g = link_geoms[m]
+                    if pairmask[g, o] == 0:
+                        continue
+                    if gstamp[g] != blk:
+                        _nb_place(R, T, j, gcent[g], Wg, g)
+                        gstamp[g] = blk
+                    for la in range(LANES):
+                        m1[la] &= act[la]
+                    gr = grad[g] + (P[S + g] if padded else 0.0)
+                    if not _nb_hit_lanes(kind, orot, opos, oparam, o, Wg[g], gr, m1, m2):
+                        continue
+                    if mstamp[g] != blk:
+                        for mm in range(gmstart[g], gmstop[g]):
+                            _nb_place(R, T, j, mcent[mm], Wm, mm)
+                        mstamp[g] = blk
+                    for la in range(LANES):
+                        tch[la] = 0
+                    for mm in range(gmstart[g], gmstop[g]):
+                        for la in range(LANES):
+                            m3[la] = m2[la] & (1 - tch[la])
+                        rm = mrad[mm] + (P[S + G + nj + mm] if padded else 0.0)
+                        if not _nb_hit_lanes(kind, orot, opos, oparam, o, Wm[mm], rm, m3, m3):
+                            continue
+                        if fstamp[mm] != blk:
+                            for s in range(mfstart[mm], mfstop[mm]):
+                                _nb_place(R, T, j, fcent[s], Wf, s)
+                            fstamp[mm] = blk
+                        for s in range(mfstart[mm], mfstop[mm]):
+                            if _nb_hit_lanes(kind, orot, opos, oparam, o, Wf[s], frad[s] + (P[s] if padded else 0.0),
+                                             m3, m4):
+                                for la in range(LANES):
+                                    tch[la] |= m4[la]
+                                    m3[la] &= 1 - m4[la]
+                    nt = 0
+                    for la in range(LANES):
+                        nt += tch[la]
+                    if nt == 0:
+                        continue
+                    if prove == 0:
+                        for la in range(LANES):
+                            if tch[la]:
+                                f[la] = 1
+                                act[la] = 0
+                                live -= 1
+                        continue
+                    for la in range(LANES):
+                        prv[la] = 0
+                    if ielig[g, o] == 1:
+                        if istamp[g] != blk:
+                            for s in range(istart[g], istop[g]):
+                                _nb_place(R, T, j, icent[s], Wi, s)
+                            istamp[g] = blk
+                        for la in range(LANES):
+                            m3[la] = tch[la]
+                        for s in range(istart[g], istop[g]):
+                            if _nb_hit_lanes(kind, orot, opos, iparam, o, Wi[s], irad[s], m3, m4):
+                                for la in range(LANES):
+                                    prv[la] |= m4[la]
+                                    m3[la] &= 1 - m4[la]
+                    pid = opair[g, o]
+                    for la in range(LANES):
+                        if tch[la]:
+                            if prv[la]:
+                                f[la] = 2
+                                act[la] = 0
+                                live -= 1
+                            else:
+                                f[la] = 1
+                                amb[k0 + la - start, na[la]] = pid
+                                na[la] += 1
+        # robot-robot pairs, grouped by joint pair: joint spheres, then per geometry pair the coarse spheres, the mids
+        # of each near the other's coarse sphere, mid pairs, fine pairs (-> inner spheres when proving)
+        p = 0
+        npairs = self_pairs.shape[0]
+        while p < npairs and live > 0:
+            ja, jb, gend = self_pairs[p, 4], self_pairs[p, 5], self_pairs[p, 7]
+            _nb_place(R, T, ja, scent[ja], Wl, 0)
+            _nb_place(R, T, jb, scent[jb], Wl, 1)
+            if not _nb_near_lanes(Wl[0], srad[ja] + (P[S + G + ja] if padded else 0.0), Wl[1],
+                                  srad[jb] + (P[S + G + jb] if padded else 0.0), act, m1):
+                p = gend
+                continue
+            for pp in range(p, gend):
+                if live == 0:
+                    break
+                a, b = self_pairs[pp, 0], self_pairs[pp, 1]
+                for la in range(LANES):
+                    m1[la] &= act[la]
+                if gstamp[a] != blk:
+                    _nb_place(R, T, ja, gcent[a], Wg, a)
+                    gstamp[a] = blk
+                if gstamp[b] != blk:
+                    _nb_place(R, T, jb, gcent[b], Wg, b)
+                    gstamp[b] = blk
+                ra = grad[a] + (P[S + a] if padded else 0.0)
+                rb = grad[b] + (P[S + b] if padded else 0.0)
+                if not _nb_near_lanes(Wg[a], ra, Wg[b], rb, m1, m2):
+                    continue
+                if mstamp[a] != blk:
+                    for mm in range(gmstart[a], gmstop[a]):
+                        _nb_place(R, T, ja, mcent[mm], Wm, mm)
+                    mstamp[a] = blk
+                if mstamp[b] != blk:
+                    for mm in range(gmstart[b], gmstop[b]):
+                        _nb_place(R, T, jb, mcent[mm], Wm, mm)
+                    mstamp[b] = blk
+                nb = 0  # b's mids near a's coarse sphere
+                for u in range(gmstart[b], gmstop[b]):
+                    if _nb_near_lanes(Wm[u], mrad[u] + (P[S + G + nj + u] if padded else 0.0), Wg[a], ra, m2,
+                                      mka[u]):
+                        cand_b[nb] = u
+                        nb += 1
+                if nb == 0:
+                    continue
+                nab = 0  # a's mids near b's coarse sphere
+                for u in range(gmstart[a], gmstop[a]):
+                    if _nb_near_lanes(Wm[u], mrad[u] + (P[S + G + nj + u] if padded else 0.0), Wg[b], rb, m2,
+                                      mka[u]):
+                        cand_a[nab] = u
+                        nab += 1
+                for la in range(LANES):
+                    tch[la] = 0
+                for x in range(nab):
+                    ma = cand_a[x]
+                    rma = mrad[ma] + (P[S + G + nj + ma] if padded else 0.0)
+                    for y in range(nb):
+                        mb = cand_b[y]
+                        for la in range(LANES):
+                            m3[la] = mka[ma, la] & mka[mb, la] & (1 - tch[la])
+                        rmb = mrad[mb] + (P[S + G + nj + mb] if padded else 0.0)
+                        if not _nb_near_lanes(Wm[ma], rma, Wm[mb], rmb, m3, m3):
+                            continue
+                        if fstamp[ma] != blk:
+                            for s in range(mfstart[ma], mfstop[ma]):
+                                _nb_place(R, T, ja, fcent[s], Wf, s)
+                            fstamp[ma] = blk
+                        if fstamp[mb] != blk:
+                            for s in range(mfstart[mb], mfstop[mb]):
+                                _nb_place(R, T, jb, fcent[s], Wf, s)
+                            fstamp[mb] = blk
+                        for s in range(mfstart[ma], mfstop[ma]):
+                            rs = frad[s] + (P[s] if padded else 0.0)
+                            for u in range(mfstart[mb], mfstop[mb]):
+                                if _nb_near_lanes(Wf[s], rs, Wf[u], frad[u] + (P[u] if padded else 0.0), m3, m4):
+                                    for la in range(LANES):
+                                        tch[la] |= m4[la]
+                                        m3[la] &= 1 - m4[la]
+                nt = 0
+                for la in range(LANES):
+                    nt += tch[la]
+                if nt == 0:
+                    continue
+                if prove == 0:
+                    for la in range(LANES):
+                        if tch[la]:
+                            f[la] = 1
+                            act[la] = 0
+                            live -= 1
+                    continue
+                for la in range(LANES):
+                    prv[la] = 0
+                if self_pairs[pp, 3] == 1:
+                    if istamp[a] != blk:
+                        for s in range(istart[a], istop[a]):
+                            _nb_place(R, T, ja, icent[s], Wi, s)
+                        istamp[a] = blk
+                    if istamp[b] != blk:
+                        for s in range(istart[b], istop[b]):
+                            _nb_place(R, T, jb, icent[s], Wi, s)
+                        istamp[b] = blk
+                    for la in range(LANES):
+                        m3[la] = tch[la]
+                    for s in range(istart[a], istop[a]):
+                        for u in range(istart[b], istop[b]):
+                            if _nb_near_lanes(Wi[s], irad[s], Wi[u], irad[u], m3, m4):
+                                for la in range(LANES):
+                                    prv[la] |= m4[la]
+                                    m3[la] &= 1 - m4[la]
+                pid = self_pairs[pp, 2]
+                for la in range(LANES):
+                    if tch[la]:
+                        if prv[la]:
+                            f[la] = 2
+                            act[la] = 0
+                            live -= 1
+                        else:
+                            f[la] = 1
+                            amb[k0 + la - start, na[la]] = pid
+                            na[la] += 1
+            p = gend
+        for la in range(nl):
+            k = k0 + la
+            if prove == 1:
+                if f[la] != 2 and always.shape[0] > 0:
+                    for m in range(always.shape[0]):
+                        amb[k - start, na[la]] = always[m]
+                        na[la] += 1
+                    f[la] = 1
+                namb[k - start] = na[la] if f[la] == 1 else 0
+            out[order[k]] = f[la]
+            if first and f[la] != 0:
+                return k
+        blk += 1
+    return n_order

@@ -39,16 +39,17 @@ LANES = 8
 FASTMATH = {"reassoc", "contract", "arcp", "nsz"}
 
 #: the kernel's tables, packed into one float and one int buffer
-F_TABLES = ("axis", "jrot", "jpos", "gcent", "grad", "fcent", "frad", "lcent", "lrad", "orot", "opos", "oparam",
-            "iparam", "icent", "irad", "mcent", "mrad", "scent", "srad")
+F_TABLES = ("axis", "jrot", "jpos", "gcent", "grad", "fcent", "frad", "lcent", "lrad", "obst", "obst_inner", "icent",
+            "irad", "mcent", "mrad", "scent", "srad")
 I_TABLES = ("parent", "prismatic", "iq", "link_ids", "link_gstart", "link_gstop", "link_geoms", "pairmask",
             "kind", "istart", "istop", "ielig", "opair", "gmstart", "gmstop", "mfstart", "mfstop")
 N_F = len(F_TABLES)
-#: the header of the int buffer: sizes (joints J, geometries G, fine spheres S, obstacles O), then each table's range
-N_SIZES = 4
+#: the header of the int buffer: sizes (joints J, geometries G, fine spheres S, obstacles O, lanes per block), then
+#: each table's range
+N_SIZES = 5
 
 
-def pack_tables(sizes: tuple[int, int, int, int], floats: dict[str, np.ndarray],
+def pack_tables(sizes: tuple[int, int, int, int, int], floats: dict[str, np.ndarray],
                 ints: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """``(F, I)``: every table flattened into one float64 and one int64 buffer; ``I`` starts with the sizes and the
     [start, stop) of each table (floats in ``F``, ints in ``I``), in the order of ``F_TABLES`` and ``I_TABLES``."""
@@ -69,6 +70,16 @@ def pack_tables(sizes: tuple[int, int, int, int], floats: dict[str, np.ndarray],
     header = np.array([*sizes, *ranges], dtype=np.int64)
     F = np.concatenate(fparts) if fparts else np.zeros(0)
     return F, np.concatenate([header, *iparts])
+
+
+def obstacle_rows(rot: np.ndarray, pos: np.ndarray, param: np.ndarray) -> np.ndarray:
+    """(max(O, 1), 16) one row per obstacle for the kernel: rotation (row-major), position, the 4 parameters."""
+    O = rot.shape[0]
+    out = np.zeros((max(O, 1), 16))
+    out[:O, :9] = rot.reshape(O, 9)
+    out[:O, 9:12] = pos
+    out[:O, 12:] = param
+    return out
 
 
 def self_pair_rows(pairs: np.ndarray, pair_ids: np.ndarray, both_solid: np.ndarray,
@@ -115,11 +126,11 @@ def _iv(I, k):  # pragma: no cover - compiled
 
 
 @_njit
-def _nb_sincos_lanes(V, S, C):  # pragma: no cover - compiled
+def _nb_sincos_lanes(L, V, S, C):  # pragma: no cover - compiled
     """S, C = sin V, cos V over the lanes, to ~1e-16 absolute for |v| < 1e6 (quadrant reduction, then Taylor series
     to degree 17 on |r| <= pi/4, remainder < 1e-16; the quadrant picked by selects, so the loop is SIMD); larger |v|
     use libm."""
-    for la in range(LANES):
+    for la in range(L):
         x = V[la]
         k = math.floor(x * 0.6366197723675814 + 0.5)  # 2/pi
         # x - k pi/2 in two parts (Cody-Waite): pi/2 = P1 + P2 with P1 exact in 33 bits
@@ -136,14 +147,14 @@ def _nb_sincos_lanes(V, S, C):  # pragma: no cover - compiled
         cv = s if odd else c
         S[la] = -sv if m >= 2.0 else sv
         C[la] = -cv if (m == 1.0) | (m == 2.0) else cv
-    for la in range(LANES):
+    for la in range(L):
         if not abs(V[la]) < 1e6:
             S[la] = math.sin(V[la])
             C[la] = math.cos(V[la])
 
 
 @_njit
-def _nb_fk_lanes(Qb, parent, prismatic, axis, jrot, jpos, iq, R, T, sn, cs):  # pragma: no cover - compiled
+def _nb_fk_lanes(L, Qb, parent, prismatic, axis, jrot, jpos, iq, R, T, sn, cs):  # pragma: no cover - compiled
     """Joint frames of the block: Qb (nq, LANES) -> R (J, 9, LANES) row-major rotations, T (J, 3, LANES) origins
     (joint 0 = identity, set by the caller)."""
     nj = parent.shape[0]
@@ -157,7 +168,7 @@ def _nb_fk_lanes(Qb, parent, prismatic, axis, jrot, jpos, iq, R, T, sn, cs):  # 
         Rp, Tp, Rj, Tj = R[p], T[p], R[j], T[j]
         v = Qb[iq[j]]
         if prismatic[j] == 1:
-            for la in range(LANES):
+            for la in range(L):
                 A00 = Rp[0, la] * r00 + Rp[1, la] * r10 + Rp[2, la] * r20
                 A01 = Rp[0, la] * r01 + Rp[1, la] * r11 + Rp[2, la] * r21
                 A02 = Rp[0, la] * r02 + Rp[1, la] * r12 + Rp[2, la] * r22
@@ -178,8 +189,8 @@ def _nb_fk_lanes(Qb, parent, prismatic, axis, jrot, jpos, iq, R, T, sn, cs):  # 
                 Tj[2, la] = Tp[2, la] + Rp[6, la] * px + Rp[7, la] * py + Rp[8, la] * pz \
                     + (A20 * ax + A21 * ay + A22 * az) * d
         else:
-            _nb_sincos_lanes(v, sn, cs)
-            for la in range(LANES):
+            _nb_sincos_lanes(L, v, sn, cs)
+            for la in range(L):
                 s, c = sn[la], cs[la]
                 k = 1.0 - c
                 # Rodrigues: Rq = c I + s [a]x + k a a^T, then Rj = Rp @ jrot @ Rq
@@ -210,94 +221,84 @@ def _nb_fk_lanes(Qb, parent, prismatic, axis, jrot, jpos, iq, R, T, sn, cs):  # 
 
 
 @_njit_inline
-def _nb_place(R, T, j, c, W, k):  # pragma: no cover - compiled
-    """W[k] (3, LANES) = R[j] @ c + T[j] over the lanes."""
-    cx, cy, cz = c[0], c[1], c[2]
-    Rj, Tj, Wk = R[j], T[j], W[k]
-    for la in range(LANES):
-        Wk[0, la] = Rj[0, la] * cx + Rj[1, la] * cy + Rj[2, la] * cz + Tj[0, la]
-        Wk[1, la] = Rj[3, la] * cx + Rj[4, la] * cy + Rj[5, la] * cz + Tj[1, la]
-        Wk[2, la] = Rj[6, la] * cx + Rj[7, la] * cy + Rj[8, la] * cz + Tj[2, la]
-
-
-@_njit
-def _nb_hit_lanes(kind, orot, opos, oparam, o, Wk, r, mask, hit):  # pragma: no cover - compiled
-    """hit = mask & (the spheres Wk (3, LANES) of radius r meet obstacle o), over the lanes; returns whether any."""
-    k = kind[o]
-    p0, p1, p2, p3 = oparam[o, 0], oparam[o, 1], oparam[o, 2], oparam[o, 3]
-    tx, ty, tz = opos[o, 0], opos[o, 1], opos[o, 2]
-    a00, a01, a02 = orot[o, 0, 0], orot[o, 0, 1], orot[o, 0, 2]
-    a10, a11, a12 = orot[o, 1, 0], orot[o, 1, 1], orot[o, 1, 2]
-    a20, a21, a22 = orot[o, 2, 0], orot[o, 2, 1], orot[o, 2, 2]
-    X, Y, Z = Wk[0], Wk[1], Wk[2]
-    n = 0
+def _nb_obst_bits(k, ob, Rj, Tj, cx, cy, cz, r, mask):  # pragma: no cover - compiled
+    """Bit l set (of ``mask``) where lane l's sphere centred at R_j c + T_j (c = (cx, cy, cz) in joint j's frame),
+    radius r, meets the obstacle of kind k whose row ``ob`` is (rotation row-major 9, position 3, parameters 4).
+    Placement and test in one lane loop with no stores (the SLP vectoriser packs it)."""
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = ob[0], ob[1], ob[2], ob[3], ob[4], ob[5], ob[6], ob[7], ob[8]
+    tx, ty, tz, p0, p1, p2, p3 = ob[9], ob[10], ob[11], ob[12], ob[13], ob[14], ob[15]
+    bits = 0
     if k == 4:  # half-space n . x <= offset
         for la in range(LANES):
-            h = mask[la] & (X[la] * p0 + Y[la] * p1 + Z[la] * p2 - p3 <= r)
-            hit[la] = h
-            n += h
-        return n > 0
+            x = Rj[0, la] * cx + Rj[1, la] * cy + Rj[2, la] * cz + Tj[0, la]
+            y = Rj[3, la] * cx + Rj[4, la] * cy + Rj[5, la] * cz + Tj[1, la]
+            z = Rj[6, la] * cx + Rj[7, la] * cy + Rj[8, la] * cz + Tj[2, la]
+            bits |= np.int64(x * p0 + y * p1 + z * p2 - p3 <= r) << la
+        return bits & mask
     if k == 1:  # sphere
         rr = (r + p0) * (r + p0)
         for la in range(LANES):
-            dx, dy, dz = X[la] - tx, Y[la] - ty, Z[la] - tz
-            h = mask[la] & (dx * dx + dy * dy + dz * dz <= rr)
-            hit[la] = h
-            n += h
-        return n > 0
+            dx = Rj[0, la] * cx + Rj[1, la] * cy + Rj[2, la] * cz + Tj[0, la] - tx
+            dy = Rj[3, la] * cx + Rj[4, la] * cy + Rj[5, la] * cz + Tj[1, la] - ty
+            dz = Rj[6, la] * cx + Rj[7, la] * cy + Rj[8, la] * cz + Tj[2, la] - tz
+            bits |= np.int64(dx * dx + dy * dy + dz * dz <= rr) << la
+        return bits & mask
     r2 = r * r
     if k == 0:  # box
         for la in range(LANES):
-            dx, dy, dz = X[la] - tx, Y[la] - ty, Z[la] - tz
+            dx = Rj[0, la] * cx + Rj[1, la] * cy + Rj[2, la] * cz + Tj[0, la] - tx
+            dy = Rj[3, la] * cx + Rj[4, la] * cy + Rj[5, la] * cz + Tj[1, la] - ty
+            dz = Rj[6, la] * cx + Rj[7, la] * cy + Rj[8, la] * cz + Tj[2, la] - tz
             ex = max(abs(a00 * dx + a10 * dy + a20 * dz) - p0, 0.0)
             ey = max(abs(a01 * dx + a11 * dy + a21 * dz) - p1, 0.0)
             ez = max(abs(a02 * dx + a12 * dy + a22 * dz) - p2, 0.0)
-            h = mask[la] & (ex * ex + ey * ey + ez * ez <= r2)
-            hit[la] = h
-            n += h
-        return n > 0
+            bits |= np.int64(ex * ex + ey * ey + ez * ez <= r2) << la
+        return bits & mask
     if k == 2:  # cylinder
         for la in range(LANES):
-            dx, dy, dz = X[la] - tx, Y[la] - ty, Z[la] - tz
+            dx = Rj[0, la] * cx + Rj[1, la] * cy + Rj[2, la] * cz + Tj[0, la] - tx
+            dy = Rj[3, la] * cx + Rj[4, la] * cy + Rj[5, la] * cz + Tj[1, la] - ty
+            dz = Rj[6, la] * cx + Rj[7, la] * cy + Rj[8, la] * cz + Tj[2, la] - tz
             lx = a00 * dx + a10 * dy + a20 * dz
             ly = a01 * dx + a11 * dy + a21 * dz
             lz = a02 * dx + a12 * dy + a22 * dz
             a = max(math.sqrt(lx * lx + ly * ly) - p0, 0.0)
             b = max(abs(lz) - p1, 0.0)
-            h = mask[la] & (a * a + b * b <= r2)
-            hit[la] = h
-            n += h
-        return n > 0
+            bits |= np.int64(a * a + b * b <= r2) << la
+        return bits & mask
     rr = (r + p0) * (r + p0)  # capsule
     for la in range(LANES):
-        dx, dy, dz = X[la] - tx, Y[la] - ty, Z[la] - tz
+        dx = Rj[0, la] * cx + Rj[1, la] * cy + Rj[2, la] * cz + Tj[0, la] - tx
+        dy = Rj[3, la] * cx + Rj[4, la] * cy + Rj[5, la] * cz + Tj[1, la] - ty
+        dz = Rj[6, la] * cx + Rj[7, la] * cy + Rj[8, la] * cz + Tj[2, la] - tz
         lx = a00 * dx + a10 * dy + a20 * dz
         ly = a01 * dx + a11 * dy + a21 * dz
         lz = a02 * dx + a12 * dy + a22 * dz
         e = lz - min(max(lz, -p1), p1)
-        h = mask[la] & (lx * lx + ly * ly + e * e <= rr)
-        hit[la] = h
-        n += h
-    return n > 0
+        bits |= np.int64(lx * lx + ly * ly + e * e <= rr) << la
+    return bits & mask
 
 
 @_njit_inline
-def _nb_near_lanes(Wa, ra, Wb, rb, mask, hit):  # pragma: no cover - compiled
-    """hit = mask & (spheres Wa, Wb (3, LANES) of radii ra, rb meet), over the lanes; returns whether any."""
+def _nb_near_bits(Ra, Ta, ax, ay, az, ra, Rb, Tb, bx, by, bz, rb, mask):  # pragma: no cover - compiled
+    """Bit l set (of ``mask``) where lane l's spheres R_a a + T_a (radius ra) and R_b b + T_b (radius rb) meet."""
     rr = (ra + rb) * (ra + rb)
-    n = 0
+    bits = 0
     for la in range(LANES):
-        dx, dy, dz = Wa[0, la] - Wb[0, la], Wa[1, la] - Wb[1, la], Wa[2, la] - Wb[2, la]
-        h = mask[la] & (dx * dx + dy * dy + dz * dz <= rr)
-        hit[la] = h
-        n += h
-    return n > 0
+        dx = Ra[0, la] * ax + Ra[1, la] * ay + Ra[2, la] * az + Ta[0, la] \
+            - (Rb[0, la] * bx + Rb[1, la] * by + Rb[2, la] * bz + Tb[0, la])
+        dy = Ra[3, la] * ax + Ra[4, la] * ay + Ra[5, la] * az + Ta[1, la] \
+            - (Rb[3, la] * bx + Rb[4, la] * by + Rb[5, la] * bz + Tb[1, la])
+        dz = Ra[6, la] * ax + Ra[7, la] * ay + Ra[8, la] * az + Ta[2, la] \
+            - (Rb[6, la] * bx + Rb[7, la] * by + Rb[8, la] * bz + Tb[2, la])
+        bits |= np.int64(dx * dx + dy * dy + dz * dz <= rr) << la
+    return bits & mask
 
 
 @_njit
 def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out, amb, namb):  # pragma: no cover
     """Test rows ``order[start:]`` of Q (n, nq) against the packed tables ``F``, ``I`` (``pack_tables``), in blocks
-    of ``LANES`` consecutive positions of ``order``.
+    of ``LANES`` consecutive positions of ``order``; lane masks are bit sets.
 
     ``P`` = paddings of the fine, geometry, link and mid spheres (S + G + J + M) or empty. ``self_pairs`` (P', 8):
     ``self_pair_rows``. ``always`` (A,): pair ids never tested by spheres.
@@ -308,7 +309,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
 
     With ``first``, stop at the first position whose ``out`` is not 0 and return it (``len(order)`` if none); rows
     after it are not written."""
-    nj, G, S, O = I[0], I[1], I[2], I[3]
+    nj, G, S, O, L = I[0], I[1], I[2], I[3], I[4]
     nq = Q.shape[1]
     axis = _fv(F, I, 0).reshape((nj, 3))
     jrot = _fv(F, I, 1).reshape((nj, 3, 3))
@@ -319,18 +320,16 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
     frad = _fv(F, I, 6)
     lcent = _fv(F, I, 7).reshape((nj, 3))
     lrad = _fv(F, I, 8)
-    orot = _fv(F, I, 9).reshape((O, 3, 3))
-    opos = _fv(F, I, 10).reshape((O, 3))
-    oparam = _fv(F, I, 11).reshape((O, 4))
-    iparam = _fv(F, I, 12).reshape((O, 4))
-    ni = _fv(F, I, 14).shape[0]
-    icent = _fv(F, I, 13).reshape((ni, 3))
-    irad = _fv(F, I, 14)
-    mrad = _fv(F, I, 16)
+    ob = _fv(F, I, 9).reshape((max(O, 1), 16))
+    obi = _fv(F, I, 10).reshape((max(O, 1), 16))
+    ni = _fv(F, I, 12).shape[0]
+    icent = _fv(F, I, 11).reshape((ni, 3))
+    irad = _fv(F, I, 12)
+    mrad = _fv(F, I, 14)
     nm = mrad.shape[0]
-    mcent = _fv(F, I, 15).reshape((nm, 3))
-    scent = _fv(F, I, 17).reshape((nj, 3))
-    srad = _fv(F, I, 18)
+    mcent = _fv(F, I, 13).reshape((nm, 3))
+    scent = _fv(F, I, 15).reshape((nj, 3))
+    srad = _fv(F, I, 16)
     parent = _iv(I, 0)
     prismatic = _iv(I, 1)
     iq = _iv(I, 2)
@@ -351,250 +350,198 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
     mfstop = _iv(I, 16)
     padded = P.shape[0] > 0
     n_order = order.shape[0]
-    # per block: joint frames, placed spheres (structure of arrays, lanes last), stamps = the block that placed them
-    R = np.zeros((nj, 9, LANES))
-    T = np.zeros((nj, 3, LANES))
-    for la in range(LANES):
+    R = np.zeros((nj, 9, L))  # the block's joint frames (structure of arrays, lanes last)
+    T = np.zeros((nj, 3, L))
+    for la in range(L):
         R[0, 0, la] = R[0, 4, la] = R[0, 8, la] = 1.0
-    Qb = np.empty((nq, LANES))
-    sn = np.empty(LANES)
-    cs = np.empty(LANES)
-    Wf = np.empty((S, 3, LANES))
-    Wm = np.empty((nm, 3, LANES))
-    Wg = np.empty((G, 3, LANES))
-    Wi = np.empty((max(ni, 1), 3, LANES))
-    Wl = np.empty((2, 3, LANES))
-    fstamp = np.full(nm, -1, dtype=np.int64)  # fine spheres of mid m placed
-    mstamp = np.full(G, -1, dtype=np.int64)  # mids of geometry g placed
-    gstamp = np.full(G, -1, dtype=np.int64)  # geometry sphere placed
-    istamp = np.full(G, -1, dtype=np.int64)  # inner spheres placed
-    # lane masks (0/1)
-    act = np.zeros(LANES, dtype=np.int64)
-    m1 = np.zeros(LANES, dtype=np.int64)
-    m2 = np.zeros(LANES, dtype=np.int64)
-    m3 = np.zeros(LANES, dtype=np.int64)
-    m4 = np.zeros(LANES, dtype=np.int64)
-    tch = np.zeros(LANES, dtype=np.int64)
-    prv = np.zeros(LANES, dtype=np.int64)
-    mka = np.zeros((nm, LANES), dtype=np.int64)  # per mid: lanes near the other geometry's sphere
+    Qb = np.empty((nq, L))
+    sn = np.empty(L)
+    cs = np.empty(L)
+    mka = np.zeros(nm, dtype=np.int64)  # per mid: lanes near the other geometry's coarse sphere
     cand_a = np.empty(nm, dtype=np.int64)
     cand_b = np.empty(nm, dtype=np.int64)
-    f = np.zeros(LANES, dtype=np.int64)  # 0 apart, 1 undecided, 2 proven colliding
-    na = np.zeros(LANES, dtype=np.int64)
-    blk = 0
-    for k0 in range(start, n_order, LANES):
-        nl = min(LANES, n_order - k0)
-        for la in range(LANES):
+    f = np.zeros(L, dtype=np.int64)  # 0 apart, 1 undecided, 2 proven colliding
+    na = np.zeros(L, dtype=np.int64)
+    for k0 in range(start, n_order, L):
+        nl = min(L, n_order - k0)
+        for la in range(L):
             i = order[k0 + la] if la < nl else order[k0]
             for d in range(nq):
                 Qb[d, la] = Q[i, d]
-            act[la] = 1 if la < nl else 0
             f[la] = 0
             na[la] = 0
-        _nb_fk_lanes(Qb, parent, prismatic, axis, jrot, jpos, iq, R, T, sn, cs)
-        live = nl
+        _nb_fk_lanes(L, Qb, parent, prismatic, axis, jrot, jpos, iq, R, T, sn, cs)
+        act = (1 << nl) - 1
         # obstacles: link sphere -> geometry sphere -> mid spheres -> fine spheres (-> inner spheres when proving)
         for li in range(link_ids.shape[0]):
-            if live == 0:
+            if act == 0:
                 break
             j = link_ids[li]
-            _nb_place(R, T, j, lcent[j], Wl, 0)
+            Rj, Tj = R[j], T[j]
             lr = lrad[j] + (P[S + G + j] if padded else 0.0)
+            lx, ly, lz = lcent[j, 0], lcent[j, 1], lcent[j, 2]
             for o in range(O):
-                if live == 0:
+                if act == 0:
                     break
-                if not _nb_hit_lanes(kind, orot, opos, oparam, o, Wl[0], lr, act, m1):
+                ko = kind[o]
+                m1 = _nb_obst_bits(ko, ob[o], Rj, Tj, lx, ly, lz, lr, act)
+                if m1 == 0:
                     continue
                 for m in range(link_gstart[li], link_gstop[li]):
                     g = link_geoms[m]
-                    if pairmask[g, o] == 0:
+                    m1 &= act
+                    if pairmask[g, o] == 0 or m1 == 0:
                         continue
-                    if gstamp[g] != blk:
-                        _nb_place(R, T, j, gcent[g], Wg, g)
-                        gstamp[g] = blk
-                    for la in range(LANES):
-                        m1[la] &= act[la]
                     gr = grad[g] + (P[S + g] if padded else 0.0)
-                    if not _nb_hit_lanes(kind, orot, opos, oparam, o, Wg[g], gr, m1, m2):
+                    m2 = _nb_obst_bits(ko, ob[o], Rj, Tj, gcent[g, 0], gcent[g, 1], gcent[g, 2], gr, m1)
+                    if m2 == 0:
                         continue
-                    if mstamp[g] != blk:
-                        for mm in range(gmstart[g], gmstop[g]):
-                            _nb_place(R, T, j, mcent[mm], Wm, mm)
-                        mstamp[g] = blk
-                    for la in range(LANES):
-                        tch[la] = 0
+                    tch = 0
                     for mm in range(gmstart[g], gmstop[g]):
-                        for la in range(LANES):
-                            m3[la] = m2[la] & (1 - tch[la])
+                        m3 = m2 & ~tch
+                        if m3 == 0:
+                            break
                         rm = mrad[mm] + (P[S + G + nj + mm] if padded else 0.0)
-                        if not _nb_hit_lanes(kind, orot, opos, oparam, o, Wm[mm], rm, m3, m3):
+                        m3 = _nb_obst_bits(ko, ob[o], Rj, Tj, mcent[mm, 0], mcent[mm, 1], mcent[mm, 2], rm, m3)
+                        if m3 == 0:
                             continue
-                        if fstamp[mm] != blk:
-                            for s in range(mfstart[mm], mfstop[mm]):
-                                _nb_place(R, T, j, fcent[s], Wf, s)
-                            fstamp[mm] = blk
                         for s in range(mfstart[mm], mfstop[mm]):
-                            if _nb_hit_lanes(kind, orot, opos, oparam, o, Wf[s], frad[s] + (P[s] if padded else 0.0),
-                                             m3, m4):
-                                for la in range(LANES):
-                                    tch[la] |= m4[la]
-                                    m3[la] &= 1 - m4[la]
-                    nt = 0
-                    for la in range(LANES):
-                        nt += tch[la]
-                    if nt == 0:
+                            h = _nb_obst_bits(ko, ob[o], Rj, Tj, fcent[s, 0], fcent[s, 1], fcent[s, 2],
+                                              frad[s] + (P[s] if padded else 0.0), m3)
+                            tch |= h
+                            m3 &= ~h
+                            if m3 == 0:
+                                break
+                    if tch == 0:
                         continue
                     if prove == 0:
-                        for la in range(LANES):
-                            if tch[la]:
+                        for la in range(L):
+                            if (tch >> la) & 1:
                                 f[la] = 1
-                                act[la] = 0
-                                live -= 1
+                        act &= ~tch
                         continue
-                    for la in range(LANES):
-                        prv[la] = 0
+                    prv = 0
                     if ielig[g, o] == 1:
-                        if istamp[g] != blk:
-                            for s in range(istart[g], istop[g]):
-                                _nb_place(R, T, j, icent[s], Wi, s)
-                            istamp[g] = blk
-                        for la in range(LANES):
-                            m3[la] = tch[la]
+                        m3 = tch
                         for s in range(istart[g], istop[g]):
-                            if _nb_hit_lanes(kind, orot, opos, iparam, o, Wi[s], irad[s], m3, m4):
-                                for la in range(LANES):
-                                    prv[la] |= m4[la]
-                                    m3[la] &= 1 - m4[la]
+                            h = _nb_obst_bits(ko, obi[o], Rj, Tj, icent[s, 0], icent[s, 1], icent[s, 2], irad[s], m3)
+                            prv |= h
+                            m3 &= ~h
+                            if m3 == 0:
+                                break
                     pid = opair[g, o]
-                    for la in range(LANES):
-                        if tch[la]:
-                            if prv[la]:
+                    for la in range(L):
+                        if (tch >> la) & 1:
+                            if (prv >> la) & 1:
                                 f[la] = 2
-                                act[la] = 0
-                                live -= 1
                             else:
                                 f[la] = 1
                                 amb[k0 + la - start, na[la]] = pid
                                 na[la] += 1
+                    act &= ~prv
         # robot-robot pairs, grouped by joint pair: joint spheres, then per geometry pair the coarse spheres, the mids
         # of each near the other's coarse sphere, mid pairs, fine pairs (-> inner spheres when proving)
         p = 0
         npairs = self_pairs.shape[0]
-        while p < npairs and live > 0:
+        while p < npairs and act != 0:
             ja, jb, gend = self_pairs[p, 4], self_pairs[p, 5], self_pairs[p, 7]
-            _nb_place(R, T, ja, scent[ja], Wl, 0)
-            _nb_place(R, T, jb, scent[jb], Wl, 1)
-            if not _nb_near_lanes(Wl[0], srad[ja] + (P[S + G + ja] if padded else 0.0), Wl[1],
-                                  srad[jb] + (P[S + G + jb] if padded else 0.0), act, m1):
+            Ra, Ta, Rb, Tb = R[ja], T[ja], R[jb], T[jb]
+            m1 = _nb_near_bits(Ra, Ta, scent[ja, 0], scent[ja, 1], scent[ja, 2],
+                               srad[ja] + (P[S + G + ja] if padded else 0.0),
+                               Rb, Tb, scent[jb, 0], scent[jb, 1], scent[jb, 2],
+                               srad[jb] + (P[S + G + jb] if padded else 0.0), act)
+            if m1 == 0:
                 p = gend
                 continue
             for pp in range(p, gend):
-                if live == 0:
+                m1 &= act
+                if m1 == 0:
                     break
                 a, b = self_pairs[pp, 0], self_pairs[pp, 1]
-                for la in range(LANES):
-                    m1[la] &= act[la]
-                if gstamp[a] != blk:
-                    _nb_place(R, T, ja, gcent[a], Wg, a)
-                    gstamp[a] = blk
-                if gstamp[b] != blk:
-                    _nb_place(R, T, jb, gcent[b], Wg, b)
-                    gstamp[b] = blk
                 ra = grad[a] + (P[S + a] if padded else 0.0)
                 rb = grad[b] + (P[S + b] if padded else 0.0)
-                if not _nb_near_lanes(Wg[a], ra, Wg[b], rb, m1, m2):
+                gax, gay, gaz = gcent[a, 0], gcent[a, 1], gcent[a, 2]
+                gbx, gby, gbz = gcent[b, 0], gcent[b, 1], gcent[b, 2]
+                m2 = _nb_near_bits(Ra, Ta, gax, gay, gaz, ra, Rb, Tb, gbx, gby, gbz, rb, m1)
+                if m2 == 0:
                     continue
-                if mstamp[a] != blk:
-                    for mm in range(gmstart[a], gmstop[a]):
-                        _nb_place(R, T, ja, mcent[mm], Wm, mm)
-                    mstamp[a] = blk
-                if mstamp[b] != blk:
-                    for mm in range(gmstart[b], gmstop[b]):
-                        _nb_place(R, T, jb, mcent[mm], Wm, mm)
-                    mstamp[b] = blk
                 nb = 0  # b's mids near a's coarse sphere
                 for u in range(gmstart[b], gmstop[b]):
-                    if _nb_near_lanes(Wm[u], mrad[u] + (P[S + G + nj + u] if padded else 0.0), Wg[a], ra, m2,
-                                      mka[u]):
+                    h = _nb_near_bits(Rb, Tb, mcent[u, 0], mcent[u, 1], mcent[u, 2],
+                                      mrad[u] + (P[S + G + nj + u] if padded else 0.0),
+                                      Ra, Ta, gax, gay, gaz, ra, m2)
+                    if h:
+                        mka[u] = h
                         cand_b[nb] = u
                         nb += 1
                 if nb == 0:
                     continue
                 nab = 0  # a's mids near b's coarse sphere
                 for u in range(gmstart[a], gmstop[a]):
-                    if _nb_near_lanes(Wm[u], mrad[u] + (P[S + G + nj + u] if padded else 0.0), Wg[b], rb, m2,
-                                      mka[u]):
+                    h = _nb_near_bits(Ra, Ta, mcent[u, 0], mcent[u, 1], mcent[u, 2],
+                                      mrad[u] + (P[S + G + nj + u] if padded else 0.0),
+                                      Rb, Tb, gbx, gby, gbz, rb, m2)
+                    if h:
+                        mka[u] = h
                         cand_a[nab] = u
                         nab += 1
-                for la in range(LANES):
-                    tch[la] = 0
+                tch = 0
                 for x in range(nab):
                     ma = cand_a[x]
                     rma = mrad[ma] + (P[S + G + nj + ma] if padded else 0.0)
                     for y in range(nb):
                         mb = cand_b[y]
-                        for la in range(LANES):
-                            m3[la] = mka[ma, la] & mka[mb, la] & (1 - tch[la])
-                        rmb = mrad[mb] + (P[S + G + nj + mb] if padded else 0.0)
-                        if not _nb_near_lanes(Wm[ma], rma, Wm[mb], rmb, m3, m3):
+                        m3 = mka[ma] & mka[mb] & ~tch
+                        if m3 == 0:
                             continue
-                        if fstamp[ma] != blk:
-                            for s in range(mfstart[ma], mfstop[ma]):
-                                _nb_place(R, T, ja, fcent[s], Wf, s)
-                            fstamp[ma] = blk
-                        if fstamp[mb] != blk:
-                            for s in range(mfstart[mb], mfstop[mb]):
-                                _nb_place(R, T, jb, fcent[s], Wf, s)
-                            fstamp[mb] = blk
+                        rmb = mrad[mb] + (P[S + G + nj + mb] if padded else 0.0)
+                        m3 = _nb_near_bits(Ra, Ta, mcent[ma, 0], mcent[ma, 1], mcent[ma, 2], rma,
+                                           Rb, Tb, mcent[mb, 0], mcent[mb, 1], mcent[mb, 2], rmb, m3)
+                        if m3 == 0:
+                            continue
                         for s in range(mfstart[ma], mfstop[ma]):
                             rs = frad[s] + (P[s] if padded else 0.0)
                             for u in range(mfstart[mb], mfstop[mb]):
-                                if _nb_near_lanes(Wf[s], rs, Wf[u], frad[u] + (P[u] if padded else 0.0), m3, m4):
-                                    for la in range(LANES):
-                                        tch[la] |= m4[la]
-                                        m3[la] &= 1 - m4[la]
-                nt = 0
-                for la in range(LANES):
-                    nt += tch[la]
-                if nt == 0:
+                                h = _nb_near_bits(Ra, Ta, fcent[s, 0], fcent[s, 1], fcent[s, 2], rs,
+                                                  Rb, Tb, fcent[u, 0], fcent[u, 1], fcent[u, 2],
+                                                  frad[u] + (P[u] if padded else 0.0), m3)
+                                tch |= h
+                                m3 &= ~h
+                                if m3 == 0:
+                                    break
+                            if m3 == 0:
+                                break
+                if tch == 0:
                     continue
                 if prove == 0:
-                    for la in range(LANES):
-                        if tch[la]:
+                    for la in range(L):
+                        if (tch >> la) & 1:
                             f[la] = 1
-                            act[la] = 0
-                            live -= 1
+                    act &= ~tch
                     continue
-                for la in range(LANES):
-                    prv[la] = 0
+                prv = 0
                 if self_pairs[pp, 3] == 1:
-                    if istamp[a] != blk:
-                        for s in range(istart[a], istop[a]):
-                            _nb_place(R, T, ja, icent[s], Wi, s)
-                        istamp[a] = blk
-                    if istamp[b] != blk:
-                        for s in range(istart[b], istop[b]):
-                            _nb_place(R, T, jb, icent[s], Wi, s)
-                        istamp[b] = blk
-                    for la in range(LANES):
-                        m3[la] = tch[la]
+                    m3 = tch
                     for s in range(istart[a], istop[a]):
                         for u in range(istart[b], istop[b]):
-                            if _nb_near_lanes(Wi[s], irad[s], Wi[u], irad[u], m3, m4):
-                                for la in range(LANES):
-                                    prv[la] |= m4[la]
-                                    m3[la] &= 1 - m4[la]
+                            h = _nb_near_bits(Ra, Ta, icent[s, 0], icent[s, 1], icent[s, 2], irad[s],
+                                              Rb, Tb, icent[u, 0], icent[u, 1], icent[u, 2], irad[u], m3)
+                            prv |= h
+                            m3 &= ~h
+                            if m3 == 0:
+                                break
+                        if m3 == 0:
+                            break
                 pid = self_pairs[pp, 2]
-                for la in range(LANES):
-                    if tch[la]:
-                        if prv[la]:
+                for la in range(L):
+                    if (tch >> la) & 1:
+                        if (prv >> la) & 1:
                             f[la] = 2
-                            act[la] = 0
-                            live -= 1
                         else:
                             f[la] = 1
                             amb[k0 + la - start, na[la]] = pid
                             na[la] += 1
+                act &= ~prv
             p = gend
         for la in range(nl):
             k = k0 + la
@@ -608,5 +555,4 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
             out[order[k]] = f[la]
             if first and f[la] != 0:
                 return k
-        blk += 1
     return n_order

@@ -93,7 +93,14 @@ import pinocchio as pin
 from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions, bisection_order
 from servoplan.robot.checking.proxy import _joint_axis, mesh_triangles, point_lever, subdivide_triangles
-from servoplan.robot.checking.sphere_kernel import HAVE_NUMBA, _nb_classify, pack_tables, self_pair_rows
+from servoplan.robot.checking.sphere_kernel import (
+    HAVE_NUMBA,
+    LANES,
+    _nb_classify,
+    obstacle_rows,
+    pack_tables,
+    self_pair_rows,
+)
 from servoplan.robot.model import RobotModel
 from servoplan.robot.scene import Scene
 
@@ -1134,7 +1141,8 @@ class SphereStage:
             scent[j], srad[j] = enclosing_sphere_of_spheres(c.geom_centre[on], c.geom_radius[on])
         floats = {"axis": k.axis, "jrot": k.rot, "jpos": k.pos, "gcent": c.geom_centre, "grad": c.geom_radius,
                   "fcent": c.centre[perm], "frad": c.radius[perm], "lcent": c.link_centre, "lrad": c.link_radius,
-                  "orot": tb.rot, "opos": tb.pos, "oparam": tb.param, "iparam": self._iparam,
+                  "obst": obstacle_rows(tb.rot, tb.pos, tb.param),
+                  "obst_inner": obstacle_rows(tb.rot, tb.pos, self._iparam),
                   "icent": c.inner_centre, "irad": c.inner_radius, "mcent": mc, "mrad": mr, "scent": scent,
                   "srad": srad}
         ints = {"parent": k.parent, "prismatic": k.prismatic, "iq": k.iq,
@@ -1142,7 +1150,7 @@ class SphereStage:
                 "link_gstop": self._link_gstop, "link_geoms": self._link_geoms, "pairmask": pairmask,
                 "kind": tb.kind, "istart": c.inner_start, "istop": c.inner_stop, "ielig": ielig, "opair": opair,
                 "gmstart": gms, "gmstop": gme, "mfstart": mfs, "mfstop": mfe}
-        self._F, self._I = pack_tables((nj, G, c.n_spheres, tb.n), floats, ints)
+        self._F, self._I = pack_tables((nj, G, c.n_spheres, tb.n, LANES), floats, ints)
         self._kpairs = self._kernel_pairs(self.self_pairs)
         self._kall = self._kernel_pairs(self.all_self_pairs)
         self._kcert = self._kernel_pairs(self.cert_pairs)

@@ -360,6 +360,13 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
     mka = np.zeros(nm, dtype=np.int64)  # per mid: lanes near the other geometry's coarse sphere
     cand_a = np.empty(nm, dtype=np.int64)
     cand_b = np.empty(nm, dtype=np.int64)
+    nfmax = 1  # most fine spheres under one mid
+    for mm in range(nm):
+        nfmax = max(nfmax, mfstop[mm] - mfstart[mm])
+    fka = np.empty(nfmax, dtype=np.int64)  # fine spheres of a mid near the other mid, and their lanes
+    fkm = np.empty(nfmax, dtype=np.int64)
+    fkb = np.empty(nfmax, dtype=np.int64)
+    fkn = np.empty(nfmax, dtype=np.int64)
     f = np.zeros(L, dtype=np.int64)  # 0 apart, 1 undecided, 2 proven colliding
     na = np.zeros(L, dtype=np.int64)
     for k0 in range(start, n_order, L):
@@ -499,12 +506,38 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                                            Rb, Tb, mcent[mb, 0], mcent[mb, 1], mcent[mb, 2], rmb, m3)
                         if m3 == 0:
                             continue
+                        # a's fine spheres near b's mid, b's near a's mid, then the pairs of those
+                        nfa = 0
                         for s in range(mfstart[ma], mfstop[ma]):
+                            h = _nb_near_bits(Ra, Ta, fcent[s, 0], fcent[s, 1], fcent[s, 2],
+                                              frad[s] + (P[s] if padded else 0.0), Rb, Tb, mcent[mb, 0],
+                                              mcent[mb, 1], mcent[mb, 2], rmb, m3)
+                            if h:
+                                fka[nfa] = s
+                                fkm[nfa] = h
+                                nfa += 1
+                        if nfa == 0:
+                            continue
+                        nfb = 0
+                        for u in range(mfstart[mb], mfstop[mb]):
+                            h = _nb_near_bits(Rb, Tb, fcent[u, 0], fcent[u, 1], fcent[u, 2],
+                                              frad[u] + (P[u] if padded else 0.0), Ra, Ta, mcent[ma, 0],
+                                              mcent[ma, 1], mcent[ma, 2], rma, m3)
+                            if h:
+                                fkb[nfb] = u
+                                fkn[nfb] = h
+                                nfb += 1
+                        for xs in range(nfa):
+                            s = fka[xs]
                             rs = frad[s] + (P[s] if padded else 0.0)
-                            for u in range(mfstart[mb], mfstop[mb]):
+                            for yu in range(nfb):
+                                mm4 = fkm[xs] & fkn[yu] & m3
+                                if mm4 == 0:
+                                    continue
+                                u = fkb[yu]
                                 h = _nb_near_bits(Ra, Ta, fcent[s, 0], fcent[s, 1], fcent[s, 2], rs,
                                                   Rb, Tb, fcent[u, 0], fcent[u, 1], fcent[u, 2],
-                                                  frad[u] + (P[u] if padded else 0.0), m3)
+                                                  frad[u] + (P[u] if padded else 0.0), mm4)
                                 tch |= h
                                 m3 &= ~h
                                 if m3 == 0:

@@ -82,14 +82,20 @@ def obstacle_rows(rot: np.ndarray, pos: np.ndarray, param: np.ndarray) -> np.nda
     return out
 
 
-def self_pair_rows(pairs: np.ndarray, pair_ids: np.ndarray, both_solid: np.ndarray,
-                   gjoint: np.ndarray) -> np.ndarray:
+def self_pair_rows(pairs: np.ndarray, pair_ids: np.ndarray, both_solid: np.ndarray, gjoint: np.ndarray,
+                   rank: np.ndarray | None = None) -> np.ndarray:
     """The kernel's robot-robot pair table: rows (geometry a, geometry b, pair id, both solid 0/1, joint a, joint b,
     first row of the joint pair's group, end of that group), grouped by joint pair (the kernel tests the two joints'
-    spheres once per group)."""
+    spheres once per group); with ``rank`` (P,), groups and the rows inside them by decreasing rank (how often the
+    pair touches: a lane stops at its first touching pair)."""
     P = pairs.shape[0]
     ja, jb = gjoint[pairs[:, 0]], gjoint[pairs[:, 1]]
-    order = np.lexsort((jb, ja)) if P else np.zeros(0, dtype=np.int64)
+    rk = np.zeros(P) if rank is None else np.asarray(rank, dtype=float)
+    group = ja * (int(gjoint.max(initial=0)) + 1) + jb
+    grank = np.zeros(P)
+    for gval in np.unique(group):
+        grank[group == gval] = rk[group == gval].max()
+    order = np.lexsort((-rk, jb, ja, -grank)) if P else np.zeros(0, dtype=np.int64)
     out = np.zeros((P, 8), dtype=np.int64)
     out[:, 0], out[:, 1] = pairs[order, 0], pairs[order, 1]
     out[:, 2], out[:, 3] = pair_ids[order], both_solid[order]

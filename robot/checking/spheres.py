@@ -948,6 +948,8 @@ def flags_numpy(stage: SphereStage, Q: np.ndarray, pad: np.ndarray | None = None
 
 #: most fine spheres under one mid-level sphere (the hierarchy: link -> geometry -> mid -> fine)
 MID_SIZE = 6
+#: random configurations on which the stage measures how often each robot-robot pair's spheres touch (their order)
+RANK_SAMPLES = 256
 
 _NO_AMB = np.zeros((0, 1), dtype=np.int64)
 _NO_NAMB = np.zeros(0, dtype=np.int64)
@@ -1151,11 +1153,24 @@ class SphereStage:
                 "kind": tb.kind, "istart": c.inner_start, "istop": c.inner_stop, "ielig": ielig, "opair": opair,
                 "gmstart": gms, "gmstop": gme, "mfstart": mfs, "mfstop": mfe}
         self._F, self._I = pack_tables((nj, G, c.n_spheres, tb.n, LANES), floats, ints)
+        self._zero_pad = np.zeros(0)
+        self._rank = None
+        self._kpairs = self._kernel_pairs(self.all_self_pairs)
+        if self.options.backend == "numba" and self._kpairs.shape[0]:
+            # test the robot-robot pairs that touch most often first: a flags lane stops at its first touching pair
+            lo, hi = np.asarray(self.model.lowerPositionLimit), np.asarray(self.model.upperPositionLimit)
+            lo, hi = np.where(np.isfinite(lo), lo, -math.pi), np.where(np.isfinite(hi), hi, math.pi)
+            Q = np.random.default_rng(0).uniform(lo, hi, size=(RANK_SAMPLES, self.nq))
+            amb = np.empty((RANK_SAMPLES, max(self.n_pairs, 1)), dtype=np.int64)
+            namb = np.zeros(RANK_SAMPLES, dtype=np.int64)
+            _nb_classify(Q, _order_array(RANK_SAMPLES, False), 0, False, self._F, self._I, self._zero_pad,
+                         self._kpairs, self.always, 1, np.zeros(RANK_SAMPLES, dtype=np.uint8), amb, namb)
+            hits = amb[np.arange(amb.shape[1])[None, :] < namb[:, None]]
+            self._rank = np.bincount(hits[hits >= 0], minlength=self.n_pairs)
         self._kpairs = self._kernel_pairs(self.self_pairs)
         self._kall = self._kernel_pairs(self.all_self_pairs)
         self._kcert = self._kernel_pairs(self.cert_pairs)
         self._lever = None
-        self._zero_pad = np.zeros(0)
 
     def _kernel_pairs(self, pairs: np.ndarray) -> np.ndarray:
         """The kernel's rows for robot-robot pairs (P, 2) of kernel-cover geometries (``self_pair_rows``: geometry
@@ -1170,7 +1185,8 @@ class SphereStage:
             ids[r] = self.self_pair_ids[hits[0]] if hits.size else -1
             solid[r] = int(a < base and b < base and c.solid[a] and c.solid[b]
                            and c.inner_stop[a] > c.inner_start[a] and c.inner_stop[b] > c.inner_start[b])
-        return self_pair_rows(pairs.astype(np.int64).reshape(-1, 2), ids, solid, c.geom_joint)
+        rank = None if self._rank is None else self._rank[np.maximum(ids, 0)]
+        return self_pair_rows(pairs.astype(np.int64).reshape(-1, 2), ids, solid, c.geom_joint, rank)
 
     def kcover_origin(self, g: int) -> int:
         """The robot geometry a kernel-cover geometry stands for (itself, or the one it is a finer copy of)."""

@@ -33,6 +33,9 @@ except ImportError:  # pragma: no cover - numba is a dependency
 
 #: configurations per block (the SIMD width of the kernel's lane loops: two AVX2 float64 registers)
 LANES = 8
+#: the ``lanes`` argument of ``_nb_classify``: blocks of ``LANES`` (batches), or of one (a single configuration)
+BLOCK = (0,) * LANES
+SINGLE = (0,)
 
 #: LLVM may reassociate and contract (FMA) the kernel's float arithmetic: the results move by ~1e-16 relative,
 #: far inside the covers' padding; inputs are finite (the checker rejects NaN and Inf before the kernel)
@@ -44,12 +47,11 @@ F_TABLES = ("axis", "jrot", "jpos", "gcent", "grad", "fcent", "frad", "lcent", "
 I_TABLES = ("parent", "prismatic", "iq", "link_ids", "link_gstart", "link_gstop", "link_geoms", "pairmask",
             "kind", "istart", "istop", "ielig", "opair", "gmstart", "gmstop", "mfstart", "mfstop")
 N_F = len(F_TABLES)
-#: the header of the int buffer: sizes (joints J, geometries G, fine spheres S, obstacles O, lanes per block), then
-#: each table's range
-N_SIZES = 5
+#: the header of the int buffer: sizes (joints J, geometries G, fine spheres S, obstacles O), then each table's range
+N_SIZES = 4
 
 
-def pack_tables(sizes: tuple[int, int, int, int, int], floats: dict[str, np.ndarray],
+def pack_tables(sizes: tuple[int, int, int, int], floats: dict[str, np.ndarray],
                 ints: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """``(F, I)``: every table flattened into one float64 and one int64 buffer; ``I`` starts with the sizes and the
     [start, stop) of each table (floats in ``F``, ints in ``I``), in the order of ``F_TABLES`` and ``I_TABLES``."""
@@ -227,7 +229,7 @@ def _nb_fk_lanes(L, Qb, parent, prismatic, axis, jrot, jpos, iq, R, T, sn, cs): 
 
 
 @_njit_inline
-def _nb_obst_bits(k, ob, Rj, Tj, cx, cy, cz, r, mask):  # pragma: no cover - compiled
+def _nb_obst_bits(L, k, ob, Rj, Tj, cx, cy, cz, r, mask):  # pragma: no cover - compiled
     """Bit l set (of ``mask``) where lane l's sphere centred at R_j c + T_j (c = (cx, cy, cz) in joint j's frame),
     radius r, meets the obstacle of kind k whose row ``ob`` is (rotation row-major 9, position 3, parameters 4).
     Placement and test in one lane loop with no stores (the SLP vectoriser packs it)."""
@@ -235,7 +237,7 @@ def _nb_obst_bits(k, ob, Rj, Tj, cx, cy, cz, r, mask):  # pragma: no cover - com
     tx, ty, tz, p0, p1, p2, p3 = ob[9], ob[10], ob[11], ob[12], ob[13], ob[14], ob[15]
     bits = 0
     if k == 4:  # half-space n . x <= offset
-        for la in range(LANES):
+        for la in range(L):
             x = Rj[0, la] * cx + Rj[1, la] * cy + Rj[2, la] * cz + Tj[0, la]
             y = Rj[3, la] * cx + Rj[4, la] * cy + Rj[5, la] * cz + Tj[1, la]
             z = Rj[6, la] * cx + Rj[7, la] * cy + Rj[8, la] * cz + Tj[2, la]
@@ -243,7 +245,7 @@ def _nb_obst_bits(k, ob, Rj, Tj, cx, cy, cz, r, mask):  # pragma: no cover - com
         return bits & mask
     if k == 1:  # sphere
         rr = (r + p0) * (r + p0)
-        for la in range(LANES):
+        for la in range(L):
             dx = Rj[0, la] * cx + Rj[1, la] * cy + Rj[2, la] * cz + Tj[0, la] - tx
             dy = Rj[3, la] * cx + Rj[4, la] * cy + Rj[5, la] * cz + Tj[1, la] - ty
             dz = Rj[6, la] * cx + Rj[7, la] * cy + Rj[8, la] * cz + Tj[2, la] - tz
@@ -251,7 +253,7 @@ def _nb_obst_bits(k, ob, Rj, Tj, cx, cy, cz, r, mask):  # pragma: no cover - com
         return bits & mask
     r2 = r * r
     if k == 0:  # box
-        for la in range(LANES):
+        for la in range(L):
             dx = Rj[0, la] * cx + Rj[1, la] * cy + Rj[2, la] * cz + Tj[0, la] - tx
             dy = Rj[3, la] * cx + Rj[4, la] * cy + Rj[5, la] * cz + Tj[1, la] - ty
             dz = Rj[6, la] * cx + Rj[7, la] * cy + Rj[8, la] * cz + Tj[2, la] - tz
@@ -261,7 +263,7 @@ def _nb_obst_bits(k, ob, Rj, Tj, cx, cy, cz, r, mask):  # pragma: no cover - com
             bits |= np.int64(ex * ex + ey * ey + ez * ez <= r2) << la
         return bits & mask
     if k == 2:  # cylinder
-        for la in range(LANES):
+        for la in range(L):
             dx = Rj[0, la] * cx + Rj[1, la] * cy + Rj[2, la] * cz + Tj[0, la] - tx
             dy = Rj[3, la] * cx + Rj[4, la] * cy + Rj[5, la] * cz + Tj[1, la] - ty
             dz = Rj[6, la] * cx + Rj[7, la] * cy + Rj[8, la] * cz + Tj[2, la] - tz
@@ -273,7 +275,7 @@ def _nb_obst_bits(k, ob, Rj, Tj, cx, cy, cz, r, mask):  # pragma: no cover - com
             bits |= np.int64(a * a + b * b <= r2) << la
         return bits & mask
     rr = (r + p0) * (r + p0)  # capsule
-    for la in range(LANES):
+    for la in range(L):
         dx = Rj[0, la] * cx + Rj[1, la] * cy + Rj[2, la] * cz + Tj[0, la] - tx
         dy = Rj[3, la] * cx + Rj[4, la] * cy + Rj[5, la] * cz + Tj[1, la] - ty
         dz = Rj[6, la] * cx + Rj[7, la] * cy + Rj[8, la] * cz + Tj[2, la] - tz
@@ -286,11 +288,11 @@ def _nb_obst_bits(k, ob, Rj, Tj, cx, cy, cz, r, mask):  # pragma: no cover - com
 
 
 @_njit_inline
-def _nb_near_bits(Ra, Ta, ax, ay, az, ra, Rb, Tb, bx, by, bz, rb, mask):  # pragma: no cover - compiled
+def _nb_near_bits(L, Ra, Ta, ax, ay, az, ra, Rb, Tb, bx, by, bz, rb, mask):  # pragma: no cover - compiled
     """Bit l set (of ``mask``) where lane l's spheres R_a a + T_a (radius ra) and R_b b + T_b (radius rb) meet."""
     rr = (ra + rb) * (ra + rb)
     bits = 0
-    for la in range(LANES):
+    for la in range(L):
         dx = Ra[0, la] * ax + Ra[1, la] * ay + Ra[2, la] * az + Ta[0, la] \
             - (Rb[0, la] * bx + Rb[1, la] * by + Rb[2, la] * bz + Tb[0, la])
         dy = Ra[3, la] * ax + Ra[4, la] * ay + Ra[5, la] * az + Ta[1, la] \
@@ -302,9 +304,12 @@ def _nb_near_bits(Ra, Ta, ax, ay, az, ra, Rb, Tb, bx, by, bz, rb, mask):  # prag
 
 
 @_njit
-def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out, amb, namb):  # pragma: no cover
+def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out, amb, namb,
+                 lanes):  # pragma: no cover
     """Test rows ``order[start:]`` of Q (n, nq) against the packed tables ``F``, ``I`` (``pack_tables``), in blocks
-    of ``LANES`` consecutive positions of ``order``; lane masks are bit sets.
+    of ``len(lanes)`` consecutive positions of ``order`` (``lanes``: a tuple, so that the block width is a
+    compile-time constant of each specialisation: ``BLOCK`` for batches, ``SINGLE`` for one configuration); lane
+    masks are bit sets.
 
     ``P`` = paddings of the fine, geometry, link and mid spheres (S + G + J + M) or empty. ``self_pairs`` (P', 8):
     ``self_pair_rows``. ``always`` (A,): pair ids never tested by spheres.
@@ -315,7 +320,8 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
 
     With ``first``, stop at the first position whose ``out`` is not 0 and return it (``len(order)`` if none); rows
     after it are not written."""
-    nj, G, S, O, L = I[0], I[1], I[2], I[3], I[4]
+    nj, G, S, O = I[0], I[1], I[2], I[3]
+    L = len(lanes)  # a compile-time constant: one specialisation per block width
     nq = Q.shape[1]
     axis = _fv(F, I, 0).reshape((nj, 3))
     jrot = _fv(F, I, 1).reshape((nj, 3, 3))
@@ -383,7 +389,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                 Qb[d, la] = Q[i, d]
             f[la] = 0
             na[la] = 0
-        _nb_fk_lanes(L, Qb, parent, prismatic, axis, jrot, jpos, iq, R, T, sn, cs)
+        _nb_fk_lanes(nl, Qb, parent, prismatic, axis, jrot, jpos, iq, R, T, sn, cs)  # lanes past nl: masked out
         act = (1 << nl) - 1
         # obstacles: link sphere -> geometry sphere -> mid spheres -> fine spheres (-> inner spheres when proving)
         for li in range(link_ids.shape[0]):
@@ -397,7 +403,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                 if act == 0:
                     break
                 ko = kind[o]
-                m1 = _nb_obst_bits(ko, ob[o], Rj, Tj, lx, ly, lz, lr, act)
+                m1 = _nb_obst_bits(L, ko, ob[o], Rj, Tj, lx, ly, lz, lr, act)
                 if m1 == 0:
                     continue
                 for m in range(link_gstart[li], link_gstop[li]):
@@ -406,7 +412,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                     if pairmask[g, o] == 0 or m1 == 0:
                         continue
                     gr = grad[g] + (P[S + g] if padded else 0.0)
-                    m2 = _nb_obst_bits(ko, ob[o], Rj, Tj, gcent[g, 0], gcent[g, 1], gcent[g, 2], gr, m1)
+                    m2 = _nb_obst_bits(L, ko, ob[o], Rj, Tj, gcent[g, 0], gcent[g, 1], gcent[g, 2], gr, m1)
                     if m2 == 0:
                         continue
                     tch = 0
@@ -415,11 +421,11 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                         if m3 == 0:
                             break
                         rm = mrad[mm] + (P[S + G + nj + mm] if padded else 0.0)
-                        m3 = _nb_obst_bits(ko, ob[o], Rj, Tj, mcent[mm, 0], mcent[mm, 1], mcent[mm, 2], rm, m3)
+                        m3 = _nb_obst_bits(L, ko, ob[o], Rj, Tj, mcent[mm, 0], mcent[mm, 1], mcent[mm, 2], rm, m3)
                         if m3 == 0:
                             continue
                         for s in range(mfstart[mm], mfstop[mm]):
-                            h = _nb_obst_bits(ko, ob[o], Rj, Tj, fcent[s, 0], fcent[s, 1], fcent[s, 2],
+                            h = _nb_obst_bits(L, ko, ob[o], Rj, Tj, fcent[s, 0], fcent[s, 1], fcent[s, 2],
                                               frad[s] + (P[s] if padded else 0.0), m3)
                             tch |= h
                             m3 &= ~h
@@ -437,7 +443,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                     if ielig[g, o] == 1:
                         m3 = tch
                         for s in range(istart[g], istop[g]):
-                            h = _nb_obst_bits(ko, obi[o], Rj, Tj, icent[s, 0], icent[s, 1], icent[s, 2], irad[s], m3)
+                            h = _nb_obst_bits(L, ko, obi[o], Rj, Tj, icent[s, 0], icent[s, 1], icent[s, 2], irad[s], m3)
                             prv |= h
                             m3 &= ~h
                             if m3 == 0:
@@ -459,7 +465,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
         while p < npairs and act != 0:
             ja, jb, gend = self_pairs[p, 4], self_pairs[p, 5], self_pairs[p, 7]
             Ra, Ta, Rb, Tb = R[ja], T[ja], R[jb], T[jb]
-            m1 = _nb_near_bits(Ra, Ta, scent[ja, 0], scent[ja, 1], scent[ja, 2],
+            m1 = _nb_near_bits(L, Ra, Ta, scent[ja, 0], scent[ja, 1], scent[ja, 2],
                                srad[ja] + (P[S + G + ja] if padded else 0.0),
                                Rb, Tb, scent[jb, 0], scent[jb, 1], scent[jb, 2],
                                srad[jb] + (P[S + G + jb] if padded else 0.0), act)
@@ -475,12 +481,12 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                 rb = grad[b] + (P[S + b] if padded else 0.0)
                 gax, gay, gaz = gcent[a, 0], gcent[a, 1], gcent[a, 2]
                 gbx, gby, gbz = gcent[b, 0], gcent[b, 1], gcent[b, 2]
-                m2 = _nb_near_bits(Ra, Ta, gax, gay, gaz, ra, Rb, Tb, gbx, gby, gbz, rb, m1)
+                m2 = _nb_near_bits(L, Ra, Ta, gax, gay, gaz, ra, Rb, Tb, gbx, gby, gbz, rb, m1)
                 if m2 == 0:
                     continue
                 nb = 0  # b's mids near a's coarse sphere
                 for u in range(gmstart[b], gmstop[b]):
-                    h = _nb_near_bits(Rb, Tb, mcent[u, 0], mcent[u, 1], mcent[u, 2],
+                    h = _nb_near_bits(L, Rb, Tb, mcent[u, 0], mcent[u, 1], mcent[u, 2],
                                       mrad[u] + (P[S + G + nj + u] if padded else 0.0),
                                       Ra, Ta, gax, gay, gaz, ra, m2)
                     if h:
@@ -491,7 +497,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                     continue
                 nab = 0  # a's mids near b's coarse sphere
                 for u in range(gmstart[a], gmstop[a]):
-                    h = _nb_near_bits(Ra, Ta, mcent[u, 0], mcent[u, 1], mcent[u, 2],
+                    h = _nb_near_bits(L, Ra, Ta, mcent[u, 0], mcent[u, 1], mcent[u, 2],
                                       mrad[u] + (P[S + G + nj + u] if padded else 0.0),
                                       Rb, Tb, gbx, gby, gbz, rb, m2)
                     if h:
@@ -508,14 +514,14 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                         if m3 == 0:
                             continue
                         rmb = mrad[mb] + (P[S + G + nj + mb] if padded else 0.0)
-                        m3 = _nb_near_bits(Ra, Ta, mcent[ma, 0], mcent[ma, 1], mcent[ma, 2], rma,
+                        m3 = _nb_near_bits(L, Ra, Ta, mcent[ma, 0], mcent[ma, 1], mcent[ma, 2], rma,
                                            Rb, Tb, mcent[mb, 0], mcent[mb, 1], mcent[mb, 2], rmb, m3)
                         if m3 == 0:
                             continue
                         # a's fine spheres near b's mid, b's near a's mid, then the pairs of those
                         nfa = 0
                         for s in range(mfstart[ma], mfstop[ma]):
-                            h = _nb_near_bits(Ra, Ta, fcent[s, 0], fcent[s, 1], fcent[s, 2],
+                            h = _nb_near_bits(L, Ra, Ta, fcent[s, 0], fcent[s, 1], fcent[s, 2],
                                               frad[s] + (P[s] if padded else 0.0), Rb, Tb, mcent[mb, 0],
                                               mcent[mb, 1], mcent[mb, 2], rmb, m3)
                             if h:
@@ -526,7 +532,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                             continue
                         nfb = 0
                         for u in range(mfstart[mb], mfstop[mb]):
-                            h = _nb_near_bits(Rb, Tb, fcent[u, 0], fcent[u, 1], fcent[u, 2],
+                            h = _nb_near_bits(L, Rb, Tb, fcent[u, 0], fcent[u, 1], fcent[u, 2],
                                               frad[u] + (P[u] if padded else 0.0), Ra, Ta, mcent[ma, 0],
                                               mcent[ma, 1], mcent[ma, 2], rma, m3)
                             if h:
@@ -541,7 +547,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                                 if mm4 == 0:
                                     continue
                                 u = fkb[yu]
-                                h = _nb_near_bits(Ra, Ta, fcent[s, 0], fcent[s, 1], fcent[s, 2], rs,
+                                h = _nb_near_bits(L, Ra, Ta, fcent[s, 0], fcent[s, 1], fcent[s, 2], rs,
                                                   Rb, Tb, fcent[u, 0], fcent[u, 1], fcent[u, 2],
                                                   frad[u] + (P[u] if padded else 0.0), mm4)
                                 tch |= h
@@ -563,7 +569,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                     m3 = tch
                     for s in range(istart[a], istop[a]):
                         for u in range(istart[b], istop[b]):
-                            h = _nb_near_bits(Ra, Ta, icent[s, 0], icent[s, 1], icent[s, 2], irad[s],
+                            h = _nb_near_bits(L, Ra, Ta, icent[s, 0], icent[s, 1], icent[s, 2], irad[s],
                                               Rb, Tb, icent[u, 0], icent[u, 1], icent[u, 2], irad[u], m3)
                             prv |= h
                             m3 &= ~h

@@ -94,8 +94,9 @@ from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions, bisection_order
 from servoplan.robot.checking.proxy import _joint_axis, mesh_triangles, point_lever, subdivide_triangles
 from servoplan.robot.checking.sphere_kernel import (
+    BLOCK,
     HAVE_NUMBA,
-    LANES,
+    SINGLE,
     _nb_classify,
     obstacle_rows,
     pack_tables,
@@ -952,6 +953,11 @@ MID_SIZE = 6
 RANK_SAMPLES = 256
 
 _NO_AMB = np.zeros((0, 1), dtype=np.int64)
+
+
+def _width(m: int) -> tuple[int, ...]:
+    """The kernel's block width for ``m`` configurations: one lane for a single configuration, else ``BLOCK``."""
+    return SINGLE if m == 1 else BLOCK
 _NO_NAMB = np.zeros(0, dtype=np.int64)
 
 
@@ -973,6 +979,9 @@ def _order_array(n: int, bisect: bool) -> np.ndarray:
     a = np.asarray(bisection_order(n) if bisect else range(n), dtype=np.int64)
     a.setflags(write=False)
     return a
+
+
+_ORDER_ONE = _order_array(1, False)
 
 
 def _split(C: np.ndarray, idx: np.ndarray, size: int) -> list[np.ndarray]:
@@ -1152,7 +1161,7 @@ class SphereStage:
                 "link_gstop": self._link_gstop, "link_geoms": self._link_geoms, "pairmask": pairmask,
                 "kind": tb.kind, "istart": c.inner_start, "istop": c.inner_stop, "ielig": ielig, "opair": opair,
                 "gmstart": gms, "gmstop": gme, "mfstart": mfs, "mfstop": mfe}
-        self._F, self._I = pack_tables((nj, G, c.n_spheres, tb.n, LANES), floats, ints)
+        self._F, self._I = pack_tables((nj, G, c.n_spheres, tb.n), floats, ints)
         self._zero_pad = np.zeros(0)
         self._rank = None
         self._kpairs = self._kernel_pairs(self.all_self_pairs)
@@ -1164,7 +1173,7 @@ class SphereStage:
             amb = np.empty((RANK_SAMPLES, max(self.n_pairs, 1)), dtype=np.int64)
             namb = np.zeros(RANK_SAMPLES, dtype=np.int64)
             _nb_classify(Q, _order_array(RANK_SAMPLES, False), 0, False, self._F, self._I, self._zero_pad,
-                         self._kpairs, self.always, 1, np.zeros(RANK_SAMPLES, dtype=np.uint8), amb, namb)
+                         self._kpairs, self.always, 1, np.zeros(RANK_SAMPLES, dtype=np.uint8), amb, namb, BLOCK)
             hits = amb[np.arange(amb.shape[1])[None, :] < namb[:, None]]
             self._rank = np.bincount(hits[hits >= 0], minlength=self.n_pairs)
         self._kpairs = self._kernel_pairs(self.self_pairs)
@@ -1279,7 +1288,7 @@ class SphereStage:
             return flags_numpy(self, Q, pad, self_pairs)
         out = np.zeros(Q.shape[0], dtype=np.uint8)
         _nb_classify(Q, _order_array(Q.shape[0], False), 0, False, self._F, self._I, self._pad_buffer(pad),
-                     self._pairs_arg(self_pairs), self.always, 0, out, _NO_AMB, _NO_NAMB)
+                     self._pairs_arg(self_pairs), self.always, 0, out, _NO_AMB, _NO_NAMB, _width(Q.shape[0]))
         return out
 
     def first_flagged(self, Q: np.ndarray, order: np.ndarray, start: int = 0,
@@ -1290,9 +1299,10 @@ class SphereStage:
             hit = np.flatnonzero(f)
             return start + int(hit[0]) if hit.size else len(order)
         out = np.zeros(Q.shape[0], dtype=np.uint8)
-        return int(_nb_classify(np.ascontiguousarray(Q, dtype=float), _readonly(order), start, True, self._F, self._I,
-                                self._pad_buffer(pad),
-                                self._kpairs, self.always, 0, out, _NO_AMB, _NO_NAMB))
+        order = _readonly(order)
+        return int(_nb_classify(np.ascontiguousarray(Q, dtype=float), order, start, True, self._F, self._I,
+                                self._pad_buffer(pad), self._kpairs, self.always, 0, out, _NO_AMB, _NO_NAMB,
+                                _width(order.shape[0] - start)))
 
     def classify(self, Q: np.ndarray, order: np.ndarray | None = None, start: int = 0,
                  first: bool = False) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
@@ -1320,7 +1330,7 @@ class SphereStage:
         amb = np.empty((max(m, 0), max(self.n_pairs, 1)), dtype=np.int64)
         namb = np.zeros(max(m, 0), dtype=np.int64)
         pos = _nb_classify(Q, order, start, first, self._F, self._I, self._zero_pad, self._kpairs, self.always, 1,
-                           out, amb, namb)
+                           out, amb, namb, _width(m))
         return int(pos), out, amb, namb
 
     def classify_one(self, q: np.ndarray) -> tuple[int, np.ndarray]:
@@ -1333,8 +1343,8 @@ class SphereStage:
             buf = self._one = (np.zeros(1, dtype=np.uint8), np.empty((1, max(self.n_pairs, 1)), dtype=np.int64),
                                np.zeros(1, dtype=np.int64))
         out, amb, namb = buf
-        _nb_classify(q.reshape(1, self.nq), _order_array(1, False), 0, False, self._F, self._I, self._zero_pad,
-                     self._kpairs, self.always, 1, out, amb, namb)
+        _nb_classify(q.reshape(1, self.nq), _ORDER_ONE, 0, False, self._F, self._I, self._zero_pad,
+                     self._kpairs, self.always, 1, out, amb, namb, SINGLE)
         return int(out[0]), amb[0, :namb[0]]
 
     _one: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None

@@ -1164,22 +1164,31 @@ class SphereStage:
         self._F, self._I = pack_tables((nj, G, c.n_spheres, tb.n), floats, ints)
         self._zero_pad = np.zeros(0)
         self._rank = None
-        self._kpairs = self._kernel_pairs(self.all_self_pairs)
-        if self.options.backend == "numba" and self._kpairs.shape[0]:
-            # test the robot-robot pairs that touch most often first: a flags lane stops at its first touching pair
-            lo, hi = np.asarray(self.model.lowerPositionLimit), np.asarray(self.model.upperPositionLimit)
-            lo, hi = np.where(np.isfinite(lo), lo, -math.pi), np.where(np.isfinite(hi), hi, math.pi)
-            Q = np.random.default_rng(0).uniform(lo, hi, size=(RANK_SAMPLES, self.nq))
-            amb = np.empty((RANK_SAMPLES, max(self.n_pairs, 1)), dtype=np.int64)
-            namb = np.zeros(RANK_SAMPLES, dtype=np.int64)
-            _nb_classify(Q, _order_array(RANK_SAMPLES, False), 0, False, self._F, self._I, self._zero_pad,
-                         self._kpairs, self.always, 1, np.zeros(RANK_SAMPLES, dtype=np.uint8), amb, namb, BLOCK)
-            hits = amb[np.arange(amb.shape[1])[None, :] < namb[:, None]]
-            self._rank = np.bincount(hits[hits >= 0], minlength=self.n_pairs)
         self._kpairs = self._kernel_pairs(self.self_pairs)
         self._kall = self._kernel_pairs(self.all_self_pairs)
         self._kcert = self._kernel_pairs(self.cert_pairs)
+        self._ranked = False
         self._lever = None
+
+    def _rank_pairs(self) -> None:
+        """On the first kernel call after ``_pack``: order the robot-robot pairs by how often their spheres touch on
+        ``RANK_SAMPLES`` seeded random configurations, most often first (a flags lane stops at its first touching
+        pair; verdicts do not depend on the order)."""
+        self._ranked = True
+        if not self._kall.shape[0]:
+            return
+        lo, hi = np.asarray(self.model.lowerPositionLimit), np.asarray(self.model.upperPositionLimit)
+        lo, hi = np.where(np.isfinite(lo), lo, -math.pi), np.where(np.isfinite(hi), hi, math.pi)
+        Q = np.random.default_rng(0).uniform(lo, hi, size=(RANK_SAMPLES, self.nq))
+        amb = np.empty((RANK_SAMPLES, max(self.n_pairs, 1)), dtype=np.int64)
+        namb = np.zeros(RANK_SAMPLES, dtype=np.int64)
+        _nb_classify(Q, _order_array(RANK_SAMPLES, False), 0, False, self._F, self._I, self._zero_pad, self._kall,
+                     self.always, 1, np.zeros(RANK_SAMPLES, dtype=np.uint8), amb, namb, BLOCK)
+        hits = amb[np.arange(amb.shape[1])[None, :] < namb[:, None]]
+        self._rank = np.bincount(hits[hits >= 0], minlength=self.n_pairs)
+        self._kpairs = self._kernel_pairs(self.self_pairs)
+        self._kall = self._kernel_pairs(self.all_self_pairs)
+        self._kcert = self._kernel_pairs(self.cert_pairs)
 
     def _kernel_pairs(self, pairs: np.ndarray) -> np.ndarray:
         """The kernel's rows for robot-robot pairs (P, 2) of kernel-cover geometries (``self_pair_rows``: geometry
@@ -1286,6 +1295,8 @@ class SphereStage:
         Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, self.nq)
         if self.options.backend == "numpy":
             return flags_numpy(self, Q, pad, self_pairs)
+        if not self._ranked:
+            self._rank_pairs()
         out = np.zeros(Q.shape[0], dtype=np.uint8)
         _nb_classify(Q, _order_array(Q.shape[0], False), 0, False, self._F, self._I, self._pad_buffer(pad),
                      self._pairs_arg(self_pairs), self.always, 0, out, _NO_AMB, _NO_NAMB, _width(Q.shape[0]))
@@ -1298,6 +1309,8 @@ class SphereStage:
             f = flags_numpy(self, Q[order[start:]], pad)
             hit = np.flatnonzero(f)
             return start + int(hit[0]) if hit.size else len(order)
+        if not self._ranked:
+            self._rank_pairs()
         out = np.zeros(Q.shape[0], dtype=np.uint8)
         order = _readonly(order)
         return int(_nb_classify(np.ascontiguousarray(Q, dtype=float), order, start, True, self._F, self._I,
@@ -1327,6 +1340,8 @@ class SphereStage:
             hit = np.flatnonzero(f)
             pos = start + int(hit[0]) if (first and hit.size) else order.shape[0]
             return pos, out, amb, namb
+        if not self._ranked:
+            self._rank_pairs()
         amb = np.empty((max(m, 0), max(self.n_pairs, 1)), dtype=np.int64)
         namb = np.zeros(max(m, 0), dtype=np.int64)
         pos = _nb_classify(Q, order, start, first, self._F, self._I, self._zero_pad, self._kpairs, self.always, 1,
@@ -1338,6 +1353,8 @@ class SphereStage:
         if self.options.backend == "numpy":
             _, out, amb, namb = self.classify(q)
             return int(out[0]), amb[0, :namb[0]]
+        if not self._ranked:
+            self._rank_pairs()
         buf = self._one
         if buf is None or buf[1].shape[1] != max(self.n_pairs, 1):
             buf = self._one = (np.zeros(1, dtype=np.uint8), np.empty((1, max(self.n_pairs, 1)), dtype=np.int64),

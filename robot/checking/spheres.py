@@ -95,7 +95,6 @@ from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions, b
 from servoplan.robot.checking.proxy import _joint_axis, mesh_triangles, point_lever, subdivide_triangles
 from servoplan.robot.checking.sphere_kernel import (
     BLOCK,
-    HAVE_NUMBA,
     SINGLE,
     _nb_classify,
     obstacle_rows,
@@ -104,6 +103,14 @@ from servoplan.robot.checking.sphere_kernel import (
 )
 from servoplan.robot.model import RobotModel
 from servoplan.robot.scene import Scene
+
+try:  # the kernel's compiler; without it the NumPy reference runs (same verdicts, slower)
+    import numba
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - numba is a dependency
+    numba = None
+    HAVE_NUMBA = False
 
 #: every cover radius is grown by this (m): float slack between Pinocchio's FK and the kernel's, and coal's
 RADIUS_PAD = 1e-4

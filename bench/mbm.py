@@ -6,8 +6,9 @@ problems are drawn from the default set with ``numpy.random.default_rng(--seed)`
 
 Every planner (our ``lazyprm`` and OMPL's ``rrtconnect``, ``prm``, ``bitstar``, ...) runs through
 ``servoplan.planners.api.plan`` on the same ``FastCollisionChecker`` (exact mesh verdicts; C++ broad phase) with
-motion checks at ``MOTION_STEP`` = 0.005 rad (max-norm grid, finer where a planner asks for less; our Lazy PRM's
-``min_step`` = 0.005 for its own point sampling); the returned path (after the API's smoothing) is then
+motion checks at ``MOTION_STEP`` = 0.005 rad (max-norm grid, finer where a planner asks for less; our Lazy PRM
+runs with its default options except ``certify_step`` = 0.005, the grid its accepted paths are certified on,
+``planner_fields``); the returned path (after the API's smoothing) is then
 **re-checked densely** with servoplan's default exact checker (``CollisionChecker()``: coal's broad phase, then
 every pair it leaves; the plain all-pairs checker's verdicts) at every point of the 0.005 rad grid of every
 segment (``recheck_checker``, ``recheck_path``).
@@ -240,22 +241,17 @@ class FastScenes:
         return RoadmapCache(checker_factory=factory, motion_step=self.motion_step)
 
 
-#: Lazy PRM roadmap and step options of every MBM run (those of the committed full run, before the defaults
-#: became 300 nodes / k = 15 and the steps 0.32 / 0.04)
-LAZY_ROADMAP = {"initial_nodes": 500, "max_nearest_neighbors": 10, "initial_step": 0.16, "min_step": 0.01}
-
-
 def planner_fields(name: str, time_limit: float, seed: int) -> dict[str, Any]:
     """The request keys a bench run adds to a problem: planner, time, seed (+ Lazy PRM's ``certify_step``).
 
-    Our Lazy PRM (roadmap options ``LAZY_ROADMAP``) samples edge points itself; its certification step is set to
-    ``MOTION_STEP`` so that its paths are verified on the same 0.005 rad grid as every OMPL planner's motions
-    (the checker's ``motion_step``) and as the dense re-check (its search still refines edges down to its
-    ``min_step``, 0.01).
+    Our Lazy PRM runs with its defaults (``LazyPRMOptions``: roadmap size, neighbours and search steps) except its
+    certification step, set to ``MOTION_STEP`` so that its paths are verified on the same 0.005 rad grid as every
+    OMPL planner's motions (the checker's ``motion_step``) and as the dense re-check (its search refines edges down
+    to its ``min_step`` only; the certification does the fine work on the accepted path).
     """
     out: dict[str, Any] = {"planner": name, "allowed_planning_time": time_limit, "seed": seed}
-    if name.startswith("lazyprm"):  # roadmap and steps as in the committed full run
-        out["planner_options"] = {"certify_step": MOTION_STEP, **LAZY_ROADMAP}
+    if name.startswith("lazyprm"):
+        out["planner_options"] = {"certify_step": MOTION_STEP}
     return out
 
 
@@ -957,7 +953,9 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
                   f"{args.seed}), {args.time:g} s per run, planners {', '.join(planners)} through "
                   f"`servoplan.planners.api.plan` on the same {CHECKER_LABEL[getattr(args, 'checker', 'mesh')]} "
                   f"(motion grid {MOTION_STEP} "
-                  "rad), API smoothing on. Time = the API's `time_s` (planning + smoothing); medians and p95 "
+                  "rad), API smoothing on. The Lazy PRM runs with its default options (`LazyPRMOptions()`) except "
+                  f"`certify_step` = {MOTION_STEP} (its paths certified on the same grid). "
+                  "Time = the API's `time_s` (planning + smoothing); medians and p95 "
                   "over solved runs; path length (rad, L2 in joint space) after smoothing. "
                   f"Every returned path was re-checked with the exact mesh checker (`CollisionChecker()`) at "
                   f"{MOTION_STEP} rad: "

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from servoplan.planners.events import VALID
@@ -10,6 +12,16 @@ from servoplan.planners.lazy_prm.edges import EdgeChecking
 from servoplan.planners.lazy_prm.graph import cover
 from servoplan.planners.ompl_bridge import StopCondition
 from servoplan.robot.checking.protocol import IntervalCertifier
+
+#: points per batch call of the final check (``Certification._certify_points``): a long path's points in a few calls,
+#: and an early stop after the call that finds a collision
+CERT_CHUNK = 512
+#: a padded interval test is used where it costs less than this fraction of the fine points it would clear
+#: (``Certification.swept_worth``): a test may fail and leave its points to check anyway
+SWEPT_GAIN = 0.5
+#: the cost of a padded test in point checks, until one was timed: ~5-10 on the MBM mesh robots (a padded test runs
+#: coal on every pair with its margin; a point check stops at the first collision and batches its broad phase)
+SWEPT_PRIOR = 10.0
 
 
 class Certification(EdgeChecking):
@@ -33,10 +45,114 @@ class Certification(EdgeChecking):
                 g.estep[e] = 0.0
                 return True, None, False
             return False, None if hit is None else np.asarray(hit, dtype=float), False
+        failed, stopped = self._certify_sampled([(e, forward)], ptc)
+        if stopped:
+            return True, None, True
+        return (False, failed[0][1], False) if failed else (True, None, False)
+
+    def certify_edges(self, todo: list[tuple[int, bool]],
+                      ptc: StopCondition) -> tuple[list[tuple[int, np.ndarray | None]], bool]:
+        """Verify the sampled edges ``todo`` ((edge, walked from its first end), a path's edges in order) at
+        ``certify_step``; returns (failed edges with their first colliding point walking in the path's direction,
+        interrupted). Exact segment tests (point2d) go through ``certify_edge``.
+
+        An edge whose cells a padded interval test would clear for less than its points cost (``swept_worth``)
+        is certified by ``_certify_swept``; the fine points of all the others are checked together, in batch
+        calls of up to ``CERT_CHUNK`` points in the path's order (``_certify_points``). Either way the verdict is
+        the one of every point of the ``certify_step`` grid; the batch stops after the call that finds the first
+        collision, and every edge found colliding there is reported.
+        """
+        if self._validity.exact:
+            for e, forward in todo:
+                ok, hit, stopped = self.certify_edge(e, forward, ptc)
+                if stopped:
+                    return [], True
+                if not ok:
+                    return [(e, hit)], False
+            return [], False
+        return self._certify_sampled(todo, ptc)
+
+    def _certify_sampled(self, todo: list[tuple[int, bool]],
+                         ptc: StopCondition) -> tuple[list[tuple[int, np.ndarray | None]], bool]:
+        """``certify_edges`` for a sampled checker: padded tests where worth it, the other edges' points batched."""
+        g = self._g
+        todo = [(e, fw) for e, fw in todo if not g.eexact[e] and g.estate[e] != VALID]
         sw = self._swept() if self.options.swept_certify else None
-        if sw is not None:
-            return self._certify_swept(e, forward, ptc, sw)
-        return self.check_edge(e, self.options.certify_step, forward, ptc)
+        points = []
+        for e, forward in todo:
+            if sw is not None and self.swept_worth(sw, e):
+                if ptc.eval():
+                    return [], True
+                ok, hit, stopped = self._certify_swept(e, forward, ptc, sw)
+                if stopped:
+                    return [], True
+                if not ok:
+                    return [(e, hit)], False
+            else:
+                points.append((e, forward))
+        return self._certify_points(points, ptc)
+
+    def swept_worth(self, sw: IntervalCertifier, e: int, level: int = 0) -> bool:
+        """Whether a padded test at ``level`` on edge ``e`` is expected to cost less than the fine points of its
+        cell: ``costs.swept`` < ``SWEPT_GAIN`` x (points per cell) x ``costs.point``; before a padded test was timed,
+        ``costs.swept`` is taken as ``SWEPT_PRIOR`` point checks (true before any point check was timed)."""
+        c = self.costs
+        if c.point is None:
+            return True
+        swept = c.swept if c.swept is not None else SWEPT_PRIOR * c.point
+        N = self.nfine(e)
+        g = self._g
+        m = int(2 * N * sw.max_half_width(level, g.Q[g.eb[e]] - g.Q[g.ea[e]]))
+        return swept < SWEPT_GAIN * (m + 1) * c.point
+
+    def _certify_points(self, todo: list[tuple[int, bool]],
+                        ptc: StopCondition) -> tuple[list[tuple[int, np.ndarray | None]], bool]:
+        """Every unverified ``certify_step`` point of the edges ``todo``, in the path's order, in batch calls of up to
+        ``CERT_CHUNK`` points; an edge whose points all pass is valid (``estep`` its fine spacing). Stops after the
+        call that finds a collision; returns (failed edges with their first colliding point, interrupted)."""
+        g = self._g
+        segs = []  # (edge, N, mask, fine indices in walking order, points)
+        for e, forward in todo:
+            N = self.nfine(e)
+            if N <= 1:
+                g.estep[e] = 0.0
+                g.estate[e] = VALID
+                continue
+            mask = g.verified(e, N)
+            idx = np.nonzero(~mask[1:N])[0] + 1
+            if not forward:
+                idx = idx[::-1]
+            a = g.Q[g.ea[e]]
+            segs.append((e, N, mask, idx, a + (idx / N)[:, None] * (g.Q[g.eb[e]] - a)))
+        if not segs:
+            return [], False
+        P = np.concatenate([s[4] for s in segs])
+        start = np.concatenate(([0], np.cumsum([s[3].size for s in segs])))
+        ok = np.ones(P.shape[0], dtype=bool)
+        done = 0
+        hit_any = False
+        while done < P.shape[0] and not hit_any:
+            if done and ptc.eval():
+                return [], True
+            hi = min(P.shape[0], done + CERT_CHUNK)
+            ok[done:hi] = self.points_valid(P[done:hi])
+            hit_any = not ok[done:hi].all()
+            done = hi
+        failed: list[tuple[int, np.ndarray | None]] = []
+        for i, (e, N, mask, idx, Pe) in enumerate(segs):
+            lo, n_e = int(start[i]), idx.size
+            seen = max(0, min(n_e, done - lo))  # points of this edge checked
+            flags = ok[lo: lo + seen]
+            if not flags.all():
+                bad = int(np.argmin(flags))
+                mask[idx[:bad]] = True
+                failed.append((e, Pe[bad].copy()))
+                continue
+            mask[idx[:seen]] = True
+            if seen == n_e:
+                g.estep[e] = min(float(g.estep[e]), float(g.elen[e]) / N)
+                g.estate[e] = VALID
+        return failed, False
 
     def _swept(self) -> IntervalCertifier | None:
         """The checker's interval certifier (``NumpyValidity.swept``), looked up once."""
@@ -77,14 +193,16 @@ class Certification(EdgeChecking):
             if ptc.eval():
                 return True, None, True
             m = int(2 * N * sw.max_half_width(level, D))  # fine intervals per cell: half-width m / (2N)
-            if m < 2:
-                break  # a cell of at most 2 points: the exact test costs no more
+            if m < 2 or (level and not self.swept_worth(sw, e, level)):
+                break  # the cell's points cost no more than a padded test (at most 2 points, or measured so)
             # cells [c0, c1] of m + 1 points tiling each run
             count = (r1 - r0) // (m + 1) + 1
             first = np.cumsum(count) - count
             c0 = np.repeat(r0, count) + (m + 1) * (np.arange(count.sum()) - np.repeat(first, count))
             c1 = np.minimum(c0 + m, np.repeat(r1, count))
+            t0 = time.perf_counter()
             free = sw.free(level, a + ((c0 + c1) / (2 * N))[:, None] * D, D)
+            self.costs.add("swept", time.perf_counter() - t0, c0.size)
             mask |= cover(c0[free], c1[free], N + 1)
             r0, r1 = c0[~free], c1[~free]
         if r0.size:
@@ -111,4 +229,4 @@ class Certification(EdgeChecking):
         return True
 
 
-__all__ = ["Certification"]
+__all__ = ["CERT_CHUNK", "SWEPT_GAIN", "SWEPT_PRIOR", "Certification"]

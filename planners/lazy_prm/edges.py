@@ -4,6 +4,7 @@ the points it already verified), and point2d's exact segment tests of a whole ca
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -14,6 +15,27 @@ from servoplan.planners.ompl_bridge import NumpyValidity, StopCondition
 
 #: interpolated points checked per batch call (the 3-D checker parallelises batches of >= 64)
 CHUNK = 64
+#: weight of the newest measurement in the running per-configuration cost of a batch check (``point_cost``)
+COST_EMA = 0.2
+
+
+class CheckCosts:
+    """Running costs, in seconds, of one configuration in a batch point check and of one padded interval test,
+    measured on this planner's own calls (``None`` until the first). The certification uses them to choose, per
+    level, between a padded test per cell and the cell's points (``Certification._certify_swept``): the verdicts
+    are the same either way, only the time differs."""
+
+    def __init__(self) -> None:
+        self.point: float | None = None
+        self.swept: float | None = None
+
+    def add(self, kind: str, seconds: float, count: int) -> None:
+        """Fold a call of ``count`` checks that took ``seconds`` into the running cost of ``kind``."""
+        if count <= 0:
+            return
+        per = seconds / count
+        old = getattr(self, kind)
+        setattr(self, kind, per if old is None else (1.0 - COST_EMA) * old + COST_EMA * per)
 
 
 class EdgeChecking:
@@ -25,6 +47,14 @@ class EdgeChecking:
     _validity: NumpyValidity
     last_dist: np.ndarray | None
     _collision_seeds: list[np.ndarray]
+    costs: CheckCosts
+
+    def points_valid(self, P: np.ndarray) -> np.ndarray:
+        """Validity (m,) of configurations (m, n) in one batch call, its time folded into ``costs.point``."""
+        t0 = time.perf_counter()
+        ok = self._validity.valid_batch(P)
+        self.costs.add("point", time.perf_counter() - t0, P.shape[0])
+        return ok
 
     def nfine(self, e: int) -> int:
         """Intervals of edge ``e`` at the finest level: ceil(L / certify_step) (at least 1)."""
@@ -87,7 +117,7 @@ class EdgeChecking:
             lo += size
             size = min(4 * CHUNK, 2 * size)
             P = a + (chunk / N)[:, None] * D
-            ok = self._validity.valid_batch(P)
+            ok = self.points_valid(P)
             if not ok.all():
                 bad = int(np.argmin(ok))
                 mask[chunk[:bad]] = True
@@ -113,7 +143,7 @@ class EdgeChecking:
             meta.append((e, idx, mask, k * h, k == 1))
         if not parts:
             return []
-        ok = self._validity.valid_batch(np.concatenate(parts))
+        ok = self.points_valid(np.concatenate(parts))
         failed, lo = [], 0
         for (e, idx, mask, verified, full), P in zip(meta, parts, strict=True):
             flags = ok[lo: lo + idx.size]
@@ -242,4 +272,4 @@ class EdgeChecking:
             self._collision_seeds.append(hit)
 
 
-__all__ = ["CHUNK", "EdgeChecking"]
+__all__ = ["CHUNK", "COST_EMA", "CheckCosts", "EdgeChecking"]

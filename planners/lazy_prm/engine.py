@@ -15,6 +15,7 @@ from ompl import base as ob
 from servoplan.contract.errors import InvalidRequest
 from servoplan.planners.events import UNCHECKED, VALID, NullEvents, PlannerEvents
 from servoplan.planners.lazy_prm.direct import DirectMotion
+from servoplan.planners.lazy_prm.edges import CheckCosts
 from servoplan.planners.lazy_prm.enhance import Enhancement
 from servoplan.planners.lazy_prm.graph import Graph
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
@@ -119,6 +120,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         self._solutions: dict[tuple[int, int], list[int]] = {}
         self.last_dist: np.ndarray | None = None  # cost from the start of every node in the last search
         self._swept_tester = False  # the checker's padded-clearance tester, looked up on first use
+        self.costs = CheckCosts()  # measured cost of a point check and of a padded test (kept across queries)
         #: exact segment tests replace the sampled ones during the search (see ``EdgeChecking._candidate_exact``)
         self._exact_search = bool(self._validity.exact_segments and o.final_min_step_check)
         self.stats = LazyPRMStats()
@@ -317,7 +319,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         pedges = self.path_edges(path)
         if unchecked:
             near = self.near_unchecked(path, t) if o.node_neighbourhood else []
-            ok = self._validity.valid_batch(g.Q[unchecked + near])
+            ok = self.points_valid(g.Q[unchecked + near])
             self._apply_node_verdicts(unchecked + near, ok, st)
             if not ok[: len(unchecked)].all():
                 return _Outcome.FAILED, 0
@@ -345,15 +347,15 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
             if o.pull and len(path) > 2 and not self._validity.exact:
                 path = self.pull(path, ptc)
         if o.final_min_step_check and not self._exact_search:
-            for e, forward in self.path_edges(path):
-                if ptc.eval():
-                    return path, _Outcome.STOPPED
-                ok, hit, stopped = self.certify_edge(e, forward, ptc)
-                if stopped:
-                    return path, _Outcome.STOPPED
-                if not ok:
-                    self._drop_edge(e, hit, self.stats)
-                    return path, _Outcome.FAILED
+            if ptc.eval():
+                return path, _Outcome.STOPPED
+            failed, stopped = self.certify_edges(self.path_edges(path), ptc)
+            if stopped:
+                return path, _Outcome.STOPPED
+            for e, hit in failed:
+                self._drop_edge(e, hit, self.stats)
+            if failed:
+                return path, _Outcome.FAILED
         return path, _Outcome.PASSED
 
 

@@ -20,7 +20,7 @@ COST_EMA = 0.2
 
 
 class CheckCosts:
-    """Running costs, in seconds, of one configuration in a batch point check and of one padded interval test,
+    """Running costs, in CPU seconds of this process, of one configuration in a batch point check and of one padded interval test,
     measured on this planner's own calls (``None`` until the first). The certification uses them to choose, per
     level, between a padded test per cell and the cell's points (``Certification._certify_swept``): the verdicts
     are the same either way, only the time differs."""
@@ -48,12 +48,13 @@ class EdgeChecking:
     last_dist: np.ndarray | None
     _collision_seeds: list[np.ndarray]
     costs: CheckCosts
+    _round_s: float
 
     def points_valid(self, P: np.ndarray) -> np.ndarray:
         """Validity (m,) of configurations (m, n) in one batch call, its time folded into ``costs.point``."""
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         ok = self._validity.valid_batch(P)
-        self.costs.add("point", time.perf_counter() - t0, P.shape[0])
+        self.costs.add("point", time.process_time() - t0, P.shape[0])
         return ok
 
     def nfine(self, e: int) -> int:
@@ -186,6 +187,41 @@ class EdgeChecking:
                 f = f + self.last_dist[V]
             V = V[np.argpartition(f, m - 1)[:m]]
         return V.tolist()
+
+    def near_edges(self, path: list[int], pedges: list[tuple[int, bool]], t: int,
+                   level: float) -> list[tuple[int, bool]]:
+        """Unverified live edges at one hop from the candidate's nodes, to check at ``level`` in the candidate's own
+        batch (``edge_neighbourhood``), oriented away from the path, the most promising first (cost from the start
+        of the path node in the last search + the edge's cost + metric distance of its far end to ``t``): the next
+        candidates usually detour through them, and one batch costs far less than a search-and-check round.
+
+        At most ``edge_neighbourhood`` edges, and no more of their points than one round is worth: the last
+        search's time over ``costs.point`` (both measured here), so the batches grow as the checker gets faster.
+        """
+        g, c = self._g, self.costs
+        if c.point is None or self.last_dist is None or self.last_dist.shape[0] != g.n:
+            return []
+        budget = self._round_s / c.point
+        if budget < 1.0:
+            return []
+        ne = g.ne
+        on = np.zeros(g.n, dtype=bool)
+        on[path] = True
+        a, b = g.ea[:ne], g.eb[:ne]
+        mask = g.ealive[:ne] & (on[a] | on[b]) & (g.estep[:ne] > level) & (g.estate[:ne] != VALID)
+        mask[[e for e, _ in pedges]] = False
+        E = np.nonzero(mask)[0]
+        if not E.size:
+            return []
+        fw = on[a[E]]
+        near = np.where(fw, a[E], b[E])
+        far = np.where(fw, b[E], a[E])
+        f = self.last_dist[near] + g.ecost[E] + g.metric(g.Q[far], g.Q[t])
+        order = np.argsort(f)[: self.options.edge_neighbourhood]
+        E, fw = E[order], fw[order]
+        pts = np.maximum(1.0, np.ceil(g.elen[E] / level) - 1.0)
+        keep = np.cumsum(pts) <= budget
+        return list(zip(E[keep].tolist(), fw[keep].tolist(), strict=True))
 
     def _candidate_exact(self, unchecked: list[int], pedges: list[tuple[int, bool]], st: LazyPRMStats,
                          path: list[int]) -> bool:

@@ -119,7 +119,9 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         self._collision_seeds: list[np.ndarray] = []
         self._solutions: dict[tuple[int, int], list[int]] = {}
         self.last_dist: np.ndarray | None = None  # cost from the start of every node in the last search
+        self._round_s = 0.0  # the last search's time (the budget of ``near_edges``)
         self._swept_tester = False  # the checker's padded-clearance tester, looked up on first use
+        self._own: set[int] = set()  # the edges of the candidate being checked
         self.costs = CheckCosts()  # measured cost of a point check and of a padded test (kept across queries)
         #: exact segment tests replace the sampled ones during the search (see ``EdgeChecking._candidate_exact``)
         self._exact_search = bool(self._validity.exact_segments and o.final_min_step_check)
@@ -317,6 +319,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         o, g, st = self.options, self._g, self.stats
         unchecked = [v for v in path if g.node_state[v] == UNCHECKED]
         pedges = self.path_edges(path)
+        self._own = {e for e, _ in pedges}
         if unchecked:
             near = self.near_unchecked(path, t) if o.node_neighbourhood else []
             ok = self.points_valid(g.Q[unchecked + near])
@@ -328,11 +331,19 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
             return _Outcome.STOPPED, 0
         failed = False
         todo = [(e, fw) for e, fw in pedges if g.estate[e] != VALID and g.estep[e] > step]
-        for level in o.levels_upto(n):
+        for i, level in enumerate(o.levels_upto(n)):
             cur = [(e, fw) for e, fw in todo if g.estep[e] > level]
-            for e, hit in self.check_edges_batch(cur, level):
-                self._drop_edge(e, hit, st)
-                failed = True
+            extra = self.near_edges(path, pedges, t, level) if i == 0 and cur and o.edge_neighbourhood else []
+            off: list[int] = []
+            for e, hit in self.check_edges_batch(cur + extra, level):
+                if e in self._own:
+                    self._drop_edge(e, hit, st)
+                    failed = True
+                else:
+                    off.append(e)
+            if off:  # off the candidate: removed, not seeds (keeps enhancement focused)
+                g.remove_edges(np.array(off, dtype=np.int64))
+                st.removed_edges += len(off)
             if failed:
                 break
         return (_Outcome.FAILED if failed else _Outcome.PASSED), 1

@@ -66,6 +66,12 @@ class LazyPRMOptions:
         batch, a search-and-check round ~0.5-1 ms, and the next candidates usually detour through those nodes.
         The invalid ones are removed with the candidate's. 0 = the paper's rule (the candidate's nodes only),
         [0, 10000]. Default 16.
+    edge_neighbourhood : with a sampled checker (arms), also check at the first level f_ss(0), in the batch of a
+        candidate's own edges, up to this many unverified roadmap edges at one hop from its nodes, the most promising
+        first, and no more of their points than the last search took time (``EdgeChecking.near_edges``: the
+        budget follows the measured costs, so it grows as the checker gets faster); the colliding ones are removed
+        with the candidate's. Fewer search-and-check rounds where many edges collide (``cage``). 0 = off,
+        [0, 10000]. Default 32.
     sampled_segments : test segments at sampled points (the f_ss(n) schedule, then the final check at
         ``certify_step``) even when the checker has an exact segment test (point2d): the paper's 2-D setting. With
         an arm's checker (always sampled) it changes nothing. Default False (point2d's segments are tested exactly).
@@ -116,6 +122,7 @@ class LazyPRMOptions:
     swept_certify: bool = True
     exact_neighbourhood: int = 2
     node_neighbourhood: int = 16
+    edge_neighbourhood: int = 32
     sampled_segments: bool = False
     enhance: bool = True
     collision_seeds: bool = True
@@ -152,6 +159,7 @@ class LazyPRMOptions:
         _num(self, "max_iterations", 1, 10_000_000, integer=True)
         _num(self, "exact_neighbourhood", 0, 10, integer=True)
         _num(self, "node_neighbourhood", 0, 10_000, integer=True)
+        _num(self, "edge_neighbourhood", 0, 10_000, integer=True)
         _num(self, "pull_min_gain", 0.0, 1.0, lo_open=True, hi_open=True)
         for name in ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds",
                      "shortcut", "pull", "direct"):

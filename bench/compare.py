@@ -64,7 +64,7 @@ ABLATIONS: dict[str, Any] = {**{s: False for s in SWITCHES}, "node_neighbourhood
 #: other option values measured against the defaults: label suffix -> options
 VARIANTS: dict[str, dict[str, Any]] = {"pull_gain_0.4": {"pull_min_gain": 0.4}}
 #: label -> (registry planner name, options, mode) ; mode: cold | warm | repeat
-#: the roadmap of the HP20D targets ("500 initial nodes"), with k = 10 (our defaults before they became 300 / 15)
+#: the roadmap of the HP20D targets ("500 initial nodes"), with k = 10 (the defaults are 100 / 10)
 N500 = {"initial_nodes": 500, "max_nearest_neighbors": 10}
 CONFIGS: dict[str, tuple[str, dict[str, Any], str]] = {
     "lazyprm": ("lazyprm", {}, "cold"),
@@ -374,7 +374,7 @@ def _markdown(summary_rows: list[dict[str, Any]], summary: dict[str, Any]) -> st
              r["median_time_ms"], r["p95_time_ms"], r["median_checks"], r["median_path_length"], r["invalid_paths"]]
             for r in summary_rows if r["family"] == "all"]
     nodes = f"{summary['initial_nodes']} initial nodes" if summary["initial_nodes"] else \
-        "its defaults (300 initial nodes, k = 15)"
+        "its defaults (100 initial nodes, k = 10)"
     reps = summary.get("repeats") or 1
     text = (f"# `servoplan bench compare`\n\n{summary['problems']} problems, {summary['time_limit_s']} s per run, "
             f"Lazy PRM with {nodes}, `lazyprm_n500*` with 500, k = 10; every configuration but PRM/PRM* run {reps}x "

@@ -32,10 +32,12 @@ class LazyPRMOptions:
 
     Attributes
     ----------
-    initial_nodes : uniform nodes of the first roadmap, [2, 1e6]. Default 300.
-    max_nearest_neighbors : k, connections tried per node (OMPL's name), [1, 1000]. Default 15.
-        (300 / 15 instead of the paper's elbow at ~500 / 10: on ``servoplan bench compare``'s HP20D and UR5 sets
-        the cold query takes ~15-19 % / ~18 % less time, the roadmap costing less; docs/benchmarks.md section 4.)
+    initial_nodes : uniform nodes of the first roadmap, [2, 1e6]. Default 100.
+    max_nearest_neighbors : k, connections tried per node (OMPL's name), [1, 1000]. Default 10.
+        (100 / 10 instead of 300 / 15 and the paper's ~500 / 10: a small first roadmap that node enhancement grows
+        where the search fails. Against 300 / 15, interleaved in one process, cold queries take 0.72x the time on
+        ``servoplan bench compare``'s HP20D problems, 0.77x on its UR5 problems and 0.79x (geometric mean) on an
+        MBM sample, ``cage`` included.)
     range : connection radius in the cost metric (OMPL's name); 0 = ``RANGE_FACTOR`` x the space's maximum
         extent, [0, 1e6]. Default 0.
     initial_step : f_ss(0), the first edge-check step (max-norm), (0, 1e3]. Default 0.32.
@@ -110,8 +112,8 @@ class LazyPRMOptions:
         stays in the roadmap as an edge, valid or removed. Default True.
     """
 
-    initial_nodes: int = 300
-    max_nearest_neighbors: int = 15
+    initial_nodes: int = 100
+    max_nearest_neighbors: int = 10
     range: float = 0.0
     initial_step: float = 0.32
     step_decay: float = 0.5

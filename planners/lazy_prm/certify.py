@@ -110,49 +110,25 @@ class Certification(EdgeChecking):
         """Every unverified ``certify_step`` point of the edges ``todo``, in the path's order, in batch calls of up to
         ``CERT_CHUNK`` points; an edge whose points all pass is valid (``estep`` its fine spacing). Stops after the
         call that finds a collision; returns (failed edges with their first colliding point, interrupted)."""
-        g = self._g
-        segs = []  # (edge, N, mask, fine indices in walking order, points)
-        for e, forward in todo:
-            N = self.nfine(e)
-            if N <= 1:
-                g.estep[e] = 0.0
-                g.estate[e] = VALID
-                continue
-            mask = g.verified(e, N)
-            idx = np.nonzero(~mask[1:N])[0] + 1
-            if not forward:
-                idx = idx[::-1]
-            a = g.Q[g.ea[e]]
-            segs.append((e, N, mask, idx, a + (idx / N)[:, None] * (g.Q[g.eb[e]] - a)))
-        if not segs:
+        if not todo:
             return [], False
-        P = np.concatenate([s[4] for s in segs])
-        start = np.concatenate(([0], np.cumsum([s[3].size for s in segs])))
-        ok = np.ones(P.shape[0], dtype=bool)
+        E = np.fromiter((e for e, _ in todo), dtype=np.int64, count=len(todo))
+        F = np.fromiter((fw for _, fw in todo), dtype=bool, count=len(todo))
+        pts = self.level_points(E, F, self.options.certify_step)
+        n = pts.P.shape[0]
+        ok = np.ones(n, dtype=bool)
         done = 0
-        hit_any = False
-        while done < P.shape[0] and not hit_any:
+        while done < n:
             if done and ptc.eval():
+                self.mark_checked(pts, ok, done)
                 return [], True
-            hi = min(P.shape[0], done + CERT_CHUNK)
-            ok[done:hi] = self.points_valid(P[done:hi])
-            hit_any = not ok[done:hi].all()
+            hi = min(n, done + CERT_CHUNK)
+            ok[done:hi] = self.points_valid(pts.P[done:hi])
+            hit = not ok[done:hi].all()
             done = hi
-        failed: list[tuple[int, np.ndarray | None]] = []
-        for i, (e, N, mask, idx, Pe) in enumerate(segs):
-            lo, n_e = int(start[i]), idx.size
-            seen = max(0, min(n_e, done - lo))  # points of this edge checked
-            flags = ok[lo: lo + seen]
-            if not flags.all():
-                bad = int(np.argmin(flags))
-                mask[idx[:bad]] = True
-                failed.append((e, Pe[bad].copy()))
-                continue
-            mask[idx[:seen]] = True
-            if seen == n_e:
-                g.estep[e] = min(float(g.estep[e]), float(g.elen[e]) / N)
-                g.estate[e] = VALID
-        return failed, False
+            if hit:
+                break
+        return self.mark_checked(pts, ok, done), False
 
     def _swept(self) -> IntervalCertifier | None:
         """The checker's interval certifier (``NumpyValidity.swept``), looked up once."""

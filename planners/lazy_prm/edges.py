@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -19,11 +20,27 @@ CHUNK = 64
 COST_EMA = 0.2
 
 
+@dataclass
+class EdgePoints:
+    """The points a batch of edges checks at one level (``EdgeChecking.level_points``): per edge (``E``) its fine
+    intervals ``N``, spacing ``h``, level stride ``k`` and mask offset ``off``; per point its edge's position in ``E``
+    (``rep``, edges contiguous, each in its walking order), its fine index ``idx`` and the configuration (``P``)."""
+
+    E: np.ndarray
+    N: np.ndarray
+    h: np.ndarray
+    k: np.ndarray
+    off: np.ndarray
+    rep: np.ndarray
+    idx: np.ndarray
+    P: np.ndarray
+
+
 class CheckCosts:
-    """Running costs, in CPU seconds of this process, of one configuration in a batch point check and of one padded interval test,
-    measured on this planner's own calls (``None`` until the first). The certification uses them to choose, per
-    level, between a padded test per cell and the cell's points (``Certification._certify_swept``): the verdicts
-    are the same either way, only the time differs."""
+    """Running costs, in CPU seconds of this process, of one configuration in a batch point check and of one padded
+    interval test, measured on this planner's own calls (``None`` until the first). The certification uses them to
+    choose, per level, between a padded test per cell and the cell's points (``Certification._certify_swept``): the
+    verdicts are the same either way, only the time differs."""
 
     def __init__(self) -> None:
         self.point: float | None = None
@@ -126,39 +143,66 @@ class EdgeChecking:
             mask[chunk] = True
         return None
 
+    def level_points(self, E: np.ndarray, F: np.ndarray, step: float) -> EdgePoints:
+        """The points edges ``E`` (walked from their first end where ``F``) still have to verify at ``step``, all edges
+        at once: each edge's level-k fine indices not yet verified, in its walking order (``_edge_level`` per edge,
+        vectorised). Edges without interior fine points are marked valid and left out."""
+        g, cert = self._g, self.options.certify_step
+        L = g.elen[E]
+        N = np.maximum(1, np.ceil(L / cert - 1e-9).astype(np.int64))
+        tiny = N <= 1
+        if tiny.any():
+            g.estep[E[tiny]] = 0.0
+            g.estate[E[tiny]] = VALID
+            E, F, L, N = E[~tiny], F[~tiny], L[~tiny], N[~tiny]
+        h = L / N
+        k = np.maximum(1, (step / h + 1e-9).astype(np.int64)) if step > cert else np.ones(E.size, dtype=np.int64)
+        off = g.reserve_masks(E, N)
+        count = (N - 1) // k  # multiples of k in [k, N - 1]
+        rep = np.repeat(np.arange(E.size), count)
+        j = np.arange(rep.size) - np.repeat(np.cumsum(count) - count, count)
+        idx = np.where(F[rep], j + 1, count[rep] - j) * k[rep]
+        keep = ~g.vbuf[off[rep] + idx]
+        rep, idx = rep[keep], idx[keep]
+        a = g.Q[g.ea[E]]
+        P = a[rep] + (idx / N[rep])[:, None] * (g.Q[g.eb[E]] - a)[rep]
+        return EdgePoints(E, N, h, k, off, rep, idx, P)
+
+    def mark_checked(self, pts: EdgePoints, ok: np.ndarray, done: int) -> list[tuple[int, np.ndarray]]:
+        """Record the verdicts ``ok`` of the first ``done`` points of ``pts``: on each edge the points before its first
+        collision are verified; an edge with every point checked and valid records the level's step (valid at
+        k = 1); returns (edge, first colliding point) of each edge that collides, in ``pts.E``'s order."""
+        g = self._g
+        rep = pts.rep[:done]
+        bad = np.nonzero(~ok[:done])[0]
+        first = np.full(pts.E.size, done, dtype=np.int64)  # first colliding position per edge (done: none)
+        if bad.size:
+            u, at = np.unique(rep[bad], return_index=True)
+            first[u] = bad[at]
+        pos = np.arange(done)
+        good = pos < first[rep]
+        g.vbuf[pts.off[rep[good]] + pts.idx[:done][good]] = True
+        failed = first < done
+        seen = np.bincount(rep, minlength=pts.E.size) == np.bincount(pts.rep, minlength=pts.E.size)
+        full = seen & ~failed
+        E = pts.E[full]
+        g.estep[E] = np.minimum(g.estep[E], (pts.k * pts.h)[full])
+        g.estate[E[pts.k[full] == 1]] = VALID
+        return [(int(pts.E[i]), pts.P[first[i]].copy()) for i in np.nonzero(failed)[0].tolist()]
+
     def check_edges_batch(self, todo: list[tuple[int, bool]], step: float) -> list[tuple[int, np.ndarray]]:
         """Verify several edges at ``step`` with one batch call; returns (edge, first colliding point) per failed edge.
 
         Each edge's new points are those of its level k not yet verified (resumed); an edge that passes records the
         step; an edge that fails keeps the points before its first collision (walking in the path's direction).
         """
-        g = self._g
-        parts, meta = [], []
-        for e, forward in todo:
-            level = self._edge_level(e, step, forward)
-            if level is None:
-                continue
-            N, h, k, mask, idx = level
-            a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
-            parts.append(a + (idx / N)[:, None] * (b - a))
-            meta.append((e, idx, mask, k * h, k == 1))
-        if not parts:
+        if not todo:
             return []
-        ok = self.points_valid(np.concatenate(parts))
-        failed, lo = [], 0
-        for (e, idx, mask, verified, full), P in zip(meta, parts, strict=True):
-            flags = ok[lo: lo + idx.size]
-            lo += idx.size
-            if flags.all():
-                mask[idx] = True
-                g.estep[e] = min(float(g.estep[e]), verified)
-                if full:
-                    g.estate[e] = VALID
-            else:
-                bad = int(np.argmin(flags))
-                mask[idx[:bad]] = True
-                failed.append((e, P[bad].copy()))
-        return failed
+        E = np.fromiter((e for e, _ in todo), dtype=np.int64, count=len(todo))
+        F = np.fromiter((fw for _, fw in todo), dtype=bool, count=len(todo))
+        pts = self.level_points(E, F, step)
+        ok = self.points_valid(pts.P) if pts.P.shape[0] else np.ones(0, dtype=bool)
+        return self.mark_checked(pts, ok, ok.size)
 
     def _apply_node_verdicts(self, nodes: list[int], valid: np.ndarray, st: LazyPRMStats) -> None:
         """Mark checked nodes valid; remove the invalid ones with their edges."""
@@ -308,4 +352,4 @@ class EdgeChecking:
             self._collision_seeds.append(hit)
 
 
-__all__ = ["CHUNK", "COST_EMA", "CheckCosts", "EdgeChecking"]
+__all__ = ["CHUNK", "COST_EMA", "CheckCosts", "EdgeChecking", "EdgePoints"]

@@ -200,9 +200,8 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         if e < 0:
             return {"exists": False}
         g = self._g
-        mask = g.emask.get(e)
         return {"exists": True, "id": e, "state": int(g.estate[e]), "step": float(g.estep[e]),
-                "points_checked": int(mask.sum() - 2) if mask is not None else 0,
+                "points_checked": g.verified_count(e, self.nfine(e)),
                 "points_total": self.nfine(e) - 1, "length": float(g.elen[e])}
 
     def checks(self) -> int:

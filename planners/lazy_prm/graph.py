@@ -139,7 +139,11 @@ class Graph:
         self.ealive = np.zeros(1024, dtype=bool)
         self.estep = np.full(1024, np.inf)  # finest verified step
         self.eexact = np.zeros(1024, dtype=bool)
-        self.emask: dict[int, np.ndarray] = {}
+        # verified-point masks: edge e's N + 1 fine points are vbuf[voff[e]: voff[e] + N + 1] (voff -1: none yet), one
+        # flat buffer so that a batch of edges is read and marked in a few numpy calls
+        self.voff = np.full(1024, -1, dtype=np.int64)
+        self.vbuf = np.zeros(1 << 14, dtype=bool)
+        self.vused = 0
         self.ne = 0
         self.keys = EdgeKeys()  # min * 2**31 + max -> edge id (removed edges keep their key)
         # the search matrix (new edges go into free slots on the next search, removals cost inf at once)
@@ -257,6 +261,9 @@ class Graph:
             old = self.estep
             self.estep = np.full(cap, np.inf)
             self.estep[: old.shape[0]] = old
+            oldv = self.voff
+            self.voff = np.full(cap, -1, dtype=np.int64)
+            self.voff[: oldv.shape[0]] = oldv
 
     def _add_edge(self, u: int, v: int, state: int) -> np.ndarray:
         """``add_edges`` for one edge, with scalars (a shortcut or a pulled node adds edges one at a time)."""
@@ -288,14 +295,41 @@ class Graph:
         e = self.keys.get(min(u, v) * (1 << 31) + max(u, v), -1)
         return e if e >= 0 and self.ealive[e] else -1
 
+    def reserve_masks(self, E: np.ndarray, N: np.ndarray) -> np.ndarray:
+        """Offsets in ``vbuf`` of the verified-point masks of edges ``E`` (N + 1 fine points each, ends verified),
+        created where missing. Growing the buffer replaces it: take views (``verified``) only after the last
+        reservation of a step."""
+        E = np.asarray(E, dtype=np.int64)
+        off = self.voff[E]
+        new = np.nonzero(off < 0)[0]
+        if new.size:
+            size = np.asarray(N, dtype=np.int64)[new] + 1
+            start = self.vused + np.concatenate(([0], np.cumsum(size)[:-1]))
+            need = self.vused + int(size.sum())
+            if need > self.vbuf.shape[0]:
+                cap = self.vbuf.shape[0]
+                while cap < need:
+                    cap *= 2
+                buf = np.zeros(cap, dtype=bool)
+                buf[: self.vused] = self.vbuf[: self.vused]
+                self.vbuf = buf
+            self.vbuf[start] = True
+            self.vbuf[start + size - 1] = True
+            self.voff[E[new]] = start
+            off[new] = start
+            self.vused = need
+        return off
+
     def verified(self, e: int, N: int) -> np.ndarray:
-        """Edge ``e``'s verified-point mask over its N + 1 fine points (ends included), created on first use."""
-        mask = self.emask.get(e)
-        if mask is None:
-            mask = np.zeros(N + 1, dtype=bool)
-            mask[0] = mask[N] = True
-            self.emask[e] = mask
-        return mask
+        """Edge ``e``'s verified-point mask over its N + 1 fine points (ends included), created on first use: a view
+        into ``vbuf`` (writes mark points verified)."""
+        o = int(self.reserve_masks(np.array([e]), np.array([N]))[0])
+        return self.vbuf[o: o + N + 1]
+
+    def verified_count(self, e: int, N: int) -> int:
+        """Interior points of edge ``e`` verified so far (0 before its first check)."""
+        o = int(self.voff[e])
+        return 0 if o < 0 else int(self.vbuf[o + 1: o + N].sum())
 
     def remove_edge(self, e: int) -> None:
         self.remove_edges(np.array([e], dtype=np.int64))

@@ -404,6 +404,7 @@ class SearchMatrix:
         self.indices, self.data = indices, data
         self.ne = ne
         self.M: Any = None  # the scipy view of (data, indices, indptr32), made on first use
+        self._lists: tuple[list[int], list[int], list[float]] | None = None  # ``lists()``, kept until edges are added
 
     def scipy(self, csr_matrix: Any) -> Any:
         """The arrays as a scipy CSR matrix (made once; it shares them, so later slot writes show through)."""
@@ -413,6 +414,13 @@ class SearchMatrix:
             if not (np.shares_memory(self.M.data, self.data) and np.shares_memory(self.M.indices, self.indices)):
                 raise RuntimeError("scipy copied the search matrix's arrays")  # (would go stale on the next sync)
         return self.M
+
+    def lists(self) -> tuple[list[int], list[int], list[float]]:
+        """(indptr, indices, data) as Python lists for A*'s loop, kept across searches: a removal patches them, an
+        addition makes them again on the next call."""
+        if self._lists is None:
+            self._lists = (self.indptr.tolist(), self.indices.tolist(), self.data.tolist())
+        return self._lists
 
     def sync(self, g: Graph) -> bool:
         """Write the edges added since into free slots; ``False`` when they do not fit (rebuild)."""
@@ -430,6 +438,7 @@ class SearchMatrix:
         pos = self.indptr[r] + self.fill[r] + (np.arange(r.size) - first)  # after the row's used entries
         if (pos >= self.indptr[r + 1]).any():
             return False
+        self._lists = None
         np.add.at(self.fill, rows, 1)
         cost = np.where(g.ealive[ne0:ne], g.ecost[ne0:ne], np.inf)
         self.indices[pos] = cols[order]
@@ -446,6 +455,10 @@ class SearchMatrix:
         ids = E[self.ne > E]
         self.data[self.fw[ids]] = np.inf
         self.data[self.bw[ids]] = np.inf
+        if self._lists is not None:
+            data = self._lists[2]
+            for j in np.concatenate([self.fw[ids], self.bw[ids]]).tolist():
+                data[j] = math.inf
 
 
 __all__ = ["STEP_NORMS", "EdgeKeys", "Graph", "SearchMatrix", "cover", "run_heads", "sq_dists"]

@@ -80,7 +80,7 @@ def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None) -> Search
     on it. ``stop`` is polled every ``POLL_EVERY`` settled nodes."""
     M = g.csr()
     n = g.n
-    indptr, indices, data = M.indptr.tolist(), M.indices.tolist(), M.data.tolist()
+    indptr, indices, data = M.lists()
     H = g.metric(g.Q[:n], g.Q[t]).tolist()
     best = [math.inf] * n
     parent = [-1] * n

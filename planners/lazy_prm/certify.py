@@ -16,6 +16,9 @@ from servoplan.robot.checking.protocol import IntervalCertifier
 #: points per batch call of the final check (``Certification._certify_points``): a long path's points in a few calls,
 #: and an early stop after the call that finds a collision
 CERT_CHUNK = 512
+#: the first batch call of the final check has this many points, each next one twice as many (up to ``CERT_CHUNK``): a
+#: path that fails its final check, often near its start, wastes few checks
+CERT_FIRST = 8
 #: a padded interval test is used where it costs less than this fraction of the fine points it would clear
 #: (``Certification.swept_worth``): a test may fail and leave its points to check anyway
 SWEPT_GAIN = 0.5
@@ -58,7 +61,8 @@ class Certification(EdgeChecking):
 
         An edge whose cells a padded interval test would clear for less than its points cost (``swept_worth``)
         is certified by ``_certify_swept``; the fine points of all the others are checked together, in batch
-        calls of up to ``CERT_CHUNK`` points in the path's order (``_certify_points``). Either way the verdict is
+        calls of ``CERT_FIRST`` points, then twice as many each time up to ``CERT_CHUNK``, in the path's order
+        (``_certify_points``). Either way the verdict is
         the one of every point of the ``certify_step`` grid; the batch stops after the call that finds the first
         collision, and every edge found colliding there is reported.
         """
@@ -107,9 +111,10 @@ class Certification(EdgeChecking):
 
     def _certify_points(self, todo: list[tuple[int, bool]],
                         ptc: StopCondition) -> tuple[list[tuple[int, np.ndarray | None]], bool]:
-        """Every unverified ``certify_step`` point of the edges ``todo``, in the path's order, in batch calls of up to
-        ``CERT_CHUNK`` points; an edge whose points all pass is valid (``estep`` its fine spacing). Stops after the
-        call that finds a collision; returns (failed edges with their first colliding point, interrupted)."""
+        """Every unverified ``certify_step`` point of the edges ``todo``, in the path's order, in batch calls of
+        ``CERT_FIRST`` points doubling up to ``CERT_CHUNK``; an edge whose points all pass is valid (``estep`` its
+        fine spacing). Stops after the call that finds a collision; returns (failed edges with their first
+        colliding point, interrupted)."""
         if not todo:
             return [], False
         E = np.fromiter((e for e, _ in todo), dtype=np.int64, count=len(todo))
@@ -117,12 +122,13 @@ class Certification(EdgeChecking):
         pts = self.level_points(E, F, self.options.certify_step)
         n = pts.P.shape[0]
         ok = np.ones(n, dtype=bool)
-        done = 0
+        done, size = 0, CERT_FIRST
         while done < n:
             if done and ptc.eval():
                 self.mark_checked(pts, ok, done)
                 return [], True
-            hi = min(n, done + CERT_CHUNK)
+            hi = min(n, done + size)
+            size = min(CERT_CHUNK, 2 * size)
             ok[done:hi] = self.points_valid(pts.P[done:hi])
             hit = not ok[done:hi].all()
             done = hi
@@ -205,4 +211,4 @@ class Certification(EdgeChecking):
         return True
 
 
-__all__ = ["CERT_CHUNK", "SWEPT_GAIN", "SWEPT_PRIOR", "Certification"]
+__all__ = ["CERT_CHUNK", "CERT_FIRST", "SWEPT_GAIN", "SWEPT_PRIOR", "Certification"]

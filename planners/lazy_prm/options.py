@@ -214,7 +214,8 @@ class LazyPRMOptions:
         3-D, at most 300), ``2 + 2 * dim`` neighbours (at most 15), ``10 * dim`` uniform nodes per enhancement.
         No shortcut and no pull: like OMPL's planners the answer is the roadmap path, for ``ss.simplifySolution()``
         to shorten (on ``servoplan bench ompl-user``'s maps the shortcut's failed segments cost 30-90 % more
-        validity calls).
+        validity calls). No edge neighbourhood: where the search is a cheap A* in a few dimensions it checks more
+        points than the rounds it saves cost (on those maps 10-45 % more validity calls at 32, for no time gained).
         """
         if not (isinstance(dim, int) and dim >= 1):
             raise InvalidRequest("must be a positive integer", field="dimension")
@@ -226,7 +227,7 @@ class LazyPRMOptions:
         nodes = 20 if dim == 1 else min(300, 50 * 3 ** (dim - 2))
         return cls(initial_nodes=nodes, max_nearest_neighbors=min(15, 2 + 2 * dim),
                    certify_step=cert, min_step=2 * cert, initial_step=max(2 * cert, min(8 * cert, 0.25 * extent)),
-                   enhance_uniform=min(50, 10 * dim), shortcut=False, pull=False)
+                   enhance_uniform=min(50, 10 * dim), shortcut=False, pull=False, edge_neighbourhood=0)
 
     @classmethod
     def from_json(cls, data: Any, prefix: str = "planner_options") -> LazyPRMOptions:

@@ -182,9 +182,9 @@ class Certification(EdgeChecking):
             first = np.cumsum(count) - count
             c0 = np.repeat(r0, count) + (m + 1) * (np.arange(count.sum()) - np.repeat(first, count))
             c1 = np.minimum(c0 + m, np.repeat(r1, count))
-            t0 = time.process_time()
+            t0 = time.perf_counter()
             free = sw.free(level, a + ((c0 + c1) / (2 * N))[:, None] * D, D)
-            self.costs.add("swept", time.process_time() - t0, c0.size)
+            self.costs.add("swept", time.perf_counter() - t0, c0.size)
             mask |= cover(c0[free], c1[free], N + 1)
             r0, r1 = c0[~free], c1[~free]
         if r0.size:

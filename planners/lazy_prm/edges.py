@@ -37,10 +37,12 @@ class EdgePoints:
 
 
 class CheckCosts:
-    """Running costs, in CPU seconds of this process, of one configuration in a batch point check and of one padded
-    interval test, measured on this planner's own calls (``None`` until the first). The certification uses them to
-    choose, per level, between a padded test per cell and the cell's points (``Certification._certify_swept``): the
-    verdicts are the same either way, only the time differs."""
+    """Running costs, in seconds, of one configuration in a batch point check and of one padded interval test,
+    measured on this planner's own calls (``None`` until the first) with the wall clock (``time.process_time`` is a
+    ~10 us system call on these machines, as much as a whole small batch); the decisions use ratios of these costs,
+    which a shared machine's load inflates alike. The certification uses them to choose, per level, between a
+    padded test per cell and the cell's points (``Certification._certify_swept``): the verdicts are the same either
+    way, only the time differs."""
 
     def __init__(self) -> None:
         self.point: float | None = None
@@ -69,9 +71,9 @@ class EdgeChecking:
 
     def points_valid(self, P: np.ndarray) -> np.ndarray:
         """Validity (m,) of configurations (m, n) in one batch call, its time folded into ``costs.point``."""
-        t0 = time.process_time()
+        t0 = time.perf_counter()
         ok = self._validity.valid_batch(P)
-        self.costs.add("point", time.process_time() - t0, P.shape[0])
+        self.costs.add("point", time.perf_counter() - t0, P.shape[0])
         return ok
 
     def nfine(self, e: int) -> int:
@@ -173,22 +175,29 @@ class EdgeChecking:
         collision are verified; an edge with every point checked and valid records the level's step (valid at
         k = 1); returns (edge, first colliding point) of each edge that collides, in ``pts.E``'s order."""
         g = self._g
-        rep = pts.rep[:done]
+        rep, idx = pts.rep[:done], pts.idx[:done]
         bad = np.nonzero(~ok[:done])[0]
-        first = np.full(pts.E.size, done, dtype=np.int64)  # first colliding position per edge (done: none)
-        if bad.size:
-            u, at = np.unique(rep[bad], return_index=True)
-            first[u] = bad[at]
-        pos = np.arange(done)
-        good = pos < first[rep]
-        g.vbuf[pts.off[rep[good]] + pts.idx[:done][good]] = True
-        failed = first < done
-        seen = np.bincount(rep, minlength=pts.E.size) == np.bincount(pts.rep, minlength=pts.E.size)
-        full = seen & ~failed
+        if not bad.size:  # every point checked so far is valid (the usual case)
+            g.vbuf[pts.off[rep] + idx] = True
+            full = np.ones(pts.E.size, dtype=bool) if done == pts.rep.size else \
+                np.bincount(rep, minlength=pts.E.size) == np.bincount(pts.rep, minlength=pts.E.size)
+            failed: list[tuple[int, np.ndarray]] = []
+        else:
+            rb = rep[bad]  # edges are contiguous in rep: the first bad position of each edge heads its run
+            head = np.ones(rb.size, dtype=bool)
+            head[1:] = rb[1:] != rb[:-1]
+            first = np.full(pts.E.size, done, dtype=np.int64)  # first colliding position per edge (done: none)
+            first[rb[head]] = bad[head]
+            good = np.arange(done) < first[rep]
+            g.vbuf[pts.off[rep[good]] + idx[good]] = True
+            hit = first < done
+            seen = np.bincount(rep, minlength=pts.E.size) == np.bincount(pts.rep, minlength=pts.E.size)
+            full = seen & ~hit
+            failed = [(int(pts.E[i]), pts.P[first[i]].copy()) for i in np.nonzero(hit)[0].tolist()]
         E = pts.E[full]
         g.estep[E] = np.minimum(g.estep[E], (pts.k * pts.h)[full])
         g.estate[E[pts.k[full] == 1]] = VALID
-        return [(int(pts.E[i]), pts.P[first[i]].copy()) for i in np.nonzero(failed)[0].tolist()]
+        return failed
 
     def check_edges_batch(self, todo: list[tuple[int, bool]], step: float) -> list[tuple[int, np.ndarray]]:
         """Verify several edges at ``step`` with one batch call; returns (edge, first colliding point) per failed edge.

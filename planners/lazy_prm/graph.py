@@ -299,8 +299,9 @@ class Graph:
         """Offsets in ``vbuf`` of the verified-point masks of edges ``E`` (N + 1 fine points each, ends verified),
         created where missing. Growing the buffer replaces it: take views (``verified``) only after the last
         reservation of a step."""
-        E = np.asarray(E, dtype=np.int64)
         off = self.voff[E]
+        if off.min(initial=0) >= 0:
+            return off
         new = np.nonzero(off < 0)[0]
         if new.size:
             size = np.asarray(N, dtype=np.int64)[new] + 1

@@ -128,9 +128,9 @@ class GraphSearch:
         """Shortest path s -> t on the live roadmap with the configured search; (path, interrupted). Keeps every
         node's cost from s for ``near_unchecked`` and counts the settled nodes in ``stats.extra``."""
         g = self._g
-        t0 = time.process_time()
+        t0 = time.perf_counter()
         res = astar(g, s, t, ptc) if resolve_search(self.options.search, g.dim) == "astar" else dijkstra(g, s, t)
-        self._round_s = time.process_time() - t0
+        self._round_s = time.perf_counter() - t0
         self.last_dist = res.dist
         extra = self.stats.extra
         extra["searches"] = extra.get("searches", 0) + 1

@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from servoplan.planners.events import VALID
@@ -19,12 +17,13 @@ CERT_CHUNK = 512
 #: the first batch call of the final check has this many points, each next one twice as many (up to ``CERT_CHUNK``): a
 #: path that fails its final check, often near its start, wastes few checks
 CERT_FIRST = 8
-#: a padded interval test is used where it costs less than this fraction of the fine points it would clear
-#: (``Certification.swept_worth``): a test may fail and leave its points to check anyway
-SWEPT_GAIN = 0.5
-#: the cost of a padded test in point checks, until one was timed: ~5-10 on the MBM mesh robots (a padded test runs
-#: coal on every pair with its margin; a point check stops at the first collision and batches its broad phase)
-SWEPT_PRIOR = 10.0
+#: a padded interval test is used on a cell of at least this many fine points (``Certification.swept_worth``): on the
+#: MBM mesh robots a padded test costs ~10 point checks (coal on every pair with its margin, where a point check
+#: stops at the first collision and batches its broad phase) and may fail, leaving its points to check anyway; a
+#: fixed rule, not a timed one, so that seeded runs do the same work. Level 0 (half-width 0.04 rad) clears 41 points at
+#: the default certify_step 0.002, 17 at the MBM bench's 0.005 (measured there: padded tests 1.1x slower, geometric
+#: mean over a 28-problem sample)
+SWEPT_MIN_POINTS = 20
 
 
 class Certification(EdgeChecking):
@@ -97,17 +96,12 @@ class Certification(EdgeChecking):
         return self._certify_points(points, ptc)
 
     def swept_worth(self, sw: IntervalCertifier, e: int, level: int = 0) -> bool:
-        """Whether a padded test at ``level`` on edge ``e`` is expected to cost less than the fine points of its
-        cell: ``costs.swept`` < ``SWEPT_GAIN`` x (points per cell) x ``costs.point``; before a padded test was timed,
-        ``costs.swept`` is taken as ``SWEPT_PRIOR`` point checks (true before any point check was timed)."""
-        c = self.costs
-        if c.point is None:
-            return True
-        swept = c.swept if c.swept is not None else SWEPT_PRIOR * c.point
-        N = self.nfine(e)
+        """Whether a padded test at ``level`` on edge ``e`` clears a cell of at least ``SWEPT_MIN_POINTS`` fine points
+        (cheaper than checking them)."""
         g = self._g
+        N = self.nfine(e)
         m = int(2 * N * sw.max_half_width(level, g.Q[g.eb[e]] - g.Q[g.ea[e]]))
-        return swept < SWEPT_GAIN * (m + 1) * c.point
+        return m + 1 >= SWEPT_MIN_POINTS
 
     def _certify_points(self, todo: list[tuple[int, bool]],
                         ptc: StopCondition) -> tuple[list[tuple[int, np.ndarray | None]], bool]:
@@ -175,16 +169,14 @@ class Certification(EdgeChecking):
             if ptc.eval():
                 return True, None, True
             m = int(2 * N * sw.max_half_width(level, D))  # fine intervals per cell: half-width m / (2N)
-            if m < 2 or (level and not self.swept_worth(sw, e, level)):
-                break  # the cell's points cost no more than a padded test (at most 2 points, or measured so)
+            if m + 1 < SWEPT_MIN_POINTS:
+                break  # the cell's points cost no more than a padded test
             # cells [c0, c1] of m + 1 points tiling each run
             count = (r1 - r0) // (m + 1) + 1
             first = np.cumsum(count) - count
             c0 = np.repeat(r0, count) + (m + 1) * (np.arange(count.sum()) - np.repeat(first, count))
             c1 = np.minimum(c0 + m, np.repeat(r1, count))
-            t0 = time.perf_counter()
             free = sw.free(level, a + ((c0 + c1) / (2 * N))[:, None] * D, D)
-            self.costs.add("swept", time.perf_counter() - t0, c0.size)
             mask |= cover(c0[free], c1[free], N + 1)
             r0, r1 = c0[~free], c1[~free]
         if r0.size:
@@ -211,4 +203,4 @@ class Certification(EdgeChecking):
         return True
 
 
-__all__ = ["CERT_CHUNK", "CERT_FIRST", "SWEPT_GAIN", "SWEPT_PRIOR", "Certification"]
+__all__ = ["CERT_CHUNK", "CERT_FIRST", "SWEPT_MIN_POINTS", "Certification"]

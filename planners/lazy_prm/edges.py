@@ -4,7 +4,6 @@ the points it already verified), and point2d's exact segment tests of a whole ca
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,10 +15,6 @@ from servoplan.planners.ompl_bridge import NumpyValidity, StopCondition
 
 #: interpolated points checked per batch call (the 3-D checker parallelises batches of >= 64)
 CHUNK = 64
-#: weight of the newest measurement in the running per-configuration cost of a batch check (``point_cost``)
-COST_EMA = 0.2
-
-
 @dataclass
 class EdgePoints:
     """The points a batch of edges checks at one level (``EdgeChecking.level_points``): per edge (``E``) its fine
@@ -36,27 +31,6 @@ class EdgePoints:
     P: np.ndarray
 
 
-class CheckCosts:
-    """Running costs, in seconds, of one configuration in a batch point check and of one padded interval test,
-    measured on this planner's own calls (``None`` until the first) with the wall clock (``time.process_time`` is a
-    ~10 us system call on these machines, as much as a whole small batch); the decisions use ratios of these costs,
-    which a shared machine's load inflates alike. The certification uses them to choose, per level, between a
-    padded test per cell and the cell's points (``Certification._certify_swept``): the verdicts are the same either
-    way, only the time differs."""
-
-    def __init__(self) -> None:
-        self.point: float | None = None
-        self.swept: float | None = None
-
-    def add(self, kind: str, seconds: float, count: int) -> None:
-        """Fold a call of ``count`` checks that took ``seconds`` into the running cost of ``kind``."""
-        if count <= 0:
-            return
-        per = seconds / count
-        old = getattr(self, kind)
-        setattr(self, kind, per if old is None else (1.0 - COST_EMA) * old + COST_EMA * per)
-
-
 class EdgeChecking:
     """``LazyPRM``'s node and edge checks (a mixin: the planner holds the state named below)."""
 
@@ -66,15 +40,10 @@ class EdgeChecking:
     _validity: NumpyValidity
     last_dist: np.ndarray | None
     _collision_seeds: list[np.ndarray]
-    costs: CheckCosts
-    _round_s: float
 
     def points_valid(self, P: np.ndarray) -> np.ndarray:
-        """Validity (m,) of configurations (m, n) in one batch call, its time folded into ``costs.point``."""
-        t0 = time.perf_counter()
-        ok = self._validity.valid_batch(P)
-        self.costs.add("point", time.perf_counter() - t0, P.shape[0])
-        return ok
+        """Validity (m,) of configurations (m, n) in one batch call."""
+        return self._validity.valid_batch(P)
 
     def nfine(self, e: int) -> int:
         """Intervals of edge ``e`` at the finest level: ceil(L / certify_step) (at least 1)."""
@@ -248,14 +217,10 @@ class EdgeChecking:
         of the path node in the last search + the edge's cost + metric distance of its far end to ``t``): the next
         candidates usually detour through them, and one batch costs far less than a search-and-check round.
 
-        At most ``edge_neighbourhood`` edges, and no more of their points than one round is worth: the last
-        search's time over ``costs.point`` (both measured here), so the batches grow as the checker gets faster.
+        At most ``edge_neighbourhood`` edges (a count, not a time budget: seeded runs do the same work).
         """
-        g, c = self._g, self.costs
-        if c.point is None or self.last_dist is None or self.last_dist.shape[0] != g.n:
-            return []
-        budget = self._round_s / c.point
-        if budget < 1.0:
+        g = self._g
+        if self.last_dist is None or self.last_dist.shape[0] != g.n:
             return []
         ne = g.ne
         on = np.zeros(g.n, dtype=bool)
@@ -270,11 +235,8 @@ class EdgeChecking:
         near = np.where(fw, a[E], b[E])
         far = np.where(fw, b[E], a[E])
         f = self.last_dist[near] + g.ecost[E] + g.metric(g.Q[far], g.Q[t])
-        order = np.argsort(f)[: self.options.edge_neighbourhood]
-        E, fw = E[order], fw[order]
-        pts = np.maximum(1.0, np.ceil(g.elen[E] / level) - 1.0)
-        keep = np.cumsum(pts) <= budget
-        return list(zip(E[keep].tolist(), fw[keep].tolist(), strict=True))
+        order = np.argsort(f, kind="stable")[: self.options.edge_neighbourhood]
+        return list(zip(E[order].tolist(), fw[order].tolist(), strict=True))
 
     def _candidate_exact(self, unchecked: list[int], pedges: list[tuple[int, bool]], st: LazyPRMStats,
                          path: list[int]) -> bool:
@@ -361,4 +323,4 @@ class EdgeChecking:
             self._collision_seeds.append(hit)
 
 
-__all__ = ["CHUNK", "COST_EMA", "CheckCosts", "EdgeChecking", "EdgePoints"]
+__all__ = ["CHUNK", "EdgeChecking", "EdgePoints"]

@@ -15,7 +15,6 @@ from ompl import base as ob
 from servoplan.contract.errors import InvalidRequest
 from servoplan.planners.events import UNCHECKED, VALID, NullEvents, PlannerEvents
 from servoplan.planners.lazy_prm.direct import DirectMotion
-from servoplan.planners.lazy_prm.edges import CheckCosts
 from servoplan.planners.lazy_prm.enhance import Enhancement
 from servoplan.planners.lazy_prm.graph import Graph
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
@@ -119,10 +118,8 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         self._collision_seeds: list[np.ndarray] = []
         self._solutions: dict[tuple[int, int], list[int]] = {}
         self.last_dist: np.ndarray | None = None  # cost from the start of every node in the last search
-        self._round_s = 0.0  # the last search's time (the budget of ``near_edges``)
         self._swept_tester = False  # the checker's padded-clearance tester, looked up on first use
         self._own: set[int] = set()  # the edges of the candidate being checked
-        self.costs = CheckCosts()  # measured cost of a point check and of a padded test (kept across queries)
         #: exact segment tests replace the sampled ones during the search (see ``EdgeChecking._candidate_exact``)
         self._exact_search = bool(self._validity.exact_segments and o.final_min_step_check)
         self.stats = LazyPRMStats()

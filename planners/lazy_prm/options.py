@@ -70,10 +70,11 @@ class LazyPRMOptions:
         [0, 10000]. Default 16.
     edge_neighbourhood : with a sampled checker (arms), also check at the first level f_ss(0), in the batch of a
         candidate's own edges, up to this many unverified roadmap edges at one hop from its nodes, the most promising
-        first, and no more of their points than the last search took time (``EdgeChecking.near_edges``: the
-        budget follows the measured costs, so it grows as the checker gets faster); the colliding ones are removed
-        with the candidate's. Fewer search-and-check rounds where many edges collide (``cage``). 0 = off,
-        [0, 10000]. Default 32.
+        first (``EdgeChecking.near_edges``); the colliding ones are removed with the candidate's: fewer
+        search-and-check rounds where many edges collide, for more checks. 0 = off, [0, 10000]. Default 0: at 32,
+        interleaved on an MBM sample, ``cage`` took 0.65x the time with 300 / 15 initial roadmaps, but with the
+        100 / 10 defaults the whole sample took 1.04-1.09x (more checks than the rounds saved cost at ~20-50 us per
+        check); worth trying with a faster checker.
     sampled_segments : test segments at sampled points (the f_ss(n) schedule, then the final check at
         ``certify_step``) even when the checker has an exact segment test (point2d): the paper's 2-D setting. With
         an arm's checker (always sampled) it changes nothing. Default False (point2d's segments are tested exactly).
@@ -124,7 +125,7 @@ class LazyPRMOptions:
     swept_certify: bool = True
     exact_neighbourhood: int = 2
     node_neighbourhood: int = 16
-    edge_neighbourhood: int = 32
+    edge_neighbourhood: int = 0
     sampled_segments: bool = False
     enhance: bool = True
     collision_seeds: bool = True
@@ -214,8 +215,7 @@ class LazyPRMOptions:
         3-D, at most 300), ``2 + 2 * dim`` neighbours (at most 15), ``10 * dim`` uniform nodes per enhancement.
         No shortcut and no pull: like OMPL's planners the answer is the roadmap path, for ``ss.simplifySolution()``
         to shorten (on ``servoplan bench ompl-user``'s maps the shortcut's failed segments cost 30-90 % more
-        validity calls). No edge neighbourhood: where the search is a cheap A* in a few dimensions it checks more
-        points than the rounds it saves cost (on those maps 10-45 % more validity calls at 32, for no time gained).
+        validity calls).
         """
         if not (isinstance(dim, int) and dim >= 1):
             raise InvalidRequest("must be a positive integer", field="dimension")
@@ -227,7 +227,7 @@ class LazyPRMOptions:
         nodes = 20 if dim == 1 else min(300, 50 * 3 ** (dim - 2))
         return cls(initial_nodes=nodes, max_nearest_neighbors=min(15, 2 + 2 * dim),
                    certify_step=cert, min_step=2 * cert, initial_step=max(2 * cert, min(8 * cert, 0.25 * extent)),
-                   enhance_uniform=min(50, 10 * dim), shortcut=False, pull=False, edge_neighbourhood=0)
+                   enhance_uniform=min(50, 10 * dim), shortcut=False, pull=False)
 
     @classmethod
     def from_json(cls, data: Any, prefix: str = "planner_options") -> LazyPRMOptions:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import heapq
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,15 +121,12 @@ class GraphSearch:
     stats: LazyPRMStats
     _g: Graph
     last_dist: np.ndarray | None
-    _round_s: float
 
     def search(self, s: int, t: int, ptc: StopCondition) -> tuple[list[int] | None, bool]:
         """Shortest path s -> t on the live roadmap with the configured search; (path, interrupted). Keeps every
         node's cost from s for ``near_unchecked`` and counts the settled nodes in ``stats.extra``."""
         g = self._g
-        t0 = time.perf_counter()
         res = astar(g, s, t, ptc) if resolve_search(self.options.search, g.dim) == "astar" else dijkstra(g, s, t)
-        self._round_s = time.perf_counter() - t0
         self.last_dist = res.dist
         extra = self.stats.extra
         extra["searches"] = extra.get("searches", 0) + 1

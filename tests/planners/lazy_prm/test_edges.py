@@ -1,14 +1,12 @@
 """Edge checks in batches (``EdgeChecking.check_edges_batch``, the final check's ``_certify_points``) against the
-per-edge walk (``check_edge``), the candidate's edge neighbourhood (``near_edges``) and the measured check costs."""
+per-edge walk (``check_edge``), the candidate's edge neighbourhood (``near_edges``)."""
 
 import numpy as np
-import pytest
 from ompl import base as ob
 from ompl import geometric as og
 
 from servoplan.planners.events import IN_COLLISION, VALID
 from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
-from servoplan.planners.lazy_prm.edges import CheckCosts
 from servoplan.planners.ompl_bridge import make_context, path_array
 from servoplan.robot.checking.planar import PlanarChecker
 
@@ -93,20 +91,16 @@ def test_the_batched_final_check_gives_the_walks_verdict_on_every_edge_of_a_path
             assert _edge_state(batch, e) == _edge_state(walk, e)
 
 
-def test_near_edges_are_one_hop_off_the_path_most_promising_first_and_within_the_budget() -> None:
+def test_near_edges_are_one_hop_off_the_path_most_promising_first() -> None:
     checker = PlanarChecker(BOUNDS, POLYS)
-    planner = _planner(checker, initial_nodes=80)
+    planner = _planner(checker, initial_nodes=80, edge_neighbourhood=12)
     eng, g = planner.engine, planner.roadmap
     s, t = eng.query_roadmap(np.array([1.0, 1.0]), np.array([9.0, 9.0]))
     path, _ = eng.search(s, t, NEVER)
     assert path is not None
     pedges = eng.path_edges(path)
-    eng.costs = CheckCosts()
-    assert eng.near_edges(path, pedges, t, 0.32) == []  # nothing measured yet: no budget
-    eng.costs.add("point", 1e-6, 1)
-    eng._round_s = 1.0  # a large budget: the count limit decides
     near = eng.near_edges(path, pedges, t, 0.32)
-    assert len(near) == planner.options.edge_neighbourhood
+    assert len(near) == planner.options.edge_neighbourhood == 12
     on = set(path)
     own = {e for e, _ in pedges}
     f = []
@@ -116,10 +110,7 @@ def test_near_edges_are_one_hop_off_the_path_most_promising_first_and_within_the
         assert a in on  # walked away from the path
         f.append(eng.last_dist[a] + g.ecost[e] + float(np.linalg.norm(g.Q[b] - g.Q[t])))
     assert f == sorted(f)
-    eng._round_s = 10e-6  # ten points' worth of a round
-    small = eng.near_edges(path, pedges, t, 0.32)
-    pts = [max(1.0, np.ceil(g.elen[e] / 0.32) - 1.0) for e, _ in small]
-    assert sum(pts) <= 10 and len(small) < len(near)
+    assert eng.near_edges(path, pedges, t, 0.32) == near  # a rule, not a timing: seeded runs do the same work
 
 
 def test_a_small_first_roadmap_still_finds_the_narrow_passage() -> None:
@@ -141,14 +132,3 @@ def test_a_small_first_roadmap_still_finds_the_narrow_passage() -> None:
         assert all(checker.check_motion(P[i], P[i + 1]) for i in range(len(P) - 1))
         solved_with_enhancement += planner.stats.enhancements > 0
     assert solved_with_enhancement >= 1  # the first roadmap alone does not always find the gap
-
-
-def test_check_costs_are_a_running_average_per_check() -> None:
-    c = CheckCosts()
-    assert c.point is None and c.swept is None
-    c.add("point", 1.0, 0)  # an empty call tells nothing
-    assert c.point is None
-    c.add("point", 0.010, 10)
-    assert c.point == pytest.approx(1e-3)
-    c.add("point", 0.0, 5)
-    assert c.point == pytest.approx(0.8e-3)

@@ -15,6 +15,9 @@ from servoplan.planners.ompl_bridge import NumpyValidity, StopCondition
 
 #: interpolated points checked per batch call (the 3-D checker parallelises batches of >= 64)
 CHUNK = 64
+#: batches of up to this many edges are prepared edge by edge (``EdgeChecking._check_few``), larger ones in one
+#: vectorised pass (``level_points``): ~20 us of Python per edge against ~60 us of numpy calls per pass
+SMALL_BATCH = 2
 @dataclass
 class EdgePoints:
     """The points a batch of edges checks at one level (``EdgeChecking.level_points``): per edge (``E``) its fine
@@ -176,11 +179,46 @@ class EdgeChecking:
         """
         if not todo:
             return []
+        if len(todo) <= SMALL_BATCH:
+            return self._check_few(todo, step)
         E = np.fromiter((e for e, _ in todo), dtype=np.int64, count=len(todo))
         F = np.fromiter((fw for _, fw in todo), dtype=bool, count=len(todo))
         pts = self.level_points(E, F, step)
         ok = self.points_valid(pts.P) if pts.P.shape[0] else np.ones(0, dtype=bool)
         return self.mark_checked(pts, ok, ok.size)
+
+    def _check_few(self, todo: list[tuple[int, bool]], step: float) -> list[tuple[int, np.ndarray]]:
+        """``check_edges_batch`` edge by edge in Python (one batch call still): cheaper than the vectorised pass for
+        up to ``SMALL_BATCH`` edges (a new goal's or a shortcut's few edges)."""
+        g = self._g
+        for e, _ in todo:  # every mask exists before the first view is taken (a reservation may move the buffer)
+            g.verified(e, self.nfine(e))
+        parts, meta = [], []
+        for e, forward in todo:
+            level = self._edge_level(e, step, forward)
+            if level is None:
+                continue
+            N, h, k, mask, idx = level
+            a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
+            parts.append(a + (idx / N)[:, None] * (b - a))
+            meta.append((e, idx, mask, k * h, k == 1))
+        if not parts:
+            return []
+        ok = self.points_valid(np.concatenate(parts))
+        failed, lo = [], 0
+        for (e, idx, mask, verified, full), P in zip(meta, parts, strict=True):
+            flags = ok[lo: lo + idx.size]
+            lo += idx.size
+            if flags.all():
+                mask[idx] = True
+                g.estep[e] = min(float(g.estep[e]), verified)
+                if full:
+                    g.estate[e] = VALID
+            else:
+                bad = int(np.argmin(flags))
+                mask[idx[:bad]] = True
+                failed.append((e, P[bad].copy()))
+        return failed
 
     def _apply_node_verdicts(self, nodes: list[int], valid: np.ndarray, st: LazyPRMStats) -> None:
         """Mark checked nodes valid; remove the invalid ones with their edges."""
@@ -323,4 +361,4 @@ class EdgeChecking:
             self._collision_seeds.append(hit)
 
 
-__all__ = ["CHUNK", "EdgeChecking", "EdgePoints"]
+__all__ = ["CHUNK", "SMALL_BATCH", "EdgeChecking", "EdgePoints"]

@@ -2,11 +2,13 @@
 per-edge walk (``check_edge``), the candidate's edge neighbourhood (``near_edges``)."""
 
 import numpy as np
+import pytest
 from ompl import base as ob
 from ompl import geometric as og
 
 from servoplan.planners.events import IN_COLLISION, VALID
 from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
+from servoplan.planners.lazy_prm.edges import SMALL_BATCH
 from servoplan.planners.ompl_bridge import make_context, path_array
 from servoplan.robot.checking.planar import PlanarChecker
 
@@ -42,9 +44,11 @@ def _edge_state(planner: LazyPRM, e: int) -> tuple[int, float, int]:
     return int(g.estate[e]), float(g.estep[e]), g.verified_count(e, planner.engine.nfine(e))
 
 
-def test_a_batch_finds_the_same_first_collisions_as_the_walk_edge_by_edge() -> None:
-    """Two levels over 30 random edges: one batch per level vs ``check_edge`` per edge, on twin roadmaps. Same
-    failed edges, same first colliding point (walking in each edge's direction), same verified points and steps."""
+@pytest.mark.parametrize("size", [30, SMALL_BATCH])
+def test_a_batch_finds_the_same_first_collisions_as_the_walk_edge_by_edge(size: int) -> None:
+    """Two levels over 30 random edges: batches of ``size`` edges per level (the vectorised pass; the per-edge one
+    of small batches) vs ``check_edge`` per edge, on twin roadmaps. Same failed edges, same first colliding point
+    (walking in each edge's direction), same verified points and steps."""
     rng = np.random.default_rng(3)
     batch, walk = _planner(PlanarChecker(BOUNDS, POLYS)), _planner(PlanarChecker(BOUNDS, POLYS))
     edges = _random_edges(batch, np.random.default_rng(5), 30)
@@ -53,7 +57,8 @@ def test_a_batch_finds_the_same_first_collisions_as_the_walk_edge_by_edge() -> N
     failed_any = 0
     for step in (o.step_for(0), o.step_for(2)):
         live = [(e, fw) for e, fw in edges if batch.roadmap.ealive[e]]
-        got = {e: hit for e, hit in batch.engine.check_edges_batch(live, step)}
+        got = {e: hit for i in range(0, len(live), size) for e, hit in
+               batch.engine.check_edges_batch(live[i: i + size], step)}
         for e, fw in live:
             ok, hit, _ = walk.engine.check_edge(e, step, fw, NEVER)
             assert ok == (e not in got)

@@ -11,6 +11,20 @@ from servoplan.planners.lazy_prm.graph import cover
 from servoplan.planners.ompl_bridge import StopCondition
 from servoplan.robot.checking.protocol import IntervalCertifier
 
+#: points per batch call of the final check (``Certification._certify_points``): a long path's points in a few calls,
+#: and an early stop after the call that finds a collision
+CERT_CHUNK = 512
+#: the first batch call of the final check has this many points, each next one twice as many (up to ``CERT_CHUNK``): a
+#: path that fails its final check, often near its start, wastes few checks
+CERT_FIRST = 8
+#: a padded interval test is used on a cell of at least this many fine points (``Certification.swept_worth``): on the
+#: MBM mesh robots a padded test costs ~10 point checks (coal on every pair with its margin, where a point check
+#: stops at the first collision and batches its broad phase) and may fail, leaving its points to check anyway; a
+#: fixed rule, not a timed one, so that seeded runs do the same work. Level 0 (half-width 0.04 rad) clears 41 points at
+#: the default certify_step 0.002, 17 at the MBM bench's 0.005 (measured there: padded tests 1.1x slower, geometric
+#: mean over a 28-problem sample)
+SWEPT_MIN_POINTS = 20
+
 
 class Certification(EdgeChecking):
     """``LazyPRM``'s final check of an accepted path (a mixin over ``EdgeChecking``)."""
@@ -33,10 +47,88 @@ class Certification(EdgeChecking):
                 g.estep[e] = 0.0
                 return True, None, False
             return False, None if hit is None else np.asarray(hit, dtype=float), False
+        failed, stopped = self._certify_sampled([(e, forward)], ptc)
+        if stopped:
+            return True, None, True
+        return (False, failed[0][1], False) if failed else (True, None, False)
+
+    def certify_edges(self, todo: list[tuple[int, bool]],
+                      ptc: StopCondition) -> tuple[list[tuple[int, np.ndarray | None]], bool]:
+        """Verify the sampled edges ``todo`` ((edge, walked from its first end), a path's edges in order) at
+        ``certify_step``; returns (failed edges with their first colliding point walking in the path's direction,
+        interrupted). Exact segment tests (point2d) go through ``certify_edge``.
+
+        An edge whose cells a padded interval test would clear for less than its points cost (``swept_worth``)
+        is certified by ``_certify_swept``; the fine points of all the others are checked together, in batch
+        calls of ``CERT_FIRST`` points, then twice as many each time up to ``CERT_CHUNK``, in the path's order
+        (``_certify_points``). Either way the verdict is
+        the one of every point of the ``certify_step`` grid; the batch stops after the call that finds the first
+        collision, and every edge found colliding there is reported.
+        """
+        if self._validity.exact:
+            for e, forward in todo:
+                ok, hit, stopped = self.certify_edge(e, forward, ptc)
+                if stopped:
+                    return [], True
+                if not ok:
+                    return [(e, hit)], False
+            return [], False
+        return self._certify_sampled(todo, ptc)
+
+    def _certify_sampled(self, todo: list[tuple[int, bool]],
+                         ptc: StopCondition) -> tuple[list[tuple[int, np.ndarray | None]], bool]:
+        """``certify_edges`` for a sampled checker: padded tests where worth it, the other edges' points batched."""
+        g = self._g
+        todo = [(e, fw) for e, fw in todo if not g.eexact[e] and g.estate[e] != VALID]
         sw = self._swept() if self.options.swept_certify else None
-        if sw is not None:
-            return self._certify_swept(e, forward, ptc, sw)
-        return self.check_edge(e, self.options.certify_step, forward, ptc)
+        points = []
+        for e, forward in todo:
+            if sw is not None and self.swept_worth(sw, e):
+                if ptc.eval():
+                    return [], True
+                ok, hit, stopped = self._certify_swept(e, forward, ptc, sw)
+                if stopped:
+                    return [], True
+                if not ok:
+                    return [(e, hit)], False
+            else:
+                points.append((e, forward))
+        return self._certify_points(points, ptc)
+
+    def swept_worth(self, sw: IntervalCertifier, e: int, level: int = 0) -> bool:
+        """Whether a padded test at ``level`` on edge ``e`` clears a cell of at least ``SWEPT_MIN_POINTS`` fine points
+        (cheaper than checking them)."""
+        g = self._g
+        N = self.nfine(e)
+        m = int(2 * N * sw.max_half_width(level, g.Q[g.eb[e]] - g.Q[g.ea[e]]))
+        return m + 1 >= SWEPT_MIN_POINTS
+
+    def _certify_points(self, todo: list[tuple[int, bool]],
+                        ptc: StopCondition) -> tuple[list[tuple[int, np.ndarray | None]], bool]:
+        """Every unverified ``certify_step`` point of the edges ``todo``, in the path's order, in batch calls of
+        ``CERT_FIRST`` points doubling up to ``CERT_CHUNK``; an edge whose points all pass is valid (``estep`` its
+        fine spacing). Stops after the call that finds a collision; returns (failed edges with their first
+        colliding point, interrupted)."""
+        if not todo:
+            return [], False
+        E = np.fromiter((e for e, _ in todo), dtype=np.int64, count=len(todo))
+        F = np.fromiter((fw for _, fw in todo), dtype=bool, count=len(todo))
+        pts = self.level_points(E, F, self.options.certify_step)
+        n = pts.P.shape[0]
+        ok = np.ones(n, dtype=bool)
+        done, size = 0, CERT_FIRST
+        while done < n:
+            if done and ptc.eval():
+                self.mark_checked(pts, ok, done)
+                return [], True
+            hi = min(n, done + size)
+            size = min(CERT_CHUNK, 2 * size)
+            ok[done:hi] = self.points_valid(pts.P[done:hi])
+            hit = not ok[done:hi].all()
+            done = hi
+            if hit:
+                break
+        return self.mark_checked(pts, ok, done), False
 
     def _swept(self) -> IntervalCertifier | None:
         """The checker's interval certifier (``NumpyValidity.swept``), looked up once."""
@@ -77,8 +169,8 @@ class Certification(EdgeChecking):
             if ptc.eval():
                 return True, None, True
             m = int(2 * N * sw.max_half_width(level, D))  # fine intervals per cell: half-width m / (2N)
-            if m < 2:
-                break  # a cell of at most 2 points: the exact test costs no more
+            if m + 1 < SWEPT_MIN_POINTS:
+                break  # the cell's points cost no more than a padded test
             # cells [c0, c1] of m + 1 points tiling each run
             count = (r1 - r0) // (m + 1) + 1
             first = np.cumsum(count) - count
@@ -111,4 +203,4 @@ class Certification(EdgeChecking):
         return True
 
 
-__all__ = ["Certification"]
+__all__ = ["CERT_CHUNK", "CERT_FIRST", "SWEPT_MIN_POINTS", "Certification"]

@@ -4,6 +4,7 @@ the points it already verified), and point2d's exact segment tests of a whole ca
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -14,6 +15,23 @@ from servoplan.planners.ompl_bridge import NumpyValidity, StopCondition
 
 #: interpolated points checked per batch call (the 3-D checker parallelises batches of >= 64)
 CHUNK = 64
+#: batches of up to this many edges are prepared edge by edge (``EdgeChecking._check_few``), larger ones in one
+#: vectorised pass (``level_points``): ~20 us of Python per edge against ~60 us of numpy calls per pass
+SMALL_BATCH = 2
+@dataclass
+class EdgePoints:
+    """The points a batch of edges checks at one level (``EdgeChecking.level_points``): per edge (``E``) its fine
+    intervals ``N``, spacing ``h``, level stride ``k`` and mask offset ``off``; per point its edge's position in ``E``
+    (``rep``, edges contiguous, each in its walking order), its fine index ``idx`` and the configuration (``P``)."""
+
+    E: np.ndarray
+    N: np.ndarray
+    h: np.ndarray
+    k: np.ndarray
+    off: np.ndarray
+    rep: np.ndarray
+    idx: np.ndarray
+    P: np.ndarray
 
 
 class EdgeChecking:
@@ -25,6 +43,10 @@ class EdgeChecking:
     _validity: NumpyValidity
     last_dist: np.ndarray | None
     _collision_seeds: list[np.ndarray]
+
+    def points_valid(self, P: np.ndarray) -> np.ndarray:
+        """Validity (m,) of configurations (m, n) in one batch call."""
+        return self._validity.valid_batch(P)
 
     def nfine(self, e: int) -> int:
         """Intervals of edge ``e`` at the finest level: ceil(L / certify_step) (at least 1)."""
@@ -87,7 +109,7 @@ class EdgeChecking:
             lo += size
             size = min(4 * CHUNK, 2 * size)
             P = a + (chunk / N)[:, None] * D
-            ok = self._validity.valid_batch(P)
+            ok = self.points_valid(P)
             if not ok.all():
                 bad = int(np.argmin(ok))
                 mask[chunk[:bad]] = True
@@ -95,13 +117,82 @@ class EdgeChecking:
             mask[chunk] = True
         return None
 
+    def level_points(self, E: np.ndarray, F: np.ndarray, step: float) -> EdgePoints:
+        """The points edges ``E`` (walked from their first end where ``F``) still have to verify at ``step``, all edges
+        at once: each edge's level-k fine indices not yet verified, in its walking order (``_edge_level`` per edge,
+        vectorised). Edges without interior fine points are marked valid and left out."""
+        g, cert = self._g, self.options.certify_step
+        L = g.elen[E]
+        N = np.maximum(1, np.ceil(L / cert - 1e-9).astype(np.int64))
+        tiny = N <= 1
+        if tiny.any():
+            g.estep[E[tiny]] = 0.0
+            g.estate[E[tiny]] = VALID
+            E, F, L, N = E[~tiny], F[~tiny], L[~tiny], N[~tiny]
+        h = L / N
+        k = np.maximum(1, (step / h + 1e-9).astype(np.int64)) if step > cert else np.ones(E.size, dtype=np.int64)
+        off = g.reserve_masks(E, N)
+        count = (N - 1) // k  # multiples of k in [k, N - 1]
+        rep = np.repeat(np.arange(E.size), count)
+        j = np.arange(rep.size) - np.repeat(np.cumsum(count) - count, count)
+        idx = np.where(F[rep], j + 1, count[rep] - j) * k[rep]
+        keep = ~g.vbuf[off[rep] + idx]
+        rep, idx = rep[keep], idx[keep]
+        a = g.Q[g.ea[E]]
+        P = a[rep] + (idx / N[rep])[:, None] * (g.Q[g.eb[E]] - a)[rep]
+        return EdgePoints(E, N, h, k, off, rep, idx, P)
+
+    def mark_checked(self, pts: EdgePoints, ok: np.ndarray, done: int) -> list[tuple[int, np.ndarray]]:
+        """Record the verdicts ``ok`` of the first ``done`` points of ``pts``: on each edge the points before its first
+        collision are verified; an edge with every point checked and valid records the level's step (valid at
+        k = 1); returns (edge, first colliding point) of each edge that collides, in ``pts.E``'s order."""
+        g = self._g
+        rep, idx = pts.rep[:done], pts.idx[:done]
+        bad = np.nonzero(~ok[:done])[0]
+        if not bad.size:  # every point checked so far is valid (the usual case)
+            g.vbuf[pts.off[rep] + idx] = True
+            full = np.ones(pts.E.size, dtype=bool) if done == pts.rep.size else \
+                np.bincount(rep, minlength=pts.E.size) == np.bincount(pts.rep, minlength=pts.E.size)
+            failed: list[tuple[int, np.ndarray]] = []
+        else:
+            rb = rep[bad]  # edges are contiguous in rep: the first bad position of each edge heads its run
+            head = np.ones(rb.size, dtype=bool)
+            head[1:] = rb[1:] != rb[:-1]
+            first = np.full(pts.E.size, done, dtype=np.int64)  # first colliding position per edge (done: none)
+            first[rb[head]] = bad[head]
+            good = np.arange(done) < first[rep]
+            g.vbuf[pts.off[rep[good]] + idx[good]] = True
+            hit = first < done
+            seen = np.bincount(rep, minlength=pts.E.size) == np.bincount(pts.rep, minlength=pts.E.size)
+            full = seen & ~hit
+            failed = [(int(pts.E[i]), pts.P[first[i]].copy()) for i in np.nonzero(hit)[0].tolist()]
+        E = pts.E[full]
+        g.estep[E] = np.minimum(g.estep[E], (pts.k * pts.h)[full])
+        g.estate[E[pts.k[full] == 1]] = VALID
+        return failed
+
     def check_edges_batch(self, todo: list[tuple[int, bool]], step: float) -> list[tuple[int, np.ndarray]]:
         """Verify several edges at ``step`` with one batch call; returns (edge, first colliding point) per failed edge.
 
         Each edge's new points are those of its level k not yet verified (resumed); an edge that passes records the
         step; an edge that fails keeps the points before its first collision (walking in the path's direction).
         """
+        if not todo:
+            return []
+        if len(todo) <= SMALL_BATCH:
+            return self._check_few(todo, step)
+        E = np.fromiter((e for e, _ in todo), dtype=np.int64, count=len(todo))
+        F = np.fromiter((fw for _, fw in todo), dtype=bool, count=len(todo))
+        pts = self.level_points(E, F, step)
+        ok = self.points_valid(pts.P) if pts.P.shape[0] else np.ones(0, dtype=bool)
+        return self.mark_checked(pts, ok, ok.size)
+
+    def _check_few(self, todo: list[tuple[int, bool]], step: float) -> list[tuple[int, np.ndarray]]:
+        """``check_edges_batch`` edge by edge in Python (one batch call still): cheaper than the vectorised pass for
+        up to ``SMALL_BATCH`` edges (a new goal's or a shortcut's few edges)."""
         g = self._g
+        for e, _ in todo:  # every mask exists before the first view is taken (a reservation may move the buffer)
+            g.verified(e, self.nfine(e))
         parts, meta = [], []
         for e, forward in todo:
             level = self._edge_level(e, step, forward)
@@ -113,7 +204,7 @@ class EdgeChecking:
             meta.append((e, idx, mask, k * h, k == 1))
         if not parts:
             return []
-        ok = self._validity.valid_batch(np.concatenate(parts))
+        ok = self.points_valid(np.concatenate(parts))
         failed, lo = [], 0
         for (e, idx, mask, verified, full), P in zip(meta, parts, strict=True):
             flags = ok[lo: lo + idx.size]
@@ -156,6 +247,34 @@ class EdgeChecking:
                 f = f + self.last_dist[V]
             V = V[np.argpartition(f, m - 1)[:m]]
         return V.tolist()
+
+    def near_edges(self, path: list[int], pedges: list[tuple[int, bool]], t: int,
+                   level: float) -> list[tuple[int, bool]]:
+        """Unverified live edges at one hop from the candidate's nodes, to check at ``level`` in the candidate's own
+        batch (``edge_neighbourhood``), oriented away from the path, the most promising first (cost from the start
+        of the path node in the last search + the edge's cost + metric distance of its far end to ``t``): the next
+        candidates usually detour through them, and one batch costs far less than a search-and-check round.
+
+        At most ``edge_neighbourhood`` edges (a count, not a time budget: seeded runs do the same work).
+        """
+        g = self._g
+        if self.last_dist is None or self.last_dist.shape[0] != g.n:
+            return []
+        ne = g.ne
+        on = np.zeros(g.n, dtype=bool)
+        on[path] = True
+        a, b = g.ea[:ne], g.eb[:ne]
+        mask = g.ealive[:ne] & (on[a] | on[b]) & (g.estep[:ne] > level) & (g.estate[:ne] != VALID)
+        mask[[e for e, _ in pedges]] = False
+        E = np.nonzero(mask)[0]
+        if not E.size:
+            return []
+        fw = on[a[E]]
+        near = np.where(fw, a[E], b[E])
+        far = np.where(fw, b[E], a[E])
+        f = self.last_dist[near] + g.ecost[E] + g.metric(g.Q[far], g.Q[t])
+        order = np.argsort(f, kind="stable")[: self.options.edge_neighbourhood]
+        return list(zip(E[order].tolist(), fw[order].tolist(), strict=True))
 
     def _candidate_exact(self, unchecked: list[int], pedges: list[tuple[int, bool]], st: LazyPRMStats,
                          path: list[int]) -> bool:
@@ -242,4 +361,4 @@ class EdgeChecking:
             self._collision_seeds.append(hit)
 
 
-__all__ = ["CHUNK", "EdgeChecking"]
+__all__ = ["CHUNK", "SMALL_BATCH", "EdgeChecking", "EdgePoints"]

@@ -119,6 +119,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         self._solutions: dict[tuple[int, int], list[int]] = {}
         self.last_dist: np.ndarray | None = None  # cost from the start of every node in the last search
         self._swept_tester = False  # the checker's padded-clearance tester, looked up on first use
+        self._own: set[int] = set()  # the edges of the candidate being checked
         #: exact segment tests replace the sampled ones during the search (see ``EdgeChecking._candidate_exact``)
         self._exact_search = bool(self._validity.exact_segments and o.final_min_step_check)
         self.stats = LazyPRMStats()
@@ -196,9 +197,8 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         if e < 0:
             return {"exists": False}
         g = self._g
-        mask = g.emask.get(e)
         return {"exists": True, "id": e, "state": int(g.estate[e]), "step": float(g.estep[e]),
-                "points_checked": int(mask.sum() - 2) if mask is not None else 0,
+                "points_checked": g.verified_count(e, self.nfine(e)),
                 "points_total": self.nfine(e) - 1, "length": float(g.elen[e])}
 
     def checks(self) -> int:
@@ -315,9 +315,10 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         o, g, st = self.options, self._g, self.stats
         unchecked = [v for v in path if g.node_state[v] == UNCHECKED]
         pedges = self.path_edges(path)
+        self._own = {e for e, _ in pedges}
         if unchecked:
             near = self.near_unchecked(path, t) if o.node_neighbourhood else []
-            ok = self._validity.valid_batch(g.Q[unchecked + near])
+            ok = self.points_valid(g.Q[unchecked + near])
             self._apply_node_verdicts(unchecked + near, ok, st)
             if not ok[: len(unchecked)].all():
                 return _Outcome.FAILED, 0
@@ -326,11 +327,19 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
             return _Outcome.STOPPED, 0
         failed = False
         todo = [(e, fw) for e, fw in pedges if g.estate[e] != VALID and g.estep[e] > step]
-        for level in o.levels_upto(n):
+        for i, level in enumerate(o.levels_upto(n)):
             cur = [(e, fw) for e, fw in todo if g.estep[e] > level]
-            for e, hit in self.check_edges_batch(cur, level):
-                self._drop_edge(e, hit, st)
-                failed = True
+            extra = self.near_edges(path, pedges, t, level) if i == 0 and cur and o.edge_neighbourhood else []
+            off: list[int] = []
+            for e, hit in self.check_edges_batch(cur + extra, level):
+                if e in self._own:
+                    self._drop_edge(e, hit, st)
+                    failed = True
+                else:
+                    off.append(e)
+            if off:  # off the candidate: removed, not seeds (keeps enhancement focused)
+                g.remove_edges(np.array(off, dtype=np.int64))
+                st.removed_edges += len(off)
             if failed:
                 break
         return (_Outcome.FAILED if failed else _Outcome.PASSED), 1
@@ -345,15 +354,15 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
             if o.pull and len(path) > 2 and not self._validity.exact:
                 path = self.pull(path, ptc)
         if o.final_min_step_check and not self._exact_search:
-            for e, forward in self.path_edges(path):
-                if ptc.eval():
-                    return path, _Outcome.STOPPED
-                ok, hit, stopped = self.certify_edge(e, forward, ptc)
-                if stopped:
-                    return path, _Outcome.STOPPED
-                if not ok:
-                    self._drop_edge(e, hit, self.stats)
-                    return path, _Outcome.FAILED
+            if ptc.eval():
+                return path, _Outcome.STOPPED
+            failed, stopped = self.certify_edges(self.path_edges(path), ptc)
+            if stopped:
+                return path, _Outcome.STOPPED
+            for e, hit in failed:
+                self._drop_edge(e, hit, self.stats)
+            if failed:
+                return path, _Outcome.FAILED
         return path, _Outcome.PASSED
 
 

@@ -32,10 +32,12 @@ class LazyPRMOptions:
 
     Attributes
     ----------
-    initial_nodes : uniform nodes of the first roadmap, [2, 1e6]. Default 300.
-    max_nearest_neighbors : k, connections tried per node (OMPL's name), [1, 1000]. Default 15.
-        (300 / 15 instead of the paper's elbow at ~500 / 10: on ``servoplan bench compare``'s HP20D and UR5 sets
-        the cold query takes ~15-19 % / ~18 % less time, the roadmap costing less; docs/benchmarks.md section 4.)
+    initial_nodes : uniform nodes of the first roadmap, [2, 1e6]. Default 100.
+    max_nearest_neighbors : k, connections tried per node (OMPL's name), [1, 1000]. Default 10.
+        (100 / 10 instead of 300 / 15 and the paper's ~500 / 10: a small first roadmap that node enhancement grows
+        where the search fails. Against 300 / 15, interleaved in one process, cold queries take 0.72x the time on
+        ``servoplan bench compare``'s HP20D problems, 0.77x on its UR5 problems and 0.79x (geometric mean) on an
+        MBM sample, ``cage`` included.)
     range : connection radius in the cost metric (OMPL's name); 0 = ``RANGE_FACTOR`` x the space's maximum
         extent, [0, 1e6]. Default 0.
     initial_step : f_ss(0), the first edge-check step (max-norm), (0, 1e3]. Default 0.32.
@@ -55,8 +57,10 @@ class LazyPRMOptions:
     swept_certify : run that final check with padded-clearance interval tests (``robot.checking.swept``): one
         test, with every pair's safety distance set to what the stretch's motion could take off it, clears a
         whole stretch of an edge continuously; the exact ``certify_step`` points are tested only where some pair
-        is closer than that. Same guarantee on the fine grid, far fewer checks. Default True
-        (ignored by checkers without a padded tester, e.g. point2d's exact segments).
+        is closer than that. Same guarantee on the fine grid, far fewer checks. Used on cells of at least
+        ``certify.SWEPT_MIN_POINTS`` (20) fine points, where a padded test costs less than their point checks;
+        the other edges' points are checked in batches. Default True (ignored by checkers without a padded tester,
+        e.g. point2d's exact segments).
     exact_neighbourhood : with an exact vectorised segment test (point2d), also test the unverified edges within
         this many hops of a candidate's nodes in the same call as the candidate's own (fewer search-and-check
         rounds; 0 = the candidate only), [0, 10]. Default 2.
@@ -66,6 +70,13 @@ class LazyPRMOptions:
         batch, a search-and-check round ~0.5-1 ms, and the next candidates usually detour through those nodes.
         The invalid ones are removed with the candidate's. 0 = the paper's rule (the candidate's nodes only),
         [0, 10000]. Default 16.
+    edge_neighbourhood : with a sampled checker (arms), also check at the first level f_ss(0), in the batch of a
+        candidate's own edges, up to this many unverified roadmap edges at one hop from its nodes, the most promising
+        first (``EdgeChecking.near_edges``); the colliding ones are removed with the candidate's: fewer
+        search-and-check rounds where many edges collide, for more checks. 0 = off, [0, 10000]. Default 0: at 32,
+        interleaved on an MBM sample, ``cage`` took 0.65x the time with 300 / 15 initial roadmaps, but with the
+        100 / 10 defaults the whole sample took 1.04-1.09x (more checks than the rounds saved cost at ~20-50 us per
+        check); worth trying with a faster checker.
     sampled_segments : test segments at sampled points (the f_ss(n) schedule, then the final check at
         ``certify_step``) even when the checker has an exact segment test (point2d): the paper's 2-D setting. With
         an arm's checker (always sampled) it changes nothing. Default False (point2d's segments are tested exactly).
@@ -104,8 +115,8 @@ class LazyPRMOptions:
         stays in the roadmap as an edge, valid or removed. Default True.
     """
 
-    initial_nodes: int = 300
-    max_nearest_neighbors: int = 15
+    initial_nodes: int = 100
+    max_nearest_neighbors: int = 10
     range: float = 0.0
     initial_step: float = 0.32
     step_decay: float = 0.5
@@ -116,6 +127,7 @@ class LazyPRMOptions:
     swept_certify: bool = True
     exact_neighbourhood: int = 2
     node_neighbourhood: int = 16
+    edge_neighbourhood: int = 0
     sampled_segments: bool = False
     enhance: bool = True
     collision_seeds: bool = True
@@ -152,6 +164,7 @@ class LazyPRMOptions:
         _num(self, "max_iterations", 1, 10_000_000, integer=True)
         _num(self, "exact_neighbourhood", 0, 10, integer=True)
         _num(self, "node_neighbourhood", 0, 10_000, integer=True)
+        _num(self, "edge_neighbourhood", 0, 10_000, integer=True)
         _num(self, "pull_min_gain", 0.0, 1.0, lo_open=True, hi_open=True)
         for name in ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds",
                      "shortcut", "pull", "direct"):

@@ -228,11 +228,13 @@ def _nb_fk_lanes(L, Qb, parent, prismatic, axis, jrot, jpos, iq, R, T, sn, cs): 
                 Tj[2, la] = Tp[2, la] + Rp[6, la] * px + Rp[7, la] * py + Rp[8, la] * pz
 
 
-@_njit_inline
-def _nb_obst_bits(L, k, ob, Rj, Tj, cx, cy, cz, r, mask):  # pragma: no cover - compiled
+@_njit
+def _nb_obst_bits(lanes, k, ob, Rj, Tj, cx, cy, cz, r, mask):  # pragma: no cover - compiled
     """Bit l set (of ``mask``) where lane l's sphere centred at R_j c + T_j (c = (cx, cy, cz) in joint j's frame),
-    radius r, meets the obstacle of kind k whose row ``ob`` is (rotation row-major 9, position 3, parameters 4).
-    Placement and test in one lane loop with no stores (the SLP vectoriser packs it)."""
+    radius r, meets the obstacle of kind k whose row ``ob`` is (rotation row-major 9, position 3, parameters 4), over
+    ``len(lanes)`` lanes (``_nb_classify``'s ``lanes``). Placement and test in one lane loop with no stores (the SLP
+    vectoriser packs it)."""
+    L = len(lanes)
     a00, a01, a02, a10, a11, a12, a20, a21, a22 = ob[0], ob[1], ob[2], ob[3], ob[4], ob[5], ob[6], ob[7], ob[8]
     tx, ty, tz, p0, p1, p2, p3 = ob[9], ob[10], ob[11], ob[12], ob[13], ob[14], ob[15]
     bits = 0
@@ -286,6 +288,12 @@ def _nb_obst_bits(L, k, ob, Rj, Tj, cx, cy, cz, r, mask):  # pragma: no cover - 
         bits |= np.int64(lx * lx + ly * ly + e * e <= rr) << la
     return bits & mask
 
+
+
+#: the same test inlined at Numba IR level, for the hottest call (each link sphere against each obstacle); the other
+#: levels call ``_nb_obst_bits`` (inlining all of them triples the first compile for a few percent)
+_nb_obst_bits_il = numba.njit(cache=True, nogil=True, inline="always", fastmath=FASTMATH, error_model="numpy")(
+    _nb_obst_bits.py_func) if HAVE_NUMBA else _nb_obst_bits
 
 @_njit_inline
 def _nb_near_bits(L, Ra, Ta, ax, ay, az, ra, Rb, Tb, bx, by, bz, rb, mask):  # pragma: no cover - compiled
@@ -403,7 +411,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                 if act == 0:
                     break
                 ko = kind[o]
-                m1 = _nb_obst_bits(L, ko, ob[o], Rj, Tj, lx, ly, lz, lr, act)
+                m1 = _nb_obst_bits_il(lanes, ko, ob[o], Rj, Tj, lx, ly, lz, lr, act)
                 if m1 == 0:
                     continue
                 for m in range(link_gstart[li], link_gstop[li]):
@@ -412,7 +420,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                     if pairmask[g, o] == 0 or m1 == 0:
                         continue
                     gr = grad[g] + (P[S + g] if padded else 0.0)
-                    m2 = _nb_obst_bits(L, ko, ob[o], Rj, Tj, gcent[g, 0], gcent[g, 1], gcent[g, 2], gr, m1)
+                    m2 = _nb_obst_bits(lanes, ko, ob[o], Rj, Tj, gcent[g, 0], gcent[g, 1], gcent[g, 2], gr, m1)
                     if m2 == 0:
                         continue
                     tch = 0
@@ -421,11 +429,11 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                         if m3 == 0:
                             break
                         rm = mrad[mm] + (P[S + G + nj + mm] if padded else 0.0)
-                        m3 = _nb_obst_bits(L, ko, ob[o], Rj, Tj, mcent[mm, 0], mcent[mm, 1], mcent[mm, 2], rm, m3)
+                        m3 = _nb_obst_bits(lanes, ko, ob[o], Rj, Tj, mcent[mm, 0], mcent[mm, 1], mcent[mm, 2], rm, m3)
                         if m3 == 0:
                             continue
                         for s in range(mfstart[mm], mfstop[mm]):
-                            h = _nb_obst_bits(L, ko, ob[o], Rj, Tj, fcent[s, 0], fcent[s, 1], fcent[s, 2],
+                            h = _nb_obst_bits(lanes, ko, ob[o], Rj, Tj, fcent[s, 0], fcent[s, 1], fcent[s, 2],
                                               frad[s] + (P[s] if padded else 0.0), m3)
                             tch |= h
                             m3 &= ~h
@@ -443,7 +451,8 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                     if ielig[g, o] == 1:
                         m3 = tch
                         for s in range(istart[g], istop[g]):
-                            h = _nb_obst_bits(L, ko, obi[o], Rj, Tj, icent[s, 0], icent[s, 1], icent[s, 2], irad[s], m3)
+                            h = _nb_obst_bits(lanes, ko, obi[o], Rj, Tj, icent[s, 0], icent[s, 1], icent[s, 2],
+                                              irad[s], m3)
                             prv |= h
                             m3 &= ~h
                             if m3 == 0:

@@ -13,7 +13,7 @@ import pytest
 from servoplan.bench.mbm import default_mbm_dir, micro_configurations
 from servoplan.bench.spheres import near_contact
 from servoplan.robot.checking.exact import CollisionChecker
-from servoplan.robot.checking.sphere_kernel import LANES, _nb_obst_bits, obstacle_rows
+from servoplan.robot.checking.sphere_kernel import BLOCK, LANES, _nb_obst_bits, obstacle_rows
 from servoplan.robot.checking.spheres import (
     BOX,
     CAPSULE,
@@ -232,7 +232,7 @@ def test_every_obstacle_kind_matches_the_reference_test(kind):
         Tl = C - np.einsum("lij,j->li", Rl, c)
         Rj = np.ascontiguousarray(Rl.reshape(LANES, 9).T)
         Tj = np.ascontiguousarray(Tl.T)
-        bits = _nb_obst_bits(LANES, kind, row, Rj, Tj, c[0], c[1], c[2], r, (1 << LANES) - 1)
+        bits = _nb_obst_bits(BLOCK, kind, row, Rj, Tj, c[0], c[1], c[2], r, (1 << LANES) - 1)
         got = np.array([(bits >> la) & 1 for la in range(LANES)], dtype=bool)
         assert np.array_equal(got, ref)
         hits += int(ref.sum())

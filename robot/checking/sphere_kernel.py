@@ -1,16 +1,25 @@
 """The sphere stage's compiled kernel (numba), vectorised across configurations.
 
-Configurations are tested in blocks of ``LANES`` (VAMP's design): the block's joint values, joint frames and sphere
-centres are stored structure-of-arrays (the last axis is the lane), so that forward kinematics, sphere placement
-and every sphere test is one loop over the lanes that LLVM compiles to SIMD (AVX2: four float64 lanes per ``ymm``
-instruction, two instructions per block). The hierarchy is descended for a block only where some still-active lane's
-enclosing sphere touches (a lane mask): obstacles link sphere -> geometry sphere -> mid spheres -> fine spheres
-(-> inner spheres when proving), robot-robot pairs joint sphere -> geometry spheres -> mid spheres -> fine spheres
-(-> inner spheres). A lane stops at its first decided result (``prove = 0``: its first touching pair; ``prove = 1``:
-a proven collision), the block when every lane has stopped. Every quantity is float64: a lane computes exactly the
-arithmetic a scalar kernel would, so verdicts do not depend on the block a configuration falls in.
+Configurations are tested in blocks of ``LANES`` = 8 (VAMP's design). The block's joint values and joint frames are
+stored structure-of-arrays (the last axis is the lane); each sphere test places its sphere and tests it for every
+lane in one loop with no stores, which LLVM's SLP vectoriser packs into AVX2 instructions (four float64 lanes per
+``ymm``), and returns the lanes that touch as a bit set. The hierarchy is descended for a block only where some
+still-active lane's enclosing sphere touches: obstacles link sphere -> geometry sphere -> mid spheres -> fine spheres
+(-> inner spheres when proving); robot-robot pairs, grouped by joint pair, joint sphere -> geometry spheres -> mid
+spheres near the other geometry -> mid pairs -> fine spheres near the other mid -> fine pairs (-> inner spheres). A
+lane stops at its first decided result (``prove = 0``: its first touching pair; ``prove = 1``: a proven collision),
+the block when every lane has stopped.
 
-A sphere's world centre is computed at most once per block (stamps), and only when some test needs it.
+Lessons that shaped it (numba 0.68, LLVM on AVX2): a lane loop with a compile-time trip count is fully unrolled
+before the loop vectoriser runs, and the SLP vectoriser then packs it only if it stores nothing the loads may alias,
+so the tests keep sphere centres in registers and return bit sets rather than writing masks or placed spheres
+(placing spheres into arrays once per block and testing those was ~2x slower). The block width is a compile-time
+constant of each specialisation (``lanes``, a tuple): 8 lanes for batches, 1 for a single configuration, whose
+block would otherwise cost the work of eight. Forward kinematics (scalar per lane; ~0.17 µs per configuration)
+stays a loop over the filled lanes only.
+
+Every quantity is float64, so verdicts equal the NumPy reference's (``flags_numpy``) up to float rounding (~1e-16
+relative, far inside the covers' padding) whatever block a configuration falls in.
 
 The tables travel packed in one float and one int buffer (``pack_tables``): a numba call unboxes each argument, and
 ~40 separate arrays cost more per call than a configuration's work.

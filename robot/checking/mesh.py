@@ -60,7 +60,13 @@ import numpy as np
 import pinocchio as pin
 
 from servoplan.contract.errors import InvalidRequest
-from servoplan.robot.checking.exact import MANAGERS, CollisionChecker, CollisionOptions, MotionCheck
+from servoplan.robot.checking.exact import (
+    MANAGERS,
+    PAIR_DISTANCE_BOUND,
+    CollisionChecker,
+    CollisionOptions,
+    MotionCheck,
+)
 from servoplan.robot.checking.proxy import (
     ObstacleProxies,
     ProxyOptions,
@@ -411,10 +417,10 @@ class FastCollisionChecker(CollisionChecker):
         """
         data = self._model.createData()
         gdata = gm.createData()
-        self._match_requests(gdata)
         if margin:
             for req in gdata.collisionRequests:
                 req.security_margin = margin
+        self._match_requests(gdata)  # after the margin: the distance bound is set from it
         keep = np.zeros(len(gm.collisionPairs), dtype=bool)
         keep[pairs] = True
         for pid in np.nonzero(~keep)[0].tolist():
@@ -427,7 +433,9 @@ class FastCollisionChecker(CollisionChecker):
 
         Pinocchio's default requests reuse each pair's last GJK guess (``enable_cached_gjk_guess``), which makes a
         verdict within ~1e-5 m of contact depend on the pair's history; if ``CollisionChecker`` turns that off
-        (history-free verdicts), these stages follow.
+        (history-free verdicts), these stages follow. Each request's ``distance_upper_bound`` is also set up front to
+        what Pinocchio writes into it on every call (its own security margin + ``PAIR_DISTANCE_BOUND``), so that a
+        pair's first call is bounded like its later ones (``CollisionChecker._history_free``).
         """
         ref = list(self._gdata.collisionRequests)
         if not ref:
@@ -439,6 +447,7 @@ class FastCollisionChecker(CollisionChecker):
             for req in gdata.collisionRequests:
                 req.enable_cached_gjk_guess = cached
                 req.gjk_initial_guess = guess
+                req.distance_upper_bound = req.security_margin + PAIR_DISTANCE_BOUND
 
     def _hull_test(self, manager: str) -> tuple[Any, tuple[Any, ...]]:
         """The exact test ``cc(q, stop) -> bool`` (the verdicts of one broad-phase manager over every pair of the

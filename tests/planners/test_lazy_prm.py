@@ -5,7 +5,6 @@ import math
 import numpy as np
 import pytest
 from ompl import base as ob
-from ompl import geometric as og
 from ompl import util as ou
 
 from servoplan.contract.errors import InvalidRequest
@@ -18,21 +17,10 @@ from servoplan.planners.lazy_prm.search import astar, dijkstra, resolve_search
 from servoplan.planners.ompl_bridge import make_context, path_array
 from servoplan.planners.problem import PlanRequest
 from servoplan.robot.checking.planar import PlanarChecker
+from tests.support.planar import BOUNDS, planar_setup
 
 ou.setLogLevel(ou.LOG_WARN)
-BOUNDS = [[0, 10], [0, 10]]
 WALLS = [[[2, 0], [4, 0], [4, 8], [2, 8]], [[6, 2], [8, 2], [8, 10], [6, 10]]]
-
-
-def setup(polys, start, goal, options=None, seed=0):
-    checker = PlanarChecker(BOUNDS, polys)
-    ctx = make_context(checker)
-    planner = LazyPRM(ctx.si, options, rng=np.random.default_rng(seed))
-    planner.set_vertex_seeds(checker.obstacle_vertices())
-    ss = og.SimpleSetup(ctx.si)
-    ss.setPlanner(planner)
-    ss.setStartAndGoalStates(ctx.state(start), ctx.state(goal))
-    return checker, ctx, planner, ss
 
 
 def exact_ok(checker, P, step=0.01):
@@ -48,7 +36,7 @@ def test_step_levels_are_the_distinct_steps_of_the_schedule():
 
 def test_a_path_step_over_no_roadmap_edge_is_refused():
     """An edge id of -1 would index the last edge's arrays and verify the wrong segment: ``_path_edges`` raises."""
-    _, _, planner, _ = setup([], [1, 1], [9, 9], LazyPRMOptions(initial_nodes=20))
+    _, _, planner, _ = planar_setup([], [1, 1], [9, 9], LazyPRMOptions(initial_nodes=20))
     g = planner.roadmap
     u = g.add_nodes(np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0]]))
     g.add_edges(u[:1], u[1:2])
@@ -78,7 +66,7 @@ def test_options_defaults_within_ranges_and_validation():
 
 def test_step_is_stored_per_edge_shrinks_and_resumes_without_overshoot():
     opts = LazyPRMOptions(initial_nodes=20, min_step=0.01, certify_step=0.002)
-    checker, ctx, planner, ss = setup([], [1, 1], [9, 9], opts)
+    checker, ctx, planner, ss = planar_setup([], [1, 1], [9, 9], opts)
     g = planner.roadmap
     u = g.add_nodes(np.array([[1.0, 1.0], [3.37, 1.0]]))
     e = int(g.add_edges(u[:1], u[1:])[0])
@@ -101,7 +89,7 @@ def test_step_is_stored_per_edge_shrinks_and_resumes_without_overshoot():
 
 
 def test_failed_edge_seeds_at_first_collision_point():
-    checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 1])
+    checker, ctx, planner, ss = planar_setup(WALLS, [1, 1], [9, 1])
     g = planner.roadmap
     u = g.add_nodes(np.array([[1.0, 5.0], [9.0, 5.0]]))
     e = int(g.add_edges(u[:1], u[1:])[0])
@@ -122,7 +110,7 @@ def test_a_candidate_rejected_on_its_nodes_does_not_refine_the_step():
     squares = [[[x, y], [x + 0.7, y], [x + 0.7, y + 0.7], [x, y + 0.7]] for x, y in corners]
     rounds, multi = [], False
     for seed in range(6):
-        _, _, planner, ss = setup(squares, [0.5, 0.5], [9.5, 9.5], o, seed=seed)
+        _, _, planner, ss = planar_setup(squares, [0.5, 0.5], [9.5, 9.5], o, seed=seed)
         levels: list[list[float]] = []
         search, batch = planner.engine.search, planner.engine.check_edges_batch
 
@@ -151,17 +139,17 @@ def test_a_candidate_rejected_on_its_nodes_does_not_refine_the_step():
 def test_final_min_step_check_catches_a_thin_wall_the_coarse_step_jumps():
     thin = [[[5.0, 0.0], [5.004, 0.0], [5.004, 8.0], [5.0, 8.0]]]
     coarse = {"initial_step": 0.5, "step_decay": 1.0, "min_step": 0.01, "initial_nodes": 60, "shortcut": False}
-    c1, _, p1, ss1 = setup(thin, [1, 1], [9, 1], LazyPRMOptions(final_min_step_check=False, **coarse), seed=4)
+    c1, _, p1, ss1 = planar_setup(thin, [1, 1], [9, 1], LazyPRMOptions(final_min_step_check=False, **coarse), seed=4)
     assert ss1.solve(2.0).getStatus() == ob.PlannerStatus.PlannerStatusType.EXACT_SOLUTION
     assert not exact_ok(c1, path_array(ss1.getSolutionPath(), 2))  # jumped the wall
-    c2, _, p2, ss2 = setup(thin, [1, 1], [9, 1], LazyPRMOptions(final_min_step_check=True, **coarse), seed=4)
+    c2, _, p2, ss2 = planar_setup(thin, [1, 1], [9, 1], LazyPRMOptions(final_min_step_check=True, **coarse), seed=4)
     assert ss2.solve(5.0).getStatus() == ob.PlannerStatus.PlannerStatusType.EXACT_SOLUTION
     assert exact_ok(c2, path_array(ss2.getSolutionPath(), 2))
     assert p2.stats.removed_edges > 0
 
 
 def test_enhancement_seeds_at_collision_points_and_vertices():
-    checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=12), seed=1)
+    checker, ctx, planner, ss = planar_setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=12), seed=1)
     got = []
 
     class Rec(NullEvents):
@@ -179,14 +167,14 @@ def test_enhancement_seeds_at_collision_points_and_vertices():
         else:  # first-collision points: each lies in (or on) an obstacle
             assert not checker.is_valid_batch(centres).any()
     # switched off: no such seeds
-    _, _, p2, ss2 = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=12, vertex_seeds=False,
+    _, _, p2, ss2 = planar_setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=12, vertex_seeds=False,
                                                                   collision_seeds=False), seed=1)
     ss2.solve(5.0)
     assert not p2.seed_history
 
 
 def test_clear_query_keeps_the_roadmap_and_its_flags():
-    checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=200))
+    checker, ctx, planner, ss = planar_setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=200))
     assert ss.solve(2.0)
     nodes, edges = planner.roadmap_size
     cold_checks = planner.stats.collision_checks
@@ -215,7 +203,7 @@ def test_clear_query_keeps_the_roadmap_and_its_flags():
 def test_nodes_of_exactly_free_edges_are_marked_valid_and_are_free():
     """point2d: a free closed segment has free ends, so after a query every end of an exactly verified live edge
     is marked valid (no point test of its own on later candidates), and the checker agrees with each mark."""
-    checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 9], LazyPRMOptions(initial_nodes=60), seed=3)
+    checker, ctx, planner, ss = planar_setup(WALLS, [1, 1], [9, 9], LazyPRMOptions(initial_nodes=60), seed=3)
     assert ss.solve(2.0)
     g = planner.roadmap
     E = np.nonzero(g.ealive[: g.ne] & g.eexact[: g.ne])[0]
@@ -240,9 +228,9 @@ def test_nodes_of_exactly_free_edges_are_marked_valid_and_are_free():
 
 
 def test_invalid_start_and_goal_statuses():
-    _, _, _, ss = setup(WALLS, [3, 3], [9, 1])
+    _, _, _, ss = planar_setup(WALLS, [3, 3], [9, 1])
     assert ss.solve(1.0).getStatus() == ob.PlannerStatus.PlannerStatusType.INVALID_START
-    _, _, _, ss = setup(WALLS, [1, 1], [7, 5])
+    _, _, _, ss = planar_setup(WALLS, [1, 1], [7, 5])
     assert ss.solve(1.0).getStatus() == ob.PlannerStatus.PlannerStatusType.INVALID_GOAL
 
 
@@ -299,7 +287,7 @@ def test_both_searches_follow_the_kept_matrix_through_additions_then_removals():
     find paths over live edges only, of the cost of a search on a graph rebuilt from scratch."""
     from scipy.sparse import csr_matrix
 
-    _, _, p, _ = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=40), seed=6)
+    _, _, p, _ = planar_setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=40), seed=6)
     g = p.roadmap
     g.add_nodes(np.random.default_rng(6).uniform(0, 10, (40, 2)))
     p.engine.connect(np.arange(g.n))
@@ -330,7 +318,7 @@ def test_removing_nodes_in_one_call_equals_removing_them_one_by_one():
     X = np.random.default_rng(5).uniform(0, 10, (80, 2))
     graphs = []
     for batch in (True, False):
-        _, _, p, _ = setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=80), seed=5)
+        _, _, p, _ = planar_setup(WALLS, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=80), seed=5)
         g = p.roadmap
         g.add_nodes(X)
         p.engine.connect(np.arange(g.n))
@@ -358,7 +346,7 @@ def test_pull_moves_a_node_towards_its_neighbours_midpoint_only_when_that_pays_a
     mid = 0.5 * (u + w)
 
     def pulled(polys, nodes, **opts):
-        _, _, planner, _ = setup(polys, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=10, **opts))
+        _, _, planner, _ = planar_setup(polys, [1, 1], [9, 1], LazyPRMOptions(initial_nodes=10, **opts))
         g = planner.roadmap
         ids = [int(i) for i in g.add_nodes(np.array(nodes), VALID)]
         out = planner.engine.pull(ids, ptc)
@@ -421,7 +409,7 @@ def test_node_neighbourhood_picks_unchecked_neighbours_of_the_path_most_promisin
     """The nodes checked with a candidate's own: live, unchecked roadmap neighbours of its nodes (not on it), at
     most ``node_neighbourhood`` of them, those with the smallest cost-from-start + distance-to-goal."""
     opts = LazyPRMOptions(initial_nodes=120, node_neighbourhood=6, final_min_step_check=False)
-    checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 1], opts, seed=3)
+    checker, ctx, planner, ss = planar_setup(WALLS, [1, 1], [9, 1], opts, seed=3)
     g = planner.roadmap
     g.add_nodes(np.random.default_rng(3).uniform(0, 10, (120, 2)))
     planner.engine.connect(np.arange(g.n))
@@ -515,7 +503,7 @@ def _degree(planner: LazyPRM, v: int) -> int:
 def test_an_isolated_goal_gets_nodes_around_it_and_new_edges():
     """A goal whose every edge was removed (a tight spot) is an island: the next enhancement rounds sample around
     it and join it to nodes it was never joined to, until it is back in the start's component."""
-    checker, ctx, planner, ss = setup(WALLS, [1, 1], [9, 9], LazyPRMOptions(initial_nodes=40), seed=2)
+    checker, ctx, planner, ss = planar_setup(WALLS, [1, 1], [9, 9], LazyPRMOptions(initial_nodes=40), seed=2)
     g = planner.roadmap
     X = np.random.default_rng(0).uniform(0, 10, size=(40, 2))
     g.add_nodes(X)

@@ -8,12 +8,12 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
-from servoplan.planners.ompl_bridge import make_context, path_array
+from servoplan.planners.ompl_bridge import path_array
 from servoplan.robot.checking.planar import PlanarChecker
+from tests.support.planar import planar_setup
 
 ou.setLogLevel(ou.LOG_WARN)
 _PS = ob.PlannerStatus.PlannerStatusType
-BOUNDS = [[0, 10], [0, 10]]
 #: a wall across the map at x = 4.8-5.2 with one gap 0.3 wide at y = 6.0-6.3: start left, goal right
 GAP = [[[4.8, 0.0], [5.2, 0.0], [5.2, 6.0], [4.8, 6.0]], [[4.8, 6.3], [5.2, 6.3], [5.2, 10.0], [4.8, 10.0]]]
 START, GOAL = [1.0, 2.0], [9.0, 2.0]
@@ -26,13 +26,7 @@ PAPER = {"sampled_segments": True, "min_step": 0.01, "certify_step": 0.01, "swep
 
 def _solve(options: LazyPRMOptions, seed: int, time_s: float = 10.0) -> tuple[PlanarChecker, LazyPRM, og.SimpleSetup,
                                                                              object]:
-    checker = PlanarChecker(BOUNDS, GAP)
-    ctx = make_context(checker)
-    planner = LazyPRM(ctx.si, options, rng=np.random.default_rng(seed))
-    planner.set_vertex_seeds(checker.obstacle_vertices())
-    ss = og.SimpleSetup(ctx.si)
-    ss.setPlanner(planner)
-    ss.setStartAndGoalStates(ctx.state(START), ctx.state(GOAL))
+    checker, _, planner, ss = planar_setup(GAP, START, GOAL, options, seed)
     status = ss.solve(time_s)
     return checker, planner, ss, status.getStatus()
 

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from servoplan.bench.common import figure, markdown_table, save_figure, write_csv
-from servoplan.bench.report import write_report
+from servoplan.bench.report import first_table, write_report
 
 HELP = "sphere stage vs exact checker: µs per configuration in batches, fraction settled by spheres, disagreements"
 EPILOG = """examples:
@@ -313,7 +313,7 @@ def run(args: argparse.Namespace) -> int:
           f"Per robot (weighted by configurations):\n\n{rtable}\n\nPer case:\n\n{table}\n\n{first_txt}"
           + (f"Skipped (no MBM data): {', '.join(skipped)}.\n\n" if skipped else "")
           + "![sphere stage](spheres.png)\n")
-    write_report(out, "spheres", md)
+    write_report(out, "spheres", md, summary=first_table(md))
     files.append("spheres.md")
     sys.stdout.write(json.dumps({"bench": "spheres", "robots": robots_summary, **first, "files": files}, indent=1)
                      + "\n")

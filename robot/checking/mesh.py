@@ -22,7 +22,7 @@ phase and narrow phase inside Pinocchio), each stopping at its first collision
 
 History: Pinocchio's requests warm-start GJK from the pair's previous query by default, which made a verdict
 within ~1e-5 m of contact depend on the configurations seen before; ``CollisionChecker`` starts every query from
-the default guess (``_history_free``) and these stages copy its requests, so verdicts are history-free.
+the default guess (``_history_free``) and these stages' requests get the same policy, so verdicts are history-free.
 
 Proxy path (``is_valid_batch_proxies``; motions with ``FastOptions(skip_steps=True)``)
     1. **Batched proxy broad phase** (``servoplan.robot.checking.proxy``): forward kinematics of a batch in NumPy, each
@@ -51,7 +51,6 @@ import contextlib
 import functools
 import math
 import time
-import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -62,7 +61,6 @@ import pinocchio as pin
 from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import (
     MANAGERS,
-    PAIR_DISTANCE_BOUND,
     CollisionChecker,
     CollisionOptions,
     MotionCheck,
@@ -420,34 +418,13 @@ class FastCollisionChecker(CollisionChecker):
         if margin:
             for req in gdata.collisionRequests:
                 req.security_margin = margin
-        self._match_requests(gdata)  # after the margin: the distance bound is set from it
+        self._history_free(gdata)  # the reference's GJK policy; after the margin: the distance bound is set from it
         keep = np.zeros(len(gm.collisionPairs), dtype=bool)
         keep[pairs] = True
         for pid in np.nonzero(~keep)[0].tolist():
             gdata.deactivateCollisionPair(pid)
         mgr = getattr(pin, MANAGERS[manager])(self._model, gm, gdata)
         return functools.partial(pin.computeCollisions, self._model, data, mgr), (data, gdata, mgr)
-
-    def _match_requests(self, gdata: pin.GeometryData) -> None:
-        """Give every pair of ``gdata`` the GJK warm-start settings of the reference's requests (``self._gdata``).
-
-        Pinocchio's default requests reuse each pair's last GJK guess (``enable_cached_gjk_guess``), which makes a
-        verdict within ~1e-5 m of contact depend on the pair's history; if ``CollisionChecker`` turns that off
-        (history-free verdicts), these stages follow. Each request's ``distance_upper_bound`` is also set up front to
-        what Pinocchio writes into it on every call (its own security margin + ``PAIR_DISTANCE_BOUND``), so that a
-        pair's first call is bounded like its later ones (``CollisionChecker._history_free``).
-        """
-        ref = list(self._gdata.collisionRequests)
-        if not ref:
-            return
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)  # coal marks the flag deprecated, still honours it
-            cached = bool(ref[0].enable_cached_gjk_guess)
-            guess = ref[0].gjk_initial_guess
-            for req in gdata.collisionRequests:
-                req.enable_cached_gjk_guess = cached
-                req.gjk_initial_guess = guess
-                req.distance_upper_bound = req.security_margin + PAIR_DISTANCE_BOUND
 
     def _hull_test(self, manager: str) -> tuple[Any, tuple[Any, ...]]:
         """The exact test ``cc(q, stop) -> bool`` (the verdicts of one broad-phase manager over every pair of the

@@ -17,13 +17,6 @@ CERT_CHUNK = 512
 #: the first batch call of the final check has this many points, each next one twice as many (up to ``CERT_CHUNK``): a
 #: path that fails its final check, often near its start, wastes few checks
 CERT_FIRST = 8
-#: a padded interval test is used on a cell of at least this many fine points (``Certification.swept_worth``): on the
-#: MBM mesh robots a padded test costs ~10 point checks (coal on every pair with its margin, where a point check
-#: stops at the first collision and batches its broad phase) and may fail, leaving its points to check anyway; a
-#: fixed rule, not a timed one, so that seeded runs do the same work. Level 0 (half-width 0.04 rad) clears 41 points at
-#: the default certify_step 0.002, 17 at the MBM bench's 0.005 (measured there: padded tests 1.1x slower, geometric
-#: mean over a 28-problem sample)
-SWEPT_MIN_POINTS = 20
 
 
 class Certification(EdgeChecking):
@@ -58,7 +51,8 @@ class Certification(EdgeChecking):
         ``certify_step``; returns (failed edges with their first colliding point walking in the path's direction,
         interrupted). Exact segment tests (point2d) go through ``certify_edge``.
 
-        An edge whose cells a padded interval test would clear for less than its points cost (``swept_worth``)
+        An edge whose cells a padded interval test would clear for less than its points cost (``swept_worth``:
+        cells of at least the certifier's ``min_points``)
         is certified by ``_certify_swept``; the fine points of all the others are checked together, in batch
         calls of ``CERT_FIRST`` points, then twice as many each time up to ``CERT_CHUNK``, in the path's order
         (``_certify_points``). Either way the verdict is
@@ -96,12 +90,12 @@ class Certification(EdgeChecking):
         return self._certify_points(points, ptc)
 
     def swept_worth(self, sw: IntervalCertifier, e: int, level: int = 0) -> bool:
-        """Whether a padded test at ``level`` on edge ``e`` clears a cell of at least ``SWEPT_MIN_POINTS`` fine points
+        """Whether a padded test at ``level`` on edge ``e`` clears a cell of at least ``sw.min_points`` fine points
         (cheaper than checking them)."""
         g = self._g
         N = self.nfine(e)
         m = int(2 * N * sw.max_half_width(level, g.Q[g.eb[e]] - g.Q[g.ea[e]]))
-        return m + 1 >= SWEPT_MIN_POINTS
+        return m + 1 >= sw.min_points
 
     def _certify_points(self, todo: list[tuple[int, bool]],
                         ptc: StopCondition) -> tuple[list[tuple[int, np.ndarray | None]], bool]:
@@ -169,7 +163,7 @@ class Certification(EdgeChecking):
             if ptc.eval():
                 return True, None, True
             m = int(2 * N * sw.max_half_width(level, D))  # fine intervals per cell: half-width m / (2N)
-            if m + 1 < SWEPT_MIN_POINTS:
+            if m + 1 < sw.min_points:
                 break  # the cell's points cost no more than a padded test
             # cells [c0, c1] of m + 1 points tiling each run
             count = (r1 - r0) // (m + 1) + 1
@@ -203,4 +197,4 @@ class Certification(EdgeChecking):
         return True
 
 
-__all__ = ["CERT_CHUNK", "CERT_FIRST", "SWEPT_MIN_POINTS", "Certification"]
+__all__ = ["CERT_CHUNK", "CERT_FIRST", "Certification"]

@@ -58,7 +58,8 @@ class LazyPRMOptions:
         test, with every pair's safety distance set to what the stretch's motion could take off it, clears a
         whole stretch of an edge continuously; the exact ``certify_step`` points are tested only where some pair
         is closer than that. Same guarantee on the fine grid, far fewer checks. Used on cells of at least
-        ``certify.SWEPT_MIN_POINTS`` (20) fine points, where a padded test costs less than their point checks;
+        the certifier's ``min_points`` fine points (20 for coal's padded tests, 3 for padded spheres), where a
+        padded test costs less than their point checks;
         the other edges' points are checked in batches. Default True (ignored by checkers without a padded tester,
         e.g. point2d's exact segments).
     exact_neighbourhood : with an exact vectorised segment test (point2d), also test the unverified edges within

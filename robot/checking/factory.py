@@ -1,16 +1,15 @@
 """``default_checker``: the one place an arm's collision checker is chosen.
 
 Every checker it returns has the exact checker's interface and verdicts (``CollisionChecker``); they differ in
-speed. The default, ``auto``, is the fastest measured one per robot kind (``docs/benchmarks.md``, collision checker):
-the staged mesh checker (``mesh.FastCollisionChecker``) for a robot with mesh geometry, the plain coal checker
-(``exact.CollisionChecker``) otherwise. ``spheres`` is the sphere stage in front of coal
-(``spheres.SphereCollisionChecker``): opt-in, because it is not yet faster than the default on every robot: in batches
-it measured 1.5-2x the exact checker on the HP20D and the MBM UR5 box scene, less where most configurations stay
-undecided (``docs/benchmarks/spheres.md``); a mesh robot's first cover fit takes seconds to a minute (then cached on
-disk). ``exact`` is the reference. Choose per call
-(``kind``) or for the process with the environment variable ``SERVOPLAN_CHECKER`` (``auto``, ``spheres``, ``exact``
-or ``mesh``). A robot the sphere kernel cannot model (a joint that is not a 1-dof revolute or prismatic one) gets the
-exact checker when ``spheres`` is asked.
+speed. The default, ``auto``, is the sphere stage in front of coal (``spheres.SphereCollisionChecker``) for every
+robot the sphere kernel can model (1-dof revolute and prismatic joints): in batches it measured 2-4x the exact
+checker, and the planners' roadmaps, motions and certifications are batches (``docs/benchmarks.md``, collision
+checker). A robot the kernel cannot model gets the staged mesh checker (``mesh.FastCollisionChecker``) when it has
+mesh geometry, the plain coal checker (``exact.CollisionChecker``) otherwise. A mesh robot's first cover fit
+takes seconds (then it is cached on disk, ``$SERVOPLAN_CACHE_DIR``), and what the stage derives from the robot
+alone is kept per process, so another scene of the same robot builds its checker in milliseconds.
+``spheres``, ``mesh`` and ``exact`` ask for one kind (``exact`` is the reference; ``spheres`` falls back like
+``auto``). Choose per call (``kind``) or for the process with the environment variable ``SERVOPLAN_CHECKER``.
 """
 
 from __future__ import annotations
@@ -47,24 +46,24 @@ def default_checker(robot: RobotModel, scene: Scene, options: CollisionOptions |
     robot, scene, options, base_dir
         As ``CollisionChecker``.
     kind : str, optional
-        ``auto`` (default), ``spheres``, ``exact`` or ``mesh``; default ``$SERVOPLAN_CHECKER``.
+        ``auto`` (default: the sphere stage where the kernel models the robot), ``spheres``, ``exact`` or ``mesh``;
+        default ``$SERVOPLAN_CHECKER``.
     """
     name = checker_kind(kind)
-    if name == "auto":
-        name = "mesh" if robot.has_mesh_geometry else "exact"
-    if name == "exact":
-        return CollisionChecker(robot, scene, options, base_dir=base_dir)
+    if name in ("auto", "spheres"):
+        from servoplan.robot.checking.spheres import Kinematics, SphereCollisionChecker
+
+        try:
+            Kinematics.of(robot.model)
+        except InvalidRequest:
+            name = "mesh" if robot.has_mesh_geometry else "exact"
+        else:
+            return SphereCollisionChecker(robot, scene, options, base_dir=base_dir)
     if name == "mesh":
         from servoplan.robot.checking.mesh import FastCollisionChecker
 
         return FastCollisionChecker(robot, scene, options, base_dir=base_dir)
-    from servoplan.robot.checking.spheres import Kinematics, SphereCollisionChecker
-
-    try:
-        Kinematics.of(robot.model)
-    except InvalidRequest:
-        return CollisionChecker(robot, scene, options, base_dir=base_dir)
-    return SphereCollisionChecker(robot, scene, options, base_dir=base_dir)
+    return CollisionChecker(robot, scene, options, base_dir=base_dir)
 
 
 __all__ = ["CHECKER_ENV", "CHECKER_KINDS", "checker_kind", "default_checker"]

@@ -139,6 +139,9 @@ class IntervalCertifier(Protocol):
     which certifies that whole stretch of the motion continuously."""
 
     half_widths: Sequence[float]
+    #: the fewest fine points a cell must hold for a padded test on it to be worth it (it costs about that many
+    #: point checks); the planner checks smaller cells point by point
+    min_points: int
 
     def max_half_width(self, level: int, direction: np.ndarray) -> float:
         """The largest half-width (a fraction of ``direction``) level ``level`` certifies along ``direction``."""

@@ -296,25 +296,31 @@ def point_lever(model: pin.Model, joint: int, point: np.ndarray) -> np.ndarray:
     chain's joint-placement translation norms from ``j`` down to ``joint`` plus ``|point|`` (exact distance to
     the axis for ``j = joint``). Prismatic: 1. Other joint types: ``inf`` (no certificate across them).
     """
-    lever = np.zeros(int(model.nq))
-    dist_bound = float(np.linalg.norm(point))
+    return points_lever(model, joint, np.asarray(point, dtype=float).reshape(1, 3))[0]
+
+
+def points_lever(model: pin.Model, joint: int, points: np.ndarray) -> np.ndarray:
+    """``point_lever`` of many points (k, 3) fixed in the same joint's frame: (k, nq)."""
+    P = np.asarray(points, dtype=float).reshape(-1, 3)
+    lever = np.zeros((P.shape[0], int(model.nq)))
+    dist_bound = np.linalg.norm(P, axis=1)
     j = int(joint)
     while j > 0:
         ax = _joint_axis(model.joints[j])
         iq = int(model.idx_qs[j])
         if ax is None:
-            lever[iq:iq + int(model.nqs[j])] = math.inf
+            lever[:, iq:iq + int(model.nqs[j])] = math.inf
         elif ax[0] == "P":
-            lever[iq] = 1.0
+            lever[:, iq] = 1.0
         elif j == joint:
             a = ax[1]
-            lever[iq] = float(np.linalg.norm(point - np.dot(point, a) * a))
+            lever[:, iq] = np.linalg.norm(P - (P @ a)[:, None] * a, axis=1)
         else:
-            lever[iq] = dist_bound
-        dist_bound += float(np.linalg.norm(model.jointPlacements[j].translation))
+            lever[:, iq] = dist_bound
+        dist_bound = dist_bound + float(np.linalg.norm(model.jointPlacements[j].translation))
         if ax is not None and ax[0] == "P":
             lo, hi = float(model.lowerPositionLimit[iq]), float(model.upperPositionLimit[iq])
-            dist_bound += max(abs(lo), abs(hi)) if math.isfinite(lo) and math.isfinite(hi) else math.inf
+            dist_bound = dist_bound + (max(abs(lo), abs(hi)) if math.isfinite(lo) and math.isfinite(hi) else math.inf)
         j = int(model.parents[j])
     return lever
 

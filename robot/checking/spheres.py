@@ -70,9 +70,10 @@ its geometry over the whole interval of half-width h (fraction of the segment q0
 configuration. A segment is cut into intervals; those whose padded spheres (every pair) touch nothing are certified
 free continuously in one kernel call per level, the others by the exact checker's own padded-clearance test
 (``swept.SweptCertifier``) at the same half-width; what neither proves has its centre checked exactly and is halved,
-down to a minimum half-width (then the segment is not certified). The planner's certification gets the same test
-through ``swept_certifier()``: ``SphereIntervalCertifier`` (padded spheres first, the exact padded test for the
-intervals they do not clear).
+down to a minimum half-width (then the segment is not certified). Robot-robot pairs are padded by their relative
+motion only (the joints that carry both bodies move them rigidly: ``SphereStage.interval_flags``). The same test is
+an ``IntervalCertifier`` (``sphere_certifier()``); the planner's certification keeps the exact checker's coal test
+(``swept_certifier()``), which measured faster in planner time.
 
 Why numba: it installs as a binary wheel with ``pip install -e .`` (the README's two commands), needs no compiler
 toolchain, and compiles the kernel to machine code on first use; ``cache=True`` keeps that code on disk
@@ -101,7 +102,7 @@ import pinocchio as pin
 
 from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions, bisection_order
-from servoplan.robot.checking.proxy import _joint_axis, mesh_triangles, point_lever, subdivide_triangles
+from servoplan.robot.checking.proxy import _joint_axis, mesh_triangles, points_lever, subdivide_triangles
 from servoplan.robot.checking.sphere_kernel import (
     BLOCK,
     SINGLE,
@@ -1131,6 +1132,8 @@ MID_SIZE = 6
 RANK_SAMPLES = 256
 
 _NO_AMB = np.zeros((0, 1), dtype=np.int64)
+_NO_PAIRS = np.zeros((0, 2), dtype=np.int64)
+_NO_ALWAYS = np.zeros(0, dtype=np.int64)
 
 
 def _width(m: int) -> tuple[int, ...]:
@@ -1196,6 +1199,21 @@ def mid_spheres(cover: SphereCover, size: int = MID_SIZE) -> tuple[np.ndarray, .
     return (np.concatenate(perm) if perm else np.zeros(0, dtype=np.int64), np.array(mc).reshape(-1, 3),
             np.array(mr, dtype=float), np.array(gms, dtype=np.int64), np.array(gme, dtype=np.int64),
             np.array(mfs, dtype=np.int64), np.array(mfe, dtype=np.int64))
+
+
+def _cover_levels(cover: SphereCover, n_joints: int) -> tuple[np.ndarray, ...]:
+    """``mid_spheres(cover)`` and, per joint, a sphere holding every geometry's coarse sphere on it (radius -1:
+    none): the kernel's upper levels, computed once per cover object (they depend on the robot only)."""
+    cached = cover.__dict__.get("_levels")
+    if cached is not None and cached[-1].shape[0] == n_joints:
+        return cached
+    scent, srad = np.zeros((n_joints, 3)), np.full(n_joints, -1.0)
+    for j in np.unique(cover.geom_joint).tolist():
+        on = np.flatnonzero(cover.geom_joint == j)
+        scent[j], srad[j] = enclosing_sphere_of_spheres(cover.geom_centre[on], cover.geom_radius[on])
+    levels = (*mid_spheres(cover), scent, srad)
+    cover.__dict__["_levels"] = levels
+    return levels
 
 
 @_fit_jit
@@ -1297,6 +1315,27 @@ def close_cover(geom: coal.CollisionGeometry, near_balls: tuple[np.ndarray, np.n
     return hit[0], hit[1]
 
 
+@dataclass(frozen=True)
+class RobotPart:
+    """What a sphere stage derives from its robot alone (``SphereStage.robot_part``), kept per process in
+    ``_ROBOT_PARTS``: a checker of the same robot in another scene adopts it instead of refitting tight pair covers
+    and ranking pairs again (seconds on a mesh robot). Pair arrays index ``all_self_pairs`` rows or the kernel
+    cover's geometries, never the scene-dependent collision-pair ids."""
+
+    close: np.ndarray
+    still: np.ndarray
+    kcover: SphereCover
+    origin: np.ndarray
+    self_pairs: np.ndarray
+    cert_pairs: np.ndarray
+    rank: np.ndarray | None
+    lever: np.ndarray
+
+
+#: ``RobotPart`` by (cover key, sphere options, robot geometries, robot-robot pairs)
+_ROBOT_PARTS: dict[tuple[Any, ...], RobotPart] = {}
+
+
 class SphereStage:
     """The sphere test of one checker's geometry model: cover, obstacle table, the checked pairs, the kernel.
 
@@ -1364,6 +1403,34 @@ class SphereStage:
         self.cert_pairs = self.self_pairs.copy()
         self._pack()
 
+    # ------------------------------------------------------------------ what depends on the robot alone
+    def robot_part(self, refined: np.ndarray, persistent: np.ndarray) -> RobotPart:
+        """What this stage derived from its robot alone (the refined pairs' kernel cover, the persistent pairs, the
+        pair ranks, the sphere levers), for ``adopt`` by a stage of the same robot in another scene. ``refined``
+        and ``persistent``: rows of ``all_self_pairs``."""
+        if not self._ranked:
+            self._rank_pairs()
+        return RobotPart(close=refined, still=persistent, kcover=self.kcover, origin=self._origin,
+                         self_pairs=self.self_pairs, cert_pairs=self.cert_pairs,
+                         rank=None if self._rank is None else self._rank[self.self_pair_ids],
+                         lever=self.sphere_lever())
+
+    def adopt(self, part: RobotPart) -> None:
+        """Take ``part`` (``robot_part`` of a stage of the same robot, cover and robot-robot pairs) instead of
+        deriving it again: the kernel cover, pairs, ranks and levers; the scene's tables stay this stage's."""
+        self.kcover, self._origin = part.kcover, part.origin
+        self.self_pairs, self.cert_pairs = part.self_pairs, part.cert_pairs
+        self.always = self.self_pair_ids[part.still].astype(np.int64)
+        self._pack()
+        if part.rank is not None:
+            self._rank = np.zeros(self.n_pairs, dtype=np.int64)
+            self._rank[self.self_pair_ids] = part.rank
+            self._kpairs = self._kernel_pairs(self.self_pairs)
+            self._kall = self._kernel_pairs(self.all_self_pairs)
+            self._kcert = self._kernel_pairs(self.cert_pairs)
+        self._ranked = True
+        self._lever = part.lever
+
     # ------------------------------------------------------------------ tables
     def _inner_tables(self) -> tuple[np.ndarray, np.ndarray]:
         """The obstacles eroded by ``RADIUS_PAD`` and which (geometry, obstacle) pairs inner spheres may prove.
@@ -1419,14 +1486,14 @@ class SphereStage:
         ielig[:self.ielig.shape[0]] = self.ielig
         opair = np.full((G, O), -1, dtype=np.int64)
         opair[:self.opair.shape[0]] = self.opair
-        perm, mc, mr, gms, gme, mfs, mfe = mid_spheres(c)
+        nj = int(k.parent.shape[0])
+        perm, mc, mr, gms, gme, mfs, mfe, scent, srad = _cover_levels(c, nj)
         self._perm = perm
         self._mid_of = np.repeat(np.arange(mr.shape[0]), mfe - mfs)  # (S,) mid of each (permuted) fine sphere
-        nj = int(k.parent.shape[0])
-        scent, srad = np.zeros((nj, 3)), np.full(nj, -1.0)  # per joint: a sphere holding every kernel geometry's
-        for j in np.unique(c.geom_joint).tolist():
-            on = np.flatnonzero(c.geom_joint == j)
-            scent[j], srad[j] = enclosing_sphere_of_spheres(c.geom_centre[on], c.geom_radius[on])
+        self._mid_start = np.asarray(mfs, dtype=np.int64)  # every mid holds >= 1 fine sphere, in order
+        filled = c.stop > c.start
+        self._tiled = bool(filled.any()) and int(c.start[filled][0]) == 0 and \
+            bool(np.all(c.start[filled][1:] == c.stop[filled][:-1])) and int(c.stop[filled][-1]) == c.n_spheres
         floats = {"axis": k.axis, "jrot": k.rot, "jpos": k.pos, "gcent": c.geom_centre, "grad": c.geom_radius,
                   "fcent": c.centre[perm], "frad": c.radius[perm], "lcent": c.link_centre, "lrad": c.link_radius,
                   "obst": obstacle_rows(tb.rot, tb.pos, tb.param),
@@ -1439,8 +1506,14 @@ class SphereStage:
                 "kind": tb.kind, "istart": c.inner_start, "istop": c.inner_stop, "ielig": ielig, "opair": opair,
                 "gmstart": gms, "gmstop": gme, "mfstart": mfs, "mfstop": mfe}
         self._F, self._I = pack_tables((nj, G, c.n_spheres, tb.n), floats, ints)
+        none = np.zeros(0, dtype=np.int64)  # no link tested against obstacles: the robot-robot pairs alone
+        self._F_self, self._I_self = self._F, pack_tables((nj, G, c.n_spheres, tb.n), floats, {
+            **ints, "link_ids": none, "link_gstart": none, "link_gstop": none, "link_geoms": none})[1]
+        self._groups: list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+        self._units: tuple[bytes, list[tuple[np.ndarray, np.ndarray]]] | None = None
         self._zero_pad = np.zeros(0)
         self._rank = None
+        self._knone = self._kernel_pairs(_NO_PAIRS)
         self._kpairs = self._kernel_pairs(self.self_pairs)
         self._kall = self._kernel_pairs(self.all_self_pairs)
         self._kcert = self._kernel_pairs(self.cert_pairs)
@@ -1466,6 +1539,8 @@ class SphereStage:
         self._kpairs = self._kernel_pairs(self.self_pairs)
         self._kall = self._kernel_pairs(self.all_self_pairs)
         self._kcert = self._kernel_pairs(self.cert_pairs)
+        self._groups = None
+        self._units = None
 
     def _kernel_pairs(self, pairs: np.ndarray) -> np.ndarray:
         """The kernel's rows for robot-robot pairs (P, 2) of kernel-cover geometries (``self_pair_rows``: geometry
@@ -1474,10 +1549,10 @@ class SphereStage:
         P = pairs.shape[0]
         ids, solid = np.full(P, -1, dtype=np.int64), np.zeros(P, dtype=np.int64)
         base = self.cover.n_geoms
+        pair_id = {(int(a), int(b)): int(p) for (a, b), p in zip(self.all_self_pairs.tolist(),
+                                                                  self.self_pair_ids.tolist(), strict=True)}
         for r, (a, b) in enumerate(pairs.tolist()):
-            oa, ob = self.kcover_origin(a), self.kcover_origin(b)
-            hits = np.flatnonzero((self.all_self_pairs[:, 0] == oa) & (self.all_self_pairs[:, 1] == ob))
-            ids[r] = self.self_pair_ids[hits[0]] if hits.size else -1
+            ids[r] = pair_id.get((self.kcover_origin(a), self.kcover_origin(b)), -1)
             solid[r] = int(a < base and b < base and c.solid[a] and c.solid[b]
                            and c.inner_stop[a] > c.inner_start[a] and c.inner_stop[b] > c.inner_start[b])
         rank = None if self._rank is None else self._rank[np.maximum(ids, 0)]
@@ -1552,12 +1627,16 @@ class SphereStage:
         fpad = np.asarray(pad, dtype=float)
         if fpad.shape != (c.n_spheres,):
             raise ValueError(f"pad: expected {c.n_spheres} values (the kernel cover's spheres), got {fpad.shape}")
-        gpad = np.array([fpad[a:b].max() if b > a else 0.0 for a, b in zip(c.start, c.stop, strict=True)])
+        gpad = np.zeros(c.n_geoms)
+        filled = c.stop > c.start
+        if self._tiled:  # the geometries' sphere ranges tile [0, S) in order (every cover built here does)
+            gpad[filled] = np.maximum.reduceat(fpad, c.start[filled])
+        else:
+            gpad[filled] = [fpad[a:b].max() for a, b in zip(c.start[filled], c.stop[filled], strict=True)]
         lpad = np.zeros(self.kin.parent.shape[0])
         np.maximum.at(lpad, c.geom_joint, gpad)
         fpad = fpad[self._perm]
-        mpad = np.zeros(int(self._mid_of.max(initial=-1)) + 1)
-        np.maximum.at(mpad, self._mid_of, fpad)
+        mpad = np.maximum.reduceat(fpad, self._mid_start) if self._mid_start.size else np.zeros(0)
         return np.concatenate([fpad, gpad * (1 + ENCLOSE_PAD), lpad * (1 + ENCLOSE_PAD), mpad * (1 + ENCLOSE_PAD)])
 
     def _pairs_arg(self, self_pairs: np.ndarray | None) -> np.ndarray:
@@ -1567,6 +1646,8 @@ class SphereStage:
             return self._kall
         if self_pairs is self.cert_pairs:
             return self._kcert
+        if self_pairs is _NO_PAIRS:
+            return self._knone
         return self._kernel_pairs(np.asarray(self_pairs, dtype=np.int64).reshape(-1, 2))
 
     def flags(self, Q: np.ndarray, pad: np.ndarray | None = None, self_pairs: np.ndarray | None = None) -> np.ndarray:
@@ -1692,15 +1773,93 @@ class SphereStage:
         move by dq."""
         if self._lever is None:
             sj = self.kcover.sphere_joint()
-            self._lever = np.array([point_lever(self.model, int(j), c) for j, c in zip(sj, self.kcover.centre,
-                                                                                        strict=True)])
-            self._lever = self._lever.reshape(-1, self.nq)
+            lever = np.zeros((sj.shape[0], self.nq))
+            for j in np.unique(sj).tolist():
+                on = sj == j
+                lever[on] = points_lever(self.model, int(j), self.kcover.centre[on])
+            self._lever = lever
         return self._lever
 
     def interval_pad(self, direction: np.ndarray, half_width: float) -> np.ndarray:
         """(S,) the padding that makes each fine sphere of the kernel cover contain its geometry over ``half_width``
         (fraction of the segment ``q -> q + direction``) on either side of the test configuration."""
         return half_width * (self.sphere_lever() @ np.abs(direction)) * (1 + 1e-9)
+
+    def _relative_groups(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """The certified robot-robot pairs (``cert_pairs``) grouped by the joints that move both of their bodies
+        (the common ancestors of the two geometries' joints): per group (the sphere levers (S, nq) with the columns
+        of those joints zeroed, the pairs (P, 2), their kernel rows)."""
+        if self._groups is None:
+            model, c = self.model, self.kcover
+
+            def columns(j: int) -> set[int]:
+                out: set[int] = set()
+                while j > 0:
+                    iq, nv = int(model.idx_qs[j]), int(model.nqs[j])
+                    out.update(range(iq, iq + nv))
+                    j = int(model.parents[j])
+                return out
+
+            by: dict[tuple[int, ...], list[int]] = {}
+            for r, (a, b) in enumerate(self.cert_pairs.tolist()):
+                common = columns(int(c.geom_joint[a])) & columns(int(c.geom_joint[b]))
+                by.setdefault(tuple(sorted(common)), []).append(r)
+            groups = []
+            lever = self.sphere_lever()
+            for common, rows in by.items():
+                moving = np.ones(self.nq)
+                moving[list(common)] = 0.0
+                pairs = self.cert_pairs[rows]
+                groups.append((lever * moving, pairs, self._kernel_pairs(pairs)))
+            self._groups = groups
+        return self._groups
+
+    def interval_flags(self, Q: np.ndarray, direction: np.ndarray, half_width: float) -> np.ndarray:
+        """(n,) uint8: 0 where the interval of ``half_width`` (fraction of the segment ``q -> q + direction``) on
+        either side of row q of Q is proven free by padded spheres, 1 where it is not.
+
+        Obstacle pairs: every fine sphere grown by the most its centre moves (``interval_pad``). Robot-robot pairs:
+        grown by the most it moves relative to the other body, so the joints that carry both bodies are left out
+        of the pad (they move the pair rigidly and change no distance between them; ``swept`` does the same for
+        coal's margins): the pairs, grouped by those joints, one kernel call per group over the rows still free."""
+        Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, self.nq)
+        if not self._ranked and self.options.backend != "numpy":
+            self._rank_pairs()
+        units = self._unit_pads(np.asarray(direction, dtype=float))
+        scale = half_width * (1 + 1e-9)
+        out = np.zeros(Q.shape[0], dtype=np.uint8)
+        if self.options.backend == "numpy":
+            out[:] = flags_numpy(self, Q, scale * units[0][0], _NO_PAIRS)
+        else:
+            _nb_classify(Q, _order_array(Q.shape[0], False), 0, False, self._F, self._I, scale * units[0][1],
+                         self._knone, self.always, 0, out, _NO_AMB, _NO_NAMB, _width(Q.shape[0]))
+        rest = np.flatnonzero(out == 0)
+        for (_, pairs, kpairs), (pad, buf) in zip(self._relative_groups(), units[1:], strict=True):
+            if not rest.size:
+                break
+            sub = Q[rest]
+            if self.options.backend == "numpy":
+                hit = flags_numpy(self, sub, scale * pad, pairs, obstacles=False)
+            else:
+                hit = np.zeros(sub.shape[0], dtype=np.uint8)
+                _nb_classify(sub, _order_array(sub.shape[0], False), 0, False, self._F_self, self._I_self,
+                             scale * buf, kpairs, _NO_ALWAYS, 0, hit, _NO_AMB, _NO_NAMB, _width(sub.shape[0]))
+            bad = hit != 0
+            out[rest[bad]] = 1
+            rest = rest[~bad]
+        return out
+
+    def _unit_pads(self, direction: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The pads of ``interval_flags`` for half-width 1 along ``direction``, (fine pads (S,), kernel pad buffer):
+        the obstacles' first, then each robot-robot group's. Pads scale with the half-width (``_pad_buffer`` takes
+        maxima), so one edge's levels share them: the last direction's are kept."""
+        key = direction.tobytes()
+        kept = self._units
+        if kept is None or kept[0] != key:
+            absd = np.abs(direction)
+            pads = [self.sphere_lever() @ absd] + [rel @ absd for rel, _, _ in self._relative_groups()]
+            kept = self._units = (key, [(p, self._pad_buffer(p)) for p in pads])  # one store: thread-safe
+        return kept[1]
 
     # ------------------------------------------------------------------ reports
     def summary(self) -> dict[str, Any]:
@@ -1767,15 +1926,22 @@ class SphereCollisionChecker(CollisionChecker):
         stage = SphereStage(self._model, self._gmodel, self._n_robot_geoms, self.spheres, cover_key=key)
         self.stage = stage
         self.sphere_counters = SphereCounters()
-        close, covers = self._close_pairs(np.random.default_rng(0))
-        if close.size:
-            stage.refine(close, covers=covers)
-        still = stage.persistent_pairs(np.random.default_rng(0))
-        if still.size:
-            keep = np.setdiff1d(np.arange(stage.self_pairs.shape[0]), still)
-            stage.always = stage.self_pair_ids[still].astype(np.int64)
-            stage.self_pairs = stage.self_pairs[keep]
-            stage._pack()
+        part_key = (key, self.spheres, self._n_robot_geoms, stage.all_self_pairs.tobytes())
+        part = _ROBOT_PARTS.get(part_key)
+        if part is not None:
+            stage.adopt(part)
+        else:
+            close, covers = self._close_pairs(np.random.default_rng(0))
+            if close.size:
+                stage.refine(close, covers=covers)
+            still = stage.persistent_pairs(np.random.default_rng(0))
+            if still.size:
+                keep = np.setdiff1d(np.arange(stage.self_pairs.shape[0]), still)
+                stage.always = stage.self_pair_ids[still].astype(np.int64)
+                stage.self_pairs = stage.self_pairs[keep]
+                stage._pack()
+            part = _ROBOT_PARTS[part_key] = stage.robot_part(close, still)
+        close, still = part.close, part.still
         #: robot-robot pairs tested in coal on every configuration the spheres do not prove colliding, by names
         self.persistent_pairs = [(stage.cover.names[int(a)], stage.cover.names[int(b)])
                                  for a, b in stage.all_self_pairs[still]]
@@ -1965,8 +2131,7 @@ class SphereCollisionChecker(CollisionChecker):
         sw: Any = False
         while ts.size:
             M = q0 + ts[:, None] * D
-            pad = self.stage.interval_pad(D, h)
-            flags = self.stage.flags(M, pad, self.stage.cert_pairs).astype(bool)
+            flags = self.stage.interval_flags(M, D, h).astype(bool)
             sc.sphere_configs += ts.size
             sc.certified_intervals += int((~flags).sum())
             c.configs += ts.size
@@ -1993,14 +2158,15 @@ class SphereCollisionChecker(CollisionChecker):
         c.time_s += time.perf_counter() - t0
         return True
 
-    def swept_certifier(self) -> SphereIntervalCertifier | None:
-        """The planner's interval certifier: padded spheres, then the exact padded-clearance test
-        (``SphereIntervalCertifier``); ``None`` when the exact one is not available."""
-        cached = self.__dict__.get("_sphere_certifier", False)
-        if cached is False:
-            exact = super().swept_certifier()
-            cached = None if exact is None else SphereIntervalCertifier(self, exact)
-            self.__dict__["_sphere_certifier"] = cached
+    def sphere_certifier(self) -> SphereIntervalCertifier:
+        """Padded-sphere interval certification (``SphereIntervalCertifier``), an ``IntervalCertifier``.
+
+        Not the planner's (``swept_certifier`` stays the exact checker's coal test): on the MBM UR5 and Panda and
+        the HP20D it halves the certification's checks, but a padded-sphere row costs more than a point (one
+        kernel call per robot-robot group), and the Lazy PRM measured 1.1-1.25x slower with it."""
+        cached = self.__dict__.get("_sphere_certifier")
+        if cached is None:
+            cached = self.__dict__["_sphere_certifier"] = SphereIntervalCertifier(self)
         return cached
 
     @staticmethod
@@ -2013,24 +2179,32 @@ class SphereCollisionChecker(CollisionChecker):
         return np.fromiter((not cc(q, True) for q in Q), dtype=bool, count=Q.shape[0])
 
 
+#: the sphere certifier's interval half-widths (rad of max-norm motion), coarse to fine: a padded-sphere test costs
+#: about one kernel row, so a cell that fails is halved rather than checked point by point
+SPHERE_HALF_WIDTHS = (0.04, 0.02, 0.01, 0.005, 0.0025)
+#: a padded-sphere test is worth it on a cell of at least this many fine points (``SphereIntervalCertifier``)
+SPHERE_MIN_POINTS = 3
+
+
 class SphereIntervalCertifier:
-    """The planner's interval certifier (``protocol.IntervalCertifier``) with padded spheres in front of the exact
-    padded-clearance test (``swept.SweptCertifier``), same levels and half-widths.
+    """Interval certification by padded spheres alone (``protocol.IntervalCertifier``; ``sphere_certifier()``).
 
     ``free(level, Q, direction)``: around each row q of Q, the interval of half-width ``h = max_half_width(level,
-    direction)`` (fraction of ``direction``) is certified free when every fine sphere, grown by the most its centre
-    can move over the interval (``SphereStage.interval_pad``), clears every checked pair (robot-robot pairs with
-    their finer covers where refined); the rows the spheres do not clear get the exact padded test. Each row counts
-    as one configuration check, like ``SweptCertifier``'s."""
+    direction)`` (fraction of ``direction``) is certified free when every fine sphere, grown by the most it can
+    move over the interval, clears every checked pair (``SphereStage.interval_flags``: absolute motion against
+    obstacles, motion relative to the other body for robot-robot pairs, finer covers where refined). A row the
+    spheres do not clear stays uncertified: the caller halves it or checks its points. Each row counts as one
+    configuration check."""
 
-    def __init__(self, checker: SphereCollisionChecker, exact: Any) -> None:
+    def __init__(self, checker: SphereCollisionChecker) -> None:
         self._checker = checker
-        self._exact = exact
-        self.half_widths = tuple(exact.half_widths)
+        self.half_widths = SPHERE_HALF_WIDTHS
+        self.min_points = SPHERE_MIN_POINTS
 
     def max_half_width(self, level: int, direction: np.ndarray) -> float:
-        """As ``SweptCertifier.max_half_width``."""
-        return float(self._exact.max_half_width(level, direction))
+        """Half-width (fraction of the segment q0 -> q0 + direction) of the interval a pass at ``level`` certifies."""
+        n = float(np.max(np.abs(direction))) if direction.size else 0.0
+        return math.inf if n <= 0 else self.half_widths[level] / n
 
     def free(self, level: int, Q: np.ndarray, direction: np.ndarray) -> np.ndarray:
         """(n,) bool: the intervals around the rows of Q (in-limits rows) along ``direction`` are free."""
@@ -2039,18 +2213,13 @@ class SphereIntervalCertifier:
         D = np.asarray(direction, dtype=float)
         h = self.max_half_width(level, D)
         stage = self._checker.stage
-        pad = None if math.isinf(h) else stage.interval_pad(D, h)
-        ok = stage.flags(Q, pad, stage.cert_pairs) == 0
+        ok = (stage.flags(Q, None, stage.cert_pairs) if math.isinf(h) else stage.interval_flags(Q, D, h)) == 0
         sc = self._checker.sphere_counters
         sc.sphere_configs += Q.shape[0]
         sc.certified_intervals += int(ok.sum())
         c = self._checker.counters
-        c.configs += int(ok.sum())
+        c.configs += Q.shape[0]
         c.time_s += time.perf_counter() - t0
-        rest = np.flatnonzero(~ok)
-        if rest.size:
-            sc.exact_intervals += int(rest.size)
-            ok[rest] = self._exact.free(level, Q[rest], D)  # counts its own checks and time
         return ok
 
 
@@ -2061,6 +2230,7 @@ def sphere_checker(robot: RobotModel, scene: Scene, options: CollisionOptions | 
     return SphereCollisionChecker(robot, scene, options, base_dir=base_dir, spheres=spheres)
 
 
-__all__ = ["SphereCollisionChecker", "SphereCounters", "SphereCover", "SphereIntervalCertifier", "SphereOptions",
+__all__ = ["SPHERE_HALF_WIDTHS", "SPHERE_MIN_POINTS", "SphereCollisionChecker", "SphereCounters", "SphereCover",
+           "SphereIntervalCertifier", "SphereOptions",
            "SphereStage",
            "cover_geometry", "fit_cover", "flags_numpy", "obstacle_table", "sphere_checker"]

@@ -44,6 +44,13 @@ from servoplan.robot.checking.proxy import point_lever
 
 #: interval half-widths (rad of max-norm motion), coarse to fine
 HALF_WIDTHS = (0.04, 0.01)
+#: a coal padded test is worth it on a cell of at least this many fine points (``SweptCertifier.min_points``): on
+#: the MBM mesh robots it costs ~10 point checks (coal on every pair with its margin, where a point check stops at
+#: the first collision and batches its broad phase) and may fail, leaving its points to check anyway; a fixed rule,
+#: not a timed one, so that seeded runs do the same work. Level 0 (half-width 0.04 rad) clears 41 points at the
+#: Lazy PRM's default certify_step 0.002, 17 at the MBM bench's 0.005 (measured there: padded tests 1.1x slower,
+#: geometric mean over a 28-problem sample)
+MIN_POINTS = 20
 #: extra margin (m) on every pair: floating-point slack of the placement and GJK computations
 MARGIN_EPS = 1e-5
 #: meshes and capsules longer than this (m) are cut into pieces of about this length, at most ``MAX_PIECES``
@@ -182,6 +189,7 @@ class SweptCertifier:
         #: (pairs, nq): how fast each collision pair's distance can change with each joint
         self.pair_lever = np.asarray(pair_lever, dtype=float).reshape(-1, model.nq)
         self.half_widths = tuple(float(c) for c in half_widths)
+        self.min_points = MIN_POINTS
         self._model, self._gmodel, self._manager = model, gmodel, manager
         self._counters = counters
         self._local = threading.local()

@@ -165,18 +165,27 @@ def test_arm_vertex_seeds_put_the_tool_near_vertices():
 
 
 def test_arm_robots_get_the_checker_the_factory_picks(monkeypatch):
-    """``auto``: UR5 (meshes) -> the staged mesh checker, HP20D (capsules and boxes) -> the plain broad-phase
-    ``CollisionChecker``; ``SERVOPLAN_CHECKER=spheres`` -> the sphere stage, ``exact`` -> the plain checker."""
+    """``auto``: the sphere stage for UR5 (meshes) and HP20D (capsules and boxes) alike; ``mesh`` -> the staged mesh
+    checker, ``exact`` -> the plain checker; a second scene of the same robot reuses what the stage derived from
+    the robot (same kernel cover object, same pair ranks)."""
     from servoplan.robot.checking.mesh import FastCollisionChecker
     from servoplan.robot.checking.spheres import SphereCollisionChecker
 
     monkeypatch.delenv("SERVOPLAN_CHECKER", raising=False)
-    for robot, auto in (("ur5", FastCollisionChecker), ("hp20d", CollisionChecker)):
+    for robot in ("ur5", "hp20d"):
         req = PlanRequest.from_json({"robot": robot, "scene": {"obstacles": []}, "start": [0.0] * 6,
                                      "goal": [0.1] * 6, "seed": 0})
-        assert type(RoadmapCache().scene(req).checker) is auto
-        monkeypatch.setenv("SERVOPLAN_CHECKER", "spheres")
-        assert isinstance(RoadmapCache().scene(req).checker, SphereCollisionChecker)
+        first = RoadmapCache().scene(req).checker
+        assert type(first) is SphereCollisionChecker
+        other = PlanRequest.from_json({"robot": robot, "start": [0.0] * 6, "goal": [0.1] * 6, "seed": 0, "scene": {
+            "obstacles": [{"name": "box", "shape": "box", "size": [0.2, 0.2, 0.2],
+                           "pose": {"xyz": [1.2, 0.0, 0.3], "rpy": [0, 0, 0]}}]}})
+        second = RoadmapCache().scene(other).checker
+        assert type(second) is SphereCollisionChecker
+        assert second.stage.kcover is first.stage.kcover and second.refined_pairs == first.refined_pairs
+        assert second.stage.table.n == first.stage.table.n + 1
+        monkeypatch.setenv("SERVOPLAN_CHECKER", "mesh")
+        assert type(RoadmapCache().scene(req).checker) is FastCollisionChecker
         monkeypatch.setenv("SERVOPLAN_CHECKER", "exact")
         assert type(RoadmapCache().scene(req).checker) is CollisionChecker
         monkeypatch.delenv("SERVOPLAN_CHECKER")

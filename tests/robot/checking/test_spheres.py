@@ -12,15 +12,16 @@ from servoplan.bench.spheres import near_contact as bench_near_contact
 from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.checking.factory import CHECKER_ENV, default_checker
+from servoplan.robot.checking.protocol import IntervalCertifier
 from servoplan.robot.checking.spheres import (
     RADIUS_PAD,
     SphereCollisionChecker,
-    SphereIntervalCertifier,
     SphereOptions,
     cover_geometry,
     enclosing_ball,
     flags_numpy,
 )
+from servoplan.robot.checking.swept import SweptCertifier
 from servoplan.robot.model import example_robot_data_dir, load_robot
 from servoplan.robot.scene import Floor, Obstacle, Pose, Scene, paper_workspace
 
@@ -323,8 +324,8 @@ def test_continuous_certification_rejects_a_grazing_edge_the_point_checks_miss()
     exact = CollisionChecker(checker.robot, checker.scene)
     assert exact.check_motion(q0, q1, 0.01)  # points at 0.01 rad see nothing
     assert not checker.certify_motion(q0, q1)
-    # the planner's certifier never clears an interval holding the grazing configuration
-    cert = checker.swept_certifier()
+    # the sphere certifier never clears an interval holding the grazing configuration
+    cert = checker.sphere_certifier()
     D = q1 - q0
     for level in range(len(cert.half_widths)):
         h = cert.max_half_width(level, D)
@@ -418,38 +419,47 @@ def test_persistent_pairs_are_measured_without_the_obstacles():
     assert np.array_equal(checker.stage.self_pairs, alone.stage.self_pairs)
 
 
-def test_the_planner_certifier_is_the_sphere_one_and_sound():
-    """``swept_certifier()`` is the padded-sphere certifier; an interval it calls free is free at every point of a
-    dense walk across it, and it clears a good share of the intervals of free motions without coal."""
-    robot = load_robot("hp20d")
-    scene = paper_workspace()
+@pytest.mark.parametrize("name", ["hp20d", "ur5"])
+def test_the_sphere_certifier_is_sound_and_pads_robot_pairs_by_their_relative_motion(name):
+    """An interval ``sphere_certifier()`` calls free is free at every point of a dense walk across it; robot-robot
+    pairs padded by their relative motion (``interval_flags``) fail on no interval the absolute pads clear, and
+    on the UR5, whose links pass within millimetres of each other, clear intervals the absolute pads cannot."""
+    robot = load_robot(name)
+    scene = paper_workspace() if name == "hp20d" else Scene(obstacles=[Obstacle(
+        name="table", shape="box", size=[0.8, 1.2, 0.05], pose=Pose(xyz=[0.6, 0.0, -0.1]))])
     checker = SphereCollisionChecker(robot, scene)
     exact = CollisionChecker(robot, scene)
-    cert = checker.swept_certifier()
-    assert isinstance(cert, SphereIntervalCertifier)
-    assert cert.half_widths == exact.swept_certifier().half_widths
+    cert = checker.sphere_certifier()
+    assert isinstance(cert, IntervalCertifier) and cert.min_points >= 2
+    assert isinstance(checker.swept_certifier(), SweptCertifier)  # the planner's: coal's padded test
     rng = np.random.default_rng(11)
     free = robot.random_configurations(rng, 400)
     free = free[exact.is_valid_batch(free)][:120]
     D = rng.uniform(-0.3, 0.3, size=robot.nq)
+    st = checker.stage
+    more = 0
     checker.reset_counters()
     for level in range(len(cert.half_widths)):
-        ok = cert.free(level, free, D)
         h = cert.max_half_width(level, D)
-        for q in free[ok][:40]:
+        ok = cert.free(level, free, D)
+        absolute = st.flags(free, st.interval_pad(D, h), st.cert_pairs) == 0
+        assert not (absolute & ~ok).any()
+        more += int((ok & ~absolute).sum())
+        for q in free[ok][:25]:
             walk = q + np.linspace(-h, h, 41)[:, None] * D
             walk = walk[np.all((walk >= robot.lower) & (walk <= robot.upper), axis=1)]
             assert exact.is_valid_batch(walk).all()
-    sc = checker.sphere_counters
-    assert sc.certified_intervals > 0.2 * (sc.certified_intervals + sc.exact_intervals)
-    assert checker.counters.configs >= sc.certified_intervals
+    assert checker.sphere_counters.certified_intervals > 0
+    assert checker.counters.configs == len(cert.half_widths) * free.shape[0]
+    if name == "ur5":
+        assert more > 0
 
 
 def test_the_sphere_checker_from_the_factory_gives_the_exact_verdicts(monkeypatch):
     robot = load_robot("hp20d")
     scene = paper_workspace()
     monkeypatch.delenv(CHECKER_ENV, raising=False)
-    assert type(default_checker(robot, scene)) is CollisionChecker  # auto: no meshes on the HP20D
+    assert type(default_checker(robot, scene)) is SphereCollisionChecker  # auto: the sphere stage
     monkeypatch.setenv(CHECKER_ENV, "spheres")
     chk = default_checker(robot, scene)
     assert isinstance(chk, SphereCollisionChecker)

@@ -7,7 +7,9 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     SERVOPLAN_DATA_DIR=/data \
     SERVOPLAN_PORT=8000 \
-    SERVOPLAN_VIEWER_PORT=8080
+    SERVOPLAN_VIEWER_PORT=8080 \
+    SERVOPLAN_CACHE_DIR=/opt/servoplan/cache \
+    NUMBA_CACHE_DIR=/opt/servoplan/numba
 
 # runtime libraries the native wheels link against (pinocchio/coal: OpenMP)
 RUN apt-get update \
@@ -40,6 +42,11 @@ COPY web ./web
 RUN pip install --no-cache-dir --no-deps . \
     && rm -rf /src/build \
     && python -I -c "import pinocchio, coal, ompl, cv2, viser, servoplan.service.app"
+
+# the default checker's compiled kernel and the embedded robots' sphere covers, made once here (a cold compile takes
+# ~30 s, a mesh robot's cover seconds) rather than on the service's first requests; the service user owns them
+RUN python -c "from servoplan.robot.checking.spheres import warm; warm(('hp20d', 'ur5', 'panda'))" \
+    && chown -R 10001:10001 /opt/servoplan
 
 USER 10001:10001
 WORKDIR /home/servoplan

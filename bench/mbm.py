@@ -5,9 +5,10 @@ relative robot paths resolve against each file's folder). Per robot and scenario
 problems are drawn from the default set with ``numpy.random.default_rng(--seed)`` (N = 100: all of them, in order).
 
 Every planner (our ``lazyprm`` and OMPL's ``rrtconnect``, ``prm``, ``bitstar``, ...) runs through
-``servoplan.planners.api.plan`` on the same ``FastCollisionChecker`` (exact mesh verdicts; C++ broad phase) with
-motion checks at ``MOTION_STEP`` = 0.005 rad (max-norm grid, finer where a planner asks for less; our Lazy PRM
-runs with its default options except ``certify_step`` = 0.005, the grid its accepted paths are certified on,
+``servoplan.planners.api.plan`` on the same checker: the plan API's default (the sphere stage in front of coal,
+exact mesh verdicts; ``--checker mesh``: the staged mesh checker ``FastCollisionChecker``) with motion checks at
+``MOTION_STEP`` = 0.005 rad (max-norm grid, finer where a planner asks for less; our Lazy PRM runs with its
+default options except ``certify_step`` = 0.005, the grid its accepted paths are certified on,
 ``planner_fields``); the returned path (after the API's smoothing) is then
 **re-checked densely** with servoplan's default exact checker (``CollisionChecker()``: coal's broad phase, then
 every pair it leaves; the plain all-pairs checker's verdicts) at every point of the 0.005 rad grid of every
@@ -63,7 +64,7 @@ from servoplan.contract.errors import InvalidRequest
 
 log = logging.getLogger(__name__)
 
-HELP = "MotionBenchMaker UR5/Panda: Lazy PRM vs OMPL planners on the fast exact mesh checker; checker micro-bench"
+HELP = "MotionBenchMaker UR5/Panda: Lazy PRM vs OMPL planners on the default exact checker; checker micro-bench"
 EPILOG = """examples:
   servoplan bench mbm --checker-only                       checker micro-bench (plain vs fast), both robots
   servoplan bench mbm --per-scenario 5 --time 10           5 problems per scenario, 4 planners, both robots
@@ -157,9 +158,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mbm-dir", default=None, help="the MBM folder (default: $SERVOPLAN_MBM, else bench/data/mbm)")
     p.add_argument("--from-runs", default=None, metavar="JSONL",
                    help="rebuild the tables from a runs file (mbm_runs.jsonl) instead of planning")
-    p.add_argument("--checker", choices=CHECKERS, default="mesh",
-                   help="the planners' checker: mesh = FastCollisionChecker (default), default = the plan API's "
-                        "default checker")
+    p.add_argument("--checker", choices=CHECKERS, default="default",
+                   help="the planners' checker: default = the plan API's default checker (the sphere stage, "
+                        "$SERVOPLAN_CHECKER honoured; default), mesh = FastCollisionChecker")
     p.add_argument("--peer", choices=("none", "vamp"), default="none",
                    help="also run a peer planner on the same problems: vamp = VAMP's RRTConnect when `import vamp` "
                         "works (its paths re-checked on the exact meshes); skipped with a note otherwise")
@@ -221,7 +222,7 @@ class FastScenes:
 
     ``kind="default"`` leaves the checker to the plan API (its default checker), the rest unchanged."""
 
-    def __init__(self, motion_step: float = MOTION_STEP, kind: str = "mesh") -> None:
+    def __init__(self, motion_step: float = MOTION_STEP, kind: str = "default") -> None:
         if kind not in CHECKERS:
             raise InvalidRequest(f"must be one of {', '.join(CHECKERS)}", field="checker")
         self.motion_step = motion_step
@@ -322,7 +323,7 @@ def vamp_row(runner: Any, req: Any, plain: Any, robot: str, scenario: str, pid: 
 
 def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, time_limit: float,
                  planners: list[str], seed: int, partial: Path | None = None,
-                 vamp: Any = None, checker: str = "mesh") -> list[dict[str, Any]]:
+                 vamp: Any = None, checker: str = "default") -> list[dict[str, Any]]:
     """Plan every selected problem with every planner (and VAMP when ``vamp`` is the module); one row per run,
     dense re-check included.
 
@@ -887,7 +888,7 @@ def this_command(args: argparse.Namespace, planners: list[str]) -> str:
         parts.append(f"--robot {args.robot}")
     if args.scenario != "all":
         parts.append(f"--scenario {args.scenario}")
-    if getattr(args, "checker", "mesh") != "mesh":
+    if getattr(args, "checker", "default") != "default":
         parts.append(f"--checker {args.checker}")
     if getattr(args, "peer", "none") != "none":
         parts.append(f"--peer {args.peer}")

@@ -279,6 +279,15 @@ def _prewarm() -> None:
             __import__(name)
 
 
+def _warm_checker() -> None:
+    """Load the default checker's compiled kernel and the embedded HP20D's part of it (``spheres.warm``, ~1 s; the
+    compile itself once per machine): run beside the task loop, so a task that comes first only waits for it."""
+    with contextlib.suppress(Exception):
+        from servoplan.robot.checking.spheres import warm
+
+        warm()
+
+
 def worker_main(index: int, tasks: Connection, out: Connection, cancel_seq: Any, parent_pid: int,
                 plugins: Sequence[str] = ()) -> None:
     """Body of one worker process: receive a task, run it, send messages back; exit on ``None`` or EOF."""
@@ -299,6 +308,7 @@ def worker_main(index: int, tasks: Connection, out: Connection, cancel_seq: Any,
 
     _prewarm()
     send(("ready", os.getpid()))
+    threading.Thread(target=_warm_checker, name="warm-checker", daemon=True).start()
     while True:
         try:
             while not tasks.poll(1.0):

@@ -9,7 +9,12 @@ mesh geometry, the plain coal checker (``exact.CollisionChecker``) otherwise. A 
 takes seconds (then it is cached on disk, ``$SERVOPLAN_CACHE_DIR``), and what the stage derives from the robot
 alone is kept per process, so another scene of the same robot builds its checker in milliseconds.
 ``spheres``, ``mesh`` and ``exact`` ask for one kind (``exact`` is the reference; ``spheres`` falls back like
-``auto``). Choose per call (``kind``) or for the process with the environment variable ``SERVOPLAN_CHECKER``.
+``auto``); ``coal`` is the choice without the sphere stage (``mesh`` for a mesh robot, else ``exact``). Choose per
+call (``kind``) or for the process with the environment variable ``SERVOPLAN_CHECKER``.
+
+A process that answers one query (the CLI's ``plan``, ``check`` and ``ik``) takes ``one_query_kind()``: ``coal``
+unless ``SERVOPLAN_CHECKER`` says otherwise, because loading the compiled kernel and deriving the robot's part
+(~1 s, once per process) costs more than one query saves.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from servoplan.robot.model import RobotModel
 from servoplan.robot.scene import Scene
 
 #: the checker kinds ``default_checker`` builds
-CHECKER_KINDS = ("auto", "spheres", "exact", "mesh")
+CHECKER_KINDS = ("auto", "spheres", "coal", "exact", "mesh")
 #: the environment variable that picks the kind for the process
 CHECKER_ENV = "SERVOPLAN_CHECKER"
 
@@ -37,6 +42,11 @@ def checker_kind(kind: str | None = None) -> str:
     return name
 
 
+def one_query_kind() -> str:
+    """The kind for a process that answers one query: ``$SERVOPLAN_CHECKER`` if set, else ``coal``."""
+    return checker_kind(os.environ.get(CHECKER_ENV, "").strip() or "coal")
+
+
 def default_checker(robot: RobotModel, scene: Scene, options: CollisionOptions | None = None, *,
                     base_dir: str | Path | None = None, kind: str | None = None) -> CollisionChecker:
     """The collision checker of ``robot`` in ``scene`` (see the module docstring for the kinds).
@@ -46,8 +56,8 @@ def default_checker(robot: RobotModel, scene: Scene, options: CollisionOptions |
     robot, scene, options, base_dir
         As ``CollisionChecker``.
     kind : str, optional
-        ``auto`` (default: the sphere stage where the kernel models the robot), ``spheres``, ``exact`` or ``mesh``;
-        default ``$SERVOPLAN_CHECKER``.
+        ``auto`` (default: the sphere stage where the kernel models the robot), ``spheres``, ``coal``, ``exact``
+        or ``mesh``; default ``$SERVOPLAN_CHECKER``.
     """
     name = checker_kind(kind)
     if name in ("auto", "spheres"):
@@ -59,6 +69,8 @@ def default_checker(robot: RobotModel, scene: Scene, options: CollisionOptions |
             name = "mesh" if robot.has_mesh_geometry else "exact"
         else:
             return SphereCollisionChecker(robot, scene, options, base_dir=base_dir)
+    if name == "coal":
+        name = "mesh" if robot.has_mesh_geometry else "exact"
     if name == "mesh":
         from servoplan.robot.checking.mesh import FastCollisionChecker
 
@@ -66,4 +78,4 @@ def default_checker(robot: RobotModel, scene: Scene, options: CollisionOptions |
     return CollisionChecker(robot, scene, options, base_dir=base_dir)
 
 
-__all__ = ["CHECKER_ENV", "CHECKER_KINDS", "checker_kind", "default_checker"]
+__all__ = ["CHECKER_ENV", "CHECKER_KINDS", "checker_kind", "default_checker", "one_query_kind"]

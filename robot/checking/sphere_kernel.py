@@ -96,9 +96,10 @@ def obstacle_rows(rot: np.ndarray, pos: np.ndarray, param: np.ndarray) -> np.nda
 def self_pair_rows(pairs: np.ndarray, pair_ids: np.ndarray, both_solid: np.ndarray, gjoint: np.ndarray,
                    rank: np.ndarray | None = None) -> np.ndarray:
     """The kernel's robot-robot pair table: rows (geometry a, geometry b, pair id, both solid 0/1, joint a, joint b,
-    first row of the joint pair's group, end of that group), grouped by joint pair (the kernel tests the two joints'
-    spheres once per group); with ``rank`` (P,), groups and the rows inside them by decreasing rank (how often the
-    pair touches: a lane stops at its first touching pair)."""
+    first row of the joint pair's group, end of that group, offset of the group's paddings in ``P``: 0, the
+    obstacles' set; ``SphereStage.interval_flags`` gives each group its own), grouped by joint pair (the kernel tests
+    the two joints' spheres once per group); with ``rank`` (P,), groups and the rows inside them by decreasing rank
+    (how often the pair touches: a lane stops at its first touching pair)."""
     P = pairs.shape[0]
     ja, jb = gjoint[pairs[:, 0]], gjoint[pairs[:, 1]]
     rk = np.zeros(P) if rank is None else np.asarray(rank, dtype=float)
@@ -107,7 +108,7 @@ def self_pair_rows(pairs: np.ndarray, pair_ids: np.ndarray, both_solid: np.ndarr
     for gval in np.unique(group):
         grank[group == gval] = rk[group == gval].max()
     order = np.lexsort((-rk, jb, ja, -grank)) if P else np.zeros(0, dtype=np.int64)
-    out = np.zeros((P, 8), dtype=np.int64)
+    out = np.zeros((P, 9), dtype=np.int64)
     out[:, 0], out[:, 1] = pairs[order, 0], pairs[order, 1]
     out[:, 2], out[:, 3] = pair_ids[order], both_solid[order]
     out[:, 4], out[:, 5] = ja[order], jb[order]
@@ -328,8 +329,9 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
     compile-time constant of each specialisation: ``BLOCK`` for batches, ``SINGLE`` for one configuration); lane
     masks are bit sets.
 
-    ``P`` = paddings of the fine, geometry, link and mid spheres (S + G + J + M) or empty. ``self_pairs`` (P', 8):
-    ``self_pair_rows``. ``always`` (A,): pair ids never tested by spheres.
+    ``P`` = paddings of the fine, geometry, link and mid spheres (S + G + J + M) or empty; a robot-robot pair reads
+    them from its row's offset on (several sets back to back). ``self_pairs`` (P', 9): ``self_pair_rows``.
+    ``always`` (A,): pair ids never tested by spheres.
 
     ``prove = 0``: ``out[row]`` = 1 when some pair's spheres touch, else 0.
     ``prove = 1``: ``out[row]`` = 2 when inner spheres prove a collision, 1 when some pair is undecided (its ids in
@@ -482,11 +484,12 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
         npairs = self_pairs.shape[0]
         while p < npairs and act != 0:
             ja, jb, gend = self_pairs[p, 4], self_pairs[p, 5], self_pairs[p, 7]
+            po = self_pairs[p, 8]  # where the group's paddings start in P
             Ra, Ta, Rb, Tb = R[ja], T[ja], R[jb], T[jb]
             m1 = _nb_near_bits(L, Ra, Ta, scent[ja, 0], scent[ja, 1], scent[ja, 2],
-                               srad[ja] + (P[S + G + ja] if padded else 0.0),
+                               srad[ja] + (P[po + S + G + ja] if padded else 0.0),
                                Rb, Tb, scent[jb, 0], scent[jb, 1], scent[jb, 2],
-                               srad[jb] + (P[S + G + jb] if padded else 0.0), act)
+                               srad[jb] + (P[po + S + G + jb] if padded else 0.0), act)
             if m1 == 0:
                 p = gend
                 continue
@@ -495,8 +498,8 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                 if m1 == 0:
                     break
                 a, b = self_pairs[pp, 0], self_pairs[pp, 1]
-                ra = grad[a] + (P[S + a] if padded else 0.0)
-                rb = grad[b] + (P[S + b] if padded else 0.0)
+                ra = grad[a] + (P[po + S + a] if padded else 0.0)
+                rb = grad[b] + (P[po + S + b] if padded else 0.0)
                 gax, gay, gaz = gcent[a, 0], gcent[a, 1], gcent[a, 2]
                 gbx, gby, gbz = gcent[b, 0], gcent[b, 1], gcent[b, 2]
                 m2 = _nb_near_bits(L, Ra, Ta, gax, gay, gaz, ra, Rb, Tb, gbx, gby, gbz, rb, m1)
@@ -505,7 +508,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                 nb = 0  # b's mids near a's coarse sphere
                 for u in range(gmstart[b], gmstop[b]):
                     h = _nb_near_bits(L, Rb, Tb, mcent[u, 0], mcent[u, 1], mcent[u, 2],
-                                      mrad[u] + (P[S + G + nj + u] if padded else 0.0),
+                                      mrad[u] + (P[po + S + G + nj + u] if padded else 0.0),
                                       Ra, Ta, gax, gay, gaz, ra, m2)
                     if h:
                         mka[u] = h
@@ -516,7 +519,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                 nab = 0  # a's mids near b's coarse sphere
                 for u in range(gmstart[a], gmstop[a]):
                     h = _nb_near_bits(L, Ra, Ta, mcent[u, 0], mcent[u, 1], mcent[u, 2],
-                                      mrad[u] + (P[S + G + nj + u] if padded else 0.0),
+                                      mrad[u] + (P[po + S + G + nj + u] if padded else 0.0),
                                       Rb, Tb, gbx, gby, gbz, rb, m2)
                     if h:
                         mka[u] = h
@@ -525,13 +528,13 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                 tch = 0
                 for x in range(nab):
                     ma = cand_a[x]
-                    rma = mrad[ma] + (P[S + G + nj + ma] if padded else 0.0)
+                    rma = mrad[ma] + (P[po + S + G + nj + ma] if padded else 0.0)
                     for y in range(nb):
                         mb = cand_b[y]
                         m3 = mka[ma] & mka[mb] & ~tch
                         if m3 == 0:
                             continue
-                        rmb = mrad[mb] + (P[S + G + nj + mb] if padded else 0.0)
+                        rmb = mrad[mb] + (P[po + S + G + nj + mb] if padded else 0.0)
                         m3 = _nb_near_bits(L, Ra, Ta, mcent[ma, 0], mcent[ma, 1], mcent[ma, 2], rma,
                                            Rb, Tb, mcent[mb, 0], mcent[mb, 1], mcent[mb, 2], rmb, m3)
                         if m3 == 0:
@@ -540,7 +543,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                         nfa = 0
                         for s in range(mfstart[ma], mfstop[ma]):
                             h = _nb_near_bits(L, Ra, Ta, fcent[s, 0], fcent[s, 1], fcent[s, 2],
-                                              frad[s] + (P[s] if padded else 0.0), Rb, Tb, mcent[mb, 0],
+                                              frad[s] + (P[po + s] if padded else 0.0), Rb, Tb, mcent[mb, 0],
                                               mcent[mb, 1], mcent[mb, 2], rmb, m3)
                             if h:
                                 fka[nfa] = s
@@ -551,7 +554,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                         nfb = 0
                         for u in range(mfstart[mb], mfstop[mb]):
                             h = _nb_near_bits(L, Rb, Tb, fcent[u, 0], fcent[u, 1], fcent[u, 2],
-                                              frad[u] + (P[u] if padded else 0.0), Ra, Ta, mcent[ma, 0],
+                                              frad[u] + (P[po + u] if padded else 0.0), Ra, Ta, mcent[ma, 0],
                                               mcent[ma, 1], mcent[ma, 2], rma, m3)
                             if h:
                                 fkb[nfb] = u
@@ -559,7 +562,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                                 nfb += 1
                         for xs in range(nfa):
                             s = fka[xs]
-                            rs = frad[s] + (P[s] if padded else 0.0)
+                            rs = frad[s] + (P[po + s] if padded else 0.0)
                             for yu in range(nfb):
                                 mm4 = fkm[xs] & fkn[yu] & m3
                                 if mm4 == 0:
@@ -567,7 +570,7 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                                 u = fkb[yu]
                                 h = _nb_near_bits(L, Ra, Ta, fcent[s, 0], fcent[s, 1], fcent[s, 2], rs,
                                                   Rb, Tb, fcent[u, 0], fcent[u, 1], fcent[u, 2],
-                                                  frad[u] + (P[u] if padded else 0.0), mm4)
+                                                  frad[u] + (P[po + u] if padded else 0.0), mm4)
                                 tch |= h
                                 m3 &= ~h
                                 if m3 == 0:

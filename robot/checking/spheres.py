@@ -1133,7 +1133,6 @@ RANK_SAMPLES = 256
 
 _NO_AMB = np.zeros((0, 1), dtype=np.int64)
 _NO_PAIRS = np.zeros((0, 2), dtype=np.int64)
-_NO_ALWAYS = np.zeros(0, dtype=np.int64)
 
 
 def _width(m: int) -> tuple[int, ...]:
@@ -1506,11 +1505,8 @@ class SphereStage:
                 "kind": tb.kind, "istart": c.inner_start, "istop": c.inner_stop, "ielig": ielig, "opair": opair,
                 "gmstart": gms, "gmstop": gme, "mfstart": mfs, "mfstop": mfe}
         self._F, self._I = pack_tables((nj, G, c.n_spheres, tb.n), floats, ints)
-        none = np.zeros(0, dtype=np.int64)  # no link tested against obstacles: the robot-robot pairs alone
-        self._F_self, self._I_self = self._F, pack_tables((nj, G, c.n_spheres, tb.n), floats, {
-            **ints, "link_ids": none, "link_gstart": none, "link_gstop": none, "link_geoms": none})[1]
-        self._groups: list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
-        self._units: tuple[bytes, list[tuple[np.ndarray, np.ndarray]]] | None = None
+        self._groups: tuple[list[np.ndarray], np.ndarray, list[np.ndarray]] | None = None
+        self._units: tuple[bytes, list[np.ndarray], np.ndarray] | None = None
         self._zero_pad = np.zeros(0)
         self._rank = None
         self._knone = self._kernel_pairs(_NO_PAIRS)
@@ -1785,10 +1781,11 @@ class SphereStage:
         (fraction of the segment ``q -> q + direction``) on either side of the test configuration."""
         return half_width * (self.sphere_lever() @ np.abs(direction)) * (1 + 1e-9)
 
-    def _relative_groups(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """The certified robot-robot pairs (``cert_pairs``) grouped by the joints that move both of their bodies
-        (the common ancestors of the two geometries' joints): per group (the sphere levers (S, nq) with the columns
-        of those joints zeroed, the pairs (P, 2), their kernel rows)."""
+    def _relative_groups(self) -> tuple[list[np.ndarray], np.ndarray, list[np.ndarray]]:
+        """The certified robot-robot pairs (``cert_pairs``) grouped by the joints that move both of their bodies (the
+        common ancestors of the two geometries' joints; a kernel group, one joint pair, always falls in one): (per
+        group the sphere levers (S, nq) with those joints' columns zeroed, the kernel rows of every cert pair with
+        each row's padding offset set to its group's set (set 0: the obstacles'), per group its pairs)."""
         if self._groups is None:
             model, c = self.model, self.kcover
 
@@ -1800,18 +1797,26 @@ class SphereStage:
                     j = int(model.parents[j])
                 return out
 
+            joint_cols = {j: columns(j) for j in np.unique(c.geom_joint).tolist()}
             by: dict[tuple[int, ...], list[int]] = {}
             for r, (a, b) in enumerate(self.cert_pairs.tolist()):
-                common = columns(int(c.geom_joint[a])) & columns(int(c.geom_joint[b]))
+                common = joint_cols[int(c.geom_joint[a])] & joint_cols[int(c.geom_joint[b])]
                 by.setdefault(tuple(sorted(common)), []).append(r)
-            groups = []
             lever = self.sphere_lever()
-            for common, rows in by.items():
+            width = self._pad_buffer(np.zeros(c.n_spheres)).shape[0]
+            levers, sets = [], []
+            set_of = np.zeros(self.cert_pairs.shape[0], dtype=np.int64)
+            for k, (common, rows) in enumerate(by.items()):
                 moving = np.ones(self.nq)
                 moving[list(common)] = 0.0
-                pairs = self.cert_pairs[rows]
-                groups.append((lever * moving, pairs, self._kernel_pairs(pairs)))
-            self._groups = groups
+                levers.append(lever * moving)
+                sets.append(self.cert_pairs[rows])
+                set_of[rows] = k + 1
+            kp = self._kernel_pairs(self.cert_pairs)
+            lookup = {(int(a), int(b)): int(k) for (a, b), k in zip(self.cert_pairs.tolist(), set_of.tolist(),
+                                                                   strict=True)}
+            kp[:, 8] = [lookup[(int(a), int(b))] * width for a, b in kp[:, :2].tolist()]
+            self._groups = (levers, kp, sets)
         return self._groups
 
     def interval_flags(self, Q: np.ndarray, direction: np.ndarray, half_width: float) -> np.ndarray:
@@ -1819,47 +1824,43 @@ class SphereStage:
         either side of row q of Q is proven free by padded spheres, 1 where it is not.
 
         Obstacle pairs: every fine sphere grown by the most its centre moves (``interval_pad``). Robot-robot pairs:
-        grown by the most it moves relative to the other body, so the joints that carry both bodies are left out
-        of the pad (they move the pair rigidly and change no distance between them; ``swept`` does the same for
-        coal's margins): the pairs, grouped by those joints, one kernel call per group over the rows still free."""
+        grown by the most it moves relative to the other body: the joints that carry both bodies are left out of
+        the pad (they move the pair rigidly and change no distance between them; ``swept`` does the same for coal's
+        margins). One kernel call: each group of robot-robot pairs reads its own set of paddings."""
         Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, self.nq)
-        if not self._ranked and self.options.backend != "numpy":
-            self._rank_pairs()
-        units = self._unit_pads(np.asarray(direction, dtype=float))
-        scale = half_width * (1 + 1e-9)
-        out = np.zeros(Q.shape[0], dtype=np.uint8)
         if self.options.backend == "numpy":
-            out[:] = flags_numpy(self, Q, scale * units[0][0], _NO_PAIRS)
-        else:
-            _nb_classify(Q, _order_array(Q.shape[0], False), 0, False, self._F, self._I, scale * units[0][1],
-                         self._knone, self.always, 0, out, _NO_AMB, _NO_NAMB, _width(Q.shape[0]))
-        rest = np.flatnonzero(out == 0)
-        for (_, pairs, kpairs), (pad, buf) in zip(self._relative_groups(), units[1:], strict=True):
-            if not rest.size:
-                break
-            sub = Q[rest]
-            if self.options.backend == "numpy":
-                hit = flags_numpy(self, sub, scale * pad, pairs, obstacles=False)
-            else:
-                hit = np.zeros(sub.shape[0], dtype=np.uint8)
-                _nb_classify(sub, _order_array(sub.shape[0], False), 0, False, self._F_self, self._I_self,
-                             scale * buf, kpairs, _NO_ALWAYS, 0, hit, _NO_AMB, _NO_NAMB, _width(sub.shape[0]))
-            bad = hit != 0
-            out[rest[bad]] = 1
-            rest = rest[~bad]
+            return self._interval_flags_numpy(Q, np.asarray(direction, dtype=float), half_width)
+        if not self._ranked:
+            self._rank_pairs()
+        _, kp, _ = self._relative_groups()
+        buf = self._unit_pads(np.asarray(direction, dtype=float))[1] * (half_width * (1 + 1e-9))
+        out = np.zeros(Q.shape[0], dtype=np.uint8)
+        _nb_classify(Q, _order_array(Q.shape[0], False), 0, False, self._F, self._I, buf, kp, self.always, 0, out,
+                     _NO_AMB, _NO_NAMB, _width(Q.shape[0]))
         return out
 
-    def _unit_pads(self, direction: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The pads of ``interval_flags`` for half-width 1 along ``direction``, (fine pads (S,), kernel pad buffer):
-        the obstacles' first, then each robot-robot group's. Pads scale with the half-width (``_pad_buffer`` takes
-        maxima), so one edge's levels share them: the last direction's are kept."""
+    def _interval_flags_numpy(self, Q: np.ndarray, direction: np.ndarray, half_width: float) -> np.ndarray:
+        """``interval_flags`` on the NumPy reference (obstacles, then each group of robot-robot pairs)."""
+        levers, _, sets = self._relative_groups()
+        absd, scale = np.abs(direction), half_width * (1 + 1e-9)
+        out = flags_numpy(self, Q, scale * (self.sphere_lever() @ absd), _NO_PAIRS).astype(bool)
+        for rel, pairs in zip(levers, sets, strict=True):
+            out |= flags_numpy(self, Q, scale * (rel @ absd), pairs, obstacles=False).astype(bool)
+        return out.astype(np.uint8)
+
+    def _unit_pads(self, direction: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        """The paddings of ``interval_flags`` for half-width 1 along ``direction``: (fine pads (S,) of the obstacles
+        and of each group, the kernel buffer of every set back to back). Pads scale with the half-width
+        (``_pad_buffer`` takes maxima), so one edge's levels share them: the last direction's are kept."""
         key = direction.tobytes()
         kept = self._units
         if kept is None or kept[0] != key:
             absd = np.abs(direction)
-            pads = [self.sphere_lever() @ absd] + [rel @ absd for rel, _, _ in self._relative_groups()]
-            kept = self._units = (key, [(p, self._pad_buffer(p)) for p in pads])  # one store: thread-safe
-        return kept[1]
+            levers, _, _ = self._relative_groups()
+            pads = [self.sphere_lever() @ absd] + [rel @ absd for rel in levers]
+            buf = np.concatenate([self._pad_buffer(p) for p in pads])
+            kept = self._units = (key, pads, buf)  # one store: safe when threads share the stage
+        return kept[1], kept[2]
 
     # ------------------------------------------------------------------ reports
     def summary(self) -> dict[str, Any]:
@@ -1948,6 +1949,11 @@ class SphereCollisionChecker(CollisionChecker):
         #: robot-robot pairs tested with tight covers of their geometries, by names
         self.refined_pairs = [(stage.cover.names[int(a)], stage.cover.names[int(b)])
                               for a, b in stage.all_self_pairs[close]]
+        # the kernel's two specialisations (blocks, one configuration) load here, in the set-up, or compile (once per
+        # machine, ~30 s) here rather than inside a first query's time budget
+        q = np.clip(np.zeros(self.nq), self.lower, self.upper)
+        stage.flags(np.tile(q, (2, 1)))
+        stage.classify_one(q)
 
     def _close_pairs(self, rng: np.random.Generator, n: int = 256,
                      rows: int = 32) -> tuple[np.ndarray, dict[int, tuple[np.ndarray, np.ndarray]]]:
@@ -2223,6 +2229,21 @@ class SphereIntervalCertifier:
         return ok
 
 
+def warm(robots: tuple[str, ...] = ("hp20d",)) -> None:
+    """Load (or compile, once per machine) the kernel's specialisations and derive the named embedded robots'
+    covers and parts in this process, so that a first query does not wait for them: a service worker calls it after
+    it starts, an image build to fill its caches."""
+    from servoplan.robot.model import load_robot
+
+    for name in robots:
+        robot = load_robot(name)
+        checker = SphereCollisionChecker(robot, Scene())
+        q = np.clip(np.zeros(robot.nq), robot.lower, robot.upper)
+        checker.is_valid(q)
+        checker.is_valid_batch(np.tile(q, (9, 1)))
+        checker.stage.interval_flags(np.tile(q, (9, 1)), np.ones(robot.nq), 0.01)
+
+
 def sphere_checker(robot: RobotModel, scene: Scene, options: CollisionOptions | None = None, *,
                    base_dir: str | Path | None = None, spheres: SphereOptions | None = None) -> SphereCollisionChecker:
     """A ``SphereCollisionChecker`` (the exact checker's interface and verdicts, sphere stage in front); what
@@ -2233,4 +2254,4 @@ def sphere_checker(robot: RobotModel, scene: Scene, options: CollisionOptions | 
 __all__ = ["SPHERE_HALF_WIDTHS", "SPHERE_MIN_POINTS", "SphereCollisionChecker", "SphereCounters", "SphereCover",
            "SphereIntervalCertifier", "SphereOptions",
            "SphereStage",
-           "cover_geometry", "fit_cover", "flags_numpy", "obstacle_table", "sphere_checker"]
+           "cover_geometry", "fit_cover", "flags_numpy", "obstacle_table", "sphere_checker", "warm"]

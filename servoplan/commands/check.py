@@ -74,11 +74,11 @@ def check_problem(data: Any, base_dir: Path | None = None) -> list[bool]:
     configs, field = _configs(data)
     if robot_spec == "point2d":
         return _check_planar(data, scene, configs, field)
-    from servoplan.robot.checking.factory import default_checker
+    from servoplan.robot.checking.factory import default_checker, one_query_kind
     from servoplan.robot.model import load_robot
 
     robot = load_robot(robot_spec, base_dir=base_dir)
-    checker = default_checker(robot, scene, base_dir=base_dir)
+    checker = default_checker(robot, scene, base_dir=base_dir, kind=one_query_kind())
     out = []
     for i, q in enumerate(configs):
         name = f"{field}[{i}]" if field == "configs" else ("start", "goal")[i]

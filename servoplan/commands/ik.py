@@ -121,10 +121,10 @@ def solve_request(req: Any, base_dir: Path | None = None) -> dict[str, Any]:
     q0 = robot.validate_q(req.q0, "q0") if req.q0 is not None else None
     is_valid = None
     if req.collision:
-        from servoplan.robot.checking.factory import default_checker
+        from servoplan.robot.checking.factory import default_checker, one_query_kind
 
         scene = Scene.from_json(req.scene) if req.scene is not None else Scene()
-        is_valid = default_checker(robot, scene).is_valid
+        is_valid = default_checker(robot, scene, kind=one_query_kind()).is_valid
     elif req.scene is not None:
         Scene.from_json(req.scene)  # still validate it
     options = IKOptions() if req.restarts is None else IKOptions(restarts=req.restarts)

@@ -67,8 +67,9 @@ def run(args: argparse.Namespace) -> int:
     from ompl import util as ou
 
     from servoplan.cli import emit_json
-    from servoplan.planners.api import plan
+    from servoplan.planners.api import RoadmapCache, plan
     from servoplan.planners.problem import PlanRequest
+    from servoplan.robot.checking.factory import default_checker, one_query_kind
 
     ou.setLogLevel(ou.LOG_WARN)  # OMPL's info lines go to stdout, which carries the JSON
     data = _read(args.problem)
@@ -82,7 +83,10 @@ def run(args: argparse.Namespace) -> int:
         data["seed"] = args.seed
     _ask_for_trajectory(data, args)
     request = PlanRequest.from_json(data, base_dir=Path(args.problem).resolve().parent)
-    result = plan(request)
+    kind = one_query_kind()  # one query in this process: no compiled sphere kernel to load
+    cache = RoadmapCache(max_entries=1, checker_factory=lambda req: default_checker(req.robot, req.scene,
+                                                                                    base_dir=req.base_dir, kind=kind))
+    result = plan(request, cache=cache)
     out = result.to_json()
     if args.out:
         _write(args.out, json.dumps(out, indent=2) + "\n", "out")

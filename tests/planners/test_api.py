@@ -165,9 +165,11 @@ def test_arm_vertex_seeds_put_the_tool_near_vertices():
 
 
 def test_arm_robots_get_the_checker_the_factory_picks(monkeypatch):
-    """``auto``: the sphere stage for UR5 (meshes) and HP20D (capsules and boxes) alike; ``mesh`` -> the staged mesh
+    """``auto``: the sphere stage for UR5 (meshes) and HP20D (capsules and boxes) alike; ``coal`` (a one-query
+    process's default) -> the staged mesh checker for meshes, the plain one otherwise; ``mesh`` -> the staged mesh
     checker, ``exact`` -> the plain checker; a second scene of the same robot reuses what the stage derived from
     the robot (same kernel cover object, same pair ranks)."""
+    from servoplan.robot.checking.factory import default_checker, one_query_kind
     from servoplan.robot.checking.mesh import FastCollisionChecker
     from servoplan.robot.checking.spheres import SphereCollisionChecker
 
@@ -184,7 +186,11 @@ def test_arm_robots_get_the_checker_the_factory_picks(monkeypatch):
         assert type(second) is SphereCollisionChecker
         assert second.stage.kcover is first.stage.kcover and second.refined_pairs == first.refined_pairs
         assert second.stage.table.n == first.stage.table.n + 1
+        assert one_query_kind() == "coal"  # a one-query process (the CLI's plan) skips the kernel's load
+        coal_kind = FastCollisionChecker if robot == "ur5" else CollisionChecker
+        assert type(default_checker(req.robot, req.scene, kind=one_query_kind())) is coal_kind
         monkeypatch.setenv("SERVOPLAN_CHECKER", "mesh")
+        assert one_query_kind() == "mesh"
         assert type(RoadmapCache().scene(req).checker) is FastCollisionChecker
         monkeypatch.setenv("SERVOPLAN_CHECKER", "exact")
         assert type(RoadmapCache().scene(req).checker) is CollisionChecker

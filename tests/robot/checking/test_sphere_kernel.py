@@ -171,6 +171,20 @@ def test_flags_equal_the_numpy_reference(case):
         assert np.array_equal(np.concatenate([stage.flags(Q[:cut]), stage.flags(Q[cut:])]), ref)
 
 
+def test_interval_flags_equal_the_numpy_reference(case):
+    """Continuous certification in one kernel call (each robot-robot group reading its own relative paddings)
+    gives the NumPy reference's verdicts (obstacles padded absolutely, each group by its relative motion); relative
+    paddings never fail an interval the absolute ones clear."""
+    name, stage, Q = case
+    rng = np.random.default_rng(5)
+    for h in (0.5, 0.05):
+        D = rng.uniform(-0.2, 0.2, size=stage.nq)
+        got = stage.interval_flags(Q[:300], D, h)
+        assert np.array_equal(got, stage._interval_flags_numpy(Q[:300], D, h)), name
+        absolute = stage.flags(Q[:300], stage.interval_pad(D, h), stage.cert_pairs)
+        assert not (absolute < got).any()
+
+
 def test_classify_equals_the_numpy_reference(case):
     name, stage, Q = case
     ref, sets = classify_reference(stage, Q)

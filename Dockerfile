@@ -45,7 +45,7 @@ RUN pip install --no-cache-dir --no-deps . \
 
 # the default checker's compiled kernel and the embedded robots' sphere covers, made once here (a cold compile takes
 # ~30 s, a mesh robot's cover seconds) rather than on the service's first requests; the service user owns them
-RUN python -c "from servoplan.robot.checking.spheres import warm; warm(('hp20d', 'ur5', 'panda'))" \
+RUN python -I -c "from servoplan.robot.checking.spheres import warm; warm(('hp20d', 'ur5', 'panda'))" \
     && chown -R 10001:10001 /opt/servoplan
 
 USER 10001:10001

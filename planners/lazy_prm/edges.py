@@ -10,14 +10,12 @@ import numpy as np
 
 from servoplan.planners.events import UNCHECKED, VALID
 from servoplan.planners.lazy_prm.graph import Graph
+from servoplan.planners.lazy_prm.kernels import level_points_run, mark_checked_run
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
 from servoplan.planners.ompl_bridge import NumpyValidity, StopCondition
 
 #: interpolated points checked per batch call (the 3-D checker parallelises batches of >= 64)
 CHUNK = 64
-#: batches of up to this many edges are prepared edge by edge (``EdgeChecking._check_few``), larger ones in one
-#: vectorised pass (``level_points``): ~20 us of Python per edge against ~60 us of numpy calls per pass
-SMALL_BATCH = 2
 @dataclass
 class EdgePoints:
     """The points a batch of edges checks at one level (``EdgeChecking.level_points``): per edge (``E``) its fine
@@ -120,56 +118,33 @@ class EdgeChecking:
     def level_points(self, E: np.ndarray, F: np.ndarray, step: float) -> EdgePoints:
         """The points edges ``E`` (walked from their first end where ``F``) still have to verify at ``step``, all edges
         at once: each edge's level-k fine indices not yet verified, in its walking order (``_edge_level`` per edge,
-        vectorised). Edges without interior fine points are marked valid and left out."""
-        g, cert = self._g, self.options.certify_step
-        L = g.elen[E]
-        N = np.maximum(1, np.ceil(L / cert - 1e-9).astype(np.int64))
-        tiny = N <= 1
-        if tiny.any():
-            g.estep[E[tiny]] = 0.0
-            g.estate[E[tiny]] = VALID
-            E, F, L, N = E[~tiny], F[~tiny], L[~tiny], N[~tiny]
-        h = L / N
-        k = np.maximum(1, (step / h + 1e-9).astype(np.int64)) if step > cert else np.ones(E.size, dtype=np.int64)
-        off = g.reserve_masks(E, N)
-        count = (N - 1) // k  # multiples of k in [k, N - 1]
-        rep = np.repeat(np.arange(E.size), count)
-        j = np.arange(rep.size) - np.repeat(np.cumsum(count) - count, count)
-        idx = np.where(F[rep], j + 1, count[rep] - j) * k[rep]
-        keep = ~g.vbuf[off[rep] + idx]
-        rep, idx = rep[keep], idx[keep]
-        a = g.Q[g.ea[E]]
-        P = a[rep] + (idx / N[rep])[:, None] * (g.Q[g.eb[E]] - a)[rep]
-        return EdgePoints(E, N, h, k, off, rep, idx, P)
+        in one compiled pass: ``kernels.level_points_run``). Edges without interior fine points are marked valid and
+        left out."""
+        g = self._g
+        E = np.ascontiguousarray(E, dtype=np.int64)
+        F = np.ascontiguousarray(F, dtype=np.bool_)
+        while True:
+            vused, keep, N, h, k, off, rep, idx, P = level_points_run(
+                E, F, g.elen, g.ea, g.eb, g.Q, g.voff, g.vbuf, g.vused, float(step), self.options.certify_step,
+                g.estep, g.estate, VALID)
+            if vused >= 0:
+                break
+            g.grow_masks(-vused)
+        g.vused = vused
+        return EdgePoints(E[keep], N, h, k, off, rep, idx, P)
 
     def mark_checked(self, pts: EdgePoints, ok: np.ndarray, done: int) -> list[tuple[int, np.ndarray]]:
         """Record the verdicts ``ok`` of the first ``done`` points of ``pts``: on each edge the points before its first
         collision are verified; an edge with every point checked and valid records the level's step (valid at
-        k = 1); returns (edge, first colliding point) of each edge that collides, in ``pts.E``'s order."""
+        k = 1); returns (edge, first colliding point) of each edge that collides, in ``pts.E``'s order (compiled:
+        ``kernels.mark_checked_run``)."""
         g = self._g
-        rep, idx = pts.rep[:done], pts.idx[:done]
-        bad = np.nonzero(~ok[:done])[0]
-        if not bad.size:  # every point checked so far is valid (the usual case)
-            g.vbuf[pts.off[rep] + idx] = True
-            full = np.ones(pts.E.size, dtype=bool) if done == pts.rep.size else \
-                np.bincount(rep, minlength=pts.E.size) == np.bincount(pts.rep, minlength=pts.E.size)
-            failed: list[tuple[int, np.ndarray]] = []
-        else:
-            rb = rep[bad]  # edges are contiguous in rep: the first bad position of each edge heads its run
-            head = np.ones(rb.size, dtype=bool)
-            head[1:] = rb[1:] != rb[:-1]
-            first = np.full(pts.E.size, done, dtype=np.int64)  # first colliding position per edge (done: none)
-            first[rb[head]] = bad[head]
-            good = np.arange(done) < first[rep]
-            g.vbuf[pts.off[rep[good]] + idx[good]] = True
-            hit = first < done
-            seen = np.bincount(rep, minlength=pts.E.size) == np.bincount(pts.rep, minlength=pts.E.size)
-            full = seen & ~hit
-            failed = [(int(pts.E[i]), pts.P[first[i]].copy()) for i in np.nonzero(hit)[0].tolist()]
-        E = pts.E[full]
-        g.estep[E] = np.minimum(g.estep[E], (pts.k * pts.h)[full])
-        g.estate[E[pts.k[full] == 1]] = VALID
-        return failed
+        first = mark_checked_run(pts.E, pts.k, pts.h, pts.off, pts.rep, pts.idx, np.ascontiguousarray(ok, np.bool_),
+                                 int(done), g.vbuf, g.estep, g.estate, VALID)
+        bad = np.nonzero(first >= 0)[0]
+        if not bad.size:
+            return []
+        return [(int(pts.E[i]), pts.P[first[i]].copy()) for i in bad.tolist()]
 
     def check_edges_batch(self, todo: list[tuple[int, bool]], step: float) -> list[tuple[int, np.ndarray]]:
         """Verify several edges at ``step`` with one batch call; returns (edge, first colliding point) per failed edge.
@@ -179,46 +154,12 @@ class EdgeChecking:
         """
         if not todo:
             return []
-        if len(todo) <= SMALL_BATCH:
-            return self._check_few(todo, step)
         E = np.fromiter((e for e, _ in todo), dtype=np.int64, count=len(todo))
         F = np.fromiter((fw for _, fw in todo), dtype=bool, count=len(todo))
         pts = self.level_points(E, F, step)
-        ok = self.points_valid(pts.P) if pts.P.shape[0] else np.ones(0, dtype=bool)
-        return self.mark_checked(pts, ok, ok.size)
-
-    def _check_few(self, todo: list[tuple[int, bool]], step: float) -> list[tuple[int, np.ndarray]]:
-        """``check_edges_batch`` edge by edge in Python (one batch call still): cheaper than the vectorised pass for
-        up to ``SMALL_BATCH`` edges (a new goal's or a shortcut's few edges)."""
-        g = self._g
-        for e, _ in todo:  # every mask exists before the first view is taken (a reservation may move the buffer)
-            g.verified(e, self.nfine(e))
-        parts, meta = [], []
-        for e, forward in todo:
-            level = self._edge_level(e, step, forward)
-            if level is None:
-                continue
-            N, h, k, mask, idx = level
-            a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
-            parts.append(a + (idx / N)[:, None] * (b - a))
-            meta.append((e, idx, mask, k * h, k == 1))
-        if not parts:
-            return []
-        ok = self.points_valid(np.concatenate(parts))
-        failed, lo = [], 0
-        for (e, idx, mask, verified, full), P in zip(meta, parts, strict=True):
-            flags = ok[lo: lo + idx.size]
-            lo += idx.size
-            if flags.all():
-                mask[idx] = True
-                g.estep[e] = min(float(g.estep[e]), verified)
-                if full:
-                    g.estate[e] = VALID
-            else:
-                bad = int(np.argmin(flags))
-                mask[idx[:bad]] = True
-                failed.append((e, P[bad].copy()))
-        return failed
+        if not pts.P.shape[0]:
+            return self.mark_checked(pts, np.ones(0, dtype=bool), 0)
+        return self.mark_checked(pts, self.points_valid(pts.P), pts.P.shape[0])
 
     def _apply_node_verdicts(self, nodes: list[int], valid: np.ndarray, st: LazyPRMStats) -> None:
         """Mark checked nodes valid; remove the invalid ones with their edges."""
@@ -361,4 +302,4 @@ class EdgeChecking:
             self._collision_seeds.append(hit)
 
 
-__all__ = ["CHUNK", "SMALL_BATCH", "EdgeChecking", "EdgePoints"]
+__all__ = ["CHUNK", "EdgeChecking", "EdgePoints"]

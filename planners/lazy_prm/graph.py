@@ -307,19 +307,23 @@ class Graph:
             size = np.asarray(N, dtype=np.int64)[new] + 1
             start = self.vused + np.concatenate(([0], np.cumsum(size)[:-1]))
             need = self.vused + int(size.sum())
-            if need > self.vbuf.shape[0]:
-                cap = self.vbuf.shape[0]
-                while cap < need:
-                    cap *= 2
-                buf = np.zeros(cap, dtype=bool)
-                buf[: self.vused] = self.vbuf[: self.vused]
-                self.vbuf = buf
+            self.grow_masks(need)
             self.vbuf[start] = True
             self.vbuf[start + size - 1] = True
             self.voff[E[new]] = start
             off[new] = start
             self.vused = need
         return off
+
+    def grow_masks(self, need: int) -> None:
+        """Grow ``vbuf`` (doubling, the used part copied) to at least ``need`` entries."""
+        cap = self.vbuf.shape[0]
+        while cap < need:
+            cap *= 2
+        if cap > self.vbuf.shape[0]:
+            buf = np.zeros(cap, dtype=bool)
+            buf[: self.vused] = self.vbuf[: self.vused]
+            self.vbuf = buf
 
     def verified(self, e: int, N: int) -> np.ndarray:
         """Edge ``e``'s verified-point mask over its N + 1 fine points (ends included), created on first use: a view

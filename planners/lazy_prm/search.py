@@ -22,11 +22,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from servoplan.planners.lazy_prm.graph import Graph
+from servoplan.planners.lazy_prm.kernels import FOUND, PAUSED, astar_run, walk_back
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
 from servoplan.planners.ompl_bridge import StopCondition
 
-#: A* polls the stop condition once per this many settled nodes
+#: the Python A* (``astar_reference``) polls the stop condition once per this many settled nodes
 POLL_EVERY = 512
+#: the compiled A* returns to poll the stop condition once per this many settled nodes (~1 ms of work)
+POLL_EVERY_COMPILED = 1 << 15
 #: ``search = "auto"``: A* in spaces of at most this many dimensions, scipy's Dijkstra above
 ASTAR_MAX_DIM = 3
 
@@ -71,12 +74,40 @@ def dijkstra(g: Graph, s: int, t: int) -> SearchResult:
     return SearchResult(_walk_back(pred, s, t), dist, expanded)
 
 
-def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None) -> SearchResult:
+def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None,
+          poll_every: int = POLL_EVERY_COMPILED) -> SearchResult:
     """Shortest path s -> t by A* over the live roadmap, heuristic = metric distance to t (admissible and
     consistent: see the module's docstring); it stops when t is settled. It reads the same kept CSR cost matrix as
-    ``dijkstra`` (removed edges and free slots cost ``inf`` and are never relaxed; plain numpy arrays, no scipy),
-    as Python lists: A* settles few nodes, and a Python loop over a row's few entries costs less than numpy calls
-    on it. ``stop`` is polled every ``POLL_EVERY`` settled nodes."""
+    ``dijkstra`` (removed edges and free slots cost ``inf`` and are never relaxed; plain numpy arrays, no scipy)
+    in compiled code (``kernels.astar_run``: one call per search on a small roadmap, where the Python loop of
+    ``astar_reference`` cost ~0.1 ms a search); ``stop`` is polled every ``poll_every`` settled nodes.
+    Same nodes settled in the same order, same path and costs as ``astar_reference``."""
+    M = g.csr()
+    n = g.n
+    best = np.full(n, np.inf)
+    best[s] = 0.0
+    parent = np.full(n, -1, dtype=np.int64)
+    closed = np.zeros(n, dtype=np.bool_)
+    cap = M.data.size + 1  # every push follows a relaxation of one entry (or is the start's)
+    hf, hg, hn = np.empty(cap), np.empty(cap), np.empty(cap, dtype=np.int64)
+    hg[0], hn[0] = 0.0, s
+    state = np.array([1, 0, 0], dtype=np.int64)
+    H = np.empty(n)
+    while True:
+        code = astar_run(M.indptr, M.indices, M.data, g.Q, g.w, t, H, best, parent, closed, hf, hg, hn, state,
+                         int(poll_every))
+        if code != PAUSED:
+            break
+        if stop is not None and stop.eval():
+            return SearchResult(None, best, int(state[1]), interrupted=True)
+    if code == FOUND:
+        return SearchResult(walk_back(parent, s, t).tolist(), best, int(state[1]))
+    return SearchResult(None, best, int(state[1]))
+
+
+def astar_reference(g: Graph, s: int, t: int, stop: StopCondition | None = None) -> SearchResult:
+    """``astar`` in Python (``heapq`` of (f, g, node) tuples over the CSR matrix as lists): the reference the
+    compiled search is tested against. ``stop`` is polled every ``POLL_EVERY`` settled nodes."""
     M = g.csr()
     n = g.n
     indptr, indices, data = M.lists()
@@ -145,5 +176,5 @@ class GraphSearch:
         return list(zip(E.tolist(), (g.ea[E] == U).tolist(), strict=True))
 
 
-__all__ = ["ASTAR_MAX_DIM", "POLL_EVERY", "GraphSearch", "SearchResult", "astar", "dijkstra", "path_cost",
-           "resolve_search"]
+__all__ = ["ASTAR_MAX_DIM", "POLL_EVERY", "POLL_EVERY_COMPILED", "GraphSearch", "SearchResult", "astar",
+           "astar_reference", "dijkstra", "path_cost", "resolve_search"]

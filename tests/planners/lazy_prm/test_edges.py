@@ -8,7 +8,6 @@ from ompl import geometric as og
 
 from servoplan.planners.events import IN_COLLISION, VALID
 from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
-from servoplan.planners.lazy_prm.edges import SMALL_BATCH
 from servoplan.planners.ompl_bridge import make_context, path_array
 from servoplan.robot.checking.planar import PlanarChecker
 
@@ -44,11 +43,11 @@ def _edge_state(planner: LazyPRM, e: int) -> tuple[int, float, int]:
     return int(g.estate[e]), float(g.estep[e]), g.verified_count(e, planner.engine.nfine(e))
 
 
-@pytest.mark.parametrize("size", [30, SMALL_BATCH])
+@pytest.mark.parametrize("size", [30, 2, 1])
 def test_a_batch_finds_the_same_first_collisions_as_the_walk_edge_by_edge(size: int) -> None:
-    """Two levels over 30 random edges: batches of ``size`` edges per level (the vectorised pass; the per-edge one
-    of small batches) vs ``check_edge`` per edge, on twin roadmaps. Same failed edges, same first colliding point
-    (walking in each edge's direction), same verified points and steps."""
+    """Two levels over 30 random edges: batches of ``size`` edges per level (the compiled pass) vs ``check_edge``
+    per edge, on twin roadmaps. Same failed edges, same first colliding point (walking in each edge's direction),
+    same verified points and steps."""
     rng = np.random.default_rng(3)
     batch, walk = _planner(PlanarChecker(BOUNDS, POLYS)), _planner(PlanarChecker(BOUNDS, POLYS))
     edges = _random_edges(batch, np.random.default_rng(5), 30)

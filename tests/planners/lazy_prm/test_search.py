@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from scipy.sparse.csgraph import dijkstra as sp_dijkstra
 
 from servoplan.planners.lazy_prm.graph import Graph, sq_dists
-from servoplan.planners.lazy_prm.search import POLL_EVERY, astar, dijkstra, path_cost
+from servoplan.planners.lazy_prm.search import POLL_EVERY, astar, astar_reference, dijkstra, path_cost
 
 
 def lazy_graph(rng: np.random.Generator, n: int, dim: int, k: int, weights: np.ndarray, drop: float) -> Graph:
@@ -82,7 +82,8 @@ def test_the_heuristic_never_exceeds_the_true_remaining_cost(seed):
     assert np.all(h[a] <= g.ecost[live] + h[b] + 1e-12) and np.all(h[b] <= g.ecost[live] + h[a] + 1e-12)
 
 
-def test_astar_honours_the_stop_condition():
+@pytest.mark.parametrize("compiled", [True, False])
+def test_astar_honours_the_stop_condition(compiled):
     class Stop:
         calls = 0
 
@@ -92,6 +93,45 @@ def test_astar_honours_the_stop_condition():
 
     g = lazy_graph(np.random.default_rng(1), 2000, 2, 10, np.ones(2), 0.0)
     g.remove_nodes([1])  # an unreachable goal: A* would settle the whole component (> POLL_EVERY nodes)
-    res = astar(g, 0, 1, Stop())
+    if compiled:
+        res = astar(g, 0, 1, Stop(), poll_every=POLL_EVERY)
+    else:
+        res = astar_reference(g, 0, 1, Stop())
     assert res.interrupted and res.path is None and Stop.calls == 1 and res.expanded == POLL_EVERY
-    assert astar(g, 0, 1).expanded > POLL_EVERY  # without a stop condition it runs to the end
+    full = astar(g, 0, 1) if compiled else astar_reference(g, 0, 1)
+    assert full.expanded > POLL_EVERY  # without a stop condition it runs to the end
+
+
+def test_a_paused_compiled_search_resumes_where_it_stopped():
+    """Polling every 7 settled nodes (the stop condition never fires): the same path, costs and settled count as
+    one uninterrupted call."""
+    class Never:
+        calls = 0
+
+        def eval(self) -> bool:
+            Never.calls += 1
+            return False
+
+    g = lazy_graph(np.random.default_rng(4), 400, 2, 8, np.ones(2), 0.2)
+    live = np.nonzero(g.alive[: g.n])[0]
+    far = int(live[np.argmax(g.metric(g.Q[live], g.Q[0]))])
+    a, b = astar(g, 0, far, Never(), poll_every=7), astar(g, 0, far)
+    assert a.path == b.path and a.expanded == b.expanded and np.array_equal(a.dist, b.dist)
+    assert Never.calls >= a.expanded // 7 > 3
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 300), dim=st.sampled_from([2, 3, 6]),
+       k=st.integers(1, 12), drop=st.floats(0.0, 0.7), weighted=st.booleans())
+def test_the_compiled_astar_settles_what_the_python_reference_settles(seed, n, dim, k, drop, weighted):
+    """``astar`` (compiled) against ``astar_reference`` (heapq) on random lazy graphs: the same path, the same cost
+    of every node reached and the same count of settled nodes (both pop the smallest (f, g, node))."""
+    rng = np.random.default_rng(seed)
+    w = np.arange(dim, 0, -1, dtype=float) / dim if weighted else np.ones(dim)
+    g = lazy_graph(rng, n, dim, k, w, drop)
+    alive = np.nonzero(g.alive[: g.n])[0]
+    for _ in range(3):
+        s, t = (int(x) for x in rng.choice(alive, 2)) if alive.size else (0, 0)
+        a, r = astar(g, s, t), astar_reference(g, s, t)
+        assert a.path == r.path and a.expanded == r.expanded
+        np.testing.assert_array_equal(a.dist, r.dist)

@@ -1,0 +1,239 @@
+"""Compiled kernels of the Lazy PRM's search (numba, ``cache=True``): A* over the roadmap's CSR cost matrix.
+
+``search.astar`` runs here: one call settles nodes until the goal is settled, the heap is empty, or ``budget``
+nodes were settled (then it returns ``PAUSED`` and the caller polls its stop condition and calls again: every array
+of the search lives with the caller, so a paused search resumes where it stopped). The heap is a binary heap over
+three parallel arrays ordered by (f, g, node), the order of the Python reference ``search.astar_reference`` (a
+``heapq`` of tuples), so both settle the same nodes in the same order and return the same path.
+
+numba is imported with this module (``import servoplan.planners.lazy_prm`` pays it, ~0.3-0.5 s, not a query);
+the compiled code is cached next to the sources, so only the first process after an edit compiles (~1-2 s).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+#: ``astar_run`` outcomes
+NOT_FOUND, FOUND, PAUSED = 0, 1, 2
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _less(fa: float, ga: float, na: int, fb: float, gb: float, nb: int) -> bool:  # pragma: no cover - compiled
+    if fa != fb:
+        return fa < fb
+    if ga != gb:
+        return ga < gb
+    return na < nb
+
+
+@numba.njit(cache=True, nogil=True)
+def astar_run(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, Q: np.ndarray, w: np.ndarray, t: int,
+              H: np.ndarray, best: np.ndarray, parent: np.ndarray, closed: np.ndarray, hf: np.ndarray,
+              hg: np.ndarray, hn: np.ndarray, state: np.ndarray, budget: int) -> int:  # pragma: no cover - compiled
+    """Settle nodes of an A* search towards ``t`` (heuristic ``H[v] = |w * (Q[t] - Q[v])|_2``, computed here on the
+    first call: ``state[2] == 0``) until ``t`` is settled (``FOUND``), the heap is empty (``NOT_FOUND``) or
+    ``budget`` nodes were settled in this call (``PAUSED``). ``state`` = [heap size, nodes settled so far, H
+    ready]. The caller seeds the heap with the start (f = H[s] is filled in here) and ``best[s] = 0``."""
+    n = H.shape[0]
+    dim = Q.shape[1]
+    if state[2] == 0:
+        for v in range(n):
+            acc = 0.0
+            for j in range(dim):
+                d = (Q[v, j] - Q[t, j]) * w[j]
+                acc += d * d
+            H[v] = math.sqrt(acc)
+        hf[0] = hg[0] + H[hn[0]]
+        state[2] = 1
+    size = state[0]
+    expanded = state[1]
+    settled_here = 0
+    while size > 0:
+        # pop the smallest (f, g, node)
+        gu, u = hg[0], hn[0]
+        size -= 1
+        if size > 0:
+            lf, lg, ln = hf[size], hg[size], hn[size]
+            i = 0
+            while True:
+                c = 2 * i + 1
+                if c >= size:
+                    break
+                if c + 1 < size and _less(hf[c + 1], hg[c + 1], hn[c + 1], hf[c], hg[c], hn[c]):
+                    c += 1
+                if _less(hf[c], hg[c], hn[c], lf, lg, ln):
+                    hf[i], hg[i], hn[i] = hf[c], hg[c], hn[c]
+                    i = c
+                else:
+                    break
+            hf[i], hg[i], hn[i] = lf, lg, ln
+        if closed[u]:
+            continue
+        if u == t:
+            state[0], state[1] = size, expanded
+            return FOUND
+        closed[u] = True
+        expanded += 1
+        settled_here += 1
+        for j in range(indptr[u], indptr[u + 1]):
+            c = indices[j]
+            d = gu + data[j]
+            if d < best[c] and not closed[c]:
+                best[c] = d
+                parent[c] = u
+                # push (d + H[c], d, c)
+                nf = d + H[c]
+                i = size
+                size += 1
+                while i > 0:
+                    p = (i - 1) // 2
+                    if _less(nf, d, c, hf[p], hg[p], hn[p]):
+                        hf[i], hg[i], hn[i] = hf[p], hg[p], hn[p]
+                        i = p
+                    else:
+                        break
+                hf[i], hg[i], hn[i] = nf, d, c
+        if settled_here >= budget:
+            state[0], state[1] = size, expanded
+            return PAUSED
+    state[0], state[1] = size, expanded
+    return NOT_FOUND
+
+
+@numba.njit(cache=True, nogil=True)
+def walk_back(parent: np.ndarray, s: int, t: int) -> np.ndarray:  # pragma: no cover - compiled
+    """The path s -> t (node ids) from A*'s parent array."""
+    m = 1
+    v = t
+    while v != s:
+        v = parent[v]
+        m += 1
+    out = np.empty(m, dtype=np.int64)
+    v = t
+    for i in range(m - 1, -1, -1):
+        out[i] = v
+        if i:
+            v = parent[v]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def level_points_run(E: np.ndarray, F: np.ndarray, elen: np.ndarray, ea: np.ndarray, eb: np.ndarray,
+                     Q: np.ndarray, voff: np.ndarray, vbuf: np.ndarray, vused: int, step: float, cert: float,
+                     estep: np.ndarray, estate: np.ndarray, valid: int):  # pragma: no cover - compiled
+    """``EdgeChecking.level_points`` compiled: per edge of ``E`` (walked from its first end where ``F``) its
+    N = ceil(elen / cert) fine intervals, spacing h, level stride k (1 at ``cert``), verified-mask offset (created
+    at ``vused`` with both ends verified where missing), and the level-k fine indices not verified yet, in the
+    edge's walking order. Edges with N <= 1 are marked valid (``estep`` 0) and left out.
+
+    Returns (vused, keep, N, h, k, off, rep, idx, P); ``vused`` < 0 when ``vbuf`` is too small (nothing changed
+    but the tiny edges' flags: grow it to at least -vused entries and call again)."""
+    m = E.shape[0]
+    dim = Q.shape[1]
+    Nall = np.empty(m, dtype=np.int64)
+    keep = np.zeros(m, dtype=np.bool_)
+    need = vused
+    for i in range(m):
+        e = E[i]
+        N = max(1, int(math.ceil(elen[e] / cert - 1e-9)))
+        Nall[i] = N
+        if N <= 1:
+            estep[e] = 0.0
+            estate[e] = valid
+        else:
+            keep[i] = True
+            if voff[e] < 0:
+                need += N + 1
+    if need > vbuf.shape[0]:
+        z = np.zeros(0, dtype=np.int64)
+        return -need, keep, z, np.zeros(0), z, z, z, z, np.zeros((0, dim))
+    mk = 0
+    for i in range(m):
+        if keep[i]:
+            mk += 1
+    Nk = np.empty(mk, dtype=np.int64)
+    hk = np.empty(mk)
+    kk = np.empty(mk, dtype=np.int64)
+    off = np.empty(mk, dtype=np.int64)
+    total = 0
+    j = 0
+    for i in range(m):
+        if not keep[i]:
+            continue
+        e = E[i]
+        N = Nall[i]
+        h = elen[e] / N
+        k = max(1, int(step / h + 1e-9)) if step > cert else 1
+        if voff[e] < 0:
+            voff[e] = vused
+            vbuf[vused] = True
+            vbuf[vused + N] = True
+            vused += N + 1
+        Nk[j], hk[j], kk[j], off[j] = N, h, k, voff[e]
+        total += (N - 1) // k
+        j += 1
+    rep = np.empty(total, dtype=np.int64)
+    idx = np.empty(total, dtype=np.int64)
+    P = np.empty((total, dim))
+    c = 0
+    j = 0
+    for i in range(m):
+        if not keep[i]:
+            continue
+        e = E[i]
+        N, k, o = Nk[j], kk[j], off[j]
+        cnt = (N - 1) // k
+        a, b = ea[e], eb[e]
+        for r in range(cnt):
+            x = (r + 1) * k if F[i] else (cnt - r) * k
+            if vbuf[o + x]:
+                continue
+            rep[c] = j
+            idx[c] = x
+            f = x / N
+            for d in range(dim):
+                P[c, d] = Q[a, d] + f * (Q[b, d] - Q[a, d])
+            c += 1
+        j += 1
+    return vused, keep, Nk, hk, kk, off, rep[:c], idx[:c], P[:c]
+
+
+@numba.njit(cache=True, nogil=True)
+def mark_checked_run(E: np.ndarray, k: np.ndarray, h: np.ndarray, off: np.ndarray, rep: np.ndarray,
+                     idx: np.ndarray, ok: np.ndarray, done: int, vbuf: np.ndarray, estep: np.ndarray,
+                     estate: np.ndarray, valid: int) -> np.ndarray:  # pragma: no cover - compiled
+    """``EdgeChecking.mark_checked`` compiled: the verdicts ``ok`` of the first ``done`` points (edges contiguous in
+    ``rep``): each edge's points before its first collision are marked verified; an edge whose points were all
+    checked and valid records its level's step (valid at k = 1). Returns the position in the point arrays of each
+    edge's first colliding point (-1: none), per edge of ``E``."""
+    m = E.shape[0]
+    first = np.full(m, -1, dtype=np.int64)
+    seen = np.zeros(m, dtype=np.int64)
+    total = np.zeros(m, dtype=np.int64)
+    for c in range(rep.shape[0]):
+        total[rep[c]] += 1
+    for c in range(done):
+        j = rep[c]
+        if first[j] >= 0:
+            continue
+        if ok[c]:
+            vbuf[off[j] + idx[c]] = True
+            seen[j] += 1
+        else:
+            first[j] = c
+    for j in range(m):
+        if first[j] < 0 and seen[j] == total[j]:
+            e = E[j]
+            s = k[j] * h[j]
+            if s < estep[e]:
+                estep[e] = s
+            if k[j] == 1:
+                estate[e] = valid
+    return first
+
+
+__all__ = ["FOUND", "NOT_FOUND", "PAUSED", "astar_run", "level_points_run", "mark_checked_run", "walk_back"]

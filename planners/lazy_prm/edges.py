@@ -115,18 +115,18 @@ class EdgeChecking:
             mask[chunk] = True
         return None
 
-    def level_points(self, E: np.ndarray, F: np.ndarray, step: float) -> EdgePoints:
+    def level_points(self, E: np.ndarray, F: np.ndarray, step: float, above: float = -1.0) -> EdgePoints:
         """The points edges ``E`` (walked from their first end where ``F``) still have to verify at ``step``, all edges
         at once: each edge's level-k fine indices not yet verified, in its walking order (``_edge_level`` per edge,
         in one compiled pass: ``kernels.level_points_run``). Edges without interior fine points are marked valid and
-        left out."""
+        left out; with ``above`` >= 0 so are the edges valid already or verified at a step <= ``above``."""
         g = self._g
         E = np.ascontiguousarray(E, dtype=np.int64)
         F = np.ascontiguousarray(F, dtype=np.bool_)
         while True:
             vused, keep, N, h, k, off, rep, idx, P = level_points_run(
                 E, F, g.elen, g.ea, g.eb, g.Q, g.voff, g.vbuf, g.vused, float(step), self.options.certify_step,
-                g.estep, g.estate, VALID)
+                g.estep, g.estate, VALID, float(above))
             if vused >= 0:
                 break
             g.grow_masks(-vused)
@@ -156,7 +156,13 @@ class EdgeChecking:
             return []
         E = np.fromiter((e for e, _ in todo), dtype=np.int64, count=len(todo))
         F = np.fromiter((fw for _, fw in todo), dtype=bool, count=len(todo))
-        pts = self.level_points(E, F, step)
+        return self.check_edge_arrays(E, F, step)
+
+    def check_edge_arrays(self, E: np.ndarray, F: np.ndarray, step: float,
+                          above: float = -1.0) -> list[tuple[int, np.ndarray]]:
+        """``check_edges_batch`` over arrays (edge ids, walked from their first end); with ``above`` >= 0 only the
+        edges not valid yet whose verified step exceeds ``above`` are checked (``kernels.level_points_run``)."""
+        pts = self.level_points(E, F, step, above)
         if not pts.P.shape[0]:
             return self.mark_checked(pts, np.ones(0, dtype=bool), 0)
         return self.mark_checked(pts, self.points_valid(pts.P), pts.P.shape[0])

@@ -313,26 +313,32 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         removed (its first colliding point becomes a seed). Returns the outcome and 1 when edges were checked (a
         candidate rejected on its nodes does not refine the step), else 0."""
         o, g, st = self.options, self._g, self.stats
-        unchecked = [v for v in path if g.node_state[v] == UNCHECKED]
-        pedges = self.path_edges(path)
-        self._own = {e for e, _ in pedges}
+        P = np.asarray(path, dtype=np.int64)
+        unchecked = P[g.node_state[P] == UNCHECKED].tolist()
+        PE, PF = self.path_edge_arrays(P)
         if unchecked:
             near = self.near_unchecked(path, t) if o.node_neighbourhood else []
             ok = self.points_valid(g.Q[unchecked + near])
             self._apply_node_verdicts(unchecked + near, ok, st)
             if not ok[: len(unchecked)].all():
                 return _Outcome.FAILED, 0
-        step = o.step_for(n)
         if ptc.eval():
             return _Outcome.STOPPED, 0
         failed = False
-        todo = [(e, fw) for e, fw in pedges if g.estate[e] != VALID and g.estep[e] > step]
         for i, level in enumerate(o.levels_upto(n)):
-            cur = [(e, fw) for e, fw in todo if g.estep[e] > level]
-            extra = self.near_edges(path, pedges, t, level) if i == 0 and cur and o.edge_neighbourhood else []
+            # the candidate's edges not valid yet whose verified step is coarser than this level (one compiled pass)
+            if i == 0 and o.edge_neighbourhood:
+                pedges = list(zip(PE.tolist(), PF.tolist(), strict=True))
+                self._own = set(PE.tolist())
+                cur = [(e, fw) for e, fw in pedges if g.estate[e] != VALID and g.estep[e] > level]
+                extra = self.near_edges(path, pedges, t, level) if cur else []
+                hits = self.check_edges_batch(cur + extra, level)
+            else:
+                self._own = set()
+                hits = self.check_edge_arrays(PE, PF, level, above=level)
             off: list[int] = []
-            for e, hit in self.check_edges_batch(cur + extra, level):
-                if e in self._own:
+            for e, hit in hits:
+                if not self._own or e in self._own:
                     self._drop_edge(e, hit, st)
                     failed = True
                 else:

@@ -400,6 +400,8 @@ class SearchMatrix:
         e2 = np.concatenate([np.arange(ne), np.arange(ne)])[order]
         indices[pos] = dst[order]
         data[pos] = np.where(g.ealive[e2], g.ecost[e2], np.inf)
+        self.eid = np.full(int(indptr[-1]), -1, dtype=np.int64)  # the edge of each entry (-1: a free slot)
+        self.eid[pos] = e2
         slot = np.empty(2 * ne, dtype=np.int64)
         slot[order] = pos
         self.fw, self.bw = slot[:ne], slot[ne:]  # each edge's a->b and b->a entries
@@ -447,6 +449,7 @@ class SearchMatrix:
         np.add.at(self.fill, rows, 1)
         cost = np.where(g.ealive[ne0:ne], g.ecost[ne0:ne], np.inf)
         self.indices[pos] = cols[order]
+        self.eid[pos] = np.concatenate([np.arange(ne0, ne), np.arange(ne0, ne)])[order]
         self.data[pos] = np.concatenate([cost, cost])[order]
         at = np.empty(2 * m, dtype=np.int64)
         at[order] = pos

@@ -124,21 +124,27 @@ def walk_back(parent: np.ndarray, s: int, t: int) -> np.ndarray:  # pragma: no c
 @numba.njit(cache=True, nogil=True)
 def level_points_run(E: np.ndarray, F: np.ndarray, elen: np.ndarray, ea: np.ndarray, eb: np.ndarray,
                      Q: np.ndarray, voff: np.ndarray, vbuf: np.ndarray, vused: int, step: float, cert: float,
-                     estep: np.ndarray, estate: np.ndarray, valid: int):  # pragma: no cover - compiled
+                     estep: np.ndarray, estate: np.ndarray, valid: int,
+                     above: float = -1.0):  # pragma: no cover - compiled
     """``EdgeChecking.level_points`` compiled: per edge of ``E`` (walked from its first end where ``F``) its
     N = ceil(elen / cert) fine intervals, spacing h, level stride k (1 at ``cert``), verified-mask offset (created
     at ``vused`` with both ends verified where missing), and the level-k fine indices not verified yet, in the
     edge's walking order. Edges with N <= 1 are marked valid (``estep`` 0) and left out.
 
+    With ``above`` >= 0 only the edges not valid yet whose finest verified step exceeds ``above`` are taken (a
+    candidate's edges still to check at a level).
+
     Returns (vused, keep, N, h, k, off, rep, idx, P); ``vused`` < 0 when ``vbuf`` is too small (nothing changed
     but the tiny edges' flags: grow it to at least -vused entries and call again)."""
     m = E.shape[0]
     dim = Q.shape[1]
-    Nall = np.empty(m, dtype=np.int64)
+    Nall = np.zeros(m, dtype=np.int64)
     keep = np.zeros(m, dtype=np.bool_)
     need = vused
     for i in range(m):
         e = E[i]
+        if above >= 0.0 and (estate[e] == valid or estep[e] <= above):
+            continue
         N = max(1, int(math.ceil(elen[e] / cert - 1e-9)))
         Nall[i] = N
         if N <= 1:
@@ -236,4 +242,20 @@ def mark_checked_run(E: np.ndarray, k: np.ndarray, h: np.ndarray, off: np.ndarra
     return first
 
 
-__all__ = ["FOUND", "NOT_FOUND", "PAUSED", "astar_run", "level_points_run", "mark_checked_run", "walk_back"]
+@numba.njit(cache=True, nogil=True)
+def path_edge_ids(path: np.ndarray, indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
+                  eid: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """The live edge (finite cost in the CSR matrix) of each step of ``path``, -1 where there is none."""
+    m = path.shape[0] - 1
+    out = np.full(max(m, 0), -1, dtype=np.int64)
+    for i in range(m):
+        u, v = path[i], path[i + 1]
+        for j in range(indptr[u], indptr[u + 1]):
+            if indices[j] == v and data[j] < np.inf:
+                out[i] = eid[j]
+                break
+    return out
+
+
+__all__ = ["FOUND", "NOT_FOUND", "PAUSED", "astar_run", "level_points_run", "mark_checked_run", "path_edge_ids",
+           "walk_back"]

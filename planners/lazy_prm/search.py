@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from servoplan.planners.lazy_prm.graph import Graph
-from servoplan.planners.lazy_prm.kernels import FOUND, PAUSED, astar_run, walk_back
+from servoplan.planners.lazy_prm.kernels import FOUND, PAUSED, astar_run, path_edge_ids, walk_back
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
 from servoplan.planners.ompl_bridge import StopCondition
 
@@ -167,13 +167,22 @@ class GraphSearch:
 
     def path_edges(self, path: list[int]) -> list[tuple[int, bool]]:
         """(edge id, walked from its first end) of each step of a path over live roadmap edges."""
+        E, F = self.path_edge_arrays(path)
+        return list(zip(E.tolist(), F.tolist(), strict=True))
+
+    def path_edge_arrays(self, path: list[int] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``path_edges`` as arrays (edge ids, walked from their first end): the live edges found in the search
+        matrix's rows (compiled, ``kernels.path_edge_ids``), else by their keys (a removed edge keeps its key)."""
         g = self._g
-        P = np.asarray(path, dtype=np.int64)
+        P = np.ascontiguousarray(path, dtype=np.int64)
         U, V = P[:-1], P[1:]
-        E = g.keys.get_many(np.minimum(U, V) * (1 << 31) + np.maximum(U, V))
+        M = g.csr()
+        E = path_edge_ids(P, M.indptr, M.indices, M.data, M.eid)
+        if E.size and E.min() < 0:
+            E = g.keys.get_many(np.minimum(U, V) * (1 << 31) + np.maximum(U, V))
         if E.size and E.min() < 0:  # an id of -1 would index the last edge: never verify a path through it
             raise RuntimeError(f"path step {int(np.argmin(E))} is not a roadmap edge (search structures out of date)")
-        return list(zip(E.tolist(), (g.ea[E] == U).tolist(), strict=True))
+        return E, g.ea[E] == U
 
 
 __all__ = ["ASTAR_MAX_DIM", "POLL_EVERY", "POLL_EVERY_COMPILED", "GraphSearch", "SearchResult", "astar",

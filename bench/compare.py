@@ -86,6 +86,13 @@ FAMILIES = {"hp20d": ("easy", "narrow", "cluttered", "paper"), "ur5": ("easy", "
 LAST_PASS = ("prm", "prmstar")
 #: resolution (rad, max-norm) at which every returned path is re-checked
 VERIFY_STEP = 0.01
+#: the free direct motion query (``free_direct_goal``): a goal this far from the start (max-norm, rad) at most,
+#: reached by a straight motion free at ``FREE_STEP`` (the Lazy PRM's default ``certify_step``)
+FREE_SPREAD, FREE_STEP = 0.4, 0.002
+#: the planners timed on the free direct motion (planner time, cold, through ``plan()``)
+FREE_PLANNERS = ("lazyprm", "rrtconnect")
+#: the issue's target for a free direct motion answered by the Lazy PRM (planner time, ms)
+FREE_TARGET_MS = 0.3
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -164,7 +171,8 @@ def run(args: argparse.Namespace) -> int:
     passes = [labels for labels in ([c for c in configs if c not in LAST_PASS], [c for c in configs if c in LAST_PASS])
               if labels]
     repeats = max(1, args.repeats if args.repeats is not None else (1 if args.quick else 3))
-    with C.progress(len(problems) * len(configs), "bench compare") as advance:
+    free_rows: list[dict[str, Any]] = []
+    with C.progress(len(problems) * (len(configs) + 1), "bench compare") as advance:
         for labels in passes:
             for pi, prob in enumerate(problems):
                 checker = default_checker(load_robot(prob.robot), prob.scene)
@@ -190,6 +198,10 @@ def run(args: argparse.Namespace) -> int:
                         **{f"stage_{k}_s": v for k, v in res.stages_s.items()},
                     })
                     advance()
+        for pi, prob in enumerate(problems):  # the free direct motion of each problem's start
+            checker = default_checker(load_robot(prob.robot), prob.scene)
+            free_rows += free_direct(prob, checker, args.seed * 1_000_003 + pi, time_limit, repeats)
+            advance()
     elapsed = time.perf_counter() - t0
     speed.append(C.machine_speed())
     args.machine_speed = speed
@@ -199,7 +211,10 @@ def run(args: argparse.Namespace) -> int:
     _write_logs(out, problems, runs, configs, time_limit, args, elapsed)
     _plot(rows, robots, list(configs), out)
     summary = _summary(rows, summary_rows, robots, time_limit, len(problems), elapsed, gen_s, args)
-    write_report(out, "compare", _markdown(summary_rows, summary), summary=summary_table(summary_rows))
+    C.write_csv(out / "compare_free_direct.csv", free_rows)
+    summary["free_direct"] = free_direct_summary(free_rows, robots)
+    write_report(out, "compare", _markdown(summary_rows, summary) + free_direct_markdown(summary["free_direct"]),
+                 summary=summary_table(summary_rows))
     emit_json(summary)
     return 0
 
@@ -231,6 +246,85 @@ def _run_config(prob: C.BenchProblem, planner: str, opts: dict[str, Any] | None,
     first.time_s = C.median(r.time_s for r in runs)
     first.wall_s = C.median(r.wall_s for r in runs)
     return first
+
+
+def free_direct_goal(checker: Any, start: np.ndarray, rng: np.random.Generator,
+                     attempts: int = 200) -> np.ndarray | None:
+    """A valid goal within ``FREE_SPREAD`` (max-norm) of ``start`` whose straight motion from it is free at
+    ``FREE_STEP``, or ``None`` after ``attempts`` draws."""
+    lo, hi = np.asarray(checker.lower, dtype=float), np.asarray(checker.upper, dtype=float)
+    for _ in range(attempts):
+        goal = np.clip(start + rng.uniform(-FREE_SPREAD, FREE_SPREAD, start.size), lo, hi)
+        if checker.is_valid(goal) and checker.check_motion(start, goal, FREE_STEP):
+            return goal
+    return None
+
+
+def free_direct(prob: C.BenchProblem, checker: Any, seed: int, time_limit: float,
+                repeats: int) -> list[dict[str, Any]]:
+    """The free direct motion from the problem's start (``free_direct_goal``): each of ``FREE_PLANNERS`` cold
+    through ``plan()``, ``repeats`` times; one row per planner with the median ``plan()`` time (``time_s``: planner
+    set-up and result included) and planner time (``planner_s``: the sum of the planner's stages, the Lazy PRM's
+    direct-motion stage or OMPL's ``solve``)."""
+    start = np.asarray(prob.start, dtype=float)
+    goal = free_direct_goal(checker, start, np.random.default_rng([seed, 17]))
+    if goal is None:
+        return []
+    out = []
+    for planner in FREE_PLANNERS:
+        request = prob.request(planner, time_limit, seed)
+        request["goal"] = [float(x) for x in goal]
+        runs = [C.run_plan(request, label=planner) for _ in range(repeats)]
+        first = runs[0]
+        out.append({"problem": prob.name, "robot": prob.robot, "planner": planner, "status": first.status,
+                    "time_s": C.median(r.time_s for r in runs), "wall_s": C.median(r.wall_s for r in runs),
+                    "planner_s": C.median(sum(r.stages_s.values()) for r in runs),
+                    "collision_checks": first.collision_checks, "path_nodes": first.path_nodes,
+                    "direct": bool(first.extra.get("direct", False)),
+                    "path_valid": _verify(checker, first.path) if first.solved else False})
+    return out
+
+
+def free_direct_summary(rows: list[dict[str, Any]], robots: list[str]) -> dict[str, Any]:
+    """Per robot and planner: runs, solved, answered by the direct motion, median ``plan()`` and planner times and
+    checks; the Lazy PRM's planner time over RRTConnect's (median of the per-problem ratios) and the target."""
+    out: dict[str, Any] = {"target_ms": FREE_TARGET_MS, "spread_rad": FREE_SPREAD, "free_at_rad": FREE_STEP}
+    for robot in robots:
+        block: dict[str, Any] = {}
+        for planner in FREE_PLANNERS:
+            sel = [r for r in rows if r["robot"] == robot and r["planner"] == planner]
+            block[planner] = {"runs": len(sel), "solved": sum(r["status"] == "SUCCESS" for r in sel),
+                              "direct": sum(bool(r["direct"]) for r in sel),
+                              "invalid_paths": sum(r["status"] == "SUCCESS" and not r["path_valid"] for r in sel),
+                              "median_time_ms": 1e3 * C.median(r["time_s"] for r in sel) if sel else math.nan,
+                              "median_planner_ms": 1e3 * C.median(r["planner_s"] for r in sel) if sel else math.nan,
+                              "median_checks": C.median(r["collision_checks"] for r in sel) if sel else math.nan}
+        by = {(r["problem"], r["planner"]): r for r in rows if r["robot"] == robot}
+        ratios = [C.ratio(by[(p, "lazyprm")]["planner_s"], by[(p, "rrtconnect")]["planner_s"])
+                  for p, planner in by if planner == "lazyprm" and (p, "rrtconnect") in by]
+        block["lazyprm_over_rrtconnect_per_problem_median"] = C.median(ratios) if ratios else math.nan
+        out[robot] = block
+    return out
+
+
+def free_direct_markdown(summary: dict[str, Any]) -> str:
+    """The free direct motion table of ``compare.md``."""
+    body = []
+    for robot, block in summary.items():
+        if not isinstance(block, dict):
+            continue
+        for planner in FREE_PLANNERS:
+            b = block[planner]
+            body.append([robot, planner, b["runs"], b["solved"], b["direct"], b["median_planner_ms"],
+                         b["median_time_ms"], b["median_checks"], b["invalid_paths"],
+                         block["lazyprm_over_rrtconnect_per_problem_median"] if planner == "lazyprm" else 1.0])
+    return (f"\nFree direct motion: from each problem's start to a goal within {summary['spread_rad']} rad (max-norm) "
+            f"whose straight motion is free at {summary['free_at_rad']} rad, cold; planner time = the planner's "
+            f"stages (the Lazy PRM's direct motion, OMPL's solve), `plan()` time = the whole call's `time_s` "
+            f"(target for the Lazy PRM's planner time: <= {summary['target_ms']} ms):\n\n"
+            + C.markdown_table(["robot", "planner", "runs", "solved", "direct motion", "median planner time (ms)",
+                                "median plan() time (ms)", "median checks", "invalid paths",
+                                "planner time / RRTConnect (per-problem median)"], body))
 
 
 def _stats(sel: list[dict[str, Any]]) -> dict[str, Any]:

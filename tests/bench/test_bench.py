@@ -120,6 +120,18 @@ def test_bench_compare_quick_writes_parseable_logs(tmp_path: Path, capsys: pytes
         t = {r["config"]: float(r["time_s"]) for r in rows if r["robot"] == robot}
         paired = summary["per_robot"][robot]["ratios"]["lazyprm_over_rrtconnect_per_problem_median"]
         assert paired == pytest.approx(t["lazyprm"] / t["rrtconnect"], rel=1e-4)  # the CSV keeps 6 digits
+    # the free direct motion of each start: both planners solve it, the Lazy PRM by the direct motion alone, with
+    # far fewer checks than RRTConnect; every path re-checks valid
+    free = read_csv(tmp_path / "compare_free_direct.csv")
+    assert sorted((r["robot"], r["planner"]) for r in free) == [
+        ("hp20d", "lazyprm"), ("hp20d", "rrtconnect"), ("ur5", "lazyprm"), ("ur5", "rrtconnect")]
+    assert all(r["status"] == "SUCCESS" and r["path_valid"] == "True" for r in free)
+    for robot in ("hp20d", "ur5"):
+        block = summary["free_direct"][robot]
+        assert block["lazyprm"]["direct"] == 1 and block["rrtconnect"]["direct"] == 0
+        assert block["lazyprm"]["median_checks"] < block["rrtconnect"]["median_checks"]
+        assert 0 < block["lazyprm"]["median_planner_ms"] <= block["lazyprm"]["median_time_ms"]
+    assert "Free direct motion" in (tmp_path / "compare.md").read_text()
 
 
 def test_bench_compare_repeats_record_the_median_of_identical_runs(tmp_path: Path,

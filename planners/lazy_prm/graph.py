@@ -81,7 +81,12 @@ class EdgeKeys:
         new = self._keys[i] != keys if self._keys.size else np.ones(keys.size, dtype=bool)
         if self._recent:
             recent = self._recent
-            new &= np.fromiter((k not in recent for k in keys.tolist()), dtype=bool, count=keys.size)
+            if keys.size <= 4 * len(recent):
+                new &= np.fromiter((k not in recent for k in keys.tolist()), dtype=bool, count=keys.size)
+            else:  # a large batch against a few recent keys: look those up in the sorted batch instead
+                rk = np.fromiter(recent, dtype=np.int64, count=len(recent))
+                j = np.minimum(np.searchsorted(keys, rk), keys.size - 1)
+                new[j[keys[j] == rk]] = False
         return new
 
     def add_one(self, key: int, e: int) -> None:

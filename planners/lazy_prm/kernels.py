@@ -257,5 +257,36 @@ def path_edge_ids(path: np.ndarray, indptr: np.ndarray, indices: np.ndarray, dat
     return out
 
 
-__all__ = ["FOUND", "NOT_FOUND", "PAUSED", "astar_run", "level_points_run", "mark_checked_run", "path_edge_ids",
-           "walk_back"]
+@numba.njit(cache=True, nogil=True)
+def knn_rows(Y: np.ndarray, new: np.ndarray, dead: np.ndarray, k: int, r2: float) -> np.ndarray:  # pragma: no cover
+    """Per node of ``new``: its ``k`` nearest other live nodes of ``Y`` (squared Euclidean distance summed
+    dimension by dimension, as ``graph.sq_dists``), nearest first; -1 where fewer than k lie within ``r2``."""
+    m, n, dim = new.shape[0], Y.shape[0], Y.shape[1]
+    out = np.full((m, k), -1, dtype=np.int64)
+    bd = np.empty(k)
+    for i in range(m):
+        bd[:] = np.inf
+        u = new[i]
+        for j in range(n):
+            if j == u or dead[j]:
+                continue
+            d = 0.0
+            for c in range(dim):
+                x = Y[u, c] - Y[j, c]
+                d += x * x
+            if d < bd[k - 1]:
+                p = k - 1
+                while p > 0 and bd[p - 1] > d:
+                    bd[p] = bd[p - 1]
+                    out[i, p] = out[i, p - 1]
+                    p -= 1
+                bd[p] = d
+                out[i, p] = j
+        for p in range(k):
+            if bd[p] > r2:
+                out[i, p] = -1
+    return out
+
+
+__all__ = ["FOUND", "NOT_FOUND", "PAUSED", "astar_run", "knn_rows", "level_points_run", "mark_checked_run",
+           "path_edge_ids", "walk_back"]

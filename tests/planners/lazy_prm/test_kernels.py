@@ -1,0 +1,55 @@
+"""The compiled kernels against numpy references: the k nearest neighbours of ``knn_rows`` (the distance matrix and
+``argpartition`` it replaces) and the live edge ids of ``path_edge_ids`` (the edge keys). A* is tested against its
+Python reference in ``test_search.py``, the level points and verdict marking against the per-edge walk in
+``test_edges.py``."""
+
+import numpy as np
+import pytest
+
+from servoplan.planners.lazy_prm.graph import Graph, sq_dists
+from servoplan.planners.lazy_prm.kernels import knn_rows, path_edge_ids
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_knn_rows_picks_the_k_nearest_live_nodes_within_the_radius(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n, dim = int(rng.integers(3, 120)), int(rng.integers(1, 7))
+    k = int(rng.integers(1, min(n - 1, 15) + 1))
+    Y = rng.uniform(-1, 1, (n, dim))
+    dead = rng.random(n) < 0.2
+    new = rng.choice(n, size=int(rng.integers(1, n + 1)), replace=False)
+    r2 = float(rng.uniform(0.05, 2.0) ** 2)
+    got = knn_rows(Y, new.astype(np.int64), dead, k, r2)
+    D = sq_dists(Y[new], Y)
+    D[np.arange(new.size), new] = np.inf
+    D[:, dead] = np.inf
+    for i in range(new.size):
+        order = np.argsort(D[i], kind="stable")[:k]
+        want = [int(j) for j in order if D[i, j] <= r2]
+        row = got[i]
+        assert row[: len(want)].tolist() == want  # nearest first
+        assert (row[len(want):] == -1).all()
+
+
+def test_path_edge_ids_finds_live_edges_and_flags_removed_ones() -> None:
+    rng = np.random.default_rng(2)
+    g = Graph(2, np.ones(2))
+    g.add_nodes(rng.uniform(0, 1, (40, 2)))
+    A = rng.integers(0, 40, 200)
+    B = rng.integers(0, 40, 200)
+    keep = A != B
+    g.add_edges(A[keep], B[keep])
+    gone = rng.choice(g.ne, 30, replace=False)
+    g.csr()
+    g.remove_edges(gone)
+    g.add_edges(np.array([0, 1, 2]), np.array([39, 38, 37]))  # after the matrix was built: synced into free slots
+    M = g.csr()
+    live = np.nonzero(g.ealive[: g.ne])[0]
+    for e in live[:: 7].tolist() + list(range(g.ne - 3, g.ne)):
+        a, b = int(g.ea[e]), int(g.eb[e])
+        assert path_edge_ids(np.array([a, b]), M.indptr, M.indices, M.data, M.eid).tolist() == [e]
+        assert path_edge_ids(np.array([b, a]), M.indptr, M.indices, M.data, M.eid).tolist() == [e]
+    for e in gone[:10].tolist():
+        if g.edge_id(int(g.ea[e]), int(g.eb[e])) < 0:
+            path = np.array([g.ea[e], g.eb[e]])
+            assert path_edge_ids(path, M.indptr, M.indices, M.data, M.eid).tolist() == [-1]

@@ -33,10 +33,10 @@ class DirectMotion(Certification):
         get then. A direct edge known to collide (removed on an earlier query) is not tried again.
         """
         o, g, st = self.options, self._g, self.stats
-        if g.sampled:
-            s, t = self.query_nodes([q_s, q_g])  # type: ignore[attr-defined]
-        else:  # a cold planner: the nodes only (the roadmap's one connection pass joins them, if it is built)
-            s, t = (self._end_node(q) for q in (q_s, q_g))
+        # the nodes only, on a cold planner and on a warm roadmap alike: a free direct motion never needs the roadmap,
+        # so new end nodes join it (``query_nodes``, or the cold roadmap's one connection pass) only when the query
+        # goes on to the search
+        s, t = (self._end_node(q) for q in (q_s, q_g))
         memo = self.remembered(s, t)  # type: ignore[attr-defined]
         if memo is not None or s == t:
             return memo if memo is not None else [s, s], False
@@ -70,11 +70,14 @@ class DirectMotion(Certification):
         return [s, t], False
 
     def _end_node(self, q: np.ndarray) -> int:
-        """The node of a (valid) query configuration, added unconnected when the roadmap lacks it."""
+        """The node of a (valid) query configuration, added unconnected when the roadmap lacks it (a warm roadmap's
+        ``query_nodes`` joins it later, ``RoadmapConnection.unjoined``)."""
         g = self._g
         v = g.find(q)
         if v < 0:
             v = int(g.add_nodes(np.asarray(q, dtype=float)[None, :], VALID)[0])
+            if g.sampled:
+                self.unjoined.add(v)  # type: ignore[attr-defined]
         g.node_state[v] = VALID
         return v
 

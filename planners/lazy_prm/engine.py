@@ -115,6 +115,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         extent = float(np.sqrt(np.sum(((self._upper - self._lower) * w) ** 2)))
         self._range = o.range if o.range > 0 else RANGE_FACTOR * extent
         self._g = Graph(self._dim, w, self._step_norm)
+        self.unjoined: set[int] = set()
         self._collision_seeds: list[np.ndarray] = []
         self._solutions: dict[tuple[int, int], list[int]] = {}
         self.last_dist: np.ndarray | None = None  # cost from the start of every node in the last search
@@ -166,6 +167,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
     def reset(self) -> None:
         """Forget everything: roadmap, seeds, cached solutions."""
         self._g = Graph(self._dim, self._w, self._step_norm)
+        self.unjoined = set()
         self._collision_seeds = []
         self._solutions = {}
         self.seed_history = []

@@ -69,13 +69,21 @@ class RoadmapConnection:
         self.connect(idx)
         return idx
 
+    #: nodes added to a built roadmap without their connections (a direct motion's ends), joined by ``query_nodes``
+    unjoined: set[int]
+
     def query_nodes(self, qs: list[np.ndarray]) -> list[int]:
-        """Roadmap nodes of the query's (valid) configurations: found, or added together (one ``connect``)."""
+        """Roadmap nodes of the query's (valid) configurations: found, or added together (one ``connect``); found
+        ones still ``unjoined`` (added by the direct motion) are connected in the same pass."""
         g = self._g
         ids = [g.find(q) for q in qs]
         for v in ids:
             if v >= 0:
                 g.node_state[v] = VALID
+        join = sorted({v for v in ids if v in self.unjoined})
+        if join:
+            self.unjoined.difference_update(join)
+            self.connect(np.array(join, dtype=np.int64))
         slot: dict[bytes, int] = {}  # start == goal: one node
         for i, v in enumerate(ids):
             if v < 0:

@@ -109,3 +109,39 @@ def test_on_a_user_space_a_thin_wall_the_coarse_steps_jump_is_caught_by_the_cert
         assert not planner.stats.direct
         states = ss.getSolutionPath().getStates()
         assert len(states) > 2 and all(si.checkMotion(u, v) for u, v in zip(states[:-1], states[1:], strict=True))
+
+
+def test_on_a_warm_roadmap_a_free_direct_motion_leaves_the_roadmap_alone_and_a_blocked_one_joins_it():
+    """Warm roadmap (a first query searched round a wall with a gap): a new goal in plain view is answered by the
+    direct motion with no new roadmap edge but the direct one (its goal node waits unjoined); a later query to that
+    goal that needs the roadmap joins the node to its nearest neighbours and solves through them."""
+    si = _user_space(lambda s: abs(s[0]) > 0.05 or abs(s[1]) < 0.2)
+
+    def state(x: float, y: float):
+        s = si.allocState()
+        s[0], s[1] = x, y
+        return s
+
+    ss = og.SimpleSetup(si)
+    ss.setStartAndGoalStates(state(-0.8, 0.6), state(0.8, 0.6))
+    planner = LazyPRM(si, rng=np.random.default_rng(0))
+    ss.setPlanner(planner)
+    assert ss.solve(5.0) and not planner.stats.direct
+    g = planner.roadmap
+    ne0 = g.ne
+    ss.getProblemDefinition().clearSolutionPaths()
+    ss.setStartAndGoalStates(state(-0.8, 0.6), state(0.7, -0.7))  # the line crosses x = 0 inside the gap
+    planner.clearQuery()
+    assert ss.solve(5.0) and planner.stats.direct
+    assert g.ne == ne0 + 1  # the direct edge only
+    goal = g.find(np.array([0.7, -0.7]))
+    assert goal in planner.engine.unjoined
+    ss.getProblemDefinition().clearSolutionPaths()
+    ss.setStartAndGoalStates(state(-0.8, -0.6), state(0.7, -0.7))  # blocked by the wall below the gap
+    planner.clearQuery()
+    assert ss.solve(5.0) and not planner.stats.direct
+    assert goal not in planner.engine.unjoined
+    deg = np.count_nonzero((g.ea[: g.ne] == goal) | (g.eb[: g.ne] == goal))
+    assert deg >= planner.options.max_nearest_neighbors  # joined to its k nearest (plus the direct edge)
+    states = ss.getSolutionPath().getStates()
+    assert len(states) > 2 and all(si.checkMotion(u, v) for u, v in zip(states[:-1], states[1:], strict=True))

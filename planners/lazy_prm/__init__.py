@@ -92,16 +92,19 @@ search matrix), ``roadmap`` (connecting nodes), ``search`` (Dijkstra / A*), ``di
 
 from __future__ import annotations
 
+from servoplan.planners.lazy_prm.kernels import load as load_kernels
 from servoplan.planners.lazy_prm.options import HEURISTICS, SEARCHES, LazyPRMOptions, LazyPRMStats
 from servoplan.planners.lazy_prm.planner import RANGE_FACTOR, LazyPRM
 from servoplan.planners.lazy_prm.search import ASTAR_MAX_DIM
 
 
 def warm_imports(dim: int = 6) -> None:
-    """Import scipy's k-d tree and graph search now (~0.2 s once per process), e.g. at scene set-up, so that the
-    first query's time does not include it; a no-op for spaces of up to 3 dimensions (``search.ASTAR_MAX_DIM``),
-    whose searches are A* and whose components are found in numpy: only a roadmap grown past
-    ``roadmap.MATRIX_MAX`` imports scipy's k-d tree, when it needs it."""
+    """Load the compiled kernels (``kernels.load``, ~0.5 s once per process) and import scipy's k-d tree and graph
+    search (~0.2 s once per process) now, e.g. at scene set-up, so that the first query's time does not include
+    them; scipy is skipped for spaces of up to 3 dimensions (``search.ASTAR_MAX_DIM``), whose searches are A* and
+    whose components are found in numpy: only a roadmap grown past ``roadmap.MATRIX_MAX`` imports scipy's k-d tree,
+    when it needs it."""
+    load_kernels()
     if dim <= ASTAR_MAX_DIM:
         return
     import scipy.sparse.csgraph  # noqa: F401

@@ -7,7 +7,8 @@ three parallel arrays ordered by (f, g, node), the order of the Python reference
 ``heapq`` of tuples), so both settle the same nodes in the same order and return the same path.
 
 numba is imported with this module (``import servoplan.planners.lazy_prm`` pays it, ~0.3-0.5 s, not a query);
-the compiled code is cached next to the sources, so only the first process after an edit compiles (~1-2 s).
+the compiled code is cached next to the sources, so only the first process after an edit compiles (a few s), and
+``load`` brings every kernel in at planner construction or scene set-up (~0.5 s once per process), not in a query.
 """
 
 from __future__ import annotations
@@ -288,5 +289,43 @@ def knn_rows(Y: np.ndarray, new: np.ndarray, dead: np.ndarray, k: int, r2: float
     return out
 
 
+_LOADED = False
+
+
+def load() -> None:
+    """Load (or compile, on a cold cache) every kernel now by calling each once on a tiny input: numba's first
+    compiled function in a process initialises its target (~0.3-0.6 s, it imports ``scipy.linalg``), then each cached
+    kernel loads in a few ms. ``LazyPRMEngine`` calls this on construction and ``warm_imports`` at scene set-up, so
+    that no query pays it. Idempotent."""
+    global _LOADED
+    if _LOADED:
+        return
+    i64, f64 = np.int64, np.float64
+    Q = np.zeros((2, 2))
+    w = np.ones(2)
+    indptr = np.array([0, 1, 2], dtype=i64)
+    indices = np.array([1, 0], dtype=np.int32)
+    data = np.ones(2)
+    eid = np.zeros(2, dtype=i64)
+    n = 2
+    H, best = np.empty(n), np.array([0.0, np.inf])
+    parent, closed = np.full(n, -1, dtype=i64), np.zeros(n, dtype=np.bool_)
+    hf, hg, hn = np.empty(3), np.zeros(3), np.zeros(3, dtype=i64)
+    astar_run(indptr, indices, data, Q, w, 1, H, best, parent, closed, hf, hg, hn, np.array([1, 0, 0], dtype=i64),
+              1 << 15)
+    walk_back(np.array([-1, 0], dtype=i64), 0, 1)
+    path_edge_ids(np.array([0, 1], dtype=i64), indptr, indices, data, eid)
+    knn_rows(Q, np.array([0], dtype=i64), np.zeros(n, dtype=np.bool_), 1, 1.0)
+    E, F = np.zeros(1, dtype=i64), np.ones(1, dtype=np.bool_)
+    ea, eb, elen = np.zeros(1, dtype=i64), np.ones(1, dtype=i64), np.ones(1, dtype=f64)
+    voff, vbuf = np.full(1, -1, dtype=i64), np.zeros(64, dtype=np.bool_)
+    estep, estate = np.full(1, np.inf), np.zeros(1, dtype=np.int8)
+    _, keep, N, h, k, off, rep, idx, P = level_points_run(E, F, elen, ea, eb, Q, voff, vbuf, 0, 0.5, 0.25, estep,
+                                                          estate, 1, -1.0)
+    mark_checked_run(E[keep], k, h, off, rep, idx, np.ones(rep.size, dtype=np.bool_), rep.size, vbuf, estep, estate, 1)
+    _LOADED = True
+
+
 __all__ = ["FOUND", "NOT_FOUND", "PAUSED", "astar_run", "knn_rows", "level_points_run", "mark_checked_run",
+           "load",
            "path_edge_ids", "walk_back"]

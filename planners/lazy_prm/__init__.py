@@ -99,16 +99,16 @@ from servoplan.planners.lazy_prm.search import ASTAR_MAX_DIM
 
 
 def warm_imports(dim: int = 6) -> None:
-    """Load the compiled kernels (``kernels.load``, ~0.5 s once per process) and import scipy's k-d tree and graph
-    search (~0.2 s once per process) now, e.g. at scene set-up, so that the first query's time does not include
-    them; scipy is skipped for spaces of up to 3 dimensions (``search.ASTAR_MAX_DIM``), whose searches are A* and
-    whose components are found in numpy: only a roadmap grown past ``roadmap.MATRIX_MAX`` imports scipy's k-d tree,
-    when it needs it."""
-    load_kernels()
+    """Import scipy's k-d tree and graph search now (~0.2 s once per process), e.g. at scene set-up, so that the
+    first query's time does not include it; a no-op for spaces of up to 3 dimensions (``search.ASTAR_MAX_DIM``),
+    whose searches are A* and whose components are found in numpy: only a roadmap grown past
+    ``roadmap.MATRIX_MAX`` imports scipy's k-d tree, when it needs it. The compiled kernels are loaded by
+    ``load_kernels`` (``kernels.load``: ~0.5 s once per process), which a long-lived process calls at start-up."""
     if dim <= ASTAR_MAX_DIM:
         return
     import scipy.sparse.csgraph  # noqa: F401
     import scipy.spatial  # noqa: F401
 
 
-__all__ = ["HEURISTICS", "RANGE_FACTOR", "SEARCHES", "LazyPRM", "LazyPRMOptions", "LazyPRMStats", "warm_imports"]
+__all__ = ["HEURISTICS", "RANGE_FACTOR", "SEARCHES", "LazyPRM", "LazyPRMOptions", "LazyPRMStats", "load_kernels",
+           "warm_imports"]

@@ -9,8 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from servoplan.planners.events import UNCHECKED, VALID
+from servoplan.planners.lazy_prm import kernels
 from servoplan.planners.lazy_prm.graph import Graph
-from servoplan.planners.lazy_prm.kernels import level_points_run, mark_checked_run
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
 from servoplan.planners.ompl_bridge import NumpyValidity, StopCondition
 
@@ -118,33 +118,93 @@ class EdgeChecking:
     def level_points(self, E: np.ndarray, F: np.ndarray, step: float, above: float = -1.0) -> EdgePoints:
         """The points edges ``E`` (walked from their first end where ``F``) still have to verify at ``step``, all edges
         at once: each edge's level-k fine indices not yet verified, in its walking order (``_edge_level`` per edge,
-        in one compiled pass: ``kernels.level_points_run``). Edges without interior fine points are marked valid and
-        left out; with ``above`` >= 0 so are the edges valid already or verified at a step <= ``above``."""
+        in one compiled pass, ``kernels.level_points_run``, when loaded, else vectorised in numpy). Edges without
+        interior fine points are marked valid and left out; with ``above`` >= 0 so are the edges valid already or
+        verified at a step <= ``above``."""
         g = self._g
         E = np.ascontiguousarray(E, dtype=np.int64)
         F = np.ascontiguousarray(F, dtype=np.bool_)
+        k = kernels.compiled()
+        if k is None:
+            return self._level_points_numpy(E, F, step, above)
         while True:
-            vused, keep, N, h, k, off, rep, idx, P = level_points_run(
+            vused, keep, N, h, kk, off, rep, idx, P = k.level_points_run(
                 E, F, g.elen, g.ea, g.eb, g.Q, g.voff, g.vbuf, g.vused, float(step), self.options.certify_step,
                 g.estep, g.estate, VALID, float(above))
             if vused >= 0:
                 break
             g.grow_masks(-vused)
         g.vused = vused
-        return EdgePoints(E[keep], N, h, k, off, rep, idx, P)
+        return EdgePoints(E[keep], N, h, kk, off, rep, idx, P)
+
+    def _level_points_numpy(self, E: np.ndarray, F: np.ndarray, step: float, above: float) -> EdgePoints:
+        """``level_points`` in numpy (the kernels not loaded)."""
+        g, cert = self._g, self.options.certify_step
+        if above >= 0.0:
+            todo = (g.estate[E] != VALID) & (g.estep[E] > above)
+            E, F = E[todo], F[todo]
+        L = g.elen[E]
+        N = np.maximum(1, np.ceil(L / cert - 1e-9).astype(np.int64))
+        tiny = N <= 1
+        if tiny.any():
+            g.estep[E[tiny]] = 0.0
+            g.estate[E[tiny]] = VALID
+            E, F, L, N = E[~tiny], F[~tiny], L[~tiny], N[~tiny]
+        h = L / N
+        k = np.maximum(1, (step / h + 1e-9).astype(np.int64)) if step > cert else np.ones(E.size, dtype=np.int64)
+        off = g.reserve_masks(E, N)
+        count = (N - 1) // k  # multiples of k in [k, N - 1]
+        rep = np.repeat(np.arange(E.size), count)
+        j = np.arange(rep.size) - np.repeat(np.cumsum(count) - count, count)
+        idx = np.where(F[rep], j + 1, count[rep] - j) * k[rep]
+        keep = ~g.vbuf[off[rep] + idx]
+        rep, idx = rep[keep], idx[keep]
+        a = g.Q[g.ea[E]]
+        P = a[rep] + (idx / N[rep])[:, None] * (g.Q[g.eb[E]] - a)[rep]
+        return EdgePoints(E, N, h, k, off, rep, idx, P)
 
     def mark_checked(self, pts: EdgePoints, ok: np.ndarray, done: int) -> list[tuple[int, np.ndarray]]:
         """Record the verdicts ``ok`` of the first ``done`` points of ``pts``: on each edge the points before its first
         collision are verified; an edge with every point checked and valid records the level's step (valid at
-        k = 1); returns (edge, first colliding point) of each edge that collides, in ``pts.E``'s order (compiled:
-        ``kernels.mark_checked_run``)."""
+        k = 1); returns (edge, first colliding point) of each edge that collides, in ``pts.E``'s order (compiled,
+        ``kernels.mark_checked_run``, when loaded)."""
         g = self._g
-        first = mark_checked_run(pts.E, pts.k, pts.h, pts.off, pts.rep, pts.idx, np.ascontiguousarray(ok, np.bool_),
-                                 int(done), g.vbuf, g.estep, g.estate, VALID)
+        k = kernels.compiled()
+        if k is None:
+            return self._mark_checked_numpy(pts, ok, done)
+        first = k.mark_checked_run(pts.E, pts.k, pts.h, pts.off, pts.rep, pts.idx,
+                                   np.ascontiguousarray(ok, np.bool_), int(done), g.vbuf, g.estep, g.estate, VALID)
         bad = np.nonzero(first >= 0)[0]
         if not bad.size:
             return []
         return [(int(pts.E[i]), pts.P[first[i]].copy()) for i in bad.tolist()]
+
+    def _mark_checked_numpy(self, pts: EdgePoints, ok: np.ndarray, done: int) -> list[tuple[int, np.ndarray]]:
+        """``mark_checked`` in numpy (the kernels not loaded)."""
+        g = self._g
+        rep, idx = pts.rep[:done], pts.idx[:done]
+        bad = np.nonzero(~ok[:done])[0]
+        if not bad.size:  # every point checked so far is valid (the usual case)
+            g.vbuf[pts.off[rep] + idx] = True
+            full = np.ones(pts.E.size, dtype=bool) if done == pts.rep.size else \
+                np.bincount(rep, minlength=pts.E.size) == np.bincount(pts.rep, minlength=pts.E.size)
+            failed: list[tuple[int, np.ndarray]] = []
+        else:
+            rb = rep[bad]  # edges are contiguous in rep: the first bad position of each edge heads its run
+            head = np.ones(rb.size, dtype=bool)
+            head[1:] = rb[1:] != rb[:-1]
+            first = np.full(pts.E.size, done, dtype=np.int64)  # first colliding position per edge (done: none)
+            first[rb[head]] = bad[head]
+            good = np.arange(done) < first[rep]
+            g.vbuf[pts.off[rep[good]] + idx[good]] = True
+            hit = first < done
+            seen = np.bincount(rep, minlength=pts.E.size) == np.bincount(pts.rep, minlength=pts.E.size)
+            full = seen & ~hit
+            failed = [(int(pts.E[i]), pts.P[first[i]].copy()) for i in np.nonzero(hit)[0].tolist()]
+        E = pts.E[full]
+        g.estep[E] = np.minimum(g.estep[E], (pts.k * pts.h)[full])
+        g.estate[E[pts.k[full] == 1]] = VALID
+        return failed
 
     def check_edges_batch(self, todo: list[tuple[int, bool]], step: float) -> list[tuple[int, np.ndarray]]:
         """Verify several edges at ``step`` with one batch call; returns (edge, first colliding point) per failed edge.

@@ -14,10 +14,10 @@ from ompl import base as ob
 
 from servoplan.contract.errors import InvalidRequest
 from servoplan.planners.events import UNCHECKED, VALID, NullEvents, PlannerEvents
+from servoplan.planners.lazy_prm import kernels
 from servoplan.planners.lazy_prm.direct import DirectMotion
 from servoplan.planners.lazy_prm.enhance import Enhancement
 from servoplan.planners.lazy_prm.graph import Graph
-from servoplan.planners.lazy_prm.kernels import load as load_kernels
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
 from servoplan.planners.lazy_prm.roadmap import RoadmapConnection
 from servoplan.planners.lazy_prm.search import GraphSearch
@@ -92,7 +92,8 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
 
     def __init__(self, si: ob.SpaceInformation, options: LazyPRMOptions | None,
                  rng: np.random.Generator | None) -> None:
-        load_kernels()  # once per process: no query pays numba's start-up
+        if kernels.wanted(user_space=step_norm(si) == "l2"):
+            kernels.load()  # once per process, at construction: no query pays numba's start-up
         self.options = options if options is not None else space_options(si)
         self._rng = rng if rng is not None else np.random.default_rng()
         self._events: PlannerEvents = NullEvents()

@@ -1,28 +1,38 @@
-"""Compiled kernels of the Lazy PRM's search (numba, ``cache=True``): A* over the roadmap's CSR cost matrix.
+"""Compiled kernels of the Lazy PRM (numba, ``cache=True``): A* over the roadmap's CSR cost matrix, a batch of edges'
+points at a level and the marking of their verdicts, a path's edge ids, the k nearest neighbours of a few nodes.
 
-``search.astar`` runs here: one call settles nodes until the goal is settled, the heap is empty, or ``budget``
-nodes were settled (then it returns ``PAUSED`` and the caller polls its stop condition and calls again: every array
-of the search lives with the caller, so a paused search resumes where it stopped). The heap is a binary heap over
-three parallel arrays ordered by (f, g, node), the order of the Python reference ``search.astar_reference`` (a
-``heapq`` of tuples), so both settle the same nodes in the same order and return the same path.
+The functions below are plain Python; ``load`` compiles them (or loads them from numba's cache next to the sources)
+and ``compiled()`` then returns them, else ``None``: the callers (``search.astar``, ``EdgeChecking.level_points`` /
+``mark_checked``, ``GraphSearch.path_edge_arrays``, ``RoadmapConnection.connect``) fall back to their numpy and
+Python versions, which give the same results (tested side by side). numba costs a process ~0.5 s to import and
+~0.4-0.6 s to start its compiler target (it imports ``scipy.linalg``) before the first kernel runs, more than a
+one-shot 2-D query takes (``servoplan plan`` on point2d answers in < 0.5 s in all), so it is loaded only where it
+pays (``wanted``): in a process that imported numba already (a checker's kernels), for a user's own OMPL space
+(``LazyPRM(si)`` in a script that plans many queries), when asked (``load()``, e.g. by a bench or a service at
+start-up), or with ``SERVOPLAN_COMPILED=1``; ``SERVOPLAN_COMPILED=0`` turns it off. ``LazyPRMEngine`` loads them on
+construction when wanted, never in a query.
 
-numba is imported with this module (``import servoplan.planners.lazy_prm`` pays it, ~0.3-0.5 s, not a query);
-the compiled code is cached next to the sources, so only the first process after an edit compiles (a few s), and
-``load`` brings every kernel in at planner construction or scene set-up (~0.5 s once per process), not in a query.
+``astar_run`` settles nodes until the goal is settled, the heap is empty, or ``budget`` nodes were settled (then it
+returns ``PAUSED`` and the caller polls its stop condition and calls again: every array of the search lives with
+the caller, so a paused search resumes where it stopped). Its heap is a binary heap over three parallel arrays
+ordered by (f, g, node), the order of the Python reference ``search.astar_reference`` (a ``heapq`` of tuples), so
+both settle the same nodes in the same order and return the same path.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import sys
+from types import SimpleNamespace
+from typing import Any
 
-import numba
 import numpy as np
 
 #: ``astar_run`` outcomes
 NOT_FOUND, FOUND, PAUSED = 0, 1, 2
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
 def _less(fa: float, ga: float, na: int, fb: float, gb: float, nb: int) -> bool:  # pragma: no cover - compiled
     if fa != fb:
         return fa < fb
@@ -31,7 +41,6 @@ def _less(fa: float, ga: float, na: int, fb: float, gb: float, nb: int) -> bool:
     return na < nb
 
 
-@numba.njit(cache=True, nogil=True)
 def astar_run(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, Q: np.ndarray, w: np.ndarray, t: int,
               H: np.ndarray, best: np.ndarray, parent: np.ndarray, closed: np.ndarray, hf: np.ndarray,
               hg: np.ndarray, hn: np.ndarray, state: np.ndarray, budget: int) -> int:  # pragma: no cover - compiled
@@ -105,7 +114,6 @@ def astar_run(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, Q: np.n
     return NOT_FOUND
 
 
-@numba.njit(cache=True, nogil=True)
 def walk_back(parent: np.ndarray, s: int, t: int) -> np.ndarray:  # pragma: no cover - compiled
     """The path s -> t (node ids) from A*'s parent array."""
     m = 1
@@ -122,7 +130,6 @@ def walk_back(parent: np.ndarray, s: int, t: int) -> np.ndarray:  # pragma: no c
     return out
 
 
-@numba.njit(cache=True, nogil=True)
 def level_points_run(E: np.ndarray, F: np.ndarray, elen: np.ndarray, ea: np.ndarray, eb: np.ndarray,
                      Q: np.ndarray, voff: np.ndarray, vbuf: np.ndarray, vused: int, step: float, cert: float,
                      estep: np.ndarray, estate: np.ndarray, valid: int,
@@ -209,7 +216,6 @@ def level_points_run(E: np.ndarray, F: np.ndarray, elen: np.ndarray, ea: np.ndar
     return vused, keep, Nk, hk, kk, off, rep[:c], idx[:c], P[:c]
 
 
-@numba.njit(cache=True, nogil=True)
 def mark_checked_run(E: np.ndarray, k: np.ndarray, h: np.ndarray, off: np.ndarray, rep: np.ndarray,
                      idx: np.ndarray, ok: np.ndarray, done: int, vbuf: np.ndarray, estep: np.ndarray,
                      estate: np.ndarray, valid: int) -> np.ndarray:  # pragma: no cover - compiled
@@ -243,7 +249,6 @@ def mark_checked_run(E: np.ndarray, k: np.ndarray, h: np.ndarray, off: np.ndarra
     return first
 
 
-@numba.njit(cache=True, nogil=True)
 def path_edge_ids(path: np.ndarray, indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
                   eid: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """The live edge (finite cost in the CSR matrix) of each step of ``path``, -1 where there is none."""
@@ -258,7 +263,6 @@ def path_edge_ids(path: np.ndarray, indptr: np.ndarray, indices: np.ndarray, dat
     return out
 
 
-@numba.njit(cache=True, nogil=True)
 def knn_rows(Y: np.ndarray, new: np.ndarray, dead: np.ndarray, k: int, r2: float) -> np.ndarray:  # pragma: no cover
     """Per node of ``new``: its ``k`` nearest other live nodes of ``Y`` (squared Euclidean distance summed
     dimension by dimension, as ``graph.sq_dists``), nearest first; -1 where fewer than k lie within ``r2``."""
@@ -289,17 +293,55 @@ def knn_rows(Y: np.ndarray, new: np.ndarray, dead: np.ndarray, k: int, r2: float
     return out
 
 
-_LOADED = False
+#: the kernels as numba compiled them (``load``), or ``None``
+_JIT: SimpleNamespace | None = None
+_BUILT: SimpleNamespace | None = None
+#: the kernels ``load`` compiles, in dependency order (``_less`` is inlined into ``astar_run``)
+KERNELS = ("_less", "astar_run", "walk_back", "path_edge_ids", "knn_rows", "level_points_run", "mark_checked_run")
 
 
-def load() -> None:
-    """Load (or compile, on a cold cache) every kernel now by calling each once on a tiny input: numba's first
-    compiled function in a process initialises its target (~0.3-0.6 s, it imports ``scipy.linalg``), then each cached
-    kernel loads in a few ms. ``LazyPRMEngine`` calls this on construction and ``warm_imports`` at scene set-up, so
-    that no query pays it. Idempotent."""
-    global _LOADED
-    if _LOADED:
-        return
+def compiled() -> SimpleNamespace | None:
+    """The compiled kernels (attributes named as the functions here) once ``load`` ran, else ``None``."""
+    return _JIT
+
+
+def wanted(user_space: bool = False) -> bool:
+    """Whether a new planner should load the kernels (see the module's docstring): ``SERVOPLAN_COMPILED`` = 1 / 0
+    decides when set; otherwise yes when they are loaded already, numba is imported, or ``user_space``."""
+    env = os.environ.get("SERVOPLAN_COMPILED", "").strip()
+    if env in ("0", "1"):
+        return env == "1"
+    return _JIT is not None or "numba" in sys.modules or user_space
+
+
+def load() -> SimpleNamespace:
+    """Compile every kernel (from numba's cache when it is warm: a few ms each after numba's one-time start-up;
+    a few s on a cold cache) and run each once on a tiny input; returns ``compiled()``. Idempotent."""
+    global _JIT, _BUILT
+    if _JIT is not None:
+        return _JIT
+    if _BUILT is not None:  # compiled before (and switched off since, e.g. by a test of the fallbacks)
+        _JIT = _BUILT
+        return _JIT
+    import numba
+
+    g = globals()
+    jit: dict[str, Any] = {}
+    for name in KERNELS:
+        fn = getattr(g[name], "py_func", g[name])
+        opts: dict[str, Any] = {"cache": True, "nogil": True}
+        if name == "_less":
+            opts["inline"] = "always"
+        jit[name] = numba.njit(**opts)(fn)
+        g[name] = jit[name]  # what the kernels compiled after it call
+    ns = SimpleNamespace(**jit)
+    _warm(ns)
+    _JIT = _BUILT = ns
+    return ns
+
+
+def _warm(k: SimpleNamespace) -> None:
+    """One call of each kernel on a tiny input (numba compiles or loads a kernel on its first call)."""
     i64, f64 = np.int64, np.float64
     Q = np.zeros((2, 2))
     w = np.ones(2)
@@ -311,21 +353,19 @@ def load() -> None:
     H, best = np.empty(n), np.array([0.0, np.inf])
     parent, closed = np.full(n, -1, dtype=i64), np.zeros(n, dtype=np.bool_)
     hf, hg, hn = np.empty(3), np.zeros(3), np.zeros(3, dtype=i64)
-    astar_run(indptr, indices, data, Q, w, 1, H, best, parent, closed, hf, hg, hn, np.array([1, 0, 0], dtype=i64),
-              1 << 15)
-    walk_back(np.array([-1, 0], dtype=i64), 0, 1)
-    path_edge_ids(np.array([0, 1], dtype=i64), indptr, indices, data, eid)
-    knn_rows(Q, np.array([0], dtype=i64), np.zeros(n, dtype=np.bool_), 1, 1.0)
+    k.astar_run(indptr, indices, data, Q, w, 1, H, best, parent, closed, hf, hg, hn, np.array([1, 0, 0], dtype=i64),
+                1 << 15)
+    k.walk_back(np.array([-1, 0], dtype=i64), 0, 1)
+    k.path_edge_ids(np.array([0, 1], dtype=i64), indptr, indices, data, eid)
+    k.knn_rows(Q, np.array([0], dtype=i64), np.zeros(n, dtype=np.bool_), 1, 1.0)
     E, F = np.zeros(1, dtype=i64), np.ones(1, dtype=np.bool_)
     ea, eb, elen = np.zeros(1, dtype=i64), np.ones(1, dtype=i64), np.ones(1, dtype=f64)
     voff, vbuf = np.full(1, -1, dtype=i64), np.zeros(64, dtype=np.bool_)
     estep, estate = np.full(1, np.inf), np.zeros(1, dtype=np.int8)
-    _, keep, N, h, k, off, rep, idx, P = level_points_run(E, F, elen, ea, eb, Q, voff, vbuf, 0, 0.5, 0.25, estep,
-                                                          estate, 1, -1.0)
-    mark_checked_run(E[keep], k, h, off, rep, idx, np.ones(rep.size, dtype=np.bool_), rep.size, vbuf, estep, estate, 1)
-    _LOADED = True
+    _, keep, N, h, kk, off, rep, idx, _P = k.level_points_run(E, F, elen, ea, eb, Q, voff, vbuf, 0, 0.5, 0.25, estep,
+                                                              estate, 1, -1.0)
+    k.mark_checked_run(E[keep], kk, h, off, rep, idx, np.ones(rep.size, dtype=np.bool_), rep.size, vbuf, estep,
+                       estate, 1)
 
-
-__all__ = ["FOUND", "NOT_FOUND", "PAUSED", "astar_run", "knn_rows", "level_points_run", "mark_checked_run",
-           "load",
-           "path_edge_ids", "walk_back"]
+__all__ = ["FOUND", "KERNELS", "NOT_FOUND", "PAUSED", "astar_run", "compiled", "knn_rows", "level_points_run",
+           "load", "mark_checked_run", "path_edge_ids", "walk_back", "wanted"]

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from servoplan.planners.events import UNCHECKED, VALID
-from servoplan.planners.lazy_prm.graph import Graph
-from servoplan.planners.lazy_prm.kernels import knn_rows
+from servoplan.planners.lazy_prm import kernels
+from servoplan.planners.lazy_prm.graph import Graph, sq_dists
 from servoplan.planners.lazy_prm.options import LazyPRMOptions
 
 #: approximation of the k-d tree's k-NN queries: each neighbour found is within (1 + eps) of the true k-th nearest
@@ -17,8 +17,8 @@ KNN_EPS = 0.5
 #: batches of more new nodes than this find their neighbours with a k-d tree (fewer: one distance matrix)
 KDTREE_MIN = 32
 #: ... unless the distances are this few (new nodes x live nodes x dimensions): a 2-D roadmap of a few hundred nodes
-#: is connected by computing them all (``kernels.knn_rows``) faster than a k-d tree is built, and without importing
-#: scipy (~0.1 s)
+#: is connected by computing them all (``kernels.knn_rows``, or one distance matrix) faster than a k-d tree is built,
+#: and without importing scipy (~0.1 s)
 MATRIX_MAX = 250_000
 
 
@@ -56,10 +56,18 @@ class RoadmapConnection:
             # keep the k nearest other nodes per row (the row's own node is among the kq found)
             ok &= np.cumsum(ok, axis=1) <= kk
             A, B = np.repeat(new, kq)[ok.ravel()], nn.ravel()[ok.ravel()]
-        else:  # a few nodes (a query's start and goal) or a small roadmap: every distance, compiled
-            nn = knn_rows(Y, np.ascontiguousarray(new, dtype=np.int64), dead, kk, r2)
+        elif (kern := kernels.compiled()) is not None:  # a few nodes or a small roadmap: every distance, compiled
+            nn = kern.knn_rows(Y, np.ascontiguousarray(new, dtype=np.int64), dead, kk, r2)
             ok = nn.ravel() >= 0
             A, B = np.repeat(new, kk)[ok], nn.ravel()[ok]
+        else:  # the same with one distance matrix (the kernels not loaded)
+            D = sq_dists(Y[new], Y)
+            D[np.arange(new.size), new] = np.inf
+            if dead.any():
+                D[:, dead] = np.inf
+            nn = np.argpartition(D, kk - 1, axis=1)[:, :kk] if kk < n else np.argsort(D, axis=1)[:, :kk]
+            ok = np.take_along_axis(D, nn, axis=1) <= r2
+            A, B = np.repeat(new, kk)[ok.ravel()], nn.ravel()[ok.ravel()]
         if A.size:
             g.add_edges(A, B)
 

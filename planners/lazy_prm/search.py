@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from servoplan.planners.lazy_prm import kernels
 from servoplan.planners.lazy_prm.graph import Graph
-from servoplan.planners.lazy_prm.kernels import FOUND, PAUSED, astar_run, path_edge_ids, walk_back
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
 from servoplan.planners.ompl_bridge import StopCondition
 
@@ -81,7 +81,11 @@ def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None,
     ``dijkstra`` (removed edges and free slots cost ``inf`` and are never relaxed; plain numpy arrays, no scipy)
     in compiled code (``kernels.astar_run``: one call per search on a small roadmap, where the Python loop of
     ``astar_reference`` cost ~0.1 ms a search); ``stop`` is polled every ``poll_every`` settled nodes.
-    Same nodes settled in the same order, same path and costs as ``astar_reference``."""
+    Same nodes settled in the same order, same path and costs as ``astar_reference``, which runs instead when the
+    kernels are not loaded (``kernels.compiled``)."""
+    k = kernels.compiled()
+    if k is None:
+        return astar_reference(g, s, t, stop)
     M = g.csr()
     n = g.n
     best = np.full(n, np.inf)
@@ -94,14 +98,14 @@ def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None,
     state = np.array([1, 0, 0], dtype=np.int64)
     H = np.empty(n)
     while True:
-        code = astar_run(M.indptr, M.indices, M.data, g.Q, g.w, t, H, best, parent, closed, hf, hg, hn, state,
-                         int(poll_every))
-        if code != PAUSED:
+        code = k.astar_run(M.indptr, M.indices, M.data, g.Q, g.w, t, H, best, parent, closed, hf, hg, hn, state,
+                           int(poll_every))
+        if code != kernels.PAUSED:
             break
         if stop is not None and stop.eval():
             return SearchResult(None, best, int(state[1]), interrupted=True)
-    if code == FOUND:
-        return SearchResult(walk_back(parent, s, t).tolist(), best, int(state[1]))
+    if code == kernels.FOUND:
+        return SearchResult(k.walk_back(parent, s, t).tolist(), best, int(state[1]))
     return SearchResult(None, best, int(state[1]))
 
 
@@ -172,13 +176,17 @@ class GraphSearch:
 
     def path_edge_arrays(self, path: list[int] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``path_edges`` as arrays (edge ids, walked from their first end): the live edges found in the search
-        matrix's rows (compiled, ``kernels.path_edge_ids``), else by their keys (a removed edge keeps its key)."""
+        matrix's rows (compiled, ``kernels.path_edge_ids``, when loaded), else by their keys (a removed edge keeps its
+        key)."""
         g = self._g
         P = np.ascontiguousarray(path, dtype=np.int64)
         U, V = P[:-1], P[1:]
-        M = g.csr()
-        E = path_edge_ids(P, M.indptr, M.indices, M.data, M.eid)
-        if E.size and E.min() < 0:
+        k = kernels.compiled()
+        E = None
+        if k is not None:
+            M = g.csr()
+            E = k.path_edge_ids(P, M.indptr, M.indices, M.data, M.eid)
+        if E is None or (E.size and E.min() < 0):
             E = g.keys.get_many(np.minimum(U, V) * (1 << 31) + np.maximum(U, V))
         if E.size and E.min() < 0:  # an id of -1 would index the last edge: never verify a path through it
             raise RuntimeError(f"path step {int(np.argmin(E))} is not a roadmap edge (search structures out of date)")

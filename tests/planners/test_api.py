@@ -213,18 +213,18 @@ def test_a_long_lived_roadmap_fills_and_rebuilds_its_search_structures_without_a
     monkeypatch.setattr(EdgeKeys, "MERGE", 16)
     monkeypatch.setattr(EdgeKeys, "SMALL", 4)
     merges, rebuilds = [0], [0]
-    build = Graph.sparse
+    build = Graph.csr
 
-    def counted(self, csr_matrix):
+    def counted(self):
         before = self.search_matrix
-        grew = before is not None and self.ne > before.ne  # new edges since the last search
-        out = build(self, csr_matrix)
+        grew = before is not None and self.ne > before.ne  # new edges since the matrix was last synced
+        out = build(self)
         if grew:
             merges[0] += self.search_matrix is before
             rebuilds[0] += self.search_matrix is not before
         return out
 
-    monkeypatch.setattr(Graph, "sparse", counted)
+    monkeypatch.setattr(Graph, "csr", counted)
     robot = load_robot("hp20d")
     rng = np.random.default_rng(5)
     scene = box_scene("hp20d", rng)

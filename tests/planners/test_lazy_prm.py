@@ -112,18 +112,19 @@ def test_a_candidate_rejected_on_its_nodes_does_not_refine_the_step():
     for seed in range(6):
         _, _, planner, ss = planar_setup(squares, [0.5, 0.5], [9.5, 9.5], o, seed=seed)
         levels: list[list[float]] = []
-        search, batch = planner.engine.search, planner.engine.check_edges_batch
+        search, points = planner.engine.search, planner.engine.level_points
 
         def spy_search(s, t, ptc, search=search, levels=levels):
             levels.append([])
             return search(s, t, ptc)
 
-        def spy_batch(todo, step, batch=batch, levels=levels):
-            if todo:
+        def spy_points(E, F, step, above=-1.0, points=points, levels=levels):
+            pts = points(E, F, step, above)
+            if pts.E.size and levels:  # a level at which some edge of the candidate was checked
                 levels[-1].append(step)
-            return batch(todo, step)
+            return pts
 
-        planner.engine.search, planner.engine.check_edges_batch = spy_search, spy_batch
+        planner.engine.search, planner.engine.level_points = spy_search, spy_points
         assert ss.solve(5.0)
         n = 0
         for i, got in enumerate(levels):

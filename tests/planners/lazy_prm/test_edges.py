@@ -7,7 +7,7 @@ from ompl import base as ob
 from ompl import geometric as og
 
 from servoplan.planners.events import IN_COLLISION, VALID
-from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions
+from servoplan.planners.lazy_prm import LazyPRM, LazyPRMOptions, kernels
 from servoplan.planners.ompl_bridge import make_context, path_array
 from servoplan.robot.checking.planar import PlanarChecker
 
@@ -16,6 +16,15 @@ POLYS = [[[2, 0], [4, 0], [4, 8], [2, 8]], [[6, 2], [8, 2], [8, 10], [6, 10]], [
 #: point2d with its segments sampled like an arm's (the exact segment test hidden)
 SAMPLED = {"sampled_segments": True, "min_step": 0.04, "certify_step": 0.01, "swept_certify": False}
 NEVER = ob.PlannerTerminationCondition(lambda: False)
+
+
+@pytest.fixture(params=["compiled", "numpy"])
+def kernel_mode(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Both implementations of the level points and verdict marking: the compiled kernels and the numpy fallback."""
+    kernels.load()
+    if request.param == "numpy":
+        monkeypatch.setattr(kernels, "_JIT", None)
+    return request.param
 
 
 def _planner(checker: PlanarChecker, **options: object) -> LazyPRM:
@@ -44,7 +53,7 @@ def _edge_state(planner: LazyPRM, e: int) -> tuple[int, float, int]:
 
 
 @pytest.mark.parametrize("size", [30, 2, 1])
-def test_a_batch_finds_the_same_first_collisions_as_the_walk_edge_by_edge(size: int) -> None:
+def test_a_batch_finds_the_same_first_collisions_as_the_walk_edge_by_edge(size: int, kernel_mode: str) -> None:
     """Two levels over 30 random edges: batches of ``size`` edges per level (the compiled pass) vs ``check_edge``
     per edge, on twin roadmaps. Same failed edges, same first colliding point (walking in each edge's direction),
     same verified points and steps."""
@@ -72,7 +81,7 @@ def test_a_batch_finds_the_same_first_collisions_as_the_walk_edge_by_edge(size: 
     assert 3 <= failed_any <= 27  # both outcomes exercised
 
 
-def test_the_batched_final_check_gives_the_walks_verdict_on_every_edge_of_a_path() -> None:
+def test_the_batched_final_check_gives_the_walks_verdict_on_every_edge_of_a_path(kernel_mode: str) -> None:
     """The final check of several edges in chunked batch calls vs the per-edge walk at ``certify_step``: the edges
     up to the first failing one get the same verdicts and the same first colliding point."""
     for seed in range(4):

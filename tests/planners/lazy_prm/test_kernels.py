@@ -6,8 +6,11 @@ Python reference in ``test_search.py``, the level points and verdict marking aga
 import numpy as np
 import pytest
 
+from servoplan.planners.lazy_prm import kernels
 from servoplan.planners.lazy_prm.graph import Graph, sq_dists
-from servoplan.planners.lazy_prm.kernels import knn_rows, path_edge_ids
+
+K = kernels.load()
+knn_rows, path_edge_ids = K.knn_rows, K.path_edge_ids
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -53,3 +56,21 @@ def test_path_edge_ids_finds_live_edges_and_flags_removed_ones() -> None:
         if g.edge_id(int(g.ea[e]), int(g.eb[e])) < 0:
             path = np.array([g.ea[e], g.eb[e]])
             assert path_edge_ids(path, M.indptr, M.indices, M.data, M.eid).tolist() == [-1]
+
+
+def test_the_kernels_load_only_where_they_pay(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``wanted``: the environment decides when set; else a user's own space or a process with numba (or the kernels)
+    loaded already. Importing the planner never imports numba (a one-shot 2-D query would pay ~1 s for it)."""
+    import subprocess
+    import sys
+
+    monkeypatch.setenv("SERVOPLAN_COMPILED", "0")
+    assert not kernels.wanted(user_space=True)
+    monkeypatch.setenv("SERVOPLAN_COMPILED", "1")
+    monkeypatch.setattr(kernels, "_JIT", None)
+    assert kernels.wanted(user_space=False)
+    monkeypatch.delenv("SERVOPLAN_COMPILED")
+    assert kernels.wanted(user_space=True)
+    code = "import sys; import servoplan.planners.lazy_prm, servoplan.planners.api; print('numba' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120).stdout.split()
+    assert out[-1] == "False"

@@ -10,8 +10,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.sparse.csgraph import dijkstra as sp_dijkstra
 
+from servoplan.planners.lazy_prm import kernels
 from servoplan.planners.lazy_prm.graph import Graph, sq_dists
 from servoplan.planners.lazy_prm.search import POLL_EVERY, astar, astar_reference, dijkstra, path_cost
+
+kernels.load()  # ``astar`` compiled (``astar_reference`` is what it falls back to)
 
 
 def lazy_graph(rng: np.random.Generator, n: int, dim: int, k: int, weights: np.ndarray, drop: float) -> Graph:

@@ -27,6 +27,8 @@ same OMPL ``SpaceInformation`` and motion validator (max-norm 0.01 rad), the sam
   warm target);
 - ``rrtconnect``, ``prm``, ``prmstar``: OMPL's planners (``prmstar`` is anytime: it spends its whole budget).
 
+The bench loads the Lazy PRM's compiled kernels first (``load_kernels``), as a long-lived process would.
+
 Every returned path is re-checked segment by segment with a fresh checker at 0.01 rad (max-norm);
 ``path_valid`` records the verdict. Time statistics are over all runs (a failure counts with the time it
 took, as in Planner Arena). Each configuration but PRM/PRM* runs ``--repeats`` times per problem from the same
@@ -146,6 +148,9 @@ def run(args: argparse.Namespace) -> int:
     from servoplan.robot.model import load_robot
 
     C.quiet_ompl()
+    from servoplan.planners.lazy_prm import load_kernels
+
+    load_kernels()
     out = Path(args.out)
     configs = _configs(args)
     robots = [r.strip() for r in args.robots.split(",") if r.strip()]

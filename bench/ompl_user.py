@@ -16,7 +16,9 @@ Each map is what a new OMPL user writes: a ``RealVectorStateSpace`` over [-1, 1]
 Per map and planner:
 
 - *first solve*: the first ``solve`` in a fresh Python process (modules imported before the clock starts; what
-  the planner imports or warms up on first use is inside), median over ``--first-runs`` processes;
+  the planner imports or warms up on first use is inside), median over ``--first-runs`` processes, and the
+  planner's construction before it (*first construction*: the Lazy PRM loads its compiled kernels there, once per
+  process, ``kernels.load``);
 - *cold solve*: a new planner per solve on the map's ``SpaceInformation`` (median over ``--repeats``, interleaved
   by planner);
 - *new goal*: a second goal on the kept planner (``clearQuery`` and a new goal state: the Lazy PRM keeps its
@@ -235,9 +237,13 @@ m = U.user_map(sys.argv[1])
 si, counter = U.space_information(m)
 ss = og.SimpleSetup(si)
 ss.setStartAndGoalStates(U._state(si, m.start), U._state(si, m.goal))
+t0 = time.perf_counter()
 ss.setPlanner(U.make_planner(sys.argv[2], si, 0))
+built = time.perf_counter() - t0
+before = "scipy" in sys.modules
 dt, cpu, ok = U.solve(ss, float(sys.argv[3]))
-print(json.dumps({"first_s": dt, "first_cpu_s": cpu, "ok": ok, "scipy": "scipy" in sys.modules}))
+print(json.dumps({"first_s": dt, "first_cpu_s": cpu, "ok": ok, "scipy": not before and "scipy" in sys.modules,
+                  "construct_s": built}))
 """
 
 
@@ -303,6 +309,7 @@ def run(args: argparse.Namespace) -> int:
                 rows.append({
                     "map": name, "dim": m.dim, "planner": p, "runs": len(rs),
                     "first_s": statistics.median(f["first_s"] for f in firsts),
+                    "first_construct_s": statistics.median(f["construct_s"] for f in firsts),
                     "first_imports_scipy": any(f["scipy"] for f in firsts),
                     "first_cpu_s": statistics.median(f["first_cpu_s"] for f in firsts),
                     "cold_s": statistics.median(x["cold_s"] for x in rs),
@@ -330,10 +337,12 @@ def run(args: argparse.Namespace) -> int:
     C.write_csv(out / "ompl_user.csv", rows)
     _plot(rows, maps, out / "ompl_user.png")
     table = C.markdown_table(
-        ["map", "planner", "first solve (ms)", "cold (ms)", "cold / RRTConnect", "cold CPU / RRTConnect",
+        ["map", "planner", "first construction (ms)", "first solve (ms)", "cold (ms)", "cold / RRTConnect",
+         "cold CPU / RRTConnect",
          "new goal (ms)", "new goal / RRTConnect", "new goal CPU / RRTConnect", "validity calls (cold)",
          "calls / RRTConnect", "solved", "paths passing checkMotion", "cold paths valid at 1/10"],
-        [[r["map"], r["planner"], 1e3 * r["first_s"], 1e3 * r["cold_s"], r["cold_vs_rrtconnect"],
+        [[r["map"], r["planner"], 1e3 * r["first_construct_s"], 1e3 * r["first_s"], 1e3 * r["cold_s"],
+          r["cold_vs_rrtconnect"],
           r["cold_cpu_vs_rrtconnect"], 1e3 * r["new_goal_s"], r["new_goal_vs_rrtconnect"],
           r["new_goal_cpu_vs_rrtconnect"], r["cold_calls"], r["calls_vs_rrtconnect"], f"{100 * r['solved']:.0f} %",
           f"{r['valid_paths']} / {r['returned_paths']}", f"{r['fine_valid_cold']} / {r['runs']}"] for r in rows],
@@ -343,7 +352,9 @@ def run(args: argparse.Namespace) -> int:
         "`LazyPRM(si)` with no options on a user's `RealVectorStateSpace` over [-1, 1]^d and a Python validity "
         "function, in `og.SimpleSetup`, beside `og.RRTConnect(si)` and `og.PRM(si)` (defaults) in the same "
         "process. First solve: the first `solve` in a fresh process (median of "
-        f"{first_runs}); cold: a new planner per solve (median of {repeats}, interleaved; `free2d`, whose check "
+        f"{first_runs}), after the planner's construction (first construction: the Lazy PRM loads its compiled "
+        f"kernels there, once per process); cold: a new planner per solve (median of {repeats}, interleaved; "
+        "`free2d`, whose check "
         "sleeps 1 ms, a third as many); new goal: a second goal on the kept planner (RRTConnect cleared). "
         "Validity calls: median per cold solve (on `free2d` counted without the sleep). Times are wall-clock "
         "medians; the CPU ratios (this process's CPU time) are the steadier figure on shared cores. Every returned "

@@ -16,6 +16,9 @@ configurations of the same Lazy PRM, in the same process on the same seeds:
 ``plain``
     The plain Bohlin-Kavraki lazy PRM (``lazyprm_plain``: fixed step 0.01, no vertex seeds, no final check).
 
+The bench is a long-lived process: it loads the Lazy PRM's compiled kernels first (``load_kernels``), as a service
+would at start-up, so the times are those of a warm process (a one-shot ``servoplan plan`` runs the numpy versions).
+
 Recorded per run: planning time, path nodes as searched (``raw_path_nodes``: the paper's count) and as returned
 (after our shortcut), collision-checker calls, time per stage, enhancement rounds.
 
@@ -100,6 +103,9 @@ def run(args: argparse.Namespace) -> int:
     from servoplan.cli import emit_json
 
     C.quiet_ompl()
+    from servoplan.planners.lazy_prm import load_kernels
+
+    load_kernels()
     out = Path(args.out)
     ks, ns, runs = _grid(args)
     problem = C.paper2d_problem()

@@ -29,6 +29,7 @@ def test_bench_ompl_user_quick_on_two_maps(tmp_path: Path, capsys: pytest.Captur
         table = list(csv.DictReader(f))
     assert len(table) == 6 and {"first_imports_scipy", "cold_cpu_s", "fine_valid_cold"} <= set(table[0])
     assert all(row["first_imports_scipy"] == "False" for row in table if row["planner"] == "lazyprm")
+    assert all(float(row["first_construct_s"]) > 0 for row in table)
     assert (tmp_path / "ompl_user.png").stat().st_size > 0
     md = (tmp_path / "ompl_user.md").read_text()
     assert md.startswith("Machine: ") and "| wall2d | lazyprm |" in md

@@ -7,8 +7,9 @@ Maldonado-Valencia et al., "Planning and visual-servoing for robotic manipulator
 The algorithm (``LazyPRM.solve``)
     0. Direct motion (``direct``, ``direct.DirectMotion``): the straight motion from start to goal, its coarse
        points at f_ss(0) first, then certified exactly as step 5 certifies a path. When it passes, that segment is
-       the answer (``stats.direct``) and no roadmap is built; otherwise it stays in the roadmap as a removed edge
-       (its first collision a seed) and the query goes on.
+       the answer (``stats.direct``) and no roadmap is built or touched (on a warm roadmap its new end nodes wait
+       unconnected, ``unjoined``); otherwise it stays in the roadmap as a removed edge (its first collision a seed)
+       and the query goes on.
     1. Lazy roadmap: ``initial_nodes`` uniform samples plus start and goal, each connected to its
        ``max_nearest_neighbors`` nearest nodes within ``range`` (one pass over all of them; on a warm roadmap a
        new query's start and goal join with their own k nearest); nothing is collision-checked when built.
@@ -85,7 +86,9 @@ min-step check, vertex seeds, and the shortcut (with node pulling) before certif
 
 The package, by concern: ``options`` (``LazyPRMOptions``, ``LazyPRMStats``), ``graph`` (the roadmap's arrays and
 search matrix), ``roadmap`` (connecting nodes), ``search`` (Dijkstra / A*), ``direct`` (the direct motion),
-``edges`` (checking candidates),
+``edges`` (checking candidates), ``kernels`` (the compiled A*, level points, verdict marking, path edges and k
+nearest neighbours, loaded where they pay: a user's OMPL space, a process with numba loaded, ``load_kernels()``;
+numpy and Python versions with the same results otherwise),
 ``certify`` (the final check), ``shortcut`` (shortcut and pull), ``enhance`` (node enhancement), ``planner`` (the OMPL
 ``Planner`` class that combines them, with ``solve``).
 """

@@ -8,9 +8,10 @@ goal, ``h(v) = |w * (q_t - q_v)|_2``: by the triangle inequality of a norm it ne
 path from v to t (each edge costs the norm of its own displacement), and it is consistent
 (``h(u) <= c(u, v) + h(v)``), so A* with a closed set returns an optimal path. Measured against each other on the
 compare bench's problems in ``docs/benchmarks/search.md``: both read the roadmap's CSR cost matrix kept across
-searches; Dijkstra settles every reachable node in compiled code, A* far fewer in a Python loop. In 2-D and 3-D the
-Euclidean heuristic is tight and A* settles a handful of nodes, so it is faster there and needs no scipy (importing
-``scipy.sparse.csgraph`` costs ~0.25 s, more than a whole 2-D query); on arm roadmaps Dijkstra is faster.
+searches; Dijkstra settles every reachable node in compiled code, A* far fewer (compiled, ``kernels.astar_run``,
+when the kernels are loaded, else in a Python loop, ``astar_reference``: the same nodes in the same order). In 2-D and
+3-D the Euclidean heuristic is tight and A* settles a handful of nodes, so it is faster there and needs no scipy
+(importing ``scipy.sparse.csgraph`` costs ~0.25 s, more than a whole 2-D query); on arm roadmaps Dijkstra is faster.
 """
 
 from __future__ import annotations

@@ -36,7 +36,7 @@ class DirectMotion(Certification):
         # the nodes only, on a cold planner and on a warm roadmap alike: a free direct motion never needs the roadmap,
         # so new end nodes join it (``query_nodes``, or the cold roadmap's one connection pass) only when the query
         # goes on to the search
-        s, t = (self._end_node(q) for q in (q_s, q_g))
+        s, t = self._end_nodes(q_s, q_g)
         memo = self.remembered(s, t)  # type: ignore[attr-defined]
         if memo is not None or s == t:
             return memo if memo is not None else [s, s], False
@@ -69,17 +69,25 @@ class DirectMotion(Certification):
         st.direct = True
         return [s, t], False
 
-    def _end_node(self, q: np.ndarray) -> int:
-        """The node of a (valid) query configuration, added unconnected when the roadmap lacks it (a warm roadmap's
-        ``query_nodes`` joins it later, ``RoadmapConnection.unjoined``)."""
+    def _end_nodes(self, q_s: np.ndarray, q_g: np.ndarray) -> tuple[int, int]:
+        """The nodes of the query's (valid) start and goal, those the roadmap lacks added unconnected, together (a
+        warm roadmap's ``query_nodes`` joins them later, ``RoadmapConnection.unjoined``); one node when they are
+        equal."""
         g = self._g
-        v = g.find(q)
-        if v < 0:
-            v = int(g.add_nodes(np.asarray(q, dtype=float)[None, :], VALID)[0])
-            if g.sampled:
-                self.unjoined.add(v)  # type: ignore[attr-defined]
-        g.node_state[v] = VALID
-        return v
+        same = bool(np.array_equal(q_s, q_g))
+        ids = [g.find(q_s), -1]
+        ids[1] = ids[0] if same else g.find(q_g)
+        missing = [i for i in ((0,) if same else (0, 1)) if ids[i] < 0]
+        if missing:
+            X = np.array([q_s, q_g], dtype=float)[missing]
+            for i, v in zip(missing, g.add_nodes(X, VALID).tolist(), strict=True):
+                ids[i] = v
+                if g.sampled:
+                    self.unjoined.add(v)  # type: ignore[attr-defined]
+            if same:
+                ids[1] = ids[0]
+        g.node_state[ids] = VALID
+        return ids[0], ids[1]
 
 
 __all__ = ["DIRECT_LEVELS", "DirectMotion"]

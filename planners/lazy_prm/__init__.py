@@ -7,8 +7,9 @@ Maldonado-Valencia et al., "Planning and visual-servoing for robotic manipulator
 The algorithm (``LazyPRM.solve``)
     0. Direct motion (``direct``, ``direct.DirectMotion``): the straight motion from start to goal, its coarse
        points at f_ss(0) first, then certified exactly as step 5 certifies a path. When it passes, that segment is
-       the answer (``stats.direct``) and no roadmap is built; otherwise it stays in the roadmap as a removed edge
-       (its first collision a seed) and the query goes on.
+       the answer (``stats.direct``) and no roadmap is built or touched (on a warm roadmap its new end nodes wait
+       unconnected, ``unjoined``); otherwise it stays in the roadmap as a removed edge (its first collision a seed)
+       and the query goes on.
     1. Lazy roadmap: ``initial_nodes`` uniform samples plus start and goal, each connected to its
        ``max_nearest_neighbors`` nearest nodes within ``range`` (one pass over all of them; on a warm roadmap a
        new query's start and goal join with their own k nearest); nothing is collision-checked when built.
@@ -85,13 +86,16 @@ min-step check, vertex seeds, and the shortcut (with node pulling) before certif
 
 The package, by concern: ``options`` (``LazyPRMOptions``, ``LazyPRMStats``), ``graph`` (the roadmap's arrays and
 search matrix), ``roadmap`` (connecting nodes), ``search`` (Dijkstra / A*), ``direct`` (the direct motion),
-``edges`` (checking candidates),
+``edges`` (checking candidates), ``kernels`` (the compiled A*, level points, verdict marking, path edges and k
+nearest neighbours, loaded where they pay: a user's OMPL space, a process with numba loaded, ``load_kernels()``;
+numpy and Python versions with the same results otherwise),
 ``certify`` (the final check), ``shortcut`` (shortcut and pull), ``enhance`` (node enhancement), ``planner`` (the OMPL
 ``Planner`` class that combines them, with ``solve``).
 """
 
 from __future__ import annotations
 
+from servoplan.planners.lazy_prm.kernels import load as load_kernels
 from servoplan.planners.lazy_prm.options import HEURISTICS, SEARCHES, LazyPRMOptions, LazyPRMStats
 from servoplan.planners.lazy_prm.planner import RANGE_FACTOR, LazyPRM
 from servoplan.planners.lazy_prm.search import ASTAR_MAX_DIM
@@ -101,11 +105,13 @@ def warm_imports(dim: int = 6) -> None:
     """Import scipy's k-d tree and graph search now (~0.2 s once per process), e.g. at scene set-up, so that the
     first query's time does not include it; a no-op for spaces of up to 3 dimensions (``search.ASTAR_MAX_DIM``),
     whose searches are A* and whose components are found in numpy: only a roadmap grown past
-    ``roadmap.MATRIX_MAX`` imports scipy's k-d tree, when it needs it."""
+    ``roadmap.MATRIX_MAX`` imports scipy's k-d tree, when it needs it. The compiled kernels are loaded by
+    ``load_kernels`` (``kernels.load``: ~0.5 s once per process), which a long-lived process calls at start-up."""
     if dim <= ASTAR_MAX_DIM:
         return
     import scipy.sparse.csgraph  # noqa: F401
     import scipy.spatial  # noqa: F401
 
 
-__all__ = ["HEURISTICS", "RANGE_FACTOR", "SEARCHES", "LazyPRM", "LazyPRMOptions", "LazyPRMStats", "warm_imports"]
+__all__ = ["HEURISTICS", "RANGE_FACTOR", "SEARCHES", "LazyPRM", "LazyPRMOptions", "LazyPRMStats", "load_kernels",
+           "warm_imports"]

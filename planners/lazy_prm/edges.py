@@ -9,15 +9,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from servoplan.planners.events import UNCHECKED, VALID
+from servoplan.planners.lazy_prm import kernels
 from servoplan.planners.lazy_prm.graph import Graph
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
 from servoplan.planners.ompl_bridge import NumpyValidity, StopCondition
 
 #: interpolated points checked per batch call (the 3-D checker parallelises batches of >= 64)
 CHUNK = 64
-#: batches of up to this many edges are prepared edge by edge (``EdgeChecking._check_few``), larger ones in one
-#: vectorised pass (``level_points``): ~20 us of Python per edge against ~60 us of numpy calls per pass
-SMALL_BATCH = 2
 @dataclass
 class EdgePoints:
     """The points a batch of edges checks at one level (``EdgeChecking.level_points``): per edge (``E``) its fine
@@ -117,11 +115,34 @@ class EdgeChecking:
             mask[chunk] = True
         return None
 
-    def level_points(self, E: np.ndarray, F: np.ndarray, step: float) -> EdgePoints:
+    def level_points(self, E: np.ndarray, F: np.ndarray, step: float, above: float = -1.0) -> EdgePoints:
         """The points edges ``E`` (walked from their first end where ``F``) still have to verify at ``step``, all edges
         at once: each edge's level-k fine indices not yet verified, in its walking order (``_edge_level`` per edge,
-        vectorised). Edges without interior fine points are marked valid and left out."""
+        in one compiled pass, ``kernels.level_points_run``, when loaded, else vectorised in numpy). Edges without
+        interior fine points are marked valid and left out; with ``above`` >= 0 so are the edges valid already or
+        verified at a step <= ``above``."""
+        g = self._g
+        E = np.ascontiguousarray(E, dtype=np.int64)
+        F = np.ascontiguousarray(F, dtype=np.bool_)
+        k = kernels.compiled()
+        if k is None:
+            return self._level_points_numpy(E, F, step, above)
+        while True:
+            vused, keep, N, h, kk, off, rep, idx, P = k.level_points_run(
+                E, F, g.elen, g.ea, g.eb, g.Q, g.voff, g.vbuf, g.vused, float(step), self.options.certify_step,
+                g.estep, g.estate, VALID, float(above))
+            if vused >= 0:
+                break
+            g.grow_masks(-vused)
+        g.vused = vused
+        return EdgePoints(E[keep], N, h, kk, off, rep, idx, P)
+
+    def _level_points_numpy(self, E: np.ndarray, F: np.ndarray, step: float, above: float) -> EdgePoints:
+        """``level_points`` in numpy (the kernels not loaded)."""
         g, cert = self._g, self.options.certify_step
+        if above >= 0.0:
+            todo = (g.estate[E] != VALID) & (g.estep[E] > above)
+            E, F = E[todo], F[todo]
         L = g.elen[E]
         N = np.maximum(1, np.ceil(L / cert - 1e-9).astype(np.int64))
         tiny = N <= 1
@@ -145,7 +166,21 @@ class EdgeChecking:
     def mark_checked(self, pts: EdgePoints, ok: np.ndarray, done: int) -> list[tuple[int, np.ndarray]]:
         """Record the verdicts ``ok`` of the first ``done`` points of ``pts``: on each edge the points before its first
         collision are verified; an edge with every point checked and valid records the level's step (valid at
-        k = 1); returns (edge, first colliding point) of each edge that collides, in ``pts.E``'s order."""
+        k = 1); returns (edge, first colliding point) of each edge that collides, in ``pts.E``'s order (compiled,
+        ``kernels.mark_checked_run``, when loaded)."""
+        g = self._g
+        k = kernels.compiled()
+        if k is None:
+            return self._mark_checked_numpy(pts, ok, done)
+        first = k.mark_checked_run(pts.E, pts.k, pts.h, pts.off, pts.rep, pts.idx,
+                                   np.ascontiguousarray(ok, np.bool_), int(done), g.vbuf, g.estep, g.estate, VALID)
+        bad = np.nonzero(first >= 0)[0]
+        if not bad.size:
+            return []
+        return [(int(pts.E[i]), pts.P[first[i]].copy()) for i in bad.tolist()]
+
+    def _mark_checked_numpy(self, pts: EdgePoints, ok: np.ndarray, done: int) -> list[tuple[int, np.ndarray]]:
+        """``mark_checked`` in numpy (the kernels not loaded)."""
         g = self._g
         rep, idx = pts.rep[:done], pts.idx[:done]
         bad = np.nonzero(~ok[:done])[0]
@@ -179,46 +214,18 @@ class EdgeChecking:
         """
         if not todo:
             return []
-        if len(todo) <= SMALL_BATCH:
-            return self._check_few(todo, step)
         E = np.fromiter((e for e, _ in todo), dtype=np.int64, count=len(todo))
         F = np.fromiter((fw for _, fw in todo), dtype=bool, count=len(todo))
-        pts = self.level_points(E, F, step)
-        ok = self.points_valid(pts.P) if pts.P.shape[0] else np.ones(0, dtype=bool)
-        return self.mark_checked(pts, ok, ok.size)
+        return self.check_edge_arrays(E, F, step)
 
-    def _check_few(self, todo: list[tuple[int, bool]], step: float) -> list[tuple[int, np.ndarray]]:
-        """``check_edges_batch`` edge by edge in Python (one batch call still): cheaper than the vectorised pass for
-        up to ``SMALL_BATCH`` edges (a new goal's or a shortcut's few edges)."""
-        g = self._g
-        for e, _ in todo:  # every mask exists before the first view is taken (a reservation may move the buffer)
-            g.verified(e, self.nfine(e))
-        parts, meta = [], []
-        for e, forward in todo:
-            level = self._edge_level(e, step, forward)
-            if level is None:
-                continue
-            N, h, k, mask, idx = level
-            a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
-            parts.append(a + (idx / N)[:, None] * (b - a))
-            meta.append((e, idx, mask, k * h, k == 1))
-        if not parts:
-            return []
-        ok = self.points_valid(np.concatenate(parts))
-        failed, lo = [], 0
-        for (e, idx, mask, verified, full), P in zip(meta, parts, strict=True):
-            flags = ok[lo: lo + idx.size]
-            lo += idx.size
-            if flags.all():
-                mask[idx] = True
-                g.estep[e] = min(float(g.estep[e]), verified)
-                if full:
-                    g.estate[e] = VALID
-            else:
-                bad = int(np.argmin(flags))
-                mask[idx[:bad]] = True
-                failed.append((e, P[bad].copy()))
-        return failed
+    def check_edge_arrays(self, E: np.ndarray, F: np.ndarray, step: float,
+                          above: float = -1.0) -> list[tuple[int, np.ndarray]]:
+        """``check_edges_batch`` over arrays (edge ids, walked from their first end); with ``above`` >= 0 only the
+        edges not valid yet whose verified step exceeds ``above`` are checked (``kernels.level_points_run``)."""
+        pts = self.level_points(E, F, step, above)
+        if not pts.P.shape[0]:
+            return self.mark_checked(pts, np.ones(0, dtype=bool), 0)
+        return self.mark_checked(pts, self.points_valid(pts.P), pts.P.shape[0])
 
     def _apply_node_verdicts(self, nodes: list[int], valid: np.ndarray, st: LazyPRMStats) -> None:
         """Mark checked nodes valid; remove the invalid ones with their edges."""
@@ -361,4 +368,4 @@ class EdgeChecking:
             self._collision_seeds.append(hit)
 
 
-__all__ = ["CHUNK", "SMALL_BATCH", "EdgeChecking", "EdgePoints"]
+__all__ = ["CHUNK", "EdgeChecking", "EdgePoints"]

@@ -14,6 +14,7 @@ from ompl import base as ob
 
 from servoplan.contract.errors import InvalidRequest
 from servoplan.planners.events import UNCHECKED, VALID, NullEvents, PlannerEvents
+from servoplan.planners.lazy_prm import kernels
 from servoplan.planners.lazy_prm.direct import DirectMotion
 from servoplan.planners.lazy_prm.enhance import Enhancement
 from servoplan.planners.lazy_prm.graph import Graph
@@ -91,6 +92,8 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
 
     def __init__(self, si: ob.SpaceInformation, options: LazyPRMOptions | None,
                  rng: np.random.Generator | None) -> None:
+        if kernels.wanted(user_space=step_norm(si) == "l2"):
+            kernels.load()  # once per process, at construction: no query pays numba's start-up
         self.options = options if options is not None else space_options(si)
         self._rng = rng if rng is not None else np.random.default_rng()
         self._events: PlannerEvents = NullEvents()
@@ -115,6 +118,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         extent = float(np.sqrt(np.sum(((self._upper - self._lower) * w) ** 2)))
         self._range = o.range if o.range > 0 else RANGE_FACTOR * extent
         self._g = Graph(self._dim, w, self._step_norm)
+        self.unjoined: set[int] = set()
         self._collision_seeds: list[np.ndarray] = []
         self._solutions: dict[tuple[int, int], list[int]] = {}
         self.last_dist: np.ndarray | None = None  # cost from the start of every node in the last search
@@ -166,6 +170,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
     def reset(self) -> None:
         """Forget everything: roadmap, seeds, cached solutions."""
         self._g = Graph(self._dim, self._w, self._step_norm)
+        self.unjoined = set()
         self._collision_seeds = []
         self._solutions = {}
         self.seed_history = []
@@ -313,26 +318,32 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         removed (its first colliding point becomes a seed). Returns the outcome and 1 when edges were checked (a
         candidate rejected on its nodes does not refine the step), else 0."""
         o, g, st = self.options, self._g, self.stats
-        unchecked = [v for v in path if g.node_state[v] == UNCHECKED]
-        pedges = self.path_edges(path)
-        self._own = {e for e, _ in pedges}
+        P = np.asarray(path, dtype=np.int64)
+        unchecked = P[g.node_state[P] == UNCHECKED].tolist()
+        PE, PF = self.path_edge_arrays(P)
         if unchecked:
             near = self.near_unchecked(path, t) if o.node_neighbourhood else []
             ok = self.points_valid(g.Q[unchecked + near])
             self._apply_node_verdicts(unchecked + near, ok, st)
             if not ok[: len(unchecked)].all():
                 return _Outcome.FAILED, 0
-        step = o.step_for(n)
         if ptc.eval():
             return _Outcome.STOPPED, 0
         failed = False
-        todo = [(e, fw) for e, fw in pedges if g.estate[e] != VALID and g.estep[e] > step]
         for i, level in enumerate(o.levels_upto(n)):
-            cur = [(e, fw) for e, fw in todo if g.estep[e] > level]
-            extra = self.near_edges(path, pedges, t, level) if i == 0 and cur and o.edge_neighbourhood else []
+            # the candidate's edges not valid yet whose verified step is coarser than this level (one compiled pass)
+            if i == 0 and o.edge_neighbourhood:
+                pedges = list(zip(PE.tolist(), PF.tolist(), strict=True))
+                self._own = set(PE.tolist())
+                cur = [(e, fw) for e, fw in pedges if g.estate[e] != VALID and g.estep[e] > level]
+                extra = self.near_edges(path, pedges, t, level) if cur else []
+                hits = self.check_edges_batch(cur + extra, level)
+            else:
+                self._own = set()
+                hits = self.check_edge_arrays(PE, PF, level, above=level)
             off: list[int] = []
-            for e, hit in self.check_edges_batch(cur + extra, level):
-                if e in self._own:
+            for e, hit in hits:
+                if not self._own or e in self._own:
                     self._drop_edge(e, hit, st)
                     failed = True
                 else:

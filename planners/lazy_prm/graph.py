@@ -81,7 +81,12 @@ class EdgeKeys:
         new = self._keys[i] != keys if self._keys.size else np.ones(keys.size, dtype=bool)
         if self._recent:
             recent = self._recent
-            new &= np.fromiter((k not in recent for k in keys.tolist()), dtype=bool, count=keys.size)
+            if keys.size <= 4 * len(recent):
+                new &= np.fromiter((k not in recent for k in keys.tolist()), dtype=bool, count=keys.size)
+            else:  # a large batch against a few recent keys: look those up in the sorted batch instead
+                rk = np.fromiter(recent, dtype=np.int64, count=len(recent))
+                j = np.minimum(np.searchsorted(keys, rk), keys.size - 1)
+                new[j[keys[j] == rk]] = False
         return new
 
     def add_one(self, key: int, e: int) -> None:
@@ -307,19 +312,23 @@ class Graph:
             size = np.asarray(N, dtype=np.int64)[new] + 1
             start = self.vused + np.concatenate(([0], np.cumsum(size)[:-1]))
             need = self.vused + int(size.sum())
-            if need > self.vbuf.shape[0]:
-                cap = self.vbuf.shape[0]
-                while cap < need:
-                    cap *= 2
-                buf = np.zeros(cap, dtype=bool)
-                buf[: self.vused] = self.vbuf[: self.vused]
-                self.vbuf = buf
+            self.grow_masks(need)
             self.vbuf[start] = True
             self.vbuf[start + size - 1] = True
             self.voff[E[new]] = start
             off[new] = start
             self.vused = need
         return off
+
+    def grow_masks(self, need: int) -> None:
+        """Grow ``vbuf`` (doubling, the used part copied) to at least ``need`` entries."""
+        cap = self.vbuf.shape[0]
+        while cap < need:
+            cap *= 2
+        if cap > self.vbuf.shape[0]:
+            buf = np.zeros(cap, dtype=bool)
+            buf[: self.vused] = self.vbuf[: self.vused]
+            self.vbuf = buf
 
     def verified(self, e: int, N: int) -> np.ndarray:
         """Edge ``e``'s verified-point mask over its N + 1 fine points (ends included), created on first use: a view
@@ -396,6 +405,8 @@ class SearchMatrix:
         e2 = np.concatenate([np.arange(ne), np.arange(ne)])[order]
         indices[pos] = dst[order]
         data[pos] = np.where(g.ealive[e2], g.ecost[e2], np.inf)
+        self.eid = np.full(int(indptr[-1]), -1, dtype=np.int64)  # the edge of each entry (-1: a free slot)
+        self.eid[pos] = e2
         slot = np.empty(2 * ne, dtype=np.int64)
         slot[order] = pos
         self.fw, self.bw = slot[:ne], slot[ne:]  # each edge's a->b and b->a entries
@@ -443,6 +454,7 @@ class SearchMatrix:
         np.add.at(self.fill, rows, 1)
         cost = np.where(g.ealive[ne0:ne], g.ecost[ne0:ne], np.inf)
         self.indices[pos] = cols[order]
+        self.eid[pos] = np.concatenate([np.arange(ne0, ne), np.arange(ne0, ne)])[order]
         self.data[pos] = np.concatenate([cost, cost])[order]
         at = np.empty(2 * m, dtype=np.int64)
         at[order] = pos

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from servoplan.planners.events import UNCHECKED, VALID
+from servoplan.planners.lazy_prm import kernels
 from servoplan.planners.lazy_prm.graph import Graph, sq_dists
 from servoplan.planners.lazy_prm.options import LazyPRMOptions
 
@@ -15,8 +16,9 @@ from servoplan.planners.lazy_prm.options import LazyPRMOptions
 KNN_EPS = 0.5
 #: batches of more new nodes than this find their neighbours with a k-d tree (fewer: one distance matrix)
 KDTREE_MIN = 32
-#: ... unless the distance matrix is this small (new nodes x live nodes x dimensions): a 2-D roadmap of a few hundred
-#: nodes is connected by one matrix faster than a k-d tree is built, and without importing scipy (~0.1 s)
+#: ... unless the distances are this few (new nodes x live nodes x dimensions): a 2-D roadmap of a few hundred nodes
+#: is connected by computing them all (``kernels.knn_rows``, or one distance matrix) faster than a k-d tree is built,
+#: and without importing scipy (~0.1 s)
 MATRIX_MAX = 250_000
 
 
@@ -54,7 +56,11 @@ class RoadmapConnection:
             # keep the k nearest other nodes per row (the row's own node is among the kq found)
             ok &= np.cumsum(ok, axis=1) <= kk
             A, B = np.repeat(new, kq)[ok.ravel()], nn.ravel()[ok.ravel()]
-        else:  # a few nodes (a query's start and goal): one distance matrix
+        elif (kern := kernels.compiled()) is not None:  # a few nodes or a small roadmap: every distance, compiled
+            nn = kern.knn_rows(Y, np.ascontiguousarray(new, dtype=np.int64), dead, kk, r2)
+            ok = nn.ravel() >= 0
+            A, B = np.repeat(new, kk)[ok], nn.ravel()[ok]
+        else:  # the same with one distance matrix (the kernels not loaded)
             D = sq_dists(Y[new], Y)
             D[np.arange(new.size), new] = np.inf
             if dead.any():
@@ -71,13 +77,21 @@ class RoadmapConnection:
         self.connect(idx)
         return idx
 
+    #: nodes added to a built roadmap without their connections (a direct motion's ends), joined by ``query_nodes``
+    unjoined: set[int]
+
     def query_nodes(self, qs: list[np.ndarray]) -> list[int]:
-        """Roadmap nodes of the query's (valid) configurations: found, or added together (one ``connect``)."""
+        """Roadmap nodes of the query's (valid) configurations: found, or added together (one ``connect``); found
+        ones still ``unjoined`` (added by the direct motion) are connected in the same pass."""
         g = self._g
         ids = [g.find(q) for q in qs]
         for v in ids:
             if v >= 0:
                 g.node_state[v] = VALID
+        join = sorted({v for v in ids if v in self.unjoined})
+        if join:
+            self.unjoined.difference_update(join)
+            self.connect(np.array(join, dtype=np.int64))
         slot: dict[bytes, int] = {}  # start == goal: one node
         for i, v in enumerate(ids):
             if v < 0:

@@ -8,9 +8,10 @@ goal, ``h(v) = |w * (q_t - q_v)|_2``: by the triangle inequality of a norm it ne
 path from v to t (each edge costs the norm of its own displacement), and it is consistent
 (``h(u) <= c(u, v) + h(v)``), so A* with a closed set returns an optimal path. Measured against each other on the
 compare bench's problems in ``docs/benchmarks/search.md``: both read the roadmap's CSR cost matrix kept across
-searches; Dijkstra settles every reachable node in compiled code, A* far fewer in a Python loop. In 2-D and 3-D the
-Euclidean heuristic is tight and A* settles a handful of nodes, so it is faster there and needs no scipy (importing
-``scipy.sparse.csgraph`` costs ~0.25 s, more than a whole 2-D query); on arm roadmaps Dijkstra is faster.
+searches; Dijkstra settles every reachable node in compiled code, A* far fewer (compiled, ``kernels.astar_run``,
+when the kernels are loaded, else in a Python loop, ``astar_reference``: the same nodes in the same order). In 2-D and
+3-D the Euclidean heuristic is tight and A* settles a handful of nodes, so it is faster there and needs no scipy
+(importing ``scipy.sparse.csgraph`` costs ~0.25 s, more than a whole 2-D query); on arm roadmaps Dijkstra is faster.
 """
 
 from __future__ import annotations
@@ -21,12 +22,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from servoplan.planners.lazy_prm import kernels
 from servoplan.planners.lazy_prm.graph import Graph
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
 from servoplan.planners.ompl_bridge import StopCondition
 
-#: A* polls the stop condition once per this many settled nodes
+#: the Python A* (``astar_reference``) polls the stop condition once per this many settled nodes
 POLL_EVERY = 512
+#: the compiled A* returns to poll the stop condition once per this many settled nodes (~1 ms of work)
+POLL_EVERY_COMPILED = 1 << 15
 #: ``search = "auto"``: A* in spaces of at most this many dimensions, scipy's Dijkstra above
 ASTAR_MAX_DIM = 3
 
@@ -71,12 +75,44 @@ def dijkstra(g: Graph, s: int, t: int) -> SearchResult:
     return SearchResult(_walk_back(pred, s, t), dist, expanded)
 
 
-def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None) -> SearchResult:
+def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None,
+          poll_every: int = POLL_EVERY_COMPILED) -> SearchResult:
     """Shortest path s -> t by A* over the live roadmap, heuristic = metric distance to t (admissible and
     consistent: see the module's docstring); it stops when t is settled. It reads the same kept CSR cost matrix as
-    ``dijkstra`` (removed edges and free slots cost ``inf`` and are never relaxed; plain numpy arrays, no scipy),
-    as Python lists: A* settles few nodes, and a Python loop over a row's few entries costs less than numpy calls
-    on it. ``stop`` is polled every ``POLL_EVERY`` settled nodes."""
+    ``dijkstra`` (removed edges and free slots cost ``inf`` and are never relaxed; plain numpy arrays, no scipy)
+    in compiled code (``kernels.astar_run``: one call per search on a small roadmap, where the Python loop of
+    ``astar_reference`` cost ~0.1 ms a search); ``stop`` is polled every ``poll_every`` settled nodes.
+    Same nodes settled in the same order, same path and costs as ``astar_reference``, which runs instead when the
+    kernels are not loaded (``kernels.compiled``)."""
+    k = kernels.compiled()
+    if k is None:
+        return astar_reference(g, s, t, stop)
+    M = g.csr()
+    n = g.n
+    best = np.full(n, np.inf)
+    best[s] = 0.0
+    parent = np.full(n, -1, dtype=np.int64)
+    closed = np.zeros(n, dtype=np.bool_)
+    cap = M.data.size + 1  # every push follows a relaxation of one entry (or is the start's)
+    hf, hg, hn = np.empty(cap), np.empty(cap), np.empty(cap, dtype=np.int64)
+    hg[0], hn[0] = 0.0, s
+    state = np.array([1, 0, 0], dtype=np.int64)
+    H = np.empty(n)
+    while True:
+        code = k.astar_run(M.indptr, M.indices, M.data, g.Q, g.w, t, H, best, parent, closed, hf, hg, hn, state,
+                           int(poll_every))
+        if code != kernels.PAUSED:
+            break
+        if stop is not None and stop.eval():
+            return SearchResult(None, best, int(state[1]), interrupted=True)
+    if code == kernels.FOUND:
+        return SearchResult(k.walk_back(parent, s, t).tolist(), best, int(state[1]))
+    return SearchResult(None, best, int(state[1]))
+
+
+def astar_reference(g: Graph, s: int, t: int, stop: StopCondition | None = None) -> SearchResult:
+    """``astar`` in Python (``heapq`` of (f, g, node) tuples over the CSR matrix as lists): the reference the
+    compiled search is tested against. ``stop`` is polled every ``POLL_EVERY`` settled nodes."""
     M = g.csr()
     n = g.n
     indptr, indices, data = M.lists()
@@ -136,14 +172,27 @@ class GraphSearch:
 
     def path_edges(self, path: list[int]) -> list[tuple[int, bool]]:
         """(edge id, walked from its first end) of each step of a path over live roadmap edges."""
+        E, F = self.path_edge_arrays(path)
+        return list(zip(E.tolist(), F.tolist(), strict=True))
+
+    def path_edge_arrays(self, path: list[int] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``path_edges`` as arrays (edge ids, walked from their first end): the live edges found in the search
+        matrix's rows (compiled, ``kernels.path_edge_ids``, when loaded), else by their keys (a removed edge keeps its
+        key)."""
         g = self._g
-        P = np.asarray(path, dtype=np.int64)
+        P = np.ascontiguousarray(path, dtype=np.int64)
         U, V = P[:-1], P[1:]
-        E = g.keys.get_many(np.minimum(U, V) * (1 << 31) + np.maximum(U, V))
+        k = kernels.compiled()
+        E = None
+        if k is not None:
+            M = g.csr()
+            E = k.path_edge_ids(P, M.indptr, M.indices, M.data, M.eid)
+        if E is None or (E.size and E.min() < 0):
+            E = g.keys.get_many(np.minimum(U, V) * (1 << 31) + np.maximum(U, V))
         if E.size and E.min() < 0:  # an id of -1 would index the last edge: never verify a path through it
             raise RuntimeError(f"path step {int(np.argmin(E))} is not a roadmap edge (search structures out of date)")
-        return list(zip(E.tolist(), (g.ea[E] == U).tolist(), strict=True))
+        return E, g.ea[E] == U
 
 
-__all__ = ["ASTAR_MAX_DIM", "POLL_EVERY", "GraphSearch", "SearchResult", "astar", "dijkstra", "path_cost",
-           "resolve_search"]
+__all__ = ["ASTAR_MAX_DIM", "POLL_EVERY", "POLL_EVERY_COMPILED", "GraphSearch", "SearchResult", "astar",
+           "astar_reference", "dijkstra", "path_cost", "resolve_search"]

@@ -1,0 +1,371 @@
+"""Compiled kernels of the Lazy PRM (numba, ``cache=True``): A* over the roadmap's CSR cost matrix, a batch of edges'
+points at a level and the marking of their verdicts, a path's edge ids, the k nearest neighbours of a few nodes.
+
+The functions below are plain Python; ``load`` compiles them (or loads them from numba's cache next to the sources)
+and ``compiled()`` then returns them, else ``None``: the callers (``search.astar``, ``EdgeChecking.level_points`` /
+``mark_checked``, ``GraphSearch.path_edge_arrays``, ``RoadmapConnection.connect``) fall back to their numpy and
+Python versions, which give the same results (tested side by side). numba costs a process ~0.5 s to import and
+~0.4-0.6 s to start its compiler target (it imports ``scipy.linalg``) before the first kernel runs, more than a
+one-shot 2-D query takes (``servoplan plan`` on point2d answers in < 0.5 s in all), so it is loaded only where it
+pays (``wanted``): in a process that imported numba already (a checker's kernels), for a user's own OMPL space
+(``LazyPRM(si)`` in a script that plans many queries), when asked (``load()``, e.g. by a bench or a service at
+start-up), or with ``SERVOPLAN_COMPILED=1``; ``SERVOPLAN_COMPILED=0`` turns it off. ``LazyPRMEngine`` loads them on
+construction when wanted, never in a query.
+
+``astar_run`` settles nodes until the goal is settled, the heap is empty, or ``budget`` nodes were settled (then it
+returns ``PAUSED`` and the caller polls its stop condition and calls again: every array of the search lives with
+the caller, so a paused search resumes where it stopped). Its heap is a binary heap over three parallel arrays
+ordered by (f, g, node), the order of the Python reference ``search.astar_reference`` (a ``heapq`` of tuples), so
+both settle the same nodes in the same order and return the same path.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+#: ``astar_run`` outcomes
+NOT_FOUND, FOUND, PAUSED = 0, 1, 2
+
+
+def _less(fa: float, ga: float, na: int, fb: float, gb: float, nb: int) -> bool:  # pragma: no cover - compiled
+    if fa != fb:
+        return fa < fb
+    if ga != gb:
+        return ga < gb
+    return na < nb
+
+
+def astar_run(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, Q: np.ndarray, w: np.ndarray, t: int,
+              H: np.ndarray, best: np.ndarray, parent: np.ndarray, closed: np.ndarray, hf: np.ndarray,
+              hg: np.ndarray, hn: np.ndarray, state: np.ndarray, budget: int) -> int:  # pragma: no cover - compiled
+    """Settle nodes of an A* search towards ``t`` (heuristic ``H[v] = |w * (Q[t] - Q[v])|_2``, computed here on the
+    first call: ``state[2] == 0``) until ``t`` is settled (``FOUND``), the heap is empty (``NOT_FOUND``) or
+    ``budget`` nodes were settled in this call (``PAUSED``). ``state`` = [heap size, nodes settled so far, H
+    ready]. The caller seeds the heap with the start (f = H[s] is filled in here) and ``best[s] = 0``."""
+    n = H.shape[0]
+    dim = Q.shape[1]
+    if state[2] == 0:
+        for v in range(n):
+            acc = 0.0
+            for j in range(dim):
+                d = (Q[v, j] - Q[t, j]) * w[j]
+                acc += d * d
+            H[v] = math.sqrt(acc)
+        hf[0] = hg[0] + H[hn[0]]
+        state[2] = 1
+    size = state[0]
+    expanded = state[1]
+    settled_here = 0
+    while size > 0:
+        # pop the smallest (f, g, node)
+        gu, u = hg[0], hn[0]
+        size -= 1
+        if size > 0:
+            lf, lg, ln = hf[size], hg[size], hn[size]
+            i = 0
+            while True:
+                c = 2 * i + 1
+                if c >= size:
+                    break
+                if c + 1 < size and _less(hf[c + 1], hg[c + 1], hn[c + 1], hf[c], hg[c], hn[c]):
+                    c += 1
+                if _less(hf[c], hg[c], hn[c], lf, lg, ln):
+                    hf[i], hg[i], hn[i] = hf[c], hg[c], hn[c]
+                    i = c
+                else:
+                    break
+            hf[i], hg[i], hn[i] = lf, lg, ln
+        if closed[u]:
+            continue
+        if u == t:
+            state[0], state[1] = size, expanded
+            return FOUND
+        closed[u] = True
+        expanded += 1
+        settled_here += 1
+        for j in range(indptr[u], indptr[u + 1]):
+            c = indices[j]
+            d = gu + data[j]
+            if d < best[c] and not closed[c]:
+                best[c] = d
+                parent[c] = u
+                # push (d + H[c], d, c)
+                nf = d + H[c]
+                i = size
+                size += 1
+                while i > 0:
+                    p = (i - 1) // 2
+                    if _less(nf, d, c, hf[p], hg[p], hn[p]):
+                        hf[i], hg[i], hn[i] = hf[p], hg[p], hn[p]
+                        i = p
+                    else:
+                        break
+                hf[i], hg[i], hn[i] = nf, d, c
+        if settled_here >= budget:
+            state[0], state[1] = size, expanded
+            return PAUSED
+    state[0], state[1] = size, expanded
+    return NOT_FOUND
+
+
+def walk_back(parent: np.ndarray, s: int, t: int) -> np.ndarray:  # pragma: no cover - compiled
+    """The path s -> t (node ids) from A*'s parent array."""
+    m = 1
+    v = t
+    while v != s:
+        v = parent[v]
+        m += 1
+    out = np.empty(m, dtype=np.int64)
+    v = t
+    for i in range(m - 1, -1, -1):
+        out[i] = v
+        if i:
+            v = parent[v]
+    return out
+
+
+def level_points_run(E: np.ndarray, F: np.ndarray, elen: np.ndarray, ea: np.ndarray, eb: np.ndarray,
+                     Q: np.ndarray, voff: np.ndarray, vbuf: np.ndarray, vused: int, step: float, cert: float,
+                     estep: np.ndarray, estate: np.ndarray, valid: int,
+                     above: float = -1.0):  # pragma: no cover - compiled
+    """``EdgeChecking.level_points`` compiled: per edge of ``E`` (walked from its first end where ``F``) its
+    N = ceil(elen / cert) fine intervals, spacing h, level stride k (1 at ``cert``), verified-mask offset (created
+    at ``vused`` with both ends verified where missing), and the level-k fine indices not verified yet, in the
+    edge's walking order. Edges with N <= 1 are marked valid (``estep`` 0) and left out.
+
+    With ``above`` >= 0 only the edges not valid yet whose finest verified step exceeds ``above`` are taken (a
+    candidate's edges still to check at a level).
+
+    Returns (vused, keep, N, h, k, off, rep, idx, P); ``vused`` < 0 when ``vbuf`` is too small (nothing changed
+    but the tiny edges' flags: grow it to at least -vused entries and call again)."""
+    m = E.shape[0]
+    dim = Q.shape[1]
+    Nall = np.zeros(m, dtype=np.int64)
+    keep = np.zeros(m, dtype=np.bool_)
+    need = vused
+    for i in range(m):
+        e = E[i]
+        if above >= 0.0 and (estate[e] == valid or estep[e] <= above):
+            continue
+        N = max(1, int(math.ceil(elen[e] / cert - 1e-9)))
+        Nall[i] = N
+        if N <= 1:
+            estep[e] = 0.0
+            estate[e] = valid
+        else:
+            keep[i] = True
+            if voff[e] < 0:
+                need += N + 1
+    if need > vbuf.shape[0]:
+        z = np.zeros(0, dtype=np.int64)
+        return -need, keep, z, np.zeros(0), z, z, z, z, np.zeros((0, dim))
+    mk = 0
+    for i in range(m):
+        if keep[i]:
+            mk += 1
+    Nk = np.empty(mk, dtype=np.int64)
+    hk = np.empty(mk)
+    kk = np.empty(mk, dtype=np.int64)
+    off = np.empty(mk, dtype=np.int64)
+    total = 0
+    j = 0
+    for i in range(m):
+        if not keep[i]:
+            continue
+        e = E[i]
+        N = Nall[i]
+        h = elen[e] / N
+        k = max(1, int(step / h + 1e-9)) if step > cert else 1
+        if voff[e] < 0:
+            voff[e] = vused
+            vbuf[vused] = True
+            vbuf[vused + N] = True
+            vused += N + 1
+        Nk[j], hk[j], kk[j], off[j] = N, h, k, voff[e]
+        total += (N - 1) // k
+        j += 1
+    rep = np.empty(total, dtype=np.int64)
+    idx = np.empty(total, dtype=np.int64)
+    P = np.empty((total, dim))
+    c = 0
+    j = 0
+    for i in range(m):
+        if not keep[i]:
+            continue
+        e = E[i]
+        N, k, o = Nk[j], kk[j], off[j]
+        cnt = (N - 1) // k
+        a, b = ea[e], eb[e]
+        for r in range(cnt):
+            x = (r + 1) * k if F[i] else (cnt - r) * k
+            if vbuf[o + x]:
+                continue
+            rep[c] = j
+            idx[c] = x
+            f = x / N
+            for d in range(dim):
+                P[c, d] = Q[a, d] + f * (Q[b, d] - Q[a, d])
+            c += 1
+        j += 1
+    return vused, keep, Nk, hk, kk, off, rep[:c], idx[:c], P[:c]
+
+
+def mark_checked_run(E: np.ndarray, k: np.ndarray, h: np.ndarray, off: np.ndarray, rep: np.ndarray,
+                     idx: np.ndarray, ok: np.ndarray, done: int, vbuf: np.ndarray, estep: np.ndarray,
+                     estate: np.ndarray, valid: int) -> np.ndarray:  # pragma: no cover - compiled
+    """``EdgeChecking.mark_checked`` compiled: the verdicts ``ok`` of the first ``done`` points (edges contiguous in
+    ``rep``): each edge's points before its first collision are marked verified; an edge whose points were all
+    checked and valid records its level's step (valid at k = 1). Returns the position in the point arrays of each
+    edge's first colliding point (-1: none), per edge of ``E``."""
+    m = E.shape[0]
+    first = np.full(m, -1, dtype=np.int64)
+    seen = np.zeros(m, dtype=np.int64)
+    total = np.zeros(m, dtype=np.int64)
+    for c in range(rep.shape[0]):
+        total[rep[c]] += 1
+    for c in range(done):
+        j = rep[c]
+        if first[j] >= 0:
+            continue
+        if ok[c]:
+            vbuf[off[j] + idx[c]] = True
+            seen[j] += 1
+        else:
+            first[j] = c
+    for j in range(m):
+        if first[j] < 0 and seen[j] == total[j]:
+            e = E[j]
+            s = k[j] * h[j]
+            if s < estep[e]:
+                estep[e] = s
+            if k[j] == 1:
+                estate[e] = valid
+    return first
+
+
+def path_edge_ids(path: np.ndarray, indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
+                  eid: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """The live edge (finite cost in the CSR matrix) of each step of ``path``, -1 where there is none."""
+    m = path.shape[0] - 1
+    out = np.full(max(m, 0), -1, dtype=np.int64)
+    for i in range(m):
+        u, v = path[i], path[i + 1]
+        for j in range(indptr[u], indptr[u + 1]):
+            if indices[j] == v and data[j] < np.inf:
+                out[i] = eid[j]
+                break
+    return out
+
+
+def knn_rows(Y: np.ndarray, new: np.ndarray, dead: np.ndarray, k: int, r2: float) -> np.ndarray:  # pragma: no cover
+    """Per node of ``new``: its ``k`` nearest other live nodes of ``Y`` (squared Euclidean distance summed
+    dimension by dimension, as ``graph.sq_dists``), nearest first; -1 where fewer than k lie within ``r2``."""
+    m, n, dim = new.shape[0], Y.shape[0], Y.shape[1]
+    out = np.full((m, k), -1, dtype=np.int64)
+    bd = np.empty(k)
+    for i in range(m):
+        bd[:] = np.inf
+        u = new[i]
+        for j in range(n):
+            if j == u or dead[j]:
+                continue
+            d = 0.0
+            for c in range(dim):
+                x = Y[u, c] - Y[j, c]
+                d += x * x
+            if d < bd[k - 1]:
+                p = k - 1
+                while p > 0 and bd[p - 1] > d:
+                    bd[p] = bd[p - 1]
+                    out[i, p] = out[i, p - 1]
+                    p -= 1
+                bd[p] = d
+                out[i, p] = j
+        for p in range(k):
+            if bd[p] > r2:
+                out[i, p] = -1
+    return out
+
+
+#: the kernels as numba compiled them (``load``), or ``None``
+_JIT: SimpleNamespace | None = None
+_BUILT: SimpleNamespace | None = None
+#: the kernels ``load`` compiles, in dependency order (``_less`` is inlined into ``astar_run``)
+KERNELS = ("_less", "astar_run", "walk_back", "path_edge_ids", "knn_rows", "level_points_run", "mark_checked_run")
+
+
+def compiled() -> SimpleNamespace | None:
+    """The compiled kernels (attributes named as the functions here) once ``load`` ran, else ``None``."""
+    return _JIT
+
+
+def wanted(user_space: bool = False) -> bool:
+    """Whether a new planner should load the kernels (see the module's docstring): ``SERVOPLAN_COMPILED`` = 1 / 0
+    decides when set; otherwise yes when they are loaded already, numba is imported, or ``user_space``."""
+    env = os.environ.get("SERVOPLAN_COMPILED", "").strip()
+    if env in ("0", "1"):
+        return env == "1"
+    return _JIT is not None or "numba" in sys.modules or user_space
+
+
+def load() -> SimpleNamespace:
+    """Compile every kernel (from numba's cache when it is warm: a few ms each after numba's one-time start-up;
+    a few s on a cold cache) and run each once on a tiny input; returns ``compiled()``. Idempotent."""
+    global _JIT, _BUILT
+    if _JIT is not None:
+        return _JIT
+    if _BUILT is not None:  # compiled before (and switched off since, e.g. by a test of the fallbacks)
+        _JIT = _BUILT
+        return _JIT
+    import numba
+
+    g = globals()
+    jit: dict[str, Any] = {}
+    for name in KERNELS:
+        fn = getattr(g[name], "py_func", g[name])
+        opts: dict[str, Any] = {"cache": True, "nogil": True}
+        if name == "_less":
+            opts["inline"] = "always"
+        jit[name] = numba.njit(**opts)(fn)
+        g[name] = jit[name]  # what the kernels compiled after it call
+    ns = SimpleNamespace(**jit)
+    _warm(ns)
+    _JIT = _BUILT = ns
+    return ns
+
+
+def _warm(k: SimpleNamespace) -> None:
+    """One call of each kernel on a tiny input (numba compiles or loads a kernel on its first call)."""
+    i64, f64 = np.int64, np.float64
+    Q = np.zeros((2, 2))
+    w = np.ones(2)
+    indptr = np.array([0, 1, 2], dtype=i64)
+    indices = np.array([1, 0], dtype=np.int32)
+    data = np.ones(2)
+    eid = np.zeros(2, dtype=i64)
+    n = 2
+    H, best = np.empty(n), np.array([0.0, np.inf])
+    parent, closed = np.full(n, -1, dtype=i64), np.zeros(n, dtype=np.bool_)
+    hf, hg, hn = np.empty(3), np.zeros(3), np.zeros(3, dtype=i64)
+    k.astar_run(indptr, indices, data, Q, w, 1, H, best, parent, closed, hf, hg, hn, np.array([1, 0, 0], dtype=i64),
+                1 << 15)
+    k.walk_back(np.array([-1, 0], dtype=i64), 0, 1)
+    k.path_edge_ids(np.array([0, 1], dtype=i64), indptr, indices, data, eid)
+    k.knn_rows(Q, np.array([0], dtype=i64), np.zeros(n, dtype=np.bool_), 1, 1.0)
+    E, F = np.zeros(1, dtype=i64), np.ones(1, dtype=np.bool_)
+    ea, eb, elen = np.zeros(1, dtype=i64), np.ones(1, dtype=i64), np.ones(1, dtype=f64)
+    voff, vbuf = np.full(1, -1, dtype=i64), np.zeros(64, dtype=np.bool_)
+    estep, estate = np.full(1, np.inf), np.zeros(1, dtype=np.int8)
+    _, keep, N, h, kk, off, rep, idx, _P = k.level_points_run(E, F, elen, ea, eb, Q, voff, vbuf, 0, 0.5, 0.25, estep,
+                                                              estate, 1, -1.0)
+    k.mark_checked_run(E[keep], kk, h, off, rep, idx, np.ones(rep.size, dtype=np.bool_), rep.size, vbuf, estep,
+                       estate, 1)
+
+__all__ = ["FOUND", "KERNELS", "NOT_FOUND", "PAUSED", "astar_run", "compiled", "knn_rows", "level_points_run",
+           "load", "mark_checked_run", "path_edge_ids", "walk_back", "wanted"]

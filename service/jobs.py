@@ -280,12 +280,15 @@ def _prewarm() -> None:
 
 
 def _warm_checker() -> None:
-    """Load the default checker's compiled kernel and the embedded HP20D's part of it (``spheres.warm``, ~1 s; the
-    compile itself once per machine): run beside the task loop, so a task that comes first only waits for it."""
+    """Load the compiled kernels, the default checker's and the Lazy PRM's, and the embedded HP20D's part of the
+    sphere stage (``spheres.warm``, ``lazy_prm.load_kernels``: ~1-2 s; the compile itself once per machine): run
+    beside the task loop, so a task that comes first only waits for them."""
     with contextlib.suppress(Exception):
+        from servoplan.planners.lazy_prm import load_kernels
         from servoplan.robot.checking.spheres import warm
 
         warm()
+        load_kernels()
 
 
 def worker_main(index: int, tasks: Connection, out: Connection, cancel_seq: Any, parent_pid: int,

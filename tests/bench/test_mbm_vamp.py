@@ -198,8 +198,8 @@ def test_stage_shares_split_the_planning_time() -> None:
 
 
 def test_the_checker_choice_is_checked() -> None:
-    assert FastScenes(kind="default").cache().checker_factory is None  # the plan API's default checker
-    mesh = FastScenes().cache()
+    assert FastScenes().cache().checker_factory is None  # by default the plan API's default checker
+    mesh = FastScenes(kind="mesh").cache()
     assert mesh.checker_factory is not None
     with pytest.raises(InvalidRequest) as err:
         FastScenes(kind="coal")

@@ -976,11 +976,13 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
             ref = REFERENCE[rb]
             ref_rows.append([rb, "issue reference: OMPL RRTConnect + plain Python mesh checker (10/scenario, 10 s)",
                              f"{ref['solved']}/{ref['runs']}", ref["median_s"]])
+            used = "the default checker" if getattr(args, "checker", "default") == "default" \
+                else "FastCollisionChecker"
             if rr is not None:
-                ref_rows.append([rb, "this run: OMPL RRTConnect + FastCollisionChecker", f"{rr['solved']}/{rr['runs']}",
+                ref_rows.append([rb, f"this run: OMPL RRTConnect + {used}", f"{rr['solved']}/{rr['runs']}",
                                  rr["median_s"]])
             if lz is not None:
-                ref_rows.append([rb, "this run: our Lazy PRM + FastCollisionChecker", f"{lz['solved']}/{lz['runs']}",
+                ref_rows.append([rb, f"this run: our Lazy PRM + {used}", f"{lz['solved']}/{lz['runs']}",
                                  lz["median_s"]])
             ref_rows.append([rb, "VAMP published RRTConnect median (theirs, SIMD spheres, Ryzen 9 7950X)",
                              "608/700" if rb == "ur5" else "699/700", VAMP_MEDIAN_S[rb]])

@@ -1130,6 +1130,13 @@ def flags_numpy(stage: SphereStage, Q: np.ndarray, pad: np.ndarray | None = None
 MID_SIZE = 6
 #: random configurations on which the stage measures how often each robot-robot pair's spheres touch (their order)
 RANK_SAMPLES = 256
+#: an obstacle pair whose distance no configuration changes is left out of the kernel when it is at least this far
+#: (m) beyond its margin: rounding moves its distance by far less
+INVARIANT_CLEARANCE = 1e-6
+#: a motion scan's first kernel chunk (points), doubled up to ``SCAN_CHUNK``: a motion that collides near its start
+#: classifies few points past its first collision
+SCAN_FIRST = 8
+SCAN_CHUNK = 128
 
 _NO_AMB = np.zeros((0, 1), dtype=np.int64)
 _NO_PAIRS = np.zeros((0, 2), dtype=np.int64)
@@ -1382,17 +1389,11 @@ class SphereStage:
         self.pairmask = np.zeros((G, max(O, 1)), dtype=np.uint8)
         for g, o in obstacle_pairs:
             self.pairmask[g, o] = 1
-        links = sorted({int(self.cover.geom_joint[g]) for g, _ in obstacle_pairs})
-        geoms, gstart, gstop = [], [], []
-        for j in links:
-            gstart.append(len(geoms))
-            geoms += [g for g in range(G) if self.cover.geom_joint[g] == j and self.pairmask[g].any()]
-            gstop.append(len(geoms))
-        self._link_ids = np.array(links, dtype=np.int64)
-        self._link_gstart = np.array(gstart, dtype=np.int64)
-        self._link_gstop = np.array(gstop, dtype=np.int64)
-        self._link_geoms = np.array(geoms, dtype=np.int64)
+        self._link_tables()
         self._iparam, self.ielig = self._inner_tables()
+        #: (geometry, obstacle row) pairs left out of the kernel: their distance is the same in every
+        #: configuration and the exact test found them apart (``drop_obstacle_pairs``)
+        self.dropped: list[tuple[int, int]] = []
         #: pair ids (into the geometry model's collision pairs) left to coal on every configuration
         self.always = np.zeros(0, dtype=np.int64)
         self._lever: np.ndarray | None = None
@@ -1431,6 +1432,88 @@ class SphereStage:
         self._lever = part.lever
 
     # ------------------------------------------------------------------ tables
+    def _link_tables(self) -> None:
+        """Per joint carrying geometry with obstacle pairs, the kernel's list of those geometries (``pairmask``)."""
+        G = self.cover.n_geoms
+        links = sorted({int(self.cover.geom_joint[g]) for g in range(G) if self.pairmask[g].any()})
+        geoms, gstart, gstop = [], [], []
+        for j in links:
+            gstart.append(len(geoms))
+            geoms += [g for g in range(G) if self.cover.geom_joint[g] == j and self.pairmask[g].any()]
+            gstop.append(len(geoms))
+        self._link_ids = np.array(links, dtype=np.int64)
+        self._link_gstart = np.array(gstart, dtype=np.int64)
+        self._link_gstop = np.array(gstop, dtype=np.int64)
+        self._link_geoms = np.array(geoms, dtype=np.int64)
+
+    def invariant_obstacle_pairs(self) -> list[tuple[int, int]]:
+        """(geometry, obstacle row) pairs whose distance no configuration changes: a geometry fixed to the world
+        against any obstacle, and one carried by a single revolute joint on the world against a half-space whose
+        normal is that joint's axis, or a box it turns above (``_above_a_face``): an arm's first link turning above
+        a floor keeps every point's height. Their spheres would stay undecided on every configuration where they
+        touch."""
+        kin, tb, c = self.kin, self.table, self.cover
+        out = []
+        for g, o in self.obstacle_pairs.tolist():
+            j = int(c.geom_joint[g])
+            if j == 0:
+                out.append((g, o))
+                continue
+            if int(kin.parent[j]) != 0 or kin.prismatic[j]:
+                continue
+            axis, origin = kin.rot[j] @ kin.axis[j], kin.pos[j]  # the joint's axis line, in the world
+            kind = int(tb.kind[o])
+            if kind == HALFSPACE:
+                if np.linalg.norm(np.cross(axis, tb.param[o, :3])) < 1e-9:
+                    out.append((g, o))
+            elif kind == BOX:
+                P, r = self._geometry_bound(g)
+                if self._above_a_face(axis, origin, P @ kin.rot[j].T + origin, r, o):
+                    out.append((g, o))
+        return out
+
+    def _geometry_bound(self, g: int) -> tuple[np.ndarray, np.ndarray]:
+        """Points (k, 3) in geometry ``g``'s joint frame and radii (k,) whose balls hold the geometry: a mesh's
+        vertices (radius 0: its triangles lie in their hull), else its fine spheres."""
+        obj = self._gmodel_objs[g]
+        V = geometry_points(obj.geometry)
+        if V is not None and isinstance(obj.geometry, coal.BVHModelBase):
+            M = obj.placement
+            return V @ np.asarray(M.rotation).T + np.asarray(M.translation), np.zeros(V.shape[0])
+        return self.cover.geometry_spheres(g)
+
+    def _above_a_face(self, axis: np.ndarray, origin: np.ndarray, centres: np.ndarray, radii: np.ndarray,
+                      o: int) -> bool:
+        """Whether box ``o`` has a face normal to ``axis`` (a revolute joint's line through ``origin``) such that the
+        balls (``centres`` (k, 3) in the world, ``radii``), turned about that line, always stay outside the box over
+        that face: then the nearest box points lie on the face and the distance to the box is the height above the
+        face, which the turn does not change."""
+        tb = self.table
+        R, half = tb.rot[o], tb.param[o, :3]
+        a = R.T @ axis
+        k = int(np.argmax(np.abs(a)))
+        if abs(abs(a[k]) - 1.0) > 1e-9:
+            return False
+        ob = R.T @ (origin - tb.pos[o])
+        cb = (centres - tb.pos[o]) @ R  # rows: R.T @ (c - pos)
+        others = [i for i in range(3) if i != k]
+        reach = float(np.max(np.hypot(cb[:, others[0]] - ob[others[0]], cb[:, others[1]] - ob[others[1]]) + radii))
+        if any(abs(ob[i]) + reach > half[i] for i in others):
+            return False
+        return bool(np.all(cb[:, k] - radii > half[k]) or np.all(cb[:, k] + radii < -half[k]))
+
+    def drop_obstacle_pairs(self, pairs: list[tuple[int, int]]) -> None:
+        """Leave the (geometry, obstacle row) ``pairs`` out of the kernel (the caller proved them apart in every
+        configuration), then repack."""
+        if not pairs:
+            return
+        for g, o in pairs:
+            self.pairmask[g, o] = 0
+            self.ielig[g, o] = 0
+        self.dropped += [(int(g), int(o)) for g, o in pairs]
+        self._link_tables()
+        self._pack()
+
     def _inner_tables(self) -> tuple[np.ndarray, np.ndarray]:
         """The obstacles eroded by ``RADIUS_PAD`` and which (geometry, obstacle) pairs inner spheres may prove.
 
@@ -1927,6 +2010,7 @@ class SphereCollisionChecker(CollisionChecker):
         stage = SphereStage(self._model, self._gmodel, self._n_robot_geoms, self.spheres, cover_key=key)
         self.stage = stage
         self.sphere_counters = SphereCounters()
+        stage.drop_obstacle_pairs(self._apart_everywhere(stage.invariant_obstacle_pairs()))
         part_key = (key, self.spheres, self._n_robot_geoms, stage.all_self_pairs.tobytes())
         part = _ROBOT_PARTS.get(part_key)
         if part is not None:
@@ -1954,6 +2038,25 @@ class SphereCollisionChecker(CollisionChecker):
         q = np.clip(np.zeros(self.nq), self.lower, self.upper)
         stage.flags(np.tile(q, (2, 1)))
         stage.classify_one(q)
+
+    def _apart_everywhere(self, pairs: list[tuple[int, int]]) -> list[tuple[int, int]]:
+        """The ``pairs`` (geometry, obstacle row) of ``invariant_obstacle_pairs`` that the exact test finds apart, by
+        more than ``INVARIANT_CLEARANCE`` beyond their margin, in one configuration: then in every one."""
+        if not pairs:
+            return []
+        st, gm = self.stage, self._gmodel
+        q = np.clip(np.zeros(self.nq), self.lower, self.upper)
+        data, gd = self._model.createData(), self._history_free(gm.createData())
+        pin.updateGeometryPlacements(self._model, data, gm, gd, q)
+        out = []
+        for g, o in pairs:
+            pid = int(st.opair[g, o])
+            req = gd.collisionRequests[pid]
+            pin.computeDistance(gm, gd, pid)
+            if float(gd.distanceResults[pid].min_distance) > float(req.security_margin) + INVARIANT_CLEARANCE \
+                    and not pin.computeCollision(gm, gd, pid):
+                out.append((g, o))
+        return out
 
     def _close_pairs(self, rng: np.random.Generator, n: int = 256,
                      rows: int = 32) -> tuple[np.ndarray, dict[int, tuple[np.ndarray, np.ndarray]]]:
@@ -2082,27 +2185,32 @@ class SphereCollisionChecker(CollisionChecker):
         return self.collides_batch_staged(Q)
 
     def _scan(self, Q: np.ndarray, bisect: bool, stop: int) -> tuple[int, int]:
-        """``CollisionChecker``'s motion scan with the stage in front: the kernel runs through the points (in the
-        exact checker's order) and stops at the first one it does not clear; coal settles that one's undecided
-        pairs; then on from the next point. Returns (row of the first colliding point or -1, points visited)."""
+        """``CollisionChecker``'s motion scan with the stage in front: the kernel classifies the points (in the exact
+        checker's order) in growing chunks (``SCAN_FIRST`` doubling up to ``SCAN_CHUNK``), then coal settles the
+        undecided ones of a chunk in that order, up to the first collision. Returns (row of the first colliding
+        point or -1, points visited: up to and including it).
+
+        Chunks, not one kernel call per undecided point: where some pair stays undecided on most points (a link
+        resting a few mm above a floor) a call per point cost more than the points' coal tests."""
         order = _order_array(Q.shape[0], bisect)
-        if stop < order.shape[0]:
-            order = order[:stop]
         sc = self.sphere_counters
-        k = 0
+        k, size = 0, SCAN_FIRST
         while k < stop:
-            f, out, amb, namb = self.stage.classify(Q, order, k, first=True)
-            sc.sphere_configs += min(f + 1, stop) - k
-            sc.sphere_free += f - k
-            if f >= stop:
-                return -1, stop
-            row = int(order[f])
-            if out[row] == 2:
-                sc.proven += 1
-                return row, f + 1
-            if self._settle(Q[row], amb[f - k, :namb[f - k]]):
-                return row, f + 1
-            k = f + 1
+            hi = min(stop, k + size)
+            size = min(SCAN_CHUNK, 2 * size)
+            rows = order[k:hi]
+            _, out, amb, namb = self.stage.classify(Q, rows)
+            f = out[rows]
+            for p in np.flatnonzero(f).tolist():
+                row = int(rows[p])
+                if f[p] == 2 or self._settle(Q[row], amb[p, :namb[p]]):
+                    sc.sphere_configs += p + 1
+                    sc.sphere_free += int(p - np.count_nonzero(f[:p]))
+                    sc.proven += int(f[p] == 2)
+                    return row, k + p + 1
+            sc.sphere_configs += hi - k
+            sc.sphere_free += int(np.count_nonzero(f == 0))
+            k = hi
         return -1, stop
 
     def certify_motion(self, q0: Any, q1: Any, half_width: float = 0.005, min_half_width: float = 2.5e-4) -> bool:

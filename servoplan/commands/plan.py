@@ -62,6 +62,14 @@ def _read(path: str) -> Any:
         raise InvalidRequest(f"{path} is not valid JSON: {exc}", field="problem") from None
 
 
+def _one_query_checker(request: Any) -> Any:
+    """An arm's checker for this process's one query (``factory.one_query_kind``: no compiled kernel to load);
+    imported here, so that a point2d plan loads no arm stack."""
+    from servoplan.robot.checking.factory import default_checker, one_query_kind
+
+    return default_checker(request.robot, request.scene, base_dir=request.base_dir, kind=one_query_kind())
+
+
 def run(args: argparse.Namespace) -> int:
     """Parse, plan, print (and optionally write) the result; exit 0/1 (2 via ``InvalidRequest``)."""
     from ompl import util as ou
@@ -69,7 +77,6 @@ def run(args: argparse.Namespace) -> int:
     from servoplan.cli import emit_json
     from servoplan.planners.api import RoadmapCache, plan
     from servoplan.planners.problem import PlanRequest
-    from servoplan.robot.checking.factory import default_checker, one_query_kind
 
     ou.setLogLevel(ou.LOG_WARN)  # OMPL's info lines go to stdout, which carries the JSON
     data = _read(args.problem)
@@ -83,10 +90,7 @@ def run(args: argparse.Namespace) -> int:
         data["seed"] = args.seed
     _ask_for_trajectory(data, args)
     request = PlanRequest.from_json(data, base_dir=Path(args.problem).resolve().parent)
-    kind = one_query_kind()  # one query in this process: no compiled sphere kernel to load
-    cache = RoadmapCache(max_entries=1, checker_factory=lambda req: default_checker(req.robot, req.scene,
-                                                                                    base_dir=req.base_dir, kind=kind))
-    result = plan(request, cache=cache)
+    result = plan(request, cache=RoadmapCache(max_entries=1, checker_factory=_one_query_checker))
     out = result.to_json()
     if args.out:
         _write(args.out, json.dumps(out, indent=2) + "\n", "out")

@@ -455,6 +455,27 @@ def test_the_sphere_certifier_is_sound_and_pads_robot_pairs_by_their_relative_mo
         assert more > 0
 
 
+def test_a_first_link_turning_above_the_floor_leaves_the_kernel_and_verdicts_stay_exact():
+    """The UR5 standing on the floor (z = 0): its shoulder turns about the floor's normal, so its distance to the
+    floor is the same in every configuration; the stage proves it apart once and leaves the pair out. A floor
+    tilted off the shoulder's axis keeps the pair. Verdicts equal the exact checker's, near the floor included."""
+    robot = load_robot("ur5")
+    box = Obstacle(name="crate", shape="box", size=[0.3, 0.3, 0.3], pose=Pose(xyz=[0.5, 0.2, 0.15]))
+    checker = SphereCollisionChecker(robot, Scene(obstacles=[box], floor=Floor(z=0.0)))
+    names = {(checker.stage.cover.names[g], checker.stage.table.names[o]) for g, o in checker.stage.dropped}
+    assert ("shoulder_link_0", "floor") in names
+    assert not any(o == "crate" for _, o in names)  # a box is not invariant under the shoulder's turn
+    exact = CollisionChecker(robot, checker.scene)
+    rng = np.random.default_rng(7)
+    Q = np.concatenate([robot.random_configurations(rng, 1500), near_contact(exact, rng, 150)])
+    assert np.array_equal(checker.is_valid_batch(Q), exact.is_valid_batch(Q))
+    tilted = Obstacle(name="slope", shape="box", size=[3.0, 3.0, 0.1],
+                      pose=Pose(xyz=[0.0, 0.0, -0.2], rpy=[0.3, 0.0, 0.0]))
+    other = SphereCollisionChecker(robot, Scene(obstacles=[tilted]))
+    assert not any(other.stage.table.names[o] == "slope" and other.stage.cover.names[g] == "shoulder_link_0"
+                   for g, o in other.stage.dropped)
+
+
 def test_the_sphere_checker_from_the_factory_gives_the_exact_verdicts(monkeypatch):
     robot = load_robot("hp20d")
     scene = paper_workspace()

@@ -9,9 +9,9 @@ from typing import Any
 from servoplan.contract.errors import InvalidRequest
 
 HEURISTICS = ("euclidean", "weighted")
-#: graph searches: ``auto`` (the default: A* in up to 3 dimensions, Dijkstra above), ``dijkstra`` (scipy's compiled
-#: Dijkstra: faster on arm roadmaps, docs/benchmarks/search.md) or ``astar`` (A* with the metric distance to the goal as
-#: heuristic: faster in 2-D and 3-D, and no scipy import)
+#: graph searches: ``auto`` (the default: A* in up to 3 dimensions, and above when compiled; else Dijkstra),
+#: ``dijkstra`` (scipy's compiled Dijkstra: faster on arm roadmaps than the Python A*, docs/benchmarks/search.md) or
+#: ``astar`` (A* with the metric distance to the goal as heuristic: faster in 2-D and 3-D, and no scipy import)
 SEARCHES = ("auto", "dijkstra", "astar")
 
 
@@ -107,7 +107,8 @@ class LazyPRMOptions:
     search : the graph search, ``dijkstra`` (scipy's compiled Dijkstra), ``astar`` (A* with the metric distance
         to the goal, an admissible heuristic) or ``auto``. Both return a shortest path; Dijkstra is faster on arm
         roadmaps though it settles every reachable node (docs/benchmarks/search.md), A* in 2-D and 3-D, where its
-        heuristic is tight (and it needs no scipy). ``auto``: A* in up to 3 dimensions, Dijkstra above.
+        heuristic is tight (and it needs no scipy). ``auto``: A* in up to 3 dimensions, and above when the compiled
+        kernels are loaded; Dijkstra above otherwise.
         Default auto.
     direct : before building or searching the roadmap, try the straight motion from start to goal: its coarse
         points first (f_ss(0), f_ss(1): a colliding direct motion costs a few checks, and its first collision

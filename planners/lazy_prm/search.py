@@ -31,14 +31,17 @@ from servoplan.planners.ompl_bridge import StopCondition
 POLL_EVERY = 512
 #: the compiled A* returns to poll the stop condition once per this many settled nodes (~1 ms of work)
 POLL_EVERY_COMPILED = 1 << 15
-#: ``search = "auto"``: A* in spaces of at most this many dimensions, scipy's Dijkstra above
+#: ``search = "auto"``: A* in spaces of at most this many dimensions, scipy's Dijkstra above unless A* is compiled
 ASTAR_MAX_DIM = 3
 
 
 def resolve_search(search: str, dim: int) -> str:
-    """The search ``search`` names in a space of ``dim`` dimensions: ``dijkstra`` or ``astar`` (``auto`` picks)."""
+    """The search ``search`` names in a space of ``dim`` dimensions: ``dijkstra`` or ``astar``. ``auto``: A* up to
+    ``ASTAR_MAX_DIM`` dimensions, and above when the compiled kernels are loaded (measured on the compare bench's
+    cold HP20D and UR5 problems: 0.89x and 0.93x the time with scipy's Dijkstra); Dijkstra above otherwise (the
+    Python A* loses there)."""
     if search == "auto":
-        return "astar" if dim <= ASTAR_MAX_DIM else "dijkstra"
+        return "astar" if dim <= ASTAR_MAX_DIM or kernels.compiled() is not None else "dijkstra"
     return search
 
 

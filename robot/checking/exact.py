@@ -794,6 +794,8 @@ class CollisionChecker:
             manager = MANAGERS.get(self.manager_name) if self.options.broad_phase else None
             self._swept = None if self._blocked else SweptCertifier.build(self._model, self._gmodel, self.counters,
                                                                           manager=manager)
+            if self._swept is not None:
+                self._swept.prepare()  # this thread's collision data, in the set-up rather than the first query
         return self._swept
 
     def colliding_pairs(self, q: Any) -> list[CheckedPair]:

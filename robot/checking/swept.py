@@ -241,6 +241,10 @@ class SweptCertifier:
             pair_rows.append(ra + rb)
         return cls(model, gmodel, body_lever, np.array(pair_rows), counters, half_widths, manager)
 
+    def prepare(self) -> None:
+        """Make the calling thread's collision data now (~1 ms on a mesh robot) instead of on its first test."""
+        self._slot()
+
     def _slot(self) -> tuple[Any, list[Any]]:
         """This thread's (collision test, pair requests): its own data, so its margins are its own."""
         slot = getattr(self._local, "slot", None)

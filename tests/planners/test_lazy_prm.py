@@ -537,13 +537,16 @@ def test_an_isolated_goal_gets_nodes_around_it_and_new_edges():
 
 def test_the_search_option_selects_astar_with_the_same_answer():
     """``planner_options.search``: ``astar`` plans the same seeded point2d query to the same path (equal-cost
-    searches, no ties on random nodes); ``auto`` (the default) is A* in 2-D and 3-D and Dijkstra above; an unknown
-    search names the field."""
+    searches, no ties on random nodes); ``auto`` (the default) is A* in 2-D and 3-D, above only when compiled, else
+    Dijkstra; an unknown search names the field."""
     runs = {s: plan(_p2d([1, 1], [9, 1], seed=3, planner_options={"search": s})) for s in ("dijkstra", "astar")}
     assert all(r.status == "SUCCESS" for r in runs.values())
     np.testing.assert_array_equal(runs["dijkstra"].path, runs["astar"].path)
     assert LazyPRMOptions().search == "auto"
-    assert [resolve_search("auto", d) for d in (2, 3, 6)] == ["astar", "astar", "dijkstra"]
+    assert [resolve_search("auto", d) for d in (2, 3)] == ["astar", "astar"]
+    from servoplan.planners.lazy_prm import kernels
+
+    assert resolve_search("auto", 6) == ("astar" if kernels.compiled() is not None else "dijkstra")
     assert resolve_search("dijkstra", 2) == "dijkstra"
     with pytest.raises(InvalidRequest) as err:
         LazyPRMOptions.from_json({"search": "bfs"})

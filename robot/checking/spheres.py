@@ -1113,6 +1113,8 @@ def flags_numpy(stage: SphereStage, Q: np.ndarray, pad: np.ndarray | None = None
     rad = cov.radius if pad is None else cov.radius + np.asarray(pad, dtype=float)
     out = np.zeros(Q.shape[0], dtype=bool)
     for g, o in stage.obstacle_pairs if obstacles else ():
+        if not stage.pairmask[g, o]:
+            continue  # proven apart in every configuration (``drop_obstacle_pairs``)
         a, b = cov.start[g], cov.stop[g]
         out |= obstacle_hits_numpy(table, int(o), W[:, a:b], np.broadcast_to(rad[a:b], W[:, a:b, 0].shape)).any(axis=1)
     for ga, gb in stage.self_pairs if self_pairs is None else self_pairs:

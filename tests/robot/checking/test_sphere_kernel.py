@@ -124,6 +124,8 @@ def classify_reference(stage, Q: np.ndarray) -> tuple[np.ndarray, list[set[int]]
     n = Q.shape[0]
     touching: list[tuple[int, np.ndarray, np.ndarray]] = []  # (pair id, touching (n,), proven (n,))
     for g, o in stage.obstacle_pairs.tolist():
+        if not stage.pairmask[g, o]:
+            continue  # proven apart in every configuration (``drop_obstacle_pairs``)
         a, b = cov.start[g], cov.stop[g]
         hit = obstacle_hits_numpy(tb, o, W[:, a:b], np.broadcast_to(cov.radius[a:b], W[:, a:b, 0].shape)).any(1)
         proven = np.zeros(n, dtype=bool)

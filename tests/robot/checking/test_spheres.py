@@ -469,6 +469,7 @@ def test_a_first_link_turning_above_the_floor_leaves_the_kernel_and_verdicts_sta
     rng = np.random.default_rng(7)
     Q = np.concatenate([robot.random_configurations(rng, 1500), near_contact(exact, rng, 150)])
     assert np.array_equal(checker.is_valid_batch(Q), exact.is_valid_batch(Q))
+    assert np.array_equal(checker.stage.flags(Q), flags_numpy(checker.stage, Q))  # the reference skips them too
     tilted = Obstacle(name="slope", shape="box", size=[3.0, 3.0, 0.1],
                       pose=Pose(xyz=[0.0, 0.0, -0.2], rpy=[0.3, 0.0, 0.0]))
     other = SphereCollisionChecker(robot, Scene(obstacles=[tilted]))

@@ -111,6 +111,7 @@ from servoplan.robot.checking.sphere_kernel import (
     pack_tables,
     self_pair_rows,
 )
+from servoplan.robot.checking.swept import _chain
 from servoplan.robot.model import RobotModel
 from servoplan.robot.scene import Scene
 
@@ -1573,7 +1574,6 @@ class SphereStage:
         nj = int(k.parent.shape[0])
         perm, mc, mr, gms, gme, mfs, mfe, scent, srad = _cover_levels(c, nj)
         self._perm = perm
-        self._mid_of = np.repeat(np.arange(mr.shape[0]), mfe - mfs)  # (S,) mid of each (permuted) fine sphere
         self._mid_start = np.asarray(mfs, dtype=np.int64)  # every mid holds >= 1 fine sphere, in order
         filled = c.stop > c.start
         self._tiled = bool(filled.any()) and int(c.start[filled][0]) == 0 and \
@@ -1873,16 +1873,9 @@ class SphereStage:
         each row's padding offset set to its group's set (set 0: the obstacles'), per group its pairs)."""
         if self._groups is None:
             model, c = self.model, self.kcover
-
-            def columns(j: int) -> set[int]:
-                out: set[int] = set()
-                while j > 0:
-                    iq, nv = int(model.idx_qs[j]), int(model.nqs[j])
-                    out.update(range(iq, iq + nv))
-                    j = int(model.parents[j])
-                return out
-
-            joint_cols = {j: columns(j) for j in np.unique(c.geom_joint).tolist()}
+            joint_cols = {j: {q for a in _chain(model, j) for q in range(int(model.idx_qs[a]),
+                                                                         int(model.idx_qs[a] + model.nqs[a]))}
+                          for j in np.unique(c.geom_joint).tolist()}
             by: dict[tuple[int, ...], list[int]] = {}
             for r, (a, b) in enumerate(self.cert_pairs.tolist()):
                 common = joint_cols[int(c.geom_joint[a])] & joint_cols[int(c.geom_joint[b])]

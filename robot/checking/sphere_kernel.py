@@ -83,6 +83,32 @@ def pack_tables(sizes: tuple[int, int, int, int], floats: dict[str, np.ndarray],
     return F, np.concatenate([header, *iparts])
 
 
+#: columns of the kernel's robot-robot pair table (``self_pair_rows``)
+PAIR_COLS = 10
+#: columns of a free table's row in ``TM`` (``table_rows``): per axis (q index, lo, 1 / width, cells, periodic), then
+#: the table's offset in ``TB``
+TABLE_COLS = 11
+
+
+def table_rows(tables: list[Any]) -> tuple[np.ndarray, np.ndarray]:
+    """``(TM (max(T, 1), TABLE_COLS) float64, TB uint8)``: the kernel's free tables (``pair_tables.PairTable``: per
+    axis q index, lower end, inverse cell width, cells, periodic; a 1-D table's second axis is q index -1 with one
+    cell), their cells back to back in ``TB``."""
+    TM = np.zeros((max(len(tables), 1), TABLE_COLS))
+    parts, off = [], 0
+    for t, tb in enumerate(tables):
+        for k in range(2):
+            if k < len(tb.q):
+                TM[t, 5 * k:5 * k + 5] = (tb.q[k], tb.lo[k], 1.0 / tb.width[k], tb.n[k], float(tb.periodic[k]))
+            else:
+                TM[t, 5 * k:5 * k + 5] = (-1, 0.0, 0.0, 1, 0.0)
+        TM[t, 10] = off
+        flat = np.ascontiguousarray(tb.free, dtype=np.uint8).ravel()
+        parts.append(flat)
+        off += flat.size
+    return TM, (np.concatenate(parts) if parts else np.zeros(1, dtype=np.uint8))
+
+
 def obstacle_rows(rot: np.ndarray, pos: np.ndarray, param: np.ndarray) -> np.ndarray:
     """(max(O, 1), 16) one row per obstacle for the kernel: rotation (row-major), position, the 4 parameters."""
     O = rot.shape[0]
@@ -94,10 +120,11 @@ def obstacle_rows(rot: np.ndarray, pos: np.ndarray, param: np.ndarray) -> np.nda
 
 
 def self_pair_rows(pairs: np.ndarray, pair_ids: np.ndarray, both_solid: np.ndarray, gjoint: np.ndarray,
-                   rank: np.ndarray | None = None) -> np.ndarray:
+                   rank: np.ndarray | None = None, table: np.ndarray | None = None) -> np.ndarray:
     """The kernel's robot-robot pair table: rows (geometry a, geometry b, pair id, both solid 0/1, joint a, joint b,
     first row of the joint pair's group, end of that group, offset of the group's paddings in ``P``: 0, the
-    obstacles' set; ``SphereStage.interval_flags`` gives each group its own), grouped by joint pair (the kernel tests
+    obstacles' set; ``SphereStage.interval_flags`` gives each group its own, index of the pair's free table in the
+    kernel's table rows ``TM`` or -1: ``table`` (P,)), grouped by joint pair (the kernel tests
     the two joints' spheres once per group); with ``rank`` (P,), groups and the rows inside them by decreasing rank
     (how often the pair touches: a lane stops at its first touching pair)."""
     P = pairs.shape[0]
@@ -108,7 +135,8 @@ def self_pair_rows(pairs: np.ndarray, pair_ids: np.ndarray, both_solid: np.ndarr
     for gval in np.unique(group):
         grank[group == gval] = rk[group == gval].max()
     order = np.lexsort((-rk, jb, ja, -grank)) if P else np.zeros(0, dtype=np.int64)
-    out = np.zeros((P, 9), dtype=np.int64)
+    out = np.zeros((P, PAIR_COLS), dtype=np.int64)
+    out[:, 9] = -1 if table is None else np.asarray(table, dtype=np.int64)[order]
     out[:, 0], out[:, 1] = pairs[order, 0], pairs[order, 1]
     out[:, 2], out[:, 3] = pair_ids[order], both_solid[order]
     out[:, 4], out[:, 5] = ja[order], jb[order]
@@ -321,17 +349,43 @@ def _nb_near_bits(L, Ra, Ta, ax, ay, az, ra, Rb, Tb, bx, by, bz, rb, mask):  # p
     return bits & mask
 
 
+@_njit_inline
+def _nb_table_bits(L, Qb, TM, TB, t, mask):  # pragma: no cover - compiled
+    """Bit l set (of ``mask``) where lane l's configuration falls in a cell of free table ``t`` proven free."""
+    bits = 0
+    q0, lo0, iw0, n0, per0 = int(TM[t, 0]), TM[t, 1], TM[t, 2], TM[t, 3], TM[t, 4]
+    q1, lo1, iw1, n1, per1 = int(TM[t, 5]), TM[t, 6], TM[t, 7], TM[t, 8], TM[t, 9]
+    off = int(TM[t, 10])
+    m0, m1 = int(n0), int(n1)
+    for la in range(L):
+        if (mask >> la) & 1:
+            x = (Qb[q0, la] - lo0) * iw0
+            if per0 != 0.0:
+                x = x - n0 * math.floor(x / n0)
+            i0 = min(max(int(math.floor(x)), 0), m0 - 1)
+            i1 = 0
+            if q1 >= 0:
+                y = (Qb[q1, la] - lo1) * iw1
+                if per1 != 0.0:
+                    y = y - n1 * math.floor(y / n1)
+                i1 = min(max(int(math.floor(y)), 0), m1 - 1)
+            if TB[off + i0 * m1 + i1] != 0:
+                bits |= np.int64(1) << la
+    return bits
+
+
 @_njit
 def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out, amb, namb,
-                 lanes):  # pragma: no cover
+                 lanes, TM, TB):  # pragma: no cover
     """Test rows ``order[start:]`` of Q (n, nq) against the packed tables ``F``, ``I`` (``pack_tables``), in blocks
     of ``len(lanes)`` consecutive positions of ``order`` (``lanes``: a tuple, so that the block width is a
     compile-time constant of each specialisation: ``BLOCK`` for batches, ``SINGLE`` for one configuration); lane
     masks are bit sets.
 
     ``P`` = paddings of the fine, geometry, link and mid spheres (S + G + J + M) or empty; a robot-robot pair reads
-    them from its row's offset on (several sets back to back). ``self_pairs`` (P', 9): ``self_pair_rows``.
-    ``always`` (A,): pair ids never tested by spheres.
+    them from its row's offset on (several sets back to back). ``self_pairs`` (P', PAIR_COLS): ``self_pair_rows``.
+    ``always`` (A,): pair ids never tested by spheres. ``TM``, ``TB``: the free tables (``table_rows``) a pair row
+    names in its column 9; a lane in a free cell skips that pair (not with paddings: a cell proves points only).
 
     ``prove = 0``: ``out[row]`` = 1 when some pair's spheres touch, else 0.
     ``prove = 1``: ``out[row]`` = 2 when inner spheres prove a collision, 1 when some pair is undecided (its ids in
@@ -497,12 +551,18 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                 m1 &= act
                 if m1 == 0:
                     break
+                mp = m1
+                tix = self_pairs[pp, 9]
+                if tix >= 0 and not padded:
+                    mp &= ~_nb_table_bits(L, Qb, TM, TB, tix, mp)
+                    if mp == 0:
+                        continue
                 a, b = self_pairs[pp, 0], self_pairs[pp, 1]
                 ra = grad[a] + (P[po + S + a] if padded else 0.0)
                 rb = grad[b] + (P[po + S + b] if padded else 0.0)
                 gax, gay, gaz = gcent[a, 0], gcent[a, 1], gcent[a, 2]
                 gbx, gby, gbz = gcent[b, 0], gcent[b, 1], gcent[b, 2]
-                m2 = _nb_near_bits(L, Ra, Ta, gax, gay, gaz, ra, Rb, Tb, gbx, gby, gbz, rb, m1)
+                m2 = _nb_near_bits(L, Ra, Ta, gax, gay, gaz, ra, Rb, Tb, gbx, gby, gbz, rb, mp)
                 if m2 == 0:
                     continue
                 nb = 0  # b's mids near a's coarse sphere

@@ -110,6 +110,7 @@ from servoplan.robot.checking.sphere_kernel import (
     obstacle_rows,
     pack_tables,
     self_pair_rows,
+    table_rows,
 )
 from servoplan.robot.checking.swept import _chain
 from servoplan.robot.model import RobotModel
@@ -456,8 +457,15 @@ def _greedy_cover(inside: np.ndarray, T: np.ndarray, budget: int, owner: np.ndar
 
 
 def cover_mesh(tris: np.ndarray, max_spheres: int, tolerance: float, seeds: int = 160, attempts: int = 6,
-               orig: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+               orig: np.ndarray | None = None, surface: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Spheres containing every triangle of ``tris`` (m, 3, 3), centred inside the surface where it is thick.
+
+    ``orig``: the whole mesh's triangles when ``tris`` is a subdivision of it or of a part of it (the inside test);
+    ``surface`` (k, 3): points spread over the whole mesh (its subdivided vertices) when ``tris`` covers a part of it
+    only. A candidate's radius is bounded by its distance to those too: covering part of a mesh (``close_cover``), a
+    centre deep inside a tube whose nearest vertices of that part are far away would otherwise get a sphere that
+    pokes out through the rest of the surface (a 0.14 m sphere in the UR5's 0.05 m forearm, touching the gripper
+    70 mm away).
 
     Candidates: well-spread triangle centroids pushed inwards along their normals (oriented by the mesh's signed
     volume) by depths from ``tolerance`` up to the mesh's size; each gets the radius (its distance to the nearest
@@ -478,7 +486,8 @@ def cover_mesh(tris: np.ndarray, max_spheres: int, tolerance: float, seeds: int 
     area = np.linalg.norm(nrm, axis=1)
     ok = area > 1e-14
     nrm[ok] /= area[ok, None]
-    sign = 1.0 if np.einsum("ij,ij->i", tris[:, 0], np.cross(tris[:, 1], tris[:, 2])).sum() >= 0 else -1.0
+    whole = tris if orig is None else np.asarray(orig, dtype=float)  # a part's own signed volume means nothing
+    sign = 1.0 if np.einsum("ij,ij->i", whole[:, 0], np.cross(whole[:, 1], whole[:, 2])).sum() >= 0 else -1.0
     nrm = sign * nrm  # outward normals
     size = _aabb_ball(V)
     picks = farthest_points(cent[ok] if ok.any() else cent, seeds)
@@ -486,6 +495,7 @@ def cover_mesh(tris: np.ndarray, max_spheres: int, tolerance: float, seeds: int 
     seed_n = (nrm[ok] if ok.any() else nrm)[picks]
     tol = tolerance
     coarse_tris = tris if orig is None else orig
+    Vr = V if surface is None else np.concatenate([V, surface])
     wind: np.ndarray | None = None
     for _ in range(attempts):
         if wind is not None and tol != tolerance:
@@ -498,7 +508,7 @@ def cover_mesh(tris: np.ndarray, max_spheres: int, tolerance: float, seeds: int 
         if wind is None:  # keep the candidates inside the surface (a centre outside would stick out by its radius)
             wind = winding_numbers(C, coarse_tris) * sign
         C = C[wind > 0.5] if (wind > 0.5).any() else C
-        rho = _min_dist(C, V) + tol
+        rho = _min_dist(C, Vr) + tol
         inside = _inside(C, V, rho)
         budget = max(1, max_spheres - 2)  # keep a little for the leftovers
         owner = np.full(m, -1, dtype=np.int64)
@@ -813,7 +823,7 @@ def fit_cover(model: pin.Model, gmodel: pin.GeometryModel, n_robot: int,
 
 
 #: bump when a cover's construction changes: the disk cache keys on it
-COVER_VERSION = 4
+COVER_VERSION = 5
 
 
 def _cache_dir() -> Path | None:
@@ -1102,7 +1112,8 @@ def obstacle_hits_numpy(table: ObstacleTable, o: int, C: np.ndarray, r: np.ndarr
 def flags_numpy(stage: SphereStage, Q: np.ndarray, pad: np.ndarray | None = None,
                 self_pairs: np.ndarray | None = None, obstacles: bool = True) -> np.ndarray:
     """(n,) uint8 flags of the flat definition: some fine sphere (radius + ``pad`` (S,) if given) of a checked
-    pair meets the pair's other geometry (obstacle solid, or fine sphere of the other robot geometry).
+    pair meets the pair's other geometry (obstacle solid, or fine sphere of the other robot geometry), except a
+    robot-robot pair on a configuration in its free table's proven cells (without ``pad``).
 
     ``self_pairs`` (P, 2) replaces the stage's robot-robot pairs (geometry indices of its kernel cover, whose first
     geometries are the robot's); ``obstacles=False`` leaves the obstacle pairs out."""
@@ -1122,7 +1133,9 @@ def flags_numpy(stage: SphereStage, Q: np.ndarray, pad: np.ndarray | None = None
         a0, a1, b0, b1 = cov.start[ga], cov.stop[ga], cov.start[gb], cov.stop[gb]
         D = W[:, a0:a1, None, :] - W[:, None, b0:b1, :]
         d2 = np.einsum("nabi,nabi->nab", D, D)
-        out |= (d2 <= (rad[a0:a1, None] + rad[None, b0:b1]) ** 2).any(axis=(1, 2))
+        touch = (d2 <= (rad[a0:a1, None] + rad[None, b0:b1]) ** 2).any(axis=(1, 2))
+        tb = stage.table_of(int(ga), int(gb)) if pad is None else None  # a free cell proves points only
+        out |= touch & ~tb.lookup(Q) if tb is not None else touch
     return out.astype(np.uint8)
 
 
@@ -1300,15 +1313,18 @@ def close_cover(geom: coal.CollisionGeometry, near_balls: tuple[np.ndarray, np.n
             hit = None
     if hit is None:
         parts_c, parts_r = [], []
+        edge = min(options.max_edge, max(4 * tolerance, 1e-3))
+        tight, loose = subdivide_triangles(orig[near], edge), subdivide_triangles(orig[~near], options.max_edge)
+        # the far part's spheres are bounded by the whole surface, subdivided (a long triangle of the near part has no
+        # vertex of its own along its length); the near part's may stick out of the far part a little, which its tight
+        # budget needs
+        surface = np.unique(np.concatenate([tight.reshape(-1, 3), loose.reshape(-1, 3)]), axis=0)
         if near.any():
-            edge = min(options.max_edge, max(4 * tolerance, 1e-3))
-            C, R = cover_mesh(subdivide_triangles(orig[near], edge), CLOSE_SPHERES, tolerance,
-                              seeds=2 * CLOSE_SPHERES, orig=orig)
+            C, R = cover_mesh(tight, CLOSE_SPHERES, tolerance, seeds=2 * CLOSE_SPHERES, orig=orig)
             parts_c.append(C)
             parts_r.append(R)
         if (~near).any():
-            C, R = cover_mesh(subdivide_triangles(orig[~near], options.max_edge), options.max_spheres,
-                              options.tolerance, orig=orig)
+            C, R = cover_mesh(loose, options.max_spheres, options.tolerance, orig=orig, surface=surface)
             parts_c.append(C)
             parts_r.append(R)
         hit = (np.concatenate(parts_c).reshape(-1, 3), np.concatenate(parts_r), np.zeros((0, 3)), np.zeros(0))
@@ -1339,6 +1355,7 @@ class RobotPart:
     cert_pairs: np.ndarray
     rank: np.ndarray | None
     lever: np.ndarray
+    tables: tuple[Any, ...] = ()
 
 
 #: ``RobotPart`` by (cover key, sphere options, robot geometries, robot-robot pairs)
@@ -1404,6 +1421,10 @@ class SphereStage:
         self._origin = np.arange(G, dtype=np.int64)
         #: the robot-robot pairs continuous certification tests (every pair, finer copies where refined)
         self.cert_pairs = self.self_pairs.copy()
+        #: free tables of robot-robot pairs (``pair_tables.PairTable``), keyed by (geometry a, geometry b)
+        self.tables: list[Any] = []
+        self._table_of: dict[tuple[int, int], int] = {}
+        self._TM, self._TB = table_rows([])
         self._pack()
 
     # ------------------------------------------------------------------ what depends on the robot alone
@@ -1416,7 +1437,7 @@ class SphereStage:
         return RobotPart(close=refined, still=persistent, kcover=self.kcover, origin=self._origin,
                          self_pairs=self.self_pairs, cert_pairs=self.cert_pairs,
                          rank=None if self._rank is None else self._rank[self.self_pair_ids],
-                         lever=self.sphere_lever())
+                         lever=self.sphere_lever(), tables=tuple(self.tables))
 
     def adopt(self, part: RobotPart) -> None:
         """Take ``part`` (``robot_part`` of a stage of the same robot, cover and robot-robot pairs) instead of
@@ -1424,6 +1445,7 @@ class SphereStage:
         self.kcover, self._origin = part.kcover, part.origin
         self.self_pairs, self.cert_pairs = part.self_pairs, part.cert_pairs
         self.always = self.self_pair_ids[part.still].astype(np.int64)
+        self._use_tables(list(part.tables))
         self._pack()
         if part.rank is not None:
             self._rank = np.zeros(self.n_pairs, dtype=np.int64)
@@ -1433,6 +1455,26 @@ class SphereStage:
             self._kcert = self._kernel_pairs(self.cert_pairs)
         self._ranked = True
         self._lever = part.lever
+
+    def set_tables(self, tables: list[Any]) -> None:
+        """Use ``tables`` (``pair_tables.PairTable`` of robot-robot pairs, by robot geometry indices): the kernel
+        skips a pair on the configurations in its free cells (points only: padded interval tests ignore them)."""
+        self._use_tables(tables)
+        rank = self._rank
+        self._kpairs = self._kernel_pairs(self.self_pairs)
+        self._kall = self._kernel_pairs(self.all_self_pairs)
+        self._kcert = self._kernel_pairs(self.cert_pairs)
+        self._rank = rank
+
+    def _use_tables(self, tables: list[Any]) -> None:
+        self.tables = list(tables)
+        self._table_of = {tuple(int(g) for g in t.geoms): k for k, t in enumerate(self.tables)}
+        self._TM, self._TB = table_rows(self.tables)
+
+    def table_of(self, ga: int, gb: int) -> Any:
+        """The free table of the robot-robot pair of kernel-cover geometries ``ga``, ``gb`` (or ``None``)."""
+        k = self._table_of.get((self.kcover_origin(ga), self.kcover_origin(gb)), -1)
+        return self.tables[k] if k >= 0 else None
 
     # ------------------------------------------------------------------ tables
     def _link_tables(self) -> None:
@@ -1614,7 +1656,7 @@ class SphereStage:
         amb = np.empty((RANK_SAMPLES, max(self.n_pairs, 1)), dtype=np.int64)
         namb = np.zeros(RANK_SAMPLES, dtype=np.int64)
         _nb_classify(Q, _order_array(RANK_SAMPLES, False), 0, False, self._F, self._I, self._zero_pad, self._kall,
-                     self.always, 1, np.zeros(RANK_SAMPLES, dtype=np.uint8), amb, namb, BLOCK)
+                     self.always, 1, np.zeros(RANK_SAMPLES, dtype=np.uint8), amb, namb, BLOCK, self._TM, self._TB)
         hits = amb[np.arange(amb.shape[1])[None, :] < namb[:, None]]
         self._rank = np.bincount(hits[hits >= 0], minlength=self.n_pairs)
         self._kpairs = self._kernel_pairs(self.self_pairs)
@@ -1637,7 +1679,9 @@ class SphereStage:
             solid[r] = int(a < base and b < base and c.solid[a] and c.solid[b]
                            and c.inner_stop[a] > c.inner_start[a] and c.inner_stop[b] > c.inner_start[b])
         rank = None if self._rank is None else self._rank[np.maximum(ids, 0)]
-        return self_pair_rows(pairs.astype(np.int64).reshape(-1, 2), ids, solid, c.geom_joint, rank)
+        table = np.array([self._table_of.get((self.kcover_origin(a), self.kcover_origin(b)), -1)
+                          for a, b in pairs.tolist()], dtype=np.int64)
+        return self_pair_rows(pairs.astype(np.int64).reshape(-1, 2), ids, solid, c.geom_joint, rank, table)
 
     def kcover_origin(self, g: int) -> int:
         """The robot geometry a kernel-cover geometry stands for (itself, or the one it is a finer copy of)."""
@@ -1743,7 +1787,8 @@ class SphereStage:
             self._rank_pairs()
         out = np.zeros(Q.shape[0], dtype=np.uint8)
         _nb_classify(Q, _order_array(Q.shape[0], False), 0, False, self._F, self._I, self._pad_buffer(pad),
-                     self._pairs_arg(self_pairs), self.always, 0, out, _NO_AMB, _NO_NAMB, _width(Q.shape[0]))
+                     self._pairs_arg(self_pairs), self.always, 0, out, _NO_AMB, _NO_NAMB, _width(Q.shape[0]), self._TM,
+                     self._TB)
         return out
 
     def first_flagged(self, Q: np.ndarray, order: np.ndarray, start: int = 0,
@@ -1759,7 +1804,7 @@ class SphereStage:
         order = _readonly(order)
         return int(_nb_classify(np.ascontiguousarray(Q, dtype=float), order, start, True, self._F, self._I,
                                 self._pad_buffer(pad), self._kpairs, self.always, 0, out, _NO_AMB, _NO_NAMB,
-                                _width(order.shape[0] - start)))
+                                _width(order.shape[0] - start), self._TM, self._TB))
 
     def classify(self, Q: np.ndarray, order: np.ndarray | None = None, start: int = 0,
                  first: bool = False) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
@@ -1789,7 +1834,7 @@ class SphereStage:
         amb = np.empty((max(m, 0), max(self.n_pairs, 1)), dtype=np.int64)
         namb = np.zeros(max(m, 0), dtype=np.int64)
         pos = _nb_classify(Q, order, start, first, self._F, self._I, self._zero_pad, self._kpairs, self.always, 1,
-                           out, amb, namb, _width(m))
+                           out, amb, namb, _width(m), self._TM, self._TB)
         return int(pos), out, amb, namb
 
     def classify_one(self, q: np.ndarray) -> tuple[int, np.ndarray]:
@@ -1805,7 +1850,7 @@ class SphereStage:
                                np.zeros(1, dtype=np.int64))
         out, amb, namb = buf
         _nb_classify(q.reshape(1, self.nq), _ORDER_ONE, 0, False, self._F, self._I, self._zero_pad,
-                     self._kpairs, self.always, 1, out, amb, namb, SINGLE)
+                     self._kpairs, self.always, 1, out, amb, namb, SINGLE, self._TM, self._TB)
         return int(out[0]), amb[0, :namb[0]]
 
     _one: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -1914,7 +1959,7 @@ class SphereStage:
         buf = self._unit_pads(np.asarray(direction, dtype=float))[1] * (half_width * (1 + 1e-9))
         out = np.zeros(Q.shape[0], dtype=np.uint8)
         _nb_classify(Q, _order_array(Q.shape[0], False), 0, False, self._F, self._I, buf, kp, self.always, 0, out,
-                     _NO_AMB, _NO_NAMB, _width(Q.shape[0]))
+                     _NO_AMB, _NO_NAMB, _width(Q.shape[0]), self._TM, self._TB)
         return out
 
     def _interval_flags_numpy(self, Q: np.ndarray, direction: np.ndarray, half_width: float) -> np.ndarray:
@@ -2020,6 +2065,7 @@ class SphereCollisionChecker(CollisionChecker):
                 stage.always = stage.self_pair_ids[still].astype(np.int64)
                 stage.self_pairs = stage.self_pairs[keep]
                 stage._pack()
+            stage.set_tables(self._pair_tables(np.random.default_rng(0)))
             part = _ROBOT_PARTS[part_key] = stage.robot_part(close, still)
         close, still = part.close, part.still
         #: robot-robot pairs tested in coal on every configuration the spheres do not prove colliding, by names
@@ -2033,6 +2079,36 @@ class SphereCollisionChecker(CollisionChecker):
         q = np.clip(np.zeros(self.nq), self.lower, self.upper)
         stage.flags(np.tile(q, (2, 1)))
         stage.classify_one(q)
+
+    def _pair_tables(self, rng: np.random.Generator, n: int = 256) -> list[Any]:
+        """Free tables (``pair_tables``) of the robot-robot pairs whose distance depends on one or two joints and
+        whose kernel spheres touch on more than ``TABLE_SHARE`` of ``n`` random configurations, most touching first,
+        within ``ROBOT_CALLS`` exact distances in all."""
+        from servoplan.robot.checking import pair_tables as pt
+
+        st = self.stage
+        sw = self.swept_certifier()
+        if sw is None or not st.self_pairs.shape[0]:
+            return []
+        share = st.pair_touch(st.random_in_limits(rng, n), st.self_pairs).mean(axis=0)
+        pid_of = {(int(a), int(b)): int(p) for (a, b), p in zip(st.all_self_pairs.tolist(),
+                                                                 st.self_pair_ids.tolist(), strict=True)}
+        q0 = np.clip(np.zeros(self.nq), self.lower, self.upper)
+        tables, seen, budget = [], set(), pt.ROBOT_CALLS
+        for r in np.argsort(-share, kind="stable").tolist():
+            if share[r] <= pt.TABLE_SHARE or budget <= 0:
+                break
+            pair = (st.kcover_origin(int(st.self_pairs[r, 0])), st.kcover_origin(int(st.self_pairs[r, 1])))
+            pid = pid_of.get(pair)
+            if pid is None or pair in seen:
+                continue
+            seen.add(pair)
+            tb = pt.build_pair_table(self._model, self._gmodel, pid, sw.pair_lever[pid], q0,
+                                     max_calls=min(pt.MAX_CALLS, budget))
+            if tb is not None:
+                budget -= tb.calls
+                tables.append(tb)
+        return tables
 
     def _apart_everywhere(self, pairs: list[tuple[int, int]]) -> list[tuple[int, int]]:
         """The ``pairs`` (geometry, obstacle row) of ``invariant_obstacle_pairs`` that the exact test finds apart, by

@@ -113,7 +113,8 @@ def case(request, tmp_path_factory):
 def classify_reference(stage, Q: np.ndarray) -> tuple[np.ndarray, list[set[int]]]:
     """The flat NumPy definition of ``classify``: per configuration 2 when some pair's fine spheres touch and its
     inner spheres prove the contact, else 1 (with the set of touching pairs, ``always`` included) when some pair
-    touches or some pair is always left to coal, else 0."""
+    touches or some pair is always left to coal, else 0; a robot-robot pair in a free cell of its table touches
+    nothing."""
     cov, tb = stage.kcover, stage.table
     R, t = fk_numpy(stage.kin, Q)
     sj = cov.sphere_joint()
@@ -139,6 +140,9 @@ def classify_reference(stage, Q: np.ndarray) -> tuple[np.ndarray, list[set[int]]
         D = W[:, a0:a1, None] - W[:, None, b0:b1]
         rr = (cov.radius[a0:a1, None] + cov.radius[None, b0:b1]) ** 2
         hit = (np.einsum("nabi,nabi->nab", D, D) <= rr).any((1, 2))
+        table = stage.table_of(a, b)
+        if table is not None:  # the pair's free cells: skipped
+            hit &= ~table.lookup(Q)
         proven = np.zeros(n, dtype=bool)
         if solid:
             a0, a1, b0, b1 = cov.inner_start[a], cov.inner_stop[a], cov.inner_start[b], cov.inner_stop[b]

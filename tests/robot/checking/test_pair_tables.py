@@ -1,0 +1,140 @@
+"""Free tables of robot-robot pairs: a cell marked free is free everywhere in it (corners included), the kernel
+skips the pair there and still gives the exact verdicts, and a table is built once per robot and kept on disk."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from servoplan.robot.checking import pair_tables
+from servoplan.robot.checking.exact import CollisionChecker
+from servoplan.robot.checking.spheres import SphereCollisionChecker, flags_numpy
+from servoplan.robot.model import load_robot
+from servoplan.robot.scene import Scene
+
+
+@pytest.fixture(scope="module")
+def ur5():
+    """The example-robot-data UR5: its upper arm and wrist 1, and its shoulder and forearm, have two joints between
+    them and their spheres touch on more than ``TABLE_SHARE`` of random configurations."""
+    robot = load_robot("ur5")
+    return robot, SphereCollisionChecker(robot, Scene()), CollisionChecker(robot, Scene())
+
+
+def _pair_id(checker: CollisionChecker, geoms: tuple[int, int]) -> int:
+    for pid, p in enumerate(checker._gmodel.collisionPairs):
+        if (int(p.first), int(p.second)) == geoms:
+            return pid
+    raise AssertionError(geoms)
+
+
+def _cell_points(table: pair_tables.PairTable, q0: np.ndarray, cells: np.ndarray, rng: np.random.Generator,
+                 at_corners: bool) -> np.ndarray:
+    """Configurations in the given cells (k, 2): their corners (the points farthest from the proof's centre), or
+    uniform inside; the other joints from ``q0``."""
+    Q = np.tile(q0, (cells.shape[0], 1))
+    for k, qi in enumerate(table.q):
+        u = rng.integers(0, 2, size=cells.shape[0]).astype(float) if at_corners else rng.uniform(size=cells.shape[0])
+        Q[:, qi] = table.lo[k] + (cells[:, k] + u) * table.width[k]
+    return Q
+
+
+def test_a_free_cell_is_free_everywhere_in_it(ur5):
+    robot, checker, exact = ur5
+    tables = checker.stage.tables
+    names = {(checker.stage.cover.names[a], checker.stage.cover.names[b]) for a, b in (t.geoms for t in tables)}
+    assert {("upper_arm_link_0", "wrist_1_link_0"), ("shoulder_link_0", "forearm_link_0")} <= names
+    model, gm = exact._model, exact._gmodel
+    data, gd = model.createData(), CollisionChecker._history_free(gm.createData())
+    rng = np.random.default_rng(3)
+    for t in tables:
+        assert 0.5 < t.free_share < 1.0, t.free_share  # it proves most of the map, and not the contacts
+        pid = _pair_id(exact, t.geoms)
+        free_cells = np.argwhere(t.free == 1)
+        # the cells bordering unproven ones are where a wrong proof would show: take those first
+        edge = free_cells[[not t.free[max(i - 1, 0):i + 2, max(j - 1, 0):j + 2].all() for i, j in free_cells]]
+        pick = np.concatenate([edge[rng.choice(len(edge), 600)], free_cells[rng.choice(len(free_cells), 200)]])
+        q0 = robot.random_configurations(rng, 1)[0]
+        for at_corners in (True, False):
+            Q = _cell_points(t, q0, pick, rng, at_corners)
+            if not at_corners:  # a corner is in four closed cells (the lookup picks one); an inner point in one
+                assert t.lookup(Q).all()
+            for q in Q:
+                pin.updateGeometryPlacements(model, data, gm, gd, q)
+                assert not pin.computeCollision(gm, gd, pid), (t.geoms, q)
+        # and the table is not vacuous: some unproven cell holds a real contact
+        unproven = np.argwhere(t.free == 0)
+        Q = _cell_points(t, q0, unproven[rng.choice(len(unproven), 400)], rng, False)
+        hits = 0
+        for q in Q:
+            pin.updateGeometryPlacements(model, data, gm, gd, q)
+            hits += bool(pin.computeCollision(gm, gd, pid))
+        assert hits > 0
+
+
+def test_the_kernel_skips_a_pair_in_its_free_cells_and_verdicts_stay_exact(ur5):
+    robot, checker, exact = ur5
+    stage = checker.stage
+    rng = np.random.default_rng(8)
+    Q = robot.random_configurations(rng, 3000)
+    with_tables = stage.flags(Q)
+    assert np.array_equal(with_tables, flags_numpy(stage, Q))  # the compiled kernel and the reference agree
+    assert np.array_equal(checker.is_valid_batch(Q), exact.is_valid_batch(Q))
+    ids = {_pair_id(exact, t.geoms) for t in stage.tables}
+
+    def listed(amb: np.ndarray, namb: np.ndarray) -> int:  # how often coal is asked to settle a table's pair
+        return sum(len(ids & set(amb[i, :namb[i]].tolist())) for i in range(len(namb)))
+
+    _, out, amb, namb = stage.classify(Q)
+    kept = list(stage.tables)
+    try:
+        stage.set_tables([])
+        without = stage.flags(Q)
+        _, out0, amb0, namb0 = stage.classify(Q)
+        assert np.array_equal(checker.is_valid_batch(Q), exact.is_valid_batch(Q))
+    finally:
+        stage.set_tables(kept)
+    assert np.all(with_tables <= without) and np.all(out <= out0)  # a table only ever clears a pair
+    # it clears a good share of the pairs the spheres could not tell (most touches left are real contacts here; on
+    # the MBM UR5 with its gripper, the forearm and wrist 2 went from 35 000 coal tests to 600 on an MBM sample), and
+    # coal finds each pair it cleared apart
+    assert listed(amb, namb) < 0.85 * listed(amb0, namb0), (listed(amb, namb), listed(amb0, namb0))
+    model, gm = exact._model, exact._gmodel
+    data, gd = model.createData(), CollisionChecker._history_free(gm.createData())
+    for i in np.flatnonzero(namb0 > 0)[:400].tolist():
+        for pid in (ids & set(amb0[i, :namb0[i]].tolist())) - set(amb[i, :namb[i]].tolist()):
+            pin.updateGeometryPlacements(model, data, gm, gd, Q[i])
+            assert not pin.computeCollision(gm, gd, int(pid))
+    # padded (interval) tests do not use the tables: a cell proves points, not intervals around them
+    pad = stage.interval_pad(np.full(robot.nq, 0.05), 0.5)
+    assert np.array_equal(stage.flags(Q[:500], pad), flags_numpy(stage, Q[:500], pad))
+
+
+def test_a_table_is_built_once_and_read_back_from_disk(ur5, tmp_path, monkeypatch):
+    robot, checker, exact = ur5
+    t = checker.stage.tables[0]
+    pid = _pair_id(exact, t.geoms)
+    lever = exact.swept_certifier().pair_lever[pid]
+    q0 = np.clip(np.zeros(robot.nq), exact.lower, exact.upper)
+    monkeypatch.setenv("SERVOPLAN_CACHE_DIR", str(tmp_path))
+    first = pair_tables.build_pair_table(exact._model, exact._gmodel, pid, lever, q0, max_calls=t.calls + 1)
+    assert first is not None and list(tmp_path.rglob("table-*.npz"))
+    calls = []
+    monkeypatch.setattr(pair_tables, "_quadtree", lambda *a, **k: calls.append(1))
+    again = pair_tables.build_pair_table(exact._model, exact._gmodel, pid, lever, q0, max_calls=t.calls + 1)
+    assert not calls and again is not None and np.array_equal(again.free, first.free) and again.calls == first.calls
+    assert np.array_equal(first.free, t.free)  # same pair, same grid: the checker's own table
+
+
+def test_pairs_with_more_joints_or_none_get_no_table(ur5):
+    _, _, exact = ur5
+    sw = exact.swept_certifier()
+    q0 = np.clip(np.zeros(exact.nq), exact.lower, exact.upper)
+    by_joints = {int((row > 0).sum()): pid for pid, row in enumerate(sw.pair_lever)}
+    assert 3 in by_joints
+    assert pair_tables.build_pair_table(exact._model, exact._gmodel, by_joints[3], sw.pair_lever[by_joints[3]],
+                                        q0) is None
+    pid = by_joints[min(by_joints)]
+    # a budget smaller than the first grid builds nothing rather than a table that proves nothing
+    assert pair_tables.build_pair_table(exact._model, exact._gmodel, pid, sw.pair_lever[pid], q0, max_calls=10) is None

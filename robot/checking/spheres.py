@@ -1458,8 +1458,18 @@ class SphereStage:
 
     def set_tables(self, tables: list[Any]) -> None:
         """Use ``tables`` (``pair_tables.PairTable`` of robot-robot pairs, by robot geometry indices): the kernel
-        skips a pair on the configurations in its free cells (points only: padded interval tests ignore them)."""
+        skips a pair on the configurations in its free cells (points only: padded interval tests ignore them), and
+        leaves out a pair whose every cell is free."""
         self._use_tables(tables)
+        # a pair whose table is free everywhere never collides within the joint limits: it leaves the kernel
+        never = {tuple(int(g) for g in t.geoms) for t in self.tables if t.free.all()}
+        if never:
+            def live(pairs: np.ndarray) -> np.ndarray:
+                return pairs[[(self.kcover_origin(a), self.kcover_origin(b)) not in never
+                              for a, b in pairs.tolist()]].reshape(-1, 2)
+
+            self.self_pairs, self.cert_pairs = live(self.self_pairs), live(self.cert_pairs)
+            self._groups, self._units = None, None
         rank = self._rank
         self._kpairs = self._kernel_pairs(self.self_pairs)
         self._kall = self._kernel_pairs(self.all_self_pairs)
@@ -2081,8 +2091,9 @@ class SphereCollisionChecker(CollisionChecker):
         stage.classify_one(q)
 
     def _pair_tables(self, rng: np.random.Generator, n: int = 256) -> list[Any]:
-        """Free tables (``pair_tables``) of the robot-robot pairs whose distance depends on one or two joints and
-        whose kernel spheres touch on more than ``TABLE_SHARE`` of ``n`` random configurations, most touching first,
+        """Free tables (``pair_tables``) of the robot-robot pairs whose distance depends on two joints and whose
+        kernel spheres touch on more than ``TABLE_SHARE`` of ``n`` random configurations, most touching first, and of
+        every pair that depends on one joint (a few distances: a pair free over its whole turn leaves the kernel),
         within ``ROBOT_CALLS`` exact distances in all."""
         from servoplan.robot.checking import pair_tables as pt
 
@@ -2096,11 +2107,13 @@ class SphereCollisionChecker(CollisionChecker):
         q0 = np.clip(np.zeros(self.nq), self.lower, self.upper)
         tables, seen, budget = [], set(), pt.ROBOT_CALLS
         for r in np.argsort(-share, kind="stable").tolist():
-            if share[r] <= pt.TABLE_SHARE or budget <= 0:
+            if budget <= 0:
                 break
             pair = (st.kcover_origin(int(st.self_pairs[r, 0])), st.kcover_origin(int(st.self_pairs[r, 1])))
             pid = pid_of.get(pair)
             if pid is None or pair in seen:
+                continue
+            if share[r] <= pt.TABLE_SHARE and int((sw.pair_lever[pid] > 0).sum()) != 1:
                 continue
             seen.add(pair)
             tb = pt.build_pair_table(self._model, self._gmodel, pid, sw.pair_lever[pid], q0,

@@ -48,7 +48,7 @@ def test_a_free_cell_is_free_everywhere_in_it(ur5):
     model, gm = exact._model, exact._gmodel
     data, gd = model.createData(), CollisionChecker._history_free(gm.createData())
     rng = np.random.default_rng(3)
-    for t in tables:
+    for t in [t for t in tables if len(t.q) == 2]:  # (the one-joint table here is free everywhere: a test below)
         assert 0.5 < t.free_share < 1.0, t.free_share  # it proves most of the map, and not the contacts
         pid = _pair_id(exact, t.geoms)
         free_cells = np.argwhere(t.free == 1)
@@ -138,3 +138,24 @@ def test_pairs_with_more_joints_or_none_get_no_table(ur5):
     pid = by_joints[min(by_joints)]
     # a budget smaller than the first grid builds nothing rather than a table that proves nothing
     assert pair_tables.build_pair_table(exact._model, exact._gmodel, pid, sw.pair_lever[pid], q0, max_calls=10) is None
+
+
+def test_a_pair_free_over_its_whole_range_leaves_the_kernel(ur5):
+    """The UR5's wrist 2 and ee link turn about one joint and never meet: their table is free everywhere, so the
+    kernel no longer tests them (nor does the spheres' interval certification), and the verdicts stay exact."""
+    robot, checker, exact = ur5
+    stage = checker.stage
+    names = stage.cover.names
+    whole = [t for t in stage.tables if t.free.all()]
+    assert [(names[a], names[b]) for a, b in (t.geoms for t in whole)] == [("wrist_2_link_0", "ee_link_0")]
+    a, b = whole[0].geoms
+    kernel = {(stage.kcover_origin(x), stage.kcover_origin(y)) for x, y in stage.self_pairs.tolist()}
+    cert = {(stage.kcover_origin(x), stage.kcover_origin(y)) for x, y in stage.cert_pairs.tolist()}
+    assert (a, b) not in kernel and (a, b) not in cert and (a, b) in {tuple(p) for p in stage.all_self_pairs.tolist()}
+    assert len(kernel) == len(stage.all_self_pairs) - 1
+    pid = _pair_id(exact, (a, b))
+    model, gm = exact._model, exact._gmodel
+    data, gd = model.createData(), CollisionChecker._history_free(gm.createData())
+    for q in robot.random_configurations(np.random.default_rng(4), 300):
+        pin.updateGeometryPlacements(model, data, gm, gd, q)
+        assert not pin.computeCollision(gm, gd, pid)

@@ -1356,6 +1356,7 @@ class RobotPart:
     rank: np.ndarray | None
     lever: np.ndarray
     tables: tuple[Any, ...] = ()
+    packed_tables: tuple[np.ndarray, np.ndarray] | None = None
 
 
 #: ``RobotPart`` by (cover key, sphere options, robot geometries, robot-robot pairs)
@@ -1437,7 +1438,7 @@ class SphereStage:
         return RobotPart(close=refined, still=persistent, kcover=self.kcover, origin=self._origin,
                          self_pairs=self.self_pairs, cert_pairs=self.cert_pairs,
                          rank=None if self._rank is None else self._rank[self.self_pair_ids],
-                         lever=self.sphere_lever(), tables=tuple(self.tables))
+                         lever=self.sphere_lever(), tables=tuple(self.tables), packed_tables=(self._TM, self._TB))
 
     def adopt(self, part: RobotPart) -> None:
         """Take ``part`` (``robot_part`` of a stage of the same robot, cover and robot-robot pairs) instead of
@@ -1445,7 +1446,7 @@ class SphereStage:
         self.kcover, self._origin = part.kcover, part.origin
         self.self_pairs, self.cert_pairs = part.self_pairs, part.cert_pairs
         self.always = self.self_pair_ids[part.still].astype(np.int64)
-        self._use_tables(list(part.tables))
+        self._use_tables(list(part.tables), part.packed_tables)
         self._pack()
         if part.rank is not None:
             self._rank = np.zeros(self.n_pairs, dtype=np.int64)
@@ -1476,10 +1477,12 @@ class SphereStage:
         self._kcert = self._kernel_pairs(self.cert_pairs)
         self._rank = rank
 
-    def _use_tables(self, tables: list[Any]) -> None:
+    def _use_tables(self, tables: list[Any], packed: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Take ``tables`` and their kernel rows (``packed``: ``table_rows`` of them, shared by the stages of one
+        robot, or made here)."""
         self.tables = list(tables)
         self._table_of = {tuple(int(g) for g in t.geoms): k for k, t in enumerate(self.tables)}
-        self._TM, self._TB = table_rows(self.tables)
+        self._TM, self._TB = table_rows(self.tables) if packed is None else packed
 
     def table_of(self, ga: int, gb: int) -> Any:
         """The free table of the robot-robot pair of kernel-cover geometries ``ga``, ``gb`` (or ``None``)."""

@@ -156,7 +156,8 @@ def build_pair_table(model: pin.Model, gmodel: pin.GeometryModel, pid: int, leve
                      base_q: np.ndarray, max_calls: int = MAX_CALLS) -> PairTable | None:
     """The free table of collision pair ``pid`` (two robot geometries) whose lever row ``lever`` (nq,) is nonzero on
     one or two joints; ``None`` for another pair. ``base_q``: any in-limits configuration (the other joints do not
-    move the pair). At most ``max_calls`` exact distances (coarse levels first): cells left over stay undecided."""
+    move the pair). At most ``max_calls`` exact distances (coarse levels first): cells left over stay undecided;
+    ``None`` when the budget does not cover the first grid (such a table would prove nearly nothing)."""
     joints = [int(i) for i in np.flatnonzero(np.asarray(lever) > 0)]
     if not 1 <= len(joints) <= 2:
         return None

@@ -1315,15 +1315,15 @@ def close_cover(geom: coal.CollisionGeometry, near_balls: tuple[np.ndarray, np.n
         parts_c, parts_r = [], []
         edge = min(options.max_edge, max(4 * tolerance, 1e-3))
         tight, loose = subdivide_triangles(orig[near], edge), subdivide_triangles(orig[~near], options.max_edge)
-        # the far part's spheres are bounded by the whole surface, subdivided (a long triangle of the near part has no
-        # vertex of its own along its length); the near part's may stick out of the far part a little, which its tight
-        # budget needs
-        surface = np.unique(np.concatenate([tight.reshape(-1, 3), loose.reshape(-1, 3)]), axis=0)
         if near.any():
             C, R = cover_mesh(tight, CLOSE_SPHERES, tolerance, seeds=2 * CLOSE_SPHERES, orig=orig)
             parts_c.append(C)
             parts_r.append(R)
         if (~near).any():
+            # the far part's spheres are bounded by the whole surface, subdivided (a long triangle of the near part
+            # has no vertex of its own along its length); the near part's may stick out of the far part a little,
+            # which its tight budget needs
+            surface = np.unique(np.concatenate([tight.reshape(-1, 3), loose.reshape(-1, 3)]), axis=0)
             C, R = cover_mesh(loose, options.max_spheres, options.tolerance, orig=orig, surface=surface)
             parts_c.append(C)
             parts_r.append(R)
@@ -1406,6 +1406,9 @@ class SphereStage:
         #: every robot-robot pair (``self_pairs`` may test finer copies of some, or leave some to coal)
         self.all_self_pairs = self.self_pairs.copy()
         self.self_pair_ids = sp[:, 2].copy()
+        #: collision-pair id of each robot-robot pair (robot geometry a, robot geometry b)
+        self.pair_id = {(int(a), int(b)): int(p) for (a, b), p in zip(self.all_self_pairs.tolist(),
+                                                                       self.self_pair_ids.tolist(), strict=True)}
         self.obstacle_pairs = np.array(obstacle_pairs, dtype=np.int64).reshape(-1, 2)
         self.pairmask = np.zeros((G, max(O, 1)), dtype=np.uint8)
         for g, o in obstacle_pairs:
@@ -1451,9 +1454,7 @@ class SphereStage:
         if part.rank is not None:
             self._rank = np.zeros(self.n_pairs, dtype=np.int64)
             self._rank[self.self_pair_ids] = part.rank
-            self._kpairs = self._kernel_pairs(self.self_pairs)
-            self._kall = self._kernel_pairs(self.all_self_pairs)
-            self._kcert = self._kernel_pairs(self.cert_pairs)
+            self._refresh_kernel_pairs()
         self._ranked = True
         self._lever = part.lever
 
@@ -1470,12 +1471,8 @@ class SphereStage:
                               for a, b in pairs.tolist()]].reshape(-1, 2)
 
             self.self_pairs, self.cert_pairs = live(self.self_pairs), live(self.cert_pairs)
-            self._groups, self._units = None, None
-        rank = self._rank
-        self._kpairs = self._kernel_pairs(self.self_pairs)
-        self._kall = self._kernel_pairs(self.all_self_pairs)
-        self._kcert = self._kernel_pairs(self.cert_pairs)
-        self._rank = rank
+        self._refresh_kernel_pairs()
+        self._groups, self._units = None, None
 
     def _use_tables(self, tables: list[Any], packed: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Take ``tables`` and their kernel rows (``packed``: ``table_rows`` of them, shared by the stages of one
@@ -1484,9 +1481,13 @@ class SphereStage:
         self._table_of = {tuple(int(g) for g in t.geoms): k for k, t in enumerate(self.tables)}
         self._TM, self._TB = table_rows(self.tables) if packed is None else packed
 
+    def _table_index(self, ga: int, gb: int) -> int:
+        """Index in ``tables`` of the free table of the pair of kernel-cover geometries ``ga``, ``gb``, or -1."""
+        return self._table_of.get((self.kcover_origin(ga), self.kcover_origin(gb)), -1)
+
     def table_of(self, ga: int, gb: int) -> Any:
         """The free table of the robot-robot pair of kernel-cover geometries ``ga``, ``gb`` (or ``None``)."""
-        k = self._table_of.get((self.kcover_origin(ga), self.kcover_origin(gb)), -1)
+        k = self._table_index(ga, gb)
         return self.tables[k] if k >= 0 else None
 
     # ------------------------------------------------------------------ tables
@@ -1650,9 +1651,7 @@ class SphereStage:
         self._zero_pad = np.zeros(0)
         self._rank = None
         self._knone = self._kernel_pairs(_NO_PAIRS)
-        self._kpairs = self._kernel_pairs(self.self_pairs)
-        self._kall = self._kernel_pairs(self.all_self_pairs)
-        self._kcert = self._kernel_pairs(self.cert_pairs)
+        self._refresh_kernel_pairs()
         self._ranked = False
         self._lever = None
 
@@ -1672,9 +1671,7 @@ class SphereStage:
                      self.always, 1, np.zeros(RANK_SAMPLES, dtype=np.uint8), amb, namb, BLOCK, self._TM, self._TB)
         hits = amb[np.arange(amb.shape[1])[None, :] < namb[:, None]]
         self._rank = np.bincount(hits[hits >= 0], minlength=self.n_pairs)
-        self._kpairs = self._kernel_pairs(self.self_pairs)
-        self._kall = self._kernel_pairs(self.all_self_pairs)
-        self._kcert = self._kernel_pairs(self.cert_pairs)
+        self._refresh_kernel_pairs()
         self._groups = None
         self._units = None
 
@@ -1685,16 +1682,20 @@ class SphereStage:
         P = pairs.shape[0]
         ids, solid = np.full(P, -1, dtype=np.int64), np.zeros(P, dtype=np.int64)
         base = self.cover.n_geoms
-        pair_id = {(int(a), int(b)): int(p) for (a, b), p in zip(self.all_self_pairs.tolist(),
-                                                                  self.self_pair_ids.tolist(), strict=True)}
         for r, (a, b) in enumerate(pairs.tolist()):
-            ids[r] = pair_id.get((self.kcover_origin(a), self.kcover_origin(b)), -1)
+            ids[r] = self.pair_id.get((self.kcover_origin(a), self.kcover_origin(b)), -1)
             solid[r] = int(a < base and b < base and c.solid[a] and c.solid[b]
                            and c.inner_stop[a] > c.inner_start[a] and c.inner_stop[b] > c.inner_start[b])
         rank = None if self._rank is None else self._rank[np.maximum(ids, 0)]
-        table = np.array([self._table_of.get((self.kcover_origin(a), self.kcover_origin(b)), -1)
-                          for a, b in pairs.tolist()], dtype=np.int64)
+        table = np.array([self._table_index(a, b) for a, b in pairs.tolist()], dtype=np.int64)
         return self_pair_rows(pairs.astype(np.int64).reshape(-1, 2), ids, solid, c.geom_joint, rank, table)
+
+    def _refresh_kernel_pairs(self) -> None:
+        """The kernel rows of the stage's pair sets (checked, every, certified), after the pairs, ranks or tables
+        change."""
+        self._kpairs = self._kernel_pairs(self.self_pairs)
+        self._kall = self._kernel_pairs(self.all_self_pairs)
+        self._kcert = self._kernel_pairs(self.cert_pairs)
 
     def kcover_origin(self, g: int) -> int:
         """The robot geometry a kernel-cover geometry stands for (itself, or the one it is a finer copy of)."""
@@ -2104,19 +2105,27 @@ class SphereCollisionChecker(CollisionChecker):
         sw = self.swept_certifier()
         if sw is None or not st.self_pairs.shape[0]:
             return []
-        share = st.pair_touch(st.random_in_limits(rng, n), st.self_pairs).mean(axis=0)
-        pid_of = {(int(a), int(b)): int(p) for (a, b), p in zip(st.all_self_pairs.tolist(),
-                                                                 st.self_pair_ids.tolist(), strict=True)}
+        # the kernel rows whose pair depends on one or two joints: the only ones a table can be built for
+        rows, pairs, pids = [], [], []
+        for r, (a, b) in enumerate(st.self_pairs.tolist()):
+            pair = (st.kcover_origin(a), st.kcover_origin(b))
+            pid = st.pair_id.get(pair)
+            if pid is not None and 1 <= int((sw.pair_lever[pid] > 0).sum()) <= 2:
+                rows.append(r)
+                pairs.append(pair)
+                pids.append(pid)
+        if not rows:
+            return []
+        share = st.pair_touch(st.random_in_limits(rng, n), st.self_pairs[rows]).mean(axis=0)
         q0 = np.clip(np.zeros(self.nq), self.lower, self.upper)
         tables, seen, budget = [], set(), pt.ROBOT_CALLS
-        for r in np.argsort(-share, kind="stable").tolist():
+        for k in np.argsort(-share, kind="stable").tolist():
             if budget <= 0:
                 break
-            pair = (st.kcover_origin(int(st.self_pairs[r, 0])), st.kcover_origin(int(st.self_pairs[r, 1])))
-            pid = pid_of.get(pair)
-            if pid is None or pair in seen:
+            pair, pid = pairs[k], pids[k]
+            if pair in seen:
                 continue
-            if share[r] <= pt.TABLE_SHARE and int((sw.pair_lever[pid] > 0).sum()) != 1:
+            if share[k] <= pt.TABLE_SHARE and int((sw.pair_lever[pid] > 0).sum()) != 1:
                 continue
             seen.add(pair)
             tb = pt.build_pair_table(self._model, self._gmodel, pid, sw.pair_lever[pid], q0,

@@ -174,17 +174,35 @@ def arm_vertex_seeds(robot: RobotModel, checker: Checker, rng: np.random.Generat
     is nearest to it, if closer than ``radius`` (m). Those configurations put the tool next to the vertex: the
     enhancement then samples nodes around them (``seed_spread``), i.e. where paths must bend around corners.
     """
-    from servoplan.robot.kinematics import frame_positions
-
     V = np.asarray(checker.obstacle_vertices(), dtype=float).reshape(-1, 3)
     if V.shape[0] == 0:
         return np.zeros((0, robot.nq))
-    from scipy.spatial import cKDTree
-
-    Q = robot.random_configurations(rng, samples)
-    tips = frame_positions(robot, Q)
-    dist, best = cKDTree(tips).query(V, k=1, distance_upper_bound=radius)  # nearest tip point per vertex
+    Q, tree = _tool_samples(robot, rng, samples)
+    dist, best = tree.query(V, k=1, distance_upper_bound=radius)  # nearest tip point per vertex
     return Q[np.unique(best[np.isfinite(dist)])]
+
+
+#: ``_tool_samples``' kept samples, per robot, seed and count (a few robots per process)
+_TOOL_SAMPLES: dict[tuple[Any, ...], tuple[np.ndarray, Any]] = {}
+
+
+def _tool_samples(robot: RobotModel, rng: np.random.Generator, samples: int) -> tuple[np.ndarray, Any]:
+    """``samples`` configurations drawn from ``rng`` and a k-d tree of their tool points. They depend on the robot
+    and the generator's state alone, not on the scene, so they are kept per robot, generator state and count: a
+    new scene pays only its vertices' lookups (~0.1 ms, against ~3 ms to draw and place 1 500 samples)."""
+    key = (robot.key, robot.lower.tobytes(), robot.upper.tobytes(), samples, repr(rng.bit_generator.state))
+    kept = _TOOL_SAMPLES.get(key)
+    if kept is None:
+        from scipy.spatial import cKDTree
+
+        from servoplan.robot.kinematics import frame_positions
+
+        Q = robot.random_configurations(rng, samples)
+        kept = (Q, cKDTree(frame_positions(robot, Q)))
+        if len(_TOOL_SAMPLES) >= 16:
+            _TOOL_SAMPLES.clear()
+        _TOOL_SAMPLES[key] = kept
+    return kept
 
 
 class _SafeEvents:

@@ -122,6 +122,9 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         self._collision_seeds: list[np.ndarray] = []
         self._solutions: dict[tuple[int, int], list[int]] = {}
         self.last_dist: np.ndarray | None = None  # cost from the start of every node in the last search
+        self._goal_h = None  # the search's kept heuristic (``GraphSearch.goal_heuristic``)
+        self._goal_seen = None
+        self._goal_work = 0
         self._swept_tester = False  # the checker's padded-clearance tester, looked up on first use
         self._own: set[int] = set()  # the edges of the candidate being checked
         #: exact segment tests replace the sampled ones during the search (see ``EdgeChecking._candidate_exact``)

@@ -79,17 +79,20 @@ def dijkstra(g: Graph, s: int, t: int) -> SearchResult:
 
 
 def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None,
-          poll_every: int = POLL_EVERY_COMPILED) -> SearchResult:
+          poll_every: int = POLL_EVERY_COMPILED, H: np.ndarray | None = None) -> SearchResult:
     """Shortest path s -> t by A* over the live roadmap, heuristic = metric distance to t (admissible and
     consistent: see the module's docstring); it stops when t is settled. It reads the same kept CSR cost matrix as
     ``dijkstra`` (removed edges and free slots cost ``inf`` and are never relaxed; plain numpy arrays, no scipy)
     in compiled code (``kernels.astar_run``: one call per search on a small roadmap, where the Python loop of
     ``astar_reference`` cost ~0.1 ms a search); ``stop`` is polled every ``poll_every`` settled nodes.
     Same nodes settled in the same order, same path and costs as ``astar_reference``, which runs instead when the
-    kernels are not loaded (``kernels.compiled``)."""
+    kernels are not loaded (``kernels.compiled``).
+
+    ``H`` (at least n,), when given, replaces the metric heuristic: it must be consistent on the live roadmap
+    (``goal_heuristic``'s is)."""
     k = kernels.compiled()
     if k is None:
-        return astar_reference(g, s, t, stop)
+        return astar_reference(g, s, t, stop, H)
     M = g.csr()
     n = g.n
     best = np.full(n, np.inf)
@@ -99,8 +102,12 @@ def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None,
     cap = M.data.size + 1  # every push follows a relaxation of one entry (or is the start's)
     hf, hg, hn = np.empty(cap), np.empty(cap), np.empty(cap, dtype=np.int64)
     hg[0], hn[0] = 0.0, s
-    state = np.array([1, 0, 0], dtype=np.int64)
-    H = np.empty(n)
+    if H is None:
+        state = np.array([1, 0, 0], dtype=np.int64)
+        H = np.empty(n)
+    else:
+        state = np.array([1, 0, 1], dtype=np.int64)  # heuristic given: astar_run does not compute it
+        hf[0] = H[s]
     while True:
         code = k.astar_run(M.indptr, M.indices, M.data, g.Q, g.w, t, H, best, parent, closed, hf, hg, hn, state,
                            int(poll_every))
@@ -113,13 +120,15 @@ def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None,
     return SearchResult(None, best, int(state[1]))
 
 
-def astar_reference(g: Graph, s: int, t: int, stop: StopCondition | None = None) -> SearchResult:
+def astar_reference(g: Graph, s: int, t: int, stop: StopCondition | None = None,
+                    H: np.ndarray | None = None) -> SearchResult:
     """``astar`` in Python (``heapq`` of (f, g, node) tuples over the CSR matrix as lists): the reference the
-    compiled search is tested against. ``stop`` is polled every ``POLL_EVERY`` settled nodes."""
+    compiled search is tested against. ``stop`` is polled every ``POLL_EVERY`` settled nodes; ``H`` as in
+    ``astar``."""
     M = g.csr()
     n = g.n
     indptr, indices, data = M.lists()
-    H = g.metric(g.Q[:n], g.Q[t]).tolist()
+    H = (g.metric(g.Q[:n], g.Q[t]) if H is None else H[:n]).tolist()
     best = [math.inf] * n
     parent = [-1] * n
     closed = [False] * n
@@ -147,6 +156,32 @@ def astar_reference(g: Graph, s: int, t: int, stop: StopCondition | None = None)
     return SearchResult(None, np.array(best), expanded)
 
 
+def goal_distances(g: Graph, t: int, stop: StopCondition | None = None,
+                   poll_every: int = POLL_EVERY_COMPILED) -> np.ndarray | None:
+    """Every node's cost to ``t`` on the live roadmap, (n,) (``inf`` where ``t`` is out of reach): one Dijkstra from
+    ``t`` (the cost matrix is symmetric), compiled (``kernels.astar_run`` with a zero heuristic and no target);
+    ``None`` when the kernels are not loaded or ``stop`` fired."""
+    k = kernels.compiled()
+    if k is None:
+        return None
+    M = g.csr()
+    n = g.n
+    best = np.full(n, np.inf)
+    best[t] = 0.0
+    parent = np.full(n, -1, dtype=np.int64)
+    closed = np.zeros(n, dtype=np.bool_)
+    cap = M.data.size + 1
+    hf, hg, hn = np.zeros(cap), np.zeros(cap), np.empty(cap, dtype=np.int64)
+    hn[0] = t
+    state = np.array([1, 0, 1], dtype=np.int64)
+    H = np.zeros(n)
+    while k.astar_run(M.indptr, M.indices, M.data, g.Q, g.w, -1, H, best, parent, closed, hf, hg, hn, state,
+                      int(poll_every)) == kernels.PAUSED:
+        if stop is not None and stop.eval():
+            return None
+    return best
+
+
 def path_cost(g: Graph, path: list[int]) -> float:
     """Sum of the edge costs along ``path`` (node ids joined by roadmap edges)."""
     P = np.asarray(path, dtype=np.int64)
@@ -160,18 +195,51 @@ class GraphSearch:
     stats: LazyPRMStats
     _g: Graph
     last_dist: np.ndarray | None
+    _goal_h: tuple[Graph, tuple[int, int, int], np.ndarray] | None
+    _goal_seen: tuple[int, tuple[int, int, int]] | None
+    _goal_work: int
 
     def search(self, s: int, t: int, ptc: StopCondition) -> tuple[list[int] | None, bool]:
         """Shortest path s -> t on the live roadmap with the configured search; (path, interrupted). Keeps every
         node's cost from s for ``near_unchecked`` and counts the settled nodes in ``stats.extra``."""
         g = self._g
-        res = astar(g, s, t, ptc) if resolve_search(self.options.search, g.dim) == "astar" else dijkstra(g, s, t)
+        if resolve_search(self.options.search, g.dim) == "astar":
+            res = astar(g, s, t, ptc, H=self.goal_heuristic(t, ptc))
+            self._goal_work += res.expanded
+        else:
+            res = dijkstra(g, s, t)
         self.last_dist = res.dist
         extra = self.stats.extra
         extra["searches"] = extra.get("searches", 0) + 1
         extra["expanded_nodes"] = extra.get("expanded_nodes", 0) + res.expanded
         return res.path, res.interrupted
 
+
+    def goal_heuristic(self, t: int, ptc: StopCondition) -> np.ndarray | None:
+        """A* heuristic towards ``t`` kept across the searches of a lazy loop, or ``None`` (the metric one).
+
+        The lazy loop searches the same roadmap again and again, each time with the edges and nodes its last
+        candidate found colliding removed: a ``cage`` problem runs thousands of searches on ~4 000 nodes, each
+        settling most of them under the metric heuristic. So from the second search on a roadmap (same goal, no
+        edge added since), the heuristic is ``max(cost to t, metric)``, the cost to t taken by one Dijkstra from t
+        (``goal_distances``). A removal only makes costs to t grow, so that cost stays a lower bound, consistent
+        along every live edge (an edge of the roadmap it was measured on), and A* stays optimal while it walks
+        nearly straight down the path. An added edge can shorten costs: the next search measures them again."""
+        g = self._g
+        key = (t, g.ne, g.n)
+        cached = self._goal_h
+        if cached is not None and cached[0] is g and cached[1] == key and self._goal_work < g.n:
+            return cached[2]
+        if self._goal_seen != (id(g), key):  # the first search on this roadmap: one search may be all it needs
+            self._goal_seen = (id(g), key)
+            return None
+        togo = goal_distances(g, t, ptc)
+        if togo is None:
+            return None
+        H = np.maximum(togo, g.metric(g.Q[: g.n], g.Q[t]))
+        self._goal_h = (g, key, H)
+        self._goal_work = 0
+        return H
 
     def path_edges(self, path: list[int]) -> list[tuple[int, bool]]:
         """(edge id, walked from its first end) of each step of a path over live roadmap edges."""
@@ -198,4 +266,4 @@ class GraphSearch:
 
 
 __all__ = ["ASTAR_MAX_DIM", "POLL_EVERY", "POLL_EVERY_COMPILED", "GraphSearch", "SearchResult", "astar",
-           "astar_reference", "dijkstra", "path_cost", "resolve_search"]
+           "astar_reference", "dijkstra", "goal_distances", "path_cost", "resolve_search"]

@@ -17,6 +17,14 @@ the centre's plus the cell's pad); a cell whose centre is in contact stops refin
 the finest. A cell not marked says nothing: the spheres and coal decide the pair there as before, so verdicts are
 unchanged.
 
+The axial stand-in. A pair whose two joints both carry one body B, the first of them a revolute joint turning B
+about an axis fixed to the other body A (a UR5's base and upper arm: shoulder pan and lift), needs a 2-D table whose
+pan axis is loose (the pan's lever is B's farthest point, 0.64 m on the UR5, so ~80 000 distances). When A is close
+to a solid of revolution about that axis (a cylindrical base), A is replaced by the cylinder about the axis that
+contains its vertices (convex, so it contains A): the cylinder does not change when the first joint turns B about its
+axis, so its distance to B depends on the second joint alone, and a 1-D table over that joint (a few hundred
+distances) proves the original pair apart wherever it proves the cylinder apart, for every value of the first joint.
+
 Tables depend on the robot alone; they are kept in memory per process and on disk beside the covers.
 """
 
@@ -28,6 +36,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import coal
 import numpy as np
 import pinocchio as pin
 
@@ -53,6 +62,8 @@ ROBOT_CALLS = 44_000
 TABLE_SHARE = 0.1
 #: bump when the construction changes: the disk cache keys on it
 TABLE_VERSION = 1
+#: an axial stand-in's 1-D table is kept instead of the pair's 2-D one when it proves at least this share of its cells
+AXIAL_SHARE = 0.8
 
 
 @dataclass(frozen=True)
@@ -70,6 +81,8 @@ class PairTable:
     periodic: tuple[bool, ...]
     free: np.ndarray
     calls: int
+    #: the configuration index the table holds for every value of (an axial stand-in's first joint), else -1
+    any_q: int = -1
 
     def cells(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The cell indices (i0, i1) of rows of Q (m, nq), as the kernel computes them."""
@@ -152,23 +165,101 @@ def _cache_path(key: str) -> Path | None:
     return None if folder is None else folder / f"table-{key}.npz"
 
 
+def axial_stand_in(model: pin.Model, gmodel: pin.GeometryModel, pid: int,
+                   lever: np.ndarray) -> tuple[pin.GeometryModel, int, int] | None:
+    """``(two-geometry model: the cylinder standing in for A, then B; the first joint's q index; the second's)`` for
+    a pair with an axial stand-in (see the module's docstring), else ``None``: the pair's lever is nonzero on two
+    joints, both ancestors of one body B and neither of the other body A, the first (nearer the root) revolute, and A
+    a mesh or convex polytope (its vertices bound the cylinder)."""
+    from servoplan.robot.checking.proxy import _joint_axis
+    from servoplan.robot.checking.spheres import geometry_points
+
+    qs = [int(i) for i in np.flatnonzero(np.asarray(lever) > 0)]
+    if len(qs) != 2:
+        return None
+    joint_of_q = {int(model.joints[j].idx_q): j for j in range(1, model.njoints) if model.joints[j].nq == 1}
+    if any(q not in joint_of_q for q in qs):
+        return None
+    j1, j2 = sorted((joint_of_q[qs[0]], joint_of_q[qs[1]]))
+    p = gmodel.collisionPairs[pid]
+    objs = [gmodel.geometryObjects[int(p.first)], gmodel.geometryObjects[int(p.second)]]
+    carried = [set(int(x) for x in model.supports[int(o.parentJoint)]) for o in objs]
+    which = [k for k in range(2) if {j1, j2} <= carried[k] and not ({j1, j2} & carried[1 - k])]
+    if len(which) != 1:
+        return None
+    A, B = objs[1 - which[0]], objs[which[0]]
+    ax = _joint_axis(model.joints[j1])
+    V = geometry_points(A.geometry)
+    if ax is None or ax[0] != "R" or V is None:
+        return None
+    # the axis of j1 in A's geometry frame (fixed: the joints above j1 carry both bodies)
+    data = model.createData()
+    q = np.clip(np.zeros(model.nq), model.lowerPositionLimit, model.upperPositionLimit)
+    q = np.where(np.isfinite(q), q, 0.0)
+    pin.forwardKinematics(model, data, q)
+    Mj = data.oMi[j1]
+    Ma = data.oMi[int(A.parentJoint)] * A.placement
+    R, t = np.asarray(Ma.rotation), np.asarray(Ma.translation)
+    u = R.T @ (np.asarray(Mj.rotation) @ ax[1])
+    o = R.T @ (np.asarray(Mj.translation) - t)
+    along = (V - o) @ u
+    radial = np.linalg.norm((V - o) - np.outer(along, u), axis=1)
+    lo, hi = float(along.min()), float(along.max())
+    radius = float(radial.max()) * (1 + 1e-9) + 1e-9
+    # the cylinder's frame in A's geometry frame: z along u, centred on the axis mid-way along A's extent
+    z = u / np.linalg.norm(u)
+    x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    Rc = np.column_stack([x, np.cross(z, x), z])
+    Mc = pin.SE3(Rc, o + z * (0.5 * (lo + hi)))
+    cyl = coal.Cylinder(radius, max(hi - lo, 1e-9) * (1 + 1e-9))
+    out = pin.GeometryModel()
+    out.addGeometryObject(pin.GeometryObject(f"{A.name}/axial", int(A.parentJoint), A.placement * Mc, cyl))
+    out.addGeometryObject(B.copy())
+    out.addCollisionPair(pin.CollisionPair(0, 1))
+    return out, int(model.joints[j1].idx_q), int(model.joints[j2].idx_q)
+
+
+def build_axial_table(model: pin.Model, gmodel: pin.GeometryModel, pid: int, lever: np.ndarray,
+                      base_q: np.ndarray, max_calls: int = MAX_CALLS) -> PairTable | None:
+    """The 1-D free table of pair ``pid`` over its second joint, proven on its axial stand-in (``axial_stand_in``):
+    it holds for every value of the first joint (``any_q``). ``None`` without a stand-in."""
+    stand = axial_stand_in(model, gmodel, pid, lever)
+    if stand is None:
+        return None
+    gm2, q1, q2 = stand
+    lever2 = np.array(lever, dtype=float)
+    lever2[q1] = 0.0
+    margin = float(gmodel.createData().collisionRequests[pid].security_margin)
+    p = gmodel.collisionPairs[pid]
+    tb = _table(model, gm2, 0, lever2, base_q, max_calls, margin)
+    if tb is None:
+        return None
+    return PairTable((int(p.first), int(p.second)), tb.q, tb.lo, tb.width, tb.n, tb.periodic, tb.free, tb.calls,
+                     any_q=q1)
+
+
 def build_pair_table(model: pin.Model, gmodel: pin.GeometryModel, pid: int, lever: np.ndarray,
                      base_q: np.ndarray, max_calls: int = MAX_CALLS) -> PairTable | None:
     """The free table of collision pair ``pid`` (two robot geometries) whose lever row ``lever`` (nq,) is nonzero on
     one or two joints; ``None`` for another pair. ``base_q``: any in-limits configuration (the other joints do not
     move the pair). At most ``max_calls`` exact distances (coarse levels first): cells left over stay undecided;
     ``None`` when the budget does not cover the first grid (such a table would prove nearly nothing)."""
+    margin = float(gmodel.createData().collisionRequests[pid].security_margin)
+    return _table(model, gmodel, pid, lever, base_q, max_calls, margin)
+
+
+def _table(model: pin.Model, gmodel: pin.GeometryModel, pid: int, lever: np.ndarray, base_q: np.ndarray,
+           max_calls: int, margin: float) -> PairTable | None:
+    """``build_pair_table`` on pair ``pid`` of ``gmodel`` with the security margin ``margin``: from the disk cache,
+    else built (``_quadtree``) and stored."""
     joints = [int(i) for i in np.flatnonzero(np.asarray(lever) > 0)]
-    if not 1 <= len(joints) <= 2:
-        return None
     axes = [_axis(model, qi, float(lever[qi])) for qi in joints]
-    if any(a is None for a in axes):
-        return None
-    if start_cells(axes) > max_calls:  # not even the first grid: the table would prove nearly nothing
-        return None
+    if not 1 <= len(joints) <= 2 or any(a is None for a in axes) or start_cells(axes) > max_calls:
+        return None  # (a first grid over budget: the table would prove nearly nothing)
     p = gmodel.collisionPairs[pid]
     gdata = gmodel.createData()
-    margin = float(gdata.collisionRequests[pid].security_margin)
+    gdata.collisionRequests[pid].security_margin = margin
     key = _key(model, gmodel, pid, lever, margin, max_calls)
     path = _cache_path(key)
     lo = tuple(a[0] for a in axes)  # type: ignore[index]

@@ -102,6 +102,7 @@ import pinocchio as pin
 
 from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions, bisection_order
+from servoplan.robot.checking.mesh import hull_geometry_model, mesh_hull
 from servoplan.robot.checking.proxy import _joint_axis, mesh_triangles, points_lever, subdivide_triangles
 from servoplan.robot.checking.sphere_kernel import (
     BLOCK,
@@ -2037,6 +2038,9 @@ class SphereCounters:
 
 #: rows per kernel call in batches (bounds the undecided-pairs buffer)
 CHUNK = 2048
+#: margin (m) of the convex-hull pre-test of a mesh pair the spheres left undecided (``_settle``): hulls farther
+#: apart than the pair's own security margin plus this are apart for coal's mesh test too (GJK's tolerance is ~1e-6)
+HULL_MARGIN = 1e-4
 
 
 class SphereCollisionChecker(CollisionChecker):
@@ -2095,10 +2099,15 @@ class SphereCollisionChecker(CollisionChecker):
         stage.classify_one(q)
 
     def _pair_tables(self, rng: np.random.Generator, n: int = 256) -> list[Any]:
-        """Free tables (``pair_tables``) of the robot-robot pairs whose distance depends on two joints and whose
-        kernel spheres touch on more than ``TABLE_SHARE`` of ``n`` random configurations, most touching first, and of
-        every pair that depends on one joint (a few distances: a pair free over its whole turn leaves the kernel),
-        within ``ROBOT_CALLS`` exact distances in all."""
+        """Free tables (``pair_tables``) of the robot-robot pairs whose distance depends on one or two joints, most
+        touching (kernel spheres, ``n`` random configurations) first, within ``ROBOT_CALLS`` exact distances in all.
+
+        * A two-joint pair whose spheres touch on some configurations: its axial stand-in's 1-D table when that
+          proves ``AXIAL_SHARE`` of its cells (a few hundred distances); else a 2-D table when its spheres touch on
+          more than ``TABLE_SHARE`` of the configurations and the budget holds the first grid; of the two, the one
+          that proves more.
+        * A one-joint pair: its 1-D table (a pair free over its whole turn leaves the kernel).
+        * A table that proves no cell is dropped."""
         from servoplan.robot.checking import pair_tables as pt
 
         st = self.stage
@@ -2123,15 +2132,25 @@ class SphereCollisionChecker(CollisionChecker):
             if budget <= 0:
                 break
             pair, pid = pairs[k], pids[k]
-            if pair in seen:
-                continue
-            if share[k] <= pt.TABLE_SHARE and int((sw.pair_lever[pid] > 0).sum()) != 1:
+            two = int((sw.pair_lever[pid] > 0).sum()) == 2
+            if pair in seen or (two and share[k] <= 0.0):
                 continue
             seen.add(pair)
-            tb = pt.build_pair_table(self._model, self._gmodel, pid, sw.pair_lever[pid], q0,
-                                     max_calls=min(pt.MAX_CALLS, budget))
-            if tb is not None:
-                budget -= tb.calls
+            axial = None
+            if two:  # the axial stand-in's 1-D table first: a few hundred distances where a 2-D one takes 10^4
+                axial = pt.build_axial_table(self._model, self._gmodel, pid, sw.pair_lever[pid], q0,
+                                             max_calls=min(pt.MAX_CALLS, budget))
+                if axial is not None:
+                    budget -= axial.calls
+            tb = None
+            if (axial is None or axial.free_share < pt.AXIAL_SHARE) and not (two and share[k] <= pt.TABLE_SHARE):
+                tb = pt.build_pair_table(self._model, self._gmodel, pid, sw.pair_lever[pid], q0,
+                                         max_calls=min(pt.MAX_CALLS, budget))
+                if tb is not None:
+                    budget -= tb.calls
+            if axial is not None and (tb is None or axial.free_share >= tb.free_share):
+                tb = axial
+            if tb is not None and tb.free_share > 0.0:
                 tables.append(tb)
         return tables
 
@@ -2220,12 +2239,57 @@ class SphereCollisionChecker(CollisionChecker):
     # ------------------------------------------------------------------ the stage, then coal on undecided pairs
     def _settle(self, q: np.ndarray, pairs: np.ndarray) -> bool:
         """The exact test of ``q``, the sphere stage having left ``pairs`` (collision-pair ids) undecided and proven
-        every other pair apart by more than ``RADIUS_PAD``: coal on those pairs alone (``collides_pairs``: the exact
-        checker's own functors, requests and placements, so the verdict is its whole-configuration one)."""
+        every other pair apart by more than ``RADIUS_PAD``: coal on those pairs alone, each mesh pair first on the
+        convex hulls of its meshes (``_hulls``), then, if the hulls are not apart by ``HULL_MARGIN``, on the meshes
+        with the exact checker's own functors, requests and placements (``collides_pairs``'s), so the verdict is its
+        whole-configuration one.
+
+        Why the hulls: the pairs left to coal are near ones, and a mesh test of a near miss walks deep into both
+        trees (~40 us on the MBM UR5's meshes on average, up to ~7 ms for its 40 000-triangle gripper base against
+        a box), where a hull test costs ~4 us and clears two thirds of the free pairs. A hull contains its mesh,
+        so hulls apart prove the meshes apart."""
         sc = self.sphere_counters
         sc.exact_configs += 1
         sc.exact_pairs += int(pairs.shape[0])
-        return self.collides_pairs(q, pairs)
+        hull = self._hulls()
+        model, data, gm, gd = self._model, self._data, self._gmodel, self._gdata
+        pin.updateGeometryPlacements(model, data, gm, gd, q)
+        cc = pin.computeCollision
+        ids = pairs.tolist()
+        if hull is None:
+            return any(cc(gm, gd, p) for p in ids)
+        hgm, hgd, useful = hull
+        placed = False
+        for p in ids:
+            if useful[p]:
+                if not placed:
+                    pin.updateGeometryPlacements(model, data, hgm, hgd)  # the joint frames of ``q``, already placed
+                    placed = True
+                if not cc(hgm, hgd, p):
+                    continue
+            if cc(gm, gd, p):
+                return True
+        return False
+
+    def _hulls(self) -> tuple[pin.GeometryModel, pin.GeometryData, list[bool]] | None:
+        """(the geometry model with every mesh replaced by its convex hull, its data with every pair's security
+        margin raised by ``HULL_MARGIN``, per collision pair whether a hull stands in for one of its bodies), made on
+        the first settle (the robot's hulls are kept on its meshes); ``None`` when no pair has a mesh."""
+        hull = self.__dict__.get("_hull_stage", False)
+        if hull is False:
+            gm = self._gmodel
+            objs = gm.geometryObjects
+            has_hull = [isinstance(o.geometry, coal.BVHModelBase) and mesh_hull(o.geometry) is not None for o in objs]
+            useful = [has_hull[int(p.first)] or has_hull[int(p.second)] for p in gm.collisionPairs]
+            hull = None
+            if any(useful):
+                hgm = hull_geometry_model(gm)
+                hgd = hgm.createData()
+                for req, own in zip(hgd.collisionRequests, self._gdata.collisionRequests, strict=True):
+                    req.security_margin = float(own.security_margin) + HULL_MARGIN
+                hull = (hgm, self._history_free(hgd), useful)
+            self.__dict__["_hull_stage"] = hull
+        return hull
 
     def _staged(self, q: np.ndarray) -> bool:
         """Collision of one in-limits configuration: spheres, then coal on the undecided pairs (no ``counters``)."""

@@ -4,6 +4,7 @@
 import numpy as np
 import pytest
 
+from servoplan.planners import api
 from servoplan.planners.api import RoadmapCache, arm_vertex_seeds, plan
 from servoplan.planners.problem import PlanRequest
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
@@ -162,6 +163,14 @@ def test_arm_vertex_seeds_put_the_tool_near_vertices():
     V = checker.obstacle_vertices()
     for q in S:
         assert np.min(np.linalg.norm(V - fk(robot, q)[:3, 3], axis=1)) <= 0.2 + 1e-9
+    # the samples are the robot's, kept across scenes: another scene gets the seeds it would get from fresh samples
+    other = CollisionChecker(robot, Scene(obstacles=[
+        Obstacle(name="crate", shape="box", size=[0.4, 0.4, 0.4], pose=Pose(xyz=[1.2, 0.4, 0.6]))]))
+    kept = arm_vertex_seeds(robot, other, np.random.default_rng(0))
+    api._TOOL_SAMPLES.clear()
+    fresh = arm_vertex_seeds(robot, other, np.random.default_rng(0))
+    assert kept.shape[0] > 0 and np.array_equal(kept, fresh)
+    assert not np.array_equal(arm_vertex_seeds(robot, other, np.random.default_rng(1)), fresh)
 
 
 def test_arm_robots_get_the_checker_the_factory_picks(monkeypatch):

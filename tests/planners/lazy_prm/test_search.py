@@ -12,7 +12,16 @@ from scipy.sparse.csgraph import dijkstra as sp_dijkstra
 
 from servoplan.planners.lazy_prm import kernels
 from servoplan.planners.lazy_prm.graph import Graph, sq_dists
-from servoplan.planners.lazy_prm.search import POLL_EVERY, astar, astar_reference, dijkstra, path_cost
+from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
+from servoplan.planners.lazy_prm.search import (
+    POLL_EVERY,
+    GraphSearch,
+    astar,
+    astar_reference,
+    dijkstra,
+    goal_distances,
+    path_cost,
+)
 
 kernels.load()  # ``astar`` compiled (``astar_reference`` is what it falls back to)
 
@@ -138,3 +147,78 @@ def test_the_compiled_astar_settles_what_the_python_reference_settles(seed, n, d
         a, r = astar(g, s, t), astar_reference(g, s, t)
         assert a.path == r.path and a.expanded == r.expanded
         np.testing.assert_array_equal(a.dist, r.dist)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(10, 300), dim=st.sampled_from([2, 6]), k=st.integers(2, 12),
+       drop=st.floats(0.0, 0.5), weighted=st.booleans())
+def test_a_goal_heuristic_measured_before_removals_keeps_astar_optimal(seed, n, dim, k, drop, weighted):
+    """``goal_distances`` is scipy's Dijkstra from t; after more edges and nodes are removed (as the lazy loop
+    removes them), A* with ``max(those costs, metric)`` still returns paths of the optimal cost, and settles no more
+    nodes in all than with the metric heuristic."""
+    from scipy.sparse import csr_matrix
+
+    rng = np.random.default_rng(seed)
+    w = np.arange(dim, 0, -1, dtype=float) / dim if weighted else np.ones(dim)
+    g = lazy_graph(rng, n, dim, k, w, drop)
+    alive = np.nonzero(g.alive[: g.n])[0]
+    t = int(rng.choice(alive))
+    togo = goal_distances(g, t)
+    np.testing.assert_array_equal(np.isfinite(togo), np.isfinite(sp_dijkstra(g.sparse(csr_matrix), indices=t)[: g.n]))
+    ref = sp_dijkstra(g.sparse(csr_matrix), indices=t)[: g.n]
+    np.testing.assert_allclose(togo[np.isfinite(ref)], ref[np.isfinite(ref)], rtol=1e-12)
+    H = np.maximum(togo, g.metric(g.Q[: g.n], g.Q[t]))
+    g.remove_edges(np.nonzero(rng.random(g.ne) < 0.2)[0])
+    g.remove_nodes([int(v) for v in rng.choice(alive, size=max(1, alive.size // 20)) if v != t])
+    settled_kept = settled_metric = 0
+    for s in rng.choice(np.nonzero(g.alive[: g.n])[0], 5).tolist():
+        a, m, d = astar(g, s, t, H=H), astar(g, s, t), dijkstra(g, s, t)
+        assert (a.path is None) == (d.path is None) == (m.path is None)
+        r = astar_reference(g, s, t, H=H)
+        assert r.path == a.path and r.expanded == a.expanded
+        if d.path is not None:
+            assert edge_path_cost(g, a.path) == pytest.approx(d.dist[t], rel=1e-12)
+        settled_kept += a.expanded
+        settled_metric += m.expanded
+    assert settled_kept <= settled_metric
+
+
+class _Searcher(GraphSearch):
+    """``GraphSearch`` with the state the planner holds."""
+
+    def __init__(self, g: Graph) -> None:
+        self._g = g
+        self.options = LazyPRMOptions(search="astar")
+        self.stats = LazyPRMStats()
+        self.last_dist = None
+        self._goal_h = None
+        self._goal_seen = None
+        self._goal_work = 0
+
+
+def test_the_kept_heuristic_is_measured_again_after_an_edge_is_added():
+    """The first search on a roadmap uses the metric heuristic; the second measures the costs to t and keeps them
+    while only removals follow; an added edge (which can shorten costs) makes the next search measure again; so
+    does a change of goal."""
+    rng = np.random.default_rng(2)
+    g = lazy_graph(rng, 400, 6, 8, np.ones(6), 0.1)
+    alive = np.nonzero(g.alive[: g.n])[0]
+    s, t = int(alive[0]), int(alive[-1])
+    sr = _Searcher(g)
+    never = type("Never", (), {"eval": lambda self: False})()
+    sr.search(s, t, never)
+    assert sr._goal_h is None  # one search may be all a query needs
+    path, _ = sr.search(s, t, never)
+    kept = sr._goal_h
+    assert kept is not None and path is not None
+    g.remove_edges(np.array([g.edge_id(path[0], path[1])]))
+    sr.search(s, t, never)
+    assert sr._goal_h is kept  # removals only: the costs stay lower bounds
+    # a shortcut from s straight to t: the kept costs would now overestimate at s
+    g.add_edges(np.array([s]), np.array([t]))
+    assert sr.goal_heuristic(t, never) is None
+    H = sr.goal_heuristic(t, never)
+    assert H is not None and H[s] == pytest.approx(g.metric(g.Q[s], g.Q[t]))
+    path, _ = sr.search(s, t, never)
+    assert path == [s, t]
+    assert sr.goal_heuristic(s, never) is None  # another goal

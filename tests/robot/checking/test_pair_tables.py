@@ -73,6 +73,51 @@ def test_a_free_cell_is_free_everywhere_in_it(ur5):
         assert hits > 0
 
 
+def test_an_axial_table_holds_for_every_turn_of_its_first_joint(ur5):
+    """The example UR5's shoulder and forearm are moved apart by the shoulder lift and the elbow; the shoulder is
+    replaced by the cylinder about the lift's axis that contains it, so the table runs over the elbow alone. Its
+    free cells are free under coal at any lift (border cells first, corners and interiors, every other joint random);
+    the cylinder contains every vertex of the shoulder; and building it took a few hundred distances."""
+    robot, checker, exact = ur5
+    names = checker.stage.cover.names
+    axial = [t for t in checker.stage.tables if t.any_q >= 0]
+    assert [(names[a], names[b]) for a, b in (t.geoms for t in axial)] == [("shoulder_link_0", "forearm_link_0")]
+    t = axial[0]
+    assert len(t.q) == 1 and t.any_q != t.q[0] and pair_tables.AXIAL_SHARE <= t.free_share < 1.0
+    assert t.calls < 2 * t.n[0]
+    pid = _pair_id(exact, t.geoms)
+    model, gm = exact._model, exact._gmodel
+    lever = exact.swept_certifier().pair_lever[pid]
+    stand_gm, q1, q2 = pair_tables.axial_stand_in(model, gm, pid, lever)
+    assert (q1, q2) == (t.any_q, t.q[0])
+    # the stand-in contains the body: every vertex of the shoulder inside the cylinder, at any configuration
+    data = model.createData()
+    rng = np.random.default_rng(6)
+    cyl, body = stand_gm.geometryObjects[0], gm.geometryObjects[t.geoms[0]]
+    V = np.asarray(body.geometry.vertices(), dtype=float)
+    for q in robot.random_configurations(rng, 5):
+        pin.forwardKinematics(model, data, q)
+        Mc = data.oMi[int(cyl.parentJoint)] * cyl.placement
+        Mb = data.oMi[int(body.parentJoint)] * body.placement
+        P = (V @ np.asarray(Mb.rotation).T + np.asarray(Mb.translation) - np.asarray(Mc.translation)) \
+            @ np.asarray(Mc.rotation)  # the vertices in the cylinder's frame
+        assert np.all(np.hypot(P[:, 0], P[:, 1]) <= cyl.geometry.radius + 1e-12)
+        assert np.all(np.abs(P[:, 2]) <= cyl.geometry.halfLength + 1e-12)
+    gd = CollisionChecker._history_free(gm.createData())
+    free_cells = np.flatnonzero(t.free[:, 0] == 1)
+    edge = free_cells[[not t.free[max(i - 1, 0):i + 2, 0].all() for i in free_cells]]
+    assert edge.size
+    pick = np.concatenate([edge[rng.choice(len(edge), 300)], free_cells[rng.choice(len(free_cells), 300)]])
+    for at_corners in (True, False):
+        Q = robot.random_configurations(rng, pick.size)
+        Q[:, t.q[0]] = _cell_points(t, Q[0], pick[:, None], rng, at_corners)[:, t.q[0]]
+        if not at_corners:
+            assert t.lookup(Q).all()
+        for q in Q:
+            pin.updateGeometryPlacements(model, data, gm, gd, q)
+            assert not pin.computeCollision(gm, gd, pid), q
+
+
 def test_the_kernel_skips_a_pair_in_its_free_cells_and_verdicts_stay_exact(ur5):
     robot, checker, exact = ur5
     stage = checker.stage

@@ -263,6 +263,34 @@ def test_the_checker_gives_the_exact_verdicts(robot_case):
         assert np.array_equal(m1.last_valid, m2.last_valid)
 
 
+def test_the_hull_pretest_clears_mesh_pairs_and_never_hides_a_contact(robot_case):
+    """Coal settles the pairs the spheres leave undecided on the convex hulls of their meshes first: on those pairs
+    (random and near-contact configurations), hulls apart always means the meshes apart, the hulls clear a good share
+    of the free mesh pairs (the reason for the pre-test), and a settle gives the mesh test's verdict."""
+    robot, _, exact, spheres, Q = robot_case
+    hull = spheres._hulls()
+    assert hull is not None  # every robot here has mesh links
+    hgm, hgd, useful = hull
+    model, data, gm, gd = exact._model, exact._model.createData(), exact._gmodel, exact._gdata
+    _, out, amb, namb = spheres.stage.classify(Q)
+    cleared = free_mesh = 0
+    for i in np.flatnonzero(out == 1).tolist():
+        pairs = amb[i, :namb[i]]
+        pin.updateGeometryPlacements(model, data, gm, gd, Q[i])
+        pin.updateGeometryPlacements(model, data, hgm, hgd)
+        verdicts = []
+        for p in pairs.tolist():
+            mesh_hit = pin.computeCollision(gm, gd, p)
+            verdicts.append(mesh_hit)
+            if useful[p]:
+                hull_apart = not pin.computeCollision(hgm, hgd, p)
+                assert not (hull_apart and mesh_hit), (robot.name, p, Q[i])
+                free_mesh += not mesh_hit
+                cleared += hull_apart
+        assert spheres._settle(Q[i], pairs) == any(verdicts)
+    assert free_mesh > 50 and cleared > 0.3 * free_mesh, (cleared, free_mesh)
+
+
 def test_bad_input_names_the_field():
     robot = load_robot("hp20d")
     checker = SphereCollisionChecker(robot, Scene())

@@ -105,6 +105,8 @@ def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None,
     if H is None:
         state = np.array([1, 0, 0], dtype=np.int64)
         H = np.empty(n)
+    elif not math.isfinite(H[s]):  # a lower bound of inf: t is out of reach
+        return SearchResult(None, best, 0)
     else:
         state = np.array([1, 0, 1], dtype=np.int64)  # heuristic given: astar_run does not compute it
         hf[0] = H[s]
@@ -128,6 +130,10 @@ def astar_reference(g: Graph, s: int, t: int, stop: StopCondition | None = None,
     M = g.csr()
     n = g.n
     indptr, indices, data = M.lists()
+    if H is not None and not math.isfinite(H[s]):
+        dist = np.full(n, np.inf)
+        dist[s] = 0.0
+        return SearchResult(None, dist, 0)
     H = (g.metric(g.Q[:n], g.Q[t]) if H is None else H[:n]).tolist()
     best = [math.inf] * n
     parent = [-1] * n

@@ -101,8 +101,8 @@ import numpy as np
 import pinocchio as pin
 
 from servoplan.contract.errors import InvalidRequest
-from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions, bisection_order
-from servoplan.robot.checking.mesh import hull_geometry_model, mesh_hull
+from servoplan.robot.checking.exact import PAIR_DISTANCE_BOUND, CollisionChecker, CollisionOptions, bisection_order
+from servoplan.robot.checking.mesh import mesh_hull
 from servoplan.robot.checking.proxy import _joint_axis, mesh_triangles, points_lever, subdivide_triangles
 from servoplan.robot.checking.sphere_kernel import (
     BLOCK,
@@ -2038,6 +2038,15 @@ class SphereCounters:
 
 #: rows per kernel call in batches (bounds the undecided-pairs buffer)
 CHUNK = 2048
+#: the convex hulls of a robot's geometries (``None``: not a mesh, or a flat one), by (cover key, robot geometries)
+_ROBOT_HULLS: dict[tuple[Any, ...], list[Any]] = {}
+
+
+def _hull_of(geom: coal.CollisionGeometry) -> coal.CollisionGeometry | None:
+    """The convex hull standing in for a mesh in the settle's pre-test (``mesh_hull``), ``None`` for anything else."""
+    return mesh_hull(geom) if isinstance(geom, coal.BVHModelBase) else None
+
+
 #: margin (m) of the convex-hull pre-test of a mesh pair the spheres left undecided (``_settle``): hulls farther
 #: apart than the pair's own security margin plus this are apart for coal's mesh test too (GJK's tolerance is ~1e-6)
 HULL_MARGIN = 1e-4
@@ -2067,6 +2076,7 @@ class SphereCollisionChecker(CollisionChecker):
         key = (robot.name, str(robot.urdf_path), str(robot.srdf_path), tuple(robot.package_dirs))
         stage = SphereStage(self._model, self._gmodel, self._n_robot_geoms, self.spheres, cover_key=key)
         self.stage = stage
+        self._robot_key = key
         self.sphere_counters = SphereCounters()
         stage.drop_obstacle_pairs(self._apart_everywhere(stage.invariant_obstacle_pairs()))
         part_key = (key, self.spheres, self._n_robot_geoms, stage.all_self_pairs.tobytes())
@@ -2097,6 +2107,7 @@ class SphereCollisionChecker(CollisionChecker):
         q = np.clip(np.zeros(self.nq), self.lower, self.upper)
         stage.flags(np.tile(q, (2, 1)))
         stage.classify_one(q)
+        self._hulls()
 
     def _pair_tables(self, rng: np.random.Generator, n: int = 256) -> list[Any]:
         """Free tables (``pair_tables``) of the robot-robot pairs whose distance depends on one or two joints, most
@@ -2273,22 +2284,34 @@ class SphereCollisionChecker(CollisionChecker):
 
     def _hulls(self) -> tuple[pin.GeometryModel, pin.GeometryData, list[bool]] | None:
         """(the geometry model with every mesh replaced by its convex hull, its data with every pair's security
-        margin raised by ``HULL_MARGIN``, per collision pair whether a hull stands in for one of its bodies), made on
-        the first settle (the robot's hulls are kept on its meshes); ``None`` when no pair has a mesh."""
+        margin raised by ``HULL_MARGIN``, per collision pair whether a hull stands in for one of its bodies), or
+        ``None`` when no pair has a mesh. Made in the checker's set-up (~1-2 ms: a copy of the geometry model sharing
+        its geometries, and its data); the robot's hulls are made once per robot."""
         hull = self.__dict__.get("_hull_stage", False)
-        if hull is False:
-            gm = self._gmodel
-            objs = gm.geometryObjects
-            has_hull = [isinstance(o.geometry, coal.BVHModelBase) and mesh_hull(o.geometry) is not None for o in objs]
-            useful = [has_hull[int(p.first)] or has_hull[int(p.second)] for p in gm.collisionPairs]
-            hull = None
-            if any(useful):
-                hgm = hull_geometry_model(gm)
-                hgd = hgm.createData()
-                for req, own in zip(hgd.collisionRequests, self._gdata.collisionRequests, strict=True):
-                    req.security_margin = float(own.security_margin) + HULL_MARGIN
-                hull = (hgm, self._history_free(hgd), useful)
-            self.__dict__["_hull_stage"] = hull
+        if hull is not False:
+            return hull
+        gm = self._gmodel
+        nr = self._n_robot_geoms
+        key = (self._robot_key, nr)
+        objs = gm.geometryObjects
+        robot_hulls = _ROBOT_HULLS.get(key)
+        if robot_hulls is None:  # (~0.2 ms a mesh even with coal's hull kept on it)
+            robot_hulls = _ROBOT_HULLS[key] = [_hull_of(objs[i].geometry) for i in range(nr)]
+        hulls = robot_hulls + [_hull_of(objs[i].geometry) for i in range(nr, len(objs))]
+        useful = [hulls[int(p.first)] is not None or hulls[int(p.second)] is not None for p in gm.collisionPairs]
+        hull = None
+        if any(useful):
+            hgm = pin.GeometryModel(gm)  # the same objects and pairs, sharing the geometries
+            for i, h in enumerate(hulls):
+                if h is not None:
+                    hgm.geometryObjects[i].geometry = h
+            hgd = self._history_free(hgm.createData())
+            own = self._gdata.collisionRequests
+            for k, req in enumerate(hgd.collisionRequests):
+                req.security_margin = float(own[k].security_margin) + HULL_MARGIN
+                req.distance_upper_bound = req.security_margin + PAIR_DISTANCE_BOUND
+            hull = (hgm, hgd, useful)
+        self.__dict__["_hull_stage"] = hull
         return hull
 
     def _staged(self, q: np.ndarray) -> bool:

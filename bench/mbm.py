@@ -332,8 +332,10 @@ def run_planners(mbm: Path, robots: list[str], scenarios: list[str], per: int, t
     tables from it if a long run is interrupted); ``mbm_runs.csv`` beside it is rewritten every 25 problems.
     """
     from servoplan.planners.api import plan
+    from servoplan.planners.lazy_prm import load_kernels
     from servoplan.planners.problem import PlanRequest
 
+    load_kernels()  # set-up, as in a long-lived process: a fresh clone's first query would compile them
     scenes = FastScenes(kind=checker)
     jobs = [(r, s, pid, why) for r in robots for s in scenarios for pid, why in listed_problems(mbm, r, s, per, seed)]
     names = [*planners, *([VAMP] if vamp is not None else [])]

@@ -116,6 +116,10 @@ class EdgeKeys:
 STEP_NORMS = ("max", "l2")
 
 
+#: ``grow`` and ``remove_nodes`` read the rows of fewer than n / ROWS_FOR_SCAN nodes, else pass over every edge
+ROWS_FOR_SCAN = 8
+
+
 class Graph:
     """The roadmap as numpy arrays (nodes, edges, validity flags) plus the CSR cost matrix both searches read
     (``csr``: kept across searches, updated on additions and removals).
@@ -184,23 +188,45 @@ class Graph:
             return 0
         self.alive[V] = False
         self.node_state[V] = IN_COLLISION
-        dead = np.zeros(self.n, dtype=bool)
-        dead[V] = True
-        a, b = self.ea[: self.ne], self.eb[: self.ne]
-        hit = np.nonzero(self.ealive[: self.ne] & (dead[a] | dead[b]))[0]
+        if self.search_matrix is not None and len(V) * ROWS_FOR_SCAN < self.n:
+            hit = np.unique(self.incident(np.asarray(V, dtype=np.int64))[0])
+        else:
+            dead = np.zeros(self.n, dtype=bool)
+            dead[V] = True
+            a, b = self.ea[: self.ne], self.eb[: self.ne]
+            hit = np.nonzero(self.ealive[: self.ne] & (dead[a] | dead[b]))[0]
         self.ealive[hit] = False
         self._sp_remove(hit)
         return int(hit.size)
 
     def grow(self, on: np.ndarray) -> np.ndarray:
         """Node mask ``on`` (n,) plus every node joined to it by a live edge."""
+        V = np.flatnonzero(on)
+        out = on.copy()
+        if self.search_matrix is not None and V.size * ROWS_FOR_SCAN < self.n:
+            out[self.incident(V)[1]] = True
+            return out
         ne = self.ne
         a, b = self.ea[:ne], self.eb[:ne]
         inc = self.ealive[:ne] & (on[a] | on[b])
-        out = on.copy()
         out[a[inc]] = True
         out[b[inc]] = True
         return out
+
+    def incident(self, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(edge ids, far ends) of the live edges at nodes ``V``, read from their rows of the search matrix (synced
+        first): the cost is the nodes' degree, where a pass over every edge costs the roadmap's size (a ``cage``
+        problem's lazy loop asks this of a few path nodes thousands of times, on ~20 000 edges)."""
+        M = self.csr()
+        starts, counts = M.indptr[V], M.fill[V]
+        total = int(counts.sum())
+        if total == 0:
+            empty = np.zeros(0, dtype=np.int64)
+            return empty, empty
+        first = np.cumsum(counts) - counts  # where each node's run starts in the flat list
+        pos = np.repeat(starts - first, counts) + np.arange(total)
+        pos = pos[np.isfinite(M.data[pos])]  # removed edges cost inf
+        return M.eid[pos], M.indices[pos].astype(np.int64)
 
     def components_of(self, s: int, t: int) -> tuple[np.ndarray, np.ndarray]:
         """(n,) bool masks of the live components of nodes ``s`` and ``t`` (live edges), by frontier expansion in

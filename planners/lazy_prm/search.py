@@ -12,6 +12,12 @@ searches; Dijkstra settles every reachable node in compiled code, A* far fewer (
 when the kernels are loaded, else in a Python loop, ``astar_reference``: the same nodes in the same order). In 2-D and
 3-D the Euclidean heuristic is tight and A* settles a handful of nodes, so it is faster there and needs no scipy
 (importing ``scipy.sparse.csgraph`` costs ~0.25 s, more than a whole 2-D query); on arm roadmaps Dijkstra is faster.
+
+The lazy loop searches one roadmap many times, each time with what its last candidate found colliding removed.
+From the second search on a roadmap (same goal, no edge added), the planner's A* reads a kept heuristic,
+``max(cost to t, metric)`` (``GraphSearch.goal_heuristic``): removals only make costs to t grow, so the measured
+costs stay consistent lower bounds and the paths stay optimal, while A* settles far fewer nodes. The costs are
+measured again after an edge is added, or once the searches since have settled as many nodes as the roadmap has.
 """
 
 from __future__ import annotations

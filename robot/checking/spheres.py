@@ -58,9 +58,10 @@ the kernel cover: ``SphereStage.refine``): tight (a quarter of the pair's measur
 pair still touching on more than 90 % of configurations after that (``SphereCollisionChecker.persistent_pairs``) is
 left to coal on every configuration the spheres do not prove colliding.
 
-Settling. An undecided configuration goes to coal on its undecided pairs alone (``CollisionChecker.collides_pairs``:
-the exact checker's own functors, requests and placements; the other pairs are proven apart by the spheres), which
-gives the whole-configuration verdict: 0 disagreements on 28 000 MBM-style and near-contact configurations of the
+Settling. An undecided configuration goes to coal on its undecided pairs alone (the exact checker's own functors,
+requests and placements; the other pairs are proven apart by the spheres), each mesh pair first on the convex hulls of
+its meshes (``HULL_MARGIN``: hulls apart prove the meshes apart at a tenth of a near miss's mesh cost), which gives the
+whole-configuration verdict: 0 disagreements on 28 000 MBM-style and near-contact configurations of the
 HP20D and the MBM UR5 and Panda, once the exact checker's requests no longer depend on the queries before them
 (``CollisionChecker._history_free``).
 

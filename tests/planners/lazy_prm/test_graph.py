@@ -92,3 +92,38 @@ def test_kept_search_matrix_with_filled_slots_equals_a_rebuild(monkeypatch, slac
         assert kept_through >= 10
     else:
         assert rebuilt >= 6 and kept_through + rebuilt == 12
+
+
+@pytest.mark.parametrize("slack", [1, 6])
+def test_the_row_reads_of_grow_and_remove_nodes_match_a_pass_over_every_edge(monkeypatch, slack):
+    """``grow`` and ``remove_nodes`` on a few nodes read the search matrix's rows (``incident``); on a roadmap with
+    removed edges, dead nodes and edges added since the last search (not written into the matrix yet), they give
+    what a pass over every edge gives: the same grown masks, the same edges dropped."""
+    monkeypatch.setattr(SearchMatrix, "ROW_SLACK", slack)
+    rng = np.random.default_rng(11)
+
+    def roadmap() -> Graph:
+        g = Graph(3, np.ones(3))
+        r = np.random.default_rng(3)
+        g.add_nodes(r.uniform(-1, 1, size=(400, 3)))
+        g.add_edges(r.integers(0, 400, 3000), r.integers(0, 400, 3000))
+        g.sparse(csr_matrix)
+        g.remove_edges(r.choice(g.ne, 300, replace=False))
+        g.remove_nodes(r.choice(400, 20, replace=False).tolist())
+        g.add_edges(r.integers(0, 400, 50), r.integers(0, 400, 50))  # after the last search: not in the matrix
+        return g
+
+    rows, scan = roadmap(), roadmap()
+    scan.search_matrix = None  # no matrix: both methods pass over every edge
+    for _ in range(30):
+        on = np.zeros(rows.n, dtype=bool)
+        on[rng.choice(rows.n, int(rng.integers(1, 12)), replace=False)] = True
+        assert np.array_equal(rows.grow(on), scan.grow(on))
+        V = rng.choice(rows.n, int(rng.integers(1, 4)), replace=False).tolist()
+        before = rows.ealive[: rows.ne].copy()
+        assert rows.remove_nodes(V) == scan.remove_nodes(V)
+        assert np.array_equal(rows.ealive[: rows.ne], scan.ealive[: scan.ne])
+        assert (before & ~rows.ealive[: rows.ne]).any() or not before[
+            np.isin(rows.ea[: rows.ne], V) | np.isin(rows.eb[: rows.ne], V)].any()
+        scan.search_matrix = None
+    assert rows.search_matrix is not None

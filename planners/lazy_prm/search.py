@@ -84,6 +84,17 @@ def dijkstra(g: Graph, s: int, t: int) -> SearchResult:
     return SearchResult(_walk_back(pred, s, t), dist, expanded)
 
 
+def _search_arrays(entries: int, n: int, source: int) -> tuple[np.ndarray, ...]:
+    """The compiled search's arrays: costs (``source`` at 0), parents, closed set, and a heap of ``entries + 1``
+    slots (every push follows a relaxation of one matrix entry, or is the source's) holding the source."""
+    best = np.full(n, np.inf)
+    best[source] = 0.0
+    cap = entries + 1
+    hf, hg, hn = np.empty(cap), np.empty(cap), np.empty(cap, dtype=np.int64)
+    hg[0], hn[0] = 0.0, source
+    return best, np.full(n, -1, dtype=np.int64), np.zeros(n, dtype=np.bool_), hf, hg, hn
+
+
 def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None,
           poll_every: int = POLL_EVERY_COMPILED, H: np.ndarray | None = None) -> SearchResult:
     """Shortest path s -> t by A* over the live roadmap, heuristic = metric distance to t (admissible and
@@ -101,13 +112,7 @@ def astar(g: Graph, s: int, t: int, stop: StopCondition | None = None,
         return astar_reference(g, s, t, stop, H)
     M = g.csr()
     n = g.n
-    best = np.full(n, np.inf)
-    best[s] = 0.0
-    parent = np.full(n, -1, dtype=np.int64)
-    closed = np.zeros(n, dtype=np.bool_)
-    cap = M.data.size + 1  # every push follows a relaxation of one entry (or is the start's)
-    hf, hg, hn = np.empty(cap), np.empty(cap), np.empty(cap, dtype=np.int64)
-    hg[0], hn[0] = 0.0, s
+    best, parent, closed, hf, hg, hn = _search_arrays(M.data.size, n, s)
     if H is None:
         state = np.array([1, 0, 0], dtype=np.int64)
         H = np.empty(n)
@@ -178,13 +183,8 @@ def goal_distances(g: Graph, t: int, stop: StopCondition | None = None,
         return None
     M = g.csr()
     n = g.n
-    best = np.full(n, np.inf)
-    best[t] = 0.0
-    parent = np.full(n, -1, dtype=np.int64)
-    closed = np.zeros(n, dtype=np.bool_)
-    cap = M.data.size + 1
-    hf, hg, hn = np.zeros(cap), np.zeros(cap), np.empty(cap, dtype=np.int64)
-    hn[0] = t
+    best, parent, closed, hf, hg, hn = _search_arrays(M.data.size, n, t)
+    hf[0] = 0.0
     state = np.array([1, 0, 1], dtype=np.int64)
     H = np.zeros(n)
     while k.astar_run(M.indptr, M.indices, M.data, g.Q, g.w, -1, H, best, parent, closed, hf, hg, hn, state,

@@ -92,6 +92,7 @@ import functools
 import hashlib
 import math
 import os
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -2041,6 +2042,7 @@ class SphereCounters:
 CHUNK = 2048
 #: the convex hulls of a robot's geometries (``None``: not a mesh, or a flat one), by (cover key, robot geometries)
 _ROBOT_HULLS: dict[tuple[Any, ...], list[Any]] = {}
+_HULLS_LOCK = threading.Lock()
 
 
 def _hull_of(geom: coal.CollisionGeometry) -> coal.CollisionGeometry | None:
@@ -2295,10 +2297,11 @@ class SphereCollisionChecker(CollisionChecker):
         nr = self._n_robot_geoms
         key = (self._robot_key, nr)
         objs = gm.geometryObjects
-        robot_hulls = _ROBOT_HULLS.get(key)
-        if robot_hulls is None:  # (~0.2 ms a mesh even with coal's hull kept on it)
-            robot_hulls = _ROBOT_HULLS[key] = [_hull_of(objs[i].geometry) for i in range(nr)]
-        hulls = robot_hulls + [_hull_of(objs[i].geometry) for i in range(nr, len(objs))]
+        with _HULLS_LOCK:  # qhull writes a hull into its mesh object, which checkers may share: one at a time
+            robot_hulls = _ROBOT_HULLS.get(key)
+            if robot_hulls is None:  # (~0.2 ms a mesh even with coal's hull kept on it)
+                robot_hulls = _ROBOT_HULLS[key] = [_hull_of(objs[i].geometry) for i in range(nr)]
+            hulls = robot_hulls + [_hull_of(objs[i].geometry) for i in range(nr, len(objs))]
         useful = [hulls[int(p.first)] is not None or hulls[int(p.second)] is not None for p in gm.collisionPairs]
         hull = None
         if any(useful):

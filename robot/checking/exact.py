@@ -669,10 +669,11 @@ class CollisionChecker:
         n = Q.shape[0]
         if self._static_collision is not None:
             ok[:] = False
+        elif ok.all():  # (a planner's batches)
+            ok = ~self._batch_collisions(Q if Q.flags.c_contiguous else np.ascontiguousarray(Q))
         elif ok.any():
             idx = np.nonzero(ok)[0]
-            sub = Q if idx.size == n else Q[idx]
-            ok[idx] = ~self._batch_collisions(np.ascontiguousarray(sub))
+            ok[idx] = ~self._batch_collisions(np.ascontiguousarray(Q[idx]))
         c = self.counters
         c.configs += n
         c.time_s += time.perf_counter() - t0

@@ -2353,18 +2353,29 @@ class SphereCollisionChecker(CollisionChecker):
         """Collision flags (n,) of in-limits rows: kernel calls over the batch, coal on the undecided pairs of the
         undecided rows (no ``counters``)."""
         n = Q.shape[0]
-        hit = np.zeros(n, dtype=bool)
         sc = self.sphere_counters
         sc.sphere_configs += n
+        if n <= CHUNK:  # (most calls: a few edges' points; all free more often than not)
+            _, out, amb, namb = self.stage.classify(Q)
+            if not out.any():
+                sc.sphere_free += n
+                return np.zeros(n, dtype=bool)
+            return self._settle_chunk(Q, out, amb, namb)
+        hit = np.empty(n, dtype=bool)
         for a in range(0, n, CHUNK):
             sub = np.ascontiguousarray(Q[a:a + CHUNK])
-            _, out, amb, namb = self.stage.classify(sub)
-            proven = out == 2
-            hit[a:a + sub.shape[0]] = proven
-            sc.proven += int(proven.sum())
-            sc.sphere_free += int((out == 0).sum())
-            for i in np.flatnonzero(out == 1).tolist():
-                hit[a + i] = self._settle(sub[i], amb[i, :namb[i]])
+            hit[a:a + sub.shape[0]] = self._settle_chunk(sub, *self.stage.classify(sub)[1:])
+        return hit
+
+    def _settle_chunk(self, Q: np.ndarray, out: np.ndarray, amb: np.ndarray, namb: np.ndarray) -> np.ndarray:
+        """Collision flags of a classified chunk: proven rows collide, free rows do not, coal settles the rest."""
+        sc = self.sphere_counters
+        hit = out == 2
+        sc.proven += int(np.count_nonzero(hit))
+        undecided = np.flatnonzero(out == 1)
+        sc.sphere_free += out.shape[0] - int(np.count_nonzero(out))
+        for i in undecided.tolist():
+            hit[i] = self._settle(Q[i], amb[i, :namb[i]])
         return hit
 
     def _batch_collisions(self, Q: np.ndarray) -> np.ndarray:

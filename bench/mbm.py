@@ -89,6 +89,14 @@ REFERENCE = {"ur5": {"solved": 55, "runs": 70, "median_s": 0.87}, "panda": {"sol
 DATA_DIR = Path(__file__).resolve().parent / "data" / "mbm"
 
 
+DEFAULT_CHECKER_NOTE = """\
+Every planner here runs on the default checker (`factory.default_checker`): the sphere stage
+(`robot/checking/spheres.py`) in front of coal. Conservative sphere covers of every link (every mesh vertex inside,
+a tested bound on the faces), a numba kernel over blocks of 8 configurations, free tables for robot-robot pairs with
+one or two joints between them (`robot/checking/pair_tables.py`), and coal on the pairs the spheres leave undecided
+(on the meshes' convex hulls first): its verdicts are the exact checker's. The staged mesh checker and how it stays
+exact: `--checker`."""
+
 NOTES = """\
 `servoplan.robot.checking.mesh.FastCollisionChecker` subclasses `CollisionChecker` (same geometry model, pairs,
 limits, static base test, API) and changes only how a verdict is reached:
@@ -1008,7 +1016,10 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
         lines.append(markdown_table(["target", "value", "met"], [[v["target"], v["value"], "yes" if v["met"] else
                                                                    "NO"] for v in verdicts]))
         lines.append("")
-    lines += ["## How the fast checker stays exact", "", NOTES, ""]
+    if checker:  # the staged mesh checker's table is in the report: how it stays exact
+        lines += ["## How the fast checker stays exact", "", NOTES, ""]
+    else:
+        lines += ["## The checker", "", DEFAULT_CHECKER_NOTE, ""]
     lines += ["## Reproduce", "",
               "```",
               f"nice -n 10 {this_command(args, planners)}   # this table",

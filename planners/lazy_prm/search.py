@@ -208,7 +208,7 @@ class GraphSearch:
     _g: Graph
     last_dist: np.ndarray | None
     _goal_h: tuple[Graph, tuple[int, int, int], np.ndarray] | None
-    _goal_seen: tuple[int, tuple[int, int, int]] | None
+    _goal_seen: tuple[Graph, tuple[int, int, int]] | None
     _goal_work: int
 
     def search(self, s: int, t: int, ptc: StopCondition) -> tuple[list[int] | None, bool]:
@@ -242,8 +242,9 @@ class GraphSearch:
         cached = self._goal_h
         if cached is not None and cached[0] is g and cached[1] == key and self._goal_work < g.n:
             return cached[2]
-        if self._goal_seen != (id(g), key):  # the first search on this roadmap: one search may be all it needs
-            self._goal_seen = (id(g), key)
+        seen = self._goal_seen
+        if seen is None or seen[0] is not g or seen[1] != key:  # the first search on it: may be all it needs
+            self._goal_seen = (g, key)
             return None
         togo = goal_distances(g, t, ptc)
         if togo is None:

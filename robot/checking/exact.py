@@ -670,7 +670,7 @@ class CollisionChecker:
         if self._static_collision is not None:
             ok[:] = False
         elif ok.all():  # (a planner's batches)
-            ok = ~self._batch_collisions(Q if Q.flags.c_contiguous else np.ascontiguousarray(Q))
+            ok = ~self._batch_collisions(np.ascontiguousarray(Q))
         elif ok.any():
             idx = np.nonzero(ok)[0]
             ok[idx] = ~self._batch_collisions(np.ascontiguousarray(Q[idx]))

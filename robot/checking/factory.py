@@ -2,7 +2,7 @@
 
 Every checker it returns has the exact checker's interface and verdicts (``CollisionChecker``); they differ in
 speed. The default, ``auto``, is the sphere stage in front of coal (``spheres.SphereCollisionChecker``) for every
-robot the sphere kernel can model (1-dof revolute and prismatic joints): in batches it measured 2.0-2.8x the exact
+robot the sphere kernel can model (1-dof revolute and prismatic joints): in batches it measured 2.6-3.9x the exact
 checker, and the planners' roadmaps, motions and certifications are batches (``docs/benchmarks.md``, collision
 checker). A robot the kernel cannot model gets the staged mesh checker (``mesh.FastCollisionChecker``) when it has
 mesh geometry, the plain coal checker (``exact.CollisionChecker``) otherwise. A mesh robot's first cover fit

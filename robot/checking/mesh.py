@@ -283,22 +283,25 @@ def obb_geometry_model(gm: pin.GeometryModel, cache: dict[str, Any] | None = Non
     return out
 
 
-def hull_geometry_model(gm: pin.GeometryModel) -> pin.GeometryModel:
-    """A copy of ``gm`` whose meshes are replaced by their convex hulls (``mesh_hull``); same indices and pairs.
+def geometry_hull(geom: coal.CollisionGeometry) -> coal.CollisionGeometry | None:
+    """The convex hull standing in for ``geom`` in a hull model: ``mesh_hull`` of a mesh, ``None`` for anything else
+    (a primitive is its own proxy)."""
+    return mesh_hull(geom) if isinstance(geom, coal.BVHModelBase) else None
+
+
+def hull_geometry_model(gm: pin.GeometryModel, hulls: list[Any] | None = None) -> pin.GeometryModel:
+    """A copy of ``gm`` whose meshes are replaced by their convex hulls (``hulls``, one per geometry, ``None`` to
+    keep it; default ``geometry_hull`` of each); same indices and pairs, sharing the other geometries.
 
     Primitives (and meshes without a hull) keep their geometry, so every hull-model pair is a conservative proxy
     of the same pair of ``gm``: apart here => apart there.
     """
-    out = pin.GeometryModel()
-    for g in gm.geometryObjects:
-        obj = g.copy()
-        if isinstance(g.geometry, coal.BVHModelBase):
-            hull = mesh_hull(g.geometry)
-            if hull is not None:
-                obj.geometry = hull
-        out.addGeometryObject(obj)
-    for p in gm.collisionPairs:
-        out.addCollisionPair(pin.CollisionPair(int(p.first), int(p.second)))
+    if hulls is None:
+        hulls = [geometry_hull(g.geometry) for g in gm.geometryObjects]
+    out = pin.GeometryModel(gm)  # the same objects and pairs (a copy; the geometries shared)
+    for i, h in enumerate(hulls):
+        if h is not None:
+            out.geometryObjects[i].geometry = h
     return out
 
 

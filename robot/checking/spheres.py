@@ -104,7 +104,7 @@ import pinocchio as pin
 
 from servoplan.contract.errors import InvalidRequest
 from servoplan.robot.checking.exact import PAIR_DISTANCE_BOUND, CollisionChecker, CollisionOptions, bisection_order
-from servoplan.robot.checking.mesh import mesh_hull
+from servoplan.robot.checking.mesh import geometry_hull, hull_geometry_model
 from servoplan.robot.checking.proxy import _joint_axis, mesh_triangles, points_lever, subdivide_triangles
 from servoplan.robot.checking.sphere_kernel import (
     BLOCK,
@@ -2045,11 +2045,6 @@ _ROBOT_HULLS: dict[tuple[Any, ...], list[Any]] = {}
 _HULLS_LOCK = threading.Lock()
 
 
-def _hull_of(geom: coal.CollisionGeometry) -> coal.CollisionGeometry | None:
-    """The convex hull standing in for a mesh in the settle's pre-test (``mesh_hull``), ``None`` for anything else."""
-    return mesh_hull(geom) if isinstance(geom, coal.BVHModelBase) else None
-
-
 #: margin (m) of the convex-hull pre-test of a mesh pair the spheres left undecided (``_settle``): hulls farther
 #: apart than the pair's own security margin plus this are apart for coal's mesh test too (GJK's tolerance is ~1e-6)
 HULL_MARGIN = 1e-4
@@ -2110,7 +2105,7 @@ class SphereCollisionChecker(CollisionChecker):
         q = np.clip(np.zeros(self.nq), self.lower, self.upper)
         stage.flags(np.tile(q, (2, 1)))
         stage.classify_one(q)
-        self._hulls()
+        self._hull_stage = self._hulls()
 
     def _pair_tables(self, rng: np.random.Generator, n: int = 256) -> list[Any]:
         """Free tables (``pair_tables``) of the robot-robot pairs whose distance depends on one or two joints, most
@@ -2129,14 +2124,16 @@ class SphereCollisionChecker(CollisionChecker):
         if sw is None or not st.self_pairs.shape[0]:
             return []
         # the kernel rows whose pair depends on one or two joints: the only ones a table can be built for
-        rows, pairs, pids = [], [], []
+        rows, pairs, pids, joints = [], [], [], []
         for r, (a, b) in enumerate(st.self_pairs.tolist()):
             pair = (st.kcover_origin(a), st.kcover_origin(b))
             pid = st.pair_id.get(pair)
-            if pid is not None and 1 <= int((sw.pair_lever[pid] > 0).sum()) <= 2:
+            nj = 0 if pid is None else int((sw.pair_lever[pid] > 0).sum())
+            if 1 <= nj <= 2:
                 rows.append(r)
                 pairs.append(pair)
                 pids.append(pid)
+                joints.append(nj)
         if not rows:
             return []
         share = st.pair_touch(st.random_in_limits(rng, n), st.self_pairs[rows]).mean(axis=0)
@@ -2146,7 +2143,7 @@ class SphereCollisionChecker(CollisionChecker):
             if budget <= 0:
                 break
             pair, pid = pairs[k], pids[k]
-            two = int((sw.pair_lever[pid] > 0).sum()) == 2
+            two = joints[k] == 2
             if pair in seen or (two and share[k] <= 0.0):
                 continue
             seen.add(pair)
@@ -2265,16 +2262,15 @@ class SphereCollisionChecker(CollisionChecker):
         sc = self.sphere_counters
         sc.exact_configs += 1
         sc.exact_pairs += int(pairs.shape[0])
-        hull = self._hulls()
+        hull = self._hull_stage
+        if hull is None:
+            return self.collides_pairs(q, pairs)
         model, data, gm, gd = self._model, self._data, self._gmodel, self._gdata
         pin.updateGeometryPlacements(model, data, gm, gd, q)
         cc = pin.computeCollision
-        ids = pairs.tolist()
-        if hull is None:
-            return any(cc(gm, gd, p) for p in ids)
         hgm, hgd, useful = hull
         placed = False
-        for p in ids:
+        for p in pairs.tolist():
             if useful[p]:
                 if not placed:
                     pin.updateGeometryPlacements(model, data, hgm, hgd)  # the joint frames of ``q``, already placed
@@ -2285,14 +2281,14 @@ class SphereCollisionChecker(CollisionChecker):
                 return True
         return False
 
+    #: ``_settle``'s hull pre-test (``_hulls``), made at the end of the set-up; until then plain coal
+    _hull_stage: tuple[pin.GeometryModel, pin.GeometryData, list[bool]] | None = None
+
     def _hulls(self) -> tuple[pin.GeometryModel, pin.GeometryData, list[bool]] | None:
         """(the geometry model with every mesh replaced by its convex hull, its data with every pair's security
         margin raised by ``HULL_MARGIN``, per collision pair whether a hull stands in for one of its bodies), or
-        ``None`` when no pair has a mesh. Made in the checker's set-up (~1-2 ms: a copy of the geometry model sharing
-        its geometries, and its data); the robot's hulls are made once per robot."""
-        hull = self.__dict__.get("_hull_stage", False)
-        if hull is not False:
-            return hull
+        ``None`` when no pair has a mesh (~1-2 ms: a copy of the geometry model sharing its geometries, and its
+        data); the robot's hulls are made once per robot."""
         gm = self._gmodel
         nr = self._n_robot_geoms
         key = (self._robot_key, nr)
@@ -2300,23 +2296,18 @@ class SphereCollisionChecker(CollisionChecker):
         with _HULLS_LOCK:  # qhull writes a hull into its mesh object, which checkers may share: one at a time
             robot_hulls = _ROBOT_HULLS.get(key)
             if robot_hulls is None:  # (~0.2 ms a mesh even with coal's hull kept on it)
-                robot_hulls = _ROBOT_HULLS[key] = [_hull_of(objs[i].geometry) for i in range(nr)]
-            hulls = robot_hulls + [_hull_of(objs[i].geometry) for i in range(nr, len(objs))]
+                robot_hulls = _ROBOT_HULLS[key] = [geometry_hull(objs[i].geometry) for i in range(nr)]
+            hulls = robot_hulls + [geometry_hull(objs[i].geometry) for i in range(nr, len(objs))]
         useful = [hulls[int(p.first)] is not None or hulls[int(p.second)] is not None for p in gm.collisionPairs]
-        hull = None
-        if any(useful):
-            hgm = pin.GeometryModel(gm)  # the same objects and pairs, sharing the geometries
-            for i, h in enumerate(hulls):
-                if h is not None:
-                    hgm.geometryObjects[i].geometry = h
-            hgd = self._history_free(hgm.createData())
-            own = self._gdata.collisionRequests
-            for k, req in enumerate(hgd.collisionRequests):
-                req.security_margin = float(own[k].security_margin) + HULL_MARGIN
-                req.distance_upper_bound = req.security_margin + PAIR_DISTANCE_BOUND
-            hull = (hgm, hgd, useful)
-        self.__dict__["_hull_stage"] = hull
-        return hull
+        if not any(useful):
+            return None
+        hgm = hull_geometry_model(gm, hulls)
+        hgd = self._history_free(hgm.createData())
+        own = self._gdata.collisionRequests
+        for k, req in enumerate(hgd.collisionRequests):
+            req.security_margin = float(own[k].security_margin) + HULL_MARGIN
+            req.distance_upper_bound = req.security_margin + PAIR_DISTANCE_BOUND
+        return hgm, hgd, useful
 
     def _staged(self, q: np.ndarray) -> bool:
         """Collision of one in-limits configuration: spheres, then coal on the undecided pairs (no ``counters``)."""
@@ -2355,12 +2346,8 @@ class SphereCollisionChecker(CollisionChecker):
         n = Q.shape[0]
         sc = self.sphere_counters
         sc.sphere_configs += n
-        if n <= CHUNK:  # (most calls: a few edges' points; all free more often than not)
-            _, out, amb, namb = self.stage.classify(Q)
-            if not out.any():
-                sc.sphere_free += n
-                return np.zeros(n, dtype=bool)
-            return self._settle_chunk(Q, out, amb, namb)
+        if n <= CHUNK:  # (most calls: a few edges' points)
+            return self._settle_chunk(Q, *self.stage.classify(Q)[1:])
         hit = np.empty(n, dtype=bool)
         for a in range(0, n, CHUNK):
             sub = np.ascontiguousarray(Q[a:a + CHUNK])
@@ -2370,6 +2357,9 @@ class SphereCollisionChecker(CollisionChecker):
     def _settle_chunk(self, Q: np.ndarray, out: np.ndarray, amb: np.ndarray, namb: np.ndarray) -> np.ndarray:
         """Collision flags of a classified chunk: proven rows collide, free rows do not, coal settles the rest."""
         sc = self.sphere_counters
+        if not out.any():  # (all free: more often than not)
+            sc.sphere_free += out.shape[0]
+            return np.zeros(out.shape[0], dtype=bool)
         hit = out == 2
         sc.proven += int(np.count_nonzero(hit))
         undecided = np.flatnonzero(out == 1)

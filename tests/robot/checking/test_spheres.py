@@ -268,7 +268,7 @@ def test_the_hull_pretest_clears_mesh_pairs_and_never_hides_a_contact(robot_case
     (random and near-contact configurations), hulls apart always means the meshes apart, the hulls clear a good share
     of the free mesh pairs (the reason for the pre-test), and a settle gives the mesh test's verdict."""
     robot, _, exact, spheres, Q = robot_case
-    hull = spheres._hulls()
+    hull = spheres._hull_stage  # what the settles use
     assert hull is not None  # every robot here has mesh links
     hgm, hgd, useful = hull
     model, data, gm, gd = exact._model, exact._model.createData(), exact._gmodel, exact._gdata

@@ -34,7 +34,7 @@ from servoplan.planners.lazy_prm import LazyPRM, warm_imports
 from servoplan.planners.ompl_bridge import DEFAULT_STEP, PlanningContext, make_context, path_array
 from servoplan.planners.problem import PlanRequest, PlanResult
 from servoplan.planners.smoothing import path_length, simplify
-from servoplan.robot.checking.protocol import CertifyingChecker, Checker, PairNamingChecker
+from servoplan.robot.checking.protocol import CertifyingChecker, Checker, PairNamingChecker, provides
 
 if TYPE_CHECKING:
     from servoplan.robot.model import RobotModel
@@ -160,7 +160,7 @@ def _build_scene(request: PlanRequest, checker_factory: Callable[..., Checker] |
             checker = checker_factory(request)
         else:
             checker = default_checker(request.robot, request.scene, base_dir=request.base_dir)
-        if isinstance(checker, CertifyingChecker):
+        if provides(checker, CertifyingChecker):
             checker.swept_certifier()  # part of the checker's set-up (padded models for the Lazy PRM's final check)
     return _SceneEntry(checker=checker, ctx=make_context(checker, motion_step))
 
@@ -496,7 +496,7 @@ def _failure(q: _Query, kind: Any, start: np.ndarray, goal: np.ndarray, stages: 
 def _colliding(checker: Checker, q: np.ndarray, limit: int = 4) -> str:
     """``": link_a vs link_b, ..."``: the link pairs in contact at ``q`` (up to ``limit``, then a count), or ``""``
     when the checker cannot name pairs (point2d) or finds none."""
-    if not isinstance(checker, PairNamingChecker):
+    if not provides(checker, PairNamingChecker):
         return ""
     names = list(dict.fromkeys(f"{p.first_link} vs {p.second_link}" for p in checker.colliding_pairs(q)))
     if not names:

@@ -44,6 +44,7 @@ from servoplan.robot.checking.protocol import (
     ExactSegmentChecker,
     IntervalCertifier,
     MotionResult,
+    provides,
 )
 
 if TYPE_CHECKING:
@@ -130,7 +131,7 @@ class CheckerValidity(ob.StateValidityChecker):
         self._checker = checker
         self._n = int(checker.nq)
         self.exact = bool(checker.exact_motions)
-        self.exact_segments = self.exact and isinstance(checker, ExactSegmentChecker)
+        self.exact_segments = self.exact and provides(checker, ExactSegmentChecker)
         self._swept: IntervalCertifier | None | bool = False  # not looked up yet
 
     def isValid(self, state: Any) -> bool:  # noqa: N802 (OMPL's name)
@@ -164,14 +165,14 @@ class CheckerValidity(ob.StateValidityChecker):
         """(m,) bool of exact tests of the segments Q0[i] -> Q1[i] (verdicts only), or ``None`` if the checker
         samples (or has no such test)."""
         c = self._checker
-        return np.asarray(c.segments_free(Q0, Q1), dtype=bool) if isinstance(c, ExactSegmentChecker) and self.exact \
+        return np.asarray(c.segments_free(Q0, Q1), dtype=bool) if self.exact and provides(c, ExactSegmentChecker) \
             else None
 
     def exact_nodes_and_edges(self, P: np.ndarray, Q0: np.ndarray, Q1: np.ndarray) -> tuple[np.ndarray, ...] | None:
         """``(point_valid, segment_valid, first_invalid)`` of points P and exact segments Q0 -> Q1 in one call, or
         ``None`` when the checker has no such combined test."""
         c = self._checker
-        if not (self.exact and isinstance(c, ExactSegmentChecker)):
+        if not (self.exact and provides(c, ExactSegmentChecker)):
             return None
         return tuple(np.asarray(x) for x in c.check_points_and_segments(P, Q0, Q1))
 
@@ -180,7 +181,7 @@ class CheckerValidity(ob.StateValidityChecker):
         once: a runtime protocol check costs ~0.1 ms, a tenth of a direct-motion query)."""
         if self._swept is False:
             c = self._checker
-            self._swept = c.swept_certifier() if isinstance(c, CertifyingChecker) and not self.exact else None
+            self._swept = c.swept_certifier() if not self.exact and provides(c, CertifyingChecker) else None
         return self._swept
 
     def checks(self) -> int:

@@ -178,5 +178,22 @@ class PairNamingChecker(Checker, Protocol):
         ...
 
 
+#: (class, protocol) -> whether instances of the class provide it (``provides``)
+_PROVIDES: dict[tuple[type, type], bool] = {}
+
+
+def provides(obj: Any, protocol: type) -> bool:
+    """``isinstance(obj, protocol)`` for the runtime-checkable protocols here, answered once per class of ``obj``.
+
+    Why: a runtime protocol check walks the protocol's members on every call (~30 us, three of them per candidate
+    path on point2d, a tenth of a free direct motion on the HP20D); a checker's abilities are its class's methods,
+    so the first answer for a class holds for its instances."""
+    key = (type(obj), protocol)
+    known = _PROVIDES.get(key)
+    if known is None:
+        known = _PROVIDES[key] = isinstance(obj, protocol)
+    return known
+
+
 __all__ = ["Checker", "CertifyingChecker", "ExactSegmentChecker", "IntervalCertifier", "MotionResult", "NamedPair",
-           "PairNamingChecker"]
+           "PairNamingChecker", "provides"]

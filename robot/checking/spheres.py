@@ -1475,7 +1475,7 @@ class SphereStage:
 
             self.self_pairs, self.cert_pairs = live(self.self_pairs), live(self.cert_pairs)
         self._refresh_kernel_pairs()
-        self._groups, self._units = None, None
+        self._groups, self._units, self._layout = None, None, None
 
     def _use_tables(self, tables: list[Any], packed: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Take ``tables`` and their kernel rows (``packed``: ``table_rows`` of them, shared by the stages of one
@@ -1650,7 +1650,8 @@ class SphereStage:
                 "gmstart": gms, "gmstop": gme, "mfstart": mfs, "mfstop": mfe}
         self._F, self._I = pack_tables((nj, G, c.n_spheres, tb.n), floats, ints)
         self._groups: tuple[list[np.ndarray], np.ndarray, list[np.ndarray]] | None = None
-        self._units: tuple[bytes, list[np.ndarray], np.ndarray] | None = None
+        self._units: tuple[bytes, np.ndarray] | None = None
+        self._layout: np.ndarray | None = None
         self._zero_pad = np.zeros(0)
         self._rank = None
         self._knone = self._kernel_pairs(_NO_PAIRS)
@@ -1677,6 +1678,7 @@ class SphereStage:
         self._refresh_kernel_pairs()
         self._groups = None
         self._units = None
+        self._layout = None
 
     def _kernel_pairs(self, pairs: np.ndarray) -> np.ndarray:
         """The kernel's rows for robot-robot pairs (P, 2) of kernel-cover geometries (``self_pair_rows``: geometry
@@ -1973,7 +1975,7 @@ class SphereStage:
         if not self._ranked:
             self._rank_pairs()
         _, kp, _ = self._relative_groups()
-        buf = self._unit_pads(np.asarray(direction, dtype=float))[1] * (half_width * (1 + 1e-9))
+        buf = self._unit_pads(np.asarray(direction, dtype=float)) * (half_width * (1 + 1e-9))
         out = np.zeros(Q.shape[0], dtype=np.uint8)
         _nb_classify(Q, _order_array(Q.shape[0], False), 0, False, self._F, self._I, buf, kp, self.always, 0, out,
                      _NO_AMB, _NO_NAMB, _width(Q.shape[0]), self._TM, self._TB)
@@ -1988,19 +1990,46 @@ class SphereStage:
             out |= flags_numpy(self, Q, scale * (rel @ absd), pairs, obstacles=False).astype(bool)
         return out.astype(np.uint8)
 
-    def _unit_pads(self, direction: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
-        """The paddings of ``interval_flags`` for half-width 1 along ``direction``: (fine pads (S,) of the obstacles
-        and of each group, the kernel buffer of every set back to back). Pads scale with the half-width
-        (``_pad_buffer`` takes maxima), so one edge's levels share them: the last direction's are kept."""
+    def _unit_pads(self, direction: np.ndarray) -> np.ndarray:
+        """The kernel buffer of ``interval_flags``' paddings for half-width 1 along ``direction``: the obstacles' set
+        and each robot-robot group's, back to back (each set laid out as ``_pad_buffer`` lays it out). Pads scale
+        with the half-width, so one edge's levels share them: the last direction's are kept.
+
+        One matrix-vector product (``_pad_matrix``): a fine sphere's pad is ``lever[s] @ |d|``; a coarse sphere's
+        row is the joint-wise maximum of the rows of what it encloses, so its pad bounds each of theirs (sound, at
+        most a little larger than their maximum). ~10-30 us a direction where a ``_pad_buffer`` per set (exact maxima)
+        took 0.1-0.2 ms."""
         key = direction.tobytes()
         kept = self._units
         if kept is None or kept[0] != key:
-            absd = np.abs(direction)
-            levers, _, _ = self._relative_groups()
-            pads = [self.sphere_lever() @ absd] + [rel @ absd for rel in levers]
-            buf = np.concatenate([self._pad_buffer(p) for p in pads])
-            kept = self._units = (key, pads, buf)  # one store: safe when threads share the stage
-        return kept[1], kept[2]
+            buf = self._pad_matrix() @ np.abs(direction)
+            kept = self._units = (key, buf)  # one store: safe when threads share the stage
+        return kept[1]
+
+    def _pad_matrix(self) -> np.ndarray:
+        """(rows, nq): ``_unit_pads``' buffer as a linear map of |d|, made once per packing (with
+        ``_relative_groups``): per set (the obstacles', then each group's levers) the fine rows in the kernel's
+        order, then per geometry, link and mid-level sphere the joint-wise maximum of the fine rows it encloses,
+        grown by ``ENCLOSE_PAD`` like ``_pad_buffer``'s."""
+        kept = self._layout
+        if kept is None:
+            rel, _, _ = self._relative_groups()
+            c = self.kcover
+            nj = int(self.kin.parent.shape[0])
+            grow = 1 + ENCLOSE_PAD
+            blocks = []
+            for L in [self.sphere_lever()] + list(rel):
+                G = np.zeros((c.n_geoms, self.nq))
+                for g in np.flatnonzero(c.stop > c.start).tolist():
+                    G[g] = L[c.start[g]:c.stop[g]].max(axis=0)
+                J = np.zeros((nj, self.nq))
+                np.maximum.at(J, np.asarray(c.geom_joint), G)
+                F = L[self._perm]
+                Mid = np.maximum.reduceat(F, self._mid_start, axis=0) if self._mid_start.size else \
+                    np.zeros((0, self.nq))
+                blocks.append(np.concatenate([F, G * grow, J * grow, Mid * grow]))
+            kept = self._layout = np.ascontiguousarray(np.concatenate(blocks))
+        return kept
 
     # ------------------------------------------------------------------ reports
     def summary(self) -> dict[str, Any]:
@@ -2464,8 +2493,10 @@ class SphereCollisionChecker(CollisionChecker):
         """Padded-sphere interval certification (``SphereIntervalCertifier``), an ``IntervalCertifier``.
 
         Not the planner's (``swept_certifier`` stays the exact checker's coal test): on the MBM UR5 and Panda and
-        the HP20D it halves the certification's checks, but a padded-sphere row costs more than a point (one
-        kernel call per robot-robot group), and the Lazy PRM measured 1.1-1.25x slower with it."""
+        the HP20D it halves the certification's checks, but the Lazy PRM measured 1.1-1.25x slower with it; the
+        padded spheres in front of coal's padded test at coal's half-widths (coal only on the cells they leave)
+        measured 0.93x on the HP20D and 1.03x on the UR5 (compare problems, planner time, paired): the UR5's
+        padded spheres clear few cells near its obstacles."""
         cached = self.__dict__.get("_sphere_certifier")
         if cached is None:
             cached = self.__dict__["_sphere_certifier"] = SphereIntervalCertifier(self)

@@ -15,6 +15,8 @@ from servoplan.robot.checking.protocol import (
     ExactSegmentChecker,
     IntervalCertifier,
     MotionResult,
+    PairNamingChecker,
+    provides,
 )
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import Obstacle, Pose, Scene
@@ -54,6 +56,9 @@ def test_each_checker_satisfies_its_protocols(checkers, name):
     m = c.first_collision(q0, q1, 0.05)
     assert isinstance(m, MotionResult) and m.checks >= 1
     assert m.valid == c.check_motion(q0, q1, 0.05)
+    for proto, expected in ((ExactSegmentChecker, segments), (CertifyingChecker, certifying),
+                            (PairNamingChecker, isinstance(c, PairNamingChecker))):
+        assert provides(c, proto) is expected and provides(c, proto) is expected  # answered, then kept per class
     if certifying:
         cert = c.swept_certifier()
         assert isinstance(cert, IntervalCertifier) and len(cert.half_widths) > 0

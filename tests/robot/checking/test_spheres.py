@@ -586,3 +586,24 @@ def test_fast_winding_numbers_match_the_exact_sum():
     fast, ref = winding_numbers(C, tris), winding_numbers_exact(C, tris)
     assert np.abs(fast - ref).max() < 0.01
     assert np.array_equal(fast > 0.5, ref > 0.5) and 0 < (ref > 0.5).sum() < C.shape[0]
+
+
+@pytest.mark.parametrize("name", ["hp20d", "ur5"])
+def test_interval_pads_bound_every_sphere_they_enclose(name):
+    """``interval_flags``' pads (one product with ``_pad_matrix``) give each fine sphere exactly its lever's pad and
+    each coarse sphere at least the largest pad of what it encloses (``_pad_buffer``'s exact maxima), set by set."""
+    robot = load_robot(name)
+    st = SphereCollisionChecker(robot, Scene()).stage
+    levers, _, _ = st._relative_groups()
+    S = st.kcover.n_spheres
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        D = rng.uniform(-1.0, 1.0, robot.nq) * (rng.uniform(size=robot.nq) > 0.3)
+        exact = np.concatenate([st._pad_buffer(L @ np.abs(D)) for L in [st.sphere_lever()] + list(levers)])
+        got = st._unit_pads(D)
+        assert got.shape == exact.shape
+        width = exact.shape[0] // (len(levers) + 1)
+        fine = (np.arange(exact.shape[0]) % width) < S
+        assert np.allclose(got[fine], exact[fine], rtol=1e-12, atol=1e-15)
+        assert np.all(got >= exact - 1e-15)
+        assert got[~fine].max() > 0  # the coarse spheres are padded too

@@ -44,6 +44,7 @@ from servoplan.robot.checking.protocol import (
     ExactSegmentChecker,
     IntervalCertifier,
     MotionResult,
+    RunChecker,
     provides,
 )
 
@@ -101,6 +102,13 @@ class NumpyValidity(Protocol):
         """Validity (m,) of configurations (m, n)."""
         ...
 
+    def valid_runs(self, Q: np.ndarray, runs: np.ndarray) -> np.ndarray:
+        """Validity (m,) of configurations (m, n) grouped in runs (``runs`` (m,): non-decreasing ids, each run one
+        segment's points in walking order), exact up to and including each run's first invalid row; behind it a row
+        reported valid is valid, and one reported invalid may be untested (the planner keeps only the points before
+        a segment's first collision)."""
+        ...
+
     def exact_first_collision(self, q0: np.ndarray, q1: np.ndarray) -> tuple[bool, float, np.ndarray | None] | None:
         """``(valid, fraction, first_invalid)`` of an exact segment test, or ``None`` if the checker samples."""
         ...
@@ -133,6 +141,8 @@ class CheckerValidity(ob.StateValidityChecker):
         self.exact = bool(checker.exact_motions)
         self.exact_segments = self.exact and provides(checker, ExactSegmentChecker)
         self._swept: IntervalCertifier | None | bool = False  # not looked up yet
+        self._runs: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = \
+            checker.valid_runs if provides(checker, RunChecker) else None  # type: ignore[attr-defined]
 
     def isValid(self, state: Any) -> bool:  # noqa: N802 (OMPL's name)
         """Validity of one OMPL state (limits and collisions)."""
@@ -153,6 +163,13 @@ class CheckerValidity(ob.StateValidityChecker):
         if Q.shape[0] == 1:
             return np.array([self._checker.is_valid(Q[0])], dtype=bool)
         return np.asarray(self._checker.is_valid_batch(Q), dtype=bool)
+
+    def valid_runs(self, Q: np.ndarray, runs: np.ndarray) -> np.ndarray:
+        """``NumpyValidity.valid_runs``: the checker's own (``SphereCollisionChecker.valid_runs``: coal skips the rows
+        behind a run's first collision) when it has one, else ``valid_batch`` (every row tested)."""
+        if self._runs is not None:
+            return np.asarray(self._runs(Q, runs), dtype=bool)
+        return self.valid_batch(Q)
 
     def exact_first_collision(self, q0: np.ndarray, q1: np.ndarray) -> tuple[bool, float, np.ndarray | None] | None:
         """``(valid, fraction, first_invalid)`` of an exact segment test, or ``None`` if the checker samples."""
@@ -314,6 +331,10 @@ class PointValidity:
         """No interval certifier."""
         return None
 
+    def valid_runs(self, Q: np.ndarray, runs: np.ndarray) -> np.ndarray:
+        """``NumpyValidity.valid_runs`` through ``valid_batch`` (every row tested)."""
+        return self.valid_batch(Q)  # type: ignore[attr-defined]
+
 
 class _GenericValidity(PointValidity):
     """numpy view of any ``SpaceInformation``'s ``isValid`` (slow: one OMPL state per configuration)."""
@@ -343,6 +364,25 @@ class _GenericValidity(PointValidity):
                 state[i] = q[i]
             out[j] = is_valid(state)
         self._count += Q.shape[0]
+        return out
+
+    def valid_runs(self, Q: np.ndarray, runs: np.ndarray) -> np.ndarray:
+        """``NumpyValidity.valid_runs``: a row behind an invalid row of its run is not tested (a user's validity
+        function is the cost: one call fewer per point the planner would not keep)."""
+        state, is_valid, n = self._state, self._si.isValid, self._n
+        out = np.zeros(Q.shape[0], dtype=bool)
+        failed = None  # the run whose invalid row was met
+        tested = 0
+        for j, (q, r) in enumerate(zip(Q.tolist(), runs.tolist(), strict=True)):
+            if r == failed:
+                continue
+            for i in range(n):
+                state[i] = q[i]
+            tested += 1
+            out[j] = is_valid(state)
+            if not out[j]:
+                failed = r
+        self._count += tested
         return out
 
     def checks(self) -> int:

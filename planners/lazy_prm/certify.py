@@ -117,7 +117,7 @@ class Certification(EdgeChecking):
                 return [], True
             hi = min(n, done + size)
             size = min(CERT_CHUNK, 2 * size)
-            ok[done:hi] = self.points_valid(pts.P[done:hi])
+            ok[done:hi] = self.points_valid_runs(pts.P[done:hi], pts.rep[done:hi])
             hit = not ok[done:hi].all()
             done = hi
             if hit:

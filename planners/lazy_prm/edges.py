@@ -46,6 +46,12 @@ class EdgeChecking:
         """Validity (m,) of configurations (m, n) in one batch call."""
         return self._validity.valid_batch(P)
 
+    def points_valid_runs(self, P: np.ndarray, runs: np.ndarray) -> np.ndarray:
+        """Validity (m,) of edge points (m, n) in one batch call, ``runs`` (m,) their edges (non-decreasing, each
+        edge's points in walking order): exact up to each edge's first invalid point, invalid after it (the rows
+        the checker may skip, ``NumpyValidity.valid_runs``; only the points before a collision are kept)."""
+        return self._validity.valid_runs(P, runs)
+
     def nfine(self, e: int) -> int:
         """Intervals of edge ``e`` at the finest level: ceil(L / certify_step) (at least 1)."""
         L = float(self._g.elen[e])
@@ -107,7 +113,7 @@ class EdgeChecking:
             lo += size
             size = min(4 * CHUNK, 2 * size)
             P = a + (chunk / N)[:, None] * D
-            ok = self.points_valid(P)
+            ok = self.points_valid_runs(P, np.zeros(chunk.size, dtype=np.int64))
             if not ok.all():
                 bad = int(np.argmin(ok))
                 mask[chunk[:bad]] = True
@@ -225,7 +231,7 @@ class EdgeChecking:
         pts = self.level_points(E, F, step, above)
         if not pts.P.shape[0]:
             return self.mark_checked(pts, np.ones(0, dtype=bool), 0)
-        return self.mark_checked(pts, self.points_valid(pts.P), pts.P.shape[0])
+        return self.mark_checked(pts, self.points_valid_runs(pts.P, pts.rep), pts.P.shape[0])
 
     def _apply_node_verdicts(self, nodes: list[int], valid: np.ndarray, st: LazyPRMStats) -> None:
         """Mark checked nodes valid; remove the invalid ones with their edges."""

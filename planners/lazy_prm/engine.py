@@ -75,6 +75,10 @@ class SampledSegments(PointValidity):
         """Validity (m,) of configurations (m, n)."""
         return self._inner.valid_batch(Q)
 
+    def valid_runs(self, Q: np.ndarray, runs: np.ndarray) -> np.ndarray:
+        """``NumpyValidity.valid_runs`` of the checker."""
+        return self._inner.valid_runs(Q, runs)
+
     def checks(self) -> int:
         """The checker's count (configurations; this view runs no motion test)."""
         return self._inner.checks()

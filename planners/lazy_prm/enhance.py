@@ -8,6 +8,7 @@ from collections.abc import Callable
 import numpy as np
 
 from servoplan.planners.events import PlannerEvents
+from servoplan.planners.lazy_prm import kernels
 from servoplan.planners.lazy_prm.graph import Graph, sq_dists
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
 
@@ -71,11 +72,11 @@ class Enhancement:
             g.add_edges(rows[fresh.ravel()], near[fresh])
 
     def island(self, s: int, t: int) -> np.ndarray:
-        """The nodes of the smaller of the start's and the goal's components of the live roadmap (none if joined);
-        in up to 3 dimensions by ``Graph.components_of`` (no scipy import), above by scipy's
-        ``connected_components``."""
+        """The nodes of the smaller of the start's and the goal's components of the live roadmap (none if joined):
+        ``Graph.components_of`` (compiled, or in numpy up to 3 dimensions: no scipy import), else scipy's
+        ``connected_components`` (arms without the compiled kernels)."""
         g = self._g
-        if self._dim <= 3:
+        if self._dim <= 3 or kernels.compiled() is not None:
             ms, mt = g.components_of(s, t)
             if ms[t]:
                 return np.zeros(0, dtype=np.int64)

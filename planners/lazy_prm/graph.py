@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from servoplan.planners.events import IN_COLLISION, UNCHECKED
+from servoplan.planners.lazy_prm import kernels
 
 
 def sq_dists(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -229,9 +230,20 @@ class Graph:
         return M.eid[pos], M.indices[pos].astype(np.int64)
 
     def components_of(self, s: int, t: int) -> tuple[np.ndarray, np.ndarray]:
-        """(n,) bool masks of the live components of nodes ``s`` and ``t`` (live edges), by frontier expansion in
-        numpy: one pass over the edges per hop, for small roadmaps where importing scipy's ``connected_components``
-        would cost more than the whole search."""
+        """(n,) bool masks of the live components of nodes ``s`` and ``t`` (live edges): a compiled walk over the
+        search matrix (``kernels.reach_run``, ~20 us on an arm's roadmap) when the kernels are loaded, else by
+        frontier expansion in numpy (one pass over the edges per hop: small roadmaps, where importing scipy's
+        ``connected_components`` would cost more than the whole search)."""
+        k = kernels.compiled()
+        if k is not None:
+            sm = self.csr()
+            stack = np.empty(sm.cap, dtype=np.int64)
+            masks = []
+            for v in (s, t):
+                on = np.zeros(sm.cap, dtype=np.bool_)
+                k.reach_run(sm.indptr, sm.indices, sm.data, int(v), on, stack)
+                masks.append(on[: self.n])
+            return masks[0], masks[1]
         ne = self.ne
         live = np.nonzero(self.ealive[:ne])[0]
         a, b = self.ea[live], self.eb[live]

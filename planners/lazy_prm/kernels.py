@@ -263,6 +263,29 @@ def path_edge_ids(path: np.ndarray, indptr: np.ndarray, indices: np.ndarray, dat
     return out
 
 
+def reach_run(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: int, on: np.ndarray,
+              stack: np.ndarray) -> int:  # pragma: no cover - compiled
+    """Mark in ``on`` every node reachable from ``v`` over the finite-cost entries of the CSR matrix (the live
+    roadmap: removed edges and free slots cost ``inf``); ``stack`` has room for every node. Returns how many."""
+    on[v] = True
+    stack[0] = v
+    top = 1
+    count = 1
+    while top > 0:
+        top -= 1
+        u = stack[top]
+        for p in range(indptr[u], indptr[u + 1]):
+            if data[p] == math.inf:
+                continue
+            w = indices[p]
+            if not on[w]:
+                on[w] = True
+                stack[top] = w
+                top += 1
+                count += 1
+    return count
+
+
 def knn_rows(Y: np.ndarray, new: np.ndarray, dead: np.ndarray, k: int, r2: float) -> np.ndarray:  # pragma: no cover
     """Per node of ``new``: its ``k`` nearest other live nodes of ``Y`` (squared Euclidean distance summed
     dimension by dimension, as ``graph.sq_dists``), nearest first; -1 where fewer than k lie within ``r2``."""
@@ -297,7 +320,8 @@ def knn_rows(Y: np.ndarray, new: np.ndarray, dead: np.ndarray, k: int, r2: float
 _JIT: SimpleNamespace | None = None
 _BUILT: SimpleNamespace | None = None
 #: the kernels ``load`` compiles, in dependency order (``_less`` is inlined into ``astar_run``)
-KERNELS = ("_less", "astar_run", "walk_back", "path_edge_ids", "knn_rows", "level_points_run", "mark_checked_run")
+KERNELS = ("_less", "astar_run", "walk_back", "path_edge_ids", "knn_rows", "level_points_run", "mark_checked_run",
+           "reach_run")
 
 
 def compiled() -> SimpleNamespace | None:
@@ -358,6 +382,7 @@ def _warm(k: SimpleNamespace) -> None:
     k.walk_back(np.array([-1, 0], dtype=i64), 0, 1)
     k.path_edge_ids(np.array([0, 1], dtype=i64), indptr, indices, data, eid)
     k.knn_rows(Q, np.array([0], dtype=i64), np.zeros(n, dtype=np.bool_), 1, 1.0)
+    k.reach_run(indptr, indices, data, 0, np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=i64))
     E, F = np.zeros(1, dtype=i64), np.ones(1, dtype=np.bool_)
     ea, eb, elen = np.zeros(1, dtype=i64), np.ones(1, dtype=i64), np.ones(1, dtype=f64)
     voff, vbuf = np.full(1, -1, dtype=i64), np.zeros(64, dtype=np.bool_)
@@ -368,4 +393,4 @@ def _warm(k: SimpleNamespace) -> None:
                        estate, 1)
 
 __all__ = ["FOUND", "KERNELS", "NOT_FOUND", "PAUSED", "astar_run", "compiled", "knn_rows", "level_points_run",
-           "load", "mark_checked_run", "path_edge_ids", "walk_back", "wanted"]
+           "load", "mark_checked_run", "path_edge_ids", "reach_run", "walk_back", "wanted"]

@@ -26,6 +26,8 @@ Abilities
       has a joint it cannot bound): one padded test clears a whole stretch of a motion continuously.
     - ``PairNamingChecker``: ``colliding_pairs(q)`` names the geometry pairs in contact (the collision statuses'
       messages quote them).
+    - ``RunChecker``: ``valid_runs(Q, runs)`` checks segments' points run by run and may skip the exact tests
+      behind a run's first collision (``spheres.SphereCollisionChecker``: coal settles none of them).
 
 Adding a checker (e.g. a vectorised sphere checker for many configurations at once)
     Implement ``Checker``: ``is_valid_batch`` is what the Lazy PRM calls most (candidate nodes, edge points, in
@@ -133,6 +135,18 @@ class ExactSegmentChecker(Checker, Protocol):
 
 
 @runtime_checkable
+class RunChecker(Checker, Protocol):
+    """Validity of segments' points grouped in runs, exact up to each run's first invalid point (the Lazy PRM keeps
+    only the points before a segment's first collision, so a checker may skip the exact tests behind it)."""
+
+    def valid_runs(self, Q: Any, runs: Any) -> np.ndarray:
+        """(n,) bool of rows Q (n, nq) grouped by ``runs`` (n,) (non-decreasing ids, each run one segment's points in
+        walking order): exact up to and including each run's first invalid row; behind it a row reported valid is
+        valid, one reported invalid may be untested. Every row counts in ``counters.configs``."""
+        ...
+
+
+@runtime_checkable
 class IntervalCertifier(Protocol):
     """Padded-clearance interval tests (``swept.SweptCertifier``): at ``level``, a configuration q passes when every
     checked pair is at least as far apart as the motion ``q ± half_widths[level] · direction`` can bring it closer,
@@ -195,5 +209,6 @@ def provides(obj: Any, protocol: type) -> bool:
     return known
 
 
+
 __all__ = ["Checker", "CertifyingChecker", "ExactSegmentChecker", "IntervalCertifier", "MotionResult", "NamedPair",
-           "PairNamingChecker", "provides"]
+           "PairNamingChecker", "RunChecker", "provides"]

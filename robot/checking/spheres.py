@@ -2369,6 +2369,64 @@ class SphereCollisionChecker(CollisionChecker):
         c.time_s += time.perf_counter() - t0
         return ok
 
+    def valid_runs(self, Q: Any, runs: Any) -> np.ndarray:
+        """Validity (n,) of configurations grouped in runs (``runs`` (n,): non-decreasing run ids, each run one
+        segment's points in walking order): ``is_valid_batch``'s verdicts up to and including each run's first
+        invalid row; behind it a row reported valid is valid, and one reported invalid may be untested (a planner
+        keeps only the points before a segment's first collision).
+
+        The kernel classifies every row (a chunk per call); coal settles the undecided rows in order and skips
+        those behind a proven or settled collision of their run (~12 % of the undecided rows of the Lazy PRM's edge
+        checks on MBM). Counts every row in ``counters.configs``, like ``is_valid_batch``."""
+        t0 = time.perf_counter()
+        Q, inside = self._batch_in_limits(Q, "Q")
+        n = Q.shape[0]
+        runs = np.asarray(runs, dtype=np.int64)
+        if runs.shape != (n,):
+            raise InvalidRequest(f"expected {n} run ids, got shape {runs.shape}", field="runs")
+        if self._static_collision is not None or self._blocked:
+            ok = np.zeros(n, dtype=bool)
+        elif inside.all():  # (a planner's batches: points of segments between valid configurations)
+            ok = self._runs_staged(np.ascontiguousarray(Q), runs)
+        else:  # a row outside the limits is invalid (its run's later rows are still tested: rare)
+            ok = inside.copy()
+            idx = np.flatnonzero(inside)
+            if idx.size:
+                ok[idx] = self._runs_staged(np.ascontiguousarray(Q[idx]), runs[idx])
+        c = self.counters
+        c.configs += n
+        c.time_s += time.perf_counter() - t0
+        return ok
+
+    def _runs_staged(self, Q: np.ndarray, runs: np.ndarray) -> np.ndarray:
+        """``valid_runs``' verdicts of in-limits rows: kernel chunks; then, in order, each row the spheres did not
+        clear either ends its run (proven colliding) or goes to coal unless a collision of its run precedes it."""
+        sc = self.sphere_counters
+        n = Q.shape[0]
+        ok = np.ones(n, dtype=bool)
+        hit_runs: set[int] = set()  # runs with a collision so far
+        for a in range(0, n, CHUNK):
+            sub = Q[a:a + CHUNK]
+            _, o, amb, namb = self.stage.classify(sub)
+            m = o.shape[0]
+            sc.sphere_configs += m
+            flagged = np.flatnonzero(o)
+            sc.sphere_free += m - flagged.size
+            if not flagged.size:  # (all free: the usual chunk)
+                continue
+            ok[a + flagged] = False
+            r = runs[a:a + m]
+            for k, run, f in zip(flagged.tolist(), r[flagged].tolist(), o[flagged].tolist(), strict=True):
+                if f == 2:
+                    sc.proven += 1
+                    hit_runs.add(run)
+                elif run not in hit_runs:
+                    if self._settle(sub[k], amb[k, :namb[k]]):
+                        hit_runs.add(run)
+                    else:
+                        ok[a + k] = True
+        return ok
+
     def collides_batch_staged(self, Q: np.ndarray) -> np.ndarray:
         """Collision flags (n,) of in-limits rows: kernel calls over the batch, coal on the undecided pairs of the
         undecided rows (no ``counters``)."""
@@ -2554,6 +2612,7 @@ class SphereIntervalCertifier:
         c.configs += Q.shape[0]
         c.time_s += time.perf_counter() - t0
         return ok
+
 
 
 def warm(robots: tuple[str, ...] = ("hp20d",)) -> None:

@@ -127,3 +127,37 @@ def test_the_row_reads_of_grow_and_remove_nodes_match_a_pass_over_every_edge(mon
             np.isin(rows.ea[: rows.ne], V) | np.isin(rows.eb[: rows.ne], V)].any()
         scan.search_matrix = None
     assert rows.search_matrix is not None
+
+
+@pytest.mark.parametrize("slack", [0, 6])
+def test_compiled_components_equal_scipys_on_a_roadmap_with_removals(monkeypatch, slack):
+    """``components_of`` with the compiled walk over the search matrix gives scipy's connected components of the live
+    roadmap (removed edges, dead nodes, edges added since the last search), and the numpy frontier's."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from servoplan.planners.lazy_prm import kernels
+
+    monkeypatch.setattr(SearchMatrix, "ROW_SLACK", slack)
+    kernels.load()
+    r = np.random.default_rng(5)
+    g = Graph(7, np.ones(7))
+    g.add_nodes(r.uniform(-1, 1, size=(600, 7)))
+    g.add_edges(r.integers(0, 600, 700), r.integers(0, 600, 700))  # sparse: many components
+    g.sparse(csr_matrix)
+    g.remove_edges(r.choice(g.ne, 150, replace=False))
+    g.remove_nodes(r.choice(600, 30, replace=False).tolist())
+    g.add_edges(r.integers(0, 600, 40), r.integers(0, 600, 40))
+    live = np.nonzero(g.ealive[: g.ne])[0]
+    lab = connected_components(coo_matrix((np.ones(live.size), (g.ea[live], g.eb[live])), shape=(g.n, g.n)),
+                               directed=False)[1]
+    sizes = []
+    for s, t in r.integers(0, 600, size=(40, 2)).tolist():
+        ms, mt = g.components_of(s, t)
+        assert np.array_equal(ms, lab == lab[s]) and np.array_equal(mt, lab == lab[t])
+        sizes.append(int(ms.sum()))
+        with monkeypatch.context() as m:
+            m.setattr(kernels, "_JIT", None)
+            ns, nt = g.components_of(s, t)
+        assert np.array_equal(ms, ns) and np.array_equal(mt, nt)
+    assert max(sizes) > 20 and min(sizes) < max(sizes)  # components of several sizes

@@ -16,6 +16,7 @@ from servoplan.robot.checking.protocol import (
     IntervalCertifier,
     MotionResult,
     PairNamingChecker,
+    RunChecker,
     provides,
 )
 from servoplan.robot.model import load_robot
@@ -41,6 +42,8 @@ EXPECTED = {  # checker -> (exact segments, certification)
     "planar": (True, False),
     "spheres": (False, True),
 }
+#: the checkers that check segments' points run by run (``RunChecker``)
+RUNS = {"spheres"}
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED))
@@ -57,7 +60,7 @@ def test_each_checker_satisfies_its_protocols(checkers, name):
     assert isinstance(m, MotionResult) and m.checks >= 1
     assert m.valid == c.check_motion(q0, q1, 0.05)
     for proto, expected in ((ExactSegmentChecker, segments), (CertifyingChecker, certifying),
-                            (PairNamingChecker, isinstance(c, PairNamingChecker))):
+                            (PairNamingChecker, isinstance(c, PairNamingChecker)), (RunChecker, name in RUNS)):
         assert provides(c, proto) is expected and provides(c, proto) is expected  # answered, then kept per class
     if certifying:
         cert = c.swept_certifier()

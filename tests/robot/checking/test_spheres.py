@@ -607,3 +607,34 @@ def test_interval_pads_bound_every_sphere_they_enclose(name):
         assert np.allclose(got[fine], exact[fine], rtol=1e-12, atol=1e-15)
         assert np.all(got >= exact - 1e-15)
         assert got[~fine].max() > 0  # the coarse spheres are padded too
+
+
+def test_valid_runs_gives_the_exact_verdicts_up_to_each_runs_first_collision(robot_case):
+    """``valid_runs`` over edges' points (runs in walking order): the exact verdict of every row up to and including
+    its run's first invalid row, no row behind it called valid wrongly, fewer coal settles than ``is_valid_batch``
+    (rows behind a collision of their run are skipped), every row counted; out-of-limits rows end their run."""
+    robot, _, exact, spheres, Q = robot_case
+    rng = np.random.default_rng(31)
+    A, B = Q[rng.integers(len(Q), size=60)], Q[rng.integers(len(Q), size=60)]
+    t = np.linspace(0.0, 1.0, 12)[1:]
+    P = (A[:, None, :] + t[None, :, None] * (B - A)[:, None, :]).reshape(-1, robot.nq)
+    runs = np.repeat(np.arange(60), t.size)
+    P[5] = robot.upper + 0.1  # outside the limits: invalid, and its run's first invalid row
+    truth = exact.is_valid_batch(P)
+    spheres.reset_counters()
+    ok = spheres.valid_runs(P, runs)
+    settled = spheres.sphere_counters.exact_configs
+    assert spheres.counters.configs == P.shape[0]
+    for r in range(60):
+        rows = np.flatnonzero(runs == r)
+        bad = rows[~truth[rows]]
+        upto = rows[rows <= bad[0]] if bad.size else rows
+        assert np.array_equal(ok[upto], truth[upto])
+    assert not (ok & ~truth).any()
+    assert not ok[5] and (~truth).sum() > 60  # colliding runs, several rows behind their first collision
+    spheres.reset_counters()
+    spheres.is_valid_batch(P)
+    assert settled < spheres.sphere_counters.exact_configs
+    with pytest.raises(InvalidRequest) as err:
+        spheres.valid_runs(P, runs[:-1])
+    assert err.value.field == "runs"

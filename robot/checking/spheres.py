@@ -103,7 +103,13 @@ import numpy as np
 import pinocchio as pin
 
 from servoplan.contract.errors import InvalidRequest
-from servoplan.robot.checking.exact import PAIR_DISTANCE_BOUND, CollisionChecker, CollisionOptions, bisection_order
+from servoplan.robot.checking.exact import (
+    FLOOR_NAME,
+    PAIR_DISTANCE_BOUND,
+    CollisionChecker,
+    CollisionOptions,
+    bisection_order,
+)
 from servoplan.robot.checking.mesh import geometry_hull, hull_geometry_model
 from servoplan.robot.checking.proxy import _joint_axis, mesh_triangles, points_lever, subdivide_triangles
 from servoplan.robot.checking.sphere_kernel import (
@@ -810,16 +816,17 @@ _COVERS: dict[tuple[Any, ...], SphereCover] = {}
 
 
 def fit_cover(model: pin.Model, gmodel: pin.GeometryModel, n_robot: int,
-              options: SphereOptions | None = None, key: Any = None) -> SphereCover:
-    """Fit the cover of the first ``n_robot`` geometries of ``gmodel`` (the robot's) for the kinematic ``model``.
+              options: SphereOptions | None = None, key: Any = None, plane: float | None = None) -> SphereCover:
+    """Fit the cover of the first ``n_robot`` geometries of ``gmodel`` (the robot's) for the kinematic ``model``;
+    with a floor ``plane`` (its height in the base frame), tight where the links stay near it (``plane_near``).
 
-    With a ``key`` (e.g. the robot's files), the cover is kept and reused for the same key and fitting options.
+    With a ``key`` (e.g. the robot's files), the cover is kept and reused for the same key, plane and fitting options.
     """
     options = options or SphereOptions()
-    ck = None if key is None else (key, n_robot, options.max_spheres, options.tolerance, options.max_edge)
+    ck = None if key is None else (key, n_robot, options.max_spheres, options.tolerance, options.max_edge, plane)
     if ck is not None and ck in _COVERS:
         return _COVERS[ck]
-    cover = _fit_cover(model, gmodel, n_robot, options)
+    cover = _fit_cover(model, gmodel, n_robot, options, plane)
     if ck is not None:
         _COVERS[ck] = cover
     return cover
@@ -905,13 +912,78 @@ def _to_joint(C: np.ndarray, R: np.ndarray, placement: pin.SE3) -> tuple[np.ndar
     return Cj, R * (1 + ENCLOSE_PAD) + RADIUS_PAD
 
 
-def _fit_cover(model: pin.Model, gmodel: pin.GeometryModel, n_robot: int, options: SphereOptions) -> SphereCover:
+#: the floor's plane: a moving mesh whose default spheres reach below it while the mesh stays above it on more than
+#: ``CLOSE_SHARE`` of ``PLANE_CONFIGS`` random configurations gets a cover tight (``part_tight_cover``) on the
+#: triangles near the plane on more than ``PLANE_SHARE`` of those (e.g. the UR5's shoulder end of its upper arm,
+#: always ~30 mm above a floor at its base, where the default spheres stick out ~37 mm: without it the spheres
+#: left nearly every UR5 configuration over a floor to coal)
+PLANE_CONFIGS = 256
+PLANE_SHARE = 0.03
+
+
+def _joint_frames(model: pin.Model, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n, njoints, 3, 3), (n, njoints, 3): every joint's frame on ``n`` seeded random configurations in the limits
+    (+-pi where a limit is infinite)."""
+    lo, hi = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
+    lo, hi = np.where(np.isfinite(lo), lo, -math.pi), np.where(np.isfinite(hi), hi, math.pi)
+    Q = np.random.default_rng(0).uniform(lo, hi, size=(n, int(model.nq)))
+    data = model.createData()
+    R = np.empty((n, int(model.njoints), 3, 3))
+    t = np.empty((n, int(model.njoints), 3))
+    for i, q in enumerate(Q):
+        pin.forwardKinematics(model, data, q)
+        for j in range(int(model.njoints)):
+            R[i, j] = data.oMi[j].rotation
+            t[i, j] = data.oMi[j].translation
+    return R, t
+
+
+def plane_near(tris: np.ndarray, Cj: np.ndarray, Rp: np.ndarray, placement: pin.SE3, Rj: np.ndarray,
+               tj: np.ndarray, tolerance: float, plane: float = 0.0) -> tuple[np.ndarray, float] | None:
+    """The triangles (m,) of a mesh (``tris``, its own frame) to cover tightly near the floor plane z = ``plane``, and
+    the tolerance (a quarter of its ``CLOSE_QUANTILE`` clearance there, within [``CLOSE_TOL_MIN``, ``tolerance`` / 2]),
+    or ``None``: from its joint's frames ``Rj`` (n, 3, 3), ``tj`` (n, 3) on random configurations and its default
+    spheres ``Cj``, ``Rp`` (joint frame, padded). On a configuration where the spheres reach below the plane while the
+    mesh stays above it by ``2 RADIUS_PAD``, a triangle is near when it is lower than the spheres' overshoot there
+    (lowest mesh point - lowest sphere point) + ``CLOSE_MARGIN``."""
+    M = np.asarray(placement.rotation), np.asarray(placement.translation)
+    T = tris @ M[0].T + M[1]  # joint frame
+    # world heights: row 2 of each configuration's rotation
+    h = tj[:, 2, None] - plane
+    tz = np.einsum("mvk,nk->nmv", T, Rj[:, 2, :]).min(axis=2) + h  # (n, m) lowest vertex per triangle
+    sz = (Cj @ Rj[:, 2, :].T).T + h - Rp[None, :]  # (n, k) lowest point per sphere
+    if np.ptp(tz, axis=0).max() < 1e-9:
+        return None  # its heights are the same on every configuration: a floor pair is proven apart once, or kept
+    clear, reach = tz.min(axis=1), sz.min(axis=1)
+    touch = (reach < 0.0) & (clear > 2 * RADIUS_PAD)
+    if touch.mean() <= CLOSE_SHARE:
+        return None
+    band = (clear - reach)[touch] + CLOSE_MARGIN
+    near = (tz[touch] <= band[:, None]).mean(axis=0) > PLANE_SHARE
+    if not near.any() or near.all():
+        return None
+    tol = float(np.clip(np.quantile(clear[touch], CLOSE_QUANTILE) / 4, CLOSE_TOL_MIN, tolerance / 2))
+    return near, tol
+
+
+def _fit_cover(model: pin.Model, gmodel: pin.GeometryModel, n_robot: int, options: SphereOptions,
+               plane: float | None = None) -> SphereCover:
     objs = list(gmodel.geometryObjects)[:n_robot]
     centres, radii, starts, stops, gj, gc, gr, names = [], [], [], [], [], [], [], []
     ic, ir, istart, istop, solid = [], [], [], [], []
     s = si = 0
+    frames: tuple[np.ndarray, np.ndarray] | None = None
     for g in objs:
         Cj, Rp = fit_geometry_cover(g.geometry, options, g.placement)
+        j = int(g.parentJoint)
+        if plane is not None and j > 0 and isinstance(g.geometry, coal.BVHModelBase) and int(g.geometry.num_tris) > 0:
+            if frames is None:
+                frames = _joint_frames(model, PLANE_CONFIGS)
+            tris = mesh_triangles(g.geometry)
+            low = plane_near(tris, Cj, Rp, g.placement, frames[0][:, j], frames[1][:, j], options.tolerance, plane)
+            if low is not None:
+                Cj, Rp = _to_joint(*part_tight_cover(g.geometry, low[0], low[1], options, bound_near=True),
+                                   g.placement)
         c, r = enclosing_sphere_of_spheres(Cj, Rp)
         centres.append(Cj)
         radii.append(Rp)
@@ -1299,10 +1371,24 @@ def close_cover(geom: coal.CollisionGeometry, near_balls: tuple[np.ndarray, np.n
                              max_edge=options.max_edge, backend=options.backend)
         return cover_geometry(geom, fine)
     orig = mesh_triangles(geom)
-    near = near_mask(orig, near_balls[0], near_balls[1], CLOSE_MARGIN)
-    h = hashlib.sha256(f"close|{_geometry_digest(geom, options)}|{tolerance!r}|{CLOSE_SPHERES}".encode())
+    return part_tight_cover(geom, near_mask(orig, near_balls[0], near_balls[1], CLOSE_MARGIN), tolerance, options)
+
+
+def part_tight_cover(geom: coal.BVHModelBase, near: np.ndarray, tolerance: float, options: SphereOptions,
+                     bound_near: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """A cover of the mesh ``geom`` (its own frame; centres (k, 3), radii (k,), before padding) at ``tolerance`` with up
+    to ``CLOSE_SPHERES`` spheres on its triangles where ``near`` (m,) and the default fit (``options``) on the others;
+    both parts contain their triangles (``cover_mesh``), so the union contains the mesh. Kept on disk by content.
+
+    The far part's spheres are bounded by the whole surface (a sphere deep inside it would poke out through the near
+    part's faces); the near part's too with ``bound_near``, else they may stick out of the far part a little, which
+    a tight budget facing one partner needs (a pair of links). A floor is met on every side of a link that turns
+    over it: the near part of a floor cover is bounded (the UR5's shoulder end poked 25 mm through its far faces)."""
+    orig = mesh_triangles(geom)
+    tag = "plane" if bound_near else "close"
+    h = hashlib.sha256(f"{tag}|{_geometry_digest(geom, options)}|{tolerance!r}|{CLOSE_SPHERES}".encode())
     h.update(np.packbits(near).tobytes())
-    key = "close-" + h.hexdigest()[:32]
+    key = f"{tag}-" + h.hexdigest()[:32]
     hit = _GEOM_FITS.get(key)
     if hit is not None:
         return hit[0], hit[1]
@@ -1318,15 +1404,14 @@ def close_cover(geom: coal.CollisionGeometry, near_balls: tuple[np.ndarray, np.n
         parts_c, parts_r = [], []
         edge = min(options.max_edge, max(4 * tolerance, 1e-3))
         tight, loose = subdivide_triangles(orig[near], edge), subdivide_triangles(orig[~near], options.max_edge)
+        # the whole surface, subdivided: a long triangle of the other part has no vertex of its own along its length
+        surface = np.unique(np.concatenate([tight.reshape(-1, 3), loose.reshape(-1, 3)]), axis=0)
         if near.any():
-            C, R = cover_mesh(tight, CLOSE_SPHERES, tolerance, seeds=2 * CLOSE_SPHERES, orig=orig)
+            C, R = cover_mesh(tight, CLOSE_SPHERES, tolerance, seeds=2 * CLOSE_SPHERES, orig=orig,
+                              surface=surface if bound_near else None)
             parts_c.append(C)
             parts_r.append(R)
         if (~near).any():
-            # the far part's spheres are bounded by the whole surface, subdivided (a long triangle of the near part
-            # has no vertex of its own along its length); the near part's may stick out of the far part a little,
-            # which its tight budget needs
-            surface = np.unique(np.concatenate([tight.reshape(-1, 3), loose.reshape(-1, 3)]), axis=0)
             C, R = cover_mesh(loose, options.max_spheres, options.tolerance, orig=orig, surface=surface)
             parts_c.append(C)
             parts_r.append(R)
@@ -1366,6 +1451,20 @@ class RobotPart:
 _ROBOT_PARTS: dict[tuple[Any, ...], RobotPart] = {}
 
 
+def floor_height(gmodel: pin.GeometryModel, n_robot: int) -> float | None:
+    """The height of the floor plane among the scene's geometries of ``gmodel`` (``exact.FLOOR_NAME``: a slab's top
+    face or a half-space's offset, the plane horizontal), else ``None``."""
+    for obj in list(gmodel.geometryObjects)[n_robot:]:
+        if obj.name != FLOOR_NAME:
+            continue
+        geom, M = obj.geometry, obj.placement
+        if isinstance(geom, coal.Box) and np.allclose(M.rotation, np.eye(3)):
+            return float(M.translation[2] + geom.halfSide[2])
+        if isinstance(geom, coal.Halfspace) and np.allclose(np.asarray(geom.n), [0.0, 0.0, 1.0]):
+            return float(geom.d + M.translation[2])
+    return None
+
+
 class SphereStage:
     """The sphere test of one checker's geometry model: cover, obstacle table, the checked pairs, the kernel.
 
@@ -1386,7 +1485,9 @@ class SphereStage:
         self.model = model
         self.nq = int(model.nq)
         self.kin = Kinematics.of(model)
-        self.cover = fit_cover(model, gmodel, n_robot, self.options, key=cover_key)
+        #: the floor's height when the scene has one (the cover is tight near it: ``plane_near``), else ``None``
+        self.plane = floor_height(gmodel, n_robot)
+        self.cover = fit_cover(model, gmodel, n_robot, self.options, key=cover_key, plane=self.plane)
         #: the kernel's cover: ``cover`` plus finer copies of the geometries of persistent pairs (``_refine``)
         self.kcover = self.cover
         self.table = obstacle_table(gmodel, n_robot)
@@ -2106,7 +2207,7 @@ class SphereCollisionChecker(CollisionChecker):
         self._robot_key = key
         self.sphere_counters = SphereCounters()
         stage.drop_obstacle_pairs(self._apart_everywhere(stage.invariant_obstacle_pairs()))
-        part_key = (key, self.spheres, self._n_robot_geoms, stage.all_self_pairs.tobytes())
+        part_key = (key, self.spheres, self._n_robot_geoms, stage.all_self_pairs.tobytes(), stage.plane)
         part = _ROBOT_PARTS.get(part_key)
         if part is not None:
             stage.adopt(part)

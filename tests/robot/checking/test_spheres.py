@@ -505,6 +505,51 @@ def test_a_first_link_turning_above_the_floor_leaves_the_kernel_and_verdicts_sta
                    for g, o in other.stage.dropped)
 
 
+def _lowest(cover_spheres: tuple[np.ndarray, np.ndarray], placements: list[pin.SE3]) -> np.ndarray:
+    """The lowest point (z, base frame) of a geometry's spheres (joint frame) at each joint placement."""
+    C, R = cover_spheres
+    return np.array([float(((C @ M.rotation.T + M.translation)[:, 2] - R).min()) for M in placements])
+
+
+def test_a_cover_over_a_floor_is_tight_where_a_link_stays_near_it():
+    """The UR5 on a floor at its base: the shoulder end of its upper arm stays ~30 mm above the floor on every
+    configuration, where the default spheres reach ~37 mm below the mesh, so they met the floor on nearly every
+    configuration and left it to coal. Over a floor the upper arm gets a cover tight near the plane: it still contains
+    the mesh, its spheres clear the floor wherever the mesh is 5 mm above it on nearly every configuration, and the
+    checker's verdicts stay the exact checker's. A floor far below the arm changes no cover."""
+    robot = load_robot("ur5")
+    over = SphereCollisionChecker(robot, Scene(floor=Floor(z=0.0)))
+    plain = SphereCollisionChecker(robot, Scene())
+    assert over.stage.plane == 0.0 and plain.stage.plane is None
+    g = over.stage.cover.names.index("upper_arm_link_0")
+    obj = over.geometry_model.geometryObjects[g]
+    rng = np.random.default_rng(3)
+    P = geometry_samples(obj.geometry, rng)
+    P = P @ obj.placement.rotation.T + obj.placement.translation
+    C, R = over.stage.cover.geometry_spheres(g)
+    assert (np.linalg.norm(P[:, None] - C[None], axis=2) - R[None]).min(axis=1).max() <= 0.0
+    Q = robot.random_configurations(rng, 400)
+    data = robot.model.createData()
+    joints, mesh_low = [], []
+    V = np.asarray(obj.geometry.vertices(), dtype=float)
+    for q in Q:
+        pin.forwardKinematics(robot.model, data, q)
+        M = data.oMi[int(obj.parentJoint)]
+        joints.append(pin.SE3(M))
+        W = (V @ obj.placement.rotation.T + obj.placement.translation) @ M.rotation.T + M.translation
+        mesh_low.append(W[:, 2].min())
+    clear = np.array(mesh_low) > 0.025  # the arm no lower than its shoulder end (~30 mm above the floor)
+    assert clear.mean() > 0.5
+    default_hits = (_lowest(plain.stage.cover.geometry_spheres(g), joints) < 0)[clear].mean()
+    tight_hits = (_lowest(over.stage.cover.geometry_spheres(g), joints) < 0)[clear].mean()
+    assert default_hits > 0.5 and tight_hits < 0.05, (default_hits, tight_hits)
+    exact = CollisionChecker(robot, over.scene)
+    X = np.concatenate([Q, robot.random_configurations(rng, 1000), near_contact(exact, rng, 150)])
+    assert np.array_equal(over.is_valid_batch(X), exact.is_valid_batch(X))
+    low = SphereCollisionChecker(robot, Scene(floor=Floor(z=-0.3)))
+    assert np.array_equal(low.stage.cover.radius, plain.stage.cover.radius)
+
+
 def test_the_sphere_checker_from_the_factory_gives_the_exact_verdicts(monkeypatch):
     robot = load_robot("hp20d")
     scene = paper_workspace()

@@ -58,6 +58,11 @@ the kernel cover: ``SphereStage.refine``): tight (a quarter of the pair's measur
 pair still touching on more than 90 % of configurations after that (``SphereCollisionChecker.persistent_pairs``) is
 left to coal on every configuration the spheres do not prove colliding.
 
+The floor. Over a floor (the scene's, or a floor box under the base: ``floor_height``), a moving mesh whose default
+spheres reach below the floor's plane while the mesh stays above it on more than ``CLOSE_SHARE`` of random
+configurations gets a cover tight near the plane (``plane_near``, ``part_tight_cover``): a UR5's upper arm keeps its
+shoulder end ~30 mm above a floor at its base, where the default spheres reached ~37 mm below the mesh.
+
 Settling. An undecided configuration goes to coal on its undecided pairs alone (the exact checker's own functors,
 requests and placements; the other pairs are proven apart by the spheres), each mesh pair first on the convex hulls of
 its meshes (``HULL_MARGIN``: hulls apart prove the meshes apart at a tenth of a near miss's mesh cost), which gives the
@@ -1452,17 +1457,36 @@ _ROBOT_PARTS: dict[tuple[Any, ...], RobotPart] = {}
 
 
 def floor_height(gmodel: pin.GeometryModel, n_robot: int) -> float | None:
-    """The height of the floor plane among the scene's geometries of ``gmodel`` (``exact.FLOOR_NAME``: a slab's top
-    face or a half-space's offset, the plane horizontal), else ``None``."""
-    for obj in list(gmodel.geometryObjects)[n_robot:]:
-        if obj.name != FLOOR_NAME:
-            continue
+    """The height of the floor plane the robot stands on, among the scene's geometries of ``gmodel``: the floor
+    (``exact.FLOOR_NAME``: a slab's top face or a half-space's offset) or a floor box (a box turned about z only whose
+    top face lies under the base, no higher than the lowest point of the robot's fixed geometry, and spans the
+    base's axis), the highest of them; ``None`` when there is none."""
+    objs = list(gmodel.geometryObjects)
+    fixed = [_lowest_point(o) for o in objs[:n_robot] if int(o.parentJoint) == 0]
+    base = min([z for z in fixed if z is not None], default=0.0)
+    tops = []
+    for obj in objs[n_robot:]:
         geom, M = obj.geometry, obj.placement
-        if isinstance(geom, coal.Box) and np.allclose(M.rotation, np.eye(3)):
-            return float(M.translation[2] + geom.halfSide[2])
-        if isinstance(geom, coal.Halfspace) and np.allclose(np.asarray(geom.n), [0.0, 0.0, 1.0]):
-            return float(geom.d + M.translation[2])
-    return None
+        R, t = np.asarray(M.rotation), np.asarray(M.translation)
+        if isinstance(geom, coal.Halfspace) and obj.name == FLOOR_NAME and np.allclose(R, np.eye(3)) \
+                and np.allclose(np.asarray(geom.n), [0.0, 0.0, 1.0]):
+            tops.append(float(geom.d + t[2]))
+        elif isinstance(geom, coal.Box) and abs(abs(R[2, 2]) - 1.0) < 1e-9:
+            h = np.asarray(geom.halfSide)
+            top = float(t[2] + h[2])
+            axis = R.T @ (np.array([0.0, 0.0, top]) - t)  # the base's axis at the top face, in the box's frame
+            if obj.name == FLOOR_NAME or (top <= base + 1e-6 and abs(axis[0]) <= h[0] and abs(axis[1]) <= h[1]):
+                tops.append(top)
+    return max(tops) if tops else None
+
+
+def _lowest_point(obj: pin.GeometryObject) -> float | None:
+    """The lowest z of a robot geometry fixed to the world (its vertices or, for a primitive, its cover's points)."""
+    V = geometry_points(obj.geometry)
+    if V is None:
+        return None
+    M = obj.placement
+    return float((V @ np.asarray(M.rotation).T + np.asarray(M.translation))[:, 2].min())
 
 
 class SphereStage:

@@ -550,6 +550,24 @@ def test_a_cover_over_a_floor_is_tight_where_a_link_stays_near_it():
     assert np.array_equal(low.stage.cover.radius, plain.stage.cover.radius)
 
 
+def test_the_floor_plane_is_the_floor_or_a_floor_box_under_the_base():
+    """Users build floors as boxes: a box turned about z only, under the base and spanning its axis, is a floor; a
+    table beside the robot, a tilted slab or a box above the base is not; the highest floor counts."""
+    robot = load_robot("ur5")
+
+    def plane(*obstacles: Obstacle, floor: Floor | None = None) -> float | None:
+        return SphereCollisionChecker(robot, Scene(obstacles=list(obstacles), floor=floor)).stage.plane
+
+    slab = Obstacle(name="floor_box", shape="box", size=[3.0, 3.0, 0.1], pose=Pose(xyz=[0.2, 0.1, -0.07],
+                                                                                   rpy=[0.0, 0.0, 0.4]))
+    assert plane(slab) == pytest.approx(-0.02)
+    assert plane(slab, floor=Floor(z=-0.5)) == pytest.approx(-0.02)
+    assert plane(Obstacle(name="table", shape="box", size=[0.4, 0.4, 0.1], pose=Pose(xyz=[0.6, 0.0, -0.07]))) is None
+    assert plane(Obstacle(name="slope", shape="box", size=[3.0, 3.0, 0.1],
+                          pose=Pose(xyz=[0.0, 0.0, -0.07], rpy=[0.2, 0.0, 0.0]))) is None
+    assert plane(Obstacle(name="roof", shape="box", size=[3.0, 3.0, 0.1], pose=Pose(xyz=[0.0, 0.0, 1.5]))) is None
+
+
 def test_the_sphere_checker_from_the_factory_gives_the_exact_verdicts(monkeypatch):
     robot = load_robot("hp20d")
     scene = paper_workspace()

@@ -1,29 +1,22 @@
 """The planners' numpy view of a user's own OMPL space (``ompl_bridge.numpy_validity``)."""
 
 import numpy as np
-from ompl import base as ob
 
 from servoplan.planners.ompl_bridge import numpy_validity
+from tests.support.ompl_space import user_space
 
 
 def test_valid_runs_on_a_users_space_skips_the_points_behind_each_runs_first_invalid_one():
     """On a ``SpaceInformation`` with a Python validity function (a wall at x in [0.4, 0.6]), ``valid_runs`` answers
     every row up to and including its run's first invalid row as ``valid_batch`` does, calls the function only for
     those rows, and calls no row behind an invalid one valid."""
-    space = ob.RealVectorStateSpace(2)
-    bounds = ob.RealVectorBounds(2)
-    bounds.setLow(-1.0)
-    bounds.setHigh(1.0)
-    space.setBounds(bounds)
-    si = ob.SpaceInformation(space)
     calls = []
 
     def valid(state) -> bool:
         calls.append(1)
         return not 0.4 <= state[0] <= 0.6
 
-    si.setStateValidityChecker(valid)
-    si.setup()
+    si = user_space(valid)
     view = numpy_validity(si)
     rng = np.random.default_rng(2)
     A, B = rng.uniform(-1, 1, size=(40, 2)), rng.uniform(-1, 1, size=(40, 2))

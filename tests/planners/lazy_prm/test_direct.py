@@ -4,7 +4,6 @@ like every returned path; a straight motion that clips an obstacle is refused, i
 from __future__ import annotations
 
 import numpy as np
-from ompl import base as ob
 from ompl import geometric as og
 
 from servoplan.planners.api import RoadmapCache, plan
@@ -13,6 +12,7 @@ from servoplan.planners.problem import PlanRequest
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
 from servoplan.robot.model import load_robot
 from servoplan.robot.scene import Scene
+from tests.support.ompl_space import user_space
 
 CRATE = {"obstacles": [{"name": "crate", "shape": "box", "size": [0.4, 0.4, 0.6], "pose": {"xyz": [1.2, 0.3, 0.3]}}]}
 WALLS = [[[2.0, 0.0], [4.0, 0.0], [4.0, 8.0], [2.0, 8.0]], [[6.0, 2.0], [8.0, 2.0], [8.0, 10.0], [6.0, 10.0]]]
@@ -79,25 +79,13 @@ def test_point2d_direct_motion_is_exact_and_a_blocked_one_searches():
     assert blocked.status == "SUCCESS" and not blocked.stats["direct"] and len(blocked.path) > 2
 
 
-def _user_space(valid) -> ob.SpaceInformation:
-    space = ob.RealVectorStateSpace(2)
-    bounds = ob.RealVectorBounds(2)
-    bounds.setLow(-1.0)
-    bounds.setHigh(1.0)
-    space.setBounds(bounds)
-    si = ob.SpaceInformation(space)
-    si.setStateValidityChecker(valid)
-    si.setup()
-    return si
-
-
 def test_on_a_user_space_a_thin_wall_the_coarse_steps_jump_is_caught_by_the_certification():
     """A wall 1.5 longest-valid-segments thick with a gap: the coarse levels (8x, 4x, 2x that length) can step over
     it, the certification at the space's resolution cannot. The answer is never the direct motion, and every
     segment passes OMPL's own ``si.checkMotion``."""
-    si = _user_space(lambda s: True)
+    si = user_space(lambda s: True)
     thick = 1.5 * si.getStateSpace().getLongestValidSegmentLength()
-    si = _user_space(lambda s: abs(s[0]) > thick / 2 or abs(s[1]) < 0.2)
+    si = user_space(lambda s: abs(s[0]) > thick / 2 or abs(s[1]) < 0.2)
     for seed in range(3):
         ss = og.SimpleSetup(si)
         a, b = si.allocState(), si.allocState()
@@ -115,7 +103,7 @@ def test_on_a_warm_roadmap_a_free_direct_motion_leaves_the_roadmap_alone_and_a_b
     """Warm roadmap (a first query searched round a wall with a gap): a new goal in plain view is answered by the
     direct motion with no new roadmap edge but the direct one (its goal node waits unjoined); a later query to that
     goal that needs the roadmap joins the node to its nearest neighbours and solves through them."""
-    si = _user_space(lambda s: abs(s[0]) > 0.05 or abs(s[1]) < 0.2)
+    si = user_space(lambda s: abs(s[0]) > 0.05 or abs(s[1]) < 0.2)
 
     def state(x: float, y: float):
         s = si.allocState()

@@ -6,8 +6,10 @@
 #
 # Uses podman, else docker (a docker CLI without a reachable daemon does not count). The build runs with
 # --pull=never first: a base image already in local storage is used as it is; a missing one is pulled once
-# (when a registry is reachable). Skips with a message and exit 0 when there is no engine, or no base image and
-# no way to pull it. Lints the Dockerfile with hadolint when it is on PATH (the test extras install it; errors fail).
+# (when a registry is reachable), else a python:X.Y-slim is stood in for locally (``standin_python_slim``: as
+# root, Debian's minimal base and the host's pyenv CPython). Skips with a message and exit 0 when there is no
+# engine, or no base image and no way to pull it or stand in for it. Lints the Dockerfile with hadolint when it
+# is on PATH (the test extras install it; errors fail).
 # Exit codes: 0 passed or skipped, 1 build failed, 2 usage, 3 the container did not answer 200, exited or
 # failed its HEALTHCHECK, 4 hadolint errors.
 set -euo pipefail
@@ -32,7 +34,7 @@ while (($#)); do
     --engine) ENGINE=${2:?--engine needs podman or docker}; shift 2 ;;
     --timeout) TIMEOUT=${2:?--timeout needs seconds}; shift 2 ;;
     --remove-image) KEEP_IMAGE=0; shift ;;
-    -h|--help) sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "$PROG: unknown argument: $1" >&2; exit 2 ;;
   esac
 done
@@ -72,6 +74,14 @@ pick_engine() {
       # the CNI plugins it needs netavark (both ship with Debian's podman, only netavark by default).
       if [[ ! -d /run/systemd/system ]]; then
         E+=(--cgroup-manager=cgroupfs --events-backend=file)
+      fi
+      # crun refuses a hybrid cgroup hierarchy (v1 controllers beside the unified one): runc runs there
+      if [[ -d /sys/fs/cgroup/unified ]]; then
+        if ! command -v runc >/dev/null 2>&1 && [[ $(id -u) == 0 ]]; then
+          DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends runc </dev/null \
+            >"$TMPD/apt-runc.log" 2>&1 || log "runc is not installable (see $TMPD/apt-runc.log)"
+        fi
+        command -v runc >/dev/null 2>&1 && E+=(--runtime=runc)
       fi
       if [[ -x /usr/lib/podman/netavark || -x /usr/libexec/podman/netavark ]] && ! ls /usr/lib/cni/bridge \
           /usr/libexec/cni/bridge /opt/cni/bin/bridge >/dev/null 2>&1; then
@@ -113,6 +123,49 @@ base_images() {  # the FROM images of the Dockerfile (no build stages, no scratc
          if (stage != "") stages[stage] = 1 }' Dockerfile
 }
 
+# A local stand-in for python:X.Y-slim where no registry answers: Debian's minimal base of the host's release
+# (debootstrap) with the runtime libraries CPython links against, and the host's pyenv CPython X.Y copied to
+# /usr/local (a pyenv build finds its prefix from its own location; ldconfig finds its libpython there). Root
+# only (apt, debootstrap, chroot); kept under $STANDIN_DIR, so a machine builds it once (~2-4 min).
+STANDIN_DIR=${SERVOPLAN_STANDIN_DIR:-/var/cache/servoplan-standin}
+standin_python_slim() {  # standin_python_slim IMAGE : 0 when IMAGE is now in local storage
+  local image=$1 ver suite mirror py root
+  [[ $image =~ ^(docker\.io/)?(library/)?python:([0-9]+\.[0-9]+)-slim$ ]] || return 1
+  ver=${BASH_REMATCH[3]}
+  [[ $(id -u) == 0 ]] || { log "stand-in for $image needs root"; return 1; }
+  py=$(ls -d "${PYENV_ROOT:-/root/.pyenv}/versions/$ver".* 2>/dev/null | sort -V | tail -n 1)
+  [[ -n $py && -x $py/bin/python$ver ]] || { log "no CPython $ver on this machine for a stand-in"; return 1; }
+  command -v debootstrap >/dev/null 2>&1 || DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+      --no-install-recommends debootstrap </dev/null >"$TMPD/apt.log" 2>&1 || { log "debootstrap not installable"; return 1; }
+  suite=$(. /etc/os-release && echo "$VERSION_CODENAME")
+  mirror=$(awk '/^URIs:/ { print $2; exit } /^deb / { print $2; exit }' /etc/apt/sources.list.d/*.sources \
+      /etc/apt/sources.list 2>/dev/null | head -n 1)
+  root="$STANDIN_DIR/python-$ver-$suite/rootfs"
+  log "building a stand-in for $image: debootstrap $suite from ${mirror:-deb.debian.org} + $py"
+  rm -rf "$root" && mkdir -p "$root"
+  timeout 900 debootstrap --variant=minbase "$suite" "$root" "${mirror:-http://deb.debian.org/debian}" \
+      </dev/null >"$TMPD/debootstrap.log" 2>&1 || { tail -n 3 "$TMPD/debootstrap.log"; return 1; }
+  chroot "$root" /bin/sh -c 'DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+      ca-certificates netbase tzdata libssl3 libffi8 libsqlite3-0 libbz2-1.0 liblzma5 libreadline8 libncursesw6 \
+      libuuid1 libgdbm6 zlib1g && apt-get clean && rm -rf /var/lib/apt/lists/*' </dev/null >"$TMPD/chroot.log" 2>&1 \
+      || { tail -n 3 "$TMPD/chroot.log"; return 1; }
+  cp -a "$py/." "$root/usr/local/"
+  ln -sf "python$ver" "$root/usr/local/bin/python3" && ln -sf python3 "$root/usr/local/bin/python"
+  local p  # the copied entry scripts name the host's interpreter: pip runs as a module instead
+  for p in pip pip3 "pip$ver"; do
+    rm -f "$root/usr/local/bin/$p"
+    printf '#!/bin/sh\nexec /usr/local/bin/python%s -m pip "$@"\n' "$ver" >"$root/usr/local/bin/$p"
+    chmod 755 "$root/usr/local/bin/$p"
+  done
+  chroot "$root" /sbin/ldconfig </dev/null
+  chroot "$root" /bin/sh -c 'python3 -c "import ssl, sqlite3, ctypes" && pip --version' </dev/null >/dev/null \
+      || { log "the stand-in's python does not run"; return 1; }
+  tar -C "$root" -c . | "${E[@]}" import --change 'ENV PATH=/usr/local/bin:/usr/local/sbin:/usr/sbin:/usr/bin:/sbin:/bin' \
+      --change 'ENV LANG=C.UTF-8' --change 'CMD ["python3"]' - "docker.io/library/python:$ver-slim" \
+      >/dev/null || return 1
+  log "stand-in docker.io/library/python:$ver-slim imported"
+}
+
 while read -r base; do
   if "${E[@]}" image inspect "$base" </dev/null >/dev/null 2>&1; then
     log "base image $base: in local storage"
@@ -120,7 +173,8 @@ while read -r base; do
     log "base image $base: not in local storage, pulling"
     if ! timeout 600 "${E[@]}" pull "$base" </dev/null >"$TMPD/pull.log" 2>&1; then
       tail -n 3 "$TMPD/pull.log" | sed "s/^/$PROG:   /"
-      skip "base image $base is not available locally and cannot be pulled (no registry reachable)"
+      standin_python_slim "$base" || \
+        skip "base image $base is not available locally, cannot be pulled (no registry reachable) nor stood in for"
     fi
   fi
 done < <(base_images)

@@ -240,6 +240,8 @@ class Graph:
             stack = np.empty(sm.cap, dtype=np.int64)
             masks = []
             for v in (s, t):
+                if masks and masks[0][v]:  # t in s's component: the same one
+                    return masks[0], masks[0]
                 on = np.zeros(sm.cap, dtype=np.bool_)
                 k.reach_run(sm.indptr, sm.indices, sm.data, int(v), on, stack)
                 masks.append(on[: self.n])

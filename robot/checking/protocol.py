@@ -209,6 +209,5 @@ def provides(obj: Any, protocol: type) -> bool:
     return known
 
 
-
 __all__ = ["Checker", "CertifyingChecker", "ExactSegmentChecker", "IntervalCertifier", "MotionResult", "NamedPair",
            "PairNamingChecker", "RunChecker", "provides"]

@@ -926,21 +926,11 @@ PLANE_CONFIGS = 256
 PLANE_SHARE = 0.03
 
 
-def _joint_frames(model: pin.Model, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(n, njoints, 3, 3), (n, njoints, 3): every joint's frame on ``n`` seeded random configurations in the limits
-    (+-pi where a limit is infinite)."""
+def random_in_limits(model: pin.Model, rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n, nq) uniform configurations within ``model``'s joint limits (+-pi where a limit is infinite)."""
     lo, hi = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
     lo, hi = np.where(np.isfinite(lo), lo, -math.pi), np.where(np.isfinite(hi), hi, math.pi)
-    Q = np.random.default_rng(0).uniform(lo, hi, size=(n, int(model.nq)))
-    data = model.createData()
-    R = np.empty((n, int(model.njoints), 3, 3))
-    t = np.empty((n, int(model.njoints), 3))
-    for i, q in enumerate(Q):
-        pin.forwardKinematics(model, data, q)
-        for j in range(int(model.njoints)):
-            R[i, j] = data.oMi[j].rotation
-            t[i, j] = data.oMi[j].translation
-    return R, t
+    return rng.uniform(lo, hi, size=(n, int(model.nq)))
 
 
 def plane_near(tris: np.ndarray, Cj: np.ndarray, Rp: np.ndarray, placement: pin.SE3, Rj: np.ndarray,
@@ -956,9 +946,9 @@ def plane_near(tris: np.ndarray, Cj: np.ndarray, Rp: np.ndarray, placement: pin.
     # world heights: row 2 of each configuration's rotation
     h = tj[:, 2, None] - plane
     tz = np.einsum("mvk,nk->nmv", T, Rj[:, 2, :]).min(axis=2) + h  # (n, m) lowest vertex per triangle
-    sz = (Cj @ Rj[:, 2, :].T).T + h - Rp[None, :]  # (n, k) lowest point per sphere
     if np.ptp(tz, axis=0).max() < 1e-9:
         return None  # its heights are the same on every configuration: a floor pair is proven apart once, or kept
+    sz = (Cj @ Rj[:, 2, :].T).T + h - Rp[None, :]  # (n, k) lowest point per sphere
     clear, reach = tz.min(axis=1), sz.min(axis=1)
     touch = (reach < 0.0) & (clear > 2 * RADIUS_PAD)
     if touch.mean() <= CLOSE_SHARE:
@@ -982,8 +972,9 @@ def _fit_cover(model: pin.Model, gmodel: pin.GeometryModel, n_robot: int, option
         Cj, Rp = fit_geometry_cover(g.geometry, options, g.placement)
         j = int(g.parentJoint)
         if plane is not None and j > 0 and isinstance(g.geometry, coal.BVHModelBase) and int(g.geometry.num_tris) > 0:
-            if frames is None:
-                frames = _joint_frames(model, PLANE_CONFIGS)
+            if frames is None:  # every joint's frame on seeded random configurations
+                frames = fk_numpy(Kinematics.of(model), random_in_limits(model, np.random.default_rng(0),
+                                                                         PLANE_CONFIGS))
             tris = mesh_triangles(g.geometry)
             low = plane_near(tris, Cj, Rp, g.placement, frames[0][:, j], frames[1][:, j], options.tolerance, plane)
             if low is not None:
@@ -1481,7 +1472,7 @@ def floor_height(gmodel: pin.GeometryModel, n_robot: int) -> float | None:
 
 
 def _lowest_point(obj: pin.GeometryObject) -> float | None:
-    """The lowest z of a robot geometry fixed to the world (its vertices or, for a primitive, its cover's points)."""
+    """The lowest z of a robot geometry fixed to the world (its vertices: a mesh or convex polytope), else ``None``."""
     V = geometry_points(obj.geometry)
     if V is None:
         return None
@@ -2015,9 +2006,7 @@ class SphereStage:
 
     def random_in_limits(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """(n, nq) uniform configurations within the joint limits (+-pi where a limit is infinite)."""
-        lo, hi = np.asarray(self.model.lowerPositionLimit), np.asarray(self.model.upperPositionLimit)
-        lo, hi = np.where(np.isfinite(lo), lo, -math.pi), np.where(np.isfinite(hi), hi, math.pi)
-        return rng.uniform(lo, hi, size=(n, self.nq))
+        return random_in_limits(self.model, rng, n)
 
     def pair_touch(self, Q: np.ndarray, self_pairs: np.ndarray | None = None) -> np.ndarray:
         """(n, P) bool: on row i of Q, the spheres (the kernel cover's) of robot-robot pair p (of ``self_pairs``,
@@ -2737,7 +2726,6 @@ class SphereIntervalCertifier:
         c.configs += Q.shape[0]
         c.time_s += time.perf_counter() - t0
         return ok
-
 
 
 def warm(robots: tuple[str, ...] = ("hp20d",)) -> None:

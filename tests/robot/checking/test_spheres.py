@@ -515,8 +515,8 @@ def test_a_cover_over_a_floor_is_tight_where_a_link_stays_near_it():
     """The UR5 on a floor at its base: the shoulder end of its upper arm stays ~30 mm above the floor on every
     configuration, where the default spheres reach ~37 mm below the mesh, so they met the floor on nearly every
     configuration and left it to coal. Over a floor the upper arm gets a cover tight near the plane: it still contains
-    the mesh, its spheres clear the floor wherever the mesh is 5 mm above it on nearly every configuration, and the
-    checker's verdicts stay the exact checker's. A floor far below the arm changes no cover."""
+    the mesh, its spheres clear the floor on nearly every configuration where the arm is no lower than its shoulder
+    end, and the checker's verdicts stay the exact checker's. A floor far below the arm changes no cover."""
     robot = load_robot("ur5")
     over = SphereCollisionChecker(robot, Scene(floor=Floor(z=0.0)))
     plain = SphereCollisionChecker(robot, Scene())

@@ -43,9 +43,10 @@ RUN pip install --no-cache-dir --no-deps . \
     && rm -rf /src/build \
     && python -I -c "import pinocchio, coal, ompl, cv2, viser, servoplan.service.app"
 
-# the default checker's compiled kernel and the embedded robots' sphere covers, made once here (a cold compile takes
-# ~30 s, a mesh robot's cover seconds) rather than on the service's first requests; the service user owns them
-RUN python -I -c "from servoplan.robot.checking.spheres import warm; warm(('hp20d', 'ur5', 'panda'))" \
+# the default checker's compiled kernel, the Lazy PRM's kernels and compiled lane, and the embedded robots' sphere
+# covers, made once here (a cold compile takes ~30 s and ~15 s, a mesh robot's cover seconds) rather than on the
+# service's first requests; the service user owns them
+RUN python -I -c "from servoplan.robot.checking.spheres import warm; warm(('hp20d', 'ur5', 'panda')); from servoplan.planners.lazy_prm import load_kernels; load_kernels()" \
     && chown -R 10001:10001 /opt/servoplan
 
 USER 10001:10001

@@ -61,7 +61,7 @@ EPILOG = """examples:
 #: improvement switches of ``LazyPRMOptions`` measured one at a time (``ABLATIONS``: the option value that turns
 #: each off)
 SWITCHES = ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds", "shortcut",
-            "pull", "node_neighbourhood", "direct")
+            "pull", "node_neighbourhood", "direct", "compiled_lane")
 ABLATIONS: dict[str, Any] = {**{s: False for s in SWITCHES}, "node_neighbourhood": 0}
 #: other option values measured against the defaults: label suffix -> options
 VARIANTS: dict[str, dict[str, Any]] = {"pull_gain_0.4": {"pull_min_gain": 0.4}}

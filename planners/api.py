@@ -30,11 +30,17 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from servoplan.planners import registry
-from servoplan.planners.lazy_prm import LazyPRM, warm_imports
+from servoplan.planners.lazy_prm import LazyPRM, kernels, lane, warm_imports
 from servoplan.planners.ompl_bridge import DEFAULT_STEP, PlanningContext, make_context, path_array
 from servoplan.planners.problem import PlanRequest, PlanResult
 from servoplan.planners.smoothing import path_length, simplify
-from servoplan.robot.checking.protocol import CertifyingChecker, Checker, PairNamingChecker, provides
+from servoplan.robot.checking.protocol import (
+    CertifyingChecker,
+    Checker,
+    PairNamingChecker,
+    SphereTableChecker,
+    provides,
+)
 
 if TYPE_CHECKING:
     from servoplan.robot.model import RobotModel
@@ -368,6 +374,8 @@ def _open_query(request: PlanRequest, cache: RoadmapCache | None, events: Any) -
     entry = registry.info(request.planner)
     skey = RoadmapCache.scene_key(request)  # the scene digest, computed once per query
     sc = (cache or RoadmapCache()).scene(request, key=skey)
+    if entry.name.startswith("lazyprm") and kernels.wanted() and provides(sc.checker, SphereTableChecker):
+        lane.load()  # (once per process, outside the query's clock)
     setup_s = time.perf_counter() - t_setup
     return _Query(request=request, entry=entry, scene=sc, skey=skey, cache=cache, events=_SafeEvents(events),
                   rng=np.random.default_rng(request.seed), t0=time.perf_counter(), checks0=_checks(sc.checker),

@@ -45,6 +45,7 @@ from servoplan.robot.checking.protocol import (
     IntervalCertifier,
     MotionResult,
     RunChecker,
+    SphereTableChecker,
     provides,
 )
 
@@ -125,6 +126,10 @@ class NumpyValidity(Protocol):
         """The checker's interval certifier, or ``None``."""
         ...
 
+    def sphere_tables(self) -> SphereTableChecker | None:
+        """The checker when it hands its sphere stage's tables to a compiled caller, or ``None``."""
+        ...
+
     def checks(self) -> int:
         """Checks spent so far."""
         ...
@@ -200,6 +205,14 @@ class CheckerValidity(ob.StateValidityChecker):
             c = self._checker
             self._swept = c.swept_certifier() if not self.exact and provides(c, CertifyingChecker) else None
         return self._swept
+
+    def sphere_tables(self) -> SphereTableChecker | None:
+        """The checker, when it hands its sphere stage's tables to a compiled caller (``SphereTableChecker``) and has
+        them for this scene; else ``None``."""
+        c = self._checker
+        if provides(c, SphereTableChecker) and c.sphere_tables() is not None:  # type: ignore[attr-defined]
+            return c  # type: ignore[return-value]
+        return None
 
     def checks(self) -> int:
         """Configurations the checker has evaluated so far (its counter), plus exact motion tests."""
@@ -329,6 +342,10 @@ class PointValidity:
 
     def swept(self) -> None:
         """No interval certifier."""
+        return None
+
+    def sphere_tables(self) -> None:
+        """No sphere stage."""
         return None
 
     def valid_runs(self, Q: np.ndarray, runs: np.ndarray) -> np.ndarray:

@@ -88,17 +88,31 @@ The package, by concern: ``options`` (``LazyPRMOptions``, ``LazyPRMStats``), ``g
 search matrix), ``roadmap`` (connecting nodes), ``search`` (Dijkstra / A*), ``direct`` (the direct motion),
 ``edges`` (checking candidates), ``kernels`` (the compiled A*, level points, verdict marking, path edges and k
 nearest neighbours, loaded where they pay: a user's OMPL space, a process with numba loaded, ``load_kernels()``;
-numpy and Python versions with the same results otherwise),
+numpy and Python versions with the same results otherwise), ``lane`` (the search-and-check loop compiled around
+a sphere-stage checker's kernel, loaded with a checker that has one),
 ``certify`` (the final check), ``shortcut`` (shortcut and pull), ``enhance`` (node enhancement), ``planner`` (the OMPL
 ``Planner`` class that combines them, with ``solve``).
 """
 
 from __future__ import annotations
 
-from servoplan.planners.lazy_prm.kernels import load as load_kernels
+import sys
+from types import SimpleNamespace
+
+from servoplan.planners.lazy_prm import kernels, lane
 from servoplan.planners.lazy_prm.options import HEURISTICS, SEARCHES, LazyPRMOptions, LazyPRMStats
 from servoplan.planners.lazy_prm.planner import RANGE_FACTOR, LazyPRM
 from servoplan.planners.lazy_prm.search import ASTAR_MAX_DIM
+
+
+def load_kernels() -> SimpleNamespace:
+    """Load the compiled kernels (``kernels.load``) and, in a process that uses a sphere-stage checker (its kernel
+    module imported), the compiled lane (``lane.load``: ~0.1 s from numba's cache, ~10-30 s the first time on a
+    machine); returns ``kernels.compiled()``. A long-lived process calls it at start-up."""
+    k = kernels.load()
+    if "servoplan.robot.checking.sphere_kernel" in sys.modules:
+        lane.load()
+    return k
 
 
 def warm_imports(dim: int = 6) -> None:

@@ -14,13 +14,13 @@ from ompl import base as ob
 
 from servoplan.contract.errors import InvalidRequest
 from servoplan.planners.events import UNCHECKED, VALID, NullEvents, PlannerEvents
-from servoplan.planners.lazy_prm import kernels
+from servoplan.planners.lazy_prm import kernels, lane
 from servoplan.planners.lazy_prm.direct import DirectMotion
 from servoplan.planners.lazy_prm.enhance import Enhancement
 from servoplan.planners.lazy_prm.graph import Graph
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
 from servoplan.planners.lazy_prm.roadmap import RoadmapConnection
-from servoplan.planners.lazy_prm.search import GraphSearch
+from servoplan.planners.lazy_prm.search import GraphSearch, resolve_search
 from servoplan.planners.lazy_prm.shortcut import Shortcutting
 from servoplan.planners.ompl_bridge import (
     NumpyValidity,
@@ -31,8 +31,29 @@ from servoplan.planners.ompl_bridge import (
     space_options,
     step_norm,
 )
+from servoplan.robot.checking.protocol import SphereTableChecker
 
 log = logging.getLogger(__name__)
+
+#: candidates the compiled lane checks per call before the loop polls its stop condition (~2-5 ms of work)
+LANE_BUDGET = 32
+#: ``levels_upto`` far enough to hold every distinct level
+LEVELS_ALL = 1 << 20
+_NO_PATH = np.zeros(0, dtype=np.int64)
+#: ``_lane_rounds``' code when the lane refused the arrays (before any round: nothing changed)
+LANE_REFUSED = -1
+_NO_BEST = np.zeros(0)
+_NO_OK = np.zeros(0, dtype=bool)
+
+
+class _Never:
+    """A stop condition that never fires (the lane's heuristic is measured whole)."""
+
+    def eval(self) -> bool:
+        return False
+
+
+_NEVER = _Never()
 
 #: ``range = 0`` means this fraction of the space's maximum extent (OMPL's LazyPRM uses 0.2 with k = 5)
 RANGE_FACTOR = 0.5
@@ -105,6 +126,8 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         self._validity: NumpyValidity = numpy_validity(si)
         if self.options.sampled_segments and self._validity.exact:
             self._validity = SampledSegments(self._validity)
+        if kernels.compiled() is not None and self._validity.sphere_tables() is not None:
+            lane.load()  # (a sphere checker's process has numba loaded already)
         self._dim = int(si.getStateDimension())
         self._lower, self._upper = space_bounds(si)
         self._step_norm = step_norm(si)  # max-norm steps on servoplan's spaces, the space's distance on a user's
@@ -255,22 +278,46 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         """Steps 2-6 of the algorithm: search, check the candidate, shorten and certify it; enhance when the search
         finds nothing. ``n`` counts the candidates whose edges were checked (the iteration of f_ss(n)). Returns how
         the loop ended and, when solved, the path (node ids); a solved query records the searched path's node count
-        before shortcut and pull in ``stats.extra["raw_path_nodes"]``."""
+        before shortcut and pull in ``stats.extra["raw_path_nodes"]``.
+
+        On a sphere-stage checker the searches and checks run in the compiled lane (``lane``) as long as the
+        spheres decide them; a candidate they leave to coal is checked here."""
         o, g, st = self.options, self._g, self.stats
         n = 0
         iterations = 0
+        tables = self._lane_tables()
         while True:
             if ptc.eval():
                 return Ending.TIMEOUT, None
-            iterations += 1
-            if iterations > o.max_iterations:
-                log.info("LazyPRM: gave up after %d iterations", o.max_iterations)
-                return Ending.ABORT, None
-            ts = time.perf_counter()
-            path, stopped = self.search(s, t, ptc)
-            st.search_s += time.perf_counter() - ts
-            if stopped:
-                return Ending.TIMEOUT, None
+            checked = False
+            if tables is not None:
+                tc = time.perf_counter()
+                code, path, rounds, refined = self._lane_rounds(tables, s, t, n, o.max_iterations - iterations)
+                st.collision_s += time.perf_counter() - tc
+                if code == LANE_REFUSED:  # arrays of types the lane was not compiled for: the Python steps then
+                    log.warning("LazyPRM: the compiled lane does not take this roadmap's arrays")
+                    tables = None
+                    continue
+                iterations += rounds
+                n += refined
+                if code == lane.BUDGET:
+                    if iterations >= o.max_iterations:
+                        log.info("LazyPRM: gave up after %d iterations", o.max_iterations)
+                        return Ending.ABORT, None
+                    continue
+                checked = code == lane.PASSED
+            else:
+                iterations += 1
+                if iterations > o.max_iterations:
+                    log.info("LazyPRM: gave up after %d iterations", o.max_iterations)
+                    return Ending.ABORT, None
+                ts = time.perf_counter()
+                path, stopped = self.search(s, t, ptc)
+                st.search_s += time.perf_counter() - ts
+                if stopped:
+                    return Ending.TIMEOUT, None
+                if path is not None:
+                    st.candidates += 1
             if path is None:
                 if not o.enhance:
                     log.info("LazyPRM: no path on the roadmap and enhancement is off")
@@ -280,20 +327,20 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
                 st.enhancement_s += time.perf_counter() - te
                 self._emit_roadmap()
                 continue
-            st.candidates += 1
-            tc = time.perf_counter()
-            if self._exact_search:
-                outcome = self._check_candidate_exact(path)
-                n += 1
-            else:
-                outcome, refined = self._check_candidate_sampled(path, t, n, ptc)
-                n += refined
-            st.collision_s += time.perf_counter() - tc
-            if outcome is _Outcome.STOPPED:
-                return Ending.TIMEOUT, None
-            if outcome is _Outcome.FAILED:
-                self._events.candidate(g.Q[path].copy(), False)
-                continue
+            if not checked:
+                tc = time.perf_counter()
+                if self._exact_search:
+                    outcome = self._check_candidate_exact(path)
+                    n += 1
+                else:
+                    outcome, refined = self._check_candidate_sampled(path, t, n, ptc)
+                    n += refined
+                st.collision_s += time.perf_counter() - tc
+                if outcome is _Outcome.STOPPED:
+                    return Ending.TIMEOUT, None
+                if outcome is _Outcome.FAILED:
+                    self._events.candidate(g.Q[path].copy(), False)
+                    continue
             raw_nodes = len(path)  # the searched path, before shortcut and pull (the paper's count)
             tc = time.perf_counter()
             path, outcome = self._shorten_and_certify(path, ptc)
@@ -306,6 +353,92 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
             self._solutions[(s, t)] = list(path)
             st.extra["raw_path_nodes"] = raw_nodes
             return Ending.SOLVED, path
+
+    def _lane_tables(self) -> SphereTableChecker | None:
+        """The checker the compiled lane classifies for, or ``None`` where the lane does not stand in for the Python
+        steps: ``compiled_lane`` off, no lane compiled, sampled checks replaced by exact ones, A* not the search, or
+        a receiver listening (it hears every rejected candidate)."""
+        if not self.options.compiled_lane or lane.compiled() is None or self._exact_search \
+                or not isinstance(self._events, NullEvents):
+            return None
+        if resolve_search(self.options.search, self._dim) != "astar":
+            return None
+        return self._validity.sphere_tables()
+
+    def _lane_rounds(self, checker: SphereTableChecker, s: int, t: int, n: int,
+                     iterations_left: int) -> tuple[int, list[int] | None, int, int]:
+        """Compiled lane rounds (``lane.lane_run``) from the roadmap's current state, the configurations the spheres
+        leave undecided settled by the checker between its calls, until it returns ``PASSED`` (the path, to shorten
+        and certify), ``NO_PATH`` or ``BUDGET``. Returns (code, path or ``None``, searches spent, candidates whose
+        edges it checked)."""
+        o, g, st = self.options, self._g, self.stats
+        tb = checker.sphere_tables()
+        assert tb is not None  # (``_lane_tables`` saw them)
+        sm = g.csr()
+        H = self.goal_heuristic(t, _NEVER)
+        h_kept = int(H is not None)
+        H = np.array(H[: g.n]) if H is not None else g.metric(g.Q[: g.n], g.Q[t])
+        goal_work = self._goal_work
+        levels = np.asarray(o.levels_upto(LEVELS_ALL), dtype=float)
+        resume, path, best, level, ok = 0, _NO_PATH, _NO_BEST, 0, _NO_OK
+        rounds = refined = searches = expanded = candidates = removed_nodes = removed_edges = 0
+        configs = free = proven = 0
+        seeds: list[np.ndarray] = []
+        while True:
+            res = lane.run(
+                sm.indptr, sm.indices, sm.data, sm.eid, sm.fw, sm.bw, sm.ne,
+                g.Q, g.w, g.node_state, g.alive, g.n,
+                g.ea, g.eb, g.elen, g.ecost, g.estate, g.ealive, g.estep, g.voff, g.vbuf, g.vused,
+                s, t, H, h_kept, goal_work,
+                levels, n + refined, o.certify_step, o.node_neighbourhood, o.edge_neighbourhood,
+                iterations_left - rounds, LANE_BUDGET,
+                lane.ORDER, tb.lower, tb.upper, tb.F, tb.I, tb.pad, tb.pairs, tb.always, tb.TM, tb.TB, tb.n_pairs,
+                resume, path, best, level, ok)
+            if res is None:  # (the first call: the types do not change between calls)
+                code = LANE_REFUSED
+                break
+            (code, path, best, refined_k, rounds_k, candidates_k, searches_k, expanded_k, removed_nodes_k,
+             removed_edges_k, H, h_kept, goal_work, vused, seeds_k, configs_k, free_k, proven_k, level, rows, runs,
+             out, amb, namb) = res
+            g.vused = int(vused)
+            refined += int(refined_k)
+            rounds += int(rounds_k)
+            candidates += int(candidates_k)
+            searches += int(searches_k)
+            expanded += int(expanded_k)
+            removed_nodes += int(removed_nodes_k)
+            removed_edges += int(removed_edges_k)
+            configs, free, proven = configs + int(configs_k), free + int(free_k), proven + int(proven_k)
+            if seeds_k.shape[0]:
+                seeds.extend(seeds_k)
+            if code not in (lane.NODES, lane.SETTLE):
+                break
+            if rows.shape[0]:
+                ok = checker.settle_classified(rows, runs, out, amb, namb)
+                resume = 1 if code == lane.NODES else 2
+            else:  # the verified-point masks need room: grow the buffer, then the level from its start
+                g.grow_masks(2 * g.vbuf.shape[0])
+                resume = 3
+        sm.forget_lists()
+        checker.count_classified(configs, free, proven)
+        st.candidates += candidates
+        st.removed_nodes += removed_nodes
+        st.removed_edges += removed_edges
+        extra = st.extra
+        extra["searches"] = extra.get("searches", 0) + searches
+        extra["expanded_nodes"] = extra.get("expanded_nodes", 0) + expanded
+        extra["lane_rounds"] = extra.get("lane_rounds", 0) + rounds
+        self._collision_seeds.extend(seeds)
+        if searches:
+            self.last_dist = best
+        key = (t, g.ne, g.n)
+        if h_kept:
+            self._goal_h, self._goal_seen, self._goal_work = (g, key, H), (g, key), int(goal_work)
+        else:
+            self._goal_work = g.n  # measure the costs to t again on the next search
+            if searches:
+                self._goal_seen = (g, key)
+        return int(code), (path.tolist() if code == lane.PASSED else None), rounds, refined
 
     def _check_candidate_exact(self, path: list[int]) -> _Outcome:
         """Exact segment tests (point2d) with the final check on: the unchecked nodes and every unverified edge of

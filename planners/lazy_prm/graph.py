@@ -503,6 +503,10 @@ class SearchMatrix:
         self.ne = ne
         return True
 
+    def forget_lists(self) -> None:
+        """Drop ``lists()`` (after compiled code wrote ``data`` directly)."""
+        self._lists = None
+
     def remove(self, E: np.ndarray) -> None:
         """Removed edges cost ``inf`` (the ones not written yet come in with their state)."""
         ids = E[self.ne > E]

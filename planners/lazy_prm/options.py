@@ -115,6 +115,9 @@ class LazyPRMOptions:
         becomes a seed), then the same certification as every returned path (``certify_step``, swept or exact).
         When it passes the answer is that one segment (``stats.direct``) and no roadmap is built. The segment
         stays in the roadmap as an edge, valid or removed. Default True.
+    compiled_lane : on a checker with a compiled sphere stage (``SphereTableChecker``), run the search-and-check
+        loop in compiled code (``lane``): the same searches, checks and verdicts, with Python called back only for
+        the configurations coal settles; ``False`` runs every step in Python (the ablation). Default True.
     """
 
     initial_nodes: int = 100
@@ -147,6 +150,7 @@ class LazyPRMOptions:
     max_iterations: int = 100_000
     search: str = "auto"
     direct: bool = True
+    compiled_lane: bool = True
 
     def __post_init__(self) -> None:
         _num(self, "initial_nodes", 2, 1_000_000, integer=True)
@@ -169,7 +173,7 @@ class LazyPRMOptions:
         _num(self, "edge_neighbourhood", 0, 10_000, integer=True)
         _num(self, "pull_min_gain", 0.0, 1.0, lo_open=True, hi_open=True)
         for name in ("variable_step", "final_min_step_check", "swept_certify", "collision_seeds", "vertex_seeds",
-                     "shortcut", "pull", "direct"):
+                     "shortcut", "pull", "direct", "compiled_lane"):
             if not isinstance(getattr(self, name), bool):
                 raise InvalidRequest("must be true or false", field=f"planner_options.{name}")
         if self.search not in SEARCHES:

@@ -28,6 +28,9 @@ Abilities
       messages quote them).
     - ``RunChecker``: ``valid_runs(Q, runs)`` checks segments' points run by run and may skip the exact tests
       behind a run's first collision (``spheres.SphereCollisionChecker``: coal settles none of them).
+    - ``SphereTableChecker``: ``sphere_tables()`` hands the compiled sphere stage's tables to the Lazy PRM's
+      compiled lane (``planners.lazy_prm.lane``), which then decides in compiled code every configuration the
+      spheres decide alone, and leaves the rest to the checker (``spheres.SphereCollisionChecker``).
 
 Adding a checker (e.g. a vectorised sphere checker for many configurations at once)
     Implement ``Checker``: ``is_valid_batch`` is what the Lazy PRM calls most (candidate nodes, edge points, in
@@ -43,6 +46,7 @@ Adding a checker (e.g. a vectorised sphere checker for many configurations at on
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -146,6 +150,46 @@ class RunChecker(Checker, Protocol):
         ...
 
 
+@dataclass(frozen=True)
+class SphereTables:
+    """A sphere stage's packed tables as its compiled kernel (``sphere_kernel._nb_classify``) reads them, with the
+    joint limits: what a compiled caller needs to classify configurations as the checker's stage does (apart,
+    undecided, proven colliding; outside the limits counts as colliding)."""
+
+    F: np.ndarray
+    I: np.ndarray  # noqa: E741 (the kernel's name)
+    pad: np.ndarray
+    pairs: np.ndarray
+    always: np.ndarray
+    TM: np.ndarray
+    TB: np.ndarray
+    n_pairs: int
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+@runtime_checkable
+class SphereTableChecker(Checker, Protocol):
+    """A checker whose verdicts start with a compiled sphere stage that a compiled planner loop may run itself."""
+
+    def sphere_tables(self) -> SphereTables | None:
+        """The stage's tables, or ``None`` when a configuration's verdict needs more than the spheres can give on
+        every configuration (a pair the spheres never test, an obstacle the base sits in, the numpy back-end)."""
+        ...
+
+    def settle_classified(self, Q: np.ndarray, runs: np.ndarray, out: np.ndarray, amb: np.ndarray,
+                          namb: np.ndarray) -> np.ndarray:
+        """``RunChecker.valid_runs``' verdicts (m,) of rows Q (m, nq) a caller classified with ``sphere_tables``
+        (``out`` 0 apart / 1 undecided / 2 colliding, ``amb[i, :namb[i]]`` row i's undecided pairs): the exact test
+        settles the undecided rows, skipping those behind a collision of their run; counted like ``valid_runs``."""
+        ...
+
+    def count_classified(self, configs: int, free: int, proven: int) -> None:
+        """Count ``configs`` configurations a caller classified with ``sphere_tables`` (``free`` apart, ``proven``
+        colliding) as if the checker had checked them."""
+        ...
+
+
 @runtime_checkable
 class IntervalCertifier(Protocol):
     """Padded-clearance interval tests (``swept.SweptCertifier``): at ``level``, a configuration q passes when every
@@ -210,4 +254,4 @@ def provides(obj: Any, protocol: type) -> bool:
 
 
 __all__ = ["Checker", "CertifyingChecker", "ExactSegmentChecker", "IntervalCertifier", "MotionResult", "NamedPair",
-           "PairNamingChecker", "RunChecker", "provides"]
+           "PairNamingChecker", "RunChecker", "SphereTableChecker", "SphereTables", "provides"]

@@ -116,6 +116,7 @@ from servoplan.robot.checking.exact import (
     bisection_order,
 )
 from servoplan.robot.checking.mesh import geometry_hull, hull_geometry_model
+from servoplan.robot.checking.protocol import SphereTables
 from servoplan.robot.checking.proxy import _joint_axis, mesh_triangles, points_lever, subdivide_triangles
 from servoplan.robot.checking.sphere_kernel import (
     BLOCK,
@@ -2383,6 +2384,26 @@ class SphereCollisionChecker(CollisionChecker):
             covers[g] = _to_joint(C, R, og.placement)
         return np.array(chosen, dtype=np.int64), covers
 
+    def sphere_tables(self) -> SphereTables | None:
+        """``SphereTableChecker.sphere_tables``: the stage's kernel tables (pairs ranked) and the joint limits;
+        ``None`` on the numpy back-end, with pairs the spheres never test (``always``), or when the base sits in an
+        obstacle (every configuration collides)."""
+        st = self.stage
+        if st.options.backend == "numpy" or st.always.size or self._static_collision is not None or self._blocked:
+            return None
+        if not st._ranked:
+            st._rank_pairs()
+        return SphereTables(F=st._F, I=st._I, pad=st._zero_pad, pairs=st._kpairs, always=st.always, TM=st._TM,
+                            TB=st._TB, n_pairs=int(st.n_pairs), lower=self._lower, upper=self._upper)
+
+    def count_classified(self, configs: int, free: int, proven: int) -> None:
+        """``SphereTableChecker.count_classified``: counted as ``valid_runs`` counts its rows."""
+        self.counters.configs += configs
+        sc = self.sphere_counters
+        sc.sphere_configs += configs
+        sc.sphere_free += free
+        sc.proven += proven
+
     def reset_counters(self) -> None:
         """Zero the counters (the checker's and the sphere stage's, in place)."""
         super().reset_counters()
@@ -2513,32 +2534,50 @@ class SphereCollisionChecker(CollisionChecker):
         return ok
 
     def _runs_staged(self, Q: np.ndarray, runs: np.ndarray) -> np.ndarray:
-        """``valid_runs``' verdicts of in-limits rows: kernel chunks; then, in order, each row the spheres did not
-        clear either ends its run (proven colliding) or goes to coal unless a collision of its run precedes it."""
-        sc = self.sphere_counters
+        """``valid_runs``' verdicts of in-limits rows: kernel chunks, each settled by ``_settle_runs``."""
         n = Q.shape[0]
         ok = np.ones(n, dtype=bool)
         hit_runs: set[int] = set()  # runs with a collision so far
         for a in range(0, n, CHUNK):
             sub = Q[a:a + CHUNK]
             _, o, amb, namb = self.stage.classify(sub)
-            m = o.shape[0]
-            sc.sphere_configs += m
-            flagged = np.flatnonzero(o)
-            sc.sphere_free += m - flagged.size
-            if not flagged.size:  # (all free: the usual chunk)
-                continue
-            ok[a + flagged] = False
-            r = runs[a:a + m]
-            for k, run, f in zip(flagged.tolist(), r[flagged].tolist(), o[flagged].tolist(), strict=True):
-                if f == 2:
-                    sc.proven += 1
+            ok[a:a + o.shape[0]] = self._settle_runs(sub, runs[a:a + o.shape[0]], o, amb, namb, hit_runs)
+        return ok
+
+    def _settle_runs(self, Q: np.ndarray, runs: np.ndarray, out: np.ndarray, amb: np.ndarray, namb: np.ndarray,
+                     hit_runs: set[int]) -> np.ndarray:
+        """Verdicts (m,) of rows the kernel classified (``out``, ``amb``, ``namb`` as ``SphereStage.classify`` gives
+        them): in order, each row the spheres did not clear either ends its run (proven colliding) or goes to coal
+        unless a collision of its run (``hit_runs``, updated) precedes it; counted in the sphere counters."""
+        sc = self.sphere_counters
+        m = out.shape[0]
+        sc.sphere_configs += m
+        flagged = np.flatnonzero(out)
+        sc.sphere_free += m - flagged.size
+        ok = np.ones(m, dtype=bool)
+        if not flagged.size:  # (all free: the usual chunk)
+            return ok
+        ok[flagged] = False
+        for k, run, f in zip(flagged.tolist(), runs[flagged].tolist(), out[flagged].tolist(), strict=True):
+            if f == 2:
+                sc.proven += 1
+                hit_runs.add(run)
+            elif run not in hit_runs:
+                if self._settle(Q[k], amb[k, :namb[k]]):
                     hit_runs.add(run)
-                elif run not in hit_runs:
-                    if self._settle(sub[k], amb[k, :namb[k]]):
-                        hit_runs.add(run)
-                    else:
-                        ok[a + k] = True
+                else:
+                    ok[k] = True
+        return ok
+
+    def settle_classified(self, Q: np.ndarray, runs: np.ndarray, out: np.ndarray, amb: np.ndarray,
+                          namb: np.ndarray) -> np.ndarray:
+        """``SphereTableChecker.settle_classified``: ``valid_runs``' verdicts of rows a caller classified with
+        ``sphere_tables`` (every row counted)."""
+        t0 = time.perf_counter()
+        ok = self._settle_runs(Q, runs, out, amb, namb, set())
+        c = self.counters
+        c.configs += out.shape[0]
+        c.time_s += time.perf_counter() - t0
         return ok
 
     def collides_batch_staged(self, Q: np.ndarray) -> np.ndarray:

@@ -1,0 +1,546 @@
+"""The compiled lane of the lazy loop: search, node checks and edge levels of many candidates in one numba call, the
+sphere stage's kernel deciding every check, Python called back only where the spheres leave a check to coal.
+
+Why: on MotionBenchMaker a query runs ~80 search-and-check rounds, and each round cost ~150 us of Python glue around
+~25 us of compiled work (A*, the sphere kernel). Here a round is one pass of compiled code, and the loop returns to
+Python only when
+
+- the search finds no path (enhancement is Python's),
+- a candidate passes every level (shortcut and certification are Python's),
+- a node or an edge's first flagged point is undecided by the spheres (``NODES`` / ``SETTLE``: the engine checks that
+  candidate with its Python steps, where coal settles the undecided configurations; the levels the lane passed are
+  already recorded, so those steps resume where it stopped), or
+- ``budget`` candidates were checked (the caller polls its stop condition).
+
+Each round does what ``LazyPRMEngine._check_candidate_sampled`` does, on the same arrays and with the same
+verdicts: the unchecked path nodes with up to ``node_neighbourhood`` unchecked neighbours, then the levels
+f_ss(0) > ... > f_ss(n), the first with up to ``edge_neighbourhood`` neighbouring edges; an invalid node is removed
+with its edges, a colliding path edge is removed and its first colliding point kept as a seed, a colliding neighbour
+edge is removed without one. The search is the engine's A* with its kept goal heuristic (``GraphSearch``). A
+configuration decided here is decided by spheres alone: free when every pair's outer spheres are apart (which proves
+the meshes apart), colliding when inner spheres meet (which proves contact).
+
+``lane_run`` is compiled by ``load`` (numba, cached next to this file), after ``kernels.load``: it calls the
+compiled A*, level and mark kernels and the sphere stage's ``_nb_classify``. numba's cache does not see changes in
+other files, so ``load`` drops this file's cache when either of those sources changed (``drop_stale_cache``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from servoplan.planners.events import IN_COLLISION, UNCHECKED, VALID
+from servoplan.planners.lazy_prm import kernels
+
+#: ``lane_run`` outcomes
+PASSED, NO_PATH, NODES, SETTLE, BUDGET = 0, 1, 2, 3, 4
+
+_astar: Any = None
+_walk_back: Any = None
+_edge_ids: Any = None
+_level_points: Any = None
+_mark_checked: Any = None
+_classify: Any = None
+_BLOCK: Any = None
+#: the sphere kernel's row order for every call of the lane (read-only: its compiled signature's); rows go in
+#: chunks of this many
+ORDER = np.arange(2048, dtype=np.int64)
+ORDER.setflags(write=False)
+
+
+def _metric(Q: np.ndarray, w: np.ndarray, u: int, v: int) -> float:  # pragma: no cover - compiled
+    acc = 0.0
+    for j in range(Q.shape[1]):
+        d = (Q[u, j] - Q[v, j]) * w[j]
+        acc += d * d
+    return math.sqrt(acc)
+
+
+def _remove_edge(e: int, ealive: np.ndarray, estate: np.ndarray, data: np.ndarray, fw: np.ndarray, bw: np.ndarray,
+                 sm_ne: int) -> None:  # pragma: no cover - compiled
+    ealive[e] = False
+    estate[e] = IN_COLLISION
+    if e < sm_ne:
+        data[fw[e]] = np.inf
+        data[bw[e]] = np.inf
+
+
+def _remove_node(v: int, alive: np.ndarray, node_state: np.ndarray, ealive: np.ndarray, indptr: np.ndarray,
+                 data: np.ndarray, eid: np.ndarray, fw: np.ndarray, bw: np.ndarray) -> int:  # pragma: no cover
+    """``Graph.remove_nodes`` of one node: its live edges leave the search matrix (their state is kept)."""
+    alive[v] = False
+    node_state[v] = IN_COLLISION
+    dropped = 0
+    for j in range(indptr[v], indptr[v + 1]):
+        if data[j] < np.inf:
+            e = eid[j]
+            ealive[e] = False
+            data[fw[e]] = np.inf
+            data[bw[e]] = np.inf
+            dropped += 1
+    return dropped
+
+
+def _classify_rows(P: np.ndarray, order: np.ndarray, lo: np.ndarray, hi: np.ndarray, F: np.ndarray, I: np.ndarray,
+                   pad: np.ndarray, kpairs: np.ndarray, always: np.ndarray, TM: np.ndarray, TB: np.ndarray,
+                   n_pairs: int):  # pragma: no cover - compiled
+    """(out, amb, namb) of the rows of P as ``SphereStage.classify`` gives them (out: 0 apart, 1 undecided, 2
+    colliding by the spheres), a row outside the joint limits colliding (2). ``order`` is ``ORDER`` (read-only, as
+    the kernel's compiled signature takes it: the kernel is not compiled again for this caller); rows go in chunks
+    of its length."""
+    m = P.shape[0]
+    out = np.zeros(m, dtype=np.uint8)
+    amb = np.empty((m, max(n_pairs, 1)), dtype=np.int64)
+    namb = np.zeros(m, dtype=np.int64)
+    K = order.shape[0]
+    for a in range(0, m, K):
+        b = min(m, a + K)
+        if a == 0 and b == m:
+            _classify(P, order[: b - a], 0, False, F, I, pad, kpairs, always, 1, out, amb, namb, _BLOCK, TM, TB)
+        else:
+            o = np.zeros(b - a, dtype=np.uint8)
+            am = np.empty((b - a, max(n_pairs, 1)), dtype=np.int64)
+            na = np.zeros(b - a, dtype=np.int64)
+            _classify(np.ascontiguousarray(P[a:b]), order[: b - a], 0, False, F, I, pad, kpairs, always, 1, o, am,
+                      na, _BLOCK, TM, TB)
+            out[a:b] = o
+            amb[a:b] = am
+            namb[a:b] = na
+    for i in range(m):
+        for d in range(P.shape[1]):
+            if not (lo[d] <= P[i, d] <= hi[d]):
+                out[i] = 2
+                namb[i] = 0
+                break
+    return out, amb, namb
+
+
+def _node_batch(path, node_state, alive, indptr, indices, data, Q, w, t, best, node_nb, on,
+                mark):  # pragma: no cover - compiled
+    """The candidate's unchecked nodes, then up to ``node_nb`` unchecked live neighbours (the most promising first:
+    cost from s in the last search + metric distance to t), as ``EdgeChecking.near_unchecked``; (nodes, count of
+    the path's own)."""
+    nun = 0
+    for v in path:
+        if node_state[v] == UNCHECKED:
+            nun += 1
+    nodes = np.empty(nun, dtype=np.int64)
+    c = 0
+    for v in path:
+        if node_state[v] == UNCHECKED:
+            nodes[c] = v
+            c += 1
+    if nun == 0 or node_nb == 0:
+        return nodes, nun
+    cnt = 0
+    for u in path:
+        for j in range(indptr[u], indptr[u + 1]):
+            c2 = indices[j]
+            if data[j] < np.inf and not on[c2] and not mark[c2] and node_state[c2] == UNCHECKED and alive[c2]:
+                mark[c2] = True
+                cnt += 1
+    near = np.empty(cnt, dtype=np.int64)
+    f = np.empty(cnt)
+    c = 0
+    for u in path:
+        for j in range(indptr[u], indptr[u + 1]):
+            c2 = indices[j]
+            if mark[c2]:
+                mark[c2] = False
+                near[c] = c2
+                f[c] = _metric(Q, w, c2, t) + best[c2]
+                c += 1
+    if cnt > node_nb:
+        near = near[np.argsort(f, kind="mergesort")[:node_nb]]
+    return np.concatenate((nodes, near)), nun
+
+
+def _level_edges(li, level, path, pe, pf, edge_nb, indptr, data, eid, ea, eb, ecost, estate, estep, Q, w, t, best,
+                 on, emark):  # pragma: no cover - compiled
+    """The edges a level checks: (edges, walked from their first end, how many of the first are the path's, above)
+    as ``LazyPRMEngine._check_candidate_sampled`` takes them (level 0: the path's edges not verified at it, and up
+    to ``edge_nb`` neighbouring edges when there is one; later levels: the path's edges, filtered by the level
+    points kernel through ``above``). ``emark`` holds the path's edges on entry and on return."""
+    m = pe.shape[0]
+    if not (li == 0 and edge_nb > 0):
+        return pe, pf, m, level
+    ncur = 0
+    for i in range(m):
+        if estate[pe[i]] != VALID and estep[pe[i]] > level:
+            ncur += 1
+    E = np.empty(ncur, dtype=np.int64)
+    Fw = np.empty(ncur, dtype=np.bool_)
+    c = 0
+    for i in range(m):
+        if estate[pe[i]] != VALID and estep[pe[i]] > level:
+            E[c], Fw[c] = pe[i], pf[i]
+            c += 1
+    if ncur == 0:
+        return E, Fw, 0, -1.0
+    cnt = 0
+    for u in path:
+        for j in range(indptr[u], indptr[u + 1]):
+            e = eid[j]
+            if data[j] < np.inf and not emark[e] and estep[e] > level and estate[e] != VALID:
+                emark[e] = True
+                cnt += 1
+    xe = np.empty(cnt, dtype=np.int64)
+    c = 0
+    for u in path:
+        for j in range(indptr[u], indptr[u + 1]):
+            e = eid[j]
+            if data[j] < np.inf and emark[e] and c < cnt:
+                isp = False
+                for i in range(m):
+                    if pe[i] == e:
+                        isp = True
+                        break
+                if not isp:
+                    emark[e] = False
+                    xe[c] = e
+                    c += 1
+    xe = np.sort(xe)  # ties by edge id, as the engine's stable sort over edge ids
+    xf = np.empty(cnt, dtype=np.bool_)
+    xs = np.empty(cnt)
+    for i in range(cnt):
+        e = xe[i]
+        fwd = on[ea[e]]
+        near_v = ea[e] if fwd else eb[e]
+        far_v = eb[e] if fwd else ea[e]
+        xf[i] = fwd
+        xs[i] = best[near_v] + ecost[e] + _metric(Q, w, far_v, t)
+    order = np.argsort(xs, kind="mergesort")[:edge_nb]
+    return np.concatenate((E, xe[order])), np.concatenate((Fw, xf[order])), ncur, -1.0
+
+
+def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
+             Q, w, node_state, alive, n,  # nodes
+             ea, eb, elen, ecost, estate, ealive, estep, voff, vbuf, vused,  # edges
+             s, t, H, h_kept, goal_work,  # the search
+             levels, n_ref, certify_step, node_nb, edge_nb, iterations_left, budget,  # the schedule
+             order, lo, hi, F, I, pad, kpairs, always, TM, TB, n_pairs,  # the sphere stage
+             resume, path, best, resume_level, resume_ok):  # pragma: no cover - compiled
+    """Rounds of search-and-check (see the module docstring) until one needs Python or ``budget`` rounds ran.
+
+    ``H`` (n,) is the A* heuristic towards ``t``: the kept one (``h_kept``) or the metric; after the first search
+    with the metric one the lane measures the costs to t (one Dijkstra) and keeps ``max(cost to t, metric)``, and
+    measures them again once its searches settled as many nodes as the roadmap has (``goal_work``), as
+    ``GraphSearch.goal_heuristic`` does.
+
+    ``resume`` continues the candidate ``path`` (searched with costs ``best``) where the last call stopped for
+    coal: 1 (``NODES``) with ``resume_ok`` the verdicts of the nodes it returned, 2 (``SETTLE``) with ``resume_ok``
+    the verdicts of level ``resume_level``'s points (exact up to each edge's first collision), 3 at level
+    ``resume_level`` from its start (``SETTLE`` without rows: the verified-point masks needed a larger buffer).
+
+    Returns (code, path, best, refined, iterations, candidates, searches, expanded, removed_nodes, removed_edges,
+    H, h_kept, goal_work, vused, seeds, configs, free, proven, level, rows, runs, out, amb, namb): ``refined``
+    candidates reached their edge checks (f_ss's n grows by it), ``seeds`` are the first colliding points of
+    removed path edges, ``configs``/``free``/``proven`` the configurations the spheres decided; with ``NODES`` and
+    ``SETTLE``, ``rows`` (grouped in ``runs``) are the configurations to settle (``out``, ``amb``, ``namb`` their
+    classification: ``SphereCollisionChecker.settle_classified``) and ``level`` the level stopped at."""
+    dim = Q.shape[1]
+    refined = 0
+    iterations = 0
+    candidates = 0
+    searches = 0
+    expanded = 0
+    removed_nodes = 0
+    removed_edges = 0
+    configs = 0
+    free = 0
+    proven = 0
+    seeds = np.empty((16, dim))
+    ns = 0
+    nlev = levels.shape[0]
+    on = np.zeros(n, dtype=np.bool_)
+    mark = np.zeros(n, dtype=np.bool_)
+    emark = np.zeros(ea.shape[0], dtype=np.bool_)
+    no_rows = np.empty((0, dim))
+    no_runs = np.empty(0, dtype=np.int64)
+    no_out = np.empty(0, dtype=np.uint8)
+    no_amb = np.empty((0, 1), dtype=np.int64)
+    rounds = 0
+    phase = resume  # 0: search next; 1: nodes verdicts given; 2: level verdicts given
+    while True:
+        if phase == 0:
+            if rounds >= budget or iterations >= iterations_left:
+                return (BUDGET, path, best, refined, iterations, candidates, searches, expanded, removed_nodes,
+                        removed_edges, H, h_kept, goal_work, vused, seeds[:ns], configs, free, proven, -1,
+                        no_rows, no_runs, no_out, no_amb, no_runs)
+            rounds += 1
+            iterations += 1
+            # ---- search (the engine's A*, kept heuristic)
+            if h_kept == 0 and searches > 0:
+                togo = np.full(n, np.inf)
+                togo[t] = 0.0
+                ent = data.shape[0] + 1
+                hf, hg, hn = np.empty(ent), np.empty(ent), np.empty(ent, dtype=np.int64)
+                hf[0], hg[0], hn[0] = 0.0, 0.0, t
+                st = np.array([1, 0, 1], dtype=np.int64)
+                _astar(indptr, indices, data, Q, w, -1, np.zeros(n), togo, np.full(n, -1, dtype=np.int64),
+                       np.zeros(n, dtype=np.bool_), hf, hg, hn, st, 1 << 40)
+                for v in range(n):
+                    H[v] = max(togo[v], H[v])
+                h_kept = 1
+                goal_work = 0
+            best = np.full(n, np.inf)
+            best[s] = 0.0
+            parent = np.full(n, -1, dtype=np.int64)
+            ent = data.shape[0] + 1
+            hf, hg, hn = np.empty(ent), np.empty(ent), np.empty(ent, dtype=np.int64)
+            hf[0], hg[0], hn[0] = H[s], 0.0, s
+            st = np.array([1, 0, 1], dtype=np.int64)
+            code = 0
+            if H[s] < np.inf:
+                code = _astar(indptr, indices, data, Q, w, t, H, best, parent, np.zeros(n, dtype=np.bool_), hf, hg,
+                              hn, st, 1 << 40)
+            searches += 1
+            expanded += st[1]
+            goal_work += st[1]
+            if h_kept == 1 and goal_work >= n:
+                h_kept = 0  # measure the costs to t again before the next search
+                for v in range(n):
+                    H[v] = _metric(Q, w, v, t)
+            if code != kernels.FOUND:
+                return (NO_PATH, path, best, refined, iterations, candidates, searches, expanded, removed_nodes,
+                        removed_edges, H, h_kept, goal_work, vused, seeds[:ns], configs, free, proven, -1,
+                        no_rows, no_runs, no_out, no_amb, no_runs)
+            path = _walk_back(parent, s, t)
+            candidates += 1
+        for v in path:
+            on[v] = True
+        start_level = 0
+        if phase >= 2:
+            start_level = resume_level
+        else:
+            # ---- the path's unchecked nodes, with unchecked neighbours
+            allv, nun = _node_batch(path, node_state, alive, indptr, indices, data, Q, w, t, best, node_nb, on, mark)
+            if allv.shape[0]:
+                if phase == 1:
+                    ok = resume_ok
+                else:
+                    P = np.empty((allv.shape[0], dim))
+                    for i in range(allv.shape[0]):
+                        P[i] = Q[allv[i]]
+                    out, amb, namb = _classify_rows(P, order, lo, hi, F, I, pad, kpairs, always, TM, TB, n_pairs)
+                    undecided = False
+                    for i in range(out.shape[0]):
+                        if out[i] == 1:
+                            undecided = True
+                            break
+                    if undecided:
+                        for v in path:
+                            on[v] = False
+                        return (NODES, path, best, refined, iterations, candidates, searches, expanded,
+                                removed_nodes, removed_edges, H, h_kept, goal_work, vused, seeds[:ns], configs,
+                                free, proven, -1, P, np.arange(P.shape[0]), out, amb, namb)
+                    ok = out == 0
+                    configs += out.shape[0]
+                    for i in range(out.shape[0]):
+                        if ok[i]:
+                            free += 1
+                        else:
+                            proven += 1
+                bad_path = False
+                for i in range(allv.shape[0]):
+                    v = allv[i]
+                    if ok[i]:
+                        node_state[v] = VALID
+                    else:
+                        removed_edges += _remove_node(v, alive, node_state, ealive, indptr, data, eid, fw, bw)
+                        removed_nodes += 1
+                        if i < nun:
+                            bad_path = True
+                if bad_path:
+                    for v in path:
+                        on[v] = False
+                    phase = 0
+                    continue
+        # ---- the edges, level by level
+        pe = _edge_ids(path, indptr, indices, data, eid)
+        m = pe.shape[0]
+        pf = np.empty(m, dtype=np.bool_)
+        for i in range(m):
+            pf[i] = ea[pe[i]] == path[i]
+            emark[pe[i]] = True
+        nl = min(n_ref + refined + 1, nlev)
+        failed = False
+        for li in range(start_level, nl):
+            level = levels[li]
+            E, Fw, n_own, above = _level_edges(li, level, path, pe, pf, edge_nb, indptr, data, eid, ea, eb, ecost,
+                                               estate, estep, Q, w, t, best, on, emark)
+            res = _level_points(E, Fw, elen, ea, eb, Q, voff, vbuf, vused, level, certify_step, estep, estate, VALID,
+                                above)
+            if res[0] < 0:  # the masks need a larger buffer: Python grows it and checks this candidate
+                for i in range(m):
+                    emark[pe[i]] = False
+                for v in path:
+                    on[v] = False
+                return (SETTLE, path, best, refined, iterations, candidates, searches, expanded, removed_nodes,
+                        removed_edges, H, h_kept, goal_work, vused, seeds[:ns], configs, free, proven, li,
+                        no_rows, no_runs, no_out, no_amb, no_runs)
+            vused, keep, Nk, hk, kk, off, rep, idx, P = res
+            Ek = E[keep]
+            ownk = np.zeros(Ek.shape[0], dtype=np.bool_)
+            c = 0
+            for i in range(E.shape[0]):
+                if keep[i]:
+                    ownk[c] = i < n_own
+                    c += 1
+            if phase == 2 and li == start_level:
+                ok = resume_ok
+            else:
+                out, amb, namb = _classify_rows(P, order, lo, hi, F, I, pad, kpairs, always, TM, TB, n_pairs)
+                # each edge's first flagged point decides it; an undecided one goes to coal (Python)
+                seen = np.zeros(Ek.shape[0], dtype=np.bool_)
+                undecided = False
+                for c in range(rep.shape[0]):
+                    j = rep[c]
+                    if seen[j] or out[c] == 0:
+                        continue
+                    seen[j] = True
+                    if out[c] == 1:
+                        undecided = True
+                        break
+                if undecided:
+                    for i in range(m):
+                        emark[pe[i]] = False
+                    for v in path:
+                        on[v] = False
+                    return (SETTLE, path, best, refined, iterations, candidates, searches, expanded, removed_nodes,
+                            removed_edges, H, h_kept, goal_work, vused, seeds[:ns], configs, free, proven, li,
+                            P, rep, out, amb, namb)
+                ok = out == 0
+                configs += out.shape[0]
+                for c in range(out.shape[0]):
+                    if ok[c]:
+                        free += 1
+                    else:
+                        proven += 1
+            first = _mark_checked(Ek, kk, hk, off, rep, idx, ok, rep.shape[0], vbuf, estep, estate, VALID)
+            for j in range(Ek.shape[0]):
+                if first[j] < 0:
+                    continue
+                _remove_edge(Ek[j], ealive, estate, data, fw, bw, sm_ne)
+                removed_edges += 1
+                if ownk[j]:
+                    failed = True
+                    if ns == seeds.shape[0]:
+                        grown = np.empty((2 * ns, dim))
+                        grown[:ns] = seeds
+                        seeds = grown
+                    seeds[ns] = P[first[j]]
+                    ns += 1
+            if failed:
+                break
+        for i in range(m):
+            emark[pe[i]] = False
+        for v in path:
+            on[v] = False
+        refined += 1
+        phase = 0
+        if not failed:
+            return (PASSED, path, best, refined, iterations, candidates, searches, expanded, removed_nodes,
+                    removed_edges, H, h_kept, goal_work, vused, seeds[:ns], configs, free, proven, -1,
+                    no_rows, no_runs, no_out, no_amb, no_runs)
+
+
+_LANE: SimpleNamespace | None = None
+
+
+def run(*args: Any) -> tuple[Any, ...] | None:
+    """``lane_run`` compiled (``load`` first); ``None`` when numba has no compiled version for the arguments' types
+    (``load`` closes it to new compiles: seconds of compiling inside a query)."""
+    assert _LANE is not None
+    try:
+        return _LANE.lane_run(*args)
+    except TypeError as e:
+        if "No matching definition" in str(e):
+            return None
+        raise
+
+
+def _sources() -> list[Path]:
+    """The files ``lane_run``'s compiled code comes from: this one and the kernels it calls."""
+    from servoplan.robot.checking import sphere_kernel
+
+    here = Path(__file__).resolve().parent
+    return [here / "kernels.py", here / "lane.py", Path(sphere_kernel.__file__).resolve()]
+
+
+def drop_stale_cache(cache: Path, sources: list[Path]) -> bool:
+    """Remove numba's cached lane (``lane.*.nbi``/``.nbc`` in ``cache``) unless the stamp there says it was compiled
+    from ``sources`` as they are now (numba checks only the stamp of the file that defines a function, not of the
+    files whose functions it calls); returns whether it removed it."""
+    digest = hashlib.sha256(b"".join(f.read_bytes() for f in sources)).hexdigest()
+    stamp = cache / "lane.sources"
+    try:
+        if stamp.read_text() == digest:
+            return False
+    except OSError:
+        pass
+    try:
+        cache.mkdir(exist_ok=True)
+        for f in cache.glob("lane.*.nb[ic]"):
+            f.unlink()
+        stamp.write_text(digest)
+    except OSError:  # a read-only install: numba does not cache there either
+        pass
+    return True
+
+
+def compiled() -> SimpleNamespace | None:
+    """The compiled lane once ``load`` ran, else ``None``."""
+    return _LANE
+
+
+def load() -> SimpleNamespace:
+    """Compile ``lane_run`` (from numba's cache when it is warm: ~0.1 s; ~10-30 s cold, once per install) after the
+    planner's kernels, run it once on an empty roadmap, and close it to further compiles (a call with other argument
+    types raises ``TypeError`` rather than compiling for seconds inside a query); idempotent."""
+    global _LANE, _astar, _walk_back, _edge_ids, _level_points, _mark_checked, _classify, _BLOCK
+    if _LANE is not None:
+        return _LANE
+    import numba
+
+    from servoplan.robot.checking import sphere_kernel
+
+    k = kernels.load()
+    _astar, _walk_back, _edge_ids = k.astar_run, k.walk_back, k.path_edge_ids
+    _level_points, _mark_checked = k.level_points_run, k.mark_checked_run
+    _classify, _BLOCK = sphere_kernel._nb_classify, sphere_kernel.BLOCK
+    drop_stale_cache(Path(__file__).resolve().parent / "__pycache__", _sources())
+    g = globals()
+    opts = {"cache": True, "nogil": True}
+    for name in ("_metric", "_remove_edge", "_remove_node", "_classify_rows", "_node_batch", "_level_edges"):
+        g[name] = numba.njit(**opts)(getattr(g[name], "py_func", g[name]))
+    run = numba.njit(**opts)(getattr(lane_run, "py_func", lane_run))
+    _warm(run)
+    run.disable_compile()
+    _LANE = SimpleNamespace(lane_run=run)
+    return _LANE
+
+
+def _warm(run: Any) -> None:
+    """One call on an empty roadmap with no rounds to run, with the argument types of ``LazyPRMEngine``'s calls
+    (numba compiles, or loads, on a first call)."""
+    i64, f64, i8 = np.int64, np.float64, np.int8
+    ints, floats, flags = np.zeros(1, dtype=i64), np.zeros(1), np.zeros(1, dtype=np.bool_)
+    run(ints, np.zeros(1, dtype=np.int32), floats, ints, ints, ints, 0,
+        np.zeros((1, 2)), np.ones(2), np.zeros(1, dtype=i8), flags, 0,
+        ints, ints, floats, floats, np.zeros(1, dtype=i8), flags, floats, ints, flags, 0,
+        0, 0, floats, 0, 0,
+        np.ones(1, dtype=f64), 0, 0.1, 0, 0, 1, 0,
+        ORDER, floats, floats, floats, ints, floats, np.zeros((1, 1), dtype=i64), ints, np.zeros((1, 1)),
+        np.zeros(1, dtype=np.uint8), 0,
+        0, np.zeros(0, dtype=i64), np.zeros(0), 0, np.zeros(0, dtype=np.bool_))
+
+
+__all__ = ["BUDGET", "NODES", "NO_PATH", "ORDER", "PASSED", "SETTLE", "compiled", "drop_stale_cache",
+           "lane_run", "load", "run"]

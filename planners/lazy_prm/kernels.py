@@ -1,5 +1,6 @@
 """Compiled kernels of the Lazy PRM (numba, ``cache=True``): A* over the roadmap's CSR cost matrix, a batch of edges'
-points at a level and the marking of their verdicts, a path's edge ids, the k nearest neighbours of a few nodes.
+points at a level and the marking of their verdicts, a path's edge ids, the k nearest neighbours of a few nodes, the
+CSR matrix itself.
 
 The functions below are plain Python; ``load`` compiles them (or loads them from numba's cache next to the sources)
 and ``compiled()`` then returns them, else ``None``: the callers (``search.astar``, ``EdgeChecking.level_points`` /
@@ -286,6 +287,42 @@ def reach_run(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: int,
     return count
 
 
+def matrix_run(ea: np.ndarray, eb: np.ndarray, ealive: np.ndarray, ecost: np.ndarray, ne: int, n: int, cap: int,
+               slack: int):  # pragma: no cover - compiled
+    """``SearchMatrix``'s arrays for edges ``[0, ne)`` over ``n`` nodes in ``cap`` rows, compiled: each row has room
+    for its degree plus ``slack`` entries (rows past ``n`` for ``slack`` + the average degree), an edge's a->b entry
+    before its b->a one within a row, both in edge order (the numpy build's stable sort, by counting). Returns
+    (indptr, indices, data, eid, fw, bw, fill)."""
+    deg = np.zeros(cap, dtype=np.int64)
+    for e in range(ne):
+        deg[ea[e]] += 1
+        deg[eb[e]] += 1
+    indptr = np.zeros(cap + 1, dtype=np.int64)
+    spare = slack + (2 * ne) // max(n, 1)
+    for r in range(cap):
+        indptr[r + 1] = indptr[r] + deg[r] + (slack if r < n else spare)
+    size = indptr[cap]
+    indices = np.zeros(size, dtype=np.int32)
+    data = np.full(size, np.inf)
+    eid = np.full(size, -1, dtype=np.int64)
+    fw = np.empty(ne, dtype=np.int64)
+    bw = np.empty(ne, dtype=np.int64)
+    cursor = indptr[:cap].copy()
+    for half in range(2):
+        for e in range(ne):
+            r = ea[e] if half == 0 else eb[e]
+            p = cursor[r]
+            cursor[r] += 1
+            indices[p] = eb[e] if half == 0 else ea[e]
+            data[p] = ecost[e] if ealive[e] else np.inf
+            eid[p] = e
+            if half == 0:
+                fw[e] = p
+            else:
+                bw[e] = p
+    return indptr, indices, data, eid, fw, bw, deg
+
+
 def knn_rows(Y: np.ndarray, new: np.ndarray, dead: np.ndarray, k: int, r2: float) -> np.ndarray:  # pragma: no cover
     """Per node of ``new``: its ``k`` nearest other live nodes of ``Y`` (squared Euclidean distance summed
     dimension by dimension, as ``graph.sq_dists``), nearest first; -1 where fewer than k lie within ``r2``."""
@@ -321,7 +358,7 @@ _JIT: SimpleNamespace | None = None
 _BUILT: SimpleNamespace | None = None
 #: the kernels ``load`` compiles, in dependency order (``_less`` is inlined into ``astar_run``)
 KERNELS = ("_less", "astar_run", "walk_back", "path_edge_ids", "knn_rows", "level_points_run", "mark_checked_run",
-           "reach_run")
+           "reach_run", "matrix_run")
 
 
 def compiled() -> SimpleNamespace | None:
@@ -383,6 +420,7 @@ def _warm(k: SimpleNamespace) -> None:
     k.path_edge_ids(np.array([0, 1], dtype=i64), indptr, indices, data, eid)
     k.knn_rows(Q, np.array([0], dtype=i64), np.zeros(n, dtype=np.bool_), 1, 1.0)
     k.reach_run(indptr, indices, data, 0, np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=i64))
+    k.matrix_run(np.zeros(1, dtype=i64), np.ones(1, dtype=i64), np.ones(1, dtype=np.bool_), np.ones(1), 1, 2, 18, 6)
     E, F = np.zeros(1, dtype=i64), np.ones(1, dtype=np.bool_)
     ea, eb, elen = np.zeros(1, dtype=i64), np.ones(1, dtype=i64), np.ones(1, dtype=f64)
     voff, vbuf = np.full(1, -1, dtype=i64), np.zeros(64, dtype=np.bool_)
@@ -393,4 +431,4 @@ def _warm(k: SimpleNamespace) -> None:
                        estate, 1)
 
 __all__ = ["FOUND", "KERNELS", "NOT_FOUND", "PAUSED", "astar_run", "compiled", "knn_rows", "level_points_run",
-           "load", "mark_checked_run", "path_edge_ids", "reach_run", "walk_back", "wanted"]
+           "load", "mark_checked_run", "matrix_run", "path_edge_ids", "reach_run", "walk_back", "wanted"]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from servoplan.planners.lazy_prm import kernels
-from servoplan.planners.lazy_prm.graph import Graph, sq_dists
+from servoplan.planners.lazy_prm.graph import Graph, SearchMatrix, sq_dists
 
 K = kernels.load()
 knn_rows, path_edge_ids = K.knn_rows, K.path_edge_ids
@@ -32,6 +32,26 @@ def test_knn_rows_picks_the_k_nearest_live_nodes_within_the_radius(seed: int) ->
         row = got[i]
         assert row[: len(want)].tolist() == want  # nearest first
         assert (row[len(want):] == -1).all()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_compiled_search_matrix_equals_the_numpy_build(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 300))
+    g = Graph(3, np.ones(3))
+    g.add_nodes(rng.uniform(0, 1, (n, 3)))
+    A, B = rng.integers(0, n, 6 * n), rng.integers(0, n, 6 * n)
+    keep = A != B
+    g.add_edges(A[keep], B[keep])
+    if g.ne:
+        g.remove_edges(rng.choice(g.ne, g.ne // 5, replace=False))  # removed before the build: cost inf
+    compiled = SearchMatrix(g)
+    monkeypatch.setattr(kernels, "compiled", lambda: None)
+    reference = SearchMatrix(g)
+    for name in ("indptr", "indptr32", "indices", "data", "eid", "fw", "bw", "fill"):
+        a, b = getattr(compiled, name), getattr(reference, name)
+        assert a.dtype == b.dtype and np.array_equal(a, b), name
+    assert compiled.cap == reference.cap and compiled.ne == reference.ne
 
 
 def test_path_edge_ids_finds_live_edges_and_flags_removed_ones() -> None:

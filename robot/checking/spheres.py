@@ -79,7 +79,8 @@ free continuously in one kernel call per level, the others by the exact checker'
 down to a minimum half-width (then the segment is not certified). Robot-robot pairs are padded by their relative
 motion only (the joints that carry both bodies move them rigidly: ``SphereStage.interval_flags``). The same test is
 an ``IntervalCertifier`` (``sphere_certifier()``); the planner's certification keeps the exact checker's coal test
-(``swept_certifier()``), which measured faster in planner time.
+(``swept_certifier()``), which measured faster in planner time, where no geometry is a mesh; with meshes the planner
+certifies by points (``MESH_MIN_POINTS``).
 
 Why numba: it installs as a binary wheel with ``pip install -e .`` (the README's two commands), needs no compiler
 toolchain, and compiles the kernel to machine code on first use; ``cache=True`` keeps that code on disk
@@ -2384,6 +2385,23 @@ class SphereCollisionChecker(CollisionChecker):
             covers[g] = _to_joint(C, R, og.placement)
         return np.array(chosen, dtype=np.int64), covers
 
+    def swept_certifier(self) -> Any:
+        """The exact checker's padded-clearance tester (``swept.SweptCertifier``), its ``min_points`` raised to
+        ``MESH_MIN_POINTS`` where a geometry of the robot or the scene is a mesh.
+
+        Why: a padded test is coal on every pair with its margin. On random configurations it costs ~10 sphere-stage
+        point checks on the HP20D and the UR5 alike (5.8 / 11.7 us against 0.65 / 1.1 us), but the planner's cells
+        lie near obstacles, where coal's padded mesh tests walk deep into the meshes' trees and fail more often:
+        on the compare bench's UR5 problems the Lazy PRM took 0.74x the time certifying by points (0.84x per
+        problem, 30 problems, two interleaved runs), on the HP20D's capsules 1.4x (so its cells keep the test)."""
+        sw = super().swept_certifier()
+        if sw is not None and self._has_meshes():
+            sw.min_points = MESH_MIN_POINTS
+        return sw
+
+    def _has_meshes(self) -> bool:
+        return any(isinstance(o.geometry, coal.BVHModelBase) for o in self._gmodel.geometryObjects)
+
     def sphere_tables(self) -> SphereTables | None:
         """``SphereTableChecker.sphere_tables``: the stage's kernel tables (pairs ranked) and the joint limits;
         ``None`` on the numpy back-end, with pairs the spheres never test (``always``), or when the base sits in an
@@ -2728,6 +2746,10 @@ class SphereCollisionChecker(CollisionChecker):
 SPHERE_HALF_WIDTHS = (0.04, 0.02, 0.01, 0.005, 0.0025)
 #: a padded-sphere test is worth it on a cell of at least this many fine points (``SphereIntervalCertifier``)
 SPHERE_MIN_POINTS = 3
+#: the planner's coal padded test on a sphere-stage checker with meshes is worth it on a cell of at least this many
+#: fine points (``SphereCollisionChecker.swept_certifier``): more than the coarsest cell at the default certify_step
+#: holds (41 points), so such a checker's paths are certified by points
+MESH_MIN_POINTS = 64
 
 
 class SphereIntervalCertifier:
@@ -2789,7 +2811,7 @@ def sphere_checker(robot: RobotModel, scene: Scene, options: CollisionOptions | 
     return SphereCollisionChecker(robot, scene, options, base_dir=base_dir, spheres=spheres)
 
 
-__all__ = ["SPHERE_HALF_WIDTHS", "SPHERE_MIN_POINTS", "SphereCollisionChecker", "SphereCounters", "SphereCover",
-           "SphereIntervalCertifier", "SphereOptions",
+__all__ = ["MESH_MIN_POINTS", "SPHERE_HALF_WIDTHS", "SPHERE_MIN_POINTS", "SphereCollisionChecker", "SphereCounters",
+           "SphereCover", "SphereIntervalCertifier", "SphereOptions",
            "SphereStage",
            "cover_geometry", "fit_cover", "flags_numpy", "obstacle_table", "sphere_checker", "warm"]

@@ -10,10 +10,12 @@ import pytest
 
 from servoplan.bench.spheres import near_contact as bench_near_contact
 from servoplan.contract.errors import InvalidRequest
+from servoplan.robot.checking import swept
 from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.checking.factory import CHECKER_ENV, default_checker
 from servoplan.robot.checking.protocol import IntervalCertifier
 from servoplan.robot.checking.spheres import (
+    MESH_MIN_POINTS,
     RADIUS_PAD,
     SphereCollisionChecker,
     SphereOptions,
@@ -459,7 +461,10 @@ def test_the_sphere_certifier_is_sound_and_pads_robot_pairs_by_their_relative_mo
     exact = CollisionChecker(robot, scene)
     cert = checker.sphere_certifier()
     assert isinstance(cert, IntervalCertifier) and cert.min_points >= 2
-    assert isinstance(checker.swept_certifier(), SweptCertifier)  # the planner's: coal's padded test
+    sw = checker.swept_certifier()
+    assert isinstance(sw, SweptCertifier)  # the planner's: coal's padded test, on cells worth it
+    # the UR5's meshes: its cells are certified by points (a padded mesh test near obstacles costs more)
+    assert sw.min_points == (MESH_MIN_POINTS if name == "ur5" else swept.MIN_POINTS)
     rng = np.random.default_rng(11)
     free = robot.random_configurations(rng, 400)
     free = free[exact.is_valid_batch(free)][:120]

@@ -121,6 +121,23 @@ def _classify_rows(P: np.ndarray, order: np.ndarray, lo: np.ndarray, hi: np.ndar
     return out, amb, namb
 
 
+def _apart(out: np.ndarray) -> int:  # pragma: no cover - compiled
+    """How many rows the spheres cleared (0 in ``out``)."""
+    k = 0
+    for i in range(out.shape[0]):
+        if out[i] == 0:
+            k += 1
+    return k
+
+
+def _release(path: np.ndarray, on: np.ndarray, pe: np.ndarray, emark: np.ndarray) -> None:  # pragma: no cover
+    """Clear the candidate's marks (its nodes in ``on``, its edges ``pe`` in ``emark``)."""
+    for v in path:
+        on[v] = False
+    for e in pe:
+        emark[e] = False
+
+
 def _node_batch(path, node_state, alive, indptr, indices, data, Q, w, t, best, node_nb, on,
                 mark):  # pragma: no cover - compiled
     """The candidate's unchecked nodes, then up to ``node_nb`` unchecked live neighbours (the most promising first:
@@ -335,18 +352,13 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
                             undecided = True
                             break
                     if undecided:
-                        for v in path:
-                            on[v] = False
+                        _release(path, on, no_runs, emark)
                         return (NODES, path, best, refined, iterations, candidates, searches, expanded,
                                 removed_nodes, removed_edges, H, h_kept, goal_work, vused, seeds[:ns], configs,
                                 free, proven, -1, P, np.arange(P.shape[0]), out, amb, namb)
                     ok = out == 0
-                    configs += out.shape[0]
-                    for i in range(out.shape[0]):
-                        if ok[i]:
-                            free += 1
-                        else:
-                            proven += 1
+                    k = _apart(out)
+                    configs, free, proven = configs + out.shape[0], free + k, proven + out.shape[0] - k
                 bad_path = False
                 for i in range(allv.shape[0]):
                     v = allv[i]
@@ -358,8 +370,7 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
                         if i < nun:
                             bad_path = True
                 if bad_path:
-                    for v in path:
-                        on[v] = False
+                    _release(path, on, no_runs, emark)
                     phase = 0
                     continue
         # ---- the edges, level by level
@@ -377,11 +388,8 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
                                                estate, estep, Q, w, t, best, on, emark)
             res = _level_points(E, Fw, elen, ea, eb, Q, voff, vbuf, vused, level, certify_step, estep, estate, VALID,
                                 above)
-            if res[0] < 0:  # the masks need a larger buffer: Python grows it and checks this candidate
-                for i in range(m):
-                    emark[pe[i]] = False
-                for v in path:
-                    on[v] = False
+            if res[0] < 0:  # the masks need a larger buffer: Python grows them, then the lane resumes this level
+                _release(path, on, pe, emark)
                 return (SETTLE, path, best, refined, iterations, candidates, searches, expanded, removed_nodes,
                         removed_edges, H, h_kept, goal_work, vused, seeds[:ns], configs, free, proven, li,
                         no_rows, no_runs, no_out, no_amb, no_runs)
@@ -409,20 +417,13 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
                         undecided = True
                         break
                 if undecided:
-                    for i in range(m):
-                        emark[pe[i]] = False
-                    for v in path:
-                        on[v] = False
+                    _release(path, on, pe, emark)
                     return (SETTLE, path, best, refined, iterations, candidates, searches, expanded, removed_nodes,
                             removed_edges, H, h_kept, goal_work, vused, seeds[:ns], configs, free, proven, li,
                             P, rep, out, amb, namb)
                 ok = out == 0
-                configs += out.shape[0]
-                for c in range(out.shape[0]):
-                    if ok[c]:
-                        free += 1
-                    else:
-                        proven += 1
+                k = _apart(out)
+                configs, free, proven = configs + out.shape[0], free + k, proven + out.shape[0] - k
             first = _mark_checked(Ek, kk, hk, off, rep, idx, ok, rep.shape[0], vbuf, estep, estate, VALID)
             for j in range(Ek.shape[0]):
                 if first[j] < 0:
@@ -439,10 +440,7 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
                     ns += 1
             if failed:
                 break
-        for i in range(m):
-            emark[pe[i]] = False
-        for v in path:
-            on[v] = False
+        _release(path, on, pe, emark)
         refined += 1
         phase = 0
         if not failed:
@@ -518,7 +516,8 @@ def load() -> SimpleNamespace:
     drop_stale_cache(Path(__file__).resolve().parent / "__pycache__", _sources())
     g = globals()
     opts = {"cache": True, "nogil": True}
-    for name in ("_metric", "_remove_edge", "_remove_node", "_classify_rows", "_node_batch", "_level_edges"):
+    for name in ("_metric", "_remove_edge", "_remove_node", "_classify_rows", "_apart", "_release", "_node_batch",
+                 "_level_edges"):
         g[name] = numba.njit(**opts)(getattr(g[name], "py_func", g[name]))
     run = numba.njit(**opts)(getattr(lane_run, "py_func", lane_run))
     _warm(run)

@@ -327,6 +327,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
                 st.enhancement_s += time.perf_counter() - te
                 self._emit_roadmap()
                 continue
+            outcome = _Outcome.PASSED
             if not checked:
                 tc = time.perf_counter()
                 if self._exact_search:
@@ -336,15 +337,11 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
                     outcome, refined = self._check_candidate_sampled(path, t, n, ptc)
                     n += refined
                 st.collision_s += time.perf_counter() - tc
-                if outcome is _Outcome.STOPPED:
-                    return Ending.TIMEOUT, None
-                if outcome is _Outcome.FAILED:
-                    self._events.candidate(g.Q[path].copy(), False)
-                    continue
             raw_nodes = len(path)  # the searched path, before shortcut and pull (the paper's count)
-            tc = time.perf_counter()
-            path, outcome = self._shorten_and_certify(path, ptc)
-            st.collision_s += time.perf_counter() - tc
+            if outcome is _Outcome.PASSED:
+                tc = time.perf_counter()
+                path, outcome = self._shorten_and_certify(path, ptc)
+                st.collision_s += time.perf_counter() - tc
             if outcome is _Outcome.STOPPED:
                 return Ending.TIMEOUT, None
             if outcome is _Outcome.FAILED:

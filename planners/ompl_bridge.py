@@ -126,7 +126,7 @@ class NumpyValidity(Protocol):
         """The checker's interval certifier, or ``None``."""
         ...
 
-    def sphere_tables(self) -> SphereTableChecker | None:
+    def sphere_table_checker(self) -> SphereTableChecker | None:
         """The checker when it hands its sphere stage's tables to a compiled caller, or ``None``."""
         ...
 
@@ -206,7 +206,7 @@ class CheckerValidity(ob.StateValidityChecker):
             self._swept = c.swept_certifier() if not self.exact and provides(c, CertifyingChecker) else None
         return self._swept
 
-    def sphere_tables(self) -> SphereTableChecker | None:
+    def sphere_table_checker(self) -> SphereTableChecker | None:
         """The checker, when it hands its sphere stage's tables to a compiled caller (``SphereTableChecker``) and has
         them for this scene; else ``None``."""
         c = self._checker
@@ -344,7 +344,7 @@ class PointValidity:
         """No interval certifier."""
         return None
 
-    def sphere_tables(self) -> None:
+    def sphere_table_checker(self) -> None:
         """No sphere stage."""
         return None
 

@@ -126,7 +126,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         self._validity: NumpyValidity = numpy_validity(si)
         if self.options.sampled_segments and self._validity.exact:
             self._validity = SampledSegments(self._validity)
-        if kernels.compiled() is not None and self._validity.sphere_tables() is not None:
+        if kernels.compiled() is not None and self._validity.sphere_table_checker() is not None:
             lane.load()  # (a sphere checker's process has numba loaded already)
         self._dim = int(si.getStateDimension())
         self._lower, self._upper = space_bounds(si)
@@ -285,18 +285,18 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         o, g, st = self.options, self._g, self.stats
         n = 0
         iterations = 0
-        tables = self._lane_tables()
+        lane_checker = self._lane_checker()
         while True:
             if ptc.eval():
                 return Ending.TIMEOUT, None
             checked = False
-            if tables is not None:
+            if lane_checker is not None:
                 tc = time.perf_counter()
-                code, path, rounds, refined = self._lane_rounds(tables, s, t, n, o.max_iterations - iterations)
+                code, path, rounds, refined = self._lane_rounds(lane_checker, s, t, n, o.max_iterations - iterations)
                 st.collision_s += time.perf_counter() - tc
                 if code == LANE_REFUSED:  # arrays of types the lane was not compiled for: the Python steps then
                     log.warning("LazyPRM: the compiled lane does not take this roadmap's arrays")
-                    tables = None
+                    lane_checker = None
                     continue
                 iterations += rounds
                 n += refined
@@ -351,7 +351,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
             st.extra["raw_path_nodes"] = raw_nodes
             return Ending.SOLVED, path
 
-    def _lane_tables(self) -> SphereTableChecker | None:
+    def _lane_checker(self) -> SphereTableChecker | None:
         """The checker the compiled lane classifies for, or ``None`` where the lane does not stand in for the Python
         steps: ``compiled_lane`` off, no lane compiled, sampled checks replaced by exact ones, A* not the search, or
         a receiver listening (it hears every rejected candidate)."""
@@ -360,7 +360,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
             return None
         if resolve_search(self.options.search, self._dim) != "astar":
             return None
-        return self._validity.sphere_tables()
+        return self._validity.sphere_table_checker()
 
     def _lane_rounds(self, checker: SphereTableChecker, s: int, t: int, n: int,
                      iterations_left: int) -> tuple[int, list[int] | None, int, int]:
@@ -370,7 +370,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         edges it checked)."""
         o, g, st = self.options, self._g, self.stats
         tb = checker.sphere_tables()
-        assert tb is not None  # (``_lane_tables`` saw them)
+        assert tb is not None  # (``_lane_checker`` saw them)
         sm = g.csr()
         H = self.goal_heuristic(t, _NEVER)
         h_kept = int(H is not None)
@@ -378,8 +378,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         goal_work = self._goal_work
         levels = np.asarray(o.levels_upto(LEVELS_ALL), dtype=float)
         resume, path, best, level, ok = 0, _NO_PATH, _NO_BEST, 0, _NO_OK
-        rounds = refined = searches = expanded = candidates = removed_nodes = removed_edges = 0
-        configs = free = proven = 0
+        counts = np.zeros(lane.N_COUNTS, dtype=np.int64)
         seeds: list[np.ndarray] = []
         while True:
             res = lane.run(
@@ -387,25 +386,16 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
                 g.Q, g.w, g.node_state, g.alive, g.n,
                 g.ea, g.eb, g.elen, g.ecost, g.estate, g.ealive, g.estep, g.voff, g.vbuf, g.vused,
                 s, t, H, h_kept, goal_work,
-                levels, n + refined, o.certify_step, o.node_neighbourhood, o.edge_neighbourhood,
-                iterations_left - rounds, LANE_BUDGET,
+                levels, n + int(counts[lane.REFINED]), o.certify_step, o.node_neighbourhood, o.edge_neighbourhood,
+                iterations_left - int(counts[lane.ROUNDS]), LANE_BUDGET,
                 lane.ORDER, tb.lower, tb.upper, tb.F, tb.I, tb.pad, tb.pairs, tb.always, tb.TM, tb.TB, tb.n_pairs,
                 resume, path, best, level, ok)
             if res is None:  # (the first call: the types do not change between calls)
                 code = LANE_REFUSED
                 break
-            (code, path, best, refined_k, rounds_k, candidates_k, searches_k, expanded_k, removed_nodes_k,
-             removed_edges_k, H, h_kept, goal_work, vused, seeds_k, configs_k, free_k, proven_k, level, rows, runs,
-             out, amb, namb) = res
+            code, path, best, counts_k, H, h_kept, goal_work, vused, seeds_k, level, rows, runs, out, amb, namb = res
             g.vused = int(vused)
-            refined += int(refined_k)
-            rounds += int(rounds_k)
-            candidates += int(candidates_k)
-            searches += int(searches_k)
-            expanded += int(expanded_k)
-            removed_nodes += int(removed_nodes_k)
-            removed_edges += int(removed_edges_k)
-            configs, free, proven = configs + int(configs_k), free + int(free_k), proven + int(proven_k)
+            counts += counts_k
             if seeds_k.shape[0]:
                 seeds.extend(seeds_k)
             if code not in (lane.NODES, lane.SETTLE):
@@ -417,25 +407,26 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
                 g.grow_masks(2 * g.vbuf.shape[0])
                 resume = 3
         sm.forget_lists()
-        checker.count_classified(configs, free, proven)
-        st.candidates += candidates
-        st.removed_nodes += removed_nodes
-        st.removed_edges += removed_edges
+        k = counts.tolist()
+        checker.count_classified(k[lane.CONFIGS], k[lane.FREE], k[lane.PROVEN])
+        st.candidates += k[lane.CANDIDATES]
+        st.removed_nodes += k[lane.REMOVED_NODES]
+        st.removed_edges += k[lane.REMOVED_EDGES]
         extra = st.extra
-        extra["searches"] = extra.get("searches", 0) + searches
-        extra["expanded_nodes"] = extra.get("expanded_nodes", 0) + expanded
-        extra["lane_rounds"] = extra.get("lane_rounds", 0) + rounds
+        extra["searches"] = extra.get("searches", 0) + k[lane.SEARCHES]
+        extra["expanded_nodes"] = extra.get("expanded_nodes", 0) + k[lane.EXPANDED]
+        extra["lane_rounds"] = extra.get("lane_rounds", 0) + k[lane.ROUNDS]
         self._collision_seeds.extend(seeds)
-        if searches:
+        if k[lane.SEARCHES]:
             self.last_dist = best
         key = (t, g.ne, g.n)
         if h_kept:
             self._goal_h, self._goal_seen, self._goal_work = (g, key, H), (g, key), int(goal_work)
         else:
             self._goal_work = g.n  # measure the costs to t again on the next search
-            if searches:
+            if k[lane.SEARCHES]:
                 self._goal_seen = (g, key)
-        return int(code), (path.tolist() if code == lane.PASSED else None), rounds, refined
+        return int(code), (path.tolist() if code == lane.PASSED else None), k[lane.ROUNDS], k[lane.REFINED]
 
     def _check_candidate_exact(self, path: list[int]) -> _Outcome:
         """Exact segment tests (point2d) with the final check on: the unchecked nodes and every unverified edge of

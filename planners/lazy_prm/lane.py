@@ -40,6 +40,11 @@ from servoplan.planners.lazy_prm import kernels
 
 #: ``lane_run`` outcomes
 PASSED, NO_PATH, NODES, SETTLE, BUDGET = 0, 1, 2, 3, 4
+#: what ``lane_run`` counts, by position in its ``counts``: the rounds (searches started), the candidates that reached
+#: their edge checks (f_ss's n grows by them), the candidates, searches, nodes A* settled, nodes and edges removed,
+#: and the configurations the spheres decided (all, apart, proven colliding)
+ROUNDS, REFINED, CANDIDATES, SEARCHES, EXPANDED, REMOVED_NODES, REMOVED_EDGES, CONFIGS, FREE, PROVEN = range(10)
+N_COUNTS = 10
 
 _astar: Any = None
 _walk_back: Any = None
@@ -121,13 +126,15 @@ def _classify_rows(P: np.ndarray, order: np.ndarray, lo: np.ndarray, hi: np.ndar
     return out, amb, namb
 
 
-def _apart(out: np.ndarray) -> int:  # pragma: no cover - compiled
-    """How many rows the spheres cleared (0 in ``out``)."""
+def _count_decided(counts: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Count the rows of ``out`` the spheres decided alone (0 apart, else proven colliding) in ``counts``."""
     k = 0
     for i in range(out.shape[0]):
         if out[i] == 0:
             k += 1
-    return k
+    counts[CONFIGS] += out.shape[0]
+    counts[FREE] += k
+    counts[PROVEN] += out.shape[0] - k
 
 
 def _release(path: np.ndarray, on: np.ndarray, pe: np.ndarray, emark: np.ndarray) -> None:  # pragma: no cover
@@ -255,23 +262,13 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
     the verdicts of level ``resume_level``'s points (exact up to each edge's first collision), 3 at level
     ``resume_level`` from its start (``SETTLE`` without rows: the verified-point masks needed a larger buffer).
 
-    Returns (code, path, best, refined, iterations, candidates, searches, expanded, removed_nodes, removed_edges,
-    H, h_kept, goal_work, vused, seeds, configs, free, proven, level, rows, runs, out, amb, namb): ``refined``
-    candidates reached their edge checks (f_ss's n grows by it), ``seeds`` are the first colliding points of
-    removed path edges, ``configs``/``free``/``proven`` the configurations the spheres decided; with ``NODES`` and
-    ``SETTLE``, ``rows`` (grouped in ``runs``) are the configurations to settle (``out``, ``amb``, ``namb`` their
-    classification: ``SphereCollisionChecker.settle_classified``) and ``level`` the level stopped at."""
+    Returns (code, path, best, counts, H, h_kept, goal_work, vused, seeds, level, rows, runs, out, amb, namb):
+    ``counts`` (``N_COUNTS``,) what this call counted (``ROUNDS`` ... ``PROVEN``), ``seeds`` the first colliding
+    points of removed path edges; with ``NODES`` and ``SETTLE``, ``rows`` (grouped in ``runs``) are the
+    configurations to settle (``out``, ``amb``, ``namb`` their classification:
+    ``SphereCollisionChecker.settle_classified``) and ``level`` the level stopped at."""
     dim = Q.shape[1]
-    refined = 0
-    iterations = 0
-    candidates = 0
-    searches = 0
-    expanded = 0
-    removed_nodes = 0
-    removed_edges = 0
-    configs = 0
-    free = 0
-    proven = 0
+    counts = np.zeros(N_COUNTS, dtype=np.int64)
     seeds = np.empty((16, dim))
     ns = 0
     nlev = levels.shape[0]
@@ -282,18 +279,15 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
     no_runs = np.empty(0, dtype=np.int64)
     no_out = np.empty(0, dtype=np.uint8)
     no_amb = np.empty((0, 1), dtype=np.int64)
-    rounds = 0
     phase = resume  # 0: search next; 1: nodes verdicts given; 2: level verdicts given
     while True:
         if phase == 0:
-            if rounds >= budget or iterations >= iterations_left:
-                return (BUDGET, path, best, refined, iterations, candidates, searches, expanded, removed_nodes,
-                        removed_edges, H, h_kept, goal_work, vused, seeds[:ns], configs, free, proven, -1,
+            if counts[ROUNDS] >= min(budget, iterations_left):
+                return (BUDGET, path, best, counts, H, h_kept, goal_work, vused, seeds[:ns], -1,
                         no_rows, no_runs, no_out, no_amb, no_runs)
-            rounds += 1
-            iterations += 1
+            counts[ROUNDS] += 1
             # ---- search (the engine's A*, kept heuristic)
-            if h_kept == 0 and searches > 0:
+            if h_kept == 0 and counts[SEARCHES] > 0:
                 togo = np.full(n, np.inf)
                 togo[t] = 0.0
                 ent = data.shape[0] + 1
@@ -317,19 +311,18 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
             if H[s] < np.inf:
                 code = _astar(indptr, indices, data, Q, w, t, H, best, parent, np.zeros(n, dtype=np.bool_), hf, hg,
                               hn, st, 1 << 40)
-            searches += 1
-            expanded += st[1]
+            counts[SEARCHES] += 1
+            counts[EXPANDED] += st[1]
             goal_work += st[1]
             if h_kept == 1 and goal_work >= n:
                 h_kept = 0  # measure the costs to t again before the next search
                 for v in range(n):
                     H[v] = _metric(Q, w, v, t)
             if code != kernels.FOUND:
-                return (NO_PATH, path, best, refined, iterations, candidates, searches, expanded, removed_nodes,
-                        removed_edges, H, h_kept, goal_work, vused, seeds[:ns], configs, free, proven, -1,
+                return (NO_PATH, path, best, counts, H, h_kept, goal_work, vused, seeds[:ns], -1,
                         no_rows, no_runs, no_out, no_amb, no_runs)
             path = _walk_back(parent, s, t)
-            candidates += 1
+            counts[CANDIDATES] += 1
         for v in path:
             on[v] = True
         start_level = 0
@@ -353,20 +346,19 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
                             break
                     if undecided:
                         _release(path, on, no_runs, emark)
-                        return (NODES, path, best, refined, iterations, candidates, searches, expanded,
-                                removed_nodes, removed_edges, H, h_kept, goal_work, vused, seeds[:ns], configs,
-                                free, proven, -1, P, np.arange(P.shape[0]), out, amb, namb)
+                        return (NODES, path, best, counts, H, h_kept, goal_work, vused, seeds[:ns], -1, P,
+                                np.arange(P.shape[0]), out, amb, namb)
                     ok = out == 0
-                    k = _apart(out)
-                    configs, free, proven = configs + out.shape[0], free + k, proven + out.shape[0] - k
+                    _count_decided(counts, out)
                 bad_path = False
                 for i in range(allv.shape[0]):
                     v = allv[i]
                     if ok[i]:
                         node_state[v] = VALID
                     else:
-                        removed_edges += _remove_node(v, alive, node_state, ealive, indptr, data, eid, fw, bw)
-                        removed_nodes += 1
+                        counts[REMOVED_EDGES] += _remove_node(v, alive, node_state, ealive, indptr, data, eid, fw,
+                                                              bw)
+                        counts[REMOVED_NODES] += 1
                         if i < nun:
                             bad_path = True
                 if bad_path:
@@ -380,7 +372,7 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
         for i in range(m):
             pf[i] = ea[pe[i]] == path[i]
             emark[pe[i]] = True
-        nl = min(n_ref + refined + 1, nlev)
+        nl = min(n_ref + counts[REFINED] + 1, nlev)
         failed = False
         for li in range(start_level, nl):
             level = levels[li]
@@ -390,8 +382,7 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
                                 above)
             if res[0] < 0:  # the masks need a larger buffer: Python grows them, then the lane resumes this level
                 _release(path, on, pe, emark)
-                return (SETTLE, path, best, refined, iterations, candidates, searches, expanded, removed_nodes,
-                        removed_edges, H, h_kept, goal_work, vused, seeds[:ns], configs, free, proven, li,
+                return (SETTLE, path, best, counts, H, h_kept, goal_work, vused, seeds[:ns], li,
                         no_rows, no_runs, no_out, no_amb, no_runs)
             vused, keep, Nk, hk, kk, off, rep, idx, P = res
             Ek = E[keep]
@@ -418,18 +409,16 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
                         break
                 if undecided:
                     _release(path, on, pe, emark)
-                    return (SETTLE, path, best, refined, iterations, candidates, searches, expanded, removed_nodes,
-                            removed_edges, H, h_kept, goal_work, vused, seeds[:ns], configs, free, proven, li,
+                    return (SETTLE, path, best, counts, H, h_kept, goal_work, vused, seeds[:ns], li,
                             P, rep, out, amb, namb)
                 ok = out == 0
-                k = _apart(out)
-                configs, free, proven = configs + out.shape[0], free + k, proven + out.shape[0] - k
+                _count_decided(counts, out)
             first = _mark_checked(Ek, kk, hk, off, rep, idx, ok, rep.shape[0], vbuf, estep, estate, VALID)
             for j in range(Ek.shape[0]):
                 if first[j] < 0:
                     continue
                 _remove_edge(Ek[j], ealive, estate, data, fw, bw, sm_ne)
-                removed_edges += 1
+                counts[REMOVED_EDGES] += 1
                 if ownk[j]:
                     failed = True
                     if ns == seeds.shape[0]:
@@ -441,11 +430,10 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
             if failed:
                 break
         _release(path, on, pe, emark)
-        refined += 1
+        counts[REFINED] += 1
         phase = 0
         if not failed:
-            return (PASSED, path, best, refined, iterations, candidates, searches, expanded, removed_nodes,
-                    removed_edges, H, h_kept, goal_work, vused, seeds[:ns], configs, free, proven, -1,
+            return (PASSED, path, best, counts, H, h_kept, goal_work, vused, seeds[:ns], -1,
                     no_rows, no_runs, no_out, no_amb, no_runs)
 
 
@@ -516,8 +504,8 @@ def load() -> SimpleNamespace:
     drop_stale_cache(Path(__file__).resolve().parent / "__pycache__", _sources())
     g = globals()
     opts = {"cache": True, "nogil": True}
-    for name in ("_metric", "_remove_edge", "_remove_node", "_classify_rows", "_apart", "_release", "_node_batch",
-                 "_level_edges"):
+    for name in ("_metric", "_remove_edge", "_remove_node", "_classify_rows", "_count_decided", "_release",
+                 "_node_batch", "_level_edges"):
         g[name] = numba.njit(**opts)(getattr(g[name], "py_func", g[name]))
     run = numba.njit(**opts)(getattr(lane_run, "py_func", lane_run))
     _warm(run)

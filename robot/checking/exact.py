@@ -341,14 +341,15 @@ class CollisionChecker:
         self._limits_ok = _limits_function(tuple(self._lower_list), tuple(self._upper_list))
         self._finite_limits = bool(np.isfinite(self._lower).all() and np.isfinite(self._upper).all())
         self._build_geometry()
+        #: whether a geometry of the robot or the scene is a mesh (a BVH)
+        self._has_mesh = any(isinstance(g.geometry, coal.BVHModelBase) for g in self._gmodel.geometryObjects)
         self._gdata = self._history_free(self._gmodel.createData())
         self._manager = None
         self.manager_name = "none"
         if self.options.broad_phase:
             name = self.options.manager
             if name == "auto":
-                has_mesh = any(isinstance(g.geometry, coal.BVHModelBase) for g in self._gmodel.geometryObjects)
-                name = "ssap" if has_mesh else "naive"
+                name = "ssap" if self._has_mesh else "naive"
             self.manager_name = name
             self._manager = getattr(pin, MANAGERS[name])(self._model, self._gmodel, self._gdata)
             # q -> in collision?  (FK, geometry placements, broad + narrow phase in one C++ call)

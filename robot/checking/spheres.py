@@ -2395,12 +2395,9 @@ class SphereCollisionChecker(CollisionChecker):
         on the compare bench's UR5 problems the Lazy PRM took 0.74x the time certifying by points (0.84x per
         problem, 30 problems, two interleaved runs), on the HP20D's capsules 1.4x (so its cells keep the test)."""
         sw = super().swept_certifier()
-        if sw is not None and self._has_meshes():
+        if sw is not None and self._has_mesh:
             sw.min_points = MESH_MIN_POINTS
         return sw
-
-    def _has_meshes(self) -> bool:
-        return any(isinstance(o.geometry, coal.BVHModelBase) for o in self._gmodel.geometryObjects)
 
     def sphere_tables(self) -> SphereTables | None:
         """``SphereTableChecker.sphere_tables``: the stage's kernel tables (pairs ranked) and the joint limits;

@@ -186,11 +186,12 @@ def _node_batch(path, node_state, alive, indptr, indices, data, Q, w, t, best, n
 
 
 def _level_edges(li, level, path, pe, pf, edge_nb, indptr, data, eid, ea, eb, ecost, estate, estep, Q, w, t, best,
-                 on, emark):  # pragma: no cover - compiled
+                 on, emark, xmark):  # pragma: no cover - compiled
     """The edges a level checks: (edges, walked from their first end, how many of the first are the path's, above)
     as ``LazyPRMEngine._check_candidate_sampled`` takes them (level 0: the path's edges not verified at it, and up
     to ``edge_nb`` neighbouring edges when there is one; later levels: the path's edges, filtered by the level
-    points kernel through ``above``). ``emark`` holds the path's edges on entry and on return."""
+    points kernel through ``above``). ``emark`` holds the path's edges; ``xmark`` (all clear on entry and on return)
+    collects the neighbouring ones."""
     m = pe.shape[0]
     if not (li == 0 and edge_nb > 0):
         return pe, pf, m, level
@@ -211,24 +212,18 @@ def _level_edges(li, level, path, pe, pf, edge_nb, indptr, data, eid, ea, eb, ec
     for u in path:
         for j in range(indptr[u], indptr[u + 1]):
             e = eid[j]
-            if data[j] < np.inf and not emark[e] and estep[e] > level and estate[e] != VALID:
-                emark[e] = True
+            if data[j] < np.inf and not emark[e] and not xmark[e] and estep[e] > level and estate[e] != VALID:
+                xmark[e] = True
                 cnt += 1
     xe = np.empty(cnt, dtype=np.int64)
     c = 0
     for u in path:
         for j in range(indptr[u], indptr[u + 1]):
             e = eid[j]
-            if data[j] < np.inf and emark[e] and c < cnt:
-                isp = False
-                for i in range(m):
-                    if pe[i] == e:
-                        isp = True
-                        break
-                if not isp:
-                    emark[e] = False
-                    xe[c] = e
-                    c += 1
+            if xmark[e]:
+                xmark[e] = False
+                xe[c] = e
+                c += 1
     xe = np.sort(xe)  # ties by edge id, as the engine's stable sort over edge ids
     xf = np.empty(cnt, dtype=np.bool_)
     xs = np.empty(cnt)
@@ -275,6 +270,7 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
     on = np.zeros(n, dtype=np.bool_)
     mark = np.zeros(n, dtype=np.bool_)
     emark = np.zeros(ea.shape[0], dtype=np.bool_)
+    xmark = np.zeros(ea.shape[0], dtype=np.bool_)
     no_rows = np.empty((0, dim))
     no_runs = np.empty(0, dtype=np.int64)
     no_out = np.empty(0, dtype=np.uint8)
@@ -377,7 +373,7 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
         for li in range(start_level, nl):
             level = levels[li]
             E, Fw, n_own, above = _level_edges(li, level, path, pe, pf, edge_nb, indptr, data, eid, ea, eb, ecost,
-                                               estate, estep, Q, w, t, best, on, emark)
+                                               estate, estep, Q, w, t, best, on, emark, xmark)
             res = _level_points(E, Fw, elen, ea, eb, Q, voff, vbuf, vused, level, certify_step, estep, estate, VALID,
                                 above)
             if res[0] < 0:  # the masks need a larger buffer: Python grows them, then the lane resumes this level

@@ -20,8 +20,9 @@ from servoplan.planners.problem import PlanRequest
 from servoplan.robot.checking.exact import CollisionChecker, CollisionOptions
 
 MBM = default_mbm_dir()
-#: a cluttered Panda problem (many candidates, many settles) and a UR5 one over a table
-CASES = [("panda", "box", "0004"), ("ur5", "table_pick", "0045")]
+#: a cluttered Panda problem (many candidates, many settles) and a UR5 one over a table, with the lane's first level
+#: checking neighbouring edges too (``edge_neighbourhood``) on one of them
+CASES = [("panda", "box", "0004", 0), ("ur5", "table_pick", "0045", 0), ("panda", "box", "0004", 8)]
 
 
 @pytest.fixture(scope="module")
@@ -34,13 +35,13 @@ Solved = tuple[LazyPRM, object, CollisionChecker, np.ndarray | None, PlanRequest
 
 
 def _solve(scenes: FastScenes, robot: str, scenario: str, pid: str, seed: int = 3, tiny_masks: bool = False,
-           compiled_lane: bool = True) -> Solved:
+           compiled_lane: bool = True, edge_neighbourhood: int = 0) -> Solved:
     data, base = load_problem(MBM, robot, scenario, pid)
     req = PlanRequest.from_json(data, base_dir=base)
     checker = scenes.cache().scene(req).checker
     assert checker.sphere_tables() is not None
     ctx = make_context(checker)
-    options = LazyPRMOptions(certify_step=0.005, compiled_lane=compiled_lane)
+    options = LazyPRMOptions(certify_step=0.005, compiled_lane=compiled_lane, edge_neighbourhood=edge_neighbourhood)
     planner = LazyPRM(ctx.si, options, rng=np.random.default_rng(seed))
     if tiny_masks:  # the lane then runs out of verified-point room mid-level, more than once
         planner.roadmap.vbuf = np.zeros(8, dtype=bool)
@@ -59,9 +60,10 @@ def _fine_points(g, e: int, step: float) -> np.ndarray:
     return a + (np.arange(1, n) / n)[:, None] * (b - a)
 
 
-@pytest.mark.parametrize(("robot", "scenario", "pid"), CASES)
-def test_the_lanes_verdicts_are_the_exact_checkers(scenes: FastScenes, robot: str, scenario: str, pid: str) -> None:
-    planner, checker, plain, path, _ = _solve(scenes, robot, scenario, pid)
+@pytest.mark.parametrize(("robot", "scenario", "pid", "edge_neighbourhood"), CASES)
+def test_the_lanes_verdicts_are_the_exact_checkers(scenes: FastScenes, robot: str, scenario: str, pid: str,
+                                                   edge_neighbourhood: int) -> None:
+    planner, checker, plain, path, _ = _solve(scenes, robot, scenario, pid, edge_neighbourhood=edge_neighbourhood)
     assert path is not None, f"{robot}/{scenario}/{pid} not solved"
     eng = planner.engine
     assert eng.stats.extra.get("lane_rounds", 0) > 0, "the lane did not run"

@@ -14,8 +14,8 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
-# the compiled kernels first (~1 s when numba's cache holds them, ~1 min once on a fresh machine): a worker that
-# compiled them while its first task waited would run over the task's time budget and be killed mid-compile
+# the compiled kernels first (~1 s when numba's cache holds them, ~1 min once on a fresh machine), compiled once
+# here rather than by every worker at the same time
 run: $(STAMP)
 	$(BIN)/python -c "from servoplan.robot.checking.spheres import warm; warm(); from servoplan.planners.lazy_prm import load_kernels; load_kernels()"
 	$(BIN)/servoplan serve --host 127.0.0.1 --port 8000

@@ -229,6 +229,11 @@ BUILTIN_KINDS = frozenset(KINDS)
 
 _loaded_plugins: dict[str, Any] = {}
 
+#: what a worker runs once before its first task (``register_warmup``); the shipped one loads the compiled kernels
+WARMUPS: list[Callable[[], None]] = []
+#: seconds a worker waits for its warm-ups before it takes tasks anyway (a cold numba compile takes ~15-60 s)
+WARMUP_MAX_S = 300.0
+
 
 def register_kind(name: str, fn: JobFunction) -> None:
     """Add job kind ``name`` (a plugin calls this when it is imported); a shipped kind cannot be replaced."""
@@ -237,6 +242,14 @@ def register_kind(name: str, fn: JobFunction) -> None:
     if name in BUILTIN_KINDS and KINDS.get(name) is not fn:
         raise ValueError(f"job kind {name!r} is built in")
     KINDS[name] = fn
+
+
+def register_warmup(fn: Callable[[], None]) -> None:
+    """Run ``fn`` in every worker once, before the worker takes its first task (a plugin calls this when it is
+    imported, e.g. to load a model). A task's time budget starts when its worker starts it, so a slow warm-up
+    delays the first tasks but does not eat their budget."""
+    if fn not in WARMUPS:
+        WARMUPS.append(fn)
 
 
 def split_plugins(text: str | None) -> list[str]:
@@ -281,14 +294,34 @@ def _prewarm() -> None:
 
 def _warm_checker() -> None:
     """Load the compiled kernels, the default checker's and the Lazy PRM's, and the embedded HP20D's part of the
-    sphere stage (``spheres.warm``, ``lazy_prm.load_kernels``: ~1-2 s; the compile itself once per machine): run
-    beside the task loop, so a task that comes first only waits for them."""
-    with contextlib.suppress(Exception):
-        from servoplan.planners.lazy_prm import load_kernels
-        from servoplan.robot.checking.spheres import warm
+    sphere stage (``spheres.warm``, ``lazy_prm.load_kernels``): ~1-2 s from numba's cache, ~15-60 s for the
+    compile itself, once per machine."""
+    from servoplan.planners.lazy_prm import load_kernels
+    from servoplan.robot.checking.spheres import warm
 
-        warm()
-        load_kernels()
+    warm()
+    load_kernels()
+
+
+register_warmup(_warm_checker)
+
+
+def _run_warmups(timeout: float) -> None:
+    """Every registered warm-up, in a thread joined for at most ``timeout`` s (a hung warm-up must not keep the
+    worker from its tasks); a failing one is logged and skipped (the task that needs it then fails clearly)."""
+
+    def run() -> None:
+        for fn in list(WARMUPS):
+            try:
+                fn()
+            except Exception:
+                log.exception("worker warm-up %s failed", getattr(fn, "__name__", fn))
+
+    thread = threading.Thread(target=run, name="warm-up", daemon=True)
+    thread.start()
+    thread.join(timeout)
+    if thread.is_alive():
+        log.warning("worker warm-up still running after %.0f s; taking tasks", timeout)
 
 
 def worker_main(index: int, tasks: Connection, out: Connection, cancel_seq: Any, parent_pid: int,
@@ -311,7 +344,8 @@ def worker_main(index: int, tasks: Connection, out: Connection, cancel_seq: Any,
 
     _prewarm()
     send(("ready", os.getpid()))
-    threading.Thread(target=_warm_checker, name="warm-checker", daemon=True).start()
+    _run_warmups(WARMUP_MAX_S)
+    send(("warm", os.getpid()))
     while True:
         try:
             while not tasks.poll(1.0):
@@ -327,8 +361,7 @@ def worker_main(index: int, tasks: Connection, out: Connection, cancel_seq: Any,
         def should_stop(seq: int = seq) -> bool:
             return cancel_seq.value == seq or os.getppid() != parent_pid
 
-        if report:
-            send(("started", seq))
+        send(("started", seq))  # the task's time budget starts here, not when it was queued to this worker
         events = JobEvents(send, seq, budget, quiet=not report)
         try:
             result = KINDS[kind](payload, events, should_stop, state)
@@ -385,7 +418,8 @@ class _Worker:
     task: Task | None = None
     affinity: str | None = None
     served: int = 0
-    ready: bool = False
+    ready: bool = False  # imported the planning stack
+    warm: bool = False  # ran its warm-ups (``register_warmup``): its tasks start without waiting for them
     dead: bool = False
 
 
@@ -543,10 +577,11 @@ class JobManager:
             self._workers[task.worker].cancel_seq.value = task.seq
 
     def wait_ready(self, timeout: float = 60.0) -> bool:
-        """Block until every worker has imported the planning stack (``True``) or ``timeout`` s passed."""
+        """Block until every worker has imported the planning stack and run its warm-ups (``True``) or ``timeout``
+        s passed."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if all(w.ready or w.dead for w in self._workers):
+            if all(w.warm or w.dead for w in self._workers):
                 return True
             time.sleep(0.02)
         return False
@@ -562,6 +597,7 @@ class JobManager:
                 "workers": self.n_workers,
                 "alive": sum(1 for w in self._workers if w.proc.is_alive()),
                 "ready": sum(1 for w in self._workers if w.ready and w.proc.is_alive()),
+                "warm": sum(1 for w in self._workers if w.warm and w.proc.is_alive()),
                 "busy": sum(1 for w in self._workers if w.task is not None),
                 "pending": len(self._pending),
                 "queue_size": self.queue_size,
@@ -580,6 +616,7 @@ class JobManager:
             idle = [w for w in self._workers if w.task is None and not w.dead and w.proc.is_alive()]
             if not idle:
                 return
+            idle = [w for w in idle if w.warm] or idle  # a warming worker only when no warm one is idle
             task = next((t for t in self._pending if t.job_id is None), None)
             if task is None:
                 running_jobs = sum(1 for w in self._workers if w.task is not None and w.task.job_id is not None)
@@ -591,7 +628,6 @@ class JobManager:
             worker = worker or next((w for w in idle if w.affinity is None), idle[0])
             self._pending.remove(task)
             task.worker = worker.index
-            task.started = time.monotonic()
             worker.task = task
             worker.affinity = task.affinity
             try:
@@ -627,10 +663,14 @@ class JobManager:
             worker.ready = True
             self._startup_failures = 0
             return
+        if kind == "warm":
+            worker.warm = True
+            return
         task = self._by_seq.get(msg[1])
         if task is None:
             return
         if kind == "started":
+            task.started = time.monotonic()  # the budget's clock (the watchdog's)
             task.state = "RUNNING"
             task.stage = "started"
             task.started_at = time.time()
@@ -742,7 +782,7 @@ class JobManager:
             for w in self._workers:
                 task = w.task
                 if task is None or task.started is None:
-                    continue
+                    continue  # not started yet (its worker is still warming up): it stops on its first poll
                 if task.cancel_reason is None and now - task.started > task.budget_s:
                     self._signal_stop(task, "TIMED_OUT")
                 if task.cancel_at is not None and now - task.cancel_at > self.cancel_grace_s:

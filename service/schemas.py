@@ -70,6 +70,8 @@ class PoolPublic(BaseModel):
     workers: int
     alive: int
     ready: int = Field(description="workers that have imported the planning stack")
+    warm: int = Field(0, description="workers that have also loaded the compiled kernels (their warm-up): a task "
+                                     "queued before then waits for it, its time budget starting when it starts")
     busy: int
     pending: int
     queue_size: int

@@ -15,7 +15,7 @@ from servoplan.contract.errors import Busy
 from servoplan.service import jobs
 from servoplan.service.jobs import JobEvents, JobManager, clean_json
 from servoplan.service.store import Store
-from tests.support.jobs import PLUGIN
+from tests.support.jobs import PLUGIN, WARMUP_ENV
 
 
 @pytest.fixture(scope="module")
@@ -59,6 +59,31 @@ def test_over_budget_task_is_stopped(pool):
     assert out["state"] == "DONE" and out["result"]["status"] == "CANCELLED"
     hard = _wait(pool.submit("sleep", {"seconds": 30, "steps": 3, "ignore_cancel": True}, budget_s=0.3))
     assert hard["state"] == "FAILED" and hard["error"]["status"] == "TIMED_OUT"
+
+
+def test_a_task_queued_while_its_worker_warms_up_keeps_its_whole_budget(monkeypatch):
+    # a worker as slow to warm up as one compiling numba's kernels on a fresh machine: the task waits for it, and
+    # its budget starts when it starts (it used to start at dispatch: the task timed out and the worker was killed
+    # mid-warm-up, over and over)
+    monkeypatch.setenv(WARMUP_ENV, "3")
+    jm = JobManager(workers=1, queue_size=4, cancel_grace_s=0.5, plugins=[PLUGIN])
+    jm.start()
+    try:
+        deadline = time.monotonic() + 120
+        while jm.status()["ready"] < 1:
+            assert time.monotonic() < deadline, "the worker never imported the planning stack"
+            time.sleep(0.05)
+        assert jm.status()["warm"] == 0
+        t0 = time.monotonic()
+        out = _wait(jm.submit("sleep", {"seconds": 0.2, "steps": 2}, budget_s=1.0), timeout=180)
+        assert out["state"] == "DONE" and out["result"]["status"] == "DONE", out
+        assert time.monotonic() - t0 > 2.5  # it did wait for the warm-up
+        status = jm.status()
+        assert status["warm"] == 1 and status["killed"] == 0
+        hard = _wait(jm.submit("sleep", {"seconds": 30, "steps": 3, "ignore_cancel": True}, budget_s=0.3))
+        assert hard["state"] == "FAILED" and hard["error"]["status"] == "TIMED_OUT"  # the budget holds once started
+    finally:
+        jm.shutdown()
 
 
 def test_jobs_keep_a_worker_free_for_sync_calls_and_the_queue_is_bounded(pool):

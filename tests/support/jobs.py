@@ -17,7 +17,7 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from servoplan.contract.errors import ServoplanError
-from servoplan.service.jobs import JobEvents, WorkerState, register_kind
+from servoplan.service.jobs import JobEvents, WorkerState, register_kind, register_warmup
 from servoplan.service.routers.jobs import submit_job
 from servoplan.service.schemas import JobAccepted, error_responses
 
@@ -45,6 +45,18 @@ def job_sleep(payload: dict, events: JobEvents, should_stop: Callable[[], bool],
 
 
 register_kind("sleep", job_sleep)
+
+#: with this set (seconds), every worker's warm-up sleeps that long first: a worker as slow to warm up as one that
+#: compiles numba's kernels on a fresh machine
+WARMUP_ENV = "SERVOPLAN_TEST_WARMUP_S"
+
+
+def slow_warmup() -> None:
+    """Sleep ``$SERVOPLAN_TEST_WARMUP_S`` seconds (none when unset)."""
+    time.sleep(float(os.environ.get(WARMUP_ENV, "0") or 0))
+
+
+register_warmup(slow_warmup)
 
 
 class SleepBody(BaseModel):

@@ -187,13 +187,39 @@ def path_ok(m: UserMap, si: Any, path: Any, start: tuple[float, ...], goal: tupl
 
 
 def solve(ss: Any, budget: float) -> tuple[float, float, bool]:
-    """(wall s, CPU s of this process, exact solution) of one ``ss.solve(budget)``."""
+    """(wall s, CPU s of this process, exact solution) of one solve within ``budget`` s, under a termination
+    condition without a thread (``ob.timedPlannerTerminationCondition(budget)``): the planner's own time.
+    ``ss.solve(seconds)`` adds OMPL's condition thread, ~0.1 or ~1.2 ms a solve whatever the planner
+    (``thread_floor`` measures it)."""
     from ompl import base as ob
 
+    ptc = ob.timedPlannerTerminationCondition(budget)
     c0, t0 = time.process_time(), time.perf_counter()
-    status = ss.solve(budget)
+    status = ss.solve(ptc)
     dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     return dt, cpu, status.getStatus() == ob.PlannerStatus.PlannerStatusType.EXACT_SOLUTION
+
+
+def thread_floor(m: UserMap, si: Any, budget: float, repeats: int = 30) -> dict[str, float]:
+    """What ``ss.solve(seconds)`` costs on top of the planner: RRTConnect on ``m`` solved ``repeats`` times each
+    way, interleaved (``ss.solve(budget)``, whose termination condition runs a thread, and ``solve``'s
+    thread-free condition); medians (s)."""
+    from ompl import geometric as og
+
+    with_thread, without = [], []
+    for r in range(repeats):
+        for threaded in ((True, False) if r % 2 == 0 else (False, True)):
+            ss = og.SimpleSetup(si)
+            ss.setStartAndGoalStates(_state(si, m.start), _state(si, m.goal))
+            ss.setPlanner(og.RRTConnect(si))
+            if threaded:
+                t0 = time.perf_counter()
+                ss.solve(budget)
+                with_thread.append(time.perf_counter() - t0)
+            else:
+                without.append(solve(ss, budget)[0])
+    a, b = statistics.median(with_thread), statistics.median(without)
+    return {"threaded_s": a, "thread_free_s": b, "floor_s": a - b}
 
 
 def cold_and_new_goal(m: UserMap, planner: str, seed: int, budget: float, si: Any,
@@ -325,6 +351,8 @@ def run(args: argparse.Namespace) -> int:
                     "direct": sum(x["direct"] for x in rs),
                 })
                 advance()
+    m0 = user_map(maps[0])
+    floor = thread_floor(m0, space_information(m0)[0], args.time, repeats)
     base = {r["map"]: r for r in rows if r["planner"] == "rrtconnect"}
     for r in rows:
         b = base[r["map"]]
@@ -351,7 +379,12 @@ def run(args: argparse.Namespace) -> int:
         "# The Lazy PRM as a plain OMPL planner\n\n"
         "`LazyPRM(si)` with no options on a user's `RealVectorStateSpace` over [-1, 1]^d and a Python validity "
         "function, in `og.SimpleSetup`, beside `og.RRTConnect(si)` and `og.PRM(si)` (defaults) in the same "
-        "process. First solve: the first `solve` in a fresh process (median of "
+        "process. Every solve runs under `ob.timedPlannerTerminationCondition(budget)`, which has no thread: the "
+        "times are the planners' own. A user's `ss.solve(seconds)` also starts OMPL's termination-condition "
+        f"thread, the same for every planner: on `{maps[0]}`, RRTConnect took {1e3 * floor['threaded_s']:.3g} ms "
+        f"that way against {1e3 * floor['thread_free_s']:.3g} ms (medians of {repeats}; the thread costs ~0.1 or "
+        "~1.2 ms a solve, at random). "
+        "First solve: the first `solve` in a fresh process (median of "
         f"{first_runs}), after the planner's construction (first construction: the Lazy PRM loads its compiled "
         f"kernels there, once per process); cold: a new planner per solve (median of {repeats}, interleaved; "
         "`free2d`, whose check "
@@ -367,7 +400,7 @@ def run(args: argparse.Namespace) -> int:
     )
     lazy_rows = [line for line in table.splitlines()[2:] if "| lazyprm |" in line]
     write_report(out, "ompl_user", body, summary="\n".join(table.splitlines()[:2] + lazy_rows))
-    emit_json({"bench": "ompl-user", "rows": [{k: r[k] for k in (
+    emit_json({"bench": "ompl-user", "ss_solve_thread": floor, "rows": [{k: r[k] for k in (
         "map", "planner", "first_s", "cold_s", "new_goal_s", "cold_calls", "cold_vs_rrtconnect",
         "new_goal_vs_rrtconnect", "calls_vs_rrtconnect", "solved", "valid_paths", "returned_paths")} for r in rows]})
     bad = any(r["valid_paths"] != r["returned_paths"] for r in rows)

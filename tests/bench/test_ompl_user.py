@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -25,6 +26,9 @@ def test_bench_ompl_user_quick_on_two_maps(tmp_path: Path, capsys: pytest.Captur
     # the free map: a direct answer, 51 calls (start, goal, OMPL's 49 interior points), no more than RRTConnect
     assert rows[("free2d", "lazyprm")]["cold_calls"] == 51
     assert rows[("free2d", "lazyprm")]["calls_vs_rrtconnect"] <= 1.0
+    floor = summary["ss_solve_thread"]  # OMPL's ss.solve(seconds) measured beside the thread-free solves
+    assert floor["threaded_s"] > 0 and floor["thread_free_s"] > 0
+    assert math.isclose(floor["floor_s"], floor["threaded_s"] - floor["thread_free_s"])
     with (tmp_path / "ompl_user.csv").open() as f:
         table = list(csv.DictReader(f))
     assert len(table) == 6 and {"first_imports_scipy", "cold_cpu_s", "fine_valid_cold"} <= set(table[0])

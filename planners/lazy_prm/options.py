@@ -223,7 +223,9 @@ class LazyPRMOptions:
         3-D, at most 300), ``2 + 2 * dim`` neighbours (at most 15), ``10 * dim`` uniform nodes per enhancement.
         No shortcut and no pull: like OMPL's planners the answer is the roadmap path, for ``ss.simplifySolution()``
         to shorten (on ``servoplan bench ompl-user``'s maps the shortcut's failed segments cost 30-90 % more
-        validity calls).
+        validity calls). No neighbour node checks (``node_neighbourhood`` 0, the paper's rule): on a user's space
+        every check is one call of the user's function, not a row of a batch, and on those maps the 16 neighbours
+        cost 5-18 % more calls for no fewer rounds.
         """
         if not (isinstance(dim, int) and dim >= 1):
             raise InvalidRequest("must be a positive integer", field="dimension")
@@ -235,7 +237,7 @@ class LazyPRMOptions:
         nodes = 20 if dim == 1 else min(300, 50 * 3 ** (dim - 2))
         return cls(initial_nodes=nodes, max_nearest_neighbors=min(15, 2 + 2 * dim),
                    certify_step=cert, min_step=2 * cert, initial_step=max(2 * cert, min(8 * cert, 0.25 * extent)),
-                   enhance_uniform=min(50, 10 * dim), shortcut=False, pull=False)
+                   enhance_uniform=min(50, 10 * dim), shortcut=False, pull=False, node_neighbourhood=0)
 
     @classmethod
     def from_json(cls, data: Any, prefix: str = "planner_options") -> LazyPRMOptions:

@@ -3,9 +3,12 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from servoplan.planners.events import VALID
+from servoplan.planners.lazy_prm import kernels
 from servoplan.planners.lazy_prm.edges import EdgeChecking
 from servoplan.planners.lazy_prm.graph import cover
 from servoplan.planners.ompl_bridge import StopCondition
@@ -151,12 +154,8 @@ class Certification(EdgeChecking):
         mask = g.verified(e, N)
         a, b = g.Q[g.ea[e]], g.Q[g.eb[e]]
         D = b - a
-        todo = np.nonzero(~mask[1:N])[0] + 1
-        r0 = r1 = todo  # runs [r0, r1] of unverified points
-        if todo.size:
-            cut = np.nonzero(np.diff(todo) > 1)[0]
-            r0 = todo[np.concatenate(([0], cut + 1))]
-            r1 = todo[np.concatenate((cut, [todo.size - 1]))]
+        cells = _CellsCompiled(k) if (k := kernels.compiled()) is not None else _CELLS_NUMPY
+        r0, r1 = cells.unverified_runs(mask, N)  # runs [r0, r1] of unverified points
         for level in range(len(sw.half_widths)):
             if not r0.size:
                 break
@@ -165,18 +164,11 @@ class Certification(EdgeChecking):
             m = int(2 * N * sw.max_half_width(level, D))  # fine intervals per cell: half-width m / (2N)
             if m + 1 < sw.min_points:
                 break  # the cell's points cost no more than a padded test
-            # cells [c0, c1] of m + 1 points tiling each run
-            count = (r1 - r0) // (m + 1) + 1
-            first = np.cumsum(count) - count
-            c0 = np.repeat(r0, count) + (m + 1) * (np.arange(count.sum()) - np.repeat(first, count))
-            c1 = np.minimum(c0 + m, np.repeat(r1, count))
+            c0, c1 = cells.tile_cells(r0, r1, m)  # cells [c0, c1] of m + 1 points tiling each run
             free = sw.free(level, a + ((c0 + c1) / (2 * N))[:, None] * D, D)
-            mask |= cover(c0[free], c1[free], N + 1)
-            r0, r1 = c0[~free], c1[~free]
+            r0, r1 = cells.mark_cells(mask, c0, c1, free)
         if r0.size:
-            idx = np.nonzero(cover(r0, r1, N + 1) & ~mask)[0]
-            if not forward:
-                idx = idx[::-1]
+            idx = cells.cell_points(mask, r0, r1, forward)
             walked = self._walk(a, D, N, idx, mask, ptc)
             if walked is not None:
                 return walked
@@ -195,6 +187,60 @@ class Certification(EdgeChecking):
             if self._validity.exact and not g.eexact[e] and self.options.final_min_step_check:
                 return False
         return True
+
+
+class _CellsNumpy:
+    """The cell steps of ``Certification._certify_swept`` in numpy (the kernels not loaded): the same results as
+    ``kernels.unverified_runs``, ``tile_cells``, ``mark_cells`` and ``cell_points``."""
+
+    @staticmethod
+    def unverified_runs(mask: np.ndarray, N: int) -> tuple[np.ndarray, np.ndarray]:
+        todo = np.nonzero(~mask[1:N])[0] + 1
+        if not todo.size:
+            return todo, todo
+        cut = np.nonzero(np.diff(todo) > 1)[0]
+        return todo[np.concatenate(([0], cut + 1))], todo[np.concatenate((cut, [todo.size - 1]))]
+
+    @staticmethod
+    def tile_cells(r0: np.ndarray, r1: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+        count = (r1 - r0) // (m + 1) + 1
+        first = np.cumsum(count) - count
+        c0 = np.repeat(r0, count) + (m + 1) * (np.arange(count.sum()) - np.repeat(first, count))
+        return c0, np.minimum(c0 + m, np.repeat(r1, count))
+
+    @staticmethod
+    def mark_cells(mask: np.ndarray, c0: np.ndarray, c1: np.ndarray,
+                   free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        mask |= cover(c0[free], c1[free], mask.size)
+        return c0[~free], c1[~free]
+
+    @staticmethod
+    def cell_points(mask: np.ndarray, r0: np.ndarray, r1: np.ndarray, forward: bool) -> np.ndarray:
+        idx = np.nonzero(cover(r0, r1, mask.size) & ~mask)[0]
+        return idx if forward else idx[::-1]
+
+
+_CELLS_NUMPY = _CellsNumpy()
+
+
+class _CellsCompiled:
+    """The cell steps through the compiled kernels (``kernels.compiled()``), with their argument types."""
+
+    def __init__(self, k: Any) -> None:
+        self._k = k
+
+    def unverified_runs(self, mask: np.ndarray, N: int) -> tuple[np.ndarray, np.ndarray]:
+        return self._k.unverified_runs(mask, int(N))
+
+    def tile_cells(self, r0: np.ndarray, r1: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+        return self._k.tile_cells(r0, r1, int(m))
+
+    def mark_cells(self, mask: np.ndarray, c0: np.ndarray, c1: np.ndarray,
+                   free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self._k.mark_cells(mask, c0, c1, np.ascontiguousarray(free, dtype=np.bool_))
+
+    def cell_points(self, mask: np.ndarray, r0: np.ndarray, r1: np.ndarray, forward: bool) -> np.ndarray:
+        return self._k.cell_points(mask, r0, r1, bool(forward))
 
 
 __all__ = ["CERT_CHUNK", "CERT_FIRST", "Certification"]

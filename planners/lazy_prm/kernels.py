@@ -1,6 +1,7 @@
 """Compiled kernels of the Lazy PRM (numba, ``cache=True``): A* over the roadmap's CSR cost matrix, a batch of edges'
 points at a level and the marking of their verdicts, a path's edge ids, the k nearest neighbours of a few nodes, the
-CSR matrix itself.
+CSR matrix itself, the cells of a padded-clearance certification (``unverified_runs``, ``tile_cells``,
+``mark_cells``, ``cell_points``).
 
 The functions below are plain Python; ``load`` compiles them (or loads them from numba's cache next to the sources)
 and ``compiled()`` then returns them, else ``None``: the callers (``search.astar``, ``EdgeChecking.level_points`` /
@@ -323,6 +324,86 @@ def matrix_run(ea: np.ndarray, eb: np.ndarray, ealive: np.ndarray, ecost: np.nda
     return indptr, indices, data, eid, fw, bw, deg
 
 
+def unverified_runs(mask: np.ndarray, N: int):  # pragma: no cover - compiled
+    """(r0, r1): the maximal runs [r0[i], r1[i]] of interior fine indices 1 .. N - 1 that ``mask`` does not mark."""
+    count = 0
+    prev = True
+    for i in range(1, N):
+        if not mask[i] and prev:
+            count += 1
+        prev = mask[i]
+    r0 = np.empty(count, dtype=np.int64)
+    r1 = np.empty(count, dtype=np.int64)
+    c = -1
+    prev = True
+    for i in range(1, N):
+        if not mask[i]:
+            if prev:
+                c += 1
+                r0[c] = i
+            r1[c] = i
+        prev = mask[i]
+    return r0, r1
+
+
+def tile_cells(r0: np.ndarray, r1: np.ndarray, m: int):  # pragma: no cover - compiled
+    """(c0, c1): cells of ``m + 1`` fine indices tiling each run [r0[i], r1[i]] from its start, the last one cut at
+    the run's end."""
+    count = 0
+    for i in range(r0.shape[0]):
+        count += (r1[i] - r0[i]) // (m + 1) + 1
+    c0 = np.empty(count, dtype=np.int64)
+    c1 = np.empty(count, dtype=np.int64)
+    c = 0
+    for i in range(r0.shape[0]):
+        a = r0[i]
+        while a <= r1[i]:
+            c0[c] = a
+            c1[c] = min(a + m, r1[i])
+            c += 1
+            a += m + 1
+    return c0, c1
+
+
+def mark_cells(mask: np.ndarray, c0: np.ndarray, c1: np.ndarray, free: np.ndarray):  # pragma: no cover - compiled
+    """Mark the fine indices of the ``free`` cells [c0, c1] in ``mask``; returns the other cells (r0, r1)."""
+    nf = 0
+    for i in range(c0.shape[0]):
+        if free[i]:
+            for j in range(c0[i], c1[i] + 1):
+                mask[j] = True
+        else:
+            nf += 1
+    r0 = np.empty(nf, dtype=np.int64)
+    r1 = np.empty(nf, dtype=np.int64)
+    c = 0
+    for i in range(c0.shape[0]):
+        if not free[i]:
+            r0[c], r1[c] = c0[i], c1[i]
+            c += 1
+    return r0, r1
+
+
+def cell_points(mask: np.ndarray, r0: np.ndarray, r1: np.ndarray, forward: bool):  # pragma: no cover - compiled
+    """The fine indices of the cells [r0, r1] (disjoint, ascending) that ``mask`` does not mark, ascending, or
+    descending when not ``forward``."""
+    count = 0
+    for i in range(r0.shape[0]):
+        for j in range(r0[i], r1[i] + 1):
+            if not mask[j]:
+                count += 1
+    idx = np.empty(count, dtype=np.int64)
+    c = 0
+    for i in range(r0.shape[0]):
+        for j in range(r0[i], r1[i] + 1):
+            if not mask[j]:
+                idx[c] = j
+                c += 1
+    if not forward:
+        idx = idx[::-1].copy()
+    return idx
+
+
 def knn_rows(Y: np.ndarray, new: np.ndarray, dead: np.ndarray, k: int, r2: float) -> np.ndarray:  # pragma: no cover
     """Per node of ``new``: its ``k`` nearest other live nodes of ``Y`` (squared Euclidean distance summed
     dimension by dimension, as ``graph.sq_dists``), nearest first; -1 where fewer than k lie within ``r2``."""
@@ -358,7 +439,7 @@ _JIT: SimpleNamespace | None = None
 _BUILT: SimpleNamespace | None = None
 #: the kernels ``load`` compiles, in dependency order (``_less`` is inlined into ``astar_run``)
 KERNELS = ("_less", "astar_run", "walk_back", "path_edge_ids", "knn_rows", "level_points_run", "mark_checked_run",
-           "reach_run", "matrix_run")
+           "reach_run", "matrix_run", "unverified_runs", "tile_cells", "mark_cells", "cell_points")
 
 
 def compiled() -> SimpleNamespace | None:
@@ -429,6 +510,12 @@ def _warm(k: SimpleNamespace) -> None:
                                                               estate, 1, -1.0)
     k.mark_checked_run(E[keep], kk, h, off, rep, idx, np.ones(rep.size, dtype=np.bool_), rep.size, vbuf, estep,
                        estate, 1)
+    mask = np.zeros(6, dtype=np.bool_)
+    r0, r1 = k.unverified_runs(mask, 5)
+    c0, c1 = k.tile_cells(r0, r1, 1)
+    r0, r1 = k.mark_cells(mask, c0, c1, np.zeros(c0.size, dtype=np.bool_))
+    k.cell_points(mask, r0, r1, False)
 
-__all__ = ["FOUND", "KERNELS", "NOT_FOUND", "PAUSED", "astar_run", "compiled", "knn_rows", "level_points_run",
-           "load", "mark_checked_run", "matrix_run", "path_edge_ids", "reach_run", "walk_back", "wanted"]
+__all__ = ["FOUND", "KERNELS", "NOT_FOUND", "PAUSED", "astar_run", "cell_points", "compiled", "knn_rows",
+           "level_points_run", "load", "mark_cells", "mark_checked_run", "matrix_run", "path_edge_ids", "reach_run",
+           "tile_cells", "unverified_runs", "walk_back", "wanted"]

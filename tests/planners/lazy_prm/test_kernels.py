@@ -94,3 +94,35 @@ def test_the_kernels_load_only_where_they_pay(monkeypatch: pytest.MonkeyPatch) -
     code = "import sys; import servoplan.planners.lazy_prm, servoplan.planners.api; print('numba' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120).stdout.split()
     assert out[-1] == "False"
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_compiled_certification_cells_equal_the_numpy_steps(seed: int) -> None:
+    """``unverified_runs``, ``tile_cells``, ``mark_cells`` and ``cell_points`` against ``certify._CellsNumpy`` on
+    random masks (runs of verified points, cell sizes from 1 to longer than the edge, both walking directions)."""
+    from servoplan.planners.lazy_prm.certify import _CELLS_NUMPY, _CellsCompiled
+
+    cells = _CellsCompiled(kernels.load())
+    rng = np.random.default_rng(seed)
+    for _ in range(40):
+        N = int(rng.integers(1, 400))
+        base = rng.random(N + 1) < rng.uniform(0.0, 0.9)
+        base[0] = base[N] = True
+        runs = [cells.unverified_runs(base, N), _CELLS_NUMPY.unverified_runs(base, N)]
+        assert all(np.array_equal(x, y) for x, y in zip(*runs, strict=True))
+        r0, r1 = runs[0]
+        assert np.all(~base[r0]) and np.all(~base[r1]) and np.all(r0 <= r1)
+        m = int(rng.integers(0, N + 2))
+        tiles = [cells.tile_cells(r0, r1, m), _CELLS_NUMPY.tile_cells(r0, r1, m)]
+        assert all(np.array_equal(x, y) for x, y in zip(*tiles, strict=True))
+        c0, c1 = tiles[0]
+        free = rng.random(c0.size) < 0.5
+        masks = [base.copy(), base.copy()]
+        left = [cells.mark_cells(masks[0], c0, c1, free), _CELLS_NUMPY.mark_cells(masks[1], c0, c1, free)]
+        assert np.array_equal(masks[0], masks[1])
+        assert all(np.array_equal(x, y) for x, y in zip(*left, strict=True))
+        for forward in (True, False):
+            idx = [cells.cell_points(masks[0], *left[0], forward),
+                   _CELLS_NUMPY.cell_points(masks[1], *left[1], forward)]
+            assert np.array_equal(idx[0], idx[1])
+            assert idx[0].size == sum(int(b - a + 1) for a, b in zip(*left[0], strict=True))  # their points unmarked

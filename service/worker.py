@@ -75,7 +75,8 @@ class QueueWorker:
 
     # ----------------------------------------------------------- lifecycle
     def start(self, ready_timeout: float = 120.0) -> None:
-        """Start the pool (waits until its processes imported the planning stack), then consume the queue."""
+        """Start the pool (waits until its processes imported the planning stack and ran their warm-ups: the
+        compiled kernels), then consume the queue."""
         import dramatiq
 
         self.pool.start()

@@ -26,9 +26,12 @@ Per map and planner:
 - *validity calls* per cold solve (a counting wrapper around the map's function; on ``free2d`` counted on the
   same map without the sleep).
 
-Every returned path is re-checked with the map's validity function at a tenth of the space's longest valid segment
-(uncounted). Ratios are against RRTConnect in the same run. Writes ``ompl_user.csv``, ``ompl_user.png`` and
-``ompl_user.md`` under ``--out`` and a JSON summary on stdout.
+Every solve runs under ``ob.timedPlannerTerminationCondition(budget)``, which has no thread, so the times are the
+planners' own; what a user's ``ss.solve(seconds)`` adds (OMPL's termination-condition thread, the same for every
+planner) is measured beside them on RRTConnect (``thread_floor``). Every returned path is re-checked with the map's
+validity function at a tenth of the space's longest valid segment (uncounted). Ratios are against RRTConnect in the
+same run. Writes ``ompl_user.csv``, ``ompl_user.png`` and ``ompl_user.md`` under ``--out`` and a JSON summary on
+stdout.
 """
 
 from __future__ import annotations

@@ -671,6 +671,8 @@ class JobManager:
             return
         if kind == "started":
             task.started = time.monotonic()  # the budget's clock (the watchdog's)
+            if task.cancel_at is not None:  # cancelled while it waited for its worker: its grace starts now
+                task.cancel_at = task.started
             task.state = "RUNNING"
             task.stage = "started"
             task.started_at = time.time()

@@ -86,6 +86,30 @@ def test_a_task_queued_while_its_worker_warms_up_keeps_its_whole_budget(monkeypa
         jm.shutdown()
 
 
+def test_a_job_cancelled_while_its_worker_warms_up_stops_without_a_kill(monkeypatch, tmp_path):
+    # the cancel reaches the job on its first poll once the worker starts it; its grace counts from that start, so
+    # the warming worker is not killed for a job that stops by itself
+    monkeypatch.setenv(WARMUP_ENV, "3")
+    jm = JobManager(workers=1, queue_size=4, store=Store(tmp_path / "db.sqlite3"), cancel_grace_s=0.5,
+                    plugins=[PLUGIN])
+    jm.start()
+    try:
+        deadline = time.monotonic() + 120
+        while jm.status()["ready"] < 1:
+            assert time.monotonic() < deadline, "the worker never imported the planning stack"
+            time.sleep(0.05)
+        job_id = jm.store.create_job(kind="sleep", request={"seconds": 5, "steps": 50})["id"]
+        task = jm.submit("sleep", {"seconds": 5, "steps": 50}, job_id=job_id, budget_s=30)
+        time.sleep(1.0)  # dispatched to the warming worker, not started
+        assert task.worker is not None and task.started is None
+        assert jm.cancel(job_id)
+        out = _wait(task, timeout=180)
+        assert out["state"] == "CANCELLED", out
+        assert jm.status()["killed"] == 0
+    finally:
+        jm.shutdown()
+
+
 def test_jobs_keep_a_worker_free_for_sync_calls_and_the_queue_is_bounded(pool):
     ids = [pool.store.create_job(kind="sleep", request={})["id"] for _ in range(3)]
     tasks = [pool.submit("sleep", {"seconds": 5, "steps": 50}, job_id=i) for i in ids]

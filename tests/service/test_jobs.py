@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -61,18 +63,27 @@ def test_over_budget_task_is_stopped(pool):
     assert hard["state"] == "FAILED" and hard["error"]["status"] == "TIMED_OUT"
 
 
-def test_a_task_queued_while_its_worker_warms_up_keeps_its_whole_budget(monkeypatch):
-    # a worker as slow to warm up as one compiling numba's kernels on a fresh machine: the task waits for it, and
-    # its budget starts when it starts (it used to start at dispatch: the task timed out and the worker was killed
-    # mid-warm-up, over and over)
+@contextlib.contextmanager
+def _warming_pool(monkeypatch: pytest.MonkeyPatch, store: Store | None = None) -> Iterator[JobManager]:
+    """A one-worker pool whose worker has imported the planning stack and is in a 3 s warm-up (the plugin's)."""
     monkeypatch.setenv(WARMUP_ENV, "3")
-    jm = JobManager(workers=1, queue_size=4, cancel_grace_s=0.5, plugins=[PLUGIN])
+    jm = JobManager(workers=1, queue_size=4, store=store, cancel_grace_s=0.5, plugins=[PLUGIN])
     jm.start()
     try:
         deadline = time.monotonic() + 120
         while jm.status()["ready"] < 1:
             assert time.monotonic() < deadline, "the worker never imported the planning stack"
             time.sleep(0.05)
+        yield jm
+    finally:
+        jm.shutdown()
+
+
+def test_a_task_queued_while_its_worker_warms_up_keeps_its_whole_budget(monkeypatch):
+    # a worker as slow to warm up as one compiling numba's kernels on a fresh machine: the task waits for it, and
+    # its budget starts when it starts (it used to start at dispatch: the task timed out and the worker was killed
+    # mid-warm-up, over and over)
+    with _warming_pool(monkeypatch) as jm:
         assert jm.status()["warm"] == 0
         t0 = time.monotonic()
         out = _wait(jm.submit("sleep", {"seconds": 0.2, "steps": 2}, budget_s=1.0), timeout=180)
@@ -82,22 +93,12 @@ def test_a_task_queued_while_its_worker_warms_up_keeps_its_whole_budget(monkeypa
         assert status["warm"] == 1 and status["killed"] == 0
         hard = _wait(jm.submit("sleep", {"seconds": 30, "steps": 3, "ignore_cancel": True}, budget_s=0.3))
         assert hard["state"] == "FAILED" and hard["error"]["status"] == "TIMED_OUT"  # the budget holds once started
-    finally:
-        jm.shutdown()
 
 
 def test_a_job_cancelled_while_its_worker_warms_up_stops_without_a_kill(monkeypatch, tmp_path):
     # the cancel reaches the job on its first poll once the worker starts it; its grace counts from that start, so
     # the warming worker is not killed for a job that stops by itself
-    monkeypatch.setenv(WARMUP_ENV, "3")
-    jm = JobManager(workers=1, queue_size=4, store=Store(tmp_path / "db.sqlite3"), cancel_grace_s=0.5,
-                    plugins=[PLUGIN])
-    jm.start()
-    try:
-        deadline = time.monotonic() + 120
-        while jm.status()["ready"] < 1:
-            assert time.monotonic() < deadline, "the worker never imported the planning stack"
-            time.sleep(0.05)
+    with _warming_pool(monkeypatch, store=Store(tmp_path / "db.sqlite3")) as jm:
         job_id = jm.store.create_job(kind="sleep", request={"seconds": 5, "steps": 50})["id"]
         task = jm.submit("sleep", {"seconds": 5, "steps": 50}, job_id=job_id, budget_s=30)
         time.sleep(1.0)  # dispatched to the warming worker, not started
@@ -106,8 +107,6 @@ def test_a_job_cancelled_while_its_worker_warms_up_stops_without_a_kill(monkeypa
         out = _wait(task, timeout=180)
         assert out["state"] == "CANCELLED", out
         assert jm.status()["killed"] == 0
-    finally:
-        jm.shutdown()
 
 
 def test_jobs_keep_a_worker_free_for_sync_calls_and_the_queue_is_bounded(pool):

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from servoplan.contract.errors import InvalidRequest
+from servoplan.robot.checking import planar_kernel
 from servoplan.robot.checking.counters import CheckCounters
 
 #: default tolerance (map units) added to every obstacle: points closer than this collide
@@ -143,6 +144,10 @@ class PlanarChecker:
                                         if rows else np.zeros((0, 0, 2)))  # (K, P, 2)
         self._Ck = (np.stack([c[i] for (_, c), i in zip(rows, pick, strict=True)], axis=1)[:, :, None] + self.eps
                     if rows else np.zeros((0, 0, 1)))  # (K, P, 1)
+        # the same half-planes as (P, K) rows per polygon, for the compiled segment test
+        self._NX = np.ascontiguousarray(self._Nk[:, :, 0].T)
+        self._NY = np.ascontiguousarray(self._Nk[:, :, 1].T)
+        self._C = np.ascontiguousarray(self._Ck[:, :, 0].T)
         self._lower = self.bounds[:, 0].copy()
         self._upper = self.bounds[:, 1].copy()
         self.counters = PlanarCounters()
@@ -261,9 +266,23 @@ class PlanarChecker:
     def segment_entries(self, Q0: np.ndarray, Q1: np.ndarray) -> np.ndarray:
         """``segment_entry`` of many segments at once: (m,) smallest t in [0, 1] inside a polygon, ``inf`` if none.
 
-        ``Q0``, ``Q1`` are (m, 2) float arrays (not validated, not counted). Cyrus-Beck per polygon, vectorised
-        over segments x half-planes; ``segment_entry`` is this with m = 1, so both give bit-identical answers.
+        ``Q0``, ``Q1`` are (m, 2) float arrays (not validated, not counted). Cyrus-Beck per polygon, compiled
+        (``planar_kernel``) once the kernels are loaded, else ``segment_entries_numpy``; ``segment_entry`` is this
+        with m = 1, so both give bit-identical answers.
         """
+        m = Q0.shape[0]
+        if not self.polygons or m == 0:
+            return np.full(m, math.inf)
+        run = planar_kernel.compiled()
+        if run is None:
+            return self.segment_entries_numpy(Q0, Q1)
+        out = np.empty(m)
+        run(self._NX, self._NY, self._C, np.ascontiguousarray(Q0, dtype=float), np.ascontiguousarray(Q1, dtype=float),
+            out)
+        return out
+
+    def segment_entries_numpy(self, Q0: np.ndarray, Q1: np.ndarray) -> np.ndarray:
+        """``segment_entries`` in numpy, vectorised over segments x half-planes (the fallback and the reference)."""
         m = Q0.shape[0]
         if not self.polygons or m == 0:
             return np.full(m, math.inf)

@@ -4,9 +4,19 @@ import numpy as np
 import pytest
 
 from servoplan.contract.errors import InvalidRequest
+from servoplan.robot.checking import planar_kernel
 from servoplan.robot.checking.planar import PlanarChecker
 
 SQUARE = [[2, 2], [4, 2], [4, 4], [2, 4]]
+
+
+@pytest.fixture(autouse=True, params=["numpy", "compiled"])
+def segment_test(request):
+    """Every test here runs on both segment tests: numpy's and the compiled kernel."""
+    loaded = planar_kernel.compiled() is not None
+    planar_kernel.load() if request.param == "compiled" else planar_kernel.unload()
+    yield request.param
+    planar_kernel.load() if loaded else planar_kernel.unload()
 
 
 def checker() -> PlanarChecker:

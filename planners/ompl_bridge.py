@@ -45,6 +45,7 @@ from servoplan.robot.checking.protocol import (
     IntervalCertifier,
     MotionResult,
     RunChecker,
+    SegmentTableChecker,
     SphereTableChecker,
     provides,
 )
@@ -130,6 +131,10 @@ class NumpyValidity(Protocol):
         """The checker when it hands its sphere stage's tables to a compiled caller, or ``None``."""
         ...
 
+    def segment_table_checker(self) -> SegmentTableChecker | None:
+        """The checker when it hands its exact segment tables to a compiled caller, or ``None``."""
+        ...
+
     def checks(self) -> int:
         """Checks spent so far."""
         ...
@@ -205,6 +210,12 @@ class CheckerValidity(ob.StateValidityChecker):
             c = self._checker
             self._swept = c.swept_certifier() if not self.exact and provides(c, CertifyingChecker) else None
         return self._swept
+
+    def segment_table_checker(self) -> SegmentTableChecker | None:
+        """The checker, when its motion tests are exact and it hands their tables to a compiled caller
+        (``SegmentTableChecker``); else ``None``."""
+        c = self._checker
+        return c if self.exact_segments and provides(c, SegmentTableChecker) else None  # type: ignore[return-value]
 
     def sphere_table_checker(self) -> SphereTableChecker | None:
         """The checker, when it hands its sphere stage's tables to a compiled caller (``SphereTableChecker``) and has
@@ -346,6 +357,10 @@ class PointValidity:
 
     def sphere_table_checker(self) -> None:
         """No sphere stage."""
+        return None
+
+    def segment_table_checker(self) -> None:
+        """No segment tables."""
         return None
 
     def valid_runs(self, Q: np.ndarray, runs: np.ndarray) -> np.ndarray:

@@ -106,10 +106,12 @@ from servoplan.planners.lazy_prm.search import ASTAR_MAX_DIM
 
 
 def load_kernels() -> SimpleNamespace:
-    """Load the compiled kernels (``kernels.load``) and, in a process that uses a sphere-stage checker (its kernel
-    module imported), the compiled lane (``lane.load``: ~0.1 s from numba's cache, ~10-30 s the first time on a
-    machine); returns ``kernels.compiled()``. A long-lived process calls it at start-up."""
+    """Load the compiled kernels (``kernels.load``), the exact lane of point2d's polygons (``lane.load_exact``) and,
+    in a process that uses a sphere-stage checker (its kernel module imported), the compiled lane (``lane.load``):
+    ~0.1 s from numba's cache, ~10-30 s the first time on a machine; returns ``kernels.compiled()``. A long-lived
+    process calls it at start-up."""
     k = kernels.load()
+    lane.load_exact()
     if "servoplan.robot.checking.sphere_kernel" in sys.modules:
         lane.load()
     return k

@@ -3,6 +3,7 @@ nanobind classes take a single base, so the concerns are combined here)."""
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from collections.abc import Callable
@@ -31,7 +32,7 @@ from servoplan.planners.ompl_bridge import (
     space_options,
     step_norm,
 )
-from servoplan.robot.checking.protocol import SphereTableChecker
+from servoplan.robot.checking.protocol import SegmentTableChecker, SphereTableChecker
 
 log = logging.getLogger(__name__)
 
@@ -128,6 +129,8 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
             self._validity = SampledSegments(self._validity)
         if kernels.compiled() is not None and self._validity.sphere_table_checker() is not None:
             lane.load()  # (a sphere checker's process has numba loaded already)
+        elif kernels.compiled() is not None and self._validity.segment_table_checker() is not None:
+            lane.load_exact()
         self._dim = int(si.getStateDimension())
         self._lower, self._upper = space_bounds(si)
         self._step_norm = step_norm(si)  # max-norm steps on servoplan's spaces, the space's distance on a user's
@@ -285,18 +288,18 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         o, g, st = self.options, self._g, self.stats
         n = 0
         iterations = 0
-        lane_checker = self._lane_checker()
+        lane_rounds = self._lane()
         while True:
             if ptc.eval():
                 return Ending.TIMEOUT, None
             checked = False
-            if lane_checker is not None:
+            if lane_rounds is not None:
                 tc = time.perf_counter()
-                code, path, rounds, refined = self._lane_rounds(lane_checker, s, t, n, o.max_iterations - iterations)
+                code, path, rounds, refined = lane_rounds(s, t, n, o.max_iterations - iterations)
                 st.collision_s += time.perf_counter() - tc
                 if code == LANE_REFUSED:  # arrays of types the lane was not compiled for: the Python steps then
                     log.warning("LazyPRM: the compiled lane does not take this roadmap's arrays")
-                    lane_checker = None
+                    lane_rounds = None
                     continue
                 iterations += rounds
                 n += refined
@@ -351,16 +354,24 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
             st.extra["raw_path_nodes"] = raw_nodes
             return Ending.SOLVED, path
 
-    def _lane_checker(self) -> SphereTableChecker | None:
-        """The checker the compiled lane classifies for, or ``None`` where the lane does not stand in for the Python
-        steps: ``compiled_lane`` off, no lane compiled, sampled checks replaced by exact ones, A* not the search, or
-        a receiver listening (it hears every rejected candidate)."""
-        if not self.options.compiled_lane or lane.compiled() is None or self._exact_search \
-                or not isinstance(self._events, NullEvents):
+    def _lane(self) -> Callable[[int, int, int, int], tuple[int, list[int] | None, int, int]] | None:
+        """The compiled lane's rounds for this checker (``_lane_rounds`` on a sphere stage's tables, or
+        ``_exact_lane_rounds`` on exact segment tables), or ``None`` where no lane stands in for the Python steps:
+        ``compiled_lane`` off, the lane not compiled, A* not the search, or a receiver listening (it hears every
+        rejected candidate)."""
+        if not self.options.compiled_lane or not isinstance(self._events, NullEvents):
             return None
         if resolve_search(self.options.search, self._dim) != "astar":
             return None
-        return self._validity.sphere_table_checker()
+        if self._exact_search:
+            exact = self._validity.segment_table_checker()
+            if exact is None or lane.compiled_exact() is None:
+                return None
+            return functools.partial(self._exact_lane_rounds, exact)
+        sphere = self._validity.sphere_table_checker()
+        if sphere is None or lane.compiled() is None:
+            return None
+        return functools.partial(self._lane_rounds, sphere)
 
     def _lane_rounds(self, checker: SphereTableChecker, s: int, t: int, n: int,
                      iterations_left: int) -> tuple[int, list[int] | None, int, int]:
@@ -368,9 +379,9 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         leave undecided settled by the checker between its calls, until it returns ``PASSED`` (the path, to shorten
         and certify), ``NO_PATH`` or ``BUDGET``. Returns (code, path or ``None``, searches spent, candidates whose
         edges it checked)."""
-        o, g, st = self.options, self._g, self.stats
+        o, g = self.options, self._g
         tb = checker.sphere_tables()
-        assert tb is not None  # (``_lane_checker`` saw them)
+        assert tb is not None  # (``_lane`` saw them)
         sm = g.csr()
         H = self.goal_heuristic(t, _NEVER)
         h_kept = int(H is not None)
@@ -409,6 +420,40 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         sm.forget_lists()
         k = counts.tolist()
         checker.count_classified(k[lane.CONFIGS], k[lane.FREE], k[lane.PROVEN])
+        self._after_lane(k, seeds, best, H, h_kept, goal_work, t)
+        return int(code), (path.tolist() if code == lane.PASSED else None), k[lane.ROUNDS], k[lane.REFINED]
+
+    def _exact_lane_rounds(self, checker: SegmentTableChecker, s: int, t: int, n: int,
+                           iterations_left: int) -> tuple[int, list[int] | None, int, int]:
+        """Compiled exact rounds (``lane.exact_lane_run``: ``_check_candidate_exact``'s tests in compiled code) from
+        the roadmap's current state until a candidate passes, the search finds no path or ``LANE_BUDGET`` rounds
+        ran; returns what ``_lane_rounds`` returns."""
+        o, g = self.options, self._g
+        sm = g.csr()
+        H = self.goal_heuristic(t, _NEVER)
+        h_kept = int(H is not None)
+        H = np.array(H[: g.n]) if H is not None else g.metric(g.Q[: g.n], g.Q[t])
+        NX, NY, C, lo, hi = checker.segment_tables()
+        res = lane.run_exact(sm.indptr, sm.indices, sm.data, sm.eid, sm.fw, sm.bw, sm.ne,
+                             g.Q, g.w, g.node_state, g.alive, g.n,
+                             g.ea, g.eb, g.ealive, g.estate, g.estep, g.eexact, g.ne,
+                             s, t, H, h_kept, self._goal_work,
+                             o.exact_neighbourhood, iterations_left, LANE_BUDGET,
+                             NX, NY, C, lo, hi)
+        if res is None:
+            return LANE_REFUSED, None, 0, 0
+        code, path, best, counts, H, h_kept, goal_work, seeds, configs, motions = res
+        sm.forget_lists()
+        checker.count_tested(int(configs), int(motions))
+        k = counts.tolist()
+        self._after_lane(k, list(seeds), best, H, h_kept, goal_work, t)
+        return int(code), (path.tolist() if code == lane.PASSED else None), k[lane.ROUNDS], k[lane.REFINED]
+
+    def _after_lane(self, k: list[int], seeds: list[np.ndarray], best: np.ndarray, H: np.ndarray, h_kept: int,
+                    goal_work: int, t: int) -> None:
+        """A lane's counts into the stats, its seeds kept, its last search's costs and its goal heuristic kept as
+        ``GraphSearch`` keeps them."""
+        g, st = self._g, self.stats
         st.candidates += k[lane.CANDIDATES]
         st.removed_nodes += k[lane.REMOVED_NODES]
         st.removed_edges += k[lane.REMOVED_EDGES]
@@ -426,7 +471,6 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
             self._goal_work = g.n  # measure the costs to t again on the next search
             if k[lane.SEARCHES]:
                 self._goal_seen = (g, key)
-        return int(code), (path.tolist() if code == lane.PASSED else None), k[lane.ROUNDS], k[lane.REFINED]
 
     def _check_candidate_exact(self, path: list[int]) -> _Outcome:
         """Exact segment tests (point2d) with the final check on: the unchecked nodes and every unverified edge of

@@ -238,6 +238,43 @@ def _level_edges(li, level, path, pe, pf, edge_nb, indptr, data, eid, ea, eb, ec
     return np.concatenate((E, xe[order])), np.concatenate((Fw, xf[order])), ncur, -1.0
 
 
+def _search(indptr, indices, data, Q, w, n, s, t, H, h_kept, goal_work, counts):  # pragma: no cover - compiled
+    """One search s -> t: the engine's A* with its kept goal heuristic ``H`` (see ``lane_run``); returns (found,
+    parent, best, h_kept, goal_work) and counts the search and the nodes it settled in ``counts``."""
+    if h_kept == 0 and counts[SEARCHES] > 0:
+        togo = np.full(n, np.inf)
+        togo[t] = 0.0
+        ent = data.shape[0] + 1
+        hf, hg, hn = np.empty(ent), np.empty(ent), np.empty(ent, dtype=np.int64)
+        hf[0], hg[0], hn[0] = 0.0, 0.0, t
+        st = np.array([1, 0, 1], dtype=np.int64)
+        _astar(indptr, indices, data, Q, w, -1, np.zeros(n), togo, np.full(n, -1, dtype=np.int64),
+               np.zeros(n, dtype=np.bool_), hf, hg, hn, st, 1 << 40)
+        for v in range(n):
+            H[v] = max(togo[v], H[v])
+        h_kept = 1
+        goal_work = 0
+    best = np.full(n, np.inf)
+    best[s] = 0.0
+    parent = np.full(n, -1, dtype=np.int64)
+    ent = data.shape[0] + 1
+    hf, hg, hn = np.empty(ent), np.empty(ent), np.empty(ent, dtype=np.int64)
+    hf[0], hg[0], hn[0] = H[s], 0.0, s
+    st = np.array([1, 0, 1], dtype=np.int64)
+    code = 0
+    if H[s] < np.inf:
+        code = _astar(indptr, indices, data, Q, w, t, H, best, parent, np.zeros(n, dtype=np.bool_), hf, hg, hn, st,
+                      1 << 40)
+    counts[SEARCHES] += 1
+    counts[EXPANDED] += st[1]
+    goal_work += st[1]
+    if h_kept == 1 and goal_work >= n:
+        h_kept = 0  # measure the costs to t again before the next search
+        for v in range(n):
+            H[v] = _metric(Q, w, v, t)
+    return code == kernels.FOUND, parent, best, h_kept, goal_work
+
+
 def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
              Q, w, node_state, alive, n,  # nodes
              ea, eb, elen, ecost, estate, ealive, estep, voff, vbuf, vused,  # edges
@@ -283,38 +320,9 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
                         no_rows, no_runs, no_out, no_amb, no_runs)
             counts[ROUNDS] += 1
             # ---- search (the engine's A*, kept heuristic)
-            if h_kept == 0 and counts[SEARCHES] > 0:
-                togo = np.full(n, np.inf)
-                togo[t] = 0.0
-                ent = data.shape[0] + 1
-                hf, hg, hn = np.empty(ent), np.empty(ent), np.empty(ent, dtype=np.int64)
-                hf[0], hg[0], hn[0] = 0.0, 0.0, t
-                st = np.array([1, 0, 1], dtype=np.int64)
-                _astar(indptr, indices, data, Q, w, -1, np.zeros(n), togo, np.full(n, -1, dtype=np.int64),
-                       np.zeros(n, dtype=np.bool_), hf, hg, hn, st, 1 << 40)
-                for v in range(n):
-                    H[v] = max(togo[v], H[v])
-                h_kept = 1
-                goal_work = 0
-            best = np.full(n, np.inf)
-            best[s] = 0.0
-            parent = np.full(n, -1, dtype=np.int64)
-            ent = data.shape[0] + 1
-            hf, hg, hn = np.empty(ent), np.empty(ent), np.empty(ent, dtype=np.int64)
-            hf[0], hg[0], hn[0] = H[s], 0.0, s
-            st = np.array([1, 0, 1], dtype=np.int64)
-            code = 0
-            if H[s] < np.inf:
-                code = _astar(indptr, indices, data, Q, w, t, H, best, parent, np.zeros(n, dtype=np.bool_), hf, hg,
-                              hn, st, 1 << 40)
-            counts[SEARCHES] += 1
-            counts[EXPANDED] += st[1]
-            goal_work += st[1]
-            if h_kept == 1 and goal_work >= n:
-                h_kept = 0  # measure the costs to t again before the next search
-                for v in range(n):
-                    H[v] = _metric(Q, w, v, t)
-            if code != kernels.FOUND:
+            found, parent, best, h_kept, goal_work = _search(indptr, indices, data, Q, w, n, s, t, H, h_kept,
+                                                             goal_work, counts)
+            if not found:
                 return (NO_PATH, path, best, counts, H, h_kept, goal_work, vused, seeds[:ns], -1,
                         no_rows, no_runs, no_out, no_amb, no_runs)
             path = _walk_back(parent, s, t)
@@ -433,7 +441,179 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
                     no_rows, no_runs, no_out, no_amb, no_runs)
 
 
+def _bounds_exit(ax, ay, bx, by, lo, hi):  # pragma: no cover - compiled
+    """``PlanarChecker._bounds_exit``: the first t in [0, 1] where a + t (b - a) leaves the bounds box."""
+    if not (lo[0] <= ax <= hi[0] and lo[1] <= ay <= hi[1]):
+        return 0.0
+    t_best = 1.0
+    a, b = (ax, ay), (bx, by)
+    for i in range(2):
+        d = b[i] - a[i]
+        if d > 0 and b[i] > hi[i]:
+            t_best = min(t_best, (hi[i] - a[i]) / d)
+        elif d < 0 and b[i] < lo[i]:
+            t_best = min(t_best, (lo[i] - a[i]) / d)
+    return np.nextafter(t_best, 2.0)
+
+
+def _exact_entries(A, B, NX, NY, C, lo, hi):  # pragma: no cover - compiled
+    """``PlanarChecker._entries_in_bounds``: per segment A[i] -> B[i] its first t in a polygon or outside the bounds,
+    ``inf`` when free."""
+    out = np.empty(A.shape[0])
+    _entries(NX, NY, C, A, B, out)
+    for i in range(A.shape[0]):
+        ax, ay, bx, by = A[i, 0], A[i, 1], B[i, 0], B[i, 1]
+        if not (lo[0] <= ax <= hi[0] and lo[1] <= ay <= hi[1] and lo[0] <= bx <= hi[0] and lo[1] <= by <= hi[1]):
+            out[i] = min(out[i], _bounds_exit(ax, ay, bx, by, lo, hi))
+    return out
+
+
+def exact_lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
+                   Q, w, node_state, alive, n,  # nodes
+                   ea, eb, ealive, estate, estep, eexact, ne,  # edges
+                   s, t, H, h_kept, goal_work,  # the search
+                   hops, iterations_left, budget,  # the schedule
+                   NX, NY, C, lo, hi):  # the planar checker's half-planes and bounds
+    """Rounds of search and exact check (a point robot among polygons: ``PlanarChecker``) until a candidate passes,
+    the search finds no path, or ``budget`` rounds ran: ``EdgeChecking._candidate_exact`` in compiled form, with the
+    same verdicts, removals and seeds in the same order.
+
+    A round searches (``_search``), then tests in one batch the path's unchecked nodes (as point segments), its
+    edges not verified exactly (walked along the path) and, with ``hops`` > 0, the unverified live edges touching
+    the nodes within ``hops - 1`` hops of the path (walked away from it). Invalid nodes go with their edges; a free
+    edge is verified (``eexact``, its ends valid); a colliding path edge is removed and its first colliding point
+    kept as a seed, a colliding neighbour edge removed without one.
+
+    Returns (code, path, best, counts, H, h_kept, goal_work, seeds, configs, motions): ``PASSED``, ``NO_PATH`` or
+    ``BUDGET``; ``configs`` and ``motions`` the points and segments it tested (the checker's counters)."""
+    counts = np.zeros(N_COUNTS, dtype=np.int64)
+    seeds = np.empty((16, 2))
+    ns = 0
+    configs = 0
+    motions = 0
+    path = np.empty(0, dtype=np.int64)
+    best = np.empty(0)
+    own = np.zeros(ne, dtype=np.bool_)
+    while True:
+        if counts[ROUNDS] >= min(budget, iterations_left):
+            return BUDGET, path, best, counts, H, h_kept, goal_work, seeds[:ns], configs, motions
+        counts[ROUNDS] += 1
+        found, parent, best, h_kept, goal_work = _search(indptr, indices, data, Q, w, n, s, t, H, h_kept, goal_work,
+                                                         counts)
+        if not found:
+            return NO_PATH, path, best, counts, H, h_kept, goal_work, seeds[:ns], configs, motions
+        path = _walk_back(parent, s, t)
+        counts[CANDIDATES] += 1
+        counts[REFINED] += 1
+        # ---- what this candidate tests
+        nun = 0
+        for v in path:
+            if node_state[v] == UNCHECKED:
+                nun += 1
+        pe = _edge_ids(path, indptr, indices, data, eid)
+        n_own = 0
+        for e in pe:
+            own[e] = True
+            if not eexact[e]:
+                n_own += 1
+        if nun == 0 and n_own == 0:
+            for e in pe:
+                own[e] = False
+            return PASSED, path, best, counts, H, h_kept, goal_work, seeds[:ns], configs, motions
+        n_near = 0
+        on = np.zeros(n, dtype=np.bool_)
+        if hops > 0:
+            for v in path:
+                on[v] = True
+            for _ in range(hops - 1):  # one hop per level along live edges, as ``Graph.grow``
+                grown = on.copy()
+                for e in range(ne):
+                    if ealive[e] and (on[ea[e]] or on[eb[e]]):
+                        grown[ea[e]] = True
+                        grown[eb[e]] = True
+                on = grown
+            for e in range(ne):
+                if ealive[e] and not eexact[e] and not own[e] and (on[ea[e]] or on[eb[e]]):
+                    n_near += 1
+        m = n_own + n_near
+        E = np.empty(m, dtype=np.int64)
+        A = np.empty((nun + m, 2))
+        B = np.empty((nun + m, 2))
+        c = 0
+        for v in path:
+            if node_state[v] == UNCHECKED:
+                A[c, 0], A[c, 1] = Q[v, 0], Q[v, 1]
+                B[c, 0], B[c, 1] = Q[v, 0], Q[v, 1]
+                c += 1
+        k = 0
+        for i in range(pe.shape[0]):
+            e = pe[i]
+            if not eexact[e]:
+                a, b = (ea[e], eb[e]) if ea[e] == path[i] else (eb[e], ea[e])
+                E[k] = e
+                A[c, 0], A[c, 1], B[c, 0], B[c, 1] = Q[a, 0], Q[a, 1], Q[b, 0], Q[b, 1]
+                k += 1
+                c += 1
+        if n_near:
+            for e in range(ne):
+                if ealive[e] and not eexact[e] and not own[e] and (on[ea[e]] or on[eb[e]]):
+                    a, b = (ea[e], eb[e]) if on[ea[e]] else (eb[e], ea[e])
+                    E[k] = e
+                    A[c, 0], A[c, 1], B[c, 0], B[c, 1] = Q[a, 0], Q[a, 1], Q[b, 0], Q[b, 1]
+                    k += 1
+                    c += 1
+        for e in pe:
+            own[e] = False
+        T = _exact_entries(A, B, NX, NY, C, lo, hi)
+        configs += nun
+        motions += m
+        # ---- the verdicts: nodes first (an invalid one takes its edges), then the edges still alive
+        failed = False
+        c = 0
+        for v in path:
+            if node_state[v] == UNCHECKED:
+                if T[c] == np.inf:
+                    node_state[v] = VALID
+                else:
+                    counts[REMOVED_EDGES] += _remove_node(v, alive, node_state, ealive, indptr, data, eid, fw, bw)
+                    counts[REMOVED_NODES] += 1
+                    failed = True
+                c += 1
+        for i in range(m):
+            e = E[i]
+            if ealive[e] and T[nun + i] == np.inf:
+                eexact[e] = True
+                estate[e] = VALID
+                estep[e] = 0.0
+                node_state[ea[e]] = VALID
+                node_state[eb[e]] = VALID
+        for i in range(n_own):
+            e = E[i]
+            if ealive[e] and T[nun + i] != np.inf:
+                failed = True
+                _remove_edge(e, ealive, estate, data, fw, bw, sm_ne)
+                counts[REMOVED_EDGES] += 1
+                if ns == seeds.shape[0]:
+                    grown_seeds = np.empty((2 * ns, 2))
+                    grown_seeds[:ns] = seeds
+                    seeds = grown_seeds
+                r = nun + i
+                tt = T[r]
+                seeds[ns, 0] = A[r, 0] + tt * (B[r, 0] - A[r, 0])
+                seeds[ns, 1] = A[r, 1] + tt * (B[r, 1] - A[r, 1])
+                ns += 1
+        for i in range(n_own, m):
+            e = E[i]
+            if ealive[e] and T[nun + i] != np.inf:
+                _remove_edge(e, ealive, estate, data, fw, bw, sm_ne)
+                counts[REMOVED_EDGES] += 1
+        if not failed:
+            return PASSED, path, best, counts, H, h_kept, goal_work, seeds[:ns], configs, motions
+
+
 _LANE: SimpleNamespace | None = None
+_EXACT: SimpleNamespace | None = None
+_entries: Any = None
 
 
 def run(*args: Any) -> tuple[Any, ...] | None:
@@ -448,12 +628,24 @@ def run(*args: Any) -> tuple[Any, ...] | None:
         raise
 
 
+def run_exact(*args: Any) -> tuple[Any, ...] | None:
+    """``exact_lane_run`` compiled (``load_exact`` first); ``None`` for arguments of other types (as ``run``)."""
+    assert _EXACT is not None
+    try:
+        return _EXACT.exact_lane_run(*args)
+    except TypeError as e:
+        if "No matching definition" in str(e):
+            return None
+        raise
+
+
 def _sources() -> list[Path]:
-    """The files ``lane_run``'s compiled code comes from: this one and the kernels it calls."""
-    from servoplan.robot.checking import sphere_kernel
+    """The files the lanes' compiled code comes from: this one and the kernels they call."""
+    from servoplan.robot.checking import planar_kernel, sphere_kernel
 
     here = Path(__file__).resolve().parent
-    return [here / "kernels.py", here / "lane.py", Path(sphere_kernel.__file__).resolve()]
+    return [here / "kernels.py", here / "lane.py", Path(sphere_kernel.__file__).resolve(),
+            Path(planar_kernel.__file__).resolve()]
 
 
 def drop_stale_cache(cache: Path, sources: list[Path]) -> bool:
@@ -482,28 +674,58 @@ def compiled() -> SimpleNamespace | None:
     return _LANE
 
 
+def compiled_exact() -> SimpleNamespace | None:
+    """The compiled exact lane once ``load_exact`` ran, else ``None``."""
+    return _EXACT
+
+
+def _compile_helpers(numba: Any, names: tuple[str, ...]) -> None:
+    """The kernels' compiled functions the lanes call, then this module's ``names`` compiled (numba resolves a
+    compiled function's globals when it compiles it)."""
+    global _astar, _walk_back, _edge_ids, _level_points, _mark_checked
+    k = kernels.load()
+    _astar, _walk_back, _edge_ids = k.astar_run, k.walk_back, k.path_edge_ids
+    _level_points, _mark_checked = k.level_points_run, k.mark_checked_run
+    drop_stale_cache(Path(__file__).resolve().parent / "__pycache__", _sources())
+    g = globals()
+    for name in names:
+        g[name] = numba.njit(cache=True, nogil=True)(getattr(g[name], "py_func", g[name]))
+
+
+def load_exact() -> SimpleNamespace:
+    """Compile ``exact_lane_run`` (from numba's cache when warm) after the planner's kernels and the planar checker's
+    segment test, run it once, and close it to further compiles (as ``load``); idempotent."""
+    global _EXACT, _entries
+    if _EXACT is not None:
+        return _EXACT
+    import numba
+
+    from servoplan.robot.checking import planar_kernel
+
+    _entries = planar_kernel.load()
+    _compile_helpers(numba, ("_metric", "_remove_edge", "_remove_node", "_search", "_bounds_exit", "_exact_entries"))
+    run = numba.njit(cache=True, nogil=True)(getattr(exact_lane_run, "py_func", exact_lane_run))
+    _warm_exact(run)
+    run.disable_compile()
+    _EXACT = SimpleNamespace(exact_lane_run=run)
+    return _EXACT
+
+
 def load() -> SimpleNamespace:
     """Compile ``lane_run`` (from numba's cache when it is warm: ~0.1 s; ~10-30 s cold, once per install) after the
     planner's kernels, run it once on an empty roadmap, and close it to further compiles (a call with other argument
     types raises ``TypeError`` rather than compiling for seconds inside a query); idempotent."""
-    global _LANE, _astar, _walk_back, _edge_ids, _level_points, _mark_checked, _classify, _BLOCK
+    global _LANE, _classify, _BLOCK
     if _LANE is not None:
         return _LANE
     import numba
 
     from servoplan.robot.checking import sphere_kernel
 
-    k = kernels.load()
-    _astar, _walk_back, _edge_ids = k.astar_run, k.walk_back, k.path_edge_ids
-    _level_points, _mark_checked = k.level_points_run, k.mark_checked_run
     _classify, _BLOCK = sphere_kernel._nb_classify, sphere_kernel.BLOCK
-    drop_stale_cache(Path(__file__).resolve().parent / "__pycache__", _sources())
-    g = globals()
-    opts = {"cache": True, "nogil": True}
-    for name in ("_metric", "_remove_edge", "_remove_node", "_classify_rows", "_count_decided", "_release",
-                 "_node_batch", "_level_edges"):
-        g[name] = numba.njit(**opts)(getattr(g[name], "py_func", g[name]))
-    run = numba.njit(**opts)(getattr(lane_run, "py_func", lane_run))
+    _compile_helpers(numba, ("_metric", "_remove_edge", "_remove_node", "_classify_rows", "_count_decided",
+                             "_release", "_node_batch", "_level_edges", "_search"))
+    run = numba.njit(cache=True, nogil=True)(getattr(lane_run, "py_func", lane_run))
     _warm(run)
     run.disable_compile()
     _LANE = SimpleNamespace(lane_run=run)
@@ -525,5 +747,18 @@ def _warm(run: Any) -> None:
         0, np.zeros(0, dtype=i64), np.zeros(0), 0, np.zeros(0, dtype=np.bool_))
 
 
-__all__ = ["BUDGET", "NODES", "NO_PATH", "ORDER", "PASSED", "SETTLE", "compiled", "drop_stale_cache",
-           "lane_run", "load", "run"]
+def _warm_exact(run: Any) -> None:
+    """One call on an empty roadmap with no rounds to run, with the argument types of ``LazyPRMEngine``'s calls."""
+    i64, i8 = np.int64, np.int8
+    ints, floats, flags = np.zeros(1, dtype=i64), np.zeros(1), np.zeros(1, dtype=np.bool_)
+    tab = np.zeros((1, 3))
+    run(ints, np.zeros(1, dtype=np.int32), floats, ints, ints, ints, 0,
+        np.zeros((1, 2)), np.ones(2), np.zeros(1, dtype=i8), flags, 0,
+        ints, ints, flags, np.zeros(1, dtype=i8), floats, flags, 0,
+        0, 0, floats, 0, 0,
+        0, 0, 1,
+        tab, tab, tab, floats, floats)
+
+
+__all__ = ["BUDGET", "NODES", "NO_PATH", "ORDER", "PASSED", "SETTLE", "compiled", "compiled_exact",
+           "drop_stale_cache", "exact_lane_run", "lane_run", "load", "load_exact", "run", "run_exact"]

@@ -172,6 +172,15 @@ class PlanarChecker:
         """Zero the counters."""
         self.counters = PlanarCounters()
 
+    def segment_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``SegmentTableChecker.segment_tables``: the polygons' half-planes as (P, K) rows, and the bounds."""
+        return self._NX, self._NY, self._C, self._lower, self._upper
+
+    def count_tested(self, configs: int, motions: int) -> None:
+        """``SegmentTableChecker.count_tested``."""
+        self.counters.configs += configs
+        self.counters.motions += motions
+
     def obstacle_vertices(self) -> np.ndarray:
         """All polygon vertices (K, 2): the Lazy PRM's vertex seeds (C-space = workspace here)."""
         if not self.polygons:

@@ -31,6 +31,8 @@ Abilities
     - ``SphereTableChecker``: ``sphere_tables()`` hands the compiled sphere stage's tables to the Lazy PRM's
       compiled lane (``planners.lazy_prm.lane``), which then decides in compiled code every configuration the
       spheres decide alone, and leaves the rest to the checker (``spheres.SphereCollisionChecker``).
+    - ``SegmentTableChecker``: ``segment_tables()`` hands an exact segment checker's half-planes and bounds to the
+      Lazy PRM's compiled exact lane, which then tests whole candidates in compiled code (``planar.PlanarChecker``).
 
 Adding a checker (e.g. a vectorised sphere checker for many configurations at once)
     Implement ``Checker``: ``is_valid_batch`` is what the Lazy PRM calls most (candidate nodes, edge points, in
@@ -187,6 +189,21 @@ class SphereTableChecker(Checker, Protocol):
     def count_classified(self, configs: int, free: int, proven: int) -> None:
         """Count ``configs`` configurations a caller classified with ``sphere_tables`` (``free`` apart, ``proven``
         colliding) as if the checker had checked them."""
+        ...
+
+
+@runtime_checkable
+class SegmentTableChecker(ExactSegmentChecker, Protocol):
+    """An exact segment checker of a point among convex polygons whose tables a compiled planner loop may test with
+    itself (``planners.lazy_prm.lane.exact_lane_run``)."""
+
+    def segment_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(NX, NY, C, lower, upper)``: polygon p's half-planes ``NX[p, k] x + NY[p, k] y <= C[p, k]`` (the
+        tolerance included; (P, K) each, a polygon with fewer than K repeating its last one) and the bounds (2,)."""
+        ...
+
+    def count_tested(self, configs: int, motions: int) -> None:
+        """Count points and segments a caller tested with ``segment_tables`` as if the checker had."""
         ...
 
 

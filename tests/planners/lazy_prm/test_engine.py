@@ -152,7 +152,9 @@ def test_raw_path_nodes_is_the_searched_paths_count_and_at_least_the_returned_on
     for seed in range(4):
         checker = PlanarChecker(BOUNDS, polys)
         ctx = make_context(checker)
-        opts = LazyPRMOptions(initial_nodes=150, **({**PAPER, "shortcut": True} if mode == "paper" else {}))
+        # (the Python steps' searches, which the spy sees: the compiled lanes search in compiled code)
+        opts = LazyPRMOptions(initial_nodes=150, compiled_lane=False,
+                              **({**PAPER, "shortcut": True} if mode == "paper" else {}))
         planner = LazyPRM(ctx.si, opts, rng=np.random.default_rng(seed))
         planner.set_vertex_seeds(checker.obstacle_vertices())
         found = _searched_paths(planner)

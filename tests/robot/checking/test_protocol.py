@@ -17,6 +17,7 @@ from servoplan.robot.checking.protocol import (
     MotionResult,
     PairNamingChecker,
     RunChecker,
+    SegmentTableChecker,
     provides,
 )
 from servoplan.robot.model import load_robot
@@ -44,6 +45,8 @@ EXPECTED = {  # checker -> (exact segments, certification)
 }
 #: the checkers that check segments' points run by run (``RunChecker``)
 RUNS = {"spheres"}
+#: the checkers that hand their exact segment tables to the Lazy PRM's exact lane (``SegmentTableChecker``)
+TABLES = {"planar"}
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED))
@@ -60,7 +63,8 @@ def test_each_checker_satisfies_its_protocols(checkers, name):
     assert isinstance(m, MotionResult) and m.checks >= 1
     assert m.valid == c.check_motion(q0, q1, 0.05)
     for proto, expected in ((ExactSegmentChecker, segments), (CertifyingChecker, certifying),
-                            (PairNamingChecker, isinstance(c, PairNamingChecker)), (RunChecker, name in RUNS)):
+                            (PairNamingChecker, isinstance(c, PairNamingChecker)), (RunChecker, name in RUNS),
+                            (SegmentTableChecker, name in TABLES)):
         assert provides(c, proto) is expected and provides(c, proto) is expected  # answered, then kept per class
     if certifying:
         cert = c.swept_certifier()

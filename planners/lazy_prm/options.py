@@ -117,7 +117,9 @@ class LazyPRMOptions:
         stays in the roadmap as an edge, valid or removed. Default True.
     compiled_lane : on a checker with a compiled sphere stage (``SphereTableChecker``), run the search-and-check
         loop in compiled code (``lane``): the same searches, checks and verdicts, with Python called back only for
-        the configurations coal settles; ``False`` runs every step in Python (the ablation). Default True.
+        the configurations coal settles; on an exact segment checker (point2d, ``SegmentTableChecker``) the same
+        with the exact candidate tests (``lane.exact_lane_run``). ``False`` runs every step in Python (the
+        ablation). Default True.
     """
 
     initial_nodes: int = 100

@@ -623,27 +623,27 @@ _EXACT: SimpleNamespace | None = None
 _entries: Any = None
 
 
-def run(*args: Any) -> tuple[Any, ...] | None:
-    """``lane_run`` compiled (``load`` first); ``None`` when numba has no compiled version for the arguments' types
-    (``load`` closes it to new compiles: seconds of compiling inside a query)."""
-    assert _LANE is not None
+def _closed_call(fn: Any, args: tuple[Any, ...]) -> tuple[Any, ...] | None:
+    """``fn(*args)`` of a compiled function closed to new compiles; ``None`` when it has no version for the
+    arguments' types (rather than seconds of compiling inside a query)."""
     try:
-        return _LANE.lane_run(*args)
+        return fn(*args)
     except TypeError as e:
         if "No matching definition" in str(e):
             return None
         raise
+
+
+def run(*args: Any) -> tuple[Any, ...] | None:
+    """``lane_run`` compiled (``load`` first); ``None`` for arguments of other types."""
+    assert _LANE is not None
+    return _closed_call(_LANE.lane_run, args)
 
 
 def run_exact(*args: Any) -> tuple[Any, ...] | None:
-    """``exact_lane_run`` compiled (``load_exact`` first); ``None`` for arguments of other types (as ``run``)."""
+    """``exact_lane_run`` compiled (``load_exact`` first); ``None`` for arguments of other types."""
     assert _EXACT is not None
-    try:
-        return _EXACT.exact_lane_run(*args)
-    except TypeError as e:
-        if "No matching definition" in str(e):
-            return None
-        raise
+    return _closed_call(_EXACT.exact_lane_run, args)
 
 
 def _sources() -> list[Path]:

@@ -26,6 +26,10 @@ Per map and planner:
 - *validity calls* per cold solve (a counting wrapper around the map's function; on ``free2d`` counted on the
   same map without the sleep).
 
+``lazyprm_numpy`` is the same planner with its compiled kernels switched off (``kernels.switched_off`` in this
+process, ``SERVOPLAN_COMPILED=0`` in its fresh processes), as in a script that never loads numba: no ~0.5 s of
+numba's start-up at the first construction, slower solves after it; the two rows say when the kernels pay.
+
 Every solve runs under ``ob.timedPlannerTerminationCondition(budget)``, which has no thread, so the times are the
 planners' own; what a user's ``ss.solve(seconds)`` adds (OMPL's termination-condition thread, the same for every
 planner) is measured beside them on RRTConnect (``thread_floor``). Every returned path is re-checked with the map's
@@ -38,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -57,7 +62,9 @@ EPILOG = """examples:
   servoplan bench ompl-user              the figures in docs/benchmarks/ompl_user.md
 """
 
-PLANNERS = ("lazyprm", "rrtconnect", "prm")
+PLANNERS = ("lazyprm", "lazyprm_numpy", "rrtconnect", "prm")
+#: the Lazy PRM run with its compiled kernels switched off
+NUMPY = "lazyprm_numpy"
 MAPS = ("wall2d", "boxes2d", "free2d", "wall3d", "boxes3d")
 #: the sleep of ``free2d``'s validity check (OMPL's geo_env.py)
 SLEEP_S = 0.001
@@ -152,10 +159,11 @@ def space_information(m: UserMap, sleep: float | None = None) -> tuple[Any, Coun
 
 
 def make_planner(name: str, si: Any, seed: int) -> Any:
-    """``LazyPRM(si)`` (seeded generator) or OMPL's planner, all with their defaults."""
+    """``LazyPRM(si)`` (seeded generator; ``lazyprm_numpy`` too, built where the kernels are off) or OMPL's planner,
+    all with their defaults."""
     from ompl import geometric as og
 
-    if name == "lazyprm":
+    if name in ("lazyprm", NUMPY):
         from servoplan.planners.lazy_prm import LazyPRM
 
         return LazyPRM(si, rng=np.random.default_rng(seed))
@@ -228,6 +236,16 @@ def thread_floor(m: UserMap, si: Any, budget: float, repeats: int = 30) -> dict[
 def cold_and_new_goal(m: UserMap, planner: str, seed: int, budget: float, si: Any,
                       counter: Counter) -> dict[str, Any]:
     """One cold solve to ``goal`` with a new planner, then a new goal ``goal2`` on the same planner."""
+    if planner == NUMPY:
+        from servoplan.planners.lazy_prm import kernels
+
+        with kernels.switched_off():
+            return _cold_and_new_goal(m, planner, seed, budget, si, counter)
+    return _cold_and_new_goal(m, planner, seed, budget, si, counter)
+
+
+def _cold_and_new_goal(m: UserMap, planner: str, seed: int, budget: float, si: Any,
+                       counter: Counter) -> dict[str, Any]:
     from ompl import geometric as og
 
     ss = og.SimpleSetup(si)
@@ -272,14 +290,16 @@ built = time.perf_counter() - t0
 before = "scipy" in sys.modules
 dt, cpu, ok = U.solve(ss, float(sys.argv[3]))
 print(json.dumps({"first_s": dt, "first_cpu_s": cpu, "ok": ok, "scipy": not before and "scipy" in sys.modules,
-                  "construct_s": built}))
+                  "construct_s": built, "numba": "numba" in sys.modules}))
 """
 
 
 def first_solve(map_name: str, planner: str, budget: float) -> dict[str, Any]:
-    """The first solve of ``planner`` on ``map_name`` in a fresh process."""
+    """The first solve of ``planner`` on ``map_name`` in a fresh process (``lazyprm_numpy``: one that does not load
+    the kernels)."""
+    env = {**os.environ, "SERVOPLAN_COMPILED": "0"} if planner == NUMPY else None
     proc = subprocess.run([sys.executable, "-c", _FIRST, map_name, planner, str(budget)], capture_output=True,
-                          text=True, timeout=300, stdin=subprocess.DEVNULL)
+                          text=True, timeout=300, stdin=subprocess.DEVNULL, env=env)
     line = next((x for x in proc.stdout.splitlines() if x.startswith("{")), None)
     if proc.returncode != 0 or line is None:
         raise RuntimeError(f"first-solve process failed for {map_name}/{planner}: {proc.stderr[-400:]}")
@@ -340,6 +360,7 @@ def run(args: argparse.Namespace) -> int:
                     "first_s": statistics.median(f["first_s"] for f in firsts),
                     "first_construct_s": statistics.median(f["construct_s"] for f in firsts),
                     "first_imports_scipy": any(f["scipy"] for f in firsts),
+                    "first_loads_numba": any(f["numba"] for f in firsts),
                     "first_cpu_s": statistics.median(f["first_cpu_s"] for f in firsts),
                     "cold_s": statistics.median(x["cold_s"] for x in rs),
                     "cold_cpu_s": statistics.median(x["cold_cpu_s"] for x in rs),
@@ -392,6 +413,8 @@ def run(args: argparse.Namespace) -> int:
         f"kernels there, once per process); cold: a new planner per solve (median of {repeats}, interleaved; "
         "`free2d`, whose check "
         "sleeps 1 ms, a third as many); new goal: a second goal on the kept planner (RRTConnect cleared). "
+        "`lazyprm_numpy`: the same planner with its compiled kernels switched off (`SERVOPLAN_COMPILED=0` in its "
+        "fresh processes), as in a script that never loads numba. "
         "Validity calls: median per cold solve (on `free2d` counted without the sleep). Times are wall-clock "
         "medians; the CPU ratios (this process's CPU time) are the steadier figure on shared cores. Every returned "
         "path is re-checked with OMPL's own `si.checkMotion` (the resolution every planner here certifies: the "
@@ -401,7 +424,7 @@ def run(args: argparse.Namespace) -> int:
         "validity calls on free and easy maps <= RRTConnect's. Wall time of the run "
         f"{time.perf_counter() - t0:.0f} s.\n"
     )
-    lazy_rows = [line for line in table.splitlines()[2:] if "| lazyprm |" in line]
+    lazy_rows = [line for line in table.splitlines()[2:] if "| lazyprm" in line]
     write_report(out, "ompl_user", body, summary="\n".join(table.splitlines()[:2] + lazy_rows))
     emit_json({"bench": "ompl-user", "ss_solve_thread": floor, "rows": [{k: r[k] for k in (
         "map", "planner", "first_s", "cold_s", "new_goal_s", "cold_calls", "cold_vs_rrtconnect",
@@ -428,4 +451,4 @@ def _plot(rows: list[dict[str, Any]], maps: list[str], path: Path) -> None:
     C.save_figure(fig, path)
 
 
-__all__ = ["MAPS", "PLANNERS", "UserMap", "make_planner", "path_ok", "space_information", "user_map"]
+__all__ = ["MAPS", "NUMPY", "PLANNERS", "UserMap", "make_planner", "path_ok", "space_information", "user_map"]

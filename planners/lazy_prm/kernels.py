@@ -23,9 +23,11 @@ both settle the same nodes in the same order and return the same path.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import sys
+from collections.abc import Iterator
 from types import SimpleNamespace
 from typing import Any
 
@@ -437,6 +439,8 @@ def knn_rows(Y: np.ndarray, new: np.ndarray, dead: np.ndarray, k: int, r2: float
 #: the kernels as numba compiled them (``load``), or ``None``
 _JIT: SimpleNamespace | None = None
 _BUILT: SimpleNamespace | None = None
+#: inside ``switched_off``: no planner loads or uses the kernels
+_OFF = False
 #: the kernels ``load`` compiles, in dependency order (``_less`` is inlined into ``astar_run``)
 KERNELS = ("_less", "astar_run", "walk_back", "path_edge_ids", "knn_rows", "level_points_run", "mark_checked_run",
            "reach_run", "matrix_run", "unverified_runs", "tile_cells", "mark_cells", "cell_points")
@@ -450,10 +454,25 @@ def compiled() -> SimpleNamespace | None:
 def wanted(user_space: bool = False) -> bool:
     """Whether a new planner should load the kernels (see the module's docstring): ``SERVOPLAN_COMPILED`` = 1 / 0
     decides when set; otherwise yes when they are loaded already, numba is imported, or ``user_space``."""
+    if _OFF:
+        return False
     env = os.environ.get("SERVOPLAN_COMPILED", "").strip()
     if env in ("0", "1"):
         return env == "1"
     return _JIT is not None or "numba" in sys.modules or user_space
+
+
+@contextlib.contextmanager
+def switched_off() -> Iterator[None]:
+    """A block in which the planners run as in a process without numba: ``compiled()`` answers ``None`` and a new
+    planner does not load the kernels, so the numpy and Python fallbacks run (the benches' "numpy" rows)."""
+    global _JIT, _OFF
+    saved, off = _JIT, _OFF
+    _JIT, _OFF = None, True
+    try:
+        yield
+    finally:
+        _JIT, _OFF = saved, off
 
 
 def load() -> SimpleNamespace:
@@ -524,4 +543,4 @@ def _warm(k: SimpleNamespace) -> None:
 
 __all__ = ["FOUND", "KERNELS", "NOT_FOUND", "PAUSED", "astar_run", "cell_points", "compiled", "knn_rows",
            "level_points_run", "load", "mark_cells", "mark_checked_run", "matrix_run", "path_edge_ids", "reach_run",
-           "tile_cells", "unverified_runs", "walk_back", "wanted"]
+           "switched_off", "tile_cells", "unverified_runs", "walk_back", "wanted"]

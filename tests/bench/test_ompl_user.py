@@ -20,7 +20,8 @@ def test_bench_ompl_user_quick_on_two_maps(tmp_path: Path, capsys: pytest.Captur
     summary = json.loads(next(x for x in out.splitlines() if x.startswith("{")))
     assert rc == 0
     rows = {(r["map"], r["planner"]): r for r in summary["rows"]}
-    assert set(rows) == {(m, p) for m in ("wall2d", "free2d") for p in ("lazyprm", "rrtconnect", "prm")}
+    assert set(rows) == {(m, p) for m in ("wall2d", "free2d")
+                         for p in ("lazyprm", "lazyprm_numpy", "rrtconnect", "prm")}
     for r in rows.values():
         assert r["solved"] == 1.0 and r["valid_paths"] == r["returned_paths"] > 0
     # the free map: a direct answer, 51 calls (start, goal, OMPL's 49 interior points), no more than RRTConnect
@@ -31,8 +32,13 @@ def test_bench_ompl_user_quick_on_two_maps(tmp_path: Path, capsys: pytest.Captur
     assert math.isclose(floor["floor_s"], floor["threaded_s"] - floor["thread_free_s"])
     with (tmp_path / "ompl_user.csv").open() as f:
         table = list(csv.DictReader(f))
-    assert len(table) == 6 and {"first_imports_scipy", "cold_cpu_s", "fine_valid_cold"} <= set(table[0])
-    assert all(row["first_imports_scipy"] == "False" for row in table if row["planner"] == "lazyprm")
+    assert len(table) == 8 and {"first_imports_scipy", "cold_cpu_s", "fine_valid_cold"} <= set(table[0])
+    assert all(row["first_imports_scipy"] == "False" for row in table if row["planner"].startswith("lazyprm"))
+    # the kernels load at the first construction, and the numpy row's fresh processes never start numba
+    loads = {(row["map"], row["planner"]): row["first_loads_numba"] for row in table}
+    assert all(loads[(m, "lazyprm")] == "True" and loads[(m, "lazyprm_numpy")] == "False" for m in ("wall2d", "free2d"))
+    # the same planner and seeds: switching the kernels off changes no answer, only its speed
+    assert rows[("wall2d", "lazyprm_numpy")]["cold_calls"] == rows[("wall2d", "lazyprm")]["cold_calls"]
     assert all(float(row["first_construct_s"]) > 0 for row in table)
     assert (tmp_path / "ompl_user.png").stat().st_size > 0
     md = (tmp_path / "ompl_user.md").read_text()

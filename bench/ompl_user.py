@@ -26,9 +26,11 @@ Per map and planner:
 - *validity calls* per cold solve (a counting wrapper around the map's function; on ``free2d`` counted on the
   same map without the sleep).
 
-``lazyprm_numpy`` is the same planner with its compiled kernels switched off (``kernels.switched_off`` in this
-process, ``SERVOPLAN_COMPILED=0`` in its fresh processes), as in a script that never loads numba: no ~0.5 s of
-numba's start-up at the first construction, slower solves after it; the two rows say when the kernels pay.
+``lazyprm`` runs with its compiled kernels (this process loads them first; its fresh processes load them at the
+first construction, ``SERVOPLAN_COMPILED=1``: numba's start-up is that construction's time), as a script does that
+called ``load_kernels()`` or has solved for ``kernels.USER_SPACE_LOAD_AFTER_S``. ``lazyprm_numpy`` is the same
+planner with them switched off (``kernels.switched_off`` here, ``SERVOPLAN_COMPILED=0`` in its fresh processes): what
+a new script's ``LazyPRM(si)`` runs until then. The two rows say when the kernels pay.
 
 Every solve runs under ``ob.timedPlannerTerminationCondition(budget)``, which has no thread, so the times are the
 planners' own; what a user's ``ss.solve(seconds)`` adds (OMPL's termination-condition thread, the same for every
@@ -295,9 +297,9 @@ print(json.dumps({"first_s": dt, "first_cpu_s": cpu, "ok": ok, "scipy": not befo
 
 
 def first_solve(map_name: str, planner: str, budget: float) -> dict[str, Any]:
-    """The first solve of ``planner`` on ``map_name`` in a fresh process (``lazyprm_numpy``: one that does not load
-    the kernels)."""
-    env = {**os.environ, "SERVOPLAN_COMPILED": "0"} if planner == NUMPY else None
+    """The first solve of ``planner`` on ``map_name`` in a fresh process (which loads the Lazy PRM's kernels at its
+    first construction, except for ``lazyprm_numpy``)."""
+    env = {**os.environ, "SERVOPLAN_COMPILED": "0" if planner == NUMPY else "1"}
     proc = subprocess.run([sys.executable, "-c", _FIRST, map_name, planner, str(budget)], capture_output=True,
                           text=True, timeout=300, stdin=subprocess.DEVNULL, env=env)
     line = next((x for x in proc.stdout.splitlines() if x.startswith("{")), None)
@@ -335,6 +337,9 @@ def run(args: argparse.Namespace) -> int:
     if not (1 <= repeats <= 10_000 and 1 <= first_runs <= 100):
         raise InvalidRequest("repeats in [1, 10000], first-runs in [1, 100]", field="repeats")
     ou.RNG.setSeed(int(args.seed) % 0xFFFFFFFE + 1)
+    from servoplan.planners.lazy_prm import kernels, load_kernels
+
+    load_kernels()  # the lazyprm rows' kernels (lazyprm_numpy switches them off)
     rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     total = len(maps) * len(PLANNERS)
@@ -413,8 +418,11 @@ def run(args: argparse.Namespace) -> int:
         f"kernels there, once per process); cold: a new planner per solve (median of {repeats}, interleaved; "
         "`free2d`, whose check "
         "sleeps 1 ms, a third as many); new goal: a second goal on the kept planner (RRTConnect cleared). "
-        "`lazyprm_numpy`: the same planner with its compiled kernels switched off (`SERVOPLAN_COMPILED=0` in its "
-        "fresh processes), as in a script that never loads numba. "
+        "`lazyprm` runs with its compiled kernels (its fresh processes load them at the first construction), as a "
+        "script does after `load_kernels()` or once its solves have taken "
+        f"`kernels.USER_SPACE_LOAD_AFTER_S` ({kernels.USER_SPACE_LOAD_AFTER_S:g} s); `lazyprm_numpy` with them "
+        "switched off (`SERVOPLAN_COMPILED=0` in its fresh processes): what a new script's `LazyPRM(si)` runs "
+        "until then. "
         "Validity calls: median per cold solve (on `free2d` counted without the sleep). Times are wall-clock "
         "medians; the CPU ratios (this process's CPU time) are the steadier figure on shared cores. Every returned "
         "path is re-checked with OMPL's own `si.checkMotion` (the resolution every planner here certifies: the "

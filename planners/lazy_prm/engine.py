@@ -118,7 +118,8 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
 
     def __init__(self, si: ob.SpaceInformation, options: LazyPRMOptions | None,
                  rng: np.random.Generator | None) -> None:
-        if kernels.wanted(user_space=step_norm(si) == "l2"):
+        self.user_space = step_norm(si) == "l2"  # a user's own OMPL space (its distance, its validity function)
+        if kernels.wanted(user_space=self.user_space):
             kernels.load()  # once per process, at construction: no query pays numba's start-up
         self.options = options if options is not None else space_options(si)
         self._rng = rng if rng is not None else np.random.default_rng()

@@ -9,10 +9,13 @@ and ``compiled()`` then returns them, else ``None``: the callers (``search.astar
 Python versions, which give the same results (tested side by side). numba costs a process ~0.5 s to import and
 ~0.4-0.6 s to start its compiler target (it imports ``scipy.linalg``) before the first kernel runs, more than a
 one-shot 2-D query takes (``servoplan plan`` on point2d answers in < 0.5 s in all), so it is loaded only where it
-pays (``wanted``): in a process that imported numba already (a checker's kernels), for a user's own OMPL space
-(``LazyPRM(si)`` in a script that plans many queries), when asked (``load()``, e.g. by a bench or a service at
-start-up), or with ``SERVOPLAN_COMPILED=1``; ``SERVOPLAN_COMPILED=0`` turns it off. ``LazyPRMEngine`` loads them on
-construction when wanted, never in a query.
+pays (``wanted``): in a process that imported numba already (a checker's kernels), when asked (``load()``, e.g. by
+a bench or a service at start-up), with ``SERVOPLAN_COMPILED=1`` (``=0`` turns it off), and on a user's own OMPL
+space (``LazyPRM(si)``) once the process has spent ``USER_SPACE_LOAD_AFTER_S`` in Lazy PRM solves without them:
+there the kernels make a solve ~1.5-2x faster (~1-4 ms less on ``servoplan bench ompl-user``'s maps), so numba's
+start-up pays back only after a few hundred solves, and a script that plans a few queries never pays it (the rule
+of renting until the rent equals the price, then buying: never more than about twice the better choice made in
+hindsight). ``LazyPRMEngine`` loads them on construction when wanted, never in a query.
 
 ``astar_run`` settles nodes until the goal is settled, the heap is empty, or ``budget`` nodes were settled (then it
 returns ``PAUSED`` and the caller polls its stop condition and calls again: every array of the search lives with
@@ -441,6 +444,11 @@ _JIT: SimpleNamespace | None = None
 _BUILT: SimpleNamespace | None = None
 #: inside ``switched_off``: no planner loads or uses the kernels
 _OFF = False
+#: a user's own space loads the kernels at the first planner construction after the process spent this long (s) in
+#: Lazy PRM solves on such spaces without them (about numba's start-up: see the module's docstring)
+USER_SPACE_LOAD_AFTER_S = 1.0
+#: the solve time counted towards it (``note_user_solve``)
+_user_solve_s = 0.0
 #: the kernels ``load`` compiles, in dependency order (``_less`` is inlined into ``astar_run``)
 KERNELS = ("_less", "astar_run", "walk_back", "path_edge_ids", "knn_rows", "level_points_run", "mark_checked_run",
            "reach_run", "matrix_run", "unverified_runs", "tile_cells", "mark_cells", "cell_points")
@@ -453,13 +461,21 @@ def compiled() -> SimpleNamespace | None:
 
 def wanted(user_space: bool = False) -> bool:
     """Whether a new planner should load the kernels (see the module's docstring): ``SERVOPLAN_COMPILED`` = 1 / 0
-    decides when set; otherwise yes when they are loaded already, numba is imported, or ``user_space``."""
+    decides when set; otherwise yes when they are loaded already or numba is imported, and on a ``user_space`` once
+    its solves without them reached ``USER_SPACE_LOAD_AFTER_S``."""
     if _OFF:
         return False
     env = os.environ.get("SERVOPLAN_COMPILED", "").strip()
     if env in ("0", "1"):
         return env == "1"
-    return _JIT is not None or "numba" in sys.modules or user_space
+    return _JIT is not None or "numba" in sys.modules or (user_space and _user_solve_s >= USER_SPACE_LOAD_AFTER_S)
+
+
+def note_user_solve(seconds: float) -> None:
+    """Count ``seconds`` of a Lazy PRM solve on a user's space run without the kernels (towards ``wanted``)."""
+    global _user_solve_s
+    if _JIT is None:
+        _user_solve_s += seconds
 
 
 @contextlib.contextmanager
@@ -542,5 +558,5 @@ def _warm(k: SimpleNamespace) -> None:
     k.cell_points(mask, r0, r1, False)
 
 __all__ = ["FOUND", "KERNELS", "NOT_FOUND", "PAUSED", "astar_run", "cell_points", "compiled", "knn_rows",
-           "level_points_run", "load", "mark_cells", "mark_checked_run", "matrix_run", "path_edge_ids", "reach_run",
-           "switched_off", "tile_cells", "unverified_runs", "walk_back", "wanted"]
+           "level_points_run", "load", "mark_cells", "mark_checked_run", "matrix_run", "note_user_solve",
+           "path_edge_ids", "reach_run", "switched_off", "tile_cells", "unverified_runs", "walk_back", "wanted"]

@@ -14,6 +14,7 @@ from ompl import base as ob
 from ompl import geometric as og
 
 from servoplan.planners.events import VALID, PlannerEvents
+from servoplan.planners.lazy_prm import kernels
 from servoplan.planners.lazy_prm.engine import RANGE_FACTOR, Ending, LazyPRMEngine
 from servoplan.planners.lazy_prm.graph import Graph
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
@@ -183,6 +184,8 @@ class LazyPRM(ob.Planner):
             st.collision_checks = eng.checks() - checks0
             st.nodes, st.edges = eng.roadmap_size
             st.extra["time_s"] = time.perf_counter() - t_start
+            if eng.user_space:
+                kernels.note_user_solve(st.extra["time_s"])
 
     def _solve(self, ptc: StopCondition, st: LazyPRMStats) -> ob.PlannerStatus:
         """The steps of one query: its end configurations, their roadmap nodes, a remembered answer, then the

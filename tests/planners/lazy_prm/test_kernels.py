@@ -79,8 +79,8 @@ def test_path_edge_ids_finds_live_edges_and_flags_removed_ones() -> None:
 
 
 def test_the_kernels_load_only_where_they_pay(monkeypatch: pytest.MonkeyPatch) -> None:
-    """``wanted``: the environment decides when set; else a user's own space or a process with numba (or the kernels)
-    loaded already. Importing the planner never imports numba (a one-shot 2-D query would pay ~1 s for it)."""
+    """``wanted``: the environment decides when set; else a process with numba (or the kernels) loaded already.
+    Importing the planner never imports numba (a one-shot 2-D query would pay ~1 s for it)."""
     import subprocess
     import sys
 
@@ -90,10 +90,52 @@ def test_the_kernels_load_only_where_they_pay(monkeypatch: pytest.MonkeyPatch) -
     monkeypatch.setattr(kernels, "_JIT", None)
     assert kernels.wanted(user_space=False)
     monkeypatch.delenv("SERVOPLAN_COMPILED")
-    assert kernels.wanted(user_space=True)
+    assert kernels.wanted(user_space=True)  # (numba is imported in this process)
     code = "import sys; import servoplan.planners.lazy_prm, servoplan.planners.api; print('numba' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120).stdout.split()
     assert out[-1] == "False"
+
+
+_USER_SCRIPT = """
+import sys
+from ompl import base as ob, geometric as og
+from servoplan.planners.lazy_prm import LazyPRM, kernels
+kernels.USER_SPACE_LOAD_AFTER_S = float(sys.argv[1])
+space = ob.RealVectorStateSpace(2)
+b = ob.RealVectorBounds(2)
+b.setLow(-1.0)
+b.setHigh(1.0)
+space.setBounds(b)
+si = ob.SpaceInformation(space)
+si.setStateValidityChecker(lambda s: abs(s[0]) > 0.05 or abs(s[1]) < 0.2)
+si.setup()
+seen = []
+for i in range(4):
+    planner = LazyPRM(si)
+    seen.append("numba" in sys.modules and kernels.compiled() is not None)
+    ss = og.SimpleSetup(si)
+    start, goal = si.allocState(), si.allocState()
+    start[0], start[1], goal[0], goal[1] = -0.8, 0.6, 0.8, 0.6
+    ss.setStartAndGoalStates(start, goal)
+    ss.setPlanner(planner)
+    assert ss.solve(ob.timedPlannerTerminationCondition(5.0)) == ob.PlannerStatus.EXACT_SOLUTION
+print(" ".join(str(x) for x in seen))
+"""
+
+
+@pytest.mark.parametrize(("after_s", "expected"), [(1e-9, "False True True True"), (1e9, "False False False False")])
+def test_a_users_space_loads_the_kernels_once_its_solves_took_long_enough(after_s: float, expected: str) -> None:
+    """A fresh script's ``LazyPRM(si)`` on its own space starts without numba, and a later construction loads the
+    kernels once the process has spent ``USER_SPACE_LOAD_AFTER_S`` in solves without them."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "SERVOPLAN_COMPILED"}
+    proc = subprocess.run([sys.executable, "-c", _USER_SCRIPT, repr(after_s)], capture_output=True, text=True,
+                          timeout=300, env=env, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split("\n")[-2] == expected
 
 
 @pytest.mark.parametrize("seed", range(6))

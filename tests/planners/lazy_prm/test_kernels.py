@@ -3,6 +3,8 @@
 Python reference in ``test_search.py``, the level points and verdict marking against the per-edge walk in
 ``test_edges.py``."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -100,15 +102,9 @@ _USER_SCRIPT = """
 import sys
 from ompl import base as ob, geometric as og
 from servoplan.planners.lazy_prm import LazyPRM, kernels
+from tests.support.ompl_space import user_space
 kernels.USER_SPACE_LOAD_AFTER_S = float(sys.argv[1])
-space = ob.RealVectorStateSpace(2)
-b = ob.RealVectorBounds(2)
-b.setLow(-1.0)
-b.setHigh(1.0)
-space.setBounds(b)
-si = ob.SpaceInformation(space)
-si.setStateValidityChecker(lambda s: abs(s[0]) > 0.05 or abs(s[1]) < 0.2)
-si.setup()
+si = user_space(lambda s: abs(s[0]) > 0.05 or abs(s[1]) < 0.2)  # a wall with a gap
 seen = []
 for i in range(4):
     planner = LazyPRM(si)
@@ -132,8 +128,9 @@ def test_a_users_space_loads_the_kernels_once_its_solves_took_long_enough(after_
     import sys
 
     env = {k: v for k, v in os.environ.items() if k != "SERVOPLAN_COMPILED"}
+    root = Path(__file__).resolve().parents[3]  # (the script imports ``tests.support``)
     proc = subprocess.run([sys.executable, "-c", _USER_SCRIPT, repr(after_s)], capture_output=True, text=True,
-                          timeout=300, env=env, stdin=subprocess.DEVNULL)
+                          timeout=300, env=env, stdin=subprocess.DEVNULL, cwd=root)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.split("\n")[-2] == expected
 

@@ -498,9 +498,6 @@ def load() -> SimpleNamespace:
     if _JIT is not None:
         return _JIT
     if _BUILT is not None:  # compiled before (and switched off since, e.g. by a test of the fallbacks)
-        from servoplan.robot.checking import planar_kernel
-
-        planar_kernel.load()
         _JIT = _BUILT
         return _JIT
     import numba
@@ -516,9 +513,6 @@ def load() -> SimpleNamespace:
         g[name] = jit[name]  # what the kernels compiled after it call
     ns = SimpleNamespace(**jit)
     _warm(ns)
-    from servoplan.robot.checking import planar_kernel
-
-    planar_kernel.load()  # the exact 2-D candidates' segment test (the planar checker's own kernel)
     _JIT = _BUILT = ns
     return ns
 

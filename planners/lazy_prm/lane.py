@@ -448,33 +448,6 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
                     no_rows, no_runs, no_out, no_amb, no_runs)
 
 
-def _bounds_exit(ax, ay, bx, by, lo, hi):  # pragma: no cover - compiled
-    """``PlanarChecker._bounds_exit``: the first t in [0, 1] where a + t (b - a) leaves the bounds box."""
-    if not (lo[0] <= ax <= hi[0] and lo[1] <= ay <= hi[1]):
-        return 0.0
-    t_best = 1.0
-    a, b = (ax, ay), (bx, by)
-    for i in range(2):
-        d = b[i] - a[i]
-        if d > 0 and b[i] > hi[i]:
-            t_best = min(t_best, (hi[i] - a[i]) / d)
-        elif d < 0 and b[i] < lo[i]:
-            t_best = min(t_best, (lo[i] - a[i]) / d)
-    return np.nextafter(t_best, 2.0)
-
-
-def _exact_entries(A, B, NX, NY, C, lo, hi):  # pragma: no cover - compiled
-    """``PlanarChecker._entries_in_bounds``: per segment A[i] -> B[i] its first t in a polygon or outside the bounds,
-    ``inf`` when free."""
-    out = np.empty(A.shape[0])
-    _entries(NX, NY, C, A, B, out)
-    for i in range(A.shape[0]):
-        ax, ay, bx, by = A[i, 0], A[i, 1], B[i, 0], B[i, 1]
-        if not (lo[0] <= ax <= hi[0] and lo[1] <= ay <= hi[1] and lo[0] <= bx <= hi[0] and lo[1] <= by <= hi[1]):
-            out[i] = min(out[i], _bounds_exit(ax, ay, bx, by, lo, hi))
-    return out
-
-
 def exact_lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
                    Q, w, node_state, alive, n,  # nodes
                    ea, eb, ealive, estate, estep, eexact, ne,  # edges
@@ -571,7 +544,8 @@ def exact_lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matr
                     c += 1
         for e in pe:
             own[e] = False
-        T = _exact_entries(A, B, NX, NY, C, lo, hi)
+        T = np.empty(nun + m)
+        _entries_in_bounds(NX, NY, C, lo, hi, A, B, T)
         configs += nun
         motions += m
         # ---- the verdicts: nodes first (an invalid one takes its edges), then the edges still alive
@@ -620,7 +594,8 @@ def exact_lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matr
 
 _LANE: SimpleNamespace | None = None
 _EXACT: SimpleNamespace | None = None
-_entries: Any = None
+#: the planar checker's compiled bounds-aware segment test (``planar_kernel.entries_in_bounds_run``)
+_entries_in_bounds: Any = None
 
 
 def _closed_call(fn: Any, args: tuple[Any, ...]) -> tuple[Any, ...] | None:
@@ -702,15 +677,15 @@ def _compile_helpers(numba: Any, names: tuple[str, ...]) -> None:
 def load_exact() -> SimpleNamespace:
     """Compile ``exact_lane_run`` (from numba's cache when warm) after the planner's kernels and the planar checker's
     segment test, run it once, and close it to further compiles (as ``load``); idempotent."""
-    global _EXACT, _entries
+    global _EXACT, _entries_in_bounds
     if _EXACT is not None:
         return _EXACT
     import numba
 
     from servoplan.robot.checking import planar_kernel
 
-    _entries = planar_kernel.load()
-    _compile_helpers(numba, ("_metric", "_remove_edge", "_remove_node", "_search", "_bounds_exit", "_exact_entries"))
+    _entries_in_bounds = planar_kernel.load().entries_in_bounds
+    _compile_helpers(numba, ("_metric", "_remove_edge", "_remove_node", "_search"))
     run = numba.njit(cache=True, nogil=True)(getattr(exact_lane_run, "py_func", exact_lane_run))
     _warm_exact(run)
     run.disable_compile()

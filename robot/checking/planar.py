@@ -282,12 +282,12 @@ class PlanarChecker:
         m = Q0.shape[0]
         if not self.polygons or m == 0:
             return np.full(m, math.inf)
-        run = planar_kernel.compiled()
-        if run is None:
+        k = planar_kernel.compiled()
+        if k is None:
             return self.segment_entries_numpy(Q0, Q1)
         out = np.empty(m)
-        run(self._NX, self._NY, self._C, np.ascontiguousarray(Q0, dtype=float), np.ascontiguousarray(Q1, dtype=float),
-            out)
+        k.entries(self._NX, self._NY, self._C, np.ascontiguousarray(Q0, dtype=float),
+                  np.ascontiguousarray(Q1, dtype=float), out)
         return out
 
     def segment_entries_numpy(self, Q0: np.ndarray, Q1: np.ndarray) -> np.ndarray:
@@ -326,6 +326,12 @@ class PlanarChecker:
         inside = bool((np.minimum(A, B) >= self._lower).all() and (np.maximum(A, B) <= self._upper).all())
         if not inside and not (np.isfinite(A).all() and np.isfinite(B).all()):
             raise InvalidRequest("values must be finite (no NaN or Inf)", field="Q0")
+        k = planar_kernel.compiled()
+        if k is not None and A.shape[0]:
+            t_hit = np.empty(A.shape[0])
+            k.entries_in_bounds(self._NX, self._NY, self._C, self._lower, self._upper, np.ascontiguousarray(A),
+                                np.ascontiguousarray(B), t_hit)
+            return t_hit
         t_hit = self.segment_entries(A, B)
         if not inside:
             for i in np.nonzero(~(self._in_bounds(A) & self._in_bounds(B)))[0].tolist():

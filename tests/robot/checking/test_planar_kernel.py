@@ -74,3 +74,22 @@ def test_fallback_without_the_kernel(checker):
         np.testing.assert_array_equal(checker.segment_entries(A, B), checker.segment_entries_numpy(A, B))
     finally:
         planar_kernel.load()
+
+
+def test_compiled_bounds_equal_numpy(checker):
+    """Segments that leave the bounds: the compiled bounds-aware test against the checker's numpy steps."""
+    rng = np.random.default_rng(5)
+    A = rng.uniform(-3, 13, (3000, 2))
+    B = rng.uniform(-3, 13, (3000, 2))
+    planar_kernel.load()
+    got = checker._entries_in_bounds(A, B)
+    planar_kernel.unload()
+    try:
+        ref = checker._entries_in_bounds(A, B)
+    finally:
+        planar_kernel.load()
+    np.testing.assert_array_equal(np.isinf(got), np.isinf(ref))
+    outside = ~(checker._in_bounds(A) & checker._in_bounds(B))
+    assert outside.mean() > 0.3 and np.isfinite(got[outside]).all()  # every segment leaving the box is cut
+    hit = ~np.isinf(ref)
+    np.testing.assert_allclose(got[hit], ref[hit], rtol=0, atol=1e-12)

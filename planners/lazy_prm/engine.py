@@ -18,7 +18,7 @@ from servoplan.planners.events import UNCHECKED, VALID, NullEvents, PlannerEvent
 from servoplan.planners.lazy_prm import kernels, lane
 from servoplan.planners.lazy_prm.direct import DirectMotion
 from servoplan.planners.lazy_prm.enhance import Enhancement
-from servoplan.planners.lazy_prm.graph import Graph
+from servoplan.planners.lazy_prm.graph import Graph, SearchMatrix
 from servoplan.planners.lazy_prm.options import LazyPRMOptions, LazyPRMStats
 from servoplan.planners.lazy_prm.roadmap import RoadmapConnection
 from servoplan.planners.lazy_prm.search import GraphSearch, resolve_search
@@ -118,7 +118,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
 
     def __init__(self, si: ob.SpaceInformation, options: LazyPRMOptions | None,
                  rng: np.random.Generator | None) -> None:
-        self.user_space = step_norm(si) == "l2"  # a user's own OMPL space (its distance, its validity function)
+        self._step_norm = step_norm(si)  # max-norm steps on servoplan's spaces, the space's distance on a user's
         if kernels.wanted(user_space=self.user_space):
             kernels.load()  # once per process, at construction: no query pays numba's start-up
         self.options = options if options is not None else space_options(si)
@@ -134,7 +134,6 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
             lane.load_exact()
         self._dim = int(si.getStateDimension())
         self._lower, self._upper = space_bounds(si)
-        self._step_norm = step_norm(si)  # max-norm steps on servoplan's spaces, the space's distance on a user's
         o = self.options
         if o.heuristic == "weighted":
             if o.joint_weights is not None:
@@ -185,6 +184,11 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
     def step_norm(self) -> str:
         """The norm of the edge steps: ``max`` (servoplan's spaces) or ``l2`` (a user's OMPL space)."""
         return self._step_norm
+
+    @property
+    def user_space(self) -> bool:
+        """A user's own OMPL space (its distance, its validity function), not one servoplan built."""
+        return self._step_norm == "l2"
 
     @property
     def dimension(self) -> int:
@@ -383,10 +387,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         o, g = self.options, self._g
         tb = checker.sphere_tables()
         assert tb is not None  # (``_lane`` saw them)
-        sm = g.csr()
-        H = self.goal_heuristic(t, _NEVER)
-        h_kept = int(H is not None)
-        H = np.array(H[: g.n]) if H is not None else g.metric(g.Q[: g.n], g.Q[t])
+        sm, H, h_kept = self._lane_start(t)
         goal_work = self._goal_work
         levels = np.asarray(o.levels_upto(LEVELS_ALL), dtype=float)
         resume, path, best, level, ok = 0, _NO_PATH, _NO_BEST, 0, _NO_OK
@@ -418,11 +419,9 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
             else:  # the verified-point masks need room: grow the buffer, then the level from its start
                 g.grow_masks(2 * g.vbuf.shape[0])
                 resume = 3
-        sm.forget_lists()
         k = counts.tolist()
         checker.count_classified(k[lane.CONFIGS], k[lane.FREE], k[lane.PROVEN])
-        self._after_lane(k, seeds, best, H, h_kept, goal_work, t)
-        return int(code), (path.tolist() if code == lane.PASSED else None), k[lane.ROUNDS], k[lane.REFINED]
+        return self._after_lane(sm, code, path, k, seeds, best, H, h_kept, goal_work, t)
 
     def _exact_lane_rounds(self, checker: SegmentTableChecker, s: int, t: int, n: int,
                            iterations_left: int) -> tuple[int, list[int] | None, int, int]:
@@ -430,10 +429,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         the roadmap's current state until a candidate passes, the search finds no path or ``LANE_BUDGET`` rounds
         ran; returns what ``_lane_rounds`` returns."""
         o, g = self.options, self._g
-        sm = g.csr()
-        H = self.goal_heuristic(t, _NEVER)
-        h_kept = int(H is not None)
-        H = np.array(H[: g.n]) if H is not None else g.metric(g.Q[: g.n], g.Q[t])
+        sm, H, h_kept = self._lane_start(t)
         NX, NY, C, lo, hi = checker.segment_tables()
         res = lane.run_exact(sm.indptr, sm.indices, sm.data, sm.eid, sm.fw, sm.bw, sm.ne,
                              g.Q, g.w, g.node_state, g.alive, g.n,
@@ -444,16 +440,25 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         if res is None:
             return LANE_REFUSED, None, 0, 0
         code, path, best, counts, H, h_kept, goal_work, seeds, configs, motions = res
-        sm.forget_lists()
         checker.count_tested(int(configs), int(motions))
-        k = counts.tolist()
-        self._after_lane(k, list(seeds), best, H, h_kept, goal_work, t)
-        return int(code), (path.tolist() if code == lane.PASSED else None), k[lane.ROUNDS], k[lane.REFINED]
+        return self._after_lane(sm, code, path, counts.tolist(), list(seeds), best, H, h_kept, goal_work, t)
 
-    def _after_lane(self, k: list[int], seeds: list[np.ndarray], best: np.ndarray, H: np.ndarray, h_kept: int,
-                    goal_work: int, t: int) -> None:
+    def _lane_start(self, t: int) -> tuple[SearchMatrix, np.ndarray, int]:
+        """What a lane call starts from: the search matrix, the A* heuristic towards ``t`` (the kept one, or the
+        metric) and whether it was kept."""
+        g = self._g
+        sm = g.csr()
+        H = self.goal_heuristic(t, _NEVER)
+        h_kept = int(H is not None)
+        H = np.array(H[: g.n]) if H is not None else g.metric(g.Q[: g.n], g.Q[t])
+        return sm, H, h_kept
+
+    def _after_lane(self, sm: SearchMatrix, code: int, path: np.ndarray, k: list[int], seeds: list[np.ndarray],
+                    best: np.ndarray, H: np.ndarray, h_kept: int, goal_work: int,
+                    t: int) -> tuple[int, list[int] | None, int, int]:
         """A lane's counts into the stats, its seeds kept, its last search's costs and its goal heuristic kept as
-        ``GraphSearch`` keeps them."""
+        ``GraphSearch`` keeps them; returns what the lane rounds return."""
+        sm.forget_lists()
         g, st = self._g, self.stats
         st.candidates += k[lane.CANDIDATES]
         st.removed_nodes += k[lane.REMOVED_NODES]
@@ -472,6 +477,7 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
             self._goal_work = g.n  # measure the costs to t again on the next search
             if k[lane.SEARCHES]:
                 self._goal_seen = (g, key)
+        return int(code), (path.tolist() if code == lane.PASSED else None), k[lane.ROUNDS], k[lane.REFINED]
 
     def _check_candidate_exact(self, path: list[int]) -> _Outcome:
         """Exact segment tests (point2d) with the final check on: the unchecked nodes and every unverified edge of

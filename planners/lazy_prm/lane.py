@@ -502,6 +502,7 @@ def exact_lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matr
             return PASSED, path, best, counts, H, h_kept, goal_work, seeds[:ns], configs, motions
         n_near = 0
         on = np.zeros(n, dtype=np.bool_)
+        near = np.zeros(ne, dtype=np.bool_)  # the unverified live edges touching the grown node set
         if hops > 0:
             for v in path:
                 on[v] = True
@@ -514,6 +515,7 @@ def exact_lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matr
                 on = grown
             for e in range(ne):
                 if ealive[e] and not eexact[e] and not own[e] and (on[ea[e]] or on[eb[e]]):
+                    near[e] = True
                     n_near += 1
         m = n_own + n_near
         E = np.empty(m, dtype=np.int64)
@@ -536,7 +538,7 @@ def exact_lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matr
                 c += 1
         if n_near:
             for e in range(ne):
-                if ealive[e] and not eexact[e] and not own[e] and (on[ea[e]] or on[eb[e]]):
+                if near[e]:
                     a, b = (ea[e], eb[e]) if on[ea[e]] else (eb[e], ea[e])
                     E[k] = e
                     A[c, 0], A[c, 1], B[c, 0], B[c, 1] = Q[a, 0], Q[a, 1], Q[b, 0], Q[b, 1]

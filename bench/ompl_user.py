@@ -43,6 +43,7 @@ stdout.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
@@ -237,39 +238,33 @@ def thread_floor(m: UserMap, si: Any, budget: float, repeats: int = 30) -> dict[
 
 def cold_and_new_goal(m: UserMap, planner: str, seed: int, budget: float, si: Any,
                       counter: Counter) -> dict[str, Any]:
-    """One cold solve to ``goal`` with a new planner, then a new goal ``goal2`` on the same planner."""
-    if planner == NUMPY:
-        from servoplan.planners.lazy_prm import kernels
-
-        with kernels.switched_off():
-            return _cold_and_new_goal(m, planner, seed, budget, si, counter)
-    return _cold_and_new_goal(m, planner, seed, budget, si, counter)
-
-
-def _cold_and_new_goal(m: UserMap, planner: str, seed: int, budget: float, si: Any,
-                       counter: Counter) -> dict[str, Any]:
+    """One cold solve to ``goal`` with a new planner, then a new goal ``goal2`` on the same planner (``lazyprm_numpy``:
+    with the kernels switched off)."""
     from ompl import geometric as og
 
-    ss = og.SimpleSetup(si)
-    ss.setStartAndGoalStates(_state(si, m.start), _state(si, m.goal))
-    p = make_planner(planner, si, seed)
-    ss.setPlanner(p)
-    c0 = counter.calls
-    cold_s, cold_cpu, ok = solve(ss, budget)
-    calls = counter.calls - c0
-    valid = ok and path_ok(m, si, ss.getSolutionPath(), m.start, m.goal)
-    fine = ok and path_ok(m, si, ss.getSolutionPath(), m.start, m.goal, fine=True)
-    direct = bool(getattr(getattr(p, "stats", None), "direct", False))
-    ss.getProblemDefinition().clearSolutionPaths()
-    ss.setStartAndGoalStates(_state(si, m.start), _state(si, m.goal2))
-    if planner == "rrtconnect":
-        p.clear()  # it keeps nothing useful for a new goal: a fresh tree
-    else:
-        p.clearQuery()
-    c1 = counter.calls
-    new_s, new_cpu, ok2 = solve(ss, budget)
-    new_calls = counter.calls - c1
-    valid2 = ok2 and path_ok(m, si, ss.getSolutionPath(), m.start, m.goal2)
+    from servoplan.planners.lazy_prm import kernels
+
+    with kernels.switched_off() if planner == NUMPY else contextlib.nullcontext():
+        ss = og.SimpleSetup(si)
+        ss.setStartAndGoalStates(_state(si, m.start), _state(si, m.goal))
+        p = make_planner(planner, si, seed)
+        ss.setPlanner(p)
+        c0 = counter.calls
+        cold_s, cold_cpu, ok = solve(ss, budget)
+        calls = counter.calls - c0
+        valid = ok and path_ok(m, si, ss.getSolutionPath(), m.start, m.goal)
+        fine = ok and path_ok(m, si, ss.getSolutionPath(), m.start, m.goal, fine=True)
+        direct = bool(getattr(getattr(p, "stats", None), "direct", False))
+        ss.getProblemDefinition().clearSolutionPaths()
+        ss.setStartAndGoalStates(_state(si, m.start), _state(si, m.goal2))
+        if planner == "rrtconnect":
+            p.clear()  # it keeps nothing useful for a new goal: a fresh tree
+        else:
+            p.clearQuery()
+        c1 = counter.calls
+        new_s, new_cpu, ok2 = solve(ss, budget)
+        new_calls = counter.calls - c1
+        valid2 = ok2 and path_ok(m, si, ss.getSolutionPath(), m.start, m.goal2)
     return {"cold_s": cold_s, "cold_cpu_s": cold_cpu, "cold_ok": ok, "cold_valid": valid, "cold_fine": fine,
             "cold_calls": calls, "direct": direct, "new_goal_s": new_s, "new_goal_cpu_s": new_cpu, "new_goal_ok": ok2,
             "new_goal_valid": valid2, "new_goal_calls": new_calls}

@@ -467,6 +467,8 @@ class LazyPRMEngine(RoadmapConnection, GraphSearch, DirectMotion, Shortcutting, 
         extra["searches"] = extra.get("searches", 0) + k[lane.SEARCHES]
         extra["expanded_nodes"] = extra.get("expanded_nodes", 0) + k[lane.EXPANDED]
         extra["lane_rounds"] = extra.get("lane_rounds", 0) + k[lane.ROUNDS]
+        if k[lane.DEFERRED]:
+            extra["lane_deferred"] = extra.get("lane_deferred", 0) + k[lane.DEFERRED]
         self._collision_seeds.extend(seeds)
         if k[lane.SEARCHES]:
             self.last_dist = best

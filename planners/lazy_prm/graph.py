@@ -273,26 +273,37 @@ class Graph:
         B = np.asarray(B, dtype=np.int64)
         if A.size == 1:
             return self._add_edge(int(A.reshape(-1)[0]), int(B.reshape(-1)[0]), state)
-        keys = np.sort(np.minimum(A, B) * (1 << 31) + np.maximum(A, B))
-        if keys.size > 1:  # without duplicates (np.unique hashes: ~8x slower than this on int64 keys)
-            keys = keys[run_heads(keys)]
-        lo, hi = keys >> 31, keys & ((1 << 31) - 1)
+        if (kern := kernels.compiled()) is not None:
+            keys = kern.edge_keys(A.reshape(-1), B.reshape(-1))
+        else:
+            keys = np.sort(np.minimum(A, B) * (1 << 31) + np.maximum(A, B))
+            if keys.size > 1:  # without duplicates (np.unique hashes: ~8x slower than this on int64 keys)
+                keys = keys[run_heads(keys)]
+        return self.add_keys(keys, state)
+
+    def add_keys(self, keys: np.ndarray, state: int = UNCHECKED) -> np.ndarray:
+        """Add the edges of ``keys`` (min * 2**31 + max; sorted, without repeats) that the roadmap lacks; returns
+        their ids (in key order)."""
         if len(self.keys):
-            fresh = self.keys.fresh(keys)
-            lo, hi, keys = lo[fresh], hi[fresh], keys[fresh]
-        m = lo.size
+            keys = keys[self.keys.fresh(keys)]
+        m = keys.size
         if m == 0:
             return np.zeros(0, dtype=np.int64)
         self._reserve_edges(m)
         idx = np.arange(self.ne, self.ne + m)
-        self.ea[idx], self.eb[idx] = lo, hi
-        D = self.Q[hi] - self.Q[lo]
-        self.elen[idx] = np.max(np.abs(D), axis=1) if self.step_norm == "max" else np.sqrt(np.sum(D * D, axis=1))
-        self.ecost[idx] = np.sqrt(np.sum((D * self.w) ** 2, axis=1))
-        self.estate[idx] = state
-        self.ealive[idx] = True
-        self.estep[idx] = np.inf
-        self.eexact[idx] = False
+        if (kern := kernels.compiled()) is not None:
+            kern.fill_edges(keys, self.Q, self.w, self.step_norm == "max", self.ne, state, self.ea, self.eb,
+                            self.elen, self.ecost, self.estate, self.ealive, self.estep, self.eexact)
+        else:
+            lo, hi = keys >> 31, keys & ((1 << 31) - 1)
+            self.ea[idx], self.eb[idx] = lo, hi
+            D = self.Q[hi] - self.Q[lo]
+            self.elen[idx] = np.max(np.abs(D), axis=1) if self.step_norm == "max" else np.sqrt(np.sum(D * D, axis=1))
+            self.ecost[idx] = np.sqrt(np.sum((D * self.w) ** 2, axis=1))
+            self.estate[idx] = state
+            self.ealive[idx] = True
+            self.estep[idx] = np.inf
+            self.eexact[idx] = False
         self.ne += m
         self.keys.add(keys, idx)
         return idx

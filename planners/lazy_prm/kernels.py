@@ -1,14 +1,14 @@
 """Compiled kernels of the Lazy PRM (numba, ``cache=True``): A* over the roadmap's CSR cost matrix, a batch of edges'
-points at a level and the marking of their verdicts, a path's edge ids, the k nearest neighbours of a few nodes, the
-CSR matrix itself, the cells of a padded-clearance certification (``unverified_runs``, ``tile_cells``,
-``mark_cells``, ``cell_points``).
+points at a level and the marking of their verdicts, a path's edge ids, the k nearest neighbours of a few nodes and
+the roadmap's new edges (their keys and array rows), the CSR matrix itself, the cells of a padded-clearance
+certification (``unverified_runs``, ``tile_cells``, ``mark_cells``, ``cell_points``).
 
 The functions below are plain Python; ``load`` compiles them (or loads them from numba's cache next to the sources)
 and ``compiled()`` then returns them, else ``None``: the callers (``search.astar``, ``EdgeChecking.level_points`` /
-``mark_checked``, ``GraphSearch.path_edge_arrays``, ``RoadmapConnection.connect``) fall back to their numpy and
-Python versions, which give the same results (tested side by side). numba costs a process ~0.5 s to import and
-~0.4-0.6 s to start its compiler target (it imports ``scipy.linalg``) before the first kernel runs, more than a
-one-shot 2-D query takes (``servoplan plan`` on point2d answers in < 0.5 s in all), so it is loaded only where it
+``mark_checked``, ``GraphSearch.path_edge_arrays``, ``RoadmapConnection.connect``, ``Graph.add_edges``) fall back to
+their numpy and Python versions, which give the same results (tested side by side). numba costs a process ~0.5 s to
+import and ~0.4-0.6 s to start its compiler target (it imports ``scipy.linalg``) before the first kernel runs, more
+than a one-shot 2-D query takes (``servoplan plan`` on point2d answers in < 0.5 s in all), so it is loaded only where it
 pays (``wanted``): in a process that imported numba already (a checker's kernels), when asked (``load()``, e.g. by
 a bench or a service at start-up), with ``SERVOPLAN_COMPILED=1`` (``=0`` turns it off), and on a user's own OMPL
 space (``LazyPRM(si)``) once the process has spent ``USER_SPACE_LOAD_AFTER_S`` in Lazy PRM solves without them:
@@ -439,6 +439,71 @@ def knn_rows(Y: np.ndarray, new: np.ndarray, dead: np.ndarray, k: int, r2: float
     return out
 
 
+#: an edge's key: min(u, v) * KEY_BASE + max(u, v) (``graph.EdgeKeys``)
+KEY_BASE = 1 << 31
+
+
+def _sorted_unique(keys: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """``keys`` sorted, without repeats (a new array)."""
+    keys = np.sort(keys)
+    out = np.empty(keys.shape[0], dtype=np.int64)
+    q = 0
+    for i in range(keys.shape[0]):
+        if i == 0 or keys[i] != keys[i - 1]:
+            out[q] = keys[i]
+            q += 1
+    return out[:q]
+
+
+def edge_keys(A: np.ndarray, B: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """The keys of the edges A[i]-B[i], sorted, without repeats (``Graph.add_edges``)."""
+    keys = np.empty(A.shape[0], dtype=np.int64)
+    for i in range(A.shape[0]):
+        keys[i] = min(A[i], B[i]) * KEY_BASE + max(A[i], B[i])
+    return _sorted_unique(keys)
+
+
+def knn_keys(Y: np.ndarray, new: np.ndarray, dead: np.ndarray, k: int, r2: float) -> np.ndarray:  # pragma: no cover
+    """The keys of the edges from each node of ``new`` to its ``knn_rows`` neighbours, sorted, without repeats
+    (``RoadmapConnection.connect``)."""
+    nn = knn_rows(Y, new, dead, k, r2)
+    keys = np.empty(nn.size, dtype=np.int64)
+    c = 0
+    for i in range(new.shape[0]):
+        u = new[i]
+        for p in range(k):
+            v = nn[i, p]
+            if v >= 0:
+                keys[c] = min(u, v) * KEY_BASE + max(u, v)
+                c += 1
+    return _sorted_unique(keys[:c])
+
+
+def fill_edges(keys: np.ndarray, Q: np.ndarray, w: np.ndarray, max_norm: bool, ne: int, state: int,
+               ea: np.ndarray, eb: np.ndarray, elen: np.ndarray, ecost: np.ndarray, estate: np.ndarray,
+               ealive: np.ndarray, estep: np.ndarray, eexact: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Write the edges of ``keys`` into the edge arrays from slot ``ne`` on (``Graph.add_keys``: the same values as
+    its numpy version, the lengths summed dimension by dimension)."""
+    dim = Q.shape[1]
+    for i in range(keys.shape[0]):
+        lo, hi = keys[i] // KEY_BASE, keys[i] % KEY_BASE
+        e = ne + i
+        ea[e], eb[e] = lo, hi
+        top, l2, cost = 0.0, 0.0, 0.0
+        for j in range(dim):
+            d = Q[hi, j] - Q[lo, j]
+            top = max(top, abs(d))
+            l2 += d * d
+            dw = d * w[j]
+            cost += dw * dw
+        elen[e] = top if max_norm else math.sqrt(l2)
+        ecost[e] = math.sqrt(cost)
+        estate[e] = state
+        ealive[e] = True
+        estep[e] = np.inf
+        eexact[e] = False
+
+
 #: the kernels as numba compiled them (``load``), or ``None``
 _JIT: SimpleNamespace | None = None
 _BUILT: SimpleNamespace | None = None
@@ -450,7 +515,8 @@ USER_SPACE_LOAD_AFTER_S = 1.0
 #: the solve time counted towards it (``note_user_solve``)
 _user_solve_s = 0.0
 #: the kernels ``load`` compiles, in dependency order (``_less`` is inlined into ``astar_run``)
-KERNELS = ("_less", "astar_run", "walk_back", "path_edge_ids", "knn_rows", "level_points_run", "mark_checked_run",
+KERNELS = ("_less", "astar_run", "walk_back", "path_edge_ids", "knn_rows", "_sorted_unique", "edge_keys", "knn_keys",
+           "fill_edges", "level_points_run", "mark_checked_run",
            "reach_run", "matrix_run", "unverified_runs", "tile_cells", "mark_cells", "cell_points")
 
 
@@ -535,6 +601,10 @@ def _warm(k: SimpleNamespace) -> None:
     k.walk_back(np.array([-1, 0], dtype=i64), 0, 1)
     k.path_edge_ids(np.array([0, 1], dtype=i64), indptr, indices, data, eid)
     k.knn_rows(Q, np.array([0], dtype=i64), np.zeros(n, dtype=np.bool_), 1, 1.0)
+    keys = k.knn_keys(Q, np.array([0], dtype=i64), np.zeros(n, dtype=np.bool_), 1, 1.0)
+    keys = k.edge_keys(np.array([0, 1], dtype=i64), np.array([1, 0], dtype=i64))
+    k.fill_edges(keys, Q, w, True, 0, 0, np.zeros(1, dtype=i64), np.zeros(1, dtype=i64), np.zeros(1), np.zeros(1),
+                 np.zeros(1, dtype=np.int8), np.zeros(1, dtype=np.bool_), np.zeros(1), np.zeros(1, dtype=np.bool_))
     k.reach_run(indptr, indices, data, 0, np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=i64))
     k.matrix_run(np.zeros(1, dtype=i64), np.ones(1, dtype=i64), np.ones(1, dtype=np.bool_), np.ones(1), 1, 2, 18, 6)
     E, F = np.zeros(1, dtype=i64), np.ones(1, dtype=np.bool_)
@@ -551,6 +621,7 @@ def _warm(k: SimpleNamespace) -> None:
     r0, r1 = k.mark_cells(mask, c0, c1, np.zeros(c0.size, dtype=np.bool_))
     k.cell_points(mask, r0, r1, False)
 
-__all__ = ["FOUND", "KERNELS", "NOT_FOUND", "PAUSED", "astar_run", "cell_points", "compiled", "knn_rows",
+__all__ = ["FOUND", "KERNELS", "KEY_BASE", "NOT_FOUND", "PAUSED", "astar_run", "cell_points", "compiled", "edge_keys",
+           "fill_edges", "knn_keys", "knn_rows",
            "level_points_run", "load", "mark_cells", "mark_checked_run", "matrix_run", "note_user_solve",
            "path_edge_ids", "reach_run", "switched_off", "tile_cells", "unverified_runs", "walk_back", "wanted"]

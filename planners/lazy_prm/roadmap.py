@@ -57,9 +57,8 @@ class RoadmapConnection:
             ok &= np.cumsum(ok, axis=1) <= kk
             A, B = np.repeat(new, kq)[ok.ravel()], nn.ravel()[ok.ravel()]
         elif (kern := kernels.compiled()) is not None:  # a few nodes or a small roadmap: every distance, compiled
-            nn = kern.knn_rows(Y, np.ascontiguousarray(new, dtype=np.int64), dead, kk, r2)
-            ok = nn.ravel() >= 0
-            A, B = np.repeat(new, kk)[ok], nn.ravel()[ok]
+            g.add_keys(kern.knn_keys(Y, np.ascontiguousarray(new, dtype=np.int64), dead, kk, r2))
+            return
         else:  # the same with one distance matrix (the kernels not loaded)
             D = sq_dists(Y[new], Y)
             D[np.arange(new.size), new] = np.inf

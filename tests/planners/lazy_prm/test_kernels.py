@@ -1,5 +1,6 @@
 """The compiled kernels against numpy references: the k nearest neighbours of ``knn_rows`` (the distance matrix and
-``argpartition`` it replaces) and the live edge ids of ``path_edge_ids`` (the edge keys). A* is tested against its
+``argpartition`` it replaces), the roadmap's edge batches (``knn_keys``, ``edge_keys``, ``fill_edges``) and the live
+edge ids of ``path_edge_ids`` (the edge keys). A* is tested against its
 Python reference in ``test_search.py``, the level points and verdict marking against the per-edge walk in
 ``test_edges.py``."""
 
@@ -34,6 +35,39 @@ def test_knn_rows_picks_the_k_nearest_live_nodes_within_the_radius(seed: int) ->
         row = got[i]
         assert row[: len(want)].tolist() == want  # nearest first
         assert (row[len(want):] == -1).all()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_compiled_edge_batches_equal_the_numpy_ones(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``knn_keys`` / ``edge_keys`` / ``fill_edges`` (``connect`` and ``add_edges``) build the roadmap the numpy
+    steps build: the same edges, ids, lengths and costs, over batches that repeat edges and meet known ones."""
+    rng = np.random.default_rng(seed)
+    dim, n = int(rng.integers(1, 8)), int(rng.integers(5, 150))
+    w, X = rng.uniform(0.2, 2.0, dim), rng.uniform(-2, 2, (n, dim))
+    batches = [(rng.integers(0, n, m), rng.integers(0, n, m)) for m in rng.integers(2, 4 * n, 4)]
+    dead = rng.random(n) < 0.2
+    new = rng.choice(n, size=int(rng.integers(1, n)), replace=False).astype(np.int64)
+    keys = K.knn_keys(X * w, new, dead, min(5, n - 1), 1.5)  # a connection pass's keys, added last in both modes
+    nn = knn_rows(X * w, new, dead, min(5, n - 1), 1.5)
+    ok = nn.ravel() >= 0
+    A, B = np.repeat(new, nn.shape[1])[ok], nn.ravel()[ok]
+    assert np.array_equal(keys, np.unique(np.minimum(A, B) * (1 << 31) + np.maximum(A, B)))
+    built = {}
+    for mode in ("compiled", "numpy"):
+        if mode == "numpy":
+            monkeypatch.setattr(kernels, "compiled", lambda: None)
+        g = Graph(dim, w, step_norm=("max", "l2")[seed % 2])
+        g.add_nodes(X)
+        for A, B in batches:
+            keep = A != B
+            g.add_edges(A[keep], B[keep])
+        g.add_keys(keys)
+        built[mode] = g
+    a, b = built["compiled"], built["numpy"]
+    assert a.ne == b.ne > 0
+    for name in ("ea", "eb", "elen", "ecost", "estate", "ealive", "estep", "eexact"):
+        assert np.array_equal(getattr(a, name)[: a.ne], getattr(b, name)[: b.ne]), name
+    assert [a.edge_id(int(u), int(v)) for u, v in zip(a.ea[: a.ne], a.eb[: a.ne], strict=True)] == list(range(a.ne))
 
 
 @pytest.mark.parametrize("seed", range(4))

@@ -87,6 +87,16 @@ def test_the_lanes_verdicts_are_the_exact_checkers(scenes: FastScenes, robot: st
         assert not plain.is_valid_batch(_fine_points(g, e, 0.005)).all(), f"edge {e} marked colliding is free"
 
 
+def test_a_candidate_proven_colliding_leaves_its_undecided_checks_to_later(scenes: FastScenes) -> None:
+    # (the verdicts the lane records in these runs are checked by test_the_lanes_verdicts_are_the_exact_checkers)
+    planner, checker, plain, path, _ = _solve(scenes, "panda", "box", "0004")
+    assert planner.engine.stats.extra.get("lane_deferred", 0) > 0, \
+        "no candidate failed on a proven collision while coal had rows to settle"
+    assert path is not None and recheck_path(plain, path, MOTION_STEP)[0]
+    planner, _, _, _, _ = _solve(scenes, "panda", "box", "0004", compiled_lane=False)
+    assert "lane_deferred" not in planner.engine.stats.extra
+
+
 def test_the_lane_grows_the_verified_point_masks_it_needs(scenes: FastScenes) -> None:
     planner, _, plain, path, _ = _solve(scenes, "panda", "box", "0004", tiny_masks=True)
     assert path is not None

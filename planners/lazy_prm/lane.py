@@ -18,11 +18,11 @@ Python only when
 Each round does what ``LazyPRMEngine._check_candidate_sampled`` does, on the same arrays and with the same
 verdicts (but for the batches above, which the Python steps settle in full): the unchecked path nodes with up to
 ``node_neighbourhood`` unchecked neighbours, then the levels f_ss(0) > ... > f_ss(n), the first with up to
-``edge_neighbourhood`` neighbouring edges; an invalid node is removed
-with its edges, a colliding path edge is removed and its first colliding point kept as a seed, a colliding neighbour
-edge is removed without one. The search is the engine's A* with its kept goal heuristic (``GraphSearch``). A
-configuration decided here is decided by spheres alone: free when every pair's outer spheres are apart (which proves
-the meshes apart), colliding when inner spheres meet (which proves contact).
+``edge_neighbourhood`` neighbouring edges; an invalid node is removed with its edges, a colliding path edge is
+removed and its first colliding point kept as a seed, a colliding neighbour edge is removed without one. The search
+is the engine's A* with its kept goal heuristic (``GraphSearch``). A configuration decided here is decided by spheres
+alone: free when every pair's outer spheres are apart (which proves the meshes apart), colliding when inner spheres
+meet (which proves contact).
 
 ``exact_lane_run`` is the same loop for an exact segment checker (point2d's polygons, ``SegmentTableChecker``): each
 round searches, then tests the candidate's unchecked nodes, its unverified edges and the unverified edges near it in
@@ -365,7 +365,8 @@ def lane_run(indptr, indices, data, eid, fw, bw, sm_ne,  # the search matrix
                         if out[i] == 1:
                             undecided = True
                             break
-                    if undecided:  # (all of them settled: checking the neighbours saves the rounds they would cost)
+                    if undecided:  # (the neighbours' too, though a path node be proven colliding: the rounds they save
+                        # cost more than their settles)
                         _release(path, on, no_runs, emark)
                         return (NODES, path, best, counts, H, h_kept, goal_work, vused, seeds[:ns], -1, P,
                                 np.arange(P.shape[0]), out, amb, namb)

@@ -274,7 +274,8 @@ class Graph:
         if A.size == 1:
             return self._add_edge(int(A.reshape(-1)[0]), int(B.reshape(-1)[0]), state)
         if (kern := kernels.compiled()) is not None:
-            keys = kern.edge_keys(A.reshape(-1), B.reshape(-1))
+            # (contiguous: the compiled signature's layout, not a new specialisation compiled mid-query)
+            keys = kern.edge_keys(np.ascontiguousarray(A.reshape(-1)), np.ascontiguousarray(B.reshape(-1)))
         else:
             keys = np.sort(np.minimum(A, B) * (1 << 31) + np.maximum(A, B))
             if keys.size > 1:  # without duplicates (np.unique hashes: ~8x slower than this on int64 keys)

@@ -65,9 +65,9 @@ EPILOG = """examples:
   servoplan bench ompl-user              the figures in docs/benchmarks/ompl_user.md
 """
 
-PLANNERS = ("lazyprm", "lazyprm_numpy", "rrtconnect", "prm")
 #: the Lazy PRM run with its compiled kernels switched off
 NUMPY = "lazyprm_numpy"
+PLANNERS = ("lazyprm", NUMPY, "rrtconnect", "prm")
 MAPS = ("wall2d", "boxes2d", "free2d", "wall3d", "boxes3d")
 #: the sleep of ``free2d``'s validity check (OMPL's geo_env.py)
 SLEEP_S = 0.001

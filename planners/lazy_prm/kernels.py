@@ -467,16 +467,14 @@ def knn_keys(Y: np.ndarray, new: np.ndarray, dead: np.ndarray, k: int, r2: float
     """The keys of the edges from each node of ``new`` to its ``knn_rows`` neighbours, sorted, without repeats
     (``RoadmapConnection.connect``)."""
     nn = knn_rows(Y, new, dead, k, r2)
-    keys = np.empty(nn.size, dtype=np.int64)
+    A, B = np.empty(nn.size, dtype=np.int64), np.empty(nn.size, dtype=np.int64)
     c = 0
     for i in range(new.shape[0]):
-        u = new[i]
         for p in range(k):
-            v = nn[i, p]
-            if v >= 0:
-                keys[c] = min(u, v) * KEY_BASE + max(u, v)
+            if nn[i, p] >= 0:
+                A[c], B[c] = new[i], nn[i, p]
                 c += 1
-    return _sorted_unique(keys[:c])
+    return edge_keys(A[:c], B[:c])
 
 
 def fill_edges(keys: np.ndarray, Q: np.ndarray, w: np.ndarray, max_norm: bool, ne: int, state: int,

@@ -8,8 +8,8 @@ Every planner (our ``lazyprm`` and OMPL's ``rrtconnect``, ``prm``, ``bitstar``, 
 ``servoplan.planners.api.plan`` on the same checker: the plan API's default (the sphere stage in front of coal,
 exact mesh verdicts; ``--checker mesh``: the staged mesh checker ``FastCollisionChecker``) with motion checks at
 ``MOTION_STEP`` = 0.005 rad (max-norm grid, finer where a planner asks for less; our Lazy PRM runs with its
-default options except ``certify_step`` = 0.005, the grid its accepted paths are certified on,
-``planner_fields``); the returned path (after the API's smoothing) is then
+default options, ``planner_fields``: its accepted paths are certified at its ``certify_step``, 0.002 rad); the
+returned path (after the API's smoothing) is then
 **re-checked densely** with servoplan's default exact checker (``CollisionChecker()``: coal's broad phase, then
 every pair it leaves; the plain all-pairs checker's verdicts) at every point of the 0.005 rad grid of every
 segment (``recheck_checker``, ``recheck_path``).
@@ -251,17 +251,14 @@ class FastScenes:
 
 
 def planner_fields(name: str, time_limit: float, seed: int) -> dict[str, Any]:
-    """The request keys a bench run adds to a problem: planner, time, seed (+ Lazy PRM's ``certify_step``).
+    """The request keys a bench run adds to a problem: planner, time and seed.
 
-    Our Lazy PRM runs with its defaults (``LazyPRMOptions``: roadmap size, neighbours and search steps) except its
-    certification step, set to ``MOTION_STEP`` so that its paths are verified on the same 0.005 rad grid as every
-    OMPL planner's motions (the checker's ``motion_step``) and as the dense re-check (its search refines edges down
-    to its ``min_step`` only; the certification does the fine work on the accepted path).
+    Our Lazy PRM runs with its defaults (``LazyPRMOptions``: roadmap size, neighbours, search steps and its
+    ``certify_step`` of 0.002 rad), as a user's request gets it: its paths are certified on a grid finer than the
+    0.005 rad grid of the dense re-check, and the two grids share few points, so the re-check tests each path at
+    configurations its certificate did not visit.
     """
-    out: dict[str, Any] = {"planner": name, "allowed_planning_time": time_limit, "seed": seed}
-    if name.startswith("lazyprm"):
-        out["planner_options"] = {"certify_step": MOTION_STEP}
-    return out
+    return {"planner": name, "allowed_planning_time": time_limit, "seed": seed}
 
 
 def recheck_checker(req: Any) -> Any:
@@ -959,13 +956,15 @@ def _markdown(summary: list[dict[str, Any]], checker: list[dict[str, Any]], verd
               r["motion_skip_ms"], r["motion_ratio"], r["motion_disagreements"]] for r in checker]))
         lines.append("")
     if summary:
+        from servoplan.planners.lazy_prm import LazyPRMOptions
+
         lines += ["## Planners on MBM problems", "",
                   f"{args.per_scenario} problem(s) per robot and scenario (seeded sample of the default set, seed "
                   f"{args.seed}), {args.time:g} s per run, planners {', '.join(planners)} through "
                   f"`servoplan.planners.api.plan` on the same {CHECKER_LABEL[getattr(args, 'checker', 'mesh')]} "
                   f"(motion grid {MOTION_STEP} "
-                  "rad), API smoothing on. The Lazy PRM runs with its default options (`LazyPRMOptions()`) except "
-                  f"`certify_step` = {MOTION_STEP} (its paths certified on the same grid). "
+                  "rad), API smoothing on. The Lazy PRM runs with its default options (`LazyPRMOptions()`: its paths "
+                  f"certified at `certify_step` = {LazyPRMOptions().certify_step} rad). "
                   "Time = the API's `time_s` (planning + smoothing); medians and p95 "
                   "over solved runs; path length (rad, L2 in joint space) after smoothing. "
                   f"Every returned path was re-checked with the exact mesh checker (`CollisionChecker()`) at "

@@ -411,31 +411,58 @@ def cell_points(mask: np.ndarray, r0: np.ndarray, r1: np.ndarray, forward: bool)
 
 def knn_rows(Y: np.ndarray, new: np.ndarray, dead: np.ndarray, k: int, r2: float) -> np.ndarray:  # pragma: no cover
     """Per node of ``new``: its ``k`` nearest other live nodes of ``Y`` (squared Euclidean distance summed
-    dimension by dimension, as ``graph.sq_dists``), nearest first; -1 where fewer than k lie within ``r2``."""
+    dimension by dimension, as ``graph.sq_dists``), nearest first, ties by index; -1 where fewer than k lie within
+    ``r2``.
+
+    Per row: the distances to every node first (a branch-free loop over the columns of ``Y.T``), then a bound on
+    the k-th smallest, the largest of the minima of k blocks of the row (k distinct nodes lie at most that far), so
+    that only the few nodes within it (~2-3 k on a roadmap) are sorted. Keeping a sorted top k while scanning the
+    row (the previous kernel) mispredicts a branch at every insertion: about 2x slower on fresh roadmaps.
+    """
     m, n, dim = new.shape[0], Y.shape[0], Y.shape[1]
     out = np.full((m, k), -1, dtype=np.int64)
-    bd = np.empty(k)
+    YT = np.ascontiguousarray(Y.T)
+    D = np.empty(n)
+    cand = np.empty(n, dtype=np.int64)
+    size = n // k
     for i in range(m):
-        bd[:] = np.inf
         u = new[i]
+        D[:] = 0.0
+        for c in range(dim):
+            yc = YT[c, u]
+            col = YT[c]
+            for j in range(n):
+                x = yc - col[j]
+                D[j] += x * x
+        D[u] = np.inf
         for j in range(n):
-            if j == u or dead[j]:
-                continue
-            d = 0.0
-            for c in range(dim):
-                x = Y[u, c] - Y[j, c]
-                d += x * x
-            if d < bd[k - 1]:
-                p = k - 1
-                while p > 0 and bd[p - 1] > d:
-                    bd[p] = bd[p - 1]
-                    out[i, p] = out[i, p - 1]
-                    p -= 1
-                bd[p] = d
-                out[i, p] = j
-        for p in range(k):
-            if bd[p] > r2:
-                out[i, p] = -1
+            if dead[j]:
+                D[j] = np.inf
+        tau = np.inf
+        if size >= 2:
+            tau = -1.0
+            for b in range(k):
+                lo = b * size
+                hi = n if b == k - 1 else lo + size
+                mn = np.inf
+                for j in range(lo, hi):
+                    mn = min(mn, D[j])
+                tau = max(tau, mn)
+        tau = min(tau, r2)
+        c = 0
+        for j in range(n):
+            cand[c] = j
+            c += (D[j] <= tau) & (D[j] < np.inf)
+        for a in range(1, c):  # insertion sort by distance; stable, so ties stay in index order
+            v = cand[a]
+            dv = D[v]
+            b = a
+            while b > 0 and D[cand[b - 1]] > dv:
+                cand[b] = cand[b - 1]
+                b -= 1
+            cand[b] = v
+        for p in range(min(k, c)):
+            out[i, p] = cand[p]
     return out
 
 

@@ -113,15 +113,16 @@ def test_a_goal_in_a_tight_spot_is_reached(scenes: FastScenes) -> None:
     assert res.stats["enhancements"] >= 1
 
 
-def test_the_lazy_prm_runs_with_its_defaults_but_the_certification_grid() -> None:
-    """The bench adds only ``certify_step`` (the 0.005 rad grid of every planner's motions and of the re-check) to
-    the Lazy PRM's request: roadmap size, neighbours and search steps are ``LazyPRMOptions``' defaults."""
+def test_the_lazy_prm_runs_with_its_defaults() -> None:
+    """The bench adds no planner options to the Lazy PRM's request: its roadmap, neighbours, search steps and
+    certification grid (0.002 rad: finer than the 0.005 rad re-check, mostly on other points) are a user's
+    defaults."""
     from servoplan.planners.lazy_prm import LazyPRMOptions
 
     fields = planner_fields("lazyprm", 5.0, 7)
-    assert fields["planner_options"] == {"certify_step": MOTION_STEP}
-    assert "planner_options" not in planner_fields("rrtconnect", 5.0, 7)
+    assert "planner_options" not in fields and "planner_options" not in planner_fields("rrtconnect", 5.0, 7)
     data, base = load_problem(MBM, "ur5", "box", problem_ids(MBM, "ur5", "box", 1, seed=5)[0])
     req = PlanRequest.from_json({**data, **fields}, base_dir=base)
     opts = LazyPRMOptions.from_json(req.planner_options)
-    assert opts == LazyPRMOptions(certify_step=MOTION_STEP)
+    assert opts == LazyPRMOptions()
+    assert opts.certify_step < MOTION_STEP and (MOTION_STEP / opts.certify_step) % 1 != 0

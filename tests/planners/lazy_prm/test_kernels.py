@@ -1,5 +1,5 @@
-"""The compiled kernels against numpy references: the k nearest neighbours of ``knn_rows`` (the distance matrix and
-``argpartition`` it replaces), the roadmap's edge batches (``knn_keys``, ``edge_keys``, ``fill_edges``) and the live
+"""The compiled kernels against numpy references: the k nearest neighbours of ``knn_rows`` (a stable sort of the
+distance matrix), the roadmap's edge batches (``knn_keys``, ``edge_keys``, ``fill_edges``) and the live
 edge ids of ``path_edge_ids`` (the edge keys). A* is tested against its
 Python reference in ``test_search.py``, the level points and verdict marking against the per-edge walk in
 ``test_edges.py``."""
@@ -16,25 +16,49 @@ K = kernels.load()
 knn_rows, path_edge_ids = K.knn_rows, K.path_edge_ids
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_knn_rows_picks_the_k_nearest_live_nodes_within_the_radius(seed: int) -> None:
+def _knn_case(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float]:
+    """Random roadmaps, and every fourth one a hard case: integer coordinates (many equal distances), a run of
+    dead nodes as long as a block of the kernel's bound, no radius."""
     rng = np.random.default_rng(seed)
-    n, dim = int(rng.integers(3, 120)), int(rng.integers(1, 7))
+    n, dim = int(rng.integers(3, 400)), int(rng.integers(1, 8))
     k = int(rng.integers(1, min(n - 1, 15) + 1))
     Y = rng.uniform(-1, 1, (n, dim))
     dead = rng.random(n) < 0.2
-    new = rng.choice(n, size=int(rng.integers(1, n + 1)), replace=False)
     r2 = float(rng.uniform(0.05, 2.0) ** 2)
+    if seed % 4 == 3:
+        Y = rng.integers(-2, 3, (n, dim)).astype(float)
+        run = max(2, n // k)
+        at = int(rng.integers(0, max(1, n - run)))
+        dead[at:at + run] = True
+        r2 = np.inf
+    new = rng.choice(n, size=int(rng.integers(1, n + 1)), replace=False)
+    return Y, new, dead, k, r2
+
+
+@pytest.mark.parametrize("seed", range(16))
+def test_knn_rows_picks_the_k_nearest_live_nodes_within_the_radius(seed: int) -> None:
+    Y, new, dead, k, r2 = _knn_case(seed)
     got = knn_rows(Y, new.astype(np.int64), dead, k, r2)
     D = sq_dists(Y[new], Y)
     D[np.arange(new.size), new] = np.inf
     D[:, dead] = np.inf
     for i in range(new.size):
         order = np.argsort(D[i], kind="stable")[:k]
-        want = [int(j) for j in order if D[i, j] <= r2]
+        want = [int(j) for j in order if D[i, j] <= r2 and np.isfinite(D[i, j])]
         row = got[i]
         assert row[: len(want)].tolist() == want  # nearest first
         assert (row[len(want):] == -1).all()
+
+
+def test_knn_rows_never_returns_dead_nodes_when_too_few_live_ones_remain() -> None:
+    """40 nodes, all dead but the first 3, no radius: each live node gets the 2 other live ones, then -1 (a block of
+    dead nodes leaves the kernel's bound infinite)."""
+    Y = np.random.default_rng(0).uniform(-1, 1, (40, 3))
+    dead = np.ones(40, dtype=bool)
+    dead[:3] = False
+    got = knn_rows(Y, np.arange(3, dtype=np.int64), dead, 5, np.inf)
+    assert all(sorted(got[i, :2].tolist()) == [j for j in range(3) if j != i] for i in range(3))
+    assert (got[:, 2:] == -1).all()
 
 
 @pytest.mark.parametrize("seed", range(6))

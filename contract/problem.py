@@ -119,6 +119,8 @@ class PlanStats(Strict):
                                        "returned, before shortcut, pull and smoothing (the paper's path size)")
     path_length: Finite | None = Field(None, description="L2 length of the path in joint space")
     resolution: Finite | None = Field(None, description="max-norm step at which every segment was verified")
+    continuous: bool | None = Field(None, description="every segment proven free everywhere, not only at the "
+                                    "points of resolution (the Lazy PRM on an arm's default checker)")
     stages_s: dict[str, Any] | None = Field(None, description="seconds per stage")
 
 

@@ -31,6 +31,7 @@ from ompl import util as ou
 
 from servoplan.planners import registry
 from servoplan.planners.lazy_prm import LazyPRM, kernels, lane, warm_imports
+from servoplan.planners.lazy_prm.certify import CONTINUOUS_MIN_SPLIT, CONTINUOUS_START
 from servoplan.planners.ompl_bridge import DEFAULT_STEP, PlanningContext, make_context, path_array
 from servoplan.planners.problem import PlanRequest, PlanResult
 from servoplan.planners.smoothing import path_length, simplify
@@ -38,6 +39,7 @@ from servoplan.robot.checking.protocol import (
     CertifyingChecker,
     Checker,
     PairNamingChecker,
+    SegmentCertifier,
     SphereTableChecker,
     provides,
 )
@@ -352,7 +354,9 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
     P[0], P[-1] = start, goal
     resolution, recheck = _claimed_resolution(planner, q.scene.ctx)
     extra["resolution"] = resolution
-    seg_ok = _segment_test(q.checker, resolution)
+    continuous = isinstance(planner, LazyPRM) and not recheck and bool(planner.certificate.get("continuous"))
+    extra["continuous"] = continuous
+    seg_ok = _segment_test(q.checker, resolution, continuous)
     if recheck:
         bad = _recheck(P, seg_ok, stages)
         if bad is not None:
@@ -362,7 +366,7 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
     P = _smooth(q, planner, P, seg_ok, stages, extra)
     if pentry is not None:
         pentry.results[(start.tobytes(), goal.tobytes(), request.seed, request.simplify)] = (
-            P.copy(), {"stages_s": dict(stages), "resolution": resolution})
+            P.copy(), {"stages_s": dict(stages), "resolution": resolution, "continuous": continuous})
     q.events.solution(P.copy())
     return _time_parameterize(q, q.done("SUCCESS", "", path=P, stages=stages, **extra))
 
@@ -415,7 +419,7 @@ def _cached_answer(q: _Query, start: np.ndarray, goal: np.ndarray) -> tuple[_Pla
     P, extra0 = hit
     q.events.solution(P.copy())
     return pentry, q.done("SUCCESS", "", path=P.copy(), stages=extra0["stages_s"], repeated=True,
-                          resolution=extra0["resolution"])
+                          resolution=extra0["resolution"], continuous=extra0["continuous"])
 
 
 def _refuse_endpoints(q: _Query, start: np.ndarray, goal: np.ndarray) -> PlanResult | None:
@@ -532,9 +536,20 @@ def _claimed_resolution(planner: ob.Planner, ctx: PlanningContext) -> tuple[floa
     return resolution, recheck
 
 
-def _segment_test(checker: Checker, resolution: float) -> Callable[[np.ndarray, np.ndarray], bool]:
+def _segment_test(checker: Checker, resolution: float,
+                  continuous: bool = False) -> Callable[[np.ndarray, np.ndarray], bool]:
     """A segment test at ``resolution``: coarse points first (cheap rejection of most failing shortcuts), then every
-    point at the resolution."""
+    point at the resolution; with ``continuous`` (the planner's paths are proven free everywhere) the checker's
+    ``certify_segment`` on cells of the resolution, as the Lazy PRM certifies its edges, so that a smoothed path
+    keeps the certificate."""
+    if continuous and provides(checker, SegmentCertifier):
+        half = 0.5 * resolution
+
+        def proven(a: np.ndarray, b: np.ndarray) -> bool:
+            return checker.certify_segment(a, b, half * CONTINUOUS_START, half / CONTINUOUS_MIN_SPLIT,  # type: ignore[attr-defined]
+                                           half) is None
+
+        return proven
 
     def seg_ok(a: np.ndarray, b: np.ndarray) -> bool:
         n = int(np.ceil(np.max(np.abs(b - a)) / COARSE_STEP))

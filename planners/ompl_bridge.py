@@ -45,6 +45,7 @@ from servoplan.robot.checking.protocol import (
     IntervalCertifier,
     MotionResult,
     RunChecker,
+    SegmentCertifier,
     SegmentTableChecker,
     SphereTableChecker,
     provides,
@@ -127,6 +128,10 @@ class NumpyValidity(Protocol):
         """The checker's interval certifier, or ``None``."""
         ...
 
+    def continuous(self) -> Callable[[np.ndarray, np.ndarray, float, float, float], float | None] | None:
+        """The checker's continuous segment certificate (``SegmentCertifier.certify_segment``), or ``None``."""
+        ...
+
     def sphere_table_checker(self) -> SphereTableChecker | None:
         """The checker when it hands its sphere stage's tables to a compiled caller, or ``None``."""
         ...
@@ -151,6 +156,7 @@ class CheckerValidity(ob.StateValidityChecker):
         self.exact = bool(checker.exact_motions)
         self.exact_segments = self.exact and provides(checker, ExactSegmentChecker)
         self._swept: IntervalCertifier | None | bool = False  # not looked up yet
+        self._continuous: Callable[[np.ndarray, np.ndarray, float, float, float], float | None] | None | bool = False
         self._runs: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = \
             checker.valid_runs if provides(checker, RunChecker) else None  # type: ignore[attr-defined]
 
@@ -216,6 +222,14 @@ class CheckerValidity(ob.StateValidityChecker):
         (``SegmentTableChecker``); else ``None``."""
         c = self._checker
         return c if self.exact_segments and provides(c, SegmentTableChecker) else None  # type: ignore[return-value]
+
+    def continuous(self) -> Callable[[np.ndarray, np.ndarray, float, float, float], float | None] | None:
+        """The checker's ``certify_segment`` (``SegmentCertifier``: a straight motion proven free continuously), or
+        ``None`` (looked up once)."""
+        if self._continuous is False:
+            c = self._checker
+            self._continuous = c.certify_segment if not self.exact and provides(c, SegmentCertifier) else None  # type: ignore[attr-defined]
+        return self._continuous
 
     def sphere_table_checker(self) -> SphereTableChecker | None:
         """The checker, when it hands its sphere stage's tables to a compiled caller (``SphereTableChecker``) and has
@@ -353,6 +367,10 @@ class PointValidity:
 
     def swept(self) -> None:
         """No interval certifier."""
+        return None
+
+    def continuous(self) -> None:
+        """No continuous segment certificate."""
         return None
 
     def sphere_table_checker(self) -> None:

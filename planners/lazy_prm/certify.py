@@ -1,8 +1,11 @@
-"""Certifying the accepted path at ``certify_step``: exact segment tests (point2d), padded-clearance interval tests
-(``robot.checking.swept``) where the checker has them, else every fine point."""
+"""Certifying the accepted path at ``certify_step``: exact segment tests (point2d); a continuous certificate of each
+edge where the checker gives one (``SegmentCertifier``: the sphere stage's padded cells, then coal with padded
+margins); padded-clearance interval tests (``robot.checking.swept``) where the checker has them; else every fine
+point."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -14,6 +17,11 @@ from servoplan.planners.lazy_prm.graph import cover
 from servoplan.planners.ompl_bridge import StopCondition
 from servoplan.robot.checking.protocol import IntervalCertifier
 
+#: a continuous certificate halves a cell that its padded tests leave open down to ``certify_step`` / this: a contact
+#: closer than the padding of such a cell (~1e-4 rad of motion) is not proven free, and its edge fails
+CONTINUOUS_MIN_SPLIT = 16
+#: a continuous certificate starts from cells this many times ``certify_step`` wide (halved where their tests fail)
+CONTINUOUS_START = 8
 #: points per batch call of the final check (``Certification._certify_points``): a long path's points in a few calls,
 #: and an early stop after the call that finds a collision
 CERT_CHUNK = 512
@@ -77,6 +85,10 @@ class Certification(EdgeChecking):
         """``certify_edges`` for a sampled checker: padded tests where worth it, the other edges' points batched."""
         g = self._g
         todo = [(e, fw) for e, fw in todo if not g.eexact[e] and g.estate[e] != VALID]
+        if self.options.swept_certify and self.step_norm == "max":
+            proof = self._validity.continuous()
+            if proof is not None:
+                return self._certify_continuous(todo, ptc, proof)
         sw = self._swept() if self.options.swept_certify else None
         points = []
         for e, forward in todo:
@@ -91,6 +103,29 @@ class Certification(EdgeChecking):
             else:
                 points.append((e, forward))
         return self._certify_points(points, ptc)
+
+    def _certify_continuous(self, todo: list[tuple[int, bool]], ptc: StopCondition,
+                            proof: Callable[[np.ndarray, np.ndarray, float, float, float], float | None],
+                            ) -> tuple[list[tuple[int, np.ndarray | None]], bool]:
+        """Certify each edge of ``todo``, in order, continuously (the checker's ``certify_segment``): cells of
+        max-norm width ``certify_step``, halved where their padded tests fail, down to ``certify_step`` /
+        ``CONTINUOUS_MIN_SPLIT``. The first edge that fails is returned with the configuration where it collides or
+        where no proof reached (its seed); a proven edge is valid, every configuration on it free."""
+        g = self._g
+        half = 0.5 * self.options.certify_step * CONTINUOUS_START
+        fine = 0.5 * self.options.certify_step
+        least = 0.5 * self.options.certify_step / CONTINUOUS_MIN_SPLIT
+        for e, forward in todo:
+            if ptc.eval():
+                return [], True
+            a, b = (int(g.ea[e]), int(g.eb[e])) if forward else (int(g.eb[e]), int(g.ea[e]))
+            qa, qb = g.Q[a], g.Q[b]
+            t = proof(qa, qb, half, least, fine)
+            if t is not None:
+                return [(e, qa + t * (qb - qa))], False
+            g.estep[e] = min(float(g.estep[e]), float(g.elen[e]) / self.nfine(e))
+            g.estate[e] = VALID
+        return [], False
 
     def swept_worth(self, sw: IntervalCertifier, e: int, level: int = 0) -> bool:
         """Whether a padded test at ``level`` on edge ``e`` clears a cell of at least ``sw.min_points`` fine points
@@ -243,4 +278,4 @@ class _CellsCompiled:
         return self._k.cell_points(mask, r0, r1, bool(forward))
 
 
-__all__ = ["CERT_CHUNK", "CERT_FIRST", "Certification"]
+__all__ = ["CERT_CHUNK", "CERT_FIRST", "CONTINUOUS_MIN_SPLIT", "Certification"]

@@ -54,14 +54,15 @@ class LazyPRMOptions:
         no grazing contact that a 0.01 discretisation can step over.
     variable_step : use f_ss(n); ``False`` checks every edge at ``min_step`` at once (Bohlin-Kavraki). Default True.
     final_min_step_check : re-check the accepted path at ``certify_step`` before returning it. Default True.
-    swept_certify : run that final check with padded-clearance interval tests (``robot.checking.swept``): one
-        test, with every pair's safety distance set to what the stretch's motion could take off it, clears a
-        whole stretch of an edge continuously; the exact ``certify_step`` points are tested only where some pair
-        is closer than that. Same guarantee on the fine grid, far fewer checks. Used on cells of at least
-        the certifier's ``min_points`` fine points (20 for coal's padded tests, 3 for padded spheres), where a
-        padded test costs less than their point checks;
-        the other edges' points are checked in batches. Default True (ignored by checkers without a padded tester,
-        e.g. point2d's exact segments).
+    swept_certify : run that final check continuously where the checker can. On a sphere-stage checker
+        (``SegmentCertifier``, the default checker of arms) each edge is proven free everywhere, not only at its
+        points: cells of ``certify_step`` (8x that at first, halved where their padded spheres touch) are cleared
+        by padded spheres, the checker's free tables and coal with padded margins; a cell nothing clears has its
+        centre tested exactly and is halved down to ``certify_step`` / 16, below which its edge fails (a contact
+        or a graze closer than that cell's padding). Else, with padded-clearance interval tests
+        (``robot.checking.swept``) on cells of at least the certifier's ``min_points`` fine points and the
+        ``certify_step`` points elsewhere. Default True (ignored by checkers with exact segment tests, point2d's);
+        ``False``: the ``certify_step`` points only.
     exact_neighbourhood : with an exact vectorised segment test (point2d), also test the unverified edges within
         this many hops of a candidate's nodes in the same call as the candidate's own (fewer search-and-check
         rounds; 0 = the candidate only), [0, 10]. Default 2.

@@ -105,14 +105,19 @@ class LazyPRM(ob.Planner):
         ``certify_step`` defaults to its longest valid segment, so the points checked are exactly those of OMPL's
         ``DiscreteMotionValidator``: ``si.checkMotion`` passes on every segment). ``swept``: on an arm with a padded
         tester the stretches between those points are cleared by padded-clearance interval tests (continuous).
+        ``continuous``: every segment is proven free everywhere (the checker's ``certify_segment``: the default
+        checker of arms); ``resolution`` is then the width of the certificate's cells before they are halved.
         """
         o, v = self.options, self._engine.validity
         if o.final_min_step_check:
             res: float | None = o.certify_step
         else:
             res = None if o.variable_step else o.min_step
+        continuous = bool(o.final_min_step_check and o.swept_certify and not v.exact
+                          and self._engine.step_norm == "max" and v.continuous() is not None)
         return {"exact": bool(v.exact), "resolution": None if v.exact else res, "norm": self._engine.step_norm,
-                "swept": bool(o.swept_certify and not v.exact and v.swept() is not None)}
+                "swept": bool(o.swept_certify and not v.exact and (continuous or v.swept() is not None)),
+                "continuous": continuous}
 
     # ------------------------------------------------------------------ OMPL life cycle
     def setup(self) -> None:

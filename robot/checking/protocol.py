@@ -24,6 +24,9 @@ Abilities
       meaningful with ``exact_motions`` true; the Lazy PRM then tests whole candidates exactly.
     - ``CertifyingChecker``: ``swept_certifier()`` returns an ``IntervalCertifier`` (or ``None`` when the robot
       has a joint it cannot bound): one padded test clears a whole stretch of a motion continuously.
+    - ``SegmentCertifier``: ``certify_segment(q0, q1, half_width, min_half_width)`` proves a whole straight motion
+      free continuously, or returns where it collides or where no proof reached (``spheres.SphereCollisionChecker``:
+      padded spheres, then coal with padded margins); the Lazy PRM then certifies its paths with it.
     - ``PairNamingChecker``: ``colliding_pairs(q)`` names the geometry pairs in contact (the collision statuses'
       messages quote them).
     - ``RunChecker``: ``valid_runs(Q, runs)`` checks segments' points run by run and may skip the exact tests
@@ -237,6 +240,19 @@ class CertifyingChecker(Checker, Protocol):
 
 
 @runtime_checkable
+class SegmentCertifier(Checker, Protocol):
+    """A checker that certifies a whole straight motion continuously (``spheres.SphereCollisionChecker``)."""
+
+    def certify_segment(self, q0: np.ndarray, q1: np.ndarray, half_width: float, min_half_width: float,
+                        exact_half_width: float | None = None) -> float | None:
+        """``None`` when every configuration of the in-limits segment q0 -> q1 is proven free, else the fraction
+        t of a configuration q0 + t (q1 - q0) found colliding or left unproven at cells of ``min_half_width``
+        (rad, max-norm); the proof starts from cells of ``half_width`` and runs exact tests on cells of at most
+        ``exact_half_width`` (default ``half_width``)."""
+        ...
+
+
+@runtime_checkable
 class NamedPair(Protocol):
     """A geometry pair by its links' names."""
 
@@ -271,4 +287,4 @@ def provides(obj: Any, protocol: type) -> bool:
 
 
 __all__ = ["Checker", "CertifyingChecker", "ExactSegmentChecker", "IntervalCertifier", "MotionResult", "NamedPair",
-           "PairNamingChecker", "RunChecker", "SphereTableChecker", "SphereTables", "provides"]
+           "PairNamingChecker", "RunChecker", "SegmentCertifier", "SphereTableChecker", "SphereTables", "provides"]

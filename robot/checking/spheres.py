@@ -78,9 +78,12 @@ free continuously in one kernel call per level, the others by the exact checker'
 (``swept.SweptCertifier``) at the same half-width; what neither proves has its centre checked exactly and is halved,
 down to a minimum half-width (then the segment is not certified). Robot-robot pairs are padded by their relative
 motion only (the joints that carry both bodies move them rigidly: ``SphereStage.interval_flags``). The same test is
-an ``IntervalCertifier`` (``sphere_certifier()``); the planner's certification keeps the exact checker's coal test
-(``swept_certifier()``), which measured faster in planner time, where no geometry is a mesh; with meshes the planner
-certifies by points (``MESH_MIN_POINTS``).
+an ``IntervalCertifier`` (``sphere_certifier()``). The Lazy PRM certifies its paths with ``certify_segment``: cells of
+the certification step tile each edge; padded spheres clear most of them in one kernel call per level, free tables the
+robot-robot pairs whose cell stays in one free table cell, coal with padded margins the pairs left (on hulls first);
+coarse cells are halved rather than sent to coal (a padded mesh test costs 30-70 us, a padded sphere row ~1 us). On
+the MBM problems this costs 1.2-1.6x the time of checking the step's points (paired, same process), and it rejects
+the grazes those points step over (a UR5 finger tip clipping a shelf over 0.3 mrad between two 0.002 rad points).
 
 Why numba: it installs as a binary wheel with ``pip install -e .`` (the README's two commands), needs no compiler
 toolchain, and compiles the kernel to machine code on first use; ``cache=True`` keeps that code on disk
@@ -128,7 +131,7 @@ from servoplan.robot.checking.sphere_kernel import (
     self_pair_rows,
     table_rows,
 )
-from servoplan.robot.checking.swept import _chain
+from servoplan.robot.checking.swept import MARGIN_EPS, _chain
 from servoplan.robot.model import RobotModel
 from servoplan.robot.scene import Scene
 
@@ -2097,6 +2100,49 @@ class SphereStage:
                      _NO_AMB, _NO_NAMB, _width(Q.shape[0]), self._TM, self._TB)
         return out
 
+    def interval_tables(self, Q: np.ndarray, direction: np.ndarray, half_width: float) -> dict[int, np.ndarray]:
+        """Robot-robot pairs that their free tables (``pair_tables``) prove apart over the intervals of
+        ``interval_classify``: collision-pair id -> (n,) bool, True where both ends of the interval around row q of
+        Q fall in one free cell (a closed box in the table's joints, so the straight motion between them stays in
+        it). The kernel reads tables at points only, so its padded tests leave these pairs open."""
+        out: dict[int, np.ndarray] = {}
+        if not self.tables:
+            return out
+        Q = np.asarray(Q, dtype=float).reshape(-1, self.nq)
+        step = half_width * np.asarray(direction, dtype=float)
+        lo, hi = Q - step, Q + step
+        for t in self.tables:
+            pid = self.pair_id.get((int(t.geoms[0]), int(t.geoms[1])))
+            if pid is None or any(2 * abs(float(step[q])) >= w for q, w in zip(t.q, t.width, strict=True)):
+                continue
+            a0, a1 = t.cells(lo)
+            b0, b1 = t.cells(hi)
+            out[pid] = (a0 == b0) & (a1 == b1) & t.free[a0, a1].astype(bool)
+        return out
+
+    def interval_classify(self, Q: np.ndarray, direction: np.ndarray,
+                          half_width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``interval_flags`` with the pairs left open: ``(out (n,), amb (n, pairs), namb (n,))``, ``out`` 0 where the
+        interval around row q is proven free by padded spheres, 2 where inner spheres prove q itself colliding, 1
+        where the padded spheres of the pairs ``amb[i, :namb[i]]`` (collision-pair ids) touch: those pairs decide
+        the interval (the others are apart over all of it). The NumPy back-end leaves every pair open on a 1."""
+        Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, self.nq)
+        n = Q.shape[0]
+        if self.options.backend == "numpy":
+            out = self._interval_flags_numpy(Q, np.asarray(direction, dtype=float), half_width)
+            amb = np.tile(np.arange(self.n_pairs, dtype=np.int64), (n, 1))
+            return out, amb, np.where(out == 1, self.n_pairs, 0).astype(np.int64)
+        if not self._ranked:
+            self._rank_pairs()
+        _, kp, _ = self._relative_groups()
+        buf = self._unit_pads(np.asarray(direction, dtype=float)) * (half_width * (1 + 1e-9))
+        out = np.zeros(n, dtype=np.uint8)
+        amb = np.empty((n, max(self.n_pairs, 1)), dtype=np.int64)
+        namb = np.zeros(n, dtype=np.int64)
+        _nb_classify(Q, _order_array(n, False), 0, False, self._F, self._I, buf, kp, self.always, 1, out, amb, namb,
+                     _width(n), self._TM, self._TB)
+        return out, amb, namb
+
     def _interval_flags_numpy(self, Q: np.ndarray, direction: np.ndarray, half_width: float) -> np.ndarray:
         """``interval_flags`` on the NumPy reference (obstacles, then each group of robot-robot pairs)."""
         levers, _, sets = self._relative_groups()
@@ -2134,10 +2180,14 @@ class SphereStage:
             nj = int(self.kin.parent.shape[0])
             grow = 1 + ENCLOSE_PAD
             blocks = []
+            filled = c.stop > c.start
             for L in [self.sphere_lever()] + list(rel):
                 G = np.zeros((c.n_geoms, self.nq))
-                for g in np.flatnonzero(c.stop > c.start).tolist():
-                    G[g] = L[c.start[g]:c.stop[g]].max(axis=0)
+                if self._tiled:  # the geometries' sphere ranges tile the fine rows in order (``_pad_buffer``)
+                    G[filled] = np.maximum.reduceat(L, c.start[filled], axis=0)
+                else:
+                    for g in np.flatnonzero(filled).tolist():
+                        G[g] = L[c.start[g]:c.stop[g]].max(axis=0)
                 J = np.zeros((nj, self.nq))
                 np.maximum.at(J, np.asarray(c.geom_joint), G)
                 F = L[self._perm]
@@ -2384,20 +2434,6 @@ class SphereCollisionChecker(CollisionChecker):
             C, R = close_cover(og.geometry, (np.concatenate(Cs), np.concatenate(Rs)), tol_of[g], self.spheres)
             covers[g] = _to_joint(C, R, og.placement)
         return np.array(chosen, dtype=np.int64), covers
-
-    def swept_certifier(self) -> Any:
-        """The exact checker's padded-clearance tester (``swept.SweptCertifier``), its ``min_points`` raised to
-        ``MESH_MIN_POINTS`` where a geometry of the robot or the scene is a mesh.
-
-        Why: a padded test is coal on every pair with its margin. On random configurations it costs ~10 sphere-stage
-        point checks on the HP20D and the UR5 alike (5.8 / 11.7 us against 0.65 / 1.1 us), but the planner's cells
-        lie near obstacles, where coal's padded mesh tests walk deep into the meshes' trees and fail more often:
-        on the compare bench's UR5 problems the Lazy PRM took 0.74x the time certifying by points (0.84x per
-        problem, 30 problems, two interleaved runs), on the HP20D's capsules 1.4x (so its cells keep the test)."""
-        sw = super().swept_certifier()
-        if sw is not None and self._has_mesh:
-            sw.min_points = MESH_MIN_POINTS
-        return sw
 
     def sphere_tables(self) -> SphereTables | None:
         """``SphereTableChecker.sphere_tables``: the stage's kernel tables (pairs ranked) and the joint limits;
@@ -2715,14 +2751,153 @@ class SphereCollisionChecker(CollisionChecker):
         c.time_s += time.perf_counter() - t0
         return True
 
+    def certify_segment(self, q0: np.ndarray, q1: np.ndarray, half_width: float, min_half_width: float,
+                        exact_half_width: float | None = None) -> float | None:
+        """Continuous certificate of the in-limits segment q0 -> q1 for a planner: ``None`` when every configuration
+        on it is proven free, else the fraction t in [0, 1] of a configuration q0 + t (q1 - q0) that collides or
+        that no proof reached (the first one found, walking from q0).
+
+        The segment is tiled by cells of max-norm half-width ``half_width`` (rad), each tested at its centre: padded
+        spheres clear a cell in one kernel call for all of them (``SphereStage.interval_classify``), free tables the
+        robot-robot pairs whose cell stays in one free table cell (``SphereStage.interval_tables``). A cell left
+        open wider than ``exact_half_width`` (default ``half_width``) is halved; a narrower one goes to coal on the
+        pairs still open, each with a security margin grown by the most the cell's motion can bring that pair
+        closer (``swept.SweptCertifier.pair_lever``; a padded mesh test walks deep into both trees, ~30-70 us, where
+        a padded sphere row costs ~1 us, hence the halving first), and if coal does not clear it, its centre is
+        tested exactly (a collision ends the certificate) and it is halved, down to ``min_half_width``, below which
+        it is reported unproven (a contact closer than its padding, or a graze); a cell holding an end of the segment
+        goes down to ``min_half_width`` / ``END_SPLIT``. Counted as one configuration per cell tested."""
+        t0 = time.perf_counter()
+        D = q1 - q0
+        dmax = float(np.max(np.abs(D))) if D.size else 0.0
+        c, sc = self.counters, self.sphere_counters
+        if self._static_collision is not None or self._blocked:
+            c.configs += 1
+            c.time_s += time.perf_counter() - t0
+            return 0.0
+        if dmax == 0.0:
+            hit = self._staged(q0)
+            c.configs += 1
+            c.time_s += time.perf_counter() - t0
+            return 0.0 if hit else None
+        m = max(1, math.ceil(dmax / (2 * half_width) - 1e-12))
+        h = 0.5 / m
+        ts = (np.arange(m) + 0.5) / m
+        lever = self._pair_lever()
+        absd = np.abs(D)
+        wide = (half_width if exact_half_width is None else exact_half_width) * (1 + 1e-9)
+        end_cells = min_half_width / END_SPLIT
+        result: float | None = None
+        while ts.size and result is None:
+            M = q0 + ts[:, None] * D
+            c.configs += ts.size
+            sc.sphere_configs += ts.size
+            if h * dmax > wide:  # a coarse cell: padded spheres only (no pair lists), halved where they touch
+                open_cells = ts[self.stage.interval_flags(M, D, h) != 0]
+                sc.sphere_free += ts.size - open_cells.size
+                sc.certified_intervals += ts.size - open_cells.size
+                halve = open_cells.tolist()
+            else:
+                result, halve = self._fine_cells(M, ts, D, h, dmax, min_half_width, lever, absd, end_cells)
+            if result is None and halve:
+                h *= 0.5
+                mid = np.asarray(halve)
+                ts = np.sort(np.concatenate([mid - h, mid + h]))
+            else:
+                ts = ts[:0]
+        c.time_s += time.perf_counter() - t0
+        return result
+
+    def _fine_cells(self, M: np.ndarray, ts: np.ndarray, D: np.ndarray, h: float, dmax: float,
+                    min_half_width: float, lever: np.ndarray, absd: np.ndarray,
+                    end_half_width: float) -> tuple[float | None, list[float]]:
+        """One fine level of ``certify_segment``: the cells centred at M (rows; fractions ``ts``) of half-width h.
+        Returns (the fraction of a failure, or ``None``; the cells to halve). A cell holding an end of the segment
+        is halved down to ``end_half_width`` rather than ``min_half_width``: an end is a valid configuration, often
+        a goal set close to a contact, and a contact the motion leaves is proven by ever smaller cells at the end
+        and wider ones behind them."""
+        c, sc = self.counters, self.sphere_counters
+        out, amb, namb = self.stage.interval_classify(M, D, h)
+        cleared = int(np.count_nonzero(out == 0))
+        sc.sphere_free += cleared
+        sc.certified_intervals += cleared
+        if cleared == out.shape[0]:
+            return None, []
+        tabled = self.stage.interval_tables(M, D, h)
+        halve: list[float] = []
+        for k in np.flatnonzero(out).tolist():
+            if out[k] == 2:
+                sc.proven += 1
+                return float(ts[k]), []
+            pairs = amb[k, :namb[k]]
+            if tabled:
+                pairs = np.array([p for p in pairs.tolist() if p not in tabled or not tabled[p][k]], dtype=np.int64)
+                if not pairs.size:
+                    sc.certified_intervals += 1
+                    continue
+            sc.exact_intervals += 1
+            if self._padded_apart(M[k], pairs, h * (lever[pairs] @ absd)):
+                sc.certified_intervals += 1
+                continue
+            c.configs += 1
+            end = ts[k] - h <= 1e-12 or ts[k] + h >= 1.0 - 1e-12
+            if self._settle(M[k], pairs) or h * dmax <= (end_half_width if end else min_half_width):
+                return float(ts[k]), []
+            halve.append(float(ts[k]))
+        return None, halve
+
+    def _pair_lever(self) -> np.ndarray:
+        """(collision pairs, nq): ``swept.SweptCertifier.pair_lever`` of the exact checker (made once)."""
+        lever = self.__dict__.get("_pair_lever_rows")
+        if lever is None:
+            sw = super().swept_certifier()
+            if sw is None:
+                raise InvalidRequest("continuous certification needs 1-dof revolute or prismatic joints",
+                                     field="robot")
+            lever = self.__dict__["_pair_lever_rows"] = np.asarray(sw.pair_lever, dtype=float)
+        return lever
+
+    def _padded_apart(self, q: np.ndarray, pairs: np.ndarray, pads: np.ndarray) -> bool:
+        """Whether coal finds each of ``pairs`` (collision-pair ids) at ``q`` farther apart than its own security
+        margin plus ``pads`` (m) plus ``swept.MARGIN_EPS`` (GJK's tolerance): then the pair stays apart wherever
+        the motion moves it by less than its pad. A mesh pair is tried on its convex hulls first (``_settle``'s
+        pre-test, its margin grown by the same pad): hulls that far apart prove the meshes that far apart."""
+        kept = self.__dict__.get("_padded_data")
+        if kept is None:
+            gd = self._history_free(self._gmodel.createData())
+            hull = self._hull_stage
+            hd = None if hull is None else self._history_free(hull[0].createData())
+            kept = self.__dict__["_padded_data"] = (
+                self._model.createData(), gd, [float(r.security_margin) for r in gd.collisionRequests], hd,
+                None if hull is None else [float(r.security_margin) for r in hull[1].collisionRequests])
+        data, gd, base, hd, hbase = kept
+        model, gm = self._model, self._gmodel
+        pin.updateGeometryPlacements(model, data, gm, gd, q)
+        hull = self._hull_stage if hd is not None else None
+        placed = False
+        reqs = gd.collisionRequests
+        for p, pad in zip(pairs.tolist(), pads.tolist(), strict=True):
+            if hull is not None and hull[2][p]:
+                if not placed:
+                    pin.updateGeometryPlacements(model, data, hull[0], hd)  # the joint frames of ``q``, placed
+                    placed = True
+                hreq = hd.collisionRequests[p]
+                hreq.security_margin = hbase[p] + pad + MARGIN_EPS
+                hreq.distance_upper_bound = hreq.security_margin + PAIR_DISTANCE_BOUND
+                if not pin.computeCollision(hull[0], hd, p):
+                    continue
+            req = reqs[p]
+            req.security_margin = base[p] + pad + MARGIN_EPS
+            req.distance_upper_bound = req.security_margin + PAIR_DISTANCE_BOUND
+            if pin.computeCollision(gm, gd, p):
+                return False
+        return True
+
     def sphere_certifier(self) -> SphereIntervalCertifier:
         """Padded-sphere interval certification (``SphereIntervalCertifier``), an ``IntervalCertifier``.
 
-        Not the planner's (``swept_certifier`` stays the exact checker's coal test): on the MBM UR5 and Panda and
-        the HP20D it halves the certification's checks, but the Lazy PRM measured 1.1-1.25x slower with it; the
-        padded spheres in front of coal's padded test at coal's half-widths (coal only on the cells they leave)
-        measured 0.93x on the HP20D and 1.03x on the UR5 (compare problems, planner time, paired): the UR5's
-        padded spheres clear few cells near its obstacles."""
+        Not the planner's: its cells fall back to points where they fail, so it certifies the grid, not the segment.
+        The Lazy PRM certifies with ``certify_segment``, continuous to the end."""
         cached = self.__dict__.get("_sphere_certifier")
         if cached is None:
             cached = self.__dict__["_sphere_certifier"] = SphereIntervalCertifier(self)
@@ -2738,15 +2913,15 @@ class SphereCollisionChecker(CollisionChecker):
         return np.fromiter((not cc(q, True) for q in Q), dtype=bool, count=Q.shape[0])
 
 
+#: ``certify_segment`` halves a cell that holds an end of its segment down to its ``min_half_width`` / this (a goal
+#: ~20 um from a contact needs cells ~256x finer than the certification's; coal's tolerance, ``swept.MARGIN_EPS``
+#: = 10 um, is the floor of what any cell proves)
+END_SPLIT = 1024
 #: the sphere certifier's interval half-widths (rad of max-norm motion), coarse to fine: a padded-sphere test costs
 #: about one kernel row, so a cell that fails is halved rather than checked point by point
 SPHERE_HALF_WIDTHS = (0.04, 0.02, 0.01, 0.005, 0.0025)
 #: a padded-sphere test is worth it on a cell of at least this many fine points (``SphereIntervalCertifier``)
 SPHERE_MIN_POINTS = 3
-#: the planner's coal padded test on a sphere-stage checker with meshes is worth it on a cell of at least this many
-#: fine points (``SphereCollisionChecker.swept_certifier``): more than the coarsest cell at the default certify_step
-#: holds (41 points), so such a checker's paths are certified by points
-MESH_MIN_POINTS = 64
 
 
 class SphereIntervalCertifier:
@@ -2808,7 +2983,7 @@ def sphere_checker(robot: RobotModel, scene: Scene, options: CollisionOptions | 
     return SphereCollisionChecker(robot, scene, options, base_dir=base_dir, spheres=spheres)
 
 
-__all__ = ["MESH_MIN_POINTS", "SPHERE_HALF_WIDTHS", "SPHERE_MIN_POINTS", "SphereCollisionChecker", "SphereCounters",
+__all__ = ["SPHERE_HALF_WIDTHS", "SPHERE_MIN_POINTS", "SphereCollisionChecker", "SphereCounters",
            "SphereCover", "SphereIntervalCertifier", "SphereOptions",
            "SphereStage",
            "cover_geometry", "fit_cover", "flags_numpy", "obstacle_table", "sphere_checker", "warm"]

@@ -103,6 +103,19 @@ def test_summary_and_targets_from_rows() -> None:
     assert verdicts["ur5: Lazy PRM median <= RRTConnect median"] is True
 
 
+def test_a_graze_between_certification_points_is_not_returned(scenes: FastScenes) -> None:
+    """UR5 bookshelf_small 0025, seed 1000: certified at the 0.002 rad points alone, the Lazy PRM returned a path
+    whose finger tip clips the shelf's top over 0.3 mrad between two of them, found by the 0.005 rad re-check. Its
+    continuous certificate (the default) rejects that edge: the path it returns passes the re-check."""
+    data, base = load_problem(MBM, "ur5", "bookshelf_small", "0025")
+    req = PlanRequest.from_json({**data, **planner_fields("lazyprm", 10.0, 1000)}, base_dir=base)
+    res = plan(req, cache=scenes.cache())
+    assert res.status == "SUCCESS", res.message
+    assert res.stats["continuous"] is True and res.stats["resolution"] == 0.002
+    ok, _ = recheck_path(CollisionChecker(req.robot, req.scene), np.asarray(res.path))
+    assert ok
+
+
 def test_a_goal_in_a_tight_spot_is_reached(scenes: FastScenes) -> None:
     """Panda table_pick 0003: every first edge to the goal (a grasp near the table) collides; before endpoint
     reconnection the planner grew 20 000 nodes elsewhere and timed out after 10 s (now ~0.1 s)."""

@@ -54,7 +54,8 @@ def test_a_user_space_sizes_the_planner_and_its_certificate_names_the_resolution
     lvs = si.getStateSpace().getLongestValidSegmentLength()
     assert o == LazyPRMOptions.for_space(2, si.getStateSpace().getMaximumExtent(), lvs)
     assert o.certify_step == pytest.approx(lvs) and o.initial_nodes == 50 and o.max_nearest_neighbors == 6
-    assert planner.certificate == {"exact": False, "resolution": pytest.approx(lvs), "norm": "l2", "swept": False}
+    assert planner.certificate == {"exact": False, "resolution": pytest.approx(lvs), "norm": "l2", "swept": False,
+                                   "continuous": False}
     si3, _ = space_information(user_map("wall3d"))
     assert LazyPRM(si3).options.initial_nodes == 150
     explicit = LazyPRM(si, LazyPRMOptions(initial_nodes=20))  # given options are used as given

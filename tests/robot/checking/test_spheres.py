@@ -15,7 +15,6 @@ from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.checking.factory import CHECKER_ENV, default_checker
 from servoplan.robot.checking.protocol import IntervalCertifier
 from servoplan.robot.checking.spheres import (
-    MESH_MIN_POINTS,
     RADIUS_PAD,
     SphereCollisionChecker,
     SphereOptions,
@@ -369,6 +368,80 @@ def test_continuous_certification_rejects_a_grazing_edge_the_point_checks_miss()
     assert checker.sphere_counters.certified_intervals > 0
 
 
+def test_the_segment_certificate_rejects_the_grazing_edge_and_proves_free_ones() -> None:
+    """``certify_segment`` (the Lazy PRM's final check): the graze that the 0.01 rad points step over is found, at a
+    configuration in contact (or within a cell's padding of it); a free segment is proven, most cells by padded
+    spheres alone."""
+    checker, q0, q1 = _grazing_case()
+    exact = CollisionChecker(checker.robot, checker.scene)
+    t = checker.certify_segment(q0, q1, 0.008, 0.001 / 16, 0.001)
+    assert t is not None
+    q = q0 + t * (q1 - q0)
+    assert not exact.is_valid(q) or exact.clearance(q) < 1e-3
+    far0, far1 = -q1, -q0
+    checker.reset_counters()
+    assert checker.certify_segment(far0, far1, 0.008, 0.001 / 16, 0.001) is None
+    sc = checker.sphere_counters
+    assert sc.certified_intervals > 0 and sc.exact_intervals < sc.certified_intervals
+
+
+def test_a_goal_20_um_from_a_contact_is_reached_by_a_proven_segment() -> None:
+    """A block raised under the HP20D's wrist until the goal is 20 um above it: the arm lowering onto it is proven
+    free, both ways, by cells that shrink towards that end (``END_SPLIT``), where cells halved only to the
+    certification's 1/16 stop ~0.2 mrad short of it."""
+    robot = load_robot("hp20d")
+    q1 = np.array([0.0, 0.6, -0.3, 0.0, -0.9, 0.0])
+    q0 = q1 + np.array([0.0, -0.25, 0.0, 0.0, 0.0, 0.0])
+    data = robot.model.createData()
+    pin.forwardKinematics(robot.model, data, q1)
+    w = np.asarray(data.oMi[6].translation)
+
+    def scene_at(z: float) -> Scene:
+        return Scene(obstacles=[Obstacle(name="block", shape="box", size=[0.4, 0.4, 0.1],
+                                         pose=Pose(xyz=[float(w[0]), float(w[1]), z - 0.05]))])
+
+    z = float(w[2]) - 0.3
+    for _ in range(8):
+        z += CollisionChecker(robot, scene_at(z)).clearance(q1) - 2e-5
+    exact = CollisionChecker(robot, scene_at(z))
+    assert exact.clearance(q1) == pytest.approx(2e-5, abs=1e-6) and exact.check_motion(q0, q1, 1e-4)
+    checker = SphereCollisionChecker(robot, scene_at(z))
+    assert checker.certify_segment(q0, q1, 0.008, 0.001 / 16, 0.001) is None
+    assert checker.certify_segment(q1, q0, 0.008, 0.001 / 16, 0.001) is None
+
+
+def test_a_proven_segment_is_free_at_every_point_of_a_dense_scan() -> None:
+    """Soundness on meshes: UR5 segments through a cluttered cell (shelves, boxes, the floor), each proven or not by
+    ``certify_segment``; every proven one is scanned at 1e-4 rad with the exact checker and never collides, and a
+    rejection names a configuration that collides or lies within the padding of a contact."""
+    robot = load_robot("ur5")
+    rng = np.random.default_rng(11)
+    obstacles = [Obstacle(name=f"box{i}", shape="box", size=[float(v) for v in rng.uniform(0.05, 0.3, 3)],
+                          pose=Pose(xyz=[float(v) for v in rng.uniform([-0.6, -0.6, 0.0], [0.6, 0.6, 0.8])]))
+                 for i in range(8)]
+    scene = Scene(obstacles=obstacles, floor=Floor(z=0.0))
+    checker = SphereCollisionChecker(robot, scene)
+    exact = CollisionChecker(robot, scene)
+    proven = rejected = 0
+    while proven < 12 or rejected < 4:
+        q0 = rng.uniform(robot.lower, robot.upper)
+        if not exact.is_valid(q0):
+            continue
+        q1 = np.clip(q0 + rng.uniform(-0.25, 0.25, robot.nq), robot.lower, robot.upper)
+        t = checker.certify_segment(q0, q1, 0.008, 0.001 / 16, 0.001)
+        if t is None:
+            if proven >= 12:
+                continue
+            n = int(np.ceil(np.max(np.abs(q1 - q0)) / 1e-4))
+            assert exact.is_valid_batch(q0 + (np.arange(n + 1) / n)[:, None] * (q1 - q0)).all()
+            proven += 1
+        elif rejected < 4:
+            assert 0.0 <= t <= 1.0
+            q = q0 + t * (q1 - q0)
+            assert not exact.is_valid(q) or exact.clearance(q) < 0.01
+            rejected += 1
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # inner spheres, classification, the planner's certifier, the default checker
 
@@ -462,9 +535,7 @@ def test_the_sphere_certifier_is_sound_and_pads_robot_pairs_by_their_relative_mo
     cert = checker.sphere_certifier()
     assert isinstance(cert, IntervalCertifier) and cert.min_points >= 2
     sw = checker.swept_certifier()
-    assert isinstance(sw, SweptCertifier)  # the planner's: coal's padded test, on cells worth it
-    # the UR5's meshes: its cells are certified by points (a padded mesh test near obstacles costs more)
-    assert sw.min_points == (MESH_MIN_POINTS if name == "ur5" else swept.MIN_POINTS)
+    assert isinstance(sw, SweptCertifier) and sw.min_points == swept.MIN_POINTS  # the exact checker's own
     rng = np.random.default_rng(11)
     free = robot.random_configurations(rng, 400)
     free = free[exact.is_valid_batch(free)][:120]

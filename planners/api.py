@@ -31,7 +31,7 @@ from ompl import util as ou
 
 from servoplan.planners import registry
 from servoplan.planners.lazy_prm import LazyPRM, kernels, lane, warm_imports
-from servoplan.planners.lazy_prm.certify import CONTINUOUS_MIN_SPLIT, CONTINUOUS_START
+from servoplan.planners.lazy_prm.certify import continuous_cells
 from servoplan.planners.ompl_bridge import DEFAULT_STEP, PlanningContext, make_context, path_array
 from servoplan.planners.problem import PlanRequest, PlanResult
 from servoplan.planners.smoothing import path_length, simplify
@@ -542,12 +542,11 @@ def _segment_test(checker: Checker, resolution: float,
     point at the resolution; with ``continuous`` (the planner's paths are proven free everywhere) the checker's
     ``certify_segment`` on cells of the resolution, as the Lazy PRM certifies its edges, so that a smoothed path
     keeps the certificate."""
-    if continuous and provides(checker, SegmentCertifier):
-        half = 0.5 * resolution
+    if continuous and provides(checker, SegmentCertifier) and checker.certifies_segments:  # type: ignore[attr-defined]
+        cells = continuous_cells(resolution)
 
         def proven(a: np.ndarray, b: np.ndarray) -> bool:
-            return checker.certify_segment(a, b, half * CONTINUOUS_START, half / CONTINUOUS_MIN_SPLIT,  # type: ignore[attr-defined]
-                                           half) is None
+            return checker.certify_segment(a, b, *cells) is None  # type: ignore[attr-defined]
 
         return proven
 

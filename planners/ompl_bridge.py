@@ -228,7 +228,8 @@ class CheckerValidity(ob.StateValidityChecker):
         ``None`` (looked up once)."""
         if self._continuous is False:
             c = self._checker
-            self._continuous = c.certify_segment if not self.exact and provides(c, SegmentCertifier) else None  # type: ignore[attr-defined]
+            ok = not self.exact and provides(c, SegmentCertifier) and bool(c.certifies_segments)  # type: ignore[attr-defined]
+            self._continuous = c.certify_segment if ok else None  # type: ignore[attr-defined]
         return self._continuous
 
     def sphere_table_checker(self) -> SphereTableChecker | None:

@@ -30,6 +30,13 @@ CERT_CHUNK = 512
 CERT_FIRST = 8
 
 
+def continuous_cells(step: float) -> tuple[float, float, float]:
+    """The cell half-widths (rad, max-norm) of a continuous certificate at certification step ``step``: the first
+    cells', the smallest's, and the widest that coal tests (``SegmentCertifier.certify_segment``'s arguments)."""
+    fine = 0.5 * step
+    return fine * CONTINUOUS_START, fine / CONTINUOUS_MIN_SPLIT, fine
+
+
 class Certification(EdgeChecking):
     """``LazyPRM``'s final check of an accepted path (a mixin over ``EdgeChecking``)."""
 
@@ -112,9 +119,7 @@ class Certification(EdgeChecking):
         ``CONTINUOUS_MIN_SPLIT``. The first edge that fails is returned with the configuration where it collides or
         where no proof reached (its seed); a proven edge is valid, every configuration on it free."""
         g = self._g
-        half = 0.5 * self.options.certify_step * CONTINUOUS_START
-        fine = 0.5 * self.options.certify_step
-        least = 0.5 * self.options.certify_step / CONTINUOUS_MIN_SPLIT
+        half, least, fine = continuous_cells(self.options.certify_step)
         for e, forward in todo:
             if ptc.eval():
                 return [], True
@@ -278,4 +283,4 @@ class _CellsCompiled:
         return self._k.cell_points(mask, r0, r1, bool(forward))
 
 
-__all__ = ["CERT_CHUNK", "CERT_FIRST", "CONTINUOUS_MIN_SPLIT", "Certification"]
+__all__ = ["CERT_CHUNK", "CERT_FIRST", "CONTINUOUS_MIN_SPLIT", "CONTINUOUS_START", "Certification", "continuous_cells"]

@@ -243,6 +243,10 @@ class CertifyingChecker(Checker, Protocol):
 class SegmentCertifier(Checker, Protocol):
     """A checker that certifies a whole straight motion continuously (``spheres.SphereCollisionChecker``)."""
 
+    #: whether ``certify_segment`` works for this robot (it bounds how fast each pair's distance can change, which
+    #: needs 1-dof revolute or prismatic joints)
+    certifies_segments: bool
+
     def certify_segment(self, q0: np.ndarray, q1: np.ndarray, half_width: float, min_half_width: float,
                         exact_half_width: float | None = None) -> float | None:
         """``None`` when every configuration of the in-limits segment q0 -> q1 is proven free, else the fraction

@@ -70,20 +70,19 @@ whole-configuration verdict: 0 disagreements on 28 000 MBM-style and near-contac
 HP20D and the MBM UR5 and Panda, once the exact checker's requests no longer depend on the queries before them
 (``CollisionChecker._history_free``).
 
-Continuous certification (``SphereCollisionChecker.certify_motion``). Moving from q to q + d moves a sphere centre
-by at most ``lever[s] @ |d|`` (``proxy.point_lever``); a sphere padded by ``h * lever[s] @ |D|`` therefore contains
-its geometry over the whole interval of half-width h (fraction of the segment q0 -> q0 + D) around the test
-configuration. A segment is cut into intervals; those whose padded spheres (every pair) touch nothing are certified
-free continuously in one kernel call per level, the others by the exact checker's own padded-clearance test
-(``swept.SweptCertifier``) at the same half-width; what neither proves has its centre checked exactly and is halved,
-down to a minimum half-width (then the segment is not certified). Robot-robot pairs are padded by their relative
-motion only (the joints that carry both bodies move them rigidly: ``SphereStage.interval_flags``). The same test is
-an ``IntervalCertifier`` (``sphere_certifier()``). The Lazy PRM certifies its paths with ``certify_segment``: cells of
-the certification step tile each edge; padded spheres clear most of them in one kernel call per level, free tables the
-robot-robot pairs whose cell stays in one free table cell, coal with padded margins the pairs left (on hulls first);
-coarse cells are halved rather than sent to coal (a padded mesh test costs 30-70 us, a padded sphere row ~1 us). On
-the MBM problems this costs 1.2-1.6x the time of checking the step's points (paired, same process), and it rejects
-the grazes those points step over (a UR5 finger tip clipping a shelf over 0.3 mrad between two 0.002 rad points).
+Continuous certification (``SphereCollisionChecker.certify_segment``; ``certify_motion`` is its checked public form).
+Moving from q to q + d moves a sphere centre by at most ``lever[s] @ |d|`` (``proxy.point_lever``); a sphere padded
+by ``h * lever[s] @ |D|`` therefore contains its geometry over the whole interval of half-width h (fraction of the
+segment q0 -> q0 + D) around the test configuration. Robot-robot pairs are padded by their relative motion only (the
+joints that carry both bodies move them rigidly: ``SphereStage.interval_flags``). Cells tile the segment; padded
+spheres clear most of them in one kernel call per level, free tables the robot-robot pairs whose cell stays in one
+free table cell, coal with padded margins the pairs left (on hulls first); coarse cells are halved rather than sent
+to coal (a padded mesh test costs 30-70 us, a padded sphere row ~1 us); a cell nothing clears has its centre tested
+exactly and is halved down to a minimum (then the segment is not certified). The Lazy PRM certifies its paths so, at
+cells of its certification step: on the MBM problems that costs 1.2-1.6x the time of checking the step's points
+(paired, same process), and it rejects the grazes those points step over (a UR5 finger tip clipping a shelf over
+0.3 mrad between two 0.002 rad points). The padded spheres alone are also an ``IntervalCertifier``
+(``sphere_certifier()``).
 
 Why numba: it installs as a binary wheel with ``pip install -e .`` (the README's two commands), needs no compiler
 toolchain, and compiles the kernel to machine code on first use; ``cache=True`` keeps that code on disk
@@ -2694,62 +2693,19 @@ class SphereCollisionChecker(CollisionChecker):
 
     def certify_motion(self, q0: Any, q1: Any, half_width: float = 0.005, min_half_width: float = 2.5e-4) -> bool:
         """Continuous check of q0 -> q1: ``True`` only if the whole segment (every configuration on it, not only grid
-        points) is proven free; ``False`` if a configuration on it collides or no proof is found.
-
-        The segment is cut into intervals of max-norm half-width ``half_width`` (rad). Level by level, each interval
-        is proven free by its padded spheres (one kernel call for the level), else by the exact checker's
-        padded-clearance test at the same half-width (``swept_certifier``); an interval neither proves has its centre
-        checked exactly (a collision ends the check) and is halved, down to ``min_half_width`` (then ``False``:
-        not provable at that resolution, e.g. a grazing contact).
-        """
-        t0 = time.perf_counter()
+        points) is proven free; ``False`` if a configuration on it collides, an end is outside the joint limits, or
+        no proof is found (``certify_segment`` from cells of max-norm half-width ``half_width`` rad down to
+        ``min_half_width``: e.g. a grazing contact)."""
         q0 = self._vector(q0, "q0")
         q1 = self._vector(q1, "q1")
         for name, v in (("half_width", half_width), ("min_half_width", min_half_width)):
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise InvalidRequest("must be a positive number", field=name)
-        D = q1 - q0
-        dmax = float(np.max(np.abs(D)))
-        c = self.counters
-        c.motions += 1
-        ok = not self._blocked and self._limits_ok(*q0.tolist()) and self._limits_ok(*q1.tolist())
-        if not ok or dmax == 0.0:
-            ok = ok and self.is_valid(q0)
-            c.time_s += time.perf_counter() - t0
-            return bool(ok)
-        m = max(1, math.ceil(dmax / (2 * half_width) - 1e-12))
-        h = 0.5 / m  # half-width as a fraction of the segment
-        ts = (np.arange(m) + 0.5) / m
-        sc = self.sphere_counters
-        sw: Any = False
-        while ts.size:
-            M = q0 + ts[:, None] * D
-            flags = self.stage.interval_flags(M, D, h).astype(bool)
-            sc.sphere_configs += ts.size
-            sc.certified_intervals += int((~flags).sum())
-            c.configs += ts.size
-            todo = ts[flags]
-            if todo.size:
-                if sw is False:
-                    sw = super().swept_certifier()
-                if sw is not None:
-                    free = self._swept_free(sw, q0 + todo[:, None] * D, D, h)
-                    sc.exact_intervals += int(todo.size)
-                    todo = todo[~free]
-            if not todo.size:
-                break
-            if h * dmax <= min_half_width:
-                c.time_s += time.perf_counter() - t0
+        self.counters.motions += 1
+        for name, q in (("q0", q0), ("q1", q1)):
+            if not (self._limits_ok(*q.tolist()) or self._in_limits(q, name)):
                 return False
-            C = q0 + todo[:, None] * D
-            c.configs += todo.size
-            if any(self._cc(q, True) for q in C):
-                c.time_s += time.perf_counter() - t0
-                return False
-            h *= 0.5
-            ts = np.concatenate([todo - h, todo + h])
-        c.time_s += time.perf_counter() - t0
-        return True
+        return self.certify_segment(q0, q1, float(half_width), float(min_half_width)) is None
 
     def certify_segment(self, q0: np.ndarray, q1: np.ndarray, half_width: float, min_half_width: float,
                         exact_half_width: float | None = None) -> float | None:
@@ -2846,11 +2802,17 @@ class SphereCollisionChecker(CollisionChecker):
             halve.append(float(ts[k]))
         return None, halve
 
+    @property
+    def certifies_segments(self) -> bool:
+        """``SegmentCertifier.certifies_segments``: the exact checker has a padded-clearance tester for this robot
+        (its pair levers bound the padded margins)."""
+        return self.swept_certifier() is not None
+
     def _pair_lever(self) -> np.ndarray:
         """(collision pairs, nq): ``swept.SweptCertifier.pair_lever`` of the exact checker (made once)."""
         lever = self.__dict__.get("_pair_lever_rows")
         if lever is None:
-            sw = super().swept_certifier()
+            sw = self.swept_certifier()
             if sw is None:
                 raise InvalidRequest("continuous certification needs 1-dof revolute or prismatic joints",
                                      field="robot")

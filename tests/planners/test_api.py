@@ -152,6 +152,26 @@ def test_ablation_without_final_check_is_certified_by_the_api():
     assert "final_min_step_check is off" in res.message
 
 
+def test_the_api_smoothing_keeps_a_continuous_certificate(monkeypatch):
+    """Without the Lazy PRM's own shortcut the API smooths its path; on the HP20D's default checker every
+    shortcut it accepts is proven free everywhere (``certify_segment``), like the planner's edges, so the result
+    still claims ``continuous``; every segment of the answer is free at 1e-4 rad."""
+    calls = []
+    original = api.simplify
+
+    def spy(P, seg_ok, rng):
+        calls.append(seg_ok.__name__)  # the segment test the smoothing accepts shortcuts with
+        return original(P, seg_ok, rng)
+
+    monkeypatch.setattr(api, "simplify", spy)
+    req = _hp([0.3, 0.9, -0.6, 0.0, -0.3, 0.0], planner_options={"shortcut": False, "pull": False, "direct": False})
+    res = plan(req)
+    assert res.status == "SUCCESS", res.message
+    assert res.stats["continuous"] is True and calls == ["proven"] and res.stats.get("shortcuts", 0) >= 1
+    plain = CollisionChecker(load_robot("hp20d"), req.scene)
+    assert plain_path_ok(plain, np.asarray(res.path), 1e-4)
+
+
 def test_arm_vertex_seeds_put_the_tool_near_vertices():
     robot = load_robot("hp20d")
     scene = _hp([0.0] * 6).scene

@@ -17,6 +17,7 @@ from servoplan.robot.checking.protocol import (
     MotionResult,
     PairNamingChecker,
     RunChecker,
+    SegmentCertifier,
     SegmentTableChecker,
     provides,
 )
@@ -47,6 +48,8 @@ EXPECTED = {  # checker -> (exact segments, certification)
 RUNS = {"spheres"}
 #: the checkers that hand their exact segment tables to the Lazy PRM's exact lane (``SegmentTableChecker``)
 TABLES = {"planar"}
+#: the checkers that prove whole segments free (``SegmentCertifier``)
+SEGMENTS = {"spheres"}
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED))
@@ -64,7 +67,7 @@ def test_each_checker_satisfies_its_protocols(checkers, name):
     assert m.valid == c.check_motion(q0, q1, 0.05)
     for proto, expected in ((ExactSegmentChecker, segments), (CertifyingChecker, certifying),
                             (PairNamingChecker, isinstance(c, PairNamingChecker)), (RunChecker, name in RUNS),
-                            (SegmentTableChecker, name in TABLES)):
+                            (SegmentTableChecker, name in TABLES), (SegmentCertifier, name in SEGMENTS)):
         assert provides(c, proto) is expected and provides(c, proto) is expected  # answered, then kept per class
     if certifying:
         cert = c.swept_certifier()
@@ -83,6 +86,7 @@ def test_the_planners_numpy_view_follows_the_declared_abilities(checkers, name):
     assert (v.exact_nodes_and_edges(Q0, Q0, Q1) is not None) is segments
     assert (v.exact_first_collision(Q0[0], Q1[0]) is not None) is segments
     assert (v.swept() is not None) is certifying
+    assert (v.continuous() is not None) is (name in SEGMENTS)
     before = v.checks()
     v.valid_batch(Q0)
     assert v.checks() == before + 3  # every configuration checked is counted

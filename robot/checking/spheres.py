@@ -102,7 +102,7 @@ import math
 import os
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -1445,6 +1445,8 @@ class RobotPart:
     lever: np.ndarray
     tables: tuple[Any, ...] = ()
     packed_tables: tuple[np.ndarray, np.ndarray] | None = None
+    #: what the stages of this part derive from it alone later (the interval tests' pad groups and pad matrix)
+    memo: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
 
 #: ``RobotPart`` by (cover key, sphere options, robot geometries, robot-robot pairs)
@@ -1561,10 +1563,12 @@ class SphereStage:
         and ``persistent``: rows of ``all_self_pairs``."""
         if not self._ranked:
             self._rank_pairs()
-        return RobotPart(close=refined, still=persistent, kcover=self.kcover, origin=self._origin,
+        part = RobotPart(close=refined, still=persistent, kcover=self.kcover, origin=self._origin,
                          self_pairs=self.self_pairs, cert_pairs=self.cert_pairs,
                          rank=None if self._rank is None else self._rank[self.self_pair_ids],
                          lever=self.sphere_lever(), tables=tuple(self.tables), packed_tables=(self._TM, self._TB))
+        self._memo = part.memo
+        return part
 
     def adopt(self, part: RobotPart) -> None:
         """Take ``part`` (``robot_part`` of a stage of the same robot, cover and robot-robot pairs) instead of
@@ -1580,6 +1584,7 @@ class SphereStage:
             self._refresh_kernel_pairs()
         self._ranked = True
         self._lever = part.lever
+        self._memo = part.memo
 
     def set_tables(self, tables: list[Any]) -> None:
         """Use ``tables`` (``pair_tables.PairTable`` of robot-robot pairs, by robot geometry indices): the kernel
@@ -1741,6 +1746,7 @@ class SphereStage:
 
     def _pack(self) -> None:
         """Pack the kernel's tables (``pack_tables``); after any change to the kernel cover or the pairs."""
+        self._memo: dict[str, Any] | None = None  # the robot part's memo, once the stage is its part's (``adopt``)
         k, c, tb = self.kin, self.kcover, self.table
         O = max(tb.n, 1)
         G = c.n_geoms
@@ -2048,31 +2054,43 @@ class SphereStage:
         (fraction of the segment ``q -> q + direction``) on either side of the test configuration."""
         return half_width * (self.sphere_lever() @ np.abs(direction)) * (1 + 1e-9)
 
+    def _pad_groups(self) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray, int]:
+        """``_relative_groups``' part that depends on the robot alone: per group the levers and the pairs, each cert
+        pair's set (0: the obstacles'), and the width of one set of paddings."""
+        model, c = self.model, self.kcover
+        joint_cols = {j: {q for a in _chain(model, j) for q in range(int(model.idx_qs[a]),
+                                                                     int(model.idx_qs[a] + model.nqs[a]))}
+                      for j in np.unique(c.geom_joint).tolist()}
+        by: dict[tuple[int, ...], list[int]] = {}
+        for r, (a, b) in enumerate(self.cert_pairs.tolist()):
+            common = joint_cols[int(c.geom_joint[a])] & joint_cols[int(c.geom_joint[b])]
+            by.setdefault(tuple(sorted(common)), []).append(r)
+        lever = self.sphere_lever()
+        width = self._pad_buffer(np.zeros(c.n_spheres)).shape[0]
+        levers, sets = [], []
+        set_of = np.zeros(self.cert_pairs.shape[0], dtype=np.int64)
+        for k, (common, rows) in enumerate(by.items()):
+            moving = np.ones(self.nq)
+            moving[list(common)] = 0.0
+            levers.append(lever * moving)
+            sets.append(self.cert_pairs[rows])
+            set_of[rows] = k + 1
+        return levers, sets, set_of, width
+
     def _relative_groups(self) -> tuple[list[np.ndarray], np.ndarray, list[np.ndarray]]:
         """The certified robot-robot pairs (``cert_pairs``) grouped by the joints that move both of their bodies (the
         common ancestors of the two geometries' joints; a kernel group, one joint pair, always falls in one): (per
         group the sphere levers (S, nq) with those joints' columns zeroed, the kernel rows of every cert pair with
         each row's padding offset set to its group's set (set 0: the obstacles'), per group its pairs)."""
         if self._groups is None:
-            model, c = self.model, self.kcover
-            joint_cols = {j: {q for a in _chain(model, j) for q in range(int(model.idx_qs[a]),
-                                                                         int(model.idx_qs[a] + model.nqs[a]))}
-                          for j in np.unique(c.geom_joint).tolist()}
-            by: dict[tuple[int, ...], list[int]] = {}
-            for r, (a, b) in enumerate(self.cert_pairs.tolist()):
-                common = joint_cols[int(c.geom_joint[a])] & joint_cols[int(c.geom_joint[b])]
-                by.setdefault(tuple(sorted(common)), []).append(r)
-            lever = self.sphere_lever()
-            width = self._pad_buffer(np.zeros(c.n_spheres)).shape[0]
-            levers, sets = [], []
-            set_of = np.zeros(self.cert_pairs.shape[0], dtype=np.int64)
-            for k, (common, rows) in enumerate(by.items()):
-                moving = np.ones(self.nq)
-                moving[list(common)] = 0.0
-                levers.append(lever * moving)
-                sets.append(self.cert_pairs[rows])
-                set_of[rows] = k + 1
-            kp = self._kernel_pairs(self.cert_pairs)
+            memo = self._memo
+            robot = None if memo is None else memo.get("groups")
+            if robot is None:
+                robot = self._pad_groups()
+                if memo is not None:
+                    memo["groups"] = robot
+            levers, sets, set_of, width = robot
+            kp = self._kcert.copy()  # (``_kernel_pairs(cert_pairs)``, kept current with the pairs, ranks and tables)
             lookup = {(int(a), int(b)): int(k) for (a, b), k in zip(self.cert_pairs.tolist(), set_of.tolist(),
                                                                    strict=True)}
             kp[:, 8] = [lookup[(int(a), int(b))] * width for a, b in kp[:, :2].tolist()]
@@ -2173,6 +2191,8 @@ class SphereStage:
         order, then per geometry, link and mid-level sphere the joint-wise maximum of the fine rows it encloses,
         grown by ``ENCLOSE_PAD`` like ``_pad_buffer``'s."""
         kept = self._layout
+        if kept is None and self._memo is not None:
+            kept = self._layout = self._memo.get("layout")
         if kept is None:
             rel, _, _ = self._relative_groups()
             c = self.kcover
@@ -2194,7 +2214,20 @@ class SphereStage:
                     np.zeros((0, self.nq))
                 blocks.append(np.concatenate([F, G * grow, J * grow, Mid * grow]))
             kept = self._layout = np.ascontiguousarray(np.concatenate(blocks))
+            if self._memo is not None:
+                self._memo["layout"] = kept
         return kept
+
+    def prepare_intervals(self) -> None:
+        """Build the interval tests' pad groups and pad matrix now (a checker's set-up) rather than in the first
+        query that certifies a segment (~0.5 ms on the HP20D, ~3 ms on the MBM UR5 for a new stage; a stage of a
+        known robot takes them from its part)."""
+        if self.options.backend == "numpy":
+            return
+        if not self._ranked:
+            self._rank_pairs()
+        self._relative_groups()
+        self._pad_matrix()
 
     # ------------------------------------------------------------------ reports
     def summary(self) -> dict[str, Any]:
@@ -2300,6 +2333,7 @@ class SphereCollisionChecker(CollisionChecker):
         stage.flags(np.tile(q, (2, 1)))
         stage.classify_one(q)
         self._hull_stage = self._hulls()
+        stage.prepare_intervals()
 
     def _pair_tables(self, rng: np.random.Generator, n: int = 256) -> list[Any]:
         """Free tables (``pair_tables``) of the robot-robot pairs whose distance depends on one or two joints, most

@@ -2899,15 +2899,6 @@ class SphereCollisionChecker(CollisionChecker):
             cached = self.__dict__["_sphere_certifier"] = SphereIntervalCertifier(self)
         return cached
 
-    @staticmethod
-    def _swept_free(sw: Any, Q: np.ndarray, D: np.ndarray, h: float) -> np.ndarray:
-        """The exact padded-clearance test of ``swept.SweptCertifier`` at half-width ``h`` (fraction of D)."""
-        cc, requests = sw._slot()
-        margins = h * (sw.pair_lever @ np.abs(D)) + 1e-5
-        for req, mg in zip(requests, margins.tolist(), strict=True):
-            req.security_margin = mg
-        return np.fromiter((not cc(q, True) for q in Q), dtype=bool, count=Q.shape[0])
-
 
 #: ``certify_segment`` halves a cell that holds an end of its segment down to its ``min_half_width`` / this (a goal
 #: ~20 um from a contact needs cells ~256x finer than the certification's; coal's tolerance, ``swept.MARGIN_EPS``

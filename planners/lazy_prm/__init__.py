@@ -32,9 +32,11 @@ The algorithm (``LazyPRM.solve``)
        interior node is then pulled towards its neighbours' midpoint when that shortens the path's max-norm
        length by >= ``pull_min_gain`` (default 10 %; ``pull``, switch ``pull``), because the fine check costs one
        point per ``certify_step`` of it), then check every edge of the path at ``certify_step``
-       (``final_min_step_check``): the fine points of all its edges together, in batch calls in the path's order
-       (8 points, then twice as many each time), with padded interval tests instead on cells of >= 20 fine points.
-       An edge that fails is removed (seed) and we go to 2; otherwise the path is the solution.
+       (``final_min_step_check``): on an arm's default checker each edge is proven free continuously (the
+       checker's ``certify_segment``: cells of ``certify_step`` cleared by padded spheres and coal with padded
+       margins, halved where they fail); else the fine points of all its edges together, in batch calls in the
+       path's order (8 points, then twice as many each time), with padded interval tests instead on cells of >= 20
+       fine points. An edge that fails is removed (seed) and we go to 2; otherwise the path is the solution.
 
 Exact segment tests (point2d)
     ``PlanarChecker`` tests segments exactly (``first_collision_batch``). With ``final_min_step_check`` on, the

@@ -102,6 +102,7 @@ import math
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -2083,13 +2084,7 @@ class SphereStage:
         group the sphere levers (S, nq) with those joints' columns zeroed, the kernel rows of every cert pair with
         each row's padding offset set to its group's set (set 0: the obstacles'), per group its pairs)."""
         if self._groups is None:
-            memo = self._memo
-            robot = None if memo is None else memo.get("groups")
-            if robot is None:
-                robot = self._pad_groups()
-                if memo is not None:
-                    memo["groups"] = robot
-            levers, sets, set_of, width = robot
+            levers, sets, set_of, width = self._from_part("groups", self._pad_groups)
             kp = self._kcert.copy()  # (``_kernel_pairs(cert_pairs)``, kept current with the pairs, ranks and tables)
             lookup = {(int(a), int(b)): int(k) for (a, b), k in zip(self.cert_pairs.tolist(), set_of.tolist(),
                                                                    strict=True)}
@@ -2190,33 +2185,40 @@ class SphereStage:
         ``_relative_groups``): per set (the obstacles', then each group's levers) the fine rows in the kernel's
         order, then per geometry, link and mid-level sphere the joint-wise maximum of the fine rows it encloses,
         grown by ``ENCLOSE_PAD`` like ``_pad_buffer``'s."""
-        kept = self._layout
-        if kept is None and self._memo is not None:
-            kept = self._layout = self._memo.get("layout")
-        if kept is None:
-            rel, _, _ = self._relative_groups()
-            c = self.kcover
-            nj = int(self.kin.parent.shape[0])
-            grow = 1 + ENCLOSE_PAD
-            blocks = []
-            filled = c.stop > c.start
-            for L in [self.sphere_lever()] + list(rel):
-                G = np.zeros((c.n_geoms, self.nq))
-                if self._tiled:  # the geometries' sphere ranges tile the fine rows in order (``_pad_buffer``)
-                    G[filled] = np.maximum.reduceat(L, c.start[filled], axis=0)
-                else:
-                    for g in np.flatnonzero(filled).tolist():
-                        G[g] = L[c.start[g]:c.stop[g]].max(axis=0)
-                J = np.zeros((nj, self.nq))
-                np.maximum.at(J, np.asarray(c.geom_joint), G)
-                F = L[self._perm]
-                Mid = np.maximum.reduceat(F, self._mid_start, axis=0) if self._mid_start.size else \
-                    np.zeros((0, self.nq))
-                blocks.append(np.concatenate([F, G * grow, J * grow, Mid * grow]))
-            kept = self._layout = np.ascontiguousarray(np.concatenate(blocks))
-            if self._memo is not None:
-                self._memo["layout"] = kept
-        return kept
+        if self._layout is None:
+            self._layout = self._from_part("layout", self._build_pad_matrix)
+        return self._layout
+
+    def _build_pad_matrix(self) -> np.ndarray:
+        rel, _, _ = self._relative_groups()
+        c = self.kcover
+        nj = int(self.kin.parent.shape[0])
+        grow = 1 + ENCLOSE_PAD
+        blocks = []
+        filled = c.stop > c.start
+        for L in [self.sphere_lever()] + list(rel):
+            G = np.zeros((c.n_geoms, self.nq))
+            if self._tiled:  # the geometries' sphere ranges tile the fine rows in order (``_pad_buffer``)
+                G[filled] = np.maximum.reduceat(L, c.start[filled], axis=0)
+            else:
+                for g in np.flatnonzero(filled).tolist():
+                    G[g] = L[c.start[g]:c.stop[g]].max(axis=0)
+            J = np.zeros((nj, self.nq))
+            np.maximum.at(J, np.asarray(c.geom_joint), G)
+            F = L[self._perm]
+            Mid = np.maximum.reduceat(F, self._mid_start, axis=0) if self._mid_start.size else np.zeros((0, self.nq))
+            blocks.append(np.concatenate([F, G * grow, J * grow, Mid * grow]))
+        return np.ascontiguousarray(np.concatenate(blocks))
+
+    def _from_part(self, key: str, build: Callable[[], Any]) -> Any:
+        """``build()``, kept in the robot part's memo under ``key`` once this stage is its part's (``adopt``,
+        ``robot_part``): what depends on the robot alone is built once per robot."""
+        memo = self._memo
+        if memo is None:
+            return build()
+        if key not in memo:
+            memo[key] = build()
+        return memo[key]
 
     def prepare_intervals(self) -> None:
         """Build the interval tests' pad groups and pad matrix now (a checker's set-up) rather than in the first

@@ -39,7 +39,6 @@ from servoplan.robot.checking.protocol import (
     CertifyingChecker,
     Checker,
     PairNamingChecker,
-    SegmentCertifier,
     SphereTableChecker,
     provides,
 )
@@ -356,7 +355,7 @@ def plan(request: PlanRequest, cache: RoadmapCache | None = None, events: Any = 
     extra["resolution"] = resolution
     continuous = isinstance(planner, LazyPRM) and not recheck and bool(planner.certificate.get("continuous"))
     extra["continuous"] = continuous
-    seg_ok = _segment_test(q.checker, resolution, continuous)
+    seg_ok = _segment_test(q.checker, resolution, planner.engine.continuous_proof() if continuous else None)
     if recheck:
         bad = _recheck(P, seg_ok, stages)
         if bad is not None:
@@ -537,16 +536,15 @@ def _claimed_resolution(planner: ob.Planner, ctx: PlanningContext) -> tuple[floa
 
 
 def _segment_test(checker: Checker, resolution: float,
-                  continuous: bool = False) -> Callable[[np.ndarray, np.ndarray], bool]:
+                  proof: Callable[..., float | None] | None = None) -> Callable[[np.ndarray, np.ndarray], bool]:
     """A segment test at ``resolution``: coarse points first (cheap rejection of most failing shortcuts), then every
-    point at the resolution; with ``continuous`` (the planner's paths are proven free everywhere) the checker's
-    ``certify_segment`` on cells of the resolution, as the Lazy PRM certifies its edges, so that a smoothed path
-    keeps the certificate."""
-    if continuous and provides(checker, SegmentCertifier) and checker.certifies_segments:  # type: ignore[attr-defined]
+    point at the resolution; with ``proof`` (the Lazy PRM's continuous certificate, ``continuous_proof``) that
+    certificate on cells of the resolution, as the Lazy PRM certifies its edges, so that a smoothed path keeps it."""
+    if proof is not None:
         cells = continuous_cells(resolution)
 
         def proven(a: np.ndarray, b: np.ndarray) -> bool:
-            return checker.certify_segment(a, b, *cells) is None  # type: ignore[attr-defined]
+            return proof(a, b, *cells) is None
 
         return proven
 

@@ -92,10 +92,9 @@ class Certification(EdgeChecking):
         """``certify_edges`` for a sampled checker: padded tests where worth it, the other edges' points batched."""
         g = self._g
         todo = [(e, fw) for e, fw in todo if not g.eexact[e] and g.estate[e] != VALID]
-        if self.options.swept_certify and self.step_norm == "max":
-            proof = self._validity.continuous()
-            if proof is not None:
-                return self._certify_continuous(todo, ptc, proof)
+        proof = self.continuous_proof()
+        if proof is not None:
+            return self._certify_continuous(todo, ptc, proof)
         sw = self._swept() if self.options.swept_certify else None
         points = []
         for e, forward in todo:
@@ -110,6 +109,13 @@ class Certification(EdgeChecking):
             else:
                 points.append((e, forward))
         return self._certify_points(points, ptc)
+
+    def continuous_proof(self) -> Callable[[np.ndarray, np.ndarray, float, float, float], float | None] | None:
+        """The checker's continuous segment certificate (``certify_segment``) when the final check uses it
+        (``swept_certify`` on servoplan's max-norm spaces), else ``None``."""
+        if not (self.options.swept_certify and self.step_norm == "max"):
+            return None
+        return self._validity.continuous()
 
     def _certify_continuous(self, todo: list[tuple[int, bool]], ptc: StopCondition,
                             proof: Callable[[np.ndarray, np.ndarray, float, float, float], float | None],

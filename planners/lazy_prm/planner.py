@@ -113,8 +113,7 @@ class LazyPRM(ob.Planner):
             res: float | None = o.certify_step
         else:
             res = None if o.variable_step else o.min_step
-        continuous = bool(o.final_min_step_check and o.swept_certify and not v.exact
-                          and self._engine.step_norm == "max" and v.continuous() is not None)
+        continuous = bool(o.final_min_step_check and self._engine.continuous_proof() is not None)
         return {"exact": bool(v.exact), "resolution": None if v.exact else res, "norm": self._engine.step_norm,
                 "swept": bool(o.swept_certify and not v.exact and (continuous or v.swept() is not None)),
                 "continuous": continuous}

@@ -2114,9 +2114,11 @@ class SphereStage:
 
     def interval_tables(self, Q: np.ndarray, direction: np.ndarray, half_width: float) -> dict[int, np.ndarray]:
         """Robot-robot pairs that their free tables (``pair_tables``) prove apart over the intervals of
-        ``interval_classify``: collision-pair id -> (n,) bool, True where both ends of the interval around row q of
-        Q fall in one free cell (a closed box in the table's joints, so the straight motion between them stays in
-        it). The kernel reads tables at points only, so its padded tests leave these pairs open."""
+        ``interval_classify``: collision-pair id -> (n,) bool, True where every table cell of the box spanned by the
+        interval around row q of Q (in the table's joints) is free. Each cell is proven on its closed box, and the
+        straight motion stays inside the box of its two ends, so it stays in free cells; an interval narrower than a
+        cell on every axis spans one or two cells per axis, so the box is the cells of its two ends and their two
+        mixed corners. The kernel reads tables at points only, so its padded tests leave these pairs open."""
         out: dict[int, np.ndarray] = {}
         if not self.tables:
             return out
@@ -2129,7 +2131,7 @@ class SphereStage:
                 continue
             a0, a1 = t.cells(lo)
             b0, b1 = t.cells(hi)
-            out[pid] = (a0 == b0) & (a1 == b1) & t.free[a0, a1].astype(bool)
+            out[pid] = (t.free[a0, a1] & t.free[b0, b1] & t.free[a0, b1] & t.free[b0, a1]).astype(bool)
         return out
 
     def interval_classify(self, Q: np.ndarray, direction: np.ndarray,
@@ -2751,7 +2753,7 @@ class SphereCollisionChecker(CollisionChecker):
 
         The segment is tiled by cells of max-norm half-width ``half_width`` (rad), each tested at its centre: padded
         spheres clear a cell in one kernel call for all of them (``SphereStage.interval_classify``), free tables the
-        robot-robot pairs whose cell stays in one free table cell (``SphereStage.interval_tables``). A cell left
+        robot-robot pairs whose cell stays in free table cells (``SphereStage.interval_tables``). A cell left
         open wider than ``exact_half_width`` (default ``half_width``) is halved; a narrower one goes to coal on the
         pairs still open, each with a security margin grown by the most the cell's motion can bring that pair
         closer (``swept.SweptCertifier.pair_lever``; a padded mesh test walks deep into both trees, ~30-70 us, where
@@ -2859,35 +2861,22 @@ class SphereCollisionChecker(CollisionChecker):
         """Whether coal finds each of ``pairs`` (collision-pair ids) at ``q`` farther apart than its own security
         margin plus ``pads`` (m) plus ``swept.MARGIN_EPS`` (GJK's tolerance): then the pair stays apart wherever
         the motion moves it by less than its pad. A mesh pair is tried on its convex hulls first (``_settle``'s
-        pre-test, its margin grown by the same pad): hulls that far apart prove the meshes that far apart."""
-        kept = self.__dict__.get("_padded_data")
-        if kept is None:
-            gd = self._history_free(self._gmodel.createData())
-            hull = self._hull_stage
-            hd = None if hull is None else self._history_free(hull[0].createData())
-            kept = self.__dict__["_padded_data"] = (
-                self._model.createData(), gd, [float(r.security_margin) for r in gd.collisionRequests], hd,
-                None if hull is None else [float(r.security_margin) for r in hull[1].collisionRequests])
-        data, gd, base, hd, hbase = kept
-        model, gm = self._model, self._gmodel
+        pre-test, its margin grown by the same pad): hulls that far apart prove the meshes that far apart.
+
+        It runs on ``_settle``'s (history-free) data, each request's margin grown for its one test and put back
+        after it: a second set of data would cost a copy of every pair's request per scene (~1 ms on an MBM UR5)."""
+        model, data, gm, gd = self._model, self._data, self._gmodel, self._gdata
         pin.updateGeometryPlacements(model, data, gm, gd, q)
-        hull = self._hull_stage if hd is not None else None
+        hull = self._hull_stage
         placed = False
-        reqs = gd.collisionRequests
         for p, pad in zip(pairs.tolist(), pads.tolist(), strict=True):
             if hull is not None and hull[2][p]:
                 if not placed:
-                    pin.updateGeometryPlacements(model, data, hull[0], hd)  # the joint frames of ``q``, placed
+                    pin.updateGeometryPlacements(model, data, hull[0], hull[1])  # the joint frames of ``q``, placed
                     placed = True
-                hreq = hd.collisionRequests[p]
-                hreq.security_margin = hbase[p] + pad + MARGIN_EPS
-                hreq.distance_upper_bound = hreq.security_margin + PAIR_DISTANCE_BOUND
-                if not pin.computeCollision(hull[0], hd, p):
+                if not _collides_padded(hull[0], hull[1], p, pad):
                     continue
-            req = reqs[p]
-            req.security_margin = base[p] + pad + MARGIN_EPS
-            req.distance_upper_bound = req.security_margin + PAIR_DISTANCE_BOUND
-            if pin.computeCollision(gm, gd, p):
+            if _collides_padded(gm, gd, p, pad):
                 return False
         return True
 
@@ -2900,6 +2889,19 @@ class SphereCollisionChecker(CollisionChecker):
         if cached is None:
             cached = self.__dict__["_sphere_certifier"] = SphereIntervalCertifier(self)
         return cached
+
+
+def _collides_padded(gm: pin.GeometryModel, gd: pin.GeometryData, p: int, pad: float) -> bool:
+    """coal's collision test of pair ``p`` with its security margin grown by ``pad`` + ``MARGIN_EPS`` (and the
+    distance bound ``computeCollision`` keeps at margin + ``PAIR_DISTANCE_BOUND``), the request put back after."""
+    req = gd.collisionRequests[p]
+    margin, bound = req.security_margin, req.distance_upper_bound
+    req.security_margin = margin + pad + MARGIN_EPS
+    req.distance_upper_bound = req.security_margin + PAIR_DISTANCE_BOUND
+    try:
+        return bool(pin.computeCollision(gm, gd, p))
+    finally:
+        req.security_margin, req.distance_upper_bound = margin, bound
 
 
 #: ``certify_segment`` halves a cell that holds an end of its segment down to its ``min_half_width`` / this (a goal

@@ -3,6 +3,8 @@ skips the pair there and still gives the exact verdicts, and a table is built on
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -204,3 +206,66 @@ def test_a_pair_free_over_its_whole_range_leaves_the_kernel(ur5):
     for q in robot.random_configurations(np.random.default_rng(4), 300):
         pin.updateGeometryPlacements(model, data, gm, gd, q)
         assert not pin.computeCollision(gm, gd, pid)
+
+
+def _crossing(t: pair_tables.PairTable, q0: np.ndarray, cell: tuple[int, int], to: tuple[int, int],
+              rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
+    """An interval (centre, direction, half-width fraction) from inside ``cell`` to inside the neighbouring cell
+    ``to`` (each index differs by 0 or 1) of the 2-D table ``t``, shorter than a cell on both axes."""
+    a, b = np.empty(2), np.empty(2)
+    for k in range(2):
+        if cell[k] == to[k]:
+            a[k] = b[k] = cell[k] + rng.uniform(0.3, 0.7)
+        else:  # crossing the boundary between the two cells
+            edge = max(cell[k], to[k])
+            a[k], b[k] = (edge - 0.2, edge + 0.2) if to[k] > cell[k] else (edge + 0.2, edge - 0.2)
+    qa, qb = q0.copy(), q0.copy()
+    for k, qi in enumerate(t.q):
+        qa[qi] = t.lo[k] + a[k] * t.width[k]
+        qb[qi] = t.lo[k] + b[k] * t.width[k]
+    return 0.5 * (qa + qb), qb - qa, 0.5
+
+
+def test_an_interval_across_free_cells_is_proven_and_one_reaching_an_unproven_cell_is_not(ur5):
+    """``interval_tables`` proves an interval whose box of cells is free, also where it crosses from one free cell
+    into another (most of the forearm-wrist 2 tests an MBM UR5's certificate sent to coal), and no interval that
+    reaches an unproven cell, a mixed corner of a diagonal crossing included; the intervals it proves are apart
+    under coal on a dense scan."""
+    robot, checker, exact = ur5
+    stage = checker.stage
+    model, gm = exact._model, exact._gmodel
+    data, gd = model.createData(), CollisionChecker._history_free(gm.createData())
+    rng = np.random.default_rng(11)
+    t = next(t for t in stage.tables if len(t.q) == 2 and t.any_q < 0)
+    pid = stage.pair_id[tuple(t.geoms)]
+    F = t.free.astype(bool)
+    n0, n1 = F.shape
+    block = F[:-1, :-1] & F[1:, :-1] & F[:-1, 1:] & F[1:, 1:]  # (i, j): the 2x2 cells from (i, j) all free
+    free = np.argwhere(block[1:-1, 1:-1]) + 1
+    edge = np.argwhere(F[1:-2, 1:-2] & ~F[2:-1, 1:-2]) + 1  # a free cell whose neighbour along axis 0 is not
+    assert len(free) > 100 and len(edge) > 20
+    q0 = robot.random_configurations(rng, 1)[0]
+    cases = [((i, j), (i + 1, j + int(rng.integers(0, 2))), True) for i, j in free[rng.choice(len(free), 40)]]
+    cases += [((i, j), (i + 1, j), False) for i, j in edge[rng.choice(len(edge), 20)]]
+    for cell, to, expect in cases:
+        M, D, h = _crossing(t, q0, cell, to, rng)
+        assert bool(stage.interval_tables(M[None], D, h)[pid][0]) == expect, (cell, to)
+        if expect:
+            for s in np.linspace(-h, h, 25):
+                pin.updateGeometryPlacements(model, data, gm, gd, M + s * D)
+                assert not pin.computeCollision(gm, gd, pid), (cell, to, s)
+    # a diagonal crossing between two free cells whose mixed corner is not proven: the motion may pass through it
+    corners = free[rng.choice(len(free), 10)]
+    kept = list(stage.tables)
+    holed = t.free.copy()
+    for i, j in corners:
+        holed[i + 1, j] = 0  # marking a cell unproven is always sound: the spheres and coal decide it then
+    try:
+        stage.set_tables([dataclasses.replace(x, free=holed) if x is t else x for x in kept])
+        for i, j in corners:
+            M, D, h = _crossing(t, q0, (i, j), (i + 1, j + 1), rng)
+            assert not stage.interval_tables(M[None], D, h)[pid][0], (i, j)
+            M, D, h = _crossing(t, q0, (i, j + 1), (i + 1, j + 1), rng)  # and the straight one beside it
+            assert stage.interval_tables(M[None], D, h)[pid][0], (i, j)
+    finally:
+        stage.set_tables(kept)

@@ -435,6 +435,8 @@ class CollisionChecker:
                                          "floor"))
         self._gmodel = gm
         self._n_robot_geoms = n_robot
+        #: the robot-robot pairs are the collision pairs numbered below this (the obstacles' follow)
+        self._n_self_pairs = len(robot_gm.collisionPairs)
         self._pairs = pairs
         # geometry fixed to the world cannot move: test it against the obstacles once
         self._static_collision: str | None = None

@@ -2782,6 +2782,7 @@ class SphereCollisionChecker(CollisionChecker):
         wide = (half_width if exact_half_width is None else exact_half_width) * (1 + 1e-9)
         end_cells = min_half_width / END_SPLIT
         result: float | None = None
+        spans = _PairSpans()
         while ts.size and result is None:
             M = q0 + ts[:, None] * D
             c.configs += ts.size
@@ -2792,7 +2793,8 @@ class SphereCollisionChecker(CollisionChecker):
                 sc.certified_intervals += ts.size - open_cells.size
                 halve = open_cells.tolist()
             else:
-                result, halve = self._fine_cells(M, ts, D, h, dmax, min_half_width, lever, absd, end_cells)
+                result, halve = self._fine_cells(M, ts, D, h, dmax, min_half_width, lever, absd, end_cells,
+                                                 spans)
             if result is None and halve:
                 h *= 0.5
                 mid = np.asarray(halve)
@@ -2804,12 +2806,17 @@ class SphereCollisionChecker(CollisionChecker):
 
     def _fine_cells(self, M: np.ndarray, ts: np.ndarray, D: np.ndarray, h: float, dmax: float,
                     min_half_width: float, lever: np.ndarray, absd: np.ndarray,
-                    end_half_width: float) -> tuple[float | None, list[float]]:
+                    end_half_width: float, spans: _PairSpans) -> tuple[float | None, list[float]]:
         """One fine level of ``certify_segment``: the cells centred at M (rows; fractions ``ts``) of half-width h.
         Returns (the fraction of a failure, or ``None``; the cells to halve). A cell holding an end of the segment
         is halved down to ``end_half_width`` rather than ``min_half_width``: an end is a valid configuration, often
         a goal set close to a contact, and a contact the motion leaves is proven by ever smaller cells at the end
-        and wider ones behind them."""
+        and wider ones behind them.
+
+        ``spans``: the stretches of the segment where a pair is already proven apart (``_PairSpans``). A pair's
+        padded test is made for several cells around at once (its pad that many times larger): the pairs that reach
+        coal along a segment are mostly links of the robot that stay millimetres apart (an MBM UR5's forearm and
+        gripper, 2-15 mm, against pads of ~0.4 mm), so one test clears the cells that follow."""
         c, sc = self.counters, self.sphere_counters
         out, amb, namb = self.stage.interval_classify(M, D, h)
         cleared = int(np.count_nonzero(out == 0))
@@ -2829,10 +2836,16 @@ class SphereCollisionChecker(CollisionChecker):
                 if not pairs.size:
                     sc.certified_intervals += 1
                     continue
-            sc.exact_intervals += 1
-            if self._padded_apart(M[k], pairs, h * (lever[pairs] @ absd)):
+            lo, hi = float(ts[k]) - h, float(ts[k]) + h
+            pairs = [p for p in pairs.tolist() if not spans.covers(p, lo, hi)]
+            if not pairs:
                 sc.certified_intervals += 1
                 continue
+            sc.exact_intervals += 1
+            if self._padded_spans(M[k], pairs, h * (lever[pairs] @ absd), float(ts[k]), h, spans):
+                sc.certified_intervals += 1
+                continue
+            pairs = np.asarray(pairs, dtype=np.int64)
             c.configs += 1
             end = ts[k] - h <= 1e-12 or ts[k] + h >= 1.0 - 1e-12
             if self._settle(M[k], pairs) or h * dmax <= (end_half_width if end else min_half_width):
@@ -2857,11 +2870,16 @@ class SphereCollisionChecker(CollisionChecker):
             lever = self.__dict__["_pair_lever_rows"] = np.asarray(sw.pair_lever, dtype=float)
         return lever
 
-    def _padded_apart(self, q: np.ndarray, pairs: np.ndarray, pads: np.ndarray) -> bool:
+    def _padded_spans(self, q: np.ndarray, pairs: list[int], pads: np.ndarray, t: float, h: float,
+                      spans: _PairSpans) -> bool:
         """Whether coal finds each of ``pairs`` (collision-pair ids) at ``q`` farther apart than its own security
-        margin plus ``pads`` (m) plus ``swept.MARGIN_EPS`` (GJK's tolerance): then the pair stays apart wherever
-        the motion moves it by less than its pad. A mesh pair is tried on its convex hulls first (``_settle``'s
-        pre-test, its margin grown by the same pad): hulls that far apart prove the meshes that far apart.
+        margin plus its pad in ``pads`` (m) plus ``swept.MARGIN_EPS`` (GJK's tolerance): then the pair stays apart
+        wherever the motion moves it by less than its pad, on the cell of half-width ``h`` centred at fraction ``t``
+        of the segment. A robot-robot pair is first tried over ``spans.cells(p)`` times the cell (its pad that many
+        times larger, at most ``SPAN_PAD``): if it passes, it is proven apart on that span, kept in ``spans``; if
+        not, it is tested on the cell alone, as an obstacle pair is. A mesh pair is tried on its convex hulls first
+        (``_settle``'s pre-test, its margin grown by the same pad): hulls that far apart prove the meshes that far
+        apart.
 
         It runs on ``_settle``'s (history-free) data, each request's margin grown for its one test and put back
         after it: a second set of data would cost a copy of every pair's request per scene (~1 ms on an MBM UR5)."""
@@ -2869,13 +2887,22 @@ class SphereCollisionChecker(CollisionChecker):
         pin.updateGeometryPlacements(model, data, gm, gd, q)
         hull = self._hull_stage
         placed = False
-        for p, pad in zip(pairs.tolist(), pads.tolist(), strict=True):
-            if hull is not None and hull[2][p]:
-                if not placed:
-                    pin.updateGeometryPlacements(model, data, hull[0], hull[1])  # the joint frames of ``q``, placed
-                    placed = True
-                if not _collides_padded(hull[0], hull[1], p, pad):
+        for p, pad in zip(pairs, pads.tolist(), strict=True):
+            use_hull = hull is not None and hull[2][p]
+            if use_hull and not placed:
+                pin.updateGeometryPlacements(model, data, hull[0], hull[1])  # the joint frames of ``q``, placed
+                placed = True
+            cells = 1
+            if p < self._n_self_pairs:  # (an obstacle pair that reaches coal is mostly a near one: a grasp, a shelf)
+                cells = min(spans.cells(p), max(1, int(SPAN_PAD / pad)) if pad > 0 else SPAN_MAX)
+            if cells > 1:
+                if (use_hull and not _collides_padded(hull[0], hull[1], p, pad * cells)) or \
+                        not _collides_padded(gm, gd, p, pad * cells):
+                    spans.passed(p, t - cells * h, t + cells * h, cells)
                     continue
+                spans.failed(p)
+            if use_hull and not _collides_padded(hull[0], hull[1], p, pad):
+                continue
             if _collides_padded(gm, gd, p, pad):
                 return False
         return True
@@ -2904,6 +2931,43 @@ def _collides_padded(gm: pin.GeometryModel, gd: pin.GeometryData, p: int, pad: f
         req.security_margin, req.distance_upper_bound = margin, bound
 
 
+class _PairSpans:
+    """``certify_segment``'s memory along one segment: per robot-robot pair, the stretches [lo, hi] (fractions of the
+    segment) where a padded test proved it apart, and how many cells its next test covers (``cells``:
+    ``SPAN_CELLS`` at first, doubled after each wide test that passes, up to ``SPAN_MAX``; one, for the rest of the
+    segment, after a wide test that fails)."""
+
+    def __init__(self) -> None:
+        self._spans: dict[int, list[tuple[float, float]]] = {}
+        self._cells: dict[int, int] = {}
+
+    def covers(self, p: int, lo: float, hi: float) -> bool:
+        """Whether pair ``p`` is proven apart on all of [lo, hi]."""
+        return any(a <= lo and hi <= b for a, b in self._spans.get(p, ()))
+
+    def cells(self, p: int) -> int:
+        """How many cells pair ``p``'s next test covers."""
+        return self._cells.get(p, SPAN_CELLS)
+
+    def passed(self, p: int, lo: float, hi: float, cells: int) -> None:
+        """Pair ``p`` proven apart on [lo, hi] by a test over ``cells`` cells."""
+        self._spans.setdefault(p, []).append((lo, hi))
+        if cells > 1:
+            self._cells[p] = min(SPAN_MAX, 2 * cells)
+
+    def failed(self, p: int) -> None:
+        """A wide test of pair ``p`` did not clear it: it is near, tested cell by cell from now on."""
+        self._cells[p] = 1
+
+
+#: ``certify_segment`` tests a robot-robot pair over this many cells at first, up to ``SPAN_MAX`` later
+#: (``_PairSpans``; measured on MBM segments replayed in one process: 0.80x the UR5's certification time at 8/16/3 mm,
+#: the Panda's unchanged, its robot pairs that reach coal being ~1 mm apart)
+SPAN_CELLS = 8
+SPAN_MAX = 16
+#: ... and with a pad of at most this (m): coal's test costs more the wider its margin (~30 us at 1 mm on the MBM
+#: UR5's forearm and gripper, ~300-800 us at 20 mm)
+SPAN_PAD = 3e-3
 #: ``certify_segment`` halves a cell that holds an end of its segment down to its ``min_half_width`` / this (a goal
 #: ~20 um from a contact needs cells ~256x finer than the certification's; coal's tolerance, ``swept.MARGIN_EPS``
 #: = 10 um, is the floor of what any cell proves)

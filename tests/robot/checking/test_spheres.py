@@ -442,6 +442,113 @@ def test_a_proven_segment_is_free_at_every_point_of_a_dense_scan() -> None:
             rejected += 1
 
 
+def test_a_robot_pair_millimetres_apart_is_proven_over_several_cells_per_coal_test(monkeypatch) -> None:
+    """The MBM UR5's forearm and gripper base, 2-10 mm apart while the wrist turns: ``certify_segment`` tests that
+    pair over several cells at once (``SPAN_CELLS``), with fewer coal tests than cell by cell and the same
+    verdicts; each segment it proves is free on a dense exact scan, and each segment bent on until the gripper
+    just touches the forearm is rejected at a configuration in contact or within the padding of one."""
+    from servoplan.bench.mbm import default_mbm_dir, load_problem
+    from servoplan.planners.problem import PlanRequest
+    from servoplan.robot.checking import spheres
+
+    data, base = load_problem(default_mbm_dir(), "ur5", "bookshelf_small", "0004")
+    robot = PlanRequest.from_json(data, base_dir=base).robot
+    checker, exact = SphereCollisionChecker(robot, Scene()), CollisionChecker(robot, Scene())
+    gm = exact._gmodel
+    names = [g.name for g in gm.geometryObjects]
+    pid = next(i for i, p in enumerate(gm.collisionPairs)
+               if {names[p.first], names[p.second]} == {"forearm_link_0", "robotiq_85_base_link_0"})
+    assert pid < exact._n_self_pairs
+    model, data_, gd = exact._model, exact._model.createData(), CollisionChecker._history_free(gm.createData())
+
+    def distance(q: np.ndarray, pair: int = pid) -> float:
+        pin.updateGeometryPlacements(model, data_, gm, gd, q)
+        pin.computeDistance(gm, gd, pair)
+        return float(gd.distanceResults[pair].min_distance)
+
+    rng = np.random.default_rng(0)
+    near = []
+    while len(near) < 4:
+        q = rng.uniform(robot.lower, robot.upper)
+        q[3] = rng.uniform(2.3, 2.9) * rng.choice([-1, 1])  # wrist 1 folded: the gripper beside the forearm
+        if 0.002 < distance(q) < 0.01 and exact.is_valid(q):
+            near.append(q)
+    tests = []
+    real, default_cells = spheres._collides_padded, spheres.SPAN_CELLS
+    monkeypatch.setattr(spheres, "_collides_padded", lambda *a: tests.append(1) or real(*a))
+
+    def certify(q0: np.ndarray, q1: np.ndarray, cells: int) -> tuple[float | None, int]:
+        monkeypatch.setattr(spheres, "SPAN_CELLS", cells)
+        del tests[:]
+        return checker.certify_segment(q0, q1, 0.008, 0.001 / 16, 0.001), len(tests)
+
+    proven = rejected = 0
+    counts: list[tuple[int, int]] = []
+    for q0 in near:
+        turn = q0.copy()
+        turn[5] += -0.4 if turn[5] > 0 else 0.4  # the wrist turns the gripper about its own axis, within limits
+        t, wide = certify(q0, turn, default_cells)
+        t1, single = certify(q0, turn, 1)
+        assert t == t1
+        counts.append((wide, single))
+        if t is None:  # (a scan at 2.5e-4 rad: coal settles every point, ~1 ms each with the gripper's meshes)
+            n = int(np.ceil(np.max(np.abs(turn - q0)) / 2.5e-4))
+            assert checker.is_valid_batch(q0 + (np.arange(n + 1) / n)[:, None] * (turn - q0)).all()  # (coal's verdicts)
+            proven += 1
+        for sign in (-1, 1):  # wrist 1 bent on towards the forearm, to ~1 um into the first contact
+            bent = q0.copy()
+            bent[3] += sign * 0.5
+            if np.any(bent < robot.lower) or np.any(bent > robot.upper) or exact.is_valid(bent):
+                continue
+            free = checker.is_valid_batch(q0 + np.linspace(0, 1, 501)[:, None] * (bent - q0))
+            a, b = (np.argmin(free) - 1) / 500, np.argmin(free) / 500
+            while b - a > 1e-7:
+                m = 0.5 * (a + b)
+                a, b = (m, b) if exact.is_valid(q0 + m * (bent - q0)) else (a, m)
+            graze = q0 + (b + 2e-6) * (bent - q0)  # too shallow for the inner spheres to prove it
+            assert not exact.is_valid(graze)
+            # two segments that touch there: one ending in the contact, one passing through it, tangent to the
+            # contact pair's distance (the gripper brushes the forearm and leaves it: a span proven on the way in
+            # must not reach over the contact)
+            touching = [(q0, graze)]
+            contact = exact.colliding_pairs(graze)[0]
+            cid = next(i for i, p in enumerate(gm.collisionPairs)
+                       if (names[p.first], names[p.second]) == (contact.first, contact.second))
+            qa = q0 + a * (bent - q0)
+            grad = np.zeros(robot.nq)
+            for j in range(robot.nq):
+                e = np.zeros(robot.nq)
+                e[j] = 1e-4
+                grad[j] = (distance(qa + e, cid) - distance(qa - e, cid)) / 2e-4
+            for _ in range(20):
+                u = rng.normal(size=robot.nq)
+                u -= (u @ grad) / (grad @ grad) * grad
+                u *= 0.15 / np.max(np.abs(u))
+                ends = np.array([graze - u, graze + u])
+                if np.all((ends >= robot.lower) & (ends <= robot.upper)) and exact.is_valid_batch(ends).all():
+                    touching.append((ends[0], ends[1]))
+                    break
+            for qs, qe in touching:
+                t, _ = certify(qs, qe, default_cells)
+                assert t is not None
+                q = qs + t * (qe - qs)
+                assert not exact.is_valid(q) or exact.clearance(q) < 0.01
+                rejected += 1
+    assert proven >= 2 and rejected >= 6, (proven, rejected)
+    wide, single = np.sum(counts, axis=0)
+    assert wide < 0.6 * single, counts
+    # the span a wide test proves is the motion its pad covers, no more: pad = k x the cell's, span = k cells
+    pads: list[float] = []
+    monkeypatch.setattr(spheres, "_collides_padded", lambda g, d, p, pad: pads.append(pad) or real(g, d, p, pad))
+    spans = spheres._PairSpans()
+    t, h, pad = 0.5, 0.01, 1e-4
+    assert checker._padded_spans(near[0], [pid], np.array([pad]), t, h, spans)
+    k = default_cells
+    assert max(pads) == pytest.approx(k * pad)
+    assert spans.covers(pid, t - k * h, t + k * h) and spans.cells(pid) == min(spheres.SPAN_MAX, 2 * k)
+    assert not spans.covers(pid, t - k * h - 1e-9, t) and not spans.covers(pid, t, t + k * h + 1e-9)
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # inner spheres, classification, the planner's certifier, the default checker
 

@@ -2961,13 +2961,14 @@ class _PairSpans:
 
 
 #: ``certify_segment`` tests a robot-robot pair over this many cells at first, up to ``SPAN_MAX`` later
-#: (``_PairSpans``; measured on MBM segments replayed in one process: 0.80x the UR5's certification time at 8/16/3 mm,
-#: the Panda's unchanged, its robot pairs that reach coal being ~1 mm apart)
+#: (``_PairSpans``; on MBM segments replayed in one process, 0.84-0.92x the UR5's certification time of one test a
+#: cell, the Panda's 0.98x: its robot pairs that reach coal are ~1 mm apart)
 SPAN_CELLS = 8
 SPAN_MAX = 16
 #: ... and with a pad of at most this (m): coal's test costs more the wider its margin (~30 us at 1 mm on the MBM
 #: UR5's forearm and gripper, ~300-800 us at 20 mm)
 SPAN_PAD = 3e-3
+
 #: ``certify_segment`` halves a cell that holds an end of its segment down to its ``min_half_width`` / this (a goal
 #: ~20 um from a contact needs cells ~256x finer than the certification's; coal's tolerance, ``swept.MARGIN_EPS``
 #: = 10 um, is the floor of what any cell proves)

@@ -75,14 +75,14 @@ Moving from q to q + d moves a sphere centre by at most ``lever[s] @ |d|`` (``pr
 by ``h * lever[s] @ |D|`` therefore contains its geometry over the whole interval of half-width h (fraction of the
 segment q0 -> q0 + D) around the test configuration. Robot-robot pairs are padded by their relative motion only (the
 joints that carry both bodies move them rigidly: ``SphereStage.interval_flags``). Cells tile the segment; padded
-spheres clear most of them in one kernel call per level, free tables the robot-robot pairs whose cell stays in one
-free table cell, coal with padded margins the pairs left (on hulls first); coarse cells are halved rather than sent
-to coal (a padded mesh test costs 30-70 us, a padded sphere row ~1 us); a cell nothing clears has its centre tested
-exactly and is halved down to a minimum (then the segment is not certified). The Lazy PRM certifies its paths so, at
-cells of its certification step: on the MBM problems that costs 1.2-1.6x the time of checking the step's points
-(paired, same process), and it rejects the grazes those points step over (a UR5 finger tip clipping a shelf over
-0.3 mrad between two 0.002 rad points). The padded spheres alone are also an ``IntervalCertifier``
-(``sphere_certifier()``).
+spheres clear most of them in one kernel call per level, free tables the robot-robot pairs whose cell stays in free
+table cells, coal with padded margins the pairs left (on hulls first; a robot-robot pair's test covers several cells,
+``_PairSpans``); coarse cells are halved rather than sent to coal (a padded mesh test costs 30-70 us, a padded sphere
+row ~1 us); a cell nothing clears has its centre tested exactly and is halved down to a minimum (then the segment is
+not certified). The Lazy PRM certifies its paths so, at cells of its certification step: on the MBM problems that
+costs 1.06-1.15x the time of checking the step's points (paired, same process), and it rejects the grazes those
+points step over (a UR5 finger tip clipping a shelf over 0.3 mrad between two 0.002 rad points). The padded spheres
+alone are also an ``IntervalCertifier`` (``sphere_certifier()``).
 
 Why numba: it installs as a binary wheel with ``pip install -e .`` (the README's two commands), needs no compiler
 toolchain, and compiles the kernel to machine code on first use; ``cache=True`` keeps that code on disk
@@ -2830,14 +2830,9 @@ class SphereCollisionChecker(CollisionChecker):
             if out[k] == 2:
                 sc.proven += 1
                 return float(ts[k]), []
-            pairs = amb[k, :namb[k]]
-            if tabled:
-                pairs = np.array([p for p in pairs.tolist() if p not in tabled or not tabled[p][k]], dtype=np.int64)
-                if not pairs.size:
-                    sc.certified_intervals += 1
-                    continue
-            lo, hi = float(ts[k]) - h, float(ts[k]) + h
-            pairs = [p for p in pairs.tolist() if not spans.covers(p, lo, hi)]
+            lo, hi = float(ts[k]) - h, float(ts[k]) + h  # (the pairs a free table or a span proves on the cell drop)
+            pairs = [p for p in amb[k, :namb[k]].tolist()
+                     if not (p in tabled and tabled[p][k]) and not spans.covers(p, lo, hi)]
             if not pairs:
                 sc.certified_intervals += 1
                 continue

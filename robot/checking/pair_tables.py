@@ -290,10 +290,21 @@ def _table(model: pin.Model, gmodel: pin.GeometryModel, pid: int, lever: np.ndar
 def _quadtree(model: pin.Model, gmodel: pin.GeometryModel, gdata: pin.GeometryData, pid: int, joints: list[int],
               lever: np.ndarray, base_q: np.ndarray, lo: tuple[float, ...], width: tuple[float, ...],
               n: tuple[int, ...], margin: float, max_calls: int) -> tuple[np.ndarray, int]:
-    """The free cells (n0, n1) uint8 and the distance calls spent: cells refined coarse to fine where unproven."""
+    """The free cells (n0, n1) uint8 and the cells measured: cells refined coarse to fine where unproven.
+
+    A cell is measured first on the convex hulls of the pair's meshes (~15 us against ~400 us for the meshes on the
+    UR5; a hull contains its mesh, so hulls apart by more than the pad prove the meshes apart), then on the meshes
+    where the hulls do not prove it: the table, and what each cell costs the budget, are those of the meshes."""
     from servoplan.robot.checking.exact import CollisionChecker
+    from servoplan.robot.checking.mesh import geometry_hull
 
     gdata = CollisionChecker._history_free(gdata)
+    pair = gmodel.collisionPairs[pid]
+    ends = (int(pair.first), int(pair.second))
+    hulls = [geometry_hull(gmodel.geometryObjects[g].geometry) for g in ends]
+    stand = [h if h is not None else gmodel.geometryObjects[g].geometry for h, g in zip(hulls, ends, strict=True)]
+    use_hulls = any(h is not None for h in hulls)
+    hreq = coal.DistanceRequest()
     data = model.createData()
     d = len(joints)
     nn = (n[0], n[1] if d > 1 else 1)
@@ -321,10 +332,18 @@ def _quadtree(model: pin.Model, gmodel: pin.GeometryModel, gdata: pin.GeometryDa
             for k in range(d):
                 q[joints[k]] = lo[k] + ((i0, i1)[k] + 0.5 * size[k]) * width[k]
             pin.updateGeometryPlacements(model, data, gmodel, gdata, q)
-            pin.computeDistance(gmodel, gdata, pid)
             calls += 1
-            dist = float(gdata.distanceResults[pid].min_distance)
             pad = lev[0] * half[0] + lev[1] * half[1]
+            if use_hulls:
+                Ma, Mb = gdata.oMg[ends[0]], gdata.oMg[ends[1]]
+                hres = coal.DistanceResult()
+                coal.distance(stand[0], coal.Transform3s(Ma.rotation, Ma.translation), stand[1],
+                              coal.Transform3s(Mb.rotation, Mb.translation), hreq, hres)
+                if float(hres.min_distance) > pad + margin + DIST_EPS:
+                    free[i0:i0 + size[0], i1:i1 + size[1]] = 1
+                    continue
+            pin.computeDistance(gmodel, gdata, pid)
+            dist = float(gdata.distanceResults[pid].min_distance)
             if dist > pad + margin + DIST_EPS:
                 free[i0:i0 + size[0], i1:i1 + size[1]] = 1
                 continue

@@ -26,9 +26,10 @@ sphere (one per joint that carries geometry) its geometries' coarse spheres, and
 a spatially close group of at most ``MID_SIZE`` fine spheres of one geometry; a test that clears an enclosing sphere
 clears everything inside it, so the hierarchical kernel and the flat NumPy reference give the same verdicts. Fitted
 geometry covers are kept on disk by content (``geometry_fit``: ``$SERVOPLAN_CACHE_DIR/covers``, default
-``~/.cache/servoplan/covers``; ``SERVOPLAN_CACHE_DIR=off`` disables it): the MBM UR5's default fit takes ~6 s once
-(compiled winding numbers with a far field, ``winding_numbers``; the exact NumPy sum took 34 s), its close pairs' tight
-copies more, then milliseconds.
+``~/.cache/servoplan/covers``; ``SERVOPLAN_CACHE_DIR=off`` disables it). The MBM UR5's first checker takes ~28 s
+once on the 2-core machine (its default fit ~6 s, its close pairs' tight covers ~18 s, its pair tables ~3 s), then
+milliseconds: the fit's steps run compiled (winding numbers with a far field, ``winding_numbers``; each candidate's
+held triangles through a vertex grid, ``_sparse_cover``, rather than a (vertices x candidates) matrix of ~0.2 GB).
 
 Inner spheres (``inner_spheres``). Balls *inside* each geometry, at least ``RADIUS_PAD`` deep: the solid primitives'
 inscribed balls, and for closed meshes (``watertight``) balls around centres the winding number puts inside, with
@@ -196,7 +197,11 @@ class SphereOptions:
 def enclosing_ball(points: np.ndarray, iterations: int = 64) -> tuple[np.ndarray, float]:
     """A near-minimal sphere containing ``points`` (m, 3): Badoiu-Clarkson steps towards the farthest point from
     the AABB centre, keeping the best centre; the radius is then the exact largest distance (containment exact)."""
-    P = np.asarray(points, dtype=float).reshape(-1, 3)
+    P = np.ascontiguousarray(points, dtype=float).reshape(-1, 3)
+    if HAVE_NUMBA:  # (a cover fit takes thousands of these: the NumPy loop below cost ~2 ms each)
+        out = np.empty(4)
+        _nb_enclosing_ball(P, int(iterations), out)
+        return out[:3].copy(), math.sqrt(out[3])
     c = 0.5 * (P.min(axis=0) + P.max(axis=0))
     d2 = np.einsum("ij,ij->i", P - c, P - c)
     best_c, best_r2 = c, float(d2.max())
@@ -266,22 +271,77 @@ def cover_triangles(tris: np.ndarray, max_spheres: int, stop_radius: float) -> t
 
 def farthest_points(P: np.ndarray, k: int) -> np.ndarray:
     """Indices of ``k`` well-spread rows of P (m, 3): farthest-point sampling from the row nearest the centroid."""
+    P = np.ascontiguousarray(P, dtype=float)
     m = P.shape[0]
     if k >= m:
         return np.arange(m)
     first = int(np.argmin(np.einsum("ij,ij->i", P - P.mean(axis=0), P - P.mean(axis=0))))
-    out = [first]
+    if HAVE_NUMBA:
+        out = np.empty(k, dtype=np.int64)
+        _nb_farthest(P, first, out)
+        return out
+    picks = [first]
     d2 = np.einsum("ij,ij->i", P - P[first], P - P[first])
     for _ in range(k - 1):
         i = int(np.argmax(d2))
-        out.append(i)
+        picks.append(i)
         d2 = np.minimum(d2, np.einsum("ij,ij->i", P - P[i], P - P[i]))
-    return np.array(out, dtype=np.int64)
+    return np.array(picks, dtype=np.int64)
 
 
 def _fit_jit(fn: Any) -> Any:
     """The cover fit's compiled helpers (numba, cached on disk like the kernel); plain Python without numba."""
     return numba.njit(cache=True, nogil=True)(fn) if HAVE_NUMBA else fn
+
+
+@_fit_jit
+def _nb_enclosing_ball(P, iterations, out):  # pragma: no cover - compiled
+    """``enclosing_ball`` compiled: ``out`` = (centre, squared radius)."""
+    m = P.shape[0]
+    c = np.empty(3)
+    for d in range(3):
+        lo, hi = P[0, d], P[0, d]
+        for v in range(1, m):
+            lo, hi = min(lo, P[v, d]), max(hi, P[v, d])
+        c[d] = 0.5 * (lo + hi)
+    best = c.copy()
+    best_r2 = np.inf
+    far = 0
+    for i in range(iterations + 1):
+        if i > 0:
+            for d in range(3):
+                c[d] += (P[far, d] - c[d]) / (i + 1)
+        r2, far = -1.0, 0
+        for v in range(m):
+            dx, dy, dz = P[v, 0] - c[0], P[v, 1] - c[1], P[v, 2] - c[2]
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 > r2:
+                r2, far = d2, v
+        if r2 < best_r2:
+            best_r2 = r2
+            best[:] = c
+    out[:3] = best
+    out[3] = best_r2
+
+
+@_fit_jit
+def _nb_farthest(P, first, out):  # pragma: no cover - compiled
+    """``farthest_points`` compiled: ``out`` (k,) the picks, from row ``first``."""
+    m = P.shape[0]
+    d2 = np.empty(m)
+    for v in range(m):
+        dx, dy, dz = P[v, 0] - P[first, 0], P[v, 1] - P[first, 1], P[v, 2] - P[first, 2]
+        d2[v] = dx * dx + dy * dy + dz * dz
+    out[0] = first
+    for j in range(1, out.shape[0]):
+        i = 0
+        for v in range(1, m):
+            if d2[v] > d2[i]:
+                i = v
+        out[j] = i
+        for v in range(m):
+            dx, dy, dz = P[v, 0] - P[i, 0], P[v, 1] - P[i, 1], P[v, 2] - P[i, 2]
+            d2[v] = min(d2[v], dx * dx + dy * dy + dz * dz)
 
 
 @_fit_jit
@@ -296,25 +356,12 @@ def _nb_min_dist(C, V, out):  # pragma: no cover - compiled
         out[k] = math.sqrt(best)
 
 
-@_fit_jit
-def _nb_inside(C, V, rho, out):  # pragma: no cover - compiled
-    for k in range(C.shape[0]):
-        r2 = rho[k] * rho[k]
-        for v in range(V.shape[0]):
-            dx, dy, dz = C[k, 0] - V[v, 0], C[k, 1] - V[v, 1], C[k, 2] - V[v, 2]
-            out[k, v] = dx * dx + dy * dy + dz * dz <= r2
-
-
 def _inside(C: np.ndarray, V: np.ndarray, rho: np.ndarray) -> np.ndarray:
-    """(k, m) bool: row v of V lies in the ball (C[k], rho[k])."""
-    out = np.empty((C.shape[0], V.shape[0]), dtype=bool)
-    if HAVE_NUMBA:
-        _nb_inside(np.ascontiguousarray(C, dtype=float), np.ascontiguousarray(V, dtype=float),
-                   np.ascontiguousarray(rho, dtype=float), out)
-        return out
-    for a in range(0, C.shape[0], 256):
-        d2 = np.einsum("kij,kij->ki", C[a:a + 256, None] - V[None], C[a:a + 256, None] - V[None])
-        out[a:a + 256] = d2 <= rho[a:a + 256, None] ** 2
+    """(m, k) bool: row v of V lies in the ball (C[k], rho[k]) (the NumPy reference of ``_sparse_cover``'s test)."""
+    out = np.empty((V.shape[0], C.shape[0]), dtype=bool)
+    for a in range(0, V.shape[0], 256):
+        d2 = np.einsum("vkj,vkj->vk", C[None] - V[a:a + 256, None], C[None] - V[a:a + 256, None])
+        out[a:a + 256] = d2 <= rho[None] ** 2
     return out
 
 
@@ -322,12 +369,28 @@ def _min_dist(C: np.ndarray, V: np.ndarray, chunk: int = 256) -> np.ndarray:
     """(k,) distance from each row of C to the nearest row of V."""
     out = np.empty(C.shape[0])
     if HAVE_NUMBA:
-        _nb_min_dist(np.ascontiguousarray(C, dtype=float), np.ascontiguousarray(V, dtype=float), out)
+        C = np.ascontiguousarray(C, dtype=float)
+        V = np.ascontiguousarray(V, dtype=float)
+        if C.shape[0] * V.shape[0] > 1 << 20:  # the nearest vertex by a k-d tree, its distance as the loop has it
+            from scipy.spatial import cKDTree
+
+            _, near = cKDTree(V).query(C)
+            _nb_dist_to(C, V, np.asarray(near, dtype=np.int64), out)
+        else:
+            _nb_min_dist(C, V, out)
         return out
     for a in range(0, C.shape[0], chunk):
         D = np.einsum("kij,kij->ki", C[a:a + chunk, None] - V[None], C[a:a + chunk, None] - V[None])
         out[a:a + chunk] = np.sqrt(D.min(axis=1))
     return out
+
+
+@_fit_jit
+def _nb_dist_to(C, V, near, out):  # pragma: no cover - compiled
+    for k in range(C.shape[0]):
+        v = near[k]
+        dx, dy, dz = C[k, 0] - V[v, 0], C[k, 1] - V[v, 1], C[k, 2] - V[v, 2]
+        out[k] = math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 @_fit_jit
@@ -421,15 +484,57 @@ def winding_numbers_exact(C: np.ndarray, tris: np.ndarray, chunk: int = 64) -> n
 
 
 @_fit_jit
-def _nb_greedy(inside, insideT, T, budget, owner, chosen):  # pragma: no cover - compiled
-    """``_greedy_cover`` compiled: gains kept per candidate and lowered as triangles get covered (no (k, m) matrix);
-    ``insideT`` is ``inside`` transposed (contiguous per vertex)."""
-    k, m = inside.shape[0], T.shape[0]
-    gain = np.zeros(k, dtype=np.int64)
+def _nb_ball_triangles(C, rho, V, T, lo, h, dims, cstart, citems, vtstart, vtitems):  # pragma: no cover - compiled
+    """For each ball (C[c], rho[c]) the triangles of T whose three vertices (rows of V) it holds, by the same test as
+    ``_inside``: (start (k + 1,), items) in CSR. The vertices are found through a grid of cell ``h`` from ``lo``
+    (``dims`` cells per axis; cell q holds ``citems[cstart[q]:cstart[q + 1]]``), the triangles through each held
+    vertex's (``vtstart``, ``vtitems``), each counted once (from its first vertex)."""
+    k, nv = C.shape[0], V.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    stamp = np.full(nv, -1, dtype=np.int64)
+    held = np.empty(max(nv, 1), dtype=np.int64)
+    start = np.zeros(k + 1, dtype=np.int64)
+    items = np.empty(4096, dtype=np.int64)
+    n_items = 0
     for c in range(k):
-        for t in range(m):
-            if inside[c, T[t, 0]] and inside[c, T[t, 1]] and inside[c, T[t, 2]]:
-                gain[c] += 1
+        r2 = rho[c] * rho[c]
+        r = rho[c] * (1.0 + 1e-9) + 1e-12  # the cells' range, a hair wider than the ball (float rounding)
+        x, y, z = C[c, 0], C[c, 1], C[c, 2]
+        i0, i1 = max(0, int(math.floor((x - r - lo[0]) / h))), min(nx - 1, int(math.floor((x + r - lo[0]) / h)))
+        j0, j1 = max(0, int(math.floor((y - r - lo[1]) / h))), min(ny - 1, int(math.floor((y + r - lo[1]) / h)))
+        l0, l1 = max(0, int(math.floor((z - r - lo[2]) / h))), min(nz - 1, int(math.floor((z + r - lo[2]) / h)))
+        nh = 0
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                for q in range((i * ny + j) * nz + l0, (i * ny + j) * nz + l1 + 1):
+                    for a in range(cstart[q], cstart[q + 1]):
+                        v = citems[a]
+                        dx, dy, dz = x - V[v, 0], y - V[v, 1], z - V[v, 2]
+                        if dx * dx + dy * dy + dz * dz <= r2:
+                            stamp[v] = c
+                            held[nh] = v
+                            nh += 1
+        for a in range(nh):
+            v = held[a]
+            for b in range(vtstart[v], vtstart[v + 1]):
+                t = vtitems[b]
+                if T[t, 0] == v and stamp[T[t, 1]] == c and stamp[T[t, 2]] == c:
+                    if n_items == items.shape[0]:
+                        grown = np.empty(2 * n_items, dtype=np.int64)
+                        grown[:n_items] = items
+                        items = grown
+                    items[n_items] = t
+                    n_items += 1
+        start[c + 1] = n_items
+    return start, items[:n_items]
+
+
+@_fit_jit
+def _nb_greedy_sparse(cstart, citems, tstart, titems, budget, owner, chosen):  # pragma: no cover - compiled
+    """``_greedy_cover`` on the held triangles of each candidate (``cstart``, ``citems``) and the candidates holding
+    each triangle (``tstart``, ``titems``): the same gains, choices and owners, in time linear in their count."""
+    k = cstart.shape[0] - 1
+    gain = cstart[1:] - cstart[:-1]
     n = 0
     while n < budget:
         best = 0
@@ -438,40 +543,84 @@ def _nb_greedy(inside, insideT, T, budget, owner, chosen):  # pragma: no cover -
                 best = c
         if gain[best] <= 0:
             break
-        for t in range(m):
-            if owner[t] < 0 and inside[best, T[t, 0]] and inside[best, T[t, 1]] and inside[best, T[t, 2]]:
+        for a in range(cstart[best], cstart[best + 1]):
+            t = citems[a]
+            if owner[t] < 0:
                 owner[t] = n
-                a, b, d = T[t, 0], T[t, 1], T[t, 2]
-                for c in range(k):
-                    if insideT[a, c] and insideT[b, c] and insideT[d, c]:
-                        gain[c] -= 1
+                for b in range(tstart[t], tstart[t + 1]):
+                    gain[titems[b]] -= 1
         chosen[n] = best
         n += 1
     return n
 
 
-def _greedy_cover(inside: np.ndarray, T: np.ndarray, budget: int, owner: np.ndarray) -> list[int]:
-    """Greedy set cover: repeatedly the candidate (row of ``inside`` (k, V): which vertices its ball holds) holding
-    the most not yet covered triangles (rows of ``T`` (m, 3), vertex ids: covered when all three are held), until
-    ``budget`` candidates or none gains; ``owner`` (m,) gets each covered triangle's position in the returned list."""
-    if HAVE_NUMBA:
-        chosen = np.zeros(max(budget, 1), dtype=np.int64)
-        n = _nb_greedy(np.ascontiguousarray(inside), np.ascontiguousarray(inside.T),
-                       np.ascontiguousarray(T, dtype=np.int64), int(budget), owner, chosen)
-        return [int(v) for v in chosen[:n]]
-    cov = inside[:, T[:, 0]] & inside[:, T[:, 1]] & inside[:, T[:, 2]]  # (candidates, triangles)
-    gain = cov.sum(axis=1).astype(np.int64)
+@_fit_jit
+def _nb_csr(rows, n_rows):  # pragma: no cover - compiled
+    """``_csr`` compiled (a counting sort)."""
+    start = np.zeros(n_rows + 1, dtype=np.int64)
+    for r in rows:
+        start[r + 1] += 1
+    for r in range(n_rows):
+        start[r + 1] += start[r]
+    fill = start[:-1].copy()
+    order = np.empty(rows.shape[0], dtype=np.int64)
+    for i in range(rows.shape[0]):
+        order[fill[rows[i]]] = i
+        fill[rows[i]] += 1
+    return start, order
+
+
+def _csr(rows: np.ndarray, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """(start (n_rows + 1,), order): the positions of ``rows`` (int, in [0, n_rows)) grouped by row, in their order
+    within each row."""
+    return _nb_csr(np.ascontiguousarray(rows, dtype=np.int64), int(n_rows))
+
+
+#: cells per axis of the vertex grid of ``_sparse_cover`` (at most; the mesh's longest side is cut into this many)
+COVER_GRID = 48
+
+
+def _sparse_cover(C: np.ndarray, rho: np.ndarray, V: np.ndarray, T: np.ndarray, budget: int,
+                  owner: np.ndarray) -> list[int]:
+    """``_greedy_cover(_inside(C, V, rho), T, budget, owner)`` without the (V, k) matrix: each candidate's held
+    triangles found through a vertex grid (compiled). A mesh cover has ~10^5 vertices and ~2000 candidates, each
+    holding a few thousand: the dense matrix cost ~0.2 GB and ~1 s a fit."""
+    C = np.ascontiguousarray(C, dtype=float)
+    V = np.ascontiguousarray(V, dtype=float)
+    T = np.ascontiguousarray(T, dtype=np.int64)
+    lo = V.min(axis=0)
+    h = max(float((V.max(axis=0) - lo).max()) / COVER_GRID, 1e-9)
+    ijk = np.minimum(((V - lo) / h).astype(np.int64), COVER_GRID)
+    dims = ijk.max(axis=0) + 1
+    cstart, citems = _csr((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2], int(np.prod(dims)))
+    vtstart, vt = _csr(T.ravel(), V.shape[0])
+    start, items = _nb_ball_triangles(C, np.ascontiguousarray(rho, dtype=float), V, T, lo, h, dims, cstart, citems,
+                                      vtstart, vt // 3)
+    tstart, torder = _csr(items, T.shape[0])
+    holders = np.repeat(np.arange(C.shape[0], dtype=np.int64), np.diff(start))[torder]
+    chosen = np.zeros(max(budget, 1), dtype=np.int64)
+    n = _nb_greedy_sparse(start, items, tstart, holders, int(budget), owner, chosen)
+    return [int(v) for v in chosen[:n]]
+
+
+def _greedy_cover(held: np.ndarray, T: np.ndarray, budget: int, owner: np.ndarray) -> list[int]:
+    """Greedy set cover (the NumPy reference of ``_sparse_cover``): repeatedly the candidate (column of ``held``
+    (V, k): which candidates' balls hold each vertex) holding the most not yet covered triangles (rows of ``T`` (m,
+    3), vertex ids: covered when all three are held), the first of equals, until ``budget`` candidates or none
+    gains; ``owner`` (m,) gets each covered triangle's position in the returned list."""
+    cov = held[T[:, 0]] & held[T[:, 1]] & held[T[:, 2]]  # (triangles, candidates)
+    gain = cov.sum(axis=0).astype(np.int64)
     covered = np.zeros(T.shape[0], dtype=bool)
     out: list[int] = []
     while len(out) < budget:
         k = int(np.argmax(gain))
         if gain[k] <= 0:
             break
-        new = cov[k] & ~covered
+        new = cov[:, k] & ~covered
         owner[new] = len(out)
         covered |= new
         out.append(k)
-        gain -= cov[:, new].sum(axis=1)
+        gain -= cov[new].sum(axis=0)
     return out
 
 
@@ -528,22 +677,26 @@ def cover_mesh(tris: np.ndarray, max_spheres: int, tolerance: float, seeds: int 
             wind = winding_numbers(C, coarse_tris) * sign
         C = C[wind > 0.5] if (wind > 0.5).any() else C
         rho = _min_dist(C, Vr) + tol
-        inside = _inside(C, V, rho)
         budget = max(1, max_spheres - 2)  # keep a little for the leftovers
         owner = np.full(m, -1, dtype=np.int64)
-        chosen = _greedy_cover(inside, T, budget, owner)
+        if HAVE_NUMBA:
+            chosen = _sparse_cover(C, rho, V, T, budget, owner)
+        else:
+            chosen = _greedy_cover(_inside(C, V, rho), T, budget, owner)
         covered = owner >= 0
         left = np.flatnonzero(~covered)
         room = max_spheres - len(chosen)
         if left.size and room <= 0:
             tol *= 1.6
             continue
-        centres, radii = [], []
-        for b in range(len(chosen)):
-            pts = V[np.unique(T[owner == b])]
-            c = C[chosen[b]]
-            centres.append(c)
-            radii.append(float(np.sqrt(np.max(np.einsum("ij,ij->i", pts - c, pts - c)))))
+        # each kept sphere shrinks to the farthest vertex of the triangles it owns
+        centres = list(C[chosen]) if chosen else []
+        r2 = np.zeros(len(chosen))
+        if chosen:
+            own = np.flatnonzero(covered)
+            D = V[T[own]] - C[np.asarray(chosen)[owner[own]]][:, None, :]  # (covered, 3 vertices, 3)
+            np.maximum.at(r2, owner[own], np.einsum("tvj,tvj->tv", D, D).max(axis=1))
+        radii = [float(r) for r in np.sqrt(r2)]
         if left.size:
             lc, lr = cover_triangles(tris[left], room, tol)
             if lr.max() > 4 * tol and room < max_spheres:  # the leftovers would need big spheres: coarser try

@@ -174,6 +174,31 @@ def test_a_table_is_built_once_and_read_back_from_disk(ur5, tmp_path, monkeypatc
     assert np.array_equal(first.free, t.free)  # same pair, same grid: the checker's own table
 
 
+def test_the_hulls_measured_first_leave_the_table_of_the_meshes(ur5, monkeypatch):
+    """The quadtree measures a cell on the pair's convex hulls first and on the meshes only where the hulls do not
+    prove it: the same free cells for the same budget as the meshes alone, with fewer mesh distances."""
+    from servoplan.robot.checking import mesh
+
+    robot, checker, exact = ur5
+    t = next(t for t in checker.stage.tables if len(t.q) == 2)
+    pid = _pair_id(exact, t.geoms)
+    lever = exact.swept_certifier().pair_lever[pid]
+    q0 = np.clip(np.zeros(robot.nq), exact.lower, exact.upper)
+    monkeypatch.setenv("SERVOPLAN_CACHE_DIR", "off")
+    mesh_calls = []
+    distance = pin.computeDistance
+    monkeypatch.setattr(pin, "computeDistance", lambda *a: (mesh_calls.append(1), distance(*a))[1])
+    budget = t.calls + 1  # the whole table, as the checker built it
+    hulls_first = pair_tables.build_pair_table(exact._model, exact._gmodel, pid, lever, q0, max_calls=budget)
+    with_hulls = len(mesh_calls)
+    monkeypatch.setattr(mesh, "geometry_hull", lambda geom: None)
+    meshes = pair_tables.build_pair_table(exact._model, exact._gmodel, pid, lever, q0, max_calls=budget)
+    assert hulls_first is not None and meshes is not None
+    assert np.array_equal(hulls_first.free, meshes.free) and hulls_first.calls == meshes.calls == t.calls
+    assert np.array_equal(meshes.free, t.free) and 0 < meshes.free.sum() < meshes.free.size
+    assert len(mesh_calls) - with_hulls == t.calls and with_hulls < 0.4 * t.calls
+
+
 def test_pairs_with_more_joints_or_none_get_no_table(ur5):
     _, _, exact = ur5
     sw = exact.swept_certifier()

@@ -834,6 +834,36 @@ def test_fast_winding_numbers_match_the_exact_sum():
     assert np.array_equal(fast > 0.5, ref > 0.5) and 0 < (ref > 0.5).sum() < C.shape[0]
 
 
+def test_the_compiled_cover_fit_matches_the_numpy_reference(monkeypatch):
+    """The fit's compiled steps choose what their NumPy references choose, on the UR5 wrist mesh subdivided as a
+    tight cover subdivides it: the enclosing ball, the farthest-point seeds, the nearest-vertex distances (k-d tree)
+    and the greedy set cover (each candidate's held triangles through a vertex grid, against the dense (V, k)
+    matrix): the same candidates in the same order, owning the same triangles."""
+    from servoplan.robot.checking import spheres
+    from servoplan.robot.checking.proxy import mesh_triangles, subdivide_triangles
+
+    tris = subdivide_triangles(mesh_triangles(coal.MeshLoader().load(str(WRIST_MESH), np.ones(3))), 0.004)
+    V, inv = np.unique(np.round(tris.reshape(-1, 3), 12), axis=0, return_inverse=True)
+    T = inv.reshape(-1, 3)
+    rng = np.random.default_rng(7)
+    cent = tris.mean(axis=1)
+    C = cent[rng.choice(cent.shape[0], 600, replace=False)] + rng.normal(scale=0.01, size=(600, 3))
+    assert V.shape[0] > 5000 and C.shape[0] * V.shape[0] > 1 << 20  # (the k-d tree's branch)
+    fast = (spheres.enclosing_ball(V), spheres.farthest_points(cent, 200), spheres._min_dist(C, V))
+    rho = fast[2] + rng.uniform(0.001, 0.008, size=C.shape[0])
+    owner = np.full(T.shape[0], -1, dtype=np.int64)
+    chosen = spheres._sparse_cover(C, rho, V, T, 40, owner)
+    monkeypatch.setattr(spheres, "HAVE_NUMBA", False)
+    c_ref, r_ref = spheres.enclosing_ball(V)
+    assert np.allclose(fast[0][0], c_ref, atol=1e-12) and fast[0][1] == pytest.approx(r_ref, abs=1e-12)
+    assert np.array_equal(fast[1], spheres.farthest_points(cent, 200))
+    assert np.allclose(fast[2], spheres._min_dist(C, V), atol=1e-12)
+    owner_ref = np.full(T.shape[0], -1, dtype=np.int64)
+    chosen_ref = spheres._greedy_cover(spheres._inside(C, V, rho), T, 40, owner_ref)
+    assert len(chosen_ref) >= 8 and chosen == chosen_ref
+    assert np.array_equal(owner, owner_ref) and 0 < (owner >= 0).sum() < T.shape[0]
+
+
 @pytest.mark.parametrize("name", ["hp20d", "ur5"])
 def test_interval_pads_bound_every_sphere_they_enclose(name):
     """``interval_flags``' pads (one product with ``_pad_matrix``) give each fine sphere exactly its lever's pad and

@@ -17,7 +17,8 @@ over batches of ``--batch``:
   colliding (both must be 0).
 
 Also the first-call cost of the kernel: a fresh process with numba's on-disk cache (the normal case) and with an
-empty cache (the one-time compile), and the time to fit each robot's cover.
+empty cache (the one-time compile), the time to fit each robot's cover in the bench's process, and a robot's first
+sphere checker in a fresh process on an empty cover cache and then on that cache (``first_build_costs``).
 """
 
 from __future__ import annotations
@@ -106,7 +107,7 @@ def cases(robots: list[str], mbm: Path | None, scenarios: list[str], seed: int) 
             pid = problem_ids(mbm, rb, sc, 1, seed)[0]
             data, base = load_problem(mbm, rb, sc, pid)
             out.append({"robot": f"mbm-{rb}", "scene": sc, "model": load_robot(data["robot"], base),
-                        "world": Scene.from_json(data["scene"]), "data": data})
+                        "world": Scene.from_json(data["scene"]), "data": data, "mbm": str(mbm), "pid": pid})
     return out
 
 
@@ -160,6 +161,52 @@ def first_call_costs() -> dict[str, float]:
         env["NUMBA_CACHE_DIR"] = tmp
         r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
         out["first_call_compile_s"] = float(r.stdout.split()[1])
+    return out
+
+
+#: a fresh process that builds one robot's sphere checker in its case's scene, twice: the seconds of each (the second
+#: from the in-process memo is not what a user meets, so the caller times a second process on the same disk cache)
+_BUILD_CODE = """import json, sys, time
+from servoplan.robot.checking.spheres import SphereCollisionChecker
+from servoplan.robot.model import load_robot
+from servoplan.robot.scene import Scene
+spec = json.loads(sys.argv[1])
+if spec["mbm"]:
+    from pathlib import Path
+    from servoplan.bench.mbm import load_problem
+    data, base = load_problem(Path(spec["mbm"]), spec["robot"], spec["scene"], spec["pid"])
+    robot, scene = load_robot(data["robot"], base), Scene.from_json(data["scene"])
+else:
+    from servoplan.robot.scene import paper_workspace
+    robot, scene = load_robot(spec["robot"]), paper_workspace()
+t0 = time.perf_counter()
+SphereCollisionChecker(robot, scene)
+print(time.perf_counter() - t0)
+"""
+
+
+def first_build_costs(todo: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Per robot (its first case), the seconds a fresh process takes to build its sphere checker on an empty cover
+    cache (covers fitted, tight pair covers, pair tables: a robot's first use) and then on that cache (every later
+    process): ``{robot: {"cold_s", "cached_s", "cache_files", "new_files_cached"}}`` (the files the first process
+    wrote to the cache, and those the second added: none when the cache holds all it needs)."""
+    out: dict[str, dict[str, float]] = {}
+    for c in todo:
+        if c["robot"] in out:
+            continue
+        spec = {"robot": c["robot"].removeprefix("mbm-"), "mbm": c.get("mbm"), "scene": c["scene"],
+                "pid": c.get("pid")}
+        with tempfile.TemporaryDirectory() as tmp:
+            env = {**os.environ, "SERVOPLAN_CACHE_DIR": tmp}
+            times, files = [], []
+            for _ in range(2):
+                r = subprocess.run([sys.executable, "-c", _BUILD_CODE, json.dumps(spec)], env=env,
+                                   capture_output=True, text=True, check=True)
+                times.append(float(r.stdout.split()[-1]))
+                files.append(sum(1 for f in Path(tmp).rglob("*") if f.is_file()))
+        out[c["robot"]] = {"cold_s": times[0], "cached_s": times[1], "cache_files": files[0],
+                           "new_files_cached": files[1] - files[0]}
+        _say(f"  {c['robot']:10s} first build {times[0]:.1f} s on an empty cover cache, {times[1]:.2f} s from it")
     return out
 
 
@@ -272,6 +319,7 @@ def run(args: argparse.Namespace) -> int:
              f"  disagreements {row['disagreements']}")
         rows.append(row)
     first = {} if args.no_first_call else first_call_costs()
+    builds = {} if args.no_first_call else first_build_costs(todo)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_csv(out / "spheres.csv", rows)
@@ -306,6 +354,12 @@ def run(args: argparse.Namespace) -> int:
     first_txt = (f"First kernel call in a fresh process: {first['first_call_cached_s'] * 1e3:.0f} ms with numba's "
                  f"disk cache, {first['first_call_compile_s']:.1f} s compiling from an empty cache (once per "
                  f"machine).\n\n" if first else "")
+    if builds:
+        first_txt += ("First sphere checker of each robot in a fresh process (covers, tight pair covers and pair "
+                      "tables fitted), on an empty cover cache and then on that cache:\n\n"
+                      + markdown_table(["robot", "empty cache s", "cached s", "files cached"],
+                                       [[k, v["cold_s"], v["cached_s"], v["cache_files"]]
+                                        for k, v in builds.items()]) + "\n\n")
     skipped = [r for r in robots if r != "hp20d" and mbm is None]
     md = (f"# Sphere stage vs exact checker\n\n`{cmd}` ({n_total} configurations per robot, {args.near:.0%} of "
           f"them near contact; batches of {args.batch}; CPU µs per configuration, median of {reps} interleaved "
@@ -315,7 +369,8 @@ def run(args: argparse.Namespace) -> int:
           + "![sphere stage](spheres.png)\n")
     write_report(out, "spheres", md, summary=first_table(md))
     files.append("spheres.md")
-    sys.stdout.write(json.dumps({"bench": "spheres", "robots": robots_summary, **first, "files": files}, indent=1)
+    sys.stdout.write(json.dumps({"bench": "spheres", "robots": robots_summary, **first, "first_build": builds,
+                                 "files": files}, indent=1)
                      + "\n")
     bad_rows = [r for r in rows if r["disagreements"] or r["false_free"]]
     return 1 if bad_rows else 0

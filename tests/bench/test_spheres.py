@@ -30,3 +30,16 @@ def test_bench_spheres_small_run(tmp_path: Path, capsys: pytest.CaptureFixture[s
 def test_bench_spheres_bad_options_exit_2(tmp_path: Path, args: list[str], capsys) -> None:
     assert main(["bench", "spheres", "--no-first-call", "--out", str(tmp_path), *args]) == 2
     assert "bench spheres:" in capsys.readouterr().err
+
+
+def test_first_build_costs_time_a_robots_first_checker_in_fresh_processes() -> None:
+    """A fresh process on an empty cover cache fits the covers and writes them there; a second one on that cache
+    reads them and writes nothing."""
+    from servoplan.bench.spheres import cases, first_build_costs
+
+    todo = cases(["hp20d"], None, [], seed=1)
+    out = first_build_costs(todo + todo)  # (one entry per robot)
+    assert list(out) == ["hp20d"]
+    row = out["hp20d"]
+    assert row["cold_s"] > 0 and row["cached_s"] > 0
+    assert row["cache_files"] > 0 and row["new_files_cached"] == 0

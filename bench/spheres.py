@@ -143,7 +143,8 @@ def _batched(fn: Any, Q: np.ndarray, batch: int) -> np.ndarray:
 
 
 def first_call_costs() -> dict[str, float]:
-    """Seconds to the first kernel verdict in a fresh process: with numba's disk cache, and compiling from nothing."""
+    """Seconds from a fresh interpreter to its first HP20D sphere verdict (imports, checker build, first batch): with
+    numba's disk cache, and compiling from nothing (the build already runs kernels, so the compile shows there)."""
     code = ("import time; t0 = time.perf_counter();"
             "import numpy as np;"
             "from servoplan.robot.model import load_robot;"
@@ -151,7 +152,7 @@ def first_call_costs() -> dict[str, float]:
             "from servoplan.robot.checking.spheres import SphereCollisionChecker;"
             "c = SphereCollisionChecker(load_robot('hp20d'), Scene()); t1 = time.perf_counter();"
             "c.is_valid_batch(np.zeros((4, 6))); t2 = time.perf_counter();"
-            "print(t1 - t0, t2 - t1)")
+            "print(t1 - t0, t2 - t0)")
     out: dict[str, float] = {}
     env = dict(os.environ)
     subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)  # fill cache
@@ -351,9 +352,9 @@ def run(args: argparse.Namespace) -> int:
                               f"{v['settled_by_spheres']:.0%}", v["disagreements"], v["false_free"]]
                              for k, v in robots_summary.items()])
     cmd = "servoplan bench spheres" + (" --quick" if quick else "")
-    first_txt = (f"First kernel call in a fresh process: {first['first_call_cached_s'] * 1e3:.0f} ms with numba's "
-                 f"disk cache, {first['first_call_compile_s']:.1f} s compiling from an empty cache (once per "
-                 f"machine).\n\n" if first else "")
+    first_txt = (f"First HP20D verdict in a fresh process (imports, checker build, first batch): "
+                 f"{first['first_call_cached_s']:.1f} s with numba's disk cache, {first['first_call_compile_s']:.0f} s "
+                 f"compiling the kernels from an empty cache (once per machine).\n\n" if first else "")
     if builds:
         first_txt += ("First sphere checker of each robot in a fresh process (covers, tight pair covers and pair "
                       "tables fitted), on an empty cover cache and then on that cache:\n\n"

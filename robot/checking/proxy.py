@@ -30,6 +30,7 @@ Shapes: centres (S, 3) in metres, radii (S,), batches of configurations (n, nq),
 
 from __future__ import annotations
 
+import hashlib
 import heapq
 import math
 from dataclasses import dataclass
@@ -179,14 +180,33 @@ def _slices(half: np.ndarray, max_spheres: int, target_radius: float) -> tuple[n
     return centres, np.full(k, r * (1 + 1e-9) + RADIUS_PAD)
 
 
+#: ``mesh_triangles`` by content (triangle count, digest of the vertices): the triangles are read one by one through
+#: the bindings (~7 ms a UR5 mesh), a checker's build reads each mesh several times, and every read of a geometry
+#: object's attribute hands out a new Python object
+_TRIANGLES: dict[tuple[int, str], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _triangle(geom: coal.BVHModelBase, i: int) -> tuple[int, int, int]:
+    t = geom.tri_indices(i)
+    return int(t[0]), int(t[1]), int(t[2])
+
+
 def mesh_triangles(geom: coal.BVHModelBase) -> np.ndarray:
-    """The triangles (m, 3, 3) of a coal BVH model in its own frame (m)."""
+    """The triangles (m, 3, 3) of a coal BVH model in its own frame (m); read-only, shared by the callers."""
     verts = np.asarray(geom.vertices(), dtype=float)
-    idx = np.empty((int(geom.num_tris), 3), dtype=np.int64)
-    for i in range(idx.shape[0]):
+    m = int(geom.num_tris)
+    key = (m, hashlib.sha1(np.ascontiguousarray(verts).tobytes()).hexdigest())
+    hit = _TRIANGLES.get(key)
+    if hit is not None and all(_triangle(geom, i) == tuple(hit[0][i]) for i in ({0, m // 2, m - 1} if m else ())):
+        return hit[1]
+    idx = np.empty((m, 3), dtype=np.int64)
+    for i in range(m):
         t = geom.tri_indices(i)
         idx[i, 0], idx[i, 1], idx[i, 2] = t[0], t[1], t[2]
-    return verts[idx]
+    tris = verts[idx]
+    tris.setflags(write=False)
+    _TRIANGLES[key] = (idx, tris)
+    return tris
 
 
 def fit_geometry_spheres(geom: coal.CollisionGeometry, options: ProxyOptions) -> tuple[np.ndarray, np.ndarray]:

@@ -1091,6 +1091,51 @@ def random_in_limits(model: pin.Model, rng: np.random.Generator, n: int) -> np.n
     return rng.uniform(lo, hi, size=(n, int(model.nq)))
 
 
+@_fit_jit
+def _nb_pair_touch(W, rad, start, stop, pairs, out):  # pragma: no cover - compiled
+    """``SphereStage.pair_touch`` compiled: ``out[k, p]`` = some sphere of pair p's first geometry meets one of its
+    second's on configuration k (sphere centres ``W`` (n, S, 3))."""
+    for p in range(pairs.shape[0]):
+        ga, gb = pairs[p, 0], pairs[p, 1]
+        for k in range(W.shape[0]):
+            hit = False
+            for i in range(start[ga], stop[ga]):
+                for j in range(start[gb], stop[gb]):
+                    dx, dy, dz = W[k, i, 0] - W[k, j, 0], W[k, i, 1] - W[k, j, 1], W[k, i, 2] - W[k, j, 2]
+                    r = rad[i] + rad[j]
+                    if dx * dx + dy * dy + dz * dz <= r * r:
+                        hit = True
+                        break
+                if hit:
+                    break
+            out[k, p] = hit
+
+
+@_fit_jit
+def _nb_lowest_vertex(T, Z, h, out):  # pragma: no cover - compiled
+    for k in range(Z.shape[0]):
+        zx, zy, zz = Z[k, 0], Z[k, 1], Z[k, 2]
+        for m in range(T.shape[0]):
+            low = np.inf
+            for v in range(3):
+                low = min(low, T[m, v, 0] * zx + T[m, v, 1] * zy + T[m, v, 2] * zz)
+            out[k, m] = low + h[k]
+
+
+def _lowest_vertex(T: np.ndarray, Z: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """(n, m): on each of n frames (world z axis ``Z[k]`` in the mesh's frame, height offset ``h[k]``) the height of
+    the lowest vertex of each triangle of ``T`` (m, 3, 3) (compiled: an einsum over (n, m, 3) cost ~0.15 s a mesh,
+    on every process that builds the checker)."""
+    T = np.ascontiguousarray(T, dtype=float)
+    Z = np.ascontiguousarray(Z, dtype=float)
+    h = np.ascontiguousarray(h, dtype=float)
+    if HAVE_NUMBA:
+        out = np.empty((Z.shape[0], T.shape[0]))
+        _nb_lowest_vertex(T, Z, h, out)
+        return out
+    return np.einsum("mvk,nk->nmv", T, Z).min(axis=2) + h[:, None]
+
+
 def plane_near(tris: np.ndarray, Cj: np.ndarray, Rp: np.ndarray, placement: pin.SE3, Rj: np.ndarray,
                tj: np.ndarray, tolerance: float, plane: float = 0.0) -> tuple[np.ndarray, float] | None:
     """The triangles (m,) of a mesh (``tris``, its own frame) to cover tightly near the floor plane z = ``plane``, and
@@ -1103,7 +1148,7 @@ def plane_near(tris: np.ndarray, Cj: np.ndarray, Rp: np.ndarray, placement: pin.
     T = tris @ M[0].T + M[1]  # joint frame
     # world heights: row 2 of each configuration's rotation
     h = tj[:, 2, None] - plane
-    tz = np.einsum("mvk,nk->nmv", T, Rj[:, 2, :]).min(axis=2) + h  # (n, m) lowest vertex per triangle
+    tz = _lowest_vertex(T, Rj[:, 2, :], h[:, 0])  # (n, m) lowest vertex per triangle
     if np.ptp(tz, axis=0).max() < 1e-9:
         return None  # its heights are the same on every configuration: a floor pair is proven apart once, or kept
     sz = (Cj @ Rj[:, 2, :].T).T + h - Rp[None, :]  # (n, k) lowest point per sphere
@@ -2182,6 +2227,11 @@ class SphereStage:
         R, t = fk_numpy(self.kin, Q)
         W = np.einsum("nsij,sj->nsi", R[:, cov.sphere_joint()], cov.centre) + t[:, cov.sphere_joint()]
         out = np.zeros((n, pairs.shape[0]), dtype=bool)
+        if HAVE_NUMBA:  # (every process that builds a checker ranks its pairs: ~2 s of NumPy on the MBM UR5)
+            ints = [np.ascontiguousarray(a, dtype=np.int64) for a in (cov.start, cov.stop, pairs)]
+            _nb_pair_touch(np.ascontiguousarray(W), np.ascontiguousarray(cov.radius, dtype=float), ints[0], ints[1],
+                           ints[2].reshape(-1, 2), out)
+            return out
         for p, (ga, gb) in enumerate(pairs.tolist()):
             a0, a1, b0, b1 = cov.start[ga], cov.stop[ga], cov.start[gb], cov.stop[gb]
             touch = out[:, p]

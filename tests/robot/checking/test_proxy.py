@@ -152,3 +152,26 @@ def test_options_are_validated() -> None:
     with pytest.raises(InvalidRequest) as e:
         ProxyOptions(target_radius=-1.0)
     assert e.value.field == "proxy.target_radius"
+
+
+def _tetra(faces: list[list[int]]) -> coal.BVHModelOBBRSS:
+    m = coal.BVHModelOBBRSS()
+    m.beginModel(len(faces), 4)
+    m.addVertices(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]))
+    m.addTriangles(np.array(faces))
+    m.endModel()
+    return m
+
+
+def test_mesh_triangles_are_read_once_per_mesh_and_never_mixed_up():
+    """A mesh read again (through a new model object with the same content) gives the kept read-only triangles; a mesh
+    with the same vertices and other faces gets its own."""
+    from servoplan.robot.checking.proxy import mesh_triangles
+
+    faces = [[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]]
+    a = mesh_triangles(_tetra(faces))
+    assert mesh_triangles(_tetra(faces)) is a and not a.flags.writeable
+    other = mesh_triangles(_tetra([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]))
+    assert other is not a and np.array_equal(other[0], a[3]) and np.array_equal(other[3], a[0])
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
+    assert np.array_equal(a, V[np.array(faces)])

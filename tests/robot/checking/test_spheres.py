@@ -864,6 +864,26 @@ def test_the_compiled_cover_fit_matches_the_numpy_reference(monkeypatch):
     assert np.array_equal(owner, owner_ref) and 0 < (owner >= 0).sum() < T.shape[0]
 
 
+def test_the_compiled_pair_touch_and_floor_heights_match_the_numpy_reference(monkeypatch):
+    """What every process that builds a checker recomputes: which robot-robot pairs' spheres touch on random
+    configurations (the UR5's pairs, ranked and tightened from it) and the lowest vertex of each triangle over the
+    floor (``plane_near``); compiled, equal to the NumPy reference."""
+    from servoplan.robot.checking import spheres
+    from servoplan.robot.checking.proxy import mesh_triangles
+
+    stage = SphereCollisionChecker(load_robot("ur5"), Scene()).stage
+    rng = np.random.default_rng(11)
+    Q = stage.random_in_limits(rng, 64)
+    tris = mesh_triangles(coal.MeshLoader().load(str(WRIST_MESH), np.ones(3)))
+    Z = _unit(rng, 40)
+    h = rng.uniform(-0.5, 0.5, size=40)
+    touch, low = stage.pair_touch(Q, stage.all_self_pairs), spheres._lowest_vertex(tris, Z, h)
+    monkeypatch.setattr(spheres, "HAVE_NUMBA", False)
+    assert np.array_equal(touch, stage.pair_touch(Q, stage.all_self_pairs))
+    assert 0 < touch.mean() < 1 and touch.any(axis=0).sum() > 1
+    assert np.allclose(low, spheres._lowest_vertex(tris, Z, h), atol=1e-12) and low.shape == (40, tris.shape[0])
+
+
 @pytest.mark.parametrize("name", ["hp20d", "ur5"])
 def test_interval_pads_bound_every_sphere_they_enclose(name):
     """``interval_flags``' pads (one product with ``_pad_matrix``) give each fine sphere exactly its lever's pad and

@@ -226,7 +226,10 @@ class LazyPRM(ob.Planner):
         an invalid goal)."""
         pis = self.getPlannerInputStates()
         pis.restart()
-        s_state = pis.nextStart()  # the first valid start (OMPL checks it with the space's validity checker)
+        # the first valid start (OMPL checks it with the space's validity checker); not read with
+        # ProblemDefinition.getStartState: in these bindings it returns an owning object, and dropping it frees the
+        # problem's start state (a crash at the next solve)
+        s_state = pis.nextStart()
         if s_state is None:
             log.warning("%s: no valid start state", self.getName())
             return self._status(_PS.INVALID_START, "INVALID_START")

@@ -165,8 +165,9 @@ def first_call_costs() -> dict[str, float]:
     return out
 
 
-#: a fresh process that builds one robot's sphere checker in its case's scene, twice: the seconds of each (the second
-#: from the in-process memo is not what a user meets, so the caller times a second process on the same disk cache)
+#: a fresh process that builds one robot's sphere checker in its case's scene once and prints the seconds (a second
+#: build in the same process would come from its memo, not what a user meets: the caller runs a second process on
+#: the same disk cache instead)
 _BUILD_CODE = """import json, sys, time
 from servoplan.robot.checking.spheres import SphereCollisionChecker
 from servoplan.robot.model import load_robot

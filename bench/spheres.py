@@ -264,7 +264,7 @@ def run_case(case: dict[str, Any], n: int, near: float, batch: int, reps: int,
 
 def _plot(rows: list[dict[str, Any]], path: Path) -> Path:
     fig, axes = figure(ncols=2, width=6.0, height=4.2)
-    labels = [f"{r['robot']}\n{r['scene']}" for r in rows]
+    labels = [f"{r['robot']} {r['scene']}" for r in rows]
     x = np.arange(len(rows))
     ax = axes[0][0]
     for k, (key, name) in enumerate((("exact_us", "exact (coal)"), ("spheres_us", "sphere checker"),
@@ -272,14 +272,14 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> Path:
         ax.bar(x + (k - 1) * 0.27, [r[key] for r in rows], width=0.27, label=name)
     ax.axhline(TARGET_US, color="k", ls="--", lw=1, label=f"target {TARGET_US} µs")
     ax.set_yscale("log")
-    ax.set_xticks(x, labels, fontsize=7, rotation=60)
+    ax.set_xticks(x, labels, fontsize=7, rotation=50, ha="right", rotation_mode="anchor")
     ax.set_ylabel("CPU µs per configuration (batches)")
     ax.legend(fontsize=7)
     ax.grid(True, axis="y", alpha=0.3, which="both")
     ax = axes[0][1]
     ax.bar(x - 0.2, [r["settled_by_spheres"] for r in rows], width=0.4, label="settled by spheres alone")
     ax.bar(x + 0.2, [r["valid_share"] for r in rows], width=0.4, label="free (exact)")
-    ax.set_xticks(x, labels, fontsize=7, rotation=60)
+    ax.set_xticks(x, labels, fontsize=7, rotation=50, ha="right", rotation_mode="anchor")
     ax.set_ylim(0, 1)
     ax.set_ylabel("share of configurations")
     ax.legend(fontsize=7)

@@ -180,9 +180,12 @@ def _slices(half: np.ndarray, max_spheres: int, target_radius: float) -> tuple[n
     return centres, np.full(k, r * (1 + 1e-9) + RADIUS_PAD)
 
 
-#: ``mesh_triangles`` by content (triangle count, digest of the vertices): the triangles are read one by one through
-#: the bindings (~7 ms a UR5 mesh), a checker's build reads each mesh several times, and every read of a geometry
-#: object's attribute hands out a new Python object
+#: ``mesh_triangles`` by content: the triangles are read one by one through the bindings (~7 ms a UR5 mesh), a
+#: checker's build reads each mesh several times, and every read of a geometry object's attribute hands out a new
+#: Python object (the bindings give no identity to key by). The key is the triangle count and a digest of the vertices
+#: and of the mesh's volume integrals (volume, centroid, second moments: sums over every face, computed by coal in one
+#: pass, ~0.1 ms), so two meshes that share vertices but differ in any face do not share triangles; three faces are
+#: compared on a hit as well (the integrals do not see the order of the faces)
 _TRIANGLES: dict[tuple[int, str], tuple[np.ndarray, np.ndarray]] = {}
 
 
@@ -191,11 +194,20 @@ def _triangle(geom: coal.BVHModelBase, i: int) -> tuple[int, int, int]:
     return int(t[0]), int(t[1]), int(t[2])
 
 
+def _content_key(geom: coal.BVHModelBase, verts: np.ndarray, m: int) -> tuple[int, str]:
+    h = hashlib.sha1(np.ascontiguousarray(verts).tobytes())
+    if m:
+        h.update(np.array([geom.computeVolume()], dtype=float).tobytes())
+        h.update(np.ascontiguousarray(geom.computeCOM(), dtype=float).tobytes())
+        h.update(np.ascontiguousarray(geom.computeMomentofInertia(), dtype=float).tobytes())
+    return m, h.hexdigest()
+
+
 def mesh_triangles(geom: coal.BVHModelBase) -> np.ndarray:
     """The triangles (m, 3, 3) of a coal BVH model in its own frame (m); read-only, shared by the callers."""
     verts = np.asarray(geom.vertices(), dtype=float)
     m = int(geom.num_tris)
-    key = (m, hashlib.sha1(np.ascontiguousarray(verts).tobytes()).hexdigest())
+    key = _content_key(geom, verts, m)
     hit = _TRIANGLES.get(key)
     if hit is not None and all(_triangle(geom, i) == tuple(hit[0][i]) for i in ({0, m // 2, m - 1} if m else ())):
         return hit[1]

@@ -175,3 +175,27 @@ def test_mesh_triangles_are_read_once_per_mesh_and_never_mixed_up():
     assert other is not a and np.array_equal(other[0], a[3]) and np.array_equal(other[3], a[0])
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
     assert np.array_equal(a, V[np.array(faces)])
+
+
+def _mesh(V: np.ndarray, faces: list[list[int]]) -> coal.BVHModelOBBRSS:
+    m = coal.BVHModelOBBRSS()
+    m.beginModel(len(faces), V.shape[0])
+    m.addVertices(V)
+    m.addTriangles(np.array(faces))
+    m.endModel()
+    return m
+
+
+def test_mesh_triangles_tell_apart_meshes_that_differ_only_between_the_compared_faces():
+    """Same vertices, same face count, the same first, middle and last faces: a mesh whose other face differs is read
+    on its own (its triangles are its own faces, not the first mesh's)."""
+    from servoplan.robot.checking.proxy import mesh_triangles
+
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0], [1, 1, 1.0], [2, 0, 1.0]])
+    a_faces = [[0, 1, 2], [1, 2, 4], [0, 2, 3], [0, 1, 3], [3, 4, 5]]
+    b_faces = [[0, 1, 2], [1, 4, 5], [0, 2, 3], [0, 1, 3], [3, 4, 5]]
+    a = mesh_triangles(_mesh(V, a_faces))
+    b = mesh_triangles(_mesh(V, b_faces))
+    assert np.array_equal(a, V[np.array(a_faces)])
+    assert np.array_equal(b, V[np.array(b_faces)])
+    assert mesh_triangles(_mesh(V, a_faces)) is a

@@ -12,6 +12,11 @@ from servoplan.planners.ompl_bridge import StopCondition
 #: the direct motion's coarse levels before its certification, f_ss(0), ..., f_ss(DIRECT_LEVELS - 1): one batch rejects
 #: a colliding direct motion cheaply (the certification that follows catches what its points step over)
 DIRECT_LEVELS = 1
+#: a direct motion checks a coarse level before its continuous certificate only when the level has at least this
+#: many points (motions longer than twice f_ss(0)): a single coarse point caught 5 of 16 short colliding motions of the
+#: compare bench's starts and costs a batch call on every free one, where most trivial queries are short (free direct
+#: motions 14 % faster without it; short colliding ones 4-9 % slower in their direct stage, ~2 % in the query)
+COARSE_MIN_POINTS = 2
 
 
 class DirectMotion(Certification):
@@ -25,8 +30,9 @@ class DirectMotion(Certification):
         """Try the straight motion q_s -> q_g; returns (path [s, t] or ``None``, interrupted).
 
         The start and goal join the roadmap as nodes (a cold planner builds nothing else) and the segment as their
-        edge. A sampled checker tests its coarse points first (level f_ss(0): a colliding direct motion
-        costs a few checks and its first collision point becomes a seed), then certifies it exactly as
+        edge. A sampled checker tests its coarse points first (level f_ss(0): a colliding direct motion costs a few
+        checks and its first collision point becomes a seed; before a continuous certificate only when the level has
+        ``COARSE_MIN_POINTS``), then certifies it exactly as
         ``_shorten_and_certify`` certifies a path (``certify_edge``: ``certify_step``, padded interval tests where
         the checker has them); an exact segment checker (point2d) tests it exactly, once. With
         ``final_min_step_check`` off the edge is verified down to ``min_step``, the resolution the planner's paths
@@ -49,10 +55,17 @@ class DirectMotion(Certification):
         st.extra["direct_tried"] = True
         if not self._validity.exact and g.estate[e] != VALID:
             levels = o.levels_upto(DIRECT_LEVELS - 1) if o.final_min_step_check else o.levels_upto(1 << 20)
+            # a new edge that a continuous certificate proves next needs no verified-point marks (a certificate by
+            # points reads them and skips what the coarse level verified): its coarse points go to the checker alone
+            lean = o.final_min_step_check and g.voff[e] < 0 and self.continuous_proof() is not None
             for level in levels:
                 if ptc.eval():
                     return None, True
-                failed = self.check_edges_batch([(e, forward)], level)
+                if lean:
+                    hit = self._coarse_hit(e, forward, level)
+                    failed = [] if hit is None else [(e, hit)]
+                else:
+                    failed = self.check_edges_batch([(e, forward)], level)
                 if failed:
                     self._drop_edge(e, failed[0][1], st)
                     return None, False
@@ -68,6 +81,30 @@ class DirectMotion(Certification):
         self._solutions[(s, t)] = [s, t]
         st.direct = True
         return [s, t], False
+
+    def _coarse_hit(self, e: int, forward: bool, step: float) -> np.ndarray | None:
+        """The points ``check_edges_batch`` checks on the new edge ``e`` at ``step`` (its level-k fine points, walked
+        from its first end where ``forward``), in one batch call without the verified-point marks (the continuous
+        certificate that follows marks the edge); the first colliding one, or ``None``. Fewer than
+        ``COARSE_MIN_POINTS`` points are left to the certificate. An edge without interior fine points is valid, as
+        ``level_points`` marks it."""
+        g = self._g
+        N = self.nfine(e)
+        if N <= 1:
+            g.estep[e] = 0.0
+            g.estate[e] = VALID
+            return None
+        h = float(g.elen[e]) / N
+        k = max(1, int(step / h + 1e-9)) if step > self.options.certify_step else 1
+        idx = np.arange(k, N, k)
+        if idx.size < COARSE_MIN_POINTS:
+            return None
+        if not forward:
+            idx = idx[::-1]
+        a = g.Q[g.ea[e]]
+        P = a + (idx / N)[:, None] * (g.Q[g.eb[e]] - a)
+        ok = self.points_valid_runs(P, np.zeros(idx.size, dtype=np.int64))
+        return None if ok.all() else P[int(np.argmin(ok))].copy()
 
     def _end_nodes(self, q_s: np.ndarray, q_g: np.ndarray) -> tuple[int, int]:
         """The nodes of the query's (valid) start and goal, those the roadmap lacks added unconnected, together (a
@@ -90,4 +127,4 @@ class DirectMotion(Certification):
         return ids[0], ids[1]
 
 
-__all__ = ["DIRECT_LEVELS", "DirectMotion"]
+__all__ = ["COARSE_MIN_POINTS", "DIRECT_LEVELS", "DirectMotion"]

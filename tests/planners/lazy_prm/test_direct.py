@@ -133,3 +133,68 @@ def test_on_a_warm_roadmap_a_free_direct_motion_leaves_the_roadmap_alone_and_a_b
     assert deg >= planner.options.max_nearest_neighbors  # joined to its k nearest (plus the direct edge)
     states = ss.getSolutionPath().getStates()
     assert len(states) > 2 and all(si.checkMotion(u, v) for u, v in zip(states[:-1], states[1:], strict=True))
+
+
+def test_the_direct_coarse_check_finds_the_first_collision_of_the_edge_batch():
+    """``_coarse_hit`` (a new direct edge's coarse points in one call, no marks) against ``check_edges_batch`` on a
+    twin edge: the same first colliding point walking either way, on edges with two or more coarse points; fewer are
+    left to the certificate (``None``)."""
+    from servoplan.planners.lazy_prm.direct import COARSE_MIN_POINTS
+    from servoplan.planners.lazy_prm.options import LazyPRMOptions
+    from servoplan.planners.ompl_bridge import make_context
+    from servoplan.robot.checking.planar import PlanarChecker
+
+    checker = PlanarChecker([[0, 10], [0, 10]], WALLS)
+    planner = LazyPRM(make_context(checker).si, LazyPRMOptions(sampled_segments=True, min_step=0.04,
+                                                               certify_step=0.01, swept_certify=False),
+                      rng=np.random.default_rng(0))
+    eng, g = planner.engine, planner.roadmap
+    step = eng.options.levels_upto(0)[0]
+    rng = np.random.default_rng(5)
+    hits = short = 0
+    while hits < 12 or short < 3:
+        a = rng.uniform(0.0, 10.0, 2)
+        b = np.clip(a + rng.uniform(-6.0, 6.0, 2), 0.0, 10.0)
+        if not (checker.is_valid(a) and checker.is_valid(b)):
+            continue
+        u = g.add_nodes(np.array([a, b, a, b]))
+        e1, e2 = (int(x) for x in g.add_edges(u[[0, 2]], u[[1, 3]]))
+        forward = bool(rng.random() < 0.5)
+        lean = eng._coarse_hit(e1, forward, step)
+        N = eng.nfine(e1)
+        k = max(1, int(step / (float(g.elen[e1]) / N) + 1e-9))
+        if len(range(k, N, k)) < COARSE_MIN_POINTS:
+            assert lean is None
+            short += 1
+            continue
+        batch = eng.check_edges_batch([(e2, forward)], step)
+        assert (lean is None) == (not batch)
+        if batch:
+            assert np.array_equal(lean, batch[0][1])
+            hits += 1
+
+
+def test_a_short_direct_motion_that_collides_is_refused_by_its_certificate():
+    """A straight motion of less than two coarse points (< 0.64 rad) through the crate: no coarse check, the
+    certificate refuses it, the direct edge leaves the roadmap and the answer goes round on the fine grid."""
+    robot = load_robot("hp20d")
+    plain = CollisionChecker(robot, Scene.from_json(CRATE), CollisionOptions(broad_phase=False))
+    rng = np.random.default_rng(11)
+    pair = None
+    for _ in range(20000):
+        a = rng.uniform(robot.lower, robot.upper)
+        b = np.clip(a + rng.uniform(-0.3, 0.3, a.size), robot.lower, robot.upper)
+        if plain.is_valid(a) and plain.is_valid(b) and not plain.is_valid(0.5 * (a + b)):
+            pair = (a, b)
+            break
+    assert pair is not None, "no short colliding motion found"
+    cache = RoadmapCache()
+    res = plan(_hp(*pair, allowed_planning_time=5.0), cache=cache)
+    assert res.stats["direct"] is False
+    if res.status == "SUCCESS":
+        P = np.asarray(res.path)
+        assert len(P) > 2 and all(_fine_free(plain, P[i], P[i + 1]) for i in range(len(P) - 1))
+    planner = cache.planner(_hp(*pair)).planner
+    V, _, E, _ = planner.roadmap_arrays()
+    s, t = (int(np.nonzero(np.all(q == V, axis=1))[0][0]) for q in pair)
+    assert not any({int(u), int(v)} == {s, t} for u, v in E)

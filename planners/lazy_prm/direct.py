@@ -86,16 +86,13 @@ class DirectMotion(Certification):
         """The points ``check_edges_batch`` checks on the new edge ``e`` at ``step`` (its level-k fine points, walked
         from its first end where ``forward``), in one batch call without the verified-point marks (the continuous
         certificate that follows marks the edge); the first colliding one, or ``None``. Fewer than
-        ``COARSE_MIN_POINTS`` points are left to the certificate. An edge without interior fine points is valid, as
-        ``level_points`` marks it."""
-        g = self._g
-        N = self.nfine(e)
-        if N <= 1:
-            g.estep[e] = 0.0
-            g.estate[e] = VALID
+        ``COARSE_MIN_POINTS`` points are left to the certificate. An edge without interior fine points is valid
+        (``level_spacing``)."""
+        spacing = self.level_spacing(e, step)
+        if spacing is None:
             return None
-        h = float(g.elen[e]) / N
-        k = max(1, int(step / h + 1e-9)) if step > self.options.certify_step else 1
+        N, _, k = spacing
+        g = self._g
         idx = np.arange(k, N, k)
         if idx.size < COARSE_MIN_POINTS:
             return None

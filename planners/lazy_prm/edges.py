@@ -57,12 +57,9 @@ class EdgeChecking:
         L = float(self._g.elen[e])
         return max(1, math.ceil(L / self.options.certify_step - 1e-9))
 
-    def _edge_level(self, e: int, step: float, forward: bool) -> tuple[int, float, int, np.ndarray, np.ndarray] | None:
-        """Points of edge ``e`` still to verify at ``step``; None (edge marked valid) if it has no interior point.
-
-        Returns (N fine intervals, fine spacing h, level k, verified mask (N+1,) bool, fine indices to check in the
-        path's direction).
-        """
+    def level_spacing(self, e: int, step: float) -> tuple[int, float, int] | None:
+        """(N fine intervals, fine spacing h, level k: every k-th fine point) of edge ``e`` at ``step``; ``None``, the
+        edge marked valid, when it has no interior fine point."""
         g = self._g
         N = self.nfine(e)
         if N <= 1:
@@ -70,8 +67,19 @@ class EdgeChecking:
             g.estate[e] = VALID
             return None
         h = float(g.elen[e]) / N
-        k = max(1, int(step / h + 1e-9)) if step > self.options.certify_step else 1
-        mask = g.verified(e, N)
+        return N, h, max(1, int(step / h + 1e-9)) if step > self.options.certify_step else 1
+
+    def _edge_level(self, e: int, step: float, forward: bool) -> tuple[int, float, int, np.ndarray, np.ndarray] | None:
+        """Points of edge ``e`` still to verify at ``step``; None (edge marked valid) if it has no interior point.
+
+        Returns (N fine intervals, fine spacing h, level k, verified mask (N+1,) bool, fine indices to check in the
+        path's direction).
+        """
+        spacing = self.level_spacing(e, step)
+        if spacing is None:
+            return None
+        N, h, k = spacing
+        mask = self._g.verified(e, N)
         idx = np.arange(k, N, k)
         idx = idx[~mask[idx]]
         if not forward:

@@ -3,6 +3,8 @@ like every returned path; a straight motion that clips an obstacle is refused, i
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from ompl import geometric as og
 
@@ -28,6 +30,34 @@ def _fine_free(checker: CollisionChecker, a: np.ndarray, b: np.ndarray, step: fl
     return bool(np.all(checker.is_valid_batch(a + (np.arange(n + 1) / n)[:, None] * (b - a))))
 
 
+def _search_pair(plain: CollisionChecker, seed: int, spread: float, tries: int,
+                 accept: Callable[[np.ndarray, np.ndarray], bool]) -> tuple[np.ndarray, np.ndarray] | None:
+    """A valid start and goal within ``spread`` rad of each other (each joint) that ``accept`` takes, or ``None``."""
+    lo, hi = np.asarray(plain.lower, dtype=float), np.asarray(plain.upper, dtype=float)
+    rng = np.random.default_rng(seed)
+    for _ in range(tries):
+        a = rng.uniform(lo, hi)
+        b = np.clip(a + rng.uniform(-spread, spread, a.size), lo, hi)
+        if plain.is_valid(a) and plain.is_valid(b) and accept(a, b):
+            return a, b
+    return None
+
+
+def _assert_refused_and_gone_round(plain: CollisionChecker, pair: tuple[np.ndarray, np.ndarray]) -> None:
+    """The query ``pair`` is not answered by its direct motion: its path (if any) goes round, free on the 0.002 grid,
+    and the direct edge has left the roadmap (removed as colliding)."""
+    cache = RoadmapCache()
+    res = plan(_hp(*pair, allowed_planning_time=5.0), cache=cache)
+    assert res.stats["direct"] is False
+    if res.status == "SUCCESS":
+        P = np.asarray(res.path)
+        assert len(P) > 2 and all(_fine_free(plain, P[i], P[i + 1]) for i in range(len(P) - 1))
+    planner = cache.planner(_hp(*pair)).planner
+    V, _, E, _ = planner.roadmap_arrays()
+    s, t = (int(np.nonzero(np.all(q == V, axis=1))[0][0]) for q in pair)
+    assert not any({int(u), int(v)} == {s, t} for u, v in E)
+
+
 def test_a_free_arm_motion_is_answered_directly_and_certified_at_the_claimed_resolution():
     start, goal = np.array([0.0, 0.3, 0.0, 0.0, 0.0, 0.0]), np.array([-0.6, 0.5, -0.2, 0.4, 0.3, -0.5])
     res = plan(_hp(start, goal))
@@ -43,31 +73,16 @@ def test_a_free_arm_motion_is_answered_directly_and_certified_at_the_claimed_res
 def test_a_direct_motion_that_clips_the_crate_between_coarse_points_is_refused():
     """A straight motion whose points at the first coarse step (0.32 rad) are all free but which collides on the
     0.002 grid: never returned as the answer; the planner goes round and its path is free on the fine grid."""
-    robot = load_robot("hp20d")
-    plain = CollisionChecker(robot, Scene.from_json(CRATE), CollisionOptions(broad_phase=False))
-    rng = np.random.default_rng(4)
-    pair = None
-    for _ in range(4000):
-        a = rng.uniform(robot.lower, robot.upper)
-        b = np.clip(a + rng.uniform(-0.7, 0.7, a.size), robot.lower, robot.upper)
-        if not (plain.is_valid(a) and plain.is_valid(b)):
-            continue
+    plain = CollisionChecker(load_robot("hp20d"), Scene.from_json(CRATE), CollisionOptions(broad_phase=False))
+
+    def clips(a: np.ndarray, b: np.ndarray) -> bool:
         n = max(1, int(np.ceil(np.max(np.abs(b - a)) / 0.32)))
         coarse = a + (np.arange(1, n) / n)[:, None] * (b - a)
-        if (coarse.size == 0 or plain.is_valid_batch(coarse).all()) and not _fine_free(plain, a, b):
-            pair = (a, b)
-            break
+        return (coarse.size == 0 or bool(plain.is_valid_batch(coarse).all())) and not _fine_free(plain, a, b)
+
+    pair = _search_pair(plain, 4, 0.7, 4000, clips)
     assert pair is not None, "no clipping motion found"
-    cache = RoadmapCache()
-    res = plan(_hp(*pair, allowed_planning_time=5.0), cache=cache)
-    assert res.stats["direct"] is False
-    if res.status == "SUCCESS":
-        P = np.asarray(res.path)
-        assert len(P) > 2 and all(_fine_free(plain, P[i], P[i + 1]) for i in range(len(P) - 1))
-    planner = cache.planner(_hp(*pair)).planner
-    V, _, E, _ = planner.roadmap_arrays()
-    s, t = (int(np.nonzero(np.all(q == V, axis=1))[0][0]) for q in pair)
-    assert not any({int(u), int(v)} == {s, t} for u, v in E)  # the direct edge was removed as colliding
+    _assert_refused_and_gone_round(plain, pair)
 
 
 def test_point2d_direct_motion_is_exact_and_a_blocked_one_searches():
@@ -177,24 +192,7 @@ def test_the_direct_coarse_check_finds_the_first_collision_of_the_edge_batch():
 def test_a_short_direct_motion_that_collides_is_refused_by_its_certificate():
     """A straight motion of less than two coarse points (< 0.64 rad) through the crate: no coarse check, the
     certificate refuses it, the direct edge leaves the roadmap and the answer goes round on the fine grid."""
-    robot = load_robot("hp20d")
-    plain = CollisionChecker(robot, Scene.from_json(CRATE), CollisionOptions(broad_phase=False))
-    rng = np.random.default_rng(11)
-    pair = None
-    for _ in range(20000):
-        a = rng.uniform(robot.lower, robot.upper)
-        b = np.clip(a + rng.uniform(-0.3, 0.3, a.size), robot.lower, robot.upper)
-        if plain.is_valid(a) and plain.is_valid(b) and not plain.is_valid(0.5 * (a + b)):
-            pair = (a, b)
-            break
+    plain = CollisionChecker(load_robot("hp20d"), Scene.from_json(CRATE), CollisionOptions(broad_phase=False))
+    pair = _search_pair(plain, 11, 0.3, 20000, lambda a, b: not plain.is_valid(0.5 * (a + b)))
     assert pair is not None, "no short colliding motion found"
-    cache = RoadmapCache()
-    res = plan(_hp(*pair, allowed_planning_time=5.0), cache=cache)
-    assert res.stats["direct"] is False
-    if res.status == "SUCCESS":
-        P = np.asarray(res.path)
-        assert len(P) > 2 and all(_fine_free(plain, P[i], P[i + 1]) for i in range(len(P) - 1))
-    planner = cache.planner(_hp(*pair)).planner
-    V, _, E, _ = planner.roadmap_arrays()
-    s, t = (int(np.nonzero(np.all(q == V, axis=1))[0][0]) for q in pair)
-    assert not any({int(u), int(v)} == {s, t} for u, v in E)
+    _assert_refused_and_gone_round(plain, pair)

@@ -86,8 +86,9 @@ def pack_tables(sizes: tuple[int, int, int, int], floats: dict[str, np.ndarray],
 #: columns of the kernel's robot-robot pair table (``self_pair_rows``)
 PAIR_COLS = 10
 #: columns of a free table's row in ``TM`` (``table_rows``): per axis (q index, lo, 1 / width, cells, periodic), then
-#: the table's offset in ``TB``
-TABLE_COLS = 11
+#: the table's offset in ``TB``, then an interval call's (``interval_rows``) signed half-step along each axis and
+#: whether it is used (1.0: the interval's box spans at most two cells on every axis)
+TABLE_COLS = 14
 
 
 def table_rows(tables: list[Any]) -> tuple[np.ndarray, np.ndarray]:
@@ -107,6 +108,26 @@ def table_rows(tables: list[Any]) -> tuple[np.ndarray, np.ndarray]:
         parts.append(flat)
         off += flat.size
     return TM, (np.concatenate(parts) if parts else np.zeros(1, dtype=np.uint8))
+
+
+def interval_rows(TM: np.ndarray, n_tables: int, step: np.ndarray) -> np.ndarray:
+    """A copy of the table rows ``TM`` (``table_rows``) for an interval call of the kernel: the intervals run from
+    q - ``step`` to q + ``step`` (``step`` (nq,): the half-width times the segment's direction), and a table is read
+    on an interval only where it spans at most two cells on every axis (``2 |step| < width``): then the interval's
+    straight motion stays in the box of the cells of its two ends and their mixed corners, which the kernel reads.
+    A table is read on the four cells of the interval's two ends (``_nb_table_box_bits``), as
+    ``SphereStage.interval_tables`` reads them."""
+    out = TM.copy()
+    if n_tables == 0:
+        return out
+    rows = out[:n_tables]
+    q0, q1 = rows[:, 0].astype(np.int64), rows[:, 5].astype(np.int64)
+    s0 = step[q0]
+    s1 = np.where(q1 >= 0, step[np.maximum(q1, 0)], 0.0)
+    ok = 2 * np.abs(s0) * rows[:, 2] < 1.0
+    ok &= (q1 < 0) | (2 * np.abs(s1) * rows[:, 7] < 1.0)
+    rows[:, 11], rows[:, 12], rows[:, 13] = s0, s1, ok
+    return out
 
 
 def obstacle_rows(rot: np.ndarray, pos: np.ndarray, param: np.ndarray) -> np.ndarray:
@@ -374,6 +395,38 @@ def _nb_table_bits(L, Qb, TM, TB, t, mask):  # pragma: no cover - compiled
     return bits
 
 
+@_njit_inline
+def _nb_table_cell(x, lo, iw, n, per):  # pragma: no cover - compiled
+    """The cell of coordinate ``x`` on a table axis (``_nb_table_bits``' index: wrapped when periodic, clipped)."""
+    y = (x - lo) * iw
+    if per != 0.0:
+        y = y - n * math.floor(y / n)
+    return min(max(int(math.floor(y)), 0), int(n) - 1)
+
+
+@_njit_inline
+def _nb_table_box_bits(L, Qb, TM, TB, t, mask):  # pragma: no cover - compiled
+    """Bit l set (of ``mask``) where the interval of lane l (from q - step to q + step, ``interval_rows``' columns
+    11 and 12) stays in cells of free table ``t`` proven free: the cells of its two ends and their mixed corners."""
+    bits = 0
+    q0, lo0, iw0, n0, per0 = int(TM[t, 0]), TM[t, 1], TM[t, 2], TM[t, 3], TM[t, 4]
+    q1, lo1, iw1, n1, per1 = int(TM[t, 5]), TM[t, 6], TM[t, 7], TM[t, 8], TM[t, 9]
+    off, s0, s1 = int(TM[t, 10]), TM[t, 11], TM[t, 12]
+    m1 = int(n1)
+    for la in range(L):
+        if (mask >> la) & 1:
+            a0 = _nb_table_cell(Qb[q0, la] - s0, lo0, iw0, n0, per0)
+            b0 = _nb_table_cell(Qb[q0, la] + s0, lo0, iw0, n0, per0)
+            a1, b1 = 0, 0
+            if q1 >= 0:
+                a1 = _nb_table_cell(Qb[q1, la] - s1, lo1, iw1, n1, per1)
+                b1 = _nb_table_cell(Qb[q1, la] + s1, lo1, iw1, n1, per1)
+            if TB[off + a0 * m1 + a1] != 0 and TB[off + b0 * m1 + b1] != 0 and TB[off + a0 * m1 + b1] != 0 \
+                    and TB[off + b0 * m1 + a1] != 0:
+                bits |= np.int64(1) << la
+    return bits
+
+
 @_njit
 def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out, amb, namb,
                  lanes, TM, TB):  # pragma: no cover
@@ -385,7 +438,8 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
     ``P`` = paddings of the fine, geometry, link and mid spheres (S + G + J + M) or empty; a robot-robot pair reads
     them from its row's offset on (several sets back to back). ``self_pairs`` (P', PAIR_COLS): ``self_pair_rows``.
     ``always`` (A,): pair ids never tested by spheres. ``TM``, ``TB``: the free tables (``table_rows``) a pair row
-    names in its column 9; a lane in a free cell skips that pair (not with paddings: a cell proves points only).
+    names in its column 9; a lane in a free cell skips that pair; with paddings (an interval call), only a table
+    row that ``interval_rows`` marks used, and a lane whose interval stays in free cells.
 
     ``prove = 0``: ``out[row]`` = 1 when some pair's spheres touch, else 0.
     ``prove = 1``: ``out[row]`` = 2 when inner spheres prove a collision, 1 when some pair is undecided (its ids in
@@ -553,8 +607,11 @@ def _nb_classify(Q, order, start, first, F, I, P, self_pairs, always, prove, out
                     break
                 mp = m1
                 tix = self_pairs[pp, 9]
-                if tix >= 0 and not padded:
-                    mp &= ~_nb_table_bits(L, Qb, TM, TB, tix, mp)
+                if tix >= 0:
+                    if not padded:
+                        mp &= ~_nb_table_bits(L, Qb, TM, TB, tix, mp)
+                    elif TM[tix, 13] != 0.0:
+                        mp &= ~_nb_table_box_bits(L, Qb, TM, TB, tix, mp)
                     if mp == 0:
                         continue
                 a, b = self_pairs[pp, 0], self_pairs[pp, 1]

@@ -76,14 +76,14 @@ Moving from q to q + d moves a sphere centre by at most ``lever[s] @ |d|`` (``pr
 by ``h * lever[s] @ |D|`` therefore contains its geometry over the whole interval of half-width h (fraction of the
 segment q0 -> q0 + D) around the test configuration. Robot-robot pairs are padded by their relative motion only (the
 joints that carry both bodies move them rigidly: ``SphereStage.interval_flags``). Cells tile the segment; padded
-spheres clear most of them in one kernel call per level, free tables the robot-robot pairs whose cell stays in free
-table cells, coal with padded margins the pairs left (on hulls first; a robot-robot pair's test covers several cells,
-``_PairSpans``); coarse cells are halved rather than sent to coal (a padded mesh test costs 30-70 us, a padded sphere
-row ~1 us); a cell nothing clears has its centre tested exactly and is halved down to a minimum (then the segment is
-not certified). The Lazy PRM certifies its paths so, at cells of its certification step: on the MBM problems that
-costs 1.06-1.15x the time of checking the step's points (paired, same process), and it rejects the grazes those
-points step over (a UR5 finger tip clipping a shelf over 0.3 mrad between two 0.002 rad points). The padded spheres
-alone are also an ``IntervalCertifier`` (``sphere_certifier()``).
+spheres clear most of them in one kernel call per level, free tables (in the same call) the robot-robot pairs whose
+cell stays in free table cells, coal with padded margins the pairs left (on hulls first; a robot-robot pair's test
+covers several cells, ``_PairSpans``); coarse cells are halved rather than sent to coal (a padded mesh test costs
+30-70 us, a padded sphere row ~1 us); a cell nothing clears has its centre tested exactly and is halved down to a
+minimum (then the segment is not certified). The Lazy PRM certifies its paths so, at cells of its certification
+step (what that costs against checking the step's points: ``docs/benchmarks.md``, its known gaps), and it rejects
+the grazes those points step over (a UR5 finger tip clipping a shelf over 0.3 mrad between two 0.002 rad points).
+The padded spheres alone are also an ``IntervalCertifier`` (``sphere_certifier()``).
 
 Why numba: it installs as a binary wheel with ``pip install -e .`` (the README's two commands), needs no compiler
 toolchain, and compiles the kernel to machine code on first use; ``cache=True`` keeps that code on disk
@@ -97,6 +97,7 @@ Conventions: radians, metres; configurations (nq,), batches (n, nq); a kernel fl
 
 from __future__ import annotations
 
+import bisect
 import functools
 import hashlib
 import math
@@ -127,6 +128,7 @@ from servoplan.robot.checking.sphere_kernel import (
     BLOCK,
     SINGLE,
     _nb_classify,
+    interval_rows,
     obstacle_rows,
     pack_tables,
     self_pair_rows,
@@ -1787,8 +1789,8 @@ class SphereStage:
 
     def set_tables(self, tables: list[Any]) -> None:
         """Use ``tables`` (``pair_tables.PairTable`` of robot-robot pairs, by robot geometry indices): the kernel
-        skips a pair on the configurations in its free cells (points only: padded interval tests ignore them), and
-        leaves out a pair whose every cell is free."""
+        skips a pair on the configurations in its free cells, and on the intervals whose box of cells is free (its
+        interval tests: ``interval_rows``), and leaves out a pair whose every cell is free."""
         self._use_tables(tables)
         # a pair whose table is free everywhere never collides within the joint limits: it leaves the kernel
         never = {tuple(int(g) for g in t.geoms) for t in self.tables if t.free.all()}
@@ -2302,18 +2304,26 @@ class SphereStage:
         Obstacle pairs: every fine sphere grown by the most its centre moves (``interval_pad``). Robot-robot pairs:
         grown by the most it moves relative to the other body: the joints that carry both bodies are left out of
         the pad (they move the pair rigidly and change no distance between them; ``swept`` does the same for coal's
-        margins). One kernel call: each group of robot-robot pairs reads its own set of paddings."""
+        margins). One kernel call: each group of robot-robot pairs reads its own set of paddings, and a pair whose
+        free table proves it apart over the interval (``interval_tables``' rule) is not tested (the NumPy reference
+        tests it)."""
         Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, self.nq)
         if self.options.backend == "numpy":
             return self._interval_flags_numpy(Q, np.asarray(direction, dtype=float), half_width)
         if not self._ranked:
             self._rank_pairs()
         _, kp, _ = self._relative_groups()
-        buf = self._unit_pads(np.asarray(direction, dtype=float)) * (half_width * (1 + 1e-9))
+        direction = np.asarray(direction, dtype=float)
+        buf = self._unit_pads(direction) * (half_width * (1 + 1e-9))
         out = np.zeros(Q.shape[0], dtype=np.uint8)
         _nb_classify(Q, _order_array(Q.shape[0], False), 0, False, self._F, self._I, buf, kp, self.always, 0, out,
-                     _NO_AMB, _NO_NAMB, _width(Q.shape[0]), self._TM, self._TB)
+                     _NO_AMB, _NO_NAMB, _width(Q.shape[0]), self._interval_rows(direction, half_width), self._TB)
         return out
+
+    def _interval_rows(self, direction: np.ndarray, half_width: float) -> np.ndarray:
+        """The kernel's table rows for intervals of ``half_width`` along ``direction`` (``interval_rows``): the
+        kernel reads a robot-robot pair's free table on the box of each interval, as ``interval_tables`` does."""
+        return interval_rows(self._TM, len(self.tables), half_width * direction)
 
     def interval_tables(self, Q: np.ndarray, direction: np.ndarray, half_width: float) -> dict[int, np.ndarray]:
         """Robot-robot pairs that their free tables (``pair_tables``) prove apart over the intervals of
@@ -2321,7 +2331,8 @@ class SphereStage:
         interval around row q of Q (in the table's joints) is free. Each cell is proven on its closed box, and the
         straight motion stays inside the box of its two ends, so it stays in free cells; an interval narrower than a
         cell on every axis spans one or two cells per axis, so the box is the cells of its two ends and their two
-        mixed corners. The kernel reads tables at points only, so its padded tests leave these pairs open."""
+        mixed corners. The compiled kernel's interval calls read the tables the same way (``interval_rows``); this is
+        the NumPy reference's."""
         out: dict[int, np.ndarray] = {}
         if not self.tables:
             return out
@@ -2342,7 +2353,8 @@ class SphereStage:
         """``interval_flags`` with the pairs left open: ``(out (n,), amb (n, pairs), namb (n,))``, ``out`` 0 where the
         interval around row q is proven free by padded spheres, 2 where inner spheres prove q itself colliding, 1
         where the padded spheres of the pairs ``amb[i, :namb[i]]`` (collision-pair ids) touch: those pairs decide
-        the interval (the others are apart over all of it). The NumPy back-end leaves every pair open on a 1."""
+        the interval (the others are apart over all of it, or proven apart by their free tables, as in
+        ``interval_flags``). The NumPy back-end leaves every pair open on a 1."""
         Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, self.nq)
         n = Q.shape[0]
         if self.options.backend == "numpy":
@@ -2352,12 +2364,13 @@ class SphereStage:
         if not self._ranked:
             self._rank_pairs()
         _, kp, _ = self._relative_groups()
-        buf = self._unit_pads(np.asarray(direction, dtype=float)) * (half_width * (1 + 1e-9))
+        direction = np.asarray(direction, dtype=float)
+        buf = self._unit_pads(direction) * (half_width * (1 + 1e-9))
         out = np.zeros(n, dtype=np.uint8)
         amb = np.empty((n, max(self.n_pairs, 1)), dtype=np.int64)
         namb = np.zeros(n, dtype=np.int64)
         _nb_classify(Q, _order_array(n, False), 0, False, self._F, self._I, buf, kp, self.always, 1, out, amb, namb,
-                     _width(n), self._TM, self._TB)
+                     _width(n), self._interval_rows(direction, half_width), self._TB)
         return out, amb, namb
 
     def _interval_flags_numpy(self, Q: np.ndarray, direction: np.ndarray, half_width: float) -> np.ndarray:
@@ -2955,8 +2968,8 @@ class SphereCollisionChecker(CollisionChecker):
         that no proof reached (the first one found, walking from q0).
 
         The segment is tiled by cells of max-norm half-width ``half_width`` (rad), each tested at its centre: padded
-        spheres clear a cell in one kernel call for all of them (``SphereStage.interval_classify``), free tables the
-        robot-robot pairs whose cell stays in free table cells (``SphereStage.interval_tables``). A cell left
+        spheres clear a cell in one kernel call for all of them (``SphereStage.interval_classify``), free tables (in
+        the same call) the robot-robot pairs whose cell stays in free table cells. A cell left
         open wider than ``exact_half_width`` (default ``half_width``) is halved; a narrower one goes to coal on the
         pairs still open, each with a security margin grown by the most the cell's motion can bring that pair
         closer (``swept.SweptCertifier.pair_lever``; a padded mesh test walks deep into both trees, ~30-70 us, where
@@ -3027,7 +3040,8 @@ class SphereCollisionChecker(CollisionChecker):
         sc.certified_intervals += cleared
         if cleared == out.shape[0]:
             return None, []
-        tabled = self.stage.interval_tables(M, D, h)
+        # (the compiled kernel reads the free tables on the intervals itself; the NumPy reference leaves them here)
+        tabled = self.stage.interval_tables(M, D, h) if self.stage.options.backend == "numpy" else {}
         halve: list[float] = []
         for k in np.flatnonzero(out).tolist():
             if out[k] == 2:
@@ -3133,15 +3147,23 @@ class _PairSpans:
     """``certify_segment``'s memory along one segment: per robot-robot pair, the stretches [lo, hi] (fractions of the
     segment) where a padded test proved it apart, and how many cells its next test covers (``cells``:
     ``SPAN_CELLS`` at first, doubled after each wide test that passes, up to ``SPAN_MAX``; one, for the rest of the
-    segment, after a wide test that fails)."""
+    segment, after a wide test that fails).
+
+    A pair's stretches are kept disjoint and sorted (overlapping ones merged: their union is proven), so a lookup is
+    one bisection; a segment's fine cells ask ~20 stretches each on the MBM UR5."""
 
     def __init__(self) -> None:
-        self._spans: dict[int, list[tuple[float, float]]] = {}
+        self._lo: dict[int, list[float]] = {}
+        self._hi: dict[int, list[float]] = {}
         self._cells: dict[int, int] = {}
 
     def covers(self, p: int, lo: float, hi: float) -> bool:
         """Whether pair ``p`` is proven apart on all of [lo, hi]."""
-        return any(a <= lo and hi <= b for a, b in self._spans.get(p, ()))
+        starts = self._lo.get(p)
+        if not starts:
+            return False
+        i = bisect.bisect_right(starts, lo) - 1  # the only stretch that can hold lo: the last starting at or before
+        return i >= 0 and hi <= self._hi[p][i]
 
     def cells(self, p: int) -> int:
         """How many cells pair ``p``'s next test covers."""
@@ -3149,7 +3171,16 @@ class _PairSpans:
 
     def passed(self, p: int, lo: float, hi: float, cells: int) -> None:
         """Pair ``p`` proven apart on [lo, hi] by a test over ``cells`` cells."""
-        self._spans.setdefault(p, []).append((lo, hi))
+        starts, ends = self._lo.setdefault(p, []), self._hi.setdefault(p, [])
+        i = bisect.bisect_left(starts, lo)
+        if i > 0 and ends[i - 1] >= lo:  # it overlaps the stretch before
+            i -= 1
+            lo = starts[i]
+        j = i
+        while j < len(starts) and starts[j] <= hi:  # ... and those after that it reaches
+            hi = max(hi, ends[j])
+            j += 1
+        starts[i:j], ends[i:j] = [lo], [hi]
         if cells > 1:
             self._cells[p] = min(SPAN_MAX, 2 * cells)
 

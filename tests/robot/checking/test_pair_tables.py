@@ -279,18 +279,79 @@ def test_an_interval_across_free_cells_is_proven_and_one_reaching_an_unproven_ce
             for s in np.linspace(-h, h, 25):
                 pin.updateGeometryPlacements(model, data, gm, gd, M + s * D)
                 assert not pin.computeCollision(gm, gd, pid), (cell, to, s)
-    # a diagonal crossing between two free cells whose mixed corner is not proven: the motion may pass through it
-    corners = free[rng.choice(len(free), 10)]
+    # a diagonal crossing between two free cells whose mixed corner is not proven: the motion may pass through it;
+    # the compiled interval test reads it so too (crossings where the pair's padded spheres touch, so that it reads
+    # the table)
+    crossings = []
+    for i, j in free[rng.choice(len(free), 300)]:
+        diagonal = _crossing(t, q0, (i, j), (i + 1, j + 1), rng)
+        straight = _crossing(t, q0, (i, j + 1), (i + 1, j + 1), rng)  # and the straight one beside it
+        if _kernel_leaves_open(stage, *diagonal, pid) is False and _kernel_leaves_open(stage, *straight, pid) is False:
+            crossings.append(((i, j), diagonal, straight))
+        if len(crossings) == 10:
+            break
+    assert len(crossings) == 10
     kept = list(stage.tables)
     holed = t.free.copy()
-    for i, j in corners:
+    for (i, j), _, _ in crossings:
         holed[i + 1, j] = 0  # marking a cell unproven is always sound: the spheres and coal decide it then
     try:
         stage.set_tables([dataclasses.replace(x, free=holed) if x is t else x for x in kept])
-        for i, j in corners:
-            M, D, h = _crossing(t, q0, (i, j), (i + 1, j + 1), rng)
+        for (i, j), (M, D, h), straight in crossings:
             assert not stage.interval_tables(M[None], D, h)[pid][0], (i, j)
-            M, D, h = _crossing(t, q0, (i, j + 1), (i + 1, j + 1), rng)  # and the straight one beside it
-            assert stage.interval_tables(M[None], D, h)[pid][0], (i, j)
+            assert _kernel_leaves_open(stage, M, D, h, pid), (i, j)
+            assert stage.interval_tables(straight[0][None], *straight[1:])[pid][0], (i, j)
+            assert _kernel_leaves_open(stage, *straight, pid) is False, (i, j)
     finally:
         stage.set_tables(kept)
+
+
+def _kernel_leaves_open(stage, M: np.ndarray, D: np.ndarray, h: float, pid: int) -> bool | None:
+    """Whether the compiled interval test leaves pair ``pid`` open on the interval around M (``None``: its padded
+    spheres do not touch there, so the table is not read)."""
+    _, amb0, namb0 = _without_interval_tables(stage, M[None], D, h)
+    if pid not in amb0[0, :namb0[0]].tolist():
+        return None
+    _, amb, namb = stage.interval_classify(M[None], D, h)
+    return pid in amb[0, :namb[0]].tolist()
+
+
+def _without_interval_tables(stage, Q: np.ndarray, D: np.ndarray, h: float):
+    """``interval_classify`` with the free tables not read on intervals (every table row's column 13 zero)."""
+    stage._interval_rows = lambda d, hw: stage._TM
+    try:
+        return stage.interval_classify(Q, D, h)
+    finally:
+        del stage._interval_rows
+
+
+def test_the_kernel_reads_a_table_on_an_interval_as_interval_tables_does(ur5):
+    """The compiled interval tests leave a robot-robot pair open exactly where its padded spheres touch and
+    ``interval_tables`` (the NumPy rule: the cells of the interval's two ends and their mixed corners) does not prove
+    it apart: the pairs left open with the tables read are those left open without them, minus the ones the tables
+    prove, on near-contact intervals of every width, narrower and wider than the tables' cells."""
+    robot, checker, exact = ur5
+    stage = checker.stage
+    rng = np.random.default_rng(5)
+    Q = robot.random_configurations(rng, 4000)
+    touch = flags_numpy(stage, Q).astype(bool)  # (configurations whose spheres touch somewhere: near contacts)
+    Q = Q[touch][:600]
+    widths = np.array([w for t in stage.tables for w in t.width])
+    compared = proved = 0
+    for h in (0.25, 0.5, 1.0, 2.0):  # half-widths (fractions of D) around the tables' cell widths
+        D = rng.normal(size=robot.nq) * (float(widths.min()) * 0.5)
+        out, amb, namb = stage.interval_classify(Q, D, h)
+        out0, amb0, namb0 = _without_interval_tables(stage, Q, D, h)
+        tabled = stage.interval_tables(Q, D, h)
+        for k in range(Q.shape[0]):
+            if out0[k] != 1 or out[k] == 2:
+                assert out[k] == out0[k] or (out0[k] == 1 and out[k] == 0), k
+                continue
+            want = {p for p in amb0[k, :namb0[k]].tolist() if not (p in tabled and tabled[p][k])}
+            got = set(amb[k, :namb[k]].tolist())
+            assert got == want, (h, k)
+            assert (out[k] == 0) == (not want), (h, k)
+            compared += 1
+            proved += len(want) < namb0[k]
+        assert (stage.interval_flags(Q, D, h) != 0).tolist() == (out != 0).tolist()
+    assert compared > 500 and proved > 100, (compared, proved)

@@ -10,7 +10,7 @@ import pytest
 
 from servoplan.bench.spheres import near_contact as bench_near_contact
 from servoplan.contract.errors import InvalidRequest
-from servoplan.robot.checking import swept
+from servoplan.robot.checking import spheres, swept
 from servoplan.robot.checking.exact import CollisionChecker
 from servoplan.robot.checking.factory import CHECKER_ENV, default_checker
 from servoplan.robot.checking.protocol import IntervalCertifier
@@ -449,7 +449,6 @@ def test_a_robot_pair_millimetres_apart_is_proven_over_several_cells_per_coal_te
     just touches the forearm is rejected at a configuration in contact or within the padding of one."""
     from servoplan.bench.mbm import default_mbm_dir, load_problem
     from servoplan.planners.problem import PlanRequest
-    from servoplan.robot.checking import spheres
 
     data, base = load_problem(default_mbm_dir(), "ur5", "bookshelf_small", "0004")
     robot = PlanRequest.from_json(data, base_dir=base).robot
@@ -547,6 +546,25 @@ def test_a_robot_pair_millimetres_apart_is_proven_over_several_cells_per_coal_te
     assert max(pads) == pytest.approx(k * pad)
     assert spans.covers(pid, t - k * h, t + k * h) and spans.cells(pid) == min(spheres.SPAN_MAX, 2 * k)
     assert not spans.covers(pid, t - k * h - 1e-9, t) and not spans.covers(pid, t, t + k * h + 1e-9)
+
+
+
+def test_pair_spans_cover_exactly_the_union_of_what_passed():
+    """``_PairSpans`` merges the stretches a pair passed: a lookup holds where [lo, hi] lies in their union, and not
+    where it reaches a gap, a touching pair of stretches included (stretches and lookups on a 1/64 grid, checked at
+    every 1/128 in between)."""
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        spans, got = spheres._PairSpans(), []
+        for _ in range(int(rng.integers(1, 12))):
+            a, b = sorted(rng.integers(0, 65, size=2) / 64)
+            spans.passed(3, a, b, 1)
+            got.append((a, b))
+        for _ in range(40):
+            lo, hi = sorted(rng.integers(0, 65, size=2) / 64)
+            inside = all(any(a <= x <= b for a, b in got) for x in np.arange(lo, hi + 1e-12, 1 / 128))
+            assert spans.covers(3, lo, hi) == inside, (got, lo, hi)
+            assert not spans.covers(4, lo, hi)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -839,7 +857,6 @@ def test_the_compiled_cover_fit_matches_the_numpy_reference(monkeypatch):
     tight cover subdivides it: the enclosing ball, the farthest-point seeds, the nearest-vertex distances (k-d tree)
     and the greedy set cover (each candidate's held triangles through a vertex grid, against the dense (V, k)
     matrix): the same candidates in the same order, owning the same triangles."""
-    from servoplan.robot.checking import spheres
     from servoplan.robot.checking.proxy import mesh_triangles, subdivide_triangles
 
     tris = subdivide_triangles(mesh_triangles(coal.MeshLoader().load(str(WRIST_MESH), np.ones(3))), 0.004)
@@ -868,7 +885,6 @@ def test_the_compiled_pair_touch_and_floor_heights_match_the_numpy_reference(mon
     """What every process that builds a checker recomputes: which robot-robot pairs' spheres touch on random
     configurations (the UR5's pairs, ranked and tightened from it) and the lowest vertex of each triangle over the
     floor (``plane_near``); compiled, equal to the NumPy reference."""
-    from servoplan.robot.checking import spheres
     from servoplan.robot.checking.proxy import mesh_triangles
 
     stage = SphereCollisionChecker(load_robot("ur5"), Scene()).stage

@@ -112,11 +112,10 @@ def table_rows(tables: list[Any]) -> tuple[np.ndarray, np.ndarray]:
 
 def interval_rows(TM: np.ndarray, n_tables: int, step: np.ndarray) -> np.ndarray:
     """A copy of the table rows ``TM`` (``table_rows``) for an interval call of the kernel: the intervals run from
-    q - ``step`` to q + ``step`` (``step`` (nq,): the half-width times the segment's direction), and a table is read
-    on an interval only where it spans at most two cells on every axis (``2 |step| < width``): then the interval's
-    straight motion stays in the box of the cells of its two ends and their mixed corners, which the kernel reads.
-    A table is read on the four cells of the interval's two ends (``_nb_table_box_bits``), as
-    ``SphereStage.interval_tables`` reads them."""
+    q - ``step`` to q + ``step`` (``step`` (nq,): the half-width times the segment's direction). A table is used
+    where the interval spans at most two cells on each of its axes (``2 |step| < width``): the straight motion then
+    stays in the cells of its two ends and their mixed corners, the four cells the kernel reads
+    (``_nb_table_box_bits``; ``SphereStage.interval_tables`` is the NumPy rule)."""
     out = TM.copy()
     if n_tables == 0:
         return out

@@ -2969,8 +2969,8 @@ class SphereCollisionChecker(CollisionChecker):
 
         The segment is tiled by cells of max-norm half-width ``half_width`` (rad), each tested at its centre: padded
         spheres clear a cell in one kernel call for all of them (``SphereStage.interval_classify``), free tables (in
-        the same call) the robot-robot pairs whose cell stays in free table cells. A cell left
-        open wider than ``exact_half_width`` (default ``half_width``) is halved; a narrower one goes to coal on the
+        the same call) the robot-robot pairs whose cell stays in free table cells. A cell left open wider than
+        ``exact_half_width`` (default ``half_width``) is halved; a narrower one goes to coal on the
         pairs still open, each with a security margin grown by the most the cell's motion can bring that pair
         closer (``swept.SweptCertifier.pair_lever``; a padded mesh test walks deep into both trees, ~30-70 us, where
         a padded sphere row costs ~1 us, hence the halving first), and if coal does not clear it, its centre is

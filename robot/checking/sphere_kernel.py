@@ -370,37 +370,31 @@ def _nb_near_bits(L, Ra, Ta, ax, ay, az, ra, Rb, Tb, bx, by, bz, rb, mask):  # p
 
 
 @_njit_inline
+def _nb_table_cell(x, lo, iw, n, per):  # pragma: no cover - compiled
+    """The cell of coordinate ``x`` on a table axis (wrapped when periodic, clipped to the table)."""
+    y = (x - lo) * iw
+    if per != 0.0:
+        y = y - n * math.floor(y / n)
+    return min(max(int(math.floor(y)), 0), int(n) - 1)
+
+
+@_njit_inline
 def _nb_table_bits(L, Qb, TM, TB, t, mask):  # pragma: no cover - compiled
     """Bit l set (of ``mask``) where lane l's configuration falls in a cell of free table ``t`` proven free."""
     bits = 0
     q0, lo0, iw0, n0, per0 = int(TM[t, 0]), TM[t, 1], TM[t, 2], TM[t, 3], TM[t, 4]
     q1, lo1, iw1, n1, per1 = int(TM[t, 5]), TM[t, 6], TM[t, 7], TM[t, 8], TM[t, 9]
     off = int(TM[t, 10])
-    m0, m1 = int(n0), int(n1)
+    m1 = int(n1)
     for la in range(L):
         if (mask >> la) & 1:
-            x = (Qb[q0, la] - lo0) * iw0
-            if per0 != 0.0:
-                x = x - n0 * math.floor(x / n0)
-            i0 = min(max(int(math.floor(x)), 0), m0 - 1)
+            i0 = _nb_table_cell(Qb[q0, la], lo0, iw0, n0, per0)
             i1 = 0
             if q1 >= 0:
-                y = (Qb[q1, la] - lo1) * iw1
-                if per1 != 0.0:
-                    y = y - n1 * math.floor(y / n1)
-                i1 = min(max(int(math.floor(y)), 0), m1 - 1)
+                i1 = _nb_table_cell(Qb[q1, la], lo1, iw1, n1, per1)
             if TB[off + i0 * m1 + i1] != 0:
                 bits |= np.int64(1) << la
     return bits
-
-
-@_njit_inline
-def _nb_table_cell(x, lo, iw, n, per):  # pragma: no cover - compiled
-    """The cell of coordinate ``x`` on a table axis (``_nb_table_bits``' index: wrapped when periodic, clipped)."""
-    y = (x - lo) * iw
-    if per != 0.0:
-        y = y - n * math.floor(y / n)
-    return min(max(int(math.floor(y)), 0), int(n) - 1)
 
 
 @_njit_inline

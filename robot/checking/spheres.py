@@ -2310,15 +2310,21 @@ class SphereStage:
         Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, self.nq)
         if self.options.backend == "numpy":
             return self._interval_flags_numpy(Q, np.asarray(direction, dtype=float), half_width)
+        kp, buf, rows = self._interval_args(direction, half_width)
+        out = np.zeros(Q.shape[0], dtype=np.uint8)
+        _nb_classify(Q, _order_array(Q.shape[0], False), 0, False, self._F, self._I, buf, kp, self.always, 0, out,
+                     _NO_AMB, _NO_NAMB, _width(Q.shape[0]), rows, self._TB)
+        return out
+
+    def _interval_args(self, direction: Any, half_width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The compiled interval calls' (robot-robot pair rows with their padding sets, paddings, table rows) for
+        intervals of ``half_width`` along ``direction``."""
         if not self._ranked:
             self._rank_pairs()
         _, kp, _ = self._relative_groups()
         direction = np.asarray(direction, dtype=float)
         buf = self._unit_pads(direction) * (half_width * (1 + 1e-9))
-        out = np.zeros(Q.shape[0], dtype=np.uint8)
-        _nb_classify(Q, _order_array(Q.shape[0], False), 0, False, self._F, self._I, buf, kp, self.always, 0, out,
-                     _NO_AMB, _NO_NAMB, _width(Q.shape[0]), self._interval_rows(direction, half_width), self._TB)
-        return out
+        return kp, buf, self._interval_rows(direction, half_width)
 
     def _interval_rows(self, direction: np.ndarray, half_width: float) -> np.ndarray:
         """The kernel's table rows for intervals of ``half_width`` along ``direction`` (``interval_rows``): the
@@ -2361,16 +2367,12 @@ class SphereStage:
             out = self._interval_flags_numpy(Q, np.asarray(direction, dtype=float), half_width)
             amb = np.tile(np.arange(self.n_pairs, dtype=np.int64), (n, 1))
             return out, amb, np.where(out == 1, self.n_pairs, 0).astype(np.int64)
-        if not self._ranked:
-            self._rank_pairs()
-        _, kp, _ = self._relative_groups()
-        direction = np.asarray(direction, dtype=float)
-        buf = self._unit_pads(direction) * (half_width * (1 + 1e-9))
+        kp, buf, rows = self._interval_args(direction, half_width)
         out = np.zeros(n, dtype=np.uint8)
         amb = np.empty((n, max(self.n_pairs, 1)), dtype=np.int64)
         namb = np.zeros(n, dtype=np.int64)
         _nb_classify(Q, _order_array(n, False), 0, False, self._F, self._I, buf, kp, self.always, 1, out, amb, namb,
-                     _width(n), self._interval_rows(direction, half_width), self._TB)
+                     _width(n), rows, self._TB)
         return out, amb, namb
 
     def _interval_flags_numpy(self, Q: np.ndarray, direction: np.ndarray, half_width: float) -> np.ndarray:
